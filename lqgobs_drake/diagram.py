@@ -1,0 +1,219 @@
+"""Factories that wire a scenario's Drake diagram (SPEC §4, issue 2).
+
+``build_diagram(scenario)`` returns a named ``Diagram``; every subsystem is added with
+``AddNamedSystem`` and every connection is made between named ports. Subsystems (by name):
+``scene_graph``, ``motion_noise``, ``motion_noise_scaling``, ``plant``, ``measurement_noise``,
+``measurement_noise_scaling``, ``sensor``, ``estimator``, ``selector``, ``controller``,
+``robot_pose``, ``clearance``, and the loggers ``state_log``, ``x_hat_log``, ``target_log``,
+``status_log``, ``clearance_log``. Exported ports: outputs ``state``, ``x_hat``, ``target``,
+``status``, ``clearance``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+from pydrake.common import RandomDistribution
+from pydrake.geometry import (
+    GeometryFrame,
+    GeometryInstance,
+    MakePhongIllustrationProperties,
+    Meshcat,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    ProximityProperties,
+    Role,
+    SceneGraph,
+)
+from pydrake.geometry import Sphere as DrakeSphere
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, MatrixGain, RandomSource
+
+from .errors import ScenarioError
+from .obstacle import LQGObstacle
+from .robots import PlanarRobot
+from .scenario import Scenario, obstacles_from_scene_graph, register_obstacles
+from .selection import GuidingPath, select_target
+from .systems import (
+    ClearanceMonitor,
+    LQGController,
+    LQGObstacleSelector,
+    PlanarRobotPlant,
+    PositionSensor,
+    RobotPose,
+    SteadyStateKalmanFilterSystem,
+)
+
+#: Sample period (s) of the held Gaussian samples that approximate white noise.
+NOISE_SAMPLE_PERIOD = 0.005
+#: The selector's period (s): the paper's camera rate.
+SELECTOR_PERIOD = 1.0 / 30.0
+ROBOT_COLOR = (0.15, 0.35, 0.85, 1.0)
+
+
+@dataclass
+class PlanarSetup:
+    """What ``build_diagram`` made besides the diagram: the robot model, the LQG-Obstacle
+    (built from the SceneGraph's obstacles), the guiding path and the obstacle geometry ids."""
+
+    robot: PlanarRobot
+    obstacle: LQGObstacle
+    path: GuidingPath
+    obstacle_ids: list
+    scene_graph: SceneGraph
+    visualizer: MeshcatVisualizer | None = None
+
+
+def noise_scaling(density: np.ndarray, sample_period: float) -> np.ndarray:
+    """Gain G with G Gᵀ = density / h: maps N(0, I) held for h to white noise of ``density``."""
+    density = np.asarray(density, dtype=float)
+    w, U = np.linalg.eigh(0.5 * (density + density.T))
+    return U @ np.diag(np.sqrt(np.maximum(w, 0.0) / sample_period))
+
+
+def planar_robot_for(scenario: Scenario) -> PlanarRobot:
+    """The planar robot model a scenario asks for (radius and noise scale)."""
+    if scenario.robot_type != "planar":
+        raise ScenarioError(f"{scenario.source}: robot type {scenario.robot_type!r} is not planar")
+    return PlanarRobot(radius=scenario.robot_radius, noise_scale=scenario.noise_scale)
+
+
+def build_diagram(
+    scenario: Scenario,
+    *,
+    meshcat: Meshcat | None = None,
+    noise_sample_period: float = NOISE_SAMPLE_PERIOD,
+    selector_period: float = SELECTOR_PERIOD,
+    log_period: float = 0.0,
+) -> tuple[Diagram, PlanarSetup]:
+    """Build the closed-loop diagram of ``scenario``; returns ``(diagram, setup)``.
+
+    ``meshcat``: when given, a ``MeshcatVisualizer`` (illustration role, 30 Hz) is added.
+    ``log_period`` 0 logs the state and clearance at every integrator step (so that the
+    minimum clearance is not missed between samples). The robot starts at rest at
+    ``scenario.start`` (or with ``start_velocity``), and so does the estimate.
+    """
+    if scenario.robot_type == "quadrotor":
+        from .quadrotor.diagram import build_quadrotor_diagram
+
+        return build_quadrotor_diagram(
+            scenario, meshcat=meshcat, selector_period=selector_period, log_period=log_period
+        )
+    robot = planar_robot_for(scenario)
+    loop = robot.closed_loop
+    x0 = np.concatenate([scenario.start, scenario.start_velocity])
+
+    builder = DiagramBuilder()
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    obstacle_ids = register_obstacles(scene_graph, scenario)
+    robot_source = scene_graph.RegisterSource("robot")
+    frame_id = scene_graph.RegisterFrame(robot_source, GeometryFrame("robot"))
+    robot_geometry_id = None
+    visual_radius = robot.radius if robot.radius > 0 else 0.05
+    gid = scene_graph.RegisterGeometry(
+        robot_source,
+        frame_id,
+        GeometryInstance(RigidTransform(), DrakeSphere(visual_radius), "robot"),
+    )
+    scene_graph.AssignRole(robot_source, gid, MakePhongIllustrationProperties(ROBOT_COLOR))
+    if robot.radius > 0:
+        scene_graph.AssignRole(robot_source, gid, ProximityProperties())
+        robot_geometry_id = gid
+
+    # The selector's obstacles are read back from the SceneGraph: one source of truth.
+    obstacles = obstacles_from_scene_graph(scene_graph, scenario.dim)
+    obstacle = LQGObstacle(robot, obstacles, p=scenario.p, bound=scenario.bound)
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+
+    plant = builder.AddNamedSystem("plant", PlanarRobotPlant(initial_state=x0))
+    motion_noise = builder.AddNamedSystem(
+        "motion_noise",
+        RandomSource(RandomDistribution.kGaussian, 4, noise_sample_period),
+    )
+    motion_scaling = builder.AddNamedSystem(
+        "motion_noise_scaling", MatrixGain(noise_scaling(robot.motion_noise, noise_sample_period))
+    )
+    measurement_noise = builder.AddNamedSystem(
+        "measurement_noise",
+        RandomSource(RandomDistribution.kGaussian, 2, noise_sample_period),
+    )
+    measurement_scaling = builder.AddNamedSystem(
+        "measurement_noise_scaling",
+        MatrixGain(noise_scaling(robot.measurement_noise, noise_sample_period)),
+    )
+    sensor = builder.AddNamedSystem("sensor", PositionSensor(robot.H))
+    estimator = builder.AddNamedSystem(
+        "estimator", SteadyStateKalmanFilterSystem(robot.A, robot.B, robot.H, loop.K, x0)
+    )
+    selector = builder.AddNamedSystem(
+        "selector",
+        LQGObstacleSelector(
+            partial(select_target, obstacle, path),
+            num_states=4,
+            initial_target=scenario.start,
+            period=selector_period,
+        ),
+    )
+    controller = builder.AddNamedSystem("controller", LQGController(loop.L, loop.E))
+    pose = builder.AddNamedSystem("robot_pose", RobotPose(frame_id, robot.C))
+    clearance = builder.AddNamedSystem(
+        "clearance", ClearanceMonitor(obstacle_ids, robot.C, robot_geometry_id=robot_geometry_id)
+    )
+
+    def connect(src, out_name, dst, in_name):
+        builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
+
+    connect(motion_noise, "output", motion_scaling, "u0")
+    connect(motion_scaling, "y0", plant, "motion_noise")
+    connect(measurement_noise, "output", measurement_scaling, "u0")
+    connect(measurement_scaling, "y0", sensor, "measurement_noise")
+    connect(plant, "state", sensor, "state")
+    connect(sensor, "z", estimator, "z")
+    connect(controller, "u", estimator, "u")
+    connect(controller, "u", plant, "u")
+    connect(estimator, "x_hat", selector, "x_hat")
+    connect(estimator, "x_hat", controller, "x_hat")
+    connect(selector, "target", controller, "target")
+    connect(plant, "state", pose, "state")
+    builder.Connect(
+        pose.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(robot_source)
+    )
+    builder.Connect(scene_graph.get_query_output_port(), clearance.GetInputPort("geometry_query"))
+    connect(plant, "state", clearance, "state")
+
+    _add_loggers(builder, plant, estimator, selector, clearance, log_period, selector_period)
+    visualizer = None
+    if meshcat is not None:
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder,
+            scene_graph,
+            meshcat,
+            MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
+        )
+    diagram = builder.Build()
+    diagram.set_name(f"lqgobs_{scenario.name}")
+    return diagram, PlanarSetup(robot, obstacle, path, obstacle_ids, scene_graph, visualizer)
+
+
+def _add_loggers(builder, plant, estimator, selector, clearance, log_period, selector_period):
+    for name, port, period in (
+        ("state_log", plant.GetOutputPort("state"), log_period),
+        ("x_hat_log", estimator.GetOutputPort("x_hat"), log_period),
+        ("clearance_log", clearance.GetOutputPort("clearance"), log_period),
+        ("target_log", selector.GetOutputPort("target"), selector_period),
+        ("status_log", selector.GetOutputPort("status"), selector_period),
+    ):
+        logger = LogVectorOutput(port, builder, publish_period=period)
+        logger.set_name(name)
+    for name in ("state", "x_hat", "target", "status", "clearance"):
+        src = {
+            "state": plant,
+            "x_hat": estimator,
+            "target": selector,
+            "status": selector,
+            "clearance": clearance,
+        }[name]
+        builder.ExportOutput(src.GetOutputPort(name), name)

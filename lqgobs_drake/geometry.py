@@ -1,0 +1,329 @@
+"""Configuration-space obstacle primitives and exact, vectorised Mahalanobis distances.
+
+A primitive is a convex set in R^d (d = 2 or 3): a ball (``Disc`` in 2-D, ``Sphere`` in 3-D)
+or an oriented box (``Box``). ``grown(radius)`` turns a workspace obstacle into the
+configuration-space obstacle of a disc/sphere robot: a ball grows exactly; a box grows to the
+sharp-cornered box ``size + 2 r``, a superset of the exact rounded box ``B ⊕ ball(r)`` (so every
+distance to it is a lower bound of the distance to the exact set: conservative, and tested).
+
+Distances: for means ``μ`` (..., d) and a metric ``W = Σ⁻¹`` the Mahalanobis distance
+``D(μ) = min_{o ∈ O} ((μ − o)ᵀ W (μ − o))^½`` is computed exactly:
+
+* ball: the nearest point solves the secular equation of the point–ellipsoid problem
+  (Newton on ``1/|z(λ)|``, which converges monotonically, to 1e-12 relative);
+* box: in the box frame the problem is a box-constrained quadratic program; its minimiser lies
+  in the relative interior of one face (vertex, edge, facet or the interior), and on each face the
+  constrained minimiser is a linear solve, so the minimum over the 3^d faces whose minimiser is
+  feasible is the exact distance.
+
+The cheap Euclidean distance ``d_E`` brackets it: ``d_E √λ_min(W) ≤ D ≤ d_E √λ_max(W)``, which
+the membership test uses to skip the exact computation where the answer is already decided.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import LQGObsError
+
+
+def _vector(value, name: str, dim: int | None = None) -> np.ndarray:
+    try:
+        vec = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise LQGObsError(f"{name} must be a list of numbers, got {value!r}") from exc
+    if dim is not None and vec.shape != (dim,):
+        raise LQGObsError(f"{name} must have {dim} entries, got {vec.size}")
+    if vec.size not in (2, 3):
+        raise LQGObsError(f"{name} must have 2 or 3 entries, got {vec.size}")
+    if not np.all(np.isfinite(vec)):
+        raise LQGObsError(f"{name} must be finite, got {value!r}")
+    return vec
+
+
+def _positive(value, name: str, *, allow_zero: bool = False) -> float:
+    try:
+        val = float(value)
+    except (TypeError, ValueError) as exc:
+        raise LQGObsError(f"{name} must be a number, got {value!r}") from exc
+    if not np.isfinite(val) or val < 0 or (val == 0 and not allow_zero):
+        raise LQGObsError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    return val
+
+
+def rotation_from_yaw(yaw: float) -> np.ndarray:
+    """Rotation (2, 2) by ``yaw`` radians."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+@dataclass(frozen=True, init=False)
+class Ball:
+    """A ball of ``radius`` (m) about ``center`` (d,) in R^d; see ``Disc`` and ``Sphere``."""
+
+    center: np.ndarray
+    radius: float
+
+    def __init__(self, center, radius: float, *, name: str = "ball"):
+        object.__setattr__(self, "center", _vector(center, f"{name} center"))
+        object.__setattr__(self, "radius", _positive(radius, f"{name} radius"))
+
+    @property
+    def dim(self) -> int:
+        """d, the dimension of the space."""
+        return self.center.size
+
+    def grown(self, radius: float) -> Ball:
+        """The configuration-space obstacle for a robot of ``radius`` (exact)."""
+        return type(self)(self.center, self.radius + radius)
+
+    def euclidean_distance(self, points: np.ndarray) -> np.ndarray:
+        """Euclidean distance (...,) from ``points`` (..., d) to the ball (0 inside)."""
+        return np.maximum(np.linalg.norm(points - self.center, axis=-1) - self.radius, 0.0)
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed Euclidean distance (negative inside) from ``points`` (..., d)."""
+        return np.linalg.norm(points - self.center, axis=-1) - self.radius
+
+    def euclidean_distance_cm(self, coords: np.ndarray) -> np.ndarray:
+        """As ``euclidean_distance`` for coordinate-major ``coords`` (d, ...): the hot path."""
+        acc = None
+        for a in range(self.dim):
+            diff = coords[a] - self.center[a]
+            diff *= diff
+            acc = diff if acc is None else acc.__iadd__(diff)
+        np.sqrt(acc, out=acc)
+        acc -= self.radius
+        return np.maximum(acc, 0.0, out=acc)
+
+    def surface_points(self, count: int) -> np.ndarray:
+        """``count`` points (count, d) spread over the boundary (for tests and drawing)."""
+        if self.dim == 2:
+            ang = np.linspace(0, 2 * np.pi, count, endpoint=False)
+            unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+        else:  # Fibonacci sphere
+            k = np.arange(count) + 0.5
+            polar = np.arccos(1 - 2 * k / count)
+            azim = np.pi * (1 + 5**0.5) * k
+            unit = np.stack(
+                [np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)], -1
+            )
+        return self.center + self.radius * unit
+
+    def mahalanobis_distance(self, means: np.ndarray, metric_eig) -> np.ndarray:
+        """Exact Mahalanobis distance (J, k) from ``means`` (J, k, d) to the ball.
+
+        ``metric_eig = (w, U)``: eigenvalues (J, d) and eigenvectors (J, d, d) of W = Σ⁻¹ at
+        each of the J times.
+        """
+        w, U = metric_eig
+        y = np.einsum("jba,jkb->jka", U, means - self.center)  # eigen-coordinates of μ − o
+        w = w[:, None, :]
+        rho2 = self.radius**2
+        outside = np.sum(y * y, axis=-1) > rho2
+        lam = np.zeros(y.shape[:-1])
+        # Newton on ψ(λ) = 1/|z(λ)| − 1/ρ with z_j = w_j y_j/(w_j + λ): ψ is increasing and
+        # nearly linear, so Newton from λ = 0 converges monotonically (and exactly in one
+        # step when all w_j are equal).
+        for _ in range(60):
+            ratio = w / (w + lam[..., None])
+            z2 = np.sum((ratio * y) ** 2, axis=-1)
+            dz2 = -2.0 * np.sum(ratio**2 * y**2 / (w + lam[..., None]), axis=-1)
+            norm_z = np.sqrt(np.maximum(z2, 1e-300))
+            psi = 1.0 / norm_z - 1.0 / self.radius
+            dpsi = -0.5 * dz2 / (norm_z**3)
+            step = np.where(outside, -psi / np.maximum(dpsi, 1e-300), 0.0)
+            lam = np.maximum(lam + step, 0.0)
+            if np.all(np.abs(step) <= 1e-13 * (1.0 + lam)):
+                break
+        ratio = lam[..., None] / (w + lam[..., None])
+        dist2 = np.sum(w * (ratio * y) ** 2, axis=-1)
+        return np.where(outside, np.sqrt(dist2), 0.0)
+
+
+class Disc(Ball):
+    """A disc obstacle in the plane: ``center`` (2,) and ``radius`` (m)."""
+
+    def __init__(self, center, radius: float):
+        super().__init__(_vector(center, "disc center", 2), radius, name="disc")
+
+
+class Sphere(Ball):
+    """A sphere obstacle in space: ``center`` (3,) and ``radius`` (m)."""
+
+    def __init__(self, center, radius: float):
+        super().__init__(_vector(center, "sphere center", 3), radius, name="sphere")
+
+
+def _face_table(dim: int):
+    """Every face of the cube [-1, 1]^dim except the interior: (signs, free mask) pairs."""
+    faces = []
+    for signs in itertools.product((-1, 0, 1), repeat=dim):
+        if any(signs):
+            faces.append(np.array(signs, dtype=float))
+    return np.array(faces)  # (3^d − 1, d); 0 marks a free coordinate
+
+
+@dataclass(frozen=True, init=False)
+class Box:
+    """An oriented box: ``center`` (d,), full side lengths ``size`` (d,) in m, ``rotation``
+    (d, d) from the box frame to the world (2-D: give ``yaw`` in radians instead)."""
+
+    center: np.ndarray
+    size: np.ndarray
+    rotation: np.ndarray
+
+    def __init__(self, center, size, *, yaw: float = 0.0, rotation=None):
+        center = _vector(center, "box center")
+        size = _vector(size, "box size", center.size)
+        if np.any(size <= 0):
+            raise LQGObsError(f"box size must be positive, got {size.tolist()}")
+        if rotation is None:
+            try:
+                yaw = float(yaw)
+            except (TypeError, ValueError) as exc:
+                raise LQGObsError(f"box yaw must be a number, got {yaw!r}") from exc
+            if not np.isfinite(yaw):
+                raise LQGObsError(f"box yaw must be finite, got {yaw!r}")
+            rot2 = rotation_from_yaw(yaw)
+            rotation = (
+                rot2
+                if center.size == 2
+                else np.block([[rot2, np.zeros((2, 1))], [np.zeros((1, 2)), np.ones((1, 1))]])
+            )
+        rotation = np.array(rotation, dtype=float)
+        if rotation.shape != (center.size, center.size) or not np.allclose(
+            rotation.T @ rotation, np.eye(center.size), atol=1e-9
+        ):
+            raise LQGObsError("box rotation must be an orthonormal matrix of the box's dimension")
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "size", size)
+        object.__setattr__(self, "rotation", rotation)
+
+    @property
+    def dim(self) -> int:
+        """d, the dimension of the space."""
+        return self.center.size
+
+    @property
+    def half_size(self) -> np.ndarray:
+        """Half side lengths (d,)."""
+        return 0.5 * self.size
+
+    def grown(self, radius: float) -> Box:
+        """Sharp-cornered box grown by ``radius`` on every side: a superset of B ⊕ ball(r)."""
+        return Box(self.center, self.size + 2.0 * radius, rotation=self.rotation)
+
+    def to_box_frame(self, points: np.ndarray) -> np.ndarray:
+        """Coordinates (..., d) of ``points`` (..., d) in the box frame."""
+        return (points - self.center) @ self.rotation
+
+    def euclidean_distance(self, points: np.ndarray) -> np.ndarray:
+        """Euclidean distance (...,) from ``points`` (..., d) to the box (0 inside)."""
+        excess = np.maximum(np.abs(self.to_box_frame(points)) - self.half_size, 0.0)
+        return np.sqrt(np.sum(excess * excess, axis=-1))
+
+    def euclidean_distance_cm(self, coords: np.ndarray) -> np.ndarray:
+        """As ``euclidean_distance`` for coordinate-major ``coords`` (d, ...): the hot path."""
+        h = self.half_size
+        aligned = np.allclose(self.rotation, np.eye(self.dim), atol=0, rtol=0)
+        acc = None
+        for a in range(self.dim):
+            if aligned:
+                local = coords[a] - self.center[a]
+            else:
+                local = sum(
+                    self.rotation[b, a] * (coords[b] - self.center[b]) for b in range(self.dim)
+                )
+            np.abs(local, out=local)
+            local -= h[a]
+            np.maximum(local, 0.0, out=local)
+            local *= local
+            acc = local if acc is None else acc.__iadd__(local)
+        return np.sqrt(acc, out=acc)
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed Euclidean distance (negative inside) from ``points`` (..., d)."""
+        excess = np.abs(self.to_box_frame(points)) - self.half_size
+        outside = np.sqrt(np.sum(np.maximum(excess, 0.0) ** 2, axis=-1))
+        return np.where(np.all(excess <= 0, axis=-1), np.max(excess, axis=-1), outside)
+
+    def surface_points(self, per_side: int) -> np.ndarray:
+        """Points on the boundary, a grid of ``per_side`` per edge on every facet."""
+        h = self.half_size
+        grid = np.linspace(-1.0, 1.0, per_side)
+        pts = []
+        for axis in range(self.dim):
+            others = [a for a in range(self.dim) if a != axis]
+            mesh = np.meshgrid(*([grid] * len(others)), indexing="ij")
+            flat = np.stack([m.reshape(-1) for m in mesh], axis=-1)
+            for sign in (-1.0, 1.0):
+                local = np.zeros((flat.shape[0], self.dim))
+                local[:, axis] = sign
+                local[:, others] = flat
+                pts.append(local * h)
+        local = np.concatenate(pts)
+        return self.center + local @ self.rotation.T
+
+    def face_solvers(self, metric: np.ndarray):
+        """Per-face matrices for ``mahalanobis_distance``, for metrics (J, d, d) in the world.
+
+        Returns ``(faces, gains, schur)``: for each face f (3^d − 1 of them) the matrix
+        ``gains[f]`` (J, d, d) that maps the fixed-coordinate error to the free coordinates'
+        correction, and ``schur[f]`` (J, d, d), the Schur complement giving the face's value.
+        """
+        W = np.einsum("ab,jbc,cd->jad", self.rotation.T, metric, self.rotation)
+        faces = _face_table(self.dim)
+        gains = np.zeros((faces.shape[0],) + W.shape)
+        schur = np.zeros((faces.shape[0],) + W.shape)
+        for f, signs in enumerate(faces):
+            free = signs == 0
+            fixed = ~free
+            if free.any():
+                Wff = W[:, free][:, :, free]
+                Wfb = W[:, free][:, :, fixed]
+                gain = np.linalg.solve(Wff, Wfb)  # y_F = q_F + gain e_B
+                full_gain = np.zeros(W.shape)
+                full_gain[
+                    np.ix_(np.arange(W.shape[0]), np.flatnonzero(free), np.flatnonzero(fixed))
+                ] = gain
+                Wbb = W[:, fixed][:, :, fixed]
+                Wbf = W[:, fixed][:, :, free]
+                sch = Wbb - Wbf @ gain
+            else:
+                full_gain = np.zeros(W.shape)
+                sch = W[:, fixed][:, :, fixed]
+            full_schur = np.zeros(W.shape)
+            idx = np.flatnonzero(fixed)
+            full_schur[:, idx[:, None], idx[None, :]] = sch
+            gains[f] = full_gain
+            schur[f] = full_schur
+        return faces, gains, schur
+
+    def mahalanobis_distance_local(self, q: np.ndarray, solvers, time_index: np.ndarray):
+        """Exact distance (N,) for box-frame points ``q`` (N, d) at times ``time_index`` (N,)."""
+        faces, gains, schur = solvers
+        h = self.half_size
+        best = np.full(q.shape[0], np.inf)
+        inside = np.all(np.abs(q) <= h, axis=-1)
+        for f, signs in enumerate(faces):
+            fixed = signs != 0
+            err = np.where(fixed, q - signs * h, 0.0)  # e_B, zero on free coordinates
+            corr = np.einsum("nab,nb->na", gains[f][time_index], err)
+            y_free = q + corr
+            feasible = np.all(np.where(fixed, True, np.abs(y_free) <= h * (1 + 1e-12)), axis=-1)
+            val = np.einsum("na,nab,nb->n", err, schur[f][time_index], err)
+            best = np.where(feasible & (val < best), val, best)
+        return np.where(inside, 0.0, np.sqrt(np.maximum(best, 0.0)))
+
+    def mahalanobis_distance(self, means: np.ndarray, metric: np.ndarray, solvers=None):
+        """Exact Mahalanobis distance (J, k) from ``means`` (J, k, d), metric (J, d, d)."""
+        if solvers is None:
+            solvers = self.face_solvers(metric)
+        J, k, d = means.shape
+        q = self.to_box_frame(means).reshape(-1, d)
+        tidx = np.repeat(np.arange(J), k)
+        return self.mahalanobis_distance_local(q, solvers, tidx).reshape(J, k)

@@ -1,0 +1,91 @@
+"""Target selection along a guiding path (SPEC §4), free of any simulation.
+
+``GuidingPath`` samples candidate targets along a polyline; ``select_target`` picks the one
+furthest along that lies outside the LQG-Obstacle, and when none does, falls back to a safe
+choice and says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import LQGObsError
+
+
+class GuidingPath:
+    """A polyline through free space, ``points`` (w, d), sampled every ``spacing`` m.
+
+    ``candidates`` (k, d) are ordered from the first point to the last (the goal, always
+    included); ``arc_length`` (k,) is each candidate's distance along the path (m).
+    """
+
+    def __init__(self, points, spacing: float = 0.05):
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[0] == 0:
+            raise LQGObsError("the guiding path is empty: give at least one point")
+        if pts.shape[1] not in (2, 3) or not np.all(np.isfinite(pts)):
+            raise LQGObsError(
+                f"guiding path points must be finite 2-D or 3-D, got shape {pts.shape}"
+            )
+        try:
+            spacing = float(spacing)
+        except (TypeError, ValueError) as exc:
+            raise LQGObsError(f"candidate spacing must be a number, got {spacing!r}") from exc
+        if not (np.isfinite(spacing) and spacing > 0):
+            raise LQGObsError(f"candidate spacing must be > 0, got {spacing!r}")
+        self.points = pts
+        self.spacing = spacing
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self.length = float(cum[-1])
+        s = np.arange(0.0, self.length, spacing)
+        s = np.append(s, self.length) if self.length > 0 else np.zeros(1)
+        s = s[np.concatenate([np.diff(s) > 1e-9, [True]])]
+        if seg.size == 0:
+            cand = np.repeat(pts[:1], s.size, axis=0)
+        else:
+            idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, seg.size - 1)
+            frac = np.where(seg[idx] > 0, (s - cum[idx]) / np.where(seg[idx] > 0, seg[idx], 1), 0)
+            cand = pts[idx] + frac[:, None] * (pts[idx + 1] - pts[idx])
+        self.candidates = cand
+        self.arc_length = s
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The path's last point (d,)."""
+        return self.points[-1]
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The outcome of one selection: ``target`` (d,), the candidate ``index`` (−1 when no
+    path candidate was free), ``blocked`` (no path candidate was free) and ``fallback`` (what
+    was chosen then: ``"last_target"``, ``"stop"`` or ``"none_free"``)."""
+
+    target: np.ndarray
+    index: int
+    blocked: bool
+    fallback: str = ""
+
+
+def select_target(obstacle, path: GuidingPath, x_hat, last_target) -> Selection:
+    """Choose the candidate furthest along ``path`` outside ``obstacle``'s LQG-Obstacle.
+
+    When every path candidate is inside, the robot must still do something safe: it keeps the
+    last target if that is still free, else it stops where it estimates it is (target C x̂) if
+    that is free, else it keeps the last target anyway (``fallback="none_free"``). All three
+    count as a blocked cycle.
+    """
+    index = obstacle.furthest_free(x_hat, path.candidates)
+    if index >= 0:
+        return Selection(path.candidates[index].copy(), index, False)
+    last = np.asarray(last_target, dtype=float)
+    here = obstacle.robot.closed_loop.model.C @ np.asarray(x_hat, dtype=float)
+    inside = obstacle.contains(x_hat, np.vstack([last, here]))
+    if not inside[0]:
+        return Selection(last.copy(), -1, True, "last_target")
+    if not inside[1]:
+        return Selection(here, -1, True, "stop")
+    return Selection(last.copy(), -1, True, "none_free")

@@ -1,0 +1,199 @@
+"""Run a scenario's diagram and summarise it (the numbers behind ``lqgobs run``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydrake.common import RandomGenerator
+from pydrake.geometry import Meshcat, Rgba
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from .diagram import build_diagram
+from .scenario import Scenario
+from .systems.common import STATUS_FIELDS
+
+
+@dataclass
+class RunResult:
+    """One simulated run: logs as arrays and the summary dict.
+
+    ``times`` (N,) s and ``states`` (N, n) at every integrator step, ``x_hat`` (N, n),
+    ``clearance`` (N,) m from Drake's geometry queries, ``cycle_times`` (K,),
+    ``targets`` (K, d), ``status`` (K, 5) per selector cycle.
+    """
+
+    scenario: Scenario
+    seed: int
+    times: np.ndarray
+    states: np.ndarray
+    x_hat: np.ndarray
+    clearance: np.ndarray
+    cycle_times: np.ndarray
+    targets: np.ndarray
+    status: np.ndarray
+    summary: dict
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Robot positions (N, d) over time."""
+        return self.states[:, : self.scenario.dim]
+
+
+def _log(diagram, context, name):
+    logger = diagram.GetSubsystemByName(name)
+    log = logger.FindLog(context)
+    return log.sample_times().copy(), log.data().T.copy()
+
+
+def write_atomically(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file, so no half-written file is left."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run_scenario(
+    scenario: Scenario,
+    *,
+    seed: int = 0,
+    duration: float | None = None,
+    meshcat: Meshcat | None = None,
+    record: str | os.PathLike | None = None,
+    stop_at_goal: bool = True,
+) -> RunResult:
+    """Simulate ``scenario`` with noise seeded by ``seed``; optionally record to HTML.
+
+    ``record``: path of a self-contained Meshcat HTML file (a Meshcat is started if none is
+    given). ``stop_at_goal`` ends the run one second after the robot first comes within
+    ``goal_tolerance`` of the goal. ``duration`` overrides the scenario's (s).
+    """
+    duration = scenario.duration if duration is None else float(duration)
+    if record is not None and meshcat is None:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+    diagram, setup = build_diagram(scenario, meshcat=meshcat)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(int(seed)))
+    plant = diagram.GetSubsystemByName("plant")
+    plant_context = plant.GetMyContextFromRoot(context)
+    dim = scenario.dim
+    goal = scenario.goal
+    reached_at = [None]
+
+    def monitor(root_context):
+        x = plant_context.get_continuous_state_vector().CopyToVector()
+        t = root_context.get_time()
+        if reached_at[0] is None and np.linalg.norm(x[:dim] - goal) <= scenario.goal_tolerance:
+            reached_at[0] = t
+        if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
+            return EventStatus.ReachedTermination(diagram, "goal reached")
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    if setup.visualizer is not None and record is not None:
+        setup.visualizer.StartRecording(set_transforms_while_recording=False)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    times, states = _log(diagram, context, "state_log")
+    _, x_hat = _log(diagram, context, "x_hat_log")
+    _, clearance = _log(diagram, context, "clearance_log")
+    cycle_times, targets = _log(diagram, context, "target_log")
+    _, status_log = _log(diagram, context, "status_log")
+    selector = diagram.GetSubsystemByName("selector")
+    final_status = diagram.GetOutputPort("status").Eval(context)
+    # The status logger publishes at each cycle time just before that cycle's update, so it
+    # holds each cycle's predecessor; append the final state to complete the record.
+    status = np.vstack([status_log, final_status[None]])
+    status = status[status[:, 3] > 0]
+    _, first = np.unique(status[:, 3], return_index=True)
+    status = status[first]
+    summary = summarise(scenario, seed, times, states, clearance[:, 0], status, reached_at[0])
+    result = RunResult(
+        scenario,
+        int(seed),
+        times,
+        states,
+        x_hat,
+        clearance[:, 0],
+        cycle_times,
+        targets,
+        status,
+        summary,
+    )
+    del selector
+    if record is not None:
+        setup.visualizer.StopRecording()
+        setup.visualizer.PublishRecording()
+        draw_run(meshcat, result, setup)
+        write_atomically(record, meshcat.StaticHtml())
+    return result
+
+
+def draw_run(meshcat: Meshcat, result: RunResult, setup) -> None:
+    """Draw the guiding path and the flown trajectory into ``meshcat``."""
+
+    def lift(points):
+        pts = np.asarray(points, dtype=float)
+        if pts.shape[1] == 2:
+            pts = np.hstack([pts, np.zeros((pts.shape[0], 1))])
+        return pts.T
+
+    meshcat.SetLine(
+        "/drawing/guiding_path",
+        lift(setup.path.points),
+        line_width=3.0,
+        rgba=Rgba(0.85, 0.1, 0.1, 1.0),
+    )
+    meshcat.SetLine(
+        "/drawing/trajectory",
+        lift(result.positions[::2]),
+        line_width=2.0,
+        rgba=Rgba(0.1, 0.2, 0.8, 1.0),
+    )
+
+
+def summarise(scenario, seed, times, states, clearance, status, reached_at) -> dict:
+    """The run summary of ``lqgobs run --summary`` (see the README for the fields)."""
+    ms = status[:, STATUS_FIELDS.index("compute_ms")] if status.size else np.zeros(0)
+    cycles = int(status[-1, 3]) if status.size else 0
+    blocked = int(status[-1, 4]) if status.size else 0
+    min_clear = float(np.min(clearance)) if clearance.size else float("inf")
+    final_pos = states[-1, : scenario.dim]
+    return {
+        "scenario": scenario.name,
+        "seed": int(seed),
+        "p": scenario.p,
+        "bound": scenario.bound,
+        "noise_scale": scenario.noise_scale,
+        "reached_goal": reached_at is not None,
+        "collided": bool(min_clear < 0.0),
+        "min_clearance_m": min_clear,
+        "mean_clearance_m": float(np.mean(clearance)) if clearance.size else float("inf"),
+        "time_to_goal_s": None if reached_at is None else float(reached_at),
+        "simulated_s": float(times[-1]) if times.size else 0.0,
+        "final_distance_to_goal_m": float(np.linalg.norm(final_pos - scenario.goal)),
+        "cycles": cycles,
+        "blocked_cycles": blocked,
+        "selector_ms_median": float(np.median(ms)) if ms.size else None,
+        "selector_ms_p95": float(np.percentile(ms, 95)) if ms.size else None,
+    }
+
+
+def summary_json(summary: dict) -> str:
+    """The summary as pretty JSON text."""
+    return json.dumps(summary, indent=2) + "\n"
