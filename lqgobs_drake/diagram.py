@@ -74,6 +74,10 @@ def noise_scaling(density: np.ndarray, sample_period: float) -> np.ndarray:
     return U @ np.diag(np.sqrt(np.maximum(w, 0.0) / sample_period))
 
 
+def _simulated(nominal: np.ndarray, scale: float) -> np.ndarray:
+    return nominal * scale**2
+
+
 def planar_robot_for(scenario: Scenario) -> PlanarRobot:
     """The planar robot model a scenario asks for (radius and noise scale)."""
     if scenario.robot_type != "planar":
@@ -88,6 +92,7 @@ def build_diagram(
     noise_sample_period: float = NOISE_SAMPLE_PERIOD,
     selector_period: float = SELECTOR_PERIOD,
     log_period: float = 0.0,
+    simulated_noise_scale: float | None = None,
 ) -> tuple[Diagram, PlanarSetup]:
     """Build the closed-loop diagram of ``scenario``; returns ``(diagram, setup)``.
 
@@ -95,15 +100,25 @@ def build_diagram(
     ``log_period`` 0 logs the state and clearance at every integrator step (so that the
     minimum clearance is not missed between samples). The robot starts at rest at
     ``scenario.start`` (or with ``start_velocity``), and so does the estimate.
+    ``simulated_noise_scale``: the controller, filter and LQG-Obstacle are designed for
+    ``scenario.noise_scale``; the simulated noise uses this scale instead when given (0 gives
+    the maximum-likelihood execution of the paper's Fig. 5a).
     """
     if scenario.robot_type == "quadrotor":
         from .quadrotor.diagram import build_quadrotor_diagram
 
         return build_quadrotor_diagram(
-            scenario, meshcat=meshcat, selector_period=selector_period, log_period=log_period
+            scenario,
+            meshcat=meshcat,
+            selector_period=selector_period,
+            log_period=log_period,
+            simulated_noise_scale=simulated_noise_scale,
         )
     robot = planar_robot_for(scenario)
     loop = robot.closed_loop
+    sim_scale = robot.noise_scale if simulated_noise_scale is None else float(simulated_noise_scale)
+    if not (np.isfinite(sim_scale) and sim_scale >= 0):
+        raise ScenarioError(f"simulated_noise_scale must be >= 0, got {simulated_noise_scale!r}")
     x0 = np.concatenate([scenario.start, scenario.start_velocity])
 
     builder = DiagramBuilder()
@@ -134,7 +149,10 @@ def build_diagram(
         RandomSource(RandomDistribution.kGaussian, 4, noise_sample_period),
     )
     motion_scaling = builder.AddNamedSystem(
-        "motion_noise_scaling", MatrixGain(noise_scaling(robot.motion_noise, noise_sample_period))
+        "motion_noise_scaling",
+        MatrixGain(
+            noise_scaling(_simulated(robot.nominal_motion_noise, sim_scale), noise_sample_period)
+        ),
     )
     measurement_noise = builder.AddNamedSystem(
         "measurement_noise",
@@ -142,7 +160,11 @@ def build_diagram(
     )
     measurement_scaling = builder.AddNamedSystem(
         "measurement_noise_scaling",
-        MatrixGain(noise_scaling(robot.measurement_noise, noise_sample_period)),
+        MatrixGain(
+            noise_scaling(
+                _simulated(robot.nominal_measurement_noise, sim_scale), noise_sample_period
+            )
+        ),
     )
     sensor = builder.AddNamedSystem("sensor", PositionSensor(robot.H))
     estimator = builder.AddNamedSystem(

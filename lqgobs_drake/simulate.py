@@ -59,6 +59,22 @@ def write_atomically(path: str | os.PathLike, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as handle:
             handle.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a recording is meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_atomically_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file (see ``write_atomically``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -73,19 +89,25 @@ def run_scenario(
     meshcat: Meshcat | None = None,
     record: str | os.PathLike | None = None,
     stop_at_goal: bool = True,
+    simulated_noise_scale: float | None = None,
+    progress=None,
 ) -> RunResult:
     """Simulate ``scenario`` with noise seeded by ``seed``; optionally record to HTML.
 
     ``record``: path of a self-contained Meshcat HTML file (a Meshcat is started if none is
-    given). ``stop_at_goal`` ends the run one second after the robot first comes within
-    ``goal_tolerance`` of the goal. ``duration`` overrides the scenario's (s).
+    given). ``simulated_noise_scale`` simulates with another noise scale than the one the loop
+    is designed for (see ``build_diagram``). ``stop_at_goal`` ends the run one second after
+    the robot first comes within ``goal_tolerance`` of the goal. ``duration`` overrides the
+    scenario's (s). ``progress``: an optional tqdm-like bar, advanced in simulated seconds.
     """
     duration = scenario.duration if duration is None else float(duration)
     if record is not None and meshcat is None:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
-    diagram, setup = build_diagram(scenario, meshcat=meshcat)
+    diagram, setup = build_diagram(
+        scenario, meshcat=meshcat, simulated_noise_scale=simulated_noise_scale
+    )
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     diagram.SetRandomContext(context, RandomGenerator(int(seed)))
@@ -98,6 +120,8 @@ def run_scenario(
     def monitor(root_context):
         x = plant_context.get_continuous_state_vector().CopyToVector()
         t = root_context.get_time()
+        if progress is not None and t - progress.n >= 0.1:
+            progress.update(t - progress.n)
         if reached_at[0] is None and np.linalg.norm(x[:dim] - goal) <= scenario.goal_tolerance:
             reached_at[0] = t
         if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:

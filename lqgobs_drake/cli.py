@@ -1,0 +1,208 @@
+"""The ``lqgobs`` command line. Bad input gives one line on stderr and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .errors import LQGObsError
+
+PAPER_MS = {"l-corridor": 9.8, "s-maze": 21.4, "3-window": 24.8}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line and exit code 2, as for every bad input
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _progress(total: float, desc: str, unit: str = "s"):
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit=unit,
+        leave=False,
+        disable=None,
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} {unit}",
+    )
+
+
+def _check_out(path: str | None, suffix: str, flag: str):
+    if path is None:
+        return None
+    out = Path(path)
+    if out.suffix.lower() != suffix:
+        raise LQGObsError(f"{flag} must name a {suffix} file, got {path!r}")
+    if out.exists() and out.is_dir():
+        raise LQGObsError(f"{flag} {path!r} is a directory")
+    return out
+
+
+def cmd_run(args) -> int:
+    from .scenario import load_scenario
+    from .simulate import run_scenario, summary_json, write_atomically
+
+    record = _check_out(args.record, ".html", "--record")
+    summary_path = _check_out(args.summary, ".json", "--summary")
+    scenario = load_scenario(args.scenario).with_overrides(
+        p=args.p, noise_scale=args.noise_scale, duration=args.duration, bound=args.bound
+    )
+    with _progress(scenario.duration, f"run {scenario.name}") as bar:
+        result = run_scenario(scenario, seed=args.seed, record=record, progress=bar)
+    s = result.summary
+    goal = (
+        f"reached the goal in {s['time_to_goal_s']:.2f} s"
+        if s["reached_goal"]
+        else (f"did not reach the goal ({s['final_distance_to_goal_m']:.2f} m short)")
+    )
+    print(
+        f"{s['scenario']} (seed {s['seed']}, p={s['p']:g}, noise x{s['noise_scale']:g}): {goal}; "
+        f"{'COLLIDED' if s['collided'] else 'no collision'}, min clearance "
+        f"{s['min_clearance_m']:.3f} m; {s['cycles']} cycles, {s['blocked_cycles']} blocked; "
+        f"selector {s['selector_ms_median']:.2f} ms median, {s['selector_ms_p95']:.2f} ms p95"
+    )
+    if summary_path is not None:
+        write_atomically(summary_path, summary_json(s))
+        print(f"summary written to {summary_path}")
+    if record is not None:
+        print(f"recording written to {record}")
+    return 0
+
+
+def cmd_plot_obstacle(args) -> int:
+    from .plotting import plot_obstacle
+    from .scenario import load_scenario
+
+    out = _check_out(args.out, ".png", "--out")
+    scenario = load_scenario(args.scenario)
+    if scenario.robot_type != "planar":
+        raise LQGObsError(f"plot-obstacle draws planar scenarios; {scenario.name!r} is not planar")
+    plot_obstacle(scenario, args.p, out, bound=args.bound)
+    print(f"LQG-Obstacles for p = {', '.join(f'{p:g}' for p in args.p)} written to {out}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import benchmark_planar, machine_description
+
+    json_path = _check_out(args.json, ".json", "--json")
+    results = {}
+    for name in args.scenarios:
+        if name == "l-corridor":
+            results[name] = benchmark_planar(name, seed=args.seed)
+        elif name in ("s-maze", "3-window"):
+            from .quadrotor.bench import benchmark_quadrotor
+
+            results[name] = benchmark_quadrotor(name, seed=args.seed)
+        else:
+            raise LQGObsError(f"no benchmark for scenario {name!r} (l-corridor, s-maze, 3-window)")
+        r = results[name]
+        print(
+            f"{name:12s} selector {r['selector_ms_median']:.3f} ms median, "
+            f"{r['selector_ms_p95']:.3f} ms p95 | brute force {r['baseline_ms_median']:.1f} ms "
+            f"median | speedup {r['speedup']:.0f}x | paper {PAPER_MS.get(name, float('nan'))} ms"
+        )
+    print(f"machine: {machine_description()}")
+    if json_path is not None:
+        from .simulate import write_atomically
+
+        write_atomically(json_path, json.dumps(results, indent=2) + "\n")
+        print(f"figures written to {json_path}")
+    return 0
+
+
+def cmd_scenarios(args) -> int:
+    from .scenario import builtin_scenarios
+
+    for name, description in builtin_scenarios().items():
+        print(f"{name:12s} {description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``lqgobs`` (its subcommands and their options)."""
+    parser = _Parser(
+        prog="lqgobs",
+        description="LQG-Obstacles on Drake: simulate scenarios, draw obstacles, benchmark.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser(
+        "run",
+        help="simulate a scenario and summarise it",
+        description="Simulate a scenario (a built-in name or a YAML file).",
+    )
+    run.add_argument("scenario", help="built-in scenario name (see `lqgobs scenarios`) or a .yaml")
+    run.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    run.add_argument("--p", type=float, default=None, help="collision probability bound in (0, 1]")
+    run.add_argument(
+        "--bound",
+        choices=("ellipsoid", "halfspace"),
+        default=None,
+        help="chance bound: the paper's ellipsoid (default) or per-primitive halfspace",
+    )
+    run.add_argument(
+        "--noise-scale",
+        type=float,
+        default=None,
+        help="multiply the noise standard deviations (0 = noise-free)",
+    )
+    run.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    run.add_argument("--record", default=None, help="write a self-contained Meshcat HTML file")
+    run.add_argument("--summary", default=None, help="write the run summary as JSON")
+    run.set_defaults(func=cmd_run)
+
+    plot = sub.add_parser("plot-obstacle", help="draw the LQG-Obstacles of one state (Fig. 2/4)")
+    plot.add_argument("scenario", help="a planar scenario (e.g. disc)")
+    plot.add_argument(
+        "--p",
+        type=float,
+        nargs="+",
+        default=[0.01, 0.02, 0.03, 0.05, 1.0],
+        help="probability bounds to draw",
+    )
+    plot.add_argument("--bound", choices=("ellipsoid", "halfspace"), default="ellipsoid")
+    plot.add_argument("--out", required=True, help="output PNG file")
+    plot.set_defaults(func=cmd_plot_obstacle)
+
+    bench = sub.add_parser("bench", help="time the selector against the brute-force procedure")
+    bench.add_argument(
+        "scenarios",
+        nargs="*",
+        default=["l-corridor"],
+        help="scenarios to benchmark (default: l-corridor)",
+    )
+    bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--json", default=None, help="write the figures as JSON")
+    bench.set_defaults(func=cmd_bench)
+
+    scen = sub.add_parser("scenarios", help="list the built-in scenarios")
+    scen.set_defaults(func=cmd_scenarios)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``lqgobs`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except LQGObsError as exc:
+        print(f"lqgobs: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(
+            f"lqgobs: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+            file=sys.stderr,
+        )
+        return 2
+    except KeyboardInterrupt:
+        print("lqgobs: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

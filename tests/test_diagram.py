@@ -1,0 +1,178 @@
+"""The planar Drake diagram: structure, pointwise math of its systems, behaviour."""
+
+import numpy as np
+import pytest
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.common import RandomGenerator
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.primitives import Linearize
+
+from lqgobs_drake import load_scenario
+from lqgobs_drake.diagram import build_diagram
+from lqgobs_drake.scenario import obstacles_from_scene_graph
+from lqgobs_drake.simulate import run_scenario
+from lqgobs_drake.systems import (
+    ClearanceMonitor,
+    LQGController,
+    PlanarRobotPlant,
+    PlanarRobotPlant_,
+    SteadyStateKalmanFilterSystem,
+)
+
+
+@pytest.fixture(scope="module")
+def corridor():
+    return load_scenario("l-corridor")
+
+
+@pytest.fixture(scope="module")
+def built(corridor):
+    return build_diagram(corridor)
+
+
+def test_diagram_structure(built, corridor):
+    diagram, setup = built
+    assert diagram.get_name() == "lqgobs_l-corridor"
+    names = {s.get_name() for s in diagram.GetSystems()}
+    for name in (
+        "scene_graph",
+        "plant",
+        "motion_noise",
+        "measurement_noise",
+        "sensor",
+        "estimator",
+        "selector",
+        "controller",
+        "robot_pose",
+        "clearance",
+        "state_log",
+        "x_hat_log",
+        "target_log",
+        "status_log",
+        "clearance_log",
+    ):
+        assert name in names
+    sizes = {"state": 4, "x_hat": 4, "target": 2, "status": 5, "clearance": 1}
+    for port, size in sizes.items():
+        assert diagram.GetOutputPort(port).size() == size
+    plant = diagram.GetSubsystemByName("plant")
+    assert plant.GetInputPort("u").size() == 2 and plant.GetInputPort("motion_noise").size() == 4
+    selector = diagram.GetSubsystemByName("selector")
+    ctx = selector.CreateDefaultContext()
+    assert ctx.num_discrete_state_groups() == 2 and ctx.num_continuous_states() == 0
+    assert (
+        diagram.GetSubsystemByName("estimator").CreateDefaultContext().num_continuous_states() == 4
+    )
+    # The selector's obstacles are the SceneGraph's, grown by the robot radius.
+    from_scene = obstacles_from_scene_graph(setup.scene_graph, 2)
+    assert len(from_scene) == len(corridor.obstacles) == len(setup.obstacle.obstacles)
+    for a, b in zip(from_scene, corridor.obstacles, strict=True):
+        np.testing.assert_allclose(a.center, b.center)
+        np.testing.assert_allclose(a.size, b.size)
+
+
+def test_plant_converts_to_autodiff_and_linearises():
+    plant = PlanarRobotPlant()
+    assert isinstance(plant.ToAutoDiffXd(), PlanarRobotPlant_[AutoDiffXd])
+    ctx = plant.CreateDefaultContext()
+    plant.GetInputPort("u").FixValue(ctx, np.zeros(2))
+    plant.GetInputPort("motion_noise").FixValue(ctx, np.zeros(4))
+    lin = Linearize(
+        plant,
+        ctx,
+        input_port_index=plant.GetInputPort("u").get_index(),
+        output_port_index=plant.GetOutputPort("state").get_index(),
+    )
+    I2, Z = np.eye(2), np.zeros((2, 2))
+    np.testing.assert_array_equal(lin.A(), np.block([[Z, I2], [Z, Z]]))
+    np.testing.assert_array_equal(lin.B(), np.vstack([Z, I2]))
+
+
+def test_controller_and_filter_pointwise():
+    L = np.array([[1.0, 0, np.sqrt(2), 0], [0, 1.0, 0, np.sqrt(2)]])
+    ctrl = LQGController(L, np.eye(2))
+    ctx = ctrl.CreateDefaultContext()
+    x_hat, c = np.array([0.5, -1.0, 0.2, 0.3]), np.array([2.0, 1.0])
+    ctrl.GetInputPort("x_hat").FixValue(ctx, x_hat)
+    ctrl.GetInputPort("target").FixValue(ctx, c)
+    np.testing.assert_allclose(ctrl.GetOutputPort("u").Eval(ctx), -L @ x_hat + c)
+
+    A = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 4))]])
+    B = np.vstack([np.zeros((2, 2)), np.eye(2)])
+    H = np.hstack([np.eye(2), np.zeros((2, 2))])
+    K = np.vstack([np.sqrt(3) * np.eye(2), np.eye(2)])
+    kf = SteadyStateKalmanFilterSystem(A, B, H, K, x_hat)
+    ctx = kf.CreateDefaultContext()
+    z, u = np.array([0.7, -0.9]), np.array([0.1, 0.2])
+    kf.GetInputPort("z").FixValue(ctx, z)
+    kf.GetInputPort("u").FixValue(ctx, u)
+    deriv = kf.EvalTimeDerivatives(ctx).CopyToVector()
+    np.testing.assert_allclose(deriv, A @ x_hat + B @ u + K @ (z - H @ x_hat))
+    np.testing.assert_allclose(kf.GetOutputPort("x_hat").Eval(ctx), x_hat)
+
+
+def test_clearance_is_drakes_signed_distance(built):
+    diagram, setup = built
+    ctx = diagram.CreateDefaultContext()
+    plant = diagram.GetSubsystemByName("plant")
+    clearance = diagram.GetSubsystemByName("clearance")
+    assert isinstance(clearance, ClearanceMonitor)
+    plant_ctx = plant.GetMyMutableContextFromRoot(ctx)
+    # Robot of radius 0.1 at y = 0.9: the north wall's face is at y = 1.2 → 0.2 m.
+    plant_ctx.SetContinuousState([3.0, 0.9, 0.0, 0.0])
+    assert diagram.GetOutputPort("clearance").Eval(ctx)[0] == pytest.approx(0.2, abs=1e-9)
+    plant_ctx.SetContinuousState([3.0, 1.25, 0.0, 0.0])  # 0.15 m into the wall
+    assert diagram.GetOutputPort("clearance").Eval(ctx)[0] == pytest.approx(-0.15, abs=1e-9)
+
+
+def test_selector_picks_furthest_free_candidate(built):
+    diagram, setup = built
+    selector = diagram.GetSubsystemByName("selector")
+    ctx = selector.CreateDefaultContext()
+    x_hat = np.array([0.0, 0.0, 0.0, 0.0])
+    selector.GetInputPort("x_hat").FixValue(ctx, x_hat)
+    state = selector.EvalUniquePeriodicDiscreteUpdate(ctx)
+    target = state.get_vector(0).CopyToVector()
+    status = state.get_vector(1).CopyToVector()
+    inside = setup.obstacle.contains(x_hat, setup.path.candidates)
+    expected = np.flatnonzero(~inside)[-1]
+    assert status[1] == expected and status[0] == 0 and status[3] == 1
+    np.testing.assert_allclose(target, setup.path.candidates[expected])
+    assert 0 < expected < setup.path.candidates.shape[0] - 1  # not the goal, round the corner
+
+
+def _run_once(diagram, seed, t_end=2.0):
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    diagram.SetRandomContext(ctx, RandomGenerator(seed))
+    sim.AdvanceTo(t_end)
+    return diagram.GetOutputPort("state").Eval(ctx).copy()
+
+
+def test_same_seed_same_run_different_seeds_differ(built):
+    diagram, _ = built
+    a, b, c = _run_once(diagram, 5), _run_once(diagram, 5), _run_once(diagram, 6)
+    np.testing.assert_array_equal(a, b)
+    assert np.linalg.norm(a - c) > 1e-3
+
+
+def test_noise_free_run_is_deterministic_and_reaches_goal(corridor):
+    r1 = run_scenario(corridor, seed=1, simulated_noise_scale=0.0)
+    r2 = run_scenario(corridor, seed=2, simulated_noise_scale=0.0)
+    np.testing.assert_allclose(r1.states, r2.states)
+    assert r1.summary["reached_goal"] and not r1.summary["collided"]
+
+
+@pytest.mark.slow
+def test_l_corridor_reaches_goal_without_collision_for_20_seeds(corridor):
+    results = [run_scenario(corridor, seed=seed).summary for seed in range(20)]
+    failures = [
+        (s["seed"], s["reached_goal"], s["min_clearance_m"])
+        for s in results
+        if not s["reached_goal"] or s["collided"]
+    ]
+    assert not failures
+    # The summaries are also self-consistent.
+    for s in results:
+        assert s["cycles"] >= 30 * s["time_to_goal_s"] - 1
+        assert s["min_clearance_m"] > 0 and s["selector_ms_median"] > 0

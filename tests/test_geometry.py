@@ -1,0 +1,120 @@
+"""Exact Mahalanobis distances against a dense sampling of each primitive's surface."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from lqgobs_drake import Box, Disc, LQGObsError, Sphere
+
+
+def _random_metric(rng, d, anisotropy=5.0):
+    Q, _ = np.linalg.qr(rng.normal(size=(d, d)))
+    sigma = Q @ np.diag(rng.uniform(0.05, 0.05 * anisotropy, d)) @ Q.T
+    return np.linalg.inv(sigma)
+
+
+def _sampled_distance(points, surface, W):
+    diff = points[:, None, :] - surface[None, :, :]
+    return np.sqrt(np.einsum("kna,ab,knb->kn", diff, W, diff).min(axis=1))
+
+
+PRIMITIVES = [
+    lambda rng: Disc(rng.normal(size=2), 0.7),
+    lambda rng: Sphere(rng.normal(size=3), 0.6),
+    lambda rng: Box(rng.normal(size=2), [1.4, 0.5], yaw=rng.uniform(0, np.pi)),
+    lambda rng: Box(
+        rng.normal(size=3), [1.0, 0.4, 0.7], rotation=Rotation.random(random_state=7).as_matrix()
+    ),
+]
+
+
+@pytest.mark.parametrize("make", PRIMITIVES, ids=["disc", "sphere", "box2d", "box3d"])
+def test_mahalanobis_distance_against_dense_surface_sampling(make, rng):
+    prim = make(rng)
+    d = prim.dim
+    W = _random_metric(rng, d)
+    points = prim.center + rng.normal(size=(60, d)) * 1.5
+    if isinstance(prim, Box):
+        exact = prim.mahalanobis_distance(points[None], W[None])[0]
+        surface = prim.surface_points(120 if d == 2 else 60)
+    else:
+        w, U = np.linalg.eigh(W)
+        exact = prim.mahalanobis_distance(points[None], (w[None], U[None]))[0]
+        surface = prim.surface_points(20000 if d == 2 else 60000)
+    sampled = _sampled_distance(points, surface, W)
+    inside = prim.euclidean_distance(points) == 0
+    assert np.all(exact[inside] == 0)
+    out = ~inside
+    assert out.sum() > 20
+    # The exact minimum can only be below a sampled one; the gap is bounded by the sampling
+    # density: sqrt(λ_max(W)) × (half the spacing of the samples), here ≤ 0.02 (2-D) and
+    # ≤ 0.06 (3-D) in Mahalanobis units.
+    gap = sampled[out] - exact[out]
+    assert gap.min() > -1e-9
+    assert gap.max() < (0.02 if d == 2 else 0.06)
+
+
+@pytest.mark.parametrize("make", PRIMITIVES, ids=["disc", "sphere", "box2d", "box3d"])
+def test_euclidean_bracket(make, rng):
+    prim = make(rng)
+    W = _random_metric(rng, prim.dim)
+    w, U = np.linalg.eigh(W)
+    points = prim.center + rng.normal(size=(200, prim.dim)) * 2
+    if isinstance(prim, Box):
+        exact = prim.mahalanobis_distance(points[None], W[None])[0]
+    else:
+        exact = prim.mahalanobis_distance(points[None], (w[None], U[None]))[0]
+    d_e = prim.euclidean_distance(points)
+    assert np.all(d_e * np.sqrt(w[0]) <= exact + 1e-9)
+    assert np.all(exact <= d_e * np.sqrt(w[-1]) + 1e-9)
+    cm = prim.euclidean_distance_cm(np.ascontiguousarray(points.T))
+    np.testing.assert_allclose(cm, d_e, atol=1e-12)
+
+
+def test_isotropic_metric_reduces_to_euclidean(rng):
+    box = Box([1.0, 2.0], [2.0, 1.0], yaw=0.3)
+    pts = rng.normal(size=(100, 2)) * 3
+    sigma = 0.25  # Σ = σ² I: D = d_E / σ
+    W = np.eye(2) / sigma**2
+    np.testing.assert_allclose(
+        box.mahalanobis_distance(pts[None], W[None])[0],
+        box.euclidean_distance(pts) / sigma,
+        atol=1e-9,
+    )
+
+
+def test_grown_box_is_conservative_superset_of_rounded_box(rng):
+    box = Box([0.0, 0.0], [2.0, 1.0], yaw=0.4)
+    r = 0.3
+    grown = box.grown(r)
+    # Points of the exact Minkowski sum B ⊕ ball(r) are all inside the sharp grown box, and
+    # the grown box adds only its four corners: points within r of B are inside it.
+    pts = rng.uniform(-3, 3, size=(20000, 2))
+    in_exact = box.euclidean_distance(pts) <= r
+    in_grown = grown.euclidean_distance(pts) == 0
+    assert np.all(in_grown[in_exact])
+    extra = in_grown & ~in_exact
+    assert extra.any()
+    # The extra region lies only in the corners, within (√2 − 1) r of the exact set.
+    assert box.euclidean_distance(pts[extra]).max() <= np.sqrt(2) * r + 1e-9
+
+
+def test_ball_growth_is_exact():
+    disc = Disc([1.0, 1.0], 0.5).grown(0.25)
+    assert disc.radius == 0.75
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda: Disc([0, 0], -1), "radius"),
+        (lambda: Disc([0, 0, 0], 1), "2 entries"),
+        (lambda: Box([0, 0], [1, -1]), "positive"),
+        (lambda: Box([0, 0], [1, 1, 1]), "2 entries"),
+        (lambda: Sphere([0, np.nan, 0], 1), "finite"),
+        (lambda: Box([0, 0], [1, 1], yaw="x"), "yaw"),
+    ],
+)
+def test_bad_primitives_are_refused(make, message):
+    with pytest.raises(LQGObsError, match=message):
+        make()
