@@ -202,6 +202,8 @@ class Box:
         object.__setattr__(self, "center", center)
         object.__setattr__(self, "size", size)
         object.__setattr__(self, "rotation", rotation)
+        # An axis-aligned box skips the rotation in the hot path.
+        object.__setattr__(self, "_aligned", bool(np.array_equal(rotation, np.eye(center.size))))
 
     @property
     def dim(self) -> int:
@@ -229,10 +231,9 @@ class Box:
     def euclidean_distance_cm(self, coords: np.ndarray) -> np.ndarray:
         """As ``euclidean_distance`` for coordinate-major ``coords`` (d, ...): the hot path."""
         h = self.half_size
-        aligned = np.allclose(self.rotation, np.eye(self.dim), atol=0, rtol=0)
         acc = None
         for a in range(self.dim):
-            if aligned:
+            if self._aligned:
                 local = coords[a] - self.center[a]
             else:
                 local = sum(

@@ -98,6 +98,7 @@ class LQGObstacle:
         self.tables = tables if tables is not None else prediction_tables(robot.closed_loop)
         self.radius = ellipsoid_radius(self.p, self.dim)
         self.halfspace_radius = halfspace_radius(self.p)
+        self._all_times = np.arange(self.tables.num_times)
         self._setup_metric()
 
     def _setup_metric(self):
@@ -149,7 +150,12 @@ class LQGObstacle:
         x_hat, targets = self._check_inputs(x_hat, targets)
         if targets.shape[0] == 0:
             return np.zeros(0, dtype=bool)
-        return self._inside(self.tables.means_cm(x_hat, targets))
+        return self._contains(x_hat, targets)
+
+    def _contains(self, x_hat: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        # (A first pass over one time in four, to catch blocked targets early, was measured
+        # slower on l-corridor: 0.78 vs 0.47 ms median.)
+        return self._inside(self.tables.means_cm(x_hat, targets), self._all_times)
 
     def furthest_free(self, x_hat, targets, *, chunk: int = 24) -> int:
         """Index of the last target (k, d) outside the obstacle, or −1 if none is free.
@@ -162,7 +168,7 @@ class LQGObstacle:
         stop = k
         while stop > 0:
             start = max(0, stop - chunk)
-            inside = self._inside(self.tables.means_cm(x_hat, targets[start:stop]))
+            inside = self._contains(x_hat, targets[start:stop])
             free = np.flatnonzero(~inside)
             if free.size:
                 return int(start + free[-1])
@@ -170,8 +176,8 @@ class LQGObstacle:
             chunk *= 2  # blocked stretches tend to be long: widen the search
         return -1
 
-    def _inside(self, means_cm: np.ndarray) -> np.ndarray:
-        """Membership (k,) for coordinate-major means (d, J, k)."""
+    def _inside(self, means_cm: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``."""
         _, J, k = means_cm.shape
         if self.p >= 1.0:
             hit = np.zeros((J, k), dtype=bool)
@@ -179,8 +185,10 @@ class LQGObstacle:
                 hit |= obs.euclidean_distance_cm(means_cm) <= 0.0
             return hit.any(axis=0)
         r = self.radius
-        r_lo = r / self._sqrt_w_min[:, None]  # d_E ≥ r_lo ⇒ D ≥ r (decided outside)
-        r_hi = r / self._sqrt_w_max[:, None]  # d_E < r_hi ⇒ D < r (decided inside)
+        sqrt_w_min = self._sqrt_w_min[times]
+        sqrt_w_max = self._sqrt_w_max[times]
+        r_lo = r / sqrt_w_min[:, None]  # d_E ≥ r_lo ⇒ D ≥ r (decided outside)
+        r_hi = r / sqrt_w_max[:, None]  # d_E < r_hi ⇒ D < r (decided inside)
         d_e_all = []
         undecided = np.zeros((J, k), dtype=bool)
         decided_in = np.zeros((J, k), dtype=bool)
@@ -200,7 +208,7 @@ class LQGObstacle:
                 if not sel.any():
                     continue
                 idx = np.flatnonzero(sel)
-                dist = self._exact(i, means_cm, jj[idx], kk[idx])
+                dist = self._exact(i, means_cm, jj[idx], kk[idx], times)
                 found[idx[dist < r]] = True
             ellipsoid_in = ellipsoid_in.copy()
             ellipsoid_in[jj[found], kk[found]] = True
@@ -208,7 +216,7 @@ class LQGObstacle:
             return ellipsoid_in.any(axis=0)
         # Half-space test, only where the ellipsoid test says inside. A single primitive with
         # D_upper below the one-dimensional quantile already has Φ(−D) > p: inside for sure.
-        r_hs_hi = self.halfspace_radius / self._sqrt_w_max[:, None]
+        r_hs_hi = self.halfspace_radius / sqrt_w_max[:, None]
         sure = np.zeros((J, k), dtype=bool)
         for d_e in d_e_all:
             sure |= d_e < r_hs_hi
@@ -218,17 +226,18 @@ class LQGObstacle:
             return inside
         risk = np.zeros(jj.size)
         for i in range(len(self.obstacles)):
-            dist = d_e_all[i][jj, kk] * self._sqrt_w_min[jj]
+            dist = d_e_all[i][jj, kk] * sqrt_w_min[jj]
             near = dist < EXACT_RISK_CUTOFF
             if near.any():
-                dist[near] = self._exact(i, means_cm, jj[near], kk[near])
+                dist[near] = self._exact(i, means_cm, jj[near], kk[near], times)
             risk += ndtr(-dist)
         inside[kk[risk > self.p]] = True
         return inside
 
-    def _exact(self, i: int, means_cm: np.ndarray, jj: np.ndarray, kk: np.ndarray) -> np.ndarray:
+    def _exact(self, i, means_cm, jj, kk, times) -> np.ndarray:
         obs = self.obstacles[i]
         pts = means_cm[:, jj, kk].T
+        jj = times[jj]  # local time index → table index
         if isinstance(obs, Box):
             return obs.mahalanobis_distance_local(obs.to_box_frame(pts), self._box_solvers[i], jj)
         w, U = self._metric_eig

@@ -110,11 +110,15 @@ class PredictionTables:
         """Means ``μ(t_j, c_i)`` (J, k, d) for ``x_hat`` (n,) and ``targets`` (k, d)."""
         return np.moveaxis(self.means_cm(x_hat, targets), 0, -1)
 
-    def means_cm(self, x_hat: np.ndarray, targets: np.ndarray) -> np.ndarray:
-        """Coordinate-major means (d, J, k): the layout of the vectorised hot path."""
-        J, d, _ = self.CG.shape
-        offset = self.CF @ x_hat  # (J, d)
-        cm = (self.CG.reshape(J * d, d) @ targets.T).reshape(J, d, -1).transpose(1, 0, 2)
+    def means_cm(self, x_hat: np.ndarray, targets: np.ndarray, times=None) -> np.ndarray:
+        """Coordinate-major means (d, J, k): the layout of the vectorised hot path.
+
+        ``times``: optional indices into the table (a subset of the J times).
+        """
+        CF, CG = (self.CF, self.CG) if times is None else (self.CF[times], self.CG[times])
+        J, d, _ = CG.shape
+        offset = CF @ x_hat  # (J, d)
+        cm = (CG.reshape(J * d, d) @ targets.T).reshape(J, d, -1).transpose(1, 0, 2)
         return cm + offset.T[:, :, None]
 
 

@@ -107,7 +107,7 @@ def test_paper_E_equals_steady_state_form_for_planar_robot(planar_robot):
 )
 def test_bad_matrices_are_refused_with_their_name(kwargs, message):
     with pytest.raises(ModelError, match=message):
-        PlanarRobot(**kwargs).closed_loop
+        _ = PlanarRobot(**kwargs).closed_loop
 
 
 def test_uncontrollable_model_names_the_mode():
