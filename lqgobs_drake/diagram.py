@@ -32,7 +32,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain, RandomSource
 
-from .errors import ScenarioError
+from .errors import LQGObsError, ScenarioError
 from .obstacle import LQGObstacle
 from .robots import PlanarRobot
 from .scenario import Scenario, obstacles_from_scene_graph, register_obstacles
@@ -82,7 +82,12 @@ def planar_robot_for(scenario: Scenario) -> PlanarRobot:
     """The planar robot model a scenario asks for (radius and noise scale)."""
     if scenario.robot_type != "planar":
         raise ScenarioError(f"{scenario.source}: robot type {scenario.robot_type!r} is not planar")
-    return PlanarRobot(radius=scenario.robot_radius, noise_scale=scenario.noise_scale)
+    try:
+        return PlanarRobot(
+            radius=scenario.robot_radius, noise_scale=scenario.noise_scale, **scenario.robot_noise
+        )
+    except LQGObsError as exc:
+        raise ScenarioError(f"{scenario.source}: {exc}") from exc
 
 
 def build_diagram(

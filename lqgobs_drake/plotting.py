@@ -34,7 +34,9 @@ def obstacle_masks(
     bool array of the targets inside. ``extent`` = (xmin, xmax, ymin, ymax) in m.
     """
     probabilities = [validate_probability(p) for p in probabilities]
-    robot = PlanarRobot(radius=scenario.robot_radius, noise_scale=scenario.noise_scale)
+    robot = PlanarRobot(
+        radius=scenario.robot_radius, noise_scale=scenario.noise_scale, **scenario.robot_noise
+    )
     x_hat = np.concatenate([scenario.start, scenario.start_velocity])
     if extent is None:
         extent = (-2.0, 6.0, -4.0, 4.0)

@@ -8,7 +8,8 @@ SPEC §2, with ``ŷ(0) = (x̂, x̂)`` and ``Y(0) = diag(P, 0)``)
 
 None of these depend on ``x̂`` or ``c``, so they are tabulated once per model on the grid
 ``t_j = j Δ`` for ``0 ≤ t_j ≤ T``, followed by one entry for ``t = ∞`` (the steady state:
-``CF = 0``, ``CG = C̃(−Ã)⁻¹B̃ = I``, ``Σ_q`` from the Lyapunov equation), so that a target whose
+``CF = 0``, ``CG = C̃(−Ã)⁻¹B̃`` (= I when the law settles at the target), ``Σ_q`` from the
+Lyapunov equation), so that a target whose
 final position is in collision is always caught.
 
 The step matrices are exact: ``exp`` of the block matrix ``[[Ã, B̃], [0, 0]] Δ`` gives F(Δ) and

@@ -34,6 +34,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from .errors import LQGObsError, ScenarioError
 from .geometry import Ball, Box, Disc, Sphere
+from .linear import check_psd
 from .obstacle import BOUNDS, validate_probability
 
 ROBOT_TYPES = ("planar", "quadrotor")
@@ -44,7 +45,7 @@ OBSTACLE_COLOR = (0.55, 0.55, 0.6, 1.0)
 _TOP_KEYS = {
     "name": "a short name",
     "description": "one line",
-    "robot": "mapping: type (planar|quadrotor), radius (m)",
+    "robot": "mapping: type (planar|quadrotor), radius (m), optional noise matrices",
     "start": "start position",
     "start_velocity": "start velocity (planar robot; default at rest)",
     "path": "guiding path: list of points; the last is the goal",
@@ -71,6 +72,7 @@ class Scenario:
     obstacles: tuple
     description: str = ""
     start_velocity: np.ndarray | None = None
+    robot_noise: dict = field(default_factory=dict)
     p: float = 0.01
     bound: str = "ellipsoid"
     noise_scale: float = 1.0
@@ -199,12 +201,21 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     robot = data["robot"]
     if not isinstance(robot, dict) or robot.get("type") not in ROBOT_TYPES:
         raise ScenarioError(f"{source}: field 'robot.type' must be one of {ROBOT_TYPES}")
-    unknown = set(robot) - {"type", "radius"}
+    unknown = set(robot) - {"type", "radius", "motion_noise", "measurement_noise"}
     if unknown:
         raise ScenarioError(f"{source}: field 'robot' has unknown keys {sorted(unknown)}")
     robot_type = robot["type"]
     dim = 2 if robot_type == "planar" else 3
     radius = _number(robot.get("radius", 0.0), "robot.radius", source, minimum=0.0)
+    noise = {}
+    for key in ("motion_noise", "measurement_noise"):
+        if key in robot:
+            if robot_type != "planar":
+                raise ScenarioError(f"{source}: field 'robot.{key}' is for the planar robot")
+            try:
+                noise[key] = check_psd(robot[key], f"{source}: field 'robot.{key}'")
+            except LQGObsError as exc:
+                raise ScenarioError(str(exc)) from exc
     start = _point(data["start"], "start", source, dim)
     path_raw = data["path"]
     if not isinstance(path_raw, list) or len(path_raw) == 0:
@@ -230,6 +241,7 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
         name=name,
         robot_type=robot_type,
         robot_radius=radius,
+        robot_noise=noise,
         start=start,
         path=path,
         obstacles=obstacles,

@@ -98,6 +98,18 @@ def test_bad_scenario_file_names_field_and_file(tmp_path, capsys):
     assert str(bad) in err and "field 'path'" in err
 
 
+def test_bad_noise_matrix_in_scenario_is_refused(tmp_path, capsys):
+    bad = tmp_path / "noisy.yaml"
+    bad.write_text(
+        "name: noisy\nrobot: {type: planar, motion_noise: [[0.01, 0.5, 0, 0], [0.5, 0.01, 0, 0],"
+        " [0, 0, 0.01, 0], [0, 0, 0, 0.01]]}\nstart: [0, 0]\npath: [[1, 0]]\nobstacles: []\n"
+    )
+    assert main(["run", str(bad), "--summary", str(tmp_path / "s.json")]) == 2
+    err = capsys.readouterr().err
+    assert "robot.motion_noise' is not positive semidefinite" in err and str(bad) in err
+    assert not (tmp_path / "s.json").exists()
+
+
 def test_plot_obstacle_writes_png(tmp_path):
     out = tmp_path / "fig4.png"
     assert main(["plot-obstacle", "disc", "--p", "0.01", "1", "--out", str(out)]) == 0
