@@ -176,3 +176,35 @@ def test_l_corridor_reaches_goal_without_collision_for_20_seeds(corridor):
     for s in results:
         assert s["cycles"] >= 30 * s["time_to_goal_s"] - 1
         assert s["min_clearance_m"] > 0 and s["selector_ms_median"] > 0
+
+
+def test_estimator_is_consistent_nees(built):
+    """x − x̂ of the simulated robot against the filter's P: NEES inside its χ² band.
+
+    20 seeds × 6 instants (1 s apart, after x(0) ~ N(x̂(0), P)) give 120 samples of a χ²₄
+    variable, whose mean has standard deviation √(8/120) = 0.26 if independent; the instants
+    of one run are correlated (filter poles at −0.87 s⁻¹), so the band is widened to ±1.0.
+    """
+    diagram, setup = built
+    P = setup.robot.closed_loop.P
+    P_inv = np.linalg.inv(P)
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    plant = diagram.GetSubsystemByName("plant")
+    nees = []
+    for seed in range(20):
+        ctx.SetTime(0.0)
+        diagram.SetDefaultContext(ctx)
+        diagram.SetRandomContext(ctx, RandomGenerator(seed))
+        plant_ctx = plant.GetMyMutableContextFromRoot(ctx)
+        x0 = plant_ctx.get_continuous_state_vector().CopyToVector()
+        offset = np.linalg.cholesky(P) @ np.random.default_rng(seed).standard_normal(4)
+        plant_ctx.SetContinuousState(x0 + offset)
+        sim.Initialize()
+        for t in range(1, 7):
+            sim.AdvanceTo(float(t))
+            err = diagram.GetOutputPort("state").Eval(ctx) - diagram.GetOutputPort("x_hat").Eval(
+                ctx
+            )
+            nees.append(err @ P_inv @ err)
+    assert 3.0 < np.mean(nees) < 5.0, np.mean(nees)
