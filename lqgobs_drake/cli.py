@@ -114,6 +114,57 @@ def cmd_bench(args) -> int:
     return 0
 
 
+EXPERIMENTS = {
+    "collision-probability": "Fig. 6: collision probability at the obstacle's boundary",
+    "traces": "Fig. 5: L-corridor traces, noise-free for several p and noisy at p = 0.01",
+    "noise-sweep": "Fig. 8b: S-Maze at 0, 1, 2, 5 and 10 x the realistic noise",
+    "window-altitude": "Fig. 8a: 3-Window, x, y, z over time",
+    "timing": "Table I: time per control cycle beside the paper's",
+}
+
+
+def cmd_experiment(args) -> int:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise LQGObsError(f"--out {args.out!r} exists and is not a directory")
+    if args.trials is not None and args.trials < 1:
+        raise LQGObsError(f"--trials must be >= 1, got {args.trials}")
+    progress = args.progress
+    text = None
+    if args.name == "collision-probability":
+        from .experiments.collision_probability import collision_probability_experiment
+
+        paths = collision_probability_experiment(
+            out,
+            trials=args.trials or 100_000,
+            bound=args.bound,
+            seed=args.seed,
+            progress=progress,
+        )
+    elif args.name == "traces":
+        from .experiments.traces import traces_experiment
+
+        paths = traces_experiment(out, seed=args.seed, progress=progress)
+    elif args.name == "noise-sweep":
+        from .experiments.noise_sweep import noise_sweep_experiment
+
+        paths = noise_sweep_experiment(out, seed=args.seed, progress=progress)
+    elif args.name == "window-altitude":
+        from .experiments.window_altitude import window_altitude_experiment
+
+        paths = window_altitude_experiment(out, seed=args.seed, progress=progress)
+    else:
+        from .experiments.timing import timing_experiment
+
+        with tqdm(total=3, desc="timing", unit="scenario", leave=False, disable=None) as bar:
+            *paths, text = timing_experiment(out, seed=args.seed, progress=bar)
+    if text:
+        print(text)
+    for path in paths[:2]:
+        print(f"wrote {path}")
+    return 0
+
+
 def cmd_scenarios(args) -> int:
     from .scenario import builtin_scenarios
 
@@ -178,6 +229,32 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seed", type=int, default=0)
     bench.add_argument("--json", default=None, help="write the figures as JSON")
     bench.set_defaults(func=cmd_bench)
+
+    exp = sub.add_parser(
+        "experiment",
+        help="reproduce one of the paper's results: DIR/NAME.json and DIR/NAME.png",
+        description="Reproduce one of the paper's results. "
+        + "; ".join(f"{k}: {v}" for k, v in EXPERIMENTS.items()),
+    )
+    exp.add_argument("name", choices=list(EXPERIMENTS), help="which experiment")
+    exp.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
+    exp.add_argument("--out", default="results", help="output directory (default results/)")
+    exp.add_argument(
+        "--trials",
+        type=int,
+        default=None,
+        help="collision-probability: number of trials (default 100000)",
+    )
+    exp.add_argument(
+        "--bound",
+        choices=("ellipsoid", "halfspace"),
+        default="ellipsoid",
+        help="collision-probability: the chance bound (default ellipsoid)",
+    )
+    exp.add_argument(
+        "--no-progress", dest="progress", action="store_false", help="hide the progress bar"
+    )
+    exp.set_defaults(func=cmd_experiment)
 
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
     scen.set_defaults(func=cmd_scenarios)

@@ -1,0 +1,97 @@
+"""Table I: time per control cycle of the three scenarios, beside the paper's figures.
+
+The paper measured 9.8 ms (planar L-Corridor), 21.4 ms (quadrotor S-Maze) and 24.8 ms
+(quadrotor 3-Window) on a 3.2 GHz Core i7; the camera's 33.3 ms frame period is the hard
+limit. Here each scenario's cycles are those of a seeded run, replayed through the selector
+(``bench``), with the brute-force baseline on a subset of the same states.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..bench import benchmark_planar, machine_description  # noqa: E402
+from ..simulate import write_atomically, write_atomically_bytes  # noqa: E402
+
+PAPER_MS = {"l-corridor": 9.8, "s-maze": 21.4, "3-window": 24.8}
+CAMERA_PERIOD_MS = 1000.0 / 30.0
+
+
+def run_timing(
+    scenarios=("l-corridor", "s-maze", "3-window"), *, seed: int = 0, progress=None
+) -> dict:
+    """Benchmark each scenario; returns {"machine", "rows": {name: figures + paper_ms}}."""
+    rows = {}
+    for name in scenarios:
+        if name == "l-corridor":
+            row = benchmark_planar(name, seed=seed)
+        else:
+            from ..quadrotor.bench import benchmark_quadrotor
+
+            row = benchmark_quadrotor(name, seed=seed)
+        row["paper_ms"] = PAPER_MS[name]
+        row["faster_than_paper"] = PAPER_MS[name] / row["selector_ms_median"]
+        row["within_camera_period"] = bool(row["selector_ms_p95"] < CAMERA_PERIOD_MS)
+        rows[name] = row
+        if progress is not None:
+            progress.update(1)
+    return {
+        "machine": machine_description(),
+        "paper_machine": "3.2 GHz Intel Core i7",
+        "rows": rows,
+    }
+
+
+def format_table(result: dict) -> str:
+    """The table as text: ours (median, p95), the brute force, the paper's figure."""
+    lines = [f"{'scenario':12s} {'median':>9s} {'p95':>9s} {'brute':>10s} {'paper':>8s}", "-" * 52]
+    for name, r in result["rows"].items():
+        lines.append(
+            f"{name:12s} {r['selector_ms_median']:7.2f}ms {r['selector_ms_p95']:7.2f}ms "
+            f"{r['baseline_ms_median']:8.1f}ms {r['paper_ms']:6.1f}ms"
+        )
+    lines.append(f"here: {result['machine']}; paper: {result['paper_machine']}")
+    return "\n".join(lines)
+
+
+def plot_timing(result: dict, path) -> None:
+    """Bar chart (log scale) of ours, the brute force and the paper's figure per scenario."""
+    names = list(result["rows"])
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for offset, key, label in (
+        (-0.27, "selector_ms_median", "this library (median)"),
+        (0.0, "baseline_ms_median", "brute force, Drake (median)"),
+        (0.27, "paper_ms", "paper (3.2 GHz i7)"),
+    ):
+        ax.bar(x + offset, [result["rows"][n][key] for n in names], width=0.26, label=label)
+    ax.axhline(CAMERA_PERIOD_MS, color="k", ls="--", lw=1, label="camera period 33.3 ms")
+    ax.set_yscale("log")
+    ax.set_xticks(x, names)
+    ax.set_ylabel("time per control cycle (ms)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    write_atomically_bytes(path, buffer.getvalue())
+
+
+def timing_experiment(
+    out_dir, *, seed: int = 0, scenarios=("l-corridor", "s-maze", "3-window"), progress=None
+):
+    """Write ``DIR/timing.json`` and ``DIR/timing.png``; returns (json_path, png_path, text)."""
+    out = Path(out_dir)
+    result = run_timing(scenarios, seed=seed, progress=progress)
+    json_path, png_path = out / "timing.json", out / "timing.png"
+    write_atomically(json_path, json.dumps(result, indent=2) + "\n")
+    plot_timing(result, png_path)
+    return json_path, png_path, format_table(result)
