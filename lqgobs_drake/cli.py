@@ -165,6 +165,27 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .scenario import load_scenario
+    from .sweep import format_statistics, sweep, sweep_statistics, write_sweep_csv
+
+    out = _check_out(args.out, ".csv", "--out")
+    if args.seeds < 1:
+        raise LQGObsError(f"--seeds must be >= 1, got {args.seeds}")
+    scenario = load_scenario(args.scenario).with_overrides(
+        p=args.p, noise_scale=args.noise_scale, bound=args.bound
+    )
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    rows = sweep(scenario, seeds=seeds, progress=True)
+    write_sweep_csv(rows, out)
+    print(
+        f"{scenario.name} (p={scenario.p:g}, noise x{scenario.noise_scale:g}): "
+        f"{format_statistics(sweep_statistics(rows))}"
+    )
+    print(f"{len(rows)} rows written to {out}")
+    return 0
+
+
 def cmd_scenarios(args) -> int:
     from .scenario import builtin_scenarios
 
@@ -255,6 +276,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-progress", dest="progress", action="store_false", help="hide the progress bar"
     )
     exp.set_defaults(func=cmd_experiment)
+
+    swp = sub.add_parser(
+        "sweep",
+        help="run many seeded noisy runs and tabulate them",
+        description="Simulate a scenario once per seed; one CSV row per run (the summary's "
+        "fields), and the collision count, goal rate, blocked cycles and clearances.",
+    )
+    swp.add_argument("scenario", help="built-in scenario name or a .yaml")
+    swp.add_argument("--seeds", type=int, required=True, help="number of seeded runs")
+    swp.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    swp.add_argument(
+        "--noise-scale", type=float, default=None, help="noise scale (default: file's)"
+    )
+    swp.add_argument("--p", type=float, default=None, help="collision probability bound in (0, 1]")
+    swp.add_argument("--bound", choices=("ellipsoid", "halfspace"), default=None)
+    swp.add_argument("--out", required=True, help="output CSV file")
+    swp.set_defaults(func=cmd_sweep)
 
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
     scen.set_defaults(func=cmd_scenarios)

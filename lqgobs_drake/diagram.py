@@ -46,6 +46,7 @@ from .systems import (
     RobotPose,
     SteadyStateKalmanFilterSystem,
 )
+from .systems.common import sampled_innovation_covariance
 
 #: Sample period (s) of the held Gaussian samples that approximate white noise.
 NOISE_SAMPLE_PERIOD = 0.005
@@ -98,6 +99,7 @@ def build_diagram(
     selector_period: float = SELECTOR_PERIOD,
     log_period: float = 0.0,
     simulated_noise_scale: float | None = None,
+    faults=None,
 ) -> tuple[Diagram, PlanarSetup]:
     """Build the closed-loop diagram of ``scenario``; returns ``(diagram, setup)``.
 
@@ -108,9 +110,15 @@ def build_diagram(
     ``simulated_noise_scale``: the controller, filter and LQG-Obstacle are designed for
     ``scenario.noise_scale``; the simulated noise uses this scale instead when given (0 gives
     the maximum-likelihood execution of the paper's Fig. 5a).
+    ``faults``: an optional ``faults.FaultPlan`` (planar robot only): its sensor faults are
+    applied by a ``sensor_faults`` subsystem between ``sensor`` and ``estimator``, its selector
+    overruns by wrapping the selector's policy.
     """
     if scenario.robot_type == "quadrotor":
         from .quadrotor.diagram import build_quadrotor_diagram
+
+        if faults is not None:
+            raise ScenarioError("fault injection is implemented for the planar robot only")
 
         return build_quadrotor_diagram(
             scenario,
@@ -173,12 +181,30 @@ def build_diagram(
     )
     sensor = builder.AddNamedSystem("sensor", PositionSensor(robot.H))
     estimator = builder.AddNamedSystem(
-        "estimator", SteadyStateKalmanFilterSystem(robot.A, robot.B, robot.H, loop.K, x0)
+        "estimator",
+        SteadyStateKalmanFilterSystem(
+            robot.A,
+            robot.B,
+            robot.H,
+            loop.K,
+            x0,
+            innovation_covariance=sampled_innovation_covariance(
+                robot.H, loop.P, loop.model.measurement_noise, noise_sample_period
+            ),
+            sample_period=noise_sample_period,
+        ),
     )
+    policy = partial(select_target, obstacle, path)
+    injector = None
+    if faults is not None:
+        policy = faults.wrap_policy(policy)
+        injector = faults.injector(num_measurements=2, sample_period=noise_sample_period)
+        if injector is not None:
+            injector = builder.AddNamedSystem("sensor_faults", injector)
     selector = builder.AddNamedSystem(
         "selector",
         LQGObstacleSelector(
-            partial(select_target, obstacle, path),
+            policy,
             num_states=4,
             initial_target=scenario.start,
             period=selector_period,
@@ -198,7 +224,11 @@ def build_diagram(
     connect(measurement_noise, "output", measurement_scaling, "u0")
     connect(measurement_scaling, "y0", sensor, "measurement_noise")
     connect(plant, "state", sensor, "state")
-    connect(sensor, "z", estimator, "z")
+    if injector is None:
+        connect(sensor, "z", estimator, "z")
+    else:
+        connect(sensor, "z", injector, "z")
+        connect(injector, "z", estimator, "z")
     connect(controller, "u", estimator, "u")
     connect(controller, "u", plant, "u")
     connect(estimator, "x_hat", selector, "x_hat")

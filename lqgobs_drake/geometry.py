@@ -33,7 +33,7 @@ from .errors import LQGObsError
 def _vector(value, name: str, dim: int | None = None) -> np.ndarray:
     try:
         vec = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise LQGObsError(f"{name} must be a list of numbers, got {value!r}") from exc
     if dim is not None and vec.shape != (dim,):
         raise LQGObsError(f"{name} must have {dim} entries, got {vec.size}")
@@ -47,7 +47,7 @@ def _vector(value, name: str, dim: int | None = None) -> np.ndarray:
 def _positive(value, name: str, *, allow_zero: bool = False) -> float:
     try:
         val = float(value)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise LQGObsError(f"{name} must be a number, got {value!r}") from exc
     if not np.isfinite(val) or val < 0 or (val == 0 and not allow_zero):
         raise LQGObsError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
@@ -184,7 +184,7 @@ class Box:
         if rotation is None:
             try:
                 yaw = float(yaw)
-            except (TypeError, ValueError) as exc:
+            except (TypeError, ValueError, OverflowError) as exc:
                 raise LQGObsError(f"box yaw must be a number, got {yaw!r}") from exc
             if not np.isfinite(yaw):
                 raise LQGObsError(f"box yaw must be finite, got {yaw!r}")
@@ -194,7 +194,10 @@ class Box:
                 if center.size == 2
                 else np.block([[rot2, np.zeros((2, 1))], [np.zeros((1, 2)), np.ones((1, 1))]])
             )
-        rotation = np.array(rotation, dtype=float)
+        try:
+            rotation = np.array(rotation, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise LQGObsError(f"box rotation must be a numeric matrix, got {rotation!r}") from exc
         if rotation.shape != (center.size, center.size) or not np.allclose(
             rotation.T @ rotation, np.eye(center.size), atol=1e-9
         ):

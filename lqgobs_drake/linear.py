@@ -21,7 +21,7 @@ def as_matrix(value, name: str, shape: tuple[int, int] | None = None) -> np.ndar
     """Return ``value`` as a finite float matrix, raising ``ModelError`` naming ``name``."""
     try:
         mat = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ModelError(f"{name} must be a numeric matrix, got {value!r}") from exc
     if mat.ndim == 0:
         mat = mat.reshape(1, 1)

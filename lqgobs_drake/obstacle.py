@@ -43,7 +43,7 @@ def validate_probability(p) -> float:
     """Return ``p`` as a float in (0, 1], else raise ``LQGObsError`` naming it."""
     try:
         val = float(p)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise LQGObsError(f"p must be a number in (0, 1], got {p!r}") from exc
     if not (0.0 < val <= 1.0):
         raise LQGObsError(f"p must be in (0, 1], got {p!r}")
@@ -83,9 +83,14 @@ class LQGObstacle:
         if bound not in BOUNDS:
             raise LQGObsError(f"bound must be one of {BOUNDS}, got {bound!r}")
         self.bound = bound
+        if not all(hasattr(robot, a) for a in ("closed_loop", "radius", "num_configurations")):
+            raise LQGObsError(f"robot must be a robot model such as PlanarRobot, got {robot!r}")
         self.robot = robot
         self.dim = robot.num_configurations
-        obstacles = list(obstacles)
+        try:
+            obstacles = list(obstacles)
+        except TypeError as exc:
+            raise LQGObsError(f"obstacles must be a list of primitives, got {obstacles!r}") from exc
         for i, obs in enumerate(obstacles):
             if not isinstance(obs, (Ball, Box)):
                 raise LQGObsError(f"obstacle {i} is not a Disc, Sphere or Box: {obs!r}")
@@ -132,10 +137,16 @@ class LQGObstacle:
 
     def _check_inputs(self, x_hat, targets):
         n = self.robot.closed_loop.model.num_states
-        x_hat = np.asarray(x_hat, dtype=float)
+        try:
+            x_hat = np.asarray(x_hat, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise LQGObsError(f"x_hat must be {n} numbers, got {x_hat!r}") from exc
         if x_hat.shape != (n,):
             raise LQGObsError(f"x_hat must have shape ({n},), got {x_hat.shape}")
-        targets = np.asarray(targets, dtype=float)
+        try:
+            targets = np.asarray(targets, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise LQGObsError(f"targets must be a (k, {self.dim}) array, got {targets!r}") from exc
         if targets.ndim == 1 and targets.shape == (self.dim,):
             targets = targets[None]
         if targets.ndim != 2 or targets.shape[1] != self.dim:

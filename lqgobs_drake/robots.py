@@ -7,7 +7,7 @@ from functools import cached_property
 import numpy as np
 
 from .errors import ModelError
-from .linear import ClosedLoop, LinearGaussianModel, check_psd, closed_loop
+from .linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
 
 # Noise is scaled by ``noise_scale`` in standard deviation; a zero scale is floored at this
 # value in the *model* only, so that the Kalman filter stays well posed (the simulation then
@@ -18,7 +18,7 @@ MODEL_NOISE_FLOOR = 1e-6
 def _noise_scale(value) -> float:
     try:
         scale = float(value)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ModelError(f"noise_scale must be a number, got {value!r}") from exc
     if not np.isfinite(scale) or scale < 0:
         raise ModelError(f"noise_scale must be finite and >= 0, got {value!r}")
@@ -52,7 +52,7 @@ class PlanarRobot:
     ):
         try:
             radius = float(radius)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise ModelError(f"radius must be a number, got {radius!r}") from exc
         if not np.isfinite(radius) or radius < 0:
             raise ModelError(f"radius must be finite and >= 0, got {radius!r}")
@@ -63,8 +63,8 @@ class PlanarRobot:
         self.B = np.vstack([np.zeros((2, 2)), I2])
         self.C = np.hstack([I2, np.zeros((2, 2))])
         self.H = self.C.copy()
-        self.Q = I2 if Q is None else np.asarray(Q, dtype=float)
-        self.R = I2 if R is None else np.asarray(R, dtype=float)
+        self.Q = I2 if Q is None else as_matrix(Q, "planar: Q")
+        self.R = I2 if R is None else as_matrix(R, "planar: R")
         M0 = 0.01 * np.eye(4) if motion_noise is None else motion_noise
         N0 = 0.01 * np.eye(2) if measurement_noise is None else measurement_noise
         self.nominal_motion_noise = check_psd(M0, "planar: motion noise M")

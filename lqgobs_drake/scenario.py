@@ -36,11 +36,16 @@ from .errors import LQGObsError, ScenarioError
 from .geometry import Ball, Box, Disc, Sphere
 from .linear import check_psd
 from .obstacle import BOUNDS, validate_probability
+from .selection import GuidingPath
 
 ROBOT_TYPES = ("planar", "quadrotor")
 #: Height (m) of the slab by which a planar scenario's 2-D obstacles are extruded in Drake.
 PLANAR_EXTRUSION = 0.5
 OBSTACLE_COLOR = (0.55, 0.55, 0.6, 1.0)
+#: Largest accepted magnitude (m) of a coordinate, size or radius in a scenario file.
+MAX_LENGTH = 1e6
+#: A start or goal with clearance (m) at or below this is "touching" an obstacle: refused.
+CONTACT_TOLERANCE = 1e-9
 
 _TOP_KEYS = {
     "name": "a short name",
@@ -94,8 +99,12 @@ class Scenario:
     def with_overrides(self, **changes) -> Scenario:
         """A copy with some run settings replaced (None values are ignored), revalidated."""
         changes = {k: v for k, v in changes.items() if v is not None}
+        settable = {f.name for f in dataclasses.fields(self)}
+        unknown = set(changes) - settable
+        if unknown:
+            raise ScenarioError(f"a Scenario has no field(s) {_names(unknown)}")
         if "p" in changes:
-            changes["p"] = validate_probability(changes["p"])
+            changes["p"] = validate_probability(_number(changes["p"], "p", self.source))
         for key in ("noise_scale", "duration"):
             if key in changes:
                 changes[key] = _number(
@@ -118,20 +127,32 @@ def builtin_scenarios() -> dict[str, str]:
 
 
 def _number(
-    value, key: str, source: str, *, minimum: float | None = None, strict: bool = False
+    value,
+    key: str,
+    source: str,
+    *,
+    minimum: float | None = None,
+    strict: bool = False,
+    maximum: float | None = None,
 ) -> float:
     if isinstance(value, bool):
         raise ScenarioError(f"{source}: field '{key}' must be a number, got {value!r}")
     try:
         val = float(value)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ScenarioError(f"{source}: field '{key}' must be a number, got {value!r}") from exc
     if not np.isfinite(val):
         raise ScenarioError(f"{source}: field '{key}' must be finite, got {value!r}")
+    if maximum is not None and abs(val) > maximum:
+        raise ScenarioError(f"{source}: field '{key}' must be within ±{maximum:g}, got {value!r}")
     if minimum is not None and (val < minimum or (strict and val <= minimum)):
         op = ">" if strict else ">="
         raise ScenarioError(f"{source}: field '{key}' must be {op} {minimum}, got {value!r}")
     return val
+
+
+def _names(keys) -> list[str]:
+    return sorted(str(k) for k in keys)
 
 
 def _point(value, key: str, source: str, dim: int) -> np.ndarray:
@@ -139,7 +160,7 @@ def _point(value, key: str, source: str, dim: int) -> np.ndarray:
         raise ScenarioError(
             f"{source}: field '{key}' must be a list of {dim} numbers, got {value!r}"
         )
-    return np.array([_number(v, key, source) for v in value])
+    return np.array([_number(v, key, source, maximum=MAX_LENGTH) for v in value])
 
 
 def _obstacle(entry, index: int, source: str, dim: int):
@@ -147,6 +168,8 @@ def _obstacle(entry, index: int, source: str, dim: int):
     if not isinstance(entry, dict) or "type" not in entry:
         raise ScenarioError(f"{source}: field '{key}' must be a mapping with a 'type'")
     kind = entry["type"]
+    if not isinstance(kind, str):
+        kind = repr(kind)
     allowed = {
         "box": {"type", "center", "size", "yaw", "rpy"},
         "disc": {"type", "center", "radius"},
@@ -160,7 +183,7 @@ def _obstacle(entry, index: int, source: str, dim: int):
         raise ScenarioError(f"{source}: field '{key}.type' {kind!r} does not fit a {dim}-D robot")
     unknown = set(entry) - allowed[kind]
     if unknown:
-        raise ScenarioError(f"{source}: field '{key}' has unknown keys {sorted(unknown)}")
+        raise ScenarioError(f"{source}: field '{key}' has unknown keys {_names(unknown)}")
     for req in ("center", "size") if kind == "box" else ("center", "radius"):
         if req not in entry:
             raise ScenarioError(f"{source}: field '{key}.{req}' is missing")
@@ -180,7 +203,9 @@ def _obstacle(entry, index: int, source: str, dim: int):
                 rpy = _point(entry["rpy"], f"{key}.rpy", source, 3)
                 return Box(center, size, rotation=RotationMatrix(RollPitchYaw(rpy)).matrix())
             return Box(center, size, yaw=_number(entry.get("yaw", 0.0), f"{key}.yaw", source))
-        radius = _number(entry["radius"], f"{key}.radius", source, minimum=0.0, strict=True)
+        radius = _number(
+            entry["radius"], f"{key}.radius", source, minimum=0.0, strict=True, maximum=MAX_LENGTH
+        )
         return (Disc if kind == "disc" else Sphere)(center, radius)
     except LQGObsError as exc:
         if isinstance(exc, ScenarioError):
@@ -188,13 +213,43 @@ def _obstacle(entry, index: int, source: str, dim: int):
         raise ScenarioError(f"{source}: field '{key}': {exc}") from exc
 
 
+def clearance_of(point: np.ndarray, obstacles, radius: float) -> tuple[float, int]:
+    """Exact clearance (m) of a robot of ``radius`` at ``point`` (d,) from workspace
+    ``obstacles``, and the index of the nearest one; ``(inf, -1)`` without obstacles."""
+    best, index = np.inf, -1
+    for i, obs in enumerate(obstacles):
+        dist = float(obs.signed_distance(np.asarray(point, dtype=float))) - radius
+        if dist < best:
+            best, index = dist, i
+    return best, index
+
+
+def _check_free(point, label: str, obstacles, radius: float, source: str) -> None:
+    """Refuse a start or goal where the robot would overlap or touch an obstacle."""
+    dist, index = clearance_of(point, obstacles, radius)
+    if dist <= CONTACT_TOLERANCE:
+        state = "inside" if dist < -CONTACT_TOLERANCE else "touching"
+        raise ScenarioError(
+            f"{source}: {label} {np.asarray(point).tolist()} puts the robot (radius {radius:g} m) "
+            f"{state} obstacles[{index}] (clearance {dist:.3g} m); move it into free space"
+        )
+
+
 def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
-    """Validate a scenario mapping (as read from YAML); errors name the field and ``source``."""
+    """Validate a scenario mapping (as read from YAML); errors name the field and ``source``.
+
+    Degenerate geometry (issue 6): a ``start`` or goal (the path's last point) at which the
+    robot would overlap or touch an obstacle (exact clearance ≤ ``CONTACT_TOLERANCE``) is
+    refused with a ``ScenarioError``; a goal the robot could never occupy has no safe
+    outcome. A guiding path through a wall, or a corridor narrower than the robot, is
+    accepted: the selector never chooses a target past the obstruction, so the robot stops
+    short of it without collision and the run reports ``reached_goal: false``.
+    """
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: a scenario must be a mapping, got {type(data).__name__}")
     unknown = set(data) - set(_TOP_KEYS)
     if unknown:
-        raise ScenarioError(f"{source}: unknown field(s) {sorted(unknown)}")
+        raise ScenarioError(f"{source}: unknown field(s) {_names(unknown)}")
     for req in ("name", "robot", "start", "path", "obstacles"):
         if req not in data:
             raise ScenarioError(f"{source}: field '{req}' is missing ({_TOP_KEYS[req]})")
@@ -203,10 +258,12 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
         raise ScenarioError(f"{source}: field 'robot.type' must be one of {ROBOT_TYPES}")
     unknown = set(robot) - {"type", "radius", "motion_noise", "measurement_noise"}
     if unknown:
-        raise ScenarioError(f"{source}: field 'robot' has unknown keys {sorted(unknown)}")
+        raise ScenarioError(f"{source}: field 'robot' has unknown keys {_names(unknown)}")
     robot_type = robot["type"]
     dim = 2 if robot_type == "planar" else 3
-    radius = _number(robot.get("radius", 0.0), "robot.radius", source, minimum=0.0)
+    radius = _number(
+        robot.get("radius", 0.0), "robot.radius", source, minimum=0.0, maximum=MAX_LENGTH
+    )
     noise = {}
     for key in ("motion_noise", "measurement_noise"):
         if key in robot:
@@ -225,7 +282,7 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
         raise ScenarioError(f"{source}: field 'obstacles' must be a list")
     obstacles = tuple(_obstacle(o, i, source, dim) for i, o in enumerate(data["obstacles"]))
     try:
-        p = validate_probability(data.get("p", 0.01))
+        p = validate_probability(_number(data.get("p", 0.01), "p", source))
     except LQGObsError as exc:
         raise ScenarioError(f"{source}: field 'p': {exc}") from exc
     bound = data.get("bound", "ellipsoid")
@@ -237,6 +294,12 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     spacing = _number(
         data.get("candidate_spacing", 0.05), "candidate_spacing", source, minimum=0.0, strict=True
     )
+    try:
+        GuidingPath(path, spacing)
+    except LQGObsError as exc:
+        raise ScenarioError(f"{source}: field 'path': {exc}") from exc
+    _check_free(start, "start", obstacles, radius, source)
+    _check_free(path[-1], "goal (the last point of 'path')", obstacles, radius, source)
     return Scenario(
         name=name,
         robot_type=robot_type,

@@ -13,6 +13,9 @@ import numpy as np
 
 from .errors import LQGObsError
 
+#: Most candidate targets a guiding path may have (length / spacing).
+MAX_CANDIDATES = 100_000
+
 
 class GuidingPath:
     """A polyline through free space, ``points`` (w, d), sampled every ``spacing`` m.
@@ -22,7 +25,12 @@ class GuidingPath:
     """
 
     def __init__(self, points, spacing: float = 0.05):
-        pts = np.asarray(points, dtype=float)
+        try:
+            pts = np.asarray(points, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise LQGObsError(
+                f"guiding path points must be a list of 2-D or 3-D points, got {points!r}"
+            ) from exc
         if pts.ndim != 2 or pts.shape[0] == 0:
             raise LQGObsError("the guiding path is empty: give at least one point")
         if pts.shape[1] not in (2, 3) or not np.all(np.isfinite(pts)):
@@ -31,7 +39,7 @@ class GuidingPath:
             )
         try:
             spacing = float(spacing)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise LQGObsError(f"candidate spacing must be a number, got {spacing!r}") from exc
         if not (np.isfinite(spacing) and spacing > 0):
             raise LQGObsError(f"candidate spacing must be > 0, got {spacing!r}")
@@ -40,6 +48,11 @@ class GuidingPath:
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(seg)])
         self.length = float(cum[-1])
+        if not np.isfinite(self.length) or self.length / spacing > MAX_CANDIDATES:
+            raise LQGObsError(
+                f"the guiding path ({self.length:.6g} m) at spacing {spacing:g} m would give more "
+                f"than {MAX_CANDIDATES} candidates: use a larger spacing"
+            )
         s = np.arange(0.0, self.length, spacing)
         s = np.append(s, self.length) if self.length > 0 else np.zeros(1)
         s = s[np.concatenate([np.diff(s) > 1e-9, [True]])]
@@ -49,6 +62,7 @@ class GuidingPath:
             idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, seg.size - 1)
             frac = np.where(seg[idx] > 0, (s - cum[idx]) / np.where(seg[idx] > 0, seg[idx], 1), 0)
             cand = pts[idx] + frac[:, None] * (pts[idx + 1] - pts[idx])
+            cand[-1] = pts[-1]  # the goal exactly, not up to round-off
         self.candidates = cand
         self.arc_length = s
 
@@ -73,10 +87,20 @@ class Selection:
 def select_target(obstacle, path: GuidingPath, x_hat, last_target) -> Selection:
     """Choose the candidate furthest along ``path`` outside ``obstacle``'s LQG-Obstacle.
 
-    When every path candidate is inside, the robot must still do something safe: it keeps the
-    last target if that is still free, else it stops where it estimates it is (target C x̂) if
-    that is free, else it keeps the last target anyway (``fallback="none_free"``). All three
-    count as a blocked cycle.
+    When every path candidate is inside (a *blocked* cycle), the robot must still do
+    something safe, in this order:
+
+    1. ``"last_target"``: keep the target it holds if that is still outside the obstacle
+       (the prediction behind it assumed it held forever, so holding it keeps the guarantee);
+    2. ``"stop"``: else stop where it estimates it is (target ``C x̂``) if that is outside;
+    3. ``"none_free"``: else keep the last target anyway (nothing certified is left; the
+       held target was certified most recently).
+
+    All three count as blocked (``status.blocked_cycles``). Degenerate scenarios end here: a
+    guiding path through a wall, or a corridor narrower than the robot, leaves candidates
+    before the obstruction free, so the robot stops short of it (not blocked); a path whose
+    every candidate lies beyond an obstruction blocks every cycle and the robot holds its
+    start (fallback 1). Neither collides; both report ``reached_goal: false``.
     """
     index = obstacle.furthest_free(x_hat, path.candidates)
     if index >= 0:

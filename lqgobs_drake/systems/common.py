@@ -10,35 +10,117 @@ from pydrake.geometry import FramePoseVector, QueryObject
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from ..errors import ModelError
+
 #: Layout of the selector's ``"status"`` output and discrete state.
 STATUS_FIELDS = ("blocked", "candidate_index", "compute_ms", "cycles", "blocked_cycles")
+
+
+#: Per-sample false-alarm probability of the innovation gate: a valid sample is rejected with
+#: this probability (χ²_k quantile 41.4 for k = 2), so the gate never fires at realistic noise.
+GATE_FALSE_ALARM = 1e-9
+#: Default period (s) at which the estimator counts rejected measurement samples (the
+#: planar diagram's noise sample period, over which each held measurement sample is constant).
+DEFAULT_SAMPLE_PERIOD = 0.005
+
+
+def innovation_gate(num_measurements: int, false_alarm: float = GATE_FALSE_ALARM) -> float:
+    """χ²_k quantile (k = ``num_measurements``) that a valid innovation exceeds with
+    probability ``false_alarm``."""
+    from scipy.stats import chi2
+
+    return float(chi2.isf(false_alarm, num_measurements))
+
+
+def sampled_innovation_covariance(H, P, N, sample_period: float) -> np.ndarray:
+    """Covariance (k, k) of the innovation of one held measurement sample, H P Hᵀ + N/h.
+
+    ``P`` (n, n): the filter's error covariance; ``N`` (k, k): the measurement noise spectral
+    density; ``sample_period`` h (s): how long each noise sample is held.
+    """
+    H, P, N = (np.asarray(v, dtype=float) for v in (H, P, N))
+    return H @ P @ H.T + N / float(sample_period)
 
 
 class SteadyStateKalmanFilterSystem(LeafSystem):
     """Continuous-time steady-state Kalman filter ``x̂̇ = A x̂ + B u + K (z − H x̂)``.
 
-    Input ports ``"z"`` (k) and ``"u"`` (m); output port ``"x_hat"`` (n); continuous state x̂,
-    whose default is ``x_hat0`` (n,).
+    Input ports ``"z"`` (k) and ``"u"`` (m); output ports ``"x_hat"`` (n) and
+    ``"rejected_measurements"`` (1); continuous state x̂, whose default is ``x_hat0`` (n,).
+
+    Faults (issue 6): a measurement with a non-finite entry, or (when ``innovation_covariance``
+    S (k, k) is given: the covariance of one held measurement sample's innovation, H P Hᵀ + N/h)
+    one whose innovation ``ν = z − H x̂`` fails the χ² gate ``νᵀ S⁻¹ ν > gate`` (default
+    ``innovation_gate(k)``), is rejected: while it persists the correction term is dropped and
+    the filter predicts, ``x̂̇ = A x̂ + B u`` (a missing update, not a zero measurement). Every
+    ``sample_period`` s (from t = 0) a discrete update checks the measurement and counts the
+    rejected samples; the count is the ``"rejected_measurements"`` output. Valid measurements
+    give exactly the unmodified filter.
     """
 
-    def __init__(self, A, B, H, K, x_hat0):
+    def __init__(
+        self,
+        A,
+        B,
+        H,
+        K,
+        x_hat0,
+        *,
+        innovation_covariance=None,
+        gate: float | None = None,
+        sample_period: float = DEFAULT_SAMPLE_PERIOD,
+    ):
         super().__init__()
         self.A, self.B, self.H, self.K = (np.asarray(v, dtype=float) for v in (A, B, H, K))
         n, m = self.B.shape
         k = self.H.shape[0]
+        if innovation_covariance is None:
+            self.innovation_information = None
+        else:
+            S = np.asarray(innovation_covariance, dtype=float)
+            if S.shape != (k, k) or not np.all(np.isfinite(S)):
+                raise ModelError(f"innovation_covariance must be a finite {k}x{k} matrix")
+            self.innovation_information = np.linalg.inv(0.5 * (S + S.T))
+        self.gate = innovation_gate(k) if gate is None else float(gate)
+        self.sample_period = float(sample_period)
         self.DeclareContinuousState(BasicVector(np.asarray(x_hat0, dtype=float)))
+        self._rejected_index = self.DeclareDiscreteState(np.zeros(1))
         self.z_input = self.DeclareVectorInputPort(name="z", size=k)
         self.u_input = self.DeclareVectorInputPort(name="u", size=m)
         self.x_hat_output = self.DeclareVectorOutputPort(
             name="x_hat", size=n, calc=self._calc_x_hat, prerequisites_of_calc={self.xc_ticket()}
         )
+        self.rejected_output = self.DeclareStateOutputPort(
+            "rejected_measurements", self._rejected_index
+        )
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=self.sample_period, offset_sec=0.0, update=self._count_rejected
+        )
+
+    def measurement_valid(self, z: np.ndarray, x_hat: np.ndarray) -> bool:
+        """Whether measurement ``z`` (k,) passes the finiteness check and the χ² gate."""
+        if not np.all(np.isfinite(z)):
+            return False
+        if self.innovation_information is None:
+            return True
+        nu = z - self.H @ x_hat
+        return bool(nu @ self.innovation_information @ nu <= self.gate)
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         x_hat = context.get_continuous_state_vector().CopyToVector()
         z = self.z_input.Eval(context)
         u = self.u_input.Eval(context)
-        xdot = self.A @ x_hat + self.B @ u + self.K @ (z - self.H @ x_hat)
+        xdot = self.A @ x_hat + self.B @ u
+        if self.measurement_valid(z, x_hat):
+            xdot = xdot + self.K @ (z - self.H @ x_hat)
         derivatives.get_mutable_vector().SetFromVector(xdot)
+
+    def _count_rejected(self, context, discrete_state):
+        x_hat = context.get_continuous_state_vector().CopyToVector()
+        if not self.measurement_valid(self.z_input.Eval(context), x_hat):
+            count = context.get_discrete_state(self._rejected_index).get_value()[0]
+            discrete_state.get_mutable_vector(self._rejected_index).SetFromVector([count + 1])
+        return EventStatus.Succeeded()
 
     def _calc_x_hat(self, context, output):
         output.SetFromVector(context.get_continuous_state_vector().CopyToVector())

@@ -1,0 +1,250 @@
+"""Fault injection for the planar diagram (issue 6): bad sensor samples and selector overruns.
+
+A ``FaultPlan`` describes the faults of one run:
+
+* ``SensorFault``: between ``start`` and ``stop`` (s, simulated time) the sensor returns NaN
+  (``kind="nan"``) or its reading plus a large ``offset`` (m, ``kind="outlier"``).
+  ``MeasurementFaultInjector`` applies them between the sensor and the estimator; the
+  estimator (``systems.common.SteadyStateKalmanFilterSystem``) rejects such samples (a missing
+  update: it predicts without correction) and counts them on ``"rejected_measurements"``.
+* selector overruns: in the control cycles ``overrun_cycles`` (0-based cycle indices) the
+  selection takes ``overrun_delay_s`` of wall-clock time, longer than the selector's period.
+  A real-time executor cannot apply a result that misses its deadline; ``OverrunPolicy``
+  simulates that deterministically: the late result is discarded and the robot keeps the
+  target it holds (which the prediction already assumes held), and the next cycle selects
+  afresh. The overrun is detected from the cycle's measured compute time
+  (``status.compute_ms`` > 1000 × period) and counted as ``overrun_cycles`` in the summary.
+
+``build_diagram(scenario, faults=plan)`` wires them in (see ``FaultPlan.injector`` and
+``FaultPlan.wrap_policy``); ``simulate.run_scenario(scenario, faults=plan)`` runs it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from .errors import LQGObsError
+from .selection import Selection
+from .systems.common import DEFAULT_SAMPLE_PERIOD
+
+SENSOR_FAULT_KINDS = ("nan", "outlier")
+#: Default outlier offset (m): far beyond the held measurement noise (1.4 m per sample).
+DEFAULT_OUTLIER = (50.0, -40.0)
+
+
+def _time(value, name: str) -> float:
+    if isinstance(value, bool):
+        raise LQGObsError(f"{name} must be a time in s, got {value!r}")
+    try:
+        val = float(value)
+    except (TypeError, ValueError) as exc:
+        raise LQGObsError(f"{name} must be a time in s, got {value!r}") from exc
+    if math.isnan(val) or val < 0:
+        raise LQGObsError(f"{name} must be >= 0, got {value!r}")
+    return val
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """The sensor returns NaN (``kind="nan"``) or its reading + ``offset`` (m, (k,);
+    ``kind="outlier"``) for simulated times ``start <= t < stop`` (s)."""
+
+    kind: str
+    start: float
+    stop: float
+    offset: tuple = DEFAULT_OUTLIER
+
+    def __post_init__(self):
+        if self.kind not in SENSOR_FAULT_KINDS:
+            raise LQGObsError(
+                f"sensor fault kind must be one of {SENSOR_FAULT_KINDS}, got {self.kind!r}"
+            )
+        start, stop = _time(self.start, "fault start"), _time(self.stop, "fault stop")
+        if stop <= start:
+            raise LQGObsError(f"fault stop ({stop}) must be after its start ({start})")
+        try:
+            offset = tuple(float(v) for v in np.asarray(self.offset, dtype=float).reshape(-1))
+        except (TypeError, ValueError) as exc:
+            raise LQGObsError(f"outlier offset must be numbers, got {self.offset!r}") from exc
+        if not all(math.isfinite(v) for v in offset):
+            raise LQGObsError(f"outlier offset must be finite, got {self.offset!r}")
+        object.__setattr__(self, "start", start)
+        object.__setattr__(self, "stop", stop)
+        object.__setattr__(self, "offset", offset)
+
+    def active(self, t: float) -> bool:
+        """Whether the fault is on at time ``t`` (s)."""
+        return self.start <= t < self.stop
+
+    def apply(self, z: np.ndarray) -> np.ndarray:
+        """The faulty reading for a true reading ``z`` (k,)."""
+        if self.kind == "nan":
+            return np.full_like(z, np.nan)
+        if len(self.offset) != z.size:
+            raise LQGObsError(f"outlier offset has {len(self.offset)} entries, z has {z.size}")
+        return z + np.asarray(self.offset)
+
+
+class MeasurementFaultInjector(LeafSystem):
+    """Corrupts a measurement stream according to ``faults`` (``SensorFault`` s).
+
+    Input port ``"z"`` (k), output ports ``"z"`` (k, the possibly faulty reading) and
+    ``"faulted_samples"`` (1): the number of ``sample_period``-spaced instants (from t = 0) at
+    which a fault was active (the same sampling as the estimator's rejection count).
+    """
+
+    def __init__(
+        self,
+        faults: Iterable[SensorFault],
+        *,
+        num_measurements: int,
+        sample_period: float = DEFAULT_SAMPLE_PERIOD,
+    ):
+        super().__init__()
+        self.faults = tuple(faults)
+        for f in self.faults:
+            if not isinstance(f, SensorFault):
+                raise LQGObsError(f"expected SensorFault, got {f!r}")
+        k = int(num_measurements)
+        self.z_input = self.DeclareVectorInputPort(name="z", size=k)
+        self.z_output = self.DeclareVectorOutputPort(name="z", size=k, calc=self._calc_z)
+        self._count_index = self.DeclareDiscreteState(np.zeros(1))
+        self.count_output = self.DeclareStateOutputPort("faulted_samples", self._count_index)
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=float(sample_period), offset_sec=0.0, update=self._count
+        )
+
+    def fault_at(self, t: float) -> SensorFault | None:
+        """The first fault active at time ``t`` (s), or None."""
+        for f in self.faults:
+            if f.active(t):
+                return f
+        return None
+
+    def _calc_z(self, context, output):
+        z = self.z_input.Eval(context)
+        fault = self.fault_at(context.get_time())
+        output.SetFromVector(z if fault is None else fault.apply(z))
+
+    def _count(self, context, discrete_state):
+        if self.fault_at(context.get_time()) is not None:
+            count = context.get_discrete_state(self._count_index).get_value()[0]
+            discrete_state.get_mutable_vector(self._count_index).SetFromVector([count + 1])
+        return EventStatus.Succeeded()
+
+
+class OverrunPolicy:
+    """Wraps a selector policy ``policy(x_hat, last_target) -> Selection`` so that the calls
+    numbered ``cycles`` (0-based, one call per control cycle) overrun: they spend ``delay_s``
+    s of wall-clock time and their late result is discarded, the held target kept
+    (``Selection(last_target, -1, blocked=False, fallback="overrun")``). ``calls`` counts the
+    calls and ``overruns`` the injected overruns. Use a fresh wrapper per run."""
+
+    def __init__(self, policy: Callable, cycles: Iterable[int], delay_s: float):
+        self.policy = policy
+        self.cycles = frozenset(int(c) for c in cycles)
+        self.delay_s = float(delay_s)
+        self.calls = 0
+        self.overruns = 0
+
+    def __call__(self, x_hat, last_target) -> Selection:
+        index = self.calls
+        self.calls += 1
+        if index not in self.cycles:
+            return self.policy(x_hat, last_target)
+        self.overruns += 1
+        deadline = time.perf_counter() + self.delay_s
+        self.policy(x_hat, last_target)  # the work is done, but too late to be used
+        while time.perf_counter() < deadline:
+            time.sleep(max(0.0, min(0.005, deadline - time.perf_counter())))
+        return Selection(np.array(last_target, dtype=float), -1, False, "overrun")
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """The faults of one run: ``sensor_faults`` (``SensorFault`` s), ``overrun_cycles``
+    (0-based control-cycle indices) and ``overrun_delay_s`` (s of wall-clock time each
+    overrunning cycle takes; must exceed the selector's period to be detected)."""
+
+    sensor_faults: tuple = ()
+    overrun_cycles: tuple = ()
+    overrun_delay_s: float = 0.05
+    _policies: list = field(default_factory=list, compare=False, repr=False)
+
+    def __post_init__(self):
+        faults = tuple(self.sensor_faults)
+        for f in faults:
+            if not isinstance(f, SensorFault):
+                raise LQGObsError(f"sensor_faults must hold SensorFault s, got {f!r}")
+        try:
+            cycles = tuple(sorted({int(c) for c in self.overrun_cycles}))
+        except (TypeError, ValueError) as exc:
+            raise LQGObsError(
+                f"overrun_cycles must be integers, got {self.overrun_cycles!r}"
+            ) from exc
+        if cycles and cycles[0] < 0:
+            raise LQGObsError(f"overrun_cycles must be >= 0, got {cycles[0]}")
+        delay = _time(self.overrun_delay_s, "overrun_delay_s")
+        object.__setattr__(self, "sensor_faults", faults)
+        object.__setattr__(self, "overrun_cycles", cycles)
+        object.__setattr__(self, "overrun_delay_s", delay)
+
+    def injector(self, *, num_measurements: int, sample_period: float = DEFAULT_SAMPLE_PERIOD):
+        """A ``MeasurementFaultInjector`` for the sensor faults (None if there are none)."""
+        if not self.sensor_faults:
+            return None
+        return MeasurementFaultInjector(
+            self.sensor_faults, num_measurements=num_measurements, sample_period=sample_period
+        )
+
+    def wrap_policy(self, policy: Callable) -> Callable:
+        """``policy`` wrapped in an ``OverrunPolicy`` (unchanged if there are no overruns)."""
+        if not self.overrun_cycles:
+            return policy
+        wrapped = OverrunPolicy(policy, self.overrun_cycles, self.overrun_delay_s)
+        self._policies.append(wrapped)
+        return wrapped
+
+
+def overrun_count(status: np.ndarray, period: float) -> int:
+    """Cycles whose compute time exceeded the period: ``status`` (K, 5) as logged by the
+    selector (``STATUS_FIELDS``), ``period`` in s."""
+    from .systems.common import STATUS_FIELDS
+
+    status = np.asarray(status, dtype=float)
+    if status.size == 0:
+        return 0
+    ms = status[:, STATUS_FIELDS.index("compute_ms")]
+    return int(np.count_nonzero(ms > 1e3 * float(period)))
+
+
+def fault_counts(diagram, context, status: np.ndarray, period: float) -> dict:
+    """The summary's fault fields for a finished run of ``diagram`` in ``context``.
+
+    ``rejected_samples``: measurement samples the estimator rejected (None when the
+    estimator does not count them); ``injected_fault_samples``: samples a
+    ``MeasurementFaultInjector`` named ``"sensor_faults"`` corrupted (0 without one);
+    ``overrun_cycles``: cycles whose compute time exceeded ``period`` (s).
+    """
+
+    def final(system_name: str, port: str):
+        if not diagram.HasSubsystemNamed(system_name):
+            return None
+        system = diagram.GetSubsystemByName(system_name)
+        if not system.HasOutputPort(port):
+            return None
+        value = system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context))
+        return int(round(float(value[0])))
+
+    injected = final("sensor_faults", "faulted_samples")
+    return {
+        "rejected_samples": final("estimator", "rejected_measurements"),
+        "injected_fault_samples": 0 if injected is None else injected,
+        "overrun_cycles": overrun_count(status, period),
+    }

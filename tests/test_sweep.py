@@ -1,0 +1,103 @@
+"""Seeded sweeps (issue 6): one row per run, CSV written atomically, statistics."""
+
+import numpy as np
+import pytest
+
+from lqgobs_drake import LQGObsError, load_scenario
+from lqgobs_drake.sweep import (
+    SUMMARY_COLUMNS,
+    read_sweep_csv,
+    sweep,
+    sweep_csv,
+    sweep_statistics,
+    write_sweep_csv,
+)
+
+
+@pytest.fixture(scope="module")
+def corridor_rows():
+    return sweep(load_scenario("l-corridor"), seeds=10, progress=False)
+
+
+def test_reduced_corridor_sweep_is_safe(corridor_rows):
+    stats = sweep_statistics(corridor_rows)
+    assert stats["runs"] == 10 and [r["seed"] for r in corridor_rows] == list(range(10))
+    assert stats["collisions"] == 0 and stats["collision_seeds"] == []
+    assert stats["goal_rate"] == 1.0
+    c = stats["min_clearance_m"]
+    assert 0.0 < c["min"] <= c["p5"] <= c["median"] <= c["p95"] <= c["max"] < 1.35
+    assert c["min"] == min(r["min_clearance_m"] for r in corridor_rows)
+    assert stats["blocked_cycles"]["total"] == sum(r["blocked_cycles"] for r in corridor_rows)
+    assert 5.0 < stats["time_to_goal_s"] < 12.0
+
+
+def test_reduced_disc_sweep_is_safe():
+    rows = sweep(load_scenario("disc"), seeds=[3, 5, 8], progress=False)
+    stats = sweep_statistics(rows)
+    assert [r["seed"] for r in rows] == [3, 5, 8]
+    assert stats["collisions"] == 0 and stats["min_clearance_m"]["min"] > 0
+
+
+def test_sweep_rows_repeat_per_seed(corridor_rows):
+    again = sweep(load_scenario("l-corridor"), seeds=[2], progress=False)[0]
+    for key in ("min_clearance_m", "time_to_goal_s", "cycles", "blocked_cycles"):
+        assert again[key] == corridor_rows[2][key]
+
+
+def test_csv_round_trip(tmp_path, corridor_rows):
+    out = tmp_path / "sub" / "sweep.csv"
+    write_sweep_csv(corridor_rows, out)
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[: len(SUMMARY_COLUMNS)] == list(SUMMARY_COLUMNS)
+    back = read_sweep_csv(out)
+    assert len(back) == 10
+    for row, orig in zip(back, corridor_rows, strict=True):
+        assert row["seed"] == orig["seed"] and row["collided"] is orig["collided"]
+        assert row["min_clearance_m"] == orig["min_clearance_m"]  # repr round-trips exactly
+    assert sweep_statistics(back) == sweep_statistics(corridor_rows)
+    assert list(tmp_path.glob("sub/.*.tmp")) == []
+
+
+def test_csv_write_failure_leaves_nothing(tmp_path, corridor_rows):
+    (tmp_path / "blocker").write_text("a file where a folder should be")
+    with pytest.raises(OSError):
+        write_sweep_csv(corridor_rows, tmp_path / "blocker" / "sweep.csv")
+    target = tmp_path / "sweep.csv"
+    with pytest.raises(LQGObsError, match="no sweep rows"):
+        write_sweep_csv([], target)
+    assert not target.exists()
+
+
+def test_statistics_on_known_rows():
+    rows = [
+        {
+            "seed": i,
+            "collided": i == 3,
+            "reached_goal": i % 2 == 0,
+            "time_to_goal_s": float(i) if i % 2 == 0 else None,
+            "min_clearance_m": float(i) / 10 - 0.25,
+            "blocked_cycles": i,
+            "selector_ms_p95": 1.0 + i,
+            "rejected_samples": 2,
+            "overrun_cycles": i // 2,
+        }
+        for i in range(5)
+    ]
+    stats = sweep_statistics(rows)
+    assert stats["collisions"] == 1 and stats["collision_seeds"] == [3]
+    assert stats["goal_rate"] == pytest.approx(0.6)
+    assert stats["time_to_goal_s"] == 2.0
+    assert stats["blocked_cycles"] == {"total": 10, "mean": 2.0, "max": 4}
+    assert stats["runs_with_blocked_cycles"] == 4
+    c = stats["min_clearance_m"]
+    assert c["min"] == pytest.approx(-0.25) and c["max"] == pytest.approx(0.15)
+    assert c["median"] == pytest.approx(-0.05)
+    assert c["p5"] == pytest.approx(np.percentile([-0.25, -0.15, -0.05, 0.05, 0.15], 5))
+    assert stats["faults"] == {"overrun_cycles": 4, "rejected_samples": 10}
+    assert "None" not in sweep_csv(rows) and ",," in sweep_csv(rows)
+
+
+@pytest.mark.parametrize("seeds", [0, -3, [], [1, -1], [1.5], "3", True])
+def test_bad_seeds(seeds):
+    with pytest.raises(LQGObsError, match="seed"):
+        sweep(load_scenario("disc"), seeds=seeds, progress=False)
