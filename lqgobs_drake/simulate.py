@@ -10,11 +10,12 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common import RandomGenerator
-from pydrake.geometry import Meshcat, Rgba
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from .diagram import build_diagram
+from .faults import fault_counts
 from .scenario import Scenario
 from .systems.common import STATUS_FIELDS
 
@@ -91,6 +92,8 @@ def run_scenario(
     stop_at_goal: bool = True,
     simulated_noise_scale: float | None = None,
     progress=None,
+    faults=None,
+    prediction_period: float | None = 1.0,
 ) -> RunResult:
     """Simulate ``scenario`` with noise seeded by ``seed``; optionally record to HTML.
 
@@ -99,6 +102,9 @@ def run_scenario(
     is designed for (see ``build_diagram``). ``stop_at_goal`` ends the run one second after
     the robot first comes within ``goal_tolerance`` of the goal. ``duration`` overrides the
     scenario's (s). ``progress``: an optional tqdm-like bar, advanced in simulated seconds.
+    ``faults``: an optional ``faults.FaultPlan`` injected into the (planar) diagram.
+    ``prediction_period``: seconds between the predictions drawn into the recording (None:
+    none; see ``visualization.draw_run``).
     """
     duration = scenario.duration if duration is None else float(duration)
     if record is not None and meshcat is None:
@@ -106,7 +112,7 @@ def run_scenario(
 
         meshcat = StartMeshcat()
     diagram, setup = build_diagram(
-        scenario, meshcat=meshcat, simulated_noise_scale=simulated_noise_scale
+        scenario, meshcat=meshcat, simulated_noise_scale=simulated_noise_scale, faults=faults
     )
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -147,6 +153,7 @@ def run_scenario(
     _, first = np.unique(status[:, 3], return_index=True)
     status = status[first]
     summary = summarise(scenario, seed, times, states, clearance[:, 0], status, reached_at[0])
+    summary.update(fault_counts(diagram, context, status, selector.period))
     result = RunResult(
         scenario,
         int(seed),
@@ -162,33 +169,33 @@ def run_scenario(
     del selector
     if record is not None:
         setup.visualizer.StopRecording()
+        draw_run(
+            meshcat,
+            result,
+            setup,
+            animation=setup.visualizer.get_mutable_recording(),
+            prediction_period=prediction_period,
+        )
         setup.visualizer.PublishRecording()
-        draw_run(meshcat, result, setup)
         write_atomically(record, meshcat.StaticHtml())
     return result
 
 
-def draw_run(meshcat: Meshcat, result: RunResult, setup) -> None:
-    """Draw the guiding path and the flown trajectory into ``meshcat``."""
+def draw_run(
+    meshcat: Meshcat,
+    result: RunResult,
+    setup,
+    *,
+    animation=None,
+    prediction_period: float | None = 1.0,
+) -> None:
+    """Draw the guiding path, the flown trajectory, the current target and the predicted
+    1 − p ellipsoids into ``meshcat`` (``visualization.draw_run``; the target and the
+    predictions' visibility are animated into ``animation``, a ``MeshcatAnimation``, if given).
+    ``prediction_period``: seconds between drawn predictions (None: none)."""
+    from .visualization import draw_run as _draw_run
 
-    def lift(points):
-        pts = np.asarray(points, dtype=float)
-        if pts.shape[1] == 2:
-            pts = np.hstack([pts, np.zeros((pts.shape[0], 1))])
-        return pts.T
-
-    meshcat.SetLine(
-        "/drawing/guiding_path",
-        lift(setup.path.points),
-        line_width=3.0,
-        rgba=Rgba(0.85, 0.1, 0.1, 1.0),
-    )
-    meshcat.SetLine(
-        "/drawing/trajectory",
-        lift(result.positions[::2]),
-        line_width=2.0,
-        rgba=Rgba(0.1, 0.2, 0.8, 1.0),
-    )
+    _draw_run(meshcat, result, setup, animation=animation, prediction_period=prediction_period)
 
 
 def summarise(scenario, seed, times, states, clearance, status, reached_at) -> dict:

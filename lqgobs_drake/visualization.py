@@ -1,0 +1,401 @@
+"""Meshcat drawings of a run, and Graphviz pictures of a diagram's wiring.
+
+``draw_run`` adds to a Meshcat scene (and, when given, to the ``MeshcatAnimation`` of a
+recording) everything a recording shows besides Drake's own geometry:
+
+* ``/drawing/guiding_path``: the guiding path (red polyline);
+* ``/drawing/trajectory``: the flown trajectory (blue polyline);
+* ``/drawing/target``: the current target (orange sphere), moved every control cycle in the
+  animation;
+* ``/drawing/predicted/t_SS_SSs``: for one control cycle about every ``prediction_period``
+  seconds, the prediction the selector certified at that cycle: the mean ``μ(t_j, c)`` of the
+  configuration for the chosen target c (a green line) and, every ``prediction_step`` seconds
+  along it, the contour ellipsoid ``{q : (q − μ)ᵀ Σ_q(t_j)⁻¹ (q − μ) ≤ r_p²}`` holding 1 − p of
+  the Gaussian's mass (translucent green). A planar robot's ellipse is a flat ellipsoid at
+  z = 0. The ellipsoids must stay clear of the obstacles *grown by the robot's radius*. In the
+  animation each cycle's prediction is shown from its cycle until the next drawn one; the
+  Meshcat controls toggle ``/drawing/predicted`` (or any one cycle) on and off.
+
+Everything here runs after a simulation, from a ``RunResult`` and the setup returned by
+``build_diagram``; no system's Calc method draws.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pydrake.geometry import Ellipsoid, Meshcat, MeshcatAnimation, Rgba, Sphere
+from pydrake.math import RigidTransform, RotationMatrix
+
+if TYPE_CHECKING:
+    from .simulate import RunResult
+
+PATH_RGBA = Rgba(0.85, 0.1, 0.1, 1.0)
+TRAJECTORY_RGBA = Rgba(0.1, 0.2, 0.8, 1.0)
+TARGET_RGBA = Rgba(1.0, 0.55, 0.0, 1.0)
+PREDICTED_MEAN_RGBA = Rgba(0.0, 0.45, 0.15, 1.0)
+PREDICTED_ELLIPSOID_RGBA = Rgba(0.1, 0.75, 0.3, 0.22)
+#: Thickness (m) of the flat ellipsoid that draws a planar robot's 2-D ellipse.
+PLANAR_ELLIPSE_THICKNESS = 0.01
+#: Smallest semi-axis (m) drawn: Drake's Ellipsoid needs positive axes (noise-free runs).
+MIN_SEMI_AXIS = 1e-3
+PREDICTED_PATH = "/drawing/predicted"
+
+
+# -- what the selector predicted ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Prediction:
+    """The prediction certified at one control cycle: cycle time ``time`` (s), the estimate
+    ``x_hat`` (n,), the chosen ``target`` (d,), and along the closed loop the tabulated times
+    ``times`` (J,) s after the cycle (finite ones only), the means ``means`` (J, d) m and the
+    covariances ``covariances`` (J, d, d) m² of the configuration."""
+
+    time: float
+    x_hat: np.ndarray
+    target: np.ndarray
+    times: np.ndarray
+    means: np.ndarray
+    covariances: np.ndarray
+
+
+def chosen_targets(result: RunResult) -> tuple[np.ndarray, np.ndarray]:
+    """The target chosen at each control cycle: ``(times (K−1,) s, targets (K−1, d) m)``.
+
+    The target logger publishes at each cycle time just before that cycle's update, so
+    ``result.targets[k]`` is the target chosen at ``result.cycle_times[k − 1]``; the choice of
+    the last cycle was never logged and is left out.
+    """
+    return result.cycle_times[:-1].copy(), result.targets[1:].copy()
+
+
+def estimate_at(result: RunResult, times) -> np.ndarray:
+    """The estimate x̂ (len(times), n) logged at (or last before) each of ``times`` (s)."""
+    times = np.atleast_1d(np.asarray(times, dtype=float))
+    idx = np.searchsorted(result.times, times + 1e-9, side="right") - 1
+    return result.x_hat[np.clip(idx, 0, result.times.size - 1)]
+
+
+def predicted_distribution(setup, x_hat, target) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The configuration's predicted mean and covariance for estimate ``x_hat`` (n,) and a
+    constant ``target`` (d,): ``(times (J,) s, means (J, d) m, covariances (J, d, d) m²)`` at
+    the finite tabulated times of the setup's LQG-Obstacle.
+
+    A quadrotor setup (one with a linearisation ``cache``) uses the tables of the cell the
+    selector linearised at, in the linear coordinates it tested; otherwise
+    ``setup.obstacle.tables``.
+    """
+    x_hat = np.asarray(x_hat, dtype=float)
+    target = np.asarray(target, dtype=float)
+    tables, x_model = _tables_for(setup, x_hat)
+    finite = np.isfinite(tables.times)
+    means = tables.means(x_model, target[None])[:, 0]
+    return tables.times[finite], means[finite], tables.Sigma_q[finite]
+
+
+def _tables_for(setup, x_hat):
+    """The prediction tables the selector used at ``x_hat``, and x̂ in their coordinates."""
+    cache = getattr(setup, "cache", None)
+    if cache is None:
+        return setup.obstacle.tables, x_hat
+    from .quadrotor.linearization import to_linear_coordinates
+
+    return cache.cell_at(x_hat[:3]).tables, to_linear_coordinates(x_hat, cache.params)
+
+
+def _ellipsoid_radius(setup) -> float:
+    """r_p of the setup's LQG-Obstacle (the same in every quadrotor cell)."""
+    return float(setup.obstacle.radius)
+
+
+def predictions(result: RunResult, setup, *, period: float = 1.0) -> list[Prediction]:
+    """The selector's predictions at the first cycle and then one cycle about every ``period``
+    seconds (the first cycle at or after each multiple of ``period``)."""
+    cycle_times, targets = chosen_targets(result)
+    if cycle_times.size == 0:
+        return []
+    marks = np.arange(0.0, cycle_times[-1] + 1e-9, float(period))
+    picked = np.unique(np.searchsorted(cycle_times, marks - 1e-9))
+    picked = picked[picked < cycle_times.size]
+    x_hats = estimate_at(result, cycle_times[picked])
+    out = []
+    for k, x_hat in zip(picked, x_hats, strict=True):
+        times, means, covs = predicted_distribution(setup, x_hat, targets[k])
+        out.append(Prediction(float(cycle_times[k]), x_hat, targets[k], times, means, covs))
+    return out
+
+
+def ellipsoid_frame(covariance, radius: float) -> tuple[RotationMatrix, np.ndarray]:
+    """Orientation and semi-axes (3,) m of the contour ``(q − μ)ᵀ Σ⁻¹ (q − μ) = radius²`` of a
+    2-D or 3-D covariance (d, d) m²; a 2-D ellipse gets a thin z axis (it lies in z = 0)."""
+    cov = np.asarray(covariance, dtype=float)
+    w, U = np.linalg.eigh(0.5 * (cov + cov.T))
+    axes = radius * np.sqrt(np.maximum(w, 0.0))
+    if cov.shape == (2, 2):
+        U = np.block([[U, np.zeros((2, 1))], [np.zeros((1, 2)), np.ones((1, 1))]])
+        axes = np.append(axes, PLANAR_ELLIPSE_THICKNESS / 2)
+    if np.linalg.det(U) < 0:
+        U[:, 0] = -U[:, 0]
+    return RotationMatrix(U), np.maximum(axes, MIN_SEMI_AXIS)
+
+
+def _lift(points) -> np.ndarray:
+    """Points (N, 2 or 3) as a (3, N) array, planar points at z = 0."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    if pts.shape[1] == 2:
+        pts = np.hstack([pts, np.zeros((pts.shape[0], 1))])
+    return pts.T
+
+
+def _group_name(t: float) -> str:
+    return f"{PREDICTED_PATH}/t_{t:05.2f}s".replace(".", "_")
+
+
+def draw_prediction(
+    meshcat: Meshcat, path: str, prediction: Prediction, radius: float, *, step: float = 0.25
+) -> int:
+    """Draw one prediction under ``path``: its mean line and, every ``step`` seconds along it,
+    the ``radius``-scaled contour ellipsoid. Returns the number of ellipsoids drawn."""
+    meshcat.SetLine(
+        f"{path}/mean", _lift(prediction.means), line_width=2.0, rgba=PREDICTED_MEAN_RGBA
+    )
+    if radius <= 0:  # p = 1: the LQR-Obstacle of the mean, no ellipsoid
+        return 0
+    dt = np.diff(prediction.times).min() if prediction.times.size > 1 else 1.0
+    stride = max(1, int(round(step / dt)))
+    count = 0
+    for j in range(0, prediction.times.size, stride):
+        rotation, axes = ellipsoid_frame(prediction.covariances[j], radius)
+        name = f"{path}/ellipsoid_{j:03d}"
+        meshcat.SetObject(name, Ellipsoid(*axes), PREDICTED_ELLIPSOID_RGBA)
+        meshcat.SetTransform(name, RigidTransform(rotation, _lift(prediction.means[j])[:, 0]))
+        count += 1
+    return count
+
+
+def scene_bounds(setup) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounds (lo (3,), hi (3,)) m of the guiding path and the obstacles."""
+    pts = [_lift(setup.path.points).T]
+    pts += [np.vstack(_bounds(obs)) for obs in setup.obstacle.workspace_obstacles]
+    allpts = np.vstack(pts)
+    return allpts.min(axis=0), allpts.max(axis=0)
+
+
+def _bounds(obs) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounds (lo (3,), hi (3,)) m of one workspace primitive (2-D: z = 0)."""
+    extent = getattr(obs, "radius", None)
+    if extent is None:
+        extent = np.abs(obs.rotation) @ (np.asarray(obs.size) / 2)
+    center = _lift(obs.center)[:, 0]
+    ext = _lift(np.broadcast_to(extent, (obs.dim,)))[:, 0]
+    return center - ext, center + ext
+
+
+def see_through(
+    meshcat: Meshcat,
+    result: RunResult,
+    setup,
+    *,
+    opacity: float = 0.35,
+    prefix: str = "/drake/visualizer",
+) -> list[str]:
+    """For a 3-D scene viewed from above: hide the obstacles that lie wholly above the guiding
+    path and the robot (a ceiling) and make the others translucent. ``prefix`` is the
+    ``MeshcatVisualizer``'s; returns the Meshcat paths that were hidden."""
+    inspector = setup.scene_graph.model_inspector()
+    top = float(np.max(setup.path.points[:, 2], initial=-np.inf))
+    top = max(top, float(np.max(result.positions[:, 2]))) + float(setup.obstacle.robot.radius)
+    hidden = []
+    for obs, gid in zip(result.scenario.obstacles, setup.obstacle_ids, strict=True):
+        path = f"{prefix}/{inspector.GetName(gid)}"
+        if _bounds(obs)[0][2] > top:
+            meshcat.SetProperty(path, "visible", False)
+            hidden.append(path)
+        else:
+            meshcat.SetProperty(path, "opacity", float(opacity))
+    return hidden
+
+
+def set_camera_view(meshcat: Meshcat, setup) -> None:
+    """Point Meshcat's camera at the whole scene: from the south, above, looking down."""
+    lo, hi = scene_bounds(setup)
+    center = 0.5 * (lo + hi)
+    span = float(max(np.max(hi - lo), 1.0))
+    camera = center + np.array([0.0, -0.45 * span, 0.75 * span])
+    meshcat.SetCameraPose(camera, center)
+
+
+def draw_run(
+    meshcat: Meshcat,
+    result: RunResult,
+    setup,
+    *,
+    animation: MeshcatAnimation | None = None,
+    prediction_period: float | None = 1.0,
+    prediction_step: float = 0.25,
+    camera: bool = True,
+) -> list[Prediction]:
+    """Draw a finished run into ``meshcat`` (see the module doc for the paths).
+
+    ``animation``: the recording's ``MeshcatAnimation`` (for example
+    ``visualizer.get_mutable_recording()`` after ``StopRecording``), into which the current
+    target and the visibility of each drawn prediction are animated; publish it afterwards.
+    ``prediction_period`` (s) between drawn predictions, None draws none; ``prediction_step``
+    (s) between ellipsoids along one prediction. ``camera`` points the camera at the scene
+    (for a 3-D scene it also hides a ceiling and makes the walls translucent: ``see_through``).
+    Returns the drawn predictions.
+    """
+    meshcat.SetLine(
+        "/drawing/guiding_path", _lift(setup.path.points), line_width=3.0, rgba=PATH_RGBA
+    )
+    meshcat.SetLine(
+        "/drawing/trajectory", _lift(result.positions[::2]), line_width=2.0, rgba=TRAJECTORY_RGBA
+    )
+    cycle_times, targets = chosen_targets(result)
+    target_radius = max(0.04, 0.6 * float(setup.obstacle.robot.radius))
+    meshcat.SetObject("/drawing/target", Sphere(target_radius), TARGET_RGBA)
+    final = targets[-1] if targets.size else result.targets[-1]
+    meshcat.SetTransform("/drawing/target", RigidTransform(_lift(final)[:, 0]))
+    if animation is not None:
+        for t, c in zip(cycle_times, targets, strict=True):
+            frame = animation.frame(max(float(t), animation.start_time()))
+            animation.SetTransform(frame, "/drawing/target", RigidTransform(_lift(c)[:, 0]))
+    drawn = []
+    meshcat.Delete(PREDICTED_PATH)
+    if prediction_period is not None:
+        drawn = predictions(result, setup, period=prediction_period)
+        radius = _ellipsoid_radius(setup)
+        for pred in drawn:
+            draw_prediction(meshcat, _group_name(pred.time), pred, radius, step=prediction_step)
+        if animation is not None:
+            _animate_visibility(animation, [_group_name(p.time) for p in drawn], drawn)
+    if camera:
+        if result.scenario.dim == 3:
+            see_through(meshcat, result, setup)
+        set_camera_view(meshcat, setup)
+    return drawn
+
+
+def _animate_visibility(animation: MeshcatAnimation, paths, drawn) -> None:
+    """Show each prediction's group from its cycle until the next drawn cycle."""
+    start = animation.start_time()
+    frames = [animation.frame(max(p.time, start)) for p in drawn]
+    for i, path in enumerate(paths):
+        on = frames[i]
+        off = frames[i + 1] if i + 1 < len(frames) else None
+        if on > 0:
+            animation.SetProperty(0, path, "visible", False)
+        animation.SetProperty(on, path, "visible", True)
+        if off is not None and off > on:
+            animation.SetProperty(off, path, "visible", False)
+
+
+# -- Graphviz --------------------------------------------------------------------------------
+_GRAPHVIZ_ID = re.compile(r"\b(clusters|cluster|s|_)(\d+)([a-z]*)\b")
+
+
+def normalised_graphviz(diagram, *, max_depth: int = 1) -> str:
+    """``diagram.GetGraphvizString(max_depth)`` made the same in every process: Drake's
+    per-process system ids renumbered in order of first appearance, and each run of edge
+    lines (which Drake emits in no fixed order) sorted."""
+    text = diagram.GetGraphvizString(max_depth=max_depth)
+    mapping: dict[str, int] = {}
+
+    def renumber(match):
+        number = mapping.setdefault(match.group(2), len(mapping))
+        return f"{match.group(1)}{number}{match.group(3)}"
+
+    lines = _GRAPHVIZ_ID.sub(renumber, text).split("\n")
+    out: list[str] = []
+    edges: list[str] = []
+    for line in lines:
+        if "->" in line:
+            edges.append(line)
+            continue
+        out.extend(sorted(edges))
+        edges = []
+        out.append(line)
+    out.extend(sorted(edges))
+    return "\n".join(out)
+
+
+def dot_executable() -> str:
+    """Path of Graphviz's ``dot``; raises ``FileNotFoundError`` naming the package if absent."""
+    exe = shutil.which("dot")
+    if exe is None:
+        raise FileNotFoundError(
+            "Graphviz 'dot' is not installed (Debian: apt-get install graphviz)"
+        )
+    return exe
+
+
+def source_digest(dot_text: str) -> str:
+    """SHA-256 hex digest of a Graphviz source, as stamped into the SVG rendered from it."""
+    return hashlib.sha256(dot_text.encode("utf-8")).hexdigest()
+
+
+def dot_to_svg(dot_text: str) -> str:
+    """The SVG text that Graphviz ``dot -Tsvg`` renders from ``dot_text``."""
+    return subprocess.run(
+        [dot_executable(), "-Tsvg"], input=dot_text, capture_output=True, text=True, check=True
+    ).stdout
+
+
+def diagram_svg(diagram, *, max_depth: int = 1) -> str:
+    """The wiring of ``diagram`` as SVG text (for ``IPython.display.SVG`` in a notebook)."""
+    return dot_to_svg(normalised_graphviz(diagram, max_depth=max_depth))
+
+
+def render_graphviz(dot_text: str, svg_path: str | Path) -> Path:
+    """Render ``dot_text`` to ``svg_path`` with ``dot -Tsvg`` and write the source beside it
+    (same name, ``.dot``). The SVG carries ``<!-- source-sha256: ... -->`` of that source."""
+    from .simulate import write_atomically
+
+    svg_path = Path(svg_path)
+    svg = dot_to_svg(dot_text)
+    stamp = f"<!-- source-sha256: {source_digest(dot_text)} -->\n"
+    head, sep, tail = svg.partition("<svg")
+    write_atomically(svg_path.with_suffix(".dot"), dot_text)
+    write_atomically(svg_path, head + stamp + sep + tail)
+    return svg_path
+
+
+# -- matplotlib ------------------------------------------------------------------------------
+def plot_scene_2d(ax, scenario, *, z: float | None = None, color: str = "0.55") -> None:
+    """Draw a scenario's obstacles, guiding path, start and goal on matplotlib axes ``ax``
+    (x, y in m). For a 3-D scenario, the obstacles are cut by the horizontal plane at height
+    ``z`` (m; default: the guiding path's mean height), the view of a floor plan."""
+    from matplotlib.patches import Circle, Polygon
+    from scipy.spatial import ConvexHull
+
+    from .geometry import Ball
+
+    path = np.asarray(scenario.path, dtype=float)
+    if scenario.dim == 3 and z is None:
+        z = float(path[:, 2].mean())
+    for obs in scenario.obstacles:
+        if isinstance(obs, Ball):
+            r2 = obs.radius**2 - (0.0 if obs.dim == 2 else (z - obs.center[2]) ** 2)
+            if r2 > 0:
+                ax.add_patch(Circle(obs.center[:2], np.sqrt(r2), color=color, lw=0))
+            continue
+        corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * obs.dim)).reshape(obs.dim, -1).T
+        world = obs.center + (corners * obs.half_size) @ obs.rotation.T
+        if obs.dim == 3:
+            lo, hi = _bounds(obs)
+            if not lo[2] <= z <= hi[2]:
+                continue
+        hull = world[ConvexHull(world[:, :2]).vertices, :2]
+        ax.add_patch(Polygon(hull, closed=True, color=color, lw=0))
+    ax.plot(path[:, 0], path[:, 1], color="C3", ls="--", lw=1.0, label="guiding path")
+    ax.plot(*scenario.start[:2], "ko", ms=4)
+    ax.plot(*scenario.goal[:2], "k*", ms=9)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
