@@ -80,7 +80,8 @@ def cmd_plot_obstacle(args) -> int:
     scenario = load_scenario(args.scenario)
     if scenario.robot_type != "planar":
         raise LQGObsError(f"plot-obstacle draws planar scenarios; {scenario.name!r} is not planar")
-    plot_obstacle(scenario, args.p, out, bound=args.bound)
+    with tqdm(total=len(args.p), desc="plot-obstacle", unit="p", leave=False, disable=None) as bar:
+        plot_obstacle(scenario, args.p, out, bound=args.bound, progress=bar)
     print(f"LQG-Obstacles for p = {', '.join(f'{p:g}' for p in args.p)} written to {out}")
     return 0
 
@@ -91,6 +92,11 @@ def cmd_bench(args) -> int:
     json_path = _check_out(args.json, ".json", "--json")
     results = {}
     for name in args.scenarios:
+        if name not in PAPER_MS:
+            raise LQGObsError(f"no benchmark for scenario {name!r} (l-corridor, s-maze, 3-window)")
+    bar = tqdm(total=len(args.scenarios), desc="bench", unit="scenario", leave=False, disable=None)
+    for name in args.scenarios:
+        bar.set_postfix_str(name)
         if name == "l-corridor":
             results[name] = benchmark_planar(name, seed=args.seed)
         elif name in ("s-maze", "3-window"):
@@ -105,6 +111,8 @@ def cmd_bench(args) -> int:
             f"{r['selector_ms_p95']:.3f} ms p95 | brute force {r['baseline_ms_median']:.1f} ms "
             f"median | speedup {r['speedup']:.0f}x | paper {PAPER_MS.get(name, float('nan'))} ms"
         )
+        bar.update(1)
+    bar.close()
     print(f"machine: {machine_description()}")
     if json_path is not None:
         from .simulate import write_atomically
@@ -198,18 +206,33 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``lqgobs`` (its subcommands and their options)."""
     parser = _Parser(
         prog="lqgobs",
-        description="LQG-Obstacles on Drake: simulate scenarios, draw obstacles, benchmark.",
+        description="LQG-Obstacles on Drake: simulate scenarios, draw LQG-Obstacles, reproduce "
+        "the paper's experiments, sweep many seeds and benchmark the selector.",
+        epilog="examples:\n  lqgobs run l-corridor --seed 3 --record run.html --summary run.json\n"
+        "  lqgobs experiment collision-probability --out results\n"
+        "see `lqgobs COMMAND --help` for each command's options.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = sub.add_parser(
         "run",
         help="simulate a scenario and summarise it",
-        description="Simulate a scenario (a built-in name or a YAML file).",
+        description="Simulate a scenario and print a one-line summary. p, bound, noise scale and "
+        "duration default to the scenario file's values. The run stops 1 s after the robot "
+        "first reaches the goal. The recording shows the obstacles, the guiding path, the "
+        "flown trajectory, the current target and the predicted 1 - p ellipsoids (toggle "
+        "drawing/predicted in Meshcat's controls).",
     )
-    run.add_argument("scenario", help="built-in scenario name (see `lqgobs scenarios`) or a .yaml")
-    run.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    run.add_argument("--p", type=float, default=None, help="collision probability bound in (0, 1]")
+    run.add_argument(
+        "scenario",
+        help="built-in scenario name (see `lqgobs scenarios`) or the path of a scenario YAML "
+        "file (README: Scenario files)",
+    )
+    run.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
+    run.add_argument(
+        "--p", type=float, default=None, metavar="P", help="collision probability bound in (0, 1]"
+    )
     run.add_argument(
         "--bound",
         choices=("ellipsoid", "halfspace"),
@@ -220,35 +243,61 @@ def build_parser() -> argparse.ArgumentParser:
         "--noise-scale",
         type=float,
         default=None,
+        metavar="S",
         help="multiply the noise standard deviations (0 = noise-free)",
     )
-    run.add_argument("--duration", type=float, default=None, help="simulated seconds")
-    run.add_argument("--record", default=None, help="write a self-contained Meshcat HTML file")
-    run.add_argument("--summary", default=None, help="write the run summary as JSON")
+    run.add_argument(
+        "--duration", type=float, default=None, metavar="SECONDS", help="simulated seconds"
+    )
+    run.add_argument(
+        "--record", default=None, metavar="FILE.html", help="write a self-contained Meshcat HTML"
+    )
+    run.add_argument(
+        "--summary", default=None, metavar="FILE.json", help="write the run summary as JSON"
+    )
     run.set_defaults(func=cmd_run)
 
-    plot = sub.add_parser("plot-obstacle", help="draw the LQG-Obstacles of one state (Fig. 2/4)")
+    plot = sub.add_parser(
+        "plot-obstacle",
+        help="draw the LQG-Obstacles of one state (Fig. 2/4)",
+        description="Draw the LQG-Obstacles of a planar scenario's start state (position and "
+        "start_velocity) for several p, over the obstacles grown by the robot's radius.",
+    )
     plot.add_argument("scenario", help="a planar scenario (e.g. disc)")
     plot.add_argument(
         "--p",
         type=float,
         nargs="+",
         default=[0.01, 0.02, 0.03, 0.05, 1.0],
-        help="probability bounds to draw",
+        metavar="P",
+        help="probability bounds to draw (default 0.01 0.02 0.03 0.05 1)",
     )
-    plot.add_argument("--bound", choices=("ellipsoid", "halfspace"), default="ellipsoid")
-    plot.add_argument("--out", required=True, help="output PNG file")
+    plot.add_argument(
+        "--bound",
+        choices=("ellipsoid", "halfspace"),
+        default="ellipsoid",
+        help="chance bound (default ellipsoid)",
+    )
+    plot.add_argument("--out", required=True, metavar="FILE.png", help="output PNG file")
     plot.set_defaults(func=cmd_plot_obstacle)
 
-    bench = sub.add_parser("bench", help="time the selector against the brute-force procedure")
+    bench = sub.add_parser(
+        "bench",
+        help="time the selector against the brute-force procedure",
+        description="Replay the control cycles of a seeded run through the vectorised selector "
+        "and, on a subset of the same states, through the paper's brute-force procedure on "
+        "Drake's collision checker; print medians, p95 and the speedup.",
+    )
     bench.add_argument(
         "scenarios",
         nargs="*",
         default=["l-corridor"],
         help="scenarios to benchmark (default: l-corridor)",
     )
-    bench.add_argument("--seed", type=int, default=0)
-    bench.add_argument("--json", default=None, help="write the figures as JSON")
+    bench.add_argument(
+        "--seed", type=int, default=0, metavar="N", help="seed of the replayed run (default 0)"
+    )
+    bench.add_argument("--json", default=None, metavar="FILE.json", help="write the figures")
     bench.set_defaults(func=cmd_bench)
 
     exp = sub.add_parser(
@@ -259,7 +308,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     exp.add_argument("name", choices=list(EXPERIMENTS), help="which experiment")
     exp.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
-    exp.add_argument("--out", default="results", help="output directory (default results/)")
+    exp.add_argument(
+        "--out", default="results", metavar="DIR", help="output directory (default results/)"
+    )
     exp.add_argument(
         "--trials",
         type=int,

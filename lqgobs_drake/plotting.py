@@ -6,17 +6,15 @@ import io
 import os
 from collections.abc import Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
-
-from .geometry import Ball, Box  # noqa: E402
-from .obstacle import LQGObstacle, validate_probability  # noqa: E402
-from .robots import PlanarRobot  # noqa: E402
-from .scenario import Scenario  # noqa: E402
+from .geometry import Ball, Box
+from .obstacle import LQGObstacle, validate_probability
+from .robots import PlanarRobot
+from .scenario import Scenario
 
 
 def obstacle_masks(
@@ -27,6 +25,7 @@ def obstacle_masks(
     resolution: int = 241,
     extent: tuple[float, float, float, float] | None = None,
     chunk: int = 4000,
+    progress=None,
 ):
     """Membership grids of the LQG-Obstacle of the scenario's start state for each p.
 
@@ -52,6 +51,8 @@ def obstacle_masks(
             [obs.contains(x_hat, grid[i : i + chunk]) for i in range(0, grid.shape[0], chunk)]
         )
         masks[p] = inside.reshape(ys.size, xs.size)
+        if progress is not None:
+            progress.update(1)
     return xs, ys, masks
 
 
@@ -62,11 +63,19 @@ def plot_obstacle(
     *,
     bound: str = "ellipsoid",
     resolution: int = 241,
+    progress=None,
 ) -> None:
     """Draw the LQG-Obstacles of the start state for each p into a PNG (paper Fig. 4)."""
-    xs, ys, masks = obstacle_masks(scenario, probabilities, bound=bound, resolution=resolution)
-    fig, ax = plt.subplots(figsize=(6.4, 6.0))
-    cmap = plt.get_cmap("viridis")
+    xs, ys, masks = obstacle_masks(
+        scenario, probabilities, bound=bound, resolution=resolution, progress=progress
+    )
+    # A plain Figure on the Agg canvas: no pyplot, so a notebook's backend is left alone.
+    fig = Figure(figsize=(6.4, 6.0))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
     order = sorted(masks, reverse=False)  # smallest p (largest set) first, drawn underneath
     for i, p in enumerate(order):
         color = cmap(i / max(1, len(order) - 1))
@@ -98,7 +107,6 @@ def plot_obstacle(
     fig.tight_layout()
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
     from .simulate import write_atomically_bytes
 
     write_atomically_bytes(out, buffer.getvalue())

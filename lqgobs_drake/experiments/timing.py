@@ -8,18 +8,14 @@ limit. Here each scenario's cycles are those of a seeded run, replayed through t
 
 from __future__ import annotations
 
-import io
 import json
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ..bench import benchmark_planar, machine_description  # noqa: E402
-from ..simulate import write_atomically, write_atomically_bytes  # noqa: E402
+from ..bench import benchmark_planar, machine_description
+from ..simulate import write_atomically
+from .common import new_figure, save_figure_atomically
 
 PAPER_MS = {"l-corridor": 9.8, "s-maze": 21.4, "3-window": 24.8}
 CAMERA_PERIOD_MS = 1000.0 / 30.0
@@ -66,7 +62,8 @@ def plot_timing(result: dict, path) -> None:
     """Bar chart (log scale) of ours, the brute force and the paper's figure per scenario."""
     names = list(result["rows"])
     x = np.arange(len(names))
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig = new_figure(figsize=(6.4, 3.8))
+    ax = fig.subplots()
     for offset, key, label in (
         (-0.27, "selector_ms_median", "this library (median)"),
         (0.0, "baseline_ms_median", "brute force, Drake (median)"),
@@ -79,10 +76,7 @@ def plot_timing(result: dict, path) -> None:
     ax.set_ylabel("time per control cycle (ms)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    write_atomically_bytes(path, buffer.getvalue())
+    save_figure_atomically(fig, path)
 
 
 def timing_experiment(
