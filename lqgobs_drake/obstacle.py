@@ -20,6 +20,7 @@ The hot path decides most (time, target, primitive) triples from the Euclidean b
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -31,6 +32,9 @@ from .geometry import Ball, Box
 from .prediction import PredictionTables, prediction_tables
 
 BOUNDS = ("ellipsoid", "halfspace")
+# id(tables) → (tables, metric, eig, √w_min, √w_max); the tables object is kept to make the
+# id unambiguous.
+_METRIC_CACHE: dict[int, tuple] = {}
 #: Beyond this Mahalanobis distance a primitive's risk Φ(−D) < 1e-9 is bounded by Φ(−D_lower)
 #: instead of being computed exactly (an upper bound, so conservative).
 EXACT_RISK_CUTOFF = 6.0
@@ -50,11 +54,13 @@ def validate_probability(p) -> float:
     return val
 
 
+@functools.lru_cache(maxsize=256)
 def ellipsoid_radius(p: float, dim: int) -> float:
     """r_p = (χ²_d⁻¹(1 − p))^½: the contour holding 1 − p of a d-D Gaussian (0 for p = 1)."""
     return float(np.sqrt(chi2.ppf(1.0 - p, dim))) if p < 1 else 0.0
 
 
+@functools.lru_cache(maxsize=256)
 def halfspace_radius(p: float) -> float:
     """Φ⁻¹(1 − p): the one-dimensional quantile of a single separating hyperplane."""
     return float(ndtri(1.0 - p)) if p < 1 else 0.0
@@ -107,17 +113,28 @@ class LQGObstacle:
         self._setup_metric()
 
     def _setup_metric(self):
-        sigma = self.tables.Sigma_q + COVARIANCE_FLOOR * np.eye(self.dim)
-        self.metric = np.linalg.inv(sigma)
-        self.metric = 0.5 * (self.metric + np.swapaxes(self.metric, 1, 2))
-        w, U = np.linalg.eigh(self.metric)
-        self._metric_eig = (w, U)
-        self._sqrt_w_min = np.sqrt(w[:, 0])
-        self._sqrt_w_max = np.sqrt(w[:, -1])
-        self._box_solvers = [
-            obs.face_solvers(self.metric) if isinstance(obs, Box) else None
-            for obs in self.obstacles
-        ]
+        # The metric Σ_q⁻¹ depends on the tables only: computed once per tables object and
+        # shared by every obstacle built on them (the quadrotor builds one per primitive).
+        cache = _METRIC_CACHE.get(id(self.tables))
+        if cache is None or cache[0] is not self.tables:
+            sigma = self.tables.Sigma_q + COVARIANCE_FLOOR * np.eye(self.dim)
+            metric = np.linalg.inv(sigma)
+            metric = 0.5 * (metric + np.swapaxes(metric, 1, 2))
+            w, U = np.linalg.eigh(metric)
+            cache = (self.tables, metric, (w, U), np.sqrt(w[:, 0]), np.sqrt(w[:, -1]))
+            if len(_METRIC_CACHE) > 256:
+                _METRIC_CACHE.clear()
+            _METRIC_CACHE[id(self.tables)] = cache
+        _, self.metric, self._metric_eig, self._sqrt_w_min, self._sqrt_w_max = cache
+        # A box's face solvers are built on first use: most boxes are never near enough to
+        # need an exact distance, and building them all is most of the cost of a new model.
+        self._box_solver_cache: list = [None] * len(self.obstacles)
+        self._box_metric_cache: list = [None] * len(self.obstacles)
+
+    def _box_solvers_for(self, i: int):
+        if self._box_solver_cache[i] is None:
+            self._box_solver_cache[i] = self.obstacles[i].face_solvers(self.metric)
+        return self._box_solver_cache[i]
 
     # -- exact distances (reference path, used by tests and plots) -------------------------
     def means(self, x_hat, targets) -> np.ndarray:
@@ -128,9 +145,9 @@ class LQGObstacle:
     def mahalanobis_distances(self, means: np.ndarray) -> np.ndarray:
         """Exact distances (P, J, k) from means (J, k, d) to each grown primitive."""
         out = []
-        for obs, solvers in zip(self.obstacles, self._box_solvers, strict=False):
+        for i, obs in enumerate(self.obstacles):
             if isinstance(obs, Box):
-                out.append(obs.mahalanobis_distance(means, self.metric, solvers))
+                out.append(obs.mahalanobis_distance(means, self.metric, self._box_solvers_for(i)))
             else:
                 out.append(obs.mahalanobis_distance(means, self._metric_eig))
         return np.array(out)
@@ -219,8 +236,7 @@ class LQGObstacle:
                 if not sel.any():
                     continue
                 idx = np.flatnonzero(sel)
-                dist = self._exact(i, means_cm, jj[idx], kk[idx], times)
-                found[idx[dist < r]] = True
+                found[idx[self._closer_than(i, means_cm, jj[idx], kk[idx], times, r)]] = True
             ellipsoid_in = ellipsoid_in.copy()
             ellipsoid_in[jj[found], kk[found]] = True
         if self.bound == "ellipsoid":
@@ -245,12 +261,48 @@ class LQGObstacle:
         inside[kk[risk > self.p]] = True
         return inside
 
+    def _closer_than(self, i, means_cm, jj, kk, times, r) -> np.ndarray:
+        """Whether D_i < r for the given (time, target) pairs: exact where it must be.
+
+        For a box, two cheap bounds come first: the distance to the face's supporting
+        half-space (a lower bound, since the box lies inside it) and the distance to the
+        Euclidean projection onto the box (an upper bound, since that point is in the box).
+        """
+        obs = self.obstacles[i]
+        if not isinstance(obs, Box):
+            return self._exact(i, means_cm, jj, kk, times) < r
+        t = times[jj]
+        q = obs.to_box_frame(means_cm[:, jj, kk].T)  # (N, d) in the box frame
+        sigma_diag, W_box = self._box_metric_for(i)
+        excess = np.maximum(np.abs(q) - obs.half_size, 0.0)
+        lower = np.max(excess / np.sqrt(sigma_diag[t]), axis=-1)
+        err = q - np.clip(q, -obs.half_size, obs.half_size)
+        upper = np.sqrt(np.einsum("na,nab,nb->n", err, W_box[t], err))
+        out = upper < r
+        todo = np.flatnonzero(~out & (lower < r))
+        if todo.size:
+            solvers = self._box_solvers_for(i)
+            out[todo] = obs.mahalanobis_distance_local(q[todo], solvers, t[todo]) < r
+        return out
+
+    def _box_metric_for(self, i: int):
+        """Per-time diag(Rᵀ Σ_q R) (J, d) and Rᵀ Σ_q⁻¹ R (J, d, d) in box i's frame."""
+        if self._box_metric_cache[i] is None:
+            R = self.obstacles[i].rotation
+            sigma = self.tables.Sigma_q + COVARIANCE_FLOOR * np.eye(self.dim)
+            sigma_box = np.einsum("ab,jbc,cd->jad", R.T, sigma, R)
+            W_box = np.einsum("ab,jbc,cd->jad", R.T, self.metric, R)
+            self._box_metric_cache[i] = (np.einsum("jaa->ja", sigma_box), W_box)
+        return self._box_metric_cache[i]
+
     def _exact(self, i, means_cm, jj, kk, times) -> np.ndarray:
         obs = self.obstacles[i]
         pts = means_cm[:, jj, kk].T
         jj = times[jj]  # local time index → table index
         if isinstance(obs, Box):
-            return obs.mahalanobis_distance_local(obs.to_box_frame(pts), self._box_solvers[i], jj)
+            return obs.mahalanobis_distance_local(
+                obs.to_box_frame(pts), self._box_solvers_for(i), jj
+            )
         w, U = self._metric_eig
         return obs.mahalanobis_distance(pts[:, None, :], (w[jj], U[jj]))[:, 0]
 
