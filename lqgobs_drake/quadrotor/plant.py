@@ -308,14 +308,24 @@ def QuadrotorPlant_(T):
 
     Input ports: ``"u"`` (4) = (w*, phi*); ``"motion_noise"`` (7), zero if left unconnected.
     Output port: ``"state"`` (13), the continuous state (no direct feedthrough).
-    Default state: hovering at the origin (phi = m g).
+    Default state: ``initial_state`` (13,), by default hovering at the origin (phi = m g).
     """
 
     class Impl(LeafSystem_[T]):
-        def _construct(self, params: QuadrotorParams | None = None, converter=None):
+        def _construct(
+            self, params: QuadrotorParams | None = None, initial_state=None, converter=None
+        ):
             LeafSystem_[T].__init__(self, converter=converter)
             self.params = QuadrotorParams() if params is None else params
-            x0 = hover_state(np.zeros(3), self.params)
+            if initial_state is None:
+                x0 = hover_state(np.zeros(3), self.params)
+            else:
+                x0 = np.asarray(initial_state, dtype=float).reshape(-1)
+                if x0.shape != (STATE_SIZE,) or not np.all(np.isfinite(x0)):
+                    raise ValueError(
+                        f"initial_state must be {STATE_SIZE} finite numbers, got {initial_state!r}"
+                    )
+            self.initial_state = x0
             self.DeclareContinuousState(BasicVector_[T]([T(float(c)) for c in x0]), 0, 0, 13)
             self.u_port = self.DeclareVectorInputPort("u", INPUT_SIZE)
             self.motion_noise_port = self.DeclareVectorInputPort("motion_noise", MOTION_NOISE_SIZE)
@@ -324,7 +334,9 @@ def QuadrotorPlant_(T):
             )
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, params=other.params, converter=converter)
+            Impl._construct(
+                self, params=other.params, initial_state=other.initial_state, converter=converter
+            )
 
         def DoCalcTimeDerivatives(self, context, derivatives):
             x = context.get_continuous_state_vector().CopyToVector()

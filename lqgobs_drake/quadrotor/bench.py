@@ -1,0 +1,234 @@
+"""Benchmark of the quadrotor's control cycle against the paper's brute-force procedure.
+
+``benchmark_quadrotor`` runs a scenario once (realistic noise, through the Drake diagram),
+records the selector's inputs (x̂, last target) at every cycle, and replays them:
+
+* **selector**: the full cycle as the diagram runs it — cell lookup or relinearisation, then
+  the candidate search — on a fresh linearisation cache warmed along the guiding path as the
+  diagram does, so cache misses occur where the run leaves the warmed cells;
+* **baseline**: the paper's brute force on the same states, with Drake's geometry queries: in a
+  separate ``SceneGraph`` holding the obstacles (grown by the robot radius, as the selector's)
+  one ``Ellipsoid`` per table time on its own frame, shaped as the 1 − p contour of Σ_q(t); for
+  each candidate all frames are posed at μ(t, c) with a fixed ``FramePoseVector`` and
+  ``HasCollisions()`` says whether any ellipsoid meets an obstacle (ellipsoid–ellipsoid pairs
+  are filtered out). As in the paper, every offered candidate is tested and the furthest free
+  one chosen (``baseline_ms_median``); the same search stopped at the first free candidate
+  from the end is reported too (``baseline_early_exit_ms_median``). Building the ellipsoid
+  scene for a new cell is not timed (its counterpart, relinearisation, is timed in the
+  selector).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from pydrake.common import RandomGenerator
+from pydrake.geometry import Box as DrakeBox
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    Ellipsoid,
+    FramePoseVector,
+    GeometryFrame,
+    GeometryInstance,
+    GeometrySet,
+    ProximityProperties,
+    SceneGraph,
+)
+from pydrake.geometry import Sphere as DrakeSphere
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from ..geometry import Box
+from ..scenario import load_scenario, obstacles_from_scene_graph
+from .cache import LinearizationCache
+from .diagram import build_quadrotor_diagram
+from .linearization import to_linear_coordinates
+from .systems import QuadrotorPolicy
+
+
+class _Recorder:
+    """Wraps a policy and keeps its inputs (the selector's calls are the cycle's inputs)."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.calls: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def __call__(self, x_hat, last_target):
+        self.calls.append((np.array(x_hat, dtype=float), np.array(last_target, dtype=float)))
+        return self.policy(x_hat, last_target)
+
+
+def record_cycles(scenario, *, seed: int = 0):
+    """Run ``scenario`` through its Drake diagram, as ``simulate.run_scenario`` does (until one
+    second after reaching the goal), and return ``(calls, setup)``: the selector's (x̂, last
+    target) inputs at every cycle."""
+    diagram, setup = build_quadrotor_diagram(scenario)
+    selector = diagram.GetSubsystemByName("selector")
+    recorder = _Recorder(selector.policy)
+    selector.policy = recorder
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(int(seed)))
+    plant_context = diagram.GetSubsystemByName("plant").GetMyContextFromRoot(context)
+    reached = [None]
+
+    def monitor(root_context):
+        x = plant_context.get_continuous_state_vector().CopyToVector()
+        t = root_context.get_time()
+        if reached[0] is None and np.linalg.norm(x[:3] - scenario.goal) <= scenario.goal_tolerance:
+            reached[0] = t
+        if reached[0] is not None and t >= reached[0] + 1.0:
+            return EventStatus.ReachedTermination(diagram, "goal reached")
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    simulator.Initialize()
+    simulator.AdvanceTo(scenario.duration)
+    return recorder.calls, setup
+
+
+class BruteForceEllipsoids:
+    """The paper's brute-force test with Drake geometry for one linearisation cell.
+
+    ``obstacles``: configuration-space primitives (already grown); ``cell``: a
+    ``LinearizedCell`` whose tables give μ(t, c) and Σ_q(t).
+    """
+
+    def __init__(self, obstacles, cell):
+        self.cell = cell
+        tables = cell.tables
+        radius = cell.obstacle.radius  # r_p of the 1 − p contour
+        self.scene_graph = SceneGraph()
+        sg = self.scene_graph
+        src = sg.RegisterSource("obstacles")
+        for i, obs in enumerate(obstacles):
+            if isinstance(obs, Box):
+                shape = DrakeBox(*obs.size)
+                pose = RigidTransform(RotationMatrix(obs.rotation), obs.center)
+            else:
+                shape, pose = DrakeSphere(obs.radius), RigidTransform(obs.center)
+            gid = sg.RegisterAnchoredGeometry(src, GeometryInstance(pose, shape, f"o{i}"))
+            sg.AssignRole(src, gid, ProximityProperties())
+        self.source = sg.RegisterSource("ellipsoids")
+        self.frames = []
+        self.rotations = []
+        ids = []
+        for j, sigma in enumerate(tables.Sigma_q):
+            w, U = np.linalg.eigh(0.5 * (sigma + sigma.T))
+            if np.linalg.det(U) < 0:
+                U[:, 0] = -U[:, 0]
+            axes = radius * np.sqrt(np.maximum(w, 1e-18))
+            fid = sg.RegisterFrame(self.source, GeometryFrame(f"t{j}"))
+            gid = sg.RegisterGeometry(
+                self.source, fid, GeometryInstance(RigidTransform(), Ellipsoid(*axes), f"e{j}")
+            )
+            sg.AssignRole(self.source, gid, ProximityProperties())
+            self.frames.append(fid)
+            self.rotations.append(RotationMatrix(U))
+            ids.append(gid)
+        sg.collision_filter_manager().Apply(
+            CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids))
+        )
+        self.context = sg.CreateDefaultContext()
+        self.pose_port = sg.get_source_pose_port(self.source)
+        self.query_port = sg.get_query_output_port()
+
+    def inside(self, x_lin, target) -> bool:
+        """Does the 1 − p ellipsoid at some table time meet an obstacle, for one target?"""
+        means = self.cell.tables.means(x_lin, np.asarray(target, dtype=float)[None])[:, 0, :]
+        poses = FramePoseVector()
+        for fid, rot, mu in zip(self.frames, self.rotations, means, strict=True):
+            poses.set_value(fid, RigidTransform(rot, mu))
+        self.pose_port.FixValue(self.context, poses)
+        return bool(self.query_port.Eval(self.context).HasCollisions())
+
+    def furthest_free(self, x_lin, candidates, *, early_exit: bool = False) -> int:
+        """Index of the last candidate (k, 3) whose ellipsoids meet nothing, or −1.
+
+        The paper's procedure tests every candidate; ``early_exit`` stops at the first free
+        one from the end (same answer)."""
+        best = -1
+        for i in range(len(candidates) - 1, -1, -1):
+            if not self.inside(x_lin, candidates[i]):
+                if early_exit:
+                    return i
+                best = max(best, i)
+        return best
+
+
+def benchmark_quadrotor(
+    scenario_name: str, *, cycles: int = 300, seed: int = 0, baseline_cycles: int = 60
+) -> dict:
+    """Time the quadrotor's control cycle and the brute force on the states of a real run.
+
+    ``cycles``: how many recorded cycles to replay (the run's first ones; a run that ends
+    earlier gives fewer); ``baseline_cycles``: how many of them, evenly spread, the slow brute
+    force replays. Returns a dict with ``selector_ms_median``, ``selector_ms_p95``,
+    ``baseline_ms_median``, ``speedup`` (ratio of medians), plus ``cycles``,
+    ``baseline_cycles``, ``cache_misses``, ``miss_ms_median``, ``selector_ms_p95_hits`` (the
+    cycles without a cache miss), ``baseline_early_exit_ms_median``, ``speedup_early_exit``
+    and ``agreement`` (fraction of the baseline's cycles where both chose the same candidate).
+    """
+    scenario = load_scenario(scenario_name)
+    calls, setup = record_cycles(scenario, seed=seed)
+    calls = calls[: int(cycles)]
+    obstacles = obstacles_from_scene_graph(setup.scene_graph, 3)
+    cache = LinearizationCache(
+        obstacles,
+        radius=scenario.robot_radius,
+        p=scenario.p,
+        bound=scenario.bound,
+        noise_scale=scenario.noise_scale,
+        params=setup.params,
+    )
+    cache.warm_along(setup.path.points)
+    policy = QuadrotorPolicy(cache, setup.path)
+    sel_ms, miss_ms, hit_ms, chosen = [], [], [], []
+    for x_hat, last in calls:
+        misses = cache.misses
+        start = time.perf_counter()
+        selection, _ = policy(x_hat, last)
+        elapsed = (time.perf_counter() - start) * 1e3
+        sel_ms.append(elapsed)
+        (miss_ms if cache.misses > misses else hit_ms).append(elapsed)
+        chosen.append(selection.index)
+    sel_ms = np.array(sel_ms)
+
+    picks = np.unique(np.linspace(0, len(calls) - 1, min(baseline_cycles, len(calls))).astype(int))
+    brute: dict = {}
+    base_ms, early_ms, agree = [], [], 0
+    for i in picks:
+        x_hat, _ = calls[i]
+        cell = cache.cell_at(x_hat[:3])
+        if cell.key not in brute:
+            brute[cell.key] = BruteForceEllipsoids(cell.obstacle.obstacles, cell)
+        bf = brute[cell.key]
+        x_lin = to_linear_coordinates(x_hat, setup.params)
+        offered = policy.offered(x_hat[:3])
+        cands = setup.path.candidates[offered]
+        start = time.perf_counter()
+        j = bf.furthest_free(x_lin, cands)
+        base_ms.append((time.perf_counter() - start) * 1e3)
+        start = time.perf_counter()
+        bf.furthest_free(x_lin, cands, early_exit=True)
+        early_ms.append((time.perf_counter() - start) * 1e3)
+        agree += int((offered[j] if j >= 0 else -1) == chosen[i])
+    base_ms = np.array(base_ms)
+    median = float(np.median(sel_ms))
+    return {
+        "scenario": scenario_name,
+        "cycles": int(sel_ms.size),
+        "selector_ms_median": median,
+        "selector_ms_p95": float(np.percentile(sel_ms, 95)),
+        "cache_misses": len(miss_ms),
+        "miss_ms_median": float(np.median(miss_ms)) if miss_ms else None,
+        "selector_ms_p95_hits": float(np.percentile(hit_ms, 95)) if hit_ms else None,
+        "baseline_cycles": int(base_ms.size),
+        "baseline_ms_median": float(np.median(base_ms)),
+        "speedup": float(np.median(base_ms) / median),
+        "baseline_early_exit_ms_median": float(np.median(early_ms)),
+        "speedup_early_exit": float(np.median(early_ms) / median),
+        "agreement": agree / max(1, base_ms.size),
+    }

@@ -1,0 +1,295 @@
+"""Relinearisation with a cache: per position cell, the Kalman gain, tables and LQG-Obstacle.
+
+The steady state nearest an estimate x̂ is hover at its position. A, B, V (hence the LQR gains)
+are the same at every hover, and only the camera rows of H change with the position (see
+``linearization``). The cache therefore quantises the position to a grid of ``cell_size``
+(default 0.5 m): an estimate is linearised at hover over the nearest grid point (at most
+``cell_size / 2`` per axis away), and per grid point it keeps the discrete Kalman gain, the
+posterior covariance P⁺, the sampled-data prediction tables and an ``LQGObstacle`` that shares
+them. What the quantisation costs is measured in ``tests/test_quadrotor_model.py``.
+
+``LinearizedCell`` is the "robot" an ``LQGObstacle`` expects: ``closed_loop`` (a ``ClosedLoop``
+whose ``K`` is the *discrete filter-form* gain and ``P`` the posterior covariance P⁺; its
+``A_aug``/``B_aug``/``M_aug`` are the between-frame flow, without the frame's update, so do not
+feed it to ``prediction.prediction_tables`` — the cell's own ``tables`` are the right ones),
+``radius`` and ``num_configurations``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ModelError
+from ..geometry import Ball, Box
+from ..linear import ClosedLoop, LinearGaussianModel
+from ..obstacle import LQGObstacle
+from ..prediction import PredictionTables, discrete_step
+from .linearization import (
+    C_POSITION,
+    QUADROTOR_Q,
+    QUADROTOR_R,
+    REGULARIZING_STATE_COST,
+    X_TARGET,
+    DiscreteKalman,
+    HoverLinearization,
+    HoverLQR,
+    check_hover_model,
+    hover_lqr,
+    kalman_from_discrete,
+    linearize_hover,
+)
+from .obstacle import CulledLQGObstacle
+from .params import QuadrotorParams
+from .tables import between_frames_step, sampled_data_tables
+
+#: Default cell size of the linearisation grid, m.
+DEFAULT_CELL_SIZE = 0.5
+#: A zero noise scale is floored at this value in the *model* only (the Kalman filter and the
+#: tables need positive definite noise); the simulation then runs noise-free.
+MODEL_NOISE_FLOOR = 1e-6
+
+
+@dataclass
+class LinearizedCell:
+    """Everything the loop needs at one linearisation point (see module doc)."""
+
+    key: tuple[int, int, int]
+    linearization: HoverLinearization
+    kalman: DiscreteKalman
+    closed_loop: ClosedLoop
+    tables: PredictionTables
+    obstacle: LQGObstacle
+    radius: float
+    num_configurations: int = 3
+
+    @property
+    def position(self) -> np.ndarray:
+        """The hover position (3,) this cell is linearised at, m."""
+        return self.linearization.position
+
+    @property
+    def K(self) -> np.ndarray:
+        """Filter-form Kalman gain (13, 13): x̂⁺ = x̂⁻ + K (z − h(x̂⁻))."""
+        return self.kalman.K
+
+
+class LinearizationCache:
+    """Cells of the linearisation grid, built on first use (see module doc).
+
+    ``obstacles``: workspace primitives (``Sphere``/``Box``, 3-D); ``radius`` (m) the robot's;
+    ``p``, ``bound``: the LQG-Obstacle's; ``noise_scale`` multiplies the noise stds of
+    ``params``; ``frame_period`` (s) is the estimator's update period (the camera's).
+    ``hits`` and ``misses`` count ``cell`` calls.
+    """
+
+    def __init__(
+        self,
+        obstacles: Sequence[Ball | Box],
+        *,
+        radius: float,
+        p: float = 0.03,
+        bound: str = "ellipsoid",
+        noise_scale: float = 1.0,
+        params: QuadrotorParams | None = None,
+        cell_size: float = DEFAULT_CELL_SIZE,
+        Q=QUADROTOR_Q,
+        R=QUADROTOR_R,
+        regularization: float = REGULARIZING_STATE_COST,
+        horizon: float | None = None,
+    ):
+        self.params = QuadrotorParams() if params is None else params
+        self.obstacles = list(obstacles)
+        self.radius = float(radius)
+        self.p = p
+        self.bound = bound
+        try:
+            scale = float(noise_scale)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"noise_scale must be a number, got {noise_scale!r}") from exc
+        if not (np.isfinite(scale) and scale >= 0):
+            raise ModelError(f"noise_scale must be finite and >= 0, got {noise_scale!r}")
+        self.noise_scale = scale
+        if not (np.isfinite(cell_size) and cell_size > 0):
+            raise ModelError(f"cell_size must be > 0, got {cell_size!r}")
+        self.cell_size = float(cell_size)
+        self.frame_period = 1.0 / self.params.sample_rate
+        self.horizon = horizon
+        model_scale = max(scale, MODEL_NOISE_FLOOR)
+        self.motion_noise = self.params.motion_noise_covariance(model_scale)  # (7, 7) density
+        self.measurement_noise = self.params.measurement_noise_covariance(model_scale)  # per sample
+        self._cells: dict[tuple[int, int, int], LinearizedCell] = {}
+        self.hits = 0
+        self.misses = 0
+        # A, B do not depend on the hover position: one LQR design serves every cell.
+        ref = linearize_hover([0.0, 0.0, 1.0], self.params)
+        self.reference = ref
+        self.lqr: HoverLQR = hover_lqr(ref.A, ref.B, Q=Q, R=R, regularization=regularization)
+        # Neither the plant's discretisation nor the loop's flow between frames depends on H:
+        # computed once, only the frame's update (K, H) is per cell.
+        self.motion_density = ref.V @ self.motion_noise @ ref.V.T
+        n = ref.A.shape[0]
+        self.F, _, self.Qd = discrete_step(
+            ref.A, np.zeros((n, 1)), self.motion_density, self.frame_period
+        )
+        self.flow = between_frames_step(
+            ref.A, ref.B, self.motion_density, self.lqr.L, self.lqr.E, self.frame_period
+        )
+
+    # -- keys --------------------------------------------------------------------------------
+    def key(self, position) -> tuple[int, int, int]:
+        """Grid key of the cell nearest ``position`` (3,)."""
+        q = np.rint(np.asarray(position, dtype=float)[:3] / self.cell_size)
+        return (int(q[0]), int(q[1]), int(q[2]))
+
+    def key_position(self, key) -> np.ndarray:
+        """The hover position (3,) of a cell key, m."""
+        return np.asarray(key, dtype=float) * self.cell_size
+
+    def __len__(self) -> int:
+        return len(self._cells)
+
+    def cell_at(self, position) -> LinearizedCell:
+        """The cell linearised nearest to ``position`` (3,)."""
+        return self.cell(self.key(position))
+
+    def cell(self, key) -> LinearizedCell:
+        """The cell of ``key`` (3 ints), built on first use."""
+        key = tuple(int(k) for k in key)
+        found = self._cells.get(key)
+        if found is not None:
+            self.hits += 1
+            return found
+        self.misses += 1
+        built = self._build(key)
+        self._cells[key] = built
+        return built
+
+    def warm_along(self, points, *, step: float = 0.1) -> int:
+        """Build the cells of a polyline ``points`` (w, 3), sampled every ``step`` m, ahead of
+        time (a run mostly stays near its guiding path). Returns the number built."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        samples = [pts[:1]]
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            count = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
+            samples.append(a + np.linspace(0.0, 1.0, count + 1)[1:, None] * (b - a))
+        built = 0
+        for key in dict.fromkeys(self.key(q) for q in np.vstack(samples)):
+            if key not in self._cells:
+                self._cells[key] = self._build(key)
+                built += 1
+        return built
+
+    # -- building ----------------------------------------------------------------------------
+    def _build(self, key) -> LinearizedCell:
+        P = self.params
+        lin = linearize_hover(self.key_position(key), P)
+        if not (
+            np.allclose(lin.A, self.reference.A, rtol=0, atol=1e-12)
+            and np.allclose(lin.B, self.reference.B, rtol=0, atol=1e-12)
+            and np.allclose(lin.V, self.reference.V, rtol=0, atol=1e-12)
+        ):
+            raise ModelError(
+                f"quadrotor hover at {lin.position.tolist()}: A, B differ from the reference "
+                "hover; the shared LQR design does not apply"
+            )
+        check_hover_model(lin)
+        density = self.motion_density
+        Nd = lin.W @ self.measurement_noise @ lin.W.T
+        name = f"quadrotor hover at {lin.position.tolist()}"
+        kf = kalman_from_discrete(self.F, self.Qd, lin.H, Nd, self.frame_period, name=name)
+        lqr = self.lqr
+        tables = sampled_data_tables(
+            lin.A,
+            lin.B,
+            density,
+            lin.H,
+            Nd,
+            lqr.L,
+            lqr.E,
+            kf.K,
+            kf.P_plus,
+            C_POSITION,
+            self.frame_period,
+            horizon=self.horizon,
+            flow=self.flow,
+        )
+        model = LinearGaussianModel(
+            A=lin.A,
+            B=lin.B,
+            C=C_POSITION,
+            H=lin.H,
+            motion_noise=density,
+            # Spectral density equivalent to the per-sample covariance (for reference only).
+            measurement_noise=Nd * self.frame_period,
+            Q=lqr.Q,
+            R=lqr.R,
+            state_cost=lqr.Qx - C_POSITION.T @ lqr.Q @ C_POSITION,
+            steady_state_map=(X_TARGET, np.zeros((lin.B.shape[1], 3))),
+            name=name,
+        )
+        n = lin.A.shape[0]
+        Z = np.zeros((n, n))
+        BL, BE = lin.B @ lqr.L, lin.B @ lqr.E
+        loop = ClosedLoop(
+            model=model,
+            L=lqr.L,
+            E=lqr.E,
+            S=lqr.S,
+            K=kf.K,
+            P=kf.P_plus,
+            A_aug=np.block([[lin.A, -BL], [Z, lin.A - BL]]),
+            B_aug=np.vstack([BE, BE]),
+            M_aug=np.block([[density, Z], [Z, Z]]),
+        )
+        cell = LinearizedCell(key, lin, kf, loop, tables, None, self.radius)  # type: ignore[arg-type]
+        cell.obstacle = CulledLQGObstacle(
+            cell, self.obstacles, p=self.p, bound=self.bound, tables=tables
+        )
+        return cell
+
+
+_SHARED: dict = {}
+#: How many caches ``shared_cache`` keeps (least recently used are dropped).
+SHARED_CACHE_SIZE = 8
+
+
+def _obstacle_signature(obs) -> tuple:
+    if isinstance(obs, Box):
+        return ("box", obs.center.tobytes(), obs.size.tobytes(), obs.rotation.tobytes())
+    return ("ball", obs.center.tobytes(), float(obs.radius))
+
+
+def shared_cache(
+    obstacles: Sequence[Ball | Box],
+    *,
+    radius: float,
+    p: float,
+    bound: str,
+    noise_scale: float,
+    params: QuadrotorParams,
+) -> LinearizationCache:
+    """A ``LinearizationCache`` shared by every diagram of the same settings in this process.
+
+    The cells are a pure function of these arguments, so runs of one scenario with different
+    seeds can share them (a cell takes ~40 ms to build; a cache hit ~10 µs).
+    """
+    key = (
+        tuple(_obstacle_signature(o) for o in obstacles),
+        float(radius),
+        float(p),
+        str(bound),
+        float(noise_scale),
+        params,
+    )
+    cache = _SHARED.pop(key, None)
+    if cache is None:
+        cache = LinearizationCache(
+            obstacles, radius=radius, p=p, bound=bound, noise_scale=noise_scale, params=params
+        )
+    _SHARED[key] = cache
+    while len(_SHARED) > SHARED_CACHE_SIZE:
+        _SHARED.pop(next(iter(_SHARED)))
+    return cache

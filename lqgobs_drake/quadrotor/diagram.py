@@ -1,0 +1,219 @@
+"""The quadrotor scenario's Drake diagram (issue 3), called by ``diagram.build_diagram``.
+
+Subsystems (by name): ``scene_graph``, ``motion_noise``, ``motion_noise_scaling``, ``plant``,
+``measurement_noise``, ``measurement_noise_scaling``, ``sensors``, ``estimator``, ``selector``,
+``controller``, ``robot_pose``, ``clearance`` and the loggers ``state_log``, ``x_hat_log``,
+``target_log``, ``status_log``, ``clearance_log``. Exported outputs: ``state``, ``x_hat``,
+``target``, ``status``, ``clearance`` (as the planar diagram, so ``simulate.run_scenario``
+runs it unchanged).
+
+Noise, only through ``RandomSource`` s: motion noise (7) sampled every
+``NOISE_SAMPLE_PERIOD`` = 5 ms and scaled by sqrt(M / h) (white noise of spectral density M);
+measurement noise (13) sampled at the camera's rate and scaled by the per-sample stds (every
+sensor, IMU included, is read by the estimator at the camera's 30 Hz frames). Both are scaled
+by ``scenario.noise_scale``.
+
+Start: the robot hovers at rest at ``scenario.start`` and the estimate starts there too. The
+selector's initial target, which it holds while no candidate has been free yet, is the guiding
+path's second point (the take-off point of S-Maze), or the start for a one-point path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common import RandomDistribution
+from pydrake.geometry import (
+    GeometryFrame,
+    GeometryInstance,
+    MakePhongIllustrationProperties,
+    Meshcat,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    ProximityProperties,
+    Role,
+    SceneGraph,
+)
+from pydrake.geometry import Sphere as DrakeSphere
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import MatrixGain, RandomSource
+
+from ..diagram import ROBOT_COLOR, _add_loggers
+from ..errors import ScenarioError
+from ..scenario import Scenario, obstacles_from_scene_graph, register_obstacles
+from ..selection import GuidingPath
+from ..systems.common import ClearanceMonitor, RobotPose
+from .cache import LinearizationCache, shared_cache
+from .linearization import C_POSITION
+from .params import MEASUREMENT_SIZE, MOTION_NOISE_SIZE, QuadrotorParams
+from .plant import QuadrotorPlant, hover_state
+from .sensors import QuadrotorSensors
+from .systems import QuadrotorController, QuadrotorKalmanFilter, QuadrotorPolicy, QuadrotorSelector
+
+#: Sample period (s) of the held Gaussian samples that approximate the motion's white noise.
+NOISE_SAMPLE_PERIOD = 0.005
+
+
+@dataclass
+class QuadrotorSetup:
+    """What ``build_quadrotor_diagram`` made besides the diagram: the linearisation cache
+    (with the selector's obstacles, read back from the SceneGraph), the guiding path, the
+    obstacle geometry ids, the SceneGraph, the visualiser (or None) and the constants."""
+
+    cache: LinearizationCache
+    path: GuidingPath
+    obstacle_ids: list
+    scene_graph: SceneGraph
+    params: QuadrotorParams
+    initial_state: np.ndarray
+    visualizer: MeshcatVisualizer | None = None
+
+    @property
+    def obstacle(self):
+        """The LQG-Obstacle of the cell at the start (for plots and diagnostics)."""
+        return self.cache.cell_at(self.initial_state[:3]).obstacle
+
+
+def build_quadrotor_diagram(
+    scenario: Scenario,
+    *,
+    meshcat: Meshcat | None = None,
+    selector_period: float | None = None,
+    log_period: float = 0.0,
+    simulated_noise_scale: float | None = None,
+    params: QuadrotorParams | None = None,
+    cache: LinearizationCache | None = None,
+    warm: bool = True,
+) -> tuple[Diagram, QuadrotorSetup]:
+    """Build the closed-loop diagram of a quadrotor ``scenario``; returns ``(diagram, setup)``.
+
+    ``selector_period`` (s) must be a whole number of camera frames (default: one frame), so
+    that the selector always reads an estimate just after an update. ``log_period`` 0 logs at
+    every integrator step. ``simulated_noise_scale``: the filter, tables and LQG-Obstacle are
+    designed for ``scenario.noise_scale``; the simulated noise uses this scale when given.
+    ``cache``: a ``LinearizationCache`` for the same scenario settings (obstacles, p, bound,
+    noise scale, params); by default the process-wide ``shared_cache`` of those settings, so
+    that runs with different seeds share the cells. ``warm``: build the cells along the
+    guiding path before the run (so that the control cycles rarely miss).
+    """
+    if scenario.robot_type != "quadrotor":
+        raise ScenarioError(
+            f"{scenario.source}: robot type {scenario.robot_type!r} is not quadrotor"
+        )
+    P = QuadrotorParams() if params is None else params
+    frame = 1.0 / P.sample_rate
+    period = frame if selector_period is None else float(selector_period)
+    frames = period / frame
+    if not (period > 0 and abs(frames - round(frames)) < 1e-6 and round(frames) >= 1):
+        raise ScenarioError(
+            f"selector period {period!r} s must be a whole number of camera frames ({frame:.6g} s)"
+        )
+    x0 = hover_state(scenario.start, P)
+    x0[3:6] = scenario.start_velocity if scenario.start_velocity is not None else 0.0
+
+    builder = DiagramBuilder()
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    obstacle_ids = register_obstacles(scene_graph, scenario)
+    robot_source = scene_graph.RegisterSource("robot")
+    frame_id = scene_graph.RegisterFrame(robot_source, GeometryFrame("robot"))
+    radius = scenario.robot_radius
+    gid = scene_graph.RegisterGeometry(
+        robot_source,
+        frame_id,
+        GeometryInstance(RigidTransform(), DrakeSphere(radius if radius > 0 else 0.05), "robot"),
+    )
+    scene_graph.AssignRole(robot_source, gid, MakePhongIllustrationProperties(ROBOT_COLOR))
+    robot_geometry_id = None
+    if radius > 0:
+        scene_graph.AssignRole(robot_source, gid, ProximityProperties())
+        robot_geometry_id = gid
+
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    if cache is None:
+        # The selector's obstacles are read back from the SceneGraph: one source of truth.
+        cache = shared_cache(
+            obstacles_from_scene_graph(scene_graph, 3),
+            radius=radius,
+            p=scenario.p,
+            bound=scenario.bound,
+            noise_scale=scenario.noise_scale,
+            params=P,
+        )
+    if warm:
+        cache.warm_along(path.points)
+    scale = scenario.noise_scale if simulated_noise_scale is None else float(simulated_noise_scale)
+    if not (np.isfinite(scale) and scale >= 0):
+        raise ScenarioError(f"simulated_noise_scale must be >= 0, got {simulated_noise_scale!r}")
+
+    plant = builder.AddNamedSystem("plant", QuadrotorPlant(P, initial_state=x0))
+    motion_noise = builder.AddNamedSystem(
+        "motion_noise",
+        RandomSource(RandomDistribution.kGaussian, MOTION_NOISE_SIZE, NOISE_SAMPLE_PERIOD),
+    )
+    motion_scaling = builder.AddNamedSystem(
+        "motion_noise_scaling",
+        MatrixGain(np.diag(P.motion_noise_std(scale) / np.sqrt(NOISE_SAMPLE_PERIOD))),
+    )
+    measurement_noise = builder.AddNamedSystem(
+        "measurement_noise",
+        RandomSource(RandomDistribution.kGaussian, MEASUREMENT_SIZE, frame),
+    )
+    measurement_scaling = builder.AddNamedSystem(
+        "measurement_noise_scaling", MatrixGain(np.diag(P.measurement_noise_std(scale)))
+    )
+    sensors = builder.AddNamedSystem("sensors", QuadrotorSensors(P))
+    estimator = builder.AddNamedSystem("estimator", QuadrotorKalmanFilter(cache, x0, period=frame))
+    initial_target = path.points[1] if path.points.shape[0] > 1 else scenario.start
+    selector = builder.AddNamedSystem(
+        "selector",
+        QuadrotorSelector(
+            QuadrotorPolicy(cache, path),
+            initial_target=initial_target,
+            initial_key=cache.key(scenario.start),
+            period=period,
+        ),
+    )
+    controller = builder.AddNamedSystem("controller", QuadrotorController(cache))
+    pose = builder.AddNamedSystem("robot_pose", RobotPose(frame_id, C_POSITION))
+    clearance = builder.AddNamedSystem(
+        "clearance",
+        ClearanceMonitor(obstacle_ids, C_POSITION, robot_geometry_id=robot_geometry_id),
+    )
+
+    def connect(src, out_name, dst, in_name):
+        builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
+
+    connect(motion_noise, "output", motion_scaling, "u0")
+    connect(motion_scaling, "y0", plant, "motion_noise")
+    connect(measurement_noise, "output", measurement_scaling, "u0")
+    connect(measurement_scaling, "y0", sensors, "measurement_noise")
+    connect(plant, "state", sensors, "state")
+    connect(sensors, "z", estimator, "z")
+    connect(controller, "u", estimator, "u")
+    connect(controller, "u", plant, "u")
+    connect(estimator, "x_hat", selector, "x_hat")
+    connect(estimator, "x_hat", controller, "x_hat")
+    connect(selector, "target", controller, "target")
+    connect(selector, "linearization", estimator, "linearization")
+    connect(plant, "state", pose, "state")
+    builder.Connect(
+        pose.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(robot_source)
+    )
+    builder.Connect(scene_graph.get_query_output_port(), clearance.GetInputPort("geometry_query"))
+    connect(plant, "state", clearance, "state")
+
+    _add_loggers(builder, plant, estimator, selector, clearance, log_period, period)
+    visualizer = None
+    if meshcat is not None:
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder,
+            scene_graph,
+            meshcat,
+            MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
+        )
+    diagram = builder.Build()
+    diagram.set_name(f"lqgobs_{scenario.name}")
+    setup = QuadrotorSetup(cache, path, obstacle_ids, scene_graph, P, x0, visualizer)
+    return diagram, setup

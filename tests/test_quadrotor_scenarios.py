@@ -1,0 +1,86 @@
+"""The quadrotor's scenarios through ``simulate.run_scenario`` (the ``lqgobs run`` path):
+S-Maze and 3-Window at the realistic noise, and the paper's noise experiment (Fig. 8b).
+
+Ground truth is Drake's signed distance between the robot's sphere and every obstacle box
+(``ClearanceMonitor``), logged at every integrator step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lqgobs_drake.scenario import load_scenario
+from lqgobs_drake.simulate import run_scenario
+
+SEEDS = range(10)
+
+
+def _check_reached_without_collision(name):
+    scenario = load_scenario(name)
+    assert scenario.robot_type == "quadrotor" and scenario.p == 0.03
+    for seed in SEEDS:
+        s = run_scenario(scenario, seed=seed).summary
+        assert s["reached_goal"], (name, seed, s)
+        assert not s["collided"] and s["min_clearance_m"] > 0.0, (name, seed, s)
+        # Reached in time, and the 1 s after it is spent at the goal.
+        assert s["time_to_goal_s"] < 15.0 and s["final_distance_to_goal_m"] < 0.4
+        assert s["blocked_cycles"] <= 5
+
+
+def test_s_maze_realistic_noise_ten_seeds_reach_the_goal_without_collision():
+    _check_reached_without_collision("s-maze")
+
+
+def test_3_window_realistic_noise_ten_seeds_reach_the_goal_without_collision():
+    _check_reached_without_collision("3-window")
+
+
+def _corridor_clearance(result):
+    """Time-weighted mean clearance (m) in the S-corridor (x < 6 m) before reaching the goal."""
+    t, c, p = result.times, result.clearance, result.positions
+    t_goal = result.summary["time_to_goal_s"] or t[-1]
+    dt = np.diff(t, append=t[-1])
+    inside = (p[:, 0] < 6.0) & (t <= t_goal)
+    return float(np.sum(c[inside] * dt[inside]) / np.sum(dt[inside]))
+
+
+@pytest.mark.slow
+def test_s_maze_noise_experiment():
+    """0, 1, 2, 5 x the realistic noise reach the goal, keeping further from the walls as the
+    noise grows (mean corridor clearance over 4 seeds; the smallest clearance after take-off);
+    at 10 x no target in the corridor is safe enough: the robot hovers in the entrance room
+    without collision."""
+    base = load_scenario("s-maze")
+    corridor, closest = {}, {}
+    for scale in (0.0, 1.0, 2.0, 5.0):
+        scenario = base.with_overrides(noise_scale=scale)
+        values, mins = [], []
+        for seed in range(1 if scale == 0 else 4):  # 0 x is deterministic
+            r = run_scenario(scenario, seed=seed)
+            assert r.summary["reached_goal"] and not r.summary["collided"], (scale, seed)
+            values.append(_corridor_clearance(r))
+            mins.append(r.clearance[r.times > 1.0].min())
+        corridor[scale], closest[scale] = np.mean(values), np.mean(mins)
+    ordered = [corridor[k] for k in sorted(corridor)]
+    assert np.all(np.diff(ordered) > 0), corridor
+    assert np.all(np.diff([closest[k] for k in sorted(closest)]) > 0), closest
+    assert corridor[5.0] - corridor[0.0] > 0.1
+    r = run_scenario(base.with_overrides(noise_scale=10.0), seed=0)
+    s = r.summary
+    assert not s["collided"] and s["min_clearance_m"] > 0.0, s
+    assert not s["reached_goal"] and s["simulated_s"] == pytest.approx(base.duration)
+    # It stopped short, near the entrance (the east room, x > 6 m), and said so.
+    assert np.all(r.positions[r.times > 5.0, 0] > 6.0)
+    assert s["blocked_cycles"] > 0
+
+
+def test_benchmark_runs_and_beats_the_brute_force():
+    from lqgobs_drake.quadrotor.bench import benchmark_quadrotor
+
+    out = benchmark_quadrotor("s-maze", cycles=120, baseline_cycles=8)
+    for key in ("selector_ms_median", "selector_ms_p95", "baseline_ms_median", "speedup"):
+        assert np.isfinite(out[key]) and out[key] > 0, out
+    assert out["agreement"] == 1.0  # the brute force chooses the same candidates
+    # Generous bounds for a loaded CI machine (measured: 0.18 ms median, 60x).
+    assert out["selector_ms_median"] < 5.0 and out["speedup"] > 5.0, out
