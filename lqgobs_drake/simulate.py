@@ -198,6 +198,15 @@ def draw_run(
     _draw_run(meshcat, result, setup, animation=animation, prediction_period=prediction_period)
 
 
+def _time_mean(times: np.ndarray, values: np.ndarray) -> float:
+    """Time-weighted mean of a logged signal (the integrator's steps are uneven)."""
+    if values.size == 0:
+        return float("inf")
+    if values.size == 1 or times[-1] <= times[0]:
+        return float(values[0])
+    return float(np.trapezoid(values, times) / (times[-1] - times[0]))
+
+
 def summarise(scenario, seed, times, states, clearance, status, reached_at) -> dict:
     """The run summary of ``lqgobs run --summary`` (see the README for the fields)."""
     ms = status[:, STATUS_FIELDS.index("compute_ms")] if status.size else np.zeros(0)
@@ -214,7 +223,7 @@ def summarise(scenario, seed, times, states, clearance, status, reached_at) -> d
         "reached_goal": reached_at is not None,
         "collided": bool(min_clear < 0.0),
         "min_clearance_m": min_clear,
-        "mean_clearance_m": float(np.mean(clearance)) if clearance.size else float("inf"),
+        "mean_clearance_m": _time_mean(times, clearance),
         "time_to_goal_s": None if reached_at is None else float(reached_at),
         "simulated_s": float(times[-1]) if times.size else 0.0,
         "final_distance_to_goal_m": float(np.linalg.norm(final_pos - scenario.goal)),

@@ -31,6 +31,33 @@ FIELDS = (
 )
 
 
+def on_the_way(result, *, leave_start_m: float = 1.0) -> np.ndarray:
+    """Mask (N,) of the log samples from when the robot is ``leave_start_m`` from its start
+    until it reaches the goal (or the run ends): the take-off beside the floor and the hover
+    at the goal would otherwise dominate the clearance figures."""
+    t, p = result.times, result.positions
+    away = np.linalg.norm(p - p[0], axis=1) >= leave_start_m
+    if not away.any():
+        return np.zeros(t.shape, dtype=bool)
+    t1 = result.summary["time_to_goal_s"] or t[-1]
+    return (t >= t[np.argmax(away)]) & (t <= t1)
+
+
+def path_mean_clearance(result) -> float:
+    """Time-weighted mean clearance (m) on the way (see ``on_the_way``)."""
+    sel = on_the_way(result)
+    t, c = result.times[sel], result.clearance[sel]
+    if t.size < 2:
+        return float(c.mean()) if c.size else float("nan")
+    return float(np.trapezoid(c, t) / (t[-1] - t[0]))
+
+
+def closest_approach(result) -> float:
+    """Smallest clearance (m) on the way (see ``on_the_way``): how close the turns cut."""
+    sel = on_the_way(result)
+    return float(result.clearance[sel].min()) if sel.any() else float("nan")
+
+
 def run_noise_sweep(
     *,
     seed: int = 0,
@@ -38,17 +65,18 @@ def run_noise_sweep(
     scenario: str = "s-maze",
     duration: float | None = None,
     progress: bool = True,
+    kinds=("maximum_likelihood", "noisy"),
 ) -> dict:
     """Run each noise level (ML and noisy); returns {"levels": [...], "runs": [...]}.
 
     Each run holds ``level``, ``kind`` ("maximum_likelihood" or "noisy"), ``seed``, the
-    summary's ``FIELDS`` and ``positions`` (N, 3).
+    summary's ``FIELDS``, ``path_mean_clearance_m``, ``closest_approach_m`` (the clearance
+    figures on the way, see ``on_the_way``) and ``positions`` (N, 3).
     """
     base = load_scenario(scenario)
     runs = []
-    kinds = ("maximum_likelihood", "noisy")
     with tqdm(
-        total=len(levels) * 2, desc=NAME, unit="run", disable=not progress, leave=False
+        total=len(levels) * len(kinds), desc=NAME, unit="run", disable=not progress, leave=False
     ) as bar:
         for level in levels:
             design = base.with_overrides(noise_scale=float(level))
@@ -62,6 +90,8 @@ def run_noise_sweep(
                 )
                 row = {"level": float(level), "kind": kind, "seed": int(seed)}
                 row.update({f: result.summary[f] for f in FIELDS})
+                row["path_mean_clearance_m"] = path_mean_clearance(result)
+                row["closest_approach_m"] = closest_approach(result)
                 row["positions"] = result.positions[::5]
                 runs.append(row)
                 bar.update(1)
@@ -110,10 +140,17 @@ def plot_noise_sweep(result: dict, path) -> Path:
     return save_figure_atomically(fig, path)
 
 
-def noise_sweep_experiment(out_dir, *, seed: int = 0, progress: bool = True, levels=LEVELS):
+def noise_sweep_experiment(
+    out_dir,
+    *,
+    seed: int = 0,
+    progress: bool = True,
+    levels=LEVELS,
+    kinds=("maximum_likelihood", "noisy"),
+):
     """Write ``DIR/noise-sweep.json`` and ``DIR/noise-sweep.png``; returns both paths."""
     out = Path(out_dir)
-    result = run_noise_sweep(seed=seed, levels=levels, progress=progress)
+    result = run_noise_sweep(seed=seed, levels=levels, progress=progress, kinds=kinds)
     summary = {k: v for k, v in result.items() if k != "runs"}
     summary["runs"] = [{k: v for k, v in r.items() if k != "positions"} for r in result["runs"]]
     json_path = write_json_atomically(out / f"{NAME}.json", summary)

@@ -13,26 +13,35 @@ from .common import new_figure, save_figure_atomically, write_json_atomically
 NAME = "window-altitude"
 
 
+def window_centres(path: np.ndarray) -> np.ndarray:
+    """Window centres (w, 3) of a 3-Window guiding path: the midpoints of the segments that
+    cross a wall square-on (constant y and z, along x)."""
+    seg = np.diff(path, axis=0)
+    square_on = (np.abs(seg[:, 1]) < 1e-9) & (np.abs(seg[:, 2]) < 1e-9) & (np.abs(seg[:, 0]) > 0)
+    return 0.5 * (path[:-1][square_on] + path[1:][square_on])
+
+
 def window_altitude_experiment(
     out_dir, *, seed: int = 0, progress: bool = True, scenario: str = "3-window"
 ):
     """Fly 3-Window once (realistic noise, seeded); write ``DIR/window-altitude.json/.png``.
 
-    The JSON holds the run's summary and, for each window (the guiding path's interior
-    points), the robot's distance from the window centre when it crosses the window's plane.
+    The JSON holds the run's summary and, for each window (``window_centres``), the time the
+    robot crosses the window's plane and its (y, z) distance from the window's centre then.
     """
     out = Path(out_dir)
     scen = load_scenario(scenario)
     result = run_scenario(scen, seed=seed)
     t, pos = result.times, result.positions
     crossings = []
-    for centre in scen.path[1:-1]:
-        k = int(np.argmin(np.abs(pos[:, 0] - centre[0])))
+    for centre in window_centres(scen.path):
+        # The first time the robot is at the window's x, and its (y, z) offset from the centre.
+        k = int(np.argmax(pos[:, 0] <= centre[0])) if np.any(pos[:, 0] <= centre[0]) else -1
         crossings.append(
             {
                 "window_center": centre.tolist(),
                 "time_s": float(t[k]),
-                "offset_m": float(np.linalg.norm(pos[k] - centre)),
+                "offset_m": float(np.linalg.norm(pos[k, 1:] - centre[1:])),
             }
         )
     data = {"scenario": scenario, "seed": seed, "summary": result.summary, "crossings": crossings}
