@@ -90,26 +90,27 @@ def cmd_bench(args) -> int:
     from .bench import benchmark_planar, machine_description
 
     json_path = _check_out(args.json, ".json", "--json")
+    from .scenario import load_scenario
+
+    # Validate every scenario (built-in name or file) before spending time on any.
+    scenarios = [load_scenario(name) for name in args.scenarios]
     results = {}
-    for name in args.scenarios:
-        if name not in PAPER_MS:
-            raise LQGObsError(f"no benchmark for scenario {name!r} (l-corridor, s-maze, 3-window)")
-    bar = tqdm(total=len(args.scenarios), desc="bench", unit="scenario", leave=False, disable=None)
-    for name in args.scenarios:
+    bar = tqdm(total=len(scenarios), desc="bench", unit="scenario", leave=False, disable=None)
+    for source, scenario in zip(args.scenarios, scenarios, strict=True):
+        name = scenario.name
         bar.set_postfix_str(name)
-        if name == "l-corridor":
-            results[name] = benchmark_planar(name, seed=args.seed)
-        elif name in ("s-maze", "3-window"):
+        if scenario.robot_type == "planar":
+            results[name] = benchmark_planar(source, seed=args.seed)
+        else:
             from .quadrotor.bench import benchmark_quadrotor
 
-            results[name] = benchmark_quadrotor(name, seed=args.seed)
-        else:
-            raise LQGObsError(f"no benchmark for scenario {name!r} (l-corridor, s-maze, 3-window)")
+            results[name] = benchmark_quadrotor(source, seed=args.seed)
         r = results[name]
         print(
             f"{name:12s} selector {r['selector_ms_median']:.3f} ms median, "
             f"{r['selector_ms_p95']:.3f} ms p95 | brute force {r['baseline_ms_median']:.1f} ms "
-            f"median | speedup {r['speedup']:.0f}x | paper {PAPER_MS.get(name, float('nan'))} ms"
+            f"median | speedup {r['speedup']:.0f}x"
+            + (f" | paper {PAPER_MS[name]} ms" if name in PAPER_MS else "")
         )
         bar.update(1)
     bar.close()
@@ -292,7 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
         "scenarios",
         nargs="*",
         default=["l-corridor"],
-        help="scenarios to benchmark (default: l-corridor)",
+        help="scenarios to benchmark, built-in names or scenario files (default: l-corridor; "
+        "the paper's Table I: l-corridor s-maze 3-window)",
     )
     bench.add_argument(
         "--seed", type=int, default=0, metavar="N", help="seed of the replayed run (default 0)"

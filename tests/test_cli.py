@@ -72,7 +72,7 @@ def test_run_options_override_scenario(tmp_path):
         (["run", "disc", "--record", "x.txt"], "--record must name a .html file"),
         (["run", "disc", "--seed", "abc"], "invalid int value"),
         (["plot-obstacle", "disc", "--p", "2", "--out", "o.png"], r"\(0, 1\]"),
-        (["bench", "disc"], "no benchmark for scenario 'disc'"),
+        (["bench", "nowhere"], "unknown scenario 'nowhere'"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_no_file(argv, message, tmp_path, monkeypatch):
