@@ -112,6 +112,11 @@ def cmd_bench(args) -> int:
             f"median | speedup {r['speedup']:.0f}x"
             + (f" | paper {PAPER_MS[name]} ms" if name in PAPER_MS else "")
         )
+        if "simulate_30s_wall_s" in r:
+            print(
+                f"{'':12s} 30 s simulated through the Drake diagram in "
+                f"{r['simulate_30s_wall_s']:.1f} s ({r['real_time_factor']:.0f}x real time)"
+            )
         bar.update(1)
     bar.close()
     print(f"machine: {machine_description()}")
@@ -140,6 +145,11 @@ def cmd_experiment(args) -> int:
         raise LQGObsError(f"--trials must be >= 1, got {args.trials}")
     progress = args.progress
     text = None
+    scen = {} if args.scenario is None else {"scenario": args.scenario}
+    if args.scenario is not None:
+        from .scenario import load_scenario
+
+        load_scenario(args.scenario)  # a wrong file is refused before any work
     if args.name == "collision-probability":
         from .experiments.collision_probability import collision_probability_experiment
 
@@ -149,24 +159,28 @@ def cmd_experiment(args) -> int:
             bound=args.bound,
             seed=args.seed,
             progress=progress,
+            **scen,
         )
     elif args.name == "traces":
         from .experiments.traces import traces_experiment
 
-        paths = traces_experiment(out, seed=args.seed, progress=progress)
+        paths = traces_experiment(out, seed=args.seed, progress=progress, **scen)
     elif args.name == "noise-sweep":
         from .experiments.noise_sweep import noise_sweep_experiment
 
-        paths = noise_sweep_experiment(out, seed=args.seed, progress=progress)
+        paths = noise_sweep_experiment(out, seed=args.seed, progress=progress, **scen)
     elif args.name == "window-altitude":
         from .experiments.window_altitude import window_altitude_experiment
 
-        paths = window_altitude_experiment(out, seed=args.seed, progress=progress)
+        paths = window_altitude_experiment(out, seed=args.seed, progress=progress, **scen)
     else:
         from .experiments.timing import timing_experiment
 
-        with tqdm(total=3, desc="timing", unit="scenario", leave=False, disable=None) as bar:
-            *paths, text = timing_experiment(out, seed=args.seed, progress=bar)
+        names = (args.scenario,) if args.scenario else ("l-corridor", "s-maze", "3-window")
+        with tqdm(
+            total=len(names), desc="timing", unit="scenario", leave=False, disable=None
+        ) as bar:
+            *paths, text = timing_experiment(out, seed=args.seed, progress=bar, scenarios=names)
     if text:
         print(text)
     for path in paths[:2]:
@@ -324,6 +338,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("ellipsoid", "halfspace"),
         default="ellipsoid",
         help="collision-probability: the chance bound (default ellipsoid)",
+    )
+    exp.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME_OR_FILE",
+        help="run the experiment on another scenario (built-in name or file) than the paper's",
     )
     exp.add_argument(
         "--no-progress", dest="progress", action="store_false", help="hide the progress bar"

@@ -35,6 +35,7 @@ from scipy.special import ndtr, ndtri
 from scipy.stats import binom
 from tqdm.auto import tqdm
 
+from ..errors import ScenarioError
 from ..geometry import Disc
 from ..obstacle import LQGObstacle, validate_probability
 from ..prediction import DEFAULT_TIME_STEP, discrete_step
@@ -133,7 +134,7 @@ def disc_setting(*, p: float = 0.01, bound: str = "ellipsoid", scenario="disc") 
     scenario = load_scenario(scenario) if not isinstance(scenario, Scenario) else scenario
     discs = [o for o in scenario.obstacles if isinstance(o, Disc)]
     if len(discs) != 1 or len(scenario.obstacles) != 1:
-        raise ValueError(f"{scenario.source}: the experiment needs exactly one disc obstacle")
+        raise ScenarioError(f"{scenario.source}: the experiment needs exactly one disc obstacle")
     robot = PlanarRobot(radius=scenario.robot_radius, noise_scale=scenario.noise_scale)
     obstacle = LQGObstacle(robot, scenario.obstacles, p=validate_probability(p), bound=bound)
     x_hat0 = np.concatenate([scenario.start, scenario.start_velocity])
@@ -349,6 +350,7 @@ def run_collision_probability(
     time_step: float = DEFAULT_TIME_STEP,
     progress: bool = True,
     chunk: int = DEFAULT_CHUNK,
+    scenario="disc",
 ) -> dict:
     """Run the Fig. 6 experiment with ``trials`` exact samples; returns the result dict.
 
@@ -365,7 +367,7 @@ def run_collision_probability(
     trials = int(trials)
     if trials <= 0:
         raise ValueError(f"trials must be positive, got {trials}")
-    setting = disc_setting(p=p, bound=bound)
+    setting = disc_setting(p=p, bound=bound, scenario=scenario)
     num_steps = _num_steps(duration, time_step)
     rng = np.random.default_rng(seed)
     sample = sample_exact(
@@ -471,11 +473,14 @@ def collision_probability_experiment(
     bound: str = "ellipsoid",
     seed: int = 0,
     progress: bool = True,
+    scenario="disc",
 ) -> tuple[Path, Path]:
     """Run the experiment and write ``out_dir/collision-probability.{json,png}`` atomically;
     returns ``(json_path, png_path)``. The JSON holds the scalars (not the series)."""
     out_dir = Path(out_dir)
-    result = run_collision_probability(trials=trials, bound=bound, seed=seed, progress=progress)
+    result = run_collision_probability(
+        trials=trials, bound=bound, seed=seed, progress=progress, scenario=scenario
+    )
     png = plot_collision_probability(result, out_dir / f"{NAME}.png")
     summary = {k: v for k, v in result.items() if k != "series"}
     js = write_json_atomically(out_dir / f"{NAME}.json", summary)

@@ -147,10 +147,13 @@ def noise_sweep_experiment(
     progress: bool = True,
     levels=LEVELS,
     kinds=("maximum_likelihood", "noisy"),
+    scenario: str = "s-maze",
 ):
     """Write ``DIR/noise-sweep.json`` and ``DIR/noise-sweep.png``; returns both paths."""
     out = Path(out_dir)
-    result = run_noise_sweep(seed=seed, levels=levels, progress=progress, kinds=kinds)
+    result = run_noise_sweep(
+        seed=seed, levels=levels, progress=progress, kinds=kinds, scenario=scenario
+    )
     summary = {k: v for k, v in result.items() if k != "runs"}
     summary["runs"] = [{k: v for k, v in r.items() if k != "positions"} for r in result["runs"]]
     json_path = write_json_atomically(out / f"{NAME}.json", summary)

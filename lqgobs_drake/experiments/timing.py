@@ -27,14 +27,17 @@ def run_timing(
     """Benchmark each scenario; returns {"machine", "rows": {name: figures + paper_ms}}."""
     rows = {}
     for name in scenarios:
-        if name == "l-corridor":
+        from ..scenario import load_scenario
+
+        if load_scenario(name).robot_type == "planar":
             row = benchmark_planar(name, seed=seed)
         else:
             from ..quadrotor.bench import benchmark_quadrotor
 
             row = benchmark_quadrotor(name, seed=seed)
-        row["paper_ms"] = PAPER_MS[name]
-        row["faster_than_paper"] = PAPER_MS[name] / row["selector_ms_median"]
+        row["paper_ms"] = PAPER_MS.get(name)
+        if row["paper_ms"] is not None:
+            row["faster_than_paper"] = PAPER_MS[name] / row["selector_ms_median"]
         row["within_camera_period"] = bool(row["selector_ms_p95"] < CAMERA_PERIOD_MS)
         rows[name] = row
         if progress is not None:
@@ -52,7 +55,8 @@ def format_table(result: dict) -> str:
     for name, r in result["rows"].items():
         lines.append(
             f"{name:12s} {r['selector_ms_median']:7.2f}ms {r['selector_ms_p95']:7.2f}ms "
-            f"{r['baseline_ms_median']:8.1f}ms {r['paper_ms']:6.1f}ms"
+            f"{r['baseline_ms_median']:8.1f}ms "
+            + (f"{r['paper_ms']:6.1f}ms" if r["paper_ms"] is not None else "     -")
         )
     lines.append(f"here: {result['machine']}; paper: {result['paper_machine']}")
     return "\n".join(lines)
@@ -69,7 +73,8 @@ def plot_timing(result: dict, path) -> None:
         (0.0, "baseline_ms_median", "brute force, Drake (median)"),
         (0.27, "paper_ms", "paper (3.2 GHz i7)"),
     ):
-        ax.bar(x + offset, [result["rows"][n][key] for n in names], width=0.26, label=label)
+        values = [result["rows"][n].get(key) or 0.0 for n in names]
+        ax.bar(x + offset, values, width=0.26, label=label)
     ax.axhline(CAMERA_PERIOD_MS, color="k", ls="--", lw=1, label="camera period 33.3 ms")
     ax.set_yscale("log")
     ax.set_xticks(x, names)

@@ -143,12 +143,17 @@ def traces_experiment(
     progress: bool = True,
     probabilities=PROBABILITIES,
     noisy_runs: int = NOISY_RUNS,
+    scenario="l-corridor",
 ) -> tuple[Path, Path]:
     """Run the Fig. 5 experiment and write ``out_dir/traces.{json,png}`` atomically; returns
     ``(json_path, png_path)``. The JSON holds one entry per trace without its positions."""
     out_dir = Path(out_dir)
     result = run_traces(
-        seed=seed, probabilities=probabilities, noisy_runs=noisy_runs, progress=progress
+        seed=seed,
+        probabilities=probabilities,
+        noisy_runs=noisy_runs,
+        progress=progress,
+        scenario=scenario,
     )
     png = plot_traces(result, out_dir / f"{NAME}.png")
     summary = {k: v for k, v in result.items() if not k.startswith("_") and k != "traces"}

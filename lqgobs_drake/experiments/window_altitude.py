@@ -31,7 +31,17 @@ def window_altitude_experiment(
     """
     out = Path(out_dir)
     scen = load_scenario(scenario)
-    result = run_scenario(scen, seed=seed)
+    from tqdm.auto import tqdm
+
+    with tqdm(
+        total=scen.duration,
+        desc=NAME,
+        unit="s",
+        disable=not progress,
+        leave=False,
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s",
+    ) as bar:
+        result = run_scenario(scen, seed=seed, progress=bar)
     t, pos = result.times, result.positions
     crossings = []
     for centre in window_centres(scen.path):
