@@ -143,32 +143,53 @@ def prediction_tables(
         raise ModelError(f"horizon must be positive, got {horizon!r}")
     num_steps = int(np.ceil(horizon / time_step - 1e-9))
     A, B, M = loop.A_aug, loop.B_aug, loop.M_aug
-    n2, d = A.shape[0], B.shape[1]
-    n = n2 // 2
-    F_step, G_step, Q_step = discrete_step(A, B, M, time_step)
-    C_aug = loop.C_aug
-    stack = np.vstack([np.eye(n), np.eye(n)])
+    n = A.shape[0] // 2
+    step = discrete_step(A, B, M, time_step)
+    Y0 = np.zeros_like(A)
+    Y0[:n, :n] = loop.P
+    return tables_from_step(
+        step,
+        loop.C_aug,
+        Y0,
+        num_steps=num_steps,
+        time_step=time_step,
+        CG_inf=loop.C_aug @ np.linalg.solve(-A, B),
+        Y_inf=RealContinuousLyapunovEquation(A.T, M),
+    )
 
+
+def tables_from_step(
+    step, C_aug, Y0, *, num_steps: int, time_step: float, CG_inf, Y_inf
+) -> PredictionTables:
+    """Tables from the exact one-step transition ``step = (F, G, Q)`` of the augmented state.
+
+    ``C_aug`` (d, 2n) = [C, 0]; ``Y0`` (2n, 2n) the initial covariance of y = (x, x̂) given
+    x̂; ``CG_inf`` (d, d) and ``Y_inf`` (2n, 2n) the limits for the t = ∞ entry. Used by the
+    continuous-time loop above and by the quadrotor's sampled-data loop. Only the rows C̃F(t)
+    are propagated (d rows instead of 2n).
+    """
+    F_step, G_step, Q_step = step
+    d, n2 = C_aug.shape
+    n = n2 // 2
+    stack = np.vstack([np.eye(n), np.eye(n)])
     times = np.empty(num_steps + 2)
     CF = np.empty((num_steps + 2, d, n))
     CG = np.empty((num_steps + 2, d, d))
     Sigma = np.empty((num_steps + 2, d, d))
-    F = np.eye(n2)
-    G = np.zeros((n2, d))
-    Y = np.zeros((n2, n2))
-    Y[:n, :n] = loop.P
+    CF_rows = np.array(C_aug, dtype=float)
+    CG_t = np.zeros((d, d))
+    Y = np.array(Y0, dtype=float)
     for j in range(num_steps + 1):
         times[j] = j * time_step
-        CF[j] = C_aug @ F @ stack
-        CG[j] = C_aug @ G
+        CF[j] = CF_rows @ stack
+        CG[j] = CG_t
         Sigma[j] = C_aug @ Y @ C_aug.T
-        G = G + F @ G_step
-        F = F_step @ F
+        CG_t = CG_t + CF_rows @ G_step
+        CF_rows = CF_rows @ F_step
         Y = F_step @ Y @ F_step.T + Q_step
     times[-1] = np.inf
     CF[-1] = 0.0
-    CG[-1] = C_aug @ np.linalg.solve(-A, B)
-    Y_inf = RealContinuousLyapunovEquation(A.T, M)
+    CG[-1] = CG_inf
     Sigma[-1] = C_aug @ Y_inf @ C_aug.T
     Sigma = 0.5 * (Sigma + np.swapaxes(Sigma, 1, 2))
     return PredictionTables(

@@ -33,7 +33,7 @@ import numpy as np
 from pydrake.math import RealDiscreteLyapunovEquation
 
 from ..errors import ModelError
-from ..prediction import PredictionTables, discrete_step
+from ..prediction import PredictionTables, discrete_step, tables_from_step
 
 #: The horizon spans this many time constants of the mean's slowest visible mode ...
 HORIZON_TIME_CONSTANTS = 4.0
@@ -127,7 +127,7 @@ def sampled_data_tables(
     ``step`` holds ``(F_d, G_d, Q_d)``.
     """
     A = np.asarray(A, dtype=float)
-    n, d = A.shape[0], C.shape[0]
+    n = A.shape[0]
     if flow is None:
         flow = between_frames_step(A, B, motion_density, L, E, dt)
     F_d, G_d, Q_d = with_frame_update(flow, H, Nd, K)
@@ -138,37 +138,15 @@ def sampled_data_tables(
     if not (np.isfinite(horizon) and horizon > 0):
         raise ModelError(f"horizon must be positive, got {horizon!r}")
     steps = int(np.ceil(horizon / dt - 1e-9))
-    stack = np.vstack([np.eye(n), np.eye(n)])
-    times = np.empty(steps + 2)
-    CF = np.empty((steps + 2, d, n))
-    CG = np.empty((steps + 2, d, d))
-    Sigma = np.empty((steps + 2, d, d))
-    # Propagate the rows C̃ F(t_j) (d, 2n) rather than F itself: 3 rows instead of 26.
-    CFt = C_aug.copy()
-    CGt = np.zeros((d, d))
-    Y = np.zeros((2 * n, 2 * n))
-    Y[:n, :n] = P_plus
-    for j in range(steps + 1):
-        times[j] = j * dt
-        CF[j] = CFt @ stack
-        CG[j] = CGt
-        Sigma[j] = C_aug @ Y @ C_aug.T
-        CGt = CGt + CFt @ G_d
-        CFt = CFt @ F_d
-        Y = F_d @ Y @ F_d.T + Q_d
-    times[-1] = np.inf
-    CF[-1] = 0.0
-    CG[-1] = C_aug @ np.linalg.solve(np.eye(2 * n) - F_d, G_d)
-    # RealDiscreteLyapunovEquation solves Aᵀ X A − X + Q = 0: pass F_dᵀ for X = F X Fᵀ + Q.
-    Y_inf = RealDiscreteLyapunovEquation(F_d.T, Q_d)
-    Sigma[-1] = C_aug @ Y_inf @ C_aug.T
-    Sigma = 0.5 * (Sigma + np.swapaxes(Sigma, 1, 2))
-    return PredictionTables(
-        times=times,
-        CF=CF,
-        CG=CG,
-        Sigma_q=Sigma,
-        time_step=float(dt),
-        horizon=steps * dt,
-        step=(F_d, G_d, Q_d),
+    Y0 = np.zeros((2 * n, 2 * n))
+    Y0[:n, :n] = P_plus
+    return tables_from_step(
+        (F_d, G_d, Q_d),
+        C_aug,
+        Y0,
+        num_steps=steps,
+        time_step=dt,
+        CG_inf=C_aug @ np.linalg.solve(np.eye(2 * n) - F_d, G_d),
+        # RealDiscreteLyapunovEquation solves Aᵀ X A − X + Q = 0: pass F_dᵀ for X = F X Fᵀ + Q.
+        Y_inf=RealDiscreteLyapunovEquation(F_d.T, Q_d),
     )
