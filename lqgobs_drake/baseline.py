@@ -109,21 +109,33 @@ class BruteForceObstacle:
             return Cylinder(obs.radius, PLANAR_EXTRUSION), RigidTransform([*obs.center, 0.0])
         return DrakeSphere(obs.radius), RigidTransform(obs.center)
 
+    def _pose_and_query(self, means_one_target: np.ndarray) -> bool:
+        poses = FramePoseVector()
+        for j, fid in enumerate(self.frames):
+            mu = means_one_target[j]
+            pos = np.append(mu, 0.0) if self.dim == 2 else mu
+            poses.set_value(fid, RigidTransform(self.rotations[j], pos))
+        self.pose_port.FixValue(self.context, poses)
+        return bool(self.query_port.Eval(self.context).HasCollisions())
+
     def contains(self, x_hat, targets) -> np.ndarray:
         """Which targets (k, d) are inside: (k,) bool, one Drake query per target."""
         means = self.obstacle.means(x_hat, targets)  # (J, k, d)
-        inside = np.zeros(means.shape[1], dtype=bool)
-        for i in range(means.shape[1]):
-            poses = FramePoseVector()
-            for j, fid in enumerate(self.frames):
-                mu = means[j, i]
-                pos = np.append(mu, 0.0) if self.dim == 2 else mu
-                poses.set_value(fid, RigidTransform(self.rotations[j], pos))
-            self.pose_port.FixValue(self.context, poses)
-            inside[i] = self.query_port.Eval(self.context).HasCollisions()
-        return inside
+        return np.array(
+            [self._pose_and_query(means[:, i]) for i in range(means.shape[1])], dtype=bool
+        )
 
-    def furthest_free(self, x_hat, targets) -> int:
-        """The paper's selection: test every candidate, return the last free index or −1."""
-        free = np.flatnonzero(~self.contains(x_hat, targets))
-        return int(free[-1]) if free.size else -1
+    def furthest_free(self, x_hat, targets, *, early_exit: bool = False) -> int:
+        """The paper's selection: test every candidate, return the last free index or −1.
+
+        ``early_exit`` tests from the end and stops at the first free one (same answer): a
+        stronger baseline than the paper's, reported beside it.
+        """
+        if not early_exit:
+            free = np.flatnonzero(~self.contains(x_hat, targets))
+            return int(free[-1]) if free.size else -1
+        means = self.obstacle.means(x_hat, targets)
+        for i in range(means.shape[1] - 1, -1, -1):
+            if not self._pose_and_query(means[:, i]):
+                return i
+        return -1
