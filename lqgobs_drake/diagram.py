@@ -110,15 +110,12 @@ def build_diagram(
     ``simulated_noise_scale``: the controller, filter and LQG-Obstacle are designed for
     ``scenario.noise_scale``; the simulated noise uses this scale instead when given (0 gives
     the maximum-likelihood execution of the paper's Fig. 5a).
-    ``faults``: an optional ``faults.FaultPlan`` (planar robot only): its sensor faults are
-    applied by a ``sensor_faults`` subsystem between ``sensor`` and ``estimator``, its selector
-    overruns by wrapping the selector's policy.
+    ``faults``: an optional ``faults.FaultPlan``: its sensor faults are applied by a
+    ``sensor_faults`` subsystem between ``sensor`` and ``estimator``, its selector overruns by
+    wrapping the selector's policy (the quadrotor's: see ``quadrotor.diagram``).
     """
     if scenario.robot_type == "quadrotor":
         from .quadrotor.diagram import build_quadrotor_diagram
-
-        if faults is not None:
-            raise ScenarioError("fault injection is implemented for the planar robot only")
 
         return build_quadrotor_diagram(
             scenario,
@@ -126,6 +123,7 @@ def build_diagram(
             selector_period=selector_period,
             log_period=log_period,
             simulated_noise_scale=simulated_noise_scale,
+            faults=faults,
         )
     robot = planar_robot_for(scenario)
     loop = robot.closed_loop

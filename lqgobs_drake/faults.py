@@ -1,12 +1,16 @@
-"""Fault injection for the planar diagram (issue 6): bad sensor samples and selector overruns.
+"""Fault injection (issue 6): bad sensor samples, dropped frames and selector overruns.
 
 A ``FaultPlan`` describes the faults of one run:
 
 * ``SensorFault``: between ``start`` and ``stop`` (s, simulated time) the sensor returns NaN
-  (``kind="nan"``) or its reading plus a large ``offset`` (m, ``kind="outlier"``).
-  ``MeasurementFaultInjector`` applies them between the sensor and the estimator; the
+  (``kind="nan"``) or its reading plus a large ``offset`` (``kind="outlier"``), or, quadrotor
+  only, delivers no reading at all (``kind="drop"``: missed camera frames). For the planar
+  robot ``MeasurementFaultInjector`` applies them between the sensor and the estimator; the
   estimator (``systems.common.SteadyStateKalmanFilterSystem``) rejects such samples (a missing
   update: it predicts without correction) and counts them on ``"rejected_measurements"``.
+  For the quadrotor, ``sensor`` names one group of its measurement (``QUADROTOR_SENSORS``;
+  None: all of them) and ``quadrotor.systems.QuadrotorSensorFaults`` applies the faults per
+  frame; its estimator gates each group on its own (see ``quadrotor.systems``).
 * selector overruns: in the control cycles ``overrun_cycles`` (0-based cycle indices) the
   selection takes ``overrun_delay_s`` of wall-clock time, longer than the selector's period.
   A real-time executor cannot apply a result that misses its deadline; ``OverrunPolicy``
@@ -33,9 +37,14 @@ from .errors import LQGObsError
 from .selection import Selection
 from .systems.common import DEFAULT_SAMPLE_PERIOD
 
-SENSOR_FAULT_KINDS = ("nan", "outlier")
-#: Default outlier offset (m): far beyond the held measurement noise (1.4 m per sample).
+SENSOR_FAULT_KINDS = ("nan", "outlier", "drop")
+#: Default outlier offset of the planar sensor (m): far beyond the held measurement noise
+#: (1.4 m per sample). The quadrotor's defaults are per group (``quadrotor.systems``).
 DEFAULT_OUTLIER = (50.0, -40.0)
+#: The quadrotor's sensor groups, in the order of its measurement vector z (``params``):
+#: camera (image position and apparent radius, z[0:3]), accelerometer, magnetometer, rate
+#: gyro, altimeter.
+QUADROTOR_SENSORS = ("camera", "accelerometer", "magnetometer", "gyro", "altimeter")
 
 
 def _time(value, name: str) -> float:
@@ -52,13 +61,16 @@ def _time(value, name: str) -> float:
 
 @dataclass(frozen=True)
 class SensorFault:
-    """The sensor returns NaN (``kind="nan"``) or its reading + ``offset`` (m, (k,);
-    ``kind="outlier"``) for simulated times ``start <= t < stop`` (s)."""
+    """The sensor returns NaN (``kind="nan"``), its reading + ``offset`` ((k,);
+    ``kind="outlier"``; None: the default) or nothing (``kind="drop"``, quadrotor only) for
+    simulated times ``start <= t < stop`` (s). ``sensor``: the quadrotor's sensor group
+    (``QUADROTOR_SENSORS``) the fault hits; None: the whole measurement."""
 
     kind: str
     start: float
     stop: float
-    offset: tuple = DEFAULT_OUTLIER
+    offset: tuple | None = None
+    sensor: str | None = None
 
     def __post_init__(self):
         if self.kind not in SENSOR_FAULT_KINDS:
@@ -68,12 +80,20 @@ class SensorFault:
         start, stop = _time(self.start, "fault start"), _time(self.stop, "fault stop")
         if stop <= start:
             raise LQGObsError(f"fault stop ({stop}) must be after its start ({start})")
-        try:
-            offset = tuple(float(v) for v in np.asarray(self.offset, dtype=float).reshape(-1))
-        except (TypeError, ValueError) as exc:
-            raise LQGObsError(f"outlier offset must be numbers, got {self.offset!r}") from exc
-        if not all(math.isfinite(v) for v in offset):
-            raise LQGObsError(f"outlier offset must be finite, got {self.offset!r}")
+        if self.sensor is not None and self.sensor not in QUADROTOR_SENSORS:
+            raise LQGObsError(
+                f"sensor must be one of {QUADROTOR_SENSORS} or None, got {self.sensor!r}"
+            )
+        offset = self.offset
+        if offset is None and self.sensor is None:
+            offset = DEFAULT_OUTLIER
+        if offset is not None:
+            try:
+                offset = tuple(float(v) for v in np.asarray(offset, dtype=float).reshape(-1))
+            except (TypeError, ValueError) as exc:
+                raise LQGObsError(f"outlier offset must be numbers, got {self.offset!r}") from exc
+            if not all(math.isfinite(v) for v in offset):
+                raise LQGObsError(f"outlier offset must be finite, got {self.offset!r}")
         object.__setattr__(self, "start", start)
         object.__setattr__(self, "stop", stop)
         object.__setattr__(self, "offset", offset)
@@ -83,11 +103,13 @@ class SensorFault:
         return self.start <= t < self.stop
 
     def apply(self, z: np.ndarray) -> np.ndarray:
-        """The faulty reading for a true reading ``z`` (k,)."""
-        if self.kind == "nan":
+        """The faulty reading for a true reading ``z`` (k,) (a drop reads as NaN: there is
+        no value; the quadrotor's injector also flags it as missing)."""
+        if self.kind in ("nan", "drop"):
             return np.full_like(z, np.nan)
-        if len(self.offset) != z.size:
-            raise LQGObsError(f"outlier offset has {len(self.offset)} entries, z has {z.size}")
+        if self.offset is None or len(self.offset) != z.size:
+            size = 0 if self.offset is None else len(self.offset)
+            raise LQGObsError(f"outlier offset has {size} entries, z has {z.size}")
         return z + np.asarray(self.offset)
 
 
@@ -139,31 +161,45 @@ class MeasurementFaultInjector(LeafSystem):
         return EventStatus.Succeeded()
 
 
+def held_selection(last_target) -> Selection:
+    """What an overrunning cycle yields: the held target (``fallback="overrun"``)."""
+    return Selection(np.array(last_target, dtype=float), -1, False, "overrun")
+
+
 class OverrunPolicy:
-    """Wraps a selector policy ``policy(x_hat, last_target) -> Selection`` so that the calls
+    """Wraps a selector policy ``policy(x_hat, last_target, *extra)`` so that the calls
     numbered ``cycles`` (0-based, one call per control cycle) overrun: they spend ``delay_s``
     s of wall-clock time and their late result is discarded, the held target kept
-    (``Selection(last_target, -1, blocked=False, fallback="overrun")``). ``calls`` counts the
-    calls and ``overruns`` the injected overruns. Use a fresh wrapper per run."""
+    (``discarded(last_target)``, by default ``held_selection``: ``Selection(last_target, -1,
+    blocked=False, fallback="overrun")``). ``calls`` counts the calls and ``overruns`` the
+    injected overruns. Use a fresh wrapper per run."""
 
-    def __init__(self, policy: Callable, cycles: Iterable[int], delay_s: float):
+    def __init__(
+        self,
+        policy: Callable,
+        cycles: Iterable[int],
+        delay_s: float,
+        *,
+        discarded: Callable = held_selection,
+    ):
         self.policy = policy
         self.cycles = frozenset(int(c) for c in cycles)
         self.delay_s = float(delay_s)
+        self.discarded = discarded
         self.calls = 0
         self.overruns = 0
 
-    def __call__(self, x_hat, last_target) -> Selection:
+    def __call__(self, x_hat, last_target, *extra):
         index = self.calls
         self.calls += 1
         if index not in self.cycles:
-            return self.policy(x_hat, last_target)
+            return self.policy(x_hat, last_target, *extra)
         self.overruns += 1
         deadline = time.perf_counter() + self.delay_s
-        self.policy(x_hat, last_target)  # the work is done, but too late to be used
+        self.policy(x_hat, last_target, *extra)  # the work is done, but too late to be used
         while time.perf_counter() < deadline:
             time.sleep(max(0.0, min(0.005, deadline - time.perf_counter())))
-        return Selection(np.array(last_target, dtype=float), -1, False, "overrun")
+        return self.discarded(last_target)
 
 
 @dataclass(frozen=True)
@@ -196,18 +232,27 @@ class FaultPlan:
         object.__setattr__(self, "overrun_delay_s", delay)
 
     def injector(self, *, num_measurements: int, sample_period: float = DEFAULT_SAMPLE_PERIOD):
-        """A ``MeasurementFaultInjector`` for the sensor faults (None if there are none)."""
+        """The planar ``MeasurementFaultInjector`` for the sensor faults (None if there are
+        none). Frame drops and per-sensor faults are the quadrotor's: refused here."""
         if not self.sensor_faults:
             return None
+        for f in self.sensor_faults:
+            if f.kind == "drop" or f.sensor is not None:
+                raise LQGObsError(
+                    f"{f!r}: frame drops and per-sensor faults apply to the quadrotor only"
+                )
         return MeasurementFaultInjector(
             self.sensor_faults, num_measurements=num_measurements, sample_period=sample_period
         )
 
-    def wrap_policy(self, policy: Callable) -> Callable:
-        """``policy`` wrapped in an ``OverrunPolicy`` (unchanged if there are no overruns)."""
+    def wrap_policy(self, policy: Callable, *, discarded: Callable = held_selection) -> Callable:
+        """``policy`` wrapped in an ``OverrunPolicy`` (unchanged if there are no overruns);
+        ``discarded(last_target)`` is what an overrunning cycle yields."""
         if not self.overrun_cycles:
             return policy
-        wrapped = OverrunPolicy(policy, self.overrun_cycles, self.overrun_delay_s)
+        wrapped = OverrunPolicy(
+            policy, self.overrun_cycles, self.overrun_delay_s, discarded=discarded
+        )
         self._policies.append(wrapped)
         return wrapped
 
@@ -228,9 +273,11 @@ def fault_counts(diagram, context, status: np.ndarray, period: float) -> dict:
     """The summary's fault fields for a finished run of ``diagram`` in ``context``.
 
     ``rejected_samples``: measurement samples the estimator rejected (None when the
-    estimator does not count them); ``injected_fault_samples``: samples a
-    ``MeasurementFaultInjector`` named ``"sensor_faults"`` corrupted (0 without one);
-    ``overrun_cycles``: cycles whose compute time exceeded ``period`` (s).
+    estimator does not count them; the quadrotor's: camera frames in which at least one
+    sensor group was rejected); ``injected_fault_samples``: samples (frames) the injector
+    named ``"sensor_faults"`` corrupted or dropped (0 without one); ``overrun_cycles``: cycles
+    whose compute time exceeded ``period`` (s); and, only when the estimator counts them (the
+    quadrotor's), ``dropped_frames``: frames in which a sensor group delivered no reading.
     """
 
     def final(system_name: str, port: str):
@@ -243,8 +290,12 @@ def fault_counts(diagram, context, status: np.ndarray, period: float) -> dict:
         return int(round(float(value[0])))
 
     injected = final("sensor_faults", "faulted_samples")
-    return {
+    counts = {
         "rejected_samples": final("estimator", "rejected_measurements"),
         "injected_fault_samples": 0 if injected is None else injected,
         "overrun_cycles": overrun_count(status, period),
     }
+    dropped = final("estimator", "dropped_frames")
+    if dropped is not None:
+        counts["dropped_frames"] = dropped
+    return counts

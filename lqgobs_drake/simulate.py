@@ -81,7 +81,7 @@ def run_scenario(
     is designed for (see ``build_diagram``). ``stop_at_goal`` ends the run one second after
     the robot first comes within ``goal_tolerance`` of the goal. ``duration`` overrides the
     scenario's (s). ``progress``: an optional tqdm-like bar, advanced in simulated seconds.
-    ``faults``: an optional ``faults.FaultPlan`` injected into the (planar) diagram.
+    ``faults``: an optional ``faults.FaultPlan`` injected into the diagram (planar or quadrotor).
     ``prediction_period``: seconds between the predictions drawn into the recording (None:
     none; see ``visualization.draw_run``).
     """

@@ -163,8 +163,8 @@ def sweep_statistics(rows: Sequence[dict]) -> dict:
     reached); ``time_to_goal_s`` (median over reached runs, None if none); ``blocked_cycles``
     (``total``, ``mean``, ``max``) and ``runs_with_blocked_cycles``; ``min_clearance_m``: the
     distribution of each run's minimum clearance (``min``, ``p5``, ``median``, ``p95``,
-    ``max``, m); ``selector_ms_p95_max``. Fault counts (columns ending ``_samples`` or
-    ``_cycles`` other than the above) are totalled under ``faults``.
+    ``max``, m); ``selector_ms_p95_max``. Fault counts (columns ending ``_samples``,
+    ``_cycles`` or ``_frames``, other than the above) are totalled under ``faults``.
     """
     if not rows:
         raise LQGObsError("no sweep rows: run at least one seed")
@@ -197,7 +197,7 @@ def sweep_statistics(rows: Sequence[dict]) -> dict:
     fault_cols = sorted(
         c
         for c in set().union(*(r.keys() for r in rows))
-        if c not in SUMMARY_COLUMNS and (c.endswith("_samples") or c.endswith("_cycles"))
+        if c not in SUMMARY_COLUMNS and c.endswith(("_samples", "_cycles", "_frames"))
     )
     if fault_cols:
         stats["faults"] = {c: int(sum(int(r.get(c) or 0) for r in rows)) for c in fault_cols}

@@ -5,7 +5,14 @@ Subsystems (by name): ``scene_graph``, ``motion_noise``, ``motion_noise_scaling`
 ``controller``, ``robot_pose``, ``clearance`` and the loggers ``state_log``, ``x_hat_log``,
 ``target_log``, ``status_log``, ``clearance_log``. Exported outputs: ``state``, ``x_hat``,
 ``target``, ``status``, ``clearance`` (as the planar diagram, so ``simulate.run_scenario``
-runs it unchanged).
+runs it unchanged). The estimator's ``covariance`` and ``degraded`` outputs feed the selector
+(after a sensor fault it certifies targets for the estimate's actual covariance).
+
+Faults (issue 6, ``faults.FaultPlan``): sensor faults (NaN, outliers, dropped frames) are
+applied by a ``sensor_faults`` subsystem (``systems.QuadrotorSensorFaults``) between
+``sensors`` and ``estimator``, which also tells the estimator which sensor groups delivered
+no reading; selector overruns wrap the selector's policy (the late result and its cell key
+are discarded, the held target and key kept).
 
 Noise, only through ``RandomSource`` s: motion noise (7) sampled every
 ``NOISE_SAMPLE_PERIOD`` = 5 ms and scaled by sqrt(M / h) (white noise of spectral density M);
@@ -42,6 +49,7 @@ from pydrake.systems.primitives import MatrixGain, RandomSource
 
 from ..diagram import ROBOT_COLOR, _add_loggers
 from ..errors import ScenarioError
+from ..faults import FaultPlan, held_selection
 from ..scenario import Scenario, obstacles_from_scene_graph, register_obstacles
 from ..selection import GuidingPath
 from ..systems.common import ClearanceMonitor, RobotPose
@@ -50,7 +58,13 @@ from .linearization import C_POSITION
 from .params import MEASUREMENT_SIZE, MOTION_NOISE_SIZE, QuadrotorParams
 from .plant import QuadrotorPlant, hover_state
 from .sensors import QuadrotorSensors
-from .systems import QuadrotorController, QuadrotorKalmanFilter, QuadrotorPolicy, QuadrotorSelector
+from .systems import (
+    QuadrotorController,
+    QuadrotorKalmanFilter,
+    QuadrotorPolicy,
+    QuadrotorSelector,
+    QuadrotorSensorFaults,
+)
 
 #: Sample period (s) of the held Gaussian samples that approximate the motion's white noise.
 NOISE_SAMPLE_PERIOD = 0.005
@@ -86,6 +100,7 @@ def build_quadrotor_diagram(
     params: QuadrotorParams | None = None,
     cache: LinearizationCache | None = None,
     warm: bool = True,
+    faults: FaultPlan | None = None,
 ) -> tuple[Diagram, QuadrotorSetup]:
     """Build the closed-loop diagram of a quadrotor ``scenario``; returns ``(diagram, setup)``.
 
@@ -96,7 +111,8 @@ def build_quadrotor_diagram(
     ``cache``: a ``LinearizationCache`` for the same scenario settings (obstacles, p, bound,
     noise scale, params); by default the process-wide ``shared_cache`` of those settings, so
     that runs with different seeds share the cells. ``warm``: build the cells along the
-    guiding path before the run (so that the control cycles rarely miss).
+    guiding path before the run (so that the control cycles rarely miss). ``faults``: an
+    optional ``faults.FaultPlan`` (see the module doc).
     """
     if scenario.robot_type != "quadrotor":
         raise ScenarioError(
@@ -166,10 +182,19 @@ def build_quadrotor_diagram(
     sensors = builder.AddNamedSystem("sensors", QuadrotorSensors(P))
     estimator = builder.AddNamedSystem("estimator", QuadrotorKalmanFilter(cache, x0, period=frame))
     initial_target = path.points[1] if path.points.shape[0] > 1 else scenario.start
+    policy = QuadrotorPolicy(cache, path)
+    injector = None
+    if faults is not None:
+        # An overrunning cycle's result is discarded whole: target and cell key (None).
+        policy = faults.wrap_policy(policy, discarded=lambda last: (held_selection(last), None))
+        if faults.sensor_faults:
+            injector = builder.AddNamedSystem(
+                "sensor_faults", QuadrotorSensorFaults(faults.sensor_faults, period=frame)
+            )
     selector = builder.AddNamedSystem(
         "selector",
         QuadrotorSelector(
-            QuadrotorPolicy(cache, path),
+            policy,
             initial_target=initial_target,
             initial_key=cache.key(scenario.start),
             period=period,
@@ -190,10 +215,17 @@ def build_quadrotor_diagram(
     connect(measurement_noise, "output", measurement_scaling, "u0")
     connect(measurement_scaling, "y0", sensors, "measurement_noise")
     connect(plant, "state", sensors, "state")
-    connect(sensors, "z", estimator, "z")
+    if injector is None:
+        connect(sensors, "z", estimator, "z")
+    else:
+        connect(sensors, "z", injector, "z")
+        connect(injector, "z", estimator, "z")
+        connect(injector, "available", estimator, "available")
     connect(controller, "u", estimator, "u")
     connect(controller, "u", plant, "u")
     connect(estimator, "x_hat", selector, "x_hat")
+    connect(estimator, "covariance", selector, "covariance")
+    connect(estimator, "degraded", selector, "degraded")
     connect(estimator, "x_hat", controller, "x_hat")
     connect(selector, "target", controller, "target")
     connect(selector, "linearization", estimator, "linearization")
