@@ -169,7 +169,9 @@ def benchmark_quadrotor(
     ``baseline_ms_median``, ``speedup`` (ratio of medians), plus ``cycles``,
     ``baseline_cycles``, ``cache_misses``, ``miss_ms_median``, ``selector_ms_p95_hits`` (the
     cycles without a cache miss), ``baseline_early_exit_ms_median``, ``speedup_early_exit``
-    and ``agreement`` (fraction of the baseline's cycles where both chose the same candidate).
+    and ``agreement`` (fraction of the baseline's cycles where both chose the same candidate),
+    ``simulate_30s_wall_s`` (wall time of 30 simulated seconds through the Drake diagram) and
+    ``real_time_factor``.
     """
     scenario = load_scenario(scenario_name)
     calls, setup = record_cycles(scenario, seed=seed)
@@ -217,7 +219,16 @@ def benchmark_quadrotor(
         agree += int((offered[j] if j >= 0 else -1) == chosen[i])
     base_ms = np.array(base_ms)
     median = float(np.median(sel_ms))
+    # Wall time of 30 simulated seconds through the whole Drake diagram (the goal reached or
+    # not, the run goes on: hovering at the goal costs as much as flying).
+    from ..simulate import run_scenario
+
+    start = time.perf_counter()
+    run_scenario(scenario, seed=seed, duration=30.0, stop_at_goal=False)
+    sim_wall = time.perf_counter() - start
     return {
+        "simulate_30s_wall_s": sim_wall,
+        "real_time_factor": 30.0 / sim_wall,
         "scenario": scenario_name,
         "cycles": int(sel_ms.size),
         "selector_ms_median": median,
