@@ -6,16 +6,15 @@ records the selector's inputs (x̂, last target) at every cycle, and replays the
 * **selector**: the full cycle as the diagram runs it — cell lookup or relinearisation, then
   the candidate search — on a fresh linearisation cache warmed along the guiding path as the
   diagram does, so cache misses occur where the run leaves the warmed cells;
-* **baseline**: the paper's brute force on the same states, with Drake's geometry queries: in a
-  separate ``SceneGraph`` holding the obstacles (grown by the robot radius, as the selector's)
-  one ``Ellipsoid`` per table time on its own frame, shaped as the 1 − p contour of Σ_q(t); for
-  each candidate all frames are posed at μ(t, c) with a fixed ``FramePoseVector`` and
-  ``HasCollisions()`` says whether any ellipsoid meets an obstacle (ellipsoid–ellipsoid pairs
-  are filtered out). As in the paper, every offered candidate is tested and the furthest free
-  one chosen (``baseline_ms_median``); the same search stopped at the first free candidate
-  from the end is reported too (``baseline_early_exit_ms_median``). Building the ellipsoid
-  scene for a new cell is not timed (its counterpart, relinearisation, is timed in the
-  selector).
+* **baseline**: the paper's brute force on the same states with Drake's geometry queries
+  (``baseline.BruteForceObstacle``): a separate ``SceneGraph`` holds the obstacles (grown by
+  the robot radius, as the selector's) and one ``Ellipsoid`` per table time, shaped as the
+  1 − p contour of Σ_q(t); for each candidate every ellipsoid is posed at μ(t, c) and
+  ``HasCollisions()`` says whether any meets an obstacle. As in the paper, every offered
+  candidate is tested and the furthest free one chosen (``baseline_ms_median``); the same
+  search stopped at the first free candidate from the end is reported too
+  (``baseline_early_exit_ms_median``). Building the ellipsoid scene for a new cell is not
+  timed (its counterpart, relinearisation, is timed in the selector).
 """
 
 from __future__ import annotations
@@ -24,23 +23,10 @@ import time
 
 import numpy as np
 from pydrake.common import RandomGenerator
-from pydrake.geometry import Box as DrakeBox
-from pydrake.geometry import (
-    CollisionFilterDeclaration,
-    Ellipsoid,
-    FramePoseVector,
-    GeometryFrame,
-    GeometryInstance,
-    GeometrySet,
-    ProximityProperties,
-    SceneGraph,
-)
-from pydrake.geometry import Sphere as DrakeSphere
-from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from ..geometry import Box
+from ..baseline import BruteForceObstacle
 from ..scenario import load_scenario, obstacles_from_scene_graph
 from .cache import LinearizationCache
 from .diagram import build_quadrotor_diagram
@@ -87,75 +73,6 @@ def record_cycles(scenario, *, seed: int = 0):
     simulator.Initialize()
     simulator.AdvanceTo(scenario.duration)
     return recorder.calls, setup
-
-
-class BruteForceEllipsoids:
-    """The paper's brute-force test with Drake geometry for one linearisation cell.
-
-    ``obstacles``: configuration-space primitives (already grown); ``cell``: a
-    ``LinearizedCell`` whose tables give μ(t, c) and Σ_q(t).
-    """
-
-    def __init__(self, obstacles, cell):
-        self.cell = cell
-        tables = cell.tables
-        radius = cell.obstacle.radius  # r_p of the 1 − p contour
-        self.scene_graph = SceneGraph()
-        sg = self.scene_graph
-        src = sg.RegisterSource("obstacles")
-        for i, obs in enumerate(obstacles):
-            if isinstance(obs, Box):
-                shape = DrakeBox(*obs.size)
-                pose = RigidTransform(RotationMatrix(obs.rotation), obs.center)
-            else:
-                shape, pose = DrakeSphere(obs.radius), RigidTransform(obs.center)
-            gid = sg.RegisterAnchoredGeometry(src, GeometryInstance(pose, shape, f"o{i}"))
-            sg.AssignRole(src, gid, ProximityProperties())
-        self.source = sg.RegisterSource("ellipsoids")
-        self.frames = []
-        self.rotations = []
-        ids = []
-        for j, sigma in enumerate(tables.Sigma_q):
-            w, U = np.linalg.eigh(0.5 * (sigma + sigma.T))
-            if np.linalg.det(U) < 0:
-                U[:, 0] = -U[:, 0]
-            axes = radius * np.sqrt(np.maximum(w, 1e-18))
-            fid = sg.RegisterFrame(self.source, GeometryFrame(f"t{j}"))
-            gid = sg.RegisterGeometry(
-                self.source, fid, GeometryInstance(RigidTransform(), Ellipsoid(*axes), f"e{j}")
-            )
-            sg.AssignRole(self.source, gid, ProximityProperties())
-            self.frames.append(fid)
-            self.rotations.append(RotationMatrix(U))
-            ids.append(gid)
-        sg.collision_filter_manager().Apply(
-            CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids))
-        )
-        self.context = sg.CreateDefaultContext()
-        self.pose_port = sg.get_source_pose_port(self.source)
-        self.query_port = sg.get_query_output_port()
-
-    def inside(self, x_lin, target) -> bool:
-        """Does the 1 − p ellipsoid at some table time meet an obstacle, for one target?"""
-        means = self.cell.tables.means(x_lin, np.asarray(target, dtype=float)[None])[:, 0, :]
-        poses = FramePoseVector()
-        for fid, rot, mu in zip(self.frames, self.rotations, means, strict=True):
-            poses.set_value(fid, RigidTransform(rot, mu))
-        self.pose_port.FixValue(self.context, poses)
-        return bool(self.query_port.Eval(self.context).HasCollisions())
-
-    def furthest_free(self, x_lin, candidates, *, early_exit: bool = False) -> int:
-        """Index of the last candidate (k, 3) whose ellipsoids meet nothing, or −1.
-
-        The paper's procedure tests every candidate; ``early_exit`` stops at the first free
-        one from the end (same answer)."""
-        best = -1
-        for i in range(len(candidates) - 1, -1, -1):
-            if not self.inside(x_lin, candidates[i]):
-                if early_exit:
-                    return i
-                best = max(best, i)
-        return best
 
 
 def benchmark_quadrotor(
@@ -205,7 +122,7 @@ def benchmark_quadrotor(
         x_hat, _ = calls[i]
         cell = cache.cell_at(x_hat[:3])
         if cell.key not in brute:
-            brute[cell.key] = BruteForceEllipsoids(cell.obstacle.obstacles, cell)
+            brute[cell.key] = BruteForceObstacle(cell.obstacle)
         bf = brute[cell.key]
         x_lin = to_linear_coordinates(x_hat, setup.params)
         offered = policy.offered(x_hat[:3])
