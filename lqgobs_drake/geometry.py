@@ -308,20 +308,28 @@ class Box:
         return faces, gains, schur
 
     def mahalanobis_distance_local(self, q: np.ndarray, solvers, time_index: np.ndarray):
-        """Exact distance (N,) for box-frame points ``q`` (N, d) at times ``time_index`` (N,)."""
+        """Exact distance (N,) for box-frame points ``q`` (N, d) at times ``time_index`` (N,).
+
+        All 3^d − 1 faces at once: (faces, N, d) arrays, chunked to bound the memory.
+        """
         faces, gains, schur = solvers
         h = self.half_size
-        best = np.full(q.shape[0], np.inf)
-        inside = np.all(np.abs(q) <= h, axis=-1)
-        for f, signs in enumerate(faces):
-            fixed = signs != 0
-            err = np.where(fixed, q - signs * h, 0.0)  # e_B, zero on free coordinates
-            corr = np.einsum("nab,nb->na", gains[f][time_index], err)
-            y_free = q + corr
-            feasible = np.all(np.where(fixed, True, np.abs(y_free) <= h * (1 + 1e-12)), axis=-1)
-            val = np.einsum("na,nab,nb->n", err, schur[f][time_index], err)
-            best = np.where(feasible & (val < best), val, best)
-        return np.where(inside, 0.0, np.sqrt(np.maximum(best, 0.0)))
+        out = np.empty(q.shape[0])
+        fixed = faces != 0  # (F, d)
+        offsets = faces * h  # the fixed coordinates' values on each face
+        for start in range(0, q.shape[0], 4096):
+            qc = q[start : start + 4096]
+            tc = time_index[start : start + 4096]
+            err = np.where(fixed[:, None, :], qc[None] - offsets[:, None, :], 0.0)  # (F, n, d)
+            corr = (gains[:, tc] @ err[..., None])[..., 0]
+            y_free = qc[None] + corr
+            ok = fixed[:, None, :] | (np.abs(y_free) <= h * (1 + 1e-12))
+            feasible = np.all(ok, axis=-1)  # (F, n)
+            val = np.einsum("fna,fnab,fnb->fn", err, schur[:, tc], err)
+            best = np.min(np.where(feasible, val, np.inf), axis=0)
+            inside = np.all(np.abs(qc) <= h, axis=-1)
+            out[start : start + 4096] = np.where(inside, 0.0, np.sqrt(np.maximum(best, 0.0)))
+        return out
 
     def mahalanobis_distance(self, means: np.ndarray, metric: np.ndarray, solvers=None):
         """Exact Mahalanobis distance (J, k) from ``means`` (J, k, d), metric (J, d, d)."""
