@@ -133,22 +133,8 @@ def build_diagram(
     x0 = np.concatenate([scenario.start, scenario.start_velocity])
 
     builder = DiagramBuilder()
-    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-    obstacle_ids = register_obstacles(scene_graph, scenario)
-    robot_source = scene_graph.RegisterSource("robot")
-    frame_id = scene_graph.RegisterFrame(robot_source, GeometryFrame("robot"))
-    robot_geometry_id = None
-    visual_radius = robot.radius if robot.radius > 0 else 0.05
-    gid = scene_graph.RegisterGeometry(
-        robot_source,
-        frame_id,
-        GeometryInstance(RigidTransform(), DrakeSphere(visual_radius), "robot"),
-    )
-    scene_graph.AssignRole(robot_source, gid, MakePhongIllustrationProperties(ROBOT_COLOR))
-    if robot.radius > 0:
-        scene_graph.AssignRole(robot_source, gid, ProximityProperties())
-        robot_geometry_id = gid
-
+    scene = add_scene(builder, scenario)
+    scene_graph, obstacle_ids = scene.scene_graph, scene.obstacle_ids
     # The selector's obstacles are read back from the SceneGraph: one source of truth.
     obstacles = obstacles_from_scene_graph(scene_graph, scenario.dim)
     obstacle = LQGObstacle(robot, obstacles, p=scenario.p, bound=scenario.bound)
@@ -209,10 +195,7 @@ def build_diagram(
         ),
     )
     controller = builder.AddNamedSystem("controller", LQGController(loop.L, loop.E))
-    pose = builder.AddNamedSystem("robot_pose", RobotPose(frame_id, robot.C))
-    clearance = builder.AddNamedSystem(
-        "clearance", ClearanceMonitor(obstacle_ids, robot.C, robot_geometry_id=robot_geometry_id)
-    )
+    clearance = add_ground_truth(builder, scene, robot.C)
 
     def connect(src, out_name, dst, in_name):
         builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
@@ -232,25 +215,106 @@ def build_diagram(
     connect(estimator, "x_hat", selector, "x_hat")
     connect(estimator, "x_hat", controller, "x_hat")
     connect(selector, "target", controller, "target")
-    connect(plant, "state", pose, "state")
-    builder.Connect(
-        pose.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(robot_source)
+    diagram, visualizer = finish_diagram(
+        builder,
+        scenario,
+        scene,
+        plant=plant,
+        estimator=estimator,
+        selector=selector,
+        clearance=clearance,
+        meshcat=meshcat,
+        log_period=log_period,
+        selector_period=selector_period,
     )
-    builder.Connect(scene_graph.get_query_output_port(), clearance.GetInputPort("geometry_query"))
-    connect(plant, "state", clearance, "state")
+    return diagram, PlanarSetup(robot, obstacle, path, obstacle_ids, scene_graph, visualizer)
 
+
+@dataclass
+class Scene:
+    """The scene a factory registers: the ``SceneGraph``, the obstacles' geometry ids, and the
+    robot's source, frame and (for a radius > 0) proximity geometry id."""
+
+    scene_graph: SceneGraph
+    obstacle_ids: list
+    robot_source: object
+    frame_id: object
+    robot_geometry_id: object | None
+
+
+def add_scene(builder: DiagramBuilder, scenario: Scenario) -> Scene:
+    """Add the ``scene_graph`` with the scenario's obstacles and the robot's sphere.
+
+    The sphere has the scenario's robot radius (proximity role, for the ground-truth
+    clearance) or, for a point robot, 5 cm for illustration only.
+    """
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    obstacle_ids = register_obstacles(scene_graph, scenario)
+    robot_source = scene_graph.RegisterSource("robot")
+    frame_id = scene_graph.RegisterFrame(robot_source, GeometryFrame("robot"))
+    radius = scenario.robot_radius
+    gid = scene_graph.RegisterGeometry(
+        robot_source,
+        frame_id,
+        GeometryInstance(RigidTransform(), DrakeSphere(radius if radius > 0 else 0.05), "robot"),
+    )
+    scene_graph.AssignRole(robot_source, gid, MakePhongIllustrationProperties(ROBOT_COLOR))
+    robot_geometry_id = None
+    if radius > 0:
+        scene_graph.AssignRole(robot_source, gid, ProximityProperties())
+        robot_geometry_id = gid
+    return Scene(scene_graph, obstacle_ids, robot_source, frame_id, robot_geometry_id)
+
+
+def add_ground_truth(builder: DiagramBuilder, scene: Scene, C) -> ClearanceMonitor:
+    """Add ``robot_pose`` (the robot's frame at its position) and ``clearance`` (Drake's signed
+    distance to the obstacles), wired to the SceneGraph; their ``"state"`` inputs are wired
+    to the plant by ``finish_diagram``. ``C`` (d, n) extracts the position."""
+    pose = builder.AddNamedSystem("robot_pose", RobotPose(scene.frame_id, C))
+    clearance = builder.AddNamedSystem(
+        "clearance",
+        ClearanceMonitor(scene.obstacle_ids, C, robot_geometry_id=scene.robot_geometry_id),
+    )
+    builder.Connect(
+        pose.GetOutputPort("geometry_pose"),
+        scene.scene_graph.get_source_pose_port(scene.robot_source),
+    )
+    builder.Connect(
+        scene.scene_graph.get_query_output_port(), clearance.GetInputPort("geometry_query")
+    )
+    return clearance
+
+
+def finish_diagram(
+    builder,
+    scenario,
+    scene,
+    *,
+    plant,
+    estimator,
+    selector,
+    clearance,
+    meshcat,
+    log_period,
+    selector_period,
+):
+    """Wire the plant to the ground truth, add the loggers and exported outputs and, with a
+    ``meshcat``, the visualizer; build and name the diagram. Returns (diagram, visualizer)."""
+    pose = builder.GetSubsystemByName("robot_pose")
+    builder.Connect(plant.GetOutputPort("state"), pose.GetInputPort("state"))
+    builder.Connect(plant.GetOutputPort("state"), clearance.GetInputPort("state"))
     _add_loggers(builder, plant, estimator, selector, clearance, log_period, selector_period)
     visualizer = None
     if meshcat is not None:
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder,
-            scene_graph,
+            scene.scene_graph,
             meshcat,
             MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
         )
     diagram = builder.Build()
     diagram.set_name(f"lqgobs_{scenario.name}")
-    return diagram, PlanarSetup(robot, obstacle, path, obstacle_ids, scene_graph, visualizer)
+    return diagram, visualizer
 
 
 def _add_loggers(builder, plant, estimator, selector, clearance, log_period, selector_period):

@@ -32,27 +32,18 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common import RandomDistribution
 from pydrake.geometry import (
-    GeometryFrame,
-    GeometryInstance,
-    MakePhongIllustrationProperties,
     Meshcat,
     MeshcatVisualizer,
-    MeshcatVisualizerParams,
-    ProximityProperties,
-    Role,
     SceneGraph,
 )
-from pydrake.geometry import Sphere as DrakeSphere
-from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, RandomSource
 
-from ..diagram import ROBOT_COLOR, _add_loggers
+from ..diagram import add_ground_truth, add_scene, finish_diagram
 from ..errors import ScenarioError
 from ..faults import FaultPlan, held_selection
-from ..scenario import Scenario, obstacles_from_scene_graph, register_obstacles
+from ..scenario import Scenario, obstacles_from_scene_graph
 from ..selection import GuidingPath
-from ..systems.common import ClearanceMonitor, RobotPose
 from .cache import LinearizationCache, shared_cache
 from .linearization import C_POSITION
 from .params import MEASUREMENT_SIZE, MOTION_NOISE_SIZE, QuadrotorParams
@@ -130,21 +121,9 @@ def build_quadrotor_diagram(
     x0[3:6] = scenario.start_velocity if scenario.start_velocity is not None else 0.0
 
     builder = DiagramBuilder()
-    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-    obstacle_ids = register_obstacles(scene_graph, scenario)
-    robot_source = scene_graph.RegisterSource("robot")
-    frame_id = scene_graph.RegisterFrame(robot_source, GeometryFrame("robot"))
+    scene = add_scene(builder, scenario)
+    scene_graph, obstacle_ids = scene.scene_graph, scene.obstacle_ids
     radius = scenario.robot_radius
-    gid = scene_graph.RegisterGeometry(
-        robot_source,
-        frame_id,
-        GeometryInstance(RigidTransform(), DrakeSphere(radius if radius > 0 else 0.05), "robot"),
-    )
-    scene_graph.AssignRole(robot_source, gid, MakePhongIllustrationProperties(ROBOT_COLOR))
-    robot_geometry_id = None
-    if radius > 0:
-        scene_graph.AssignRole(robot_source, gid, ProximityProperties())
-        robot_geometry_id = gid
 
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
     if cache is None:
@@ -201,11 +180,7 @@ def build_quadrotor_diagram(
         ),
     )
     controller = builder.AddNamedSystem("controller", QuadrotorController(cache))
-    pose = builder.AddNamedSystem("robot_pose", RobotPose(frame_id, C_POSITION))
-    clearance = builder.AddNamedSystem(
-        "clearance",
-        ClearanceMonitor(obstacle_ids, C_POSITION, robot_geometry_id=robot_geometry_id),
-    )
+    clearance = add_ground_truth(builder, scene, C_POSITION)
 
     def connect(src, out_name, dst, in_name):
         builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
@@ -229,23 +204,17 @@ def build_quadrotor_diagram(
     connect(estimator, "x_hat", controller, "x_hat")
     connect(selector, "target", controller, "target")
     connect(selector, "linearization", estimator, "linearization")
-    connect(plant, "state", pose, "state")
-    builder.Connect(
-        pose.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(robot_source)
+    diagram, visualizer = finish_diagram(
+        builder,
+        scenario,
+        scene,
+        plant=plant,
+        estimator=estimator,
+        selector=selector,
+        clearance=clearance,
+        meshcat=meshcat,
+        log_period=log_period,
+        selector_period=period,
     )
-    builder.Connect(scene_graph.get_query_output_port(), clearance.GetInputPort("geometry_query"))
-    connect(plant, "state", clearance, "state")
-
-    _add_loggers(builder, plant, estimator, selector, clearance, log_period, period)
-    visualizer = None
-    if meshcat is not None:
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder,
-            scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
-        )
-    diagram = builder.Build()
-    diagram.set_name(f"lqgobs_{scenario.name}")
     setup = QuadrotorSetup(cache, path, obstacle_ids, scene_graph, P, x0, visualizer)
     return diagram, setup
