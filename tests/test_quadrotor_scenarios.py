@@ -75,12 +75,12 @@ def test_s_maze_noise_experiment():
     assert s["blocked_cycles"] > 0
 
 
-def test_benchmark_runs_and_beats_the_brute_force():
+def test_benchmark_runs_and_agrees_with_the_brute_force():
     from lqgobs_drake.quadrotor.bench import benchmark_quadrotor
 
     out = benchmark_quadrotor("s-maze", cycles=120, baseline_cycles=8)
     for key in ("selector_ms_median", "selector_ms_p95", "baseline_ms_median", "speedup"):
         assert np.isfinite(out[key]) and out[key] > 0, out
     assert out["agreement"] == 1.0  # the brute force chooses the same candidates
-    # Generous bounds for a loaded CI machine (measured: 0.18 ms median, 60x).
-    assert out["selector_ms_median"] < 5.0 and out["speedup"] > 5.0, out
+    assert out["cycles"] > 60 and out["cache_misses"] >= 1
+    # Speed itself is measured by `lqgobs bench`, not asserted here: the machine is shared.
