@@ -75,6 +75,19 @@ def noise_scaling(density: np.ndarray, sample_period: float) -> np.ndarray:
     return U @ np.diag(np.sqrt(np.maximum(w, 0.0) / sample_period))
 
 
+def add_noise(builder: DiagramBuilder, name: str, gain, sample_period: float) -> MatrixGain:
+    """Add a seeded Gaussian ``RandomSource`` named ``name`` held for ``sample_period`` s and
+    the ``MatrixGain`` ``name + "_scaling"`` that shapes it (``gain`` (k, m): N(0, I_m) samples
+    to the noise); returns the gain system, whose output ``"y0"`` is the noise (k)."""
+    gain = np.atleast_2d(np.asarray(gain, dtype=float))
+    source = builder.AddNamedSystem(
+        name, RandomSource(RandomDistribution.kGaussian, gain.shape[1], sample_period)
+    )
+    scaling = builder.AddNamedSystem(f"{name}_scaling", MatrixGain(gain))
+    builder.Connect(source.GetOutputPort("output"), scaling.GetInputPort("u0"))
+    return scaling
+
+
 def _simulated(nominal: np.ndarray, scale: float) -> np.ndarray:
     return nominal * scale**2
 
@@ -141,27 +154,17 @@ def build_diagram(
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
 
     plant = builder.AddNamedSystem("plant", PlanarRobotPlant(initial_state=x0))
-    motion_noise = builder.AddNamedSystem(
+    motion_scaling = add_noise(
+        builder,
         "motion_noise",
-        RandomSource(RandomDistribution.kGaussian, 4, noise_sample_period),
+        noise_scaling(_simulated(robot.nominal_motion_noise, sim_scale), noise_sample_period),
+        noise_sample_period,
     )
-    motion_scaling = builder.AddNamedSystem(
-        "motion_noise_scaling",
-        MatrixGain(
-            noise_scaling(_simulated(robot.nominal_motion_noise, sim_scale), noise_sample_period)
-        ),
-    )
-    measurement_noise = builder.AddNamedSystem(
+    measurement_scaling = add_noise(
+        builder,
         "measurement_noise",
-        RandomSource(RandomDistribution.kGaussian, 2, noise_sample_period),
-    )
-    measurement_scaling = builder.AddNamedSystem(
-        "measurement_noise_scaling",
-        MatrixGain(
-            noise_scaling(
-                _simulated(robot.nominal_measurement_noise, sim_scale), noise_sample_period
-            )
-        ),
+        noise_scaling(_simulated(robot.nominal_measurement_noise, sim_scale), noise_sample_period),
+        noise_sample_period,
     )
     sensor = builder.AddNamedSystem("sensor", PositionSensor(robot.H))
     estimator = builder.AddNamedSystem(
@@ -200,9 +203,7 @@ def build_diagram(
     def connect(src, out_name, dst, in_name):
         builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
 
-    connect(motion_noise, "output", motion_scaling, "u0")
     connect(motion_scaling, "y0", plant, "motion_noise")
-    connect(measurement_noise, "output", measurement_scaling, "u0")
     connect(measurement_scaling, "y0", sensor, "measurement_noise")
     connect(plant, "state", sensor, "state")
     if injector is None:

@@ -11,9 +11,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
+from .diagram import planar_robot_for
 from .geometry import Ball, Box
 from .obstacle import LQGObstacle, validate_probability
-from .robots import PlanarRobot
 from .scenario import Scenario
 
 
@@ -33,9 +33,7 @@ def obstacle_masks(
     bool array of the targets inside. ``extent`` = (xmin, xmax, ymin, ymax) in m.
     """
     probabilities = [validate_probability(p) for p in probabilities]
-    robot = PlanarRobot(
-        radius=scenario.robot_radius, noise_scale=scenario.noise_scale, **scenario.robot_noise
-    )
+    robot = planar_robot_for(scenario)
     x_hat = np.concatenate([scenario.start, scenario.start_velocity])
     if extent is None:
         extent = (-2.0, 6.0, -4.0, 4.0)

@@ -145,7 +145,6 @@ def run_scenario(
         status,
         summary,
     )
-    del selector
     if record is not None:
         setup.visualizer.StopRecording()
         draw_run(

@@ -399,3 +399,24 @@ def plot_scene_2d(ax, scenario, *, z: float | None = None, color: str = "0.55") 
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
+
+
+def draw_scenario_diagram(scenario_name: str, out_dir, *, run_seconds: float = 1.0) -> Path:
+    """Build a scenario's diagram, run it ``run_seconds`` s (seed 0), and draw its wiring.
+
+    Writes ``OUT_DIR/<scenario>.dot`` (normalised Graphviz source) and ``<scenario>.svg``;
+    returns the ``.svg`` path. The scripts in ``diagrams/`` call this.
+    """
+    from pydrake.common import RandomGenerator
+    from pydrake.systems.analysis import Simulator
+
+    from .diagram import build_diagram
+    from .scenario import load_scenario
+
+    diagram, _ = build_diagram(load_scenario(scenario_name))
+    simulator = Simulator(diagram)
+    diagram.SetRandomContext(simulator.get_mutable_context(), RandomGenerator(0))
+    simulator.AdvanceTo(run_seconds)
+    clearance = diagram.GetOutputPort("clearance").Eval(simulator.get_context())[0]
+    print(f"{scenario_name}: ran {run_seconds} s, clearance {clearance:.3f} m")
+    return render_graphviz(normalised_graphviz(diagram), Path(out_dir) / f"{scenario_name}.svg")

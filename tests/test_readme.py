@@ -26,14 +26,12 @@ def test_setup_command_runs_a_scenario_and_writes_its_recording():
 def test_python_examples_run():
     blocks = re.findall(r"```python\n(.*?)```", README, re.S)
     assert len(blocks) >= 2
+    namespaces = []
     for block in blocks:
         namespace: dict = {}
         exec(compile(block, "README.md", "exec"), namespace)  # noqa: S102
-    inside = None
-    namespace = {}
-    exec(compile(blocks[0], "README.md", "exec"), namespace)  # noqa: S102
-    inside = namespace["inside"]
-    assert inside.tolist() == [True, False]
+        namespaces.append(namespace)
+    assert namespaces[0]["inside"].tolist() == [True, False]
 
 
 def test_readme_lists_the_builtin_scenarios():

@@ -35,6 +35,7 @@ from scipy.special import ndtr, ndtri
 from scipy.stats import binom
 from tqdm.auto import tqdm
 
+from ..diagram import planar_robot_for
 from ..errors import ScenarioError
 from ..geometry import Disc
 from ..obstacle import LQGObstacle, validate_probability
@@ -135,7 +136,7 @@ def disc_setting(*, p: float = 0.01, bound: str = "ellipsoid", scenario="disc") 
     discs = [o for o in scenario.obstacles if isinstance(o, Disc)]
     if len(discs) != 1 or len(scenario.obstacles) != 1:
         raise ScenarioError(f"{scenario.source}: the experiment needs exactly one disc obstacle")
-    robot = PlanarRobot(radius=scenario.robot_radius, noise_scale=scenario.noise_scale)
+    robot = planar_robot_for(scenario)
     obstacle = LQGObstacle(robot, scenario.obstacles, p=validate_probability(p), bound=bound)
     x_hat0 = np.concatenate([scenario.start, scenario.start_velocity])
     target, s = boundary_target(obstacle, x_hat0, scenario.path)
@@ -495,16 +496,10 @@ def build_fixed_target_diagram(setting: DiscSetting, *, time_step: float, noise_
     ``controller`` (target from ``target``), and ``state_log`` sampling the plant state every
     ``time_step`` s. Returns the diagram.
     """
-    from pydrake.common import RandomDistribution
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import (
-        ConstantVectorSource,
-        LogVectorOutput,
-        MatrixGain,
-        RandomSource,
-    )
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-    from ..diagram import NOISE_SAMPLE_PERIOD, noise_scaling
+    from ..diagram import NOISE_SAMPLE_PERIOD, add_noise, noise_scaling
     from ..systems import (
         LQGController,
         PlanarRobotPlant,
@@ -516,17 +511,9 @@ def build_fixed_target_diagram(setting: DiscSetting, *, time_step: float, noise_
     robot, loop, x0 = setting.robot, setting.loop, setting.x_hat0
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", PlanarRobotPlant(initial_state=x0))
-    motion_noise = builder.AddNamedSystem(
-        "motion_noise", RandomSource(RandomDistribution.kGaussian, 4, h)
-    )
-    motion_scaling = builder.AddNamedSystem(
-        "motion_noise_scaling", MatrixGain(noise_scaling(robot.motion_noise, h))
-    )
-    measurement_noise = builder.AddNamedSystem(
-        "measurement_noise", RandomSource(RandomDistribution.kGaussian, 2, h)
-    )
-    measurement_scaling = builder.AddNamedSystem(
-        "measurement_noise_scaling", MatrixGain(noise_scaling(robot.measurement_noise, h))
+    motion_scaling = add_noise(builder, "motion_noise", noise_scaling(robot.motion_noise, h), h)
+    measurement_scaling = add_noise(
+        builder, "measurement_noise", noise_scaling(robot.measurement_noise, h), h
     )
     sensor = builder.AddNamedSystem("sensor", PositionSensor(robot.H))
     estimator = builder.AddNamedSystem(
@@ -538,9 +525,7 @@ def build_fixed_target_diagram(setting: DiscSetting, *, time_step: float, noise_
     def connect(src, out_name, dst, in_name):
         builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
 
-    connect(motion_noise, "output", motion_scaling, "u0")
     connect(motion_scaling, "y0", plant, "motion_noise")
-    connect(measurement_noise, "output", measurement_scaling, "u0")
     connect(measurement_scaling, "y0", sensor, "measurement_noise")
     connect(plant, "state", sensor, "state")
     connect(sensor, "z", estimator, "z")

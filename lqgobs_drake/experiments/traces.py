@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..diagram import planar_robot_for
 from ..geometry import Ball, Box
 from ..obstacle import ellipsoid_radius, halfspace_radius
-from ..robots import PlanarRobot
 from ..scenario import Scenario, load_scenario
 from .common import new_figure, save_figure_atomically, write_json_atomically
 
@@ -40,7 +40,7 @@ TRACE_FIELDS = ("reached_goal", "collided", "min_clearance_m", "time_to_goal_s",
 def clearance_floor(scenario: Scenario, p: float) -> float:
     """The clearance (m) a noise-free run keeps while it is not blocked: the bound's radius
     times the smallest standard deviation of the t = 0 prediction ``C P Cᵀ`` (0 for p = 1)."""
-    robot = PlanarRobot(radius=scenario.robot_radius, noise_scale=scenario.noise_scale)
+    robot = planar_robot_for(scenario)
     loop = robot.closed_loop
     sigma0 = loop.model.C @ loop.P @ loop.model.C.T
     r = ellipsoid_radius(p, scenario.dim) if scenario.bound == "ellipsoid" else halfspace_radius(p)

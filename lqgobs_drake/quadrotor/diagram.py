@@ -30,23 +30,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common import RandomDistribution
 from pydrake.geometry import (
     Meshcat,
     MeshcatVisualizer,
     SceneGraph,
 )
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import MatrixGain, RandomSource
 
-from ..diagram import add_ground_truth, add_scene, finish_diagram
+from ..diagram import add_ground_truth, add_noise, add_scene, finish_diagram
 from ..errors import ScenarioError
 from ..faults import FaultPlan, held_selection
 from ..scenario import Scenario, obstacles_from_scene_graph
 from ..selection import GuidingPath
 from .cache import LinearizationCache, shared_cache
 from .linearization import C_POSITION
-from .params import MEASUREMENT_SIZE, MOTION_NOISE_SIZE, QuadrotorParams
+from .params import QuadrotorParams
 from .plant import QuadrotorPlant, hover_state
 from .sensors import QuadrotorSensors
 from .systems import (
@@ -143,20 +141,15 @@ def build_quadrotor_diagram(
         raise ScenarioError(f"simulated_noise_scale must be >= 0, got {simulated_noise_scale!r}")
 
     plant = builder.AddNamedSystem("plant", QuadrotorPlant(P, initial_state=x0))
-    motion_noise = builder.AddNamedSystem(
+    motion_scaling = add_noise(
+        builder,
         "motion_noise",
-        RandomSource(RandomDistribution.kGaussian, MOTION_NOISE_SIZE, NOISE_SAMPLE_PERIOD),
+        np.diag(P.motion_noise_std(scale) / np.sqrt(NOISE_SAMPLE_PERIOD)),
+        NOISE_SAMPLE_PERIOD,
     )
-    motion_scaling = builder.AddNamedSystem(
-        "motion_noise_scaling",
-        MatrixGain(np.diag(P.motion_noise_std(scale) / np.sqrt(NOISE_SAMPLE_PERIOD))),
-    )
-    measurement_noise = builder.AddNamedSystem(
-        "measurement_noise",
-        RandomSource(RandomDistribution.kGaussian, MEASUREMENT_SIZE, frame),
-    )
-    measurement_scaling = builder.AddNamedSystem(
-        "measurement_noise_scaling", MatrixGain(np.diag(P.measurement_noise_std(scale)))
+    # Measurement noise is a per-frame sample: one held sample per camera frame.
+    measurement_scaling = add_noise(
+        builder, "measurement_noise", np.diag(P.measurement_noise_std(scale)), frame
     )
     sensors = builder.AddNamedSystem("sensors", QuadrotorSensors(P))
     estimator = builder.AddNamedSystem("estimator", QuadrotorKalmanFilter(cache, x0, period=frame))
@@ -185,9 +178,7 @@ def build_quadrotor_diagram(
     def connect(src, out_name, dst, in_name):
         builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
 
-    connect(motion_noise, "output", motion_scaling, "u0")
     connect(motion_scaling, "y0", plant, "motion_noise")
-    connect(measurement_noise, "output", measurement_scaling, "u0")
     connect(measurement_scaling, "y0", sensors, "measurement_noise")
     connect(plant, "state", sensors, "state")
     if injector is None:

@@ -45,7 +45,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from ..errors import LQGObsError
 from ..faults import QUADROTOR_SENSORS, SensorFault
 from ..selection import GuidingPath, select_target
-from ..systems.common import GATE_FALSE_ALARM, STATUS_FIELDS, innovation_gate
+from ..systems.common import GATE_FALSE_ALARM, STATUS_FIELDS, innovation_gate, status_record
 from .cache import LinearizationCache, LinearizedCell
 from .linearization import to_linear_coordinates
 from .obstacle import CulledLQGObstacle
@@ -445,12 +445,6 @@ class QuadrotorSelector(LeafSystem):
         discrete_state.get_mutable_vector(self._target_index).SetFromVector(selection.target)
         discrete_state.get_mutable_vector(self._key_index).SetFromVector(np.asarray(key, float))
         discrete_state.get_mutable_vector(self._status_index).SetFromVector(
-            [
-                float(selection.blocked),
-                float(selection.index),
-                elapsed_ms,
-                status[3] + 1,
-                status[4] + float(selection.blocked),
-            ]
+            status_record(selection, elapsed_ms, status)
         )
         return EventStatus.Succeeded()

@@ -42,6 +42,18 @@ def sampled_innovation_covariance(H, P, N, sample_period: float) -> np.ndarray:
     return H @ P @ H.T + N / float(sample_period)
 
 
+def status_record(selection, elapsed_ms: float, previous) -> list[float]:
+    """The selector's next ``status`` (``STATUS_FIELDS``) after ``selection``, given the
+    ``previous`` status vector: blocked flag, candidate index, compute time, running counts."""
+    return [
+        float(selection.blocked),
+        float(selection.index),
+        elapsed_ms,
+        previous[3] + 1,
+        previous[4] + float(selection.blocked),
+    ]
+
+
 class SteadyStateKalmanFilterSystem(LeafSystem):
     """Continuous-time steady-state Kalman filter ``x̂̇ = A x̂ + B u + K (z − H x̂)``.
 
@@ -185,13 +197,7 @@ class LQGObstacleSelector(LeafSystem):
         elapsed_ms = (time.perf_counter() - start) * 1e3
         discrete_state.get_mutable_vector(self._target_index).SetFromVector(selection.target)
         discrete_state.get_mutable_vector(self._status_index).SetFromVector(
-            [
-                float(selection.blocked),
-                float(selection.index),
-                elapsed_ms,
-                status[3] + 1,
-                status[4] + float(selection.blocked),
-            ]
+            status_record(selection, elapsed_ms, status)
         )
         return EventStatus.Succeeded()
 
