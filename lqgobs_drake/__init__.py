@@ -6,10 +6,10 @@ plain vectorised numpy plus Drake's solvers; ``systems`` wraps it in Drake ``Lea
 """
 
 from .errors import LQGObsError, ModelError, NumericalError, ScenarioError
-from .geometry import Box, Disc, Sphere
-from .linear import ClosedLoop, LinearGaussianModel, closed_loop
-from .obstacle import LQGObstacle
-from .prediction import PredictionTables, prediction_tables
+from .core.geometry import Box, Disc, Sphere
+from .core.linear import ClosedLoop, LinearGaussianModel, closed_loop
+from .core.obstacle import LQGObstacle
+from .core.prediction import PredictionTables, prediction_tables
 from .robots import PlanarRobot
 from .scenario import Scenario, builtin_scenarios, load_scenario
 

@@ -33,8 +33,8 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform, RotationMatrix
 
 from .errors import LQGObsError
-from .geometry import Box
-from .obstacle import LQGObstacle
+from .core.geometry import Box
+from .core.obstacle import LQGObstacle
 from .scenario import PLANAR_EXTRUSION
 
 #: Semi-axis (m) of a planar ellipse's ellipsoid along z: inside the obstacles' slab, so a

@@ -17,7 +17,7 @@ import numpy as np
 from .baseline import BruteForceObstacle
 from .diagram import build_diagram
 from .scenario import load_scenario
-from .selection import select_target
+from .core.selection import select_target
 from .simulate import run_scenario
 
 

@@ -33,10 +33,10 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain, RandomSource
 
 from .errors import LQGObsError, ScenarioError
-from .obstacle import LQGObstacle
+from .core.obstacle import LQGObstacle
 from .robots import PlanarRobot
 from .scenario import Scenario, obstacles_from_scene_graph, register_obstacles
-from .selection import GuidingPath, select_target
+from .core.selection import GuidingPath, select_target
 from .systems import (
     ClearanceMonitor,
     LQGController,

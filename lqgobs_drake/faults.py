@@ -34,7 +34,7 @@ import numpy as np
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from .errors import LQGObsError
-from .selection import Selection
+from .core.selection import Selection
 from .systems.common import DEFAULT_SAMPLE_PERIOD
 
 SENSOR_FAULT_KINDS = ("nan", "outlier", "drop")

@@ -12,8 +12,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from .diagram import planar_robot_for
-from .geometry import Ball, Box
-from .obstacle import LQGObstacle, validate_probability
+from .core.geometry import Ball, Box
+from .core.obstacle import LQGObstacle, validate_probability
 from .scenario import Scenario
 
 

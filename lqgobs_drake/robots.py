@@ -7,7 +7,7 @@ from functools import cached_property
 import numpy as np
 
 from .errors import ModelError
-from .linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
+from .core.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
 
 # Noise is scaled by ``noise_scale`` in standard deviation; a zero scale is floored at this
 # value in the *model* only, so that the Kalman filter stays well posed (the simulation then

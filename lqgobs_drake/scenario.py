@@ -33,10 +33,10 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform, RotationMatrix
 
 from .errors import LQGObsError, ScenarioError
-from .geometry import Ball, Box, Disc, Sphere
-from .linear import check_psd
-from .obstacle import BOUNDS, validate_probability
-from .selection import GuidingPath
+from .core.geometry import Ball, Box, Disc, Sphere
+from .core.linear import check_psd
+from .core.obstacle import BOUNDS, validate_probability
+from .core.selection import GuidingPath
 
 ROBOT_TYPES = ("planar", "quadrotor")
 #: Height (m) of the slab by which a planar scenario's 2-D obstacles are extruded in Drake.

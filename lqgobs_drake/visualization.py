@@ -374,7 +374,7 @@ def plot_scene_2d(ax, scenario, *, z: float | None = None, color: str = "0.55") 
     from matplotlib.patches import Circle, Polygon
     from scipy.spatial import ConvexHull
 
-    from .geometry import Ball
+    from .core.geometry import Ball
 
     path = np.asarray(scenario.path, dtype=float)
     if scenario.dim == 3 and z is None:

@@ -6,7 +6,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from lqgobs_drake import PlanarRobot, prediction_tables
-from lqgobs_drake.prediction import discrete_step, slowest_visible_rate
+from lqgobs_drake.core.prediction import discrete_step, slowest_visible_rate
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from lqgobs_drake import (
     Sphere,
 )
 from lqgobs_drake.scenario import scenario_from_dict
-from lqgobs_drake.selection import GuidingPath
+from lqgobs_drake.core.selection import GuidingPath
 
 SETTINGS = settings(
     max_examples=150,

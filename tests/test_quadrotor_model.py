@@ -8,9 +8,9 @@ import pytest
 from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter
 
 from lqgobs_drake.errors import ModelError
-from lqgobs_drake.geometry import Box, Sphere
-from lqgobs_drake.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
-from lqgobs_drake.obstacle import LQGObstacle
+from lqgobs_drake.core.geometry import Box, Sphere
+from lqgobs_drake.core.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
+from lqgobs_drake.core.obstacle import LQGObstacle
 from lqgobs_drake.quadrotor import QuadrotorParams, hover_state
 from lqgobs_drake.quadrotor.cache import LinearizationCache
 from lqgobs_drake.quadrotor.linearization import (

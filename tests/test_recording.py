@@ -14,7 +14,7 @@ from pydrake.geometry import Meshcat
 
 from lqgobs_drake import load_scenario
 from lqgobs_drake.diagram import build_diagram
-from lqgobs_drake.selection import select_target
+from lqgobs_drake.core.selection import select_target
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.visualization import (
     PREDICTED_PATH,

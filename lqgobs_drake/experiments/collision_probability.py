@@ -37,9 +37,9 @@ from tqdm.auto import tqdm
 
 from ..diagram import planar_robot_for
 from ..errors import ScenarioError
-from ..geometry import Disc
-from ..obstacle import LQGObstacle, validate_probability
-from ..prediction import DEFAULT_TIME_STEP, discrete_step
+from ..core.geometry import Disc
+from ..core.obstacle import LQGObstacle, validate_probability
+from ..core.prediction import DEFAULT_TIME_STEP, discrete_step
 from ..robots import PlanarRobot
 from ..scenario import Scenario, load_scenario
 from .common import new_figure, save_figure_atomically, write_json_atomically

@@ -24,8 +24,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..diagram import planar_robot_for
-from ..geometry import Ball, Box
-from ..obstacle import ellipsoid_radius, halfspace_radius
+from ..core.geometry import Ball, Box
+from ..core.obstacle import ellipsoid_radius, halfspace_radius
 from ..scenario import Scenario, load_scenario
 from .common import new_figure, save_figure_atomically, write_json_atomically
 

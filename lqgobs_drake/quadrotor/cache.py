@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
-from ..geometry import Ball, Box
-from ..linear import ClosedLoop, LinearGaussianModel
-from ..obstacle import LQGObstacle
-from ..prediction import PredictionTables, discrete_step
+from ..core.geometry import Ball, Box
+from ..core.linear import ClosedLoop, LinearGaussianModel
+from ..core.obstacle import LQGObstacle
+from ..core.prediction import PredictionTables, discrete_step
 from .linearization import (
     C_POSITION,
     QUADROTOR_Q,

@@ -41,7 +41,7 @@ from ..diagram import add_ground_truth, add_noise, add_scene, finish_diagram
 from ..errors import ScenarioError
 from ..faults import FaultPlan, held_selection
 from ..scenario import Scenario, obstacles_from_scene_graph
-from ..selection import GuidingPath
+from ..core.selection import GuidingPath
 from .cache import LinearizationCache, shared_cache
 from .linearization import C_POSITION
 from .params import QuadrotorParams

@@ -38,8 +38,8 @@ from pydrake.systems.controllers import LinearQuadraticRegulator
 from pydrake.systems.primitives import Linearize
 
 from ..errors import ModelError, NumericalError
-from ..linear import pbh_uncontrollable_modes, pbh_unobservable_modes
-from ..prediction import discrete_step
+from ..core.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
+from ..core.prediction import discrete_step
 from .params import MEASUREMENT_SIZE, MOTION_NOISE_SIZE, QuadrotorParams
 from .plant import STATE_PHI, STATE_SIZE, QuadrotorPlant, hover_state
 from .sensors import QuadrotorSensors

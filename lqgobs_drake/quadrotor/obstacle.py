@@ -17,8 +17,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..geometry import Ball, Box
-from ..obstacle import COVARIANCE_FLOOR, LQGObstacle
+from ..core.geometry import Ball, Box
+from ..core.obstacle import COVARIANCE_FLOOR, LQGObstacle
 
 
 def _bounding_box(obs) -> tuple[np.ndarray, np.ndarray]:

@@ -44,7 +44,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from ..errors import LQGObsError
 from ..faults import QUADROTOR_SENSORS, SensorFault
-from ..selection import GuidingPath, select_target
+from ..core.selection import GuidingPath, select_target
 from ..systems.common import GATE_FALSE_ALARM, STATUS_FIELDS, innovation_gate, status_record
 from .cache import LinearizationCache, LinearizedCell
 from .linearization import to_linear_coordinates

@@ -33,7 +33,7 @@ import numpy as np
 from pydrake.math import RealDiscreteLyapunovEquation
 
 from ..errors import ModelError
-from ..prediction import PredictionTables, discrete_step, tables_from_step
+from ..core.prediction import PredictionTables, discrete_step, tables_from_step
 
 #: The horizon spans this many time constants of the mean's slowest visible mode ...
 HORIZON_TIME_CONSTANTS = 4.0

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.special import ndtr, ndtri
 from scipy.stats import chi2
 
-from .errors import LQGObsError
+from ..errors import LQGObsError
 from .geometry import Ball, Box
 from .prediction import PredictionTables, prediction_tables
 

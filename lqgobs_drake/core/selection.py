@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import LQGObsError
+from ..errors import LQGObsError
 
 #: Most candidate targets a guiding path may have (length / spacing).
 MAX_CANDIDATES = 100_000

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import LQGObsError
+from ..errors import LQGObsError
 
 
 def _vector(value, name: str, dim: int | None = None) -> np.ndarray:
