@@ -1,12 +1,24 @@
 """LQG-Obstacle membership against independent oracles: rollouts, exact reference, Drake."""
 
+import tracemalloc
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
 from scipy.special import ndtr
 
-from lqgobs_drake import Box, Disc, LQGObsError, LQGObstacle, PlanarRobot
-from lqgobs_drake.baseline import BruteForceObstacle
+from lqgobs_drake import Box, Disc, LQGObsError, LQGObstacle
+from lqgobs_drake.core.geometry import Sphere
+from lqgobs_drake.core.linear import LinearGaussianModel, closed_loop
+from lqgobs_drake.core.obstacle import CONTAINS_CHUNK, COVARIANCE_FLOOR, HALFSPACE_CULL_DISTANCE
+
+try:
+    from lqgobs_drake.robots import PlanarRobot
+except ImportError:  # the robots package during its move
+    from lqgobs_drake.robots.planar import PlanarRobot
+from lqgobs_drake.analysis.baseline import BruteForceObstacle
 
 OBSTACLES = [Disc((2.0, 0.3), 0.5), Box((0.5, -2.5), (2.0, 0.8), yaw=0.4)]
 
@@ -176,3 +188,233 @@ def test_bad_shapes_are_refused():
     with pytest.raises(LQGObsError, match="3-D but the robot"):
         LQGObstacle(PlanarRobot(), [Box((0, 0, 0), (1, 1, 1))])
     assert obs.contains(np.zeros(4), np.zeros((0, 2))).shape == (0,)
+
+
+# -- culling, broad phase, chunking and copies: never a different answer ---------------------
+
+
+def _double_integrator_robot(dim: int, radius: float = 0.1):
+    """A d-D double integrator (the planar robot's model in d dimensions) with a disc radius."""
+    eye, Z = np.eye(dim), np.zeros((dim, dim))
+    C = np.hstack([eye, Z])
+    model = LinearGaussianModel(
+        A=np.block([[Z, eye], [Z, Z]]),
+        B=np.vstack([Z, eye]),
+        C=C,
+        H=C,
+        motion_noise=0.01 * np.eye(2 * dim),
+        measurement_noise=0.01 * eye,
+        Q=eye,
+        R=eye,
+        name=f"double integrator {dim}-D",
+    )
+    return SimpleNamespace(closed_loop=closed_loop(model), radius=radius, num_configurations=dim)
+
+
+@pytest.fixture(scope="module")
+def robots(robot):
+    return {2: robot, 3: _double_integrator_robot(3)}
+
+
+@pytest.fixture(scope="module")
+def shared_tables(robots):
+    return {d: LQGObstacle(r, []).tables for d, r in robots.items()}
+
+
+def _random_world(rng, dim, count, span):
+    """``count`` discs/spheres and rotated boxes with centres in [-span, span]^d."""
+    out = []
+    for _ in range(count):
+        center = rng.uniform(-span, span, dim)
+        if rng.random() < 0.5:
+            out.append((Disc if dim == 2 else Sphere)(center, rng.uniform(0.1, 0.6)))
+        elif dim == 2:
+            out.append(Box(center, rng.uniform(0.1, 1.5, 2), yaw=rng.uniform(0, np.pi)))
+        else:
+            rot = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+            out.append(Box(center, rng.uniform(0.1, 1.5, 3), rotation=rot))
+    return out
+
+
+def _random_queries(rng, dim, count):
+    """Estimates x̂ (n,) and targets (count, d) around them."""
+    pos = rng.uniform(-3, 3, dim)
+    x_hat = np.concatenate([pos, rng.normal(scale=0.7, size=dim)])
+    return x_hat, pos + rng.uniform(-6, 6, size=(count, dim))
+
+
+#: Half-widths (m) that leave both outcomes well represented for targets within 6 m of x̂.
+WORLD_SPAN = {(2, 50): 15.0, (2, 500): 50.0, (3, 50): 10.0, (3, 500): 25.0}
+
+
+@pytest.mark.parametrize("p", [0.01, 0.2, 1.0])
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+@pytest.mark.parametrize("count", [50, 500])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_culling_never_changes_membership(robots, shared_tables, dim, count, bound, p, rng):
+    world = _random_world(rng, dim, count, WORLD_SPAN[dim, count])
+    kwargs = {"p": p, "bound": bound, "tables": shared_tables[dim]}
+    culled = LQGObstacle(robots[dim], world, **kwargs)
+    reference = LQGObstacle(robots[dim], world, culling=False, **kwargs)
+    answers = []
+    for _ in range(2):
+        x_hat, targets = _random_queries(rng, dim, 150)
+        inside = culled.contains(x_hat, targets)
+        # Identical, not close: a culled primitive provably cannot change the answer.
+        np.testing.assert_array_equal(inside, reference.contains(x_hat, targets))
+        answers.append(inside)
+    answers = np.concatenate(answers)
+    assert 0 < answers.sum() < answers.size  # both outcomes represented
+
+
+@pytest.mark.parametrize("p", [0.01, 0.2, 1.0])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_ellipsoid_union_equals_loop_over_single_primitives(robots, shared_tables, dim, p, rng):
+    # With the ellipsoid bound (and p = 1) the obstacle of a union is the union of obstacles.
+    world = _random_world(rng, dim, 80, WORLD_SPAN[dim, 50])
+    tables = shared_tables[dim]
+    obs = LQGObstacle(robots[dim], world, p=p, tables=tables)
+    singles = [LQGObstacle(robots[dim], [o], p=p, tables=tables, culling=False) for o in world]
+    x_hat, targets = _random_queries(rng, dim, 200)
+    brute = np.zeros(targets.shape[0], dtype=bool)
+    for single in singles:
+        brute |= single.contains(x_hat, targets)
+    np.testing.assert_array_equal(obs.contains(x_hat, targets), brute)
+    assert 0 < brute.sum() < brute.size
+
+
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_culled_membership_equals_exact_distances(robots, shared_tables, dim, bound, rng):
+    p = 0.05
+    world = _random_world(rng, dim, 50, WORLD_SPAN[dim, 50])
+    obs = LQGObstacle(robots[dim], world, p=p, bound=bound, tables=shared_tables[dim])
+    x_hat, targets = _random_queries(rng, dim, 100 if dim == 2 else 50)
+    dist = obs.mahalanobis_distances(obs.means(x_hat, targets))  # (P, J, k), all exact
+    ell = dist.min(axis=0) < obs.radius
+    risk = ndtr(-dist).sum(axis=0)
+    reference = (ell if bound == "ellipsoid" else ell & (risk > p)).any(axis=0)
+    inside = obs.contains(x_hat, targets)
+    # Ties only: the exact distances converge to 1e-12 relative, and the fast path bounds a
+    # term Φ(−D) < 1e-9 by Φ(−D_lower), so only a target with some D within 1e-9 of r_p or a
+    # risk within P · 1e-9 of p may differ.
+    tie = (np.abs(dist.min(axis=0) - obs.radius) < 1e-9).any(axis=0)
+    if bound == "halfspace":
+        tie |= (np.abs(risk - p) < dist.shape[0] * 1e-9).any(axis=0)
+    assert np.all(tie[inside != reference])
+    assert 0 < reference.sum() < reference.size
+
+
+def test_far_halfspace_risk_is_exactly_zero():
+    # The half-space culling omits only terms Φ(−D), D ≥ 40, that the sum adds as 0.0.
+    assert ndtr(-HALFSPACE_CULL_DISTANCE) == 0.0
+    assert np.all(ndtr(-np.linspace(HALFSPACE_CULL_DISTANCE, 1e6, 1001)) == 0.0)
+
+
+def test_broad_phase_skips_far_primitives(robot, rng):
+    far = _random_world(rng, 2, 2000, 100.0)
+    far = [o for o in far if np.all(np.abs(o.center) > 30.0)]
+    obs = LQGObstacle(robot, OBSTACLES + far, p=0.01)
+    x_hat = np.array([0.2, -0.4, 0.9, 0.2])
+    targets = rng.uniform([-3, -5], [6, 4], size=(300, 2))
+    means = obs.tables.means_cm(x_hat, targets)
+    lo, hi = means.min(axis=(1, 2)), means.max(axis=(1, 2))
+    assert obs.broadphase.query(lo, hi, obs.reach).tolist() == [0, 1]  # only the near two
+    near_only = LQGObstacle(robot, OBSTACLES, p=0.01, tables=obs.tables)
+    np.testing.assert_array_equal(obs.contains(x_hat, targets), near_only.contains(x_hat, targets))
+
+
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+def test_chunked_contains_equals_unchunked(robot, bound, rng):
+    world = OBSTACLES + _random_world(rng, 2, 30, 12.0)
+    obs = LQGObstacle(robot, world, p=0.02, bound=bound)
+    x_hat = np.array([0.5, 0.2, 0.7, -0.4])
+    targets = rng.uniform([-6, -6], [6, 6], size=(5000, 2))
+    whole = obs.contains(x_hat, targets, chunk=10**9)
+    for chunk in (CONTAINS_CHUNK, 997, 1):
+        if chunk == 1:
+            # One target at a time: the slowest split, checked on a subset.
+            np.testing.assert_array_equal(obs.contains(x_hat, targets[:200], chunk=1), whole[:200])
+        else:
+            np.testing.assert_array_equal(obs.contains(x_hat, targets, chunk=chunk), whole)
+    assert 0 < whole.sum() < whole.size
+
+
+def test_contains_memory_is_bounded_by_the_chunk(robot, rng):
+    obs = LQGObstacle(robot, OBSTACLES, p=0.01)
+    x_hat = np.array([0.2, -0.4, 0.9, 0.2])
+    targets = rng.uniform([-3, -5], [6, 4], size=(100_000, 2))
+    tracemalloc.start()
+    try:
+        obs.contains(x_hat, targets)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    # Unchunked, the means alone would be 100,000 · J · d · 8 bytes ≈ 200 MB; a chunk of 4096
+    # targets needs ≈ 20 MB, so 60 MB leaves room for numpy's temporaries without allowing
+    # memory that grows with the number of targets.
+    assert peak < 60e6
+
+
+def test_with_obstacles_equals_a_fresh_obstacle(robot, rng):
+    first = LQGObstacle(robot, OBSTACLES, p=0.03, bound="halfspace")
+    other = _random_world(rng, 2, 30, 12.0)
+    copy = first.with_obstacles(other)
+    fresh = LQGObstacle(robot, other, p=0.03, bound="halfspace", tables=first.tables)
+    assert copy.tables is first.tables and copy.metric is first.metric
+    assert copy.robot is first.robot and (copy.p, copy.bound) == (first.p, first.bound)
+    assert (copy.radius, copy.halfspace_radius, copy.reach) == (
+        fresh.radius,
+        fresh.halfspace_radius,
+        fresh.reach,
+    )
+    assert copy.workspace_obstacles == other and len(copy.obstacles) == len(other)
+    x_hat = np.array([0.5, 0.2, 0.7, -0.4])
+    targets = rng.uniform([-6, -6], [6, 6], size=(400, 2))
+    np.testing.assert_array_equal(copy.contains(x_hat, targets), fresh.contains(x_hat, targets))
+    path = np.column_stack([np.linspace(-2, 6, 80), np.full(80, 0.2)])
+    assert copy.furthest_free(x_hat, path) == fresh.furthest_free(x_hat, path)
+    means = fresh.means(x_hat, targets[:7])
+    np.testing.assert_array_equal(
+        copy.mahalanobis_distances(means), fresh.mahalanobis_distances(means)
+    )
+    # The original is untouched.
+    assert first.workspace_obstacles == OBSTACLES
+    np.testing.assert_array_equal(
+        first.contains(x_hat, targets),
+        LQGObstacle(robot, OBSTACLES, p=0.03, bound="halfspace").contains(x_hat, targets),
+    )
+
+
+def test_metric_lives_on_the_tables(robot):
+    import dataclasses
+
+    from lqgobs_drake.core import obstacle as obstacle_module
+
+    assert not hasattr(obstacle_module, "_METRIC_CACHE")
+    a = LQGObstacle(robot, OBSTACLES, p=0.01)
+    b = LQGObstacle(robot, OBSTACLES[:1], p=0.2, bound="halfspace", tables=a.tables)
+    assert a.metric is b.metric is a.tables.metric.W
+    metric = a.tables.metric
+    sigma = a.tables.Sigma_q + COVARIANCE_FLOOR * np.eye(2)
+    # Inverse to round-off: Σ_q's condition number is below 1e4 here, so 1e-9 is ample.
+    np.testing.assert_allclose(metric.W @ sigma, np.broadcast_to(np.eye(2), sigma.shape), atol=1e-9)
+    np.testing.assert_allclose(metric.sqrt_w_min**2, np.linalg.eigvalsh(metric.W)[:, 0], rtol=1e-12)
+    scaled = dataclasses.replace(a.tables, Sigma_q=4.0 * a.tables.Sigma_q)
+    assert scaled.metric is not metric
+    np.testing.assert_allclose(scaled.metric.sqrt_w_max, metric.sqrt_w_max / 2, rtol=1e-9)
+
+
+def test_furthest_free_search_hint_never_changes_the_answer(robot, rng):
+    obs = LQGObstacle(robot, OBSTACLES, p=0.01)
+    reference = LQGObstacle(robot, OBSTACLES, p=0.01, tables=obs.tables)
+    x_hat = np.array([0.0, 0.0, 1.0, 0.0])
+    for trial in range(12):
+        # Paths that end free and paths that end blocked, in a random order.
+        end = rng.uniform([-3, -4], [6, 4])
+        path = np.linspace(rng.uniform([-3, -4], [6, 4]), end, 60)
+        if trial % 3 == 0:
+            path = np.vstack([path, [[2.0, 0.3]]])  # ends inside the disc
+        inside = reference.contains(x_hat, path)
+        expected = int(np.flatnonzero(~inside)[-1]) if (~inside).any() else -1
+        assert obs.furthest_free(x_hat, path, chunk=int(rng.integers(1, 30))) == expected
