@@ -1,0 +1,745 @@
+"""Guiding paths through free space: IRIS regions and a shortest path through them (GCS).
+
+The LQG-Obstacle selector (van den Berg et al., ICRA 2012) picks its targets along a guiding
+path; where that path passes closer to an obstacle than the robot's steady-state 1 − p ellipsoid
+needs, the robot parks. ``plan_guiding_path`` plans a polyline that keeps ``radius + margin``
+from every obstacle, with ``margin`` typically ``steady_state_margin(Σ(∞), p)`` plus some slack:
+
+1. The obstacles are grown by ``radius + margin`` (plus a 0.1 mm pad for solver tolerances) and
+   turned into Drake convex sets (boxes → ``HPolyhedron``, discs/spheres → ``Hyperellipsoid``).
+2. A grid over the domain holds the clearance of every cell centre. Its connected components
+   prove a margin infeasible (a path with clearance m passes through cells whose centres have
+   clearance ≥ m − half the cell diagonal) and its breadth-first path from start to goal gives
+   IRIS seeds inside the narrow passages (windows, gaps) that random samples rarely hit.
+3. IRIS regions (``pydrake.geometry.optimization.Iris``) are seeded at the start, the goal and
+   grid-path points not yet covered (lifted by Nelder–Mead to a local maximum of the clearance
+   where the cells straddle a passage too narrow for their centres) until the start's and
+   goal's regions connect; failing that, at random free points (seeded ``numpy`` generator)
+   until they do or ``max_regions`` is reached.
+4. ``GcsTrajectoryOptimization`` (order 1, path-length cost) finds the shortest path through the
+   intersecting regions; its control points, near-collinear ones dropped, are the polyline.
+5. The polyline's exact clearance is checked against the primitives themselves (signed distance
+   minimised along each segment; it is convex along a line). If the requested margin cannot be
+   kept (the start's or goal's own clearance, or the grid's bound, says so at once), the margin
+   is bisected down and the largest one that works is returned.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry.optimization import (
+    GraphOfConvexSetsOptions,
+    HPolyhedron,
+    Hyperellipsoid,
+    Iris,
+    IrisOptions,
+    Point,
+)
+from pydrake.planning import GcsTrajectoryOptimization
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order
+from scipy.stats import chi2
+
+from .core.geometry import Ball, Box
+from .errors import ScenarioError
+
+#: m, extra growth of the IRIS obstacles beyond radius + margin, so that solver tolerances
+#: (~1e-6 m) never let the verified clearance fall below the margin.
+_PAD = 1e-4
+#: Bisection steps between 0 and the largest candidate margin when that one fails.
+_BISECT_STEPS = 6
+#: Near-collinear polyline points closer than this (m) to the chord of their neighbours go.
+_COLLINEAR_TOL = 1e-6
+#: Golden-section iterations of the exact segment clearance (the interval shrinks 0.618^n).
+_GOLDEN_ITERS = 48
+
+
+@dataclass(frozen=True)
+class PlannedPath:
+    """A guiding path planned by ``plan_guiding_path``.
+
+    ``points`` (w, d): polyline from the start to the goal (both exact), in m. ``margin`` (m):
+    clearance kept beyond the robot radius (the largest that worked if less than
+    ``requested_margin``); ``full_margin``: ``margin >= requested_margin``. ``clearance`` (m):
+    the least exact clearance of the polyline from the obstacles grown by the radius.
+    ``tight_point`` (d,) and ``tight_obstacle`` (index into the obstacles): where the path is
+    tightest and which obstacle makes it so (``None`` with the full margin; the obstacle is
+    ``None`` too when a given domain's wall at the start or goal is what limits the margin).
+    ``regions``: the number of convex free regions used.
+    """
+
+    points: np.ndarray
+    margin: float
+    requested_margin: float
+    full_margin: bool
+    clearance: float
+    tight_point: np.ndarray | None
+    tight_obstacle: int | None
+    regions: int
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary: lists, floats, bools, ints and ``None`` (also for the infinite
+        clearance of a world without obstacles)."""
+        return {
+            "points": np.asarray(self.points, dtype=float).tolist(),
+            "margin": float(self.margin),
+            "requested_margin": float(self.requested_margin),
+            "full_margin": bool(self.full_margin),
+            "clearance": float(self.clearance) if np.isfinite(self.clearance) else None,
+            "tight_point": (
+                None if self.tight_point is None else np.asarray(self.tight_point).tolist()
+            ),
+            "tight_obstacle": None if self.tight_obstacle is None else int(self.tight_obstacle),
+            "regions": int(self.regions),
+        }
+
+
+def steady_state_margin(sigma_inf, p: float) -> float:
+    """Radius (m) of the 1 − p contour of a (d, d) position covariance ``sigma_inf`` (m²).
+
+    ``r_p · sqrt(λ_max(Σ))`` with ``r_p = sqrt(chi2.ppf(1 − p, d))``, and 0 for ``p = 1``: the
+    least clearance a guiding path needs so that a robot resting on it at steady state keeps
+    collision probability below ``p`` (van den Berg et al., ICRA 2012).
+    """
+    sigma = np.asarray(sigma_inf, dtype=float)
+    if sigma.ndim != 2 or sigma.shape[0] != sigma.shape[1] or sigma.shape[0] < 1:
+        raise ScenarioError(f"sigma_inf must be a square (d, d) matrix, got shape {sigma.shape}")
+    if not np.all(np.isfinite(sigma)):
+        raise ScenarioError("sigma_inf must be finite")
+    p = float(p)
+    if not 0.0 < p <= 1.0:
+        raise ScenarioError(f"p must be in (0, 1], got {p!r}")
+    if p == 1.0:
+        return 0.0
+    eig = np.linalg.eigvalsh(0.5 * (sigma + sigma.T))
+    if eig[0] < -1e-12 * max(1.0, abs(eig[-1])):
+        raise ScenarioError(f"sigma_inf must be positive semidefinite (eigenvalue {eig[0]:.3g})")
+    return float(np.sqrt(chi2.ppf(1.0 - p, sigma.shape[0])) * np.sqrt(max(eig[-1], 0.0)))
+
+
+@contextlib.contextmanager
+def _quiet_drake():
+    """Raise the ``drake`` logger to WARNING for the duration (GCS logs its rounding at INFO)."""
+    logger = logging.getLogger("drake")
+    level = logger.level
+    logger.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+def _fmt(point) -> str:
+    return "[" + ", ".join(f"{v:g}" for v in np.asarray(point, dtype=float)) + "]"
+
+
+# --- exact clearances from the primitives --------------------------------------------------
+
+
+def _sharp_distance(obs, points: np.ndarray) -> np.ndarray:
+    """Signed distance (...,) whose g-superlevel set is outside ``obs.grown(g)`` (sharp boxes)."""
+    if isinstance(obs, Box):
+        return np.max(np.abs(obs.to_box_frame(points)) - obs.half_size, axis=-1)
+    return obs.signed_distance(points)
+
+
+def _sharp_field(obstacles, d: int):
+    """A function: points (n, d) → least sharp distance (n,) to the ``obstacles`` (vectorised
+    over the obstacles, for the many single-point calls of ``_lift``)."""
+    balls = [o for o in obstacles if isinstance(o, Ball)]
+    boxes = [o for o in obstacles if not isinstance(o, Ball)]
+    bc = np.array([o.center for o in balls]).reshape(-1, d)
+    br = np.array([o.radius for o in balls])
+    xc = np.array([o.center for o in boxes]).reshape(-1, d)
+    xh = np.array([o.half_size for o in boxes]).reshape(-1, d)
+    xr = np.array([o.rotation for o in boxes]).reshape(-1, d, d)
+
+    def field(points: np.ndarray) -> np.ndarray:
+        out = np.full(len(points), np.inf)
+        if len(balls):
+            dist = np.linalg.norm(points[:, None] - bc, axis=-1) - br
+            out = np.minimum(out, dist.min(axis=1))
+        if len(boxes):
+            local = np.einsum("nbd,bde->nbe", points[:, None] - xc, xr)
+            out = np.minimum(out, (np.abs(local) - xh).max(axis=-1).min(axis=1))
+        return out
+
+    return field
+
+
+def _domain_distance(domain, points: np.ndarray) -> np.ndarray:
+    """Distance (...,) of ``points`` inside the box ``domain = (lo, hi)`` to its walls."""
+    lo, hi = domain
+    return np.min(np.minimum(points - lo, hi - points), axis=-1)
+
+
+def _point_clearance(obstacles, point: np.ndarray, radius: float) -> tuple[float, int]:
+    """Exact clearance (m) of a robot of ``radius`` at ``point`` and the nearest obstacle."""
+    dists = [float(o.signed_distance(point)) - radius for o in obstacles]
+    if not dists:
+        return np.inf, -1
+    i = int(np.argmin(dists))
+    return dists[i], i
+
+
+def _segment_clearance(obstacles, points: np.ndarray, radius: float):
+    """Least exact clearance of the polyline ``points`` (w, d) from the obstacles grown by
+    ``radius``: ``(clearance, pairs)`` with ``pairs`` a list of (value, point, index), one per
+    segment and obstacle. The signed distance of a convex set is convex, so along a segment it
+    is minimised exactly (balls) or by golden-section search (boxes, to 0.618^48 of the
+    segment length, then the better of that point and the two ends)."""
+    a, b = points[:-1], points[1:]
+    ab = b - a
+    n = len(a)
+    pairs = []
+    balls = [i for i, o in enumerate(obstacles) if isinstance(o, Ball)]
+    boxes = [i for i, o in enumerate(obstacles) if not isinstance(o, Ball)]
+    values = np.full((n, len(obstacles)), np.inf)
+    where = np.zeros((n, len(obstacles), points.shape[1]))
+    if balls:
+        c = np.array([obstacles[i].center for i in balls])  # (B, d)
+        r = np.array([obstacles[i].radius for i in balls])
+        den = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)[:, None]
+        t = np.clip(np.einsum("sbd,sd->sb", c[None] - a[:, None], ab) / den, 0.0, 1.0)
+        pts = a[:, None] + t[..., None] * ab[:, None]
+        values[:, balls] = np.linalg.norm(pts - c[None], axis=-1) - r - radius
+        where[:, balls] = pts
+    if boxes:
+        c = np.array([obstacles[i].center for i in boxes])
+        h = np.array([obstacles[i].half_size for i in boxes])
+        rot = np.array([obstacles[i].rotation for i in boxes])
+
+        def sd(t):  # (S, B) signed distance at parameters t (S, B)
+            local = np.einsum("sbd,bde->sbe", a[:, None] + t[..., None] * ab[:, None] - c, rot)
+            ex = np.abs(local) - h
+            out = np.sqrt(np.sum(np.maximum(ex, 0.0) ** 2, axis=-1))
+            return np.where(np.all(ex <= 0, axis=-1), np.max(ex, axis=-1), out)
+
+        lo_t, hi_t = np.zeros((n, len(boxes))), np.ones((n, len(boxes)))
+        ratio = (np.sqrt(5.0) - 1.0) / 2.0
+        for _ in range(_GOLDEN_ITERS):
+            m1 = hi_t - ratio * (hi_t - lo_t)
+            m2 = lo_t + ratio * (hi_t - lo_t)
+            left = sd(m1) <= sd(m2)
+            hi_t = np.where(left, m2, hi_t)
+            lo_t = np.where(left, lo_t, m1)
+        cands = [np.zeros_like(lo_t), 0.5 * (lo_t + hi_t), np.ones_like(lo_t)]
+        vals = np.stack([sd(t) for t in cands])  # (3, S, B)
+        pick = np.argmin(vals, axis=0)
+        t = np.choose(pick, cands)
+        values[:, boxes] = np.min(vals, axis=0) - radius
+        where[:, boxes] = a[:, None] + t[..., None] * ab[:, None]
+    for s in range(n):
+        for i in range(len(obstacles)):
+            pairs.append((float(values[s, i]), where[s, i], i))
+    clearance = float(values.min()) if values.size else np.inf
+    return clearance, pairs
+
+
+# --- the grid -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """Cell centres over the domain box and their clearances (sharp: from grown boxes)."""
+
+    lo: np.ndarray
+    step: np.ndarray
+    shape: tuple
+    exact: np.ndarray  # clearance (shape) from the exact grown obstacles
+    sharp: np.ndarray  # clearance (shape) from the sharp-cornered grown obstacles
+
+    @property
+    def half_diagonal(self) -> float:
+        return 0.5 * float(np.linalg.norm(self.step))
+
+    def cell_of(self, point: np.ndarray) -> tuple:
+        idx = np.floor((point - self.lo) / self.step).astype(int)
+        return tuple(np.clip(idx, 0, np.array(self.shape) - 1))
+
+    def center(self, flat: np.ndarray) -> np.ndarray:
+        idx = np.stack(np.unravel_index(flat, self.shape), axis=-1)
+        return self.lo + (idx + 0.5) * self.step
+
+
+def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
+    d = lo.size
+    extent = hi - lo
+    cell = (np.prod(extent) / max_cells) ** (1.0 / d)
+    shape = tuple(int(n) for n in np.maximum(np.ceil(extent / cell), 2))
+    step = extent / np.array(shape)
+    axes = [lo[k] + (np.arange(shape[k]) + 0.5) * step[k] for k in range(d)]
+
+    def along(k, values):  # a 1-D array along axis k, broadcastable over the grid
+        return values.reshape([-1 if a == k else 1 for a in range(d)])
+
+    exact = np.full(shape, np.inf)
+    sharp = np.full(shape, np.inf)
+    full_pts = None
+    for obs in obstacles:
+        if isinstance(obs, Ball):
+            sq = sum(along(k, (axes[k] - obs.center[k]) ** 2) for k in range(d))
+            dist = np.sqrt(sq) - obs.radius
+            np.minimum(exact, dist, out=exact)
+            np.minimum(sharp, dist, out=sharp)
+            continue
+        if np.array_equal(obs.rotation, np.eye(d)):  # separable: 1-D excess per axis
+            ex = [along(k, np.abs(axes[k] - obs.center[k]) - obs.half_size[k]) for k in range(d)]
+            top = ex[0]
+            for e in ex[1:]:
+                top = np.maximum(top, e)
+            out = np.sqrt(sum(np.maximum(e, 0.0) ** 2 for e in ex))
+        else:
+            if full_pts is None:
+                full_pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+            ex = np.abs(obs.to_box_frame(full_pts)) - obs.half_size
+            top = np.max(ex, axis=-1)
+            out = np.sqrt(np.sum(np.maximum(ex, 0.0) ** 2, axis=-1))
+        np.minimum(exact, np.where(top > 0, out, top), out=exact)
+        np.minimum(sharp, top, out=sharp)
+    if user_domain:
+        wall = np.full(shape, np.inf)
+        for k in range(d):
+            wall = np.minimum(wall, along(k, np.minimum(axes[k] - lo[k], hi[k] - axes[k])))
+        np.minimum(exact, wall, out=exact)
+        np.minimum(sharp, wall, out=sharp)
+    return _Grid(lo, step, shape, exact - radius, sharp - radius)
+
+
+def _grid_connected(field, threshold, ends, full: bool) -> bool:
+    """Whether the two end cells connect through cells with ``field >= threshold``."""
+    mask = field >= threshold
+    for e in ends:
+        mask[e] = True
+    structure = ndimage.generate_binary_structure(field.ndim, field.ndim if full else 1)
+    labels, _ = ndimage.label(mask, structure=structure)
+    return labels[ends[0]] == labels[ends[1]]
+
+
+def _grid_path(grid: _Grid, threshold: float, ends) -> np.ndarray | None:
+    """Cell centres (n, d) of a breadth-first path (face neighbours) from ``ends[0]`` to
+    ``ends[1]`` through cells with sharp clearance > ``threshold``; ``None`` if there is none."""
+    mask = grid.sharp > threshold
+    for e in ends:
+        mask[e] = True
+    free = np.flatnonzero(mask.reshape(-1))
+    node = np.full(mask.size, -1)
+    node[free] = np.arange(free.size)
+    rows, cols = [], []
+    strides = np.array([int(np.prod(grid.shape[k + 1 :])) for k in range(len(grid.shape))])
+    idx = np.stack(np.unravel_index(free, grid.shape), axis=-1)
+    for k in range(len(grid.shape)):
+        ok = idx[:, k] + 1 < grid.shape[k]
+        nb = node[free[ok] + strides[k]]
+        keep = nb >= 0
+        rows.append(node[free[ok]][keep])
+        cols.append(nb[keep])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(free.size, free.size)).tocsr()
+    s = node[np.ravel_multi_index(ends[0], grid.shape)]
+    g = node[np.ravel_multi_index(ends[1], grid.shape)]
+    _, pred = breadth_first_order(graph, s, directed=False, return_predecessors=True)
+    if g != s and pred[g] < 0:
+        return None
+    chain = [g]
+    while chain[-1] != s:
+        chain.append(pred[chain[-1]])
+    return grid.center(free[np.array(chain[::-1])])
+
+
+def _grid_bottleneck(field, ends, hi: float, tol: float, full: bool = False) -> float:
+    """Largest threshold t <= ``hi`` (to ``tol``) at which the end cells still connect through
+    cells with ``field >= t`` (face neighbours, or all with ``full``); -inf if never."""
+    lo = float(np.min(field))
+    if not _grid_connected(field, lo, ends, full):
+        return -np.inf
+    if _grid_connected(field, hi, ends, full):
+        return hi
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if _grid_connected(field, mid, ends, full):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+# --- one planning attempt at a fixed margin -----------------------------------------------
+
+
+def _convex_sets(obstacles, grow: float):
+    """Drake convex sets of the obstacles grown by ``grow`` (sharp-cornered boxes)."""
+    sets = []
+    for obs in obstacles:
+        if isinstance(obs, Box):
+            # |Rᵀ(x − c)| <= h + g, the same set as HPolyhedron(VPolytope(corners)), exactly.
+            R, h = obs.rotation, obs.half_size + grow
+            A = np.vstack([R.T, -R.T])
+            b = np.concatenate([h + R.T @ obs.center, h - R.T @ obs.center])
+            sets.append(HPolyhedron(A, b))
+        else:
+            sets.append(Hyperellipsoid.MakeHypersphere(obs.radius + grow, obs.center))
+    return sets
+
+
+def _covered(regions_ab, points: np.ndarray) -> np.ndarray:
+    """Boolean (n,): which ``points`` (n, d) lie in some region (given as (A, b) pairs)."""
+    out = np.zeros(len(points), dtype=bool)
+    for A, b in regions_ab:
+        out |= np.all(points @ A.T <= b + 1e-9, axis=-1)
+    return out
+
+
+def _components_connected(n: int, edges, a: list, b: list) -> bool:
+    adj = [[] for _ in range(n)]
+    for i, j in edges:
+        adj[i].append(j)
+        adj[j].append(i)
+    seen, stack = set(a), list(a)
+    while stack:
+        for j in adj[stack.pop()]:
+            if j not in seen:
+                seen.add(j)
+                stack.append(j)
+    return any(j in seen for j in b)
+
+
+@dataclass(frozen=True)
+class _Failure:
+    """A failed attempt; ``where`` (d,) is a seed that could not be lifted into free space."""
+
+    where: np.ndarray | None
+
+
+def _lift(clearance_at, point: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """A local maximiser (d,) of ``clearance_at`` near ``point`` (Nelder–Mead from a simplex
+    of the grid cell's size)."""
+    from scipy.optimize import minimize
+
+    simplex = np.vstack([point, point + np.diag(0.5 * step)])
+    res = minimize(
+        lambda x: -float(clearance_at(x[None])[0]),
+        point,
+        method="Nelder-Mead",
+        options={"initial_simplex": simplex, "xatol": 1e-5, "fatol": 1e-7, "maxfev": 400},
+    )
+    return res.x if -res.fun > float(clearance_at(point[None])[0]) else point
+
+
+def _attempt(ctx, m: float, random_fallback: bool):
+    """Plan at margin ``m``: ``(points, n_regions)``, or a ``_Failure``."""
+    obstacles, start, goal, radius = ctx["obstacles"], ctx["start"], ctx["goal"], ctx["radius"]
+    pad = ctx["pad"]
+    grow = radius + m + pad
+    d = start.size
+    lo, hi = ctx["lo"], ctx["hi"]
+    if ctx["user_domain"]:
+        lo, hi = lo + grow, hi - grow
+        if np.any(lo >= hi):
+            return _Failure(None)
+    domain = HPolyhedron.MakeBox(lo, hi)
+    sets = _convex_sets(obstacles, grow)
+
+    sharp = ctx["sharp"]
+
+    def clearance_at(points):  # sharp clearance (n,) beyond radius + m + pad, domain included
+        return np.minimum(sharp(points) - grow, _domain_distance((lo, hi), points))
+
+    def free(points):
+        return clearance_at(points) > 1e-9
+
+    options = IrisOptions()
+    options.iteration_limit = 4
+    options.relative_termination_threshold = 0.02
+    options.require_sample_point_is_contained = True
+
+    regions, ab = [], []
+    edges = []
+
+    def add_region(seed) -> bool:
+        try:
+            region = Iris(sets, seed, domain, options)
+        except RuntimeError:
+            return False
+        n = len(regions)
+        edges.extend((i, n) for i in range(n) if regions[i].IntersectsWith(region))
+        regions.append(region)
+        ab.append((region.A(), region.b()))
+        return True
+
+    def ends_connected() -> bool:
+        a = [i for i, (A, b) in enumerate(ab) if np.all(A @ start <= b + 1e-9)]
+        b_ = [i for i, (A, b) in enumerate(ab) if np.all(A @ goal <= b + 1e-9)]
+        return _components_connected(len(regions), edges, a, b_)
+
+    if not (add_region(start) and add_region(goal)):
+        return _Failure(None)
+    # Seeds along the shortest grid path through cells free at the margin; above the widest
+    # grid path's clearance, along that path with its points lifted to a local maximum of the
+    # clearance (the centre of a window the cells straddle).
+    slack = ctx["widest"] - m - pad
+    threshold = m + pad if slack > 0 else ctx["widest"] - 1e-9
+    path = _grid_path(ctx["grid"], threshold, ctx["ends"]) if np.isfinite(threshold) else None
+    if path is None and not random_fallback:
+        return _Failure(None)
+    if path is not None:
+        k = 0
+        while not ends_connected() and len(regions) < ctx["max_regions"]:
+            uncovered = np.flatnonzero(~_covered(ab, path[k:]))
+            if uncovered.size == 0:
+                break
+            k += int(uncovered[0])
+            seed = path[k]
+            k += 1
+            if not free(seed[None])[0]:
+                if k == 1 or k == len(path):  # the start's or goal's cell: seeded already
+                    continue
+                seed = _lift(clearance_at, seed, ctx["grid"].step)
+                if not free(seed[None])[0]:
+                    if not random_fallback:
+                        return _Failure(seed)
+                    continue
+                if _covered(ab, seed[None])[0]:
+                    continue
+            add_region(seed)
+    rng = np.random.default_rng(ctx["seed"])
+    tries = 0
+    while not ends_connected():
+        if len(regions) >= ctx["max_regions"] or tries > 50 * ctx["max_regions"]:
+            return _Failure(None)
+        tries += 1
+        samples = rng.uniform(lo, hi, size=(256, d))
+        samples = samples[free(samples) & ~_covered(ab, samples)]
+        if samples.size:
+            add_region(samples[0])
+
+    gcs = GcsTrajectoryOptimization(d)
+    both = edges + [(j, i) for i, j in edges]
+    main = gcs.AddRegions(regions, both, order=1)
+    src = gcs.AddRegions([Point(start)], order=0)
+    dst = gcs.AddRegions([Point(goal)], order=0)
+    gcs.AddEdges(src, main)
+    gcs.AddEdges(main, dst)
+    gcs.AddPathLengthCost()
+    opts = GraphOfConvexSetsOptions()
+    opts.max_rounded_paths = 5
+    traj, result = gcs.SolvePath(src, dst, opts)
+    if not result.is_success():
+        return _Failure(None)
+    pts = [start]
+    for i in range(traj.get_number_of_segments()):
+        cp = np.asarray(traj.segment(i).control_points()).T
+        pts.extend(cp)
+    pts.append(goal)
+    return _simplify(np.array(pts), start, goal), len(regions)
+
+
+def _simplify(points: np.ndarray, start, goal) -> np.ndarray:
+    """Drop repeated and near-collinear points; the ends become exactly ``start``, ``goal``."""
+    points = points.copy()
+    points[0], points[-1] = start, goal
+    keep = [points[0]]
+    for k in range(1, len(points) - 1):
+        a, p, b = keep[-1], points[k], points[k + 1]
+        ab = b - a
+        den = float(ab @ ab)
+        t = 0.0 if den == 0.0 else np.clip(float((p - a) @ ab) / den, 0.0, 1.0)
+        if np.linalg.norm(a + t * ab - p) > _COLLINEAR_TOL:
+            keep.append(p)
+    keep.append(points[-1])
+    return np.array(keep)
+
+
+# --- the planner --------------------------------------------------------------------------
+
+
+def _check_obstacles(obstacles, d: int) -> list:
+    out = list(obstacles)
+    for i, obs in enumerate(out):
+        if not isinstance(obs, (Ball, Box)):
+            raise ScenarioError(f"obstacles[{i}] is a {type(obs).__name__}, not a Ball or Box")
+        if obs.dim != d:
+            raise ScenarioError(f"obstacles[{i}] is {obs.dim}-D but the start is {d}-D")
+    return out
+
+
+def _point(value, name: str, d: int | None = None) -> np.ndarray:
+    try:
+        vec = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{name} must be a list of numbers, got {value!r}") from exc
+    if vec.size not in (2, 3) or (d is not None and vec.size != d):
+        raise ScenarioError(f"{name} must have {d or '2 or 3'} entries, got {vec.size}")
+    if not np.all(np.isfinite(vec)):
+        raise ScenarioError(f"{name} must be finite, got {vec.tolist()}")
+    return vec
+
+
+def _bounds(obstacles, start, goal):
+    lo, hi = np.minimum(start, goal), np.maximum(start, goal)
+    for obs in obstacles:
+        half = obs.radius if isinstance(obs, Ball) else np.abs(obs.rotation) @ obs.half_size
+        lo, hi = np.minimum(lo, obs.center - half), np.maximum(hi, obs.center + half)
+    return lo, hi
+
+
+def plan_guiding_path(
+    obstacles,
+    start,
+    goal,
+    *,
+    radius: float,
+    margin: float,
+    domain: tuple[np.ndarray, np.ndarray] | None = None,
+    seed: int = 0,
+    max_regions: int = 64,
+) -> PlannedPath:
+    """Plan a polyline from ``start`` (d,) to ``goal`` (d,) (m; d = 2 or 3) that keeps
+    ``radius + margin`` (m) from every obstacle in ``obstacles`` (``Disc``/``Sphere``/``Box``).
+
+    ``domain = (lo, hi)`` (d,) each: the free workspace box (the robot keeps ``radius +
+    margin`` from its walls too); by default the obstacles', start's and goal's bounding box
+    padded by ``radius + margin + 1`` m (open space). ``seed`` seeds the free-point sampler;
+    at most ``max_regions`` IRIS regions per attempt. If no path keeps ``margin``, the largest
+    margin that works is returned with ``full_margin`` False (see ``PlannedPath``). Raises
+    ``ScenarioError`` if the start or goal is inside an obstacle or no collision-free path
+    exists even at margin 0.
+    """
+    start = _point(start, "start")
+    d = start.size
+    goal = _point(goal, "goal", d)
+    obstacles = _check_obstacles(obstacles, d)
+    try:
+        radius, margin = float(radius), float(margin)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"radius and margin must be numbers: {radius!r}, {margin!r}") from exc
+    if not (np.isfinite(radius) and radius >= 0):
+        raise ScenarioError(f"radius must be a number >= 0, got {radius!r}")
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ScenarioError(f"margin must be a number >= 0, got {margin!r}")
+    if int(max_regions) < 2:
+        raise ScenarioError(f"max_regions must be at least 2, got {max_regions!r}")
+
+    user_domain = domain is not None
+    if user_domain:
+        lo, hi = (_point(v, f"domain[{k}]", d) for k, v in enumerate(domain))
+        if np.any(lo >= hi):
+            raise ScenarioError(f"domain must have lo < hi, got {_fmt(lo)} and {_fmt(hi)}")
+    else:
+        lo, hi = _bounds(obstacles, start, goal)
+        pad = radius + margin + 1.0
+        lo, hi = lo - pad, hi + pad
+
+    end_clear = []
+    for label, point in (("start", start), ("goal", goal)):
+        c, i = _point_clearance(obstacles, point, radius)
+        if c <= 0.0:
+            raise ScenarioError(
+                f"{label} {_fmt(point)} is inside obstacles[{i}] for a robot of radius "
+                f"{radius:g} m (clearance {c:.3g} m)"
+            )
+        if user_domain:
+            w = float(_domain_distance((lo, hi), point)) - radius
+            if w <= 0.0:
+                raise ScenarioError(
+                    f"{label} {_fmt(point)} is outside the domain for a robot of radius "
+                    f"{radius:g} m"
+                )
+            if w < c:
+                c, i = w, None
+        end_clear.append((c, i, point))
+
+    no_path = ScenarioError(
+        f"no collision-free guiding path from {_fmt(start)} to {_fmt(goal)} for a robot of "
+        f"radius {radius:g} m"
+    )
+    max_cells = 40_000 if d == 2 else 150_000
+    grid = _make_grid(obstacles, lo, hi, radius, user_domain, max_cells)
+    ends = (grid.cell_of(start), grid.cell_of(goal))
+    # Proof: a path with clearance >= 0 visits (8/26-neighbour) cells whose centres have exact
+    # clearance >= -half diagonal; none connecting the end cells means there is no path.
+    if not _grid_connected(grid.exact, -grid.half_diagonal, ends, full=True):
+        raise no_path
+
+    c_end, i_end, p_end = min(end_clear, key=lambda e: e[0])
+    pad = min(_PAD, 0.25 * c_end)  # a start or goal closer than 0.4 mm still gets a pad
+    end_cap = c_end - 2 * pad
+    widest = _grid_bottleneck(grid.sharp, ends, margin + 1.0, tol=1e-3)
+    ctx = dict(
+        obstacles=obstacles, start=start, goal=goal, radius=radius, lo=lo, hi=hi,
+        user_domain=user_domain, grid=grid, ends=ends, seed=int(seed), widest=widest,
+        sharp=_sharp_field(obstacles, d), pad=pad,
+        max_regions=int(max_regions),
+    )  # fmt: skip
+    first = min(margin, end_cap)
+    if widest < first + 2 * pad:  # the cell centres do not carry the margin: bound it
+        # a path with clearance m visits (8/26-neighbour) cells whose centres have exact
+        # clearance >= m - half diagonal: no more than that bottleneck + half diagonal works
+        delta = grid.half_diagonal
+        exact = _grid_bottleneck(grid.exact, ends, first - delta, tol=1e-3, full=True)
+        first = min(first, exact + delta + 1e-3)
+
+    failures = []
+
+    def run(m: float, random_fallback: bool = False):
+        res = _attempt(ctx, m, random_fallback)
+        if isinstance(res, _Failure):
+            failures.append((m, res.where))
+            return None
+        return res
+
+    with _quiet_drake():
+        found = run(first) if first >= 0.0 else None
+        m_ok = first
+        if found is None:
+            lo_m, hi_m = 0.0, max(first, 0.0)
+            cells = min(first, widest - 2 * pad)  # a margin the cell centres carry
+            if 0.0 <= cells < first and (found := run(cells)) is not None:
+                m_ok = lo_m = cells
+            for _ in range(_BISECT_STEPS if hi_m > 0.0 else 0):
+                mid = 0.5 * (lo_m + hi_m)
+                res = run(mid)
+                if res is not None:
+                    found, m_ok, lo_m = res, mid, mid
+                else:
+                    hi_m = mid
+            if found is None:
+                found, m_ok = run(0.0, random_fallback=True), 0.0
+        if found is None:
+            raise no_path
+    points, n_regions = found
+    clearance, pairs = _segment_clearance(obstacles, points, radius)
+    if clearance < m_ok - 1e-6:  # the regions leaked: never hand out such a path
+        raise no_path
+    full = m_ok >= margin
+    tight_point = tight_obstacle = None
+    if not full and m_ok == end_cap:  # the start's or goal's own clearance
+        tight_point, tight_obstacle = p_end.copy(), i_end
+    elif not full:
+        # The path touches its margin at several corners; report the one at the bottleneck:
+        # where a seed for the least failed margin could not be lifted into free space, or
+        # else the least-clearance cell of the widest grid path.
+        above = [(m, w) for m, w in failures if w is not None and m > m_ok]
+        if above:
+            where = min(above, key=lambda f: f[0])[1]
+        else:
+            cells = _grid_path(grid, widest - 1e-9, ends)
+            where = cells[int(np.argmin([grid.sharp[grid.cell_of(q)] for q in cells]))]
+        near = [p for p in pairs if p[0] <= clearance + 1e-3]
+        best = min(near, key=lambda p: float(np.linalg.norm(p[1] - where)))
+        tight_point, tight_obstacle = np.array(best[1]), int(best[2])
+    return PlannedPath(
+        points=points,
+        margin=float(m_ok),
+        requested_margin=margin,
+        full_margin=bool(full),
+        clearance=float(clearance),
+        tight_point=tight_point,
+        tight_obstacle=tight_obstacle,
+        regions=int(n_regions),
+    )
