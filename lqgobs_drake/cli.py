@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import sys
 from pathlib import Path
 
@@ -12,11 +12,29 @@ from tqdm import tqdm
 from .errors import LQGObsError
 
 PAPER_MS = {"l-corridor": 9.8, "s-maze": 21.4, "3-window": 24.8}
+#: Largest seed: Drake's ``RandomGenerator`` takes a 32-bit unsigned seed (it silently
+#: truncates larger ones, so 2**32 would repeat seed 0).
+SEED_MAX = 2**32 - 1
+#: Largest ``--noise-scale`` (and scenario ``noise_scale``): far beyond the paper's 10 x; at
+#: 1e5 Drake's Lyapunov solver fails on the scaled covariances.
+NOISE_SCALE_MAX = 100.0
+#: Longest ``--duration`` (and scenario ``duration``), simulated seconds: one hour.
+DURATION_MAX = 3600.0
+#: Largest scenario file read (bytes); scenario files are a few hundred bytes.
+SCENARIO_MAX_BYTES = 10_000_000
+
+OUTPUT_NOTE = (
+    "output files: every output path is checked before any work starts; its directory must "
+    "already exist (missing directories are not created), and files are written atomically "
+    "(nothing half-written is left behind). JSON output is strict: inf and nan are written "
+    "as null."
+)
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line and exit code 2, as for every bad input
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        command = self.prog.removeprefix("lqgobs").strip()
+        self.exit(2, f"lqgobs: error: {command + ': ' if command else ''}{message}\n")
 
 
 def _progress(total: float, desc: str, unit: str = "s"):
@@ -30,24 +48,131 @@ def _progress(total: float, desc: str, unit: str = "s"):
     )
 
 
-def _check_out(path: str | None, suffix: str, flag: str):
+# -- validation of the flags (before any work) -----------------------------------------------
+def _check_out(path: str | None, suffix: str, flag: str) -> Path | None:
+    """``files.check_output_path`` for an optional flag."""
     if path is None:
         return None
-    out = Path(path)
-    if out.suffix.lower() != suffix:
-        raise LQGObsError(f"{flag} must name a {suffix} file, got {path!r}")
-    if out.exists() and out.is_dir():
-        raise LQGObsError(f"{flag} {path!r} is a directory")
-    return out
+    from .files import check_output_path
+
+    return check_output_path(path, suffix=suffix, flag=flag)
+
+
+def _check_seed(seed: int, flag: str = "--seed", *, count: int = 1, runs: str = "") -> int:
+    """Refuse a seed outside [0, SEED_MAX], or ``count`` consecutive seeds (``runs`` names
+    them in the message) that leave it."""
+    if not 0 <= seed <= SEED_MAX:
+        raise LQGObsError(
+            f"{flag} must be an integer in [0, {SEED_MAX}] (Drake's random generator takes a "
+            f"32-bit unsigned seed), got {seed}"
+        )
+    last = seed + count - 1
+    if last > SEED_MAX:
+        raise LQGObsError(
+            f"{flag} {seed} with {runs or f'{count} runs'} needs seeds up to {last}, beyond "
+            f"the largest seed {SEED_MAX}"
+        )
+    return seed
+
+
+def _check_probability(p: float | None, flag: str = "--p") -> float | None:
+    if p is not None and not (math.isfinite(p) and 0.0 < p <= 1.0):
+        raise LQGObsError(f"{flag} must be in (0, 1], got {p:g}")
+    return p
+
+
+def _check_noise_scale(scale: float | None, flag: str = "--noise-scale") -> float | None:
+    if scale is not None and not (math.isfinite(scale) and 0.0 <= scale <= NOISE_SCALE_MAX):
+        raise LQGObsError(f"{flag} must be in [0, {NOISE_SCALE_MAX:g}], got {scale:g}")
+    return scale
+
+
+def _check_duration(duration: float | None, flag: str = "--duration") -> float | None:
+    if duration is not None and not (math.isfinite(duration) and 0.0 < duration <= DURATION_MAX):
+        raise LQGObsError(
+            f"{flag} must be in (0, {DURATION_MAX:g}] simulated seconds, got {duration:g}"
+        )
+    return duration
+
+
+def _check_limits(limits, flag: str) -> tuple[float, float] | None:
+    if limits is None:
+        return None
+    lo, hi = limits
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise LQGObsError(f"{flag} must be two finite numbers, got {lo:g} {hi:g}")
+    if lo >= hi:
+        raise LQGObsError(f"{flag} MIN must be less than MAX, got {lo:g} {hi:g}")
+    return float(lo), float(hi)
+
+
+def _scenario_arg(text: str) -> str:
+    """Pre-check a scenario argument that names a file, so that a directory, a special file
+    or a file that is not UTF-8 text gets its own one-line message; returns ``text``."""
+    path = Path(text)
+    if not (path.suffix.lower() in (".yaml", ".yml") or path.exists()):
+        return text  # a built-in name (load_scenario says so if it is unknown)
+    if path.is_dir():
+        raise LQGObsError(f"scenario {text!r} is a directory, not a scenario file")
+    if not path.exists():
+        raise LQGObsError(f"scenario file {text!r} does not exist")
+    if not path.is_file():
+        raise LQGObsError(f"scenario {text!r} is not a regular file")
+    size = path.stat().st_size
+    if size > SCENARIO_MAX_BYTES:
+        raise LQGObsError(
+            f"scenario file {text!r} is {size:,} bytes, more than {SCENARIO_MAX_BYTES:,}: "
+            "not a scenario file"
+        )
+    data = path.read_bytes()
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise LQGObsError(
+            f"scenario file {text!r} is not UTF-8 text (byte 0x{data[exc.start]:02x} at "
+            f"offset {exc.start})"
+        ) from exc
+    return text
+
+
+def _load(text: str):
+    """Load a scenario argument (pre-checked by ``_scenario_arg``) and check its settings."""
+    from .scenario import load_scenario
+
+    return _check_settings(load_scenario(_scenario_arg(text)))
+
+
+def _check_settings(scenario):
+    """The command line's bounds on a scenario's own noise_scale and duration (the flags are
+    checked before, so a failure here names the file's field)."""
+    if scenario.noise_scale > NOISE_SCALE_MAX:
+        raise LQGObsError(
+            f"{scenario.source}: field 'noise_scale' must be <= {NOISE_SCALE_MAX:g}, "
+            f"got {scenario.noise_scale:g}"
+        )
+    if scenario.duration > DURATION_MAX:
+        raise LQGObsError(
+            f"{scenario.source}: field 'duration' must be <= {DURATION_MAX:g} simulated "
+            f"seconds, got {scenario.duration:g}"
+        )
+    return scenario
+
+
+def _ms(value) -> str:
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.2f} ms"
 
 
 def cmd_run(args) -> int:
-    from .scenario import load_scenario
-    from .simulate import run_scenario, summary_json, write_atomically
+    from .files import write_json_atomically
+    from .simulate import run_scenario
 
+    _check_seed(args.seed)
+    _check_probability(args.p)
+    _check_noise_scale(args.noise_scale)
+    _check_duration(args.duration)
     record = _check_out(args.record, ".html", "--record")
     summary_path = _check_out(args.summary, ".json", "--summary")
-    scenario = load_scenario(args.scenario).with_overrides(
+    scenario = _load(args.scenario).with_overrides(
         p=args.p, noise_scale=args.noise_scale, duration=args.duration, bound=args.bound
     )
     with _progress(scenario.duration, f"run {scenario.name}") as bar:
@@ -58,14 +183,18 @@ def cmd_run(args) -> int:
         if s["reached_goal"]
         else (f"did not reach the goal ({s['final_distance_to_goal_m']:.2f} m short)")
     )
+    clearance = s["min_clearance_m"]
+    clearance = (
+        f"{clearance:.3f} m" if clearance is not None and math.isfinite(clearance) else "n/a"
+    )
     print(
         f"{s['scenario']} (seed {s['seed']}, p={s['p']:g}, noise x{s['noise_scale']:g}): {goal}; "
-        f"{'COLLIDED' if s['collided'] else 'no collision'}, min clearance "
-        f"{s['min_clearance_m']:.3f} m; {s['cycles']} cycles, {s['blocked_cycles']} blocked; "
-        f"selector {s['selector_ms_median']:.2f} ms median, {s['selector_ms_p95']:.2f} ms p95"
+        f"{'COLLIDED' if s['collided'] else 'no collision'}, min clearance {clearance}; "
+        f"{s['cycles']} cycles, {s['blocked_cycles']} blocked; "
+        f"selector {_ms(s['selector_ms_median'])} median, {_ms(s['selector_ms_p95'])} p95"
     )
     if summary_path is not None:
-        write_atomically(summary_path, summary_json(s))
+        write_json_atomically(summary_path, s)
         print(f"summary written to {summary_path}")
     if record is not None:
         print(f"recording written to {record}")
@@ -73,44 +202,49 @@ def cmd_run(args) -> int:
 
 
 def cmd_plot_obstacle(args) -> int:
-    from .plotting import plot_obstacle
-    from .scenario import load_scenario
+    from .visualization.plotting import plot_obstacle
 
+    for p in args.p:
+        _check_probability(p)
+    xlim = _check_limits(args.xlim, "--xlim")
+    ylim = _check_limits(args.ylim, "--ylim")
     out = _check_out(args.out, ".png", "--out")
-    scenario = load_scenario(args.scenario)
+    scenario = _load(args.scenario)
     if scenario.robot_type != "planar":
         raise LQGObsError(f"plot-obstacle draws planar scenarios; {scenario.name!r} is not planar")
     with tqdm(total=len(args.p), desc="plot-obstacle", unit="p", leave=False, disable=None) as bar:
-        plot_obstacle(scenario, args.p, out, bound=args.bound, progress=bar)
+        plot_obstacle(scenario, args.p, out, bound=args.bound, progress=bar, xlim=xlim, ylim=ylim)
     print(f"LQG-Obstacles for p = {', '.join(f'{p:g}' for p in args.p)} written to {out}")
     return 0
 
 
 def cmd_bench(args) -> int:
-    from .bench import benchmark_planar, machine_description
+    from .files import write_json_atomically
 
+    _check_seed(args.seed)
     json_path = _check_out(args.json, ".json", "--json")
-    from .scenario import load_scenario
-
     # Validate every scenario (built-in name or file) before spending time on any.
-    scenarios = [load_scenario(name) for name in args.scenarios]
+    scenarios = [_load(name) for name in args.scenarios]
+    from .analysis.bench import benchmark, machine_description
+
     results = {}
     bar = tqdm(total=len(scenarios), desc="bench", unit="scenario", leave=False, disable=None)
-    for source, scenario in zip(args.scenarios, scenarios, strict=True):
+    for scenario in scenarios:
         name = scenario.name
         bar.set_postfix_str(name)
-        if scenario.robot_type == "planar":
-            results[name] = benchmark_planar(source, seed=args.seed)
-        else:
-            from .quadrotor.bench import benchmark_quadrotor
-
-            results[name] = benchmark_quadrotor(source, seed=args.seed)
+        results[name] = benchmark(scenario, seed=args.seed)
         r = results[name]
+        if not scenario.obstacles:
+            # Without obstacles the selector has nothing to test and the brute force's time is
+            # its fixed cost (collision checker set-up and queries): no speedup to report.
+            r["speedup"] = None
+            comparison = "no obstacles: nothing to compare"
+        else:
+            comparison = f"speedup {r['speedup']:.0f}x"
         print(
             f"{name:12s} selector {r['selector_ms_median']:.3f} ms median, "
             f"{r['selector_ms_p95']:.3f} ms p95 | brute force {r['baseline_ms_median']:.1f} ms "
-            f"median | speedup {r['speedup']:.0f}x"
-            + (f" | paper {PAPER_MS[name]} ms" if name in PAPER_MS else "")
+            f"median | {comparison}" + (f" | paper {PAPER_MS[name]} ms" if name in PAPER_MS else "")
         )
         if "simulate_30s_wall_s" in r:
             print(
@@ -121,9 +255,7 @@ def cmd_bench(args) -> int:
     bar.close()
     print(f"machine: {machine_description()}")
     if json_path is not None:
-        from .simulate import write_atomically
-
-        write_atomically(json_path, json.dumps(results, indent=2) + "\n")
+        write_json_atomically(json_path, results)
         print(f"figures written to {json_path}")
     return 0
 
@@ -135,21 +267,88 @@ EXPERIMENTS = {
     "window-altitude": "Fig. 8a: 3-Window, x, y, z over time",
     "timing": "Table I: time per control cycle beside the paper's",
 }
+#: What each experiment needs of its scenario (checked before it runs).
+EXPERIMENT_NEEDS = {
+    "collision-probability": "a planar scenario with exactly one disc obstacle whose guiding "
+    "path enters the start state's LQG-Obstacle (default disc)",
+    "traces": "a planar scenario (default l-corridor)",
+    "noise-sweep": "a quadrotor scenario (default s-maze)",
+    "window-altitude": "a quadrotor scenario whose guiding path crosses windows square-on, "
+    "east to west (default 3-window)",
+    "timing": "any scenario (default: l-corridor, s-maze and 3-window)",
+}
+DEFAULT_SCENARIOS = {
+    "collision-probability": "disc",
+    "traces": "l-corridor",
+    "noise-sweep": "s-maze",
+    "window-altitude": "3-window",
+}
+
+
+def _check_applies(name: str, scenario, *, bound: str = "ellipsoid") -> None:
+    """Refuse, before it runs, an experiment that does not apply to ``scenario``."""
+    where = f"experiment {name} does not apply to {scenario.source}"
+    if name in ("collision-probability", "traces") and scenario.robot_type != "planar":
+        raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a quadrotor")
+    if name in ("noise-sweep", "window-altitude") and scenario.robot_type != "quadrotor":
+        raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a planar robot")
+    if name == "collision-probability":
+        from .core.geometry import Disc
+
+        kinds = [type(o).__name__.lower() for o in scenario.obstacles]
+        if len(kinds) != 1 or not isinstance(scenario.obstacles[0], Disc):
+            raise LQGObsError(
+                f"{where}: it needs exactly one disc obstacle, the scenario has "
+                + (", ".join(kinds) if kinds else "none")
+            )
+        from .experiments.collision_probability import disc_setting
+
+        try:  # no simulation: the start state's LQG-Obstacle along the guiding path
+            disc_setting(bound=bound, scenario=scenario)
+        except LQGObsError:
+            raise
+        except ValueError as exc:  # boundary_target: no boundary on the path to choose
+            raise LQGObsError(f"{where}: {exc}, so no target lies on its boundary") from exc
+    if name == "window-altitude":
+        import numpy as np
+
+        from .experiments.window_altitude import window_centres
+
+        path = scenario.path
+        seg = np.diff(path, axis=0)
+        square_on = (np.abs(seg[:, 1]) < 1e-9) & (np.abs(seg[:, 2]) < 1e-9) & (seg[:, 0] != 0)
+        if window_centres(path).shape[0] == 0:
+            raise LQGObsError(
+                f"{where}: its guiding path has no segment along x at constant y and z "
+                "(a window crossed square-on)"
+            )
+        if np.any(seg[square_on, 0] > 0):
+            raise LQGObsError(
+                f"{where}: it times window crossings flown east to west (decreasing x); the "
+                "guiding path crosses a window west to east"
+            )
 
 
 def cmd_experiment(args) -> int:
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise LQGObsError(f"--out {args.out!r} exists and is not a directory")
+    from .files import check_output_dir
+
+    _check_seed(args.seed)
+    if args.name == "traces":
+        from .experiments.traces import NOISY_RUNS
+
+        _check_seed(args.seed, count=NOISY_RUNS, runs=f"the experiment's {NOISY_RUNS} noisy runs")
     if args.trials is not None and args.trials < 1:
         raise LQGObsError(f"--trials must be >= 1, got {args.trials}")
+    out = check_output_dir(args.out, flag="--out")
     progress = args.progress
     text = None
     scen = {} if args.scenario is None else {"scenario": args.scenario}
-    if args.scenario is not None:
-        from .scenario import load_scenario
-
-        load_scenario(args.scenario)  # a wrong file is refused before any work
+    if args.name in DEFAULT_SCENARIOS or args.scenario is not None:
+        # A wrong file, or a scenario the experiment does not apply to, is refused before any
+        # work.
+        scenario = _load(args.scenario or DEFAULT_SCENARIOS[args.name])
+        if args.name in DEFAULT_SCENARIOS:
+            _check_applies(args.name, scenario, bound=args.bound)
     if args.name == "collision-probability":
         from .experiments.collision_probability import collision_probability_experiment
 
@@ -189,13 +388,15 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .scenario import load_scenario
-    from .sweep import format_statistics, sweep, sweep_statistics, write_sweep_csv
+    from .analysis.sweep import format_statistics, sweep, sweep_statistics, write_sweep_csv
 
-    out = _check_out(args.out, ".csv", "--out")
     if args.seeds < 1:
         raise LQGObsError(f"--seeds must be >= 1, got {args.seeds}")
-    scenario = load_scenario(args.scenario).with_overrides(
+    _check_seed(args.first_seed, "--first-seed", count=args.seeds, runs=f"--seeds {args.seeds}")
+    _check_probability(args.p)
+    _check_noise_scale(args.noise_scale)
+    out = _check_out(args.out, ".csv", "--out")
+    scenario = _load(args.scenario).with_overrides(
         p=args.p, noise_scale=args.noise_scale, bound=args.bound
     )
     seeds = range(args.first_seed, args.first_seed + args.seeds)
@@ -217,6 +418,9 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+SEED_HELP = "0 <= N < 2**32 (Drake's random generator takes a 32-bit unsigned seed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``lqgobs`` (its subcommands and their options)."""
     parser = _Parser(
@@ -225,7 +429,12 @@ def build_parser() -> argparse.ArgumentParser:
         "the paper's experiments, sweep many seeds and benchmark the selector.",
         epilog="examples:\n  lqgobs run l-corridor --seed 3 --record run.html --summary run.json\n"
         "  lqgobs experiment collision-probability --out results\n"
-        "see `lqgobs COMMAND --help` for each command's options.",
+        "see `lqgobs COMMAND --help` for each command's options.\n\n"
+        f"seeds are integers in [0, 2**32 - 1]; --noise-scale is in [0, {NOISE_SCALE_MAX:g}] and "
+        f"--duration in (0, {DURATION_MAX:g}] simulated seconds (also for the scenario file's "
+        "noise_scale and duration).\n" + OUTPUT_NOTE + " `experiment --out DIR` creates DIR "
+        "itself if its parent directory exists.\n"
+        "bad input gives one line on stderr, `lqgobs: error: ...`, and exit code 2.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -233,6 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser(
         "run",
         help="simulate a scenario and summarise it",
+        epilog=OUTPUT_NOTE,
         description="Simulate a scenario and print a one-line summary. p, bound, noise scale and "
         "duration default to the scenario file's values. The run stops 1 s after the robot "
         "first reaches the goal. The recording shows the obstacles, the guiding path, the "
@@ -244,7 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="built-in scenario name (see `lqgobs scenarios`) or the path of a scenario YAML "
         "file (README: Scenario files)",
     )
-    run.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
+    run.add_argument(
+        "--seed", type=int, default=0, metavar="N", help=f"noise seed, {SEED_HELP} (default 0)"
+    )
     run.add_argument(
         "--p", type=float, default=None, metavar="P", help="collision probability bound in (0, 1]"
     )
@@ -259,16 +471,27 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         metavar="S",
-        help="multiply the noise standard deviations (0 = noise-free)",
+        help="multiply the noise standard deviations, in [0, "
+        f"{NOISE_SCALE_MAX:g}] (0 = noise-free)",
     )
     run.add_argument(
-        "--duration", type=float, default=None, metavar="SECONDS", help="simulated seconds"
+        "--duration",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help=f"simulated seconds, in (0, {DURATION_MAX:g}]",
     )
     run.add_argument(
-        "--record", default=None, metavar="FILE.html", help="write a self-contained Meshcat HTML"
+        "--record",
+        default=None,
+        metavar="FILE.html",
+        help="write a self-contained Meshcat HTML (its directory must exist)",
     )
     run.add_argument(
-        "--summary", default=None, metavar="FILE.json", help="write the run summary as JSON"
+        "--summary",
+        default=None,
+        metavar="FILE.json",
+        help="write the run summary as strict JSON (its directory must exist)",
     )
     run.set_defaults(func=cmd_run)
 
@@ -276,7 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
         "plot-obstacle",
         help="draw the LQG-Obstacles of one state (Fig. 2/4)",
         description="Draw the LQG-Obstacles of a planar scenario's start state (position and "
-        "start_velocity) for several p, over the obstacles grown by the robot's radius.",
+        "start_velocity) for several p, over the obstacles grown by the robot's radius. The "
+        "view fits the obstacles, the guiding path and the start, plus a margin of 1 m (or 10% "
+        "of the larger side); --xlim and --ylim set it.",
+        epilog=OUTPUT_NOTE,
     )
     plot.add_argument("scenario", help="a planar scenario (e.g. disc)")
     plot.add_argument(
@@ -293,7 +519,28 @@ def build_parser() -> argparse.ArgumentParser:
         default="ellipsoid",
         help="chance bound (default ellipsoid)",
     )
-    plot.add_argument("--out", required=True, metavar="FILE.png", help="output PNG file")
+    plot.add_argument(
+        "--xlim",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("XMIN", "XMAX"),
+        help="x range of the view (m; default: fitted to the scenario)",
+    )
+    plot.add_argument(
+        "--ylim",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("YMIN", "YMAX"),
+        help="y range of the view (m; default: fitted to the scenario)",
+    )
+    plot.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE.png",
+        help="output PNG file (its directory must exist)",
+    )
     plot.set_defaults(func=cmd_plot_obstacle)
 
     bench = sub.add_parser(
@@ -301,7 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="time the selector against the brute-force procedure",
         description="Replay the control cycles of a seeded run through the vectorised selector "
         "and, on a subset of the same states, through the paper's brute-force procedure on "
-        "Drake's collision checker; print medians, p95 and the speedup.",
+        "Drake's collision checker; print medians, p95 and the speedup (a scenario without "
+        "obstacles has nothing to compare: its speedup is null).",
+        epilog=OUTPUT_NOTE,
     )
     bench.add_argument(
         "scenarios",
@@ -311,21 +560,43 @@ def build_parser() -> argparse.ArgumentParser:
         "the paper's Table I: l-corridor s-maze 3-window)",
     )
     bench.add_argument(
-        "--seed", type=int, default=0, metavar="N", help="seed of the replayed run (default 0)"
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help=f"seed of the replayed run, {SEED_HELP} (default 0)",
     )
-    bench.add_argument("--json", default=None, metavar="FILE.json", help="write the figures")
+    bench.add_argument(
+        "--json",
+        default=None,
+        metavar="FILE.json",
+        help="write the figures as strict JSON (its directory must exist)",
+    )
     bench.set_defaults(func=cmd_bench)
 
     exp = sub.add_parser(
         "experiment",
         help="reproduce one of the paper's results: DIR/NAME.json and DIR/NAME.png",
         description="Reproduce one of the paper's results. "
-        + "; ".join(f"{k}: {v}" for k, v in EXPERIMENTS.items()),
+        + "; ".join(f"{k}: {v}" for k, v in EXPERIMENTS.items())
+        + ". Each needs: "
+        + "; ".join(f"{k}: {v}" for k, v in EXPERIMENT_NEEDS.items())
+        + ". Another scenario is refused before any work when the experiment does not apply.",
+        epilog=OUTPUT_NOTE + " --out DIR is created if its parent directory exists.",
     )
     exp.add_argument("name", choices=list(EXPERIMENTS), help="which experiment")
-    exp.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     exp.add_argument(
-        "--out", default="results", metavar="DIR", help="output directory (default results/)"
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help=f"seed of the noise, {SEED_HELP} (default 0)",
+    )
+    exp.add_argument(
+        "--out",
+        default="results",
+        metavar="DIR",
+        help="output directory (default results/; created if its parent exists)",
     )
     exp.add_argument(
         "--trials",
@@ -355,16 +626,31 @@ def build_parser() -> argparse.ArgumentParser:
         help="run many seeded noisy runs and tabulate them",
         description="Simulate a scenario once per seed; one CSV row per run (the summary's "
         "fields), and the collision count, goal rate, blocked cycles and clearances.",
+        epilog=OUTPUT_NOTE,
     )
     swp.add_argument("scenario", help="built-in scenario name or a .yaml")
-    swp.add_argument("--seeds", type=int, required=True, help="number of seeded runs")
-    swp.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    swp.add_argument("--seeds", type=int, required=True, metavar="N", help="number of seeded runs")
     swp.add_argument(
-        "--noise-scale", type=float, default=None, help="noise scale (default: file's)"
+        "--first-seed",
+        type=int,
+        default=0,
+        metavar="K",
+        help=f"first seed (default 0); seeds K to K + N - 1 are used, each {SEED_HELP}",
+    )
+    swp.add_argument(
+        "--noise-scale",
+        type=float,
+        default=None,
+        help=f"noise scale in [0, {NOISE_SCALE_MAX:g}] (default: file's)",
     )
     swp.add_argument("--p", type=float, default=None, help="collision probability bound in (0, 1]")
     swp.add_argument("--bound", choices=("ellipsoid", "halfspace"), default=None)
-    swp.add_argument("--out", required=True, help="output CSV file")
+    swp.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE.csv",
+        help="output CSV file (its directory must exist)",
+    )
     swp.set_defaults(func=cmd_sweep)
 
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
@@ -375,11 +661,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``lqgobs`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error (2, its line already printed)
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         return args.func(args)
     except LQGObsError as exc:
         print(f"lqgobs: error: {exc}", file=sys.stderr)
+        return 2
+    except UnicodeDecodeError as exc:  # an input file that is not UTF-8 text
+        print(f"lqgobs: error: an input is not UTF-8 text ({exc.reason})", file=sys.stderr)
         return 2
     except OSError as exc:
         print(

@@ -4,11 +4,14 @@ recording, summary, CSV or figure is ever left behind."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from .errors import LQGObsError
 
 
 def write_bytes_atomically(path: str | os.PathLike, data: bytes) -> Path:
@@ -29,6 +32,7 @@ def write_bytes_atomically(path: str | os.PathLike, data: bytes) -> Path:
 
 
 def _jsonable(value):
+    """``value`` with numpy scalars and arrays as Python values and inf/nan floats as None."""
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -42,14 +46,87 @@ def _jsonable(value):
     if isinstance(value, (float, np.floating)):
         value = float(value)
         # JSON has no inf/nan: write null rather than an invalid token.
-        return value if np.isfinite(value) else None
+        return value if math.isfinite(value) else None
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
     return value
 
 
-def write_json_atomically(path: str | os.PathLike, data: dict) -> Path:
-    """Write ``data`` as indented JSON (numpy values converted, inf/nan as null)."""
-    text = json.dumps(_jsonable(data), indent=2) + "\n"
-    return write_bytes_atomically(path, text.encode())
+def to_strict_json(obj, *, indent: int | None = 2) -> str:
+    """``obj`` as strict JSON text (RFC 8259: no ``NaN``/``Infinity`` tokens), ending in a newline.
+
+    Float inf and nan (Python or numpy) become ``null``, numpy arrays lists, numpy integers and
+    booleans Python ones, paths strings. Anything else that JSON cannot hold raises ``TypeError``.
+    """
+    return json.dumps(_jsonable(obj), indent=indent, allow_nan=False) + "\n"
+
+
+def write_json_atomically(path: str | os.PathLike, obj) -> Path:
+    """Write ``obj`` as strict, indented JSON (see ``to_strict_json``), atomically."""
+    return write_bytes_atomically(path, to_strict_json(obj).encode())
+
+
+def check_output_path(path: str | os.PathLike, *, suffix: str, flag: str) -> Path:
+    """Check, before any work, that the output file ``path`` (given with ``flag``) can be written.
+
+    It must end in ``suffix`` (case-insensitive), must not be a directory, and its parent
+    directory must exist (it is not created), be a directory, and be writable: checked with
+    ``os.access`` and by creating and deleting a temporary file there (which also catches
+    file systems such as ``/proc``). Raises ``LQGObsError`` naming ``flag`` and ``path``.
+    """
+    text = os.fspath(path)
+    out = Path(text)
+    if not text or out.suffix.lower() != suffix.lower():
+        raise LQGObsError(f"{flag} must name a {suffix} file, got {text!r}")
+    if out.is_dir():
+        raise LQGObsError(f"{flag} {text!r} is a directory, not a {suffix} file")
+    _check_writable_dir(out.parent, flag, text)
+    return out
+
+
+def check_output_dir(path: str | os.PathLike, *, flag: str) -> Path:
+    """Check, before any work, that ``path`` (given with ``flag``) can take output files.
+
+    An existing ``path`` must be a writable directory; a missing one is created later by the
+    writer, so its parent must exist (missing parents are not created) and be writable.
+    Raises ``LQGObsError`` naming ``flag`` and ``path``.
+    """
+    text = os.fspath(path)
+    if not text:
+        raise LQGObsError(f"{flag} must name a directory, got {text!r}")
+    out = Path(text)
+    if out.exists():
+        if not out.is_dir():
+            raise LQGObsError(f"{flag} {text!r} exists and is not a directory")
+        _check_writable_dir(out, flag, text)
+    else:
+        _check_writable_dir(out.parent, flag, text)
+    return out
+
+
+def _check_writable_dir(folder: Path, flag: str, text: str) -> None:
+    shown = str(folder)
+    if not folder.exists():
+        # Name the first ancestor that is in the way, if it is a file.
+        for ancestor in folder.parents:
+            if ancestor.exists():
+                if not ancestor.is_dir():
+                    raise LQGObsError(f"{flag} {text!r}: {str(ancestor)!r} is not a directory")
+                break
+        raise LQGObsError(f"{flag} {text!r}: directory {shown!r} does not exist (create it first)")
+    if not folder.is_dir():
+        raise LQGObsError(f"{flag} {text!r}: {shown!r} is not a directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise LQGObsError(f"{flag} {text!r}: directory {shown!r} is not writable")
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".lqgobs-probe.", suffix=".tmp")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise LQGObsError(
+            f"{flag} {text!r}: directory {shown!r} is not writable ({reason})"
+        ) from exc
 
 
 def write_text_atomically(path: str | os.PathLike, text: str) -> Path:

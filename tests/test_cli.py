@@ -1,12 +1,22 @@
 """The command line: outputs, summary fields, and one-line errors with exit code 2."""
 
 import json
+import math
+import re
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from lqgobs_drake.cli import main
+from lqgobs_drake.cli import SEED_MAX, build_parser, main
+from lqgobs_drake.files import (
+    check_output_dir,
+    check_output_path,
+    to_strict_json,
+    write_json_atomically,
+)
 
 SUMMARY_FIELDS = {
     "scenario",
@@ -68,7 +78,7 @@ def test_run_options_override_scenario(tmp_path):
     [
         (["run", "nowhere"], "unknown scenario 'nowhere'"),
         (["run", "disc", "--p", "0"], r"p must be in \(0, 1\]"),
-        (["run", "disc", "--noise-scale", "-1"], "noise_scale"),
+        (["run", "disc", "--noise-scale", "-1"], r"--noise-scale must be in \[0, 100\]"),
         (["run", "disc", "--record", "x.txt"], "--record must name a .html file"),
         (["run", "disc", "--seed", "abc"], "invalid int value"),
         (["plot-obstacle", "disc", "--p", "2", "--out", "o.png"], r"\(0, 1\]"),
@@ -129,4 +139,308 @@ def test_bench_json(tmp_path):
     for key in ("selector_ms_median", "selector_ms_p95", "baseline_ms_median", "speedup"):
         assert row[key] > 0
     # Same states, same answers: the vectorised selector agrees with the brute force.
-    assert row["baseline_agreement"] == 1.0
+    assert row["agreement"] == 1.0
+
+
+# -- one line naming the flag, exit 2, nothing written -----------------------------------------
+LQGOBS = Path(sys.executable).with_name("lqgobs")
+
+#: A scenario file in the format of lqgobs_drake/scenarios/disc.yaml, without obstacles.
+EMPTY_SCENARIO = """\
+name: empty
+description: "Planar robot in free space"
+robot: {type: planar, radius: 0.0}
+start: [0.0, 0.0]
+start_velocity: [1.0, 0.0]
+path: [[0.0, 0.0], [2.0, -1.3], [4.5, 0.0]]
+obstacles: []
+p: 0.01
+bound: ellipsoid
+duration: 1.0
+goal_tolerance: 0.15
+candidate_spacing: 0.05
+"""
+
+
+def _refused(argv, capsys, tmp_path, pattern) -> str:
+    """Run ``main(argv)`` in tmp_path; assert exit 2, one stderr line matching ``pattern``,
+    nothing on stdout (no work done) and nothing new in tmp_path. Returns the line."""
+    before = sorted(tmp_path.rglob("*"))
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("lqgobs: error: "), lines[0]
+    assert re.search(pattern, lines[0]), lines[0]
+    assert captured.out == ""
+    assert sorted(tmp_path.rglob("*")) == before  # nothing half-written
+    return lines[0]
+
+
+def test_drake_seed_range_is_uint32():
+    from pydrake.common import RandomGenerator
+
+    assert SEED_MAX == 2**32 - 1
+    RandomGenerator(SEED_MAX)  # the largest seed works
+    with pytest.raises(TypeError):
+        RandomGenerator(-1)
+    # Drake truncates larger seeds to 32 bits: 2**32 would silently repeat seed 0.
+    first = RandomGenerator(0)()
+    assert RandomGenerator(2**32)() == first
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["run", "disc", "--seed", "-1"], "--seed"),
+        (["run", "disc", "--seed", "99999999999999999999"], "--seed"),
+        (["run", "disc", "--seed", str(2**32)], "--seed"),
+        (["bench", "disc", "--seed", "-1"], "--seed"),
+        (["experiment", "collision-probability", "--seed", "-3", "--trials", "10"], "--seed"),
+        (["experiment", "traces", "--seed", str(2**32 - 2)], "--seed"),
+        (["sweep", "disc", "--seeds", "2", "--first-seed", "-1", "--out", "x.csv"], "--first-seed"),
+        (
+            ["sweep", "disc", "--seeds", "2", "--first-seed", str(2**32 - 1), "--out", "x.csv"],
+            "--first-seed",
+        ),
+    ],
+)
+def test_bad_seed_names_the_flag(argv, flag, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    line = _refused(argv, capsys, tmp_path, re.escape(flag))
+    assert str(SEED_MAX) in line
+
+
+def test_largest_seed_runs(tmp_path):
+    summary = tmp_path / "s.json"
+    argv = ["run", "disc", "--seed", str(SEED_MAX), "--duration", "0.5", "--summary", str(summary)]
+    assert main(argv) == 0
+    assert json.loads(summary.read_text())["seed"] == SEED_MAX
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["run", "disc", "--p", "nan"], r"^lqgobs: error: --p must be in \(0, 1\], got nan$"),
+        (["run", "disc", "--p", "2"], r"^lqgobs: error: --p must be in \(0, 1\], got 2$"),
+        (["run", "disc", "--noise-scale", "-1"], r"--noise-scale must be in \[0, 100\], got -1"),
+        (["run", "disc", "--noise-scale", "nan"], r"--noise-scale must be in \[0, 100\], got nan"),
+        (["run", "disc", "--noise-scale", "1e5"], r"--noise-scale must be in \[0, 100\]"),
+        (["run", "disc", "--duration", "0"], r"--duration must be in \(0, 3600\].*got 0$"),
+        (["run", "disc", "--duration", "nan"], r"--duration must be in \(0, 3600\].*got nan$"),
+        (["run", "disc", "--duration", "1e9"], r"--duration must be in \(0, 3600\]"),
+        (["sweep", "disc", "--seeds", "1", "--p", "nan", "--out", "x.csv"], r"--p must be in"),
+        (["sweep", "disc", "--seeds", "1", "--noise-scale", "inf", "--out", "x.csv"], "--noise"),
+        (["plot-obstacle", "disc", "--p", "0.01", "nan", "--out", "o.png"], r"--p must be in"),
+        (["plot-obstacle", "disc", "--xlim", "1", "0", "--out", "o.png"], r"--xlim MIN must be"),
+        (["plot-obstacle", "disc", "--ylim", "nan", "1", "--out", "o.png"], r"--ylim must be two"),
+        (["run", "disc", "--seed", "abc"], r"^lqgobs: error: run: argument --seed: invalid int"),
+    ],
+)
+def test_bad_flag_is_named_not_the_file(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    line = _refused(argv, capsys, tmp_path, message)
+    assert "disc.yaml" not in line
+
+
+def test_scenario_file_settings_beyond_the_bounds_name_the_field(tmp_path, capsys):
+    for field, value in (("noise_scale", "1e5"), ("duration", "1e7")):
+        bad = tmp_path / f"{field}.yaml"
+        bad.write_text(EMPTY_SCENARIO.replace("duration: 1.0", f"{field}: {value}"))
+        line = _refused(["run", str(bad)], capsys, tmp_path, f"field '{field}' must be <=")
+        assert str(bad) in line
+
+
+def test_help_documents_the_bounds(capsys):
+    assert main(["run", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "2**32" in text and "[0, 100]" in text and "(0, 3600]" in text
+    assert "missing directories are not created" in text
+    help_text = " ".join(build_parser().format_help().split())
+    assert "missing directories are not created" in help_text
+
+
+# -- output paths, checked before any work --------------------------------------------------
+@pytest.mark.parametrize(
+    "argv, pattern",
+    [
+        (["run", "disc", "--summary", "/proc/s.json"], r"--summary '/proc/s.json'.*not writable"),
+        (["run", "disc", "--record", "/proc/r.html"], r"--record '/proc/r.html'.*not writable"),
+        (
+            ["run", "disc", "--summary", "some_file.txt/s.json"],
+            r"--summary 'some_file.txt/s.json': 'some_file.txt' is not a directory",
+        ),
+        (
+            ["run", "disc", "--summary", "some_file.txt/a/s.json"],
+            r"'some_file.txt' is not a directory",
+        ),
+        (["run", "disc", "--summary", "adir.json"], r"--summary 'adir.json' is a directory"),
+        (["run", "disc", "--summary", "s.txt"], r"--summary must name a .json file, got 's.txt'"),
+        (
+            ["run", "disc", "--summary", "nodir/s.json"],
+            r"--summary 'nodir/s.json': directory 'nodir' does not exist",
+        ),
+        (["plot-obstacle", "disc", "--out", "/proc/o.png"], r"--out '/proc/o.png'.*not writable"),
+        (["plot-obstacle", "disc", "--out", "o.svg"], r"--out must name a .png file"),
+        (["bench", "disc", "--json", "nodir/b.json"], r"--json 'nodir/b.json': directory"),
+        (["bench", "disc", "--json", "/proc/b.json"], r"--json '/proc/b.json'.*not writable"),
+        (["sweep", "disc", "--seeds", "1", "--out", "/proc/x.csv"], r"--out '/proc/x.csv'"),
+        (["sweep", "disc", "--seeds", "1", "--out", "adir.json"], r"--out must name a .csv"),
+        (["experiment", "timing", "--out", "/proc/res"], r"--out '/proc/res'.*not writable"),
+        (["experiment", "traces", "--out", "some_file.txt"], r"exists and is not a directory"),
+        (["experiment", "traces", "--out", "no/res"], r"directory 'no' does not exist"),
+    ],
+)
+def test_output_path_is_checked_before_any_work(argv, pattern, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "some_file.txt").write_text("x")
+    (tmp_path / "adir.json").mkdir()
+    _refused(argv, capsys, tmp_path, pattern)
+
+
+def test_check_output_helpers(tmp_path):
+    assert check_output_path(tmp_path / "a.JSON", suffix=".json", flag="--x") == tmp_path / "a.JSON"
+    assert check_output_dir(tmp_path / "new", flag="--out") == tmp_path / "new"
+    assert check_output_dir(tmp_path, flag="--out") == tmp_path
+    assert list(tmp_path.iterdir()) == []  # the probe leaves nothing behind, nothing created
+
+
+# -- strict JSON ------------------------------------------------------------------------------
+def _strict_loads(text: str):
+    def refuse(token):
+        raise AssertionError(f"non-standard JSON token {token}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_to_strict_json_converts_numpy_and_non_finite():
+    data = {
+        "inf": math.inf,
+        "nan": float("nan"),
+        "np_nan": np.float64("nan"),
+        "np_inf32": np.float32("-inf"),
+        "array": np.array([1.0, np.inf, 2.5]),
+        "ints": np.arange(3, dtype=np.int64),
+        "int": np.int32(7),
+        "bool": np.bool_(True),
+        "nested": [(np.float64(0.5), {"k": np.nan})],
+        1: "key",
+    }
+    out = _strict_loads(to_strict_json(data))
+    assert out == {
+        "inf": None,
+        "nan": None,
+        "np_nan": None,
+        "np_inf32": None,
+        "array": [1.0, None, 2.5],
+        "ints": [0, 1, 2],
+        "int": 7,
+        "bool": True,
+        "nested": [[0.5, {"k": None}]],
+        "1": "key",
+    }
+    with pytest.raises(TypeError):
+        to_strict_json({"x": object()})
+
+
+def test_write_json_atomically_is_strict(tmp_path):
+    path = write_json_atomically(tmp_path / "x.json", {"a": np.inf})
+    assert _strict_loads(path.read_text()) == {"a": None}
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+def test_run_without_obstacles_is_strict_and_prints_no_inf(tmp_path, capsys):
+    scenario = tmp_path / "empty.yaml"
+    scenario.write_text(EMPTY_SCENARIO)
+    summary = tmp_path / "s.json"
+    assert main(["run", str(scenario), "--duration", "0.5", "--summary", str(summary)]) == 0
+    out = capsys.readouterr().out
+    assert "min clearance n/a" in out and not re.search(r"\binf\b", out)
+    text = summary.read_text()
+    assert "Infinity" not in text and "NaN" not in text
+    data = _strict_loads(text)
+    assert data["min_clearance_m"] is None and data["scenario"] == "empty"
+
+
+def test_bench_without_obstacles_has_nothing_to_compare(tmp_path, capsys, monkeypatch):
+    import lqgobs_drake.analysis.bench as bench
+
+    def fake_benchmark(source, *, seed=0, **_):  # the figures of a scenario without obstacles
+        assert seed == 0
+        row = {"selector_ms_median": 0.01, "selector_ms_p95": 0.02, "baseline_ms_median": 11.4}
+        return {**row, "speedup": 1142.0, "scenario": "empty", "machine": "test"}
+
+    # The benchmark itself is another module's (and slow): the command's reporting is tested.
+    monkeypatch.setattr(bench, "benchmark", fake_benchmark, raising=False)
+    monkeypatch.setattr(bench, "machine_description", lambda: "test machine", raising=False)
+    scenario = tmp_path / "empty.yaml"
+    scenario.write_text(EMPTY_SCENARIO)
+    out = tmp_path / "b.json"
+    assert main(["bench", str(scenario), "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "no obstacles: nothing to compare" in printed and "speedup" not in printed
+    row = _strict_loads(out.read_text())["empty"]
+    assert row["speedup"] is None and row["baseline_ms_median"] > 0
+
+
+# -- scenario arguments that are not scenario files --------------------------------------------
+def test_scenario_directory_or_binary_file_is_named(tmp_path, capsys):
+    (tmp_path / "d.yaml").mkdir()
+    binary = tmp_path / "bin.yaml"
+    binary.write_bytes(b"\xff\xfe\x00n\x00a\x00m\x00e")
+    _refused(["run", str(tmp_path)], capsys, tmp_path, "is a directory, not a scenario file")
+    _refused(["run", str(tmp_path / "d.yaml")], capsys, tmp_path, r"d\.yaml' is a directory")
+    line = _refused(["run", str(binary)], capsys, tmp_path, "is not UTF-8 text")
+    assert str(binary) in line and "0xff" in line
+    for argv in (
+        ["bench", str(binary)],
+        ["sweep", str(binary), "--seeds", "1", "--out", str(tmp_path / "x.csv")],
+        ["plot-obstacle", str(binary), "--out", str(tmp_path / "x.png")],
+        ["experiment", "timing", "--scenario", str(binary), "--out", str(tmp_path / "r")],
+    ):
+        _refused(argv, capsys, tmp_path, "is not UTF-8 text")
+
+
+def test_directory_scenario_via_console_script_has_no_traceback(tmp_path):
+    proc = subprocess.run(
+        [str(LQGOBS), "run", str(tmp_path)], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == (
+        f"lqgobs: error: scenario {str(tmp_path)!r} is a directory, not a scenario file"
+    )
+
+
+# -- experiments that do not apply --------------------------------------------------------------
+FAR_DISC = EMPTY_SCENARIO.replace(
+    "obstacles: []", "obstacles:\n  - {type: disc, center: [2.0, 5.0], radius: 0.5}"
+)
+
+
+@pytest.mark.parametrize(
+    "name, scenario, pattern",
+    [
+        ("window-altitude", "disc", "window-altitude does not apply to disc.yaml.*quadrotor"),
+        ("noise-sweep", "l-corridor", "noise-sweep does not apply to l-corridor.yaml.*quadrotor"),
+        ("traces", "s-maze", "traces does not apply to s-maze.yaml.*planar"),
+        ("collision-probability", "l-corridor", "exactly one disc obstacle.*box"),
+        ("collision-probability", "far.yaml", "never enters the LQG-Obstacle"),
+        ("collision-probability", "empty.yaml", "exactly one disc obstacle, the scenario has none"),
+        ("window-altitude", "diagonal.yaml", "crossed square-on"),
+        ("window-altitude", "eastward.yaml", "east to west"),
+    ],
+)
+def test_experiment_that_does_not_apply_is_refused_before_it_runs(
+    name, scenario, pattern, capsys, tmp_path, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "far.yaml").write_text(FAR_DISC)
+    (tmp_path / "empty.yaml").write_text(EMPTY_SCENARIO)
+    for file, end in (("diagonal", "[3.0, 2.0, 1.5]"), ("eastward", "[3.0, 1.0, 1.0]")):
+        (tmp_path / f"{file}.yaml").write_text(
+            f"name: {file}\nrobot: {{type: quadrotor, radius: 0.3}}\nstart: [1.0, 1.0, 1.0]\n"
+            f"path: [[1.0, 1.0, 1.0], {end}]\nobstacles: []\n"
+        )
+    argv = ["experiment", name, "--scenario", scenario, "--out", "res", "--no-progress"]
+    _refused(argv, capsys, tmp_path, pattern)
+    assert not (tmp_path / "res").exists()

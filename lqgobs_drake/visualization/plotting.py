@@ -11,10 +11,53 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from .diagram import planar_robot_for
-from .core.geometry import Ball, Box
-from .core.obstacle import LQGObstacle, validate_probability
-from .scenario import Scenario
+from ..core.geometry import Ball, Box
+from ..core.obstacle import LQGObstacle, validate_probability
+from ..errors import LQGObsError
+from ..files import write_bytes_atomically
+from ..scenario import Scenario
+
+#: Least margin (m) around the scenario's content in a fitted view.
+VIEW_MARGIN = 1.0
+#: Margin as a fraction of the content's larger side, when that is larger than ``VIEW_MARGIN``.
+VIEW_MARGIN_FRACTION = 0.1
+
+
+def _obstacle_bounds(obs) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounds (lo, hi) of a workspace primitive (d,) each."""
+    if isinstance(obs, Ball):
+        return obs.center - obs.radius, obs.center + obs.radius
+    reach = np.abs(obs.rotation) @ obs.half_size
+    return obs.center - reach, obs.center + reach
+
+
+def fit_view(
+    scenario: Scenario, *, margin: float | None = None
+) -> tuple[float, float, float, float]:
+    """The view (xmin, xmax, ymin, ymax) in m that holds the scenario's obstacles (grown by the
+    robot's radius), its guiding path, its start and the tip of its start velocity, plus a
+    margin (``margin`` m, by default the larger of ``VIEW_MARGIN`` and ``VIEW_MARGIN_FRACTION``
+    of the larger side)."""
+    points = [np.atleast_2d(scenario.path)[:, :2], np.atleast_2d(scenario.start)[:, :2]]
+    if scenario.start_velocity is not None:
+        points.append(np.atleast_2d(scenario.start + scenario.start_velocity)[:, :2])
+    for obs in scenario.obstacles:
+        lo, hi = _obstacle_bounds(obs.grown(scenario.robot_radius))
+        points.append(np.stack([lo[:2], hi[:2]]))
+    pts = np.concatenate(points)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    if margin is None:
+        margin = max(VIEW_MARGIN, VIEW_MARGIN_FRACTION * float(np.max(hi - lo)))
+    lo, hi = lo - margin, hi + margin
+    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
+
+
+def _grid_sizes(extent, resolution: int) -> tuple[int, int]:
+    """Grid points (nx, ny): ``resolution`` along the longer side, square cells."""
+    width, height = extent[1] - extent[0], extent[3] - extent[2]
+    if width >= height:
+        return resolution, max(2, int(round(resolution * height / width)))
+    return max(2, int(round(resolution * width / height))), resolution
 
 
 def obstacle_masks(
@@ -30,15 +73,18 @@ def obstacle_masks(
     """Membership grids of the LQG-Obstacle of the scenario's start state for each p.
 
     Returns ``(xs, ys, masks)``: grid coordinates (resolution,) each and a dict p → (ny, nx)
-    bool array of the targets inside. ``extent`` = (xmin, xmax, ymin, ymax) in m.
+    bool array of the targets inside. ``extent`` = (xmin, xmax, ymin, ymax) in m, by
+    default ``fit_view(scenario)``; the grid has ``resolution`` points along the longer side
+    and square cells.
     """
     probabilities = [validate_probability(p) for p in probabilities]
-    robot = planar_robot_for(scenario)
+    robot = scenario.robot_model()
     x_hat = np.concatenate([scenario.start, scenario.start_velocity])
     if extent is None:
-        extent = (-2.0, 6.0, -4.0, 4.0)
-    xs = np.linspace(extent[0], extent[1], resolution)
-    ys = np.linspace(extent[2], extent[3], resolution)
+        extent = fit_view(scenario)
+    nx, ny = _grid_sizes(extent, resolution)
+    xs = np.linspace(extent[0], extent[1], nx)
+    ys = np.linspace(extent[2], extent[3], ny)
     grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
     masks = {}
     tables = None
@@ -62,13 +108,36 @@ def plot_obstacle(
     bound: str = "ellipsoid",
     resolution: int = 241,
     progress=None,
-) -> None:
-    """Draw the LQG-Obstacles of the start state for each p into a PNG (paper Fig. 4)."""
+    xlim: tuple[float, float] | None = None,
+    ylim: tuple[float, float] | None = None,
+    dpi: int = 110,
+) -> Figure:
+    """Draw the LQG-Obstacles of the start state for each p into a PNG (paper Fig. 4).
+
+    The view is ``xlim`` × ``ylim`` (m); either one left None comes from ``fit_view``. Returns
+    the drawn ``Figure`` (its PNG is written at ``dpi``, the figure's own, so that
+    ``fig.axes[0].transData`` maps data coordinates to the PNG's pixels, origin bottom left).
+    """
+    fitted = fit_view(scenario)
+    extent = (
+        *(xlim if xlim is not None else fitted[:2]),
+        *(ylim if ylim is not None else fitted[2:]),
+    )
+    extent = tuple(float(v) for v in extent)
+    if not all(np.isfinite(extent)) or extent[0] >= extent[1] or extent[2] >= extent[3]:
+        raise LQGObsError(f"the view must be finite with min < max, got {extent}")
     xs, ys, masks = obstacle_masks(
-        scenario, probabilities, bound=bound, resolution=resolution, progress=progress
+        scenario,
+        probabilities,
+        bound=bound,
+        resolution=resolution,
+        extent=extent,
+        progress=progress,
     )
     # A plain Figure on the Agg canvas: no pyplot, so a notebook's backend is left alone.
-    fig = Figure(figsize=(6.4, 6.0))
+    # The axes keep equal scales: the figure's height follows the view's aspect ratio.
+    aspect = (extent[3] - extent[2]) / (extent[1] - extent[0])
+    fig = Figure(figsize=(6.4, float(np.clip(5.4 * aspect + 1.0, 3.0, 9.0))), dpi=dpi)
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     from matplotlib import colormaps
@@ -97,6 +166,8 @@ def plot_obstacle(
             xytext=scenario.start,
             arrowprops={"arrowstyle": "->", "color": "k"},
         )
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
     ax.set_aspect("equal")
     ax.set_xlabel("target x (m)")
     ax.set_ylabel("target y (m)")
@@ -104,7 +175,6 @@ def plot_obstacle(
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    from .simulate import write_atomically_bytes
-
-    write_atomically_bytes(out, buffer.getvalue())
+    fig.savefig(buffer, format="png", dpi=dpi)
+    write_bytes_atomically(out, buffer.getvalue())
+    return fig
