@@ -1,16 +1,17 @@
 """LQG-Obstacles (van den Berg et al., ICRA 2012) on the Drake robotics toolbox.
 
-The numerical core (``linear``, ``prediction``, ``geometry``, ``obstacle``, ``selection``) is
-plain vectorised numpy plus Drake's solvers; ``systems`` wraps it in Drake ``LeafSystem`` s,
-``diagram`` wires them, ``simulate`` runs scenarios.
+The numerical core (``core``: closed loop, prediction tables, geometry, membership, selection)
+is plain vectorised numpy plus Drake's solvers; ``robots`` holds the robot models behind one
+protocol; ``systems`` wraps the core in Drake ``LeafSystem`` s; ``diagram`` wires a scenario's
+diagram; ``simulate`` runs it. The method and the design: ``docs/method.md``.
 """
 
-from .errors import LQGObsError, ModelError, NumericalError, ScenarioError
 from .core.geometry import Box, Disc, Sphere
 from .core.linear import ClosedLoop, LinearGaussianModel, closed_loop
 from .core.obstacle import LQGObstacle
 from .core.prediction import PredictionTables, prediction_tables
-from .robots import PlanarRobot
+from .errors import LQGObsError, ModelError, NumericalError, ScenarioError
+from .robots import PlanarRobot, Point3DRobot, QuadrotorRobot
 from .scenario import Scenario, builtin_scenarios, load_scenario
 
 __all__ = [
@@ -23,6 +24,8 @@ __all__ = [
     "ModelError",
     "NumericalError",
     "PlanarRobot",
+    "Point3DRobot",
+    "QuadrotorRobot",
     "PredictionTables",
     "Scenario",
     "ScenarioError",

@@ -1,339 +1,282 @@
-"""Factories that wire a scenario's Drake diagram (SPEC §4, issue 2).
+"""The one factory that wires a scenario's Drake diagram, for every robot.
 
-``build_diagram(scenario)`` returns a named ``Diagram``; every subsystem is added with
-``AddNamedSystem`` and every connection is made between named ports. Subsystems (by name):
-``scene_graph``, ``motion_noise``, ``motion_noise_scaling``, ``plant``, ``measurement_noise``,
-``measurement_noise_scaling``, ``sensor``, ``estimator``, ``selector``, ``controller``,
-``robot_pose``, ``clearance``, and the loggers ``state_log``, ``x_hat_log``, ``target_log``,
-``status_log``, ``clearance_log``. Exported ports: outputs ``state``, ``x_hat``, ``target``,
-``status``, ``clearance``.
+``build_diagram(scenario)`` returns ``(diagram, setup)``. Every subsystem is added with
+``AddNamedSystem`` and every connection is made between named ports. Per robot (names
+prefixed by ``prefix``, empty for a one-robot scenario): the robot model's own systems
+(``plant``, ``motion_noise``, ``measurement_noise`` and their ``_scaling`` gains, ``sensor`` or
+``sensors``, optional ``sensor_faults``, ``estimator``; see ``robots``), then ``selector``
+(``systems.selector``: reads the estimate and the SceneGraph's query port), ``controller``
+(``systems.controller``), ``robot_pose`` and ``clearance`` (``systems.ground_truth``), and the
+loggers ``state_log``, ``x_hat_log``, ``target_log``, ``status_log``, ``clearance_log``.
+Shared: ``scene_graph`` (the obstacles and every robot's sphere). Exported outputs (prefixed
+likewise): ``state``, ``x_hat``, ``target``, ``status``, ``clearance``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
-from pydrake.common import RandomDistribution
-from pydrake.geometry import (
-    GeometryFrame,
-    GeometryInstance,
-    MakePhongIllustrationProperties,
-    Meshcat,
-    MeshcatVisualizer,
-    MeshcatVisualizerParams,
-    ProximityProperties,
-    Role,
-    SceneGraph,
-)
-from pydrake.geometry import Sphere as DrakeSphere
-from pydrake.math import RigidTransform
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, MatrixGain, RandomSource
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from .errors import LQGObsError, ScenarioError
 from .core.obstacle import LQGObstacle
-from .robots import PlanarRobot
-from .scenario import Scenario, obstacles_from_scene_graph, register_obstacles
-from .core.selection import GuidingPath, select_target
-from .systems import (
-    ClearanceMonitor,
-    LQGController,
-    LQGObstacleSelector,
-    PlanarRobotPlant,
-    PositionSensor,
-    RobotPose,
-    SteadyStateKalmanFilterSystem,
-)
-from .systems.common import sampled_innovation_covariance
+from .core.policy import SelectionPolicy, World
+from .core.selection import GuidingPath
+from .errors import ScenarioError
+from .robots.base import RobotModel
+from .scenario import Scenario
+from .scene import ObstacleReader, RobotGeometry, register_obstacles, register_robot
+from .systems.controller import LQGController
+from .systems.ground_truth import ClearanceMonitor, RobotPose
+from .systems.noise import NOISE_SAMPLE_PERIOD
+from .systems.selector import LQGObstacleSelector
 
-#: Sample period (s) of the held Gaussian samples that approximate white noise.
-NOISE_SAMPLE_PERIOD = 0.005
-#: The selector's period (s): the paper's camera rate.
-SELECTOR_PERIOD = 1.0 / 30.0
-ROBOT_COLOR = (0.15, 0.35, 0.85, 1.0)
+#: Names of the exported outputs (each prefixed by the robot's prefix).
+EXPORTED_OUTPUTS = ("state", "x_hat", "target", "status", "clearance")
 
 
 @dataclass
-class PlanarSetup:
-    """What ``build_diagram`` made besides the diagram: the robot model, the LQG-Obstacle
-    (built from the SceneGraph's obstacles), the guiding path and the obstacle geometry ids."""
+class DiagramSetup:
+    """What ``build_diagram`` made besides the diagram.
 
-    robot: PlanarRobot
-    obstacle: LQGObstacle
+    ``robot``: the robot model (``robots.RobotModel``); ``policy``: the selector's
+    ``core.policy.SelectionPolicy``; ``path``: the guiding path; ``world``: the obstacles as
+    the selector sees them at t = 0; ``scene_graph``, ``obstacle_ids`` (geometry ids, in the
+    scenario's order), ``robot_geometry``; ``initial_state`` (n,); ``prefix``; ``visualizer``
+    (a ``MeshcatVisualizer`` or None).
+    """
+
+    scenario: Scenario
+    robot: RobotModel
+    policy: SelectionPolicy
     path: GuidingPath
-    obstacle_ids: list
+    world: World
     scene_graph: SceneGraph
+    obstacle_ids: list
+    robot_geometry: RobotGeometry
+    initial_state: np.ndarray
+    prefix: str = ""
     visualizer: MeshcatVisualizer | None = None
 
+    @property
+    def obstacle(self) -> LQGObstacle:
+        """The LQG-Obstacle at the initial state (for plots and diagnostics)."""
+        return self.policy.obstacle(self.robot.cell_at(self.initial_state), self.world)
 
-def noise_scaling(density: np.ndarray, sample_period: float) -> np.ndarray:
-    """Gain G with G Gᵀ = density / h: maps N(0, I) held for h to white noise of ``density``."""
-    density = np.asarray(density, dtype=float)
-    w, U = np.linalg.eigh(0.5 * (density + density.T))
-    return U @ np.diag(np.sqrt(np.maximum(w, 0.0) / sample_period))
-
-
-def add_noise(builder: DiagramBuilder, name: str, gain, sample_period: float) -> MatrixGain:
-    """Add a seeded Gaussian ``RandomSource`` named ``name`` held for ``sample_period`` s and
-    the ``MatrixGain`` ``name + "_scaling"`` that shapes it (``gain`` (k, m): N(0, I_m) samples
-    to the noise); returns the gain system, whose output ``"y0"`` is the noise (k)."""
-    gain = np.atleast_2d(np.asarray(gain, dtype=float))
-    source = builder.AddNamedSystem(
-        name, RandomSource(RandomDistribution.kGaussian, gain.shape[1], sample_period)
-    )
-    scaling = builder.AddNamedSystem(f"{name}_scaling", MatrixGain(gain))
-    builder.Connect(source.GetOutputPort("output"), scaling.GetInputPort("u0"))
-    return scaling
+    def subsystem(self, diagram: Diagram, name: str):
+        """This robot's subsystem ``name`` of ``diagram`` (the prefix added)."""
+        return diagram.GetSubsystemByName(self.prefix + name)
 
 
-def _simulated(nominal: np.ndarray, scale: float) -> np.ndarray:
-    return nominal * scale**2
+def _simulated_scale(scenario: Scenario, value) -> float:
+    scale = scenario.noise_scale if value is None else float(value)
+    if not (np.isfinite(scale) and scale >= 0):
+        raise ScenarioError(f"simulated_noise_scale must be finite and >= 0, got {value!r}")
+    return scale
 
 
-def planar_robot_for(scenario: Scenario) -> PlanarRobot:
-    """The planar robot model a scenario asks for (radius and noise scale)."""
-    if scenario.robot_type != "planar":
-        raise ScenarioError(f"{scenario.source}: robot type {scenario.robot_type!r} is not planar")
-    try:
-        return PlanarRobot(
-            radius=scenario.robot_radius, noise_scale=scenario.noise_scale, **scenario.robot_noise
-        )
-    except LQGObsError as exc:
-        raise ScenarioError(f"{scenario.source}: {exc}") from exc
+def _selector_period(robot, value) -> float:
+    frame = robot.frame_period
+    period = (frame or 1.0 / 30.0) if value is None else float(value)
+    if not (np.isfinite(period) and period > 0):
+        raise ScenarioError(f"selector period must be > 0 s, got {value!r}")
+    if frame is not None:
+        frames = period / frame
+        if abs(frames - round(frames)) > 1e-6 or round(frames) < 1:
+            raise ScenarioError(
+                f"selector period {period!r} s must be a whole number of the estimator's "
+                f"frames ({frame:.6g} s)"
+            )
+    return period
 
 
 def build_diagram(
     scenario: Scenario,
     *,
     meshcat: Meshcat | None = None,
-    noise_sample_period: float = NOISE_SAMPLE_PERIOD,
-    selector_period: float = SELECTOR_PERIOD,
-    log_period: float = 0.0,
-    simulated_noise_scale: float | None = None,
     faults=None,
-) -> tuple[Diagram, PlanarSetup]:
+    robot: RobotModel | None = None,
+    simulated_noise_scale: float | None = None,
+    log_period: float = 0.0,
+    selector_period: float | None = None,
+    noise_sample_period: float = NOISE_SAMPLE_PERIOD,
+    prefix: str = "",
+    wrap_policy: Callable | None = None,
+    discard_late: bool = False,
+    fixed_target=None,
+    warm: bool = True,
+) -> tuple[Diagram, DiagramSetup]:
     """Build the closed-loop diagram of ``scenario``; returns ``(diagram, setup)``.
 
-    ``meshcat``: when given, a ``MeshcatVisualizer`` (illustration role, 30 Hz) is added.
-    ``log_period`` 0 logs the state and clearance at every integrator step (so that the
-    minimum clearance is not missed between samples). The robot starts at rest at
-    ``scenario.start`` (or with ``start_velocity``), and so does the estimate.
-    ``simulated_noise_scale``: the controller, filter and LQG-Obstacle are designed for
-    ``scenario.noise_scale``; the simulated noise uses this scale instead when given (0 gives
-    the maximum-likelihood execution of the paper's Fig. 5a).
-    ``faults``: an optional ``faults.FaultPlan``: its sensor faults are applied by a
-    ``sensor_faults`` subsystem between ``sensor`` and ``estimator``, its selector overruns by
-    wrapping the selector's policy (the quadrotor's: see ``quadrotor.diagram``).
+    ``meshcat``: add a ``MeshcatVisualizer`` (illustration role, 30 Hz). ``faults``: a
+    ``faults.FaultPlan`` (sensor faults between the sensors and the estimator; injected
+    selector overruns). ``robot``: a prebuilt model of the scenario's robot (share one between
+    runs to share its caches; default ``scenario.robot_model()``). ``simulated_noise_scale``:
+    the loop is designed for ``scenario.noise_scale``; the simulated noise uses this scale
+    when given (0: the maximum-likelihood execution). ``log_period`` 0 logs the state and the
+    clearance at every integrator step. ``selector_period`` (s; default 1/30 s, or the
+    estimator's frame). ``prefix``: prepended to every robot subsystem and exported port.
+    ``wrap_policy(policy) -> policy``: wraps the selector's policy (e.g. to record its inputs).
+    ``discard_late``: discard a cycle's result when its computation overran its period (see
+    ``systems.selector``). ``fixed_target`` (d,): replace the selector by a constant target
+    (a system named ``selector`` too, without status). ``warm``: build the robot's loop
+    cells along the path and the selector's first LQG-Obstacle before the run.
     """
-    if scenario.robot_type == "quadrotor":
-        from .quadrotor.diagram import build_quadrotor_diagram
-
-        return build_quadrotor_diagram(
-            scenario,
-            meshcat=meshcat,
-            selector_period=selector_period,
-            log_period=log_period,
-            simulated_noise_scale=simulated_noise_scale,
-            faults=faults,
+    model = scenario.robot_model() if robot is None else robot
+    if model.type_name != scenario.robot_type or model.dim != scenario.dim:
+        raise ScenarioError(
+            f"{scenario.source}: the robot model given is {model.type_name!r}, the scenario's "
+            f"robot is {scenario.robot_type!r}"
         )
-    robot = planar_robot_for(scenario)
-    loop = robot.closed_loop
-    sim_scale = robot.noise_scale if simulated_noise_scale is None else float(simulated_noise_scale)
-    if not (np.isfinite(sim_scale) and sim_scale >= 0):
-        raise ScenarioError(f"simulated_noise_scale must be >= 0, got {simulated_noise_scale!r}")
-    x0 = np.concatenate([scenario.start, scenario.start_velocity])
-
+    sim_scale = _simulated_scale(scenario, simulated_noise_scale)
+    period = _selector_period(model, selector_period)
     builder = DiagramBuilder()
-    scene = add_scene(builder, scenario)
-    scene_graph, obstacle_ids = scene.scene_graph, scene.obstacle_ids
-    # The selector's obstacles are read back from the SceneGraph: one source of truth.
-    obstacles = obstacles_from_scene_graph(scene_graph, scenario.dim)
-    obstacle = LQGObstacle(robot, obstacles, p=scenario.p, bound=scenario.bound)
-    path = GuidingPath(scenario.path, scenario.candidate_spacing)
-
-    plant = builder.AddNamedSystem("plant", PlanarRobotPlant(initial_state=x0))
-    motion_scaling = add_noise(
-        builder,
-        "motion_noise",
-        noise_scaling(_simulated(robot.nominal_motion_noise, sim_scale), noise_sample_period),
-        noise_sample_period,
-    )
-    measurement_scaling = add_noise(
-        builder,
-        "measurement_noise",
-        noise_scaling(_simulated(robot.nominal_measurement_noise, sim_scale), noise_sample_period),
-        noise_sample_period,
-    )
-    sensor = builder.AddNamedSystem("sensor", PositionSensor(robot.H))
-    estimator = builder.AddNamedSystem(
-        "estimator",
-        SteadyStateKalmanFilterSystem(
-            robot.A,
-            robot.B,
-            robot.H,
-            loop.K,
-            x0,
-            innovation_covariance=sampled_innovation_covariance(
-                robot.H, loop.P, loop.model.measurement_noise, noise_sample_period
-            ),
-            sample_period=noise_sample_period,
-        ),
-    )
-    policy = partial(select_target, obstacle, path)
-    injector = None
-    if faults is not None:
-        policy = faults.wrap_policy(policy)
-        injector = faults.injector(num_measurements=2, sample_period=noise_sample_period)
-        if injector is not None:
-            injector = builder.AddNamedSystem("sensor_faults", injector)
-    selector = builder.AddNamedSystem(
-        "selector",
-        LQGObstacleSelector(
-            policy,
-            num_states=4,
-            initial_target=scenario.start,
-            period=selector_period,
-        ),
-    )
-    controller = builder.AddNamedSystem("controller", LQGController(loop.L, loop.E))
-    clearance = add_ground_truth(builder, scene, robot.C)
-
-    def connect(src, out_name, dst, in_name):
-        builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
-
-    connect(motion_scaling, "y0", plant, "motion_noise")
-    connect(measurement_scaling, "y0", sensor, "measurement_noise")
-    connect(plant, "state", sensor, "state")
-    if injector is None:
-        connect(sensor, "z", estimator, "z")
-    else:
-        connect(sensor, "z", injector, "z")
-        connect(injector, "z", estimator, "z")
-    connect(controller, "u", estimator, "u")
-    connect(controller, "u", plant, "u")
-    connect(estimator, "x_hat", selector, "x_hat")
-    connect(estimator, "x_hat", controller, "x_hat")
-    connect(selector, "target", controller, "target")
-    diagram, visualizer = finish_diagram(
-        builder,
-        scenario,
-        scene,
-        plant=plant,
-        estimator=estimator,
-        selector=selector,
-        clearance=clearance,
-        meshcat=meshcat,
-        log_period=log_period,
-        selector_period=selector_period,
-    )
-    return diagram, PlanarSetup(robot, obstacle, path, obstacle_ids, scene_graph, visualizer)
-
-
-@dataclass
-class Scene:
-    """The scene a factory registers: the ``SceneGraph``, the obstacles' geometry ids, and the
-    robot's source, frame and (for a radius > 0) proximity geometry id."""
-
-    scene_graph: SceneGraph
-    obstacle_ids: list
-    robot_source: object
-    frame_id: object
-    robot_geometry_id: object | None
-
-
-def add_scene(builder: DiagramBuilder, scenario: Scenario) -> Scene:
-    """Add the ``scene_graph`` with the scenario's obstacles and the robot's sphere.
-
-    The sphere has the scenario's robot radius (proximity role, for the ground-truth
-    clearance) or, for a point robot, 5 cm for illustration only.
-    """
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-    obstacle_ids = register_obstacles(scene_graph, scenario)
-    robot_source = scene_graph.RegisterSource("robot")
-    frame_id = scene_graph.RegisterFrame(robot_source, GeometryFrame("robot"))
-    radius = scenario.robot_radius
-    gid = scene_graph.RegisterGeometry(
-        robot_source,
-        frame_id,
-        GeometryInstance(RigidTransform(), DrakeSphere(radius if radius > 0 else 0.05), "robot"),
+    obstacle_ids = register_obstacles(scene_graph, scenario.obstacles, scenario.dim)
+    geometry = register_robot(scene_graph, f"{prefix}robot", scenario.robot_radius)
+    x0 = model.initial_state(scenario.start, scenario.start_velocity)
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    if warm:
+        model.warm_along(path.points)
+    systems = model.add_systems(
+        builder,
+        prefix=prefix,
+        initial_state=x0,
+        simulated_noise_scale=sim_scale,
+        faults=faults,
+        noise_sample_period=noise_sample_period,
     )
-    scene_graph.AssignRole(robot_source, gid, MakePhongIllustrationProperties(ROBOT_COLOR))
-    robot_geometry_id = None
-    if radius > 0:
-        scene_graph.AssignRole(robot_source, gid, ProximityProperties())
-        robot_geometry_id = gid
-    return Scene(scene_graph, obstacle_ids, robot_source, frame_id, robot_geometry_id)
-
-
-def add_ground_truth(builder: DiagramBuilder, scene: Scene, C) -> ClearanceMonitor:
-    """Add ``robot_pose`` (the robot's frame at its position) and ``clearance`` (Drake's signed
-    distance to the obstacles), wired to the SceneGraph; their ``"state"`` inputs are wired
-    to the plant by ``finish_diagram``. ``C`` (d, n) extracts the position."""
-    pose = builder.AddNamedSystem("robot_pose", RobotPose(scene.frame_id, C))
-    clearance = builder.AddNamedSystem(
-        "clearance",
-        ClearanceMonitor(scene.obstacle_ids, C, robot_geometry_id=scene.robot_geometry_id),
+    policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound)
+    reader = ObstacleReader(obstacle_ids, scenario.dim)
+    world = reader.read(
+        scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
-    builder.Connect(
-        pose.GetOutputPort("geometry_pose"),
-        scene.scene_graph.get_source_pose_port(scene.robot_source),
+    if warm:
+        policy.obstacle(model.cell_at(x0), world)
+        policy.warm(world)
+    selector = _add_selector(
+        builder, scene_graph, model, policy, reader, scenario, x0,
+        prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
+        discard_late=discard_late, fixed_target=fixed_target,
+    )  # fmt: skip
+    L, E, x_bar, u_bar = model.controller_gains()
+    controller = builder.AddNamedSystem(
+        f"{prefix}controller", LQGController(L, E, x_bar=x_bar, u_bar=u_bar)
     )
-    builder.Connect(
-        scene.scene_graph.get_query_output_port(), clearance.GetInputPort("geometry_query")
+    plant, estimator = systems.plant, systems.estimator
+    connect = _connector(builder)
+    connect(systems.measurement, estimator, "z")
+    connect(controller.GetOutputPort("u"), estimator, "u")
+    connect(controller.GetOutputPort("u"), plant, "u")
+    connect(estimator.GetOutputPort("x_hat"), controller, "x_hat")
+    # A fixed target is a ConstantVectorSource (output "y0"); the selector's is "target".
+    target_port = selector.get_output_port(0) if fixed_target is not None else None
+    target_port = target_port or selector.GetOutputPort("target")
+    connect(target_port, controller, "target")
+    if fixed_target is None:
+        connect(estimator.GetOutputPort("x_hat"), selector, "x_hat")
+        for name in ("covariance", "degraded"):
+            if estimator.HasOutputPort(name):
+                connect(estimator.GetOutputPort(name), selector, name)
+        if model.linearization_size:
+            connect(selector.GetOutputPort("linearization"), estimator, "linearization")
+    elif model.linearization_size:
+        key = ConstantVectorSource(np.asarray(model.cell_key(x0), dtype=float))
+        key = builder.AddNamedSystem(f"{prefix}linearization", key)
+        connect(key.get_output_port(), estimator, "linearization")
+    clearance = _add_ground_truth(builder, scene_graph, geometry, obstacle_ids, model, prefix)
+    connect(
+        plant.GetOutputPort("state"), builder.GetSubsystemByName(f"{prefix}robot_pose"), "state"
     )
-    return clearance
-
-
-def finish_diagram(
-    builder,
-    scenario,
-    scene,
-    *,
-    plant,
-    estimator,
-    selector,
-    clearance,
-    meshcat,
-    log_period,
-    selector_period,
-):
-    """Wire the plant to the ground truth, add the loggers and exported outputs and, with a
-    ``meshcat``, the visualizer; build and name the diagram. Returns (diagram, visualizer)."""
-    pose = builder.GetSubsystemByName("robot_pose")
-    builder.Connect(plant.GetOutputPort("state"), pose.GetInputPort("state"))
-    builder.Connect(plant.GetOutputPort("state"), clearance.GetInputPort("state"))
-    _add_loggers(builder, plant, estimator, selector, clearance, log_period, selector_period)
+    connect(plant.GetOutputPort("state"), clearance, "state")
+    outputs = {
+        "state": plant.GetOutputPort("state"),
+        "x_hat": estimator.GetOutputPort("x_hat"),
+        "target": target_port,
+        "clearance": clearance.GetOutputPort("clearance"),
+    }
+    if selector.HasOutputPort("status"):
+        outputs["status"] = selector.GetOutputPort("status")
+    _add_loggers(builder, outputs, prefix, log_period, period)
     visualizer = None
     if meshcat is not None:
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder,
-            scene.scene_graph,
+            scene_graph,
             meshcat,
             MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
         )
     diagram = builder.Build()
     diagram.set_name(f"lqgobs_{scenario.name}")
-    return diagram, visualizer
+    setup = DiagramSetup(
+        scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
+        visualizer,
+    )  # fmt: skip
+    return diagram, setup
 
 
-def _add_loggers(builder, plant, estimator, selector, clearance, log_period, selector_period):
-    for name, port, period in (
-        ("state_log", plant.GetOutputPort("state"), log_period),
-        ("x_hat_log", estimator.GetOutputPort("x_hat"), log_period),
-        ("clearance_log", clearance.GetOutputPort("clearance"), log_period),
-        ("target_log", selector.GetOutputPort("target"), selector_period),
-        ("status_log", selector.GetOutputPort("status"), selector_period),
-    ):
-        logger = LogVectorOutput(port, builder, publish_period=period)
-        logger.set_name(name)
-    for name in ("state", "x_hat", "target", "status", "clearance"):
-        src = {
-            "state": plant,
-            "x_hat": estimator,
-            "target": selector,
-            "status": selector,
-            "clearance": clearance,
-        }[name]
-        builder.ExportOutput(src.GetOutputPort(name), name)
+def _connector(builder: DiagramBuilder):
+    def connect(output_port, dst, in_name: str):
+        builder.Connect(output_port, dst.GetInputPort(in_name))
+
+    return connect
+
+
+def _add_selector(
+    builder, scene_graph, model, policy, reader, scenario, x0, *, prefix, period, faults,
+    wrap_policy, discard_late, fixed_target,
+):  # fmt: skip
+    name = f"{prefix}selector"
+    if fixed_target is not None:
+        target = np.asarray(fixed_target, dtype=float).reshape(-1)
+        if target.shape != (scenario.dim,):
+            raise ScenarioError(f"fixed_target must have {scenario.dim} entries")
+        return builder.AddNamedSystem(name, ConstantVectorSource(target))
+    # The held target before the first free candidate: the path's second point (a take-off
+    # point) for a robot that relinearises, else the start.
+    pts = scenario.path
+    initial = pts[1] if model.linearization_size and pts.shape[0] > 1 else scenario.start
+    selector = builder.AddNamedSystem(
+        name,
+        LQGObstacleSelector(
+            policy if wrap_policy is None else wrap_policy(policy),
+            reader,
+            num_states=model.num_states,
+            initial_target=initial,
+            initial_key=model.cell_key(x0),
+            period=period,
+            discard_late=discard_late,
+            injected_overruns=() if faults is None else faults.overrun_cycles,
+            overrun_delay_s=0.05 if faults is None else faults.overrun_delay_s,
+        ),
+    )
+    builder.Connect(scene_graph.get_query_output_port(), selector.GetInputPort("geometry_query"))
+    return selector
+
+
+def _add_ground_truth(builder, scene_graph, geometry, obstacle_ids, model, prefix):
+    """``robot_pose`` (the robot's frame at its position) and ``clearance`` (Drake's signed
+    distance to the obstacles), wired to the SceneGraph; their ``"state"`` inputs are wired to
+    the plant by the caller."""
+    C = np.hstack([np.eye(model.dim), np.zeros((model.dim, model.num_states - model.dim))])
+    pose = builder.AddNamedSystem(f"{prefix}robot_pose", RobotPose(geometry.frame_id, C))
+    clearance = builder.AddNamedSystem(
+        f"{prefix}clearance",
+        ClearanceMonitor(obstacle_ids, C, robot_geometry_id=geometry.geometry_id),
+    )
+    builder.Connect(
+        pose.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(geometry.source_id)
+    )
+    builder.Connect(scene_graph.get_query_output_port(), clearance.GetInputPort("geometry_query"))
+    return clearance
+
+
+def _add_loggers(builder, outputs: dict, prefix: str, log_period: float, period: float):
+    for name, port in outputs.items():
+        rate = period if name in ("target", "status") else log_period
+        logger = LogVectorOutput(port, builder, publish_period=rate)
+        logger.set_name(f"{prefix}{name}_log")
+        builder.ExportOutput(port, f"{prefix}{name}")

@@ -1,26 +1,23 @@
-"""Fault injection (issue 6): bad sensor samples, dropped frames and selector overruns.
+"""Fault plans: bad sensor samples, dropped frames and selector overruns.
 
 A ``FaultPlan`` describes the faults of one run:
 
-* ``SensorFault``: between ``start`` and ``stop`` (s, simulated time) the sensor returns NaN
-  (``kind="nan"``) or its reading plus a large ``offset`` (``kind="outlier"``), or, quadrotor
-  only, delivers no reading at all (``kind="drop"``: missed camera frames). For the planar
-  robot ``MeasurementFaultInjector`` applies them between the sensor and the estimator; the
-  estimator (``systems.common.SteadyStateKalmanFilterSystem``) rejects such samples (a missing
-  update: it predicts without correction) and counts them on ``"rejected_measurements"``.
-  For the quadrotor, ``sensor`` names one group of its measurement (``QUADROTOR_SENSORS``;
-  None: all of them) and ``quadrotor.systems.QuadrotorSensorFaults`` applies the faults per
-  frame; its estimator gates each group on its own (see ``quadrotor.systems``).
-* selector overruns: in the control cycles ``overrun_cycles`` (0-based cycle indices) the
-  selection takes ``overrun_delay_s`` of wall-clock time, longer than the selector's period.
-  A real-time executor cannot apply a result that misses its deadline; ``OverrunPolicy``
-  simulates that deterministically: the late result is discarded and the robot keeps the
-  target it holds (which the prediction already assumes held), and the next cycle selects
-  afresh. The overrun is detected from the cycle's measured compute time
-  (``status.compute_ms`` > 1000 × period) and counted as ``overrun_cycles`` in the summary.
+* ``SensorFault``: between ``start`` and ``stop`` (s, simulated time) a sensor group returns
+  NaN (``kind="nan"``), its reading plus an ``offset`` (``kind="outlier"``; without one, the
+  robot's default offsets, about 100 noise standard deviations), or no reading at all
+  (``kind="drop"``: a missed frame, which is not a zero reading). ``sensor`` names one of the
+  robot's sensor groups (``RobotModel.sensor_groups``; the planar robot has one,
+  ``"position"``; the quadrotor five), None hits all of them. ``build_diagram`` applies them
+  with ``systems.faults.SensorFaultInjector`` between the sensors and the estimator, which
+  rejects such samples (a missing update) and counts them.
+* selector overruns: in the control cycles ``overrun_cycles`` (0-based) the selection takes
+  ``overrun_delay_s`` of wall-clock time, longer than the selector's period. The selector
+  (``systems.selector.LQGObstacleSelector``) treats every cycle whose computation took longer
+  than its period the same way, injected or real: the late result is discarded and the held
+  target kept (the prediction behind it assumed it held), and the cycle is counted.
+  ``OverrunPolicy`` makes the injected ones take that long.
 
-``build_diagram(scenario, faults=plan)`` wires them in (see ``FaultPlan.injector`` and
-``FaultPlan.wrap_policy``); ``simulate.run_scenario(scenario, faults=plan)`` runs it.
+``simulate.run_scenario(scenario, faults=plan)`` runs a plan.
 """
 
 from __future__ import annotations
@@ -28,23 +25,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import EventStatus, LeafSystem
 
-from .errors import LQGObsError
 from .core.selection import Selection
-from .systems.common import DEFAULT_SAMPLE_PERIOD
+from .errors import LQGObsError
+from .systems.selector import STATUS_FIELDS
 
 SENSOR_FAULT_KINDS = ("nan", "outlier", "drop")
-#: Default outlier offset of the planar sensor (m): far beyond the held measurement noise
-#: (1.4 m per sample). The quadrotor's defaults are per group (``quadrotor.systems``).
-DEFAULT_OUTLIER = (50.0, -40.0)
-#: The quadrotor's sensor groups, in the order of its measurement vector z (``params``):
-#: camera (image position and apparent radius, z[0:3]), accelerometer, magnetometer, rate
-#: gyro, altimeter.
-QUADROTOR_SENSORS = ("camera", "accelerometer", "magnetometer", "gyro", "altimeter")
 
 
 def _time(value, name: str) -> float:
@@ -62,9 +51,9 @@ def _time(value, name: str) -> float:
 @dataclass(frozen=True)
 class SensorFault:
     """The sensor returns NaN (``kind="nan"``), its reading + ``offset`` ((k,);
-    ``kind="outlier"``; None: the default) or nothing (``kind="drop"``, quadrotor only) for
-    simulated times ``start <= t < stop`` (s). ``sensor``: the quadrotor's sensor group
-    (``QUADROTOR_SENSORS``) the fault hits; None: the whole measurement."""
+    ``kind="outlier"``; None: the robot's default) or nothing (``kind="drop"``) for simulated
+    times ``start <= t < stop`` (s). ``sensor``: the robot's sensor group the fault hits
+    (``RobotModel.sensor_groups``); None: every group."""
 
     kind: str
     start: float
@@ -80,13 +69,9 @@ class SensorFault:
         start, stop = _time(self.start, "fault start"), _time(self.stop, "fault stop")
         if stop <= start:
             raise LQGObsError(f"fault stop ({stop}) must be after its start ({start})")
-        if self.sensor is not None and self.sensor not in QUADROTOR_SENSORS:
-            raise LQGObsError(
-                f"sensor must be one of {QUADROTOR_SENSORS} or None, got {self.sensor!r}"
-            )
+        if self.sensor is not None and not isinstance(self.sensor, str):
+            raise LQGObsError(f"sensor must be a sensor group name or None, got {self.sensor!r}")
         offset = self.offset
-        if offset is None and self.sensor is None:
-            offset = DEFAULT_OUTLIER
         if offset is not None:
             try:
                 offset = tuple(float(v) for v in np.asarray(offset, dtype=float).reshape(-1))
@@ -104,61 +89,13 @@ class SensorFault:
 
     def apply(self, z: np.ndarray) -> np.ndarray:
         """The faulty reading for a true reading ``z`` (k,) (a drop reads as NaN: there is
-        no value; the quadrotor's injector also flags it as missing)."""
+        no value; the injector also flags it as missing)."""
         if self.kind in ("nan", "drop"):
             return np.full_like(z, np.nan)
         if self.offset is None or len(self.offset) != z.size:
             size = 0 if self.offset is None else len(self.offset)
             raise LQGObsError(f"outlier offset has {size} entries, z has {z.size}")
         return z + np.asarray(self.offset)
-
-
-class MeasurementFaultInjector(LeafSystem):
-    """Corrupts a measurement stream according to ``faults`` (``SensorFault`` s).
-
-    Input port ``"z"`` (k), output ports ``"z"`` (k, the possibly faulty reading) and
-    ``"faulted_samples"`` (1): the number of ``sample_period``-spaced instants (from t = 0) at
-    which a fault was active (the same sampling as the estimator's rejection count).
-    """
-
-    def __init__(
-        self,
-        faults: Iterable[SensorFault],
-        *,
-        num_measurements: int,
-        sample_period: float = DEFAULT_SAMPLE_PERIOD,
-    ):
-        super().__init__()
-        self.faults = tuple(faults)
-        for f in self.faults:
-            if not isinstance(f, SensorFault):
-                raise LQGObsError(f"expected SensorFault, got {f!r}")
-        k = int(num_measurements)
-        self.z_input = self.DeclareVectorInputPort(name="z", size=k)
-        self.z_output = self.DeclareVectorOutputPort(name="z", size=k, calc=self._calc_z)
-        self._count_index = self.DeclareDiscreteState(np.zeros(1))
-        self.count_output = self.DeclareStateOutputPort("faulted_samples", self._count_index)
-        self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=float(sample_period), offset_sec=0.0, update=self._count
-        )
-
-    def fault_at(self, t: float) -> SensorFault | None:
-        """The first fault active at time ``t`` (s), or None."""
-        for f in self.faults:
-            if f.active(t):
-                return f
-        return None
-
-    def _calc_z(self, context, output):
-        z = self.z_input.Eval(context)
-        fault = self.fault_at(context.get_time())
-        output.SetFromVector(z if fault is None else fault.apply(z))
-
-    def _count(self, context, discrete_state):
-        if self.fault_at(context.get_time()) is not None:
-            count = context.get_discrete_state(self._count_index).get_value()[0]
-            discrete_state.get_mutable_vector(self._count_index).SetFromVector([count + 1])
-        return EventStatus.Succeeded()
 
 
 def held_selection(last_target) -> Selection:
@@ -211,7 +148,6 @@ class FaultPlan:
     sensor_faults: tuple = ()
     overrun_cycles: tuple = ()
     overrun_delay_s: float = 0.05
-    _policies: list = field(default_factory=list, compare=False, repr=False)
 
     def __post_init__(self):
         faults = tuple(self.sensor_faults)
@@ -231,37 +167,17 @@ class FaultPlan:
         object.__setattr__(self, "overrun_cycles", cycles)
         object.__setattr__(self, "overrun_delay_s", delay)
 
-    def injector(self, *, num_measurements: int, sample_period: float = DEFAULT_SAMPLE_PERIOD):
-        """The planar ``MeasurementFaultInjector`` for the sensor faults (None if there are
-        none). Frame drops and per-sensor faults are the quadrotor's: refused here."""
-        if not self.sensor_faults:
-            return None
-        for f in self.sensor_faults:
-            if f.kind == "drop" or f.sensor is not None:
-                raise LQGObsError(
-                    f"{f!r}: frame drops and per-sensor faults apply to the quadrotor only"
-                )
-        return MeasurementFaultInjector(
-            self.sensor_faults, num_measurements=num_measurements, sample_period=sample_period
-        )
-
     def wrap_policy(self, policy: Callable, *, discarded: Callable = held_selection) -> Callable:
         """``policy`` wrapped in an ``OverrunPolicy`` (unchanged if there are no overruns);
         ``discarded(last_target)`` is what an overrunning cycle yields."""
         if not self.overrun_cycles:
             return policy
-        wrapped = OverrunPolicy(
-            policy, self.overrun_cycles, self.overrun_delay_s, discarded=discarded
-        )
-        self._policies.append(wrapped)
-        return wrapped
+        return OverrunPolicy(policy, self.overrun_cycles, self.overrun_delay_s, discarded=discarded)
 
 
 def overrun_count(status: np.ndarray, period: float) -> int:
     """Cycles whose compute time exceeded the period: ``status`` (K, 5) as logged by the
     selector (``STATUS_FIELDS``), ``period`` in s."""
-    from .systems.common import STATUS_FIELDS
-
     status = np.asarray(status, dtype=float)
     if status.size == 0:
         return 0

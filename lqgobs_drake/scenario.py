@@ -1,10 +1,10 @@
 """Scenarios: obstacles, guiding path, start and run settings, loaded from YAML files.
 
 The format is documented in the README ("Scenario files"). Built-in scenarios live beside this
-module in ``scenarios/NAME.yaml``; ``load_scenario`` takes a built-in name or a path. Obstacles
-are registered in a Drake ``SceneGraph`` by ``register_obstacles``, and everything else (the
-selector, the ground-truth clearance, Meshcat) reads them back from there with
-``obstacles_from_scene_graph``.
+module in ``scenarios/NAME.yaml``; ``load_scenario`` takes a built-in name or a path. Every
+error names the file and the field. The robot is a ``robots.RobotSpec`` whose type is a name
+in ``robots.ROBOTS``; its own options are validated by that type. The obstacles are put in a
+Drake ``SceneGraph`` by ``scene.register_obstacles`` and read back from there by the selector.
 """
 
 from __future__ import annotations
@@ -16,32 +16,14 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from pydrake.geometry import (
-    Box as DrakeBox,
-)
-from pydrake.geometry import (
-    Cylinder,
-    GeometryInstance,
-    MakePhongIllustrationProperties,
-    ProximityProperties,
-    Role,
-    SceneGraph,
-)
-from pydrake.geometry import (
-    Sphere as DrakeSphere,
-)
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RollPitchYaw, RotationMatrix
 
-from .errors import LQGObsError, ScenarioError
-from .core.geometry import Ball, Box, Disc, Sphere
-from .core.linear import check_psd
+from .core.geometry import Box, Disc, Sphere
 from .core.obstacle import BOUNDS, validate_probability
 from .core.selection import GuidingPath
+from .errors import LQGObsError, ScenarioError
+from .robots import ROBOTS, RobotSpec
 
-ROBOT_TYPES = ("planar", "quadrotor")
-#: Height (m) of the slab by which a planar scenario's 2-D obstacles are extruded in Drake.
-PLANAR_EXTRUSION = 0.5
-OBSTACLE_COLOR = (0.55, 0.55, 0.6, 1.0)
 #: Largest accepted magnitude (m) of a coordinate, size or radius in a scenario file.
 MAX_LENGTH = 1e6
 #: A start or goal with clearance (m) at or below this is "touching" an obstacle: refused.
@@ -50,7 +32,7 @@ CONTACT_TOLERANCE = 1e-9
 _TOP_KEYS = {
     "name": "a short name",
     "description": "one line",
-    "robot": "mapping: type (planar|quadrotor), radius (m), optional noise matrices",
+    "robot": "mapping: type (" + "|".join(ROBOTS) + "), radius (m), type options",
     "start": "start position",
     "start_velocity": "start velocity (planar robot; default at rest)",
     "path": "guiding path: list of points; the last is the goal",
@@ -70,14 +52,12 @@ class Scenario:
     primitives (not yet grown by the robot's radius)."""
 
     name: str
-    robot_type: str
-    robot_radius: float
+    robot: RobotSpec
     start: np.ndarray
     path: np.ndarray
     obstacles: tuple
     description: str = ""
     start_velocity: np.ndarray | None = None
-    robot_noise: dict = field(default_factory=dict)
     p: float = 0.01
     bound: str = "ellipsoid"
     noise_scale: float = 1.0
@@ -87,9 +67,25 @@ class Scenario:
     source: str = field(default="<memory>", compare=False)
 
     @property
+    def robot_type(self) -> str:
+        """The robot's type name (``robots.ROBOTS``)."""
+        return self.robot.type
+
+    @property
+    def robot_radius(self) -> float:
+        """The robot's radius (m)."""
+        return self.robot.radius
+
+    @property
     def dim(self) -> int:
-        """Configuration dimension: 2 (planar) or 3 (quadrotor)."""
-        return 2 if self.robot_type == "planar" else 3
+        """Configuration dimension d of the robot (2 or 3)."""
+        return ROBOTS[self.robot.type].dim
+
+    def robot_model(self):
+        """A new model of this scenario's robot, designed for its ``noise_scale``."""
+        return ROBOTS[self.robot.type].from_spec(
+            self.robot, noise_scale=self.noise_scale, source=self.source
+        )
 
     @property
     def goal(self) -> np.ndarray:
@@ -195,11 +191,13 @@ def _obstacle(entry, index: int, source: str, dim: int):
                 raise ScenarioError(
                     f"{source}: field '{key}.size' must be positive, got {size.tolist()}"
                 )
+            if "rpy" in entry and "yaw" in entry:
+                raise ScenarioError(
+                    f"{source}: field '{key}' gives both 'yaw' and 'rpy'; give one of them"
+                )
             if "rpy" in entry:
                 if dim != 3:
                     raise ScenarioError(f"{source}: field '{key}.rpy' is for 3-D boxes; use yaw")
-                from pydrake.math import RollPitchYaw
-
                 rpy = _point(entry["rpy"], f"{key}.rpy", source, 3)
                 return Box(center, size, rotation=RotationMatrix(RollPitchYaw(rpy)).matrix())
             return Box(center, size, yaw=_number(entry.get("yaw", 0.0), f"{key}.yaw", source))
@@ -238,7 +236,7 @@ def _check_free(point, label: str, obstacles, radius: float, source: str) -> Non
 def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     """Validate a scenario mapping (as read from YAML); errors name the field and ``source``.
 
-    Degenerate geometry (issue 6): a ``start`` or goal (the path's last point) at which the
+    Degenerate geometry: a ``start`` or goal (the path's last point) at which the
     robot would overlap or touch an obstacle (exact clearance ≤ ``CONTACT_TOLERANCE``) is
     refused with a ``ScenarioError``; a goal the robot could never occupy has no safe
     outcome. A guiding path through a wall, or a corridor narrower than the robot, is
@@ -254,25 +252,22 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
         if req not in data:
             raise ScenarioError(f"{source}: field '{req}' is missing ({_TOP_KEYS[req]})")
     robot = data["robot"]
-    if not isinstance(robot, dict) or robot.get("type") not in ROBOT_TYPES:
-        raise ScenarioError(f"{source}: field 'robot.type' must be one of {ROBOT_TYPES}")
-    unknown = set(robot) - {"type", "radius", "motion_noise", "measurement_noise"}
-    if unknown:
-        raise ScenarioError(f"{source}: field 'robot' has unknown keys {_names(unknown)}")
-    robot_type = robot["type"]
-    dim = 2 if robot_type == "planar" else 3
+    if not isinstance(robot, dict):
+        raise ScenarioError(
+            f"{source}: field 'robot' must be a mapping such as {{type: planar, radius: 0.1}}, "
+            f"got {robot!r}"
+        )
+    robot_type = robot.get("type")
+    if robot_type not in ROBOTS:
+        raise ScenarioError(
+            f"{source}: field 'robot.type' must be one of {tuple(ROBOTS)}, got {robot_type!r}"
+        )
+    dim = ROBOTS[robot_type].dim
     radius = _number(
         robot.get("radius", 0.0), "robot.radius", source, minimum=0.0, maximum=MAX_LENGTH
     )
-    noise = {}
-    for key in ("motion_noise", "measurement_noise"):
-        if key in robot:
-            if robot_type != "planar":
-                raise ScenarioError(f"{source}: field 'robot.{key}' is for the planar robot")
-            try:
-                noise[key] = check_psd(robot[key], f"{source}: field 'robot.{key}'")
-            except LQGObsError as exc:
-                raise ScenarioError(str(exc)) from exc
+    options = {k: v for k, v in robot.items() if k not in ("type", "radius")}
+    spec = RobotSpec(robot_type, radius, options)
     start = _point(data["start"], "start", source, dim)
     path_raw = data["path"]
     if not isinstance(path_raw, list) or len(path_raw) == 0:
@@ -281,8 +276,9 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     if not isinstance(data["obstacles"], list):
         raise ScenarioError(f"{source}: field 'obstacles' must be a list")
     obstacles = tuple(_obstacle(o, i, source, dim) for i, o in enumerate(data["obstacles"]))
+    p_value = _number(data.get("p", 0.01), "p", source)
     try:
-        p = validate_probability(_number(data.get("p", 0.01), "p", source))
+        p = validate_probability(p_value)
     except LQGObsError as exc:
         raise ScenarioError(f"{source}: field 'p': {exc}") from exc
     bound = data.get("bound", "ellipsoid")
@@ -298,13 +294,13 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
         GuidingPath(path, spacing)
     except LQGObsError as exc:
         raise ScenarioError(f"{source}: field 'path': {exc}") from exc
+    # The robot type validates its own options (noise matrices, ...) before any work.
+    ROBOTS[robot_type].from_spec(spec, noise_scale=1.0, source=source)
     _check_free(start, "start", obstacles, radius, source)
     _check_free(path[-1], "goal (the last point of 'path')", obstacles, radius, source)
     return Scenario(
         name=name,
-        robot_type=robot_type,
-        robot_radius=radius,
-        robot_noise=noise,
+        robot=spec,
         start=start,
         path=path,
         obstacles=obstacles,
@@ -331,10 +327,17 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     text = str(name_or_path)
     path = Path(text)
     if path.suffix in (".yaml", ".yml") or path.exists():
+        if path.is_dir():
+            raise ScenarioError(f"scenario {text!r} is a directory, not a scenario file")
         if not path.is_file():
             raise ScenarioError(f"scenario file {text!r} does not exist")
         source = str(path)
-        raw = path.read_text()
+        try:
+            raw = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(
+                f"{source}: not UTF-8 text (byte {exc.start}); save the file as UTF-8"
+            ) from exc
     else:
         folder = resources.files("lqgobs_drake") / "scenarios"
         entry = folder / f"{text}.yaml"
@@ -350,81 +353,3 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     except yaml.YAMLError as exc:
         raise ScenarioError(f"{source}: not valid YAML ({str(exc).splitlines()[0]})") from exc
     return scenario_from_dict(data, source)
-
-
-# -- SceneGraph ------------------------------------------------------------------------------
-def _drake_shape_and_pose(obs, dim: int):
-    if isinstance(obs, Box):
-        if dim == 2:
-            yaw = float(np.arctan2(obs.rotation[1, 0], obs.rotation[0, 0]))
-            shape = DrakeBox(obs.size[0], obs.size[1], PLANAR_EXTRUSION)
-            pose = RigidTransform(RotationMatrix.MakeZRotation(yaw), [*obs.center, 0.0])
-        else:
-            shape = DrakeBox(*obs.size)
-            pose = RigidTransform(RotationMatrix(obs.rotation), obs.center)
-        return shape, pose
-    if dim == 2:
-        return Cylinder(obs.radius, PLANAR_EXTRUSION), RigidTransform([*obs.center, 0.0])
-    return DrakeSphere(obs.radius), RigidTransform(obs.center)
-
-
-def register_obstacles(scene_graph: SceneGraph, scenario: Scenario):
-    """Register the scenario's obstacles as anchored geometry (proximity and illustration).
-
-    Planar obstacles are extruded into slabs of ``PLANAR_EXTRUSION`` m about z = 0 (discs
-    become cylinders), so that 3-D queries at z = 0 give the planar distances.
-    Returns the list of geometry ids, in the scenario's order.
-    """
-    source = scene_graph.RegisterSource("obstacles")
-    ids = []
-    for i, obs in enumerate(scenario.obstacles):
-        shape, pose = _drake_shape_and_pose(obs, scenario.dim)
-        gid = scene_graph.RegisterAnchoredGeometry(
-            source, GeometryInstance(pose, shape, f"obstacle_{i}")
-        )
-        scene_graph.AssignRole(source, gid, ProximityProperties())
-        scene_graph.AssignRole(source, gid, MakePhongIllustrationProperties(OBSTACLE_COLOR))
-        ids.append(gid)
-    return ids
-
-
-def obstacles_from_scene_graph(scene_graph_or_inspector, dim: int) -> list[Ball | Box]:
-    """Read the anchored proximity geometry back as ``Disc``/``Sphere``/``Box`` primitives.
-
-    This is the one source of obstacles for the selector: whatever the ``SceneGraph`` holds
-    (planar: boxes and z-aligned cylinders, projected onto the plane z = 0).
-    """
-    inspector = (
-        scene_graph_or_inspector.model_inspector()
-        if isinstance(scene_graph_or_inspector, SceneGraph)
-        else scene_graph_or_inspector
-    )
-    world = inspector.world_frame_id()
-    out = []
-    for gid in inspector.GetAllGeometryIds(Role.kProximity):
-        if inspector.GetFrameId(gid) != world:
-            continue
-        shape = inspector.GetShape(gid)
-        X = inspector.GetPoseInFrame(gid)
-        R = X.rotation().matrix()
-        t = X.translation()
-        name = inspector.GetName(gid)
-        if isinstance(shape, DrakeBox):
-            size = np.array([shape.width(), shape.depth(), shape.height()])
-            if dim == 2:
-                if not np.allclose(R[2], [0, 0, 1], atol=1e-9):
-                    raise LQGObsError(f"geometry {name!r} is tilted out of the plane")
-                out.append(Box(t[:2], size[:2], rotation=R[:2, :2]))
-            else:
-                out.append(Box(t, size, rotation=R))
-        elif isinstance(shape, Cylinder) and dim == 2:
-            if not np.allclose(R[2], [0, 0, 1], atol=1e-9):
-                raise LQGObsError(f"geometry {name!r} is tilted out of the plane")
-            out.append(Disc(t[:2], shape.radius()))
-        elif isinstance(shape, DrakeSphere) and dim == 3:
-            out.append(Sphere(t, shape.radius()))
-        else:
-            raise LQGObsError(
-                f"geometry {name!r}: {type(shape).__name__} is not supported for a {dim}-D robot"
-            )
-    return out

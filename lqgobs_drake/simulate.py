@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 
@@ -14,9 +13,10 @@ from pydrake.systems.framework import EventStatus
 
 from .diagram import build_diagram
 from .faults import fault_counts
-from .files import write_bytes_atomically, write_text_atomically
+from .files import to_strict_json, write_text_atomically
 from .scenario import Scenario
-from .systems.common import STATUS_FIELDS
+from .systems.selector import STATUS_FIELDS
+from .visualization.meshcat import draw_run
 
 
 @dataclass
@@ -25,7 +25,8 @@ class RunResult:
 
     ``times`` (N,) s and ``states`` (N, n) at every integrator step, ``x_hat`` (N, n),
     ``clearance`` (N,) m from Drake's geometry queries, ``cycle_times`` (K,),
-    ``targets`` (K, d), ``status`` (K, 5) per selector cycle.
+    ``targets`` (K, d), ``status`` (K, ``len(STATUS_FIELDS)``) per selector cycle;
+    ``positions`` (N, d) the robot's configurations (``RobotModel.configuration``).
     """
 
     scenario: Scenario
@@ -38,27 +39,14 @@ class RunResult:
     targets: np.ndarray
     status: np.ndarray
     summary: dict
-
-    @property
-    def positions(self) -> np.ndarray:
-        """Robot positions (N, d) over time."""
-        return self.states[:, : self.scenario.dim]
+    positions: np.ndarray
 
 
 def _log(diagram, context, name):
+    """Sample times (N,) and values (N, k) of the logger ``name``."""
     logger = diagram.GetSubsystemByName(name)
     log = logger.FindLog(context)
     return log.sample_times().copy(), log.data().T.copy()
-
-
-def write_atomically(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file, so no half-written file is left."""
-    write_text_atomically(path, text)
-
-
-def write_atomically_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file (see ``write_atomically``)."""
-    write_bytes_atomically(path, data)
 
 
 def run_scenario(
@@ -73,6 +61,8 @@ def run_scenario(
     progress=None,
     faults=None,
     prediction_period: float | None = 1.0,
+    robot=None,
+    wrap_policy=None,
 ) -> RunResult:
     """Simulate ``scenario`` with noise seeded by ``seed``; optionally record to HTML.
 
@@ -83,7 +73,9 @@ def run_scenario(
     scenario's (s). ``progress``: an optional tqdm-like bar, advanced in simulated seconds.
     ``faults``: an optional ``faults.FaultPlan`` injected into the diagram (planar or quadrotor).
     ``prediction_period``: seconds between the predictions drawn into the recording (None:
-    none; see ``visualization.draw_run``).
+    none; see ``visualization.meshcat.draw_run``). ``robot``: a prebuilt robot model of the
+    scenario (shares its caches between runs; see ``diagram.build_diagram``);
+    ``wrap_policy``: wraps the selector's policy (``diagram.build_diagram``).
     """
     duration = scenario.duration if duration is None else float(duration)
     if record is not None and meshcat is None:
@@ -91,14 +83,19 @@ def run_scenario(
 
         meshcat = StartMeshcat()
     diagram, setup = build_diagram(
-        scenario, meshcat=meshcat, simulated_noise_scale=simulated_noise_scale, faults=faults
+        scenario,
+        meshcat=meshcat,
+        simulated_noise_scale=simulated_noise_scale,
+        faults=faults,
+        robot=robot,
+        wrap_policy=wrap_policy,
     )
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     diagram.SetRandomContext(context, RandomGenerator(int(seed)))
-    plant = diagram.GetSubsystemByName("plant")
+    plant = setup.subsystem(diagram, "plant")
     plant_context = plant.GetMyContextFromRoot(context)
-    dim = scenario.dim
+    configuration = setup.robot.configuration
     goal = scenario.goal
     reached_at = [None]
 
@@ -107,7 +104,10 @@ def run_scenario(
         t = root_context.get_time()
         if progress is not None and t - progress.n >= 0.1:
             progress.update(t - progress.n)
-        if reached_at[0] is None and np.linalg.norm(x[:dim] - goal) <= scenario.goal_tolerance:
+        if (
+            reached_at[0] is None
+            and np.linalg.norm(configuration(x) - goal) <= scenario.goal_tolerance
+        ):
             reached_at[0] = t
         if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
             return EventStatus.ReachedTermination(diagram, "goal reached")
@@ -123,7 +123,7 @@ def run_scenario(
     _, clearance = _log(diagram, context, "clearance_log")
     cycle_times, targets = _log(diagram, context, "target_log")
     _, status_log = _log(diagram, context, "status_log")
-    selector = diagram.GetSubsystemByName("selector")
+    selector = setup.subsystem(diagram, "selector")
     final_status = diagram.GetOutputPort("status").Eval(context)
     # The status logger publishes at each cycle time just before that cycle's update, so it
     # holds each cycle's predecessor; append the final state to complete the record.
@@ -131,7 +131,8 @@ def run_scenario(
     status = status[status[:, 3] > 0]
     _, first = np.unique(status[:, 3], return_index=True)
     status = status[first]
-    summary = summarise(scenario, seed, times, states, clearance[:, 0], status, reached_at[0])
+    positions = configuration(states)
+    summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
     summary.update(fault_counts(diagram, context, status, selector.period))
     result = RunResult(
         scenario,
@@ -144,6 +145,7 @@ def run_scenario(
         targets,
         status,
         summary,
+        positions,
     )
     if record is not None:
         setup.visualizer.StopRecording()
@@ -155,25 +157,8 @@ def run_scenario(
             prediction_period=prediction_period,
         )
         setup.visualizer.PublishRecording()
-        write_atomically(record, meshcat.StaticHtml())
+        write_text_atomically(record, meshcat.StaticHtml())
     return result
-
-
-def draw_run(
-    meshcat: Meshcat,
-    result: RunResult,
-    setup,
-    *,
-    animation=None,
-    prediction_period: float | None = 1.0,
-) -> None:
-    """Draw the guiding path, the flown trajectory, the current target and the predicted
-    1 − p ellipsoids into ``meshcat`` (``visualization.draw_run``; the target and the
-    predictions' visibility are animated into ``animation``, a ``MeshcatAnimation``, if given).
-    ``prediction_period``: seconds between drawn predictions (None: none)."""
-    from .visualization import draw_run as _draw_run
-
-    _draw_run(meshcat, result, setup, animation=animation, prediction_period=prediction_period)
 
 
 def _time_mean(times: np.ndarray, values: np.ndarray) -> float:
@@ -185,13 +170,14 @@ def _time_mean(times: np.ndarray, values: np.ndarray) -> float:
     return float(np.trapezoid(values, times) / (times[-1] - times[0]))
 
 
-def summarise(scenario, seed, times, states, clearance, status, reached_at) -> dict:
-    """The run summary of ``lqgobs run --summary`` (see the README for the fields)."""
+def summarise(scenario, seed, times, positions, clearance, status, reached_at) -> dict:
+    """The run summary of ``lqgobs run --summary`` (see the README for the fields);
+    ``positions`` (N, d) the robot's configurations at ``times`` (N,)."""
     ms = status[:, STATUS_FIELDS.index("compute_ms")] if status.size else np.zeros(0)
     cycles = int(status[-1, 3]) if status.size else 0
     blocked = int(status[-1, 4]) if status.size else 0
     min_clear = float(np.min(clearance)) if clearance.size else float("inf")
-    final_pos = states[-1, : scenario.dim]
+    final_pos = positions[-1]
     return {
         "scenario": scenario.name,
         "seed": int(seed),
@@ -213,5 +199,5 @@ def summarise(scenario, seed, times, states, clearance, status, reached_at) -> d
 
 
 def summary_json(summary: dict) -> str:
-    """The summary as pretty JSON text."""
-    return json.dumps(summary, indent=2) + "\n"
+    """The summary as strict, pretty JSON text (no NaN or Infinity: null where no value)."""
+    return to_strict_json(summary)

@@ -1,11 +1,11 @@
-"""Degenerate situations (issue 6), each with its documented outcome."""
+"""Degenerate situations, each with its documented outcome."""
 
 import numpy as np
 import pytest
 
 from lqgobs_drake import Disc, LQGObstacle, PlanarRobot, ScenarioError, load_scenario
-from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.core.selection import GuidingPath, Selection, select_target
+from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.simulate import run_scenario
 
 WALL = {"type": "box", "center": [2.0, 0.0], "size": [0.2, 4.0]}

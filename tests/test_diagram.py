@@ -9,15 +9,12 @@ from pydrake.systems.primitives import Linearize
 
 from lqgobs_drake import load_scenario
 from lqgobs_drake.diagram import build_diagram
-from lqgobs_drake.scenario import obstacles_from_scene_graph
+from lqgobs_drake.robots.planar import DoubleIntegratorPlant, DoubleIntegratorPlant_
+from lqgobs_drake.scene import obstacles_from_scene_graph
 from lqgobs_drake.simulate import run_scenario
-from lqgobs_drake.systems import (
-    ClearanceMonitor,
-    LQGController,
-    PlanarRobotPlant,
-    PlanarRobotPlant_,
-    SteadyStateKalmanFilterSystem,
-)
+from lqgobs_drake.systems.controller import LQGController
+from lqgobs_drake.systems.estimators import SteadyStateKalmanFilterSystem
+from lqgobs_drake.systems.ground_truth import ClearanceMonitor
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +36,7 @@ def test_diagram_structure(built, corridor):
         "plant",
         "motion_noise",
         "measurement_noise",
-        "sensor",
+        "sensors",
         "estimator",
         "selector",
         "controller",
@@ -52,7 +49,7 @@ def test_diagram_structure(built, corridor):
         "clearance_log",
     ):
         assert name in names
-    sizes = {"state": 4, "x_hat": 4, "target": 2, "status": 5, "clearance": 1}
+    sizes = {"state": 4, "x_hat": 4, "target": 2, "status": 6, "clearance": 1}
     for port, size in sizes.items():
         assert diagram.GetOutputPort(port).size() == size
     plant = diagram.GetSubsystemByName("plant")
@@ -72,8 +69,8 @@ def test_diagram_structure(built, corridor):
 
 
 def test_plant_converts_to_autodiff_and_linearises():
-    plant = PlanarRobotPlant()
-    assert isinstance(plant.ToAutoDiffXd(), PlanarRobotPlant_[AutoDiffXd])
+    plant = DoubleIntegratorPlant()
+    assert isinstance(plant.ToAutoDiffXd(), DoubleIntegratorPlant_[AutoDiffXd])
     ctx = plant.CreateDefaultContext()
     plant.GetInputPort("u").FixValue(ctx, np.zeros(2))
     plant.GetInputPort("motion_noise").FixValue(ctx, np.zeros(4))
@@ -128,9 +125,12 @@ def test_clearance_is_drakes_signed_distance(built):
 def test_selector_picks_furthest_free_candidate(built):
     diagram, setup = built
     selector = diagram.GetSubsystemByName("selector")
-    ctx = selector.CreateDefaultContext()
+    root = diagram.CreateDefaultContext()
     x_hat = np.array([0.0, 0.0, 0.0, 0.0])
-    selector.GetInputPort("x_hat").FixValue(ctx, x_hat)
+    estimator = diagram.GetSubsystemByName("estimator")
+    estimator.GetMyMutableContextFromRoot(root).SetContinuousState(x_hat)
+    # The selector reads the estimate and the obstacles (the SceneGraph's query port).
+    ctx = selector.GetMyContextFromRoot(root)
     state = selector.EvalUniquePeriodicDiscreteUpdate(ctx)
     target = state.get_vector(0).CopyToVector()
     status = state.get_vector(1).CopyToVector()

@@ -1,9 +1,9 @@
 """The committed pictures of each scenario's diagram wiring (``diagrams/``) are current.
 
-For every built-in scenario, ``diagrams/<scenario>.py`` must exist, build and run the diagram,
-and regenerate exactly the committed ``diagrams/<scenario>.dot``; the committed ``.svg`` must
-carry the digest of that ``.dot`` and show every subsystem. After changing a diagram, run
-``python diagrams/<scenario>.py`` and commit the two files.
+For every built-in scenario, ``diagrams/render.py`` must build and run the diagram and
+regenerate exactly the committed ``diagrams/<scenario>.dot``; the committed ``.svg`` must carry
+the digest of that ``.dot`` and show every subsystem. After changing a diagram, run
+``python diagrams/render.py`` and commit the files.
 """
 
 import html
@@ -17,7 +17,7 @@ import pytest
 
 from lqgobs_drake import builtin_scenarios, load_scenario
 from lqgobs_drake.diagram import build_diagram
-from lqgobs_drake.visualization import normalised_graphviz, source_digest
+from lqgobs_drake.visualization.graphviz import normalised_graphviz, source_digest
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 SCENARIOS = sorted(builtin_scenarios())
@@ -29,15 +29,16 @@ def _names(dot_text: str) -> set[str]:
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_script_regenerates_committed_dot(scenario, tmp_path):
-    script = DIAGRAMS / f"{scenario}.py"
-    assert script.is_file(), f"no diagram script {script} for built-in scenario {scenario!r}"
+    script = DIAGRAMS / "render.py"
     committed = DIAGRAMS / f"{scenario}.dot"
-    assert committed.is_file(), f"run `python diagrams/{scenario}.py` and commit its output"
-    out = runpy.run_path(str(script), run_name="diagram_script")["main"](tmp_path)
+    assert committed.is_file(), "run `python diagrams/render.py` and commit its output"
+    (out,) = runpy.run_path(str(script), run_name="diagram_script")["main"](
+        [scenario, "--out", str(tmp_path)]
+    )
     fresh = (tmp_path / f"{scenario}.dot").read_text()
     assert out == tmp_path / f"{scenario}.svg"
     assert fresh == committed.read_text(), (
-        f"diagrams/{scenario}.dot is stale: run `python diagrams/{scenario}.py` and commit"
+        f"diagrams/{scenario}.dot is stale: run `python diagrams/render.py` and commit"
     )
     # The script's picture is the one the test would render (same source digest).
     assert f"source-sha256: {source_digest(fresh)}" in out.read_text()

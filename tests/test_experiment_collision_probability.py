@@ -1,4 +1,4 @@
-"""Fig. 6 (issue 4): the exact closed-loop sampler, its agreement with the prediction tables and
+"""Fig. 6: the exact closed-loop sampler, its agreement with the prediction tables and
 with the full Drake diagram, and the experiment's claim (per-instant probability below p).
 
 Statistical tolerances are 4 standard errors (two-sided 6e-5 per statistic); the seeds are

@@ -1,4 +1,4 @@
-"""Fig. 5 (issue 4) at reduced size: noise-free (maximum-likelihood) traces for p = 0.01 and
+"""Fig. 5 at reduced size: noise-free (maximum-likelihood) traces for p = 0.01 and
 p = 1 and two noisy runs at p = 0.01 through the L-corridor."""
 
 from __future__ import annotations

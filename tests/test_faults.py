@@ -1,4 +1,4 @@
-"""Faults injected through the planar diagram (issue 6): NaN and outlier measurements are
+"""Faults injected through the planar diagram: NaN and outlier measurements are
 rejected and counted; selector cycles that overrun their period are detected, counted, and
 the robot stays safe."""
 
@@ -8,10 +8,14 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from lqgobs_drake import LQGObsError, load_scenario
-from lqgobs_drake.faults import FaultPlan, MeasurementFaultInjector, SensorFault, overrun_count
+from lqgobs_drake.faults import FaultPlan, SensorFault, overrun_count
 from lqgobs_drake.simulate import run_scenario
-from lqgobs_drake.systems import SteadyStateKalmanFilterSystem
-from lqgobs_drake.systems.common import innovation_gate, sampled_innovation_covariance
+from lqgobs_drake.systems.estimators import (
+    SteadyStateKalmanFilterSystem,
+    innovation_gate,
+    sampled_innovation_covariance,
+)
+from lqgobs_drake.systems.faults import SensorFaultInjector
 
 
 @pytest.fixture(scope="module")
@@ -61,9 +65,11 @@ def test_injector_applies_its_faults_by_time():
     builder = DiagramBuilder()
     src = builder.AddSystem(ConstantVectorSource(np.array([1.0, 2.0])))
     inj = builder.AddSystem(
-        MeasurementFaultInjector(
+        SensorFaultInjector(
             [SensorFault("nan", 1.0, 2.0), SensorFault("outlier", 3.0, 4.0, offset=(5, -5))],
-            num_measurements=2,
+            sensor_groups={"position": np.arange(2)},
+            default_outliers={"position": (50.0, -40.0)},
+            period=0.005,
         )
     )
     builder.Connect(src.get_output_port(), inj.GetInputPort("z"))

@@ -1,4 +1,4 @@
-"""Gains against the closed forms of SPEC §5 and the model's validation."""
+"""Gains against the closed forms of docs/method.md §6 and the model's validation."""
 
 import numpy as np
 import pytest
@@ -77,7 +77,7 @@ def test_steady_state_form_settles_at_target_and_paper_form_trades_off():
     paper = _toy_model()
     regulated = _toy_model(steady_state_map=(np.array([[1.0], [0.0]]), np.array([[4.0 / 3.0]])))
     c = np.array([0.7])
-    # u = u*(c) − L(x − x*(c)) regulates to c exactly, whatever the costs (SPEC §1) ...
+    # u = u*(c) − L(x − x*(c)) regulates to c exactly, whatever the costs (docs/method.md §1) ...
     assert _steady_configuration(regulated, closed_loop(regulated), c) == pytest.approx(
         c, abs=1e-12
     )
@@ -87,7 +87,7 @@ def test_steady_state_form_settles_at_target_and_paper_form_trades_off():
 
 
 def test_paper_E_equals_steady_state_form_for_planar_robot(planar_robot):
-    # x*(c) = (c, 0), u*(c) = 0: E = L Cᵀ = I (SPEC §1).
+    # x*(c) = (c, 0), u*(c) = 0: E = L Cᵀ = I (docs/method.md §1).
     np.testing.assert_allclose(
         planar_robot.closed_loop.E, planar_robot.closed_loop.L @ planar_robot.C.T, atol=1e-9
     )

@@ -1,4 +1,4 @@
-"""Monte Carlo of the noisy closed loop against the stated bound (SPEC §3, issue 2).
+"""Monte Carlo of the noisy closed loop against the stated bound (docs/method.md §4).
 
 The closed loop is linear Gaussian, so it is sampled exactly at t_j = jΔ with the exact
 one-step transition of the augmented state (``prediction.discrete_step``), independently of

@@ -1,4 +1,4 @@
-"""Numerics (issue 6): Riccati/Lyapunov solutions checked, failures reported as such, and the
+"""Numerics: Riccati/Lyapunov solutions checked, failures reported as such, and the
 prediction tables against a fine-step integration for the fastest and slowest modes."""
 
 import numpy as np

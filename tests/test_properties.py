@@ -1,5 +1,5 @@
 """Property-based tests (hypothesis): bad input anywhere gives an ``LQGObsError`` with a
-message, never a crash inside numpy or Drake (issue 6)."""
+message, never a crash inside numpy or Drake."""
 
 import math
 
@@ -18,8 +18,8 @@ from lqgobs_drake import (
     ScenarioError,
     Sphere,
 )
-from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.scenario import scenario_from_dict
 
 SETTINGS = settings(
     max_examples=150,

@@ -19,7 +19,7 @@ from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import Simulator
 from scipy.stats import chi2
 
-from lqgobs_drake.quadrotor.diagram import build_quadrotor_diagram
+from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.scenario import scenario_from_dict
 
 DT = 1.0 / 30.0
@@ -42,8 +42,8 @@ def _scenario(path):
 
 def _nees(path, seeds, duration, skip=0.0):
     scenario = _scenario(path)
-    diagram, setup = build_quadrotor_diagram(scenario)
-    cache = setup.cache
+    diagram, setup = build_diagram(scenario)
+    cache = setup.robot.cells
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
     plant = diagram.GetSubsystemByName("plant")

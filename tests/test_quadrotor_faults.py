@@ -1,4 +1,4 @@
-"""Faults injected through the quadrotor diagram (issue 6): dropped camera frames, NaN and
+"""Faults injected through the quadrotor diagram: dropped camera frames, NaN and
 outlier readings (rejected per sensor group by the χ² gate), selector overruns. Each run
 checks Drake's ground-truth clearance, the fault counts against the injected numbers, the
 estimate's error during and after the fault, and (for moderate faults) the goal."""
@@ -11,17 +11,19 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from lqgobs_drake import LQGObsError, load_scenario
+from lqgobs_drake.analysis.sweep import sweep, sweep_statistics
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.faults import FaultPlan, SensorFault
-from lqgobs_drake.quadrotor.cache import LinearizationCache
-from lqgobs_drake.quadrotor.plant import hover_state
-from lqgobs_drake.quadrotor.systems import (
-    NUM_SENSOR_GROUPS,
-    QuadrotorKalmanFilter,
-    QuadrotorSensorFaults,
+from lqgobs_drake.robots.quadrotor.model import (
+    DEFAULT_GROUP_OUTLIERS,
+    SENSOR_GROUPS,
+    QuadrotorRobot,
 )
 from lqgobs_drake.simulate import run_scenario
-from lqgobs_drake.sweep import sweep, sweep_statistics
+from lqgobs_drake.systems.estimators import SteadyStateDiscreteKalmanFilter
+from lqgobs_drake.systems.faults import SensorFaultInjector
+
+NUM_SENSOR_GROUPS = len(SENSOR_GROUPS)
 
 FRAME = 1.0 / 30.0
 SEED = 1
@@ -80,12 +82,14 @@ def test_injector_applies_its_faults_per_sensor_group():
     builder = DiagramBuilder()
     src = builder.AddSystem(ConstantVectorSource(np.arange(13.0)))
     inj = builder.AddSystem(
-        QuadrotorSensorFaults(
+        SensorFaultInjector(
             [
                 SensorFault("drop", 1.0, 2.0, sensor="camera"),
                 SensorFault("outlier", 3.0, 4.0, sensor="altimeter", offset=(2.0,)),
                 SensorFault("nan", 5.0, 6.0, sensor="gyro"),
             ],
+            sensor_groups=SENSOR_GROUPS,
+            default_outliers=DEFAULT_GROUP_OUTLIERS,
             period=FRAME,
         )
     )
@@ -106,16 +110,19 @@ def test_injector_applies_its_faults_per_sensor_group():
     assert np.all(np.isnan(z_of()[9:12])) and np.all(np.isfinite(z_of()[:9]))
     np.testing.assert_array_equal(avail_of(), np.ones(NUM_SENSOR_GROUPS))
     with pytest.raises(LQGObsError, match="3 entries"):
-        QuadrotorSensorFaults(
-            [SensorFault("outlier", 0, 1, sensor="camera", offset=(1,))], period=1
+        SensorFaultInjector(
+            [SensorFault("outlier", 0, 1, sensor="camera", offset=(1,))],
+            sensor_groups=SENSOR_GROUPS,
+            default_outliers=DEFAULT_GROUP_OUTLIERS,
+            period=1,
         )
 
 
-def test_fault_validation_and_the_planar_refusal():
-    with pytest.raises(LQGObsError, match="sensor must be one of"):
-        SensorFault("nan", 1.0, 2.0, sensor="lidar")
-    plan = FaultPlan(sensor_faults=(SensorFault("drop", 1.0, 2.0),))
-    with pytest.raises(LQGObsError, match="quadrotor only"):
+def test_a_fault_on_a_sensor_group_the_robot_lacks_is_refused_naming_its_groups():
+    plan = FaultPlan(sensor_faults=(SensorFault("nan", 1.0, 2.0, sensor="lidar"),))
+    with pytest.raises(LQGObsError, match="sensor groups are.*camera"):
+        build_diagram(load_scenario("s-maze"), faults=plan)
+    with pytest.raises(LQGObsError, match="sensor groups are.*position"):
         build_diagram(load_scenario("l-corridor"), faults=plan)
 
 
@@ -124,14 +131,14 @@ def test_a_missing_or_zero_frame_is_a_prediction_not_a_zero_measurement(availabl
     # The estimator alone, at hover with the hover input: its prediction stays at hover. A
     # zero reading (z = 0: the camera "sees" the robot at the image centre, far off) is
     # either flagged missing (a drop) or rejected by the gate; neither moves the estimate.
-    cache = LinearizationCache([], radius=0.3, p=0.03)
-    x0 = hover_state([5.0, 2.5, 1.5], cache.params)
+    robot = QuadrotorRobot(radius=0.3)
+    x0 = robot.initial_state([5.0, 2.5, 1.5])
     builder = DiagramBuilder()
-    est = builder.AddSystem(QuadrotorKalmanFilter(cache, x0))
+    est = builder.AddSystem(SteadyStateDiscreteKalmanFilter(robot, x0))
     for port, value in (
         ("z", np.zeros(13)),
-        ("u", cache.params.hover_input()),
-        ("linearization", np.asarray(cache.key(x0[:3]), dtype=float)),
+        ("u", robot.params.hover_input()),
+        ("linearization", np.asarray(robot.cell_key(x0), dtype=float)),
         ("available", np.full(NUM_SENSOR_GROUPS, float(available))),
     ):
         src = builder.AddSystem(ConstantVectorSource(value))
@@ -146,7 +153,7 @@ def test_a_missing_or_zero_frame_is_a_prediction_not_a_zero_measurement(availabl
     assert est.GetOutputPort("rejected_measurements").Eval(ctx)[0] == (15 if available else 0)
     # Without any reading the covariance grows: the position's std well above nominal.
     P = est.GetOutputPort("covariance").Eval(ctx).reshape(13, 13)
-    nominal = cache.cell_at(x0[:3]).kalman.P_plus
+    nominal = robot.cell_at(x0).extra.kalman.P_plus
     assert np.all(np.diag(P)[:3] > 4 * np.diag(nominal)[:3])
 
 

@@ -1,5 +1,5 @@
 """Numbers for the quadrotor's linear model, discrete Kalman filter, prediction tables and the
-cached relinearisation (issue 3)."""
+cached relinearisation."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter
 
-from lqgobs_drake.errors import ModelError
 from lqgobs_drake.core.geometry import Box, Sphere
 from lqgobs_drake.core.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
 from lqgobs_drake.core.obstacle import LQGObstacle
-from lqgobs_drake.quadrotor import QuadrotorParams, hover_state
-from lqgobs_drake.quadrotor.cache import LinearizationCache
-from lqgobs_drake.quadrotor.linearization import (
+from lqgobs_drake.errors import ModelError
+from lqgobs_drake.robots.quadrotor import QuadrotorParams, hover_state
+from lqgobs_drake.robots.quadrotor.cache import LinearizationCache
+from lqgobs_drake.robots.quadrotor.linearization import (
     C_POSITION,
     X_TARGET,
     check_hover_model,
@@ -22,8 +22,8 @@ from lqgobs_drake.quadrotor.linearization import (
     linearize_hover,
     to_linear_coordinates,
 )
-from lqgobs_drake.quadrotor.obstacle import CulledLQGObstacle
-from lqgobs_drake.quadrotor.systems import QuadrotorController
+from lqgobs_drake.robots.quadrotor.model import QuadrotorRobot
+from lqgobs_drake.systems.controller import LQGController
 
 P = QuadrotorParams()
 DT = 1.0 / 30.0
@@ -31,7 +31,7 @@ DT = 1.0 / 30.0
 
 @pytest.fixture(scope="module")
 def cache():
-    return LinearizationCache([], radius=0.3, p=0.03)
+    return LinearizationCache()
 
 
 def test_hover_model_controllable_observable_and_closed_loop_stable(cache):
@@ -61,7 +61,8 @@ def test_lqr_law_in_absolute_coordinates_equals_deviation_form(cache):
     lqr = cache.lqr
     np.testing.assert_allclose(lqr.E, lqr.L @ X_TARGET, atol=1e-15)
     rng = np.random.default_rng(3)
-    controller = QuadrotorController(cache)
+    L, E, x_lin_bar, u_hover = QuadrotorRobot(cells=cache).controller_gains()
+    controller = LQGController(L, E, x_bar=x_lin_bar, u_bar=u_hover)
     for _ in range(5):
         p0 = rng.uniform([0, 0, 0.5], [10, 5, 2.5])  # any hover as linearisation point
         x_bar, u_bar, c_bar = hover_state(p0), P.hover_input(), p0
@@ -214,8 +215,8 @@ def test_tables_mean_matches_accurate_noise_free_integration(cache):
 def test_quantisation_error_of_the_cell_grid():
     """The 0.5 m grid's effect on the predicted position std, in the flight envelope
     (z ≤ 2.2 m): at most 3 mm, at most 8 % of Σ_q(∞)'s std (measured: 2.2 mm, 5.8 %)."""
-    grid = LinearizationCache([], radius=0.3)
-    exact = LinearizationCache([], radius=0.3, cell_size=1e-6)
+    grid = LinearizationCache()
+    exact = LinearizationCache(cell_size=1e-6)
     rng = np.random.default_rng(0)
     worst_abs = worst_inf = 0.0
     for p in rng.uniform([0.5, 0.5, 0.4], [9.5, 4.5, 2.2], size=(8, 3)):
@@ -236,10 +237,14 @@ def test_cache_hits_and_shared_lqr(cache):
     assert a is b
     assert cache.misses == before[1] + 1 and cache.hits == before[0] + 1
     np.testing.assert_array_equal(a.closed_loop.L, cache.lqr.L)
-    assert a.closed_loop.model.num_states == 13 and a.num_configurations == 3
+    assert a.closed_loop.model.num_states == 13
+    assert a.closed_loop.model.num_configurations == 3
 
 
-def test_culled_obstacle_gives_the_plain_answers(cache):
+def test_cell_obstacle_is_the_union_of_its_primitives(cache):
+    # The LQG-Obstacle culls far primitives; with the ellipsoid bound a target is inside the
+    # union iff it is inside one primitive's, so the union of one-primitive obstacles (no
+    # culling possible) is an independent reference.
     obstacles = [
         Box([5.0, -0.1, 1.75], [10.4, 0.2, 3.5]),
         Box([5.0, 2.5, -0.1], [10.4, 5.4, 0.2]),
@@ -251,7 +256,8 @@ def test_culled_obstacle_gives_the_plain_answers(cache):
         Box([6.0, 3.5, 1.2], [1.0, 1.0, 1.0]),
         Sphere([7.5, 1.5, 1.3], 0.4),
     ]
-    cell = cache.cell_at([5.0, 2.0, 1.3])
+    robot = QuadrotorRobot(radius=0.3, cells=cache)
+    cell = robot.cell_at(robot.initial_state([5.0, 2.0, 1.3]))
     rng = np.random.default_rng(11)
     for scale in (1.0, 5.0):
         tables = cell.tables
@@ -259,16 +265,20 @@ def test_culled_obstacle_gives_the_plain_answers(cache):
             import dataclasses
 
             tables = dataclasses.replace(tables, Sigma_q=tables.Sigma_q * scale**2)
-        plain = LQGObstacle(cell, obstacles, p=0.03, tables=tables)
-        culled = CulledLQGObstacle(cell, obstacles, p=0.03, tables=tables)
+        culled = LQGObstacle(cell, obstacles, p=0.03, tables=tables)
+        parts = [LQGObstacle(cell, [o], p=0.03, tables=tables) for o in obstacles]
         for _ in range(6):
             x = to_linear_coordinates(hover_state(rng.uniform([1, 0.5, 0.5], [9, 4.5, 2.5])), P)
             x[3:6] = rng.normal(scale=0.8, size=3)
             targets = rng.uniform([0, 0, 0], [10, 5, 3], size=(60, 3))
-            np.testing.assert_array_equal(culled.contains(x, targets), plain.contains(x, targets))
+            union = np.any([part.contains(x, targets) for part in parts], axis=0)
+            np.testing.assert_array_equal(culled.contains(x, targets), union)
             order = np.argsort(targets[:, 0])
-            assert culled.furthest_free(x, targets[order]) == plain.furthest_free(x, targets[order])
-        means = plain.means(x, targets[:5])
+            free = np.flatnonzero(~union[order])
+            assert culled.furthest_free(x, targets[order]) == (free[-1] if free.size else -1)
+        means = culled.means(x, targets[:5])
         np.testing.assert_allclose(
-            culled.mahalanobis_distances(means), plain.mahalanobis_distances(means), rtol=1e-12
+            culled.mahalanobis_distances(means),
+            np.concatenate([part.mahalanobis_distances(means) for part in parts]),
+            rtol=1e-12,
         )

@@ -1,4 +1,5 @@
-"""Numbers for the 13-D quadrotor (SPEC §5): equilibrium, linearisation, kinematics, sensors.
+"""Numbers for the 13-D quadrotor (docs/method.md §6): equilibrium, linearisation, kinematics,
+sensors.
 
 Finite-difference tolerances: central differences with step h = 1e-6 have truncation error
 ~h^2 |f'''| ~ 1e-10 and round-off ~eps |f| / h ~ 1e-9 for |f| ~ 10 (the force lag k_phi = 40
@@ -21,7 +22,7 @@ from pydrake.systems.primitives import (
 )
 from scipy.spatial.transform import Rotation
 
-from lqgobs_drake.quadrotor import (
+from lqgobs_drake.robots.quadrotor import (
     MEAS_MAG,
     MEASUREMENT_SIZE,
     MOTION_NOISE_SIZE,
@@ -39,7 +40,7 @@ from lqgobs_drake.quadrotor import (
     rotation_matrix,
     rotation_vector_rate,
 )
-from lqgobs_drake.quadrotor.plant import _kinematic_coefficient
+from lqgobs_drake.robots.quadrotor.plant import _kinematic_coefficient
 
 P = QuadrotorParams()
 HOVER_P = np.array([2.0, 1.0, 1.0])
@@ -258,7 +259,7 @@ def test_linearize_rejects_non_equilibrium():
     ],
 )
 def test_rotation_vector_rate_is_body_angular_velocity(r):
-    """d/dt exp([r]) = exp([r]) [w]: SPEC's r-dot is the inverse right Jacobian (body w)."""
+    """d/dt exp([r]) = exp([r]) [w]: the model's r-dot is the inverse right Jacobian (body w)."""
     w = np.array([0.7, -0.4, 1.1])
     r_dot = rotation_vector_rate(r, w)
     h = 1e-6

@@ -13,10 +13,10 @@ from PIL import Image
 from pydrake.geometry import Meshcat
 
 from lqgobs_drake import load_scenario
-from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.core.selection import select_target
+from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import run_scenario
-from lqgobs_drake.visualization import (
+from lqgobs_drake.visualization.meshcat import (
     PREDICTED_PATH,
     chosen_targets,
     draw_run,
@@ -170,8 +170,7 @@ def test_screenshot_shows_the_scene(recorded, tmp_path):
 
 
 def test_quadrotor_recording_predictions_and_view(tmp_path):
-    from lqgobs_drake.quadrotor.linearization import to_linear_coordinates
-    from lqgobs_drake.visualization import see_through
+    from lqgobs_drake.visualization.meshcat import see_through
 
     scenario = load_scenario("s-maze").with_overrides(duration=2.0)
     result = run_scenario(scenario, seed=0, record=tmp_path / "s-maze.html")
@@ -180,13 +179,13 @@ def test_quadrotor_recording_predictions_and_view(tmp_path):
     preds = predictions(result, setup, period=1.0)
     assert [round(p.time, 9) for p in preds] == [0.0, 1.0]
     for pred in preds:
-        cell = setup.cache.cell_at(pred.x_hat[:3])
-        x_lin = to_linear_coordinates(pred.x_hat, setup.cache.params)
+        cell = setup.robot.cell_at(pred.x_hat)
+        x_lin = setup.robot.linear_coordinates(pred.x_hat)
         np.testing.assert_allclose(pred.means[0], pred.x_hat[:3], atol=1e-9)  # μ(0) = C x̂
         np.testing.assert_allclose(pred.covariances, cell.tables.Sigma_q[:-1], atol=0)
         k = int(round(pred.time * 30))
         if not result.status[k, 0]:  # the drawn prediction is one the selector certified
-            assert not cell.obstacle.contains(x_lin, pred.target)[0]
+            assert not setup.policy.obstacle(cell, setup.world).contains(x_lin, pred.target)[0]
     # Seen from above, the ceiling (obstacle 1, wholly above the path) is hidden.
     meshcat = Meshcat()
     assert see_through(meshcat, result, setup) == ["/drake/visualizer/obstacle_1"]

@@ -1,10 +1,10 @@
-"""Seeded sweeps (issue 6): one row per run, CSV written atomically, statistics."""
+"""Seeded sweeps: one row per run, CSV written atomically, statistics."""
 
 import numpy as np
 import pytest
 
 from lqgobs_drake import LQGObsError, load_scenario
-from lqgobs_drake.sweep import (
+from lqgobs_drake.analysis.sweep import (
     SUMMARY_COLUMNS,
     read_sweep_csv,
     sweep,

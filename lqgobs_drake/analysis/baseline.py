@@ -14,11 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.geometry import (
-    Box as DrakeBox,
-)
-from pydrake.geometry import (
     CollisionFilterDeclaration,
-    Cylinder,
     Ellipsoid,
     FramePoseVector,
     GeometryFrame,
@@ -27,15 +23,11 @@ from pydrake.geometry import (
     ProximityProperties,
     SceneGraph,
 )
-from pydrake.geometry import (
-    Sphere as DrakeSphere,
-)
 from pydrake.math import RigidTransform, RotationMatrix
 
-from .errors import LQGObsError
-from .core.geometry import Box
-from .core.obstacle import LQGObstacle
-from .scenario import PLANAR_EXTRUSION
+from ..core.obstacle import LQGObstacle
+from ..errors import LQGObsError
+from ..scene import drake_shape_and_pose
 
 #: Semi-axis (m) of a planar ellipse's ellipsoid along z: inside the obstacles' slab, so a
 #: 3-D intersection at z = 0 is exactly the planar one.
@@ -97,17 +89,7 @@ class BruteForceObstacle:
         self.query_port = sg.get_query_output_port()
 
     def _shape(self, obs):
-        if isinstance(obs, Box):
-            if self.dim == 2:
-                yaw = float(np.arctan2(obs.rotation[1, 0], obs.rotation[0, 0]))
-                return (
-                    DrakeBox(obs.size[0], obs.size[1], PLANAR_EXTRUSION),
-                    RigidTransform(RotationMatrix.MakeZRotation(yaw), [*obs.center, 0.0]),
-                )
-            return DrakeBox(*obs.size), RigidTransform(RotationMatrix(obs.rotation), obs.center)
-        if self.dim == 2:
-            return Cylinder(obs.radius, PLANAR_EXTRUSION), RigidTransform([*obs.center, 0.0])
-        return DrakeSphere(obs.radius), RigidTransform(obs.center)
+        return drake_shape_and_pose(obs, self.dim)
 
     def _pose_and_query(self, means_one_target: np.ndarray) -> bool:
         poses = FramePoseVector()

@@ -1,4 +1,4 @@
-"""Seeded Monte Carlo sweeps of a scenario: one simulated run per seed (issue 6).
+"""Seeded Monte Carlo sweeps of a scenario: one simulated run per seed.
 
 ``sweep`` runs ``simulate.run_scenario`` once per seed and returns one row per run (the run
 summary's fields as columns); ``write_sweep_csv`` writes the rows atomically and
@@ -16,8 +16,9 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from .errors import LQGObsError
-from .scenario import Scenario
+from ..errors import LQGObsError
+from ..files import write_text_atomically
+from ..scenario import Scenario
 
 #: Columns of a sweep row, in CSV order: the run summary's fields (``simulate.summarise``).
 #: Extra summary fields (for example fault counts) are appended after these, sorted.
@@ -76,7 +77,7 @@ def sweep(
     """
     from tqdm import tqdm
 
-    from .simulate import run_scenario
+    from ..simulate import run_scenario
 
     seed_list = _seed_list(seeds)
     if not isinstance(scenario, Scenario):
@@ -130,11 +131,9 @@ def sweep_csv(rows: Sequence[dict]) -> str:
 
 def write_sweep_csv(rows: Sequence[dict], path: str | os.PathLike) -> None:
     """Write ``rows`` as CSV to ``path`` atomically (a temporary file, then a rename)."""
-    from .simulate import write_atomically
-
     if not rows:
         raise LQGObsError("no sweep rows to write")
-    write_atomically(path, sweep_csv(rows))
+    write_text_atomically(path, sweep_csv(rows))
 
 
 def read_sweep_csv(path: str | os.PathLike) -> list[dict]:

@@ -1,4 +1,4 @@
-"""Linear closed-loop model of SPEC §1: LQR gains, steady-state Kalman gain, augmented system.
+"""The linear closed loop (docs/method.md §1): LQR gains, steady-state Kalman gain, augmented loop.
 
 All gains come from Drake's solvers (``LinearQuadraticRegulator``,
 ``SteadyStateKalmanFilter``, ``ContinuousAlgebraicRiccatiEquation``); this module validates the
@@ -84,7 +84,7 @@ def _care_residual(A, B, Q, R, S) -> float:
 
 @dataclass(frozen=True)
 class LinearGaussianModel:
-    """A linear Gaussian robot model ``ẋ = A x + B u + V m``, ``z = H x + n`` (SPEC §1).
+    """A linear Gaussian robot model ``ẋ = A x + B u + V m``, ``z = H x + n`` (docs/method.md §1).
 
     Shapes: ``A`` (n, n), ``B`` (n, m), ``C`` (d, n) maps the state to the configuration,
     ``H`` (k, n), ``motion_noise`` (n, n) = V M Vᵀ and ``measurement_noise`` (k, k) are
@@ -164,7 +164,7 @@ class LinearGaussianModel:
 
 @dataclass(frozen=True)
 class ClosedLoop:
-    """The LQG closed loop of SPEC §1 for one linear Gaussian model.
+    """The LQG closed loop of docs/method.md §1 for one linear Gaussian model.
 
     ``L`` (m, n) and ``E`` (m, d): the law ``u = −L x̂ + E c``; ``S`` (n, n) the control Riccati
     solution; ``K`` (n, k) the Kalman gain, ``P`` (n, n) the steady-state error covariance;
@@ -218,7 +218,7 @@ def closed_loop(model: LinearGaussianModel) -> ClosedLoop:
         X_c, U_c = (np.asarray(v, dtype=float) for v in model.steady_state_map)
         E = L @ X_c + U_c
     else:
-        # E = R⁻¹Bᵀ(BL − A)⁻ᵀCᵀQ makes the closed loop settle at C x = c (SPEC §1).
+        # E = R⁻¹Bᵀ(BL − A)⁻ᵀCᵀQ makes the closed loop settle at C x = c (docs/method.md §1).
         E = np.linalg.solve(model.R, B.T @ np.linalg.solve((B @ L - A).T, C.T @ model.Q))
     A_cl = A - B @ L
     if np.max(np.linalg.eigvals(A_cl).real) >= 0:

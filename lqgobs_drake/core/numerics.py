@@ -1,4 +1,4 @@
-"""Numerical checks of the solvers' answers (issue 6): Riccati, Lyapunov and prediction tables.
+"""Numerical checks of the solvers' answers: Riccati, Lyapunov and prediction tables.
 
 * ``check_riccati``: ``Aᵀ S + S A − S B R⁻¹ Bᵀ S + Q = 0`` (the control CARE; the filter's is the
   dual with ``A → Aᵀ, B → Hᵀ``): relative residual, symmetry, positive (semi)definiteness.

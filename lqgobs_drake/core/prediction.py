@@ -1,8 +1,8 @@
-"""Prediction tables of SPEC §2: the configuration's mean and covariance along the closed loop.
+"""Prediction tables (docs/method.md §2): the configuration's mean and covariance along the loop.
 
 For a constant target ``c`` and an estimate ``x̂``, the configuration at time ``t`` is Gaussian
 with mean ``μ(t, c) = CF(t) x̂ + CG(t) c`` and covariance ``Σ_q(t)``, where (in the notation of
-SPEC §2, with ``ŷ(0) = (x̂, x̂)`` and ``Y(0) = diag(P, 0)``)
+docs/method.md §2, with ``ŷ(0) = (x̂, x̂)`` and ``Y(0) = diag(P, 0)``)
 
     CF(t) = C̃ F(t) [I; I],   CG(t) = C̃ G(t),   Σ_q(t) = C̃ Y(t) C̃ᵀ.
 
@@ -19,11 +19,12 @@ and the tables follow by the recursions
     F(t+Δ) = F(Δ) F(t),   G(t+Δ) = G(t) + F(t) G(Δ),   Y(t+Δ) = F(Δ) Y(t) F(Δ)ᵀ + Q_Δ.
 
 Van Loan over one step (not the whole horizon) avoids the overflow of ``exp(+|λ| t)`` for the
-stiff modes of a quadrotor (SPEC §2).
+stiff modes of a quadrotor (docs/method.md §2).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,9 @@ DEFAULT_TIME_STEP = 1.0 / 30.0
 MIN_HORIZON = 4.0
 #: The automatic horizon spans this many time constants of the slowest visible mode.
 HORIZON_TIME_CONSTANTS = 3.0
+#: Added to Σ_q (m²) so that a noise-free model still has an invertible metric; it makes the
+#: LQG-Obstacle at most 1e-6 · r_p m larger than the LQR-Obstacle.
+COVARIANCE_FLOOR = 1e-12
 
 
 def discrete_step(A: np.ndarray, B: np.ndarray, M: np.ndarray, dt: float):
@@ -86,6 +90,22 @@ def slowest_visible_rate(loop: ClosedLoop, *, rtol: float = 1e-6) -> float:
 
 
 @dataclass(frozen=True)
+class ConfigurationMetric:
+    """The Mahalanobis metric ``W(t_j) = (Σ_q(t_j) + floor · I)⁻¹`` of the tables (m⁻²).
+
+    ``W`` (J, d, d) symmetric; ``w`` (J, d) its eigenvalues (ascending) and ``U`` (J, d, d) the
+    eigenvectors (columns); ``sqrt_w_min``/``sqrt_w_max`` (J,) = √λ_min(W), √λ_max(W), which
+    bracket the Mahalanobis distance by the Euclidean one: ``d_E √λ_min ≤ D ≤ d_E √λ_max``.
+    """
+
+    W: np.ndarray
+    w: np.ndarray
+    U: np.ndarray
+    sqrt_w_min: np.ndarray
+    sqrt_w_max: np.ndarray
+
+
+@dataclass(frozen=True)
 class PredictionTables:
     """Tabulated CF (J, d, n), CG (J, d, d), Σ_q (J, d, d) at ``times`` (J,) seconds.
 
@@ -106,6 +126,21 @@ class PredictionTables:
     def num_times(self) -> int:
         """J, the number of tabulated times (the ∞ entry included)."""
         return self.times.shape[0]
+
+    @functools.cached_property
+    def metric(self) -> ConfigurationMetric:
+        """The metric ``(Σ_q + COVARIANCE_FLOOR · I)⁻¹`` and its eigendecomposition.
+
+        Computed on first use and kept on this tables object (``cached_property`` stores it in
+        the instance's ``__dict__``, which a frozen dataclass allows), so every LQG-Obstacle
+        built on the same tables shares it; ``dataclasses.replace`` makes new tables and hence
+        a new metric.
+        """
+        d = self.Sigma_q.shape[-1]
+        W = np.linalg.inv(self.Sigma_q + COVARIANCE_FLOOR * np.eye(d))
+        W = 0.5 * (W + np.swapaxes(W, 1, 2))
+        w, U = np.linalg.eigh(W)
+        return ConfigurationMetric(W, w, U, np.sqrt(w[:, 0]), np.sqrt(w[:, -1]))
 
     def means(self, x_hat: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Means ``μ(t_j, c_i)`` (J, k, d) for ``x_hat`` (n,) and ``targets`` (k, d)."""

@@ -1,8 +1,8 @@
-"""Prediction tables (SPEC §2) for the quadrotor's sampled-data LQG loop.
+"""Prediction tables (docs/method.md §2) for the quadrotor's sampled-data LQG loop.
 
 The estimator is a discrete-time Kalman filter updated at every camera frame (period Δ), so the
-tables must describe that loop, not SPEC §1's continuous one. In linear coordinates, over one
-frame the augmented state ``y = (x, x̂)`` flows by
+tables must describe that loop, not the continuous one of docs/method.md §1. In linear
+coordinates, over one frame the augmented state ``y = (x, x̂)`` flows by
 
     ẋ = A x − B L x̂ + B E c + V m,     x̂̇ = A x̂ − B L x̂ + B E c      (x̂ predicted open-loop)
 
@@ -33,7 +33,7 @@ import numpy as np
 from pydrake.math import RealDiscreteLyapunovEquation
 
 from ..errors import ModelError
-from ..core.prediction import PredictionTables, discrete_step, tables_from_step
+from .prediction import PredictionTables, discrete_step, tables_from_step
 
 #: The horizon spans this many time constants of the mean's slowest visible mode ...
 HORIZON_TIME_CONSTANTS = 4.0

@@ -1,4 +1,4 @@
-"""Target selection along a guiding path (SPEC §4), free of any simulation.
+"""Target selection along a guiding path (docs/method.md §5), free of any simulation.
 
 ``GuidingPath`` samples candidate targets along a polyline; ``select_target`` picks the one
 furthest along that lies outside the LQG-Obstacle, and when none does, falls back to a safe
@@ -76,16 +76,21 @@ class GuidingPath:
 class Selection:
     """The outcome of one selection: ``target`` (d,), the candidate ``index`` (−1 when no
     path candidate was free), ``blocked`` (no path candidate was free) and ``fallback`` (what
-    was chosen then: ``"last_target"``, ``"stop"`` or ``"none_free"``)."""
+    was chosen then: ``"last_target"``, ``"stop"``, ``"none_free"``, or ``"overrun"`` for a
+    late result that was discarded); ``key``: the loop cell the selection used (``()`` for a
+    single linear model; None: keep the held one)."""
 
     target: np.ndarray
     index: int
     blocked: bool
     fallback: str = ""
+    key: tuple | None = ()
 
 
-def select_target(obstacle, path: GuidingPath, x_hat, last_target) -> Selection:
+def select_target(obstacle, path, x_hat, last_target) -> Selection:
     """Choose the candidate furthest along ``path`` outside ``obstacle``'s LQG-Obstacle.
+
+    ``path``: a ``GuidingPath`` or its candidates (k, d), ordered towards the goal.
 
     When every path candidate is inside (a *blocked* cycle), the robot must still do
     something safe, in this order:
@@ -102,9 +107,10 @@ def select_target(obstacle, path: GuidingPath, x_hat, last_target) -> Selection:
     every candidate lies beyond an obstruction blocks every cycle and the robot holds its
     start (fallback 1). Neither collides; both report ``reached_goal: false``.
     """
-    index = obstacle.furthest_free(x_hat, path.candidates)
+    candidates = path.candidates if isinstance(path, GuidingPath) else np.asarray(path, float)
+    index = obstacle.furthest_free(x_hat, candidates)
     if index >= 0:
-        return Selection(path.candidates[index].copy(), index, False)
+        return Selection(candidates[index].copy(), index, False)
     last = np.asarray(last_target, dtype=float)
     here = obstacle.robot.closed_loop.model.C @ np.asarray(x_hat, dtype=float)
     inside = obstacle.contains(x_hat, np.vstack([last, here]))

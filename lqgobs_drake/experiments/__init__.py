@@ -1,4 +1,4 @@
-"""The paper's experiments (SPEC §6, issue 4): each writes ``DIR/NAME.json`` and ``DIR/NAME.png``.
+"""The paper's experiments (the paper §V): each writes ``DIR/NAME.json`` and ``DIR/NAME.png``.
 
 * ``collision_probability_experiment`` (Fig. 6): exact linear-Gaussian sampling of the
   closed loop towards a target on the LQG-Obstacle's boundary; ``compare_with_drake`` checks the

@@ -1,14 +1,14 @@
 """Paper Fig. 6: how likely is a collision when the target sits on the LQG-Obstacle's boundary?
 
-Setting (SPEC §6): the planar robot of SPEC §5 beside the disc of ``scenarios/disc.yaml``, with
-estimate ``x̂(0) = (start, start_velocity)``. A target ``c`` is chosen once, on the boundary of
-the initial LQG-Obstacle for ``p`` (the first point along the guiding path that is inside, refined
-by bisection to ``BOUNDARY_TOLERANCE`` and taken just outside), and the LQG controller drives
-towards it for the whole run, with synthetic motion and sensing noise. A trial is in collision at
-``t`` when its true position is inside the grown disc.
+Setting (the paper §V): the planar robot (docs/method.md §6) beside the disc of
+``scenarios/disc.yaml``, with estimate ``x̂(0) = (start, start_velocity)``. A target ``c`` is
+chosen once, on the boundary of the initial LQG-Obstacle for ``p`` (the first point along the
+guiding path that is inside, refined by bisection to ``BOUNDARY_TOLERANCE`` and taken just
+outside), and the LQG controller drives towards it for the whole run, with synthetic motion and
+sensing noise. A trial is in collision at ``t`` when its true position is inside the grown disc.
 
-The closed loop is linear Gaussian (SPEC §1), so the augmented state ``y = (x, x̂)`` is sampled
-*exactly* at ``t_j = j Δ`` with the one-step transition of ``prediction.discrete_step``:
+The closed loop is linear Gaussian (docs/method.md §1), so the augmented state ``y = (x, x̂)``
+is sampled *exactly* at ``t_j = j Δ`` with the one-step transition of ``prediction.discrete_step``:
 ``y_{j+1} = F y_j + G c + e_j``, ``e_j ~ N(0, Q_Δ)``, from ``x(0) ~ N(x̂(0), P)``, ``x̂(0)`` given
 (the prediction's ``Y(0) = diag(P, 0)``). Collisions are only looked for at the sample times,
 so the cumulative probability is that of the 30 Hz samples (a lower bound of the continuous
@@ -35,11 +35,10 @@ from scipy.special import ndtr, ndtri
 from scipy.stats import binom
 from tqdm.auto import tqdm
 
-from ..diagram import planar_robot_for
-from ..errors import ScenarioError
 from ..core.geometry import Disc
 from ..core.obstacle import LQGObstacle, validate_probability
 from ..core.prediction import DEFAULT_TIME_STEP, discrete_step
+from ..errors import ScenarioError
 from ..robots import PlanarRobot
 from ..scenario import Scenario, load_scenario
 from .common import new_figure, save_figure_atomically, write_json_atomically
@@ -136,7 +135,7 @@ def disc_setting(*, p: float = 0.01, bound: str = "ellipsoid", scenario="disc") 
     discs = [o for o in scenario.obstacles if isinstance(o, Disc)]
     if len(discs) != 1 or len(scenario.obstacles) != 1:
         raise ScenarioError(f"{scenario.source}: the experiment needs exactly one disc obstacle")
-    robot = planar_robot_for(scenario)
+    robot = scenario.robot_model()
     obstacle = LQGObstacle(robot, scenario.obstacles, p=validate_probability(p), bound=bound)
     x_hat0 = np.concatenate([scenario.start, scenario.start_velocity])
     target, s = boundary_target(obstacle, x_hat0, scenario.path)
@@ -489,54 +488,19 @@ def collision_probability_experiment(
 
 
 # -- validation against the full Drake diagram -----------------------------------------------
-def build_fixed_target_diagram(setting: DiscSetting, *, time_step: float, noise_sample_period=None):
-    """The planar closed loop of ``diagram.build_diagram`` with a constant target source in
-    place of the selector: ``motion_noise`` → ``motion_noise_scaling`` → ``plant`` →
-    ``sensor`` (+ ``measurement_noise`` → ``measurement_noise_scaling``) → ``estimator`` →
-    ``controller`` (target from ``target``), and ``state_log`` sampling the plant state every
-    ``time_step`` s. Returns the diagram.
-    """
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+def build_fixed_target_diagram(setting: DiscSetting, *, time_step: float):
+    """The scenario's diagram (``diagram.build_diagram``) with the selector replaced by the
+    setting's constant boundary target, started at ``setting.x_hat0``, and ``state_log``
+    sampling the plant state every ``time_step`` s. Returns the diagram."""
+    from ..diagram import build_diagram
 
-    from ..diagram import NOISE_SAMPLE_PERIOD, add_noise, noise_scaling
-    from ..systems import (
-        LQGController,
-        PlanarRobotPlant,
-        PositionSensor,
-        SteadyStateKalmanFilterSystem,
+    d = setting.scenario.dim
+    scenario = setting.scenario.with_overrides(
+        start=setting.x_hat0[:d], start_velocity=setting.x_hat0[d:]
     )
-
-    h = NOISE_SAMPLE_PERIOD if noise_sample_period is None else float(noise_sample_period)
-    robot, loop, x0 = setting.robot, setting.loop, setting.x_hat0
-    builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", PlanarRobotPlant(initial_state=x0))
-    motion_scaling = add_noise(builder, "motion_noise", noise_scaling(robot.motion_noise, h), h)
-    measurement_scaling = add_noise(
-        builder, "measurement_noise", noise_scaling(robot.measurement_noise, h), h
+    diagram, _ = build_diagram(
+        scenario, robot=setting.robot, fixed_target=setting.target, log_period=time_step
     )
-    sensor = builder.AddNamedSystem("sensor", PositionSensor(robot.H))
-    estimator = builder.AddNamedSystem(
-        "estimator", SteadyStateKalmanFilterSystem(robot.A, robot.B, robot.H, loop.K, x0)
-    )
-    target = builder.AddNamedSystem("target", ConstantVectorSource(setting.target))
-    controller = builder.AddNamedSystem("controller", LQGController(loop.L, loop.E))
-
-    def connect(src, out_name, dst, in_name):
-        builder.Connect(src.GetOutputPort(out_name), dst.GetInputPort(in_name))
-
-    connect(motion_scaling, "y0", plant, "motion_noise")
-    connect(measurement_scaling, "y0", sensor, "measurement_noise")
-    connect(plant, "state", sensor, "state")
-    connect(sensor, "z", estimator, "z")
-    connect(controller, "u", estimator, "u")
-    connect(controller, "u", plant, "u")
-    connect(estimator, "x_hat", controller, "x_hat")
-    builder.Connect(target.get_output_port(), controller.GetInputPort("target"))
-    logger = LogVectorOutput(plant.GetOutputPort("state"), builder, publish_period=time_step)
-    logger.set_name("state_log")
-    diagram = builder.Build()
-    diagram.set_name("lqgobs_fixed_target")
     return diagram
 
 

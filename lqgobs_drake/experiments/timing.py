@@ -8,13 +8,12 @@ limit. Here each scenario's cycles are those of a seeded run, replayed through t
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from ..bench import benchmark_planar, machine_description
-from ..simulate import write_atomically
+from ..analysis.bench import benchmark, machine_description
+from ..files import write_json_atomically
 from .common import new_figure, save_figure_atomically
 
 PAPER_MS = {"l-corridor": 9.8, "s-maze": 21.4, "3-window": 24.8}
@@ -27,14 +26,7 @@ def run_timing(
     """Benchmark each scenario; returns {"machine", "rows": {name: figures + paper_ms}}."""
     rows = {}
     for name in scenarios:
-        from ..scenario import load_scenario
-
-        if load_scenario(name).robot_type == "planar":
-            row = benchmark_planar(name, seed=seed)
-        else:
-            from ..quadrotor.bench import benchmark_quadrotor
-
-            row = benchmark_quadrotor(name, seed=seed)
+        row = benchmark(name, seed=seed)
         row["paper_ms"] = PAPER_MS.get(name)
         if row["paper_ms"] is not None:
             row["faster_than_paper"] = PAPER_MS[name] / row["selector_ms_median"]
@@ -91,6 +83,6 @@ def timing_experiment(
     out = Path(out_dir)
     result = run_timing(scenarios, seed=seed, progress=progress)
     json_path, png_path = out / "timing.json", out / "timing.png"
-    write_atomically(json_path, json.dumps(result, indent=2) + "\n")
+    write_json_atomically(json_path, result)
     plot_timing(result, png_path)
     return json_path, png_path, format_table(result)

@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..diagram import planar_robot_for
 from ..core.geometry import Ball, Box
 from ..core.obstacle import ellipsoid_radius, halfspace_radius
 from ..scenario import Scenario, load_scenario
@@ -40,7 +39,7 @@ TRACE_FIELDS = ("reached_goal", "collided", "min_clearance_m", "time_to_goal_s",
 def clearance_floor(scenario: Scenario, p: float) -> float:
     """The clearance (m) a noise-free run keeps while it is not blocked: the bound's radius
     times the smallest standard deviation of the t = 0 prediction ``C P Cᵀ`` (0 for p = 1)."""
-    robot = planar_robot_for(scenario)
+    robot = scenario.robot_model()
     loop = robot.closed_loop
     sigma0 = loop.model.C @ loop.P @ loop.model.C.T
     r = ellipsoid_radius(p, scenario.dim) if scenario.bound == "ellipsoid" else halfspace_radius(p)

@@ -1,21 +1,41 @@
-"""Robot descriptions: the planar disc robot of SPEC §5 as a linear Gaussian model."""
+"""The acceleration-controlled disc robot of the paper (§V-B), planar, as a robot model.
+
+State ``x = (p, v)`` ∈ R^{2d} (m, m/s), input ``u = a`` ∈ R^d (m/s²), configuration and
+measurement ``p`` ∈ R^d (m), d = 2. Defaults are the paper's: ``Q = R = I``, motion noise
+spectral density ``M = 0.01 I`` and measurement noise ``N = 0.01 I``. The linear model is
+Drake's linearisation of the plant (``DoubleIntegratorPlant_``, a ``TemplateSystem``); the
+closed loop is continuous (LQR and steady-state Kalman filter, ``docs/method.md``).
+``DoubleIntegratorRobot`` is written for any d; ``point3d`` is the same robot in 3-D.
+"""
 
 from __future__ import annotations
 
 from functools import cached_property
 
 import numpy as np
+from pydrake.systems.framework import BasicVector, BasicVector_, LeafSystem, LeafSystem_
+from pydrake.systems.primitives import Linearize
+from pydrake.systems.scalar_conversion import TemplateSystem
 
-from .errors import ModelError
-from .core.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
+from ..core.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
+from ..core.prediction import PredictionTables, prediction_tables
+from ..errors import LQGObsError, ModelError, ScenarioError
+from ..systems.estimators import SteadyStateKalmanFilterSystem, sampled_innovation_covariance
+from ..systems.faults import SensorFaultInjector
+from ..systems.noise import NOISE_SAMPLE_PERIOD, add_noise, noise_scaling
+from .base import LoopCell, RobotSpec, RobotSystems
 
-# Noise is scaled by ``noise_scale`` in standard deviation; a zero scale is floored at this
-# value in the *model* only, so that the Kalman filter stays well posed (the simulation then
-# runs noise-free and the LQG-Obstacle reduces to the LQR-Obstacle within 1e-6 of the noise).
+#: Noise is scaled by ``noise_scale`` in standard deviation; a zero scale is floored at this
+#: value in the *model* only, so that the Kalman filter stays well posed (the simulation then
+#: runs noise-free and the LQG-Obstacle reduces to the LQR-Obstacle within 1e-6 of the noise).
 MODEL_NOISE_FLOOR = 1e-6
+#: Per-sample outlier offset (m) of a position reading, far beyond the held measurement noise
+#: (1.4 m per 5 ms sample at the paper's noise).
+POSITION_OUTLIER = (50.0, -40.0, 30.0)
 
 
-def _noise_scale(value) -> float:
+def validate_noise_scale(value) -> float:
+    """``value`` as a finite float ≥ 0, else ``ModelError`` naming it."""
     try:
         scale = float(value)
     except (TypeError, ValueError, OverflowError) as exc:
@@ -25,20 +45,98 @@ def _noise_scale(value) -> float:
     return scale
 
 
-class PlanarRobot:
-    """The acceleration-controlled planar disc robot of SPEC §5 (paper §V-B).
+@TemplateSystem.define("DoubleIntegratorPlant_")
+def DoubleIntegratorPlant_(T):
+    """Template of the acceleration-controlled point ``ṗ = v``, ``v̇ = u`` (+ noise) in R^d."""
 
-    State ``x = (p, v)`` in R⁴ (m, m/s), input ``u = a`` in R² (m/s²), configuration and
-    measurement ``p`` in R² (m). Defaults are the paper's: ``Q = R = I``, motion noise
-    spectral density ``M = 0.01 I₄`` and measurement noise ``N = 0.01 I₂``. ``radius`` (m) is the
-    disc's radius, by which obstacles are grown. ``noise_scale`` multiplies the noise standard
+    class Impl(LeafSystem_[T]):
+        """State (p, v) ∈ R^{2d} (m, m/s), by default ``initial_state`` (2d,); input ports
+        ``"u"`` (d, m/s²) and ``"motion_noise"`` (2d, added to ẋ); output ``"state"`` (2d)."""
+
+        def _construct(self, dim=2, initial_state=None, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.dim = int(dim)
+            n = 2 * self.dim
+            x0 = np.zeros(n) if initial_state is None else np.asarray(initial_state, dtype=float)
+            self.initial_state = x0
+            self.DeclareContinuousState(
+                BasicVector_[T](np.array([T(v) for v in x0])), self.dim, self.dim, 0
+            )
+            self.u_input = self.DeclareVectorInputPort(name="u", size=self.dim)
+            self.noise_input = self.DeclareVectorInputPort(name="motion_noise", size=n)
+            self.state_output = self.DeclareVectorOutputPort(
+                name="state",
+                size=n,
+                calc=self._calc_state,
+                prerequisites_of_calc={self.xc_ticket()},
+            )
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(
+                self, dim=other.dim, initial_state=other.initial_state, converter=converter
+            )
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            d = self.dim
+            x = context.get_continuous_state_vector().CopyToVector()
+            u = self.u_input.Eval(context)
+            m = self.noise_input.Eval(context)
+            xdot = np.concatenate([x[d:] + m[:d], u + m[d:]])
+            derivatives.get_mutable_vector().SetFromVector(xdot)
+
+        def _calc_state(self, context, output):
+            output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
+
+    return Impl
+
+
+DoubleIntegratorPlant = DoubleIntegratorPlant_[None]
+
+
+class PositionSensor(LeafSystem):
+    """Linear sensor ``z = H x + n``: input ports ``"state"`` (n) and ``"measurement_noise"``
+    (k); output port ``"z"`` (k). ``H`` is (k, n)."""
+
+    def __init__(self, H):
+        super().__init__()
+        self.H = np.asarray(H, dtype=float)
+        k, n = self.H.shape
+        self.state_input = self.DeclareVectorInputPort(name="state", size=n)
+        self.noise_input = self.DeclareVectorInputPort(name="measurement_noise", size=k)
+        self.z_output = self.DeclareVectorOutputPort(name="z", size=k, calc=self._calc_z)
+
+    def _calc_z(self, context, output: BasicVector):
+        output.SetFromVector(
+            self.H @ self.state_input.Eval(context) + self.noise_input.Eval(context)
+        )
+
+
+def linearized_double_integrator(dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` (2d, 2d), (2d, d) of ``DoubleIntegratorPlant`` by Drake's ``Linearize``."""
+    plant = DoubleIntegratorPlant(dim=dim)
+    ctx = plant.CreateDefaultContext()
+    plant.get_input_port(0).FixValue(ctx, np.zeros(dim))
+    plant.get_input_port(1).FixValue(ctx, np.zeros(2 * dim))
+    lin = Linearize(plant, ctx, input_port_index=plant.get_input_port(0).get_index())
+    return lin.A().copy(), lin.B().copy()
+
+
+class DoubleIntegratorRobot:
+    """A disc/ball robot of ``radius`` (m) with acceleration input in R^d (see module doc).
+
+    ``Q`` (d, d), ``R`` (d, d); ``motion_noise`` (2d, 2d) and ``measurement_noise`` (d, d):
+    symmetric positive semidefinite spectral densities (default 0.01 I each); a singular
+    measurement noise is floored at ``MODEL_NOISE_FLOOR``² × I in the model (the filter needs
+    it definite) and simulated as given. ``noise_scale`` multiplies the noise standard
     deviations (covariances by its square).
     """
 
-    num_states = 4
-    num_inputs = 2
-    num_configurations = 2
-    name = "planar"
+    type_name = "double-integrator"
+    dim = 2
+    lookahead = None
+    linearization_size = 0
+    frame_period = None
+    selector_period = 1.0 / 30.0
 
     def __init__(
         self,
@@ -50,6 +148,7 @@ class PlanarRobot:
         measurement_noise=None,
         noise_scale: float = 1.0,
     ):
+        d = self.dim
         try:
             radius = float(radius)
         except (TypeError, ValueError, OverflowError) as exc:
@@ -57,52 +156,81 @@ class PlanarRobot:
         if not np.isfinite(radius) or radius < 0:
             raise ModelError(f"radius must be finite and >= 0, got {radius!r}")
         self.radius = radius
-        self.noise_scale = _noise_scale(noise_scale)
-        I2 = np.eye(2)
-        self.A = np.block([[np.zeros((2, 2)), I2], [np.zeros((2, 2)), np.zeros((2, 2))]])
-        self.B = np.vstack([np.zeros((2, 2)), I2])
-        self.C = np.hstack([I2, np.zeros((2, 2))])
+        self.noise_scale = validate_noise_scale(noise_scale)
+        name = self.type_name
+        self.A, self.B = linearized_double_integrator(d)
+        Id = np.eye(d)
+        self.C = np.hstack([Id, np.zeros((d, d))])
         self.H = self.C.copy()
-        self.Q = I2 if Q is None else as_matrix(Q, "planar: Q")
-        self.R = I2 if R is None else as_matrix(R, "planar: R")
-        M0 = 0.01 * np.eye(4) if motion_noise is None else motion_noise
-        N0 = 0.01 * np.eye(2) if measurement_noise is None else measurement_noise
-        self.nominal_motion_noise = check_psd(M0, "planar: motion noise M")
-        self.nominal_measurement_noise = check_psd(N0, "planar: measurement noise N")
-        if self.nominal_motion_noise.shape != (4, 4):
-            raise ModelError(
-                f"planar: motion noise M must be 4x4, got {self.nominal_motion_noise.shape}"
-            )
-        if self.nominal_measurement_noise.shape != (2, 2):
-            raise ModelError(
-                "planar: measurement noise N must be 2x2, got "
-                f"{self.nominal_measurement_noise.shape}"
-            )
+        self.Q = Id if Q is None else as_matrix(Q, f"{name}: Q")
+        self.R = Id if R is None else as_matrix(R, f"{name}: R")
+        M0 = 0.01 * np.eye(2 * d) if motion_noise is None else motion_noise
+        N0 = 0.01 * Id if measurement_noise is None else measurement_noise
+        self.nominal_motion_noise = check_psd(M0, f"{name}: motion noise M")
+        self.nominal_measurement_noise = check_psd(N0, f"{name}: measurement noise N")
+        for mat, label, size in (
+            (self.nominal_motion_noise, "motion noise M", 2 * d),
+            (self.nominal_measurement_noise, "measurement noise N", d),
+        ):
+            if mat.shape != (size, size):
+                raise ModelError(f"{name}: {label} must be {size}x{size}, got {mat.shape}")
+        self.num_states = 2 * d
+        self.num_inputs = d
+        self.num_measurements = d
+        self.num_configurations = d
+        self.sensor_groups = {"position": np.arange(d)}
+        self.default_outliers = {"position": POSITION_OUTLIER[:d]}
 
+    # -- scenario configuration ------------------------------------------------------------
+    OPTION_KEYS = ("motion_noise", "measurement_noise")
+
+    @classmethod
+    def from_spec(cls, spec: RobotSpec, *, noise_scale: float, source: str):
+        """The robot a scenario's ``robot:`` mapping asks for; errors name file and field."""
+        unknown = set(spec.options) - set(cls.OPTION_KEYS)
+        if unknown:
+            raise ScenarioError(f"{source}: field 'robot' has unknown keys {sorted(unknown)}")
+        noise = {}
+        for key in cls.OPTION_KEYS:
+            if key in spec.options:
+                try:
+                    noise[key] = check_psd(spec.options[key], f"{source}: field 'robot.{key}'")
+                except LQGObsError as exc:
+                    raise ScenarioError(str(exc)) from exc
+        try:
+            return cls(radius=spec.radius, noise_scale=noise_scale, **noise)
+        except LQGObsError as exc:
+            if isinstance(exc, ScenarioError):
+                raise
+            raise ScenarioError(f"{source}: field 'robot': {exc}") from exc
+
+    # -- the linear Gaussian loop ----------------------------------------------------------
     @property
     def motion_noise(self) -> np.ndarray:
-        """Simulated motion-noise spectral density (4, 4): nominal × noise_scale²."""
+        """Simulated motion-noise spectral density (2d, 2d): nominal × noise_scale²."""
         return self.nominal_motion_noise * self.noise_scale**2
 
     @property
     def measurement_noise(self) -> np.ndarray:
-        """Simulated measurement-noise spectral density (2, 2): nominal × noise_scale²."""
+        """Simulated measurement-noise spectral density (d, d): nominal × noise_scale²."""
         return self.nominal_measurement_noise * self.noise_scale**2
 
     @cached_property
     def model(self) -> LinearGaussianModel:
         """The linear Gaussian model the controller, filter and obstacle are designed for."""
         scale2 = max(self.noise_scale, MODEL_NOISE_FLOOR) ** 2
+        N = self.nominal_measurement_noise * scale2
+        N = N + MODEL_NOISE_FLOOR**2 * np.eye(self.dim) * (np.linalg.eigvalsh(N).min() <= 0)
         return LinearGaussianModel(
             A=self.A,
             B=self.B,
             C=self.C,
             H=self.H,
             motion_noise=self.nominal_motion_noise * scale2,
-            measurement_noise=self.nominal_measurement_noise * scale2,
+            measurement_noise=N,
             Q=self.Q,
             R=self.R,
-            name=self.name,
+            name=self.type_name,
         )
 
     @cached_property
@@ -110,6 +238,126 @@ class PlanarRobot:
         """LQR and Kalman gains and the augmented matrices (computed once, by Drake)."""
         return closed_loop(self.model)
 
+    @cached_property
+    def tables(self) -> PredictionTables:
+        """Prediction tables of the continuous closed loop (``core.prediction``)."""
+        return prediction_tables(self.closed_loop)
+
+    @cached_property
+    def loop_cell(self) -> LoopCell:
+        """The one loop cell of this linear robot (key ``()``)."""
+        return LoopCell((), self.closed_loop, self.tables, self.radius, self.dim)
+
+    def cell_at(self, x_hat) -> LoopCell:
+        """The loop cell at any estimate: the robot is linear (``loop_cell``)."""
+        return self.loop_cell
+
+    def cell_key(self, x_hat) -> tuple:
+        """``()``: a single linear model."""
+        return ()
+
+    def warm_along(self, points) -> int:
+        """Nothing to build ahead (one cell); returns 0."""
+        return 0
+
+    def cell(self, key) -> LoopCell:
+        """The loop cell of ``key`` (only ``()``)."""
+        return self.loop_cell
+
+    def cached_keys(self) -> list:
+        """Keys of the cells built so far: the one cell."""
+        return [()]
+
     def state_from_configuration(self, position) -> np.ndarray:
-        """The steady state at a position (2,): ``(p, 0)`` (4,)."""
-        return np.concatenate([np.asarray(position, dtype=float), np.zeros(2)])
+        """The steady state at a position (d,): ``(p, 0)`` (2d,)."""
+        return np.concatenate([np.asarray(position, dtype=float), np.zeros(self.dim)])
+
+    def initial_state(self, start, start_velocity=None) -> np.ndarray:
+        """``(start, start_velocity)`` (2d,): the state at ``start`` (d,), at rest by default."""
+        v = np.zeros(self.dim) if start_velocity is None else np.asarray(start_velocity, float)
+        return np.concatenate([np.asarray(start, dtype=float), v])
+
+    def configuration(self, states) -> np.ndarray:
+        """Positions (..., d) of states (..., 2d)."""
+        return np.asarray(states)[..., : self.dim]
+
+    def linear_coordinates(self, x_hat) -> np.ndarray:
+        """The state itself: the model is linear about the origin."""
+        return np.asarray(x_hat, dtype=float)
+
+    def controller_gains(self):
+        """``(L, E, x̄, ū)`` of ``u = −L x̂ + E c`` (x̄ = 0, ū = 0)."""
+        loop = self.closed_loop
+        return loop.L, loop.E, np.zeros(self.num_states), np.zeros(self.num_inputs)
+
+    # -- the Drake systems -----------------------------------------------------------------
+    def add_systems(
+        self,
+        builder,
+        *,
+        prefix: str,
+        initial_state,
+        simulated_noise_scale: float,
+        faults=None,
+        noise_sample_period: float = NOISE_SAMPLE_PERIOD,
+    ) -> RobotSystems:
+        """Add ``plant``, ``motion_noise``, ``measurement_noise`` (with their ``_scaling``),
+        ``sensors``, optional ``sensor_faults`` and ``estimator``, named with ``prefix``."""
+        h = noise_sample_period
+        scale2 = float(simulated_noise_scale) ** 2
+        plant = builder.AddNamedSystem(
+            f"{prefix}plant", DoubleIntegratorPlant(dim=self.dim, initial_state=initial_state)
+        )
+        motion = add_noise(
+            builder,
+            f"{prefix}motion_noise",
+            noise_scaling(self.nominal_motion_noise * scale2, h),
+            h,
+        )
+        measurement = add_noise(
+            builder,
+            f"{prefix}measurement_noise",
+            noise_scaling(self.nominal_measurement_noise * scale2, h),
+            h,
+        )
+        sensor = builder.AddNamedSystem(f"{prefix}sensors", PositionSensor(self.H))
+        loop = self.closed_loop
+        estimator = builder.AddNamedSystem(
+            f"{prefix}estimator",
+            SteadyStateKalmanFilterSystem(
+                self.A,
+                self.B,
+                self.H,
+                loop.K,
+                initial_state,
+                innovation_covariance=sampled_innovation_covariance(
+                    self.H, loop.P, loop.model.measurement_noise, h
+                ),
+                sample_period=h,
+            ),
+        )
+        builder.Connect(motion.GetOutputPort("y0"), plant.GetInputPort("motion_noise"))
+        builder.Connect(measurement.GetOutputPort("y0"), sensor.GetInputPort("measurement_noise"))
+        builder.Connect(plant.GetOutputPort("state"), sensor.GetInputPort("state"))
+        z = sensor.GetOutputPort("z")
+        injector = None
+        if faults is not None and faults.sensor_faults:
+            injector = builder.AddNamedSystem(
+                f"{prefix}sensor_faults",
+                SensorFaultInjector(
+                    faults.sensor_faults,
+                    sensor_groups=self.sensor_groups,
+                    default_outliers=self.default_outliers,
+                    period=h,
+                ),
+            )
+            builder.Connect(z, injector.GetInputPort("z"))
+            z = injector.GetOutputPort("z")
+        return RobotSystems(plant, sensor, estimator, z, injector)
+
+
+class PlanarRobot(DoubleIntegratorRobot):
+    """The planar disc robot of the paper (§V-B): d = 2 (see the module doc)."""
+
+    type_name = "planar"
+    dim = 2

@@ -1,4 +1,4 @@
-"""Meshcat drawings of a run, and Graphviz pictures of a diagram's wiring.
+"""Meshcat drawings of a run.
 
 ``draw_run`` adds to a Meshcat scene (and, when given, to the ``MeshcatAnimation`` of a
 recording) everything a recording shows besides Drake's own geometry:
@@ -22,20 +22,13 @@ Everything here runs after a simulation, from a ``RunResult`` and the setup retu
 
 from __future__ import annotations
 
-import hashlib
-import re
-import shutil
-import subprocess
 from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.geometry import Ellipsoid, Meshcat, MeshcatAnimation, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
-if TYPE_CHECKING:
-    from .simulate import RunResult
+from .floorplan import primitive_bounds
 
 PATH_RGBA = Rgba(0.85, 0.1, 0.1, 1.0)
 TRAJECTORY_RGBA = Rgba(0.1, 0.2, 0.8, 1.0)
@@ -65,7 +58,7 @@ class Prediction:
     covariances: np.ndarray
 
 
-def chosen_targets(result: RunResult) -> tuple[np.ndarray, np.ndarray]:
+def chosen_targets(result) -> tuple[np.ndarray, np.ndarray]:
     """The target chosen at each control cycle: ``(times (K−1,) s, targets (K−1, d) m)``.
 
     The target logger publishes at each cycle time just before that cycle's update, so
@@ -75,7 +68,7 @@ def chosen_targets(result: RunResult) -> tuple[np.ndarray, np.ndarray]:
     return result.cycle_times[:-1].copy(), result.targets[1:].copy()
 
 
-def estimate_at(result: RunResult, times) -> np.ndarray:
+def estimate_at(result, times) -> np.ndarray:
     """The estimate x̂ (len(times), n) logged at (or last before) each of ``times`` (s)."""
     times = np.atleast_1d(np.asarray(times, dtype=float))
     idx = np.searchsorted(result.times, times + 1e-9, side="right") - 1
@@ -87,9 +80,8 @@ def predicted_distribution(setup, x_hat, target) -> tuple[np.ndarray, np.ndarray
     constant ``target`` (d,): ``(times (J,) s, means (J, d) m, covariances (J, d, d) m²)`` at
     the finite tabulated times of the setup's LQG-Obstacle.
 
-    A quadrotor setup (one with a linearisation ``cache``) uses the tables of the cell the
-    selector linearised at, in the linear coordinates it tested; otherwise
-    ``setup.obstacle.tables``.
+    The tables are those of the loop cell the selector used at ``x_hat`` (for a relinearised
+    robot, the cell at its position), in the coordinates it tested.
     """
     x_hat = np.asarray(x_hat, dtype=float)
     target = np.asarray(target, dtype=float)
@@ -101,12 +93,8 @@ def predicted_distribution(setup, x_hat, target) -> tuple[np.ndarray, np.ndarray
 
 def _tables_for(setup, x_hat):
     """The prediction tables the selector used at ``x_hat``, and x̂ in their coordinates."""
-    cache = getattr(setup, "cache", None)
-    if cache is None:
-        return setup.obstacle.tables, x_hat
-    from .quadrotor.linearization import to_linear_coordinates
-
-    return cache.cell_at(x_hat[:3]).tables, to_linear_coordinates(x_hat, cache.params)
+    robot = setup.robot
+    return robot.cell_at(x_hat).tables, robot.linear_coordinates(x_hat)
 
 
 def _ellipsoid_radius(setup) -> float:
@@ -114,7 +102,7 @@ def _ellipsoid_radius(setup) -> float:
     return float(setup.obstacle.radius)
 
 
-def predictions(result: RunResult, setup, *, period: float = 1.0) -> list[Prediction]:
+def predictions(result, setup, *, period: float = 1.0) -> list[Prediction]:
     """The selector's predictions at the first cycle and then one cycle about every ``period``
     seconds (the first cycle at or after each multiple of ``period``)."""
     cycle_times, targets = chosen_targets(result)
@@ -189,17 +177,13 @@ def scene_bounds(setup) -> tuple[np.ndarray, np.ndarray]:
 
 def _bounds(obs) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned bounds (lo (3,), hi (3,)) m of one workspace primitive (2-D: z = 0)."""
-    extent = getattr(obs, "radius", None)
-    if extent is None:
-        extent = np.abs(obs.rotation) @ (np.asarray(obs.size) / 2)
-    center = _lift(obs.center)[:, 0]
-    ext = _lift(np.broadcast_to(extent, (obs.dim,)))[:, 0]
-    return center - ext, center + ext
+    lo, hi = primitive_bounds(obs)
+    return _lift(lo)[:, 0], _lift(hi)[:, 0]
 
 
 def see_through(
     meshcat: Meshcat,
-    result: RunResult,
+    result,
     setup,
     *,
     opacity: float = 0.35,
@@ -210,7 +194,7 @@ def see_through(
     ``MeshcatVisualizer``'s; returns the Meshcat paths that were hidden."""
     inspector = setup.scene_graph.model_inspector()
     top = float(np.max(setup.path.points[:, 2], initial=-np.inf))
-    top = max(top, float(np.max(result.positions[:, 2]))) + float(setup.obstacle.robot.radius)
+    top = max(top, float(np.max(result.positions[:, 2]))) + float(setup.robot.radius)
     hidden = []
     for obs, gid in zip(result.scenario.obstacles, setup.obstacle_ids, strict=True):
         path = f"{prefix}/{inspector.GetName(gid)}"
@@ -233,7 +217,7 @@ def set_camera_view(meshcat: Meshcat, setup) -> None:
 
 def draw_run(
     meshcat: Meshcat,
-    result: RunResult,
+    result,
     setup,
     *,
     animation: MeshcatAnimation | None = None,
@@ -258,7 +242,7 @@ def draw_run(
         "/drawing/trajectory", _lift(result.positions[::2]), line_width=2.0, rgba=TRAJECTORY_RGBA
     )
     cycle_times, targets = chosen_targets(result)
-    target_radius = max(0.04, 0.6 * float(setup.obstacle.robot.radius))
+    target_radius = max(0.04, 0.6 * float(setup.robot.radius))
     meshcat.SetObject("/drawing/target", Sphere(target_radius), TARGET_RGBA)
     final = targets[-1] if targets.size else result.targets[-1]
     meshcat.SetTransform("/drawing/target", RigidTransform(_lift(final)[:, 0]))
@@ -294,129 +278,3 @@ def _animate_visibility(animation: MeshcatAnimation, paths, drawn) -> None:
         animation.SetProperty(on, path, "visible", True)
         if off is not None and off > on:
             animation.SetProperty(off, path, "visible", False)
-
-
-# -- Graphviz --------------------------------------------------------------------------------
-_GRAPHVIZ_ID = re.compile(r"\b(clusters|cluster|s|_)(\d+)([a-z]*)\b")
-
-
-def normalised_graphviz(diagram, *, max_depth: int = 1) -> str:
-    """``diagram.GetGraphvizString(max_depth)`` made the same in every process: Drake's
-    per-process system ids renumbered in order of first appearance, and each run of edge
-    lines (which Drake emits in no fixed order) sorted."""
-    text = diagram.GetGraphvizString(max_depth=max_depth)
-    mapping: dict[str, int] = {}
-
-    def renumber(match):
-        number = mapping.setdefault(match.group(2), len(mapping))
-        return f"{match.group(1)}{number}{match.group(3)}"
-
-    lines = _GRAPHVIZ_ID.sub(renumber, text).split("\n")
-    out: list[str] = []
-    edges: list[str] = []
-    for line in lines:
-        if "->" in line:
-            edges.append(line)
-            continue
-        out.extend(sorted(edges))
-        edges = []
-        out.append(line)
-    out.extend(sorted(edges))
-    return "\n".join(out)
-
-
-def dot_executable() -> str:
-    """Path of Graphviz's ``dot``; raises ``FileNotFoundError`` naming the package if absent."""
-    exe = shutil.which("dot")
-    if exe is None:
-        raise FileNotFoundError(
-            "Graphviz 'dot' is not installed (Debian: apt-get install graphviz)"
-        )
-    return exe
-
-
-def source_digest(dot_text: str) -> str:
-    """SHA-256 hex digest of a Graphviz source, as stamped into the SVG rendered from it."""
-    return hashlib.sha256(dot_text.encode("utf-8")).hexdigest()
-
-
-def dot_to_svg(dot_text: str) -> str:
-    """The SVG text that Graphviz ``dot -Tsvg`` renders from ``dot_text``."""
-    return subprocess.run(
-        [dot_executable(), "-Tsvg"], input=dot_text, capture_output=True, text=True, check=True
-    ).stdout
-
-
-def diagram_svg(diagram, *, max_depth: int = 1) -> str:
-    """The wiring of ``diagram`` as SVG text (for ``IPython.display.SVG`` in a notebook)."""
-    return dot_to_svg(normalised_graphviz(diagram, max_depth=max_depth))
-
-
-def render_graphviz(dot_text: str, svg_path: str | Path) -> Path:
-    """Render ``dot_text`` to ``svg_path`` with ``dot -Tsvg`` and write the source beside it
-    (same name, ``.dot``). The SVG carries ``<!-- source-sha256: ... -->`` of that source."""
-    from .simulate import write_atomically
-
-    svg_path = Path(svg_path)
-    svg = dot_to_svg(dot_text)
-    stamp = f"<!-- source-sha256: {source_digest(dot_text)} -->\n"
-    head, sep, tail = svg.partition("<svg")
-    write_atomically(svg_path.with_suffix(".dot"), dot_text)
-    write_atomically(svg_path, head + stamp + sep + tail)
-    return svg_path
-
-
-# -- matplotlib ------------------------------------------------------------------------------
-def plot_scene_2d(ax, scenario, *, z: float | None = None, color: str = "0.55") -> None:
-    """Draw a scenario's obstacles, guiding path, start and goal on matplotlib axes ``ax``
-    (x, y in m). For a 3-D scenario, the obstacles are cut by the horizontal plane at height
-    ``z`` (m; default: the guiding path's mean height), the view of a floor plan."""
-    from matplotlib.patches import Circle, Polygon
-    from scipy.spatial import ConvexHull
-
-    from .core.geometry import Ball
-
-    path = np.asarray(scenario.path, dtype=float)
-    if scenario.dim == 3 and z is None:
-        z = float(path[:, 2].mean())
-    for obs in scenario.obstacles:
-        if isinstance(obs, Ball):
-            r2 = obs.radius**2 - (0.0 if obs.dim == 2 else (z - obs.center[2]) ** 2)
-            if r2 > 0:
-                ax.add_patch(Circle(obs.center[:2], np.sqrt(r2), color=color, lw=0))
-            continue
-        corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * obs.dim)).reshape(obs.dim, -1).T
-        world = obs.center + (corners * obs.half_size) @ obs.rotation.T
-        if obs.dim == 3:
-            lo, hi = _bounds(obs)
-            if not lo[2] <= z <= hi[2]:
-                continue
-        hull = world[ConvexHull(world[:, :2]).vertices, :2]
-        ax.add_patch(Polygon(hull, closed=True, color=color, lw=0))
-    ax.plot(path[:, 0], path[:, 1], color="C3", ls="--", lw=1.0, label="guiding path")
-    ax.plot(*scenario.start[:2], "ko", ms=4)
-    ax.plot(*scenario.goal[:2], "k*", ms=9)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-
-
-def draw_scenario_diagram(scenario_name: str, out_dir, *, run_seconds: float = 1.0) -> Path:
-    """Build a scenario's diagram, run it ``run_seconds`` s (seed 0), and draw its wiring.
-
-    Writes ``OUT_DIR/<scenario>.dot`` (normalised Graphviz source) and ``<scenario>.svg``;
-    returns the ``.svg`` path. The scripts in ``diagrams/`` call this.
-    """
-    from pydrake.common import RandomGenerator
-    from pydrake.systems.analysis import Simulator
-
-    from .diagram import build_diagram
-    from .scenario import load_scenario
-
-    diagram, _ = build_diagram(load_scenario(scenario_name))
-    simulator = Simulator(diagram)
-    diagram.SetRandomContext(simulator.get_mutable_context(), RandomGenerator(0))
-    simulator.AdvanceTo(run_seconds)
-    clearance = diagram.GetOutputPort("clearance").Eval(simulator.get_context())[0]
-    print(f"{scenario_name}: ran {run_seconds} s, clearance {clearance:.3f} m")
-    return render_graphviz(normalised_graphviz(diagram), Path(out_dir) / f"{scenario_name}.svg")

@@ -1,4 +1,4 @@
-"""The 13-D quadrotor of SPEC §5: constants, dynamics and sensors (scalar-convertible systems)."""
+"""The 13-D quadrotor of the paper (§V-C): constants, dynamics, sensors, linearisation, cells."""
 
 from .params import (
     MEAS_ACCEL,

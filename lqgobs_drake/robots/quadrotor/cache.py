@@ -8,25 +8,23 @@ are the same at every hover, and only the camera rows of H change with the posit
 posterior covariance P⁺, the sampled-data prediction tables and an ``LQGObstacle`` that shares
 them. What the quantisation costs is measured in ``tests/test_quadrotor_model.py``.
 
-``LinearizedCell`` is the "robot" an ``LQGObstacle`` expects: ``closed_loop`` (a ``ClosedLoop``
-whose ``K`` is the *discrete filter-form* gain and ``P`` the posterior covariance P⁺; its
-``A_aug``/``B_aug``/``M_aug`` are the between-frame flow, without the frame's update, so do not
-feed it to ``prediction.prediction_tables`` — the cell's own ``tables`` are the right ones),
-``radius`` and ``num_configurations``.
+A cell's ``closed_loop`` is a ``ClosedLoop`` whose ``K`` is the *discrete filter-form* gain and
+``P`` the posterior covariance P⁺; its ``A_aug``/``B_aug``/``M_aug`` are the between-frame flow,
+without the frame's update, so do not feed it to ``prediction.prediction_tables``: the cell's
+own ``tables`` (``core.sampled_data``) are the right ones. The cache knows nothing of the
+obstacles: the selector's policy builds the LQG-Obstacle of each cell for the world it sees.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ModelError
-from ..core.geometry import Ball, Box
-from ..core.linear import ClosedLoop, LinearGaussianModel
-from ..core.obstacle import LQGObstacle
-from ..core.prediction import PredictionTables, discrete_step
+from ...core.linear import ClosedLoop, LinearGaussianModel
+from ...core.prediction import PredictionTables, discrete_step
+from ...core.sampled_data import between_frames_step, sampled_data_tables
+from ...errors import ModelError
 from .linearization import (
     C_POSITION,
     QUADROTOR_Q,
@@ -41,9 +39,7 @@ from .linearization import (
     kalman_from_discrete,
     linearize_hover,
 )
-from .obstacle import CulledLQGObstacle
 from .params import QuadrotorParams
-from .tables import between_frames_step, sampled_data_tables
 
 #: Default cell size of the linearisation grid, m.
 DEFAULT_CELL_SIZE = 0.5
@@ -61,9 +57,6 @@ class LinearizedCell:
     kalman: DiscreteKalman
     closed_loop: ClosedLoop
     tables: PredictionTables
-    obstacle: LQGObstacle
-    radius: float
-    num_configurations: int = 3
 
     @property
     def position(self) -> np.ndarray:
@@ -79,19 +72,15 @@ class LinearizedCell:
 class LinearizationCache:
     """Cells of the linearisation grid, built on first use (see module doc).
 
-    ``obstacles``: workspace primitives (``Sphere``/``Box``, 3-D); ``radius`` (m) the robot's;
-    ``p``, ``bound``: the LQG-Obstacle's; ``noise_scale`` multiplies the noise stds of
-    ``params``; ``frame_period`` (s) is the estimator's update period (the camera's).
-    ``hits`` and ``misses`` count ``cell`` calls.
+    ``noise_scale`` multiplies the noise stds of ``params``; ``cell_size`` (m) is the grid's;
+    ``Q``, ``R``, ``regularization`` the LQR weights; ``horizon`` (s) of the tables (None:
+    from the loop's slowest mode). ``hits`` and ``misses`` count ``cell`` calls. A cache is
+    owned by its ``QuadrotorRobot``; share the robot to share its cells between runs.
     """
 
     def __init__(
         self,
-        obstacles: Sequence[Ball | Box],
         *,
-        radius: float,
-        p: float = 0.03,
-        bound: str = "ellipsoid",
         noise_scale: float = 1.0,
         params: QuadrotorParams | None = None,
         cell_size: float = DEFAULT_CELL_SIZE,
@@ -101,10 +90,6 @@ class LinearizationCache:
         horizon: float | None = None,
     ):
         self.params = QuadrotorParams() if params is None else params
-        self.obstacles = list(obstacles)
-        self.radius = float(radius)
-        self.p = p
-        self.bound = bound
         try:
             scale = float(noise_scale)
         except (TypeError, ValueError) as exc:
@@ -147,6 +132,10 @@ class LinearizationCache:
     def key_position(self, key) -> np.ndarray:
         """The hover position (3,) of a cell key, m."""
         return np.asarray(key, dtype=float) * self.cell_size
+
+    def keys(self) -> list:
+        """Keys of the cells built so far."""
+        return list(self._cells)
 
     def __len__(self) -> int:
         return len(self._cells)
@@ -244,52 +233,4 @@ class LinearizationCache:
             B_aug=np.vstack([BE, BE]),
             M_aug=np.block([[density, Z], [Z, Z]]),
         )
-        cell = LinearizedCell(key, lin, kf, loop, tables, None, self.radius)  # type: ignore[arg-type]
-        cell.obstacle = CulledLQGObstacle(
-            cell, self.obstacles, p=self.p, bound=self.bound, tables=tables
-        )
-        return cell
-
-
-_SHARED: dict = {}
-#: How many caches ``shared_cache`` keeps (least recently used are dropped).
-SHARED_CACHE_SIZE = 8
-
-
-def _obstacle_signature(obs) -> tuple:
-    if isinstance(obs, Box):
-        return ("box", obs.center.tobytes(), obs.size.tobytes(), obs.rotation.tobytes())
-    return ("ball", obs.center.tobytes(), float(obs.radius))
-
-
-def shared_cache(
-    obstacles: Sequence[Ball | Box],
-    *,
-    radius: float,
-    p: float,
-    bound: str,
-    noise_scale: float,
-    params: QuadrotorParams,
-) -> LinearizationCache:
-    """A ``LinearizationCache`` shared by every diagram of the same settings in this process.
-
-    The cells are a pure function of these arguments, so runs of one scenario with different
-    seeds can share them (a cell takes ~40 ms to build; a cache hit ~10 µs).
-    """
-    key = (
-        tuple(_obstacle_signature(o) for o in obstacles),
-        float(radius),
-        float(p),
-        str(bound),
-        float(noise_scale),
-        params,
-    )
-    cache = _SHARED.pop(key, None)
-    if cache is None:
-        cache = LinearizationCache(
-            obstacles, radius=radius, p=p, bound=bound, noise_scale=noise_scale, params=params
-        )
-    _SHARED[key] = cache
-    while len(_SHARED) > SHARED_CACHE_SIZE:
-        _SHARED.pop(next(iter(_SHARED)))
-    return cache
+        return LinearizedCell(key, lin, kf, loop, tables)

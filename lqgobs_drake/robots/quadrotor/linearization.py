@@ -1,4 +1,4 @@
-"""Linear models of the quadrotor about hover (SPEC §4, §5), from Drake's linearisation.
+"""Linear models of the quadrotor about hover (docs/method.md §5, §6), from Drake's linearisation.
 
 Absolute coordinates. Hover at any position ``p₀`` is a steady state, ``x̄(p₀) = (p₀, 0, 0, 0,
 m g)`` with ``ū = (0, 0, 0, m g)``, and the dynamics do not depend on the position: ∂f/∂p = 0, so
@@ -18,13 +18,13 @@ Only the camera rows of H depend on the position (the image position and apparen
 ball seen from ``p_bar``); the Kalman gain and prediction tables are therefore cached per
 position cell (``cache.py``), while the LQR gains (A, B, Q, R only) are computed once.
 
-Cost. ``QUADROTOR_Q`` weighs the position error only (SPEC §1's pure configuration cost), with
-the vertical axis four times stiffer than the horizontal ones: altitude is held by the fast
-thrust loop, and a stiff altitude hold keeps the unmodelled height loss of a banked turn small.
-``(A, Q^½ C)`` is not detectable: the yaw angle r_z is an undamped integrator that the position
-never sees, so the CARE has no stabilising solution. ``REGULARIZING_STATE_COST`` = 1e-3 on
-every non-position state makes it detectable; it places the yaw mode at −0.022 s⁻¹ (a ~45 s time
-constant, irrelevant to the position) and moves the other closed-loop poles by < 1 %.
+Cost. ``QUADROTOR_Q`` weighs the position error only (a pure configuration cost, docs/method.md
+§1), with the vertical axis four times stiffer than the horizontal ones: altitude is held by the
+fast thrust loop, and a stiff altitude hold keeps the unmodelled height loss of a banked turn
+small. ``(A, Q^½ C)`` is not detectable: the yaw angle r_z is an undamped integrator that the
+position never sees, so the CARE has no stabilising solution. ``REGULARIZING_STATE_COST`` = 1e-3
+on every non-position state makes it detectable; it places the yaw mode at −0.032 s⁻¹ (a ~32 s
+time constant, irrelevant to the position) and moves the other closed-loop poles by < 1 %.
 """
 
 from __future__ import annotations
@@ -37,9 +37,9 @@ from pydrake.math import DiscreteAlgebraicRiccatiEquation
 from pydrake.systems.controllers import LinearQuadraticRegulator
 from pydrake.systems.primitives import Linearize
 
-from ..errors import ModelError, NumericalError
-from ..core.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
-from ..core.prediction import discrete_step
+from ...core.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
+from ...core.prediction import discrete_step
+from ...errors import ModelError, NumericalError
 from .params import MEASUREMENT_SIZE, MOTION_NOISE_SIZE, QuadrotorParams
 from .plant import STATE_PHI, STATE_SIZE, QuadrotorPlant, hover_state
 from .sensors import QuadrotorSensors

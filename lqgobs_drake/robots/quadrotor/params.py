@@ -1,9 +1,9 @@
-"""Every constant of the 13-D quadrotor model (SPEC §5), in one documented place.
+"""Every constant of the 13-D quadrotor model (docs/method.md §6), in one documented place.
 
 Frames and units: the world frame is the lab's, x east, y north, z up (m); the body frame is
 the robot's, z along the rotor thrust. ``R = exp([r])`` maps body to world coordinates. The
 paper (an AscTec Research Pilot) prints no constants; the values below are plausible ones,
-with mass, drag and force lag from related work of the same group (SPEC §5).
+with mass, drag and force lag from related work of the same group (docs/method.md §6).
 
 Noise conventions (read before using the covariances):
 
@@ -15,7 +15,7 @@ Noise conventions (read before using the covariances):
   IMU stds are those of a reading low-pass filtered to that rate). The equivalent
   continuous-time spectral density is ``N_d / sample_rate``.
 * ``scale`` arguments multiply every standard deviation, i.e. covariances by ``scale**2``
-  (SPEC §6: 0, 1, 2, 5 x the realistic noise).
+  (the paper §V: 0, 1, 2, 5 x the realistic noise).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# Ordering of the motion-noise vector (an input of the plant, SPEC §5 "V = df/dm").
+# Ordering of the motion-noise vector (an input of the plant, docs/method.md §6 "V = df/dm").
 MOTION_NOISE_SIZE = 7
 NOISE_ACCEL = slice(0, 3)  # added to v-dot, m/s^2 (world frame)
 NOISE_ANG_ACCEL = slice(3, 6)  # added to w-dot, rad/s^2 (body frame)
@@ -53,7 +53,7 @@ _K_D_DEFAULT = _unit((0.0, np.cos(_INCLINATION), -np.sin(_INCLINATION)))
 
 @dataclass(frozen=True)
 class QuadrotorParams:
-    """Physical, sensor and noise constants of the quadrotor of SPEC §5.
+    """Physical, sensor and noise constants of the quadrotor of docs/method.md §6.
 
     Dynamics and geometry:
         m: mass, kg (0.5).
@@ -188,6 +188,6 @@ class QuadrotorParams:
     def measurement_noise_spectral_density(self, scale: float = 1.0) -> np.ndarray:
         """Continuous-time spectral density (13, 13) equivalent to N_d: ``N_d / sample_rate``.
 
-        Use this one with a continuous-time Kalman filter (SPEC §1).
+        Use this one with a continuous-time Kalman filter (docs/method.md §1).
         """
         return self.measurement_noise_covariance(scale) / self.sample_rate

@@ -1,4 +1,4 @@
-"""The 13-D quadrotor of SPEC §5: pure-numpy dynamics and a scalar-convertible Drake plant.
+"""The 13-D quadrotor (docs/method.md §6): numpy dynamics and a scalar-convertible Drake plant.
 
 State ``x = (p, v, r, w, phi)`` (13,): world position p (m), world velocity v (m/s), rotation
 vector r (rad; ``R = exp([r])`` maps body to world), **body-frame** angular velocity w (rad/s)
@@ -7,7 +7,7 @@ and force (N). Motion noise ``m`` (7,), ordered as in :mod:`.params`: world acce
 m/s^2), body angular acceleration (3, rad/s^2), force rate (1, N/s), each added to the
 corresponding rate (so ``V = df/dm`` is constant, :func:`motion_noise_input_matrix`).
 
-Angular-velocity convention: SPEC's ``r-dot = w + [r] w / 2 + (1 - (|r|/2)/tan(|r|/2)) [r]^2 w
+Angular-velocity convention: The model's ``r-dot = w + [r] w / 2 + (1 - (|r|/2)/tan(|r|/2)) [r]^2 w
 / |r|^2`` is the inverse *right* Jacobian of SO(3), i.e. ``d/dt exp([r]) = exp([r]) [w]`` with w
 in the body frame (checked numerically in ``tests/test_quadrotor_plant.py``). That is the frame
 in which the gyro reads w and in which ``R^T`` expresses the accelerometer and magnetometer.
@@ -174,7 +174,8 @@ def rotate(r, v, transpose: bool = False) -> np.ndarray:
 
 
 def rotation_vector_rate(r, w) -> np.ndarray:
-    """SPEC §5's ``r-dot`` (..., 3) for rotation vector r and body angular velocity w (..., 3)."""
+    """The model's ``r-dot`` (..., 3) for rotation vector r and body angular velocity w (..., 3)
+    (docs/method.md §6)."""
     r = np.asarray(r)
     w = np.asarray(w)
     c = _kinematic_coefficient(_dot(r, r))[..., None]
@@ -254,7 +255,7 @@ def motion_noise_input_matrix() -> np.ndarray:
 
 
 def quadrotor_dynamics(x, u, m_noise=None, params: QuadrotorParams | None = None) -> np.ndarray:
-    """State rate ``x-dot = f(x, u, m)`` of SPEC §5 (..., 13).
+    """State rate ``x-dot = f(x, u, m)`` of docs/method.md §6 (..., 13).
 
     Args:
         x: state (..., 13) = (p, v, r, w, phi).

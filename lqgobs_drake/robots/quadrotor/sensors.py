@@ -1,4 +1,4 @@
-"""The quadrotor's sensors of SPEC §5: pure-numpy measurement model and a Drake system.
+"""The quadrotor's sensors of docs/method.md §6: pure-numpy measurement model and a Drake system.
 
 Measurement ``z`` (13,), ordered as in :mod:`.params`:
 

@@ -1,0 +1,1 @@
+"""Analysis: the brute-force baseline, benchmarks and seeded sweeps."""

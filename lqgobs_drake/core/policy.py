@@ -1,0 +1,138 @@
+"""One control cycle's numerics, the same for every robot (free of any simulation).
+
+``SelectionPolicy(robot, path, p=, bound=)`` is what the diagram's selector calls each cycle:
+``policy(x_hat, last_target, world, covariance=None) -> Selection``. It asks the robot model
+for the loop cell at the estimate (a single linear model, or a relinearisation cached per
+position cell), builds (and memoises per cell and world) the ``LQGObstacle`` of the world's
+primitives, offers the guiding-path candidates within the robot's look-ahead, and runs
+``selection.select_target``. The ``Selection`` carries the cell key, which a relinearised
+robot's estimator applies at its next update.
+
+``covariance``: the estimate's actual error covariance P (n, n) when the estimator runs
+degraded (after a sensor fault); the tables' Σ_q(t_j) = C̃ Y_j C̃ᵀ is linear in the initial
+``Y_0 = diag(P, 0)``, so it gains ``C̃ F^j diag(P − P_cell, 0) F^jᵀ C̃ᵀ`` with F the tables'
+one-step transition: targets chosen during an outage are certified for the estimate the
+robot really has (``docs/method.md``, "Faults").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import LQGObsError
+from .obstacle import LQGObstacle
+from .prediction import PredictionTables
+from .selection import GuidingPath, Selection, select_target
+
+#: How many (cell, world) LQG-Obstacles a policy memoises.
+MEMO_SIZE = 256
+
+
+@dataclass(frozen=True)
+class World:
+    """The obstacles a selector sees in one cycle: workspace ``primitives`` (not grown) and a
+    ``version`` that changes whenever a primitive's pose does (0 for a static world)."""
+
+    primitives: tuple
+    version: object = 0
+
+
+def initial_covariance_rows(tables: PredictionTables, C: np.ndarray) -> np.ndarray:
+    """(C̃ F^j)[:, :n] (J − 1, d, n): how an initial estimation error reaches the configuration
+    at each finite tabulated time (``C`` (d, n), F the tables' one-step transition)."""
+    F = tables.step[0]
+    n = F.shape[0] // 2
+    Ct = np.hstack([np.asarray(C, dtype=float), np.zeros((C.shape[0], n))])
+    rows = np.empty((tables.num_times - 1, C.shape[0], n))
+    for j in range(rows.shape[0]):
+        rows[j] = Ct[:, :n]
+        Ct = Ct @ F
+    return rows
+
+
+def tables_with_initial_covariance(tables, rows, P_nominal, P) -> PredictionTables:
+    """``tables`` with Σ_q(t_j) for the initial covariance ``P`` (n, n) instead of
+    ``P_nominal``; ``rows`` from ``initial_covariance_rows``. The ∞ entry is unchanged."""
+    dP = np.asarray(P, dtype=float) - np.asarray(P_nominal, dtype=float)
+    sigma = tables.Sigma_q.copy()
+    sigma[:-1] += np.einsum("jan,nm,jbm->jab", rows, dP, rows)
+    sigma = 0.5 * (sigma + np.swapaxes(sigma, 1, 2))
+    return dataclasses.replace(tables, Sigma_q=sigma)
+
+
+class SelectionPolicy:
+    """Target selection for ``robot`` (a ``robots.RobotModel``) along ``path``.
+
+    ``p``, ``bound``: the LQG-Obstacle's. ``lookahead`` (m; default the robot's): only the
+    candidates within this distance of the estimated configuration are offered (at least the
+    nearest). The memo of LQG-Obstacles and covariance rows is keyed by (cell, world version)
+    and changes no answer.
+    """
+
+    def __init__(self, robot, path: GuidingPath, *, p: float, bound: str, lookahead=None):
+        self.robot = robot
+        self.path = path
+        self.p = p
+        self.bound = bound
+        look = robot.lookahead if lookahead is None else lookahead
+        if look is not None and not float(look) > 0:
+            raise LQGObsError(f"lookahead must be > 0 m, got {look!r}")
+        self.lookahead = None if look is None else float(look)
+        self._memo: OrderedDict = OrderedDict()
+        self._rows: dict = {}
+
+    def obstacle(self, cell, world: World) -> LQGObstacle:
+        """The LQG-Obstacle of ``world`` for the loop ``cell`` (memoised)."""
+        key = (cell.key, world.version, len(world.primitives))
+        found = self._memo.get(key)
+        if found is not None:
+            self._memo.move_to_end(key)
+            return found
+        built = LQGObstacle(cell, world.primitives, p=self.p, bound=self.bound, tables=cell.tables)
+        self._memo[key] = built
+        while len(self._memo) > MEMO_SIZE:
+            self._memo.popitem(last=False)
+        return built
+
+    def warm(self, world: World) -> int:
+        """Build the LQG-Obstacles of ``world`` for every loop cell the robot has built (after
+        ``robot.warm_along``), so that cycles along the path find them; returns how many."""
+        keys = self.robot.cached_keys()
+        for key in keys:
+            self.obstacle(self.robot.cell(key), world)
+        return len(keys)
+
+    def degraded_obstacle(self, cell, world: World, covariance) -> LQGObstacle:
+        """The LQG-Obstacle of ``cell`` for an estimate of error covariance ``covariance``."""
+        rows = self._rows.get(cell.key)
+        if rows is None:
+            rows = initial_covariance_rows(cell.tables, cell.closed_loop.model.C)
+            self._rows[cell.key] = rows
+        tables = tables_with_initial_covariance(cell.tables, rows, cell.closed_loop.P, covariance)
+        return LQGObstacle(cell, world.primitives, p=self.p, bound=self.bound, tables=tables)
+
+    def offered(self, position) -> np.ndarray:
+        """Indices (ascending) of the path candidates offered at ``position`` (d,)."""
+        cands = self.path.candidates
+        if self.lookahead is None:
+            return np.arange(cands.shape[0])
+        dist = np.linalg.norm(cands - np.asarray(position, dtype=float)[None, :], axis=1)
+        idx = np.flatnonzero(dist <= self.lookahead)
+        return idx if idx.size else np.array([int(np.argmin(dist))])
+
+    def __call__(self, x_hat, last_target, world: World, covariance=None) -> Selection:
+        """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,)."""
+        cell = self.robot.cell_at(x_hat)
+        if covariance is None:
+            obstacle = self.obstacle(cell, world)
+        else:
+            obstacle = self.degraded_obstacle(cell, world, covariance)
+        x_lin = self.robot.linear_coordinates(x_hat)
+        idx = self.offered(self.robot.configuration(x_hat))
+        sel = select_target(obstacle, self.path.candidates[idx], x_lin, last_target)
+        index = int(idx[sel.index]) if sel.index >= 0 else -1
+        return dataclasses.replace(sel, index=index, key=cell.key)

@@ -1,0 +1,180 @@
+"""The world in Drake's ``SceneGraph``: obstacles and robots as geometry, and back again.
+
+The ``SceneGraph`` is the one home of the obstacles. ``register_obstacles`` puts a
+scenario's primitives in it (planar ones extruded into slabs about z = 0, discs as
+cylinders, so that 3-D queries at z = 0 give the planar distances); ``ObstacleReader`` reads
+them back as ``core.geometry`` primitives from a ``QueryObject`` (anchored geometry once,
+geometry on moving frames at every read), which is how the selector sees the world each cycle;
+``drake_shape_and_pose`` is the one conversion from a primitive to a Drake shape and pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Box as DrakeBox
+from pydrake.geometry import (
+    Cylinder,
+    GeometryFrame,
+    GeometryInstance,
+    MakePhongIllustrationProperties,
+    ProximityProperties,
+    Role,
+    SceneGraph,
+)
+from pydrake.geometry import Sphere as DrakeSphere
+from pydrake.math import RigidTransform, RotationMatrix
+
+from .core.geometry import Ball, Box, Disc, Sphere
+from .core.policy import World
+from .errors import LQGObsError
+
+#: Height (m) of the slab by which a planar scenario's 2-D obstacles are extruded in Drake.
+PLANAR_EXTRUSION = 0.5
+OBSTACLE_COLOR = (0.55, 0.55, 0.6, 1.0)
+ROBOT_COLOR = (0.15, 0.35, 0.85, 1.0)
+#: Name of the SceneGraph source that owns the scenario's obstacles.
+OBSTACLE_SOURCE = "obstacles"
+
+
+def drake_shape_and_pose(obs: Ball | Box, dim: int):
+    """Drake shape and world pose of a primitive of a ``dim``-D world (planar: a slab of
+    ``PLANAR_EXTRUSION`` m about z = 0)."""
+    if isinstance(obs, Box):
+        if dim == 2:
+            yaw = float(np.arctan2(obs.rotation[1, 0], obs.rotation[0, 0]))
+            shape = DrakeBox(obs.size[0], obs.size[1], PLANAR_EXTRUSION)
+            pose = RigidTransform(RotationMatrix.MakeZRotation(yaw), [*obs.center, 0.0])
+        else:
+            shape = DrakeBox(*obs.size)
+            pose = RigidTransform(RotationMatrix(obs.rotation), obs.center)
+        return shape, pose
+    if dim == 2:
+        return Cylinder(obs.radius, PLANAR_EXTRUSION), RigidTransform([*obs.center, 0.0])
+    return DrakeSphere(obs.radius), RigidTransform(obs.center)
+
+
+def primitive_from_shape(shape, X: RigidTransform, dim: int, name: str = "geometry"):
+    """The ``Disc``/``Sphere``/``Box`` of a Drake shape at world pose ``X`` in a ``dim``-D
+    world (planar: boxes and z-aligned cylinders, projected onto z = 0)."""
+    R = X.rotation().matrix()
+    t = X.translation()
+    if isinstance(shape, DrakeBox):
+        size = np.array([shape.width(), shape.depth(), shape.height()])
+        if dim == 2:
+            if not np.allclose(R[2], [0, 0, 1], atol=1e-9):
+                raise LQGObsError(f"geometry {name!r} is tilted out of the plane")
+            return Box(t[:2], size[:2], rotation=R[:2, :2])
+        return Box(t, size, rotation=R)
+    if isinstance(shape, Cylinder) and dim == 2:
+        if not np.allclose(R[2], [0, 0, 1], atol=1e-9):
+            raise LQGObsError(f"geometry {name!r} is tilted out of the plane")
+        return Disc(t[:2], shape.radius())
+    if isinstance(shape, DrakeSphere) and dim == 3:
+        return Sphere(t, shape.radius())
+    raise LQGObsError(
+        f"geometry {name!r}: {type(shape).__name__} is not supported for a {dim}-D robot"
+    )
+
+
+def register_obstacles(scene_graph: SceneGraph, obstacles, dim: int) -> list:
+    """Register ``obstacles`` (primitives) as anchored geometry of the source
+    ``OBSTACLE_SOURCE`` with proximity and illustration roles; returns their geometry ids."""
+    source = scene_graph.RegisterSource(OBSTACLE_SOURCE)
+    ids = []
+    for i, obs in enumerate(obstacles):
+        shape, pose = drake_shape_and_pose(obs, dim)
+        gid = scene_graph.RegisterAnchoredGeometry(
+            source, GeometryInstance(pose, shape, f"obstacle_{i}")
+        )
+        scene_graph.AssignRole(source, gid, ProximityProperties())
+        scene_graph.AssignRole(source, gid, MakePhongIllustrationProperties(OBSTACLE_COLOR))
+        ids.append(gid)
+    return ids
+
+
+@dataclass
+class RobotGeometry:
+    """A robot's geometry in the SceneGraph: its source, frame and sphere (the proximity
+    geometry id is None for a point robot, whose 5 cm sphere is only drawn)."""
+
+    source_id: object
+    frame_id: object
+    geometry_id: object | None
+
+
+def register_robot(scene_graph: SceneGraph, name: str, radius: float) -> RobotGeometry:
+    """Register a robot of ``radius`` (m) as a sphere on its own frame, source ``name``."""
+    source = scene_graph.RegisterSource(name)
+    frame = scene_graph.RegisterFrame(source, GeometryFrame(name))
+    shape = DrakeSphere(radius if radius > 0 else 0.05)
+    gid = scene_graph.RegisterGeometry(
+        source, frame, GeometryInstance(RigidTransform(), shape, name)
+    )
+    scene_graph.AssignRole(source, gid, MakePhongIllustrationProperties(ROBOT_COLOR))
+    if radius > 0:
+        scene_graph.AssignRole(source, gid, ProximityProperties())
+        return RobotGeometry(source, frame, gid)
+    return RobotGeometry(source, frame, None)
+
+
+def obstacles_from_scene_graph(scene_graph_or_inspector, dim: int) -> list[Ball | Box]:
+    """The anchored proximity geometry of a ``SceneGraph`` (or its inspector) as primitives."""
+    inspector = (
+        scene_graph_or_inspector.model_inspector()
+        if isinstance(scene_graph_or_inspector, SceneGraph)
+        else scene_graph_or_inspector
+    )
+    world = inspector.world_frame_id()
+    return [
+        primitive_from_shape(
+            inspector.GetShape(g), inspector.GetPoseInFrame(g), dim, inspector.GetName(g)
+        )
+        for g in inspector.GetAllGeometryIds(Role.kProximity)
+        if inspector.GetFrameId(g) == world
+    ]
+
+
+class ObstacleReader:
+    """Reads the obstacles of a ``dim``-D world from a ``QueryObject``.
+
+    ``geometry_ids``: the obstacles' proximity geometry (anchored or on moving frames; robots
+    excluded). Anchored ones are converted once; moving ones are re-posed at every ``read``
+    (``QueryObject.GetPoseInWorld``). ``read`` returns a ``core.policy.World`` whose
+    ``version`` changes exactly when a pose does. The memo of the anchored primitives is a
+    pure function of the geometry, so repeated reads give the same answer.
+    """
+
+    def __init__(self, geometry_ids, dim: int):
+        self.geometry_ids = list(geometry_ids)
+        self.dim = int(dim)
+        self._anchored: tuple | None = None
+        self._static: World | None = None
+
+    def read(self, query) -> World:
+        """The world (primitives in the order of ``geometry_ids``) that ``query`` sees."""
+        inspector = query.inspector()
+        if self._anchored is None:
+            world = inspector.world_frame_id()
+            anchored, moving = [], []
+            for i, gid in enumerate(self.geometry_ids):
+                if inspector.GetFrameId(gid) == world:
+                    X = inspector.GetPoseInFrame(gid)
+                    shape = inspector.GetShape(gid)
+                    anchored.append((i, primitive_from_shape(shape, X, self.dim, str(gid))))
+                else:
+                    moving.append((i, gid))
+            self._anchored = (tuple(anchored), tuple(moving))
+        anchored, moving = self._anchored
+        if not moving:
+            if self._static is None:
+                self._static = World(tuple(p for _, p in anchored), version=0)
+            return self._static
+        placed = dict(anchored)
+        poses = []
+        for i, gid in moving:
+            X = query.GetPoseInWorld(gid)
+            placed[i] = primitive_from_shape(inspector.GetShape(gid), X, self.dim, str(gid))
+            poses.append(X.GetAsMatrix34().tobytes())
+        return World(tuple(placed[i] for i in range(len(self.geometry_ids))), hash(tuple(poses)))

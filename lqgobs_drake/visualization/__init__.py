@@ -1,0 +1,1 @@
+"""Visualisation: Meshcat recordings, Graphviz pictures of diagrams, matplotlib plots."""
