@@ -6,7 +6,7 @@ are the same at every hover, and only the camera rows of H change with the posit
 (default 0.5 m): an estimate is linearised at hover over the nearest grid point (at most
 ``cell_size / 2`` per axis away), and per grid point it keeps the discrete Kalman gain, the
 posterior covariance P⁺, the sampled-data prediction tables and an ``LQGObstacle`` that shares
-them. What the quantisation costs is measured in ``tests/test_quadrotor_model.py``.
+them. What the quantisation costs is measured in ``tests/robots/test_quadrotor_model.py``.
 
 A cell's ``closed_loop`` is a ``ClosedLoop`` whose ``K`` is the *discrete filter-form* gain and
 ``P`` the posterior covariance P⁺; its ``A_aug``/``B_aug``/``M_aug`` are the between-frame flow,

@@ -9,8 +9,9 @@ corresponding rate (so ``V = df/dm`` is constant, :func:`motion_noise_input_matr
 
 Angular-velocity convention: The model's ``r-dot = w + [r] w / 2 + (1 - (|r|/2)/tan(|r|/2)) [r]^2 w
 / |r|^2`` is the inverse *right* Jacobian of SO(3), i.e. ``d/dt exp([r]) = exp([r]) [w]`` with w
-in the body frame (checked numerically in ``tests/test_quadrotor_plant.py``). That is the frame
-in which the gyro reads w and in which ``R^T`` expresses the accelerometer and magnetometer.
+in the body frame (checked numerically in ``tests/robots/test_quadrotor_plant.py``). That is
+the frame in which the gyro reads w and in which ``R^T`` expresses the accelerometer and
+magnetometer.
 
 The helpers work on float arrays and on object arrays of ``AutoDiffXd`` alike, and on batches:
 any leading axes broadcast, the last axis is the vector's. Near ``|r| = 0`` the trigonometric

@@ -19,7 +19,7 @@ from lqgobs_drake import builtin_scenarios, load_scenario
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.visualization.graphviz import normalised_graphviz, source_digest
 
-DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
+DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 SCENARIOS = sorted(builtin_scenarios())
 
 
