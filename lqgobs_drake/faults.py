@@ -185,7 +185,7 @@ def overrun_count(status: np.ndarray, period: float) -> int:
     return int(np.count_nonzero(ms > 1e3 * float(period)))
 
 
-def fault_counts(diagram, context, status: np.ndarray, period: float) -> dict:
+def fault_counts(diagram, context, status: np.ndarray, period: float, *, prefix: str = "") -> dict:
     """The summary's fault fields for a finished run of ``diagram`` in ``context``.
 
     ``rejected_samples``: measurement samples the estimator rejected (None when the
@@ -194,9 +194,11 @@ def fault_counts(diagram, context, status: np.ndarray, period: float) -> dict:
     named ``"sensor_faults"`` corrupted or dropped (0 without one); ``overrun_cycles``: cycles
     whose compute time exceeded ``period`` (s); and, only when the estimator counts them (the
     quadrotor's), ``dropped_frames``: frames in which a sensor group delivered no reading.
+    ``prefix``: the robot's name prefix in the diagram.
     """
 
     def final(system_name: str, port: str):
+        system_name = prefix + system_name
         if not diagram.HasSubsystemNamed(system_name):
             return None
         system = diagram.GetSubsystemByName(system_name)

@@ -118,13 +118,13 @@ def run_scenario(
         setup.visualizer.StartRecording(set_transforms_while_recording=False)
     simulator.Initialize()
     simulator.AdvanceTo(duration)
-    times, states = _log(diagram, context, "state_log")
-    _, x_hat = _log(diagram, context, "x_hat_log")
-    _, clearance = _log(diagram, context, "clearance_log")
-    cycle_times, targets = _log(diagram, context, "target_log")
-    _, status_log = _log(diagram, context, "status_log")
+    times, states = _log(diagram, context, setup.prefix + "state_log")
+    _, x_hat = _log(diagram, context, setup.prefix + "x_hat_log")
+    _, clearance = _log(diagram, context, setup.prefix + "clearance_log")
+    cycle_times, targets = _log(diagram, context, setup.prefix + "target_log")
+    _, status_log = _log(diagram, context, setup.prefix + "status_log")
     selector = setup.subsystem(diagram, "selector")
-    final_status = diagram.GetOutputPort("status").Eval(context)
+    final_status = diagram.GetOutputPort(setup.prefix + "status").Eval(context)
     # The status logger publishes at each cycle time just before that cycle's update, so it
     # holds each cycle's predecessor; append the final state to complete the record.
     status = np.vstack([status_log, final_status[None]])
@@ -133,7 +133,7 @@ def run_scenario(
     status = status[first]
     positions = configuration(states)
     summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
-    summary.update(fault_counts(diagram, context, status, selector.period))
+    summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
     result = RunResult(
         scenario,
         int(seed),

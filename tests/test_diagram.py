@@ -208,3 +208,24 @@ def test_estimator_is_consistent_nees(built):
             )
             nees.append(err @ P_inv @ err)
     assert 3.0 < np.mean(nees) < 5.0, np.mean(nees)
+
+
+def test_a_prefix_names_every_robot_subsystem_and_port(corridor):
+    # Several robots share one diagram by name prefixes; the SceneGraph is shared.
+    diagram, setup = build_diagram(corridor, prefix="a_")
+    names = {s.get_name() for s in diagram.GetSystems()}
+    robot_parts = ("plant", "sensors", "estimator", "selector", "controller", "clearance")
+    assert {f"a_{n}" for n in robot_parts} <= names and "scene_graph" in names
+    assert not ({*robot_parts} & names)
+    for port in ("state", "x_hat", "target", "status", "clearance"):
+        assert diagram.HasOutputPort(f"a_{port}") and not diagram.HasOutputPort(port)
+    assert setup.subsystem(diagram, "plant") is diagram.GetSubsystemByName("a_plant")
+    # And it runs as the unprefixed diagram does (same seed, same state after 1 s).
+    plain, _ = build_diagram(corridor)
+    states = []
+    for d, port in ((diagram, "a_state"), (plain, "state")):
+        sim = Simulator(d)
+        d.SetRandomContext(sim.get_mutable_context(), RandomGenerator(5))
+        sim.AdvanceTo(1.0)
+        states.append(d.GetOutputPort(port).Eval(sim.get_context()).copy())
+    np.testing.assert_array_equal(states[0], states[1])
