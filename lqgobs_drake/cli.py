@@ -12,6 +12,8 @@ from tqdm import tqdm
 from .errors import LQGObsError
 
 PAPER_MS = {"l-corridor": 9.8, "s-maze": 21.4, "3-window": 24.8}
+#: ``lqgobs bench`` compares a world with more primitives than this against its near part.
+LARGE_WORLD = 1000
 #: Largest seed: Drake's ``RandomGenerator`` takes a 32-bit unsigned seed (it silently
 #: truncates larger ones, so 2**32 would repeat seed 0).
 SEED_MAX = 2**32 - 1
@@ -175,9 +177,15 @@ def cmd_run(args) -> int:
     scenario = _load(args.scenario).with_overrides(
         p=args.p, noise_scale=args.noise_scale, duration=args.duration, bound=args.bound
     )
+    from .feasibility import check_scenario
+
+    for warning in check_scenario(scenario).warnings:
+        print(f"lqgobs: warning: {warning}", file=sys.stderr)
     with _progress(scenario.duration, f"run {scenario.name}") as bar:
         result = run_scenario(scenario, seed=args.seed, record=record, progress=bar)
     s = result.summary
+    if scenario.planned is not None:
+        s = {**s, "planned_path": scenario.planned.to_dict()}
     goal = (
         f"reached the goal in {s['time_to_goal_s']:.2f} s"
         if s["reached_goal"]
@@ -192,6 +200,7 @@ def cmd_run(args) -> int:
         f"{'COLLIDED' if s['collided'] else 'no collision'}, min clearance {clearance}; "
         f"{s['cycles']} cycles, {s['blocked_cycles']} blocked; "
         f"selector {_ms(s['selector_ms_median'])} median, {_ms(s['selector_ms_p95'])} p95"
+        + _run_notes(s)
     )
     if summary_path is not None:
         write_json_atomically(summary_path, s)
@@ -199,6 +208,40 @@ def cmd_run(args) -> int:
     if record is not None:
         print(f"recording written to {record}")
     return 0
+
+
+def _run_notes(s: dict) -> str:
+    """The one-line summary's notes: a stall (where, when, why) and overruns."""
+    notes = ""
+    if s.get("stalled"):
+        where = ", ".join(f"{v:.2f}" for v in s["stall_position"])
+        notes += f"; STALLED at [{where}] after {s['stall_time_s']:.1f} s: {s['stall_reason']}"
+    overruns = s.get("overrun_cycles") or 0
+    if overruns:
+        notes += (
+            f"; WARNING: {overruns} overrun cycle{'s' if overruns != 1 else ''} (computation "
+            "longer than the control period)"
+        )
+    return notes
+
+
+def cmd_check(args) -> int:
+    """``lqgobs check``: the feasibility report (``feasibility.check_scenario``) on stdout;
+    exit 0 when feasible, 1 with warnings, 2 for bad input."""
+    from .feasibility import check_scenario
+    from .files import write_json_atomically
+
+    _check_probability(args.p)
+    _check_noise_scale(args.noise_scale)
+    json_path = _check_out(args.json, ".json", "--json")
+    scenario = _load(args.scenario).with_overrides(p=args.p, noise_scale=args.noise_scale)
+    report = check_scenario(scenario)
+    for line in report.lines():  # the warnings are its "warning: ..." lines
+        print(line)
+    if json_path is not None:
+        write_json_atomically(json_path, report.to_dict())
+        print(f"report written to {json_path}")
+    return report.exit_code
 
 
 def cmd_plot_obstacle(args) -> int:
@@ -225,7 +268,12 @@ def cmd_bench(args) -> int:
     json_path = _check_out(args.json, ".json", "--json")
     # Validate every scenario (built-in name or file) before spending time on any.
     scenarios = [_load(name) for name in args.scenarios]
-    from .analysis.bench import benchmark, machine_description
+    from .analysis.bench import (
+        benchmark,
+        benchmark_large_world,
+        benchmark_planning,
+        machine_description,
+    )
 
     results = {}
     bar = tqdm(total=len(scenarios), desc="bench", unit="scenario", leave=False, disable=None)
@@ -234,6 +282,11 @@ def cmd_bench(args) -> int:
         bar.set_postfix_str(name)
         results[name] = benchmark(scenario, seed=args.seed)
         r = results[name]
+        planning = benchmark_planning(scenario)
+        if planning is not None:
+            r["planning"] = planning
+        if len(scenario.obstacles) > LARGE_WORLD:
+            r["large_world"] = benchmark_large_world(scenario, seed=args.seed)
         if not scenario.obstacles:
             # Without obstacles the selector has nothing to test and the brute force's time is
             # its fixed cost (collision checker set-up and queries): no speedup to report.
@@ -246,6 +299,21 @@ def cmd_bench(args) -> int:
             f"{r['selector_ms_p95']:.3f} ms p95 | brute force {r['baseline_ms_median']:.1f} ms "
             f"median | {comparison}" + (f" | paper {PAPER_MS[name]} ms" if name in PAPER_MS else "")
         )
+        if "planning" in r:
+            pl = r["planning"]
+            print(
+                f"{'':12s} guiding path planned in {pl['planning_s_median']:.3f} s median "
+                f"({pl['planning_s_max']:.3f} s max), margin {pl['planned_margin_m']:.3f} m"
+            )
+        if "large_world" in r:
+            lw = r["large_world"]
+            print(
+                f"{'':12s} {lw['primitives']} primitives vs the {lw['primitives_near']} near the "
+                f"path: selector median {lw['selector_ms_median_full']:.3f} vs "
+                f"{lw['selector_ms_median_near']:.3f} ms ({lw['ratio_median']:.2f}x), p95 "
+                f"{lw['selector_ms_p95_full']:.3f} vs {lw['selector_ms_p95_near']:.3f} ms; "
+                f"same choices in {100 * lw['agreement']:.0f} % of cycles"
+            )
         if "simulate_30s_wall_s" in r:
             print(
                 f"{'':12s} 30 s simulated through the Drake diagram in "
@@ -388,25 +456,61 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .analysis.sweep import format_statistics, sweep, sweep_statistics, write_sweep_csv
+    import os
+    import time
+
+    from .analysis.sweep import format_statistics, sweep, sweep_statistics
+    from .files import write_json_atomically
 
     if args.seeds < 1:
         raise LQGObsError(f"--seeds must be >= 1, got {args.seeds}")
     _check_seed(args.first_seed, "--first-seed", count=args.seeds, runs=f"--seeds {args.seeds}")
     _check_probability(args.p)
     _check_noise_scale(args.noise_scale)
+    _check_duration(args.duration)
+    if args.workers is not None and args.workers < 1:
+        raise LQGObsError(f"--workers must be >= 1, got {args.workers}")
+    if args.scheduler is not None and args.engine != "dask":
+        raise LQGObsError(
+            f"--scheduler needs --engine dask (got --engine {args.engine}): the address names "
+            "a Dask cluster"
+        )
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise LQGObsError("--scheduler must be an address like tcp://host:8786, got ''")
     out = _check_out(args.out, ".csv", "--out")
+    json_path = _check_out(args.json, ".json", "--json")
     scenario = _load(args.scenario).with_overrides(
-        p=args.p, noise_scale=args.noise_scale, bound=args.bound
+        p=args.p, noise_scale=args.noise_scale, bound=args.bound, duration=args.duration
     )
+    workers = 1 if args.engine == "serial" else (args.workers or os.cpu_count() or 1)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    rows = sweep(scenario, seeds=seeds, progress=True)
-    write_sweep_csv(rows, out)
+    start = time.perf_counter()
+    rows = sweep(
+        scenario,
+        seeds=seeds,
+        progress=args.progress,
+        engine=args.engine,
+        workers=workers,
+        scheduler=args.scheduler,
+        out=out,
+        resume=args.resume,
+    )
+    stats = sweep_statistics(rows)
+    stats.update(
+        scenario=scenario.name,
+        first_seed=args.first_seed,
+        wall_time_s=time.perf_counter() - start,
+        workers=workers,
+        engine=args.engine,
+    )
+    if json_path is not None:
+        write_json_atomically(json_path, stats)
     print(
         f"{scenario.name} (p={scenario.p:g}, noise x{scenario.noise_scale:g}): "
-        f"{format_statistics(sweep_statistics(rows))}"
+        f"{format_statistics(stats)}"
     )
-    print(f"{len(rows)} rows written to {out}")
+    also = f", statistics to {json_path}" if json_path is not None else ""
+    print(f"{len(rows)} rows written to {out}{also}")
     return 0
 
 
@@ -494,6 +598,37 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the run summary as strict JSON (its directory must exist)",
     )
     run.set_defaults(func=cmd_run)
+
+    chk = sub.add_parser(
+        "check",
+        help="check that a scenario's robot can follow its guiding path, without simulating",
+        epilog=OUTPUT_NOTE,
+        description="Report, per guiding-path segment, the clearance beside the margin the "
+        "robot needs (its steady-state 1 - p radius), the start's and goal's clearance, the "
+        "planned path (for a scenario that gives a goal), and the first place where the robot "
+        "resting on the path finds every target within 0.5 m ahead inside the LQG-Obstacle, "
+        "with the obstacle that blocks it. Exit 0 when feasible, 1 with warnings, 2 for bad "
+        "input (also a goal inside an obstacle, an unreachable goal, or a planning margin no "
+        "path can keep).",
+    )
+    chk.add_argument("scenario", help="built-in scenario name or the path of a scenario YAML file")
+    chk.add_argument(
+        "--p", type=float, default=None, metavar="P", help="collision probability bound in (0, 1]"
+    )
+    chk.add_argument(
+        "--noise-scale",
+        type=float,
+        default=None,
+        metavar="S",
+        help=f"multiply the noise standard deviations, in [0, {NOISE_SCALE_MAX:g}]",
+    )
+    chk.add_argument(
+        "--json",
+        default=None,
+        metavar="FILE.json",
+        help="also write the report as strict JSON (its directory must exist)",
+    )
+    chk.set_defaults(func=cmd_check)
 
     plot = sub.add_parser(
         "plot-obstacle",
@@ -624,8 +759,11 @@ def build_parser() -> argparse.ArgumentParser:
     swp = sub.add_parser(
         "sweep",
         help="run many seeded noisy runs and tabulate them",
-        description="Simulate a scenario once per seed; one CSV row per run (the summary's "
-        "fields), and the collision count, goal rate, blocked cycles and clearances.",
+        description="Simulate a scenario once per seed, in parallel processes or on a Dask "
+        "cluster; one CSV row per run (the summary's fields), and the collision count and rate "
+        "with its exact one-sided 95 % upper bound, the goal rate with its 95 % interval, "
+        "blocked cycles, faults and clearances. The CSV grows a row per finished run (so a "
+        "stopped sweep can --resume) and is rewritten in seed order at the end.",
         epilog=OUTPUT_NOTE,
     )
     swp.add_argument("scenario", help="built-in scenario name or a .yaml")
@@ -646,10 +784,52 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--p", type=float, default=None, help="collision probability bound in (0, 1]")
     swp.add_argument("--bound", choices=("ellipsoid", "halfspace"), default=None)
     swp.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help=f"simulated seconds per run in (0, {DURATION_MAX:g}] (default: file's)",
+    )
+    swp.add_argument(
+        "--engine",
+        choices=("process", "dask", "serial"),
+        default="process",
+        help="process: a pool of local processes (default); dask: a Dask cluster (an embedded "
+        "LocalCluster, or --scheduler); serial: one loop in this process",
+    )
+    swp.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="worker processes, >= 1 (default: all cores)",
+    )
+    swp.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="with --engine dask: the address of a running Dask scheduler (tcp://host:8786)",
+    )
+    swp.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the rows already in --out (from a stopped sweep of the same scenario and "
+        "settings) and run only the missing seeds",
+    )
+    swp.add_argument(
+        "--json",
+        default=None,
+        metavar="FILE.json",
+        help="write the statistics (rates with exact 95 %% bounds) as strict JSON",
+    )
+    swp.add_argument(
         "--out",
         required=True,
         metavar="FILE.csv",
-        help="output CSV file (its directory must exist)",
+        help="output CSV file (its directory must exist); rows are written as runs finish, "
+        "then the file is rewritten in seed order",
+    )
+    swp.add_argument(
+        "--no-progress", dest="progress", action="store_false", help="hide the progress bar"
     )
     swp.set_defaults(func=cmd_sweep)
 

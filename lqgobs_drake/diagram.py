@@ -36,6 +36,11 @@ from .systems.selector import LQGObstacleSelector
 
 #: Names of the exported outputs (each prefixed by the robot's prefix).
 EXPORTED_OUTPUTS = ("state", "x_hat", "target", "status", "clearance")
+#: Most obstacles given Drake proximity roles. Drake's collision filter keeps a record per pair
+#: of geometries, so registering n proximity geometries costs time and memory ~ n² (measured:
+#: 2,000 boxes 2.4 s, 4,000 boxes 15 s); a larger world is registered for illustration only
+#: and its ground-truth clearance comes from the primitives' exact signed distances.
+PROXIMITY_LIMIT = 1500
 
 
 @dataclass
@@ -135,7 +140,10 @@ def build_diagram(
     period = _selector_period(model, selector_period)
     builder = DiagramBuilder()
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-    obstacle_ids = register_obstacles(scene_graph, scenario.obstacles, scenario.dim)
+    proximity = len(scenario.obstacles) <= PROXIMITY_LIMIT
+    obstacle_ids = register_obstacles(
+        scene_graph, scenario.obstacles, scenario.dim, proximity=proximity
+    )
     geometry = register_robot(scene_graph, f"{prefix}robot", scenario.robot_radius)
     x0 = model.initial_state(scenario.start, scenario.start_velocity)
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
@@ -187,7 +195,10 @@ def build_diagram(
         key = ConstantVectorSource(np.asarray(model.cell_key(x0), dtype=float))
         key = builder.AddNamedSystem(f"{prefix}linearization", key)
         connect(key.get_output_port(), estimator, "linearization")
-    clearance = _add_ground_truth(builder, scene_graph, geometry, obstacle_ids, model, prefix)
+    clearance = _add_ground_truth(
+        builder, scene_graph, geometry, obstacle_ids, model, prefix,
+        primitives=None if proximity else world.primitives,
+    )  # fmt: skip
     connect(
         plant.GetOutputPort("state"), builder.GetSubsystemByName(f"{prefix}robot_pose"), "state"
     )
@@ -257,7 +268,7 @@ def _add_selector(
     return selector
 
 
-def _add_ground_truth(builder, scene_graph, geometry, obstacle_ids, model, prefix):
+def _add_ground_truth(builder, scene_graph, geometry, obstacle_ids, model, prefix, primitives):
     """``robot_pose`` (the robot's frame at its position) and ``clearance`` (Drake's signed
     distance to the obstacles), wired to the SceneGraph; their ``"state"`` inputs are wired to
     the plant by the caller."""
@@ -265,7 +276,7 @@ def _add_ground_truth(builder, scene_graph, geometry, obstacle_ids, model, prefi
     pose = builder.AddNamedSystem(f"{prefix}robot_pose", RobotPose(geometry.frame_id, C))
     clearance = builder.AddNamedSystem(
         f"{prefix}clearance",
-        ClearanceMonitor(obstacle_ids, C, robot_geometry_id=geometry.geometry_id),
+        ClearanceMonitor(obstacle_ids, C, radius=model.radius, primitives=primitives),
     )
     builder.Connect(
         pose.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(geometry.source_id)

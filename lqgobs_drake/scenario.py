@@ -5,6 +5,11 @@ module in ``scenarios/NAME.yaml``; ``load_scenario`` takes a built-in name or a 
 error names the file and the field. The robot is a ``robots.RobotSpec`` whose type is a name
 in ``robots.ROBOTS``; its own options are validated by that type. The obstacles are put in a
 Drake ``SceneGraph`` by ``scene.register_obstacles`` and read back from there by the selector.
+
+A scenario gives either its guiding ``path`` or only its ``goal``; then the path is planned at
+load time by ``planning.plan_guiding_path`` (IRIS + GCS) among the obstacles, keeping
+``PLANNING_SLACK`` times the robot's steady-state 1 − p radius (``planning_margin``) beyond
+its radius, and the ``PlannedPath`` is kept on the scenario (``Scenario.planned``).
 """
 
 from __future__ import annotations
@@ -22,12 +27,20 @@ from .core.geometry import Box, Disc, Sphere
 from .core.obstacle import BOUNDS, validate_probability
 from .core.selection import GuidingPath
 from .errors import LQGObsError, ScenarioError
+from .planning import PlannedPath, plan_guiding_path, steady_state_margin
 from .robots import ROBOTS, RobotSpec
 
 #: Largest accepted magnitude (m) of a coordinate, size or radius in a scenario file.
 MAX_LENGTH = 1e6
 #: A start or goal with clearance (m) at or below this is "touching" an obstacle: refused.
 CONTACT_TOLERANCE = 1e-9
+#: A planned guiding path keeps this many times the robot's steady-state 1 − p radius
+#: (``planning.steady_state_margin`` of Σ_q(∞) at the start, at the scenario's p and noise
+#: scale) beyond its radius. The selector's mean trajectories cut the path's corners and the
+#: look-ahead targets sit off its centre line, so a path with exactly that radius parks the
+#: robot at the corners of a narrow gate; 1.25 makes the built-in planned scenarios (slalom,
+#: forest) reach their goals (docs/method.md §5).
+PLANNING_SLACK = 1.25
 
 _TOP_KEYS = {
     "name": "a short name",
@@ -36,6 +49,8 @@ _TOP_KEYS = {
     "start": "start position",
     "start_velocity": "start velocity (planar robot; default at rest)",
     "path": "guiding path: list of points; the last is the goal",
+    "goal": "goal position: the guiding path is planned to it (instead of 'path')",
+    "planning": "mapping: margin (m, default the slack times the 1 - p radius), seed",
     "obstacles": "list of {type: box|disc|sphere, ...}",
     "p": "collision probability bound in (0, 1]",
     "bound": "ellipsoid | halfspace",
@@ -65,6 +80,10 @@ class Scenario:
     goal_tolerance: float = 0.15
     candidate_spacing: float = 0.05
     source: str = field(default="<memory>", compare=False)
+    #: How the path is planned when the file gives a ``goal`` (None for a given ``path``).
+    planning: PlanningRequest | None = field(default=None, compare=False)
+    #: The planned path (its ``points`` are ``path``), or None for a given ``path``.
+    planned: PlannedPath | None = field(default=None, compare=False, repr=False)
 
     @property
     def robot_type(self) -> str:
@@ -108,7 +127,108 @@ class Scenario:
                 )
         if "bound" in changes and changes["bound"] not in BOUNDS:
             raise ScenarioError(f"bound must be one of {BOUNDS}, got {changes['bound']!r}")
-        return dataclasses.replace(self, **changes)
+        new = dataclasses.replace(self, **changes)
+        replan = {"p", "noise_scale"} & {k for k in changes if changes[k] != getattr(self, k)}
+        if self.planning is not None and self.planning.margin is None and replan:
+            new = _with_planned_path(new)  # the margin follows p and the noise scale
+        return new
+
+    def planning_warnings(self) -> list[str]:
+        """One line per problem of the planned path (none for a given ``path``): the
+        steady-state margin that no path keeps, the margin kept and where it is tight."""
+        plan = self.planned
+        if plan is None or plan.full_margin:
+            return []
+        where = "" if plan.tight_point is None else f" at {_fmt(plan.tight_point)}"
+        what = (
+            "the start's or goal's own clearance"
+            if plan.tight_obstacle is None
+            else f"obstacles[{plan.tight_obstacle}]"
+        )
+        return [
+            f"{self.source}: field 'goal': no guiding path keeps the margin "
+            f"{plan.requested_margin:.3g} m; planned with the largest that exists, "
+            f"{plan.margin:.3g} m, tight{where} by {what}"
+        ]
+
+
+@dataclass(frozen=True)
+class PlanningRequest:
+    """How a scenario's guiding path is planned: to ``goal`` (d,) m, with ``margin`` (m
+    beyond the robot's radius; None: ``PLANNING_SLACK`` times the steady-state 1 − p radius)
+    and the sampler's ``seed``."""
+
+    goal: np.ndarray
+    margin: float | None = None
+    seed: int = 0
+
+
+def planning_margin(scenario: Scenario) -> tuple[float, float]:
+    """``(m_ss, m)`` in m: the robot's steady-state 1 − p radius at the start,
+    ``steady_state_margin(Σ_q(∞), p)`` at the scenario's p and noise scale, and the margin a
+    planned path keeps, ``PLANNING_SLACK · m_ss``."""
+    model = scenario.robot_model()
+    x0 = model.initial_state(scenario.start, np.zeros(scenario.dim))
+    m_ss = steady_state_margin(model.cell_at(x0).tables.Sigma_q[-1], scenario.p)
+    return m_ss, PLANNING_SLACK * m_ss
+
+
+def _fmt(point) -> str:
+    return "[" + ", ".join(f"{v:.3g}" for v in np.asarray(point, dtype=float)) + "]"
+
+
+def _with_planned_path(scenario: Scenario) -> Scenario:
+    """``scenario`` with its guiding path planned as its ``planning`` request says."""
+    req, source = scenario.planning, scenario.source
+    explicit = req.margin is not None
+    margin = req.margin if explicit else planning_margin(scenario)[1]
+    try:
+        plan = plan_guiding_path(
+            scenario.obstacles,
+            scenario.start,
+            req.goal,
+            radius=scenario.robot_radius,
+            margin=margin,
+            seed=req.seed,
+        )
+    except ScenarioError as exc:
+        raise ScenarioError(
+            f"{source}: field 'goal' {_fmt(req.goal)} is unreachable: {exc}"
+        ) from exc
+    if explicit and not plan.full_margin:
+        tight = "" if plan.tight_obstacle is None else f" by obstacles[{plan.tight_obstacle}]"
+        raise ScenarioError(
+            f"{source}: field 'planning.margin' {margin:g} m: no guiding path keeps it (the "
+            f"largest is {plan.margin:.3g} m, tight{tight}); give a smaller margin"
+        )
+    try:
+        GuidingPath(plan.points, scenario.candidate_spacing)
+    except LQGObsError as exc:
+        raise ScenarioError(f"{source}: field 'goal': the planned path: {exc}") from exc
+    return dataclasses.replace(scenario, path=np.asarray(plan.points, dtype=float), planned=plan)
+
+
+def _planning_request(data, goal: np.ndarray, source: str) -> PlanningRequest:
+    raw = data.get("planning", {})
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ScenarioError(
+            f"{source}: field 'planning' must be a mapping such as {{margin: 0.5, seed: 0}}, "
+            f"got {raw!r}"
+        )
+    unknown = set(raw) - {"margin", "seed"}
+    if unknown:
+        raise ScenarioError(f"{source}: field 'planning' has unknown keys {_names(unknown)}")
+    margin = raw.get("margin")
+    if margin is not None:
+        margin = _number(margin, "planning.margin", source, minimum=0.0, maximum=MAX_LENGTH)
+    seed = raw.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise ScenarioError(
+            f"{source}: field 'planning.seed' must be an integer in [0, 2**32), got {seed!r}"
+        )
+    return PlanningRequest(goal=goal, margin=margin, seed=int(seed))
 
 
 def builtin_scenarios() -> dict[str, str]:
@@ -117,9 +237,16 @@ def builtin_scenarios() -> dict[str, str]:
     folder = resources.files("lqgobs_drake") / "scenarios"
     for entry in sorted(folder.iterdir(), key=lambda e: e.name):
         if entry.name.endswith(".yaml"):
-            data = yaml.safe_load(entry.read_text())
+            # only the top-level description line: the benchmark worlds hold 10,000 obstacles
+            lines = [ln for ln in entry.read_text().splitlines() if ln.startswith("description:")]
+            data = yaml.safe_load(lines[0]) if lines else {}
             out[entry.name[:-5]] = str(data.get("description", ""))
     return out
+
+
+#: PyYAML's libyaml parser where it is built in (about 4x faster on the 600 kB benchmark
+#: worlds), else the pure-Python one; both are safe loaders.
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 def _number(
@@ -242,13 +369,27 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     outcome. A guiding path through a wall, or a corridor narrower than the robot, is
     accepted: the selector never chooses a target past the obstruction, so the robot stops
     short of it without collision and the run reports ``reached_goal: false``.
+
+    A ``goal`` instead of ``path`` plans the path here (``Scenario.planned``): an unreachable
+    goal, or an explicit ``planning.margin`` that no path keeps, is a ``ScenarioError``; a
+    default margin that no path keeps gives the largest that exists and
+    ``Scenario.planning_warnings``.
     """
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: a scenario must be a mapping, got {type(data).__name__}")
     unknown = set(data) - set(_TOP_KEYS)
     if unknown:
         raise ScenarioError(f"{source}: unknown field(s) {_names(unknown)}")
+    if "path" in data and "goal" in data:
+        raise ScenarioError(
+            f"{source}: fields 'path' and 'goal' are both given; give 'path' (a guiding path) "
+            "or 'goal' (the path is planned), not both"
+        )
+    if "planning" in data and "goal" not in data:
+        raise ScenarioError(f"{source}: field 'planning' needs a 'goal' (it plans the path)")
     for req in ("name", "robot", "start", "path", "obstacles"):
+        if req == "path" and "goal" in data:
+            continue
         if req not in data:
             raise ScenarioError(f"{source}: field '{req}' is missing ({_TOP_KEYS[req]})")
     robot = data["robot"]
@@ -269,10 +410,16 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     options = {k: v for k, v in robot.items() if k not in ("type", "radius")}
     spec = RobotSpec(robot_type, radius, options)
     start = _point(data["start"], "start", source, dim)
-    path_raw = data["path"]
-    if not isinstance(path_raw, list) or len(path_raw) == 0:
-        raise ScenarioError(f"{source}: field 'path' must be a non-empty list of points")
-    path = np.array([_point(pt, f"path[{i}]", source, dim) for i, pt in enumerate(path_raw)])
+    planning = None
+    if "goal" in data:
+        goal = _point(data["goal"], "goal", source, dim)
+        planning = _planning_request(data, goal, source)
+        path = np.array([start, goal])  # replaced by the planned path below
+    else:
+        path_raw = data["path"]
+        if not isinstance(path_raw, list) or len(path_raw) == 0:
+            raise ScenarioError(f"{source}: field 'path' must be a non-empty list of points")
+        path = np.array([_point(pt, f"path[{i}]", source, dim) for i, pt in enumerate(path_raw)])
     if not isinstance(data["obstacles"], list):
         raise ScenarioError(f"{source}: field 'obstacles' must be a list")
     obstacles = tuple(_obstacle(o, i, source, dim) for i, o in enumerate(data["obstacles"]))
@@ -297,8 +444,14 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     # The robot type validates its own options (noise matrices, ...) before any work.
     ROBOTS[robot_type].from_spec(spec, noise_scale=1.0, source=source)
     _check_free(start, "start", obstacles, radius, source)
-    _check_free(path[-1], "goal (the last point of 'path')", obstacles, radius, source)
-    return Scenario(
+    _check_free(
+        path[-1],
+        "goal" if planning else "goal (the last point of 'path')",
+        obstacles,
+        radius,
+        source,
+    )
+    scenario = Scenario(
         name=name,
         robot=spec,
         start=start,
@@ -319,7 +472,9 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
         ),
         candidate_spacing=spacing,
         source=source,
+        planning=planning,
     )
+    return scenario if planning is None else _with_planned_path(scenario)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -349,7 +504,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         source = f"{text}.yaml"
         raw = entry.read_text()
     try:
-        data = yaml.safe_load(raw)
+        data = yaml.load(raw, Loader=_YAML_LOADER)
     except yaml.YAMLError as exc:
         raise ScenarioError(f"{source}: not valid YAML ({str(exc).splitlines()[0]})") from exc
     return scenario_from_dict(data, source)

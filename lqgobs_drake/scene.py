@@ -20,7 +20,6 @@ from pydrake.geometry import (
     GeometryInstance,
     MakePhongIllustrationProperties,
     ProximityProperties,
-    Role,
     SceneGraph,
 )
 from pydrake.geometry import Sphere as DrakeSphere
@@ -78,9 +77,10 @@ def primitive_from_shape(shape, X: RigidTransform, dim: int, name: str = "geomet
     )
 
 
-def register_obstacles(scene_graph: SceneGraph, obstacles, dim: int) -> list:
+def register_obstacles(scene_graph: SceneGraph, obstacles, dim: int, *, proximity=True) -> list:
     """Register ``obstacles`` (primitives) as anchored geometry of the source
-    ``OBSTACLE_SOURCE`` with proximity and illustration roles; returns their geometry ids."""
+    ``OBSTACLE_SOURCE`` with illustration and (``proximity``) proximity roles; returns their
+    geometry ids."""
     source = scene_graph.RegisterSource(OBSTACLE_SOURCE)
     ids = []
     for i, obs in enumerate(obstacles):
@@ -88,7 +88,8 @@ def register_obstacles(scene_graph: SceneGraph, obstacles, dim: int) -> list:
         gid = scene_graph.RegisterAnchoredGeometry(
             source, GeometryInstance(pose, shape, f"obstacle_{i}")
         )
-        scene_graph.AssignRole(source, gid, ProximityProperties())
+        if proximity:
+            scene_graph.AssignRole(source, gid, ProximityProperties())
         scene_graph.AssignRole(source, gid, MakePhongIllustrationProperties(OBSTACLE_COLOR))
         ids.append(gid)
     return ids
@@ -120,7 +121,8 @@ def register_robot(scene_graph: SceneGraph, name: str, radius: float) -> RobotGe
 
 
 def obstacles_from_scene_graph(scene_graph_or_inspector, dim: int) -> list[Ball | Box]:
-    """The anchored proximity geometry of a ``SceneGraph`` (or its inspector) as primitives."""
+    """The anchored geometry of the obstacle source of a ``SceneGraph`` (or its inspector) as
+    primitives, in registration order."""
     inspector = (
         scene_graph_or_inspector.model_inspector()
         if isinstance(scene_graph_or_inspector, SceneGraph)
@@ -131,8 +133,8 @@ def obstacles_from_scene_graph(scene_graph_or_inspector, dim: int) -> list[Ball 
         primitive_from_shape(
             inspector.GetShape(g), inspector.GetPoseInFrame(g), dim, inspector.GetName(g)
         )
-        for g in inspector.GetAllGeometryIds(Role.kProximity)
-        if inspector.GetFrameId(g) == world
+        for g in inspector.GetAllGeometryIds()
+        if inspector.GetFrameId(g) == world and inspector.GetName(g).startswith("obstacle_")
     ]
 
 

@@ -11,12 +11,21 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from .core.selection import nearby_primitives
 from .diagram import build_diagram
+from .errors import LQGObsError
 from .faults import fault_counts
 from .files import to_strict_json, write_text_atomically
 from .scenario import Scenario
 from .systems.selector import STATUS_FIELDS
 from .visualization.meshcat import draw_run
+
+#: Progress along the guiding path (m of arc length) that counts as progress for the stall
+#: detector: more than the quadrotor's hover wobble (~5 cm), less than a candidate spacing.
+STALL_PROGRESS_TOLERANCE = 0.1
+#: How far ahead along the path (m of arc length) ``stall_reason`` looks for the targets the
+#: robot could not take.
+STALL_LOOKAHEAD = 2.0
 
 
 @dataclass
@@ -63,6 +72,7 @@ def run_scenario(
     prediction_period: float | None = 1.0,
     robot=None,
     wrap_policy=None,
+    stall_seconds: float | None = 3.0,
 ) -> RunResult:
     """Simulate ``scenario`` with noise seeded by ``seed``; optionally record to HTML.
 
@@ -76,6 +86,14 @@ def run_scenario(
     none; see ``visualization.meshcat.draw_run``). ``robot``: a prebuilt robot model of the
     scenario (shares its caches between runs; see ``diagram.build_diagram``);
     ``wrap_policy``: wraps the selector's policy (``diagram.build_diagram``).
+
+    ``stall_seconds``: a run *stalls* when, before reaching the goal, its progress along the
+    guiding path (the arc length of the path point nearest the robot, or of the free candidate
+    it chose) has not grown by more than ``STALL_PROGRESS_TOLERANCE`` for this long (None: never).
+    With ``stop_at_goal`` (the run ends once its outcome is known) a stalled run ends there,
+    which saves the time, and the memory of the logs, of a long ``duration`` spent parked;
+    without it the run goes on and only the first stall is reported. The summary's ``stalled``,
+    ``stall_time_s``, ``stall_position`` and ``stall_reason`` (``stall_reason``) describe it.
     """
     duration = scenario.duration if duration is None else float(duration)
     if record is not None and meshcat is None:
@@ -98,19 +116,23 @@ def run_scenario(
     configuration = setup.robot.configuration
     goal = scenario.goal
     reached_at = [None]
+    stall = StallDetector(setup.path, stall_seconds)
+    status_port = diagram.GetOutputPort(setup.prefix + "status") if stall.enabled else None
 
     def monitor(root_context):
         x = plant_context.get_continuous_state_vector().CopyToVector()
         t = root_context.get_time()
         if progress is not None and t - progress.n >= 0.1:
             progress.update(t - progress.n)
-        if (
-            reached_at[0] is None
-            and np.linalg.norm(configuration(x) - goal) <= scenario.goal_tolerance
-        ):
+        q = configuration(x)
+        if reached_at[0] is None and np.linalg.norm(q - goal) <= scenario.goal_tolerance:
             reached_at[0] = t
         if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
             return EventStatus.ReachedTermination(diagram, "goal reached")
+        if reached_at[0] is None and stall.enabled and stall.stalled_at is None:
+            status = status_port.Eval(root_context)
+            if stall.update(t, q, int(status[1]) if status[0] == 0 else -1) and stop_at_goal:
+                return EventStatus.ReachedTermination(diagram, "stalled")
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
@@ -134,6 +156,13 @@ def run_scenario(
     positions = configuration(states)
     summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
     summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
+    if stall.stalled_at is not None and stop_at_goal:
+        # The run ended at the stall: the world the selector saw then.
+        query = selector.GetInputPort("geometry_query")
+        world = selector.reader.read(query.Eval(selector.GetMyContextFromRoot(context)))
+    else:
+        world = setup.world  # a static world's (a moving one's is only approximated)
+    summary.update(stall.summary(setup, times, x_hat, world))
     result = RunResult(
         scenario,
         int(seed),
@@ -159,6 +188,122 @@ def run_scenario(
         setup.visualizer.PublishRecording()
         write_text_atomically(record, meshcat.StaticHtml())
     return result
+
+
+def path_arc_length(path, q) -> float:
+    """Arc length (m) along ``path`` (a ``GuidingPath``) of its point nearest ``q`` (d,)."""
+    pts = path.points
+    q = np.asarray(q, dtype=float)
+    if pts.shape[0] == 1:
+        return 0.0
+    a, b = pts[:-1], pts[1:]
+    seg = b - a
+    length2 = np.einsum("ij,ij->i", seg, seg)
+    u = np.clip(np.einsum("ij,ij->i", q - a, seg) / np.where(length2 > 0, length2, 1.0), 0, 1)
+    dist = np.linalg.norm(a + u[:, None] * seg - q, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(np.sqrt(length2))])
+    i = int(np.argmin(dist))
+    return float(cum[i] + u[i] * np.sqrt(length2[i]))
+
+
+class StallDetector:
+    """Watches one run's progress along its guiding path (see ``run_scenario``).
+
+    ``update(t, q, index)`` with the time (s), the robot's configuration (d,) and the free
+    candidate the selector holds (−1: none) returns True once the run has stalled: no growth
+    of more than ``STALL_PROGRESS_TOLERANCE`` m in either progress measure for ``seconds``.
+    A robot that holds the goal itself as its target is arriving, not stalled: its noise may
+    keep it outside the goal tolerance for a while, but nothing blocks it.
+    """
+
+    def __init__(self, path, seconds: float | None):
+        if seconds is not None and not (np.isfinite(float(seconds)) and float(seconds) > 0):
+            raise LQGObsError(f"stall_seconds must be > 0 s or None, got {seconds!r}")
+        self.path = path
+        self.seconds = None if seconds is None else float(seconds)
+        self.best = [-np.inf, -np.inf]  # position's and target's arc lengths, m
+        self.last_progress = 0.0
+        self.stalled_at: float | None = None
+        self.position = None
+        self.progress = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        return self.seconds is not None
+
+    def update(self, t: float, q, index: int) -> bool:
+        if self.stalled_at is not None:
+            return True
+        if index == self.path.candidates.shape[0] - 1:
+            self.last_progress = t
+            return False
+        arcs = (
+            path_arc_length(self.path, q),
+            float(self.path.arc_length[index]) if index >= 0 else -np.inf,
+        )
+        for k, arc in enumerate(arcs):
+            if arc > self.best[k] + STALL_PROGRESS_TOLERANCE or (
+                self.best[k] == -np.inf and arc > -np.inf
+            ):
+                self.best[k] = arc
+                self.last_progress = t
+        if t - self.last_progress > self.seconds:
+            self.stalled_at = float(t)
+            self.position = np.array(q, dtype=float)
+            self.progress = max(self.best)
+            return True
+        return False
+
+    def summary(self, setup, times, x_hat, world) -> dict:
+        """``stalled``, ``stall_time_s``, ``stall_position`` (d list) and ``stall_reason``."""
+        if self.stalled_at is None:
+            return {
+                "stalled": False, "stall_time_s": None, "stall_position": None,
+                "stall_reason": None,
+            }  # fmt: skip
+        k = min(int(np.searchsorted(times, self.stalled_at)), len(times) - 1)
+        return {
+            "stalled": True,
+            "stall_time_s": self.stalled_at,
+            "stall_position": [float(v) for v in self.position],
+            "stall_reason": stall_reason(setup, x_hat[k], world, self.progress),
+        }
+
+
+def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOKAHEAD) -> str:
+    """Why the targets ahead were refused: the primitive with the largest risk (the least
+    Mahalanobis distance, over the tabulated times) for the path candidates with arc length in
+    ``(progress, progress + ahead]`` m, under the estimate ``x_hat`` (n,) and ``world``
+    (``core.policy.World``) with the setup's policy (docs/method.md §4-§5)."""
+    path, robot = setup.path, setup.robot
+    ahead_idx = np.flatnonzero(
+        (path.arc_length > progress + 1e-9) & (path.arc_length <= progress + ahead)
+    )
+    if ahead_idx.size == 0:
+        ahead_idx = np.array([path.candidates.shape[0] - 1])
+    targets = path.candidates[ahead_idx]
+    cell = robot.cell_at(x_hat)
+    obstacle = setup.policy.obstacle(cell, world)
+    x_lin = robot.linear_coordinates(x_hat)
+    near = nearby_primitives(obstacle, x_lin, targets) if obstacle.obstacles else []
+    if len(near) == 0:
+        return f"no obstacle comes near the {targets.shape[0]} targets ahead within {ahead:g} m"
+    inside = obstacle.contains(x_lin, targets)
+    sub = obstacle.with_obstacles([obstacle.workspace_obstacles[i] for i in near])
+    dist = sub.mahalanobis_distances(sub.means(x_lin, targets))  # (S, J, k)
+    # Per primitive and target: does it alone put the target inside (the ellipsoid test)?
+    alone = dist.min(axis=1) < obstacle.radius  # (S, k)
+    s = int(np.argmin(dist.reshape(dist.shape[0], -1).min(axis=1)))
+    name = f"obstacles[{int(near[s])}]"
+    within = f"every target ahead within {ahead:g} m"
+    if inside.all() and alone[s].all():
+        return f"the LQG-Obstacle of {name} covers {within}"
+    if inside.all():
+        return f"the LQG-Obstacle covers {within}; {name} comes closest"
+    return (
+        f"{int(inside.sum())} of {inside.size} targets ahead within {ahead:g} m are inside; "
+        f"{name} comes closest"
+    )
 
 
 def _time_mean(times: np.ndarray, values: np.ndarray) -> float:

@@ -47,7 +47,21 @@ def test_run_writes_summary_and_recording(tmp_path, capsys):
     html = record.read_text()
     assert html.startswith("<!DOCTYPE html>") or "<html" in html[:500]
     assert "<script src=" not in html  # self-contained
-    assert len(html) > 1_000_000
+    assert "THREE.WebGLRenderer" in html  # the three.js/meshcat bundle is inline
+    # The scene: every obstacle of the scenario, the drawings, and an animation of the run.
+    from lqgobs_drake import load_scenario
+    from lqgobs_drake.visualization.meshcat import animation_seconds, recording_commands
+
+    scenario = load_scenario("l-corridor")
+    commands = recording_commands(html)
+    objects = {c["path"] for c in commands if c["type"] == "set_object"}
+    k = len(scenario.obstacles)
+    assert {f"/drake/visualizer/obstacle_{i}" for i in range(k)} <= objects
+    assert f"/drake/visualizer/obstacle_{k}" not in objects
+    assert {"/drawing/guiding_path", "/drawing/trajectory", "/drawing/target"} <= objects
+    assert any(p.startswith("/drawing/predicted/t_00_00s/ellipsoid_") for p in objects)
+    # The animation's last frame is the run's end (to one 1/30 s frame).
+    assert animation_seconds(commands) == pytest.approx(data["simulated_s"], abs=1 / 30 + 1e-9)
 
 
 def test_run_options_override_scenario(tmp_path):

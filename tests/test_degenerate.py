@@ -88,7 +88,9 @@ def test_corridor_narrower_than_the_robot_stops_short():
 def test_no_free_candidate_for_every_cycle_holds_safely():
     # The whole path lies behind a wall: every cycle is blocked; the robot holds its start.
     wall = {"type": "box", "center": [1.5, 0.0], "size": [0.2, 4.0]}
-    result = run_scenario(scenario(path=[[2.5, 0.0], [4.0, 0.0]], obstacles=[wall]), seed=3)
+    result = run_scenario(
+        scenario(path=[[2.5, 0.0], [4.0, 0.0]], obstacles=[wall]), seed=3, stall_seconds=None
+    )
     s = result.summary
     assert s["cycles"] == 240 and s["blocked_cycles"] == 240
     assert not s["collided"] and not s["reached_goal"]
@@ -109,13 +111,16 @@ class _Scripted:
     def contains(self, x_hat, targets):
         return self.answers
 
+    def risk(self, x_hat, targets):  # (J, k): the last target (the goal) is the least risky
+        return np.tile(np.arange(len(targets), 0, -1.0), (2, 1))
+
 
 @pytest.mark.parametrize(
     "inside_last, inside_here, fallback, expected",
     [
         (False, False, "last_target", [3.0, 1.0]),
         (True, False, "stop", [0.5, -0.25]),
-        (True, True, "none_free", [3.0, 1.0]),
+        (True, True, "least_risk", [1.0, 0.0]),
     ],
 )
 def test_blocked_fallbacks(inside_last, inside_here, fallback, expected):

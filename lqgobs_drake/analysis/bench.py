@@ -28,7 +28,9 @@ import time
 
 import numpy as np
 
-from ..core.policy import SelectionPolicy
+from ..core.broadphase import BroadPhase, primitive_bounds
+from ..core.obstacle import LQGObstacle
+from ..core.policy import SelectionPolicy, World
 from ..core.selection import GuidingPath
 from ..scenario import Scenario, load_scenario
 from ..simulate import run_scenario
@@ -92,15 +94,21 @@ def _time_selector(policy, calls, repeats: int):
 
 
 def _time_baseline(policy, calls, subset):
+    """Brute-force times and choices on ``subset``, and the choices of the vectorised test on
+    the same tabulated grid (``between_samples=False``: the brute force tests the grid only)."""
     robot = policy.robot
     brute: dict = {}
-    base_ms, early_ms, chosen = [], [], []
+    base_ms, early_ms, chosen, grid_chosen = [], [], [], []
     for k in subset:
         x_hat, _, world, _ = calls[k]
         cell = robot.cell_at(x_hat)
         if cell.key not in brute:
-            brute[cell.key] = BruteForceObstacle(policy.obstacle(cell, world))
-        bf = brute[cell.key]
+            grid = LQGObstacle(
+                cell, world.primitives, p=policy.p, bound=policy.bound, tables=cell.tables,
+                between_samples=False,
+            )  # fmt: skip
+            brute[cell.key] = (BruteForceObstacle(grid), grid)
+        bf, grid = brute[cell.key]
         x_lin = robot.linear_coordinates(x_hat)
         offered = policy.offered(robot.configuration(x_hat))
         cands = policy.path.candidates[offered]
@@ -111,7 +119,9 @@ def _time_baseline(policy, calls, subset):
         bf.furthest_free(x_lin, cands, early_exit=True)
         early_ms.append((time.perf_counter() - start) * 1e3)
         chosen.append(int(offered[j]) if j >= 0 else -1)
-    return np.array(base_ms), np.array(early_ms), np.array(chosen)
+        g = grid.furthest_free(x_lin, cands)
+        grid_chosen.append(int(offered[g]) if g >= 0 else -1)
+    return np.array(base_ms), np.array(early_ms), np.array(chosen), np.array(grid_chosen)
 
 
 def benchmark(
@@ -127,7 +137,10 @@ def benchmark(
     module doc). Returns a JSON-ready dict: ``selector_ms_median``, ``selector_ms_p95``,
     ``baseline_ms_median``, ``baseline_early_exit_ms_median``, ``speedup`` and
     ``speedup_early_exit`` (None without obstacles), ``agreement`` (fraction of baseline
-    cycles where both chose the same candidate), ``cycles``, ``baseline_cycles``,
+    cycles where the brute force and the vectorised test on the same tabulated grid choose the
+    same candidate), ``between_samples_agreement`` (where the selector's test, which also
+    covers the times between the tabulated ones, chooses as the grid-only test does; see
+    ``docs/method.md`` §4), ``cycles``, ``baseline_cycles``,
     ``cache_misses``, ``miss_ms_median``, ``selector_ms_p95_hits``, ``candidates``,
     ``time_steps``, ``primitives``, ``simulate_30s_wall_s``, ``real_time_factor``, ``machine``.
     """
@@ -142,7 +155,7 @@ def benchmark(
     relinearised = robot.linearization_size > 0
     per_cycle, picks, missed = _time_selector(policy, calls, 1 if relinearised else repeats)
     subset = np.unique(np.linspace(0, len(calls) - 1, min(baseline_cycles, len(calls))).astype(int))
-    base_ms, early_ms, chosen = _time_baseline(policy, calls, subset)
+    base_ms, early_ms, chosen, grid_chosen = _time_baseline(policy, calls, subset)
     sel_subset = float(np.median(per_cycle[subset]))
     has_obstacles = len(scenario.obstacles) > 0
     start = time.perf_counter()
@@ -159,7 +172,8 @@ def benchmark(
         "baseline_early_exit_ms_median": float(np.median(early_ms)),
         "speedup": float(np.median(base_ms) / sel_subset) if has_obstacles else None,
         "speedup_early_exit": float(np.median(early_ms) / sel_subset) if has_obstacles else None,
-        "agreement": float(np.mean(chosen == picks[subset])),
+        "agreement": float(np.mean(chosen == grid_chosen)),
+        "between_samples_agreement": float(np.mean(grid_chosen == picks[subset])),
         "cycles": int(per_cycle.size),
         "baseline_cycles": int(subset.size),
         "cache_misses": int(missed.sum()),
@@ -171,4 +185,118 @@ def benchmark(
         "simulate_30s_wall_s": wall * 30.0 / simulate_seconds,
         "real_time_factor": simulate_seconds / wall,
         "machine": machine_description(),
+    }
+
+
+#: Default distance (m) within which a primitive counts as near the guiding path for
+#: ``benchmark_large_world``: the robot's look-ahead plus a margin for the means' excursions.
+LARGE_WORLD_NEAR_RADIUS = 3.0
+
+
+def near_path_obstacles(scenario: Scenario, radius: float) -> list[int]:
+    """Indices of the scenario's primitives whose bounding box comes within ``radius`` (m) of
+    its guiding path (sampled every 0.05 m)."""
+    pts = np.asarray(scenario.path, dtype=float)
+    samples = [pts[:1]]
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        count = max(1, int(np.ceil(np.linalg.norm(b - a) / 0.05)))
+        samples.append(a + np.linspace(0.0, 1.0, count + 1)[1:, None] * (b - a))
+    samples = np.vstack(samples)
+    if not scenario.obstacles:
+        return []
+    lo, hi = primitive_bounds(scenario.obstacles, scenario.dim)
+    index = BroadPhase(lo, hi)
+    near = set()
+    for q in samples:
+        near.update(int(i) for i in index.query(q, q, radius))
+    return sorted(near)
+
+
+def benchmark_large_world(
+    scenario: Scenario | str,
+    *,
+    radius_near: float = LARGE_WORLD_NEAR_RADIUS,
+    seed: int = 0,
+    repeats: int = 3,
+    cycles: int = 300,
+) -> dict:
+    """The selector in a large world against the same path among only its nearby obstacles.
+
+    The "nearby-only" copy keeps the primitives within ``radius_near`` m of the guiding path
+    (``near_path_obstacles``). One seeded run of that copy records the selector's inputs; they
+    are replayed in this process through two fresh policies, warmed as the diagram warms them
+    (warm-up not timed): one seeing the whole world, one the nearby primitives. Far primitives
+    are culled by the broad phase (docs/method.md §4), so both must choose the same candidates
+    (``agreement``, 1.0) and the whole world should cost little more (``ratio_median``,
+    ``ratio_p95``: whole over nearby-only). Times in ms; a linear robot's cycles are the median
+    of ``repeats`` passes, a relinearising robot's one pass.
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    near_idx = near_path_obstacles(scenario, float(radius_near))
+    near = scenario.with_overrides(obstacles=tuple(scenario.obstacles[i] for i in near_idx))
+    calls = record_cycles(near, seed=seed)[: int(cycles)]
+    worlds = {
+        "full": World(tuple(scenario.obstacles)),
+        "near": World(tuple(near.obstacles)),
+    }
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    out: dict = {"scenario": scenario.name, "robot": scenario.robot_type}
+    picks = {}
+    for label, world in worlds.items():
+        robot = scenario.robot_model()
+        start = time.perf_counter()
+        robot.warm_along(path.points)
+        policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound)
+        policy.warm(world)
+        out[f"warm_s_{label}"] = time.perf_counter() - start
+        replay = [(x, last, world, cov) for x, last, _, cov in calls]
+        reps = 1 if robot.linearization_size > 0 else repeats
+        per_cycle, picks[label], _ = _time_selector(policy, replay, reps)
+        out[f"selector_ms_median_{label}"] = float(np.median(per_cycle))
+        out[f"selector_ms_p95_{label}"] = float(np.percentile(per_cycle, 95))
+    out.update(
+        {
+            "ratio_median": out["selector_ms_median_full"] / out["selector_ms_median_near"],
+            "ratio_p95": out["selector_ms_p95_full"] / out["selector_ms_p95_near"],
+            "agreement": float(np.mean(picks["full"] == picks["near"])),
+            "cycles": len(calls),
+            "primitives": len(scenario.obstacles),
+            "primitives_near": len(near_idx),
+            "radius_near_m": float(radius_near),
+            "machine": machine_description(),
+        }
+    )
+    return out
+
+
+def benchmark_planning(scenario: Scenario | str, *, repeats: int = 3) -> dict | None:
+    """Wall time (s; median and max of ``repeats``) of planning the guiding path of a scenario
+    that gives a ``goal`` (``planning.plan_guiding_path`` with the scenario's margin and seed);
+    None for a scenario with a hand-written path."""
+    from ..planning import plan_guiding_path
+
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    plan = scenario.planned
+    if plan is None or scenario.planning is None:
+        return None
+    seed = int(scenario.planning.seed)
+    times = []
+    for _ in range(int(repeats)):
+        start = time.perf_counter()
+        plan_guiding_path(
+            scenario.obstacles,
+            scenario.start,
+            scenario.goal,
+            radius=scenario.robot_radius,
+            margin=plan.requested_margin,
+            seed=seed,
+        )
+        times.append(time.perf_counter() - start)
+    return {
+        "planning_s_median": float(np.median(times)),
+        "planning_s_max": float(np.max(times)),
+        "planned_margin_m": float(plan.margin),
+        "full_margin": bool(plan.full_margin),
     }

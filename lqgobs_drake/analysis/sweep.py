@@ -1,17 +1,26 @@
-"""Seeded Monte Carlo sweeps of a scenario: one simulated run per seed.
+"""Seeded Monte Carlo sweeps of a scenario: one simulated run per seed, serial or in parallel.
 
-``sweep`` runs ``simulate.run_scenario`` once per seed and returns one row per run (the run
-summary's fields as columns); ``write_sweep_csv`` writes the rows atomically and
-``sweep_statistics`` condenses them (collision count, goal rate, blocked cycles, clearance
-distribution). ``lqgobs sweep SCENARIO --seeds N [--noise-scale S] --out FILE.csv`` wraps them.
+``sweep`` runs ``simulate.run_scenario`` once per seed (in this process, in a pool of local
+processes or on a Dask cluster, through ``parallel.map_seeds``) and returns one row per run
+(the run summary's fields as columns), in seed order. Given ``out`` it writes each row to a CSV
+as it finishes (``parallel.RowWriter``, signed by the scenario and the run settings) and, at
+the end, rewrites the file in seed order; ``resume=True`` skips the seeds a killed sweep already
+wrote. Rows do not depend on the engine or the number of workers, except the wall-clock
+columns ``TIMING_COLUMNS``. ``sweep_statistics`` condenses the rows, with exact binomial
+(Clopper–Pearson) bounds on the collision and goal rates, and ``benchmark_sweep`` times the
+engines. ``lqgobs sweep SCENARIO --seeds N --out FILE.csv`` wraps them.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
+import json
 import math
+import multiprocessing
 import os
+import time
 from collections.abc import Iterable, Sequence
 
 import numpy as np
@@ -19,6 +28,17 @@ import numpy as np
 from ..errors import LQGObsError
 from ..files import write_text_atomically
 from ..scenario import Scenario
+from .parallel import (
+    SIGNATURE_PREFIX,
+    RowWriter,
+    format_cell,
+    make_signature,
+    map_seeds,
+    parse_cell,
+    read_completed,
+    start_method,
+)
+from .statistics import clopper_pearson, upper_bound
 
 #: Columns of a sweep row, in CSV order: the run summary's fields (``simulate.summarise``).
 #: Extra summary fields (for example fault counts) are appended after these, sorted.
@@ -41,6 +61,14 @@ SUMMARY_COLUMNS = (
     "selector_ms_p95",
 )
 
+#: Columns that measure wall-clock time, so differ between two runs of one seed (machine load):
+#: the selector's timings and the count of cycles whose computation overran the period (the
+#: simulated loop does not wait for it, ``systems.selector``). Every other column is exact.
+TIMING_COLUMNS = ("selector_ms_median", "selector_ms_p95", "overrun_cycles")
+
+#: Confidence of the intervals in ``sweep_statistics``.
+CONFIDENCE = 0.95
+
 
 def _seed_list(seeds) -> list[int]:
     if isinstance(seeds, bool):
@@ -58,7 +86,108 @@ def _seed_list(seeds) -> list[int]:
     for s in out:
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
             raise LQGObsError(f"seeds must be non-negative integers, got {s!r}")
-    return [int(s) for s in out]
+    out = [int(s) for s in out]
+    if len(set(out)) != len(out):
+        raise LQGObsError(
+            f"seeds must be distinct, repeated: {sorted({s for s in out if out.count(s) > 1})}"
+        )
+    return out
+
+
+def _plain(value, where: str):
+    """``value`` as JSON-ready plain data: dataclasses as dicts (with their type), arrays as
+    lists. Used to sign a sweep's CSV with everything that decides its rows."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out = {"type": type(value).__name__}
+        for f in dataclasses.fields(value):
+            if f.compare:
+                out[f.name] = _plain(getattr(value, f.name), f"{where}.{f.name}")
+        return out
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist(), where)
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, where) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _plain(v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise LQGObsError(f"{where} must be plain data for a sweep, got {type(value).__name__}")
+
+
+def sweep_signature(scenario: Scenario, run_kwargs: dict | None = None) -> dict:
+    """The signature of a sweep's CSV (``parallel.make_signature``): the scenario's name and a
+    hash of its every field (robot, obstacles, path, p, bound, noise, duration, ...) and of the
+    run options. Not the seeds, engine or workers, which do not change a row."""
+    settings = {
+        "scenario": _plain(scenario, "scenario"),
+        "run": _plain(dict(run_kwargs or {}), "run option"),
+    }
+    return make_signature(scenario.name, settings)
+
+
+class SweepTask:
+    """``task(seed) -> row``: one run of ``scenario`` (a summary dict, ``simulate.summarise``).
+
+    Picklable as plain data (the Scenario and the run options; no Drake object), so a worker
+    process builds its own diagram. The task holds one robot model (``Scenario.robot_model``)
+    and shares it, with its caches (gains, prediction tables), between the seeds it runs: a
+    shared model gives the same rows as a fresh one. A pickled task carries no model; the
+    sweep sends seeds to workers in chunks (``SweepChunks``), so each unpickled task keeps its
+    model across the seeds of its chunk.
+    """
+
+    def __init__(self, scenario: Scenario, run_kwargs: dict | None = None):
+        if not isinstance(scenario, Scenario):
+            raise LQGObsError(f"sweep needs a Scenario, got {type(scenario).__name__}")
+        self.scenario = scenario
+        self.run_kwargs = dict(run_kwargs or {})
+        if "robot" in self.run_kwargs:
+            raise LQGObsError("a sweep builds its own robot model: do not pass robot=")
+        self._robot = None
+
+    def __call__(self, seed: int) -> dict:
+        from ..simulate import run_scenario
+
+        if self._robot is None:
+            self._robot = self.scenario.robot_model()
+        result = run_scenario(self.scenario, seed=seed, robot=self._robot, **self.run_kwargs)
+        return _normalised(result.summary)
+
+    def __getstate__(self):
+        return {"scenario": self.scenario, "run_kwargs": self.run_kwargs, "_robot": None}
+
+
+class SweepChunks:
+    """``chunks(i) -> {"seed": i, "rows": [...]}``: the rows of the seeds of chunk ``i``, run
+    by one ``SweepTask`` (one robot model for the chunk). ``chunks`` is a list of seed lists."""
+
+    def __init__(self, task: SweepTask, chunks: Sequence[Sequence[int]]):
+        self.task = task
+        self.chunks = [list(c) for c in chunks]
+
+    def __call__(self, index: int) -> dict:
+        return {"seed": int(index), "rows": [self.task(seed) for seed in self.chunks[index]]}
+
+
+def chunk_seeds(seeds: Sequence[int], workers: int) -> list[list[int]]:
+    """``seeds`` split into consecutive chunks, about four per worker (at least one seed)."""
+    size = max(1, math.ceil(len(seeds) / max(1, 4 * int(workers))))
+    return [list(seeds[i : i + size]) for i in range(0, len(seeds), size)]
+
+
+def _normalised(row: dict) -> dict:
+    """``row`` with every cell as it reads back from a CSV (``parse_cell(format_cell(v))``):
+    Python ints, floats, bools, None and str, so fresh and resumed rows compare equal."""
+    return {str(k): parse_cell(format_cell(v)) for k, v in row.items()}
+
+
+def _preload_workers() -> None:
+    """Let the forkserver import the simulation once, so pool workers start in ~0.02 s
+    (``parallel`` module docstring); no effect once the forkserver runs."""
+    if start_method() == "forkserver":
+        multiprocessing.set_forkserver_preload(["lqgobs_drake.simulate", __name__])
 
 
 def sweep(
@@ -67,36 +196,84 @@ def sweep(
     seeds: int | Iterable[int],
     noise_scale: float | None = None,
     progress: bool = True,
+    engine: str = "serial",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    out: str | os.PathLike | None = None,
+    resume: bool = False,
     **run_kwargs,
 ) -> list[dict]:
     """Simulate ``scenario`` once per seed; returns one summary dict per run, in seed order.
 
-    ``seeds``: a count N (seeds 0..N−1) or explicit non-negative integers. ``noise_scale``
+    ``seeds``: a count N (seeds 0..N−1) or distinct non-negative integers. ``noise_scale``
     overrides the scenario's (design and simulation alike). ``progress`` shows a tqdm bar
-    (one step per run) on stderr. ``run_kwargs`` go to ``simulate.run_scenario``.
+    (one step per run) on stderr. ``engine``, ``workers``, ``scheduler``: as for
+    ``parallel.map_seeds`` ("serial", "process": a local pool of ``workers`` processes, default
+    all cores; "dask": an embedded LocalCluster or the cluster at ``scheduler``). ``out``: a CSV
+    written row by row as runs finish (signed by ``sweep_signature``), then rewritten in seed
+    order with every row it holds. ``resume``: keep the rows already in ``out`` (its signature
+    must match) and run only the missing seeds. ``run_kwargs`` go to
+    ``simulate.run_scenario`` (plain data: they are sent to the workers).
     """
     from tqdm import tqdm
-
-    from ..simulate import run_scenario
 
     seed_list = _seed_list(seeds)
     if not isinstance(scenario, Scenario):
         raise LQGObsError(f"sweep needs a Scenario, got {type(scenario).__name__}")
+    if resume and out is None:
+        raise LQGObsError("resume needs an output CSV (out=) to resume from")
     scenario = scenario.with_overrides(noise_scale=noise_scale)
-    rows = []
-    with tqdm(
+    task = SweepTask(scenario, run_kwargs)
+    signature = sweep_signature(scenario, run_kwargs) if out is not None else None
+    done = read_completed(out, signature) if resume else {}
+    todo = [s for s in seed_list if s not in done]
+    if engine == "process":
+        _preload_workers()
+    fresh: dict[int, dict] = {}
+    writer: list[RowWriter] = []  # opened at the first row: a sweep that fails to start
+    bar = tqdm(  # leaves an existing file alone
         total=len(seed_list),
+        initial=len(seed_list) - len(todo),
         desc=f"sweep {scenario.name}",
         unit="run",
         leave=False,
         disable=(not progress) or None,
-    ) as bar:
-        for seed in seed_list:
-            rows.append(dict(run_scenario(scenario, seed=seed, **run_kwargs).summary))
-            bar.update(1)
-            collisions = sum(bool(r["collided"]) for r in rows)
-            bar.set_postfix(collisions=collisions, refresh=False)
-    return rows
+    )
+
+    def on_row(row: dict) -> None:
+        fresh[int(row["seed"])] = row
+        if out is not None:
+            if not writer:
+                # Continuing a file: its header decides the column order.
+                columns = None if resume and os.path.exists(out) else _columns([row])
+                writer.append(RowWriter(out, columns=columns, signature=signature, append=resume))
+            writer[0].write(row)
+        bar.update(1)
+        collisions = sum(bool(r["collided"]) for r in fresh.values())
+        bar.set_postfix(collisions=collisions, refresh=False)
+
+    try:
+        if todo:
+            count = workers or os.cpu_count() or 1
+            chunks = chunk_seeds(todo, 1 if engine == "serial" else count)
+            map_seeds(
+                SweepChunks(task, chunks),
+                range(len(chunks)),
+                workers=workers,
+                engine=engine,
+                scheduler=scheduler,
+                on_row=lambda chunk: [on_row(row) for row in chunk["rows"]],
+            )
+    finally:
+        bar.close()
+        for w in writer:
+            w.close()
+    every = {**done, **fresh}
+    if out is not None:
+        ordered = [every[s] for s in sorted(every)]
+        header = SIGNATURE_PREFIX + json.dumps(signature, sort_keys=True, separators=(",", ":"))
+        write_text_atomically(out, header + "\n" + sweep_csv(ordered))
+    return [every[s] for s in seed_list]
 
 
 def _columns(rows: Sequence[dict]) -> list[str]:
@@ -105,27 +282,18 @@ def _columns(rows: Sequence[dict]) -> list[str]:
     return head + sorted(present - set(SUMMARY_COLUMNS))
 
 
-def _cell(value) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else str(value)
-    return str(value)
-
-
 def sweep_csv(rows: Sequence[dict]) -> str:
     """The rows as CSV text: a header of the summary's fields, one line per run.
 
-    None (a goal never reached) is an empty cell, booleans are ``true``/``false``.
+    None (a goal never reached) is an empty cell, booleans are ``true``/``false``, floats by
+    ``repr`` (``parallel.format_cell``).
     """
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     cols = _columns(rows)
     writer.writerow(cols)
     for row in rows:
-        writer.writerow([_cell(row.get(c)) for c in cols])
+        writer.writerow([format_cell(row.get(c)) for c in cols])
     return buf.getvalue()
 
 
@@ -137,46 +305,53 @@ def write_sweep_csv(rows: Sequence[dict], path: str | os.PathLike) -> None:
 
 
 def read_sweep_csv(path: str | os.PathLike) -> list[dict]:
-    """Read a sweep CSV back into rows (numbers as float/int, ``true``/``false``, "" → None)."""
-
-    def parse(text: str):
-        if text == "":
-            return None
-        if text in ("true", "false"):
-            return text == "true"
-        for kind in (int, float):
-            try:
-                return kind(text)
-            except ValueError:
-                pass
-        return text
-
-    with open(path, newline="") as handle:
-        return [{k: parse(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+    """Read a sweep CSV back into rows (cells by ``parallel.parse_cell``: numbers, ``true``/
+    ``false``, "" → None); a first ``# lqgobs-sweep`` signature line is skipped."""
+    with open(path, newline="", encoding="utf-8") as handle:
+        text = handle.read()
+    if text.startswith(SIGNATURE_PREFIX):
+        text = text.split("\n", 1)[1] if "\n" in text else ""
+    return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(io.StringIO(text))]
 
 
-def sweep_statistics(rows: Sequence[dict]) -> dict:
-    """Condense sweep rows into one dict.
+def strip_timing(rows: Iterable[dict]) -> list[dict]:
+    """The rows without ``TIMING_COLUMNS`` (the columns two runs of one seed may differ in)."""
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
-    Keys: ``runs``; ``collisions`` (count) and ``collision_seeds``; ``goal_rate`` (fraction
-    reached); ``time_to_goal_s`` (median over reached runs, None if none); ``blocked_cycles``
+
+def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> dict:
+    """Condense sweep rows into one dict (strict-JSON ready).
+
+    Keys: ``runs``; ``collisions`` (count), ``collision_seeds``, ``collision_rate`` (k/n),
+    ``collision_rate_upper95`` (one-sided exact Clopper–Pearson upper bound at
+    ``confidence``: with 0 of n it is 1 − 0.05^(1/n) ≈ 3/n) and ``collision_rate_interval95``
+    (two-sided exact, [lo, hi]); ``goal_rate`` (fraction reached) and ``goal_rate_interval95``;
+    ``time_to_goal_s`` (median over reached runs, None if none); ``blocked_cycles``
     (``total``, ``mean``, ``max``) and ``runs_with_blocked_cycles``; ``min_clearance_m``: the
     distribution of each run's minimum clearance (``min``, ``p5``, ``median``, ``p95``,
     ``max``, m); ``selector_ms_p95_max``. Fault counts (columns ending ``_samples``,
     ``_cycles`` or ``_frames``, other than the above) are totalled under ``faults``.
+    The runs are taken as independent Bernoulli trials of the scenario (one seed each).
     """
     if not rows:
         raise LQGObsError("no sweep rows: run at least one seed")
+    n = len(rows)
     clear = np.array([float(r["min_clearance_m"]) for r in rows])
     blocked = np.array([int(r["blocked_cycles"]) for r in rows])
     reached = [r for r in rows if r["reached_goal"]]
     times = [float(r["time_to_goal_s"]) for r in reached if r.get("time_to_goal_s") is not None]
     p95 = [float(r["selector_ms_p95"]) for r in rows if r.get("selector_ms_p95") is not None]
+    collisions = int(sum(bool(r["collided"]) for r in rows))
     stats = {
-        "runs": len(rows),
-        "collisions": int(sum(bool(r["collided"]) for r in rows)),
+        "runs": n,
+        "collisions": collisions,
         "collision_seeds": [int(r["seed"]) for r in rows if r["collided"]],
-        "goal_rate": len(reached) / len(rows),
+        "collision_rate": collisions / n,
+        "collision_rate_upper95": upper_bound(collisions, n, confidence),
+        "collision_rate_interval95": list(clopper_pearson(collisions, n, confidence)),
+        "goal_rate": len(reached) / n,
+        "goal_rate_interval95": list(clopper_pearson(len(reached), n, confidence)),
+        "confidence": float(confidence),
         "time_to_goal_s": float(np.median(times)) if times else None,
         "blocked_cycles": {
             "total": int(blocked.sum()),
@@ -204,12 +379,107 @@ def sweep_statistics(rows: Sequence[dict]) -> dict:
 
 
 def format_statistics(stats: dict) -> str:
-    """A one-paragraph human summary of ``sweep_statistics`` (printed by ``lqgobs sweep``)."""
+    """A one-paragraph human summary of ``sweep_statistics`` (printed by ``lqgobs sweep``);
+    ``wall_time_s``, ``workers`` and ``engine``, when the caller added them, end it."""
     c = stats["min_clearance_m"]
     b = stats["blocked_cycles"]
-    return (
-        f"{stats['runs']} runs: {stats['collisions']} collided, goal reached in "
-        f"{100 * stats['goal_rate']:.0f} %; blocked cycles {b['total']} in total "
+    text = f"{stats['runs']} runs: {stats['collisions']} collided"
+    if "collision_rate_upper95" in stats:
+        text += (
+            f" (rate {stats['collision_rate']:.3g}, <= {stats['collision_rate_upper95']:.3g} "
+            "at 95 %)"
+        )
+    text += f", goal reached in {100 * stats['goal_rate']:.0f} %"
+    if "goal_rate_interval95" in stats:
+        lo, hi = stats["goal_rate_interval95"]
+        text += f" (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
+    text += (
+        f"; blocked cycles {b['total']} in total "
         f"({stats['runs_with_blocked_cycles']} runs, max {b['max']}); min clearance (m) "
         f"min {c['min']:.3f}, p5 {c['p5']:.3f}, median {c['median']:.3f}, max {c['max']:.3f}"
     )
+    faults = {k: v for k, v in stats.get("faults", {}).items() if v}
+    if faults:
+        text += "; faults " + ", ".join(f"{k} {v}" for k, v in faults.items())
+    if stats.get("wall_time_s") is not None:
+        text += f"; {stats['wall_time_s']:.1f} s wall"
+        if stats.get("workers") is not None:
+            text += f" on {stats['workers']} worker(s)"
+        if stats.get("engine"):
+            text += f" ({stats['engine']})"
+    return text
+
+
+def benchmark_sweep(
+    scenario: Scenario,
+    *,
+    seeds: int | Iterable[int] = 20,
+    workers_list: Sequence[int] = (1, 2),
+    engines: Sequence[str] = ("process", "dask"),
+    repeats: int = 1,
+    **run_kwargs,
+) -> dict:
+    """Sweep throughput of each engine with each worker count, in this one process.
+
+    Returns ``{scenario, runs, repeats, cpu_count, load_average, results: [{engine, workers,
+    wall_s, wall_s_all, runs_per_s, speedup}], rows_identical}``. ``wall_s`` is the median over
+    ``repeats`` of the whole ``sweep`` call (pool or cluster start included; the repeats
+    interleave the configurations, so a change of machine load hits them alike);
+    ``speedup`` is ``runs_per_s`` over that of the same engine's first worker count (a
+    "serial" engine runs with 1 worker only). ``load_average``: the 1-min load before and
+    after (a loaded machine lowers every speedup). ``rows_identical``: every configuration
+    gave the same rows, ``TIMING_COLUMNS`` aside.
+    """
+    seed_list = _seed_list(seeds)
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise LQGObsError(f"repeats must be an integer >= 1, got {repeats!r}")
+    configs = [
+        (engine, workers)
+        for engine in engines
+        for workers in ([1] if engine == "serial" else list(workers_list))
+    ]
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    walls: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
+    reference_rows = None
+    identical = True
+    for _ in range(repeats):
+        for engine, workers in configs:
+            start = time.perf_counter()
+            rows = sweep(
+                scenario,
+                seeds=seed_list,
+                progress=False,
+                engine=engine,
+                workers=workers,
+                **run_kwargs,
+            )
+            walls[(engine, workers)].append(time.perf_counter() - start)
+            stripped = strip_timing(rows)
+            if reference_rows is None:
+                reference_rows = stripped
+            identical = identical and stripped == reference_rows
+    results = []
+    base: dict[str, float] = {}
+    for engine, workers in configs:
+        wall = float(np.median(walls[(engine, workers)]))
+        rate = len(seed_list) / wall
+        base.setdefault(engine, rate)
+        results.append(
+            {
+                "engine": engine,
+                "workers": workers,
+                "wall_s": wall,
+                "wall_s_all": walls[(engine, workers)],
+                "runs_per_s": rate,
+                "speedup": rate / base[engine],
+            }
+        )
+    return {
+        "scenario": scenario.name,
+        "runs": len(seed_list),
+        "repeats": repeats,
+        "cpu_count": os.cpu_count(),
+        "load_average": [load_before, os.getloadavg()[0] if load_before is not None else None],
+        "results": results,
+        "rows_identical": identical,
+    }

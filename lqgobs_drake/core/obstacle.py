@@ -15,6 +15,17 @@ in the obstacle ``O = ∪ O_i``:
   always, and both sets certify ``P(collision at t) ≤ p`` at every tabulated t outside them;
 * ``p = 1``: the LQR-Obstacle of the mean (``μ(t, c) ∈ O`` for some t).
 
+Between the tabulated times (``between_samples=True``, the default; docs/method.md §4, "Between
+tabulated times"), the tests cover the continuous mean path and covariance on ``[0, T]``: on
+step j the mean stays within ``e_j`` (``BetweenSamples.chord_error``) of the chord
+``[μ(t_j), μ(t_{j+1})]``, and ``Σ̄_j ⪰ Σ_q(t)``. A piece of the chord with centre ``m`` and
+half-length ``h`` lies in the ball ``(m, ρ = h + e_j)``; the Mahalanobis distance of any point of
+it is at least ``D(m) − ρ √λ_max(Σ̄_j⁻¹)``, which replaces ``D`` in both bounds (p = 1:
+``d_E(m) ≤ ρ``). Pieces that this does not certify are split (``BETWEEN_REFINEMENT``) and the
+finest still flagged make the target inside; a chord point with ``D(m) < r_p`` (or inside, for
+p = 1) makes it inside at once. The ∞ entry is tested as a point. ``between_samples=False`` is
+the test on the grid alone.
+
 The hot path decides most (time, target, primitive) triples from the Euclidean bracket
 ``d_E √λ_min ≤ D ≤ d_E √λ_max`` and computes the exact distance only for the undecided ones.
 
@@ -46,6 +57,7 @@ from .geometry import Ball, Box
 from .prediction import COVARIANCE_FLOOR, PredictionTables, prediction_tables
 
 __all__ = [
+    "BETWEEN_REFINEMENT",
     "BOUNDS",
     "CONTAINS_CHUNK",
     "COVARIANCE_FLOOR",
@@ -67,6 +79,12 @@ HALFSPACE_CULL_DISTANCE = 40.0
 #: ``contains`` processes this many targets at a time, so memory stays bounded (≈ 3 d J · 8
 #: bytes per target of a chunk, about 6 MB for the planar robot) whatever the number of targets.
 CONTAINS_CHUNK = 4096
+#: How a chord piece that the first pass cannot certify is split: into 4, then each flagged
+#: quarter into 4 again (1 → 4 → 16 pieces per step at most).
+BETWEEN_REFINEMENT = (4, 4)
+#: Targets per pass of the between-samples test (its memory is ≈ (d + 2 + r) N · 8 bytes per
+#: target, r ≤ 2n the rate rows of ``BetweenSamples``).
+_BETWEEN_CHUNK = 1024
 #: Primitives per block when testing the targets' boxes against the primitives' boxes.
 _GAP_BLOCK = 256
 #: Relative and absolute slack (m) on the culling reach, for round-off in the bounding boxes.
@@ -105,6 +123,8 @@ class LQGObstacle:
     robot's configuration dimension. ``tables`` may be shared between obstacles of one model
     (they carry the metric ``tables.metric``, computed once). ``culling=False`` tests every
     primitive against every target (the reference the culled answers are tested against).
+    ``between_samples=True`` certifies the continuous mean path and covariance between the
+    tabulated times too (module doc); ``False`` tests the grid alone.
 
     ``contains(x_hat, targets)``: x_hat (n,), targets (k, d) → (k,) bool.
     Attributes: ``radius`` r_p and ``halfspace_radius`` Φ⁻¹(1 − p) (dimensionless),
@@ -121,6 +141,7 @@ class LQGObstacle:
         bound: str = "ellipsoid",
         tables: PredictionTables | None = None,
         culling: bool = True,
+        between_samples: bool = True,
     ):
         self.p = validate_probability(p)
         if bound not in BOUNDS:
@@ -128,9 +149,15 @@ class LQGObstacle:
         self.bound = bound
         if not all(hasattr(robot, a) for a in ("closed_loop", "radius", "num_configurations")):
             raise LQGObsError(f"robot must be a robot model such as PlanarRobot, got {robot!r}")
+        self.culling = bool(culling)
+        self.between_samples = bool(between_samples)
+        self._set_tables(robot, tables)
+        self._set_obstacles(obstacles)
+
+    def _set_tables(self, robot, tables: PredictionTables | None) -> None:
+        """Everything that depends on the robot's loop and tables (not on the primitives)."""
         self.robot = robot
         self.dim = robot.num_configurations
-        self.culling = bool(culling)
         self.tables = tables if tables is not None else prediction_tables(robot.closed_loop)
         self.radius = ellipsoid_radius(self.p, self.dim)
         self.halfspace_radius = halfspace_radius(self.p)
@@ -141,7 +168,34 @@ class LQGObstacle:
         self._sqrt_w_min, self._sqrt_w_max = metric.sqrt_w_min, metric.sqrt_w_max
         # max_t σ_max(Σ_q(t)) = 1 / min_t √λ_min(W(t)), with the numbers the bracket uses, so
         # d_E ≥ reach implies d_E ≥ r / √λ_min(W(t)) (decided outside) at every t.
-        sigma_max = 1.0 / float(np.min(self._sqrt_w_min))
+        if self.between_samples:
+            between = self.tables.between
+            if between is None:
+                raise LQGObsError(
+                    "between_samples=True needs tables with between-sample bounds "
+                    "(prediction_tables or sampled_data_tables), got tables without them"
+                )
+            if between.grid_covariance is not self.tables.Sigma_q:
+                raise LQGObsError(
+                    "the tables' Sigma_q was replaced without updating their between-sample "
+                    "covariance: use PredictionTables.with_initial_covariance_change"
+                )
+            tube = self.tables.between_metric  # grid entries, then one per step
+            self._tube_metric = tube
+            self._tube_cond = float(np.max(tube.sqrt_w_max / tube.sqrt_w_min))
+            J = self.tables.num_times
+            # The first pass's balls: one per step (metric J + j), then the ∞ entry (J − 1).
+            self._first_midx = np.concatenate([J + np.arange(J - 2), [J - 1]])
+            s_min = tube.sqrt_w_min[self._first_midx][:, None]
+            s_max = tube.sqrt_w_max[self._first_midx][:, None]
+            # Thresholds of the first pass, per ball (P, 1): see _first_pass.
+            self._first_s_max = s_max
+            self._first_cond = s_max / s_min
+            self._first_r_lo = self.radius / s_min
+            self._first_c_hi = self.radius / s_max
+            sigma_max = 1.0 / float(np.min(tube.sqrt_w_min))
+        else:
+            sigma_max = 1.0 / float(np.min(self._sqrt_w_min))
         radius = max(self.radius, self.halfspace_radius)
         self.reach = radius * sigma_max * (1 + _REACH_RTOL) + _REACH_ATOL
         self._halfspace_reach = max(
@@ -149,7 +203,9 @@ class LQGObstacle:
         )
         # Search-order hint of furthest_free only: never changes an answer.
         self._end_was_free = False
-        self._set_obstacles(obstacles)
+        # Per-rotation matrices of the boxes (they depend on the tables and a box's rotation,
+        # not on its centre or size): shared by every box of one rotation.
+        self._rotation_cache: dict = {}
 
     def _set_obstacles(self, obstacles) -> None:
         try:
@@ -167,10 +223,74 @@ class LQGObstacle:
         self.obstacles = [obs.grown(self.robot.radius) for obs in obstacles]
         self._bounds_lo, self._bounds_hi = primitive_bounds(self.obstacles, self.dim)
         self.broadphase = BroadPhase(self._bounds_lo, self._bounds_hi)
-        # A box's face solvers are built on first use: most boxes are never near enough to
-        # need an exact distance, and building them all is most of the cost of a new model.
-        self._box_solver_cache: list = [None] * len(self.obstacles)
-        self._box_metric_cache: list = [None] * len(self.obstacles)
+        self._rotation_keys = [
+            obs.rotation.tobytes() if isinstance(obs, Box) else None for obs in self.obstacles
+        ]
+
+    def _per_rotation(self, kind: str, i: int, build):
+        """``build(box)`` for box i, computed once per (kind, rotation) on these tables."""
+        key = (kind, self._rotation_keys[i])
+        found = self._rotation_cache.get(key)
+        if found is None:
+            found = build(self.obstacles[i])
+            self._rotation_cache[key] = found
+        return found
+
+    def prepare(self, max_rotations: int = 8) -> int:
+        """Build now what the exact box distances need on these tables (the face solvers and
+        box-frame metrics of ``geometry.Box``), when the boxes have at most ``max_rotations``
+        distinct rotations; else leave it to first use. Never changes an answer: it moves the
+        cost of a cell's first cycle (≈ 2 ms per rotation for the quadrotor) to the warm-up.
+        Returns the number of rotations built."""
+        first = {}
+        for i, key in enumerate(self._rotation_keys):
+            if key is not None and key not in first:
+                first[key] = i
+        if len(first) > max_rotations:
+            return 0
+        for i in first.values():
+            self._box_solvers_for(i)
+            self._box_metric_for(i)
+            if self.between_samples:
+                self._tube_box_for(i)
+        return len(first)
+
+    def _reference_contains(self, x_hat, targets) -> np.ndarray:
+        """``contains`` with every box's matrices built for that box alone, not shared per
+        rotation: the reference that the shared ones are tested against (same answers)."""
+        ref = object.__new__(type(self))
+        ref.__dict__.update(self.__dict__)
+        ref._rotation_keys = [
+            None if key is None else ("box", i) for i, key in enumerate(self._rotation_keys)
+        ]
+        ref._rotation_cache = {}
+        return ref.contains(x_hat, targets)
+
+    def with_tables(self, robot, tables: PredictionTables | None = None) -> LQGObstacle:
+        """A copy for another loop (``robot``, e.g. another relinearisation cell of the same
+        robot) and ``tables``, sharing the grown primitives and the broad phase: equal to
+        ``LQGObstacle(robot, self.workspace_obstacles, ...)`` with the same options, without
+        regrowing the primitives (``robot`` must have the same radius and dimension, else they
+        are regrown)."""
+        if not all(hasattr(robot, a) for a in ("closed_loop", "radius", "num_configurations")):
+            raise LQGObsError(f"robot must be a robot model such as PlanarRobot, got {robot!r}")
+        new = object.__new__(type(self))
+        new.p, new.bound = self.p, self.bound
+        new.culling, new.between_samples = self.culling, self.between_samples
+        new._set_tables(robot, tables)
+        if robot.num_configurations == self.dim and robot.radius == self.robot.radius:
+            for key in (
+                "workspace_obstacles",
+                "obstacles",
+                "_bounds_lo",
+                "_bounds_hi",
+                "broadphase",
+                "_rotation_keys",
+            ):
+                setattr(new, key, getattr(self, key))
+        else:
+            new._set_obstacles(self.workspace_obstacles)
+        return new
 
     def with_obstacles(self, obstacles: Sequence[Ball | Box]) -> LQGObstacle:
         """A copy among other workspace primitives, sharing robot, p, bound, tables and metric.
@@ -191,19 +311,16 @@ class LQGObstacle:
                     "_bounds_lo",
                     "_bounds_hi",
                     "broadphase",
-                    "_box_solver_cache",
-                    "_box_metric_cache",
+                    "_rotation_keys",
                 )
             }
         )
         new._end_was_free = False
-        new._set_obstacles(obstacles)
+        new._set_obstacles(obstacles)  # the per-rotation matrices stay shared (same tables)
         return new
 
     def _box_solvers_for(self, i: int):
-        if self._box_solver_cache[i] is None:
-            self._box_solver_cache[i] = self.obstacles[i].face_solvers(self.metric)
-        return self._box_solver_cache[i]
+        return self._per_rotation("grid", i, lambda obs: obs.face_solvers(self.metric))
 
     # -- exact distances (reference path, used by tests and plots) -------------------------
     def means(self, x_hat, targets) -> np.ndarray:
@@ -211,10 +328,12 @@ class LQGObstacle:
         x_hat, targets = self._check_inputs(x_hat, targets)
         return self.tables.means(x_hat, targets)
 
-    def mahalanobis_distances(self, means: np.ndarray) -> np.ndarray:
-        """Exact distances (P, J, k) from means (J, k, d) to each grown primitive (no culling)."""
+    def mahalanobis_distances(self, means: np.ndarray, indices=None) -> np.ndarray:
+        """Exact distances (P, J, k) from means (J, k, d) to each grown primitive (no culling),
+        or to the primitives ``indices`` (P,) only, in that order."""
         out = []
-        for i, obs in enumerate(self.obstacles):
+        for i in range(len(self.obstacles)) if indices is None else indices:
+            obs = self.obstacles[i]
             if isinstance(obs, Box):
                 out.append(obs.mahalanobis_distance(means, self.metric, self._box_solvers_for(i)))
             else:
@@ -254,6 +373,16 @@ class LQGObstacle:
     def _contains(self, x_hat, targets, *, chunk: int = CONTAINS_CHUNK) -> np.ndarray:
         k = targets.shape[0]
         chunk = max(1, int(chunk))
+        if self.between_samples:
+            chunk = min(chunk, _BETWEEN_CHUNK)
+            if k <= chunk:
+                return self._inside_between(x_hat, targets)
+            out = np.empty(k, dtype=bool)
+            for start in range(0, k, chunk):
+                out[start : start + chunk] = self._inside_between(
+                    x_hat, targets[start : start + chunk]
+                )
+            return out
         if k <= chunk:
             return self._inside(self.tables.means_cm(x_hat, targets), self._all_times)
         out = np.empty(k, dtype=bool)
@@ -432,13 +561,15 @@ class LQGObstacle:
 
     def _box_metric_for(self, i: int):
         """Per-time diag(Rᵀ Σ_q R) (J, d) in m² and Rᵀ Σ_q⁻¹ R (J, d, d) in box i's frame."""
-        if self._box_metric_cache[i] is None:
-            R = self.obstacles[i].rotation
+
+        def build(obs):
+            R = obs.rotation
             sigma = self.tables.Sigma_q + COVARIANCE_FLOOR * np.eye(self.dim)
             sigma_box = np.einsum("ab,jbc,cd->jad", R.T, sigma, R)
             W_box = np.einsum("ab,jbc,cd->jad", R.T, self.metric, R)
-            self._box_metric_cache[i] = (np.einsum("jaa->ja", sigma_box), W_box)
-        return self._box_metric_cache[i]
+            return np.einsum("jaa->ja", sigma_box), W_box
+
+        return self._per_rotation("grid metric", i, build)
 
     def _exact(self, i, means_cm, jj, kk, times) -> np.ndarray:
         obs = self.obstacles[i]
@@ -450,6 +581,272 @@ class LQGObstacle:
             )
         w, U = self._metric_eig
         return obs.mahalanobis_distance(pts[:, None, :], (w[jj], U[jj]))[:, 0]
+
+    # -- between the tabulated times ------------------------------------------------------
+    def _inside_between(self, x_hat, targets) -> np.ndarray:
+        """Membership (k,) over the continuous mean path on [0, T] and the ∞ entry."""
+        k = targets.shape[0]
+        if k == 0 or not self.obstacles:
+            return np.zeros(k, dtype=bool)
+        tables = self.tables
+        J = tables.num_times
+        N = J - 2
+        # First pass: each step as one ball about its chord's midpoint, then the ∞ entry.
+        points, half, err = tables.between_values(x_hat, targets)  # (d, N+1, k), (d, N, k)
+        rho = np.empty((N + 1, k))
+        np.sqrt(np.einsum("djk,djk->jk", half, half), out=rho[:N])
+        length = 2.0 * rho[:N]  # the chords' lengths
+        rho[:N] += err
+        rho[N] = 0.0
+        # Every ball, and every chord (within ρ of its midpoint), lies in the centres' box
+        # grown by max ρ; beyond the reach plus max ρ · cond more a primitive cannot matter.
+        grow = rho.max(axis=0) * (1.0 + self._tube_cond)
+        lo = points.min(axis=1) - grow
+        hi = points.max(axis=1) + grow
+        if self.bound == "halfspace" and self.p < 1.0:
+            near = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
+            owner = np.tile(np.arange(k), N + 1)
+            certain, maybe = self._flags(
+                points.reshape(self.dim, -1),
+                np.repeat(self._first_midx, k),
+                rho.reshape(-1),
+                owner,
+                near,
+            )
+            inside = np.zeros(k, dtype=bool)
+            inside[owner[certain]] = True
+            step, owner = np.divmod(np.flatnonzero(maybe & ~certain), k)
+        else:
+            near = self._near_targets(lo, hi, (self.reach,))
+            inside, maybe = self._first_pass(points, rho, near)
+            if not maybe.any():
+                return inside
+            step, owner = np.nonzero(maybe & ~inside[None, :])
+        point = step == N  # the ∞ entry has ρ = 0: never pending, and not split if it were
+        inside[owner[point]] = True
+        step, owner = step[~point], owner[~point]
+        u0 = np.zeros(step.size)
+        width = 1.0
+        for parts in BETWEEN_REFINEMENT:
+            keep = ~inside[owner]
+            step, owner, u0 = step[keep], owner[keep], u0[keep]
+            if step.size == 0:
+                return inside
+            width /= parts
+            step = np.repeat(step, parts)
+            owner = np.repeat(owner, parts)
+            u0 = np.repeat(u0, parts) + np.tile(np.arange(parts) * width, u0.size)
+            centre = points[:, step, owner] + (2.0 * u0 + width - 1.0) * half[:, step, owner]
+            radius = 0.5 * width * length[step, owner] + err[step, owner]
+            certain, maybe = self._flags(centre, J + step, radius, owner, near)
+            inside[owner[certain]] = True
+            flagged = maybe & ~certain
+            step, owner, u0 = step[flagged], owner[flagged], u0[flagged]
+        inside[owner] = True  # still flagged at the finest split
+        return inside
+
+    def _first_pass(self, points, rho, near):
+        """The first pass, ellipsoid bound or p = 1: ``(inside (k,), maybe (P, k))`` for balls
+        about ``points`` (d, P, k) of radii ``rho`` (P, k) m under the metrics
+        ``_first_midx`` (P,); ``near`` from ``_near_targets``. A target is inside once a centre
+        is (``maybe`` is then incomplete for it); ``maybe`` flags the balls not certified."""
+        _, P, k = points.shape
+        inside = np.zeros(k, dtype=bool)
+        maybe = np.zeros((P, k), dtype=bool)
+        cand, (near,) = near
+        if self.p >= 1.0:
+            for s, i in enumerate(cand):
+                idx = np.flatnonzero(near[s] & ~inside)
+                if idx.size == k:
+                    d_e = self.obstacles[i].euclidean_distance_cm(points)  # (P, k)
+                    maybe |= d_e <= rho
+                elif idx.size:
+                    d_e = self.obstacles[i].euclidean_distance_cm(points[:, :, idx])
+                    maybe[:, idx] |= d_e <= rho[:, idx]
+                else:
+                    continue
+                inside[idx[(d_e <= 0.0).any(axis=0)]] = True
+            return inside, maybe
+        # With r_eff = r_p + ρ √λ_max (D(centre) ≥ r_eff certifies the ball):
+        c_hi = self._first_c_hi  # d_E < r_p / √λ_max ⇒ D(centre) < r_p (inside)
+        r_hi = c_hi + rho  # d_E < r_eff / √λ_max ⇒ D < r_eff (flagged)
+        r_lo = self._first_cond * rho  # d_E ≥ r_eff / √λ_min ⇒ D ≥ r_eff (certified)
+        r_lo += self._first_r_lo
+        undecided = []
+        for s, i in enumerate(cand):
+            idx = np.flatnonzero(near[s] & ~inside)
+            if idx.size == k:
+                d_e = self.obstacles[i].euclidean_distance_cm(points)  # (P, k)
+                din = d_e < r_hi
+                maybe |= din
+                und = d_e < r_lo
+            elif idx.size:
+                d_e = self.obstacles[i].euclidean_distance_cm(points[:, :, idx])  # (P, m)
+                din = d_e < r_hi[:, idx]
+                maybe[:, idx] |= din
+                und = d_e < r_lo[:, idx]
+            else:
+                continue
+            inside[idx[(d_e < c_hi).any(axis=0)]] = True
+            und &= ~din
+            if und.any():
+                undecided.append((i, idx, und))
+        r = self.radius
+        for i, idx, und in undecided:
+            jj, pos = np.nonzero(und & ~maybe[:, idx] & ~inside[idx][None, :])
+            if jj.size == 0:
+                continue
+            kk = idx[pos]
+            thr = r + rho[jj, kk] * self._first_s_max[jj, 0]
+            lower, upper = self._tube_bounds(i, points[:, jj, kk].T, self._first_midx[jj], thr)
+            flag = lower < thr
+            maybe[jj[flag], kk[flag]] = True
+            inside[kk[upper < r]] = True
+        return inside, maybe
+
+    def _flags(self, pts, midx, rho, owner, near):
+        """Per ball: ``(certain, maybe)`` (Q,) bool for balls of centres ``pts`` (d, Q) m and
+        radii ``rho`` (Q,) m under the metrics ``midx`` (Q,) of ``tables.between_metric``.
+
+        ``maybe``: the bound (module doc) does not certify the whole ball; ``certain``: not
+        even its centre. ``owner`` (Q,) indexes the targets, and ``near`` is
+        ``_near_targets`` of boxes that bound each target's balls (reaches: the half-space one
+        first for that bound). A target with a certain ball is inside, and its other balls are
+        skipped (their flags are then incomplete).
+        """
+        Q = pts.shape[1]
+        certain = np.zeros(Q, dtype=bool)
+        maybe = np.zeros(Q, dtype=bool)
+        halfspace = self.bound == "halfspace" and self.p < 1.0
+        if halfspace:
+            cand, (near_any, near) = near
+        else:
+            cand, (near,) = near
+        done = np.zeros(near.shape[1], dtype=bool)
+        if cand.size == 0:
+            return certain, maybe
+        if self.p >= 1.0:
+            for s, i in enumerate(cand):
+                sel = np.flatnonzero(near[s][owner] & ~maybe & ~done[owner])
+                if sel.size:
+                    d_e = self.obstacles[i].euclidean_distance_cm(pts[:, sel])
+                    maybe[sel[d_e <= rho[sel]]] = True
+                    hit = sel[d_e <= 0.0]
+                    certain[hit] = True
+                    done[owner[hit]] = True
+            return certain, maybe
+        tube = self._tube_metric
+        s_min, s_max = tube.sqrt_w_min[midx], tube.sqrt_w_max[midx]
+        r = self.radius
+        r_eff = r + rho * s_max  # D(centre) ≥ r_eff certifies the ball
+        r_lo = r_eff / s_min  # d_E ≥ r_lo ⇒ D ≥ r_eff
+        r_hi = r_eff / s_max  # d_E < r_hi ⇒ D < r_eff
+        c_hi = r / s_max  # d_E < c_hi ⇒ D(centre) < r
+        if halfspace:
+            hs_eff = self.halfspace_radius + rho * s_max
+            hs_hi, hs_c = hs_eff / s_max, self.halfspace_radius / s_max
+            ell_c = np.zeros(Q, dtype=bool)
+            ell_m = np.zeros(Q, dtype=bool)
+        else:
+            ell_c, ell_m = certain, maybe
+        undecided = []
+        for s, i in enumerate(cand):
+            sel = np.flatnonzero(near[s][owner] & ~done[owner] & ~maybe)
+            if sel.size == 0:
+                continue
+            d_e = self.obstacles[i].euclidean_distance_cm(pts[:, sel])
+            din = d_e < r_hi[sel]
+            ell_m[sel[din]] = True
+            ell_c[sel[d_e < c_hi[sel]]] = True
+            if halfspace:
+                # One primitive alone above p (Φ(−D) > p): decided as in the grid test.
+                maybe[sel[d_e < hs_hi[sel]]] = True
+                hit = sel[d_e < hs_c[sel]]
+                certain[hit] = True
+                done[owner[hit]] = True
+            else:
+                done[owner[sel[d_e < c_hi[sel]]]] = True
+            und = (d_e < r_lo[sel]) & ~din
+            if und.any():
+                undecided.append((i, sel[und]))
+        for i, sel in undecided:
+            sel = sel[~ell_m[sel] & ~done[owner[sel]]]
+            if sel.size == 0:
+                continue
+            lower, upper = self._tube_bounds(i, pts[:, sel].T, midx[sel], r_eff[sel])
+            ell_m[sel[lower < r_eff[sel]]] = True
+            hit = sel[upper < r]
+            ell_c[hit] = True
+            if not halfspace:
+                done[owner[hit]] = True
+        if not halfspace:
+            return certain, maybe
+        # The risk sums Σ_i Φ(−max(0, D_i − ρ √λ_max)) (maybe) and Σ_i Φ(−D_i) (certain), only
+        # where the ellipsoid test flags the ball and no single primitive decided it.
+        todo = np.flatnonzero(ell_m & ~maybe & ~done[owner])
+        if todo.size == 0:
+            return certain, maybe
+        risk_m = np.zeros(todo.size)
+        risk_c = np.zeros(todo.size)
+        shrink = rho[todo] * s_max[todo]
+        for s, i in enumerate(cand):
+            sub = np.flatnonzero(near_any[s][owner[todo]])
+            if sub.size == 0:
+                continue
+            q = todo[sub]
+            dist = self.obstacles[i].euclidean_distance_cm(pts[:, q]) * s_min[q]
+            exact = dist - shrink[sub] < EXACT_RISK_CUTOFF
+            if exact.any():
+                dist[exact] = self._tube_exact(i, pts[:, q[exact]].T, midx[q[exact]])
+            risk_m[sub] += ndtr(-np.maximum(dist - shrink[sub], 0.0))
+            risk_c[sub] += ndtr(-dist)
+        maybe[todo[risk_m > self.p]] = True
+        certain[todo[(risk_c > self.p) & ell_c[todo]]] = True
+        return certain, maybe
+
+    def _tube_exact(self, i, pts, midx) -> np.ndarray:
+        """Exact distances (Q,) from ``pts`` (Q, d) to primitive i under metrics ``midx``."""
+        obs = self.obstacles[i]
+        if isinstance(obs, Box):
+            solvers = self._tube_box_for(i)[2]
+            return obs.mahalanobis_distance_local(obs.to_box_frame(pts), solvers, midx)
+        tube = self._tube_metric
+        return obs.mahalanobis_distance(pts[:, None, :], (tube.w[midx], tube.U[midx]))[:, 0]
+
+    def _tube_bounds(self, i, pts, midx, threshold):
+        """Lower and upper bounds (Q,) on the distances from ``pts`` (Q, d), exact where the
+        cheap box bounds leave ``D < threshold`` (Q,) open (balls: exact)."""
+        obs = self.obstacles[i]
+        if not isinstance(obs, Box):
+            dist = self._tube_exact(i, pts, midx)
+            return dist, dist
+        sigma_diag, W_box, solvers = self._tube_box_for(i)
+        q = obs.to_box_frame(pts)
+        excess = np.maximum(np.abs(q) - obs.half_size, 0.0)
+        lower = np.max(excess / np.sqrt(sigma_diag[midx]), axis=-1)
+        err = q - np.clip(q, -obs.half_size, obs.half_size)
+        upper = np.sqrt(np.einsum("na,nab,nb->n", err, W_box[midx], err))
+        todo = np.flatnonzero((lower < threshold) & (upper >= threshold))
+        if todo.size:
+            exact = obs.mahalanobis_distance_local(q[todo], solvers, midx[todo])
+            lower[todo] = exact
+            upper[todo] = exact
+        return lower, upper
+
+    def _tube_box_for(self, i: int):
+        """Box i's diag(Rᵀ Σ R) (T, d), Rᵀ W R (T, d, d) and face solvers over the metrics of
+        ``tables.between_metric`` (T = J + N entries)."""
+
+        def build(obs):
+            R = obs.rotation
+            W = self._tube_metric.W
+            sigma = np.concatenate([self.tables.Sigma_q, self.tables.between.Sigma_bar])
+            sigma = sigma + COVARIANCE_FLOOR * np.eye(self.dim)
+            sigma_box = np.einsum("ab,jbc,cd->jad", R.T, sigma, R)
+            W_box = np.einsum("ab,jbc,cd->jad", R.T, W, R)
+            return np.einsum("jaa->ja", sigma_box), W_box, obs.face_solvers(W)
+
+        return self._per_rotation("tube", i, build)
 
     def risk(self, x_hat, targets) -> np.ndarray:
         """Per-time collision risk bounds (J, k) for diagnostics and plots (no culling).

@@ -28,8 +28,14 @@ from .obstacle import LQGObstacle
 from .prediction import PredictionTables
 from .selection import GuidingPath, Selection, select_target
 
-#: How many (cell, world) LQG-Obstacles a policy memoises.
-MEMO_SIZE = 256
+#: How many (cell, world) LQG-Obstacles a policy memoises: above the ≈ 220 cells the quadrotor
+#: warms in its tube around a guiding path (docs/method.md §5), with room for a long path, so
+#: that the start's cells are not evicted. The cells of one world share its grown primitives
+#: and broad phase (``LQGObstacle.with_tables``), and the boxes' matrices are kept per
+#: rotation, so an entry costs little beyond its cell's own tables.
+MEMO_SIZE = 2048
+#: How many worlds (version, size) a policy keeps the grown primitives of.
+WORLD_MEMO_SIZE = 4
 
 
 @dataclass(frozen=True)
@@ -61,7 +67,8 @@ def tables_with_initial_covariance(tables, rows, P_nominal, P) -> PredictionTabl
     sigma = tables.Sigma_q.copy()
     sigma[:-1] += np.einsum("jan,nm,jbm->jab", rows, dP, rows)
     sigma = 0.5 * (sigma + np.swapaxes(sigma, 1, 2))
-    return dataclasses.replace(tables, Sigma_q=sigma)
+    # Also updates the covariance that bounds Σ_q between the tabulated times.
+    return tables.with_initial_covariance_change(sigma, dP)
 
 
 class SelectionPolicy:
@@ -83,6 +90,7 @@ class SelectionPolicy:
             raise LQGObsError(f"lookahead must be > 0 m, got {look!r}")
         self.lookahead = None if look is None else float(look)
         self._memo: OrderedDict = OrderedDict()
+        self._worlds: OrderedDict = OrderedDict()  # world key → an LQGObstacle of it
         self._rows: dict = {}
 
     def obstacle(self, cell, world: World) -> LQGObstacle:
@@ -92,10 +100,24 @@ class SelectionPolicy:
         if found is not None:
             self._memo.move_to_end(key)
             return found
-        built = LQGObstacle(cell, world.primitives, p=self.p, bound=self.bound, tables=cell.tables)
+        built = self._for_world(world, cell, cell.tables)
         self._memo[key] = built
         while len(self._memo) > MEMO_SIZE:
             self._memo.popitem(last=False)
+        return built
+
+    def _for_world(self, world: World, cell, tables) -> LQGObstacle:
+        """A new LQG-Obstacle of ``world`` on ``tables``: from a kept one of the same world
+        (sharing its grown primitives and broad phase) when there is one."""
+        wkey = (world.version, len(world.primitives))
+        base = self._worlds.get(wkey)
+        if base is not None:
+            self._worlds.move_to_end(wkey)
+            return base.with_tables(cell, tables)
+        built = LQGObstacle(cell, world.primitives, p=self.p, bound=self.bound, tables=tables)
+        self._worlds[wkey] = built
+        while len(self._worlds) > WORLD_MEMO_SIZE:
+            self._worlds.popitem(last=False)
         return built
 
     def warm(self, world: World) -> int:
@@ -103,7 +125,7 @@ class SelectionPolicy:
         ``robot.warm_along``), so that cycles along the path find them; returns how many."""
         keys = self.robot.cached_keys()
         for key in keys:
-            self.obstacle(self.robot.cell(key), world)
+            self.obstacle(self.robot.cell(key), world).prepare()
         return len(keys)
 
     def degraded_obstacle(self, cell, world: World, covariance) -> LQGObstacle:
@@ -113,7 +135,7 @@ class SelectionPolicy:
             rows = initial_covariance_rows(cell.tables, cell.closed_loop.model.C)
             self._rows[cell.key] = rows
         tables = tables_with_initial_covariance(cell.tables, rows, cell.closed_loop.P, covariance)
-        return LQGObstacle(cell, world.primitives, p=self.p, bound=self.bound, tables=tables)
+        return self._for_world(world, cell, tables)
 
     def offered(self, position) -> np.ndarray:
         """Indices (ascending) of the path candidates offered at ``position`` (d,)."""

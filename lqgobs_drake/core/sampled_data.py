@@ -25,6 +25,11 @@ Horizon: from the slowest mode of F_d that the configuration's *mean* sees (thro
 double the quadrotor's table for nothing: its position modes decay at ~1.3 s⁻¹, T ≈ 3 s.)
 Modes that only the covariance sees (the slow yaw estimation error couples weakly into
 position) creep monotonically towards the ∞ entry, which bounds them.
+
+Between frames (docs/method.md §4, "Between tabulated times") the tables' ``between`` bounds
+come from the flow ``(Ã_c, B̃_c, M̃_c)``: the jump ``J`` leaves the true state alone
+(``C̃ J = C̃``), so the configuration's mean and covariance are continuous at each frame and the
+flow from the updated state at ``t_j`` describes them up to ``t_{j+1}``.
 """
 
 from __future__ import annotations
@@ -41,12 +46,9 @@ HORIZON_TIME_CONSTANTS = 4.0
 MIN_HORIZON = 2.0
 
 
-def between_frames_step(A, B, motion_density, L, E, dt: float):
-    """Exact flow ``(F_c, G_c, Q_c)`` of y = (x, x̂) over one frame, x̂ predicted open-loop.
-
-    ``A`` (n, n), ``B`` (n, m), ``motion_density`` V M Vᵀ (n, n), ``L`` (m, n), ``E`` (m, d),
-    ``dt`` s. Independent of H: the quadrotor's cache computes it once.
-    """
+def between_frames_generator(A, B, motion_density, L, E):
+    """``(Ã_c, B̃_c, M̃_c)``, shapes (2n, 2n), (2n, d), (2n, 2n): the flow of y = (x, x̂)
+    between frames, x̂ predicted open-loop (arguments as in ``between_frames_step``)."""
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     Z = np.zeros((n, n))
@@ -54,7 +56,16 @@ def between_frames_step(A, B, motion_density, L, E, dt: float):
     A_c = np.block([[A, -BL], [Z, A - BL]])
     B_c = np.vstack([BE, BE])
     M_c = np.block([[motion_density, Z], [Z, Z]])
-    return discrete_step(A_c, B_c, M_c, dt)
+    return A_c, B_c, M_c
+
+
+def between_frames_step(A, B, motion_density, L, E, dt: float):
+    """Exact flow ``(F_c, G_c, Q_c)`` of y = (x, x̂) over one frame, x̂ predicted open-loop.
+
+    ``A`` (n, n), ``B`` (n, m), ``motion_density`` V M Vᵀ (n, n), ``L`` (m, n), ``E`` (m, d),
+    ``dt`` s. Independent of H: the quadrotor's cache computes it once.
+    """
+    return discrete_step(*between_frames_generator(A, B, motion_density, L, E), dt)
 
 
 def with_frame_update(flow, H, Nd, K):
@@ -149,4 +160,7 @@ def sampled_data_tables(
         CG_inf=C_aug @ np.linalg.solve(np.eye(2 * n) - F_d, G_d),
         # RealDiscreteLyapunovEquation solves Aᵀ X A − X + Q = 0: pass F_dᵀ for X = F X Fᵀ + Q.
         Y_inf=RealDiscreteLyapunovEquation(F_d.T, Q_d),
+        # Between frames the loop flows without the update: the true configuration's mean and
+        # covariance are continuous across the jump (C̃ J = C̃), so the flow bounds them.
+        generator=between_frames_generator(A, B, motion_density, L, E),
     )

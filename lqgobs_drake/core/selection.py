@@ -10,11 +10,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import chdtrc, ndtr
 
 from ..errors import LQGObsError
+from .obstacle import HALFSPACE_CULL_DISTANCE
 
 #: Most candidate targets a guiding path may have (length / spacing).
 MAX_CANDIDATES = 100_000
+#: The least-risk fallback weighs the held target, the stop point and at most this many path
+#: candidates (``fallback_options``; docs/method.md §5): its cost is then bounded whatever the
+#: number of candidates offered (every candidate of a long path was ≈ 30 ms a cycle).
+FALLBACK_CANDIDATES = 24
 
 
 class GuidingPath:
@@ -76,7 +82,7 @@ class GuidingPath:
 class Selection:
     """The outcome of one selection: ``target`` (d,), the candidate ``index`` (−1 when no
     path candidate was free), ``blocked`` (no path candidate was free) and ``fallback`` (what
-    was chosen then: ``"last_target"``, ``"stop"``, ``"none_free"``, or ``"overrun"`` for a
+    was chosen then: ``"last_target"``, ``"stop"``, ``"least_risk"``, or ``"overrun"`` for a
     late result that was discarded); ``key``: the loop cell the selection used (``()`` for a
     single linear model; None: keep the held one)."""
 
@@ -98,8 +104,11 @@ def select_target(obstacle, path, x_hat, last_target) -> Selection:
     1. ``"last_target"``: keep the target it holds if that is still outside the obstacle
        (the prediction behind it assumed it held forever, so holding it keeps the guarantee);
     2. ``"stop"``: else stop where it estimates it is (target ``C x̂``) if that is outside;
-    3. ``"none_free"``: else keep the last target anyway (nothing certified is left; the
-       held target was certified most recently).
+    3. ``"least_risk"``: else (nothing certified is left) the target of least risk
+       (``fallback_risk``) among the held target, the stop point and at most
+       ``FALLBACK_CANDIDATES`` path candidates, near the stop point and spread along the path
+       (``fallback_options``), so that a noisy robot pressed against a wall aims away from
+       it; ties go to the first in that order.
 
     All three count as blocked (``status.blocked_cycles``). Degenerate scenarios end here: a
     guiding path through a wall, or a corridor narrower than the robot, leaves candidates
@@ -118,4 +127,87 @@ def select_target(obstacle, path, x_hat, last_target) -> Selection:
         return Selection(last.copy(), -1, True, "last_target")
     if not inside[1]:
         return Selection(here, -1, True, "stop")
-    return Selection(last.copy(), -1, True, "none_free")
+    options = fallback_options(candidates, last, here)
+    best = int(np.argmin(fallback_risk(obstacle, x_hat, options)))
+    return Selection(options[best].copy(), -1, True, "least_risk")
+
+
+def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
+    """The targets (2 + m, d) the least-risk fallback weighs: the held target ``last`` (d,),
+    the stop point ``here`` (d,), then at most ``count`` of the candidates (k, d) in their
+    order along the path: all of them when k ≤ count, else the ``count // 2`` nearest to
+    ``here`` (Euclidean, ties to the earlier) and the rest spread evenly over the candidates,
+    first and last included, so that a way out farther along (or back) stays weighed."""
+    candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
+    k = candidates.shape[0]
+    if k > count:
+        dist = np.linalg.norm(candidates - here[None, :], axis=1)
+        nearest = np.argsort(dist, kind="stable")[: count // 2]
+        spread = np.round(np.linspace(0, k - 1, count - nearest.size)).astype(int)
+        candidates = candidates[np.union1d(nearest, spread)]
+    return np.vstack([last, here, candidates])
+
+
+def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
+    """Risk (k,) of targets (k, d) inside the LQG-Obstacle: ``obstacle.risk`` maximised over
+    the tabulated times ``t_j``, j ≥ 1 (docs/method.md §4, §5), exact for the targets that can
+    have the least of it; for the others a lower bound that already exceeds that least.
+
+    The t = 0 entry is left out: ``μ(0, c) = C x̂`` and ``Σ_q(0)`` do not depend on the target,
+    so it adds the same value to every target and, once the robot's present ellipsoid touches
+    a wall, would tie them all; leaving it out keeps every strict order of the full maximum.
+    Only the primitives within the culling reach of the targets' means can matter (beyond it
+    ``D ≥ r_p`` at every time, or the half-space term is exactly 0.0). The Euclidean bracket
+    ``d_E √λ_min(W) ≤ D ≤ d_E √λ_max(W)`` bounds each (time, target) risk; exact distances are
+    computed only where the bounds leave the least maximum open.
+    """
+    targets = np.asarray(targets, dtype=float)
+    k = targets.shape[0]
+    if not hasattr(obstacle, "broadphase") or not hasattr(obstacle, "obstacles"):
+        risk = np.asarray(obstacle.risk(x_hat, targets), dtype=float)  # a stand-in
+        return risk[1:].max(axis=0) if risk.shape[0] > 1 else risk.max(axis=0)
+    idx = nearby_primitives(obstacle, x_hat, targets)
+    if idx.size == 0:
+        return np.zeros(k)
+    means = obstacle.means(x_hat, targets)  # (J, k, d)
+    late = slice(1, None) if means.shape[0] > 1 else slice(None)
+    metric = obstacle.tables.metric
+    coords = np.moveaxis(means[late], -1, 0)  # (d, J', k)
+    grown = obstacle.obstacles
+    d_e = np.array([grown[i].euclidean_distance_cm(coords) for i in idx])  # (S, J', k)
+    d_e = np.maximum(d_e, 0.0)
+    lo = _risk_of(obstacle, d_e * metric.sqrt_w_max[late][None, :, None])  # (J', k)
+    hi = _risk_of(obstacle, d_e * metric.sqrt_w_min[late][None, :, None])
+    out = lo.max(axis=0)
+    best = hi.max(axis=0).min()  # the least maximum is at most this
+    # Branch and bound, in order of the lower bounds: stop once none can beat the best.
+    for c in np.argsort(out, kind="stable"):
+        if out[c] > best:
+            break
+        # (S, J, 1) exact distances to the nearby primitives, at the metric's times.
+        exact = obstacle.mahalanobis_distances(means[:, [c]], idx)
+        out[c] = _risk_of(obstacle, exact[:, late])[:, 0].max()
+        best = min(best, out[c])
+    return out
+
+
+def _risk_of(obstacle, dist: np.ndarray) -> np.ndarray:
+    """``LQGObstacle.risk`` from distances (S, ...) to its primitives: (...)."""
+    if obstacle.bound == "ellipsoid":
+        # chi2.sf(x, d) without scipy.stats' per-call overhead (≈ 0.1 ms): the same function.
+        return chdtrc(obstacle.dim, np.min(dist, axis=0) ** 2)
+    return np.minimum(np.sum(ndtr(-dist), axis=0), 1.0)
+
+
+def nearby_primitives(obstacle, x_hat, targets) -> np.ndarray:
+    """Indices (ascending) of ``obstacle``'s primitives within its culling reach (the
+    half-space one for ``bound="halfspace"``) of the box around the means of ``targets``
+    (k, d) under ``x_hat`` (n,): the only ones that can put a target inside (docs/method.md §4,
+    "Culling far primitives")."""
+    means = obstacle.means(x_hat, targets)  # (J, k, d)
+    flat = means.reshape(-1, means.shape[-1])
+    reach = obstacle.reach
+    if obstacle.bound == "halfspace":
+        radius = max(obstacle.radius, obstacle.halfspace_radius)
+        reach = max(reach, reach * HALFSPACE_CULL_DISTANCE / radius) if radius > 0 else reach
+    return obstacle.broadphase.query(flat.min(axis=0), flat.max(axis=0), reach)

@@ -29,6 +29,11 @@ from .base import LoopCell, RobotSpec, RobotSystems
 #: value in the *model* only, so that the Kalman filter stays well posed (the simulation then
 #: runs noise-free and the LQG-Obstacle reduces to the LQR-Obstacle within 1e-6 of the noise).
 MODEL_NOISE_FLOOR = 1e-6
+#: Least eigenvalue (m²·s) of the measurement-noise density in the *model*: a singular one
+#: (a perfect sensor) is raised to it, so that the Kalman filter stays well posed and its
+#: bandwidth finite (~10 rad/s against the default motion noise); the simulation uses the
+#: noise as given.
+MEASUREMENT_NOISE_FLOOR = 1e-6
 #: Per-sample outlier offset (m) of a position reading, far beyond the held measurement noise
 #: (1.4 m per 5 ms sample at the paper's noise).
 POSITION_OUTLIER = (50.0, -40.0, 30.0)
@@ -126,7 +131,7 @@ class DoubleIntegratorRobot:
 
     ``Q`` (d, d), ``R`` (d, d); ``motion_noise`` (2d, 2d) and ``measurement_noise`` (d, d):
     symmetric positive semidefinite spectral densities (default 0.01 I each); a singular
-    measurement noise is floored at ``MODEL_NOISE_FLOOR``² × I in the model (the filter needs
+    measurement noise is raised to ``MEASUREMENT_NOISE_FLOOR`` in the model (the filter needs
     it definite) and simulated as given. ``noise_scale`` multiplies the noise standard
     deviations (covariances by its square).
     """
@@ -220,7 +225,10 @@ class DoubleIntegratorRobot:
         """The linear Gaussian model the controller, filter and obstacle are designed for."""
         scale2 = max(self.noise_scale, MODEL_NOISE_FLOOR) ** 2
         N = self.nominal_measurement_noise * scale2
-        N = N + MODEL_NOISE_FLOOR**2 * np.eye(self.dim) * (np.linalg.eigvalsh(N).min() <= 0)
+        least = float(np.linalg.eigvalsh(N).min())
+        floor = MEASUREMENT_NOISE_FLOOR * scale2
+        if least < floor:
+            N = N + (floor - least) * np.eye(self.dim)
         return LinearGaussianModel(
             A=self.A,
             B=self.B,

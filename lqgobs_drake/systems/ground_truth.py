@@ -33,20 +33,33 @@ class RobotPose(LeafSystem):
 
 
 class ClearanceMonitor(LeafSystem):
-    """Ground truth from Drake's geometry queries: the robot's signed distance to the nearest
-    obstacle (m; negative when penetrating). Input ports ``"geometry_query"`` and ``"state"``;
-    output port ``"clearance"`` (1).
+    """Ground truth: the robot's signed distance to the nearest obstacle (m; negative when
+    penetrating). Input ports ``"geometry_query"`` and ``"state"``; output ``"clearance"`` (1).
 
-    With a robot geometry (``robot_geometry_id``), the distance is Drake's signed distance
-    between the robot's sphere and each obstacle; a point robot (radius 0) uses the signed
-    distance from its position to the obstacles.
+    The distance is Drake's signed distance from the robot's centre to the obstacles' proximity
+    geometry (``QueryObject.ComputeSignedDistanceToPoint``, through Drake's broad phase with a
+    growing threshold), minus the robot's ``radius`` (m): for a ball robot and a convex
+    obstacle that is exactly the signed distance between the two. A world too large for
+    proximity roles (``primitives`` given: see ``diagram.PROXIMITY_LIMIT``) uses the exact
+    signed distances of its primitives (``core.geometry``) through a ``core.broadphase``
+    instead; the two agree to round-off where both apply (tested).
     """
 
-    def __init__(self, obstacle_ids, C, *, robot_geometry_id=None):
+    #: Thresholds (m) tried in turn; the first that finds an obstacle decides.
+    THRESHOLDS = (0.5, 2.0, 8.0, 32.0, np.inf)
+
+    def __init__(self, obstacle_ids, C, *, radius: float = 0.0, primitives=None):
         super().__init__()
         self.obstacle_ids = list(obstacle_ids)
-        self.robot_geometry_id = robot_geometry_id
+        self._ids = set(self.obstacle_ids)
+        self.radius = float(radius)
         self.C = np.asarray(C, dtype=float)
+        self.primitives = None if primitives is None else list(primitives)
+        self._broadphase = None
+        if self.primitives:
+            from ..core.broadphase import BroadPhase
+
+            self._broadphase = BroadPhase.from_primitives(self.primitives, self.C.shape[0])
         self.query_input = self.DeclareAbstractInputPort(
             name="geometry_query", model_value=AbstractValue.Make(QueryObject())
         )
@@ -56,21 +69,30 @@ class ClearanceMonitor(LeafSystem):
         )
 
     def clearance(self, query: QueryObject, position) -> float:
-        """Signed distance (m) from the robot to the nearest obstacle for one query."""
+        """Signed distance (m) from the robot at ``position`` (d,) to the nearest obstacle."""
         if not self.obstacle_ids:
             return np.inf
-        if self.robot_geometry_id is not None:
-            return min(
-                query.ComputeSignedDistancePairClosestPoints(self.robot_geometry_id, gid).distance
-                for gid in self.obstacle_ids
-            )
         pos = np.asarray(position, dtype=float)
-        if pos.size == 2:
-            pos = np.append(pos, 0.0)
-        ids = set(self.obstacle_ids)
-        return min(
-            r.distance for r in query.ComputeSignedDistanceToPoint(pos, np.inf) if r.id_G in ids
-        )
+        if self.primitives is not None:
+            return self._primitive_clearance(pos)
+        pos3 = np.append(pos, 0.0) if pos.size == 2 else pos
+        for threshold in self.THRESHOLDS:
+            hits = [
+                r.distance
+                for r in query.ComputeSignedDistanceToPoint(pos3, threshold)
+                if r.id_G in self._ids
+            ]
+            if hits:
+                return min(hits) - self.radius
+        return np.inf
+
+    def _primitive_clearance(self, pos: np.ndarray) -> float:
+        for threshold in self.THRESHOLDS:
+            idx = self._broadphase.query(pos, pos, threshold)
+            if idx.size:
+                best = min(float(self.primitives[i].signed_distance(pos)) for i in idx)
+                return best - self.radius
+        return np.inf
 
     def _calc_clearance(self, context, output):
         query = self.query_input.Eval(context)

@@ -10,19 +10,26 @@ recording) everything a recording shows besides Drake's own geometry:
 * ``/drawing/predicted/t_SS_SSs``: for one control cycle about every ``prediction_period``
   seconds, the prediction the selector certified at that cycle: the mean ``μ(t_j, c)`` of the
   configuration for the chosen target c (a green line) and, every ``prediction_step`` seconds
-  along it, the contour ellipsoid ``{q : (q − μ)ᵀ Σ_q(t_j)⁻¹ (q − μ) ≤ r_p²}`` holding 1 − p of
-  the Gaussian's mass (translucent green). A planar robot's ellipse is a flat ellipsoid at
+  (0.5 s by default) along it, the contour ellipsoid ``{q : (q − μ)ᵀ Σ_q(t_j)⁻¹ (q − μ) ≤
+  r_p²}`` holding 1 − p of the Gaussian's mass (faint translucent green, so that overlapping
+  ellipsoids do not hide the guiding path). A planar robot's ellipse is a flat ellipsoid at
   z = 0. The ellipsoids must stay clear of the obstacles *grown by the robot's radius*. In the
   animation each cycle's prediction is shown from its cycle until the next drawn one; the
   Meshcat controls toggle ``/drawing/predicted`` (or any one cycle) on and off.
 
 Everything here runs after a simulation, from a ``RunResult`` and the setup returned by
-``build_diagram``; no system's Calc method draws.
+``build_diagram``; no system's Calc method draws. ``recording_commands`` decodes the Meshcat
+commands a saved recording replays, and ``screenshot_command`` is the headless-Chromium
+command that renders one to a PNG.
 """
 
 from __future__ import annotations
 
+import base64
+import re
+import struct
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Ellipsoid, Meshcat, MeshcatAnimation, Rgba, Sphere
@@ -34,12 +41,14 @@ PATH_RGBA = Rgba(0.85, 0.1, 0.1, 1.0)
 TRAJECTORY_RGBA = Rgba(0.1, 0.2, 0.8, 1.0)
 TARGET_RGBA = Rgba(1.0, 0.55, 0.0, 1.0)
 PREDICTED_MEAN_RGBA = Rgba(0.0, 0.45, 0.15, 1.0)
-PREDICTED_ELLIPSOID_RGBA = Rgba(0.1, 0.75, 0.3, 0.22)
+PREDICTED_ELLIPSOID_RGBA = Rgba(0.1, 0.75, 0.3, 0.12)
 #: Thickness (m) of the flat ellipsoid that draws a planar robot's 2-D ellipse.
 PLANAR_ELLIPSE_THICKNESS = 0.01
 #: Smallest semi-axis (m) drawn: Drake's Ellipsoid needs positive axes (noise-free runs).
 MIN_SEMI_AXIS = 1e-3
 PREDICTED_PATH = "/drawing/predicted"
+#: Default time (s) between the ellipsoids drawn along one prediction.
+PREDICTION_STEP = 0.5
 
 
 # -- what the selector predicted ---------------------------------------------------------------
@@ -146,7 +155,12 @@ def _group_name(t: float) -> str:
 
 
 def draw_prediction(
-    meshcat: Meshcat, path: str, prediction: Prediction, radius: float, *, step: float = 0.25
+    meshcat: Meshcat,
+    path: str,
+    prediction: Prediction,
+    radius: float,
+    *,
+    step: float = PREDICTION_STEP,
 ) -> int:
     """Draw one prediction under ``path``: its mean line and, every ``step`` seconds along it,
     the ``radius``-scaled contour ellipsoid. Returns the number of ellipsoids drawn."""
@@ -206,13 +220,30 @@ def see_through(
     return hidden
 
 
-def set_camera_view(meshcat: Meshcat, setup) -> None:
-    """Point Meshcat's camera at the whole scene: from the south, above, looking down."""
+def camera_pose(setup) -> tuple[np.ndarray, np.ndarray]:
+    """Default camera position and view target (3,) m in Drake's world frame.
+
+    A planar scene (z = 0) is seen straight down from above its centre, north up the image:
+    from a height of 0.85 × its larger side, which Meshcat's 75° vertical field of view fits in
+    an 800 × 600 window with a margin. The camera sits 1e-4 × that side south of the centre so
+    that "up" is defined (Drake's ``SetCameraPose`` turns the camera's up towards +z, which is
+    the view direction itself when looking exactly down). A 3-D scene is seen from the south,
+    above, looking down at 59° to the horizontal.
+    """
     lo, hi = scene_bounds(setup)
     center = 0.5 * (lo + hi)
+    if np.asarray(setup.path.points).shape[1] == 2:
+        side = float(max(np.max(hi[:2] - lo[:2]), 1.0))
+        return center + np.array([0.0, -1e-4 * side, 0.85 * side]), center
     span = float(max(np.max(hi - lo), 1.0))
-    camera = center + np.array([0.0, -0.45 * span, 0.75 * span])
-    meshcat.SetCameraPose(camera, center)
+    return center + np.array([0.0, -0.45 * span, 0.75 * span]), center
+
+
+def set_camera_view(meshcat: Meshcat, setup) -> None:
+    """Point Meshcat's camera at the whole scene (``camera_pose``): a planar scene straight
+    down from above its centre, a 3-D one from the south, above, looking down."""
+    camera, target = camera_pose(setup)
+    meshcat.SetCameraPose(camera, target)
 
 
 def draw_run(
@@ -222,7 +253,7 @@ def draw_run(
     *,
     animation: MeshcatAnimation | None = None,
     prediction_period: float | None = 1.0,
-    prediction_step: float = 0.25,
+    prediction_step: float = PREDICTION_STEP,
     camera: bool = True,
 ) -> list[Prediction]:
     """Draw a finished run into ``meshcat`` (see the module doc for the paths).
@@ -278,3 +309,163 @@ def _animate_visibility(animation: MeshcatAnimation, paths, drawn) -> None:
         animation.SetProperty(on, path, "visible", True)
         if off is not None and off > on:
             animation.SetProperty(off, path, "visible", False)
+
+
+# -- reading a saved recording -----------------------------------------------------------------
+#: How ``Meshcat.StaticHtml`` embeds each command: a base64 msgpack payload in a data URL.
+_COMMAND_URL = re.compile(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]*)"\)')
+#: msgpack extension code of a little-endian Float32Array (meshcat's vertex arrays).
+_FLOAT32_ARRAY = 0x17
+
+
+def recording_commands(html: str) -> list[dict]:
+    """The Meshcat commands (``set_object``, ``set_transform``, ``set_property``,
+    ``set_animation``, …) that a ``StaticHtml`` recording replays, in order, decoded from
+    their msgpack payloads. A Float32Array (vertex positions) becomes an (N,) float32 array;
+    any other msgpack extension a ``(code, bytes)`` pair."""
+    return [_unpack(base64.b64decode(b64)) for b64 in _COMMAND_URL.findall(html)]
+
+
+def _unpack(data: bytes):
+    value, end = _unpack_at(data, 0)
+    if end != len(data):
+        raise ValueError(f"msgpack payload has {len(data) - end} trailing bytes")
+    return value
+
+
+def _unpack_at(data: bytes, i: int):
+    """Decode the msgpack value at ``data[i]``; returns (value, index after it)."""
+    b = data[i]
+    i += 1
+    if b <= 0x7F:
+        return b, i
+    if b >= 0xE0:
+        return b - 0x100, i
+    if 0x80 <= b <= 0x8F:
+        return _unpack_map(data, i, b & 0x0F)
+    if 0x90 <= b <= 0x9F:
+        return _unpack_array(data, i, b & 0x0F)
+    if 0xA0 <= b <= 0xBF:
+        n = b & 0x1F
+        return data[i : i + n].decode(), i + n
+    fixed = {0xC0: None, 0xC2: False, 0xC3: True}
+    if b in fixed:
+        return fixed[b], i
+    scalars = {
+        0xCA: ">f", 0xCB: ">d", 0xCC: ">B", 0xCD: ">H", 0xCE: ">I", 0xCF: ">Q",
+        0xD0: ">b", 0xD1: ">h", 0xD2: ">i", 0xD3: ">q",
+    }  # fmt: skip
+    if b in scalars:
+        fmt = scalars[b]
+        return struct.unpack_from(fmt, data, i)[0], i + struct.calcsize(fmt)
+    sized = {0xC4: (">B", "bin"), 0xC5: (">H", "bin"), 0xC6: (">I", "bin"),
+             0xD9: (">B", "str"), 0xDA: (">H", "str"), 0xDB: (">I", "str"),
+             0xDC: (">H", "array"), 0xDD: (">I", "array"),
+             0xDE: (">H", "map"), 0xDF: (">I", "map"),
+             0xC7: (">B", "ext"), 0xC8: (">H", "ext"), 0xC9: (">I", "ext")}  # fmt: skip
+    if b in sized:
+        fmt, kind = sized[b]
+        n = struct.unpack_from(fmt, data, i)[0]
+        i += struct.calcsize(fmt)
+        if kind == "array":
+            return _unpack_array(data, i, n)
+        if kind == "map":
+            return _unpack_map(data, i, n)
+        if kind == "ext":
+            return _ext(data[i], data[i + 1 : i + 1 + n]), i + 1 + n
+        raw = data[i : i + n]
+        return (raw.decode() if kind == "str" else bytes(raw)), i + n
+    if 0xD4 <= b <= 0xD8:  # fixext 1, 2, 4, 8, 16
+        n = 1 << (b - 0xD4)
+        return _ext(data[i], data[i + 1 : i + 1 + n]), i + 1 + n
+    raise ValueError(f"unknown msgpack type byte 0x{b:02x}")
+
+
+def _unpack_array(data, i, n):
+    out = []
+    for _ in range(n):
+        value, i = _unpack_at(data, i)
+        out.append(value)
+    return out, i
+
+
+def _unpack_map(data, i, n):
+    out = {}
+    for _ in range(n):
+        key, i = _unpack_at(data, i)
+        out[key], i = _unpack_at(data, i)
+    return out, i
+
+
+def _ext(code: int, payload: bytes):
+    if code == _FLOAT32_ARRAY:
+        return np.frombuffer(bytes(payload), dtype="<f4").copy()
+    return code, bytes(payload)
+
+
+def animation_seconds(commands) -> float:
+    """Length (s) of the animation in decoded ``recording_commands``: the last key frame of
+    any track over its clip's frame rate; 0 without an animation."""
+    length = 0.0
+    for cmd in commands:
+        for anim in cmd.get("animations", []) if cmd.get("type") == "set_animation" else []:
+            clip = anim["clip"]
+            for track in clip["tracks"]:
+                if track["keys"]:
+                    length = max(length, float(track["keys"][-1]["time"]) / float(clip["fps"]))
+    return length
+
+
+#: Chromium flags for a headless, offline, reproducible screenshot.
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
+
+
+def screenshot_budget_ms(animation_seconds: float) -> int:
+    """Chromium's ``--virtual-time-budget`` (ms) for a recording whose animation lasts
+    ``animation_seconds`` (s): the animation's length plus 3 s for loading, rounded up to
+    whole seconds, so that the screenshot shows the animation's end."""
+    return int(1000 * np.ceil(max(float(animation_seconds), 0.0) + 3.0))
+
+
+def screenshot_command(
+    html,
+    png,
+    *,
+    animation_seconds: float,
+    profile,
+    chromium: str = "/usr/bin/chromium",
+    size: tuple[int, int] = (800, 600),
+) -> list[str]:
+    """The command that renders the recording ``html`` to ``png`` (``size`` px) in headless
+    Chromium, at the end of its ``animation_seconds`` (s) long animation. For example::
+
+        chromium --headless --no-sandbox --disable-gpu --disable-quic --no-first-run \\
+            --disable-background-networking --disable-component-update --disable-sync \\
+            --user-data-dir="$(mktemp -d)" --window-size=800,600 \\
+            --virtual-time-budget=6000 --screenshot=run.png file://$PWD/run.html
+
+    for a 3 s recording (``screenshot_budget_ms``: the budget grows with the animation).
+    ``profile``: a fresh, empty directory for Chromium's user data (a shared or reused profile
+    can block a second instance). Chromium occasionally renders nothing and never exits:
+    run the command with a timeout (60 s is ample; a good run takes 3–15 s on two cores)
+    and retry once.
+    """
+    budget = screenshot_budget_ms(animation_seconds)
+    return [
+        str(chromium),
+        *CHROMIUM_FLAGS,
+        f"--user-data-dir={Path(profile)}",
+        f"--window-size={int(size[0])},{int(size[1])}",
+        f"--virtual-time-budget={budget}",
+        f"--screenshot={Path(png)}",
+        Path(html).resolve().as_uri(),
+    ]

@@ -101,3 +101,67 @@ def test_statistics_on_known_rows():
 def test_bad_seeds(seeds):
     with pytest.raises(LQGObsError, match="seed"):
         sweep(load_scenario("disc"), seeds=seeds, progress=False)
+
+
+def _rows(collided: list[bool], reached: list[bool]) -> list[dict]:
+    return [
+        {
+            "seed": i,
+            "collided": c,
+            "reached_goal": g,
+            "time_to_goal_s": 5.0 if g else None,
+            "min_clearance_m": 0.1 * i,
+            "blocked_cycles": 0,
+        }
+        for i, (c, g) in enumerate(zip(collided, reached, strict=True))
+    ]
+
+
+def test_rates_and_their_exact_bounds_by_hand():
+    from scipy.stats import binom
+
+    # 2 collisions and 7 goals in 10 runs.
+    rows = _rows([i in (2, 6) for i in range(10)], [i < 7 for i in range(10)])
+    stats = sweep_statistics(rows)
+    assert stats["runs"] == 10 and stats["collisions"] == 2 and stats["collision_seeds"] == [2, 6]
+    assert stats["collision_rate"] == 0.2 and stats["goal_rate"] == 0.7
+    # One-sided exact bound u: P(X <= 2 | n=10, u) = 0.05; published value 0.5069.
+    u = stats["collision_rate_upper95"]
+    assert binom.cdf(2, 10, u) == pytest.approx(0.05, abs=1e-9)
+    assert u == pytest.approx(0.5069, abs=1e-4)
+    # Two-sided exact: P(X >= 2 | lo) = P(X <= 2 | hi) = 0.025; tables: [0.0252, 0.5561].
+    lo, hi = stats["collision_rate_interval95"]
+    assert binom.sf(1, 10, lo) == pytest.approx(0.025, abs=1e-9)
+    assert binom.cdf(2, 10, hi) == pytest.approx(0.025, abs=1e-9)
+    assert (lo, hi) == pytest.approx((0.0252, 0.5561), abs=1e-4)
+    glo, ghi = stats["goal_rate_interval95"]  # 7 of 10: [0.3475, 0.9333]
+    assert (glo, ghi) == pytest.approx((0.3475, 0.9333), abs=1e-4)
+    assert stats["confidence"] == 0.95
+
+
+def test_no_collision_bound_is_the_rule_of_three():
+    stats = sweep_statistics(_rows([False] * 20, [True] * 20))
+    assert stats["collisions"] == 0 and stats["collision_rate"] == 0.0
+    assert stats["collision_rate_upper95"] == pytest.approx(1 - 0.05 ** (1 / 20), rel=1e-12)
+    assert stats["collision_rate_upper95"] == pytest.approx(0.1391, abs=1e-4)  # ~3/20
+    assert stats["goal_rate_interval95"] == [pytest.approx(0.025 ** (1 / 20)), 1.0]
+    assert stats["collision_rate_interval95"] == [0.0, pytest.approx(1 - 0.025 ** (1 / 20))]
+
+
+def test_format_statistics_shows_the_bounds_and_wall_time():
+    from lqgobs_drake.analysis.sweep import format_statistics
+
+    stats = sweep_statistics(_rows([i == 0 for i in range(4)], [True] * 4))
+    stats.update(wall_time_s=3.25, workers=2, engine="process")
+    text = format_statistics(stats)
+    assert "1 collided (rate 0.25, <= 0.751 at 95 %)" in text
+    assert "goal reached in 100 % (95 % interval 40-100 %)" in text
+    assert text.endswith("3.2 s wall on 2 worker(s) (process)")
+
+
+def test_read_sweep_csv_skips_the_signature_line(tmp_path, corridor_rows):
+    plain = tmp_path / "plain.csv"
+    write_sweep_csv(corridor_rows[:3], plain)
+    signed = tmp_path / "signed.csv"
+    signed.write_text('# lqgobs-sweep {"scenario":"l-corridor"}\n' + plain.read_text())
+    assert read_sweep_csv(signed) == read_sweep_csv(plain)

@@ -30,7 +30,8 @@ def robot():
 
 @pytest.fixture(scope="module")
 def lqr_obstacle(robot):
-    return LQGObstacle(robot, OBSTACLES, p=1.0)
+    # The grid-only test: tests/core/test_between_samples.py covers the times between.
+    return LQGObstacle(robot, OBSTACLES, p=1.0, between_samples=False)
 
 
 def _rollout_min_signed_distance(robot, x0, targets, dt, t_end):
@@ -86,7 +87,8 @@ def test_lqr_obstacle_matches_fine_rollout(robot, lqr_obstacle, x0, rng):
 @pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
 @pytest.mark.parametrize("p", [0.01, 0.05])
 def test_fast_membership_equals_exact_reference(robot, bound, p, rng):
-    obs = LQGObstacle(robot, OBSTACLES, p=p, bound=bound)
+    # The reference is exact on the grid, so the grid-only test is compared with it.
+    obs = LQGObstacle(robot, OBSTACLES, p=p, bound=bound, between_samples=False)
     x_hat = np.array([0.2, -0.4, 0.9, 0.2])
     targets = rng.uniform([-3, -5], [6, 4], size=(500, 2))
     dist = obs.mahalanobis_distances(obs.means(x_hat, targets))  # (P, J, k), all exact
@@ -99,7 +101,7 @@ def test_fast_membership_equals_exact_reference(robot, bound, p, rng):
 
 
 def test_ellipsoid_membership_matches_drake_brute_force(robot, rng):
-    obs = LQGObstacle(robot, OBSTACLES, p=0.01)
+    obs = LQGObstacle(robot, OBSTACLES, p=0.01, between_samples=False)  # both on the grid
     brute = BruteForceObstacle(obs)
     x_hat = np.array([0.0, 0.0, 1.0, 0.0])
     targets = rng.uniform([-3, -5], [6, 4], size=(150, 2))
@@ -288,7 +290,9 @@ def test_ellipsoid_union_equals_loop_over_single_primitives(robots, shared_table
 def test_culled_membership_equals_exact_distances(robots, shared_tables, dim, bound, rng):
     p = 0.05
     world = _random_world(rng, dim, 50, WORLD_SPAN[dim, 50])
-    obs = LQGObstacle(robots[dim], world, p=p, bound=bound, tables=shared_tables[dim])
+    obs = LQGObstacle(
+        robots[dim], world, p=p, bound=bound, tables=shared_tables[dim], between_samples=False
+    )
     x_hat, targets = _random_queries(rng, dim, 100 if dim == 2 else 50)
     dist = obs.mahalanobis_distances(obs.means(x_hat, targets))  # (P, J, k), all exact
     ell = dist.min(axis=0) < obs.radius
@@ -418,3 +422,79 @@ def test_furthest_free_search_hint_never_changes_the_answer(robot, rng):
         inside = reference.contains(x_hat, path)
         expected = int(np.flatnonzero(~inside)[-1]) if (~inside).any() else -1
         assert obs.furthest_free(x_hat, path, chunk=int(rng.integers(1, 30))) == expected
+
+
+# -- per-rotation box matrices and copies for other tables: the same answers -----------------
+
+
+def _mixed_world(rng, dim, count, span):
+    """``_random_world`` plus axis-aligned boxes, several of one rotation (shared matrices)."""
+    world = _random_world(rng, dim, count, span)
+    rot = (
+        np.array([[np.cos(0.4), -np.sin(0.4)], [np.sin(0.4), np.cos(0.4)]])
+        if dim == 2
+        else Rotation.from_euler("z", 0.4).as_matrix()
+    )
+    for _ in range(count // 2):
+        center = rng.uniform(-span, span, dim)
+        size = rng.uniform(0.1, 1.5, dim)
+        world.append(Box(center, size) if rng.random() < 0.5 else Box(center, size, rotation=rot))
+    return world
+
+
+@pytest.mark.parametrize("p", [0.01, 0.2, 1.0])
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_shared_box_matrices_equal_the_per_box_reference(robots, shared_tables, dim, bound, p, rng):
+    """Boxes of one rotation share their face solvers and box-frame metrics; the answers are
+    those of matrices built for every box alone (``_reference_contains``), between the
+    tabulated times (the default) and on the grid alone."""
+    counts = []
+    for between in (True, False):
+        for _ in range(3):
+            world = _mixed_world(rng, dim, 40, WORLD_SPAN[dim, 50])
+            obstacle = LQGObstacle(
+                robots[dim], world, p=p, bound=bound, tables=shared_tables[dim],
+                between_samples=between,
+            )  # fmt: skip
+            x_hat, targets = _random_queries(rng, dim, 300)
+            fast = obstacle.contains(x_hat, targets)
+            np.testing.assert_array_equal(fast, obstacle._reference_contains(x_hat, targets))
+            counts.append(fast.sum())
+            # Building them in advance changes nothing either.
+            obstacle.prepare()
+            np.testing.assert_array_equal(obstacle.contains(x_hat, targets), fast)
+    assert 0 < sum(counts) < 6 * 300  # both outcomes represented
+
+
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+def test_with_tables_equals_a_fresh_obstacle(robot, bound, rng):
+    """``with_tables`` (another loop's tables, e.g. degraded ones) shares the grown primitives
+    and the broad phase and answers as a freshly built obstacle on those tables."""
+    world = _mixed_world(rng, 2, 30, 10.0)
+    first = LQGObstacle(robot, world, p=0.03, bound=bound)
+    first.prepare()
+    sigma = first.tables.Sigma_q.copy()
+    dP = 0.05 * np.eye(4)
+    sigma[:-1] += 0.05 * np.eye(2)
+    other = first.tables.with_initial_covariance_change(sigma, dP)
+    for tables in (first.tables, other):
+        copy = first.with_tables(robot, tables)
+        fresh = LQGObstacle(robot, world, p=0.03, bound=bound, tables=tables)
+        assert copy.obstacles is first.obstacles and copy.broadphase is first.broadphase
+        assert copy.tables is tables and copy.reach == fresh.reach
+        x_hat = np.array([0.5, 0.2, 0.7, -0.4])
+        targets = rng.uniform([-6, -6], [6, 6], size=(400, 2))
+        inside = copy.contains(x_hat, targets)
+        np.testing.assert_array_equal(inside, fresh.contains(x_hat, targets))
+        assert 0 < inside.sum() < inside.size
+        means = fresh.means(x_hat, targets[:5])
+        np.testing.assert_array_equal(
+            copy.mahalanobis_distances(means), fresh.mahalanobis_distances(means)
+        )
+    # Another radius: the primitives are grown again.
+    bigger = SimpleNamespace(closed_loop=robot.closed_loop, radius=0.3, num_configurations=2)
+    copy = first.with_tables(bigger, first.tables)
+    fresh = LQGObstacle(bigger, world, p=0.03, bound=bound, tables=first.tables)
+    x_hat, targets = np.zeros(4), rng.uniform(-6, 6, size=(300, 2))
+    np.testing.assert_array_equal(copy.contains(x_hat, targets), fresh.contains(x_hat, targets))

@@ -80,3 +80,39 @@ def test_means_layouts_agree(tables, rng):
     means = tables.means(x_hat, targets)
     np.testing.assert_allclose(means[5, 3], tables.CF[5] @ x_hat + tables.CG[5] @ targets[3])
     np.testing.assert_allclose(np.moveaxis(tables.means_cm(x_hat, targets), 0, -1), means)
+
+
+def test_drift_bound_is_certified_and_tight():
+    from lqgobs_drake.core.prediction import drift_bound
+
+    loop = PlanarRobot().closed_loop
+    A, C = loop.A_aug, loop.C_aug
+    h = 1 / 30
+    bound = drift_bound(C, A, h)
+    sampled = max(np.linalg.norm(C @ (expm(A * s) - np.eye(8)), 2) for s in np.linspace(0, h, 201))
+    # An upper bound on the sampled maximum over [0, h] ...
+    assert bound >= sampled
+    # ... within 10 % of it: the series is summed term by term, a little above the norm.
+    assert bound < 1.1 * sampled
+
+
+def test_between_sample_tables_match_a_fine_step(tables):
+    # μ̈(t_j) from the tables against a central difference of exact means at t_j ± 1e-4 s.
+    loop = PlanarRobot().closed_loop
+    A, B, C = loop.A_aug, loop.B_aug, loop.C_aug
+    x_hat, c = np.array([0.3, -0.2, 1.5, 0.4]), np.array([4.0, -2.0])
+    b = tables.between
+    block = np.zeros((10, 10))
+    block[:8, :8], block[:8, 8:] = A, B
+    y0 = np.concatenate([x_hat, x_hat, c])
+    for j in (5, 60):
+        t, eps = tables.times[j], 1e-4
+        mu = [C @ (expm(block * (t + s)) @ y0)[:8] for s in (-eps, 0.0, eps)]
+        acc = (mu[0] - 2 * mu[1] + mu[2]) / eps**2
+        # Central difference: O(eps²) truncation and ~1e-16/eps² round-off, so 1e-4 m/s².
+        np.testing.assert_allclose(b.accel_x[j] @ x_hat + b.accel_c[j] @ c, acc, atol=1e-4)
+    # Σ̄ dominates the grid covariance at both ends of each step.
+    for j in (0, 40, tables.num_times - 3):
+        for end in (j, j + 1):
+            gap = np.linalg.eigvalsh(b.Sigma_bar[j] - tables.Sigma_q[end])
+            assert gap.min() >= -1e-15

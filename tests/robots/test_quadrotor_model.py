@@ -16,8 +16,10 @@ from lqgobs_drake.robots.quadrotor.cache import LinearizationCache
 from lqgobs_drake.robots.quadrotor.linearization import (
     C_POSITION,
     X_TARGET,
+    camera_jacobian,
     check_hover_model,
     discrete_kalman,
+    hover_linearization_at,
     hover_lqr,
     linearize_hover,
     to_linear_coordinates,
@@ -262,9 +264,7 @@ def test_cell_obstacle_is_the_union_of_its_primitives(cache):
     for scale in (1.0, 5.0):
         tables = cell.tables
         if scale != 1.0:
-            import dataclasses
-
-            tables = dataclasses.replace(tables, Sigma_q=tables.Sigma_q * scale**2)
+            tables = tables.scaled_covariance(scale**2)  # keeps the between-sample bound
         culled = LQGObstacle(cell, obstacles, p=0.03, tables=tables)
         parts = [LQGObstacle(cell, [o], p=0.03, tables=tables) for o in obstacles]
         for _ in range(6):
@@ -282,3 +282,53 @@ def test_cell_obstacle_is_the_union_of_its_primitives(cache):
             np.concatenate([part.mahalanobis_distances(means) for part in parts]),
             rtol=1e-12,
         )
+
+
+def test_analytic_camera_rows_match_drakes_linearize():
+    """``hover_linearization_at`` (the reference's A, B, V, W and an analytic camera Jacobian)
+    against Drake's ``Linearize`` at each position: 1e-9 absolute (the entries are O(1) and
+    Drake's autodiff derivatives are exact to round-off, ~1e-15)."""
+    ref = linearize_hover([0.0, 0.0, 1.0])
+    rng = np.random.default_rng(3)
+    for p in rng.uniform([-1.0, -1.0, 0.2], [11.0, 6.0, 3.2], size=(6, 3)):
+        drake = linearize_hover(p)
+        fast = hover_linearization_at(p, ref)
+        for name in ("A", "B", "V", "H", "W", "x_bar", "u_bar", "z_bar"):
+            np.testing.assert_allclose(
+                getattr(fast, name), getattr(drake, name), rtol=0, atol=1e-9, err_msg=name
+            )
+        np.testing.assert_allclose(fast.H[0:3, 0:3], camera_jacobian(p), rtol=0, atol=0)
+    with pytest.raises(ModelError, match="camera's height"):
+        hover_linearization_at([1.0, 1.0, P.p_bar[2]], ref)
+
+
+def test_warm_tube_builds_the_cells_around_the_path():
+    """``warm_along`` with a margin: exactly the cells nearest some point within the margin
+    (per axis) of the path, counted against a dense brute-force enumeration of such points."""
+    cache = LinearizationCache()
+    path = np.array([[1.0, 1.0, 1.0], [2.2, 1.3, 1.1]])
+    margin = (0.5, 0.5, 0.25)
+    built = cache.warm_along(path, step=0.05, margin=margin)
+    # Oracle: sample the path densely, offset each sample over a fine grid of the margin box.
+    s = np.linspace(0.0, 1.0, 121)[:, None]
+    pts = path[0] + s * (path[1] - path[0])
+    offs = np.stack(
+        np.meshgrid(*[np.linspace(-m, m, 11) for m in margin], indexing="ij"), axis=-1
+    ).reshape(-1, 3)
+    expect = {cache.key(q) for q in (pts[:, None, :] + offs[None]).reshape(-1, 3)}
+    assert set(cache.keys()) == expect and built == len(expect)
+    before = cache.misses
+    for q in pts:
+        cache.cell_at(q + np.array([0.49, -0.49, 0.24]))
+    assert cache.misses == before  # every cell of the tube was built ahead of time
+    assert cache.warm_along(path, step=0.05, margin=margin) == 0
+    with pytest.raises(ModelError, match="warm margin"):
+        cache.warm_along(path, margin=-0.1)
+
+
+def test_quadrotor_robot_warms_its_default_tube():
+    robot = QuadrotorRobot(radius=0.3)
+    path = np.array([[1.0, 1.0, 1.0], [1.6, 1.0, 1.0]])
+    built = robot.warm_along(path)
+    assert built == len(robot.cached_keys()) > 2  # more than the path's own two cells
+    assert set(robot.cached_keys()) >= {robot.cells.key(q) for q in path}

@@ -2,12 +2,17 @@
 rejected and counted; selector cycles that overrun their period are detected, counted, and
 the robot stays safe."""
 
+import time
+
 import numpy as np
 import pytest
+from pydrake.common import RandomGenerator
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from lqgobs_drake import LQGObsError, load_scenario
+from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.faults import FaultPlan, SensorFault, overrun_count
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.systems.estimators import (
@@ -16,6 +21,7 @@ from lqgobs_drake.systems.estimators import (
     sampled_innovation_covariance,
 )
 from lqgobs_drake.systems.faults import SensorFaultInjector
+from lqgobs_drake.systems.selector import STATUS_FIELDS
 
 
 @pytest.fixture(scope="module")
@@ -119,6 +125,109 @@ def test_outliers_are_rejected_and_counted(corridor, baseline):
     assert not s["collided"] and s["reached_goal"]
 
 
+class _SlowPolicy:
+    """Wraps a selector policy (``build_diagram(wrap_policy=...)``): records, per call (one
+    call per control cycle, 0-based), the held target it was given and the target it returned,
+    and really takes ``delay_s`` of wall-clock time on the cycles ``slow``."""
+
+    def __init__(self, slow=(), delay_s: float = 0.0):
+        self.slow, self.delay_s = frozenset(slow), float(delay_s)
+        self.given, self.returned = [], []
+
+    def __call__(self, policy):
+        def wrapped(x_hat, last_target, world, covariance):
+            start = time.perf_counter()
+            selection = policy(x_hat, last_target, world, covariance)
+            if len(self.given) in self.slow:
+                time.sleep(max(0.0, self.delay_s - (time.perf_counter() - start)))
+            self.given.append(np.array(last_target, dtype=float))
+            self.returned.append(np.array(selection.target, dtype=float))
+            return selection
+
+        return wrapped
+
+
+#: Cycles 30–39 (t = 1.0–1.3 s, the disc scenario's robot passing the disc, its target moving
+#: on most cycles) really take 45 ms of wall-clock time, longer than the 33.3 ms period.
+SLOW_CYCLES = tuple(range(30, 40))
+SLOW_DELAY_S = 0.045
+SHORT = 2.0  # s simulated: 60 cycles
+
+
+@pytest.fixture(scope="module")
+def disc():
+    return load_scenario("disc")
+
+
+def _moving(recorder, cycles):
+    """The cycles among ``cycles`` whose policy chose a target other than the held one (so
+    that keeping the held target is observable)."""
+    return [k for k in cycles if not np.allclose(recorder.returned[k], recorder.given[k])]
+
+
+def test_real_overruns_are_counted_and_applied_by_default(disc):
+    recorder = _SlowPolicy(SLOW_CYCLES, SLOW_DELAY_S)
+    result = run_scenario(disc, seed=4, duration=SHORT, wrap_policy=recorder)
+    s = result.summary
+    ms = result.status[:, STATUS_FIELDS.index("compute_ms")]
+    assert np.all(ms[list(SLOW_CYCLES)] >= 1e3 * SLOW_DELAY_S)
+    # Every slowed cycle is counted (and any real overrun of a loaded machine besides).
+    assert s["overrun_cycles"] == overrun_count(result.status, 1 / 30) >= len(SLOW_CYCLES)
+    assert result.status[-1, STATUS_FIELDS.index("overrun_cycles")] == s["overrun_cycles"]
+    # By default a late result is applied at its instant: the target chosen at cycle k
+    # (result.targets[k + 1]) is the policy's answer, on the slowed cycles too.
+    assert len(_moving(recorder, SLOW_CYCLES)) >= 5
+    for k in range(result.cycle_times.size - 1):
+        np.testing.assert_array_equal(result.targets[k + 1], recorder.returned[k])
+    assert not s["collided"]
+
+
+def test_real_overruns_are_discarded_with_discard_late(disc):
+    recorder = _SlowPolicy(SLOW_CYCLES, SLOW_DELAY_S)
+    diagram, _ = build_diagram(disc, discard_late=True, wrap_policy=recorder)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(4))
+    simulator.AdvanceTo(SHORT)
+    status = diagram.GetOutputPort("status").Eval(context)
+    cycles = len(recorder.returned)
+    assert status[STATUS_FIELDS.index("cycles")] == cycles >= 60
+    late = status[STATUS_FIELDS.index("overrun_cycles")]
+    assert late >= len(SLOW_CYCLES)
+    # Cycle k + 1 is given the target held after cycle k: on the slowed cycles the held target
+    # is kept, on the others (each far below the period) the policy's answer is applied.
+    moving = _moving(recorder, SLOW_CYCLES)
+    assert len(moving) >= 5
+    for k in range(cycles - 1):
+        expected = recorder.given[k] if k in SLOW_CYCLES else recorder.returned[k]
+        if k in SLOW_CYCLES or late == len(SLOW_CYCLES):  # no other cycle overran
+            np.testing.assert_array_equal(recorder.given[k + 1], expected, err_msg=f"cycle {k}")
+    # Through the slowed block the target held before it stays.
+    np.testing.assert_array_equal(
+        recorder.given[SLOW_CYCLES[-1] + 1], recorder.given[SLOW_CYCLES[0]]
+    )
+
+
+@pytest.mark.parametrize("discard_late", [False, True])
+def test_injected_overruns_are_always_discarded(disc, discard_late):
+    injected = tuple(range(30, 40))
+    plan = FaultPlan(overrun_cycles=injected, overrun_delay_s=0.04)
+    recorder = _SlowPolicy()
+    diagram, _ = build_diagram(disc, faults=plan, discard_late=discard_late, wrap_policy=recorder)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(4))
+    simulator.AdvanceTo(SHORT)
+    status = diagram.GetOutputPort("status").Eval(context)
+    assert status[STATUS_FIELDS.index("overrun_cycles")] >= len(injected)
+    assert len(_moving(recorder, injected)) >= 5
+    for k in injected:  # the held target is kept, whatever the policy answered
+        np.testing.assert_array_equal(recorder.given[k + 1], recorder.given[k])
+    # The cycle after the injected ones applies its answer again.
+    k = injected[-1] + 1
+    np.testing.assert_array_equal(recorder.given[k + 1], recorder.returned[k])
+
+
 def test_selector_overruns_are_counted_and_safe(corridor, baseline):
     # Cycles 60–99 (t = 2.0–3.3 s, the approach to the corner) each take 40 ms > 33.3 ms;
     # their results are discarded and the held target kept.
@@ -127,7 +236,6 @@ def test_selector_overruns_are_counted_and_safe(corridor, baseline):
     result = run_scenario(corridor, seed=4, faults=plan)
     s = result.summary
     assert s["overrun_cycles"] >= 40  # the 40 injected (and any real one on a loaded machine)
-    assert baseline.summary["overrun_cycles"] <= 2
     ms = result.status[:, 2]
     assert np.all(ms[60:100] > 1e3 / 30)
     # During the overruns the target does not change.

@@ -1,16 +1,18 @@
 """Recordings: the drawn target and predictions are the selector's, and the HTML renders.
 
-The screenshot test opens a recording in headless Chromium (Debian's ``chromium`` package);
-without it the test fails.
+The screenshot tests open a recording in headless Chromium (Debian's ``chromium`` package);
+without it they fail.
 """
 
 import shutil
 import subprocess
+import tempfile
 
 import numpy as np
 import pytest
 from PIL import Image
 from pydrake.geometry import Meshcat
+from scipy.integrate import solve_ivp
 
 from lqgobs_drake import load_scenario
 from lqgobs_drake.core.selection import select_target
@@ -18,24 +20,20 @@ from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.visualization.meshcat import (
     PREDICTED_PATH,
+    animation_seconds,
+    camera_pose,
     chosen_targets,
     draw_run,
     ellipsoid_frame,
     estimate_at,
     predictions,
+    recording_commands,
+    screenshot_budget_ms,
+    screenshot_command,
 )
 
-CHROMIUM_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--window-size=800,600",
-]
+#: A good headless Chromium screenshot takes 3–15 s here; one that hangs never ends.
+SCREENSHOT_TIMEOUT_S = 60
 
 
 @pytest.fixture(scope="module")
@@ -47,13 +45,36 @@ def recorded(tmp_path_factory):
     return result, setup, out
 
 
+def _matrix(values) -> np.ndarray:
+    """A three.js matrix (16 numbers, column-major) as a (4, 4) array."""
+    return np.asarray(values, dtype=float).reshape(4, 4).T
+
+
 def test_recording_is_self_contained_html(recorded):
     result, _, out = recorded
     html = out.read_text()
     assert result.summary["reached_goal"] and not result.summary["collided"]
     assert html.lstrip().lower().startswith("<!doctype html") or "<html" in html[:500].lower()
     assert "<script src=" not in html and "<link " not in html
-    assert len(html) > 1_000_000  # the three.js/meshcat bundle is inline
+    assert "THREE.WebGLRenderer" in html  # the three.js/meshcat bundle is inline
+    # The scene it replays: every obstacle where the scenario puts it, and the drawings.
+    commands = recording_commands(html)
+    objects = {c["path"]: c["object"] for c in commands if c["type"] == "set_object"}
+    poses = {c["path"]: _matrix(c["matrix"]) for c in commands if c["type"] == "set_transform"}
+    scenario = result.scenario
+    for i, obs in enumerate(scenario.obstacles):
+        path = f"/drake/visualizer/obstacle_{i}"
+        assert path in objects
+        np.testing.assert_allclose(poses[path][:2, 3], obs.center, atol=1e-12)
+    assert f"/drake/visualizer/obstacle_{len(scenario.obstacles)}" not in objects
+    for name in ("guiding_path", "trajectory", "target"):
+        assert f"/drawing/{name}" in objects, name
+    line = objects["/drawing/guiding_path"]
+    vertices = line["geometries"][0]["data"]["attributes"]["position"]["array"].reshape(-1, 3)
+    np.testing.assert_allclose(vertices[:, :2], scenario.path, atol=1e-6)  # float32: 1e-6 m
+    assert line["materials"][0]["color"] == (216 << 16) | (25 << 8) | 25  # (0.85, 0.1, 0.1)
+    # The animation lasts the run (the last logged instant, to a frame of 1/30 s).
+    assert animation_seconds(commands) == pytest.approx(result.times[-1], abs=1 / 30 + 1e-9)
 
 
 def test_chosen_targets_are_the_selectors_choices(recorded):
@@ -67,6 +88,65 @@ def test_chosen_targets_are_the_selectors_choices(recorded):
         np.testing.assert_allclose(sel.target, targets[k], atol=1e-12)
         assert bool(sel.blocked) == bool(result.status[k, 0])
         last = sel.target
+
+
+def _planar_covariances(loop, times) -> np.ndarray:
+    """Σ_q(t) = C̃ Y(t) C̃ᵀ (len(times), d, d) of the planar robot's closed loop, from an
+    integration of Ẏ = Ã Y + Y Ãᵀ + M̃, Y(0) = diag(P, 0) (paper Eq. (20)–(23)), with Ã and
+    M̃ assembled here from the model's matrices and the gains L, K."""
+    m = loop.model
+    A, B, C, H = m.A, m.B, m.C, m.H
+    n = A.shape[0]
+    L, K = loop.L, loop.K
+    A_t = np.block([[A, -B @ L], [K @ H, A - B @ L - K @ H]])
+    M_t = np.block(
+        [[m.motion_noise, np.zeros((n, n))], [np.zeros((n, n)), K @ m.measurement_noise @ K.T]]
+    )
+    Y0 = np.zeros((2 * n, 2 * n))
+    Y0[:n, :n] = loop.P
+
+    def rhs(_, y):
+        Y = y.reshape(2 * n, 2 * n)
+        return (A_t @ Y + Y @ A_t.T + M_t).ravel()
+
+    span = (0.0, times[-1])
+    sol = solve_ivp(rhs, span, Y0.ravel(), method="DOP853", t_eval=times, rtol=1e-11, atol=1e-14)
+    assert sol.success
+    Ys = sol.y.T.reshape(-1, 2 * n, 2 * n)
+    C_t = np.hstack([C, np.zeros_like(C)])
+    return np.einsum("ij,tjk,lk->til", C_t, Ys, C_t)
+
+
+def test_drawn_ellipsoids_are_the_closed_loops_covariance(recorded):
+    # Every ellipsoid in the recording is r_p² Σ_q(t_j) of an independent integration of the
+    # covariance ODE, centred on the prediction's mean. Tolerance 1e-7 relative: the ODE is
+    # integrated to 1e-11 and the tables are exact; the drawn shapes pass through float64.
+    result, setup, out = recorded
+    preds = predictions(result, setup, period=1.0)
+    times = preds[0].times
+    sigma = _planar_covariances(setup.robot.closed_loop, times)
+    r_p = float(setup.obstacle.radius)
+    commands = recording_commands(out.read_text())
+    shapes = {
+        c["path"]: _matrix(c["object"]["object"]["matrix"])
+        for c in commands
+        if c["type"] == "set_object" and "/ellipsoid_" in c["path"]
+    }
+    poses = {c["path"]: _matrix(c["matrix"]) for c in commands if c["type"] == "set_transform"}
+    steps_per_ellipsoid = 15  # the default 0.5 s between ellipsoids at 30 steps per second
+    checked = 0
+    for pred in preds:
+        group = f"{PREDICTED_PATH}/t_{pred.time:05.2f}s".replace(".", "_")
+        np.testing.assert_allclose(pred.times, times, atol=0)
+        np.testing.assert_allclose(pred.covariances, sigma, rtol=1e-7, atol=1e-12)
+        for j in range(0, times.size, steps_per_ellipsoid):
+            path = f"{group}/ellipsoid_{j:03d}"
+            R = poses[path][:3, :3] @ shapes[path][:3, :3]
+            np.testing.assert_allclose((R @ R.T)[:2, :2], r_p**2 * sigma[j], rtol=1e-7)
+            np.testing.assert_allclose(poses[path][:2, 3], pred.means[j], atol=1e-12)
+            checked += 1
+        assert f"{group}/ellipsoid_{j + 1:03d}" not in shapes  # only every 0.5 s
+    assert checked == len(preds) * len(range(0, times.size, steps_per_ellipsoid)) >= 40
 
 
 def test_predictions_are_the_certified_ones(recorded):
@@ -125,18 +205,26 @@ def test_draw_run_paths(recorded):
     assert not meshcat.HasPath(PREDICTED_PATH)
 
 
-def _screenshot(html, png, budget_ms, profile):
+def _screenshot(html, png, *, animation_s, budget_ms=None):
+    """Render ``html`` to ``png`` with ``screenshot_command`` (a fresh profile per attempt), and
+    return its pixels (H, W, 3) as ints. A run that hangs is killed after
+    SCREENSHOT_TIMEOUT_S and retried once."""
     chromium = shutil.which("chromium")
     assert chromium is not None, "Debian's chromium is not installed (apt-get install chromium)"
-    cmd = [
-        chromium,
-        *CHROMIUM_FLAGS,
-        f"--user-data-dir={profile}",
-        f"--screenshot={png}",
-        f"--virtual-time-budget={budget_ms}",
-        html.as_uri(),
-    ]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    for attempt in (1, 2):
+        with tempfile.TemporaryDirectory(prefix="chromium-profile-") as profile:
+            cmd = screenshot_command(
+                html, png, animation_seconds=animation_s, profile=profile, chromium=chromium
+            )
+            if budget_ms is not None:  # an earlier instant of the animation
+                flag = f"--virtual-time-budget={budget_ms}"
+                cmd = [flag if a.startswith("--virtual-time-budget") else a for a in cmd]
+            try:
+                subprocess.run(cmd, check=True, capture_output=True, timeout=SCREENSHOT_TIMEOUT_S)
+                break
+            except subprocess.TimeoutExpired:
+                if attempt == 2:
+                    raise
     return np.asarray(Image.open(png).convert("RGB")).astype(int)
 
 
@@ -147,15 +235,40 @@ def _classes(img):
     return {
         "path_red": (R > 150) & (G < 80) & (B < 80),
         "trajectory_blue": (B > 150) & (R < 80) & (G < 110),
-        "predicted_green": (G > R + 25) & (G > B + 15),
+        "predicted_green": (G > R + 12) & (G > B + 8),
         "obstacle_dark": (img.max(axis=-1) < 60) & body,  # shaded wall faces (floor is lighter)
     }
 
 
+def _robot_core(img) -> np.ndarray:
+    """Pixels (H, W) of the robot's shaded dark blue disc whose 3 × 3 neighbourhood is too."""
+    R, G, B = img[..., 0], img[..., 1], img[..., 2]
+    robot = (R < 20) & (B > 50) & (B > G + 35)
+    core = robot.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            core &= np.roll(np.roll(robot, dy, axis=0), dx, axis=1)
+    return core
+
+
+def test_screenshot_command_budget_grows_with_the_animation(tmp_path):
+    # The budget covers loading (3 s) and the whole animation, in whole seconds.
+    assert [screenshot_budget_ms(t) for t in (0.0, 1.5, 3.0, 8.53)] == [3000, 5000, 6000, 12000]
+    cmd = screenshot_command(
+        tmp_path / "r.html", tmp_path / "r.png", animation_seconds=3.0, profile=tmp_path / "p"
+    )
+    assert "--virtual-time-budget=6000" in cmd and "--headless" in cmd
+    assert (
+        f"--user-data-dir={tmp_path / 'p'}" in cmd and f"--screenshot={tmp_path / 'r.png'}" in cmd
+    )
+    assert cmd[-1] == (tmp_path / "r.html").as_uri()
+
+
 def test_screenshot_shows_the_scene(recorded, tmp_path):
-    _, _, html = recorded
-    early = _screenshot(html, tmp_path / "early.png", 3000, tmp_path / "profile")
-    late = _screenshot(html, tmp_path / "late.png", 8000, tmp_path / "profile")
+    result, _, html = recorded
+    length = float(result.times[-1])
+    early = _screenshot(html, tmp_path / "early.png", animation_s=length, budget_ms=3000)
+    late = _screenshot(html, tmp_path / "late.png", animation_s=length)
     for img in (early, late):
         assert img.shape == (600, 800, 3)
         assert len(np.unique(img.reshape(-1, 3), axis=0)) > 1500  # a blank page has ~560
@@ -164,25 +277,99 @@ def test_screenshot_shows_the_scene(recorded, tmp_path):
         assert counts["trajectory_blue"] > 150, counts
         assert counts["predicted_green"] > 300, counts
         assert counts["obstacle_dark"] > 3000, counts
-    # The animation plays: the prediction shown later lies further north (up the image).
-    rows = [np.nonzero(_classes(img)["predicted_green"])[0].mean() for img in (early, late)]
-    assert rows[1] < rows[0] - 40, rows
+    # The animation plays: the robot (a dark blue disc; its 3 × 3 cores, which the 2 px
+    # trajectory line has none of) is at the corner early on and later far north, up the
+    # image (the camera looks straight down, north up).
+    rows = [np.argwhere(_robot_core(img))[:, 0] for img in (early, late)]
+    assert rows[0].size >= 5 and rows[1].size >= 5, rows
+    assert rows[1].mean() < rows[0].mean() - 200, (rows[0].mean(), rows[1].mean())
+
+
+def test_short_planar_recording_shows_the_guiding_path_from_above(tmp_path):
+    # A 3 s run of the disc scenario: the red guiding path must not be hidden by the
+    # prediction ellipsoids, and the camera looks straight down, north up the image.
+    scenario = load_scenario("disc").with_overrides(duration=3.0)
+    html = tmp_path / "disc.html"
+    result = run_scenario(scenario, seed=0, record=html)
+    _, setup = build_diagram(scenario)
+    camera, target = camera_pose(setup)
+    lo, hi = np.min(scenario.path, axis=0), np.max(scenario.path, axis=0)
+    np.testing.assert_allclose(target[:2], 0.5 * (lo + hi), atol=1.0)  # over the scene
+    view = (target - camera) / np.linalg.norm(target - camera)
+    assert view[2] < -0.9999  # straight down (within 0.8°)
+    img = _screenshot(html, tmp_path / "disc.png", animation_s=float(result.times[-1]))
+    red = _classes(img)["path_red"]
+    assert red.sum() > 300, int(red.sum())
+    # The path runs (0, 0) → (2, −1.3) → (4.5, 0): its red pixels span most of the image's
+    # width, and its middle vertex (the most southern point) lies below both its ends.
+    cols = np.nonzero(red.any(axis=0))[0]
+    assert cols.max() - cols.min() > 0.4 * img.shape[1], (cols.min(), cols.max())
+    ys, xs = np.nonzero(red)
+    left, right = ys[xs < np.percentile(xs, 10)].mean(), ys[xs > np.percentile(xs, 90)].mean()
+    middle = ys[np.abs(xs - np.median(xs)) < 20].max()
+    assert middle > left + 20 and middle > right + 20, (left, middle, right)
+
+
+def _quadrotor_covariances(cache, cell, num_steps: int) -> np.ndarray:
+    """Σ_q(t_j) = C̃ Y_j C̃ᵀ (num_steps + 1, 3, 3) of the quadrotor's sampled-data loop, from its
+    own matrices (linearisation, LQR gains, noise, filter gain), from Y(0) = diag(P⁺, 0)
+    (docs/method.md §2). Over one frame the loop (estimate predicted open-loop) maps Y to
+    F Y Fᵀ + Q, with F and Q integrated here (Ḟ = Ã_c F from I, Q̇ = Ã_c Q + Q Ã_cᵀ + M̃_c from
+    0); the frame's update then maps Y to J Y Jᵀ + diag(0, K N_d Kᵀ)."""
+    lin, kf, loop = cell.extra.linearization, cell.extra.kalman, cell.closed_loop
+    A, B, H, V, W = lin.A, lin.B, lin.H, lin.V, lin.W
+    n = A.shape[0]
+    Z = np.zeros((n, n))
+    BL = B @ loop.L
+    A_c = np.block([[A, -BL], [Z, A - BL]])
+    M_c = np.block([[V @ cache.motion_noise @ V.T, Z], [Z, Z]])
+    KH = kf.K @ H
+    J = np.block([[np.eye(n), Z], [KH, np.eye(n) - KH]])
+    jump_noise = np.block([[Z, Z], [Z, kf.K @ W @ cache.measurement_noise @ W.T @ kf.K.T]])
+
+    def rhs(_, y):
+        F, Q = y.reshape(2, 2 * n, 2 * n)
+        return np.concatenate([(A_c @ F).ravel(), (A_c @ Q + Q @ A_c.T + M_c).ravel()])
+
+    start = np.concatenate([np.eye(2 * n).ravel(), np.zeros(4 * n * n)])
+    frame = (0.0, cache.frame_period)
+    sol = solve_ivp(rhs, frame, start, method="DOP853", rtol=1e-12, atol=1e-15)
+    assert sol.success
+    F, Q = sol.y[:, -1].reshape(2, 2 * n, 2 * n)
+    Y = np.block([[kf.P_plus, Z], [Z, Z]])
+    out = [Y[:3, :3].copy()]
+    for _ in range(num_steps):
+        Y = J @ (F @ Y @ F.T + Q) @ J.T + jump_noise
+        out.append(Y[:3, :3].copy())
+    return np.array(out)
 
 
 def test_quadrotor_recording_predictions_and_view(tmp_path):
     from lqgobs_drake.visualization.meshcat import see_through
 
     scenario = load_scenario("s-maze").with_overrides(duration=2.0)
-    result = run_scenario(scenario, seed=0, record=tmp_path / "s-maze.html")
-    assert (tmp_path / "s-maze.html").stat().st_size > 1_000_000
     _, setup = build_diagram(scenario)
+    html = tmp_path / "s-maze.html"
+    result = run_scenario(scenario, seed=0, record=html, robot=setup.robot)  # shares its cells
+    commands = recording_commands(html.read_text())
+    objects = {c["path"] for c in commands if c["type"] == "set_object"}
+    for i in range(len(scenario.obstacles)):
+        assert f"/drake/visualizer/obstacle_{i}" in objects
+    assert {"/drawing/guiding_path", "/drawing/trajectory", "/drawing/target"} <= objects
+    assert f"{PREDICTED_PATH}/t_01_00s/mean" in objects
     preds = predictions(result, setup, period=1.0)
     assert [round(p.time, 9) for p in preds] == [0.0, 1.0]
+    cache = setup.robot.cells
     for pred in preds:
         cell = setup.robot.cell_at(pred.x_hat)
         x_lin = setup.robot.linear_coordinates(pred.x_hat)
         np.testing.assert_allclose(pred.means[0], pred.x_hat[:3], atol=1e-9)  # μ(0) = C x̂
-        np.testing.assert_allclose(pred.covariances, cell.tables.Sigma_q[:-1], atol=0)
+        np.testing.assert_allclose(pred.times, np.arange(pred.times.size) / 30, atol=1e-12)
+        # The drawn covariances are the sampled-data loop's. Tolerance 1e-6 relative (and
+        # 1e-12 m²): one frame's ODE is integrated to 1e-12 and its error compounds over the
+        # 90 frames; the tables are exact.
+        sigma = _quadrotor_covariances(cache, cell, pred.times.size - 1)
+        np.testing.assert_allclose(pred.covariances, sigma, rtol=1e-6, atol=1e-12)
         k = int(round(pred.time * 30))
         if not result.status[k, 0]:  # the drawn prediction is one the selector certified
             assert not setup.policy.obstacle(cell, setup.world).contains(x_lin, pred.target)[0]

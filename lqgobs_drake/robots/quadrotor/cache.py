@@ -35,6 +35,7 @@ from .linearization import (
     HoverLinearization,
     HoverLQR,
     check_hover_model,
+    hover_linearization_at,
     hover_lqr,
     kalman_from_discrete,
     linearize_hover,
@@ -110,6 +111,7 @@ class LinearizationCache:
         self.misses = 0
         # A, B do not depend on the hover position: one LQR design serves every cell.
         ref = linearize_hover([0.0, 0.0, 1.0], self.params)
+        check_hover_model(ref)
         self.reference = ref
         self.lqr: HoverLQR = hover_lqr(ref.A, ref.B, Q=Q, R=R, regularization=regularization)
         # Neither the plant's discretisation nor the loop's flow between frames depends on H:
@@ -156,16 +158,31 @@ class LinearizationCache:
         self._cells[key] = built
         return built
 
-    def warm_along(self, points, *, step: float = 0.1) -> int:
-        """Build the cells of a polyline ``points`` (w, 3), sampled every ``step`` m, ahead of
-        time (a run mostly stays near its guiding path). Returns the number built."""
+    def warm_along(self, points, *, step: float = 0.1, margin=0.0) -> int:
+        """Build ahead of time the cells of a tube around a polyline ``points`` (w, 3), sampled
+        every ``step`` m: every cell nearest a point within ``margin`` (m, a number or one per
+        axis (3,)) of a sample, per axis. A run mostly stays near its guiding path, but cuts its
+        corners; cells met outside the tube are built in the control cycle. Returns the number
+        built."""
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         samples = [pts[:1]]
         for a, b in zip(pts[:-1], pts[1:], strict=True):
             count = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
             samples.append(a + np.linspace(0.0, 1.0, count + 1)[1:, None] * (b - a))
+        samples = np.vstack(samples)
+        pad = np.broadcast_to(np.asarray(margin, dtype=float), (3,))
+        if not (np.all(np.isfinite(pad)) and np.all(pad >= 0)):
+            raise ModelError(f"warm margin must be finite and >= 0 m, got {margin!r}")
+        lo = np.rint((samples - pad) / self.cell_size).astype(int)
+        hi = np.rint((samples + pad) / self.cell_size).astype(int)
+        keys: dict = {}
+        for a, b in zip(lo, hi, strict=True):
+            for i in range(a[0], b[0] + 1):
+                for j in range(a[1], b[1] + 1):
+                    for k in range(a[2], b[2] + 1):
+                        keys[(i, j, k)] = None
         built = 0
-        for key in dict.fromkeys(self.key(q) for q in np.vstack(samples)):
+        for key in keys:
             if key not in self._cells:
                 self._cells[key] = self._build(key)
                 built += 1
@@ -173,18 +190,10 @@ class LinearizationCache:
 
     # -- building ----------------------------------------------------------------------------
     def _build(self, key) -> LinearizedCell:
-        P = self.params
-        lin = linearize_hover(self.key_position(key), P)
-        if not (
-            np.allclose(lin.A, self.reference.A, rtol=0, atol=1e-12)
-            and np.allclose(lin.B, self.reference.B, rtol=0, atol=1e-12)
-            and np.allclose(lin.V, self.reference.V, rtol=0, atol=1e-12)
-        ):
-            raise ModelError(
-                f"quadrotor hover at {lin.position.tolist()}: A, B differ from the reference "
-                "hover; the shared LQR design does not apply"
-            )
-        check_hover_model(lin)
+        # A, B, V are the reference's at every hover (linearization module doc); only H's
+        # camera rows are new, so the controllability checked once on the reference holds.
+        lin = hover_linearization_at(self.key_position(key), self.reference, self.params)
+        check_hover_model(lin, controllability=False)
         density = self.motion_density
         Nd = lin.W @ self.measurement_noise @ lin.W.T
         name = f"quadrotor hover at {lin.position.tolist()}"

@@ -16,7 +16,9 @@ because ``A x̄(p₀) = A (p₀, 0, …, 0) = 0`` (A's position columns vanish).
 
 Only the camera rows of H depend on the position (the image position and apparent radius of the
 ball seen from ``p_bar``); the Kalman gain and prediction tables are therefore cached per
-position cell (``cache.py``), while the LQR gains (A, B, Q, R only) are computed once.
+position cell (``cache.py``), while the LQR gains (A, B, Q, R only) are computed once. Drake's
+``Linearize`` gives the model at one reference hover (``linearize_hover``); every other cell
+takes it and replaces H's camera rows by their analytic Jacobian (``hover_linearization_at``).
 
 Cost. ``QUADROTOR_Q`` weighs the position error only (a pure configuration cost, docs/method.md
 §1), with the vertical axis four times stiffer than the horizontal ones: altitude is held by the
@@ -42,7 +44,7 @@ from ...core.prediction import discrete_step
 from ...errors import ModelError, NumericalError
 from .params import MEASUREMENT_SIZE, MOTION_NOISE_SIZE, QuadrotorParams
 from .plant import STATE_PHI, STATE_SIZE, QuadrotorPlant, hover_state
-from .sensors import QuadrotorSensors
+from .sensors import QuadrotorSensors, quadrotor_measurement
 
 #: Position cost Q (3, 3), m⁻²: pure configuration cost, altitude 4x stiffer (see module doc).
 QUADROTOR_Q = np.diag([4.0, 4.0, 16.0])
@@ -85,6 +87,16 @@ class HoverLinearization:
     W: np.ndarray
 
 
+def _checked_position(position, P: QuadrotorParams) -> np.ndarray:
+    """``position`` as a finite (3,) array away from the camera's height, else ``ModelError``."""
+    p = np.asarray(position, dtype=float).reshape(-1)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ModelError(f"quadrotor: hover position must be 3 finite numbers, got {position!r}")
+    if abs(p[2] - P.p_bar[2]) < 1e-3:
+        raise ModelError(f"quadrotor: hover at {p.tolist()} is at the camera's height")
+    return p
+
+
 def linearize_hover(position, params: QuadrotorParams | None = None) -> HoverLinearization:
     """Linearise plant and sensors at hover over ``position`` (3,) with Drake's ``Linearize``.
 
@@ -92,11 +104,7 @@ def linearize_hover(position, params: QuadrotorParams | None = None) -> HoverLin
     height (where the image position is undefined).
     """
     P = QuadrotorParams() if params is None else params
-    p = np.asarray(position, dtype=float).reshape(-1)
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
-        raise ModelError(f"quadrotor: hover position must be 3 finite numbers, got {position!r}")
-    if abs(p[2] - P.p_bar[2]) < 1e-3:
-        raise ModelError(f"quadrotor: hover at {p.tolist()} is at the camera's height")
+    p = _checked_position(position, P)
     x_bar = hover_state(p, P)
     u_bar = P.hover_input()
     plant = QuadrotorPlant(P)
@@ -121,11 +129,52 @@ def linearize_hover(position, params: QuadrotorParams | None = None) -> HoverLin
     )
 
 
-def check_hover_model(lin: HoverLinearization) -> None:
+def camera_jacobian(position, params: QuadrotorParams | None = None) -> np.ndarray:
+    """∂(b, ρ)/∂p (3, 3) of the camera rows of z at hover over ``position`` (3,), m → per m.
+
+    With ``r = p − p̄`` and ``d = |r|``: ``b = (r_x / r_z, r_y / r_z)`` gives the rows
+    ``(1/r_z, 0, −r_x/r_z²)`` and ``(0, 1/r_z, −r_y/r_z²)``; ``ρ = arcsin(ρ_b / d)`` gives
+    ``−ρ_b r / (d² √(d² − ρ_b²))``. At hover these are the only entries of H that depend on
+    the position (the attitude is level, the velocity zero).
+    """
+    P = QuadrotorParams() if params is None else params
+    rel = np.asarray(position, dtype=float).reshape(3) - P.camera_position
+    rz = rel[2]
+    d2 = float(rel @ rel)
+    out = np.zeros((3, 3))
+    out[0] = (1.0 / rz, 0.0, -rel[0] / rz**2)
+    out[1] = (0.0, 1.0 / rz, -rel[1] / rz**2)
+    out[2] = -P.rho_b * rel / (d2 * np.sqrt(d2 - P.rho_b**2))
+    return out
+
+
+def hover_linearization_at(
+    position, reference: HoverLinearization, params: QuadrotorParams | None = None
+) -> HoverLinearization:
+    """The linearisation at hover over ``position`` (3,) from ``reference`` (Drake's, at any
+    hover, for the same ``params``) without another ``Linearize``: A, B, V, W are the
+    reference's (they do not depend on the position, module doc) and H is the reference's with
+    its camera rows from ``camera_jacobian``. Matches ``linearize_hover`` to round-off (tested
+    to 1e-9), ~50x cheaper. Raises ``ModelError`` as ``linearize_hover`` does.
+    """
+    P = QuadrotorParams() if params is None else params
+    p = _checked_position(position, P)
+    x_bar = hover_state(p, P)
+    H = reference.H.copy()
+    H[0:3, 0:3] = camera_jacobian(p, P)
+    z_bar = quadrotor_measurement(x_bar, None, P)
+    return HoverLinearization(
+        p.copy(), x_bar, reference.u_bar, z_bar, reference.A, reference.B, reference.V, H,
+        reference.W,
+    )  # fmt: skip
+
+
+def check_hover_model(lin: HoverLinearization, *, controllability: bool = True) -> None:
     """PBH tests: raise ``ModelError`` naming the position if (A, B) is not controllable or
-    (A, H) not observable."""
+    (A, H) not observable. ``controllability=False`` skips the first (A, B being the same at
+    every hover, one check serves all)."""
     where = f"quadrotor hover at {np.round(lin.position, 4).tolist()}"
-    bad = pbh_uncontrollable_modes(lin.A, lin.B)
+    bad = pbh_uncontrollable_modes(lin.A, lin.B) if controllability else []
     if bad:
         raise ModelError(
             f"{where}: (A, B) is not controllable; modes {', '.join(f'{z:.4g}' for z in bad)}"

@@ -60,13 +60,18 @@ DEFAULT_GROUP_OUTLIERS = {
 #: The law is linear about hover; a target 8 m away banks the robot 70° at 8 m/s, far outside
 #: the linearisation, while 2.5 m keeps the bank near 35° and the speed near 2.5 m/s.
 LOOKAHEAD = 3.5
+#: Half-widths (m; x, y, z) of the tube of cells built around the guiding path before a run.
+#: The robot cuts the path's corners by up to 0.65 m horizontally and 0.55 m vertically (s-maze
+#: and 3-window, seeds 0-3); with the cells' rounding this tube held every cell those runs
+#: used (none built in a control cycle), where the path's own cells left 14-16 per run.
+WARM_MARGIN = (0.5, 0.5, 0.25)
 
 
 class QuadrotorRobot:
     """The quadrotor of ``params`` with ``radius`` (m), designed for ``noise_scale``.
 
     Owns its ``LinearizationCache`` (``cells``): diagrams built from the same robot share the
-    cells (a cell takes ~40 ms to build, a hit ~10 µs).
+    cells (a cell takes ~4 ms to build, a hit ~10 µs).
     """
 
     type_name = "quadrotor"
@@ -139,9 +144,11 @@ class QuadrotorRobot:
         """Keys of the cells built so far."""
         return self.cells.keys()
 
-    def warm_along(self, points) -> int:
-        """Build the cells along a polyline (w, 3) before a run (see ``cache.warm_along``)."""
-        return self.cells.warm_along(points)
+    def warm_along(self, points, *, margin=WARM_MARGIN) -> int:
+        """Build the cells of a tube of half-widths ``margin`` (m) around a polyline (w, 3)
+        before a run (see ``cache.warm_along``), so that cell building leaves the control
+        cycle; returns the number built."""
+        return self.cells.warm_along(points, margin=margin)
 
     def dynamics(self, x, u) -> np.ndarray:
         """Noise-free state rate f(x, u) (13,)."""

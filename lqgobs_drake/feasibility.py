@@ -1,0 +1,334 @@
+"""Will a scenario's robot get along its guiding path? A check before any run.
+
+``check_scenario(scenario)`` reports, without simulating:
+
+* per path segment, its configuration-space clearance (exact: the primitives' signed
+  distances minus the robot's radius, least along the segment) beside the margin the robot
+  needs, its steady-state 1 − p radius ``m_ss`` (``scenario.planning_margin``: a robot at
+  rest closer than that to an obstacle is above p). A segment is flagged when it comes closer
+  anywhere but at the start itself (where the robot already is; the start's clearance is
+  reported on its own). Planned paths keep ``PLANNING_SLACK · m_ss``, which is shown too;
+* the start's and goal's clearance, and the planned path when the scenario plans one;
+* the first place where the robot will stop, found with the selector's own test
+  (``core.obstacle.LQGObstacle``, van den Berg et al., ICRA 2012, §IV; docs/method.md §4–5):
+  the robot is put at rest at the path's candidates in turn, with its estimate equal to its
+  state, and it stops at the first one where every candidate from there to ``lookahead`` m
+  further along the path is inside the LQG-Obstacle. The primitive blamed is the one that puts
+  most of those candidates inside, ties broken by the least Mahalanobis distance.
+
+Problems found are ``warnings`` (one line each); ``exit_code`` is 0 without, 1 with them.
+Input errors (a goal inside an obstacle, an unreachable goal, a margin no path keeps) are
+raised as ``ScenarioError`` while loading, before a report exists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from .core.obstacle import LQGObstacle
+from .core.selection import GuidingPath
+from .planning import PlannedPath, _segment_clearance
+from .scenario import PLANNING_SLACK, Scenario, clearance_of, planning_margin
+
+#: m, how far along the path ahead of a resting robot candidates are offered by the stop test:
+#: a robot that crawls forward stops where even the next half metre of its path is refused.
+STOP_LOOKAHEAD = 0.5
+#: m, slack on a segment's clearance before it counts as below the needed margin (the planner
+#: keeps its margin plus a 0.1 mm pad, and its segment search is exact to ~1e-12 m).
+CLEARANCE_TOL = 1e-6
+
+
+def _fmt(point) -> str:
+    return "[" + ", ".join(f"{v:.3g}" for v in np.asarray(point, dtype=float)) + "]"
+
+
+def _num(value: float):
+    return float(value) if np.isfinite(value) else None
+
+
+@dataclass(frozen=True)
+class SegmentReport:
+    """Segment ``index`` of the path, from ``start`` (d,) to ``end`` (d,) m. ``clearance``
+    (m): least exact clearance along it beyond the robot's radius, reached at ``point`` (d,)
+    next to ``obstacle`` (index into the scenario's obstacles; −1 without obstacles).
+    ``ok``: ``clearance`` is at least the needed margin, or segment 0 is tightest at the
+    start itself."""
+
+    index: int
+    start: np.ndarray
+    end: np.ndarray
+    clearance: float
+    point: np.ndarray
+    obstacle: int
+    ok: bool
+
+    def to_dict(self) -> dict:
+        """JSON-ready (lists, floats, ``None`` for an infinite clearance)."""
+        return {
+            "index": self.index,
+            "start": self.start.tolist(),
+            "end": self.end.tolist(),
+            "clearance_m": _num(self.clearance),
+            "point": self.point.tolist(),
+            "obstacle": self.obstacle,
+            "ok": self.ok,
+        }
+
+
+@dataclass(frozen=True)
+class StopPlace:
+    """Where the robot will stop: at ``point`` (d,) m, ``arc_length`` m along the path, on
+    segment ``segment``, blocked by ``obstacle`` (index into the scenario's obstacles), whose
+    least Mahalanobis distance to the offered candidates' means is ``mahalanobis`` (against
+    the ellipsoid radius ``r_p``); ``risk`` is the matching ``1 − χ²_d(D²)``; ``candidates``
+    the number of candidates offered, all inside."""
+
+    point: np.ndarray
+    arc_length: float
+    segment: int
+    obstacle: int
+    mahalanobis: float
+    r_p: float
+    risk: float
+    candidates: int
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {
+            "point": self.point.tolist(),
+            "arc_length_m": float(self.arc_length),
+            "segment": self.segment,
+            "obstacle": self.obstacle,
+            "mahalanobis": float(self.mahalanobis),
+            "r_p": float(self.r_p),
+            "risk": float(self.risk),
+            "candidates": self.candidates,
+        }
+
+
+@dataclass(frozen=True)
+class FeasibilityReport:
+    """The outcome of ``check_scenario``. Margins and clearances in m: ``needed_margin``
+    (the robot's steady-state 1 − p radius at the start) and ``planning_margin`` (``slack``
+    times it, what a planned path keeps);
+    ``start_clearance``/``goal_clearance`` with their nearest obstacles (−1: none);
+    ``segments``; ``stop`` (None: the robot is never blocked at rest on the path);
+    ``planned`` (None for a given path); ``warnings``, one line each."""
+
+    scenario: str
+    source: str
+    p: float
+    noise_scale: float
+    bound: str
+    radius: float
+    needed_margin: float
+    planning_margin: float
+    slack: float
+    start_clearance: float
+    start_obstacle: int
+    goal_clearance: float
+    goal_obstacle: int
+    segments: tuple
+    stop: StopPlace | None
+    planned: PlannedPath | None
+    lookahead: float
+    warnings: tuple
+
+    @property
+    def feasible(self) -> bool:
+        """No warnings."""
+        return not self.warnings
+
+    @property
+    def exit_code(self) -> int:
+        """0 when feasible, 1 with warnings (errors never get a report: exit 2)."""
+        return 0 if self.feasible else 1
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary."""
+        return {
+            "scenario": self.scenario,
+            "source": self.source,
+            "p": self.p,
+            "noise_scale": self.noise_scale,
+            "bound": self.bound,
+            "radius_m": self.radius,
+            "needed_margin_m": self.needed_margin,
+            "planning_margin_m": self.planning_margin,
+            "slack": self.slack,
+            "start_clearance_m": _num(self.start_clearance),
+            "start_obstacle": self.start_obstacle,
+            "goal_clearance_m": _num(self.goal_clearance),
+            "goal_obstacle": self.goal_obstacle,
+            "segments": [s.to_dict() for s in self.segments],
+            "stop": None if self.stop is None else self.stop.to_dict(),
+            "planned": None if self.planned is None else self.planned.to_dict(),
+            "lookahead_m": self.lookahead,
+            "feasible": self.feasible,
+            "warnings": list(self.warnings),
+        }
+
+    def lines(self) -> list[str]:
+        """The report as text lines (what ``lqgobs check`` prints on stdout)."""
+
+        def m(v):
+            return "inf" if not np.isfinite(v) else f"{v:.3f}"
+
+        out = [
+            f"{self.scenario} ({self.source}): p={self.p:g}, noise x{self.noise_scale:g}, "
+            f"bound {self.bound}, robot radius {self.radius:g} m",
+            f"margin needed {self.needed_margin:.3f} m (steady-state 1 - p radius); a planned "
+            f"path keeps {self.slack:g} x that = {self.planning_margin:.3f} m",
+            f"start clearance {m(self.start_clearance)} m (obstacles[{self.start_obstacle}]), "
+            f"goal clearance {m(self.goal_clearance)} m (obstacles[{self.goal_obstacle}])",
+        ]
+        if self.planned is not None:
+            pl = self.planned
+            out.append(
+                f"planned path: {len(pl.points)} points, margin {pl.margin:.3f} m "
+                f"({'full' if pl.full_margin else 'reduced'}), clearance {m(pl.clearance)} m, "
+                f"{pl.regions} regions"
+            )
+        out.append("segment  from -> to  clearance (m)  needed (m)  nearest")
+        for s in self.segments:
+            out.append(
+                f"  {s.index:3d}  {_fmt(s.start)} -> {_fmt(s.end)}  {m(s.clearance)}  "
+                f"{self.needed_margin:.3f}  obstacles[{s.obstacle}]"
+                + ("" if s.ok else "  TOO CLOSE")
+            )
+        if self.stop is None:
+            out.append(f"stop test: never blocked at rest on the path ({self.lookahead:g} m ahead)")
+        out.extend(f"warning: {w}" for w in self.warnings)
+        out.append("feasible" if self.feasible else f"{len(self.warnings)} warning(s)")
+        return out
+
+
+def _segments(scenario: Scenario, needed: float, start_clearance: float) -> tuple:
+    pts = np.asarray(scenario.path, dtype=float)
+    if len(pts) < 2:
+        return ()
+    obstacles = list(scenario.obstacles)
+    n = len(pts) - 1
+    if not obstacles:
+        return tuple(
+            SegmentReport(s, pts[s], pts[s + 1], np.inf, pts[s].copy(), -1, True) for s in range(n)
+        )
+    _, pairs = _segment_clearance(obstacles, pts, scenario.robot_radius)
+    k = len(obstacles)
+    out = []
+    for s in range(n):
+        value, point, index = min(pairs[s * k : (s + 1) * k], key=lambda e: e[0])
+        ok = value >= needed - CLEARANCE_TOL or (s == 0 and value >= start_clearance - 1e-9)
+        out.append(SegmentReport(s, pts[s], pts[s + 1], value, np.array(point), int(index), ok))
+    return tuple(out)
+
+
+def _blame(obstacle: LQGObstacle, scenario: Scenario, x_lin, cands, point) -> tuple:
+    """(index, least D) of the primitive that puts most of ``cands`` inside."""
+    reach = obstacle.reach + STOP_LOOKAHEAD + float(np.max(np.linalg.norm(cands - point, axis=1)))
+    near = [
+        i
+        for i, o in enumerate(scenario.obstacles)
+        if float(o.signed_distance(point)) - scenario.robot_radius <= reach
+    ]
+    if not near:
+        return -1, np.inf
+    sub = obstacle.with_obstacles([scenario.obstacles[i] for i in near])
+    dist = sub.mahalanobis_distances(sub.means(x_lin, cands)).min(axis=1)  # (P, k)
+    counts = np.sum(dist < sub.radius, axis=1)
+    least = dist.min(axis=1)
+    best = min(range(len(near)), key=lambda j: (-counts[j], least[j]))
+    return near[best], float(least[best])
+
+
+def _stop_place(scenario: Scenario, lookahead: float) -> StopPlace | None:
+    """The first candidate of the path at which a resting robot is blocked (module doc)."""
+    model = scenario.robot_model()
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    cands, arc = path.candidates, path.arc_length
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path.points, axis=0), axis=1))])
+    obstacles = list(scenario.obstacles)
+    memo: dict = {}
+    zero = np.zeros(scenario.dim)
+    for i, (point, s) in enumerate(zip(cands, arc, strict=True)):
+        x = model.initial_state(point, zero)
+        cell = model.cell_at(x)
+        obstacle = memo.get(cell.key)
+        if obstacle is None:
+            obstacle = LQGObstacle(
+                cell, obstacles, p=scenario.p, bound=scenario.bound, tables=cell.tables
+            )
+            memo[cell.key] = obstacle
+        ahead = cands[i : i + 1 + int(np.searchsorted(arc[i + 1 :], s + lookahead, "right"))]
+        x_lin = model.linear_coordinates(x)
+        if not np.all(obstacle.contains(x_lin, ahead)):
+            continue
+        index, least = _blame(obstacle, scenario, x_lin, ahead, point)
+        segment = int(np.clip(np.searchsorted(cum, s, "right") - 1, 0, max(len(cum) - 2, 0)))
+        return StopPlace(
+            point=point.copy(),
+            arc_length=float(s),
+            segment=segment,
+            obstacle=index,
+            mahalanobis=least,
+            r_p=obstacle.radius,
+            risk=float(chi2.sf(least**2, scenario.dim)) if np.isfinite(least) else 0.0,
+            candidates=len(ahead),
+        )
+    return None
+
+
+def check_scenario(scenario: Scenario, *, lookahead: float = STOP_LOOKAHEAD) -> FeasibilityReport:
+    """Check ``scenario`` (at its own p and noise scale; use ``with_overrides`` to change
+    them) without simulating it; see the module doc. ``lookahead`` (m) for the stop test."""
+    needed, planned_margin = planning_margin(scenario)
+    radius = scenario.robot_radius
+    start_c, start_i = clearance_of(scenario.start, scenario.obstacles, radius)
+    goal_c, goal_i = clearance_of(scenario.goal, scenario.obstacles, radius)
+    segments = _segments(scenario, needed, start_c)
+    stop = _stop_place(scenario, float(lookahead))
+    warnings = list(scenario.planning_warnings())
+    src = scenario.source
+    for s in segments:
+        if not s.ok:
+            what = (
+                f"passes {s.clearance:.3f} m from"
+                if s.clearance >= 0
+                else f"runs into (clearance {s.clearance:.3f} m)"
+            )
+            warnings.append(
+                f"{src}: path segment {s.index} ({_fmt(s.start)} -> {_fmt(s.end)}) {what} "
+                f"obstacles[{s.obstacle}] at {_fmt(s.point)}, below the {needed:.3f} m the "
+                "robot needs (its steady-state 1 - p radius)"
+            )
+    if stop is not None:
+        blame = "no obstacle" if stop.obstacle < 0 else f"obstacles[{stop.obstacle}]"
+        warnings.append(
+            f"{src}: the robot will stop at {_fmt(stop.point)} ({stop.arc_length:.2f} m along "
+            f"the path, segment {stop.segment}): every target within {lookahead:g} m ahead is "
+            f"inside the LQG-Obstacle, blocked by {blame} (Mahalanobis distance "
+            f"{stop.mahalanobis:.2f} < {stop.r_p:.2f})"
+        )
+    return FeasibilityReport(
+        scenario=scenario.name,
+        source=src,
+        p=float(scenario.p),
+        noise_scale=float(scenario.noise_scale),
+        bound=scenario.bound,
+        radius=float(radius),
+        needed_margin=float(needed),
+        planning_margin=float(planned_margin),
+        slack=PLANNING_SLACK,
+        start_clearance=float(start_c),
+        start_obstacle=int(start_i),
+        goal_clearance=float(goal_c),
+        goal_obstacle=int(goal_i),
+        segments=segments,
+        stop=stop,
+        planned=scenario.planned,
+        lookahead=float(lookahead),
+        warnings=tuple(warnings),
+    )

@@ -1,0 +1,532 @@
+"""Model-predictive control along the guiding path: the peers of the LQG-Obstacle selector.
+
+Two peers share this code (``MpcSettings.chance``):
+
+* ``mpc``: a linear MPC that tracks the guiding path and keeps its predicted positions outside
+  the obstacles grown by the robot's radius, through one linearised tangent half-space per
+  nearby obstacle and step (no tightening);
+* ``cc-mpc``: the same with chance constraints in the style of Zhu & Alonso-Mora (RA-L 2019):
+  each half-space is tightened by the closed form of a Gaussian chance constraint,
+  ``Φ⁻¹(1 − δ) √(nᵀ Σ_k n)`` with ``δ = p``.
+
+**Model.** The robot's linear model at the estimate (``cell_at(x̂).closed_loop.model``) in its
+linear coordinates ``x = linear_coordinates(x̂)`` and ``u_lin = u − ū``, discretised exactly
+with a zero-order hold over ``dt`` (``core.prediction.discrete_step``):
+``x_{k+1} = A_d x_k + B_d u_k + w_k``, ``w_k ~ N(0, Q_d)`` (Van Loan, from the model's motion
+noise density). For the planar robot that is the double integrator itself; for the quadrotor the
+hover linearisation in ``x_lin = (p, v, r, w, φ − m g)``.
+
+**Cost** (the LQR's weights, ``docs/method.md`` §1): over inputs ``u_0 … u_{H−1}``,
+
+    Σ_{k=1}^{H−1} dt (x_k − x_k^r)ᵀ Q_x (x_k − x_k^r) + (x_H − x_H^r)ᵀ S (x_H − x_H^r)
+        + Σ_{k=0}^{H−1} dt (u_k − u_k^r)ᵀ R (u_k − u_k^r)
+
+with ``Q_x = CᵀQC`` (+ the model's extra state cost, the quadrotor's regularisation), ``S`` the
+continuous LQR's Riccati solution (the stage cost is scaled by ``dt`` so that the sum
+approximates the LQR's integral, whose cost-to-go S is), and ``(x_k^r, u_k^r) = (X_c r_k,
+U_c r_k)`` the steady state at the reference point ``r_k``. The reference is the guiding-path
+point at arc length ``min(s_0 + k v_ref dt, length)``, ``s_0`` the arc length of the path point
+nearest the estimated position (searched near the previous ``s_0`` when a previous plan is given).
+
+**Constraints.** ``|u_lin,i| ≤ input_limit`` (box). For each obstacle grown by the robot's radius
+and each step ``k = 1 … H`` whose linearisation point ``q_k`` (the previous plan's position at
+``k + 1``, the last repeated; on the first cycle the reference ``r_k``) lies within
+``obstacle_radius`` of it: a ball of centre ``o`` and radius ``r_o`` gives
+``n_kᵀ (p_k − o) − r_o ≥ τ_k`` with ``n_k = (q_k − o)/|q_k − o|``; a box gives
+``n_kᵀ (p_k − b_k) ≥ τ_k`` with ``b_k`` its point nearest ``q_k`` and ``n_k`` the outward normal
+there. Each half-space contains no point of its (convex) obstacle, wherever ``q_k`` is.
+``τ_k = Φ⁻¹(1 − p) √(n_kᵀ Σ_k n_k)`` for cc-mpc (the quantile floored at 0, so the mean always
+stays outside, as the LQG-Obstacle at p = 1 does), 0 for mpc. ``Σ_k = C X_k Cᵀ`` is the predicted
+position covariance in open loop: ``X_0 = P`` (the robot's steady-state estimation error
+covariance, the quadrotor's posterior ``P⁺``), ``X_{k+1} = A_d X_k A_dᵀ + Q_d``, which ignores the
+future measurements and is conservative.
+
+**Solve.** One convex QP in ``z = (u_0 … u_{H−1}, x_1 … x_H)`` with the dynamics as sparse
+equality constraints (multiple shooting: the obstacle rows then touch one state each, which
+keeps OSQP's factorisation sparse; condensing the states out made OSQP ~9× slower with 10
+obstacles, 5.5 ms against 0.6 ms), built with Drake's ``MathematicalProgram`` (``AddQuadraticCost``,
+``AddLinearEqualityConstraint``, ``AddBoundingBoxConstraint``, ``AddLinearConstraint``) and
+solved by ``OsqpSolver`` (tolerances ``OSQP_TOLERANCE``; polishing off, since OSQP 1.0 prints a
+line on every solve whose polish finds no active constraint) or ``ClarabelSolver``. The
+predicted positions are the inputs rolled out through the model; the first input is applied.
+When the solver fails (infeasible constraints), the cycle **brakes**: the LQR's law towards
+stopping where the robot is, ``u_lin = −L x + E C x`` (for the planar robot ``−√2 v``), scaled
+down to the input limit, and reports ``feasible=False``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
+from scipy import sparse
+from scipy.stats import norm
+
+from ..core.geometry import Ball, Box
+from ..core.prediction import discrete_step
+from ..core.selection import GuidingPath
+from ..errors import LQGObsError
+
+#: Solver names ``MpcSettings.solver`` accepts.
+SOLVER_NAMES = ("osqp", "clarabel")
+#: OSQP tolerances (absolute and relative) used by the peers.
+OSQP_TOLERANCE = 1e-6
+#: A half-space counts as active when its slack is at most this (m).
+ACTIVE_TOLERANCE = 1e-5
+#: How many per-cell condensed models a controller memoises.
+MODEL_MEMO_SIZE = 64
+#: How far behind the previous cycle's arc length (m) the nearest path point is searched.
+PATH_SEARCH_BACK = 0.5
+
+
+def _solver_instance(name: str):
+    """A Drake solver of ``name`` (``SOLVER_NAMES``)."""
+    return OsqpSolver() if name == "osqp" else ClarabelSolver()
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """Settings of an MPC peer (see the module doc).
+
+    ``horizon`` H (steps, ≥ 1), ``dt`` (s, > 0), ``input_limit`` (∞-norm bound on ``u − ū``, robot
+    units (m/s² for the planar robot); None: unlimited), ``chance`` (True: cc-mpc, False: mpc),
+    ``p`` (the per-obstacle, per-step collision probability δ of cc-mpc, in (0, 1]), ``solver``
+    (``"osqp"`` or ``"clarabel"``, must be available), ``v_ref`` (m/s, > 0: speed of the
+    reference along the path), ``obstacle_radius`` (m, ≥ 0: an obstacle is constrained at the
+    steps whose linearisation point is this close to it).
+    """
+
+    horizon: int = 25
+    dt: float = 1.0 / 30.0
+    input_limit: float | None = None
+    chance: bool = True
+    p: float = 0.01
+    solver: str = "osqp"
+    v_ref: float = 1.0
+    obstacle_radius: float = 1.5
+
+    def __post_init__(self):
+        h = self.horizon
+        if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1:
+            raise LQGObsError(f"MPC horizon must be an integer >= 1, got {h!r}")
+        object.__setattr__(self, "horizon", int(h))
+        for name, lo, strict in (("dt", 0.0, True), ("v_ref", 0.0, True)):
+            object.__setattr__(self, name, _number(getattr(self, name), name, lo, strict))
+        object.__setattr__(
+            self, "obstacle_radius", _number(self.obstacle_radius, "obstacle_radius", 0.0, False)
+        )
+        if self.input_limit is not None:
+            object.__setattr__(
+                self, "input_limit", _number(self.input_limit, "input_limit", 0.0, True)
+            )
+        if not isinstance(self.chance, (bool, np.bool_)):
+            raise LQGObsError(f"MPC chance must be True or False, got {self.chance!r}")
+        p = _number(self.p, "p", 0.0, True)
+        if p > 1.0:
+            raise LQGObsError(f"MPC p must be in (0, 1], got {self.p!r}")
+        object.__setattr__(self, "p", p)
+        if self.solver not in SOLVER_NAMES:
+            raise LQGObsError(
+                f"MPC solver must be one of {', '.join(SOLVER_NAMES)}, got {self.solver!r}"
+            )
+        if not _solver_instance(self.solver).available():
+            raise LQGObsError(f"MPC solver {self.solver!r} is not available in this Drake build")
+
+    @property
+    def name(self) -> str:
+        """``"cc-mpc"`` or ``"mpc"``."""
+        return "cc-mpc" if self.chance else "mpc"
+
+    @property
+    def quantile(self) -> float:
+        """``max(Φ⁻¹(1 − p), 0)`` for cc-mpc, 0 for mpc: the tightening per unit std."""
+        return chance_quantile(self.p) if self.chance else 0.0
+
+
+def _number(value, name: str, lo: float, strict: bool) -> float:
+    try:
+        val = float(value)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise LQGObsError(f"MPC {name} must be a number, got {value!r}") from exc
+    if not math.isfinite(val) or val < lo or (strict and val == lo):
+        raise LQGObsError(
+            f"MPC {name} must be finite and {'>' if strict else '>='} {lo:g}, got {value!r}"
+        )
+    return val
+
+
+def chance_quantile(p: float) -> float:
+    """``max(Φ⁻¹(1 − p), 0)``: the one-dimensional Gaussian quantile of a chance constraint
+    ``P(nᵀ(q − o) < r) ≤ p`` (Zhu & Alonso-Mora, RA-L 2019), floored at 0 for p ≥ 0.5."""
+    return max(float(norm.isf(p)), 0.0)
+
+
+def chance_tightening(normal, covariance, p: float) -> float:
+    """The chance constraint's closed form ``Φ⁻¹(1 − p) √(nᵀ Σ n)`` (m) for a unit normal
+    ``normal`` (d,) and position covariance ``covariance`` (d, d) (m²)."""
+    n = np.asarray(normal, dtype=float)
+    return chance_quantile(p) * math.sqrt(max(float(n @ np.asarray(covariance) @ n), 0.0))
+
+
+@dataclass(frozen=True)
+class HalfSpaces:
+    """The linearised obstacle constraints ``normals[i]ᵀ p_{steps[i]} ≥ bounds[i]`` on the
+    predicted positions: ``steps`` (c,) in 1 … H, ``obstacles`` (c,) (indices in the world),
+    ``normals`` (c, d) (unit), ``bounds`` (c,) (m) including the ``tightening`` τ (c,) (m)."""
+
+    steps: np.ndarray
+    obstacles: np.ndarray
+    normals: np.ndarray
+    bounds: np.ndarray
+    tightening: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.steps.size)
+
+    def slack(self, predicted) -> np.ndarray:
+        """``nᵀ p − b`` (c,) at the ``predicted`` positions (H+1, d) (≥ 0: satisfied), m."""
+        return np.einsum("cd,cd->c", self.normals, np.asarray(predicted)[self.steps]) - self.bounds
+
+
+@dataclass(frozen=True)
+class MpcPlan:
+    """What the next cycle needs of this one: ``predicted`` positions (H+1, d) and the path
+    ``arc_length`` s_0 (m) of the reference's start."""
+
+    predicted: np.ndarray
+    arc_length: float
+
+
+@dataclass(frozen=True)
+class MpcStep:
+    """One MPC cycle.
+
+    ``u`` (m,): the input to apply, in linear coordinates ``u − ū`` (the planar robot's
+    acceleration itself); ``u_plant`` (m,): ``ū + u``, what the plant takes; ``feasible``:
+    the QP was solved (False: the brake input, module doc); ``solve_ms``: wall-clock time of the
+    whole cycle (building and solving), ms; ``predicted`` (H+1, d): positions of the plan (of
+    the brake input held, when infeasible), m; ``active_constraints``: obstacle half-spaces at
+    their bound (slack ≤ ``ACTIVE_TOLERANCE``); ``constraints``: the ``HalfSpaces``;
+    ``reference`` (H+1, d): the path points tracked, m; ``inputs`` (H, m): the planned inputs;
+    ``arc_length``: s_0, m.
+    """
+
+    u: np.ndarray
+    u_plant: np.ndarray
+    feasible: bool
+    solve_ms: float
+    predicted: np.ndarray
+    active_constraints: int
+    constraints: HalfSpaces
+    reference: np.ndarray
+    inputs: np.ndarray
+    arc_length: float
+
+    @property
+    def plan(self) -> MpcPlan:
+        """The ``MpcPlan`` the next cycle linearises at."""
+        return MpcPlan(self.predicted, self.arc_length)
+
+
+@dataclass(frozen=True)
+class QpModel:
+    """The discretised model of one loop cell and its QP data (module doc).
+
+    ``Ad`` (n, n), ``Bd`` (n, m), ``Qd`` (n, n); ``C`` (d, n); ``Xc`` (n, d), ``Uc`` (m, d): the
+    steady state at a configuration; ``hessian`` (N, N), N = H(m + n): the cost is
+    ``½ (z − z^r)ᵀ hessian (z − z^r)`` in ``z = (u_0 … u_{H−1}, x_1 … x_H)``; ``dynamics``
+    (Hn, N), sparse: ``dynamics z = (A_d x_0, 0, …, 0)``; ``Sigma`` (H+1, d, d): the open-loop
+    position covariance.
+    """
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Qd: np.ndarray
+    C: np.ndarray
+    Xc: np.ndarray
+    Uc: np.ndarray
+    hessian: np.ndarray
+    dynamics: sparse.csc_matrix
+    Sigma: np.ndarray
+
+
+def steady_state_maps(model) -> tuple[np.ndarray, np.ndarray]:
+    """``(X_c, U_c)`` (n, d), (m, d): the model's steady state at configuration c, from its
+    ``steady_state_map`` or the least-norm solution of ``A x + B u = 0, C x = c``."""
+    if getattr(model, "steady_state_map", None) is not None:
+        Xc, Uc = model.steady_state_map
+        return np.asarray(Xc, dtype=float), np.asarray(Uc, dtype=float)
+    A, B, C = model.A, model.B, model.C
+    n, m, d = A.shape[0], B.shape[1], C.shape[0]
+    lhs = np.block([[A, B], [C, np.zeros((d, m))]])
+    rhs = np.vstack([np.zeros((n, d)), np.eye(d)])
+    sol = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    return sol[:n], sol[n:]
+
+
+def qp_model(closed_loop, horizon: int, dt: float) -> QpModel:
+    """The ``QpModel`` of ``closed_loop`` (its model, S and P) over ``horizon`` steps of
+    ``dt`` s."""
+    model = closed_loop.model
+    A, B, C = (np.asarray(v, dtype=float) for v in (model.A, model.B, model.C))
+    n = A.shape[0]
+    H = horizon
+    Ad, Bd, Qd = discrete_step(A, B, np.asarray(model.motion_noise, dtype=float), dt)
+    Qx = C.T @ model.Q @ C
+    if getattr(model, "state_cost", None) is not None:
+        Qx = Qx + model.state_cost
+    S = 0.5 * (closed_loop.S + closed_loop.S.T)
+    R = np.asarray(model.R, dtype=float)
+    blocks = [dt * R] * H + [dt * Qx] * (H - 1) + [S]
+    hessian = 2.0 * sparse.block_diag(blocks).toarray()
+    # x_{k+1} − A_d x_k − B_d u_k = 0 for k = 0 … H−1 (x_0 given).
+    inputs = sparse.kron(sparse.eye(H), -Bd)
+    states = sparse.eye(H * n) - sparse.kron(sparse.eye(H, k=-1), Ad)
+    dynamics = sparse.hstack([inputs, states]).tocsc()
+    dynamics.eliminate_zeros()
+    Xc, Uc = steady_state_maps(model)
+    X = np.asarray(closed_loop.P, dtype=float)
+    Sigma = [C @ X @ C.T]
+    for _ in range(H):
+        X = Ad @ X @ Ad.T + Qd
+        Sigma.append(C @ X @ C.T)
+    Sigma = np.stack(Sigma)
+    return QpModel(
+        Ad, Bd, Qd, C, Xc, Uc, hessian, dynamics, 0.5 * (Sigma + np.swapaxes(Sigma, 1, 2))
+    )
+
+
+def tangent_half_spaces(primitive, points) -> tuple[np.ndarray, np.ndarray]:
+    """``(n, b)`` (K, d), (K,): the half-spaces ``n_kᵀ p ≥ b_k`` tangent to the convex
+    ``primitive`` (grown) at its points nearest ``points`` (K, d), ``n_k`` the outward unit
+    normal there (module doc). None contains a point of the primitive."""
+    q = np.atleast_2d(np.asarray(points, dtype=float))
+    if isinstance(primitive, Ball):
+        diff = q - primitive.center
+        dist = np.linalg.norm(diff, axis=1, keepdims=True)
+        unit = np.eye(q.shape[1])[0]
+        n = np.where(dist > 1e-12, diff / np.maximum(dist, 1e-300), unit)
+        return n, n @ primitive.center + primitive.radius
+    if isinstance(primitive, Box):
+        local = primitive.to_box_frame(q)
+        h = primitive.half_size
+        excess = np.abs(local) - h
+        outside = np.any(excess > 0, axis=1)
+        nearest = np.clip(local, -h, h)
+        gap = local - nearest
+        n_out = gap / np.maximum(np.linalg.norm(gap, axis=1, keepdims=True), 1e-300)
+        # Inside: the face of least penetration.
+        axis = np.argmax(excess, axis=1)
+        sign = np.where(local[np.arange(q.shape[0]), axis] >= 0, 1.0, -1.0)
+        n_in = np.zeros_like(local)
+        n_in[np.arange(q.shape[0]), axis] = sign
+        face = local.copy()
+        face[np.arange(q.shape[0]), axis] = sign * h[axis]
+        n_local = np.where(outside[:, None], n_out, n_in)
+        on_box = np.where(outside[:, None], nearest, face)
+        n = n_local @ primitive.rotation.T
+        b_point = primitive.center + on_box @ primitive.rotation.T
+        return n, np.einsum("kd,kd->k", n, b_point)
+    raise LQGObsError(f"MPC: obstacle {type(primitive).__name__} is not a ball or a box")
+
+
+class ModelPredictiveController:
+    """The MPC peer of ``settings`` for ``robot`` (a ``robots.RobotModel``) along ``path``
+    (a ``GuidingPath`` or its points (w, d)); see the module doc.
+
+    ``controller(x_hat, world, previous=None) -> MpcStep``: one cycle at the estimate
+    ``x_hat`` (n,) among the ``world``'s primitives (``core.policy.World``, workspace, not
+    grown); ``previous``: the last cycle's ``MpcPlan`` (None on the first cycle).
+    """
+
+    def __init__(self, robot, path, settings: MpcSettings | None = None):
+        self.robot = robot
+        self.settings = MpcSettings() if settings is None else settings
+        points = path.points if isinstance(path, GuidingPath) else path
+        try:
+            pts = np.array(points, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise LQGObsError(f"MPC guiding path must be a list of points, got {points!r}") from exc
+        if pts.ndim != 2 or pts.shape[0] == 0 or pts.shape[1] != robot.dim:
+            raise LQGObsError(
+                f"MPC guiding path must be (w, {robot.dim}) points, got shape {pts.shape}"
+            )
+        if not np.all(np.isfinite(pts)):
+            raise LQGObsError("MPC guiding path points must be finite")
+        self.path_points = pts
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        self._cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self.path_length = float(self._cum[-1])
+        L, E, x_bar, u_bar = robot.controller_gains()
+        self._L, self._E = np.asarray(L, dtype=float), np.asarray(E, dtype=float)
+        self.u_bar = np.asarray(u_bar, dtype=float)
+        self._models: OrderedDict = OrderedDict()
+        s = self.settings
+        self._options = SolverOptions()
+        self._solver = _solver_instance(s.solver)
+        if s.solver == "osqp":
+            sid = self._solver.solver_id()
+            self._options.SetOption(sid, "eps_abs", OSQP_TOLERANCE)
+            self._options.SetOption(sid, "eps_rel", OSQP_TOLERANCE)
+            self._options.SetOption(sid, "polishing", 0)
+            self._options.SetOption(sid, "max_iter", 20000)
+            self._options.SetOption(sid, "verbose", 0)
+
+    # -- the model -----------------------------------------------------------------------
+    def model_at(self, x_hat) -> QpModel:
+        """The QP model of the robot's loop cell at ``x_hat`` (memoised per cell)."""
+        cell = self.robot.cell_at(x_hat)
+        key = cell.key
+        model = self._models.get(key)
+        if model is None:
+            model = qp_model(cell.closed_loop, self.settings.horizon, self.settings.dt)
+            self._models[key] = model
+            while len(self._models) > MODEL_MEMO_SIZE:
+                self._models.popitem(last=False)
+        else:
+            self._models.move_to_end(key)
+        return model
+
+    # -- the reference -------------------------------------------------------------------
+    def nearest_arc_length(self, position, lo: float = 0.0, hi: float = math.inf) -> float:
+        """Arc length (m) of the path point nearest ``position`` (d,) among arc lengths in
+        ``[lo, hi]``."""
+        pts, cum = self.path_points, self._cum
+        if pts.shape[0] == 1 or self.path_length == 0:
+            return 0.0
+        lo, hi = max(lo, 0.0), min(hi, self.path_length)
+        a, b = pts[:-1], pts[1:]
+        seg = cum[1:] - cum[:-1]
+        safe = np.where(seg > 0, seg, 1.0)
+        t = np.einsum("kd,kd->k", position - a, b - a) / safe**2
+        s = cum[:-1] + np.clip(t, 0.0, 1.0) * seg
+        s = np.clip(s, np.maximum(cum[:-1], lo), np.minimum(cum[1:], hi))
+        valid = (cum[1:] >= lo) & (cum[:-1] <= hi)
+        if not np.any(valid):
+            return lo
+        p = self.point_at(s)
+        dist = np.where(valid, np.linalg.norm(p - position, axis=1), np.inf)
+        return float(s[int(np.argmin(dist))])
+
+    def point_at(self, s) -> np.ndarray:
+        """Path points (..., d) at arc lengths ``s`` (...,) (clamped to the path)."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.path_length)
+        pts, cum = self.path_points, self._cum
+        if pts.shape[0] == 1:
+            return np.broadcast_to(pts[0], s.shape + (pts.shape[1],)).copy()
+        idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, pts.shape[0] - 2)
+        seg = cum[idx + 1] - cum[idx]
+        frac = np.where(seg > 0, (s - cum[idx]) / np.where(seg > 0, seg, 1.0), 0.0)
+        out = pts[idx] + frac[..., None] * (pts[idx + 1] - pts[idx])
+        return np.where((s >= self.path_length)[..., None], pts[-1], out)
+
+    def reference(self, position, previous: MpcPlan | None = None) -> tuple[np.ndarray, float]:
+        """``(r, s_0)``: reference points (H+1, d) from the path point nearest ``position``."""
+        s = self.settings
+        if previous is None:
+            s0 = self.nearest_arc_length(position)
+        else:
+            ahead = s.v_ref * s.horizon * s.dt + 1.0
+            s0 = self.nearest_arc_length(
+                position, previous.arc_length - PATH_SEARCH_BACK, previous.arc_length + ahead
+            )
+        ks = np.arange(s.horizon + 1)
+        return self.point_at(s0 + ks * s.v_ref * s.dt), s0
+
+    # -- the cycle -----------------------------------------------------------------------
+    def half_spaces(self, model: QpModel, world, linearization) -> HalfSpaces:
+        """The obstacle half-spaces at steps 1 … H for the linearisation points (H+1, d)."""
+        s = self.settings
+        d = linearization.shape[1]
+        parts = []
+        for i, prim in enumerate(world.primitives):
+            grown = prim.grown(self.robot.radius) if self.robot.radius > 0 else prim
+            steps = np.flatnonzero(grown.signed_distance(linearization[1:]) <= s.obstacle_radius)
+            if steps.size:
+                steps += 1
+                normals, bounds = tangent_half_spaces(grown, linearization[steps])
+                parts.append((steps, np.full(steps.size, i), normals, bounds))
+        if not parts:
+            empty = np.zeros(0)
+            return HalfSpaces(empty.astype(int), empty.astype(int), np.zeros((0, d)), empty, empty)
+        steps, obstacles, normals, bounds = (np.concatenate(v) for v in zip(*parts, strict=True))
+        spread = np.einsum("kd,kde,ke->k", normals, model.Sigma[steps], normals)
+        tau = s.quantile * np.sqrt(np.maximum(spread, 0.0))
+        return HalfSpaces(steps, obstacles, normals, bounds + tau, tau)
+
+    def brake_input(self, x_lin, C) -> np.ndarray:
+        """The fallback ``u_lin = −L x + E C x`` (m,) for ``x_lin`` (n,) and the model's ``C``
+        (d, n), scaled into the input limit."""
+        u = -self._L @ x_lin + self._E @ (C @ x_lin)
+        limit = self.settings.input_limit
+        peak = float(np.max(np.abs(u))) if u.size else 0.0
+        if limit is not None and peak > limit:
+            u = u * (limit / peak)
+        return u
+
+    def __call__(self, x_hat, world, previous: MpcPlan | None = None) -> MpcStep:
+        """One MPC cycle (see the class doc)."""
+        start = time.perf_counter()
+        s = self.settings
+        H = s.horizon
+        model = self.model_at(x_hat)
+        x0 = np.asarray(self.robot.linear_coordinates(x_hat), dtype=float)
+        m = model.Bd.shape[1]
+        position = model.C @ x0
+        ref, s0 = self.reference(position, previous)
+        if previous is not None and previous.predicted.shape == ref.shape:
+            lin = np.vstack([previous.predicted[1:], previous.predicted[-1:]])
+        else:
+            lin = ref
+        constraints = self.half_spaces(model, world, lin)
+        n = x0.size
+        z_ref = np.concatenate([(ref[:-1] @ model.Uc.T).ravel(), (ref[1:] @ model.Xc.T).ravel()])
+        prog = MathematicalProgram()
+        z = prog.NewContinuousVariables(H * (m + n), "z")
+        U = z[: H * m]
+        prog.AddQuadraticCost(model.hessian, -model.hessian @ z_ref, z, is_convex=True)
+        beq = np.zeros(H * n)
+        beq[:n] = model.Ad @ x0
+        prog.AddLinearEqualityConstraint(model.dynamics, beq, z)
+        if s.input_limit is not None:
+            bound = np.full(H * m, s.input_limit)
+            prog.AddBoundingBoxConstraint(-bound, bound, U)
+        if len(constraints):
+            c, lb = len(constraints), constraints.bounds
+            coeff = constraints.normals @ model.C  # (c, n) on x_step
+            cols = H * m + (constraints.steps[:, None] - 1) * n + np.arange(n)
+            rows = sparse.csc_matrix(
+                (coeff.ravel(), (np.repeat(np.arange(c), n), cols.ravel())), shape=(c, z.size)
+            )
+            rows.eliminate_zeros()
+            prog.AddLinearConstraint(rows, lb, np.full(c, np.inf), z)
+        result = self._solver.Solve(prog, None, self._options)
+        feasible = bool(result.is_success())
+        if feasible:
+            inputs = np.asarray(result.GetSolution(U), dtype=float).reshape(H, m)
+        else:
+            inputs = np.tile(self.brake_input(x0, model.C), (H, 1))
+        states = [x0]
+        for k in range(H):
+            states.append(model.Ad @ states[-1] + model.Bd @ inputs[k])
+        predicted = np.stack(states) @ model.C.T
+        active = 0
+        if feasible and len(constraints):
+            active = int(np.count_nonzero(constraints.slack(predicted) <= ACTIVE_TOLERANCE))
+        u = inputs[0].copy()
+        return MpcStep(
+            u=u,
+            u_plant=self.u_bar + u,
+            feasible=feasible,
+            solve_ms=(time.perf_counter() - start) * 1e3,
+            predicted=predicted,
+            active_constraints=active,
+            constraints=constraints,
+            reference=ref,
+            inputs=inputs,
+            arc_length=s0,
+        )

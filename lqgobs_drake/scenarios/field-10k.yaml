@@ -1,0 +1,10017 @@
+# A benchmark world for the planar robot: 10,000 small primitives (discs of radius 0.05-0.2 m
+# and boxes of 0.1-0.4 m sides at random yaws) scattered uniformly over x in [-10, 60] m,
+# y in [-40, 40] m, none within 1.5 m of the straight guiding path from (0, 0) to (50, 0), so
+# most lie far from it. The layout is fixed (generated once with numpy's default_rng(10000) and
+# written out here). It times loading, checking and the selector's culling among many
+# primitives; the path keeps at least 1.4 m from every grown obstacle.
+name: field-10k
+description: "Planar robot along a straight 50 m path through a field of 10,000 small primitives"
+robot: {type: planar, radius: 0.1}
+start: [0.0, 0.0]
+path: [[0.0, 0.0], [50.0, 0.0]]
+p: 0.01
+bound: ellipsoid
+duration: 60.0
+goal_tolerance: 0.3   # m: at rest the robot wanders 0.26 m per axis
+candidate_spacing: 0.1
+obstacles:
+  - {type: disc, center: [26.17, -6.1], radius: 0.08}
+  - {type: disc, center: [1.89, 22.91], radius: 0.11}
+  - {type: disc, center: [43.2, -22.32], radius: 0.18}
+  - {type: disc, center: [10.47, -24.51], radius: 0.15}
+  - {type: box, center: [13.63, -23.28], size: [0.13, 0.13], yaw: 1.44}
+  - {type: disc, center: [10.3, -36.05], radius: 0.15}
+  - {type: disc, center: [15.55, 28.55], radius: 0.1}
+  - {type: box, center: [36.22, -34.1], size: [0.24, 0.32], yaw: -0.72}
+  - {type: disc, center: [25.16, 9.52], radius: 0.1}
+  - {type: disc, center: [47.93, 5.36], radius: 0.06}
+  - {type: disc, center: [8.64, -37.42], radius: 0.15}
+  - {type: disc, center: [55.8, 38.88], radius: 0.19}
+  - {type: disc, center: [36.56, 11.29], radius: 0.14}
+  - {type: disc, center: [16.4, 31.56], radius: 0.12}
+  - {type: box, center: [18.12, 10.49], size: [0.36, 0.11], yaw: 0.88}
+  - {type: box, center: [-4.38, -8.98], size: [0.27, 0.19], yaw: -1.06}
+  - {type: disc, center: [22.41, 35.46], radius: 0.09}
+  - {type: disc, center: [7.66, 11.82], radius: 0.15}
+  - {type: disc, center: [20.57, 21.18], radius: 0.16}
+  - {type: box, center: [20.7, -11.19], size: [0.24, 0.18], yaw: 1.18}
+  - {type: disc, center: [55.5, 16.87], radius: 0.14}
+  - {type: disc, center: [14.6, 17.34], radius: 0.07}
+  - {type: disc, center: [36.18, 6.53], radius: 0.13}
+  - {type: box, center: [30.11, -28.65], size: [0.28, 0.26], yaw: 1.11}
+  - {type: box, center: [27.31, -34], size: [0.22, 0.32], yaw: 1.19}
+  - {type: disc, center: [8.97, 26.46], radius: 0.2}
+  - {type: disc, center: [5.96, -8.6], radius: 0.07}
+  - {type: disc, center: [59.68, -21.7], radius: 0.16}
+  - {type: box, center: [-6.43, 27.11], size: [0.11, 0.13], yaw: 0.32}
+  - {type: disc, center: [-3.22, -36.52], radius: 0.15}
+  - {type: disc, center: [5.76, 23.21], radius: 0.09}
+  - {type: disc, center: [38.04, -8.72], radius: 0.08}
+  - {type: box, center: [13.3, 30.19], size: [0.29, 0.36], yaw: -0.3}
+  - {type: box, center: [51.69, -6.94], size: [0.25, 0.34], yaw: 0.74}
+  - {type: box, center: [-0.08, 21.9], size: [0.15, 0.39], yaw: 0.47}
+  - {type: disc, center: [24.57, -15.68], radius: 0.14}
+  - {type: disc, center: [-0.43, -10.03], radius: 0.17}
+  - {type: box, center: [4.11, 6.19], size: [0.15, 0.36], yaw: 0.51}
+  - {type: box, center: [1.42, -37.31], size: [0.17, 0.33], yaw: 0.31}
+  - {type: disc, center: [6.46, -37.62], radius: 0.14}
+  - {type: box, center: [7.37, 19.81], size: [0.11, 0.16], yaw: 0.16}
+  - {type: box, center: [29.76, 4.84], size: [0.25, 0.37], yaw: -0.3}
+  - {type: box, center: [8.25, -2.49], size: [0.39, 0.39], yaw: 0.9}
+  - {type: disc, center: [55.56, -19.27], radius: 0.06}
+  - {type: disc, center: [36.37, -7.79], radius: 0.15}
+  - {type: box, center: [23.32, 11.46], size: [0.28, 0.35], yaw: 0.76}
+  - {type: disc, center: [53.21, -21.84], radius: 0.14}
+  - {type: disc, center: [27.45, -10.13], radius: 0.12}
+  - {type: box, center: [27.54, 15.66], size: [0.13, 0.24], yaw: -0.45}
+  - {type: box, center: [47.52, -2.64], size: [0.26, 0.28], yaw: -1.24}
+  - {type: disc, center: [35.91, 30.41], radius: 0.1}
+  - {type: disc, center: [18.23, -20.64], radius: 0.12}
+  - {type: box, center: [17.5, -34.26], size: [0.38, 0.36], yaw: 0.19}
+  - {type: box, center: [-6.87, 22.03], size: [0.29, 0.25], yaw: -0.66}
+  - {type: box, center: [-7.64, -7.6], size: [0.18, 0.11], yaw: -0.07}
+  - {type: box, center: [8.41, 34.95], size: [0.23, 0.24], yaw: -0.43}
+  - {type: disc, center: [51.98, -37.12], radius: 0.17}
+  - {type: disc, center: [7.56, 37.48], radius: 0.09}
+  - {type: disc, center: [-1.15, -21.61], radius: 0.12}
+  - {type: disc, center: [18.15, -22.49], radius: 0.18}
+  - {type: disc, center: [19.02, -33.41], radius: 0.07}
+  - {type: disc, center: [39.04, -8.67], radius: 0.05}
+  - {type: box, center: [11.25, -6.09], size: [0.11, 0.18], yaw: -0.55}
+  - {type: box, center: [6.72, -27.28], size: [0.36, 0.28], yaw: 0.43}
+  - {type: disc, center: [41.01, -24.14], radius: 0.1}
+  - {type: box, center: [25.22, -34.99], size: [0.22, 0.21], yaw: -0.21}
+  - {type: disc, center: [19.82, -7.51], radius: 0.17}
+  - {type: disc, center: [45.54, 18.02], radius: 0.15}
+  - {type: disc, center: [39.78, -30.13], radius: 0.07}
+  - {type: disc, center: [18.17, -25.63], radius: 0.06}
+  - {type: disc, center: [25.74, 14.09], radius: 0.09}
+  - {type: box, center: [28.36, 15.01], size: [0.33, 0.26], yaw: -0.31}
+  - {type: disc, center: [-1.67, 2.09], radius: 0.08}
+  - {type: disc, center: [26.42, -16.61], radius: 0.12}
+  - {type: disc, center: [-6.26, -18.24], radius: 0.14}
+  - {type: box, center: [29.97, -27.25], size: [0.31, 0.35], yaw: -0.63}
+  - {type: box, center: [58.34, -33.91], size: [0.31, 0.23], yaw: 0.66}
+  - {type: disc, center: [58.26, 26.16], radius: 0.15}
+  - {type: disc, center: [38.1, 7.76], radius: 0.06}
+  - {type: box, center: [-6.14, -31.46], size: [0.27, 0.34], yaw: 1.45}
+  - {type: box, center: [30.24, -11.31], size: [0.23, 0.17], yaw: -0.04}
+  - {type: box, center: [4.11, -38.3], size: [0.39, 0.28], yaw: 0.32}
+  - {type: box, center: [41.19, 18.54], size: [0.17, 0.29], yaw: 0.58}
+  - {type: disc, center: [25.6, 18.73], radius: 0.2}
+  - {type: disc, center: [47.96, 7.17], radius: 0.17}
+  - {type: disc, center: [-4.31, -32.65], radius: 0.14}
+  - {type: box, center: [16.86, -11.49], size: [0.27, 0.3], yaw: -0.24}
+  - {type: disc, center: [56.44, -30.23], radius: 0.11}
+  - {type: box, center: [49.99, 36.52], size: [0.13, 0.28], yaw: 1.42}
+  - {type: disc, center: [-5.66, -30.07], radius: 0.07}
+  - {type: disc, center: [29.25, -24.12], radius: 0.19}
+  - {type: disc, center: [-5.96, -33.72], radius: 0.14}
+  - {type: box, center: [36.48, -15.15], size: [0.22, 0.36], yaw: 0.41}
+  - {type: box, center: [10.89, -26.88], size: [0.28, 0.36], yaw: 0.11}
+  - {type: disc, center: [-3.64, -29.19], radius: 0.06}
+  - {type: disc, center: [40.35, -29.91], radius: 0.16}
+  - {type: box, center: [-0.13, 23.22], size: [0.23, 0.15], yaw: 1.33}
+  - {type: disc, center: [39.3, 30.44], radius: 0.08}
+  - {type: box, center: [7.66, 39.15], size: [0.31, 0.28], yaw: -0.73}
+  - {type: box, center: [11.49, 23.39], size: [0.23, 0.16], yaw: -0.57}
+  - {type: disc, center: [3.37, -35.99], radius: 0.16}
+  - {type: box, center: [36.36, 12.85], size: [0.28, 0.1], yaw: 0.04}
+  - {type: disc, center: [-7.67, -39.99], radius: 0.06}
+  - {type: disc, center: [44.44, 7.02], radius: 0.16}
+  - {type: box, center: [-6.17, 0.89], size: [0.18, 0.33], yaw: 1.14}
+  - {type: disc, center: [53.77, -16.36], radius: 0.08}
+  - {type: disc, center: [1.57, -31.96], radius: 0.16}
+  - {type: disc, center: [7.12, 2.83], radius: 0.15}
+  - {type: disc, center: [11.12, 7.94], radius: 0.11}
+  - {type: disc, center: [37.61, 19.88], radius: 0.13}
+  - {type: disc, center: [26.4, -29.84], radius: 0.13}
+  - {type: disc, center: [44.51, 8.89], radius: 0.13}
+  - {type: disc, center: [53.23, 32.33], radius: 0.11}
+  - {type: box, center: [58.07, 34.17], size: [0.18, 0.24], yaw: -0.32}
+  - {type: disc, center: [2.08, 24.99], radius: 0.14}
+  - {type: disc, center: [34.01, 3.05], radius: 0.06}
+  - {type: disc, center: [53.55, 1.11], radius: 0.13}
+  - {type: box, center: [22.79, -39.79], size: [0.36, 0.22], yaw: 0.01}
+  - {type: disc, center: [34.04, -2.3], radius: 0.07}
+  - {type: disc, center: [54.8, -36.68], radius: 0.19}
+  - {type: box, center: [-8.53, -10.81], size: [0.2, 0.27], yaw: -0.69}
+  - {type: disc, center: [16.82, 13.31], radius: 0.06}
+  - {type: box, center: [6.52, 35.52], size: [0.28, 0.29], yaw: -1.01}
+  - {type: disc, center: [44.03, 39.4], radius: 0.09}
+  - {type: box, center: [-8.12, -37.63], size: [0.23, 0.25], yaw: 0.24}
+  - {type: disc, center: [1.36, 13.92], radius: 0.15}
+  - {type: box, center: [20.09, 27.23], size: [0.35, 0.39], yaw: -1.38}
+  - {type: box, center: [33.49, -16.75], size: [0.33, 0.4], yaw: -1.28}
+  - {type: disc, center: [59.1, -16.55], radius: 0.18}
+  - {type: box, center: [-2.83, 33.25], size: [0.2, 0.14], yaw: 0.67}
+  - {type: disc, center: [-7.76, -9.95], radius: 0.19}
+  - {type: box, center: [37.18, 26.31], size: [0.2, 0.36], yaw: -0.71}
+  - {type: box, center: [29.5, 27.24], size: [0.3, 0.29], yaw: 0.17}
+  - {type: disc, center: [3.37, 36.52], radius: 0.19}
+  - {type: disc, center: [22.86, 6.88], radius: 0.15}
+  - {type: disc, center: [8.1, -38.21], radius: 0.1}
+  - {type: disc, center: [34.89, -19.09], radius: 0.09}
+  - {type: disc, center: [38.34, -2.85], radius: 0.05}
+  - {type: box, center: [43.91, 7.43], size: [0.37, 0.33], yaw: -1.26}
+  - {type: box, center: [38.74, 4.64], size: [0.16, 0.2], yaw: -1.28}
+  - {type: disc, center: [9.05, -10.91], radius: 0.08}
+  - {type: disc, center: [37.15, -30.4], radius: 0.12}
+  - {type: disc, center: [-6.57, -39.95], radius: 0.17}
+  - {type: disc, center: [-0.16, 2.2], radius: 0.18}
+  - {type: box, center: [16.52, -19.2], size: [0.22, 0.35], yaw: 0.43}
+  - {type: disc, center: [-2.45, -14.35], radius: 0.11}
+  - {type: disc, center: [28.01, 14.66], radius: 0.07}
+  - {type: disc, center: [-9.21, 26.71], radius: 0.1}
+  - {type: disc, center: [23.72, 21.47], radius: 0.1}
+  - {type: disc, center: [0.07, 11.35], radius: 0.14}
+  - {type: disc, center: [-2.69, -12.47], radius: 0.08}
+  - {type: box, center: [40.33, 26.17], size: [0.36, 0.3], yaw: -0.88}
+  - {type: disc, center: [9.36, 10.41], radius: 0.13}
+  - {type: disc, center: [34.76, 33.78], radius: 0.08}
+  - {type: box, center: [38.06, -35.46], size: [0.26, 0.17], yaw: 1.22}
+  - {type: box, center: [39.62, -25.83], size: [0.39, 0.17], yaw: 1.27}
+  - {type: disc, center: [7.65, -39.67], radius: 0.11}
+  - {type: disc, center: [44.27, -22.12], radius: 0.12}
+  - {type: disc, center: [5.15, -25.71], radius: 0.14}
+  - {type: disc, center: [58.17, 33.14], radius: 0.08}
+  - {type: disc, center: [23.94, 36.52], radius: 0.16}
+  - {type: disc, center: [43.2, 31.71], radius: 0.16}
+  - {type: disc, center: [27.71, -5.11], radius: 0.06}
+  - {type: disc, center: [58.43, -6.93], radius: 0.17}
+  - {type: disc, center: [59.93, 37.15], radius: 0.11}
+  - {type: box, center: [38.79, 21.36], size: [0.17, 0.14], yaw: -0.24}
+  - {type: box, center: [17.49, 14.28], size: [0.14, 0.24], yaw: 1.16}
+  - {type: box, center: [38.99, -32.61], size: [0.34, 0.28], yaw: 1.46}
+  - {type: box, center: [16.1, -22.33], size: [0.23, 0.2], yaw: -0.89}
+  - {type: disc, center: [13.3, -13.67], radius: 0.06}
+  - {type: disc, center: [7.43, -6.47], radius: 0.18}
+  - {type: disc, center: [34.71, -12.02], radius: 0.08}
+  - {type: disc, center: [44.96, 2.47], radius: 0.11}
+  - {type: disc, center: [40.62, -30.12], radius: 0.06}
+  - {type: disc, center: [1.37, -9.57], radius: 0.15}
+  - {type: disc, center: [38.9, -34.88], radius: 0.18}
+  - {type: disc, center: [43.42, 34.72], radius: 0.17}
+  - {type: disc, center: [46.4, 28.8], radius: 0.13}
+  - {type: disc, center: [4.03, -3.75], radius: 0.18}
+  - {type: box, center: [-6.17, -31.24], size: [0.2, 0.11], yaw: 1.38}
+  - {type: box, center: [25.3, 23.17], size: [0.24, 0.21], yaw: -1.37}
+  - {type: disc, center: [-8.3, -2], radius: 0.06}
+  - {type: disc, center: [36.81, -10.12], radius: 0.12}
+  - {type: disc, center: [59.27, 6.17], radius: 0.14}
+  - {type: disc, center: [34.44, -22.06], radius: 0.15}
+  - {type: disc, center: [55.93, 19.41], radius: 0.2}
+  - {type: disc, center: [-0.18, 33.26], radius: 0.09}
+  - {type: disc, center: [14.21, -24.98], radius: 0.17}
+  - {type: disc, center: [-3.55, -37.64], radius: 0.13}
+  - {type: box, center: [0.83, -36.14], size: [0.36, 0.13], yaw: 1.13}
+  - {type: disc, center: [30.33, -12.56], radius: 0.15}
+  - {type: disc, center: [3.59, 14.3], radius: 0.06}
+  - {type: box, center: [16.82, 13.86], size: [0.14, 0.13], yaw: -0.85}
+  - {type: disc, center: [-6.68, -5.94], radius: 0.12}
+  - {type: disc, center: [25.18, 15.65], radius: 0.09}
+  - {type: disc, center: [57.46, -32.12], radius: 0.12}
+  - {type: box, center: [2.92, -33.98], size: [0.22, 0.16], yaw: -0.15}
+  - {type: disc, center: [25.97, 33.88], radius: 0.16}
+  - {type: disc, center: [57.47, -3.7], radius: 0.17}
+  - {type: box, center: [50.26, 3.8], size: [0.3, 0.26], yaw: 0.72}
+  - {type: disc, center: [41.16, -18.9], radius: 0.06}
+  - {type: box, center: [23.46, 29.19], size: [0.26, 0.27], yaw: 0.02}
+  - {type: disc, center: [34.74, -4.4], radius: 0.17}
+  - {type: disc, center: [-9.75, 14.99], radius: 0.06}
+  - {type: box, center: [3.44, 34.99], size: [0.36, 0.18], yaw: -1.1}
+  - {type: disc, center: [46.64, 25.88], radius: 0.18}
+  - {type: box, center: [59.93, -1.04], size: [0.17, 0.16], yaw: -0.75}
+  - {type: box, center: [32.49, -36.34], size: [0.27, 0.1], yaw: -0.89}
+  - {type: disc, center: [52.09, -39.52], radius: 0.06}
+  - {type: disc, center: [48.07, 21.34], radius: 0.08}
+  - {type: disc, center: [59.56, -38.18], radius: 0.15}
+  - {type: disc, center: [29.2, -21.35], radius: 0.1}
+  - {type: box, center: [-7.51, -39.44], size: [0.13, 0.17], yaw: 0.24}
+  - {type: disc, center: [56.33, -6.15], radius: 0.15}
+  - {type: box, center: [35.83, 26.11], size: [0.25, 0.33], yaw: 1.01}
+  - {type: disc, center: [12.13, -31.95], radius: 0.09}
+  - {type: box, center: [50.25, 27.88], size: [0.23, 0.28], yaw: -0.07}
+  - {type: box, center: [50.44, 16.39], size: [0.27, 0.2], yaw: 0.18}
+  - {type: box, center: [4.32, 17.67], size: [0.4, 0.33], yaw: -1.07}
+  - {type: box, center: [17.68, -4.08], size: [0.3, 0.13], yaw: -1.21}
+  - {type: box, center: [27.62, 25.09], size: [0.4, 0.11], yaw: -0.16}
+  - {type: disc, center: [48.65, 3.47], radius: 0.19}
+  - {type: box, center: [47.94, 8.63], size: [0.17, 0.4], yaw: -0.52}
+  - {type: disc, center: [-3.27, 32.35], radius: 0.1}
+  - {type: disc, center: [0.91, 12.76], radius: 0.06}
+  - {type: disc, center: [48.72, 29.33], radius: 0.09}
+  - {type: disc, center: [45.98, 33.79], radius: 0.13}
+  - {type: disc, center: [-9.72, 37.95], radius: 0.08}
+  - {type: disc, center: [58.04, 32.98], radius: 0.18}
+  - {type: box, center: [16.03, 6.26], size: [0.15, 0.22], yaw: 0.12}
+  - {type: disc, center: [29.05, 16.97], radius: 0.12}
+  - {type: box, center: [34.86, 2.12], size: [0.38, 0.29], yaw: 0.93}
+  - {type: box, center: [51.98, 33.06], size: [0.3, 0.23], yaw: -0.35}
+  - {type: disc, center: [-0.52, -38.63], radius: 0.07}
+  - {type: disc, center: [10.24, 5.19], radius: 0.13}
+  - {type: box, center: [32.54, 22.91], size: [0.25, 0.2], yaw: -0.84}
+  - {type: disc, center: [25.68, -28.8], radius: 0.19}
+  - {type: box, center: [0.02, 16.11], size: [0.23, 0.21], yaw: 1.2}
+  - {type: box, center: [39.99, -35.11], size: [0.33, 0.35], yaw: -0.13}
+  - {type: disc, center: [-7.7, 32.9], radius: 0.07}
+  - {type: disc, center: [41.69, 20.24], radius: 0.09}
+  - {type: box, center: [33.13, -24.62], size: [0.38, 0.19], yaw: -1.18}
+  - {type: disc, center: [38.1, 34], radius: 0.07}
+  - {type: box, center: [16.19, 5.64], size: [0.36, 0.14], yaw: 1.19}
+  - {type: box, center: [22.09, 27.6], size: [0.17, 0.15], yaw: -0.39}
+  - {type: disc, center: [50.07, -24.36], radius: 0.13}
+  - {type: box, center: [52.61, 4.14], size: [0.22, 0.32], yaw: 0.89}
+  - {type: disc, center: [-5.29, -21.36], radius: 0.1}
+  - {type: disc, center: [37.71, -24], radius: 0.12}
+  - {type: disc, center: [24.82, 37.08], radius: 0.08}
+  - {type: box, center: [51.21, -2.33], size: [0.31, 0.36], yaw: -0.42}
+  - {type: box, center: [26.43, -39.16], size: [0.23, 0.29], yaw: -0.64}
+  - {type: disc, center: [16.69, -22.66], radius: 0.16}
+  - {type: disc, center: [34.74, 10.1], radius: 0.09}
+  - {type: disc, center: [33.95, -38.92], radius: 0.13}
+  - {type: disc, center: [27.11, -36.72], radius: 0.17}
+  - {type: disc, center: [29.36, -8.27], radius: 0.12}
+  - {type: box, center: [-6.53, -18.42], size: [0.25, 0.25], yaw: -1.21}
+  - {type: disc, center: [22.12, -38.9], radius: 0.13}
+  - {type: disc, center: [57.87, 39.22], radius: 0.07}
+  - {type: box, center: [16.13, 16.55], size: [0.31, 0.37], yaw: -1.15}
+  - {type: box, center: [9.94, -30.69], size: [0.21, 0.12], yaw: 0.84}
+  - {type: disc, center: [48.81, -8.59], radius: 0.17}
+  - {type: box, center: [25.74, -29.96], size: [0.14, 0.34], yaw: 1.37}
+  - {type: disc, center: [19.82, -29.1], radius: 0.09}
+  - {type: disc, center: [-6.37, -2.37], radius: 0.17}
+  - {type: disc, center: [53.19, -22.66], radius: 0.12}
+  - {type: box, center: [-5.91, -21.84], size: [0.36, 0.35], yaw: -1.42}
+  - {type: disc, center: [45.74, -17.61], radius: 0.16}
+  - {type: box, center: [57.58, -30.51], size: [0.23, 0.15], yaw: -0.67}
+  - {type: box, center: [22.12, 30.87], size: [0.18, 0.3], yaw: 1.28}
+  - {type: disc, center: [50.15, -29.84], radius: 0.18}
+  - {type: disc, center: [31.82, 32.5], radius: 0.09}
+  - {type: disc, center: [34.32, -3.01], radius: 0.19}
+  - {type: disc, center: [-0.82, 10.82], radius: 0.17}
+  - {type: disc, center: [2.92, 33.96], radius: 0.15}
+  - {type: disc, center: [37.21, 32.05], radius: 0.14}
+  - {type: disc, center: [5.23, 31.09], radius: 0.17}
+  - {type: disc, center: [4.98, -3.61], radius: 0.14}
+  - {type: box, center: [58.08, -0.44], size: [0.27, 0.26], yaw: -0.5}
+  - {type: disc, center: [0.88, -27.76], radius: 0.18}
+  - {type: disc, center: [12.96, 29.36], radius: 0.11}
+  - {type: box, center: [37.73, -13.22], size: [0.21, 0.28], yaw: 1.35}
+  - {type: disc, center: [-0.58, 4.41], radius: 0.18}
+  - {type: disc, center: [39.8, 9.15], radius: 0.18}
+  - {type: disc, center: [21.39, -38.54], radius: 0.19}
+  - {type: disc, center: [37.7, -6.07], radius: 0.07}
+  - {type: disc, center: [2.5, 1.61], radius: 0.1}
+  - {type: box, center: [58.04, -29.08], size: [0.27, 0.23], yaw: -0.2}
+  - {type: box, center: [9.51, 36.44], size: [0.36, 0.27], yaw: 0.95}
+  - {type: disc, center: [4.03, -36.64], radius: 0.07}
+  - {type: disc, center: [14.85, 9.79], radius: 0.13}
+  - {type: disc, center: [55.11, 28.67], radius: 0.1}
+  - {type: disc, center: [39.35, 37.53], radius: 0.16}
+  - {type: disc, center: [1.88, -14.71], radius: 0.19}
+  - {type: disc, center: [24.4, -14.28], radius: 0.06}
+  - {type: box, center: [24.57, 20.48], size: [0.26, 0.27], yaw: 0.08}
+  - {type: box, center: [55.34, -8.84], size: [0.2, 0.29], yaw: -0.36}
+  - {type: box, center: [21.36, 25.05], size: [0.29, 0.22], yaw: -1.18}
+  - {type: disc, center: [22.96, 2.97], radius: 0.17}
+  - {type: disc, center: [53.97, -4.05], radius: 0.18}
+  - {type: box, center: [19.04, 13.04], size: [0.35, 0.14], yaw: 0.1}
+  - {type: disc, center: [-6.1, -35.54], radius: 0.17}
+  - {type: box, center: [40.29, 18.1], size: [0.18, 0.36], yaw: 1.09}
+  - {type: disc, center: [-9.6, -29.61], radius: 0.07}
+  - {type: disc, center: [-9.75, -1.91], radius: 0.12}
+  - {type: disc, center: [8.95, -27.57], radius: 0.17}
+  - {type: box, center: [17.15, 14.2], size: [0.24, 0.32], yaw: -0.27}
+  - {type: box, center: [16.84, 34.68], size: [0.23, 0.2], yaw: -0.64}
+  - {type: disc, center: [57.05, 21.61], radius: 0.06}
+  - {type: disc, center: [-6.48, 9.17], radius: 0.13}
+  - {type: disc, center: [24.4, 11.52], radius: 0.15}
+  - {type: box, center: [-3.67, -32.83], size: [0.17, 0.12], yaw: 0.47}
+  - {type: disc, center: [23.99, 21], radius: 0.12}
+  - {type: disc, center: [13.67, -26.7], radius: 0.15}
+  - {type: disc, center: [54.49, 9.01], radius: 0.19}
+  - {type: box, center: [44.41, -19.43], size: [0.29, 0.29], yaw: -0.52}
+  - {type: disc, center: [29.37, -14.7], radius: 0.12}
+  - {type: disc, center: [21.28, 36], radius: 0.09}
+  - {type: box, center: [29.69, 36.37], size: [0.34, 0.31], yaw: 1.4}
+  - {type: disc, center: [24.92, -31.16], radius: 0.17}
+  - {type: disc, center: [43.81, -17.69], radius: 0.17}
+  - {type: disc, center: [-8.57, 30.37], radius: 0.15}
+  - {type: disc, center: [37.05, -32.93], radius: 0.11}
+  - {type: box, center: [20.72, -22.14], size: [0.25, 0.14], yaw: 1.35}
+  - {type: disc, center: [50.95, -25.93], radius: 0.06}
+  - {type: disc, center: [5.76, -21.44], radius: 0.06}
+  - {type: disc, center: [24.79, -7.57], radius: 0.17}
+  - {type: disc, center: [54.35, -6.72], radius: 0.2}
+  - {type: disc, center: [37.9, -14.9], radius: 0.19}
+  - {type: box, center: [33.81, -1.89], size: [0.32, 0.13], yaw: -0.14}
+  - {type: disc, center: [28.06, -30.32], radius: 0.16}
+  - {type: disc, center: [-2.01, 22.36], radius: 0.1}
+  - {type: disc, center: [32.32, 38.28], radius: 0.07}
+  - {type: disc, center: [-8.21, 21.88], radius: 0.19}
+  - {type: disc, center: [31.61, -8.1], radius: 0.1}
+  - {type: box, center: [42.22, 23.84], size: [0.23, 0.24], yaw: -0.35}
+  - {type: disc, center: [15.77, 22.82], radius: 0.17}
+  - {type: disc, center: [31.51, 30.08], radius: 0.13}
+  - {type: disc, center: [23.48, 33.37], radius: 0.19}
+  - {type: disc, center: [58.41, 18.76], radius: 0.16}
+  - {type: disc, center: [-0.61, 36.68], radius: 0.13}
+  - {type: box, center: [-0.82, 33.18], size: [0.12, 0.18], yaw: -0.13}
+  - {type: disc, center: [-9.54, 20.41], radius: 0.17}
+  - {type: box, center: [40.47, -7.37], size: [0.4, 0.38], yaw: -0.09}
+  - {type: box, center: [-7.61, 24.87], size: [0.2, 0.27], yaw: 0.6}
+  - {type: disc, center: [55.35, -12.68], radius: 0.15}
+  - {type: disc, center: [13.99, -21.43], radius: 0.07}
+  - {type: box, center: [-9.36, 3.98], size: [0.26, 0.39], yaw: -0.71}
+  - {type: box, center: [25.83, -19.69], size: [0.14, 0.14], yaw: 0.57}
+  - {type: box, center: [16.51, -14.2], size: [0.35, 0.32], yaw: -0.94}
+  - {type: disc, center: [1.36, -35.73], radius: 0.08}
+  - {type: box, center: [52.98, 8.85], size: [0.39, 0.37], yaw: -0.98}
+  - {type: box, center: [-3.88, 25.64], size: [0.22, 0.23], yaw: 1.27}
+  - {type: disc, center: [25.82, 19.62], radius: 0.07}
+  - {type: disc, center: [38.05, 32.95], radius: 0.12}
+  - {type: disc, center: [20.51, -5.31], radius: 0.09}
+  - {type: box, center: [59.34, -32.43], size: [0.3, 0.14], yaw: -0.05}
+  - {type: box, center: [24.85, -17.81], size: [0.3, 0.13], yaw: -1.39}
+  - {type: disc, center: [2.93, 24.6], radius: 0.12}
+  - {type: box, center: [-6.17, 30.99], size: [0.24, 0.21], yaw: 0.57}
+  - {type: disc, center: [50.62, 5.15], radius: 0.17}
+  - {type: box, center: [39.9, 21.23], size: [0.12, 0.16], yaw: -1.35}
+  - {type: box, center: [25.48, 3.6], size: [0.35, 0.15], yaw: 0.38}
+  - {type: box, center: [10.6, 9.62], size: [0.31, 0.38], yaw: 1.43}
+  - {type: disc, center: [54.66, 22.9], radius: 0.1}
+  - {type: box, center: [54, -25.56], size: [0.34, 0.3], yaw: 1.48}
+  - {type: disc, center: [25.64, 37.72], radius: 0.1}
+  - {type: box, center: [1.97, -37.73], size: [0.11, 0.36], yaw: 0.84}
+  - {type: disc, center: [32.56, 7.94], radius: 0.11}
+  - {type: box, center: [53.38, -12.14], size: [0.23, 0.24], yaw: -1.12}
+  - {type: disc, center: [58.13, 28.57], radius: 0.08}
+  - {type: disc, center: [32.65, 8.17], radius: 0.12}
+  - {type: box, center: [32.07, 26.85], size: [0.25, 0.25], yaw: 1.06}
+  - {type: box, center: [21.19, 26.43], size: [0.26, 0.2], yaw: -1.23}
+  - {type: disc, center: [21.25, 27.75], radius: 0.1}
+  - {type: disc, center: [56.07, 12.06], radius: 0.16}
+  - {type: disc, center: [18.75, -20.52], radius: 0.11}
+  - {type: box, center: [3.43, -15.27], size: [0.27, 0.24], yaw: 0.55}
+  - {type: disc, center: [3.84, 28.54], radius: 0.08}
+  - {type: box, center: [-9.99, -5.45], size: [0.22, 0.22], yaw: 1.39}
+  - {type: disc, center: [58.52, 37.49], radius: 0.17}
+  - {type: box, center: [27.36, -37.13], size: [0.27, 0.33], yaw: -0.89}
+  - {type: disc, center: [36.84, -21.22], radius: 0.08}
+  - {type: disc, center: [8.94, 4.88], radius: 0.19}
+  - {type: box, center: [45.47, -2.67], size: [0.13, 0.12], yaw: -0.42}
+  - {type: box, center: [27.43, -21.21], size: [0.11, 0.32], yaw: 0.01}
+  - {type: disc, center: [-7.24, 2.46], radius: 0.17}
+  - {type: box, center: [8.92, -6.03], size: [0.14, 0.29], yaw: 0.71}
+  - {type: disc, center: [58.79, -31.21], radius: 0.05}
+  - {type: disc, center: [55.63, -29.77], radius: 0.07}
+  - {type: disc, center: [-8.88, -5.64], radius: 0.2}
+  - {type: disc, center: [36.77, 13.17], radius: 0.09}
+  - {type: disc, center: [-3.4, -0.41], radius: 0.2}
+  - {type: disc, center: [4.21, -33.33], radius: 0.14}
+  - {type: box, center: [9.55, 24.03], size: [0.25, 0.13], yaw: -1.21}
+  - {type: box, center: [25.57, -2.81], size: [0.13, 0.12], yaw: -0.62}
+  - {type: box, center: [-7.22, 21.73], size: [0.26, 0.38], yaw: 0.44}
+  - {type: disc, center: [24.31, 2.77], radius: 0.08}
+  - {type: box, center: [52.12, 24.17], size: [0.36, 0.4], yaw: -0.99}
+  - {type: disc, center: [-0.17, -27.99], radius: 0.19}
+  - {type: disc, center: [51.72, -24.26], radius: 0.16}
+  - {type: disc, center: [39.48, 37.56], radius: 0.08}
+  - {type: box, center: [0.22, 2.18], size: [0.25, 0.31], yaw: -0.72}
+  - {type: disc, center: [34.99, 36.34], radius: 0.12}
+  - {type: disc, center: [58.51, -10.11], radius: 0.12}
+  - {type: disc, center: [2.07, 32.91], radius: 0.08}
+  - {type: box, center: [5.08, 18.71], size: [0.39, 0.22], yaw: 1.28}
+  - {type: disc, center: [42.04, 36.83], radius: 0.14}
+  - {type: box, center: [36.95, -19.73], size: [0.34, 0.11], yaw: -0.44}
+  - {type: box, center: [33.78, 32.55], size: [0.15, 0.13], yaw: -0.89}
+  - {type: box, center: [21.73, 28.4], size: [0.14, 0.29], yaw: -1.13}
+  - {type: box, center: [17.51, 20.09], size: [0.35, 0.3], yaw: 0.99}
+  - {type: disc, center: [19.78, 16.51], radius: 0.13}
+  - {type: disc, center: [9.36, -6.05], radius: 0.14}
+  - {type: box, center: [-1.01, -19.38], size: [0.14, 0.27], yaw: -0.8}
+  - {type: disc, center: [15.84, 18.26], radius: 0.15}
+  - {type: disc, center: [3.96, 23.94], radius: 0.05}
+  - {type: box, center: [51.47, 21.67], size: [0.24, 0.28], yaw: 0.43}
+  - {type: disc, center: [33.92, -36.32], radius: 0.08}
+  - {type: box, center: [31.12, -35.29], size: [0.22, 0.17], yaw: 0.21}
+  - {type: box, center: [26.54, 28.31], size: [0.13, 0.17], yaw: 1.39}
+  - {type: disc, center: [27.08, 23.78], radius: 0.13}
+  - {type: disc, center: [22.1, 34.64], radius: 0.13}
+  - {type: disc, center: [55.01, 24.41], radius: 0.11}
+  - {type: disc, center: [16.54, 21.65], radius: 0.09}
+  - {type: disc, center: [41.46, -16.78], radius: 0.08}
+  - {type: disc, center: [55.99, -14.63], radius: 0.16}
+  - {type: disc, center: [36.05, 38.75], radius: 0.12}
+  - {type: box, center: [10.62, 20.65], size: [0.4, 0.23], yaw: -0.92}
+  - {type: box, center: [-1.61, -9.86], size: [0.24, 0.24], yaw: 1.3}
+  - {type: disc, center: [-0.41, -10.35], radius: 0.09}
+  - {type: box, center: [43.25, 10.35], size: [0.15, 0.21], yaw: -0.63}
+  - {type: box, center: [43.42, -19.63], size: [0.29, 0.4], yaw: 0.42}
+  - {type: box, center: [-9.74, 7.92], size: [0.39, 0.14], yaw: 0.11}
+  - {type: disc, center: [11.28, -11.85], radius: 0.12}
+  - {type: disc, center: [57.56, 32.62], radius: 0.15}
+  - {type: disc, center: [-4.91, 1.26], radius: 0.16}
+  - {type: box, center: [-8.57, 14.89], size: [0.36, 0.21], yaw: 0.94}
+  - {type: disc, center: [10.81, 34.52], radius: 0.05}
+  - {type: disc, center: [24.35, -19.28], radius: 0.12}
+  - {type: box, center: [34.12, -21.36], size: [0.37, 0.34], yaw: 0.82}
+  - {type: box, center: [-5.9, -1.02], size: [0.16, 0.35], yaw: -0.02}
+  - {type: box, center: [-3.86, 9.59], size: [0.33, 0.22], yaw: -0.99}
+  - {type: disc, center: [10.14, 15.53], radius: 0.05}
+  - {type: disc, center: [15.42, -26.22], radius: 0.06}
+  - {type: disc, center: [47.23, 26.27], radius: 0.06}
+  - {type: box, center: [34.13, -29.97], size: [0.18, 0.28], yaw: 0.2}
+  - {type: disc, center: [29.95, 37.94], radius: 0.19}
+  - {type: disc, center: [4.16, 25.82], radius: 0.16}
+  - {type: box, center: [11.56, -10.5], size: [0.15, 0.27], yaw: 0.07}
+  - {type: disc, center: [31.55, -27.47], radius: 0.2}
+  - {type: box, center: [4.41, -14.38], size: [0.32, 0.13], yaw: -0.31}
+  - {type: disc, center: [-0.57, -23.73], radius: 0.19}
+  - {type: disc, center: [24.41, 24.35], radius: 0.13}
+  - {type: disc, center: [-8.6, -20.75], radius: 0.13}
+  - {type: box, center: [-6.24, 4.15], size: [0.19, 0.32], yaw: 0.91}
+  - {type: disc, center: [41.13, 9.7], radius: 0.14}
+  - {type: disc, center: [6.85, -2.39], radius: 0.09}
+  - {type: box, center: [-5.28, 16.28], size: [0.21, 0.33], yaw: -1.41}
+  - {type: box, center: [55.17, 21.8], size: [0.36, 0.28], yaw: -0.35}
+  - {type: disc, center: [53.83, -25.5], radius: 0.09}
+  - {type: disc, center: [13.54, 29.37], radius: 0.15}
+  - {type: box, center: [43.36, 13.75], size: [0.24, 0.25], yaw: 1.12}
+  - {type: box, center: [2.32, -26.76], size: [0.23, 0.21], yaw: 1.29}
+  - {type: disc, center: [28.05, -36.72], radius: 0.14}
+  - {type: box, center: [20.7, 37.76], size: [0.19, 0.27], yaw: -1.49}
+  - {type: disc, center: [16.29, -32], radius: 0.2}
+  - {type: disc, center: [38.79, 26.37], radius: 0.13}
+  - {type: disc, center: [6.99, 8.44], radius: 0.12}
+  - {type: disc, center: [11.52, -36.51], radius: 0.14}
+  - {type: box, center: [51.48, 8.26], size: [0.13, 0.26], yaw: 0.9}
+  - {type: box, center: [15.7, -22.33], size: [0.31, 0.23], yaw: -0.19}
+  - {type: box, center: [30.41, -27.36], size: [0.33, 0.22], yaw: 0.09}
+  - {type: disc, center: [57.09, -1.25], radius: 0.11}
+  - {type: disc, center: [31.65, 26.47], radius: 0.16}
+  - {type: disc, center: [17.96, 13.34], radius: 0.07}
+  - {type: box, center: [-0.85, 15.32], size: [0.38, 0.25], yaw: -1.08}
+  - {type: disc, center: [12.6, 12.33], radius: 0.09}
+  - {type: box, center: [22.14, -8.33], size: [0.16, 0.29], yaw: 1.07}
+  - {type: disc, center: [16.14, -25.96], radius: 0.11}
+  - {type: disc, center: [38.07, 12.15], radius: 0.2}
+  - {type: disc, center: [-6.48, -38.88], radius: 0.09}
+  - {type: disc, center: [-2.39, 12.18], radius: 0.11}
+  - {type: box, center: [28.9, -18.1], size: [0.24, 0.37], yaw: -0.33}
+  - {type: disc, center: [9.03, -10.99], radius: 0.18}
+  - {type: disc, center: [32, -26.43], radius: 0.09}
+  - {type: box, center: [52.62, 18.28], size: [0.16, 0.12], yaw: -0.29}
+  - {type: disc, center: [48.2, -19.15], radius: 0.16}
+  - {type: box, center: [14.53, -1.75], size: [0.11, 0.22], yaw: 0.2}
+  - {type: disc, center: [51.53, -13.01], radius: 0.11}
+  - {type: box, center: [39.66, -2.73], size: [0.2, 0.21], yaw: -0.7}
+  - {type: box, center: [41, 29.55], size: [0.4, 0.14], yaw: -1}
+  - {type: disc, center: [54.58, -0.03], radius: 0.1}
+  - {type: box, center: [54.88, -30.35], size: [0.32, 0.28], yaw: -1.16}
+  - {type: box, center: [31.19, -24.72], size: [0.37, 0.19], yaw: 1.14}
+  - {type: box, center: [0.61, 2.47], size: [0.35, 0.35], yaw: -0.96}
+  - {type: box, center: [3.92, 29.65], size: [0.38, 0.34], yaw: 0.62}
+  - {type: box, center: [53.96, 9.6], size: [0.22, 0.3], yaw: -0.65}
+  - {type: disc, center: [47.89, 36.44], radius: 0.08}
+  - {type: disc, center: [43.01, 19.95], radius: 0.07}
+  - {type: disc, center: [16.75, -7.04], radius: 0.06}
+  - {type: box, center: [19.64, -13.98], size: [0.13, 0.28], yaw: 1.42}
+  - {type: box, center: [33.95, -24.26], size: [0.16, 0.12], yaw: 0.5}
+  - {type: disc, center: [-7.73, -14.63], radius: 0.09}
+  - {type: disc, center: [37.53, -27.37], radius: 0.06}
+  - {type: disc, center: [-4.89, -31.15], radius: 0.18}
+  - {type: disc, center: [53.39, -31.1], radius: 0.17}
+  - {type: disc, center: [18.63, 23.73], radius: 0.08}
+  - {type: disc, center: [50.59, -35.51], radius: 0.11}
+  - {type: box, center: [41.2, 31.16], size: [0.33, 0.33], yaw: -1.05}
+  - {type: disc, center: [52.69, 8.35], radius: 0.06}
+  - {type: disc, center: [-1.7, -6.59], radius: 0.19}
+  - {type: box, center: [21.61, -15.28], size: [0.25, 0.25], yaw: -0.27}
+  - {type: disc, center: [53.87, -15.22], radius: 0.13}
+  - {type: box, center: [1.39, 16.55], size: [0.23, 0.3], yaw: -0.71}
+  - {type: disc, center: [0.88, 10.1], radius: 0.06}
+  - {type: disc, center: [33.64, 6.88], radius: 0.18}
+  - {type: disc, center: [44.51, 3.13], radius: 0.18}
+  - {type: disc, center: [29.85, 3.01], radius: 0.08}
+  - {type: disc, center: [42.98, 19.84], radius: 0.08}
+  - {type: disc, center: [51.47, -35.16], radius: 0.15}
+  - {type: disc, center: [30.03, 16.06], radius: 0.15}
+  - {type: box, center: [37.4, -22.15], size: [0.24, 0.25], yaw: 1.03}
+  - {type: disc, center: [28.27, -39.02], radius: 0.2}
+  - {type: disc, center: [2.71, 2.57], radius: 0.13}
+  - {type: disc, center: [59.39, -1.33], radius: 0.17}
+  - {type: box, center: [2.82, 13.15], size: [0.36, 0.11], yaw: 1.45}
+  - {type: disc, center: [0.84, -19.35], radius: 0.12}
+  - {type: disc, center: [42.9, 24.76], radius: 0.08}
+  - {type: box, center: [2.21, -5.36], size: [0.25, 0.38], yaw: -0.45}
+  - {type: disc, center: [40.94, -20.39], radius: 0.14}
+  - {type: disc, center: [43.28, -16.48], radius: 0.2}
+  - {type: box, center: [18.16, -5.35], size: [0.39, 0.11], yaw: -0.78}
+  - {type: disc, center: [51.97, -1.34], radius: 0.15}
+  - {type: box, center: [31.94, -11.42], size: [0.16, 0.25], yaw: 1.3}
+  - {type: disc, center: [54.58, -34.18], radius: 0.2}
+  - {type: box, center: [4.99, 29.64], size: [0.15, 0.18], yaw: -0.09}
+  - {type: box, center: [17.56, 6.1], size: [0.14, 0.12], yaw: -0.89}
+  - {type: disc, center: [11.49, 10.05], radius: 0.17}
+  - {type: disc, center: [47.57, 9.64], radius: 0.19}
+  - {type: disc, center: [20.67, -9.23], radius: 0.15}
+  - {type: box, center: [49.34, 13.53], size: [0.22, 0.14], yaw: 0.17}
+  - {type: disc, center: [-9.97, 6.42], radius: 0.13}
+  - {type: disc, center: [58.18, 26.96], radius: 0.17}
+  - {type: disc, center: [-1.28, 12.66], radius: 0.07}
+  - {type: disc, center: [22.42, 8.76], radius: 0.13}
+  - {type: disc, center: [14.93, -17], radius: 0.15}
+  - {type: disc, center: [30.72, 26.25], radius: 0.13}
+  - {type: disc, center: [-6.77, -18.15], radius: 0.1}
+  - {type: disc, center: [54.79, 32.73], radius: 0.17}
+  - {type: disc, center: [54.51, 14.82], radius: 0.08}
+  - {type: box, center: [33.75, -20.03], size: [0.24, 0.25], yaw: -0.05}
+  - {type: disc, center: [18.88, -38.62], radius: 0.06}
+  - {type: box, center: [-5.09, 12.86], size: [0.2, 0.27], yaw: 1.24}
+  - {type: disc, center: [54.27, -24.23], radius: 0.09}
+  - {type: disc, center: [2.76, -11.81], radius: 0.17}
+  - {type: box, center: [-4.16, -6.7], size: [0.28, 0.26], yaw: -1.25}
+  - {type: box, center: [-1.89, 25.41], size: [0.4, 0.3], yaw: -0.75}
+  - {type: disc, center: [30.74, -38.2], radius: 0.18}
+  - {type: disc, center: [57.01, 1.89], radius: 0.13}
+  - {type: box, center: [39.3, -31.23], size: [0.33, 0.24], yaw: -0.8}
+  - {type: disc, center: [51.67, 32.04], radius: 0.16}
+  - {type: box, center: [-0.47, -34], size: [0.37, 0.28], yaw: -0.81}
+  - {type: box, center: [-3.96, 32.12], size: [0.34, 0.32], yaw: 0.79}
+  - {type: disc, center: [3.32, -31.56], radius: 0.19}
+  - {type: disc, center: [49.16, -2.42], radius: 0.06}
+  - {type: box, center: [30.43, -2.24], size: [0.19, 0.36], yaw: 1.42}
+  - {type: box, center: [52.89, 25.19], size: [0.37, 0.27], yaw: 0.38}
+  - {type: disc, center: [40.29, 30.29], radius: 0.08}
+  - {type: box, center: [23.93, -24.42], size: [0.19, 0.33], yaw: -0.68}
+  - {type: box, center: [38.49, 35.04], size: [0.27, 0.19], yaw: -0.76}
+  - {type: disc, center: [0.55, 7.05], radius: 0.2}
+  - {type: disc, center: [33.77, 4.26], radius: 0.17}
+  - {type: disc, center: [5.54, 8.83], radius: 0.16}
+  - {type: disc, center: [20.68, -15.12], radius: 0.05}
+  - {type: disc, center: [57.33, -8.74], radius: 0.11}
+  - {type: disc, center: [44.69, -9.22], radius: 0.1}
+  - {type: disc, center: [17.74, -19.26], radius: 0.11}
+  - {type: disc, center: [59.22, 7.16], radius: 0.12}
+  - {type: disc, center: [57.66, -15.42], radius: 0.17}
+  - {type: disc, center: [-1.07, 5.19], radius: 0.06}
+  - {type: disc, center: [30.7, -37.58], radius: 0.12}
+  - {type: disc, center: [-6.16, 8.31], radius: 0.19}
+  - {type: disc, center: [-7.94, 9.55], radius: 0.13}
+  - {type: disc, center: [29.81, -19.22], radius: 0.17}
+  - {type: disc, center: [-2.24, 8.58], radius: 0.12}
+  - {type: disc, center: [19.8, 27.29], radius: 0.13}
+  - {type: disc, center: [-4.89, 7.45], radius: 0.1}
+  - {type: disc, center: [-8.92, 29.44], radius: 0.09}
+  - {type: box, center: [20.04, -16.4], size: [0.19, 0.11], yaw: -1.24}
+  - {type: disc, center: [8.7, -33.3], radius: 0.09}
+  - {type: box, center: [20.57, -39.94], size: [0.21, 0.23], yaw: 0.41}
+  - {type: disc, center: [25.68, 23.45], radius: 0.16}
+  - {type: box, center: [29.71, -36.77], size: [0.21, 0.19], yaw: 0.54}
+  - {type: disc, center: [0.71, 5.54], radius: 0.05}
+  - {type: disc, center: [25.32, -28.28], radius: 0.14}
+  - {type: box, center: [-0.32, 19.94], size: [0.22, 0.22], yaw: -0.33}
+  - {type: disc, center: [-3.92, -27.16], radius: 0.08}
+  - {type: disc, center: [56.9, -7.39], radius: 0.13}
+  - {type: disc, center: [43.01, 4.84], radius: 0.16}
+  - {type: box, center: [48.48, -37.01], size: [0.22, 0.24], yaw: 0.73}
+  - {type: box, center: [-6.34, -10.21], size: [0.29, 0.16], yaw: -0.9}
+  - {type: box, center: [54.85, 11.61], size: [0.36, 0.27], yaw: 0.78}
+  - {type: box, center: [46.28, 12.27], size: [0.34, 0.15], yaw: -0.27}
+  - {type: disc, center: [18.1, 7.99], radius: 0.17}
+  - {type: box, center: [40.2, 28.33], size: [0.24, 0.22], yaw: -0.17}
+  - {type: disc, center: [59.9, 21.72], radius: 0.17}
+  - {type: disc, center: [35.36, 28.45], radius: 0.06}
+  - {type: disc, center: [46.73, 5.36], radius: 0.08}
+  - {type: box, center: [32.96, -27.8], size: [0.19, 0.33], yaw: -0.69}
+  - {type: disc, center: [32.56, 11.22], radius: 0.16}
+  - {type: box, center: [10.03, 25], size: [0.12, 0.26], yaw: 0.48}
+  - {type: box, center: [40.86, -2.79], size: [0.34, 0.18], yaw: -0.36}
+  - {type: box, center: [32.35, -35.13], size: [0.2, 0.36], yaw: -0.64}
+  - {type: box, center: [29.23, 39.39], size: [0.27, 0.34], yaw: -0.58}
+  - {type: disc, center: [50.78, -38.42], radius: 0.08}
+  - {type: disc, center: [-0.05, 4], radius: 0.07}
+  - {type: box, center: [45.85, 32.48], size: [0.19, 0.33], yaw: 1.3}
+  - {type: disc, center: [42.59, 19.42], radius: 0.19}
+  - {type: box, center: [45.19, -5.62], size: [0.31, 0.19], yaw: 0.84}
+  - {type: box, center: [22.38, -4.25], size: [0.19, 0.12], yaw: 0.28}
+  - {type: disc, center: [51.21, 7.35], radius: 0.07}
+  - {type: box, center: [43.73, -4.75], size: [0.32, 0.17], yaw: 1.13}
+  - {type: box, center: [48.57, 2.42], size: [0.19, 0.29], yaw: 0.23}
+  - {type: box, center: [45.44, -22.57], size: [0.38, 0.39], yaw: 1.15}
+  - {type: disc, center: [-2.33, 6.89], radius: 0.15}
+  - {type: disc, center: [34.39, -1.76], radius: 0.18}
+  - {type: box, center: [36.6, 2.06], size: [0.27, 0.38], yaw: -0.57}
+  - {type: box, center: [-9.29, -10.45], size: [0.36, 0.3], yaw: -1.15}
+  - {type: disc, center: [59.41, 20.15], radius: 0.1}
+  - {type: disc, center: [-4.03, -17.9], radius: 0.06}
+  - {type: box, center: [36.28, -16.32], size: [0.15, 0.16], yaw: -0.56}
+  - {type: disc, center: [45.17, 19.33], radius: 0.07}
+  - {type: box, center: [-6.83, -7.21], size: [0.33, 0.12], yaw: 1.36}
+  - {type: disc, center: [25.19, -21.48], radius: 0.19}
+  - {type: box, center: [58.14, -24.71], size: [0.35, 0.12], yaw: -0.25}
+  - {type: box, center: [29.8, 3.52], size: [0.23, 0.28], yaw: 0.83}
+  - {type: disc, center: [30.2, 22.81], radius: 0.08}
+  - {type: disc, center: [-3, -15.7], radius: 0.08}
+  - {type: disc, center: [53.4, -6.89], radius: 0.16}
+  - {type: disc, center: [39.21, -34.97], radius: 0.18}
+  - {type: box, center: [-6.23, 7.9], size: [0.25, 0.13], yaw: -1.17}
+  - {type: disc, center: [2.52, 1.94], radius: 0.08}
+  - {type: disc, center: [57.73, 16.46], radius: 0.1}
+  - {type: disc, center: [25.57, -29.13], radius: 0.18}
+  - {type: disc, center: [39.34, -2.38], radius: 0.07}
+  - {type: box, center: [2.3, 38.73], size: [0.29, 0.37], yaw: 0.01}
+  - {type: disc, center: [57.93, 9.44], radius: 0.2}
+  - {type: disc, center: [29.69, 12.08], radius: 0.06}
+  - {type: disc, center: [-7.91, 21.78], radius: 0.14}
+  - {type: disc, center: [14.45, 6.25], radius: 0.16}
+  - {type: disc, center: [34.71, -9.89], radius: 0.18}
+  - {type: box, center: [1.55, 39.83], size: [0.39, 0.36], yaw: 0.1}
+  - {type: box, center: [35.03, 15.34], size: [0.1, 0.13], yaw: -0.98}
+  - {type: disc, center: [17.2, 29.8], radius: 0.18}
+  - {type: disc, center: [34.04, -20.52], radius: 0.08}
+  - {type: disc, center: [-8.04, -0.36], radius: 0.13}
+  - {type: disc, center: [49.65, 13.36], radius: 0.18}
+  - {type: disc, center: [36.49, 18.73], radius: 0.07}
+  - {type: disc, center: [41.58, 10.14], radius: 0.11}
+  - {type: disc, center: [15.97, -5.35], radius: 0.05}
+  - {type: disc, center: [-1.4, -0.79], radius: 0.06}
+  - {type: disc, center: [54.04, 13.27], radius: 0.06}
+  - {type: box, center: [-2.02, -38.84], size: [0.3, 0.33], yaw: -0.06}
+  - {type: box, center: [2.64, -13.11], size: [0.2, 0.19], yaw: 1.24}
+  - {type: disc, center: [48.06, 39.95], radius: 0.1}
+  - {type: box, center: [1.74, 39.29], size: [0.25, 0.16], yaw: -0.7}
+  - {type: disc, center: [7.07, 22.89], radius: 0.2}
+  - {type: box, center: [-8.46, 31.53], size: [0.29, 0.38], yaw: 1.32}
+  - {type: disc, center: [32.72, 27.47], radius: 0.2}
+  - {type: disc, center: [20.73, 26.26], radius: 0.07}
+  - {type: box, center: [6.59, -21.3], size: [0.27, 0.17], yaw: 0.74}
+  - {type: disc, center: [6.31, -16.78], radius: 0.1}
+  - {type: disc, center: [27.56, 10.5], radius: 0.08}
+  - {type: disc, center: [11.16, 23.75], radius: 0.09}
+  - {type: disc, center: [-6.76, 11.14], radius: 0.17}
+  - {type: box, center: [52.44, -12.42], size: [0.34, 0.31], yaw: 0.01}
+  - {type: disc, center: [-1.89, -27.6], radius: 0.06}
+  - {type: box, center: [16.2, -28.25], size: [0.31, 0.29], yaw: -0.59}
+  - {type: box, center: [27.62, -19.1], size: [0.25, 0.32], yaw: 0}
+  - {type: disc, center: [10.91, -30.58], radius: 0.19}
+  - {type: box, center: [52.1, 17.09], size: [0.27, 0.17], yaw: -0.65}
+  - {type: disc, center: [43.32, 1.61], radius: 0.08}
+  - {type: disc, center: [-1.9, -14.22], radius: 0.16}
+  - {type: box, center: [5.48, 30.56], size: [0.39, 0.25], yaw: -0.34}
+  - {type: box, center: [-4.5, 18.8], size: [0.29, 0.27], yaw: -0.51}
+  - {type: disc, center: [35.4, -39.18], radius: 0.1}
+  - {type: box, center: [36.91, 15.76], size: [0.35, 0.28], yaw: -0.2}
+  - {type: box, center: [17.52, 31.82], size: [0.32, 0.26], yaw: -1.25}
+  - {type: disc, center: [-6.97, -18.04], radius: 0.08}
+  - {type: box, center: [-9.32, -9.78], size: [0.12, 0.14], yaw: 1.05}
+  - {type: box, center: [32.28, 30.87], size: [0.33, 0.21], yaw: -0.31}
+  - {type: disc, center: [23.2, 20.86], radius: 0.09}
+  - {type: disc, center: [25.24, 35.99], radius: 0.19}
+  - {type: disc, center: [-9.82, -4.88], radius: 0.06}
+  - {type: box, center: [-6.76, 36.21], size: [0.4, 0.16], yaw: -0.16}
+  - {type: disc, center: [53.26, -20.8], radius: 0.09}
+  - {type: disc, center: [58.21, -5.51], radius: 0.16}
+  - {type: disc, center: [52.1, 36.21], radius: 0.12}
+  - {type: box, center: [-5.93, -16.65], size: [0.24, 0.13], yaw: -1.38}
+  - {type: disc, center: [53.28, 10.19], radius: 0.05}
+  - {type: disc, center: [4.21, 38.84], radius: 0.19}
+  - {type: box, center: [30.62, -10.83], size: [0.34, 0.33], yaw: 1}
+  - {type: box, center: [50.69, -17.56], size: [0.22, 0.31], yaw: 0.38}
+  - {type: box, center: [-6.81, -18.38], size: [0.31, 0.24], yaw: -1.21}
+  - {type: disc, center: [-3.2, 39.07], radius: 0.19}
+  - {type: disc, center: [32.61, -9.88], radius: 0.18}
+  - {type: disc, center: [12.58, -7.93], radius: 0.07}
+  - {type: box, center: [56.54, 32.9], size: [0.29, 0.27], yaw: 1.04}
+  - {type: disc, center: [51.12, 16.9], radius: 0.1}
+  - {type: disc, center: [27.15, 5.36], radius: 0.08}
+  - {type: disc, center: [17.43, 1.96], radius: 0.18}
+  - {type: box, center: [47.22, -35.85], size: [0.22, 0.35], yaw: 0.14}
+  - {type: disc, center: [17.73, 19.83], radius: 0.12}
+  - {type: box, center: [10.5, -6.47], size: [0.35, 0.28], yaw: -1.01}
+  - {type: box, center: [37.75, 39.36], size: [0.34, 0.17], yaw: 1.06}
+  - {type: disc, center: [-9.66, 33.67], radius: 0.09}
+  - {type: disc, center: [22.3, 24.93], radius: 0.13}
+  - {type: disc, center: [-7.62, 36.76], radius: 0.08}
+  - {type: box, center: [-6.66, -8.19], size: [0.31, 0.37], yaw: -0.54}
+  - {type: box, center: [50.55, 8.03], size: [0.28, 0.17], yaw: -1.36}
+  - {type: box, center: [44.74, 20.48], size: [0.22, 0.16], yaw: 0.57}
+  - {type: box, center: [26.03, 3.98], size: [0.15, 0.2], yaw: 1.48}
+  - {type: box, center: [21.5, 11.07], size: [0.29, 0.2], yaw: -0.66}
+  - {type: box, center: [55.47, 0.81], size: [0.17, 0.32], yaw: -0.54}
+  - {type: disc, center: [-7.03, 9.66], radius: 0.14}
+  - {type: box, center: [53.8, 33.28], size: [0.37, 0.36], yaw: -0.57}
+  - {type: box, center: [43.16, 12.56], size: [0.33, 0.28], yaw: 0.04}
+  - {type: box, center: [50.48, -37.63], size: [0.11, 0.21], yaw: -0.23}
+  - {type: disc, center: [51.38, 27.99], radius: 0.19}
+  - {type: box, center: [17.65, -13.61], size: [0.28, 0.1], yaw: -0.66}
+  - {type: disc, center: [24.53, -24.96], radius: 0.15}
+  - {type: box, center: [49.67, -17.39], size: [0.24, 0.36], yaw: -1.11}
+  - {type: box, center: [18.43, 10.93], size: [0.21, 0.25], yaw: 1.27}
+  - {type: box, center: [7.18, -34.64], size: [0.32, 0.26], yaw: 1.19}
+  - {type: disc, center: [-5.44, -14.18], radius: 0.14}
+  - {type: box, center: [28.54, 24.89], size: [0.27, 0.11], yaw: -0.33}
+  - {type: box, center: [48.19, -38.86], size: [0.37, 0.12], yaw: -1.45}
+  - {type: box, center: [-9.98, -18.49], size: [0.26, 0.21], yaw: -0.23}
+  - {type: disc, center: [4.81, -22.96], radius: 0.12}
+  - {type: box, center: [54.16, -35.95], size: [0.3, 0.16], yaw: 0.49}
+  - {type: disc, center: [6.99, -4.28], radius: 0.1}
+  - {type: disc, center: [58.91, -1.13], radius: 0.17}
+  - {type: disc, center: [22.06, 5.91], radius: 0.09}
+  - {type: disc, center: [9.72, 24.72], radius: 0.1}
+  - {type: box, center: [44.39, 16.54], size: [0.25, 0.17], yaw: -0.68}
+  - {type: disc, center: [58.53, -30.4], radius: 0.18}
+  - {type: box, center: [16.93, 16.61], size: [0.18, 0.21], yaw: 0.34}
+  - {type: box, center: [51.36, -28.44], size: [0.11, 0.39], yaw: -0.93}
+  - {type: disc, center: [42.41, -36.57], radius: 0.09}
+  - {type: box, center: [43.39, 30.95], size: [0.36, 0.4], yaw: -1.04}
+  - {type: disc, center: [13.71, -13.36], radius: 0.1}
+  - {type: box, center: [13.87, 12.61], size: [0.29, 0.28], yaw: -1.14}
+  - {type: disc, center: [46.61, -28.72], radius: 0.15}
+  - {type: disc, center: [46.19, -24.1], radius: 0.16}
+  - {type: disc, center: [6.15, 32.13], radius: 0.19}
+  - {type: disc, center: [38.87, 20.93], radius: 0.16}
+  - {type: box, center: [59.51, 18.13], size: [0.32, 0.24], yaw: 0.21}
+  - {type: box, center: [13.35, 11.22], size: [0.25, 0.1], yaw: 0.87}
+  - {type: box, center: [49.57, 10.69], size: [0.12, 0.3], yaw: 0}
+  - {type: box, center: [41.03, -9.4], size: [0.3, 0.18], yaw: 0.62}
+  - {type: box, center: [39.44, 11.77], size: [0.21, 0.12], yaw: -0.97}
+  - {type: box, center: [29.48, 9.26], size: [0.28, 0.36], yaw: -1.06}
+  - {type: box, center: [28.93, 11.36], size: [0.27, 0.18], yaw: -0.64}
+  - {type: disc, center: [38.6, -15.17], radius: 0.17}
+  - {type: box, center: [57.43, -38.43], size: [0.16, 0.33], yaw: 1.48}
+  - {type: box, center: [7.43, -11.18], size: [0.21, 0.33], yaw: -0.51}
+  - {type: disc, center: [42.2, 4.81], radius: 0.08}
+  - {type: disc, center: [15.12, -12.48], radius: 0.12}
+  - {type: disc, center: [1.58, 6.88], radius: 0.1}
+  - {type: box, center: [45.58, 15.02], size: [0.12, 0.31], yaw: 1.12}
+  - {type: disc, center: [48.3, -31.22], radius: 0.12}
+  - {type: disc, center: [18.18, -7.63], radius: 0.15}
+  - {type: disc, center: [22.85, 24.01], radius: 0.07}
+  - {type: disc, center: [-1.98, 2.52], radius: 0.17}
+  - {type: disc, center: [14.83, 26.75], radius: 0.19}
+  - {type: box, center: [25, -18.74], size: [0.33, 0.17], yaw: -1.13}
+  - {type: disc, center: [30.37, -3.07], radius: 0.07}
+  - {type: box, center: [27.16, 11.32], size: [0.15, 0.15], yaw: 1.01}
+  - {type: disc, center: [3.02, 36.55], radius: 0.16}
+  - {type: disc, center: [15.74, -6.5], radius: 0.16}
+  - {type: box, center: [19.58, 31.98], size: [0.31, 0.21], yaw: 1.17}
+  - {type: disc, center: [34.59, -30.17], radius: 0.09}
+  - {type: disc, center: [7.7, 34.69], radius: 0.14}
+  - {type: box, center: [41.12, -15.21], size: [0.36, 0.24], yaw: 0.17}
+  - {type: box, center: [37.75, 29.22], size: [0.23, 0.36], yaw: 1.08}
+  - {type: disc, center: [29.94, -39.23], radius: 0.12}
+  - {type: box, center: [8.76, 28.52], size: [0.39, 0.39], yaw: -1.09}
+  - {type: disc, center: [44.76, 6.13], radius: 0.15}
+  - {type: disc, center: [20.22, -37.27], radius: 0.19}
+  - {type: disc, center: [27.18, -34.53], radius: 0.14}
+  - {type: disc, center: [6.04, 21.15], radius: 0.16}
+  - {type: disc, center: [30.24, -35.02], radius: 0.11}
+  - {type: disc, center: [44.62, 10.79], radius: 0.15}
+  - {type: disc, center: [25.21, -7.66], radius: 0.13}
+  - {type: disc, center: [59.88, -8.2], radius: 0.07}
+  - {type: box, center: [44.74, 11.96], size: [0.35, 0.35], yaw: -0.21}
+  - {type: disc, center: [3.7, 30.19], radius: 0.14}
+  - {type: disc, center: [23.78, 5.41], radius: 0.07}
+  - {type: disc, center: [48.66, -5.12], radius: 0.19}
+  - {type: disc, center: [-9.85, -19.7], radius: 0.09}
+  - {type: box, center: [31.47, 25.45], size: [0.32, 0.31], yaw: 1.07}
+  - {type: disc, center: [10.34, -36.02], radius: 0.19}
+  - {type: disc, center: [1.55, -30.42], radius: 0.17}
+  - {type: box, center: [17.82, 17.95], size: [0.21, 0.12], yaw: 1.17}
+  - {type: disc, center: [26.02, -11.05], radius: 0.19}
+  - {type: disc, center: [29.83, -14.35], radius: 0.19}
+  - {type: disc, center: [24.54, 10.89], radius: 0.17}
+  - {type: box, center: [-3.1, 27.11], size: [0.11, 0.26], yaw: 0.06}
+  - {type: disc, center: [26.15, 15.69], radius: 0.08}
+  - {type: disc, center: [29.94, -38.68], radius: 0.19}
+  - {type: box, center: [-3.39, 18.6], size: [0.37, 0.37], yaw: 1.24}
+  - {type: disc, center: [24.16, 31.62], radius: 0.06}
+  - {type: disc, center: [37.48, 35.23], radius: 0.07}
+  - {type: box, center: [12.64, -9.77], size: [0.22, 0.24], yaw: 1.23}
+  - {type: box, center: [-3.16, -29.33], size: [0.23, 0.37], yaw: -1.18}
+  - {type: disc, center: [14.09, -26.03], radius: 0.18}
+  - {type: box, center: [28.9, -28.99], size: [0.21, 0.13], yaw: 1.25}
+  - {type: disc, center: [14.27, -17.3], radius: 0.13}
+  - {type: box, center: [39.19, 25.83], size: [0.24, 0.16], yaw: -0.67}
+  - {type: disc, center: [55.33, -2.38], radius: 0.14}
+  - {type: disc, center: [-9.96, -3.59], radius: 0.12}
+  - {type: disc, center: [42.22, -7.77], radius: 0.13}
+  - {type: box, center: [17.94, -36.53], size: [0.32, 0.16], yaw: -0.85}
+  - {type: disc, center: [6.64, -3.5], radius: 0.1}
+  - {type: disc, center: [19.39, 16.9], radius: 0.11}
+  - {type: disc, center: [4.74, 17.01], radius: 0.08}
+  - {type: disc, center: [10.97, 4.87], radius: 0.09}
+  - {type: disc, center: [19.23, -33.67], radius: 0.13}
+  - {type: disc, center: [53.49, 35.94], radius: 0.19}
+  - {type: box, center: [34.5, -4.39], size: [0.29, 0.24], yaw: -0.65}
+  - {type: disc, center: [35.86, -22.32], radius: 0.06}
+  - {type: disc, center: [-9.1, 12.45], radius: 0.15}
+  - {type: box, center: [4.42, 29.69], size: [0.19, 0.3], yaw: 0.33}
+  - {type: disc, center: [55.46, -38.59], radius: 0.15}
+  - {type: disc, center: [10.48, 29.13], radius: 0.16}
+  - {type: disc, center: [14.11, 10.69], radius: 0.05}
+  - {type: box, center: [44.57, 15.83], size: [0.37, 0.29], yaw: 0.99}
+  - {type: disc, center: [36.36, 12.49], radius: 0.19}
+  - {type: disc, center: [20.27, 21.45], radius: 0.06}
+  - {type: box, center: [55.06, -3.28], size: [0.35, 0.24], yaw: 0.06}
+  - {type: disc, center: [26.63, 33.76], radius: 0.13}
+  - {type: disc, center: [-6.52, -4.54], radius: 0.13}
+  - {type: box, center: [-1.22, -18.8], size: [0.23, 0.11], yaw: 0.45}
+  - {type: box, center: [54.44, 31.98], size: [0.17, 0.36], yaw: -0.54}
+  - {type: disc, center: [39.55, 3.43], radius: 0.07}
+  - {type: box, center: [12.43, 18.15], size: [0.26, 0.12], yaw: -1.43}
+  - {type: box, center: [42.55, 35.11], size: [0.19, 0.18], yaw: -0.96}
+  - {type: disc, center: [-0.53, 30.61], radius: 0.13}
+  - {type: disc, center: [30.39, 4.28], radius: 0.09}
+  - {type: disc, center: [49.21, -5.12], radius: 0.16}
+  - {type: disc, center: [11.78, -7.22], radius: 0.07}
+  - {type: disc, center: [42.67, -9.81], radius: 0.12}
+  - {type: disc, center: [26.44, 2.11], radius: 0.2}
+  - {type: box, center: [13.69, 6.43], size: [0.36, 0.18], yaw: 1.07}
+  - {type: disc, center: [31.87, 29.66], radius: 0.06}
+  - {type: disc, center: [8.45, 26.52], radius: 0.09}
+  - {type: disc, center: [13.55, 16.93], radius: 0.19}
+  - {type: box, center: [41.97, -18.04], size: [0.33, 0.36], yaw: 0.2}
+  - {type: box, center: [-0.75, -37.82], size: [0.2, 0.34], yaw: -0.34}
+  - {type: disc, center: [13.55, -23.2], radius: 0.12}
+  - {type: disc, center: [43.71, 8.19], radius: 0.11}
+  - {type: disc, center: [57.01, -19.95], radius: 0.18}
+  - {type: box, center: [23.97, 23.24], size: [0.37, 0.34], yaw: 1.03}
+  - {type: disc, center: [47.23, 11.05], radius: 0.13}
+  - {type: box, center: [37.52, -31.74], size: [0.34, 0.21], yaw: -1.44}
+  - {type: disc, center: [49.53, 18.04], radius: 0.19}
+  - {type: box, center: [13.49, 16.31], size: [0.32, 0.21], yaw: -0.75}
+  - {type: disc, center: [57.07, -30.33], radius: 0.11}
+  - {type: disc, center: [5.03, 38.09], radius: 0.12}
+  - {type: box, center: [55.96, -3.85], size: [0.33, 0.34], yaw: -0.91}
+  - {type: disc, center: [33.59, -39.69], radius: 0.16}
+  - {type: disc, center: [-4.98, 30.41], radius: 0.09}
+  - {type: box, center: [32.12, -29.99], size: [0.24, 0.22], yaw: -0.04}
+  - {type: box, center: [46.06, 8.96], size: [0.31, 0.29], yaw: -1.32}
+  - {type: disc, center: [39, 34.04], radius: 0.2}
+  - {type: disc, center: [19.67, -39.06], radius: 0.1}
+  - {type: box, center: [38.93, 36.1], size: [0.23, 0.25], yaw: 0.3}
+  - {type: box, center: [52.77, -25.26], size: [0.25, 0.19], yaw: -0.33}
+  - {type: disc, center: [21.79, 32.46], radius: 0.08}
+  - {type: disc, center: [-3.86, 1.65], radius: 0.08}
+  - {type: disc, center: [40.11, -17.69], radius: 0.07}
+  - {type: disc, center: [-3.43, 13.47], radius: 0.15}
+  - {type: disc, center: [57.9, 31.88], radius: 0.2}
+  - {type: box, center: [50.7, 15.87], size: [0.19, 0.13], yaw: 1.04}
+  - {type: box, center: [24.01, -19.51], size: [0.32, 0.21], yaw: -0.59}
+  - {type: box, center: [19.43, 36.48], size: [0.27, 0.11], yaw: -0.04}
+  - {type: disc, center: [10.84, -29.63], radius: 0.17}
+  - {type: disc, center: [21.94, 19.62], radius: 0.1}
+  - {type: disc, center: [6.57, -36.64], radius: 0.13}
+  - {type: disc, center: [11.06, 38.02], radius: 0.17}
+  - {type: disc, center: [22.56, -6.04], radius: 0.06}
+  - {type: disc, center: [36.25, -20.35], radius: 0.13}
+  - {type: box, center: [0.89, 9.26], size: [0.15, 0.17], yaw: 0.35}
+  - {type: box, center: [42.42, 29.21], size: [0.23, 0.26], yaw: -1.22}
+  - {type: box, center: [39.26, 20.67], size: [0.1, 0.16], yaw: -1.2}
+  - {type: box, center: [8.35, 2.46], size: [0.14, 0.37], yaw: 0.1}
+  - {type: disc, center: [43.51, -26.19], radius: 0.1}
+  - {type: disc, center: [40.12, -38.35], radius: 0.11}
+  - {type: disc, center: [11.41, -38.01], radius: 0.08}
+  - {type: disc, center: [56.78, -36.08], radius: 0.14}
+  - {type: box, center: [27.85, 31.2], size: [0.29, 0.3], yaw: -1.18}
+  - {type: disc, center: [21.84, -4.72], radius: 0.14}
+  - {type: disc, center: [38.47, 11.64], radius: 0.07}
+  - {type: disc, center: [49.08, 26.47], radius: 0.19}
+  - {type: box, center: [6.21, 32.61], size: [0.36, 0.29], yaw: 0.83}
+  - {type: box, center: [27.94, 14.95], size: [0.22, 0.27], yaw: -0.44}
+  - {type: box, center: [15.06, -8.44], size: [0.37, 0.34], yaw: 0.95}
+  - {type: disc, center: [36.85, -37.28], radius: 0.18}
+  - {type: disc, center: [-7.81, -8.6], radius: 0.07}
+  - {type: box, center: [48.9, -6.09], size: [0.15, 0.17], yaw: -0.88}
+  - {type: box, center: [12.2, 8.29], size: [0.37, 0.31], yaw: 1.18}
+  - {type: disc, center: [54.9, 25.07], radius: 0.08}
+  - {type: disc, center: [59.24, -31.46], radius: 0.12}
+  - {type: disc, center: [-3.15, -16.5], radius: 0.05}
+  - {type: box, center: [15.55, 33.54], size: [0.2, 0.2], yaw: -1.13}
+  - {type: disc, center: [13.13, -23.76], radius: 0.08}
+  - {type: disc, center: [1.82, 32.61], radius: 0.06}
+  - {type: box, center: [50.44, 19.56], size: [0.3, 0.35], yaw: 0.12}
+  - {type: box, center: [35.33, -27.89], size: [0.34, 0.22], yaw: -1.24}
+  - {type: disc, center: [19.71, -1.86], radius: 0.08}
+  - {type: disc, center: [-6.4, 34.98], radius: 0.12}
+  - {type: box, center: [35.58, -26.66], size: [0.17, 0.27], yaw: 1.43}
+  - {type: disc, center: [-3.18, -3.97], radius: 0.13}
+  - {type: disc, center: [39.48, 17.66], radius: 0.11}
+  - {type: box, center: [24.11, -2.7], size: [0.28, 0.12], yaw: 0}
+  - {type: disc, center: [36.66, -30.37], radius: 0.13}
+  - {type: disc, center: [41.2, -25.45], radius: 0.07}
+  - {type: box, center: [31.06, 18.67], size: [0.13, 0.31], yaw: -0.22}
+  - {type: disc, center: [30.98, 33.39], radius: 0.19}
+  - {type: disc, center: [-3.98, 7.22], radius: 0.12}
+  - {type: disc, center: [13.97, 10.87], radius: 0.19}
+  - {type: box, center: [36.18, -22.49], size: [0.37, 0.21], yaw: 0.67}
+  - {type: disc, center: [42.83, -7.21], radius: 0.13}
+  - {type: disc, center: [18.2, -23.95], radius: 0.09}
+  - {type: disc, center: [-8.93, -9.83], radius: 0.19}
+  - {type: disc, center: [38.04, -26.51], radius: 0.18}
+  - {type: box, center: [57.78, 22.21], size: [0.21, 0.24], yaw: 0.58}
+  - {type: box, center: [4.61, 35.53], size: [0.14, 0.16], yaw: 0.19}
+  - {type: disc, center: [13.06, -37.1], radius: 0.12}
+  - {type: disc, center: [0.03, -13.58], radius: 0.19}
+  - {type: box, center: [2.87, 38.62], size: [0.28, 0.28], yaw: 1.12}
+  - {type: box, center: [28.56, -4.47], size: [0.4, 0.3], yaw: -0.58}
+  - {type: box, center: [11.89, 8.64], size: [0.22, 0.31], yaw: -0.54}
+  - {type: box, center: [57.52, 33.85], size: [0.15, 0.31], yaw: 0.68}
+  - {type: disc, center: [10.18, -23.55], radius: 0.07}
+  - {type: box, center: [34.38, 28.06], size: [0.22, 0.24], yaw: 1.21}
+  - {type: disc, center: [37.81, 34.94], radius: 0.07}
+  - {type: box, center: [17.27, 33.08], size: [0.28, 0.16], yaw: 0.15}
+  - {type: box, center: [54.43, -35.55], size: [0.39, 0.25], yaw: 1.19}
+  - {type: disc, center: [56.7, 17.08], radius: 0.09}
+  - {type: disc, center: [40.03, 28.56], radius: 0.19}
+  - {type: disc, center: [42.78, -15.43], radius: 0.13}
+  - {type: disc, center: [37.42, -24.61], radius: 0.2}
+  - {type: box, center: [50.21, 12.11], size: [0.13, 0.38], yaw: 1.11}
+  - {type: box, center: [17.61, 19.19], size: [0.25, 0.27], yaw: 0.11}
+  - {type: disc, center: [58.23, -38.28], radius: 0.2}
+  - {type: disc, center: [51.85, 17.19], radius: 0.12}
+  - {type: disc, center: [22.18, -20.16], radius: 0.15}
+  - {type: box, center: [22.47, 11.05], size: [0.11, 0.17], yaw: 0.51}
+  - {type: box, center: [27.53, 5.34], size: [0.11, 0.4], yaw: 0.93}
+  - {type: disc, center: [17.28, -31.85], radius: 0.14}
+  - {type: box, center: [43.87, 39.59], size: [0.16, 0.35], yaw: 0.37}
+  - {type: disc, center: [4.14, 8.75], radius: 0.14}
+  - {type: disc, center: [58.69, 16.81], radius: 0.13}
+  - {type: box, center: [40.51, -10.22], size: [0.24, 0.18], yaw: -0.09}
+  - {type: box, center: [43.34, -25.13], size: [0.1, 0.18], yaw: 1.49}
+  - {type: disc, center: [40.27, -14.74], radius: 0.13}
+  - {type: box, center: [31.36, 32.5], size: [0.13, 0.3], yaw: -0.03}
+  - {type: disc, center: [43.9, -16.69], radius: 0.13}
+  - {type: disc, center: [24.95, -9.54], radius: 0.16}
+  - {type: disc, center: [59.59, 0.68], radius: 0.13}
+  - {type: disc, center: [39.2, 35.43], radius: 0.2}
+  - {type: box, center: [4.01, 22.74], size: [0.32, 0.3], yaw: 0.02}
+  - {type: box, center: [6.54, 11.71], size: [0.35, 0.16], yaw: 1.18}
+  - {type: disc, center: [-2.12, 31.89], radius: 0.18}
+  - {type: disc, center: [51.54, 16.01], radius: 0.1}
+  - {type: disc, center: [32.61, -37.28], radius: 0.15}
+  - {type: disc, center: [14.31, 28.43], radius: 0.16}
+  - {type: box, center: [25.19, 24.35], size: [0.25, 0.23], yaw: 0.04}
+  - {type: disc, center: [41.61, 7.73], radius: 0.09}
+  - {type: disc, center: [0.32, -10.83], radius: 0.07}
+  - {type: disc, center: [-1.66, -7.93], radius: 0.1}
+  - {type: box, center: [12.95, -36.16], size: [0.22, 0.36], yaw: -1.13}
+  - {type: disc, center: [22, -5.62], radius: 0.08}
+  - {type: box, center: [9.78, 4.31], size: [0.19, 0.29], yaw: 0.73}
+  - {type: box, center: [5.23, -39.51], size: [0.22, 0.15], yaw: 0.56}
+  - {type: box, center: [-2.76, -5.43], size: [0.24, 0.34], yaw: -1.14}
+  - {type: box, center: [43.33, -2.92], size: [0.39, 0.23], yaw: -0.01}
+  - {type: disc, center: [35.42, -33.99], radius: 0.15}
+  - {type: disc, center: [12.63, 31.11], radius: 0.09}
+  - {type: disc, center: [31.4, 6.42], radius: 0.18}
+  - {type: disc, center: [2.32, 6.08], radius: 0.17}
+  - {type: box, center: [24.49, -5.7], size: [0.12, 0.12], yaw: 1.26}
+  - {type: box, center: [21.53, 22.61], size: [0.23, 0.23], yaw: -0.42}
+  - {type: box, center: [53.26, 27.37], size: [0.18, 0.26], yaw: -0.27}
+  - {type: disc, center: [54.89, -39.47], radius: 0.13}
+  - {type: box, center: [28.23, 19.12], size: [0.14, 0.19], yaw: -0.16}
+  - {type: disc, center: [12.65, 7.26], radius: 0.05}
+  - {type: box, center: [33.02, -14.96], size: [0.28, 0.31], yaw: 0.28}
+  - {type: box, center: [-5.64, -2.32], size: [0.32, 0.26], yaw: -0.58}
+  - {type: disc, center: [52.32, 29.15], radius: 0.11}
+  - {type: box, center: [-4.06, -2.37], size: [0.39, 0.27], yaw: 0.44}
+  - {type: box, center: [42.72, 2.21], size: [0.22, 0.25], yaw: -1.34}
+  - {type: disc, center: [48.51, 12.16], radius: 0.15}
+  - {type: disc, center: [52.57, 10.29], radius: 0.17}
+  - {type: box, center: [22.17, -1.8], size: [0.19, 0.18], yaw: 0.39}
+  - {type: box, center: [55.54, 1.86], size: [0.21, 0.35], yaw: 1.28}
+  - {type: disc, center: [9.18, -33.83], radius: 0.13}
+  - {type: disc, center: [41.86, 36.48], radius: 0.17}
+  - {type: disc, center: [21.6, 37.99], radius: 0.08}
+  - {type: disc, center: [22.82, 11.23], radius: 0.14}
+  - {type: disc, center: [34.2, -12.48], radius: 0.07}
+  - {type: box, center: [30.8, 8.02], size: [0.16, 0.11], yaw: 0.33}
+  - {type: disc, center: [1.49, 18.94], radius: 0.07}
+  - {type: disc, center: [51.13, 19.06], radius: 0.1}
+  - {type: box, center: [42.13, 32.02], size: [0.1, 0.39], yaw: -1.23}
+  - {type: disc, center: [51.31, 39.6], radius: 0.2}
+  - {type: box, center: [40.67, -28.69], size: [0.34, 0.25], yaw: 0.6}
+  - {type: disc, center: [37.85, 6.15], radius: 0.2}
+  - {type: disc, center: [2.91, 23.77], radius: 0.13}
+  - {type: disc, center: [51.27, 9.47], radius: 0.1}
+  - {type: box, center: [25.37, -32.68], size: [0.21, 0.11], yaw: -1.42}
+  - {type: box, center: [-8.83, -33.18], size: [0.3, 0.37], yaw: 0.96}
+  - {type: box, center: [31.59, -6.21], size: [0.37, 0.31], yaw: -0.29}
+  - {type: disc, center: [-4.52, 30.86], radius: 0.15}
+  - {type: box, center: [49.43, -19.18], size: [0.26, 0.14], yaw: 1.07}
+  - {type: disc, center: [40.44, 18.04], radius: 0.11}
+  - {type: disc, center: [20.04, 15.95], radius: 0.16}
+  - {type: disc, center: [54.2, -0.05], radius: 0.14}
+  - {type: disc, center: [29.12, -35.27], radius: 0.1}
+  - {type: box, center: [13.95, -15.75], size: [0.27, 0.14], yaw: -0.02}
+  - {type: disc, center: [59.41, -32.17], radius: 0.1}
+  - {type: disc, center: [39.91, 10.59], radius: 0.18}
+  - {type: box, center: [51.74, -17.49], size: [0.34, 0.34], yaw: 0.77}
+  - {type: box, center: [23.06, 4.37], size: [0.37, 0.27], yaw: -1.45}
+  - {type: disc, center: [19.47, 30.1], radius: 0.19}
+  - {type: disc, center: [21.47, -15.23], radius: 0.15}
+  - {type: box, center: [37.76, 33.45], size: [0.37, 0.27], yaw: -0.17}
+  - {type: box, center: [26.64, -19.58], size: [0.33, 0.13], yaw: -0.28}
+  - {type: disc, center: [59.11, -19.88], radius: 0.06}
+  - {type: disc, center: [-8.68, 7.55], radius: 0.07}
+  - {type: box, center: [14.49, 7.49], size: [0.29, 0.23], yaw: -0.74}
+  - {type: disc, center: [11.78, 16.1], radius: 0.14}
+  - {type: disc, center: [34.83, -37.08], radius: 0.18}
+  - {type: box, center: [53.21, -4.13], size: [0.36, 0.39], yaw: -0.28}
+  - {type: disc, center: [12.29, 27.9], radius: 0.08}
+  - {type: disc, center: [11.77, -12.64], radius: 0.12}
+  - {type: box, center: [59.12, 14.21], size: [0.25, 0.3], yaw: -1.1}
+  - {type: box, center: [-2.1, -36.31], size: [0.14, 0.3], yaw: -0.77}
+  - {type: box, center: [56.43, -20.12], size: [0.28, 0.33], yaw: 0.44}
+  - {type: disc, center: [-6.99, -25.74], radius: 0.16}
+  - {type: box, center: [41.79, -4.55], size: [0.23, 0.24], yaw: -0.4}
+  - {type: disc, center: [14.79, 5.33], radius: 0.15}
+  - {type: box, center: [56.89, 11.16], size: [0.27, 0.22], yaw: 0.19}
+  - {type: disc, center: [-1.1, 15.54], radius: 0.12}
+  - {type: box, center: [59.26, 32.99], size: [0.37, 0.2], yaw: -1.3}
+  - {type: disc, center: [10.56, -33.09], radius: 0.19}
+  - {type: disc, center: [49.56, -31.37], radius: 0.14}
+  - {type: box, center: [55.59, -24.66], size: [0.27, 0.3], yaw: -1.31}
+  - {type: box, center: [34.28, -31.65], size: [0.33, 0.19], yaw: 1.29}
+  - {type: disc, center: [12.44, 28.73], radius: 0.19}
+  - {type: box, center: [42.03, -3.86], size: [0.35, 0.35], yaw: -0.87}
+  - {type: box, center: [1.54, 30.64], size: [0.22, 0.37], yaw: 1.29}
+  - {type: disc, center: [-8.69, -6.29], radius: 0.06}
+  - {type: box, center: [-3.29, -0.05], size: [0.19, 0.26], yaw: -1.3}
+  - {type: disc, center: [43.2, -31.04], radius: 0.11}
+  - {type: disc, center: [29.83, -16.42], radius: 0.1}
+  - {type: disc, center: [48.16, 14.65], radius: 0.15}
+  - {type: disc, center: [39.14, -22.37], radius: 0.07}
+  - {type: box, center: [0.05, 20.58], size: [0.26, 0.34], yaw: -0.9}
+  - {type: disc, center: [20.28, -27.95], radius: 0.1}
+  - {type: disc, center: [51.14, -13.35], radius: 0.14}
+  - {type: box, center: [-0.4, -37.84], size: [0.33, 0.21], yaw: -0.47}
+  - {type: disc, center: [34.76, 16.92], radius: 0.06}
+  - {type: disc, center: [22.23, 7.38], radius: 0.07}
+  - {type: disc, center: [10.27, -4.48], radius: 0.14}
+  - {type: disc, center: [-3.64, -17.34], radius: 0.14}
+  - {type: box, center: [36.96, 16.02], size: [0.27, 0.13], yaw: 0.57}
+  - {type: disc, center: [9.26, 8.29], radius: 0.17}
+  - {type: box, center: [46.27, -24.7], size: [0.33, 0.13], yaw: -1.27}
+  - {type: disc, center: [22.02, 23], radius: 0.09}
+  - {type: disc, center: [56.58, -2.1], radius: 0.14}
+  - {type: box, center: [-5.19, 16.56], size: [0.35, 0.23], yaw: 0.6}
+  - {type: disc, center: [41.41, -30.16], radius: 0.13}
+  - {type: box, center: [29.91, -35.2], size: [0.19, 0.29], yaw: -1.01}
+  - {type: box, center: [22.15, -7.23], size: [0.24, 0.35], yaw: -1.48}
+  - {type: disc, center: [25.32, 22.73], radius: 0.05}
+  - {type: box, center: [27.88, 19.9], size: [0.25, 0.26], yaw: 0.08}
+  - {type: box, center: [0.22, -39.75], size: [0.32, 0.28], yaw: -1.01}
+  - {type: disc, center: [3.41, 15.83], radius: 0.13}
+  - {type: box, center: [-2.87, 29.01], size: [0.17, 0.18], yaw: -0.2}
+  - {type: disc, center: [3.68, 27.81], radius: 0.11}
+  - {type: box, center: [42.04, -21.52], size: [0.14, 0.13], yaw: -0.25}
+  - {type: box, center: [7.28, -2.45], size: [0.12, 0.27], yaw: 0.02}
+  - {type: disc, center: [44.2, 37.85], radius: 0.08}
+  - {type: disc, center: [22.95, 36.86], radius: 0.05}
+  - {type: disc, center: [52.29, 15.99], radius: 0.11}
+  - {type: disc, center: [-2.43, 2.9], radius: 0.08}
+  - {type: box, center: [38.1, 23.69], size: [0.34, 0.25], yaw: 0.62}
+  - {type: box, center: [2.36, -25.36], size: [0.33, 0.21], yaw: -1.35}
+  - {type: box, center: [57.66, 17.31], size: [0.17, 0.24], yaw: -1.03}
+  - {type: box, center: [-9.47, 8.21], size: [0.4, 0.24], yaw: 0.56}
+  - {type: disc, center: [18.65, -12.2], radius: 0.18}
+  - {type: box, center: [46.08, -31.63], size: [0.12, 0.16], yaw: 0.5}
+  - {type: box, center: [-8, -22.84], size: [0.22, 0.14], yaw: -0.12}
+  - {type: box, center: [-7.02, 3.06], size: [0.25, 0.17], yaw: 0.97}
+  - {type: disc, center: [42.93, 21.49], radius: 0.06}
+  - {type: disc, center: [9.56, 27.41], radius: 0.13}
+  - {type: box, center: [50.12, -39.58], size: [0.24, 0.28], yaw: -0.43}
+  - {type: disc, center: [34.7, -13.61], radius: 0.1}
+  - {type: disc, center: [29.38, -31.5], radius: 0.19}
+  - {type: box, center: [17.77, -13.36], size: [0.11, 0.31], yaw: 0.04}
+  - {type: disc, center: [51.34, 23.12], radius: 0.15}
+  - {type: disc, center: [58.08, 29.97], radius: 0.08}
+  - {type: box, center: [29.67, 10.77], size: [0.26, 0.33], yaw: 0.41}
+  - {type: box, center: [31.08, 25.08], size: [0.27, 0.36], yaw: 1.47}
+  - {type: disc, center: [32.9, 26.82], radius: 0.07}
+  - {type: disc, center: [13.65, 13.14], radius: 0.16}
+  - {type: disc, center: [37.17, 34.79], radius: 0.16}
+  - {type: box, center: [13.97, 29.06], size: [0.11, 0.12], yaw: -0.42}
+  - {type: box, center: [39.86, -3.45], size: [0.12, 0.28], yaw: -1.12}
+  - {type: disc, center: [40.88, -19.27], radius: 0.16}
+  - {type: disc, center: [40.88, 10.66], radius: 0.09}
+  - {type: box, center: [27.1, 5.04], size: [0.37, 0.12], yaw: -1.31}
+  - {type: disc, center: [29.32, 27.74], radius: 0.12}
+  - {type: disc, center: [6.9, -32.49], radius: 0.13}
+  - {type: disc, center: [13.75, 39.46], radius: 0.07}
+  - {type: disc, center: [31.59, -35.13], radius: 0.09}
+  - {type: disc, center: [1.2, 19.4], radius: 0.07}
+  - {type: box, center: [27.31, -7.25], size: [0.19, 0.25], yaw: 0.59}
+  - {type: disc, center: [-9.27, -14.29], radius: 0.19}
+  - {type: disc, center: [57.24, -13.66], radius: 0.16}
+  - {type: box, center: [7.54, -13.88], size: [0.19, 0.19], yaw: -0.1}
+  - {type: box, center: [55.57, -23.89], size: [0.15, 0.22], yaw: -0.54}
+  - {type: disc, center: [53.84, 15.32], radius: 0.06}
+  - {type: disc, center: [50.78, -6.69], radius: 0.19}
+  - {type: disc, center: [16.36, 26.51], radius: 0.12}
+  - {type: box, center: [48.46, 27.62], size: [0.38, 0.1], yaw: 0.45}
+  - {type: disc, center: [18.28, 30.51], radius: 0.11}
+  - {type: box, center: [30.84, -37.46], size: [0.32, 0.33], yaw: 0.3}
+  - {type: disc, center: [6.69, 8.25], radius: 0.15}
+  - {type: disc, center: [9.81, 4.11], radius: 0.16}
+  - {type: disc, center: [39.36, -5.91], radius: 0.12}
+  - {type: box, center: [51.36, 28.1], size: [0.11, 0.15], yaw: 1.16}
+  - {type: disc, center: [23.1, 16.62], radius: 0.18}
+  - {type: box, center: [8.85, 8.87], size: [0.38, 0.24], yaw: -1.17}
+  - {type: box, center: [6.77, 6.11], size: [0.38, 0.33], yaw: -0.28}
+  - {type: box, center: [4.09, 3.02], size: [0.15, 0.1], yaw: 0.7}
+  - {type: disc, center: [33.88, -29.25], radius: 0.18}
+  - {type: box, center: [59.96, -23.75], size: [0.28, 0.26], yaw: 0.85}
+  - {type: disc, center: [59.56, -18.06], radius: 0.13}
+  - {type: disc, center: [1.12, 10.33], radius: 0.17}
+  - {type: disc, center: [19.16, 32.9], radius: 0.11}
+  - {type: box, center: [8.18, -17.41], size: [0.26, 0.37], yaw: -1.41}
+  - {type: disc, center: [31.25, 8.95], radius: 0.07}
+  - {type: disc, center: [36.13, -25.84], radius: 0.16}
+  - {type: disc, center: [31.75, -7.83], radius: 0.2}
+  - {type: box, center: [46.58, 24.21], size: [0.24, 0.24], yaw: -1.23}
+  - {type: disc, center: [58.4, -14.53], radius: 0.1}
+  - {type: box, center: [37.47, -24.72], size: [0.21, 0.29], yaw: 0.07}
+  - {type: disc, center: [47.47, -15.02], radius: 0.12}
+  - {type: box, center: [5.29, 25.93], size: [0.28, 0.14], yaw: 0.58}
+  - {type: disc, center: [19.98, 5.74], radius: 0.07}
+  - {type: box, center: [52.06, 11.99], size: [0.12, 0.11], yaw: -1.07}
+  - {type: box, center: [37.84, -15.29], size: [0.4, 0.38], yaw: 0.78}
+  - {type: box, center: [15.02, 34.99], size: [0.39, 0.16], yaw: 1.11}
+  - {type: disc, center: [46.64, 14.69], radius: 0.14}
+  - {type: disc, center: [14.99, -39.31], radius: 0.2}
+  - {type: disc, center: [59.41, 13.79], radius: 0.09}
+  - {type: box, center: [51.16, 38.48], size: [0.19, 0.32], yaw: -1.27}
+  - {type: disc, center: [-2.92, 11.8], radius: 0.19}
+  - {type: disc, center: [20.41, -22.57], radius: 0.12}
+  - {type: box, center: [53.63, 8.89], size: [0.12, 0.27], yaw: -0.86}
+  - {type: box, center: [28.17, -25.65], size: [0.25, 0.21], yaw: -1.29}
+  - {type: box, center: [1.65, -38.99], size: [0.28, 0.15], yaw: 0.84}
+  - {type: box, center: [51.39, 33.21], size: [0.25, 0.19], yaw: 0.3}
+  - {type: disc, center: [21.63, 7.31], radius: 0.12}
+  - {type: disc, center: [33.33, 24.57], radius: 0.08}
+  - {type: disc, center: [12.75, 6.37], radius: 0.06}
+  - {type: box, center: [6.32, 16.95], size: [0.23, 0.29], yaw: -0.04}
+  - {type: disc, center: [-1.62, 22.32], radius: 0.07}
+  - {type: disc, center: [9.24, -31.86], radius: 0.17}
+  - {type: disc, center: [43.2, -17.84], radius: 0.05}
+  - {type: disc, center: [49.27, -5.14], radius: 0.17}
+  - {type: disc, center: [32.16, -10.07], radius: 0.13}
+  - {type: disc, center: [45.59, -34.2], radius: 0.16}
+  - {type: box, center: [30.84, 4.3], size: [0.16, 0.15], yaw: 1.05}
+  - {type: box, center: [46.74, 3.03], size: [0.36, 0.26], yaw: 0.16}
+  - {type: disc, center: [5.65, -14.23], radius: 0.13}
+  - {type: box, center: [19.05, -8.85], size: [0.29, 0.15], yaw: -0.94}
+  - {type: box, center: [10.18, 12.73], size: [0.19, 0.27], yaw: -0.17}
+  - {type: disc, center: [26.44, -14.35], radius: 0.07}
+  - {type: box, center: [26.62, 10.46], size: [0.28, 0.39], yaw: 0.34}
+  - {type: disc, center: [14.91, -39.65], radius: 0.15}
+  - {type: disc, center: [-4.88, -27.85], radius: 0.09}
+  - {type: box, center: [25.75, -5.66], size: [0.23, 0.31], yaw: -0.79}
+  - {type: disc, center: [29.62, -17.97], radius: 0.05}
+  - {type: box, center: [26.68, -13.61], size: [0.16, 0.24], yaw: -1.36}
+  - {type: disc, center: [-9.04, 32.6], radius: 0.17}
+  - {type: box, center: [32.83, -16.69], size: [0.11, 0.27], yaw: -1.42}
+  - {type: disc, center: [57.3, -38.01], radius: 0.13}
+  - {type: disc, center: [7.28, 37.41], radius: 0.09}
+  - {type: box, center: [-9.97, -4.07], size: [0.37, 0.36], yaw: -1.46}
+  - {type: box, center: [4.42, -28.25], size: [0.31, 0.25], yaw: -0.43}
+  - {type: disc, center: [-3.3, 11.46], radius: 0.17}
+  - {type: box, center: [32.79, -12.88], size: [0.2, 0.25], yaw: -1.42}
+  - {type: disc, center: [-5.14, 35.22], radius: 0.07}
+  - {type: box, center: [10.64, 6.95], size: [0.11, 0.3], yaw: 0.45}
+  - {type: disc, center: [58.21, 6.37], radius: 0.1}
+  - {type: box, center: [30.8, -36.64], size: [0.33, 0.23], yaw: 0.75}
+  - {type: disc, center: [7.92, -34.6], radius: 0.16}
+  - {type: disc, center: [53.22, -36.86], radius: 0.07}
+  - {type: disc, center: [51.15, 5.12], radius: 0.18}
+  - {type: disc, center: [28.2, -34.09], radius: 0.17}
+  - {type: disc, center: [-4.06, 8.44], radius: 0.18}
+  - {type: disc, center: [41.56, -21.84], radius: 0.08}
+  - {type: disc, center: [53.45, -6.68], radius: 0.1}
+  - {type: box, center: [-1.19, 29.34], size: [0.2, 0.2], yaw: -0.78}
+  - {type: box, center: [53.96, -38.48], size: [0.17, 0.12], yaw: -1.44}
+  - {type: box, center: [3.21, -32.21], size: [0.19, 0.14], yaw: -0.81}
+  - {type: disc, center: [12.69, 22.41], radius: 0.07}
+  - {type: box, center: [27.17, 17.46], size: [0.37, 0.11], yaw: 0.53}
+  - {type: disc, center: [51.9, -27.22], radius: 0.15}
+  - {type: disc, center: [34.47, 2.64], radius: 0.15}
+  - {type: disc, center: [10.29, 2.62], radius: 0.13}
+  - {type: disc, center: [38.77, -17.22], radius: 0.1}
+  - {type: disc, center: [28.65, 35.41], radius: 0.17}
+  - {type: disc, center: [10.63, -14.57], radius: 0.14}
+  - {type: disc, center: [40.31, -2.81], radius: 0.15}
+  - {type: disc, center: [17.32, 2], radius: 0.07}
+  - {type: disc, center: [17.49, -9.12], radius: 0.11}
+  - {type: disc, center: [16.08, 22.23], radius: 0.07}
+  - {type: disc, center: [-0.49, 32.39], radius: 0.14}
+  - {type: box, center: [37.66, -20.37], size: [0.14, 0.32], yaw: 0.27}
+  - {type: box, center: [34.96, -2.08], size: [0.12, 0.15], yaw: -0.62}
+  - {type: box, center: [54.14, -12.65], size: [0.4, 0.22], yaw: 1.31}
+  - {type: disc, center: [2.36, -25.45], radius: 0.2}
+  - {type: box, center: [23.35, -20.75], size: [0.36, 0.14], yaw: 0.98}
+  - {type: disc, center: [37.2, 3.96], radius: 0.17}
+  - {type: disc, center: [-1.81, 8.93], radius: 0.1}
+  - {type: disc, center: [38.49, -8.15], radius: 0.16}
+  - {type: disc, center: [20.26, 9.66], radius: 0.13}
+  - {type: box, center: [45.22, 32.79], size: [0.18, 0.12], yaw: 0.98}
+  - {type: box, center: [-2, 26.95], size: [0.29, 0.19], yaw: 0.62}
+  - {type: disc, center: [4.85, 2.12], radius: 0.15}
+  - {type: box, center: [7.97, -2.66], size: [0.27, 0.14], yaw: -1.44}
+  - {type: box, center: [6.99, -7.35], size: [0.19, 0.28], yaw: -0.62}
+  - {type: disc, center: [-8.76, -31.93], radius: 0.09}
+  - {type: disc, center: [11.8, -1.76], radius: 0.09}
+  - {type: box, center: [52.31, -26.76], size: [0.34, 0.26], yaw: -1.21}
+  - {type: box, center: [22.85, 5.05], size: [0.17, 0.13], yaw: 0.41}
+  - {type: box, center: [52.66, -9.8], size: [0.37, 0.13], yaw: 0.44}
+  - {type: box, center: [36.45, 7.17], size: [0.14, 0.36], yaw: 0.53}
+  - {type: disc, center: [34.82, -9.84], radius: 0.07}
+  - {type: disc, center: [18.79, -21.57], radius: 0.14}
+  - {type: disc, center: [41.52, -34.2], radius: 0.18}
+  - {type: disc, center: [51.03, -17.02], radius: 0.19}
+  - {type: disc, center: [7.42, 29.57], radius: 0.17}
+  - {type: box, center: [13.93, -17.28], size: [0.31, 0.38], yaw: -0.68}
+  - {type: disc, center: [46.68, 2.31], radius: 0.18}
+  - {type: box, center: [19.28, -28.72], size: [0.2, 0.24], yaw: 0.17}
+  - {type: disc, center: [45.62, 2.03], radius: 0.17}
+  - {type: disc, center: [46.36, 25.66], radius: 0.18}
+  - {type: box, center: [57.07, -11.66], size: [0.33, 0.34], yaw: 0.16}
+  - {type: disc, center: [24.88, 18.05], radius: 0.19}
+  - {type: disc, center: [-5.58, 0.58], radius: 0.11}
+  - {type: disc, center: [51.86, -32.22], radius: 0.09}
+  - {type: disc, center: [-6.16, 33.54], radius: 0.12}
+  - {type: disc, center: [17.51, 7.08], radius: 0.15}
+  - {type: box, center: [-5.72, -19.12], size: [0.27, 0.32], yaw: 0.19}
+  - {type: disc, center: [-0.81, 37.21], radius: 0.18}
+  - {type: box, center: [37.7, 4.21], size: [0.24, 0.28], yaw: 0.25}
+  - {type: disc, center: [-8.42, 21.09], radius: 0.1}
+  - {type: disc, center: [49.9, 17.99], radius: 0.17}
+  - {type: disc, center: [-8.27, -36.75], radius: 0.14}
+  - {type: box, center: [22.57, -18.21], size: [0.31, 0.24], yaw: -0.28}
+  - {type: disc, center: [33.98, 31.41], radius: 0.14}
+  - {type: disc, center: [42.74, -32.44], radius: 0.18}
+  - {type: disc, center: [10.12, 17.51], radius: 0.08}
+  - {type: disc, center: [41.88, -34.56], radius: 0.07}
+  - {type: disc, center: [57.02, 21.7], radius: 0.2}
+  - {type: disc, center: [-3.96, -32.09], radius: 0.16}
+  - {type: box, center: [10, 8.76], size: [0.34, 0.25], yaw: -0.57}
+  - {type: disc, center: [8.1, -11.96], radius: 0.13}
+  - {type: box, center: [16.87, 21.78], size: [0.21, 0.34], yaw: -0.3}
+  - {type: box, center: [51.37, 15.84], size: [0.31, 0.33], yaw: -1.13}
+  - {type: disc, center: [25.78, 34.73], radius: 0.08}
+  - {type: box, center: [8.27, -9.32], size: [0.29, 0.11], yaw: 0.42}
+  - {type: disc, center: [17.71, 38.21], radius: 0.19}
+  - {type: box, center: [9.69, -8.11], size: [0.17, 0.29], yaw: 0.67}
+  - {type: disc, center: [42.03, 30.86], radius: 0.12}
+  - {type: disc, center: [4.71, 2.16], radius: 0.14}
+  - {type: disc, center: [45.45, 20.21], radius: 0.18}
+  - {type: disc, center: [27.88, 35.2], radius: 0.06}
+  - {type: disc, center: [11.93, 8.46], radius: 0.19}
+  - {type: disc, center: [30.25, -14.18], radius: 0.16}
+  - {type: box, center: [55.92, -11.38], size: [0.4, 0.18], yaw: 0.25}
+  - {type: disc, center: [58.56, -11.09], radius: 0.19}
+  - {type: disc, center: [2.93, -8.6], radius: 0.18}
+  - {type: disc, center: [41.23, -2.32], radius: 0.08}
+  - {type: box, center: [24.88, -19.87], size: [0.17, 0.28], yaw: 0.4}
+  - {type: disc, center: [36.67, -6.65], radius: 0.13}
+  - {type: disc, center: [42.99, 1.85], radius: 0.1}
+  - {type: disc, center: [19.03, -7.74], radius: 0.14}
+  - {type: box, center: [23.18, -31.56], size: [0.28, 0.36], yaw: 0.08}
+  - {type: disc, center: [10.92, 27.53], radius: 0.12}
+  - {type: box, center: [56.16, -37.81], size: [0.14, 0.4], yaw: -0.21}
+  - {type: disc, center: [51.08, 14.27], radius: 0.13}
+  - {type: box, center: [50.14, 33.4], size: [0.17, 0.33], yaw: 1.24}
+  - {type: box, center: [14.37, 5.97], size: [0.4, 0.19], yaw: 0.3}
+  - {type: disc, center: [26.33, -34.03], radius: 0.15}
+  - {type: disc, center: [41.82, -38.36], radius: 0.08}
+  - {type: disc, center: [34.64, -6.27], radius: 0.06}
+  - {type: box, center: [25.74, 28.28], size: [0.11, 0.28], yaw: -1.17}
+  - {type: disc, center: [46.26, -11.38], radius: 0.18}
+  - {type: disc, center: [34.73, -12.97], radius: 0.15}
+  - {type: disc, center: [46.78, -16.59], radius: 0.09}
+  - {type: box, center: [-2.21, 29.95], size: [0.2, 0.19], yaw: 1.27}
+  - {type: box, center: [26.02, 31.71], size: [0.21, 0.32], yaw: -0.5}
+  - {type: disc, center: [44.72, -1.91], radius: 0.09}
+  - {type: box, center: [15.28, 9.23], size: [0.11, 0.35], yaw: 0.97}
+  - {type: box, center: [-6.9, -7.11], size: [0.17, 0.14], yaw: -0.39}
+  - {type: disc, center: [47.84, 27.79], radius: 0.05}
+  - {type: disc, center: [46.3, 18.99], radius: 0.08}
+  - {type: disc, center: [36.83, -24.98], radius: 0.2}
+  - {type: box, center: [57.75, -4.91], size: [0.37, 0.33], yaw: 0.18}
+  - {type: disc, center: [2.95, -33.54], radius: 0.11}
+  - {type: box, center: [35.99, -25.98], size: [0.25, 0.24], yaw: 1.03}
+  - {type: box, center: [-5.86, 22.38], size: [0.26, 0.21], yaw: 0.97}
+  - {type: disc, center: [14.91, 6.8], radius: 0.13}
+  - {type: box, center: [13.91, -17.43], size: [0.36, 0.16], yaw: 1.32}
+  - {type: disc, center: [10.13, 22.56], radius: 0.18}
+  - {type: box, center: [33.27, 6.05], size: [0.37, 0.11], yaw: -0.79}
+  - {type: box, center: [3.46, -20.54], size: [0.13, 0.26], yaw: -0.37}
+  - {type: box, center: [41.3, -22.84], size: [0.19, 0.24], yaw: 1.42}
+  - {type: disc, center: [54.44, -2.52], radius: 0.19}
+  - {type: disc, center: [35.85, -7.85], radius: 0.11}
+  - {type: disc, center: [48.87, 32.01], radius: 0.05}
+  - {type: box, center: [-4.97, -13.91], size: [0.25, 0.36], yaw: 0.99}
+  - {type: box, center: [-9.59, -24.69], size: [0.26, 0.23], yaw: -0.43}
+  - {type: disc, center: [54.94, -37.04], radius: 0.07}
+  - {type: box, center: [56.34, -3.22], size: [0.21, 0.26], yaw: 0.85}
+  - {type: box, center: [44.24, -5.18], size: [0.14, 0.17], yaw: 0.13}
+  - {type: disc, center: [34.01, -11.16], radius: 0.09}
+  - {type: disc, center: [21.59, 6.08], radius: 0.13}
+  - {type: disc, center: [-0.62, -7.8], radius: 0.12}
+  - {type: box, center: [47.89, 11.74], size: [0.25, 0.27], yaw: 1.31}
+  - {type: box, center: [53.4, -17.11], size: [0.16, 0.4], yaw: 1.42}
+  - {type: disc, center: [3.7, 29.17], radius: 0.08}
+  - {type: disc, center: [42.87, 23.84], radius: 0.15}
+  - {type: box, center: [21.45, 26.9], size: [0.31, 0.38], yaw: -0.63}
+  - {type: box, center: [32.63, -17.17], size: [0.17, 0.27], yaw: 0.11}
+  - {type: box, center: [34.92, 18.7], size: [0.14, 0.1], yaw: 1.45}
+  - {type: box, center: [-6.97, 11.03], size: [0.34, 0.28], yaw: -1.3}
+  - {type: disc, center: [4.32, -4.69], radius: 0.11}
+  - {type: disc, center: [31.93, -38.66], radius: 0.09}
+  - {type: disc, center: [58.06, 12.9], radius: 0.11}
+  - {type: disc, center: [40.95, -27.13], radius: 0.2}
+  - {type: disc, center: [55.35, -33], radius: 0.14}
+  - {type: disc, center: [37.52, 26.59], radius: 0.07}
+  - {type: box, center: [-8.75, -24.95], size: [0.35, 0.16], yaw: -0.11}
+  - {type: disc, center: [29.42, 11.54], radius: 0.11}
+  - {type: disc, center: [-8.72, -32.15], radius: 0.07}
+  - {type: disc, center: [52.95, 1.87], radius: 0.05}
+  - {type: disc, center: [24.52, 37.38], radius: 0.17}
+  - {type: box, center: [17.2, 17.02], size: [0.12, 0.31], yaw: 0.18}
+  - {type: disc, center: [-7.57, -22.31], radius: 0.18}
+  - {type: box, center: [22.14, -10.38], size: [0.34, 0.21], yaw: -1.24}
+  - {type: disc, center: [7.11, -22.75], radius: 0.19}
+  - {type: disc, center: [2.04, 3.2], radius: 0.11}
+  - {type: disc, center: [25.7, -8.45], radius: 0.05}
+  - {type: box, center: [23.45, 21.58], size: [0.12, 0.1], yaw: 1.14}
+  - {type: disc, center: [-1.42, 3.62], radius: 0.19}
+  - {type: disc, center: [20.3, 8.48], radius: 0.06}
+  - {type: disc, center: [-4.54, -5.57], radius: 0.17}
+  - {type: disc, center: [29.38, -30.32], radius: 0.15}
+  - {type: box, center: [38.55, 35.57], size: [0.34, 0.18], yaw: -0.14}
+  - {type: disc, center: [-2.86, 29.09], radius: 0.17}
+  - {type: box, center: [45.5, 15.14], size: [0.25, 0.37], yaw: 0.93}
+  - {type: disc, center: [-5.86, -38.39], radius: 0.18}
+  - {type: box, center: [14.87, 33.79], size: [0.4, 0.11], yaw: -0.69}
+  - {type: disc, center: [0.05, -16.98], radius: 0.09}
+  - {type: disc, center: [0.68, 24.55], radius: 0.13}
+  - {type: box, center: [38.37, -13.9], size: [0.22, 0.18], yaw: -1.08}
+  - {type: disc, center: [58.11, 32.95], radius: 0.13}
+  - {type: box, center: [26.24, -17.23], size: [0.11, 0.34], yaw: -0.47}
+  - {type: box, center: [-8.23, 24.74], size: [0.29, 0.16], yaw: -0.35}
+  - {type: box, center: [43.02, -31.85], size: [0.21, 0.28], yaw: -0.7}
+  - {type: box, center: [8.64, -6.46], size: [0.23, 0.4], yaw: 0.05}
+  - {type: disc, center: [5.33, 18.58], radius: 0.05}
+  - {type: box, center: [-1.48, 29.56], size: [0.39, 0.24], yaw: -1.39}
+  - {type: disc, center: [59.76, -13.24], radius: 0.06}
+  - {type: disc, center: [42.77, 7.15], radius: 0.06}
+  - {type: disc, center: [23.24, -15.61], radius: 0.16}
+  - {type: box, center: [2.85, 16.52], size: [0.4, 0.26], yaw: -0.63}
+  - {type: disc, center: [50.95, -38.86], radius: 0.16}
+  - {type: disc, center: [54.15, 25.12], radius: 0.06}
+  - {type: box, center: [58.56, 4.46], size: [0.38, 0.14], yaw: -0.43}
+  - {type: disc, center: [4.12, 22.49], radius: 0.16}
+  - {type: box, center: [16.33, -10.02], size: [0.17, 0.16], yaw: -0.29}
+  - {type: disc, center: [18.16, -6.29], radius: 0.09}
+  - {type: disc, center: [0.71, -14.76], radius: 0.15}
+  - {type: box, center: [44.79, -38.5], size: [0.17, 0.24], yaw: 0.79}
+  - {type: disc, center: [-9.68, 33.2], radius: 0.15}
+  - {type: box, center: [53.04, 25.56], size: [0.38, 0.15], yaw: -1.22}
+  - {type: disc, center: [27.58, -38.73], radius: 0.18}
+  - {type: box, center: [29.46, 28.98], size: [0.34, 0.11], yaw: 0.24}
+  - {type: disc, center: [59.16, -8.2], radius: 0.17}
+  - {type: box, center: [47.05, -5.58], size: [0.29, 0.11], yaw: -0.93}
+  - {type: disc, center: [17, 9.68], radius: 0.06}
+  - {type: box, center: [3.27, 34.33], size: [0.27, 0.31], yaw: 0.93}
+  - {type: disc, center: [20.92, -5.4], radius: 0.09}
+  - {type: box, center: [5.57, 36.03], size: [0.36, 0.32], yaw: -0.41}
+  - {type: disc, center: [33.66, 31.72], radius: 0.11}
+  - {type: disc, center: [43.93, 7.9], radius: 0.13}
+  - {type: box, center: [38.76, -22.38], size: [0.32, 0.36], yaw: 0.63}
+  - {type: box, center: [30.09, 17.74], size: [0.18, 0.25], yaw: 0.69}
+  - {type: box, center: [37.52, -10.56], size: [0.4, 0.33], yaw: 0.73}
+  - {type: disc, center: [33.46, -8.19], radius: 0.11}
+  - {type: box, center: [40.42, -38.67], size: [0.31, 0.3], yaw: 0.18}
+  - {type: disc, center: [6.23, -6.83], radius: 0.07}
+  - {type: box, center: [48.14, -33.48], size: [0.35, 0.14], yaw: 0.38}
+  - {type: disc, center: [46.29, -9.37], radius: 0.08}
+  - {type: disc, center: [38.18, -24.75], radius: 0.05}
+  - {type: disc, center: [-4.03, 32.57], radius: 0.14}
+  - {type: box, center: [39.42, -21.39], size: [0.17, 0.1], yaw: 0.78}
+  - {type: disc, center: [38.64, -24.37], radius: 0.11}
+  - {type: disc, center: [23.46, -13], radius: 0.17}
+  - {type: disc, center: [53.35, 31.18], radius: 0.16}
+  - {type: box, center: [49.41, -37.26], size: [0.35, 0.3], yaw: -1.28}
+  - {type: disc, center: [30.49, 23.04], radius: 0.2}
+  - {type: disc, center: [21.36, -21.87], radius: 0.11}
+  - {type: box, center: [36.97, -11.79], size: [0.24, 0.31], yaw: 0.2}
+  - {type: box, center: [31.7, 36.18], size: [0.12, 0.12], yaw: 1.05}
+  - {type: disc, center: [7.4, -35.17], radius: 0.12}
+  - {type: disc, center: [-0.48, 4.85], radius: 0.11}
+  - {type: box, center: [28.67, -26.7], size: [0.33, 0.14], yaw: 1.02}
+  - {type: disc, center: [38.45, 19.09], radius: 0.06}
+  - {type: box, center: [23.66, 33.56], size: [0.31, 0.13], yaw: 0.82}
+  - {type: disc, center: [17.74, 6.35], radius: 0.1}
+  - {type: disc, center: [52.84, 5], radius: 0.17}
+  - {type: box, center: [45.1, -5.15], size: [0.13, 0.12], yaw: 0.75}
+  - {type: box, center: [52.59, 14.14], size: [0.34, 0.37], yaw: -0.58}
+  - {type: box, center: [24.49, -22.79], size: [0.36, 0.24], yaw: -1.02}
+  - {type: box, center: [21.81, -26.25], size: [0.26, 0.15], yaw: 0.63}
+  - {type: box, center: [20.18, 4.95], size: [0.17, 0.12], yaw: 1.05}
+  - {type: box, center: [9.69, -38.64], size: [0.2, 0.27], yaw: 0.75}
+  - {type: disc, center: [59.13, -11.89], radius: 0.07}
+  - {type: disc, center: [47.28, -21.22], radius: 0.11}
+  - {type: disc, center: [0.04, 10.04], radius: 0.07}
+  - {type: disc, center: [-5.81, -12], radius: 0.15}
+  - {type: disc, center: [48.53, 11.89], radius: 0.19}
+  - {type: box, center: [54.99, -14.95], size: [0.19, 0.19], yaw: 0.93}
+  - {type: box, center: [38.63, -9.2], size: [0.24, 0.3], yaw: -0.16}
+  - {type: box, center: [16.85, 11.82], size: [0.27, 0.34], yaw: -0.88}
+  - {type: box, center: [11.8, 4.54], size: [0.29, 0.13], yaw: -1.03}
+  - {type: box, center: [42.13, -19.44], size: [0.12, 0.33], yaw: -0.15}
+  - {type: box, center: [21.88, -2.4], size: [0.34, 0.28], yaw: -0.81}
+  - {type: disc, center: [39.91, 21.73], radius: 0.08}
+  - {type: disc, center: [7.16, -24.37], radius: 0.05}
+  - {type: box, center: [28.78, -6.7], size: [0.24, 0.19], yaw: -0.84}
+  - {type: disc, center: [47.18, 2.09], radius: 0.19}
+  - {type: disc, center: [57.01, 31.8], radius: 0.07}
+  - {type: box, center: [-2.62, -16.83], size: [0.13, 0.3], yaw: 0.28}
+  - {type: box, center: [38.57, -24.6], size: [0.31, 0.37], yaw: 0.56}
+  - {type: disc, center: [10.98, 25.25], radius: 0.13}
+  - {type: disc, center: [32.17, -16.1], radius: 0.06}
+  - {type: disc, center: [28.55, -23.88], radius: 0.07}
+  - {type: disc, center: [47.8, 20.46], radius: 0.07}
+  - {type: disc, center: [20.16, -24.41], radius: 0.08}
+  - {type: box, center: [30.11, -30.58], size: [0.31, 0.22], yaw: -0.22}
+  - {type: box, center: [5.53, -5.09], size: [0.3, 0.25], yaw: 0.81}
+  - {type: box, center: [1.5, -32.42], size: [0.16, 0.14], yaw: 0.82}
+  - {type: disc, center: [-9.35, 7.9], radius: 0.09}
+  - {type: disc, center: [-0.49, -30.7], radius: 0.12}
+  - {type: box, center: [-2.89, -20.49], size: [0.22, 0.24], yaw: 0.39}
+  - {type: box, center: [23.31, 7.97], size: [0.23, 0.37], yaw: 0.76}
+  - {type: box, center: [51.97, 11.23], size: [0.27, 0.24], yaw: 0.62}
+  - {type: box, center: [53.4, -30], size: [0.31, 0.1], yaw: -1.21}
+  - {type: box, center: [27.69, -39.43], size: [0.27, 0.3], yaw: 1.07}
+  - {type: box, center: [1.43, -34.02], size: [0.2, 0.39], yaw: -0.64}
+  - {type: box, center: [46.49, -36.28], size: [0.3, 0.17], yaw: -0.11}
+  - {type: disc, center: [39.89, -27.24], radius: 0.08}
+  - {type: disc, center: [5.57, -6.21], radius: 0.05}
+  - {type: disc, center: [-3.37, -25.82], radius: 0.15}
+  - {type: disc, center: [29.08, -17.86], radius: 0.2}
+  - {type: box, center: [29.84, 37.12], size: [0.32, 0.28], yaw: 0.58}
+  - {type: disc, center: [22.09, 25.41], radius: 0.09}
+  - {type: box, center: [-4.75, 36.29], size: [0.21, 0.26], yaw: -1.19}
+  - {type: box, center: [54.93, 31.56], size: [0.32, 0.11], yaw: 0.22}
+  - {type: box, center: [7.52, 14.62], size: [0.24, 0.27], yaw: -0.66}
+  - {type: disc, center: [57.55, -3.14], radius: 0.18}
+  - {type: disc, center: [1.66, -34.63], radius: 0.09}
+  - {type: disc, center: [7.48, -13.98], radius: 0.12}
+  - {type: disc, center: [35.5, 15.61], radius: 0.1}
+  - {type: box, center: [38.64, 8.87], size: [0.24, 0.29], yaw: -0.59}
+  - {type: disc, center: [43.65, 34.86], radius: 0.14}
+  - {type: box, center: [22.28, -10.64], size: [0.16, 0.13], yaw: -1.17}
+  - {type: box, center: [15.78, 23.75], size: [0.14, 0.38], yaw: 0.41}
+  - {type: disc, center: [58.25, 35.89], radius: 0.2}
+  - {type: disc, center: [6.01, 28.3], radius: 0.11}
+  - {type: disc, center: [30.35, -2.13], radius: 0.13}
+  - {type: disc, center: [25.63, -6.8], radius: 0.15}
+  - {type: disc, center: [20.58, 12.27], radius: 0.07}
+  - {type: disc, center: [47.97, 17.76], radius: 0.08}
+  - {type: box, center: [36.23, 35.31], size: [0.33, 0.38], yaw: 1.1}
+  - {type: disc, center: [9.11, 11.55], radius: 0.14}
+  - {type: box, center: [56.88, 1.97], size: [0.2, 0.11], yaw: 0.74}
+  - {type: disc, center: [-3.75, 11.97], radius: 0.17}
+  - {type: disc, center: [4.54, 39.71], radius: 0.07}
+  - {type: disc, center: [45.45, -22], radius: 0.07}
+  - {type: box, center: [39.62, -8.6], size: [0.33, 0.19], yaw: 1.01}
+  - {type: disc, center: [33.78, 17.6], radius: 0.19}
+  - {type: disc, center: [6.87, -17.4], radius: 0.17}
+  - {type: box, center: [29.33, -27.28], size: [0.37, 0.33], yaw: 1.05}
+  - {type: disc, center: [-8.5, 23.62], radius: 0.07}
+  - {type: disc, center: [50.27, -23.36], radius: 0.2}
+  - {type: disc, center: [25.3, -7.94], radius: 0.08}
+  - {type: box, center: [56.26, 23.04], size: [0.13, 0.17], yaw: 1.05}
+  - {type: box, center: [49.37, 11.09], size: [0.4, 0.11], yaw: -0.72}
+  - {type: box, center: [35.39, -22.63], size: [0.21, 0.11], yaw: -1.47}
+  - {type: box, center: [21.94, -12.69], size: [0.21, 0.24], yaw: -1.31}
+  - {type: disc, center: [11.03, 3.08], radius: 0.06}
+  - {type: disc, center: [43.84, -2.46], radius: 0.13}
+  - {type: box, center: [54.75, -10.52], size: [0.27, 0.14], yaw: 0.2}
+  - {type: disc, center: [18.76, -32.15], radius: 0.11}
+  - {type: disc, center: [41.02, 7.86], radius: 0.15}
+  - {type: disc, center: [49.16, -15.65], radius: 0.09}
+  - {type: box, center: [-1.51, -6.81], size: [0.31, 0.39], yaw: -1.12}
+  - {type: disc, center: [6.42, -15.96], radius: 0.1}
+  - {type: box, center: [-0.25, 30.43], size: [0.38, 0.32], yaw: -1.28}
+  - {type: box, center: [48.91, 12.68], size: [0.26, 0.32], yaw: -0.1}
+  - {type: box, center: [27.95, 16.82], size: [0.19, 0.11], yaw: -1.07}
+  - {type: disc, center: [39.53, 2.15], radius: 0.06}
+  - {type: disc, center: [32.42, -22.56], radius: 0.13}
+  - {type: box, center: [24.98, 36.22], size: [0.2, 0.15], yaw: -1.06}
+  - {type: disc, center: [7.47, -29.98], radius: 0.08}
+  - {type: box, center: [18.88, -6.96], size: [0.12, 0.18], yaw: -0.6}
+  - {type: disc, center: [23.64, 32.06], radius: 0.15}
+  - {type: box, center: [10.92, 38.68], size: [0.24, 0.22], yaw: 1.47}
+  - {type: disc, center: [32.86, -24.82], radius: 0.17}
+  - {type: box, center: [35.83, 8.75], size: [0.15, 0.21], yaw: 0.51}
+  - {type: disc, center: [17.65, -23.4], radius: 0.06}
+  - {type: box, center: [-1.08, 18.51], size: [0.27, 0.16], yaw: -0.23}
+  - {type: disc, center: [54.44, 26.71], radius: 0.12}
+  - {type: box, center: [36.74, -22.05], size: [0.12, 0.31], yaw: 1.08}
+  - {type: disc, center: [37.4, 21.9], radius: 0.11}
+  - {type: box, center: [19.74, -26.53], size: [0.19, 0.3], yaw: 1.01}
+  - {type: box, center: [48.26, 30.14], size: [0.4, 0.17], yaw: 0.73}
+  - {type: disc, center: [50.97, -20.25], radius: 0.12}
+  - {type: box, center: [28.32, -28.93], size: [0.16, 0.29], yaw: 0.47}
+  - {type: disc, center: [39.01, 28.32], radius: 0.17}
+  - {type: disc, center: [5.93, 37.33], radius: 0.12}
+  - {type: box, center: [10.86, -38.97], size: [0.21, 0.15], yaw: -0.4}
+  - {type: disc, center: [32.76, -21.15], radius: 0.05}
+  - {type: box, center: [51.41, -2.5], size: [0.31, 0.24], yaw: 0.69}
+  - {type: box, center: [8.86, -36.89], size: [0.12, 0.39], yaw: 0}
+  - {type: disc, center: [58.38, -12.41], radius: 0.08}
+  - {type: disc, center: [32.09, -13.19], radius: 0.14}
+  - {type: disc, center: [-8.94, -5.16], radius: 0.2}
+  - {type: disc, center: [-6.55, 39.04], radius: 0.06}
+  - {type: box, center: [16.11, 19.2], size: [0.13, 0.14], yaw: -0.83}
+  - {type: box, center: [36.74, -18.14], size: [0.29, 0.1], yaw: 0.03}
+  - {type: box, center: [21.95, 26.08], size: [0.24, 0.17], yaw: 0.13}
+  - {type: disc, center: [17.4, -19.01], radius: 0.09}
+  - {type: disc, center: [-5.75, 6.22], radius: 0.2}
+  - {type: box, center: [-4.5, -39.02], size: [0.16, 0.24], yaw: -1.49}
+  - {type: disc, center: [39.98, -13.39], radius: 0.17}
+  - {type: disc, center: [-7.76, -22.32], radius: 0.17}
+  - {type: disc, center: [-4.89, -15.89], radius: 0.1}
+  - {type: disc, center: [43.31, 19.85], radius: 0.13}
+  - {type: disc, center: [57.94, 5.71], radius: 0.07}
+  - {type: disc, center: [48.1, -14.87], radius: 0.09}
+  - {type: disc, center: [11.66, 33.41], radius: 0.16}
+  - {type: disc, center: [46.45, -20.66], radius: 0.19}
+  - {type: box, center: [-6.44, -35.17], size: [0.23, 0.3], yaw: 0.82}
+  - {type: box, center: [37.75, -9.9], size: [0.25, 0.17], yaw: 0.72}
+  - {type: box, center: [21.22, -29.41], size: [0.2, 0.26], yaw: 1.07}
+  - {type: box, center: [55.56, -22.28], size: [0.35, 0.23], yaw: -0.83}
+  - {type: box, center: [0.64, 24.5], size: [0.24, 0.24], yaw: -0.92}
+  - {type: disc, center: [54.93, 31.14], radius: 0.16}
+  - {type: disc, center: [52.8, 33.67], radius: 0.1}
+  - {type: box, center: [43.71, -17.35], size: [0.17, 0.17], yaw: 0.47}
+  - {type: box, center: [-7.82, 30.08], size: [0.12, 0.34], yaw: 0.23}
+  - {type: disc, center: [40.14, -31.15], radius: 0.13}
+  - {type: box, center: [2.28, -34.76], size: [0.31, 0.2], yaw: -1.01}
+  - {type: disc, center: [41.52, -10.83], radius: 0.12}
+  - {type: box, center: [11.54, -28.2], size: [0.31, 0.13], yaw: 0.01}
+  - {type: disc, center: [-7.62, -32.28], radius: 0.12}
+  - {type: disc, center: [49.23, 4.34], radius: 0.11}
+  - {type: disc, center: [13.21, 31.41], radius: 0.17}
+  - {type: disc, center: [13.48, -23.95], radius: 0.09}
+  - {type: disc, center: [20.27, -3.32], radius: 0.2}
+  - {type: disc, center: [20.31, 21.3], radius: 0.19}
+  - {type: disc, center: [36.33, 37.95], radius: 0.08}
+  - {type: disc, center: [-0.41, -3.16], radius: 0.07}
+  - {type: box, center: [-5.95, -25.59], size: [0.25, 0.36], yaw: 1.41}
+  - {type: box, center: [9.73, -32.32], size: [0.13, 0.38], yaw: -0.19}
+  - {type: box, center: [-9.83, -17.78], size: [0.26, 0.32], yaw: -1.32}
+  - {type: disc, center: [1.24, 37.72], radius: 0.18}
+  - {type: disc, center: [1.06, -3.28], radius: 0.17}
+  - {type: box, center: [1.8, -11.23], size: [0.22, 0.26], yaw: 0.15}
+  - {type: disc, center: [-7.81, 9.34], radius: 0.14}
+  - {type: disc, center: [23.37, 29.27], radius: 0.12}
+  - {type: box, center: [51.4, 13.69], size: [0.2, 0.12], yaw: 1.39}
+  - {type: disc, center: [7.86, 26.97], radius: 0.17}
+  - {type: disc, center: [31.45, 16.69], radius: 0.16}
+  - {type: box, center: [58.82, -29.99], size: [0.29, 0.24], yaw: 1.18}
+  - {type: disc, center: [1.88, -23.31], radius: 0.1}
+  - {type: disc, center: [3.72, 18.19], radius: 0.05}
+  - {type: box, center: [59.57, 30.34], size: [0.13, 0.39], yaw: -0.33}
+  - {type: disc, center: [41.63, 32.66], radius: 0.2}
+  - {type: disc, center: [4.69, -11.01], radius: 0.15}
+  - {type: disc, center: [36.85, 39.34], radius: 0.07}
+  - {type: box, center: [8.85, -9.14], size: [0.3, 0.23], yaw: 1.29}
+  - {type: box, center: [37.41, 39.08], size: [0.25, 0.23], yaw: -0.95}
+  - {type: box, center: [41.72, -9.03], size: [0.25, 0.15], yaw: -0.23}
+  - {type: box, center: [2.63, 13.26], size: [0.34, 0.2], yaw: -0.26}
+  - {type: box, center: [22.1, -8.18], size: [0.37, 0.31], yaw: -0.87}
+  - {type: disc, center: [18.37, -6.22], radius: 0.16}
+  - {type: disc, center: [30.57, 27.45], radius: 0.17}
+  - {type: disc, center: [6.41, 37.61], radius: 0.14}
+  - {type: disc, center: [50.29, 33.99], radius: 0.11}
+  - {type: box, center: [8.1, 26.24], size: [0.4, 0.12], yaw: 1.08}
+  - {type: box, center: [10.14, -20.87], size: [0.38, 0.32], yaw: -0.23}
+  - {type: disc, center: [30.87, -34.06], radius: 0.18}
+  - {type: disc, center: [51.36, -26.44], radius: 0.08}
+  - {type: disc, center: [38.78, 34.2], radius: 0.19}
+  - {type: box, center: [51.01, 37.46], size: [0.19, 0.34], yaw: -0.31}
+  - {type: box, center: [38.57, -33.64], size: [0.21, 0.31], yaw: -0.56}
+  - {type: disc, center: [39.61, -38.93], radius: 0.17}
+  - {type: disc, center: [-0.94, -20.96], radius: 0.09}
+  - {type: box, center: [4.4, 33.38], size: [0.2, 0.33], yaw: -0.57}
+  - {type: disc, center: [17.22, 10.04], radius: 0.1}
+  - {type: disc, center: [16.81, -37.27], radius: 0.1}
+  - {type: box, center: [35.33, -31.25], size: [0.33, 0.31], yaw: -1.24}
+  - {type: disc, center: [47.53, -3.66], radius: 0.17}
+  - {type: box, center: [2.96, -17.27], size: [0.31, 0.33], yaw: 0.98}
+  - {type: disc, center: [-0.4, -39.54], radius: 0.13}
+  - {type: box, center: [47.5, 33.61], size: [0.11, 0.18], yaw: 1}
+  - {type: disc, center: [43.61, 16.94], radius: 0.15}
+  - {type: disc, center: [-7.69, -7.11], radius: 0.13}
+  - {type: disc, center: [52.89, -32.08], radius: 0.2}
+  - {type: disc, center: [42.88, 19.62], radius: 0.12}
+  - {type: box, center: [32.76, -23.73], size: [0.15, 0.19], yaw: 1.23}
+  - {type: disc, center: [45.14, 7.92], radius: 0.16}
+  - {type: box, center: [-0.41, -16.99], size: [0.34, 0.38], yaw: -0.6}
+  - {type: disc, center: [-5.25, 33.32], radius: 0.11}
+  - {type: disc, center: [2.96, 37.66], radius: 0.17}
+  - {type: box, center: [31.45, 14.45], size: [0.31, 0.11], yaw: 0.08}
+  - {type: disc, center: [24.06, -23.6], radius: 0.16}
+  - {type: disc, center: [5.77, 24], radius: 0.13}
+  - {type: disc, center: [-0.16, 30.14], radius: 0.14}
+  - {type: disc, center: [44.5, 20.93], radius: 0.09}
+  - {type: box, center: [-7.68, 28.14], size: [0.31, 0.12], yaw: 0.78}
+  - {type: disc, center: [-9.56, -35.04], radius: 0.1}
+  - {type: box, center: [5.4, -7.14], size: [0.2, 0.3], yaw: -1.38}
+  - {type: box, center: [26.56, -30.03], size: [0.28, 0.16], yaw: -0.71}
+  - {type: box, center: [20.29, 24.09], size: [0.1, 0.25], yaw: -1.16}
+  - {type: disc, center: [51.91, -24.62], radius: 0.19}
+  - {type: disc, center: [15.14, 34.01], radius: 0.1}
+  - {type: box, center: [8.16, -24.28], size: [0.19, 0.16], yaw: 1.45}
+  - {type: disc, center: [20.23, 21.45], radius: 0.07}
+  - {type: disc, center: [0.64, 22.43], radius: 0.15}
+  - {type: box, center: [52.26, -28.59], size: [0.15, 0.12], yaw: 0.8}
+  - {type: box, center: [11.45, 14.55], size: [0.3, 0.23], yaw: 0.72}
+  - {type: disc, center: [56.1, 2.27], radius: 0.18}
+  - {type: disc, center: [14.37, 14.86], radius: 0.19}
+  - {type: disc, center: [53.69, -35.12], radius: 0.11}
+  - {type: box, center: [58.47, 33.87], size: [0.23, 0.31], yaw: -0.66}
+  - {type: disc, center: [21.47, -28.88], radius: 0.12}
+  - {type: disc, center: [-1.93, 8.26], radius: 0.08}
+  - {type: disc, center: [15.52, 38.97], radius: 0.1}
+  - {type: disc, center: [53.83, -2.12], radius: 0.14}
+  - {type: disc, center: [26.08, -35.2], radius: 0.11}
+  - {type: disc, center: [53.11, -24.3], radius: 0.12}
+  - {type: disc, center: [38.85, 34.49], radius: 0.15}
+  - {type: disc, center: [40.45, 2.62], radius: 0.15}
+  - {type: box, center: [1.35, -32.54], size: [0.3, 0.33], yaw: 1.21}
+  - {type: box, center: [17.27, -4.71], size: [0.22, 0.31], yaw: 0.6}
+  - {type: disc, center: [-7.06, -11.43], radius: 0.11}
+  - {type: box, center: [47.11, 6.78], size: [0.17, 0.28], yaw: 0.08}
+  - {type: box, center: [-0.49, -21.28], size: [0.29, 0.3], yaw: -1.13}
+  - {type: disc, center: [54.98, 5.36], radius: 0.12}
+  - {type: disc, center: [7.41, -26.3], radius: 0.12}
+  - {type: box, center: [3.41, -24.13], size: [0.12, 0.3], yaw: 0.05}
+  - {type: box, center: [56.98, 23.05], size: [0.32, 0.33], yaw: -0.2}
+  - {type: disc, center: [24.43, 9.38], radius: 0.19}
+  - {type: disc, center: [58.88, 17.68], radius: 0.13}
+  - {type: box, center: [46.17, -10.91], size: [0.26, 0.36], yaw: -0.81}
+  - {type: box, center: [22.46, -5.37], size: [0.39, 0.18], yaw: -0.84}
+  - {type: box, center: [34.16, 15.88], size: [0.39, 0.19], yaw: -0.94}
+  - {type: disc, center: [42.02, -17.53], radius: 0.15}
+  - {type: disc, center: [13.25, 16.13], radius: 0.12}
+  - {type: disc, center: [46.51, -33.17], radius: 0.09}
+  - {type: disc, center: [7.54, 30.47], radius: 0.2}
+  - {type: box, center: [24.06, 19.78], size: [0.12, 0.25], yaw: 0.97}
+  - {type: disc, center: [1.35, -6.13], radius: 0.07}
+  - {type: disc, center: [56.34, 10.27], radius: 0.1}
+  - {type: box, center: [6.23, 2.45], size: [0.28, 0.36], yaw: -0.86}
+  - {type: box, center: [26.59, -5.54], size: [0.34, 0.35], yaw: -1.27}
+  - {type: disc, center: [8.41, -31.16], radius: 0.07}
+  - {type: box, center: [25.65, 29.33], size: [0.3, 0.36], yaw: -0.96}
+  - {type: box, center: [17.82, -5.63], size: [0.29, 0.15], yaw: 0.2}
+  - {type: disc, center: [46.09, 9.97], radius: 0.06}
+  - {type: disc, center: [43.9, -28.04], radius: 0.08}
+  - {type: box, center: [-1.22, 38.6], size: [0.11, 0.26], yaw: 0.92}
+  - {type: box, center: [-4.43, -20.16], size: [0.15, 0.26], yaw: 1.17}
+  - {type: box, center: [-7.55, 9.03], size: [0.28, 0.2], yaw: 0.58}
+  - {type: disc, center: [4.86, -37.2], radius: 0.12}
+  - {type: box, center: [38.59, -39.61], size: [0.37, 0.34], yaw: 0.94}
+  - {type: box, center: [25.81, -34.55], size: [0.26, 0.35], yaw: -0.78}
+  - {type: disc, center: [28.11, -39.92], radius: 0.15}
+  - {type: disc, center: [56.64, 24.32], radius: 0.07}
+  - {type: disc, center: [35.11, 33.93], radius: 0.16}
+  - {type: disc, center: [34.65, -32.48], radius: 0.14}
+  - {type: disc, center: [26.28, -28.8], radius: 0.16}
+  - {type: box, center: [9.51, -37.11], size: [0.32, 0.24], yaw: -0.3}
+  - {type: disc, center: [18.15, -25.83], radius: 0.13}
+  - {type: disc, center: [51.26, -14.9], radius: 0.2}
+  - {type: disc, center: [13.23, 37.67], radius: 0.11}
+  - {type: box, center: [13.42, 29.7], size: [0.34, 0.24], yaw: -1.48}
+  - {type: box, center: [35.98, -36.25], size: [0.11, 0.27], yaw: 1.43}
+  - {type: disc, center: [51.92, -8.85], radius: 0.07}
+  - {type: box, center: [54.15, -34.76], size: [0.32, 0.22], yaw: -0.03}
+  - {type: disc, center: [1.8, -25.79], radius: 0.12}
+  - {type: disc, center: [47.29, 7.1], radius: 0.07}
+  - {type: disc, center: [48.41, 21.05], radius: 0.16}
+  - {type: disc, center: [22.45, -35.86], radius: 0.11}
+  - {type: box, center: [51.09, -12.6], size: [0.32, 0.36], yaw: 1.18}
+  - {type: disc, center: [26.56, 6.29], radius: 0.18}
+  - {type: disc, center: [16.06, 37.73], radius: 0.06}
+  - {type: disc, center: [36.07, 31.47], radius: 0.1}
+  - {type: disc, center: [7.06, -9.18], radius: 0.2}
+  - {type: disc, center: [8.41, -3.42], radius: 0.19}
+  - {type: box, center: [8.58, -9.93], size: [0.27, 0.27], yaw: 1.1}
+  - {type: disc, center: [1.72, -33.55], radius: 0.09}
+  - {type: disc, center: [39.67, 2.71], radius: 0.1}
+  - {type: box, center: [26.56, -19.38], size: [0.16, 0.11], yaw: -0.2}
+  - {type: box, center: [34.32, -12.17], size: [0.37, 0.2], yaw: 0.69}
+  - {type: disc, center: [46.35, -24.14], radius: 0.06}
+  - {type: box, center: [35.16, 26.46], size: [0.14, 0.35], yaw: 0.27}
+  - {type: box, center: [10.78, 18.42], size: [0.21, 0.34], yaw: 1.19}
+  - {type: disc, center: [48.09, 33.37], radius: 0.19}
+  - {type: box, center: [54.97, -33.2], size: [0.11, 0.3], yaw: 0.52}
+  - {type: box, center: [54.72, 38.03], size: [0.21, 0.12], yaw: -0.7}
+  - {type: disc, center: [37.64, 32.5], radius: 0.18}
+  - {type: box, center: [39.49, -22.1], size: [0.38, 0.28], yaw: 1.12}
+  - {type: disc, center: [31.49, -39.98], radius: 0.17}
+  - {type: disc, center: [15.09, -9.55], radius: 0.05}
+  - {type: disc, center: [50.31, -39.5], radius: 0.16}
+  - {type: box, center: [35.48, 25.71], size: [0.16, 0.3], yaw: -0.92}
+  - {type: disc, center: [12.68, -20.23], radius: 0.06}
+  - {type: box, center: [43.64, 13.13], size: [0.1, 0.24], yaw: 1.31}
+  - {type: disc, center: [10.66, -8.5], radius: 0.07}
+  - {type: disc, center: [48.15, 32.05], radius: 0.11}
+  - {type: disc, center: [58.21, -6.27], radius: 0.06}
+  - {type: box, center: [14.34, 1.9], size: [0.18, 0.18], yaw: 0.72}
+  - {type: box, center: [20.73, -15.19], size: [0.35, 0.3], yaw: -0.22}
+  - {type: box, center: [33.76, -29.61], size: [0.14, 0.3], yaw: -0.81}
+  - {type: disc, center: [17.25, 22.84], radius: 0.1}
+  - {type: disc, center: [36.78, 14.96], radius: 0.19}
+  - {type: disc, center: [50.95, 9.81], radius: 0.15}
+  - {type: box, center: [35.66, -8.76], size: [0.2, 0.17], yaw: -1.29}
+  - {type: disc, center: [43.21, 12.11], radius: 0.14}
+  - {type: box, center: [12.18, 31.25], size: [0.11, 0.38], yaw: -0.26}
+  - {type: disc, center: [18.87, -9.84], radius: 0.19}
+  - {type: disc, center: [30.36, 31.84], radius: 0.1}
+  - {type: disc, center: [52.1, -23.68], radius: 0.08}
+  - {type: disc, center: [57.52, 17.5], radius: 0.19}
+  - {type: disc, center: [-0.63, 4.21], radius: 0.14}
+  - {type: box, center: [38.12, 5.91], size: [0.28, 0.24], yaw: 1.08}
+  - {type: disc, center: [21.48, 24.34], radius: 0.17}
+  - {type: box, center: [35.07, -21.13], size: [0.23, 0.4], yaw: -0.81}
+  - {type: disc, center: [38.26, -27.59], radius: 0.17}
+  - {type: disc, center: [21.56, 9.51], radius: 0.16}
+  - {type: disc, center: [-4.73, -18.02], radius: 0.18}
+  - {type: box, center: [47.21, -22.28], size: [0.24, 0.22], yaw: 0.89}
+  - {type: disc, center: [49.19, -24.11], radius: 0.06}
+  - {type: box, center: [34.34, 23.94], size: [0.2, 0.27], yaw: -0.42}
+  - {type: disc, center: [-3.29, 35.75], radius: 0.16}
+  - {type: box, center: [23.75, -36.87], size: [0.11, 0.27], yaw: 0.73}
+  - {type: box, center: [26.57, -11.58], size: [0.12, 0.1], yaw: 1.48}
+  - {type: box, center: [44.91, -3.15], size: [0.35, 0.14], yaw: -1.24}
+  - {type: disc, center: [23.83, 29.25], radius: 0.12}
+  - {type: disc, center: [11, -3.25], radius: 0.06}
+  - {type: box, center: [43.85, 32.52], size: [0.33, 0.28], yaw: 1.43}
+  - {type: box, center: [59.71, -32.87], size: [0.22, 0.18], yaw: -1.46}
+  - {type: box, center: [8.17, 3.74], size: [0.18, 0.23], yaw: -0.41}
+  - {type: disc, center: [36.41, -17.28], radius: 0.09}
+  - {type: disc, center: [15.95, -28.1], radius: 0.18}
+  - {type: box, center: [2.5, 32.62], size: [0.15, 0.22], yaw: -1.41}
+  - {type: box, center: [2.3, -31.81], size: [0.25, 0.32], yaw: 0.67}
+  - {type: disc, center: [-4.42, 23.2], radius: 0.11}
+  - {type: box, center: [18.93, -14.21], size: [0.11, 0.27], yaw: 1.15}
+  - {type: disc, center: [3.38, 8.65], radius: 0.11}
+  - {type: disc, center: [38.62, -21.42], radius: 0.16}
+  - {type: disc, center: [8.91, -14.89], radius: 0.18}
+  - {type: disc, center: [18.76, -38.41], radius: 0.07}
+  - {type: disc, center: [56.26, 32.48], radius: 0.2}
+  - {type: disc, center: [-3.92, 30.78], radius: 0.18}
+  - {type: box, center: [55.36, -15.11], size: [0.32, 0.21], yaw: -0.32}
+  - {type: box, center: [10.05, -33.16], size: [0.24, 0.37], yaw: -0.51}
+  - {type: disc, center: [11.92, 3.7], radius: 0.19}
+  - {type: box, center: [-5.72, -12.06], size: [0.2, 0.15], yaw: -0.92}
+  - {type: disc, center: [10.98, 31.66], radius: 0.07}
+  - {type: disc, center: [4.47, 37.48], radius: 0.08}
+  - {type: disc, center: [17.92, -27.71], radius: 0.11}
+  - {type: disc, center: [39.64, 12.69], radius: 0.18}
+  - {type: disc, center: [13.98, 16.04], radius: 0.18}
+  - {type: box, center: [57.84, -37.42], size: [0.29, 0.2], yaw: 0.49}
+  - {type: disc, center: [47.94, 10.11], radius: 0.1}
+  - {type: disc, center: [29.84, 22.85], radius: 0.12}
+  - {type: disc, center: [32.92, 8.12], radius: 0.16}
+  - {type: box, center: [5.7, 37.16], size: [0.28, 0.32], yaw: 0.9}
+  - {type: box, center: [49.29, 3.99], size: [0.19, 0.15], yaw: -0.8}
+  - {type: disc, center: [8.11, 27.88], radius: 0.13}
+  - {type: disc, center: [16.4, -10.11], radius: 0.15}
+  - {type: box, center: [55.51, 16.35], size: [0.3, 0.36], yaw: 0.78}
+  - {type: disc, center: [20.27, 17.48], radius: 0.05}
+  - {type: disc, center: [15.47, -19.2], radius: 0.1}
+  - {type: disc, center: [-7.89, -13.28], radius: 0.19}
+  - {type: disc, center: [28.98, 15.27], radius: 0.08}
+  - {type: disc, center: [28.86, -7.83], radius: 0.07}
+  - {type: box, center: [-6.63, -13.15], size: [0.1, 0.35], yaw: 0.62}
+  - {type: box, center: [54.06, -15.92], size: [0.25, 0.26], yaw: -0.18}
+  - {type: disc, center: [25.11, -3.26], radius: 0.16}
+  - {type: box, center: [38.13, -29.62], size: [0.29, 0.14], yaw: 0.3}
+  - {type: disc, center: [57.46, 9.71], radius: 0.14}
+  - {type: disc, center: [56.97, 23.32], radius: 0.12}
+  - {type: box, center: [29.25, -5.94], size: [0.29, 0.25], yaw: 0.64}
+  - {type: disc, center: [6.1, -3.88], radius: 0.16}
+  - {type: box, center: [-4.68, -28.58], size: [0.18, 0.12], yaw: -0.41}
+  - {type: disc, center: [-5.8, -0.58], radius: 0.15}
+  - {type: disc, center: [24.21, 30.62], radius: 0.2}
+  - {type: box, center: [55.37, 18.33], size: [0.34, 0.31], yaw: 1.28}
+  - {type: disc, center: [8.83, 21.27], radius: 0.08}
+  - {type: box, center: [7.73, 14.81], size: [0.25, 0.15], yaw: -0.29}
+  - {type: box, center: [1.76, 15.84], size: [0.13, 0.29], yaw: -0.67}
+  - {type: disc, center: [18.13, 3.79], radius: 0.15}
+  - {type: disc, center: [13.22, 32.9], radius: 0.06}
+  - {type: box, center: [34.77, -31.65], size: [0.13, 0.12], yaw: 0.85}
+  - {type: disc, center: [3.96, 16.69], radius: 0.14}
+  - {type: box, center: [51.21, 31.9], size: [0.3, 0.15], yaw: -0.49}
+  - {type: disc, center: [19.51, 10.56], radius: 0.11}
+  - {type: disc, center: [22.85, 31.79], radius: 0.09}
+  - {type: disc, center: [-0.08, 31.39], radius: 0.14}
+  - {type: disc, center: [25.56, -10.99], radius: 0.14}
+  - {type: disc, center: [-2.12, 4.56], radius: 0.13}
+  - {type: box, center: [24.01, 18.75], size: [0.36, 0.38], yaw: -0.95}
+  - {type: disc, center: [24.46, -5.73], radius: 0.13}
+  - {type: box, center: [14.23, -5.46], size: [0.23, 0.27], yaw: 1.28}
+  - {type: box, center: [-2.98, -29.99], size: [0.15, 0.4], yaw: 0.3}
+  - {type: disc, center: [-3.49, 37.89], radius: 0.12}
+  - {type: box, center: [22.73, -9.04], size: [0.1, 0.17], yaw: -0.87}
+  - {type: disc, center: [11.15, -31.05], radius: 0.19}
+  - {type: box, center: [23.22, -32.33], size: [0.2, 0.3], yaw: 1.17}
+  - {type: box, center: [20.34, 7.16], size: [0.17, 0.14], yaw: -0.32}
+  - {type: box, center: [18.59, -9.8], size: [0.3, 0.27], yaw: -0.64}
+  - {type: box, center: [8.88, 23.34], size: [0.23, 0.17], yaw: 1.3}
+  - {type: box, center: [44.6, -23.59], size: [0.29, 0.25], yaw: -0.92}
+  - {type: disc, center: [-1.02, 27.3], radius: 0.14}
+  - {type: disc, center: [44.9, -32.77], radius: 0.09}
+  - {type: disc, center: [16.86, -3.64], radius: 0.11}
+  - {type: box, center: [-0.52, 12.54], size: [0.3, 0.28], yaw: -1.37}
+  - {type: box, center: [10.77, -24.17], size: [0.27, 0.21], yaw: 1.1}
+  - {type: box, center: [16.25, 39.88], size: [0.15, 0.29], yaw: -0.37}
+  - {type: disc, center: [18.59, -23.14], radius: 0.06}
+  - {type: box, center: [4.04, 34.56], size: [0.16, 0.38], yaw: 0.67}
+  - {type: disc, center: [9.27, 5.1], radius: 0.11}
+  - {type: disc, center: [40.97, 4.21], radius: 0.07}
+  - {type: disc, center: [55.62, 26.62], radius: 0.13}
+  - {type: box, center: [-3.49, 39.22], size: [0.36, 0.26], yaw: -0.98}
+  - {type: disc, center: [31.03, -33.82], radius: 0.14}
+  - {type: disc, center: [5.96, 18.87], radius: 0.11}
+  - {type: box, center: [21.93, 8.24], size: [0.37, 0.12], yaw: -1.49}
+  - {type: box, center: [3.35, -27.83], size: [0.14, 0.35], yaw: 0.05}
+  - {type: disc, center: [30.19, -25.1], radius: 0.2}
+  - {type: disc, center: [8.11, -13.17], radius: 0.1}
+  - {type: box, center: [-8.1, 38.68], size: [0.26, 0.31], yaw: 0.99}
+  - {type: disc, center: [29.39, 3.98], radius: 0.09}
+  - {type: box, center: [23.82, 21], size: [0.35, 0.14], yaw: -0.89}
+  - {type: box, center: [44.05, 27.19], size: [0.24, 0.17], yaw: 0.21}
+  - {type: disc, center: [-7.94, 26.43], radius: 0.12}
+  - {type: disc, center: [35.67, -2.56], radius: 0.07}
+  - {type: disc, center: [51.71, -38.59], radius: 0.05}
+  - {type: disc, center: [33.37, 31.95], radius: 0.07}
+  - {type: disc, center: [52.55, 9.81], radius: 0.19}
+  - {type: disc, center: [-0.83, 39.57], radius: 0.06}
+  - {type: box, center: [23.11, -5.03], size: [0.33, 0.14], yaw: 0.51}
+  - {type: disc, center: [41.44, -15.32], radius: 0.12}
+  - {type: box, center: [8.35, -31.79], size: [0.22, 0.35], yaw: -0.01}
+  - {type: disc, center: [16.82, -12.2], radius: 0.09}
+  - {type: disc, center: [13.34, -34.57], radius: 0.12}
+  - {type: disc, center: [14.48, 36.75], radius: 0.09}
+  - {type: disc, center: [-2.48, 0.64], radius: 0.05}
+  - {type: disc, center: [6, 13.13], radius: 0.13}
+  - {type: disc, center: [22.94, 10], radius: 0.07}
+  - {type: box, center: [43.61, 17.96], size: [0.28, 0.29], yaw: -1.16}
+  - {type: box, center: [0.56, -6.04], size: [0.19, 0.34], yaw: -0.78}
+  - {type: disc, center: [1.48, -6.08], radius: 0.17}
+  - {type: disc, center: [11.71, -6.84], radius: 0.13}
+  - {type: disc, center: [33.72, 38.84], radius: 0.15}
+  - {type: box, center: [25.09, 26.09], size: [0.2, 0.15], yaw: -0.14}
+  - {type: disc, center: [0.2, -36.18], radius: 0.14}
+  - {type: disc, center: [44.53, 9.11], radius: 0.16}
+  - {type: disc, center: [28.22, 25.2], radius: 0.09}
+  - {type: disc, center: [47.73, 4.44], radius: 0.09}
+  - {type: disc, center: [15.12, -29.91], radius: 0.17}
+  - {type: disc, center: [39.69, -39.19], radius: 0.06}
+  - {type: box, center: [23.99, -38.2], size: [0.14, 0.4], yaw: 1.45}
+  - {type: disc, center: [43.99, -33.81], radius: 0.08}
+  - {type: box, center: [12.84, 30.9], size: [0.18, 0.17], yaw: 0.78}
+  - {type: box, center: [-3.76, 22.52], size: [0.11, 0.19], yaw: -1.05}
+  - {type: box, center: [58.31, 27.83], size: [0.15, 0.28], yaw: 0.33}
+  - {type: disc, center: [25.79, -25.15], radius: 0.11}
+  - {type: disc, center: [37.73, 24.77], radius: 0.15}
+  - {type: box, center: [28.94, 29.54], size: [0.36, 0.28], yaw: 0.46}
+  - {type: disc, center: [45.35, -18.16], radius: 0.19}
+  - {type: box, center: [40.89, 13.68], size: [0.13, 0.23], yaw: 1.3}
+  - {type: disc, center: [17.83, -23.99], radius: 0.19}
+  - {type: disc, center: [8.49, 19.43], radius: 0.12}
+  - {type: disc, center: [41.66, -8.76], radius: 0.06}
+  - {type: disc, center: [46.72, 29.16], radius: 0.06}
+  - {type: box, center: [48.99, 33.34], size: [0.24, 0.15], yaw: 0.69}
+  - {type: box, center: [45.79, 16.44], size: [0.37, 0.19], yaw: -1.49}
+  - {type: disc, center: [40.68, -29.37], radius: 0.1}
+  - {type: disc, center: [8.17, -39.37], radius: 0.05}
+  - {type: disc, center: [-4.88, -28.09], radius: 0.15}
+  - {type: box, center: [-0.85, -36.96], size: [0.24, 0.29], yaw: 0.73}
+  - {type: disc, center: [49.48, -5.99], radius: 0.07}
+  - {type: disc, center: [11.36, -29.48], radius: 0.15}
+  - {type: disc, center: [37.32, -19.62], radius: 0.13}
+  - {type: disc, center: [41, -18.86], radius: 0.14}
+  - {type: box, center: [11.97, -36.87], size: [0.12, 0.28], yaw: 1.19}
+  - {type: box, center: [19.3, 5.68], size: [0.16, 0.15], yaw: -0.7}
+  - {type: box, center: [2.63, 21.48], size: [0.4, 0.19], yaw: 1.33}
+  - {type: disc, center: [12.27, 11.02], radius: 0.16}
+  - {type: box, center: [-2.69, 24.93], size: [0.36, 0.17], yaw: -1.07}
+  - {type: box, center: [10.51, -4.38], size: [0.12, 0.36], yaw: 1.15}
+  - {type: disc, center: [50.48, 7.41], radius: 0.08}
+  - {type: disc, center: [35.34, 2.2], radius: 0.14}
+  - {type: disc, center: [-7.4, 18.58], radius: 0.07}
+  - {type: disc, center: [57.42, -5.85], radius: 0.12}
+  - {type: disc, center: [24.55, -38.8], radius: 0.1}
+  - {type: disc, center: [-1.23, -20.32], radius: 0.14}
+  - {type: disc, center: [38.18, 2.75], radius: 0.14}
+  - {type: disc, center: [31.01, 17.39], radius: 0.15}
+  - {type: disc, center: [55.57, 33.26], radius: 0.17}
+  - {type: box, center: [-1.29, -3.6], size: [0.23, 0.25], yaw: 0.94}
+  - {type: disc, center: [9.71, -36.79], radius: 0.12}
+  - {type: box, center: [58.8, 2.25], size: [0.13, 0.23], yaw: -0.86}
+  - {type: disc, center: [50.98, 32.87], radius: 0.2}
+  - {type: box, center: [-8.85, 21.57], size: [0.4, 0.2], yaw: 0.57}
+  - {type: disc, center: [16.3, 23.07], radius: 0.19}
+  - {type: disc, center: [54.98, 29.83], radius: 0.19}
+  - {type: disc, center: [15.54, -24.52], radius: 0.09}
+  - {type: disc, center: [48.52, 3.13], radius: 0.09}
+  - {type: box, center: [3.06, 23.7], size: [0.26, 0.13], yaw: 0.25}
+  - {type: disc, center: [18.64, -24], radius: 0.18}
+  - {type: box, center: [7.36, 14.69], size: [0.35, 0.15], yaw: 1.33}
+  - {type: disc, center: [59.52, 14.79], radius: 0.14}
+  - {type: disc, center: [19.39, 11.59], radius: 0.11}
+  - {type: disc, center: [19.65, -6.3], radius: 0.1}
+  - {type: disc, center: [35.83, 31.07], radius: 0.14}
+  - {type: disc, center: [29.27, 11.79], radius: 0.13}
+  - {type: disc, center: [5.14, 26.05], radius: 0.16}
+  - {type: disc, center: [13.57, -17.91], radius: 0.2}
+  - {type: disc, center: [23.53, 20.35], radius: 0.14}
+  - {type: disc, center: [52.55, 29.67], radius: 0.1}
+  - {type: disc, center: [33.08, 6.38], radius: 0.12}
+  - {type: box, center: [25.7, -22.18], size: [0.28, 0.2], yaw: -0.91}
+  - {type: box, center: [31.96, -27.27], size: [0.1, 0.27], yaw: 0.88}
+  - {type: box, center: [25.39, 31.23], size: [0.2, 0.25], yaw: 0.26}
+  - {type: disc, center: [32.22, 34.44], radius: 0.18}
+  - {type: disc, center: [-3.9, 18.28], radius: 0.2}
+  - {type: disc, center: [56.87, 37.17], radius: 0.07}
+  - {type: disc, center: [9.3, 27.33], radius: 0.08}
+  - {type: disc, center: [0.95, -33.59], radius: 0.14}
+  - {type: box, center: [1.41, -10.19], size: [0.11, 0.27], yaw: 0.88}
+  - {type: box, center: [53.82, -1.72], size: [0.24, 0.16], yaw: 0.48}
+  - {type: disc, center: [-5.88, -17.03], radius: 0.16}
+  - {type: box, center: [-4.58, -27], size: [0.15, 0.27], yaw: 0.86}
+  - {type: disc, center: [27.2, -7.27], radius: 0.15}
+  - {type: box, center: [16.27, 23.47], size: [0.26, 0.29], yaw: -0.05}
+  - {type: disc, center: [5.13, 13.97], radius: 0.18}
+  - {type: disc, center: [33.67, 5.76], radius: 0.11}
+  - {type: disc, center: [46.97, 25.97], radius: 0.18}
+  - {type: box, center: [29.17, -21.73], size: [0.18, 0.4], yaw: -0.11}
+  - {type: disc, center: [46.04, 17.96], radius: 0.15}
+  - {type: disc, center: [31.3, 19.21], radius: 0.16}
+  - {type: disc, center: [2.28, -19.72], radius: 0.2}
+  - {type: disc, center: [1.75, 7.01], radius: 0.15}
+  - {type: disc, center: [-0.2, -11.12], radius: 0.16}
+  - {type: box, center: [4.7, -12.72], size: [0.11, 0.34], yaw: 0.59}
+  - {type: box, center: [53.63, 24.21], size: [0.25, 0.2], yaw: 0.36}
+  - {type: disc, center: [30.12, 39.11], radius: 0.11}
+  - {type: disc, center: [27.98, 20.07], radius: 0.14}
+  - {type: box, center: [2.1, 2.27], size: [0.34, 0.14], yaw: 0.11}
+  - {type: disc, center: [59.94, 13.87], radius: 0.17}
+  - {type: box, center: [22.2, -16.77], size: [0.16, 0.16], yaw: -0.02}
+  - {type: disc, center: [57.35, 17.66], radius: 0.12}
+  - {type: disc, center: [14.39, -26.48], radius: 0.11}
+  - {type: box, center: [6.95, 6.99], size: [0.38, 0.39], yaw: 1.45}
+  - {type: disc, center: [3.68, -22], radius: 0.13}
+  - {type: disc, center: [0.34, 18.94], radius: 0.1}
+  - {type: box, center: [2.32, -22.06], size: [0.38, 0.35], yaw: -1.03}
+  - {type: disc, center: [59.41, -2.12], radius: 0.12}
+  - {type: disc, center: [-3.28, 23.26], radius: 0.1}
+  - {type: box, center: [3.47, -13.69], size: [0.15, 0.29], yaw: 0.97}
+  - {type: box, center: [31.59, 16.88], size: [0.31, 0.31], yaw: -1.03}
+  - {type: box, center: [38.87, -16.05], size: [0.32, 0.24], yaw: 1.35}
+  - {type: disc, center: [10.65, -7.69], radius: 0.14}
+  - {type: box, center: [15.23, -30.18], size: [0.36, 0.18], yaw: -1.02}
+  - {type: disc, center: [13.93, 8.48], radius: 0.09}
+  - {type: box, center: [22.97, -26.98], size: [0.39, 0.33], yaw: 1.09}
+  - {type: disc, center: [41.57, 25.3], radius: 0.14}
+  - {type: box, center: [9.85, 21.53], size: [0.36, 0.11], yaw: -1.5}
+  - {type: disc, center: [41, -12.75], radius: 0.06}
+  - {type: disc, center: [44.69, -15.7], radius: 0.15}
+  - {type: disc, center: [16.98, -5.26], radius: 0.2}
+  - {type: disc, center: [23.16, 16.55], radius: 0.15}
+  - {type: disc, center: [36.56, -13.66], radius: 0.16}
+  - {type: disc, center: [28.67, 39.34], radius: 0.15}
+  - {type: box, center: [25.82, 25.06], size: [0.39, 0.36], yaw: 0.71}
+  - {type: box, center: [6.25, -11.15], size: [0.3, 0.38], yaw: 1.17}
+  - {type: disc, center: [39.88, -7.91], radius: 0.15}
+  - {type: disc, center: [56.79, -24.04], radius: 0.07}
+  - {type: disc, center: [28.11, -23.82], radius: 0.1}
+  - {type: disc, center: [38.18, -11.96], radius: 0.07}
+  - {type: box, center: [51.68, 20.95], size: [0.35, 0.23], yaw: -0.27}
+  - {type: disc, center: [46.01, 21.84], radius: 0.19}
+  - {type: disc, center: [29.87, 20.3], radius: 0.09}
+  - {type: disc, center: [8.12, -17.8], radius: 0.14}
+  - {type: disc, center: [36.15, -26.51], radius: 0.09}
+  - {type: disc, center: [9.86, -11.66], radius: 0.18}
+  - {type: disc, center: [17.55, -37.94], radius: 0.15}
+  - {type: box, center: [27.84, 27.29], size: [0.32, 0.19], yaw: -1.33}
+  - {type: disc, center: [37.22, -21.58], radius: 0.19}
+  - {type: disc, center: [52.89, -12.25], radius: 0.19}
+  - {type: disc, center: [20.78, 2.74], radius: 0.14}
+  - {type: disc, center: [42.85, 35.74], radius: 0.2}
+  - {type: disc, center: [6.07, -8.21], radius: 0.17}
+  - {type: disc, center: [23.23, -26.58], radius: 0.16}
+  - {type: disc, center: [30.94, 20.14], radius: 0.07}
+  - {type: disc, center: [30.37, 3.48], radius: 0.05}
+  - {type: disc, center: [15.41, 11.36], radius: 0.12}
+  - {type: disc, center: [22.04, 7.88], radius: 0.14}
+  - {type: box, center: [26.45, 21.62], size: [0.23, 0.24], yaw: 0.35}
+  - {type: disc, center: [-1.79, 22.66], radius: 0.17}
+  - {type: box, center: [28.79, -22.41], size: [0.3, 0.39], yaw: 1.09}
+  - {type: disc, center: [28.12, 3.75], radius: 0.14}
+  - {type: disc, center: [10.24, -14.35], radius: 0.18}
+  - {type: disc, center: [8.04, 24.35], radius: 0.06}
+  - {type: disc, center: [-2.06, -38.63], radius: 0.09}
+  - {type: box, center: [-2.24, 0.86], size: [0.19, 0.12], yaw: -0.35}
+  - {type: box, center: [11.32, -7.75], size: [0.11, 0.33], yaw: 1.2}
+  - {type: disc, center: [34.03, -1.69], radius: 0.15}
+  - {type: box, center: [53.07, -28.81], size: [0.33, 0.18], yaw: 0.93}
+  - {type: disc, center: [34.24, -34.88], radius: 0.08}
+  - {type: box, center: [-1.56, 8.75], size: [0.14, 0.14], yaw: 0.02}
+  - {type: disc, center: [-5.12, -35.3], radius: 0.14}
+  - {type: disc, center: [21.84, -13.72], radius: 0.2}
+  - {type: box, center: [18.67, -31.73], size: [0.28, 0.36], yaw: -0.22}
+  - {type: disc, center: [29.25, 39.92], radius: 0.09}
+  - {type: disc, center: [23.64, 36.53], radius: 0.13}
+  - {type: disc, center: [32.32, 37.42], radius: 0.05}
+  - {type: disc, center: [-6.6, 9.08], radius: 0.07}
+  - {type: disc, center: [5.43, 18.37], radius: 0.14}
+  - {type: box, center: [27.81, -15.09], size: [0.24, 0.37], yaw: 1.13}
+  - {type: box, center: [26.69, 22.65], size: [0.23, 0.22], yaw: -0.64}
+  - {type: box, center: [28.05, 10.77], size: [0.25, 0.22], yaw: 0.43}
+  - {type: disc, center: [15.13, 38.21], radius: 0.09}
+  - {type: disc, center: [39.31, -39.34], radius: 0.06}
+  - {type: disc, center: [52.96, -10.24], radius: 0.17}
+  - {type: box, center: [41.85, -7.26], size: [0.33, 0.27], yaw: 0.24}
+  - {type: disc, center: [26.74, -27.6], radius: 0.1}
+  - {type: box, center: [-1.52, 19.73], size: [0.12, 0.2], yaw: -0.41}
+  - {type: box, center: [23.61, 24.82], size: [0.11, 0.12], yaw: -0.6}
+  - {type: disc, center: [10.92, -17], radius: 0.18}
+  - {type: disc, center: [-7.63, -0.75], radius: 0.14}
+  - {type: box, center: [22.62, -11.25], size: [0.13, 0.19], yaw: -0.34}
+  - {type: box, center: [49.94, -29.96], size: [0.25, 0.31], yaw: -0.7}
+  - {type: disc, center: [59.87, 39.29], radius: 0.15}
+  - {type: disc, center: [-3.48, -24.98], radius: 0.08}
+  - {type: box, center: [43.67, -14.79], size: [0.25, 0.11], yaw: -0.55}
+  - {type: disc, center: [9.46, -11.7], radius: 0.07}
+  - {type: box, center: [16.82, -1.78], size: [0.38, 0.2], yaw: -0.91}
+  - {type: disc, center: [2.6, -19.79], radius: 0.13}
+  - {type: disc, center: [38.55, -15.52], radius: 0.1}
+  - {type: box, center: [15.86, -29.81], size: [0.26, 0.23], yaw: 1.48}
+  - {type: disc, center: [17.86, -26.12], radius: 0.16}
+  - {type: disc, center: [14.14, -5.45], radius: 0.15}
+  - {type: disc, center: [49.82, -30.09], radius: 0.17}
+  - {type: box, center: [42.24, -39.15], size: [0.3, 0.26], yaw: 0.32}
+  - {type: disc, center: [40.23, -37.37], radius: 0.11}
+  - {type: box, center: [17.44, 1.88], size: [0.34, 0.14], yaw: 0}
+  - {type: box, center: [50.59, 15.57], size: [0.14, 0.16], yaw: -1.5}
+  - {type: disc, center: [49.25, -29.91], radius: 0.16}
+  - {type: box, center: [23.4, -20.27], size: [0.24, 0.31], yaw: -0.82}
+  - {type: box, center: [28.75, 14.35], size: [0.31, 0.36], yaw: 1.18}
+  - {type: disc, center: [56.32, -33.21], radius: 0.07}
+  - {type: disc, center: [-4.37, 13.04], radius: 0.18}
+  - {type: box, center: [53.99, -24.75], size: [0.12, 0.32], yaw: 0.97}
+  - {type: disc, center: [55.52, -6.27], radius: 0.2}
+  - {type: disc, center: [10.65, 22.48], radius: 0.07}
+  - {type: box, center: [58.79, -21.99], size: [0.1, 0.25], yaw: -0.95}
+  - {type: disc, center: [49.19, 16.86], radius: 0.17}
+  - {type: disc, center: [-6.74, 6.93], radius: 0.12}
+  - {type: box, center: [41.55, 17.4], size: [0.23, 0.31], yaw: 0.35}
+  - {type: box, center: [24.46, -27.37], size: [0.12, 0.31], yaw: -0.92}
+  - {type: box, center: [44.52, -6.67], size: [0.16, 0.35], yaw: -0.65}
+  - {type: disc, center: [35.38, -32.41], radius: 0.09}
+  - {type: box, center: [5.7, 32.36], size: [0.24, 0.4], yaw: -0.92}
+  - {type: box, center: [57.45, 36.99], size: [0.26, 0.14], yaw: -0.87}
+  - {type: disc, center: [17.54, -14.15], radius: 0.15}
+  - {type: disc, center: [-5.47, 23.62], radius: 0.06}
+  - {type: disc, center: [58.96, -16.16], radius: 0.2}
+  - {type: disc, center: [17.19, -4.55], radius: 0.12}
+  - {type: disc, center: [-0.03, -21.24], radius: 0.13}
+  - {type: disc, center: [18.95, 33.84], radius: 0.06}
+  - {type: disc, center: [25.69, 24.59], radius: 0.07}
+  - {type: box, center: [43.81, 5.59], size: [0.33, 0.32], yaw: -0.25}
+  - {type: disc, center: [44.87, 22.91], radius: 0.1}
+  - {type: disc, center: [57.82, 39.76], radius: 0.05}
+  - {type: box, center: [19.61, 27.98], size: [0.16, 0.21], yaw: -1.17}
+  - {type: disc, center: [43.61, -1.62], radius: 0.1}
+  - {type: disc, center: [46.8, 2.62], radius: 0.18}
+  - {type: box, center: [51.92, -17.42], size: [0.24, 0.25], yaw: -0.21}
+  - {type: box, center: [-2.24, -12.66], size: [0.24, 0.17], yaw: 0.29}
+  - {type: disc, center: [58.86, 4.91], radius: 0.2}
+  - {type: disc, center: [48.63, 13.87], radius: 0.17}
+  - {type: disc, center: [45.42, 25.27], radius: 0.1}
+  - {type: disc, center: [18.98, 15.88], radius: 0.13}
+  - {type: disc, center: [-9.5, 5.06], radius: 0.19}
+  - {type: disc, center: [22.15, 30.71], radius: 0.17}
+  - {type: disc, center: [16.16, -11.28], radius: 0.18}
+  - {type: box, center: [18.4, 26.26], size: [0.39, 0.15], yaw: -1.5}
+  - {type: disc, center: [6.05, -24.12], radius: 0.1}
+  - {type: box, center: [28.21, 27.5], size: [0.26, 0.21], yaw: -0.74}
+  - {type: box, center: [47.94, 36.09], size: [0.12, 0.14], yaw: -0.03}
+  - {type: disc, center: [27.2, -14.94], radius: 0.11}
+  - {type: disc, center: [33.85, -14.82], radius: 0.17}
+  - {type: box, center: [20.85, -3.13], size: [0.3, 0.14], yaw: -1.09}
+  - {type: disc, center: [19.34, 4.33], radius: 0.08}
+  - {type: box, center: [9.22, 11.51], size: [0.3, 0.23], yaw: 0.03}
+  - {type: disc, center: [21.5, -29.37], radius: 0.16}
+  - {type: disc, center: [3.54, -5.64], radius: 0.13}
+  - {type: box, center: [-0.87, 15.65], size: [0.29, 0.37], yaw: -0.94}
+  - {type: disc, center: [55.91, 16.42], radius: 0.06}
+  - {type: disc, center: [37.43, -35.03], radius: 0.19}
+  - {type: disc, center: [-9.99, -30.38], radius: 0.13}
+  - {type: disc, center: [47.72, 19.7], radius: 0.12}
+  - {type: disc, center: [4.35, -11.62], radius: 0.12}
+  - {type: disc, center: [31.22, -2.86], radius: 0.09}
+  - {type: box, center: [9.79, -31.74], size: [0.33, 0.15], yaw: -0.5}
+  - {type: disc, center: [49.72, 5.79], radius: 0.08}
+  - {type: disc, center: [25.31, 27.53], radius: 0.19}
+  - {type: disc, center: [-3.36, 13.9], radius: 0.16}
+  - {type: box, center: [4.82, -25.36], size: [0.13, 0.11], yaw: 1.33}
+  - {type: box, center: [45.18, 34.28], size: [0.31, 0.14], yaw: -0.9}
+  - {type: box, center: [21.67, 36.31], size: [0.11, 0.26], yaw: -1.06}
+  - {type: box, center: [41.19, 6.2], size: [0.32, 0.32], yaw: 0.92}
+  - {type: box, center: [43.44, 25.63], size: [0.18, 0.34], yaw: -1.3}
+  - {type: box, center: [18.35, 32.9], size: [0.26, 0.4], yaw: -0.62}
+  - {type: disc, center: [52.86, 16.63], radius: 0.1}
+  - {type: disc, center: [19.67, -12.45], radius: 0.16}
+  - {type: disc, center: [43.21, 28.48], radius: 0.07}
+  - {type: disc, center: [20.23, 18.24], radius: 0.17}
+  - {type: box, center: [19.64, 7.11], size: [0.31, 0.23], yaw: 0.62}
+  - {type: disc, center: [59.21, 32.27], radius: 0.14}
+  - {type: box, center: [33.17, 25.42], size: [0.19, 0.13], yaw: -0.93}
+  - {type: disc, center: [12.16, -17.41], radius: 0.13}
+  - {type: disc, center: [30.77, -38.43], radius: 0.1}
+  - {type: disc, center: [14.26, 15.06], radius: 0.16}
+  - {type: disc, center: [24.74, 22.69], radius: 0.06}
+  - {type: disc, center: [41.78, -19.53], radius: 0.05}
+  - {type: disc, center: [29.84, -22.96], radius: 0.2}
+  - {type: disc, center: [27.83, 6.23], radius: 0.2}
+  - {type: disc, center: [19.39, 13.63], radius: 0.12}
+  - {type: disc, center: [1.06, -24.04], radius: 0.14}
+  - {type: box, center: [2.1, -36.71], size: [0.31, 0.1], yaw: -0.94}
+  - {type: disc, center: [15.06, -28.43], radius: 0.13}
+  - {type: disc, center: [6, -5.97], radius: 0.08}
+  - {type: box, center: [33.97, -32.62], size: [0.24, 0.21], yaw: -0.89}
+  - {type: disc, center: [18.86, 7.93], radius: 0.07}
+  - {type: disc, center: [33.23, 20.25], radius: 0.08}
+  - {type: box, center: [32.88, 18.42], size: [0.34, 0.25], yaw: -1.35}
+  - {type: disc, center: [30.41, -27.03], radius: 0.08}
+  - {type: disc, center: [-9.04, 2.72], radius: 0.12}
+  - {type: disc, center: [17, 10.89], radius: 0.1}
+  - {type: disc, center: [31.85, 19.27], radius: 0.08}
+  - {type: disc, center: [11.54, -21.33], radius: 0.18}
+  - {type: disc, center: [56.19, -11], radius: 0.15}
+  - {type: disc, center: [19.01, 34.59], radius: 0.13}
+  - {type: box, center: [56.24, 16.77], size: [0.25, 0.4], yaw: 1.2}
+  - {type: disc, center: [28.25, -22.54], radius: 0.08}
+  - {type: box, center: [14.26, -7.56], size: [0.11, 0.16], yaw: 1.44}
+  - {type: box, center: [26.44, 5.34], size: [0.34, 0.35], yaw: 0.59}
+  - {type: disc, center: [23.65, 9.79], radius: 0.18}
+  - {type: disc, center: [26.12, 38.83], radius: 0.08}
+  - {type: disc, center: [36.88, -8.93], radius: 0.07}
+  - {type: disc, center: [40.32, 26.75], radius: 0.19}
+  - {type: disc, center: [46.01, 12.59], radius: 0.19}
+  - {type: box, center: [36.97, 4.04], size: [0.14, 0.36], yaw: 1.32}
+  - {type: disc, center: [8.27, 19.01], radius: 0.14}
+  - {type: box, center: [18.76, -14.35], size: [0.24, 0.28], yaw: 1.14}
+  - {type: box, center: [11.69, -10.46], size: [0.13, 0.37], yaw: 0.97}
+  - {type: disc, center: [30.78, -8.83], radius: 0.19}
+  - {type: disc, center: [29.04, -11.55], radius: 0.08}
+  - {type: box, center: [34.03, -14.92], size: [0.25, 0.33], yaw: -0.89}
+  - {type: box, center: [11.18, -2.52], size: [0.11, 0.2], yaw: 0.78}
+  - {type: disc, center: [-7.48, 33.68], radius: 0.08}
+  - {type: disc, center: [-5.44, 39.84], radius: 0.08}
+  - {type: box, center: [30.36, 14.66], size: [0.33, 0.37], yaw: 0.63}
+  - {type: box, center: [27.54, -33.32], size: [0.11, 0.3], yaw: 1.18}
+  - {type: disc, center: [12.31, -18.15], radius: 0.14}
+  - {type: disc, center: [32.12, 28.39], radius: 0.1}
+  - {type: box, center: [39.94, 38.22], size: [0.31, 0.16], yaw: -0.91}
+  - {type: box, center: [38.4, -12.9], size: [0.39, 0.28], yaw: -0.75}
+  - {type: box, center: [34.82, 32.58], size: [0.39, 0.23], yaw: 1.06}
+  - {type: box, center: [9.25, 4.63], size: [0.11, 0.27], yaw: 1.24}
+  - {type: disc, center: [43.74, 29.87], radius: 0.11}
+  - {type: disc, center: [26.38, 21.58], radius: 0.07}
+  - {type: box, center: [1.22, -33.29], size: [0.2, 0.18], yaw: 0.05}
+  - {type: disc, center: [46.02, -32.23], radius: 0.2}
+  - {type: disc, center: [54.95, 35.35], radius: 0.08}
+  - {type: disc, center: [16.4, -15.47], radius: 0.13}
+  - {type: box, center: [36.61, -12.03], size: [0.39, 0.28], yaw: 0.84}
+  - {type: box, center: [16, 11.38], size: [0.34, 0.14], yaw: -1.5}
+  - {type: disc, center: [15.52, -33.68], radius: 0.08}
+  - {type: disc, center: [6.92, 19.65], radius: 0.16}
+  - {type: box, center: [42.24, 33.68], size: [0.24, 0.39], yaw: -0.88}
+  - {type: disc, center: [17.17, -22.94], radius: 0.1}
+  - {type: box, center: [45.02, -6.49], size: [0.4, 0.36], yaw: -0.49}
+  - {type: box, center: [47.99, -13.52], size: [0.32, 0.16], yaw: -0.92}
+  - {type: disc, center: [47.13, 15.45], radius: 0.14}
+  - {type: disc, center: [12.05, 13.54], radius: 0.15}
+  - {type: box, center: [57.43, 4.95], size: [0.22, 0.22], yaw: 1}
+  - {type: box, center: [54.18, -35.55], size: [0.27, 0.38], yaw: 0.82}
+  - {type: disc, center: [-1.33, -23.23], radius: 0.18}
+  - {type: disc, center: [25.22, -6.9], radius: 0.08}
+  - {type: disc, center: [14.82, -19.74], radius: 0.19}
+  - {type: box, center: [53.97, -32.25], size: [0.23, 0.16], yaw: 0.29}
+  - {type: disc, center: [0, 2.35], radius: 0.17}
+  - {type: disc, center: [15.97, 14.42], radius: 0.16}
+  - {type: disc, center: [17.03, 1.63], radius: 0.12}
+  - {type: disc, center: [5.36, -22.66], radius: 0.05}
+  - {type: disc, center: [-0.03, 14.95], radius: 0.19}
+  - {type: disc, center: [33.13, 36.97], radius: 0.15}
+  - {type: disc, center: [-8.27, -26.51], radius: 0.06}
+  - {type: box, center: [20.19, 21.81], size: [0.4, 0.37], yaw: -0.11}
+  - {type: disc, center: [11.23, 22.16], radius: 0.18}
+  - {type: box, center: [40.82, 17.83], size: [0.38, 0.25], yaw: 1.31}
+  - {type: box, center: [31.3, 20.5], size: [0.11, 0.36], yaw: 0.79}
+  - {type: box, center: [3.99, 7.08], size: [0.13, 0.29], yaw: -1.24}
+  - {type: disc, center: [52.53, -8.81], radius: 0.08}
+  - {type: box, center: [3.6, 15.91], size: [0.4, 0.36], yaw: 0.48}
+  - {type: disc, center: [29.98, -4.44], radius: 0.2}
+  - {type: box, center: [2.05, 29.03], size: [0.13, 0.3], yaw: 1.29}
+  - {type: disc, center: [43.72, 14.85], radius: 0.11}
+  - {type: box, center: [23.7, -16.5], size: [0.13, 0.24], yaw: 1.05}
+  - {type: disc, center: [18.03, 17.88], radius: 0.1}
+  - {type: disc, center: [29.29, 21.44], radius: 0.12}
+  - {type: disc, center: [43.77, 5.16], radius: 0.2}
+  - {type: disc, center: [51.29, -15.68], radius: 0.18}
+  - {type: disc, center: [24.87, -4.47], radius: 0.17}
+  - {type: box, center: [43.85, 16.03], size: [0.19, 0.29], yaw: -1.42}
+  - {type: disc, center: [-3.37, 17.88], radius: 0.08}
+  - {type: disc, center: [21.52, 36.65], radius: 0.12}
+  - {type: disc, center: [15.55, -16.12], radius: 0.16}
+  - {type: disc, center: [27.81, 22.28], radius: 0.07}
+  - {type: box, center: [0.81, 20.42], size: [0.19, 0.29], yaw: -0.85}
+  - {type: disc, center: [8.23, 33.52], radius: 0.09}
+  - {type: disc, center: [52.2, 13.13], radius: 0.06}
+  - {type: disc, center: [23.8, 11.48], radius: 0.19}
+  - {type: disc, center: [5.07, -34.18], radius: 0.07}
+  - {type: box, center: [5.35, -13.22], size: [0.18, 0.13], yaw: -1.23}
+  - {type: disc, center: [27.89, -28.84], radius: 0.12}
+  - {type: disc, center: [11.56, 12.54], radius: 0.15}
+  - {type: disc, center: [32.63, 14.24], radius: 0.08}
+  - {type: disc, center: [-0.28, -25.32], radius: 0.08}
+  - {type: disc, center: [43.69, -29.24], radius: 0.12}
+  - {type: disc, center: [54.35, 5.19], radius: 0.16}
+  - {type: box, center: [3, -25.05], size: [0.25, 0.24], yaw: -0.78}
+  - {type: box, center: [10.3, -5.87], size: [0.36, 0.3], yaw: 1.37}
+  - {type: box, center: [37.41, 22.16], size: [0.15, 0.38], yaw: -0.38}
+  - {type: box, center: [2.96, 2.91], size: [0.14, 0.16], yaw: 0.98}
+  - {type: box, center: [34.17, -11.51], size: [0.12, 0.34], yaw: 0.37}
+  - {type: disc, center: [30.27, -19.52], radius: 0.17}
+  - {type: disc, center: [43.11, 30.12], radius: 0.16}
+  - {type: disc, center: [5.61, 37.36], radius: 0.17}
+  - {type: box, center: [-8.45, 20.66], size: [0.25, 0.12], yaw: -0.89}
+  - {type: box, center: [12, 27.29], size: [0.26, 0.25], yaw: -0.11}
+  - {type: disc, center: [28.77, 14.76], radius: 0.11}
+  - {type: box, center: [21.95, -11.06], size: [0.21, 0.26], yaw: 0.06}
+  - {type: disc, center: [49.97, -29.73], radius: 0.05}
+  - {type: disc, center: [13.44, -17.85], radius: 0.15}
+  - {type: box, center: [8.73, -9.26], size: [0.26, 0.36], yaw: -0.23}
+  - {type: box, center: [28.01, -27.26], size: [0.31, 0.24], yaw: 0.62}
+  - {type: box, center: [57.33, 4.23], size: [0.27, 0.39], yaw: -0.5}
+  - {type: box, center: [45.31, 6.75], size: [0.32, 0.11], yaw: -1.44}
+  - {type: disc, center: [39.67, -6.13], radius: 0.1}
+  - {type: box, center: [31.23, -15.78], size: [0.39, 0.33], yaw: 0.48}
+  - {type: disc, center: [-7.49, -25.88], radius: 0.08}
+  - {type: disc, center: [51.12, 15.91], radius: 0.16}
+  - {type: box, center: [3.1, 27.96], size: [0.31, 0.29], yaw: -0.94}
+  - {type: disc, center: [-5.42, 38.46], radius: 0.06}
+  - {type: disc, center: [18.93, 3.72], radius: 0.05}
+  - {type: box, center: [5.01, -32.11], size: [0.39, 0.16], yaw: 0.07}
+  - {type: disc, center: [46.11, -28.73], radius: 0.18}
+  - {type: disc, center: [46.08, -3.01], radius: 0.17}
+  - {type: disc, center: [11.18, -3.32], radius: 0.18}
+  - {type: disc, center: [43.71, -11.12], radius: 0.08}
+  - {type: box, center: [59.26, -23.41], size: [0.35, 0.39], yaw: 0.44}
+  - {type: box, center: [-6.43, -25.43], size: [0.12, 0.21], yaw: 0.05}
+  - {type: box, center: [44.79, -30.02], size: [0.12, 0.23], yaw: -1.03}
+  - {type: disc, center: [0.31, -5.09], radius: 0.06}
+  - {type: box, center: [54.19, -33.91], size: [0.28, 0.35], yaw: -0.89}
+  - {type: disc, center: [-5.13, 27.57], radius: 0.07}
+  - {type: disc, center: [22.89, -36.9], radius: 0.16}
+  - {type: box, center: [43.08, 3.05], size: [0.32, 0.28], yaw: 0.24}
+  - {type: disc, center: [18.57, 32.35], radius: 0.13}
+  - {type: disc, center: [-7.86, 16.64], radius: 0.13}
+  - {type: box, center: [14.07, -13.94], size: [0.12, 0.27], yaw: -1.47}
+  - {type: box, center: [50.05, -23.62], size: [0.37, 0.25], yaw: 0.64}
+  - {type: box, center: [41.98, 8.41], size: [0.15, 0.12], yaw: 1.1}
+  - {type: box, center: [15.58, -27.07], size: [0.39, 0.16], yaw: 1.1}
+  - {type: box, center: [49.71, -9.65], size: [0.13, 0.18], yaw: 1.17}
+  - {type: disc, center: [35.65, -3.75], radius: 0.08}
+  - {type: box, center: [24.22, -39.07], size: [0.26, 0.27], yaw: -0.85}
+  - {type: box, center: [27.88, -18.36], size: [0.11, 0.32], yaw: -0.38}
+  - {type: box, center: [29.74, 30.07], size: [0.18, 0.1], yaw: 0.85}
+  - {type: disc, center: [24, -38.52], radius: 0.17}
+  - {type: disc, center: [3.73, -5.04], radius: 0.14}
+  - {type: box, center: [-8.18, -16.33], size: [0.38, 0.14], yaw: -1.18}
+  - {type: disc, center: [21.44, 21.11], radius: 0.2}
+  - {type: box, center: [55.69, -6.24], size: [0.3, 0.11], yaw: 0.52}
+  - {type: box, center: [-1.58, 20.33], size: [0.21, 0.24], yaw: -0.79}
+  - {type: disc, center: [48.33, 5.46], radius: 0.12}
+  - {type: box, center: [10.23, -12.09], size: [0.39, 0.15], yaw: 0.2}
+  - {type: disc, center: [-0.49, -18.17], radius: 0.13}
+  - {type: disc, center: [-0.9, 3.79], radius: 0.06}
+  - {type: box, center: [52.36, -24.25], size: [0.16, 0.26], yaw: -0.06}
+  - {type: box, center: [37.91, 27.73], size: [0.31, 0.24], yaw: 0.68}
+  - {type: box, center: [-9.59, -39.11], size: [0.26, 0.29], yaw: -0.97}
+  - {type: disc, center: [14.95, 34.63], radius: 0.14}
+  - {type: box, center: [41.93, -29.07], size: [0.33, 0.37], yaw: -0.04}
+  - {type: disc, center: [14.77, 11.51], radius: 0.08}
+  - {type: disc, center: [-9.49, 3.61], radius: 0.05}
+  - {type: box, center: [38.16, -5.33], size: [0.24, 0.15], yaw: -0.97}
+  - {type: box, center: [15.63, -10.33], size: [0.12, 0.22], yaw: 0.21}
+  - {type: disc, center: [-6.29, 11.06], radius: 0.09}
+  - {type: disc, center: [58.31, 21.82], radius: 0.2}
+  - {type: disc, center: [49.68, 32.62], radius: 0.05}
+  - {type: disc, center: [-6.55, -24.04], radius: 0.05}
+  - {type: disc, center: [53.58, 11.46], radius: 0.07}
+  - {type: box, center: [46.49, 22.02], size: [0.16, 0.33], yaw: 1.43}
+  - {type: disc, center: [18.62, -11.62], radius: 0.07}
+  - {type: box, center: [15.13, -12.74], size: [0.37, 0.13], yaw: 0.87}
+  - {type: box, center: [40, -14.03], size: [0.35, 0.27], yaw: -0.49}
+  - {type: disc, center: [54.12, -6.68], radius: 0.13}
+  - {type: box, center: [29.92, -9.06], size: [0.28, 0.15], yaw: 1.14}
+  - {type: box, center: [9.27, -35.61], size: [0.29, 0.11], yaw: 0.09}
+  - {type: box, center: [8.96, 22.15], size: [0.29, 0.37], yaw: 0.94}
+  - {type: box, center: [-8.2, 30.8], size: [0.2, 0.22], yaw: 0.96}
+  - {type: disc, center: [30.72, 12.05], radius: 0.12}
+  - {type: box, center: [48.67, -13.3], size: [0.29, 0.15], yaw: 0.73}
+  - {type: disc, center: [-1.09, -20.83], radius: 0.11}
+  - {type: box, center: [10.06, 25.75], size: [0.23, 0.28], yaw: -1.05}
+  - {type: disc, center: [27.2, 21.05], radius: 0.07}
+  - {type: box, center: [8.12, 18.78], size: [0.18, 0.13], yaw: -1.09}
+  - {type: disc, center: [40.74, -23.13], radius: 0.15}
+  - {type: disc, center: [12.41, -20.62], radius: 0.13}
+  - {type: disc, center: [54.06, 37.52], radius: 0.17}
+  - {type: box, center: [47.1, 38.02], size: [0.2, 0.3], yaw: -1.25}
+  - {type: disc, center: [59.82, 22.8], radius: 0.16}
+  - {type: disc, center: [-4.65, -25.08], radius: 0.11}
+  - {type: box, center: [4.02, -30.07], size: [0.33, 0.25], yaw: -0.36}
+  - {type: box, center: [30.17, 4.08], size: [0.17, 0.26], yaw: -0.86}
+  - {type: box, center: [43.84, -34.23], size: [0.19, 0.21], yaw: 0.4}
+  - {type: disc, center: [59.14, -14.75], radius: 0.17}
+  - {type: disc, center: [24.75, -26.37], radius: 0.1}
+  - {type: disc, center: [27.27, 15.05], radius: 0.13}
+  - {type: disc, center: [40.79, 7.09], radius: 0.19}
+  - {type: disc, center: [22.73, 37.64], radius: 0.19}
+  - {type: box, center: [35.72, -4.9], size: [0.16, 0.19], yaw: 0.01}
+  - {type: box, center: [26.06, -6.55], size: [0.2, 0.17], yaw: -0.1}
+  - {type: disc, center: [15.8, 35.72], radius: 0.17}
+  - {type: disc, center: [14.69, -7.49], radius: 0.17}
+  - {type: box, center: [-3.3, 31.35], size: [0.39, 0.17], yaw: 0.38}
+  - {type: disc, center: [-1.66, 34.04], radius: 0.17}
+  - {type: box, center: [12.37, -32.27], size: [0.33, 0.17], yaw: -0.12}
+  - {type: box, center: [5.82, -32.09], size: [0.33, 0.35], yaw: 0.7}
+  - {type: disc, center: [0.52, 8.1], radius: 0.1}
+  - {type: disc, center: [7.76, 23.44], radius: 0.14}
+  - {type: disc, center: [44.86, -28.65], radius: 0.09}
+  - {type: disc, center: [48.7, 28.5], radius: 0.14}
+  - {type: disc, center: [9.5, 5.46], radius: 0.14}
+  - {type: disc, center: [9.8, 18.52], radius: 0.17}
+  - {type: box, center: [19.33, -17.9], size: [0.12, 0.3], yaw: -0.3}
+  - {type: disc, center: [18.24, 23.89], radius: 0.11}
+  - {type: box, center: [32.59, 20.31], size: [0.14, 0.38], yaw: -1.24}
+  - {type: disc, center: [5.04, 28.92], radius: 0.12}
+  - {type: disc, center: [13.24, -15.11], radius: 0.13}
+  - {type: disc, center: [17.31, -24.93], radius: 0.09}
+  - {type: disc, center: [18.01, 8.88], radius: 0.09}
+  - {type: box, center: [2.1, -23.2], size: [0.26, 0.2], yaw: -0.27}
+  - {type: disc, center: [4.56, 30.66], radius: 0.08}
+  - {type: disc, center: [16.92, 8.87], radius: 0.07}
+  - {type: box, center: [20.57, -16.65], size: [0.12, 0.35], yaw: -1.03}
+  - {type: box, center: [38.02, -11.28], size: [0.24, 0.39], yaw: -0.92}
+  - {type: box, center: [42.56, -39.74], size: [0.25, 0.14], yaw: 0.67}
+  - {type: disc, center: [12.22, -2.75], radius: 0.08}
+  - {type: disc, center: [29.21, -32.16], radius: 0.19}
+  - {type: disc, center: [11.46, 11.82], radius: 0.08}
+  - {type: disc, center: [17.21, 14.64], radius: 0.08}
+  - {type: box, center: [4.6, 37.6], size: [0.26, 0.29], yaw: 1.31}
+  - {type: disc, center: [2.32, 15.91], radius: 0.12}
+  - {type: disc, center: [32.8, 27.91], radius: 0.11}
+  - {type: box, center: [42.04, -29.7], size: [0.26, 0.22], yaw: -1.2}
+  - {type: disc, center: [53.62, -18.37], radius: 0.07}
+  - {type: disc, center: [41.95, -8.5], radius: 0.1}
+  - {type: disc, center: [36.7, 6.52], radius: 0.18}
+  - {type: disc, center: [-9.81, 8.27], radius: 0.15}
+  - {type: disc, center: [18.93, 10.64], radius: 0.15}
+  - {type: disc, center: [59.99, -5.79], radius: 0.07}
+  - {type: disc, center: [-2.99, 25.61], radius: 0.15}
+  - {type: disc, center: [57.69, -37.93], radius: 0.16}
+  - {type: disc, center: [47.07, -18.81], radius: 0.05}
+  - {type: disc, center: [17.33, 3.1], radius: 0.07}
+  - {type: disc, center: [-8, -7.68], radius: 0.07}
+  - {type: disc, center: [41.23, 24.74], radius: 0.13}
+  - {type: disc, center: [-0.91, -30.23], radius: 0.1}
+  - {type: box, center: [21.91, -38.76], size: [0.11, 0.36], yaw: -0.82}
+  - {type: disc, center: [34.66, -7.34], radius: 0.13}
+  - {type: disc, center: [27.07, 12.47], radius: 0.05}
+  - {type: box, center: [27.45, 3.97], size: [0.4, 0.37], yaw: -0.47}
+  - {type: disc, center: [43.45, 39.45], radius: 0.16}
+  - {type: box, center: [37.59, 6.87], size: [0.23, 0.37], yaw: 1.48}
+  - {type: disc, center: [17.29, -21.34], radius: 0.2}
+  - {type: box, center: [55.62, -21.69], size: [0.25, 0.19], yaw: 0.14}
+  - {type: disc, center: [-2.18, -28.98], radius: 0.14}
+  - {type: box, center: [40.37, -24.85], size: [0.26, 0.28], yaw: 0.71}
+  - {type: box, center: [48.32, 34.12], size: [0.31, 0.29], yaw: 0.88}
+  - {type: box, center: [5.75, -9.36], size: [0.21, 0.29], yaw: -1.2}
+  - {type: disc, center: [57.08, -5.5], radius: 0.15}
+  - {type: box, center: [16.5, -39.48], size: [0.19, 0.26], yaw: -0.23}
+  - {type: disc, center: [14.01, 29.77], radius: 0.15}
+  - {type: box, center: [4.87, 39.32], size: [0.35, 0.35], yaw: 0.93}
+  - {type: disc, center: [28.29, -2.6], radius: 0.13}
+  - {type: box, center: [7.55, -39.54], size: [0.22, 0.1], yaw: 1.08}
+  - {type: disc, center: [11.31, 31.3], radius: 0.08}
+  - {type: box, center: [17.32, -12.34], size: [0.29, 0.12], yaw: -1.02}
+  - {type: disc, center: [54.66, -29.74], radius: 0.16}
+  - {type: disc, center: [12.97, 11.93], radius: 0.1}
+  - {type: box, center: [19.6, -38.62], size: [0.18, 0.32], yaw: -0.93}
+  - {type: disc, center: [21.93, 28.39], radius: 0.12}
+  - {type: disc, center: [32.13, -8.7], radius: 0.16}
+  - {type: disc, center: [40.31, -36.69], radius: 0.06}
+  - {type: disc, center: [50.06, 25.96], radius: 0.16}
+  - {type: disc, center: [54.25, -7.18], radius: 0.15}
+  - {type: box, center: [14.24, 8.36], size: [0.31, 0.12], yaw: -1.26}
+  - {type: disc, center: [24.79, 21.83], radius: 0.12}
+  - {type: box, center: [3.36, 12.57], size: [0.17, 0.22], yaw: 0.03}
+  - {type: disc, center: [1.76, -21.61], radius: 0.06}
+  - {type: disc, center: [44.05, 9.92], radius: 0.09}
+  - {type: disc, center: [19.45, 37.27], radius: 0.06}
+  - {type: disc, center: [-8.38, 8.44], radius: 0.19}
+  - {type: disc, center: [-8.93, -3.99], radius: 0.12}
+  - {type: disc, center: [14.7, 13.33], radius: 0.16}
+  - {type: box, center: [2.95, 3.34], size: [0.15, 0.26], yaw: -0.49}
+  - {type: disc, center: [50.53, 25.81], radius: 0.17}
+  - {type: box, center: [43.59, 2.71], size: [0.24, 0.23], yaw: 0.32}
+  - {type: box, center: [55.52, 29.92], size: [0.26, 0.38], yaw: 0.93}
+  - {type: box, center: [17.12, 33.11], size: [0.35, 0.34], yaw: 0.89}
+  - {type: disc, center: [-4.26, 23.24], radius: 0.08}
+  - {type: disc, center: [54.47, -15.23], radius: 0.2}
+  - {type: disc, center: [19.96, 38.45], radius: 0.16}
+  - {type: box, center: [20.62, 18.4], size: [0.13, 0.12], yaw: -1}
+  - {type: disc, center: [2.63, -15.85], radius: 0.18}
+  - {type: disc, center: [-2.92, -33.35], radius: 0.1}
+  - {type: disc, center: [13.04, 34.76], radius: 0.12}
+  - {type: disc, center: [50.32, 18.43], radius: 0.2}
+  - {type: disc, center: [10.2, 3.74], radius: 0.19}
+  - {type: disc, center: [54.03, -37.57], radius: 0.15}
+  - {type: box, center: [45.53, -4.81], size: [0.4, 0.4], yaw: -1.1}
+  - {type: box, center: [-4.11, 6.34], size: [0.31, 0.26], yaw: 0.76}
+  - {type: disc, center: [3.11, -4.61], radius: 0.14}
+  - {type: box, center: [9.46, 23.71], size: [0.21, 0.4], yaw: -1.27}
+  - {type: box, center: [9.96, 32.15], size: [0.13, 0.1], yaw: 0.43}
+  - {type: box, center: [29.3, 20.19], size: [0.35, 0.31], yaw: 1.14}
+  - {type: disc, center: [-5.45, 14.44], radius: 0.16}
+  - {type: disc, center: [17.64, -8.7], radius: 0.07}
+  - {type: disc, center: [2.08, 14.78], radius: 0.14}
+  - {type: disc, center: [9.38, 9.24], radius: 0.1}
+  - {type: disc, center: [55.36, 11.06], radius: 0.06}
+  - {type: disc, center: [48.29, -8.61], radius: 0.18}
+  - {type: box, center: [31.67, 18.86], size: [0.2, 0.15], yaw: -0.91}
+  - {type: disc, center: [56.62, -39.69], radius: 0.08}
+  - {type: box, center: [45.64, 14.69], size: [0.35, 0.16], yaw: -0.9}
+  - {type: disc, center: [29.14, 27.66], radius: 0.11}
+  - {type: box, center: [-4.17, 16.76], size: [0.15, 0.1], yaw: 0.6}
+  - {type: disc, center: [56.58, 8.48], radius: 0.11}
+  - {type: box, center: [18.58, -3.79], size: [0.28, 0.11], yaw: -0.18}
+  - {type: disc, center: [19.91, -1.75], radius: 0.14}
+  - {type: box, center: [11.2, 34.7], size: [0.39, 0.17], yaw: -1.34}
+  - {type: disc, center: [41.13, -38.39], radius: 0.09}
+  - {type: disc, center: [43.86, -27.91], radius: 0.18}
+  - {type: disc, center: [36.5, 26.09], radius: 0.1}
+  - {type: disc, center: [14.49, -18.5], radius: 0.2}
+  - {type: disc, center: [17.92, -18.84], radius: 0.1}
+  - {type: disc, center: [4.36, -9.53], radius: 0.1}
+  - {type: box, center: [-9.6, -24.57], size: [0.37, 0.27], yaw: -0.7}
+  - {type: box, center: [12.92, 14.99], size: [0.33, 0.23], yaw: 1.06}
+  - {type: disc, center: [0.73, 34.84], radius: 0.06}
+  - {type: box, center: [43.99, 26.47], size: [0.27, 0.4], yaw: 0.7}
+  - {type: box, center: [-1.48, 33.28], size: [0.14, 0.17], yaw: -0.02}
+  - {type: disc, center: [24.49, -21.34], radius: 0.09}
+  - {type: disc, center: [-1.51, -32.29], radius: 0.18}
+  - {type: box, center: [35.37, -24.73], size: [0.35, 0.18], yaw: 0.87}
+  - {type: disc, center: [-8.07, 29.36], radius: 0.09}
+  - {type: disc, center: [43.29, -15.87], radius: 0.2}
+  - {type: box, center: [44.5, -34.78], size: [0.35, 0.38], yaw: -0.47}
+  - {type: box, center: [48.56, -11.65], size: [0.32, 0.2], yaw: -1.22}
+  - {type: disc, center: [55.88, -7.59], radius: 0.05}
+  - {type: box, center: [7.51, -9.58], size: [0.36, 0.29], yaw: -0.85}
+  - {type: disc, center: [25.34, -24.84], radius: 0.07}
+  - {type: box, center: [16.87, -2.15], size: [0.29, 0.1], yaw: -0.03}
+  - {type: disc, center: [6.25, 4.14], radius: 0.11}
+  - {type: disc, center: [35.9, -21.24], radius: 0.11}
+  - {type: box, center: [59.44, -13.79], size: [0.38, 0.14], yaw: -1.43}
+  - {type: box, center: [9.58, -10.38], size: [0.14, 0.29], yaw: -0.76}
+  - {type: box, center: [42.89, 14.88], size: [0.19, 0.25], yaw: -1.04}
+  - {type: box, center: [37.84, 31.97], size: [0.31, 0.26], yaw: 0.08}
+  - {type: disc, center: [-0.1, -34.12], radius: 0.14}
+  - {type: box, center: [30.27, -29.76], size: [0.14, 0.34], yaw: -1.42}
+  - {type: box, center: [-3.54, -6.68], size: [0.14, 0.13], yaw: -0.99}
+  - {type: box, center: [12.9, -11.03], size: [0.11, 0.39], yaw: -0.57}
+  - {type: box, center: [57.97, 2.17], size: [0.18, 0.14], yaw: -1.06}
+  - {type: disc, center: [21.77, -34.3], radius: 0.05}
+  - {type: box, center: [18.84, 4.2], size: [0.28, 0.29], yaw: -0.92}
+  - {type: box, center: [42.59, -37.98], size: [0.21, 0.22], yaw: -0.67}
+  - {type: disc, center: [-1.32, 27.51], radius: 0.07}
+  - {type: box, center: [-2.73, 26.64], size: [0.25, 0.26], yaw: 0.88}
+  - {type: disc, center: [6.72, -6.98], radius: 0.19}
+  - {type: disc, center: [40.49, -35.56], radius: 0.08}
+  - {type: disc, center: [32.67, -13.49], radius: 0.17}
+  - {type: disc, center: [44.17, 21.09], radius: 0.07}
+  - {type: disc, center: [36.97, -12.94], radius: 0.19}
+  - {type: disc, center: [27.75, -32.77], radius: 0.09}
+  - {type: disc, center: [39.23, 29.99], radius: 0.1}
+  - {type: disc, center: [48.05, -14.94], radius: 0.1}
+  - {type: box, center: [-4.5, -31.28], size: [0.22, 0.21], yaw: -0.13}
+  - {type: box, center: [17.99, 7.96], size: [0.32, 0.32], yaw: -1.17}
+  - {type: disc, center: [30.57, -18.65], radius: 0.11}
+  - {type: box, center: [18.91, -28.09], size: [0.15, 0.1], yaw: 0.43}
+  - {type: disc, center: [-4.01, 33.58], radius: 0.11}
+  - {type: disc, center: [47.04, 24.94], radius: 0.18}
+  - {type: disc, center: [40.08, 14.02], radius: 0.12}
+  - {type: disc, center: [-1.34, 24.04], radius: 0.15}
+  - {type: disc, center: [58.92, 36.91], radius: 0.12}
+  - {type: box, center: [21.62, -4.31], size: [0.26, 0.23], yaw: -0.77}
+  - {type: box, center: [23.12, 6.12], size: [0.11, 0.16], yaw: 0.65}
+  - {type: box, center: [35.58, 16.09], size: [0.39, 0.23], yaw: 0.68}
+  - {type: disc, center: [47.04, -25.74], radius: 0.12}
+  - {type: box, center: [46.79, -22.94], size: [0.26, 0.16], yaw: -1.09}
+  - {type: disc, center: [-4.6, -13.66], radius: 0.13}
+  - {type: disc, center: [49.99, 3.83], radius: 0.16}
+  - {type: disc, center: [-5.82, 37.29], radius: 0.1}
+  - {type: box, center: [49.39, -9.6], size: [0.31, 0.31], yaw: -1.29}
+  - {type: disc, center: [45.2, -16.37], radius: 0.1}
+  - {type: box, center: [26.41, -22.17], size: [0.27, 0.15], yaw: 1.21}
+  - {type: box, center: [6.83, 22], size: [0.15, 0.12], yaw: -0.72}
+  - {type: disc, center: [28.73, -6.93], radius: 0.1}
+  - {type: disc, center: [-3.42, 10.15], radius: 0.07}
+  - {type: disc, center: [28.53, 21.25], radius: 0.06}
+  - {type: disc, center: [46.13, -5.74], radius: 0.13}
+  - {type: disc, center: [15.91, -32.06], radius: 0.08}
+  - {type: disc, center: [-5.1, -16.48], radius: 0.07}
+  - {type: disc, center: [47.68, -7.55], radius: 0.19}
+  - {type: disc, center: [57.19, -22.68], radius: 0.16}
+  - {type: disc, center: [51.9, 27.14], radius: 0.07}
+  - {type: disc, center: [46.95, -10.02], radius: 0.14}
+  - {type: box, center: [29.01, 2.9], size: [0.37, 0.14], yaw: -0.86}
+  - {type: disc, center: [9.88, 29.5], radius: 0.12}
+  - {type: box, center: [18.25, 7.99], size: [0.14, 0.24], yaw: 1.24}
+  - {type: disc, center: [5.57, -32.6], radius: 0.08}
+  - {type: disc, center: [27.29, 11.92], radius: 0.1}
+  - {type: disc, center: [47.55, -24.27], radius: 0.1}
+  - {type: box, center: [7.5, 2.84], size: [0.35, 0.26], yaw: -1.05}
+  - {type: box, center: [57.57, 4.81], size: [0.33, 0.23], yaw: -0.13}
+  - {type: disc, center: [31.36, -30.68], radius: 0.13}
+  - {type: box, center: [26.08, -34.29], size: [0.12, 0.19], yaw: -1.19}
+  - {type: disc, center: [55.3, 10.9], radius: 0.05}
+  - {type: box, center: [27.35, -2.11], size: [0.3, 0.31], yaw: -1.18}
+  - {type: box, center: [-4.23, -24.39], size: [0.14, 0.12], yaw: 1.29}
+  - {type: disc, center: [-8.06, 11.67], radius: 0.13}
+  - {type: disc, center: [35.87, 27.12], radius: 0.13}
+  - {type: box, center: [-6.44, 13.62], size: [0.34, 0.38], yaw: 1.11}
+  - {type: box, center: [-9.65, 37.49], size: [0.4, 0.32], yaw: -0.5}
+  - {type: box, center: [29.38, -8.96], size: [0.27, 0.34], yaw: -0.38}
+  - {type: disc, center: [6.95, 34.27], radius: 0.09}
+  - {type: disc, center: [-6.99, 38.79], radius: 0.18}
+  - {type: disc, center: [37.06, 23.76], radius: 0.16}
+  - {type: box, center: [0.3, 21.1], size: [0.32, 0.2], yaw: 1.02}
+  - {type: box, center: [56.78, 34.88], size: [0.38, 0.26], yaw: 0.43}
+  - {type: disc, center: [57.08, 35.04], radius: 0.15}
+  - {type: disc, center: [42.28, -8.48], radius: 0.07}
+  - {type: box, center: [32.71, -28.69], size: [0.2, 0.36], yaw: -0.63}
+  - {type: disc, center: [52.27, 21.51], radius: 0.13}
+  - {type: box, center: [9.8, -27.07], size: [0.39, 0.18], yaw: -0.86}
+  - {type: disc, center: [34.68, -22.4], radius: 0.08}
+  - {type: disc, center: [11.25, 23.43], radius: 0.12}
+  - {type: box, center: [-5.01, 30.16], size: [0.34, 0.24], yaw: -0.37}
+  - {type: box, center: [23.05, -5.91], size: [0.24, 0.33], yaw: 1.19}
+  - {type: disc, center: [29.73, -29.5], radius: 0.09}
+  - {type: box, center: [18.76, 15.7], size: [0.27, 0.16], yaw: 1.47}
+  - {type: disc, center: [39.04, 39.45], radius: 0.17}
+  - {type: disc, center: [-5.8, 21.29], radius: 0.12}
+  - {type: box, center: [1.3, 17.23], size: [0.26, 0.22], yaw: -0.35}
+  - {type: disc, center: [51.62, -24.41], radius: 0.1}
+  - {type: disc, center: [23.32, 8.81], radius: 0.1}
+  - {type: disc, center: [-7.91, 10.72], radius: 0.08}
+  - {type: disc, center: [53.88, 6.8], radius: 0.19}
+  - {type: box, center: [38.68, -24.61], size: [0.17, 0.4], yaw: -0.04}
+  - {type: box, center: [10.8, -24.89], size: [0.3, 0.22], yaw: 0.12}
+  - {type: box, center: [17.03, -10.27], size: [0.33, 0.35], yaw: 1.25}
+  - {type: disc, center: [24.43, -13.91], radius: 0.16}
+  - {type: box, center: [31.54, 39.74], size: [0.35, 0.11], yaw: -0.25}
+  - {type: disc, center: [24.2, -31.23], radius: 0.13}
+  - {type: box, center: [5.39, -1.99], size: [0.14, 0.35], yaw: 0.48}
+  - {type: box, center: [8.97, -34.22], size: [0.24, 0.27], yaw: -1.41}
+  - {type: disc, center: [50.11, -20.64], radius: 0.07}
+  - {type: disc, center: [31.02, 29.92], radius: 0.19}
+  - {type: disc, center: [22.49, 26.34], radius: 0.12}
+  - {type: box, center: [49.85, -36.61], size: [0.24, 0.13], yaw: -0.15}
+  - {type: disc, center: [41.89, -23.42], radius: 0.13}
+  - {type: disc, center: [44.8, 27.91], radius: 0.13}
+  - {type: disc, center: [-4.75, 12.16], radius: 0.07}
+  - {type: box, center: [13.26, 7.49], size: [0.13, 0.28], yaw: 0.2}
+  - {type: box, center: [-6.09, -29.3], size: [0.26, 0.15], yaw: 0.24}
+  - {type: disc, center: [44.06, -34.91], radius: 0.19}
+  - {type: disc, center: [-3.43, 3.19], radius: 0.13}
+  - {type: disc, center: [20.83, 29.12], radius: 0.09}
+  - {type: box, center: [18.39, 30.05], size: [0.3, 0.27], yaw: 0.97}
+  - {type: disc, center: [15.3, -12.37], radius: 0.17}
+  - {type: disc, center: [14.94, 6.92], radius: 0.12}
+  - {type: box, center: [6.39, -36], size: [0.14, 0.2], yaw: -1.42}
+  - {type: box, center: [28.34, 36.68], size: [0.21, 0.11], yaw: 1.07}
+  - {type: box, center: [22.29, -8.46], size: [0.31, 0.36], yaw: 0.95}
+  - {type: box, center: [-9.65, -17.83], size: [0.14, 0.1], yaw: -1.47}
+  - {type: disc, center: [-5, 9.48], radius: 0.15}
+  - {type: box, center: [50.11, -24.68], size: [0.28, 0.17], yaw: 0.02}
+  - {type: disc, center: [4.98, -27.57], radius: 0.15}
+  - {type: disc, center: [14.26, -32.28], radius: 0.1}
+  - {type: disc, center: [18.17, -8.56], radius: 0.09}
+  - {type: box, center: [-6.28, 7.18], size: [0.25, 0.36], yaw: -0.98}
+  - {type: disc, center: [33.92, 4.22], radius: 0.13}
+  - {type: disc, center: [0.26, -11.05], radius: 0.06}
+  - {type: disc, center: [0.23, -17.53], radius: 0.12}
+  - {type: disc, center: [15.59, 8.98], radius: 0.06}
+  - {type: disc, center: [58.12, -16.24], radius: 0.16}
+  - {type: disc, center: [40.14, -27.66], radius: 0.06}
+  - {type: box, center: [8.34, 7.49], size: [0.28, 0.37], yaw: -1.06}
+  - {type: disc, center: [29.34, -2.27], radius: 0.17}
+  - {type: disc, center: [27.49, 23.31], radius: 0.1}
+  - {type: disc, center: [-8.4, 14.62], radius: 0.06}
+  - {type: box, center: [7.02, -14.99], size: [0.28, 0.2], yaw: 0.29}
+  - {type: disc, center: [54.68, 35.6], radius: 0.1}
+  - {type: disc, center: [4.39, 24.53], radius: 0.15}
+  - {type: box, center: [58.47, 14.16], size: [0.36, 0.25], yaw: -0.68}
+  - {type: disc, center: [13.4, 22.74], radius: 0.13}
+  - {type: box, center: [7.61, 5.73], size: [0.11, 0.34], yaw: -0.53}
+  - {type: disc, center: [-6.84, -1.16], radius: 0.1}
+  - {type: box, center: [43.3, 6.96], size: [0.29, 0.34], yaw: 0.2}
+  - {type: box, center: [1.55, -33.55], size: [0.35, 0.31], yaw: 0.21}
+  - {type: box, center: [18.91, 35.54], size: [0.25, 0.2], yaw: 0.55}
+  - {type: box, center: [24.47, 19.25], size: [0.39, 0.26], yaw: -0.84}
+  - {type: disc, center: [28.82, -11.53], radius: 0.1}
+  - {type: box, center: [46.76, -10.16], size: [0.18, 0.29], yaw: -0.57}
+  - {type: box, center: [35.51, 38.39], size: [0.2, 0.3], yaw: -0.4}
+  - {type: box, center: [31.45, 35.97], size: [0.19, 0.17], yaw: 1.22}
+  - {type: box, center: [8.61, 12.27], size: [0.27, 0.21], yaw: -1.35}
+  - {type: box, center: [-3.3, -24.79], size: [0.19, 0.34], yaw: 1.14}
+  - {type: disc, center: [57.63, -29.57], radius: 0.11}
+  - {type: disc, center: [7.18, 19.75], radius: 0.2}
+  - {type: box, center: [45.89, -5.07], size: [0.36, 0.11], yaw: 1.32}
+  - {type: disc, center: [-3.34, -12.6], radius: 0.12}
+  - {type: box, center: [15.13, -26.93], size: [0.2, 0.2], yaw: 0.88}
+  - {type: disc, center: [13.12, 37.37], radius: 0.12}
+  - {type: disc, center: [21.29, 13.49], radius: 0.12}
+  - {type: box, center: [33.63, -5.03], size: [0.24, 0.23], yaw: 0.72}
+  - {type: disc, center: [13.45, -29.24], radius: 0.17}
+  - {type: box, center: [24.13, -27.49], size: [0.2, 0.38], yaw: -0.42}
+  - {type: disc, center: [35.88, 13.72], radius: 0.2}
+  - {type: box, center: [34.59, -6.85], size: [0.36, 0.15], yaw: -0.15}
+  - {type: disc, center: [5.43, -36.91], radius: 0.19}
+  - {type: box, center: [-0.7, -6.87], size: [0.26, 0.31], yaw: 1.07}
+  - {type: disc, center: [19.24, 9.97], radius: 0.13}
+  - {type: box, center: [30.98, 33.55], size: [0.12, 0.15], yaw: 0.42}
+  - {type: box, center: [51.76, -16.15], size: [0.35, 0.1], yaw: -0.41}
+  - {type: disc, center: [6.42, 34.74], radius: 0.11}
+  - {type: box, center: [59.95, 27.16], size: [0.38, 0.13], yaw: 0.33}
+  - {type: box, center: [13.6, 34.13], size: [0.4, 0.3], yaw: -0.72}
+  - {type: box, center: [28.13, 19.15], size: [0.24, 0.28], yaw: -0.53}
+  - {type: box, center: [13.12, -19.16], size: [0.31, 0.37], yaw: -1.46}
+  - {type: disc, center: [59.86, -0.79], radius: 0.11}
+  - {type: disc, center: [5.28, -26.58], radius: 0.12}
+  - {type: disc, center: [-3.19, -33], radius: 0.18}
+  - {type: disc, center: [55.25, 19.7], radius: 0.15}
+  - {type: disc, center: [-2.1, -23.74], radius: 0.08}
+  - {type: disc, center: [25.41, 31.19], radius: 0.13}
+  - {type: disc, center: [47.84, -9.16], radius: 0.05}
+  - {type: box, center: [19.84, -27.45], size: [0.28, 0.17], yaw: -0.82}
+  - {type: box, center: [16.45, 34.27], size: [0.14, 0.35], yaw: -0.12}
+  - {type: disc, center: [53.09, 6.73], radius: 0.07}
+  - {type: box, center: [-2.61, 33.21], size: [0.32, 0.22], yaw: 1.09}
+  - {type: disc, center: [33.89, 26.77], radius: 0.08}
+  - {type: disc, center: [19.84, 26.44], radius: 0.09}
+  - {type: box, center: [47.08, -35.84], size: [0.35, 0.16], yaw: -0.29}
+  - {type: box, center: [21.5, -8.59], size: [0.2, 0.36], yaw: 0.59}
+  - {type: box, center: [8.3, 12.95], size: [0.22, 0.25], yaw: -0.44}
+  - {type: disc, center: [-8.75, 37.28], radius: 0.12}
+  - {type: box, center: [5.59, 29.54], size: [0.15, 0.14], yaw: 0.37}
+  - {type: disc, center: [54.02, -19.25], radius: 0.17}
+  - {type: disc, center: [7.59, -21.56], radius: 0.05}
+  - {type: box, center: [35.9, 11.31], size: [0.21, 0.11], yaw: -1.02}
+  - {type: box, center: [31.96, -28.57], size: [0.35, 0.34], yaw: -1.43}
+  - {type: disc, center: [40.19, 22.4], radius: 0.15}
+  - {type: disc, center: [59.25, 5.58], radius: 0.09}
+  - {type: disc, center: [45.83, 14.38], radius: 0.13}
+  - {type: box, center: [48.04, -28.14], size: [0.1, 0.16], yaw: 0.49}
+  - {type: disc, center: [57.4, -4.47], radius: 0.07}
+  - {type: box, center: [8.64, 6.35], size: [0.27, 0.15], yaw: 0.21}
+  - {type: disc, center: [46.36, 35.26], radius: 0.08}
+  - {type: disc, center: [53.94, 6.6], radius: 0.13}
+  - {type: disc, center: [-3.61, 11.22], radius: 0.12}
+  - {type: disc, center: [6.49, -28.69], radius: 0.06}
+  - {type: disc, center: [24.33, -10], radius: 0.12}
+  - {type: disc, center: [39.55, 16.24], radius: 0.06}
+  - {type: disc, center: [2.02, -14.73], radius: 0.16}
+  - {type: box, center: [4.6, 9.68], size: [0.23, 0.33], yaw: -1.12}
+  - {type: disc, center: [21.88, 8.92], radius: 0.1}
+  - {type: disc, center: [42.83, 2.39], radius: 0.11}
+  - {type: disc, center: [1.72, -16.39], radius: 0.1}
+  - {type: box, center: [48.2, 8.96], size: [0.11, 0.22], yaw: -1.33}
+  - {type: disc, center: [13.09, 12.01], radius: 0.18}
+  - {type: disc, center: [28.47, 7.13], radius: 0.19}
+  - {type: disc, center: [7.82, 32.68], radius: 0.08}
+  - {type: disc, center: [49.7, -37.17], radius: 0.15}
+  - {type: box, center: [2.4, -36.22], size: [0.16, 0.28], yaw: 1.03}
+  - {type: box, center: [24.18, -7.52], size: [0.12, 0.37], yaw: -0.9}
+  - {type: disc, center: [27.87, 22.21], radius: 0.18}
+  - {type: disc, center: [38.51, 19.06], radius: 0.15}
+  - {type: disc, center: [26.89, 9.25], radius: 0.09}
+  - {type: box, center: [-3.51, -23.61], size: [0.18, 0.14], yaw: 1.14}
+  - {type: disc, center: [32.23, 39.55], radius: 0.14}
+  - {type: disc, center: [25.09, 32.67], radius: 0.15}
+  - {type: disc, center: [8.25, 7.06], radius: 0.15}
+  - {type: disc, center: [46.93, 7.08], radius: 0.1}
+  - {type: disc, center: [-1.17, 18.13], radius: 0.09}
+  - {type: disc, center: [-7.41, -12.8], radius: 0.07}
+  - {type: disc, center: [12.29, 31.4], radius: 0.07}
+  - {type: disc, center: [22.58, 7.27], radius: 0.08}
+  - {type: disc, center: [30.7, -15.2], radius: 0.12}
+  - {type: disc, center: [7.27, -32.22], radius: 0.11}
+  - {type: disc, center: [0.28, -9.85], radius: 0.16}
+  - {type: box, center: [-6.88, -24.53], size: [0.4, 0.16], yaw: -1.33}
+  - {type: box, center: [-0.36, -7.38], size: [0.33, 0.25], yaw: 1.04}
+  - {type: disc, center: [49.9, -7.36], radius: 0.19}
+  - {type: disc, center: [49.35, 5.62], radius: 0.17}
+  - {type: box, center: [55.52, 15.26], size: [0.16, 0.13], yaw: 1.5}
+  - {type: box, center: [14.44, -33.53], size: [0.37, 0.4], yaw: -0.05}
+  - {type: box, center: [12.21, -2.5], size: [0.16, 0.3], yaw: 1.27}
+  - {type: box, center: [48.02, -26.2], size: [0.32, 0.36], yaw: -0.89}
+  - {type: disc, center: [44.94, -3.49], radius: 0.07}
+  - {type: disc, center: [21.66, 12.58], radius: 0.08}
+  - {type: disc, center: [0.83, -12.48], radius: 0.12}
+  - {type: disc, center: [52.99, -38.09], radius: 0.11}
+  - {type: disc, center: [24.73, -17.78], radius: 0.08}
+  - {type: box, center: [33.96, -23.17], size: [0.24, 0.24], yaw: 0.35}
+  - {type: box, center: [57.23, -33.93], size: [0.2, 0.17], yaw: -0.39}
+  - {type: disc, center: [-0.35, 7.07], radius: 0.15}
+  - {type: box, center: [7.81, 21.58], size: [0.36, 0.36], yaw: -1.45}
+  - {type: disc, center: [44.63, 27.81], radius: 0.11}
+  - {type: disc, center: [19.13, -16.69], radius: 0.09}
+  - {type: disc, center: [28.77, 36.75], radius: 0.18}
+  - {type: box, center: [23.8, 4.94], size: [0.25, 0.19], yaw: 1.02}
+  - {type: disc, center: [20.55, 12.64], radius: 0.19}
+  - {type: disc, center: [33.9, 12.88], radius: 0.06}
+  - {type: box, center: [15.94, -22.68], size: [0.11, 0.14], yaw: -0.59}
+  - {type: disc, center: [9.66, -36.95], radius: 0.16}
+  - {type: box, center: [3.4, 12.82], size: [0.12, 0.19], yaw: 1.04}
+  - {type: box, center: [41.57, 27.53], size: [0.19, 0.25], yaw: -0.54}
+  - {type: disc, center: [54.45, -6.29], radius: 0.14}
+  - {type: box, center: [46.85, -19.8], size: [0.34, 0.17], yaw: -0.95}
+  - {type: box, center: [30.17, -5.8], size: [0.22, 0.36], yaw: 0.42}
+  - {type: disc, center: [53.41, 2.17], radius: 0.06}
+  - {type: disc, center: [29.66, 38.05], radius: 0.05}
+  - {type: disc, center: [-6.67, 5.37], radius: 0.05}
+  - {type: box, center: [20.87, -22.28], size: [0.13, 0.13], yaw: -1.13}
+  - {type: disc, center: [-3.16, -37.37], radius: 0.14}
+  - {type: box, center: [38.74, -10.57], size: [0.38, 0.13], yaw: -0.98}
+  - {type: box, center: [15.43, 31.14], size: [0.33, 0.14], yaw: -1.36}
+  - {type: disc, center: [41.64, -16.79], radius: 0.16}
+  - {type: disc, center: [31.61, 30.55], radius: 0.16}
+  - {type: disc, center: [-7.03, -6.48], radius: 0.11}
+  - {type: disc, center: [-8.08, 19.44], radius: 0.11}
+  - {type: box, center: [-1.92, -15.93], size: [0.11, 0.16], yaw: -0.45}
+  - {type: disc, center: [-1.01, -28.77], radius: 0.16}
+  - {type: disc, center: [15.57, -31.8], radius: 0.05}
+  - {type: disc, center: [1.73, -38.53], radius: 0.13}
+  - {type: disc, center: [29.11, -6.74], radius: 0.11}
+  - {type: disc, center: [38.64, 35.35], radius: 0.07}
+  - {type: box, center: [23.48, -2.56], size: [0.33, 0.34], yaw: 0.75}
+  - {type: box, center: [7, 8.96], size: [0.31, 0.12], yaw: -1.38}
+  - {type: disc, center: [12.84, 36.21], radius: 0.14}
+  - {type: disc, center: [46.86, 14.76], radius: 0.19}
+  - {type: disc, center: [39.69, 19.32], radius: 0.07}
+  - {type: box, center: [49.4, 36.74], size: [0.15, 0.3], yaw: 1.11}
+  - {type: box, center: [27.93, -20.96], size: [0.18, 0.21], yaw: 0.57}
+  - {type: disc, center: [31.7, -20.63], radius: 0.12}
+  - {type: disc, center: [19.15, 13.5], radius: 0.13}
+  - {type: disc, center: [31.55, 12.04], radius: 0.17}
+  - {type: disc, center: [52.69, -33.45], radius: 0.05}
+  - {type: disc, center: [1.63, -33.81], radius: 0.09}
+  - {type: disc, center: [-5.48, -37.11], radius: 0.07}
+  - {type: box, center: [53.36, -31.61], size: [0.35, 0.24], yaw: 0.04}
+  - {type: disc, center: [-5.66, 5.02], radius: 0.18}
+  - {type: disc, center: [0.4, -23.6], radius: 0.18}
+  - {type: disc, center: [-8.39, 16.95], radius: 0.06}
+  - {type: disc, center: [31.24, 30.3], radius: 0.17}
+  - {type: disc, center: [23.76, 12.21], radius: 0.08}
+  - {type: box, center: [39.09, -32.82], size: [0.28, 0.15], yaw: 1.15}
+  - {type: disc, center: [20.87, 12.65], radius: 0.06}
+  - {type: disc, center: [39.24, -2.55], radius: 0.2}
+  - {type: disc, center: [6.64, 4.17], radius: 0.18}
+  - {type: box, center: [10.23, -3.86], size: [0.32, 0.31], yaw: -1.05}
+  - {type: box, center: [10.87, 37.75], size: [0.29, 0.23], yaw: -1.19}
+  - {type: disc, center: [25.48, -11.89], radius: 0.17}
+  - {type: disc, center: [42.93, 14.45], radius: 0.12}
+  - {type: box, center: [-8.32, 22.24], size: [0.23, 0.34], yaw: -0.73}
+  - {type: box, center: [36.7, -37.88], size: [0.23, 0.35], yaw: 1.47}
+  - {type: disc, center: [-4.88, -16.62], radius: 0.13}
+  - {type: disc, center: [-0.52, -34.16], radius: 0.18}
+  - {type: box, center: [59.23, 12.94], size: [0.11, 0.17], yaw: 0.49}
+  - {type: box, center: [30.9, 3.49], size: [0.31, 0.12], yaw: -0.96}
+  - {type: box, center: [-2.44, -1.91], size: [0.23, 0.1], yaw: 0.96}
+  - {type: disc, center: [36.16, -23.3], radius: 0.15}
+  - {type: disc, center: [-7.99, 37.18], radius: 0.08}
+  - {type: disc, center: [55.05, -28.6], radius: 0.09}
+  - {type: disc, center: [13.09, -8.19], radius: 0.12}
+  - {type: disc, center: [52.88, -31.12], radius: 0.12}
+  - {type: disc, center: [41.49, -19.07], radius: 0.15}
+  - {type: disc, center: [53.92, -11.24], radius: 0.19}
+  - {type: disc, center: [6.39, 8.7], radius: 0.13}
+  - {type: disc, center: [54.63, 23.43], radius: 0.14}
+  - {type: box, center: [19.32, 13.13], size: [0.32, 0.33], yaw: -0.76}
+  - {type: disc, center: [3.65, 15.79], radius: 0.18}
+  - {type: disc, center: [38.26, -20.38], radius: 0.19}
+  - {type: box, center: [58.21, 6.01], size: [0.31, 0.17], yaw: -0.09}
+  - {type: disc, center: [46.66, -13.42], radius: 0.2}
+  - {type: box, center: [-5.99, -24.53], size: [0.16, 0.32], yaw: -0.3}
+  - {type: disc, center: [20.95, 11.49], radius: 0.19}
+  - {type: box, center: [-3.82, -7.68], size: [0.21, 0.17], yaw: 0.81}
+  - {type: disc, center: [43.44, 34.17], radius: 0.17}
+  - {type: box, center: [51.21, 22.77], size: [0.33, 0.31], yaw: 0.15}
+  - {type: box, center: [36.96, -6.25], size: [0.27, 0.36], yaw: 1.23}
+  - {type: disc, center: [21.23, -29.64], radius: 0.12}
+  - {type: disc, center: [49.19, -11.56], radius: 0.14}
+  - {type: box, center: [19.65, -34.04], size: [0.24, 0.12], yaw: -1.13}
+  - {type: disc, center: [41.17, 29.6], radius: 0.06}
+  - {type: box, center: [-6.53, 39.36], size: [0.33, 0.32], yaw: -0.09}
+  - {type: box, center: [50.91, -24.59], size: [0.35, 0.39], yaw: -0.17}
+  - {type: disc, center: [20.67, -8.04], radius: 0.06}
+  - {type: box, center: [12.91, 35.67], size: [0.3, 0.33], yaw: -0.12}
+  - {type: disc, center: [54.93, 30.32], radius: 0.14}
+  - {type: box, center: [19.8, 38.66], size: [0.35, 0.24], yaw: 0.78}
+  - {type: disc, center: [-7.76, 25.57], radius: 0.12}
+  - {type: box, center: [25.39, 15.85], size: [0.26, 0.24], yaw: 0.97}
+  - {type: box, center: [-4.89, 22.68], size: [0.15, 0.37], yaw: -1.03}
+  - {type: box, center: [53.63, 28.97], size: [0.21, 0.26], yaw: -0.85}
+  - {type: disc, center: [56.07, -6.38], radius: 0.09}
+  - {type: box, center: [21.43, -18.92], size: [0.31, 0.13], yaw: -0.21}
+  - {type: box, center: [26.19, -39.9], size: [0.14, 0.18], yaw: 0.77}
+  - {type: box, center: [-7.28, 30.09], size: [0.13, 0.24], yaw: -1.46}
+  - {type: box, center: [-3.09, 5.95], size: [0.29, 0.12], yaw: -0.44}
+  - {type: disc, center: [36.7, 8.68], radius: 0.17}
+  - {type: disc, center: [15.29, 24.57], radius: 0.19}
+  - {type: disc, center: [52.35, -25.18], radius: 0.13}
+  - {type: disc, center: [52.4, 33.99], radius: 0.07}
+  - {type: disc, center: [7.48, 23.6], radius: 0.06}
+  - {type: box, center: [-3.85, -18], size: [0.19, 0.31], yaw: -0.09}
+  - {type: disc, center: [-3.15, 14.76], radius: 0.15}
+  - {type: box, center: [4.39, -14.63], size: [0.2, 0.27], yaw: -0.48}
+  - {type: disc, center: [50.79, -12.05], radius: 0.17}
+  - {type: box, center: [44.79, -37.7], size: [0.28, 0.28], yaw: -0.59}
+  - {type: box, center: [55.47, 28.23], size: [0.32, 0.31], yaw: 0.14}
+  - {type: box, center: [34.24, -15.09], size: [0.1, 0.16], yaw: 0.16}
+  - {type: disc, center: [49.62, 24.27], radius: 0.18}
+  - {type: disc, center: [58.71, 30.5], radius: 0.12}
+  - {type: disc, center: [27.34, 33.97], radius: 0.18}
+  - {type: box, center: [-5.25, -9.14], size: [0.19, 0.1], yaw: -0.94}
+  - {type: disc, center: [34.11, -4.14], radius: 0.12}
+  - {type: box, center: [16.79, 2.8], size: [0.13, 0.38], yaw: -0.23}
+  - {type: disc, center: [19.27, -4.1], radius: 0.12}
+  - {type: disc, center: [59.72, -4.69], radius: 0.19}
+  - {type: disc, center: [40.81, -13.5], radius: 0.19}
+  - {type: box, center: [0.59, 29.94], size: [0.22, 0.13], yaw: -1.11}
+  - {type: disc, center: [35.4, -11.18], radius: 0.13}
+  - {type: box, center: [26.15, 24.59], size: [0.39, 0.34], yaw: 1.1}
+  - {type: disc, center: [44.13, -9.45], radius: 0.12}
+  - {type: box, center: [35.27, -17.25], size: [0.35, 0.27], yaw: -0.2}
+  - {type: box, center: [49.26, -32.45], size: [0.31, 0.28], yaw: 0.96}
+  - {type: disc, center: [41.62, 17.41], radius: 0.13}
+  - {type: box, center: [59.55, 39.46], size: [0.12, 0.2], yaw: 0.85}
+  - {type: disc, center: [-2.01, 32.06], radius: 0.17}
+  - {type: box, center: [34.53, -24.88], size: [0.26, 0.36], yaw: -0.82}
+  - {type: disc, center: [6.15, 20.66], radius: 0.18}
+  - {type: disc, center: [23.46, 15.87], radius: 0.1}
+  - {type: disc, center: [-1.8, 2.64], radius: 0.13}
+  - {type: disc, center: [13.76, -32.25], radius: 0.08}
+  - {type: disc, center: [54.11, -30.23], radius: 0.12}
+  - {type: box, center: [17.7, -6.08], size: [0.26, 0.35], yaw: 1.24}
+  - {type: box, center: [-7.18, 30.5], size: [0.17, 0.3], yaw: 1.35}
+  - {type: disc, center: [-2.5, 15.27], radius: 0.15}
+  - {type: box, center: [-2.28, -4.73], size: [0.28, 0.31], yaw: -0.55}
+  - {type: disc, center: [42.81, -12.74], radius: 0.17}
+  - {type: disc, center: [43.64, -28.79], radius: 0.09}
+  - {type: box, center: [25.87, 12.1], size: [0.38, 0.18], yaw: 0.65}
+  - {type: box, center: [15.33, -34.13], size: [0.15, 0.24], yaw: -1.34}
+  - {type: disc, center: [44.93, -13.7], radius: 0.11}
+  - {type: disc, center: [13.12, -17.81], radius: 0.09}
+  - {type: disc, center: [40.96, -12.52], radius: 0.18}
+  - {type: disc, center: [54.64, -3.65], radius: 0.14}
+  - {type: box, center: [4.86, -14.86], size: [0.37, 0.23], yaw: -1.01}
+  - {type: disc, center: [20.94, 34.42], radius: 0.05}
+  - {type: disc, center: [51.19, 21.6], radius: 0.08}
+  - {type: box, center: [50.09, 11.03], size: [0.38, 0.25], yaw: 0.89}
+  - {type: disc, center: [35.64, -4.28], radius: 0.18}
+  - {type: disc, center: [19.03, 30.8], radius: 0.12}
+  - {type: disc, center: [1.86, 36.26], radius: 0.17}
+  - {type: disc, center: [43.18, -30.99], radius: 0.13}
+  - {type: box, center: [-8.39, 39.98], size: [0.19, 0.11], yaw: 0.22}
+  - {type: box, center: [26.31, 30.7], size: [0.26, 0.27], yaw: 1.13}
+  - {type: disc, center: [19.37, 27.34], radius: 0.17}
+  - {type: box, center: [34.11, -7.35], size: [0.2, 0.39], yaw: -0.99}
+  - {type: disc, center: [39.44, 9.86], radius: 0.11}
+  - {type: box, center: [53.78, -2.04], size: [0.33, 0.11], yaw: -0.7}
+  - {type: box, center: [36.39, -27.3], size: [0.19, 0.24], yaw: 0.75}
+  - {type: disc, center: [-7.52, -8.58], radius: 0.14}
+  - {type: disc, center: [5.03, 10.61], radius: 0.19}
+  - {type: box, center: [8.01, -30.94], size: [0.33, 0.4], yaw: 0.53}
+  - {type: disc, center: [-0.13, 20.27], radius: 0.13}
+  - {type: box, center: [3.74, -36.23], size: [0.22, 0.26], yaw: 1.45}
+  - {type: disc, center: [15.94, -20.37], radius: 0.18}
+  - {type: disc, center: [37.26, 24.12], radius: 0.18}
+  - {type: disc, center: [25.62, -4.76], radius: 0.08}
+  - {type: disc, center: [25.35, -37.75], radius: 0.1}
+  - {type: box, center: [57.04, 21.38], size: [0.4, 0.4], yaw: -1.16}
+  - {type: disc, center: [17.14, 6.16], radius: 0.06}
+  - {type: disc, center: [40.46, 13.04], radius: 0.11}
+  - {type: disc, center: [31.43, 14.54], radius: 0.19}
+  - {type: disc, center: [50.81, 14.48], radius: 0.11}
+  - {type: box, center: [27.61, 25.64], size: [0.24, 0.35], yaw: -1.26}
+  - {type: box, center: [32.91, 39.92], size: [0.33, 0.22], yaw: -0.2}
+  - {type: disc, center: [9.03, 24.78], radius: 0.11}
+  - {type: disc, center: [23.57, 14.58], radius: 0.06}
+  - {type: disc, center: [-3.45, -11.74], radius: 0.13}
+  - {type: disc, center: [26.04, 23.41], radius: 0.11}
+  - {type: disc, center: [51.74, -31.76], radius: 0.15}
+  - {type: disc, center: [5.29, -21.07], radius: 0.09}
+  - {type: disc, center: [3.51, 24.77], radius: 0.17}
+  - {type: box, center: [59.75, -4.66], size: [0.1, 0.14], yaw: 1.05}
+  - {type: box, center: [7.53, 6.58], size: [0.15, 0.39], yaw: 0.83}
+  - {type: box, center: [46.48, -4.6], size: [0.17, 0.25], yaw: -0.32}
+  - {type: box, center: [10.22, -34.19], size: [0.33, 0.16], yaw: -1.16}
+  - {type: box, center: [18.43, 16.29], size: [0.25, 0.39], yaw: 0.89}
+  - {type: disc, center: [41.25, -13.86], radius: 0.11}
+  - {type: disc, center: [35.26, 26.4], radius: 0.19}
+  - {type: disc, center: [13.8, 8.21], radius: 0.15}
+  - {type: disc, center: [-5.76, -2.99], radius: 0.07}
+  - {type: disc, center: [1.5, -33.95], radius: 0.17}
+  - {type: box, center: [14.13, 31.55], size: [0.31, 0.28], yaw: 1.04}
+  - {type: box, center: [-5.08, 2.59], size: [0.28, 0.2], yaw: -0.23}
+  - {type: box, center: [15.61, 18.22], size: [0.36, 0.22], yaw: -1.29}
+  - {type: box, center: [34.78, 15.45], size: [0.2, 0.14], yaw: 1.47}
+  - {type: disc, center: [19.65, 16.09], radius: 0.05}
+  - {type: box, center: [12.39, 9.6], size: [0.33, 0.23], yaw: 0.94}
+  - {type: disc, center: [-8.78, 36.78], radius: 0.08}
+  - {type: disc, center: [24.07, 19.32], radius: 0.2}
+  - {type: box, center: [14.07, 39.84], size: [0.17, 0.17], yaw: 0.35}
+  - {type: disc, center: [-2.08, -34.04], radius: 0.18}
+  - {type: box, center: [37.37, 33.83], size: [0.29, 0.19], yaw: -0.5}
+  - {type: disc, center: [37.09, -8.12], radius: 0.19}
+  - {type: disc, center: [12.11, 36.84], radius: 0.13}
+  - {type: disc, center: [7.98, 32.27], radius: 0.11}
+  - {type: disc, center: [56.56, 14.44], radius: 0.11}
+  - {type: box, center: [3.03, -8.48], size: [0.39, 0.2], yaw: 0.31}
+  - {type: box, center: [19.57, -28.43], size: [0.14, 0.37], yaw: -1.19}
+  - {type: disc, center: [27.77, -22.86], radius: 0.08}
+  - {type: disc, center: [36.25, -9.74], radius: 0.07}
+  - {type: disc, center: [56.32, -38.48], radius: 0.08}
+  - {type: box, center: [-3.3, -33.65], size: [0.32, 0.13], yaw: 0.96}
+  - {type: disc, center: [39.16, -36.74], radius: 0.07}
+  - {type: box, center: [4.73, -36.67], size: [0.28, 0.24], yaw: 0.5}
+  - {type: box, center: [42.49, -15.13], size: [0.15, 0.19], yaw: -0.02}
+  - {type: box, center: [51.03, -29.98], size: [0.34, 0.11], yaw: 1.04}
+  - {type: disc, center: [39.8, -37.34], radius: 0.06}
+  - {type: disc, center: [16.44, -20.54], radius: 0.11}
+  - {type: box, center: [33.17, -17.79], size: [0.27, 0.32], yaw: 0.89}
+  - {type: disc, center: [23.05, -32.43], radius: 0.2}
+  - {type: box, center: [43.34, -11.49], size: [0.31, 0.3], yaw: -0.58}
+  - {type: disc, center: [34.2, -5.38], radius: 0.12}
+  - {type: disc, center: [41.55, -34.39], radius: 0.07}
+  - {type: box, center: [53.89, -29.89], size: [0.24, 0.33], yaw: -0.57}
+  - {type: box, center: [32.64, -5.99], size: [0.39, 0.2], yaw: -1.24}
+  - {type: disc, center: [17.23, 19.86], radius: 0.17}
+  - {type: disc, center: [10.43, -21.23], radius: 0.12}
+  - {type: box, center: [43.5, 9.04], size: [0.19, 0.4], yaw: -0.82}
+  - {type: disc, center: [-9.49, 1.26], radius: 0.19}
+  - {type: disc, center: [17.66, 25.21], radius: 0.06}
+  - {type: box, center: [12.67, -32.81], size: [0.12, 0.13], yaw: 0.13}
+  - {type: box, center: [50.26, 14.47], size: [0.11, 0.16], yaw: 1.02}
+  - {type: disc, center: [21.94, -29.56], radius: 0.14}
+  - {type: box, center: [54.91, -38.68], size: [0.28, 0.17], yaw: 1.38}
+  - {type: box, center: [55.58, -20.44], size: [0.37, 0.2], yaw: -0.68}
+  - {type: box, center: [-0.16, -36.25], size: [0.34, 0.38], yaw: -1.06}
+  - {type: disc, center: [26.51, -16.49], radius: 0.17}
+  - {type: box, center: [58.87, -12.01], size: [0.36, 0.19], yaw: 1.31}
+  - {type: box, center: [24.46, -32.19], size: [0.36, 0.3], yaw: -0.8}
+  - {type: box, center: [16.12, -21.32], size: [0.15, 0.38], yaw: -0.32}
+  - {type: disc, center: [-8.13, -18.62], radius: 0.11}
+  - {type: disc, center: [2.55, -5.16], radius: 0.1}
+  - {type: box, center: [-9.96, -13.26], size: [0.1, 0.35], yaw: -0.9}
+  - {type: box, center: [-4.02, -29.11], size: [0.18, 0.27], yaw: -0.23}
+  - {type: box, center: [52.06, -30.4], size: [0.27, 0.15], yaw: 1.2}
+  - {type: box, center: [5.71, 22.57], size: [0.18, 0.27], yaw: 1.46}
+  - {type: disc, center: [58.8, 35.47], radius: 0.17}
+  - {type: disc, center: [57.05, -30.9], radius: 0.08}
+  - {type: disc, center: [24.57, -13.66], radius: 0.1}
+  - {type: box, center: [22.26, -20.03], size: [0.26, 0.33], yaw: 0.58}
+  - {type: disc, center: [35.65, 36.45], radius: 0.12}
+  - {type: disc, center: [4.01, -13.88], radius: 0.09}
+  - {type: disc, center: [58.13, -8.94], radius: 0.11}
+  - {type: box, center: [39.29, -39.52], size: [0.13, 0.34], yaw: 0.56}
+  - {type: box, center: [20.46, 30.03], size: [0.16, 0.38], yaw: 0.32}
+  - {type: disc, center: [33.32, -16.93], radius: 0.17}
+  - {type: box, center: [39.52, 30.03], size: [0.31, 0.33], yaw: -0.01}
+  - {type: box, center: [24.95, 15.4], size: [0.35, 0.14], yaw: -1.08}
+  - {type: disc, center: [14.01, -34.65], radius: 0.14}
+  - {type: disc, center: [16.31, -32.43], radius: 0.16}
+  - {type: box, center: [50.42, -25.03], size: [0.39, 0.35], yaw: 0.26}
+  - {type: box, center: [15.48, -38.2], size: [0.23, 0.19], yaw: 0.89}
+  - {type: box, center: [18.94, 32], size: [0.1, 0.11], yaw: 0.58}
+  - {type: box, center: [30, 27.95], size: [0.33, 0.14], yaw: -0.09}
+  - {type: disc, center: [50.54, -5.61], radius: 0.1}
+  - {type: box, center: [19.52, -2.96], size: [0.3, 0.21], yaw: 0.24}
+  - {type: disc, center: [26.03, -7.2], radius: 0.17}
+  - {type: box, center: [46.54, -13.74], size: [0.33, 0.14], yaw: -0.91}
+  - {type: disc, center: [4.37, 20.62], radius: 0.09}
+  - {type: disc, center: [0.3, -28.38], radius: 0.12}
+  - {type: box, center: [50.14, -6.03], size: [0.25, 0.19], yaw: -0.65}
+  - {type: disc, center: [-6.46, -34.55], radius: 0.08}
+  - {type: disc, center: [5.84, 10.89], radius: 0.11}
+  - {type: disc, center: [40.64, 31.17], radius: 0.08}
+  - {type: disc, center: [38.46, -34.56], radius: 0.13}
+  - {type: disc, center: [9.99, 25.48], radius: 0.2}
+  - {type: disc, center: [17.37, 4.58], radius: 0.09}
+  - {type: box, center: [24.54, 30.74], size: [0.23, 0.24], yaw: -1.43}
+  - {type: disc, center: [10.04, 37.79], radius: 0.1}
+  - {type: disc, center: [31.43, -13.48], radius: 0.08}
+  - {type: disc, center: [8.89, 34.3], radius: 0.18}
+  - {type: box, center: [48.47, -15.53], size: [0.17, 0.35], yaw: 0.94}
+  - {type: disc, center: [27.03, -22], radius: 0.15}
+  - {type: disc, center: [21.96, 16.3], radius: 0.19}
+  - {type: box, center: [26.95, -9.36], size: [0.33, 0.19], yaw: -1.23}
+  - {type: box, center: [29.12, 32.22], size: [0.38, 0.38], yaw: 0.39}
+  - {type: box, center: [-0.99, -25.1], size: [0.21, 0.29], yaw: -0.59}
+  - {type: disc, center: [49.33, 13.97], radius: 0.12}
+  - {type: disc, center: [29.23, 8.2], radius: 0.2}
+  - {type: disc, center: [0.32, 29.43], radius: 0.09}
+  - {type: disc, center: [31.58, 32.32], radius: 0.12}
+  - {type: disc, center: [14.57, -7.37], radius: 0.2}
+  - {type: disc, center: [18.11, -9.79], radius: 0.19}
+  - {type: disc, center: [29, -29.87], radius: 0.08}
+  - {type: box, center: [15.07, 6.21], size: [0.18, 0.39], yaw: -0.57}
+  - {type: disc, center: [41.44, 38.45], radius: 0.16}
+  - {type: box, center: [0.71, 2.28], size: [0.37, 0.3], yaw: 0.07}
+  - {type: disc, center: [47.16, 24.71], radius: 0.15}
+  - {type: disc, center: [-8.34, -2.03], radius: 0.1}
+  - {type: box, center: [54.5, 28.85], size: [0.26, 0.38], yaw: 1.24}
+  - {type: disc, center: [55.86, 35.58], radius: 0.09}
+  - {type: box, center: [46.7, 32.88], size: [0.3, 0.13], yaw: 0.57}
+  - {type: disc, center: [48.25, 15.77], radius: 0.09}
+  - {type: disc, center: [34.58, -29.2], radius: 0.08}
+  - {type: disc, center: [-7.44, 16.13], radius: 0.18}
+  - {type: disc, center: [31.49, 10.26], radius: 0.09}
+  - {type: disc, center: [53.14, 6.37], radius: 0.09}
+  - {type: disc, center: [56.96, 24.76], radius: 0.15}
+  - {type: box, center: [37.54, 20.53], size: [0.28, 0.24], yaw: -0.51}
+  - {type: disc, center: [-7.8, -36.27], radius: 0.15}
+  - {type: box, center: [-0.28, 31.48], size: [0.19, 0.19], yaw: 1.48}
+  - {type: box, center: [47.79, 3.42], size: [0.38, 0.32], yaw: 0.76}
+  - {type: box, center: [50.1, 18.27], size: [0.34, 0.39], yaw: -0.14}
+  - {type: disc, center: [44.8, 16.39], radius: 0.09}
+  - {type: box, center: [28.31, -17.97], size: [0.36, 0.19], yaw: 1}
+  - {type: box, center: [20.5, 15.47], size: [0.14, 0.32], yaw: 0.9}
+  - {type: disc, center: [-3.11, -37.28], radius: 0.09}
+  - {type: box, center: [50.69, 16.16], size: [0.25, 0.26], yaw: 0.08}
+  - {type: disc, center: [25.03, 32.08], radius: 0.1}
+  - {type: box, center: [44.74, 5.26], size: [0.22, 0.31], yaw: -1.47}
+  - {type: disc, center: [6.33, -28.64], radius: 0.14}
+  - {type: box, center: [34.39, -27.27], size: [0.21, 0.16], yaw: -0.76}
+  - {type: box, center: [33.75, 2.43], size: [0.3, 0.1], yaw: -0.14}
+  - {type: box, center: [-0.14, -39.67], size: [0.17, 0.32], yaw: 0.4}
+  - {type: disc, center: [51.52, -5.59], radius: 0.07}
+  - {type: disc, center: [50.1, 13.84], radius: 0.07}
+  - {type: box, center: [26.66, -32.04], size: [0.37, 0.13], yaw: -1.48}
+  - {type: disc, center: [49.09, 21.32], radius: 0.12}
+  - {type: box, center: [3.99, 31.59], size: [0.19, 0.11], yaw: -0.8}
+  - {type: disc, center: [32.77, -14.62], radius: 0.14}
+  - {type: disc, center: [23.6, -3.43], radius: 0.05}
+  - {type: box, center: [19, -3.48], size: [0.38, 0.14], yaw: -1.03}
+  - {type: disc, center: [-6.87, -15], radius: 0.13}
+  - {type: box, center: [37.32, 20.66], size: [0.36, 0.4], yaw: 1.41}
+  - {type: disc, center: [34.67, -22.91], radius: 0.14}
+  - {type: box, center: [17.15, 13.77], size: [0.12, 0.36], yaw: -0.39}
+  - {type: box, center: [51.89, -21.67], size: [0.23, 0.2], yaw: -0.64}
+  - {type: box, center: [2.69, -28.27], size: [0.36, 0.11], yaw: 1.48}
+  - {type: disc, center: [30.71, 39.86], radius: 0.16}
+  - {type: disc, center: [58.25, -38.85], radius: 0.08}
+  - {type: disc, center: [35.38, 21.78], radius: 0.19}
+  - {type: box, center: [45.04, 8.97], size: [0.36, 0.12], yaw: 0.06}
+  - {type: disc, center: [49.65, -14.62], radius: 0.18}
+  - {type: box, center: [11.14, -23.82], size: [0.29, 0.23], yaw: 0.23}
+  - {type: box, center: [4.01, -14.67], size: [0.22, 0.39], yaw: -0.23}
+  - {type: disc, center: [44.83, 32.36], radius: 0.09}
+  - {type: disc, center: [-3.91, -25.66], radius: 0.12}
+  - {type: disc, center: [39.82, 23.61], radius: 0.08}
+  - {type: box, center: [57.26, -11.59], size: [0.17, 0.17], yaw: -1.33}
+  - {type: disc, center: [37.42, -20.84], radius: 0.19}
+  - {type: disc, center: [21.14, 39.7], radius: 0.11}
+  - {type: disc, center: [8.46, 18.18], radius: 0.11}
+  - {type: disc, center: [25.94, -35.03], radius: 0.1}
+  - {type: box, center: [21.97, -22.17], size: [0.21, 0.32], yaw: 0.36}
+  - {type: disc, center: [49.09, 17.83], radius: 0.2}
+  - {type: box, center: [44.5, -38.14], size: [0.23, 0.38], yaw: -1.36}
+  - {type: disc, center: [32.18, -11.04], radius: 0.08}
+  - {type: disc, center: [59, 22.62], radius: 0.14}
+  - {type: box, center: [43.66, 3.63], size: [0.16, 0.18], yaw: 0.41}
+  - {type: disc, center: [40.42, 3.33], radius: 0.07}
+  - {type: box, center: [35.31, -39.77], size: [0.14, 0.27], yaw: -0.53}
+  - {type: box, center: [3.34, -21.3], size: [0.25, 0.32], yaw: -1.33}
+  - {type: disc, center: [-4.19, 38.9], radius: 0.06}
+  - {type: box, center: [47.92, 15.54], size: [0.23, 0.17], yaw: -0.38}
+  - {type: disc, center: [43.62, -3.37], radius: 0.06}
+  - {type: box, center: [54.46, -19.3], size: [0.11, 0.36], yaw: 0.07}
+  - {type: box, center: [44.5, 24.21], size: [0.28, 0.15], yaw: -1.08}
+  - {type: disc, center: [37.89, -8.61], radius: 0.11}
+  - {type: box, center: [11.43, -36.85], size: [0.15, 0.31], yaw: 0.28}
+  - {type: box, center: [56.69, -4.16], size: [0.11, 0.24], yaw: -0.8}
+  - {type: box, center: [55.5, 0.69], size: [0.35, 0.21], yaw: 1.04}
+  - {type: disc, center: [53.5, 39.72], radius: 0.18}
+  - {type: box, center: [-8.87, -3.79], size: [0.27, 0.32], yaw: -1.5}
+  - {type: box, center: [55.33, -5.37], size: [0.23, 0.21], yaw: -0.69}
+  - {type: disc, center: [47.73, 7.43], radius: 0.06}
+  - {type: box, center: [55.41, -37.11], size: [0.24, 0.14], yaw: 0.81}
+  - {type: disc, center: [24.38, -21.04], radius: 0.12}
+  - {type: disc, center: [40.55, -39.33], radius: 0.2}
+  - {type: disc, center: [53.52, 14.49], radius: 0.11}
+  - {type: disc, center: [27.76, -35.32], radius: 0.09}
+  - {type: disc, center: [28.51, 30.39], radius: 0.17}
+  - {type: box, center: [18.35, 35.48], size: [0.37, 0.19], yaw: 0.22}
+  - {type: disc, center: [53.96, -39.08], radius: 0.14}
+  - {type: box, center: [24.3, -13.96], size: [0.23, 0.36], yaw: -0.41}
+  - {type: box, center: [7.24, -29.65], size: [0.28, 0.24], yaw: 1.04}
+  - {type: disc, center: [2.32, 36.77], radius: 0.2}
+  - {type: disc, center: [-7.65, 5.05], radius: 0.13}
+  - {type: box, center: [-3.74, 39.24], size: [0.35, 0.22], yaw: 0.92}
+  - {type: disc, center: [51.24, -17.93], radius: 0.12}
+  - {type: box, center: [55.09, 29.92], size: [0.28, 0.28], yaw: 0.36}
+  - {type: box, center: [-3.12, 2.27], size: [0.17, 0.35], yaw: 0.89}
+  - {type: box, center: [3.79, -8.98], size: [0.34, 0.12], yaw: 1.08}
+  - {type: disc, center: [40.82, -3.91], radius: 0.06}
+  - {type: disc, center: [18.65, -34.68], radius: 0.08}
+  - {type: disc, center: [40.88, 35.62], radius: 0.17}
+  - {type: box, center: [46.38, -35.72], size: [0.31, 0.14], yaw: 0.86}
+  - {type: box, center: [19.41, 37.76], size: [0.39, 0.36], yaw: 1.15}
+  - {type: disc, center: [31.02, -25.02], radius: 0.07}
+  - {type: box, center: [55.26, -29.51], size: [0.32, 0.15], yaw: -1.09}
+  - {type: disc, center: [14.74, 36.52], radius: 0.17}
+  - {type: disc, center: [24.28, -18.26], radius: 0.14}
+  - {type: disc, center: [20.43, -38.48], radius: 0.16}
+  - {type: box, center: [4.23, 39.34], size: [0.31, 0.21], yaw: 1.43}
+  - {type: disc, center: [45.58, 2.52], radius: 0.17}
+  - {type: box, center: [46.22, 38], size: [0.18, 0.37], yaw: 1.09}
+  - {type: box, center: [25.56, -15.25], size: [0.12, 0.22], yaw: -0.61}
+  - {type: box, center: [54.82, -29.24], size: [0.4, 0.16], yaw: 1.31}
+  - {type: disc, center: [48.08, 22.73], radius: 0.18}
+  - {type: box, center: [8.13, 35.53], size: [0.11, 0.14], yaw: 0.91}
+  - {type: box, center: [19.34, 18.03], size: [0.23, 0.38], yaw: -0.09}
+  - {type: box, center: [9.84, 26.6], size: [0.31, 0.2], yaw: -0.46}
+  - {type: disc, center: [52.17, -8.85], radius: 0.12}
+  - {type: disc, center: [47.27, -3], radius: 0.07}
+  - {type: disc, center: [54.86, 0.88], radius: 0.19}
+  - {type: disc, center: [-2.99, -20.53], radius: 0.15}
+  - {type: disc, center: [16.98, -35.01], radius: 0.19}
+  - {type: box, center: [15.82, -2.78], size: [0.15, 0.28], yaw: -1.18}
+  - {type: disc, center: [25.65, -7.66], radius: 0.15}
+  - {type: disc, center: [3.63, -27.03], radius: 0.11}
+  - {type: box, center: [27.84, 22.36], size: [0.36, 0.37], yaw: -1.01}
+  - {type: disc, center: [31.35, -15.58], radius: 0.12}
+  - {type: disc, center: [9.66, 4.12], radius: 0.1}
+  - {type: disc, center: [46.3, 6.95], radius: 0.12}
+  - {type: box, center: [30.06, 29.88], size: [0.18, 0.33], yaw: 1.49}
+  - {type: box, center: [8.94, 28.95], size: [0.16, 0.16], yaw: -0.98}
+  - {type: disc, center: [54.8, 10.16], radius: 0.19}
+  - {type: box, center: [7.5, 20.87], size: [0.33, 0.25], yaw: -0.33}
+  - {type: disc, center: [57.36, 6.41], radius: 0.17}
+  - {type: box, center: [45.86, 32.29], size: [0.19, 0.16], yaw: 0.28}
+  - {type: box, center: [46.82, 34.8], size: [0.19, 0.12], yaw: -0.96}
+  - {type: box, center: [-4.13, 19.34], size: [0.37, 0.31], yaw: 1.23}
+  - {type: disc, center: [22.26, -39.21], radius: 0.06}
+  - {type: disc, center: [36.18, 30.04], radius: 0.15}
+  - {type: box, center: [41.04, -4.37], size: [0.12, 0.15], yaw: -0.06}
+  - {type: disc, center: [23.9, -25.88], radius: 0.07}
+  - {type: box, center: [54.4, 7.19], size: [0.37, 0.39], yaw: 0.87}
+  - {type: box, center: [49.26, 28.98], size: [0.35, 0.35], yaw: 0.78}
+  - {type: disc, center: [35.93, 9.67], radius: 0.13}
+  - {type: disc, center: [27.99, 10.23], radius: 0.12}
+  - {type: box, center: [25.66, 9.87], size: [0.13, 0.16], yaw: 0.72}
+  - {type: disc, center: [44.79, -12.83], radius: 0.19}
+  - {type: box, center: [41.23, -36.21], size: [0.15, 0.32], yaw: -0.02}
+  - {type: disc, center: [38.13, 31.67], radius: 0.12}
+  - {type: box, center: [51.54, -9.83], size: [0.22, 0.16], yaw: 0.49}
+  - {type: disc, center: [5.1, -28.22], radius: 0.12}
+  - {type: disc, center: [48.14, -27.21], radius: 0.18}
+  - {type: box, center: [32.16, 5.37], size: [0.38, 0.12], yaw: 0.13}
+  - {type: disc, center: [24.7, 23.62], radius: 0.12}
+  - {type: disc, center: [27.02, -25.07], radius: 0.05}
+  - {type: box, center: [47.93, -22.76], size: [0.31, 0.4], yaw: -0.12}
+  - {type: disc, center: [35.18, -9.15], radius: 0.17}
+  - {type: disc, center: [25.94, 38.26], radius: 0.12}
+  - {type: disc, center: [34.71, 15.62], radius: 0.1}
+  - {type: box, center: [0.99, -20.76], size: [0.2, 0.38], yaw: -1.27}
+  - {type: disc, center: [52.17, 7.04], radius: 0.19}
+  - {type: disc, center: [-0.37, 5], radius: 0.18}
+  - {type: disc, center: [-1.14, -17.36], radius: 0.16}
+  - {type: disc, center: [53.14, -24.51], radius: 0.09}
+  - {type: box, center: [7.86, -24.44], size: [0.36, 0.34], yaw: 1.09}
+  - {type: box, center: [18.39, -33.38], size: [0.38, 0.15], yaw: 0.14}
+  - {type: disc, center: [26.9, 6.36], radius: 0.18}
+  - {type: disc, center: [16.75, -7.92], radius: 0.09}
+  - {type: disc, center: [48.8, 33.7], radius: 0.15}
+  - {type: disc, center: [42.43, -33.44], radius: 0.12}
+  - {type: box, center: [45.57, 7.17], size: [0.28, 0.28], yaw: 1.41}
+  - {type: disc, center: [4.82, -39.68], radius: 0.17}
+  - {type: disc, center: [22.42, 16.91], radius: 0.11}
+  - {type: disc, center: [53.93, 1.19], radius: 0.17}
+  - {type: box, center: [11.97, -3.8], size: [0.16, 0.19], yaw: 0.97}
+  - {type: disc, center: [28.76, -5.82], radius: 0.11}
+  - {type: disc, center: [7.51, 38.66], radius: 0.14}
+  - {type: disc, center: [-2.13, 26.6], radius: 0.07}
+  - {type: box, center: [49.37, -3.72], size: [0.25, 0.35], yaw: 0.3}
+  - {type: disc, center: [-5.42, -1.46], radius: 0.13}
+  - {type: disc, center: [43.74, -3.2], radius: 0.09}
+  - {type: disc, center: [44.33, -37.85], radius: 0.13}
+  - {type: box, center: [18.18, 26.81], size: [0.21, 0.36], yaw: 0.3}
+  - {type: box, center: [36.73, 23.15], size: [0.22, 0.22], yaw: -0.07}
+  - {type: disc, center: [49.89, 18.71], radius: 0.09}
+  - {type: box, center: [1.82, -24.59], size: [0.13, 0.11], yaw: 0.09}
+  - {type: box, center: [25.07, 7.34], size: [0.32, 0.17], yaw: -1.39}
+  - {type: box, center: [59.43, 6.57], size: [0.13, 0.19], yaw: 1.46}
+  - {type: disc, center: [5.45, 16.42], radius: 0.17}
+  - {type: box, center: [10, 12.61], size: [0.34, 0.37], yaw: 0.13}
+  - {type: disc, center: [19.09, -35.24], radius: 0.12}
+  - {type: box, center: [19.27, -37.17], size: [0.3, 0.12], yaw: -0.03}
+  - {type: disc, center: [19.14, -13.35], radius: 0.12}
+  - {type: disc, center: [25.75, -34.49], radius: 0.12}
+  - {type: box, center: [53.32, 16.55], size: [0.13, 0.38], yaw: 0.6}
+  - {type: disc, center: [6.72, 17.97], radius: 0.14}
+  - {type: box, center: [40.72, -4.94], size: [0.13, 0.37], yaw: -1.05}
+  - {type: disc, center: [9.03, -23.43], radius: 0.14}
+  - {type: disc, center: [15.34, 23.16], radius: 0.13}
+  - {type: box, center: [35.23, -3.7], size: [0.11, 0.4], yaw: -0.75}
+  - {type: disc, center: [-5.16, 6.01], radius: 0.2}
+  - {type: disc, center: [24, 9.29], radius: 0.14}
+  - {type: box, center: [41.7, 15.8], size: [0.27, 0.14], yaw: 0.98}
+  - {type: disc, center: [10.78, 35.82], radius: 0.17}
+  - {type: disc, center: [28.5, 32.38], radius: 0.09}
+  - {type: disc, center: [48.87, 9.24], radius: 0.09}
+  - {type: disc, center: [-1.13, 26.92], radius: 0.18}
+  - {type: disc, center: [53.21, -33.73], radius: 0.06}
+  - {type: disc, center: [43.84, 23.03], radius: 0.07}
+  - {type: disc, center: [21.82, -22.43], radius: 0.16}
+  - {type: box, center: [15.7, 6.88], size: [0.24, 0.1], yaw: -0.37}
+  - {type: disc, center: [37.32, 21.79], radius: 0.18}
+  - {type: box, center: [10.64, 16.78], size: [0.11, 0.29], yaw: -0.99}
+  - {type: disc, center: [25.47, -19.06], radius: 0.09}
+  - {type: box, center: [23.4, -26.05], size: [0.33, 0.18], yaw: 1.06}
+  - {type: disc, center: [24.71, -20.49], radius: 0.13}
+  - {type: disc, center: [44.64, 37.33], radius: 0.09}
+  - {type: disc, center: [26.36, 4.62], radius: 0.1}
+  - {type: disc, center: [43.71, -26.4], radius: 0.19}
+  - {type: box, center: [6.1, -19.31], size: [0.32, 0.23], yaw: -1.26}
+  - {type: box, center: [51.08, 6.81], size: [0.39, 0.21], yaw: -1.25}
+  - {type: disc, center: [12.42, 31.74], radius: 0.19}
+  - {type: disc, center: [59.85, -28.13], radius: 0.08}
+  - {type: box, center: [41.97, 17.26], size: [0.36, 0.19], yaw: 0.76}
+  - {type: disc, center: [41.29, 16.55], radius: 0.14}
+  - {type: box, center: [-7.39, 31.21], size: [0.19, 0.33], yaw: -0.23}
+  - {type: disc, center: [-3.15, 13.13], radius: 0.08}
+  - {type: disc, center: [10.99, 18.56], radius: 0.08}
+  - {type: disc, center: [29.94, -6.51], radius: 0.17}
+  - {type: disc, center: [48.65, 12.41], radius: 0.08}
+  - {type: disc, center: [9.66, -21.75], radius: 0.14}
+  - {type: disc, center: [-9.69, -4.93], radius: 0.19}
+  - {type: disc, center: [-7.67, 1.55], radius: 0.2}
+  - {type: box, center: [7.29, -29.95], size: [0.38, 0.31], yaw: 0.95}
+  - {type: disc, center: [10.92, -28.76], radius: 0.19}
+  - {type: box, center: [45.79, -5.37], size: [0.14, 0.28], yaw: 0.45}
+  - {type: box, center: [29.74, 4.44], size: [0.39, 0.15], yaw: 0.61}
+  - {type: box, center: [50.18, -25], size: [0.15, 0.32], yaw: -1.27}
+  - {type: disc, center: [30.08, 37.43], radius: 0.1}
+  - {type: disc, center: [55.68, -1.13], radius: 0.08}
+  - {type: box, center: [1.45, -10.24], size: [0.2, 0.12], yaw: -0.11}
+  - {type: disc, center: [20.7, 11.53], radius: 0.12}
+  - {type: box, center: [-6.48, 28.05], size: [0.25, 0.24], yaw: -0.78}
+  - {type: box, center: [37.61, -30.29], size: [0.39, 0.27], yaw: -0.87}
+  - {type: box, center: [-2.72, -17.44], size: [0.39, 0.18], yaw: 0.37}
+  - {type: disc, center: [53.6, -31.54], radius: 0.18}
+  - {type: disc, center: [38.59, 34.74], radius: 0.09}
+  - {type: box, center: [-6.58, -4.12], size: [0.16, 0.16], yaw: 1.27}
+  - {type: box, center: [46.26, -35.55], size: [0.25, 0.22], yaw: -0.9}
+  - {type: box, center: [-2.54, -22.59], size: [0.35, 0.2], yaw: 0.86}
+  - {type: disc, center: [4.02, 8], radius: 0.16}
+  - {type: box, center: [-0.7, -5.34], size: [0.24, 0.21], yaw: -0.23}
+  - {type: disc, center: [42.59, -12.55], radius: 0.16}
+  - {type: box, center: [39.81, -33.18], size: [0.21, 0.3], yaw: -0.73}
+  - {type: box, center: [17.95, -21.4], size: [0.24, 0.11], yaw: -1.1}
+  - {type: disc, center: [13.61, -6.94], radius: 0.09}
+  - {type: box, center: [38.51, -11.82], size: [0.14, 0.31], yaw: 0.79}
+  - {type: box, center: [12.28, 20.76], size: [0.3, 0.24], yaw: -1.27}
+  - {type: disc, center: [4.09, -11.42], radius: 0.13}
+  - {type: disc, center: [4.73, -13.58], radius: 0.14}
+  - {type: disc, center: [48.1, 21], radius: 0.15}
+  - {type: box, center: [53.64, -38.47], size: [0.23, 0.36], yaw: 0.02}
+  - {type: box, center: [3.64, -7.88], size: [0.17, 0.31], yaw: 0.87}
+  - {type: disc, center: [58.72, 34.44], radius: 0.16}
+  - {type: disc, center: [14.03, -15.45], radius: 0.06}
+  - {type: disc, center: [36.64, 5.13], radius: 0.14}
+  - {type: disc, center: [15.79, -4.29], radius: 0.05}
+  - {type: disc, center: [-3.4, -17.16], radius: 0.14}
+  - {type: box, center: [-2.54, -3.91], size: [0.32, 0.15], yaw: 0.79}
+  - {type: disc, center: [33.91, -37.02], radius: 0.09}
+  - {type: disc, center: [32.84, -31.07], radius: 0.19}
+  - {type: box, center: [42.37, 23.09], size: [0.18, 0.29], yaw: 0.05}
+  - {type: disc, center: [28.19, -33.61], radius: 0.14}
+  - {type: box, center: [11.36, 28.31], size: [0.15, 0.23], yaw: -1.35}
+  - {type: disc, center: [5.04, 25.19], radius: 0.17}
+  - {type: box, center: [55.39, -13.4], size: [0.22, 0.21], yaw: -1.29}
+  - {type: box, center: [17.84, -11.98], size: [0.26, 0.32], yaw: 1.2}
+  - {type: box, center: [3.67, 5.02], size: [0.2, 0.13], yaw: -0.76}
+  - {type: disc, center: [31.07, -31.91], radius: 0.16}
+  - {type: disc, center: [-3.29, 20.22], radius: 0.05}
+  - {type: box, center: [-5.05, -29.96], size: [0.11, 0.4], yaw: 0.82}
+  - {type: box, center: [59.66, -29.35], size: [0.13, 0.24], yaw: 0.15}
+  - {type: disc, center: [50.12, -38.62], radius: 0.16}
+  - {type: box, center: [1.7, -12.63], size: [0.36, 0.3], yaw: 0.58}
+  - {type: box, center: [15.73, 2.75], size: [0.25, 0.16], yaw: -0.5}
+  - {type: disc, center: [52.02, 4.37], radius: 0.12}
+  - {type: disc, center: [42.56, -27.86], radius: 0.17}
+  - {type: disc, center: [5.91, -18.63], radius: 0.09}
+  - {type: box, center: [36.63, -24.36], size: [0.38, 0.28], yaw: 0.16}
+  - {type: disc, center: [27.98, -32.92], radius: 0.16}
+  - {type: disc, center: [25.32, -38.67], radius: 0.13}
+  - {type: box, center: [17.29, 8.87], size: [0.34, 0.11], yaw: 0.83}
+  - {type: disc, center: [-9.19, 3.71], radius: 0.14}
+  - {type: disc, center: [1.64, 34.13], radius: 0.13}
+  - {type: disc, center: [53.23, 5.69], radius: 0.08}
+  - {type: box, center: [55.59, 27.67], size: [0.36, 0.14], yaw: -0.42}
+  - {type: box, center: [17.8, 39.78], size: [0.32, 0.11], yaw: -0.13}
+  - {type: box, center: [24.2, 14.31], size: [0.12, 0.27], yaw: 0.16}
+  - {type: box, center: [-4.38, 5.38], size: [0.27, 0.23], yaw: -0.75}
+  - {type: disc, center: [20.9, -30.07], radius: 0.17}
+  - {type: disc, center: [50.46, -13.8], radius: 0.15}
+  - {type: disc, center: [20.59, -5.65], radius: 0.2}
+  - {type: disc, center: [31.31, 30.76], radius: 0.14}
+  - {type: box, center: [-2.15, -37.45], size: [0.13, 0.12], yaw: 1.33}
+  - {type: box, center: [0.85, -7.44], size: [0.21, 0.25], yaw: -1.27}
+  - {type: disc, center: [5.61, 3.7], radius: 0.06}
+  - {type: disc, center: [38.37, 29.23], radius: 0.08}
+  - {type: disc, center: [23.96, 24.71], radius: 0.15}
+  - {type: box, center: [18.11, -24.19], size: [0.4, 0.2], yaw: 0.21}
+  - {type: box, center: [58.37, -33.38], size: [0.33, 0.32], yaw: 1.42}
+  - {type: disc, center: [5.36, -24.17], radius: 0.13}
+  - {type: box, center: [-5.19, 23.42], size: [0.21, 0.3], yaw: 0.15}
+  - {type: disc, center: [49.38, 13.76], radius: 0.15}
+  - {type: disc, center: [57.47, 0.55], radius: 0.07}
+  - {type: box, center: [37.81, 14.96], size: [0.16, 0.24], yaw: -0.53}
+  - {type: disc, center: [42.92, -38.2], radius: 0.16}
+  - {type: box, center: [48.87, -24.93], size: [0.15, 0.34], yaw: -0.41}
+  - {type: disc, center: [-4.93, -7.9], radius: 0.12}
+  - {type: box, center: [31.83, 35.88], size: [0.1, 0.2], yaw: -0.81}
+  - {type: disc, center: [11.63, -13.15], radius: 0.09}
+  - {type: disc, center: [40.94, -18.37], radius: 0.1}
+  - {type: disc, center: [55.95, -24.02], radius: 0.16}
+  - {type: disc, center: [37.26, 20.08], radius: 0.1}
+  - {type: box, center: [11.81, 22.43], size: [0.12, 0.12], yaw: -1.11}
+  - {type: disc, center: [23.23, 19.03], radius: 0.18}
+  - {type: disc, center: [45.41, -19.49], radius: 0.12}
+  - {type: box, center: [-3.49, 23.24], size: [0.34, 0.38], yaw: -0.68}
+  - {type: disc, center: [56.08, 38.79], radius: 0.06}
+  - {type: box, center: [23.62, -3.78], size: [0.38, 0.13], yaw: 0.13}
+  - {type: disc, center: [-6.06, 33.77], radius: 0.07}
+  - {type: disc, center: [39.86, -2.49], radius: 0.19}
+  - {type: disc, center: [18.28, 28.25], radius: 0.08}
+  - {type: disc, center: [34.36, -27.63], radius: 0.12}
+  - {type: box, center: [16.58, -28.27], size: [0.36, 0.28], yaw: 0.33}
+  - {type: disc, center: [-9.47, -25.24], radius: 0.12}
+  - {type: box, center: [29.25, 1.89], size: [0.18, 0.23], yaw: -0.05}
+  - {type: box, center: [33.5, 33.08], size: [0.35, 0.24], yaw: 1.42}
+  - {type: disc, center: [19.22, -3.34], radius: 0.15}
+  - {type: disc, center: [58.25, -34.21], radius: 0.09}
+  - {type: disc, center: [23.49, 37.01], radius: 0.17}
+  - {type: box, center: [37.33, 17.84], size: [0.37, 0.23], yaw: -1.06}
+  - {type: disc, center: [5.8, 35.12], radius: 0.13}
+  - {type: box, center: [58.01, -1.18], size: [0.33, 0.34], yaw: -1.14}
+  - {type: disc, center: [14.59, 13.18], radius: 0.12}
+  - {type: box, center: [1.97, 11.79], size: [0.27, 0.11], yaw: -0.7}
+  - {type: disc, center: [48.33, 12.5], radius: 0.19}
+  - {type: disc, center: [20.03, 16.83], radius: 0.15}
+  - {type: disc, center: [-3.4, -4.85], radius: 0.15}
+  - {type: disc, center: [26.98, -10.94], radius: 0.16}
+  - {type: disc, center: [35.31, -39.25], radius: 0.15}
+  - {type: disc, center: [53.09, 6.97], radius: 0.14}
+  - {type: disc, center: [3.74, 24.77], radius: 0.17}
+  - {type: disc, center: [17.35, 18.05], radius: 0.06}
+  - {type: disc, center: [29.23, 19.67], radius: 0.13}
+  - {type: disc, center: [56.59, -21.93], radius: 0.16}
+  - {type: disc, center: [50.4, -32.79], radius: 0.13}
+  - {type: box, center: [47.76, -17.1], size: [0.17, 0.23], yaw: 1.42}
+  - {type: disc, center: [43.3, 36.54], radius: 0.05}
+  - {type: box, center: [12.96, -19.58], size: [0.29, 0.29], yaw: 0.5}
+  - {type: box, center: [13.55, 12.39], size: [0.16, 0.31], yaw: 1.21}
+  - {type: box, center: [49.47, -18.03], size: [0.17, 0.22], yaw: 0.58}
+  - {type: disc, center: [-7.86, 34.23], radius: 0.2}
+  - {type: box, center: [8.58, -30.82], size: [0.22, 0.18], yaw: -1.3}
+  - {type: disc, center: [50.33, 3], radius: 0.07}
+  - {type: disc, center: [53.17, 18.38], radius: 0.07}
+  - {type: disc, center: [14.4, -28.83], radius: 0.13}
+  - {type: disc, center: [6.22, 8.09], radius: 0.13}
+  - {type: box, center: [13.73, -22.14], size: [0.33, 0.38], yaw: 1.07}
+  - {type: box, center: [31.79, 38.96], size: [0.32, 0.38], yaw: 0.14}
+  - {type: box, center: [24.09, 5.77], size: [0.38, 0.14], yaw: -0.44}
+  - {type: box, center: [48.66, -25.26], size: [0.1, 0.16], yaw: 1.3}
+  - {type: box, center: [5.85, 6.59], size: [0.3, 0.35], yaw: 0.48}
+  - {type: disc, center: [-5.46, 25.45], radius: 0.11}
+  - {type: box, center: [48.41, 21.09], size: [0.22, 0.28], yaw: -0.78}
+  - {type: disc, center: [16.68, 3.21], radius: 0.13}
+  - {type: box, center: [41.54, 7.62], size: [0.34, 0.19], yaw: 0.73}
+  - {type: box, center: [13.94, -12.52], size: [0.21, 0.33], yaw: -0.17}
+  - {type: disc, center: [0.17, -17.21], radius: 0.16}
+  - {type: box, center: [5.08, -12.39], size: [0.38, 0.13], yaw: -0.74}
+  - {type: box, center: [0.5, -2.95], size: [0.22, 0.35], yaw: 0.16}
+  - {type: disc, center: [30.34, -9.01], radius: 0.09}
+  - {type: box, center: [0.02, 2.17], size: [0.39, 0.15], yaw: -1.27}
+  - {type: box, center: [18.85, 19.32], size: [0.22, 0.26], yaw: 0.11}
+  - {type: disc, center: [6.49, 19.77], radius: 0.08}
+  - {type: disc, center: [16, 14.49], radius: 0.07}
+  - {type: disc, center: [-3.9, -35.84], radius: 0.11}
+  - {type: box, center: [22.62, -20.26], size: [0.24, 0.32], yaw: -0.76}
+  - {type: box, center: [36.07, 28.09], size: [0.2, 0.18], yaw: 0.89}
+  - {type: disc, center: [42.69, -29.86], radius: 0.19}
+  - {type: box, center: [3.34, -36.17], size: [0.16, 0.28], yaw: -0.53}
+  - {type: disc, center: [49.26, -3.06], radius: 0.19}
+  - {type: disc, center: [17.69, 39.29], radius: 0.1}
+  - {type: disc, center: [37.79, -4.89], radius: 0.12}
+  - {type: disc, center: [3.54, -9.74], radius: 0.06}
+  - {type: disc, center: [36.43, -5.03], radius: 0.08}
+  - {type: box, center: [19.01, 32.89], size: [0.26, 0.36], yaw: -1.1}
+  - {type: disc, center: [9.46, -2.95], radius: 0.13}
+  - {type: disc, center: [-2.44, 19.29], radius: 0.18}
+  - {type: box, center: [-0.32, -35.97], size: [0.15, 0.34], yaw: -1.27}
+  - {type: box, center: [-8.44, 16.11], size: [0.3, 0.27], yaw: -1.26}
+  - {type: disc, center: [-9.8, -28.78], radius: 0.06}
+  - {type: disc, center: [35.94, -33.89], radius: 0.06}
+  - {type: box, center: [37.54, -13.27], size: [0.23, 0.23], yaw: -0.13}
+  - {type: box, center: [20.6, -35.23], size: [0.24, 0.15], yaw: -0.44}
+  - {type: box, center: [46.89, 29.01], size: [0.34, 0.15], yaw: -0.49}
+  - {type: disc, center: [5.88, -33.52], radius: 0.09}
+  - {type: box, center: [-1.27, -35.01], size: [0.23, 0.18], yaw: 1.47}
+  - {type: box, center: [40.24, -32.35], size: [0.18, 0.23], yaw: -0.99}
+  - {type: disc, center: [52.41, 27.57], radius: 0.06}
+  - {type: box, center: [51.45, -37.17], size: [0.16, 0.19], yaw: 0.92}
+  - {type: disc, center: [41.62, -26.41], radius: 0.1}
+  - {type: disc, center: [52.94, 17.85], radius: 0.16}
+  - {type: disc, center: [29.66, -30.95], radius: 0.15}
+  - {type: disc, center: [7.26, 35.24], radius: 0.07}
+  - {type: box, center: [21.73, 11.38], size: [0.18, 0.22], yaw: 1.42}
+  - {type: disc, center: [38.45, 17.73], radius: 0.06}
+  - {type: disc, center: [59.45, 28.05], radius: 0.18}
+  - {type: disc, center: [29.39, 33.48], radius: 0.05}
+  - {type: disc, center: [25.43, 1.72], radius: 0.18}
+  - {type: box, center: [53.97, 39.02], size: [0.22, 0.14], yaw: -0.69}
+  - {type: box, center: [48.15, 19.98], size: [0.31, 0.13], yaw: 0.99}
+  - {type: disc, center: [22.09, 20.13], radius: 0.19}
+  - {type: disc, center: [41.91, -20.83], radius: 0.17}
+  - {type: box, center: [25.36, 19.15], size: [0.35, 0.21], yaw: 0.86}
+  - {type: disc, center: [56.69, -37.47], radius: 0.14}
+  - {type: box, center: [16.52, 12.34], size: [0.23, 0.21], yaw: -0.73}
+  - {type: box, center: [-7.83, 5.53], size: [0.16, 0.12], yaw: 0.81}
+  - {type: disc, center: [9.31, 10.53], radius: 0.08}
+  - {type: box, center: [-5.34, -36.74], size: [0.28, 0.16], yaw: -1.1}
+  - {type: disc, center: [0.31, -11.61], radius: 0.1}
+  - {type: box, center: [33.83, -27], size: [0.18, 0.35], yaw: 0.09}
+  - {type: disc, center: [21.56, 8.69], radius: 0.11}
+  - {type: box, center: [-8.11, 12.45], size: [0.26, 0.24], yaw: 0.84}
+  - {type: disc, center: [-6.48, 37.23], radius: 0.1}
+  - {type: disc, center: [25.74, 24.2], radius: 0.08}
+  - {type: box, center: [48.52, 35.62], size: [0.32, 0.27], yaw: -0.92}
+  - {type: disc, center: [56.45, -31.3], radius: 0.1}
+  - {type: disc, center: [0.69, 21.48], radius: 0.05}
+  - {type: disc, center: [36.99, -25.02], radius: 0.05}
+  - {type: box, center: [8.29, 3.18], size: [0.15, 0.33], yaw: 1.46}
+  - {type: disc, center: [48.41, -23.46], radius: 0.1}
+  - {type: box, center: [46.9, 34.59], size: [0.39, 0.33], yaw: -1.12}
+  - {type: box, center: [49.84, 25.54], size: [0.24, 0.12], yaw: 0.15}
+  - {type: disc, center: [35.98, -7.98], radius: 0.17}
+  - {type: disc, center: [-9.57, 35.68], radius: 0.13}
+  - {type: disc, center: [34.32, 7.15], radius: 0.18}
+  - {type: disc, center: [-1.99, -29.39], radius: 0.15}
+  - {type: disc, center: [1.92, 28.52], radius: 0.09}
+  - {type: disc, center: [4.72, -36.79], radius: 0.11}
+  - {type: box, center: [46.44, -29.77], size: [0.21, 0.38], yaw: 0.05}
+  - {type: box, center: [3.03, 34.31], size: [0.18, 0.29], yaw: -1.47}
+  - {type: disc, center: [52.15, 21.38], radius: 0.18}
+  - {type: disc, center: [2.5, -14.5], radius: 0.06}
+  - {type: disc, center: [-4.02, -14.13], radius: 0.13}
+  - {type: box, center: [2.56, 15.02], size: [0.16, 0.32], yaw: 1.36}
+  - {type: disc, center: [29.32, -32.34], radius: 0.07}
+  - {type: box, center: [19.88, -3.27], size: [0.37, 0.35], yaw: -0.35}
+  - {type: disc, center: [11.36, 26.48], radius: 0.17}
+  - {type: disc, center: [6.68, 29.75], radius: 0.16}
+  - {type: box, center: [27.31, -17.57], size: [0.35, 0.24], yaw: -0.22}
+  - {type: disc, center: [54.76, 18.75], radius: 0.19}
+  - {type: disc, center: [53.88, -32.66], radius: 0.19}
+  - {type: disc, center: [19.13, -6.58], radius: 0.06}
+  - {type: disc, center: [12.18, -8.66], radius: 0.15}
+  - {type: disc, center: [54.58, 21.7], radius: 0.05}
+  - {type: disc, center: [12.93, 37.27], radius: 0.18}
+  - {type: disc, center: [17.76, -16.14], radius: 0.14}
+  - {type: disc, center: [45.72, -7.8], radius: 0.06}
+  - {type: disc, center: [57.4, 3.11], radius: 0.09}
+  - {type: disc, center: [16.31, -19.61], radius: 0.13}
+  - {type: disc, center: [-4.64, 10.47], radius: 0.07}
+  - {type: box, center: [44.97, 16.27], size: [0.37, 0.25], yaw: -0.94}
+  - {type: disc, center: [22.24, -9.31], radius: 0.14}
+  - {type: box, center: [10.18, -25.03], size: [0.17, 0.13], yaw: -1.42}
+  - {type: disc, center: [11.92, -36.03], radius: 0.17}
+  - {type: box, center: [-5.03, 33.02], size: [0.34, 0.37], yaw: -1.16}
+  - {type: disc, center: [35.79, 31], radius: 0.1}
+  - {type: disc, center: [32.81, 30.7], radius: 0.17}
+  - {type: disc, center: [-3.12, 33.5], radius: 0.12}
+  - {type: disc, center: [-8.44, 2.98], radius: 0.2}
+  - {type: disc, center: [30.22, 30.56], radius: 0.17}
+  - {type: box, center: [-7.41, 18.92], size: [0.11, 0.31], yaw: -0.53}
+  - {type: box, center: [52.22, 34.97], size: [0.19, 0.4], yaw: -1.34}
+  - {type: disc, center: [55.76, 3.29], radius: 0.08}
+  - {type: disc, center: [26.62, -36.37], radius: 0.11}
+  - {type: box, center: [6.69, 26.64], size: [0.27, 0.13], yaw: 0.59}
+  - {type: disc, center: [33.4, -11], radius: 0.08}
+  - {type: box, center: [48.77, -19.74], size: [0.23, 0.13], yaw: 1.5}
+  - {type: box, center: [44, -19.49], size: [0.15, 0.32], yaw: 0.26}
+  - {type: disc, center: [14.34, 34.79], radius: 0.18}
+  - {type: disc, center: [44.5, -15.79], radius: 0.06}
+  - {type: box, center: [49.19, -39.69], size: [0.32, 0.11], yaw: -0.38}
+  - {type: disc, center: [54.88, -39.51], radius: 0.11}
+  - {type: disc, center: [23.78, 29.58], radius: 0.08}
+  - {type: disc, center: [-8.63, -29.44], radius: 0.15}
+  - {type: disc, center: [31.37, 28.86], radius: 0.13}
+  - {type: box, center: [10.02, 29.83], size: [0.27, 0.1], yaw: 0.89}
+  - {type: box, center: [30.85, -27.49], size: [0.36, 0.29], yaw: -1.12}
+  - {type: box, center: [1.27, 1.87], size: [0.2, 0.16], yaw: 0.85}
+  - {type: disc, center: [53.29, -12.52], radius: 0.15}
+  - {type: box, center: [5.65, -20.81], size: [0.23, 0.28], yaw: -0.75}
+  - {type: disc, center: [-8.74, 28.32], radius: 0.06}
+  - {type: disc, center: [54.76, -4.92], radius: 0.08}
+  - {type: box, center: [23.53, -21.77], size: [0.29, 0.23], yaw: -0.11}
+  - {type: box, center: [-8.08, -11.33], size: [0.11, 0.24], yaw: 0.44}
+  - {type: disc, center: [30.14, -1.7], radius: 0.1}
+  - {type: box, center: [-7.59, 36.12], size: [0.15, 0.12], yaw: 0.86}
+  - {type: disc, center: [0.32, -24.37], radius: 0.07}
+  - {type: disc, center: [19.77, -34.33], radius: 0.19}
+  - {type: disc, center: [38.05, 15.69], radius: 0.12}
+  - {type: box, center: [54.88, 15.67], size: [0.3, 0.24], yaw: -1.11}
+  - {type: box, center: [23.57, -8.07], size: [0.22, 0.34], yaw: -1.33}
+  - {type: box, center: [19.22, -20.65], size: [0.3, 0.19], yaw: -1.48}
+  - {type: disc, center: [17.17, -3.44], radius: 0.14}
+  - {type: disc, center: [59.72, -6.81], radius: 0.06}
+  - {type: box, center: [0.38, 31.99], size: [0.13, 0.28], yaw: -1.07}
+  - {type: disc, center: [-4.44, -7.05], radius: 0.07}
+  - {type: disc, center: [23.82, 32.37], radius: 0.16}
+  - {type: box, center: [46.68, -36.42], size: [0.27, 0.13], yaw: -1.48}
+  - {type: disc, center: [5.08, 6.5], radius: 0.12}
+  - {type: disc, center: [-6.69, -11.35], radius: 0.13}
+  - {type: disc, center: [13.73, 34.06], radius: 0.16}
+  - {type: disc, center: [-5.47, -13.72], radius: 0.08}
+  - {type: disc, center: [33.46, 32.58], radius: 0.13}
+  - {type: box, center: [29.55, -36.84], size: [0.11, 0.29], yaw: -0.52}
+  - {type: box, center: [44.14, 29.19], size: [0.14, 0.28], yaw: -0.68}
+  - {type: box, center: [21.48, -17.7], size: [0.27, 0.18], yaw: 0.32}
+  - {type: box, center: [-5.51, -38.73], size: [0.37, 0.26], yaw: -0.08}
+  - {type: disc, center: [2.81, 26.69], radius: 0.06}
+  - {type: disc, center: [33.68, 15.4], radius: 0.18}
+  - {type: box, center: [7.54, -31.36], size: [0.33, 0.34], yaw: 0.43}
+  - {type: disc, center: [12.46, 12.31], radius: 0.14}
+  - {type: disc, center: [47.5, 17.07], radius: 0.13}
+  - {type: box, center: [48.91, 17.49], size: [0.3, 0.29], yaw: -1.3}
+  - {type: box, center: [29.4, 16.88], size: [0.17, 0.13], yaw: 0.35}
+  - {type: disc, center: [35.23, 16.11], radius: 0.12}
+  - {type: box, center: [21.77, 24.76], size: [0.28, 0.13], yaw: -0.85}
+  - {type: disc, center: [16.73, -27.44], radius: 0.11}
+  - {type: box, center: [5.59, 16.16], size: [0.35, 0.35], yaw: 1.33}
+  - {type: disc, center: [34.62, 13.27], radius: 0.17}
+  - {type: disc, center: [43.76, 14.21], radius: 0.15}
+  - {type: disc, center: [13.05, 35.27], radius: 0.09}
+  - {type: disc, center: [13.79, -12.69], radius: 0.16}
+  - {type: box, center: [47.71, -38.21], size: [0.35, 0.12], yaw: -0.53}
+  - {type: disc, center: [7.47, 30.17], radius: 0.06}
+  - {type: disc, center: [49.21, 24.5], radius: 0.09}
+  - {type: box, center: [-0.13, -5.74], size: [0.26, 0.33], yaw: -1.41}
+  - {type: box, center: [21.07, 7.16], size: [0.13, 0.23], yaw: -0.02}
+  - {type: box, center: [-2.11, -36.82], size: [0.25, 0.37], yaw: 0.49}
+  - {type: disc, center: [39.36, 35.64], radius: 0.06}
+  - {type: disc, center: [34.86, 2.65], radius: 0.19}
+  - {type: disc, center: [6.8, -30.95], radius: 0.11}
+  - {type: disc, center: [38.93, 34.67], radius: 0.08}
+  - {type: disc, center: [-6.85, 27.32], radius: 0.16}
+  - {type: box, center: [51.18, -6.5], size: [0.13, 0.26], yaw: 0.84}
+  - {type: disc, center: [13.89, -12.25], radius: 0.19}
+  - {type: disc, center: [5.77, -14.76], radius: 0.08}
+  - {type: box, center: [44.19, 2.3], size: [0.31, 0.4], yaw: 1.48}
+  - {type: disc, center: [29.48, 7.86], radius: 0.17}
+  - {type: disc, center: [0.59, 15.04], radius: 0.09}
+  - {type: disc, center: [43.88, 36.43], radius: 0.06}
+  - {type: box, center: [53.77, 15.63], size: [0.23, 0.29], yaw: -1.07}
+  - {type: disc, center: [14.73, 4.73], radius: 0.08}
+  - {type: disc, center: [30.39, -28.41], radius: 0.07}
+  - {type: disc, center: [54.24, 32.78], radius: 0.15}
+  - {type: disc, center: [11.44, -27.36], radius: 0.07}
+  - {type: disc, center: [25.85, 5.96], radius: 0.19}
+  - {type: disc, center: [0.69, 39.94], radius: 0.18}
+  - {type: disc, center: [52.02, -39.42], radius: 0.18}
+  - {type: box, center: [20.26, -30.16], size: [0.4, 0.36], yaw: -0.9}
+  - {type: disc, center: [47.49, 10.42], radius: 0.12}
+  - {type: disc, center: [48.72, 22.81], radius: 0.15}
+  - {type: disc, center: [32.79, -33], radius: 0.16}
+  - {type: disc, center: [2.32, 11.56], radius: 0.1}
+  - {type: disc, center: [26.58, 13.29], radius: 0.05}
+  - {type: disc, center: [15.3, -21.51], radius: 0.13}
+  - {type: box, center: [20.5, 12.09], size: [0.16, 0.33], yaw: 1.17}
+  - {type: box, center: [49.39, -4.57], size: [0.11, 0.37], yaw: -1.46}
+  - {type: disc, center: [40.47, 36.04], radius: 0.19}
+  - {type: disc, center: [36.71, 35.08], radius: 0.13}
+  - {type: disc, center: [-4.12, 25.28], radius: 0.09}
+  - {type: disc, center: [11.74, 36.97], radius: 0.17}
+  - {type: box, center: [15.94, 2.96], size: [0.19, 0.17], yaw: -0.27}
+  - {type: disc, center: [46.52, -24.35], radius: 0.15}
+  - {type: box, center: [34.16, -9], size: [0.32, 0.16], yaw: 1.5}
+  - {type: disc, center: [29.74, 39.27], radius: 0.12}
+  - {type: box, center: [-1.73, -34.73], size: [0.11, 0.27], yaw: 0.87}
+  - {type: box, center: [33.71, 14.3], size: [0.39, 0.37], yaw: -1}
+  - {type: disc, center: [34.79, 3.78], radius: 0.09}
+  - {type: box, center: [23.7, -22.09], size: [0.12, 0.36], yaw: 1.01}
+  - {type: disc, center: [-8.25, 27.3], radius: 0.15}
+  - {type: disc, center: [40.62, -33.38], radius: 0.18}
+  - {type: disc, center: [-3.85, -1.77], radius: 0.15}
+  - {type: disc, center: [-6.6, -32.29], radius: 0.1}
+  - {type: disc, center: [9.87, 18.58], radius: 0.16}
+  - {type: box, center: [21.81, -34.18], size: [0.33, 0.36], yaw: -0.96}
+  - {type: disc, center: [53.18, 8.15], radius: 0.1}
+  - {type: disc, center: [27.03, 21.31], radius: 0.1}
+  - {type: box, center: [5.63, 9.57], size: [0.27, 0.34], yaw: 1.25}
+  - {type: disc, center: [45.44, -5.8], radius: 0.07}
+  - {type: disc, center: [6.71, -35.29], radius: 0.12}
+  - {type: disc, center: [11.56, 1.78], radius: 0.11}
+  - {type: disc, center: [14.94, -32.12], radius: 0.19}
+  - {type: box, center: [41.8, -32.97], size: [0.33, 0.39], yaw: 1.07}
+  - {type: box, center: [-2.53, -33.85], size: [0.24, 0.31], yaw: 1.05}
+  - {type: box, center: [3.13, -8.62], size: [0.19, 0.22], yaw: -1.05}
+  - {type: disc, center: [-8.44, 28.79], radius: 0.09}
+  - {type: disc, center: [13.48, -23.3], radius: 0.16}
+  - {type: box, center: [-4.22, 29.21], size: [0.34, 0.15], yaw: 0.99}
+  - {type: disc, center: [58.53, -26.51], radius: 0.12}
+  - {type: box, center: [55.34, -34.44], size: [0.39, 0.32], yaw: 0.39}
+  - {type: disc, center: [-7.05, 22.57], radius: 0.06}
+  - {type: disc, center: [-9.26, -28.22], radius: 0.14}
+  - {type: box, center: [22.41, 7.28], size: [0.38, 0.11], yaw: -1.43}
+  - {type: box, center: [56.56, -32.39], size: [0.14, 0.18], yaw: -0.89}
+  - {type: box, center: [51.98, -23.84], size: [0.12, 0.24], yaw: -0.53}
+  - {type: disc, center: [-1.44, -19.02], radius: 0.05}
+  - {type: disc, center: [52.46, 10.18], radius: 0.19}
+  - {type: disc, center: [10.07, 14.72], radius: 0.05}
+  - {type: box, center: [59.68, 7.77], size: [0.22, 0.13], yaw: -0.07}
+  - {type: box, center: [-7.81, -14.57], size: [0.37, 0.32], yaw: 1.37}
+  - {type: disc, center: [39.28, 5.68], radius: 0.18}
+  - {type: box, center: [10.92, 27.74], size: [0.28, 0.18], yaw: -1.04}
+  - {type: box, center: [12.2, -17.24], size: [0.4, 0.19], yaw: 1.36}
+  - {type: box, center: [8.24, 25.17], size: [0.12, 0.28], yaw: -0.74}
+  - {type: box, center: [3.95, -25.75], size: [0.24, 0.33], yaw: -0.8}
+  - {type: disc, center: [4.18, -32.07], radius: 0.16}
+  - {type: disc, center: [-8.08, -24.77], radius: 0.12}
+  - {type: disc, center: [34.83, -8.56], radius: 0.17}
+  - {type: disc, center: [-3.18, 16.36], radius: 0.14}
+  - {type: disc, center: [42.96, 9.92], radius: 0.18}
+  - {type: disc, center: [52.67, -6.86], radius: 0.17}
+  - {type: disc, center: [17.13, 30.7], radius: 0.11}
+  - {type: disc, center: [54.86, -39.97], radius: 0.18}
+  - {type: box, center: [27.21, -28.71], size: [0.23, 0.32], yaw: -0.84}
+  - {type: disc, center: [54.25, -19.91], radius: 0.07}
+  - {type: disc, center: [45.65, -13.2], radius: 0.2}
+  - {type: box, center: [-8.07, -9.53], size: [0.38, 0.26], yaw: 1.12}
+  - {type: disc, center: [10.63, -32.18], radius: 0.09}
+  - {type: disc, center: [-1.95, -31.76], radius: 0.1}
+  - {type: box, center: [40.08, -31.46], size: [0.27, 0.24], yaw: 0.66}
+  - {type: disc, center: [47.09, -22.64], radius: 0.19}
+  - {type: disc, center: [40.54, -31.13], radius: 0.1}
+  - {type: box, center: [17.43, 19.8], size: [0.19, 0.38], yaw: 0.22}
+  - {type: disc, center: [-6.26, -8.84], radius: 0.2}
+  - {type: disc, center: [44.37, 39.85], radius: 0.08}
+  - {type: box, center: [23.87, -6.38], size: [0.3, 0.2], yaw: -0.19}
+  - {type: box, center: [49.07, 9.27], size: [0.11, 0.26], yaw: -0.47}
+  - {type: box, center: [13.05, 6.34], size: [0.16, 0.31], yaw: -0.04}
+  - {type: box, center: [41.04, 22.11], size: [0.39, 0.26], yaw: -0.62}
+  - {type: disc, center: [51.62, 26.6], radius: 0.14}
+  - {type: disc, center: [17.12, 17.93], radius: 0.18}
+  - {type: box, center: [7.08, -28.06], size: [0.37, 0.29], yaw: -0.56}
+  - {type: box, center: [23.4, -25.45], size: [0.2, 0.12], yaw: -0.07}
+  - {type: disc, center: [23.63, -22.19], radius: 0.06}
+  - {type: disc, center: [40.13, -33.62], radius: 0.17}
+  - {type: box, center: [7.51, 31.79], size: [0.14, 0.24], yaw: 0.49}
+  - {type: box, center: [34.25, -39.81], size: [0.21, 0.39], yaw: 1.28}
+  - {type: disc, center: [14.06, 6.19], radius: 0.09}
+  - {type: box, center: [48.13, -19.69], size: [0.27, 0.33], yaw: 0.04}
+  - {type: box, center: [14.85, 39.24], size: [0.22, 0.32], yaw: 0.21}
+  - {type: disc, center: [21.58, 4.29], radius: 0.13}
+  - {type: disc, center: [34.33, -29.47], radius: 0.15}
+  - {type: disc, center: [-3.31, 0.53], radius: 0.15}
+  - {type: box, center: [44.35, 34.19], size: [0.32, 0.35], yaw: -1.08}
+  - {type: box, center: [58.43, -19.94], size: [0.17, 0.14], yaw: -0.28}
+  - {type: box, center: [49.71, 33.08], size: [0.33, 0.11], yaw: 0.38}
+  - {type: disc, center: [20.67, 17.79], radius: 0.1}
+  - {type: box, center: [51.13, -32.32], size: [0.13, 0.25], yaw: 0.04}
+  - {type: box, center: [57.73, -13.81], size: [0.28, 0.27], yaw: -0.85}
+  - {type: disc, center: [9.01, 8.1], radius: 0.08}
+  - {type: box, center: [26.46, 35.53], size: [0.17, 0.11], yaw: 0.26}
+  - {type: disc, center: [48.32, -21.04], radius: 0.19}
+  - {type: disc, center: [34.44, -16.59], radius: 0.12}
+  - {type: disc, center: [48.54, 39.52], radius: 0.16}
+  - {type: disc, center: [22.85, -2.47], radius: 0.06}
+  - {type: disc, center: [48.52, 3.26], radius: 0.18}
+  - {type: disc, center: [18.06, 16.51], radius: 0.09}
+  - {type: disc, center: [58.17, -0.54], radius: 0.14}
+  - {type: disc, center: [24.53, 10.33], radius: 0.08}
+  - {type: box, center: [8.66, -36.86], size: [0.15, 0.25], yaw: -1.31}
+  - {type: disc, center: [17.05, 10.06], radius: 0.13}
+  - {type: disc, center: [14.27, -30.33], radius: 0.06}
+  - {type: disc, center: [27.62, 37.7], radius: 0.15}
+  - {type: box, center: [29.45, 16.1], size: [0.13, 0.19], yaw: 0.4}
+  - {type: disc, center: [41.59, 10.32], radius: 0.14}
+  - {type: disc, center: [-8.22, -37.86], radius: 0.15}
+  - {type: disc, center: [49.99, 37.34], radius: 0.16}
+  - {type: box, center: [14.92, 10.82], size: [0.24, 0.39], yaw: -0.41}
+  - {type: disc, center: [17.19, 27.55], radius: 0.14}
+  - {type: disc, center: [17.57, -29.95], radius: 0.17}
+  - {type: box, center: [19.26, 16.43], size: [0.33, 0.12], yaw: 1.27}
+  - {type: disc, center: [-8.77, -26.52], radius: 0.11}
+  - {type: box, center: [7.58, -9.34], size: [0.37, 0.14], yaw: -0.95}
+  - {type: disc, center: [25.75, 37.86], radius: 0.13}
+  - {type: disc, center: [30.79, -18.57], radius: 0.16}
+  - {type: disc, center: [-3.22, -8.48], radius: 0.1}
+  - {type: disc, center: [7.21, -38.81], radius: 0.17}
+  - {type: disc, center: [30, -25.11], radius: 0.05}
+  - {type: disc, center: [-9.24, -37.63], radius: 0.1}
+  - {type: box, center: [0.64, -6.01], size: [0.33, 0.36], yaw: 0.14}
+  - {type: disc, center: [11.24, -5.55], radius: 0.1}
+  - {type: box, center: [5.68, -29.42], size: [0.36, 0.31], yaw: 0.42}
+  - {type: disc, center: [13.12, 32.9], radius: 0.08}
+  - {type: disc, center: [5.02, 31.85], radius: 0.11}
+  - {type: disc, center: [52.68, -22.42], radius: 0.1}
+  - {type: disc, center: [10.78, 4.16], radius: 0.13}
+  - {type: box, center: [19.61, -34.28], size: [0.16, 0.27], yaw: 0.67}
+  - {type: disc, center: [29.79, -6.45], radius: 0.17}
+  - {type: box, center: [26.16, -33.83], size: [0.27, 0.33], yaw: 0.36}
+  - {type: box, center: [19.13, 29.48], size: [0.17, 0.27], yaw: -1.41}
+  - {type: box, center: [15.61, -37.69], size: [0.38, 0.35], yaw: -1.33}
+  - {type: disc, center: [4.49, -3.82], radius: 0.07}
+  - {type: disc, center: [55.16, 24.22], radius: 0.06}
+  - {type: disc, center: [53.88, 32.08], radius: 0.1}
+  - {type: disc, center: [2.21, -39.26], radius: 0.07}
+  - {type: disc, center: [56.95, 17.36], radius: 0.06}
+  - {type: disc, center: [31.48, -17.98], radius: 0.12}
+  - {type: box, center: [49.91, 14.35], size: [0.17, 0.13], yaw: 0.5}
+  - {type: box, center: [54.78, 10.02], size: [0.25, 0.34], yaw: 0.89}
+  - {type: disc, center: [45.17, 24.49], radius: 0.19}
+  - {type: disc, center: [15.05, 29.18], radius: 0.07}
+  - {type: disc, center: [26.41, -16.12], radius: 0.2}
+  - {type: disc, center: [47.03, -19.01], radius: 0.11}
+  - {type: disc, center: [2.01, -8.9], radius: 0.16}
+  - {type: box, center: [-3.51, -3.79], size: [0.14, 0.18], yaw: 1.31}
+  - {type: disc, center: [50.7, 36.18], radius: 0.14}
+  - {type: box, center: [57.91, -28.23], size: [0.13, 0.35], yaw: 0.64}
+  - {type: box, center: [-6.97, 9.8], size: [0.12, 0.22], yaw: 0.74}
+  - {type: disc, center: [56.94, -5.22], radius: 0.16}
+  - {type: box, center: [5.64, 19.34], size: [0.38, 0.34], yaw: 0.62}
+  - {type: disc, center: [15.92, -2.28], radius: 0.19}
+  - {type: disc, center: [-3.83, 21.73], radius: 0.18}
+  - {type: box, center: [23.86, -34.23], size: [0.3, 0.16], yaw: 0.05}
+  - {type: disc, center: [33.37, 2.16], radius: 0.06}
+  - {type: disc, center: [6.64, -28.15], radius: 0.16}
+  - {type: disc, center: [28.72, -4.41], radius: 0.14}
+  - {type: disc, center: [44.92, -39.99], radius: 0.15}
+  - {type: disc, center: [-2.53, -31.14], radius: 0.08}
+  - {type: box, center: [0.67, 32.06], size: [0.39, 0.16], yaw: 0.27}
+  - {type: box, center: [-4, 7.44], size: [0.2, 0.12], yaw: 0.19}
+  - {type: box, center: [-1.25, -4.42], size: [0.17, 0.15], yaw: 0.27}
+  - {type: disc, center: [44.03, 7.09], radius: 0.12}
+  - {type: disc, center: [-2.91, -24.83], radius: 0.18}
+  - {type: box, center: [0.68, -16.19], size: [0.16, 0.19], yaw: -0.86}
+  - {type: disc, center: [8.06, -8.3], radius: 0.09}
+  - {type: box, center: [5, 8.16], size: [0.3, 0.17], yaw: -0.53}
+  - {type: disc, center: [41.53, 16.47], radius: 0.16}
+  - {type: box, center: [-5.6, 6.48], size: [0.25, 0.21], yaw: -0.29}
+  - {type: box, center: [17.33, 25.5], size: [0.15, 0.12], yaw: 1.14}
+  - {type: disc, center: [42.35, 31.75], radius: 0.06}
+  - {type: disc, center: [32.66, -13.09], radius: 0.16}
+  - {type: disc, center: [17.43, -36.75], radius: 0.2}
+  - {type: disc, center: [33.81, -28.61], radius: 0.15}
+  - {type: box, center: [9.6, -37.92], size: [0.26, 0.33], yaw: -0.14}
+  - {type: box, center: [36.36, 2.86], size: [0.14, 0.31], yaw: -0.2}
+  - {type: box, center: [3.69, -37.97], size: [0.37, 0.39], yaw: -0.08}
+  - {type: disc, center: [53.88, 18.48], radius: 0.06}
+  - {type: disc, center: [2.14, 25.08], radius: 0.16}
+  - {type: box, center: [-2.06, -31.89], size: [0.16, 0.11], yaw: -0.9}
+  - {type: disc, center: [15.73, -32.08], radius: 0.09}
+  - {type: box, center: [49.75, -14.92], size: [0.17, 0.2], yaw: 0.72}
+  - {type: disc, center: [14.56, -33.78], radius: 0.12}
+  - {type: disc, center: [22.75, 3.02], radius: 0.07}
+  - {type: disc, center: [-0.51, -5.51], radius: 0.09}
+  - {type: box, center: [-5.74, 36.48], size: [0.13, 0.14], yaw: -1.13}
+  - {type: disc, center: [13.89, 18.78], radius: 0.06}
+  - {type: box, center: [-5.4, 6.62], size: [0.36, 0.27], yaw: -0.59}
+  - {type: disc, center: [21.26, 25.61], radius: 0.13}
+  - {type: disc, center: [1.37, 16.8], radius: 0.14}
+  - {type: box, center: [0.03, -11.07], size: [0.19, 0.19], yaw: -0.01}
+  - {type: box, center: [30.48, 9.07], size: [0.31, 0.31], yaw: -1.19}
+  - {type: box, center: [45.76, -33.93], size: [0.27, 0.2], yaw: 1.29}
+  - {type: box, center: [32.51, -5.49], size: [0.23, 0.14], yaw: -0.94}
+  - {type: box, center: [49.45, -5.27], size: [0.35, 0.2], yaw: 0.56}
+  - {type: box, center: [17.52, -18.44], size: [0.11, 0.11], yaw: -0.13}
+  - {type: disc, center: [45.16, -35.78], radius: 0.15}
+  - {type: disc, center: [37.19, -38.19], radius: 0.08}
+  - {type: box, center: [25.34, -20.43], size: [0.34, 0.25], yaw: -0.41}
+  - {type: box, center: [50.57, 38.36], size: [0.16, 0.15], yaw: 1.3}
+  - {type: box, center: [48.23, 33.82], size: [0.35, 0.2], yaw: 0.75}
+  - {type: disc, center: [49.56, 15.05], radius: 0.11}
+  - {type: disc, center: [28.3, -15.92], radius: 0.14}
+  - {type: box, center: [-7.44, 39.81], size: [0.26, 0.29], yaw: 1.37}
+  - {type: disc, center: [47.37, -27.09], radius: 0.09}
+  - {type: disc, center: [7.25, -13.28], radius: 0.18}
+  - {type: box, center: [24.45, -29.2], size: [0.27, 0.28], yaw: -1.13}
+  - {type: disc, center: [58.94, 14.39], radius: 0.1}
+  - {type: disc, center: [3.54, 4.74], radius: 0.11}
+  - {type: box, center: [41.27, -14.94], size: [0.26, 0.21], yaw: -1.39}
+  - {type: box, center: [14.44, 9.08], size: [0.36, 0.17], yaw: -0.16}
+  - {type: disc, center: [12.11, -2.77], radius: 0.17}
+  - {type: disc, center: [48.84, -15.18], radius: 0.14}
+  - {type: box, center: [41.8, 12.09], size: [0.26, 0.38], yaw: 1.18}
+  - {type: disc, center: [36.05, -35.28], radius: 0.11}
+  - {type: disc, center: [43.98, 15.28], radius: 0.06}
+  - {type: box, center: [21.61, -9.45], size: [0.35, 0.15], yaw: -0.27}
+  - {type: disc, center: [41.74, 28.06], radius: 0.08}
+  - {type: box, center: [35.64, -21.7], size: [0.33, 0.23], yaw: 0.54}
+  - {type: disc, center: [52.7, -0.1], radius: 0.18}
+  - {type: box, center: [14.52, 31.76], size: [0.37, 0.25], yaw: -0.23}
+  - {type: box, center: [14.61, -29.43], size: [0.22, 0.22], yaw: 0.23}
+  - {type: disc, center: [-0.7, -36.99], radius: 0.1}
+  - {type: disc, center: [31.07, -8.45], radius: 0.12}
+  - {type: box, center: [35.31, -30.04], size: [0.15, 0.37], yaw: -0.49}
+  - {type: disc, center: [20.56, -20.24], radius: 0.15}
+  - {type: disc, center: [-8.96, -23.26], radius: 0.11}
+  - {type: box, center: [30.57, -21.23], size: [0.11, 0.29], yaw: 0.99}
+  - {type: disc, center: [25.68, 18.54], radius: 0.05}
+  - {type: disc, center: [31.16, 28.78], radius: 0.15}
+  - {type: box, center: [33.92, 5.36], size: [0.22, 0.3], yaw: 0.81}
+  - {type: box, center: [39.6, -3.2], size: [0.39, 0.31], yaw: -0.08}
+  - {type: disc, center: [48.44, 9.44], radius: 0.18}
+  - {type: box, center: [11.12, 16.17], size: [0.13, 0.2], yaw: 0.28}
+  - {type: disc, center: [13, -11.71], radius: 0.18}
+  - {type: disc, center: [24.95, 37.67], radius: 0.09}
+  - {type: disc, center: [58.15, -4.47], radius: 0.16}
+  - {type: disc, center: [5.51, 19.53], radius: 0.06}
+  - {type: disc, center: [44.81, -34.27], radius: 0.13}
+  - {type: disc, center: [6.82, 19.89], radius: 0.07}
+  - {type: disc, center: [9.34, -26.61], radius: 0.16}
+  - {type: disc, center: [20.51, 3.01], radius: 0.19}
+  - {type: disc, center: [19.08, 13.05], radius: 0.05}
+  - {type: disc, center: [53.29, -37.51], radius: 0.07}
+  - {type: disc, center: [-8.15, 9.41], radius: 0.06}
+  - {type: box, center: [33.54, 9.75], size: [0.28, 0.34], yaw: 0.44}
+  - {type: disc, center: [1.44, -2.29], radius: 0.08}
+  - {type: disc, center: [45.65, 5.76], radius: 0.06}
+  - {type: disc, center: [58.49, -38.03], radius: 0.08}
+  - {type: disc, center: [40.97, 5.04], radius: 0.12}
+  - {type: disc, center: [16.88, 8.8], radius: 0.18}
+  - {type: disc, center: [53.07, 12.98], radius: 0.11}
+  - {type: disc, center: [35.97, 25.53], radius: 0.12}
+  - {type: box, center: [5.36, 28.72], size: [0.3, 0.29], yaw: 1.17}
+  - {type: box, center: [49.86, -6.15], size: [0.37, 0.38], yaw: 0.34}
+  - {type: box, center: [11.93, -3.33], size: [0.24, 0.18], yaw: 1.38}
+  - {type: disc, center: [38.67, -21.57], radius: 0.13}
+  - {type: disc, center: [34.07, -21.92], radius: 0.05}
+  - {type: disc, center: [21.18, 29.19], radius: 0.17}
+  - {type: disc, center: [36.2, 19.09], radius: 0.12}
+  - {type: disc, center: [-9.82, -2.02], radius: 0.17}
+  - {type: box, center: [31.21, -1.93], size: [0.29, 0.16], yaw: -0.39}
+  - {type: disc, center: [12.61, 31.69], radius: 0.12}
+  - {type: disc, center: [2.99, -16.96], radius: 0.17}
+  - {type: disc, center: [11.32, -15.84], radius: 0.1}
+  - {type: disc, center: [55.28, -11.36], radius: 0.14}
+  - {type: disc, center: [42.14, 2.09], radius: 0.06}
+  - {type: disc, center: [35.49, 8.23], radius: 0.08}
+  - {type: box, center: [29.91, 13.65], size: [0.37, 0.2], yaw: 1.16}
+  - {type: box, center: [15.51, 5.31], size: [0.32, 0.25], yaw: -0.75}
+  - {type: disc, center: [53.12, 17.12], radius: 0.07}
+  - {type: box, center: [-0.07, -10.54], size: [0.23, 0.22], yaw: 0.44}
+  - {type: box, center: [6.66, 6.31], size: [0.33, 0.27], yaw: -0.33}
+  - {type: disc, center: [14.02, 20.99], radius: 0.09}
+  - {type: box, center: [50.54, -30.84], size: [0.16, 0.12], yaw: 1.1}
+  - {type: box, center: [43.99, -35.99], size: [0.38, 0.25], yaw: -1.15}
+  - {type: box, center: [26.05, -10.5], size: [0.12, 0.31], yaw: -0.02}
+  - {type: disc, center: [-2.33, -28.5], radius: 0.16}
+  - {type: disc, center: [5.31, 29.7], radius: 0.07}
+  - {type: box, center: [-2.2, -36.93], size: [0.11, 0.37], yaw: 0.78}
+  - {type: disc, center: [53.55, 37.45], radius: 0.16}
+  - {type: disc, center: [-1.94, 28.79], radius: 0.1}
+  - {type: disc, center: [4.47, -25.54], radius: 0.08}
+  - {type: box, center: [1.49, -11.84], size: [0.24, 0.15], yaw: 0.44}
+  - {type: disc, center: [-2.99, -33.39], radius: 0.1}
+  - {type: disc, center: [39.76, 18.3], radius: 0.17}
+  - {type: disc, center: [19.03, 32.52], radius: 0.15}
+  - {type: disc, center: [-7.51, 35.31], radius: 0.19}
+  - {type: disc, center: [21.35, 29.45], radius: 0.13}
+  - {type: disc, center: [30.99, -2.07], radius: 0.13}
+  - {type: disc, center: [18.05, -37.48], radius: 0.15}
+  - {type: disc, center: [20.65, -7.3], radius: 0.1}
+  - {type: disc, center: [32.64, 10.88], radius: 0.05}
+  - {type: box, center: [0.75, -1.7], size: [0.3, 0.1], yaw: -0.63}
+  - {type: disc, center: [48.63, -15.93], radius: 0.07}
+  - {type: box, center: [45.5, 34.85], size: [0.35, 0.37], yaw: -0.28}
+  - {type: box, center: [51.01, 1.72], size: [0.22, 0.37], yaw: -0.63}
+  - {type: disc, center: [42.82, -19.73], radius: 0.1}
+  - {type: box, center: [-8.66, 1.14], size: [0.36, 0.29], yaw: 0.95}
+  - {type: box, center: [5.47, -25.28], size: [0.39, 0.36], yaw: -1.31}
+  - {type: box, center: [-2.78, -18.64], size: [0.32, 0.12], yaw: -0.13}
+  - {type: box, center: [26.12, -26.23], size: [0.26, 0.12], yaw: 1.48}
+  - {type: disc, center: [-0.43, -20.18], radius: 0.13}
+  - {type: box, center: [28.36, -10.56], size: [0.37, 0.39], yaw: -0.5}
+  - {type: disc, center: [18.15, 22.22], radius: 0.15}
+  - {type: box, center: [14.25, 26.92], size: [0.33, 0.17], yaw: -0.8}
+  - {type: box, center: [9.49, -10.87], size: [0.21, 0.29], yaw: -0.36}
+  - {type: disc, center: [31.81, -5.33], radius: 0.09}
+  - {type: disc, center: [19.38, -30.02], radius: 0.18}
+  - {type: box, center: [14.84, 39.82], size: [0.16, 0.13], yaw: 0.12}
+  - {type: box, center: [31.92, -30.78], size: [0.36, 0.11], yaw: -0.4}
+  - {type: disc, center: [-0.76, -36.05], radius: 0.06}
+  - {type: disc, center: [15.55, 5.87], radius: 0.1}
+  - {type: disc, center: [-7.12, 1.24], radius: 0.07}
+  - {type: box, center: [56.96, 18.3], size: [0.31, 0.34], yaw: 1.44}
+  - {type: box, center: [41.76, 14.35], size: [0.12, 0.15], yaw: 0.31}
+  - {type: disc, center: [56.25, 5.07], radius: 0.17}
+  - {type: box, center: [6.12, -8.31], size: [0.16, 0.11], yaw: -1.17}
+  - {type: box, center: [-6.14, -5.48], size: [0.24, 0.2], yaw: -0.83}
+  - {type: disc, center: [53.78, 13.9], radius: 0.09}
+  - {type: box, center: [33.39, -2.97], size: [0.12, 0.33], yaw: 0.23}
+  - {type: disc, center: [58.26, 6.25], radius: 0.18}
+  - {type: disc, center: [-5.16, -11.14], radius: 0.13}
+  - {type: disc, center: [42.03, -11.38], radius: 0.14}
+  - {type: box, center: [22.03, 13.4], size: [0.16, 0.22], yaw: -0.33}
+  - {type: box, center: [3.94, 24.63], size: [0.24, 0.18], yaw: 0.04}
+  - {type: disc, center: [18.4, -11.22], radius: 0.17}
+  - {type: disc, center: [58.39, 31.86], radius: 0.18}
+  - {type: box, center: [29.97, -29.18], size: [0.22, 0.38], yaw: -0.22}
+  - {type: disc, center: [-4.89, -38.94], radius: 0.11}
+  - {type: disc, center: [48.14, 39.34], radius: 0.16}
+  - {type: disc, center: [45.4, -1.69], radius: 0.09}
+  - {type: disc, center: [9.62, -27.61], radius: 0.11}
+  - {type: box, center: [36.16, 17.41], size: [0.17, 0.23], yaw: 1.37}
+  - {type: disc, center: [44.6, 8.25], radius: 0.07}
+  - {type: disc, center: [24.2, 21.71], radius: 0.15}
+  - {type: disc, center: [14.22, -22.6], radius: 0.06}
+  - {type: box, center: [11.89, 24.51], size: [0.13, 0.4], yaw: 1.44}
+  - {type: box, center: [18.61, -31.17], size: [0.22, 0.14], yaw: 0.46}
+  - {type: disc, center: [-4.15, 29.87], radius: 0.19}
+  - {type: disc, center: [4.69, 25.57], radius: 0.05}
+  - {type: disc, center: [35.27, 27.93], radius: 0.06}
+  - {type: box, center: [-9.85, 25.93], size: [0.24, 0.3], yaw: 0.11}
+  - {type: disc, center: [13.86, 4.54], radius: 0.17}
+  - {type: box, center: [1.77, 1.72], size: [0.34, 0.3], yaw: 0.16}
+  - {type: disc, center: [-2.95, -2.32], radius: 0.09}
+  - {type: disc, center: [33.31, 22.69], radius: 0.08}
+  - {type: disc, center: [51.37, 30.92], radius: 0.2}
+  - {type: box, center: [-3.51, -13.85], size: [0.2, 0.15], yaw: 1.19}
+  - {type: disc, center: [57.48, -39.39], radius: 0.12}
+  - {type: disc, center: [-7.63, -28.86], radius: 0.2}
+  - {type: disc, center: [6.41, -8.33], radius: 0.13}
+  - {type: box, center: [13.43, 31.04], size: [0.11, 0.25], yaw: 0.75}
+  - {type: disc, center: [16.79, 3.62], radius: 0.16}
+  - {type: box, center: [16.63, 10.75], size: [0.3, 0.16], yaw: 1.19}
+  - {type: disc, center: [-0.78, 27.15], radius: 0.07}
+  - {type: disc, center: [-7.04, 3.88], radius: 0.18}
+  - {type: disc, center: [7.49, 4.58], radius: 0.14}
+  - {type: box, center: [18.42, -28.39], size: [0.15, 0.15], yaw: 0.84}
+  - {type: box, center: [51.38, 28.71], size: [0.19, 0.19], yaw: 0.9}
+  - {type: box, center: [30.22, -5.76], size: [0.11, 0.28], yaw: 0.58}
+  - {type: box, center: [27.04, -33.26], size: [0.14, 0.33], yaw: 1.11}
+  - {type: disc, center: [4.32, -32.49], radius: 0.05}
+  - {type: box, center: [53.38, 35.67], size: [0.14, 0.32], yaw: -0.82}
+  - {type: disc, center: [2.54, -10.77], radius: 0.13}
+  - {type: disc, center: [13.4, -31.75], radius: 0.19}
+  - {type: disc, center: [37.4, 29.24], radius: 0.18}
+  - {type: disc, center: [28.17, -30.8], radius: 0.2}
+  - {type: box, center: [41.96, -34.11], size: [0.22, 0.21], yaw: 0.34}
+  - {type: disc, center: [-0.39, -4.4], radius: 0.07}
+  - {type: box, center: [15.43, 8.95], size: [0.28, 0.3], yaw: -0.24}
+  - {type: disc, center: [43.11, -9.31], radius: 0.09}
+  - {type: disc, center: [37.77, -12.87], radius: 0.13}
+  - {type: box, center: [50.12, 30.7], size: [0.16, 0.33], yaw: -1.38}
+  - {type: box, center: [49.81, 24.22], size: [0.39, 0.29], yaw: -0.27}
+  - {type: disc, center: [57.87, 18.91], radius: 0.19}
+  - {type: disc, center: [57.08, -5.84], radius: 0.06}
+  - {type: disc, center: [55.28, 6.74], radius: 0.16}
+  - {type: disc, center: [51.49, 31.72], radius: 0.09}
+  - {type: disc, center: [40.07, -16.62], radius: 0.09}
+  - {type: disc, center: [26.27, -24.15], radius: 0.12}
+  - {type: box, center: [12.56, -18.9], size: [0.38, 0.34], yaw: -1.1}
+  - {type: box, center: [5.93, 26.15], size: [0.3, 0.13], yaw: 0.01}
+  - {type: box, center: [55.89, 26.12], size: [0.26, 0.24], yaw: 0.59}
+  - {type: disc, center: [14.22, -25.81], radius: 0.07}
+  - {type: box, center: [8.69, -20.4], size: [0.39, 0.35], yaw: 0.72}
+  - {type: disc, center: [2.64, -30.56], radius: 0.1}
+  - {type: disc, center: [26.66, 23.83], radius: 0.18}
+  - {type: disc, center: [21.66, -24.86], radius: 0.09}
+  - {type: disc, center: [2.92, 16.72], radius: 0.19}
+  - {type: box, center: [40.95, 14.68], size: [0.18, 0.22], yaw: -0.95}
+  - {type: disc, center: [12.16, -37.67], radius: 0.09}
+  - {type: box, center: [43.24, 28.07], size: [0.21, 0.24], yaw: -0.45}
+  - {type: disc, center: [55.38, -8.61], radius: 0.05}
+  - {type: disc, center: [13.4, -5.24], radius: 0.07}
+  - {type: box, center: [13.67, 11.69], size: [0.13, 0.33], yaw: -0.89}
+  - {type: box, center: [1.85, 4.04], size: [0.18, 0.28], yaw: 0.76}
+  - {type: disc, center: [20.47, -18.8], radius: 0.18}
+  - {type: disc, center: [38.74, 17.14], radius: 0.09}
+  - {type: disc, center: [-1.36, -5.77], radius: 0.12}
+  - {type: disc, center: [40.8, 27.62], radius: 0.08}
+  - {type: box, center: [12.86, -33.86], size: [0.37, 0.21], yaw: -0.39}
+  - {type: disc, center: [29.94, 10.35], radius: 0.14}
+  - {type: disc, center: [-7.01, 38.93], radius: 0.09}
+  - {type: disc, center: [34.28, -31.86], radius: 0.1}
+  - {type: box, center: [9.43, 1.89], size: [0.23, 0.19], yaw: 0.53}
+  - {type: disc, center: [58.5, 26.36], radius: 0.06}
+  - {type: box, center: [44.04, 9.8], size: [0.27, 0.16], yaw: 0.03}
+  - {type: disc, center: [17.49, 19.87], radius: 0.06}
+  - {type: disc, center: [-3.97, 32.72], radius: 0.1}
+  - {type: disc, center: [23.05, 31.87], radius: 0.09}
+  - {type: box, center: [11.88, 8.45], size: [0.28, 0.21], yaw: -1.35}
+  - {type: disc, center: [14.45, -23.29], radius: 0.07}
+  - {type: disc, center: [12.93, 14.06], radius: 0.16}
+  - {type: disc, center: [7.34, 7.9], radius: 0.11}
+  - {type: box, center: [52.21, 32.97], size: [0.28, 0.31], yaw: 1.19}
+  - {type: box, center: [7.35, 8.99], size: [0.38, 0.33], yaw: 0.45}
+  - {type: disc, center: [44.97, -13.42], radius: 0.12}
+  - {type: box, center: [29.47, 10.62], size: [0.17, 0.14], yaw: 0}
+  - {type: box, center: [41.14, 4.71], size: [0.18, 0.18], yaw: 1.4}
+  - {type: box, center: [7.96, -35.22], size: [0.11, 0.1], yaw: 1.16}
+  - {type: box, center: [50.64, 5.54], size: [0.35, 0.2], yaw: 1.14}
+  - {type: disc, center: [44.95, 37.67], radius: 0.16}
+  - {type: disc, center: [5.49, -33.51], radius: 0.06}
+  - {type: box, center: [50.58, -36.59], size: [0.24, 0.33], yaw: -0.66}
+  - {type: box, center: [9.38, 6.6], size: [0.22, 0.12], yaw: -0.57}
+  - {type: disc, center: [46.57, -11.57], radius: 0.19}
+  - {type: disc, center: [31.04, -16.01], radius: 0.07}
+  - {type: box, center: [55.09, 20.72], size: [0.31, 0.13], yaw: 1.46}
+  - {type: box, center: [57.16, 39.83], size: [0.22, 0.14], yaw: -0.99}
+  - {type: disc, center: [45.52, -25.3], radius: 0.19}
+  - {type: box, center: [8.5, -37.89], size: [0.3, 0.17], yaw: 1.08}
+  - {type: disc, center: [-3.12, -26.75], radius: 0.15}
+  - {type: disc, center: [41.37, 37.03], radius: 0.14}
+  - {type: disc, center: [46.78, 9.11], radius: 0.16}
+  - {type: disc, center: [9.06, -39.86], radius: 0.06}
+  - {type: disc, center: [44.55, -8.6], radius: 0.07}
+  - {type: box, center: [5.38, -20.27], size: [0.27, 0.29], yaw: -0.23}
+  - {type: disc, center: [42.32, 1.85], radius: 0.17}
+  - {type: disc, center: [25.67, -13.16], radius: 0.16}
+  - {type: disc, center: [56.83, -4.46], radius: 0.12}
+  - {type: disc, center: [34.96, 11.5], radius: 0.13}
+  - {type: disc, center: [36.01, 7.46], radius: 0.08}
+  - {type: disc, center: [31.04, 6.79], radius: 0.14}
+  - {type: disc, center: [19, -4.32], radius: 0.12}
+  - {type: disc, center: [45.07, -36.76], radius: 0.11}
+  - {type: box, center: [55.3, -0.52], size: [0.27, 0.23], yaw: -0.09}
+  - {type: disc, center: [46.01, -29.22], radius: 0.14}
+  - {type: disc, center: [24.59, 19.39], radius: 0.15}
+  - {type: disc, center: [37.22, -3.96], radius: 0.1}
+  - {type: disc, center: [52.34, 33.99], radius: 0.15}
+  - {type: disc, center: [31.74, 12.81], radius: 0.19}
+  - {type: disc, center: [10.99, 35.13], radius: 0.18}
+  - {type: box, center: [55.29, 39.33], size: [0.1, 0.25], yaw: -0.21}
+  - {type: box, center: [34.48, 4.13], size: [0.3, 0.18], yaw: -1.08}
+  - {type: disc, center: [30.96, -39.01], radius: 0.2}
+  - {type: disc, center: [40.71, 35.3], radius: 0.05}
+  - {type: disc, center: [15.69, 22.6], radius: 0.16}
+  - {type: box, center: [33.09, -22.99], size: [0.39, 0.24], yaw: -1.08}
+  - {type: disc, center: [29.21, 13.22], radius: 0.09}
+  - {type: disc, center: [58.75, -19.35], radius: 0.2}
+  - {type: box, center: [4.75, -8.15], size: [0.26, 0.38], yaw: 0.54}
+  - {type: disc, center: [24.89, 10.12], radius: 0.17}
+  - {type: disc, center: [33.71, 32.14], radius: 0.12}
+  - {type: disc, center: [27.42, 21.79], radius: 0.08}
+  - {type: disc, center: [-7.37, -31.37], radius: 0.12}
+  - {type: box, center: [47.33, 33.22], size: [0.39, 0.2], yaw: -0.97}
+  - {type: box, center: [33.09, -14.41], size: [0.31, 0.34], yaw: -0.45}
+  - {type: box, center: [-3.47, -17.39], size: [0.31, 0.18], yaw: 0.95}
+  - {type: box, center: [8.31, 27.46], size: [0.2, 0.34], yaw: 1.28}
+  - {type: disc, center: [34.93, 32.96], radius: 0.1}
+  - {type: disc, center: [-5.22, 14.31], radius: 0.12}
+  - {type: box, center: [27.01, -17.6], size: [0.21, 0.31], yaw: -0.89}
+  - {type: disc, center: [44.1, -16.13], radius: 0.19}
+  - {type: disc, center: [9.05, 37.06], radius: 0.1}
+  - {type: box, center: [-5.34, 13.4], size: [0.12, 0.16], yaw: -0.34}
+  - {type: disc, center: [53.19, 25.85], radius: 0.15}
+  - {type: disc, center: [44.17, -5.95], radius: 0.19}
+  - {type: disc, center: [10.99, -24.21], radius: 0.06}
+  - {type: disc, center: [37.63, -20.16], radius: 0.2}
+  - {type: disc, center: [6.21, 37.82], radius: 0.08}
+  - {type: disc, center: [59.51, 15.3], radius: 0.14}
+  - {type: box, center: [22.08, 32.68], size: [0.13, 0.1], yaw: -0.87}
+  - {type: box, center: [51.77, -34.29], size: [0.13, 0.19], yaw: -1.43}
+  - {type: disc, center: [4.84, 5.19], radius: 0.17}
+  - {type: disc, center: [9.81, 27.58], radius: 0.08}
+  - {type: disc, center: [40.04, -14.07], radius: 0.19}
+  - {type: disc, center: [8.99, 12.07], radius: 0.11}
+  - {type: box, center: [15.14, 14.87], size: [0.27, 0.23], yaw: -0.38}
+  - {type: disc, center: [11.15, -39.62], radius: 0.1}
+  - {type: disc, center: [-3.76, -19.14], radius: 0.18}
+  - {type: disc, center: [36.67, 36.69], radius: 0.09}
+  - {type: box, center: [9.79, -23.62], size: [0.28, 0.37], yaw: -0.66}
+  - {type: box, center: [3.86, -15.36], size: [0.35, 0.11], yaw: -0.57}
+  - {type: disc, center: [-4.19, -23.06], radius: 0.09}
+  - {type: box, center: [21.49, -29.85], size: [0.3, 0.34], yaw: -1.41}
+  - {type: disc, center: [18.48, 33.64], radius: 0.14}
+  - {type: box, center: [39.06, -31.9], size: [0.29, 0.32], yaw: -0.44}
+  - {type: disc, center: [-1.97, -21.87], radius: 0.15}
+  - {type: box, center: [51.97, -25.29], size: [0.12, 0.34], yaw: 0.75}
+  - {type: disc, center: [17.53, 17.48], radius: 0.13}
+  - {type: disc, center: [19.43, 3.16], radius: 0.1}
+  - {type: box, center: [-8.2, 26.84], size: [0.21, 0.3], yaw: -1.1}
+  - {type: disc, center: [17.07, 36.81], radius: 0.07}
+  - {type: disc, center: [0.08, 23.04], radius: 0.11}
+  - {type: box, center: [8.14, -9.21], size: [0.16, 0.32], yaw: 0.82}
+  - {type: box, center: [47.88, -29.72], size: [0.19, 0.22], yaw: 1.4}
+  - {type: box, center: [1.79, -7.09], size: [0.21, 0.36], yaw: -1.12}
+  - {type: box, center: [52.38, 29.76], size: [0.2, 0.29], yaw: 1.19}
+  - {type: disc, center: [37.78, -35.34], radius: 0.09}
+  - {type: disc, center: [31.01, -15.7], radius: 0.18}
+  - {type: disc, center: [41.45, 36.81], radius: 0.07}
+  - {type: box, center: [13.92, -8.29], size: [0.24, 0.27], yaw: 0.94}
+  - {type: disc, center: [21.38, -37.28], radius: 0.16}
+  - {type: disc, center: [5.12, -24.59], radius: 0.16}
+  - {type: box, center: [22.51, -32.87], size: [0.35, 0.25], yaw: 1.48}
+  - {type: disc, center: [2.24, 6.11], radius: 0.06}
+  - {type: box, center: [39.32, 26.56], size: [0.26, 0.15], yaw: 0.59}
+  - {type: disc, center: [38.79, -37.71], radius: 0.06}
+  - {type: disc, center: [54.92, 7.04], radius: 0.06}
+  - {type: box, center: [47.18, 29.81], size: [0.29, 0.22], yaw: 0.51}
+  - {type: disc, center: [51.12, 32.17], radius: 0.11}
+  - {type: disc, center: [-3.5, -14.76], radius: 0.09}
+  - {type: disc, center: [18.39, 31.43], radius: 0.05}
+  - {type: disc, center: [48.74, -38.53], radius: 0.2}
+  - {type: disc, center: [56.74, -39.82], radius: 0.11}
+  - {type: box, center: [38.7, -36.29], size: [0.12, 0.11], yaw: 0.05}
+  - {type: disc, center: [52.2, 31.07], radius: 0.1}
+  - {type: disc, center: [39.66, -33.74], radius: 0.09}
+  - {type: box, center: [-6.16, 21.22], size: [0.18, 0.35], yaw: 0.19}
+  - {type: disc, center: [54.64, -36.93], radius: 0.17}
+  - {type: disc, center: [9.38, -18.36], radius: 0.13}
+  - {type: box, center: [41.68, 36.76], size: [0.32, 0.26], yaw: 1.5}
+  - {type: box, center: [2.34, 38.9], size: [0.36, 0.34], yaw: 0.62}
+  - {type: disc, center: [50.97, -32.03], radius: 0.12}
+  - {type: disc, center: [44.62, 26], radius: 0.2}
+  - {type: disc, center: [50.19, 23.92], radius: 0.19}
+  - {type: box, center: [45.06, -30.29], size: [0.24, 0.35], yaw: 0.84}
+  - {type: disc, center: [17.91, -20.37], radius: 0.19}
+  - {type: box, center: [44.45, 2.37], size: [0.38, 0.22], yaw: 0.71}
+  - {type: disc, center: [-5.26, 2.08], radius: 0.08}
+  - {type: box, center: [47.11, -11.64], size: [0.29, 0.31], yaw: -0.86}
+  - {type: disc, center: [-7.33, 8.37], radius: 0.1}
+  - {type: disc, center: [56.89, 32.35], radius: 0.09}
+  - {type: disc, center: [16.8, -24.43], radius: 0.1}
+  - {type: box, center: [0.78, 22.15], size: [0.28, 0.37], yaw: -1.31}
+  - {type: box, center: [-4.7, -16.05], size: [0.21, 0.31], yaw: -1.31}
+  - {type: disc, center: [-2.41, 27.38], radius: 0.06}
+  - {type: disc, center: [14.97, 13.58], radius: 0.09}
+  - {type: disc, center: [12.55, 32.46], radius: 0.15}
+  - {type: box, center: [23.23, -9.82], size: [0.27, 0.24], yaw: -0.4}
+  - {type: box, center: [11.34, 36.68], size: [0.34, 0.28], yaw: -0.18}
+  - {type: disc, center: [56.33, -31.64], radius: 0.16}
+  - {type: disc, center: [47.22, 9.58], radius: 0.19}
+  - {type: disc, center: [4.55, 25.79], radius: 0.2}
+  - {type: disc, center: [53.1, -2.76], radius: 0.1}
+  - {type: box, center: [-1.05, -25.79], size: [0.13, 0.23], yaw: -0.32}
+  - {type: disc, center: [51.19, 15.56], radius: 0.09}
+  - {type: box, center: [3.87, -13.65], size: [0.36, 0.16], yaw: 0.69}
+  - {type: disc, center: [42.03, 1.79], radius: 0.11}
+  - {type: disc, center: [2.91, -31], radius: 0.11}
+  - {type: box, center: [15.32, -28.36], size: [0.18, 0.37], yaw: -1.04}
+  - {type: disc, center: [46.56, -38.51], radius: 0.06}
+  - {type: disc, center: [-1.2, 25.64], radius: 0.09}
+  - {type: disc, center: [18.68, 39.08], radius: 0.08}
+  - {type: disc, center: [-1.9, 36.32], radius: 0.08}
+  - {type: disc, center: [34.62, -28.34], radius: 0.07}
+  - {type: box, center: [20.83, -7.53], size: [0.16, 0.12], yaw: -1.28}
+  - {type: disc, center: [43.5, -32.97], radius: 0.17}
+  - {type: box, center: [19.39, 14.47], size: [0.32, 0.26], yaw: -0.1}
+  - {type: box, center: [32.03, 5.83], size: [0.33, 0.23], yaw: 1.5}
+  - {type: disc, center: [17.78, 15.93], radius: 0.08}
+  - {type: disc, center: [59.79, 1.97], radius: 0.19}
+  - {type: disc, center: [-8.86, 17.88], radius: 0.17}
+  - {type: disc, center: [6.9, -3.98], radius: 0.16}
+  - {type: disc, center: [34.26, -19.5], radius: 0.06}
+  - {type: box, center: [40.74, 9.01], size: [0.27, 0.26], yaw: -0.7}
+  - {type: box, center: [41.15, 23.31], size: [0.37, 0.31], yaw: 0.94}
+  - {type: box, center: [43.49, -21.52], size: [0.16, 0.26], yaw: 0.13}
+  - {type: disc, center: [-2.58, -12.47], radius: 0.17}
+  - {type: disc, center: [49.68, -35.59], radius: 0.07}
+  - {type: disc, center: [49.74, -31.75], radius: 0.17}
+  - {type: disc, center: [-3.39, 22.53], radius: 0.07}
+  - {type: box, center: [17.42, -28.9], size: [0.26, 0.18], yaw: -0.51}
+  - {type: box, center: [20.48, 31.18], size: [0.34, 0.34], yaw: 0.71}
+  - {type: disc, center: [43.79, -7.92], radius: 0.07}
+  - {type: disc, center: [57.06, -17.15], radius: 0.16}
+  - {type: box, center: [32.67, -19.18], size: [0.39, 0.31], yaw: 0.55}
+  - {type: box, center: [10.66, -25.82], size: [0.16, 0.25], yaw: 1.13}
+  - {type: disc, center: [9.31, 23.04], radius: 0.07}
+  - {type: box, center: [7.54, 26.98], size: [0.21, 0.15], yaw: 1.07}
+  - {type: disc, center: [38.68, -37.67], radius: 0.17}
+  - {type: disc, center: [1.18, 8.78], radius: 0.16}
+  - {type: disc, center: [-4.12, -25.23], radius: 0.07}
+  - {type: disc, center: [0.1, -32.87], radius: 0.17}
+  - {type: box, center: [14.18, -35.4], size: [0.23, 0.28], yaw: -1.06}
+  - {type: disc, center: [48.28, 34.11], radius: 0.11}
+  - {type: disc, center: [11.34, -12.7], radius: 0.07}
+  - {type: disc, center: [59.85, 9.91], radius: 0.09}
+  - {type: disc, center: [41.87, 28.47], radius: 0.19}
+  - {type: disc, center: [12.29, -37.88], radius: 0.16}
+  - {type: box, center: [40.48, 22.24], size: [0.11, 0.16], yaw: 1.27}
+  - {type: box, center: [22.87, 7.1], size: [0.18, 0.29], yaw: 0.56}
+  - {type: disc, center: [45.02, 5.26], radius: 0.13}
+  - {type: box, center: [13.22, -3.02], size: [0.3, 0.35], yaw: -1.27}
+  - {type: disc, center: [44.79, -25.64], radius: 0.18}
+  - {type: box, center: [-9.38, -9.02], size: [0.23, 0.23], yaw: -0.27}
+  - {type: disc, center: [6.41, 34.6], radius: 0.16}
+  - {type: box, center: [13.82, -39.69], size: [0.24, 0.12], yaw: -0.38}
+  - {type: disc, center: [46.62, -11.89], radius: 0.13}
+  - {type: box, center: [58.04, 14.43], size: [0.1, 0.11], yaw: -1.25}
+  - {type: disc, center: [23.69, 31.95], radius: 0.18}
+  - {type: disc, center: [21.48, -26.18], radius: 0.12}
+  - {type: disc, center: [39.74, 6.31], radius: 0.09}
+  - {type: box, center: [6.95, 27.49], size: [0.25, 0.16], yaw: 0.46}
+  - {type: box, center: [8.87, -18.32], size: [0.3, 0.1], yaw: 0.16}
+  - {type: disc, center: [1.15, 3.27], radius: 0.17}
+  - {type: disc, center: [34.6, 14.07], radius: 0.17}
+  - {type: box, center: [28.3, 17.75], size: [0.2, 0.12], yaw: -0.38}
+  - {type: box, center: [-0.46, 35], size: [0.38, 0.38], yaw: 0.75}
+  - {type: disc, center: [24.58, -29.89], radius: 0.16}
+  - {type: disc, center: [4.75, 12.08], radius: 0.13}
+  - {type: disc, center: [8.5, -13.05], radius: 0.2}
+  - {type: disc, center: [50.23, -28.32], radius: 0.15}
+  - {type: disc, center: [39.38, -14.84], radius: 0.17}
+  - {type: disc, center: [38.46, -33.09], radius: 0.13}
+  - {type: disc, center: [-9.21, 25.2], radius: 0.17}
+  - {type: disc, center: [6.27, 37.71], radius: 0.11}
+  - {type: disc, center: [44.25, 33.15], radius: 0.13}
+  - {type: disc, center: [9.75, -15.14], radius: 0.13}
+  - {type: box, center: [2.29, -12.61], size: [0.32, 0.14], yaw: -1.04}
+  - {type: box, center: [10.51, 4.08], size: [0.29, 0.29], yaw: 1.05}
+  - {type: disc, center: [13.43, -36.72], radius: 0.12}
+  - {type: disc, center: [42.07, -30.09], radius: 0.09}
+  - {type: disc, center: [30.61, 28.6], radius: 0.08}
+  - {type: disc, center: [14.06, 38.36], radius: 0.1}
+  - {type: disc, center: [4.87, 20.68], radius: 0.09}
+  - {type: box, center: [18.97, 6.5], size: [0.26, 0.18], yaw: -1.4}
+  - {type: disc, center: [-6.64, 25.89], radius: 0.07}
+  - {type: disc, center: [41.41, 36.61], radius: 0.14}
+  - {type: disc, center: [40.05, 26.08], radius: 0.17}
+  - {type: box, center: [15.48, 39.96], size: [0.18, 0.19], yaw: 1.33}
+  - {type: box, center: [-6.57, 14.64], size: [0.15, 0.19], yaw: -0.61}
+  - {type: disc, center: [12.99, 9.33], radius: 0.15}
+  - {type: disc, center: [20.68, -5.23], radius: 0.15}
+  - {type: disc, center: [35, 8.77], radius: 0.09}
+  - {type: box, center: [34.73, -11.51], size: [0.25, 0.36], yaw: -0.35}
+  - {type: box, center: [16.74, -31.59], size: [0.31, 0.13], yaw: -0.21}
+  - {type: disc, center: [46.38, 17.9], radius: 0.11}
+  - {type: box, center: [18.72, 8.03], size: [0.23, 0.36], yaw: 1.06}
+  - {type: disc, center: [29.73, 21.96], radius: 0.09}
+  - {type: disc, center: [48.77, 3.64], radius: 0.08}
+  - {type: box, center: [-7.56, 24.09], size: [0.37, 0.17], yaw: 1.4}
+  - {type: box, center: [31.51, 8.65], size: [0.31, 0.33], yaw: -0.54}
+  - {type: disc, center: [-4.99, -13.72], radius: 0.2}
+  - {type: box, center: [35.83, 17.89], size: [0.27, 0.32], yaw: -0.9}
+  - {type: disc, center: [52.91, -3.8], radius: 0.05}
+  - {type: disc, center: [46.72, 12.5], radius: 0.09}
+  - {type: disc, center: [39.41, 38.79], radius: 0.06}
+  - {type: disc, center: [32.56, -6.85], radius: 0.18}
+  - {type: disc, center: [2.2, 25.58], radius: 0.18}
+  - {type: disc, center: [49.89, -3.39], radius: 0.18}
+  - {type: disc, center: [30.42, -30.89], radius: 0.13}
+  - {type: box, center: [35.69, 27.14], size: [0.22, 0.14], yaw: 0.75}
+  - {type: disc, center: [53.89, -9.34], radius: 0.07}
+  - {type: disc, center: [-5.25, -24.18], radius: 0.08}
+  - {type: box, center: [6.09, -21.15], size: [0.21, 0.26], yaw: -0.7}
+  - {type: disc, center: [40.44, 36.67], radius: 0.05}
+  - {type: disc, center: [2.95, -13.25], radius: 0.06}
+  - {type: disc, center: [11.85, -6.15], radius: 0.08}
+  - {type: box, center: [-1.73, -37.24], size: [0.37, 0.27], yaw: -0.59}
+  - {type: disc, center: [-3.34, -23.9], radius: 0.11}
+  - {type: disc, center: [57.17, 19.39], radius: 0.14}
+  - {type: disc, center: [11.73, -17.37], radius: 0.11}
+  - {type: box, center: [45.5, 3.14], size: [0.11, 0.25], yaw: 0.35}
+  - {type: disc, center: [37.45, 9.92], radius: 0.17}
+  - {type: disc, center: [35.44, -2.6], radius: 0.09}
+  - {type: box, center: [33.51, -11.27], size: [0.16, 0.36], yaw: 0.74}
+  - {type: disc, center: [-5.95, -1.63], radius: 0.07}
+  - {type: disc, center: [2.57, -16.69], radius: 0.2}
+  - {type: disc, center: [26.55, 21.35], radius: 0.11}
+  - {type: box, center: [23.21, -27.11], size: [0.25, 0.13], yaw: 0.25}
+  - {type: box, center: [55.73, 34.76], size: [0.36, 0.28], yaw: -1.12}
+  - {type: box, center: [-1.36, 9.06], size: [0.16, 0.39], yaw: -1.09}
+  - {type: disc, center: [45.7, 32.05], radius: 0.19}
+  - {type: box, center: [34.55, -3.52], size: [0.13, 0.21], yaw: -0.43}
+  - {type: box, center: [23.22, -7.85], size: [0.26, 0.35], yaw: 0.08}
+  - {type: disc, center: [22.25, -37.59], radius: 0.08}
+  - {type: box, center: [40.57, -11.59], size: [0.16, 0.28], yaw: 0.22}
+  - {type: disc, center: [58.07, -35.68], radius: 0.12}
+  - {type: box, center: [20.75, 9.11], size: [0.35, 0.19], yaw: -0.63}
+  - {type: disc, center: [21.68, -25.74], radius: 0.1}
+  - {type: box, center: [34.87, -20.05], size: [0.36, 0.36], yaw: -1.36}
+  - {type: disc, center: [55.03, 7.7], radius: 0.17}
+  - {type: disc, center: [1.81, 39.49], radius: 0.11}
+  - {type: box, center: [33.08, -29.52], size: [0.1, 0.19], yaw: 0.69}
+  - {type: disc, center: [39.08, -25.57], radius: 0.07}
+  - {type: disc, center: [7.98, -16.03], radius: 0.16}
+  - {type: disc, center: [-3.27, -15.81], radius: 0.15}
+  - {type: disc, center: [23.56, 35.21], radius: 0.11}
+  - {type: disc, center: [-8.54, -38.33], radius: 0.18}
+  - {type: disc, center: [1.97, -6.11], radius: 0.18}
+  - {type: disc, center: [31.2, -5.36], radius: 0.11}
+  - {type: disc, center: [18.47, 3.41], radius: 0.07}
+  - {type: disc, center: [-7.85, 29.46], radius: 0.17}
+  - {type: disc, center: [35.88, -20.72], radius: 0.13}
+  - {type: disc, center: [-6.53, 14.48], radius: 0.12}
+  - {type: box, center: [-7.46, -5.73], size: [0.38, 0.12], yaw: -1.33}
+  - {type: disc, center: [-4.31, 13.04], radius: 0.1}
+  - {type: disc, center: [13.77, -7.13], radius: 0.11}
+  - {type: disc, center: [48.65, -38.07], radius: 0.05}
+  - {type: disc, center: [4.08, 22.73], radius: 0.15}
+  - {type: box, center: [26.96, 8.45], size: [0.15, 0.39], yaw: -0.81}
+  - {type: disc, center: [8.6, 36.06], radius: 0.16}
+  - {type: box, center: [-2.71, -38.15], size: [0.37, 0.22], yaw: 0.57}
+  - {type: box, center: [16.31, 2.6], size: [0.25, 0.4], yaw: -0.89}
+  - {type: box, center: [34.25, 21.83], size: [0.26, 0.18], yaw: -1.42}
+  - {type: disc, center: [42.93, -38.93], radius: 0.13}
+  - {type: disc, center: [55.49, -1.23], radius: 0.11}
+  - {type: box, center: [58.99, 33.94], size: [0.23, 0.38], yaw: -1.46}
+  - {type: disc, center: [39.81, 37.69], radius: 0.13}
+  - {type: box, center: [35.27, 15.04], size: [0.34, 0.35], yaw: 0.23}
+  - {type: disc, center: [46.37, -39.69], radius: 0.19}
+  - {type: disc, center: [48.01, -4.48], radius: 0.07}
+  - {type: disc, center: [24.45, 7.07], radius: 0.06}
+  - {type: disc, center: [11.08, 10.72], radius: 0.18}
+  - {type: box, center: [-8.48, -19.75], size: [0.36, 0.37], yaw: -0.89}
+  - {type: box, center: [55.48, 33.99], size: [0.31, 0.27], yaw: 1.39}
+  - {type: disc, center: [9.52, 28.73], radius: 0.2}
+  - {type: disc, center: [-8.74, 39.58], radius: 0.12}
+  - {type: box, center: [40.45, 21.88], size: [0.29, 0.18], yaw: -0.2}
+  - {type: disc, center: [12.36, 22.88], radius: 0.19}
+  - {type: box, center: [44.07, 35.46], size: [0.15, 0.21], yaw: 1.16}
+  - {type: disc, center: [25.34, 33.27], radius: 0.11}
+  - {type: disc, center: [13.88, 12], radius: 0.08}
+  - {type: box, center: [46.51, 31.74], size: [0.2, 0.18], yaw: 0.18}
+  - {type: disc, center: [14.79, 9.5], radius: 0.13}
+  - {type: box, center: [27.94, 28.12], size: [0.21, 0.2], yaw: 0.37}
+  - {type: disc, center: [50.2, 37.79], radius: 0.17}
+  - {type: box, center: [57.89, 15.95], size: [0.14, 0.34], yaw: -1.41}
+  - {type: disc, center: [11.15, -6.43], radius: 0.05}
+  - {type: disc, center: [29.34, 23.15], radius: 0.06}
+  - {type: box, center: [43.36, 24.13], size: [0.26, 0.18], yaw: 0.84}
+  - {type: box, center: [47.24, -25.77], size: [0.21, 0.11], yaw: -0.17}
+  - {type: disc, center: [9.54, 23.51], radius: 0.1}
+  - {type: box, center: [27.88, 18.04], size: [0.1, 0.32], yaw: 0.66}
+  - {type: disc, center: [56.53, -0.6], radius: 0.07}
+  - {type: box, center: [13.53, 19.25], size: [0.2, 0.25], yaw: 0.78}
+  - {type: disc, center: [36.84, -22.34], radius: 0.16}
+  - {type: disc, center: [53.01, 12.11], radius: 0.16}
+  - {type: box, center: [-0.03, -32], size: [0.3, 0.3], yaw: 0.49}
+  - {type: box, center: [41.72, -21.58], size: [0.3, 0.29], yaw: -0.37}
+  - {type: disc, center: [-9.78, 24.07], radius: 0.16}
+  - {type: disc, center: [53.12, -11.35], radius: 0.08}
+  - {type: box, center: [44.3, 36.32], size: [0.27, 0.25], yaw: 0.01}
+  - {type: box, center: [52.7, -38.34], size: [0.37, 0.32], yaw: -0.19}
+  - {type: box, center: [31.13, 23.18], size: [0.11, 0.27], yaw: -0.15}
+  - {type: disc, center: [47.21, -37.38], radius: 0.2}
+  - {type: disc, center: [36.85, -22.04], radius: 0.14}
+  - {type: box, center: [28.92, 31.04], size: [0.25, 0.2], yaw: 1.16}
+  - {type: disc, center: [13.91, 20.52], radius: 0.06}
+  - {type: box, center: [22.2, 29.72], size: [0.14, 0.23], yaw: 1.44}
+  - {type: disc, center: [45.85, -21.97], radius: 0.13}
+  - {type: box, center: [30.89, -32.74], size: [0.26, 0.38], yaw: -1.16}
+  - {type: disc, center: [47.94, 5.27], radius: 0.07}
+  - {type: box, center: [-6.1, -6.04], size: [0.35, 0.18], yaw: 0.63}
+  - {type: box, center: [-9.95, -34.08], size: [0.25, 0.2], yaw: -1.24}
+  - {type: disc, center: [8.13, 3.26], radius: 0.14}
+  - {type: disc, center: [7.89, -38.54], radius: 0.08}
+  - {type: box, center: [-7.28, -38.01], size: [0.15, 0.11], yaw: -0.74}
+  - {type: disc, center: [38.61, -19.59], radius: 0.08}
+  - {type: disc, center: [27.51, -17.26], radius: 0.05}
+  - {type: box, center: [-4.85, 25.56], size: [0.21, 0.11], yaw: 0.32}
+  - {type: box, center: [18.65, 34.34], size: [0.31, 0.19], yaw: -0.5}
+  - {type: disc, center: [-5, 7.67], radius: 0.19}
+  - {type: disc, center: [7.78, -3.27], radius: 0.08}
+  - {type: box, center: [10.23, 18.04], size: [0.21, 0.34], yaw: 0.78}
+  - {type: box, center: [-1.63, 7.5], size: [0.37, 0.19], yaw: -0.08}
+  - {type: box, center: [32.24, -35.59], size: [0.15, 0.31], yaw: 0.01}
+  - {type: box, center: [39.43, -33.28], size: [0.39, 0.21], yaw: -0.47}
+  - {type: box, center: [23.47, -33.86], size: [0.33, 0.27], yaw: 0.82}
+  - {type: box, center: [29.85, 27.39], size: [0.22, 0.21], yaw: -1.03}
+  - {type: box, center: [3.18, 5.21], size: [0.2, 0.37], yaw: -1.06}
+  - {type: box, center: [24.49, -26.26], size: [0.3, 0.21], yaw: -0.18}
+  - {type: disc, center: [6.43, 2.62], radius: 0.14}
+  - {type: disc, center: [41.39, 15.39], radius: 0.08}
+  - {type: box, center: [10.78, -9.73], size: [0.29, 0.19], yaw: 0.56}
+  - {type: disc, center: [54.05, -32.63], radius: 0.15}
+  - {type: disc, center: [10.09, -9.3], radius: 0.12}
+  - {type: disc, center: [21.76, -32.12], radius: 0.06}
+  - {type: box, center: [25.23, -16.04], size: [0.15, 0.3], yaw: 1.26}
+  - {type: box, center: [26.2, 10.32], size: [0.39, 0.15], yaw: 1.29}
+  - {type: disc, center: [1.22, -14.23], radius: 0.16}
+  - {type: box, center: [25.19, -23.84], size: [0.12, 0.34], yaw: 1.07}
+  - {type: disc, center: [-5.68, -1.17], radius: 0.08}
+  - {type: box, center: [50.58, 24.32], size: [0.25, 0.23], yaw: 0.34}
+  - {type: box, center: [34.39, -12.76], size: [0.21, 0.32], yaw: -0.03}
+  - {type: disc, center: [50.19, -9.65], radius: 0.09}
+  - {type: disc, center: [49.55, 39.46], radius: 0.06}
+  - {type: box, center: [27.6, 22.83], size: [0.39, 0.14], yaw: -0.84}
+  - {type: box, center: [4.89, -39.53], size: [0.18, 0.27], yaw: -0.46}
+  - {type: box, center: [-4.95, -5.25], size: [0.3, 0.27], yaw: -1.48}
+  - {type: disc, center: [16.22, 28.19], radius: 0.11}
+  - {type: box, center: [27.59, -19.38], size: [0.32, 0.28], yaw: 0.66}
+  - {type: disc, center: [44.2, 7.06], radius: 0.19}
+  - {type: disc, center: [17.81, 2.56], radius: 0.08}
+  - {type: disc, center: [40.91, -23.12], radius: 0.13}
+  - {type: disc, center: [31.42, 34.53], radius: 0.15}
+  - {type: disc, center: [16.27, 3.78], radius: 0.09}
+  - {type: box, center: [30.19, -22.68], size: [0.18, 0.28], yaw: 1.31}
+  - {type: disc, center: [53.56, -26.57], radius: 0.11}
+  - {type: disc, center: [-2.92, -39.17], radius: 0.09}
+  - {type: disc, center: [17.36, -28.19], radius: 0.06}
+  - {type: box, center: [51.63, 17.05], size: [0.1, 0.28], yaw: -1.34}
+  - {type: disc, center: [38.74, 29.12], radius: 0.1}
+  - {type: box, center: [9.69, 38.2], size: [0.27, 0.13], yaw: 0.38}
+  - {type: box, center: [42.11, -7.92], size: [0.12, 0.14], yaw: 1.38}
+  - {type: disc, center: [39.75, 2.14], radius: 0.18}
+  - {type: box, center: [20.8, 6.13], size: [0.2, 0.19], yaw: 0.82}
+  - {type: disc, center: [34.66, 18.25], radius: 0.07}
+  - {type: disc, center: [33.14, 9.59], radius: 0.15}
+  - {type: disc, center: [17.98, 17.12], radius: 0.15}
+  - {type: box, center: [16.21, 20.97], size: [0.27, 0.14], yaw: -0.56}
+  - {type: disc, center: [58.51, -26.87], radius: 0.07}
+  - {type: disc, center: [-7.77, 13.64], radius: 0.1}
+  - {type: disc, center: [-2.65, 32.5], radius: 0.11}
+  - {type: box, center: [37.36, 18.63], size: [0.29, 0.25], yaw: -1.34}
+  - {type: disc, center: [52.6, -5.1], radius: 0.13}
+  - {type: box, center: [-4.35, 29.19], size: [0.11, 0.39], yaw: 1.17}
+  - {type: disc, center: [0.29, -14.88], radius: 0.11}
+  - {type: disc, center: [4.37, 24.82], radius: 0.16}
+  - {type: disc, center: [43.58, -37.81], radius: 0.08}
+  - {type: disc, center: [52.99, -33], radius: 0.14}
+  - {type: disc, center: [13.48, -30.78], radius: 0.14}
+  - {type: box, center: [14.94, 9.78], size: [0.32, 0.26], yaw: -1.1}
+  - {type: disc, center: [29.68, 17.91], radius: 0.12}
+  - {type: disc, center: [40.6, -26.53], radius: 0.11}
+  - {type: box, center: [-8.14, -28.65], size: [0.15, 0.24], yaw: -0.1}
+  - {type: box, center: [5.6, -27.62], size: [0.36, 0.18], yaw: -1.04}
+  - {type: disc, center: [26.13, 37.42], radius: 0.18}
+  - {type: disc, center: [15.52, -29.23], radius: 0.16}
+  - {type: box, center: [42.55, 19.59], size: [0.36, 0.2], yaw: -0.86}
+  - {type: disc, center: [-3.43, -9.17], radius: 0.11}
+  - {type: disc, center: [8.63, 9.14], radius: 0.16}
+  - {type: disc, center: [51.7, -11.24], radius: 0.13}
+  - {type: disc, center: [-5.98, 27.41], radius: 0.08}
+  - {type: disc, center: [-4.84, -4.93], radius: 0.06}
+  - {type: disc, center: [53.72, -27.77], radius: 0.15}
+  - {type: box, center: [-6.51, -3.43], size: [0.2, 0.27], yaw: 1.26}
+  - {type: disc, center: [18.61, 5.59], radius: 0.16}
+  - {type: disc, center: [15.16, -23.82], radius: 0.16}
+  - {type: disc, center: [12.3, 35.39], radius: 0.17}
+  - {type: disc, center: [1, -32.59], radius: 0.06}
+  - {type: disc, center: [53.21, 32.4], radius: 0.09}
+  - {type: disc, center: [-7.9, 32.11], radius: 0.11}
+  - {type: disc, center: [30.2, -18], radius: 0.08}
+  - {type: disc, center: [59.25, -38.46], radius: 0.19}
+  - {type: disc, center: [16.73, -17.61], radius: 0.11}
+  - {type: disc, center: [-4.32, -33.08], radius: 0.12}
+  - {type: box, center: [12.63, -4.98], size: [0.23, 0.29], yaw: -0.4}
+  - {type: disc, center: [26.05, 34.05], radius: 0.13}
+  - {type: disc, center: [13.56, -6.32], radius: 0.16}
+  - {type: disc, center: [38.81, -28.55], radius: 0.08}
+  - {type: disc, center: [18.11, -26.37], radius: 0.12}
+  - {type: box, center: [28.93, -32.65], size: [0.16, 0.31], yaw: 1.11}
+  - {type: disc, center: [49.61, 7.13], radius: 0.12}
+  - {type: box, center: [3.51, 9.12], size: [0.16, 0.19], yaw: -1.4}
+  - {type: box, center: [30.06, -23.09], size: [0.23, 0.36], yaw: 0.52}
+  - {type: disc, center: [54.07, -25.26], radius: 0.17}
+  - {type: disc, center: [47.12, -7.17], radius: 0.14}
+  - {type: disc, center: [8.65, 6.69], radius: 0.1}
+  - {type: disc, center: [50, 10.47], radius: 0.19}
+  - {type: disc, center: [31.3, -35.82], radius: 0.17}
+  - {type: disc, center: [46.33, -28], radius: 0.16}
+  - {type: disc, center: [9.67, 2.11], radius: 0.12}
+  - {type: disc, center: [23.21, -2.79], radius: 0.19}
+  - {type: box, center: [-8.48, 24.07], size: [0.28, 0.11], yaw: -0.32}
+  - {type: box, center: [21.46, -11.34], size: [0.29, 0.29], yaw: 0.34}
+  - {type: disc, center: [25.42, 2.44], radius: 0.1}
+  - {type: disc, center: [46.54, -39.01], radius: 0.17}
+  - {type: disc, center: [18.79, 22.67], radius: 0.12}
+  - {type: box, center: [32.7, -2.97], size: [0.11, 0.22], yaw: -1.47}
+  - {type: box, center: [4.66, 2.73], size: [0.14, 0.18], yaw: -0.46}
+  - {type: disc, center: [2.65, -16.76], radius: 0.16}
+  - {type: box, center: [14.29, 2.97], size: [0.18, 0.38], yaw: -0.34}
+  - {type: disc, center: [49.87, -26.02], radius: 0.06}
+  - {type: disc, center: [-7.41, 3.34], radius: 0.05}
+  - {type: disc, center: [58.51, 32.45], radius: 0.08}
+  - {type: disc, center: [42.45, 14.33], radius: 0.19}
+  - {type: box, center: [15.63, 4.86], size: [0.19, 0.2], yaw: -0.6}
+  - {type: box, center: [8.17, 18.23], size: [0.25, 0.22], yaw: 1.16}
+  - {type: box, center: [46.68, -4.05], size: [0.18, 0.3], yaw: -0.53}
+  - {type: box, center: [18.01, -7.98], size: [0.18, 0.32], yaw: 1.15}
+  - {type: box, center: [2.94, -37.35], size: [0.34, 0.37], yaw: -1.18}
+  - {type: disc, center: [15.75, -11.76], radius: 0.13}
+  - {type: box, center: [59.69, -15.44], size: [0.32, 0.18], yaw: 0.05}
+  - {type: box, center: [43.8, 35.06], size: [0.11, 0.27], yaw: -1.09}
+  - {type: box, center: [19.74, -4.4], size: [0.19, 0.12], yaw: -0.29}
+  - {type: disc, center: [16.66, -5.26], radius: 0.19}
+  - {type: disc, center: [27.91, 5.75], radius: 0.11}
+  - {type: disc, center: [35.38, -37.82], radius: 0.1}
+  - {type: disc, center: [4.79, 11.7], radius: 0.15}
+  - {type: disc, center: [21.13, 12.92], radius: 0.16}
+  - {type: box, center: [53.65, -32], size: [0.17, 0.36], yaw: -0.14}
+  - {type: box, center: [-1.65, 36.5], size: [0.37, 0.39], yaw: -1.11}
+  - {type: box, center: [30.12, 7.57], size: [0.3, 0.31], yaw: -0.22}
+  - {type: disc, center: [42.75, 10.05], radius: 0.2}
+  - {type: box, center: [8.81, 18.38], size: [0.35, 0.3], yaw: 0.81}
+  - {type: disc, center: [0.25, -19.4], radius: 0.13}
+  - {type: disc, center: [16.57, 10.31], radius: 0.14}
+  - {type: box, center: [50.82, 14.64], size: [0.39, 0.17], yaw: 0.39}
+  - {type: disc, center: [18.32, 15.67], radius: 0.16}
+  - {type: box, center: [26.54, 32.87], size: [0.36, 0.27], yaw: 1.34}
+  - {type: disc, center: [25.67, -26.43], radius: 0.06}
+  - {type: box, center: [42.25, 15.3], size: [0.16, 0.17], yaw: -0.81}
+  - {type: disc, center: [36.56, 19.1], radius: 0.14}
+  - {type: disc, center: [4, -34.21], radius: 0.09}
+  - {type: disc, center: [18.37, -37.62], radius: 0.06}
+  - {type: box, center: [27.98, 13.88], size: [0.12, 0.11], yaw: -0.66}
+  - {type: box, center: [47.64, -5.12], size: [0.2, 0.13], yaw: -0.98}
+  - {type: disc, center: [-0.63, 16], radius: 0.15}
+  - {type: disc, center: [44.99, -13.04], radius: 0.16}
+  - {type: disc, center: [-6.72, -2.99], radius: 0.09}
+  - {type: box, center: [-4.35, 38.25], size: [0.32, 0.27], yaw: -0.08}
+  - {type: disc, center: [36.16, 2.38], radius: 0.08}
+  - {type: disc, center: [-0.1, 14.79], radius: 0.1}
+  - {type: box, center: [5.06, -6.53], size: [0.22, 0.38], yaw: -0.98}
+  - {type: box, center: [16.61, 37.05], size: [0.33, 0.31], yaw: -1.07}
+  - {type: disc, center: [31.65, 11.08], radius: 0.1}
+  - {type: disc, center: [26.73, 28.55], radius: 0.13}
+  - {type: disc, center: [7.77, 27.9], radius: 0.1}
+  - {type: box, center: [20.95, 7.15], size: [0.22, 0.38], yaw: -0.47}
+  - {type: box, center: [15.15, 9.75], size: [0.33, 0.22], yaw: 0.68}
+  - {type: disc, center: [45.24, 26.01], radius: 0.13}
+  - {type: disc, center: [47.55, 25.05], radius: 0.13}
+  - {type: box, center: [57, -30.17], size: [0.38, 0.19], yaw: -1.45}
+  - {type: disc, center: [-5.96, 24.2], radius: 0.18}
+  - {type: disc, center: [14.74, 8.13], radius: 0.05}
+  - {type: box, center: [14.37, -14.67], size: [0.18, 0.2], yaw: -1.49}
+  - {type: disc, center: [47.02, 18.72], radius: 0.1}
+  - {type: disc, center: [2.06, 25.91], radius: 0.08}
+  - {type: box, center: [22.35, 13.61], size: [0.4, 0.35], yaw: 0.45}
+  - {type: disc, center: [-7.08, 6.65], radius: 0.09}
+  - {type: disc, center: [55.29, 23.5], radius: 0.18}
+  - {type: box, center: [-5.23, 36.5], size: [0.33, 0.36], yaw: -0.44}
+  - {type: box, center: [17.51, -30.93], size: [0.13, 0.19], yaw: 0.06}
+  - {type: box, center: [45.93, -30], size: [0.14, 0.19], yaw: -0.11}
+  - {type: box, center: [-9.44, 27.45], size: [0.36, 0.23], yaw: -0.09}
+  - {type: box, center: [57.79, 7.92], size: [0.26, 0.21], yaw: 1.07}
+  - {type: box, center: [26.25, 34.02], size: [0.35, 0.39], yaw: 0.86}
+  - {type: box, center: [58.57, 9.62], size: [0.26, 0.23], yaw: -1.02}
+  - {type: disc, center: [39.9, -30.39], radius: 0.13}
+  - {type: box, center: [-8.52, 15.3], size: [0.17, 0.35], yaw: 0.96}
+  - {type: box, center: [32.92, -14.88], size: [0.16, 0.27], yaw: -1.22}
+  - {type: disc, center: [4.89, -33.33], radius: 0.07}
+  - {type: disc, center: [-4.06, 8.95], radius: 0.13}
+  - {type: box, center: [20.76, 38.14], size: [0.34, 0.3], yaw: -0.61}
+  - {type: disc, center: [32.46, -36.78], radius: 0.08}
+  - {type: disc, center: [59.98, 28.85], radius: 0.2}
+  - {type: disc, center: [14.79, 20.91], radius: 0.06}
+  - {type: disc, center: [21.04, -22.96], radius: 0.13}
+  - {type: disc, center: [17.62, -35], radius: 0.19}
+  - {type: disc, center: [5.03, -21.07], radius: 0.06}
+  - {type: box, center: [29.32, 6.68], size: [0.3, 0.15], yaw: 1.27}
+  - {type: box, center: [12.53, 31.82], size: [0.33, 0.32], yaw: 1.1}
+  - {type: disc, center: [20.84, 19], radius: 0.05}
+  - {type: box, center: [40.2, 23.57], size: [0.12, 0.21], yaw: -0.56}
+  - {type: disc, center: [2.04, 17.6], radius: 0.06}
+  - {type: disc, center: [4.72, 35.56], radius: 0.19}
+  - {type: disc, center: [40.69, 34.73], radius: 0.06}
+  - {type: disc, center: [31.35, -20.83], radius: 0.14}
+  - {type: disc, center: [-2.69, -29.53], radius: 0.17}
+  - {type: box, center: [52.59, -12.55], size: [0.1, 0.37], yaw: -1.1}
+  - {type: box, center: [22.33, 27.25], size: [0.36, 0.19], yaw: 1.49}
+  - {type: disc, center: [20.04, -23.64], radius: 0.14}
+  - {type: box, center: [27.73, 15.58], size: [0.36, 0.14], yaw: 0.06}
+  - {type: disc, center: [-1.83, -25.58], radius: 0.13}
+  - {type: disc, center: [55.47, 4.4], radius: 0.1}
+  - {type: disc, center: [30.46, 33.93], radius: 0.15}
+  - {type: box, center: [29.5, 20.54], size: [0.18, 0.2], yaw: 1.28}
+  - {type: disc, center: [57.26, -12.86], radius: 0.11}
+  - {type: box, center: [35.43, 23.94], size: [0.38, 0.25], yaw: 1.38}
+  - {type: box, center: [35.58, -3.83], size: [0.35, 0.28], yaw: -0.77}
+  - {type: disc, center: [-9.68, 0.12], radius: 0.12}
+  - {type: disc, center: [7.72, 17.76], radius: 0.05}
+  - {type: disc, center: [51.63, -12.15], radius: 0.05}
+  - {type: disc, center: [-5.93, -38.24], radius: 0.1}
+  - {type: disc, center: [10.89, 15.17], radius: 0.12}
+  - {type: box, center: [14.94, -24.61], size: [0.16, 0.17], yaw: 0.71}
+  - {type: box, center: [23.63, -37.64], size: [0.24, 0.32], yaw: 0.97}
+  - {type: disc, center: [36.45, 26.98], radius: 0.06}
+  - {type: box, center: [30.77, -32.13], size: [0.32, 0.33], yaw: -0.39}
+  - {type: disc, center: [12.89, -10.45], radius: 0.14}
+  - {type: disc, center: [-0.09, 10.28], radius: 0.07}
+  - {type: box, center: [24.79, -4.95], size: [0.22, 0.22], yaw: 0.18}
+  - {type: disc, center: [-8.61, -7.96], radius: 0.11}
+  - {type: box, center: [45.79, 15.38], size: [0.27, 0.33], yaw: 0.54}
+  - {type: disc, center: [20.99, -7.35], radius: 0.11}
+  - {type: disc, center: [35.11, 18], radius: 0.11}
+  - {type: disc, center: [6.94, 22.11], radius: 0.07}
+  - {type: box, center: [36.98, 31.75], size: [0.15, 0.25], yaw: 1.25}
+  - {type: disc, center: [2.44, 14.34], radius: 0.14}
+  - {type: disc, center: [50.58, -7.64], radius: 0.1}
+  - {type: disc, center: [34.81, -14.19], radius: 0.1}
+  - {type: disc, center: [46.17, -39.08], radius: 0.11}
+  - {type: disc, center: [-5.63, 8.95], radius: 0.06}
+  - {type: disc, center: [-8.56, 0.91], radius: 0.1}
+  - {type: disc, center: [-3.39, 0.42], radius: 0.09}
+  - {type: disc, center: [-3.37, -25.45], radius: 0.13}
+  - {type: box, center: [57.24, -23.88], size: [0.15, 0.34], yaw: 0.26}
+  - {type: box, center: [38.62, 10.84], size: [0.32, 0.19], yaw: -0.49}
+  - {type: box, center: [52.44, 24.12], size: [0.29, 0.34], yaw: -0.57}
+  - {type: disc, center: [55.55, -13.67], radius: 0.06}
+  - {type: disc, center: [-3.29, -37.04], radius: 0.13}
+  - {type: disc, center: [33.76, 34.78], radius: 0.08}
+  - {type: box, center: [9.77, -29.91], size: [0.1, 0.2], yaw: 1.4}
+  - {type: disc, center: [-8.03, -32], radius: 0.16}
+  - {type: disc, center: [0.37, -32.28], radius: 0.17}
+  - {type: box, center: [18.5, 1.74], size: [0.26, 0.22], yaw: 0.47}
+  - {type: disc, center: [20.18, -20.55], radius: 0.1}
+  - {type: disc, center: [-4.48, -19.59], radius: 0.06}
+  - {type: disc, center: [44.24, -27.59], radius: 0.14}
+  - {type: disc, center: [22.66, -30.64], radius: 0.11}
+  - {type: box, center: [24.97, -12.73], size: [0.34, 0.17], yaw: -1.43}
+  - {type: disc, center: [-7.03, 15.89], radius: 0.15}
+  - {type: disc, center: [45.83, -12.56], radius: 0.07}
+  - {type: disc, center: [32.63, -1.84], radius: 0.12}
+  - {type: disc, center: [9.11, 13.59], radius: 0.08}
+  - {type: disc, center: [51.71, 17.9], radius: 0.16}
+  - {type: box, center: [5.63, 5.43], size: [0.22, 0.28], yaw: 0.75}
+  - {type: box, center: [20.68, 2.44], size: [0.35, 0.33], yaw: -0.59}
+  - {type: disc, center: [23.98, -7.12], radius: 0.14}
+  - {type: box, center: [7.71, -10.71], size: [0.29, 0.39], yaw: -0.88}
+  - {type: box, center: [27.95, -14.73], size: [0.1, 0.36], yaw: -1.02}
+  - {type: disc, center: [5.29, -5.49], radius: 0.17}
+  - {type: box, center: [33.03, -34.96], size: [0.1, 0.25], yaw: 0.95}
+  - {type: box, center: [-5.62, 32.76], size: [0.3, 0.11], yaw: -0.45}
+  - {type: disc, center: [41.85, -6.05], radius: 0.12}
+  - {type: box, center: [25.68, -9], size: [0.14, 0.4], yaw: -1.02}
+  - {type: box, center: [59.21, 6.05], size: [0.22, 0.38], yaw: -1.31}
+  - {type: box, center: [38.96, 15.57], size: [0.32, 0.24], yaw: -0.78}
+  - {type: disc, center: [44.28, -3.57], radius: 0.16}
+  - {type: box, center: [30.72, 24.39], size: [0.33, 0.35], yaw: 1.06}
+  - {type: box, center: [12.37, 10.25], size: [0.1, 0.39], yaw: 0.78}
+  - {type: disc, center: [37.32, 39.27], radius: 0.07}
+  - {type: disc, center: [-1.26, -35.29], radius: 0.11}
+  - {type: box, center: [-3.09, 0.6], size: [0.22, 0.26], yaw: 1.49}
+  - {type: box, center: [27.44, -9.16], size: [0.2, 0.39], yaw: 0.95}
+  - {type: disc, center: [-1.81, 24.38], radius: 0.17}
+  - {type: disc, center: [30.45, -11.55], radius: 0.12}
+  - {type: box, center: [46.54, 36.62], size: [0.14, 0.28], yaw: 0.97}
+  - {type: box, center: [-7.48, -30.79], size: [0.13, 0.1], yaw: 0.09}
+  - {type: disc, center: [11.38, 14.47], radius: 0.18}
+  - {type: disc, center: [22.22, 12.37], radius: 0.09}
+  - {type: disc, center: [13.12, -19.41], radius: 0.19}
+  - {type: disc, center: [-6.49, -18.15], radius: 0.12}
+  - {type: disc, center: [33.64, 29.98], radius: 0.19}
+  - {type: disc, center: [55, -6.81], radius: 0.2}
+  - {type: box, center: [32.53, -29.91], size: [0.34, 0.2], yaw: -1.35}
+  - {type: box, center: [-9.08, 38.85], size: [0.11, 0.38], yaw: 0.46}
+  - {type: disc, center: [49.12, -29.84], radius: 0.1}
+  - {type: disc, center: [7.44, 14.58], radius: 0.11}
+  - {type: disc, center: [58.62, -3.39], radius: 0.17}
+  - {type: disc, center: [55.25, 4.51], radius: 0.06}
+  - {type: disc, center: [23.29, 21.81], radius: 0.12}
+  - {type: disc, center: [27.73, -12.1], radius: 0.11}
+  - {type: box, center: [-1.85, -30.02], size: [0.17, 0.18], yaw: -1.17}
+  - {type: disc, center: [24.93, 28.21], radius: 0.09}
+  - {type: box, center: [-8.47, -31.71], size: [0.34, 0.14], yaw: 1.12}
+  - {type: box, center: [2.72, 3.25], size: [0.31, 0.32], yaw: 0.1}
+  - {type: box, center: [-4.18, -32.52], size: [0.28, 0.38], yaw: 1.29}
+  - {type: disc, center: [9.15, -31.98], radius: 0.07}
+  - {type: disc, center: [-0.23, 17.3], radius: 0.11}
+  - {type: disc, center: [36.26, 36.26], radius: 0.17}
+  - {type: box, center: [17.2, -32.33], size: [0.2, 0.38], yaw: 0.38}
+  - {type: disc, center: [19.02, -18.86], radius: 0.18}
+  - {type: disc, center: [48.18, 28.04], radius: 0.06}
+  - {type: box, center: [25.71, 11.29], size: [0.37, 0.33], yaw: -0.94}
+  - {type: disc, center: [5.45, 31.26], radius: 0.19}
+  - {type: disc, center: [-0.7, -25], radius: 0.12}
+  - {type: disc, center: [51.63, 19.75], radius: 0.18}
+  - {type: box, center: [41.11, 34.79], size: [0.17, 0.15], yaw: -1.17}
+  - {type: disc, center: [9.83, 29.35], radius: 0.18}
+  - {type: box, center: [57.81, 19.08], size: [0.16, 0.2], yaw: 0.37}
+  - {type: box, center: [53.4, 19.01], size: [0.29, 0.31], yaw: 0.27}
+  - {type: disc, center: [19.12, -34.16], radius: 0.12}
+  - {type: box, center: [11.49, -16.57], size: [0.15, 0.13], yaw: -0.31}
+  - {type: box, center: [0.93, 23.97], size: [0.14, 0.2], yaw: -0.07}
+  - {type: disc, center: [9.94, 27.97], radius: 0.19}
+  - {type: disc, center: [14.75, 20.12], radius: 0.17}
+  - {type: box, center: [28.78, 27.85], size: [0.34, 0.38], yaw: -0.63}
+  - {type: disc, center: [12.67, 39.91], radius: 0.1}
+  - {type: disc, center: [34.12, -12.56], radius: 0.11}
+  - {type: box, center: [-4.37, -20.34], size: [0.13, 0.36], yaw: 0.72}
+  - {type: box, center: [30.12, -11.16], size: [0.18, 0.25], yaw: -1.19}
+  - {type: disc, center: [13.83, 32.43], radius: 0.12}
+  - {type: disc, center: [-1.08, 29.23], radius: 0.17}
+  - {type: disc, center: [56.03, -13.98], radius: 0.19}
+  - {type: disc, center: [38.69, -29.58], radius: 0.19}
+  - {type: box, center: [22.95, -34.71], size: [0.32, 0.35], yaw: 0.86}
+  - {type: disc, center: [-1.83, 9.45], radius: 0.14}
+  - {type: box, center: [-8.7, 6.11], size: [0.32, 0.36], yaw: 0.87}
+  - {type: disc, center: [-7.43, -11.41], radius: 0.19}
+  - {type: disc, center: [19.92, 13.08], radius: 0.07}
+  - {type: box, center: [21.74, -16.78], size: [0.19, 0.27], yaw: -0.47}
+  - {type: disc, center: [35.37, 24.74], radius: 0.19}
+  - {type: disc, center: [3, 21.52], radius: 0.08}
+  - {type: disc, center: [54.54, -17.99], radius: 0.06}
+  - {type: disc, center: [10.5, -3.36], radius: 0.05}
+  - {type: box, center: [47.45, 22.64], size: [0.22, 0.29], yaw: 0.38}
+  - {type: box, center: [28.99, -3.79], size: [0.36, 0.38], yaw: 0.02}
+  - {type: disc, center: [-9.26, 39], radius: 0.07}
+  - {type: disc, center: [14.3, 19.99], radius: 0.13}
+  - {type: box, center: [-5.96, -1], size: [0.33, 0.22], yaw: 1.12}
+  - {type: disc, center: [54.32, 34.69], radius: 0.15}
+  - {type: box, center: [42.74, -32.02], size: [0.2, 0.28], yaw: 1.32}
+  - {type: disc, center: [27.88, 18.16], radius: 0.16}
+  - {type: disc, center: [7.63, -5.2], radius: 0.14}
+  - {type: box, center: [56.95, -17.9], size: [0.19, 0.18], yaw: -0.47}
+  - {type: box, center: [39.85, -36.99], size: [0.28, 0.17], yaw: -0.61}
+  - {type: disc, center: [-9.92, -3.01], radius: 0.19}
+  - {type: disc, center: [54.62, -15.46], radius: 0.17}
+  - {type: box, center: [37.75, -36.52], size: [0.36, 0.2], yaw: 0.61}
+  - {type: disc, center: [23.98, -16.89], radius: 0.05}
+  - {type: disc, center: [23, -21.22], radius: 0.16}
+  - {type: box, center: [25.17, 5.4], size: [0.37, 0.39], yaw: -0.96}
+  - {type: disc, center: [22.05, 24.06], radius: 0.17}
+  - {type: disc, center: [53.91, 18.73], radius: 0.09}
+  - {type: box, center: [-2.93, -39.45], size: [0.21, 0.35], yaw: -0.59}
+  - {type: disc, center: [11.09, -11.19], radius: 0.15}
+  - {type: disc, center: [8.91, 26.3], radius: 0.18}
+  - {type: disc, center: [-8.33, 3.83], radius: 0.14}
+  - {type: box, center: [36.32, 26.25], size: [0.37, 0.36], yaw: 1.24}
+  - {type: disc, center: [33.93, 31.01], radius: 0.16}
+  - {type: box, center: [22.71, 20.33], size: [0.33, 0.26], yaw: -1.31}
+  - {type: box, center: [18.48, 33.84], size: [0.28, 0.3], yaw: 0.72}
+  - {type: box, center: [-3.6, 34.45], size: [0.34, 0.16], yaw: -0.68}
+  - {type: disc, center: [16.08, 6.83], radius: 0.11}
+  - {type: disc, center: [17.54, -21.31], radius: 0.11}
+  - {type: disc, center: [56.17, -33.55], radius: 0.19}
+  - {type: disc, center: [50.07, -23.39], radius: 0.06}
+  - {type: box, center: [1.78, 2.74], size: [0.12, 0.11], yaw: -0.67}
+  - {type: disc, center: [19.09, -8.62], radius: 0.15}
+  - {type: box, center: [9.6, -31.37], size: [0.39, 0.31], yaw: 1.32}
+  - {type: box, center: [57.68, 17.04], size: [0.29, 0.16], yaw: -1.34}
+  - {type: box, center: [7.35, -4.37], size: [0.34, 0.18], yaw: -0.23}
+  - {type: disc, center: [56.51, -32.09], radius: 0.14}
+  - {type: disc, center: [-6.22, -36.72], radius: 0.19}
+  - {type: disc, center: [-4.26, 7.12], radius: 0.13}
+  - {type: box, center: [5.4, -23.93], size: [0.17, 0.12], yaw: 0.98}
+  - {type: box, center: [46.68, -23.62], size: [0.19, 0.18], yaw: -0.79}
+  - {type: disc, center: [58.6, -10.47], radius: 0.13}
+  - {type: disc, center: [-2.55, -10.19], radius: 0.11}
+  - {type: box, center: [-6.78, -3.14], size: [0.11, 0.28], yaw: 0.49}
+  - {type: disc, center: [29.72, 25.42], radius: 0.05}
+  - {type: disc, center: [9.57, -28.84], radius: 0.1}
+  - {type: disc, center: [41.94, -21], radius: 0.1}
+  - {type: box, center: [-4.84, 3.48], size: [0.2, 0.39], yaw: 1.33}
+  - {type: disc, center: [47.66, -19.28], radius: 0.07}
+  - {type: disc, center: [13.23, 2.2], radius: 0.13}
+  - {type: disc, center: [-4.04, 0.96], radius: 0.13}
+  - {type: disc, center: [-2.12, 2.91], radius: 0.06}
+  - {type: box, center: [2.14, -10.58], size: [0.37, 0.23], yaw: 1.11}
+  - {type: disc, center: [26.2, -23.07], radius: 0.13}
+  - {type: box, center: [8.67, 31.29], size: [0.32, 0.39], yaw: -0.82}
+  - {type: box, center: [-3.57, -6.43], size: [0.11, 0.17], yaw: -1.08}
+  - {type: box, center: [34.83, -26.74], size: [0.27, 0.12], yaw: -0.16}
+  - {type: disc, center: [20.13, -2.68], radius: 0.09}
+  - {type: box, center: [32.23, 4.15], size: [0.33, 0.32], yaw: -0.97}
+  - {type: disc, center: [12.22, -17.5], radius: 0.15}
+  - {type: disc, center: [33.04, 30.98], radius: 0.06}
+  - {type: disc, center: [36.16, 19.97], radius: 0.18}
+  - {type: box, center: [0.4, 30.44], size: [0.34, 0.34], yaw: -0.93}
+  - {type: box, center: [54.43, -20.44], size: [0.23, 0.4], yaw: -1.03}
+  - {type: box, center: [1.16, 1.82], size: [0.13, 0.17], yaw: 0.46}
+  - {type: disc, center: [-7.57, -30.63], radius: 0.17}
+  - {type: disc, center: [-4.54, -39.23], radius: 0.17}
+  - {type: box, center: [50.78, -27.79], size: [0.36, 0.34], yaw: 0.47}
+  - {type: box, center: [55.96, 36.94], size: [0.19, 0.4], yaw: 1.33}
+  - {type: box, center: [53.72, -16.49], size: [0.11, 0.11], yaw: 0.52}
+  - {type: disc, center: [-3.49, 19.24], radius: 0.17}
+  - {type: disc, center: [41.39, -11.96], radius: 0.18}
+  - {type: box, center: [-5.76, -19.03], size: [0.36, 0.39], yaw: 0.11}
+  - {type: disc, center: [57.82, -8.19], radius: 0.18}
+  - {type: box, center: [35.59, 12.01], size: [0.23, 0.39], yaw: 0.33}
+  - {type: box, center: [30.97, 35.1], size: [0.17, 0.27], yaw: 0.13}
+  - {type: disc, center: [35.3, 39.31], radius: 0.16}
+  - {type: box, center: [-7.75, -28.49], size: [0.36, 0.21], yaw: 0.83}
+  - {type: box, center: [-4.23, 23.65], size: [0.32, 0.25], yaw: -1.46}
+  - {type: disc, center: [26.55, 8.61], radius: 0.16}
+  - {type: disc, center: [58.98, -27.33], radius: 0.13}
+  - {type: disc, center: [54.15, 9.05], radius: 0.14}
+  - {type: disc, center: [35.77, -17.61], radius: 0.15}
+  - {type: disc, center: [7.67, -39.95], radius: 0.1}
+  - {type: disc, center: [31.58, -30.02], radius: 0.19}
+  - {type: disc, center: [14.35, -11.04], radius: 0.06}
+  - {type: disc, center: [54.65, -1.55], radius: 0.07}
+  - {type: disc, center: [27.18, -33.61], radius: 0.08}
+  - {type: box, center: [-2.39, -35.63], size: [0.36, 0.37], yaw: 0.98}
+  - {type: box, center: [34.95, -35.05], size: [0.29, 0.11], yaw: 0.92}
+  - {type: box, center: [50, 18.87], size: [0.17, 0.4], yaw: 1.2}
+  - {type: box, center: [-7.5, 39.16], size: [0.4, 0.16], yaw: -1.15}
+  - {type: disc, center: [38.16, -14.83], radius: 0.18}
+  - {type: disc, center: [-8.46, -4.68], radius: 0.07}
+  - {type: box, center: [13.64, -23.42], size: [0.2, 0.28], yaw: -0.26}
+  - {type: disc, center: [55.97, -15.67], radius: 0.2}
+  - {type: disc, center: [37.2, -1.92], radius: 0.06}
+  - {type: box, center: [-8.36, 14.3], size: [0.35, 0.28], yaw: -1.16}
+  - {type: disc, center: [27.05, 25.6], radius: 0.05}
+  - {type: box, center: [10.33, -20.17], size: [0.1, 0.35], yaw: 0.81}
+  - {type: disc, center: [5.11, 39.02], radius: 0.09}
+  - {type: disc, center: [3.32, -10.65], radius: 0.19}
+  - {type: box, center: [11.96, 27.04], size: [0.13, 0.35], yaw: -0.43}
+  - {type: box, center: [5.38, -39.85], size: [0.34, 0.16], yaw: -0.47}
+  - {type: box, center: [36.03, 23.6], size: [0.3, 0.22], yaw: -0.26}
+  - {type: disc, center: [8.67, 39.53], radius: 0.11}
+  - {type: box, center: [19.98, -36.92], size: [0.28, 0.14], yaw: 0.33}
+  - {type: box, center: [19.67, 33.91], size: [0.24, 0.16], yaw: -0.7}
+  - {type: box, center: [5.33, 11.52], size: [0.23, 0.12], yaw: -0.96}
+  - {type: disc, center: [57.51, 28.1], radius: 0.18}
+  - {type: box, center: [49.04, 14.81], size: [0.36, 0.34], yaw: 0.11}
+  - {type: disc, center: [5.09, 8.83], radius: 0.05}
+  - {type: disc, center: [20.54, 2.61], radius: 0.11}
+  - {type: box, center: [-4.77, 24.79], size: [0.26, 0.37], yaw: -0.69}
+  - {type: box, center: [35.68, -15.16], size: [0.32, 0.39], yaw: -0.82}
+  - {type: box, center: [44.18, 30.64], size: [0.33, 0.32], yaw: 1.44}
+  - {type: disc, center: [13.15, -11.64], radius: 0.13}
+  - {type: box, center: [36.07, -39.97], size: [0.2, 0.38], yaw: -0.83}
+  - {type: box, center: [-0.81, -18.93], size: [0.19, 0.36], yaw: -1.01}
+  - {type: box, center: [49.97, -2.46], size: [0.14, 0.21], yaw: -0.08}
+  - {type: disc, center: [-3.82, -1.6], radius: 0.15}
+  - {type: disc, center: [6.44, 4.57], radius: 0.12}
+  - {type: disc, center: [55.53, 20.94], radius: 0.11}
+  - {type: disc, center: [1.66, -12.04], radius: 0.09}
+  - {type: box, center: [-8.99, -27.66], size: [0.17, 0.28], yaw: -0.05}
+  - {type: box, center: [22.5, -18.96], size: [0.11, 0.15], yaw: -0.08}
+  - {type: disc, center: [54.65, 18.2], radius: 0.06}
+  - {type: disc, center: [-4.82, -35.45], radius: 0.18}
+  - {type: box, center: [23.59, -7.77], size: [0.27, 0.33], yaw: -0.75}
+  - {type: disc, center: [28.3, 20.17], radius: 0.08}
+  - {type: disc, center: [6.53, -6.01], radius: 0.18}
+  - {type: box, center: [58.31, 37.08], size: [0.2, 0.33], yaw: -0.05}
+  - {type: disc, center: [54.23, 27.71], radius: 0.07}
+  - {type: box, center: [32.1, -8.56], size: [0.11, 0.14], yaw: -1.37}
+  - {type: box, center: [-7.19, -22.35], size: [0.33, 0.38], yaw: 1.05}
+  - {type: box, center: [47.06, 30.01], size: [0.25, 0.2], yaw: 0.53}
+  - {type: box, center: [22.76, -38.53], size: [0.15, 0.1], yaw: -1.12}
+  - {type: disc, center: [17.3, -37.37], radius: 0.09}
+  - {type: disc, center: [29.65, -18.74], radius: 0.13}
+  - {type: disc, center: [-4.8, -2.03], radius: 0.12}
+  - {type: disc, center: [33.59, -25.09], radius: 0.16}
+  - {type: box, center: [33.05, 27.04], size: [0.28, 0.12], yaw: 0.26}
+  - {type: box, center: [31.58, -25.62], size: [0.1, 0.16], yaw: -0.47}
+  - {type: disc, center: [4.99, -35.93], radius: 0.07}
+  - {type: disc, center: [10.12, -20.92], radius: 0.09}
+  - {type: disc, center: [54.33, -30.74], radius: 0.11}
+  - {type: disc, center: [53.95, -35.51], radius: 0.17}
+  - {type: disc, center: [8.73, 8.99], radius: 0.11}
+  - {type: box, center: [51.56, 24.67], size: [0.18, 0.33], yaw: 1.02}
+  - {type: box, center: [49.14, 28.78], size: [0.16, 0.2], yaw: 0.98}
+  - {type: box, center: [31.38, -14.19], size: [0.26, 0.35], yaw: -0.29}
+  - {type: disc, center: [4.81, -14.18], radius: 0.1}
+  - {type: disc, center: [-0.93, 20.27], radius: 0.1}
+  - {type: disc, center: [40.97, -6.4], radius: 0.15}
+  - {type: box, center: [-7.77, 12.57], size: [0.36, 0.13], yaw: 1.03}
+  - {type: disc, center: [35.33, 22.83], radius: 0.05}
+  - {type: box, center: [31.09, -36.44], size: [0.4, 0.32], yaw: 0.53}
+  - {type: disc, center: [0.25, 36.23], radius: 0.08}
+  - {type: disc, center: [6.7, 21.93], radius: 0.15}
+  - {type: disc, center: [27.02, -14.52], radius: 0.08}
+  - {type: disc, center: [37.83, 25.12], radius: 0.14}
+  - {type: box, center: [18.64, 19.07], size: [0.37, 0.23], yaw: -0.17}
+  - {type: box, center: [43.21, -27.48], size: [0.27, 0.39], yaw: -0.6}
+  - {type: disc, center: [41.77, 10.46], radius: 0.12}
+  - {type: box, center: [0.01, 31.31], size: [0.25, 0.36], yaw: 1.25}
+  - {type: disc, center: [15.09, -4.29], radius: 0.13}
+  - {type: disc, center: [37.02, 27.29], radius: 0.09}
+  - {type: disc, center: [27.14, -34.34], radius: 0.11}
+  - {type: disc, center: [25.02, -25.95], radius: 0.07}
+  - {type: disc, center: [57.74, -16.66], radius: 0.06}
+  - {type: box, center: [12.57, 14.5], size: [0.38, 0.25], yaw: 1.13}
+  - {type: box, center: [27.73, 17.7], size: [0.23, 0.31], yaw: -0.6}
+  - {type: box, center: [50.91, -28.21], size: [0.25, 0.33], yaw: -0.49}
+  - {type: disc, center: [59.57, 23.65], radius: 0.08}
+  - {type: disc, center: [-4.03, 38.11], radius: 0.15}
+  - {type: box, center: [-9.74, 0.02], size: [0.26, 0.35], yaw: 0}
+  - {type: disc, center: [56.76, -21.92], radius: 0.2}
+  - {type: disc, center: [6.94, 12.51], radius: 0.17}
+  - {type: disc, center: [36.41, -9.52], radius: 0.05}
+  - {type: disc, center: [39.3, -21.99], radius: 0.11}
+  - {type: box, center: [-9.76, 7.02], size: [0.33, 0.38], yaw: -0.38}
+  - {type: box, center: [8.8, 31.61], size: [0.27, 0.25], yaw: 0.24}
+  - {type: disc, center: [54.09, 10.52], radius: 0.15}
+  - {type: disc, center: [25.31, -5.91], radius: 0.1}
+  - {type: disc, center: [41.93, -10.77], radius: 0.1}
+  - {type: box, center: [4.03, 18.34], size: [0.31, 0.17], yaw: -0.85}
+  - {type: box, center: [-5.22, 31.22], size: [0.24, 0.28], yaw: 0.82}
+  - {type: disc, center: [-4.03, -15.88], radius: 0.17}
+  - {type: disc, center: [-5.77, -4.87], radius: 0.06}
+  - {type: box, center: [9.94, -15.21], size: [0.12, 0.21], yaw: 0.5}
+  - {type: disc, center: [33.78, -36.47], radius: 0.18}
+  - {type: box, center: [44.99, -20.65], size: [0.14, 0.35], yaw: 1.06}
+  - {type: disc, center: [-9.36, 23.03], radius: 0.18}
+  - {type: disc, center: [9.46, 35.1], radius: 0.18}
+  - {type: box, center: [19.3, 10.52], size: [0.18, 0.22], yaw: 1.45}
+  - {type: disc, center: [-5, 4.9], radius: 0.12}
+  - {type: box, center: [6.12, 6.03], size: [0.21, 0.19], yaw: 0.86}
+  - {type: disc, center: [39.2, 36.29], radius: 0.14}
+  - {type: disc, center: [13.86, -20.29], radius: 0.19}
+  - {type: disc, center: [42.07, -22.46], radius: 0.14}
+  - {type: box, center: [-5.8, -37.95], size: [0.32, 0.29], yaw: 0.58}
+  - {type: box, center: [31.8, 8.78], size: [0.21, 0.18], yaw: -0.41}
+  - {type: disc, center: [6.52, 36.57], radius: 0.07}
+  - {type: disc, center: [-3.75, 3.84], radius: 0.17}
+  - {type: box, center: [7.32, 30.89], size: [0.35, 0.39], yaw: 1.37}
+  - {type: disc, center: [4.68, -39.39], radius: 0.08}
+  - {type: disc, center: [19.17, 34.84], radius: 0.19}
+  - {type: disc, center: [56.42, -22.7], radius: 0.13}
+  - {type: box, center: [12.4, 10.08], size: [0.11, 0.37], yaw: -0.75}
+  - {type: box, center: [57.12, 18.73], size: [0.12, 0.19], yaw: 0.84}
+  - {type: box, center: [-7.36, 0.93], size: [0.39, 0.28], yaw: 1.35}
+  - {type: disc, center: [11.5, -11.68], radius: 0.19}
+  - {type: disc, center: [21.73, -20.11], radius: 0.19}
+  - {type: disc, center: [40.53, 33.55], radius: 0.12}
+  - {type: disc, center: [20.91, 20.91], radius: 0.07}
+  - {type: disc, center: [35.27, -25.8], radius: 0.05}
+  - {type: box, center: [-9.63, 32.16], size: [0.25, 0.32], yaw: -0.03}
+  - {type: disc, center: [56.03, 32.86], radius: 0.15}
+  - {type: box, center: [10.34, -32.69], size: [0.34, 0.11], yaw: -0.73}
+  - {type: disc, center: [33.4, -2.11], radius: 0.2}
+  - {type: disc, center: [-1.69, -29.76], radius: 0.09}
+  - {type: box, center: [58.14, 18.75], size: [0.34, 0.12], yaw: -0.24}
+  - {type: disc, center: [44.74, 39.29], radius: 0.06}
+  - {type: box, center: [17.39, 38.17], size: [0.35, 0.21], yaw: 0.88}
+  - {type: disc, center: [53.79, 24.41], radius: 0.16}
+  - {type: box, center: [27.47, -14.4], size: [0.22, 0.19], yaw: -1.27}
+  - {type: box, center: [4.83, 33.91], size: [0.27, 0.35], yaw: -0.61}
+  - {type: disc, center: [13.59, 2.73], radius: 0.06}
+  - {type: disc, center: [23.27, -13.88], radius: 0.08}
+  - {type: disc, center: [7.22, -39.95], radius: 0.19}
+  - {type: disc, center: [44.94, 22.08], radius: 0.15}
+  - {type: disc, center: [-9.35, 31.84], radius: 0.06}
+  - {type: disc, center: [22.43, -28.77], radius: 0.08}
+  - {type: disc, center: [-2.29, -10.53], radius: 0.09}
+  - {type: disc, center: [12.82, -11.06], radius: 0.09}
+  - {type: box, center: [-1.38, 5.77], size: [0.16, 0.2], yaw: 1.42}
+  - {type: disc, center: [-5.69, -7.8], radius: 0.13}
+  - {type: box, center: [0.87, -23.18], size: [0.24, 0.17], yaw: 0.9}
+  - {type: disc, center: [24.21, 7.4], radius: 0.09}
+  - {type: disc, center: [34.38, 13.68], radius: 0.13}
+  - {type: disc, center: [13.85, -24.57], radius: 0.08}
+  - {type: disc, center: [-8.52, -26.75], radius: 0.1}
+  - {type: disc, center: [17.04, 27.38], radius: 0.2}
+  - {type: box, center: [50.59, 21.14], size: [0.21, 0.17], yaw: -0.7}
+  - {type: box, center: [4.09, -17.56], size: [0.34, 0.29], yaw: 1.34}
+  - {type: disc, center: [44.94, 5.73], radius: 0.15}
+  - {type: disc, center: [33.99, 11.62], radius: 0.05}
+  - {type: box, center: [3.03, 6.26], size: [0.26, 0.19], yaw: -0.5}
+  - {type: disc, center: [26.68, -16.13], radius: 0.14}
+  - {type: box, center: [16.49, 18.67], size: [0.18, 0.36], yaw: -0.21}
+  - {type: disc, center: [40.24, -16.76], radius: 0.12}
+  - {type: disc, center: [32.55, -28.76], radius: 0.15}
+  - {type: disc, center: [19.55, 8.97], radius: 0.11}
+  - {type: disc, center: [0.07, 5.7], radius: 0.08}
+  - {type: disc, center: [9.9, -16.06], radius: 0.07}
+  - {type: disc, center: [44.18, 31.2], radius: 0.15}
+  - {type: disc, center: [9.06, -22.95], radius: 0.14}
+  - {type: disc, center: [55.59, 2.2], radius: 0.13}
+  - {type: disc, center: [22.26, 26.87], radius: 0.09}
+  - {type: box, center: [38.09, -37.06], size: [0.11, 0.34], yaw: -0.12}
+  - {type: disc, center: [16.39, 20.36], radius: 0.14}
+  - {type: box, center: [9.76, 36.31], size: [0.14, 0.18], yaw: 0.24}
+  - {type: disc, center: [33.15, -31.59], radius: 0.06}
+  - {type: box, center: [47.31, -29.68], size: [0.12, 0.22], yaw: -1.12}
+  - {type: box, center: [45.81, -28.96], size: [0.25, 0.13], yaw: -0.07}
+  - {type: disc, center: [-1.93, 22.18], radius: 0.18}
+  - {type: disc, center: [57.84, -34.66], radius: 0.14}
+  - {type: box, center: [34.32, 10.51], size: [0.24, 0.25], yaw: 1.17}
+  - {type: disc, center: [42.46, -24.49], radius: 0.08}
+  - {type: disc, center: [45.42, -27.88], radius: 0.13}
+  - {type: box, center: [2.81, -16.9], size: [0.27, 0.1], yaw: 0.41}
+  - {type: disc, center: [34.1, 22.31], radius: 0.07}
+  - {type: disc, center: [14.22, 31.09], radius: 0.14}
+  - {type: box, center: [-6.87, 5.73], size: [0.11, 0.19], yaw: -0.77}
+  - {type: disc, center: [-0.42, -16.81], radius: 0.15}
+  - {type: disc, center: [-5.25, 4.38], radius: 0.15}
+  - {type: box, center: [-2.66, 29.69], size: [0.38, 0.17], yaw: -0.1}
+  - {type: box, center: [24.06, 21.22], size: [0.24, 0.2], yaw: -0.21}
+  - {type: box, center: [40.41, -15.58], size: [0.1, 0.31], yaw: -0.32}
+  - {type: disc, center: [54.03, -31.47], radius: 0.19}
+  - {type: disc, center: [-9.71, 21.16], radius: 0.07}
+  - {type: box, center: [59.12, -12.26], size: [0.33, 0.32], yaw: 1.44}
+  - {type: disc, center: [44.68, -8.14], radius: 0.13}
+  - {type: box, center: [13.8, -20.09], size: [0.11, 0.12], yaw: -0.92}
+  - {type: box, center: [27.7, -5.41], size: [0.18, 0.26], yaw: 0.2}
+  - {type: disc, center: [51.23, 36.38], radius: 0.13}
+  - {type: disc, center: [-7.55, -29.75], radius: 0.12}
+  - {type: box, center: [44.12, -20.18], size: [0.39, 0.34], yaw: 1.03}
+  - {type: disc, center: [52.57, -10.85], radius: 0.09}
+  - {type: box, center: [37.11, -35.46], size: [0.13, 0.16], yaw: -0.46}
+  - {type: box, center: [-6.72, 24.25], size: [0.27, 0.26], yaw: -0.54}
+  - {type: disc, center: [22.48, -2.97], radius: 0.12}
+  - {type: disc, center: [12.09, -33.16], radius: 0.07}
+  - {type: box, center: [10.87, -24.42], size: [0.2, 0.38], yaw: 0.91}
+  - {type: box, center: [-7.62, -13.1], size: [0.14, 0.23], yaw: -1.49}
+  - {type: disc, center: [52.26, 13.35], radius: 0.09}
+  - {type: box, center: [42.43, -24.04], size: [0.39, 0.2], yaw: 0.34}
+  - {type: box, center: [-3.55, 33.37], size: [0.34, 0.26], yaw: -0.38}
+  - {type: disc, center: [21.74, -11.03], radius: 0.05}
+  - {type: disc, center: [44.22, 22.29], radius: 0.15}
+  - {type: box, center: [58.58, -31.75], size: [0.19, 0.1], yaw: -0.94}
+  - {type: disc, center: [-1.14, -22.19], radius: 0.18}
+  - {type: box, center: [5.92, -21.1], size: [0.39, 0.12], yaw: -0.38}
+  - {type: box, center: [-7.4, 25.93], size: [0.28, 0.35], yaw: -0.03}
+  - {type: disc, center: [40.79, -12.59], radius: 0.07}
+  - {type: disc, center: [43.63, 28.09], radius: 0.08}
+  - {type: box, center: [49.98, -17.88], size: [0.39, 0.12], yaw: 0.01}
+  - {type: box, center: [3.59, 33.11], size: [0.21, 0.11], yaw: 0.5}
+  - {type: box, center: [-1.89, 4.52], size: [0.27, 0.3], yaw: 1.48}
+  - {type: disc, center: [20.22, 2.11], radius: 0.16}
+  - {type: box, center: [36.28, -12.68], size: [0.18, 0.29], yaw: 0.72}
+  - {type: disc, center: [7.43, 3.92], radius: 0.16}
+  - {type: disc, center: [54, 2.45], radius: 0.05}
+  - {type: disc, center: [31.18, 10.95], radius: 0.12}
+  - {type: disc, center: [44.86, 9.38], radius: 0.14}
+  - {type: box, center: [23.4, 39.48], size: [0.37, 0.36], yaw: 0.35}
+  - {type: disc, center: [17.84, 29.47], radius: 0.19}
+  - {type: box, center: [-5.55, 25.16], size: [0.23, 0.32], yaw: -0.55}
+  - {type: box, center: [12.75, 25.83], size: [0.25, 0.12], yaw: 1.34}
+  - {type: disc, center: [14.51, 30.19], radius: 0.05}
+  - {type: box, center: [16.07, 7.87], size: [0.28, 0.38], yaw: -0.79}
+  - {type: box, center: [34.7, 19.39], size: [0.36, 0.12], yaw: -1.39}
+  - {type: disc, center: [-8.36, 1.33], radius: 0.05}
+  - {type: disc, center: [8.76, -24.78], radius: 0.19}
+  - {type: box, center: [59.17, 10.08], size: [0.25, 0.14], yaw: -1.5}
+  - {type: box, center: [26.06, -13.9], size: [0.21, 0.23], yaw: -0.6}
+  - {type: box, center: [8.71, 32.11], size: [0.24, 0.22], yaw: 1.44}
+  - {type: disc, center: [26.66, -8.1], radius: 0.18}
+  - {type: disc, center: [6.49, 20.7], radius: 0.09}
+  - {type: disc, center: [43.22, 23.39], radius: 0.11}
+  - {type: box, center: [55.77, 8.54], size: [0.32, 0.24], yaw: 1.46}
+  - {type: disc, center: [0.66, 12.56], radius: 0.13}
+  - {type: box, center: [4.35, -10.51], size: [0.23, 0.34], yaw: -0.53}
+  - {type: disc, center: [7.76, -26.45], radius: 0.11}
+  - {type: box, center: [27.28, -39.44], size: [0.11, 0.29], yaw: -0.61}
+  - {type: box, center: [12.44, 5.58], size: [0.22, 0.38], yaw: 0.38}
+  - {type: box, center: [-8.83, 19.81], size: [0.25, 0.32], yaw: 0.1}
+  - {type: box, center: [58.51, -18.48], size: [0.24, 0.26], yaw: -0.48}
+  - {type: disc, center: [34.97, 16.92], radius: 0.08}
+  - {type: disc, center: [52.1, 27.66], radius: 0.11}
+  - {type: disc, center: [32.91, -38], radius: 0.19}
+  - {type: disc, center: [19.97, -12.31], radius: 0.12}
+  - {type: disc, center: [52.2, 2.75], radius: 0.14}
+  - {type: box, center: [15.81, -4.4], size: [0.25, 0.24], yaw: -0.22}
+  - {type: disc, center: [8.07, 31.94], radius: 0.11}
+  - {type: box, center: [59.24, 36.67], size: [0.23, 0.17], yaw: -0.95}
+  - {type: disc, center: [58.19, -14.79], radius: 0.14}
+  - {type: box, center: [25.67, 10.49], size: [0.31, 0.1], yaw: 1.3}
+  - {type: box, center: [57.83, 27.52], size: [0.29, 0.26], yaw: 0.53}
+  - {type: disc, center: [34.38, 15.02], radius: 0.14}
+  - {type: box, center: [-7.61, -4], size: [0.35, 0.32], yaw: -0.08}
+  - {type: box, center: [47.41, -16.6], size: [0.13, 0.33], yaw: 0.51}
+  - {type: disc, center: [-8.71, 22.99], radius: 0.17}
+  - {type: box, center: [52.61, -37.15], size: [0.17, 0.26], yaw: 0.24}
+  - {type: box, center: [4.83, -27.96], size: [0.13, 0.33], yaw: 0.09}
+  - {type: disc, center: [-2.52, -35.42], radius: 0.14}
+  - {type: disc, center: [-2.39, -36.18], radius: 0.12}
+  - {type: disc, center: [26.01, 26.86], radius: 0.07}
+  - {type: disc, center: [54.16, 23.81], radius: 0.13}
+  - {type: disc, center: [-8.14, -20.23], radius: 0.05}
+  - {type: box, center: [-6.69, 3.38], size: [0.35, 0.12], yaw: -0.3}
+  - {type: disc, center: [-1.32, -37.06], radius: 0.18}
+  - {type: box, center: [39.23, -15.3], size: [0.24, 0.39], yaw: -0.74}
+  - {type: box, center: [21.44, 3.92], size: [0.1, 0.18], yaw: -0.38}
+  - {type: disc, center: [18.45, 13.04], radius: 0.18}
+  - {type: box, center: [5.73, 7.31], size: [0.13, 0.4], yaw: -1.45}
+  - {type: disc, center: [-4.32, 31.76], radius: 0.1}
+  - {type: box, center: [-3.61, -26.24], size: [0.32, 0.28], yaw: 0.03}
+  - {type: box, center: [27, -21], size: [0.39, 0.13], yaw: 0.55}
+  - {type: disc, center: [9.12, 12.77], radius: 0.16}
+  - {type: disc, center: [50.18, -8.8], radius: 0.14}
+  - {type: disc, center: [30.39, 16.51], radius: 0.18}
+  - {type: box, center: [7.45, -4.83], size: [0.18, 0.27], yaw: -0.96}
+  - {type: disc, center: [34.92, 33.34], radius: 0.09}
+  - {type: box, center: [48.5, -17.79], size: [0.33, 0.22], yaw: 0.99}
+  - {type: disc, center: [13.14, 37.55], radius: 0.09}
+  - {type: disc, center: [43.09, 14.06], radius: 0.2}
+  - {type: disc, center: [43.05, 23.98], radius: 0.17}
+  - {type: box, center: [42.43, -1.8], size: [0.11, 0.18], yaw: -1.5}
+  - {type: box, center: [13.01, -25.48], size: [0.21, 0.25], yaw: -0.97}
+  - {type: disc, center: [55.46, -8.76], radius: 0.09}
+  - {type: disc, center: [53.18, -10.32], radius: 0.16}
+  - {type: box, center: [26.72, 10.24], size: [0.1, 0.35], yaw: -0.31}
+  - {type: disc, center: [27.95, 22.45], radius: 0.18}
+  - {type: disc, center: [34.08, -25.5], radius: 0.17}
+  - {type: disc, center: [11.05, -4.2], radius: 0.08}
+  - {type: box, center: [28.5, 1.66], size: [0.1, 0.28], yaw: -0.19}
+  - {type: disc, center: [53.05, 32.25], radius: 0.07}
+  - {type: disc, center: [46.39, -24.77], radius: 0.13}
+  - {type: disc, center: [23.3, 23.58], radius: 0.07}
+  - {type: disc, center: [30.41, 33.5], radius: 0.17}
+  - {type: disc, center: [-6.61, 26.33], radius: 0.12}
+  - {type: disc, center: [28.19, 28.25], radius: 0.17}
+  - {type: disc, center: [23.1, -25.22], radius: 0.14}
+  - {type: disc, center: [30.62, 12.44], radius: 0.13}
+  - {type: disc, center: [15.4, 36.81], radius: 0.14}
+  - {type: box, center: [43.41, -12.16], size: [0.3, 0.12], yaw: -0.24}
+  - {type: box, center: [54.04, -6.53], size: [0.39, 0.22], yaw: -1.31}
+  - {type: box, center: [47.88, 36.02], size: [0.27, 0.17], yaw: 1.18}
+  - {type: disc, center: [57.27, -31.91], radius: 0.09}
+  - {type: box, center: [10.32, -35.24], size: [0.24, 0.12], yaw: 0.83}
+  - {type: disc, center: [10.29, 6.5], radius: 0.18}
+  - {type: box, center: [26.61, -8.49], size: [0.19, 0.37], yaw: -1.48}
+  - {type: disc, center: [48.08, 17.77], radius: 0.14}
+  - {type: box, center: [9.31, 29.95], size: [0.17, 0.3], yaw: -0.26}
+  - {type: disc, center: [-4.76, 37.11], radius: 0.1}
+  - {type: disc, center: [34.14, -23.3], radius: 0.14}
+  - {type: disc, center: [55.94, 3.7], radius: 0.05}
+  - {type: disc, center: [17.9, 37.66], radius: 0.19}
+  - {type: disc, center: [-1.08, 20.74], radius: 0.1}
+  - {type: box, center: [30.07, 23.52], size: [0.12, 0.17], yaw: 0.59}
+  - {type: box, center: [57.9, -11.75], size: [0.19, 0.26], yaw: -0.11}
+  - {type: box, center: [-9.65, -34.16], size: [0.33, 0.27], yaw: 0.08}
+  - {type: disc, center: [9.72, 27.04], radius: 0.12}
+  - {type: disc, center: [5.6, 11.32], radius: 0.09}
+  - {type: disc, center: [-5.83, 6.4], radius: 0.18}
+  - {type: disc, center: [24.15, -33.42], radius: 0.13}
+  - {type: box, center: [57.28, -33.06], size: [0.12, 0.13], yaw: -0.08}
+  - {type: disc, center: [-2.71, 39.8], radius: 0.14}
+  - {type: disc, center: [9.15, -30.17], radius: 0.13}
+  - {type: disc, center: [18.45, 29.69], radius: 0.1}
+  - {type: box, center: [36.37, -31.33], size: [0.28, 0.18], yaw: -0.85}
+  - {type: box, center: [16.66, 33.84], size: [0.37, 0.31], yaw: 0.71}
+  - {type: box, center: [55.17, 19.15], size: [0.28, 0.24], yaw: 0.57}
+  - {type: disc, center: [56.99, 18.83], radius: 0.18}
+  - {type: box, center: [10.07, 20.13], size: [0.23, 0.11], yaw: 0.66}
+  - {type: disc, center: [57.2, 13.91], radius: 0.13}
+  - {type: disc, center: [58.42, 6.29], radius: 0.07}
+  - {type: disc, center: [43.81, -22.53], radius: 0.17}
+  - {type: disc, center: [6.88, -35.05], radius: 0.09}
+  - {type: box, center: [24.47, -31.37], size: [0.13, 0.39], yaw: 1.22}
+  - {type: disc, center: [31.17, -37.27], radius: 0.11}
+  - {type: box, center: [59.27, -16.62], size: [0.22, 0.38], yaw: 1.38}
+  - {type: disc, center: [56.96, 28.09], radius: 0.18}
+  - {type: disc, center: [3.9, -26.18], radius: 0.18}
+  - {type: box, center: [23.81, 28.49], size: [0.23, 0.24], yaw: -0.92}
+  - {type: disc, center: [25.13, -27.74], radius: 0.2}
+  - {type: disc, center: [4.15, 14.5], radius: 0.07}
+  - {type: disc, center: [4.78, 34.1], radius: 0.13}
+  - {type: box, center: [4.84, 38.71], size: [0.3, 0.27], yaw: 1.19}
+  - {type: disc, center: [5.82, -18.25], radius: 0.08}
+  - {type: disc, center: [4.92, -9.75], radius: 0.13}
+  - {type: box, center: [52.61, 27.64], size: [0.34, 0.11], yaw: -0.48}
+  - {type: box, center: [11.28, -34.91], size: [0.32, 0.39], yaw: -0.41}
+  - {type: disc, center: [32.52, 27.46], radius: 0.16}
+  - {type: disc, center: [27.41, -4.98], radius: 0.06}
+  - {type: disc, center: [2.78, -12.48], radius: 0.15}
+  - {type: box, center: [38.05, 31.81], size: [0.3, 0.36], yaw: 1.19}
+  - {type: disc, center: [52.9, 28.66], radius: 0.15}
+  - {type: disc, center: [32.4, -39.4], radius: 0.08}
+  - {type: box, center: [28.44, -15.32], size: [0.33, 0.28], yaw: 1.08}
+  - {type: box, center: [39.94, 34.85], size: [0.13, 0.24], yaw: -0.79}
+  - {type: disc, center: [35.08, -24.2], radius: 0.09}
+  - {type: box, center: [59.66, 20.87], size: [0.38, 0.15], yaw: -1.25}
+  - {type: box, center: [15.98, 30.79], size: [0.32, 0.36], yaw: -0.64}
+  - {type: disc, center: [46.16, 11.57], radius: 0.15}
+  - {type: disc, center: [38.69, 4.16], radius: 0.13}
+  - {type: disc, center: [1.34, -27.48], radius: 0.14}
+  - {type: disc, center: [12.63, -23.87], radius: 0.07}
+  - {type: box, center: [23.09, -34.33], size: [0.24, 0.39], yaw: -1.09}
+  - {type: box, center: [35.5, 24.36], size: [0.29, 0.17], yaw: 0.34}
+  - {type: disc, center: [16.04, 25.02], radius: 0.09}
+  - {type: box, center: [-1.28, 7.61], size: [0.38, 0.15], yaw: -1.14}
+  - {type: disc, center: [26.33, -20.37], radius: 0.15}
+  - {type: disc, center: [32.96, 21.06], radius: 0.2}
+  - {type: disc, center: [21.39, -3.57], radius: 0.15}
+  - {type: disc, center: [10.72, 26.45], radius: 0.08}
+  - {type: disc, center: [21.92, -11.45], radius: 0.13}
+  - {type: disc, center: [32.57, 12.96], radius: 0.09}
+  - {type: box, center: [14.47, -7.29], size: [0.18, 0.2], yaw: -0.98}
+  - {type: box, center: [25.57, 38.59], size: [0.25, 0.23], yaw: 1.23}
+  - {type: box, center: [19.28, -12.59], size: [0.11, 0.32], yaw: -1.46}
+  - {type: disc, center: [49.58, -12.02], radius: 0.13}
+  - {type: disc, center: [-9.82, -16.49], radius: 0.05}
+  - {type: box, center: [-8.76, -39.36], size: [0.22, 0.19], yaw: -0.85}
+  - {type: disc, center: [5.86, -23.48], radius: 0.1}
+  - {type: box, center: [17.62, 39.75], size: [0.24, 0.36], yaw: 1.37}
+  - {type: disc, center: [33.04, 33.53], radius: 0.13}
+  - {type: disc, center: [12.74, -38.35], radius: 0.17}
+  - {type: box, center: [52.65, 18.64], size: [0.38, 0.31], yaw: 0.49}
+  - {type: disc, center: [31.89, -18.26], radius: 0.13}
+  - {type: disc, center: [40.32, -18.34], radius: 0.11}
+  - {type: disc, center: [-1.84, -11.69], radius: 0.06}
+  - {type: disc, center: [-4.81, 21.99], radius: 0.1}
+  - {type: disc, center: [35.54, 5.73], radius: 0.06}
+  - {type: disc, center: [-7.67, 9.6], radius: 0.07}
+  - {type: disc, center: [46.41, -11.73], radius: 0.05}
+  - {type: disc, center: [27.84, -20.89], radius: 0.07}
+  - {type: disc, center: [20.32, 23.07], radius: 0.17}
+  - {type: box, center: [1.28, -23.37], size: [0.29, 0.17], yaw: 0.55}
+  - {type: disc, center: [3.06, 13.88], radius: 0.17}
+  - {type: disc, center: [28.84, -4.06], radius: 0.14}
+  - {type: disc, center: [46.07, -5.33], radius: 0.18}
+  - {type: disc, center: [-4.2, -24.11], radius: 0.09}
+  - {type: disc, center: [59.59, 31.7], radius: 0.16}
+  - {type: box, center: [-0.01, 14.84], size: [0.23, 0.27], yaw: -0.72}
+  - {type: disc, center: [2.16, -24.13], radius: 0.06}
+  - {type: disc, center: [26.3, -26.79], radius: 0.12}
+  - {type: disc, center: [42.44, 7.17], radius: 0.07}
+  - {type: disc, center: [45.91, 5.73], radius: 0.11}
+  - {type: box, center: [35.33, 25.53], size: [0.23, 0.38], yaw: 0.92}
+  - {type: disc, center: [34.02, -11.36], radius: 0.15}
+  - {type: box, center: [9.93, -29.8], size: [0.37, 0.22], yaw: -0.75}
+  - {type: box, center: [23.02, 38.69], size: [0.26, 0.26], yaw: -0.47}
+  - {type: box, center: [-3.68, 29.73], size: [0.15, 0.16], yaw: 0.95}
+  - {type: disc, center: [16.12, 27.02], radius: 0.09}
+  - {type: box, center: [48.25, 37.91], size: [0.13, 0.17], yaw: 0.44}
+  - {type: box, center: [48.57, 4.28], size: [0.16, 0.27], yaw: -1.06}
+  - {type: disc, center: [57.7, -31.59], radius: 0.06}
+  - {type: box, center: [20.94, 8.54], size: [0.36, 0.24], yaw: -0.15}
+  - {type: box, center: [17.78, 19.31], size: [0.25, 0.2], yaw: 1.26}
+  - {type: disc, center: [57.08, 30.51], radius: 0.16}
+  - {type: disc, center: [-2.88, -10.07], radius: 0.1}
+  - {type: disc, center: [0.33, 8.93], radius: 0.19}
+  - {type: box, center: [11.96, -17.13], size: [0.14, 0.17], yaw: -1.41}
+  - {type: box, center: [25.82, 12.96], size: [0.2, 0.17], yaw: 1.36}
+  - {type: disc, center: [1.45, 21.58], radius: 0.19}
+  - {type: box, center: [-6.44, 26.34], size: [0.33, 0.24], yaw: 0.24}
+  - {type: disc, center: [41.33, -11.73], radius: 0.06}
+  - {type: disc, center: [-2.28, -37.57], radius: 0.13}
+  - {type: disc, center: [11.93, 22.1], radius: 0.13}
+  - {type: box, center: [20.4, 11.59], size: [0.22, 0.19], yaw: 0.26}
+  - {type: box, center: [12.3, 28.66], size: [0.16, 0.18], yaw: -0.31}
+  - {type: box, center: [34.72, 6.33], size: [0.16, 0.12], yaw: 0.19}
+  - {type: disc, center: [-1.56, -17.83], radius: 0.1}
+  - {type: box, center: [15.11, 9.01], size: [0.23, 0.13], yaw: -1.12}
+  - {type: disc, center: [21.47, -9.95], radius: 0.2}
+  - {type: disc, center: [35.22, -14.47], radius: 0.05}
+  - {type: box, center: [22.88, -9.11], size: [0.2, 0.33], yaw: -0.67}
+  - {type: box, center: [13.75, 32.32], size: [0.27, 0.28], yaw: -0.31}
+  - {type: disc, center: [49.33, 32.27], radius: 0.09}
+  - {type: box, center: [18.69, 2.73], size: [0.39, 0.11], yaw: 1.44}
+  - {type: disc, center: [13.8, 4.33], radius: 0.07}
+  - {type: disc, center: [22.37, 39.67], radius: 0.09}
+  - {type: disc, center: [40.86, 32.83], radius: 0.19}
+  - {type: box, center: [38.73, -39.5], size: [0.35, 0.26], yaw: -0.11}
+  - {type: box, center: [19.48, -38.65], size: [0.13, 0.18], yaw: 0.05}
+  - {type: disc, center: [49.28, 7.16], radius: 0.15}
+  - {type: disc, center: [27.98, -34.36], radius: 0.12}
+  - {type: box, center: [55.37, 3.49], size: [0.16, 0.18], yaw: 1.34}
+  - {type: disc, center: [42.46, 24.8], radius: 0.18}
+  - {type: disc, center: [11.25, -9.14], radius: 0.13}
+  - {type: box, center: [20.87, 9.74], size: [0.15, 0.12], yaw: -0.03}
+  - {type: disc, center: [14.28, 21.03], radius: 0.2}
+  - {type: box, center: [46.53, -35.49], size: [0.15, 0.23], yaw: 1.3}
+  - {type: disc, center: [5.1, 34.31], radius: 0.06}
+  - {type: disc, center: [15.12, -29.7], radius: 0.2}
+  - {type: disc, center: [57.02, -13.2], radius: 0.14}
+  - {type: box, center: [33.38, 24.77], size: [0.31, 0.21], yaw: 0.49}
+  - {type: box, center: [1.45, -19.14], size: [0.33, 0.4], yaw: -0.14}
+  - {type: disc, center: [33.68, -34.26], radius: 0.15}
+  - {type: disc, center: [1.86, -3.6], radius: 0.13}
+  - {type: box, center: [13.69, -26.29], size: [0.31, 0.29], yaw: 0.45}
+  - {type: disc, center: [41.49, 35.37], radius: 0.1}
+  - {type: box, center: [16.51, -30.24], size: [0.38, 0.26], yaw: 0.72}
+  - {type: disc, center: [25.8, 38.84], radius: 0.19}
+  - {type: box, center: [45.76, -29.94], size: [0.25, 0.31], yaw: -1.39}
+  - {type: box, center: [-8.77, 19.13], size: [0.19, 0.2], yaw: -0.98}
+  - {type: disc, center: [11.76, 19.85], radius: 0.08}
+  - {type: disc, center: [48.25, 30.15], radius: 0.14}
+  - {type: disc, center: [23.96, 37.52], radius: 0.09}
+  - {type: disc, center: [22.03, -14.37], radius: 0.14}
+  - {type: box, center: [52.5, -32.52], size: [0.23, 0.11], yaw: 0.5}
+  - {type: disc, center: [11.01, -16.51], radius: 0.15}
+  - {type: disc, center: [9.85, 24.11], radius: 0.11}
+  - {type: box, center: [43.57, -33.76], size: [0.24, 0.2], yaw: 1.33}
+  - {type: box, center: [56.2, -7.77], size: [0.1, 0.33], yaw: 0.3}
+  - {type: disc, center: [-1.05, 4.14], radius: 0.18}
+  - {type: box, center: [18.76, 36.88], size: [0.32, 0.17], yaw: 0.42}
+  - {type: disc, center: [58.73, 32.28], radius: 0.12}
+  - {type: disc, center: [-8.08, 11.3], radius: 0.16}
+  - {type: disc, center: [5.23, 34.59], radius: 0.07}
+  - {type: box, center: [39.16, -12.18], size: [0.11, 0.21], yaw: -1.16}
+  - {type: disc, center: [18.29, -31.59], radius: 0.16}
+  - {type: box, center: [-1.95, -33.38], size: [0.35, 0.18], yaw: -0.8}
+  - {type: disc, center: [17.91, -5.62], radius: 0.06}
+  - {type: disc, center: [16.5, -27.42], radius: 0.14}
+  - {type: box, center: [28.88, 19.38], size: [0.22, 0.22], yaw: 0.92}
+  - {type: disc, center: [58.09, -2.55], radius: 0.1}
+  - {type: box, center: [49.89, 21.37], size: [0.14, 0.18], yaw: -0.59}
+  - {type: disc, center: [22.42, -24.13], radius: 0.15}
+  - {type: disc, center: [50.7, -34.71], radius: 0.12}
+  - {type: disc, center: [39.5, 7.47], radius: 0.07}
+  - {type: disc, center: [22.11, 37.4], radius: 0.09}
+  - {type: box, center: [42.69, -8.83], size: [0.14, 0.33], yaw: -0.22}
+  - {type: box, center: [33.82, 28.4], size: [0.33, 0.16], yaw: 0.3}
+  - {type: box, center: [52.88, -6.76], size: [0.34, 0.26], yaw: -1.01}
+  - {type: disc, center: [1.38, 6.34], radius: 0.09}
+  - {type: disc, center: [-9.22, -3.02], radius: 0.17}
+  - {type: disc, center: [21.39, 19.02], radius: 0.13}
+  - {type: disc, center: [16.23, -18.75], radius: 0.16}
+  - {type: box, center: [42.77, 17.25], size: [0.26, 0.26], yaw: 0.51}
+  - {type: disc, center: [26.39, -34.72], radius: 0.1}
+  - {type: box, center: [18.53, -12.12], size: [0.31, 0.3], yaw: -0.07}
+  - {type: disc, center: [34.7, 21.43], radius: 0.11}
+  - {type: disc, center: [56.32, -19.04], radius: 0.08}
+  - {type: box, center: [35.31, -24.39], size: [0.19, 0.32], yaw: 0.18}
+  - {type: disc, center: [13.13, -12.74], radius: 0.19}
+  - {type: box, center: [-2.93, -22.53], size: [0.31, 0.12], yaw: -1.09}
+  - {type: disc, center: [31.66, 33.78], radius: 0.09}
+  - {type: box, center: [47.14, 30.01], size: [0.33, 0.29], yaw: -1.44}
+  - {type: box, center: [4.97, 17.65], size: [0.32, 0.11], yaw: -1.36}
+  - {type: disc, center: [59.13, -35.93], radius: 0.17}
+  - {type: box, center: [58, -10.23], size: [0.33, 0.2], yaw: -0.79}
+  - {type: disc, center: [22.47, -33.78], radius: 0.19}
+  - {type: disc, center: [26.96, 20.2], radius: 0.16}
+  - {type: disc, center: [46.06, -17.43], radius: 0.18}
+  - {type: box, center: [25.42, 20.81], size: [0.39, 0.4], yaw: -0.26}
+  - {type: disc, center: [12.17, 22.17], radius: 0.1}
+  - {type: disc, center: [34.18, -30.55], radius: 0.15}
+  - {type: disc, center: [58.96, 39.52], radius: 0.08}
+  - {type: disc, center: [18.94, -23.43], radius: 0.12}
+  - {type: disc, center: [55.62, 20.77], radius: 0.06}
+  - {type: box, center: [39.25, -37.73], size: [0.33, 0.34], yaw: 0.68}
+  - {type: box, center: [10.66, -21.36], size: [0.27, 0.31], yaw: -0.05}
+  - {type: box, center: [39.71, -7.52], size: [0.11, 0.37], yaw: 0.66}
+  - {type: disc, center: [56.03, -33.91], radius: 0.2}
+  - {type: disc, center: [43.99, -22.56], radius: 0.08}
+  - {type: disc, center: [43.77, 18.73], radius: 0.16}
+  - {type: box, center: [25.9, 27.11], size: [0.25, 0.31], yaw: 1.22}
+  - {type: box, center: [6.78, 16.19], size: [0.26, 0.27], yaw: -1.24}
+  - {type: disc, center: [51.29, 30.02], radius: 0.07}
+  - {type: disc, center: [59.12, -22.85], radius: 0.15}
+  - {type: box, center: [10.8, 30.79], size: [0.4, 0.11], yaw: -0.28}
+  - {type: disc, center: [37.6, -23.29], radius: 0.07}
+  - {type: disc, center: [51.76, -31.1], radius: 0.1}
+  - {type: disc, center: [50.73, 6.51], radius: 0.05}
+  - {type: disc, center: [-4.36, 26.6], radius: 0.17}
+  - {type: box, center: [6.56, -28.6], size: [0.14, 0.31], yaw: 0.87}
+  - {type: disc, center: [19.42, 25.84], radius: 0.07}
+  - {type: disc, center: [21.41, -2.21], radius: 0.16}
+  - {type: box, center: [49.61, 23.5], size: [0.16, 0.21], yaw: 0.56}
+  - {type: box, center: [47.62, -34.43], size: [0.2, 0.21], yaw: -1.13}
+  - {type: disc, center: [22.33, -23.67], radius: 0.15}
+  - {type: disc, center: [-1.18, 5.73], radius: 0.13}
+  - {type: box, center: [7.73, -36.91], size: [0.28, 0.28], yaw: 1.18}
+  - {type: box, center: [17.38, -22.26], size: [0.29, 0.25], yaw: 0.02}
+  - {type: box, center: [57.9, -0.64], size: [0.36, 0.22], yaw: 0.84}
+  - {type: disc, center: [23.9, 15.02], radius: 0.13}
+  - {type: disc, center: [16.38, 3.38], radius: 0.17}
+  - {type: box, center: [22.41, 19.6], size: [0.28, 0.3], yaw: -1.23}
+  - {type: disc, center: [12.86, -12.56], radius: 0.13}
+  - {type: disc, center: [59.3, -8.55], radius: 0.08}
+  - {type: disc, center: [59.73, 11.78], radius: 0.15}
+  - {type: box, center: [10.9, -15.29], size: [0.11, 0.36], yaw: 0.2}
+  - {type: box, center: [2.17, -5.9], size: [0.18, 0.25], yaw: 1.24}
+  - {type: disc, center: [32.67, -12.47], radius: 0.11}
+  - {type: disc, center: [-9.63, -2.56], radius: 0.17}
+  - {type: disc, center: [38.18, 22.51], radius: 0.08}
+  - {type: box, center: [8.16, -37.55], size: [0.14, 0.36], yaw: 1.07}
+  - {type: box, center: [9.98, 13.05], size: [0.18, 0.13], yaw: 1.44}
+  - {type: disc, center: [45.88, 33.21], radius: 0.09}
+  - {type: box, center: [-9.74, -5.66], size: [0.25, 0.18], yaw: -0.37}
+  - {type: disc, center: [24.56, -28.36], radius: 0.06}
+  - {type: box, center: [26.72, -7.35], size: [0.38, 0.32], yaw: 0.38}
+  - {type: disc, center: [47.99, 21.93], radius: 0.14}
+  - {type: disc, center: [-8.83, 3.67], radius: 0.08}
+  - {type: disc, center: [11.43, 3.04], radius: 0.08}
+  - {type: disc, center: [29.33, -16.44], radius: 0.19}
+  - {type: box, center: [6.59, -23.93], size: [0.25, 0.38], yaw: -1.34}
+  - {type: box, center: [57.91, -28.48], size: [0.28, 0.33], yaw: -0.85}
+  - {type: box, center: [-2.26, -28.17], size: [0.25, 0.31], yaw: -1.11}
+  - {type: disc, center: [7.19, -18.42], radius: 0.08}
+  - {type: disc, center: [39.44, 25.6], radius: 0.16}
+  - {type: disc, center: [-8.46, -0.22], radius: 0.11}
+  - {type: disc, center: [51.3, -11.71], radius: 0.06}
+  - {type: disc, center: [38.2, -39.04], radius: 0.14}
+  - {type: disc, center: [59.1, -17.24], radius: 0.06}
+  - {type: disc, center: [26.31, 26.64], radius: 0.19}
+  - {type: disc, center: [5.63, 7.94], radius: 0.13}
+  - {type: disc, center: [45.8, 22.39], radius: 0.06}
+  - {type: box, center: [44.21, 4.31], size: [0.11, 0.24], yaw: 0.04}
+  - {type: box, center: [8.03, 34.98], size: [0.37, 0.3], yaw: 1.34}
+  - {type: disc, center: [52.6, -23.39], radius: 0.17}
+  - {type: box, center: [21.57, -28.81], size: [0.38, 0.3], yaw: 0.73}
+  - {type: disc, center: [59.39, 8.88], radius: 0.06}
+  - {type: disc, center: [41.48, -13.58], radius: 0.09}
+  - {type: box, center: [18.03, 34.21], size: [0.16, 0.29], yaw: -0.43}
+  - {type: box, center: [33.64, -4.37], size: [0.28, 0.25], yaw: 1.02}
+  - {type: box, center: [-8.78, 18.37], size: [0.27, 0.28], yaw: 0.41}
+  - {type: disc, center: [27.9, 29.03], radius: 0.16}
+  - {type: disc, center: [-5.45, 24.51], radius: 0.11}
+  - {type: disc, center: [38.7, -36.3], radius: 0.12}
+  - {type: box, center: [3.47, 26.09], size: [0.2, 0.12], yaw: -0.55}
+  - {type: box, center: [48.68, -27.71], size: [0.14, 0.1], yaw: -0.11}
+  - {type: disc, center: [48.74, -5.35], radius: 0.05}
+  - {type: disc, center: [52.07, -29.87], radius: 0.09}
+  - {type: disc, center: [33.97, 23.19], radius: 0.07}
+  - {type: disc, center: [18.67, 16.68], radius: 0.18}
+  - {type: box, center: [51.99, 11.36], size: [0.14, 0.13], yaw: 0.37}
+  - {type: disc, center: [17.8, 15.34], radius: 0.1}
+  - {type: disc, center: [5.41, -35.47], radius: 0.06}
+  - {type: box, center: [10.6, -23.97], size: [0.23, 0.32], yaw: -0.7}
+  - {type: disc, center: [27.2, -5.52], radius: 0.07}
+  - {type: box, center: [-0.98, -21.45], size: [0.13, 0.23], yaw: 0.32}
+  - {type: disc, center: [31.32, 16.44], radius: 0.12}
+  - {type: disc, center: [2.47, 16.97], radius: 0.17}
+  - {type: box, center: [3.93, -34.16], size: [0.14, 0.32], yaw: -0.55}
+  - {type: disc, center: [15.7, 30.08], radius: 0.06}
+  - {type: box, center: [31.82, -23.06], size: [0.27, 0.31], yaw: 0.94}
+  - {type: box, center: [20.32, 17.16], size: [0.16, 0.26], yaw: -0.08}
+  - {type: disc, center: [37.63, 17.69], radius: 0.1}
+  - {type: box, center: [58.15, 29.18], size: [0.29, 0.13], yaw: 1.48}
+  - {type: disc, center: [51.31, -2.61], radius: 0.13}
+  - {type: disc, center: [29.08, 13.8], radius: 0.09}
+  - {type: box, center: [14.5, -12.46], size: [0.16, 0.29], yaw: -0.28}
+  - {type: disc, center: [56.09, -10.31], radius: 0.09}
+  - {type: disc, center: [25.92, 5.59], radius: 0.06}
+  - {type: disc, center: [24.53, 39.4], radius: 0.14}
+  - {type: disc, center: [-7.53, -35.28], radius: 0.19}
+  - {type: disc, center: [49.57, -8.22], radius: 0.14}
+  - {type: disc, center: [39.91, -22.55], radius: 0.08}
+  - {type: disc, center: [17.52, 22.32], radius: 0.19}
+  - {type: disc, center: [31.4, -11.05], radius: 0.14}
+  - {type: box, center: [31.37, -19.69], size: [0.32, 0.28], yaw: 0.02}
+  - {type: disc, center: [25.12, -3.23], radius: 0.1}
+  - {type: disc, center: [-3.31, -35.91], radius: 0.16}
+  - {type: disc, center: [2.86, 7.75], radius: 0.06}
+  - {type: disc, center: [41.81, 31.83], radius: 0.2}
+  - {type: disc, center: [50.98, -33.92], radius: 0.1}
+  - {type: box, center: [26.76, 25.52], size: [0.13, 0.23], yaw: -0.92}
+  - {type: box, center: [0.84, -18.97], size: [0.37, 0.39], yaw: 0}
+  - {type: disc, center: [41.96, 11.01], radius: 0.15}
+  - {type: disc, center: [9.61, 24.57], radius: 0.12}
+  - {type: disc, center: [23.09, -39.18], radius: 0.17}
+  - {type: disc, center: [-6.06, 12.53], radius: 0.16}
+  - {type: box, center: [51.52, -21.32], size: [0.13, 0.29], yaw: 0.1}
+  - {type: disc, center: [25.16, 27.94], radius: 0.07}
+  - {type: disc, center: [52.62, 4.35], radius: 0.19}
+  - {type: disc, center: [23.35, 39.79], radius: 0.12}
+  - {type: disc, center: [40.32, -36.39], radius: 0.1}
+  - {type: box, center: [-7.91, -14.81], size: [0.14, 0.31], yaw: -0.75}
+  - {type: box, center: [-0.93, -28.6], size: [0.13, 0.37], yaw: -1.37}
+  - {type: disc, center: [-1.06, 28.95], radius: 0.17}
+  - {type: disc, center: [57.2, -7.39], radius: 0.16}
+  - {type: disc, center: [-4.53, 6.29], radius: 0.12}
+  - {type: disc, center: [-4.84, 20.97], radius: 0.17}
+  - {type: box, center: [40.5, -3.76], size: [0.36, 0.15], yaw: 1.05}
+  - {type: disc, center: [-8.6, -23.65], radius: 0.17}
+  - {type: box, center: [42.06, 19.64], size: [0.26, 0.35], yaw: 0.31}
+  - {type: disc, center: [38.77, 36.48], radius: 0.18}
+  - {type: box, center: [24.43, -18.93], size: [0.2, 0.36], yaw: 0.48}
+  - {type: disc, center: [12.18, 7.84], radius: 0.08}
+  - {type: box, center: [30.69, 11.24], size: [0.37, 0.13], yaw: -0.36}
+  - {type: box, center: [11.19, -28.87], size: [0.35, 0.21], yaw: 0.2}
+  - {type: box, center: [49.22, -19.17], size: [0.17, 0.14], yaw: -1.35}
+  - {type: box, center: [35.49, 36.77], size: [0.16, 0.28], yaw: 0.75}
+  - {type: disc, center: [40.4, 10.26], radius: 0.17}
+  - {type: disc, center: [16.12, 9.68], radius: 0.09}
+  - {type: disc, center: [12.63, 11.33], radius: 0.12}
+  - {type: disc, center: [40.75, -32.94], radius: 0.12}
+  - {type: box, center: [57.9, 10.54], size: [0.24, 0.15], yaw: 1.17}
+  - {type: disc, center: [-2.2, 1.72], radius: 0.1}
+  - {type: disc, center: [35.74, 13.42], radius: 0.15}
+  - {type: disc, center: [52.43, -36.84], radius: 0.13}
+  - {type: disc, center: [29.82, -7.97], radius: 0.09}
+  - {type: box, center: [22.7, 22.98], size: [0.37, 0.11], yaw: 0.19}
+  - {type: box, center: [45.99, 12.68], size: [0.33, 0.34], yaw: -1.03}
+  - {type: disc, center: [29.62, 22.97], radius: 0.08}
+  - {type: disc, center: [7.87, 7.45], radius: 0.09}
+  - {type: box, center: [55.79, 6.3], size: [0.37, 0.4], yaw: 1.46}
+  - {type: box, center: [55.67, 16.01], size: [0.14, 0.12], yaw: -1.36}
+  - {type: box, center: [-9.69, -33.66], size: [0.31, 0.17], yaw: -1.38}
+  - {type: disc, center: [49.49, -19.24], radius: 0.17}
+  - {type: box, center: [-0.91, -8.9], size: [0.22, 0.36], yaw: -0.2}
+  - {type: disc, center: [-4.82, -39.83], radius: 0.05}
+  - {type: disc, center: [49.36, 31.53], radius: 0.1}
+  - {type: disc, center: [-6.1, 1.68], radius: 0.07}
+  - {type: box, center: [43.56, 29.64], size: [0.33, 0.39], yaw: -0.76}
+  - {type: disc, center: [29.99, 7.23], radius: 0.18}
+  - {type: disc, center: [36.69, 13.67], radius: 0.14}
+  - {type: disc, center: [41.69, 4.21], radius: 0.07}
+  - {type: box, center: [24.6, -7.04], size: [0.23, 0.17], yaw: 0.1}
+  - {type: box, center: [33.35, -10.58], size: [0.12, 0.22], yaw: -0.4}
+  - {type: disc, center: [5.73, -39.08], radius: 0.18}
+  - {type: box, center: [1.29, 31.07], size: [0.32, 0.29], yaw: -0.65}
+  - {type: disc, center: [30.68, -19.94], radius: 0.11}
+  - {type: disc, center: [58.07, -32.37], radius: 0.13}
+  - {type: box, center: [13.93, -37.5], size: [0.25, 0.28], yaw: 0.32}
+  - {type: box, center: [26.22, -26.78], size: [0.34, 0.2], yaw: 0.62}
+  - {type: disc, center: [-0.42, -25.72], radius: 0.07}
+  - {type: box, center: [47.34, -17.53], size: [0.28, 0.17], yaw: 0.69}
+  - {type: disc, center: [35.04, 19.03], radius: 0.14}
+  - {type: box, center: [52.74, -12.74], size: [0.3, 0.39], yaw: -1.23}
+  - {type: disc, center: [37.28, 33.59], radius: 0.05}
+  - {type: disc, center: [38.39, 23.39], radius: 0.12}
+  - {type: disc, center: [36.05, 32.83], radius: 0.06}
+  - {type: box, center: [35.89, -22.04], size: [0.32, 0.17], yaw: 0.14}
+  - {type: disc, center: [10.57, -28.73], radius: 0.06}
+  - {type: disc, center: [-6.3, 9.41], radius: 0.07}
+  - {type: box, center: [42.88, 13.86], size: [0.19, 0.18], yaw: 0.47}
+  - {type: disc, center: [26.07, -5.47], radius: 0.14}
+  - {type: box, center: [29.76, -19.38], size: [0.14, 0.23], yaw: 1.24}
+  - {type: box, center: [5.83, -33.27], size: [0.16, 0.1], yaw: 0.84}
+  - {type: disc, center: [15.93, 13.64], radius: 0.18}
+  - {type: disc, center: [56.07, -10.89], radius: 0.12}
+  - {type: box, center: [49.69, -33.9], size: [0.22, 0.2], yaw: 0.98}
+  - {type: box, center: [49.18, -16.55], size: [0.12, 0.25], yaw: 0.15}
+  - {type: box, center: [9.12, 5.58], size: [0.15, 0.31], yaw: 0.42}
+  - {type: box, center: [-0.17, 12.52], size: [0.29, 0.3], yaw: -0.88}
+  - {type: box, center: [52.05, -38.52], size: [0.38, 0.2], yaw: 0.85}
+  - {type: box, center: [32.66, -39.97], size: [0.24, 0.31], yaw: -0.43}
+  - {type: disc, center: [-7.28, -22.04], radius: 0.07}
+  - {type: box, center: [14.46, -8.88], size: [0.26, 0.11], yaw: 0.93}
+  - {type: disc, center: [29.76, -33.17], radius: 0.1}
+  - {type: disc, center: [-8.24, -33.42], radius: 0.18}
+  - {type: box, center: [31.99, 2.9], size: [0.12, 0.11], yaw: -1.25}
+  - {type: disc, center: [34.47, -31.14], radius: 0.16}
+  - {type: box, center: [12.39, -20.24], size: [0.36, 0.32], yaw: 0.35}
+  - {type: disc, center: [58.58, -36.24], radius: 0.14}
+  - {type: box, center: [7.47, -29.19], size: [0.3, 0.32], yaw: -0.66}
+  - {type: disc, center: [57.25, 7.64], radius: 0.13}
+  - {type: disc, center: [18.63, -36.89], radius: 0.17}
+  - {type: box, center: [48.37, -7.79], size: [0.25, 0.39], yaw: 0.82}
+  - {type: disc, center: [-0.96, 23.08], radius: 0.1}
+  - {type: box, center: [-9.12, 12.01], size: [0.36, 0.13], yaw: 0.52}
+  - {type: disc, center: [5.16, 14.65], radius: 0.16}
+  - {type: disc, center: [21.84, -27.37], radius: 0.09}
+  - {type: disc, center: [-6.85, 22.79], radius: 0.19}
+  - {type: disc, center: [25.21, 35.1], radius: 0.15}
+  - {type: disc, center: [-1.41, -30.11], radius: 0.15}
+  - {type: disc, center: [42.32, 9.34], radius: 0.07}
+  - {type: disc, center: [42.39, -39.48], radius: 0.11}
+  - {type: box, center: [48.9, -23.24], size: [0.15, 0.22], yaw: 1.18}
+  - {type: disc, center: [44.41, 5.43], radius: 0.17}
+  - {type: disc, center: [40.71, 16.45], radius: 0.08}
+  - {type: disc, center: [10.13, -26.1], radius: 0.18}
+  - {type: disc, center: [3.09, -20.92], radius: 0.1}
+  - {type: box, center: [51.25, 6.89], size: [0.35, 0.18], yaw: -1.18}
+  - {type: disc, center: [5.11, 9.3], radius: 0.15}
+  - {type: disc, center: [11.97, 2.78], radius: 0.19}
+  - {type: disc, center: [33.38, 23.19], radius: 0.2}
+  - {type: disc, center: [48.15, 15.26], radius: 0.1}
+  - {type: disc, center: [45.32, 33.75], radius: 0.2}
+  - {type: box, center: [-9.04, -7.89], size: [0.32, 0.22], yaw: -1.1}
+  - {type: disc, center: [8.42, 21.86], radius: 0.17}
+  - {type: disc, center: [17.33, -37.53], radius: 0.16}
+  - {type: disc, center: [27.44, 15.01], radius: 0.15}
+  - {type: disc, center: [-1.92, 22.88], radius: 0.07}
+  - {type: disc, center: [7.18, -20.33], radius: 0.09}
+  - {type: disc, center: [22.97, -11.55], radius: 0.06}
+  - {type: box, center: [38.12, -35.23], size: [0.22, 0.1], yaw: 1.42}
+  - {type: box, center: [-8.53, 25.51], size: [0.13, 0.16], yaw: 0.89}
+  - {type: disc, center: [38.48, -11.14], radius: 0.15}
+  - {type: box, center: [-4.05, 21.31], size: [0.37, 0.25], yaw: 0.19}
+  - {type: box, center: [-6.21, 3.87], size: [0.39, 0.12], yaw: -0.47}
+  - {type: box, center: [25.34, 31.13], size: [0.18, 0.39], yaw: 0.37}
+  - {type: disc, center: [47.3, 31.57], radius: 0.16}
+  - {type: disc, center: [58.53, 11.05], radius: 0.2}
+  - {type: disc, center: [39.76, 35.83], radius: 0.07}
+  - {type: disc, center: [21.14, -31.05], radius: 0.17}
+  - {type: disc, center: [58.54, -16.69], radius: 0.13}
+  - {type: box, center: [19.88, 7.88], size: [0.11, 0.16], yaw: 1.14}
+  - {type: disc, center: [59.82, 36.99], radius: 0.2}
+  - {type: box, center: [7.79, 16.89], size: [0.26, 0.21], yaw: -0.15}
+  - {type: disc, center: [5.68, 9.5], radius: 0.16}
+  - {type: box, center: [51.13, 35.45], size: [0.33, 0.36], yaw: -0.1}
+  - {type: box, center: [22.31, -39.11], size: [0.39, 0.31], yaw: 0.01}
+  - {type: disc, center: [38.13, 3.34], radius: 0.13}
+  - {type: disc, center: [16.48, -37.76], radius: 0.11}
+  - {type: disc, center: [47.46, -3.96], radius: 0.18}
+  - {type: disc, center: [51.49, -18.93], radius: 0.07}
+  - {type: disc, center: [59.37, 30.97], radius: 0.16}
+  - {type: disc, center: [21.37, 34.98], radius: 0.12}
+  - {type: disc, center: [23.6, 38.34], radius: 0.17}
+  - {type: disc, center: [26.17, -34.99], radius: 0.05}
+  - {type: disc, center: [22.9, 39.21], radius: 0.13}
+  - {type: disc, center: [53.06, -37.29], radius: 0.2}
+  - {type: box, center: [44.46, 32.29], size: [0.28, 0.14], yaw: 0.82}
+  - {type: disc, center: [15.39, -25.54], radius: 0.14}
+  - {type: box, center: [6.66, 29.13], size: [0.31, 0.13], yaw: -1.06}
+  - {type: box, center: [47.33, -18.09], size: [0.27, 0.15], yaw: 0.45}
+  - {type: box, center: [56.79, -7.73], size: [0.23, 0.3], yaw: -1.07}
+  - {type: disc, center: [-9.98, 25.87], radius: 0.15}
+  - {type: disc, center: [12.28, -13.67], radius: 0.06}
+  - {type: disc, center: [54.33, 25.26], radius: 0.13}
+  - {type: box, center: [31.39, 6.75], size: [0.29, 0.38], yaw: -1.08}
+  - {type: disc, center: [23.23, -35.03], radius: 0.08}
+  - {type: disc, center: [25.62, 19.48], radius: 0.08}
+  - {type: box, center: [34.98, -6.18], size: [0.28, 0.12], yaw: 0.97}
+  - {type: box, center: [51.36, -39.97], size: [0.39, 0.18], yaw: 1.5}
+  - {type: box, center: [8.84, -27.58], size: [0.26, 0.13], yaw: 1.43}
+  - {type: box, center: [24.55, -39.95], size: [0.27, 0.13], yaw: 0.34}
+  - {type: box, center: [26.9, 11.87], size: [0.32, 0.34], yaw: 0.15}
+  - {type: disc, center: [43.87, -14.63], radius: 0.12}
+  - {type: disc, center: [19.43, 4.99], radius: 0.15}
+  - {type: disc, center: [26.87, -16.21], radius: 0.14}
+  - {type: box, center: [12.07, -32.31], size: [0.4, 0.29], yaw: 0.36}
+  - {type: box, center: [-0.65, -5.88], size: [0.35, 0.28], yaw: -0.39}
+  - {type: box, center: [58.54, 27.98], size: [0.27, 0.16], yaw: 0.26}
+  - {type: box, center: [-1.73, -7.27], size: [0.38, 0.36], yaw: 1.39}
+  - {type: disc, center: [-1.21, -20.37], radius: 0.1}
+  - {type: box, center: [28.37, 28.41], size: [0.27, 0.13], yaw: 0.99}
+  - {type: box, center: [55.25, 39.92], size: [0.21, 0.1], yaw: 0.66}
+  - {type: box, center: [45.65, 3.63], size: [0.15, 0.14], yaw: 0.21}
+  - {type: disc, center: [-6.07, -15.68], radius: 0.19}
+  - {type: disc, center: [54.19, 22.35], radius: 0.1}
+  - {type: box, center: [22.25, -4.83], size: [0.16, 0.33], yaw: -0.49}
+  - {type: disc, center: [39.41, -34.1], radius: 0.12}
+  - {type: disc, center: [4.53, -4.03], radius: 0.13}
+  - {type: box, center: [12.92, 3.57], size: [0.16, 0.1], yaw: 0.39}
+  - {type: disc, center: [37.56, -9.4], radius: 0.15}
+  - {type: box, center: [24.72, -30.08], size: [0.22, 0.4], yaw: 1.44}
+  - {type: box, center: [1.92, -8.61], size: [0.36, 0.27], yaw: 0.39}
+  - {type: disc, center: [20.13, 17.17], radius: 0.16}
+  - {type: disc, center: [14.03, 30.07], radius: 0.1}
+  - {type: disc, center: [33.76, -13.6], radius: 0.17}
+  - {type: disc, center: [37.31, 14.43], radius: 0.08}
+  - {type: box, center: [0.06, 17.92], size: [0.17, 0.21], yaw: -1.43}
+  - {type: box, center: [59.57, 11.46], size: [0.21, 0.25], yaw: -0.11}
+  - {type: box, center: [12.4, 2.38], size: [0.22, 0.37], yaw: -1.02}
+  - {type: disc, center: [37.99, 30.23], radius: 0.06}
+  - {type: disc, center: [35.61, 2.27], radius: 0.17}
+  - {type: box, center: [14.05, 6.84], size: [0.26, 0.12], yaw: 0.14}
+  - {type: disc, center: [1.77, -27.05], radius: 0.18}
+  - {type: disc, center: [33.8, 25.52], radius: 0.13}
+  - {type: box, center: [54.11, -7.54], size: [0.23, 0.28], yaw: -1.02}
+  - {type: box, center: [25.91, 8.12], size: [0.34, 0.31], yaw: 0.04}
+  - {type: box, center: [40.74, -14.19], size: [0.23, 0.13], yaw: 0.88}
+  - {type: disc, center: [-1.23, 23.92], radius: 0.17}
+  - {type: box, center: [-4.4, 12.87], size: [0.34, 0.36], yaw: 1.36}
+  - {type: disc, center: [42.87, 24.47], radius: 0.11}
+  - {type: box, center: [19.05, -11.06], size: [0.24, 0.11], yaw: 0.47}
+  - {type: disc, center: [47.4, -17.75], radius: 0.1}
+  - {type: box, center: [44.7, 4.72], size: [0.17, 0.32], yaw: -0.77}
+  - {type: disc, center: [57.41, 19.8], radius: 0.13}
+  - {type: box, center: [-0.13, 11.44], size: [0.27, 0.31], yaw: -1.41}
+  - {type: disc, center: [17.08, 24.66], radius: 0.14}
+  - {type: disc, center: [58.47, 33.87], radius: 0.1}
+  - {type: disc, center: [19.55, 39.7], radius: 0.17}
+  - {type: box, center: [53.85, -4.64], size: [0.15, 0.26], yaw: 0.61}
+  - {type: disc, center: [15.21, 29.88], radius: 0.08}
+  - {type: box, center: [39.61, 12.29], size: [0.1, 0.3], yaw: 0.18}
+  - {type: box, center: [49.03, -21.27], size: [0.35, 0.19], yaw: 0.89}
+  - {type: disc, center: [58.73, 28.84], radius: 0.14}
+  - {type: disc, center: [40.14, 9.47], radius: 0.08}
+  - {type: disc, center: [17.35, -33.3], radius: 0.06}
+  - {type: disc, center: [6.14, 36.48], radius: 0.12}
+  - {type: disc, center: [35.31, -37.2], radius: 0.09}
+  - {type: box, center: [23, -24.47], size: [0.14, 0.24], yaw: 1.42}
+  - {type: disc, center: [25.44, -11.08], radius: 0.19}
+  - {type: disc, center: [49.24, 5.07], radius: 0.17}
+  - {type: disc, center: [49.95, 16.77], radius: 0.06}
+  - {type: box, center: [39.94, -37.26], size: [0.26, 0.12], yaw: 1.39}
+  - {type: box, center: [31.52, 23.47], size: [0.2, 0.2], yaw: -1.49}
+  - {type: box, center: [-7.41, -4.09], size: [0.32, 0.12], yaw: -1.25}
+  - {type: disc, center: [34.73, -7.94], radius: 0.15}
+  - {type: box, center: [35.4, -38.56], size: [0.35, 0.4], yaw: 1.43}
+  - {type: box, center: [53.24, 33.05], size: [0.15, 0.38], yaw: -0.14}
+  - {type: disc, center: [1.92, -6.73], radius: 0.14}
+  - {type: box, center: [33.26, -26.76], size: [0.21, 0.2], yaw: 0.61}
+  - {type: disc, center: [13.53, -32.34], radius: 0.09}
+  - {type: disc, center: [48.65, 29.64], radius: 0.14}
+  - {type: disc, center: [7.16, 4.94], radius: 0.13}
+  - {type: disc, center: [49.29, -36.19], radius: 0.2}
+  - {type: disc, center: [28.52, -1.8], radius: 0.19}
+  - {type: disc, center: [-4.34, -14.05], radius: 0.2}
+  - {type: disc, center: [43.49, -31.91], radius: 0.05}
+  - {type: box, center: [17, -15.76], size: [0.24, 0.11], yaw: 0.38}
+  - {type: disc, center: [56.82, 9.17], radius: 0.17}
+  - {type: disc, center: [36.76, -35.06], radius: 0.11}
+  - {type: box, center: [52.02, -5.21], size: [0.37, 0.16], yaw: -0.88}
+  - {type: disc, center: [52.46, 2.13], radius: 0.16}
+  - {type: box, center: [13.42, -20.6], size: [0.19, 0.21], yaw: 0.11}
+  - {type: box, center: [43.5, -4.06], size: [0.34, 0.32], yaw: -0.2}
+  - {type: box, center: [29.14, 24.4], size: [0.3, 0.21], yaw: 1.24}
+  - {type: box, center: [43.54, -4.98], size: [0.12, 0.3], yaw: -1.37}
+  - {type: disc, center: [58.67, 30.84], radius: 0.08}
+  - {type: disc, center: [57.19, 5.55], radius: 0.08}
+  - {type: disc, center: [58.08, 37.03], radius: 0.08}
+  - {type: disc, center: [27.24, -21.6], radius: 0.1}
+  - {type: box, center: [48.28, 36.5], size: [0.11, 0.26], yaw: 0.26}
+  - {type: disc, center: [11.94, 18.65], radius: 0.08}
+  - {type: box, center: [27.46, -36.25], size: [0.28, 0.37], yaw: 0.62}
+  - {type: box, center: [39.32, 5.92], size: [0.36, 0.16], yaw: -0.04}
+  - {type: box, center: [31, -18.28], size: [0.37, 0.18], yaw: 1.12}
+  - {type: disc, center: [21.32, 22.93], radius: 0.13}
+  - {type: disc, center: [34.56, -26.62], radius: 0.17}
+  - {type: box, center: [30.15, -10.79], size: [0.16, 0.2], yaw: -1.07}
+  - {type: disc, center: [22.05, 5.16], radius: 0.11}
+  - {type: disc, center: [48.81, 11.68], radius: 0.18}
+  - {type: disc, center: [0.61, 21.74], radius: 0.12}
+  - {type: box, center: [22.79, 9.41], size: [0.36, 0.18], yaw: 0.66}
+  - {type: disc, center: [5.71, 10.65], radius: 0.17}
+  - {type: box, center: [9.36, -19.77], size: [0.17, 0.24], yaw: 1.23}
+  - {type: disc, center: [3.93, 13.75], radius: 0.08}
+  - {type: box, center: [22.81, -14.14], size: [0.24, 0.16], yaw: 0.94}
+  - {type: disc, center: [17.52, -30.39], radius: 0.1}
+  - {type: box, center: [11.2, 12.37], size: [0.32, 0.15], yaw: 0.98}
+  - {type: disc, center: [25.52, 12.95], radius: 0.19}
+  - {type: disc, center: [33.85, -17.75], radius: 0.1}
+  - {type: disc, center: [45.99, 29], radius: 0.1}
+  - {type: disc, center: [-8.44, -38.95], radius: 0.11}
+  - {type: disc, center: [-4.77, 34.26], radius: 0.13}
+  - {type: box, center: [37.19, -2.75], size: [0.22, 0.3], yaw: -1}
+  - {type: box, center: [38.42, -31.13], size: [0.36, 0.32], yaw: -1.04}
+  - {type: disc, center: [-8.04, 19.99], radius: 0.11}
+  - {type: box, center: [-7.13, -16.58], size: [0.22, 0.25], yaw: 0.47}
+  - {type: box, center: [-9.32, 29.45], size: [0.35, 0.39], yaw: -1.42}
+  - {type: box, center: [-8.19, -22.54], size: [0.34, 0.1], yaw: -1.43}
+  - {type: disc, center: [49.78, -19.82], radius: 0.07}
+  - {type: disc, center: [41.06, 17.18], radius: 0.11}
+  - {type: box, center: [26.89, 24.66], size: [0.13, 0.29], yaw: -0.73}
+  - {type: disc, center: [16.28, -24.13], radius: 0.15}
+  - {type: disc, center: [12.97, -10.15], radius: 0.14}
+  - {type: box, center: [-6.31, 22.75], size: [0.15, 0.36], yaw: -1.07}
+  - {type: box, center: [53.26, 11.81], size: [0.38, 0.3], yaw: -0.64}
+  - {type: disc, center: [-0.64, -17.09], radius: 0.18}
+  - {type: box, center: [21.09, 17.93], size: [0.19, 0.3], yaw: -0.55}
+  - {type: box, center: [30.65, -22.96], size: [0.34, 0.4], yaw: -1.5}
+  - {type: disc, center: [28.31, 11.36], radius: 0.15}
+  - {type: disc, center: [28.17, 6.6], radius: 0.07}
+  - {type: disc, center: [24.71, -5.17], radius: 0.06}
+  - {type: disc, center: [-3.33, 1.75], radius: 0.08}
+  - {type: box, center: [1.16, 31.58], size: [0.21, 0.14], yaw: 0.92}
+  - {type: disc, center: [11.91, 6.81], radius: 0.15}
+  - {type: box, center: [4.71, 28.09], size: [0.24, 0.32], yaw: 0.36}
+  - {type: box, center: [-5.07, -26.38], size: [0.12, 0.32], yaw: 0.12}
+  - {type: box, center: [-9.55, 24.43], size: [0.28, 0.22], yaw: -0.31}
+  - {type: disc, center: [30.28, 35.95], radius: 0.08}
+  - {type: disc, center: [55.54, -2.42], radius: 0.11}
+  - {type: disc, center: [-7.06, -34.47], radius: 0.12}
+  - {type: disc, center: [1.37, 11.94], radius: 0.09}
+  - {type: disc, center: [28.79, 23.39], radius: 0.15}
+  - {type: disc, center: [-8.87, -4.26], radius: 0.13}
+  - {type: box, center: [14.95, 31.15], size: [0.25, 0.24], yaw: 1.09}
+  - {type: disc, center: [22.41, -26.48], radius: 0.17}
+  - {type: disc, center: [6.99, 36.22], radius: 0.19}
+  - {type: box, center: [17.84, 27.3], size: [0.13, 0.36], yaw: 1.45}
+  - {type: disc, center: [-8.51, -37.2], radius: 0.14}
+  - {type: disc, center: [43.49, 35.28], radius: 0.13}
+  - {type: disc, center: [26.8, -24.68], radius: 0.07}
+  - {type: disc, center: [-9.96, 34.85], radius: 0.11}
+  - {type: disc, center: [28.4, -2.09], radius: 0.1}
+  - {type: disc, center: [40.32, -28.46], radius: 0.16}
+  - {type: box, center: [35.27, 1.75], size: [0.29, 0.14], yaw: 1.31}
+  - {type: disc, center: [12.37, 38.31], radius: 0.2}
+  - {type: box, center: [34.79, 17.65], size: [0.38, 0.22], yaw: -0.12}
+  - {type: disc, center: [45.67, -6.85], radius: 0.13}
+  - {type: disc, center: [48.25, -7.19], radius: 0.14}
+  - {type: box, center: [1.78, -28.56], size: [0.27, 0.3], yaw: 1.42}
+  - {type: box, center: [54.87, -23.69], size: [0.34, 0.16], yaw: 1.43}
+  - {type: disc, center: [48.35, -22.53], radius: 0.11}
+  - {type: disc, center: [-2.74, -36.68], radius: 0.11}
+  - {type: disc, center: [4.43, -23.44], radius: 0.09}
+  - {type: disc, center: [58.43, 15.55], radius: 0.12}
+  - {type: disc, center: [17.75, -20.33], radius: 0.12}
+  - {type: disc, center: [6.22, -36.12], radius: 0.09}
+  - {type: box, center: [10, -32.69], size: [0.13, 0.17], yaw: -1.29}
+  - {type: box, center: [19.11, 2.3], size: [0.21, 0.32], yaw: 0.26}
+  - {type: disc, center: [38.32, 6.98], radius: 0.08}
+  - {type: box, center: [-3.43, 27.12], size: [0.23, 0.11], yaw: 1.49}
+  - {type: disc, center: [38.41, -38.73], radius: 0.11}
+  - {type: disc, center: [38.7, -33.94], radius: 0.2}
+  - {type: disc, center: [56.1, 18.6], radius: 0.05}
+  - {type: box, center: [50.36, 27.12], size: [0.31, 0.26], yaw: 0.36}
+  - {type: disc, center: [9.22, 16.45], radius: 0.15}
+  - {type: box, center: [12.97, 33.33], size: [0.24, 0.22], yaw: -1.05}
+  - {type: disc, center: [55.93, -37.85], radius: 0.1}
+  - {type: box, center: [9.48, -39.54], size: [0.33, 0.3], yaw: -0.87}
+  - {type: disc, center: [17.43, -38.34], radius: 0.13}
+  - {type: disc, center: [16, -4.95], radius: 0.06}
+  - {type: disc, center: [5, 32.69], radius: 0.14}
+  - {type: disc, center: [51.65, 38.62], radius: 0.17}
+  - {type: disc, center: [30.53, 30.9], radius: 0.2}
+  - {type: disc, center: [24.4, 21.36], radius: 0.1}
+  - {type: disc, center: [53.44, -20.03], radius: 0.05}
+  - {type: box, center: [38.23, -3.75], size: [0.16, 0.14], yaw: 0.11}
+  - {type: box, center: [21.36, 21.62], size: [0.3, 0.35], yaw: -1.25}
+  - {type: disc, center: [18.2, -13.24], radius: 0.19}
+  - {type: disc, center: [56.53, 13.8], radius: 0.12}
+  - {type: disc, center: [-1.96, -15.04], radius: 0.08}
+  - {type: disc, center: [-1.53, 14.14], radius: 0.12}
+  - {type: disc, center: [42.41, 38.08], radius: 0.14}
+  - {type: disc, center: [32.87, -39.54], radius: 0.07}
+  - {type: disc, center: [48.83, -29.84], radius: 0.18}
+  - {type: box, center: [45.96, -38.84], size: [0.15, 0.14], yaw: -0.93}
+  - {type: disc, center: [30.26, -27.53], radius: 0.07}
+  - {type: disc, center: [0.34, 3.49], radius: 0.07}
+  - {type: disc, center: [24.99, -35.93], radius: 0.08}
+  - {type: disc, center: [50.91, 5.06], radius: 0.17}
+  - {type: disc, center: [-7.99, -16.69], radius: 0.18}
+  - {type: box, center: [-3.75, 9.33], size: [0.12, 0.29], yaw: 1.38}
+  - {type: box, center: [0.65, 9.03], size: [0.25, 0.36], yaw: -0.17}
+  - {type: box, center: [24.35, 24.87], size: [0.12, 0.11], yaw: -0.53}
+  - {type: box, center: [28.41, -12.4], size: [0.28, 0.12], yaw: 0.03}
+  - {type: disc, center: [-6.6, 36.19], radius: 0.06}
+  - {type: disc, center: [22.99, 26], radius: 0.18}
+  - {type: disc, center: [52.18, -28.38], radius: 0.17}
+  - {type: disc, center: [34.12, 11.25], radius: 0.11}
+  - {type: box, center: [-1.33, -15.11], size: [0.21, 0.13], yaw: 1.33}
+  - {type: disc, center: [9.2, 3.35], radius: 0.1}
+  - {type: box, center: [37.21, 38.55], size: [0.1, 0.24], yaw: -1.07}
+  - {type: box, center: [31.12, 31.56], size: [0.15, 0.2], yaw: 1.17}
+  - {type: disc, center: [14.88, -8.93], radius: 0.1}
+  - {type: disc, center: [18.27, -20.5], radius: 0.15}
+  - {type: disc, center: [55.04, 2.77], radius: 0.19}
+  - {type: disc, center: [31.03, -5.72], radius: 0.1}
+  - {type: box, center: [14.08, 22.73], size: [0.22, 0.15], yaw: 0.82}
+  - {type: box, center: [-4.66, -37.38], size: [0.17, 0.27], yaw: -0.82}
+  - {type: disc, center: [30.11, 8.66], radius: 0.19}
+  - {type: box, center: [9.65, -10.9], size: [0.12, 0.2], yaw: 0.52}
+  - {type: box, center: [-4.22, 16.89], size: [0.38, 0.16], yaw: 0.31}
+  - {type: disc, center: [-5.33, -5.95], radius: 0.1}
+  - {type: disc, center: [56.4, -29.76], radius: 0.1}
+  - {type: disc, center: [6.92, -15.96], radius: 0.05}
+  - {type: disc, center: [29.93, -26.6], radius: 0.18}
+  - {type: box, center: [15.2, 6.21], size: [0.32, 0.25], yaw: 0.53}
+  - {type: disc, center: [58.94, -24.51], radius: 0.06}
+  - {type: disc, center: [36.65, 28.34], radius: 0.16}
+  - {type: box, center: [51.15, 35.46], size: [0.2, 0.17], yaw: 0.73}
+  - {type: box, center: [38.73, 14.81], size: [0.14, 0.31], yaw: 1.22}
+  - {type: disc, center: [1.4, 30.87], radius: 0.07}
+  - {type: disc, center: [57.12, -16.99], radius: 0.16}
+  - {type: disc, center: [-1.63, 4.23], radius: 0.05}
+  - {type: disc, center: [24.93, -13.64], radius: 0.05}
+  - {type: disc, center: [20.04, -36.52], radius: 0.17}
+  - {type: box, center: [20.86, 26.59], size: [0.11, 0.17], yaw: 1.14}
+  - {type: disc, center: [6.39, 14.43], radius: 0.14}
+  - {type: disc, center: [30.6, -32.95], radius: 0.13}
+  - {type: disc, center: [-5, -12.05], radius: 0.11}
+  - {type: box, center: [39.54, -22.64], size: [0.15, 0.31], yaw: -1.4}
+  - {type: box, center: [-9.18, -0.26], size: [0.24, 0.36], yaw: -0.13}
+  - {type: disc, center: [4.32, 20.86], radius: 0.16}
+  - {type: disc, center: [-3.23, 25.14], radius: 0.11}
+  - {type: disc, center: [-0.72, 5.98], radius: 0.1}
+  - {type: box, center: [-2.33, -15.93], size: [0.25, 0.22], yaw: 0.41}
+  - {type: box, center: [30.13, 34.45], size: [0.29, 0.28], yaw: -0.88}
+  - {type: disc, center: [31.59, -33.34], radius: 0.16}
+  - {type: disc, center: [40.85, -7.39], radius: 0.19}
+  - {type: disc, center: [29.05, -16.64], radius: 0.18}
+  - {type: disc, center: [-1.21, -7.74], radius: 0.16}
+  - {type: box, center: [9.12, -9.22], size: [0.36, 0.39], yaw: 0}
+  - {type: disc, center: [16.12, 2.19], radius: 0.15}
+  - {type: box, center: [36.05, -34.45], size: [0.36, 0.1], yaw: 1.08}
+  - {type: box, center: [-9.07, -12.09], size: [0.35, 0.34], yaw: 1.06}
+  - {type: box, center: [43.63, 9.84], size: [0.26, 0.37], yaw: 1.14}
+  - {type: box, center: [3.49, -22.33], size: [0.35, 0.32], yaw: 0.98}
+  - {type: disc, center: [17.89, -32.63], radius: 0.13}
+  - {type: box, center: [26.88, -17.29], size: [0.38, 0.34], yaw: 0.28}
+  - {type: disc, center: [52.33, -4.83], radius: 0.06}
+  - {type: box, center: [9.84, 20.98], size: [0.33, 0.24], yaw: 1.5}
+  - {type: disc, center: [40.63, 39.87], radius: 0.12}
+  - {type: disc, center: [47.18, 11.65], radius: 0.1}
+  - {type: disc, center: [12.27, 7.11], radius: 0.18}
+  - {type: box, center: [38.99, 10.19], size: [0.21, 0.18], yaw: 0.45}
+  - {type: box, center: [28.79, -20.26], size: [0.14, 0.32], yaw: 1.22}
+  - {type: disc, center: [29.73, -13.71], radius: 0.06}
+  - {type: disc, center: [23.86, -37.66], radius: 0.18}
+  - {type: box, center: [10.8, -12.3], size: [0.23, 0.38], yaw: -0.35}
+  - {type: disc, center: [57.02, 24.24], radius: 0.09}
+  - {type: box, center: [12.68, -22.29], size: [0.35, 0.37], yaw: 0.79}
+  - {type: disc, center: [47.51, 29.62], radius: 0.11}
+  - {type: disc, center: [4.02, 32.29], radius: 0.09}
+  - {type: box, center: [48.81, 27.91], size: [0.11, 0.11], yaw: -0.22}
+  - {type: disc, center: [23.71, -18.54], radius: 0.19}
+  - {type: disc, center: [-9.29, -17.36], radius: 0.13}
+  - {type: disc, center: [53.49, 16.7], radius: 0.14}
+  - {type: box, center: [-8.8, 8.13], size: [0.2, 0.26], yaw: 0.39}
+  - {type: disc, center: [2.53, -13.55], radius: 0.07}
+  - {type: disc, center: [40.71, 3.94], radius: 0.13}
+  - {type: disc, center: [-8.4, -38.31], radius: 0.15}
+  - {type: disc, center: [21.61, 32.23], radius: 0.14}
+  - {type: box, center: [18.43, 32.17], size: [0.15, 0.34], yaw: 1.43}
+  - {type: disc, center: [54.33, 17.55], radius: 0.19}
+  - {type: disc, center: [57.79, -2.07], radius: 0.05}
+  - {type: box, center: [21.57, -39.18], size: [0.28, 0.3], yaw: -0.84}
+  - {type: box, center: [51.56, -18.91], size: [0.27, 0.39], yaw: -0.87}
+  - {type: disc, center: [0.9, 38.94], radius: 0.1}
+  - {type: disc, center: [40.3, 30.63], radius: 0.13}
+  - {type: disc, center: [17.5, -6.54], radius: 0.07}
+  - {type: box, center: [6.59, -4.51], size: [0.19, 0.25], yaw: -1.14}
+  - {type: box, center: [12.73, 12.44], size: [0.19, 0.3], yaw: -0.64}
+  - {type: box, center: [44.45, 27.71], size: [0.21, 0.4], yaw: -1.15}
+  - {type: disc, center: [29.81, -17.32], radius: 0.19}
+  - {type: box, center: [55.22, -32.89], size: [0.19, 0.35], yaw: 1.3}
+  - {type: box, center: [16.23, 4.67], size: [0.4, 0.11], yaw: 0.52}
+  - {type: box, center: [47.9, -25.17], size: [0.18, 0.2], yaw: -0.8}
+  - {type: disc, center: [26.11, -4.13], radius: 0.15}
+  - {type: disc, center: [37.32, -18.69], radius: 0.06}
+  - {type: box, center: [58.04, 14.05], size: [0.21, 0.21], yaw: 0.01}
+  - {type: disc, center: [9.28, 27.27], radius: 0.17}
+  - {type: disc, center: [-6.47, -33.58], radius: 0.08}
+  - {type: disc, center: [53.31, 14.1], radius: 0.15}
+  - {type: disc, center: [40.47, -38.78], radius: 0.17}
+  - {type: box, center: [3.88, 34.01], size: [0.38, 0.36], yaw: -1.04}
+  - {type: box, center: [36.06, -37.63], size: [0.13, 0.18], yaw: 1.45}
+  - {type: disc, center: [33.84, 33.29], radius: 0.13}
+  - {type: box, center: [-1.96, 0.03], size: [0.1, 0.17], yaw: 1.16}
+  - {type: disc, center: [52.1, 36.75], radius: 0.1}
+  - {type: disc, center: [59.42, 13.78], radius: 0.14}
+  - {type: disc, center: [17.08, -20.14], radius: 0.08}
+  - {type: disc, center: [2.06, 10.84], radius: 0.19}
+  - {type: disc, center: [13.5, 25.41], radius: 0.16}
+  - {type: disc, center: [17.94, 7.22], radius: 0.16}
+  - {type: disc, center: [54.02, 22.65], radius: 0.14}
+  - {type: box, center: [8.77, -21.58], size: [0.35, 0.29], yaw: 0.12}
+  - {type: box, center: [57.36, 22.06], size: [0.13, 0.17], yaw: -0.7}
+  - {type: box, center: [8.3, -28.33], size: [0.22, 0.36], yaw: -0.51}
+  - {type: box, center: [10.56, -30.9], size: [0.25, 0.2], yaw: -0.44}
+  - {type: disc, center: [20.79, -11.44], radius: 0.16}
+  - {type: box, center: [43.56, -1.9], size: [0.14, 0.32], yaw: 1.08}
+  - {type: box, center: [-5.8, -33.59], size: [0.12, 0.26], yaw: -0.95}
+  - {type: disc, center: [33.67, 9.08], radius: 0.18}
+  - {type: disc, center: [18.63, -10.04], radius: 0.11}
+  - {type: box, center: [37, -39.09], size: [0.17, 0.17], yaw: 0.91}
+  - {type: disc, center: [49.92, 17.24], radius: 0.18}
+  - {type: disc, center: [27.05, -9.91], radius: 0.19}
+  - {type: disc, center: [51.04, 34.76], radius: 0.15}
+  - {type: box, center: [-7.11, 9.4], size: [0.23, 0.2], yaw: 0.18}
+  - {type: disc, center: [8.71, -23.16], radius: 0.06}
+  - {type: disc, center: [39.02, -29.42], radius: 0.11}
+  - {type: disc, center: [28.07, -17.65], radius: 0.2}
+  - {type: disc, center: [58.13, 37.5], radius: 0.2}
+  - {type: box, center: [49.09, -39.25], size: [0.36, 0.36], yaw: 0.77}
+  - {type: box, center: [14.94, 30.06], size: [0.12, 0.27], yaw: 0.27}
+  - {type: box, center: [21.33, 30.17], size: [0.18, 0.31], yaw: -0.9}
+  - {type: disc, center: [-0.28, -34.25], radius: 0.05}
+  - {type: box, center: [26.2, 17.51], size: [0.36, 0.35], yaw: -0.93}
+  - {type: box, center: [42.2, 1.91], size: [0.18, 0.24], yaw: -0.72}
+  - {type: disc, center: [33.36, 24.41], radius: 0.18}
+  - {type: disc, center: [46.11, -4.79], radius: 0.06}
+  - {type: disc, center: [19.06, 8.45], radius: 0.15}
+  - {type: disc, center: [56.69, 5.62], radius: 0.05}
+  - {type: disc, center: [57.93, -10.29], radius: 0.19}
+  - {type: disc, center: [47.83, 24.03], radius: 0.06}
+  - {type: disc, center: [47.01, 22.7], radius: 0.15}
+  - {type: disc, center: [26.06, 7.85], radius: 0.07}
+  - {type: disc, center: [34.66, -2.95], radius: 0.15}
+  - {type: box, center: [30.43, -38.9], size: [0.29, 0.39], yaw: 0.09}
+  - {type: box, center: [-1.1, -9.95], size: [0.31, 0.26], yaw: 1.01}
+  - {type: box, center: [38.54, 17.37], size: [0.2, 0.28], yaw: -1.18}
+  - {type: disc, center: [55.76, 28.59], radius: 0.07}
+  - {type: disc, center: [7.26, -13.14], radius: 0.07}
+  - {type: disc, center: [0.78, 31.73], radius: 0.19}
+  - {type: disc, center: [4.92, -8.25], radius: 0.09}
+  - {type: disc, center: [28.11, -34.66], radius: 0.17}
+  - {type: disc, center: [24.1, -28.51], radius: 0.19}
+  - {type: disc, center: [46.2, 11.47], radius: 0.18}
+  - {type: disc, center: [-5.24, -1.77], radius: 0.17}
+  - {type: box, center: [39.33, 18.75], size: [0.13, 0.15], yaw: 0.93}
+  - {type: box, center: [33.31, 22.99], size: [0.25, 0.2], yaw: -0.6}
+  - {type: box, center: [55.14, 34.53], size: [0.11, 0.11], yaw: 1.14}
+  - {type: disc, center: [-0.12, 18.12], radius: 0.14}
+  - {type: disc, center: [-7.14, -35.56], radius: 0.15}
+  - {type: box, center: [-3.06, -23.69], size: [0.39, 0.32], yaw: -1.07}
+  - {type: disc, center: [48.92, -11.84], radius: 0.11}
+  - {type: disc, center: [1.11, -28.65], radius: 0.1}
+  - {type: disc, center: [53.81, -19.88], radius: 0.13}
+  - {type: box, center: [-2.19, -10.61], size: [0.26, 0.17], yaw: -0.41}
+  - {type: disc, center: [29.18, 10.31], radius: 0.16}
+  - {type: box, center: [58.19, -2.69], size: [0.38, 0.15], yaw: -0.48}
+  - {type: disc, center: [16.46, -23.3], radius: 0.07}
+  - {type: box, center: [55.98, 26.36], size: [0.11, 0.34], yaw: -1.39}
+  - {type: box, center: [5.38, 26.43], size: [0.21, 0.11], yaw: -0.31}
+  - {type: disc, center: [-5.69, -38.85], radius: 0.11}
+  - {type: box, center: [49.11, 10.38], size: [0.13, 0.29], yaw: -1.42}
+  - {type: box, center: [35.07, 19.98], size: [0.2, 0.33], yaw: -0.7}
+  - {type: box, center: [17.71, 19.5], size: [0.11, 0.14], yaw: 0.81}
+  - {type: disc, center: [22.48, 7.46], radius: 0.07}
+  - {type: disc, center: [-8.26, 2.65], radius: 0.12}
+  - {type: box, center: [1.41, 24.13], size: [0.32, 0.23], yaw: 0.16}
+  - {type: disc, center: [8.82, 14.36], radius: 0.07}
+  - {type: disc, center: [54.46, -22.6], radius: 0.18}
+  - {type: box, center: [13.86, 11.58], size: [0.27, 0.23], yaw: -1.22}
+  - {type: box, center: [31.16, 20.09], size: [0.16, 0.18], yaw: -1.12}
+  - {type: disc, center: [32.29, 27.5], radius: 0.17}
+  - {type: disc, center: [25.15, 10.65], radius: 0.15}
+  - {type: box, center: [-5.82, -25.22], size: [0.15, 0.24], yaw: 0.62}
+  - {type: box, center: [30.31, 36.42], size: [0.27, 0.25], yaw: -0.22}
+  - {type: box, center: [41.23, 33.99], size: [0.31, 0.25], yaw: 1.22}
+  - {type: disc, center: [-8.62, -26.84], radius: 0.1}
+  - {type: box, center: [56.15, -3.47], size: [0.25, 0.23], yaw: -0.67}
+  - {type: disc, center: [6.41, 5.01], radius: 0.2}
+  - {type: disc, center: [38.44, -16.3], radius: 0.1}
+  - {type: box, center: [30.64, 35.48], size: [0.35, 0.4], yaw: -1.1}
+  - {type: disc, center: [32.61, 10.66], radius: 0.05}
+  - {type: box, center: [26.34, -12.21], size: [0.36, 0.12], yaw: 1.49}
+  - {type: disc, center: [24.05, 28.26], radius: 0.08}
+  - {type: box, center: [46.65, -31.02], size: [0.12, 0.4], yaw: -0.9}
+  - {type: box, center: [26.09, 15.29], size: [0.13, 0.22], yaw: 0.68}
+  - {type: disc, center: [51.05, -7.41], radius: 0.11}
+  - {type: box, center: [37.11, -36.04], size: [0.25, 0.29], yaw: 0.08}
+  - {type: disc, center: [-0.12, 23.98], radius: 0.11}
+  - {type: disc, center: [15.97, -15.46], radius: 0.15}
+  - {type: disc, center: [20.74, 8.29], radius: 0.15}
+  - {type: disc, center: [1.77, 12.26], radius: 0.12}
+  - {type: box, center: [-4.79, -9.84], size: [0.12, 0.37], yaw: 0.39}
+  - {type: disc, center: [58.74, 22.05], radius: 0.16}
+  - {type: box, center: [51.07, 13.34], size: [0.38, 0.28], yaw: -1.05}
+  - {type: disc, center: [22.11, 17.12], radius: 0.07}
+  - {type: disc, center: [-2.81, -23.6], radius: 0.09}
+  - {type: disc, center: [57.37, -6.17], radius: 0.16}
+  - {type: disc, center: [41.69, -14.05], radius: 0.07}
+  - {type: disc, center: [12.28, 5.29], radius: 0.19}
+  - {type: box, center: [8.88, -22.44], size: [0.11, 0.18], yaw: 1.34}
+  - {type: box, center: [57.6, 20.74], size: [0.37, 0.18], yaw: 1.13}
+  - {type: disc, center: [31.25, 29.15], radius: 0.15}
+  - {type: box, center: [40.09, -2.27], size: [0.25, 0.2], yaw: -0.26}
+  - {type: disc, center: [29.58, 33.34], radius: 0.17}
+  - {type: disc, center: [-2.3, -17.28], radius: 0.17}
+  - {type: disc, center: [0.04, -6.05], radius: 0.12}
+  - {type: disc, center: [-4.89, -21.81], radius: 0.05}
+  - {type: disc, center: [54.23, -16.88], radius: 0.06}
+  - {type: box, center: [34.68, 33.17], size: [0.33, 0.14], yaw: 0.39}
+  - {type: box, center: [44.64, -37.62], size: [0.37, 0.11], yaw: 1.28}
+  - {type: disc, center: [56.23, 26.38], radius: 0.2}
+  - {type: box, center: [56.69, 0.69], size: [0.31, 0.37], yaw: -1.29}
+  - {type: disc, center: [33.92, -7.16], radius: 0.05}
+  - {type: disc, center: [48.79, 34.45], radius: 0.15}
+  - {type: disc, center: [56.99, -37.53], radius: 0.14}
+  - {type: disc, center: [28.09, 39.7], radius: 0.09}
+  - {type: disc, center: [-1.88, -22.95], radius: 0.12}
+  - {type: box, center: [20.1, -38.41], size: [0.38, 0.21], yaw: -1.23}
+  - {type: box, center: [18.84, 33.78], size: [0.34, 0.24], yaw: 0.08}
+  - {type: disc, center: [53.22, 17.84], radius: 0.13}
+  - {type: disc, center: [11.75, 16.26], radius: 0.19}
+  - {type: box, center: [-4.88, -25.82], size: [0.11, 0.2], yaw: -0.27}
+  - {type: box, center: [20.98, -25.18], size: [0.33, 0.31], yaw: -1.46}
+  - {type: box, center: [40.26, 15.45], size: [0.29, 0.15], yaw: 0.97}
+  - {type: disc, center: [49.47, 37.1], radius: 0.09}
+  - {type: disc, center: [13.16, 3.09], radius: 0.12}
+  - {type: disc, center: [11.62, 18.27], radius: 0.15}
+  - {type: box, center: [35.46, 13.28], size: [0.26, 0.33], yaw: -1.49}
+  - {type: disc, center: [14.31, 24.23], radius: 0.13}
+  - {type: disc, center: [15.94, 7.77], radius: 0.08}
+  - {type: disc, center: [40.61, -23.56], radius: 0.18}
+  - {type: disc, center: [20.3, 23.09], radius: 0.15}
+  - {type: disc, center: [-9.3, -16.45], radius: 0.09}
+  - {type: box, center: [8.18, -7.74], size: [0.26, 0.32], yaw: -0.87}
+  - {type: disc, center: [5.48, -32.86], radius: 0.17}
+  - {type: disc, center: [-4.82, -24.33], radius: 0.13}
+  - {type: box, center: [44.04, -38.9], size: [0.27, 0.17], yaw: -0.52}
+  - {type: box, center: [32.44, 24.64], size: [0.18, 0.35], yaw: -1.04}
+  - {type: disc, center: [45.28, 25.71], radius: 0.15}
+  - {type: disc, center: [17.3, 24.55], radius: 0.1}
+  - {type: disc, center: [-6.74, -21.61], radius: 0.11}
+  - {type: box, center: [52.77, -11.84], size: [0.13, 0.4], yaw: 1.27}
+  - {type: disc, center: [24.48, -5.66], radius: 0.18}
+  - {type: disc, center: [33.24, 25.52], radius: 0.08}
+  - {type: disc, center: [53.02, -22.07], radius: 0.07}
+  - {type: disc, center: [45.81, 18.4], radius: 0.08}
+  - {type: box, center: [55.73, 5.78], size: [0.25, 0.14], yaw: 1.32}
+  - {type: disc, center: [49.65, 14.25], radius: 0.2}
+  - {type: disc, center: [-4.66, 27.56], radius: 0.07}
+  - {type: disc, center: [4.65, 9.98], radius: 0.2}
+  - {type: disc, center: [-1.88, 32.02], radius: 0.05}
+  - {type: disc, center: [54.62, -18.62], radius: 0.17}
+  - {type: disc, center: [31.52, 28.99], radius: 0.17}
+  - {type: disc, center: [42, 30.33], radius: 0.1}
+  - {type: disc, center: [14.6, -5.25], radius: 0.06}
+  - {type: box, center: [56.93, 23.12], size: [0.14, 0.26], yaw: 0.3}
+  - {type: disc, center: [7.3, 16.13], radius: 0.06}
+  - {type: disc, center: [-9.16, -0.25], radius: 0.1}
+  - {type: box, center: [-6.34, 39.12], size: [0.13, 0.23], yaw: 1.32}
+  - {type: disc, center: [24.27, -4.66], radius: 0.18}
+  - {type: disc, center: [50.78, 38.59], radius: 0.16}
+  - {type: disc, center: [52.17, 14.84], radius: 0.19}
+  - {type: box, center: [6.46, 4.93], size: [0.16, 0.28], yaw: -0.39}
+  - {type: disc, center: [20.79, -33.11], radius: 0.09}
+  - {type: disc, center: [6.15, -20.48], radius: 0.06}
+  - {type: box, center: [3.86, -21.79], size: [0.29, 0.31], yaw: 1.24}
+  - {type: disc, center: [-0.85, -35.47], radius: 0.16}
+  - {type: box, center: [39.58, 21.34], size: [0.3, 0.31], yaw: -0.41}
+  - {type: disc, center: [17.89, -5.15], radius: 0.11}
+  - {type: box, center: [10.69, -4.25], size: [0.27, 0.31], yaw: -1.05}
+  - {type: disc, center: [19.89, -9.58], radius: 0.19}
+  - {type: disc, center: [10.94, -20.82], radius: 0.15}
+  - {type: box, center: [12.09, -16.12], size: [0.39, 0.14], yaw: 0.99}
+  - {type: box, center: [46.85, -5.08], size: [0.12, 0.23], yaw: 0.24}
+  - {type: disc, center: [39.33, -15.16], radius: 0.05}
+  - {type: box, center: [51.61, -8.26], size: [0.11, 0.39], yaw: 0.45}
+  - {type: box, center: [22.61, -16.24], size: [0.17, 0.13], yaw: -1.26}
+  - {type: box, center: [1.32, -8.89], size: [0.33, 0.16], yaw: -0.6}
+  - {type: box, center: [54.33, 21.43], size: [0.37, 0.29], yaw: 1.3}
+  - {type: box, center: [50.57, -13.32], size: [0.38, 0.22], yaw: 1.22}
+  - {type: disc, center: [-2.88, 20.91], radius: 0.14}
+  - {type: disc, center: [-7.9, 29.27], radius: 0.11}
+  - {type: box, center: [16.8, -21.22], size: [0.35, 0.36], yaw: -1.42}
+  - {type: disc, center: [-1.44, 28.43], radius: 0.17}
+  - {type: disc, center: [52.43, 26.37], radius: 0.05}
+  - {type: disc, center: [36.47, 36.63], radius: 0.16}
+  - {type: box, center: [26.88, 27.86], size: [0.36, 0.21], yaw: -1.18}
+  - {type: disc, center: [29.82, -18.32], radius: 0.06}
+  - {type: disc, center: [26.88, -12.03], radius: 0.18}
+  - {type: disc, center: [31.43, -11.64], radius: 0.11}
+  - {type: box, center: [37.01, -21.86], size: [0.3, 0.36], yaw: -0.6}
+  - {type: disc, center: [36.56, -35.16], radius: 0.19}
+  - {type: disc, center: [23.26, -9.59], radius: 0.06}
+  - {type: box, center: [43.11, 22.5], size: [0.34, 0.23], yaw: -0.43}
+  - {type: disc, center: [50.11, -18.51], radius: 0.08}
+  - {type: box, center: [28.52, -4.45], size: [0.2, 0.4], yaw: -0.49}
+  - {type: box, center: [11.69, -2.67], size: [0.36, 0.1], yaw: -0.18}
+  - {type: disc, center: [19.63, -15.16], radius: 0.16}
+  - {type: disc, center: [20.56, -21.45], radius: 0.06}
+  - {type: disc, center: [28.72, -25.96], radius: 0.17}
+  - {type: disc, center: [46.98, -5.31], radius: 0.09}
+  - {type: disc, center: [49.49, -18.69], radius: 0.14}
+  - {type: disc, center: [22.71, 3.32], radius: 0.09}
+  - {type: box, center: [52.44, -14.27], size: [0.11, 0.22], yaw: 0.42}
+  - {type: box, center: [53.79, 19.49], size: [0.23, 0.36], yaw: 0.16}
+  - {type: box, center: [24.63, 21.13], size: [0.17, 0.26], yaw: 0.17}
+  - {type: box, center: [59.86, -5.32], size: [0.2, 0.33], yaw: 0.14}
+  - {type: disc, center: [2.07, -32.74], radius: 0.14}
+  - {type: box, center: [50.1, 35.34], size: [0.39, 0.28], yaw: -0.21}
+  - {type: disc, center: [54.83, 4.4], radius: 0.11}
+  - {type: box, center: [51.19, -32.96], size: [0.16, 0.19], yaw: 0.32}
+  - {type: box, center: [-1.82, 21.1], size: [0.39, 0.12], yaw: 1.47}
+  - {type: box, center: [-0.74, 27.78], size: [0.22, 0.15], yaw: 0.64}
+  - {type: box, center: [43.94, 13.33], size: [0.38, 0.4], yaw: 1.08}
+  - {type: box, center: [11.84, 34.14], size: [0.14, 0.12], yaw: 1.39}
+  - {type: box, center: [1.41, 8.31], size: [0.12, 0.23], yaw: 1.46}
+  - {type: disc, center: [33.53, -3.84], radius: 0.17}
+  - {type: disc, center: [-4.5, 6.47], radius: 0.07}
+  - {type: box, center: [38.34, -9.18], size: [0.21, 0.26], yaw: -1}
+  - {type: box, center: [43.26, 27.2], size: [0.37, 0.34], yaw: -1.25}
+  - {type: disc, center: [36.95, -4.96], radius: 0.17}
+  - {type: box, center: [15.32, 30.7], size: [0.16, 0.16], yaw: -1.44}
+  - {type: disc, center: [18.88, 2.35], radius: 0.11}
+  - {type: disc, center: [-5.29, 15.12], radius: 0.1}
+  - {type: box, center: [-3.31, -16.99], size: [0.2, 0.19], yaw: 0.11}
+  - {type: disc, center: [-6.46, 26.99], radius: 0.17}
+  - {type: box, center: [3.33, -4.53], size: [0.31, 0.3], yaw: -0.51}
+  - {type: box, center: [22.65, 32.36], size: [0.34, 0.2], yaw: 1.08}
+  - {type: box, center: [6.02, 21.8], size: [0.34, 0.12], yaw: 0.8}
+  - {type: disc, center: [43.64, -35.49], radius: 0.11}
+  - {type: disc, center: [42.68, -5.56], radius: 0.16}
+  - {type: disc, center: [59.16, 33.48], radius: 0.15}
+  - {type: box, center: [12.53, -24.62], size: [0.17, 0.24], yaw: 0.27}
+  - {type: box, center: [41.34, -10.49], size: [0.38, 0.21], yaw: 1.08}
+  - {type: box, center: [-1.41, -39.53], size: [0.12, 0.39], yaw: -1.47}
+  - {type: box, center: [18.04, 29.97], size: [0.2, 0.29], yaw: 0.53}
+  - {type: disc, center: [0.24, 3.93], radius: 0.07}
+  - {type: box, center: [7.51, -28.57], size: [0.31, 0.29], yaw: 0.71}
+  - {type: box, center: [39.75, 16.03], size: [0.29, 0.2], yaw: -0.62}
+  - {type: disc, center: [47.38, 35.13], radius: 0.09}
+  - {type: disc, center: [4.51, -15.84], radius: 0.05}
+  - {type: disc, center: [-9.69, 7.08], radius: 0.1}
+  - {type: disc, center: [6.9, 8.2], radius: 0.09}
+  - {type: disc, center: [43.29, 20.96], radius: 0.09}
+  - {type: disc, center: [15.23, -9.52], radius: 0.07}
+  - {type: box, center: [50.91, 35.31], size: [0.13, 0.16], yaw: 1.38}
+  - {type: disc, center: [-9.05, 0.38], radius: 0.06}
+  - {type: disc, center: [-7.49, 36.94], radius: 0.07}
+  - {type: disc, center: [17.79, 19.66], radius: 0.19}
+  - {type: disc, center: [57.69, 0.29], radius: 0.18}
+  - {type: disc, center: [24.85, 14.69], radius: 0.14}
+  - {type: box, center: [49.06, -16.08], size: [0.24, 0.34], yaw: 0.85}
+  - {type: disc, center: [-8.79, 0.62], radius: 0.15}
+  - {type: box, center: [-1.77, 28.03], size: [0.19, 0.14], yaw: -0.2}
+  - {type: box, center: [16.3, -20.46], size: [0.24, 0.28], yaw: -0.51}
+  - {type: disc, center: [-5.1, 9.65], radius: 0.11}
+  - {type: disc, center: [-3.33, -10.77], radius: 0.07}
+  - {type: box, center: [50.15, -20], size: [0.29, 0.2], yaw: -0.81}
+  - {type: box, center: [34.39, 16.12], size: [0.39, 0.16], yaw: -1.4}
+  - {type: box, center: [24.38, 39.26], size: [0.28, 0.4], yaw: -1.14}
+  - {type: disc, center: [8.21, -2.21], radius: 0.06}
+  - {type: box, center: [-8.81, 9.44], size: [0.24, 0.13], yaw: -0.05}
+  - {type: box, center: [26.47, 25.48], size: [0.21, 0.36], yaw: 1.26}
+  - {type: box, center: [-0.89, -21.8], size: [0.11, 0.3], yaw: -1.19}
+  - {type: box, center: [33.7, 37.53], size: [0.12, 0.16], yaw: 1.06}
+  - {type: disc, center: [15.76, -31.5], radius: 0.16}
+  - {type: box, center: [-9.08, 9.12], size: [0.36, 0.37], yaw: -1.37}
+  - {type: box, center: [42.02, -18.24], size: [0.27, 0.4], yaw: 0.03}
+  - {type: box, center: [-1.8, -7.48], size: [0.33, 0.24], yaw: -1.1}
+  - {type: disc, center: [2.9, -28.51], radius: 0.11}
+  - {type: disc, center: [18.05, 7.93], radius: 0.11}
+  - {type: box, center: [-6.14, 30.66], size: [0.14, 0.31], yaw: -0.35}
+  - {type: disc, center: [-0.71, -32.17], radius: 0.15}
+  - {type: box, center: [28.33, 4.39], size: [0.36, 0.18], yaw: 0.55}
+  - {type: disc, center: [-2.52, 36.81], radius: 0.07}
+  - {type: disc, center: [11.91, 36.79], radius: 0.15}
+  - {type: disc, center: [46.97, -39.93], radius: 0.05}
+  - {type: disc, center: [11.04, -33.07], radius: 0.07}
+  - {type: disc, center: [55.76, -11.74], radius: 0.16}
+  - {type: disc, center: [33.71, -5.05], radius: 0.06}
+  - {type: box, center: [8.98, 16.64], size: [0.14, 0.12], yaw: -0.48}
+  - {type: disc, center: [-5.28, 15.78], radius: 0.14}
+  - {type: box, center: [21.16, 3.13], size: [0.13, 0.18], yaw: 0.23}
+  - {type: disc, center: [13.92, -13.24], radius: 0.11}
+  - {type: box, center: [31.19, 16.88], size: [0.17, 0.22], yaw: -0.27}
+  - {type: box, center: [29.51, -3.13], size: [0.37, 0.23], yaw: 0.63}
+  - {type: disc, center: [58.6, 20.37], radius: 0.1}
+  - {type: disc, center: [51.83, -7.2], radius: 0.19}
+  - {type: disc, center: [43.75, 12.45], radius: 0.08}
+  - {type: disc, center: [28.65, 22.1], radius: 0.11}
+  - {type: disc, center: [34.19, -8.2], radius: 0.11}
+  - {type: disc, center: [39.38, 35.25], radius: 0.12}
+  - {type: box, center: [34.63, -39.64], size: [0.26, 0.16], yaw: -0.12}
+  - {type: disc, center: [58.65, 21.12], radius: 0.06}
+  - {type: disc, center: [30.73, 23.89], radius: 0.11}
+  - {type: disc, center: [26.87, -29.1], radius: 0.13}
+  - {type: box, center: [-1.82, 38.05], size: [0.22, 0.26], yaw: -1.24}
+  - {type: disc, center: [-7.72, -6.15], radius: 0.1}
+  - {type: disc, center: [59.2, 27.06], radius: 0.1}
+  - {type: box, center: [40.31, 25.64], size: [0.14, 0.4], yaw: 1.35}
+  - {type: disc, center: [30.2, -5.95], radius: 0.14}
+  - {type: disc, center: [8.97, 18.14], radius: 0.19}
+  - {type: box, center: [38.35, -32.62], size: [0.16, 0.38], yaw: 0.68}
+  - {type: disc, center: [56.93, 4.16], radius: 0.1}
+  - {type: box, center: [29.48, -16.26], size: [0.14, 0.22], yaw: -1.12}
+  - {type: disc, center: [27.98, -14.93], radius: 0.08}
+  - {type: box, center: [1.34, 2.15], size: [0.19, 0.3], yaw: 0.71}
+  - {type: disc, center: [52.2, -7.31], radius: 0.07}
+  - {type: disc, center: [42.88, 12.76], radius: 0.18}
+  - {type: box, center: [21.37, 15.55], size: [0.39, 0.4], yaw: -0.2}
+  - {type: disc, center: [27.15, 12.52], radius: 0.15}
+  - {type: disc, center: [35.93, 13.91], radius: 0.11}
+  - {type: disc, center: [29.28, -9.44], radius: 0.13}
+  - {type: disc, center: [51.14, -21.7], radius: 0.2}
+  - {type: box, center: [22.79, 27.02], size: [0.11, 0.3], yaw: 0.73}
+  - {type: disc, center: [35.6, 33.5], radius: 0.17}
+  - {type: box, center: [42.86, -11.81], size: [0.3, 0.27], yaw: 0.36}
+  - {type: box, center: [55.48, -13.13], size: [0.38, 0.35], yaw: 0}
+  - {type: disc, center: [33.39, 15.48], radius: 0.08}
+  - {type: disc, center: [52.48, 25.44], radius: 0.12}
+  - {type: disc, center: [7.93, -32.81], radius: 0.15}
+  - {type: box, center: [39.46, 26.53], size: [0.14, 0.25], yaw: -1.29}
+  - {type: disc, center: [39.74, -33.64], radius: 0.1}
+  - {type: disc, center: [37.93, -9.05], radius: 0.18}
+  - {type: disc, center: [56.17, 11.11], radius: 0.14}
+  - {type: disc, center: [20.05, 4.92], radius: 0.08}
+  - {type: disc, center: [10.71, -18.78], radius: 0.11}
+  - {type: disc, center: [27.5, -19.84], radius: 0.1}
+  - {type: disc, center: [41.62, -30.23], radius: 0.05}
+  - {type: disc, center: [41.48, 20.58], radius: 0.1}
+  - {type: box, center: [-6.83, -27.1], size: [0.29, 0.26], yaw: -0.71}
+  - {type: box, center: [-0.67, -21.06], size: [0.33, 0.1], yaw: 0.37}
+  - {type: disc, center: [7.17, 16.77], radius: 0.15}
+  - {type: box, center: [4.07, 15.87], size: [0.25, 0.36], yaw: 0.03}
+  - {type: disc, center: [9.2, -32.14], radius: 0.18}
+  - {type: disc, center: [26.03, 29.74], radius: 0.09}
+  - {type: disc, center: [39.84, -7.69], radius: 0.07}
+  - {type: box, center: [52.61, 30.2], size: [0.4, 0.19], yaw: -0.26}
+  - {type: disc, center: [39.82, -5.24], radius: 0.07}
+  - {type: disc, center: [25.69, -2.72], radius: 0.19}
+  - {type: box, center: [-5.17, -31.24], size: [0.18, 0.31], yaw: -1.12}
+  - {type: disc, center: [50.01, 12.35], radius: 0.17}
+  - {type: disc, center: [52.96, -30.69], radius: 0.05}
+  - {type: box, center: [1.28, -16.82], size: [0.3, 0.16], yaw: -1.22}
+  - {type: disc, center: [43.45, 32.12], radius: 0.11}
+  - {type: disc, center: [-4.97, -13.75], radius: 0.12}
+  - {type: box, center: [40.43, 18.14], size: [0.16, 0.14], yaw: 0.8}
+  - {type: disc, center: [42.25, -7.65], radius: 0.09}
+  - {type: disc, center: [57.81, 2.78], radius: 0.14}
+  - {type: disc, center: [55.49, 20.8], radius: 0.18}
+  - {type: disc, center: [40.6, 4.89], radius: 0.08}
+  - {type: box, center: [31.33, 19.11], size: [0.11, 0.31], yaw: -1.36}
+  - {type: disc, center: [49.55, 9.67], radius: 0.09}
+  - {type: box, center: [52.04, 6.46], size: [0.26, 0.29], yaw: -1.46}
+  - {type: disc, center: [12.37, -36.79], radius: 0.07}
+  - {type: box, center: [29.45, 35.23], size: [0.13, 0.26], yaw: -0.06}
+  - {type: disc, center: [47.68, 7.17], radius: 0.11}
+  - {type: box, center: [31.03, 29.23], size: [0.4, 0.38], yaw: 1.35}
+  - {type: disc, center: [59.12, -1.06], radius: 0.16}
+  - {type: disc, center: [0.77, 25.94], radius: 0.09}
+  - {type: disc, center: [8.96, -31.77], radius: 0.08}
+  - {type: box, center: [17.69, -17.87], size: [0.25, 0.3], yaw: 0.78}
+  - {type: disc, center: [18.98, -37.42], radius: 0.11}
+  - {type: disc, center: [-1.03, 30.29], radius: 0.19}
+  - {type: disc, center: [11.34, 7.15], radius: 0.05}
+  - {type: box, center: [25.08, -20.6], size: [0.16, 0.12], yaw: -0.27}
+  - {type: disc, center: [50.83, 34.21], radius: 0.16}
+  - {type: box, center: [-9.25, -0.63], size: [0.35, 0.38], yaw: -0.08}
+  - {type: box, center: [5.85, -15.82], size: [0.16, 0.39], yaw: 0.22}
+  - {type: box, center: [13.49, -9.77], size: [0.37, 0.2], yaw: 0.94}
+  - {type: disc, center: [10.25, -7.2], radius: 0.08}
+  - {type: box, center: [39.75, -38.7], size: [0.25, 0.24], yaw: -0.92}
+  - {type: disc, center: [35.4, -20.57], radius: 0.1}
+  - {type: box, center: [13.93, 4.63], size: [0.13, 0.35], yaw: -0.43}
+  - {type: box, center: [44.54, -8.12], size: [0.35, 0.14], yaw: -0.79}
+  - {type: disc, center: [6.83, 23.98], radius: 0.13}
+  - {type: disc, center: [-1.76, 35.32], radius: 0.11}
+  - {type: disc, center: [8.28, 13.94], radius: 0.14}
+  - {type: disc, center: [-8.77, 15.77], radius: 0.15}
+  - {type: disc, center: [32.79, -14.25], radius: 0.08}
+  - {type: box, center: [35.48, 2.83], size: [0.29, 0.17], yaw: -1.22}
+  - {type: box, center: [24.34, -22.22], size: [0.33, 0.27], yaw: -0.68}
+  - {type: box, center: [22.52, 4.28], size: [0.19, 0.2], yaw: 0.99}
+  - {type: box, center: [27.1, -2.62], size: [0.18, 0.38], yaw: -1.44}
+  - {type: box, center: [52.52, 10.71], size: [0.21, 0.28], yaw: -0.62}
+  - {type: disc, center: [7.71, 22.8], radius: 0.17}
+  - {type: box, center: [25.74, 4.52], size: [0.25, 0.31], yaw: -1.37}
+  - {type: disc, center: [35.12, -36.53], radius: 0.1}
+  - {type: disc, center: [29.91, -25.21], radius: 0.16}
+  - {type: box, center: [-7.09, -29.27], size: [0.36, 0.32], yaw: -1.45}
+  - {type: disc, center: [22.61, 31.97], radius: 0.14}
+  - {type: box, center: [20.11, 32.44], size: [0.28, 0.22], yaw: -0.54}
+  - {type: disc, center: [18.19, 9.01], radius: 0.19}
+  - {type: disc, center: [9.29, -18.48], radius: 0.2}
+  - {type: disc, center: [0.78, 2.19], radius: 0.19}
+  - {type: disc, center: [-8.31, 7.17], radius: 0.14}
+  - {type: disc, center: [-8.59, -20.03], radius: 0.14}
+  - {type: box, center: [48.95, -17.6], size: [0.22, 0.36], yaw: -0.53}
+  - {type: box, center: [45.24, 29.34], size: [0.25, 0.38], yaw: -1.33}
+  - {type: box, center: [14.42, -32.08], size: [0.38, 0.14], yaw: -0.64}
+  - {type: disc, center: [7.73, 39.42], radius: 0.18}
+  - {type: disc, center: [0.37, -7.63], radius: 0.13}
+  - {type: disc, center: [-8.06, 5.63], radius: 0.12}
+  - {type: disc, center: [59.76, -34.08], radius: 0.1}
+  - {type: disc, center: [41.51, 34.54], radius: 0.09}
+  - {type: disc, center: [59.71, 16.26], radius: 0.1}
+  - {type: disc, center: [11.24, 4.04], radius: 0.07}
+  - {type: disc, center: [27.01, -36.12], radius: 0.16}
+  - {type: box, center: [2.75, -14.23], size: [0.14, 0.35], yaw: -0.08}
+  - {type: box, center: [53.08, -12.99], size: [0.19, 0.19], yaw: -0.94}
+  - {type: box, center: [3.89, -30.17], size: [0.31, 0.39], yaw: 1.03}
+  - {type: box, center: [58.52, -22.52], size: [0.13, 0.22], yaw: -1.27}
+  - {type: box, center: [29.6, -18.71], size: [0.18, 0.31], yaw: -1.25}
+  - {type: box, center: [58.42, -32.76], size: [0.21, 0.28], yaw: 0.07}
+  - {type: disc, center: [-6.68, 13.96], radius: 0.12}
+  - {type: disc, center: [16.05, -36.51], radius: 0.06}
+  - {type: disc, center: [25.82, 37.68], radius: 0.16}
+  - {type: disc, center: [17.61, 8.66], radius: 0.2}
+  - {type: disc, center: [52.41, 18.69], radius: 0.14}
+  - {type: box, center: [32.24, -13.41], size: [0.21, 0.38], yaw: 0.41}
+  - {type: disc, center: [-2.68, -27.3], radius: 0.18}
+  - {type: box, center: [30.67, 7.85], size: [0.25, 0.16], yaw: 0.9}
+  - {type: disc, center: [21.36, -39.53], radius: 0.2}
+  - {type: disc, center: [53.66, -34.2], radius: 0.12}
+  - {type: disc, center: [24.56, -35.93], radius: 0.14}
+  - {type: box, center: [9.56, -32.34], size: [0.35, 0.17], yaw: -0.34}
+  - {type: disc, center: [37.39, -21.95], radius: 0.18}
+  - {type: box, center: [16.44, -2.09], size: [0.24, 0.16], yaw: -0.3}
+  - {type: box, center: [34.17, 12.83], size: [0.1, 0.31], yaw: 1.16}
+  - {type: disc, center: [51.05, 18.95], radius: 0.19}
+  - {type: box, center: [41.93, 18.9], size: [0.24, 0.16], yaw: -1.01}
+  - {type: box, center: [34.08, -2.46], size: [0.4, 0.13], yaw: 0.42}
+  - {type: box, center: [46.86, -23.9], size: [0.38, 0.38], yaw: -1.37}
+  - {type: box, center: [54.14, -5.88], size: [0.26, 0.23], yaw: -1.36}
+  - {type: box, center: [9.77, 20.62], size: [0.33, 0.33], yaw: 0.59}
+  - {type: box, center: [-8.18, -3.25], size: [0.14, 0.36], yaw: -1.3}
+  - {type: box, center: [58.2, -21.79], size: [0.23, 0.24], yaw: 1.15}
+  - {type: disc, center: [58.63, -33.42], radius: 0.11}
+  - {type: disc, center: [58.19, -10.14], radius: 0.12}
+  - {type: box, center: [6.1, 17.46], size: [0.19, 0.3], yaw: -0.54}
+  - {type: box, center: [42.47, 24.66], size: [0.39, 0.33], yaw: -0.51}
+  - {type: box, center: [15.18, 23.09], size: [0.29, 0.15], yaw: -0.95}
+  - {type: disc, center: [-1.48, -10.4], radius: 0.11}
+  - {type: box, center: [55.67, -25.26], size: [0.15, 0.19], yaw: -0.2}
+  - {type: disc, center: [-2.06, 21.22], radius: 0.05}
+  - {type: box, center: [0.8, -3.03], size: [0.19, 0.18], yaw: -1.31}
+  - {type: box, center: [28.79, 39.05], size: [0.22, 0.14], yaw: 0.84}
+  - {type: box, center: [16.2, -27.22], size: [0.38, 0.35], yaw: 0.53}
+  - {type: box, center: [-6.99, -36.25], size: [0.17, 0.23], yaw: 0.62}
+  - {type: box, center: [29.59, 11.59], size: [0.25, 0.23], yaw: 0.25}
+  - {type: disc, center: [21.97, -26.72], radius: 0.11}
+  - {type: disc, center: [-4.83, 15.37], radius: 0.07}
+  - {type: disc, center: [51.57, 31.96], radius: 0.07}
+  - {type: disc, center: [0.91, 13.52], radius: 0.1}
+  - {type: disc, center: [51.35, 10.31], radius: 0.09}
+  - {type: disc, center: [39.3, 26.95], radius: 0.13}
+  - {type: box, center: [45.87, -16.79], size: [0.21, 0.3], yaw: 1.09}
+  - {type: box, center: [53.76, -21.66], size: [0.24, 0.17], yaw: 0.03}
+  - {type: disc, center: [42.41, -13.35], radius: 0.15}
+  - {type: box, center: [56.61, 14.65], size: [0.17, 0.37], yaw: 0.48}
+  - {type: disc, center: [55.12, -13.66], radius: 0.18}
+  - {type: box, center: [49.58, -39.18], size: [0.37, 0.23], yaw: 1.37}
+  - {type: disc, center: [56.65, -11.58], radius: 0.15}
+  - {type: box, center: [33.09, 18.43], size: [0.23, 0.29], yaw: 1.35}
+  - {type: disc, center: [42.07, 30.14], radius: 0.17}
+  - {type: disc, center: [4.34, 23.61], radius: 0.05}
+  - {type: disc, center: [0.47, 29.48], radius: 0.08}
+  - {type: box, center: [48.26, -20.49], size: [0.1, 0.17], yaw: 0.54}
+  - {type: disc, center: [56.76, -34.68], radius: 0.19}
+  - {type: box, center: [10.16, -35.82], size: [0.4, 0.2], yaw: -0.91}
+  - {type: disc, center: [29.88, 36.53], radius: 0.2}
+  - {type: disc, center: [11.05, -2.76], radius: 0.11}
+  - {type: disc, center: [7.67, 13.22], radius: 0.06}
+  - {type: box, center: [1.05, -23.23], size: [0.33, 0.28], yaw: -1}
+  - {type: disc, center: [1.64, 29.41], radius: 0.2}
+  - {type: box, center: [12.16, 26.98], size: [0.13, 0.24], yaw: -0.78}
+  - {type: box, center: [15.87, 36.52], size: [0.13, 0.32], yaw: 0.74}
+  - {type: disc, center: [21.99, 33.13], radius: 0.13}
+  - {type: disc, center: [-3.95, 16.39], radius: 0.08}
+  - {type: disc, center: [48.2, 16.04], radius: 0.11}
+  - {type: disc, center: [30.3, 18.68], radius: 0.2}
+  - {type: box, center: [7.11, 4.52], size: [0.3, 0.36], yaw: -1}
+  - {type: disc, center: [41.7, -33.24], radius: 0.19}
+  - {type: box, center: [31.94, -5.48], size: [0.21, 0.12], yaw: 0.97}
+  - {type: disc, center: [26.25, 10.03], radius: 0.12}
+  - {type: disc, center: [48.25, -12.29], radius: 0.12}
+  - {type: disc, center: [46.66, -21.5], radius: 0.1}
+  - {type: disc, center: [16.14, 24.46], radius: 0.12}
+  - {type: disc, center: [-7.91, -13.18], radius: 0.11}
+  - {type: box, center: [32.42, -9.51], size: [0.39, 0.27], yaw: 1.43}
+  - {type: disc, center: [45.02, 38.85], radius: 0.08}
+  - {type: disc, center: [32.67, 35.98], radius: 0.13}
+  - {type: box, center: [20.57, 1.73], size: [0.12, 0.33], yaw: -0.79}
+  - {type: disc, center: [17.02, 31.13], radius: 0.2}
+  - {type: disc, center: [10.52, -30.9], radius: 0.09}
+  - {type: box, center: [-0.89, 15.21], size: [0.24, 0.39], yaw: -0.45}
+  - {type: box, center: [35.93, 20.54], size: [0.17, 0.21], yaw: -0.21}
+  - {type: box, center: [-7.51, 3.06], size: [0.12, 0.18], yaw: -1.44}
+  - {type: disc, center: [12.55, 23.68], radius: 0.08}
+  - {type: disc, center: [-3.69, 32.61], radius: 0.07}
+  - {type: disc, center: [47.36, 37.11], radius: 0.13}
+  - {type: box, center: [2.62, 11.96], size: [0.17, 0.39], yaw: -1.47}
+  - {type: disc, center: [56.87, -6.47], radius: 0.19}
+  - {type: box, center: [19.45, -17], size: [0.16, 0.11], yaw: -0.45}
+  - {type: box, center: [21.36, -14.12], size: [0.35, 0.33], yaw: -0.56}
+  - {type: box, center: [-9.5, -16.79], size: [0.27, 0.22], yaw: -0.71}
+  - {type: disc, center: [17.13, 19.62], radius: 0.12}
+  - {type: box, center: [-7.52, -33.44], size: [0.21, 0.24], yaw: -0.14}
+  - {type: disc, center: [19.02, -25.82], radius: 0.17}
+  - {type: disc, center: [-2.95, -13.92], radius: 0.15}
+  - {type: disc, center: [4.71, -22.25], radius: 0.13}
+  - {type: disc, center: [55.47, 20.26], radius: 0.16}
+  - {type: disc, center: [-1.17, 14.19], radius: 0.18}
+  - {type: disc, center: [51.37, -8.2], radius: 0.11}
+  - {type: disc, center: [46.42, -6.59], radius: 0.17}
+  - {type: box, center: [-8.36, 8.55], size: [0.27, 0.24], yaw: -0.34}
+  - {type: box, center: [41.25, -29.19], size: [0.21, 0.2], yaw: -0.42}
+  - {type: disc, center: [-8.37, 14.28], radius: 0.17}
+  - {type: box, center: [56.87, 22.96], size: [0.13, 0.4], yaw: 0.61}
+  - {type: disc, center: [55.57, -26], radius: 0.1}
+  - {type: box, center: [4.46, 28.21], size: [0.12, 0.2], yaw: -0.44}
+  - {type: disc, center: [50.21, -12.54], radius: 0.12}
+  - {type: box, center: [0.13, 18.82], size: [0.26, 0.36], yaw: 1.15}
+  - {type: box, center: [-7.84, -26.16], size: [0.21, 0.28], yaw: 0.17}
+  - {type: disc, center: [3.82, -5.54], radius: 0.12}
+  - {type: disc, center: [52.69, 0.85], radius: 0.15}
+  - {type: box, center: [39.92, -6.05], size: [0.39, 0.12], yaw: -1.07}
+  - {type: box, center: [50.98, -20.41], size: [0.4, 0.33], yaw: -1.29}
+  - {type: disc, center: [21.33, 3.64], radius: 0.14}
+  - {type: box, center: [33.72, -3.03], size: [0.2, 0.35], yaw: -0.07}
+  - {type: disc, center: [19.43, 24.93], radius: 0.06}
+  - {type: box, center: [29.98, -39.21], size: [0.4, 0.12], yaw: 0.4}
+  - {type: disc, center: [34.98, 7.35], radius: 0.16}
+  - {type: disc, center: [32.48, 8.99], radius: 0.09}
+  - {type: box, center: [11.64, 33.88], size: [0.15, 0.38], yaw: -0.62}
+  - {type: box, center: [24.18, 27.75], size: [0.14, 0.28], yaw: 0.39}
+  - {type: box, center: [46.85, -11.57], size: [0.34, 0.32], yaw: -0.02}
+  - {type: box, center: [33.59, 21.73], size: [0.26, 0.29], yaw: -1.27}
+  - {type: disc, center: [31.64, 35.05], radius: 0.07}
+  - {type: box, center: [39.33, 28.29], size: [0.39, 0.3], yaw: -0.61}
+  - {type: disc, center: [11.37, -5.41], radius: 0.15}
+  - {type: box, center: [42.24, 27.73], size: [0.23, 0.35], yaw: -1.42}
+  - {type: disc, center: [54.73, -1.82], radius: 0.09}
+  - {type: disc, center: [11.06, 2.25], radius: 0.08}
+  - {type: box, center: [18.23, -26.12], size: [0.38, 0.28], yaw: 1.39}
+  - {type: disc, center: [32.74, -12.47], radius: 0.15}
+  - {type: disc, center: [37.63, -33.1], radius: 0.15}
+  - {type: box, center: [21.62, -38.64], size: [0.37, 0.16], yaw: -0.41}
+  - {type: disc, center: [19.61, -17.68], radius: 0.11}
+  - {type: box, center: [57.71, -24], size: [0.33, 0.27], yaw: -1.12}
+  - {type: disc, center: [-6.28, -8.06], radius: 0.14}
+  - {type: box, center: [-2.41, 10.97], size: [0.14, 0.13], yaw: -0.29}
+  - {type: disc, center: [28.34, -19.27], radius: 0.07}
+  - {type: box, center: [53.18, 26.34], size: [0.19, 0.2], yaw: 0.82}
+  - {type: box, center: [58.7, -9.24], size: [0.11, 0.29], yaw: -0.33}
+  - {type: disc, center: [-3.24, 20.88], radius: 0.07}
+  - {type: box, center: [5.22, 33.18], size: [0.33, 0.12], yaw: 0.84}
+  - {type: disc, center: [22.86, 13.27], radius: 0.19}
+  - {type: disc, center: [-6.13, 6.69], radius: 0.15}
+  - {type: box, center: [39.21, -11.41], size: [0.33, 0.17], yaw: 1.39}
+  - {type: disc, center: [23.7, -38.34], radius: 0.12}
+  - {type: box, center: [38.05, -37.16], size: [0.31, 0.4], yaw: -1.09}
+  - {type: box, center: [36.07, -14.75], size: [0.15, 0.39], yaw: 0.48}
+  - {type: disc, center: [5.24, 15.05], radius: 0.07}
+  - {type: disc, center: [56.5, -29.64], radius: 0.11}
+  - {type: box, center: [47.57, -11.37], size: [0.31, 0.33], yaw: 0.2}
+  - {type: box, center: [-1.24, -15.26], size: [0.15, 0.31], yaw: 1.37}
+  - {type: disc, center: [8.5, 9.29], radius: 0.17}
+  - {type: box, center: [-1.84, -32.94], size: [0.28, 0.12], yaw: -1.29}
+  - {type: disc, center: [0.96, -31.8], radius: 0.06}
+  - {type: box, center: [47.01, 33.88], size: [0.16, 0.25], yaw: -0.47}
+  - {type: disc, center: [37.82, -36.09], radius: 0.19}
+  - {type: disc, center: [46.42, -15.34], radius: 0.15}
+  - {type: box, center: [-1.57, -34.99], size: [0.12, 0.23], yaw: 1.24}
+  - {type: disc, center: [57.79, -9.27], radius: 0.11}
+  - {type: box, center: [44.92, -3.56], size: [0.34, 0.25], yaw: 0.39}
+  - {type: disc, center: [58.94, -31.49], radius: 0.11}
+  - {type: disc, center: [41.26, 24.18], radius: 0.15}
+  - {type: disc, center: [-3.72, 34.02], radius: 0.11}
+  - {type: box, center: [7.35, 31.38], size: [0.36, 0.13], yaw: 0.86}
+  - {type: box, center: [25.31, -33.16], size: [0.3, 0.24], yaw: 1.03}
+  - {type: box, center: [25.39, 37.94], size: [0.36, 0.4], yaw: -1.16}
+  - {type: box, center: [14.43, 33.36], size: [0.38, 0.31], yaw: 1.32}
+  - {type: disc, center: [51.56, 9.66], radius: 0.13}
+  - {type: disc, center: [16.53, -13.64], radius: 0.1}
+  - {type: disc, center: [47.03, 33.13], radius: 0.16}
+  - {type: disc, center: [1.7, -28.51], radius: 0.16}
+  - {type: disc, center: [34.43, 20.4], radius: 0.08}
+  - {type: disc, center: [27.25, -25.98], radius: 0.18}
+  - {type: disc, center: [28.77, 38.71], radius: 0.13}
+  - {type: disc, center: [17.23, 30.09], radius: 0.14}
+  - {type: disc, center: [-3.01, 19.72], radius: 0.2}
+  - {type: box, center: [37.92, 24.91], size: [0.19, 0.31], yaw: -0.46}
+  - {type: box, center: [-8.21, -30.09], size: [0.19, 0.11], yaw: 0.69}
+  - {type: disc, center: [12.12, -15.21], radius: 0.1}
+  - {type: disc, center: [57.15, 27.47], radius: 0.17}
+  - {type: box, center: [36.41, -1.82], size: [0.26, 0.37], yaw: -0.76}
+  - {type: disc, center: [59.61, -19.02], radius: 0.12}
+  - {type: disc, center: [26.96, 36.44], radius: 0.09}
+  - {type: box, center: [0.76, 22.21], size: [0.23, 0.15], yaw: 1.38}
+  - {type: disc, center: [8.77, -20.12], radius: 0.13}
+  - {type: box, center: [35.9, 20.48], size: [0.14, 0.16], yaw: 1.3}
+  - {type: disc, center: [42.09, -31.03], radius: 0.12}
+  - {type: disc, center: [-9.54, 6.44], radius: 0.2}
+  - {type: disc, center: [49.87, -19.54], radius: 0.16}
+  - {type: disc, center: [-2.91, -22.83], radius: 0.09}
+  - {type: box, center: [21.53, 36.67], size: [0.21, 0.3], yaw: -0.93}
+  - {type: disc, center: [43.19, -26.01], radius: 0.11}
+  - {type: box, center: [39.52, -13.01], size: [0.19, 0.11], yaw: -1.46}
+  - {type: box, center: [48.05, -18.29], size: [0.37, 0.21], yaw: -0.97}
+  - {type: box, center: [57.9, 4.71], size: [0.1, 0.38], yaw: 0.09}
+  - {type: box, center: [-7.47, -31.59], size: [0.16, 0.31], yaw: -0.29}
+  - {type: disc, center: [-6.76, -17.72], radius: 0.2}
+  - {type: disc, center: [50.75, 37.06], radius: 0.2}
+  - {type: disc, center: [20.69, 20.55], radius: 0.19}
+  - {type: disc, center: [33.9, -30.17], radius: 0.06}
+  - {type: disc, center: [33.63, 5.74], radius: 0.14}
+  - {type: disc, center: [36.66, -38.87], radius: 0.06}
+  - {type: disc, center: [21.72, -14.03], radius: 0.08}
+  - {type: box, center: [20.5, 30.94], size: [0.28, 0.37], yaw: 0.14}
+  - {type: disc, center: [2.99, -25.94], radius: 0.09}
+  - {type: box, center: [44.31, 39.04], size: [0.36, 0.1], yaw: 0.23}
+  - {type: disc, center: [15.44, -18.31], radius: 0.19}
+  - {type: box, center: [-2.97, -20.4], size: [0.17, 0.35], yaw: -0.9}
+  - {type: disc, center: [-3.76, 6.78], radius: 0.17}
+  - {type: disc, center: [31.55, 29.72], radius: 0.17}
+  - {type: disc, center: [31.03, 32.72], radius: 0.07}
+  - {type: disc, center: [-8.13, 2.89], radius: 0.2}
+  - {type: box, center: [59.54, 4.07], size: [0.31, 0.14], yaw: -1}
+  - {type: disc, center: [56.58, 18.13], radius: 0.09}
+  - {type: box, center: [2.95, 22.78], size: [0.21, 0.34], yaw: 1.05}
+  - {type: disc, center: [15.84, -7.49], radius: 0.11}
+  - {type: box, center: [25.85, 10.97], size: [0.33, 0.2], yaw: 1.44}
+  - {type: box, center: [-7.25, -1.48], size: [0.17, 0.39], yaw: 0.46}
+  - {type: disc, center: [43.24, 24.78], radius: 0.16}
+  - {type: box, center: [12.3, 13.64], size: [0.19, 0.28], yaw: -0.68}
+  - {type: disc, center: [26.79, -18.9], radius: 0.2}
+  - {type: box, center: [2.92, 36.21], size: [0.31, 0.35], yaw: 0.36}
+  - {type: disc, center: [39.46, 10.15], radius: 0.08}
+  - {type: box, center: [7.29, 34.91], size: [0.34, 0.24], yaw: 1.02}
+  - {type: disc, center: [-2.49, -20.88], radius: 0.12}
+  - {type: disc, center: [40.58, 3.75], radius: 0.1}
+  - {type: box, center: [47.99, -25.91], size: [0.29, 0.35], yaw: -0.14}
+  - {type: disc, center: [0.59, -38.66], radius: 0.07}
+  - {type: box, center: [19.12, -14.37], size: [0.21, 0.31], yaw: 0.81}
+  - {type: disc, center: [47.41, -38.33], radius: 0.06}
+  - {type: box, center: [12.52, 31.72], size: [0.34, 0.39], yaw: -0.08}
+  - {type: box, center: [16.79, -17.12], size: [0.29, 0.27], yaw: -0.56}
+  - {type: disc, center: [36.36, -10.37], radius: 0.14}
+  - {type: box, center: [8.47, -29.5], size: [0.11, 0.35], yaw: -0.16}
+  - {type: disc, center: [-1.78, 6.8], radius: 0.1}
+  - {type: box, center: [-7.83, 36.33], size: [0.11, 0.27], yaw: 1.39}
+  - {type: disc, center: [20.6, -8.87], radius: 0.07}
+  - {type: box, center: [12.46, -27.95], size: [0.18, 0.24], yaw: 1.45}
+  - {type: box, center: [40.27, 8.26], size: [0.1, 0.38], yaw: 1.27}
+  - {type: box, center: [2.37, 36.03], size: [0.29, 0.1], yaw: -0.19}
+  - {type: box, center: [53.5, 29.76], size: [0.12, 0.13], yaw: 1.09}
+  - {type: box, center: [51.94, -9.81], size: [0.23, 0.2], yaw: -0.42}
+  - {type: disc, center: [27.71, 37.25], radius: 0.12}
+  - {type: disc, center: [8.32, -25.45], radius: 0.11}
+  - {type: disc, center: [58.94, 18.35], radius: 0.06}
+  - {type: disc, center: [33.7, -10.68], radius: 0.1}
+  - {type: disc, center: [40.33, 16.76], radius: 0.09}
+  - {type: disc, center: [30.82, -20.95], radius: 0.09}
+  - {type: box, center: [16.67, 35.6], size: [0.12, 0.3], yaw: 1.15}
+  - {type: disc, center: [1.21, -8.02], radius: 0.14}
+  - {type: box, center: [13.74, 20.22], size: [0.14, 0.32], yaw: 1.12}
+  - {type: box, center: [19.68, 33.49], size: [0.28, 0.35], yaw: -0.31}
+  - {type: box, center: [5.71, 18.47], size: [0.28, 0.16], yaw: -1.4}
+  - {type: disc, center: [46.25, -31.98], radius: 0.16}
+  - {type: disc, center: [50.95, -3.71], radius: 0.08}
+  - {type: disc, center: [9.88, -16.34], radius: 0.13}
+  - {type: disc, center: [14.7, 7.05], radius: 0.13}
+  - {type: disc, center: [-0.55, -2.91], radius: 0.15}
+  - {type: disc, center: [19.4, -14.8], radius: 0.1}
+  - {type: disc, center: [55.56, -13.24], radius: 0.16}
+  - {type: box, center: [-7.71, -29.79], size: [0.35, 0.12], yaw: 0.25}
+  - {type: disc, center: [-3.81, -36.96], radius: 0.18}
+  - {type: box, center: [47.2, 39.03], size: [0.24, 0.37], yaw: 0.07}
+  - {type: box, center: [23.09, 33.7], size: [0.31, 0.39], yaw: 0.67}
+  - {type: disc, center: [-0.05, -35.68], radius: 0.05}
+  - {type: box, center: [38.16, -20.8], size: [0.38, 0.19], yaw: -0.08}
+  - {type: box, center: [10.46, 16.46], size: [0.2, 0.29], yaw: -1.03}
+  - {type: box, center: [26.68, 29.94], size: [0.38, 0.33], yaw: 1.15}
+  - {type: disc, center: [31.5, -27.27], radius: 0.09}
+  - {type: disc, center: [22.91, 39.7], radius: 0.13}
+  - {type: box, center: [6.95, 18.06], size: [0.24, 0.13], yaw: 1.48}
+  - {type: box, center: [14.76, 12.19], size: [0.25, 0.28], yaw: 0.47}
+  - {type: box, center: [-9.21, 15.72], size: [0.15, 0.17], yaw: 0.82}
+  - {type: box, center: [20.12, -39.07], size: [0.3, 0.14], yaw: 0.54}
+  - {type: disc, center: [20.31, 30.56], radius: 0.09}
+  - {type: box, center: [4.9, 4.2], size: [0.2, 0.29], yaw: -0.94}
+  - {type: disc, center: [35.25, -5.02], radius: 0.14}
+  - {type: box, center: [3.79, -19.45], size: [0.22, 0.16], yaw: -1.25}
+  - {type: disc, center: [10.09, 33.57], radius: 0.13}
+  - {type: box, center: [4.14, 4.29], size: [0.29, 0.38], yaw: 0.38}
+  - {type: disc, center: [3.79, 35.07], radius: 0.08}
+  - {type: disc, center: [42.08, 31.08], radius: 0.07}
+  - {type: box, center: [43.39, 37.26], size: [0.3, 0.24], yaw: 1.19}
+  - {type: disc, center: [17.36, -27.34], radius: 0.15}
+  - {type: disc, center: [28.01, 38.77], radius: 0.15}
+  - {type: disc, center: [47.97, 26.82], radius: 0.06}
+  - {type: disc, center: [0.09, -23.84], radius: 0.13}
+  - {type: disc, center: [-5.96, 4.58], radius: 0.13}
+  - {type: disc, center: [16.41, -19.99], radius: 0.16}
+  - {type: disc, center: [44.03, 1.76], radius: 0.15}
+  - {type: box, center: [48.77, -32.5], size: [0.39, 0.37], yaw: -1.31}
+  - {type: box, center: [44.93, -5.26], size: [0.35, 0.16], yaw: 0.87}
+  - {type: disc, center: [56.9, 23.78], radius: 0.13}
+  - {type: disc, center: [11.53, -34.34], radius: 0.07}
+  - {type: box, center: [11.6, -33.21], size: [0.18, 0.27], yaw: -1.01}
+  - {type: disc, center: [51.38, -6.54], radius: 0.11}
+  - {type: box, center: [57.92, -24.02], size: [0.11, 0.15], yaw: 0.05}
+  - {type: disc, center: [41.48, 15.58], radius: 0.07}
+  - {type: disc, center: [57.53, 24.03], radius: 0.2}
+  - {type: disc, center: [13.95, 14.75], radius: 0.16}
+  - {type: disc, center: [36.56, 19.27], radius: 0.14}
+  - {type: disc, center: [33.88, 17.97], radius: 0.18}
+  - {type: disc, center: [23.95, -27.35], radius: 0.09}
+  - {type: box, center: [56.84, -38.34], size: [0.36, 0.32], yaw: 1.45}
+  - {type: disc, center: [33.27, 31.36], radius: 0.12}
+  - {type: box, center: [29.89, -39.98], size: [0.22, 0.4], yaw: -0.38}
+  - {type: disc, center: [30.78, 25.84], radius: 0.17}
+  - {type: disc, center: [11.91, 39.66], radius: 0.13}
+  - {type: disc, center: [47.17, 15.62], radius: 0.16}
+  - {type: disc, center: [12.64, 23.09], radius: 0.05}
+  - {type: disc, center: [18.57, -13.62], radius: 0.19}
+  - {type: box, center: [53.68, 0.38], size: [0.18, 0.35], yaw: 1.01}
+  - {type: disc, center: [6.46, -39.41], radius: 0.13}
+  - {type: disc, center: [8.1, -13.12], radius: 0.12}
+  - {type: box, center: [1.61, 5.37], size: [0.16, 0.25], yaw: -0.06}
+  - {type: disc, center: [51.61, -2.87], radius: 0.13}
+  - {type: disc, center: [3.98, -10.16], radius: 0.15}
+  - {type: disc, center: [48.72, -13.93], radius: 0.11}
+  - {type: box, center: [50.04, 37.89], size: [0.38, 0.32], yaw: -1.14}
+  - {type: disc, center: [21.47, 1.83], radius: 0.14}
+  - {type: box, center: [-3.26, 13.48], size: [0.33, 0.21], yaw: -0.32}
+  - {type: box, center: [11.37, 36.86], size: [0.36, 0.35], yaw: -1.47}
+  - {type: disc, center: [34.24, 33.05], radius: 0.07}
+  - {type: disc, center: [24.23, -39.87], radius: 0.17}
+  - {type: disc, center: [2.5, -32.85], radius: 0.08}
+  - {type: disc, center: [22.32, 36.23], radius: 0.19}
+  - {type: box, center: [48.2, 36.22], size: [0.34, 0.24], yaw: -0.6}
+  - {type: disc, center: [3.17, -39.02], radius: 0.1}
+  - {type: disc, center: [13.63, 26.27], radius: 0.11}
+  - {type: box, center: [55.92, -13.37], size: [0.19, 0.39], yaw: 0.18}
+  - {type: disc, center: [52.38, -30.51], radius: 0.06}
+  - {type: box, center: [35.33, -4.47], size: [0.16, 0.16], yaw: -0.03}
+  - {type: box, center: [57.56, -19.52], size: [0.17, 0.26], yaw: 0.18}
+  - {type: disc, center: [37.11, 18.74], radius: 0.06}
+  - {type: disc, center: [3.07, -3.58], radius: 0.06}
+  - {type: disc, center: [-9.97, -14.44], radius: 0.16}
+  - {type: box, center: [10.79, -34.61], size: [0.18, 0.4], yaw: -0.71}
+  - {type: disc, center: [9.56, -8.49], radius: 0.08}
+  - {type: disc, center: [-0.23, -7.74], radius: 0.09}
+  - {type: disc, center: [56.65, -33.65], radius: 0.15}
+  - {type: box, center: [13.19, -10.05], size: [0.33, 0.22], yaw: 1.18}
+  - {type: disc, center: [8.45, 2.46], radius: 0.1}
+  - {type: disc, center: [52.79, 23.87], radius: 0.05}
+  - {type: box, center: [0.83, -26.23], size: [0.25, 0.14], yaw: 1.28}
+  - {type: disc, center: [-5.31, 1.66], radius: 0.07}
+  - {type: disc, center: [41.94, -5.4], radius: 0.19}
+  - {type: disc, center: [49.53, 12.83], radius: 0.12}
+  - {type: box, center: [27.74, 27.58], size: [0.26, 0.28], yaw: 0.97}
+  - {type: disc, center: [41.75, -35.84], radius: 0.12}
+  - {type: disc, center: [10.76, -20.6], radius: 0.06}
+  - {type: disc, center: [21.43, -21.4], radius: 0.07}
+  - {type: box, center: [31.2, -24.65], size: [0.28, 0.31], yaw: -0.67}
+  - {type: disc, center: [39.02, 4.16], radius: 0.08}
+  - {type: box, center: [28.5, 5.93], size: [0.32, 0.34], yaw: -0.75}
+  - {type: disc, center: [22.02, 37.26], radius: 0.12}
+  - {type: disc, center: [43.53, 22.64], radius: 0.16}
+  - {type: box, center: [33.66, -19.69], size: [0.34, 0.27], yaw: -0.65}
+  - {type: disc, center: [45.51, -13.21], radius: 0.1}
+  - {type: box, center: [18.12, 21.47], size: [0.31, 0.32], yaw: 0.13}
+  - {type: disc, center: [-5.44, -31.11], radius: 0.07}
+  - {type: disc, center: [18.68, -22.9], radius: 0.09}
+  - {type: disc, center: [39.87, -28.65], radius: 0.1}
+  - {type: box, center: [33.83, -27.46], size: [0.31, 0.11], yaw: -0.63}
+  - {type: disc, center: [22.99, -23.08], radius: 0.15}
+  - {type: box, center: [29.97, 16.26], size: [0.26, 0.38], yaw: -1.31}
+  - {type: disc, center: [17.24, 17.9], radius: 0.1}
+  - {type: disc, center: [56.15, 6.26], radius: 0.11}
+  - {type: box, center: [45.96, 25.11], size: [0.21, 0.29], yaw: -0.09}
+  - {type: disc, center: [-2.56, 17.77], radius: 0.06}
+  - {type: disc, center: [40.61, 2.61], radius: 0.16}
+  - {type: disc, center: [53.75, 25.29], radius: 0.18}
+  - {type: box, center: [41.96, 31.69], size: [0.37, 0.23], yaw: -0.13}
+  - {type: disc, center: [36.73, 35.9], radius: 0.2}
+  - {type: box, center: [6.81, 1.63], size: [0.11, 0.28], yaw: -1.39}
+  - {type: box, center: [32.87, -15.73], size: [0.14, 0.28], yaw: 0.88}
+  - {type: disc, center: [58.92, 11.43], radius: 0.13}
+  - {type: disc, center: [4.6, -16.51], radius: 0.13}
+  - {type: disc, center: [55.26, -4.74], radius: 0.2}
+  - {type: disc, center: [58.28, -31.18], radius: 0.06}
+  - {type: disc, center: [20.51, -33.61], radius: 0.16}
+  - {type: disc, center: [23.2, -14.49], radius: 0.06}
+  - {type: disc, center: [17.47, -13.3], radius: 0.15}
+  - {type: disc, center: [56.23, -19.2], radius: 0.18}
+  - {type: box, center: [57.31, 33], size: [0.19, 0.38], yaw: 0.95}
+  - {type: disc, center: [30.59, -11.69], radius: 0.07}
+  - {type: disc, center: [8.6, -38.47], radius: 0.19}
+  - {type: box, center: [16.76, 10.67], size: [0.15, 0.17], yaw: -0.9}
+  - {type: box, center: [35.53, 24.25], size: [0.27, 0.16], yaw: 0.52}
+  - {type: disc, center: [35.08, -21.88], radius: 0.19}
+  - {type: disc, center: [21.83, 3.53], radius: 0.11}
+  - {type: box, center: [21.72, 7.31], size: [0.3, 0.2], yaw: -0.27}
+  - {type: box, center: [28.94, 18.79], size: [0.16, 0.13], yaw: 0.11}
+  - {type: disc, center: [58.28, 36.16], radius: 0.14}
+  - {type: disc, center: [22.19, 39.62], radius: 0.17}
+  - {type: box, center: [12.59, -22.83], size: [0.3, 0.26], yaw: 0.97}
+  - {type: disc, center: [2.45, -8.48], radius: 0.09}
+  - {type: disc, center: [51.57, -18.6], radius: 0.1}
+  - {type: box, center: [23.23, 31.03], size: [0.26, 0.25], yaw: -1.07}
+  - {type: disc, center: [26.03, -38.7], radius: 0.1}
+  - {type: disc, center: [-9.14, -29.68], radius: 0.07}
+  - {type: disc, center: [3.21, 26.67], radius: 0.2}
+  - {type: disc, center: [41.82, -17.77], radius: 0.09}
+  - {type: box, center: [21.67, -2.53], size: [0.15, 0.16], yaw: -1.07}
+  - {type: box, center: [6.14, -33.88], size: [0.15, 0.33], yaw: 0.63}
+  - {type: disc, center: [-0.65, 26.76], radius: 0.12}
+  - {type: disc, center: [30.23, -21.38], radius: 0.09}
+  - {type: disc, center: [52.33, 34.91], radius: 0.09}
+  - {type: box, center: [51.8, -27.43], size: [0.12, 0.34], yaw: 1.17}
+  - {type: disc, center: [44.28, -19.47], radius: 0.17}
+  - {type: disc, center: [43.26, 23.37], radius: 0.13}
+  - {type: disc, center: [16.15, 12.85], radius: 0.05}
+  - {type: disc, center: [44.19, 32.03], radius: 0.17}
+  - {type: disc, center: [39.61, 24.63], radius: 0.17}
+  - {type: box, center: [56.6, -10.36], size: [0.24, 0.36], yaw: -0.7}
+  - {type: box, center: [10.25, 23.62], size: [0.29, 0.32], yaw: 0.2}
+  - {type: box, center: [44.41, -39.37], size: [0.32, 0.27], yaw: -1.27}
+  - {type: box, center: [52.22, -9.64], size: [0.17, 0.36], yaw: -0.57}
+  - {type: box, center: [52.88, -12.75], size: [0.18, 0.33], yaw: 1.04}
+  - {type: box, center: [-7.4, -29.51], size: [0.18, 0.37], yaw: 1.35}
+  - {type: box, center: [21.78, 27], size: [0.37, 0.33], yaw: 0.63}
+  - {type: box, center: [-6.97, -24.47], size: [0.16, 0.27], yaw: -0.76}
+  - {type: disc, center: [52.25, -33.21], radius: 0.1}
+  - {type: disc, center: [45, 39.7], radius: 0.11}
+  - {type: box, center: [-8.21, 27.63], size: [0.17, 0.19], yaw: -0.53}
+  - {type: disc, center: [33.55, 32.15], radius: 0.16}
+  - {type: disc, center: [21.3, -34.94], radius: 0.08}
+  - {type: disc, center: [24.7, 23.5], radius: 0.17}
+  - {type: disc, center: [44.25, -17.47], radius: 0.18}
+  - {type: disc, center: [35.3, -9.56], radius: 0.05}
+  - {type: box, center: [23.92, -15.22], size: [0.14, 0.14], yaw: -1.15}
+  - {type: box, center: [25.48, 8.03], size: [0.19, 0.39], yaw: -0.39}
+  - {type: box, center: [32.92, -24.88], size: [0.26, 0.14], yaw: -0.55}
+  - {type: box, center: [26.94, -24.15], size: [0.37, 0.17], yaw: -1.24}
+  - {type: disc, center: [14.37, -2.91], radius: 0.1}
+  - {type: disc, center: [36.76, -13.6], radius: 0.18}
+  - {type: disc, center: [16.49, 33.64], radius: 0.15}
+  - {type: disc, center: [12.17, -12.92], radius: 0.06}
+  - {type: box, center: [32.01, -22.35], size: [0.36, 0.38], yaw: -1.3}
+  - {type: box, center: [29.09, -19.44], size: [0.1, 0.13], yaw: -1.08}
+  - {type: disc, center: [52.94, 26.59], radius: 0.05}
+  - {type: disc, center: [44.46, -34.14], radius: 0.06}
+  - {type: disc, center: [12.1, -19.07], radius: 0.2}
+  - {type: disc, center: [0.24, -2.27], radius: 0.07}
+  - {type: disc, center: [0.98, 33.41], radius: 0.2}
+  - {type: disc, center: [9.15, -22.33], radius: 0.2}
+  - {type: box, center: [56.52, 38.13], size: [0.26, 0.11], yaw: -1.47}
+  - {type: disc, center: [40.96, 24.68], radius: 0.17}
+  - {type: box, center: [45.04, 10.86], size: [0.16, 0.27], yaw: -1.07}
+  - {type: disc, center: [14.3, 5.75], radius: 0.1}
+  - {type: box, center: [36.25, 23.59], size: [0.31, 0.16], yaw: 1.2}
+  - {type: disc, center: [28.12, 10.69], radius: 0.11}
+  - {type: disc, center: [38.07, 22.17], radius: 0.19}
+  - {type: disc, center: [35.16, -9.25], radius: 0.06}
+  - {type: disc, center: [41.04, -13.88], radius: 0.05}
+  - {type: box, center: [58, 0.48], size: [0.11, 0.37], yaw: -0.06}
+  - {type: disc, center: [3.15, 25.82], radius: 0.08}
+  - {type: disc, center: [44.43, 34.85], radius: 0.16}
+  - {type: box, center: [17.74, 3.39], size: [0.37, 0.34], yaw: 1.09}
+  - {type: box, center: [45.34, -12.94], size: [0.25, 0.2], yaw: 1.26}
+  - {type: box, center: [42.23, 10.76], size: [0.18, 0.38], yaw: 1.15}
+  - {type: disc, center: [-4.5, 17.41], radius: 0.07}
+  - {type: box, center: [22.15, 4.3], size: [0.13, 0.33], yaw: -0.5}
+  - {type: disc, center: [34.79, 7.8], radius: 0.12}
+  - {type: disc, center: [12.14, -18.46], radius: 0.13}
+  - {type: disc, center: [9.3, -6.05], radius: 0.11}
+  - {type: disc, center: [10.82, 5.85], radius: 0.09}
+  - {type: disc, center: [16.22, -5.73], radius: 0.18}
+  - {type: box, center: [7.88, -17.2], size: [0.18, 0.32], yaw: -1.17}
+  - {type: disc, center: [-1.68, -32.15], radius: 0.1}
+  - {type: disc, center: [37.39, -33.97], radius: 0.16}
+  - {type: disc, center: [-5.71, 35.54], radius: 0.19}
+  - {type: box, center: [1.83, 22.8], size: [0.32, 0.25], yaw: 0.11}
+  - {type: box, center: [59.58, -31.29], size: [0.4, 0.36], yaw: -0.03}
+  - {type: box, center: [53.6, -1.36], size: [0.38, 0.31], yaw: -0.47}
+  - {type: box, center: [14.77, 28], size: [0.24, 0.3], yaw: 0.19}
+  - {type: disc, center: [9.74, -38.95], radius: 0.14}
+  - {type: box, center: [7.22, 6.64], size: [0.33, 0.32], yaw: -1.39}
+  - {type: disc, center: [20.79, 35.18], radius: 0.15}
+  - {type: disc, center: [-8.8, 14.7], radius: 0.1}
+  - {type: disc, center: [50.39, 1.77], radius: 0.1}
+  - {type: box, center: [-9.34, 4.23], size: [0.22, 0.34], yaw: 0.51}
+  - {type: disc, center: [41.51, 39.07], radius: 0.16}
+  - {type: disc, center: [38.3, -5.25], radius: 0.13}
+  - {type: disc, center: [18.86, -7.16], radius: 0.1}
+  - {type: disc, center: [45.98, -4.42], radius: 0.17}
+  - {type: box, center: [36.6, -7.67], size: [0.12, 0.36], yaw: 1.35}
+  - {type: box, center: [19.22, 11.85], size: [0.15, 0.33], yaw: 0.88}
+  - {type: disc, center: [30.35, -18.16], radius: 0.07}
+  - {type: box, center: [52.26, 33], size: [0.23, 0.16], yaw: -1.27}
+  - {type: box, center: [53.77, -13.67], size: [0.38, 0.16], yaw: -0.87}
+  - {type: box, center: [9.83, -17.71], size: [0.3, 0.18], yaw: -0.25}
+  - {type: box, center: [-3.09, -24.2], size: [0.23, 0.3], yaw: 1.37}
+  - {type: box, center: [-0.6, 37.93], size: [0.34, 0.4], yaw: 0.06}
+  - {type: box, center: [47.53, -32.06], size: [0.4, 0.36], yaw: 1.31}
+  - {type: box, center: [7.69, 5.29], size: [0.26, 0.1], yaw: -0.6}
+  - {type: disc, center: [23.84, -28.22], radius: 0.1}
+  - {type: disc, center: [48.25, -10.89], radius: 0.06}
+  - {type: disc, center: [49.85, 38.65], radius: 0.18}
+  - {type: disc, center: [-8.05, 18.55], radius: 0.07}
+  - {type: box, center: [54.47, 39.13], size: [0.15, 0.21], yaw: -0.43}
+  - {type: box, center: [7.81, 35.13], size: [0.12, 0.3], yaw: 0.59}
+  - {type: disc, center: [32.12, 13.34], radius: 0.07}
+  - {type: box, center: [31.49, -26.33], size: [0.18, 0.39], yaw: 1.3}
+  - {type: box, center: [45.17, 2.98], size: [0.37, 0.22], yaw: 0.68}
+  - {type: disc, center: [-3.53, -34.93], radius: 0.17}
+  - {type: disc, center: [43.31, 38.08], radius: 0.17}
+  - {type: box, center: [41.96, -21.23], size: [0.21, 0.31], yaw: 1.19}
+  - {type: disc, center: [48.22, 20.1], radius: 0.12}
+  - {type: disc, center: [-2.1, -27.52], radius: 0.13}
+  - {type: disc, center: [-7.43, -25.31], radius: 0.18}
+  - {type: box, center: [41.21, 36.92], size: [0.4, 0.13], yaw: -0.95}
+  - {type: disc, center: [56.34, -31.58], radius: 0.19}
+  - {type: box, center: [33.97, 20.34], size: [0.25, 0.12], yaw: 1.39}
+  - {type: disc, center: [53.03, 28.58], radius: 0.08}
+  - {type: box, center: [-4.41, 18.94], size: [0.21, 0.11], yaw: -0.96}
+  - {type: disc, center: [6.53, 9.05], radius: 0.08}
+  - {type: box, center: [32.74, -2.33], size: [0.35, 0.34], yaw: 1.43}
+  - {type: box, center: [-8.76, -12.21], size: [0.33, 0.11], yaw: 1.47}
+  - {type: box, center: [45.94, 28.14], size: [0.31, 0.22], yaw: -1.3}
+  - {type: disc, center: [31.37, -33.02], radius: 0.1}
+  - {type: box, center: [49.2, -34.32], size: [0.38, 0.35], yaw: 0.4}
+  - {type: box, center: [9.09, 26.64], size: [0.15, 0.36], yaw: 1.11}
+  - {type: disc, center: [19.94, -13.39], radius: 0.06}
+  - {type: disc, center: [-4.28, 24.26], radius: 0.2}
+  - {type: disc, center: [59.52, 22.88], radius: 0.18}
+  - {type: disc, center: [47.79, -33.93], radius: 0.1}
+  - {type: disc, center: [40.6, 20.22], radius: 0.19}
+  - {type: disc, center: [58.53, -11.66], radius: 0.18}
+  - {type: disc, center: [-4.18, 23.67], radius: 0.13}
+  - {type: box, center: [13.28, -32.2], size: [0.3, 0.3], yaw: 0.26}
+  - {type: disc, center: [37.63, 36.42], radius: 0.06}
+  - {type: disc, center: [19.32, 29.35], radius: 0.18}
+  - {type: disc, center: [52.21, -31.21], radius: 0.09}
+  - {type: disc, center: [39.55, 36.15], radius: 0.14}
+  - {type: disc, center: [16.87, 17.79], radius: 0.07}
+  - {type: disc, center: [11.85, 11.82], radius: 0.09}
+  - {type: disc, center: [20.81, -25.78], radius: 0.14}
+  - {type: disc, center: [57.76, -26.58], radius: 0.09}
+  - {type: box, center: [-1.12, -33.24], size: [0.35, 0.39], yaw: 1.05}
+  - {type: box, center: [27.22, -3.35], size: [0.36, 0.38], yaw: -0.76}
+  - {type: box, center: [-1.05, -12.36], size: [0.1, 0.19], yaw: -0.84}
+  - {type: disc, center: [21.75, 3.62], radius: 0.14}
+  - {type: disc, center: [5.93, -14.63], radius: 0.07}
+  - {type: box, center: [46.84, -33.16], size: [0.33, 0.13], yaw: -0.85}
+  - {type: box, center: [9.85, 34.17], size: [0.28, 0.12], yaw: -0.29}
+  - {type: box, center: [-1.96, -22.41], size: [0.29, 0.13], yaw: 0.93}
+  - {type: disc, center: [26.41, 27.41], radius: 0.15}
+  - {type: disc, center: [37.58, -36.49], radius: 0.08}
+  - {type: disc, center: [-6.98, -22.49], radius: 0.1}
+  - {type: disc, center: [9, -38.54], radius: 0.19}
+  - {type: disc, center: [8.01, 6.68], radius: 0.08}
+  - {type: box, center: [59.83, -13.73], size: [0.22, 0.33], yaw: 1.43}
+  - {type: box, center: [3.72, -17.27], size: [0.2, 0.32], yaw: -0.84}
+  - {type: disc, center: [7.92, -31.43], radius: 0.17}
+  - {type: box, center: [6.89, -8.59], size: [0.28, 0.35], yaw: 1.42}
+  - {type: disc, center: [50.55, -1.65], radius: 0.12}
+  - {type: disc, center: [41.65, 30.34], radius: 0.14}
+  - {type: box, center: [19.94, 33.44], size: [0.2, 0.37], yaw: -1.33}
+  - {type: disc, center: [17.58, -23.7], radius: 0.13}
+  - {type: disc, center: [34.98, 24.23], radius: 0.12}
+  - {type: disc, center: [43.98, 18.24], radius: 0.13}
+  - {type: disc, center: [58.81, 13.21], radius: 0.08}
+  - {type: box, center: [8.69, 38.1], size: [0.29, 0.37], yaw: -0.53}
+  - {type: box, center: [-5.67, 9.63], size: [0.26, 0.28], yaw: 0.59}
+  - {type: box, center: [-2.84, 28.76], size: [0.34, 0.19], yaw: -0.76}
+  - {type: disc, center: [48.77, -11.96], radius: 0.16}
+  - {type: box, center: [26.18, 26.78], size: [0.28, 0.29], yaw: -1.07}
+  - {type: disc, center: [27.66, -35.75], radius: 0.08}
+  - {type: disc, center: [0.08, 3.48], radius: 0.09}
+  - {type: disc, center: [25.8, 16.75], radius: 0.06}
+  - {type: box, center: [58.79, -13.77], size: [0.1, 0.12], yaw: -0.81}
+  - {type: disc, center: [-2.8, -34.07], radius: 0.14}
+  - {type: disc, center: [25.86, 33.91], radius: 0.14}
+  - {type: box, center: [46.5, -26.53], size: [0.22, 0.39], yaw: 0.34}
+  - {type: box, center: [59.91, 21.94], size: [0.38, 0.25], yaw: -0.94}
+  - {type: disc, center: [39.55, 7.57], radius: 0.09}
+  - {type: disc, center: [26.4, -33.54], radius: 0.08}
+  - {type: disc, center: [47.61, -33.36], radius: 0.2}
+  - {type: disc, center: [-6.94, 0.66], radius: 0.09}
+  - {type: disc, center: [-5.81, 6.99], radius: 0.18}
+  - {type: box, center: [47.68, 20.65], size: [0.24, 0.29], yaw: -0.25}
+  - {type: disc, center: [-1.95, 21.89], radius: 0.09}
+  - {type: box, center: [12.61, 6.76], size: [0.18, 0.27], yaw: -0.24}
+  - {type: disc, center: [-8.28, 12.04], radius: 0.19}
+  - {type: disc, center: [51.36, 28.94], radius: 0.1}
+  - {type: disc, center: [2.24, -3.51], radius: 0.18}
+  - {type: disc, center: [48.15, 36.48], radius: 0.07}
+  - {type: disc, center: [59.11, -15.45], radius: 0.08}
+  - {type: disc, center: [17.59, 3.35], radius: 0.16}
+  - {type: disc, center: [40.27, -38.95], radius: 0.14}
+  - {type: box, center: [7.47, -29.21], size: [0.23, 0.28], yaw: -0.82}
+  - {type: disc, center: [49, -23.53], radius: 0.14}
+  - {type: box, center: [50.92, 24.28], size: [0.36, 0.28], yaw: -1.49}
+  - {type: box, center: [-1.79, 27.12], size: [0.15, 0.12], yaw: 0.41}
+  - {type: box, center: [36.42, 15.81], size: [0.27, 0.15], yaw: 1.44}
+  - {type: disc, center: [20.06, -27.06], radius: 0.09}
+  - {type: disc, center: [6.39, -5.6], radius: 0.06}
+  - {type: disc, center: [35.78, -11.26], radius: 0.11}
+  - {type: disc, center: [-7.02, 23.82], radius: 0.12}
+  - {type: disc, center: [39.24, 37.41], radius: 0.08}
+  - {type: disc, center: [2.69, -36.65], radius: 0.15}
+  - {type: disc, center: [6.1, 35.06], radius: 0.12}
+  - {type: disc, center: [57.44, -29.48], radius: 0.09}
+  - {type: disc, center: [-4.44, -30.73], radius: 0.1}
+  - {type: disc, center: [45.68, -30.49], radius: 0.12}
+  - {type: disc, center: [27.67, 22.18], radius: 0.09}
+  - {type: disc, center: [48.02, -39.02], radius: 0.08}
+  - {type: box, center: [-6.96, -34.86], size: [0.33, 0.14], yaw: -1.15}
+  - {type: disc, center: [30.85, -24.35], radius: 0.05}
+  - {type: box, center: [33.38, 23.54], size: [0.15, 0.26], yaw: -0.63}
+  - {type: disc, center: [51.85, 7.33], radius: 0.11}
+  - {type: disc, center: [53.36, 34.31], radius: 0.12}
+  - {type: disc, center: [45.96, 15.25], radius: 0.13}
+  - {type: box, center: [25.49, -22.66], size: [0.14, 0.3], yaw: -1.49}
+  - {type: box, center: [41.01, 22.22], size: [0.11, 0.18], yaw: 1.39}
+  - {type: disc, center: [48.35, 10.25], radius: 0.11}
+  - {type: box, center: [18.76, 31.91], size: [0.2, 0.11], yaw: -1.22}
+  - {type: disc, center: [13.88, -33.83], radius: 0.07}
+  - {type: box, center: [24.73, 17.54], size: [0.22, 0.11], yaw: -0.49}
+  - {type: disc, center: [59.82, -8.22], radius: 0.13}
+  - {type: disc, center: [4.93, 2.1], radius: 0.12}
+  - {type: box, center: [3.8, -37.15], size: [0.33, 0.22], yaw: -0.66}
+  - {type: disc, center: [22.95, -30.54], radius: 0.05}
+  - {type: disc, center: [40.19, 7.54], radius: 0.16}
+  - {type: disc, center: [18.75, -32.4], radius: 0.1}
+  - {type: disc, center: [46.63, 39.85], radius: 0.19}
+  - {type: disc, center: [30.71, -30.49], radius: 0.14}
+  - {type: disc, center: [48.83, 27.94], radius: 0.17}
+  - {type: disc, center: [56.49, -15.24], radius: 0.11}
+  - {type: disc, center: [52.98, 38.23], radius: 0.18}
+  - {type: disc, center: [47.16, -36.77], radius: 0.07}
+  - {type: box, center: [10.98, 13.31], size: [0.23, 0.34], yaw: 0.36}
+  - {type: disc, center: [10.05, -20.72], radius: 0.05}
+  - {type: box, center: [48.43, 36.04], size: [0.35, 0.19], yaw: -0.97}
+  - {type: disc, center: [29.84, 27.47], radius: 0.19}
+  - {type: box, center: [33.09, -13.35], size: [0.19, 0.3], yaw: 0.65}
+  - {type: disc, center: [51.96, -13.03], radius: 0.08}
+  - {type: box, center: [28.63, 10.68], size: [0.38, 0.11], yaw: 0.39}
+  - {type: disc, center: [-4.28, 0.86], radius: 0.19}
+  - {type: disc, center: [9.38, 35.65], radius: 0.08}
+  - {type: disc, center: [23.97, -16.43], radius: 0.09}
+  - {type: box, center: [17.73, -23.19], size: [0.16, 0.18], yaw: 1.41}
+  - {type: disc, center: [39.9, -12.44], radius: 0.15}
+  - {type: box, center: [39.55, 32.79], size: [0.25, 0.33], yaw: -1.17}
+  - {type: disc, center: [25.62, -28.37], radius: 0.15}
+  - {type: box, center: [22.64, 17.26], size: [0.21, 0.35], yaw: -0.14}
+  - {type: disc, center: [-0.14, 31.53], radius: 0.08}
+  - {type: disc, center: [19.37, -21.68], radius: 0.11}
+  - {type: box, center: [53.07, 39.74], size: [0.35, 0.14], yaw: -0.05}
+  - {type: disc, center: [40.3, 38.64], radius: 0.2}
+  - {type: box, center: [12.51, -20.82], size: [0.1, 0.37], yaw: 0.78}
+  - {type: disc, center: [36.78, 16.35], radius: 0.07}
+  - {type: box, center: [31.73, -27.97], size: [0.32, 0.18], yaw: -0.26}
+  - {type: disc, center: [26.33, 2.13], radius: 0.05}
+  - {type: box, center: [58.54, -31.49], size: [0.11, 0.33], yaw: -0.66}
+  - {type: box, center: [-5.66, 5.6], size: [0.18, 0.33], yaw: -0.45}
+  - {type: box, center: [18.1, 9.88], size: [0.32, 0.16], yaw: 0.38}
+  - {type: box, center: [10.79, -37.06], size: [0.29, 0.35], yaw: 1.36}
+  - {type: disc, center: [2.21, 19.73], radius: 0.06}
+  - {type: box, center: [23.84, 31.76], size: [0.2, 0.17], yaw: 1.48}
+  - {type: disc, center: [-7.51, 20.84], radius: 0.2}
+  - {type: box, center: [-8.36, -24.14], size: [0.28, 0.24], yaw: -1.1}
+  - {type: box, center: [49.43, -29.21], size: [0.21, 0.37], yaw: -0.27}
+  - {type: disc, center: [18.21, -33.45], radius: 0.13}
+  - {type: disc, center: [46, 17.54], radius: 0.09}
+  - {type: box, center: [43.45, 18.39], size: [0.28, 0.12], yaw: -0.78}
+  - {type: disc, center: [-1.81, 32.12], radius: 0.19}
+  - {type: disc, center: [10.74, 20.18], radius: 0.07}
+  - {type: box, center: [17.56, 2.05], size: [0.26, 0.13], yaw: -1.08}
+  - {type: box, center: [53.47, 19.06], size: [0.16, 0.33], yaw: -0.65}
+  - {type: box, center: [0.31, -33.82], size: [0.29, 0.25], yaw: 1.09}
+  - {type: disc, center: [38.22, 3.75], radius: 0.11}
+  - {type: disc, center: [16.68, -5.84], radius: 0.09}
+  - {type: disc, center: [-3.63, -14], radius: 0.12}
+  - {type: box, center: [-8.75, 26.43], size: [0.25, 0.36], yaw: -1.26}
+  - {type: box, center: [52.42, -23.3], size: [0.33, 0.22], yaw: -0.79}
+  - {type: disc, center: [0.4, -1.84], radius: 0.2}
+  - {type: disc, center: [-2.1, -30.84], radius: 0.16}
+  - {type: box, center: [28.44, -37.54], size: [0.25, 0.38], yaw: 1.18}
+  - {type: box, center: [35.36, 6.6], size: [0.35, 0.31], yaw: -1.28}
+  - {type: box, center: [51.47, 7.31], size: [0.35, 0.29], yaw: -1.5}
+  - {type: disc, center: [9.57, -18.92], radius: 0.1}
+  - {type: box, center: [-0.97, -22.1], size: [0.17, 0.3], yaw: -0.08}
+  - {type: disc, center: [46.43, 37.19], radius: 0.18}
+  - {type: disc, center: [28.99, -20.13], radius: 0.12}
+  - {type: box, center: [36.08, -26.94], size: [0.19, 0.23], yaw: -0.45}
+  - {type: box, center: [40.74, -38.92], size: [0.19, 0.17], yaw: -0.09}
+  - {type: disc, center: [-0.69, 14.2], radius: 0.08}
+  - {type: box, center: [3.45, 22.18], size: [0.26, 0.2], yaw: -0.2}
+  - {type: disc, center: [15.89, -33.84], radius: 0.18}
+  - {type: disc, center: [28.38, 33.24], radius: 0.16}
+  - {type: disc, center: [55.99, 6.88], radius: 0.05}
+  - {type: disc, center: [17.1, -22.05], radius: 0.15}
+  - {type: box, center: [27.82, -39.82], size: [0.1, 0.26], yaw: 1.48}
+  - {type: disc, center: [34.96, -10.3], radius: 0.14}
+  - {type: disc, center: [42.03, -24.47], radius: 0.17}
+  - {type: disc, center: [0.62, -21.95], radius: 0.14}
+  - {type: disc, center: [41.31, 15.9], radius: 0.17}
+  - {type: box, center: [4.37, 9.39], size: [0.2, 0.35], yaw: 1.48}
+  - {type: box, center: [56.67, 16.04], size: [0.2, 0.36], yaw: 0.59}
+  - {type: box, center: [30.5, 12.11], size: [0.32, 0.28], yaw: -1.2}
+  - {type: disc, center: [31.85, -22.73], radius: 0.2}
+  - {type: box, center: [37.7, 4.03], size: [0.37, 0.37], yaw: -0.17}
+  - {type: disc, center: [50.88, -12.84], radius: 0.19}
+  - {type: box, center: [48.3, 18.69], size: [0.13, 0.27], yaw: -1.4}
+  - {type: box, center: [41.34, -22.46], size: [0.21, 0.33], yaw: -1.47}
+  - {type: box, center: [18.21, -14.13], size: [0.22, 0.22], yaw: -0.44}
+  - {type: disc, center: [35.01, 22.96], radius: 0.15}
+  - {type: disc, center: [18.68, -9.57], radius: 0.18}
+  - {type: disc, center: [23.05, -25.91], radius: 0.12}
+  - {type: disc, center: [14.68, 12.93], radius: 0.12}
+  - {type: disc, center: [46.03, 23.08], radius: 0.11}
+  - {type: box, center: [8.75, 20.68], size: [0.17, 0.38], yaw: 1.17}
+  - {type: disc, center: [5.19, -11.32], radius: 0.16}
+  - {type: box, center: [54.4, 14.42], size: [0.23, 0.29], yaw: 0.51}
+  - {type: disc, center: [-7.98, -33.92], radius: 0.07}
+  - {type: disc, center: [25.93, -18.3], radius: 0.06}
+  - {type: disc, center: [57.69, -26.47], radius: 0.05}
+  - {type: disc, center: [-9.28, -3.27], radius: 0.14}
+  - {type: disc, center: [35.4, 15.72], radius: 0.13}
+  - {type: disc, center: [50.45, -7.04], radius: 0.08}
+  - {type: box, center: [14.43, -7.92], size: [0.17, 0.28], yaw: 0.43}
+  - {type: disc, center: [1.84, 25.55], radius: 0.09}
+  - {type: disc, center: [22.63, -31.68], radius: 0.07}
+  - {type: disc, center: [12.39, 8.01], radius: 0.06}
+  - {type: box, center: [4.14, -23.06], size: [0.12, 0.14], yaw: -1.46}
+  - {type: disc, center: [-9.19, 7.78], radius: 0.09}
+  - {type: disc, center: [58.48, 12.87], radius: 0.07}
+  - {type: box, center: [-1.65, -11.77], size: [0.11, 0.14], yaw: 0.53}
+  - {type: box, center: [31.75, 20.9], size: [0.19, 0.28], yaw: -0.66}
+  - {type: disc, center: [9.05, 25.48], radius: 0.08}
+  - {type: box, center: [-8.78, 24.08], size: [0.3, 0.4], yaw: -1.08}
+  - {type: box, center: [-8.24, -36.23], size: [0.21, 0.3], yaw: 0.74}
+  - {type: disc, center: [-1.48, -7.48], radius: 0.2}
+  - {type: box, center: [47.42, -18.07], size: [0.38, 0.33], yaw: 0.68}
+  - {type: box, center: [3.66, 28.23], size: [0.2, 0.26], yaw: -1.04}
+  - {type: disc, center: [37.13, -33.68], radius: 0.08}
+  - {type: box, center: [41.91, -6.51], size: [0.26, 0.35], yaw: 0.95}
+  - {type: disc, center: [42.33, 20.64], radius: 0.15}
+  - {type: box, center: [25.71, 19.66], size: [0.31, 0.34], yaw: -0.96}
+  - {type: box, center: [57.98, -27.84], size: [0.26, 0.33], yaw: -1.27}
+  - {type: disc, center: [28.53, 10.04], radius: 0.17}
+  - {type: disc, center: [53.39, -35.16], radius: 0.08}
+  - {type: box, center: [12.23, -25.69], size: [0.25, 0.26], yaw: -1.03}
+  - {type: box, center: [48.06, 6.41], size: [0.19, 0.32], yaw: -1.13}
+  - {type: box, center: [16.86, -22.37], size: [0.27, 0.38], yaw: -0.73}
+  - {type: disc, center: [23.01, 18.98], radius: 0.15}
+  - {type: box, center: [52.11, -33.91], size: [0.34, 0.31], yaw: -0.93}
+  - {type: disc, center: [53.15, 6.95], radius: 0.13}
+  - {type: disc, center: [10.02, 18.82], radius: 0.13}
+  - {type: box, center: [39.01, 28.63], size: [0.28, 0.17], yaw: 0.85}
+  - {type: box, center: [51.17, 15.5], size: [0.31, 0.2], yaw: -1}
+  - {type: disc, center: [20.88, -32.28], radius: 0.19}
+  - {type: box, center: [16.14, -13.45], size: [0.17, 0.13], yaw: -0.22}
+  - {type: disc, center: [0.57, -10.15], radius: 0.1}
+  - {type: box, center: [18.91, -38.8], size: [0.39, 0.35], yaw: -1.04}
+  - {type: disc, center: [36.09, 7.15], radius: 0.2}
+  - {type: disc, center: [44.27, 34.46], radius: 0.13}
+  - {type: disc, center: [37.84, 6.45], radius: 0.07}
+  - {type: disc, center: [55.09, -19.74], radius: 0.06}
+  - {type: disc, center: [9.24, 17.95], radius: 0.12}
+  - {type: disc, center: [30.04, -18.73], radius: 0.08}
+  - {type: box, center: [21.89, 2.51], size: [0.15, 0.38], yaw: -0.48}
+  - {type: box, center: [34.13, 20.21], size: [0.33, 0.2], yaw: -0.35}
+  - {type: box, center: [35.54, -39.76], size: [0.16, 0.26], yaw: 1.05}
+  - {type: disc, center: [8.12, 17.72], radius: 0.14}
+  - {type: disc, center: [2.23, 2.54], radius: 0.17}
+  - {type: disc, center: [-0.29, 31.82], radius: 0.1}
+  - {type: disc, center: [29.34, 27.78], radius: 0.11}
+  - {type: disc, center: [16.07, -29.78], radius: 0.06}
+  - {type: disc, center: [49.96, -25.04], radius: 0.11}
+  - {type: box, center: [53.65, -39.18], size: [0.31, 0.13], yaw: -0.73}
+  - {type: box, center: [4.8, 25.77], size: [0.36, 0.37], yaw: -1.49}
+  - {type: disc, center: [46.96, 2.18], radius: 0.17}
+  - {type: disc, center: [-3.38, 30.12], radius: 0.07}
+  - {type: disc, center: [-0.32, 33.25], radius: 0.06}
+  - {type: disc, center: [51.28, 9.63], radius: 0.14}
+  - {type: box, center: [49.46, -30.09], size: [0.38, 0.4], yaw: -0.08}
+  - {type: box, center: [1.01, -38.62], size: [0.16, 0.3], yaw: 0.07}
+  - {type: box, center: [9.69, -7.56], size: [0.31, 0.31], yaw: -1.09}
+  - {type: disc, center: [6.19, 7.09], radius: 0.18}
+  - {type: box, center: [9.29, 25.34], size: [0.17, 0.27], yaw: 1.02}
+  - {type: box, center: [51.62, -15.2], size: [0.17, 0.36], yaw: 1.41}
+  - {type: disc, center: [-0.19, 31.99], radius: 0.11}
+  - {type: disc, center: [50.3, -4.05], radius: 0.15}
+  - {type: disc, center: [34.75, 20.48], radius: 0.14}
+  - {type: box, center: [-3.61, 28.93], size: [0.26, 0.36], yaw: -0.12}
+  - {type: disc, center: [45.22, 34.8], radius: 0.07}
+  - {type: box, center: [41.58, 13.57], size: [0.16, 0.14], yaw: 0.74}
+  - {type: disc, center: [10.1, 16.32], radius: 0.07}
+  - {type: disc, center: [47.26, 19.56], radius: 0.14}
+  - {type: disc, center: [58.86, -19.99], radius: 0.14}
+  - {type: disc, center: [7.51, 39.27], radius: 0.15}
+  - {type: disc, center: [8.85, 17.33], radius: 0.07}
+  - {type: disc, center: [39.01, -25.28], radius: 0.15}
+  - {type: disc, center: [21.47, 37.33], radius: 0.13}
+  - {type: box, center: [27.37, -10.1], size: [0.37, 0.27], yaw: -0.91}
+  - {type: box, center: [25.8, 33.9], size: [0.32, 0.12], yaw: -0.38}
+  - {type: disc, center: [33.04, -7.66], radius: 0.17}
+  - {type: disc, center: [54.73, -37.99], radius: 0.06}
+  - {type: disc, center: [2.25, 10.25], radius: 0.14}
+  - {type: box, center: [7.34, -31.18], size: [0.1, 0.38], yaw: -0.91}
+  - {type: box, center: [43, 7.74], size: [0.29, 0.16], yaw: -0.04}
+  - {type: box, center: [44.09, 38.48], size: [0.38, 0.27], yaw: 1.37}
+  - {type: disc, center: [41.02, -27.09], radius: 0.08}
+  - {type: disc, center: [35.62, -13.6], radius: 0.08}
+  - {type: box, center: [10.15, -34.49], size: [0.14, 0.22], yaw: -0.79}
+  - {type: disc, center: [46.79, 23.8], radius: 0.12}
+  - {type: box, center: [39.41, 14.22], size: [0.28, 0.25], yaw: -1.09}
+  - {type: disc, center: [56.73, -10.51], radius: 0.08}
+  - {type: disc, center: [56.86, 7.13], radius: 0.09}
+  - {type: disc, center: [27.13, -4.16], radius: 0.11}
+  - {type: box, center: [-7.63, -19.8], size: [0.18, 0.23], yaw: -0.15}
+  - {type: box, center: [39.22, -12.96], size: [0.11, 0.16], yaw: 1.21}
+  - {type: disc, center: [38.86, -38.98], radius: 0.15}
+  - {type: disc, center: [-4.62, -27.95], radius: 0.19}
+  - {type: box, center: [44.37, -39.34], size: [0.36, 0.14], yaw: 0.01}
+  - {type: disc, center: [56.33, 9.07], radius: 0.06}
+  - {type: box, center: [44.68, 13.53], size: [0.16, 0.11], yaw: -1.08}
+  - {type: box, center: [53.02, 22.99], size: [0.17, 0.17], yaw: 1.17}
+  - {type: disc, center: [-7.94, 15.37], radius: 0.1}
+  - {type: disc, center: [22.01, 30.89], radius: 0.08}
+  - {type: disc, center: [42.71, 36.17], radius: 0.06}
+  - {type: box, center: [-7.84, 25.11], size: [0.31, 0.35], yaw: -1.18}
+  - {type: disc, center: [55.24, -12.92], radius: 0.16}
+  - {type: box, center: [8.72, -36.27], size: [0.3, 0.12], yaw: 1.43}
+  - {type: disc, center: [5.87, 24.09], radius: 0.07}
+  - {type: box, center: [-6.44, 23.55], size: [0.17, 0.23], yaw: 0.15}
+  - {type: disc, center: [0.19, 26.24], radius: 0.06}
+  - {type: disc, center: [14.12, 23.34], radius: 0.08}
+  - {type: box, center: [-0.86, 34.46], size: [0.13, 0.14], yaw: -1.2}
+  - {type: disc, center: [28.63, 3.16], radius: 0.1}
+  - {type: box, center: [20.12, 13.17], size: [0.19, 0.37], yaw: -0.32}
+  - {type: disc, center: [21.18, 3.55], radius: 0.19}
+  - {type: box, center: [2.8, -11.5], size: [0.28, 0.24], yaw: -1.44}
+  - {type: disc, center: [0.97, -4.42], radius: 0.13}
+  - {type: disc, center: [43.29, 22.56], radius: 0.2}
+  - {type: disc, center: [32.05, 33.46], radius: 0.07}
+  - {type: disc, center: [37.72, -5.21], radius: 0.16}
+  - {type: disc, center: [-3.95, 32.96], radius: 0.16}
+  - {type: box, center: [40.92, 36.92], size: [0.3, 0.25], yaw: 1.1}
+  - {type: box, center: [4.5, 21.49], size: [0.12, 0.2], yaw: 1.29}
+  - {type: disc, center: [58.91, -36.92], radius: 0.11}
+  - {type: disc, center: [8.18, 26.29], radius: 0.14}
+  - {type: box, center: [1.86, -13.62], size: [0.26, 0.13], yaw: -0.29}
+  - {type: box, center: [-9.97, 1.89], size: [0.27, 0.26], yaw: 1.13}
+  - {type: disc, center: [-4.08, 16.39], radius: 0.1}
+  - {type: box, center: [8.21, 29.56], size: [0.17, 0.33], yaw: 0.59}
+  - {type: disc, center: [47.54, 35.35], radius: 0.07}
+  - {type: box, center: [50.47, -2.76], size: [0.3, 0.26], yaw: -1.04}
+  - {type: disc, center: [45.67, -39.38], radius: 0.14}
+  - {type: box, center: [13.57, 25.3], size: [0.24, 0.38], yaw: 0.17}
+  - {type: box, center: [2.85, -27.36], size: [0.32, 0.19], yaw: -1.48}
+  - {type: disc, center: [34.78, 13.51], radius: 0.1}
+  - {type: box, center: [0.37, -5.16], size: [0.17, 0.23], yaw: 0.84}
+  - {type: box, center: [18.8, -17], size: [0.16, 0.39], yaw: 0.05}
+  - {type: disc, center: [48.75, 27.3], radius: 0.17}
+  - {type: box, center: [16.37, 32.18], size: [0.3, 0.23], yaw: 1.35}
+  - {type: disc, center: [25.71, -37.96], radius: 0.16}
+  - {type: disc, center: [12.56, 20.92], radius: 0.1}
+  - {type: disc, center: [12.74, 10.68], radius: 0.17}
+  - {type: disc, center: [4.36, -20.58], radius: 0.14}
+  - {type: disc, center: [37.19, 24.48], radius: 0.16}
+  - {type: box, center: [15.43, -2.38], size: [0.31, 0.34], yaw: 0.09}
+  - {type: disc, center: [19.35, 11.33], radius: 0.15}
+  - {type: disc, center: [22.26, -9.04], radius: 0.09}
+  - {type: disc, center: [28.81, 28.27], radius: 0.12}
+  - {type: disc, center: [-6.12, -35.4], radius: 0.06}
+  - {type: box, center: [-9.19, 15.08], size: [0.22, 0.3], yaw: 0.34}
+  - {type: box, center: [-9.33, -21.84], size: [0.2, 0.32], yaw: 0.73}
+  - {type: box, center: [2.29, -22.71], size: [0.21, 0.4], yaw: -0.18}
+  - {type: box, center: [58.51, 17.73], size: [0.4, 0.34], yaw: 1.05}
+  - {type: disc, center: [11.57, -6.89], radius: 0.08}
+  - {type: disc, center: [20.41, 23.1], radius: 0.16}
+  - {type: disc, center: [-5.22, 27.56], radius: 0.18}
+  - {type: box, center: [20.01, -12.98], size: [0.15, 0.35], yaw: 1.32}
+  - {type: disc, center: [51.04, -36.77], radius: 0.05}
+  - {type: disc, center: [8.25, 39.84], radius: 0.13}
+  - {type: disc, center: [12.46, 22.78], radius: 0.15}
+  - {type: box, center: [-0.32, -10.43], size: [0.38, 0.22], yaw: 0.34}
+  - {type: disc, center: [20.44, 1.61], radius: 0.11}
+  - {type: disc, center: [7.28, 1.76], radius: 0.09}
+  - {type: box, center: [28.23, -2.08], size: [0.28, 0.11], yaw: 0}
+  - {type: disc, center: [15.97, -26.85], radius: 0.05}
+  - {type: box, center: [8.88, -19.06], size: [0.24, 0.38], yaw: -1.5}
+  - {type: box, center: [31.31, -35.37], size: [0.12, 0.27], yaw: -0.1}
+  - {type: box, center: [29.35, 26.85], size: [0.25, 0.13], yaw: 1.23}
+  - {type: disc, center: [16.32, 32.42], radius: 0.14}
+  - {type: disc, center: [45.84, 15.7], radius: 0.06}
+  - {type: disc, center: [4.4, -25.36], radius: 0.12}
+  - {type: box, center: [-2.59, 5.83], size: [0.33, 0.27], yaw: -0.34}
+  - {type: box, center: [39.14, -19.95], size: [0.14, 0.38], yaw: 0.51}
+  - {type: disc, center: [54.48, -23.16], radius: 0.07}
+  - {type: disc, center: [22.23, -13.3], radius: 0.16}
+  - {type: disc, center: [45.23, 36.6], radius: 0.17}
+  - {type: disc, center: [0.29, -20.63], radius: 0.16}
+  - {type: disc, center: [18.87, 38.87], radius: 0.09}
+  - {type: disc, center: [19.58, 31.94], radius: 0.12}
+  - {type: box, center: [20.34, 32.4], size: [0.39, 0.16], yaw: -1.19}
+  - {type: box, center: [34.79, 35.45], size: [0.13, 0.26], yaw: -1.07}
+  - {type: box, center: [6.05, 3.57], size: [0.14, 0.16], yaw: -1.23}
+  - {type: disc, center: [2.07, -26], radius: 0.12}
+  - {type: box, center: [59.69, 8.93], size: [0.3, 0.37], yaw: -0.19}
+  - {type: disc, center: [9.93, 19.98], radius: 0.11}
+  - {type: disc, center: [21.07, -35.57], radius: 0.15}
+  - {type: disc, center: [51.89, -30.8], radius: 0.12}
+  - {type: box, center: [25.68, 37.6], size: [0.2, 0.31], yaw: -0.33}
+  - {type: box, center: [50.96, -25.67], size: [0.15, 0.18], yaw: -0.39}
+  - {type: disc, center: [54.07, 22.6], radius: 0.07}
+  - {type: box, center: [41.56, 39], size: [0.38, 0.33], yaw: 1.3}
+  - {type: box, center: [26.65, 29.31], size: [0.37, 0.39], yaw: 0.07}
+  - {type: disc, center: [20.3, -17.56], radius: 0.06}
+  - {type: disc, center: [15.78, -7.81], radius: 0.17}
+  - {type: box, center: [28.27, 2.15], size: [0.32, 0.16], yaw: -1.19}
+  - {type: disc, center: [43.12, -20.45], radius: 0.14}
+  - {type: box, center: [54.94, -38.55], size: [0.31, 0.16], yaw: -0.03}
+  - {type: disc, center: [24.12, 19.54], radius: 0.17}
+  - {type: disc, center: [23.02, -16.36], radius: 0.12}
+  - {type: disc, center: [21.22, 9.66], radius: 0.1}
+  - {type: disc, center: [24.49, -6.79], radius: 0.13}
+  - {type: disc, center: [37.56, -18.12], radius: 0.11}
+  - {type: disc, center: [34.48, -26.45], radius: 0.18}
+  - {type: box, center: [20.28, 21.2], size: [0.21, 0.29], yaw: -1.16}
+  - {type: disc, center: [14.74, -30.32], radius: 0.12}
+  - {type: disc, center: [34.22, 18.91], radius: 0.18}
+  - {type: disc, center: [26.23, -15.87], radius: 0.1}
+  - {type: disc, center: [16.02, -32.1], radius: 0.05}
+  - {type: disc, center: [20.3, -33.19], radius: 0.05}
+  - {type: disc, center: [-0.6, -27.23], radius: 0.07}
+  - {type: disc, center: [-3.04, 2.65], radius: 0.17}
+  - {type: disc, center: [-9.06, 23.25], radius: 0.12}
+  - {type: disc, center: [38.31, -2.37], radius: 0.11}
+  - {type: disc, center: [-2.32, 17.58], radius: 0.13}
+  - {type: box, center: [53.1, 5.65], size: [0.17, 0.15], yaw: 0.91}
+  - {type: disc, center: [39.4, -8.39], radius: 0.2}
+  - {type: disc, center: [1.59, 39.35], radius: 0.13}
+  - {type: disc, center: [44.57, -27.04], radius: 0.06}
+  - {type: box, center: [-6.21, -15.85], size: [0.17, 0.32], yaw: 1.32}
+  - {type: disc, center: [20.68, -31.54], radius: 0.14}
+  - {type: disc, center: [-1.44, -11.75], radius: 0.06}
+  - {type: disc, center: [-6.34, -26.2], radius: 0.19}
+  - {type: box, center: [23.46, -17.05], size: [0.24, 0.21], yaw: 0.56}
+  - {type: disc, center: [55.09, 23.07], radius: 0.2}
+  - {type: disc, center: [6.39, 33.95], radius: 0.14}
+  - {type: box, center: [18.37, -30.99], size: [0.34, 0.23], yaw: 0.67}
+  - {type: box, center: [53.26, -10.88], size: [0.31, 0.29], yaw: -0.64}
+  - {type: box, center: [57.52, -4.01], size: [0.18, 0.33], yaw: 1.16}
+  - {type: disc, center: [25.11, 15.2], radius: 0.19}
+  - {type: box, center: [2.32, -13.07], size: [0.15, 0.13], yaw: -1.22}
+  - {type: disc, center: [45.41, -6.61], radius: 0.15}
+  - {type: disc, center: [54.33, -34.97], radius: 0.11}
+  - {type: disc, center: [13.95, -13.87], radius: 0.09}
+  - {type: disc, center: [34.7, 9.44], radius: 0.08}
+  - {type: disc, center: [40.61, 37.64], radius: 0.16}
+  - {type: disc, center: [52.68, -0.08], radius: 0.19}
+  - {type: disc, center: [-4.96, 27.06], radius: 0.11}
+  - {type: box, center: [9.65, 16.15], size: [0.2, 0.16], yaw: 0.6}
+  - {type: box, center: [55.73, -0.42], size: [0.35, 0.14], yaw: -1.05}
+  - {type: disc, center: [13.3, 22.83], radius: 0.08}
+  - {type: box, center: [44.08, 23.33], size: [0.16, 0.12], yaw: -0.19}
+  - {type: disc, center: [27.19, -5.25], radius: 0.12}
+  - {type: box, center: [35.55, 22.66], size: [0.32, 0.22], yaw: 0.95}
+  - {type: disc, center: [52.69, -16.26], radius: 0.13}
+  - {type: box, center: [-3.83, 27.03], size: [0.19, 0.31], yaw: -1.08}
+  - {type: disc, center: [7.48, 38.4], radius: 0.17}
+  - {type: disc, center: [50.52, -3.27], radius: 0.1}
+  - {type: box, center: [15.58, -37.7], size: [0.18, 0.12], yaw: 0.64}
+  - {type: box, center: [19.55, 37.72], size: [0.25, 0.13], yaw: -0.93}
+  - {type: box, center: [44.98, -17.19], size: [0.29, 0.25], yaw: -0.39}
+  - {type: disc, center: [29.82, 29.58], radius: 0.06}
+  - {type: disc, center: [44.08, -27.3], radius: 0.09}
+  - {type: disc, center: [-1.48, -10.4], radius: 0.06}
+  - {type: disc, center: [-0.7, 1.87], radius: 0.08}
+  - {type: disc, center: [0.14, -19.14], radius: 0.13}
+  - {type: disc, center: [-0.89, 13.68], radius: 0.13}
+  - {type: disc, center: [50.37, -27.58], radius: 0.19}
+  - {type: disc, center: [59.66, -33.81], radius: 0.18}
+  - {type: disc, center: [58.01, -20.11], radius: 0.07}
+  - {type: disc, center: [30.83, -24], radius: 0.11}
+  - {type: disc, center: [31.53, -10.45], radius: 0.11}
+  - {type: box, center: [54.7, -30.79], size: [0.36, 0.1], yaw: -0.01}
+  - {type: box, center: [20.61, 34.18], size: [0.39, 0.36], yaw: 0.04}
+  - {type: disc, center: [-6.82, -1.43], radius: 0.12}
+  - {type: box, center: [10.73, -21.7], size: [0.19, 0.18], yaw: 0.32}
+  - {type: disc, center: [44.33, 6.73], radius: 0.07}
+  - {type: disc, center: [34.7, -11.56], radius: 0.09}
+  - {type: box, center: [30, 15.61], size: [0.36, 0.12], yaw: 0.66}
+  - {type: box, center: [31.56, 17.21], size: [0.3, 0.23], yaw: -0.92}
+  - {type: disc, center: [48.54, -21.27], radius: 0.1}
+  - {type: disc, center: [19.99, 16.43], radius: 0.13}
+  - {type: box, center: [19.71, -10.37], size: [0.19, 0.25], yaw: 1.07}
+  - {type: box, center: [19.89, -28.14], size: [0.23, 0.26], yaw: -0.77}
+  - {type: box, center: [24.37, 37.51], size: [0.35, 0.28], yaw: -0.17}
+  - {type: disc, center: [15.88, 13.53], radius: 0.19}
+  - {type: box, center: [17.66, 23.17], size: [0.25, 0.28], yaw: -0.14}
+  - {type: box, center: [20.86, -20.96], size: [0.37, 0.19], yaw: 1.25}
+  - {type: box, center: [23.54, 13.69], size: [0.29, 0.35], yaw: -1.48}
+  - {type: box, center: [21.02, -9.73], size: [0.14, 0.19], yaw: -0.07}
+  - {type: disc, center: [49.33, 30.05], radius: 0.07}
+  - {type: disc, center: [49.17, 4.4], radius: 0.08}
+  - {type: box, center: [31.63, -18.1], size: [0.29, 0.25], yaw: 0.71}
+  - {type: box, center: [-4.9, -14.8], size: [0.1, 0.14], yaw: 0.15}
+  - {type: disc, center: [-5.01, -34.66], radius: 0.14}
+  - {type: disc, center: [54.51, 34.84], radius: 0.11}
+  - {type: box, center: [17.1, 24.59], size: [0.11, 0.17], yaw: -1.07}
+  - {type: disc, center: [18.73, -3], radius: 0.17}
+  - {type: disc, center: [15.53, 9.04], radius: 0.08}
+  - {type: box, center: [42.95, 29.52], size: [0.29, 0.24], yaw: 0.34}
+  - {type: disc, center: [34.8, 19.44], radius: 0.07}
+  - {type: disc, center: [45.53, 6.8], radius: 0.2}
+  - {type: disc, center: [46.03, 2.21], radius: 0.19}
+  - {type: disc, center: [54.94, 2.78], radius: 0.2}
+  - {type: disc, center: [49.3, 23.02], radius: 0.13}
+  - {type: disc, center: [7.27, 1.88], radius: 0.06}
+  - {type: box, center: [-7.12, -27.24], size: [0.22, 0.4], yaw: -0.68}
+  - {type: box, center: [13.42, 13.74], size: [0.26, 0.1], yaw: -1.02}
+  - {type: disc, center: [19.2, 6.43], radius: 0.15}
+  - {type: box, center: [-8.94, 31.35], size: [0.26, 0.19], yaw: -0.2}
+  - {type: box, center: [55.73, -16.02], size: [0.4, 0.24], yaw: -1.04}
+  - {type: disc, center: [-4.7, 33.03], radius: 0.18}
+  - {type: disc, center: [-7.41, -33.07], radius: 0.13}
+  - {type: box, center: [3.23, -13.69], size: [0.36, 0.31], yaw: 0.77}
+  - {type: disc, center: [56.66, -19.63], radius: 0.08}
+  - {type: disc, center: [34.03, -7], radius: 0.17}
+  - {type: box, center: [45.17, -12.71], size: [0.4, 0.21], yaw: 0.21}
+  - {type: box, center: [46.51, 22.97], size: [0.28, 0.28], yaw: 0.84}
+  - {type: box, center: [25.32, -31.4], size: [0.22, 0.27], yaw: -1.46}
+  - {type: disc, center: [49.78, 1.96], radius: 0.19}
+  - {type: disc, center: [35.74, -21.06], radius: 0.05}
+  - {type: box, center: [53.37, 26.46], size: [0.2, 0.15], yaw: 0}
+  - {type: box, center: [38.19, 15.44], size: [0.31, 0.2], yaw: 0.91}
+  - {type: box, center: [22.99, -12.89], size: [0.12, 0.19], yaw: 0.94}
+  - {type: box, center: [20.64, 17.72], size: [0.18, 0.16], yaw: 0.3}
+  - {type: disc, center: [-8.83, 1.95], radius: 0.16}
+  - {type: disc, center: [-6.43, 31.56], radius: 0.14}
+  - {type: disc, center: [38.26, 39.33], radius: 0.13}
+  - {type: disc, center: [20.39, 23.13], radius: 0.2}
+  - {type: disc, center: [41.3, -11.4], radius: 0.19}
+  - {type: box, center: [55.83, 21.67], size: [0.22, 0.24], yaw: -1.19}
+  - {type: disc, center: [41.63, 26.21], radius: 0.07}
+  - {type: disc, center: [6.47, 10.43], radius: 0.17}
+  - {type: disc, center: [39.92, -4.85], radius: 0.08}
+  - {type: box, center: [29.87, -13.75], size: [0.4, 0.16], yaw: -0.55}
+  - {type: disc, center: [-1.87, -19.66], radius: 0.19}
+  - {type: disc, center: [35.85, -7.38], radius: 0.05}
+  - {type: disc, center: [9.96, -16.85], radius: 0.17}
+  - {type: disc, center: [12.8, 38.68], radius: 0.16}
+  - {type: box, center: [27.22, -39.83], size: [0.31, 0.15], yaw: 1.34}
+  - {type: box, center: [38.89, -29.68], size: [0.3, 0.33], yaw: 1.14}
+  - {type: box, center: [53.12, 33.01], size: [0.27, 0.25], yaw: -1.35}
+  - {type: box, center: [6.93, -20.36], size: [0.11, 0.25], yaw: 0.01}
+  - {type: disc, center: [30.42, 25.78], radius: 0.07}
+  - {type: disc, center: [54.87, 24.71], radius: 0.14}
+  - {type: disc, center: [27.4, 24.13], radius: 0.06}
+  - {type: box, center: [20.62, -35.76], size: [0.12, 0.28], yaw: 0.3}
+  - {type: box, center: [46.18, -21.08], size: [0.27, 0.3], yaw: -0.81}
+  - {type: box, center: [-0.77, -15.5], size: [0.3, 0.29], yaw: -0.05}
+  - {type: disc, center: [57.76, -15.73], radius: 0.19}
+  - {type: box, center: [29.08, 27.13], size: [0.38, 0.29], yaw: -0.13}
+  - {type: disc, center: [47.78, -7.57], radius: 0.16}
+  - {type: box, center: [35.93, -31.12], size: [0.22, 0.39], yaw: 0.86}
+  - {type: disc, center: [35.34, 19.53], radius: 0.13}
+  - {type: box, center: [35.85, 7.98], size: [0.27, 0.32], yaw: 0.12}
+  - {type: box, center: [-3.72, 16.59], size: [0.16, 0.28], yaw: 0.84}
+  - {type: box, center: [-8.2, -5.13], size: [0.31, 0.35], yaw: -0.73}
+  - {type: box, center: [6.1, 11.02], size: [0.33, 0.29], yaw: 0.37}
+  - {type: box, center: [14.05, 34.93], size: [0.34, 0.32], yaw: -1.46}
+  - {type: box, center: [-8.59, -30.9], size: [0.39, 0.14], yaw: 0.76}
+  - {type: box, center: [53.24, 0.98], size: [0.25, 0.21], yaw: -1.21}
+  - {type: disc, center: [51.83, 38.01], radius: 0.05}
+  - {type: box, center: [-6.02, 11.75], size: [0.39, 0.22], yaw: 1.5}
+  - {type: disc, center: [44.94, 23.53], radius: 0.11}
+  - {type: disc, center: [56.34, -0.26], radius: 0.12}
+  - {type: disc, center: [1.71, -38.04], radius: 0.1}
+  - {type: box, center: [43.09, -29.52], size: [0.19, 0.32], yaw: -1.47}
+  - {type: box, center: [7.16, -22.9], size: [0.23, 0.38], yaw: 0.62}
+  - {type: box, center: [46.76, -1.69], size: [0.16, 0.36], yaw: 0.81}
+  - {type: box, center: [9.39, 4.78], size: [0.26, 0.19], yaw: -0.42}
+  - {type: disc, center: [19.44, 37.45], radius: 0.16}
+  - {type: disc, center: [58.91, -31], radius: 0.09}
+  - {type: disc, center: [-0.85, -28.82], radius: 0.19}
+  - {type: disc, center: [49.31, 25.36], radius: 0.12}
+  - {type: disc, center: [12.11, -7.09], radius: 0.05}
+  - {type: disc, center: [4.08, 13.1], radius: 0.18}
+  - {type: disc, center: [59.96, 4.59], radius: 0.15}
+  - {type: disc, center: [-3.48, 4.52], radius: 0.19}
+  - {type: box, center: [26.96, 14.39], size: [0.3, 0.18], yaw: 1.1}
+  - {type: disc, center: [18.17, 19.8], radius: 0.1}
+  - {type: box, center: [18.73, -9.27], size: [0.11, 0.11], yaw: -0.22}
+  - {type: box, center: [49.46, -3.58], size: [0.3, 0.39], yaw: 0.96}
+  - {type: box, center: [10.43, 26.18], size: [0.15, 0.11], yaw: -0.92}
+  - {type: box, center: [24.2, -24.74], size: [0.21, 0.3], yaw: 1.45}
+  - {type: disc, center: [44.53, -33], radius: 0.16}
+  - {type: box, center: [22.4, -19.77], size: [0.17, 0.32], yaw: -0.22}
+  - {type: disc, center: [59.24, 34.86], radius: 0.13}
+  - {type: disc, center: [21.46, 9.92], radius: 0.19}
+  - {type: disc, center: [-2.39, -38.75], radius: 0.09}
+  - {type: disc, center: [57.13, 22.11], radius: 0.05}
+  - {type: box, center: [26.11, -25.18], size: [0.24, 0.15], yaw: -0.56}
+  - {type: disc, center: [34.89, 19.34], radius: 0.08}
+  - {type: disc, center: [51.52, 31.67], radius: 0.11}
+  - {type: disc, center: [48.72, -25.03], radius: 0.05}
+  - {type: disc, center: [29.71, -7.45], radius: 0.15}
+  - {type: disc, center: [24.89, -36.33], radius: 0.12}
+  - {type: box, center: [54.19, 27.94], size: [0.28, 0.12], yaw: 0.16}
+  - {type: disc, center: [10.65, 28.41], radius: 0.19}
+  - {type: disc, center: [17.28, -26.14], radius: 0.17}
+  - {type: disc, center: [57.67, -9.75], radius: 0.11}
+  - {type: disc, center: [21.86, 2.96], radius: 0.08}
+  - {type: disc, center: [49.13, 5.98], radius: 0.11}
+  - {type: disc, center: [-4.72, 5.69], radius: 0.07}
+  - {type: box, center: [36.94, -25.48], size: [0.3, 0.27], yaw: 1.01}
+  - {type: box, center: [-0.3, -30.45], size: [0.21, 0.25], yaw: -0.54}
+  - {type: disc, center: [-4.88, -5.11], radius: 0.14}
+  - {type: disc, center: [21.21, -14.74], radius: 0.19}
+  - {type: disc, center: [32.52, 13.55], radius: 0.07}
+  - {type: box, center: [35.67, 2.13], size: [0.4, 0.21], yaw: 0.77}
+  - {type: disc, center: [8.74, 17.92], radius: 0.12}
+  - {type: disc, center: [18.53, -38.59], radius: 0.13}
+  - {type: disc, center: [45.55, -2.35], radius: 0.09}
+  - {type: box, center: [53.18, 22.61], size: [0.25, 0.37], yaw: -1.48}
+  - {type: disc, center: [42.97, -28.84], radius: 0.12}
+  - {type: disc, center: [20.83, -27.02], radius: 0.17}
+  - {type: disc, center: [25.53, -10.91], radius: 0.05}
+  - {type: disc, center: [32.69, -26.89], radius: 0.12}
+  - {type: disc, center: [17.82, 14.88], radius: 0.12}
+  - {type: disc, center: [11.28, -13.05], radius: 0.09}
+  - {type: box, center: [8.05, -6.46], size: [0.15, 0.27], yaw: -0.05}
+  - {type: box, center: [3.96, 18.85], size: [0.13, 0.35], yaw: 0.99}
+  - {type: box, center: [23.34, -17.78], size: [0.38, 0.32], yaw: -1.26}
+  - {type: disc, center: [-5.87, 17.19], radius: 0.08}
+  - {type: disc, center: [59.28, -7.17], radius: 0.2}
+  - {type: box, center: [5.53, -23.58], size: [0.16, 0.38], yaw: 1.22}
+  - {type: box, center: [5.72, 29.58], size: [0.25, 0.29], yaw: -1.36}
+  - {type: disc, center: [38.8, 19.13], radius: 0.07}
+  - {type: disc, center: [56.45, -14.63], radius: 0.16}
+  - {type: box, center: [16.65, -2.76], size: [0.34, 0.11], yaw: 0.63}
+  - {type: disc, center: [6.15, -30.57], radius: 0.17}
+  - {type: disc, center: [19.96, -1.76], radius: 0.12}
+  - {type: box, center: [22.78, -16.82], size: [0.12, 0.29], yaw: -1.11}
+  - {type: disc, center: [0.94, -13.79], radius: 0.18}
+  - {type: box, center: [10.13, 11.76], size: [0.19, 0.21], yaw: 1.34}
+  - {type: disc, center: [54.79, 18.08], radius: 0.12}
+  - {type: disc, center: [32.02, -12.32], radius: 0.16}
+  - {type: box, center: [54.64, -15.38], size: [0.35, 0.35], yaw: 1.43}
+  - {type: box, center: [22.25, 8.29], size: [0.37, 0.3], yaw: -0.62}
+  - {type: box, center: [20.92, 36.99], size: [0.39, 0.15], yaw: 1.08}
+  - {type: disc, center: [30.46, -33.84], radius: 0.13}
+  - {type: disc, center: [12.75, 38.84], radius: 0.09}
+  - {type: box, center: [50.12, 31.37], size: [0.23, 0.11], yaw: 0.57}
+  - {type: disc, center: [37.35, -37.88], radius: 0.06}
+  - {type: disc, center: [54.54, -31.62], radius: 0.1}
+  - {type: disc, center: [40.05, 39.1], radius: 0.07}
+  - {type: box, center: [7.81, 11.95], size: [0.39, 0.29], yaw: -0.57}
+  - {type: disc, center: [52.98, -28.47], radius: 0.16}
+  - {type: disc, center: [34.88, 34.51], radius: 0.1}
+  - {type: box, center: [57.02, -31.59], size: [0.37, 0.21], yaw: -0.88}
+  - {type: disc, center: [1.31, 12], radius: 0.07}
+  - {type: box, center: [13.94, -24.3], size: [0.2, 0.4], yaw: 1.33}
+  - {type: box, center: [21.72, 6.1], size: [0.31, 0.3], yaw: 0.22}
+  - {type: disc, center: [-7.15, -26.51], radius: 0.18}
+  - {type: disc, center: [21.63, -7.17], radius: 0.1}
+  - {type: disc, center: [-5.73, 18.84], radius: 0.12}
+  - {type: disc, center: [51.73, -6.59], radius: 0.13}
+  - {type: disc, center: [41.58, 3.32], radius: 0.07}
+  - {type: box, center: [3.94, 20.2], size: [0.31, 0.26], yaw: -0.03}
+  - {type: disc, center: [11.35, -35.65], radius: 0.17}
+  - {type: disc, center: [57.04, -30.11], radius: 0.15}
+  - {type: disc, center: [38.94, -15.41], radius: 0.08}
+  - {type: disc, center: [-0.16, -6.44], radius: 0.18}
+  - {type: box, center: [-4.29, -3.05], size: [0.3, 0.34], yaw: 0.68}
+  - {type: disc, center: [9.54, -12.95], radius: 0.13}
+  - {type: disc, center: [6.7, -21.04], radius: 0.09}
+  - {type: box, center: [33.21, -18.22], size: [0.18, 0.3], yaw: 1.18}
+  - {type: box, center: [29.76, -4.16], size: [0.3, 0.32], yaw: -0.33}
+  - {type: disc, center: [-9.04, -3.23], radius: 0.08}
+  - {type: box, center: [9.8, -4.69], size: [0.4, 0.11], yaw: -0.66}
+  - {type: box, center: [-1.83, -22.48], size: [0.29, 0.21], yaw: -0.81}
+  - {type: disc, center: [2.58, -35.04], radius: 0.14}
+  - {type: box, center: [1.02, 16.5], size: [0.34, 0.29], yaw: 0.44}
+  - {type: box, center: [-7.74, -25.76], size: [0.31, 0.13], yaw: 0.67}
+  - {type: disc, center: [-3.47, -12.3], radius: 0.15}
+  - {type: disc, center: [51.53, 7.32], radius: 0.17}
+  - {type: disc, center: [46.21, 31.32], radius: 0.06}
+  - {type: disc, center: [35.03, 23.52], radius: 0.09}
+  - {type: disc, center: [-8.4, 0.1], radius: 0.17}
+  - {type: box, center: [-8.1, -38.75], size: [0.28, 0.22], yaw: -1.15}
+  - {type: box, center: [-1.86, 6.71], size: [0.16, 0.31], yaw: -0.57}
+  - {type: disc, center: [44.29, -6.4], radius: 0.08}
+  - {type: box, center: [-8.89, 14.22], size: [0.23, 0.28], yaw: 0.63}
+  - {type: box, center: [-3.04, 3.62], size: [0.22, 0.39], yaw: 0.36}
+  - {type: disc, center: [6.28, -39.38], radius: 0.07}
+  - {type: box, center: [-9.84, 18.87], size: [0.24, 0.25], yaw: -1.13}
+  - {type: disc, center: [-3.44, 10.75], radius: 0.13}
+  - {type: box, center: [29.71, 15.1], size: [0.29, 0.27], yaw: 1.28}
+  - {type: box, center: [55.85, 38.25], size: [0.4, 0.27], yaw: 1.13}
+  - {type: box, center: [-1.09, -10.02], size: [0.3, 0.34], yaw: -0.7}
+  - {type: disc, center: [36.49, 14.94], radius: 0.17}
+  - {type: box, center: [30.63, -33.96], size: [0.37, 0.17], yaw: 0.48}
+  - {type: disc, center: [15.02, -4.31], radius: 0.16}
+  - {type: box, center: [47.64, -11.01], size: [0.13, 0.31], yaw: -1.22}
+  - {type: disc, center: [44.68, 35.49], radius: 0.16}
+  - {type: disc, center: [15.17, -27.71], radius: 0.12}
+  - {type: disc, center: [16.41, -10.07], radius: 0.18}
+  - {type: box, center: [53.94, -14.87], size: [0.37, 0.39], yaw: 0.29}
+  - {type: disc, center: [2.98, 39.14], radius: 0.15}
+  - {type: disc, center: [44.78, 7.55], radius: 0.17}
+  - {type: box, center: [53.38, 38.58], size: [0.37, 0.17], yaw: -0.73}
+  - {type: disc, center: [5.71, 19.13], radius: 0.18}
+  - {type: box, center: [47.72, 9.4], size: [0.22, 0.35], yaw: 1.09}
+  - {type: disc, center: [44.55, -10.66], radius: 0.19}
+  - {type: disc, center: [26.34, -30.54], radius: 0.16}
+  - {type: box, center: [45.73, 29.54], size: [0.32, 0.22], yaw: -0.73}
+  - {type: disc, center: [46.93, -24.14], radius: 0.11}
+  - {type: disc, center: [10.24, -20.36], radius: 0.07}
+  - {type: disc, center: [47.77, -23.55], radius: 0.14}
+  - {type: box, center: [6.44, -15], size: [0.12, 0.18], yaw: 0.71}
+  - {type: disc, center: [23.72, -2.56], radius: 0.06}
+  - {type: box, center: [18.06, -35.83], size: [0.35, 0.22], yaw: -0.58}
+  - {type: disc, center: [-0.05, 21.63], radius: 0.11}
+  - {type: disc, center: [-2, -7.63], radius: 0.06}
+  - {type: disc, center: [35.69, 2.83], radius: 0.06}
+  - {type: box, center: [7.37, -9.19], size: [0.29, 0.37], yaw: 1.09}
+  - {type: disc, center: [8.55, -36.38], radius: 0.17}
+  - {type: box, center: [25.02, 27.23], size: [0.21, 0.13], yaw: -1.44}
+  - {type: box, center: [33.4, 27.49], size: [0.17, 0.1], yaw: 0.22}
+  - {type: box, center: [-4.34, -1.24], size: [0.13, 0.37], yaw: -0.8}
+  - {type: box, center: [35.76, 9.98], size: [0.29, 0.34], yaw: -0.13}
+  - {type: box, center: [-5.99, -24.08], size: [0.37, 0.17], yaw: -1.42}
+  - {type: box, center: [5.96, 15.62], size: [0.37, 0.24], yaw: -0.89}
+  - {type: box, center: [17.52, -30.32], size: [0.27, 0.1], yaw: -1.38}
+  - {type: disc, center: [-2.7, 16.2], radius: 0.17}
+  - {type: box, center: [34.73, 27.68], size: [0.23, 0.23], yaw: 0.73}
+  - {type: disc, center: [7.9, -8.72], radius: 0.11}
+  - {type: disc, center: [34.11, 15.4], radius: 0.19}
+  - {type: box, center: [19.51, 37.25], size: [0.27, 0.37], yaw: -0.43}
+  - {type: disc, center: [-6.28, -6.22], radius: 0.15}
+  - {type: disc, center: [53.35, 26.39], radius: 0.13}
+  - {type: disc, center: [7.56, 8.13], radius: 0.2}
+  - {type: disc, center: [15.51, 5.12], radius: 0.19}
+  - {type: box, center: [1.04, -20.53], size: [0.19, 0.38], yaw: -1.36}
+  - {type: disc, center: [56.01, -5.42], radius: 0.12}
+  - {type: disc, center: [21.84, 24.47], radius: 0.19}
+  - {type: box, center: [19.22, -9.47], size: [0.3, 0.28], yaw: 0.39}
+  - {type: box, center: [1.12, -17.51], size: [0.14, 0.16], yaw: 0.71}
+  - {type: box, center: [8.72, 16.12], size: [0.29, 0.15], yaw: -0.26}
+  - {type: disc, center: [-4.7, -27.34], radius: 0.12}
+  - {type: disc, center: [15.35, -2.81], radius: 0.14}
+  - {type: disc, center: [-3.01, -10.27], radius: 0.1}
+  - {type: disc, center: [50.8, -10.99], radius: 0.05}
+  - {type: box, center: [7.57, 17.13], size: [0.1, 0.26], yaw: 0.75}
+  - {type: box, center: [37, -36.57], size: [0.29, 0.3], yaw: 0.09}
+  - {type: disc, center: [5.99, -14.06], radius: 0.17}
+  - {type: disc, center: [47.81, 9.82], radius: 0.16}
+  - {type: disc, center: [-0.47, -19.96], radius: 0.17}
+  - {type: disc, center: [0.09, 38.98], radius: 0.16}
+  - {type: box, center: [30.07, 10.67], size: [0.19, 0.38], yaw: 1.47}
+  - {type: disc, center: [42.14, 13.92], radius: 0.08}
+  - {type: disc, center: [-7.78, -10.5], radius: 0.11}
+  - {type: disc, center: [19.92, -31.94], radius: 0.16}
+  - {type: box, center: [-3.03, -19.17], size: [0.26, 0.38], yaw: 1.19}
+  - {type: disc, center: [14.88, -2.62], radius: 0.07}
+  - {type: box, center: [7.37, 35.3], size: [0.24, 0.19], yaw: -1.31}
+  - {type: box, center: [36.34, 14.75], size: [0.14, 0.18], yaw: -0.58}
+  - {type: disc, center: [16.65, -27.31], radius: 0.14}
+  - {type: disc, center: [20.84, -15.45], radius: 0.16}
+  - {type: disc, center: [10.29, 24.48], radius: 0.1}
+  - {type: box, center: [8.93, -19.84], size: [0.26, 0.14], yaw: 0.28}
+  - {type: box, center: [46.28, 12.3], size: [0.2, 0.33], yaw: -0.65}
+  - {type: box, center: [27.11, 7.91], size: [0.19, 0.35], yaw: 0.36}
+  - {type: box, center: [-1.04, -36.45], size: [0.33, 0.36], yaw: -1.05}
+  - {type: disc, center: [13.34, 38.87], radius: 0.06}
+  - {type: box, center: [29.08, -37.89], size: [0.12, 0.24], yaw: -0.27}
+  - {type: disc, center: [0.32, 35.38], radius: 0.06}
+  - {type: box, center: [-6.06, -18.12], size: [0.15, 0.2], yaw: 1.01}
+  - {type: box, center: [9.7, 18.33], size: [0.4, 0.32], yaw: -0.96}
+  - {type: box, center: [53.72, 14.78], size: [0.29, 0.39], yaw: 1.26}
+  - {type: disc, center: [43.9, -24.3], radius: 0.17}
+  - {type: disc, center: [25.43, -4.27], radius: 0.15}
+  - {type: box, center: [24.89, -16.24], size: [0.35, 0.23], yaw: 0.28}
+  - {type: disc, center: [24.54, -15.73], radius: 0.14}
+  - {type: box, center: [49.1, -8.9], size: [0.33, 0.2], yaw: -0.39}
+  - {type: disc, center: [14.99, -21.87], radius: 0.18}
+  - {type: box, center: [-5.6, -22.23], size: [0.32, 0.13], yaw: 1.22}
+  - {type: disc, center: [10.53, 23.33], radius: 0.12}
+  - {type: box, center: [-9.07, 35.45], size: [0.19, 0.32], yaw: -0.17}
+  - {type: box, center: [6.29, 28.98], size: [0.24, 0.19], yaw: -0.92}
+  - {type: disc, center: [35.5, -15.22], radius: 0.13}
+  - {type: disc, center: [-9.9, -15.71], radius: 0.11}
+  - {type: box, center: [16.6, -21.54], size: [0.25, 0.38], yaw: -0.9}
+  - {type: disc, center: [8.1, -28.28], radius: 0.18}
+  - {type: disc, center: [36.76, -16.05], radius: 0.1}
+  - {type: disc, center: [40.28, -15], radius: 0.08}
+  - {type: disc, center: [31.37, 34.07], radius: 0.12}
+  - {type: disc, center: [-1.25, -11.68], radius: 0.06}
+  - {type: box, center: [17.76, 2.2], size: [0.25, 0.12], yaw: 1.38}
+  - {type: box, center: [22.47, -35.59], size: [0.22, 0.23], yaw: 1.44}
+  - {type: box, center: [40.33, -37.01], size: [0.14, 0.36], yaw: 0.4}
+  - {type: disc, center: [22.01, -14.77], radius: 0.18}
+  - {type: disc, center: [10.03, -16.82], radius: 0.16}
+  - {type: disc, center: [43.43, -16.28], radius: 0.17}
+  - {type: box, center: [-6.8, -31.93], size: [0.38, 0.28], yaw: 1.24}
+  - {type: box, center: [55.87, 15.78], size: [0.31, 0.23], yaw: -0.65}
+  - {type: disc, center: [1.2, 20.09], radius: 0.13}
+  - {type: disc, center: [35.66, 33], radius: 0.17}
+  - {type: disc, center: [8.31, -27.06], radius: 0.12}
+  - {type: box, center: [13.47, -23.01], size: [0.33, 0.34], yaw: 1.32}
+  - {type: box, center: [9.58, -18.31], size: [0.18, 0.24], yaw: -0.63}
+  - {type: disc, center: [27.09, 31.13], radius: 0.07}
+  - {type: disc, center: [22.76, -34.78], radius: 0.09}
+  - {type: box, center: [26.21, 37.59], size: [0.13, 0.3], yaw: 1.16}
+  - {type: box, center: [19.89, -19.65], size: [0.35, 0.36], yaw: -0.9}
+  - {type: disc, center: [-0.04, -30.64], radius: 0.08}
+  - {type: box, center: [58.08, -26.74], size: [0.17, 0.28], yaw: 1.3}
+  - {type: box, center: [0.15, -6.87], size: [0.37, 0.34], yaw: -1.07}
+  - {type: box, center: [21.35, 33.15], size: [0.12, 0.29], yaw: 1.4}
+  - {type: disc, center: [15.69, 8.69], radius: 0.18}
+  - {type: box, center: [5.96, -16.89], size: [0.21, 0.29], yaw: -0.55}
+  - {type: disc, center: [16.92, -23.74], radius: 0.13}
+  - {type: box, center: [30.38, -25.54], size: [0.15, 0.32], yaw: -1.07}
+  - {type: disc, center: [25.95, 16.89], radius: 0.15}
+  - {type: disc, center: [44.75, 27.53], radius: 0.08}
+  - {type: disc, center: [4.63, -23.46], radius: 0.05}
+  - {type: disc, center: [57.58, 4.59], radius: 0.1}
+  - {type: disc, center: [16.36, -15.58], radius: 0.13}
+  - {type: box, center: [52.56, 24.52], size: [0.13, 0.15], yaw: 0.44}
+  - {type: disc, center: [3.35, -39.04], radius: 0.11}
+  - {type: disc, center: [-6.97, 22.87], radius: 0.15}
+  - {type: disc, center: [20.45, -25.43], radius: 0.19}
+  - {type: disc, center: [-8.29, -3.83], radius: 0.1}
+  - {type: disc, center: [51.29, 2.39], radius: 0.09}
+  - {type: disc, center: [10.07, -36.92], radius: 0.06}
+  - {type: disc, center: [-2.61, 21.92], radius: 0.12}
+  - {type: disc, center: [7.92, 21.71], radius: 0.14}
+  - {type: disc, center: [25.05, -17.26], radius: 0.13}
+  - {type: disc, center: [13.75, 25.35], radius: 0.18}
+  - {type: disc, center: [57.81, 30.04], radius: 0.14}
+  - {type: disc, center: [38.93, -39.3], radius: 0.12}
+  - {type: disc, center: [25.4, -38.36], radius: 0.11}
+  - {type: box, center: [44.82, -36.8], size: [0.13, 0.3], yaw: -0.98}
+  - {type: box, center: [-2.25, 17.6], size: [0.3, 0.14], yaw: -1.3}
+  - {type: disc, center: [50.29, -27.34], radius: 0.2}
+  - {type: box, center: [47.15, -18.93], size: [0.32, 0.19], yaw: -0.02}
+  - {type: disc, center: [16.05, -37.52], radius: 0.15}
+  - {type: disc, center: [-7.89, 2.49], radius: 0.12}
+  - {type: disc, center: [41.85, 29.91], radius: 0.06}
+  - {type: disc, center: [45.51, -8.43], radius: 0.13}
+  - {type: disc, center: [1.09, -31.85], radius: 0.11}
+  - {type: box, center: [29.44, -34.3], size: [0.27, 0.27], yaw: 1.21}
+  - {type: disc, center: [14.65, -29.31], radius: 0.15}
+  - {type: box, center: [-2.62, 6.38], size: [0.28, 0.15], yaw: -0.05}
+  - {type: box, center: [30.05, 5.18], size: [0.18, 0.38], yaw: 1.33}
+  - {type: disc, center: [0.08, 31.87], radius: 0.1}
+  - {type: disc, center: [10.2, 17.51], radius: 0.16}
+  - {type: disc, center: [8.72, -11.11], radius: 0.15}
+  - {type: disc, center: [51.86, 3], radius: 0.1}
+  - {type: box, center: [6.76, 15.79], size: [0.14, 0.17], yaw: 1.04}
+  - {type: disc, center: [15.9, -22.99], radius: 0.11}
+  - {type: disc, center: [49.17, 23.23], radius: 0.08}
+  - {type: disc, center: [16.88, -21.78], radius: 0.11}
+  - {type: box, center: [52.49, 2.7], size: [0.29, 0.13], yaw: 0.33}
+  - {type: disc, center: [54.65, 20.46], radius: 0.13}
+  - {type: disc, center: [30.6, 32.13], radius: 0.1}
+  - {type: disc, center: [16.07, -33.13], radius: 0.14}
+  - {type: disc, center: [-7.15, -10.23], radius: 0.17}
+  - {type: disc, center: [27.51, -9.4], radius: 0.16}
+  - {type: disc, center: [33.97, -32.9], radius: 0.09}
+  - {type: disc, center: [25.96, 34.3], radius: 0.09}
+  - {type: box, center: [27.29, -18.5], size: [0.13, 0.18], yaw: -1.09}
+  - {type: disc, center: [10.86, 2.81], radius: 0.08}
+  - {type: disc, center: [19.44, -9.43], radius: 0.06}
+  - {type: box, center: [56.95, 7.61], size: [0.3, 0.39], yaw: -1.15}
+  - {type: disc, center: [36.98, 13.45], radius: 0.14}
+  - {type: disc, center: [16.28, 14.84], radius: 0.18}
+  - {type: box, center: [49.82, 12.67], size: [0.13, 0.13], yaw: 0.87}
+  - {type: disc, center: [22.44, 32.34], radius: 0.08}
+  - {type: disc, center: [-6.43, 36.28], radius: 0.1}
+  - {type: box, center: [-5.92, 25.72], size: [0.31, 0.22], yaw: -0.83}
+  - {type: disc, center: [19.4, 4.19], radius: 0.1}
+  - {type: box, center: [1.74, -13.45], size: [0.35, 0.21], yaw: -0.5}
+  - {type: disc, center: [34.15, -32.58], radius: 0.11}
+  - {type: box, center: [39.95, -16.79], size: [0.31, 0.2], yaw: 0.49}
+  - {type: box, center: [39.09, -23.48], size: [0.1, 0.14], yaw: 0.73}
+  - {type: disc, center: [16.92, 4.95], radius: 0.09}
+  - {type: box, center: [6.65, -36.15], size: [0.16, 0.18], yaw: 1.45}
+  - {type: box, center: [53.6, -25.36], size: [0.3, 0.26], yaw: -0.46}
+  - {type: disc, center: [57.07, 5.8], radius: 0.14}
+  - {type: box, center: [58.52, -15.78], size: [0.34, 0.37], yaw: 0.91}
+  - {type: box, center: [50.29, 37.44], size: [0.31, 0.17], yaw: 0.76}
+  - {type: disc, center: [30.02, -16.42], radius: 0.05}
+  - {type: disc, center: [51.07, -7.15], radius: 0.2}
+  - {type: box, center: [-7.54, 38.79], size: [0.29, 0.37], yaw: -1.22}
+  - {type: box, center: [-7.01, 33.04], size: [0.26, 0.27], yaw: 0.13}
+  - {type: disc, center: [44.21, -38.02], radius: 0.06}
+  - {type: box, center: [40.63, -37.49], size: [0.37, 0.37], yaw: -0.81}
+  - {type: disc, center: [48.93, 13.92], radius: 0.18}
+  - {type: box, center: [46.89, -9.4], size: [0.21, 0.26], yaw: -0.72}
+  - {type: disc, center: [20.92, -21.2], radius: 0.18}
+  - {type: disc, center: [36.09, 15.73], radius: 0.12}
+  - {type: disc, center: [17.29, -22.92], radius: 0.09}
+  - {type: box, center: [-2.19, -22.77], size: [0.26, 0.17], yaw: 0.17}
+  - {type: box, center: [7.16, -17.99], size: [0.23, 0.27], yaw: 0.97}
+  - {type: disc, center: [25.2, 5.59], radius: 0.12}
+  - {type: box, center: [36.72, 29.82], size: [0.18, 0.17], yaw: 0.94}
+  - {type: disc, center: [43.73, 3.97], radius: 0.12}
+  - {type: disc, center: [27.93, 6.64], radius: 0.13}
+  - {type: box, center: [-5.23, -0.58], size: [0.39, 0.25], yaw: -1.19}
+  - {type: disc, center: [40.97, -3.58], radius: 0.09}
+  - {type: box, center: [2.17, -23.77], size: [0.32, 0.35], yaw: -1.06}
+  - {type: box, center: [39.49, -33.83], size: [0.1, 0.36], yaw: 1.05}
+  - {type: disc, center: [21.71, 3.81], radius: 0.07}
+  - {type: box, center: [24.48, 15.36], size: [0.4, 0.12], yaw: -1.25}
+  - {type: box, center: [25.96, -19.71], size: [0.1, 0.4], yaw: -0.84}
+  - {type: box, center: [47.62, 15.1], size: [0.23, 0.28], yaw: -0.07}
+  - {type: box, center: [51.6, -2.67], size: [0.16, 0.36], yaw: 0.61}
+  - {type: disc, center: [54.69, -11.91], radius: 0.19}
+  - {type: disc, center: [59.63, 10.91], radius: 0.1}
+  - {type: box, center: [17.32, 36.13], size: [0.25, 0.3], yaw: -0.16}
+  - {type: disc, center: [37.17, 25.23], radius: 0.17}
+  - {type: disc, center: [22.24, -9.89], radius: 0.12}
+  - {type: disc, center: [31.4, 21.4], radius: 0.18}
+  - {type: box, center: [42.02, 31.39], size: [0.11, 0.26], yaw: -1.12}
+  - {type: box, center: [8.25, -4.06], size: [0.24, 0.34], yaw: -0.83}
+  - {type: box, center: [22.35, 22.53], size: [0.32, 0.39], yaw: 0.26}
+  - {type: box, center: [3.34, 26.21], size: [0.34, 0.33], yaw: 1.42}
+  - {type: disc, center: [3.57, 37.65], radius: 0.06}
+  - {type: box, center: [0.59, 24.86], size: [0.16, 0.23], yaw: 1.07}
+  - {type: box, center: [-5.09, 23.19], size: [0.34, 0.28], yaw: 0.42}
+  - {type: disc, center: [3.73, 30.06], radius: 0.17}
+  - {type: disc, center: [56.79, -28.5], radius: 0.1}
+  - {type: box, center: [39.56, -19.56], size: [0.4, 0.21], yaw: 0.3}
+  - {type: box, center: [-5.33, 24.46], size: [0.29, 0.24], yaw: -0.35}
+  - {type: disc, center: [41.59, -19.82], radius: 0.07}
+  - {type: disc, center: [30.71, 34.55], radius: 0.07}
+  - {type: box, center: [5.28, 22.02], size: [0.24, 0.38], yaw: -1.08}
+  - {type: disc, center: [8.08, -19.75], radius: 0.12}
+  - {type: box, center: [0.98, 19.89], size: [0.25, 0.37], yaw: 0.68}
+  - {type: disc, center: [35.76, 12.14], radius: 0.07}
+  - {type: box, center: [24.02, -25.69], size: [0.26, 0.24], yaw: 0.15}
+  - {type: disc, center: [36.38, 6.72], radius: 0.14}
+  - {type: box, center: [-6.53, 25.22], size: [0.27, 0.17], yaw: -0.24}
+  - {type: box, center: [-2.83, -13.55], size: [0.13, 0.33], yaw: 0.62}
+  - {type: disc, center: [30.57, -39.43], radius: 0.16}
+  - {type: box, center: [30.17, 28.24], size: [0.38, 0.15], yaw: 0.66}
+  - {type: box, center: [28.34, 8], size: [0.33, 0.11], yaw: 1.27}
+  - {type: box, center: [17.53, 8.78], size: [0.14, 0.34], yaw: 0.78}
+  - {type: disc, center: [13.2, 15.89], radius: 0.06}
+  - {type: box, center: [5.58, -27.71], size: [0.19, 0.13], yaw: 1.12}
+  - {type: disc, center: [35.98, -37.85], radius: 0.09}
+  - {type: box, center: [27.9, -3.83], size: [0.1, 0.36], yaw: 1.08}
+  - {type: disc, center: [54.59, -30.34], radius: 0.14}
+  - {type: box, center: [54.46, -16.99], size: [0.27, 0.22], yaw: 0.72}
+  - {type: disc, center: [-0.17, -27.92], radius: 0.06}
+  - {type: disc, center: [40.79, -19.97], radius: 0.14}
+  - {type: box, center: [9.83, 8.52], size: [0.2, 0.24], yaw: -0.19}
+  - {type: disc, center: [54.15, 32.41], radius: 0.11}
+  - {type: disc, center: [47.6, -1.67], radius: 0.1}
+  - {type: disc, center: [26.39, -14.85], radius: 0.16}
+  - {type: disc, center: [43.65, 22.19], radius: 0.12}
+  - {type: disc, center: [11.26, -37.89], radius: 0.11}
+  - {type: box, center: [14.1, 14.12], size: [0.17, 0.25], yaw: -0.93}
+  - {type: disc, center: [2.31, 33.96], radius: 0.09}
+  - {type: disc, center: [43.14, -36.12], radius: 0.07}
+  - {type: disc, center: [9.94, -25.75], radius: 0.1}
+  - {type: disc, center: [20.69, 21.84], radius: 0.07}
+  - {type: disc, center: [23.16, 10.23], radius: 0.08}
+  - {type: disc, center: [20.57, -35.25], radius: 0.17}
+  - {type: box, center: [45.51, 24.42], size: [0.25, 0.13], yaw: -1.26}
+  - {type: disc, center: [52.6, -11.39], radius: 0.19}
+  - {type: disc, center: [21.3, 16.19], radius: 0.1}
+  - {type: disc, center: [21.75, 25.46], radius: 0.2}
+  - {type: disc, center: [59.72, -29.59], radius: 0.06}
+  - {type: disc, center: [0.17, 38.97], radius: 0.05}
+  - {type: disc, center: [22.79, 29.67], radius: 0.16}
+  - {type: disc, center: [57.04, -36.25], radius: 0.12}
+  - {type: disc, center: [20.08, -35.59], radius: 0.14}
+  - {type: box, center: [21.72, -32.51], size: [0.37, 0.21], yaw: 1.01}
+  - {type: disc, center: [0.55, 30.18], radius: 0.07}
+  - {type: disc, center: [23.32, 8.96], radius: 0.12}
+  - {type: box, center: [7.22, -15.78], size: [0.26, 0.27], yaw: -1.07}
+  - {type: box, center: [43.64, 12.25], size: [0.1, 0.31], yaw: -0.2}
+  - {type: box, center: [47.47, 23.45], size: [0.29, 0.37], yaw: 0.1}
+  - {type: disc, center: [36.55, 31.79], radius: 0.12}
+  - {type: disc, center: [8.04, -11.23], radius: 0.16}
+  - {type: box, center: [44.18, 16.45], size: [0.19, 0.4], yaw: -0.54}
+  - {type: disc, center: [37.39, 19.54], radius: 0.2}
+  - {type: disc, center: [56.65, 36.13], radius: 0.14}
+  - {type: disc, center: [54.79, 30.96], radius: 0.07}
+  - {type: disc, center: [13, 13.61], radius: 0.17}
+  - {type: disc, center: [57.76, -8.98], radius: 0.09}
+  - {type: box, center: [56.59, -17.72], size: [0.33, 0.38], yaw: -1.32}
+  - {type: disc, center: [26.19, 5.7], radius: 0.09}
+  - {type: disc, center: [58.7, -29.36], radius: 0.1}
+  - {type: disc, center: [26.12, -3.32], radius: 0.08}
+  - {type: disc, center: [14.64, 3.69], radius: 0.14}
+  - {type: box, center: [52.31, -23.34], size: [0.2, 0.26], yaw: -0.16}
+  - {type: disc, center: [55.8, 6.59], radius: 0.08}
+  - {type: disc, center: [58.3, -24.38], radius: 0.08}
+  - {type: disc, center: [47.77, -5.95], radius: 0.12}
+  - {type: disc, center: [41.66, 14.57], radius: 0.17}
+  - {type: disc, center: [34.2, 35.06], radius: 0.09}
+  - {type: disc, center: [54.27, 15.15], radius: 0.15}
+  - {type: disc, center: [53.65, 24.8], radius: 0.06}
+  - {type: box, center: [16.62, -20.82], size: [0.12, 0.32], yaw: 1.47}
+  - {type: box, center: [59.02, -5.4], size: [0.38, 0.14], yaw: -0.97}
+  - {type: box, center: [33.11, 38.22], size: [0.14, 0.21], yaw: -0.05}
+  - {type: disc, center: [39.54, -7.37], radius: 0.07}
+  - {type: disc, center: [9.85, 3.35], radius: 0.15}
+  - {type: box, center: [-2.56, -37.72], size: [0.2, 0.25], yaw: -0.39}
+  - {type: disc, center: [-1.85, 21.71], radius: 0.12}
+  - {type: box, center: [1.11, 8.52], size: [0.19, 0.31], yaw: -0.41}
+  - {type: box, center: [9.34, -36.77], size: [0.32, 0.27], yaw: -1}
+  - {type: box, center: [7.1, 16.89], size: [0.34, 0.15], yaw: -1.06}
+  - {type: disc, center: [9.3, 9.74], radius: 0.2}
+  - {type: box, center: [43.71, 22.71], size: [0.16, 0.37], yaw: -0.7}
+  - {type: box, center: [43.31, 30.33], size: [0.33, 0.25], yaw: 0.2}
+  - {type: disc, center: [23.52, 18.38], radius: 0.16}
+  - {type: box, center: [28.51, 14.04], size: [0.28, 0.22], yaw: -1.2}
+  - {type: box, center: [22.02, -10.76], size: [0.37, 0.25], yaw: 0.59}
+  - {type: disc, center: [19.14, 14.16], radius: 0.07}
+  - {type: disc, center: [55.49, -35.6], radius: 0.11}
+  - {type: disc, center: [28.26, -25.37], radius: 0.13}
+  - {type: box, center: [24.56, -6.31], size: [0.25, 0.26], yaw: -1.29}
+  - {type: disc, center: [17.5, 2.06], radius: 0.13}
+  - {type: disc, center: [36.12, -24.26], radius: 0.18}
+  - {type: disc, center: [16.74, 19.35], radius: 0.18}
+  - {type: box, center: [13.48, -13.27], size: [0.25, 0.13], yaw: -1.06}
+  - {type: disc, center: [22.04, -28.28], radius: 0.11}
+  - {type: disc, center: [34.13, -18.92], radius: 0.17}
+  - {type: box, center: [50.23, -17.08], size: [0.39, 0.34], yaw: 0.8}
+  - {type: disc, center: [44.53, -25.76], radius: 0.11}
+  - {type: box, center: [55.99, -35.59], size: [0.25, 0.23], yaw: 0.97}
+  - {type: disc, center: [-4.19, 20.07], radius: 0.12}
+  - {type: box, center: [26.9, -15.04], size: [0.2, 0.38], yaw: -0.04}
+  - {type: box, center: [2.58, -8.02], size: [0.15, 0.2], yaw: -0.28}
+  - {type: disc, center: [54.81, 9.51], radius: 0.11}
+  - {type: disc, center: [54.51, -26.06], radius: 0.15}
+  - {type: disc, center: [39.01, -15.48], radius: 0.17}
+  - {type: box, center: [-4.94, -11.28], size: [0.36, 0.18], yaw: -1.37}
+  - {type: box, center: [58.29, 13.21], size: [0.29, 0.18], yaw: 0.25}
+  - {type: box, center: [58.33, -26.23], size: [0.15, 0.2], yaw: -1.39}
+  - {type: disc, center: [54.64, -6.17], radius: 0.18}
+  - {type: box, center: [39.14, -16.15], size: [0.39, 0.25], yaw: -0.48}
+  - {type: box, center: [17.85, -35.5], size: [0.22, 0.11], yaw: -0.48}
+  - {type: disc, center: [43.72, -32.58], radius: 0.08}
+  - {type: box, center: [22.56, -34.35], size: [0.15, 0.2], yaw: -0.77}
+  - {type: disc, center: [57.95, -2.12], radius: 0.12}
+  - {type: box, center: [4.74, -29.56], size: [0.17, 0.18], yaw: -0.02}
+  - {type: box, center: [1.05, 21.36], size: [0.12, 0.26], yaw: 0.54}
+  - {type: disc, center: [47.87, 19.61], radius: 0.1}
+  - {type: box, center: [20.02, -12.65], size: [0.26, 0.38], yaw: 0.29}
+  - {type: disc, center: [32.67, -9.23], radius: 0.13}
+  - {type: box, center: [30.82, -29.64], size: [0.17, 0.33], yaw: -0.78}
+  - {type: disc, center: [12.52, 30.69], radius: 0.06}
+  - {type: box, center: [59.4, 36.22], size: [0.32, 0.34], yaw: 0.89}
+  - {type: disc, center: [22.46, -5.4], radius: 0.08}
+  - {type: box, center: [14.72, -4.15], size: [0.37, 0.4], yaw: 0.75}
+  - {type: disc, center: [54.82, -9.25], radius: 0.09}
+  - {type: disc, center: [22.54, -24.83], radius: 0.1}
+  - {type: disc, center: [48.77, -39.26], radius: 0.13}
+  - {type: disc, center: [46.24, 25.15], radius: 0.1}
+  - {type: box, center: [46.51, -16.69], size: [0.18, 0.38], yaw: 1.26}
+  - {type: box, center: [-3.03, 33.5], size: [0.29, 0.32], yaw: 0.77}
+  - {type: disc, center: [4.18, -37.39], radius: 0.18}
+  - {type: disc, center: [0.47, 15.71], radius: 0.11}
+  - {type: disc, center: [33.26, -39.45], radius: 0.13}
+  - {type: disc, center: [30.29, 30.09], radius: 0.06}
+  - {type: box, center: [30.63, 28.77], size: [0.21, 0.25], yaw: 1.3}
+  - {type: disc, center: [6.95, -31.84], radius: 0.11}
+  - {type: disc, center: [59.37, 1.54], radius: 0.12}
+  - {type: disc, center: [8.85, 30.33], radius: 0.11}
+  - {type: disc, center: [21.94, 3.38], radius: 0.08}
+  - {type: disc, center: [-8.68, -1.75], radius: 0.16}
+  - {type: disc, center: [18.5, 38.69], radius: 0.09}
+  - {type: box, center: [42.24, -39.63], size: [0.18, 0.38], yaw: 0}
+  - {type: disc, center: [22, 9.47], radius: 0.11}
+  - {type: disc, center: [6.14, 33.17], radius: 0.2}
+  - {type: disc, center: [-4.51, -1.54], radius: 0.16}
+  - {type: disc, center: [17.12, -17.78], radius: 0.16}
+  - {type: box, center: [25.44, -23.21], size: [0.22, 0.33], yaw: 1.09}
+  - {type: disc, center: [49.12, 34.6], radius: 0.07}
+  - {type: disc, center: [-2.86, 25.69], radius: 0.11}
+  - {type: box, center: [-6.39, -6.86], size: [0.25, 0.17], yaw: 0.43}
+  - {type: disc, center: [-8.34, -3.04], radius: 0.11}
+  - {type: disc, center: [30.55, -1.68], radius: 0.17}
+  - {type: disc, center: [-7.58, -2.37], radius: 0.11}
+  - {type: disc, center: [43.16, -11.32], radius: 0.06}
+  - {type: disc, center: [-9.04, -34.41], radius: 0.11}
+  - {type: disc, center: [-4.8, 8.1], radius: 0.09}
+  - {type: disc, center: [25.65, -13.03], radius: 0.07}
+  - {type: box, center: [50.98, 20.17], size: [0.36, 0.17], yaw: -0.02}
+  - {type: disc, center: [53.76, 27.36], radius: 0.15}
+  - {type: disc, center: [47.15, -2.65], radius: 0.2}
+  - {type: disc, center: [14.38, -14.02], radius: 0.07}
+  - {type: disc, center: [-0.09, -29.31], radius: 0.09}
+  - {type: box, center: [12.79, -2.72], size: [0.16, 0.29], yaw: -0.95}
+  - {type: box, center: [53.27, -18.8], size: [0.28, 0.14], yaw: -0.53}
+  - {type: box, center: [46.79, -19.92], size: [0.26, 0.35], yaw: -0.49}
+  - {type: disc, center: [39.65, -3.37], radius: 0.16}
+  - {type: disc, center: [32.72, -27.5], radius: 0.09}
+  - {type: box, center: [-5.7, -16.21], size: [0.29, 0.25], yaw: 1.42}
+  - {type: disc, center: [-0.24, 25.94], radius: 0.18}
+  - {type: disc, center: [26.88, -7.87], radius: 0.19}
+  - {type: disc, center: [42.18, 27.28], radius: 0.09}
+  - {type: disc, center: [47.84, -10.98], radius: 0.1}
+  - {type: disc, center: [52.36, 7.35], radius: 0.08}
+  - {type: disc, center: [0.45, -39.21], radius: 0.16}
+  - {type: disc, center: [21.78, -32.78], radius: 0.19}
+  - {type: disc, center: [59.92, -9.61], radius: 0.08}
+  - {type: disc, center: [18.02, 27.62], radius: 0.05}
+  - {type: disc, center: [6.4, -10.35], radius: 0.17}
+  - {type: disc, center: [-9.05, 14.49], radius: 0.16}
+  - {type: disc, center: [12.65, 25.39], radius: 0.18}
+  - {type: disc, center: [3.36, 39.09], radius: 0.19}
+  - {type: disc, center: [56.74, -0.69], radius: 0.1}
+  - {type: box, center: [48.42, -36.69], size: [0.16, 0.27], yaw: -0.04}
+  - {type: disc, center: [37.85, -39.46], radius: 0.12}
+  - {type: disc, center: [41.45, -34.23], radius: 0.09}
+  - {type: box, center: [32.34, 23.15], size: [0.38, 0.33], yaw: -0.61}
+  - {type: disc, center: [49.22, 14.69], radius: 0.19}
+  - {type: disc, center: [37.25, -37.28], radius: 0.06}
+  - {type: box, center: [6.42, -23.57], size: [0.33, 0.14], yaw: -0.88}
+  - {type: disc, center: [50.27, 13.92], radius: 0.07}
+  - {type: disc, center: [8.87, -8.22], radius: 0.08}
+  - {type: disc, center: [-9.44, 19.47], radius: 0.19}
+  - {type: box, center: [0.49, -25.28], size: [0.18, 0.28], yaw: -1.03}
+  - {type: disc, center: [14.4, 27.71], radius: 0.11}
+  - {type: box, center: [40.71, -35.5], size: [0.39, 0.32], yaw: 0.48}
+  - {type: box, center: [-6.63, -16.3], size: [0.22, 0.1], yaw: -1.29}
+  - {type: box, center: [-2.57, -3.41], size: [0.2, 0.25], yaw: 0.65}
+  - {type: box, center: [2.67, 29.33], size: [0.21, 0.13], yaw: 0.39}
+  - {type: box, center: [43.26, 13.19], size: [0.38, 0.37], yaw: 1.48}
+  - {type: disc, center: [57.39, -8.79], radius: 0.14}
+  - {type: disc, center: [-8.47, -33.74], radius: 0.06}
+  - {type: disc, center: [13.4, -15.91], radius: 0.12}
+  - {type: disc, center: [-4.08, -26.49], radius: 0.09}
+  - {type: box, center: [5.19, 26.31], size: [0.26, 0.33], yaw: 0.64}
+  - {type: disc, center: [51.97, 30.99], radius: 0.1}
+  - {type: box, center: [53.85, 22.12], size: [0.27, 0.31], yaw: -1}
+  - {type: box, center: [-8.26, -0.99], size: [0.11, 0.33], yaw: -0.09}
+  - {type: box, center: [20.79, -31.95], size: [0.2, 0.25], yaw: 1.23}
+  - {type: disc, center: [41.34, -29.42], radius: 0.18}
+  - {type: disc, center: [13.76, 28.18], radius: 0.17}
+  - {type: box, center: [32.19, 23.78], size: [0.37, 0.18], yaw: 1.07}
+  - {type: disc, center: [11.27, 15.56], radius: 0.17}
+  - {type: disc, center: [28.02, 4.59], radius: 0.12}
+  - {type: box, center: [26.41, -9.61], size: [0.39, 0.17], yaw: 0.52}
+  - {type: disc, center: [55.68, 17.56], radius: 0.12}
+  - {type: disc, center: [39.55, 5.27], radius: 0.19}
+  - {type: disc, center: [39.54, -31.19], radius: 0.05}
+  - {type: disc, center: [10.92, -38.47], radius: 0.13}
+  - {type: disc, center: [39.07, -23.22], radius: 0.2}
+  - {type: box, center: [37.2, 16.48], size: [0.27, 0.11], yaw: -1.02}
+  - {type: disc, center: [15.01, -23.72], radius: 0.14}
+  - {type: box, center: [42.98, 17.54], size: [0.13, 0.18], yaw: 0.34}
+  - {type: box, center: [27.62, 38.58], size: [0.27, 0.14], yaw: -0.44}
+  - {type: disc, center: [21.4, -14.32], radius: 0.07}
+  - {type: box, center: [54.16, 20.24], size: [0.24, 0.2], yaw: 0.23}
+  - {type: box, center: [12.3, 13.94], size: [0.13, 0.27], yaw: -0.74}
+  - {type: disc, center: [29.59, 7.75], radius: 0.13}
+  - {type: disc, center: [0.8, -14.74], radius: 0.07}
+  - {type: box, center: [40.86, -32.53], size: [0.16, 0.13], yaw: -0.74}
+  - {type: disc, center: [17.53, 27.31], radius: 0.19}
+  - {type: disc, center: [51.23, 16.89], radius: 0.12}
+  - {type: disc, center: [39.33, 31.46], radius: 0.12}
+  - {type: disc, center: [-7.82, 21.74], radius: 0.07}
+  - {type: disc, center: [33.56, 38.58], radius: 0.11}
+  - {type: box, center: [17.6, 12.16], size: [0.17, 0.21], yaw: -0.47}
+  - {type: disc, center: [28.46, 33.13], radius: 0.18}
+  - {type: box, center: [0.25, 19.9], size: [0.22, 0.27], yaw: -1}
+  - {type: disc, center: [27.25, 3.99], radius: 0.09}
+  - {type: disc, center: [55.32, 22.03], radius: 0.16}
+  - {type: box, center: [48.06, -37.86], size: [0.28, 0.28], yaw: -1.36}
+  - {type: box, center: [50.07, -36.79], size: [0.17, 0.39], yaw: 1.09}
+  - {type: disc, center: [18.79, 33.56], radius: 0.13}
+  - {type: box, center: [16.3, -30.63], size: [0.18, 0.27], yaw: 0.64}
+  - {type: disc, center: [-1.96, -5.1], radius: 0.17}
+  - {type: box, center: [27.73, 25.75], size: [0.29, 0.28], yaw: -0.41}
+  - {type: disc, center: [44.97, 14.64], radius: 0.06}
+  - {type: box, center: [47.56, 23.68], size: [0.18, 0.15], yaw: 0.48}
+  - {type: disc, center: [46.38, 35.91], radius: 0.09}
+  - {type: disc, center: [40.61, 3.06], radius: 0.09}
+  - {type: box, center: [53.04, -7.66], size: [0.28, 0.28], yaw: 0.58}
+  - {type: box, center: [35.39, 30.21], size: [0.28, 0.36], yaw: -0.62}
+  - {type: disc, center: [51.15, -39.85], radius: 0.08}
+  - {type: disc, center: [53.48, 11.7], radius: 0.2}
+  - {type: disc, center: [40.56, 30.37], radius: 0.15}
+  - {type: disc, center: [51.63, 33.31], radius: 0.12}
+  - {type: box, center: [6.14, 39.43], size: [0.18, 0.11], yaw: 0.28}
+  - {type: disc, center: [57.23, -27.45], radius: 0.08}
+  - {type: disc, center: [17.89, 7.96], radius: 0.13}
+  - {type: box, center: [44.5, 17.87], size: [0.11, 0.3], yaw: 0.62}
+  - {type: box, center: [27.12, -30.02], size: [0.39, 0.37], yaw: -0.12}
+  - {type: box, center: [37.58, 12.86], size: [0.35, 0.37], yaw: -0.51}
+  - {type: box, center: [21.49, -19.66], size: [0.12, 0.13], yaw: -1.46}
+  - {type: disc, center: [54.13, -39.72], radius: 0.17}
+  - {type: disc, center: [51.09, 17.57], radius: 0.13}
+  - {type: disc, center: [41.18, -22.74], radius: 0.18}
+  - {type: disc, center: [35.71, -36.05], radius: 0.06}
+  - {type: box, center: [40.4, 26.83], size: [0.3, 0.16], yaw: -0.24}
+  - {type: box, center: [58.19, 32.31], size: [0.2, 0.15], yaw: -0.01}
+  - {type: box, center: [47.94, 26.41], size: [0.18, 0.34], yaw: 1.21}
+  - {type: disc, center: [27.21, -2.31], radius: 0.19}
+  - {type: disc, center: [22.85, -7.05], radius: 0.05}
+  - {type: disc, center: [6.87, -16.9], radius: 0.19}
+  - {type: disc, center: [-3.18, -13.58], radius: 0.11}
+  - {type: disc, center: [42.04, 27.63], radius: 0.14}
+  - {type: disc, center: [32.99, -27.68], radius: 0.1}
+  - {type: disc, center: [25.03, 28.44], radius: 0.12}
+  - {type: disc, center: [-4.05, -5.27], radius: 0.11}
+  - {type: disc, center: [44.34, -3.84], radius: 0.2}
+  - {type: box, center: [6.66, -10.89], size: [0.27, 0.22], yaw: -1.19}
+  - {type: disc, center: [19.41, -34.12], radius: 0.1}
+  - {type: box, center: [32.34, -12.88], size: [0.14, 0.31], yaw: -1.32}
+  - {type: disc, center: [-6.81, -14.18], radius: 0.13}
+  - {type: disc, center: [37.54, -23.08], radius: 0.13}
+  - {type: box, center: [46.47, 6.87], size: [0.1, 0.28], yaw: 1.15}
+  - {type: box, center: [35.1, -12.21], size: [0.22, 0.11], yaw: -0.22}
+  - {type: disc, center: [-4, 0.21], radius: 0.18}
+  - {type: disc, center: [44.14, 27.49], radius: 0.14}
+  - {type: box, center: [22.76, -28.45], size: [0.17, 0.29], yaw: -1.16}
+  - {type: disc, center: [1.14, 29.6], radius: 0.19}
+  - {type: box, center: [26, 3.32], size: [0.28, 0.23], yaw: -1.3}
+  - {type: disc, center: [39.5, 9.34], radius: 0.08}
+  - {type: box, center: [51.68, 10.44], size: [0.23, 0.39], yaw: -0.58}
+  - {type: box, center: [20.37, 34.28], size: [0.25, 0.37], yaw: -0.47}
+  - {type: disc, center: [25.01, 27.2], radius: 0.11}
+  - {type: box, center: [-4.2, 18.15], size: [0.28, 0.13], yaw: -0.66}
+  - {type: box, center: [43.2, 36.08], size: [0.18, 0.35], yaw: 0.83}
+  - {type: disc, center: [-1.64, -30.03], radius: 0.16}
+  - {type: disc, center: [27.7, -39.79], radius: 0.09}
+  - {type: disc, center: [21.4, -14.05], radius: 0.1}
+  - {type: disc, center: [14.89, -36.82], radius: 0.18}
+  - {type: disc, center: [-5.19, 7.68], radius: 0.14}
+  - {type: box, center: [46.61, -29.65], size: [0.29, 0.32], yaw: 0.12}
+  - {type: disc, center: [46.49, 28.75], radius: 0.2}
+  - {type: disc, center: [43.37, 14.69], radius: 0.18}
+  - {type: disc, center: [17.69, -10.48], radius: 0.15}
+  - {type: disc, center: [-9.01, -7.94], radius: 0.2}
+  - {type: disc, center: [-4.25, -24.83], radius: 0.13}
+  - {type: disc, center: [6.15, -2.47], radius: 0.15}
+  - {type: disc, center: [29.54, -15.79], radius: 0.13}
+  - {type: box, center: [-0.88, 1.43], size: [0.36, 0.14], yaw: 0.16}
+  - {type: box, center: [41.63, 22.77], size: [0.28, 0.27], yaw: -0.07}
+  - {type: box, center: [54.24, 34.78], size: [0.16, 0.16], yaw: 1.11}
+  - {type: box, center: [51.43, -36.87], size: [0.22, 0.14], yaw: 0.16}
+  - {type: box, center: [22.41, 20.71], size: [0.34, 0.17], yaw: 0.86}
+  - {type: disc, center: [16.83, 29.04], radius: 0.07}
+  - {type: box, center: [50.79, 30.88], size: [0.37, 0.32], yaw: -0.58}
+  - {type: box, center: [35.74, -19.55], size: [0.2, 0.39], yaw: 0.95}
+  - {type: box, center: [41.29, -8.97], size: [0.13, 0.12], yaw: -0.96}
+  - {type: box, center: [46.35, -25.68], size: [0.25, 0.1], yaw: -0.35}
+  - {type: disc, center: [19.16, 36.06], radius: 0.15}
+  - {type: box, center: [25.75, -23.63], size: [0.11, 0.18], yaw: -1.41}
+  - {type: disc, center: [28.01, 38.14], radius: 0.15}
+  - {type: disc, center: [48.81, 34.93], radius: 0.1}
+  - {type: box, center: [37.03, 32.11], size: [0.19, 0.3], yaw: 1.3}
+  - {type: disc, center: [43.43, -39.21], radius: 0.13}
+  - {type: disc, center: [16.12, -24.42], radius: 0.18}
+  - {type: box, center: [1.55, 15.24], size: [0.22, 0.3], yaw: -1.5}
+  - {type: disc, center: [12.22, -8.78], radius: 0.08}
+  - {type: disc, center: [28.82, 10.61], radius: 0.16}
+  - {type: disc, center: [22.75, -11.97], radius: 0.18}
+  - {type: box, center: [-7.94, 20.81], size: [0.2, 0.22], yaw: -0.83}
+  - {type: box, center: [10.98, -35.85], size: [0.21, 0.19], yaw: -0.76}
+  - {type: disc, center: [31.03, 27.22], radius: 0.1}
+  - {type: disc, center: [27.34, -23.26], radius: 0.18}
+  - {type: box, center: [45.53, -28.23], size: [0.32, 0.4], yaw: -0.36}
+  - {type: disc, center: [46.37, -28.36], radius: 0.11}
+  - {type: disc, center: [40.66, 8.28], radius: 0.1}
+  - {type: disc, center: [28.5, -9.67], radius: 0.14}
+  - {type: box, center: [6.97, -18.64], size: [0.38, 0.11], yaw: 1.36}
+  - {type: disc, center: [33.31, -26.61], radius: 0.13}
+  - {type: disc, center: [38.29, 18.85], radius: 0.17}
+  - {type: box, center: [54.28, 28.64], size: [0.14, 0.23], yaw: -0.3}
+  - {type: disc, center: [-8.91, -3.27], radius: 0.15}
+  - {type: disc, center: [13.87, -36.56], radius: 0.16}
+  - {type: disc, center: [41.3, -20.22], radius: 0.12}
+  - {type: disc, center: [36.48, 12.32], radius: 0.08}
+  - {type: box, center: [28.05, -11.82], size: [0.18, 0.39], yaw: -0.49}
+  - {type: disc, center: [8.2, -22.68], radius: 0.16}
+  - {type: box, center: [12.87, 12.32], size: [0.15, 0.27], yaw: -0.84}
+  - {type: disc, center: [18.68, 27.11], radius: 0.14}
+  - {type: disc, center: [52.36, -6.63], radius: 0.06}
+  - {type: box, center: [25.69, 10.02], size: [0.37, 0.24], yaw: -0.37}
+  - {type: box, center: [32.75, -23.11], size: [0.27, 0.3], yaw: -0.99}
+  - {type: disc, center: [40.02, -8.24], radius: 0.16}
+  - {type: disc, center: [29.98, -36.15], radius: 0.14}
+  - {type: box, center: [39.74, 12.47], size: [0.2, 0.38], yaw: -1.44}
+  - {type: disc, center: [23.92, 3.52], radius: 0.07}
+  - {type: box, center: [46.26, -1.83], size: [0.15, 0.37], yaw: 1.08}
+  - {type: box, center: [-8.67, 36.63], size: [0.13, 0.29], yaw: -1.05}
+  - {type: box, center: [31.32, 12.94], size: [0.13, 0.17], yaw: -0.75}
+  - {type: disc, center: [22.65, 28.45], radius: 0.08}
+  - {type: box, center: [57.09, -37.72], size: [0.31, 0.11], yaw: -0.6}
+  - {type: disc, center: [43.99, 28.53], radius: 0.16}
+  - {type: box, center: [-0.55, -34.96], size: [0.27, 0.34], yaw: -1.24}
+  - {type: disc, center: [-6.39, -10.43], radius: 0.06}
+  - {type: disc, center: [13.27, 39.04], radius: 0.16}
+  - {type: disc, center: [38.73, -21.4], radius: 0.1}
+  - {type: box, center: [13.32, -38.96], size: [0.39, 0.25], yaw: 0.52}
+  - {type: disc, center: [-7.98, 23.77], radius: 0.18}
+  - {type: box, center: [54.21, 18.17], size: [0.32, 0.19], yaw: 0.34}
+  - {type: disc, center: [28.95, -34.84], radius: 0.14}
+  - {type: disc, center: [-9.76, 30.73], radius: 0.16}
+  - {type: disc, center: [51.5, 33.92], radius: 0.17}
+  - {type: box, center: [21.03, -33.38], size: [0.28, 0.35], yaw: -1.06}
+  - {type: box, center: [-4.69, 34.14], size: [0.38, 0.34], yaw: -0.12}
+  - {type: box, center: [9.2, 30.23], size: [0.25, 0.33], yaw: -1.15}
+  - {type: disc, center: [47.75, -14.82], radius: 0.05}
+  - {type: disc, center: [51.64, -5.72], radius: 0.2}
+  - {type: disc, center: [43.66, -2.08], radius: 0.08}
+  - {type: box, center: [31.76, -23.56], size: [0.24, 0.27], yaw: 0.76}
+  - {type: disc, center: [9.88, -11.76], radius: 0.11}
+  - {type: disc, center: [32.19, -33.12], radius: 0.08}
+  - {type: disc, center: [56.57, 14.84], radius: 0.16}
+  - {type: box, center: [-3.83, -7.65], size: [0.28, 0.27], yaw: 1.46}
+  - {type: disc, center: [25.4, -12.43], radius: 0.16}
+  - {type: disc, center: [9.76, -25.29], radius: 0.13}
+  - {type: box, center: [-7.26, -36.52], size: [0.15, 0.22], yaw: -0.25}
+  - {type: disc, center: [25.8, -12.11], radius: 0.14}
+  - {type: box, center: [22.05, 10.62], size: [0.32, 0.13], yaw: -1.3}
+  - {type: box, center: [20.08, -35.42], size: [0.38, 0.27], yaw: 0.04}
+  - {type: disc, center: [46.18, 18.02], radius: 0.14}
+  - {type: box, center: [41.02, 6.34], size: [0.26, 0.35], yaw: -0.29}
+  - {type: disc, center: [14.48, 28.87], radius: 0.06}
+  - {type: disc, center: [15.37, -19.09], radius: 0.12}
+  - {type: disc, center: [6.75, -28.04], radius: 0.09}
+  - {type: disc, center: [32.38, 14.76], radius: 0.19}
+  - {type: box, center: [-6.85, -19.28], size: [0.35, 0.11], yaw: 0.68}
+  - {type: box, center: [27.35, 33.39], size: [0.11, 0.21], yaw: -0.9}
+  - {type: disc, center: [55.22, 38.52], radius: 0.09}
+  - {type: disc, center: [29.53, -12.78], radius: 0.08}
+  - {type: disc, center: [13.21, 23.68], radius: 0.16}
+  - {type: disc, center: [32.6, 25.52], radius: 0.06}
+  - {type: disc, center: [43.33, -39.41], radius: 0.17}
+  - {type: box, center: [-7.37, -33.37], size: [0.2, 0.23], yaw: 0.1}
+  - {type: box, center: [24.22, -3.26], size: [0.11, 0.27], yaw: 0.49}
+  - {type: disc, center: [38.56, 6.39], radius: 0.08}
+  - {type: disc, center: [1.51, 23.47], radius: 0.14}
+  - {type: disc, center: [32.49, -7.33], radius: 0.17}
+  - {type: box, center: [38.19, 23.33], size: [0.29, 0.39], yaw: -0.9}
+  - {type: disc, center: [37.51, -10.34], radius: 0.16}
+  - {type: disc, center: [14.1, -10.07], radius: 0.11}
+  - {type: disc, center: [36.86, -34.39], radius: 0.16}
+  - {type: disc, center: [-0.35, -17.33], radius: 0.12}
+  - {type: box, center: [43.57, 11.13], size: [0.31, 0.22], yaw: -0.8}
+  - {type: disc, center: [17.47, 23.3], radius: 0.14}
+  - {type: box, center: [5.38, -25.26], size: [0.26, 0.2], yaw: 0.84}
+  - {type: disc, center: [13.22, 9.99], radius: 0.09}
+  - {type: disc, center: [14.74, -32.25], radius: 0.06}
+  - {type: disc, center: [44.56, 15.49], radius: 0.07}
+  - {type: disc, center: [4.74, 32.62], radius: 0.16}
+  - {type: box, center: [49.89, 12.08], size: [0.19, 0.28], yaw: -0.39}
+  - {type: disc, center: [17.52, 33.71], radius: 0.08}
+  - {type: disc, center: [12.72, 9.2], radius: 0.2}
+  - {type: disc, center: [49.19, -39.02], radius: 0.18}
+  - {type: disc, center: [42.43, 11.91], radius: 0.12}
+  - {type: disc, center: [12.43, -8.57], radius: 0.16}
+  - {type: disc, center: [43.23, -7.13], radius: 0.05}
+  - {type: disc, center: [10.01, -11.42], radius: 0.15}
+  - {type: disc, center: [49.87, -14.44], radius: 0.2}
+  - {type: box, center: [36.04, 10.74], size: [0.27, 0.13], yaw: 0.08}
+  - {type: disc, center: [22.99, 33.72], radius: 0.16}
+  - {type: disc, center: [18.47, -36.23], radius: 0.2}
+  - {type: box, center: [42.25, 1.75], size: [0.32, 0.21], yaw: -0.51}
+  - {type: box, center: [2.91, 32.24], size: [0.34, 0.27], yaw: -0.53}
+  - {type: box, center: [55.51, -20.5], size: [0.13, 0.12], yaw: 0.69}
+  - {type: box, center: [49.14, 24.93], size: [0.23, 0.18], yaw: -1.39}
+  - {type: disc, center: [13.76, 38.97], radius: 0.12}
+  - {type: disc, center: [24.48, -17.4], radius: 0.16}
+  - {type: box, center: [27.65, -12.86], size: [0.29, 0.36], yaw: -0.78}
+  - {type: disc, center: [37.02, -38.61], radius: 0.12}
+  - {type: disc, center: [24.7, -25.51], radius: 0.17}
+  - {type: box, center: [48.27, 20.56], size: [0.35, 0.29], yaw: 0.12}
+  - {type: disc, center: [-8.04, -15.18], radius: 0.18}
+  - {type: disc, center: [10.99, 27.52], radius: 0.08}
+  - {type: disc, center: [18.1, 11.08], radius: 0.08}
+  - {type: disc, center: [32.84, 9.48], radius: 0.06}
+  - {type: disc, center: [25.96, -27.96], radius: 0.05}
+  - {type: disc, center: [44.2, -17.21], radius: 0.06}
+  - {type: disc, center: [47.59, -23.22], radius: 0.08}
+  - {type: disc, center: [-6.47, 26.81], radius: 0.13}
+  - {type: disc, center: [12.84, 24.71], radius: 0.15}
+  - {type: disc, center: [54, -16.09], radius: 0.1}
+  - {type: box, center: [-0.02, -25.09], size: [0.36, 0.26], yaw: -1.04}
+  - {type: box, center: [8.08, 25.19], size: [0.28, 0.11], yaw: 0.03}
+  - {type: disc, center: [48.39, 27.09], radius: 0.17}
+  - {type: disc, center: [16.55, 17.65], radius: 0.16}
+  - {type: box, center: [-0.19, 35.67], size: [0.3, 0.33], yaw: 0.87}
+  - {type: disc, center: [43.55, 35.21], radius: 0.14}
+  - {type: box, center: [1.02, 34.54], size: [0.11, 0.27], yaw: -0.88}
+  - {type: disc, center: [11.01, 18.44], radius: 0.17}
+  - {type: box, center: [21.32, -27.87], size: [0.32, 0.39], yaw: 1.13}
+  - {type: disc, center: [36.97, -12.79], radius: 0.14}
+  - {type: disc, center: [14.88, -4.56], radius: 0.1}
+  - {type: disc, center: [1.14, -31.87], radius: 0.17}
+  - {type: box, center: [11.9, -38.06], size: [0.17, 0.25], yaw: -0.19}
+  - {type: box, center: [52.73, 33.23], size: [0.19, 0.31], yaw: -0.97}
+  - {type: disc, center: [6.96, -27.37], radius: 0.11}
+  - {type: disc, center: [52.88, 5.14], radius: 0.19}
+  - {type: box, center: [52.1, -32.03], size: [0.17, 0.38], yaw: -0.59}
+  - {type: disc, center: [27.3, 6.75], radius: 0.08}
+  - {type: disc, center: [48.38, -23.14], radius: 0.15}
+  - {type: disc, center: [31.86, 23.41], radius: 0.05}
+  - {type: disc, center: [52.73, 3.19], radius: 0.17}
+  - {type: disc, center: [41.95, 20.77], radius: 0.14}
+  - {type: disc, center: [50.57, -18.07], radius: 0.16}
+  - {type: box, center: [39.79, -15.62], size: [0.33, 0.23], yaw: -1.13}
+  - {type: disc, center: [4.35, 5.11], radius: 0.11}
+  - {type: disc, center: [59.14, -11.22], radius: 0.09}
+  - {type: box, center: [49.41, 35.19], size: [0.37, 0.31], yaw: -1.27}
+  - {type: disc, center: [12.3, 1.65], radius: 0.15}
+  - {type: disc, center: [35.44, -20.99], radius: 0.18}
+  - {type: box, center: [-2.89, 22.89], size: [0.25, 0.37], yaw: -0.85}
+  - {type: box, center: [21.76, 8.19], size: [0.24, 0.23], yaw: -0.23}
+  - {type: box, center: [35.92, 11.78], size: [0.27, 0.25], yaw: 0.22}
+  - {type: disc, center: [34.92, 33.13], radius: 0.14}
+  - {type: box, center: [46.14, 31.65], size: [0.34, 0.11], yaw: 0.44}
+  - {type: disc, center: [7.03, -26.87], radius: 0.09}
+  - {type: disc, center: [56.08, -36.16], radius: 0.07}
+  - {type: box, center: [44.98, 4.99], size: [0.22, 0.13], yaw: 0.05}
+  - {type: disc, center: [-4.61, 37.34], radius: 0.1}
+  - {type: disc, center: [52.97, -34.71], radius: 0.15}
+  - {type: disc, center: [31.53, -5.56], radius: 0.15}
+  - {type: disc, center: [32.39, 14.84], radius: 0.07}
+  - {type: disc, center: [34.75, 4.75], radius: 0.13}
+  - {type: disc, center: [43.66, -27.77], radius: 0.16}
+  - {type: disc, center: [30.86, 31.92], radius: 0.17}
+  - {type: disc, center: [35.23, 33.38], radius: 0.19}
+  - {type: box, center: [30.11, 38.43], size: [0.16, 0.39], yaw: -0.68}
+  - {type: disc, center: [13.68, -19.02], radius: 0.09}
+  - {type: disc, center: [-7.63, 37.76], radius: 0.16}
+  - {type: box, center: [21.01, 6.52], size: [0.28, 0.38], yaw: 1.01}
+  - {type: disc, center: [18.37, 37.31], radius: 0.14}
+  - {type: disc, center: [1.2, 10.06], radius: 0.15}
+  - {type: disc, center: [38.95, -8.86], radius: 0.05}
+  - {type: disc, center: [22.52, -22.2], radius: 0.05}
+  - {type: box, center: [39.83, -16.32], size: [0.21, 0.37], yaw: -0.36}
+  - {type: disc, center: [-1.88, 34.08], radius: 0.06}
+  - {type: disc, center: [-0.84, 30], radius: 0.19}
+  - {type: box, center: [53.09, -6.37], size: [0.26, 0.3], yaw: -1.12}
+  - {type: box, center: [20.73, 11.72], size: [0.32, 0.15], yaw: -1.18}
+  - {type: box, center: [-3.59, -32.12], size: [0.28, 0.25], yaw: -1.29}
+  - {type: box, center: [7.25, 20.87], size: [0.29, 0.36], yaw: -0.77}
+  - {type: disc, center: [17.19, 7.86], radius: 0.16}
+  - {type: disc, center: [0.55, -20.24], radius: 0.11}
+  - {type: box, center: [17.3, -23.68], size: [0.26, 0.24], yaw: -0.55}
+  - {type: box, center: [58.4, 18.33], size: [0.1, 0.3], yaw: 0.77}
+  - {type: box, center: [30.65, 29.57], size: [0.36, 0.38], yaw: -1.19}
+  - {type: box, center: [1.03, 13.41], size: [0.28, 0.27], yaw: -1.11}
+  - {type: disc, center: [10.77, -23.95], radius: 0.08}
+  - {type: box, center: [14.88, -10.98], size: [0.17, 0.15], yaw: -1.2}
+  - {type: disc, center: [17.7, 12.34], radius: 0.09}
+  - {type: disc, center: [51.76, -7.76], radius: 0.2}
+  - {type: disc, center: [10.28, 28.56], radius: 0.13}
+  - {type: box, center: [-1.06, -3.13], size: [0.27, 0.35], yaw: 0.76}
+  - {type: box, center: [39.18, 24.32], size: [0.39, 0.13], yaw: -0.18}
+  - {type: box, center: [41.66, -21.05], size: [0.22, 0.15], yaw: -0.53}
+  - {type: disc, center: [25.77, 4.82], radius: 0.1}
+  - {type: disc, center: [17.19, -13.67], radius: 0.17}
+  - {type: disc, center: [50.21, -2.1], radius: 0.08}
+  - {type: disc, center: [30.79, 15.68], radius: 0.17}
+  - {type: disc, center: [7.61, 6.17], radius: 0.1}
+  - {type: box, center: [36.39, -13.72], size: [0.37, 0.15], yaw: -0.73}
+  - {type: disc, center: [42.9, -39.02], radius: 0.07}
+  - {type: disc, center: [11.83, -39.96], radius: 0.18}
+  - {type: disc, center: [34.35, -17.09], radius: 0.15}
+  - {type: disc, center: [11.82, 2.39], radius: 0.17}
+  - {type: disc, center: [58.05, -5.25], radius: 0.08}
+  - {type: box, center: [29.18, -2.22], size: [0.14, 0.1], yaw: 0.44}
+  - {type: disc, center: [29.64, 10.1], radius: 0.09}
+  - {type: disc, center: [23.26, 31.75], radius: 0.12}
+  - {type: box, center: [17.4, 9], size: [0.27, 0.12], yaw: 1.36}
+  - {type: box, center: [7.09, -38.26], size: [0.33, 0.11], yaw: -1.06}
+  - {type: disc, center: [45.6, -33.11], radius: 0.19}
+  - {type: box, center: [14.7, 11.94], size: [0.33, 0.38], yaw: 0.6}
+  - {type: box, center: [35.29, 13.86], size: [0.14, 0.21], yaw: -0.08}
+  - {type: disc, center: [20.55, 34.77], radius: 0.14}
+  - {type: box, center: [8.39, 14.97], size: [0.38, 0.13], yaw: -0.49}
+  - {type: box, center: [26.43, -7.97], size: [0.37, 0.13], yaw: 0.51}
+  - {type: disc, center: [50.7, -21.39], radius: 0.17}
+  - {type: disc, center: [12.4, -28.03], radius: 0.12}
+  - {type: box, center: [50.47, 37.61], size: [0.28, 0.36], yaw: -1.36}
+  - {type: box, center: [27.21, 13.67], size: [0.33, 0.26], yaw: 0.97}
+  - {type: box, center: [1.49, 39.22], size: [0.37, 0.28], yaw: -1.04}
+  - {type: box, center: [0.9, 33.23], size: [0.29, 0.37], yaw: -0.86}
+  - {type: disc, center: [0.35, 3.31], radius: 0.13}
+  - {type: disc, center: [-6.39, 7.18], radius: 0.07}
+  - {type: box, center: [34.16, -28.34], size: [0.19, 0.26], yaw: -1.35}
+  - {type: disc, center: [47.75, 32.88], radius: 0.08}
+  - {type: box, center: [30.04, 12.13], size: [0.18, 0.37], yaw: -0.53}
+  - {type: box, center: [0.96, 38.97], size: [0.38, 0.14], yaw: -0.11}
+  - {type: disc, center: [51.33, -15.13], radius: 0.16}
+  - {type: box, center: [13.99, -36.85], size: [0.26, 0.39], yaw: -1}
+  - {type: box, center: [52.03, -10.71], size: [0.34, 0.24], yaw: 1.46}
+  - {type: disc, center: [29.3, 24.66], radius: 0.09}
+  - {type: disc, center: [58.98, -6.72], radius: 0.08}
+  - {type: disc, center: [58.59, 8.24], radius: 0.12}
+  - {type: disc, center: [15.35, -37.18], radius: 0.17}
+  - {type: disc, center: [22.88, -38.51], radius: 0.16}
+  - {type: disc, center: [59.08, -23.44], radius: 0.18}
+  - {type: disc, center: [59.11, -20.49], radius: 0.07}
+  - {type: box, center: [-6.91, -27.11], size: [0.21, 0.31], yaw: 0.56}
+  - {type: disc, center: [4.42, -28.23], radius: 0.13}
+  - {type: disc, center: [-4.51, 21.16], radius: 0.12}
+  - {type: box, center: [31.56, -26.74], size: [0.3, 0.24], yaw: -1.01}
+  - {type: box, center: [55.87, 34.69], size: [0.3, 0.3], yaw: 1.19}
+  - {type: disc, center: [53.07, 9.79], radius: 0.08}
+  - {type: box, center: [-1.12, -12.58], size: [0.11, 0.14], yaw: -1.47}
+  - {type: box, center: [32.52, -27.7], size: [0.39, 0.26], yaw: -1.2}
+  - {type: box, center: [22.08, -25.63], size: [0.39, 0.31], yaw: -0.73}
+  - {type: disc, center: [28.15, 16.77], radius: 0.11}
+  - {type: disc, center: [15.54, 18.09], radius: 0.14}
+  - {type: disc, center: [56.51, 23.23], radius: 0.18}
+  - {type: disc, center: [20, 37.06], radius: 0.18}
+  - {type: disc, center: [26.4, 14.63], radius: 0.06}
+  - {type: disc, center: [50.15, -4.82], radius: 0.06}
+  - {type: disc, center: [19.62, -24.06], radius: 0.1}
+  - {type: disc, center: [-4.7, 10.69], radius: 0.16}
+  - {type: box, center: [-4.54, -0.73], size: [0.12, 0.12], yaw: -0.35}
+  - {type: disc, center: [-8.82, -32.28], radius: 0.15}
+  - {type: disc, center: [54.63, -34.55], radius: 0.09}
+  - {type: disc, center: [42.36, -1.87], radius: 0.18}
+  - {type: box, center: [5.64, 20.48], size: [0.35, 0.27], yaw: -0.22}
+  - {type: box, center: [25.8, 11.31], size: [0.17, 0.3], yaw: 0.62}
+  - {type: disc, center: [7.71, -30.77], radius: 0.06}
+  - {type: disc, center: [-8.5, -32.66], radius: 0.09}
+  - {type: disc, center: [49.79, -15.42], radius: 0.15}
+  - {type: disc, center: [36.75, 6.18], radius: 0.13}
+  - {type: disc, center: [11.01, -31.57], radius: 0.1}
+  - {type: disc, center: [5.43, 20.06], radius: 0.14}
+  - {type: box, center: [55.1, 38.28], size: [0.2, 0.25], yaw: 1.22}
+  - {type: disc, center: [21.96, 18.38], radius: 0.08}
+  - {type: disc, center: [35.86, -39.25], radius: 0.05}
+  - {type: box, center: [55, -19.72], size: [0.18, 0.39], yaw: -0.1}
+  - {type: disc, center: [56.11, -38.28], radius: 0.19}
+  - {type: disc, center: [47.61, -32.87], radius: 0.19}
+  - {type: disc, center: [35.26, -16.51], radius: 0.07}
+  - {type: disc, center: [25.73, 13.28], radius: 0.15}
+  - {type: disc, center: [38.04, -19.82], radius: 0.1}
+  - {type: box, center: [50.49, -34.27], size: [0.19, 0.23], yaw: -1.47}
+  - {type: disc, center: [35.77, -21.17], radius: 0.14}
+  - {type: box, center: [-4.79, -18.38], size: [0.13, 0.19], yaw: 0.83}
+  - {type: box, center: [22.74, 16.96], size: [0.11, 0.19], yaw: 0.06}
+  - {type: disc, center: [2.86, 23.8], radius: 0.12}
+  - {type: disc, center: [27.63, -11.19], radius: 0.18}
+  - {type: disc, center: [49.46, 36.66], radius: 0.06}
+  - {type: disc, center: [52.85, 18.17], radius: 0.17}
+  - {type: disc, center: [39.48, 7.02], radius: 0.09}
+  - {type: disc, center: [50.86, 9.57], radius: 0.1}
+  - {type: box, center: [31.67, -39.01], size: [0.27, 0.21], yaw: -0.32}
+  - {type: disc, center: [31.64, -19.21], radius: 0.18}
+  - {type: disc, center: [57.83, -25.07], radius: 0.05}
+  - {type: disc, center: [52.24, -24.01], radius: 0.13}
+  - {type: box, center: [-1.17, -31.75], size: [0.12, 0.37], yaw: 0.98}
+  - {type: box, center: [33.42, 12.25], size: [0.24, 0.13], yaw: -0.82}
+  - {type: disc, center: [19.5, 38.15], radius: 0.19}
+  - {type: box, center: [53.86, 15.5], size: [0.1, 0.32], yaw: 0.64}
+  - {type: disc, center: [20.91, 9.05], radius: 0.08}
+  - {type: disc, center: [56.86, 16.7], radius: 0.13}
+  - {type: disc, center: [18.21, -13.47], radius: 0.11}
+  - {type: box, center: [3.82, 12.28], size: [0.38, 0.12], yaw: 0.6}
+  - {type: disc, center: [-8.73, -34.77], radius: 0.2}
+  - {type: box, center: [-1.14, 17.14], size: [0.39, 0.15], yaw: 1.14}
+  - {type: disc, center: [56.45, -33.86], radius: 0.1}
+  - {type: box, center: [14.52, -3.33], size: [0.37, 0.28], yaw: 0.71}
+  - {type: box, center: [44.5, 17.09], size: [0.29, 0.35], yaw: -0.85}
+  - {type: box, center: [38.43, 24.71], size: [0.25, 0.24], yaw: 0.03}
+  - {type: disc, center: [43.83, -32.63], radius: 0.16}
+  - {type: box, center: [48.62, -28.19], size: [0.39, 0.17], yaw: -0.87}
+  - {type: box, center: [35.85, 31.44], size: [0.22, 0.19], yaw: -0.98}
+  - {type: disc, center: [44.7, -7.23], radius: 0.15}
+  - {type: disc, center: [-9.71, -26.59], radius: 0.16}
+  - {type: disc, center: [30.84, -39.31], radius: 0.09}
+  - {type: box, center: [39.18, 39.58], size: [0.18, 0.27], yaw: -1.01}
+  - {type: box, center: [42.07, 15.9], size: [0.34, 0.23], yaw: -1.03}
+  - {type: disc, center: [0.56, -17.27], radius: 0.14}
+  - {type: box, center: [24.95, 24.85], size: [0.25, 0.36], yaw: -0.03}
+  - {type: disc, center: [10.36, -35.98], radius: 0.15}
+  - {type: disc, center: [49.99, 11.94], radius: 0.13}
+  - {type: box, center: [39.67, -32.56], size: [0.16, 0.17], yaw: -1.33}
+  - {type: box, center: [58.87, -9.72], size: [0.31, 0.24], yaw: 0.26}
+  - {type: box, center: [-1.93, 26.04], size: [0.36, 0.18], yaw: 1.36}
+  - {type: box, center: [49.72, -22.98], size: [0.18, 0.32], yaw: 1.08}
+  - {type: disc, center: [27.4, 35.23], radius: 0.19}
+  - {type: disc, center: [22.28, 7.62], radius: 0.14}
+  - {type: disc, center: [11.14, 15.73], radius: 0.2}
+  - {type: disc, center: [5.31, 35.55], radius: 0.12}
+  - {type: disc, center: [-8.3, 19.11], radius: 0.2}
+  - {type: disc, center: [29.54, -2.38], radius: 0.06}
+  - {type: disc, center: [31.96, 26.94], radius: 0.12}
+  - {type: disc, center: [50.94, 29.72], radius: 0.18}
+  - {type: disc, center: [4.96, -34.99], radius: 0.07}
+  - {type: box, center: [42.81, -23.24], size: [0.17, 0.18], yaw: 0.32}
+  - {type: disc, center: [38.62, -18.24], radius: 0.18}
+  - {type: disc, center: [54.13, -7.57], radius: 0.19}
+  - {type: disc, center: [52.8, -24.86], radius: 0.15}
+  - {type: disc, center: [10.76, 19.97], radius: 0.07}
+  - {type: disc, center: [20.57, 9.19], radius: 0.17}
+  - {type: disc, center: [41.82, -5.23], radius: 0.08}
+  - {type: box, center: [42.09, 11.62], size: [0.23, 0.3], yaw: -1.45}
+  - {type: box, center: [26.55, 25.43], size: [0.33, 0.35], yaw: -0.07}
+  - {type: disc, center: [35.5, 24.7], radius: 0.09}
+  - {type: disc, center: [-3.67, -31.47], radius: 0.14}
+  - {type: disc, center: [-2.83, 9.93], radius: 0.2}
+  - {type: disc, center: [49.47, 5.39], radius: 0.14}
+  - {type: disc, center: [25.31, -8.49], radius: 0.17}
+  - {type: disc, center: [58.6, -34.26], radius: 0.13}
+  - {type: box, center: [58.05, -2.28], size: [0.22, 0.21], yaw: -1.06}
+  - {type: disc, center: [30.45, 33.79], radius: 0.06}
+  - {type: disc, center: [-3.33, 27.91], radius: 0.15}
+  - {type: disc, center: [-0.02, -29.18], radius: 0.09}
+  - {type: box, center: [42.94, 21.54], size: [0.17, 0.31], yaw: 1.18}
+  - {type: box, center: [47.48, -4.52], size: [0.15, 0.23], yaw: 1.24}
+  - {type: box, center: [-2.48, 36.01], size: [0.33, 0.34], yaw: -1.01}
+  - {type: box, center: [17.86, -27.9], size: [0.26, 0.37], yaw: 0.3}
+  - {type: disc, center: [40.92, -26.1], radius: 0.16}
+  - {type: disc, center: [42.08, -22.69], radius: 0.2}
+  - {type: disc, center: [34.11, -7.24], radius: 0.15}
+  - {type: box, center: [33.75, 37.58], size: [0.35, 0.19], yaw: -0.85}
+  - {type: box, center: [19.37, 13.42], size: [0.25, 0.26], yaw: -1.2}
+  - {type: disc, center: [-9.71, 22.45], radius: 0.1}
+  - {type: disc, center: [49.6, 19.19], radius: 0.1}
+  - {type: disc, center: [2.58, -11.86], radius: 0.15}
+  - {type: disc, center: [34.36, -37.75], radius: 0.08}
+  - {type: disc, center: [21.47, -5.21], radius: 0.14}
+  - {type: disc, center: [15.7, -18.08], radius: 0.15}
+  - {type: disc, center: [52.69, 1.5], radius: 0.14}
+  - {type: box, center: [-0.4, 2], size: [0.35, 0.24], yaw: 0.35}
+  - {type: disc, center: [51.86, -39.9], radius: 0.16}
+  - {type: disc, center: [16.07, 18.63], radius: 0.08}
+  - {type: disc, center: [27.4, 18.82], radius: 0.2}
+  - {type: box, center: [15.21, -5.27], size: [0.29, 0.29], yaw: -0.02}
+  - {type: disc, center: [47.49, -2.94], radius: 0.14}
+  - {type: box, center: [16.82, 15.38], size: [0.12, 0.18], yaw: -0.32}
+  - {type: disc, center: [15.34, -3.36], radius: 0.11}
+  - {type: disc, center: [44.3, 20.19], radius: 0.16}
+  - {type: disc, center: [13.8, -18.86], radius: 0.13}
+  - {type: disc, center: [45.45, -6.16], radius: 0.17}
+  - {type: box, center: [46.98, 10.8], size: [0.26, 0.26], yaw: -1.31}
+  - {type: box, center: [55.8, 5.23], size: [0.29, 0.39], yaw: 0.97}
+  - {type: disc, center: [45.67, 13.68], radius: 0.18}
+  - {type: box, center: [24.51, 3.79], size: [0.3, 0.25], yaw: -0.13}
+  - {type: disc, center: [57.24, -27.87], radius: 0.07}
+  - {type: box, center: [47.41, -28.92], size: [0.18, 0.33], yaw: 0.88}
+  - {type: box, center: [15.08, 31.73], size: [0.15, 0.26], yaw: 0.62}
+  - {type: box, center: [13.01, 22.88], size: [0.32, 0.19], yaw: -1.31}
+  - {type: box, center: [49.79, -32.9], size: [0.2, 0.16], yaw: 0.46}
+  - {type: disc, center: [15.64, -31.59], radius: 0.06}
+  - {type: disc, center: [-4.33, 34.13], radius: 0.09}
+  - {type: box, center: [37.72, 33.69], size: [0.27, 0.26], yaw: 1.36}
+  - {type: box, center: [42.75, 35.11], size: [0.16, 0.23], yaw: -1.03}
+  - {type: disc, center: [7.9, -12.77], radius: 0.17}
+  - {type: box, center: [41.06, 17.89], size: [0.22, 0.32], yaw: 0.66}
+  - {type: box, center: [40.36, 37.82], size: [0.33, 0.21], yaw: -0.78}
+  - {type: disc, center: [59.51, 38.03], radius: 0.15}
+  - {type: box, center: [57.38, -22.39], size: [0.3, 0.37], yaw: -0.76}
+  - {type: box, center: [55.53, 34.01], size: [0.38, 0.37], yaw: 0.95}
+  - {type: box, center: [-6.48, -31.14], size: [0.24, 0.1], yaw: 1.28}
+  - {type: disc, center: [33.1, -13.57], radius: 0.1}
+  - {type: box, center: [34.93, -20.19], size: [0.16, 0.25], yaw: -1.39}
+  - {type: disc, center: [7.14, -1.62], radius: 0.12}
+  - {type: disc, center: [50.26, 36.65], radius: 0.16}
+  - {type: disc, center: [-8.4, -1.48], radius: 0.05}
+  - {type: disc, center: [27.79, -7.46], radius: 0.12}
+  - {type: disc, center: [14.98, -1.99], radius: 0.17}
+  - {type: box, center: [4.15, 37.02], size: [0.1, 0.19], yaw: -0.7}
+  - {type: disc, center: [59.75, 30.2], radius: 0.13}
+  - {type: box, center: [59.7, 25.72], size: [0.18, 0.12], yaw: -0.52}
+  - {type: box, center: [9.21, -23.05], size: [0.31, 0.34], yaw: 0.33}
+  - {type: disc, center: [-9.54, -33.55], radius: 0.18}
+  - {type: disc, center: [36.35, -15.17], radius: 0.13}
+  - {type: disc, center: [-4.46, 26.79], radius: 0.16}
+  - {type: disc, center: [37.65, -9.73], radius: 0.11}
+  - {type: disc, center: [30.91, 3.9], radius: 0.19}
+  - {type: disc, center: [-4.27, -32.92], radius: 0.06}
+  - {type: disc, center: [57.82, 17.99], radius: 0.16}
+  - {type: disc, center: [40.16, -34.07], radius: 0.12}
+  - {type: disc, center: [19.07, 34.58], radius: 0.1}
+  - {type: box, center: [17.93, 36.09], size: [0.29, 0.21], yaw: -1.06}
+  - {type: box, center: [21.96, -25.74], size: [0.24, 0.24], yaw: -0.56}
+  - {type: disc, center: [8.37, -11.83], radius: 0.11}
+  - {type: disc, center: [22.64, -2.14], radius: 0.07}
+  - {type: disc, center: [53.96, 21.14], radius: 0.12}
+  - {type: box, center: [9.41, -21.87], size: [0.15, 0.11], yaw: 1.38}
+  - {type: disc, center: [-6.74, -2.47], radius: 0.19}
+  - {type: box, center: [-6.57, 14.64], size: [0.35, 0.34], yaw: -1.24}
+  - {type: box, center: [27.7, -9.71], size: [0.36, 0.12], yaw: -1.29}
+  - {type: box, center: [4.13, -13.19], size: [0.17, 0.36], yaw: -0.23}
+  - {type: disc, center: [42.24, -14.29], radius: 0.14}
+  - {type: box, center: [38.21, 12.57], size: [0.37, 0.31], yaw: -1.27}
+  - {type: disc, center: [27.99, 20.24], radius: 0.1}
+  - {type: disc, center: [14.01, 27.02], radius: 0.05}
+  - {type: disc, center: [16.47, 36.96], radius: 0.09}
+  - {type: disc, center: [2.72, 27.93], radius: 0.06}
+  - {type: box, center: [-9.72, 4.09], size: [0.27, 0.11], yaw: -0.78}
+  - {type: disc, center: [43.61, 2.93], radius: 0.07}
+  - {type: disc, center: [52.79, -20.7], radius: 0.17}
+  - {type: box, center: [-5.49, 25.71], size: [0.22, 0.19], yaw: 0.54}
+  - {type: box, center: [47.86, -30.03], size: [0.2, 0.39], yaw: 0.52}
+  - {type: disc, center: [53.37, 34.37], radius: 0.09}
+  - {type: box, center: [19.19, -6.14], size: [0.15, 0.14], yaw: -0.87}
+  - {type: disc, center: [3.31, -19.39], radius: 0.11}
+  - {type: box, center: [53, 27.06], size: [0.15, 0.38], yaw: -0.2}
+  - {type: box, center: [47.56, -18.78], size: [0.31, 0.23], yaw: -0.15}
+  - {type: disc, center: [-2.28, 21.01], radius: 0.05}
+  - {type: box, center: [52.76, 7.53], size: [0.29, 0.37], yaw: 0.61}
+  - {type: box, center: [54.84, -6.53], size: [0.24, 0.23], yaw: -1.15}
+  - {type: disc, center: [50.14, -15.22], radius: 0.12}
+  - {type: box, center: [18.81, -6.67], size: [0.24, 0.38], yaw: -1.43}
+  - {type: disc, center: [10.93, 19.73], radius: 0.15}
+  - {type: box, center: [27.65, 35.28], size: [0.2, 0.3], yaw: 0.79}
+  - {type: disc, center: [21.57, -37.76], radius: 0.18}
+  - {type: disc, center: [44.46, 2.76], radius: 0.14}
+  - {type: disc, center: [51.74, -25.23], radius: 0.15}
+  - {type: box, center: [9.84, -11.45], size: [0.12, 0.13], yaw: 1.08}
+  - {type: disc, center: [45.9, 12], radius: 0.08}
+  - {type: disc, center: [40.5, 7.8], radius: 0.19}
+  - {type: box, center: [48.62, 5.44], size: [0.32, 0.18], yaw: -0.72}
+  - {type: box, center: [16.88, -2.33], size: [0.34, 0.12], yaw: 0.39}
+  - {type: box, center: [6.06, 38.99], size: [0.29, 0.16], yaw: 0}
+  - {type: disc, center: [36.19, 17.35], radius: 0.11}
+  - {type: disc, center: [54.33, 25.47], radius: 0.17}
+  - {type: disc, center: [1.84, -16.86], radius: 0.17}
+  - {type: box, center: [52.87, 2.76], size: [0.37, 0.32], yaw: 1.04}
+  - {type: box, center: [10.16, -2.87], size: [0.25, 0.32], yaw: 0.73}
+  - {type: disc, center: [-4.03, -8.77], radius: 0.15}
+  - {type: disc, center: [45.59, -18.22], radius: 0.11}
+  - {type: disc, center: [-8.48, 28.81], radius: 0.12}
+  - {type: box, center: [6.06, 38.51], size: [0.13, 0.19], yaw: 0.87}
+  - {type: disc, center: [54.47, 26.42], radius: 0.18}
+  - {type: disc, center: [55.42, 18.41], radius: 0.08}
+  - {type: box, center: [9.53, -18.54], size: [0.22, 0.12], yaw: 1.27}
+  - {type: box, center: [16.66, 10.92], size: [0.28, 0.37], yaw: -0.64}
+  - {type: box, center: [24.52, -28.48], size: [0.13, 0.25], yaw: -1.34}
+  - {type: box, center: [46.32, -24.14], size: [0.27, 0.26], yaw: 1.3}
+  - {type: disc, center: [37.54, 6.51], radius: 0.16}
+  - {type: box, center: [23.88, -16.21], size: [0.29, 0.18], yaw: 0.66}
+  - {type: disc, center: [13.28, 22.85], radius: 0.1}
+  - {type: disc, center: [43.28, -16.65], radius: 0.17}
+  - {type: disc, center: [25.6, -8.1], radius: 0.17}
+  - {type: box, center: [18.8, -7.74], size: [0.4, 0.2], yaw: -0.81}
+  - {type: box, center: [-0.86, 29.5], size: [0.18, 0.3], yaw: -1.17}
+  - {type: disc, center: [42.54, -27.98], radius: 0.1}
+  - {type: box, center: [20.92, -12.12], size: [0.26, 0.11], yaw: 1.07}
+  - {type: box, center: [-2.67, 17.38], size: [0.21, 0.24], yaw: 1}
+  - {type: box, center: [41.99, -37.46], size: [0.35, 0.32], yaw: 0.46}
+  - {type: box, center: [3.11, 15.78], size: [0.24, 0.3], yaw: -0.38}
+  - {type: disc, center: [59.26, 22.26], radius: 0.17}
+  - {type: disc, center: [-3.77, 32.98], radius: 0.13}
+  - {type: box, center: [21.67, 36.27], size: [0.28, 0.34], yaw: -0.19}
+  - {type: box, center: [24.54, 24.62], size: [0.28, 0.24], yaw: -1.18}
+  - {type: box, center: [-7.27, 28.4], size: [0.38, 0.26], yaw: -0.55}
+  - {type: disc, center: [46.62, -7.66], radius: 0.16}
+  - {type: disc, center: [2.7, 24.88], radius: 0.15}
+  - {type: box, center: [23, 6.16], size: [0.32, 0.24], yaw: 1.01}
+  - {type: disc, center: [-4.73, 8.05], radius: 0.11}
+  - {type: disc, center: [54.94, -28.06], radius: 0.18}
+  - {type: disc, center: [12.99, -8.72], radius: 0.14}
+  - {type: disc, center: [54.5, -2.68], radius: 0.13}
+  - {type: disc, center: [17.61, 30.48], radius: 0.11}
+  - {type: disc, center: [10.31, -24.15], radius: 0.17}
+  - {type: box, center: [14.64, 13.56], size: [0.22, 0.29], yaw: -0.75}
+  - {type: disc, center: [9.69, -11.75], radius: 0.19}
+  - {type: disc, center: [-7.12, -37.83], radius: 0.09}
+  - {type: box, center: [41.74, -10.32], size: [0.2, 0.12], yaw: -0.22}
+  - {type: box, center: [3.58, -38.12], size: [0.22, 0.21], yaw: 0.64}
+  - {type: disc, center: [48.42, 29.2], radius: 0.14}
+  - {type: disc, center: [52.66, 2.96], radius: 0.09}
+  - {type: box, center: [-9.46, -12.66], size: [0.21, 0.18], yaw: 0.45}
+  - {type: disc, center: [-0.68, -1.9], radius: 0.13}
+  - {type: box, center: [35.48, 5.57], size: [0.26, 0.32], yaw: -1.39}
+  - {type: box, center: [22.32, 27.65], size: [0.21, 0.25], yaw: -1.13}
+  - {type: disc, center: [16.44, -18.96], radius: 0.17}
+  - {type: box, center: [44.64, 36.15], size: [0.16, 0.19], yaw: -0.09}
+  - {type: disc, center: [23.35, -25.48], radius: 0.16}
+  - {type: disc, center: [14.09, -29.45], radius: 0.17}
+  - {type: box, center: [-3.22, -36.21], size: [0.37, 0.28], yaw: -0.32}
+  - {type: box, center: [27.45, -39.25], size: [0.35, 0.39], yaw: 1.38}
+  - {type: box, center: [23.59, 23.31], size: [0.11, 0.27], yaw: -0.46}
+  - {type: disc, center: [49.04, 9.87], radius: 0.19}
+  - {type: disc, center: [-4.16, -24.19], radius: 0.13}
+  - {type: disc, center: [31.13, 13.53], radius: 0.09}
+  - {type: disc, center: [35.95, -6.33], radius: 0.15}
+  - {type: box, center: [25.3, 36.26], size: [0.1, 0.2], yaw: 1.44}
+  - {type: disc, center: [-6.65, -27.48], radius: 0.11}
+  - {type: disc, center: [33.88, 23.51], radius: 0.18}
+  - {type: disc, center: [25.68, 5.93], radius: 0.08}
+  - {type: box, center: [32.77, 22.36], size: [0.25, 0.22], yaw: -0.81}
+  - {type: disc, center: [32.05, 18.23], radius: 0.1}
+  - {type: box, center: [16.32, -32.89], size: [0.2, 0.19], yaw: -1.36}
+  - {type: disc, center: [23.43, 10.55], radius: 0.1}
+  - {type: box, center: [-6.69, -9.5], size: [0.24, 0.39], yaw: -0.46}
+  - {type: box, center: [54.01, 32.3], size: [0.21, 0.32], yaw: -0.73}
+  - {type: box, center: [51.05, 6.65], size: [0.13, 0.2], yaw: -0.78}
+  - {type: disc, center: [17.01, 15.46], radius: 0.06}
+  - {type: box, center: [9.69, 11.75], size: [0.24, 0.22], yaw: 0.3}
+  - {type: disc, center: [-0.45, 16.49], radius: 0.15}
+  - {type: disc, center: [54.01, 21.86], radius: 0.14}
+  - {type: disc, center: [6.55, -17.59], radius: 0.18}
+  - {type: disc, center: [56.54, -0.12], radius: 0.12}
+  - {type: disc, center: [31.4, 29.46], radius: 0.08}
+  - {type: box, center: [7.42, 36.15], size: [0.25, 0.11], yaw: 0.2}
+  - {type: box, center: [-9.19, 8.13], size: [0.36, 0.1], yaw: -0.28}
+  - {type: disc, center: [5.41, -31.18], radius: 0.06}
+  - {type: box, center: [4.47, 34.5], size: [0.38, 0.11], yaw: -0.38}
+  - {type: disc, center: [42.46, 18.45], radius: 0.08}
+  - {type: box, center: [46.41, 13.32], size: [0.25, 0.16], yaw: 0.64}
+  - {type: box, center: [-4.07, -34.01], size: [0.25, 0.25], yaw: 0.69}
+  - {type: box, center: [-6.45, -14.63], size: [0.2, 0.18], yaw: -0.5}
+  - {type: disc, center: [48.3, 38.39], radius: 0.14}
+  - {type: disc, center: [-8.63, -13.99], radius: 0.05}
+  - {type: box, center: [20.79, 2.74], size: [0.32, 0.12], yaw: -0.29}
+  - {type: disc, center: [43.81, 4.57], radius: 0.14}
+  - {type: box, center: [10.7, 4.86], size: [0.23, 0.18], yaw: 0.93}
+  - {type: box, center: [0.51, 10.78], size: [0.39, 0.13], yaw: -1.1}
+  - {type: box, center: [6.44, -27.4], size: [0.13, 0.16], yaw: 1.31}
+  - {type: disc, center: [46.51, -15.37], radius: 0.11}
+  - {type: box, center: [4.24, -6.07], size: [0.12, 0.31], yaw: 0.12}
+  - {type: disc, center: [3.12, 3.23], radius: 0.13}
+  - {type: box, center: [24.75, 10.26], size: [0.21, 0.33], yaw: 1.13}
+  - {type: box, center: [53.47, 39.24], size: [0.28, 0.23], yaw: -0.22}
+  - {type: box, center: [6.58, 9.78], size: [0.22, 0.31], yaw: -0.35}
+  - {type: disc, center: [52.3, 0.15], radius: 0.06}
+  - {type: disc, center: [-6.19, -12.44], radius: 0.08}
+  - {type: box, center: [23.32, -11.43], size: [0.13, 0.19], yaw: -0.85}
+  - {type: box, center: [-9.46, 19.16], size: [0.16, 0.26], yaw: -1.07}
+  - {type: disc, center: [36.29, -39.81], radius: 0.16}
+  - {type: disc, center: [14.86, -21.12], radius: 0.18}
+  - {type: box, center: [11.36, -21.25], size: [0.33, 0.14], yaw: 1.24}
+  - {type: disc, center: [44.68, 10.38], radius: 0.05}
+  - {type: box, center: [53.66, -35.73], size: [0.25, 0.27], yaw: 1.25}
+  - {type: disc, center: [59.45, -36.53], radius: 0.15}
+  - {type: box, center: [48.95, 20.54], size: [0.3, 0.25], yaw: -1.03}
+  - {type: disc, center: [24.33, -17.89], radius: 0.09}
+  - {type: disc, center: [31.04, -4.76], radius: 0.05}
+  - {type: disc, center: [8.39, 18.03], radius: 0.1}
+  - {type: disc, center: [19.41, 27.6], radius: 0.06}
+  - {type: disc, center: [-1.03, 7.93], radius: 0.08}
+  - {type: disc, center: [15.33, -25.58], radius: 0.17}
+  - {type: disc, center: [0.7, 34.49], radius: 0.09}
+  - {type: box, center: [-5.84, 23.07], size: [0.1, 0.39], yaw: 0.96}
+  - {type: disc, center: [47.45, -32.17], radius: 0.13}
+  - {type: disc, center: [34.65, 34.17], radius: 0.06}
+  - {type: disc, center: [6.72, 5.89], radius: 0.08}
+  - {type: box, center: [25.42, -28.97], size: [0.11, 0.19], yaw: 1.46}
+  - {type: disc, center: [16.15, -7.05], radius: 0.09}
+  - {type: disc, center: [22.66, -30.41], radius: 0.06}
+  - {type: disc, center: [46.16, 12.91], radius: 0.19}
+  - {type: disc, center: [37.26, -21], radius: 0.08}
+  - {type: box, center: [34.35, 20.28], size: [0.38, 0.14], yaw: 1.22}
+  - {type: disc, center: [40.43, -27.51], radius: 0.07}
+  - {type: box, center: [15.74, -5.36], size: [0.27, 0.28], yaw: 1.06}
+  - {type: disc, center: [-3.99, -16.76], radius: 0.18}
+  - {type: disc, center: [40.09, -14.42], radius: 0.14}
+  - {type: box, center: [22.19, -19.65], size: [0.14, 0.13], yaw: -1.29}
+  - {type: disc, center: [8.41, 24.74], radius: 0.11}
+  - {type: box, center: [-8.75, 20.91], size: [0.36, 0.22], yaw: -0.34}
+  - {type: disc, center: [12.82, 21.34], radius: 0.11}
+  - {type: disc, center: [48.59, 10.64], radius: 0.2}
+  - {type: disc, center: [15.75, 28.98], radius: 0.16}
+  - {type: disc, center: [51.27, 19.75], radius: 0.05}
+  - {type: disc, center: [29.02, 2.26], radius: 0.17}
+  - {type: disc, center: [-9.37, -3.13], radius: 0.1}
+  - {type: disc, center: [10.24, 28.93], radius: 0.15}
+  - {type: box, center: [55.55, 22.28], size: [0.27, 0.31], yaw: 0.3}
+  - {type: box, center: [38.64, -6.4], size: [0.32, 0.26], yaw: -0.13}
+  - {type: disc, center: [2.29, 27.97], radius: 0.18}
+  - {type: disc, center: [38.07, 28.95], radius: 0.11}
+  - {type: disc, center: [30.36, -19.6], radius: 0.17}
+  - {type: box, center: [52.81, 5.43], size: [0.35, 0.33], yaw: -0.11}
+  - {type: disc, center: [-5.5, 5.78], radius: 0.1}
+  - {type: box, center: [28.47, 10.59], size: [0.22, 0.12], yaw: -0.14}
+  - {type: box, center: [10.18, -11.86], size: [0.29, 0.28], yaw: 1.33}
+  - {type: box, center: [25.49, 27.7], size: [0.25, 0.15], yaw: 1.13}
+  - {type: box, center: [51.25, 27.93], size: [0.17, 0.12], yaw: -1.22}
+  - {type: disc, center: [11.74, -4.32], radius: 0.11}
+  - {type: box, center: [48.09, -27.26], size: [0.31, 0.22], yaw: -0.12}
+  - {type: disc, center: [18.04, 24.18], radius: 0.1}
+  - {type: disc, center: [26.63, -15.64], radius: 0.15}
+  - {type: box, center: [16.95, 28.74], size: [0.1, 0.31], yaw: 0.91}
+  - {type: disc, center: [-0.98, 38.33], radius: 0.12}
+  - {type: disc, center: [56.51, 9.78], radius: 0.06}
+  - {type: disc, center: [14.56, -14.93], radius: 0.16}
+  - {type: disc, center: [18.06, 23.59], radius: 0.09}
+  - {type: box, center: [48.52, 4.09], size: [0.39, 0.28], yaw: 0.8}
+  - {type: disc, center: [17.13, 31.89], radius: 0.2}
+  - {type: box, center: [12.48, 24.17], size: [0.35, 0.29], yaw: 0.32}
+  - {type: disc, center: [46.43, -7.67], radius: 0.15}
+  - {type: disc, center: [51.96, -22.21], radius: 0.06}
+  - {type: box, center: [32.85, 35.15], size: [0.29, 0.28], yaw: 0.18}
+  - {type: disc, center: [41.63, 12.57], radius: 0.13}
+  - {type: disc, center: [0.15, 13.74], radius: 0.12}
+  - {type: box, center: [48.47, -36.27], size: [0.36, 0.11], yaw: -1.31}
+  - {type: disc, center: [-2.43, -28.39], radius: 0.18}
+  - {type: disc, center: [35.27, -16.09], radius: 0.07}
+  - {type: disc, center: [33.67, -33.19], radius: 0.17}
+  - {type: disc, center: [31.78, -20.11], radius: 0.19}
+  - {type: disc, center: [13.8, -19.43], radius: 0.09}
+  - {type: box, center: [37.38, 38.63], size: [0.37, 0.25], yaw: -0.77}
+  - {type: box, center: [-4.81, 11.58], size: [0.24, 0.25], yaw: -1.35}
+  - {type: disc, center: [-0.39, -12.31], radius: 0.1}
+  - {type: disc, center: [2.16, -9.17], radius: 0.05}
+  - {type: box, center: [31.43, 25.29], size: [0.29, 0.39], yaw: 0.23}
+  - {type: disc, center: [-1.06, 29.85], radius: 0.16}
+  - {type: disc, center: [43.2, -23.16], radius: 0.14}
+  - {type: box, center: [14.6, -2.04], size: [0.35, 0.15], yaw: 0.07}
+  - {type: disc, center: [20.99, -34.71], radius: 0.13}
+  - {type: box, center: [57.37, 39.58], size: [0.35, 0.2], yaw: 0.35}
+  - {type: box, center: [34.19, -18.13], size: [0.1, 0.28], yaw: 1}
+  - {type: box, center: [-5.68, -28.2], size: [0.35, 0.17], yaw: -0.4}
+  - {type: box, center: [20.93, 26.7], size: [0.36, 0.11], yaw: 0.26}
+  - {type: disc, center: [54.1, 17.66], radius: 0.07}
+  - {type: box, center: [26.09, 38.55], size: [0.39, 0.39], yaw: -1.46}
+  - {type: disc, center: [35.74, 29.43], radius: 0.09}
+  - {type: disc, center: [53.08, 17.28], radius: 0.06}
+  - {type: disc, center: [8.1, 28.64], radius: 0.16}
+  - {type: box, center: [-4.32, -5.89], size: [0.29, 0.36], yaw: -1.43}
+  - {type: disc, center: [27.75, -22.18], radius: 0.2}
+  - {type: box, center: [12.88, 11.54], size: [0.26, 0.12], yaw: 0.53}
+  - {type: box, center: [29.52, 18.33], size: [0.32, 0.2], yaw: 1.37}
+  - {type: box, center: [56.87, 3.68], size: [0.11, 0.16], yaw: 1.16}
+  - {type: disc, center: [56.21, 37.4], radius: 0.15}
+  - {type: disc, center: [45.16, -29.81], radius: 0.07}
+  - {type: disc, center: [53.44, 25.98], radius: 0.15}
+  - {type: box, center: [9.08, -26.28], size: [0.25, 0.16], yaw: 1.31}
+  - {type: box, center: [46.77, -15.35], size: [0.21, 0.35], yaw: -1.09}
+  - {type: box, center: [14.98, -32.34], size: [0.34, 0.22], yaw: 1.27}
+  - {type: disc, center: [10.76, -6.27], radius: 0.16}
+  - {type: disc, center: [55.23, 3.71], radius: 0.13}
+  - {type: disc, center: [4.18, 36.29], radius: 0.08}
+  - {type: disc, center: [35.47, 32.76], radius: 0.16}
+  - {type: box, center: [33.6, -13.99], size: [0.21, 0.27], yaw: 0.19}
+  - {type: disc, center: [58.02, 31.2], radius: 0.15}
+  - {type: box, center: [26.13, 7.57], size: [0.37, 0.3], yaw: 0.75}
+  - {type: disc, center: [5.96, -28.17], radius: 0.19}
+  - {type: disc, center: [-2.27, 34.97], radius: 0.08}
+  - {type: box, center: [5.1, -26.97], size: [0.26, 0.21], yaw: -0.89}
+  - {type: disc, center: [9, 31], radius: 0.1}
+  - {type: disc, center: [27.44, 11.61], radius: 0.12}
+  - {type: disc, center: [5.11, 1.67], radius: 0.12}
+  - {type: disc, center: [42.6, 14.97], radius: 0.12}
+  - {type: disc, center: [-6.27, -24.22], radius: 0.14}
+  - {type: box, center: [-0.01, 25.22], size: [0.28, 0.39], yaw: -1.43}
+  - {type: box, center: [-0.11, -30.29], size: [0.28, 0.3], yaw: 0.75}
+  - {type: box, center: [2.41, 16.75], size: [0.25, 0.27], yaw: 0.45}
+  - {type: box, center: [-2.86, -2], size: [0.11, 0.24], yaw: 1.48}
+  - {type: disc, center: [42.43, -8.47], radius: 0.11}
+  - {type: disc, center: [36.3, 33.73], radius: 0.17}
+  - {type: disc, center: [39.63, 36.41], radius: 0.16}
+  - {type: box, center: [-0.97, -27.63], size: [0.23, 0.35], yaw: -0.88}
+  - {type: disc, center: [57.23, -19.77], radius: 0.17}
+  - {type: disc, center: [41.05, -29.19], radius: 0.09}
+  - {type: disc, center: [41.89, 7.67], radius: 0.15}
+  - {type: box, center: [12.28, -5.19], size: [0.1, 0.18], yaw: 0.04}
+  - {type: disc, center: [51.6, -6.15], radius: 0.19}
+  - {type: disc, center: [57.85, -38.37], radius: 0.14}
+  - {type: box, center: [29.23, 6.15], size: [0.37, 0.31], yaw: -1.04}
+  - {type: disc, center: [47.19, 18.18], radius: 0.16}
+  - {type: box, center: [39.15, 27.53], size: [0.33, 0.2], yaw: -0.92}
+  - {type: disc, center: [37.49, 7.83], radius: 0.07}
+  - {type: box, center: [41.02, -23.96], size: [0.35, 0.27], yaw: 1.04}
+  - {type: disc, center: [51.78, 38.24], radius: 0.16}
+  - {type: disc, center: [40.68, -16.39], radius: 0.18}
+  - {type: disc, center: [0.07, 29.85], radius: 0.14}
+  - {type: disc, center: [17.9, 23], radius: 0.12}
+  - {type: disc, center: [11.79, -39.99], radius: 0.14}
+  - {type: disc, center: [53.97, -37.77], radius: 0.19}
+  - {type: box, center: [-9.2, -0.94], size: [0.12, 0.26], yaw: 1.41}
+  - {type: disc, center: [-3.72, 23.77], radius: 0.06}
+  - {type: box, center: [14.33, -38.33], size: [0.14, 0.38], yaw: -0.02}
+  - {type: disc, center: [4.34, -18.92], radius: 0.12}
+  - {type: disc, center: [1.54, 39.67], radius: 0.17}
+  - {type: box, center: [-1.34, 24.85], size: [0.3, 0.21], yaw: 1.11}
+  - {type: disc, center: [48.16, 26.36], radius: 0.1}
+  - {type: disc, center: [41.74, 39.92], radius: 0.08}
+  - {type: disc, center: [37.01, -12.98], radius: 0.13}
+  - {type: disc, center: [18.09, -26.92], radius: 0.14}
+  - {type: box, center: [24.31, -36.68], size: [0.34, 0.22], yaw: 1}
+  - {type: disc, center: [34.19, 33.24], radius: 0.11}
+  - {type: disc, center: [36.18, -4.02], radius: 0.17}
+  - {type: disc, center: [45.54, 33.86], radius: 0.09}
+  - {type: disc, center: [18.19, -15.68], radius: 0.06}
+  - {type: disc, center: [-2.54, -23.29], radius: 0.07}
+  - {type: disc, center: [36.61, -9.87], radius: 0.1}
+  - {type: disc, center: [13.5, -24.49], radius: 0.18}
+  - {type: disc, center: [18.18, 24.3], radius: 0.09}
+  - {type: disc, center: [0.97, -38.66], radius: 0.16}
+  - {type: box, center: [14.67, -26.73], size: [0.37, 0.29], yaw: 1.42}
+  - {type: disc, center: [59.38, 37.56], radius: 0.11}
+  - {type: disc, center: [55.43, 30.96], radius: 0.1}
+  - {type: box, center: [-3.6, 16.2], size: [0.28, 0.38], yaw: -1.17}
+  - {type: disc, center: [53.38, 38.51], radius: 0.19}
+  - {type: box, center: [0.27, 21], size: [0.31, 0.17], yaw: -0.33}
+  - {type: disc, center: [19.58, 17.91], radius: 0.12}
+  - {type: disc, center: [7.38, 20.1], radius: 0.07}
+  - {type: disc, center: [52.85, -39.78], radius: 0.2}
+  - {type: disc, center: [50.89, 4.98], radius: 0.1}
+  - {type: disc, center: [-5.45, 18.66], radius: 0.11}
+  - {type: disc, center: [30.56, 17.66], radius: 0.12}
+  - {type: box, center: [54.46, -8.41], size: [0.36, 0.29], yaw: -1.36}
+  - {type: disc, center: [59.56, 11.89], radius: 0.07}
+  - {type: disc, center: [45.35, 17.8], radius: 0.13}
+  - {type: box, center: [26.45, -39.8], size: [0.16, 0.19], yaw: -1.48}
+  - {type: box, center: [13.9, -13.72], size: [0.15, 0.28], yaw: 0.41}
+  - {type: box, center: [49.68, -6.93], size: [0.22, 0.24], yaw: -0.21}
+  - {type: disc, center: [14.33, 18.85], radius: 0.19}
+  - {type: disc, center: [25.67, 29.61], radius: 0.16}
+  - {type: disc, center: [7.03, -9.83], radius: 0.07}
+  - {type: disc, center: [22.35, -34.59], radius: 0.11}
+  - {type: disc, center: [20.31, -38.66], radius: 0.09}
+  - {type: disc, center: [27.3, 15.09], radius: 0.16}
+  - {type: disc, center: [-5.18, 29.89], radius: 0.19}
+  - {type: disc, center: [12.08, 20], radius: 0.18}
+  - {type: disc, center: [15.25, 12.9], radius: 0.07}
+  - {type: box, center: [15.51, 13.18], size: [0.22, 0.2], yaw: -0.74}
+  - {type: disc, center: [20.98, 39.36], radius: 0.13}
+  - {type: disc, center: [-9, 7.27], radius: 0.18}
+  - {type: disc, center: [42.91, 2.15], radius: 0.1}
+  - {type: box, center: [-8.42, -15.29], size: [0.15, 0.16], yaw: -0.64}
+  - {type: box, center: [11.07, 35.83], size: [0.22, 0.12], yaw: 0.07}
+  - {type: disc, center: [-2.44, 31.15], radius: 0.14}
+  - {type: box, center: [45.06, -21.66], size: [0.1, 0.16], yaw: 1.05}
+  - {type: disc, center: [13.53, -7.47], radius: 0.08}
+  - {type: disc, center: [-8.7, -19.65], radius: 0.16}
+  - {type: disc, center: [48.65, -2.89], radius: 0.07}
+  - {type: disc, center: [-8.49, -16.35], radius: 0.06}
+  - {type: disc, center: [27.7, -10.66], radius: 0.18}
+  - {type: disc, center: [56.66, -7.73], radius: 0.07}
+  - {type: disc, center: [58.04, 33.24], radius: 0.11}
+  - {type: box, center: [53.09, 11.1], size: [0.32, 0.25], yaw: -1.38}
+  - {type: box, center: [18.47, 2.1], size: [0.24, 0.31], yaw: 0.31}
+  - {type: box, center: [7.16, 26.65], size: [0.19, 0.31], yaw: 0.5}
+  - {type: box, center: [56.77, -32.72], size: [0.13, 0.24], yaw: -0.63}
+  - {type: disc, center: [25.21, -6.2], radius: 0.07}
+  - {type: disc, center: [8.78, -4.18], radius: 0.08}
+  - {type: disc, center: [-3.06, 33.41], radius: 0.08}
+  - {type: disc, center: [39.64, -7.1], radius: 0.11}
+  - {type: box, center: [57.81, 11.45], size: [0.16, 0.13], yaw: 0.7}
+  - {type: box, center: [47.55, -2.08], size: [0.39, 0.13], yaw: 0.89}
+  - {type: disc, center: [48.37, 15.02], radius: 0.1}
+  - {type: box, center: [31.13, -29.65], size: [0.14, 0.21], yaw: 0.69}
+  - {type: box, center: [7.54, 23.25], size: [0.18, 0.32], yaw: -1.12}
+  - {type: box, center: [33.84, -15.65], size: [0.36, 0.22], yaw: -0.15}
+  - {type: disc, center: [44.22, -3.1], radius: 0.1}
+  - {type: box, center: [27.34, 21.49], size: [0.33, 0.17], yaw: 1.25}
+  - {type: disc, center: [24.52, -16.24], radius: 0.11}
+  - {type: disc, center: [2.37, 14.28], radius: 0.06}
+  - {type: disc, center: [5.31, -22.55], radius: 0.12}
+  - {type: box, center: [50.85, 21.23], size: [0.27, 0.39], yaw: -0.36}
+  - {type: box, center: [44.02, -20.37], size: [0.24, 0.34], yaw: -1.4}
+  - {type: disc, center: [-3.11, 29.19], radius: 0.18}
+  - {type: box, center: [21.52, 16.77], size: [0.19, 0.28], yaw: 0.58}
+  - {type: box, center: [-6.26, 26.37], size: [0.24, 0.4], yaw: -1.3}
+  - {type: disc, center: [41.61, 33.99], radius: 0.12}
+  - {type: disc, center: [-8.16, 22.17], radius: 0.07}
+  - {type: disc, center: [42.56, -15.49], radius: 0.15}
+  - {type: box, center: [59.5, -17.52], size: [0.2, 0.19], yaw: 1.28}
+  - {type: disc, center: [8.54, 8.32], radius: 0.16}
+  - {type: disc, center: [52.04, 21.3], radius: 0.11}
+  - {type: disc, center: [28.49, -28.09], radius: 0.12}
+  - {type: disc, center: [10.87, 21.12], radius: 0.16}
+  - {type: box, center: [39.22, -2.88], size: [0.21, 0.13], yaw: -0.75}
+  - {type: disc, center: [10.64, -33.39], radius: 0.09}
+  - {type: disc, center: [19.05, 26.07], radius: 0.08}
+  - {type: box, center: [42.63, 29.96], size: [0.21, 0.17], yaw: -0.79}
+  - {type: box, center: [47.58, 32.86], size: [0.33, 0.24], yaw: -0.73}
+  - {type: disc, center: [41.29, 26.68], radius: 0.09}
+  - {type: disc, center: [52, 34.17], radius: 0.05}
+  - {type: disc, center: [26.73, -9.75], radius: 0.17}
+  - {type: box, center: [43.76, -38.4], size: [0.12, 0.2], yaw: 0.23}
+  - {type: disc, center: [24.79, 16.13], radius: 0.12}
+  - {type: box, center: [0.34, 22.69], size: [0.17, 0.28], yaw: -0.92}
+  - {type: disc, center: [53.56, -32.71], radius: 0.08}
+  - {type: disc, center: [36.41, -11.44], radius: 0.16}
+  - {type: disc, center: [38.87, 22.38], radius: 0.09}
+  - {type: disc, center: [45.7, 33.55], radius: 0.19}
+  - {type: box, center: [56.21, -35.97], size: [0.36, 0.23], yaw: -0.25}
+  - {type: disc, center: [18.6, 33.76], radius: 0.08}
+  - {type: disc, center: [46.13, -37.87], radius: 0.17}
+  - {type: disc, center: [7.94, 24.96], radius: 0.14}
+  - {type: box, center: [30.98, 17.17], size: [0.39, 0.21], yaw: 0.44}
+  - {type: box, center: [53.86, 17.02], size: [0.25, 0.28], yaw: -1.39}
+  - {type: disc, center: [7.82, 2.83], radius: 0.2}
+  - {type: disc, center: [-3.34, 15.39], radius: 0.13}
+  - {type: disc, center: [23.41, 34.09], radius: 0.06}
+  - {type: disc, center: [43.5, -17.45], radius: 0.19}
+  - {type: box, center: [-2.34, 14.31], size: [0.32, 0.31], yaw: 1.28}
+  - {type: disc, center: [5.03, -27.59], radius: 0.12}
+  - {type: disc, center: [27.21, 15.98], radius: 0.13}
+  - {type: box, center: [0.55, -15.54], size: [0.14, 0.32], yaw: 1.29}
+  - {type: box, center: [52.73, 5.62], size: [0.14, 0.13], yaw: 1.44}
+  - {type: disc, center: [27.66, -30.69], radius: 0.2}
+  - {type: disc, center: [29.39, 37.43], radius: 0.13}
+  - {type: disc, center: [55.87, 7.69], radius: 0.1}
+  - {type: disc, center: [26.07, 34], radius: 0.18}
+  - {type: box, center: [5.48, -11.81], size: [0.19, 0.18], yaw: 0.46}
+  - {type: disc, center: [32.96, 29.97], radius: 0.19}
+  - {type: disc, center: [37.66, 2.81], radius: 0.12}
+  - {type: disc, center: [51.54, 37.99], radius: 0.07}
+  - {type: disc, center: [13.13, -9.35], radius: 0.17}
+  - {type: disc, center: [2.12, 8.79], radius: 0.07}
+  - {type: box, center: [14.9, 10.33], size: [0.35, 0.25], yaw: -0.65}
+  - {type: disc, center: [-2.72, 24.04], radius: 0.09}
+  - {type: disc, center: [0.58, 32.34], radius: 0.19}
+  - {type: disc, center: [-4.6, -29.64], radius: 0.05}
+  - {type: box, center: [5.37, 10.53], size: [0.33, 0.22], yaw: -1.38}
+  - {type: box, center: [43.45, 11.85], size: [0.2, 0.37], yaw: 1.29}
+  - {type: disc, center: [47.08, -6.63], radius: 0.09}
+  - {type: disc, center: [19.93, -1.99], radius: 0.15}
+  - {type: box, center: [28.25, 22.04], size: [0.12, 0.1], yaw: -0.15}
+  - {type: box, center: [-8.69, -18.59], size: [0.33, 0.3], yaw: 0.23}
+  - {type: disc, center: [28.67, -21.88], radius: 0.09}
+  - {type: box, center: [41.03, -10.93], size: [0.27, 0.17], yaw: -0.37}
+  - {type: disc, center: [-8.89, -8.33], radius: 0.08}
+  - {type: disc, center: [37.06, 1.74], radius: 0.15}
+  - {type: disc, center: [57.98, -23.97], radius: 0.14}
+  - {type: disc, center: [32.65, 35.54], radius: 0.08}
+  - {type: disc, center: [23.58, -25.85], radius: 0.14}
+  - {type: disc, center: [3.28, 9.21], radius: 0.18}
+  - {type: disc, center: [20.6, 23.66], radius: 0.17}
+  - {type: disc, center: [-3.52, 8.79], radius: 0.13}
+  - {type: disc, center: [25.54, -33.98], radius: 0.09}
+  - {type: disc, center: [-0.35, -26.07], radius: 0.1}
+  - {type: disc, center: [29.09, -4.34], radius: 0.14}
+  - {type: disc, center: [12.7, -16.76], radius: 0.12}
+  - {type: box, center: [12.2, 16.2], size: [0.11, 0.25], yaw: 0.29}
+  - {type: box, center: [56.63, 8.68], size: [0.37, 0.38], yaw: -0.38}
+  - {type: disc, center: [21.87, 35.12], radius: 0.18}
+  - {type: disc, center: [44.77, -3.47], radius: 0.08}
+  - {type: disc, center: [1.16, 35.25], radius: 0.15}
+  - {type: box, center: [4.77, 16.32], size: [0.3, 0.34], yaw: -0.11}
+  - {type: disc, center: [39.59, 38], radius: 0.19}
+  - {type: disc, center: [36.72, 15.25], radius: 0.12}
+  - {type: box, center: [45.24, 23.06], size: [0.2, 0.29], yaw: 0.39}
+  - {type: disc, center: [15.68, -3.35], radius: 0.13}
+  - {type: box, center: [52.35, 39.6], size: [0.17, 0.13], yaw: -0.74}
+  - {type: box, center: [44.89, 20.38], size: [0.12, 0.11], yaw: 0.26}
+  - {type: box, center: [53.63, -0.32], size: [0.23, 0.16], yaw: -0.87}
+  - {type: disc, center: [-5.52, -28.56], radius: 0.14}
+  - {type: disc, center: [24.7, -2.56], radius: 0.17}
+  - {type: disc, center: [26.68, -30.34], radius: 0.15}
+  - {type: box, center: [41.44, -17.56], size: [0.28, 0.22], yaw: -0.85}
+  - {type: box, center: [24.39, 18.9], size: [0.17, 0.29], yaw: -1.03}
+  - {type: box, center: [59.43, -11.62], size: [0.2, 0.21], yaw: -0.34}
+  - {type: box, center: [-5.36, 6.06], size: [0.32, 0.22], yaw: -0.03}
+  - {type: disc, center: [33.13, -6.58], radius: 0.11}
+  - {type: disc, center: [-1.87, 38.99], radius: 0.18}
+  - {type: box, center: [11.15, -19.69], size: [0.18, 0.1], yaw: 1.41}
+  - {type: box, center: [55.77, 8.6], size: [0.25, 0.31], yaw: -1.49}
+  - {type: disc, center: [42.12, 16], radius: 0.07}
+  - {type: disc, center: [25.12, 7.58], radius: 0.08}
+  - {type: box, center: [51.49, 28.69], size: [0.25, 0.17], yaw: -1.4}
+  - {type: disc, center: [34.69, 5.04], radius: 0.17}
+  - {type: box, center: [23.96, -29.61], size: [0.37, 0.11], yaw: 0.17}
+  - {type: disc, center: [-0.4, 13.07], radius: 0.08}
+  - {type: disc, center: [-6.69, -28.35], radius: 0.07}
+  - {type: box, center: [43.64, -28.91], size: [0.37, 0.15], yaw: 0.02}
+  - {type: box, center: [-1.24, -35.9], size: [0.35, 0.37], yaw: -0.9}
+  - {type: disc, center: [-6.98, 2.42], radius: 0.12}
+  - {type: box, center: [-7.73, -37.08], size: [0.19, 0.13], yaw: 1.26}
+  - {type: disc, center: [57.33, 11.48], radius: 0.09}
+  - {type: box, center: [35.07, 21.3], size: [0.37, 0.14], yaw: -0.27}
+  - {type: box, center: [51.31, -2.88], size: [0.32, 0.18], yaw: 1.32}
+  - {type: box, center: [33.35, -38.73], size: [0.24, 0.21], yaw: 0.69}
+  - {type: disc, center: [39.73, 15.86], radius: 0.11}
+  - {type: disc, center: [34.88, -37.62], radius: 0.11}
+  - {type: disc, center: [-3.47, 36.85], radius: 0.14}
+  - {type: box, center: [-1.22, 34.28], size: [0.12, 0.35], yaw: 0.74}
+  - {type: box, center: [44.45, 29.85], size: [0.23, 0.35], yaw: -1.06}
+  - {type: disc, center: [11.6, -3.18], radius: 0.18}
+  - {type: disc, center: [55.39, 0.37], radius: 0.18}
+  - {type: box, center: [41.6, 38.58], size: [0.35, 0.14], yaw: 0.49}
+  - {type: box, center: [15.74, 36.45], size: [0.24, 0.28], yaw: 0.02}
+  - {type: disc, center: [-5.11, -13.59], radius: 0.11}
+  - {type: disc, center: [51.55, 35.11], radius: 0.13}
+  - {type: disc, center: [32.62, 4.59], radius: 0.09}
+  - {type: disc, center: [18.06, 25.38], radius: 0.13}
+  - {type: box, center: [30.52, -20.6], size: [0.33, 0.19], yaw: -1.35}
+  - {type: disc, center: [-3.98, 8.78], radius: 0.15}
+  - {type: box, center: [0.74, -26.73], size: [0.15, 0.37], yaw: 1.34}
+  - {type: box, center: [-7.47, 12.57], size: [0.17, 0.14], yaw: 1.35}
+  - {type: disc, center: [-2, 38.49], radius: 0.07}
+  - {type: disc, center: [3.48, -2.34], radius: 0.05}
+  - {type: disc, center: [38.63, 12.47], radius: 0.1}
+  - {type: disc, center: [10.46, 5.94], radius: 0.08}
+  - {type: box, center: [27.39, 28.29], size: [0.2, 0.24], yaw: 0.25}
+  - {type: box, center: [16.16, -37.17], size: [0.19, 0.17], yaw: -0.04}
+  - {type: disc, center: [0.55, 39.25], radius: 0.13}
+  - {type: disc, center: [22.47, 38.23], radius: 0.09}
+  - {type: box, center: [59.27, -33.46], size: [0.28, 0.13], yaw: 0.61}
+  - {type: disc, center: [-3.96, -27.2], radius: 0.12}
+  - {type: box, center: [54.02, -2.2], size: [0.24, 0.18], yaw: -0.15}
+  - {type: disc, center: [35.32, -39.61], radius: 0.09}
+  - {type: box, center: [22.25, -35.58], size: [0.16, 0.35], yaw: -0.89}
+  - {type: box, center: [31.7, 13.89], size: [0.34, 0.12], yaw: -0.72}
+  - {type: box, center: [14.33, 3.09], size: [0.27, 0.34], yaw: -1.34}
+  - {type: box, center: [47.45, 30.39], size: [0.31, 0.19], yaw: -0.63}
+  - {type: box, center: [21.82, 6.67], size: [0.33, 0.26], yaw: -0.85}
+  - {type: disc, center: [-3.43, 5.04], radius: 0.15}
+  - {type: disc, center: [35.79, 19.15], radius: 0.09}
+  - {type: box, center: [59.95, 20.69], size: [0.27, 0.31], yaw: -0.76}
+  - {type: disc, center: [20.09, 4.17], radius: 0.17}
+  - {type: disc, center: [28.17, 5.78], radius: 0.12}
+  - {type: box, center: [35.19, -5.56], size: [0.16, 0.35], yaw: -1.01}
+  - {type: box, center: [43.49, -38.96], size: [0.16, 0.23], yaw: -1.02}
+  - {type: disc, center: [-0.41, -29.4], radius: 0.19}
+  - {type: disc, center: [9.11, -9.96], radius: 0.1}
+  - {type: disc, center: [57.64, -29.94], radius: 0.12}
+  - {type: disc, center: [22.47, -24.26], radius: 0.16}
+  - {type: disc, center: [6.97, -36.46], radius: 0.07}
+  - {type: disc, center: [8.85, 11.12], radius: 0.08}
+  - {type: disc, center: [-1.09, 20.46], radius: 0.16}
+  - {type: box, center: [52.37, -24.42], size: [0.37, 0.28], yaw: -0.99}
+  - {type: disc, center: [49.54, 24.61], radius: 0.15}
+  - {type: disc, center: [28.74, 5.68], radius: 0.08}
+  - {type: box, center: [16.36, -13.4], size: [0.15, 0.12], yaw: -1.39}
+  - {type: disc, center: [40.09, 23.22], radius: 0.16}
+  - {type: box, center: [45.21, 13.37], size: [0.28, 0.23], yaw: 1.43}
+  - {type: disc, center: [4.02, -29.18], radius: 0.11}
+  - {type: disc, center: [-0.3, 2.96], radius: 0.13}
+  - {type: disc, center: [59.68, -14.75], radius: 0.17}
+  - {type: box, center: [13.57, -29.21], size: [0.18, 0.1], yaw: -1.08}
+  - {type: disc, center: [38.49, -12.43], radius: 0.15}
+  - {type: disc, center: [-9.56, -16.46], radius: 0.17}
+  - {type: box, center: [5.98, -35.62], size: [0.16, 0.37], yaw: 0.59}
+  - {type: disc, center: [45.5, 8.89], radius: 0.15}
+  - {type: disc, center: [50.78, 13.41], radius: 0.1}
+  - {type: box, center: [53.09, -37.85], size: [0.38, 0.11], yaw: 0.71}
+  - {type: disc, center: [-1.83, -33.54], radius: 0.17}
+  - {type: disc, center: [-8.98, -8.12], radius: 0.16}
+  - {type: disc, center: [38.88, 23.17], radius: 0.19}
+  - {type: disc, center: [-8.78, 1.29], radius: 0.09}
+  - {type: disc, center: [-3.84, -13.61], radius: 0.1}
+  - {type: box, center: [0.68, -27.3], size: [0.29, 0.25], yaw: 0.1}
+  - {type: disc, center: [-5.92, 7.63], radius: 0.09}
+  - {type: box, center: [21.31, 25.58], size: [0.21, 0.14], yaw: -0.31}
+  - {type: box, center: [39.98, -2.58], size: [0.14, 0.37], yaw: 1.43}
+  - {type: disc, center: [35.82, 31.91], radius: 0.07}
+  - {type: box, center: [26.2, 8.45], size: [0.36, 0.24], yaw: 0.33}
+  - {type: box, center: [54.84, -25.31], size: [0.11, 0.12], yaw: 0.08}
+  - {type: disc, center: [20.61, -21.53], radius: 0.1}
+  - {type: box, center: [5.24, 22.27], size: [0.33, 0.37], yaw: 0.05}
+  - {type: disc, center: [-1.26, 17.98], radius: 0.08}
+  - {type: disc, center: [12.94, -16.39], radius: 0.14}
+  - {type: box, center: [54.67, 18.39], size: [0.13, 0.34], yaw: -1.4}
+  - {type: disc, center: [22.21, -7.39], radius: 0.17}
+  - {type: disc, center: [0.7, -12.93], radius: 0.19}
+  - {type: box, center: [0.76, 4.41], size: [0.32, 0.39], yaw: 1.38}
+  - {type: disc, center: [-1.52, -35.16], radius: 0.13}
+  - {type: box, center: [43.66, 6.94], size: [0.16, 0.13], yaw: 0.04}
+  - {type: disc, center: [-7.39, 0.47], radius: 0.13}
+  - {type: box, center: [48.86, 33.94], size: [0.39, 0.29], yaw: -1.39}
+  - {type: disc, center: [21.3, -4.22], radius: 0.12}
+  - {type: box, center: [9.3, 37.16], size: [0.33, 0.34], yaw: 1.26}
+  - {type: disc, center: [57.64, -12.38], radius: 0.07}
+  - {type: box, center: [-9.67, -29.44], size: [0.38, 0.26], yaw: -0.65}
+  - {type: box, center: [15.55, 19.73], size: [0.32, 0.31], yaw: 0.55}
+  - {type: disc, center: [12.08, -28.68], radius: 0.06}
+  - {type: box, center: [44.9, 25.1], size: [0.14, 0.4], yaw: 1.16}
+  - {type: box, center: [50.83, 29.48], size: [0.11, 0.11], yaw: 0.12}
+  - {type: disc, center: [57.22, -38.7], radius: 0.18}
+  - {type: box, center: [6.68, -22.74], size: [0.16, 0.38], yaw: -0.7}
+  - {type: box, center: [29.03, -2.17], size: [0.15, 0.13], yaw: -0.19}
+  - {type: box, center: [36.86, -32.1], size: [0.4, 0.35], yaw: 1.03}
+  - {type: disc, center: [-5.94, 8.76], radius: 0.17}
+  - {type: box, center: [24.91, 19.38], size: [0.37, 0.35], yaw: -1.4}
+  - {type: disc, center: [59.23, -29.49], radius: 0.13}
+  - {type: disc, center: [0.34, 16.49], radius: 0.16}
+  - {type: box, center: [5.33, -38.71], size: [0.11, 0.25], yaw: -0.23}
+  - {type: disc, center: [29.42, -14.05], radius: 0.17}
+  - {type: box, center: [-4.82, 32.82], size: [0.3, 0.3], yaw: -0.36}
+  - {type: disc, center: [16.95, 32.63], radius: 0.06}
+  - {type: box, center: [14.45, 3.16], size: [0.36, 0.3], yaw: 0.11}
+  - {type: box, center: [48.16, -39.56], size: [0.39, 0.21], yaw: -1.37}
+  - {type: box, center: [26.15, -25.45], size: [0.38, 0.14], yaw: -0.75}
+  - {type: disc, center: [50.45, -6.96], radius: 0.13}
+  - {type: disc, center: [46.45, -2.1], radius: 0.13}
+  - {type: box, center: [-0.47, -35.13], size: [0.36, 0.16], yaw: -0.98}
+  - {type: disc, center: [52.56, -24.63], radius: 0.06}
+  - {type: box, center: [24.38, 7.97], size: [0.17, 0.29], yaw: -0.96}
+  - {type: disc, center: [9.58, -25.51], radius: 0.1}
+  - {type: box, center: [31.87, 30.4], size: [0.21, 0.27], yaw: -0.66}
+  - {type: box, center: [17.72, -4.43], size: [0.39, 0.14], yaw: 0.66}
+  - {type: disc, center: [-2.72, -6.88], radius: 0.11}
+  - {type: disc, center: [44.34, 37.1], radius: 0.19}
+  - {type: box, center: [9.24, -36.02], size: [0.27, 0.11], yaw: 1.44}
+  - {type: box, center: [26.8, 33.9], size: [0.2, 0.11], yaw: 0.36}
+  - {type: box, center: [5.04, 30.83], size: [0.16, 0.19], yaw: -0.43}
+  - {type: disc, center: [11.87, -13.74], radius: 0.06}
+  - {type: disc, center: [43.83, 31.09], radius: 0.16}
+  - {type: disc, center: [32.29, 28.16], radius: 0.07}
+  - {type: disc, center: [52.83, 6.31], radius: 0.17}
+  - {type: disc, center: [-0.03, -24], radius: 0.08}
+  - {type: disc, center: [11.73, -10.03], radius: 0.16}
+  - {type: disc, center: [38.2, 12.86], radius: 0.07}
+  - {type: disc, center: [19.81, 30.48], radius: 0.12}
+  - {type: box, center: [56.57, -2.92], size: [0.24, 0.35], yaw: -0.71}
+  - {type: box, center: [54.99, -30.99], size: [0.33, 0.22], yaw: 0.01}
+  - {type: box, center: [54.91, -7.12], size: [0.19, 0.29], yaw: -0.26}
+  - {type: disc, center: [45.21, 24.44], radius: 0.11}
+  - {type: box, center: [11.33, -24.72], size: [0.35, 0.15], yaw: -1.05}
+  - {type: disc, center: [5.92, 27.3], radius: 0.09}
+  - {type: disc, center: [-5.82, 1.08], radius: 0.11}
+  - {type: disc, center: [7.12, -35.63], radius: 0.14}
+  - {type: disc, center: [14.81, -5.28], radius: 0.14}
+  - {type: disc, center: [39.39, 32.6], radius: 0.18}
+  - {type: box, center: [-9.26, 24.95], size: [0.14, 0.33], yaw: 0.27}
+  - {type: box, center: [42.73, -25.47], size: [0.37, 0.13], yaw: -1.38}
+  - {type: disc, center: [-0.04, -6.62], radius: 0.06}
+  - {type: box, center: [-6.38, 5.39], size: [0.26, 0.18], yaw: -1.11}
+  - {type: disc, center: [38.5, 19.56], radius: 0.1}
+  - {type: disc, center: [24.36, 23.4], radius: 0.07}
+  - {type: box, center: [59.08, -16.46], size: [0.22, 0.29], yaw: -0.84}
+  - {type: disc, center: [42.24, -20.67], radius: 0.17}
+  - {type: disc, center: [30.16, 34.09], radius: 0.14}
+  - {type: disc, center: [3.06, -8.94], radius: 0.17}
+  - {type: disc, center: [56.76, 17.43], radius: 0.17}
+  - {type: box, center: [25.52, -37.29], size: [0.19, 0.21], yaw: -1.44}
+  - {type: disc, center: [17.45, -7.53], radius: 0.08}
+  - {type: disc, center: [31.88, -13.72], radius: 0.11}
+  - {type: disc, center: [7.69, 24.6], radius: 0.19}
+  - {type: disc, center: [47.37, -20.9], radius: 0.11}
+  - {type: box, center: [28.65, 38.33], size: [0.4, 0.25], yaw: -1.2}
+  - {type: box, center: [58.5, -13.81], size: [0.25, 0.35], yaw: -0.05}
+  - {type: disc, center: [-8.32, 18.53], radius: 0.17}
+  - {type: disc, center: [25.95, -31.2], radius: 0.11}
+  - {type: box, center: [51.49, 34.43], size: [0.33, 0.18], yaw: -1.23}
+  - {type: box, center: [34.9, -21.44], size: [0.24, 0.35], yaw: 1.41}
+  - {type: box, center: [18.26, 39.56], size: [0.38, 0.2], yaw: 1.12}
+  - {type: disc, center: [1.51, 14.98], radius: 0.09}
+  - {type: disc, center: [51.41, -8.05], radius: 0.11}
+  - {type: box, center: [40.05, -8.85], size: [0.27, 0.18], yaw: 0.47}
+  - {type: disc, center: [12.06, -12.01], radius: 0.06}
+  - {type: box, center: [-6.86, -9.85], size: [0.29, 0.29], yaw: -1}
+  - {type: box, center: [41.45, -18.07], size: [0.23, 0.28], yaw: -1.35}
+  - {type: disc, center: [16.92, 7.8], radius: 0.07}
+  - {type: disc, center: [41.15, -25.2], radius: 0.15}
+  - {type: box, center: [11.22, 15.9], size: [0.25, 0.37], yaw: -0.14}
+  - {type: disc, center: [23.82, 9.05], radius: 0.1}
+  - {type: disc, center: [33.13, -24.84], radius: 0.12}
+  - {type: disc, center: [28.02, 38.05], radius: 0.17}
+  - {type: box, center: [46.29, -15.77], size: [0.35, 0.32], yaw: -0.19}
+  - {type: disc, center: [8.63, 13.8], radius: 0.15}
+  - {type: disc, center: [6.28, -38.55], radius: 0.07}
+  - {type: box, center: [21.37, 19.12], size: [0.25, 0.1], yaw: -1.05}
+  - {type: disc, center: [56.13, 9.43], radius: 0.12}
+  - {type: box, center: [8.65, -29.98], size: [0.13, 0.26], yaw: 1.34}
+  - {type: disc, center: [11.3, -16.5], radius: 0.08}
+  - {type: box, center: [19.41, -32.72], size: [0.21, 0.23], yaw: -0.19}
+  - {type: disc, center: [27.22, -23.51], radius: 0.1}
+  - {type: box, center: [39.62, -32.49], size: [0.39, 0.1], yaw: 1.14}
+  - {type: disc, center: [58.7, -33.17], radius: 0.18}
+  - {type: disc, center: [6.84, 34.86], radius: 0.17}
+  - {type: disc, center: [26.32, -20.65], radius: 0.16}
+  - {type: disc, center: [31.2, 10.52], radius: 0.09}
+  - {type: disc, center: [14.29, 19.67], radius: 0.18}
+  - {type: box, center: [49.4, -35.69], size: [0.16, 0.12], yaw: -0.86}
+  - {type: disc, center: [7.81, -17.22], radius: 0.18}
+  - {type: disc, center: [24.9, 7.23], radius: 0.05}
+  - {type: disc, center: [7.97, 18.94], radius: 0.19}
+  - {type: disc, center: [58.22, 14.34], radius: 0.06}
+  - {type: box, center: [28.27, 17.02], size: [0.15, 0.33], yaw: 0.74}
+  - {type: disc, center: [39.17, 5.18], radius: 0.06}
+  - {type: box, center: [31.79, 31], size: [0.37, 0.25], yaw: -1.18}
+  - {type: box, center: [-8.59, -34.2], size: [0.26, 0.38], yaw: 0}
+  - {type: box, center: [59.77, -21.7], size: [0.3, 0.22], yaw: -1.21}
+  - {type: disc, center: [-8.81, 35.86], radius: 0.17}
+  - {type: disc, center: [37.37, 9.98], radius: 0.15}
+  - {type: box, center: [44.14, 13.54], size: [0.25, 0.1], yaw: 1.13}
+  - {type: box, center: [15.39, -2.34], size: [0.11, 0.29], yaw: 0.62}
+  - {type: disc, center: [24.39, 24.81], radius: 0.14}
+  - {type: box, center: [6.3, -8.55], size: [0.19, 0.17], yaw: 0.35}
+  - {type: disc, center: [7.86, -11.61], radius: 0.11}
+  - {type: disc, center: [57.03, -3.53], radius: 0.15}
+  - {type: disc, center: [54.39, -28.28], radius: 0.17}
+  - {type: disc, center: [-7.68, 25.26], radius: 0.18}
+  - {type: disc, center: [57.88, -22.72], radius: 0.16}
+  - {type: disc, center: [11.64, -15.99], radius: 0.11}
+  - {type: box, center: [15.26, 20.85], size: [0.1, 0.17], yaw: -1.22}
+  - {type: box, center: [23.83, -9], size: [0.19, 0.18], yaw: -0.73}
+  - {type: disc, center: [46.1, -35.45], radius: 0.14}
+  - {type: box, center: [13.04, 28.93], size: [0.18, 0.32], yaw: 0.81}
+  - {type: disc, center: [6.92, -37.63], radius: 0.2}
+  - {type: box, center: [-8.29, 4.46], size: [0.16, 0.28], yaw: 0.37}
+  - {type: disc, center: [57.32, -27.7], radius: 0.13}
+  - {type: disc, center: [40.05, 29.44], radius: 0.14}
+  - {type: disc, center: [19.77, 18.34], radius: 0.09}
+  - {type: disc, center: [20.29, 30.86], radius: 0.11}
+  - {type: box, center: [58.99, -9.63], size: [0.22, 0.12], yaw: -0.43}
+  - {type: disc, center: [45.98, -6.66], radius: 0.1}
+  - {type: disc, center: [46.46, 20.48], radius: 0.12}
+  - {type: box, center: [13.87, 12.61], size: [0.17, 0.28], yaw: 0.02}
+  - {type: box, center: [-3.44, -11.74], size: [0.3, 0.37], yaw: -1.08}
+  - {type: box, center: [56.03, 19.21], size: [0.4, 0.22], yaw: 0.68}
+  - {type: box, center: [-7.48, -36.97], size: [0.1, 0.37], yaw: 1.24}
+  - {type: disc, center: [2.05, -11.89], radius: 0.11}
+  - {type: box, center: [2.66, 29.13], size: [0.2, 0.25], yaw: -0.15}
+  - {type: box, center: [17.64, 26.99], size: [0.17, 0.19], yaw: -1.15}
+  - {type: box, center: [28.73, 19.42], size: [0.15, 0.15], yaw: -0.9}
+  - {type: disc, center: [45.83, 15.14], radius: 0.1}
+  - {type: box, center: [22.85, -3.63], size: [0.4, 0.14], yaw: 0.36}
+  - {type: disc, center: [41.62, 27.61], radius: 0.11}
+  - {type: disc, center: [-4.28, -8.16], radius: 0.08}
+  - {type: box, center: [35.81, 15.48], size: [0.37, 0.12], yaw: 0.33}
+  - {type: box, center: [28.03, 27.48], size: [0.1, 0.38], yaw: 0.85}
+  - {type: box, center: [42.18, 38.56], size: [0.26, 0.36], yaw: -0.26}
+  - {type: box, center: [42.19, -18.63], size: [0.21, 0.36], yaw: 0.96}
+  - {type: disc, center: [17.61, 18.63], radius: 0.09}
+  - {type: box, center: [59.78, 32.02], size: [0.12, 0.31], yaw: -1.34}
+  - {type: disc, center: [39.36, -11.67], radius: 0.12}
+  - {type: disc, center: [56.39, -12.94], radius: 0.15}
+  - {type: box, center: [55.7, -3.42], size: [0.14, 0.18], yaw: -0.84}
+  - {type: disc, center: [38.46, 33.41], radius: 0.2}
+  - {type: box, center: [-4.72, -31.4], size: [0.26, 0.28], yaw: 0.06}
+  - {type: disc, center: [26.4, -32.83], radius: 0.17}
+  - {type: disc, center: [15.55, -23.47], radius: 0.08}
+  - {type: disc, center: [15.68, 32.93], radius: 0.13}
+  - {type: box, center: [13.26, -12.81], size: [0.33, 0.14], yaw: 1.02}
+  - {type: disc, center: [23.57, -39.08], radius: 0.06}
+  - {type: disc, center: [8.7, -25.32], radius: 0.06}
+  - {type: box, center: [40.46, 11.2], size: [0.38, 0.38], yaw: -1.06}
+  - {type: box, center: [4.13, 30.51], size: [0.2, 0.2], yaw: -0.37}
+  - {type: box, center: [-1.03, -13.85], size: [0.28, 0.16], yaw: 0.46}
+  - {type: box, center: [-2.4, 27.56], size: [0.29, 0.35], yaw: -0.62}
+  - {type: disc, center: [36.23, 10.18], radius: 0.09}
+  - {type: box, center: [23.26, -21.33], size: [0.26, 0.11], yaw: -1.36}
+  - {type: box, center: [22.49, -21.83], size: [0.26, 0.3], yaw: -0.02}
+  - {type: box, center: [4.77, -26.13], size: [0.35, 0.33], yaw: 0.51}
+  - {type: disc, center: [-8.48, 16.31], radius: 0.11}
+  - {type: disc, center: [14.51, 31.6], radius: 0.14}
+  - {type: box, center: [13.3, -35.41], size: [0.25, 0.29], yaw: -1.11}
+  - {type: disc, center: [40.86, 11.08], radius: 0.14}
+  - {type: box, center: [21.94, 14.75], size: [0.32, 0.16], yaw: 0.21}
+  - {type: disc, center: [11.37, -1.84], radius: 0.12}
+  - {type: box, center: [58.48, -3.85], size: [0.24, 0.24], yaw: -0.75}
+  - {type: disc, center: [42.63, 12.82], radius: 0.1}
+  - {type: disc, center: [-7.68, -22.78], radius: 0.16}
+  - {type: disc, center: [-0.36, 13.23], radius: 0.08}
+  - {type: box, center: [25.59, 32.01], size: [0.29, 0.31], yaw: 0.39}
+  - {type: disc, center: [51.02, 4.16], radius: 0.18}
+  - {type: box, center: [11.38, 20.64], size: [0.11, 0.32], yaw: 0.52}
+  - {type: disc, center: [26.01, -2.92], radius: 0.14}
+  - {type: disc, center: [41.99, 17.61], radius: 0.18}
+  - {type: disc, center: [55.18, -26.06], radius: 0.2}
+  - {type: disc, center: [-1.02, 22.98], radius: 0.14}
+  - {type: box, center: [-5.14, -6.93], size: [0.28, 0.16], yaw: -1.42}
+  - {type: disc, center: [25, 16.34], radius: 0.14}
+  - {type: box, center: [9.67, -6.64], size: [0.18, 0.2], yaw: 1.45}
+  - {type: disc, center: [22.35, 35.74], radius: 0.14}
+  - {type: disc, center: [33.19, 10.93], radius: 0.14}
+  - {type: disc, center: [16.24, 25.55], radius: 0.09}
+  - {type: disc, center: [41.03, -22.93], radius: 0.07}
+  - {type: box, center: [35.19, 26.96], size: [0.27, 0.36], yaw: -0.17}
+  - {type: disc, center: [38.82, -13.18], radius: 0.08}
+  - {type: disc, center: [26.6, -18.28], radius: 0.12}
+  - {type: disc, center: [45.36, 37.05], radius: 0.06}
+  - {type: box, center: [55.09, -9.79], size: [0.33, 0.1], yaw: 0.24}
+  - {type: box, center: [50.87, -38.87], size: [0.25, 0.37], yaw: -0.49}
+  - {type: disc, center: [56.11, 33.76], radius: 0.08}
+  - {type: box, center: [46.94, -30.37], size: [0.11, 0.12], yaw: 1.33}
+  - {type: box, center: [32.16, 17.58], size: [0.27, 0.23], yaw: 1.15}
+  - {type: box, center: [-3.05, 17.8], size: [0.21, 0.16], yaw: 1.13}
+  - {type: box, center: [58.35, -24.05], size: [0.2, 0.14], yaw: 1.1}
+  - {type: disc, center: [46.65, 20.11], radius: 0.05}
+  - {type: disc, center: [-9.55, 29.14], radius: 0.08}
+  - {type: disc, center: [-1.22, -18.55], radius: 0.11}
+  - {type: disc, center: [7.46, -37.1], radius: 0.16}
+  - {type: disc, center: [-8.02, 1.4], radius: 0.12}
+  - {type: box, center: [26.32, 2.86], size: [0.24, 0.25], yaw: -0.5}
+  - {type: disc, center: [16.04, -22.15], radius: 0.17}
+  - {type: disc, center: [36.13, -26.04], radius: 0.09}
+  - {type: disc, center: [-3.74, -13.43], radius: 0.06}
+  - {type: disc, center: [2.88, 38.29], radius: 0.1}
+  - {type: disc, center: [6.93, -36.26], radius: 0.16}
+  - {type: disc, center: [34.82, -28.69], radius: 0.05}
+  - {type: disc, center: [28.39, 29.4], radius: 0.08}
+  - {type: disc, center: [25.38, 29.17], radius: 0.2}
+  - {type: disc, center: [40.88, 6.86], radius: 0.19}
+  - {type: box, center: [-4.53, -20.79], size: [0.33, 0.16], yaw: 1.06}
+  - {type: disc, center: [6.38, 10.1], radius: 0.06}
+  - {type: disc, center: [52.21, 10.6], radius: 0.11}
+  - {type: disc, center: [33.27, 21.11], radius: 0.09}
+  - {type: disc, center: [55.28, -6.75], radius: 0.1}
+  - {type: disc, center: [47.48, 28.14], radius: 0.17}
+  - {type: disc, center: [10.29, 21.25], radius: 0.19}
+  - {type: disc, center: [13.73, 11.63], radius: 0.06}
+  - {type: disc, center: [16.15, 11.81], radius: 0.1}
+  - {type: box, center: [49, 16.6], size: [0.3, 0.1], yaw: 1.01}
+  - {type: box, center: [7.14, -11.67], size: [0.37, 0.34], yaw: -0.13}
+  - {type: box, center: [44.12, -3.25], size: [0.28, 0.25], yaw: 0.22}
+  - {type: box, center: [42.66, 19.25], size: [0.13, 0.33], yaw: 0}
+  - {type: box, center: [16.21, -16], size: [0.2, 0.16], yaw: 0.1}
+  - {type: disc, center: [39.6, 8.02], radius: 0.06}
+  - {type: disc, center: [8.56, -31.77], radius: 0.15}
+  - {type: box, center: [23.9, 20.18], size: [0.29, 0.34], yaw: 0.59}
+  - {type: box, center: [34.17, -3.41], size: [0.19, 0.22], yaw: 0.72}
+  - {type: disc, center: [33.79, 12.18], radius: 0.19}
+  - {type: box, center: [27.2, 5.76], size: [0.28, 0.39], yaw: 1.36}
+  - {type: disc, center: [58.88, -24.68], radius: 0.18}
+  - {type: disc, center: [8.64, 6.25], radius: 0.17}
+  - {type: disc, center: [15.47, 14.34], radius: 0.11}
+  - {type: disc, center: [41.1, 3.88], radius: 0.12}
+  - {type: box, center: [38.64, 21.67], size: [0.26, 0.18], yaw: -0.65}
+  - {type: disc, center: [36.76, 3.08], radius: 0.2}
+  - {type: disc, center: [40.54, 29.42], radius: 0.18}
+  - {type: box, center: [40.01, 24.91], size: [0.33, 0.36], yaw: 0.29}
+  - {type: disc, center: [42.1, 33.61], radius: 0.19}
+  - {type: box, center: [50.41, -24.02], size: [0.25, 0.25], yaw: -0.55}
+  - {type: disc, center: [31.22, -7.32], radius: 0.16}
+  - {type: disc, center: [42.5, -16.34], radius: 0.08}
+  - {type: box, center: [46.56, -25.93], size: [0.37, 0.25], yaw: 0.14}
+  - {type: disc, center: [-9.53, 35.16], radius: 0.15}
+  - {type: disc, center: [49.73, 15.28], radius: 0.11}
+  - {type: box, center: [59.44, 22.46], size: [0.38, 0.15], yaw: -0.83}
+  - {type: disc, center: [22.58, 14.27], radius: 0.16}
+  - {type: box, center: [52.59, -32.21], size: [0.23, 0.32], yaw: -1.26}
+  - {type: disc, center: [9.7, 5.93], radius: 0.09}
+  - {type: box, center: [22.27, -3.51], size: [0.35, 0.21], yaw: -0.26}
+  - {type: disc, center: [12.64, -23.54], radius: 0.08}
+  - {type: disc, center: [25, 37.13], radius: 0.19}
+  - {type: disc, center: [-0.69, -11.97], radius: 0.18}
+  - {type: box, center: [39.89, -12.58], size: [0.21, 0.31], yaw: 1.28}
+  - {type: box, center: [-6.53, 37.87], size: [0.19, 0.36], yaw: 1.09}
+  - {type: disc, center: [45.16, 25.57], radius: 0.19}
+  - {type: disc, center: [30.38, -20.96], radius: 0.16}
+  - {type: box, center: [54.82, -37.63], size: [0.37, 0.28], yaw: 0.82}
+  - {type: box, center: [34.08, -2.86], size: [0.26, 0.36], yaw: -1.35}
+  - {type: box, center: [34.36, -38.62], size: [0.19, 0.21], yaw: -1.47}
+  - {type: disc, center: [3.09, -21.81], radius: 0.18}
+  - {type: disc, center: [59.54, 12.83], radius: 0.17}
+  - {type: disc, center: [56.91, -39.45], radius: 0.11}
+  - {type: disc, center: [7.93, -39.01], radius: 0.14}
+  - {type: disc, center: [44.16, -17.69], radius: 0.05}
+  - {type: disc, center: [12.41, 28.79], radius: 0.07}
+  - {type: box, center: [57.62, -11.94], size: [0.29, 0.14], yaw: 0.47}
+  - {type: disc, center: [2.34, 6.09], radius: 0.19}
+  - {type: disc, center: [3.65, 22.59], radius: 0.1}
+  - {type: box, center: [42.72, -32.38], size: [0.36, 0.31], yaw: 0.81}
+  - {type: disc, center: [55.45, -10.24], radius: 0.06}
+  - {type: disc, center: [21.89, 7.97], radius: 0.13}
+  - {type: disc, center: [-5.35, -19.96], radius: 0.2}
+  - {type: disc, center: [38.32, -4.5], radius: 0.16}
+  - {type: box, center: [29.49, -18.09], size: [0.27, 0.36], yaw: 0.11}
+  - {type: disc, center: [8.91, 16.01], radius: 0.1}
+  - {type: box, center: [46.9, 33.96], size: [0.23, 0.33], yaw: 0.73}
+  - {type: disc, center: [16.86, -9.48], radius: 0.13}
+  - {type: disc, center: [43.47, 28.87], radius: 0.18}
+  - {type: box, center: [5.35, -7.49], size: [0.35, 0.34], yaw: -0.51}
+  - {type: box, center: [2.65, -37.95], size: [0.35, 0.36], yaw: -0.66}
+  - {type: disc, center: [44.96, -25.17], radius: 0.15}
+  - {type: box, center: [7.26, 9.6], size: [0.26, 0.37], yaw: 0.68}
+  - {type: disc, center: [39.16, -22.18], radius: 0.06}
+  - {type: disc, center: [-8.3, -1.51], radius: 0.15}
+  - {type: disc, center: [-5.13, 14.08], radius: 0.08}
+  - {type: box, center: [20.14, -20.69], size: [0.37, 0.36], yaw: -0.2}
+  - {type: box, center: [-6.24, -39.55], size: [0.18, 0.26], yaw: 1.13}
+  - {type: box, center: [23.07, -5.65], size: [0.23, 0.34], yaw: 0.29}
+  - {type: disc, center: [39.43, 14.09], radius: 0.14}
+  - {type: disc, center: [10.27, -19.04], radius: 0.1}
+  - {type: box, center: [39.31, 37.33], size: [0.15, 0.4], yaw: -1.4}
+  - {type: box, center: [-3.64, -1.79], size: [0.33, 0.16], yaw: 1.4}
+  - {type: box, center: [54.11, 21.48], size: [0.32, 0.13], yaw: -1.07}
+  - {type: disc, center: [25.21, -10.78], radius: 0.14}
+  - {type: box, center: [44.3, -4.22], size: [0.26, 0.36], yaw: -0.37}
+  - {type: disc, center: [34.69, -23.43], radius: 0.06}
+  - {type: disc, center: [46.03, -6.02], radius: 0.07}
+  - {type: box, center: [40.36, -28.52], size: [0.12, 0.28], yaw: 0.45}
+  - {type: box, center: [-2.2, -23.85], size: [0.25, 0.17], yaw: -0.99}
+  - {type: disc, center: [41.08, 23.13], radius: 0.19}
+  - {type: disc, center: [45.74, 7.99], radius: 0.12}
+  - {type: disc, center: [21.59, -11.42], radius: 0.19}
+  - {type: box, center: [35.14, 36.47], size: [0.33, 0.22], yaw: -0.65}
+  - {type: disc, center: [24.7, 22.14], radius: 0.05}
+  - {type: box, center: [49.75, -9.68], size: [0.18, 0.29], yaw: 1.42}
+  - {type: disc, center: [48.88, 36.83], radius: 0.1}
+  - {type: box, center: [41.86, -8.84], size: [0.39, 0.32], yaw: -0.48}
+  - {type: disc, center: [49.72, -13.33], radius: 0.19}
+  - {type: disc, center: [0.59, 33.63], radius: 0.07}
+  - {type: box, center: [-1.11, -19.28], size: [0.23, 0.17], yaw: 1.4}
+  - {type: box, center: [2.53, -2.05], size: [0.38, 0.31], yaw: -0.53}
+  - {type: disc, center: [26.11, -39.68], radius: 0.14}
+  - {type: disc, center: [3.07, 16.88], radius: 0.16}
+  - {type: disc, center: [48.16, -12.83], radius: 0.11}
+  - {type: disc, center: [-4.09, -4.07], radius: 0.13}
+  - {type: box, center: [44.19, -17.14], size: [0.1, 0.22], yaw: 0.29}
+  - {type: box, center: [48.2, 14.27], size: [0.11, 0.27], yaw: -0.82}
+  - {type: box, center: [19.1, 29.02], size: [0.17, 0.25], yaw: 0.21}
+  - {type: disc, center: [29.26, 39.5], radius: 0.05}
+  - {type: disc, center: [57.34, 4.75], radius: 0.18}
+  - {type: disc, center: [40.33, -5.44], radius: 0.16}
+  - {type: box, center: [33.32, 21.53], size: [0.19, 0.27], yaw: -0.62}
+  - {type: box, center: [58.71, 32.91], size: [0.29, 0.32], yaw: -0.23}
+  - {type: box, center: [18.66, -19.28], size: [0.19, 0.11], yaw: -1.23}
+  - {type: disc, center: [17.76, 16.3], radius: 0.09}
+  - {type: disc, center: [17.09, -26.05], radius: 0.07}
+  - {type: disc, center: [34.7, -31.51], radius: 0.05}
+  - {type: box, center: [28.83, -33.47], size: [0.34, 0.26], yaw: 1.3}
+  - {type: disc, center: [16.75, 26.81], radius: 0.15}
+  - {type: box, center: [10.12, -25.36], size: [0.13, 0.13], yaw: 0.89}
+  - {type: disc, center: [8.49, 5.42], radius: 0.13}
+  - {type: disc, center: [33.38, 7.84], radius: 0.19}
+  - {type: disc, center: [22.47, -9.5], radius: 0.15}
+  - {type: disc, center: [51.69, 38.95], radius: 0.2}
+  - {type: box, center: [15.63, -14.5], size: [0.24, 0.11], yaw: -1.31}
+  - {type: disc, center: [2.5, -34.93], radius: 0.13}
+  - {type: disc, center: [7.7, -23.52], radius: 0.15}
+  - {type: box, center: [8.89, -9.53], size: [0.24, 0.4], yaw: 0.03}
+  - {type: disc, center: [49.34, -20.65], radius: 0.1}
+  - {type: box, center: [13.67, 39.45], size: [0.2, 0.17], yaw: 0.54}
+  - {type: disc, center: [21.18, 30.43], radius: 0.17}
+  - {type: box, center: [3.75, -11.66], size: [0.24, 0.24], yaw: -1.44}
+  - {type: box, center: [5.46, -1.77], size: [0.32, 0.12], yaw: -0.4}
+  - {type: disc, center: [49.35, -23.48], radius: 0.06}
+  - {type: disc, center: [52.04, 11.35], radius: 0.07}
+  - {type: disc, center: [6.03, -15.41], radius: 0.17}
+  - {type: disc, center: [30.54, 32.58], radius: 0.06}
+  - {type: box, center: [33.75, -13.19], size: [0.17, 0.15], yaw: -1.46}
+  - {type: box, center: [36.58, -4.93], size: [0.19, 0.26], yaw: -1.44}
+  - {type: disc, center: [5.65, 28.41], radius: 0.17}
+  - {type: box, center: [17.14, -14.02], size: [0.28, 0.39], yaw: -0.06}
+  - {type: disc, center: [44.36, 9.54], radius: 0.15}
+  - {type: disc, center: [31.25, -13.8], radius: 0.15}
+  - {type: disc, center: [35.48, -4.96], radius: 0.16}
+  - {type: box, center: [52.37, 9.81], size: [0.26, 0.34], yaw: -0.78}
+  - {type: box, center: [46.2, -27.07], size: [0.25, 0.21], yaw: -0.96}
+  - {type: box, center: [1.99, -34.61], size: [0.34, 0.39], yaw: -0.57}
+  - {type: disc, center: [32.98, -13.34], radius: 0.17}
+  - {type: disc, center: [9.78, 25], radius: 0.08}
+  - {type: box, center: [-9.97, 20.51], size: [0.28, 0.25], yaw: 0.63}
+  - {type: disc, center: [-5.99, 38.34], radius: 0.06}
+  - {type: disc, center: [5.34, 17.36], radius: 0.14}
+  - {type: disc, center: [7.3, -20.3], radius: 0.08}
+  - {type: box, center: [24.14, -15.53], size: [0.28, 0.23], yaw: 0.82}
+  - {type: disc, center: [-5.8, -31.43], radius: 0.15}
+  - {type: disc, center: [15.61, 9.4], radius: 0.11}
+  - {type: box, center: [10.15, -23.67], size: [0.4, 0.34], yaw: 0.78}
+  - {type: box, center: [36.42, -4.78], size: [0.34, 0.14], yaw: -0.33}
+  - {type: disc, center: [17.52, 34.32], radius: 0.18}
+  - {type: box, center: [0.9, 22.34], size: [0.28, 0.36], yaw: -0.02}
+  - {type: disc, center: [46.67, -2.95], radius: 0.13}
+  - {type: disc, center: [10.62, 25.16], radius: 0.11}
+  - {type: disc, center: [2.39, 5.82], radius: 0.07}
+  - {type: box, center: [32.17, 38.86], size: [0.37, 0.36], yaw: 1.35}
+  - {type: box, center: [6, 10.25], size: [0.35, 0.26], yaw: 1.12}
+  - {type: disc, center: [4.1, 11.96], radius: 0.07}
+  - {type: box, center: [51.41, 29.85], size: [0.39, 0.16], yaw: 0.13}
+  - {type: disc, center: [49.54, 5.45], radius: 0.19}
+  - {type: box, center: [45.55, -33.97], size: [0.28, 0.21], yaw: 0.16}
+  - {type: disc, center: [-3.7, 15.21], radius: 0.18}
+  - {type: disc, center: [50.61, 20.75], radius: 0.14}
+  - {type: disc, center: [17.14, -10.39], radius: 0.16}
+  - {type: box, center: [22.48, -12.86], size: [0.25, 0.3], yaw: -0.08}
+  - {type: disc, center: [33.85, -19.16], radius: 0.07}
+  - {type: disc, center: [28.18, 31.1], radius: 0.1}
+  - {type: disc, center: [-1, 7.21], radius: 0.15}
+  - {type: box, center: [14.79, 39.54], size: [0.29, 0.17], yaw: -1.23}
+  - {type: box, center: [41.01, -23.69], size: [0.35, 0.31], yaw: 1.22}
+  - {type: disc, center: [-8.72, 15.29], radius: 0.14}
+  - {type: box, center: [39.65, 18.09], size: [0.23, 0.4], yaw: -0.54}
+  - {type: disc, center: [7.97, 20.36], radius: 0.08}
+  - {type: disc, center: [59.1, -13.62], radius: 0.17}
+  - {type: disc, center: [6.57, -5.69], radius: 0.15}
+  - {type: box, center: [37.95, -20.43], size: [0.27, 0.12], yaw: 0.97}
+  - {type: disc, center: [28.88, -16.43], radius: 0.05}
+  - {type: disc, center: [50.75, -20.15], radius: 0.14}
+  - {type: box, center: [14.18, 17.16], size: [0.37, 0.12], yaw: 1.12}
+  - {type: box, center: [7.6, 36.84], size: [0.29, 0.28], yaw: -0.27}
+  - {type: disc, center: [18.24, -19.45], radius: 0.13}
+  - {type: disc, center: [-0.89, 31.26], radius: 0.13}
+  - {type: disc, center: [43.38, 1.65], radius: 0.13}
+  - {type: disc, center: [-6.97, -35.38], radius: 0.1}
+  - {type: box, center: [24.39, -11.67], size: [0.18, 0.21], yaw: -0.6}
+  - {type: disc, center: [30.2, 22.14], radius: 0.18}
+  - {type: box, center: [39.15, 24.02], size: [0.26, 0.35], yaw: -1}
+  - {type: disc, center: [48.89, 11.43], radius: 0.15}
+  - {type: box, center: [34.86, -7.43], size: [0.37, 0.21], yaw: -1.19}
+  - {type: box, center: [-8.8, 4.14], size: [0.33, 0.31], yaw: -0.9}
+  - {type: box, center: [-3, -32], size: [0.22, 0.19], yaw: 1.23}
+  - {type: disc, center: [47.47, -34.7], radius: 0.11}
+  - {type: box, center: [46.88, 18.66], size: [0.31, 0.22], yaw: -1.19}
+  - {type: box, center: [8.05, 16.83], size: [0.21, 0.36], yaw: 0.42}
+  - {type: disc, center: [-9.46, 33.5], radius: 0.18}
+  - {type: disc, center: [1.93, 30.36], radius: 0.19}
+  - {type: box, center: [42.81, -21.69], size: [0.29, 0.1], yaw: 0.63}
+  - {type: box, center: [15.56, -7.84], size: [0.12, 0.39], yaw: 0.85}
+  - {type: disc, center: [-5.41, -0.14], radius: 0.1}
+  - {type: disc, center: [34.34, 29.88], radius: 0.15}
+  - {type: box, center: [44.02, -30.73], size: [0.1, 0.36], yaw: 1.2}
+  - {type: disc, center: [35.86, -8.43], radius: 0.1}
+  - {type: box, center: [-6.25, -26.31], size: [0.25, 0.12], yaw: 1.02}
+  - {type: disc, center: [47.68, -1.86], radius: 0.17}
+  - {type: box, center: [16.36, -18.31], size: [0.31, 0.32], yaw: -0.96}
+  - {type: box, center: [-5.29, 15.12], size: [0.26, 0.28], yaw: -0.69}
+  - {type: disc, center: [44.38, -11.06], radius: 0.19}
+  - {type: disc, center: [42.49, 30.86], radius: 0.17}
+  - {type: box, center: [-3.11, 15.73], size: [0.27, 0.21], yaw: -0.67}
+  - {type: disc, center: [56.37, -30.9], radius: 0.15}
+  - {type: disc, center: [29.74, 20.21], radius: 0.18}
+  - {type: box, center: [23, -36.22], size: [0.11, 0.11], yaw: -1.08}
+  - {type: box, center: [53.89, 3.5], size: [0.25, 0.24], yaw: 0.67}
+  - {type: disc, center: [47.46, 37.8], radius: 0.12}
+  - {type: disc, center: [-5, -7.05], radius: 0.13}
+  - {type: box, center: [5.97, -37.53], size: [0.19, 0.15], yaw: -0.1}
+  - {type: disc, center: [13.09, 10.2], radius: 0.18}
+  - {type: box, center: [25.4, -21.55], size: [0.36, 0.12], yaw: 0.75}
+  - {type: disc, center: [45.63, 34.47], radius: 0.11}
+  - {type: disc, center: [50.25, -3.54], radius: 0.19}
+  - {type: disc, center: [3.49, -31.19], radius: 0.13}
+  - {type: disc, center: [37.24, -12.55], radius: 0.05}
+  - {type: box, center: [5.93, -2.78], size: [0.13, 0.32], yaw: -0.4}
+  - {type: box, center: [45.33, -17.98], size: [0.18, 0.22], yaw: -0.49}
+  - {type: disc, center: [15.18, -32.5], radius: 0.2}
+  - {type: disc, center: [4.82, -25.58], radius: 0.09}
+  - {type: disc, center: [46.57, 3.19], radius: 0.08}
+  - {type: disc, center: [5.04, -10.31], radius: 0.18}
+  - {type: box, center: [56.42, 35.13], size: [0.21, 0.17], yaw: -0.31}
+  - {type: box, center: [52.98, -20.76], size: [0.27, 0.36], yaw: -0.13}
+  - {type: disc, center: [-8.87, -8.47], radius: 0.18}
+  - {type: disc, center: [4.02, -38.49], radius: 0.18}
+  - {type: disc, center: [19.76, -13.99], radius: 0.06}
+  - {type: disc, center: [45.66, -3.58], radius: 0.16}
+  - {type: disc, center: [28.29, -6.63], radius: 0.08}
+  - {type: box, center: [26.99, -28.86], size: [0.22, 0.34], yaw: 0.58}
+  - {type: box, center: [25, 32.27], size: [0.32, 0.21], yaw: 0.35}
+  - {type: disc, center: [45.23, 26.97], radius: 0.08}
+  - {type: box, center: [9.21, 16.75], size: [0.2, 0.23], yaw: 1.22}
+  - {type: box, center: [-3.21, -30.41], size: [0.12, 0.22], yaw: 1.24}
+  - {type: disc, center: [14.99, -28.34], radius: 0.07}
+  - {type: box, center: [51.34, 17.55], size: [0.35, 0.12], yaw: -0.35}
+  - {type: disc, center: [29.76, -36.54], radius: 0.14}
+  - {type: disc, center: [4.64, -38.59], radius: 0.19}
+  - {type: box, center: [13.02, -13.11], size: [0.24, 0.37], yaw: 0.81}
+  - {type: disc, center: [8.75, 12.69], radius: 0.15}
+  - {type: disc, center: [29.54, -37.17], radius: 0.16}
+  - {type: disc, center: [35.14, -18.26], radius: 0.16}
+  - {type: disc, center: [10.4, 16.67], radius: 0.17}
+  - {type: disc, center: [7.39, 24.04], radius: 0.19}
+  - {type: disc, center: [8.51, -20.4], radius: 0.08}
+  - {type: disc, center: [52.27, -4.04], radius: 0.1}
+  - {type: disc, center: [55.19, -35.72], radius: 0.13}
+  - {type: disc, center: [44, 20.94], radius: 0.15}
+  - {type: disc, center: [0.11, 31.96], radius: 0.05}
+  - {type: disc, center: [18.93, 12.93], radius: 0.06}
+  - {type: box, center: [-0.84, -27.73], size: [0.16, 0.16], yaw: 0.99}
+  - {type: box, center: [8.48, 27.67], size: [0.17, 0.37], yaw: 0.13}
+  - {type: box, center: [56.68, -2.78], size: [0.2, 0.15], yaw: -1.29}
+  - {type: disc, center: [12.33, -33.87], radius: 0.11}
+  - {type: box, center: [32.33, -3.94], size: [0.36, 0.21], yaw: -1.14}
+  - {type: box, center: [17.78, 23.43], size: [0.37, 0.1], yaw: 0.9}
+  - {type: box, center: [18.2, 15.64], size: [0.35, 0.4], yaw: -0.61}
+  - {type: box, center: [-3.72, -6.49], size: [0.37, 0.18], yaw: 1.37}
+  - {type: disc, center: [4.59, -11.87], radius: 0.2}
+  - {type: box, center: [13.6, 35.82], size: [0.11, 0.1], yaw: -0.75}
+  - {type: disc, center: [0.64, -27.1], radius: 0.16}
+  - {type: disc, center: [-9.8, 9.46], radius: 0.11}
+  - {type: disc, center: [-2.22, -38.84], radius: 0.13}
+  - {type: disc, center: [20.93, -21.63], radius: 0.1}
+  - {type: disc, center: [9.54, -16.67], radius: 0.05}
+  - {type: disc, center: [-3.4, 22.95], radius: 0.09}
+  - {type: box, center: [0.82, 30.4], size: [0.28, 0.14], yaw: -0.94}
+  - {type: box, center: [42.79, 17.15], size: [0.27, 0.37], yaw: -1.04}
+  - {type: disc, center: [23.82, -34.97], radius: 0.05}
+  - {type: disc, center: [19.02, -16.48], radius: 0.09}
+  - {type: disc, center: [41.48, 17.09], radius: 0.05}
+  - {type: disc, center: [19.88, -32.26], radius: 0.16}
+  - {type: box, center: [13.26, -33.94], size: [0.39, 0.31], yaw: 1.29}
+  - {type: disc, center: [1.78, -7.39], radius: 0.18}
+  - {type: disc, center: [22.51, 39.09], radius: 0.14}
+  - {type: box, center: [57.1, -4.2], size: [0.15, 0.24], yaw: 0.55}
+  - {type: disc, center: [-5.05, 10.74], radius: 0.19}
+  - {type: disc, center: [12.04, -2.84], radius: 0.18}
+  - {type: disc, center: [30.27, 28.34], radius: 0.08}
+  - {type: box, center: [20.03, 25.34], size: [0.29, 0.35], yaw: -0.45}
+  - {type: box, center: [0.66, 27.68], size: [0.32, 0.12], yaw: 1.21}
+  - {type: box, center: [27.95, 18.57], size: [0.14, 0.17], yaw: -0.42}
+  - {type: disc, center: [57.48, 13.32], radius: 0.17}
+  - {type: disc, center: [5.31, -33.89], radius: 0.06}
+  - {type: box, center: [6.51, -38.47], size: [0.19, 0.2], yaw: 0.06}
+  - {type: disc, center: [32.77, -24.78], radius: 0.11}
+  - {type: box, center: [49.18, -15.01], size: [0.12, 0.26], yaw: -0.06}
+  - {type: disc, center: [32.65, -11.65], radius: 0.13}
+  - {type: disc, center: [32.02, -12.66], radius: 0.12}
+  - {type: disc, center: [45.07, 8.45], radius: 0.08}
+  - {type: box, center: [-9.66, 33.4], size: [0.24, 0.19], yaw: 0.49}
+  - {type: disc, center: [-9.37, -24.88], radius: 0.18}
+  - {type: box, center: [45.49, 32.44], size: [0.39, 0.26], yaw: -1.19}
+  - {type: disc, center: [-0.05, 2.52], radius: 0.18}
+  - {type: disc, center: [49.35, 2.73], radius: 0.11}
+  - {type: box, center: [23.22, 2.44], size: [0.4, 0.16], yaw: -0.01}
+  - {type: box, center: [49.34, 37.28], size: [0.31, 0.24], yaw: -0.79}
+  - {type: disc, center: [55.03, 13.31], radius: 0.13}
+  - {type: disc, center: [34.21, -30.46], radius: 0.06}
+  - {type: box, center: [56.99, 19.14], size: [0.2, 0.39], yaw: 1.23}
+  - {type: box, center: [24.98, 9.3], size: [0.14, 0.34], yaw: -0.72}
+  - {type: disc, center: [30.14, 7.88], radius: 0.1}
+  - {type: disc, center: [-9.14, 6.41], radius: 0.16}
+  - {type: box, center: [56.16, -28.21], size: [0.31, 0.21], yaw: -0.6}
+  - {type: disc, center: [1.98, 36.57], radius: 0.11}
+  - {type: box, center: [55.42, 8.89], size: [0.16, 0.33], yaw: -0.72}
+  - {type: box, center: [56.05, -3.75], size: [0.34, 0.23], yaw: -0.76}
+  - {type: disc, center: [-6.23, 36.19], radius: 0.1}
+  - {type: disc, center: [0.61, -11.2], radius: 0.08}
+  - {type: box, center: [10.64, -39.94], size: [0.23, 0.25], yaw: -1.25}
+  - {type: disc, center: [55.46, 31.46], radius: 0.05}
+  - {type: disc, center: [53.96, 11.53], radius: 0.05}
+  - {type: disc, center: [25.34, 11.82], radius: 0.15}
+  - {type: box, center: [36.05, 3.49], size: [0.37, 0.19], yaw: 1.36}
+  - {type: disc, center: [-6.15, -34.23], radius: 0.06}
+  - {type: box, center: [18.45, 14.53], size: [0.37, 0.34], yaw: -0.51}
+  - {type: disc, center: [51.03, 25.96], radius: 0.13}
+  - {type: box, center: [54.87, 30.41], size: [0.3, 0.39], yaw: -1.08}
+  - {type: disc, center: [56.52, -28.07], radius: 0.11}
+  - {type: disc, center: [1.52, 20.28], radius: 0.14}
+  - {type: box, center: [48.66, 19.37], size: [0.24, 0.1], yaw: -1.15}
+  - {type: disc, center: [55.4, 19.35], radius: 0.07}
+  - {type: disc, center: [11.6, 6.09], radius: 0.13}
+  - {type: disc, center: [55.16, 19.94], radius: 0.19}
+  - {type: disc, center: [40.56, -6.38], radius: 0.13}
+  - {type: disc, center: [29.83, -15.81], radius: 0.1}
+  - {type: disc, center: [53.79, 29.61], radius: 0.19}
+  - {type: box, center: [24.31, -26.07], size: [0.2, 0.28], yaw: -0.42}
+  - {type: box, center: [7.23, -5.17], size: [0.31, 0.39], yaw: 1.43}
+  - {type: box, center: [0.21, -17.13], size: [0.24, 0.35], yaw: -1.34}
+  - {type: disc, center: [57.1, 22.46], radius: 0.13}
+  - {type: disc, center: [0.01, -10.12], radius: 0.1}
+  - {type: disc, center: [14.59, 15.41], radius: 0.19}
+  - {type: disc, center: [42.96, 14.07], radius: 0.18}
+  - {type: disc, center: [47.56, 18.79], radius: 0.13}
+  - {type: box, center: [3.21, -33.32], size: [0.14, 0.3], yaw: -1.01}
+  - {type: disc, center: [53.49, -1.32], radius: 0.06}
+  - {type: disc, center: [13.92, 25.76], radius: 0.06}
+  - {type: box, center: [45.02, -11.45], size: [0.39, 0.2], yaw: -1.48}
+  - {type: box, center: [26.76, 38.97], size: [0.15, 0.3], yaw: -0.21}
+  - {type: disc, center: [36.05, 36.55], radius: 0.11}
+  - {type: disc, center: [-9.71, -22.45], radius: 0.17}
+  - {type: box, center: [18.21, -22.57], size: [0.14, 0.26], yaw: -0.69}
+  - {type: disc, center: [2.21, 15.71], radius: 0.05}
+  - {type: box, center: [59.65, -30.65], size: [0.31, 0.35], yaw: -0.84}
+  - {type: box, center: [-2.82, -15.14], size: [0.33, 0.25], yaw: 1.06}
+  - {type: disc, center: [41.21, -11.14], radius: 0.13}
+  - {type: box, center: [2.13, -13.9], size: [0.15, 0.2], yaw: -0.44}
+  - {type: box, center: [21.25, -24.69], size: [0.32, 0.29], yaw: -0.55}
+  - {type: disc, center: [33.77, -20.83], radius: 0.09}
+  - {type: box, center: [49.57, -31.34], size: [0.18, 0.38], yaw: 0.36}
+  - {type: disc, center: [-4.58, 1.94], radius: 0.12}
+  - {type: disc, center: [4.12, -9.69], radius: 0.12}
+  - {type: box, center: [18.42, 37.23], size: [0.31, 0.18], yaw: 0.8}
+  - {type: disc, center: [53.94, -11.07], radius: 0.16}
+  - {type: box, center: [6.63, 7.66], size: [0.11, 0.38], yaw: -1.1}
+  - {type: box, center: [26.48, 15.38], size: [0.12, 0.31], yaw: -0.56}
+  - {type: disc, center: [52.59, -7.87], radius: 0.05}
+  - {type: box, center: [25.28, 12.98], size: [0.36, 0.16], yaw: 0.46}
+  - {type: box, center: [34.17, 18.56], size: [0.1, 0.28], yaw: 0.08}
+  - {type: disc, center: [46.26, 3.89], radius: 0.16}
+  - {type: disc, center: [5.65, 25.02], radius: 0.15}
+  - {type: disc, center: [-8.33, -27.97], radius: 0.14}
+  - {type: box, center: [7.14, -7.59], size: [0.15, 0.17], yaw: 0.62}
+  - {type: disc, center: [14.25, -9.8], radius: 0.13}
+  - {type: disc, center: [53.22, -22.87], radius: 0.06}
+  - {type: disc, center: [20.95, 8.66], radius: 0.09}
+  - {type: disc, center: [42.26, -35.8], radius: 0.06}
+  - {type: disc, center: [0.14, -14.78], radius: 0.11}
+  - {type: disc, center: [26.95, -10.92], radius: 0.05}
+  - {type: disc, center: [28.12, -31.33], radius: 0.14}
+  - {type: disc, center: [58.02, 16.78], radius: 0.13}
+  - {type: disc, center: [28.12, -9.51], radius: 0.09}
+  - {type: disc, center: [37.84, 2.71], radius: 0.08}
+  - {type: box, center: [37.92, 6.15], size: [0.32, 0.1], yaw: -1.38}
+  - {type: disc, center: [16.43, 16.25], radius: 0.09}
+  - {type: box, center: [1.89, -14.27], size: [0.24, 0.19], yaw: -0.43}
+  - {type: disc, center: [26.62, -8.9], radius: 0.15}
+  - {type: disc, center: [51.43, -4.54], radius: 0.15}
+  - {type: disc, center: [27.55, 29.99], radius: 0.16}
+  - {type: box, center: [47.59, -9.34], size: [0.4, 0.12], yaw: 1.38}
+  - {type: box, center: [-6.37, -36.9], size: [0.26, 0.25], yaw: 0.81}
+  - {type: disc, center: [0.32, -1.82], radius: 0.16}
+  - {type: disc, center: [-8.61, 4.37], radius: 0.05}
+  - {type: disc, center: [32.42, 21.74], radius: 0.09}
+  - {type: disc, center: [-3.37, 9.2], radius: 0.2}
+  - {type: box, center: [41.93, -37.63], size: [0.31, 0.16], yaw: 0.01}
+  - {type: disc, center: [40.09, 17.08], radius: 0.11}
+  - {type: disc, center: [6.33, -38.5], radius: 0.19}
+  - {type: disc, center: [58.31, 34.99], radius: 0.08}
+  - {type: box, center: [-4.83, -20.3], size: [0.24, 0.22], yaw: -1.31}
+  - {type: disc, center: [-6.34, -24.74], radius: 0.16}
+  - {type: disc, center: [35.15, 34.62], radius: 0.1}
+  - {type: disc, center: [58.77, -5.92], radius: 0.12}
+  - {type: disc, center: [29.91, -17.53], radius: 0.18}
+  - {type: box, center: [-2.49, 31.04], size: [0.24, 0.12], yaw: 1.18}
+  - {type: box, center: [22.73, 38.06], size: [0.39, 0.25], yaw: -0.13}
+  - {type: disc, center: [45.09, 19.38], radius: 0.2}
+  - {type: disc, center: [-0.53, -36.74], radius: 0.06}
+  - {type: box, center: [27.18, -12.66], size: [0.38, 0.36], yaw: -0.09}
+  - {type: disc, center: [12.74, -34.66], radius: 0.17}
+  - {type: disc, center: [54.7, 17.36], radius: 0.1}
+  - {type: disc, center: [33.39, -38.95], radius: 0.06}
+  - {type: box, center: [59.14, -3.11], size: [0.25, 0.2], yaw: 1.38}
+  - {type: box, center: [-8.31, 3.58], size: [0.3, 0.26], yaw: -0.99}
+  - {type: box, center: [11.57, -15.86], size: [0.12, 0.23], yaw: -0.4}
+  - {type: disc, center: [5.87, 11.53], radius: 0.12}
+  - {type: box, center: [-7.57, -38.57], size: [0.11, 0.28], yaw: -0.93}
+  - {type: box, center: [31.11, 33.81], size: [0.21, 0.3], yaw: -1.32}
+  - {type: disc, center: [29.81, -31.1], radius: 0.11}
+  - {type: disc, center: [26.58, 38.72], radius: 0.18}
+  - {type: disc, center: [19.58, -37.07], radius: 0.1}
+  - {type: disc, center: [4.9, 12.38], radius: 0.17}
+  - {type: disc, center: [46.18, 29.85], radius: 0.09}
+  - {type: disc, center: [-9.59, 8.92], radius: 0.2}
+  - {type: disc, center: [-2.81, 5.51], radius: 0.11}
+  - {type: box, center: [57.12, -4.36], size: [0.16, 0.15], yaw: 0.52}
+  - {type: disc, center: [-7.44, -16.1], radius: 0.08}
+  - {type: disc, center: [18.63, 27.24], radius: 0.12}
+  - {type: disc, center: [33.31, 3.28], radius: 0.1}
+  - {type: disc, center: [17.92, -28.74], radius: 0.09}
+  - {type: box, center: [32.86, 35.55], size: [0.12, 0.34], yaw: -0.13}
+  - {type: disc, center: [-8.77, 26.79], radius: 0.05}
+  - {type: disc, center: [0.09, 28.97], radius: 0.09}
+  - {type: disc, center: [-1.4, -15.67], radius: 0.19}
+  - {type: disc, center: [12.7, 34.07], radius: 0.1}
+  - {type: disc, center: [9.01, 9.73], radius: 0.1}
+  - {type: box, center: [51.55, -11.89], size: [0.13, 0.2], yaw: 0.86}
+  - {type: disc, center: [20.34, 14.43], radius: 0.16}
+  - {type: disc, center: [11.82, -18.64], radius: 0.16}
+  - {type: box, center: [36.92, -5.13], size: [0.14, 0.25], yaw: -0.36}
+  - {type: box, center: [40.3, -27.13], size: [0.11, 0.11], yaw: -0.71}
+  - {type: disc, center: [42.53, -28.65], radius: 0.2}
+  - {type: disc, center: [40.69, -13.86], radius: 0.06}
+  - {type: box, center: [52.86, -39.71], size: [0.19, 0.28], yaw: 0.51}
+  - {type: disc, center: [7.13, -22.77], radius: 0.19}
+  - {type: disc, center: [-9.33, 35.87], radius: 0.16}
+  - {type: box, center: [33.73, -15.89], size: [0.25, 0.19], yaw: 1.33}
+  - {type: disc, center: [56.92, -6.42], radius: 0.07}
+  - {type: disc, center: [-7.32, -20.24], radius: 0.15}
+  - {type: box, center: [53.81, 32.87], size: [0.34, 0.38], yaw: -0.4}
+  - {type: box, center: [34.92, -22.07], size: [0.16, 0.29], yaw: -0.91}
+  - {type: disc, center: [45.52, 39.75], radius: 0.16}
+  - {type: disc, center: [50.09, -28.4], radius: 0.07}
+  - {type: disc, center: [-1.26, 27.36], radius: 0.09}
+  - {type: disc, center: [42.9, -18.29], radius: 0.1}
+  - {type: disc, center: [50.07, -9.68], radius: 0.13}
+  - {type: box, center: [22.33, -25.68], size: [0.23, 0.21], yaw: -1.01}
+  - {type: disc, center: [48.56, -34.52], radius: 0.05}
+  - {type: box, center: [-9.19, 8.89], size: [0.31, 0.36], yaw: 0.65}
+  - {type: box, center: [-6.22, 30.92], size: [0.13, 0.22], yaw: 0.23}
+  - {type: box, center: [39.19, -19.64], size: [0.38, 0.13], yaw: 1.38}
+  - {type: disc, center: [54.79, -6.45], radius: 0.06}
+  - {type: box, center: [26.13, 4.55], size: [0.2, 0.29], yaw: 0.04}
+  - {type: disc, center: [-2.48, 26.75], radius: 0.06}
+  - {type: disc, center: [2.95, 33.74], radius: 0.14}
+  - {type: disc, center: [-4.57, 32.91], radius: 0.12}
+  - {type: disc, center: [44.28, -35.43], radius: 0.2}
+  - {type: box, center: [48.22, -2.14], size: [0.14, 0.22], yaw: -1.29}
+  - {type: disc, center: [10.16, 7.58], radius: 0.2}
+  - {type: disc, center: [36.28, 37.1], radius: 0.13}
+  - {type: box, center: [59.33, -10.11], size: [0.28, 0.38], yaw: -1.4}
+  - {type: disc, center: [27.02, 36.68], radius: 0.05}
+  - {type: disc, center: [58.28, -36.67], radius: 0.14}
+  - {type: box, center: [39.41, -7.66], size: [0.15, 0.34], yaw: -0.34}
+  - {type: box, center: [48.56, -36.01], size: [0.12, 0.23], yaw: -0.71}
+  - {type: box, center: [30.82, -26.97], size: [0.28, 0.32], yaw: 1.3}
+  - {type: disc, center: [56.27, -2.69], radius: 0.16}
+  - {type: disc, center: [1.02, -8.87], radius: 0.16}
+  - {type: disc, center: [47.46, 14.95], radius: 0.16}
+  - {type: disc, center: [4.75, -17.18], radius: 0.17}
+  - {type: disc, center: [-0.75, 25.66], radius: 0.11}
+  - {type: box, center: [33.43, 29.52], size: [0.14, 0.35], yaw: 0.13}
+  - {type: disc, center: [16.9, 31.38], radius: 0.09}
+  - {type: box, center: [16.91, -31.6], size: [0.23, 0.32], yaw: 1.38}
+  - {type: disc, center: [52.94, 2.16], radius: 0.1}
+  - {type: box, center: [48.18, 38.74], size: [0.35, 0.36], yaw: -0.8}
+  - {type: disc, center: [43.27, 15.43], radius: 0.15}
+  - {type: disc, center: [23.44, 6.85], radius: 0.09}
+  - {type: disc, center: [39.8, 36.21], radius: 0.06}
+  - {type: box, center: [59.24, 36.91], size: [0.38, 0.34], yaw: -1.35}
+  - {type: disc, center: [25.24, 20.99], radius: 0.07}
+  - {type: box, center: [10.87, 13.98], size: [0.38, 0.32], yaw: -1.16}
+  - {type: box, center: [46.87, -23.68], size: [0.29, 0.24], yaw: 0.93}
+  - {type: disc, center: [46.16, -17.52], radius: 0.11}
+  - {type: box, center: [32.56, -31.26], size: [0.11, 0.35], yaw: 0.68}
+  - {type: disc, center: [-2.67, 8.3], radius: 0.12}
+  - {type: disc, center: [53.13, 17.97], radius: 0.09}
+  - {type: disc, center: [41.14, -16.57], radius: 0.12}
+  - {type: disc, center: [58.3, -4.95], radius: 0.19}
+  - {type: box, center: [17.98, 20.33], size: [0.21, 0.22], yaw: 0.36}
+  - {type: box, center: [57.44, -16.52], size: [0.35, 0.3], yaw: -0.89}
+  - {type: disc, center: [17.29, 4.73], radius: 0.07}
+  - {type: box, center: [29.06, 23.38], size: [0.35, 0.14], yaw: 0.06}
+  - {type: box, center: [2.12, 28.53], size: [0.1, 0.2], yaw: -0.39}
+  - {type: disc, center: [47.95, 38.25], radius: 0.17}
+  - {type: disc, center: [37.93, -13.98], radius: 0.18}
+  - {type: disc, center: [21.43, -11.98], radius: 0.12}
+  - {type: box, center: [34.78, -27.56], size: [0.21, 0.1], yaw: -1.37}
+  - {type: disc, center: [49.24, 20.63], radius: 0.12}
+  - {type: box, center: [36.93, -25.76], size: [0.34, 0.18], yaw: -0.37}
+  - {type: box, center: [36.59, 10.79], size: [0.14, 0.36], yaw: -1.07}
+  - {type: box, center: [40.43, 13.87], size: [0.22, 0.39], yaw: -0.56}
+  - {type: disc, center: [39.95, -1.86], radius: 0.06}
+  - {type: box, center: [44.5, -11.6], size: [0.18, 0.37], yaw: 0.63}
+  - {type: box, center: [19.58, -14.92], size: [0.24, 0.35], yaw: -0.8}
+  - {type: box, center: [4.56, -29.8], size: [0.28, 0.3], yaw: 0.24}
+  - {type: disc, center: [31.6, 32.82], radius: 0.2}
+  - {type: box, center: [33.18, -34.82], size: [0.2, 0.28], yaw: -1.41}
+  - {type: disc, center: [6.73, -16.63], radius: 0.05}
+  - {type: box, center: [7.47, -30.25], size: [0.21, 0.12], yaw: -0.13}
+  - {type: box, center: [32.51, 30.76], size: [0.23, 0.31], yaw: 1.32}
+  - {type: disc, center: [15.18, 17.76], radius: 0.07}
+  - {type: disc, center: [38.21, 23.74], radius: 0.18}
+  - {type: box, center: [-7.67, -0.51], size: [0.22, 0.12], yaw: -0.51}
+  - {type: disc, center: [9.75, -29.61], radius: 0.06}
+  - {type: box, center: [23.85, 22.89], size: [0.23, 0.26], yaw: 1}
+  - {type: box, center: [43.1, -31.5], size: [0.35, 0.36], yaw: 1.09}
+  - {type: box, center: [47.61, -8.35], size: [0.12, 0.21], yaw: 1.15}
+  - {type: disc, center: [59.43, -25.05], radius: 0.15}
+  - {type: box, center: [49.6, 9.01], size: [0.22, 0.2], yaw: -1.16}
+  - {type: box, center: [44.38, 2.02], size: [0.24, 0.39], yaw: -0.72}
+  - {type: disc, center: [8.79, 6.91], radius: 0.09}
+  - {type: box, center: [-0.01, 6.46], size: [0.19, 0.3], yaw: -0.1}
+  - {type: box, center: [59.83, -37.56], size: [0.38, 0.36], yaw: -1.4}
+  - {type: disc, center: [56.27, -5.4], radius: 0.12}
+  - {type: box, center: [-4.39, 38.14], size: [0.13, 0.25], yaw: 0.54}
+  - {type: disc, center: [42.33, -27.03], radius: 0.16}
+  - {type: disc, center: [22.28, 29.11], radius: 0.07}
+  - {type: box, center: [42.32, -4.82], size: [0.26, 0.34], yaw: 1.08}
+  - {type: box, center: [20.96, -7.5], size: [0.37, 0.22], yaw: 1.14}
+  - {type: disc, center: [8.19, -34.87], radius: 0.14}
+  - {type: box, center: [37.8, 35.45], size: [0.23, 0.4], yaw: -1.01}
+  - {type: box, center: [18.89, -29.54], size: [0.28, 0.34], yaw: 0.25}
+  - {type: box, center: [44.68, 22.37], size: [0.26, 0.36], yaw: -0.06}
+  - {type: box, center: [35.52, 33.25], size: [0.37, 0.17], yaw: 1.25}
+  - {type: box, center: [57.9, -15.34], size: [0.16, 0.26], yaw: -1.22}
+  - {type: box, center: [-8.65, -10.46], size: [0.2, 0.15], yaw: 0.17}
+  - {type: box, center: [45.62, 10.16], size: [0.26, 0.32], yaw: 1.31}
+  - {type: box, center: [46.77, 22.19], size: [0.29, 0.26], yaw: -0.46}
+  - {type: disc, center: [33.74, 24.71], radius: 0.18}
+  - {type: disc, center: [52.65, 27.51], radius: 0.07}
+  - {type: disc, center: [47.85, 3.04], radius: 0.15}
+  - {type: box, center: [5.98, 2.46], size: [0.12, 0.13], yaw: -0.66}
+  - {type: disc, center: [6.2, -24.37], radius: 0.2}
+  - {type: box, center: [30.98, -4.01], size: [0.36, 0.26], yaw: -1.17}
+  - {type: box, center: [9.47, -20.32], size: [0.31, 0.28], yaw: -1.49}
+  - {type: disc, center: [-9.44, 12.69], radius: 0.17}
+  - {type: box, center: [53.94, -6.2], size: [0.25, 0.15], yaw: 0.31}
+  - {type: disc, center: [28.06, 19.38], radius: 0.13}
+  - {type: box, center: [13.4, -13.72], size: [0.1, 0.36], yaw: 1.37}
+  - {type: disc, center: [5.63, 27.47], radius: 0.15}
+  - {type: box, center: [7.26, 15.22], size: [0.19, 0.4], yaw: -0.77}
+  - {type: disc, center: [5.27, -13.23], radius: 0.19}
+  - {type: disc, center: [54.85, -25.82], radius: 0.12}
+  - {type: disc, center: [46.93, -13.96], radius: 0.12}
+  - {type: box, center: [48.07, -11.29], size: [0.3, 0.21], yaw: 1.47}
+  - {type: box, center: [21.78, -4.04], size: [0.23, 0.35], yaw: -1.41}
+  - {type: box, center: [5.55, 36.46], size: [0.2, 0.15], yaw: 0.08}
+  - {type: box, center: [58.09, 12.74], size: [0.38, 0.36], yaw: 0.63}
+  - {type: box, center: [9.91, 34.27], size: [0.33, 0.23], yaw: -0.9}
+  - {type: box, center: [2.93, 15.74], size: [0.17, 0.29], yaw: -0.13}
+  - {type: disc, center: [57.98, -31.19], radius: 0.13}
+  - {type: box, center: [3.31, -8.85], size: [0.1, 0.37], yaw: 1.42}
+  - {type: disc, center: [35.87, 11.46], radius: 0.18}
+  - {type: disc, center: [46.78, -21.59], radius: 0.17}
+  - {type: disc, center: [11.66, 21.93], radius: 0.11}
+  - {type: disc, center: [5.33, -35.48], radius: 0.06}
+  - {type: disc, center: [52.05, -25.93], radius: 0.09}
+  - {type: disc, center: [38.21, 15.04], radius: 0.18}
+  - {type: disc, center: [5.88, 39.66], radius: 0.19}
+  - {type: box, center: [16.98, -13.33], size: [0.25, 0.34], yaw: 0.73}
+  - {type: disc, center: [54.72, -2.86], radius: 0.07}
+  - {type: box, center: [56.65, 2.37], size: [0.25, 0.11], yaw: 1.15}
+  - {type: disc, center: [2.22, 19.87], radius: 0.12}
+  - {type: disc, center: [37.2, 16.11], radius: 0.07}
+  - {type: disc, center: [9.16, -18.44], radius: 0.1}
+  - {type: disc, center: [38.48, 26.11], radius: 0.2}
+  - {type: disc, center: [9.85, 28.11], radius: 0.16}
+  - {type: box, center: [53.41, 3.04], size: [0.2, 0.22], yaw: 0.72}
+  - {type: disc, center: [2.08, -11.86], radius: 0.1}
+  - {type: box, center: [11.81, -19.96], size: [0.36, 0.14], yaw: -1.27}
+  - {type: disc, center: [-9.2, -31.77], radius: 0.13}
+  - {type: box, center: [-0.59, 31.43], size: [0.22, 0.16], yaw: 0.84}
+  - {type: disc, center: [35.84, 39.99], radius: 0.09}
+  - {type: box, center: [-9.1, -12.17], size: [0.28, 0.31], yaw: 0.45}
+  - {type: disc, center: [39.49, 16.28], radius: 0.05}
+  - {type: disc, center: [15.78, -32], radius: 0.1}
+  - {type: disc, center: [12.6, 12.53], radius: 0.19}
+  - {type: box, center: [44.31, 10.81], size: [0.16, 0.13], yaw: -0.46}
+  - {type: disc, center: [46.03, -32.47], radius: 0.15}
+  - {type: disc, center: [-9.03, 31.67], radius: 0.16}
+  - {type: disc, center: [12.39, 25.07], radius: 0.08}
+  - {type: disc, center: [13.66, -12.43], radius: 0.08}
+  - {type: disc, center: [48.25, -39.25], radius: 0.1}
+  - {type: box, center: [27.6, -30.56], size: [0.21, 0.32], yaw: 0.99}
+  - {type: disc, center: [40.07, -23.06], radius: 0.14}
+  - {type: disc, center: [59.28, 38.68], radius: 0.13}
+  - {type: disc, center: [30.02, -27.97], radius: 0.16}
+  - {type: disc, center: [2.2, -4.3], radius: 0.1}
+  - {type: box, center: [46.48, 9.55], size: [0.15, 0.2], yaw: -0.99}
+  - {type: disc, center: [25.48, 28.51], radius: 0.06}
+  - {type: disc, center: [19.92, 36.53], radius: 0.09}
+  - {type: box, center: [19.95, -23.01], size: [0.26, 0.25], yaw: -0.13}
+  - {type: disc, center: [18.79, 11.23], radius: 0.18}
+  - {type: disc, center: [41.58, -14.13], radius: 0.18}
+  - {type: box, center: [18.1, 30.05], size: [0.17, 0.38], yaw: 1.19}
+  - {type: box, center: [12.41, -4.02], size: [0.11, 0.36], yaw: -0.36}
+  - {type: box, center: [22.78, 5.38], size: [0.35, 0.31], yaw: -0.93}
+  - {type: disc, center: [31.88, 37.01], radius: 0.18}
+  - {type: box, center: [42.52, -8.95], size: [0.15, 0.29], yaw: 0.82}
+  - {type: disc, center: [13.18, 31], radius: 0.19}
+  - {type: box, center: [-1.09, 31.57], size: [0.37, 0.24], yaw: -1.26}
+  - {type: box, center: [58.92, -33.47], size: [0.12, 0.36], yaw: -0.66}

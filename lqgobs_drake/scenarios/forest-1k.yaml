@@ -1,0 +1,1018 @@
+# A benchmark world in 3-D: 1,000 primitives (spheres of radius 0.1-0.3 m floating at
+# 0.3-8 m, and tree trunks: square boxes of 0.15-0.4 m standing on z = 0, 2-8 m tall) scattered
+# uniformly over x in [-5, 45] m, y in [-15, 15] m, none within 1.8 m of the straight guiding
+# path from (0, 0, 3) to (40, 0, 3). The robot is the 3-D double integrator (point3d, radius
+# 0.2 m; its steady-state 1 - p radius is 0.89 m at p = 0.01). The layout is fixed (generated
+# once with numpy's default_rng(1000) and written out here); it times loading, checking and the
+# selector among many 3-D primitives.
+name: forest-1k
+description: "Point robot (3-D) along a straight 40 m path through 1,000 floating spheres and trunks"
+robot: {type: point3d, radius: 0.2}
+start: [0.0, 0.0, 3.0]
+path: [[0.0, 0.0, 3.0], [40.0, 0.0, 3.0]]
+p: 0.01
+bound: ellipsoid
+duration: 60.0
+goal_tolerance: 0.5   # m: at rest the robot wanders 0.26 m per axis (0.42 m mean distance in 3-D)
+candidate_spacing: 0.1
+obstacles:
+  - {type: sphere, center: [9.08, 7.61, 4.55], radius: 0.27}
+  - {type: box, center: [7.42, -9.3, 3.95], size: [0.32, 0.32, 7.9]}
+  - {type: sphere, center: [5.2, 3.75, 5.33], radius: 0.28}
+  - {type: box, center: [2.7, 5.97, 2.34], size: [0.15, 0.15, 4.68]}
+  - {type: sphere, center: [14.06, -5.37, 7.56], radius: 0.24}
+  - {type: sphere, center: [12.16, 9.36, 1.44], radius: 0.11}
+  - {type: sphere, center: [16.01, 9.24, 0.37], radius: 0.19}
+  - {type: sphere, center: [-4.86, -6.07, 0.71], radius: 0.21}
+  - {type: box, center: [31.21, 10.69, 2.63], size: [0.24, 0.24, 5.27]}
+  - {type: sphere, center: [31.73, 14.65, 7.17], radius: 0.2}
+  - {type: sphere, center: [9.95, 10.07, 1.72], radius: 0.14}
+  - {type: sphere, center: [27.91, 0.5, 6.64], radius: 0.14}
+  - {type: sphere, center: [16.57, -12.7, 1.06], radius: 0.11}
+  - {type: box, center: [40.42, -2.92, 2.51], size: [0.21, 0.21, 5.02]}
+  - {type: sphere, center: [39.28, 13.06, 1.79], radius: 0.29}
+  - {type: sphere, center: [32.04, -1.98, 5.07], radius: 0.21}
+  - {type: sphere, center: [34.9, -11.03, 6.97], radius: 0.24}
+  - {type: sphere, center: [15.75, -6.73, 3.87], radius: 0.19}
+  - {type: sphere, center: [23.35, -8.43, 3.25], radius: 0.26}
+  - {type: box, center: [11.76, -10.42, 2.97], size: [0.21, 0.21, 5.94]}
+  - {type: box, center: [3.62, -2.7, 2.42], size: [0.18, 0.18, 4.83]}
+  - {type: sphere, center: [5.22, 8.34, 4.51], radius: 0.23}
+  - {type: sphere, center: [42.81, -9.02, 2.48], radius: 0.17}
+  - {type: sphere, center: [16.03, -13.53, 3.66], radius: 0.13}
+  - {type: sphere, center: [28.98, 5.49, 0.91], radius: 0.12}
+  - {type: sphere, center: [1.11, 8.13, 4.17], radius: 0.22}
+  - {type: sphere, center: [28.21, 7.57, 4.79], radius: 0.19}
+  - {type: sphere, center: [24.35, -11.15, 6.56], radius: 0.28}
+  - {type: sphere, center: [21.51, 5.1, 3.2], radius: 0.17}
+  - {type: box, center: [28.68, -10.55, 2.77], size: [0.29, 0.29, 5.54]}
+  - {type: sphere, center: [35.1, -9.1, 7.75], radius: 0.11}
+  - {type: sphere, center: [13.76, -2.65, 5.5], radius: 0.27}
+  - {type: box, center: [5.83, -6.95, 2.06], size: [0.37, 0.37, 4.11]}
+  - {type: sphere, center: [30.39, -5.77, 1.4], radius: 0.16}
+  - {type: sphere, center: [40.25, 1.9, 5.01], radius: 0.21}
+  - {type: sphere, center: [41.03, -2.68, 5.96], radius: 0.23}
+  - {type: sphere, center: [5.68, 4.81, 3.82], radius: 0.14}
+  - {type: box, center: [2.63, -8.66, 2.4], size: [0.33, 0.33, 4.81]}
+  - {type: sphere, center: [6.18, -6.73, 6.32], radius: 0.29}
+  - {type: box, center: [18.38, -6.73, 1.98], size: [0.31, 0.31, 3.95]}
+  - {type: sphere, center: [32.13, -2.83, 1.28], radius: 0.3}
+  - {type: box, center: [25.87, 5.33, 3.75], size: [0.18, 0.18, 7.49]}
+  - {type: sphere, center: [24.16, 8.8, 1.51], radius: 0.25}
+  - {type: sphere, center: [12.73, -9.05, 7.06], radius: 0.23}
+  - {type: box, center: [29.47, 2.54, 2.69], size: [0.28, 0.28, 5.38]}
+  - {type: sphere, center: [43.22, 1.53, 4.77], radius: 0.11}
+  - {type: sphere, center: [44.63, -7.69, 3.57], radius: 0.26}
+  - {type: sphere, center: [2.24, -1.08, 0.59], radius: 0.24}
+  - {type: box, center: [44.19, 3.45, 1.74], size: [0.28, 0.28, 3.48]}
+  - {type: sphere, center: [33.84, 3.54, 3.83], radius: 0.3}
+  - {type: sphere, center: [7.71, -11.43, 5.28], radius: 0.14}
+  - {type: sphere, center: [36.7, -14.01, 4.38], radius: 0.25}
+  - {type: sphere, center: [32.25, -13.18, 5.18], radius: 0.17}
+  - {type: sphere, center: [3.26, -6.89, 3.36], radius: 0.14}
+  - {type: sphere, center: [35.11, -4.81, 5.14], radius: 0.28}
+  - {type: box, center: [12.7, 7.88, 1.21], size: [0.24, 0.24, 2.42]}
+  - {type: box, center: [-4.14, -13.83, 1.59], size: [0.28, 0.28, 3.18]}
+  - {type: sphere, center: [24.14, 0.57, 7.15], radius: 0.11}
+  - {type: box, center: [34.34, 14.98, 3.92], size: [0.18, 0.18, 7.85]}
+  - {type: sphere, center: [-3.89, -14, 7.54], radius: 0.11}
+  - {type: sphere, center: [42.59, -9.09, 2.44], radius: 0.15}
+  - {type: box, center: [-2.72, 8.53, 3.69], size: [0.33, 0.33, 7.38]}
+  - {type: sphere, center: [12.12, -2.7, 3.05], radius: 0.23}
+  - {type: sphere, center: [37.95, -10.95, 7.71], radius: 0.13}
+  - {type: box, center: [36.34, 9.2, 2.48], size: [0.15, 0.15, 4.96]}
+  - {type: sphere, center: [7.4, 6.96, 5.43], radius: 0.21}
+  - {type: sphere, center: [9.83, 13.32, 0.57], radius: 0.13}
+  - {type: box, center: [23.05, -2.19, 2.53], size: [0.38, 0.38, 5.06]}
+  - {type: sphere, center: [31.65, -9.5, 6.82], radius: 0.29}
+  - {type: sphere, center: [40.85, 7.61, 5.32], radius: 0.17}
+  - {type: sphere, center: [13.98, -2.51, 2.4], radius: 0.21}
+  - {type: sphere, center: [7.76, -11.04, 3.56], radius: 0.1}
+  - {type: sphere, center: [40.28, -6.33, 4.26], radius: 0.17}
+  - {type: sphere, center: [21.37, 12.89, 0.83], radius: 0.3}
+  - {type: sphere, center: [13.22, 10.07, 6.98], radius: 0.16}
+  - {type: sphere, center: [3.72, 9.38, 2.26], radius: 0.19}
+  - {type: sphere, center: [16.86, 11.62, 5.45], radius: 0.28}
+  - {type: box, center: [7.57, -10.89, 2.07], size: [0.21, 0.21, 4.14]}
+  - {type: sphere, center: [6.48, -12.71, 4.51], radius: 0.24}
+  - {type: sphere, center: [10.45, -14.26, 5.9], radius: 0.12}
+  - {type: sphere, center: [31.14, -12.79, 4.14], radius: 0.28}
+  - {type: sphere, center: [32.54, 6.84, 4.33], radius: 0.2}
+  - {type: sphere, center: [-4.61, -11.18, 7.66], radius: 0.25}
+  - {type: sphere, center: [34.16, -2.49, 2.19], radius: 0.28}
+  - {type: sphere, center: [35.04, -10.85, 7.34], radius: 0.18}
+  - {type: box, center: [24.55, 9.28, 3.9], size: [0.24, 0.24, 7.79]}
+  - {type: box, center: [15.08, 11.31, 3.81], size: [0.31, 0.31, 7.62]}
+  - {type: box, center: [19.59, -13.82, 2.56], size: [0.22, 0.22, 5.13]}
+  - {type: sphere, center: [-4.65, -0.57, 7.57], radius: 0.18}
+  - {type: sphere, center: [3.07, -5.68, 6.4], radius: 0.16}
+  - {type: box, center: [27.6, 8.25, 3.71], size: [0.3, 0.3, 7.42]}
+  - {type: sphere, center: [43.11, 9.1, 2.38], radius: 0.11}
+  - {type: box, center: [43.02, -3.06, 1.2], size: [0.38, 0.38, 2.39]}
+  - {type: box, center: [31.28, -6.46, 2.52], size: [0.4, 0.4, 5.05]}
+  - {type: sphere, center: [29.99, 6.56, 7.29], radius: 0.24}
+  - {type: sphere, center: [4.8, -9.76, 3.66], radius: 0.14}
+  - {type: sphere, center: [5.1, -10.74, 5.15], radius: 0.21}
+  - {type: sphere, center: [44.21, 10.66, 6.49], radius: 0.26}
+  - {type: sphere, center: [11.43, -7.53, 1.45], radius: 0.15}
+  - {type: sphere, center: [40.58, 10.65, 7.64], radius: 0.15}
+  - {type: sphere, center: [-2.47, 3.9, 6.18], radius: 0.14}
+  - {type: box, center: [5.2, 3.85, 1.83], size: [0.29, 0.29, 3.67]}
+  - {type: box, center: [19.15, -13.41, 3.31], size: [0.19, 0.19, 6.61]}
+  - {type: sphere, center: [7.71, 14.41, 7.27], radius: 0.13}
+  - {type: sphere, center: [7.11, -12.31, 5.89], radius: 0.2}
+  - {type: sphere, center: [23.94, -3.74, 4.68], radius: 0.19}
+  - {type: sphere, center: [9.11, 9.01, 2.08], radius: 0.27}
+  - {type: sphere, center: [44.71, -11.91, 3.67], radius: 0.22}
+  - {type: sphere, center: [44.22, 10.55, 1.09], radius: 0.2}
+  - {type: sphere, center: [40.35, -1.8, 1.9], radius: 0.24}
+  - {type: sphere, center: [5.52, 14.6, 4.16], radius: 0.23}
+  - {type: sphere, center: [30.01, 10.5, 1.79], radius: 0.17}
+  - {type: sphere, center: [44.52, 11.22, 4.78], radius: 0.18}
+  - {type: box, center: [-4.98, 3.03, 1.57], size: [0.17, 0.17, 3.15]}
+  - {type: sphere, center: [25.13, -5.11, 0.58], radius: 0.17}
+  - {type: box, center: [-4.32, 9.63, 3.49], size: [0.35, 0.35, 6.98]}
+  - {type: sphere, center: [5.87, 12.08, 7.32], radius: 0.23}
+  - {type: sphere, center: [13.07, 4.91, 0.35], radius: 0.21}
+  - {type: box, center: [17.32, -3.95, 2.14], size: [0.2, 0.2, 4.28]}
+  - {type: box, center: [12.64, 10.53, 2.42], size: [0.39, 0.39, 4.83]}
+  - {type: sphere, center: [-0.41, -1.47, 1.3], radius: 0.1}
+  - {type: box, center: [43.92, 5.38, 1.43], size: [0.34, 0.34, 2.86]}
+  - {type: box, center: [28.63, 4.84, 1.65], size: [0.2, 0.2, 3.3]}
+  - {type: box, center: [-2.8, -5.29, 3.38], size: [0.19, 0.19, 6.76]}
+  - {type: sphere, center: [10.54, -13.68, 6.04], radius: 0.27}
+  - {type: box, center: [40.26, 10.43, 3.08], size: [0.22, 0.22, 6.16]}
+  - {type: sphere, center: [-1.76, 1.99, 7.45], radius: 0.29}
+  - {type: box, center: [3.62, 10.81, 1.98], size: [0.29, 0.29, 3.95]}
+  - {type: sphere, center: [0.79, -9.79, 5.16], radius: 0.18}
+  - {type: sphere, center: [19.17, -12.48, 2.1], radius: 0.16}
+  - {type: sphere, center: [27.67, -2.71, 7.45], radius: 0.16}
+  - {type: sphere, center: [3.18, -4.5, 3.52], radius: 0.24}
+  - {type: box, center: [-0.69, -12.28, 1.16], size: [0.19, 0.19, 2.31]}
+  - {type: sphere, center: [4.45, 3.29, 4.72], radius: 0.29}
+  - {type: sphere, center: [21.71, 7.97, 2.73], radius: 0.21}
+  - {type: box, center: [-0.62, -4.03, 3.19], size: [0.34, 0.34, 6.37]}
+  - {type: sphere, center: [0.81, -4.15, 6.38], radius: 0.22}
+  - {type: sphere, center: [21.18, -3.08, 6.85], radius: 0.24}
+  - {type: sphere, center: [43.43, 10.72, 2.77], radius: 0.26}
+  - {type: sphere, center: [34.04, 3.77, 4.17], radius: 0.25}
+  - {type: sphere, center: [19.03, 7.91, 1.27], radius: 0.2}
+  - {type: sphere, center: [3.55, 10.77, 2.4], radius: 0.29}
+  - {type: sphere, center: [7.25, 4.54, 1.3], radius: 0.1}
+  - {type: box, center: [28.27, 6.61, 1.28], size: [0.34, 0.34, 2.56]}
+  - {type: sphere, center: [-1.46, -7.88, 0.37], radius: 0.23}
+  - {type: sphere, center: [29.22, -10.7, 6.82], radius: 0.24}
+  - {type: box, center: [2.2, -2.84, 2.58], size: [0.21, 0.21, 5.15]}
+  - {type: sphere, center: [6.55, -0.2, 0.4], radius: 0.14}
+  - {type: sphere, center: [18.39, 10.76, 0.33], radius: 0.11}
+  - {type: sphere, center: [31.19, -4.96, 2.65], radius: 0.1}
+  - {type: sphere, center: [43.94, 8.28, 6.8], radius: 0.15}
+  - {type: sphere, center: [2.52, 1.37, 5.87], radius: 0.23}
+  - {type: sphere, center: [11.36, -10.66, 7.58], radius: 0.23}
+  - {type: sphere, center: [-2.26, -2.27, 1.57], radius: 0.18}
+  - {type: sphere, center: [24.79, -9.82, 3.74], radius: 0.21}
+  - {type: box, center: [31.09, 8.25, 2.03], size: [0.25, 0.25, 4.06]}
+  - {type: sphere, center: [19.88, 9.21, 5.88], radius: 0.23}
+  - {type: box, center: [21.81, -5.6, 2.43], size: [0.28, 0.28, 4.86]}
+  - {type: sphere, center: [5.56, -5.33, 0.62], radius: 0.17}
+  - {type: sphere, center: [16.14, -5.56, 0.4], radius: 0.13}
+  - {type: sphere, center: [22.75, -2.81, 4.46], radius: 0.21}
+  - {type: sphere, center: [3.91, 14.19, 7.89], radius: 0.16}
+  - {type: sphere, center: [12.43, 5.61, 4.74], radius: 0.3}
+  - {type: box, center: [19.81, 2.83, 3.31], size: [0.38, 0.38, 6.61]}
+  - {type: sphere, center: [37.79, -0.47, 8], radius: 0.22}
+  - {type: box, center: [-1.56, -3.02, 2.3], size: [0.21, 0.21, 4.6]}
+  - {type: sphere, center: [3.33, -2.65, 6.99], radius: 0.25}
+  - {type: sphere, center: [20.8, -9.65, 0.57], radius: 0.16}
+  - {type: box, center: [-4.47, -13.61, 3.27], size: [0.36, 0.36, 6.53]}
+  - {type: box, center: [13.48, -3.68, 2.15], size: [0.19, 0.19, 4.29]}
+  - {type: sphere, center: [20.47, 5.74, 1.87], radius: 0.16}
+  - {type: sphere, center: [7.17, 2.58, 5.64], radius: 0.2}
+  - {type: sphere, center: [-3.67, 9.5, 4.88], radius: 0.24}
+  - {type: sphere, center: [15.21, -8.25, 3.57], radius: 0.1}
+  - {type: box, center: [20.54, -5.21, 1.8], size: [0.28, 0.28, 3.6]}
+  - {type: box, center: [24.4, 1.91, 2.4], size: [0.18, 0.18, 4.81]}
+  - {type: box, center: [10.33, 4.68, 2.07], size: [0.24, 0.24, 4.14]}
+  - {type: box, center: [4.71, 9.76, 2.5], size: [0.4, 0.4, 5.01]}
+  - {type: sphere, center: [20.95, 11.78, 6.05], radius: 0.27}
+  - {type: sphere, center: [17.95, -11.47, 0.32], radius: 0.12}
+  - {type: sphere, center: [27.31, -14.22, 3.31], radius: 0.15}
+  - {type: sphere, center: [17.77, 10.17, 5.01], radius: 0.13}
+  - {type: sphere, center: [11.81, -13.38, 4.15], radius: 0.29}
+  - {type: sphere, center: [42.68, 13.65, 5.78], radius: 0.21}
+  - {type: sphere, center: [-2.46, 4.96, 5.9], radius: 0.18}
+  - {type: sphere, center: [21.32, 13.44, 5.55], radius: 0.28}
+  - {type: box, center: [16.83, -13.46, 3.29], size: [0.39, 0.39, 6.58]}
+  - {type: sphere, center: [25.22, 5.85, 1.09], radius: 0.17}
+  - {type: sphere, center: [26.98, -8.35, 6.41], radius: 0.18}
+  - {type: sphere, center: [16.95, -12.87, 5.2], radius: 0.19}
+  - {type: sphere, center: [-1.23, 12.57, 7.18], radius: 0.21}
+  - {type: sphere, center: [6.76, 10.1, 5.81], radius: 0.26}
+  - {type: sphere, center: [26.23, 9.84, 1.34], radius: 0.26}
+  - {type: sphere, center: [24.48, 1.54, 1.01], radius: 0.14}
+  - {type: sphere, center: [41.7, 9.09, 6.81], radius: 0.21}
+  - {type: box, center: [16.36, -14.18, 2.71], size: [0.19, 0.19, 5.43]}
+  - {type: sphere, center: [35.05, -2.8, 3.07], radius: 0.12}
+  - {type: sphere, center: [23.3, -14.83, 3.33], radius: 0.21}
+  - {type: box, center: [36.45, -3.56, 2.21], size: [0.31, 0.31, 4.42]}
+  - {type: sphere, center: [11.86, -8.14, 4.36], radius: 0.24}
+  - {type: sphere, center: [0.22, -0.01, 5.28], radius: 0.26}
+  - {type: sphere, center: [10.32, 1.88, 5.7], radius: 0.14}
+  - {type: sphere, center: [-0.49, -0.37, 7.93], radius: 0.12}
+  - {type: sphere, center: [38.06, -10.72, 5.86], radius: 0.14}
+  - {type: sphere, center: [19.45, -3.51, 5.87], radius: 0.21}
+  - {type: sphere, center: [22.6, -5.73, 4.88], radius: 0.22}
+  - {type: box, center: [20.18, -9.03, 2.31], size: [0.25, 0.25, 4.63]}
+  - {type: sphere, center: [10.96, -3.74, 4.8], radius: 0.15}
+  - {type: sphere, center: [16.76, -3.45, 5.78], radius: 0.15}
+  - {type: sphere, center: [8.85, -11.21, 4.97], radius: 0.18}
+  - {type: box, center: [43.73, -5.81, 2.54], size: [0.39, 0.39, 5.09]}
+  - {type: sphere, center: [18.45, 5.34, 0.56], radius: 0.25}
+  - {type: sphere, center: [-4.63, 2.55, 3.07], radius: 0.3}
+  - {type: sphere, center: [17.1, -10.6, 6.85], radius: 0.3}
+  - {type: sphere, center: [29.42, 8.9, 2.6], radius: 0.13}
+  - {type: box, center: [31.17, -12.45, 3.42], size: [0.21, 0.21, 6.83]}
+  - {type: sphere, center: [39.34, -6.97, 5.42], radius: 0.19}
+  - {type: sphere, center: [4.89, -3.14, 5.51], radius: 0.26}
+  - {type: box, center: [26.64, -14.61, 2.44], size: [0.29, 0.29, 4.87]}
+  - {type: box, center: [29.67, -11.04, 1.72], size: [0.23, 0.23, 3.44]}
+  - {type: sphere, center: [-3.28, -5.39, 5.81], radius: 0.14}
+  - {type: box, center: [3.12, 5.1, 1.15], size: [0.39, 0.39, 2.29]}
+  - {type: sphere, center: [18.63, -1.31, 6.6], radius: 0.13}
+  - {type: sphere, center: [1.47, 14.1, 2.33], radius: 0.29}
+  - {type: sphere, center: [14.53, 11.86, 1.25], radius: 0.27}
+  - {type: box, center: [-3.14, -10.4, 2.73], size: [0.27, 0.27, 5.46]}
+  - {type: box, center: [16.06, -4.82, 2.78], size: [0.24, 0.24, 5.56]}
+  - {type: box, center: [-1.32, -9.06, 3.83], size: [0.21, 0.21, 7.65]}
+  - {type: sphere, center: [14.76, 5.72, 1.91], radius: 0.12}
+  - {type: sphere, center: [2.09, -4.39, 0.86], radius: 0.21}
+  - {type: sphere, center: [24.61, 10.01, 1.74], radius: 0.22}
+  - {type: sphere, center: [8.05, -2.98, 7.68], radius: 0.26}
+  - {type: sphere, center: [24.19, -1.39, 6.15], radius: 0.28}
+  - {type: sphere, center: [27.72, -13.3, 5.73], radius: 0.21}
+  - {type: sphere, center: [5.95, -7.73, 5.84], radius: 0.12}
+  - {type: sphere, center: [12, 3.92, 7.85], radius: 0.21}
+  - {type: sphere, center: [17.47, -4.99, 3.94], radius: 0.11}
+  - {type: sphere, center: [-4.09, -5.08, 0.59], radius: 0.13}
+  - {type: sphere, center: [18.31, -8.8, 6.65], radius: 0.13}
+  - {type: sphere, center: [11, -10.13, 4.2], radius: 0.21}
+  - {type: box, center: [8.2, -9.51, 2.09], size: [0.2, 0.2, 4.18]}
+  - {type: box, center: [27.36, -11.61, 1.91], size: [0.37, 0.37, 3.82]}
+  - {type: sphere, center: [42.13, 3.86, 3.53], radius: 0.27}
+  - {type: sphere, center: [13.43, 13.23, 3.79], radius: 0.26}
+  - {type: box, center: [33.24, 5.03, 1.78], size: [0.29, 0.29, 3.57]}
+  - {type: sphere, center: [7.31, -1.01, 6.62], radius: 0.16}
+  - {type: sphere, center: [10.57, 1.6, 0.65], radius: 0.18}
+  - {type: sphere, center: [13.64, 8.79, 6.85], radius: 0.23}
+  - {type: box, center: [-3.55, -13.26, 1.74], size: [0.3, 0.3, 3.47]}
+  - {type: sphere, center: [43.22, 4.04, 6.26], radius: 0.13}
+  - {type: sphere, center: [4.34, 10.27, 4.77], radius: 0.23}
+  - {type: box, center: [31.56, 5.81, 2.28], size: [0.31, 0.31, 4.56]}
+  - {type: sphere, center: [34.15, 13.28, 1.17], radius: 0.13}
+  - {type: sphere, center: [22.18, -11.46, 5.89], radius: 0.23}
+  - {type: sphere, center: [30.84, -3.55, 6.91], radius: 0.12}
+  - {type: box, center: [23.76, 2.46, 3.21], size: [0.39, 0.39, 6.43]}
+  - {type: sphere, center: [4.89, -10.65, 1.11], radius: 0.2}
+  - {type: sphere, center: [1.33, -5.47, 2.67], radius: 0.17}
+  - {type: sphere, center: [-1.12, -11.26, 6.73], radius: 0.26}
+  - {type: sphere, center: [-0.46, -8.9, 3.33], radius: 0.14}
+  - {type: sphere, center: [42.02, 13.08, 6.67], radius: 0.23}
+  - {type: sphere, center: [43.96, 3.8, 2.24], radius: 0.22}
+  - {type: sphere, center: [40.97, -8.63, 0.38], radius: 0.18}
+  - {type: sphere, center: [1.09, -3.45, 4.75], radius: 0.27}
+  - {type: sphere, center: [19.41, 14.39, 3.17], radius: 0.15}
+  - {type: box, center: [17.99, 12.48, 2.92], size: [0.33, 0.33, 5.83]}
+  - {type: box, center: [-0.59, -2.04, 3.97], size: [0.33, 0.33, 7.94]}
+  - {type: sphere, center: [27.23, -6.04, 6.24], radius: 0.19}
+  - {type: sphere, center: [0.55, 4.44, 3.03], radius: 0.27}
+  - {type: box, center: [21.05, -13.14, 1.15], size: [0.17, 0.17, 2.29]}
+  - {type: sphere, center: [-0.72, 14.56, 1], radius: 0.28}
+  - {type: box, center: [43.83, -0.03, 2.54], size: [0.38, 0.38, 5.09]}
+  - {type: sphere, center: [4.68, -10.06, 3.37], radius: 0.11}
+  - {type: box, center: [43.17, 13.84, 2.28], size: [0.29, 0.29, 4.56]}
+  - {type: box, center: [14.71, 3.69, 2.06], size: [0.35, 0.35, 4.11]}
+  - {type: sphere, center: [43.69, 7.59, 7.65], radius: 0.2}
+  - {type: box, center: [31.56, 7.08, 3.17], size: [0.34, 0.34, 6.34]}
+  - {type: sphere, center: [2.47, -12.2, 4.05], radius: 0.2}
+  - {type: sphere, center: [25.84, -3.27, 1.13], radius: 0.3}
+  - {type: sphere, center: [0.06, 0.13, 5.57], radius: 0.11}
+  - {type: sphere, center: [30.32, -13.63, 2.52], radius: 0.15}
+  - {type: sphere, center: [2.28, 4.43, 3.37], radius: 0.26}
+  - {type: sphere, center: [31.81, -9.95, 4.91], radius: 0.28}
+  - {type: sphere, center: [-0.91, -14.51, 6.49], radius: 0.18}
+  - {type: sphere, center: [37.58, 4.32, 0.79], radius: 0.15}
+  - {type: box, center: [25.74, 8.13, 2.56], size: [0.24, 0.24, 5.12]}
+  - {type: sphere, center: [29.44, 8.98, 3.72], radius: 0.29}
+  - {type: sphere, center: [33.6, 14.57, 1.28], radius: 0.25}
+  - {type: sphere, center: [19.89, -2.46, 7.55], radius: 0.21}
+  - {type: sphere, center: [7.75, 0.32, 6.94], radius: 0.27}
+  - {type: box, center: [-3.02, 8.75, 2.4], size: [0.19, 0.19, 4.8]}
+  - {type: box, center: [42.8, -5.68, 1.25], size: [0.35, 0.35, 2.5]}
+  - {type: sphere, center: [28.49, -1.67, 5.22], radius: 0.24}
+  - {type: sphere, center: [-0.32, 1.07, 5.19], radius: 0.17}
+  - {type: box, center: [10.44, -7.79, 3.79], size: [0.18, 0.18, 7.57]}
+  - {type: sphere, center: [14.97, -5.7, 2.41], radius: 0.2}
+  - {type: sphere, center: [11.62, -2.36, 0.96], radius: 0.25}
+  - {type: sphere, center: [13.99, 10.58, 7.36], radius: 0.24}
+  - {type: box, center: [22.21, 6.87, 2.65], size: [0.19, 0.19, 5.31]}
+  - {type: box, center: [22.59, -5.49, 3.62], size: [0.32, 0.32, 7.23]}
+  - {type: sphere, center: [29.43, 13.55, 0.81], radius: 0.21}
+  - {type: sphere, center: [6.36, 11.92, 2.88], radius: 0.11}
+  - {type: sphere, center: [12.4, 11.78, 7.89], radius: 0.25}
+  - {type: sphere, center: [7.87, -13.96, 0.65], radius: 0.28}
+  - {type: box, center: [24.92, -10.43, 2.97], size: [0.23, 0.23, 5.94]}
+  - {type: sphere, center: [1.08, -7.32, 1.8], radius: 0.14}
+  - {type: sphere, center: [30.54, 4.9, 1.07], radius: 0.23}
+  - {type: sphere, center: [33.27, 1.28, 7.32], radius: 0.26}
+  - {type: sphere, center: [41.58, -12.78, 7.57], radius: 0.11}
+  - {type: sphere, center: [35.87, -6.45, 0.62], radius: 0.22}
+  - {type: sphere, center: [8.44, 7.08, 2.62], radius: 0.25}
+  - {type: sphere, center: [34.48, 5.83, 4.88], radius: 0.23}
+  - {type: sphere, center: [10.89, -9.57, 6.69], radius: 0.18}
+  - {type: sphere, center: [4.27, -3.54, 5.74], radius: 0.21}
+  - {type: sphere, center: [-1.66, -14.41, 4.79], radius: 0.26}
+  - {type: sphere, center: [28.78, 12.48, 5.1], radius: 0.1}
+  - {type: box, center: [41.44, -13.7, 3.04], size: [0.38, 0.38, 6.09]}
+  - {type: box, center: [18.48, -10.02, 3.62], size: [0.24, 0.24, 7.24]}
+  - {type: sphere, center: [-3.62, 12.59, 3.34], radius: 0.16}
+  - {type: sphere, center: [18.05, 2.58, 6], radius: 0.25}
+  - {type: sphere, center: [27.88, 11.31, 1.86], radius: 0.22}
+  - {type: sphere, center: [-2.47, 10.17, 6.41], radius: 0.23}
+  - {type: sphere, center: [33.75, -0.19, 6.16], radius: 0.12}
+  - {type: box, center: [14.72, -4.87, 3.29], size: [0.25, 0.25, 6.58]}
+  - {type: sphere, center: [11.6, -10.98, 7.25], radius: 0.18}
+  - {type: sphere, center: [32.3, 4.36, 2.83], radius: 0.3}
+  - {type: box, center: [25.9, -2.23, 3.36], size: [0.16, 0.16, 6.72]}
+  - {type: box, center: [19.48, -9.76, 1.74], size: [0.26, 0.26, 3.48]}
+  - {type: sphere, center: [27.58, 14.79, 0.53], radius: 0.22}
+  - {type: sphere, center: [0.4, 1.22, 0.7], radius: 0.19}
+  - {type: box, center: [13.34, -11.86, 2.37], size: [0.16, 0.16, 4.73]}
+  - {type: sphere, center: [10.26, -7.32, 5.55], radius: 0.21}
+  - {type: sphere, center: [0.98, -9.44, 2.16], radius: 0.23}
+  - {type: box, center: [37.44, 3.36, 1.69], size: [0.36, 0.36, 3.38]}
+  - {type: sphere, center: [14.73, -4.22, 6.65], radius: 0.18}
+  - {type: box, center: [5.34, 14.06, 2.47], size: [0.31, 0.31, 4.94]}
+  - {type: sphere, center: [5.97, 1.63, 0.5], radius: 0.12}
+  - {type: box, center: [2.88, -12.93, 3.37], size: [0.34, 0.34, 6.73]}
+  - {type: box, center: [44.32, 9.09, 3.56], size: [0.25, 0.25, 7.13]}
+  - {type: box, center: [15.44, 10.04, 1.75], size: [0.24, 0.24, 3.5]}
+  - {type: sphere, center: [10.63, 4.61, 3.14], radius: 0.23}
+  - {type: sphere, center: [18.78, 11.26, 1.58], radius: 0.24}
+  - {type: sphere, center: [4.06, 7.99, 3.37], radius: 0.24}
+  - {type: box, center: [8.29, -10.72, 2.37], size: [0.32, 0.32, 4.74]}
+  - {type: box, center: [19.5, -11.34, 2.17], size: [0.2, 0.2, 4.33]}
+  - {type: sphere, center: [20.16, 3.21, 0.67], radius: 0.18}
+  - {type: sphere, center: [5.23, 14.78, 4.55], radius: 0.29}
+  - {type: sphere, center: [33.87, -5.68, 6.87], radius: 0.14}
+  - {type: sphere, center: [7.29, -5.5, 4.3], radius: 0.27}
+  - {type: box, center: [26.96, 7.83, 2.02], size: [0.4, 0.4, 4.03]}
+  - {type: box, center: [15.28, -5.46, 1.68], size: [0.4, 0.4, 3.35]}
+  - {type: box, center: [44.16, -9.28, 3.58], size: [0.38, 0.38, 7.16]}
+  - {type: sphere, center: [23.06, -12.32, 3.83], radius: 0.26}
+  - {type: box, center: [9.93, 9.57, 3.98], size: [0.19, 0.19, 7.96]}
+  - {type: sphere, center: [24.68, -11.88, 1.87], radius: 0.12}
+  - {type: sphere, center: [13.08, 7.11, 5.94], radius: 0.19}
+  - {type: sphere, center: [24.18, -1.72, 1.43], radius: 0.2}
+  - {type: sphere, center: [37.35, -3.28, 7.72], radius: 0.14}
+  - {type: sphere, center: [23.56, -9.48, 2.81], radius: 0.16}
+  - {type: sphere, center: [11.49, 10.74, 1.24], radius: 0.21}
+  - {type: box, center: [41.72, 5.67, 1.81], size: [0.26, 0.26, 3.63]}
+  - {type: sphere, center: [8.9, 9.39, 1.85], radius: 0.16}
+  - {type: sphere, center: [7.76, -10.44, 4.8], radius: 0.2}
+  - {type: box, center: [29.18, -7.76, 3.64], size: [0.29, 0.29, 7.28]}
+  - {type: sphere, center: [28.93, -3.64, 6.28], radius: 0.14}
+  - {type: sphere, center: [7.36, -13.88, 2.35], radius: 0.14}
+  - {type: sphere, center: [9.32, 5.08, 7.92], radius: 0.28}
+  - {type: sphere, center: [23.38, 2.99, 4.77], radius: 0.24}
+  - {type: sphere, center: [28.22, -4.25, 4.63], radius: 0.24}
+  - {type: sphere, center: [30.63, 2.6, 1.31], radius: 0.13}
+  - {type: box, center: [3.11, -9.56, 3.78], size: [0.25, 0.25, 7.56]}
+  - {type: sphere, center: [24.79, -14.71, 7.09], radius: 0.19}
+  - {type: sphere, center: [29.02, 0.26, 5.32], radius: 0.14}
+  - {type: sphere, center: [30.96, -2.97, 6.92], radius: 0.14}
+  - {type: box, center: [11.79, 4.55, 2.38], size: [0.4, 0.4, 4.76]}
+  - {type: box, center: [31.14, 14.95, 3.94], size: [0.17, 0.17, 7.89]}
+  - {type: sphere, center: [29.26, -13.2, 3.46], radius: 0.23}
+  - {type: sphere, center: [11.84, 1.11, 0.39], radius: 0.17}
+  - {type: sphere, center: [29.88, 4.99, 4.8], radius: 0.21}
+  - {type: sphere, center: [2.75, 4.96, 3.53], radius: 0.12}
+  - {type: box, center: [0.52, 13.59, 3.67], size: [0.21, 0.21, 7.34]}
+  - {type: sphere, center: [43.43, -4.49, 6.61], radius: 0.19}
+  - {type: sphere, center: [16.46, -12.1, 3.74], radius: 0.13}
+  - {type: box, center: [7.36, 2.33, 2.29], size: [0.36, 0.36, 4.57]}
+  - {type: sphere, center: [1.17, -2.44, 3.94], radius: 0.11}
+  - {type: sphere, center: [-0.12, 6.29, 3.19], radius: 0.26}
+  - {type: sphere, center: [-3.72, -1.35, 4.37], radius: 0.28}
+  - {type: sphere, center: [33.54, 0.69, 6.45], radius: 0.16}
+  - {type: sphere, center: [10.62, 8.6, 7.96], radius: 0.28}
+  - {type: sphere, center: [8.3, 8.57, 7.45], radius: 0.3}
+  - {type: sphere, center: [38.8, 0.03, 6], radius: 0.27}
+  - {type: box, center: [28.82, -6.97, 1.02], size: [0.27, 0.27, 2.05]}
+  - {type: sphere, center: [2.64, -7.12, 1.4], radius: 0.23}
+  - {type: sphere, center: [31.5, -3.23, 1.21], radius: 0.25}
+  - {type: sphere, center: [26.93, -8.21, 2.3], radius: 0.1}
+  - {type: box, center: [19.93, -3.97, 4], size: [0.25, 0.25, 7.99]}
+  - {type: sphere, center: [39.56, 11.87, 4.1], radius: 0.21}
+  - {type: sphere, center: [15.72, 13.09, 0.58], radius: 0.16}
+  - {type: sphere, center: [41.46, -0.05, 1.67], radius: 0.16}
+  - {type: sphere, center: [18.14, 0.04, 6.53], radius: 0.25}
+  - {type: sphere, center: [3.65, 8.57, 5.96], radius: 0.1}
+  - {type: sphere, center: [22.9, 4.47, 2.39], radius: 0.25}
+  - {type: sphere, center: [28.7, -10.94, 6.9], radius: 0.16}
+  - {type: box, center: [-1.99, -1.04, 1.16], size: [0.27, 0.27, 2.31]}
+  - {type: box, center: [34.32, 3, 3.9], size: [0.28, 0.28, 7.8]}
+  - {type: sphere, center: [2.68, 4.05, 4.22], radius: 0.27}
+  - {type: sphere, center: [11, -8.17, 3.96], radius: 0.12}
+  - {type: sphere, center: [1.04, -14.3, 7.48], radius: 0.16}
+  - {type: box, center: [28.17, 10.03, 1.02], size: [0.21, 0.21, 2.05]}
+  - {type: sphere, center: [37.77, 6.05, 1.44], radius: 0.12}
+  - {type: sphere, center: [19.43, -12.03, 5.56], radius: 0.3}
+  - {type: sphere, center: [31.44, 3.39, 1.38], radius: 0.28}
+  - {type: sphere, center: [29.84, 5.24, 0.49], radius: 0.3}
+  - {type: box, center: [10.93, -5.1, 3.76], size: [0.25, 0.25, 7.52]}
+  - {type: sphere, center: [40.27, -5.83, 5.76], radius: 0.22}
+  - {type: sphere, center: [9.39, -13.86, 7.38], radius: 0.24}
+  - {type: box, center: [-2.52, 4.59, 3.98], size: [0.15, 0.15, 7.95]}
+  - {type: sphere, center: [7.41, 6.83, 2.33], radius: 0.22}
+  - {type: sphere, center: [4.64, 5.67, 0.77], radius: 0.23}
+  - {type: sphere, center: [38.71, -11.52, 6.73], radius: 0.28}
+  - {type: sphere, center: [24.49, -11.96, 6.54], radius: 0.12}
+  - {type: box, center: [17.37, -14.63, 2.33], size: [0.36, 0.36, 4.67]}
+  - {type: sphere, center: [-2.15, 14.41, 5.58], radius: 0.23}
+  - {type: sphere, center: [24.22, -8.83, 3.11], radius: 0.26}
+  - {type: sphere, center: [30.43, -5.68, 6.41], radius: 0.19}
+  - {type: sphere, center: [9.44, -3.28, 7.5], radius: 0.15}
+  - {type: sphere, center: [-3.54, 1.34, 5.82], radius: 0.1}
+  - {type: sphere, center: [-2.64, 14.2, 6.94], radius: 0.23}
+  - {type: sphere, center: [40.76, -2.29, 3.19], radius: 0.15}
+  - {type: sphere, center: [37.36, -10.75, 5.06], radius: 0.29}
+  - {type: sphere, center: [-4.95, -8.96, 6.25], radius: 0.27}
+  - {type: sphere, center: [23.3, 12.94, 1.86], radius: 0.18}
+  - {type: sphere, center: [30.98, 7.44, 3.36], radius: 0.13}
+  - {type: sphere, center: [43.03, 12.6, 3.88], radius: 0.29}
+  - {type: sphere, center: [39.35, -3.33, 1], radius: 0.21}
+  - {type: sphere, center: [-3.62, -8.1, 6.12], radius: 0.28}
+  - {type: box, center: [26.2, 13.74, 3.33], size: [0.28, 0.28, 6.67]}
+  - {type: sphere, center: [-4.3, -14.6, 4.1], radius: 0.14}
+  - {type: sphere, center: [35.98, -8.73, 1.39], radius: 0.13}
+  - {type: sphere, center: [23.18, -6.76, 7.04], radius: 0.16}
+  - {type: sphere, center: [-3.28, 2.87, 3.45], radius: 0.24}
+  - {type: sphere, center: [30.58, 3.16, 5.46], radius: 0.15}
+  - {type: sphere, center: [37.09, 1.2, 7.07], radius: 0.16}
+  - {type: sphere, center: [-4.14, 8.33, 1.21], radius: 0.27}
+  - {type: sphere, center: [22.67, -8.11, 2.25], radius: 0.29}
+  - {type: sphere, center: [-2.59, -4.67, 6.71], radius: 0.14}
+  - {type: sphere, center: [17.02, -9.8, 6.25], radius: 0.23}
+  - {type: sphere, center: [-1.52, 4.4, 6.71], radius: 0.28}
+  - {type: sphere, center: [41.94, 11.68, 0.67], radius: 0.19}
+  - {type: sphere, center: [-0.39, 11.66, 2.36], radius: 0.1}
+  - {type: sphere, center: [23.06, 4.37, 5.82], radius: 0.23}
+  - {type: box, center: [28.04, -7.24, 3.85], size: [0.34, 0.34, 7.71]}
+  - {type: sphere, center: [30.21, -6.18, 0.9], radius: 0.21}
+  - {type: sphere, center: [29.9, -1.97, 7.41], radius: 0.15}
+  - {type: sphere, center: [39.73, -12.11, 0.33], radius: 0.25}
+  - {type: box, center: [24.88, -13.6, 2.5], size: [0.25, 0.25, 5]}
+  - {type: box, center: [29.44, -6.44, 1.42], size: [0.36, 0.36, 2.84]}
+  - {type: sphere, center: [30.32, -5.52, 3.96], radius: 0.13}
+  - {type: sphere, center: [-4.13, 3.68, 3.24], radius: 0.19}
+  - {type: box, center: [14.16, 8.66, 2.17], size: [0.34, 0.34, 4.35]}
+  - {type: sphere, center: [-4.91, 14.14, 5.59], radius: 0.16}
+  - {type: box, center: [33.19, -11.29, 3.36], size: [0.23, 0.23, 6.72]}
+  - {type: sphere, center: [33.88, 8.24, 3.29], radius: 0.15}
+  - {type: sphere, center: [40.17, -5.99, 2.49], radius: 0.27}
+  - {type: sphere, center: [24.19, -4.28, 4.46], radius: 0.15}
+  - {type: box, center: [44.16, -13.08, 1.03], size: [0.27, 0.27, 2.07]}
+  - {type: sphere, center: [23.36, -9.81, 7.67], radius: 0.25}
+  - {type: sphere, center: [36.27, -11.51, 5.57], radius: 0.2}
+  - {type: sphere, center: [21.78, 8.41, 6.89], radius: 0.11}
+  - {type: box, center: [26.25, 13.24, 2.5], size: [0.29, 0.29, 5.01]}
+  - {type: sphere, center: [20.61, 3.69, 2.51], radius: 0.28}
+  - {type: sphere, center: [37.88, -1.23, 5.62], radius: 0.27}
+  - {type: box, center: [20.97, -11.64, 1.64], size: [0.29, 0.29, 3.27]}
+  - {type: sphere, center: [2.77, -12.69, 4.24], radius: 0.16}
+  - {type: sphere, center: [31.16, 11.49, 2.43], radius: 0.15}
+  - {type: sphere, center: [29.68, -11.63, 2.62], radius: 0.13}
+  - {type: box, center: [33.94, -10.55, 2], size: [0.18, 0.18, 4.01]}
+  - {type: sphere, center: [2.39, -4.31, 3.67], radius: 0.24}
+  - {type: sphere, center: [16.64, -6.81, 6.19], radius: 0.24}
+  - {type: box, center: [3.02, 11.84, 1.33], size: [0.22, 0.22, 2.66]}
+  - {type: box, center: [25.32, -5.4, 2.1], size: [0.33, 0.33, 4.21]}
+  - {type: box, center: [1.36, -7.23, 1.58], size: [0.26, 0.26, 3.16]}
+  - {type: sphere, center: [8.68, -5.56, 1.14], radius: 0.12}
+  - {type: sphere, center: [18.09, 9.66, 3.43], radius: 0.23}
+  - {type: sphere, center: [18.17, -9.95, 2.44], radius: 0.18}
+  - {type: sphere, center: [44.05, -9.65, 5.67], radius: 0.18}
+  - {type: box, center: [15.49, 3.8, 2.96], size: [0.19, 0.19, 5.93]}
+  - {type: sphere, center: [38.14, -8.41, 1.18], radius: 0.29}
+  - {type: box, center: [42.54, 10.64, 1.39], size: [0.24, 0.24, 2.77]}
+  - {type: box, center: [8.94, 7.51, 2.12], size: [0.33, 0.33, 4.23]}
+  - {type: sphere, center: [15.96, -12.75, 7.84], radius: 0.16}
+  - {type: sphere, center: [12.21, 6.29, 5.38], radius: 0.17}
+  - {type: box, center: [38.99, 9.77, 2.31], size: [0.2, 0.2, 4.61]}
+  - {type: sphere, center: [43.22, 11.04, 4.97], radius: 0.23}
+  - {type: sphere, center: [-1.24, -8.91, 5.97], radius: 0.2}
+  - {type: sphere, center: [29.05, -6.82, 7.56], radius: 0.18}
+  - {type: sphere, center: [26.5, 7.91, 3.44], radius: 0.13}
+  - {type: sphere, center: [41.11, 10.19, 7.64], radius: 0.18}
+  - {type: sphere, center: [11.85, -1.46, 4.76], radius: 0.21}
+  - {type: sphere, center: [9.71, -10.41, 7.03], radius: 0.23}
+  - {type: box, center: [36.62, -4.86, 2.4], size: [0.31, 0.31, 4.8]}
+  - {type: sphere, center: [19.95, -10.15, 6.63], radius: 0.28}
+  - {type: box, center: [-3.87, 14.82, 2.6], size: [0.38, 0.38, 5.19]}
+  - {type: sphere, center: [13.94, -4.3, 4.24], radius: 0.23}
+  - {type: sphere, center: [-1.4, -5.4, 3.67], radius: 0.2}
+  - {type: sphere, center: [-1.97, 11.36, 7.78], radius: 0.29}
+  - {type: sphere, center: [41.49, -9.44, 7.68], radius: 0.27}
+  - {type: sphere, center: [-4.05, 4.81, 0.88], radius: 0.19}
+  - {type: sphere, center: [30.37, -10.56, 3.7], radius: 0.25}
+  - {type: sphere, center: [1.43, 10.84, 2.47], radius: 0.13}
+  - {type: box, center: [24.24, -8.32, 1.63], size: [0.39, 0.39, 3.26]}
+  - {type: sphere, center: [-1.16, -5.47, 2.83], radius: 0.11}
+  - {type: sphere, center: [-4.8, -5.16, 7.36], radius: 0.26}
+  - {type: sphere, center: [37.77, -8.03, 7.14], radius: 0.29}
+  - {type: sphere, center: [-1.29, -13.2, 7.98], radius: 0.16}
+  - {type: sphere, center: [0.3, 4.96, 4.07], radius: 0.19}
+  - {type: sphere, center: [-2.29, -4.77, 7.29], radius: 0.2}
+  - {type: box, center: [23.77, 5.85, 3.95], size: [0.29, 0.29, 7.9]}
+  - {type: sphere, center: [5.01, 14.01, 6.4], radius: 0.16}
+  - {type: sphere, center: [43.97, 6.73, 0.47], radius: 0.12}
+  - {type: sphere, center: [33.07, -8.29, 4.26], radius: 0.26}
+  - {type: sphere, center: [36.4, -13.63, 1.05], radius: 0.11}
+  - {type: sphere, center: [9.15, 10.3, 5.33], radius: 0.2}
+  - {type: sphere, center: [4.85, 12.92, 4.27], radius: 0.2}
+  - {type: box, center: [18.56, 8.54, 2.52], size: [0.18, 0.18, 5.04]}
+  - {type: sphere, center: [44.95, -7.91, 2.68], radius: 0.14}
+  - {type: sphere, center: [21.98, 9.7, 2.58], radius: 0.13}
+  - {type: sphere, center: [6.09, 5.71, 7.63], radius: 0.26}
+  - {type: box, center: [3.84, -10.82, 3.38], size: [0.26, 0.26, 6.76]}
+  - {type: box, center: [8.88, 9.5, 1.25], size: [0.18, 0.18, 2.49]}
+  - {type: sphere, center: [3, 4.26, 1.06], radius: 0.26}
+  - {type: sphere, center: [2.9, -5.79, 5.46], radius: 0.26}
+  - {type: sphere, center: [25.19, 10.72, 1.49], radius: 0.21}
+  - {type: box, center: [20.49, -12.57, 3.58], size: [0.35, 0.35, 7.15]}
+  - {type: box, center: [33.38, -6.17, 2.49], size: [0.24, 0.24, 4.98]}
+  - {type: sphere, center: [7.02, -3.68, 7.49], radius: 0.25}
+  - {type: box, center: [26.23, -7.94, 2.06], size: [0.4, 0.4, 4.13]}
+  - {type: sphere, center: [23.42, -11.54, 4.47], radius: 0.17}
+  - {type: box, center: [17.65, 7.21, 3.56], size: [0.36, 0.36, 7.11]}
+  - {type: sphere, center: [31.77, -7.81, 3.72], radius: 0.13}
+  - {type: sphere, center: [10.36, -3.2, 4.53], radius: 0.21}
+  - {type: box, center: [1.77, 4.98, 2.54], size: [0.19, 0.19, 5.09]}
+  - {type: sphere, center: [33.88, -13.52, 2.49], radius: 0.16}
+  - {type: sphere, center: [-1.92, -8.78, 0.92], radius: 0.22}
+  - {type: sphere, center: [-3.57, 2.28, 7.33], radius: 0.24}
+  - {type: box, center: [0.22, 10.34, 3.69], size: [0.36, 0.36, 7.38]}
+  - {type: sphere, center: [1.21, -6.87, 4.1], radius: 0.2}
+  - {type: box, center: [-2.13, 9.6, 1.4], size: [0.19, 0.19, 2.79]}
+  - {type: sphere, center: [2.69, -12.98, 3.75], radius: 0.26}
+  - {type: sphere, center: [1.6, 5.01, 6.07], radius: 0.11}
+  - {type: sphere, center: [15.93, 2.01, 4.06], radius: 0.13}
+  - {type: sphere, center: [28.29, 0.16, 7.57], radius: 0.25}
+  - {type: box, center: [14.66, -10.91, 3.92], size: [0.35, 0.35, 7.84]}
+  - {type: sphere, center: [41.38, 11.03, 1.07], radius: 0.23}
+  - {type: sphere, center: [19.77, -14.85, 3.32], radius: 0.29}
+  - {type: sphere, center: [41.53, 5.33, 3.49], radius: 0.27}
+  - {type: sphere, center: [34.75, -8.47, 6.92], radius: 0.14}
+  - {type: sphere, center: [39.1, 13.79, 3.01], radius: 0.28}
+  - {type: sphere, center: [27.61, -0.81, 4.97], radius: 0.29}
+  - {type: box, center: [8.42, 12.25, 2.73], size: [0.22, 0.22, 5.46]}
+  - {type: sphere, center: [12.24, -4.31, 1.19], radius: 0.14}
+  - {type: sphere, center: [9.04, -8.16, 3.97], radius: 0.14}
+  - {type: sphere, center: [8.2, -3.12, 1.72], radius: 0.13}
+  - {type: sphere, center: [14.05, 12.87, 6.01], radius: 0.24}
+  - {type: box, center: [15.8, 12.49, 2.75], size: [0.39, 0.39, 5.49]}
+  - {type: sphere, center: [-1.54, -8.45, 3.12], radius: 0.28}
+  - {type: sphere, center: [27.1, 5.37, 1.57], radius: 0.23}
+  - {type: sphere, center: [44.7, 3.13, 0.47], radius: 0.12}
+  - {type: box, center: [34.85, -4.69, 1.43], size: [0.16, 0.16, 2.86]}
+  - {type: box, center: [17.62, 9.28, 3.34], size: [0.25, 0.25, 6.68]}
+  - {type: sphere, center: [37.41, -12.94, 0.4], radius: 0.23}
+  - {type: sphere, center: [37.04, 7.12, 5.21], radius: 0.13}
+  - {type: sphere, center: [36.51, 8.63, 1.96], radius: 0.28}
+  - {type: sphere, center: [7.05, -9.58, 5.96], radius: 0.25}
+  - {type: sphere, center: [-2.33, 7.6, 5.06], radius: 0.13}
+  - {type: sphere, center: [16.52, -12.13, 5.82], radius: 0.21}
+  - {type: sphere, center: [3.48, -14.13, 5.56], radius: 0.24}
+  - {type: box, center: [37.88, 2.71, 1.11], size: [0.23, 0.23, 2.22]}
+  - {type: sphere, center: [25.8, -3.73, 4.82], radius: 0.3}
+  - {type: sphere, center: [21.26, -2.34, 4.42], radius: 0.23}
+  - {type: sphere, center: [23.1, 13.87, 4.06], radius: 0.12}
+  - {type: sphere, center: [24.78, -2.79, 3.67], radius: 0.26}
+  - {type: sphere, center: [6, -3.74, 3.4], radius: 0.24}
+  - {type: sphere, center: [24.14, 11.49, 6.22], radius: 0.29}
+  - {type: box, center: [1.23, -4.89, 1.75], size: [0.16, 0.16, 3.49]}
+  - {type: box, center: [27.58, -5.41, 1.6], size: [0.35, 0.35, 3.21]}
+  - {type: sphere, center: [38.78, 2.8, 4.31], radius: 0.19}
+  - {type: sphere, center: [35.64, -13.05, 1.72], radius: 0.21}
+  - {type: sphere, center: [14.2, 2.98, 5.44], radius: 0.25}
+  - {type: sphere, center: [8.56, 13.3, 7.61], radius: 0.17}
+  - {type: box, center: [26.02, 11.46, 3.73], size: [0.31, 0.31, 7.46]}
+  - {type: sphere, center: [23.13, 3.47, 2.5], radius: 0.24}
+  - {type: sphere, center: [14.15, 7.25, 2.08], radius: 0.29}
+  - {type: box, center: [20.57, 12.72, 2.24], size: [0.21, 0.21, 4.48]}
+  - {type: sphere, center: [43.98, 7.67, 6.96], radius: 0.28}
+  - {type: sphere, center: [21.64, -14.12, 2.59], radius: 0.25}
+  - {type: box, center: [30.92, -7.77, 3.81], size: [0.33, 0.33, 7.61]}
+  - {type: box, center: [-3.6, 13.76, 2.52], size: [0.21, 0.21, 5.05]}
+  - {type: sphere, center: [2.14, -6.84, 5.68], radius: 0.26}
+  - {type: sphere, center: [17.55, -0.68, 6.65], radius: 0.29}
+  - {type: sphere, center: [-4.62, -13.57, 7.97], radius: 0.3}
+  - {type: sphere, center: [36.65, 12.39, 6.74], radius: 0.19}
+  - {type: sphere, center: [23.47, -14.71, 2.79], radius: 0.25}
+  - {type: sphere, center: [25.35, -8.52, 3.5], radius: 0.3}
+  - {type: sphere, center: [42.3, -9.04, 3.35], radius: 0.22}
+  - {type: box, center: [27.49, 10.83, 3.67], size: [0.33, 0.33, 7.34]}
+  - {type: sphere, center: [38.68, -12.38, 0.73], radius: 0.26}
+  - {type: box, center: [-0.4, -4.43, 1.91], size: [0.22, 0.22, 3.82]}
+  - {type: box, center: [25.76, -2.73, 2.75], size: [0.23, 0.23, 5.51]}
+  - {type: sphere, center: [41.28, -10.83, 7.31], radius: 0.21}
+  - {type: sphere, center: [19.87, 3.17, 6.88], radius: 0.16}
+  - {type: sphere, center: [23.13, 14.67, 0.47], radius: 0.17}
+  - {type: sphere, center: [-4.88, 10.91, 4.81], radius: 0.23}
+  - {type: sphere, center: [39.04, -10.87, 8], radius: 0.15}
+  - {type: sphere, center: [35.32, -13.67, 5.14], radius: 0.14}
+  - {type: sphere, center: [42.33, -0.86, 2.89], radius: 0.2}
+  - {type: sphere, center: [16.84, 2.79, 4.83], radius: 0.22}
+  - {type: sphere, center: [-4.21, 12.99, 2.5], radius: 0.11}
+  - {type: sphere, center: [19.35, -9.29, 4.02], radius: 0.23}
+  - {type: box, center: [37.25, 4.93, 1.5], size: [0.36, 0.36, 3]}
+  - {type: sphere, center: [-4.38, -6.45, 0.66], radius: 0.21}
+  - {type: sphere, center: [13.14, 0.23, 6.49], radius: 0.18}
+  - {type: sphere, center: [-1.04, -4.1, 3.58], radius: 0.16}
+  - {type: box, center: [6.48, 2.37, 2.81], size: [0.36, 0.36, 5.63]}
+  - {type: sphere, center: [35.04, -13.38, 7.19], radius: 0.15}
+  - {type: box, center: [39.71, -6.36, 3.48], size: [0.18, 0.18, 6.96]}
+  - {type: box, center: [16.21, 9.48, 1.07], size: [0.4, 0.4, 2.15]}
+  - {type: sphere, center: [37.05, -9.5, 4.74], radius: 0.16}
+  - {type: sphere, center: [15.47, 8.08, 0.79], radius: 0.12}
+  - {type: sphere, center: [24.7, 12.38, 7.75], radius: 0.1}
+  - {type: sphere, center: [-3.21, 12.32, 0.52], radius: 0.21}
+  - {type: sphere, center: [27.41, 1.45, 7.72], radius: 0.22}
+  - {type: sphere, center: [17.08, -14.08, 4.39], radius: 0.18}
+  - {type: sphere, center: [33.43, 4.23, 2], radius: 0.27}
+  - {type: box, center: [43.05, -3.21, 2.4], size: [0.34, 0.34, 4.8]}
+  - {type: sphere, center: [18.56, -7.29, 3.71], radius: 0.17}
+  - {type: sphere, center: [8.46, -14.36, 3.93], radius: 0.16}
+  - {type: sphere, center: [4.3, 11.94, 6.6], radius: 0.14}
+  - {type: box, center: [37.36, -13.64, 3.73], size: [0.19, 0.19, 7.45]}
+  - {type: sphere, center: [22.28, -3.5, 2.46], radius: 0.12}
+  - {type: sphere, center: [11.41, 3.11, 1.52], radius: 0.28}
+  - {type: box, center: [28.93, -9.19, 1.29], size: [0.33, 0.33, 2.59]}
+  - {type: box, center: [21.1, -9.76, 1.44], size: [0.17, 0.17, 2.88]}
+  - {type: sphere, center: [22.75, -5.8, 5.05], radius: 0.21}
+  - {type: sphere, center: [21.26, 8.22, 5.6], radius: 0.29}
+  - {type: box, center: [3.85, 3.23, 2.8], size: [0.36, 0.36, 5.6]}
+  - {type: sphere, center: [16.22, -14.65, 7.61], radius: 0.16}
+  - {type: sphere, center: [21.56, 5.25, 1.48], radius: 0.12}
+  - {type: sphere, center: [43.15, 7.26, 2.22], radius: 0.21}
+  - {type: sphere, center: [44.7, 6.26, 7.77], radius: 0.29}
+  - {type: sphere, center: [10.07, -3, 7.57], radius: 0.21}
+  - {type: sphere, center: [41.83, -11.82, 5.71], radius: 0.14}
+  - {type: sphere, center: [5.18, 8.09, 6.32], radius: 0.29}
+  - {type: sphere, center: [6.65, 7.96, 3.09], radius: 0.28}
+  - {type: box, center: [23.35, 10.58, 1.93], size: [0.16, 0.16, 3.86]}
+  - {type: sphere, center: [4.78, -13.44, 4.02], radius: 0.23}
+  - {type: sphere, center: [28.25, -1.73, 6.32], radius: 0.29}
+  - {type: box, center: [18.61, -12.21, 1.98], size: [0.18, 0.18, 3.95]}
+  - {type: box, center: [24.55, -10.07, 3.18], size: [0.16, 0.16, 6.36]}
+  - {type: sphere, center: [8.13, -12.32, 0.69], radius: 0.16}
+  - {type: box, center: [4, -4.57, 1.1], size: [0.36, 0.36, 2.2]}
+  - {type: sphere, center: [29.6, 11.13, 3.9], radius: 0.1}
+  - {type: sphere, center: [0.92, -4.85, 2.7], radius: 0.24}
+  - {type: sphere, center: [23.66, 10.92, 2.09], radius: 0.26}
+  - {type: sphere, center: [4.2, -6.01, 1.31], radius: 0.18}
+  - {type: sphere, center: [20.59, 8.99, 0.84], radius: 0.21}
+  - {type: sphere, center: [18.22, -5.99, 6.13], radius: 0.16}
+  - {type: box, center: [-3.74, 13.96, 1.27], size: [0.35, 0.35, 2.54]}
+  - {type: sphere, center: [23.38, 12.74, 1.53], radius: 0.1}
+  - {type: sphere, center: [44.59, -4.4, 5.27], radius: 0.18}
+  - {type: sphere, center: [1.22, 4.29, 6.52], radius: 0.23}
+  - {type: sphere, center: [17.39, 6.39, 7.09], radius: 0.18}
+  - {type: sphere, center: [41.26, 0.96, 5.4], radius: 0.3}
+  - {type: box, center: [2.79, -3.18, 2.98], size: [0.34, 0.34, 5.95]}
+  - {type: box, center: [39.3, 13.61, 1.53], size: [0.34, 0.34, 3.07]}
+  - {type: sphere, center: [28.95, -7.05, 7.27], radius: 0.29}
+  - {type: sphere, center: [-1.95, 13.06, 0.57], radius: 0.23}
+  - {type: sphere, center: [20.75, -4.47, 6.91], radius: 0.22}
+  - {type: sphere, center: [25.93, 2.4, 6.05], radius: 0.2}
+  - {type: sphere, center: [30.23, -11.36, 7.89], radius: 0.15}
+  - {type: box, center: [33.77, 12.97, 3.19], size: [0.18, 0.18, 6.37]}
+  - {type: sphere, center: [10.56, 6.86, 4.46], radius: 0.12}
+  - {type: box, center: [2.3, -7.81, 2.65], size: [0.39, 0.39, 5.31]}
+  - {type: sphere, center: [36.88, -2.76, 5.54], radius: 0.21}
+  - {type: sphere, center: [2.56, -10.66, 6.63], radius: 0.2}
+  - {type: sphere, center: [35.29, 12.51, 0.73], radius: 0.3}
+  - {type: sphere, center: [0.03, -6.43, 5.84], radius: 0.15}
+  - {type: box, center: [1.53, 5.11, 1.05], size: [0.18, 0.18, 2.1]}
+  - {type: box, center: [22.05, -14.07, 3.69], size: [0.35, 0.35, 7.38]}
+  - {type: sphere, center: [-1.24, 4.9, 2.07], radius: 0.18}
+  - {type: sphere, center: [15.64, 2.57, 4.7], radius: 0.18}
+  - {type: sphere, center: [8.39, -14.48, 6], radius: 0.17}
+  - {type: box, center: [17.92, -9, 1.86], size: [0.36, 0.36, 3.72]}
+  - {type: sphere, center: [18.61, 6.15, 2.63], radius: 0.12}
+  - {type: box, center: [44.59, -5.71, 2.52], size: [0.2, 0.2, 5.04]}
+  - {type: sphere, center: [7.11, 4.77, 4.73], radius: 0.17}
+  - {type: sphere, center: [18.27, -10.64, 5.14], radius: 0.12}
+  - {type: sphere, center: [22.62, 13.8, 0.37], radius: 0.13}
+  - {type: box, center: [36.3, 8.33, 3.71], size: [0.19, 0.19, 7.43]}
+  - {type: sphere, center: [28, -7.62, 2.11], radius: 0.14}
+  - {type: box, center: [-4.17, 4.74, 2.48], size: [0.36, 0.36, 4.97]}
+  - {type: sphere, center: [7.34, -10.15, 2.79], radius: 0.17}
+  - {type: sphere, center: [33.97, -0.32, 5.68], radius: 0.2}
+  - {type: sphere, center: [0.11, -3.93, 0.49], radius: 0.12}
+  - {type: sphere, center: [-1.77, 12.28, 2.13], radius: 0.24}
+  - {type: box, center: [24.78, 6.88, 3.84], size: [0.18, 0.18, 7.68]}
+  - {type: sphere, center: [22.95, -10.25, 5.62], radius: 0.28}
+  - {type: sphere, center: [14.3, 8.52, 7.16], radius: 0.26}
+  - {type: box, center: [27.36, -8.68, 3.46], size: [0.25, 0.25, 6.93]}
+  - {type: sphere, center: [32.5, 10.61, 4.97], radius: 0.26}
+  - {type: box, center: [38.29, -9.77, 2.02], size: [0.34, 0.34, 4.04]}
+  - {type: sphere, center: [41.88, 4.33, 4.58], radius: 0.21}
+  - {type: sphere, center: [28.96, -0.89, 7.01], radius: 0.19}
+  - {type: sphere, center: [-1.08, -9.82, 2.92], radius: 0.25}
+  - {type: sphere, center: [4.29, 7.43, 3.25], radius: 0.17}
+  - {type: sphere, center: [33.02, 13.65, 0.76], radius: 0.25}
+  - {type: sphere, center: [-1.93, 13.89, 0.69], radius: 0.3}
+  - {type: sphere, center: [-1.11, -8.84, 6.31], radius: 0.15}
+  - {type: sphere, center: [-3.12, -8.42, 6.47], radius: 0.15}
+  - {type: box, center: [33.04, -14.09, 1.62], size: [0.15, 0.15, 3.25]}
+  - {type: box, center: [39.8, 7.48, 1.94], size: [0.23, 0.23, 3.87]}
+  - {type: sphere, center: [38.24, -13.87, 0.89], radius: 0.25}
+  - {type: box, center: [7.88, -10.34, 3], size: [0.32, 0.32, 6.01]}
+  - {type: sphere, center: [20.86, -9.88, 7.81], radius: 0.16}
+  - {type: box, center: [7.72, -4.93, 1.04], size: [0.23, 0.23, 2.08]}
+  - {type: box, center: [34.62, -14.55, 1.33], size: [0.19, 0.19, 2.67]}
+  - {type: box, center: [43.77, 8.72, 1.12], size: [0.37, 0.37, 2.25]}
+  - {type: sphere, center: [4.84, -13.95, 5.62], radius: 0.17}
+  - {type: sphere, center: [3.39, 2.64, 7.54], radius: 0.18}
+  - {type: sphere, center: [44.77, -2.65, 1.23], radius: 0.23}
+  - {type: box, center: [-4.29, 14.37, 2.86], size: [0.16, 0.16, 5.72]}
+  - {type: box, center: [23.16, 7.59, 1.63], size: [0.39, 0.39, 3.26]}
+  - {type: sphere, center: [5.16, 13.68, 2.19], radius: 0.29}
+  - {type: box, center: [1.28, -2.59, 2.08], size: [0.17, 0.17, 4.15]}
+  - {type: sphere, center: [30.44, 2.52, 7.95], radius: 0.1}
+  - {type: box, center: [13.65, 6.71, 3.72], size: [0.39, 0.39, 7.44]}
+  - {type: sphere, center: [16.72, -0.96, 5.57], radius: 0.25}
+  - {type: box, center: [22.46, -14.19, 1.58], size: [0.36, 0.36, 3.16]}
+  - {type: box, center: [41.59, 2.47, 2.52], size: [0.16, 0.16, 5.05]}
+  - {type: sphere, center: [44.2, -0.49, 3], radius: 0.22}
+  - {type: sphere, center: [37.87, 7.12, 0.35], radius: 0.14}
+  - {type: sphere, center: [23.37, -8.89, 2.16], radius: 0.26}
+  - {type: box, center: [19.23, 12.29, 3.27], size: [0.38, 0.38, 6.53]}
+  - {type: box, center: [-3.33, 12.79, 2.9], size: [0.21, 0.21, 5.81]}
+  - {type: box, center: [20.98, -5.37, 3.83], size: [0.33, 0.33, 7.65]}
+  - {type: sphere, center: [29.52, -5.03, 7.33], radius: 0.14}
+  - {type: sphere, center: [20.82, -12.4, 0.98], radius: 0.17}
+  - {type: sphere, center: [2.32, 9.34, 3.74], radius: 0.17}
+  - {type: box, center: [20.68, -9.11, 1.94], size: [0.17, 0.17, 3.87]}
+  - {type: sphere, center: [21.24, 11.26, 3.65], radius: 0.15}
+  - {type: sphere, center: [32.78, 9.8, 5.77], radius: 0.18}
+  - {type: sphere, center: [35.32, -14.28, 4.16], radius: 0.3}
+  - {type: sphere, center: [38.27, -3.54, 7.54], radius: 0.22}
+  - {type: sphere, center: [34.66, 10.82, 5.48], radius: 0.21}
+  - {type: sphere, center: [16.57, 8.23, 6.37], radius: 0.19}
+  - {type: sphere, center: [37.25, -5.74, 5.38], radius: 0.1}
+  - {type: box, center: [9.5, -14.78, 3.87], size: [0.23, 0.23, 7.73]}
+  - {type: sphere, center: [29.47, 9.53, 2.86], radius: 0.27}
+  - {type: box, center: [7.59, -5.22, 2.65], size: [0.34, 0.34, 5.29]}
+  - {type: sphere, center: [12.49, -14.47, 3.82], radius: 0.22}
+  - {type: box, center: [38.47, -3.57, 3.25], size: [0.16, 0.16, 6.51]}
+  - {type: sphere, center: [42.7, 8.7, 2.65], radius: 0.16}
+  - {type: box, center: [-4.68, -12.85, 1.64], size: [0.2, 0.2, 3.27]}
+  - {type: sphere, center: [41.32, 6, 1.08], radius: 0.2}
+  - {type: sphere, center: [37.16, -13.74, 3.91], radius: 0.24}
+  - {type: sphere, center: [43.89, -6.66, 7.48], radius: 0.21}
+  - {type: sphere, center: [-4.79, -1.79, 0.88], radius: 0.16}
+  - {type: box, center: [30.49, -8.67, 1.24], size: [0.2, 0.2, 2.47]}
+  - {type: sphere, center: [28.31, 7.8, 7.75], radius: 0.21}
+  - {type: box, center: [33.71, 2.57, 1.84], size: [0.35, 0.35, 3.68]}
+  - {type: box, center: [-0.41, -4.96, 1.31], size: [0.34, 0.34, 2.63]}
+  - {type: sphere, center: [38.77, -3.09, 5.89], radius: 0.3}
+  - {type: sphere, center: [22.75, 6.94, 4.67], radius: 0.25}
+  - {type: sphere, center: [7.5, 8.2, 1.75], radius: 0.18}
+  - {type: box, center: [0.43, -9.54, 2.96], size: [0.34, 0.34, 5.91]}
+  - {type: sphere, center: [19.05, -12.6, 3.56], radius: 0.17}
+  - {type: sphere, center: [33.16, -12.37, 7.15], radius: 0.19}
+  - {type: sphere, center: [17.08, 5.77, 2.91], radius: 0.16}
+  - {type: box, center: [7.92, 5.72, 2.31], size: [0.18, 0.18, 4.62]}
+  - {type: box, center: [21.77, -8.95, 3.6], size: [0.25, 0.25, 7.2]}
+  - {type: box, center: [33.18, -4.43, 2.41], size: [0.4, 0.4, 4.82]}
+  - {type: sphere, center: [11.9, 10.3, 4.27], radius: 0.11}
+  - {type: sphere, center: [18.91, 4.28, 5.69], radius: 0.21}
+  - {type: box, center: [19.26, -5.18, 3.22], size: [0.23, 0.23, 6.44]}
+  - {type: box, center: [41.62, 3.28, 1.22], size: [0.2, 0.2, 2.44]}
+  - {type: sphere, center: [34.1, 12.51, 1.05], radius: 0.22}
+  - {type: box, center: [13.88, 13.78, 2.87], size: [0.28, 0.28, 5.73]}
+  - {type: sphere, center: [39.28, -2.67, 5.81], radius: 0.27}
+  - {type: sphere, center: [1.81, 0.99, 1.07], radius: 0.26}
+  - {type: box, center: [44.63, -6.35, 2.85], size: [0.32, 0.32, 5.7]}
+  - {type: sphere, center: [19.3, -8.48, 7.4], radius: 0.19}
+  - {type: box, center: [-0.84, 7.88, 1.61], size: [0.36, 0.36, 3.23]}
+  - {type: box, center: [1.57, -12.16, 2.27], size: [0.3, 0.3, 4.54]}
+  - {type: sphere, center: [39.35, 5.56, 5.36], radius: 0.29}
+  - {type: sphere, center: [25.17, -1.92, 4.8], radius: 0.11}
+  - {type: sphere, center: [8.12, -4.12, 3.46], radius: 0.2}
+  - {type: sphere, center: [9.96, 9.03, 7.76], radius: 0.18}
+  - {type: sphere, center: [-0.65, 0.6, 7.32], radius: 0.29}
+  - {type: sphere, center: [23.05, 0.42, 7.74], radius: 0.12}
+  - {type: box, center: [15.24, 14.68, 2.35], size: [0.16, 0.16, 4.69]}
+  - {type: sphere, center: [39.64, -7.8, 2.62], radius: 0.22}
+  - {type: box, center: [-4.89, 11.35, 3.84], size: [0.16, 0.16, 7.68]}
+  - {type: sphere, center: [38.21, 4.15, 0.94], radius: 0.22}
+  - {type: sphere, center: [11.12, 12.52, 1.14], radius: 0.22}
+  - {type: sphere, center: [11.14, -7.7, 7.9], radius: 0.25}
+  - {type: sphere, center: [34.77, 7.2, 2.12], radius: 0.25}
+  - {type: sphere, center: [40.5, -12.98, 2.32], radius: 0.24}
+  - {type: sphere, center: [32.34, -4.29, 2.71], radius: 0.2}
+  - {type: sphere, center: [41.53, 12.58, 1.69], radius: 0.24}
+  - {type: box, center: [44.88, 10.05, 2.73], size: [0.34, 0.34, 5.45]}
+  - {type: box, center: [1.34, -8.43, 3.63], size: [0.27, 0.27, 7.26]}
+  - {type: sphere, center: [22.23, -12.32, 3.99], radius: 0.25}
+  - {type: sphere, center: [29.86, -9.14, 6.28], radius: 0.22}
+  - {type: sphere, center: [16.56, -12.86, 1], radius: 0.14}
+  - {type: sphere, center: [28.2, 13.49, 7.06], radius: 0.12}
+  - {type: sphere, center: [32.88, 1.2, 6.06], radius: 0.21}
+  - {type: box, center: [20.12, 2.24, 2.15], size: [0.22, 0.22, 4.29]}
+  - {type: box, center: [1.35, 5.78, 2.44], size: [0.16, 0.16, 4.88]}
+  - {type: sphere, center: [11.94, -11.66, 1.36], radius: 0.28}
+  - {type: sphere, center: [42, 2.8, 5], radius: 0.14}
+  - {type: sphere, center: [39.58, 7.1, 3.63], radius: 0.19}
+  - {type: sphere, center: [21.14, 4.57, 2], radius: 0.23}
+  - {type: box, center: [16.76, 8.84, 1.24], size: [0.18, 0.18, 2.48]}
+  - {type: sphere, center: [36.75, 6.71, 6.29], radius: 0.25}
+  - {type: sphere, center: [18.44, 13.1, 0.56], radius: 0.16}
+  - {type: sphere, center: [35.12, -10.66, 4.08], radius: 0.16}
+  - {type: sphere, center: [26.65, 1.37, 0.43], radius: 0.12}
+  - {type: sphere, center: [3.41, 12.32, 5.75], radius: 0.15}
+  - {type: sphere, center: [18.37, -11.14, 0.96], radius: 0.22}
+  - {type: box, center: [39.4, 3.08, 1.33], size: [0.19, 0.19, 2.66]}
+  - {type: sphere, center: [10.81, 2.16, 7.82], radius: 0.24}
+  - {type: sphere, center: [26.98, 14.44, 3.34], radius: 0.21}
+  - {type: box, center: [23.14, -14.28, 2.26], size: [0.34, 0.34, 4.52]}
+  - {type: sphere, center: [8.09, 14.84, 3.41], radius: 0.24}
+  - {type: box, center: [31.46, 3.9, 3.37], size: [0.37, 0.37, 6.73]}
+  - {type: sphere, center: [4.62, 11.7, 3.47], radius: 0.3}
+  - {type: sphere, center: [17.31, 14.44, 6.38], radius: 0.1}
+  - {type: sphere, center: [35.19, 5.67, 7.24], radius: 0.1}
+  - {type: box, center: [15.88, -3.23, 1.28], size: [0.31, 0.31, 2.56]}
+  - {type: sphere, center: [36.92, 5.97, 7.4], radius: 0.25}
+  - {type: sphere, center: [29.33, 6.26, 4.69], radius: 0.21}
+  - {type: sphere, center: [3.63, 7.76, 6.99], radius: 0.15}
+  - {type: sphere, center: [9.18, -13.69, 7.84], radius: 0.23}
+  - {type: sphere, center: [41.06, 8.58, 7.08], radius: 0.24}
+  - {type: sphere, center: [35.23, 13.16, 1.59], radius: 0.22}
+  - {type: sphere, center: [39.18, 4.71, 6.7], radius: 0.22}
+  - {type: box, center: [23.9, -11.55, 1.89], size: [0.15, 0.15, 3.77]}
+  - {type: sphere, center: [19.98, -13.98, 4.53], radius: 0.1}
+  - {type: sphere, center: [30.54, 11.46, 6.51], radius: 0.19}
+  - {type: box, center: [17.9, 12.37, 2.34], size: [0.27, 0.27, 4.68]}
+  - {type: box, center: [27.98, 2.82, 1.22], size: [0.29, 0.29, 2.44]}
+  - {type: sphere, center: [20.81, -12.17, 7.66], radius: 0.16}
+  - {type: sphere, center: [44.79, 14.62, 3.29], radius: 0.2}
+  - {type: sphere, center: [37.22, 10.57, 7.5], radius: 0.2}
+  - {type: sphere, center: [29.64, -4.91, 2.24], radius: 0.23}
+  - {type: sphere, center: [3.25, 5.26, 4.4], radius: 0.22}
+  - {type: sphere, center: [24.42, -12.08, 6.94], radius: 0.14}
+  - {type: sphere, center: [33.05, 12.47, 7.88], radius: 0.13}
+  - {type: sphere, center: [43.45, -4.74, 4.51], radius: 0.29}
+  - {type: box, center: [35.62, -5.09, 2.33], size: [0.31, 0.31, 4.65]}
+  - {type: sphere, center: [37.92, -5.83, 7.61], radius: 0.16}
+  - {type: sphere, center: [28.07, 5.88, 7.01], radius: 0.24}
+  - {type: sphere, center: [27.61, -6.26, 2.19], radius: 0.14}
+  - {type: sphere, center: [29.58, -13.06, 3.35], radius: 0.22}
+  - {type: box, center: [7.37, -11.42, 1.23], size: [0.37, 0.37, 2.46]}
+  - {type: sphere, center: [11.07, -6.82, 5.48], radius: 0.22}
+  - {type: sphere, center: [11.62, 5.98, 4.96], radius: 0.15}
+  - {type: sphere, center: [23.36, 7.44, 3.89], radius: 0.16}
+  - {type: sphere, center: [33.57, -10.03, 3.71], radius: 0.21}
+  - {type: sphere, center: [11.09, -3.42, 5.43], radius: 0.27}
+  - {type: box, center: [20.24, -5.01, 1.84], size: [0.38, 0.38, 3.68]}
+  - {type: sphere, center: [21.97, -8.2, 7.11], radius: 0.22}
+  - {type: box, center: [16.46, 13.98, 1.76], size: [0.21, 0.21, 3.53]}
+  - {type: sphere, center: [33.35, -4.25, 6], radius: 0.2}
+  - {type: sphere, center: [30.52, 10.1, 5.84], radius: 0.15}
+  - {type: sphere, center: [25.61, 9.82, 4.83], radius: 0.12}
+  - {type: box, center: [20.19, 8.26, 1.03], size: [0.29, 0.29, 2.07]}
+  - {type: sphere, center: [19.95, -11.72, 2.85], radius: 0.28}
+  - {type: box, center: [24.92, 6.52, 3.99], size: [0.15, 0.15, 7.98]}
+  - {type: box, center: [39.43, -2.04, 1.1], size: [0.38, 0.38, 2.21]}
+  - {type: sphere, center: [44.83, 4.28, 6.38], radius: 0.14}
+  - {type: sphere, center: [19.69, 11.94, 5.74], radius: 0.16}
+  - {type: box, center: [26.13, -14.49, 3.12], size: [0.36, 0.36, 6.25]}
+  - {type: sphere, center: [25.92, 8.81, 3.8], radius: 0.2}
+  - {type: sphere, center: [3.45, -3.55, 3.77], radius: 0.28}
+  - {type: sphere, center: [7.12, 7.34, 5.07], radius: 0.17}
+  - {type: sphere, center: [13.3, -10.12, 3.85], radius: 0.23}
+  - {type: sphere, center: [18.98, -2.53, 0.61], radius: 0.17}
+  - {type: sphere, center: [23.49, 12.08, 6.77], radius: 0.29}
+  - {type: sphere, center: [21.2, 12.86, 1.34], radius: 0.16}
+  - {type: box, center: [44.19, 7.75, 3.75], size: [0.2, 0.2, 7.51]}
+  - {type: sphere, center: [29, 5.18, 5.04], radius: 0.16}
+  - {type: box, center: [21.93, -13.19, 2.77], size: [0.36, 0.36, 5.55]}
+  - {type: sphere, center: [3.51, -7.93, 2.47], radius: 0.27}
+  - {type: box, center: [-2.18, -8.41, 1.83], size: [0.4, 0.4, 3.66]}
+  - {type: sphere, center: [20.41, 11.37, 0.32], radius: 0.14}
+  - {type: box, center: [19.06, -4.53, 1.19], size: [0.21, 0.21, 2.37]}
+  - {type: box, center: [5.74, -3.14, 1.41], size: [0.26, 0.26, 2.82]}
+  - {type: sphere, center: [29.57, 2.16, 4.26], radius: 0.12}
+  - {type: sphere, center: [21.37, -11.27, 2.94], radius: 0.11}
+  - {type: box, center: [21.09, -10.48, 2.21], size: [0.23, 0.23, 4.41]}
+  - {type: sphere, center: [25.96, -7.53, 5.3], radius: 0.15}
+  - {type: sphere, center: [39.55, -8.65, 6.86], radius: 0.26}
+  - {type: sphere, center: [41.41, 8.09, 6.78], radius: 0.13}
+  - {type: sphere, center: [-3.26, -6.53, 7.94], radius: 0.23}
+  - {type: sphere, center: [25.08, 7.84, 1.3], radius: 0.11}
+  - {type: sphere, center: [41.9, 8.37, 5.77], radius: 0.26}
+  - {type: sphere, center: [12.41, 2.28, 7.85], radius: 0.11}
+  - {type: sphere, center: [-4.32, -14.13, 1.33], radius: 0.14}
+  - {type: sphere, center: [5.37, -5.82, 3.63], radius: 0.26}
+  - {type: sphere, center: [-4.07, 5.71, 3.15], radius: 0.3}
+  - {type: sphere, center: [4.57, 9.69, 7.46], radius: 0.3}
+  - {type: sphere, center: [42.27, 10.88, 1.41], radius: 0.26}
+  - {type: box, center: [27.71, -14.69, 3.33], size: [0.33, 0.33, 6.65]}
+  - {type: sphere, center: [12.35, -3.47, 0.46], radius: 0.26}
+  - {type: box, center: [15.75, -6.71, 1.81], size: [0.38, 0.38, 3.63]}
+  - {type: sphere, center: [18.47, -9.2, 0.87], radius: 0.24}
+  - {type: box, center: [42.5, -4.04, 2.42], size: [0.25, 0.25, 4.85]}
+  - {type: sphere, center: [43.14, 13.1, 2.31], radius: 0.3}
+  - {type: sphere, center: [37.72, 8.28, 5.39], radius: 0.18}
+  - {type: sphere, center: [-3.36, -8.1, 6.09], radius: 0.18}
+  - {type: sphere, center: [-2.4, 2.93, 3.68], radius: 0.22}
+  - {type: box, center: [12.57, 6.17, 2.79], size: [0.27, 0.27, 5.59]}
+  - {type: sphere, center: [23.96, -4.19, 6.57], radius: 0.16}
+  - {type: sphere, center: [30.08, -13.09, 4.97], radius: 0.18}
+  - {type: sphere, center: [25.48, -12.19, 6.79], radius: 0.24}
+  - {type: box, center: [25.89, 7.29, 1.85], size: [0.27, 0.27, 3.71]}
+  - {type: box, center: [8.54, -6.05, 2.46], size: [0.22, 0.22, 4.91]}
+  - {type: box, center: [-0.8, 2.38, 3.83], size: [0.25, 0.25, 7.67]}
+  - {type: sphere, center: [21.63, -5.13, 3.25], radius: 0.18}
+  - {type: sphere, center: [8.53, 5.72, 1.23], radius: 0.2}
+  - {type: box, center: [44.8, 7.56, 2.25], size: [0.22, 0.22, 4.5]}
+  - {type: box, center: [2.83, -2.3, 1.64], size: [0.38, 0.38, 3.28]}
+  - {type: sphere, center: [-4.15, 9.66, 3.24], radius: 0.27}
+  - {type: box, center: [2.49, -8.01, 1.84], size: [0.36, 0.36, 3.69]}
+  - {type: sphere, center: [1.99, 10.13, 6.76], radius: 0.27}
+  - {type: sphere, center: [33.28, -14.28, 6.19], radius: 0.18}
+  - {type: sphere, center: [7.11, 1.55, 7.58], radius: 0.25}
+  - {type: sphere, center: [43.99, -1.89, 7.85], radius: 0.26}
+  - {type: sphere, center: [33.69, 13.59, 3.91], radius: 0.2}
+  - {type: box, center: [27.53, -10.84, 3.65], size: [0.16, 0.16, 7.31]}
+  - {type: box, center: [-1.83, 11.86, 2.65], size: [0.16, 0.16, 5.31]}
+  - {type: box, center: [42.52, -12.5, 3.69], size: [0.19, 0.19, 7.39]}
+  - {type: box, center: [41.46, -14.19, 3.27], size: [0.33, 0.33, 6.54]}
+  - {type: sphere, center: [17.09, -11.11, 1.78], radius: 0.21}
+  - {type: sphere, center: [37.44, 7.21, 7.51], radius: 0.3}
+  - {type: sphere, center: [34.58, -10.12, 3.61], radius: 0.14}
+  - {type: box, center: [15.77, 4.3, 2.94], size: [0.16, 0.16, 5.88]}
+  - {type: box, center: [31.71, 2.48, 3.73], size: [0.22, 0.22, 7.47]}
+  - {type: sphere, center: [43.75, -12.63, 7.16], radius: 0.26}
+  - {type: sphere, center: [35.28, 14.47, 7.76], radius: 0.2}
+  - {type: sphere, center: [10.17, -9.89, 6.14], radius: 0.19}
+  - {type: sphere, center: [42.64, 13.4, 0.62], radius: 0.25}
+  - {type: sphere, center: [5.03, 13.83, 1.61], radius: 0.16}
+  - {type: sphere, center: [8.42, -9.17, 7.07], radius: 0.28}
+  - {type: sphere, center: [31.78, 13.4, 2.39], radius: 0.26}
+  - {type: box, center: [39.05, 3.99, 1.03], size: [0.27, 0.27, 2.06]}
+  - {type: sphere, center: [23.68, 8.22, 3.12], radius: 0.12}
+  - {type: sphere, center: [25.91, -9.97, 1.2], radius: 0.19}
+  - {type: sphere, center: [44.25, 9.83, 7.48], radius: 0.23}
+  - {type: sphere, center: [17.33, 10.35, 2.69], radius: 0.15}
+  - {type: sphere, center: [35.23, -7.76, 7.39], radius: 0.13}
+  - {type: sphere, center: [6.16, 8.58, 0.53], radius: 0.14}
+  - {type: box, center: [1.74, 10.4, 1.64], size: [0.35, 0.35, 3.27]}
+  - {type: sphere, center: [15.9, -3.32, 7.21], radius: 0.17}
+  - {type: sphere, center: [31.49, -13.15, 1.32], radius: 0.28}
+  - {type: sphere, center: [22.38, -14.46, 5.49], radius: 0.24}
+  - {type: sphere, center: [33.44, 13.6, 7.98], radius: 0.24}
+  - {type: sphere, center: [1.94, -7.12, 7.29], radius: 0.13}
+  - {type: sphere, center: [18.26, -6.5, 6.53], radius: 0.16}
+  - {type: box, center: [35.61, 3.19, 2.5], size: [0.23, 0.23, 4.99]}
+  - {type: sphere, center: [17.04, 4.74, 4.41], radius: 0.26}
+  - {type: sphere, center: [2.22, 6.9, 7.44], radius: 0.11}
+  - {type: sphere, center: [-2.51, 3.49, 5.23], radius: 0.23}
+  - {type: box, center: [0.75, -9.49, 1.25], size: [0.22, 0.22, 2.5]}
+  - {type: box, center: [21.34, 4.05, 3.81], size: [0.31, 0.31, 7.63]}
+  - {type: sphere, center: [10.5, 10.41, 5.7], radius: 0.24}
+  - {type: sphere, center: [44.2, 4.52, 0.38], radius: 0.26}
+  - {type: box, center: [28.45, 9.87, 1.05], size: [0.37, 0.37, 2.1]}
+  - {type: box, center: [28.33, -5.6, 1.62], size: [0.28, 0.28, 3.24]}
+  - {type: box, center: [11.54, 10.63, 3.63], size: [0.28, 0.28, 7.26]}
+  - {type: sphere, center: [-1.3, -11.65, 4.16], radius: 0.22}
+  - {type: box, center: [26.36, 12.18, 1.03], size: [0.25, 0.25, 2.07]}
+  - {type: box, center: [1.24, -13.05, 2.98], size: [0.17, 0.17, 5.96]}
+  - {type: box, center: [1.26, 5.38, 3.79], size: [0.16, 0.16, 7.58]}
+  - {type: box, center: [38.83, -4.44, 3.56], size: [0.21, 0.21, 7.13]}
+  - {type: box, center: [-1.61, 12.32, 1.23], size: [0.36, 0.36, 2.46]}
+  - {type: box, center: [38.58, 11.41, 1.62], size: [0.36, 0.36, 3.24]}
+  - {type: sphere, center: [26.63, -5.3, 3.92], radius: 0.17}
+  - {type: sphere, center: [-2.31, -9.19, 6.86], radius: 0.11}
+  - {type: sphere, center: [19.74, 5.89, 6.61], radius: 0.27}
+  - {type: box, center: [22.37, -9.14, 2.79], size: [0.17, 0.17, 5.58]}
+  - {type: sphere, center: [9.5, 5.61, 5.25], radius: 0.17}
+  - {type: sphere, center: [44.14, 2.14, 6.94], radius: 0.28}
+  - {type: box, center: [5.61, 7.03, 3.57], size: [0.26, 0.26, 7.14]}
+  - {type: sphere, center: [38.55, -9.05, 7.96], radius: 0.27}
+  - {type: sphere, center: [24.58, -5.1, 6.83], radius: 0.23}
+  - {type: sphere, center: [9.59, -5.01, 0.77], radius: 0.19}
+  - {type: box, center: [8.84, 12.46, 2.53], size: [0.17, 0.17, 5.06]}
+  - {type: sphere, center: [35.43, 4.6, 2.83], radius: 0.1}

@@ -1,0 +1,133 @@
+"""The blocked-cycle fallbacks of ``select_target`` (docs/method.md §5): a free held target,
+then a free stop point, else the target of least risk among the options it weighs
+(``fallback_options``: the held target, the stop point and the path candidates nearest to
+it), checked against an exhaustive evaluation of ``LQGObstacle.risk`` over those options."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lqgobs_drake.core.geometry import Box, Disc
+from lqgobs_drake.core.obstacle import LQGObstacle
+from lqgobs_drake.core.selection import (
+    FALLBACK_CANDIDATES,
+    GuidingPath,
+    fallback_options,
+    fallback_risk,
+    select_target,
+)
+from lqgobs_drake.robots.planar import PlanarRobot
+
+ROBOT = PlanarRobot(radius=0.2)
+#: A wall whose face is 0.5 m north of the robot (0.3 m once grown by the radius).
+WALL = Box(np.array([0.0, 1.5]), np.array([8.0, 2.0]))
+FAR = Disc((5.0, -3.0), 0.3)  # far from every mean: culled, must not change the answer
+#: Moving north at 0.3 m/s, towards the wall.
+X_HAT = np.array([0.0, 0.0, 0.0, 0.3])
+HELD = np.array([0.5, 0.3])
+
+
+def exhaustive_risk(obstacle, x_hat, options):
+    """Every option's ``risk`` over every primitive (no culling): (J, k)."""
+    return obstacle.risk(x_hat, options)
+
+
+def test_robot_next_to_a_wall_aims_away_from_it():
+    obstacle = LQGObstacle(ROBOT, [WALL, FAR], p=0.01)
+    path = GuidingPath([[-1.0, 0.3], [1.0, 0.3], [1.0, -1.0]], 0.1)
+    options = np.vstack([HELD, X_HAT[:2], path.candidates])
+    # The case: every option is inside (the present ellipsoid nearly touches the wall).
+    assert obstacle.contains(X_HAT, options).all()
+    sel = select_target(obstacle, path, X_HAT, HELD)
+    assert sel.blocked and sel.fallback == "least_risk" and sel.index == -1
+    assert sel.target[1] < X_HAT[1]  # on the far side from the wall
+    # Oracle: the exhaustive risk (every primitive, every time), maximised over t_j, j >= 1.
+    # Exact equality up to 1e-12 relative: the same distances, computed on fewer primitives.
+    risk = exhaustive_risk(obstacle, X_HAT, options)
+    late = risk[1:].max(axis=0)
+    chosen = int(np.flatnonzero(np.all(options == sel.target, axis=1))[0])
+    assert late[chosen] == pytest.approx(late.min(), rel=1e-12, abs=0)
+    # fallback_risk is exact where it must be (the chosen target) and a lower bound elsewhere
+    # that already exceeds the least risk.
+    fast = fallback_risk(obstacle, X_HAT, options)
+    assert fast[chosen] == pytest.approx(late[chosen], rel=1e-12, abs=0)
+    assert np.all(fast <= late * (1 + 1e-12)) and np.all(fast >= late.min() * (1 - 1e-12))
+    # It is also a least-risk choice for the maximum over every time, t = 0 included.
+    full = risk.max(axis=0)
+    assert full[chosen] <= full.min() * (1 + 1e-12)
+    # The held target and the stop point were riskier: the old fallback (hold) is not chosen.
+    assert late[0] > late[chosen] and late[1] > late[chosen]
+
+
+def test_free_held_target_and_stop_point_keep_their_priority():
+    obstacle = LQGObstacle(ROBOT, [WALL], p=0.01)
+    # Every candidate lies in the wall's shadow; the held target is free: it is kept.
+    path = GuidingPath([[0.0, 0.45], [1.0, 0.45]], 0.1)
+    x_hat = np.array([0.0, -0.8, 0.0, 0.0])
+    held = np.array([0.0, -0.8])
+    assert obstacle.contains(x_hat, path.candidates).all()
+    sel = select_target(obstacle, path, x_hat, held)
+    assert sel.fallback == "last_target"
+    np.testing.assert_array_equal(sel.target, held)
+    # Held target inside, the stop point free: stop.
+    sel = select_target(obstacle, path, x_hat, [0.5, 0.45])
+    assert sel.fallback == "stop"
+    np.testing.assert_allclose(sel.target, x_hat[:2])
+
+
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+def test_least_risk_matches_an_exhaustive_search(bound):
+    """Seeded random blocked cases among several primitives: the choice has the least risk of
+    the exhaustive evaluation (1e-12 relative: the same distances on fewer primitives)."""
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(40):
+        prims = [WALL, FAR] + [
+            Disc(rng.uniform([-1.5, -1.5], [1.5, 0.2]), rng.uniform(0.05, 0.2)) for _ in range(3)
+        ]
+        obstacle = LQGObstacle(ROBOT, prims, p=0.01, bound=bound)
+        x_hat = np.concatenate([rng.uniform([-0.3, -0.05], [0.3, 0.05]), [0.0, 0.3]])
+        path = GuidingPath(rng.uniform([-1.5, -1.5], [1.5, 0.3], size=(3, 2)), 0.2)
+        held = rng.uniform([-1, -1], [1, 0.3])
+        sel = select_target(obstacle, path, x_hat, held)
+        if sel.fallback != "least_risk":
+            continue
+        checked += 1
+        options = fallback_options(path.candidates, held, x_hat[:2])
+        late = exhaustive_risk(obstacle, x_hat, options)[1:].max(axis=0)
+        chosen = int(np.flatnonzero(np.all(options == sel.target, axis=1))[0])
+        assert late[chosen] <= late.min() * (1 + 1e-12)
+    assert checked >= 5  # the seeded cases reach the fallback often enough to mean something
+
+
+def test_least_risk_weighs_a_bounded_set_near_the_robot():
+    """On a long path the fallback weighs only the held target, the stop point and
+    ``FALLBACK_CANDIDATES`` candidates (half of them the nearest to the stop point, the rest
+    spread along the path), and picks the least risk among them."""
+    obstacle = LQGObstacle(ROBOT, [WALL, FAR], p=0.01)
+    far_leg = np.column_stack([np.linspace(1.0, 40.0, 50), np.full(50, 0.35)])
+    path = GuidingPath(np.vstack([[[-1.0, 0.3], [1.0, 0.3]], far_leg, [[40.0, -1.0]]]), 0.1)
+    assert path.candidates.shape[0] > 10 * FALLBACK_CANDIDATES
+    here = X_HAT[:2]
+    options = fallback_options(path.candidates, HELD, here)
+    assert options.shape == (2 + FALLBACK_CANDIDATES, 2)
+    np.testing.assert_array_equal(options[:2], [HELD, here])
+    # The nearest candidates and the first and last, in their order along the path.
+    dist = np.linalg.norm(path.candidates - here, axis=1)
+    nearest = np.argsort(dist, kind="stable")[: FALLBACK_CANDIDATES // 2]
+    index = [int(np.flatnonzero(np.all(path.candidates == o, axis=1))[0]) for o in options[2:]]
+    assert index == sorted(index) and set(nearest) <= set(index)
+    assert index[0] == 0 and index[-1] == path.candidates.shape[0] - 1
+    # Blocked, with a way out south at the end of the path: it is weighed and chosen.
+    cands = np.vstack([path.candidates[:60], [[0.3, -1.0], [0.6, -1.0]]])
+    assert obstacle.contains(X_HAT, cands).all()
+    sel = select_target(obstacle, cands, X_HAT, HELD)
+    assert sel.fallback == "least_risk" and sel.target[1] < X_HAT[1]  # away from the wall
+    weighed = fallback_options(cands, HELD, here)
+    late = exhaustive_risk(obstacle, X_HAT, weighed)[1:].max(axis=0)
+    chosen = int(np.flatnonzero(np.all(weighed == sel.target, axis=1))[0])
+    assert late[chosen] <= late.min() * (1 + 1e-12)
+    # A short path keeps every candidate.
+    short = fallback_options(path.candidates[:5], HELD, here)
+    np.testing.assert_array_equal(short[2:], path.candidates[:5])

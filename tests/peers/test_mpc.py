@@ -1,0 +1,303 @@
+"""The MPC peers (mpc, cc-mpc) against closed forms: the planar double integrator, whose exact
+discretisation, noise and Kalman covariance are known by hand (docs/method.md §6a)."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.geometry import SceneGraph
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+import lqgobs_drake.peers.mpc as mpc_module
+from lqgobs_drake import PlanarRobot
+from lqgobs_drake.core.geometry import Box, Disc
+from lqgobs_drake.core.policy import World
+from lqgobs_drake.errors import LQGObsError
+from lqgobs_drake.peers import (
+    ModelPredictiveController,
+    MpcSettings,
+    chance_quantile,
+    chance_tightening,
+)
+from lqgobs_drake.peers.mpc import tangent_half_spaces
+from lqgobs_drake.robots.planar import DoubleIntegratorPlant
+from lqgobs_drake.scene import ObstacleReader, register_obstacles
+from lqgobs_drake.systems.mpc_controller import MPC_STATUS_FIELDS, MpcControllerSystem
+
+DT = 1.0 / 30.0
+H = 25
+#: Φ⁻¹(0.99), from tables.
+Z99 = 2.3263478740408408
+PATH = np.array([[0.0, 0.0], [3.0, 0.0]])
+#: One disc ahead, 0.15 m beside the path once grown by the robot's 0.1 m.
+DISC = Disc([0.6, 0.45], 0.2)
+GROWN = Disc([0.6, 0.45], 0.3)
+X0 = np.array([0.0, 0.0, 1.0, 0.0])
+#: Accuracy of a QP solution (OSQP at 1e-6 tolerances, Clarabel's interior point), m.
+QP_TOL = 1e-5
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return PlanarRobot(radius=0.1)
+
+
+def exact_model():
+    """Zero-order hold of the 2-D double integrator over DT, by hand: (Ad, Bd, Qd) for the
+    default motion noise density 0.01 I₄."""
+    I2 = np.eye(2)
+    Ad = np.block([[I2, DT * I2], [0 * I2, I2]])
+    Bd = np.vstack([0.5 * DT**2 * I2, DT * I2])
+    per_axis = 0.01 * np.array([[DT + DT**3 / 3, DT**2 / 2], [DT**2 / 2, DT]])
+    return Ad, Bd, np.kron(per_axis, I2)
+
+
+def position_covariances():
+    """Σ_k (H+1, 2, 2): open loop from the Kalman P = 0.01 [[√3 I, I], [I, √3 I]]."""
+    Ad, _, Qd = exact_model()
+    X = 0.01 * np.kron(np.array([[math.sqrt(3), 1.0], [1.0, math.sqrt(3)]]), np.eye(2))
+    out = [X[:2, :2]]
+    for _ in range(H):
+        X = Ad @ X @ Ad.T + Qd
+        out.append(X[:2, :2])
+    return np.array(out)
+
+
+def rollout(x0, inputs):
+    """Positions (H+1, 2) of the exact discrete model under ``inputs`` (H, 2)."""
+    Ad, Bd, _ = exact_model()
+    xs = [np.asarray(x0, float)]
+    for u in inputs:
+        xs.append(Ad @ xs[-1] + Bd @ u)
+    return np.array(xs)[:, :2]
+
+
+def lq_tracking(x0, ref, S):
+    """The unconstrained optimum by dynamic programming (backward Riccati recursion with the
+    affine tracking term): inputs (H, 2) minimising Σ_{k=1}^{H−1} dt |p_k − r_k|² +
+    Σ_{k=0}^{H−1} dt |u_k|² + (x_H − (r_H, 0))ᵀ S (x_H − (r_H, 0)) (Q = R = I)."""
+    Ad, Bd, _ = exact_model()
+    Qx = np.diag([1.0, 1.0, 0.0, 0.0])
+    xr = [np.concatenate([r, np.zeros(2)]) for r in ref]
+    P, q = S.copy(), -S @ xr[H]
+    gains = [None] * H
+    for k in range(H - 1, -1, -1):
+        G = DT * np.eye(2) + Bd.T @ P @ Bd
+        K = np.linalg.solve(G, Bd.T @ P @ Ad)
+        k_ff = np.linalg.solve(G, Bd.T @ q)
+        gains[k] = (K, k_ff)
+        Qk = DT * Qx if k > 0 else np.zeros((4, 4))
+        P_new = Qk + Ad.T @ P @ Ad - Ad.T @ P @ Bd @ K
+        q = -Qk @ xr[k] + Ad.T @ q - Ad.T @ P @ Bd @ k_ff
+        P = 0.5 * (P_new + P_new.T)
+    x, inputs = np.asarray(x0, float), []
+    for K, k_ff in gains:
+        u = -K @ x - k_ff
+        inputs.append(u)
+        x = Ad @ x + Bd @ u
+    return np.array(inputs)
+
+
+# -- the chance constraint's closed form -----------------------------------------------------
+def test_tightening_closed_form(rng):
+    sigma = np.array([[0.04, 0.01], [0.01, 0.09]])
+    n = np.array([0.6, 0.8])
+    # nᵀΣn = 0.6²·0.04 + 2·0.6·0.8·0.01 + 0.8²·0.09 = 0.0816 m².
+    assert chance_tightening(n, sigma, 0.01) == pytest.approx(Z99 * math.sqrt(0.0816), rel=1e-12)
+    # The mass beyond the tightened plane is p: a seeded Monte Carlo, 4 binomial stds.
+    tau = chance_tightening(n, sigma, 0.05)
+    samples = rng.multivariate_normal(np.zeros(2), sigma, size=200_000)
+    frac = np.mean(samples @ n < -tau)
+    assert abs(frac - 0.05) < 4 * math.sqrt(0.05 * 0.95 / samples.shape[0])
+    assert chance_quantile(0.5) == 0.0 and chance_quantile(0.9) == 0.0  # floored at 0
+    assert MpcSettings(chance=False).quantile == 0.0
+
+
+def test_box_tangent_half_spaces():
+    box = Box([1.0, 2.0], [2.0, 1.0], yaw=math.pi / 2)  # world extent x ∈ [0.5, 1.5], y ∈ [1, 3]
+    points = np.array([[3.0, 2.0], [2.5, 4.0], [1.0, 2.9], [0.6, 2.0]])
+    n, b = tangent_half_spaces(box, points)
+    s = math.sqrt(0.5)
+    expected_n = np.array([[1.0, 0.0], [s, s], [0.0, 1.0], [-1.0, 0.0]])
+    expected_b = np.array([1.5, s * 1.5 + s * 3.0, 3.0, -0.5])
+    np.testing.assert_allclose(n, expected_n, atol=1e-12)
+    np.testing.assert_allclose(b, expected_b, atol=1e-12)
+    # No corner of the box violates any of them.
+    corners = np.array([[0.5, 1.0], [1.5, 1.0], [0.5, 3.0], [1.5, 3.0]])
+    assert np.all(corners @ n.T - b <= 1e-12)
+
+
+# -- first cycles on the hand-checked case ----------------------------------------------------
+def test_cc_mpc_first_cycle_constraints_active(robot):
+    settings = MpcSettings(horizon=H, dt=DT, input_limit=3.0, chance=True, p=0.01)
+    step = ModelPredictiveController(robot, PATH, settings)(X0, World((DISC,)))
+    assert step.feasible
+    assert np.all(np.abs(step.inputs) <= 3.0 + QP_TOL)
+    # Reference: 1 m/s along the path from the nearest point, the robot's own position.
+    ref = np.stack([np.arange(H + 1) * DT, np.zeros(H + 1)], axis=1)
+    np.testing.assert_allclose(step.reference, ref, atol=1e-12)
+    # Half-spaces tangent to the grown disc at the reference, tightened by Φ⁻¹(0.99)√(nᵀΣ_k n).
+    cons = step.constraints
+    np.testing.assert_array_equal(cons.steps, np.arange(1, H + 1))  # all within 1.5 m
+    diff = ref[cons.steps] - GROWN.center
+    normals = diff / np.linalg.norm(diff, axis=1, keepdims=True)
+    sigma = position_covariances()[cons.steps]
+    tau = Z99 * np.sqrt(np.einsum("kd,kde,ke->k", normals, sigma, normals))
+    np.testing.assert_allclose(cons.normals, normals, atol=1e-12)
+    np.testing.assert_allclose(cons.tightening, tau, rtol=1e-9)
+    np.testing.assert_allclose(cons.bounds, normals @ GROWN.center + 0.3 + tau, atol=1e-10)
+    # The plan, rolled out independently, satisfies them; some sit on the boundary.
+    predicted = rollout(X0, step.inputs)
+    np.testing.assert_allclose(step.predicted, predicted, atol=1e-12)
+    margin = np.einsum("kd,kd->k", normals, predicted[cons.steps] - GROWN.center) - 0.3 - tau
+    assert margin.min() >= -QP_TOL
+    on_boundary = np.abs(margin) <= QP_TOL
+    assert step.active_constraints == np.count_nonzero(on_boundary) >= 1
+    # Binding: without the obstacle the plan is different.
+    free = ModelPredictiveController(robot, PATH, settings)(X0, World(()))
+    assert np.max(np.abs(free.inputs - step.inputs)) > 0.1
+    # A half-space at least τ off the disc's tangent keeps the mean τ clear of the disc.
+    k = cons.steps[on_boundary]
+    assert np.all(GROWN.signed_distance(predicted[k]) >= tau[on_boundary] - QP_TOL)
+
+
+def test_mpc_first_cycle_is_untightened(robot):
+    settings = MpcSettings(horizon=H, dt=DT, input_limit=3.0, chance=False)
+    step = ModelPredictiveController(robot, PATH, settings)(X0, World((DISC,)))
+    assert step.feasible and np.all(np.abs(step.inputs) <= 3.0 + QP_TOL)
+    assert np.all(step.constraints.tightening == 0.0)
+    # The path clears the grown disc by 0.15 m: nothing binds, the plan is the LQ optimum.
+    assert step.active_constraints == 0
+    ref = np.stack([np.arange(H + 1) * DT, np.zeros(H + 1)], axis=1)
+    lq = lq_tracking(X0, ref, robot.closed_loop.S)
+    np.testing.assert_allclose(step.inputs, lq, atol=QP_TOL)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "clarabel"])
+def test_unconstrained_mpc_equals_lq_solution(robot, solver):
+    x0 = np.array([0.2, 0.1, 0.5, -0.3])
+    settings = MpcSettings(horizon=H, dt=DT, chance=False, solver=solver, v_ref=0.8)
+    far = World((Disc([0.5, 5.0], 0.2),))  # 4.7 m off the path: beyond obstacle_radius
+    step = ModelPredictiveController(robot, PATH, settings)(x0, far)
+    assert step.feasible and len(step.constraints) == 0
+    ref = np.stack([0.2 + 0.8 * DT * np.arange(H + 1), np.zeros(H + 1)], axis=1)
+    np.testing.assert_allclose(step.reference, ref, atol=1e-12)
+    lq = lq_tracking(x0, ref, robot.closed_loop.S)
+    np.testing.assert_allclose(step.inputs, lq, atol=QP_TOL)
+    np.testing.assert_allclose(step.u, lq[0], atol=QP_TOL)
+    np.testing.assert_allclose(step.u_plant, step.u)  # planar: ū = 0
+
+
+def closed_loop_clearance(robot, settings, steps=45):
+    """Noise-free closed loop on the exact discrete model: min clearance (m) to the grown
+    disc, and whether every cycle was feasible."""
+    ctrl = ModelPredictiveController(robot, PATH, settings)
+    Ad, Bd, _ = exact_model()
+    x, previous, clearance, feasible = X0.copy(), None, [], True
+    for _ in range(steps):
+        step = ctrl(x, World((DISC,)), previous)
+        feasible &= step.feasible
+        previous = step.plan
+        x = Ad @ x + Bd @ step.u
+        clearance.append(float(GROWN.signed_distance(x[:2])))
+    return min(clearance), feasible, x
+
+
+def test_cc_mpc_keeps_larger_clearance_than_mpc(robot):
+    base = dict(horizon=H, dt=DT, input_limit=3.0)
+    cc, cc_ok, cc_x = closed_loop_clearance(robot, MpcSettings(chance=True, p=0.01, **base))
+    plain, ok, x = closed_loop_clearance(robot, MpcSettings(chance=False, **base))
+    assert cc_ok and ok
+    assert plain >= -QP_TOL  # mpc keeps the mean outside the grown disc
+    assert plain == pytest.approx(0.15, abs=1e-3)  # it follows the path, 0.15 m off
+    assert cc > plain + 0.1
+    assert min(cc_x[0], x[0]) > 0.9  # both got past the grown disc (x ≤ 0.9 m) in 1.5 s
+
+
+def test_infeasible_cycle_brakes(robot):
+    # 2 m/s towards a disc 0.25 m ahead (grown) with 1 m/s²: no input avoids it.
+    settings = MpcSettings(horizon=H, dt=DT, input_limit=1.0, chance=False)
+    step = ModelPredictiveController(robot, PATH, settings)(
+        np.array([0.0, 0.0, 2.0, 0.0]), World((Disc([0.45, 0.0], 0.1),))
+    )
+    assert not step.feasible
+    # Brake: −L x + E C x = −√2 v = (−2.83, 0), scaled into the 1 m/s² limit.
+    np.testing.assert_allclose(step.u, [-1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(step.predicted, rollout([0, 0, 2, 0], np.tile([-1, 0], (H, 1))))
+
+
+# -- bad input --------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("kwargs", "named"),
+    [
+        ({"horizon": 0}, "0"),
+        ({"horizon": 2.5}, "2.5"),
+        ({"dt": 0.0}, "0.0"),
+        ({"p": 0.0}, "0.0"),
+        ({"p": 1.5}, "1.5"),
+        ({"input_limit": -1.0}, "-1.0"),
+        ({"solver": "gurobi"}, "'gurobi'"),
+    ],
+)
+def test_bad_settings_raise_one_line(kwargs, named):
+    with pytest.raises(LQGObsError) as err:
+        MpcSettings(**kwargs)
+    assert "\n" not in str(err.value) and named in str(err.value)
+
+
+def test_unavailable_solver_raises(monkeypatch):
+    class Unavailable:
+        def available(self):
+            return False
+
+    monkeypatch.setattr(mpc_module, "OsqpSolver", Unavailable)
+    with pytest.raises(LQGObsError, match="'osqp' is not available") as err:
+        MpcSettings(solver="osqp")
+    assert "\n" not in str(err.value)
+
+
+def test_bad_path_raises(robot):
+    with pytest.raises(LQGObsError, match=r"\(w, 2\).*\(2, 3\)"):
+        ModelPredictiveController(robot, [[0, 0, 0], [1, 0, 0]])
+
+
+# -- the Drake system -------------------------------------------------------------------------
+def test_mpc_controller_system_drives_planar_plant(robot):
+    settings = MpcSettings(horizon=H, dt=DT, input_limit=3.0, chance=True, p=0.01)
+    builder = DiagramBuilder()
+    scene_graph = builder.AddSystem(SceneGraph())
+    ids = register_obstacles(scene_graph, [DISC], 2)
+    plant = builder.AddSystem(DoubleIntegratorPlant(dim=2, initial_state=X0))
+    noise = builder.AddSystem(ConstantVectorSource(np.zeros(4)))
+    ctrl = builder.AddSystem(
+        MpcControllerSystem(
+            ModelPredictiveController(robot, PATH, settings),
+            ObstacleReader(ids, 2),
+            num_states=4,
+            num_inputs=2,
+            period=DT,
+        )
+    )
+    builder.Connect(noise.get_output_port(), plant.GetInputPort("motion_noise"))
+    builder.Connect(plant.GetOutputPort("state"), ctrl.GetInputPort("x_hat"))
+    builder.Connect(scene_graph.get_query_output_port(), ctrl.GetInputPort("geometry_query"))
+    builder.Connect(ctrl.GetOutputPort("u"), plant.GetInputPort("u"))
+    u_log = LogVectorOutput(ctrl.GetOutputPort("u"), builder, publish_period=DT / 2)
+    x_log = LogVectorOutput(plant.GetOutputPort("state"), builder, publish_period=DT / 2)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(1.0)
+    context = simulator.get_context()
+    status = ctrl.GetOutputPort("status").Eval(ctrl.GetMyContextFromRoot(context))
+    fields = dict(zip(MPC_STATUS_FIELDS, status, strict=True))
+    assert fields["cycles"] == 30  # t = 0, 1/30, …, 29/30 s (the one at 1 s comes after)
+    assert fields["infeasible_cycles"] == 0 and fields["feasible"] == 1.0
+    u = u_log.FindLog(context).data()
+    assert np.all(np.abs(u) <= 3.0 + QP_TOL)
+    states = x_log.FindLog(context).data()
+    assert np.all(GROWN.signed_distance(states[:2].T) > 0.15)
+    assert states[0, -1] > 0.5  # it moved along the path
+    plan = ctrl.GetOutputPort("plan").Eval(ctrl.GetMyContextFromRoot(context))
+    assert plan.shape == (2 * (H + 1),)

@@ -1,0 +1,191 @@
+"""``lqgobs check`` and planned guiding paths: margins checked against Drake's own signed
+distances (an oracle independent of the planner's and the checker's numpy distances), the
+stop test on a hand-written path that passes too close, bad input, and the planned built-ins
+flown over several seeds."""
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.geometry import SceneGraph
+
+from lqgobs_drake import load_scenario
+from lqgobs_drake.cli import main
+from lqgobs_drake.core.obstacle import LQGObstacle
+from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.feasibility import STOP_LOOKAHEAD, check_scenario
+from lqgobs_drake.scenario import scenario_from_dict
+from lqgobs_drake.scene import register_obstacles
+
+#: m, slack on Drake's signed distances: the planner grows its obstacles 1e-4 m beyond the
+#: margin and Drake's point-box/sphere/cylinder distances are exact to round-off, so 1e-6 m
+#: absorbs only floating-point error, never a real shortfall.
+TOL = 1e-6
+
+#: A hand-written path that passes 0.2 m (beyond the 0.1 m radius) from the disc obstacles[1].
+CLOSE = {
+    "name": "close",
+    "robot": {"type": "planar", "radius": 0.1},
+    "start": [0.0, 0.0],
+    "path": [[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]],
+    "obstacles": [
+        {"type": "box", "center": [5.0, 5.0], "size": [1.0, 1.0]},
+        {"type": "disc", "center": [1.5, 0.5], "radius": 0.2},
+    ],
+}
+
+
+def drake_clearance(scenario, points) -> float:
+    """Least Drake signed distance (m) from points every 1 cm along the polyline ``points``
+    to the scenario's obstacles in a SceneGraph (planar ones are slabs about z = 0, so a
+    query at z = 0 gives the planar distance), minus the robot's radius."""
+    sg = SceneGraph()
+    register_obstacles(sg, scenario.obstacles, scenario.dim)
+    query = sg.get_query_output_port().Eval(sg.CreateDefaultContext())
+    best = np.inf
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        n = max(2, int(np.ceil(np.linalg.norm(b - a) / 0.01)) + 1)
+        for t in np.linspace(0.0, 1.0, n):
+            p = a + t * (b - a)
+            p3 = np.append(p, 0.0) if p.size == 2 else p
+            for res in query.ComputeSignedDistanceToPoint(p3, threshold=np.inf):
+                best = min(best, res.distance)
+    return best - scenario.robot_radius
+
+
+def _room(**changes):
+    """An 8 m x 6 m room split at x = 0 by a wall with a 3.2 m opening (see test_scenario)."""
+    data = {
+        "name": "room",
+        "robot": {"type": "planar", "radius": 0.1},
+        "start": [-2.0, 0.5],
+        "goal": [2.0, -0.5],
+        "obstacles": [
+            {"type": "box", "center": [0.0, -3.1], "size": [8.4, 0.2]},
+            {"type": "box", "center": [0.0, 3.1], "size": [8.4, 0.2]},
+            {"type": "box", "center": [-4.1, 0.0], "size": [0.2, 6.0]},
+            {"type": "box", "center": [4.1, 0.0], "size": [0.2, 6.0]},
+            {"type": "box", "center": [0.0, -2.3], "size": [0.2, 1.4]},
+            {"type": "box", "center": [0.0, 2.3], "size": [0.2, 1.4]},
+        ],
+    }
+    data.update(changes)
+    return data
+
+
+@pytest.mark.parametrize("name", ["slalom", "forest", "room"])
+def test_planned_path_keeps_its_margin(name):
+    scenario = scenario_from_dict(_room(), "room.yaml") if name == "room" else load_scenario(name)
+    plan = scenario.planned
+    assert plan.full_margin and plan.margin == pytest.approx(plan.requested_margin, rel=1e-12)
+    assert drake_clearance(scenario, scenario.path) >= plan.margin - TOL
+    report = check_scenario(scenario)
+    assert report.feasible and report.exit_code == 0 and report.stop is None
+    # the checker's exact segment clearances agree with Drake's to the 1 cm sampling: a
+    # sample lies within 5 mm of the true minimum, and distances are 1-Lipschitz
+    least = min(s.clearance for s in report.segments)
+    assert least == pytest.approx(drake_clearance(scenario, scenario.path), abs=5e-3)
+    assert least <= drake_clearance(scenario, scenario.path) + TOL
+
+
+def test_check_flags_a_path_that_passes_too_close():
+    scenario = scenario_from_dict(CLOSE, "close.yaml")
+    report = check_scenario(scenario)
+    assert report.exit_code == 1 and not report.feasible
+    seg0, seg1 = report.segments
+    # oracle: the disc's centre is 0.5 m off the segment y = 0, its radius 0.2 m, the robot's
+    # 0.1 m; 1e-9 m is round-off
+    assert seg0.clearance == pytest.approx(0.2, abs=1e-9) and seg0.obstacle == 1 and not seg0.ok
+    np.testing.assert_allclose(seg0.point, [1.5, 0.0], atol=1e-6)  # golden-section tolerance
+    assert seg1.ok and seg1.clearance == pytest.approx(1.2, abs=1e-9)  # (3, 0.5): 1.5 - 0.3
+    stop = report.stop
+    assert stop is not None and stop.obstacle == 1 and stop.segment == 0
+    assert stop.point[0] < 1.5 and stop.mahalanobis < stop.r_p
+    segment_line, stop_line = report.warnings
+    assert "path segment 0" in segment_line and "obstacles[1]" in segment_line
+    assert "will stop at" in stop_line and "obstacles[1]" in stop_line
+    # the selector's own test at the reported place: every candidate within the look-ahead
+    # is inside, and the resting robot one candidate earlier still has a free one
+    model = scenario.robot_model()
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    obstacle = LQGObstacle(model.cell_at(model.initial_state(stop.point, np.zeros(2))),
+                           scenario.obstacles, p=scenario.p)  # fmt: skip
+    i = int(np.flatnonzero(np.all(path.candidates == stop.point, axis=1))[0])
+    arc = path.arc_length
+    ahead = path.candidates[(arc >= arc[i]) & (arc <= arc[i] + STOP_LOOKAHEAD)]
+    assert np.all(obstacle.contains(model.initial_state(stop.point, np.zeros(2)), ahead))
+    prev = path.candidates[i - 1]
+    before = path.candidates[(arc >= arc[i - 1]) & (arc <= arc[i - 1] + STOP_LOOKAHEAD)]
+    assert not np.all(obstacle.contains(model.initial_state(prev, np.zeros(2)), before))
+
+
+def test_check_cli_reports_and_writes_json(tmp_path, capsys):
+    import yaml
+
+    path = tmp_path / "close.yaml"
+    path.write_text(yaml.safe_dump(CLOSE))
+    out = tmp_path / "report.json"
+    assert main(["check", str(path), "--json", str(out)]) == 1
+    text = capsys.readouterr().out
+    assert "TOO CLOSE" in text and "warning:" in text
+    data = json.loads(out.read_text())
+    assert data["feasible"] is False and data["stop"]["obstacle"] == 1
+    assert main(["check", "slalom"]) == 0
+    assert "planned path" in capsys.readouterr().out
+
+
+def test_run_prints_the_warnings_first(tmp_path, capsys):
+    import yaml
+
+    path = tmp_path / "close.yaml"
+    path.write_text(yaml.safe_dump(CLOSE))
+    assert main(["run", str(path), "--duration", "0.2"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    warnings = [line for line in err if line.startswith("lqgobs: warning: ")]
+    assert len(warnings) == 2 and "path segment 0" in warnings[0]
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"goal": [0.0, -2.0]}, "inside obstacles[4]"),
+        (
+            {
+                "obstacles": _room()["obstacles"][:4]
+                + [{"type": "box", "center": [0.0, 0.0], "size": [0.2, 6.0]}]
+            },
+            "field 'goal' [2, -0.5] is unreachable",
+        ),
+        ({"planning": {"margin": 1.8}}, "field 'planning.margin' 1.8 m: no guiding path keeps"),
+        ({"path": [[-2.0, 0.5], [2.0, -0.5]]}, "fields 'path' and 'goal' are both given"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_nothing_written(changes, message, tmp_path, capsys):
+    import yaml
+
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(_room(**changes)))
+    out = tmp_path / "report.json"
+    assert main(["check", str(path), "--json", str(out)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"lqgobs: error: {path}: ")
+    assert message in lines[0] and captured.out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["slalom", "forest"])
+def test_planned_builtins_reach_the_goal(name):
+    from lqgobs_drake.simulate import run_scenario
+
+    scenario = load_scenario(name)
+    runs = [run_scenario(scenario, seed=seed).summary for seed in range(10)]
+    for s in runs:
+        assert s["reached_goal"] and not s["collided"], (name, s["seed"])
+    times = [s["time_to_goal_s"] for s in runs]
+    print(
+        f"{name}: 10/10 reached, 0 collisions; time to goal median {np.median(times):.2f} s; "
+        f"min clearance min {min(s['min_clearance_m'] for s in runs):.3f} m; blocked cycles "
+        f"{[s['blocked_cycles'] for s in runs]}"
+    )

@@ -1,0 +1,96 @@
+"""No silent parking: a run that stops progressing along its guiding path before the goal is
+reported as stalled, with where and why, and ends early (``simulate.run_scenario``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.errors import LQGObsError
+from lqgobs_drake.scenario import scenario_from_dict
+from lqgobs_drake.simulate import (
+    STALL_PROGRESS_TOLERANCE,
+    StallDetector,
+    path_arc_length,
+    run_scenario,
+)
+
+#: A wall across the guiding path (its face at x = 1.9 m); obstacles[1] is a far disc.
+WALL = {"type": "box", "center": [2.0, 0.0], "size": [0.2, 4.0]}
+FAR = {"type": "disc", "center": [0.0, 3.0], "radius": 0.2}
+
+
+def scenario(obstacles, duration=8.0):
+    return scenario_from_dict(
+        {
+            "name": "stall",
+            "robot": {"type": "planar", "radius": 0.1},
+            "start": [0.0, 0.0],
+            "path": [[0.0, 0.0], [4.0, 0.0]],
+            "obstacles": obstacles,
+            "duration": duration,
+        },
+        "stall.yaml",
+    )
+
+
+def test_path_arc_length_against_hand_projection():
+    path = GuidingPath([[0.0, 0.0], [2.0, 0.0], [2.0, 3.0]], 0.1)
+    # Hand-computed projections: onto the first segment, the corner, the second segment.
+    assert path_arc_length(path, [1.2, -0.4]) == pytest.approx(1.2, abs=1e-12)
+    assert path_arc_length(path, [2.5, -0.5]) == pytest.approx(2.0, abs=1e-12)
+    assert path_arc_length(path, [2.3, 1.7]) == pytest.approx(3.7, abs=1e-12)
+    assert path_arc_length(path, [9.0, 9.0]) == pytest.approx(5.0, abs=1e-12)
+
+
+def test_detector_counts_progress_beyond_the_tolerance_only():
+    path = GuidingPath([[0.0, 0.0], [4.0, 0.0]], 0.1)
+    det = StallDetector(path, 3.0)
+    assert not det.update(0.0, [0.0, 0.0], -1)
+    # Wobbling by less than the tolerance for 3 s is no progress.
+    wobble = 0.9 * STALL_PROGRESS_TOLERANCE
+    assert not det.update(2.0, [wobble, 0.0], -1)
+    assert not det.update(3.0, [0.0, 0.0], -1)
+    assert det.update(3.01, [wobble, 0.0], -1)
+    assert det.stalled_at == pytest.approx(3.01) and det.progress == 0.0
+    # A new free candidate further along is progress, even with the robot at rest.
+    det = StallDetector(path, 3.0)
+    det.update(0.0, [0.0, 0.0], 5)
+    assert not det.update(2.9, [0.0, 0.0], 10)
+    assert not det.update(5.8, [0.0, 0.0], 10)
+    assert det.update(5.91, [0.0, 0.0], 10)
+    assert det.progress == pytest.approx(1.0)  # candidate 10 at 1.0 m
+    with pytest.raises(LQGObsError, match="stall_seconds"):
+        StallDetector(path, 0.0)
+
+
+def test_path_through_a_wall_stalls_and_says_which_obstacle():
+    result = run_scenario(scenario([FAR, WALL]), seed=1)
+    s = result.summary
+    assert s["stalled"] and not s["reached_goal"] and not s["collided"]
+    # It parks in front of the wall (face at x = 1.9 m) and the run ends at the stall.
+    x, y = s["stall_position"]
+    assert 0.5 < x < 1.9 and abs(y) < 0.5
+    assert s["stall_time_s"] >= 3.0
+    # The run ends at the monitor call that saw the stall (integrator steps are < 0.05 s).
+    assert s["simulated_s"] == pytest.approx(s["stall_time_s"], abs=0.05)
+    assert s["simulated_s"] < 8.0
+    assert s["stall_reason"] == (
+        "the LQG-Obstacle of obstacles[1] covers every target ahead within 2 m"
+    )
+    assert np.isfinite(s["stall_time_s"])
+
+
+def test_free_run_does_not_stall_and_the_stall_can_be_disabled():
+    s = run_scenario(scenario([FAR], duration=8.0), seed=0).summary
+    assert s["reached_goal"] and not s["stalled"]
+    assert s["stall_position"] is None and s["stall_reason"] is None and s["stall_time_s"] is None
+    s = run_scenario(scenario([WALL], duration=5.0), seed=1, stall_seconds=None).summary
+    assert not s["stalled"] and s["simulated_s"] == pytest.approx(5.0)
+
+
+def test_without_stop_at_goal_a_stall_is_reported_and_the_run_goes_on():
+    s = run_scenario(scenario([WALL], duration=8.0), seed=1, stop_at_goal=False).summary
+    assert s["stalled"] and s["stall_time_s"] < 8.0 and s["simulated_s"] == pytest.approx(8.0)
+    assert s["stall_reason"].startswith("the LQG-Obstacle of obstacles[0] covers")
