@@ -128,7 +128,7 @@ class Scenario:
         if "bound" in changes and changes["bound"] not in BOUNDS:
             raise ScenarioError(f"bound must be one of {BOUNDS}, got {changes['bound']!r}")
         new = dataclasses.replace(self, **changes)
-        replan = {"p", "noise_scale"} & {k for k in changes if changes[k] != getattr(self, k)}
+        replan = any(k in changes and changes[k] != getattr(self, k) for k in ("p", "noise_scale"))
         if self.planning is not None and self.planning.margin is None and replan:
             new = _with_planned_path(new)  # the margin follows p and the noise scale
         return new

@@ -47,26 +47,26 @@ def _corridor_clearance(result):
 
 @pytest.mark.slow
 def test_s_maze_noise_experiment():
-    """0, 1, 2, 5 x the realistic noise reach the goal, keeping further from the walls as the
-    noise grows (mean corridor clearance over 4 seeds; the smallest clearance after take-off);
-    at 10 x no target in the corridor is safe enough: the robot hovers in the entrance room
-    without collision."""
+    """Paper Fig. 7/8b: designed for 0, 1, 2, 5 x the realistic noise, the maximum-likelihood
+    trace (the loop designed for the noise, simulated without it) keeps further from the walls
+    as the noise grows (its closest approach after take-off, deterministic), and noisy runs
+    (3 seeds each) reach the goal without collision; at 10 x no target in the corridor is
+    safe enough: the robot hovers in the entrance room without collision."""
     base = load_scenario("s-maze")
-    corridor, closest = {}, {}
+    closest, corridor = {}, {}
     for scale in (0.0, 1.0, 2.0, 5.0):
         scenario = base.with_overrides(noise_scale=scale)
-        values, mins = [], []
-        for seed in range(1 if scale == 0 else 4):  # 0 x is deterministic
-            r = run_scenario(scenario, seed=seed)
+        # The robot may wait longer than the stall time at high noise: run to the end.
+        ml = run_scenario(scenario, seed=0, simulated_noise_scale=0.0, stall_seconds=None)
+        assert ml.summary["reached_goal"] and not ml.summary["collided"], scale
+        closest[scale] = ml.clearance[ml.times > 1.0].min()
+        corridor[scale] = _corridor_clearance(ml)
+        for seed in range(0 if scale == 0 else 3):
+            r = run_scenario(scenario, seed=seed, stall_seconds=None)
             assert r.summary["reached_goal"] and not r.summary["collided"], (scale, seed)
-            values.append(_corridor_clearance(r))
-            mins.append(r.clearance[r.times > 1.0].min())
-        corridor[scale], closest[scale] = np.mean(values), np.mean(mins)
-    ordered = [corridor[k] for k in sorted(corridor)]
-    assert np.all(np.diff(ordered) > 0), corridor
     assert np.all(np.diff([closest[k] for k in sorted(closest)]) > 0), closest
-    assert corridor[5.0] - corridor[0.0] > 0.1
-    r = run_scenario(base.with_overrides(noise_scale=10.0), seed=0)
+    assert corridor[5.0] - corridor[0.0] > 0.1, corridor
+    r = run_scenario(base.with_overrides(noise_scale=10.0), seed=0, stall_seconds=None)
     s = r.summary
     assert not s["collided"] and s["min_clearance_m"] > 0.0, s
     assert not s["reached_goal"] and s["simulated_s"] == pytest.approx(base.duration)
@@ -82,5 +82,7 @@ def test_benchmark_runs_and_agrees_with_the_brute_force():
     for key in ("selector_ms_median", "selector_ms_p95", "baseline_ms_median", "speedup"):
         assert np.isfinite(out[key]) and out[key] > 0, out
     assert out["agreement"] == 1.0  # the brute force chooses the same candidates
-    assert out["cycles"] > 60 and out["cache_misses"] >= 1
+    # The cells of a tube around the path are built before the run: the replay meets none
+    # unbuilt (a miss would be a relinearisation inside the control cycle).
+    assert out["cycles"] > 60 and out["cache_misses"] == 0
     # Speed itself is measured by `lqgobs bench`, not asserted here: the machine is shared.

@@ -136,7 +136,11 @@ def disc_setting(*, p: float = 0.01, bound: str = "ellipsoid", scenario="disc") 
     if len(discs) != 1 or len(scenario.obstacles) != 1:
         raise ScenarioError(f"{scenario.source}: the experiment needs exactly one disc obstacle")
     robot = scenario.robot_model()
-    obstacle = LQGObstacle(robot, scenario.obstacles, p=validate_probability(p), bound=bound)
+    # The paper's setting: the boundary of the LQG-Obstacle on the tabulated grid (the figure
+    # samples the same grid); the selector's test also covers the times in between.
+    obstacle = LQGObstacle(
+        robot, scenario.obstacles, p=validate_probability(p), bound=bound, between_samples=False
+    )
     x_hat0 = np.concatenate([scenario.start, scenario.start_velocity])
     target, s = boundary_target(obstacle, x_hat0, scenario.path)
     return DiscSetting(scenario, robot, obstacle, obstacle.obstacles[0], x_hat0, target, s)

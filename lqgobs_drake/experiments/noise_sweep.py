@@ -85,8 +85,15 @@ def run_noise_sweep(
                     bar.update(1)
                     continue  # noise-free: the noisy run is the maximum-likelihood one
                 sim_scale = 0.0 if kind == "maximum_likelihood" else None
+                # The figure shows whether the robot gets through in the scenario's time at
+                # each noise level: a robot that waits longer than the stall time is not cut
+                # short.
                 result = run_scenario(
-                    design, seed=seed, duration=duration, simulated_noise_scale=sim_scale
+                    design,
+                    seed=seed,
+                    duration=duration,
+                    simulated_noise_scale=sim_scale,
+                    stall_seconds=None,
                 )
                 row = {"level": float(level), "kind": kind, "seed": int(seed)}
                 row.update({f: result.summary[f] for f in FIELDS})
