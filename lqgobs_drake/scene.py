@@ -95,6 +95,29 @@ def register_obstacles(scene_graph: SceneGraph, obstacles, dim: int, *, proximit
     return ids
 
 
+def register_moving_obstacles(
+    scene_graph: SceneGraph, obstacles, dim: int, *, name: str = "moving_obstacles"
+) -> tuple:
+    """Register ``obstacles`` (primitives at their t = 0 pose) each on its own frame of a new
+    source ``name``, with proximity and illustration roles. The geometry sits at the frame's
+    origin with the primitive's rotation, so a frame posed at a position places the primitive's
+    centre there. Returns ``(source_id, frame_ids, geometry_ids)``."""
+    source = scene_graph.RegisterSource(name)
+    frames, ids = [], []
+    for i, obs in enumerate(obstacles):
+        frame = scene_graph.RegisterFrame(source, GeometryFrame(f"{name}_{i}"))
+        shape, pose = drake_shape_and_pose(obs, dim)
+        local = RigidTransform(pose.rotation(), np.zeros(3))
+        gid = scene_graph.RegisterGeometry(
+            source, frame, GeometryInstance(local, shape, f"obstacle_moving_{i}")
+        )
+        scene_graph.AssignRole(source, gid, ProximityProperties())
+        scene_graph.AssignRole(source, gid, MakePhongIllustrationProperties(OBSTACLE_COLOR))
+        frames.append(frame)
+        ids.append(gid)
+    return source, frames, ids
+
+
 @dataclass
 class RobotGeometry:
     """A robot's geometry in the SceneGraph: its source, frame and sphere (the proximity
