@@ -409,14 +409,38 @@ class LQGObstacle:
         size = 1 if self._end_was_free else chunk
         while stop > 0:
             start = max(0, stop - size)
-            free = np.flatnonzero(~self._contains(x_hat, targets[start:stop]))
-            if free.size:
-                found = int(start + free[-1])
+            if self.between_samples:
+                found = self._furthest_free_between(x_hat, targets[start:stop])
+                found = start + found if found >= 0 else -1
+            else:
+                free = np.flatnonzero(~self._contains(x_hat, targets[start:stop]))
+                found = int(start + free[-1]) if free.size else -1
+            if found >= 0:
                 self._end_was_free = found == k - 1
-                return found
+                return int(found)
             stop = start
             size = chunk if size < chunk else 2 * size  # blocked stretches tend to be long
         self._end_was_free = False
+        return -1
+
+    def _furthest_free_between(self, x_hat, part: np.ndarray) -> int:
+        """The last index of ``part`` (m, d) free under the between-samples test, or −1.
+
+        A target inside on the tabulated grid is inside the between-samples obstacle too (it
+        contains the grid's), so the cheap grid test screens ``part`` first and only the
+        targets it leaves free are tried with the full test, from the last one backwards in
+        groups of 1, 4, 16, …: the answer is the full test's, found with fewer full tests.
+        """
+        grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times)
+        order = np.flatnonzero(~grid_inside)[::-1]
+        pos, group = 0, 1
+        while pos < order.size:
+            idx = order[pos : pos + group]
+            free = np.flatnonzero(~self._contains(x_hat, part[idx]))
+            if free.size:
+                return int(idx[free[0]])  # idx descends: the first free one is the last
+            pos += group
+            group *= 4
         return -1
 
     def _near_targets(self, lo: np.ndarray, hi: np.ndarray, reaches: tuple[float, ...]):

@@ -342,3 +342,22 @@ def test_quadrotor_with_tables_equals_a_fresh_obstacle(quad_cell, rng):
     np.testing.assert_array_equal(inside, fresh.contains(x_lin, targets))
     np.testing.assert_array_equal(inside, fresh._reference_contains(x_lin, targets))
     assert 0 < inside.sum() < inside.size
+
+
+def test_furthest_free_screens_with_the_grid_and_keeps_the_full_answer():
+    # furthest_free tries only the targets the grid test leaves free with the full test
+    # (the between-samples obstacle contains the grid's): the same index as the last target
+    # that `contains` calls free, on random worlds, bounds and p (300 cases, exact).
+    rng = np.random.default_rng(11)
+    robot = PlanarRobot(radius=0.1)
+    for trial in range(300):
+        discs = [Disc(rng.uniform(-3, 8, 2), rng.uniform(0.2, 0.8)) for _ in range(3)]
+        boxes = [Box(rng.uniform(-3, 8, 2), rng.uniform(0.2, 2, 2), yaw=rng.uniform(0, 3))]
+        p, bound = (0.01, 0.2, 1.0)[trial % 3], ("ellipsoid", "halfspace")[trial % 2]
+        obstacle = LQGObstacle(robot, discs + boxes, p=p, bound=bound)
+        x_hat = np.r_[rng.uniform(-1, 1, 2), rng.uniform(-3, 3, 2)]
+        steps = np.linspace(0.0, 1.0, int(rng.integers(5, 60)))[:, None]
+        targets = steps * rng.uniform(2, 10, 2)[None, :]
+        free = np.flatnonzero(~obstacle.contains(x_hat, targets))
+        expected = int(free[-1]) if free.size else -1
+        assert obstacle.furthest_free(x_hat, targets) == expected, trial
