@@ -57,7 +57,7 @@ _DASK_HINT = 'engine "dask" needs dask.distributed: pip install "lqgobs_drake[da
 # map_seeds
 
 
-def _seed_list(seeds) -> list[int]:
+def check_seeds(seeds) -> list[int]:
     """A count N (seeds 0..N−1) or distinct non-negative integers → a list of ints."""
     if isinstance(seeds, bool):
         raise LQGObsError(f"seeds must be a count or a list of integers, got {seeds!r}")
@@ -134,7 +134,7 @@ def map_seeds(
     max_retries = _check_int("max_retries", max_retries, 0)
     if scheduler is not None and engine != "dask":
         raise LQGObsError(f"a scheduler address needs engine 'dask', got engine {engine!r}")
-    seed_list = _seed_list(seeds)
+    seed_list = check_seeds(seeds)
     if engine == "process":
         try:
             pickle.dumps(task)

@@ -31,6 +31,7 @@ from ..scenario import Scenario
 from .parallel import (
     SIGNATURE_PREFIX,
     RowWriter,
+    check_seeds,
     format_cell,
     make_signature,
     map_seeds,
@@ -68,30 +69,6 @@ TIMING_COLUMNS = ("selector_ms_median", "selector_ms_p95", "overrun_cycles")
 
 #: Confidence of the intervals in ``sweep_statistics``.
 CONFIDENCE = 0.95
-
-
-def _seed_list(seeds) -> list[int]:
-    if isinstance(seeds, bool):
-        raise LQGObsError(f"seeds must be a count or a list of integers, got {seeds!r}")
-    if isinstance(seeds, (int, np.integer)):
-        if seeds < 1:
-            raise LQGObsError(f"the number of seeds must be >= 1, got {seeds}")
-        return list(range(int(seeds)))
-    try:
-        out = [s for s in seeds]
-    except TypeError as exc:
-        raise LQGObsError(f"seeds must be a count or a list of integers, got {seeds!r}") from exc
-    if not out:
-        raise LQGObsError("seeds is empty: give at least one seed")
-    for s in out:
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise LQGObsError(f"seeds must be non-negative integers, got {s!r}")
-    out = [int(s) for s in out]
-    if len(set(out)) != len(out):
-        raise LQGObsError(
-            f"seeds must be distinct, repeated: {sorted({s for s in out if out.count(s) > 1})}"
-        )
-    return out
 
 
 def _plain(value, where: str):
@@ -217,7 +194,7 @@ def sweep(
     """
     from tqdm import tqdm
 
-    seed_list = _seed_list(seeds)
+    seed_list = check_seeds(seeds)
     if not isinstance(scenario, Scenario):
         raise LQGObsError(f"sweep needs a Scenario, got {type(scenario).__name__}")
     if resume and out is None:
@@ -430,7 +407,7 @@ def benchmark_sweep(
     after (a loaded machine lowers every speedup). ``rows_identical``: every configuration
     gave the same rows, ``TIMING_COLUMNS`` aside.
     """
-    seed_list = _seed_list(seeds)
+    seed_list = check_seeds(seeds)
     if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
         raise LQGObsError(f"repeats must be an integer >= 1, got {repeats!r}")
     configs = [

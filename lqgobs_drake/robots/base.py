@@ -27,6 +27,12 @@ import numpy as np
 from ..core.linear import ClosedLoop
 from ..core.prediction import PredictionTables
 
+#: Noise is scaled by ``noise_scale`` in standard deviation; a zero scale is floored at this
+#: value in every robot's *model* only, so that its Kalman filter stays well posed (the
+#: simulation then runs noise-free and the LQG-Obstacle is the LQR-Obstacle within 1e-6 of the
+#: noise).
+MODEL_NOISE_FLOOR = 1e-6
+
 
 @dataclass(frozen=True)
 class RobotSpec:

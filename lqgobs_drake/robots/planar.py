@@ -21,14 +21,10 @@ from ..core.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd,
 from ..core.prediction import PredictionTables, prediction_tables
 from ..errors import LQGObsError, ModelError, ScenarioError
 from ..systems.estimators import SteadyStateKalmanFilterSystem, sampled_innovation_covariance
-from ..systems.faults import SensorFaultInjector
+from ..systems.faults import add_sensor_faults
 from ..systems.noise import NOISE_SAMPLE_PERIOD, add_noise, noise_scaling
-from .base import LoopCell, RobotSpec, RobotSystems
+from .base import MODEL_NOISE_FLOOR, LoopCell, RobotSpec, RobotSystems
 
-#: Noise is scaled by ``noise_scale`` in standard deviation; a zero scale is floored at this
-#: value in the *model* only, so that the Kalman filter stays well posed (the simulation then
-#: runs noise-free and the LQG-Obstacle reduces to the LQR-Obstacle within 1e-6 of the noise).
-MODEL_NOISE_FLOOR = 1e-6
 #: Least eigenvalue (m²·s) of the measurement-noise density in the *model*: a singular one
 #: (a perfect sensor) is raised to it, so that the Kalman filter stays well posed and its
 #: bandwidth finite (~10 rad/s against the default motion noise); the simulation uses the
@@ -347,20 +343,9 @@ class DoubleIntegratorRobot:
         builder.Connect(motion.GetOutputPort("y0"), plant.GetInputPort("motion_noise"))
         builder.Connect(measurement.GetOutputPort("y0"), sensor.GetInputPort("measurement_noise"))
         builder.Connect(plant.GetOutputPort("state"), sensor.GetInputPort("state"))
-        z = sensor.GetOutputPort("z")
-        injector = None
-        if faults is not None and faults.sensor_faults:
-            injector = builder.AddNamedSystem(
-                f"{prefix}sensor_faults",
-                SensorFaultInjector(
-                    faults.sensor_faults,
-                    sensor_groups=self.sensor_groups,
-                    default_outliers=self.default_outliers,
-                    period=h,
-                ),
-            )
-            builder.Connect(z, injector.GetInputPort("z"))
-            z = injector.GetOutputPort("z")
+        z, injector = add_sensor_faults(
+            builder, self, faults, sensor.GetOutputPort("z"), prefix=prefix, period=h
+        )
         return RobotSystems(plant, sensor, estimator, z, injector)
 
 

@@ -31,9 +31,11 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from ..errors import ModelError
+from .noise import NOISE_SAMPLE_PERIOD
 
-#: Default period (s) at which the continuous filter counts rejected measurement samples.
-DEFAULT_SAMPLE_PERIOD = 0.005
+#: Default period (s) at which the continuous filter counts rejected measurement samples: the
+#: noise sources' sample period.
+DEFAULT_SAMPLE_PERIOD = NOISE_SAMPLE_PERIOD
 #: Per-sample false-alarm probability of the innovation gate: a valid sample is rejected with
 #: this probability (χ²_k quantile 41.4 for k = 2), so the gate never fires at realistic noise.
 GATE_FALSE_ALARM = 1e-9

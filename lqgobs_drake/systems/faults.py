@@ -77,3 +77,26 @@ class SensorFaultInjector(LeafSystem):
             count = context.get_discrete_state(self._count_index).get_value()[0]
             discrete_state.get_mutable_vector(self._count_index).SetFromVector([count + 1])
         return EventStatus.Succeeded()
+
+
+def add_sensor_faults(builder, robot, faults, measurement, *, prefix: str, period: float,
+                      estimator=None):  # fmt: skip
+    """Add ``prefix + "sensor_faults"`` (a ``SensorFaultInjector`` over ``robot``'s sensor
+    groups, sampled every ``period`` s) after the ``measurement`` output port when ``faults``
+    has sensor faults; its ``"available"`` flags go to ``estimator`` when that has such an
+    input. Returns ``(measurement port for the estimator, injector or None)``."""
+    if faults is None or not faults.sensor_faults:
+        return measurement, None
+    injector = builder.AddNamedSystem(
+        f"{prefix}sensor_faults",
+        SensorFaultInjector(
+            faults.sensor_faults,
+            sensor_groups=robot.sensor_groups,
+            default_outliers=robot.default_outliers,
+            period=period,
+        ),
+    )
+    builder.Connect(measurement, injector.GetInputPort("z"))
+    if estimator is not None and estimator.HasInputPort("available"):
+        builder.Connect(injector.GetOutputPort("available"), estimator.GetInputPort("available"))
+    return injector.GetOutputPort("z"), injector

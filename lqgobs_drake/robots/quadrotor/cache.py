@@ -25,6 +25,7 @@ from ...core.linear import ClosedLoop, LinearGaussianModel
 from ...core.prediction import PredictionTables, discrete_step
 from ...core.sampled_data import between_frames_step, sampled_data_tables
 from ...errors import ModelError
+from ..base import MODEL_NOISE_FLOOR
 from .linearization import (
     C_POSITION,
     QUADROTOR_Q,
@@ -44,9 +45,6 @@ from .params import QuadrotorParams
 
 #: Default cell size of the linearisation grid, m.
 DEFAULT_CELL_SIZE = 0.5
-#: A zero noise scale is floored at this value in the *model* only (the Kalman filter and the
-#: tables need positive definite noise); the simulation then runs noise-free.
-MODEL_NOISE_FLOOR = 1e-6
 
 
 @dataclass

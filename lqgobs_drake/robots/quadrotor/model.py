@@ -14,7 +14,7 @@ import numpy as np
 
 from ...errors import LQGObsError, ScenarioError
 from ...systems.estimators import SteadyStateDiscreteKalmanFilter
-from ...systems.faults import SensorFaultInjector
+from ...systems.faults import add_sensor_faults
 from ...systems.noise import NOISE_SAMPLE_PERIOD, add_noise
 from ..base import LoopCell, RobotSpec, RobotSystems
 from ..planar import validate_noise_scale
@@ -220,21 +220,13 @@ class QuadrotorRobot:
         builder.Connect(motion.GetOutputPort("y0"), plant.GetInputPort("motion_noise"))
         builder.Connect(measurement.GetOutputPort("y0"), sensors.GetInputPort("measurement_noise"))
         builder.Connect(plant.GetOutputPort("state"), sensors.GetInputPort("state"))
-        z = sensors.GetOutputPort("z")
-        injector = None
-        if faults is not None and faults.sensor_faults:
-            injector = builder.AddNamedSystem(
-                f"{prefix}sensor_faults",
-                SensorFaultInjector(
-                    faults.sensor_faults,
-                    sensor_groups=self.sensor_groups,
-                    default_outliers=self.default_outliers,
-                    period=frame,
-                ),
-            )
-            builder.Connect(z, injector.GetInputPort("z"))
-            builder.Connect(
-                injector.GetOutputPort("available"), estimator.GetInputPort("available")
-            )
-            z = injector.GetOutputPort("z")
+        z, injector = add_sensor_faults(
+            builder,
+            self,
+            faults,
+            sensors.GetOutputPort("z"),
+            prefix=prefix,
+            period=frame,
+            estimator=estimator,
+        )
         return RobotSystems(plant, sensors, estimator, z, injector)
