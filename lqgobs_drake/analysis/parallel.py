@@ -158,16 +158,24 @@ def map_seeds(
 
 
 class _Tracked:
-    """``task`` wrapped to leave a marker file named after the seed when it starts (picklable)."""
+    """``task`` wrapped to leave a marker file named after the seed while it runs: written when
+    it starts, removed when it returns (picklable). A worker that dies leaves the markers of
+    the seeds it was running, and only those are charged with its death."""
 
     def __init__(self, task, marker_dir: str):
         self.task = task
         self.marker_dir = marker_dir
 
     def __call__(self, seed: int):
-        with open(os.path.join(self.marker_dir, str(seed)), "w"):
+        marker = os.path.join(self.marker_dir, str(seed))
+        with open(marker, "w"):
             pass
-        return self.task(seed)
+        row = self.task(seed)
+        try:
+            os.unlink(marker)
+        except FileNotFoundError:
+            pass
+        return row
 
 
 def _give_up(seeds: Sequence[int], max_retries: int) -> LQGObsError:
@@ -277,17 +285,26 @@ def _map_dask(task, seeds: list[int], workers: int, scheduler, emit, max_retries
     rows: dict[int, dict] = {}
     deaths = dict.fromkeys(seeds, 0)
     futures = {}
+    # On an embedded cluster (this machine) the seeds a dead worker was really running are
+    # known from their markers; the scheduler reports every task queued there as killed too,
+    # and those are rerun free. On another cluster every killed task is charged.
+    marker_dir = tempfile.mkdtemp(prefix="lqgobs-seeds-") if cluster is not None else None
+    run = task if marker_dir is None else _Tracked(task, marker_dir)
     try:
         for seed in seeds:
-            futures[client.submit(task, seed, key=_dask_key(seed))] = seed
+            futures[client.submit(run, seed, key=_dask_key(seed))] = seed
         stream = as_completed(list(futures), loop=client.loop)
         for fut in stream:
             seed = futures.pop(fut)
             if fut.status == "error" and isinstance(fut.exception(), KilledWorker):
-                deaths[seed] += 1
+                marker = None if marker_dir is None else os.path.join(marker_dir, str(seed))
+                if marker is None or os.path.exists(marker):
+                    deaths[seed] += 1
+                    if marker is not None:
+                        os.unlink(marker)
                 if deaths[seed] > max_retries:
                     raise _give_up([seed], max_retries)
-                again = client.submit(task, seed, key=_dask_key(seed))
+                again = client.submit(run, seed, key=_dask_key(seed))
                 futures[again] = seed
                 stream.add(again)
                 continue
@@ -300,6 +317,8 @@ def _map_dask(task, seeds: list[int], workers: int, scheduler, emit, max_retries
         client.close()
         if cluster is not None:
             cluster.close()
+        if marker_dir is not None:
+            shutil.rmtree(marker_dir, ignore_errors=True)
     return rows
 
 
