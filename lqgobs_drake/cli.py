@@ -261,10 +261,40 @@ def cmd_plot_obstacle(args) -> int:
     return 0
 
 
+def _bench_sweep(scenario, seeds: int) -> dict:
+    """Sweep throughput of ``scenario`` with 1 and 2 workers, process pool and Dask, printed."""
+    from .analysis.sweep import benchmark_sweep
+
+    engines = ("process", "dask") if _dask_available() else ("process",)
+    bench = benchmark_sweep(scenario, seeds=seeds, workers_list=(1, 2), engines=engines)
+    for row in bench["results"]:
+        print(
+            f"{'':12s} sweep of {bench['runs']} seeds, {row['engine']} x{row['workers']}: "
+            f"{row['wall_s']:.1f} s wall, {row['runs_per_s']:.2f} runs/s "
+            f"({row['speedup']:.2f}x its 1 worker)"
+        )
+    load = bench["load_average"]
+    print(
+        f"{'':12s} rows identical across engines: {bench['rows_identical']}; 1-min load "
+        f"{load[0]:.1f} before, {load[1]:.1f} after on {bench['cpu_count']} cores"
+        if load is not None and None not in load
+        else f"{'':12s} rows identical across engines: {bench['rows_identical']}"
+    )
+    return bench
+
+
+def _dask_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("distributed") is not None
+
+
 def cmd_bench(args) -> int:
     from .files import write_json_atomically
 
     _check_seed(args.seed)
+    if args.sweep_seeds < 0:
+        raise LQGObsError(f"--sweep-seeds must be >= 0, got {args.sweep_seeds}")
     json_path = _check_out(args.json, ".json", "--json")
     # Validate every scenario (built-in name or file) before spending time on any.
     scenarios = [_load(name) for name in args.scenarios]
@@ -319,6 +349,8 @@ def cmd_bench(args) -> int:
                 f"{'':12s} 30 s simulated through the Drake diagram in "
                 f"{r['simulate_30s_wall_s']:.1f} s ({r['real_time_factor']:.0f}x real time)"
             )
+        if args.sweep_seeds:
+            r["sweep_throughput"] = _bench_sweep(scenario, args.sweep_seeds)
         bar.update(1)
     bar.close()
     print(f"machine: {machine_description()}")
@@ -706,6 +738,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="FILE.json",
         help="write the figures as strict JSON (its directory must exist)",
+    )
+    bench.add_argument(
+        "--sweep-seeds",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also time a sweep of N seeds of each scenario with 1 and 2 workers, on the process "
+        "pool and (when installed) on an embedded Dask cluster, in this one run (default 0: no)",
     )
     bench.set_defaults(func=cmd_bench)
 

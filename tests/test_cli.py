@@ -397,6 +397,53 @@ def test_bench_without_obstacles_has_nothing_to_compare(tmp_path, capsys, monkey
     assert row["speedup"] is None and row["baseline_ms_median"] > 0
 
 
+def test_bench_sweep_throughput_is_reported(tmp_path, capsys, monkeypatch):
+    import lqgobs_drake.analysis.bench as bench
+    import lqgobs_drake.analysis.sweep as sweep
+
+    def fake_benchmark(source, *, seed=0, **_):
+        return {"selector_ms_median": 0.01, "selector_ms_p95": 0.02, "baseline_ms_median": 11.4}
+
+    calls = []
+
+    def fake_benchmark_sweep(scenario, *, seeds, workers_list, engines):
+        calls.append((seeds, tuple(workers_list), tuple(engines)))
+        rows = [
+            {"engine": e, "workers": w, "wall_s": 10.0 / w, "runs_per_s": 0.4 * w, "speedup": w}
+            for e in engines
+            for w in workers_list
+        ]
+        return {
+            "runs": seeds,
+            "cpu_count": 2,
+            "load_average": [0.1, 1.9],
+            "results": rows,
+            "rows_identical": True,
+        }
+
+    # Both benchmarks are other modules' (and slow; they have their own tests): the command's
+    # reporting and its flag are tested here.
+    monkeypatch.setattr(bench, "benchmark", fake_benchmark, raising=False)
+    monkeypatch.setattr(bench, "machine_description", lambda: "test machine", raising=False)
+    monkeypatch.setattr(sweep, "benchmark_sweep", fake_benchmark_sweep)
+    scenario = tmp_path / "empty.yaml"
+    scenario.write_text(EMPTY_SCENARIO)
+    out = tmp_path / "b.json"
+    assert main(["bench", str(scenario), "--sweep-seeds", "6", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert calls and calls[0][:2] == (6, (1, 2)) and "process" in calls[0][2]
+    assert "sweep of 6 seeds, process x2: 5.0 s wall, 0.80 runs/s (2.00x its 1 worker)" in printed
+    assert "rows identical across engines: True" in printed
+    row = _strict_loads(out.read_text())["empty"]
+    assert row["sweep_throughput"]["results"][1]["speedup"] == 2
+
+
+def test_bench_negative_sweep_seeds_is_refused(tmp_path, capsys):
+    _refused(
+        ["bench", "disc", "--sweep-seeds", "-1"], capsys, tmp_path, "--sweep-seeds must be >= 0"
+    )
+
+
 # -- scenario arguments that are not scenario files --------------------------------------------
 def test_scenario_directory_or_binary_file_is_named(tmp_path, capsys):
     (tmp_path / "d.yaml").mkdir()
