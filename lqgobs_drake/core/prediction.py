@@ -414,6 +414,47 @@ def prediction_tables(
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class FlowBounds:
+    """What ``between_samples`` needs of the flow ``(Ã, B̃, M̃)`` alone, whatever the tables.
+
+    ``F_h`` (2n, 2n), ``Q_h`` (2n, 2n): the exact step of ``h = time_step / substeps`` s;
+    ``kappa_h``, ``kappa_step``: ``drift_bound`` over h and over the whole step (no unit: a
+    spectral norm); ``q_h``: ``λ_max(C̃ Q_h C̃ᵀ)`` (m²); ``weights`` (2n,): ``chord_weights``
+    (s). A robot whose cells share one flow (the quadrotor's hovers) computes them once.
+    """
+
+    generator: tuple
+    time_step: float
+    substeps: int
+    F_h: np.ndarray
+    Q_h: np.ndarray
+    kappa_h: float
+    kappa_step: float
+    q_h: float
+    weights: np.ndarray
+
+
+def flow_bounds(generator, C_aug, *, time_step: float, substeps: int = BETWEEN_SUBSTEPS):
+    """``FlowBounds`` of the flow ``generator = (Ã, B̃, M̃)`` seen through ``C_aug`` (d, 2n),
+    for steps of ``time_step`` s cut in ``substeps``."""
+    A_f, B_f, M_f = (np.asarray(a, dtype=float) for a in generator)
+    C_aug = np.asarray(C_aug, dtype=float)
+    h = time_step / substeps
+    F_h, _, Q_h = discrete_step(A_f, B_f, M_f, h)
+    return FlowBounds(
+        generator=(A_f, B_f, M_f),
+        time_step=float(time_step),
+        substeps=int(substeps),
+        F_h=F_h,
+        Q_h=Q_h,
+        kappa_h=drift_bound(C_aug, A_f, h),
+        kappa_step=drift_bound(C_aug, A_f, time_step),
+        q_h=float(np.linalg.eigvalsh(C_aug @ Q_h @ C_aug.T)[-1]),
+        weights=chord_weights(C_aug, A_f, time_step),
+    )
+
+
 def between_samples(
     generator,
     C_aug,
@@ -424,6 +465,7 @@ def between_samples(
     *,
     time_step: float,
     substeps: int = BETWEEN_SUBSTEPS,
+    bounds: FlowBounds | None = None,
 ) -> BetweenSamples:
     """``BetweenSamples`` for the flow ``ẏ = Ã y + B̃ c + m̃`` (``generator = (Ã, B̃, M̃)``)
     that runs on each step ``[t_j, t_{j+1}]`` from the tabulated state at ``t_j``.
@@ -438,9 +480,18 @@ def between_samples(
     ``Σ_q = C̃ e^{Ãτ} Y_m e^{Ãᵀτ} C̃ᵀ + C̃ Q(τ) C̃ᵀ``, and with ``‖C̃ (e^{Ãτ} − I)‖ ≤ κ_h``
     (``drift_bound``) and ``Q(τ) ⪯ Q(h)``, ``Σ_q ⪯ (1 + α) C̃ Y_m C̃ᵀ + ((1 + 1/α) κ_h² ‖Y_m‖ +
     λ_max(C̃ Q(h) C̃ᵀ)) I =: B_m``; then ``Σ̄_j = β B_ref`` with ``β = max_m λ_max(B_ref⁻¹ B_m)``.
+    ``bounds``: ``flow_bounds(generator, C_aug, time_step=time_step, substeps=substeps)``
+    computed beforehand (the same numbers; None: computed here).
     """
-    A_f, B_f, M_f = (np.asarray(a, dtype=float) for a in generator)
     C_aug = np.asarray(C_aug, dtype=float)
+    if bounds is None:
+        bounds = flow_bounds(generator, C_aug, time_step=time_step, substeps=substeps)
+    elif bounds.time_step != float(time_step) or bounds.substeps != int(substeps):
+        raise ModelError(
+            f"flow bounds for steps of {bounds.time_step} s / {bounds.substeps}, "
+            f"tables of {time_step} s / {substeps}"
+        )
+    A_f, B_f, _ = bounds.generator
     d, n2 = C_aug.shape
     n = n2 // 2
     stack = np.vstack([np.eye(n), np.eye(n)])
@@ -449,7 +500,7 @@ def between_samples(
     V = A_f @ Phi  # (N, 2n, n): ẏ(t_j) = V x̂ + W c
     W = A_f @ Gamma + B_f
     CA = C_aug @ A_f
-    weights = chord_weights(C_aug, A_f, time_step)
+    weights = bounds.weights
     # ẏ(t_j) = Ã F^j (ŷ(0) − ŷ_∞) + (Ã ŷ_∞ + B̃) c, ŷ(0) − ŷ_∞ = [I; I] δ + ε c.
     steady = np.asarray(steady, dtype=float)
     steady_map = steady[:n]
@@ -457,10 +508,7 @@ def between_samples(
     rate_gain = np.einsum("i,jim->jm", weights, np.abs(V))
     residual = A_f @ powers @ eps + (A_f @ steady + B_f)  # (N, 2n, d)
     rate_offset = np.sqrt(np.einsum("jim,jim->ji", residual, residual)) @ weights
-    h = time_step / substeps
-    F_h, _, Q_h = discrete_step(A_f, B_f, M_f, h)
-    kappa_h = drift_bound(C_aug, A_f, h)
-    q_h = float(np.linalg.eigvalsh(C_aug @ Q_h @ C_aug.T)[-1])
+    F_h, Q_h, kappa_h, q_h = bounds.F_h, bounds.Q_h, bounds.kappa_h, bounds.q_h
     eye = np.eye(d)
     Ym = np.array(Y, dtype=float)
     envelope = []
@@ -492,13 +540,22 @@ def between_samples(
         chord_scale=time_step**2 / 8.0,
         Sigma_bar=0.5 * (sigma_bar + np.swapaxes(sigma_bar, 1, 2)),
         initial_rows=C_aug @ Psi,
-        initial_drift=drift_bound(C_aug, A_f, time_step) * np.linalg.norm(Psi, ord=2, axis=(1, 2)),
+        initial_drift=bounds.kappa_step * np.linalg.norm(Psi, ord=2, axis=(1, 2)),
         grid_covariance=np.empty(0),
     )
 
 
 def tables_from_step(
-    step, C_aug, Y0, *, num_steps: int, time_step: float, CG_inf, Y_inf, generator=None
+    step,
+    C_aug,
+    Y0,
+    *,
+    num_steps: int,
+    time_step: float,
+    CG_inf,
+    Y_inf,
+    generator=None,
+    bounds: FlowBounds | None = None,
 ) -> PredictionTables:
     """Tables from the exact one-step transition ``step = (F, G, Q)`` of the augmented state.
 
@@ -507,7 +564,7 @@ def tables_from_step(
     continuous-time loop above and by the quadrotor's sampled-data loop. Only the rows C̃F(t)
     are propagated (d rows instead of 2n) for the tables themselves. ``generator``
     ``(Ã, B̃, M̃)``: the flow between two tabulated times, from which ``between`` is built
-    (None: no ``between``).
+    (None: no ``between``); ``bounds`` its ``flow_bounds``, if computed beforehand.
     """
     F_step, G_step, Q_step = step
     d, n2 = C_aug.shape
@@ -546,7 +603,9 @@ def tables_from_step(
             Y = F_step @ Y @ F_step.T + Q_step
         steady = np.linalg.solve(np.eye(n2) - F_step, G_step)
         between = dataclasses.replace(
-            between_samples(generator, C_aug, powers, Gamma, Ys, steady, time_step=time_step),
+            between_samples(
+                generator, C_aug, powers, Gamma, Ys, steady, time_step=time_step, bounds=bounds
+            ),
             grid_covariance=Sigma,
         )
     return PredictionTables(

@@ -129,12 +129,14 @@ def sampled_data_tables(
     *,
     horizon: float | None = None,
     flow=None,
+    bounds=None,
 ) -> PredictionTables:
     """``PredictionTables`` of the sampled-data loop on ``t_j = j dt`` (0 ≤ t_j ≤ T) and ∞.
 
     Arguments as in ``sampled_data_step``, plus ``P_plus`` (n, n) the filter's posterior
     covariance and ``C`` (d, n). ``horizon`` (s) defaults to the mean's slowest visible mode.
-    ``flow``: a precomputed ``between_frames_step`` (it does not depend on H or K).
+    ``flow``: a precomputed ``between_frames_step`` (it does not depend on H or K), and
+    ``bounds`` the ``prediction.flow_bounds`` of ``between_frames_generator`` (nor do they).
     ``step`` holds ``(F_d, G_d, Q_d)``.
     """
     A = np.asarray(A, dtype=float)
@@ -163,4 +165,5 @@ def sampled_data_tables(
         # Between frames the loop flows without the update: the true configuration's mean and
         # covariance are continuous across the jump (C̃ J = C̃), so the flow bounds them.
         generator=between_frames_generator(A, B, motion_density, L, E),
+        bounds=bounds,
     )

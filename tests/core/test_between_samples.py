@@ -361,3 +361,43 @@ def test_furthest_free_screens_with_the_grid_and_keeps_the_full_answer():
         free = np.flatnonzero(~obstacle.contains(x_hat, targets))
         expected = int(free[-1]) if free.size else -1
         assert obstacle.furthest_free(x_hat, targets) == expected, trial
+
+
+def test_quadrotor_cells_share_flow_bounds_with_the_same_numbers():
+    """The quadrotor's cells take the flow's between-sample bounds computed once; a cell's
+    tables are then bit-for-bit those computed from scratch (exact equality: the same
+    arithmetic, only done once), and bounds for another step length are refused."""
+    import dataclasses
+
+    from lqgobs_drake.core.prediction import flow_bounds
+    from lqgobs_drake.core.sampled_data import sampled_data_tables
+    from lqgobs_drake.errors import ModelError
+    from lqgobs_drake.robots.quadrotor.cache import C_POSITION
+    from lqgobs_drake.robots.quadrotor.linearization import (
+        hover_linearization_at,
+        kalman_from_discrete,
+    )
+
+    cells = QuadrotorRobot().cells
+    shared = cells._build((4, -3, 5)).tables
+    lin = hover_linearization_at(cells.key_position((4, -3, 5)), cells.reference, cells.params)
+    Nd = lin.W @ cells.measurement_noise @ lin.W.T
+    kf = kalman_from_discrete(cells.F, cells.Qd, lin.H, Nd, cells.frame_period, name="x")
+    args = (lin.A, lin.B, cells.motion_density, lin.H, Nd, cells.lqr.L, cells.lqr.E, kf.K)
+    fresh = sampled_data_tables(
+        *args, kf.P_plus, C_POSITION, cells.frame_period, horizon=cells.horizon
+    )
+    for field in dataclasses.fields(fresh.between):
+        assert np.array_equal(
+            getattr(fresh.between, field.name), getattr(shared.between, field.name)
+        )
+    assert np.array_equal(fresh.Sigma_q, shared.Sigma_q) and np.array_equal(fresh.CF, shared.CF)
+    other = flow_bounds(
+        cells.flow_bounds.generator,
+        np.hstack([C_POSITION, np.zeros_like(C_POSITION)]),
+        time_step=2 * cells.frame_period,
+    )
+    with pytest.raises(ModelError, match="flow bounds for steps of"):
+        sampled_data_tables(
+            *args, kf.P_plus, C_POSITION, cells.frame_period, horizon=cells.horizon, bounds=other
+        )

@@ -22,8 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...core.linear import ClosedLoop, LinearGaussianModel
-from ...core.prediction import PredictionTables, discrete_step
-from ...core.sampled_data import between_frames_step, sampled_data_tables
+from ...core.prediction import PredictionTables, discrete_step, flow_bounds
+from ...core.sampled_data import (
+    between_frames_generator,
+    between_frames_step,
+    sampled_data_tables,
+)
 from ...errors import ModelError
 from ..base import MODEL_NOISE_FLOOR
 from .linearization import (
@@ -122,6 +126,12 @@ class LinearizationCache:
         self.flow = between_frames_step(
             ref.A, ref.B, self.motion_density, self.lqr.L, self.lqr.E, self.frame_period
         )
+        # Nor do the flow's between-sample bounds (its sub-step, drift and chord bounds).
+        self.flow_bounds = flow_bounds(
+            between_frames_generator(ref.A, ref.B, self.motion_density, self.lqr.L, self.lqr.E),
+            np.hstack([C_POSITION, np.zeros_like(C_POSITION)]),
+            time_step=self.frame_period,
+        )
 
     # -- keys --------------------------------------------------------------------------------
     def key(self, position) -> tuple[int, int, int]:
@@ -211,6 +221,7 @@ class LinearizationCache:
             self.frame_period,
             horizon=self.horizon,
             flow=self.flow,
+            bounds=self.flow_bounds,
         )
         model = LinearGaussianModel(
             A=lin.A,
