@@ -171,19 +171,34 @@ class ObstacleReader:
     pure function of the geometry, so repeated reads give the same answer.
     """
 
-    def __init__(self, geometry_ids, dim: int):
+    def __init__(self, geometry_ids, dim: int, *, motions=None):
         self.geometry_ids = list(geometry_ids)
         self.dim = int(dim)
+        #: geometry id → its predicted motion (``core.moving.MovingObstacle``, at t = 0).
+        self.motions = dict(motions or {})
+        unknown = set(self.motions) - set(self.geometry_ids)
+        if unknown:
+            raise LQGObsError(f"motions given for geometry the reader does not read: {unknown}")
         self._anchored: tuple | None = None
         self._static: World | None = None
 
-    def read(self, query) -> World:
-        """The world (primitives in the order of ``geometry_ids``) that ``query`` sees."""
+    def read(self, query, time: float = 0.0) -> World:
+        """The world that ``query`` sees at ``time`` (s): the primitives in the order of
+        ``geometry_ids``, except those with a predicted motion, which are its ``moving``
+        obstacles (their motion's prediction is made from ``time``)."""
+        world = self._read_primitives(query)
+        if not self.motions:
+            return world
+        return World(world.primitives, world.version, tuple(self.motions.values()), float(time))
+
+    def _read_primitives(self, query) -> World:
         inspector = query.inspector()
         if self._anchored is None:
             world = inspector.world_frame_id()
             anchored, moving = [], []
             for i, gid in enumerate(self.geometry_ids):
+                if gid in self.motions:
+                    continue
                 if inspector.GetFrameId(gid) == world:
                     X = inspector.GetPoseInFrame(gid)
                     shape = inspector.GetShape(gid)
@@ -202,4 +217,4 @@ class ObstacleReader:
             X = query.GetPoseInWorld(gid)
             placed[i] = primitive_from_shape(inspector.GetShape(gid), X, self.dim, str(gid))
             poses.append(X.GetAsMatrix34().tobytes())
-        return World(tuple(placed[i] for i in range(len(self.geometry_ids))), hash(tuple(poses)))
+        return World(tuple(placed[i] for i in sorted(placed)), hash(tuple(poses)))

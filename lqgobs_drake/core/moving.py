@@ -662,7 +662,9 @@ def moving_world(
         for m, q in zip(known + uncertain, p_known + p_unc, strict=True)
     ]
     shared = [static.bound == "ellipsoid"] * len(known) + [False] * len(uncertain)
-    return MovingWorldObstacle(base if has_static else None, tests, p=p, shared=shared)
+    world = MovingWorldObstacle(base if has_static else None, tests, p=p, shared=shared)
+    world.robot = static.robot  # the robot's own model (n states), for the selection's fallbacks
+    return world
 
 
 # -- several robots --------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LQGObsError
+from .moving import moving_world, risk_split
 from .obstacle import LQGObstacle
 from .prediction import PredictionTables
 from .selection import GuidingPath, Selection, select_target
@@ -41,10 +42,18 @@ WORLD_MEMO_SIZE = 4
 @dataclass(frozen=True)
 class World:
     """The obstacles a selector sees in one cycle: workspace ``primitives`` (not grown) and a
-    ``version`` that changes whenever a primitive's pose does (0 for a static world)."""
+    ``version`` that changes whenever a primitive's pose does (0 for a static world).
+
+    ``moving``: obstacles whose motion is predicted (``core.moving.MovingObstacle``: a known
+    velocity or timed waypoints, or a tracked estimate), tested on relative tables at ``time``
+    (s, the cycle's simulated time) beside the ``primitives`` (docs/method.md §9). A moving
+    primitive without a predicted motion is one of the ``primitives``, at its present pose.
+    """
 
     primitives: tuple
     version: object = 0
+    moving: tuple = ()
+    time: float = 0.0
 
 
 def initial_covariance_rows(tables: PredictionTables, C: np.ndarray) -> np.ndarray:
@@ -93,28 +102,45 @@ class SelectionPolicy:
         self._worlds: OrderedDict = OrderedDict()  # world key → an LQGObstacle of it
         self._rows: dict = {}
 
+    def static_p(self, world: World) -> float:
+        """The part of ``p`` the primitives of ``world`` keep beside its ``moving`` obstacles
+        (``core.moving.risk_split``; all of p without moving obstacles)."""
+        if not world.moving:
+            return self.p
+        uncertain = [m.budget_weight for m in world.moving if m.uncertain]
+        p_static, _, _ = risk_split(
+            self.p,
+            bound=self.bound,
+            has_static=bool(world.primitives),
+            known=len(world.moving) - len(uncertain),
+            uncertain_weights=uncertain,
+        )
+        return p_static or self.p
+
     def obstacle(self, cell, world: World) -> LQGObstacle:
-        """The LQG-Obstacle of ``world`` for the loop ``cell`` (memoised)."""
-        key = (cell.key, world.version, len(world.primitives))
+        """The LQG-Obstacle of ``world``'s primitives for the loop ``cell`` (memoised), at
+        ``static_p(world)``."""
+        p = self.static_p(world)
+        key = (cell.key, world.version, len(world.primitives), p)
         found = self._memo.get(key)
         if found is not None:
             self._memo.move_to_end(key)
             return found
-        built = self._for_world(world, cell, cell.tables)
+        built = self._for_world(world, cell, cell.tables, p)
         self._memo[key] = built
         while len(self._memo) > MEMO_SIZE:
             self._memo.popitem(last=False)
         return built
 
-    def _for_world(self, world: World, cell, tables) -> LQGObstacle:
-        """A new LQG-Obstacle of ``world`` on ``tables``: from a kept one of the same world
-        (sharing its grown primitives and broad phase) when there is one."""
-        wkey = (world.version, len(world.primitives))
+    def _for_world(self, world: World, cell, tables, p: float) -> LQGObstacle:
+        """A new LQG-Obstacle of ``world`` on ``tables`` at ``p``: from a kept one of the same
+        world (sharing its grown primitives and broad phase) when there is one."""
+        wkey = (world.version, len(world.primitives), p)
         base = self._worlds.get(wkey)
         if base is not None:
             self._worlds.move_to_end(wkey)
             return base.with_tables(cell, tables)
-        built = LQGObstacle(cell, world.primitives, p=self.p, bound=self.bound, tables=tables)
+        built = LQGObstacle(cell, world.primitives, p=p, bound=self.bound, tables=tables)
         self._worlds[wkey] = built
         while len(self._worlds) > WORLD_MEMO_SIZE:
             self._worlds.popitem(last=False)
@@ -135,7 +161,7 @@ class SelectionPolicy:
             rows = initial_covariance_rows(cell.tables, cell.closed_loop.model.C)
             self._rows[cell.key] = rows
         tables = tables_with_initial_covariance(cell.tables, rows, cell.closed_loop.P, covariance)
-        return self._for_world(world, cell, tables)
+        return self._for_world(world, cell, tables, self.static_p(world))
 
     def offered(self, position) -> np.ndarray:
         """Indices (ascending) of the path candidates offered at ``position`` (d,)."""
@@ -153,6 +179,8 @@ class SelectionPolicy:
             obstacle = self.obstacle(cell, world)
         else:
             obstacle = self.degraded_obstacle(cell, world, covariance)
+        if world.moving:
+            obstacle = moving_world(obstacle, world.moving, now=world.time, p=self.p)
         x_lin = self.robot.linear_coordinates(x_hat)
         idx = self.offered(self.robot.configuration(x_hat))
         sel = select_target(obstacle, self.path.candidates[idx], x_lin, last_target)

@@ -116,7 +116,7 @@ class LQGObstacleSelector(LeafSystem):
         x_hat = self.x_hat_input.Eval(context)
         last = context.get_discrete_state(self._target_index).get_value()
         status = context.get_discrete_state(self._status_index).get_value()
-        world = self.reader.read(self.query_input.Eval(context))
+        world = self.reader.read(self.query_input.Eval(context), context.get_time())
         covariance = self._covariance(context)
         injected = int(status[3]) in self.injected_overruns
         start = time.perf_counter()
