@@ -11,6 +11,9 @@ from tqdm import tqdm
 
 from .errors import LQGObsError
 
+#: The chance bounds of ``core.obstacle.BOUNDS`` (kept here: the CLI imports the core lazily).
+BOUND_CHOICES = ("ellipsoid", "halfspace", "exact")
+
 PAPER_MS = {"l-corridor": 9.8, "s-maze": 21.4, "3-window": 24.8}
 #: ``lqgobs bench`` compares a world with more primitives than this against its near part.
 LARGE_WORLD = 1000
@@ -265,6 +268,8 @@ def cmd_bench(args) -> int:
     from .files import write_json_atomically
 
     _check_seed(args.seed)
+    if args.bound_repeats < 0:
+        raise LQGObsError(f"--bound-repeats must be >= 0, got {args.bound_repeats}")
     json_path = _check_out(args.json, ".json", "--json")
     # Validate every scenario (built-in name or file) before spending time on any.
     scenarios = [_load(name) for name in args.scenarios]
@@ -280,7 +285,9 @@ def cmd_bench(args) -> int:
     for scenario in scenarios:
         name = scenario.name
         bar.set_postfix_str(name)
-        results[name] = benchmark(scenario, seed=args.seed)
+        if args.bound is not None:
+            scenario = scenario.with_overrides(bound=args.bound)
+        results[name] = benchmark(scenario, seed=args.seed, bound_repeats=args.bound_repeats)
         r = results[name]
         planning = benchmark_planning(scenario)
         if planning is not None:
@@ -314,6 +321,15 @@ def cmd_bench(args) -> int:
                 f"{lw['selector_ms_p95_full']:.3f} vs {lw['selector_ms_p95_near']:.3f} ms; "
                 f"same choices in {100 * lw['agreement']:.0f} % of cycles"
             )
+        for key, label in (("bounds", "between samples"), ("bounds_grid", "grid only")):
+            if key in r:
+                c = r[key]
+                print(
+                    f"{'':12s} exact vs halfspace ({label}): median {c['exact_ms_median']:.3f} "
+                    f"vs {c['halfspace_ms_median']:.3f} ms ({c['ratio_median']:.2f}x), p95 "
+                    f"{c['exact_ms_p95']:.3f} vs {c['halfspace_ms_p95']:.3f} ms "
+                    f"({c['ratio_p95']:.2f}x); same choices in {100 * c['same_choice']:.0f} %"
+                )
         if "simulate_30s_wall_s" in r:
             print(
                 f"{'':12s} 30 s simulated through the Drake diagram in "
@@ -566,9 +582,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--bound",
-        choices=("ellipsoid", "halfspace"),
+        choices=BOUND_CHOICES,
         default=None,
-        help="chance bound: the paper's ellipsoid (default) or per-primitive halfspace",
+        help="chance bound: the paper's ellipsoid (default), per-primitive halfspace, or "
+        "exact (the half-space risk tightened by the Gaussian probability)",
     )
     run.add_argument(
         "--noise-scale",
@@ -650,7 +667,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plot.add_argument(
         "--bound",
-        choices=("ellipsoid", "halfspace"),
+        choices=BOUND_CHOICES,
         default="ellipsoid",
         help="chance bound (default ellipsoid)",
     )
@@ -702,6 +719,20 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"seed of the replayed run, {SEED_HELP} (default 0)",
     )
     bench.add_argument(
+        "--bound",
+        choices=BOUND_CHOICES,
+        default=None,
+        help="chance bound of the timed selector (default: the scenario's)",
+    )
+    bench.add_argument(
+        "--bound-repeats",
+        type=int,
+        default=3,
+        metavar="N",
+        help="passes of the same-process exact vs halfspace comparison, with and without the "
+        "between-samples test (0: skip it; default 3)",
+    )
+    bench.add_argument(
         "--json",
         default=None,
         metavar="FILE.json",
@@ -741,7 +772,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     exp.add_argument(
         "--bound",
-        choices=("ellipsoid", "halfspace"),
+        choices=BOUND_CHOICES,
         default="ellipsoid",
         help="collision-probability: the chance bound (default ellipsoid)",
     )
@@ -782,7 +813,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"noise scale in [0, {NOISE_SCALE_MAX:g}] (default: file's)",
     )
     swp.add_argument("--p", type=float, default=None, help="collision probability bound in (0, 1]")
-    swp.add_argument("--bound", choices=("ellipsoid", "halfspace"), default=None)
+    swp.add_argument("--bound", choices=BOUND_CHOICES, default=None)
     swp.add_argument(
         "--duration",
         type=float,

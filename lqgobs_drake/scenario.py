@@ -53,7 +53,7 @@ _TOP_KEYS = {
     "planning": "mapping: margin (m, default the slack times the 1 - p radius), seed",
     "obstacles": "list of {type: box|disc|sphere, ...}",
     "p": "collision probability bound in (0, 1]",
-    "bound": "ellipsoid | halfspace",
+    "bound": "ellipsoid | halfspace | exact",
     "noise_scale": "multiplies the noise standard deviations",
     "duration": "simulated seconds",
     "goal_tolerance": "m, distance to the goal that counts as reached",
@@ -126,7 +126,9 @@ class Scenario:
                     changes[key], key, self.source, minimum=0.0, strict=(key == "duration")
                 )
         if "bound" in changes and changes["bound"] not in BOUNDS:
-            raise ScenarioError(f"bound must be one of {BOUNDS}, got {changes['bound']!r}")
+            raise ScenarioError(
+                f"{self.source}: field 'bound' must be one of {BOUNDS}, got {changes['bound']!r}"
+            )
         new = dataclasses.replace(self, **changes)
         replan = any(k in changes and changes[k] != getattr(self, k) for k in ("p", "noise_scale"))
         if self.planning is not None and self.planning.margin is None and replan:

@@ -124,6 +124,56 @@ def _time_baseline(policy, calls, subset):
     return np.array(base_ms), np.array(early_ms), np.array(chosen), np.array(grid_chosen)
 
 
+#: The bounds compared by ``compare_bounds``: the half-space test and its exact tightening.
+COMPARED_BOUNDS = ("halfspace", "exact")
+
+
+def compare_bounds(
+    scenario: Scenario, calls, *, repeats: int = 3, between_samples: bool = True
+) -> dict:
+    """Selector cycle times (ms) of ``bound="halfspace"`` and ``"exact"`` on the same replayed
+    ``calls``, in this process: for each bound a fresh robot model and policy, warmed along the
+    guiding path, then one untimed pass (it builds a relinearising robot's cells), then
+    ``repeats`` passes in which the two bounds alternate cycle by cycle (so load drifts hit
+    both alike); a cycle's time is the median of its passes. ``between_samples=False`` tests
+    the tabulated grid only, where the exact bound decides each time (``core.obstacle``).
+    Returns ``{bound}_ms_median``, ``{bound}_ms_p95``, ``ratio_median`` and ``ratio_p95``
+    (exact over half-space), ``ratio_cycle_median`` (median of the per-cycle ratios) and
+    ``same_choice`` (fraction of cycles choosing the same candidate)."""
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    policies = {}
+    for bound in COMPARED_BOUNDS:
+        robot = scenario.robot_model()
+        robot.warm_along(path.points)
+        policy = SelectionPolicy(
+            robot, path, p=scenario.p, bound=bound, between_samples=between_samples
+        )
+        policy.warm(calls[0][2])
+        for x_hat, last, world, cov in calls:  # untimed pass
+            policy(x_hat, last, world, cov)
+        policies[bound] = policy
+    times = {bound: np.empty((len(calls), repeats)) for bound in COMPARED_BOUNDS}
+    picks = {bound: np.empty(len(calls), dtype=int) for bound in COMPARED_BOUNDS}
+    for rep in range(int(repeats)):
+        for c, (x_hat, last, world, cov) in enumerate(calls):
+            for bound in COMPARED_BOUNDS if rep % 2 == 0 else COMPARED_BOUNDS[::-1]:
+                start = time.perf_counter()
+                sel = policies[bound](x_hat, last, world, cov)
+                times[bound][c, rep] = (time.perf_counter() - start) * 1e3
+                picks[bound][c] = sel.index
+    per_cycle = {bound: np.median(t, axis=1) for bound, t in times.items()}
+    out = {"between_samples": bool(between_samples), "repeats": int(repeats)}
+    for bound, t in per_cycle.items():
+        out[f"{bound}_ms_median"] = float(np.median(t))
+        out[f"{bound}_ms_p95"] = float(np.percentile(t, 95))
+    hs, ex = per_cycle["halfspace"], per_cycle["exact"]
+    out["ratio_median"] = out["exact_ms_median"] / out["halfspace_ms_median"]
+    out["ratio_p95"] = out["exact_ms_p95"] / out["halfspace_ms_p95"]
+    out["ratio_cycle_median"] = float(np.median(ex / hs))
+    out["same_choice"] = float(np.mean(picks["halfspace"] == picks["exact"]))
+    return out
+
+
 def benchmark(
     scenario: Scenario | str,
     *,
@@ -132,6 +182,7 @@ def benchmark(
     cycles: int = 300,
     baseline_cycles: int = 12,
     simulate_seconds: float = 30.0,
+    bound_repeats: int = 0,
 ) -> dict:
     """Selector vs brute force on the cycles of one seeded run of ``scenario`` (see the
     module doc). Returns a JSON-ready dict: ``selector_ms_median``, ``selector_ms_p95``,
@@ -142,7 +193,9 @@ def benchmark(
     covers the times between the tabulated ones, chooses as the grid-only test does; see
     ``docs/method.md`` §4), ``cycles``, ``baseline_cycles``,
     ``cache_misses``, ``miss_ms_median``, ``selector_ms_p95_hits``, ``candidates``,
-    ``time_steps``, ``primitives``, ``simulate_30s_wall_s``, ``real_time_factor``, ``machine``.
+    ``time_steps``, ``primitives``, ``simulate_30s_wall_s``, ``real_time_factor``, ``machine``;
+    with ``bound_repeats`` > 0 also ``bounds`` and ``bounds_grid``: ``compare_bounds`` on the
+    same cycles with and without the between-samples test.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
@@ -163,7 +216,13 @@ def benchmark(
     wall = time.perf_counter() - start
     hits = per_cycle[~missed]
     cell = robot.cell_at(calls[0][0])
-    return {
+    extra = {}
+    if bound_repeats > 0 and has_obstacles:
+        for key, between in (("bounds", True), ("bounds_grid", False)):
+            extra[key] = compare_bounds(
+                scenario, calls, repeats=bound_repeats, between_samples=between
+            )
+    return extra | {
         "scenario": scenario.name,
         "robot": scenario.robot_type,
         "selector_ms_median": float(np.median(per_cycle)),

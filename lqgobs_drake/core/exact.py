@@ -68,7 +68,7 @@ import numpy as np
 from scipy.special import erfcx, log_ndtr, logsumexp, ndtr, owens_t
 
 from ..errors import LQGObsError
-from .geometry import Ball, Box
+from .geometry import Ball, Box, Disc, Sphere
 
 #: Target certified gap ``upper − lower ≤ max(RTOL · upper, ATOL)`` of the envelope bounds.
 RTOL = 5e-5
@@ -437,6 +437,30 @@ def _halfspace_tail(diff, dist, sigma):
     return np.where(dist > 0, tail, 1.0)
 
 
+def mahalanobis_tail(primitive, means, sigma) -> np.ndarray:
+    """Φ(−D) (N,): the half-space bound through the Mahalanobis-nearest point of ``primitive``
+    (the tightest half-space containing it), D the Mahalanobis distance from ``means`` (N, d)
+    m under ``Σ⁻¹``, ``sigma`` (N, d, d) or (1, d, d) m²; 1 where the mean is inside (no
+    half-space through the mean bounds P there)."""
+    N, d = means.shape
+    W = np.linalg.inv(np.broadcast_to(sigma, (N, d, d)))
+    W = 0.5 * (W + np.swapaxes(W, 1, 2))
+    if isinstance(primitive, Box):
+        dist = primitive.mahalanobis_distance(means[:, None, :], W)[:, 0]
+    else:
+        dist = primitive.mahalanobis_distance(means[:, None, :], np.linalg.eigh(W))[:, 0]
+    return np.where(dist > 0, ndtr(-dist), 1.0)
+
+
+def _cap(tail, cap, make, means, sigma):
+    """The early-out bound (N,): the Euclidean-normal ``tail`` and ``cap`` (N,), a caller's
+    upper bound of the probability, or when None the Mahalanobis half-space bound of the
+    primitive ``make()``."""
+    if cap is None:
+        cap = mahalanobis_tail(make(), means, sigma)
+    return np.minimum(tail, np.broadcast_to(np.asarray(cap, dtype=float), tail.shape))
+
+
 def _finish(result, tail, todo, log_up):
     result[todo] = np.minimum(np.exp(log_up) * (1.0 + ROUNDING_RTOL), tail[todo])
     return np.minimum(result, 1.0)
@@ -446,12 +470,14 @@ def _per_mean(lam, V, N):
     return np.broadcast_to(lam, (N, lam.shape[1])), np.broadcast_to(V, (N,) + V.shape[1:])
 
 
-def ball_probability(means, sigma, center, radius) -> np.ndarray:
+def ball_probability(means, sigma, center, radius, *, cap=None) -> np.ndarray:
     """Upper bound (N,) of ``P(‖q − center‖ ≤ radius)`` for ``q ~ N(means[i], Σ_i)``.
 
     ``means`` (N, d) in m, d = 2 or 3; ``sigma`` (N, d, d) or a shared (d, d) in m²;
     ``center`` (d,) m; ``radius`` m. 2-D: certified within ``max(RTOL · P, ATOL)`` of the
-    exact value; 3-D: see the cap in the module docstring.
+    exact value; 3-D: see the cap in the module docstring. ``cap`` (N,): upper bounds of the
+    probability the caller already has (such as Φ(−D)); None computes the Mahalanobis
+    half-space bound. The result never exceeds it.
     """
     means, sigma, lam, V = _inputs(means, sigma)
     N, d = means.shape
@@ -460,6 +486,8 @@ def ball_probability(means, sigma, center, radius) -> np.ndarray:
     diff = means - center
     norm = np.linalg.norm(diff, axis=1)
     tail = _halfspace_tail(diff, norm - radius, sigma)
+    make = lambda: (Disc if d == 2 else Sphere)(center, radius)  # noqa: E731
+    tail = _cap(tail, cap, make, means, sigma)
     result = tail.copy()
     todo = tail > TAIL_CUTOFF
     if not todo.any():
@@ -489,11 +517,12 @@ def _box_whitened(lam, V, R, half, c_rel):
     return C, E
 
 
-def box_probability(means, sigma, center, half_size, rotation) -> np.ndarray:
+def box_probability(means, sigma, center, half_size, rotation, *, cap=None) -> np.ndarray:
     """Upper bound (N,) of ``P(q ∈ box)`` for ``q ~ N(means[i], Σ_i)`` and an oriented box.
 
     ``means`` (N, d) m; ``sigma`` (N, d, d) or (d, d) m²; ``center`` (d,) m; ``half_size`` (d,)
-    m; ``rotation`` (d, d) from the box frame to the world (columns are the box axes).
+    m; ``rotation`` (d, d) from the box frame to the world (columns are the box axes);
+    ``cap`` as in ``ball_probability``.
     """
     means, sigma, lam, V = _inputs(means, sigma)
     N, d = means.shape
@@ -504,6 +533,7 @@ def box_probability(means, sigma, center, half_size, rotation) -> np.ndarray:
     nearest = np.clip(local, -half, half)
     diff = (local - nearest) @ R.T
     tail = _halfspace_tail(diff, np.linalg.norm(diff, axis=1), sigma)
+    tail = _cap(tail, cap, lambda: Box(center, 2.0 * half, rotation=R), means, sigma)
     result = tail.copy()
     todo = tail > TAIL_CUTOFF
     if not todo.any():
@@ -568,12 +598,13 @@ def _slicing_frame(C, E):
     return np.einsum("mab,mb->ma", F, C), np.einsum("mab,mbc->mac", F, E)
 
 
-def primitive_probability(primitive, means, sigma) -> np.ndarray:
-    """Upper bound (N,) of ``P(q ∈ primitive)`` for a ``Ball`` or ``Box`` (see above)."""
+def primitive_probability(primitive, means, sigma, *, cap=None) -> np.ndarray:
+    """Upper bound (N,) of ``P(q ∈ primitive)`` for a ``Ball`` or ``Box`` (see above); ``cap``
+    as in ``ball_probability``."""
     if isinstance(primitive, Ball):
-        return ball_probability(means, sigma, primitive.center, primitive.radius)
+        return ball_probability(means, sigma, primitive.center, primitive.radius, cap=cap)
     if isinstance(primitive, Box):
         return box_probability(
-            means, sigma, primitive.center, primitive.half_size, primitive.rotation
+            means, sigma, primitive.center, primitive.half_size, primitive.rotation, cap=cap
         )
     raise LQGObsError(f"primitive must be a Ball or a Box, got {primitive!r}")

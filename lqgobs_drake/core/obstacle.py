@@ -13,6 +13,14 @@ in the obstacle ``O = ∪ O_i``:
   the k primitives that come near, certifies no more targets than this sum does). The target is
   inside only where the ellipsoid test also says inside, so ``"halfspace" ⊆ "ellipsoid"``
   always, and both sets certify ``P(collision at t) ≤ p`` at every tabulated t outside them;
+* ``bound="exact"``: each half-space term is replaced by ``min(Φ(−D_i), P̂_i)``, with ``P̂_i``
+  the rigorous upper bound of the Gaussian probability ``P(q ∈ O_i)`` of ``core.exact``,
+  computed only where the half-space sum exceeds p (``core.exact_bound``); so
+  ``"exact" ⊆ "halfspace"`` on the tabulated grid. Between the tabulated times the
+  certification exists only for the Mahalanobis-distance form (below), so with
+  ``between_samples=True`` the exact bound certifies the continuous path with the half-space
+  test: its answers are then the half-space ones; the exact bound is tighter on the grid
+  (``between_samples=False``), where it decides each tabulated time;
 * ``p = 1``: the LQR-Obstacle of the mean (``μ(t, c) ∈ O`` for some t).
 
 Between the tabulated times (``between_samples=True``, the default; docs/method.md §4, "Between
@@ -52,6 +60,7 @@ from scipy.special import ndtr, ndtri
 from scipy.stats import chi2
 
 from ..errors import LQGObsError
+from . import exact_bound
 from .broadphase import BroadPhase, primitive_bounds
 from .geometry import Ball, Box
 from .prediction import COVARIANCE_FLOOR, PredictionTables, prediction_tables
@@ -69,7 +78,9 @@ __all__ = [
     "validate_probability",
 ]
 
-BOUNDS = ("ellipsoid", "halfspace")
+BOUNDS = ("ellipsoid", "halfspace", "exact")
+#: The bounds that sum a risk over the primitives (Boole) and so need the half-space reach.
+_SUMMED = ("halfspace", "exact")
 #: Beyond this Mahalanobis distance a primitive's risk Φ(−D) < 1e-9 is bounded by Φ(−D_lower)
 #: instead of being computed exactly (an upper bound, so conservative).
 EXACT_RISK_CUTOFF = 6.0
@@ -431,7 +442,7 @@ class LQGObstacle:
         targets it leaves free are tried with the full test, from the last one backwards in
         groups of 1, 4, 16, …: the answer is the full test's, found with fewer full tests.
         """
-        grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times)
+        grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times, exact=False)
         order = np.flatnonzero(~grid_inside)[::-1]
         pos, group = 0, 1
         while pos < order.size:
@@ -470,13 +481,15 @@ class LQGObstacle:
                 mask[s : s + _GAP_BLOCK] = dist <= reach
         return cand, near
 
-    def _inside(self, means_cm: np.ndarray, times: np.ndarray) -> np.ndarray:
-        """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``."""
+    def _inside(self, means_cm: np.ndarray, times: np.ndarray, exact=None) -> np.ndarray:
+        """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``;
+        ``exact=False`` gives the half-space answer for ``bound="exact"``."""
         _, J, k = means_cm.shape
         inside = np.zeros(k, dtype=bool)
         if k == 0 or not self.obstacles:
             return inside
-        halfspace = self.bound == "halfspace" and self.p < 1.0
+        halfspace = self.bound in _SUMMED and self.p < 1.0
+        exact = halfspace and self.bound == "exact" and exact is not False
         lo, hi = means_cm.min(axis=1), means_cm.max(axis=1)  # (d, k)
         if halfspace:
             # The risk sum needs the primitives within the half-space reach, the ellipsoid test
@@ -518,7 +531,8 @@ class LQGObstacle:
             din = d_e < r_hi
             if halfspace:
                 ell_in[:, idx] |= din
-                inside[idx[(d_e < r_hs_hi).any(axis=0)]] = True
+                if not exact:  # Φ(−D) > p alone: inside (the exact term may be below p)
+                    inside[idx[(d_e < r_hs_hi).any(axis=0)]] = True
             else:
                 inside[idx[din.any(axis=0)]] = True
             und = (d_e < r_lo) & ~din
@@ -546,16 +560,22 @@ class LQGObstacle:
         if jj.size == 0:
             return inside
         risk = np.zeros(jj.size)
+        parts = []  # the terms, for the exact bound
         for s, i in enumerate(cand):
             sel = np.flatnonzero(near_any[s][kk])
             if sel.size == 0:
                 continue
             js, ks = jj[sel], kk[sel]
             dist = self.obstacles[i].euclidean_distance_cm(means_cm[:, js, ks]) * sqrt_w_min[js]
-            exact = dist < EXACT_RISK_CUTOFF
-            if exact.any():
-                dist[exact] = self._exact(i, means_cm, js[exact], ks[exact], times)
-            risk[sel] += ndtr(-dist)
+            close = dist < EXACT_RISK_CUTOFF
+            if close.any():
+                dist[close] = self._exact(i, means_cm, js[close], ks[close], times)
+            term = ndtr(-dist)
+            risk[sel] += term
+            if exact:
+                parts.append((i, sel, term))
+        if exact:
+            return exact_bound.grid_inside(self, inside, means_cm, jj, kk, times, risk, parts)
         inside[kk[risk > self.p]] = True
         return inside
 
@@ -627,7 +647,7 @@ class LQGObstacle:
         grow = rho.max(axis=0) * (1.0 + self._tube_cond)
         lo = points.min(axis=1) - grow
         hi = points.max(axis=1) + grow
-        if self.bound == "halfspace" and self.p < 1.0:
+        if self.bound in _SUMMED and self.p < 1.0:
             near = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
             owner = np.tile(np.arange(k), N + 1)
             certain, maybe = self._flags(
@@ -741,7 +761,7 @@ class LQGObstacle:
         Q = pts.shape[1]
         certain = np.zeros(Q, dtype=bool)
         maybe = np.zeros(Q, dtype=bool)
-        halfspace = self.bound == "halfspace" and self.p < 1.0
+        halfspace = self.bound in _SUMMED and self.p < 1.0
         if halfspace:
             cand, (near_any, near) = near
         else:
@@ -876,10 +896,13 @@ class LQGObstacle:
         """Per-time collision risk bounds (J, k) for diagnostics and plots (no culling).
 
         ``"ellipsoid"``: the largest p for which each target is outside at that time, i.e.
-        ``1 − χ²_d(min_i D_i²)``; ``"halfspace"``: ``Σ_i Φ(−D_i)`` (capped at 1).
+        ``1 − χ²_d(min_i D_i²)``; ``"halfspace"``: ``Σ_i Φ(−D_i)`` (capped at 1); ``"exact"``:
+        ``Σ_i min(Φ(−D_i), P̂_i)`` (capped at 1; ``exact_bound.risk_from_distances``).
         """
         means = self.means(x_hat, targets)
         dist = self.mahalanobis_distances(means)
         if self.bound == "ellipsoid":
             return chi2.sf(np.min(dist, axis=0) ** 2, self.dim)
+        if self.bound == "exact":
+            return exact_bound.risk_from_distances(self, means, dist)
         return np.minimum(np.sum(ndtr(-dist), axis=0), 1.0)

@@ -76,15 +76,26 @@ class SelectionPolicy:
 
     ``p``, ``bound``: the LQG-Obstacle's. ``lookahead`` (m; default the robot's): only the
     candidates within this distance of the estimated configuration are offered (at least the
-    nearest). The memo of LQG-Obstacles and covariance rows is keyed by (cell, world version)
-    and changes no answer.
+    nearest). ``between_samples``: the LQG-Obstacles' (default True; False tests the
+    tabulated grid only, as ``lqgobs bench`` does to compare the bounds there). The memo of
+    LQG-Obstacles and covariance rows is keyed by (cell, world version) and changes no answer.
     """
 
-    def __init__(self, robot, path: GuidingPath, *, p: float, bound: str, lookahead=None):
+    def __init__(
+        self,
+        robot,
+        path: GuidingPath,
+        *,
+        p: float,
+        bound: str,
+        lookahead=None,
+        between_samples: bool = True,
+    ):
         self.robot = robot
         self.path = path
         self.p = p
         self.bound = bound
+        self.between_samples = bool(between_samples)
         look = robot.lookahead if lookahead is None else lookahead
         if look is not None and not float(look) > 0:
             raise LQGObsError(f"lookahead must be > 0 m, got {look!r}")
@@ -114,7 +125,14 @@ class SelectionPolicy:
         if base is not None:
             self._worlds.move_to_end(wkey)
             return base.with_tables(cell, tables)
-        built = LQGObstacle(cell, world.primitives, p=self.p, bound=self.bound, tables=tables)
+        built = LQGObstacle(
+            cell,
+            world.primitives,
+            p=self.p,
+            bound=self.bound,
+            tables=tables,
+            between_samples=self.between_samples,
+        )
         self._worlds[wkey] = built
         while len(self._worlds) > WORLD_MEMO_SIZE:
             self._worlds.popitem(last=False)

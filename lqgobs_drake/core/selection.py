@@ -196,18 +196,20 @@ def _risk_of(obstacle, dist: np.ndarray) -> np.ndarray:
     if obstacle.bound == "ellipsoid":
         # chi2.sf(x, d) without scipy.stats' per-call overhead (≈ 0.1 ms): the same function.
         return chdtrc(obstacle.dim, np.min(dist, axis=0) ** 2)
+    # "halfspace", and "exact" too: the fallback only ranks targets that are all inside, by
+    # the half-space risk (an upper bound of the exact one), which keeps its cost bounded.
     return np.minimum(np.sum(ndtr(-dist), axis=0), 1.0)
 
 
 def nearby_primitives(obstacle, x_hat, targets) -> np.ndarray:
     """Indices (ascending) of ``obstacle``'s primitives within its culling reach (the
-    half-space one for ``bound="halfspace"``) of the box around the means of ``targets``
-    (k, d) under ``x_hat`` (n,): the only ones that can put a target inside (docs/method.md §4,
-    "Culling far primitives")."""
+    half-space one for ``bound="halfspace"`` or ``"exact"``) of the box around the means of
+    ``targets`` (k, d) under ``x_hat`` (n,): the only ones that can put a target inside
+    (docs/method.md §4, "Culling far primitives")."""
     means = obstacle.means(x_hat, targets)  # (J, k, d)
     flat = means.reshape(-1, means.shape[-1])
     reach = obstacle.reach
-    if obstacle.bound == "halfspace":
+    if obstacle.bound in ("halfspace", "exact"):
         radius = max(obstacle.radius, obstacle.halfspace_radius)
         reach = max(reach, reach * HALFSPACE_CULL_DISTANCE / radius) if radius > 0 else reach
     return obstacle.broadphase.query(flat.min(axis=0), flat.max(axis=0), reach)

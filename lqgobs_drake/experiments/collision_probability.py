@@ -35,6 +35,7 @@ from scipy.special import ndtr, ndtri
 from scipy.stats import binom
 from tqdm.auto import tqdm
 
+from ..core.exact import primitive_probability
 from ..core.geometry import Disc
 from ..core.obstacle import LQGObstacle, validate_probability
 from ..core.prediction import DEFAULT_TIME_STEP, discrete_step
@@ -214,13 +215,17 @@ def disc_probability(means, covs, center, radius: float, *, nodes: int | None = 
 
 def bound_risk(setting: DiscSetting, means, covs) -> np.ndarray:
     """The bound's own per-instant risk (J,) along the predicted means: ``1 − χ²₂(D²)`` for
-    the ellipsoid bound and ``Φ(−D)`` for the half-space bound, with D the Mahalanobis
-    distance to the disc. Its maximum is p for a target on the boundary."""
+    the ellipsoid bound, ``Φ(−D)`` for the half-space bound, with D the Mahalanobis
+    distance to the disc, and ``min(Φ(−D), P̂)`` for the exact bound (``core.exact``'s upper
+    bound of the disc's probability). Its maximum is p for a target on the boundary."""
     metric = np.linalg.inv(covs)
     w, U = np.linalg.eigh(0.5 * (metric + np.swapaxes(metric, 1, 2)))
     dist = setting.disc.mahalanobis_distance(means[:, None, :], (w, U))[:, 0]
     if setting.obstacle.bound == "ellipsoid":
         return np.exp(-0.5 * dist**2)  # the χ²₂ survival function
+    if setting.obstacle.bound == "exact":
+        cap = np.where(dist > 0, ndtr(-dist), 1.0)
+        return primitive_probability(setting.disc, means, covs, cap=cap)
     return ndtr(-dist)
 
 
