@@ -498,3 +498,19 @@ def test_with_tables_equals_a_fresh_obstacle(robot, bound, rng):
     fresh = LQGObstacle(bigger, world, p=0.03, bound=bound, tables=first.tables)
     x_hat, targets = np.zeros(4), rng.uniform(-6, 6, size=(300, 2))
     np.testing.assert_array_equal(copy.contains(x_hat, targets), fresh.contains(x_hat, targets))
+
+
+@pytest.mark.parametrize("p", [0.5, 0.7, 0.99])
+def test_halfspace_mean_inside_is_inside_for_large_p(p):
+    """For p ≥ ½ the half-space term of a mean inside a primitive is 1, not Φ(0) = ½: a
+    target that puts the robot's mean inside an obstacle for good is in the LQG-Obstacle for
+    every p < 1 (a robot at rest aims at the disc's centre)."""
+    from lqgobs_drake.core.geometry import Disc
+    from lqgobs_drake.robots.planar import PlanarRobot
+
+    robot = PlanarRobot(radius=0.1)
+    obstacle = LQGObstacle(robot, [Disc((3.0, 0.0), 0.5)], p=p, bound="halfspace")
+    x_hat = np.zeros(4)
+    assert obstacle.contains(x_hat, np.array([[3.0, 0.0]]))[0]
+    assert not obstacle.contains(x_hat, np.array([[-3.0, 0.0]]))[0]
+    assert obstacle.risk(x_hat, np.array([[3.0, 0.0]]))[-1, 0] == 1.0
