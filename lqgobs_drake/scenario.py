@@ -10,11 +10,19 @@ A scenario gives either its guiding ``path`` or only its ``goal``; then the path
 load time by ``planning.plan_guiding_path`` (IRIS + GCS) among the obstacles, keeping
 ``PLANNING_SLACK`` times the robot's steady-state 1 − p radius (``planning_margin``) beyond
 its radius, and the ``PlannedPath`` is kept on the scenario (``Scenario.planned``).
+
+A moving world (docs/method.md, "Moving obstacles and several robots"): an ``obstacles`` entry
+with ``velocity`` or ``waypoints`` (and optionally ``tracked``) is a ``MovingObstacleSpec`` in
+``Scenario.moving``, not in ``Scenario.obstacles`` (which stays the static world); a
+``robots:`` list gives several robots (``Scenario.robots``, ``RobotEntry``; a single-robot
+file is a one-element list named ``"robot"``), each with an optional ``input_limit``.
+``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared world.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -23,9 +31,11 @@ import numpy as np
 import yaml
 from pydrake.math import RollPitchYaw, RotationMatrix
 
-from .core.geometry import Box, Disc, Sphere
+from .core.geometry import Ball, Box, Disc, Sphere
+from .core.moving import MovingObstacle
 from .core.obstacle import BOUNDS, validate_probability
 from .core.selection import GuidingPath
+from .core.tracking import ConstantVelocityFilter
 from .errors import LQGObsError, ScenarioError
 from .planning import PlannedPath, plan_guiding_path, steady_state_margin
 from .robots import ROBOTS, RobotSpec
@@ -41,17 +51,31 @@ CONTACT_TOLERANCE = 1e-9
 #: robot at the corners of a narrow gate; 1.25 makes the built-in planned scenarios (slalom,
 #: forest) reach their goals (docs/method.md §5).
 PLANNING_SLACK = 1.25
+#: The name of the robot of a single-robot file (``robot:``) in ``Scenario.robots``.
+SINGLE_ROBOT_NAME = "robot"
+#: A robot's name (a Drake name prefix): letters, digits, ``_`` and ``-``.
+ROBOT_NAME_PATTERN = re.compile(r"[A-Za-z0-9_-]+")
+#: Hz, default rate of a tracked obstacle's position measurements.
+DEFAULT_TRACKING_RATE = 10.0
+#: m²/s³, default density q of the white acceleration of a tracked obstacle's
+#: constant-velocity model (``core.tracking``): the position's std from it alone grows as
+#: ``sqrt(q t³ / 3)``, 0.13 m after 1 s; a walker's velocity changes more slowly than that.
+DEFAULT_ACCELERATION_NOISE = 0.05
+#: m: a waypoint obstacle's ``center``, when given, must be its waypoints' position at t = 0
+#: within this.
+CENTER_TOLERANCE = 1e-9
 
 _TOP_KEYS = {
     "name": "a short name",
     "description": "one line",
-    "robot": "mapping: type (" + "|".join(ROBOTS) + "), radius (m), type options",
+    "robot": "mapping: type (" + "|".join(ROBOTS) + "), radius (m), input_limit, type options",
+    "robots": "list of {name, type, radius, start, path or goal, ...}: several robots",
     "start": "start position",
     "start_velocity": "start velocity (planar robot; default at rest)",
     "path": "guiding path: list of points; the last is the goal",
     "goal": "goal position: the guiding path is planned to it (instead of 'path')",
     "planning": "mapping: margin (m, default the slack times the 1 - p radius), seed",
-    "obstacles": "list of {type: box|disc|sphere, ...}",
+    "obstacles": "list of {type: box|disc|sphere, ...}; with velocity or waypoints: moving",
     "p": "collision probability bound in (0, 1]",
     "bound": "ellipsoid | halfspace",
     "noise_scale": "multiplies the noise standard deviations",
@@ -59,12 +83,151 @@ _TOP_KEYS = {
     "goal_tolerance": "m, distance to the goal that counts as reached",
     "candidate_spacing": "m, spacing of the candidate targets along the path",
 }
+#: The top-level fields of one robot, given by a ``robots:`` entry in a multi-robot file.
+_PER_ROBOT_KEYS = ("robot", "start", "start_velocity", "path", "goal", "planning")
+#: The keys of a ``robots:`` entry besides its type's own options.
+_ENTRY_KEYS = (
+    "name",
+    "type",
+    "radius",
+    "start",
+    "start_velocity",
+    "path",
+    "goal",
+    "planning",
+    "input_limit",
+)
+#: The keys that make an ``obstacles`` entry a moving one.
+_MOTION_KEYS = ("velocity", "waypoints", "tracked")
+_TRACKED_KEYS = ("position_std", "velocity_std", "rate", "acceleration_noise")
+
+
+@dataclass(frozen=True)
+class TrackedOptions:
+    """How the robot observes a moving obstacle (``tracked:``): position measurements of
+    std ``position_std`` σ (m, per axis) at ``rate`` Hz, filtered by a constant-velocity
+    Kalman filter (``core.tracking.ConstantVelocityFilter``) whose white acceleration has
+    density ``acceleration_noise`` q (m²/s³); its first belief is one measurement, with
+    velocity 0 of std ``velocity_std`` σ_v (m/s, per axis)."""
+
+    position_std: float
+    velocity_std: float
+    rate: float = DEFAULT_TRACKING_RATE
+    acceleration_noise: float = DEFAULT_ACCELERATION_NOISE
+
+    @property
+    def period(self) -> float:
+        """s between two measurements, ``1 / rate``."""
+        return 1.0 / self.rate
+
+    def first_belief(self, z, *, time: float = 0.0) -> ConstantVelocityFilter:
+        """The filter after its first measurement ``z`` (d,) m at ``time`` s."""
+        return ConstantVelocityFilter.from_measurement(
+            z,
+            sigma=self.position_std,
+            q=self.acceleration_noise,
+            speed_std=self.velocity_std,
+            time=time,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class MovingObstacleSpec:
+    """A moving obstacle of a scenario file, its entry ``obstacles[index]``.
+
+    ``shape``: the primitive (``Disc``, ``Sphere`` or ``Box``) at its pose at t = 0 s. Its
+    true motion is exactly one of ``velocity`` (d,) m/s, constant, or ``waypoints`` (w, 1 + d):
+    rows (time s, position m), times strictly increasing from ≥ 0, linear between, held before
+    the first and after the last (``core.moving.MovingObstacle``); a box translates only.
+    ``tracked``: None when the robot knows the motion, else how the robot observes the
+    obstacle (``TrackedOptions``).
+    """
+
+    index: int
+    shape: Ball | Box
+    velocity: np.ndarray | None = None
+    waypoints: np.ndarray | None = None
+    tracked: TrackedOptions | None = None
+
+    @property
+    def name(self) -> str:
+        """``obstacles[index]``: the entry of the file."""
+        return f"obstacles[{self.index}]"
+
+    @property
+    def dim(self) -> int:
+        """d, the dimension of the space."""
+        return self.shape.dim
+
+    @property
+    def known(self) -> bool:
+        """Whether the robot knows the motion (no ``tracked`` block)."""
+        return self.tracked is None
+
+    def to_moving_obstacle(self) -> MovingObstacle:
+        """The true motion as a known ``core.moving.MovingObstacle`` (epoch 0 s). A tracked
+        obstacle moves so too; the robot's belief of it is ``tracked.first_belief`` updated by
+        its measurements (``ConstantVelocityFilter.as_obstacle``)."""
+        return MovingObstacle(
+            self.shape, velocity=self.velocity, waypoints=self.waypoints, name=self.name
+        )
+
+    def position(self, t) -> np.ndarray:
+        """The reference point at time ``t`` s: (d,) m for a number, (k, d) for times (k,)."""
+        out = self.to_moving_obstacle().position(t)
+        return out[0] if np.ndim(t) == 0 else out
+
+    def shape_at(self, t: float) -> Ball | Box:
+        """The primitive at its pose at time ``t`` s."""
+        return self.to_moving_obstacle().shape_at(t)
+
+
+@dataclass(frozen=True, eq=False)
+class RobotEntry:
+    """One robot of a scenario.
+
+    ``name``: a Drake name prefix (``ROBOT_NAME_PATTERN``; ``SINGLE_ROBOT_NAME`` for a
+    ``robot:`` file); ``spec``: type, radius (m) and the type's options; ``start`` (d,) m;
+    the guiding ``path`` (w, d) m, its last point the goal; ``start_velocity`` (d,) m/s; the
+    ``planning`` request of a ``goal:`` robot and its ``planned`` path (None for a given path,
+    and for a goal robot of a multi-robot world without static obstacles, whose path is the
+    straight line start → goal); ``input_limit``: the largest ∞-norm of the input in the
+    robot's own units (m/s² for planar and point3d; rad/s and N for the quadrotor's
+    (ω*, φ*)), None for no limit.
+    """
+
+    name: str
+    spec: RobotSpec
+    start: np.ndarray
+    path: np.ndarray
+    start_velocity: np.ndarray | None = None
+    planning: PlanningRequest | None = None
+    planned: PlannedPath | None = field(default=None, repr=False)
+    input_limit: float | None = None
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The guiding path's last point (d,)."""
+        return self.path[-1]
+
+    @property
+    def dim(self) -> int:
+        """Configuration dimension d (2 or 3)."""
+        return ROBOTS[self.spec.type].dim
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario. Positions in m, times in s; ``obstacles`` are workspace
-    primitives (not yet grown by the robot's radius)."""
+    """A validated scenario. Positions in m, times in s; ``obstacles`` are the static
+    workspace primitives (not yet grown by the robot's radius), ``moving`` the moving ones.
+
+    ``robots``: every robot (``RobotEntry``), in file order. A single-robot file (``robot:``)
+    has one, named ``SINGLE_ROBOT_NAME``, and its top-level fields are the authority: ``robot``,
+    ``start``, ``start_velocity``, ``path``, ``planning``, ``planned`` (the entry is rebuilt
+    from them, so ``dataclasses.replace`` and ``with_overrides`` of them keep it in step). In a
+    multi-robot scenario those fields are the *first* robot's, for code that reads one robot;
+    a per-robot view of any robot is ``robot_scenario(name)``.
+    """
 
     name: str
     robot: RobotSpec
@@ -84,6 +247,60 @@ class Scenario:
     planning: PlanningRequest | None = field(default=None, compare=False)
     #: The planned path (its ``points`` are ``path``), or None for a given ``path``.
     planned: PlannedPath | None = field(default=None, compare=False, repr=False)
+    #: The moving obstacles (not in ``obstacles``), in file order.
+    moving: tuple[MovingObstacleSpec, ...] = ()
+    #: Every robot; () is filled in with the single robot of the top-level fields.
+    robots: tuple[RobotEntry, ...] = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "moving", tuple(self.moving))
+        robots = tuple(self.robots)
+        if len(robots) <= 1:
+            first = robots[0] if robots else None
+            entry = RobotEntry(
+                name=SINGLE_ROBOT_NAME if first is None else first.name,
+                spec=self.robot,
+                start=self.start,
+                path=self.path,
+                start_velocity=self.start_velocity,
+                planning=self.planning,
+                planned=self.planned,
+                input_limit=None if first is None else first.input_limit,
+            )
+            object.__setattr__(self, "robots", (entry,))
+            return
+        first = robots[0]
+        mirrored = ("robot", "start", "path", "start_velocity", "planning", "planned")
+        own = ("spec", "start", "path", "start_velocity", "planning", "planned")
+        if any(
+            getattr(self, a) is not getattr(first, b) for a, b in zip(mirrored, own, strict=True)
+        ):
+            raise ScenarioError(
+                f"{self.source}: a multi-robot scenario's fields {list(mirrored)} are its first "
+                "robot's; change a robot through 'robots'"
+            )
+        object.__setattr__(self, "robots", robots)
+
+    @property
+    def robot_names(self) -> tuple[str, ...]:
+        """The robots' names, in file order."""
+        return tuple(r.name for r in self.robots)
+
+    @property
+    def input_limit(self) -> float | None:
+        """The (first) robot's input limit (``RobotEntry.input_limit``), or None."""
+        return self.robots[0].input_limit
+
+    def robot_scenario(self, name: str) -> Scenario:
+        """The single-robot view of robot ``name``: its spec, start, path, start velocity,
+        planning and input limit, with this scenario's static and moving obstacles and run
+        settings (p, bound, noise scale, duration, ...). The other robots are not in it."""
+        for entry in self.robots:
+            if entry.name == name:
+                return _with_robots(self, (entry,))
+        raise ScenarioError(
+            f"{self.source}: no robot named {name!r} (robots: {list(self.robot_names)})"
+        )
 
     @property
     def robot_type(self) -> str:
@@ -118,6 +335,12 @@ class Scenario:
         unknown = set(changes) - settable
         if unknown:
             raise ScenarioError(f"a Scenario has no field(s) {_names(unknown)}")
+        per_robot = set(changes) & {"robot", "start", "start_velocity", "path", "robots"}
+        if len(self.robots) > 1 and per_robot:
+            raise ScenarioError(
+                f"{self.source}: {_names(per_robot)} of a multi-robot scenario cannot be "
+                "overridden; override them on robot_scenario(name)"
+            )
         if "p" in changes:
             changes["p"] = validate_probability(_number(changes["p"], "p", self.source))
         for key in ("noise_scale", "duration"):
@@ -129,27 +352,30 @@ class Scenario:
             raise ScenarioError(f"bound must be one of {BOUNDS}, got {changes['bound']!r}")
         new = dataclasses.replace(self, **changes)
         replan = any(k in changes and changes[k] != getattr(self, k) for k in ("p", "noise_scale"))
-        if self.planning is not None and self.planning.margin is None and replan:
-            new = _with_planned_path(new)  # the margin follows p and the noise scale
+        if replan:
+            new = _replanned(new)  # a default margin follows p and the noise scale
         return new
 
     def planning_warnings(self) -> list[str]:
         """One line per problem of the planned path (none for a given ``path``): the
         steady-state margin that no path keeps, the margin kept and where it is tight."""
-        plan = self.planned
-        if plan is None or plan.full_margin:
-            return []
-        where = "" if plan.tight_point is None else f" at {_fmt(plan.tight_point)}"
-        what = (
-            "the start's or goal's own clearance"
-            if plan.tight_obstacle is None
-            else f"obstacles[{plan.tight_obstacle}]"
-        )
-        return [
-            f"{self.source}: field 'goal': no guiding path keeps the margin "
-            f"{plan.requested_margin:.3g} m; planned with the largest that exists, "
-            f"{plan.margin:.3g} m, tight{where} by {what}"
-        ]
+        lines = []
+        for i, entry in enumerate(self.robots):
+            plan = entry.planned
+            if plan is None or plan.full_margin:
+                continue
+            where = "" if plan.tight_point is None else f" at {_fmt(plan.tight_point)}"
+            what = (
+                "the start's or goal's own clearance"
+                if plan.tight_obstacle is None
+                else f"obstacles[{_file_index(plan.tight_obstacle, self.moving)}]"
+            )
+            lines.append(
+                f"{self.source}: field '{_robot_key(self, i, 'goal')}': no guiding path keeps "
+                f"the margin {plan.requested_margin:.3g} m; planned with the largest that "
+                f"exists, {plan.margin:.3g} m, tight{where} by {what}"
+            )
+        return lines
 
 
 @dataclass(frozen=True)
@@ -177,8 +403,63 @@ def _fmt(point) -> str:
     return "[" + ", ".join(f"{v:.3g}" for v in np.asarray(point, dtype=float)) + "]"
 
 
-def _with_planned_path(scenario: Scenario) -> Scenario:
-    """``scenario`` with its guiding path planned as its ``planning`` request says."""
+def _file_index(static_index: int, moving) -> int:
+    """The index in the file's ``obstacles`` list of ``Scenario.obstacles[static_index]``
+    (the moving entries ``moving`` are not in ``Scenario.obstacles``)."""
+    index = static_index
+    for k in sorted(m.index for m in moving):
+        if k <= index:
+            index += 1
+    return index
+
+
+def _robot_key(scenario: Scenario, i: int, key: str) -> str:
+    """The file's name of robot i's field ``key``: ``key`` itself for a single robot."""
+    return key if len(scenario.robots) == 1 else f"robots[{i}].{key}"
+
+
+def _with_robots(scenario: Scenario, robots) -> Scenario:
+    """``scenario`` with ``robots`` (``RobotEntry``), its top-level fields the first one's."""
+    first = robots[0]
+    return dataclasses.replace(
+        scenario,
+        robots=tuple(robots),
+        robot=first.spec,
+        start=first.start,
+        path=first.path,
+        start_velocity=first.start_velocity,
+        planning=first.planning,
+        planned=first.planned,
+    )
+
+
+def _planned_robots(scenario: Scenario, *, replan: bool = False) -> Scenario:
+    """``scenario`` with every ``goal:`` robot's guiding path planned (``_with_planned_path``
+    on its single-robot view). A single robot is always planned; in a multi-robot world
+    without static obstacles a goal robot keeps the straight line start → goal. ``replan``:
+    only the robots already planned with the default margin (it follows p and the noise)."""
+    robots = list(scenario.robots)
+    for i, entry in enumerate(robots):
+        req = entry.planning
+        if req is None or (replan and (entry.planned is None or req.margin is not None)):
+            continue
+        if len(robots) > 1 and not scenario.obstacles:
+            continue
+        view = _with_planned_path(
+            scenario.robot_scenario(entry.name), key=_robot_key(scenario, i, "goal")
+        )
+        robots[i] = dataclasses.replace(entry, path=view.path, planned=view.planned)
+    return _with_robots(scenario, robots)
+
+
+def _replanned(scenario: Scenario) -> Scenario:
+    """``scenario`` with the paths planned at the default margin planned again."""
+    return _planned_robots(scenario, replan=True)
+
+
+def _with_planned_path(scenario: Scenario, *, key: str = "goal") -> Scenario:
+    """Single-robot ``scenario`` with its guiding path planned as its ``planning`` request
+    says; errors name the field ``key``."""
     req, source = scenario.planning, scenario.source
     explicit = req.margin is not None
     margin = req.margin if explicit else planning_margin(scenario)[1]
@@ -193,40 +474,48 @@ def _with_planned_path(scenario: Scenario) -> Scenario:
         )
     except ScenarioError as exc:
         raise ScenarioError(
-            f"{source}: field 'goal' {_fmt(req.goal)} is unreachable: {exc}"
+            f"{source}: field '{key}' {_fmt(req.goal)} is unreachable: {exc}"
         ) from exc
     if explicit and not plan.full_margin:
-        tight = "" if plan.tight_obstacle is None else f" by obstacles[{plan.tight_obstacle}]"
+        tight = (
+            ""
+            if plan.tight_obstacle is None
+            else f" by obstacles[{_file_index(plan.tight_obstacle, scenario.moving)}]"
+        )
+        margin_key = key[: -len("goal")] + "planning.margin"
         raise ScenarioError(
-            f"{source}: field 'planning.margin' {margin:g} m: no guiding path keeps it (the "
+            f"{source}: field '{margin_key}' {margin:g} m: no guiding path keeps it (the "
             f"largest is {plan.margin:.3g} m, tight{tight}); give a smaller margin"
         )
     try:
         GuidingPath(plan.points, scenario.candidate_spacing)
     except LQGObsError as exc:
-        raise ScenarioError(f"{source}: field 'goal': the planned path: {exc}") from exc
+        raise ScenarioError(f"{source}: field '{key}': the planned path: {exc}") from exc
     return dataclasses.replace(scenario, path=np.asarray(plan.points, dtype=float), planned=plan)
 
 
-def _planning_request(data, goal: np.ndarray, source: str) -> PlanningRequest:
+def _planning_request(
+    data, goal: np.ndarray, source: str, *, key: str = "planning"
+) -> PlanningRequest:
+    """The request of ``data``'s ``planning`` mapping (absent: defaults), named ``key``."""
     raw = data.get("planning", {})
     if raw is None:
         raw = {}
     if not isinstance(raw, dict):
         raise ScenarioError(
-            f"{source}: field 'planning' must be a mapping such as {{margin: 0.5, seed: 0}}, "
+            f"{source}: field '{key}' must be a mapping such as {{margin: 0.5, seed: 0}}, "
             f"got {raw!r}"
         )
     unknown = set(raw) - {"margin", "seed"}
     if unknown:
-        raise ScenarioError(f"{source}: field 'planning' has unknown keys {_names(unknown)}")
+        raise ScenarioError(f"{source}: field '{key}' has unknown keys {_names(unknown)}")
     margin = raw.get("margin")
     if margin is not None:
-        margin = _number(margin, "planning.margin", source, minimum=0.0, maximum=MAX_LENGTH)
+        margin = _number(margin, f"{key}.margin", source, minimum=0.0, maximum=MAX_LENGTH)
     seed = raw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
         raise ScenarioError(
-            f"{source}: field 'planning.seed' must be an integer in [0, 2**32), got {seed!r}"
+            f"{source}: field '{key}.seed' must be an integer in [0, 2**32), got {seed!r}"
         )
     return PlanningRequest(goal=goal, margin=margin, seed=int(seed))
 
@@ -286,31 +575,46 @@ def _point(value, key: str, source: str, dim: int) -> np.ndarray:
     return np.array([_number(v, key, source, maximum=MAX_LENGTH) for v in value])
 
 
+#: Each primitive type's keys (a moving entry adds ``_MOTION_KEYS``).
+_PRIMITIVE_KEYS = {
+    "box": ("type", "center", "size", "yaw", "rpy"),
+    "disc": ("type", "center", "radius"),
+    "sphere": ("type", "center", "radius"),
+}
+
+
 def _obstacle(entry, index: int, source: str, dim: int):
+    """``obstacles[index]``: a static primitive, or a ``MovingObstacleSpec`` when the entry
+    has ``velocity`` or ``waypoints``."""
     key = f"obstacles[{index}]"
     if not isinstance(entry, dict) or "type" not in entry:
         raise ScenarioError(f"{source}: field '{key}' must be a mapping with a 'type'")
     kind = entry["type"]
     if not isinstance(kind, str):
         kind = repr(kind)
-    allowed = {
-        "box": {"type", "center", "size", "yaw", "rpy"},
-        "disc": {"type", "center", "radius"},
-        "sphere": {"type", "center", "radius"},
-    }
-    if kind not in allowed:
+    if kind not in _PRIMITIVE_KEYS:
         raise ScenarioError(
             f"{source}: field '{key}.type' must be box, disc or sphere, got {kind!r}"
         )
     if (kind == "disc" and dim != 2) or (kind == "sphere" and dim != 3):
         raise ScenarioError(f"{source}: field '{key}.type' {kind!r} does not fit a {dim}-D robot")
-    unknown = set(entry) - allowed[kind]
+    moving = any(k in entry for k in _MOTION_KEYS)
+    unknown = set(entry) - set(_PRIMITIVE_KEYS[kind]) - set(_MOTION_KEYS if moving else ())
     if unknown:
         raise ScenarioError(f"{source}: field '{key}' has unknown keys {_names(unknown)}")
+    if not moving:
+        return _primitive(entry, key, source, dim)
+    return _moving_obstacle(entry, index, source, dim)
+
+
+def _primitive(entry, key: str, source: str, dim: int, center=None):
+    """The primitive of ``entry`` (field ``key``), at ``center`` (d,) if given."""
+    kind = entry["type"]
     for req in ("center", "size") if kind == "box" else ("center", "radius"):
-        if req not in entry:
+        if req not in entry and not (req == "center" and center is not None):
             raise ScenarioError(f"{source}: field '{key}.{req}' is missing")
-    center = _point(entry["center"], f"{key}.center", source, dim)
+    if center is None:
+        center = _point(entry["center"], f"{key}.center", source, dim)
     try:
         if kind == "box":
             size = _point(entry["size"], f"{key}.size", source, dim)
@@ -338,6 +642,91 @@ def _obstacle(entry, index: int, source: str, dim: int):
         raise ScenarioError(f"{source}: field '{key}': {exc}") from exc
 
 
+def _moving_obstacle(entry, index: int, source: str, dim: int) -> MovingObstacleSpec:
+    """A moving ``obstacles[index]``: ``velocity`` (d,) or ``waypoints`` (rows t, position);
+    without ``center`` a waypoint obstacle starts at its waypoints' position at t = 0."""
+    key = f"obstacles[{index}]"
+    if ("velocity" in entry) == ("waypoints" in entry):
+        raise ScenarioError(
+            f"{source}: field '{key}' moves: give exactly one of 'velocity' (m/s) and "
+            "'waypoints' ([t, position...] rows)"
+        )
+    velocity = waypoints = center = None
+    if "velocity" in entry:
+        velocity = _point(entry["velocity"], f"{key}.velocity", source, dim)
+    else:
+        waypoints = _waypoints(entry["waypoints"], f"{key}.waypoints", source, dim)
+        center = MovingObstacle._interpolate(waypoints, np.zeros(1))[0]
+        if "center" in entry:
+            given = _point(entry["center"], f"{key}.center", source, dim)
+            if not np.allclose(given, center, rtol=0.0, atol=CENTER_TOLERANCE):
+                raise ScenarioError(
+                    f"{source}: field '{key}.center' {given.tolist()} is not the waypoints' "
+                    f"position at t = 0 s, {center.tolist()}; omit 'center' or make them agree"
+                )
+    shape = _primitive(entry, key, source, dim, center=center)
+    tracked = None
+    if entry.get("tracked") is not None:
+        tracked = _tracked(entry["tracked"], f"{key}.tracked", source)
+    spec = MovingObstacleSpec(index, shape, velocity=velocity, waypoints=waypoints, tracked=tracked)
+    try:
+        spec.to_moving_obstacle()
+    except LQGObsError as exc:
+        raise ScenarioError(f"{source}: field '{key}': {exc}") from exc
+    return spec
+
+
+def _waypoints(value, key: str, source: str, dim: int) -> np.ndarray:
+    """Rows (w, 1 + d) (time s, position m): times ≥ 0 and strictly increasing."""
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(
+            f"{source}: field '{key}' must be a non-empty list of [t, position...] rows"
+        )
+    rows = np.array([_point(row, f"{key}[{i}]", source, 1 + dim) for i, row in enumerate(value)])
+    if rows[0, 0] < 0:
+        raise ScenarioError(
+            f"{source}: field '{key}[0]' has time {rows[0, 0]:g} s; times start at >= 0"
+        )
+    for i in range(1, len(rows)):
+        if rows[i, 0] <= rows[i - 1, 0]:
+            raise ScenarioError(
+                f"{source}: field '{key}[{i}]' has time {rows[i, 0]:g} s, not after "
+                f"{rows[i - 1, 0]:g} s: times must be strictly increasing"
+            )
+    return rows
+
+
+def _tracked(raw, key: str, source: str) -> TrackedOptions:
+    """The ``tracked`` mapping: position_std (m, > 0), velocity_std (m/s, >= 0), rate (Hz,
+    > 0), acceleration_noise (m²/s³, >= 0)."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(
+            f"{source}: field '{key}' must be a mapping such as "
+            f"{{position_std: 0.05, velocity_std: 0.5}}, got {raw!r}"
+        )
+    unknown = set(raw) - set(_TRACKED_KEYS)
+    if unknown:
+        raise ScenarioError(f"{source}: field '{key}' has unknown keys {_names(unknown)}")
+    for req in ("position_std", "velocity_std"):
+        if req not in raw:
+            raise ScenarioError(f"{source}: field '{key}.{req}' is missing")
+    return TrackedOptions(
+        position_std=_number(
+            raw["position_std"], f"{key}.position_std", source, minimum=0.0, strict=True
+        ),
+        velocity_std=_number(raw["velocity_std"], f"{key}.velocity_std", source, minimum=0.0),
+        rate=_number(
+            raw.get("rate", DEFAULT_TRACKING_RATE), f"{key}.rate", source, minimum=0.0, strict=True
+        ),
+        acceleration_noise=_number(
+            raw.get("acceleration_noise", DEFAULT_ACCELERATION_NOISE),
+            f"{key}.acceleration_noise",
+            source,
+            minimum=0.0,
+        ),
+    )
+
+
 def clearance_of(point: np.ndarray, obstacles, radius: float) -> tuple[float, int]:
     """Exact clearance (m) of a robot of ``radius`` at ``point`` (d,) from workspace
     ``obstacles``, and the index of the nearest one; ``(inf, -1)`` without obstacles."""
@@ -349,15 +738,277 @@ def clearance_of(point: np.ndarray, obstacles, radius: float) -> tuple[float, in
     return best, index
 
 
-def _check_free(point, label: str, obstacles, radius: float, source: str) -> None:
-    """Refuse a start or goal where the robot would overlap or touch an obstacle."""
+def _check_free(
+    point,
+    label: str,
+    obstacles,
+    radius: float,
+    source: str,
+    *,
+    who: str = "the robot",
+    moving=(),
+) -> None:
+    """Refuse a start or goal where robot ``who`` would overlap or touch a static obstacle
+    (``moving``: the scenario's moving obstacles, to name the static one by its file index)."""
     dist, index = clearance_of(point, obstacles, radius)
     if dist <= CONTACT_TOLERANCE:
         state = "inside" if dist < -CONTACT_TOLERANCE else "touching"
         raise ScenarioError(
-            f"{source}: {label} {np.asarray(point).tolist()} puts the robot (radius {radius:g} m) "
-            f"{state} obstacles[{index}] (clearance {dist:.3g} m); move it into free space"
+            f"{source}: {label} {np.asarray(point).tolist()} puts {who} (radius {radius:g} m) "
+            f"{state} obstacles[{_file_index(index, moving)}] (clearance {dist:.3g} m); "
+            "move it into free space"
         )
+
+
+def _check_top_level(data, source: str) -> None:
+    """The top-level keys: known, one robot form (``robot`` or ``robots``), required ones."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: a scenario must be a mapping, got {type(data).__name__}")
+    unknown = set(data) - set(_TOP_KEYS)
+    if unknown:
+        raise ScenarioError(f"{source}: unknown field(s) {_names(unknown)}")
+    if "robots" in data:
+        both = [k for k in _PER_ROBOT_KEYS if k in data]
+        if both:
+            raise ScenarioError(
+                f"{source}: fields 'robots' and {_names(both)} are both given; give one robot "
+                "('robot', 'start', 'path' or 'goal') or several ('robots'), not both"
+            )
+        required = ("name", "robots", "obstacles")
+    else:
+        required = ("name", "robot", "start", "goal" if "goal" in data else "path", "obstacles")
+    for req in required:
+        if req not in data:
+            raise ScenarioError(f"{source}: field '{req}' is missing ({_TOP_KEYS[req]})")
+
+
+def _robot_spec(robot, rkey: str, source: str, dim: int | None) -> tuple[RobotSpec, float | None]:
+    """``(spec, input_limit)`` of a robot mapping named ``rkey`` (type, radius, input_limit
+    and the type's options); ``dim``: the dimension the robot must have (None: any)."""
+    robot_type = robot.get("type")
+    if not isinstance(robot_type, str) or robot_type not in ROBOTS:
+        raise ScenarioError(
+            f"{source}: field '{rkey}.type' must be one of {tuple(ROBOTS)}, got {robot_type!r}"
+        )
+    if dim is not None and ROBOTS[robot_type].dim != dim:
+        raise ScenarioError(
+            f"{source}: field '{rkey}.type' {robot_type!r} is {ROBOTS[robot_type].dim}-D but "
+            f"robots[0] is {dim}-D: all robots move in one space"
+        )
+    radius = _number(
+        robot.get("radius", 0.0), f"{rkey}.radius", source, minimum=0.0, maximum=MAX_LENGTH
+    )
+    limit = robot.get("input_limit")
+    if limit is not None:
+        limit = _number(limit, f"{rkey}.input_limit", source, minimum=0.0, strict=True)
+    options = {k: v for k, v in robot.items() if k not in ("type", "radius", "input_limit")}
+    return RobotSpec(robot_type, radius, options), limit
+
+
+def _robot_model(spec: RobotSpec, rkey: str, source: str):
+    """The type's own validation of ``spec`` (its errors name the field ``rkey``)."""
+    try:
+        return ROBOTS[spec.type].from_spec(spec, noise_scale=1.0, source=source)
+    except ScenarioError as exc:
+        text, prefix = str(exc), f"{source}: field 'robot"
+        if rkey == "robot" or not text.startswith(prefix):
+            raise
+        raise ScenarioError(f"{source}: field '{rkey}" + text[len(prefix) :]) from exc
+
+
+def _check_input_limit(limit: float | None, model, rkey: str, source: str) -> None:
+    """Refuse an input limit (∞-norm, the input's units) at or below the ∞-norm of the
+    robot's steady input ū (the quadrotor's hover input (0, 0, 0, m g), rad/s and N)."""
+    if limit is None:
+        return
+    u_bar = np.asarray(model.controller_gains()[3], dtype=float)
+    hover = float(np.max(np.abs(u_bar))) if u_bar.size else 0.0
+    if hover > 0 and limit <= hover:
+        raise ScenarioError(
+            f"{source}: field '{rkey}.input_limit' {limit:g} is too small to hover: the "
+            f"{model.type_name}'s hover input is {_fmt(u_bar)} (∞-norm {hover:.4g} in the "
+            f"input's units); give more than {hover:.4g}"
+        )
+
+
+def _guiding_path(fields, key, source: str, dim: int, start: np.ndarray):
+    """``(path (w, d), planning request or None)`` of a robot's ``path`` or ``goal`` field
+    (a goal's path is the line start → goal until it is planned)."""
+    if "path" in fields and "goal" in fields:
+        raise ScenarioError(
+            f"{source}: fields '{key('path')}' and '{key('goal')}' are both given; give "
+            f"'{key('path')}' (a guiding path) or '{key('goal')}' (the path is planned), not both"
+        )
+    if "planning" in fields and "goal" not in fields:
+        raise ScenarioError(
+            f"{source}: field '{key('planning')}' needs a '{key('goal')}' (it plans the path)"
+        )
+    if "goal" in fields:
+        goal = _point(fields["goal"], key("goal"), source, dim)
+        request = _planning_request(fields, goal, source, key=key("planning"))
+        return np.array([start, goal]), request
+    if "path" not in fields:
+        raise ScenarioError(f"{source}: field '{key('path')}' is missing ({_TOP_KEYS['path']})")
+    raw = fields["path"]
+    if not isinstance(raw, list) or len(raw) == 0:
+        raise ScenarioError(f"{source}: field '{key('path')}' must be a non-empty list of points")
+    points = [_point(pt, f"{key('path')}[{i}]", source, dim) for i, pt in enumerate(raw)]
+    return np.array(points), None
+
+
+def _robot_entry(
+    name: str, robot, fields, rkey: str, key, source: str, *, spacing: float, dim=None
+) -> RobotEntry:
+    """One robot: ``robot`` its mapping (named ``rkey``), ``fields`` the mapping of its start,
+    path or goal, planning and start velocity (named ``key(field)``)."""
+    spec, limit = _robot_spec(robot, rkey, source, dim)
+    dim = ROBOTS[spec.type].dim
+    if "start" not in fields:
+        raise ScenarioError(f"{source}: field '{key('start')}' is missing ({_TOP_KEYS['start']})")
+    start = _point(fields["start"], key("start"), source, dim)
+    path, request = _guiding_path(fields, key, source, dim, start)
+    try:
+        GuidingPath(path, spacing)
+    except LQGObsError as exc:
+        what = key("goal") if request is not None else key("path")
+        raise ScenarioError(f"{source}: field '{what}': {exc}") from exc
+    # The robot type validates its own options (noise matrices, ...) before any work.
+    _check_input_limit(limit, _robot_model(spec, rkey, source), rkey, source)
+    start_velocity = (
+        _point(fields["start_velocity"], key("start_velocity"), source, dim)
+        if "start_velocity" in fields
+        else np.zeros(dim)
+    )
+    return RobotEntry(name, spec, start, path, start_velocity, request, input_limit=limit)
+
+
+def _single_robot(data, source: str, spacing: float) -> RobotEntry:
+    """The robot of a ``robot:`` file, its fields at the top level."""
+    robot = data["robot"]
+    if not isinstance(robot, dict):
+        raise ScenarioError(
+            f"{source}: field 'robot' must be a mapping such as {{type: planar, radius: 0.1}}, "
+            f"got {robot!r}"
+        )
+    return _robot_entry(
+        SINGLE_ROBOT_NAME, robot, data, "robot", lambda k: k, source, spacing=spacing
+    )
+
+
+def _robots(data, source: str, spacing: float) -> tuple[RobotEntry, ...]:
+    """Every robot of the file: the single one of ``robot:``, or each of ``robots:``."""
+    if "robots" not in data:
+        return (_single_robot(data, source, spacing),)
+    raw = data["robots"]
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError(f"{source}: field 'robots' must be a non-empty list of robots")
+    entries: list[RobotEntry] = []
+    for i, item in enumerate(raw):
+        rkey = f"robots[{i}]"
+        if not isinstance(item, dict):
+            raise ScenarioError(
+                f"{source}: field '{rkey}' must be a mapping such as "
+                f"{{name: a, type: planar, radius: 0.2, start: [0, 0], goal: [6, 6]}}"
+            )
+        name = _robot_name(item, rkey, source, [e.name for e in entries])
+        robot_type = item.get("type")
+        model = ROBOTS.get(robot_type) if isinstance(robot_type, str) else None
+        options = getattr(model, "OPTION_KEYS", ())
+        unknown = set(item) - set(_ENTRY_KEYS) - set(options)
+        if unknown:
+            raise ScenarioError(f"{source}: field '{rkey}' has unknown keys {_names(unknown)}")
+        robot = {k: v for k, v in item.items() if k not in _PER_ROBOT_KEYS and k != "name"}
+        entries.append(
+            _robot_entry(
+                name,
+                robot,
+                item,
+                rkey,
+                lambda k, rkey=rkey: f"{rkey}.{k}",
+                source,
+                spacing=spacing,
+                dim=entries[0].dim if entries else None,
+            )
+        )
+    return tuple(entries)
+
+
+def _robot_name(item, rkey: str, source: str, taken) -> str:
+    """A ``robots`` entry's ``name``: non-empty, ``ROBOT_NAME_PATTERN``, not ``taken``."""
+    if "name" not in item:
+        raise ScenarioError(f"{source}: field '{rkey}.name' is missing (a unique name)")
+    name = item["name"]
+    if not isinstance(name, str) or not ROBOT_NAME_PATTERN.fullmatch(name):
+        raise ScenarioError(
+            f"{source}: field '{rkey}.name' must be a non-empty string of letters, digits, "
+            f"'_' and '-', got {name!r}"
+        )
+    if name in taken:
+        raise ScenarioError(
+            f"{source}: field '{rkey}.name' {name!r} is taken by robots[{list(taken).index(name)}]"
+        )
+    return name
+
+
+def _check_world(robots, static, moving, source: str) -> None:
+    """Refuse robots that start or end touching a static obstacle, starting on a moving
+    obstacle (at t = 0), or starting (ending) in contact with each other."""
+    single = len(robots) == 1
+    for i, r in enumerate(robots):
+        key = (lambda k: k) if single else (lambda k, i=i: f"robots[{i}].{k}")
+        who = "the robot" if single else f"robot {r.name!r}"
+        _check_free(r.start, key("start"), static, r.spec.radius, source, who=who, moving=moving)
+        last = key("goal") if r.planning else f"goal (the last point of '{key('path')}')"
+        _check_free(r.goal, last, static, r.spec.radius, source, who=who, moving=moving)
+        for m in moving:
+            dist = float(m.shape.signed_distance(r.start)) - r.spec.radius
+            if dist <= CONTACT_TOLERANCE:
+                raise ScenarioError(
+                    f"{source}: field '{m.name}' (moving) at t = 0 s overlaps {who} at "
+                    f"'{key('start')}' {r.start.tolist()} (radius {r.spec.radius:g} m, "
+                    f"clearance {dist:.3g} m); start one of them elsewhere"
+                )
+    for j, b in enumerate(robots):
+        for i, a in enumerate(robots[:j]):
+            for what in ("start", "goal"):
+                gap = float(np.linalg.norm(getattr(b, what) - getattr(a, what)))
+                reach = a.spec.radius + b.spec.radius
+                if gap <= reach + CONTACT_TOLERANCE:
+                    field_ = what if what == "start" or b.planning else "path"
+                    raise ScenarioError(
+                        f"{source}: field 'robots[{j}].{field_}' "
+                        f"puts robot {b.name!r} in contact with robot {a.name!r} "
+                        f"(robots[{i}]) at its {what}: {gap:.3g} m apart, radii adding to "
+                        f"{reach:.3g} m"
+                    )
+
+
+def _settings(data, source: str) -> dict:
+    """The run settings shared by every robot: p, bound, noise scale, duration, ..."""
+    p_value = _number(data.get("p", 0.01), "p", source)
+    try:
+        p = validate_probability(p_value)
+    except LQGObsError as exc:
+        raise ScenarioError(f"{source}: field 'p': {exc}") from exc
+    bound = data.get("bound", "ellipsoid")
+    if bound not in BOUNDS:
+        raise ScenarioError(f"{source}: field 'bound' must be one of {BOUNDS}, got {bound!r}")
+    name = data["name"]
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"{source}: field 'name' must be a non-empty string")
+    return {
+        "name": name,
+        "description": str(data.get("description", "")),
+        "p": p,
+        "bound": bound,
+        "noise_scale": _number(data.get("noise_scale", 1.0), "noise_scale", source, minimum=0.0),
+        "duration": _number(
+            data.get("duration", 20.0), "duration", source, minimum=0.0, strict=True
+        ),
+        "goal_tolerance": _number(
+            data.get("goal_tolerance", 0.15), "goal_tolerance", source, minimum=0.0, strict=True
+        ),
+    }
 
 
 def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
@@ -373,108 +1024,40 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     A ``goal`` instead of ``path`` plans the path here (``Scenario.planned``): an unreachable
     goal, or an explicit ``planning.margin`` that no path keeps, is a ``ScenarioError``; a
     default margin that no path keeps gives the largest that exists and
-    ``Scenario.planning_warnings``.
+    ``Scenario.planning_warnings``. Paths are planned among the static obstacles only.
+
+    A moving world: a moving obstacle that overlaps a robot's start at t = 0, two robots whose
+    starts (or goals) are in contact (distance ≤ the sum of their radii), and an input limit
+    at or below the robot's hover input are refused.
     """
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{source}: a scenario must be a mapping, got {type(data).__name__}")
-    unknown = set(data) - set(_TOP_KEYS)
-    if unknown:
-        raise ScenarioError(f"{source}: unknown field(s) {_names(unknown)}")
-    if "path" in data and "goal" in data:
-        raise ScenarioError(
-            f"{source}: fields 'path' and 'goal' are both given; give 'path' (a guiding path) "
-            "or 'goal' (the path is planned), not both"
-        )
-    if "planning" in data and "goal" not in data:
-        raise ScenarioError(f"{source}: field 'planning' needs a 'goal' (it plans the path)")
-    for req in ("name", "robot", "start", "path", "obstacles"):
-        if req == "path" and "goal" in data:
-            continue
-        if req not in data:
-            raise ScenarioError(f"{source}: field '{req}' is missing ({_TOP_KEYS[req]})")
-    robot = data["robot"]
-    if not isinstance(robot, dict):
-        raise ScenarioError(
-            f"{source}: field 'robot' must be a mapping such as {{type: planar, radius: 0.1}}, "
-            f"got {robot!r}"
-        )
-    robot_type = robot.get("type")
-    if robot_type not in ROBOTS:
-        raise ScenarioError(
-            f"{source}: field 'robot.type' must be one of {tuple(ROBOTS)}, got {robot_type!r}"
-        )
-    dim = ROBOTS[robot_type].dim
-    radius = _number(
-        robot.get("radius", 0.0), "robot.radius", source, minimum=0.0, maximum=MAX_LENGTH
-    )
-    options = {k: v for k, v in robot.items() if k not in ("type", "radius")}
-    spec = RobotSpec(robot_type, radius, options)
-    start = _point(data["start"], "start", source, dim)
-    planning = None
-    if "goal" in data:
-        goal = _point(data["goal"], "goal", source, dim)
-        planning = _planning_request(data, goal, source)
-        path = np.array([start, goal])  # replaced by the planned path below
-    else:
-        path_raw = data["path"]
-        if not isinstance(path_raw, list) or len(path_raw) == 0:
-            raise ScenarioError(f"{source}: field 'path' must be a non-empty list of points")
-        path = np.array([_point(pt, f"path[{i}]", source, dim) for i, pt in enumerate(path_raw)])
-    if not isinstance(data["obstacles"], list):
-        raise ScenarioError(f"{source}: field 'obstacles' must be a list")
-    obstacles = tuple(_obstacle(o, i, source, dim) for i, o in enumerate(data["obstacles"]))
-    p_value = _number(data.get("p", 0.01), "p", source)
-    try:
-        p = validate_probability(p_value)
-    except LQGObsError as exc:
-        raise ScenarioError(f"{source}: field 'p': {exc}") from exc
-    bound = data.get("bound", "ellipsoid")
-    if bound not in BOUNDS:
-        raise ScenarioError(f"{source}: field 'bound' must be one of {BOUNDS}, got {bound!r}")
-    name = data["name"]
-    if not isinstance(name, str) or not name:
-        raise ScenarioError(f"{source}: field 'name' must be a non-empty string")
+    _check_top_level(data, source)
     spacing = _number(
         data.get("candidate_spacing", 0.05), "candidate_spacing", source, minimum=0.0, strict=True
     )
-    try:
-        GuidingPath(path, spacing)
-    except LQGObsError as exc:
-        raise ScenarioError(f"{source}: field 'path': {exc}") from exc
-    # The robot type validates its own options (noise matrices, ...) before any work.
-    ROBOTS[robot_type].from_spec(spec, noise_scale=1.0, source=source)
-    _check_free(start, "start", obstacles, radius, source)
-    _check_free(
-        path[-1],
-        "goal" if planning else "goal (the last point of 'path')",
-        obstacles,
-        radius,
-        source,
-    )
-    scenario = Scenario(
-        name=name,
-        robot=spec,
-        start=start,
-        path=path,
-        obstacles=obstacles,
-        description=str(data.get("description", "")),
-        start_velocity=(
-            _point(data["start_velocity"], "start_velocity", source, dim)
-            if "start_velocity" in data
-            else np.zeros(dim)
+    robots = _robots(data, source, spacing)
+    if not isinstance(data["obstacles"], list):
+        raise ScenarioError(f"{source}: field 'obstacles' must be a list")
+    parsed = [_obstacle(o, i, source, robots[0].dim) for i, o in enumerate(data["obstacles"])]
+    static = tuple(o for o in parsed if not isinstance(o, MovingObstacleSpec))
+    moving = tuple(o for o in parsed if isinstance(o, MovingObstacleSpec))
+    settings = _settings(data, source)
+    _check_world(robots, static, moving, source)
+    scenario = _with_robots(
+        Scenario(
+            robot=robots[0].spec,
+            start=robots[0].start,
+            path=robots[0].path,
+            obstacles=static,
+            candidate_spacing=spacing,
+            source=source,
+            moving=moving,
+            **settings,
         ),
-        p=p,
-        bound=bound,
-        noise_scale=_number(data.get("noise_scale", 1.0), "noise_scale", source, minimum=0.0),
-        duration=_number(data.get("duration", 20.0), "duration", source, minimum=0.0, strict=True),
-        goal_tolerance=_number(
-            data.get("goal_tolerance", 0.15), "goal_tolerance", source, minimum=0.0, strict=True
-        ),
-        candidate_spacing=spacing,
-        source=source,
-        planning=planning,
+        robots,
     )
-    return scenario if planning is None else _with_planned_path(scenario)
+    if any(r.planning is not None for r in robots):
+        scenario = _planned_robots(scenario)
+    return scenario
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
