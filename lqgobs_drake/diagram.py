@@ -10,6 +10,12 @@ prefixed by ``prefix``, empty for a one-robot scenario): the robot model's own s
 loggers ``state_log``, ``x_hat_log``, ``target_log``, ``status_log``, ``clearance_log``.
 Shared: ``scene_graph`` (the obstacles and every robot's sphere). Exported outputs (prefixed
 likewise): ``state``, ``x_hat``, ``target``, ``status``, ``clearance``.
+
+One controller slot: ``method="cc-mpc"`` or ``"mpc"`` (``peers.factory.METHODS``) replaces the
+selector and the LQG law by one ``controller``, a ``systems.mpc_controller.MpcControllerSystem``
+(inputs ``x_hat``, ``geometry_query``; outputs ``u``, ``target``, ``status``, ``plan`` and, for a
+relinearised robot, ``linearization``), and leaves every other subsystem, port, seed and logger
+as it is, so that two methods' runs of one seed differ by the method only.
 """
 
 from __future__ import annotations
@@ -26,11 +32,14 @@ from .core.obstacle import LQGObstacle
 from .core.policy import SelectionPolicy, World
 from .core.selection import GuidingPath
 from .errors import ScenarioError
+from .peers.factory import MPC_METHODS, MpcOptions, check_method, mpc_settings
+from .peers.mpc import ModelPredictiveController, MpcSettings
 from .robots.base import RobotModel
 from .scenario import Scenario
 from .scene import ObstacleReader, RobotGeometry, register_obstacles, register_robot
 from .systems.controller import LQGController
 from .systems.ground_truth import ClearanceMonitor, RobotPose
+from .systems.mpc_controller import MpcControllerSystem
 from .systems.noise import NOISE_SAMPLE_PERIOD
 from .systems.selector import LQGObstacleSelector
 
@@ -51,7 +60,10 @@ class DiagramSetup:
     ``core.policy.SelectionPolicy``; ``path``: the guiding path; ``world``: the obstacles as
     the selector sees them at t = 0; ``scene_graph``, ``obstacle_ids`` (geometry ids, in the
     scenario's order), ``robot_geometry``; ``initial_state`` (n,); ``prefix``; ``visualizer``
-    (a ``MeshcatVisualizer`` or None).
+    (a ``MeshcatVisualizer`` or None); ``method`` (``peers.factory.METHODS``);
+    ``cycle_system``: the name (without prefix) of the periodic system whose ``"status"`` is
+    exported (``"selector"``, or the MPC's ``"controller"``); ``mpc_settings``: the peer's
+    ``MpcSettings`` (None for LQG-Obstacles).
     """
 
     scenario: Scenario
@@ -65,6 +77,9 @@ class DiagramSetup:
     initial_state: np.ndarray
     prefix: str = ""
     visualizer: MeshcatVisualizer | None = None
+    method: str = "lqg-obstacles"
+    cycle_system: str = "selector"
+    mpc_settings: MpcSettings | None = None
 
     @property
     def obstacle(self) -> LQGObstacle:
@@ -113,6 +128,8 @@ def build_diagram(
     discard_late: bool = False,
     fixed_target=None,
     warm: bool = True,
+    method: str = "lqg-obstacles",
+    mpc: MpcOptions | None = None,
 ) -> tuple[Diagram, DiagramSetup]:
     """Build the closed-loop diagram of ``scenario``; returns ``(diagram, setup)``.
 
@@ -128,7 +145,11 @@ def build_diagram(
     ``discard_late``: discard a cycle's result when its computation overran its period (see
     ``systems.selector``). ``fixed_target`` (d,): replace the selector by a constant target
     (a system named ``selector`` too, without status). ``warm``: build the robot's loop
-    cells along the path and the selector's first LQG-Obstacle before the run.
+    cells along the path and the selector's first LQG-Obstacle (or the MPC's first QP model)
+    before the run. ``method``: ``"lqg-obstacles"`` (default), ``"cc-mpc"`` or ``"mpc"`` (module
+    doc); ``mpc``: the peers' ``peers.factory.MpcOptions`` (horizon, solver, reference speed;
+    the MPC's rate is ``selector_period``, 30 Hz by default). ``wrap_policy``, ``fixed_target``,
+    ``discard_late`` and injected overruns concern the selector and are refused with a peer.
     """
     model = scenario.robot_model() if robot is None else robot
     if model.type_name != scenario.robot_type or model.dim != scenario.dim:
@@ -136,6 +157,10 @@ def build_diagram(
             f"{scenario.source}: the robot model given is {model.type_name!r}, the scenario's "
             f"robot is {scenario.robot_type!r}"
         )
+    _check_method_options(
+        check_method(method), mpc, wrap_policy=wrap_policy, fixed_target=fixed_target,
+        discard_late=discard_late, faults=faults,
+    )  # fmt: skip
     sim_scale = _simulated_scale(scenario, simulated_noise_scale)
     period = _selector_period(model, selector_period)
     builder = DiagramBuilder()
@@ -162,9 +187,112 @@ def build_diagram(
     world = reader.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
+    connect = _connector(builder)
+    settings = None
+    if method in MPC_METHODS:
+        settings = mpc_settings(
+            method, robot_type=model.type_name, p=scenario.p, period=period, options=mpc
+        )
+        slot = _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, warm)
+        connect(systems.estimator.GetOutputPort("x_hat"), slot, "x_hat")
+        if model.linearization_size:
+            connect(slot.GetOutputPort("linearization"), systems.estimator, "linearization")
+        u_port, target_port, status_port = (
+            slot.GetOutputPort(n) for n in ("u", "target", "status")
+        )
+    else:
+        if warm:
+            policy.obstacle(model.cell_at(x0), world)
+            policy.warm(world)
+        u_port, target_port, status_port = _add_lqg(
+            builder, scene_graph, model, policy, reader, scenario, x0, systems,
+            prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
+            discard_late=discard_late, fixed_target=fixed_target,
+        )  # fmt: skip
+    plant, estimator = systems.plant, systems.estimator
+    connect(systems.measurement, estimator, "z")
+    connect(u_port, estimator, "u")
+    connect(u_port, plant, "u")
+    clearance = _add_ground_truth(
+        builder, scene_graph, geometry, obstacle_ids, model, prefix,
+        primitives=None if proximity else world.primitives,
+    )  # fmt: skip
+    connect(
+        plant.GetOutputPort("state"), builder.GetSubsystemByName(f"{prefix}robot_pose"), "state"
+    )
+    connect(plant.GetOutputPort("state"), clearance, "state")
+    outputs = {
+        "state": plant.GetOutputPort("state"),
+        "x_hat": estimator.GetOutputPort("x_hat"),
+        "target": target_port,
+        "clearance": clearance.GetOutputPort("clearance"),
+    }
+    if status_port is not None:
+        outputs["status"] = status_port
+    _add_loggers(builder, outputs, prefix, log_period, period)
+    visualizer = None
+    if meshcat is not None:
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder,
+            scene_graph,
+            meshcat,
+            MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
+        )
+    diagram = builder.Build()
+    diagram.set_name(f"lqgobs_{scenario.name}")
+    setup = DiagramSetup(
+        scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
+        visualizer, method, "controller" if settings is not None else "selector", settings,
+    )  # fmt: skip
+    return diagram, setup
+
+
+def _check_method_options(method, mpc, *, wrap_policy, fixed_target, discard_late, faults):
+    """Refuse options that do not apply to ``method``."""
+    if method not in MPC_METHODS:
+        if mpc is not None:
+            raise ScenarioError(f"MPC options apply to {', '.join(MPC_METHODS)}, not {method!r}")
+        return
+    if mpc is not None and not isinstance(mpc, MpcOptions):
+        raise ScenarioError(f"mpc must be MpcOptions, got {type(mpc).__name__}")
+    selector_only = {
+        "wrap_policy": wrap_policy is not None,
+        "fixed_target": fixed_target is not None,
+        "discard_late": bool(discard_late),
+        "injected overruns": faults is not None and bool(faults.overrun_cycles),
+    }
+    used = [name for name, given in selector_only.items() if given]
+    if used:
+        raise ScenarioError(f"{', '.join(used)} concern the selector, not method {method!r}")
+
+
+def _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, warm):
+    """The MPC peer ``controller`` (``MpcControllerSystem``), its query input wired."""
+    controller = ModelPredictiveController(model, path, settings)
     if warm:
-        policy.obstacle(model.cell_at(x0), world)
-        policy.warm(world)
+        controller.model_at(x0)
+    system = builder.AddNamedSystem(
+        f"{prefix}controller",
+        MpcControllerSystem(
+            controller,
+            reader,
+            num_states=model.num_states,
+            num_inputs=model.num_inputs,
+            period=settings.dt,
+            candidate_arc_lengths=path.arc_length,
+            initial_key=model.cell_key(x0) if model.linearization_size else (),
+        ),
+    )
+    builder.Connect(scene_graph.get_query_output_port(), system.GetInputPort("geometry_query"))
+    return system
+
+
+def _add_lqg(
+    builder, scene_graph, model, policy, reader, scenario, x0, systems, *, prefix, period,
+    faults, wrap_policy, discard_late, fixed_target,
+):  # fmt: skip
+    """The selector and the LQG law (``controller``), wired to the estimator; returns the
+    ports ``(u, target, status)`` (status None for a fixed target)."""
     selector = _add_selector(
         builder, scene_graph, model, policy, reader, scenario, x0,
         prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
@@ -174,11 +302,8 @@ def build_diagram(
     controller = builder.AddNamedSystem(
         f"{prefix}controller", LQGController(L, E, x_bar=x_bar, u_bar=u_bar)
     )
-    plant, estimator = systems.plant, systems.estimator
+    estimator = systems.estimator
     connect = _connector(builder)
-    connect(systems.measurement, estimator, "z")
-    connect(controller.GetOutputPort("u"), estimator, "u")
-    connect(controller.GetOutputPort("u"), plant, "u")
     connect(estimator.GetOutputPort("x_hat"), controller, "x_hat")
     # A fixed target is a ConstantVectorSource (output "y0"); the selector's is "target".
     target_port = selector.get_output_port(0) if fixed_target is not None else None
@@ -195,38 +320,8 @@ def build_diagram(
         key = ConstantVectorSource(np.asarray(model.cell_key(x0), dtype=float))
         key = builder.AddNamedSystem(f"{prefix}linearization", key)
         connect(key.get_output_port(), estimator, "linearization")
-    clearance = _add_ground_truth(
-        builder, scene_graph, geometry, obstacle_ids, model, prefix,
-        primitives=None if proximity else world.primitives,
-    )  # fmt: skip
-    connect(
-        plant.GetOutputPort("state"), builder.GetSubsystemByName(f"{prefix}robot_pose"), "state"
-    )
-    connect(plant.GetOutputPort("state"), clearance, "state")
-    outputs = {
-        "state": plant.GetOutputPort("state"),
-        "x_hat": estimator.GetOutputPort("x_hat"),
-        "target": target_port,
-        "clearance": clearance.GetOutputPort("clearance"),
-    }
-    if selector.HasOutputPort("status"):
-        outputs["status"] = selector.GetOutputPort("status")
-    _add_loggers(builder, outputs, prefix, log_period, period)
-    visualizer = None
-    if meshcat is not None:
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder,
-            scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
-        )
-    diagram = builder.Build()
-    diagram.set_name(f"lqgobs_{scenario.name}")
-    setup = DiagramSetup(
-        scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
-        visualizer,
-    )  # fmt: skip
-    return diagram, setup
+    status = selector.GetOutputPort("status") if selector.HasOutputPort("status") else None
+    return controller.GetOutputPort("u"), target_port, status
 
 
 def _connector(builder: DiagramBuilder):

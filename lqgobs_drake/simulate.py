@@ -17,6 +17,7 @@ from .errors import LQGObsError
 from .faults import fault_counts
 from .files import to_strict_json, write_text_atomically
 from .scenario import Scenario
+from .systems.mpc_controller import MPC_STATUS_FIELDS
 from .systems.selector import STATUS_FIELDS
 from .visualization.meshcat import draw_run
 
@@ -34,8 +35,9 @@ class RunResult:
 
     ``times`` (N,) s and ``states`` (N, n) at every integrator step, ``x_hat`` (N, n),
     ``clearance`` (N,) m from Drake's geometry queries, ``cycle_times`` (K,),
-    ``targets`` (K, d), ``status`` (K, ``len(STATUS_FIELDS)``) per selector cycle;
-    ``positions`` (N, d) the robot's configurations (``RobotModel.configuration``).
+    ``targets`` (K, d), ``status`` (K, ``len(STATUS_FIELDS)`` or more) per control cycle (the
+    selector's, or the MPC peer's: ``systems.mpc_controller``); ``positions`` (N, d) the
+    robot's configurations (``RobotModel.configuration``); ``method``.
     """
 
     scenario: Scenario
@@ -49,6 +51,15 @@ class RunResult:
     status: np.ndarray
     summary: dict
     positions: np.ndarray
+    method: str = "lqg-obstacles"
+
+    @property
+    def cycle_ms(self) -> np.ndarray:
+        """Wall-clock time of each control cycle (K,), ms: the selector's policy call, or the
+        MPC's whole cycle (building and solving its QP)."""
+        if self.status.size == 0:
+            return np.zeros(0)
+        return self.status[:, STATUS_FIELDS.index("compute_ms")].copy()
 
 
 def _log(diagram, context, name):
@@ -73,6 +84,8 @@ def run_scenario(
     robot=None,
     wrap_policy=None,
     stall_seconds: float | None = 3.0,
+    method: str = "lqg-obstacles",
+    mpc=None,
 ) -> RunResult:
     """Simulate ``scenario`` with noise seeded by ``seed``; optionally record to HTML.
 
@@ -85,7 +98,11 @@ def run_scenario(
     ``prediction_period``: seconds between the predictions drawn into the recording (None:
     none; see ``visualization.meshcat.draw_run``). ``robot``: a prebuilt robot model of the
     scenario (shares its caches between runs; see ``diagram.build_diagram``);
-    ``wrap_policy``: wraps the selector's policy (``diagram.build_diagram``).
+    ``wrap_policy``: wraps the selector's policy (``diagram.build_diagram``). ``method``
+    (``"lqg-obstacles"``, ``"cc-mpc"``, ``"mpc"``) and ``mpc`` (``peers.factory.MpcOptions``):
+    the controller in the diagram's one controller slot (``diagram.build_diagram``); the
+    summary is the same for every method (``summarise``), with ``method`` and
+    ``infeasible_cycles``.
 
     ``stall_seconds``: a run *stalls* when, before reaching the goal, its progress along the
     guiding path (the arc length of the path point nearest the robot, or of the free candidate
@@ -107,6 +124,8 @@ def run_scenario(
         faults=faults,
         robot=robot,
         wrap_policy=wrap_policy,
+        method=method,
+        mpc=mpc,
     )
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -145,7 +164,7 @@ def run_scenario(
     _, clearance = _log(diagram, context, setup.prefix + "clearance_log")
     cycle_times, targets = _log(diagram, context, setup.prefix + "target_log")
     _, status_log = _log(diagram, context, setup.prefix + "status_log")
-    selector = setup.subsystem(diagram, "selector")
+    selector = setup.subsystem(diagram, setup.cycle_system)
     final_status = diagram.GetOutputPort(setup.prefix + "status").Eval(context)
     # The status logger publishes at each cycle time just before that cycle's update, so it
     # holds each cycle's predecessor; append the final state to complete the record.
@@ -155,6 +174,7 @@ def run_scenario(
     status = status[first]
     positions = configuration(states)
     summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
+    summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
     summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
     if stall.stalled_at is not None and stop_at_goal:
         # The run ended at the stall: the world the selector saw then.
@@ -175,6 +195,7 @@ def run_scenario(
         status,
         summary,
         positions,
+        setup.method,
     )
     if record is not None:
         setup.visualizer.StopRecording()
@@ -188,6 +209,15 @@ def run_scenario(
         setup.visualizer.PublishRecording()
         write_text_atomically(record, meshcat.StaticHtml())
     return result
+
+
+def infeasible_cycles(status: np.ndarray) -> int:
+    """Cycles whose QP failed and fell back to the brake (``systems.mpc_controller``), from
+    the per-cycle ``status`` (K, fields); 0 for the selector, which solves no QP (its own
+    fallback, when no candidate is free, is counted in ``blocked_cycles``)."""
+    if status.size == 0 or status.shape[1] < len(MPC_STATUS_FIELDS):
+        return 0
+    return int(status[-1, MPC_STATUS_FIELDS.index("infeasible_cycles")])
 
 
 def path_arc_length(path, q) -> float:
@@ -266,7 +296,11 @@ class StallDetector:
             "stalled": True,
             "stall_time_s": self.stalled_at,
             "stall_position": [float(v) for v in self.position],
-            "stall_reason": stall_reason(setup, x_hat[k], world, self.progress),
+            "stall_reason": (
+                stall_reason(setup, x_hat[k], world, self.progress)
+                if setup.mpc_settings is None
+                else peer_stall_reason(setup, x_hat[k], world)
+            ),
         }
 
 
@@ -306,6 +340,21 @@ def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOK
     )
 
 
+def peer_stall_reason(setup, x_hat, world) -> str:
+    """Why an MPC peer stopped progressing: the primitive nearest the estimated position
+    ``x_hat`` (n,) among ``world``'s, and its clearance (m, the robot's radius taken off)."""
+    q = setup.robot.configuration(np.asarray(x_hat, dtype=float))
+    if not world.primitives:
+        return f"{setup.method}: no progress along the path, and no obstacle in the world"
+    dist = [float(prim.signed_distance(q[None])[0]) for prim in world.primitives]
+    i = int(np.argmin(dist))
+    clear = dist[i] - setup.robot.radius
+    return (
+        f"{setup.method}: no progress along the path; obstacles[{i}] is nearest, "
+        f"{clear:.2f} m clear of the estimated position"
+    )
+
+
 def _time_mean(times: np.ndarray, values: np.ndarray) -> float:
     """Time-weighted mean of a logged signal (the integrator's steps are uneven)."""
     if values.size == 0:
@@ -317,7 +366,9 @@ def _time_mean(times: np.ndarray, values: np.ndarray) -> float:
 
 def summarise(scenario, seed, times, positions, clearance, status, reached_at) -> dict:
     """The run summary of ``lqgobs run --summary`` (see the README for the fields);
-    ``positions`` (N, d) the robot's configurations at ``times`` (N,)."""
+    ``positions`` (N, d) the robot's configurations at ``times`` (N,). ``selector_ms_median``
+    and ``selector_ms_p95`` are the control cycle's times (ms): the selector's, or an MPC
+    peer's whole cycle (``docs/method.md`` §9)."""
     ms = status[:, STATUS_FIELDS.index("compute_ms")] if status.size else np.zeros(0)
     cycles = int(status[-1, 3]) if status.size else 0
     blocked = int(status[-1, 4]) if status.size else 0

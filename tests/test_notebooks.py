@@ -23,6 +23,7 @@ from lqgobs_drake.visualization.meshcat import animation_seconds, recording_comm
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 EXPECTED = (
     "collision_probability.ipynb",
+    "compare_methods.ipynb",
     "evidence.ipynb",
     "planar_robot.ipynb",
     "quadrotor_s_maze.ipynb",
@@ -198,3 +199,25 @@ def test_evidence(run_notebook, tmp_path):
     if collisions == 0:
         assert abs(stats["collision_rate_upper95"] - (1 - 0.05 ** (1 / 6))) < 1e-9
     assert _images(nb) >= 1
+
+
+def test_compare_methods(run_notebook, tmp_path):
+    import json
+
+    nb = run_notebook("compare_methods.ipynb")
+    text = _text_outputs(nb)
+    assert "quick mode: True" in text
+    stats = json.loads((tmp_path / "compare.json").read_text(), parse_constant=_no_constant)
+    assert list(stats["methods"]) == ["lqg-obstacles", "cc-mpc", "mpc"]
+    for m, s in stats["methods"].items():
+        assert s["runs"] == 3 and s["collisions"] == 0, m
+        # 0 of 3 → one-sided 95 % upper bound 1 − 0.05^(1/3) (the Clopper–Pearson closed form).
+        assert abs(s["collision_rate_upper95"] - (1 - 0.05 ** (1 / 3))) < 1e-9
+        assert 0 < s["cycle_ms_median"] <= s["cycle_ms_p95"] and m in text
+    # The traces: the corridor's walls (grey 0.45) and one line per method (C0, C1, C2).
+    img = _check_figure(tmp_path / "compare-traces.png")
+    assert _near(img, (0.45, 0.45, 0.45)).sum() > 2000
+    for color in ("C0", "C1", "C2"):
+        assert _near(img, to_rgb(color), 0.08).sum() > 50, color
+    _check_figure(tmp_path / "compare-cycle-times.png")
+    assert _images(nb) >= 2

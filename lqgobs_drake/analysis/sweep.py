@@ -130,7 +130,7 @@ class SweepTask:
         if self._robot is None:
             self._robot = self.scenario.robot_model()
         result = run_scenario(self.scenario, seed=seed, robot=self._robot, **self.run_kwargs)
-        return _normalised(result.summary)
+        return normalised_row(result.summary)
 
     def __getstate__(self):
         return {"scenario": self.scenario, "run_kwargs": self.run_kwargs, "_robot": None}
@@ -154,13 +154,13 @@ def chunk_seeds(seeds: Sequence[int], workers: int) -> list[list[int]]:
     return [list(seeds[i : i + size]) for i in range(0, len(seeds), size)]
 
 
-def _normalised(row: dict) -> dict:
+def normalised_row(row: dict) -> dict:
     """``row`` with every cell as it reads back from a CSV (``parse_cell(format_cell(v))``):
     Python ints, floats, bools, None and str, so fresh and resumed rows compare equal."""
     return {str(k): parse_cell(format_cell(v)) for k, v in row.items()}
 
 
-def _preload_workers() -> None:
+def preload_workers() -> None:
     """Let the forkserver import the simulation once, so pool workers start in ~0.02 s
     (``parallel`` module docstring); no effect once the forkserver runs."""
     if start_method() == "forkserver":
@@ -205,7 +205,7 @@ def sweep(
     done = read_completed(out, signature) if resume else {}
     todo = [s for s in seed_list if s not in done]
     if engine == "process":
-        _preload_workers()
+        preload_workers()
     fresh: dict[int, dict] = {}
     writer: list[RowWriter] = []  # opened at the first row: a sweep that fails to start
     bar = tqdm(  # leaves an existing file alone
@@ -306,7 +306,8 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     ``time_to_goal_s`` (median over reached runs, None if none); ``blocked_cycles``
     (``total``, ``mean``, ``max``) and ``runs_with_blocked_cycles``; ``min_clearance_m``: the
     distribution of each run's minimum clearance (``min``, ``p5``, ``median``, ``p95``,
-    ``max``, m); ``selector_ms_p95_max``. Fault counts (columns ending ``_samples``,
+    ``max``, m); ``selector_ms_p95_max``; ``infeasible_cycles`` (total), when the rows have
+    it (``simulate.infeasible_cycles``: not a fault). Fault counts (columns ending ``_samples``,
     ``_cycles`` or ``_frames``, other than the above) are totalled under ``faults``.
     The runs are taken as independent Bernoulli trials of the scenario (one seed each).
     """
@@ -345,9 +346,12 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
         },
         "selector_ms_p95_max": max(p95) if p95 else None,
     }
+    columns = set().union(*(r.keys() for r in rows))
+    if "infeasible_cycles" in columns:  # an MPC peer's fallback cycles (analysis.compare)
+        stats["infeasible_cycles"] = int(sum(int(r.get("infeasible_cycles") or 0) for r in rows))
     fault_cols = sorted(
         c
-        for c in set().union(*(r.keys() for r in rows))
+        for c in columns - {"infeasible_cycles"}
         if c not in SUMMARY_COLUMNS and c.endswith(("_samples", "_cycles", "_frames"))
     )
     if fault_cols:

@@ -88,6 +88,12 @@ def _solver_instance(name: str):
     return OsqpSolver() if name == "osqp" else ClarabelSolver()
 
 
+def solver_available(name: str) -> bool:
+    """Whether ``name`` is one of ``SOLVER_NAMES`` and this Drake build has that solver
+    (``OsqpSolver().available()``, ``ClarabelSolver().available()``)."""
+    return name in SOLVER_NAMES and bool(_solver_instance(name).available())
+
+
 @dataclass(frozen=True)
 class MpcSettings:
     """Settings of an MPC peer (see the module doc).

@@ -5,6 +5,14 @@ SceneGraph's query port through a ``scene.ObstacleReader``, as the selector does
 cycle and holds the plant input in discrete state until the next cycle (a zero-order hold). The
 previous cycle's plan (predicted positions and path arc length), which the next cycle linearises
 its obstacle constraints at, is discrete state too, so a context holds all of the run's state.
+
+Its ``"status"`` output starts with the selector's layout (``systems.selector.STATUS_FIELDS``),
+so that a run's summary, overrun count and stall detection read either system alike: a cycle is
+*blocked* when its QP failed (infeasible: the brake fallback of ``peers.mpc`` was applied), its
+compute time is the whole MPC cycle (building and solving the QP), and its "candidate" is the
+last guiding-path candidate not beyond the end of the plan's reference (``"target"``, the
+reference at step H), −1 without candidates. For a relinearised robot (the quadrotor) it also
+outputs the key of the loop cell each cycle used (``"linearization"``), as the selector does.
 """
 
 from __future__ import annotations
@@ -16,24 +24,56 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..errors import LQGObsError
 from ..peers.mpc import MpcPlan
+from .selector import STATUS_FIELDS
 
-#: Layout of the ``"status"`` output and discrete state.
-MPC_STATUS_FIELDS = ("feasible", "solve_ms", "cycles", "infeasible_cycles")
+#: Layout of the ``"status"`` output and discrete state: the selector's (``STATUS_FIELDS``;
+#: ``compute_ms`` is the MPC cycle's wall-clock time) and the last cycle's feasible flag and
+#: the running count of infeasible cycles (equal to ``blocked_cycles``).
+MPC_STATUS_FIELDS = STATUS_FIELDS + ("feasible", "infeasible_cycles")
+
+
+def mpc_status_record(feasible: bool, index: int, ms: float, period: float, previous) -> list:
+    """The next ``"status"`` (``MPC_STATUS_FIELDS``) after a cycle (``feasible`` flag,
+    candidate ``index``, wall-clock ``ms``; ``period`` s) given the ``previous`` status."""
+    blocked = float(not feasible)
+    return [
+        blocked,
+        float(index),
+        ms,
+        previous[3] + 1,
+        previous[4] + blocked,
+        previous[5] + float(ms > 1e3 * period),
+        float(feasible),
+        previous[7] + blocked,
+    ]
 
 
 class MpcControllerSystem(LeafSystem):
     """Runs ``controller`` (a ``peers.mpc.ModelPredictiveController``) every ``period`` s.
 
     ``reader``: a ``scene.ObstacleReader`` turning the query object into the world;
-    ``num_states`` n and ``num_inputs`` m: the robot's. Input ports ``"x_hat"`` (n) and
-    ``"geometry_query"`` (the SceneGraph's query object). Output ports (discrete state): ``"u"``
-    (m): the absolute plant input ``ū + u_lin`` (the quadrotor's hover input added; the planar
-    robot's ū = 0), ``ū`` before the first cycle; ``"status"`` (``MPC_STATUS_FIELDS``: the last
-    cycle's feasible flag, its wall-clock time in ms, running counts of cycles and infeasible
-    cycles); ``"plan"`` ((H+1) d): the last cycle's predicted positions, row-major, m.
+    ``num_states`` n and ``num_inputs`` m: the robot's; ``candidate_arc_lengths`` (c,): the
+    guiding path's candidates' arc lengths (m; None: no candidates); ``initial_key``: the loop
+    cell key before the first cycle (non-empty for a relinearised robot: adds the
+    ``"linearization"`` output). Input ports ``"x_hat"`` (n) and ``"geometry_query"`` (the
+    SceneGraph's query object). Output ports (discrete state): ``"u"`` (m): the absolute plant
+    input ``ū + u_lin`` (the quadrotor's hover input added; the planar robot's ū = 0), ``ū``
+    before the first cycle; ``"target"`` (d): the reference at the end of the horizon, m;
+    ``"status"`` (``MPC_STATUS_FIELDS``, module doc); ``"plan"`` ((H+1) d): the last cycle's
+    predicted positions, row-major, m; ``"linearization"`` (the cell key), when keyed.
     """
 
-    def __init__(self, controller, reader, *, num_states: int, num_inputs: int, period=1 / 30):
+    def __init__(
+        self,
+        controller,
+        reader,
+        *,
+        num_states: int,
+        num_inputs: int,
+        period: float = 1 / 30,
+        candidate_arc_lengths=None,
+        initial_key=(),
+    ):
         super().__init__()
         period = float(period)
         if not (np.isfinite(period) and period > 0):
@@ -47,27 +87,41 @@ class MpcControllerSystem(LeafSystem):
         self.reader = reader
         self.period = period
         settings = controller.settings
-        self._plan_shape = (settings.horizon + 1, controller.robot.dim)
+        dim = controller.robot.dim
+        self._plan_shape = (settings.horizon + 1, dim)
+        arcs = () if candidate_arc_lengths is None else candidate_arc_lengths
+        self._candidate_arcs = np.asarray(arcs, dtype=float).reshape(-1)
+        initial_key = np.asarray(initial_key, dtype=float).reshape(-1)
         self.x_hat_input = self.DeclareVectorInputPort(name="x_hat", size=num_states)
         self.query_input = self.DeclareAbstractInputPort(
             name="geometry_query", model_value=AbstractValue.Make(QueryObject())
         )
         self._u_index = self.DeclareDiscreteState(u_bar)
         self._status_index = self.DeclareDiscreteState(np.zeros(len(MPC_STATUS_FIELDS)))
+        self._target_index = self.DeclareDiscreteState(np.asarray(controller.path_points[0]))
         # Plan memory: s_0 (m), then the predicted positions (H+1, d), row-major.
         self._plan_index = self.DeclareDiscreteState(np.zeros(1 + int(np.prod(self._plan_shape))))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self.period, offset_sec=0.0, update=self._update
         )
         self.u_output = self.DeclareStateOutputPort("u", self._u_index)
+        self.target_output = self.DeclareStateOutputPort("target", self._target_index)
         self.status_output = self.DeclareStateOutputPort("status", self._status_index)
         self.DeclareVectorOutputPort(
             "plan", int(np.prod(self._plan_shape)), self._calc_plan, {self.xd_ticket()}
         )
+        self._key_index = None
+        if initial_key.size:
+            self._key_index = self.DeclareDiscreteState(initial_key)
+            self.DeclareStateOutputPort("linearization", self._key_index)
+
+    def candidate_index(self, arc_length: float) -> int:
+        """The last candidate whose arc length is at most ``arc_length`` (m), −1 if none."""
+        return int(np.searchsorted(self._candidate_arcs, arc_length + 1e-9, side="right")) - 1
 
     def _previous(self, context):
         status = context.get_discrete_state(self._status_index).get_value()
-        if status[2] < 1:
+        if status[3] < 1:
             return None
         memory = context.get_discrete_state(self._plan_index).get_value()
         return MpcPlan(memory[1:].reshape(self._plan_shape).copy(), float(memory[0]))
@@ -77,15 +131,20 @@ class MpcControllerSystem(LeafSystem):
         world = self.reader.read(self.query_input.Eval(context))
         status = context.get_discrete_state(self._status_index).get_value()
         step = self.controller(x_hat, world, self._previous(context))
+        settings = self.controller.settings
+        end = min(step.arc_length + settings.horizon * settings.v_ref * settings.dt,
+                  self.controller.path_length)  # fmt: skip
+        index = self.candidate_index(end)
         discrete_state.get_mutable_vector(self._u_index).SetFromVector(step.u_plant)
+        discrete_state.get_mutable_vector(self._target_index).SetFromVector(step.reference[-1])
         discrete_state.get_mutable_vector(self._status_index).SetFromVector(
-            [
-                float(step.feasible),
-                step.solve_ms,
-                status[2] + 1,
-                status[3] + float(not step.feasible),
-            ]
+            mpc_status_record(step.feasible, index, step.solve_ms, self.period, status)
         )
+        if self._key_index is not None:
+            key = self.controller.robot.cell_key(x_hat)
+            discrete_state.get_mutable_vector(self._key_index).SetFromVector(
+                np.asarray(key, dtype=float)
+            )
         discrete_state.get_mutable_vector(self._plan_index).SetFromVector(
             np.concatenate([[step.arc_length], step.predicted.ravel()])
         )

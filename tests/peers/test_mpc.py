@@ -301,3 +301,20 @@ def test_mpc_controller_system_drives_planar_plant(robot):
     assert states[0, -1] > 0.5  # it moved along the path
     plan = ctrl.GetOutputPort("plan").Eval(ctrl.GetMyContextFromRoot(context))
     assert plan.shape == (2 * (H + 1),)
+
+
+def test_far_obstacle_leaves_cc_mpc_unconstrained_within_its_input_limit(robot):
+    # At rest 0.5 m beside the path: the unconstrained LQ plan's peak input is 0.743 m/s²
+    # (x), so a 0.5 m/s² limit binds. The disc is 3.8 m off the path: beyond obstacle_radius.
+    x0 = np.array([0.0, 0.5, 0.0, 0.0])
+    far = World((Disc([1.5, 4.0], 0.2),))
+    free = ModelPredictiveController(robot, PATH, MpcSettings(horizon=H, dt=DT))(x0, far)
+    limited = MpcSettings(horizon=H, dt=DT, input_limit=0.5, chance=True, p=0.01)
+    step = ModelPredictiveController(robot, PATH, limited)(x0, far)
+    assert step.feasible and len(step.constraints) == 0 and step.active_constraints == 0
+    ref = np.stack([DT * np.arange(H + 1), np.zeros(H + 1)], axis=1)
+    np.testing.assert_allclose(free.inputs, lq_tracking(x0, ref, robot.closed_loop.S), atol=QP_TOL)
+    assert np.max(np.abs(free.inputs)) == pytest.approx(0.7434, abs=1e-3)
+    assert np.max(np.abs(step.inputs)) == pytest.approx(0.5, abs=QP_TOL)  # the box binds
+    assert step.u[0] == pytest.approx(0.5, abs=QP_TOL)
+    np.testing.assert_allclose(step.predicted, rollout(x0, step.inputs), atol=1e-12)

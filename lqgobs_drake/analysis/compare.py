@@ -1,0 +1,328 @@
+"""LQG-Obstacles side by side with its MPC peers (cc-mpc, mpc), on the same seeds.
+
+``compare`` runs ``simulate.run_scenario`` once per seed and method, every method in the same
+Drake diagram (``diagram.build_diagram(method=...)``: only the controller slot differs, so the
+noise of a seed is the same for every method), through the sweep's seed-parallel map
+(``parallel.map_seeds``: serial, a pool of processes or Dask), and condenses each method's rows
+with the sweep's statistics (``sweep.sweep_statistics``: exact Clopper–Pearson bounds).
+``benchmark_methods`` times the methods' control cycles in one process. ``lqgobs compare``
+wraps both. The peers and what they are given: ``docs/method.md``, "The peers".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from ..errors import LQGObsError
+from ..peers.factory import METHODS, MPC_METHODS, MpcOptions, check_method
+from ..scenario import Scenario
+from .bench import machine_description
+from .parallel import check_seeds, map_seeds
+from .sweep import (
+    TIMING_COLUMNS,
+    chunk_seeds,
+    normalised_row,
+    preload_workers,
+    sweep_statistics,
+)
+
+#: Keys of each method's entry in ``compare``'s ``"methods"`` (the table's columns).
+COMPARE_KEYS = (
+    "runs",
+    "collisions",
+    "collision_rate_upper95",
+    "goal_rate",
+    "time_to_goal_median_s",
+    "min_clearance_p5_m",
+    "cycle_ms_median",
+    "cycle_ms_p95",
+    "infeasible_cycles",
+)
+#: Keys of a method's entry that measure wall-clock time (they differ between two runs).
+COMPARE_TIMING_KEYS = ("cycle_ms_median", "cycle_ms_p95", "wall_s_per_run_median")
+#: Row columns that measure wall-clock time: the sweep's, the run's wall time, the cycle times.
+ROW_TIMING_COLUMNS = TIMING_COLUMNS + ("wall_s", "cycle_ms")
+
+
+def check_methods(methods: Iterable[str]) -> tuple[str, ...]:
+    """The methods as a tuple: each one of ``METHODS``, at least one, none repeated."""
+    out = tuple(methods)
+    if not out:
+        raise LQGObsError(f"give at least one method of {', '.join(METHODS)}")
+    for m in out:
+        check_method(m)
+    if len(set(out)) != len(out):
+        raise LQGObsError(f"methods must be distinct, got {', '.join(out)}")
+    return out
+
+
+class CompareChunks:
+    """``task(i) -> {"seed": i, "rows": [...]}``: every method's run of each seed of chunk ``i``
+    (``chunks``: a list of seed lists), one row per (seed, method): the run summary
+    (``simulate.summarise``, with ``method``), ``wall_s`` (s) and ``cycle_ms`` (the per-cycle
+    times, ms, a list). Picklable as plain data; one robot model (and its caches) serves every
+    seed and method of the chunk in a worker."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        methods: Sequence[str],
+        chunks: Sequence[Sequence[int]],
+        *,
+        mpc: MpcOptions | None = None,
+        run_kwargs: dict | None = None,
+    ):
+        self.scenario = scenario
+        self.methods = tuple(methods)
+        self.chunks = [list(c) for c in chunks]
+        self.mpc = mpc
+        self.run_kwargs = dict(run_kwargs or {})
+        self._robot = None
+
+    def run(self, seed: int, method: str) -> dict:
+        """One run's row (see the class doc)."""
+        from ..simulate import run_scenario
+
+        if self._robot is None:
+            self._robot = self.scenario.robot_model()
+        mpc = self.mpc if method in MPC_METHODS else None
+        start = time.perf_counter()
+        result = run_scenario(
+            self.scenario, seed=seed, robot=self._robot, method=method, mpc=mpc, **self.run_kwargs
+        )
+        row = normalised_row(result.summary)
+        row["wall_s"] = time.perf_counter() - start
+        row["cycle_ms"] = [float(v) for v in result.cycle_ms]
+        return row
+
+    def __call__(self, index: int) -> dict:
+        rows = [self.run(seed, m) for seed in self.chunks[index] for m in self.methods]
+        return {"seed": int(index), "rows": rows}
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_robot"] = None
+        return state
+
+
+def compare_rows(
+    scenario: Scenario,
+    *,
+    seeds: int | Iterable[int],
+    methods: Sequence[str] = METHODS,
+    mpc: MpcOptions | None = None,
+    engine: str = "serial",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = False,
+    **run_kwargs,
+) -> list[dict]:
+    """Every method's run of every seed: rows (``CompareChunks``) in seed order, the methods in
+    ``methods`` order within a seed. ``engine``, ``workers``, ``scheduler``: as for
+    ``parallel.map_seeds``; ``run_kwargs`` go to ``simulate.run_scenario`` (plain data)."""
+    from tqdm import tqdm
+
+    seed_list = check_seeds(seeds)
+    methods = check_methods(methods)
+    if not isinstance(scenario, Scenario):
+        raise LQGObsError(f"compare needs a Scenario, got {type(scenario).__name__}")
+    if mpc is not None and not isinstance(mpc, MpcOptions):
+        raise LQGObsError(f"mpc must be MpcOptions, got {type(mpc).__name__}")
+    count = 1 if engine == "serial" else (workers or os.cpu_count() or 1)
+    chunks = chunk_seeds(seed_list, count)
+    task = CompareChunks(scenario, methods, chunks, mpc=mpc, run_kwargs=run_kwargs)
+    if engine == "process":
+        preload_workers()
+    bar = tqdm(
+        total=len(seed_list) * len(methods),
+        desc=f"compare {scenario.name}",
+        unit="run",
+        leave=False,
+        disable=(not progress) or None,
+    )
+    try:
+        done = map_seeds(
+            task,
+            range(len(chunks)),
+            workers=workers,
+            engine=engine,
+            scheduler=scheduler,
+            on_row=lambda chunk: bar.update(len(chunk["rows"])),
+        )
+    finally:
+        bar.close()
+    return [row for chunk in done for row in chunk["rows"]]
+
+
+def method_statistics(rows: Sequence[dict]) -> dict:
+    """One method's rows condensed: ``COMPARE_KEYS`` (collision count and its exact one-sided
+    95 % upper bound, goal rate, median time to goal over the runs that reached it (s, None if
+    none), 5th percentile of the runs' minimum clearances (m), median and 95th percentile of
+    the cycle times pooled over every cycle of every run (ms), infeasible cycles in total), and
+    ``collision_rate_interval95``, ``goal_rate_interval95``, ``blocked_cycles`` (total),
+    ``stalled_runs``, ``wall_s_per_run_median`` (s)."""
+    stats = sweep_statistics(rows)
+    cycles = np.concatenate([np.asarray(r["cycle_ms"], dtype=float) for r in rows])
+    return {
+        "runs": stats["runs"],
+        "collisions": stats["collisions"],
+        "collision_rate_upper95": stats["collision_rate_upper95"],
+        "goal_rate": stats["goal_rate"],
+        "time_to_goal_median_s": stats["time_to_goal_s"],
+        "min_clearance_p5_m": stats["min_clearance_m"]["p5"],
+        "cycle_ms_median": float(np.median(cycles)) if cycles.size else None,
+        "cycle_ms_p95": float(np.percentile(cycles, 95)) if cycles.size else None,
+        "infeasible_cycles": int(sum(int(r["infeasible_cycles"]) for r in rows)),
+        "collision_rate_interval95": stats["collision_rate_interval95"],
+        "goal_rate_interval95": stats["goal_rate_interval95"],
+        "blocked_cycles": stats["blocked_cycles"]["total"],
+        "stalled_runs": int(sum(bool(r.get("stalled")) for r in rows)),
+        "wall_s_per_run_median": float(np.median([float(r["wall_s"]) for r in rows])),
+    }
+
+
+def compare_statistics(rows: Sequence[dict], methods: Sequence[str]) -> dict:
+    """``{method: method_statistics(its rows)}`` in ``methods`` order."""
+    out = {}
+    for m in methods:
+        mine = [r for r in rows if r["method"] == m]
+        if not mine:
+            raise LQGObsError(f"no rows of method {m!r} to condense")
+        out[m] = method_statistics(mine)
+    return out
+
+
+def compare(
+    scenario: Scenario,
+    *,
+    seeds: int | Iterable[int],
+    methods: Sequence[str] = METHODS,
+    mpc: MpcOptions | None = None,
+    engine: str = "serial",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = False,
+    **run_kwargs,
+) -> dict:
+    """Run and condense a comparison (``compare_rows``, ``compare_statistics``).
+
+    Returns ``{scenario, seeds (list), p, noise_scale, duration_s, mpc (the options as a
+    dict), engine, wall_time_s, methods: {method: statistics}, rows}``; every value but
+    ``rows`` is strict-JSON ready (``rows`` hold per-cycle lists: see ``rows_for_csv``).
+    """
+    seed_list = check_seeds(seeds)
+    methods = check_methods(methods)
+    start = time.perf_counter()
+    rows = compare_rows(
+        scenario, seeds=seed_list, methods=methods, mpc=mpc, engine=engine, workers=workers,
+        scheduler=scheduler, progress=progress, **run_kwargs,
+    )  # fmt: skip
+    return {
+        "scenario": scenario.name,
+        "seeds": seed_list,
+        "p": scenario.p,
+        "noise_scale": scenario.noise_scale,
+        "duration_s": scenario.duration,
+        "mpc": dataclasses.asdict(mpc or MpcOptions()),
+        "engine": engine,
+        "wall_time_s": time.perf_counter() - start,
+        "methods": compare_statistics(rows, methods),
+        "rows": rows,
+    }
+
+
+def rows_for_csv(rows: Iterable[dict]) -> list[dict]:
+    """The rows without their per-cycle time lists (one CSV cell each otherwise)."""
+    return [{k: v for k, v in r.items() if k != "cycle_ms"} for r in rows]
+
+
+def strip_compare_timing(result: dict) -> dict:
+    """``compare``'s result without what measures wall-clock time (``COMPARE_TIMING_KEYS``,
+    ``wall_time_s`` and the rows' ``ROW_TIMING_COLUMNS``): equal for two runs of one seed."""
+    methods = {
+        m: {k: v for k, v in s.items() if k not in COMPARE_TIMING_KEYS}
+        for m, s in result["methods"].items()
+    }
+    rows = [{k: v for k, v in r.items() if k not in ROW_TIMING_COLUMNS} for r in result["rows"]]
+    rest = {k: v for k, v in result.items() if k not in ("wall_time_s", "methods", "rows")}
+    return {**rest, "methods": methods, "rows": rows}
+
+
+def _cell(value, fmt: str) -> str:
+    return "n/a" if value is None else format(value, fmt)
+
+
+def format_comparison(methods: dict) -> str:
+    """The comparison as a text table, one line per method (``compare``'s ``"methods"``)."""
+    head = (
+        f"{'method':14s} {'runs':>5s} {'coll.':>5s} {'upper95':>8s} {'goal':>6s} "
+        f"{'t_goal s':>8s} {'clear p5 m':>10s} {'cycle ms':>9s} {'p95 ms':>7s} {'infeas.':>7s}"
+    )
+    lines = [head]
+    for m, s in methods.items():
+        lines.append(
+            f"{m:14s} {s['runs']:5d} {s['collisions']:5d} {s['collision_rate_upper95']:8.4f} "
+            f"{100 * s['goal_rate']:5.0f}% {_cell(s['time_to_goal_median_s'], '8.2f')} "
+            f"{s['min_clearance_p5_m']:10.3f} {_cell(s['cycle_ms_median'], '9.3f')} "
+            f"{_cell(s['cycle_ms_p95'], '7.3f')} {s['infeasible_cycles']:7d}"
+        )
+    return "\n".join(lines)
+
+
+def benchmark_methods(
+    scenarios: Sequence[Scenario],
+    *,
+    seed: int = 0,
+    methods: Sequence[str] = METHODS,
+    mpc: MpcOptions | None = None,
+    duration: float | None = None,
+) -> dict:
+    """Each method's control-cycle times on one seeded run of each scenario, in this one
+    process (one robot model per scenario, shared by the methods, warmed as the diagram
+    warms it; the methods run one after the other, so a change of machine load hits them
+    alike). Returns ``{"scenarios": {name: {method: {cycle_ms_median, cycle_ms_p95,
+    cycle_ms_max, cycles, infeasible_cycles, wall_s, simulated_s, real_time_factor}}},
+    "machine"}``; times in ms, wall time in s. ``duration`` overrides the scenarios' (s); the
+    run stops one second after the goal."""
+    methods = check_methods(methods)
+    out: dict = {}
+    for scenario in scenarios:
+        task = CompareChunks(scenario, methods, [[seed]], mpc=mpc, run_kwargs={})
+        if duration is not None:
+            task.scenario = scenario.with_overrides(duration=duration)
+        per: dict = {}
+        for m in methods:
+            row = task.run(seed, m)
+            ms = np.asarray(row["cycle_ms"], dtype=float)
+            per[m] = {
+                "cycle_ms_median": float(np.median(ms)) if ms.size else None,
+                "cycle_ms_p95": float(np.percentile(ms, 95)) if ms.size else None,
+                "cycle_ms_max": float(ms.max()) if ms.size else None,
+                "cycles": int(ms.size),
+                "infeasible_cycles": int(row["infeasible_cycles"]),
+                "wall_s": float(row["wall_s"]),
+                "simulated_s": float(row["simulated_s"]),
+                "real_time_factor": float(row["simulated_s"]) / float(row["wall_s"]),
+            }
+        out[scenario.name] = per
+    return {"scenarios": out, "machine": machine_description()}
+
+
+def format_benchmark(bench: dict) -> str:
+    """``benchmark_methods``'s figures as text, one line per scenario and method."""
+    lines = []
+    for name, per in bench["scenarios"].items():
+        for m, r in per.items():
+            lines.append(
+                f"{name:12s} {m:14s} cycle {_cell(r['cycle_ms_median'], '.3f')} ms median, "
+                f"{_cell(r['cycle_ms_p95'], '.3f')} ms p95 over {r['cycles']} cycles; "
+                f"{r['infeasible_cycles']} infeasible; {r['simulated_s']:.1f} s simulated in "
+                f"{r['wall_s']:.2f} s wall"
+            )
+    lines.append(f"machine: {bench['machine']}")
+    return "\n".join(lines)

@@ -1,0 +1,203 @@
+"""LQG-Obstacles beside its MPC peers in one diagram (``diagram.build_diagram(method=...)``,
+``analysis.compare``): the peers' settings, the diagram's structure, the chance constraints'
+tightening in the diagram's controller, a short seeded comparison and its reproducibility."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from lqgobs_drake import load_scenario
+from lqgobs_drake.analysis.compare import (
+    COMPARE_KEYS,
+    benchmark_methods,
+    compare,
+    format_comparison,
+    strip_compare_timing,
+)
+from lqgobs_drake.diagram import build_diagram
+from lqgobs_drake.errors import LQGObsError, ScenarioError
+from lqgobs_drake.peers import METHODS, MpcOptions, chance_tightening, mpc_settings
+from lqgobs_drake.scenario import scenario_from_dict
+from lqgobs_drake.simulate import run_scenario
+from lqgobs_drake.systems.mpc_controller import MPC_STATUS_FIELDS, MpcControllerSystem
+
+#: The short comparison: 2 seeds of 2.5 simulated s of the disc scenario.
+SEEDS, DURATION = 2, 2.5
+
+
+@pytest.fixture(scope="module")
+def disc():
+    return load_scenario("disc")
+
+
+@pytest.fixture(scope="module")
+def short(disc):
+    scenario = disc.with_overrides(duration=DURATION)
+    return scenario, compare(scenario, seeds=SEEDS, engine="serial")
+
+
+def test_peer_settings_come_from_the_scenario(disc):
+    s = mpc_settings("cc-mpc", robot_type="planar", p=disc.p, period=1 / 30)
+    assert (s.chance, s.p, s.dt, s.input_limit, s.horizon, s.solver) == (
+        True, 0.01, 1 / 30, 3.0, 25, "osqp",
+    )  # fmt: skip
+    assert s.quantile == pytest.approx(norm.isf(0.01), rel=1e-12)  # Φ⁻¹(0.99) = 2.3263
+    plain = mpc_settings("mpc", robot_type="quadrotor", p=0.05, period=0.1)
+    assert (plain.chance, plain.quantile, plain.input_limit, plain.dt) == (False, 0.0, None, 0.1)
+    with pytest.raises(LQGObsError, match="not an MPC peer"):
+        mpc_settings("lqg-obstacles", robot_type="planar", p=0.01, period=1 / 30)
+    with pytest.raises(LQGObsError, match="horizon must be an integer >= 1, got 0"):
+        MpcOptions(horizon=0)
+
+
+def test_cc_mpc_diagram_replaces_selector_and_law_only(disc):
+    lqg, _ = build_diagram(disc)
+    diagram, setup = build_diagram(disc, method="cc-mpc", mpc=MpcOptions(horizon=10))
+    names = {s.get_name() for s in diagram.GetSystems()}
+    assert "selector" not in names
+    common = {
+        "scene_graph", "plant", "motion_noise", "measurement_noise", "sensors", "estimator",
+        "controller", "robot_pose", "clearance", "state_log", "x_hat_log", "target_log",
+        "status_log", "clearance_log",
+    }  # fmt: skip
+    assert common <= names
+    # Every other subsystem is the LQG-Obstacles diagram's: the slot is the only difference.
+    assert names - {"controller"} == {s.get_name() for s in lqg.GetSystems()} - {
+        "selector", "controller",
+    }  # fmt: skip
+    ctrl = diagram.GetSubsystemByName("controller")
+    assert isinstance(ctrl, MpcControllerSystem)
+    assert (setup.method, setup.cycle_system) == ("cc-mpc", "controller")
+    assert setup.mpc_settings.p == disc.p and setup.mpc_settings.horizon == 10
+    assert ctrl.controller.robot is setup.robot  # the same model: the same Q, R, path
+    np.testing.assert_array_equal(ctrl.controller.path_points, setup.path.points)
+    # Wiring, by name: estimate in, query in, input out to the plant and the estimator.
+    wires = _wires(diagram)
+    assert wires[("controller", "x_hat")] == ("estimator", "x_hat")
+    assert wires[("controller", "geometry_query")] == ("scene_graph", "query")
+    assert wires[("plant", "u")] == ("controller", "u")
+    assert wires[("estimator", "u")] == ("controller", "u")
+    sizes = {"state": 4, "x_hat": 4, "target": 2, "status": len(MPC_STATUS_FIELDS), "clearance": 1}
+    for port, size in sizes.items():
+        assert diagram.GetOutputPort(port).size() == size
+    for bad in ({"fixed_target": [1.0, 0.0]}, {"discard_late": True}):
+        with pytest.raises(ScenarioError, match="concern the selector"):
+            build_diagram(disc, method="mpc", **bad)
+    with pytest.raises(LQGObsError, match="method must be one of"):
+        build_diagram(disc, method="rrt")
+
+
+def _wires(diagram) -> dict:
+    """(destination, input port) → (source, output port), by name."""
+    return {
+        (dst.get_name(), dst.get_input_port(i).get_name()): (
+            src.get_name(), src.get_output_port(o).get_name()
+        )
+        for (dst, i), (src, o) in diagram.connection_map().items()
+    }  # fmt: skip
+
+
+def test_quadrotor_peer_feeds_the_estimators_linearisation():
+    diagram, setup = build_diagram(load_scenario("s-maze"), method="mpc", warm=False)
+    assert "selector" not in {s.get_name() for s in diagram.GetSystems()}
+    # The selector's job for the relinearised estimator: the key of the cell the cycle used.
+    assert _wires(diagram)[("estimator", "linearization")] == ("controller", "linearization")
+    settings = setup.mpc_settings
+    assert settings.input_limit is None and settings.dt == pytest.approx(1 / 30)
+    ctrl = diagram.GetSubsystemByName("controller")
+    np.testing.assert_allclose(ctrl.controller.u_bar, setup.robot.controller_gains()[3])
+
+
+def test_diagram_controller_tightens_by_the_closed_form(disc):
+    """The diagram's cc-mpc, first cycle at the start of the disc scenario: each half-space is
+    tightened by Φ⁻¹(1 − p) √(nᵀ Σ_k n) (p the scenario's), and mpc's by nothing."""
+    for method, quantile in (("cc-mpc", 2.3263478740408408), ("mpc", 0.0)):
+        diagram, setup = build_diagram(disc, method=method)
+        ctrl = diagram.GetSubsystemByName("controller").controller
+        step = ctrl(setup.initial_state, setup.world)
+        cons = step.constraints
+        assert step.feasible and len(cons) > 0  # the disc is within 1.5 m of the reference
+        sigma = ctrl.model_at(setup.initial_state).Sigma[cons.steps]
+        closed = [chance_tightening(n, s, disc.p) for n, s in zip(cons.normals, sigma, strict=True)]
+        spread = np.sqrt(np.einsum("kd,kde,ke->k", cons.normals, sigma, cons.normals))
+        np.testing.assert_allclose(cons.tightening, quantile * spread, rtol=1e-9, atol=1e-15)
+        if quantile:
+            np.testing.assert_allclose(cons.tightening, closed, rtol=1e-12)
+            assert np.all(cons.tightening > 0.0)
+        # The plan keeps every predicted position τ outside the disc's tangent planes.
+        assert np.all(cons.slack(step.predicted) >= -1e-5)
+        assert np.all(np.abs(step.inputs) <= 3.0 + 1e-5)
+
+
+def test_short_comparison_has_every_key_and_sane_values(short):
+    scenario, result = short
+    assert list(result["methods"]) == list(METHODS)
+    assert result["seeds"] == [0, 1]
+    rows = result["rows"]
+    assert [(r["seed"], r["method"]) for r in rows] == [(s, m) for s in (0, 1) for m in METHODS]
+    for method, stats in result["methods"].items():
+        assert set(COMPARE_KEYS) <= set(stats), method
+        assert stats["runs"] == SEEDS and stats["collisions"] == 0
+        # 0 of 2: the exact one-sided bound 1 − 0.05^(1/2).
+        assert stats["collision_rate_upper95"] == pytest.approx(1 - math.sqrt(0.05), abs=1e-12)
+        # 2.5 s is too short to reach the goal 5.2 m of path away.
+        assert stats["goal_rate"] == 0.0 and stats["time_to_goal_median_s"] is None
+        # The path passes 1.1 m from the disc: every method keeps 0.3 m to 1.2 m.
+        assert 0.3 < stats["min_clearance_p5_m"] < 1.2
+        assert 0 < stats["cycle_ms_median"] <= stats["cycle_ms_p95"] < 1e3
+        assert stats["infeasible_cycles"] == 0
+    for r in rows:
+        # A cycle every 1/30 s at t = 0 … 74/30 s (the one at 2.5 s would come after the end).
+        assert r["cycles"] == len(r["cycle_ms"]) == 75
+        assert r["simulated_s"] == pytest.approx(DURATION)
+        assert not r["stalled"]
+    # The peers move along the path at 1 m/s; the start velocity is 1 m/s along x.
+    table = format_comparison(result["methods"])
+    assert len(table.splitlines()) == 1 + len(METHODS) and "cc-mpc" in table
+
+
+def test_seeded_comparison_is_reproducible(short):
+    scenario, first = short
+    again = compare(scenario, seeds=[1], engine="serial")
+    strip = strip_compare_timing(first)
+    again_rows = strip_compare_timing(again)["rows"]
+    assert again_rows == [r for r in strip["rows"] if r["seed"] == 1]
+    assert again_rows[0]["min_clearance_m"] != again_rows[1]["min_clearance_m"]  # methods differ
+
+
+def test_peer_parked_at_a_wall_stalls_with_a_reason():
+    wall = scenario_from_dict(
+        {
+            "name": "stall",
+            "robot": {"type": "planar", "radius": 0.1},
+            "start": [0.0, 0.0],
+            "path": [[0.0, 0.0], [4.0, 0.0]],
+            "obstacles": [{"type": "box", "center": [2.0, 0.0], "size": [0.2, 4.0]}],
+            "duration": 8.0,
+        },
+        "stall.yaml",
+    )
+    # Noise-free (the maximum-likelihood execution): with noise the peers' hard constraints
+    # turn infeasible near the wall and the brake fallback lets the noise push them on.
+    for method, parked in (("mpc", 1.75), ("cc-mpc", 1.198)):
+        s = run_scenario(wall, seed=0, method=method, simulated_noise_scale=0.0).summary
+        assert s["stalled"] and not s["collided"] and not s["reached_goal"], method
+        assert s["stall_reason"].startswith(f"{method}: no progress")
+        assert "obstacles[0]" in s["stall_reason"]
+        # Parked before the wall's face (x = 1.9 m, 1.8 m for the robot's centre): mpc 5 cm
+        # short of it, cc-mpc further back by its tightening (measured, seed 0).
+        assert s["stall_position"][0] == pytest.approx(parked, abs=0.01), method
+        assert s["simulated_s"] < 8.0 and s["infeasible_cycles"] == 0  # ended at the stall
+
+
+def test_benchmark_times_every_method_in_one_process(disc):
+    bench = benchmark_methods([disc], duration=1.0, methods=("lqg-obstacles", "mpc"))
+    per = bench["scenarios"]["disc"]
+    assert list(per) == ["lqg-obstacles", "mpc"]
+    for r in per.values():
+        assert (
+            r["cycles"] == 30 and 0 < r["cycle_ms_median"] <= r["cycle_ms_p95"] <= r["cycle_ms_max"]
+        )
+        assert r["simulated_s"] == pytest.approx(1.0) and r["wall_s"] > 0

@@ -1,0 +1,113 @@
+"""``lqgobs compare``: bad input is one line on stderr, exit code 2 and nothing written; a
+short comparison writes strict JSON (and a CSV) with every method's statistics."""
+
+import csv
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+import lqgobs_drake.peers.mpc as mpc_module
+from lqgobs_drake.analysis.compare import COMPARE_KEYS
+from lqgobs_drake.cli import main
+from lqgobs_drake.peers import METHODS
+
+
+def _no_constant(name):
+    raise ValueError(f"not strict JSON: {name}")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--seeds", "2", "--methods", "lqg-obstacles,rrt"], r"--methods: unknown method 'rrt'"),
+        (["--seeds", "2", "--methods", "mpc,mpc"], "--methods must not repeat"),
+        (["--seeds", "2", "--horizon", "0"], r"--horizon must be an integer >= 1 \(steps\), got 0"),
+        (["--seeds", "2", "--horizon", "-3"], "--horizon must be an integer >= 1.*got -3"),
+        (
+            ["--seeds", "2", "--solver", "gurobi"],
+            "--solver must be one of osqp, clarabel, got 'gurobi'",
+        ),
+        (["--seeds", "0"], "--seeds must be >= 1, got 0"),
+        (["--seeds", "-4"], "--seeds must be >= 1, got -4"),
+        ([], r"--seeds is required \(or --bench"),
+        (["--seeds", "2", "--workers", "0"], "--workers must be >= 1, got 0"),
+        (["--seeds", "2", "--duration", "0"], r"--duration must be in \(0, 3600\]"),
+        (["--seeds", "2", "--first-seed", "-1"], r"--first-seed must be an integer in \[0, "),
+        (["--seeds", "2", "--engine", "mpi"], "argument --engine: invalid choice: 'mpi'"),
+        (["--seeds", "2", "--out", "rows.txt"], "--out must name a .csv file"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_nothing_written(argv, message, tmp_path, capsys):
+    code = main(["compare", "disc", *argv, "--json", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert __import__("re").search(message, err[0]), err[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unavailable_solver_is_refused(tmp_path, capsys, monkeypatch):
+    class Unavailable:
+        def available(self):
+            return False
+
+    monkeypatch.setattr(mpc_module, "ClarabelSolver", Unavailable)
+    argv = ["compare", "disc", "--seeds", "2", "--solver", "clarabel", "--json"]
+    assert main([*argv, str(tmp_path / "c.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["lqgobs: error: --solver clarabel is not available in this Drake build"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_console_script_bad_method_has_no_traceback(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "lqgobs_drake.cli", "compare", "disc", "--seeds", "1",
+         "--methods", "cc_mpc", "--json", str(tmp_path / "c.json")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == (
+        "lqgobs: error: --methods: unknown method 'cc_mpc' (choose from lqg-obstacles, cc-mpc, mpc)"
+    )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_compare_writes_strict_json_and_csv(tmp_path, capsys):
+    out, rows = tmp_path / "c.json", tmp_path / "c.csv"
+    argv = ["compare", "disc", "--seeds", "1", "--first-seed", "3", "--duration", "1.5",
+            "--engine", "serial", "--horizon", "15", "--json", str(out), "--out", str(rows),
+            "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert all(m in text for m in METHODS) and "statistics written to" in text
+    result = json.loads(out.read_text(), parse_constant=_no_constant)
+    assert result["seeds"] == [3] and result["first_seed"] == 3 and result["workers"] == 1
+    assert result["mpc"]["horizon"] == 15 and result["duration_s"] == 1.5
+    for m in METHODS:
+        stats = result["methods"][m]
+        assert set(COMPARE_KEYS) <= set(stats)
+        assert stats["runs"] == 1 and stats["collisions"] == 0
+        assert stats["collision_rate_upper95"] == pytest.approx(0.95, abs=1e-12)  # 0 of 1
+        assert stats["goal_rate"] == 0.0 and stats["time_to_goal_median_s"] is None
+        assert math.isfinite(stats["min_clearance_p5_m"]) and stats["cycle_ms_median"] > 0
+    with open(rows) as handle:
+        table = list(csv.DictReader(handle))
+    assert [(r["seed"], r["method"]) for r in table] == [("3", m) for m in METHODS]
+    assert all(r["cycles"] == "45" for r in table)  # 1.5 s at 30 Hz
+
+
+def test_bench_writes_each_methods_cycle_times(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    argv = ["compare", "disc", "--bench", "--duration", "1", "--methods", "cc-mpc,mpc"]
+    assert main([*argv, "--json", str(out)]) == 0
+    assert "cc-mpc" in capsys.readouterr().out
+    bench = json.loads(out.read_text(), parse_constant=_no_constant)
+    per = bench["scenarios"]["disc"]
+    assert list(per) == ["cc-mpc", "mpc"]
+    assert all(
+        r["cycles"] == 30 and r["cycle_ms_p95"] >= r["cycle_ms_median"] > 0 for r in per.values()
+    )
+    assert main(["compare", "disc", "--bench", "--out", str(tmp_path / "x.csv"),
+                 "--json", str(tmp_path / "x.json")]) == 2  # fmt: skip
