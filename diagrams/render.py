@@ -9,7 +9,7 @@ the picture rendered from it by Graphviz ``dot`` into DIR (default: beside this 
 import argparse
 from pathlib import Path
 
-from lqgobs_drake.scenario import builtin_scenarios
+from lqgobs_drake.scenario import single_robot_builtins
 from lqgobs_drake.visualization.graphviz import draw_scenario_diagram
 
 HERE = Path(__file__).resolve().parent
@@ -18,10 +18,12 @@ HERE = Path(__file__).resolve().parent
 def main(argv=None) -> list[Path]:
     """Render the scenarios named in ``argv`` (default: every built-in); returns the SVGs."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("scenarios", nargs="*", help="built-in scenario names (default: all)")
+    parser.add_argument(
+        "scenarios", nargs="*", help="built-in scenario names (default: every one-robot built-in)"
+    )
     parser.add_argument("--out", type=Path, default=HERE, help="output directory")
     args = parser.parse_args(argv)
-    names = args.scenarios or list(builtin_scenarios())
+    names = args.scenarios or single_robot_builtins()
     return [draw_scenario_diagram(name, args.out, run_seconds=1.0) for name in names]
 
 

@@ -36,11 +36,18 @@ from .peers.factory import MPC_METHODS, MpcOptions, check_method, mpc_settings
 from .peers.mpc import ModelPredictiveController, MpcSettings
 from .robots.base import RobotModel
 from .scenario import Scenario
-from .scene import ObstacleReader, RobotGeometry, register_obstacles, register_robot
+from .scene import (
+    ObstacleReader,
+    RobotGeometry,
+    register_moving_obstacles,
+    register_obstacles,
+    register_robot,
+)
 from .systems.controller import LQGController
 from .systems.ground_truth import ClearanceMonitor, RobotPose
 from .systems.mpc_controller import MpcControllerSystem
 from .systems.noise import NOISE_SAMPLE_PERIOD
+from .systems.obstacle_poses import ObstaclePoseSource
 from .systems.selector import LQGObstacleSelector
 
 #: Names of the exported outputs (each prefixed by the robot's prefix).
@@ -151,6 +158,13 @@ def build_diagram(
     the MPC's rate is ``selector_period``, 30 Hz by default). ``wrap_policy``, ``fixed_target``,
     ``discard_late`` and injected overruns concern the selector and are refused with a peer.
     """
+    names = tuple(getattr(scenario, "robot_names", ()))
+    if len(names) > 1:
+        raise ScenarioError(
+            f"{scenario.source}: a scenario of {len(names)} robots ({', '.join(names)}) is read "
+            "and validated, but the diagram of several robots is not built yet; simulate one "
+            "with scenario.robot_scenario(name)"
+        )
     model = scenario.robot_model() if robot is None else robot
     if model.type_name != scenario.robot_type or model.dim != scenario.dim:
         raise ScenarioError(
@@ -169,6 +183,8 @@ def build_diagram(
     obstacle_ids = register_obstacles(
         scene_graph, scenario.obstacles, scenario.dim, proximity=proximity
     )
+    moving_ids, motions = _add_moving_obstacles(builder, scene_graph, scenario)
+    obstacle_ids = list(obstacle_ids) + moving_ids
     geometry = register_robot(scene_graph, f"{prefix}robot", scenario.robot_radius)
     x0 = model.initial_state(scenario.start, scenario.start_velocity)
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
@@ -183,7 +199,7 @@ def build_diagram(
         noise_sample_period=noise_sample_period,
     )
     policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound)
-    reader = ObstacleReader(obstacle_ids, scenario.dim)
+    reader = ObstacleReader(obstacle_ids, scenario.dim, motions=motions)
     world = reader.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
@@ -245,6 +261,32 @@ def build_diagram(
         visualizer, method, "controller" if settings is not None else "selector", settings,
     )  # fmt: skip
     return diagram, setup
+
+
+def _add_moving_obstacles(builder, scene_graph, scenario) -> tuple[list, dict]:
+    """Register the scenario's moving obstacles on frames posed by an ``ObstaclePoseSource``
+    named ``moving_obstacle_poses`` (their true motion); returns their proximity geometry ids
+    and, for the reader, each id's motion as the selector predicts it (a known velocity or
+    timed waypoints). Obstacles the robot must track are refused: the diagram has no tracker
+    for them yet."""
+    moving = tuple(getattr(scenario, "moving", ()))
+    if not moving:
+        return [], {}
+    tracked = [m.name for m in moving if not m.known]
+    if tracked:
+        raise ScenarioError(
+            f"{scenario.source}: {', '.join(tracked)}: tracked obstacles are read and "
+            "validated, but the simulation has no tracker for them yet; give the motion as "
+            "known (velocity or waypoints without tracked)"
+        )
+    source, frames, ids = register_moving_obstacles(
+        scene_graph, [m.shape for m in moving], scenario.dim
+    )
+    poses = builder.AddNamedSystem(
+        "moving_obstacle_poses", ObstaclePoseSource(frames, [m.position for m in moving])
+    )
+    builder.Connect(poses.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(source))
+    return list(ids), {gid: m.to_moving_obstacle() for gid, m in zip(ids, moving, strict=True)}
 
 
 def _check_method_options(method, mpc, *, wrap_policy, fixed_target, discard_late, faults):

@@ -535,6 +535,12 @@ def builtin_scenarios() -> dict[str, str]:
     return out
 
 
+def single_robot_builtins() -> list[str]:
+    """Names of the built-in scenarios of one robot (the diagram of several robots is not
+    built yet: ``diagram.build_diagram`` refuses those)."""
+    return [n for n in builtin_scenarios() if len(load_scenario(n).robots) == 1]
+
+
 #: PyYAML's libyaml parser where it is built in (about 4x faster on the 600 kB benchmark
 #: worlds), else the pure-Python one; both are safe loaders.
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)

@@ -22,6 +22,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from ..core.policy import World
 from ..errors import LQGObsError
 from ..peers.mpc import MpcPlan
 from .selector import STATUS_FIELDS
@@ -128,7 +129,11 @@ class MpcControllerSystem(LeafSystem):
 
     def _update(self, context, discrete_state):
         x_hat = self.x_hat_input.Eval(context)
-        world = self.reader.read(self.query_input.Eval(context))
+        world = self.reader.read(self.query_input.Eval(context), context.get_time())
+        if world.moving:  # the peers see a moving obstacle where it is now
+            now = context.get_time()
+            shapes = tuple(m.shape_at(now) for m in world.moving)
+            world = World(world.primitives + shapes, hash((world.version, now)))
         status = context.get_discrete_state(self._status_index).get_value()
         step = self.controller(x_hat, world, self._previous(context))
         settings = self.controller.settings

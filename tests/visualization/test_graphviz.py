@@ -17,10 +17,22 @@ import pytest
 
 from lqgobs_drake import builtin_scenarios, load_scenario
 from lqgobs_drake.diagram import build_diagram
+from lqgobs_drake.errors import ScenarioError
+from lqgobs_drake.scenario import single_robot_builtins
 from lqgobs_drake.visualization.graphviz import normalised_graphviz, source_digest
 
 DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
-SCENARIOS = sorted(builtin_scenarios())
+#: Every built-in of one robot; those of several robots are refused by build_diagram until their
+#: diagram exists (checked below), so they have no picture yet.
+SCENARIOS = sorted(single_robot_builtins())
+TEAMS = sorted(set(builtin_scenarios()) - set(SCENARIOS))
+
+
+@pytest.mark.parametrize("scenario", TEAMS)
+def test_team_builtins_are_refused_with_one_line_and_have_no_stale_picture(scenario):
+    with pytest.raises(ScenarioError, match="diagram of several robots is not built yet"):
+        build_diagram(load_scenario(scenario))
+    assert not (DIAGRAMS / f"{scenario}.dot").exists()
 
 
 def _names(dot_text: str) -> set[str]:
