@@ -24,6 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LQGObsError
+from .control_obstacle import (
+    CombinedObstacle,
+    ControlObstacle,
+    input_tables,
+    validate_input_limit,
+)
 from .moving import moving_world, risk_split
 from .obstacle import LQGObstacle
 from .prediction import PredictionTables
@@ -88,6 +94,10 @@ class SelectionPolicy:
     nearest). ``between_samples``: the LQG-Obstacles' (default True; False tests the
     tabulated grid only, as ``lqgobs bench`` does to compare the bounds there). The memo of
     LQG-Obstacles and covariance rows is keyed by (cell, world version) and changes no answer.
+    ``input_limit`` (a number or one per input, in the input's units; None: no limit): the
+    targets whose predicted input leaves it with probability above ``p`` at some instant (the
+    control obstacle, ``core.control_obstacle``; docs/method.md §9) are excluded together with
+    the LQG-Obstacle. Each keeps its own p: the two claims are separate.
     """
 
     def __init__(
@@ -99,6 +109,7 @@ class SelectionPolicy:
         bound: str,
         lookahead=None,
         between_samples: bool = True,
+        input_limit=None,
     ):
         self.robot = robot
         self.path = path
@@ -112,6 +123,11 @@ class SelectionPolicy:
         self._memo: OrderedDict = OrderedDict()
         self._worlds: OrderedDict = OrderedDict()  # world key → an LQGObstacle of it
         self._rows: dict = {}
+        self.input_limit = None
+        if input_limit is not None:
+            m = np.asarray(robot.controller_gains()[3], dtype=float).size
+            self.input_limit = validate_input_limit(input_limit, m)
+        self._controls: dict = {}  # cell key → the cell's ControlObstacle
 
     def static_p(self, world: World) -> float:
         """The part of ``p`` the primitives of ``world`` keep beside its ``moving`` obstacles
@@ -181,6 +197,26 @@ class SelectionPolicy:
         tables = tables_with_initial_covariance(cell.tables, rows, cell.closed_loop.P, covariance)
         return self._for_world(world, cell, tables, self.static_p(world))
 
+    def control_obstacle(self, cell, covariance=None) -> ControlObstacle:
+        """The control obstacle of the loop ``cell`` (memoised per cell; for an estimate of
+        error covariance ``covariance`` (n, n), built anew)."""
+        found = self._controls.get(cell.key)
+        if found is None:
+            u_bar = self.robot.controller_gains()[3]
+            tables = input_tables(
+                cell.closed_loop, cell.tables, u_bar=u_bar, between_samples=self.between_samples
+            )
+            found = ControlObstacle(
+                tables, self.input_limit, self.p, test="sum", between_samples=self.between_samples
+            )
+            self._controls[cell.key] = found
+        if covariance is None:
+            return found
+        tables = found.tables.with_initial_covariance(cell.closed_loop.P, covariance)
+        return ControlObstacle(
+            tables, self.input_limit, self.p, test="sum", between_samples=self.between_samples
+        )
+
     def offered(self, position) -> np.ndarray:
         """Indices (ascending) of the path candidates offered at ``position`` (d,)."""
         cands = self.path.candidates
@@ -199,6 +235,8 @@ class SelectionPolicy:
             obstacle = self.degraded_obstacle(cell, world, covariance)
         if world.moving:
             obstacle = moving_world(obstacle, world.moving, now=world.time, p=self.p)
+        if self.input_limit is not None:
+            obstacle = CombinedObstacle(obstacle, self.control_obstacle(cell, covariance))
         x_lin = self.robot.linear_coordinates(x_hat)
         idx = self.offered(self.robot.configuration(x_hat))
         sel = select_target(obstacle, self.path.candidates[idx], x_lin, last_target)
