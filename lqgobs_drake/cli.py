@@ -187,8 +187,41 @@ def cmd_run(args) -> int:
     with _progress(scenario.duration, f"run {scenario.name}") as bar:
         result = run_scenario(scenario, seed=args.seed, record=record, progress=bar)
     s = result.summary
-    if scenario.planned is not None:
-        s = {**s, "planned_path": scenario.planned.to_dict()}
+    if "robots" in s:
+        print(team_line(s))
+    else:
+        print(_run_line(scenario, s))
+    if summary_path is not None:
+        if scenario.planned is not None and "robots" not in s:
+            s = {**s, "planned_path": scenario.planned.to_dict()}
+        write_json_atomically(summary_path, s)
+        print(f"summary written to {summary_path}")
+    if record is not None:
+        print(f"recording written to {record}")
+    return 0
+
+
+def team_line(s: dict) -> str:
+    """The one-line summary of a run of several robots, naming each robot."""
+    robots = ", ".join(
+        f"{r['name']} "
+        + (f"at goal {r['time_to_goal_s']:.2f} s" if r["reached_goal"] else "short of goal")
+        + (" COLLIDED" if r["collided"] else "")
+        for r in s["robots"]
+    )
+    distance = s["min_robot_distance_m"]
+    return (
+        f"{s['scenario']} (seed {s['seed']}, p={s['p']:g}, noise x{s['noise_scale']:g}, "
+        f"{len(s['robots'])} robots): {robots}; "
+        f"{'COLLIDED' if s['collided'] else 'no collision'}, "
+        f"{s['robot_robot_collisions']} robot-robot collisions, min robot distance "
+        f"{distance:.3f} m; selector {_ms(s['selector_ms_median'])} median, "
+        f"{_ms(s['selector_ms_p95'])} p95"
+    )
+
+
+def _run_line(scenario, s: dict) -> str:
+    """The one-line summary of a one-robot run."""
     goal = (
         f"reached the goal in {s['time_to_goal_s']:.2f} s"
         if s["reached_goal"]
@@ -198,19 +231,13 @@ def cmd_run(args) -> int:
     clearance = (
         f"{clearance:.3f} m" if clearance is not None and math.isfinite(clearance) else "n/a"
     )
-    print(
+    return (
         f"{s['scenario']} (seed {s['seed']}, p={s['p']:g}, noise x{s['noise_scale']:g}): {goal}; "
         f"{'COLLIDED' if s['collided'] else 'no collision'}, min clearance {clearance}; "
         f"{s['cycles']} cycles, {s['blocked_cycles']} blocked; "
         f"selector {_ms(s['selector_ms_median'])} median, {_ms(s['selector_ms_p95'])} p95"
         + _run_notes(s)
     )
-    if summary_path is not None:
-        write_json_atomically(summary_path, s)
-        print(f"summary written to {summary_path}")
-    if record is not None:
-        print(f"recording written to {record}")
-    return 0
 
 
 def _run_notes(s: dict) -> str:
@@ -292,9 +319,25 @@ def _dask_available() -> bool:
     return importlib.util.find_spec("distributed") is not None
 
 
+def cmd_bench_team() -> int:
+    """``lqgobs bench --team``: the selector's cycle per robot with 2-16 planar robots on a
+    circle, and the wall time of 10 simulated seconds of swap-8 (``analysis.bench``)."""
+    from .analysis.bench import selector_bench, swap_wall_time
+
+    for row in selector_bench():
+        print(
+            f"{row['robots']:2d} robots: selector {row['median_ms']:.2f} ms median, "
+            f"{row['p95_ms']:.2f} ms p95 per robot ({row['cycles']} cycles)"
+        )
+    print(f"swap-8, 10 simulated s: {swap_wall_time():.1f} s wall")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .files import write_json_atomically
 
+    if getattr(args, "team", False):
+        return cmd_bench_team()
     _check_seed(args.seed)
     if args.sweep_seeds < 0:
         raise LQGObsError(f"--sweep-seeds must be >= 0, got {args.sweep_seeds}")
@@ -909,6 +952,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=["l-corridor"],
         help="scenarios to benchmark, built-in names or scenario files (default: l-corridor; "
         "the paper's Table I: l-corridor s-maze 3-window)",
+    )
+    bench.add_argument(
+        "--team",
+        action="store_true",
+        help="time the selectors of several planar robots (2, 4, 8, 16 on a circle) and 10 "
+        "simulated s of swap-8 instead",
     )
     bench.add_argument(
         "--seed",

@@ -48,6 +48,7 @@ from .systems.ground_truth import ClearanceMonitor, RobotPose
 from .systems.mpc_controller import MpcControllerSystem
 from .systems.noise import NOISE_SAMPLE_PERIOD
 from .systems.obstacle_poses import ObstaclePoseSource
+from .systems.saturation import InputLimitMonitor, add_input_saturation
 from .systems.selector import LQGObstacleSelector
 
 #: Names of the exported outputs (each prefixed by the robot's prefix).
@@ -161,30 +162,101 @@ def build_diagram(
     names = tuple(getattr(scenario, "robot_names", ()))
     if len(names) > 1:
         raise ScenarioError(
-            f"{scenario.source}: a scenario of {len(names)} robots ({', '.join(names)}) is read "
-            "and validated, but the diagram of several robots is not built yet; simulate one "
-            "with scenario.robot_scenario(name)"
-        )
-    model = scenario.robot_model() if robot is None else robot
-    if model.type_name != scenario.robot_type or model.dim != scenario.dim:
-        raise ScenarioError(
-            f"{scenario.source}: the robot model given is {model.type_name!r}, the scenario's "
-            f"robot is {scenario.robot_type!r}"
+            f"{scenario.source}: a scenario of {len(names)} robots ({', '.join(names)}): "
+            "build its diagram with team.build_team_diagram (run_scenario does)"
         )
     _check_method_options(
         check_method(method), mpc, wrap_policy=wrap_policy, fixed_target=fixed_target,
         discard_late=discard_late, faults=faults,
     )  # fmt: skip
-    sim_scale = _simulated_scale(scenario, simulated_noise_scale)
-    period = _selector_period(model, selector_period)
     builder = DiagramBuilder()
+    scene = add_scene(builder, scenario)
+    setup = add_robot_loop(
+        builder, scene, scenario, robot,
+        faults=faults, simulated_noise_scale=simulated_noise_scale, log_period=log_period,
+        selector_period=selector_period, noise_sample_period=noise_sample_period,
+        prefix=prefix, wrap_policy=wrap_policy, discard_late=discard_late,
+        fixed_target=fixed_target, warm=warm, method=method, mpc=mpc,
+    )  # fmt: skip
+    setup.visualizer = add_visualizer(builder, scene.scene_graph, meshcat)
+    diagram = builder.Build()
+    diagram.set_name(f"lqgobs_{scenario.name}")
+    return diagram, setup
+
+
+@dataclass
+class Scene:
+    """The shared part of a diagram: ``scene_graph``, the obstacles' geometry ``obstacle_ids``
+    (static in the scenario's order, then the moving ones), ``motions`` (geometry id → the
+    ``core.moving.MovingObstacle`` the selectors predict) and ``proximity`` (whether the
+    static obstacles have Drake proximity roles, ``PROXIMITY_LIMIT``)."""
+
+    scene_graph: SceneGraph
+    obstacle_ids: list
+    motions: dict
+    proximity: bool
+
+
+def add_scene(builder: DiagramBuilder, scenario: Scenario) -> Scene:
+    """Add ``scene_graph`` with the scenario's static and moving obstacles to ``builder``."""
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     proximity = len(scenario.obstacles) <= PROXIMITY_LIMIT
     obstacle_ids = register_obstacles(
         scene_graph, scenario.obstacles, scenario.dim, proximity=proximity
     )
     moving_ids, motions = _add_moving_obstacles(builder, scene_graph, scenario)
-    obstacle_ids = list(obstacle_ids) + moving_ids
+    return Scene(scene_graph, list(obstacle_ids) + moving_ids, motions, proximity)
+
+
+def add_visualizer(builder, scene_graph, meshcat: Meshcat | None) -> MeshcatVisualizer | None:
+    """A ``MeshcatVisualizer`` of the illustration role at 30 Hz (None without ``meshcat``)."""
+    if meshcat is None:
+        return None
+    return MeshcatVisualizer.AddToBuilder(
+        builder,
+        scene_graph,
+        meshcat,
+        MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
+    )
+
+
+def add_robot_loop(
+    builder: DiagramBuilder,
+    scene: Scene,
+    scenario: Scenario,
+    robot: RobotModel | None = None,
+    *,
+    faults=None,
+    simulated_noise_scale: float | None = None,
+    log_period: float = 0.0,
+    selector_period: float | None = None,
+    noise_sample_period: float = NOISE_SAMPLE_PERIOD,
+    prefix: str = "",
+    wrap_policy: Callable | None = None,
+    discard_late: bool = False,
+    fixed_target=None,
+    warm: bool = True,
+    method: str = "lqg-obstacles",
+    mpc: MpcOptions | None = None,
+    peers=(),
+    offset: float = 0.0,
+    lookahead: float | None = None,
+) -> DiagramSetup:
+    """Add one robot's closed loop (module doc) to ``builder``, in ``scene``; returns its
+    setup (``visualizer`` None). ``scenario`` is the robot's one-robot view
+    (``Scenario.robot_scenario``); the options are ``build_diagram``'s. ``peers``: the other
+    robots' ``systems.selector.Peer`` (the selector gets a ``"peers"`` input, wired by the
+    caller); ``offset`` (s): the phase of the selector's periodic update; ``lookahead`` (m):
+    the selection policy's, instead of the robot's (``team``)."""
+    model = scenario.robot_model() if robot is None else robot
+    if model.type_name != scenario.robot_type or model.dim != scenario.dim:
+        raise ScenarioError(
+            f"{scenario.source}: the robot model given is {model.type_name!r}, the scenario's "
+            f"robot is {scenario.robot_type!r}"
+        )
+    sim_scale = _simulated_scale(scenario, simulated_noise_scale)
+    period = _selector_period(model, selector_period)
+    scene_graph, obstacle_ids = scene.scene_graph, scene.obstacle_ids
     geometry = register_robot(scene_graph, f"{prefix}robot", scenario.robot_radius)
     x0 = model.initial_state(scenario.start, scenario.start_velocity)
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
@@ -198,8 +270,11 @@ def build_diagram(
         faults=faults,
         noise_sample_period=noise_sample_period,
     )
-    policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound)
-    reader = ObstacleReader(obstacle_ids, scenario.dim, motions=motions)
+    policy = SelectionPolicy(
+        model, path, p=scenario.p, bound=scenario.bound, lookahead=lookahead,
+        **_input_limit(scenario),
+    )  # fmt: skip
+    reader = ObstacleReader(obstacle_ids, scenario.dim, motions=scene.motions)
     world = reader.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
@@ -223,15 +298,20 @@ def build_diagram(
         u_port, target_port, status_port = _add_lqg(
             builder, scene_graph, model, policy, reader, scenario, x0, systems,
             prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
-            discard_late=discard_late, fixed_target=fixed_target,
+            discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
         )  # fmt: skip
     plant, estimator = systems.plant, systems.estimator
     connect(systems.measurement, estimator, "z")
+    monitor = None
+    if scenario.input_limit is not None:
+        u_port, monitor = _add_input_limit(
+            builder, u_port, scenario.input_limit, model.num_inputs, prefix, period
+        )
     connect(u_port, estimator, "u")
     connect(u_port, plant, "u")
     clearance = _add_ground_truth(
         builder, scene_graph, geometry, obstacle_ids, model, prefix,
-        primitives=None if proximity else world.primitives,
+        primitives=None if scene.proximity else world.primitives,
     )  # fmt: skip
     connect(
         plant.GetOutputPort("state"), builder.GetSubsystemByName(f"{prefix}robot_pose"), "state"
@@ -245,22 +325,34 @@ def build_diagram(
     }
     if status_port is not None:
         outputs["status"] = status_port
+    if monitor is not None:
+        outputs["input_limit"] = monitor.GetOutputPort("input_limit")
     _add_loggers(builder, outputs, prefix, log_period, period)
-    visualizer = None
-    if meshcat is not None:
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder,
-            scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(publish_period=1.0 / 30.0, role=Role.kIllustration),
-        )
-    diagram = builder.Build()
-    diagram.set_name(f"lqgobs_{scenario.name}")
-    setup = DiagramSetup(
+    return DiagramSetup(
         scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
-        visualizer, method, "controller" if settings is not None else "selector", settings,
+        None, method, "controller" if settings is not None else "selector", settings,
     )  # fmt: skip
-    return diagram, setup
+
+
+def _input_limit(scenario: Scenario) -> dict:
+    """``SelectionPolicy``'s ``input_limit`` keyword, when the robot has one."""
+    limit = scenario.input_limit
+    return {} if limit is None else {"input_limit": limit}
+
+
+def _add_input_limit(builder, u_port, u_max, size: int, prefix: str, period: float):
+    """``input_saturation`` (``systems.saturation``) after the commanded ``u_port`` and an
+    ``input_limit_monitor`` of the commanded input, sampled once per control cycle; returns
+    the applied input's port and the monitor."""
+    saturation = add_input_saturation(
+        builder, u_max=u_max, size=size, name=f"{prefix}input_saturation"
+    )
+    monitor = builder.AddNamedSystem(
+        f"{prefix}input_limit_monitor", InputLimitMonitor(u_max, size=size, period=period)
+    )
+    builder.Connect(u_port, saturation.GetInputPort("u"))
+    builder.Connect(u_port, monitor.GetInputPort("u"))
+    return saturation.GetOutputPort("u"), monitor
 
 
 def _add_moving_obstacles(builder, scene_graph, scenario) -> tuple[list, dict]:
@@ -331,14 +423,14 @@ def _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, wa
 
 def _add_lqg(
     builder, scene_graph, model, policy, reader, scenario, x0, systems, *, prefix, period,
-    faults, wrap_policy, discard_late, fixed_target,
+    faults, wrap_policy, discard_late, fixed_target, peers=(), offset=0.0,
 ):  # fmt: skip
     """The selector and the LQG law (``controller``), wired to the estimator; returns the
     ports ``(u, target, status)`` (status None for a fixed target)."""
     selector = _add_selector(
         builder, scene_graph, model, policy, reader, scenario, x0,
         prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
-        discard_late=discard_late, fixed_target=fixed_target,
+        discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
     )  # fmt: skip
     L, E, x_bar, u_bar = model.controller_gains()
     controller = builder.AddNamedSystem(
@@ -375,7 +467,7 @@ def _connector(builder: DiagramBuilder):
 
 def _add_selector(
     builder, scene_graph, model, policy, reader, scenario, x0, *, prefix, period, faults,
-    wrap_policy, discard_late, fixed_target,
+    wrap_policy, discard_late, fixed_target, peers=(), offset=0.0,
 ):  # fmt: skip
     name = f"{prefix}selector"
     if fixed_target is not None:
@@ -399,6 +491,8 @@ def _add_selector(
             discard_late=discard_late,
             injected_overruns=() if faults is None else faults.overrun_cycles,
             overrun_delay_s=0.05 if faults is None else faults.overrun_delay_s,
+            peers=peers,
+            offset=offset,
         ),
     )
     builder.Connect(scene_graph.get_query_output_port(), selector.GetInputPort("geometry_query"))

@@ -19,6 +19,7 @@ from .files import to_strict_json, write_text_atomically
 from .scenario import Scenario
 from .systems.mpc_controller import MPC_STATUS_FIELDS
 from .systems.selector import STATUS_FIELDS
+from .team import build_team_diagram, robot_distances
 from .visualization.meshcat import draw_run
 
 #: Progress along the guiding path (m of arc length) that counts as progress for the stall
@@ -37,7 +38,9 @@ class RunResult:
     ``clearance`` (N,) m from Drake's geometry queries, ``cycle_times`` (K,),
     ``targets`` (K, d), ``status`` (K, ``len(STATUS_FIELDS)`` or more) per control cycle (the
     selector's, or the MPC peer's: ``systems.mpc_controller``); ``positions`` (N, d) the
-    robot's configurations (``RobotModel.configuration``); ``method``.
+    robot's configurations (``RobotModel.configuration``); ``method``. A run of several robots
+    (``team``) has one result per robot in ``members`` (in file order, each with its own
+    one-robot summary) and the team's summary; its own arrays are the first robot's.
     """
 
     scenario: Scenario
@@ -52,6 +55,7 @@ class RunResult:
     summary: dict
     positions: np.ndarray
     method: str = "lqg-obstacles"
+    members: tuple = ()
 
     @property
     def cycle_ms(self) -> np.ndarray:
@@ -113,6 +117,16 @@ def run_scenario(
     ``stall_time_s``, ``stall_position`` and ``stall_reason`` (``stall_reason``) describe it.
     """
     duration = scenario.duration if duration is None else float(duration)
+    if len(scenario.robots) > 1:
+        return _run_team(
+            scenario, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
+            simulated_noise_scale=simulated_noise_scale, progress=progress, robot=robot,
+            stall_seconds=stall_seconds, unsupported={
+                "record": record, "meshcat": meshcat, "faults": faults,
+                "wrap_policy": wrap_policy, "mpc": mpc,
+                "method": None if method == "lqg-obstacles" else method,
+            },
+        )  # fmt: skip
     if record is not None and meshcat is None:
         from pydrake.geometry import StartMeshcat
 
@@ -163,19 +177,15 @@ def run_scenario(
     _, x_hat = _log(diagram, context, setup.prefix + "x_hat_log")
     _, clearance = _log(diagram, context, setup.prefix + "clearance_log")
     cycle_times, targets = _log(diagram, context, setup.prefix + "target_log")
-    _, status_log = _log(diagram, context, setup.prefix + "status_log")
     selector = setup.subsystem(diagram, setup.cycle_system)
-    final_status = diagram.GetOutputPort(setup.prefix + "status").Eval(context)
     # The status logger publishes at each cycle time just before that cycle's update, so it
-    # holds each cycle's predecessor; append the final state to complete the record.
-    status = np.vstack([status_log, final_status[None]])
-    status = status[status[:, 3] > 0]
-    _, first = np.unique(status[:, 3], return_index=True)
-    status = status[first]
+    # holds each cycle's predecessor; the final state completes the record.
+    status = _cycle_status(diagram, context, setup.prefix)
     positions = configuration(states)
     summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
     summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
     summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
+    summary.update(input_limit_summary(diagram, context, setup.prefix))
     if stall.stalled_at is not None and stop_at_goal:
         # The run ended at the stall: the world the selector saw then.
         query = selector.GetInputPort("geometry_query")
@@ -209,6 +219,208 @@ def run_scenario(
         setup.visualizer.PublishRecording()
         write_text_atomically(record, meshcat.StaticHtml())
     return result
+
+
+def input_limit_summary(diagram, context, prefix: str = "") -> dict:
+    """``max_input`` and ``input_over_limit_fraction`` of the commanded input, per control
+    cycle (``systems.saturation.InputLimitMonitor``), for a robot with an input limit; {}
+    without one."""
+    name = f"{prefix}input_limit_monitor"
+    if not diagram.HasSubsystemNamed(name):
+        return {}
+    monitor = diagram.GetSubsystemByName(name)
+    return monitor.metrics(monitor.GetMyContextFromRoot(context))
+
+
+def _cycle_status(diagram, context, prefix: str) -> np.ndarray:
+    """Per-cycle status (K, fields) of a robot's selector, one row per cycle (see
+    ``run_scenario``: the logger holds each cycle's predecessor, the final state appended)."""
+    _, status_log = _log(diagram, context, prefix + "status_log")
+    final_status = diagram.GetOutputPort(prefix + "status").Eval(context)
+    status = np.vstack([status_log, final_status[None]])
+    status = status[status[:, 3] > 0]
+    _, first = np.unique(status[:, 3], return_index=True)
+    return status[first]
+
+
+def _run_team(
+    scenario, *, seed, duration, stop_at_goal, simulated_noise_scale, progress, robot,
+    stall_seconds, unsupported,
+) -> RunResult:  # fmt: skip
+    """``run_scenario`` for several robots (``team``): every robot's loop in one diagram; the
+    run ends (with ``stop_at_goal``) one second after every robot has reached its goal, or
+    after ``stall_seconds`` in which no robot short of its goal moved along its path (a
+    standstill of the team: a robot that waits for another is not stalled while that one
+    moves). Each robot's summary still reports its own first stall (``StallDetector``).
+    Returns the team's result (``RunResult.members``, ``team_summary``)."""
+    given = [name for name, value in unsupported.items() if value is not None]
+    if given:
+        raise LQGObsError(
+            f"{scenario.source}: {', '.join(given)} not supported for several robots yet"
+        )
+    diagram, team = build_team_diagram(
+        scenario, robot=robot, simulated_noise_scale=simulated_noise_scale
+    )
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(int(seed)))
+    watches = [_Watch(diagram, context, m, stall_seconds) for m in team.members]
+    done_at = [None]
+
+    def monitor(root_context):
+        t = root_context.get_time()
+        if progress is not None and t - progress.n >= 0.1:
+            progress.update(t - progress.n)
+        for w in watches:
+            w.update(root_context, t)
+        if done_at[0] is None and _team_done(watches, t, stall_seconds):
+            done_at[0] = t
+        if stop_at_goal and done_at[0] is not None and t >= done_at[0] + 1.0:
+            return EventStatus.ReachedTermination(diagram, "every robot done")
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    members = tuple(w.result(diagram, context, seed) for w in watches)
+    summary = team_summary(scenario, seed, members)
+    first = members[0]
+    return RunResult(
+        scenario, int(seed), first.times, first.states, first.x_hat, first.clearance,
+        first.cycle_times, first.targets, first.status, summary, first.positions,
+        first.method, members,
+    )  # fmt: skip
+
+
+def _team_done(watches, t: float, stall_seconds) -> bool:
+    """Whether a team run's outcome is known at ``t``: every robot at its goal, or none of
+    those short of it moved along its path for ``stall_seconds`` (None: never) since the last
+    robot's movement or arrival."""
+    if all(w.reached_at is not None for w in watches):
+        return True
+    if stall_seconds is None:
+        return False
+    last = max(w.last_progress for w in watches)
+    return t - last > float(stall_seconds)
+
+
+class _Watch:
+    """One robot of a team run: its goal time, when it last moved along its path (by more
+    than ``STALL_PROGRESS_TOLERANCE`` of arc length, either way: a robot that backs off for
+    another is active) and its stall detector, updated by the monitor."""
+
+    def __init__(self, diagram, context, setup, stall_seconds):
+        self.setup = setup
+        plant = setup.subsystem(diagram, "plant")
+        self.plant_context = plant.GetMyContextFromRoot(context)
+        self.stall = StallDetector(setup.path, stall_seconds)
+        self.status_port = diagram.GetOutputPort(setup.prefix + "status")
+        self.reached_at = None
+        self.moved_from = None  # arc length (m) at the last movement along the path
+        self.last_progress = 0.0
+
+    def update(self, root_context, t) -> None:
+        """Update at time ``t`` (s)."""
+        scenario = self.setup.scenario
+        if self.reached_at is not None:
+            return
+        x = self.plant_context.get_continuous_state_vector().CopyToVector()
+        q = self.setup.robot.configuration(x)
+        if np.linalg.norm(q - scenario.goal) <= scenario.goal_tolerance:
+            self.reached_at = self.last_progress = t
+            return
+        arc = path_arc_length(self.setup.path, q)
+        if self.moved_from is None or abs(arc - self.moved_from) > STALL_PROGRESS_TOLERANCE:
+            self.moved_from, self.last_progress = arc, t
+        if self.stall.enabled and self.stall.stalled_at is None:
+            status = self.status_port.Eval(root_context)
+            self.stall.update(t, q, int(status[1]) if status[0] == 0 else -1)
+
+    def result(self, diagram, context, seed) -> RunResult:
+        """This robot's ``RunResult`` with its one-robot summary."""
+        setup, prefix = self.setup, self.setup.prefix
+        times, states = _log(diagram, context, prefix + "state_log")
+        _, x_hat = _log(diagram, context, prefix + "x_hat_log")
+        _, clearance = _log(diagram, context, prefix + "clearance_log")
+        cycle_times, targets = _log(diagram, context, prefix + "target_log")
+        status = _cycle_status(diagram, context, prefix)
+        positions = setup.robot.configuration(states)
+        summary = summarise(
+            setup.scenario, seed, times, positions, clearance[:, 0], status, self.reached_at
+        )
+        selector = setup.subsystem(diagram, "selector")
+        summary.update(fault_counts(diagram, context, status, selector.period, prefix=prefix))
+        summary.update(input_limit_summary(diagram, context, prefix))
+        summary.update(self.stall.summary(setup, times, x_hat, setup.world))
+        summary["robot"] = setup.scenario.robot_names[0]
+        return RunResult(
+            setup.scenario, int(seed), times, states, x_hat, clearance[:, 0], cycle_times,
+            targets, status, summary, positions, setup.method,
+        )  # fmt: skip
+
+
+#: Per-robot fields of a team summary's ``robots`` entries (beside ``name``).
+ROBOT_FIELDS = (
+    "reached_goal", "collided", "min_clearance_m", "time_to_goal_s", "blocked_cycles",
+    "stalled", "max_input", "input_over_limit_fraction",
+)  # fmt: skip
+
+
+def team_summary(scenario, seed, members) -> dict:
+    """The summary of a team run from its ``members`` (one ``RunResult`` each): the one-robot
+    fields over the team (``reached_goal``: every robot; ``collided``: any collision, with an
+    obstacle or between robots; ``min_clearance_m``: to the obstacles; ``time_to_goal_s``: the
+    last robot's; counts summed; cycle times over every robot's cycles), and
+    ``robot_robot_collisions`` (pairs of robots whose spheres overlapped at some logged
+    instant), ``min_robot_distance_m`` (the least surface distance between two robots,
+    ``team.robot_distances``, from the logged true positions at the common integrator steps)
+    and ``robots``: per robot ``name`` and ``ROBOT_FIELDS``."""
+    pair_min = pairwise_minimum(members)
+    names = [m.summary["robot"] for m in members]
+    robots = []
+    for k, m in enumerate(members):
+        entry = {"name": names[k]}
+        entry.update({f: m.summary[f] for f in ROBOT_FIELDS if f in m.summary})
+        entry["collided"] = bool(m.summary["collided"] or np.min(pair_min[k]) < 0.0)
+        robots.append(entry)
+    ms = np.concatenate([m.cycle_ms for m in members])
+    times = [m.summary["time_to_goal_s"] for m in members]
+    upper = np.triu(pair_min, 1)[np.triu_indices(len(members), 1)]
+    summary = {
+        "scenario": scenario.name,
+        "seed": int(seed),
+        "p": scenario.p,
+        "bound": scenario.bound,
+        "noise_scale": scenario.noise_scale,
+        "reached_goal": all(r["reached_goal"] for r in robots),
+        "collided": any(r["collided"] for r in robots),
+        "min_clearance_m": min(m.summary["min_clearance_m"] for m in members),
+        "time_to_goal_s": None if None in times else float(max(times)),
+        "simulated_s": max(m.summary["simulated_s"] for m in members),
+        "cycles": sum(m.summary["cycles"] for m in members),
+        "blocked_cycles": sum(m.summary["blocked_cycles"] for m in members),
+        "selector_ms_median": float(np.median(ms)) if ms.size else None,
+        "selector_ms_p95": float(np.percentile(ms, 95)) if ms.size else None,
+        "robot_robot_collisions": int(np.sum(upper < 0.0)),
+        "min_robot_distance_m": float(np.min(upper)),
+        "robots": robots,
+    }
+    if any("max_input" in m.summary for m in members):
+        summary["max_input"] = max(m.summary.get("max_input", 0.0) for m in members)
+        summary["input_over_limit_fraction"] = max(
+            m.summary.get("input_over_limit_fraction", 0.0) for m in members
+        )
+    return summary
+
+
+def pairwise_minimum(members) -> np.ndarray:
+    """(R, R) least surface distance (m) between each two robots of a team run over the
+    logged samples (``team.robot_distances``; +∞ on the diagonal). The robots' loggers sample
+    at the same integrator steps; a shorter log is cut to the common length."""
+    count = min(m.positions.shape[0] for m in members)
+    positions = np.stack([m.positions[:count] for m in members])
+    radii = [m.scenario.robot_radius for m in members]
+    return robot_distances(positions, radii).min(axis=2)
 
 
 def infeasible_cycles(status: np.ndarray) -> int:

@@ -25,6 +25,7 @@ EXPECTED = (
     "collision_probability.ipynb",
     "compare_methods.ipynb",
     "evidence.ipynb",
+    "moving_world.ipynb",
     "planar_robot.ipynb",
     "quadrotor_s_maze.ipynb",
     "your_own_world.ipynb",
@@ -221,3 +222,12 @@ def test_compare_methods(run_notebook, tmp_path):
         assert _near(img, to_rgb(color), 0.08).sum() > 50, color
     _check_figure(tmp_path / "compare-cycle-times.png")
     assert _images(nb) >= 2
+
+
+def test_moving_world(run_notebook, tmp_path):
+    nb = run_notebook("moving_world.ipynb")
+    text = _text_outputs(nb)
+    assert "quick mode: True" in text
+    assert "collided: False" in text and "robot-robot collisions: 0" in text
+    for name in ("crossing", "swap-4"):
+        _check_figure(tmp_path / f"{name}.png")

@@ -359,3 +359,40 @@ def benchmark_planning(scenario: Scenario | str, *, repeats: int = 3) -> dict | 
         "planned_margin_m": float(plan.margin),
         "full_margin": bool(plan.full_margin),
     }
+
+
+# -- several robots (team) ------------------------------------------------------------------
+def selector_bench(counts=(2, 4, 8, 16), *, seconds: float = 1.0, seed: int = 0) -> list[dict]:
+    """The selector's cycle per robot with ``counts`` planar robots on a circle
+    (``circle_team``), from ``seconds`` of simulation each: rows ``{robots, cycles,
+    median_ms, p95_ms}`` (wall-clock, per robot per cycle)."""
+    from ..simulate import run_scenario
+    from ..team import circle_team
+
+    rows = []
+    for count in counts:
+        result = run_scenario(
+            circle_team(int(count)).with_overrides(duration=seconds), seed=seed,
+            stall_seconds=None,
+        )  # fmt: skip
+        ms = np.concatenate([m.cycle_ms for m in result.members])
+        rows.append({
+            "robots": int(count), "cycles": int(ms.size),
+            "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
+        })  # fmt: skip
+    return rows
+
+
+def swap_wall_time(name: str = "swap-8", *, seconds: float = 10.0, seed: int = 0) -> float:
+    """Wall-clock time (s) to build and simulate ``seconds`` of the built-in ``name``."""
+    import time
+
+    from .. import load_scenario
+    from ..simulate import run_scenario
+
+    start = time.perf_counter()
+    run_scenario(
+        load_scenario(name).with_overrides(duration=seconds), seed=seed,
+        stop_at_goal=False, stall_seconds=None,
+    )  # fmt: skip
+    return time.perf_counter() - start

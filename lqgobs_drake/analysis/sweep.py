@@ -125,15 +125,41 @@ class SweepTask:
         self._robot = None
 
     def __call__(self, seed: int) -> dict:
+        return self.rows(seed)[0]
+
+    def rows(self, seed: int) -> list[dict]:
+        """The rows of one run: its summary, or for several robots one row per robot
+        (``team_rows``)."""
         from ..simulate import run_scenario
 
         if self._robot is None:
             self._robot = self.scenario.robot_model()
         result = run_scenario(self.scenario, seed=seed, robot=self._robot, **self.run_kwargs)
-        return normalised_row(result.summary)
+        if "robots" in result.summary:
+            return [normalised_row(row) for row in team_rows(result)]
+        return [normalised_row(result.summary)]
 
     def __getstate__(self):
         return {"scenario": self.scenario, "run_kwargs": self.run_kwargs, "_robot": None}
+
+
+#: Fields of a team run's summary repeated in each of its robots' rows (``team_rows``).
+TEAM_COLUMNS = ("robot_robot_collisions", "min_robot_distance_m")
+
+
+def team_rows(result) -> list[dict]:
+    """One row per robot of a team run (``simulate.RunResult.members``): the robot's own
+    one-robot summary with a ``robot`` column, ``collided`` counting its collisions with the
+    other robots too, and the run's ``TEAM_COLUMNS``."""
+    team = result.summary
+    rows = []
+    for member, entry in zip(result.members, team["robots"], strict=True):
+        row = {k: v for k, v in member.summary.items() if k != "robot"}
+        row["robot"] = entry["name"]
+        row["collided"] = entry["collided"]
+        row.update({k: team[k] for k in TEAM_COLUMNS})
+        rows.append(row)
+    return rows
 
 
 class SweepChunks:
@@ -145,7 +171,8 @@ class SweepChunks:
         self.chunks = [list(c) for c in chunks]
 
     def __call__(self, index: int) -> dict:
-        return {"seed": int(index), "rows": [self.task(seed) for seed in self.chunks[index]]}
+        rows = [row for seed in self.chunks[index] for row in self.task.rows(seed)]
+        return {"seed": int(index), "rows": rows}
 
 
 def chunk_seeds(seeds: Sequence[int], workers: int) -> list[list[int]]:
@@ -199,6 +226,8 @@ def sweep(
         raise LQGObsError(f"sweep needs a Scenario, got {type(scenario).__name__}")
     if resume and out is None:
         raise LQGObsError("resume needs an output CSV (out=) to resume from")
+    if resume and len(scenario.robots) > 1:
+        raise LQGObsError("resume is not supported for a scenario of several robots yet")
     scenario = scenario.with_overrides(noise_scale=noise_scale)
     task = SweepTask(scenario, run_kwargs)
     signature = sweep_signature(scenario, run_kwargs) if out is not None else None
@@ -206,7 +235,7 @@ def sweep(
     todo = [s for s in seed_list if s not in done]
     if engine == "process":
         preload_workers()
-    fresh: dict[int, dict] = {}
+    fresh: dict[int, list[dict]] = {}
     writer: list[RowWriter] = []  # opened at the first row: a sweep that fails to start
     bar = tqdm(  # leaves an existing file alone
         total=len(seed_list),
@@ -218,15 +247,16 @@ def sweep(
     )
 
     def on_row(row: dict) -> None:
-        fresh[int(row["seed"])] = row
+        fresh.setdefault(int(row["seed"]), []).append(row)
         if out is not None:
             if not writer:
                 # Continuing a file: its header decides the column order.
                 columns = None if resume and os.path.exists(out) else _columns([row])
                 writer.append(RowWriter(out, columns=columns, signature=signature, append=resume))
             writer[0].write(row)
-        bar.update(1)
-        collisions = sum(bool(r["collided"]) for r in fresh.values())
+        if len(fresh[int(row["seed"])]) == 1:
+            bar.update(1)
+        collisions = sum(any(r["collided"] for r in rs) for rs in fresh.values())
         bar.set_postfix(collisions=collisions, refresh=False)
 
     try:
@@ -245,18 +275,20 @@ def sweep(
         bar.close()
         for w in writer:
             w.close()
-    every = {**done, **fresh}
+    every = {**{s: [row] for s, row in done.items()}, **fresh}
     if out is not None:
-        ordered = [every[s] for s in sorted(every)]
+        ordered = [row for s in sorted(every) for row in every[s]]
         header = SIGNATURE_PREFIX + json.dumps(signature, sort_keys=True, separators=(",", ":"))
         write_text_atomically(out, header + "\n" + sweep_csv(ordered))
-    return [every[s] for s in seed_list]
+    return [row for s in seed_list for row in every[s]]
 
 
 def _columns(rows: Sequence[dict]) -> list[str]:
     present = set().union(*(r.keys() for r in rows)) if rows else set()
     head = [c for c in SUMMARY_COLUMNS if c in present or not rows]
-    return head + sorted(present - set(SUMMARY_COLUMNS))
+    if "robot" in present:  # a team's rows: the robot after the seed
+        head.insert(head.index("seed") + 1, "robot")
+    return head + sorted(present - set(head))
 
 
 def sweep_csv(rows: Sequence[dict]) -> str:

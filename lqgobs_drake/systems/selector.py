@@ -11,17 +11,32 @@ deterministic for a seed, whatever the machine's load. With ``discard_late=True`
 emulation) a late result is discarded and the held target kept, as a real-time executor must;
 the prediction behind the held target assumed it held, so the guarantee is kept. The cycles
 ``injected_overruns`` (0-based) are made to take ``overrun_delay_s`` and are always discarded.
+
+Several robots (``team``; docs/method.md §9, the reciprocal setting of the LQR-Obstacles
+papers). A selector given ``peers`` has an input ``"peers"``: each other robot's estimate and
+held target, concatenated. At each cycle it makes robot b's ``core.moving.Broadcast`` (the
+estimate, the target, b's prediction tables at its estimate from b's model, b's radius, the
+cycle's time) and adds ``peer_obstacle(broadcast)`` to the world's moving obstacles: b as an
+uncertain moving obstacle under its chosen target, with covariance Σ_a + Σ_b. The split of
+responsibility is even: each of the two robots tests the pair at half of the pairwise budget
+(``RECIPROCAL_RESPONSIBILITY``). Who yields: the selectors' updates are staggered
+(``offset``: robot k of N at k·period/N), so no two choose at once; each chooses on the
+freshest targets of the others, and a robot whose path ahead is covered by a peer's certified
+motion holds back (a blocked cycle) while the one that chose first goes on.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from ..core.moving import RECIPROCAL_RESPONSIBILITY, Broadcast, peer_obstacle
 from ..core.selection import Selection
 
 #: Layout of the selector's ``"status"`` output and discrete state.
@@ -48,6 +63,39 @@ def status_record(selection: Selection, elapsed_ms: float, overrun: bool, previo
     ]
 
 
+@dataclass(frozen=True, eq=False)
+class Peer:
+    """Another robot as a selector sees it: its ``name``, robot ``model``
+    (``robots.RobotModel``: its prediction tables at an estimate, its radius) and the
+    ``responsibility`` this robot takes for the pair (its share of the pairwise budget,
+    ``core.moving.peer_obstacle``; the pair's two shares add up to at most 1)."""
+
+    name: str
+    model: object
+    responsibility: float = RECIPROCAL_RESPONSIBILITY
+
+    @property
+    def size(self) -> int:
+        """Entries of this peer in the ``"peers"`` input: its estimate (n) and target (d)."""
+        return self.model.num_states + self.model.dim
+
+
+def peer_obstacles(peers, values, now: float) -> tuple:
+    """The ``core.moving.peer_obstacle`` of each of ``peers`` (``Peer``) from the
+    ``"peers"`` input ``values`` (Σ (n_b + d_b),: each estimate then target) at ``now`` s."""
+    out, k = [], 0
+    for peer in peers:
+        n, d = peer.model.num_states, peer.model.dim
+        x_hat, target = values[k : k + n], values[k + n : k + n + d]
+        k += n + d
+        tables = peer.model.cell_at(x_hat).tables
+        broadcast = Broadcast(x_hat, target, tables, peer.model.radius, time=now)
+        out.append(
+            peer_obstacle(broadcast, responsibility=peer.responsibility, name=f"robot {peer.name}")
+        )
+    return tuple(out)
+
+
 def held_selection(last_target) -> Selection:
     """What a discarded (late) cycle yields: the held target and the held cell key."""
     return Selection(np.array(last_target, dtype=float), -1, False, "overrun", key=None)
@@ -64,7 +112,9 @@ class LQGObstacleSelector(LeafSystem):
     (``STATUS_FIELDS``: blocked flag, candidate index, the cycle's wall-clock compute time in
     ms, running counts of cycles, blocked cycles and overruns) and, when
     ``linearization_size`` > 0, ``"linearization"``: the key of the loop cell the cycle used
-    (the estimator's next update applies it).
+    (the estimator's next update applies it). ``peers`` (``Peer``): the other robots of a
+    team, read from the input ``"peers"`` (module doc); ``offset`` (s, in [0, period)): the
+    phase of the periodic update.
     """
 
     def __init__(
@@ -79,6 +129,8 @@ class LQGObstacleSelector(LeafSystem):
         discard_late: bool = False,
         injected_overruns=(),
         overrun_delay_s: float = 0.05,
+        peers=(),
+        offset: float = 0.0,
     ):
         super().__init__()
         self.policy = policy
@@ -87,6 +139,10 @@ class LQGObstacleSelector(LeafSystem):
         self.discard_late = bool(discard_late)
         self.injected_overruns = frozenset(int(c) for c in injected_overruns)
         self.overrun_delay_s = float(overrun_delay_s)
+        self.peers = tuple(peers)
+        self.offset = float(offset)
+        if not 0.0 <= self.offset < self.period:
+            raise ValueError(f"offset must be in [0, period), got {offset!r}")
         initial_key = np.asarray(initial_key, dtype=float).reshape(-1)
         self.x_hat_input = self.DeclareVectorInputPort(name="x_hat", size=num_states)
         self.query_input = self.DeclareAbstractInputPort(
@@ -94,10 +150,14 @@ class LQGObstacleSelector(LeafSystem):
         )
         self.covariance_input = self.DeclareVectorInputPort("covariance", num_states**2)
         self.degraded_input = self.DeclareVectorInputPort("degraded", 1)
+        self.peers_input = None
+        if self.peers:
+            size = sum(peer.size for peer in self.peers)
+            self.peers_input = self.DeclareVectorInputPort("peers", size)
         self._target_index = self.DeclareDiscreteState(np.asarray(initial_target, dtype=float))
         self._status_index = self.DeclareDiscreteState(np.zeros(len(STATUS_FIELDS)))
         self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=self.period, offset_sec=0.0, update=self._update
+            period_sec=self.period, offset_sec=self.offset, update=self._update
         )
         self.target_output = self.DeclareStateOutputPort("target", self._target_index)
         self.status_output = self.DeclareStateOutputPort("status", self._status_index)
@@ -112,11 +172,20 @@ class LQGObstacleSelector(LeafSystem):
             return self.covariance_input.Eval(context).reshape(n, n)
         return None
 
+    def _world(self, context):
+        """The world of this cycle: the SceneGraph's obstacles and, for a team, the peers."""
+        now = context.get_time()
+        world = self.reader.read(self.query_input.Eval(context), now)
+        if self.peers_input is None:
+            return world
+        peers = peer_obstacles(self.peers, self.peers_input.Eval(context), now)
+        return dataclasses.replace(world, moving=tuple(world.moving) + peers, time=now)
+
     def _update(self, context, discrete_state):
         x_hat = self.x_hat_input.Eval(context)
         last = context.get_discrete_state(self._target_index).get_value()
         status = context.get_discrete_state(self._status_index).get_value()
-        world = self.reader.read(self.query_input.Eval(context), context.get_time())
+        world = self._world(context)
         covariance = self._covariance(context)
         injected = int(status[3]) in self.injected_overruns
         start = time.perf_counter()

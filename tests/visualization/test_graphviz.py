@@ -22,15 +22,15 @@ from lqgobs_drake.scenario import single_robot_builtins
 from lqgobs_drake.visualization.graphviz import normalised_graphviz, source_digest
 
 DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
-#: Every built-in of one robot; those of several robots are refused by build_diagram until their
-#: diagram exists (checked below), so they have no picture yet.
+#: Every built-in of one robot; those of several robots are built by team.build_team_diagram
+#: (build_diagram refuses them and names it, checked below) and have no picture yet.
 SCENARIOS = sorted(single_robot_builtins())
 TEAMS = sorted(set(builtin_scenarios()) - set(SCENARIOS))
 
 
 @pytest.mark.parametrize("scenario", TEAMS)
 def test_team_builtins_are_refused_with_one_line_and_have_no_stale_picture(scenario):
-    with pytest.raises(ScenarioError, match="diagram of several robots is not built yet"):
+    with pytest.raises(ScenarioError, match="build_team_diagram"):
         build_diagram(load_scenario(scenario))
     assert not (DIAGRAMS / f"{scenario}.dot").exists()
 

@@ -1,0 +1,218 @@
+"""Several robots in one Drake diagram, avoiding each other by broadcast (docs/method.md §9).
+
+``build_team_diagram(scenario)`` returns ``(diagram, setup)`` for a scenario of several robots:
+one ``scene_graph`` with the static and moving obstacles and every robot's sphere, and per
+robot the whole loop of ``diagram.add_robot_loop`` (plant, noise, sensors, estimator, selector,
+controller, ground truth, loggers), every subsystem and exported port named with the prefix
+``"<robot name>/"`` (``a/plant``, ``a/selector``, ``a/state``; ``PREFIX_SEPARATOR``). Each
+robot's ground-truth ``clearance`` is against the obstacles only; the distance between robots
+is measured from their logged true positions (``robot_distances``).
+
+Robot–robot avoidance (the reciprocal setting of the LQR-Obstacles papers): the selector of
+robot a has an input ``"peers"`` fed by a ``Multiplexer`` named ``a/peers`` with every other
+robot's estimate ``x_hat`` and held ``target``; the selector treats each as an uncertain moving
+obstacle (``systems.selector.peer_obstacles``, ``core.moving.peer_obstacle``) at half the
+pairwise budget. The selectors are staggered: robot k of N updates at ``k · period / N`` after
+each period's start, so each chooses on the freshest choices of the others, the condition under
+which the even split keeps the pairwise guarantee (docs/method.md §9); the robot that chooses
+first in a conflict goes on and the later one holds back.
+
+Head-on paths: with guiding paths exactly opposite, neither robot can leave its path, so the
+two would wait for each other forever. The built-in swaps therefore keep right: every guiding
+path passes the common centre offset to the right of its direction of travel (the scenario
+files document the margin), so that opposite robots pass side by side.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Multiplexer
+
+from .diagram import (
+    DiagramSetup,
+    Scene,
+    _selector_period,
+    add_robot_loop,
+    add_scene,
+    add_visualizer,
+)
+from .errors import ScenarioError
+from .scenario import Scenario, _with_robots
+from .systems.noise import NOISE_SAMPLE_PERIOD
+from .systems.selector import Peer
+
+#: Between a robot's name and its subsystems' names (``a/plant``); Drake accepts it in names.
+PREFIX_SEPARATOR = "/"
+
+
+#: The share of a pair's budget the robot later in the file takes (it yields); the earlier one
+#: takes the rest (``pair_share``). 0.5 is the even split of docs/method.md §9.
+YIELD_SHARE = 0.25
+
+
+#: Path candidates offered to a robot of a team (m from its estimated position): it follows
+#: its guiding path (and so keeps right) instead of aiming straight at a far free target across
+#: the others' paths.
+TEAM_LOOKAHEAD = None
+
+
+def pair_share(k: int, j: int, yield_share: float = YIELD_SHARE) -> float:
+    """The share of the pairwise budget robot ``k`` takes for its pair with robot ``j`` (file
+    indices): ``yield_share`` when k comes after j, the rest when before; the two add to 1."""
+    if not 0.0 < yield_share <= 0.5:
+        raise ScenarioError(f"yield_share must be in (0, 0.5], got {yield_share!r}")
+    return yield_share if k > j else 1.0 - yield_share
+
+
+def robot_prefix(name: str) -> str:
+    """The prefix of robot ``name``'s subsystems and ports (``"a/"``)."""
+    return f"{name}{PREFIX_SEPARATOR}"
+
+
+@dataclass
+class TeamSetup:
+    """What ``build_team_diagram`` made besides the diagram: the ``scenario``, ``members``
+    (one ``diagram.DiagramSetup`` per robot, in file order, each with its ``prefix``), the
+    shared ``scene`` (``diagram.Scene``) and the ``visualizer`` (or None)."""
+
+    scenario: Scenario
+    members: list[DiagramSetup]
+    scene: Scene
+    visualizer: MeshcatVisualizer | None = None
+    names: tuple[str, ...] = field(default=())
+
+    def member(self, name: str) -> DiagramSetup:
+        """The setup of robot ``name``."""
+        return self.members[self.names.index(name)]
+
+
+def _spec_key(spec) -> tuple:
+    return (spec.type, float(spec.radius), repr(sorted(spec.options.items())))
+
+
+def team_models(scenario: Scenario, robot=None) -> dict:
+    """One robot model per distinct robot spec of ``scenario`` (keyed by spec; the robots of
+    one spec share a model and its caches, which change no answer). ``robot``: a prebuilt
+    model of the first robot's spec, reused."""
+    models = {}
+    if robot is not None:
+        models[_spec_key(scenario.robots[0].spec)] = robot
+    for name in scenario.robot_names:
+        view = scenario.robot_scenario(name)
+        key = _spec_key(view.robot)
+        if key not in models:
+            models[key] = view.robot_model()
+    return models
+
+
+def build_team_diagram(
+    scenario: Scenario,
+    *,
+    meshcat: Meshcat | None = None,
+    robot=None,
+    simulated_noise_scale: float | None = None,
+    log_period: float = 0.0,
+    selector_period: float | None = None,
+    noise_sample_period: float = NOISE_SAMPLE_PERIOD,
+    warm: bool = True,
+    yield_share: float = YIELD_SHARE,
+    lookahead: float | None = TEAM_LOOKAHEAD,
+) -> tuple[Diagram, TeamSetup]:
+    """The closed-loop diagram of a scenario of several robots (module doc); returns
+    ``(diagram, setup)``. The options are ``diagram.build_diagram``'s, for every robot;
+    ``robot``: a prebuilt model of the first robot's spec (``team_models``)."""
+    names = scenario.robot_names
+    if len(names) < 2:
+        raise ScenarioError(f"{scenario.source}: a team needs two robots or more, got {names}")
+    models = team_models(scenario, robot)
+    views = [scenario.robot_scenario(name) for name in names]
+    own = [models[_spec_key(v.robot)] for v in views]
+    builder = DiagramBuilder()
+    scene = add_scene(builder, scenario)
+    members = []
+    for k, (view, model) in enumerate(zip(views, own, strict=True)):
+        period = _selector_period(model, selector_period)
+        peers = [
+            Peer(n, m, pair_share(k, j, yield_share))
+            for j, (n, m) in enumerate(zip(names, own, strict=True))
+            if j != k
+        ]
+        members.append(
+            add_robot_loop(
+                builder,
+                scene,
+                view,
+                model,
+                simulated_noise_scale=simulated_noise_scale,
+                log_period=log_period,
+                selector_period=period,
+                noise_sample_period=noise_sample_period,
+                prefix=robot_prefix(view.robot_names[0]),
+                warm=warm,
+                peers=peers,
+                offset=k * period / len(names),
+                lookahead=lookahead,
+            )  # fmt: skip
+        )
+    for k, member in enumerate(members):
+        _wire_peers(builder, member, [m for j, m in enumerate(members) if j != k])
+    visualizer = add_visualizer(builder, scene.scene_graph, meshcat)
+    diagram = builder.Build()
+    diagram.set_name(f"lqgobs_{scenario.name}")
+    return diagram, TeamSetup(scenario, members, scene, visualizer, tuple(names))
+
+
+def _wire_peers(builder: DiagramBuilder, member: DiagramSetup, others) -> None:
+    """``<prefix>peers``: a ``Multiplexer`` of each other robot's ``x_hat`` and ``target``,
+    into this robot's selector ``"peers"`` input."""
+    sizes = []
+    for other in others:
+        sizes += [other.robot.num_states, other.robot.dim]
+    mux = builder.AddNamedSystem(f"{member.prefix}peers", Multiplexer(sizes))
+    for j, other in enumerate(others):
+        estimator = builder.GetSubsystemByName(f"{other.prefix}estimator")
+        selector = builder.GetSubsystemByName(f"{other.prefix}selector")
+        builder.Connect(estimator.GetOutputPort("x_hat"), mux.GetInputPort(f"u{2 * j}"))
+        builder.Connect(selector.GetOutputPort("target"), mux.GetInputPort(f"u{2 * j + 1}"))
+    selector = builder.GetSubsystemByName(f"{member.prefix}selector")
+    builder.Connect(mux.GetOutputPort("y0"), selector.GetInputPort("peers"))
+
+
+def robot_distances(positions, radii) -> np.ndarray:
+    """Surface distance (m) of every pair of robots at each sample: ``positions`` (R, N, d)
+    of R robots at N common times, ``radii`` (R,) m; returns (R, R, N), ``|q_a − q_b| − r_a −
+    r_b`` (the diagonal is +∞). Negative: the two robots' spheres overlap."""
+    q = np.asarray(positions, dtype=float)
+    r = np.asarray(radii, dtype=float)
+    gaps = np.linalg.norm(q[:, None] - q[None, :], axis=-1) - (r[:, None] + r[None, :])[..., None]
+    idx = np.arange(q.shape[0])
+    gaps[idx, idx] = np.inf
+    return gaps
+
+
+def circle_team(
+    count: int, *, radius: float = 4.0, keep_right: float = 0.8, base: str = "swap-8"
+) -> Scenario:
+    """``count`` planar robots on a circle of ``radius`` m, each to the antipodal point, its
+    guiding path passing the centre ``keep_right`` m to its right (module doc); the run
+    settings and robot spec of the built-in ``base``."""
+    from . import load_scenario
+
+    template = load_scenario(base)
+    first = template.robots[0]
+    robots = []
+    for k in range(count):
+        angle = 2 * np.pi * k / count
+        start = radius * np.array([np.cos(angle), np.sin(angle)])
+        heading = -start / radius
+        right = np.array([heading[1], -heading[0]])
+        path = np.array([start, keep_right * right, -start])
+        entry = type(first)(
+            name=f"r{k}", spec=first.spec, start=start, path=path, start_velocity=np.zeros(2)
+        )
+        robots.append(entry)
+    return _with_robots(template, robots)

@@ -1,0 +1,139 @@
+"""Several robots in one diagram (``team``): prefixed loops in one SceneGraph, selectors fed
+the others' broadcasts and staggered, the team summary, sweep rows per robot, and input limits
+in the diagram (``systems.saturation``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lqgobs_drake import load_scenario
+from lqgobs_drake.analysis.sweep import sweep
+from lqgobs_drake.diagram import build_diagram
+from lqgobs_drake.errors import ScenarioError
+from lqgobs_drake.scenario import _with_robots
+from lqgobs_drake.simulate import run_scenario
+from lqgobs_drake.team import build_team_diagram, pair_share, robot_distances
+
+
+def _pair(offset: float = 0.0):
+    """Two planar robots of swap-4 on one line, head-on (``offset`` m: each path passes the
+    midpoint that far to its right)."""
+    base = load_scenario("swap-4")
+    a, b = base.robots[0], base.robots[2]
+    mid = 0.5 * (a.start + b.start)
+    right = np.array([1.0, -1.0]) / np.sqrt(2.0)  # a's right, heading (1, 1)
+    a = dataclasses.replace(a, path=np.array([a.start, mid + offset * right, b.start]))
+    b = dataclasses.replace(b, path=np.array([b.start, mid - offset * right, a.start]))
+    return _with_robots(base, (a, b))
+
+
+def test_two_robot_diagram_is_prefixed_fed_and_staggered():
+    diagram, setup = build_team_diagram(_pair())
+    names = {s.get_name() for s in diagram.GetSystems()}
+    for robot in ("a", "c"):
+        for system in ("plant", "estimator", "selector", "controller", "clearance", "peers"):
+            assert f"{robot}/{system}" in names
+    assert "scene_graph" in names and "plant" not in names
+    for port in ("state", "x_hat", "target", "status", "clearance"):
+        assert diagram.HasOutputPort(f"a/{port}") and diagram.HasOutputPort(f"c/{port}")
+    selectors = [diagram.GetSubsystemByName(f"{r}/selector") for r in ("a", "c")]
+    # The peers input: the other robot's estimate (4) and target (2).
+    assert [s.GetInputPort("peers").size() for s in selectors] == [6, 6]
+    period = selectors[0].period
+    assert [s.offset for s in selectors] == pytest.approx([0.0, period / 2])
+    # The pair's two shares of the budget add up to 1; the later robot yields.
+    assert selectors[0].peers[0].responsibility + selectors[1].peers[0].responsibility == 1.0
+    assert selectors[1].peers[0].responsibility == pair_share(1, 0) < 0.5
+    # Every robot's sphere is in the one SceneGraph; clearance is against obstacles only.
+    assert [m.prefix for m in setup.members] == ["a/", "c/"]
+    assert setup.members[0].scene_graph is setup.members[1].scene_graph
+
+
+def test_build_diagram_refuses_a_team_and_names_the_team_builder():
+    with pytest.raises(ScenarioError, match="build_team_diagram"):
+        build_diagram(load_scenario("swap-4"))
+
+
+def test_robot_distance_in_the_summary_against_the_logged_positions():
+    """Oracle: the least surface distance between the two robots from their logged true
+    positions (numpy, independent of ``team.robot_distances``), to 1e-12 m."""
+    result = run_scenario(_pair().with_overrides(duration=4.0), seed=3)
+    a, c = result.members
+    n = min(len(a.times), len(c.times))
+    np.testing.assert_array_equal(a.times[:n], c.times[:n])  # one simulator, same steps
+    gap = np.linalg.norm(a.positions[:n] - c.positions[:n], axis=1) - 0.4
+    summary = result.summary
+    assert summary["min_robot_distance_m"] == pytest.approx(gap.min(), abs=1e-12)
+    assert summary["robot_robot_collisions"] == int(gap.min() < 0)
+    assert [r["name"] for r in summary["robots"]] == ["a", "c"]
+    assert summary["collided"] is (gap.min() < 0 or a.summary["collided"])
+
+
+def test_robot_distances_shape_and_diagonal():
+    q = np.array([[[0.0, 0.0]], [[1.0, 0.0]], [[0.0, 2.0]]])  # 3 robots, 1 sample
+    gaps = robot_distances(q, [0.1, 0.2, 0.3])
+    assert gaps.shape == (3, 3, 1) and np.isinf(gaps[0, 0, 0])
+    assert gaps[0, 1, 0] == pytest.approx(0.7) and gaps[2, 0, 0] == pytest.approx(1.6)
+
+
+def test_head_on_pair_neither_collides():
+    """Two robots head-on on one line: with the broadcasts neither runs into the other (the
+    pair is tested at its budget; 3 seeds, 8 s each)."""
+    for seed in range(3):
+        s = run_scenario(_pair(0.5).with_overrides(duration=8.0), seed=seed).summary
+        assert s["robot_robot_collisions"] == 0 and not s["collided"]
+        assert s["min_robot_distance_m"] > 0.0
+
+
+def test_team_sweep_rows_one_per_robot(tmp_path):
+    rows = sweep(
+        _pair().with_overrides(duration=2.0), seeds=2, progress=False, out=tmp_path / "t.csv"
+    )
+    assert [(r["seed"], r["robot"]) for r in rows] == [(0, "a"), (0, "c"), (1, "a"), (1, "c")]
+    header = (tmp_path / "t.csv").read_text().splitlines()[1].split(",")
+    assert header[:3] == ["scenario", "seed", "robot"]
+    assert "min_robot_distance_m" in header
+
+
+def test_one_robot_rows_have_no_robot_column():
+    (row,) = sweep(load_scenario("disc").with_overrides(duration=1.0), seeds=1, progress=False)
+    assert "robot" not in row and "robot_robot_collisions" not in row
+
+
+def test_input_limited_run_saturates_and_reports_the_limit():
+    """A planar disc run with an input limit that binds (0.8 m/s²: the commanded |u|∞
+    exceeds it at least once, so the saturation acts): the saturation sits between the
+    controller and both the plant and the estimator, the monitor counts the commanded input
+    per control cycle, and the fraction of cycles beyond the limit stays below p = 0.01 plus
+    three binomial standard errors of the cycle count, 3·sqrt(p(1 − p)/K) (0.022 for K = 180
+    cycles; the control obstacle keeps it there, up to noise). Seed 0: 1 cycle in 300 over
+    the limit in a 10 s run."""
+    base = load_scenario("disc").with_overrides(duration=6.0)
+    entry = dataclasses.replace(base.robots[0], input_limit=0.8)
+    limited = _with_robots(base, (entry,))
+    diagram, _ = build_diagram(limited)
+    names = {s.get_name() for s in diagram.GetSystems()}
+    assert {"input_saturation", "input_limit_monitor"} <= names
+    s = run_scenario(limited, seed=0).summary
+    assert s["max_input"] > 0.8
+    cycles = s["cycles"]
+    tol = 3 * np.sqrt(0.01 * 0.99 / cycles)
+    assert s["input_over_limit_fraction"] <= limited.p + tol
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "seconds", "seeds"), [("swap-4", 8.0, 6), ("swap-8", 4.0, 4)])
+def test_swaps_have_no_collision_of_any_kind(name, seconds, seeds):
+    """Seeded runs through the robots' meeting at the centre: no collision of any kind
+    (robot–obstacle or robot–robot). Every robot at its goal is not asserted: the swaps still
+    end in a standstill of some robots near the centre (docs/method.md §9, "Two robots")."""
+    rows = sweep(
+        load_scenario(name).with_overrides(duration=seconds), seeds=seeds, progress=False,
+        engine="process", workers=2,
+    )  # fmt: skip
+    assert len(rows) == seeds * len(load_scenario(name).robots)
+    assert not any(r["collided"] for r in rows)
+    assert all(r["robot_robot_collisions"] == 0 for r in rows)
