@@ -580,7 +580,7 @@ def summarise(scenario, seed, times, positions, clearance, status, reached_at) -
     """The run summary of ``lqgobs run --summary`` (see the README for the fields);
     ``positions`` (N, d) the robot's configurations at ``times`` (N,). ``selector_ms_median``
     and ``selector_ms_p95`` are the control cycle's times (ms): the selector's, or an MPC
-    peer's whole cycle (``docs/method.md`` §9)."""
+    peer's whole cycle (``docs/method.md`` §10)."""
     ms = status[:, STATUS_FIELDS.index("compute_ms")] if status.size else np.zeros(0)
     cycles = int(status[-1, 3]) if status.size else 0
     blocked = int(status[-1, 4]) if status.size else 0
