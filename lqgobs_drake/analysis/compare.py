@@ -22,7 +22,7 @@ from ..errors import LQGObsError
 from ..peers.factory import METHODS, MPC_METHODS, MpcOptions, check_method
 from ..scenario import Scenario
 from .bench import machine_description
-from .parallel import check_seeds, map_seeds
+from .parallel import check_seeds, map_seeds, stop_if_orphaned
 from .sweep import (
     TIMING_COLUMNS,
     chunk_seeds,
@@ -76,7 +76,9 @@ class CompareChunks:
         *,
         mpc: MpcOptions | None = None,
         run_kwargs: dict | None = None,
+        parent: int | None = None,
     ):
+        self.parent = parent  # pid of a local pool's parent (parallel.stop_if_orphaned)
         self.scenario = scenario
         self.methods = tuple(methods)
         self.chunks = [list(c) for c in chunks]
@@ -101,7 +103,10 @@ class CompareChunks:
         return row
 
     def __call__(self, index: int) -> dict:
-        rows = [self.run(seed, m) for seed in self.chunks[index] for m in self.methods]
+        rows = []
+        for seed in self.chunks[index]:
+            stop_if_orphaned(self.parent)
+            rows.extend(self.run(seed, m) for m in self.methods)
         return {"seed": int(index), "rows": rows}
 
     def __getstate__(self):
@@ -135,7 +140,8 @@ def compare_rows(
         raise LQGObsError(f"mpc must be MpcOptions, got {type(mpc).__name__}")
     count = 1 if engine == "serial" else (workers or os.cpu_count() or 1)
     chunks = chunk_seeds(seed_list, count)
-    task = CompareChunks(scenario, methods, chunks, mpc=mpc, run_kwargs=run_kwargs)
+    parent = os.getpid() if engine == "process" else None
+    task = CompareChunks(scenario, methods, chunks, mpc=mpc, run_kwargs=run_kwargs, parent=parent)
     if engine == "process":
         preload_workers()
     bar = tqdm(

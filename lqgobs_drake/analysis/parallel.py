@@ -57,6 +57,21 @@ _DASK_HINT = 'engine "dask" needs dask.distributed: pip install "lqgobs_drake[da
 # map_seeds
 
 
+def stop_if_orphaned(parent: int | None) -> None:
+    """In a local pool worker: exit at once when the process ``parent`` (a pid on this machine,
+    the one that started the pool) is gone, so that a sweep killed from outside leaves no
+    worker running on (a forkserver's workers outlive their parent). None: no check (a remote
+    Dask worker cannot see the client's pid)."""
+    if parent is None or parent == os.getpid():
+        return
+    try:
+        os.kill(parent, 0)
+    except ProcessLookupError:
+        os._exit(1)
+    except PermissionError:  # alive, another user's
+        return
+
+
 def check_seeds(seeds) -> list[int]:
     """A count N (seeds 0..N−1) or distinct non-negative integers → a list of ints."""
     if isinstance(seeds, bool):

@@ -38,6 +38,7 @@ from .parallel import (
     parse_cell,
     read_completed,
     start_method,
+    stop_if_orphaned,
 )
 from .statistics import clopper_pearson, upper_bound
 
@@ -166,12 +167,19 @@ class SweepChunks:
     """``chunks(i) -> {"seed": i, "rows": [...]}``: the rows of the seeds of chunk ``i``, run
     by one ``SweepTask`` (one robot model for the chunk). ``chunks`` is a list of seed lists."""
 
-    def __init__(self, task: SweepTask, chunks: Sequence[Sequence[int]]):
+    def __init__(
+        self, task: SweepTask, chunks: Sequence[Sequence[int]], *, parent: int | None = None
+    ):
         self.task = task
         self.chunks = [list(c) for c in chunks]
+        #: pid of the process that started a local pool (``parallel.stop_if_orphaned``).
+        self.parent = parent
 
     def __call__(self, index: int) -> dict:
-        rows = [row for seed in self.chunks[index] for row in self.task.rows(seed)]
+        rows = []
+        for seed in self.chunks[index]:
+            stop_if_orphaned(self.parent)
+            rows.extend(self.task.rows(seed))
         return {"seed": int(index), "rows": rows}
 
 
@@ -264,7 +272,7 @@ def sweep(
             count = workers or os.cpu_count() or 1
             chunks = chunk_seeds(todo, 1 if engine == "serial" else count)
             map_seeds(
-                SweepChunks(task, chunks),
+                SweepChunks(task, chunks, parent=os.getpid() if engine == "process" else None),
                 range(len(chunks)),
                 workers=workers,
                 engine=engine,
