@@ -159,7 +159,7 @@ def build_diagram(
     the MPC's rate is ``selector_period``, 30 Hz by default). ``wrap_policy``, ``fixed_target``,
     ``discard_late`` and injected overruns concern the selector and are refused with a peer.
     """
-    names = tuple(getattr(scenario, "robot_names", ()))
+    names = scenario.robot_names
     if len(names) > 1:
         raise ScenarioError(
             f"{scenario.source}: a scenario of {len(names)} robots ({', '.join(names)}): "
@@ -361,7 +361,7 @@ def _add_moving_obstacles(builder, scene_graph, scenario) -> tuple[list, dict]:
     and, for the reader, each id's motion as the selector predicts it (a known velocity or
     timed waypoints). Obstacles the robot must track are refused: the diagram has no tracker
     for them yet."""
-    moving = tuple(getattr(scenario, "moving", ()))
+    moving = scenario.moving
     if not moving:
         return [], {}
     tracked = [m.name for m in moving if not m.known]

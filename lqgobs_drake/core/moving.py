@@ -535,7 +535,8 @@ class MovingWorldObstacle:
     relative-tables obstacles (``moving_obstacle_test``), ``shared[i]`` True when obstacle i
     is a known one that shares the robot's ellipsoid with the static group (then its p must be
     the group's). The constructor checks ``p_shared + Σ_separate p_i ≤ p``. ``contains`` and
-    ``risk`` take the robot's estimate ``x_hat`` (n,) and append the 1 themselves.
+    ``risk`` take the robot's estimate ``x_hat`` (n,) and append the 1 themselves; ``robot``:
+    the robot's model (default the static obstacle's).
     """
 
     def __init__(
@@ -545,8 +546,12 @@ class MovingWorldObstacle:
         *,
         p: float,
         shared: Sequence[bool] | None = None,
+        robot=None,
     ):
         self.p = validate_probability(p)
+        #: The robot's own model (n states), for the selection's fallbacks (default: the
+        #: static obstacle's).
+        self.robot = robot if robot is not None else getattr(static, "robot", None)
         self.static = static
         self.moving = list(moving)
         self.shared = [False] * len(self.moving) if shared is None else [bool(s) for s in shared]
@@ -662,9 +667,9 @@ def moving_world(
         for m, q in zip(known + uncertain, p_known + p_unc, strict=True)
     ]
     shared = [static.bound == "ellipsoid"] * len(known) + [False] * len(uncertain)
-    world = MovingWorldObstacle(base if has_static else None, tests, p=p, shared=shared)
-    world.robot = static.robot  # the robot's own model (n states), for the selection's fallbacks
-    return world
+    return MovingWorldObstacle(
+        base if has_static else None, tests, p=p, shared=shared, robot=static.robot
+    )
 
 
 # -- several robots --------------------------------------------------------------------------

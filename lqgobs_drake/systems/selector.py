@@ -17,9 +17,9 @@ papers). A selector given ``peers`` has an input ``"peers"``: each other robot's
 held target, concatenated. At each cycle it makes robot b's ``core.moving.Broadcast`` (the
 estimate, the target, b's prediction tables at its estimate from b's model, b's radius, the
 cycle's time) and adds ``peer_obstacle(broadcast)`` to the world's moving obstacles: b as an
-uncertain moving obstacle under its chosen target, with covariance Σ_a + Σ_b. The split of
-responsibility is even: each of the two robots tests the pair at half of the pairwise budget
-(``RECIPROCAL_RESPONSIBILITY``). Who yields: the selectors' updates are staggered
+uncertain moving obstacle under its chosen target, with covariance Σ_a + Σ_b, at the share
+of the pairwise budget its ``Peer.responsibility`` gives (the two shares of a pair add up to
+at most 1; ``team.pair_share``). Who yields: the selectors' updates are staggered
 (``offset``: robot k of N at k·period/N), so no two choose at once; each chooses on the
 freshest targets of the others, and a robot whose path ahead is covered by a peer's certified
 motion holds back (a blocked cycle) while the one that chose first goes on.

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from pydrake.math import RollPitchYaw, RotationMatrix
 from scipy import integrate
 from scipy.special import ndtr
 from scipy.stats import ncx2
@@ -26,11 +27,8 @@ TIGHT_BOX3 = 0.01  # relative, measured
 
 
 def _rot3(a, b, c):
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
-    ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
-    rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    """Rz(c) Ry(b) Rx(a): roll a, pitch b, yaw c (rad)."""
+    return RotationMatrix(RollPitchYaw(a, b, c)).matrix()
 
 
 SIGMA_2D = rotation_from_yaw(0.7) @ np.diag([0.5**2, 0.15**2]) @ rotation_from_yaw(0.7).T

@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from pydrake.math import RollPitchYaw, RotationMatrix
 
 from lqgobs_drake.analysis.bench import compare_bounds, record_cycles
 from lqgobs_drake.core import exact
@@ -29,11 +30,8 @@ Z = 4.0
 
 
 def _rot3(a, b, c):
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
-    ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
-    rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    """Rz(c) Ry(b) Rx(a): roll a, pitch b, yaw c (rad)."""
+    return RotationMatrix(RollPitchYaw(a, b, c)).matrix()
 
 
 def _world(rng, dim, count):
