@@ -78,7 +78,7 @@ def test_s_maze_noise_experiment():
 def test_benchmark_runs_and_agrees_with_the_brute_force():
     from lqgobs_drake.analysis.bench import benchmark
 
-    out = benchmark("s-maze", cycles=120, baseline_cycles=8, simulate_seconds=2.0)
+    out = benchmark("s-maze", repeats=2, cycles=120, baseline_cycles=8, simulate_seconds=2.0)
     for key in ("selector_ms_median", "selector_ms_p95", "baseline_ms_median", "speedup"):
         assert np.isfinite(out[key]) and out[key] > 0, out
     assert out["agreement"] == 1.0  # the brute force chooses the same candidates

@@ -6,8 +6,9 @@ Those cycles are replayed in the same process through:
 
 * **selector**: a fresh robot model and policy, warmed along the guiding path as the diagram
   warms them, so that a relinearising robot meets its cache misses where the run left the
-  warmed cells. A linear robot's cycles are timed as the median of ``repeats`` passes; a
-  relinearising robot's on one pass (a second pass would find every cell built);
+  warmed cells. Every cycle is timed as the median of ``repeats`` passes over the run's
+  cycles in their order, except a cycle whose first pass built a loop cell (a cache miss),
+  timed by that pass (a second would find the cell built);
 * **baseline**: the paper's brute force on Drake's collision checker
   (``baseline.BruteForceObstacle``) on ``baseline_cycles`` evenly spread cycles, over the same
   offered candidates: every candidate tested (``baseline_ms_median``), and stopped at the
@@ -77,20 +78,27 @@ def record_cycles(scenario: Scenario, *, seed: int = 0) -> list[tuple]:
 
 
 def _time_selector(policy, calls, repeats: int):
+    """Per-cycle selector times (ms), choices and cache misses over ``repeats`` passes of
+    ``calls`` in their order (each pass replays the run's sequence, so the search-order hints
+    a cycle inherits are the run's). A cycle's time is the median of its passes, except where
+    the first pass built a loop cell (a cache miss): that cycle's time is its first pass's,
+    since later passes find the cell built."""
     robot = policy.robot
     misses = getattr(getattr(robot, "cells", None), "misses", None)
-    per_cycle, picks, missed = [], [], []
-    for x_hat, last, world, cov in calls:
-        before = robot.cells.misses if misses is not None else 0
-        samples = []
-        for _ in range(repeats):
+    times = np.empty((len(calls), max(1, int(repeats))))
+    picks, missed = [], []
+    for rep in range(times.shape[1]):
+        for c, (x_hat, last, world, cov) in enumerate(calls):
+            before = robot.cells.misses if misses is not None else 0
             start = time.perf_counter()
             sel = policy(x_hat, last, world, cov)
-            samples.append(time.perf_counter() - start)
-        per_cycle.append(np.median(samples) * 1e3)
-        picks.append(sel.index)
-        missed.append(misses is not None and robot.cells.misses > before)
-    return np.array(per_cycle), np.array(picks), np.array(missed, dtype=bool)
+            times[c, rep] = (time.perf_counter() - start) * 1e3
+            if rep == 0:
+                picks.append(sel.index)
+                missed.append(misses is not None and robot.cells.misses > before)
+    missed = np.array(missed, dtype=bool)
+    per_cycle = np.where(missed, times[:, 0], np.median(times, axis=1))
+    return per_cycle, np.array(picks), missed
 
 
 def _time_baseline(policy, calls, subset):
@@ -205,8 +213,7 @@ def benchmark(
     robot.warm_along(path.points)
     policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound)
     policy.warm(calls[0][2])
-    relinearised = robot.linearization_size > 0
-    per_cycle, picks, missed = _time_selector(policy, calls, 1 if relinearised else repeats)
+    per_cycle, picks, missed = _time_selector(policy, calls, repeats)
     subset = np.unique(np.linspace(0, len(calls) - 1, min(baseline_cycles, len(calls))).astype(int))
     base_ms, early_ms, chosen, grid_chosen = _time_baseline(policy, calls, subset)
     sel_subset = float(np.median(per_cycle[subset]))
@@ -287,8 +294,8 @@ def benchmark_large_world(
     (warm-up not timed): one seeing the whole world, one the nearby primitives. Far primitives
     are culled by the broad phase (docs/method.md §4), so both must choose the same candidates
     (``agreement``, 1.0) and the whole world should cost little more (``ratio_median``,
-    ``ratio_p95``: whole over nearby-only). Times in ms; a linear robot's cycles are the median
-    of ``repeats`` passes, a relinearising robot's one pass.
+    ``ratio_p95``: whole over nearby-only). Times in ms; each cycle's is the median
+    of ``repeats`` passes (``_time_selector``).
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
@@ -310,8 +317,7 @@ def benchmark_large_world(
         policy.warm(world)
         out[f"warm_s_{label}"] = time.perf_counter() - start
         replay = [(x, last, world, cov) for x, last, _, cov in calls]
-        reps = 1 if robot.linearization_size > 0 else repeats
-        per_cycle, picks[label], _ = _time_selector(policy, replay, reps)
+        per_cycle, picks[label], _ = _time_selector(policy, replay, repeats)
         out[f"selector_ms_median_{label}"] = float(np.median(per_cycle))
         out[f"selector_ms_p95_{label}"] = float(np.percentile(per_cycle, 95))
     out.update(

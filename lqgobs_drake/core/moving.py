@@ -402,7 +402,10 @@ def relative_tables(
     ``chord`` (N,) m and ``covariance_bound`` (N, d, d) m² bound the obstacle between them
     (``MovingObstacle.step_bounds``; needed when ``tables.between`` is set). A known
     obstacle (all covariances 0) keeps the tables' own ``Sigma_q``, ``Σ̄_j`` and metrics
-    (the same objects). ``tables.step`` is kept: it is the robot's transition, for samplers.
+    (the same objects); an uncertain one's are memoised on ``tables`` by covariance
+    (``PredictionTables.share_metrics``). The chords' rows are built from the robot's own and
+    the displacement column (``PredictionTables.padded_between_rows``). ``tables.step`` is
+    kept: it is the robot's transition, for samplers.
     """
     J, d, _ = tables.CF.shape
     disp = _array(displacement, "displacement", (J, d))
@@ -442,6 +445,10 @@ def relative_tables(
         vars(out)["metric"] = tables.metric
         if b is not None and "between_metric" in vars(tables):
             vars(out)["between_metric"] = tables.between_metric
+    else:
+        tables.share_metrics(out)
+    if b is not None:
+        vars(out)["_between_rows"] = tables.padded_between_rows(-disp, chord)
     return out
 
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,8 @@ COVARIANCE_FLOOR = 1e-12
 BETWEEN_SUBSTEPS = 8
 #: Relative margin on the certified bounds, for round-off in their evaluation.
 _BOUND_RTOL = 1e-9
+#: Most covariances whose metrics ``PredictionTables.share_metrics`` keeps per tables.
+METRIC_MEMO_SIZE = 32
 #: A flow with ‖Ã‖ Δ beyond this would overflow the series bounds.
 _MAX_SERIES_ARGUMENT = 300.0
 
@@ -344,6 +347,55 @@ class PredictionTables:
             ]
         )
         return rows[0], rows[1], np.ascontiguousarray(gains * (1 + _BOUND_RTOL))
+
+    @functools.cached_property
+    def _metric_memo(self) -> OrderedDict:
+        """Metrics of other tables on these times, by their covariances (``share_metrics``)."""
+        return OrderedDict()
+
+    def share_metrics(self, other: PredictionTables) -> None:
+        """Give ``other`` (tables derived from these, e.g. relative tables with an obstacle's
+        covariance added) its ``metric`` and ``between_metric``, computed once per distinct
+        ``other.Sigma_q`` and ``Σ̄_j`` and memoised here (the last ``METRIC_MEMO_SIZE``): two
+        robots' covariances do not change from cycle to cycle, so a robot's test of another
+        costs no eigendecomposition after the first. The same covariances give the same
+        metrics, bit for bit."""
+        b = other.between
+        key = (other.Sigma_q.tobytes(), None if b is None else b.Sigma_bar.tobytes())
+        found = self._metric_memo.get(key)
+        if found is None:
+            found = (other.metric, None if b is None else other.between_metric)
+            self._metric_memo[key] = found
+            while len(self._metric_memo) > METRIC_MEMO_SIZE:
+                self._metric_memo.popitem(last=False)
+        else:
+            self._metric_memo.move_to_end(key)
+            vars(other)["metric"] = found[0]
+            if found[1] is not None:
+                vars(other)["between_metric"] = found[1]
+
+    def padded_between_rows(self, cf_column: np.ndarray, rate_column: np.ndarray):
+        """``_between_rows`` of these tables with one more state component appended: its CF
+        column ``cf_column`` (J, d), a zero ``accel_x`` column, its ``rate_gain`` column
+        ``rate_column`` (N,) and a zero row of ``steady_map`` (the relative tables of
+        ``core.moving``). Equal to computing them afresh on the padded tables, from these
+        tables' own rows (computed once) and the new column: the robot's part is not redone
+        each cycle."""
+        rows_x, rows_c, gains = self._between_rows
+        J, d, n = self.CF.shape
+        N = J - 2
+        col = np.asarray(cf_column, dtype=float)
+        mid = np.concatenate([0.5 * (col[1:-1] + col[:-2]), col[-1:]])  # (N + 1, d)
+        half = 0.5 * (col[1:-1] - col[:-2])  # (N, d)
+        column = np.concatenate([mid.T.reshape(-1), half.T.reshape(-1)])  # coordinate-major
+        head = d * (2 * N + 1)
+        u_x = np.vstack([np.eye(n + 1), np.zeros((d, n + 1))])
+        u_c = np.vstack([-self.between.steady_map, np.zeros((1, d)), np.eye(d)])
+        new_x = np.vstack([np.hstack([rows_x[:head], column[:, None]]), u_x])
+        new_c = np.vstack([rows_c[:head], u_c])
+        extra = np.asarray(rate_column, dtype=float) * (1 + _BOUND_RTOL)
+        new_gains = np.hstack([gains[:, :n], extra[:, None], gains[:, n:]])
+        return np.ascontiguousarray(new_x), np.ascontiguousarray(new_c), new_gains
 
     def between_values(self, x_hat: np.ndarray, targets: np.ndarray):
         """The chords of the mean path for ``x_hat`` (n,) and ``targets`` (k, d): ``(mid

@@ -58,3 +58,44 @@ def test_near_path_obstacles_against_a_hand_count():
     assert near_path_obstacles(world, 2.45) == [0]
     assert near_path_obstacles(world, 2.35) == []
     assert near_path_obstacles(world, 100.0) == [0, 1, 2, 3]
+
+
+class _Clock:
+    """A deterministic stand-in for ``time.perf_counter``: the fake policy advances it."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_cycle_times_are_pass_medians_except_a_cache_miss(monkeypatch):
+    """Each cycle's time is the median of its passes (replayed in the run's order), but a
+    cycle whose first pass built a cell keeps that pass's time: a deterministic clock that the
+    fake policy advances by a known amount per (cycle, pass)."""
+    from types import SimpleNamespace
+
+    from lqgobs_drake.analysis import bench
+
+    clock = _Clock()
+    monkeypatch.setattr(bench.time, "perf_counter", clock)
+    cost = np.array([[5.0, 1.0, 2.0], [1.0, 3.0, 2.0], [4.0, 4.0, 1.0]])  # ms, (cycle, pass)
+    robot = SimpleNamespace(cells=SimpleNamespace(misses=0))
+    order = []
+
+    def policy(x_hat, last, world, cov):
+        c, rep = int(x_hat[0]), sum(1 for o in order if o == int(x_hat[0]))
+        order.append(c)
+        if c == 0 and rep == 0:
+            robot.cells.misses += 1  # cycle 0 builds its cell on the first pass
+        clock.now += cost[c, rep] * 1e-3
+        return SimpleNamespace(index=10 + c)
+
+    policy.robot = robot
+    calls = [(np.array([float(c)]), None, None, None) for c in range(3)]
+    per_cycle, picks, missed = bench._time_selector(policy, calls, 3)
+    assert order == [0, 1, 2] * 3  # whole passes, in the run's order
+    np.testing.assert_allclose(per_cycle, [5.0, 2.0, 4.0], rtol=1e-12)
+    assert picks.tolist() == [10, 11, 12]
+    assert missed.tolist() == [True, False, False]

@@ -45,6 +45,45 @@ def planar_static(planar):
     return LQGObstacle(planar, [], p=P)
 
 
+def _fresh(tables):
+    """A copy of ``tables`` with nothing derived kept (metrics, chords' rows)."""
+    import dataclasses
+
+    return dataclasses.replace(tables)
+
+
+@pytest.mark.parametrize("kind", ["waypoints", "tracked"])
+def test_relative_tables_reuse_the_robots_rows_and_metrics_exactly(planar_static, kind):
+    """The relative tables' chord rows (built from the robot's own plus the displacement
+    column) and memoised metrics equal those computed afresh on the same tables, bit for bit;
+    the second relative tables of the same covariances share the first's metric objects."""
+    obstacle = _waypoint_obstacle() if kind == "waypoints" else _tracked_obstacle()
+    tables = planar_static.tables
+    pred = obstacle.predict(0.2, tables.times)
+    args = dict(chord=pred.chord, covariance_bound=pred.covariance_bound)
+    rel = relative_tables(tables, pred.displacement, pred.covariance, **args)
+    fresh = _fresh(rel)
+    for got, want in zip(rel._between_rows, fresh._between_rows, strict=True):
+        np.testing.assert_array_equal(got, want)
+    for name in ("W", "w", "U", "sqrt_w_min", "sqrt_w_max"):
+        np.testing.assert_array_equal(getattr(rel.metric, name), getattr(fresh.metric, name))
+        np.testing.assert_array_equal(
+            getattr(rel.between_metric, name), getattr(fresh.between_metric, name)
+        )
+    # Another displacement, the same covariances (a peer's at a fixed stagger): shared.
+    again = relative_tables(tables, 2.0 * pred.displacement, pred.covariance, **args)
+    if kind == "tracked":
+        assert again.metric is rel.metric and again.between_metric is rel.between_metric
+    x_ext = extend_estimate(np.array([0.3, -0.2, 1.0, 0.5]))
+    targets = np.random.default_rng(5).uniform(-5, 8, size=(7, 2))
+    for got, want in zip(
+        again.between_values(x_ext, targets),
+        _fresh(again).between_values(x_ext, targets),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(got, want)
+
+
 # -- a motionless obstacle is a static one ----------------------------------------------------
 def _world_case(which):
     if which == "planar":
