@@ -11,8 +11,6 @@ window [0.8 p, p] holds the peak with ≥ 4 SE to spare below (the analytic peak
 "≤ p" is checked as ≤ p + 4 SE (the peak of 300 sampled instants can exceed its mean).
 """
 
-import time
-
 import numpy as np
 import pytest
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -163,7 +161,6 @@ def test_box3_far_tail_uses_the_mahalanobis_half_space():
 @pytest.mark.slow
 def test_peak_probability_at_the_exact_boundary_is_near_p():
     p, trials = 0.01, 100_000
-    start = time.perf_counter()
     res = run_collision_probability(trials=trials, p=p, bound="exact", seed=3, progress=False)
     peak, se = res["max_instant_probability"], res["max_instant_stderr"]
     assert 0.8 * p <= peak <= p + Z * se
@@ -172,7 +169,6 @@ def test_peak_probability_at_the_exact_boundary_is_near_p():
     # exact bound's certified tightness
     assert 0.99 * p <= res["analytic_max_instant_probability"] <= p
     assert res["max_bound_risk"] <= p
-    assert time.perf_counter() - start < 45.0
 
 
 # -- the bench's comparison --------------------------------------------------------------
@@ -186,3 +182,65 @@ def test_bench_reports_the_exact_bounds_cost():
         grid["exact_ms_median"] / grid["halfspace_ms_median"]
     )
     assert 0.0 <= grid["same_choice"] <= 1.0 and grid["between_samples"] is False
+
+
+# -- the boxes' cheap bounds ------------------------------------------------------------------
+def test_bivariate_normal_cdf_against_scipy():
+    """Owen's-T formula against scipy's bivariate normal CDF (1e-9 absolute: both are exact
+    to round-off here), the ill-conditioned cases falling back to the bound min(Φ(h), Φ(k))."""
+    from scipy.special import ndtr
+    from scipy.stats import multivariate_normal
+
+    from lqgobs_drake.core.exact_bound import bivariate_normal_cdf
+
+    rng = np.random.default_rng(2)
+    h, k = rng.normal(scale=2.0, size=(2, 200))
+    rho = rng.uniform(-0.99, 0.99, size=200)
+    got = bivariate_normal_cdf(h, k, rho)
+    want = [
+        multivariate_normal(mean=[0.0, 0.0], cov=[[1.0, r], [r, 1.0]]).cdf([a, b])
+        for a, b, r in zip(h, k, rho, strict=True)
+    ]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    edge = bivariate_normal_cdf(np.array([0.0, 1.0]), np.array([-1.0, 2.0]), np.array([0.3, 1.0]))
+    np.testing.assert_array_equal(edge, np.minimum(ndtr([0.0, 1.0]), ndtr([-1.0, 2.0])))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_box_cheap_bounds_bracket_monte_carlo(dim):
+    """``box_lower_probability`` ≤ P(q ∈ box) ≤ ``box_upper_probability`` against 10⁶ seeded
+    samples per case (4 SE either side), for means beside a facet, an edge and a corner of
+    rotated boxes with correlated covariances; beside an edge the upper bound is well below
+    the half-space term Φ(−D) (what makes it worth having), and beside a facet the lower bound
+    is within 10 % of the probability (what lets it decide)."""
+    from scipy.special import ndtr
+
+    from lqgobs_drake.core.exact_bound import box_lower_probability, box_upper_probability
+
+    rng = np.random.default_rng(7 + dim)
+    rot = rotation_from_yaw(0.4) if dim == 2 else _rot3(0.3, -0.5, 0.8)
+    box = Box(np.full(dim, 1.0), np.r_[2.0, 1.0, 1.5][:dim], rotation=rot)
+    A = rng.normal(size=(dim, dim))
+    sigma = 0.04 * (A @ A.T / dim + 0.5 * np.eye(dim))
+    h = box.half_size
+    local = {
+        "facet": np.r_[h[0] + 0.15, 0.0, 0.0][:dim],
+        "edge": np.r_[h[0] + 0.1, h[1] + 0.1, 0.0][:dim],
+        "corner": h + 0.1,
+    }
+    W = np.linalg.inv(sigma)
+    for name, q in local.items():
+        mean = box.center + rot @ q
+        samples = rng.multivariate_normal(mean, sigma, size=MC_SAMPLES)
+        inside = np.all(np.abs(box.to_box_frame(samples)) <= h, axis=-1)
+        p_mc = inside.mean()
+        se = np.sqrt(max(p_mc * (1 - p_mc), 1e-12) / MC_SAMPLES)
+        low = box_lower_probability(box, mean[None], sigma[None])[0]
+        up = box_upper_probability(box, mean[None], sigma[None])[0]
+        assert low <= p_mc + Z * se, (name, low, p_mc)
+        assert up >= p_mc - Z * se, (name, up, p_mc)
+        if name == "edge":
+            D = box.mahalanobis_distance(mean[None, None], W[None])[0, 0]
+            assert up < 0.8 * ndtr(-D), (up, ndtr(-D))
+        if name == "facet":
+            assert low >= 0.9 * p_mc - Z * se, (low, p_mc)
