@@ -8,8 +8,20 @@ prefixed by ``prefix``, empty for a one-robot scenario): the robot model's own s
 (``systems.selector``: reads the estimate and the SceneGraph's query port), ``controller``
 (``systems.controller``), ``robot_pose`` and ``clearance`` (``systems.ground_truth``), and the
 loggers ``state_log``, ``x_hat_log``, ``target_log``, ``status_log``, ``clearance_log``.
-Shared: ``scene_graph`` (the obstacles and every robot's sphere). Exported outputs (prefixed
-likewise): ``state``, ``x_hat``, ``target``, ``status``, ``clearance``.
+Shared: ``scene_graph`` (the obstacles and every robot's sphere) and, in a moving world,
+``moving_obstacle_poses`` (every moving obstacle's frame along its true motion). Exported
+outputs (prefixed likewise): ``state``, ``x_hat``, ``target``, ``status``, ``clearance``.
+
+Tracked obstacles (a ``tracked:`` block; docs/method.md §9): per robot and tracked obstacle
+``obstacles[i]``, an ``ObstacleTracker`` ``tracker_obstacle_<i>`` (``systems.tracker``: the
+obstacle's true position from the query port plus the seeded noise of its own
+``tracker_obstacle_<i>_noise`` ``RandomSource``) and its logger ``tracker_obstacle_<i>_log``
+(the track at every multiple of the tracking period, just before that instant's measurement:
+rows 0 and 1 both hold the first measurement's track, of time 0; each row carries its track's
+time, so ``np.unique`` on column 0 gives one row per measurement); a
+``Multiplexer`` ``tracks`` concatenates the robot's tracks into the selector's (or the MPC
+peer's) ``"tracks"`` input. Exported: ``track_obstacle_<i>``. The selector's reader leaves
+the tracked geometry out; the ground truth measures it.
 
 One controller slot: ``method="cc-mpc"`` or ``"mpc"`` (``peers.factory.METHODS``) replaces the
 selector and the LQG law by one ``controller``, a ``systems.mpc_controller.MpcControllerSystem``
@@ -20,13 +32,14 @@ as it is, so that two methods' runs of one seed differ by the method only.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Multiplexer
 
 from .core.obstacle import LQGObstacle
 from .core.policy import SelectionPolicy, World
@@ -50,6 +63,7 @@ from .systems.noise import NOISE_SAMPLE_PERIOD
 from .systems.obstacle_poses import ObstaclePoseSource
 from .systems.saturation import InputLimitMonitor, add_input_saturation
 from .systems.selector import LQGObstacleSelector
+from .systems.tracker import Track, add_obstacle_tracker
 
 #: Names of the exported outputs (each prefixed by the robot's prefix).
 EXPORTED_OUTPUTS = ("state", "x_hat", "target", "status", "clearance")
@@ -188,13 +202,16 @@ def build_diagram(
 class Scene:
     """The shared part of a diagram: ``scene_graph``, the obstacles' geometry ``obstacle_ids``
     (static in the scenario's order, then the moving ones), ``motions`` (geometry id → the
-    ``core.moving.MovingObstacle`` the selectors predict) and ``proximity`` (whether the
-    static obstacles have Drake proximity roles, ``PROXIMITY_LIMIT``)."""
+    ``core.moving.MovingObstacle`` the selectors predict, for the known motions),
+    ``proximity`` (whether the static obstacles have Drake proximity roles,
+    ``PROXIMITY_LIMIT``) and ``tracked``: ``(geometry id, scenario.MovingObstacleSpec)`` of
+    each obstacle the robots track (each robot's loop adds its own trackers)."""
 
     scene_graph: SceneGraph
     obstacle_ids: list
     motions: dict
     proximity: bool
+    tracked: tuple = ()
 
 
 def add_scene(builder: DiagramBuilder, scenario: Scenario) -> Scene:
@@ -205,7 +222,10 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario) -> Scene:
         scene_graph, scenario.obstacles, scenario.dim, proximity=proximity
     )
     moving_ids, motions = _add_moving_obstacles(builder, scene_graph, scenario)
-    return Scene(scene_graph, list(obstacle_ids) + moving_ids, motions, proximity)
+    tracked = tuple(
+        (gid, spec) for gid, spec in zip(moving_ids, scenario.moving, strict=True) if not spec.known
+    )
+    return Scene(scene_graph, list(obstacle_ids) + moving_ids, motions, proximity, tracked)
 
 
 def add_visualizer(builder, scene_graph, meshcat: Meshcat | None) -> MeshcatVisualizer | None:
@@ -274,18 +294,26 @@ def add_robot_loop(
         model, path, p=scenario.p, bound=scenario.bound, lookahead=lookahead,
         **_input_limit(scenario),
     )  # fmt: skip
-    reader = ObstacleReader(obstacle_ids, scenario.dim, motions=scene.motions)
+    reader = ObstacleReader(
+        obstacle_ids, scenario.dim, motions=scene.motions, hidden=[g for g, _ in scene.tracked]
+    )
     world = reader.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
+    tracks, tracks_port = _add_trackers(builder, scene, prefix)
+    world = _with_first_beliefs(world, scene.tracked)
     connect = _connector(builder)
     settings = None
     if method in MPC_METHODS:
         settings = mpc_settings(
             method, robot_type=model.type_name, p=scenario.p, period=period, options=mpc
         )
-        slot = _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, warm)
+        slot = _add_mpc(
+            builder, scene_graph, model, path, reader, settings, x0, prefix, warm, tracks
+        )
         connect(systems.estimator.GetOutputPort("x_hat"), slot, "x_hat")
+        if tracks_port is not None:
+            connect(tracks_port, slot, "tracks")
         if model.linearization_size:
             connect(slot.GetOutputPort("linearization"), systems.estimator, "linearization")
         u_port, target_port, status_port = (
@@ -299,7 +327,11 @@ def add_robot_loop(
             builder, scene_graph, model, policy, reader, scenario, x0, systems,
             prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
             discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
+            tracks=tracks,
         )  # fmt: skip
+        selector = builder.GetSubsystemByName(f"{prefix}selector")
+        if tracks_port is not None and selector.HasInputPort("tracks"):
+            connect(tracks_port, selector, "tracks")
     plant, estimator = systems.plant, systems.estimator
     connect(systems.measurement, estimator, "z")
     monitor = None
@@ -328,6 +360,12 @@ def add_robot_loop(
     if monitor is not None:
         outputs["input_limit"] = monitor.GetOutputPort("input_limit")
     _add_loggers(builder, outputs, prefix, log_period, period)
+    for (_, spec), track in zip(scene.tracked, tracks, strict=True):
+        name = _tracker_name(spec)
+        port = builder.GetSubsystemByName(f"{prefix}{name}").GetOutputPort("track")
+        logger = LogVectorOutput(port, builder, publish_period=spec.tracked.period)
+        logger.set_name(f"{prefix}{name}_log")
+        builder.ExportOutput(port, f"{prefix}{track.name}")
     return DiagramSetup(
         scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
         None, method, "controller" if settings is not None else "selector", settings,
@@ -357,20 +395,14 @@ def _add_input_limit(builder, u_port, u_max, size: int, prefix: str, period: flo
 
 def _add_moving_obstacles(builder, scene_graph, scenario) -> tuple[list, dict]:
     """Register the scenario's moving obstacles on frames posed by an ``ObstaclePoseSource``
-    named ``moving_obstacle_poses`` (their true motion); returns their proximity geometry ids
-    and, for the reader, each id's motion as the selector predicts it (a known velocity or
-    timed waypoints). Obstacles the robot must track are refused: the diagram has no tracker
-    for them yet."""
+    named ``moving_obstacle_poses`` (their true motion, tracked ones too); returns their
+    proximity geometry ids (in ``scenario.moving``'s order) and, for the reader, each known
+    one's motion as the selector predicts it (a known velocity or timed waypoints). The
+    tracked ones have no entry: the robots see them through their trackers
+    (``_add_trackers``)."""
     moving = scenario.moving
     if not moving:
         return [], {}
-    tracked = [m.name for m in moving if not m.known]
-    if tracked:
-        raise ScenarioError(
-            f"{scenario.source}: {', '.join(tracked)}: tracked obstacles are read and "
-            "validated, but the simulation has no tracker for them yet; give the motion as "
-            "known (velocity or waypoints without tracked)"
-        )
     source, frames, ids = register_moving_obstacles(
         scene_graph, [m.shape for m in moving], scenario.dim
     )
@@ -378,7 +410,55 @@ def _add_moving_obstacles(builder, scene_graph, scenario) -> tuple[list, dict]:
         "moving_obstacle_poses", ObstaclePoseSource(frames, [m.position for m in moving])
     )
     builder.Connect(poses.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(source))
-    return list(ids), {gid: m.to_moving_obstacle() for gid, m in zip(ids, moving, strict=True)}
+    motions = {gid: m.to_moving_obstacle() for gid, m in zip(ids, moving, strict=True) if m.known}
+    return list(ids), motions
+
+
+def _tracker_name(spec) -> str:
+    """``tracker_obstacle_<i>``: the tracker of ``obstacles[i]`` (without the robot prefix)."""
+    return f"tracker_obstacle_{spec.index}"
+
+
+def _add_trackers(builder, scene: Scene, prefix: str):
+    """One ``ObstacleTracker`` per tracked obstacle of ``scene`` (``<prefix>tracker_obstacle_<i>``,
+    its first belief a measurement at t = 0, its noise seeded with the diagram's) and the
+    ``Multiplexer`` ``<prefix>tracks`` of their tracks; returns the ``systems.tracker.Track`` s
+    (named ``track_obstacle_<i>``) and the multiplexer's output port (None without any)."""
+    if not scene.tracked:
+        return (), None
+    tracks, ports = [], []
+    for gid, spec in scene.tracked:
+        options = spec.tracked
+        first = options.first_belief(spec.position(0.0))
+        tracker = add_obstacle_tracker(
+            builder, scene.scene_graph, gid, spec.dim, first=first, period=options.period,
+            name=f"{prefix}{_tracker_name(spec)}", measure_first=True,
+        )  # fmt: skip
+        ports.append(tracker.GetOutputPort("track"))
+        tracks.append(
+            Track(
+                f"track_obstacle_{spec.index}",
+                spec.shape,
+                q=options.acceleration_noise,
+                sigma=options.position_std,
+            )
+        )
+    mux = builder.AddNamedSystem(f"{prefix}tracks", Multiplexer([p.size() for p in ports]))
+    for k, port in enumerate(ports):
+        builder.Connect(port, mux.GetInputPort(f"u{k}"))
+    return tuple(tracks), mux.GetOutputPort("y0")
+
+
+def _with_first_beliefs(world: World, tracked) -> World:
+    """``world`` (read at t = 0) with each tracked obstacle at its first belief about its true
+    position (the selector's first cycle sees a measured one): for the setup's diagnostics."""
+    if not tracked:
+        return world
+    firsts = tuple(
+        spec.tracked.first_belief(spec.position(0.0)).as_obstacle(spec.shape, name=spec.name)
+        for _, spec in tracked
+    )
+    return dataclasses.replace(world, moving=tuple(world.moving) + firsts, time=0.0)
 
 
 def _check_method_options(method, mpc, *, wrap_policy, fixed_target, discard_late, faults):
@@ -400,8 +480,9 @@ def _check_method_options(method, mpc, *, wrap_policy, fixed_target, discard_lat
         raise ScenarioError(f"{', '.join(used)} concern the selector, not method {method!r}")
 
 
-def _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, warm):
-    """The MPC peer ``controller`` (``MpcControllerSystem``), its query input wired."""
+def _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, warm, tracks=()):
+    """The MPC peer ``controller`` (``MpcControllerSystem``), its query input wired (its
+    ``"tracks"`` input, given ``tracks``, is wired by the caller)."""
     controller = ModelPredictiveController(model, path, settings)
     if warm:
         controller.model_at(x0)
@@ -415,6 +496,7 @@ def _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, wa
             period=settings.dt,
             candidate_arc_lengths=path.arc_length,
             initial_key=model.cell_key(x0) if model.linearization_size else (),
+            tracks=tracks,
         ),
     )
     builder.Connect(scene_graph.get_query_output_port(), system.GetInputPort("geometry_query"))
@@ -423,14 +505,16 @@ def _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, wa
 
 def _add_lqg(
     builder, scene_graph, model, policy, reader, scenario, x0, systems, *, prefix, period,
-    faults, wrap_policy, discard_late, fixed_target, peers=(), offset=0.0,
+    faults, wrap_policy, discard_late, fixed_target, peers=(), offset=0.0, tracks=(),
 ):  # fmt: skip
     """The selector and the LQG law (``controller``), wired to the estimator; returns the
-    ports ``(u, target, status)`` (status None for a fixed target)."""
+    ports ``(u, target, status)`` (status None for a fixed target). The selector's
+    ``"tracks"`` input (given ``tracks``) is wired by the caller."""
     selector = _add_selector(
         builder, scene_graph, model, policy, reader, scenario, x0,
         prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
         discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
+        tracks=tracks,
     )  # fmt: skip
     L, E, x_bar, u_bar = model.controller_gains()
     controller = builder.AddNamedSystem(
@@ -467,7 +551,7 @@ def _connector(builder: DiagramBuilder):
 
 def _add_selector(
     builder, scene_graph, model, policy, reader, scenario, x0, *, prefix, period, faults,
-    wrap_policy, discard_late, fixed_target, peers=(), offset=0.0,
+    wrap_policy, discard_late, fixed_target, peers=(), offset=0.0, tracks=(),
 ):  # fmt: skip
     name = f"{prefix}selector"
     if fixed_target is not None:
@@ -492,6 +576,7 @@ def _add_selector(
             injected_overruns=() if faults is None else faults.overrun_cycles,
             overrun_delay_s=0.05 if faults is None else faults.overrun_delay_s,
             peers=peers,
+            tracks=tracks,
             offset=offset,
         ),
     )

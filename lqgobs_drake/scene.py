@@ -168,24 +168,34 @@ class ObstacleReader:
     excluded). Anchored ones are converted once; moving ones are re-posed at every ``read``
     (``QueryObject.GetPoseInWorld``). ``read`` returns a ``core.policy.World`` whose
     ``version`` changes exactly when a pose does. The memo of the anchored primitives is a
-    pure function of the geometry, so repeated reads give the same answer.
+    pure function of the geometry, so repeated reads give the same answer. ``motions``:
+    geometry id → its known motion (the world's ``moving``); ``hidden``: geometry the reader
+    leaves out (a tracked obstacle, which the selector sees through its track only,
+    ``systems.tracker``; the ground truth measures it).
     """
 
-    def __init__(self, geometry_ids, dim: int, *, motions=None):
+    def __init__(self, geometry_ids, dim: int, *, motions=None, hidden=()):
         self.geometry_ids = list(geometry_ids)
         self.dim = int(dim)
         #: geometry id → its predicted motion (``core.moving.MovingObstacle``, at t = 0).
         self.motions = dict(motions or {})
-        unknown = set(self.motions) - set(self.geometry_ids)
+        #: geometry ids left out of every read.
+        self.hidden = frozenset(hidden)
+        unknown = (set(self.motions) | self.hidden) - set(self.geometry_ids)
         if unknown:
-            raise LQGObsError(f"motions given for geometry the reader does not read: {unknown}")
+            raise LQGObsError(
+                f"motions or hidden geometry given that the reader does not read: {unknown}"
+            )
+        both = set(self.motions) & self.hidden
+        if both:
+            raise LQGObsError(f"geometry both hidden and given a motion: {both}")
         self._anchored: tuple | None = None
         self._static: World | None = None
 
     def read(self, query, time: float = 0.0) -> World:
         """The world that ``query`` sees at ``time`` (s): the primitives in the order of
-        ``geometry_ids``, except those with a predicted motion, which are its ``moving``
-        obstacles (their motion's prediction is made from ``time``)."""
+        ``geometry_ids``, except the hidden ones and those with a predicted motion, which are
+        its ``moving`` obstacles (their motion's prediction is made from ``time``)."""
         world = self._read_primitives(query)
         if not self.motions:
             return world
@@ -197,7 +207,7 @@ class ObstacleReader:
             world = inspector.world_frame_id()
             anchored, moving = [], []
             for i, gid in enumerate(self.geometry_ids):
-                if gid in self.motions:
+                if gid in self.motions or gid in self.hidden:
                     continue
                 if inspector.GetFrameId(gid) == world:
                     X = inspector.GetPoseInFrame(gid)

@@ -13,6 +13,10 @@ compute time is the whole MPC cycle (building and solving the QP), and its "cand
 last guiding-path candidate not beyond the end of the plan's reference (``"target"``, the
 reference at step H), −1 without candidates. For a relinearised robot (the quadrotor) it also
 outputs the key of the loop cell each cycle used (``"linearization"``), as the selector does.
+
+Tracked obstacles: given ``tracks`` (``systems.tracker.Track``), it has the selector's
+``"tracks"`` input and sees each tracked obstacle at its track's mean predicted to the cycle's
+time (``systems.tracker.track_obstacles``), as it sees a known moving obstacle where it is now.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from ..core.policy import World
 from ..errors import LQGObsError
 from ..peers.mpc import MpcPlan
 from .selector import STATUS_FIELDS
+from .tracker import track_obstacles
 
 #: Layout of the ``"status"`` output and discrete state: the selector's (``STATUS_FIELDS``;
 #: ``compute_ms`` is the MPC cycle's wall-clock time) and the last cycle's feasible flag and
@@ -62,6 +67,8 @@ class MpcControllerSystem(LeafSystem):
     before the first cycle; ``"target"`` (d): the reference at the end of the horizon, m;
     ``"status"`` (``MPC_STATUS_FIELDS``, module doc); ``"plan"`` ((H+1) d): the last cycle's
     predicted positions, row-major, m; ``"linearization"`` (the cell key), when keyed.
+    ``tracks`` (``systems.tracker.Track``): adds the input ``"tracks"`` (Σ ``Track.size``,
+    module doc).
     """
 
     def __init__(
@@ -74,6 +81,7 @@ class MpcControllerSystem(LeafSystem):
         period: float = 1 / 30,
         candidate_arc_lengths=None,
         initial_key=(),
+        tracks=(),
     ):
         super().__init__()
         period = float(period)
@@ -97,6 +105,11 @@ class MpcControllerSystem(LeafSystem):
         self.query_input = self.DeclareAbstractInputPort(
             name="geometry_query", model_value=AbstractValue.Make(QueryObject())
         )
+        self.tracks = tuple(tracks)
+        self.tracks_input = None
+        if self.tracks:
+            size = sum(track.size for track in self.tracks)
+            self.tracks_input = self.DeclareVectorInputPort("tracks", size)
         self._u_index = self.DeclareDiscreteState(u_bar)
         self._status_index = self.DeclareDiscreteState(np.zeros(len(MPC_STATUS_FIELDS)))
         self._target_index = self.DeclareDiscreteState(np.asarray(controller.path_points[0]))
@@ -129,10 +142,13 @@ class MpcControllerSystem(LeafSystem):
 
     def _update(self, context, discrete_state):
         x_hat = self.x_hat_input.Eval(context)
-        world = self.reader.read(self.query_input.Eval(context), context.get_time())
-        if world.moving:  # the peers see a moving obstacle where it is now
-            now = context.get_time()
-            shapes = tuple(m.shape_at(now) for m in world.moving)
+        now = context.get_time()
+        world = self.reader.read(self.query_input.Eval(context), now)
+        moving = tuple(world.moving)
+        if self.tracks_input is not None:
+            moving += track_obstacles(self.tracks, self.tracks_input.Eval(context), now)
+        if moving:  # the peers see a moving obstacle where it is (its mean) now
+            shapes = tuple(m.shape_at(now) for m in moving)
             world = World(world.primitives + shapes, hash((world.version, now)))
         status = context.get_discrete_state(self._status_index).get_value()
         step = self.controller(x_hat, world, self._previous(context))

@@ -23,6 +23,13 @@ at most 1; ``team.pair_share``). Who yields: the selectors' updates are staggere
 (``offset``: robot k of N at k·period/N), so no two choose at once; each chooses on the
 freshest targets of the others, and a robot whose path ahead is covered by a peer's certified
 motion holds back (a blocked cycle) while the one that chose first goes on.
+
+Tracked obstacles (docs/method.md §9, "Tracking an obstacle"). A selector given ``tracks``
+(``systems.tracker.Track``) has an input ``"tracks"``: the ``track`` output of each of the
+robot's ``ObstacleTracker`` s, concatenated. At each cycle it predicts every track to the
+cycle's time (``systems.tracker.track_obstacles``) and adds the uncertain ``MovingObstacle`` s
+to the world's moving obstacles; its reader leaves their geometry out (the SceneGraph poses it
+along the true motion, which only the ground truth sees).
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..core.moving import RECIPROCAL_RESPONSIBILITY, Broadcast, peer_obstacle
 from ..core.selection import Selection
+from .tracker import track_obstacles
 
 #: Layout of the selector's ``"status"`` output and discrete state.
 STATUS_FIELDS = (
@@ -113,8 +121,10 @@ class LQGObstacleSelector(LeafSystem):
     ms, running counts of cycles, blocked cycles and overruns) and, when
     ``linearization_size`` > 0, ``"linearization"``: the key of the loop cell the cycle used
     (the estimator's next update applies it). ``peers`` (``Peer``): the other robots of a
-    team, read from the input ``"peers"`` (module doc); ``offset`` (s, in [0, period)): the
-    phase of the periodic update.
+    team, read from the input ``"peers"`` (module doc); ``tracks``
+    (``systems.tracker.Track``): the robot's tracked obstacles, read from the input
+    ``"tracks"`` (Σ ``Track.size``; module doc); ``offset`` (s, in [0, period)): the phase of
+    the periodic update.
     """
 
     def __init__(
@@ -130,6 +140,7 @@ class LQGObstacleSelector(LeafSystem):
         injected_overruns=(),
         overrun_delay_s: float = 0.05,
         peers=(),
+        tracks=(),
         offset: float = 0.0,
     ):
         super().__init__()
@@ -140,6 +151,7 @@ class LQGObstacleSelector(LeafSystem):
         self.injected_overruns = frozenset(int(c) for c in injected_overruns)
         self.overrun_delay_s = float(overrun_delay_s)
         self.peers = tuple(peers)
+        self.tracks = tuple(tracks)
         self.offset = float(offset)
         if not 0.0 <= self.offset < self.period:
             raise ValueError(f"offset must be in [0, period), got {offset!r}")
@@ -154,6 +166,10 @@ class LQGObstacleSelector(LeafSystem):
         if self.peers:
             size = sum(peer.size for peer in self.peers)
             self.peers_input = self.DeclareVectorInputPort("peers", size)
+        self.tracks_input = None
+        if self.tracks:
+            size = sum(track.size for track in self.tracks)
+            self.tracks_input = self.DeclareVectorInputPort("tracks", size)
         self._target_index = self.DeclareDiscreteState(np.asarray(initial_target, dtype=float))
         self._status_index = self.DeclareDiscreteState(np.zeros(len(STATUS_FIELDS)))
         self.DeclarePeriodicDiscreteUpdateEvent(
@@ -173,13 +189,18 @@ class LQGObstacleSelector(LeafSystem):
         return None
 
     def _world(self, context):
-        """The world of this cycle: the SceneGraph's obstacles and, for a team, the peers."""
+        """The world of this cycle: the SceneGraph's obstacles, the tracked obstacles and,
+        for a team, the peers."""
         now = context.get_time()
         world = self.reader.read(self.query_input.Eval(context), now)
-        if self.peers_input is None:
+        extra = ()
+        if self.tracks_input is not None:
+            extra += track_obstacles(self.tracks, self.tracks_input.Eval(context), now)
+        if self.peers_input is not None:
+            extra += peer_obstacles(self.peers, self.peers_input.Eval(context), now)
+        if not extra:
             return world
-        peers = peer_obstacles(self.peers, self.peers_input.Eval(context), now)
-        return dataclasses.replace(world, moving=tuple(world.moving) + peers, time=now)
+        return dataclasses.replace(world, moving=tuple(world.moving) + extra, time=now)
 
     def _update(self, context, discrete_state):
         x_hat = self.x_hat_input.Eval(context)

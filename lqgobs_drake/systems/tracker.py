@@ -8,9 +8,17 @@ a constant-velocity Kalman filter (``core.tracking.ConstantVelocityFilter``; doc
 ``track`` output, ``track_vector(filter)``, is read back by ``track_obstacle`` into the uncertain
 ``MovingObstacle`` the selector predicts. The update is the discrete-state update; nothing else
 has side effects.
+
+In a scenario's diagram (``diagram.add_robot_loop``) each robot has one ``ObstacleTracker`` per
+tracked obstacle, ``<prefix>tracker_obstacle_<i>`` (``i`` the obstacle's index in the file),
+whose first belief is itself a measurement (``measure_first``); the tracks, concatenated by the
+``Multiplexer`` ``<prefix>tracks``, reach the selector's (or the MPC peer's) ``"tracks"`` input,
+which ``track_obstacles`` reads back with the ``Track`` of each (docs/method.md §9).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -54,6 +62,43 @@ def track_obstacle(
     return belief.predict(max(lag, 0.0)).as_obstacle(shape, name=name)
 
 
+@dataclass(frozen=True, eq=False)
+class Track:
+    """A tracked obstacle as a selector reads it from its ``"tracks"`` input: ``name`` (for
+    messages), ``shape`` (its size and orientation; the centre is the track's mean),
+    white-acceleration density ``q`` (m²/s³) and measurement std ``sigma`` (m)."""
+
+    name: str
+    shape: Ball | Box
+    q: float
+    sigma: float
+
+    @property
+    def size(self) -> int:
+        """Entries of this track in the ``"tracks"`` input (``track_size``)."""
+        return track_size(self.shape.dim)
+
+
+def track_obstacles(tracks, values, now: float) -> tuple:
+    """The uncertain ``MovingObstacle`` of each of ``tracks`` (``Track``) from the
+    ``"tracks"`` input ``values`` (Σ ``track_size``,: the track vectors concatenated in order),
+    predicted to ``now`` s (``track_obstacle``)."""
+    values = np.asarray(values, dtype=float).reshape(-1)
+    total = sum(track.size for track in tracks)
+    if values.size != total:
+        raise LQGObsError(f"the tracks input has {values.size} entries, the tracks {total}")
+    out, k = [], 0
+    for track in tracks:
+        vector = values[k : k + track.size]
+        k += track.size
+        out.append(
+            track_obstacle(
+                vector, track.shape, q=track.q, sigma=track.sigma, now=now, name=track.name
+            )
+        )
+    return tuple(out)
+
+
 class ObstacleTracker(LeafSystem):
     """Tracks the obstacle of proximity geometry ``geometry_id`` in a ``dim``-D world.
 
@@ -61,9 +106,23 @@ class ObstacleTracker(LeafSystem):
     samples); output ``track`` (``track_vector``). ``first``: the belief at t = 0
     (``TrackedOptions.first_belief``); measurements every ``period`` s from t = period, of std
     ``first.sigma`` m. Positions are the geometry frame's origin, the primitive's centre.
+    ``measure_first``: the first measurement is made at initialization (t = 0: the true
+    position plus ``first.sigma`` times the noise sample then) and replaces ``first``'s
+    position, so that the first belief's error has the covariance it claims and a selector's
+    cycle at t = 0 sees it; the periodic update then runs from t = 0 (a no-op there: no time
+    has passed since that measurement), on the same instants k · ``period`` as a logger of
+    that period. Else ``first`` is used as given.
     """
 
-    def __init__(self, geometry_id, dim: int, *, first: ConstantVelocityFilter, period: float):
+    def __init__(
+        self,
+        geometry_id,
+        dim: int,
+        *,
+        first: ConstantVelocityFilter,
+        period: float,
+        measure_first: bool = False,
+    ):
         super().__init__()
         period = float(period)
         if not (np.isfinite(period) and period > 0):
@@ -78,10 +137,27 @@ class ObstacleTracker(LeafSystem):
         )
         self.noise_input = self.DeclareVectorInputPort("noise", self.dim)
         self._state = self.DeclareDiscreteState(track_vector(first))
+        self.measure_first = bool(measure_first)
         self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=period, offset_sec=period, update=self._update
-        )
+            period_sec=period, offset_sec=0.0 if self.measure_first else period,
+            update=self._update,
+        )  # fmt: skip
         self.DeclareStateOutputPort("track", self._state)
+        if self.measure_first:
+            self.DeclareInitializationDiscreteUpdateEvent(self._measure_first)
+
+    def _measurement(self, context) -> np.ndarray:
+        """The true position (d,) m plus ``sigma`` times the noise sample."""
+        query = self.query_input.Eval(context)
+        true = query.GetPoseInWorld(self.geometry_id).translation()[: self.dim]
+        return true + self.sigma * self.noise_input.Eval(context)
+
+    def _measure_first(self, context, discrete_state):
+        vector = np.array(context.get_discrete_state(self._state).get_value())
+        vector[1 : 1 + self.dim] = self._measurement(context)
+        vector[0] = context.get_time()
+        discrete_state.get_mutable_vector(self._state).SetFromVector(vector)
+        return EventStatus.Succeeded()
 
     def _update(self, context, discrete_state):
         vector = context.get_discrete_state(self._state).get_value()
@@ -90,10 +166,10 @@ class ObstacleTracker(LeafSystem):
             vector[1 : 1 + n], vector[1 + n :].reshape(n, n), self.q, self.sigma, vector[0]
         )
         now = context.get_time()
-        query = self.query_input.Eval(context)
-        true = query.GetPoseInWorld(self.geometry_id).translation()[: self.dim]
-        z = true + self.sigma * self.noise_input.Eval(context)
-        belief = belief.predict(now - belief.time).update(z)
+        if now <= belief.time:  # the initialization's measurement is this instant's
+            discrete_state.get_mutable_vector(self._state).SetFromVector(vector)
+            return EventStatus.Succeeded()
+        belief = belief.predict(now - belief.time).update(self._measurement(context))
         discrete_state.get_mutable_vector(self._state).SetFromVector(track_vector(belief))
         return EventStatus.Succeeded()
 
@@ -107,11 +183,15 @@ def add_obstacle_tracker(
     first: ConstantVelocityFilter,
     period: float,
     name: str,
+    measure_first: bool = False,
 ) -> ObstacleTracker:
     """Add an ``ObstacleTracker`` named ``name`` with its seeded measurement noise
-    (``name + "_noise"``, N(0, I) held for ``period`` s), wired to ``scene_graph``'s query."""
+    (``name + "_noise"``, N(0, I) held for ``period`` s, a fresh sample at every measurement
+    and at initialization), wired to ``scene_graph``'s query; ``measure_first``: the
+    tracker's."""
     tracker = builder.AddNamedSystem(
-        name, ObstacleTracker(geometry_id, dim, first=first, period=period)
+        name,
+        ObstacleTracker(geometry_id, dim, first=first, period=period, measure_first=measure_first),
     )
     noise = add_noise(builder, f"{name}_noise", np.eye(dim), period)
     builder.Connect(noise.get_output_port(), tracker.GetInputPort("noise"))
