@@ -17,6 +17,9 @@
   most of those candidates inside, ties broken by the least Mahalanobis distance.
 
 Problems found are ``warnings`` (one line each); ``exit_code`` is 0 without, 1 with them.
+Moving obstacles (known or tracked, docs/method.md §9) are not checked: the clearances and the
+stop test are against the static obstacles; each is listed in ``unchecked`` (one line each,
+not a warning).
 Input errors (a goal inside an obstacle, an unreachable goal, a margin no path keeps) are
 raised as ``ScenarioError`` while loading, before a report exists.
 """
@@ -116,7 +119,8 @@ class FeasibilityReport:
     times it, what a planned path keeps);
     ``start_clearance``/``goal_clearance`` with their nearest obstacles (−1: none);
     ``segments``; ``stop`` (None: the robot is never blocked at rest on the path);
-    ``planned`` (None for a given path); ``warnings``, one line each."""
+    ``planned`` (None for a given path); ``warnings``, one line each; ``unchecked``: one line
+    per moving obstacle, which the check leaves out."""
 
     scenario: str
     source: str
@@ -136,6 +140,7 @@ class FeasibilityReport:
     planned: PlannedPath | None
     lookahead: float
     warnings: tuple
+    unchecked: tuple = ()
 
     @property
     def feasible(self) -> bool:
@@ -169,6 +174,7 @@ class FeasibilityReport:
             "lookahead_m": self.lookahead,
             "feasible": self.feasible,
             "warnings": list(self.warnings),
+            "unchecked": list(self.unchecked),
         }
 
     def lines(self) -> list[str]:
@@ -201,6 +207,7 @@ class FeasibilityReport:
             )
         if self.stop is None:
             out.append(f"stop test: never blocked at rest on the path ({self.lookahead:g} m ahead)")
+        out.extend(f"not checked: {u}" for u in self.unchecked)
         out.extend(f"warning: {w}" for w in self.warnings)
         out.append("feasible" if self.feasible else f"{len(self.warnings)} warning(s)")
         return out
@@ -281,6 +288,21 @@ def _stop_place(scenario: Scenario, lookahead: float) -> StopPlace | None:
     return None
 
 
+def unchecked_moving(scenario: Scenario) -> tuple:
+    """One line per moving obstacle of ``scenario`` (``Scenario.moving``), which
+    ``check_scenario`` does not check: its file entry, whether the robot knows its motion or
+    tracks it, and the motion."""
+    out = []
+    for spec in scenario.moving:
+        motion = "a velocity" if spec.velocity is not None else "waypoints"
+        how = "known" if spec.known else "tracked"
+        out.append(
+            f"{scenario.source}: {spec.name} moves ({how}, {motion}); the clearances and the "
+            "stop test are against the static obstacles only"
+        )
+    return tuple(out)
+
+
 def check_scenario(scenario: Scenario, *, lookahead: float = STOP_LOOKAHEAD) -> FeasibilityReport:
     """Check ``scenario`` (at its own p and noise scale; use ``with_overrides`` to change
     them) without simulating it; see the module doc. ``lookahead`` (m) for the stop test."""
@@ -331,4 +353,5 @@ def check_scenario(scenario: Scenario, *, lookahead: float = STOP_LOOKAHEAD) -> 
         planned=scenario.planned,
         lookahead=float(lookahead),
         warnings=tuple(warnings),
+        unchecked=unchecked_moving(scenario),
     )
