@@ -184,3 +184,36 @@ def test_a_seeded_run_is_reproducible_and_seeds_differ_in_the_tracker_noise(scen
     assert np.all(np.abs(seven[1][:, :2] - eight[1][:, :2]) > 1e-6)
     # The first belief is a measurement, not the true position (error ~ N(0, 0.05² I)).
     assert 0 < np.linalg.norm(seven[1][0, :2] - walker.position(0.0)) < 5 * 0.05
+
+
+TEAM = """
+name: team-tracked
+robots:
+  - {name: a, type: planar, radius: 0.2, start: [0.0, 0.0], path: [[0.0, 0.0], [6.0, 0.0]]}
+  - {name: b, type: planar, radius: 0.2, start: [6.0, 1.0], path: [[6.0, 1.0], [0.0, 1.0]]}
+obstacles:
+  - type: disc
+    center: [3.0, -3.0]
+    radius: 0.25
+    velocity: [0.0, 1.0]
+    tracked: {position_std: 0.05, velocity_std: 1.0, acceleration_noise: 0.01}
+p: 0.01
+"""
+
+
+def test_each_robot_of_a_team_tracks_with_its_own_tracker(tmp_path):
+    """Every robot has its own sensor: a tracker per robot, with its own noise, into its own
+    selector's tracks input."""
+    from lqgobs_drake.team import build_team_diagram
+
+    path = tmp_path / "team-tracked.yaml"
+    path.write_text(TEAM)
+    diagram, _ = build_team_diagram(load_scenario(str(path)), warm=False)
+    for robot in ("a", "b"):
+        selector = diagram.GetSubsystemByName(f"{robot}/selector")
+        mux = diagram.GetSubsystemByName(f"{robot}/tracks")
+        assert _connected(diagram, selector, "tracks") == (f"{robot}/tracks", "y0")
+        assert _connected(diagram, mux, "u0") == (f"{robot}/tracker_obstacle_0", "track")
+        tracker = diagram.GetSubsystemByName(f"{robot}/tracker_obstacle_0")
+        noise = _connected(diagram, tracker, "noise")
+        assert noise == (f"{robot}/tracker_obstacle_0_noise_scaling", "y0")
