@@ -775,8 +775,10 @@ def _add_compare_parser(sub) -> None:
 def cmd_scenarios(args) -> int:
     from .scenario import builtin_scenarios
 
-    for name, description in builtin_scenarios().items():
-        print(f"{name:12s} {description}")
+    scenarios = builtin_scenarios()
+    width = max(map(len, scenarios), default=0)
+    for name, description in scenarios.items():
+        print(f"{name:{width}s} {description}")
     return 0
 
 
