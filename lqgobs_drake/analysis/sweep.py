@@ -183,9 +183,17 @@ class SweepChunks:
         return {"seed": int(index), "rows": rows}
 
 
+#: Most seeds in one chunk: a chunk's rows reach the CSV when the whole chunk is done, so a
+#: sweep stopped part way loses at most this many runs per worker (and a chunk still shares
+#: one robot model among its runs).
+MAX_CHUNK_SEEDS = 16
+
+
 def chunk_seeds(seeds: Sequence[int], workers: int) -> list[list[int]]:
-    """``seeds`` split into consecutive chunks, about four per worker (at least one seed)."""
+    """``seeds`` split into consecutive chunks, about four per worker and at most
+    ``MAX_CHUNK_SEEDS`` seeds (at least one)."""
     size = max(1, math.ceil(len(seeds) / max(1, 4 * int(workers))))
+    size = min(size, MAX_CHUNK_SEEDS)
     return [list(seeds[i : i + size]) for i in range(0, len(seeds), size)]
 
 

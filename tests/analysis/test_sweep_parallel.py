@@ -136,6 +136,11 @@ def test_a_chunk_keeps_one_model_and_a_pickled_task_carries_none(short_disc):
     assert copy.task._robot is model  # the model is kept across the chunk's seeds
     assert pickle.loads(pickle.dumps(copy.task))._robot is None  # and never pickled
     assert chunk_seeds(list(range(10)), workers=2) == [[0, 1], [2, 3], [4, 5], [6, 7], [8, 9]]
+    # A long sweep's rows reach the CSV every MAX_CHUNK_SEEDS runs, not a quarter at a time.
+    from lqgobs_drake.analysis.sweep import MAX_CHUNK_SEEDS
+
+    long = chunk_seeds(list(range(1000)), workers=1)
+    assert max(map(len, long)) == MAX_CHUNK_SEEDS and sum(long, []) == list(range(1000))
     with pytest.raises(LQGObsError, match="robot"):
         SweepTask(short_disc, {"robot": model})
 
