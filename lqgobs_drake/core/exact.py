@@ -332,6 +332,13 @@ def _polygon_probability(vx, vy):
     return np.clip(inside - np.sum(terms, axis=-1), 0.0, 1.0)
 
 
+def polygon_probability(vx, vy):
+    """``P(u ∈ polygon)`` (...,) for ``u ~ N(0, I₂)`` and convex polygons with vertices
+    ``vx``, ``vy`` (..., K) in counter-clockwise order, exact up to rounding (Owen's T per
+    edge; the module docstring)."""
+    return _polygon_probability(np.asarray(vx, dtype=float), np.asarray(vy, dtype=float))
+
+
 def _ccw(px, py, valid):
     """Sort polygon points (..., K) counter-clockwise about their centroid; invalid points are
     replaced by a valid one (they become zero-length edges)."""

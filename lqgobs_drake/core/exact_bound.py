@@ -26,8 +26,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr, owens_t
 
-from .exact import primitive_probability
-from .geometry import Box
+from .exact import polygon_probability, primitive_probability
+from .geometry import Ball, Box
 from .prediction import COVARIANCE_FLOOR
 
 __all__ = [
@@ -35,9 +35,12 @@ __all__ = [
     "bivariate_normal_cdf",
     "box_lower_probability",
     "box_upper_probability",
+    "cheap_bounds",
+    "disc_bounds",
     "exact_terms",
     "grid_inside",
     "risk_from_distances",
+    "surely_above",
     "tightened_terms",
 ]
 
@@ -46,6 +49,9 @@ __all__ = [
 TERM_FLOOR = float(ndtr(-6.0))
 #: Relative margin on the boxes' cheap bounds and on p where they decide (round-off).
 BOUND_RTOL = 1e-9
+#: Absolute margin of a 2-D box's closed-form probability (four CDFs of absolute error
+#: ~1e-16 each, added and subtracted).
+RECTANGLE_ATOL = 1e-13
 
 
 def _sigma(tables, t: np.ndarray) -> np.ndarray:
@@ -57,10 +63,15 @@ def _sigma(tables, t: np.ndarray) -> np.ndarray:
 
 def exact_terms(primitive, tables, means: np.ndarray, t: np.ndarray, halfspace: np.ndarray):
     """Terms ``min(Φ(−D), P̂)`` (N,) (``P̂`` alone where the mean is inside) of one
-    primitive for ``means`` (N, d) m at table indices ``t`` (N,), given their half-space
-    terms ``halfspace`` (N,) (an upper bound of the probability, used as ``core.exact``'s
-    cap); terms below ``TERM_FLOOR`` are kept."""
+    primitive for ``means`` (N, d) m at table indices ``t`` (N,), given their terms so far
+    ``halfspace`` (N,) (an upper bound of the probability, ``tightened_terms``, used as
+    ``core.exact``'s cap); terms below ``TERM_FLOOR`` are kept. A 2-D box or disc keeps its
+    ``tightened_terms`` value: a box's is exact, a disc's within its polygons' gap (0.2 % of
+    its radius), and ``core.exact``'s certified envelope costs ~10 ms where it would be
+    run."""
     out = np.array(halfspace, dtype=float)
+    if primitive.dim == 2 and (isinstance(primitive, Box) or _is_disc(primitive)):
+        return out  # ``tightened_terms`` already gave its exact (box) or polygon (disc) value
     todo = np.flatnonzero(out >= TERM_FLOOR)
     if todo.size:
         # Φ(−0) = ½ marks a mean inside the primitive, where no half-space bounds P: cap 1.
@@ -88,8 +99,8 @@ def _exact_sums(obstacle, means_cm, jj, kk, times, risk, parts, q):
 def _box_frame(centers, rotations, means, sigma):
     """Box-frame means (N, d) and covariances (N, d, d) for boxes of ``centers`` (N, d) and
     ``rotations`` (N, d, d) (box to world), world means (N, d) and covariances (N, d, d)."""
-    q = np.einsum("na,nab->nb", means - centers, rotations)
-    S = np.einsum("nba,nbc,ncd->nad", rotations, sigma, rotations)
+    q = np.matmul((means - centers)[:, None, :], rotations)[:, 0]
+    S = np.matmul(np.matmul(np.swapaxes(rotations, 1, 2), sigma), rotations)
     return q, S
 
 
@@ -123,14 +134,35 @@ def _bounds_from_frame(q, S, h):
     # Fréchet's Φ(u_a) + Φ(u_b) − 1 where the bivariate value is not trusted.
     pair_low = np.where(exact, both, ndtr(u[rows, a]) + ndtr(u[rows, b]) - 1.0)
     lower = (pair_low - rest) * (1 - BOUND_RTOL) - 1e-15
+    if q.shape[-1] == 2:
+        rect, ok = _rectangle_probability(q, S, h, std)
+        lower = np.where(ok, np.maximum(lower, rect - RECTANGLE_ATOL), lower)
+        upper = np.where(ok, np.minimum(upper, rect + RECTANGLE_ATOL), upper)
     return lower, upper
 
 
+def _rectangle_probability(q, S, h, std):
+    """``(P, ok)``: the exact probability (N,) of a 2-D box ``|z_a| ≤ h_a`` for ``z ~ N(q,
+    S)`` (box frame, (N, 2) and (N, 2, 2)), by inclusion–exclusion of four bivariate normal
+    CDFs at the box's corners (``bivariate_normal_cdf``); ``ok`` where all four are the
+    closed form (elsewhere P is not used)."""
+    lo = (-h - q) / std
+    hi = (h - q) / std
+    rho = S[:, 0, 1] / (std[:, 0] * std[:, 1])
+    xs = np.concatenate([hi[:, 0], lo[:, 0], hi[:, 0], lo[:, 0]])
+    ys = np.concatenate([hi[:, 1], hi[:, 1], lo[:, 1], lo[:, 1]])
+    vals, exact = _bivariate(xs, ys, np.tile(rho, 4))
+    n = q.shape[0]
+    F = vals.reshape(4, n)
+    ok = exact.reshape(4, n).all(axis=0)
+    return np.clip(F[0] - F[1] - F[2] + F[3], 0.0, 1.0), ok
+
+
 def _one_box(box: Box, means, sigma):
-    n = means.shape[0]
-    centers = np.broadcast_to(box.center, (n, box.dim))
-    rotations = np.broadcast_to(box.rotation, (n, box.dim, box.dim))
-    q, S = _box_frame(centers, rotations, means, sigma)
+    """Box-frame means (N, d), covariances (N, d, d) and half sizes (N, d) of one box."""
+    R = box.rotation
+    q = (means - box.center) @ R
+    S = R.T @ sigma @ R
     return q, S, np.broadcast_to(box.half_size, q.shape)
 
 
@@ -180,36 +212,127 @@ def box_upper_probability(box: Box, means: np.ndarray, sigma: np.ndarray) -> np.
     mean most (the two smallest ``(h_a − |q_a|) / σ_a`` in the box frame), whose joint
     probability is a bivariate normal one (``bivariate_normal_cdf``). Beside a box's edge,
     where the half-space bound at the nearest point counts about twice the mass, it is nearly
-    the exact probability, at the cost of a few one-dimensional functions."""
+    the exact probability, at the cost of a few one-dimensional functions. A 2-D box's is its
+    exact probability (``_rectangle_probability``) plus ``RECTANGLE_ATOL``."""
     return _bounds_from_frame(*_one_box(box, means, sigma))[1]
+
+
+#: Sides of the regular polygons about and in a disc for its cheap bounds: the circumscribed
+#: one exceeds the disc by at most ``R (1 / cos(π/K) − 1)`` (0.2 % of R at K = 48), the
+#: inscribed one falls short by ``R (1 − cos(π/K))``.
+DISC_POLYGON_SIDES = 48
+
+
+def disc_bounds(disc: Ball, means: np.ndarray, sigma: np.ndarray, *, lower: bool = True):
+    """Lower and upper bounds (N,) of ``P(q ∈ disc)`` for a 2-D disc and ``q ~ N(means,
+    sigma)``, means (N, 2) m and covariances (N, 2, 2) m²: the probabilities of the regular
+    ``DISC_POLYGON_SIDES``-gons inscribed in the disc and circumscribed about it (one facing
+    the mean with a vertex, the other with an edge), each exact up to rounding by Owen's T
+    after whitening (``core.exact.polygon_probability``), with ``RECTANGLE_ATOL`` of margin.
+    ``lower=False`` skips the inscribed polygon (the lower bound is then 0)."""
+    K = DISC_POLYGON_SIDES
+    v = means - disc.center
+    toward = np.arctan2(v[:, 1], v[:, 0])[:, None]  # (N, 1)
+    L = np.linalg.cholesky(sigma)  # Σ = L Lᵀ; u = L⁻¹ (x − μ) is standard normal
+    l00, l10, l11 = (L[:, a, b][:, None] for a, b in ((0, 0), (1, 0), (1, 1)))
+    steps = 2.0 * np.pi * np.arange(K)[None, :] / K
+
+    def probability(radius, shift):
+        angle = toward + shift + steps  # (N, K), counter-clockwise
+        dx = disc.center[0] + radius * np.cos(angle) - means[:, :1]
+        dy = disc.center[1] + radius * np.sin(angle) - means[:, 1:]
+        u0 = dx / l00
+        return polygon_probability(u0, (dy - l10 * u0) / l11)  # det L > 0: still CCW
+
+    outer = probability(disc.radius / np.cos(np.pi / K), np.pi / K)
+    upper = np.minimum(outer + RECTANGLE_ATOL, 1.0)
+    if not lower:
+        return np.zeros(means.shape[0]), upper
+    inner = probability(disc.radius, 0.0)
+    return np.maximum(inner - RECTANGLE_ATOL, 0.0), upper
+
+
+def _is_disc(primitive) -> bool:
+    return isinstance(primitive, Ball) and primitive.dim == 2
+
+
+def cheap_bounds(primitive, tables, means: np.ndarray, t: np.ndarray):
+    """Lower and upper bounds (N,) of ``P(q ∈ primitive)`` at means (N, d), table indices
+    ``t`` (N,): a box's (``box_lower_probability``, ``box_upper_probability``), a disc's
+    (``disc_bounds``); (0, 1) for a sphere (none cheap)."""
+    sigma = _sigma(tables, t)
+    if isinstance(primitive, Box):
+        return _bounds_from_frame(*_one_box(primitive, means, sigma))
+    if _is_disc(primitive):
+        return disc_bounds(primitive, means, sigma)
+    return np.zeros(means.shape[0]), np.ones(means.shape[0])
+
+
+def surely_above(box, tables, means: np.ndarray, t: np.ndarray, p: float) -> np.ndarray:
+    """Where one box (or disc) alone puts more than ``p`` on the configuration, as far as
+    cheap lower bounds show: (N,) bool for means (N, d) m at table indices ``t`` (N,); True
+    means the exact sum, at least the primitive's probability, exceeds p (the target is
+    inside); False decides nothing. A box: first ``1 − Σ`` of its 2d one-dimensional tails
+    (Bonferroni), then, where that fails, ``box_lower_probability``; a disc: its
+    ``disc_bounds``."""
+    if not isinstance(box, Box):
+        return cheap_bounds(box, tables, means, t)[0] > p * (1 + BOUND_RTOL)
+    q, S, h = _one_box(box, means, _sigma(tables, t))
+    std = np.sqrt(np.einsum("naa->na", S))
+    tails = ndtr((q - h) / std) + ndtr((-q - h) / std)
+    hit = (1.0 - tails.sum(axis=-1)) * (1 - BOUND_RTOL) - 1e-15 > p * (1 + BOUND_RTOL)
+    rest = np.flatnonzero(~hit)
+    if rest.size:
+        low = _bounds_from_frame(q[rest], S[rest], h[rest])[0]
+        hit[rest[low > p * (1 + BOUND_RTOL)]] = True
+    return hit
 
 
 def tightened_terms(primitive, tables, means: np.ndarray, t: np.ndarray, halfspace):
     """The half-space terms (N,) of one primitive at ``means`` (N, d), table indices ``t``
-    (N,), lowered to ``box_upper_probability`` where that is smaller (boxes; a ball keeps
-    its half-space term): each still bounds ``P(q ∈ O_i)``."""
+    (N,), lowered to the upper bound of ``cheap_bounds`` where that is smaller (boxes and
+    discs; a sphere keeps its half-space term): each still bounds ``P(q ∈ O_i)``."""
     out = np.array(halfspace, dtype=float)
-    if isinstance(primitive, Box) and out.size:
-        out = np.minimum(out, box_upper_probability(primitive, means, _sigma(tables, t)))
+    if (isinstance(primitive, Box) or _is_disc(primitive)) and out.size:
+        out = _lowered(out, cheap_bounds(primitive, tables, means, t)[1])
     return out
 
 
+def _lowered(term: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """A half-space term lowered to a cheap upper bound: ``min(Φ(−D), U)``, but ``U`` alone
+    where the mean is inside the primitive (``Φ(−0) = ½`` there bounds nothing)."""
+    return np.where(term >= 0.5, upper, np.minimum(term, upper))
+
+
 def _box_bounds(obstacle, means_cm, jj, kk, times, hot, parts):
-    """The sums (M,) of the terms with every box's term at the pairs ``hot`` lowered by its
-    ``box_upper_probability`` (the other pairs keep theirs: they are not used), those terms
-    (``parts``' layout), and the sums (M,) of the boxes' ``box_lower_probability`` (0 off
-    ``hot``; a lower bound of the exact sum, balls contributing 0). All boxes at once."""
+    """The sums (M,) of the terms with every box's and disc's term at the pairs ``hot``
+    lowered by its cheap upper bound (``cheap_bounds``; the other pairs keep theirs: they are
+    not used), those terms (``parts``' layout), and the sums (M,) of the cheap lower bounds
+    (0 off ``hot``; a lower bound of the exact sum, spheres contributing 0). All boxes at
+    once, each disc at once."""
     in_hot = np.zeros(jj.size, dtype=bool)
     in_hot[hot] = True
-    entries = []  # (part index, positions in the part)
-    for n, (i, sel, term) in enumerate(parts):
-        if isinstance(obstacle.obstacles[i], Box):
-            use = np.flatnonzero(in_hot[sel] & (term >= TERM_FLOOR))
-            if use.size:
-                entries.append((n, use))
-    risk = np.zeros(jj.size)
-    lower = np.zeros(jj.size)
+    entries = []  # (part index, positions in the part): the boxes, stacked below
+    discs = []  # (disc, pair indices, means, covariances): lower bounds once sums are known
     terms = [term for _, _, term in parts]
+    lower = np.zeros(jj.size)
+    for n, (i, sel, term) in enumerate(parts):
+        obs = obstacle.obstacles[i]
+        if isinstance(obs, Box) or _is_disc(obs):
+            use = np.flatnonzero(in_hot[sel] & (term >= TERM_FLOOR))
+            if use.size == 0:
+                continue
+            if isinstance(obs, Box):
+                entries.append((n, use))
+                continue
+            sub = sel[use]
+            means = means_cm[:, jj[sub], kk[sub]].T
+            sigma = _sigma(obstacle.tables, times[jj[sub]])
+            upper = disc_bounds(obs, means, sigma, lower=False)[1]
+            discs.append((obs, sub, means, sigma))
+            terms[n] = term.copy()
+            terms[n][use] = _lowered(term[use], upper)
+    risk = np.zeros(jj.size)
     if entries:
         boxes = [obstacle.obstacles[parts[n][0]] for n, _ in entries]
         counts = [use.size for _, use in entries]
@@ -224,13 +347,18 @@ def _box_bounds(obstacle, means_cm, jj, kk, times, hot, parts):
         start = 0
         for (n, use), count in zip(entries, counts, strict=True):
             term = terms[n].copy()
-            term[use] = np.minimum(term[use], upper[start : start + count])
+            term[use] = _lowered(term[use], upper[start : start + count])
             terms[n] = term
             start += count
     out = []
     for (i, sel, _), term in zip(parts, terms, strict=True):
         np.add.at(risk, sel, term)
         out.append((i, sel, term))
+    for disc, sub, means, sigma in discs:  # a disc's lower bound only where the sum is open
+        need = np.flatnonzero(risk[sub] > obstacle.p)
+        if need.size:
+            low = disc_bounds(disc, means[need], sigma[need])[0]
+            np.add.at(lower, sub[need], low)
     return risk, out, lower
 
 

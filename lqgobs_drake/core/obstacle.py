@@ -541,6 +541,18 @@ class LQGObstacle:
                 ell_in[:, idx] |= din
                 if not exact:  # Φ(−D) > p alone: inside (the exact term may be below p)
                     inside[idx[(d_e < r_hs_hi).any(axis=0)]] = True
+                elif isinstance(self.obstacles[i], Box) or self.dim == 2:
+                    # One box's or disc's cheap lower bound above p alone: inside.
+                    # At each target's time nearest it (the likeliest to decide it).
+                    near_box = np.where(d_e < r_hs_hi, d_e, np.inf)
+                    pos = np.flatnonzero(np.isfinite(near_box).any(axis=0))
+                    if pos.size:
+                        jj = np.argmin(near_box[:, pos], axis=0)
+                        hit = exact_bound.surely_above(
+                            self.obstacles[i], self.tables, subset(idx)[:, jj, pos].T,
+                            times[jj], self.p,
+                        )  # fmt: skip
+                        inside[idx[pos[hit]]] = True
             else:
                 inside[idx[din.any(axis=0)]] = True
             und = (d_e < r_lo) & ~din

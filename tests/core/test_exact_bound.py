@@ -244,3 +244,84 @@ def test_box_cheap_bounds_bracket_monte_carlo(dim):
             assert up < 0.8 * ndtr(-D), (up, ndtr(-D))
         if name == "facet":
             assert low >= 0.9 * p_mc - Z * se, (low, p_mc)
+
+
+def test_two_d_box_bounds_are_its_exact_probability():
+    """A 2-D box's cheap bounds are its exact probability (to ``RECTANGLE_ATOL``): against
+    scipy's bivariate normal CDF at the four corners (an independent algorithm) and against
+    ``core.exact``'s polygon integral, for rotated boxes and correlated covariances."""
+    from scipy.stats import multivariate_normal
+
+    from lqgobs_drake.core.exact_bound import (
+        RECTANGLE_ATOL,
+        box_lower_probability,
+        box_upper_probability,
+    )
+
+    rng = np.random.default_rng(4)
+    for _ in range(30):
+        box = Box(rng.normal(size=2), rng.uniform(0.2, 2.0, 2), yaw=rng.uniform(-3, 3))
+        A = rng.normal(size=(2, 2))
+        sigma = 0.05 * (A @ A.T + 0.3 * np.eye(2))
+        mean = box.center + rng.normal(size=2) * 1.2
+        q = box.to_box_frame(mean[None])[0]
+        S = box.rotation.T @ sigma @ box.rotation
+        mvn = multivariate_normal(mean=q, cov=S)
+        h = box.half_size
+        want = mvn.cdf(h) - mvn.cdf([-h[0], h[1]]) - mvn.cdf([h[0], -h[1]]) + mvn.cdf(-h)
+        low = box_lower_probability(box, mean[None], sigma[None])[0]
+        up = box_upper_probability(box, mean[None], sigma[None])[0]
+        assert low <= up and up - low <= 2 * RECTANGLE_ATOL + 1e-12
+        assert abs(0.5 * (low + up) - want) < 1e-7  # scipy's CDF: 1e-8-ish absolute
+        ref = exact.primitive_probability(box, mean[None], sigma[None], cap=np.ones(1))[0]
+        assert abs(0.5 * (low + up) - ref) <= max(1e-4 * ref, 1e-7)  # the polygon's tolerance
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_surely_above_only_where_the_box_holds_more_than_p(dim):
+    """``surely_above`` (the exact bound's one-box shortcut) says True only where the box's
+    probability exceeds p (10⁶ seeded samples, 4 SE below), and it does decide means inside
+    or just outside the box (so the shortcut is used)."""
+    from lqgobs_drake.core.exact_bound import surely_above
+    from lqgobs_drake.core.prediction import COVARIANCE_FLOOR
+
+    rng = np.random.default_rng(21 + dim)
+    rot = rotation_from_yaw(-0.7) if dim == 2 else _rot3(-0.2, 0.6, 1.1)
+    box = Box(np.zeros(dim), np.r_[1.2, 0.6, 0.9][:dim], rotation=rot)
+    A = rng.normal(size=(dim, dim))
+    sigma = 0.02 * (A @ A.T / dim + 0.5 * np.eye(dim))
+    tables = type("T", (), {"Sigma_q": (sigma - COVARIANCE_FLOOR * np.eye(dim))[None]})()
+    p = 0.05
+    h = box.half_size
+    offsets = [np.zeros(dim), 0.5 * h, np.r_[h[0] + 0.05, 0.0, 0.0][:dim], h + 0.05]
+    decided = 0
+    for off in offsets:
+        mean = rot @ off
+        hit = surely_above(box, tables, mean[None], np.zeros(1, dtype=int), p)[0]
+        samples = rng.multivariate_normal(mean, sigma, size=MC_SAMPLES)
+        p_mc = np.all(np.abs(box.to_box_frame(samples)) <= box.half_size, axis=-1).mean()
+        se = np.sqrt(p_mc * (1 - p_mc) / MC_SAMPLES)
+        if hit:
+            assert p_mc > p - Z * se, (off, p_mc)
+            decided += 1
+    assert decided >= 2
+
+
+def test_disc_polygon_bounds_bracket_the_certified_probability():
+    """A disc's inscribed and circumscribed 48-gons bracket its probability: against
+    ``core.exact``'s certified value (within ``max(1e-4 P, 1e-7)``, so that much slack), for
+    correlated covariances and means inside, near and far; and the bracket is narrow (≤ 5 %
+    of P where P > 1e-4; measured 3.3 %), which lets the bound skip the certified integral."""
+    from lqgobs_drake.core.exact_bound import disc_bounds
+
+    rng = np.random.default_rng(9)
+    disc = Disc([0.5, -0.3], 0.7)
+    means = disc.center + rng.normal(size=(60, 2)) * 1.2
+    A = rng.normal(size=(60, 2, 2))
+    sigma = 0.03 * (A @ np.swapaxes(A, 1, 2)) + 0.01 * np.eye(2)
+    low, up = disc_bounds(disc, means, sigma)
+    ref = exact.primitive_probability(disc, means, sigma, cap=np.ones(60))
+    slack = np.maximum(1e-4 * ref, 1e-7)
+    assert np.all(low <= ref + slack) and np.all(up >= ref - slack)
+    big = ref > 1e-4
+    assert big.sum() > 20 and np.all((up - low)[big] <= 0.05 * ref[big])
