@@ -122,6 +122,20 @@ def _facet_pair(q, S, h):
 def _bounds_from_frame(q, S, h):
     """Lower and upper bounds (N,) of ``P(z ∈ box)`` from box-frame means, covariances and
     half sizes (N, d): ``box_lower_probability`` and ``box_upper_probability``."""
+    if q.shape[-1] == 2:  # the closed form, and the facet bounds only where it is not used
+        std = np.sqrt(np.einsum("naa->na", S))
+        rect, ok = _rectangle_probability(q, S, h, std)
+        lower = rect - RECTANGLE_ATOL
+        upper = np.minimum(rect + RECTANGLE_ATOL, 1.0)
+        if not ok.all():
+            bad = np.flatnonzero(~ok)
+            lower[bad], upper[bad] = _facet_bounds(q[bad], S[bad], h[bad])
+        return lower, upper
+    return _facet_bounds(q, S, h)
+
+
+def _facet_bounds(q, S, h):
+    """The facet-pair bounds of ``_bounds_from_frame`` (any d ≥ 2)."""
     u, std, a, b, rho = _facet_pair(q, S, h)
     rows = np.arange(q.shape[0])
     both, exact = _bivariate(u[rows, a], u[rows, b], rho)
@@ -134,10 +148,6 @@ def _bounds_from_frame(q, S, h):
     # Fréchet's Φ(u_a) + Φ(u_b) − 1 where the bivariate value is not trusted.
     pair_low = np.where(exact, both, ndtr(u[rows, a]) + ndtr(u[rows, b]) - 1.0)
     lower = (pair_low - rest) * (1 - BOUND_RTOL) - 1e-15
-    if q.shape[-1] == 2:
-        rect, ok = _rectangle_probability(q, S, h, std)
-        lower = np.where(ok, np.maximum(lower, rect - RECTANGLE_ATOL), lower)
-        upper = np.where(ok, np.minimum(upper, rect + RECTANGLE_ATOL), upper)
     return lower, upper
 
 
