@@ -17,6 +17,7 @@ robot really has (``docs/method.md``, "Faults").
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ from .control_obstacle import (
     input_tables,
     validate_input_limit,
 )
+from .lateral import LateralOptions, step_aside
 from .moving import moving_world, risk_split
 from .obstacle import LQGObstacle
 from .prediction import PredictionTables
@@ -110,8 +112,12 @@ class SelectionPolicy:
         lookahead=None,
         between_samples: bool = True,
         input_limit=None,
+        lateral: LateralOptions | None = None,
     ):
         self.robot = robot
+        if lateral is not None and not isinstance(lateral, LateralOptions):
+            raise LQGObsError(f"lateral must be a LateralOptions or None, got {lateral!r}")
+        self.lateral = lateral
         self.path = path
         self.p = p
         self.bound = bound
@@ -226,19 +232,42 @@ class SelectionPolicy:
         idx = np.flatnonzero(dist <= self.lookahead)
         return idx if idx.size else np.array([int(np.argmin(dist))])
 
+    def with_lateral(self, lateral: LateralOptions | None) -> SelectionPolicy:
+        """This policy with lateral candidates ``lateral`` (None: off), sharing its memos."""
+        if lateral is not None and not isinstance(lateral, LateralOptions):
+            raise LQGObsError(f"lateral must be a LateralOptions or None, got {lateral!r}")
+        other = copy.copy(self)
+        other.lateral = lateral
+        return other
+
     def __call__(self, x_hat, last_target, world: World, covariance=None) -> Selection:
         """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,)."""
         cell = self.robot.cell_at(x_hat)
         if covariance is None:
-            obstacle = self.obstacle(cell, world)
+            static = self.obstacle(cell, world)
         else:
-            obstacle = self.degraded_obstacle(cell, world, covariance)
+            static = self.degraded_obstacle(cell, world, covariance)
+        obstacle = static
         if world.moving:
-            obstacle = moving_world(obstacle, world.moving, now=world.time, p=self.p)
+            obstacle = moving_world(static, world.moving, now=world.time, p=self.p)
         if self.input_limit is not None:
-            obstacle = CombinedObstacle(obstacle, self.control_obstacle(cell, covariance))
+            control = self.control_obstacle(cell, covariance)
+            obstacle = CombinedObstacle(obstacle, control)
+            static = CombinedObstacle(static, control)
         x_lin = self.robot.linear_coordinates(x_hat)
-        idx = self.offered(self.robot.configuration(x_hat))
+        position = self.robot.configuration(x_hat)
+        idx = self.offered(position)
         sel = select_target(obstacle, self.path.candidates[idx], x_lin, last_target)
         index = int(idx[sel.index]) if sel.index >= 0 else -1
-        return dataclasses.replace(sel, index=index, key=cell.key)
+        sel = dataclasses.replace(sel, index=index, key=cell.key)
+        if self.lateral is None or not world.moving:
+            return sel
+        here = int(idx[np.argmin(np.linalg.norm(self.path.candidates[idx] - position, axis=1))])
+        aside = step_aside(
+            obstacle, static, x_lin, self.path, idx, index, here, self.lateral,
+            radius=self.robot.radius,
+        )  # fmt: skip
+        if aside is None:
+            return sel
+        target, station, width = aside
+        return Selection(target, station, False, "", key=cell.key, lateral=width)

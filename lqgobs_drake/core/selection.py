@@ -27,7 +27,8 @@ class GuidingPath:
     """A polyline through free space, ``points`` (w, d), sampled every ``spacing`` m.
 
     ``candidates`` (k, d) are ordered from the first point to the last (the goal, always
-    included); ``arc_length`` (k,) is each candidate's distance along the path (m).
+    included); ``arc_length`` (k,) is each candidate's distance along the path (m);
+    ``tangents`` (k, d) the unit direction of the path at each candidate.
     """
 
     def __init__(self, points, spacing: float = 0.05):
@@ -71,11 +72,32 @@ class GuidingPath:
             cand[-1] = pts[-1]  # the goal exactly, not up to round-off
         self.candidates = cand
         self.arc_length = s
+        self.tangents = _tangents(
+            pts, seg, np.clip(np.searchsorted(cum, s, side="right") - 1, 0, max(seg.size - 1, 0))
+        )
 
     @property
     def goal(self) -> np.ndarray:
         """The path's last point (d,)."""
         return self.points[-1]
+
+
+def _tangents(pts, seg, idx) -> np.ndarray:
+    """Unit direction (k, d) of the segment each candidate lies on (``idx`` (k,), the segment
+    starting at a joint); a zero-length segment takes its neighbours' direction; all zero for
+    a path of one point."""
+    if seg.size == 0:
+        return np.zeros((idx.size, pts.shape[1]))
+    unit = np.zeros((seg.size, pts.shape[1]))
+    ok = np.flatnonzero(seg > 0)
+    if ok.size == 0:
+        return np.zeros((idx.size, pts.shape[1]))
+    unit[ok] = np.diff(pts, axis=0)[ok] / seg[ok, None]
+    # Each zero-length segment takes the direction of the nearest non-degenerate one before
+    # it, else after it.
+    before = np.maximum.accumulate(np.where(seg > 0, np.arange(seg.size), -1))
+    fill = np.where(before >= 0, before, ok[0])
+    return unit[fill][idx]
 
 
 @dataclass(frozen=True)
@@ -84,13 +106,16 @@ class Selection:
     path candidate was free), ``blocked`` (no path candidate was free) and ``fallback`` (what
     was chosen then: ``"last_target"``, ``"stop"``, ``"least_risk"``, or ``"overrun"`` for a
     late result that was discarded); ``key``: the loop cell the selection used (``()`` for a
-    single linear model; None: keep the held one)."""
+    single linear model; None: keep the held one); ``lateral`` (m): 0 for a path candidate,
+    else the offset of a lateral candidate (``core.lateral``) from its station, the path
+    candidate ``index`` (docs/method.md §9, "Stepping aside")."""
 
     target: np.ndarray
     index: int
     blocked: bool
     fallback: str = ""
     key: tuple | None = ()
+    lateral: float = 0.0
 
 
 def select_target(obstacle, path, x_hat, last_target) -> Selection:
