@@ -17,10 +17,11 @@ each period's start, so each chooses on the freshest choices of the others, the 
 which the even split keeps the pairwise guarantee (docs/method.md §9); the robot that chooses
 first in a conflict goes on and the later one holds back.
 
-Head-on paths: with guiding paths exactly opposite, neither robot can leave its path, so the
-two would wait for each other forever. The built-in swaps therefore keep right: every guiding
-path passes the common centre offset to the right of its direction of travel (the scenario
-files document the margin), so that opposite robots pass side by side.
+Crossing paths: a robot whose path ahead is covered by a peer's certified motion is also
+offered candidates beside its path, to the right of its travel (``core.lateral``,
+``TEAM_LATERAL``; docs/method.md §9, "Stepping aside"), tested by the same LQG-Obstacle as its
+path candidates: robots meeting head-on both step to their right and pass, several meeting at
+one point turn the same way round it, and each returns to its path once the path ahead is free.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer
 
+from .core.lateral import LateralOptions
 from .diagram import (
     DiagramSetup,
     Scene,
@@ -58,6 +60,10 @@ YIELD_SHARE = 0.25
 #: its guiding path (and so keeps right) instead of aiming straight at a far free target across
 #: the others' paths.
 TEAM_LOOKAHEAD = None
+
+#: How a robot of a team steps aside from its path when a peer blocks it (module doc): the
+#: default offsets, to the right of travel.
+TEAM_LATERAL = LateralOptions()
 
 
 def pair_share(k: int, j: int, yield_share: float = YIELD_SHARE) -> float:
@@ -121,10 +127,13 @@ def build_team_diagram(
     warm: bool = True,
     yield_share: float = YIELD_SHARE,
     lookahead: float | None = TEAM_LOOKAHEAD,
+    lateral: LateralOptions | None = TEAM_LATERAL,
 ) -> tuple[Diagram, TeamSetup]:
     """The closed-loop diagram of a scenario of several robots (module doc); returns
     ``(diagram, setup)``. The options are ``diagram.build_diagram``'s, for every robot;
-    ``robot``: a prebuilt model of the first robot's spec (``team_models``)."""
+    ``robot``: a prebuilt model of the first robot's spec (``team_models``); ``lateral``:
+    every robot's lateral candidates (``core.lateral.LateralOptions``; None: path candidates
+    only). The selectors run ``member.policy.with_lateral(lateral)``."""
     names = scenario.robot_names
     if len(names) < 2:
         raise ScenarioError(f"{scenario.source}: a team needs two robots or more, got {names}")
@@ -156,6 +165,7 @@ def build_team_diagram(
                 peers=peers,
                 offset=k * period / len(names),
                 lookahead=lookahead,
+                wrap_policy=_with_lateral(lateral),
             )  # fmt: skip
         )
     for k, member in enumerate(members):
@@ -164,6 +174,15 @@ def build_team_diagram(
     diagram = builder.Build()
     diagram.set_name(f"lqgobs_{scenario.name}")
     return diagram, TeamSetup(scenario, members, scene, visualizer, tuple(names))
+
+
+def _with_lateral(lateral: LateralOptions | None):
+    """The ``wrap_policy`` that gives a selector's policy the lateral candidates ``lateral``."""
+
+    def wrap(policy):
+        return policy.with_lateral(lateral)
+
+    return wrap
 
 
 def _wire_peers(builder: DiagramBuilder, member: DiagramSetup, others) -> None:
