@@ -15,7 +15,7 @@ from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.errors import ScenarioError
 from lqgobs_drake.scenario import _with_robots
 from lqgobs_drake.simulate import run_scenario
-from lqgobs_drake.team import build_team_diagram, pair_share, robot_distances
+from lqgobs_drake.team import TEAM_LATERAL, build_team_diagram, pair_share, robot_distances
 
 
 def _pair(offset: float = 0.0):
@@ -50,6 +50,19 @@ def test_two_robot_diagram_is_prefixed_fed_and_staggered():
     # Every robot's sphere is in the one SceneGraph; clearance is against obstacles only.
     assert [m.prefix for m in setup.members] == ["a/", "c/"]
     assert setup.members[0].scene_graph is setup.members[1].scene_graph
+
+
+def test_team_selectors_step_aside_and_can_be_told_not_to():
+    """Every selector of a team runs its robot's policy with the team's lateral candidates
+    (docs/method.md §9, "Stepping aside"); ``lateral=None`` gives path candidates only; the
+    setup keeps the robot's own policy, without them."""
+    diagram, setup = build_team_diagram(_pair(), warm=False)
+    for name, member in zip(("a", "c"), setup.members, strict=True):
+        policy = diagram.GetSubsystemByName(f"{name}/selector").policy
+        assert policy.lateral is TEAM_LATERAL and member.policy.lateral is None
+        assert policy.path is member.policy.path
+    diagram, _ = build_team_diagram(_pair(), warm=False, lateral=None)
+    assert diagram.GetSubsystemByName("a/selector").policy.lateral is None
 
 
 def test_build_diagram_refuses_a_team_and_names_the_team_builder():
@@ -125,15 +138,34 @@ def test_input_limited_run_saturates_and_reports_the_limit():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "seconds", "seeds"), [("swap-4", 8.0, 6), ("swap-8", 4.0, 4)])
-def test_swaps_have_no_collision_of_any_kind(name, seconds, seeds):
-    """Seeded runs through the robots' meeting at the centre: no collision of any kind
-    (robot–obstacle or robot–robot). Every robot at its goal is not asserted: the swaps still
-    end in a standstill of some robots near the centre (docs/method.md §9, "Two robots")."""
+def test_head_on_pair_on_one_line_passes():
+    """Two robots head-on on one straight line (no keep-right kink): each steps to its right
+    of the other and both reach their goals, with no collision (2 seeds, up to 20 s each; the
+    run ends 1 s after both arrive)."""
     rows = sweep(
-        load_scenario(name).with_overrides(duration=seconds), seeds=seeds, progress=False,
-        engine="process", workers=2,
+        _pair(0.0).with_overrides(duration=20.0), seeds=2, progress=False, stall_seconds=None
+    )
+    assert len(rows) == 4
+    assert all(r["reached_goal"] for r in rows)
+    assert not any(r["collided"] for r in rows)
+    assert all(r["robot_robot_collisions"] == 0 for r in rows)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "seeds"), [("swap-4", 4), ("swap-8", 2)])
+def test_swaps_have_no_collision_of_any_kind(name, seeds):
+    """Seeded runs through the robots' meeting at the centre, at the scenario's full duration
+    (30 s): every robot reaches its goal, with no collision of any kind (robot–obstacle or
+    robot–robot). The robots step aside to their right (docs/method.md §9, "Stepping aside").
+    ``stall_seconds=None``: a team run otherwise ends 3 s after no robot short of its goal
+    moved along its path, which cuts short a robot that already holds its goal and wanders
+    within its stationary spread (σ ≈ 0.26 m a coordinate, docs/method.md §6 (a)) just outside
+    the 0.2 m tolerance; the run still ends 1 s after every robot arrives."""
+    rows = sweep(
+        load_scenario(name), seeds=seeds, progress=False, engine="process", workers=2,
+        stall_seconds=None,
     )  # fmt: skip
     assert len(rows) == seeds * len(load_scenario(name).robots)
+    assert all(r["reached_goal"] for r in rows)
     assert not any(r["collided"] for r in rows)
     assert all(r["robot_robot_collisions"] == 0 for r in rows)

@@ -1,7 +1,9 @@
 # Eight planar robots (0.2 m discs) on a circle of radius 4 m about the origin, 45 degrees
 # apart (3.06 m between neighbours), each to the antipodal point: every straight path runs
 # through the centre. Goals only (`goal:`): without static obstacles each robot's guiding path
-# is the straight line from its start to its goal. No static obstacles.
+# is the straight line from its start to its goal. No static obstacles. Robots blocked by a peer
+# step aside to the right of their travel (lateral candidates, docs/method.md section 9,
+# "Stepping aside"), and the eight turn the same way round the centre.
 name: swap-8
 description: "Eight planar robots on a 4 m circle, each to the antipodal point through the centre"
 robots:
