@@ -152,15 +152,16 @@ def test_head_on_pair_on_one_line_passes():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "seeds"), [("swap-4", 4), ("swap-8", 2)])
+@pytest.mark.parametrize(("name", "seeds"), [("swap-4", 4), ("swap-8", 2), ("quad-swap", 2)])
 def test_swaps_have_no_collision_of_any_kind(name, seeds):
-    """Seeded runs through the robots' meeting at the centre, at the scenario's full duration
-    (30 s): every robot reaches its goal, with no collision of any kind (robot–obstacle or
-    robot–robot). The robots step aside to their right (docs/method.md §9, "Stepping aside").
+    """Seeded runs through the robots' meeting at the centre (the window, for the two
+    quadrotors), at the scenario's full duration (30 s): every robot reaches its goal, with no
+    collision of any kind (robot–obstacle or robot–robot). The robots step aside to their right
+    (docs/method.md §9, "Stepping aside"); the quadrotor that yields steps aside before the wall.
     ``stall_seconds=None``: a team run otherwise ends 3 s after no robot short of its goal
     moved along its path, which cuts short a robot that already holds its goal and wanders
-    within its stationary spread (σ ≈ 0.26 m a coordinate, docs/method.md §6 (a)) just outside
-    the 0.2 m tolerance; the run still ends 1 s after every robot arrives."""
+    within its stationary spread (planar: σ ≈ 0.26 m a coordinate, docs/method.md §6 (a)) just
+    outside the 0.2 m tolerance; the run still ends 1 s after every robot arrives."""
     rows = sweep(
         load_scenario(name), seeds=seeds, progress=False, engine="process", workers=2,
         stall_seconds=None,

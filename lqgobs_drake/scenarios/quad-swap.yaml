@@ -4,7 +4,9 @@
 # centre at y = 2.5 m, z = 1.75 m. The window leaves 0.5 m beside one robot on every side, too
 # little for both at once (two 0.6 m spheres side by side need 1.2 m plus their margins): they
 # pass one at a time. Guiding paths: straight through the window's centre, crossing the wall
-# square-on (0.9 m before and after it); the two paths are the same line, flown head-on.
+# square-on (0.9 m before and after it); the two paths are the same line, flown head-on. The
+# robot that yields steps aside to the right of its travel before the wall (lateral candidates,
+# docs/method.md section 9, "Stepping aside") while the other flies through the window.
 name: quad-swap
 description: "Two quadrotors swap ends of the camera lab through one window, one at a time"
 robots:
