@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import LQGObsError
 
 #: Lateral offsets tried by default, in robot radii to the right of the path.
-DEFAULT_WIDTHS_IN_RADII = (2.0, 4.0, 6.0, 8.0)
+DEFAULT_WIDTHS_IN_RADII = (2.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 #: At most this many stations (path candidates) carry lateral candidates each cycle; more are
 #: thinned evenly (the furthest always kept), which bounds the cycle's cost.
 MAX_STATIONS = 24

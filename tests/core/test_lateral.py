@@ -11,6 +11,7 @@ import pytest
 from lqgobs_drake.core.geometry import Box
 from lqgobs_drake.core.lateral import (
     DEFAULT_WIDTHS_IN_RADII,
+    MAX_STATIONS,
     LateralOptions,
     lateral_candidates,
     right_normals,
@@ -61,11 +62,13 @@ def test_a_blocked_robot_steps_right_and_outside_the_lqg_obstacle():
     assert PATH.arc_length[chosen.index] >= PATH.arc_length[on_path.index] + 0.2 - 1e-9
     oracle = moving_world(plain.obstacle(ROBOT.cell_at(X_A), world), [peer], now=0.0, p=0.01)
     assert not oracle.contains(X_A, chosen.target[None])[0]
-    # Every lateral candidate further along than the one chosen is inside the moving world.
+    # Every lateral candidate offered further along than the one chosen (the stations beyond
+    # the path's choice, thinned to MAX_STATIONS) is inside the moving world.
     widths = LateralOptions().resolved_widths(ROBOT.radius)
-    stations = np.flatnonzero(PATH.arc_length > PATH.arc_length[chosen.index] + 1e-9)
-    beyond, _, _ = lateral_candidates(PATH, stations, widths)
-    assert oracle.contains(X_A, beyond).all()
+    arc = PATH.arc_length
+    offered = thin(np.flatnonzero(arc > arc[on_path.index]), MAX_STATIONS)
+    beyond, _, _ = lateral_candidates(PATH, offered[arc[offered] > arc[chosen.index]], widths)
+    assert beyond.shape[0] > 0 and oracle.contains(X_A, beyond).all()
     # The mirror image: the left side gives the mirrored target (the problem is symmetric in
     # y), to 1e-12 m.
     left = plain.with_lateral(LateralOptions(side=-1))(X_A, X_A[:2], world)
