@@ -330,11 +330,16 @@ class _Watch:
             self.reached_at = self.last_progress = t
             return
         arc = path_arc_length(self.setup.path, q)
-        if self.moved_from is None or abs(arc - self.moved_from) > STALL_PROGRESS_TOLERANCE:
+        status = self.status_port.Eval(root_context)
+        index = int(status[1]) if status[0] == 0 else -1
+        # A robot that holds its goal as target is arriving (its stationary spread may keep it
+        # just outside the goal tolerance for a while), as StallDetector counts it.
+        holding_goal = index == self.setup.path.candidates.shape[0] - 1
+        moved = self.moved_from is None or abs(arc - self.moved_from) > STALL_PROGRESS_TOLERANCE
+        if holding_goal or moved:
             self.moved_from, self.last_progress = arc, t
         if self.stall.enabled and self.stall.stalled_at is None:
-            status = self.status_port.Eval(root_context)
-            self.stall.update(t, q, int(status[1]) if status[0] == 0 else -1)
+            self.stall.update(t, q, index)
 
     def result(self, diagram, context, seed) -> RunResult:
         """This robot's ``RunResult`` with its one-robot summary."""

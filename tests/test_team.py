@@ -158,14 +158,10 @@ def test_swaps_have_no_collision_of_any_kind(name, seeds):
     quadrotors), at the scenario's full duration (30 s): every robot reaches its goal, with no
     collision of any kind (robot–obstacle or robot–robot). The robots step aside to their right
     (docs/method.md §9, "Stepping aside"); the quadrotor that yields steps aside before the wall.
-    ``stall_seconds=None``: a team run otherwise ends 3 s after no robot short of its goal
-    moved along its path, which cuts short a robot that already holds its goal and wanders
-    within its stationary spread (planar: σ ≈ 0.26 m a coordinate, docs/method.md §6 (a)) just
-    outside the 0.2 m tolerance; the run still ends 1 s after every robot arrives."""
-    rows = sweep(
-        load_scenario(name), seeds=seeds, progress=False, engine="process", workers=2,
-        stall_seconds=None,
-    )  # fmt: skip
+    The default stall cut-off (3 s) is on: a robot that holds its goal as target counts as
+    arriving while its stationary spread (planar: σ ≈ 0.26 m a coordinate) keeps it just outside
+    the 0.2 m tolerance, so only robots that truly stop short end a run early."""
+    rows = sweep(load_scenario(name), seeds=seeds, progress=False, engine="process", workers=2)
     assert len(rows) == seeds * len(load_scenario(name).robots)
     assert all(r["reached_goal"] for r in rows)
     assert not any(r["collided"] for r in rows)
