@@ -121,9 +121,8 @@ def run_scenario(
         return _run_team(
             scenario, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
             simulated_noise_scale=simulated_noise_scale, progress=progress, robot=robot,
-            stall_seconds=stall_seconds, unsupported={
-                "record": record, "meshcat": meshcat, "faults": faults,
-                "wrap_policy": wrap_policy, "mpc": mpc,
+            stall_seconds=stall_seconds, record=record, meshcat=meshcat, unsupported={
+                "faults": faults, "wrap_policy": wrap_policy, "mpc": mpc,
                 "method": None if method == "lqg-obstacles" else method,
             },
         )  # fmt: skip
@@ -245,21 +244,27 @@ def _cycle_status(diagram, context, prefix: str) -> np.ndarray:
 
 def _run_team(
     scenario, *, seed, duration, stop_at_goal, simulated_noise_scale, progress, robot,
-    stall_seconds, unsupported,
+    stall_seconds, record, meshcat, unsupported,
 ) -> RunResult:  # fmt: skip
     """``run_scenario`` for several robots (``team``): every robot's loop in one diagram; the
     run ends (with ``stop_at_goal``) one second after every robot has reached its goal, or
     after ``stall_seconds`` in which no robot short of its goal moved along its path (a
     standstill of the team: a robot that waits for another is not stalled while that one
     moves). Each robot's summary still reports its own first stall (``StallDetector``).
-    Returns the team's result (``RunResult.members``, ``team_summary``)."""
+    ``record``: as for one robot; every robot's guiding path, flown trajectory and target are
+    drawn under ``/drawing/<name>`` (``draw_team_run``). Returns the team's result
+    (``RunResult.members``, ``team_summary``)."""
     given = [name for name, value in unsupported.items() if value is not None]
     if given:
         raise LQGObsError(
             f"{scenario.source}: {', '.join(given)} not supported for several robots yet"
         )
+    if record is not None and meshcat is None:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
     diagram, team = build_team_diagram(
-        scenario, robot=robot, simulated_noise_scale=simulated_noise_scale
+        scenario, robot=robot, simulated_noise_scale=simulated_noise_scale, meshcat=meshcat
     )
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -280,16 +285,35 @@ def _run_team(
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
+    if team.visualizer is not None and record is not None:
+        team.visualizer.StartRecording(set_transforms_while_recording=False)
     simulator.Initialize()
     simulator.AdvanceTo(duration)
     members = tuple(w.result(diagram, context, seed) for w in watches)
     summary = team_summary(scenario, seed, members)
     first = members[0]
-    return RunResult(
+    result = RunResult(
         scenario, int(seed), first.times, first.states, first.x_hat, first.clearance,
         first.cycle_times, first.targets, first.status, summary, first.positions,
         first.method, members,
     )  # fmt: skip
+    if record is not None:
+        team.visualizer.StopRecording()
+        draw_team_run(meshcat, result, team, animation=team.visualizer.get_mutable_recording())
+        team.visualizer.PublishRecording()
+        write_text_atomically(record, meshcat.StaticHtml())
+    return result
+
+
+def draw_team_run(meshcat, result, team, *, animation=None) -> None:
+    """Draw a finished team run: each robot's guiding path, trajectory and animated target
+    under ``/drawing/<name>`` (``visualization.meshcat.draw_run``), the camera on the first
+    robot's scene (a 3-D one seen through its walls)."""
+    for k, (member, setup) in enumerate(zip(result.members, team.members, strict=True)):
+        draw_run(
+            meshcat, member, setup, animation=animation, prediction_period=None,
+            camera=k == 0, root=f"/drawing/{team.names[k]}",
+        )  # fmt: skip
 
 
 def _team_done(watches, t: float, stall_seconds) -> bool:

@@ -255,6 +255,7 @@ def draw_run(
     prediction_period: float | None = 1.0,
     prediction_step: float = PREDICTION_STEP,
     camera: bool = True,
+    root: str = "/drawing",
 ) -> list[Prediction]:
     """Draw a finished run into ``meshcat`` (see the module doc for the paths).
 
@@ -264,26 +265,28 @@ def draw_run(
     ``prediction_period`` (s) between drawn predictions, None draws none; ``prediction_step``
     (s) between ellipsoids along one prediction. ``camera`` points the camera at the scene
     (for a 3-D scene it also hides a ceiling and makes the walls translucent: ``see_through``).
-    Returns the drawn predictions.
+    ``root``: the Meshcat folder of the drawing (a team's robots draw into one each, with
+    predictions only at the default root). Returns the drawn predictions.
     """
     meshcat.SetLine(
-        "/drawing/guiding_path", _lift(setup.path.points), line_width=3.0, rgba=PATH_RGBA
+        f"{root}/guiding_path", _lift(setup.path.points), line_width=3.0, rgba=PATH_RGBA
     )
     meshcat.SetLine(
-        "/drawing/trajectory", _lift(result.positions[::2]), line_width=2.0, rgba=TRAJECTORY_RGBA
+        f"{root}/trajectory", _lift(result.positions[::2]), line_width=2.0, rgba=TRAJECTORY_RGBA
     )
     cycle_times, targets = chosen_targets(result)
     target_radius = max(0.04, 0.6 * float(setup.robot.radius))
-    meshcat.SetObject("/drawing/target", Sphere(target_radius), TARGET_RGBA)
+    meshcat.SetObject(f"{root}/target", Sphere(target_radius), TARGET_RGBA)
     final = targets[-1] if targets.size else result.targets[-1]
-    meshcat.SetTransform("/drawing/target", RigidTransform(_lift(final)[:, 0]))
+    meshcat.SetTransform(f"{root}/target", RigidTransform(_lift(final)[:, 0]))
     if animation is not None:
         for t, c in zip(cycle_times, targets, strict=True):
             frame = animation.frame(max(float(t), animation.start_time()))
-            animation.SetTransform(frame, "/drawing/target", RigidTransform(_lift(c)[:, 0]))
+            animation.SetTransform(frame, f"{root}/target", RigidTransform(_lift(c)[:, 0]))
     drawn = []
-    meshcat.Delete(PREDICTED_PATH)
-    if prediction_period is not None:
+    if root == "/drawing":
+        meshcat.Delete(PREDICTED_PATH)
+    if prediction_period is not None and root == "/drawing":
         drawn = predictions(result, setup, period=prediction_period)
         radius = _ellipsoid_radius(setup)
         for pred in drawn:

@@ -376,3 +376,28 @@ def test_quadrotor_recording_predictions_and_view(tmp_path):
     # Seen from above, the ceiling (obstacle 1, wholly above the path) is hidden.
     meshcat = Meshcat()
     assert see_through(meshcat, result, setup) == ["/drake/visualizer/obstacle_1"]
+
+
+def test_team_recording_shows_every_robot_and_its_path(tmp_path):
+    """A team's recording (``run_scenario(record=)`` on ``swap-4``, 2 s): every robot's sphere
+    in the SceneGraph's drawing, and its own guiding path, trajectory and target under
+    ``/drawing/<name>``, the path's vertices its scenario path (float32: 1e-6 m), the trajectory
+    its logged positions, and an animation that lasts the run."""
+    scenario = load_scenario("swap-4").with_overrides(duration=2.0)
+    out = tmp_path / "swap-4.html"
+    result = run_scenario(scenario, seed=1, record=out, stall_seconds=None)
+    commands = recording_commands(out.read_text())
+    objects = {c["path"]: c["object"] for c in commands if c["type"] == "set_object"}
+    for member in result.members:
+        name = member.scenario.robot_names[0]
+        assert f"/drake/visualizer/{name}/robot/{name}/robot" in objects, name
+        for part in ("guiding_path", "trajectory", "target"):
+            assert f"/drawing/{name}/{part}" in objects, (name, part)
+        line = objects[f"/drawing/{name}/guiding_path"]
+        vertices = line["geometries"][0]["data"]["attributes"]["position"]["array"]
+        np.testing.assert_allclose(vertices.reshape(-1, 3)[:, :2], member.scenario.path, atol=1e-6)
+        flown = objects[f"/drawing/{name}/trajectory"]["geometries"][0]["data"]["attributes"]
+        flown = flown["position"]["array"].reshape(-1, 3)[:, :2]
+        np.testing.assert_allclose(flown, member.positions[::2], atol=1e-6)
+    assert "/drawing/guiding_path" not in objects  # no single-robot drawing
+    assert animation_seconds(commands) == pytest.approx(result.times[-1], abs=1 / 30 + 1e-9)
