@@ -319,17 +319,25 @@ def _dask_available() -> bool:
     return importlib.util.find_spec("distributed") is not None
 
 
-def cmd_bench_team() -> int:
+def cmd_bench_team(json_path=None) -> int:
     """``lqgobs bench --team``: the selector's cycle per robot with 2-16 planar robots on a
-    circle, and the wall time of 10 simulated seconds of swap-8 (``analysis.bench``)."""
-    from .analysis.bench import selector_bench, swap_wall_time
+    circle, and the wall time of 10 simulated seconds of swap-8 (``analysis.bench``); with
+    ``json_path`` also written there as strict JSON."""
+    from .analysis.bench import machine_description, selector_bench, swap_wall_time
+    from .files import write_json_atomically
 
-    for row in selector_bench():
+    rows = selector_bench()
+    for row in rows:
         print(
             f"{row['robots']:2d} robots: selector {row['median_ms']:.2f} ms median, "
             f"{row['p95_ms']:.2f} ms p95 per robot ({row['cycles']} cycles)"
         )
-    print(f"swap-8, 10 simulated s: {swap_wall_time():.1f} s wall")
+    wall = swap_wall_time()
+    print(f"swap-8, 10 simulated s: {wall:.1f} s wall")
+    if json_path is not None:
+        report = {"selector": rows, "swap_8_10s_wall_s": wall, "machine": machine_description()}
+        write_json_atomically(json_path, report)
+        print(f"figures written to {json_path}")
     return 0
 
 
@@ -337,7 +345,7 @@ def cmd_bench(args) -> int:
     from .files import write_json_atomically
 
     if getattr(args, "team", False):
-        return cmd_bench_team()
+        return cmd_bench_team(_check_out(args.json, ".json", "--json"))
     _check_seed(args.seed)
     if args.sweep_seeds < 0:
         raise LQGObsError(f"--sweep-seeds must be >= 0, got {args.sweep_seeds}")

@@ -505,3 +505,25 @@ def test_experiment_that_does_not_apply_is_refused_before_it_runs(
     argv = ["experiment", name, "--scenario", scenario, "--out", "res", "--no-progress"]
     _refused(argv, capsys, tmp_path, pattern)
     assert not (tmp_path / "res").exists()
+
+
+def test_bench_team_writes_its_figures(tmp_path, capsys, monkeypatch):
+    """``lqgobs bench --team --json`` prints and writes the team figures (the team benchmark
+    itself is slow and another module's; its reporting and the flag are tested here), and a
+    --json in a missing directory is refused before any work."""
+    import lqgobs_drake.analysis.bench as bench
+
+    rows = [{"robots": 2, "cycles": 60, "median_ms": 2.5, "p95_ms": 4.0}]
+    monkeypatch.setattr(bench, "selector_bench", lambda: rows)
+    monkeypatch.setattr(bench, "swap_wall_time", lambda: 31.7)
+    monkeypatch.setattr(bench, "machine_description", lambda: "test machine")
+    out = tmp_path / "team.json"
+    assert main(["bench", "--team", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert " 2 robots: selector 2.50 ms median, 4.00 ms p95 per robot (60 cycles)" in printed
+    assert "swap-8, 10 simulated s: 31.7 s wall" in printed
+    report = _strict_loads(out.read_text())
+    assert report == {"selector": rows, "swap_8_10s_wall_s": 31.7, "machine": "test machine"}
+    bad = tmp_path / "missing" / "team.json"
+    assert main(["bench", "--team", "--json", str(bad)]) == 2
+    assert "--json" in capsys.readouterr().err and not bad.parent.exists()
