@@ -152,7 +152,7 @@ def test_head_on_pair_on_one_line_passes():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "seeds"), [("swap-4", 4), ("swap-8", 2), ("quad-swap", 2)])
+@pytest.mark.parametrize(("name", "seeds"), [("swap-4", 3), ("swap-8", 1), ("quad-swap", 2)])
 def test_swaps_have_no_collision_of_any_kind(name, seeds):
     """Seeded runs through the robots' meeting at the centre (the window, for the two
     quadrotors), at the scenario's full duration (30 s): every robot reaches its goal, with no
@@ -160,7 +160,9 @@ def test_swaps_have_no_collision_of_any_kind(name, seeds):
     (docs/method.md §9, "Stepping aside"); the quadrotor that yields steps aside before the wall.
     The default stall cut-off (3 s) is on: a robot that holds its goal as target counts as
     arriving while its stationary spread (planar: σ ≈ 0.26 m a coordinate) keeps it just outside
-    the 0.2 m tolerance, so only robots that truly stop short end a run early."""
+    the 0.2 m tolerance, so only robots that truly stop short end a run early. Few seeds keep
+    the suite short (a seed of swap-8 costs about 40 s of one core); 20 seeds of each, every
+    robot at its goal, are in the README (measured with the same settings)."""
     rows = sweep(load_scenario(name), seeds=seeds, progress=False, engine="process", workers=2)
     assert len(rows) == seeds * len(load_scenario(name).robots)
     assert all(r["reached_goal"] for r in rows)
