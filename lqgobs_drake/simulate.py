@@ -353,6 +353,8 @@ class _Watch:
         if np.linalg.norm(q - scenario.goal) <= scenario.goal_tolerance:
             self.reached_at = self.last_progress = t
             return
+        if not self.stall.enabled:
+            return  # movement only matters to the stall cut-off
         arc = path_arc_length(self.setup.path, q)
         status = self.status_port.Eval(root_context)
         index = int(status[1]) if status[0] == 0 else -1
@@ -362,7 +364,7 @@ class _Watch:
         moved = self.moved_from is None or abs(arc - self.moved_from) > STALL_PROGRESS_TOLERANCE
         if holding_goal or moved:
             self.moved_from, self.last_progress = arc, t
-        if self.stall.enabled and self.stall.stalled_at is None:
+        if self.stall.stalled_at is None:
             self.stall.update(t, q, index)
 
     def result(self, diagram, context, seed) -> RunResult:

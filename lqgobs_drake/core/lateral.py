@@ -138,6 +138,8 @@ def step_aside(obstacle, unhindered, x_lin, path, offered, path_index, here_inde
     arc = path.arc_length
     gain = options.resolved_gain(path.spacing)
     ref = path_index if path_index >= 0 else here_index
+    if arc[offered[-1]] < arc[ref] + gain:
+        return None  # no offered candidate lies far enough beyond: nothing to gain
     free = unhindered.furthest_free(x_lin, path.candidates[offered])
     if free < 0:
         return None
