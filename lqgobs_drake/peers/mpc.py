@@ -23,10 +23,18 @@ hover linearisation in ``x_lin = (p, v, r, w, φ − m g)``.
 
 with ``Q_x = CᵀQC`` (+ the model's extra state cost, the quadrotor's regularisation), ``S`` the
 continuous LQR's Riccati solution (the stage cost is scaled by ``dt`` so that the sum
-approximates the LQR's integral, whose cost-to-go S is), and ``(x_k^r, u_k^r) = (X_c r_k,
-U_c r_k)`` the steady state at the reference point ``r_k``. The reference is the guiding-path
-point at arc length ``min(s_0 + k v_ref dt, length)``, ``s_0`` the arc length of the path point
-nearest the estimated position (searched near the previous ``s_0`` when a previous plan is given).
+approximates the LQR's integral, whose cost-to-go S is), and ``(x_k^r, u_k^r) = (X_c r_k + X_v ṙ_k,
+U_c r_k + U_v ṙ_k)`` the state and input that move the robot along the reference: the reference
+point ``r_k`` is the guiding-path point at arc length ``min(s_0 + k v_ref dt, length)``, ``s_0``
+the arc length of the path point nearest the estimated position (searched near the previous
+``s_0`` when a previous plan is given), and ``ṙ_k = (r(s_k + v_ref dt) − r(s_k))/dt`` its velocity
+(``v_ref`` along the path, 0 once the reference has reached the path's end). ``(X_c, U_c)`` is
+the steady state at a configuration (``A X_c + B U_c = 0``, ``C X_c = I``) and ``(X_v, U_v)``
+(``velocity_maps``) adds the motion: ``A X_v + B U_v = X_c``, ``C X_v = 0``, so that
+``x^r(t) = X_c y(t) + X_v ẏ`` with ``y`` moving at a constant velocity solves ``ẋ = A x + B u``
+with ``C x^r = y`` exactly (for the planar robot: position ``y`` and velocity ``ẏ``). Without
+the velocity part every reference point would be a standstill and the terminal cost S would
+ask the plan to stop at the horizon's end, so that the robot would crawl behind its reference.
 
 **Constraints.** ``|u_lin,i| ≤ input_limit`` (box). For each obstacle grown by the robot's radius
 and each step ``k = 1 … H`` whose linearisation point ``q_k`` (the previous plan's position at
@@ -47,7 +55,8 @@ keeps OSQP's factorisation sparse; condensing the states out made OSQP ~9× slow
 obstacles, 5.5 ms against 0.6 ms), built with Drake's ``MathematicalProgram`` (``AddQuadraticCost``,
 ``AddLinearEqualityConstraint``, ``AddBoundingBoxConstraint``, ``AddLinearConstraint``) and
 solved by ``OsqpSolver`` (tolerances ``OSQP_TOLERANCE``; polishing off, since OSQP 1.0 prints a
-line on every solve whose polish finds no active constraint) or ``ClarabelSolver``. The
+line on every solve whose polish finds no active constraint; a solve that reaches
+``OSQP_MAX_ITER`` iterations is solved again by Clarabel) or ``ClarabelSolver``. The
 predicted positions are the inputs rolled out through the model; the first input is applied.
 When the solver fails (infeasible constraints), the cycle **brakes**: the LQR's law towards
 stopping where the robot is, ``u_lin = −L x + E C x`` (for the planar robot ``−√2 v``), scaled
@@ -62,7 +71,13 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.solvers import (
+    ClarabelSolver,
+    MathematicalProgram,
+    OsqpSolver,
+    SolutionResult,
+    SolverOptions,
+)
 from scipy import sparse
 from scipy.stats import norm
 
@@ -75,6 +90,8 @@ from ..errors import LQGObsError
 SOLVER_NAMES = ("osqp", "clarabel")
 #: OSQP tolerances (absolute and relative) used by the peers.
 OSQP_TOLERANCE = 1e-6
+#: OSQP's iteration limit (its own default); a solve that reaches it is handed to Clarabel.
+OSQP_MAX_ITER = 4000
 #: A half-space counts as active when its slack is at most this (m).
 ACTIVE_TOLERANCE = 1e-5
 #: How many per-cell condensed models a controller memoises.
@@ -243,10 +260,12 @@ class QpModel:
     """The discretised model of one loop cell and its QP data (module doc).
 
     ``Ad`` (n, n), ``Bd`` (n, m), ``Qd`` (n, n); ``C`` (d, n); ``Xc`` (n, d), ``Uc`` (m, d): the
-    steady state at a configuration; ``hessian`` (N, N), N = H(m + n): the cost is
-    ``½ (z − z^r)ᵀ hessian (z − z^r)`` in ``z = (u_0 … u_{H−1}, x_1 … x_H)``; ``dynamics``
-    (Hn, N), sparse: ``dynamics z = (A_d x_0, 0, …, 0)``; ``Sigma`` (H+1, d, d): the open-loop
-    position covariance.
+    steady state at a configuration; ``Xv`` (n, d), ``Uv`` (m, d): the part of a reference state
+    and input proportional to the reference's velocity (``velocity_maps``); ``hessian`` (N, N),
+    N = H(m + n): the cost is ``½ (z − z^r)ᵀ hessian (z − z^r)`` in
+    ``z = (u_0 … u_{H−1}, x_1 … x_H)``; ``dynamics`` (Hn, N), sparse:
+    ``dynamics z = (A_d x_0, 0, …, 0)``; ``Sigma`` (H+1, d, d): the open-loop position
+    covariance.
     """
 
     Ad: np.ndarray
@@ -255,6 +274,8 @@ class QpModel:
     C: np.ndarray
     Xc: np.ndarray
     Uc: np.ndarray
+    Xv: np.ndarray
+    Uv: np.ndarray
     hessian: np.ndarray
     dynamics: sparse.csc_matrix
     Sigma: np.ndarray
@@ -271,6 +292,24 @@ def steady_state_maps(model) -> tuple[np.ndarray, np.ndarray]:
     lhs = np.block([[A, B], [C, np.zeros((d, m))]])
     rhs = np.vstack([np.zeros((n, d)), np.eye(d)])
     sol = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    return sol[:n], sol[n:]
+
+
+def velocity_maps(model, Xc: np.ndarray, rtol: float = 1e-8) -> tuple[np.ndarray, np.ndarray]:
+    """``(X_v, U_v)`` (n, d), (m, d): with ``A X_v + B U_v = X_c`` and ``C X_v = 0``,
+    ``x(t) = X_c y(t) + X_v ẏ``, ``u(t) = U_c y(t) + U_v ẏ`` is a solution of the model
+    ``ẋ = A x + B u`` with ``C x = y`` for every configuration ``y(t)`` moving at a constant
+    velocity ``ẏ`` (m/s) (the least-norm solution; module doc). A model that cannot follow
+    such a motion exactly (relative residual above ``rtol``) gets zeros: its reference points
+    are standstills."""
+    A, B, C = (np.asarray(v, dtype=float) for v in (model.A, model.B, model.C))
+    n, m, d = A.shape[0], B.shape[1], C.shape[0]
+    lhs = np.block([[A, B], [C, np.zeros((d, m))]])
+    rhs = np.vstack([Xc, np.zeros((d, d))])
+    sol = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    residual = np.linalg.norm(lhs @ sol - rhs)
+    if residual > rtol * max(1.0, float(np.linalg.norm(rhs))):
+        return np.zeros((n, d)), np.zeros((m, d))
     return sol[:n], sol[n:]
 
 
@@ -295,6 +334,7 @@ def qp_model(closed_loop, horizon: int, dt: float) -> QpModel:
     dynamics = sparse.hstack([inputs, states]).tocsc()
     dynamics.eliminate_zeros()
     Xc, Uc = steady_state_maps(model)
+    Xv, Uv = velocity_maps(model, Xc)
     X = np.asarray(closed_loop.P, dtype=float)
     Sigma = [C @ X @ C.T]
     for _ in range(H):
@@ -302,8 +342,9 @@ def qp_model(closed_loop, horizon: int, dt: float) -> QpModel:
         Sigma.append(C @ X @ C.T)
     Sigma = np.stack(Sigma)
     return QpModel(
-        Ad, Bd, Qd, C, Xc, Uc, hessian, dynamics, 0.5 * (Sigma + np.swapaxes(Sigma, 1, 2))
-    )
+        Ad, Bd, Qd, C, Xc, Uc, Xv, Uv, hessian, dynamics,
+        0.5 * (Sigma + np.swapaxes(Sigma, 1, 2)),
+    )  # fmt: skip
 
 
 def tangent_half_spaces(primitive, points) -> tuple[np.ndarray, np.ndarray]:
@@ -374,12 +415,13 @@ class ModelPredictiveController:
         s = self.settings
         self._options = SolverOptions()
         self._solver = _solver_instance(s.solver)
+        self._fallback = None
         if s.solver == "osqp":
             sid = self._solver.solver_id()
             self._options.SetOption(sid, "eps_abs", OSQP_TOLERANCE)
             self._options.SetOption(sid, "eps_rel", OSQP_TOLERANCE)
             self._options.SetOption(sid, "polishing", 0)
-            self._options.SetOption(sid, "max_iter", 20000)
+            self._options.SetOption(sid, "max_iter", OSQP_MAX_ITER)
             self._options.SetOption(sid, "verbose", 0)
 
     # -- the model -----------------------------------------------------------------------
@@ -443,6 +485,15 @@ class ModelPredictiveController:
         ks = np.arange(s.horizon + 1)
         return self.point_at(s0 + ks * s.v_ref * s.dt), s0
 
+    def reference_velocity(self, s0: float) -> np.ndarray:
+        """``ṙ_k`` (H+1, d), m/s: the velocity of the reference that starts at arc length
+        ``s0`` (m), ``(r(s_k + v_ref dt) − r(s_k))/dt`` at its points ``s_k = s0 + k v_ref dt``
+        (module doc; 0 past the path's end)."""
+        s = self.settings
+        arc = s0 + np.arange(s.horizon + 2) * s.v_ref * s.dt
+        pts = self.point_at(arc)
+        return (pts[1:] - pts[:-1]) / s.dt
+
     # -- the cycle -----------------------------------------------------------------------
     def half_spaces(self, model: QpModel, world, linearization) -> HalfSpaces:
         """The obstacle half-spaces at steps 1 … H for the linearisation points (H+1, d)."""
@@ -474,6 +525,21 @@ class ModelPredictiveController:
             u = u * (limit / peak)
         return u
 
+    def _solve(self, prog: MathematicalProgram):
+        """Drake's result of ``prog`` with the settings' solver; an OSQP solve that stops at
+        its iteration limit (ADMM converges slowly when nearly parallel half-spaces of
+        consecutive steps bind together) is solved again by Clarabel, so that a QP counts as
+        infeasible only when it is."""
+        result = self._solver.Solve(prog, None, self._options)
+        if (
+            self.settings.solver == "osqp"
+            and result.get_solution_result() == SolutionResult.kIterationLimit
+        ):
+            if self._fallback is None:
+                self._fallback = ClarabelSolver()
+            result = self._fallback.Solve(prog, None, None)
+        return result
+
     def __call__(self, x_hat, world, previous: MpcPlan | None = None) -> MpcStep:
         """One MPC cycle (see the class doc)."""
         start = time.perf_counter()
@@ -490,7 +556,10 @@ class ModelPredictiveController:
             lin = ref
         constraints = self.half_spaces(model, world, lin)
         n = x0.size
-        z_ref = np.concatenate([(ref[:-1] @ model.Uc.T).ravel(), (ref[1:] @ model.Xc.T).ravel()])
+        vel = self.reference_velocity(s0)
+        u_ref = ref[:-1] @ model.Uc.T + vel[:-1] @ model.Uv.T
+        x_ref = ref[1:] @ model.Xc.T + vel[1:] @ model.Xv.T
+        z_ref = np.concatenate([u_ref.ravel(), x_ref.ravel()])
         prog = MathematicalProgram()
         z = prog.NewContinuousVariables(H * (m + n), "z")
         U = z[: H * m]
@@ -510,7 +579,7 @@ class ModelPredictiveController:
             )
             rows.eliminate_zeros()
             prog.AddLinearConstraint(rows, lb, np.full(c, np.inf), z)
-        result = self._solver.Solve(prog, None, self._options)
+        result = self._solve(prog)
         feasible = bool(result.is_success())
         if feasible:
             inputs = np.asarray(result.GetSolution(U), dtype=float).reshape(H, m)

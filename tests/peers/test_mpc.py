@@ -74,13 +74,14 @@ def rollout(x0, inputs):
     return np.array(xs)[:, :2]
 
 
-def lq_tracking(x0, ref, S):
+def lq_tracking(x0, ref, S, velocity):
     """The unconstrained optimum by dynamic programming (backward Riccati recursion with the
     affine tracking term): inputs (H, 2) minimising Σ_{k=1}^{H−1} dt |p_k − r_k|² +
-    Σ_{k=0}^{H−1} dt |u_k|² + (x_H − (r_H, 0))ᵀ S (x_H − (r_H, 0)) (Q = R = I)."""
+    Σ_{k=0}^{H−1} dt |u_k|² + (x_H − x_H^r)ᵀ S (x_H − x_H^r) (Q = R = I), the reference state
+    ``x_k^r = (r_k, velocity)`` of a point moving along the path at ``velocity`` (2,) m/s."""
     Ad, Bd, _ = exact_model()
     Qx = np.diag([1.0, 1.0, 0.0, 0.0])
-    xr = [np.concatenate([r, np.zeros(2)]) for r in ref]
+    xr = [np.concatenate([r, velocity]) for r in ref]
     P, q = S.copy(), -S @ xr[H]
     gains = [None] * H
     for k in range(H - 1, -1, -1):
@@ -171,7 +172,7 @@ def test_mpc_first_cycle_is_untightened(robot):
     # The path clears the grown disc by 0.15 m: nothing binds, the plan is the LQ optimum.
     assert step.active_constraints == 0
     ref = np.stack([np.arange(H + 1) * DT, np.zeros(H + 1)], axis=1)
-    lq = lq_tracking(X0, ref, robot.closed_loop.S)
+    lq = lq_tracking(X0, ref, robot.closed_loop.S, np.array([1.0, 0.0]))
     np.testing.assert_allclose(step.inputs, lq, atol=QP_TOL)
 
 
@@ -184,10 +185,69 @@ def test_unconstrained_mpc_equals_lq_solution(robot, solver):
     assert step.feasible and len(step.constraints) == 0
     ref = np.stack([0.2 + 0.8 * DT * np.arange(H + 1), np.zeros(H + 1)], axis=1)
     np.testing.assert_allclose(step.reference, ref, atol=1e-12)
-    lq = lq_tracking(x0, ref, robot.closed_loop.S)
+    lq = lq_tracking(x0, ref, robot.closed_loop.S, np.array([0.8, 0.0]))
     np.testing.assert_allclose(step.inputs, lq, atol=QP_TOL)
     np.testing.assert_allclose(step.u, lq[0], atol=QP_TOL)
     np.testing.assert_allclose(step.u_plant, step.u)  # planar: ū = 0
+
+
+def test_reference_velocity_along_the_path_and_zero_at_its_end(robot):
+    settings = MpcSettings(horizon=4, dt=0.25, v_ref=2.0)
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 3.0]])  # a corner at 1 m, end at 4 m
+    ctrl = ModelPredictiveController(robot, path, settings)
+    # From s0 = 0.25 m the points are at 0.25, 0.75, 1.25, 1.75, 2.25 m (and 2.75 m): each
+    # step of 0.5 m runs along x, then across the corner (0.25 m of x, 0.25 m of y), then y.
+    vel = ctrl.reference_velocity(0.25)
+    np.testing.assert_allclose(vel, [[2, 0], [1, 1], [0, 2], [0, 2], [0, 2]], atol=1e-12)
+    # From 3.5 m the reference reaches the end (4 m) after one step and stays: 0 after it.
+    end = ctrl.reference_velocity(3.5)
+    np.testing.assert_allclose(end, [[0, 2], [0, 0], [0, 0], [0, 0], [0, 0]], atol=1e-12)
+
+
+def test_velocity_maps_solve_the_moving_steady_state():
+    """x = X_c y + X_v ẏ, u = U_c y + U_v ẏ solves ẋ = A x + B u with C x = y for y moving at a
+    constant velocity: A X_v + B U_v = X_c and C X_v = 0, for the planar robot (closed form:
+    the velocity itself) and the quadrotor's hover linearisation (drag needs a tilt)."""
+    from lqgobs_drake.peers.mpc import steady_state_maps, velocity_maps
+    from lqgobs_drake.robots import QuadrotorRobot
+
+    planar = PlanarRobot(radius=0.1)
+    model = planar.cell_at(planar.initial_state(np.zeros(2), np.zeros(2))).closed_loop.model
+    Xc, _ = steady_state_maps(model)
+    Xv, Uv = velocity_maps(model, Xc)
+    np.testing.assert_allclose(Xv, np.vstack([np.zeros((2, 2)), np.eye(2)]), atol=1e-12)
+    np.testing.assert_allclose(Uv, 0.0, atol=1e-12)
+    quad = QuadrotorRobot()
+    model = quad.cell_at(quad.initial_state(np.zeros(3), np.zeros(3))).closed_loop.model
+    Xc, Uc = steady_state_maps(model)
+    Xv, Uv = velocity_maps(model, Xc)
+    A, B, C = (np.asarray(v, float) for v in (model.A, model.B, model.C))
+    np.testing.assert_allclose(A @ Xv + B @ Uv, Xc, atol=1e-9)
+    np.testing.assert_allclose(C @ Xv, 0.0, atol=1e-12)
+    assert np.abs(Uv).max() > 0.05  # climbing against drag takes thrust
+    # A model that cannot hold a moving configuration (ẋ = −x + u, y = x, but u fixed at 0 by
+    # a zero B): zeros, not a least-squares guess.
+    stuck = type("M", (), {"A": -np.eye(1), "B": np.zeros((1, 1)), "C": np.eye(1)})
+    Xv, Uv = velocity_maps(stuck, np.eye(1))
+    assert not Xv.any() and not Uv.any()
+
+
+def test_free_space_plan_keeps_up_with_its_reference(robot):
+    """Noise-free, no obstacle, 3 s on the exact discrete model from rest: the robot settles at
+    the reference's 1 m/s (a plan that asks to stop at its horizon's end would crawl behind
+    it: with standstill reference states the speed stays below 0.6 m/s)."""
+    settings = MpcSettings(horizon=H, dt=DT, input_limit=3.0, chance=False)
+    ctrl = ModelPredictiveController(robot, np.array([[0.0, 0.0], [10.0, 0.0]]), settings)
+    Ad, Bd, _ = exact_model()
+    x, previous = np.zeros(4), None
+    for _ in range(90):
+        step = ctrl(x, World(()), previous)
+        previous = step.plan
+        x = Ad @ x + Bd @ step.u
+    # The LQ loop's error to a reference moving at 1 m/s decays; after 3 s the speed is
+    # within 2 % of it and the lateral state is untouched.
+    assert x[2] == pytest.approx(1.0, abs=0.02)
+    assert abs(x[1]) < 1e-9 and abs(x[3]) < 1e-9
 
 
 def closed_loop_clearance(robot, settings, steps=45):
@@ -304,8 +364,9 @@ def test_mpc_controller_system_drives_planar_plant(robot):
 
 
 def test_far_obstacle_leaves_cc_mpc_unconstrained_within_its_input_limit(robot):
-    # At rest 0.5 m beside the path: the unconstrained LQ plan's peak input is 0.743 m/s²
-    # (x), so a 0.5 m/s² limit binds. The disc is 3.8 m off the path: beyond obstacle_radius.
+    # At rest 0.5 m beside the path: the unconstrained LQ plan's peak input is 1.39 m/s²
+    # (x, to reach the reference's 1 m/s), so a 0.5 m/s² limit binds. The disc is 3.8 m off
+    # the path: beyond obstacle_radius.
     x0 = np.array([0.0, 0.5, 0.0, 0.0])
     far = World((Disc([1.5, 4.0], 0.2),))
     free = ModelPredictiveController(robot, PATH, MpcSettings(horizon=H, dt=DT))(x0, far)
@@ -313,8 +374,9 @@ def test_far_obstacle_leaves_cc_mpc_unconstrained_within_its_input_limit(robot):
     step = ModelPredictiveController(robot, PATH, limited)(x0, far)
     assert step.feasible and len(step.constraints) == 0 and step.active_constraints == 0
     ref = np.stack([DT * np.arange(H + 1), np.zeros(H + 1)], axis=1)
-    np.testing.assert_allclose(free.inputs, lq_tracking(x0, ref, robot.closed_loop.S), atol=QP_TOL)
-    assert np.max(np.abs(free.inputs)) == pytest.approx(0.7434, abs=1e-3)
+    lq = lq_tracking(x0, ref, robot.closed_loop.S, np.array([1.0, 0.0]))
+    np.testing.assert_allclose(free.inputs, lq, atol=QP_TOL)
+    assert np.max(np.abs(free.inputs)) == pytest.approx(1.3945, abs=1e-3)
     assert np.max(np.abs(step.inputs)) == pytest.approx(0.5, abs=QP_TOL)  # the box binds
     assert step.u[0] == pytest.approx(0.5, abs=QP_TOL)
     np.testing.assert_allclose(step.predicted, rollout(x0, step.inputs), atol=1e-12)
