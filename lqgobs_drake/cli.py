@@ -433,6 +433,7 @@ EXPERIMENTS = {
     "noise-sweep": "Fig. 8b: S-Maze at 0, 1, 2, 5 and 10 x the realistic noise",
     "window-altitude": "Fig. 8a: 3-Window, x, y, z over time",
     "timing": "Table I: time per control cycle beside the paper's",
+    "method-traces": "LQG-Obstacles, cc-mpc and mpc on one seed of one scenario, side by side",
 }
 #: What each experiment needs of its scenario (checked before it runs).
 EXPERIMENT_NEEDS = {
@@ -443,12 +444,14 @@ EXPERIMENT_NEEDS = {
     "window-altitude": "a quadrotor scenario whose guiding path crosses windows square-on, "
     "east to west (default 3-window)",
     "timing": "any scenario (default: l-corridor, s-maze and 3-window)",
+    "method-traces": "a scenario with one robot (default l-corridor)",
 }
 DEFAULT_SCENARIOS = {
     "collision-probability": "disc",
     "traces": "l-corridor",
     "noise-sweep": "s-maze",
     "window-altitude": "3-window",
+    "method-traces": "l-corridor",
 }
 
 
@@ -459,6 +462,8 @@ def _check_applies(name: str, scenario, *, bound: str = "ellipsoid") -> None:
         raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a quadrotor")
     if name in ("noise-sweep", "window-altitude") and scenario.robot_type != "quadrotor":
         raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a planar robot")
+    if name == "method-traces" and len(scenario.robots) > 1:
+        raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a team")
     if name == "collision-probability":
         from .core.geometry import Disc
 
@@ -539,6 +544,10 @@ def cmd_experiment(args) -> int:
         from .experiments.window_altitude import window_altitude_experiment
 
         paths = window_altitude_experiment(out, seed=args.seed, progress=progress, **scen)
+    elif args.name == "method-traces":
+        from .experiments.method_traces import method_traces_experiment
+
+        paths = method_traces_experiment(out, seed=args.seed, **scen)
     else:
         from .experiments.timing import timing_experiment
 
@@ -627,7 +636,8 @@ def _method_list(text: str) -> tuple[str, ...]:
 
 
 def _compare_options(args):
-    """The MPC options of ``lqgobs compare`` (``--horizon``, ``--solver``), checked."""
+    """The MPC options of ``lqgobs compare`` (``--horizon``, ``--solver``, ``--v-ref``),
+    checked."""
     from .peers.factory import MpcOptions
     from .peers.mpc import SOLVER_NAMES, solver_available
 
@@ -637,7 +647,9 @@ def _compare_options(args):
         raise LQGObsError(f"--solver must be one of {', '.join(SOLVER_NAMES)}, got {args.solver!r}")
     if not solver_available(args.solver):
         raise LQGObsError(f"--solver {args.solver} is not available in this Drake build")
-    return MpcOptions(horizon=args.horizon, solver=args.solver)
+    if not (math.isfinite(args.v_ref) and args.v_ref > 0):
+        raise LQGObsError(f"--v-ref must be a finite speed > 0 (m/s), got {args.v_ref}")
+    return MpcOptions(horizon=args.horizon, solver=args.solver, v_ref=args.v_ref)
 
 
 def cmd_compare(args) -> int:
@@ -718,7 +730,8 @@ def _add_compare_parser(sub) -> None:
         "bound, goal rate, median time to goal, 5th percentile of the minimum clearance, the "
         "control cycle's median and p95 time (the MPC's build-and-solve time in place of the "
         "selector's) and the infeasible cycles (the MPC's QP failed and it braked). The peers "
-        "track the guiding path at 1 m/s with the LQR's weights Q, R, risk δ = p (cc-mpc), at "
+        "track a reference moving along the guiding path at --v-ref (default 1 m/s) with the "
+        "LQR's weights Q, R, risk δ = p (cc-mpc), at "
         f"the control rate (30 Hz), with input limits |u - ū|∞ <= ({limits}). --bench instead "
         "times the methods' control cycles on one seeded run (seed --first-seed) of each "
         "scenario, in this one process.",
@@ -753,6 +766,10 @@ def _add_compare_parser(sub) -> None:
     cmp.add_argument(
         "--horizon", type=int, default=DEFAULT_HORIZON, metavar="H",
         help=f"MPC horizon in control steps, >= 1 (default {DEFAULT_HORIZON})",
+    )  # fmt: skip
+    cmp.add_argument(
+        "--v-ref", type=float, default=1.0, metavar="M_PER_S",
+        help="speed of the MPC peers' reference along the guiding path, m/s > 0 (default 1)",
     )  # fmt: skip
     cmp.add_argument(
         "--solver", default="osqp", metavar="NAME",

@@ -26,6 +26,8 @@ def _no_constant(name):
         (["--seeds", "2", "--methods", "mpc,mpc"], "--methods must not repeat"),
         (["--seeds", "2", "--horizon", "0"], r"--horizon must be an integer >= 1 \(steps\), got 0"),
         (["--seeds", "2", "--horizon", "-3"], "--horizon must be an integer >= 1.*got -3"),
+        (["--seeds", "2", "--v-ref", "0"], r"--v-ref must be a finite speed > 0 \(m/s\), got 0"),
+        (["--seeds", "2", "--v-ref", "nan"], "--v-ref must be a finite speed > 0.*got nan"),
         (
             ["--seeds", "2", "--solver", "gurobi"],
             "--solver must be one of osqp, clarabel, got 'gurobi'",
@@ -77,14 +79,15 @@ def test_console_script_bad_method_has_no_traceback(tmp_path):
 def test_compare_writes_strict_json_and_csv(tmp_path, capsys):
     out, rows = tmp_path / "c.json", tmp_path / "c.csv"
     argv = ["compare", "disc", "--seeds", "1", "--first-seed", "3", "--duration", "1.5",
-            "--engine", "serial", "--horizon", "15", "--json", str(out), "--out", str(rows),
-            "--no-progress"]  # fmt: skip
+            "--engine", "serial", "--horizon", "15", "--v-ref", "1.5", "--json", str(out),
+            "--out", str(rows), "--no-progress"]  # fmt: skip
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert all(m in text for m in METHODS) and "statistics written to" in text
     result = json.loads(out.read_text(), parse_constant=_no_constant)
     assert result["seeds"] == [3] and result["first_seed"] == 3 and result["workers"] == 1
     assert result["mpc"]["horizon"] == 15 and result["duration_s"] == 1.5
+    assert result["mpc"]["v_ref"] == 1.5
     for m in METHODS:
         stats = result["methods"][m]
         assert set(COMPARE_KEYS) <= set(stats)
