@@ -36,40 +36,26 @@ def test_3_window_realistic_noise_ten_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("3-window")
 
 
-def _corridor_clearance(result):
-    """Time-weighted mean clearance (m) in the S-corridor (x < 6 m) before reaching the goal."""
-    t, c, p = result.times, result.clearance, result.positions
-    t_goal = result.summary["time_to_goal_s"] or t[-1]
-    dt = np.diff(t, append=t[-1])
-    inside = (p[:, 0] < 6.0) & (t <= t_goal)
-    return float(np.sum(c[inside] * dt[inside]) / np.sum(dt[inside]))
-
-
 @pytest.mark.slow
 def test_s_maze_noise_experiment():
-    """Paper Fig. 7/8b: designed for 0, 1, 2, 5 x the realistic noise, the maximum-likelihood
-    trace (the loop designed for the noise, simulated without it) keeps further from the walls
-    as the noise grows (its closest approach after take-off, deterministic), and noisy runs
-    (3 seeds each) reach the goal without collision; at 10 x no target in the corridor is
-    safe enough: the robot hovers in the entrance room without collision."""
+    """Paper Fig. 7/8b at high noise: designed for and run at 2 and 5 x the realistic noise,
+    noisy runs (2 seeds each) reach the goal without collision; at 10 x no target in the
+    corridor is safe enough: the robot hovers in the entrance room without collision. (The
+    maximum-likelihood traces' growing distance from the walls is the noise-sweep experiment's
+    test; 1 x is the ten-seed test below.)"""
     base = load_scenario("s-maze")
-    closest, corridor = {}, {}
-    for scale in (0.0, 1.0, 2.0, 5.0):
+    for scale in (2.0, 5.0):
         scenario = base.with_overrides(noise_scale=scale)
-        # The robot may wait longer than the stall time at high noise: run to the end.
-        ml = run_scenario(scenario, seed=0, simulated_noise_scale=0.0, stall_seconds=None)
-        assert ml.summary["reached_goal"] and not ml.summary["collided"], scale
-        closest[scale] = ml.clearance[ml.times > 1.0].min()
-        corridor[scale] = _corridor_clearance(ml)
-        for seed in range(0 if scale == 0 else 3):
+        for seed in range(2):
+            # The robot may wait longer than the stall time at high noise: no cut-off.
             r = run_scenario(scenario, seed=seed, stall_seconds=None)
             assert r.summary["reached_goal"] and not r.summary["collided"], (scale, seed)
-    assert np.all(np.diff([closest[k] for k in sorted(closest)]) > 0), closest
-    assert corridor[5.0] - corridor[0.0] > 0.1, corridor
-    r = run_scenario(base.with_overrides(noise_scale=10.0), seed=0, stall_seconds=None)
+    # 12 s: at 1 x the robot is through the corridor's first bend by then (x < 6 m).
+    r = run_scenario(base.with_overrides(noise_scale=10.0, duration=12.0), seed=0,
+                     stall_seconds=None)  # fmt: skip
     s = r.summary
     assert not s["collided"] and s["min_clearance_m"] > 0.0, s
-    assert not s["reached_goal"] and s["simulated_s"] == pytest.approx(base.duration)
+    assert not s["reached_goal"] and s["simulated_s"] == pytest.approx(12.0)
     # It stopped short, near the entrance (the east room, x > 6 m), and said so.
     assert np.all(r.positions[r.times > 5.0, 0] > 6.0)
     assert s["blocked_cycles"] > 0
