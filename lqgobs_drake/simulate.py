@@ -9,7 +9,7 @@ import numpy as np
 from pydrake.common import RandomGenerator
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import EventStatus
+from pydrake.systems.framework import Diagram, EventStatus
 
 from .core.selection import nearby_primitives
 from .diagram import build_diagram
@@ -140,84 +140,107 @@ def run_scenario(
         method=method,
         mpc=mpc,
     )
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    diagram.SetRandomContext(context, RandomGenerator(int(seed)))
-    plant = setup.subsystem(diagram, "plant")
-    plant_context = plant.GetMyContextFromRoot(context)
-    configuration = setup.robot.configuration
-    goal = scenario.goal
-    reached_at = [None]
-    stall = StallDetector(setup.path, stall_seconds)
-    status_port = diagram.GetOutputPort(setup.prefix + "status") if stall.enabled else None
+    try:
+        simulator = Simulator(diagram)
+        context = simulator.get_mutable_context()
+        diagram.SetRandomContext(context, RandomGenerator(int(seed)))
+        plant = setup.subsystem(diagram, "plant")
+        plant_context = plant.GetMyContextFromRoot(context)
+        configuration = setup.robot.configuration
+        goal = scenario.goal
+        reached_at = [None]
+        stall = StallDetector(setup.path, stall_seconds)
+        status_port = diagram.GetOutputPort(setup.prefix + "status") if stall.enabled else None
 
-    def monitor(root_context):
-        x = plant_context.get_continuous_state_vector().CopyToVector()
-        t = root_context.get_time()
-        if progress is not None and t - progress.n >= 0.1:
-            progress.update(t - progress.n)
-        q = configuration(x)
-        if reached_at[0] is None and np.linalg.norm(q - goal) <= scenario.goal_tolerance:
-            reached_at[0] = t
-        if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
-            return EventStatus.ReachedTermination(diagram, "goal reached")
-        if reached_at[0] is None and stall.enabled and stall.stalled_at is None:
-            status = status_port.Eval(root_context)
-            if stall.update(t, q, int(status[1]) if status[0] == 0 else -1) and stop_at_goal:
-                return EventStatus.ReachedTermination(diagram, "stalled")
-        return EventStatus.Succeeded()
+        def monitor(root_context):
+            x = plant_context.get_continuous_state_vector().CopyToVector()
+            t = root_context.get_time()
+            if progress is not None and t - progress.n >= 0.1:
+                progress.update(t - progress.n)
+            q = configuration(x)
+            if reached_at[0] is None and np.linalg.norm(q - goal) <= scenario.goal_tolerance:
+                reached_at[0] = t
+            if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
+                return EventStatus.ReachedTermination(diagram, "goal reached")
+            if reached_at[0] is None and stall.enabled and stall.stalled_at is None:
+                status = status_port.Eval(root_context)
+                if stall.update(t, q, int(status[1]) if status[0] == 0 else -1) and stop_at_goal:
+                    return EventStatus.ReachedTermination(diagram, "stalled")
+            return EventStatus.Succeeded()
 
-    simulator.set_monitor(monitor)
-    if setup.visualizer is not None and record is not None:
-        setup.visualizer.StartRecording(set_transforms_while_recording=False)
-    simulator.Initialize()
-    simulator.AdvanceTo(duration)
-    times, states = _log(diagram, context, setup.prefix + "state_log")
-    _, x_hat = _log(diagram, context, setup.prefix + "x_hat_log")
-    _, clearance = _log(diagram, context, setup.prefix + "clearance_log")
-    cycle_times, targets = _log(diagram, context, setup.prefix + "target_log")
-    selector = setup.subsystem(diagram, setup.cycle_system)
-    # The status logger publishes at each cycle time just before that cycle's update, so it
-    # holds each cycle's predecessor; the final state completes the record.
-    status = _cycle_status(diagram, context, setup.prefix)
-    positions = configuration(states)
-    summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
-    summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
-    summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
-    summary.update(input_limit_summary(diagram, context, setup.prefix))
-    if stall.stalled_at is not None and stop_at_goal:
-        # The run ended at the stall: the world the selector saw then.
-        query = selector.GetInputPort("geometry_query")
-        world = selector.reader.read(query.Eval(selector.GetMyContextFromRoot(context)))
-    else:
-        world = setup.world  # a static world's (a moving one's is only approximated)
-    summary.update(stall.summary(setup, times, x_hat, world))
-    result = RunResult(
-        scenario,
-        int(seed),
-        times,
-        states,
-        x_hat,
-        clearance[:, 0],
-        cycle_times,
-        targets,
-        status,
-        summary,
-        positions,
-        setup.method,
-    )
-    if record is not None:
-        setup.visualizer.StopRecording()
-        draw_run(
-            meshcat,
-            result,
-            setup,
-            animation=setup.visualizer.get_mutable_recording(),
-            prediction_period=prediction_period,
+        simulator.set_monitor(monitor)
+        if setup.visualizer is not None and record is not None:
+            setup.visualizer.StartRecording(set_transforms_while_recording=False)
+        simulator.Initialize()
+        simulator.AdvanceTo(duration)
+        times, states = _log(diagram, context, setup.prefix + "state_log")
+        _, x_hat = _log(diagram, context, setup.prefix + "x_hat_log")
+        _, clearance = _log(diagram, context, setup.prefix + "clearance_log")
+        cycle_times, targets = _log(diagram, context, setup.prefix + "target_log")
+        selector = setup.subsystem(diagram, setup.cycle_system)
+        # The status logger publishes at each cycle time just before that cycle's update, so it
+        # holds each cycle's predecessor; the final state completes the record.
+        status = _cycle_status(diagram, context, setup.prefix)
+        positions = configuration(states)
+        summary = summarise(
+            scenario, seed, times, positions, clearance[:, 0], status, reached_at[0]
         )
-        setup.visualizer.PublishRecording()
-        write_text_atomically(record, meshcat.StaticHtml())
-    return result
+        summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
+        summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
+        summary.update(input_limit_summary(diagram, context, setup.prefix))
+        if stall.stalled_at is not None and stop_at_goal:
+            # The run ended at the stall: the world the selector saw then.
+            query = selector.GetInputPort("geometry_query")
+            world = selector.reader.read(query.Eval(selector.GetMyContextFromRoot(context)))
+        else:
+            world = setup.world  # a static world's (a moving one's is only approximated)
+        summary.update(stall.summary(setup, times, x_hat, world))
+        result = RunResult(
+            scenario,
+            int(seed),
+            times,
+            states,
+            x_hat,
+            clearance[:, 0],
+            cycle_times,
+            targets,
+            status,
+            summary,
+            positions,
+            setup.method,
+        )
+        if record is not None:
+            setup.visualizer.StopRecording()
+            draw_run(
+                meshcat,
+                result,
+                setup,
+                animation=setup.visualizer.get_mutable_recording(),
+                prediction_period=prediction_period,
+            )
+            setup.visualizer.PublishRecording()
+            write_text_atomically(record, meshcat.StaticHtml())
+        return result
+    finally:
+        release_caches(diagram)
+
+
+def release_caches(diagram) -> int:
+    """Call ``release_caches()`` on every system of ``diagram`` (sub-diagrams included) that
+    has one; returns how many. pydrake 1.51 does not free a diagram that holds Python
+    ``LeafSystem``s (their declared callbacks are bound methods captured by C++, a cycle
+    Python's collector cannot see: drake issues 22515 and 23930), so a process that simulates
+    many runs keeps every diagram it built. ``run_scenario`` calls this when a run ends, so
+    what each run keeps is its systems, not their caches (for the quadrotor about 0.2 GB a
+    run: an LQG-Obstacle per linearisation cell)."""
+    count = 0
+    for system in diagram.GetSystems():
+        if isinstance(system, Diagram):
+            count += release_caches(system)
+        elif callable(getattr(system, "release_caches", None)):
+            system.release_caches()
+            count += 1
+    return count
 
 
 def input_limit_summary(diagram, context, prefix: str = "") -> dict:
@@ -302,6 +325,7 @@ def _run_team(
         draw_team_run(meshcat, result, team, animation=team.visualizer.get_mutable_recording())
         team.visualizer.PublishRecording()
         write_text_atomically(record, meshcat.StaticHtml())
+    release_caches(diagram)
     return result
 
 

@@ -135,6 +135,16 @@ class SelectionPolicy:
             self.input_limit = validate_input_limit(input_limit, m)
         self._controls: dict = {}  # cell key → the cell's ControlObstacle
 
+    def clear_memos(self) -> None:
+        """Forget the memoised LQG-Obstacles, covariance rows and control obstacles (they are
+        rebuilt on demand, with the same answers): what ``simulate.run_scenario`` calls when a
+        run ends, since a Drake diagram holding Python systems is not freed (see
+        ``simulate.release_caches``)."""
+        self._memo.clear()
+        self._worlds.clear()
+        self._rows.clear()
+        self._controls.clear()
+
     def static_p(self, world: World) -> float:
         """The part of ``p`` the primitives of ``world`` keep beside its ``moving`` obstacles
         (``core.moving.risk_split``; all of p without moving obstacles)."""

@@ -425,6 +425,10 @@ class ModelPredictiveController:
             self._options.SetOption(sid, "verbose", 0)
 
     # -- the model -----------------------------------------------------------------------
+    def clear_memos(self) -> None:
+        """Forget the memoised per-cell QP models (rebuilt on demand, the same)."""
+        self._models.clear()
+
     def model_at(self, x_hat) -> QpModel:
         """The QP model of the robot's loop cell at ``x_hat`` (memoised per cell)."""
         cell = self.robot.cell_at(x_hat)

@@ -129,6 +129,10 @@ class MpcControllerSystem(LeafSystem):
             self._key_index = self.DeclareDiscreteState(initial_key)
             self.DeclareStateOutputPort("linearization", self._key_index)
 
+    def release_caches(self) -> None:
+        """Forget the controller's memoised QP models (rebuilt on demand, the same)."""
+        self.controller.clear_memos()
+
     def candidate_index(self, arc_length: float) -> int:
         """The last candidate whose arc length is at most ``arc_length`` (m), −1 if none."""
         return int(np.searchsorted(self._candidate_arcs, arc_length + 1e-9, side="right")) - 1

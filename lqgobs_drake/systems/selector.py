@@ -182,6 +182,14 @@ class LQGObstacleSelector(LeafSystem):
             self._key_index = self.DeclareDiscreteState(initial_key)
             self.DeclareStateOutputPort("linearization", self._key_index)
 
+    def release_caches(self) -> None:
+        """Forget the policy's memoised LQG-Obstacles (``SelectionPolicy.clear_memos``; a
+        wrapped policy without memos is left alone). Answers are unchanged: they are rebuilt
+        on demand."""
+        clear = getattr(self.policy, "clear_memos", None)
+        if clear is not None:
+            clear()
+
     def _covariance(self, context):
         if self.degraded_input.HasValue(context) and self.degraded_input.Eval(context)[0] > 0.5:
             n = self.x_hat_input.size()
