@@ -55,6 +55,13 @@ _PAD = 1e-4
 _BISECT_STEPS = 6
 #: Near-collinear polyline points closer than this (m) to the chord of their neighbours go.
 _COLLINEAR_TOL = 1e-6
+#: The shortest-path search over the IRIS regions keeps the regions whose seed lies on a route
+#: at most this factor longer than the shortest one (``_near_shortest``), at most
+#: ``_GCS_MAX_REGIONS`` of them: GCS on every region of a densely overlapping set took ~6 s.
+_DETOUR = 1.25
+#: Lattice refinements of a lifted seed (``_lift``).
+_LIFT_ROUNDS = 4
+_GCS_MAX_REGIONS = 12
 #: Golden-section iterations of the exact segment clearance (the interval shrinks 0.618^n).
 _GOLDEN_ITERS = 48
 
@@ -395,6 +402,65 @@ def _covered(regions_ab, points: np.ndarray) -> np.ndarray:
     return out
 
 
+def _near_shortest(seeds: np.ndarray, edges, start, goal, a: list, b: list) -> list[int]:
+    """Regions (indices into ``seeds`` (n, d), each region's seed point) on near-shortest
+    routes from ``start`` to ``goal`` through the overlap graph ``edges``: a route enters at a
+    region of ``a`` (containing the start), moves seed to seed along overlaps and leaves at a
+    region of ``b``; its length is the polyline's. Kept: every region v with ``d(start, v) +
+    d(v, goal) ≤ _DETOUR`` × the shortest route (Dijkstra both ways), best first, at most
+    ``_GCS_MAX_REGIONS``, always including one shortest route's regions."""
+    import heapq
+
+    n = len(seeds)
+    adj = [[] for _ in range(n)]
+    for i, j in edges:
+        w = float(np.linalg.norm(seeds[i] - seeds[j]))
+        adj[i].append((j, w))
+        adj[j].append((i, w))
+
+    def dijkstra(ends, point):
+        dist, prev = np.full(n, np.inf), np.full(n, -1)
+        heap = []
+        for i in ends:
+            dist[i] = float(np.linalg.norm(seeds[i] - point))
+            heap.append((dist[i], i))
+        heapq.heapify(heap)
+        while heap:
+            du, u = heapq.heappop(heap)
+            if du > dist[u]:
+                continue
+            for v, w in adj[u]:
+                if du + w < dist[v]:
+                    dist[v], prev[v] = du + w, u
+                    heapq.heappush(heap, (du + w, v))
+        return dist, prev
+
+    from_start, prev = dijkstra(a, start)
+    to_goal, _ = dijkstra(b, goal)
+    through = from_start + to_goal
+    best = int(np.argmin(through))
+    route = []
+    v = best
+    while v >= 0:  # the shortest route's regions, back from its best meeting point
+        route.append(v)
+        v = int(prev[v])
+    # ... and on to the goal along the goal-side tree (recomputed from the route's end).
+    _, prev_goal = dijkstra(b, goal)
+    v = int(prev_goal[best])
+    while v >= 0:
+        route.append(v)
+        v = int(prev_goal[v])
+    order = np.argsort(through, kind="stable")
+    near = [int(i) for i in order if through[i] <= _DETOUR * through[best]]
+    keep = list(dict.fromkeys(route))
+    for i in near:
+        if len(keep) >= max(_GCS_MAX_REGIONS, len(route)):
+            break
+        if i not in keep:
+            keep.append(i)
+    return sorted(keep)
+
+
 def _components_connected(n: int, edges, a: list, b: list) -> bool:
     adj = [[] for _ in range(n)]
     for i, j in edges:
@@ -417,18 +483,24 @@ class _Failure:
 
 
 def _lift(clearance_at, point: np.ndarray, step: np.ndarray) -> np.ndarray:
-    """A local maximiser (d,) of ``clearance_at`` near ``point`` (Nelder–Mead from a simplex
-    of the grid cell's size)."""
-    from scipy.optimize import minimize
-
-    simplex = np.vstack([point, point + np.diag(0.5 * step)])
-    res = minimize(
-        lambda x: -float(clearance_at(x[None])[0]),
-        point,
-        method="Nelder-Mead",
-        options={"initial_simplex": simplex, "xatol": 1e-5, "fatol": 1e-7, "maxfev": 400},
-    )
-    return res.x if -res.fun > float(clearance_at(point[None])[0]) else point
+    """A local maximiser (d,) of ``clearance_at`` near ``point``: the best of a 9-point-per-axis
+    lattice of ±2 grid steps ``step`` (d,) about it, then of lattices a quarter as wide about
+    each best in turn (``_LIFT_ROUNDS`` in all, so the last spacing is ``step / 4^(rounds−1)
+    / 2``); each lattice is one vectorised call of ``clearance_at``. Returns ``point`` itself
+    when nothing beats it."""
+    offsets = np.linspace(-1.0, 1.0, 9)
+    lattice = np.stack(np.meshgrid(*([offsets] * point.size), indexing="ij"), -1)
+    lattice = lattice.reshape(-1, point.size)
+    best, best_value = point, float(clearance_at(point[None])[0])
+    half_width = 2.0 * np.asarray(step, dtype=float)
+    for _ in range(_LIFT_ROUNDS):
+        candidates = best + lattice * half_width
+        values = clearance_at(candidates)
+        k = int(np.argmax(values))
+        if values[k] > best_value:
+            best, best_value = candidates[k], float(values[k])
+        half_width = half_width / 4.0
+    return best
 
 
 def _attempt(ctx, m: float, random_fallback: bool):
@@ -458,8 +530,9 @@ def _attempt(ctx, m: float, random_fallback: bool):
     options.relative_termination_threshold = 0.02
     options.require_sample_point_is_contained = True
 
-    regions, ab = [], []
+    regions, ab, seeds = [], [], []
     edges = []
+    at_start, at_goal = [], []  # the regions that contain the start, the goal
 
     def add_region(seed) -> bool:
         try:
@@ -469,13 +542,16 @@ def _attempt(ctx, m: float, random_fallback: bool):
         n = len(regions)
         edges.extend((i, n) for i in range(n) if regions[i].IntersectsWith(region))
         regions.append(region)
-        ab.append((region.A(), region.b()))
+        A, b = region.A(), region.b()
+        ab.append((A, b))
+        seeds.append(np.asarray(seed, dtype=float))
+        for point, found in ((start, at_start), (goal, at_goal)):
+            if np.all(A @ point <= b + 1e-9):
+                found.append(n)
         return True
 
     def ends_connected() -> bool:
-        a = [i for i, (A, b) in enumerate(ab) if np.all(A @ start <= b + 1e-9)]
-        b_ = [i for i, (A, b) in enumerate(ab) if np.all(A @ goal <= b + 1e-9)]
-        return _components_connected(len(regions), edges, a, b_)
+        return _components_connected(len(regions), edges, at_start, at_goal)
 
     if not (add_region(start) and add_region(goal)):
         return _Failure(None)
@@ -518,9 +594,12 @@ def _attempt(ctx, m: float, random_fallback: bool):
         if samples.size:
             add_region(samples[0])
 
+    keep = _near_shortest(np.array(seeds), edges, start, goal, at_start, at_goal)
+    index = {r: k for k, r in enumerate(keep)}
+    kept = [(index[i], index[j]) for i, j in edges if i in index and j in index]
     gcs = GcsTrajectoryOptimization(d)
-    both = edges + [(j, i) for i, j in edges]
-    main = gcs.AddRegions(regions, both, order=1)
+    both = kept + [(j, i) for i, j in kept]
+    main = gcs.AddRegions([regions[i] for i in keep], both, order=1)
     src = gcs.AddRegions([Point(start)], order=0)
     dst = gcs.AddRegions([Point(goal)], order=0)
     gcs.AddEdges(src, main)

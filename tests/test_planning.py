@@ -170,3 +170,34 @@ def test_planned_path_is_frozen():
     path = PlannedPath(np.zeros((2, 2)), 0.1, 0.1, True, 0.2, None, None, 1)
     with pytest.raises(AttributeError):
         path.margin = 0.3
+
+
+# -- the pieces that keep planning cheap in a user's cluttered world --------------------------
+def test_near_shortest_keeps_the_shortest_route_and_drops_detours():
+    from lqgobs_drake.planning import _near_shortest
+
+    # Seeds 0-1-2-3 on a straight line from the start (x = 0) to the goal (x = 3); region 4
+    # overlaps 1 and 2 but lies 3 m aside (a 6 m detour); 5 hangs off 3 beyond the goal.
+    seeds = np.array([[0, 0], [1, 0], [2, 0], [3, 0], [1.5, 3], [4, 0]], dtype=float)
+    edges = [(0, 1), (1, 2), (2, 3), (1, 4), (2, 4), (3, 5)]
+    keep = _near_shortest(seeds, edges, np.zeros(2), np.array([3.0, 0.0]), [0], [3])
+    assert keep == [0, 1, 2, 3]
+    # Several regions at the start: the route enters at the nearest useful one.
+    keep = _near_shortest(seeds, edges, np.array([0.9, 0.0]), np.array([3.0, 0.0]), [0, 1], [3])
+    assert {1, 2, 3} <= set(keep) and 4 not in keep and 5 not in keep
+
+
+def test_lift_finds_the_centre_of_a_window():
+    from lqgobs_drake.planning import _LIFT_ROUNDS, _lift
+
+    centre = np.array([0.3127, -0.2071])
+
+    def clearance(points):  # a square window: the distance to the nearest of its four sides
+        return 0.5 - np.max(np.abs(np.atleast_2d(points) - centre), axis=1)
+
+    step = np.array([0.1, 0.1])
+    lifted = _lift(clearance, np.array([0.2, -0.1]), step)
+    # The last lattice's spacing: 2 steps / 4 per axis after the first round's 0.25 step.
+    spacing = 0.25 * step / 4 ** (_LIFT_ROUNDS - 1)
+    assert np.all(np.abs(lifted - centre) <= spacing + 1e-12)
+    assert clearance(lifted)[0] >= clearance(np.array([0.2, -0.1]))[0]
