@@ -81,6 +81,7 @@ from pydrake.solvers import (
 from scipy import sparse
 from scipy.stats import norm
 
+from ..core.broadphase import primitive_bounds
 from ..core.geometry import Ball, Box
 from ..core.prediction import discrete_step
 from ..core.selection import GuidingPath
@@ -416,6 +417,7 @@ class ModelPredictiveController:
         self._options = SolverOptions()
         self._solver = _solver_instance(s.solver)
         self._fallback = None
+        self._bounds = None  # (primitives, grown, lo, hi) of the last world (``_grown``)
         if s.solver == "osqp":
             sid = self._solver.solver_id()
             self._options.SetOption(sid, "eps_abs", OSQP_TOLERANCE)
@@ -426,8 +428,10 @@ class ModelPredictiveController:
 
     # -- the model -----------------------------------------------------------------------
     def clear_memos(self) -> None:
-        """Forget the memoised per-cell QP models (rebuilt on demand, the same)."""
+        """Forget the memoised per-cell QP models and grown primitives (rebuilt on demand,
+        the same)."""
         self._models.clear()
+        self._bounds = None
 
     def model_at(self, x_hat) -> QpModel:
         """The QP model of the robot's loop cell at ``x_hat`` (memoised per cell)."""
@@ -499,17 +503,33 @@ class ModelPredictiveController:
         return (pts[1:] - pts[:-1]) / s.dt
 
     # -- the cycle -----------------------------------------------------------------------
+    def _grown(self, primitives) -> tuple[list, np.ndarray, np.ndarray]:
+        """``(grown, lo, hi)``: ``primitives`` grown by the robot's radius and their
+        axis-aligned bounding boxes (P, d) each, memoised for the last tuple seen (a static
+        world's reader hands the same one every cycle)."""
+        if self._bounds is None or self._bounds[0] is not primitives:
+            r = self.robot.radius
+            grown = [prim.grown(r) if r > 0 else prim for prim in primitives]
+            lo, hi = primitive_bounds(grown, self.path_points.shape[1])
+            self._bounds = (primitives, grown, lo, hi)
+        return self._bounds[1:]
+
     def half_spaces(self, model: QpModel, world, linearization) -> HalfSpaces:
-        """The obstacle half-spaces at steps 1 … H for the linearisation points (H+1, d)."""
+        """The obstacle half-spaces at steps 1 … H for the linearisation points (H+1, d).
+        Only primitives whose bounding box comes within ``obstacle_radius`` of the points'
+        bounding box are examined (a broad phase: no other can be that close to a point)."""
         s = self.settings
         d = linearization.shape[1]
+        grown, lo, hi = self._grown(world.primitives)
+        points = linearization[1:]
+        gap = np.maximum(np.maximum(lo - points.max(axis=0), points.min(axis=0) - hi), 0.0)
+        near = np.flatnonzero(np.einsum("pd,pd->p", gap, gap) <= s.obstacle_radius**2)
         parts = []
-        for i, prim in enumerate(world.primitives):
-            grown = prim.grown(self.robot.radius) if self.robot.radius > 0 else prim
-            steps = np.flatnonzero(grown.signed_distance(linearization[1:]) <= s.obstacle_radius)
+        for i in near:
+            steps = np.flatnonzero(grown[i].signed_distance(points) <= s.obstacle_radius)
             if steps.size:
                 steps += 1
-                normals, bounds = tangent_half_spaces(grown, linearization[steps])
+                normals, bounds = tangent_half_spaces(grown[i], linearization[steps])
                 parts.append((steps, np.full(steps.size, i), normals, bounds))
         if not parts:
             empty = np.zeros(0)

@@ -380,3 +380,28 @@ def test_far_obstacle_leaves_cc_mpc_unconstrained_within_its_input_limit(robot):
     assert np.max(np.abs(step.inputs)) == pytest.approx(0.5, abs=QP_TOL)  # the box binds
     assert step.u[0] == pytest.approx(0.5, abs=QP_TOL)
     np.testing.assert_allclose(step.predicted, rollout(x0, step.inputs), atol=1e-12)
+
+
+def test_broad_phase_keeps_every_half_space_of_the_full_scan(robot, rng):
+    """Among 400 random discs and boxes, the half-spaces built after the bounding-box cull
+    are exactly those of examining every primitive (an obstacle is constrained where its
+    grown shape is within obstacle_radius of a linearisation point)."""
+    prims = []
+    for _ in range(200):
+        prims.append(Disc(rng.uniform(-10, 10, 2), rng.uniform(0.05, 0.5)))
+        prims.append(Box(rng.uniform(-10, 10, 2), rng.uniform(0.1, 1.0, 2), yaw=rng.uniform(0, 3)))
+    world = World(tuple(prims))
+    settings = MpcSettings(horizon=H, dt=DT, chance=True, p=0.01)
+    ctrl = ModelPredictiveController(robot, PATH, settings)
+    model = ctrl.model_at(X0)
+    lin = np.cumsum(rng.normal(0.0, 0.3, size=(H + 1, 2)), axis=0)
+    got = ctrl.half_spaces(model, world, lin)
+    expected = []
+    for i, prim in enumerate(prims):
+        near = np.flatnonzero(prim.grown(0.1).signed_distance(lin[1:]) <= 1.5) + 1
+        expected += [(int(k), i) for k in near]
+    assert len(expected) > 20  # the walk passes near some of them
+    assert sorted(zip(got.steps.tolist(), got.obstacles.tolist())) == sorted(expected)
+    # The same tuple again reuses the grown primitives; a new world is grown anew.
+    assert ctrl._grown(world.primitives)[0] is ctrl._grown(world.primitives)[0]
+    assert ctrl._grown(world.primitives[:10])[0] is not ctrl._grown(world.primitives)[0]
