@@ -181,13 +181,15 @@ def test_peer_parked_at_a_wall_stalls_with_a_reason():
     )
     # Noise-free (the maximum-likelihood execution): with noise the peers' hard constraints
     # turn infeasible near the wall and the brake fallback lets the noise push them on.
-    for method, parked in (("mpc", 1.75), ("cc-mpc", 1.198)):
+    for method, parked in (("mpc", 1.657), ("cc-mpc", 1.105)):
         s = run_scenario(wall, seed=0, method=method, simulated_noise_scale=0.0).summary
         assert s["stalled"] and not s["collided"] and not s["reached_goal"], method
         assert s["stall_reason"].startswith(f"{method}: no progress")
         assert "obstacles[0]" in s["stall_reason"]
-        # Parked before the wall's face (x = 1.9 m, 1.8 m for the robot's centre): mpc 5 cm
-        # short of it, cc-mpc further back by its tightening (measured, seed 0).
+        # Parked before the wall's face (x = 1.9 m, 1.8 m for the robot's centre): mpc 14 cm
+        # short of it (its terminal cost asks for the reference's 1 m/s at the horizon's end,
+        # so the plan keeps room to move), cc-mpc further back by its tightening (measured,
+        # seed 0).
         assert s["stall_position"][0] == pytest.approx(parked, abs=0.01), method
         assert s["simulated_s"] < 8.0 and s["infeasible_cycles"] == 0  # ended at the stall
 

@@ -401,7 +401,8 @@ def test_broad_phase_keeps_every_half_space_of_the_full_scan(robot, rng):
         near = np.flatnonzero(prim.grown(0.1).signed_distance(lin[1:]) <= 1.5) + 1
         expected += [(int(k), i) for k in near]
     assert len(expected) > 20  # the walk passes near some of them
-    assert sorted(zip(got.steps.tolist(), got.obstacles.tolist())) == sorted(expected)
+    pairs = zip(got.steps.tolist(), got.obstacles.tolist(), strict=True)
+    assert sorted(pairs) == sorted(expected)
     # The same tuple again reuses the grown primitives; a new world is grown anew.
     assert ctrl._grown(world.primitives)[0] is ctrl._grown(world.primitives)[0]
     assert ctrl._grown(world.primitives[:10])[0] is not ctrl._grown(world.primitives)[0]
