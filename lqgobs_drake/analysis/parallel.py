@@ -110,6 +110,15 @@ def _check_row(seed: int, row) -> dict:
     return row
 
 
+#: Tasks a worker process runs before it is replaced by a fresh one. pydrake 1.51 never frees a
+#: diagram that holds Python systems, so a long-lived worker grows with every run it simulates
+#: (``simulate.release_caches`` keeps that to the systems themselves, about 5 MB a quadrotor
+#: run); replacing it every 8 tasks (a sweep's task is a chunk of at most 16 seeds) bounds the
+#: growth at about 128 runs' worth, whatever the systems hold, for a fresh process's start-up
+#: (about 2 s without a forkserver preload) every 8 chunks.
+TASKS_PER_WORKER = 8
+
+
 def start_method() -> str:
     """The multiprocessing start method of the "process" engine (see the module docstring)."""
     methods = multiprocessing.get_all_start_methods()
@@ -214,7 +223,11 @@ def _map_process(task, seeds: list[int], workers: int, emit, max_retries: int) -
         todo = list(seeds)
         while todo:
             broken = []
-            pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx)
+            pool = ProcessPoolExecutor(
+                max_workers=min(workers, len(todo)),
+                mp_context=ctx,
+                max_tasks_per_child=TASKS_PER_WORKER,
+            )
             try:
                 futures = {}
                 try:

@@ -38,6 +38,22 @@ def toy_task(seed: int) -> dict:
     }
 
 
+def pid_task(seed: int) -> dict:
+    """The worker process that ran the seed."""
+    return {"seed": seed, "pid": os.getpid()}
+
+
+def test_workers_are_replaced_after_their_quota_of_tasks(monkeypatch):
+    """A worker is replaced after ``TASKS_PER_WORKER`` tasks, so whatever its runs leak
+    (pydrake keeps every diagram with Python systems) dies with its process. With a quota of
+    1 (the default is 8, which 3 seeds would not reach) each seed has its own process."""
+    assert parallel.TASKS_PER_WORKER == 8
+    monkeypatch.setattr(parallel, "TASKS_PER_WORKER", 1)
+    rows = map_seeds(pid_task, [4, 9, 2], workers=1)
+    pids = [r["pid"] for r in rows]
+    assert len(set(pids)) == 3 and os.getpid() not in pids
+
+
 class CrashOnce:
     """Kills its own worker process (os._exit) the first time it sees a seed in ``crash_seeds``."""
 
