@@ -407,6 +407,14 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     return stats
 
 
+def _percent(fraction: float, rounding=round) -> str:
+    """``fraction`` in per cent to one decimal (``rounding``: ``math.floor`` for a lower
+    bound, ``math.ceil`` for an upper one, so that the printed interval contains the exact
+    one), without a trailing ``.0``: 0.99632 → ``99.6`` (floor), 1.0 → ``100``."""
+    tenths = rounding(round(1000.0 * float(fraction), 9))
+    return f"{tenths / 10:.1f}".removesuffix(".0")
+
+
 def format_statistics(stats: dict) -> str:
     """A one-paragraph human summary of ``sweep_statistics`` (printed by ``lqgobs sweep``);
     ``wall_time_s``, ``workers`` and ``engine``, when the caller added them, end it."""
@@ -418,10 +426,10 @@ def format_statistics(stats: dict) -> str:
             f" (rate {stats['collision_rate']:.3g}, <= {stats['collision_rate_upper95']:.3g} "
             "at 95 %)"
         )
-    text += f", goal reached in {100 * stats['goal_rate']:.0f} %"
+    text += f", goal reached in {_percent(stats['goal_rate'])} %"
     if "goal_rate_interval95" in stats:
         lo, hi = stats["goal_rate_interval95"]
-        text += f" (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
+        text += f" (95 % interval {_percent(lo, math.floor)}-{_percent(hi, math.ceil)} %)"
     text += (
         f"; blocked cycles {b['total']} in total "
         f"({stats['runs_with_blocked_cycles']} runs, max {b['max']}); min clearance (m) "

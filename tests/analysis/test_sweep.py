@@ -155,8 +155,12 @@ def test_format_statistics_shows_the_bounds_and_wall_time():
     stats.update(wall_time_s=3.25, workers=2, engine="process")
     text = format_statistics(stats)
     assert "1 collided (rate 0.25, <= 0.751 at 95 %)" in text
-    assert "goal reached in 100 % (95 % interval 40-100 %)" in text
+    # 0.025^(1/4) = 0.3976: the lower end is rounded down, so the printed interval holds it.
+    assert "goal reached in 100 % (95 % interval 39.7-100 %)" in text
     assert text.endswith("3.2 s wall on 2 worker(s) (process)")
+    # 1,000 of 1,000: the exact interval is [0.99632, 1], not "100-100 %".
+    many = format_statistics(sweep_statistics(_rows([False] * 1000, [True] * 1000)))
+    assert "goal reached in 100 % (95 % interval 99.6-100 %)" in many
 
 
 def test_read_sweep_csv_skips_the_signature_line(tmp_path, corridor_rows):
