@@ -436,7 +436,7 @@ def _near_shortest(seeds: np.ndarray, edges, start, goal, a: list, b: list) -> l
         return dist, prev
 
     from_start, prev = dijkstra(a, start)
-    to_goal, _ = dijkstra(b, goal)
+    to_goal, prev_goal = dijkstra(b, goal)
     through = from_start + to_goal
     best = int(np.argmin(through))
     route = []
@@ -444,8 +444,7 @@ def _near_shortest(seeds: np.ndarray, edges, start, goal, a: list, b: list) -> l
     while v >= 0:  # the shortest route's regions, back from its best meeting point
         route.append(v)
         v = int(prev[v])
-    # ... and on to the goal along the goal-side tree (recomputed from the route's end).
-    _, prev_goal = dijkstra(b, goal)
+    # ... and on to the goal along the goal-side tree.
     v = int(prev_goal[best])
     while v >= 0:
         route.append(v)

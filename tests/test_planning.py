@@ -197,7 +197,7 @@ def test_lift_finds_the_centre_of_a_window():
 
     step = np.array([0.1, 0.1])
     lifted = _lift(clearance, np.array([0.2, -0.1]), step)
-    # The last lattice's spacing: 2 steps / 4 per axis after the first round's 0.25 step.
+    # Half the last lattice's spacing (the first lattice's is 0.5 step, each next a quarter).
     spacing = 0.25 * step / 4 ** (_LIFT_ROUNDS - 1)
     assert np.all(np.abs(lifted - centre) <= spacing + 1e-12)
     assert clearance(lifted)[0] >= clearance(np.array([0.2, -0.1]))[0]

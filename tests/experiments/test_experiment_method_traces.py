@@ -47,15 +47,15 @@ def test_each_method_matches_its_own_run_of_the_seed(written):
     """The experiment's numbers are those of ``run_scenario`` with the same seed and method
     (seeded: bit-identical positions, so identical clearance), and the methods differ."""
     data = written[3]
-    clearances = {}
+    positions = {}
     for method in ("mpc", "lqg-obstacles"):
         run = run_scenario(SHORT, seed=4, method=method)
         assert data["methods"][method]["min_clearance_m"] == run.summary["min_clearance_m"]
         assert data["methods"][method]["collided"] is run.summary["collided"] is False
-        clearances[method] = run.positions
+        positions[method] = run.positions
     # The controllers differ, so the traces do (the noise draws are the same).
-    n = min(len(v) for v in clearances.values())
-    gap = np.abs(clearances["mpc"][:n] - clearances["lqg-obstacles"][:n]).max()
+    n = min(len(v) for v in positions.values())
+    gap = np.abs(positions["mpc"][:n] - positions["lqg-obstacles"][:n]).max()
     assert gap > 0.01
 
 
