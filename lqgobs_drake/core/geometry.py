@@ -308,28 +308,9 @@ class Box:
         return faces, gains, schur
 
     def mahalanobis_distance_local(self, q: np.ndarray, solvers, time_index: np.ndarray):
-        """Exact distance (N,) for box-frame points ``q`` (N, d) at times ``time_index`` (N,).
-
-        All 3^d − 1 faces at once: (faces, N, d) arrays, chunked to bound the memory.
-        """
-        faces, gains, schur = solvers
-        h = self.half_size
-        out = np.empty(q.shape[0])
-        fixed = faces != 0  # (F, d)
-        offsets = faces * h  # the fixed coordinates' values on each face
-        for start in range(0, q.shape[0], 4096):
-            qc = q[start : start + 4096]
-            tc = time_index[start : start + 4096]
-            err = np.where(fixed[:, None, :], qc[None] - offsets[:, None, :], 0.0)  # (F, n, d)
-            corr = (gains[:, tc] @ err[..., None])[..., 0]
-            y_free = qc[None] + corr
-            ok = fixed[:, None, :] | (np.abs(y_free) <= h * (1 + 1e-12))
-            feasible = np.all(ok, axis=-1)  # (F, n)
-            val = np.einsum("fna,fnab,fnb->fn", err, schur[:, tc], err)
-            best = np.min(np.where(feasible, val, np.inf), axis=0)
-            inside = np.all(np.abs(qc) <= h, axis=-1)
-            out[start : start + 4096] = np.where(inside, 0.0, np.sqrt(np.maximum(best, 0.0)))
-        return out
+        """Exact distance (N,) for box-frame points ``q`` (N, d) at times ``time_index`` (N,)
+        (``box_distance_local`` with this box's half sizes)."""
+        return box_distance_local(q, self.half_size, solvers, time_index)
 
     def mahalanobis_distance(self, means: np.ndarray, metric: np.ndarray, solvers=None):
         """Exact Mahalanobis distance (J, k) from ``means`` (J, k, d), metric (J, d, d)."""
@@ -339,3 +320,38 @@ class Box:
         q = self.to_box_frame(means).reshape(-1, d)
         tidx = np.repeat(np.arange(J), k)
         return self.mahalanobis_distance_local(q, solvers, tidx).reshape(J, k)
+
+
+#: Points per block of ``box_distance_local`` (its arrays are (3^d − 1, block, d)).
+_FACE_BLOCK = 4096
+
+
+def box_distance_local(q: np.ndarray, half: np.ndarray, solvers, time_index: np.ndarray):
+    """Exact Mahalanobis distance (N,) from box-frame points ``q`` (N, d) to the boxes
+    ``[−half, half]`` (half sizes (d,), one box, or (N, d), one per point), at the metrics
+    ``time_index`` (N,) of ``solvers`` (``Box.face_solvers``: every box of one rotation shares
+    them, whatever its centre and size).
+
+    Every face at once: the minimiser on a face fixes its constrained coordinates and solves
+    for the free ones (``gains``); a face counts only where that point lies on it, and the
+    distance is the least value ``schur`` gives over those faces (0 inside).
+    """
+    faces, gains, schur = solvers
+    half = np.asarray(half, dtype=float)
+    out = np.empty(q.shape[0])
+    fixed = faces != 0  # (F, d)
+    for start in range(0, q.shape[0], _FACE_BLOCK):
+        qc = q[start : start + _FACE_BLOCK]
+        tc = time_index[start : start + _FACE_BLOCK]
+        h = half if half.ndim == 1 else half[start : start + _FACE_BLOCK]
+        offsets = faces[:, None, :] * h  # the fixed coordinates' values on each face (F, n, d)
+        err = np.where(fixed[:, None, :], qc[None] - offsets, 0.0)  # (F, n, d)
+        corr = (gains[:, tc] @ err[..., None])[..., 0]
+        y_free = qc[None] + corr
+        ok = fixed[:, None, :] | (np.abs(y_free) <= h * (1 + 1e-12))
+        feasible = np.all(ok, axis=-1)  # (F, n)
+        val = np.einsum("fna,fnab,fnb->fn", err, schur[:, tc], err)
+        best = np.min(np.where(feasible, val, np.inf), axis=0)
+        inside = np.all(np.abs(qc) <= h, axis=-1)
+        out[start : start + _FACE_BLOCK] = np.where(inside, 0.0, np.sqrt(np.maximum(best, 0.0)))
+    return out

@@ -62,7 +62,8 @@ from scipy.stats import chi2
 from ..errors import LQGObsError
 from . import exact_bound
 from .broadphase import BroadPhase, primitive_bounds
-from .geometry import Ball, Box
+from .geometry import Ball, Box, box_distance_local
+from .pairs import PrimitiveArrays, rotation_groups
 from .prediction import COVARIANCE_FLOOR, PredictionTables, prediction_tables
 
 __all__ = [
@@ -245,6 +246,13 @@ class LQGObstacle:
         self._rotation_keys = [
             obs.rotation.tobytes() if isinstance(obs, Box) else None for obs in self.obstacles
         ]
+        self._arrays = PrimitiveArrays(self.obstacles, self.dim)
+        self._set_groups()
+
+    def _set_groups(self) -> None:
+        """The boxes grouped by rotation key (``pairs.rotation_groups``): a group shares its
+        per-rotation matrices, so its exact distances are computed in one pass."""
+        self._groups, self._group_rep = rotation_groups(self._rotation_keys)
 
     def _per_rotation(self, kind: str, i: int, build):
         """``build(box)`` for box i, computed once per (kind, rotation) on these tables."""
@@ -283,6 +291,7 @@ class LQGObstacle:
             None if key is None else ("box", i) for i, key in enumerate(self._rotation_keys)
         ]
         ref._rotation_cache = {}
+        ref._set_groups()
         return ref.contains(x_hat, targets)
 
     def with_tables(self, robot, tables: PredictionTables | None = None) -> LQGObstacle:
@@ -305,6 +314,9 @@ class LQGObstacle:
                 "_bounds_hi",
                 "broadphase",
                 "_rotation_keys",
+                "_arrays",
+                "_groups",
+                "_group_rep",
             ):
                 setattr(new, key, getattr(self, key))
         else:
@@ -331,6 +343,9 @@ class LQGObstacle:
                     "_bounds_hi",
                     "broadphase",
                     "_rotation_keys",
+                    "_arrays",
+                    "_groups",
+                    "_group_rep",
                 )
             }
         )
@@ -452,7 +467,7 @@ class LQGObstacle:
         """
         grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times, exact=False)
         order = np.flatnonzero(~grid_inside)[::-1]
-        pos, group = 0, 1
+        pos, group = 0, 4
         while pos < order.size:
             idx = order[pos : pos + group]
             free = np.flatnonzero(~self._contains(x_hat, part[idx]))
@@ -497,27 +512,21 @@ class LQGObstacle:
         if k == 0 or not self.obstacles:
             return inside
         halfspace = self.bound in _SUMMED and self.p < 1.0
-        exact = halfspace and self.bound == "exact" and exact is not False
         lo, hi = means_cm.min(axis=1), means_cm.max(axis=1)  # (d, k)
-        if halfspace:
-            # The risk sum needs the primitives within the half-space reach, the ellipsoid test
-            # only those within self.reach.
-            cand, (near_any, near) = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
-        else:
-            cand, (near,) = self._near_targets(lo, hi, (self.reach,))
+        if not halfspace:
+            near = self._near_targets(lo, hi, (self.reach,))
+            if self.p >= 1.0:
+                return self._inside_mean(means_cm, near)
+            return self._inside_ellipsoid(means_cm, times, near)
+        exact = self.bound == "exact" and exact is not False
+        # The risk sum needs the primitives within the half-space reach, the ellipsoid test
+        # only those within self.reach.
+        cand, (near_any, near) = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
         if cand.size == 0:
             return inside
 
         def subset(idx):
             return means_cm if idx.size == k else means_cm[:, :, idx]
-
-        if self.p >= 1.0:
-            for s, i in enumerate(cand):
-                idx = np.flatnonzero(near[s] & ~inside)
-                if idx.size:
-                    d_e = self.obstacles[i].euclidean_distance_cm(subset(idx))
-                    inside[idx[(d_e <= 0.0).any(axis=0)]] = True
-            return inside
 
         r = self.radius
         sqrt_w_min = self._sqrt_w_min[times]
@@ -526,9 +535,8 @@ class LQGObstacle:
         r_hi = r / sqrt_w_max[:, None]  # d_E < r_hi ⇒ D < r (decided inside)
         r_hs_hi = self.halfspace_radius / sqrt_w_max[:, None]
         # Ellipsoid test, pass 1: the Euclidean bracket. ``ell_in`` (J, k) marks the (time,
-        # target) pairs decided inside; in half-space mode ``inside`` holds the targets where a
-        # single primitive has D_upper below the one-dimensional quantile (Φ(−D) > p: inside
-        # for sure), in ellipsoid mode the targets decided inside.
+        # target) pairs decided inside; ``inside`` holds the targets where a single primitive
+        # has D_upper below the one-dimensional quantile (Φ(−D) > p: inside for sure).
         ell_in = np.zeros((J, k), dtype=bool)
         undecided = []  # (primitive, target indices (m,), undecided pairs (J, m))
         for s, i in enumerate(cand):
@@ -537,43 +545,32 @@ class LQGObstacle:
                 continue
             d_e = self.obstacles[i].euclidean_distance_cm(subset(idx))  # (J, m)
             din = d_e < r_hi
-            if halfspace:
-                ell_in[:, idx] |= din
-                if not exact:  # Φ(−D) > p alone: inside (the exact term may be below p)
-                    inside[idx[(d_e < r_hs_hi).any(axis=0)]] = True
-                elif isinstance(self.obstacles[i], Box) or self.dim == 2:
-                    # One box's or disc's cheap lower bound above p alone: inside.
-                    # At each target's time nearest it (the likeliest to decide it).
-                    near_box = np.where(d_e < r_hs_hi, d_e, np.inf)
-                    pos = np.flatnonzero(np.isfinite(near_box).any(axis=0))
-                    if pos.size:
-                        jj = np.argmin(near_box[:, pos], axis=0)
-                        hit = exact_bound.surely_above(
-                            self.obstacles[i], self.tables, subset(idx)[:, jj, pos].T,
-                            times[jj], self.p,
-                        )  # fmt: skip
-                        inside[idx[pos[hit]]] = True
-            else:
-                inside[idx[din.any(axis=0)]] = True
+            ell_in[:, idx] |= din
+            if not exact:  # Φ(−D) > p alone: inside (the exact term may be below p)
+                inside[idx[(d_e < r_hs_hi).any(axis=0)]] = True
+            elif isinstance(self.obstacles[i], Box) or self.dim == 2:
+                # One box's or disc's cheap lower bound above p alone: inside.
+                # At each target's time nearest it (the likeliest to decide it).
+                near_box = np.where(d_e < r_hs_hi, d_e, np.inf)
+                pos = np.flatnonzero(np.isfinite(near_box).any(axis=0))
+                if pos.size:
+                    jj = np.argmin(near_box[:, pos], axis=0)
+                    hit = exact_bound.surely_above(
+                        self.obstacles[i], self.tables, subset(idx)[:, jj, pos].T,
+                        times[jj], self.p,
+                    )  # fmt: skip
+                    inside[idx[pos[hit]]] = True
             und = (d_e < r_lo) & ~din
             if und.any():
                 undecided.append((i, idx, und))
         # Pass 2: exact distances for the undecided pairs not yet decided by another primitive.
         for i, idx, und in undecided:
-            keep = ~inside[idx]
-            if halfspace:
-                und = und & ~ell_in[:, idx]
-            jj, pos = np.nonzero(und & keep[None, :])
+            jj, pos = np.nonzero(und & ~ell_in[:, idx] & ~inside[idx][None, :])
             if jj.size == 0:
                 continue
             kk = idx[pos]
-            closer = self._closer_than(i, means_cm, jj, kk, times, r)
-            if halfspace:
-                ell_in[jj[closer], kk[closer]] = True
-            else:
-                inside[kk[closer]] = True
-        if not halfspace:
-            return inside
+            closer = self._pair_closer_than(np.full(jj.size, i), means_cm, jj, kk, times, r)
+            ell_in[jj[closer], kk[closer]] = True
         # Half-space test, only where the ellipsoid test says inside and no single primitive
         # already decided: the risk Σ_i Φ(−D_i), summed in primitive order.
         jj, kk = np.nonzero(ell_in & ~inside[None, :])
@@ -599,28 +596,97 @@ class LQGObstacle:
         inside[kk[risk > self.p]] = True
         return inside
 
-    def _closer_than(self, i, means_cm, jj, kk, times, r) -> np.ndarray:
-        """Whether D_i < r for the given (time, target) pairs: exact where it must be.
+    def _inside_mean(self, means_cm: np.ndarray, near) -> np.ndarray:
+        """p = 1 (the LQR-Obstacle of the mean): whether a mean (d, J, k) is in a primitive."""
+        k = means_cm.shape[2]
+        inside = np.zeros(k, dtype=bool)
+        cand, (near,) = near
+        for s, i in enumerate(cand):
+            idx = np.flatnonzero(near[s] & ~inside)
+            if idx.size:
+                d_e = self.obstacles[i].euclidean_distance_cm(means_cm[:, :, idx])
+                inside[idx[(d_e <= 0.0).any(axis=0)]] = True
+        return inside
 
-        For a box, two cheap bounds come first: the distance to the face's supporting
-        half-space (a lower bound, since the box lies inside it) and the distance to the
-        Euclidean projection onto the box (an upper bound, since that point is in the box).
+    def _inside_ellipsoid(self, means_cm: np.ndarray, times: np.ndarray, near) -> np.ndarray:
+        """The ellipsoid bound on the grid: whether ``min_i D_i < r_p`` at some time, for means
+        (d, J, k) at table indices ``times`` (J,); ``near`` from ``_near_targets``.
+
+        Every (primitive, target) pair the culling keeps is bracketed at once
+        (``pairs.PrimitiveArrays``): ``d_E < r_p / √λ_max`` decides inside, ``d_E ≥ r_p /
+        √λ_min`` outside, and the pairs in between get the box bounds or the exact distance
+        (``_pair_closer_than``).
         """
-        obs = self.obstacles[i]
-        if not isinstance(obs, Box):
-            return self._exact(i, means_cm, jj, kk, times) < r
-        t = times[jj]
-        q = obs.to_box_frame(means_cm[:, jj, kk].T)  # (N, d) in the box frame
-        sigma_diag, W_box = self._box_metric_for(i)
-        excess = np.maximum(np.abs(q) - obs.half_size, 0.0)
-        lower = np.max(excess / np.sqrt(sigma_diag[t]), axis=-1)
-        err = q - np.clip(q, -obs.half_size, obs.half_size)
-        upper = np.sqrt(np.einsum("na,nab,nb->n", err, W_box[t], err))
-        out = upper < r
-        todo = np.flatnonzero(~out & (lower < r))
-        if todo.size:
+        k = means_cm.shape[2]
+        inside = np.zeros(k, dtype=bool)
+        cand, (near,) = near
+        ps, pk = np.nonzero(near)  # the pairs, primitive-major
+        if ps.size == 0:
+            return inside
+        prim = cand[ps]
+        r = self.radius
+        r_lo = r / self._sqrt_w_min[times][:, None]  # d_E ≥ r_lo ⇒ D ≥ r (outside)
+        r_hi = r / self._sqrt_w_max[times][:, None]  # d_E < r_hi ⇒ D < r (inside)
+        d_e = self._arrays.euclidean_cm(prim, means_cm[:, :, pk])  # (J, pairs)
+        din = d_e < r_hi
+        inside[pk[din.any(axis=0)]] = True
+        jj, pn = np.nonzero((d_e < r_lo) & ~din & ~inside[pk][None, :])
+        if jj.size:
+            kk = pk[pn]
+            inside[kk[self._pair_closer_than(prim[pn], means_cm, jj, kk, times, r)]] = True
+        return inside
+
+    def _by_rotation(self, prim: np.ndarray):
+        """Yield ``(i, is_box, positions)`` covering the pairs of primitives ``prim`` (n,):
+        per rotation group of boxes, a representative box i (whose per-rotation matrices the
+        group shares), then per ball the ball i."""
+        groups = self._groups[prim]
+        if self._arrays.all_boxes and not self._arrays.any_rotated:
+            yield self._group_rep[int(groups[0])], True, np.arange(prim.size)
+            return
+        for group in np.unique(groups):
+            pos = np.flatnonzero(groups == group)
+            if group >= 0:
+                yield self._group_rep[int(group)], True, pos
+                continue
+            for i in np.unique(prim[pos]):
+                yield int(i), False, pos[prim[pos] == i]
+
+    def _box_bracket(self, prim, coords, sigma_diag, W_box):
+        """Box-frame points (n, d), half sizes (n, d) and the cheap bounds (n,) on the
+        Mahalanobis distances from ``coords`` (d, n) to boxes ``prim`` (n,) of one rotation,
+        whose box-frame variances ``sigma_diag`` (n, d) and metrics ``W_box`` (n, d, d) are
+        given per point: the distance to the supporting half-space of a face (a lower bound,
+        since the box lies inside it) and to the Euclidean projection onto the box (an upper
+        bound, since that point is in the box)."""
+        q = self._arrays.local_cm(prim, coords).T
+        h = self._arrays.half[prim]
+        excess = np.maximum(np.abs(q) - h, 0.0)
+        lower = np.max(excess / np.sqrt(sigma_diag), axis=-1)
+        err = q - np.clip(q, -h, h)
+        upper = np.sqrt(np.einsum("na,nab,nb->n", err, W_box, err))
+        return q, h, lower, upper
+
+    def _pair_closer_than(self, prim, means_cm, jj, kk, times, r) -> np.ndarray:
+        """Whether D < r for the (time, target) pairs ``jj``, ``kk`` (n,) of means (d, J, k)
+        to primitives ``prim`` (n,): the box bounds first (``_box_bracket``), exact where they
+        leave it open."""
+        out = np.empty(jj.size, dtype=bool)
+        for i, is_box, pos in self._by_rotation(prim):
+            if not is_box:
+                out[pos] = self._exact(i, means_cm, jj[pos], kk[pos], times) < r
+                continue
+            t = times[jj[pos]]
+            sigma_diag, W_box = self._box_metric_for(i)
             solvers = self._box_solvers_for(i)
-            out[todo] = obs.mahalanobis_distance_local(q[todo], solvers, t[todo]) < r
+            q, h, lower, upper = self._box_bracket(
+                prim[pos], means_cm[:, jj[pos], kk[pos]], sigma_diag[t], W_box[t]
+            )
+            res = upper < r
+            todo = np.flatnonzero(~res & (lower < r))
+            if todo.size:
+                res[todo] = box_distance_local(q[todo], h[todo], solvers, t[todo]) < r
+            out[pos] = res
         return out
 
     def _box_metric_for(self, i: int):
@@ -713,59 +779,47 @@ class LQGObstacle:
         """The first pass, ellipsoid bound or p = 1: ``(inside (k,), maybe (P, k))`` for balls
         about ``points`` (d, P, k) of radii ``rho`` (P, k) m under the metrics
         ``_first_midx`` (P,); ``near`` from ``_near_targets``. A target is inside once a centre
-        is (``maybe`` is then incomplete for it); ``maybe`` flags the balls not certified."""
+        is (``maybe`` is then incomplete for it); ``maybe`` flags the balls not certified.
+
+        Every (primitive, target) pair the culling keeps is bracketed at once, for all the
+        target's balls (``pairs.PrimitiveArrays``); the pairs the bracket leaves open get the
+        box bounds or the exact distance (``_pair_tube_bounds``).
+        """
         _, P, k = points.shape
         inside = np.zeros(k, dtype=bool)
         maybe = np.zeros((P, k), dtype=bool)
         cand, (near,) = near
+        ps, pk = np.nonzero(near)  # the pairs, primitive-major
+        if ps.size == 0:
+            return inside, maybe
+        prim = cand[ps]
+        d_e = self._arrays.euclidean_cm(prim, points[:, :, pk])  # (P, pairs)
+        rho_n = rho[:, pk]
         if self.p >= 1.0:
-            for s, i in enumerate(cand):
-                idx = np.flatnonzero(near[s] & ~inside)
-                if idx.size == k:
-                    d_e = self.obstacles[i].euclidean_distance_cm(points)  # (P, k)
-                    maybe |= d_e <= rho
-                elif idx.size:
-                    d_e = self.obstacles[i].euclidean_distance_cm(points[:, :, idx])
-                    maybe[:, idx] |= d_e <= rho[:, idx]
-                else:
-                    continue
-                inside[idx[(d_e <= 0.0).any(axis=0)]] = True
+            jj, pn = np.nonzero(d_e <= rho_n)
+            maybe[jj, pk[pn]] = True
+            inside[pk[(d_e <= 0.0).any(axis=0)]] = True
             return inside, maybe
         # With r_eff = r_p + ρ √λ_max (D(centre) ≥ r_eff certifies the ball):
         c_hi = self._first_c_hi  # d_E < r_p / √λ_max ⇒ D(centre) < r_p (inside)
-        r_hi = c_hi + rho  # d_E < r_eff / √λ_max ⇒ D < r_eff (flagged)
-        r_lo = self._first_cond * rho  # d_E ≥ r_eff / √λ_min ⇒ D ≥ r_eff (certified)
-        r_lo += self._first_r_lo
-        undecided = []
-        for s, i in enumerate(cand):
-            idx = np.flatnonzero(near[s] & ~inside)
-            if idx.size == k:
-                d_e = self.obstacles[i].euclidean_distance_cm(points)  # (P, k)
-                din = d_e < r_hi
-                maybe |= din
-                und = d_e < r_lo
-            elif idx.size:
-                d_e = self.obstacles[i].euclidean_distance_cm(points[:, :, idx])  # (P, m)
-                din = d_e < r_hi[:, idx]
-                maybe[:, idx] |= din
-                und = d_e < r_lo[:, idx]
-            else:
-                continue
-            inside[idx[(d_e < c_hi).any(axis=0)]] = True
-            und &= ~din
-            if und.any():
-                undecided.append((i, idx, und))
+        din = d_e < c_hi + rho_n  # d_E < r_eff / √λ_max ⇒ D < r_eff (flagged)
+        jj, pn = np.nonzero(din)
+        maybe[jj, pk[pn]] = True
+        inside[pk[(d_e < c_hi).any(axis=0)]] = True
+        # d_E ≥ r_eff / √λ_min ⇒ D ≥ r_eff (certified); in between: undecided.
+        und = (d_e < self._first_cond * rho_n + self._first_r_lo) & ~din
+        jj, pn = np.nonzero(und & ~maybe[:, pk] & ~inside[pk][None, :])
+        if jj.size == 0:
+            return inside, maybe
+        kk = pk[pn]
         r = self.radius
-        for i, idx, und in undecided:
-            jj, pos = np.nonzero(und & ~maybe[:, idx] & ~inside[idx][None, :])
-            if jj.size == 0:
-                continue
-            kk = idx[pos]
-            thr = r + rho[jj, kk] * self._first_s_max[jj, 0]
-            lower, upper = self._tube_bounds(i, points[:, jj, kk].T, self._first_midx[jj], thr)
-            flag = lower < thr
-            maybe[jj[flag], kk[flag]] = True
-            inside[kk[upper < r]] = True
+        thr = r + rho[jj, kk] * self._first_s_max[jj, 0]
+        lower, upper = self._pair_tube_bounds(
+            prim[pn], points[:, jj, kk], self._first_midx[jj], thr
+        )
+        flag = lower < thr
+        maybe[jj[flag], kk[flag]] = True
+        inside[kk[upper < r]] = True
         return inside, maybe
 
     def _flags(self, pts, midx, rho, owner, near):
@@ -781,23 +835,46 @@ class LQGObstacle:
         Q = pts.shape[1]
         certain = np.zeros(Q, dtype=bool)
         maybe = np.zeros(Q, dtype=bool)
-        halfspace = self.bound in _SUMMED and self.p < 1.0
-        if halfspace:
-            cand, (near_any, near) = near
-        else:
-            cand, (near,) = near
+        if self.bound in _SUMMED and self.p < 1.0:
+            return self._flags_halfspace(pts, midx, rho, owner, near, certain, maybe)
+        cand, (near,) = near
+        ps, pq = np.nonzero(near[:, owner])  # the (primitive, ball) pairs, primitive-major
+        if ps.size == 0:
+            return certain, maybe
+        prim = cand[ps]
+        d_e = self._arrays.euclidean_cm(prim, pts[:, pq])
+        if self.p >= 1.0:
+            maybe[pq[d_e <= rho[pq]]] = True
+            certain[pq[d_e <= 0.0]] = True
+            return certain, maybe
+        tube = self._tube_metric
+        s_min, s_max = tube.sqrt_w_min[midx], tube.sqrt_w_max[midx]
+        r = self.radius
+        r_eff = r + rho * s_max  # D(centre) ≥ r_eff certifies the ball
+        rq = r_eff[pq]
+        din = d_e < rq / s_max[pq]  # ⇒ D < r_eff: flagged
+        maybe[pq[din]] = True
+        hit = pq[d_e < r / s_max[pq]]  # ⇒ D(centre) < r: inside
+        certain[hit] = True
+        done = np.zeros(near.shape[1], dtype=bool)
+        done[owner[hit]] = True
+        und = np.flatnonzero((d_e < rq / s_min[pq]) & ~din)  # neither bound decides
+        und = und[~maybe[pq[und]] & ~done[owner[pq[und]]]]
+        if und.size == 0:
+            return certain, maybe
+        q = pq[und]
+        lower, upper = self._pair_tube_bounds(prim[und], pts[:, q], midx[q], r_eff[q])
+        maybe[q[lower < r_eff[q]]] = True
+        certain[q[upper < r]] = True
+        return certain, maybe
+
+    def _flags_halfspace(self, pts, midx, rho, owner, near, certain, maybe):
+        """``_flags`` for the half-space (and exact) bound: the ellipsoid flags, then the risk
+        sums where the ellipsoid test flags a ball and no single primitive decided it."""
+        Q = pts.shape[1]
+        cand, (near_any, near) = near
         done = np.zeros(near.shape[1], dtype=bool)
         if cand.size == 0:
-            return certain, maybe
-        if self.p >= 1.0:
-            for s, i in enumerate(cand):
-                sel = np.flatnonzero(near[s][owner] & ~maybe & ~done[owner])
-                if sel.size:
-                    d_e = self.obstacles[i].euclidean_distance_cm(pts[:, sel])
-                    maybe[sel[d_e <= rho[sel]]] = True
-                    hit = sel[d_e <= 0.0]
-                    certain[hit] = True
-                    done[owner[hit]] = True
             return certain, maybe
         tube = self._tube_metric
         s_min, s_max = tube.sqrt_w_min[midx], tube.sqrt_w_max[midx]
@@ -806,13 +883,10 @@ class LQGObstacle:
         r_lo = r_eff / s_min  # d_E ≥ r_lo ⇒ D ≥ r_eff
         r_hi = r_eff / s_max  # d_E < r_hi ⇒ D < r_eff
         c_hi = r / s_max  # d_E < c_hi ⇒ D(centre) < r
-        if halfspace:
-            hs_eff = self.halfspace_radius + rho * s_max
-            hs_hi, hs_c = hs_eff / s_max, self.halfspace_radius / s_max
-            ell_c = np.zeros(Q, dtype=bool)
-            ell_m = np.zeros(Q, dtype=bool)
-        else:
-            ell_c, ell_m = certain, maybe
+        hs_eff = self.halfspace_radius + rho * s_max
+        hs_hi, hs_c = hs_eff / s_max, self.halfspace_radius / s_max
+        ell_c = np.zeros(Q, dtype=bool)
+        ell_m = np.zeros(Q, dtype=bool)
         undecided = []
         for s, i in enumerate(cand):
             sel = np.flatnonzero(near[s][owner] & ~done[owner] & ~maybe)
@@ -822,14 +896,11 @@ class LQGObstacle:
             din = d_e < r_hi[sel]
             ell_m[sel[din]] = True
             ell_c[sel[d_e < c_hi[sel]]] = True
-            if halfspace:
-                # One primitive alone above p (Φ(−D) > p): decided as in the grid test.
-                maybe[sel[d_e < hs_hi[sel]]] = True
-                hit = sel[d_e < hs_c[sel]]
-                certain[hit] = True
-                done[owner[hit]] = True
-            else:
-                done[owner[sel[d_e < c_hi[sel]]]] = True
+            # One primitive alone above p (Φ(−D) > p): decided as in the grid test.
+            maybe[sel[d_e < hs_hi[sel]]] = True
+            hit = sel[d_e < hs_c[sel]]
+            certain[hit] = True
+            done[owner[hit]] = True
             und = (d_e < r_lo[sel]) & ~din
             if und.any():
                 undecided.append((i, sel[und]))
@@ -837,14 +908,11 @@ class LQGObstacle:
             sel = sel[~ell_m[sel] & ~done[owner[sel]]]
             if sel.size == 0:
                 continue
-            lower, upper = self._tube_bounds(i, pts[:, sel].T, midx[sel], r_eff[sel])
+            lower, upper = self._pair_tube_bounds(
+                np.full(sel.size, i), pts[:, sel], midx[sel], r_eff[sel]
+            )
             ell_m[sel[lower < r_eff[sel]]] = True
-            hit = sel[upper < r]
-            ell_c[hit] = True
-            if not halfspace:
-                done[owner[hit]] = True
-        if not halfspace:
-            return certain, maybe
+            ell_c[sel[upper < r]] = True
         # The risk sums Σ_i Φ(−max(0, D_i − ρ √λ_max)) (maybe) and Σ_i Φ(−D_i) (certain), only
         # where the ellipsoid test flags the ball and no single primitive decided it.
         todo = np.flatnonzero(ell_m & ~maybe & ~done[owner])
@@ -877,24 +945,25 @@ class LQGObstacle:
         tube = self._tube_metric
         return obs.mahalanobis_distance(pts[:, None, :], (tube.w[midx], tube.U[midx]))[:, 0]
 
-    def _tube_bounds(self, i, pts, midx, threshold):
-        """Lower and upper bounds (Q,) on the distances from ``pts`` (Q, d), exact where the
-        cheap box bounds leave ``D < threshold`` (Q,) open (balls: exact)."""
-        obs = self.obstacles[i]
-        if not isinstance(obs, Box):
-            dist = self._tube_exact(i, pts, midx)
-            return dist, dist
-        sigma_diag, W_box, solvers = self._tube_box_for(i)
-        q = obs.to_box_frame(pts)
-        excess = np.maximum(np.abs(q) - obs.half_size, 0.0)
-        lower = np.max(excess / np.sqrt(sigma_diag[midx]), axis=-1)
-        err = q - np.clip(q, -obs.half_size, obs.half_size)
-        upper = np.sqrt(np.einsum("na,nab,nb->n", err, W_box[midx], err))
-        todo = np.flatnonzero((lower < threshold) & (upper >= threshold))
-        if todo.size:
-            exact = obs.mahalanobis_distance_local(q[todo], solvers, midx[todo])
-            lower[todo] = exact
-            upper[todo] = exact
+    def _pair_tube_bounds(self, prim, coords, midx, threshold):
+        """Lower and upper bounds (n,) on the distances from ``coords`` (d, n) to primitives
+        ``prim`` (n,) under the metrics ``midx`` (n,) of ``tables.between_metric``: the box
+        bounds (``_box_bracket``), exact where they leave ``D < threshold`` (n,) open (balls:
+        exact)."""
+        lower = np.empty(prim.size)
+        upper = np.empty(prim.size)
+        for i, is_box, pos in self._by_rotation(prim):
+            m = midx[pos]
+            if not is_box:
+                lower[pos] = upper[pos] = self._tube_exact(i, coords[:, pos].T, m)
+                continue
+            sigma_diag, W_box, solvers = self._tube_box_for(i)
+            q, h, lo, up = self._box_bracket(prim[pos], coords[:, pos], sigma_diag[m], W_box[m])
+            thr = threshold[pos]
+            todo = np.flatnonzero((lo < thr) & (up >= thr))
+            if todo.size:
+                lo[todo] = up[todo] = box_distance_local(q[todo], h[todo], solvers, m[todo])
+            lower[pos], upper[pos] = lo, up
         return lower, upper
 
     def _tube_box_for(self, i: int):
