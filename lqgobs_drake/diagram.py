@@ -42,7 +42,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Multiplexer
 
 from .core.obstacle import LQGObstacle
-from .core.policy import SelectionPolicy, World
+from .core.policy import PolicyMemo, SelectionPolicy, World
 from .core.selection import GuidingPath
 from .errors import ScenarioError
 from .peers.factory import MPC_METHODS, MpcOptions, check_method, mpc_settings
@@ -152,6 +152,7 @@ def build_diagram(
     warm: bool = True,
     method: str = "lqg-obstacles",
     mpc: MpcOptions | None = None,
+    memo: PolicyMemo | None = None,
 ) -> tuple[Diagram, DiagramSetup]:
     """Build the closed-loop diagram of ``scenario``; returns ``(diagram, setup)``.
 
@@ -172,6 +173,9 @@ def build_diagram(
     doc); ``mpc``: the peers' ``peers.factory.MpcOptions`` (horizon, solver, reference speed;
     the MPC's rate is ``selector_period``, 30 Hz by default). ``wrap_policy``, ``fixed_target``,
     ``discard_late`` and injected overruns concern the selector and are refused with a peer.
+    ``memo``: the selection policy's ``core.policy.PolicyMemo``, to share between the runs of
+    one scenario with one ``robot`` (a sweep does), so that a run finds the LQG-Obstacles the
+    earlier ones built (default: a new one).
     """
     names = scenario.robot_names
     if len(names) > 1:
@@ -190,7 +194,7 @@ def build_diagram(
         faults=faults, simulated_noise_scale=simulated_noise_scale, log_period=log_period,
         selector_period=selector_period, noise_sample_period=noise_sample_period,
         prefix=prefix, wrap_policy=wrap_policy, discard_late=discard_late,
-        fixed_target=fixed_target, warm=warm, method=method, mpc=mpc,
+        fixed_target=fixed_target, warm=warm, method=method, mpc=mpc, memo=memo,
     )  # fmt: skip
     setup.visualizer = add_visualizer(builder, scene.scene_graph, meshcat)
     diagram = builder.Build()
@@ -261,13 +265,14 @@ def add_robot_loop(
     peers=(),
     offset: float = 0.0,
     lookahead: float | None = None,
+    memo: PolicyMemo | None = None,
 ) -> DiagramSetup:
     """Add one robot's closed loop (module doc) to ``builder``, in ``scene``; returns its
     setup (``visualizer`` None). ``scenario`` is the robot's one-robot view
     (``Scenario.robot_scenario``); the options are ``build_diagram``'s. ``peers``: the other
     robots' ``systems.selector.Peer`` (the selector gets a ``"peers"`` input, wired by the
     caller); ``offset`` (s): the phase of the selector's periodic update; ``lookahead`` (m):
-    the selection policy's, instead of the robot's (``team``)."""
+    the selection policy's, instead of the robot's (``team``); ``memo``: ``build_diagram``'s."""
     model = scenario.robot_model() if robot is None else robot
     if model.type_name != scenario.robot_type or model.dim != scenario.dim:
         raise ScenarioError(
@@ -292,7 +297,7 @@ def add_robot_loop(
     )
     policy = SelectionPolicy(
         model, path, p=scenario.p, bound=scenario.bound, lookahead=lookahead,
-        **_input_limit(scenario),
+        memo=memo, memo_scope=scenario, **_input_limit(scenario),
     )  # fmt: skip
     reader = ObstacleReader(
         obstacle_ids, scenario.dim, motions=scene.motions, hidden=[g for g, _ in scene.tracked]

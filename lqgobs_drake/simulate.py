@@ -90,6 +90,7 @@ def run_scenario(
     stall_seconds: float | None = 3.0,
     method: str = "lqg-obstacles",
     mpc=None,
+    memo=None,
 ) -> RunResult:
     """Simulate ``scenario`` with noise seeded by ``seed``; optionally record to HTML.
 
@@ -106,7 +107,8 @@ def run_scenario(
     (``"lqg-obstacles"``, ``"cc-mpc"``, ``"mpc"``) and ``mpc`` (``peers.factory.MpcOptions``):
     the controller in the diagram's one controller slot (``diagram.build_diagram``); the
     summary is the same for every method (``summarise``), with ``method`` and
-    ``infeasible_cycles``.
+    ``infeasible_cycles``. ``memo``: the selector's ``core.policy.PolicyMemo``, shared between
+    runs of this scenario with one ``robot`` (``diagram.build_diagram``; one robot only).
 
     ``stall_seconds``: a run *stalls* when, before reaching the goal, its progress along the
     guiding path (the arc length of the path point nearest the robot, or of the free candidate
@@ -123,7 +125,7 @@ def run_scenario(
             simulated_noise_scale=simulated_noise_scale, progress=progress, robot=robot,
             stall_seconds=stall_seconds, record=record, meshcat=meshcat, unsupported={
                 "faults": faults, "wrap_policy": wrap_policy, "mpc": mpc,
-                "method": None if method == "lqg-obstacles" else method,
+                "method": None if method == "lqg-obstacles" else method, "memo": memo,
             },
         )  # fmt: skip
     if record is not None and meshcat is None:
@@ -139,6 +141,7 @@ def run_scenario(
         wrap_policy=wrap_policy,
         method=method,
         mpc=mpc,
+        memo=memo,
     )
     try:
         simulator = Simulator(diagram)

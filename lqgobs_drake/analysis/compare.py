@@ -18,6 +18,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from ..core.policy import PolicyMemo
 from ..errors import LQGObsError
 from ..peers.factory import METHODS, MPC_METHODS, MpcOptions, check_method
 from ..scenario import Scenario
@@ -66,7 +67,8 @@ class CompareChunks:
     (``chunks``: a list of seed lists), one row per (seed, method): the run summary
     (``simulate.summarise``, with ``method``), ``wall_s`` (s) and ``cycle_ms`` (the per-cycle
     times, ms, a list). Picklable as plain data; one robot model (and its caches) serves every
-    seed and method of the chunk in a worker."""
+    seed and method of the chunk in a worker, and one selector memo (``core.policy.PolicyMemo``)
+    every LQG-Obstacles run of the chunk."""
 
     def __init__(
         self,
@@ -85,6 +87,7 @@ class CompareChunks:
         self.mpc = mpc
         self.run_kwargs = dict(run_kwargs or {})
         self._robot = None
+        self._memo = None
 
     def run(self, seed: int, method: str) -> dict:
         """One run's row (see the class doc)."""
@@ -92,11 +95,14 @@ class CompareChunks:
 
         if self._robot is None:
             self._robot = self.scenario.robot_model()
+            self._memo = PolicyMemo()
         mpc = self.mpc if method in MPC_METHODS else None
+        memo = None if method in MPC_METHODS else self._memo
         start = time.perf_counter()
         result = run_scenario(
-            self.scenario, seed=seed, robot=self._robot, method=method, mpc=mpc, **self.run_kwargs
-        )
+            self.scenario, seed=seed, robot=self._robot, method=method, mpc=mpc, memo=memo,
+            **self.run_kwargs,
+        )  # fmt: skip
         row = normalised_row(result.summary)
         row["wall_s"] = time.perf_counter() - start
         row["cycle_ms"] = [float(v) for v in result.cycle_ms]
@@ -112,6 +118,7 @@ class CompareChunks:
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_robot"] = None
+        state["_memo"] = None
         return state
 
 

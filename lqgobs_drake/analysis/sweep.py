@@ -25,6 +25,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from ..core.policy import PolicyMemo
 from ..errors import LQGObsError
 from ..files import write_text_atomically
 from ..scenario import Scenario
@@ -110,10 +111,11 @@ class SweepTask:
 
     Picklable as plain data (the Scenario and the run options; no Drake object), so a worker
     process builds its own diagram. The task holds one robot model (``Scenario.robot_model``)
-    and shares it, with its caches (gains, prediction tables), between the seeds it runs: a
-    shared model gives the same rows as a fresh one. A pickled task carries no model; the
-    sweep sends seeds to workers in chunks (``SweepChunks``), so each unpickled task keeps its
-    model across the seeds of its chunk.
+    and, for one robot, one selector memo (``core.policy.PolicyMemo``: the LQG-Obstacles of
+    the robot's loop cells), and shares them, with their caches (gains, prediction tables,
+    LQG-Obstacles), between the seeds it runs: shared ones give the same rows as fresh ones. A
+    pickled task carries neither; the sweep sends seeds to workers in chunks (``SweepChunks``),
+    so each unpickled task keeps them across the seeds of its chunk.
     """
 
     def __init__(self, scenario: Scenario, run_kwargs: dict | None = None):
@@ -124,6 +126,7 @@ class SweepTask:
         if "robot" in self.run_kwargs:
             raise LQGObsError("a sweep builds its own robot model: do not pass robot=")
         self._robot = None
+        self._memo = None
 
     def __call__(self, seed: int) -> dict:
         return self.rows(seed)[0]
@@ -135,13 +138,21 @@ class SweepTask:
 
         if self._robot is None:
             self._robot = self.scenario.robot_model()
-        result = run_scenario(self.scenario, seed=seed, robot=self._robot, **self.run_kwargs)
+            self._memo = PolicyMemo() if len(self.scenario.robots) == 1 else None
+        result = run_scenario(
+            self.scenario, seed=seed, robot=self._robot, memo=self._memo, **self.run_kwargs
+        )
         if "robots" in result.summary:
             return [normalised_row(row) for row in team_rows(result)]
         return [normalised_row(result.summary)]
 
     def __getstate__(self):
-        return {"scenario": self.scenario, "run_kwargs": self.run_kwargs, "_robot": None}
+        return {
+            "scenario": self.scenario,
+            "run_kwargs": self.run_kwargs,
+            "_robot": None,
+            "_memo": None,
+        }
 
 
 #: Fields of a team run's summary repeated in each of its robots' rows (``team_rows``).

@@ -64,6 +64,42 @@ class World:
     time: float = 0.0
 
 
+class PolicyMemo:
+    """What a ``SelectionPolicy`` memoises, as an object several policies can share: the
+    LQG-Obstacles per (cell, world version, size, p) (``obstacles``), one per world with its
+    grown primitives and broad phase (``worlds``), the cells' covariance rows (``rows``) and
+    control obstacles (``controls``).
+
+    Every entry is a function of its key, of the robot model's cell and of the policy's
+    settings, so policies of one robot model, one scenario (one world) and the same settings
+    may share a memo and find what the others built: a sweep's runs of one scenario share one
+    (``analysis.sweep.SweepTask``), and a quadrotor run then skips building an LQG-Obstacle per
+    linearisation cell. ``claim`` refuses a policy of another robot, scenario or settings.
+    """
+
+    def __init__(self):
+        self.obstacles: OrderedDict = OrderedDict()
+        self.worlds: OrderedDict = OrderedDict()  # world key → an LQGObstacle of it
+        self.rows: dict = {}
+        self.controls: dict = {}  # cell key → the cell's ControlObstacle
+        self._owner: tuple | None = None
+        self._keep: tuple = ()  # the owner's objects, so that their ids stay theirs
+
+    def claim(self, robot, scope, settings: tuple) -> None:
+        """Bind this memo to ``robot`` (a robot model), ``scope`` (what fixes the world, such
+        as the scenario; None: unspecified) and the policy ``settings``; raise
+        ``LQGObsError`` if it is bound to others."""
+        owner = (id(robot), id(scope), settings)
+        if self._owner is None:
+            self._owner, self._keep = owner, (robot, scope)
+        elif self._owner != owner:
+            raise LQGObsError(
+                "a PolicyMemo is shared only between policies of one robot model and scenario "
+                "with the same p, bound, between_samples and input limit "
+                f"(bound to {self._owner[2]}, asked for {settings})"
+            )
+
+
 def initial_covariance_rows(tables: PredictionTables, C: np.ndarray) -> np.ndarray:
     """(C̃ F^j)[:, :n] (J − 1, d, n): how an initial estimation error reaches the configuration
     at each finite tabulated time (``C`` (d, n), F the tables' one-step transition)."""
@@ -95,7 +131,9 @@ class SelectionPolicy:
     candidates within this distance of the estimated configuration are offered (at least the
     nearest). ``between_samples``: the LQG-Obstacles' (default True; False tests the
     tabulated grid only, as ``lqgobs bench`` does to compare the bounds there). The memo of
-    LQG-Obstacles and covariance rows is keyed by (cell, world version) and changes no answer.
+    LQG-Obstacles and covariance rows is keyed by (cell, world version) and changes no answer;
+    ``memo`` (a ``PolicyMemo``; default a new one) may be shared with other policies of the
+    same robot model, settings and world, which ``memo_scope`` (the scenario, say) names.
     ``input_limit`` (a number or one per input, in the input's units; None: no limit): the
     targets whose predicted input leaves it with probability above ``p`` at some instant (the
     control obstacle, ``core.control_obstacle``; docs/method.md §9) are excluded together with
@@ -113,6 +151,8 @@ class SelectionPolicy:
         between_samples: bool = True,
         input_limit=None,
         lateral: LateralOptions | None = None,
+        memo: PolicyMemo | None = None,
+        memo_scope=None,
     ):
         self.robot = robot
         if lateral is not None and not isinstance(lateral, LateralOptions):
@@ -126,24 +166,25 @@ class SelectionPolicy:
         if look is not None and not float(look) > 0:
             raise LQGObsError(f"lookahead must be > 0 m, got {look!r}")
         self.lookahead = None if look is None else float(look)
-        self._memo: OrderedDict = OrderedDict()
-        self._worlds: OrderedDict = OrderedDict()  # world key → an LQGObstacle of it
-        self._rows: dict = {}
         self.input_limit = None
         if input_limit is not None:
             m = np.asarray(robot.controller_gains()[3], dtype=float).size
             self.input_limit = validate_input_limit(input_limit, m)
-        self._controls: dict = {}  # cell key → the cell's ControlObstacle
+        if memo is None:
+            memo = PolicyMemo()
+        elif not isinstance(memo, PolicyMemo):
+            raise LQGObsError(f"memo must be a PolicyMemo or None, got {memo!r}")
+        limit = None if self.input_limit is None else tuple(np.ravel(self.input_limit).tolist())
+        memo.claim(robot, memo_scope, (self.p, self.bound, self.between_samples, limit))
+        self.memo = memo
 
     def clear_memos(self) -> None:
-        """Forget the memoised LQG-Obstacles, covariance rows and control obstacles (they are
-        rebuilt on demand, with the same answers): what ``simulate.run_scenario`` calls when a
-        run ends, since a Drake diagram holding Python systems is not freed (see
-        ``simulate.release_caches``)."""
-        self._memo.clear()
-        self._worlds.clear()
-        self._rows.clear()
-        self._controls.clear()
+        """Let go of the memo (LQG-Obstacles, covariance rows, control obstacles; they are
+        rebuilt on demand, with the same answers) and start an empty one: what
+        ``simulate.run_scenario`` calls when a run ends, since a Drake diagram holding Python
+        systems is not freed (see ``simulate.release_caches``). A memo shared with other
+        policies is left as it is for them."""
+        self.memo = PolicyMemo()
 
     def static_p(self, world: World) -> float:
         """The part of ``p`` the primitives of ``world`` keep beside its ``moving`` obstacles
@@ -165,23 +206,25 @@ class SelectionPolicy:
         ``static_p(world)``."""
         p = self.static_p(world)
         key = (cell.key, world.version, len(world.primitives), p)
-        found = self._memo.get(key)
+        memo = self.memo.obstacles
+        found = memo.get(key)
         if found is not None:
-            self._memo.move_to_end(key)
+            memo.move_to_end(key)
             return found
         built = self._for_world(world, cell, cell.tables, p)
-        self._memo[key] = built
-        while len(self._memo) > MEMO_SIZE:
-            self._memo.popitem(last=False)
+        memo[key] = built
+        while len(memo) > MEMO_SIZE:
+            memo.popitem(last=False)
         return built
 
     def _for_world(self, world: World, cell, tables, p: float) -> LQGObstacle:
         """A new LQG-Obstacle of ``world`` on ``tables`` at ``p``: from a kept one of the same
         world (sharing its grown primitives and broad phase) when there is one."""
         wkey = (world.version, len(world.primitives), p)
-        base = self._worlds.get(wkey)
+        worlds = self.memo.worlds
+        base = worlds.get(wkey)
         if base is not None:
-            self._worlds.move_to_end(wkey)
+            worlds.move_to_end(wkey)
             return base.with_tables(cell, tables)
         built = LQGObstacle(
             cell,
@@ -191,9 +234,9 @@ class SelectionPolicy:
             tables=tables,
             between_samples=self.between_samples,
         )
-        self._worlds[wkey] = built
-        while len(self._worlds) > WORLD_MEMO_SIZE:
-            self._worlds.popitem(last=False)
+        worlds[wkey] = built
+        while len(worlds) > WORLD_MEMO_SIZE:
+            worlds.popitem(last=False)
         return built
 
     def warm(self, world: World) -> int:
@@ -206,17 +249,17 @@ class SelectionPolicy:
 
     def degraded_obstacle(self, cell, world: World, covariance) -> LQGObstacle:
         """The LQG-Obstacle of ``cell`` for an estimate of error covariance ``covariance``."""
-        rows = self._rows.get(cell.key)
+        rows = self.memo.rows.get(cell.key)
         if rows is None:
             rows = initial_covariance_rows(cell.tables, cell.closed_loop.model.C)
-            self._rows[cell.key] = rows
+            self.memo.rows[cell.key] = rows
         tables = tables_with_initial_covariance(cell.tables, rows, cell.closed_loop.P, covariance)
         return self._for_world(world, cell, tables, self.static_p(world))
 
     def control_obstacle(self, cell, covariance=None) -> ControlObstacle:
         """The control obstacle of the loop ``cell`` (memoised per cell; for an estimate of
         error covariance ``covariance`` (n, n), built anew)."""
-        found = self._controls.get(cell.key)
+        found = self.memo.controls.get(cell.key)
         if found is None:
             u_bar = self.robot.controller_gains()[3]
             tables = input_tables(
@@ -225,7 +268,7 @@ class SelectionPolicy:
             found = ControlObstacle(
                 tables, self.input_limit, self.p, test="sum", between_samples=self.between_samples
             )
-            self._controls[cell.key] = found
+            self.memo.controls[cell.key] = found
         if covariance is None:
             return found
         tables = found.tables.with_initial_covariance(cell.closed_loop.P, covariance)
