@@ -110,12 +110,15 @@ def _check_row(seed: int, row) -> dict:
     return row
 
 
-#: Tasks a worker process runs before it is replaced by a fresh one. pydrake 1.51 never frees a
-#: diagram that holds Python systems, so a long-lived worker grows with every run it simulates
-#: (``simulate.release_caches`` keeps that to the systems themselves, about 5 MB a quadrotor
-#: run); replacing it every 8 tasks (a sweep's task is a chunk of at most 16 seeds) bounds the
-#: growth at about 128 runs' worth, whatever the systems hold, for a fresh process's start-up
-#: (about 2 s without a forkserver preload) every 8 chunks.
+#: Tasks per worker process of one pool (a generation): the "process" engine gives a pool at
+#: most ``workers × TASKS_PER_WORKER`` tasks, then starts a fresh pool for the next ones.
+#: pydrake 1.51 never frees a diagram that holds Python systems, so a long-lived worker grows
+#: with every run it simulates (``simulate.release_caches`` keeps that to the systems
+#: themselves, about 5 MB a quadrotor run); fresh processes every 8 tasks per worker (a
+#: sweep's task is a chunk of at most 16 seeds) bound the growth at about 128 runs' worth, for a
+#: process start-up (about 2 s) and the wait for a generation's last task. Not the executor's
+#: ``max_tasks_per_child``: on Python 3.11 to 3.14 a pool that retires a worker with tasks
+#: still queued may never start its replacement and hangs (CPython issue 115634).
 TASKS_PER_WORKER = 8
 
 
@@ -210,7 +213,9 @@ def _give_up(seeds: Sequence[int], max_retries: int) -> LQGObsError:
 
 
 def _map_process(task, seeds: list[int], workers: int, emit, max_retries: int) -> dict:
-    """The "process" engine: rounds of a ProcessPoolExecutor until no worker dies."""
+    """The "process" engine: generations of a ProcessPoolExecutor, each given at most
+    ``workers × TASKS_PER_WORKER`` seeds, until every seed has a row; the seeds of a worker
+    that died go to the next generation."""
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
@@ -223,18 +228,16 @@ def _map_process(task, seeds: list[int], workers: int, emit, max_retries: int) -
         todo = list(seeds)
         while todo:
             broken = []
-            pool = ProcessPoolExecutor(
-                max_workers=min(workers, len(todo)),
-                mp_context=ctx,
-                max_tasks_per_child=TASKS_PER_WORKER,
-            )
+            size = workers * TASKS_PER_WORKER
+            batch, later = todo[:size], todo[size:]
+            pool = ProcessPoolExecutor(max_workers=min(workers, len(batch)), mp_context=ctx)
             try:
                 futures = {}
                 try:
-                    for seed in todo:
+                    for seed in batch:
                         futures[pool.submit(tracked, seed)] = seed
                 except BrokenProcessPool:  # a worker died while the seeds were being queued
-                    broken.extend(todo[len(futures) :])
+                    broken.extend(batch[len(futures) :])
                 pending = set(futures)
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -261,7 +264,7 @@ def _map_process(task, seeds: list[int], workers: int, emit, max_retries: int) -
             over = [s for s in charged if deaths[s] > max_retries]
             if over:
                 raise _give_up(over, max_retries)
-            todo = broken
+            todo = broken + later
     finally:
         shutil.rmtree(marker_dir, ignore_errors=True)
     return rows

@@ -6,6 +6,7 @@ Tasks are top-level so that worker processes can unpickle them (they import this
 import math
 import os
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -44,14 +45,29 @@ def pid_task(seed: int) -> dict:
 
 
 def test_workers_are_replaced_after_their_quota_of_tasks(monkeypatch):
-    """A worker is replaced after ``TASKS_PER_WORKER`` tasks, so whatever its runs leak
-    (pydrake keeps every diagram with Python systems) dies with its process. With a quota of
-    1 (the default is 8, which 3 seeds would not reach) each seed has its own process."""
+    """A pool runs at most ``TASKS_PER_WORKER`` tasks per worker, then a fresh pool takes the
+    next ones, so whatever its runs leak (pydrake keeps every diagram with Python systems) dies
+    with its processes. With a quota of 1 each seed has its own process; with 2 and 9 seeds on
+    one worker, five processes run 2, 2, 2, 2 and 1 (the executor's own ``max_tasks_per_child``
+    hangs there on Python 3.11: CPython issue 115634)."""
     assert parallel.TASKS_PER_WORKER == 8
     monkeypatch.setattr(parallel, "TASKS_PER_WORKER", 1)
     rows = map_seeds(pid_task, [4, 9, 2], workers=1)
     pids = [r["pid"] for r in rows]
     assert len(set(pids)) == 3 and os.getpid() not in pids
+    monkeypatch.setattr(parallel, "TASKS_PER_WORKER", 2)
+    out = {}
+    run = threading.Thread(
+        target=lambda: out.update(rows=map_seeds(pid_task, list(range(9)), workers=1)),
+        daemon=True,
+    )
+    run.start()
+    run.join(timeout=120)  # nine trivial tasks take seconds; a hung pool never returns
+    assert not run.is_alive(), "the process pool hung"
+    rows = out["rows"]
+    assert [r["seed"] for r in rows] == list(range(9))
+    pids = [r["pid"] for r in rows]
+    assert [pids.count(p) for p in dict.fromkeys(pids)] == [2, 2, 2, 2, 1]
 
 
 class CrashOnce:
