@@ -99,6 +99,8 @@ BETWEEN_REFINEMENT = (4, 4)
 _BETWEEN_CHUNK = 1024
 #: Primitives per block when testing the targets' boxes against the primitives' boxes.
 _GAP_BLOCK = 256
+#: Up to this many primitives, every one is tested against the targets' boxes directly.
+_SMALL_WORLD = 64
 #: Relative and absolute slack (m) on the culling reach, for round-off in the bounding boxes.
 _REACH_RTOL = 1e-9
 _REACH_ATOL = 1e-9
@@ -484,13 +486,19 @@ class LQGObstacle:
         ``lo``, ``hi`` (d, k) in m: each target's box around its means over time. A primitive
         is kept for a target when its bounding box is within the reach (m) of the target's box;
         the primitives (ascending) are those within ``reaches[0]``, the largest, of the box
-        around all the targets.
+        around all the targets (in a world of at most ``_SMALL_WORLD`` primitives, those within
+        it of some target's box: no more, and the broad phase's query would cost more than
+        testing them all).
         """
         k = lo.shape[1]
         num = len(self.obstacles)
         if not self.culling:
             return np.arange(num), [np.ones((num, k), dtype=bool) for _ in reaches]
-        cand = self.broadphase.query(lo.min(axis=1), hi.max(axis=1), reaches[0])
+        small = num <= _SMALL_WORLD
+        if small:
+            cand = np.arange(num)
+        else:
+            cand = self.broadphase.query(lo.min(axis=1), hi.max(axis=1), reaches[0])
         near = [np.empty((cand.size, k), dtype=bool) for _ in reaches]
         for s in range(0, cand.size, _GAP_BLOCK):
             idx = cand[s : s + _GAP_BLOCK]
@@ -502,6 +510,9 @@ class LQGObstacle:
             dist = np.sqrt(gap.sum(axis=1))
             for mask, reach in zip(near, reaches, strict=True):
                 mask[s : s + _GAP_BLOCK] = dist <= reach
+        if small:
+            keep = near[0].any(axis=1)
+            return cand[keep], [mask[keep] for mask in near]
         return cand, near
 
     def _inside(self, means_cm: np.ndarray, times: np.ndarray, exact=None) -> np.ndarray:
