@@ -465,7 +465,9 @@ class LQGObstacle:
         A target inside on the tabulated grid is inside the between-samples obstacle too (it
         contains the grid's), so the cheap grid test screens ``part`` first and only the
         targets it leaves free are tried with the full test, from the last one backwards in
-        groups of 1, 4, 16, …: the answer is the full test's, found with fewer full tests.
+        groups of 4, 16, 64, …: the answer is the full test's, found with fewer full tests
+        (a full test costs nearly as much for 4 targets as for 1, and the last grid-free target
+        is often inside between the samples).
         """
         grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times, exact=False)
         order = np.flatnonzero(~grid_inside)[::-1]
