@@ -244,12 +244,21 @@ class LQGObstacle:
         self.workspace_obstacles = obstacles
         self.obstacles = [obs.grown(self.robot.radius) for obs in obstacles]
         self._bounds_lo, self._bounds_hi = primitive_bounds(self.obstacles, self.dim)
-        self.broadphase = BroadPhase(self._bounds_lo, self._bounds_hi)
+        self._broadphase = None  # built on first use (``broadphase``)
         self._rotation_keys = [
             obs.rotation.tobytes() if isinstance(obs, Box) else None for obs in self.obstacles
         ]
         self._arrays = PrimitiveArrays(self.obstacles, self.dim)
         self._set_groups()
+
+    @property
+    def broadphase(self) -> BroadPhase:
+        """The ``BroadPhase`` over the grown primitives' bounding boxes, built on first use: a
+        world of at most ``_SMALL_WORLD`` primitives never needs it (``_near_targets``), such
+        as the one moving obstacle a selector tests on its relative tables every cycle."""
+        if self._broadphase is None:
+            self._broadphase = BroadPhase(self._bounds_lo, self._bounds_hi)
+        return self._broadphase
 
     def _set_groups(self) -> None:
         """The boxes grouped by rotation key (``pairs.rotation_groups``): a group shares its
@@ -314,13 +323,13 @@ class LQGObstacle:
                 "obstacles",
                 "_bounds_lo",
                 "_bounds_hi",
-                "broadphase",
                 "_rotation_keys",
                 "_arrays",
                 "_groups",
                 "_group_rep",
             ):
                 setattr(new, key, getattr(self, key))
+            new._broadphase = self.broadphase  # built once, shared by every copy
         else:
             new._set_obstacles(self.workspace_obstacles)
         return new
@@ -343,7 +352,7 @@ class LQGObstacle:
                     "obstacles",
                     "_bounds_lo",
                     "_bounds_hi",
-                    "broadphase",
+                    "_broadphase",
                     "_rotation_keys",
                     "_arrays",
                     "_groups",
