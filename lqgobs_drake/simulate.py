@@ -144,88 +144,122 @@ def run_scenario(
         memo=memo,
     )
     try:
-        simulator = Simulator(diagram)
-        context = simulator.get_mutable_context()
-        diagram.SetRandomContext(context, RandomGenerator(int(seed)))
-        plant = setup.subsystem(diagram, "plant")
-        plant_context = plant.GetMyContextFromRoot(context)
-        configuration = setup.robot.configuration
-        goal = scenario.goal
-        reached_at = [None]
-        stall = StallDetector(setup.path, stall_seconds)
-        status_port = diagram.GetOutputPort(setup.prefix + "status") if stall.enabled else None
-
-        def monitor(root_context):
-            x = plant_context.get_continuous_state_vector().CopyToVector()
-            t = root_context.get_time()
-            if progress is not None and t - progress.n >= 0.1:
-                progress.update(t - progress.n)
-            q = configuration(x)
-            if reached_at[0] is None and np.linalg.norm(q - goal) <= scenario.goal_tolerance:
-                reached_at[0] = t
-            if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
-                return EventStatus.ReachedTermination(diagram, "goal reached")
-            if reached_at[0] is None and stall.enabled and stall.stalled_at is None:
-                status = status_port.Eval(root_context)
-                if stall.update(t, q, int(status[1]) if status[0] == 0 else -1) and stop_at_goal:
-                    return EventStatus.ReachedTermination(diagram, "stalled")
-            return EventStatus.Succeeded()
-
-        simulator.set_monitor(monitor)
-        if setup.visualizer is not None and record is not None:
-            setup.visualizer.StartRecording(set_transforms_while_recording=False)
-        simulator.Initialize()
-        simulator.AdvanceTo(duration)
-        times, states = _log(diagram, context, setup.prefix + "state_log")
-        _, x_hat = _log(diagram, context, setup.prefix + "x_hat_log")
-        _, clearance = _log(diagram, context, setup.prefix + "clearance_log")
-        cycle_times, targets = _log(diagram, context, setup.prefix + "target_log")
-        selector = setup.subsystem(diagram, setup.cycle_system)
-        # The status logger publishes at each cycle time just before that cycle's update, so it
-        # holds each cycle's predecessor; the final state completes the record.
-        status = _cycle_status(diagram, context, setup.prefix)
-        positions = configuration(states)
-        summary = summarise(
-            scenario, seed, times, positions, clearance[:, 0], status, reached_at[0]
-        )
-        summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
-        summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
-        summary.update(input_limit_summary(diagram, context, setup.prefix))
-        if stall.stalled_at is not None and stop_at_goal:
-            # The run ended at the stall: the world the selector saw then.
-            query = selector.GetInputPort("geometry_query")
-            world = selector.reader.read(query.Eval(selector.GetMyContextFromRoot(context)))
-        else:
-            world = setup.world  # a static world's (a moving one's is only approximated)
-        summary.update(stall.summary(setup, times, x_hat, world))
-        result = RunResult(
-            scenario,
-            int(seed),
-            times,
-            states,
-            x_hat,
-            clearance[:, 0],
-            cycle_times,
-            targets,
-            status,
-            summary,
-            positions,
-            setup.method,
-        )
-        if record is not None:
-            setup.visualizer.StopRecording()
-            draw_run(
-                meshcat,
-                result,
-                setup,
-                animation=setup.visualizer.get_mutable_recording(),
-                prediction_period=prediction_period,
-            )
-            setup.visualizer.PublishRecording()
-            write_text_atomically(record, meshcat.StaticHtml())
-        return result
+        return _simulate(
+            scenario, diagram, setup, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
+            stall_seconds=stall_seconds, progress=progress, record=record, meshcat=meshcat,
+            prediction_period=prediction_period,
+        )  # fmt: skip
     finally:
         release_caches(diagram)
+
+
+def _simulate(
+    scenario, diagram, setup, *, seed, duration, stop_at_goal, stall_seconds, progress,
+    record, meshcat, prediction_period,
+) -> RunResult:  # fmt: skip
+    """Simulate one robot's built ``diagram`` (``build_diagram``'s ``setup``) for
+    ``run_scenario``, which releases its caches afterwards; the options are its own."""
+    simulator, reached_at, stall = _advance(
+        scenario, diagram, setup, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
+        stall_seconds=stall_seconds, progress=progress, recording=record is not None,
+    )  # fmt: skip
+    context = simulator.get_mutable_context()
+    result = _result(scenario, seed, diagram, context, setup, reached_at, stall, stop_at_goal)
+    if record is not None:
+        setup.visualizer.StopRecording()
+        draw_run(
+            meshcat,
+            result,
+            setup,
+            animation=setup.visualizer.get_mutable_recording(),
+            prediction_period=prediction_period,
+        )
+        setup.visualizer.PublishRecording()
+        write_text_atomically(record, meshcat.StaticHtml())
+    return result
+
+
+def _advance(
+    scenario, diagram, setup, *, seed, duration, stop_at_goal, stall_seconds, progress, recording
+):
+    """Seed and run the simulator of ``diagram`` to ``duration`` (s), ended early one second
+    after the goal or at a stall (``stop_at_goal``); returns ``(simulator, reached_at,
+    stall)``: the ``Simulator`` (which owns the root context), ``[t]`` of the first arrival
+    (``[None]`` if none) and the ``StallDetector``."""
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(int(seed)))
+    plant = setup.subsystem(diagram, "plant")
+    plant_context = plant.GetMyContextFromRoot(context)
+    configuration = setup.robot.configuration
+    goal = scenario.goal
+    reached_at = [None]
+    stall = StallDetector(setup.path, stall_seconds)
+    status_port = diagram.GetOutputPort(setup.prefix + "status") if stall.enabled else None
+
+    def monitor(root_context):
+        x = plant_context.get_continuous_state_vector().CopyToVector()
+        t = root_context.get_time()
+        if progress is not None and t - progress.n >= 0.1:
+            progress.update(t - progress.n)
+        q = configuration(x)
+        if reached_at[0] is None and np.linalg.norm(q - goal) <= scenario.goal_tolerance:
+            reached_at[0] = t
+        if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
+            return EventStatus.ReachedTermination(diagram, "goal reached")
+        if reached_at[0] is None and stall.enabled and stall.stalled_at is None:
+            status = status_port.Eval(root_context)
+            if stall.update(t, q, int(status[1]) if status[0] == 0 else -1) and stop_at_goal:
+                return EventStatus.ReachedTermination(diagram, "stalled")
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    if setup.visualizer is not None and recording:
+        setup.visualizer.StartRecording(set_transforms_while_recording=False)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    return simulator, reached_at, stall
+
+
+def _result(scenario, seed, diagram, context, setup, reached_at, stall, stop_at_goal):
+    """The ``RunResult`` of a finished simulation: its logs, the cycle status and the summary
+    (``summarise``, the method's and faults' counts, the input limit's and the stall's)."""
+    configuration = setup.robot.configuration
+    times, states = _log(diagram, context, setup.prefix + "state_log")
+    _, x_hat = _log(diagram, context, setup.prefix + "x_hat_log")
+    _, clearance = _log(diagram, context, setup.prefix + "clearance_log")
+    cycle_times, targets = _log(diagram, context, setup.prefix + "target_log")
+    selector = setup.subsystem(diagram, setup.cycle_system)
+    # The status logger publishes at each cycle time just before that cycle's update, so it
+    # holds each cycle's predecessor; the final state completes the record.
+    status = _cycle_status(diagram, context, setup.prefix)
+    positions = configuration(states)
+    summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
+    summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
+    summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
+    summary.update(input_limit_summary(diagram, context, setup.prefix))
+    if stall.stalled_at is not None and stop_at_goal:
+        # The run ended at the stall: the world the selector saw then.
+        query = selector.GetInputPort("geometry_query")
+        world = selector.reader.read(query.Eval(selector.GetMyContextFromRoot(context)))
+    else:
+        world = setup.world  # a static world's (a moving one's is only approximated)
+    summary.update(stall.summary(setup, times, x_hat, world))
+    result = RunResult(
+        scenario,
+        int(seed),
+        times,
+        states,
+        x_hat,
+        clearance[:, 0],
+        cycle_times,
+        targets,
+        status,
+        summary,
+        positions,
+        setup.method,
+    )
+    return result
 
 
 def release_caches(diagram) -> int:
