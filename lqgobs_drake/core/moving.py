@@ -619,14 +619,33 @@ class MovingWorldObstacle:
         tabulated times, for diagnostics): the shared group's ellipsoid risk (the largest of
         its obstacles', ``1 − χ²_d(min D²)``) plus every separate group's, capped at 1."""
         x_hat = np.asarray(x_hat, dtype=float)
+        static = None if self.static is None else self.static.risk(x_hat, targets)
+        return self._combined(static, self._moving_risks(x_hat, targets))
+
+    def risk_bounds(self, x_hat, targets) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds (J, k) on ``risk``: the static obstacle's from its Euclidean
+        bracket (``LQGObstacle.risk_bounds``), the moving obstacles' exact (one primitive
+        each), combined as ``risk`` combines them (which only grows with each part)."""
+        x_hat = np.asarray(x_hat, dtype=float)
+        moving = self._moving_risks(x_hat, targets)
+        if self.static is None:
+            out = self._combined(None, moving)
+            return out, out
+        lower, upper = self.static.risk_bounds(x_hat, targets)
+        return self._combined(lower, moving), self._combined(upper, moving)
+
+    def _moving_risks(self, x_hat, targets) -> list[np.ndarray]:
         x_ext = extend_estimate(x_hat)
+        return [obs.risk(x_ext, targets) for obs in self.moving]
+
+    def _combined(self, static, moving) -> np.ndarray:
+        """The shared group's largest risk plus each separate group's, capped at 1, from the
+        static obstacle's (J, k) (None: none) and the moving obstacles' risks."""
         shared, separate = [], []
-        if self.static is not None:
-            (shared if self.bound == "ellipsoid" else separate).append(
-                self.static.risk(x_hat, targets)
-            )
-        for obs, s in zip(self.moving, self.shared, strict=True):
-            (shared if s else separate).append(obs.risk(x_ext, targets))
+        if static is not None:
+            (shared if self.bound == "ellipsoid" else separate).append(static)
+        for part, s in zip(moving, self.shared, strict=True):
+            (shared if s else separate).append(part)
         out = np.max(shared, axis=0) if shared else 0.0
         for part in separate:
             out = out + part

@@ -1003,6 +1003,36 @@ class LQGObstacle:
 
         return self._per_rotation("tube", i, build)
 
+    def risk_bounds(self, x_hat, targets) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds (J, k) on ``risk``, from the Euclidean bracket
+        ``d_E √λ_min(W) ≤ D ≤ d_E √λ_max(W)`` alone (no exact distance): cheap, to rank many
+        targets by risk (``selection.fallback_risk``). A primitive farther than the half-space
+        reach from every mean has ``D ≥ 40`` (``HALFSPACE_CULL_DISTANCE``), whose risk is 0.0
+        in double precision under either bound, so it is left out. ``bound="exact"``: the
+        trivial bounds 0 and 1."""
+        means = self.means(x_hat, targets)  # (J, k, d)
+        J, k, d = means.shape
+        zeros = np.zeros((J, k))
+        if self.bound == "exact":
+            return zeros, np.ones((J, k))
+        flat = means.reshape(-1, d)
+        idx = self.broadphase.query(flat.min(axis=0), flat.max(axis=0), self._halfspace_reach)
+        if idx.size == 0:
+            return zeros, zeros.copy()
+        coords = np.moveaxis(means, -1, 0)  # (d, J, k)
+        d_e = np.array([self.obstacles[i].euclidean_distance_cm(coords) for i in idx])
+        metric = self.tables.metric
+        lower = self._risk_of(d_e * metric.sqrt_w_max[None, :, None])
+        upper = self._risk_of(d_e * metric.sqrt_w_min[None, :, None])
+        return lower, upper
+
+    def _risk_of(self, dist: np.ndarray) -> np.ndarray:
+        """``risk`` (...) from distances (S, ...) to primitives, ``"ellipsoid"`` or
+        ``"halfspace"``."""
+        if self.bound == "ellipsoid":
+            return chi2.sf(np.min(dist, axis=0) ** 2, self.dim)
+        return np.minimum(np.sum(halfspace_term(dist), axis=0), 1.0)
+
     def risk(self, x_hat, targets) -> np.ndarray:
         """Per-time collision risk bounds (J, k) for diagnostics and plots (no culling).
 
@@ -1012,8 +1042,6 @@ class LQGObstacle:
         """
         means = self.means(x_hat, targets)
         dist = self.mahalanobis_distances(means)
-        if self.bound == "ellipsoid":
-            return chi2.sf(np.min(dist, axis=0) ** 2, self.dim)
         if self.bound == "exact":
             return exact_bound.risk_from_distances(self, means, dist)
-        return np.minimum(np.sum(halfspace_term(dist), axis=0), 1.0)
+        return self._risk_of(dist)

@@ -189,6 +189,8 @@ def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
     targets = np.asarray(targets, dtype=float)
     k = targets.shape[0]
     if not hasattr(obstacle, "broadphase") or not hasattr(obstacle, "obstacles"):
+        if hasattr(obstacle, "risk_bounds"):  # a world of moving obstacles
+            return _least_risk_search(obstacle, x_hat, targets)
         risk = np.asarray(obstacle.risk(x_hat, targets), dtype=float)  # a stand-in
         return risk[1:].max(axis=0) if risk.shape[0] > 1 else risk.max(axis=0)
     idx = nearby_primitives(obstacle, x_hat, targets)
@@ -212,6 +214,24 @@ def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
         # (S, J, 1) exact distances to the nearby primitives, at the metric's times.
         exact = obstacle.mahalanobis_distances(means[:, [c]], idx)
         out[c] = _risk_of(obstacle, exact[:, late])[:, 0].max()
+        best = min(best, out[c])
+    return out
+
+
+def _least_risk_search(obstacle, x_hat, targets) -> np.ndarray:
+    """``fallback_risk`` for an obstacle with ``risk_bounds`` and ``risk`` (a world of moving
+    obstacles): branch and bound on the maximum over the times j ≥ 1 of the bounds, with the
+    exact ``risk`` computed target by target in order of the lower bounds, until none left
+    can beat the least found: exact (``risk`` of that target) for the targets that can have
+    the least, a lower bound above it for the others."""
+    lower, upper = obstacle.risk_bounds(x_hat, targets)
+    late = slice(1, None) if lower.shape[0] > 1 else slice(None)
+    out = lower[late].max(axis=0)
+    best = upper[late].max(axis=0).min()
+    for c in np.argsort(out, kind="stable"):
+        if out[c] > best:
+            break
+        out[c] = np.asarray(obstacle.risk(x_hat, targets[[c]]), dtype=float)[late, 0].max()
         best = min(best, out[c])
     return out
 

@@ -131,3 +131,53 @@ def test_least_risk_weighs_a_bounded_set_near_the_robot():
     # A short path keeps every candidate.
     short = fallback_options(path.candidates[:5], HELD, here)
     np.testing.assert_array_equal(short[2:], path.candidates[:5])
+
+
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+def test_risk_bounds_bracket_the_risk(bound, rng):
+    """``risk_bounds`` (the Euclidean bracket, far primitives left out) holds ``risk`` (exact
+    distances to every primitive) between them at every time and target, on random worlds;
+    the gap closes far from the primitives (both 0.0 there)."""
+    for _ in range(4):
+        world = [
+            Box(rng.uniform(-3, 3, 2), rng.uniform(0.2, 1.5, 2), yaw=rng.uniform(0, 3))
+            for _ in range(3)
+        ] + [Disc(rng.uniform(-3, 3, 2), rng.uniform(0.1, 0.6)) for _ in range(3)]
+        world.append(Disc((40.0, 40.0), 0.5))  # beyond the half-space reach of every mean
+        obstacle = LQGObstacle(ROBOT, world, p=0.01, bound=bound)
+        x_hat = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-0.5, 0.5, 2)])
+        targets = rng.uniform(-4, 4, (60, 2))
+        risk = obstacle.risk(x_hat, targets)
+        lower, upper = obstacle.risk_bounds(x_hat, targets)
+        assert np.all(lower <= risk * (1 + 1e-12)) and np.all(risk <= upper * (1 + 1e-12))
+        assert (upper > lower).any() and (risk > 0.01).any()
+
+
+def test_moving_world_least_risk_is_the_exhaustive_one(rng):
+    """In a world of moving obstacles the least-risk fallback searches by branch and bound on
+    ``MovingWorld.risk_bounds``: its choice is the exhaustive ``risk``'s least maximum over
+    t_j, j >= 1 (to 1e-12 relative: the same distances, computed target by target), its
+    value there is exact, and everywhere else a lower bound at least that least."""
+    from lqgobs_drake.core.moving import MovingObstacle, moving_world
+
+    static = LQGObstacle(ROBOT, [WALL], p=0.01)
+    checked = 0
+    for _ in range(6):
+        walker = MovingObstacle(
+            Disc(rng.uniform([-1.5, -1.5], [1.5, -0.5]), 0.3), velocity=rng.uniform(-1, 1, 2)
+        )
+        world = moving_world(static, [walker], now=0.0, p=0.01)
+        x_hat = np.concatenate([rng.uniform([-0.5, -0.3], [0.5, 0.1]), rng.uniform(-0.3, 0.3, 2)])
+        options = np.vstack([x_hat[:2], rng.uniform([-3, -2], [3, 0.4], (30, 2))])
+        late = world.risk(x_hat, options)[1:].max(axis=0)
+        exact_calls = []
+        risk = world.risk
+        world.risk = lambda x, t, risk=risk, log=exact_calls: log.append(len(t)) or risk(x, t)
+        fast = fallback_risk(world, x_hat, options)
+        best = int(np.argmin(fast))
+        assert late[best] == pytest.approx(late.min(), rel=1e-12, abs=0)
+        assert fast[best] == pytest.approx(late[best], rel=1e-12, abs=0)
+        assert np.all(fast <= late * (1 + 1e-12)) and np.all(fast >= late.min() * (1 - 1e-12))
+        assert set(exact_calls) == {1}  # target by target
+        checked += len(options) - len(exact_calls)  # targets never computed exactly
+    assert checked > 0  # the search did skip some
