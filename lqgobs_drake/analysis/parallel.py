@@ -118,7 +118,7 @@ def _check_row(seed: int, row) -> dict:
 #: sweep's task is a chunk of at most 16 seeds) bound the growth at about 128 runs' worth, for a
 #: process start-up (about 2 s) and the wait for a generation's last task. Not the executor's
 #: ``max_tasks_per_child``: on Python 3.11 to 3.14 a pool that retires a worker with tasks
-#: still queued may never start its replacement and hangs (CPython issue 115634).
+#: still queued may never start its replacement and hangs (CPython bug gh-115634).
 TASKS_PER_WORKER = 8
 
 

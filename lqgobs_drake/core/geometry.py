@@ -134,7 +134,8 @@ class Ball:
             dz2 = -2.0 * np.sum(ratio**2 * y**2 / (w + lam[..., None]), axis=-1)
             norm_z = np.sqrt(np.maximum(z2, 1e-300))
             psi = 1.0 / norm_z - 1.0 / self.radius
-            dpsi = -0.5 * dz2 / (norm_z**3)
+            with np.errstate(invalid="ignore"):  # 0/0 only for a mean at the centre: inside
+                dpsi = -0.5 * dz2 / (norm_z**3)
             step = np.where(outside, -psi / np.maximum(dpsi, 1e-300), 0.0)
             lam = np.maximum(lam + step, 0.0)
             if np.all(np.abs(step) <= 1e-13 * (1.0 + lam)):

@@ -49,7 +49,7 @@ def test_workers_are_replaced_after_their_quota_of_tasks(monkeypatch):
     next ones, so whatever its runs leak (pydrake keeps every diagram with Python systems) dies
     with its processes. With a quota of 1 each seed has its own process; with 2 and 9 seeds on
     one worker, five processes run 2, 2, 2, 2 and 1 (the executor's own ``max_tasks_per_child``
-    hangs there on Python 3.11: CPython issue 115634)."""
+    hangs there on Python 3.11: CPython bug gh-115634)."""
     assert parallel.TASKS_PER_WORKER == 8
     monkeypatch.setattr(parallel, "TASKS_PER_WORKER", 1)
     rows = map_seeds(pid_task, [4, 9, 2], workers=1)
