@@ -529,10 +529,9 @@ class LQGObstacle:
     def _inside(self, means_cm: np.ndarray, times: np.ndarray, exact=None) -> np.ndarray:
         """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``;
         ``exact=False`` gives the half-space answer for ``bound="exact"``."""
-        _, J, k = means_cm.shape
-        inside = np.zeros(k, dtype=bool)
+        k = means_cm.shape[2]
         if k == 0 or not self.obstacles:
-            return inside
+            return np.zeros(k, dtype=bool)
         halfspace = self.bound in _SUMMED and self.p < 1.0
         lo, hi = means_cm.min(axis=1), means_cm.max(axis=1)  # (d, k)
         if not halfspace:
@@ -540,10 +539,20 @@ class LQGObstacle:
             if self.p >= 1.0:
                 return self._inside_mean(means_cm, near)
             return self._inside_ellipsoid(means_cm, times, near)
-        exact = self.bound == "exact" and exact is not False
         # The risk sum needs the primitives within the half-space reach, the ellipsoid test
         # only those within self.reach.
-        cand, (near_any, near) = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
+        near = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
+        return self._inside_halfspace(
+            means_cm, times, near, self.bound == "exact" and exact is not False
+        )
+
+    def _inside_halfspace(self, means_cm: np.ndarray, times: np.ndarray, near, exact: bool):
+        """The half-space bound (``exact``: the exact one) on the grid, for means (d, J, k) at
+        table indices ``times`` (J,); ``near`` from ``_near_targets`` (both reaches): the
+        ellipsoid test first, then the risk sum where it says inside."""
+        _, J, k = means_cm.shape
+        inside = np.zeros(k, dtype=bool)
+        cand, (near_any, near) = near
         if cand.size == 0:
             return inside
 
