@@ -56,7 +56,7 @@ import functools
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.special import ndtr, ndtri
+from scipy.special import chdtrc, ndtr, ndtri
 from scipy.stats import chi2
 
 from ..errors import LQGObsError
@@ -1031,15 +1031,16 @@ class LQGObstacle:
         coords = np.moveaxis(means, -1, 0)  # (d, J, k)
         d_e = np.array([self.obstacles[i].euclidean_distance_cm(coords) for i in idx])
         metric = self.tables.metric
-        lower = self._risk_of(d_e * metric.sqrt_w_max[None, :, None])
-        upper = self._risk_of(d_e * metric.sqrt_w_min[None, :, None])
+        lower = self.risk_of_distances(d_e * metric.sqrt_w_max[None, :, None])
+        upper = self.risk_of_distances(d_e * metric.sqrt_w_min[None, :, None])
         return lower, upper
 
-    def _risk_of(self, dist: np.ndarray) -> np.ndarray:
-        """``risk`` (...) from distances (S, ...) to primitives, ``"ellipsoid"`` or
-        ``"halfspace"``."""
+    def risk_of_distances(self, dist: np.ndarray) -> np.ndarray:
+        """``risk`` (...) from distances (S, ...) to primitives: ``"ellipsoid"``, else the
+        half-space sum (for ``"exact"`` its upper bound, which the least-risk fallback ranks
+        by). ``chdtrc`` is ``chi2.sf`` without scipy.stats' per-call overhead (≈ 0.1 ms)."""
         if self.bound == "ellipsoid":
-            return chi2.sf(np.min(dist, axis=0) ** 2, self.dim)
+            return chdtrc(self.dim, np.min(dist, axis=0) ** 2)
         return np.minimum(np.sum(halfspace_term(dist), axis=0), 1.0)
 
     def risk(self, x_hat, targets) -> np.ndarray:
@@ -1053,4 +1054,4 @@ class LQGObstacle:
         dist = self.mahalanobis_distances(means)
         if self.bound == "exact":
             return exact_bound.risk_from_distances(self, means, dist)
-        return self._risk_of(dist)
+        return self.risk_of_distances(dist)

@@ -10,10 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import chdtrc
 
 from ..errors import LQGObsError
-from .obstacle import HALFSPACE_CULL_DISTANCE, halfspace_term
+from .obstacle import HALFSPACE_CULL_DISTANCE
 
 #: Most candidate targets a guiding path may have (length / spacing).
 MAX_CANDIDATES = 100_000
@@ -203,8 +202,8 @@ def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
     grown = obstacle.obstacles
     d_e = np.array([grown[i].euclidean_distance_cm(coords) for i in idx])  # (S, J', k)
     d_e = np.maximum(d_e, 0.0)
-    lo = _risk_of(obstacle, d_e * metric.sqrt_w_max[late][None, :, None])  # (J', k)
-    hi = _risk_of(obstacle, d_e * metric.sqrt_w_min[late][None, :, None])
+    lo = obstacle.risk_of_distances(d_e * metric.sqrt_w_max[late][None, :, None])  # (J', k)
+    hi = obstacle.risk_of_distances(d_e * metric.sqrt_w_min[late][None, :, None])
     out = lo.max(axis=0)
     best = hi.max(axis=0).min()  # the least maximum is at most this
     # Branch and bound, in order of the lower bounds: stop once none can beat the best.
@@ -213,7 +212,7 @@ def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
             break
         # (S, J, 1) exact distances to the nearby primitives, at the metric's times.
         exact = obstacle.mahalanobis_distances(means[:, [c]], idx)
-        out[c] = _risk_of(obstacle, exact[:, late])[:, 0].max()
+        out[c] = obstacle.risk_of_distances(exact[:, late])[:, 0].max()
         best = min(best, out[c])
     return out
 
@@ -234,16 +233,6 @@ def _least_risk_search(obstacle, x_hat, targets) -> np.ndarray:
         out[c] = np.asarray(obstacle.risk(x_hat, targets[[c]]), dtype=float)[late, 0].max()
         best = min(best, out[c])
     return out
-
-
-def _risk_of(obstacle, dist: np.ndarray) -> np.ndarray:
-    """``LQGObstacle.risk`` from distances (S, ...) to its primitives: (...)."""
-    if obstacle.bound == "ellipsoid":
-        # chi2.sf(x, d) without scipy.stats' per-call overhead (≈ 0.1 ms): the same function.
-        return chdtrc(obstacle.dim, np.min(dist, axis=0) ** 2)
-    # "halfspace", and "exact" too: the fallback only ranks targets that are all inside, by
-    # the half-space risk (an upper bound of the exact one), which keeps its cost bounded.
-    return np.minimum(np.sum(halfspace_term(dist), axis=0), 1.0)
 
 
 def nearby_primitives(obstacle, x_hat, targets) -> np.ndarray:
