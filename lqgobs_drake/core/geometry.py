@@ -276,37 +276,36 @@ class Box:
     def face_solvers(self, metric: np.ndarray):
         """Per-face matrices for ``mahalanobis_distance``, for metrics (J, d, d) in the world.
 
-        Returns ``(faces, gains, schur)``: for each face f (3^d − 1 of them) the matrix
-        ``gains[f]`` (J, d, d) that maps the fixed-coordinate error to the free coordinates'
-        correction, and ``schur[f]`` (J, d, d), the Schur complement giving the face's value.
+        Returns ``(signs, fixed, slack, maps)``: ``signs`` (F, d), each face of the box (3^d − 1
+        of them: facets, edges, vertices; ±1 for a coordinate held at ±half, 0 for a free one)
+        and last the interior (all 0); ``fixed`` (F, d), 1.0 where a coordinate is held;
+        ``slack`` (F, d), ∞ where it is held (a held coordinate is on the face by
+        construction, whatever the rounding of ``q − e``), else 0; and ``maps`` (J, F, 2d, d),
+        time-major, that take a point's error from face f, ``e = fixed_f q − signs_f h``, to
+        the face's minimiser and its value: the first d rows
+        give ``y − q`` (the free coordinates' correction from the Schur gain, the held ones
+        moved onto the face), the last d the Schur complement S with ``eᵀ S e`` the face's
+        squared distance. The interior has y = q and value 0, so it is feasible exactly for
+        the points inside.
         """
         W = np.einsum("ab,jbc,cd->jad", self.rotation.T, metric, self.rotation)
-        faces = _face_table(self.dim)
-        gains = np.zeros((faces.shape[0],) + W.shape)
-        schur = np.zeros((faces.shape[0],) + W.shape)
-        for f, signs in enumerate(faces):
-            free = signs == 0
-            fixed = ~free
-            if free.any():
-                Wff = W[:, free][:, :, free]
-                Wfb = W[:, free][:, :, fixed]
+        J, d = W.shape[0], W.shape[1]
+        signs = np.vstack([_face_table(d), np.zeros((1, d))])
+        fixed = (signs != 0).astype(float)
+        maps = np.zeros((J, signs.shape[0], 2 * d, d))
+        for f in range(signs.shape[0] - 1):
+            held = np.flatnonzero(fixed[f])
+            free = np.flatnonzero(fixed[f] == 0)
+            Wbb = W[:, held[:, None], held[None, :]]
+            if free.size:
+                Wff = W[:, free[:, None], free[None, :]]
+                Wfb = W[:, free[:, None], held[None, :]]
                 gain = np.linalg.solve(Wff, Wfb)  # y_F = q_F + gain e_B
-                full_gain = np.zeros(W.shape)
-                full_gain[
-                    np.ix_(np.arange(W.shape[0]), np.flatnonzero(free), np.flatnonzero(fixed))
-                ] = gain
-                Wbb = W[:, fixed][:, :, fixed]
-                Wbf = W[:, fixed][:, :, free]
-                sch = Wbb - Wbf @ gain
-            else:
-                full_gain = np.zeros(W.shape)
-                sch = W[:, fixed][:, :, fixed]
-            full_schur = np.zeros(W.shape)
-            idx = np.flatnonzero(fixed)
-            full_schur[:, idx[:, None], idx[None, :]] = sch
-            gains[f] = full_gain
-            schur[f] = full_schur
-        return faces, gains, schur
+                maps[:, f, free[:, None], held[None, :]] = gain
+                Wbb = Wbb - np.swapaxes(Wfb, 1, 2) @ gain
+            maps[:, f, held, held] = -1.0  # y_B = q_B − e_B = ±half
+            maps[:, f, d + held[:, None], held[None, :]] = Wbb
+        return signs, fixed, np.where(fixed > 0, np.inf, 0.0), maps
 
     def mahalanobis_distance_local(self, q: np.ndarray, solvers, time_index: np.ndarray):
         """Exact distance (N,) for box-frame points ``q`` (N, d) at times ``time_index`` (N,)
@@ -323,8 +322,8 @@ class Box:
         return self.mahalanobis_distance_local(q, solvers, tidx).reshape(J, k)
 
 
-#: Points per block of ``box_distance_local`` (its arrays are (3^d − 1, block, d)).
-_FACE_BLOCK = 4096
+#: Points per block of ``box_distance_local`` (its arrays are (block, 3^d, 2d)).
+_FACE_BLOCK = 2048
 
 
 def box_distance_local(q: np.ndarray, half: np.ndarray, solvers, time_index: np.ndarray):
@@ -333,26 +332,24 @@ def box_distance_local(q: np.ndarray, half: np.ndarray, solvers, time_index: np.
     ``time_index`` (N,) of ``solvers`` (``Box.face_solvers``: every box of one rotation shares
     them, whatever its centre and size).
 
-    Every face at once: the minimiser on a face fixes its constrained coordinates and solves
-    for the free ones (``gains``); a face counts only where that point lies on it, and the
-    distance is the least value ``schur`` gives over those faces (0 inside).
+    Every face at once, with one matrix product per block of points: the minimiser on a
+    face holds its constrained coordinates and solves for the free ones; a face counts only
+    where its free coordinates lie on it (within 1e-12 of the half sizes), and the distance is
+    the least value over those faces (0 inside: the interior face).
     """
-    faces, gains, schur = solvers
+    signs, fixed, slack, maps = solvers
     half = np.asarray(half, dtype=float)
+    d = q.shape[1]
     out = np.empty(q.shape[0])
-    fixed = faces != 0  # (F, d)
     for start in range(0, q.shape[0], _FACE_BLOCK):
-        qc = q[start : start + _FACE_BLOCK]
-        tc = time_index[start : start + _FACE_BLOCK]
-        h = half if half.ndim == 1 else half[start : start + _FACE_BLOCK]
-        offsets = faces[:, None, :] * h  # the fixed coordinates' values on each face (F, n, d)
-        err = np.where(fixed[:, None, :], qc[None] - offsets, 0.0)  # (F, n, d)
-        corr = (gains[:, tc] @ err[..., None])[..., 0]
-        y_free = qc[None] + corr
-        ok = fixed[:, None, :] | (np.abs(y_free) <= h * (1 + 1e-12))
-        feasible = np.all(ok, axis=-1)  # (F, n)
-        val = np.einsum("fna,fnab,fnb->fn", err, schur[:, tc], err)
-        best = np.min(np.where(feasible, val, np.inf), axis=0)
-        inside = np.all(np.abs(qc) <= h, axis=-1)
-        out[start : start + _FACE_BLOCK] = np.where(inside, 0.0, np.sqrt(np.maximum(best, 0.0)))
+        qc = q[start : start + _FACE_BLOCK, None, :]  # (n, 1, d)
+        h = half if half.ndim == 1 else half[start : start + _FACE_BLOCK, None, :]
+        err = qc * fixed - signs * h  # (n, F, d)
+        prod = maps[time_index[start : start + _FACE_BLOCK]] @ err[..., None]  # (n, F, 2d, 1)
+        y = prod[..., :d, 0]
+        y += qc
+        feasible = np.all(np.abs(y) <= h * (1 + 1e-12) + slack, axis=-1)  # (n, F)
+        val = np.einsum("nfa,nfa->nf", err, prod[..., d:, 0])
+        val[~feasible] = np.inf
+        out[start : start + _FACE_BLOCK] = np.sqrt(np.maximum(val.min(axis=1), 0.0))
     return out
