@@ -351,6 +351,8 @@ def cmd_bench(args) -> int:
         raise LQGObsError(f"--sweep-seeds must be >= 0, got {args.sweep_seeds}")
     if args.bound_repeats < 0:
         raise LQGObsError(f"--bound-repeats must be >= 0, got {args.bound_repeats}")
+    if args.baseline_cycles < 1:
+        raise LQGObsError(f"--baseline-cycles must be >= 1, got {args.baseline_cycles}")
     json_path = _check_out(args.json, ".json", "--json")
     # Validate every scenario (built-in name or file) before spending time on any.
     scenarios = [_load(name) for name in args.scenarios]
@@ -368,7 +370,12 @@ def cmd_bench(args) -> int:
         bar.set_postfix_str(name)
         if args.bound is not None:
             scenario = scenario.with_overrides(bound=args.bound)
-        results[name] = benchmark(scenario, seed=args.seed, bound_repeats=args.bound_repeats)
+        results[name] = benchmark(
+            scenario,
+            seed=args.seed,
+            bound_repeats=args.bound_repeats,
+            baseline_cycles=args.baseline_cycles,
+        )
         r = results[name]
         planning = benchmark_planning(scenario)
         if planning is not None:
@@ -998,6 +1005,14 @@ def build_parser() -> argparse.ArgumentParser:
         choices=BOUND_CHOICES,
         default=None,
         help="chance bound of the timed selector (default: the scenario's)",
+    )
+    bench.add_argument(
+        "--baseline-cycles",
+        type=int,
+        default=60,
+        metavar="N",
+        help="replayed cycles (evenly spread) that also go through the brute force, whose "
+        "medians give the speedup (default 60; >= 1)",
     )
     bench.add_argument(
         "--bound-repeats",

@@ -148,8 +148,9 @@ def test_scenarios_lists_builtins(capsys):
 
 def test_bench_json(tmp_path):
     out = tmp_path / "bench.json"
-    assert main(["bench", "l-corridor", "--json", str(out)]) == 0
+    assert main(["bench", "l-corridor", "--baseline-cycles", "20", "--json", str(out)]) == 0
     row = json.loads(out.read_text())["l-corridor"]
+    assert row["baseline_cycles"] == 20
     for key in ("selector_ms_median", "selector_ms_p95", "baseline_ms_median", "speedup"):
         assert row[key] > 0
     # Same states, same answers: the vectorised selector agrees with the brute force.
@@ -441,6 +442,15 @@ def test_bench_sweep_throughput_is_reported(tmp_path, capsys, monkeypatch):
 def test_bench_negative_sweep_seeds_is_refused(tmp_path, capsys):
     _refused(
         ["bench", "disc", "--sweep-seeds", "-1"], capsys, tmp_path, "--sweep-seeds must be >= 0"
+    )
+
+
+def test_bench_without_baseline_cycles_is_refused(tmp_path, capsys):
+    _refused(
+        ["bench", "disc", "--baseline-cycles", "0"],
+        capsys,
+        tmp_path,
+        "--baseline-cycles must be >= 1",
     )
 
 

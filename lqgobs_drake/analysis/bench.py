@@ -188,7 +188,7 @@ def benchmark(
     seed: int = 0,
     repeats: int = 5,
     cycles: int = 300,
-    baseline_cycles: int = 12,
+    baseline_cycles: int = 60,
     simulate_seconds: float = 30.0,
     bound_repeats: int = 0,
 ) -> dict:
