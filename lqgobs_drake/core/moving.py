@@ -623,16 +623,16 @@ class MovingWorldObstacle:
         return self._combined(static, self._moving_risks(x_hat, targets))
 
     def risk_bounds(self, x_hat, targets) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bounds (J, k) on ``risk``: the static obstacle's from its Euclidean
-        bracket (``LQGObstacle.risk_bounds``), the moving obstacles' exact (one primitive
-        each), combined as ``risk`` combines them (which only grows with each part)."""
+        """Lower and upper bounds (J, k) on ``risk``: every obstacle's from its Euclidean
+        bracket (``LQGObstacle.risk_bounds``; a moving one on its relative tables), combined
+        as ``risk`` combines them (which only grows with each part)."""
         x_hat = np.asarray(x_hat, dtype=float)
-        moving = self._moving_risks(x_hat, targets)
-        if self.static is None:
-            out = self._combined(None, moving)
-            return out, out
-        lower, upper = self.static.risk_bounds(x_hat, targets)
-        return self._combined(lower, moving), self._combined(upper, moving)
+        x_ext = extend_estimate(x_hat)
+        parts = [obs.risk_bounds(x_ext, targets) for obs in self.moving]
+        static = (None, None) if self.static is None else self.static.risk_bounds(x_hat, targets)
+        lower = self._combined(static[0], [lo for lo, _ in parts])
+        upper = self._combined(static[1], [up for _, up in parts])
+        return lower, upper
 
     def _moving_risks(self, x_hat, targets) -> list[np.ndarray]:
         x_ext = extend_estimate(x_hat)

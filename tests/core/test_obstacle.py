@@ -514,3 +514,17 @@ def test_halfspace_mean_inside_is_inside_for_large_p(p):
     assert obstacle.contains(x_hat, np.array([[3.0, 0.0]]))[0]
     assert not obstacle.contains(x_hat, np.array([[-3.0, 0.0]]))[0]
     assert obstacle.risk(x_hat, np.array([[3.0, 0.0]]))[-1, 0] == 1.0
+
+
+@pytest.mark.parametrize("dof", [1, 2, 3, 4, 6])
+def test_chi2_survival_matches_scipy(dof):
+    """``chi2_sf`` (closed forms for 2 and 3 degrees of freedom) against scipy.stats'
+    ``chi2.sf`` from 0 to deep in the tail (1e-304 at x = 1400), to 1e-13 relative (the
+    closed forms' round-off is a few 1e-15), and exactly 0 at x = ∞."""
+    from scipy.stats import chi2
+
+    from lqgobs_drake.core.obstacle import chi2_sf
+
+    x = np.concatenate([[0.0], np.geomspace(1e-8, 1400.0, 400)])
+    np.testing.assert_allclose(chi2_sf(dof, x), chi2.sf(x, dof), rtol=1e-13, atol=0)
+    assert chi2_sf(dof, np.inf) == 0.0

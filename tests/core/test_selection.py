@@ -153,6 +153,41 @@ def test_risk_bounds_bracket_the_risk(bound, rng):
         assert (upper > lower).any() and (risk > 0.01).any()
 
 
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+def test_moving_world_risk_bounds_bracket_the_risk(bound, rng):
+    """``MovingWorld.risk_bounds`` (every obstacle's Euclidean bracket, the moving ones on
+    their relative tables) holds the world's ``risk`` between them at every time and target,
+    with known and uncertain (peer-like) moving discs."""
+    from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction, moving_world
+
+    static = LQGObstacle(ROBOT, [WALL], p=0.01, bound=bound)
+    times = static.tables.times
+    for _ in range(4):
+        walker = MovingObstacle(
+            Disc(rng.uniform([-1.5, -1.5], [1.5, -0.5]), 0.3), velocity=rng.uniform(-1, 1, 2)
+        )
+        J, N = times.size, times.size - 2
+        cov = np.eye(2)[None] * np.linspace(0.01, 0.2, J)[:, None, None]
+        peer = MovingObstacle(
+            Disc(rng.uniform([-2, 0.6], [2, 1.5]), 0.2),
+            predicted=ObstaclePrediction(
+                times=times,
+                displacement=np.outer(np.minimum(times, 5.0), rng.uniform(-0.5, 0.5, 2)),
+                covariance=cov,
+                chord=np.zeros(N),
+                covariance_bound=cov[1 : N + 1],
+            ),
+            budget_weight=0.5,
+        )
+        world = moving_world(static, [walker, peer], now=0.0, p=0.01)
+        x_hat = np.concatenate([rng.uniform([-0.5, -0.3], [0.5, 0.1]), rng.uniform(-0.3, 0.3, 2)])
+        targets = rng.uniform([-3, -2], [3, 0.4], (40, 2))
+        risk = world.risk(x_hat, targets)
+        lower, upper = world.risk_bounds(x_hat, targets)
+        assert np.all(lower <= risk * (1 + 1e-12)) and np.all(risk <= upper * (1 + 1e-12))
+        assert (upper > lower).any() and (risk > 0.01).any()
+
+
 def test_moving_world_least_risk_is_the_exhaustive_one(rng):
     """In a world of moving obstacles the least-risk fallback searches by branch and bound on
     ``MovingWorld.risk_bounds``: its choice is the exhaustive ``risk``'s least maximum over
