@@ -684,8 +684,11 @@ def cmd_compare(args) -> int:
     options = _compare_options(args)
     json_path = _check_out(args.json, ".json", "--json")
     out = _check_out(args.out, ".csv", "--out")
-    if args.bench and out is not None:
-        raise LQGObsError("--out writes the comparison's rows; --bench has none")
+    rows_path = _check_out(args.rows, ".jsonl", "--rows")
+    if args.bench and (out is not None or rows_path is not None):
+        raise LQGObsError("--out and --rows write the comparison's rows; --bench has none")
+    if args.resume and rows_path is None:
+        raise LQGObsError("--resume needs --rows FILE.jsonl to resume from")
     scenarios = [_load(name).with_overrides(duration=args.duration) for name in args.scenarios]
     if args.bench:
         from .analysis.compare import benchmark_methods, format_benchmark
@@ -706,6 +709,8 @@ def cmd_compare(args) -> int:
         engine=args.engine,
         workers=workers,
         progress=args.progress,
+        rows_file=rows_path,
+        resume=args.resume,
     )
     rows = result.pop("rows")
     result.update(first_seed=args.first_seed, workers=workers)
@@ -797,6 +802,16 @@ def _add_compare_parser(sub) -> None:
     cmp.add_argument(
         "--out", default=None, metavar="FILE.csv",
         help="also write one CSV row per run and method (the run summary's fields)",
+    )  # fmt: skip
+    cmp.add_argument(
+        "--rows", default=None, metavar="FILE.jsonl",
+        help="append every finished chunk of runs there as it finishes (strict JSON lines, "
+        "with the cycle times), so that a stopped comparison can --resume",
+    )  # fmt: skip
+    cmp.add_argument(
+        "--resume", action="store_true",
+        help="keep the runs --rows already holds (its scenario and settings must match) and "
+        "run only the missing seeds",
     )  # fmt: skip
     cmp.add_argument(
         "--no-progress", dest="progress", action="store_false", help="hide the progress bar"

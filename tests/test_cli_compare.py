@@ -40,6 +40,9 @@ def _no_constant(name):
         (["--seeds", "2", "--first-seed", "-1"], r"--first-seed must be an integer in \[0, "),
         (["--seeds", "2", "--engine", "mpi"], "argument --engine: invalid choice: 'mpi'"),
         (["--seeds", "2", "--out", "rows.txt"], "--out must name a .csv file"),
+        (["--seeds", "2", "--resume"], r"--resume needs --rows FILE.jsonl"),
+        (["--seeds", "2", "--rows", "rows.json"], "--rows must name a .jsonl file"),
+        (["--bench", "--rows", "rows.jsonl"], "--out and --rows write the comparison's rows"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_nothing_written(argv, message, tmp_path, capsys):
@@ -99,6 +102,23 @@ def test_compare_writes_strict_json_and_csv(tmp_path, capsys):
         table = list(csv.DictReader(handle))
     assert [(r["seed"], r["method"]) for r in table] == [("3", m) for m in METHODS]
     assert all(r["cycles"] == "45" for r in table)  # 1.5 s at 30 Hz
+
+
+def test_resume_on_rows_of_another_scenario_is_one_line(tmp_path, capsys):
+    """``--resume`` with a rows file of another comparison: one line naming the file, exit 2,
+    before any run (the file is left as it was)."""
+    rows = tmp_path / "rows.jsonl"
+    argv = ["compare", "disc", "--seeds", "1", "--duration", "0.5", "--methods", "mpc",
+            "--engine", "serial", "--json", str(tmp_path / "c.json"), "--rows", str(rows),
+            "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    before = rows.read_bytes()
+    capsys.readouterr()
+    argv[1] = "l-corridor"
+    assert main([*argv, "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rows.jsonl: rows of another comparison" in err[0], err
+    assert rows.read_bytes() == before
 
 
 def test_bench_writes_each_methods_cycle_times(tmp_path, capsys):

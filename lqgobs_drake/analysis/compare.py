@@ -23,6 +23,7 @@ from ..errors import LQGObsError
 from ..peers.factory import METHODS, MPC_METHODS, MpcOptions, check_method
 from ..scenario import Scenario
 from .bench import machine_description
+from .checkpoint import RowsFile, compare_signature, read_rows
 from .parallel import check_seeds, map_seeds, stop_if_orphaned
 from .sweep import (
     TIMING_COLUMNS,
@@ -132,11 +133,16 @@ def compare_rows(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: bool = False,
+    rows_file: str | os.PathLike | None = None,
+    resume: bool = False,
     **run_kwargs,
 ) -> list[dict]:
     """Every method's run of every seed: rows (``CompareChunks``) in seed order, the methods in
     ``methods`` order within a seed. ``engine``, ``workers``, ``scheduler``: as for
-    ``parallel.map_seeds``; ``run_kwargs`` go to ``simulate.run_scenario`` (plain data)."""
+    ``parallel.map_seeds``; ``run_kwargs`` go to ``simulate.run_scenario`` (plain data).
+    ``rows_file``: each finished chunk's rows are appended there (``checkpoint.RowsFile``);
+    ``resume``: the seeds it already holds for every method are read back, not run again (its
+    signature, ``checkpoint.compare_signature``, must match)."""
     from tqdm import tqdm
 
     seed_list = check_seeds(seeds)
@@ -145,31 +151,51 @@ def compare_rows(
         raise LQGObsError(f"compare needs a Scenario, got {type(scenario).__name__}")
     if mpc is not None and not isinstance(mpc, MpcOptions):
         raise LQGObsError(f"mpc must be MpcOptions, got {type(mpc).__name__}")
+    if resume and rows_file is None:
+        raise LQGObsError("resume needs a rows file (rows_file=) to resume from")
+    signature = None
+    if rows_file is not None:
+        signature = compare_signature(scenario, methods, mpc, run_kwargs)
+    done = read_rows(rows_file, signature, methods) if resume else {}
+    todo = [s for s in seed_list if s not in done]
     count = 1 if engine == "serial" else (workers or os.cpu_count() or 1)
-    chunks = chunk_seeds(seed_list, count)
+    chunks = chunk_seeds(todo, count)
     parent = os.getpid() if engine == "process" else None
     task = CompareChunks(scenario, methods, chunks, mpc=mpc, run_kwargs=run_kwargs, parent=parent)
     if engine == "process":
         preload_workers()
+    writer = None if rows_file is None else RowsFile(rows_file, signature, append=resume)
     bar = tqdm(
         total=len(seed_list) * len(methods),
+        initial=(len(seed_list) - len(todo)) * len(methods),
         desc=f"compare {scenario.name}",
         unit="run",
         leave=False,
         disable=(not progress) or None,
     )
+
+    def on_chunk(chunk: dict) -> None:
+        if writer is not None:
+            writer.write(chunk["rows"])
+        bar.update(len(chunk["rows"]))
+
     try:
-        done = map_seeds(
+        fresh = map_seeds(
             task,
             range(len(chunks)),
             workers=workers,
             engine=engine,
             scheduler=scheduler,
-            on_row=lambda chunk: bar.update(len(chunk["rows"])),
-        )
+            on_row=on_chunk,
+        ) if chunks else []  # fmt: skip
     finally:
         bar.close()
-    return [row for chunk in done for row in chunk["rows"]]
+        if writer is not None:
+            writer.close()
+    every = dict(done)
+    for row in (row for chunk in fresh for row in chunk["rows"]):
+        every.setdefault(int(row["seed"]), []).append(row)
+    return [row for s in seed_list for row in every[s]]
 
 
 def method_statistics(rows: Sequence[dict]) -> dict:
@@ -220,9 +246,12 @@ def compare(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: bool = False,
+    rows_file: str | os.PathLike | None = None,
+    resume: bool = False,
     **run_kwargs,
 ) -> dict:
-    """Run and condense a comparison (``compare_rows``, ``compare_statistics``).
+    """Run and condense a comparison (``compare_rows``, ``compare_statistics``; ``rows_file``
+    and ``resume`` as there).
 
     Returns ``{scenario, seeds (list), p, noise_scale, duration_s, mpc (the options as a
     dict), engine, wall_time_s, methods: {method: statistics}, rows}``; every value but
@@ -233,7 +262,8 @@ def compare(
     start = time.perf_counter()
     rows = compare_rows(
         scenario, seeds=seed_list, methods=methods, mpc=mpc, engine=engine, workers=workers,
-        scheduler=scheduler, progress=progress, **run_kwargs,
+        scheduler=scheduler, progress=progress, rows_file=rows_file, resume=resume,
+        **run_kwargs,
     )  # fmt: skip
     return {
         "scenario": scenario.name,

@@ -167,6 +167,38 @@ def test_seeded_comparison_is_reproducible(short):
     assert again_rows[0]["min_clearance_m"] != again_rows[1]["min_clearance_m"]  # methods differ
 
 
+def test_resumed_comparison_equals_an_uninterrupted_one(short, tmp_path):
+    """A comparison stopped after its first seed (its rows file cut in the middle of the next
+    line, as a kill leaves it) and resumed gives the uninterrupted comparison's rows and
+    statistics (timing aside); the first seed's rows are read back, not rerun (their wall
+    times are the stopped run's), and the file then holds both seeds."""
+    from lqgobs_drake.analysis.checkpoint import compare_signature, read_rows
+
+    scenario, whole = short
+    rows_file = tmp_path / "rows.jsonl"
+    stopped = compare(scenario, seeds=[0], engine="serial", rows_file=rows_file)
+    with open(rows_file, "ab") as f:
+        f.write(b'{"rows": [{"seed": "1", "meth')  # the kill
+    resumed = compare(scenario, seeds=SEEDS, engine="serial", rows_file=rows_file, resume=True)
+    assert strip_compare_timing(resumed) == strip_compare_timing(whole)
+    first = [r for r in resumed["rows"] if r["seed"] == 0]
+    assert [r["wall_s"] for r in first] == [r["wall_s"] for r in stopped["rows"]]
+    assert [r["cycle_ms"] for r in first] == [r["cycle_ms"] for r in stopped["rows"]]
+    signature = compare_signature(scenario, METHODS, None)
+    assert sorted(read_rows(rows_file, signature, METHODS)) == [0, 1]
+
+
+def test_resume_from_rows_of_another_comparison_is_refused(short, tmp_path):
+    """Rows signed for another scenario (or other peer options) are refused before any run,
+    naming the file."""
+    scenario, _ = short
+    rows_file = tmp_path / "rows.jsonl"
+    compare(scenario, seeds=[0], engine="serial", methods=("mpc",), rows_file=rows_file)
+    for other, mpc in ((scenario.with_overrides(p=0.02), None), (scenario, MpcOptions(horizon=5))):
+        with pytest.raises(LQGObsError, match=r"rows.jsonl: rows of another comparison"):
+            compare(other, seeds=[0], methods=("mpc",), mpc=mpc, rows_file=rows_file, resume=True)
+
+
 def test_peer_parked_at_a_wall_stalls_with_a_reason():
     wall = scenario_from_dict(
         {
