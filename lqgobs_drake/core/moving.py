@@ -292,8 +292,10 @@ class MovingObstacle:
         s² P_vv + q s³/3 I`` with ``s = now + t − epoch`` (the position block of
         ``F(s) P F(s)ᵀ + Q(s)`` of the constant-velocity model).
         """
-        now = _scalar(now, "now")
-        times = _relative_times(times)
+        return self._prediction(_scalar(now, "now"), _relative_times(times))
+
+    def _prediction(self, now: float, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``prediction`` for checked ``now`` and ``times``."""
         if self.predicted is not None:
             return self._predicted(now, times)
         held = np.where(np.isfinite(times), times, times[np.isfinite(times)][-1])
@@ -339,8 +341,10 @@ class MovingObstacle:
         ``d²Σ_o/ds² = 2 P_vv + 2 q s I ⪰ 0`` for s ≥ 0, so each ``zᵀ Σ_o(s) z`` is convex and at
         most its larger end value, and ``Σ_o(a) + (Σ_o(b) − Σ_o(a))₊`` dominates both ends.
         """
-        now = _scalar(now, "now")
-        times = _relative_times(times)
+        return self._step_bounds(_scalar(now, "now"), _relative_times(times))
+
+    def _step_bounds(self, now: float, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``step_bounds`` for checked ``now`` and ``times``."""
         if self.predicted is not None:
             self._predicted(now, times)  # the same checks
             return self.predicted.chord.copy(), self.predicted.covariance_bound.copy()
@@ -369,10 +373,11 @@ class MovingObstacle:
         return dev.sum(axis=1) * (1 + _BOUND_RTOL)
 
     def predict(self, now: float, times) -> ObstaclePrediction:
-        """``prediction`` and ``step_bounds`` together."""
-        disp, cov = self.prediction(now, times)
-        chord, bound = self.step_bounds(now, times)
-        return ObstaclePrediction(_relative_times(times), disp, cov, chord, bound)
+        """``prediction`` and ``step_bounds`` together (``times`` checked once)."""
+        now, times = _scalar(now, "now"), _relative_times(times)
+        disp, cov = self._prediction(now, times)
+        chord, bound = self._step_bounds(now, times)
+        return ObstaclePrediction(times, disp, cov, chord, bound)
 
 
 # -- relative tables -------------------------------------------------------------------------
