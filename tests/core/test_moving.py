@@ -541,3 +541,93 @@ def test_broadcast_is_only_valid_at_its_time(planar_static, planar):
         moving_obstacle_test(
             planar_static, MovingObstacle(Sphere([0, 0, 0], 1.0), velocity=[0, 0, 0]), now=0, p=P
         )
+
+
+# -- the deferred test and its certificate -----------------------------------------------------
+def _certified_world(rng, robot, static):
+    """A random walker (known velocity) and a peer robot's broadcast, at p 0.005 each."""
+    walker = MovingObstacle(
+        Disc(rng.uniform(-3, 3, 2), rng.uniform(0.2, 0.5)), velocity=rng.uniform(-1.5, 1.5, 2)
+    )
+    x_b = np.concatenate([rng.uniform(-3, 3, 2), rng.uniform(-1, 1, 2)])
+    target_b = rng.uniform(-4, 4, 2)
+    peer = peer_obstacle(
+        Broadcast(x_hat=x_b, target=target_b, tables=static.tables, radius=0.2),
+        responsibility=1.0,
+    )
+    return walker, peer, (x_b, target_b)
+
+
+def test_deferred_certificate_holds_along_the_fine_path(rng):
+    """``DeferredMovingTest.certified_free`` frees a target only where the fine (≈ 1 ms)
+    rollout of the robot's mean, less the obstacle's own fine path (the walker's exact line,
+    the peer's fine rollout), stays ``r_p √(λ_max(Σ̄_j) + λ_max(Σ̄_o,j))`` beyond the grown
+    radius on every step (the bound Σ̄_j itself is checked against the exact covariance in
+    test_between_samples), and the ∞ entry likewise; it frees some targets and not others."""
+    from test_between_samples import SUBSTEPS, _fine_rollout
+
+    from lqgobs_drake.core.moving import DeferredMovingTest
+    from lqgobs_drake.core.obstacle import ellipsoid_radius
+
+    robot = PlanarRobot(radius=0.2)
+    static = LQGObstacle(robot, [], p=0.01)
+    tables = static.tables
+    N = tables.num_times - 2
+    r = ellipsoid_radius(0.005, 2)
+    freed = held = 0
+    for _ in range(6):
+        walker, peer, (x_b, target_b) = _certified_world(rng, robot, static)
+        x_hat = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)])
+        targets = rng.uniform(-5, 5, (60, 2))
+        means = _fine_rollout(robot.closed_loop, tables, x_hat, targets)  # (S, k, d)
+        t_fine = np.arange(means.shape[0]) * tables.time_step / SUBSTEPS
+        step = np.minimum(np.arange(means.shape[0]) // SUBSTEPS, N - 1)
+        paths = {
+            "walker": (walker, walker.shape.center + t_fine[:, None] * walker.velocity, 0.0),
+            "peer": (
+                peer,
+                _fine_rollout(robot.closed_loop, tables, x_b, target_b[None])[:, 0, :],
+                tables.between_sigma_max,
+            ),
+        }
+        for obstacle, centre, lam_o in paths.values():
+            test = DeferredMovingTest(static, obstacle, now=0.0, p=0.005)
+            free = test.certified_free(x_hat, targets)
+            grown = obstacle.shape.radius + robot.radius
+            clear = np.linalg.norm(means - centre[:, None, :], axis=-1) - grown  # (S, k)
+            need = r * np.sqrt(tables.between_sigma_max + lam_o)[step]
+            assert np.all(clear[:, free] >= need[:, None] - 1e-9)
+            lam_inf = tables.sigma_max[-1] + (0.0 if np.isscalar(lam_o) else tables.sigma_max[-1])
+            end = tables.means(x_hat, targets[free])[-1]  # the ∞ entry
+            far = obstacle.shape.center + (obstacle.predict(0.0, tables.times).displacement[-1])
+            assert np.all(np.linalg.norm(end - far, axis=-1) - grown >= r * np.sqrt(lam_inf))
+            freed += int(free.sum())
+            held += int((~free).sum())
+    assert freed > 50 and held > 50
+
+
+def test_world_with_deferred_tests_frees_only_certified_targets(rng, monkeypatch):
+    """A world's ``contains`` with deferred tests is its full test's (every moving obstacle's
+    LQG-Obstacle on every target still free) less exactly targets that the certificate frees;
+    an obstacle whose targets are all freed is never built."""
+    from lqgobs_drake.core.moving import DeferredMovingTest
+
+    robot = PlanarRobot(radius=0.2)
+    static = LQGObstacle(robot, [Box((0.0, -2.5), (8.0, 0.3))], p=0.01)
+    spared = 0
+    for _ in range(6):
+        walker, peer, _ = _certified_world(rng, robot, static)
+        x_hat = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)])
+        targets = rng.uniform(-5, 5, (60, 2))
+        world = moving_world(static, [walker, peer], now=0.0, p=0.01)
+        got = world.contains(x_hat, targets)
+        certified = np.zeros(len(targets), dtype=bool)
+        for obs in world.moving:
+            certified |= obs.certified_free(x_hat, targets)
+        spared += sum(obs._test is None for obs in world.moving)
+        with monkeypatch.context() as m:
+            m.setattr(DeferredMovingTest, "certifies", lambda self: False)
+            full = moving_world(static, [walker, peer], now=0.0, p=0.01).contains(x_hat, targets)
+        assert np.all(got <= full)  # only frees
+        assert np.all(certified[full & ~got])  # and only what the certificate frees
+    assert spared > 0
