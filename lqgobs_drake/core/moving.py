@@ -51,14 +51,12 @@ import numpy as np
 
 from ..errors import LQGObsError
 from .geometry import Ball, Box, Disc, Sphere
-from .obstacle import BOUNDS, LQGObstacle, ellipsoid_radius, validate_probability
-from .prediction import COVARIANCE_FLOOR, BetweenSamples, PredictionTables
+from .obstacle import BOUNDS, LQGObstacle, validate_probability
+from .prediction import BetweenSamples, PredictionTables
 
 __all__ = [
     "DEFAULT_UNCERTAIN_SHARE",
     "Broadcast",
-    "DeferredMovingTest",
-    "RobotTube",
     "MovingObstacle",
     "MovingWorldObstacle",
     "ObstaclePrediction",
@@ -474,21 +472,15 @@ class _AugmentedRobot:
 
 
 def moving_obstacle_test(
-    static: LQGObstacle,
-    obstacle: MovingObstacle,
-    *,
-    now: float,
-    p: float,
-    prediction: ObstaclePrediction | None = None,
+    static: LQGObstacle, obstacle: MovingObstacle, *, now: float, p: float
 ) -> LQGObstacle:
     """The LQG-Obstacle (for ``[x̂, 1]``) of one moving obstacle at ``now`` s, with the robot,
-    tables, bound and options of ``static`` and probability ``p``; ``prediction``: the
-    obstacle's ``predict(now, static.tables.times)``, if already made."""
+    tables, bound and options of ``static`` and probability ``p``."""
     if obstacle.dim != static.dim:
         raise LQGObsError(
             f"{obstacle.name} is {obstacle.dim}-D but the robot's configuration is {static.dim}-D"
         )
-    pred = prediction if prediction is not None else obstacle.predict(now, static.tables.times)
+    pred = obstacle.predict(now, static.tables.times)
     tables = relative_tables(
         static.tables,
         pred.displacement,
@@ -505,162 +497,6 @@ def moving_obstacle_test(
         culling=static.culling,
         between_samples=static.between_samples,
     )
-
-
-@dataclass(frozen=True, eq=False)
-class RobotTube:
-    """The robot's predicted mean path for k targets, as ``DeferredMovingTest`` reads it:
-    the chords (``PredictionTables.between_values``: ``mid`` (d, N + 1, k) with the ∞ entry
-    last, ``half`` (d, N, k), ``err`` (N, k), m), and per target the box ``lo``, ``hi`` (d, k)
-    of every tabulated mean (the ∞ one included), which holds every chord, and the largest
-    chord error ``err_max`` (k,)."""
-
-    mid: np.ndarray
-    half: np.ndarray
-    err: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    err_max: np.ndarray
-
-    @classmethod
-    def of(cls, tables: PredictionTables, x_hat, targets) -> RobotTube:
-        mid, half, err = tables.between_values(x_hat, targets)
-        N = half.shape[1]
-        start, stop = mid[:, :N] - half, mid[:, :N] + half
-        lo = np.minimum(start.min(axis=1), stop[:, -1])
-        hi = np.maximum(start.max(axis=1), stop[:, -1])
-        np.minimum(lo, mid[:, N], out=lo)
-        np.maximum(hi, mid[:, N], out=hi)
-        return cls(mid, half, err, lo, hi, err.max(axis=0))
-
-    def subset(self, idx: np.ndarray) -> RobotTube:
-        """The tube of the targets ``idx`` only."""
-        return RobotTube(
-            self.mid[:, :, idx], self.half[:, :, idx], self.err[:, idx], self.lo[:, idx],
-            self.hi[:, idx], self.err_max[idx],
-        )  # fmt: skip
-
-
-class DeferredMovingTest:
-    """A moving obstacle's LQG-Obstacle (``moving_obstacle_test``) built on first need, and a
-    cheap certificate that spares building it for the targets it frees (docs/method.md §9,
-    "Sparing the far ones").
-
-    ``certified_free(x_hat, targets)`` (a ball only; else none is certified): on every step
-    of the tables the relative mean ``μ(t, c) − o(t)`` lies within ``e_j + ε_j`` (the robot's
-    and the obstacle's chord errors) of the segment between its values at ``t_j`` and
-    ``t_{j+1}``, and its covariance is dominated by ``Σ̄_j + Σ̄_o,j``, whose largest eigenvalue
-    is at most the sum of theirs (Weyl). A target whose every step keeps that tube at least
-    ``r_p √(λ_max(Σ̄_j) + λ_max(Σ̄_o,j) + floor)`` (m) from the obstacle's grown ball, and whose
-    ∞ entry does likewise, has Mahalanobis distance at least ``r_p`` from the ball at every
-    instant: its collision probability with this obstacle is below this obstacle's p at every
-    instant, whatever the bound. Such targets are free of the obstacle without its
-    LQG-Obstacle; the others are tested by it (``contains``)."""
-
-    def __init__(self, static: LQGObstacle, obstacle: MovingObstacle, *, now: float, p: float):
-        if obstacle.dim != static.dim:
-            raise LQGObsError(
-                f"{obstacle.name} is {obstacle.dim}-D but the robot's configuration is "
-                f"{static.dim}-D"
-            )
-        self.static, self.obstacle = static, obstacle
-        self.now, self.p = float(now), validate_probability(p)
-        self.bound, self.dim = static.bound, static.dim
-        self.robot = _AugmentedRobot(static.robot)
-        self.num_states = static.robot.closed_loop.model.num_states + 1
-        self._test: LQGObstacle | None = None
-        self._pred: ObstaclePrediction | None = None
-        self._sides = None
-
-    def _prediction(self) -> ObstaclePrediction:
-        if self._pred is None:
-            self._pred = self.obstacle.predict(self.now, self.static.tables.times)
-        return self._pred
-
-    @property
-    def test(self) -> LQGObstacle:
-        """The LQG-Obstacle itself (built on first use)."""
-        if self._test is None:
-            self._test = moving_obstacle_test(
-                self.static, self.obstacle, now=self.now, p=self.p, prediction=self._prediction()
-            )
-        return self._test
-
-    @property
-    def tables(self) -> PredictionTables:
-        return self.test.tables
-
-    def contains(self, x_ext, targets) -> np.ndarray:
-        return self.test.contains(x_ext, targets)
-
-    def risk(self, x_ext, targets) -> np.ndarray:
-        return self.test.risk(x_ext, targets)
-
-    def risk_bounds(self, x_ext, targets):
-        return self.test.risk_bounds(x_ext, targets)
-
-    def _obstacle_side(self):
-        """``(o (d, J) m, ε (N,) m, s (N,) m, s_∞ m, R m, r)``: the ball's centre at the tables'
-        times, its chord errors, the steps' and the ∞ entry's standard-deviation bounds, its
-        grown radius and the threshold r_p (with a 1e-9 margin for round-off)."""
-        if self._sides is None:
-            tables = self.static.tables
-            pred = self._prediction()
-            shape = self.obstacle.shape_at(self.now)
-            o = (shape.center[None, :] + pred.displacement).T
-            lam = tables.sigma_max + tables.largest_eigenvalues(pred.covariance)
-            lam_bar = tables.between_sigma_max + tables.largest_eigenvalues(pred.covariance_bound)
-            s = np.sqrt(lam_bar + COVARIANCE_FLOOR)
-            s_inf = float(np.sqrt(lam[-1] + COVARIANCE_FLOOR))
-            radius = shape.radius + self.static.robot.radius
-            r = ellipsoid_radius(self.p, self.dim) * (1 + 1e-9)
-            self._sides = (o, pred.chord * (1 + 1e-9), s, s_inf, radius, r)
-        return self._sides
-
-    def certifies(self) -> bool:
-        """Whether ``certified_free`` can free anything: a ball, on tables with between-sample
-        bounds."""
-        return self.static.tables.between is not None and isinstance(self.obstacle.shape, Ball)
-
-    def certified_free(self, x_hat, targets, tube: RobotTube | None = None) -> np.ndarray:
-        """Which ``targets`` (k, d) the certificate (class doc) frees of this obstacle for the
-        robot's estimate ``x_hat`` (n,): (k,) bool; none unless ``certifies()``. ``tube``: the
-        robot's ``RobotTube`` for these targets, if already made (a world makes it once for
-        all its moving obstacles).
-
-        First for the whole horizon at once: the robot's path lies in its tube's box and the
-        obstacle's in the box of its positions (each grown by its largest chord error), so a
-        target whose box is far enough from the obstacle's is free at every step. Then step by
-        step, for the targets left."""
-        k = targets.shape[0]
-        if k == 0 or not self.certifies():
-            return np.zeros(k, dtype=bool)
-        o, eps, s, s_inf, radius, r = self._obstacle_side()
-        if tube is None:
-            tube = RobotTube.of(self.static.tables, x_hat, targets)
-        gap = np.maximum(tube.lo - o.max(axis=1)[:, None], o.min(axis=1)[:, None] - tube.hi)
-        np.maximum(gap, 0.0, out=gap)
-        gap = np.sqrt(np.einsum("dk,dk->k", gap, gap)) - tube.err_max
-        free = gap - (eps.max(initial=0.0) + radius) >= r * max(s.max(), s_inf)
-        rest = np.flatnonzero(~free)
-        if rest.size == 0:
-            return free
-        mid, half, err = (tube.mid[:, :, rest], tube.half[:, :, rest], tube.err[:, rest])
-        N = half.shape[1]
-        a = mid[:, :N] - half - o[:, :N, None]  # relative mean at t_j
-        dv = mid[:, :N] + half - o[:, 1 : N + 1, None] - a  # to t_{j+1}
-        length2 = np.einsum("djk,djk->jk", dv, dv)
-        u = -np.einsum("djk,djk->jk", a, dv) / np.where(length2 > 0, length2, 1.0)
-        np.clip(u, 0.0, 1.0, out=u)
-        a += u * dv  # the segment's point nearest the ball's centre
-        dist = np.sqrt(np.einsum("djk,djk->jk", a, a))
-        dist -= err
-        dist -= (eps + radius + r * s)[:, None]
-        ok = np.all(dist >= 0.0, axis=0)
-        end = mid[:, N] - o[:, N + 1, None]  # the ∞ entry
-        ok &= np.sqrt(np.einsum("dk,dk->k", end, end)) - radius >= r * s_inf
-        free[rest] = ok
-        return free
 
 
 # -- the risk split --------------------------------------------------------------------------
@@ -741,8 +577,7 @@ class MovingWorldObstacle:
         for i, obs in enumerate(self.moving):
             if obs.bound != self.bound or obs.dim != self.dim:
                 raise LQGObsError(f"moving obstacle {i} has another bound or dimension")
-            states = getattr(obs, "num_states", None) or obs.tables.CF.shape[-1]
-            if states != self.num_states + 1:
+            if obs.tables.CF.shape[-1] != self.num_states + 1:
                 raise LQGObsError(f"moving obstacle {i} is not on relative tables of this robot")
         self._check_budget()
 
@@ -772,18 +607,10 @@ class MovingWorldObstacle:
         if self.static is not None:
             inside = self.static.contains(x_hat, targets)
         x_ext = extend_estimate(x_hat)
-        tube = None  # the robot's, made once for every certificate
         for obs in self.moving:
             free = np.flatnonzero(~inside)
             if free.size == 0:
                 break
-            if isinstance(obs, DeferredMovingTest) and obs.certifies():
-                if tube is None:
-                    tube = RobotTube.of(obs.static.tables, x_hat, targets)
-                mine = tube.subset(free)
-                free = free[~obs.certified_free(x_hat, targets[free], mine)]
-                if free.size == 0:
-                    continue
             inside[free[obs.contains(x_ext, targets[free])]] = True
         return inside
 
@@ -867,7 +694,7 @@ def moving_world(
             between_samples=static.between_samples,
         )
     tests = [
-        DeferredMovingTest(static, m, now=now, p=q)
+        moving_obstacle_test(static, m, now=now, p=q)
         for m, q in zip(known + uncertain, p_known + p_unc, strict=True)
     ]
     shared = [static.bound == "ellipsoid"] * len(known) + [False] * len(uncertain)

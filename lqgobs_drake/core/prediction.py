@@ -349,36 +349,6 @@ class PredictionTables:
         return rows[0], rows[1], np.ascontiguousarray(gains * (1 + _BOUND_RTOL))
 
     @functools.cached_property
-    def sigma_max(self) -> np.ndarray:
-        """λ_max(Σ_q(t_j)) (J,) m², kept like ``metric``."""
-        sigma = 0.5 * (self.Sigma_q + np.swapaxes(self.Sigma_q, 1, 2))
-        return np.linalg.eigvalsh(sigma)[:, -1]
-
-    @functools.cached_property
-    def between_sigma_max(self) -> np.ndarray:
-        """λ_max(Σ̄_j) (N,) m² of the between-sample covariance bounds, kept like ``metric``."""
-        bar = self.between.Sigma_bar
-        return np.linalg.eigvalsh(0.5 * (bar + np.swapaxes(bar, 1, 2)))[:, -1]
-
-    def largest_eigenvalues(self, mats: np.ndarray) -> np.ndarray:
-        """λ_max (...) of symmetric matrices ``mats`` (..., d, d) on these tables' times (an
-        obstacle's covariances), memoised here by their values (the last
-        ``METRIC_MEMO_SIZE``, beside ``share_metrics``'): another robot's covariance tables do
-        not change from cycle to cycle. 0 for all-zero matrices."""
-        if not np.any(mats):
-            return np.zeros(mats.shape[:-2])
-        key = ("largest eigenvalues", mats.shape, mats.tobytes())
-        found = self._metric_memo.get(key)
-        if found is None:
-            found = np.linalg.eigvalsh(0.5 * (mats + np.swapaxes(mats, -1, -2)))[..., -1]
-            self._metric_memo[key] = found
-            while len(self._metric_memo) > METRIC_MEMO_SIZE:
-                self._metric_memo.popitem(last=False)
-        else:
-            self._metric_memo.move_to_end(key)
-        return found
-
-    @functools.cached_property
     def _metric_memo(self) -> OrderedDict:
         """Metrics of other tables on these times, by their covariances (``share_metrics``)."""
         return OrderedDict()
