@@ -276,17 +276,16 @@ class Box:
     def face_solvers(self, metric: np.ndarray):
         """Per-face matrices for ``mahalanobis_distance``, for metrics (J, d, d) in the world.
 
-        Returns ``(signs, fixed, slack, maps)``: ``signs`` (F, d), each face of the box (3^d − 1
-        of them: facets, edges, vertices; ±1 for a coordinate held at ±half, 0 for a free one)
-        and last the interior (all 0); ``fixed`` (F, d), 1.0 where a coordinate is held;
-        ``slack`` (F, d), ∞ where it is held (a held coordinate is on the face by
-        construction, whatever the rounding of ``q − e``), else 0; and ``maps`` (J, F, 2d, d),
-        time-major, that take a point's error from face f, ``e = fixed_f q − signs_f h``, to
-        the face's minimiser and its value: the first d rows
-        give ``y − q`` (the free coordinates' correction from the Schur gain, the held ones
-        moved onto the face), the last d the Schur complement S with ``eᵀ S e`` the face's
-        squared distance. The interior has y = q and value 0, so it is feasible exactly for
-        the points inside.
+        Returns ``(signs, fixed, slack, maps)`` over the F = 3^d faces of the box (facets,
+        edges, vertices, and last the interior): ``signs`` (F, d), ±1 for a coordinate held at
+        ±half, 0 for a free one; ``fixed`` (F, d), 1.0 where a coordinate is held; ``slack``
+        (F, d), ∞ where it is held (a held coordinate is on the face by construction, whatever
+        the rounding of ``q − e``), else 0; and ``maps`` (J, F, 2d, d), time-major, that take a
+        point's error from face f, ``e = fixed_f q − signs_f h``, to the face's minimiser and
+        its value: the first d rows give ``y − q`` (the free coordinates' correction from the
+        Schur gain, the held ones moved onto the face), the last d the Schur complement S with
+        ``eᵀ S e`` the face's squared distance. The interior has y = q and value 0, so it is
+        feasible exactly for the points inside.
         """
         W = np.einsum("ab,jbc,cd->jad", self.rotation.T, metric, self.rotation)
         J, d = W.shape[0], W.shape[1]

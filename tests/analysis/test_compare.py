@@ -189,8 +189,8 @@ def test_resumed_comparison_equals_an_uninterrupted_one(short, tmp_path):
 
 
 def test_resume_from_rows_of_another_comparison_is_refused(short, tmp_path):
-    """Rows signed for another scenario (or other peer options) are refused before any run,
-    naming the file."""
+    """Rows signed for another scenario (or other peer options) are refused, naming the file
+    (the command line's test checks that the file is left as it was)."""
     scenario, _ = short
     rows_file = tmp_path / "rows.jsonl"
     compare(scenario, seeds=[0], engine="serial", methods=("mpc",), rows_file=rows_file)
