@@ -20,7 +20,7 @@ recording) everything a recording shows besides Drake's own geometry:
 Everything here runs after a simulation, from a ``RunResult`` and the setup returned by
 ``build_diagram``; no system's Calc method draws. ``recording_commands`` decodes the Meshcat
 commands a saved recording replays, and ``screenshot_command`` is the headless-Chromium
-command that renders one to a PNG.
+command that renders one to a PNG (``visualization.screenshot`` runs it).
 """
 
 from __future__ import annotations
@@ -458,9 +458,10 @@ def screenshot_command(
 
     for a 3 s recording (``screenshot_budget_ms``: the budget grows with the animation).
     ``profile``: a fresh, empty directory for Chromium's user data (a shared or reused profile
-    can block a second instance). Chromium occasionally renders nothing and never exits:
-    run the command with a timeout (60 s is ample; a good run takes 3–15 s on two cores)
-    and retry once.
+    can block a second instance). Chromium on a loaded machine sometimes never exits, with
+    or without having written the picture: ``visualization.screenshot.take_screenshot``
+    runs this command, stops the browser once the PNG is complete and retries a render that
+    wrote nothing.
     """
     budget = screenshot_budget_ms(animation_seconds)
     return [

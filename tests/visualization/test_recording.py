@@ -5,8 +5,6 @@ without it they fail.
 """
 
 import shutil
-import subprocess
-import tempfile
 
 import numpy as np
 import pytest
@@ -31,9 +29,7 @@ from lqgobs_drake.visualization.meshcat import (
     screenshot_budget_ms,
     screenshot_command,
 )
-
-#: A good headless Chromium screenshot takes 3–15 s here; one that hangs never ends.
-SCREENSHOT_TIMEOUT_S = 60
+from lqgobs_drake.visualization.screenshot import take_screenshot
 
 
 @pytest.fixture(scope="module")
@@ -206,25 +202,10 @@ def test_draw_run_paths(recorded):
 
 
 def _screenshot(html, png, *, animation_s, budget_ms=None):
-    """Render ``html`` to ``png`` with ``screenshot_command`` (a fresh profile per attempt), and
-    return its pixels (H, W, 3) as ints. A run that hangs is killed after
-    SCREENSHOT_TIMEOUT_S and retried once."""
-    chromium = shutil.which("chromium")
-    assert chromium is not None, "Debian's chromium is not installed (apt-get install chromium)"
-    for attempt in (1, 2):
-        with tempfile.TemporaryDirectory(prefix="chromium-profile-") as profile:
-            cmd = screenshot_command(
-                html, png, animation_seconds=animation_s, profile=profile, chromium=chromium
-            )
-            if budget_ms is not None:  # an earlier instant of the animation
-                flag = f"--virtual-time-budget={budget_ms}"
-                cmd = [flag if a.startswith("--virtual-time-budget") else a for a in cmd]
-            try:
-                subprocess.run(cmd, check=True, capture_output=True, timeout=SCREENSHOT_TIMEOUT_S)
-                break
-            except subprocess.TimeoutExpired:
-                if attempt == 2:
-                    raise
+    """Render ``html`` to ``png`` with ``take_screenshot`` and return its pixels (H, W, 3) as
+    ints."""
+    assert shutil.which("chromium"), "Debian's chromium is not installed (apt-get install chromium)"
+    take_screenshot(html, png, animation_seconds=animation_s, budget_ms=budget_ms)
     return np.asarray(Image.open(png).convert("RGB")).astype(int)
 
 
