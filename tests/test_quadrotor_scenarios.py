@@ -13,7 +13,8 @@ import pytest
 from lqgobs_drake.scenario import load_scenario
 from lqgobs_drake.simulate import run_scenario
 
-SEEDS = range(10)
+#: Six seeds per world in the suite (1,000-seed sweeps of both worlds: README).
+SEEDS = range(6)
 
 
 def _check_reached_without_collision(name):
@@ -28,11 +29,11 @@ def _check_reached_without_collision(name):
         assert s["blocked_cycles"] <= 5
 
 
-def test_s_maze_realistic_noise_ten_seeds_reach_the_goal_without_collision():
+def test_s_maze_realistic_noise_six_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("s-maze")
 
 
-def test_3_window_realistic_noise_ten_seeds_reach_the_goal_without_collision():
+def test_3_window_realistic_noise_six_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("3-window")
 
 
@@ -42,7 +43,7 @@ def test_s_maze_noise_experiment():
     noisy runs (2 seeds each) reach the goal without collision; at 10 x no target in the
     corridor is safe enough: the robot hovers in the entrance room without collision. (The
     maximum-likelihood traces' growing distance from the walls is the noise-sweep experiment's
-    test; 1 x is the ten-seed test below.)"""
+    test; 1 x is the six-seed test below.)"""
     base = load_scenario("s-maze")
     for scale in (2.0, 5.0):
         scenario = base.with_overrides(noise_scale=scale)

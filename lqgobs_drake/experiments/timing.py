@@ -21,12 +21,26 @@ CAMERA_PERIOD_MS = 1000.0 / 30.0
 
 
 def run_timing(
-    scenarios=("l-corridor", "s-maze", "3-window"), *, seed: int = 0, progress=None
+    scenarios=("l-corridor", "s-maze", "3-window"),
+    *,
+    seed: int = 0,
+    progress=None,
+    repeats: int = 5,
+    baseline_cycles: int = 60,
+    simulate_seconds: float = 30.0,
 ) -> dict:
-    """Benchmark each scenario; returns {"machine", "rows": {name: figures + paper_ms}}."""
+    """Benchmark each scenario (``analysis.bench.benchmark`` with ``repeats`` timed passes
+    per cycle, ``baseline_cycles`` brute-force cycles and a ``simulate_seconds`` s run for the
+    real-time factor); returns {"machine", "rows": {name: figures + paper_ms}}."""
     rows = {}
     for name in scenarios:
-        row = benchmark(name, seed=seed)
+        row = benchmark(
+            name,
+            seed=seed,
+            repeats=repeats,
+            baseline_cycles=baseline_cycles,
+            simulate_seconds=simulate_seconds,
+        )
         row["paper_ms"] = PAPER_MS.get(name)
         if row["paper_ms"] is not None:
             row["faster_than_paper"] = PAPER_MS[name] / row["selector_ms_median"]
@@ -77,11 +91,26 @@ def plot_timing(result: dict, path) -> None:
 
 
 def timing_experiment(
-    out_dir, *, seed: int = 0, scenarios=("l-corridor", "s-maze", "3-window"), progress=None
+    out_dir,
+    *,
+    seed: int = 0,
+    scenarios=("l-corridor", "s-maze", "3-window"),
+    progress=None,
+    repeats: int = 5,
+    baseline_cycles: int = 60,
+    simulate_seconds: float = 30.0,
 ):
-    """Write ``DIR/timing.json`` and ``DIR/timing.png``; returns (json_path, png_path, text)."""
+    """Write ``DIR/timing.json`` and ``DIR/timing.png`` (``run_timing``'s options); returns
+    (json_path, png_path, text)."""
     out = Path(out_dir)
-    result = run_timing(scenarios, seed=seed, progress=progress)
+    result = run_timing(
+        scenarios,
+        seed=seed,
+        progress=progress,
+        repeats=repeats,
+        baseline_cycles=baseline_cycles,
+        simulate_seconds=simulate_seconds,
+    )
     json_path, png_path = out / "timing.json", out / "timing.png"
     write_json_atomically(json_path, result)
     plot_timing(result, png_path)

@@ -66,10 +66,16 @@ def test_window_altitude_passes_every_window(tmp_path):
 
 
 def test_timing_table_beside_the_paper(tmp_path):
-    json_path, png_path, text = timing_experiment(tmp_path, scenarios=("l-corridor", "s-maze"))
+    # Short options (the table's figures are measured by `lqgobs experiment timing`): one
+    # timed pass per cycle, 8 brute-force cycles, a 2 s run for the real-time factor.
+    json_path, png_path, text = timing_experiment(
+        tmp_path, scenarios=("l-corridor", "s-maze"), repeats=1, baseline_cycles=8,
+        simulate_seconds=2.0,
+    )  # fmt: skip
     data = _strict_loads(json_path.read_text())
     assert set(data["rows"]) == {"l-corridor", "s-maze"}
     for name, row in data["rows"].items():
+        assert row["baseline_cycles"] == 8
         assert row["paper_ms"] == PAPER_TABLE_I_MS[name]
         median, p95 = row["selector_ms_median"], row["selector_ms_p95"]
         assert math.isfinite(median) and math.isfinite(p95) and 0 < median <= p95
