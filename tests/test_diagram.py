@@ -8,6 +8,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.primitives import Linearize
 
 from lqgobs_drake import load_scenario
+from lqgobs_drake.core.policy import PolicyMemo
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.robots.planar import DoubleIntegratorPlant, DoubleIntegratorPlant_
 from lqgobs_drake.scene import obstacles_from_scene_graph
@@ -165,7 +166,11 @@ def test_noise_free_run_is_deterministic_and_reaches_goal(corridor):
 
 @pytest.mark.slow
 def test_l_corridor_reaches_goal_without_collision_for_20_seeds(corridor):
-    results = [run_scenario(corridor, seed=seed).summary for seed in range(20)]
+    # One robot model and selector memo for the twenty runs, as a sweep shares them.
+    robot, memo = corridor.robot_model(), PolicyMemo()
+    results = [
+        run_scenario(corridor, seed=seed, robot=robot, memo=memo).summary for seed in range(20)
+    ]
     failures = [
         (s["seed"], s["reached_goal"], s["min_clearance_m"])
         for s in results

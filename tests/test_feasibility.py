@@ -177,15 +177,18 @@ def test_bad_input_is_one_line_exit_2_nothing_written(changes, message, tmp_path
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["slalom", "forest"])
 def test_planned_builtins_reach_the_goal(name):
+    from lqgobs_drake.core.policy import PolicyMemo
     from lqgobs_drake.simulate import run_scenario
 
     scenario = load_scenario(name)
-    runs = [run_scenario(scenario, seed=seed).summary for seed in range(6)]
+    # One robot model and selector memo for the ten runs, as a sweep shares them.
+    robot, memo = scenario.robot_model(), PolicyMemo()
+    runs = [run_scenario(scenario, seed=seed, robot=robot, memo=memo).summary for seed in range(10)]
     for s in runs:
         assert s["reached_goal"] and not s["collided"], (name, s["seed"])
     times = [s["time_to_goal_s"] for s in runs]
     print(
-        f"{name}: 6/6 reached, 0 collisions; time to goal median {np.median(times):.2f} s; "
+        f"{name}: 10/10 reached, 0 collisions; time to goal median {np.median(times):.2f} s; "
         f"min clearance min {min(s['min_clearance_m'] for s in runs):.3f} m; blocked cycles "
         f"{[s['blocked_cycles'] for s in runs]}"
     )

@@ -10,18 +10,28 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lqgobs_drake.core.policy import PolicyMemo
 from lqgobs_drake.scenario import load_scenario
 from lqgobs_drake.simulate import run_scenario
 
-#: Six seeds per world in the suite (1,000-seed sweeps of both worlds: README).
-SEEDS = range(6)
+SEEDS = range(10)
+
+
+def _runs(scenario, seeds, **kwargs):
+    """Summaries of ``scenario``'s runs for ``seeds``, sharing one robot model and selector
+    memo as a sweep does (the loop cells along the path are built once; each run is bit for
+    bit a fresh one: test_release.py)."""
+    robot, memo = scenario.robot_model(), PolicyMemo()
+    return [
+        run_scenario(scenario, seed=seed, robot=robot, memo=memo, **kwargs).summary
+        for seed in seeds
+    ]
 
 
 def _check_reached_without_collision(name):
     scenario = load_scenario(name)
     assert scenario.robot_type == "quadrotor" and scenario.p == 0.03
-    for seed in SEEDS:
-        s = run_scenario(scenario, seed=seed).summary
+    for seed, s in zip(SEEDS, _runs(scenario, SEEDS), strict=True):
         assert s["reached_goal"], (name, seed, s)
         assert not s["collided"] and s["min_clearance_m"] > 0.0, (name, seed, s)
         # Reached in time, and the 1 s after it is spent at the goal.
@@ -29,11 +39,11 @@ def _check_reached_without_collision(name):
         assert s["blocked_cycles"] <= 5
 
 
-def test_s_maze_realistic_noise_six_seeds_reach_the_goal_without_collision():
+def test_s_maze_realistic_noise_ten_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("s-maze")
 
 
-def test_3_window_realistic_noise_six_seeds_reach_the_goal_without_collision():
+def test_3_window_realistic_noise_ten_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("3-window")
 
 
@@ -43,14 +53,14 @@ def test_s_maze_noise_experiment():
     noisy runs (2 seeds each) reach the goal without collision; at 10 x no target in the
     corridor is safe enough: the robot hovers in the entrance room without collision. (The
     maximum-likelihood traces' growing distance from the walls is the noise-sweep experiment's
-    test; 1 x is the six-seed test below.)"""
+    test; 1 x is the ten-seed test below.)"""
     base = load_scenario("s-maze")
     for scale in (2.0, 5.0):
-        scenario = base.with_overrides(noise_scale=scale)
-        for seed in range(2):
-            # The robot may wait longer than the stall time at high noise: no cut-off.
-            r = run_scenario(scenario, seed=seed, stall_seconds=None)
-            assert r.summary["reached_goal"] and not r.summary["collided"], (scale, seed)
+        # The robot may wait longer than the stall time at high noise: no cut-off, and 90 s
+        # to get there (at 5 x, seed 0 took 20 s with two BLAS threads, 49 s with one).
+        scenario = base.with_overrides(noise_scale=scale, duration=90.0)
+        for seed, s in enumerate(_runs(scenario, range(2), stall_seconds=None)):
+            assert s["reached_goal"] and not s["collided"], (scale, seed)
     # 12 s: at 1 x the robot is through the corridor's first bend by then (x < 6 m).
     r = run_scenario(base.with_overrides(noise_scale=10.0, duration=12.0), seed=0,
                      stall_seconds=None)  # fmt: skip

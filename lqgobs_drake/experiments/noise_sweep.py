@@ -80,6 +80,7 @@ def run_noise_sweep(
     ) as bar:
         for level in levels:
             design = base.with_overrides(noise_scale=float(level))
+            robot = design.robot_model()  # one design: its loop cells are built once
             for kind in kinds:
                 if kind == "noisy" and level == 0:
                     bar.update(1)
@@ -94,6 +95,7 @@ def run_noise_sweep(
                     duration=duration,
                     simulated_noise_scale=sim_scale,
                     stall_seconds=None,
+                    robot=robot,
                 )
                 row = {"level": float(level), "kind": kind, "seed": int(seed)}
                 row.update({f: result.summary[f] for f in FIELDS})
