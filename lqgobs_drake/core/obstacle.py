@@ -61,7 +61,7 @@ from scipy.stats import chi2
 
 from ..errors import LQGObsError
 from . import exact_bound
-from .broadphase import BroadPhase, primitive_bounds
+from .broadphase import BroadPhase, box_distance, primitive_bounds
 from .geometry import Ball, Box, box_distance_local
 from .pairs import PrimitiveArrays, rotation_groups
 from .prediction import COVARIANCE_FLOOR, PredictionTables, prediction_tables
@@ -1041,7 +1041,7 @@ class LQGObstacle:
         if self.bound == "exact":
             return zeros, np.ones((J, k))
         flat = means.reshape(-1, d)
-        idx = self.broadphase.query(flat.min(axis=0), flat.max(axis=0), self._halfspace_reach)
+        idx = self._within_reach(flat.min(axis=0), flat.max(axis=0), self._halfspace_reach)
         if idx.size == 0:
             return zeros, zeros.copy()
         coords = np.moveaxis(means, -1, 0)  # (d, J, k)
@@ -1050,6 +1050,16 @@ class LQGObstacle:
         lower = self.risk_of_distances(d_e * metric.sqrt_w_max[None, :, None])
         upper = self.risk_of_distances(d_e * metric.sqrt_w_min[None, :, None])
         return lower, upper
+
+    def _within_reach(self, lo: np.ndarray, hi: np.ndarray, reach: float) -> np.ndarray:
+        """Indices (ascending) of the grown primitives whose bounding box is within ``reach``
+        (m) of the box ``[lo, hi]`` (d,): ``broadphase.query``'s answer, computed directly in a
+        world of at most ``_SMALL_WORLD`` primitives (such as a moving obstacle's, built anew
+        every cycle), where building the broad phase would cost more than it saves."""
+        if len(self.obstacles) > _SMALL_WORLD:
+            return self.broadphase.query(lo, hi, reach)
+        gap = box_distance(self._bounds_lo, self._bounds_hi, lo, hi)
+        return np.flatnonzero(gap <= reach)
 
     def risk_of_distances(self, dist: np.ndarray) -> np.ndarray:
         """``risk`` (...) from distances (S, ...) to primitives: ``"ellipsoid"``, else the
@@ -1060,14 +1070,22 @@ class LQGObstacle:
         return np.minimum(np.sum(halfspace_term(dist), axis=0), 1.0)
 
     def risk(self, x_hat, targets) -> np.ndarray:
-        """Per-time collision risk bounds (J, k) for diagnostics and plots (no culling).
+        """Per-time collision risk bounds (J, k), for the least-risk fallback, diagnostics and
+        plots.
 
         ``"ellipsoid"``: the largest p for which each target is outside at that time, i.e.
         ``1 − χ²_d(min_i D_i²)``; ``"halfspace"``: ``Σ_i Φ(−D_i)`` (capped at 1); ``"exact"``:
-        ``Σ_i min(Φ(−D_i), P̂_i)`` (capped at 1; ``exact_bound.risk_from_distances``).
+        ``Σ_i min(Φ(−D_i), P̂_i)`` (capped at 1; ``exact_bound.risk_from_distances``). A
+        primitive beyond the half-space reach of every mean has ``D ≥ 40``, whose term is 0.0
+        in double precision under the first two bounds (a χ²_d tail at 1600 and Φ(−40) both
+        underflow), so it is left out there without changing a bit of the answer.
         """
         means = self.means(x_hat, targets)
-        dist = self.mahalanobis_distances(means)
         if self.bound == "exact":
-            return exact_bound.risk_from_distances(self, means, dist)
-        return self.risk_of_distances(dist)
+            return exact_bound.risk_from_distances(self, means, self.mahalanobis_distances(means))
+        J, k, d = means.shape
+        flat = means.reshape(-1, d)
+        idx = self._within_reach(flat.min(axis=0), flat.max(axis=0), self._halfspace_reach)
+        if idx.size == 0:
+            return np.zeros((J, k))
+        return self.risk_of_distances(self.mahalanobis_distances(means, idx))

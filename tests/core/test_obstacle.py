@@ -315,6 +315,32 @@ def test_far_halfspace_risk_is_exactly_zero():
     assert np.all(ndtr(-np.linspace(HALFSPACE_CULL_DISTANCE, 1e6, 1001)) == 0.0)
 
 
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+@pytest.mark.parametrize("count", [20, 120])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_risk_leaves_out_only_terms_that_are_exactly_zero(robots, shared_tables, dim, count,
+                                                          bound, rng):  # fmt: skip
+    # Oracle: the risk from the exact distances to every primitive (none left out). Equal bit
+    # for bit: a primitive beyond the half-space reach adds a term of exactly 0.0. Worlds of
+    # 20 primitives take the direct path (no broad phase), of 120 the broad phase.
+    world = _random_world(rng, dim, count, WORLD_SPAN[dim, 50] * (2 if count < 50 else 4))
+    obs = LQGObstacle(robots[dim], world, p=0.05, bound=bound, tables=shared_tables[dim])
+    kept = 0
+    for _ in range(3):
+        x_hat, targets = _random_queries(rng, dim, 15)
+        means = obs.means(x_hat, targets)
+        dist = obs.mahalanobis_distances(means)  # (P, J, k)
+        np.testing.assert_array_equal(obs.risk(x_hat, targets), obs.risk_of_distances(dist))
+        flat = means.reshape(-1, dim)
+        near = obs._within_reach(flat.min(axis=0), flat.max(axis=0), obs._halfspace_reach)
+        np.testing.assert_array_equal(
+            near, obs.broadphase.query(flat.min(axis=0), flat.max(axis=0), obs._halfspace_reach)
+        )
+        assert np.all(dist[np.setdiff1d(np.arange(count), near)] >= HALFSPACE_CULL_DISTANCE)
+        kept += near.size
+    assert 0 < kept < 3 * count  # some primitives are left out, some are not
+
+
 def test_broad_phase_skips_far_primitives(robot, rng):
     far = _random_world(rng, 2, 2000, 100.0)
     far = [o for o in far if np.all(np.abs(o.center) > 30.0)]
