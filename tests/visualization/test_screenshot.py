@@ -29,9 +29,16 @@ def _browser(tmp_path, body: str):
     return str(script), html
 
 
+def _shoot(tmp_path, browser, html, **options):
+    """``take_screenshot`` of ``html`` to ``tmp_path/out.png`` with the stand-in ``browser``."""
+    return take_screenshot(
+        html, tmp_path / "out.png", animation_seconds=1.0, chromium=browser, **options
+    )
+
+
 def test_a_browser_that_exits_gives_its_picture(tmp_path):
     browser, html = _browser(tmp_path, _WRITE)
-    png = take_screenshot(html, tmp_path / "out.png", animation_seconds=1.0, chromium=browser)
+    png = _shoot(tmp_path, browser, html)
     assert (
         np.asarray(Image.open(png)).tolist()
         == np.asarray(Image.open(tmp_path / "picture.png")).tolist()
@@ -42,9 +49,7 @@ def test_a_browser_that_hangs_after_writing_is_stopped_at_once(tmp_path):
     # The picture is taken as soon as it is complete, long before the 20 s timeout.
     browser, html = _browser(tmp_path, _WRITE + "sleep 600\n")
     start = time.monotonic()
-    take_screenshot(
-        html, tmp_path / "out.png", animation_seconds=1.0, chromium=browser, timeout_s=20.0
-    )
+    _shoot(tmp_path, browser, html, timeout_s=20.0)
     assert time.monotonic() - start < 10.0  # ample: a poll is 0.25 s, the script a few ms
 
 
@@ -53,14 +58,7 @@ def test_a_browser_that_hangs_once_is_retried(tmp_path):
     body = 'n="$(dirname "$0")/count"; echo x >> "$n"\n'
     body += 'if [ "$(wc -l < "$n")" -lt 2 ]; then sleep 600; fi\n' + _WRITE
     browser, html = _browser(tmp_path, body)
-    take_screenshot(
-        html,
-        tmp_path / "out.png",
-        animation_seconds=1.0,
-        chromium=browser,
-        timeout_s=1.0,
-        attempts=3,
-    )
+    _shoot(tmp_path, browser, html, timeout_s=1.0, attempts=3)
     assert (tmp_path / "count").read_text().count("x") == 2
 
 
@@ -68,14 +66,7 @@ def test_a_browser_that_never_writes_fails_after_every_attempt(tmp_path):
     body = 'echo x >> "$(dirname "$0")/count"\nsleep 600\n'
     browser, html = _browser(tmp_path, body)
     with pytest.raises(ScreenshotError, match="3 attempts"):
-        take_screenshot(
-            html,
-            tmp_path / "out.png",
-            animation_seconds=1.0,
-            chromium=browser,
-            timeout_s=0.5,
-            attempts=3,
-        )
+        _shoot(tmp_path, browser, html, timeout_s=0.5, attempts=3)
     assert (tmp_path / "count").read_text().count("x") == 3
     assert not (tmp_path / "out.png").exists()
 
@@ -85,14 +76,7 @@ def test_a_truncated_picture_is_not_taken(tmp_path):
     body = _WRITE + 'head -c 40 "$out" > "$out.part"; mv "$out.part" "$out"\n'
     browser, html = _browser(tmp_path, body)
     with pytest.raises(ScreenshotError):
-        take_screenshot(
-            html,
-            tmp_path / "out.png",
-            animation_seconds=1.0,
-            chromium=browser,
-            timeout_s=2.0,
-            attempts=1,
-        )
+        _shoot(tmp_path, browser, html, timeout_s=2.0, attempts=1)
 
 
 def test_bad_arguments_are_refused_before_any_render(tmp_path):
