@@ -51,7 +51,7 @@ import numpy as np
 
 from ..errors import LQGObsError
 from .geometry import Ball, Box, Disc, Sphere
-from .obstacle import BOUNDS, LQGObstacle, validate_probability
+from .obstacle import BOUNDS, LQGObstacle, chi2_sf, halfspace_term, validate_probability
 from .prediction import BetweenSamples, PredictionTables
 
 __all__ = [
@@ -632,12 +632,57 @@ class MovingWorldObstacle:
         bracket (``LQGObstacle.risk_bounds``; a moving one on its relative tables), combined
         as ``risk`` combines them (which only grows with each part)."""
         x_hat = np.asarray(x_hat, dtype=float)
-        x_ext = extend_estimate(x_hat)
-        parts = [obs.risk_bounds(x_ext, targets) for obs in self.moving]
+        parts = self._moving_risk_bounds(extend_estimate(x_hat), targets)
         static = (None, None) if self.static is None else self.static.risk_bounds(x_hat, targets)
         lower = self._combined(static[0], [lo for lo, _ in parts])
         upper = self._combined(static[1], [up for _, up in parts])
         return lower, upper
+
+    def _moving_risk_bounds(self, x_ext, targets) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Every moving obstacle's ``LQGObstacle.risk_bounds`` for ``[x̂, 1]`` (n + 1,), in
+        order. The single balls among them (peers, tracked discs) under the ellipsoid or
+        half-space bound get theirs in one pass over all of them, the same numbers to the bit:
+        the same Euclidean distances and risk terms, elementwise. A ball beyond the half-space
+        reach of every mean, which ``risk_bounds`` leaves out as 0.0, has ``D ≥ 40`` here too,
+        whose terms are 0.0 as well."""
+        balls = [
+            i
+            for i, obs in enumerate(self.moving)
+            if obs.bound != "exact"
+            and len(obs.obstacles) == 1
+            and isinstance(obs.obstacles[0], Ball)
+        ]
+        out: list = [None] * len(self.moving)
+        if len(balls) > 1:
+            tests = [self.moving[i] for i in balls]
+            x_ext, targets = tests[0]._check_inputs(x_ext, targets)
+            coords = np.stack([obs.tables.means_cm(x_ext, targets) for obs in tests])
+            centers = np.stack([obs.obstacles[0].center for obs in tests])  # (B, d)
+            radii = np.array([obs.obstacles[0].radius for obs in tests])
+            acc = None  # as Ball.euclidean_distance_cm, for every ball at once: (B, J, k)
+            for a in range(self.dim):
+                diff = coords[:, a] - centers[:, a, None, None]
+                diff *= diff
+                acc = diff if acc is None else acc.__iadd__(diff)
+            np.sqrt(acc, out=acc)
+            acc -= radii[:, None, None]
+            d_e = np.maximum(acc, 0.0, out=acc)
+            s_max = np.stack([obs.tables.metric.sqrt_w_max for obs in tests])[:, :, None]
+            s_min = np.stack([obs.tables.metric.sqrt_w_min for obs in tests])[:, :, None]
+            lower = self._single_risk(d_e * s_max)
+            upper = self._single_risk(d_e * s_min)
+            for b, i in enumerate(balls):
+                out[i] = (lower[b], upper[b])
+        return [
+            part if part is not None else obs.risk_bounds(x_ext, targets)
+            for part, obs in zip(out, self.moving, strict=True)
+        ]
+
+    def _single_risk(self, dist: np.ndarray) -> np.ndarray:
+        """``LQGObstacle.risk_of_distances`` of one primitive, elementwise over ``dist``."""
+        if self.bound == "ellipsoid":
+            return chi2_sf(self.dim, dist**2)
+        return np.minimum(halfspace_term(dist), 1.0)
 
     def _moving_risks(self, x_hat, targets) -> list[np.ndarray]:
         x_ext = extend_estimate(x_hat)

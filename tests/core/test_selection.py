@@ -188,6 +188,49 @@ def test_moving_world_risk_bounds_bracket_the_risk(bound, rng):
         assert (upper > lower).any() and (risk > 0.01).any()
 
 
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+def test_moving_world_risk_bounds_of_many_balls_are_each_balls_own(bound, rng):
+    """The moving balls' bounds, computed in one pass over all of them, are every ball's own
+    ``LQGObstacle.risk_bounds`` bit for bit: near and far (beyond the half-space reach, left
+    out there as 0.0) peer-like discs, a known walker, and a moving box (its own path)."""
+    from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction, moving_world
+
+    static = LQGObstacle(ROBOT, [WALL], p=0.01, bound=bound)
+    times = static.tables.times
+    J, N = times.size, times.size - 2
+    for _ in range(3):
+        cov = np.eye(2)[None] * np.linspace(0.01, 0.2, J)[:, None, None]
+        peers = [
+            MovingObstacle(
+                Disc(center, rng.uniform(0.1, 0.3)),
+                predicted=ObstaclePrediction(
+                    times=times,
+                    displacement=np.outer(np.minimum(times, 5.0), rng.uniform(-0.5, 0.5, 2)),
+                    covariance=cov * rng.uniform(0.5, 2.0),
+                    chord=np.zeros(N),
+                    covariance_bound=cov[1 : N + 1],
+                ),
+                budget_weight=0.5,
+            )
+            for center in [*rng.uniform(-2, 2, (4, 2)), (60.0, -60.0)]
+        ]
+        walker = MovingObstacle(Disc(rng.uniform(-1.5, 1.5, 2), 0.3), velocity=(0.5, 0.0))
+        crate = MovingObstacle(Box(rng.uniform(-2, 2, 2), (0.4, 0.3)), velocity=(0.0, 0.4))
+        world = moving_world(static, [walker, crate, *peers], now=0.0, p=0.01)
+        x_hat = np.concatenate([rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.3, 0.3, 2)])
+        targets = rng.uniform([-3, -2], [3, 0.4], (30, 2))
+        x_ext = np.append(x_hat, 1.0)
+        batched = world._moving_risk_bounds(x_ext, targets)
+        assert len(batched) == len(world.moving) == 7
+        for (lower, upper), obs in zip(batched, world.moving, strict=True):
+            own_lower, own_upper = obs.risk_bounds(x_ext, targets)
+            np.testing.assert_array_equal(lower, own_lower)
+            np.testing.assert_array_equal(upper, own_upper)
+        far = world.moving[-1]  # the disc at (60, -60): left out by its own bounds
+        assert not np.any(batched[-1][1]) and far.risk_bounds(x_ext, targets)[1].max() == 0.0
+        assert any(np.any(lo > 0) for lo, _ in batched)  # some are near enough to count
+
+
 def test_moving_world_least_risk_is_the_exhaustive_one(rng):
     """In a world of moving obstacles the least-risk fallback searches by branch and bound on
     ``MovingWorld.risk_bounds``: its choice is the exhaustive ``risk``'s least maximum over
