@@ -90,14 +90,7 @@ class Ball:
 
     def euclidean_distance_cm(self, coords: np.ndarray) -> np.ndarray:
         """As ``euclidean_distance`` for coordinate-major ``coords`` (d, ...): the hot path."""
-        acc = None
-        for a in range(self.dim):
-            diff = coords[a] - self.center[a]
-            diff *= diff
-            acc = diff if acc is None else acc.__iadd__(diff)
-        np.sqrt(acc, out=acc)
-        acc -= self.radius
-        return np.maximum(acc, 0.0, out=acc)
+        return ball_distance_cm(coords, self.center, self.radius)
 
     def surface_points(self, count: int) -> np.ndarray:
         """``count`` points (count, d) spread over the boundary (for tests and drawing)."""
@@ -143,6 +136,20 @@ class Ball:
         ratio = lam[..., None] / (w + lam[..., None])
         dist2 = np.sum(w * (ratio * y) ** 2, axis=-1)
         return np.where(outside, np.sqrt(dist2), 0.0)
+
+
+def ball_distance_cm(coords: np.ndarray, center, radius) -> np.ndarray:
+    """Euclidean distance (...) in m from coordinate-major points ``coords`` (d, ...) to balls
+    of ``center`` (d, ...) and ``radius`` (...), broadcast against the points (0 inside): one
+    ball (``Ball.euclidean_distance_cm``) or many at once."""
+    acc = None
+    for a in range(coords.shape[0]):
+        diff = coords[a] - center[a]
+        diff *= diff
+        acc = diff if acc is None else acc.__iadd__(diff)
+    np.sqrt(acc, out=acc)
+    acc -= radius
+    return np.maximum(acc, 0.0, out=acc)
 
 
 class Disc(Ball):

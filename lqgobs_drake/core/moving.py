@@ -50,8 +50,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..errors import LQGObsError
-from .geometry import Ball, Box, Disc, Sphere
-from .obstacle import BOUNDS, LQGObstacle, chi2_sf, halfspace_term, validate_probability
+from .geometry import Ball, Box, Disc, Sphere, ball_distance_cm
+from .obstacle import BOUNDS, LQGObstacle, validate_probability
 from .prediction import BetweenSamples, PredictionTables
 
 __all__ = [
@@ -656,33 +656,22 @@ class MovingWorldObstacle:
         if len(balls) > 1:
             tests = [self.moving[i] for i in balls]
             x_ext, targets = tests[0]._check_inputs(x_ext, targets)
-            coords = np.stack([obs.tables.means_cm(x_ext, targets) for obs in tests])
-            centers = np.stack([obs.obstacles[0].center for obs in tests])  # (B, d)
+            # (d, B, J, k): every ball's relative means, coordinate-major.
+            coords = np.stack([obs.tables.means_cm(x_ext, targets) for obs in tests], axis=1)
+            centers = np.stack([obs.obstacles[0].center for obs in tests], axis=1)  # (d, B)
             radii = np.array([obs.obstacles[0].radius for obs in tests])
-            acc = None  # as Ball.euclidean_distance_cm, for every ball at once: (B, J, k)
-            for a in range(self.dim):
-                diff = coords[:, a] - centers[:, a, None, None]
-                diff *= diff
-                acc = diff if acc is None else acc.__iadd__(diff)
-            np.sqrt(acc, out=acc)
-            acc -= radii[:, None, None]
-            d_e = np.maximum(acc, 0.0, out=acc)
+            d_e = ball_distance_cm(coords, centers[:, :, None, None], radii[:, None, None])
             s_max = np.stack([obs.tables.metric.sqrt_w_max for obs in tests])[:, :, None]
             s_min = np.stack([obs.tables.metric.sqrt_w_min for obs in tests])[:, :, None]
-            lower = self._single_risk(d_e * s_max)
-            upper = self._single_risk(d_e * s_min)
+            # One primitive per obstacle: its risk of distances, elementwise over (B, J, k).
+            lower = tests[0].risk_of_distances((d_e * s_max)[None])
+            upper = tests[0].risk_of_distances((d_e * s_min)[None])
             for b, i in enumerate(balls):
                 out[i] = (lower[b], upper[b])
         return [
             part if part is not None else obs.risk_bounds(x_ext, targets)
             for part, obs in zip(out, self.moving, strict=True)
         ]
-
-    def _single_risk(self, dist: np.ndarray) -> np.ndarray:
-        """``LQGObstacle.risk_of_distances`` of one primitive, elementwise over ``dist``."""
-        if self.bound == "ellipsoid":
-            return chi2_sf(self.dim, dist**2)
-        return np.minimum(halfspace_term(dist), 1.0)
 
     def _moving_risks(self, x_hat, targets) -> list[np.ndarray]:
         x_ext = extend_estimate(x_hat)

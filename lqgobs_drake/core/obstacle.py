@@ -1036,12 +1036,11 @@ class LQGObstacle:
         in double precision under either bound, so it is left out. ``bound="exact"``: the
         trivial bounds 0 and 1."""
         means = self.means(x_hat, targets)  # (J, k, d)
-        J, k, d = means.shape
+        J, k = means.shape[:2]
         zeros = np.zeros((J, k))
         if self.bound == "exact":
             return zeros, np.ones((J, k))
-        flat = means.reshape(-1, d)
-        idx = self._within_reach(flat.min(axis=0), flat.max(axis=0), self._halfspace_reach)
+        idx = self._risk_primitives(means)
         if idx.size == 0:
             return zeros, zeros.copy()
         coords = np.moveaxis(means, -1, 0)  # (d, J, k)
@@ -1050,6 +1049,12 @@ class LQGObstacle:
         lower = self.risk_of_distances(d_e * metric.sqrt_w_max[None, :, None])
         upper = self.risk_of_distances(d_e * metric.sqrt_w_min[None, :, None])
         return lower, upper
+
+    def _risk_primitives(self, means: np.ndarray) -> np.ndarray:
+        """The primitives (ascending) within the half-space reach of the box around ``means``
+        (J, k, d): the only ones whose risk terms are not exactly 0.0."""
+        flat = means.reshape(-1, means.shape[-1])
+        return self._within_reach(flat.min(axis=0), flat.max(axis=0), self._halfspace_reach)
 
     def _within_reach(self, lo: np.ndarray, hi: np.ndarray, reach: float) -> np.ndarray:
         """Indices (ascending) of the grown primitives whose bounding box is within ``reach``
@@ -1083,9 +1088,7 @@ class LQGObstacle:
         means = self.means(x_hat, targets)
         if self.bound == "exact":
             return exact_bound.risk_from_distances(self, means, self.mahalanobis_distances(means))
-        J, k, d = means.shape
-        flat = means.reshape(-1, d)
-        idx = self._within_reach(flat.min(axis=0), flat.max(axis=0), self._halfspace_reach)
+        idx = self._risk_primitives(means)
         if idx.size == 0:
-            return np.zeros((J, k))
+            return np.zeros(means.shape[:2])
         return self.risk_of_distances(self.mahalanobis_distances(means, idx))

@@ -447,9 +447,11 @@ def screenshot_command(
     profile,
     chromium: str = "/usr/bin/chromium",
     size: tuple[int, int] = (800, 600),
+    budget_ms: int | None = None,
 ) -> list[str]:
     """The command that renders the recording ``html`` to ``png`` (``size`` px) in headless
-    Chromium, at the end of its ``animation_seconds`` (s) long animation. For example::
+    Chromium, at the end of its ``animation_seconds`` (s) long animation, or at the instant
+    ``budget_ms`` (ms of virtual time, loading included) when given. For example::
 
         chromium --headless --no-sandbox --disable-gpu --disable-quic --no-first-run \\
             --disable-background-networking --disable-component-update --disable-sync \\
@@ -463,7 +465,7 @@ def screenshot_command(
     runs this command, stops the browser once the PNG is complete and retries a render that
     wrote nothing.
     """
-    budget = screenshot_budget_ms(animation_seconds)
+    budget = screenshot_budget_ms(animation_seconds) if budget_ms is None else int(budget_ms)
     return [
         str(chromium),
         *CHROMIUM_FLAGS,

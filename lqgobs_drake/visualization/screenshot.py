@@ -72,14 +72,8 @@ def take_screenshot(
                 profile=profile,
                 chromium=chromium,
                 size=size,
+                budget_ms=budget_ms,
             )
-            if budget_ms is not None:
-                cmd = [
-                    f"--virtual-time-budget={int(budget_ms)}"
-                    if a.startswith("--virtual-time-budget")
-                    else a
-                    for a in cmd
-                ]
             if _render(cmd, png, timeout_s=timeout_s):
                 return png
     raise ScreenshotError(

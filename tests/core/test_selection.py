@@ -220,7 +220,16 @@ def test_moving_world_risk_bounds_of_many_balls_are_each_balls_own(bound, rng):
         x_hat = np.concatenate([rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.3, 0.3, 2)])
         targets = rng.uniform([-3, -2], [3, 0.4], (30, 2))
         x_ext = np.append(x_hat, 1.0)
-        batched = world._moving_risk_bounds(x_ext, targets)
+        own = LQGObstacle.risk_bounds
+        asked = []
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(
+                LQGObstacle,
+                "risk_bounds",
+                lambda o, *a, asked=asked, own=own: asked.append(o) or own(o, *a),
+            )
+            batched = world._moving_risk_bounds(x_ext, targets)
+        assert asked == [world.moving[1]]  # only the box asks for its own: the balls are batched
         assert len(batched) == len(world.moving) == 7
         for (lower, upper), obs in zip(batched, world.moving, strict=True):
             own_lower, own_upper = obs.risk_bounds(x_ext, targets)

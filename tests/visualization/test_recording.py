@@ -243,6 +243,11 @@ def test_screenshot_command_budget_grows_with_the_animation(tmp_path):
         f"--user-data-dir={tmp_path / 'p'}" in cmd and f"--screenshot={tmp_path / 'r.png'}" in cmd
     )
     assert cmd[-1] == (tmp_path / "r.html").as_uri()
+    early = screenshot_command(
+        tmp_path / "r.html", tmp_path / "r.png", animation_seconds=3.0, profile=tmp_path / "p",
+        budget_ms=3000,
+    )  # fmt: skip
+    assert "--virtual-time-budget=3000" in early and "--virtual-time-budget=6000" not in early
 
 
 def test_screenshot_shows_the_scene(recorded, tmp_path):
