@@ -54,6 +54,13 @@ def drake_shape_and_pose(obs: Ball | Box, dim: int):
     return DrakeSphere(obs.radius), RigidTransform(obs.center)
 
 
+def _upright(R: np.ndarray) -> bool:
+    """Whether rotation ``R`` (3, 3) keeps the z axis: ``np.allclose(R[2], [0, 0, 1],
+    atol=1e-9)`` written out, as it runs once per primitive of a world read."""
+    z = R[2]
+    return abs(z[0]) <= 1e-9 and abs(z[1]) <= 1e-9 and abs(z[2] - 1.0) <= 1e-9 + 1e-5
+
+
 def primitive_from_shape(shape, X: RigidTransform, dim: int, name: str = "geometry"):
     """The ``Disc``/``Sphere``/``Box`` of a Drake shape at world pose ``X`` in a ``dim``-D
     world (planar: boxes and z-aligned cylinders, projected onto z = 0)."""
@@ -62,12 +69,12 @@ def primitive_from_shape(shape, X: RigidTransform, dim: int, name: str = "geomet
     if isinstance(shape, DrakeBox):
         size = np.array([shape.width(), shape.depth(), shape.height()])
         if dim == 2:
-            if not np.allclose(R[2], [0, 0, 1], atol=1e-9):
+            if not _upright(R):
                 raise LQGObsError(f"geometry {name!r} is tilted out of the plane")
             return Box(t[:2], size[:2], rotation=R[:2, :2])
         return Box(t, size, rotation=R)
     if isinstance(shape, Cylinder) and dim == 2:
-        if not np.allclose(R[2], [0, 0, 1], atol=1e-9):
+        if not _upright(R):
             raise LQGObsError(f"geometry {name!r} is tilted out of the plane")
         return Disc(t[:2], shape.radius())
     if isinstance(shape, DrakeSphere) and dim == 3:

@@ -175,6 +175,13 @@ def _face_table(dim: int):
     return np.array(faces)  # (3^d − 1, d); 0 marks a free coordinate
 
 
+def _orthonormal(rotation: np.ndarray) -> bool:
+    """Whether ``RᵀR = I`` (``np.allclose(RᵀR, I, atol=1e-9)``, written out: a world of
+    thousands of boxes checks it once per box)."""
+    eye = np.eye(rotation.shape[0])
+    return bool(np.all(np.abs(rotation.T @ rotation - eye) <= 1e-9 + 1e-5 * eye))
+
+
 @dataclass(frozen=True, init=False)
 class Box:
     """An oriented box: ``center`` (d,), full side lengths ``size`` (d,) in m, ``rotation``
@@ -206,9 +213,7 @@ class Box:
             rotation = np.array(rotation, dtype=float)
         except (TypeError, ValueError, OverflowError) as exc:
             raise LQGObsError(f"box rotation must be a numeric matrix, got {rotation!r}") from exc
-        if rotation.shape != (center.size, center.size) or not np.allclose(
-            rotation.T @ rotation, np.eye(center.size), atol=1e-9
-        ):
+        if rotation.shape != (center.size, center.size) or not _orthonormal(rotation):
             raise LQGObsError("box rotation must be an orthonormal matrix of the box's dimension")
         object.__setattr__(self, "center", center)
         object.__setattr__(self, "size", size)
@@ -359,3 +364,50 @@ def box_distance_local(q: np.ndarray, half: np.ndarray, solvers, time_index: np.
         val[~feasible] = np.inf
         out[start : start + _FACE_BLOCK] = np.sqrt(np.maximum(val.min(axis=1), 0.0))
     return out
+
+
+class PrimitiveArrays:
+    """Many primitives (all ``dim``-D) as arrays, for the signed distances of one point to a
+    chosen few of them at once (``signed_distances``): what a ground-truth clearance over a
+    world of thousands of primitives needs each step, after a broad phase has picked the
+    candidates. The same values as each primitive's ``signed_distance``, to round-off."""
+
+    def __init__(self, primitives, dim: int):
+        primitives = list(primitives)
+        count = len(primitives)
+        self.dim = int(dim)
+        self.is_box = np.array([isinstance(p, Box) for p in primitives], dtype=bool)
+        self.centers = np.zeros((count, self.dim))
+        self.radii = np.zeros(count)  # balls; 0 for boxes
+        self.half = np.zeros((count, self.dim))  # boxes; 0 for balls
+        self.rotations = np.tile(np.eye(self.dim), (count, 1, 1))
+        for i, p in enumerate(primitives):
+            if p.dim != self.dim:
+                raise LQGObsError(f"primitive {i} is {p.dim}-D in a {self.dim}-D world")
+            self.centers[i] = p.center
+            if self.is_box[i]:
+                self.half[i] = p.half_size
+                self.rotations[i] = p.rotation
+            else:
+                self.radii[i] = p.radius
+
+    def __len__(self) -> int:
+        return self.centers.shape[0]
+
+    def signed_distances(self, point, indices) -> np.ndarray:
+        """Signed Euclidean distances (k,) in m (negative inside) from ``point`` (d,) to the
+        primitives ``indices`` (k,)."""
+        idx = np.asarray(indices, dtype=np.intp)
+        diff = np.asarray(point, dtype=float) - self.centers[idx]  # (k, d)
+        out = np.empty(idx.size)
+        box = self.is_box[idx]
+        if not box.all():
+            ball = ~box
+            out[ball] = np.linalg.norm(diff[ball], axis=-1) - self.radii[idx[ball]]
+        if box.any():
+            local = np.einsum("ka,kab->kb", diff[box], self.rotations[idx[box]])
+            excess = np.abs(local) - self.half[idx[box]]
+            outside = np.sqrt(np.sum(np.maximum(excess, 0.0) ** 2, axis=-1))
+            inside = np.all(excess <= 0, axis=-1)
+            out[box] = np.where(inside, np.max(excess, axis=-1), outside)
+        return out

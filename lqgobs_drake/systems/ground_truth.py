@@ -8,6 +8,9 @@ from pydrake.geometry import FramePoseVector, QueryObject
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
+from ..core.broadphase import BroadPhase
+from ..core.geometry import PrimitiveArrays
+
 
 class RobotPose(LeafSystem):
     """Places the robot's geometry frame at its position: input ``"state"`` (n), output
@@ -55,11 +58,10 @@ class ClearanceMonitor(LeafSystem):
         self.radius = float(radius)
         self.C = np.asarray(C, dtype=float)
         self.primitives = None if primitives is None else list(primitives)
-        self._broadphase = None
+        self._broadphase = self._arrays = None
         if self.primitives:
-            from ..core.broadphase import BroadPhase
-
             self._broadphase = BroadPhase.from_primitives(self.primitives, self.C.shape[0])
+            self._arrays = PrimitiveArrays(self.primitives, self.C.shape[0])
         self.query_input = self.DeclareAbstractInputPort(
             name="geometry_query", model_value=AbstractValue.Make(QueryObject())
         )
@@ -90,7 +92,10 @@ class ClearanceMonitor(LeafSystem):
         for threshold in self.THRESHOLDS:
             idx = self._broadphase.query(pos, pos, threshold)
             if idx.size:
-                best = min(float(self.primitives[i].signed_distance(pos)) for i in idx)
+                best = float(np.min(self._arrays.signed_distances(pos, idx)))
+                if best > threshold:  # a primitive outside the threshold may be nearer
+                    idx = self._broadphase.query(pos, pos, best)
+                    best = float(np.min(self._arrays.signed_distances(pos, idx)))
                 return best - self.radius
         return np.inf
 

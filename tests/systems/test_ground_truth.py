@@ -9,7 +9,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 
 from lqgobs_drake import load_scenario
-from lqgobs_drake.core.geometry import Box, Disc, Sphere
+from lqgobs_drake.core.geometry import Box, Disc, PrimitiveArrays, Sphere
 from lqgobs_drake.diagram import PROXIMITY_LIMIT, build_diagram
 from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.scene import register_obstacles
@@ -104,3 +104,42 @@ def test_the_built_in_worlds_keep_drakes_ground_truth():
         assert len(scenario.obstacles) <= PROXIMITY_LIMIT
         diagram, _ = build_diagram(scenario, warm=False)
         assert diagram.GetSubsystemByName("clearance").primitives is None
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_packed_signed_distances_are_each_primitives_own(dim, rng):
+    # PrimitiveArrays computes every candidate at once; each primitive's own signed_distance
+    # is the oracle (tolerance 1e-12 m: the same formulas, summed in another order).
+    obstacles = []
+    for _ in range(40):
+        c = rng.uniform(-3.0, 3.0, dim)
+        if rng.random() < 0.5:
+            obstacles.append((Disc if dim == 2 else Sphere)(c, rng.uniform(0.1, 1.0)))
+        else:
+            rot = np.linalg.qr(rng.normal(size=(dim, dim)))[0]
+            obstacles.append(Box(c, rng.uniform(0.2, 1.5, dim), rotation=rot))
+    arrays = PrimitiveArrays(obstacles, dim)
+    for point in rng.uniform(-4.0, 4.0, size=(30, dim)):
+        idx = np.sort(rng.choice(len(obstacles), size=12, replace=False))
+        expected = [float(obstacles[i].signed_distance(point)) for i in idx]
+        np.testing.assert_allclose(arrays.signed_distances(point, idx), expected, atol=1e-12)
+    inside = arrays.signed_distances(obstacles[0].center, [0])
+    assert inside[0] < 0  # the sign inside is kept
+
+
+def test_the_exact_clearance_looks_past_the_first_threshold():
+    # A long box at 45° whose bounding box lies within the first threshold (0.5 m) of the
+    # robot while the box itself is 1.0 m away, and a disc 0.8 m away, outside that
+    # threshold: the clearance is the disc's (a minimum over the first candidates alone would
+    # give the box's 1.0 m).
+    yaw = np.pi / 4
+    box = Box([2.0, 2.0], [4.0, 0.2], yaw=yaw)
+    q = np.array([2.0, 2.0]) + (1.0 + 0.1) * np.array([-np.sin(yaw), np.cos(yaw)])
+    disc = Disc(q + [0.0, -1.1], 0.3)  # its surface 0.8 m from q
+    C = np.hstack([np.eye(2), np.zeros((2, 2))])
+    monitor = ClearanceMonitor([1, 2], C, radius=0.0, primitives=[box, disc])
+    lo, hi = monitor._broadphase.lo, monitor._broadphase.hi
+    gaps = np.linalg.norm(np.maximum(np.maximum(lo - q, q - hi), 0.0), axis=1)
+    assert gaps[0] <= 0.5 < gaps[1]  # the setting is what the test says
+    assert float(box.signed_distance(q)) == pytest.approx(1.0, abs=1e-12)
+    assert monitor.clearance(None, q) == pytest.approx(0.8, abs=1e-12)
