@@ -82,6 +82,25 @@ class PrimitiveArrays:
             out[..., ball] = np.maximum(dist, 0.0)
         return out
 
+    def signed_distances(self, point, prim) -> np.ndarray:
+        """Signed Euclidean distances (n,) in m (negative inside) from one ``point`` (d,) to
+        primitives ``prim`` (n,): each primitive's ``signed_distance``, to round-off, in one
+        pass (a ground-truth clearance over the candidates of a broad phase)."""
+        prim = np.asarray(prim, dtype=np.intp)
+        diff = np.asarray(point, dtype=float) - self.centers[prim]  # (n, d)
+        out = np.empty(prim.size)
+        box = self.is_box[prim]
+        if not box.all():
+            ball = ~box
+            out[ball] = np.linalg.norm(diff[ball], axis=-1) - self.radius[prim[ball]]
+        if box.any():
+            local = np.einsum("na,nab->nb", diff[box], self.rotation[prim[box]])
+            excess = np.abs(local) - self.half[prim[box]]
+            outside = np.sqrt(np.sum(np.maximum(excess, 0.0) ** 2, axis=-1))
+            inside = np.all(excess <= 0, axis=-1)
+            out[box] = np.where(inside, np.max(excess, axis=-1), outside)
+        return out
+
     def box_frame(self, prim: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Box-frame coordinates (n, d) of ``points`` (n, d), point i in box ``prim[i]``'s."""
         return self.local_cm(prim, np.ascontiguousarray(points.T)).T

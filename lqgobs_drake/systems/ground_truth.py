@@ -9,7 +9,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from ..core.broadphase import BroadPhase
-from ..core.geometry import PrimitiveArrays
+from ..core.pairs import PrimitiveArrays
 
 
 class RobotPose(LeafSystem):
@@ -44,8 +44,11 @@ class ClearanceMonitor(LeafSystem):
     growing threshold), minus the robot's ``radius`` (m): for a ball robot and a convex
     obstacle that is exactly the signed distance between the two. A world too large for
     proximity roles (``primitives`` given: see ``diagram.PROXIMITY_LIMIT``) uses the exact
-    signed distances of its primitives (``core.geometry``) through a ``core.broadphase``
-    instead; the two agree to round-off where both apply (tested).
+    signed distances of its primitives instead: the candidates of a ``core.broadphase`` query,
+    all at once (``core.pairs.PrimitiveArrays.signed_distances``), queried again out to the
+    nearest one found when that lies beyond the threshold (a primitive whose bounding box is
+    farther than the threshold may still be nearer than every candidate); the two agree to
+    round-off where both apply (tested).
     """
 
     #: Thresholds (m) tried in turn; the first that finds an obstacle decides.
