@@ -374,7 +374,10 @@ class MovingObstacle:
 
     def predict(self, now: float, times) -> ObstaclePrediction:
         """``prediction`` and ``step_bounds`` together (``times`` checked once)."""
-        now, times = _scalar(now, "now"), _relative_times(times)
+        return self._predict(_scalar(now, "now"), _relative_times(times))
+
+    def _predict(self, now: float, times: np.ndarray) -> ObstaclePrediction:
+        """``predict`` for a checked ``now`` and ``times`` (a table's own times)."""
         disp, cov = self._prediction(now, times)
         chord, bound = self._step_bounds(now, times)
         return ObstaclePrediction(times, disp, cov, chord, bound)
@@ -388,8 +391,10 @@ def extend_estimate(x_hat) -> np.ndarray:
 
 def _pad_column(arr: np.ndarray, column=0.0) -> np.ndarray:
     """``arr`` (..., a, n) with one more last column (..., a, n + 1) equal to ``column``."""
-    extra = np.broadcast_to(np.asarray(column, dtype=float), arr.shape[:-1])
-    return np.concatenate([arr, extra[..., None]], axis=-1)
+    out = np.empty(arr.shape[:-1] + (arr.shape[-1] + 1,))
+    out[..., :-1] = arr
+    out[..., -1] = column
+    return out
 
 
 def relative_tables(
@@ -415,9 +420,8 @@ def relative_tables(
     J, d, _ = tables.CF.shape
     disp = _array(displacement, "displacement", (J, d))
     cov = _array(covariance, "covariance", (J, d, d))
-    CF = _pad_column(tables.CF, -disp)
-    b = tables.between
-    if b is not None:
+    cov_bar = None
+    if tables.between is not None:
         N = J - 2
         if chord is None or covariance_bound is None:
             raise LQGObsError("tables with between-sample bounds need chord and covariance_bound")
@@ -425,6 +429,15 @@ def relative_tables(
         cov_bar = _array(covariance_bound, "covariance_bound", (N, d, d))
         if np.any(chord < 0):
             raise LQGObsError("chord must be >= 0")
+    return _relative_tables(tables, disp, cov, chord, cov_bar)
+
+
+def _relative_tables(tables, disp, cov, chord, cov_bar) -> PredictionTables:
+    """``relative_tables`` for checked arrays (``chord``, ``cov_bar`` None without
+    between-sample bounds)."""
+    d = tables.CF.shape[1]
+    CF = _pad_column(tables.CF, -disp)
+    b = tables.between
     known = not (np.any(cov) or (b is not None and np.any(cov_bar)))
     sigma = tables.Sigma_q
     if not known:
@@ -480,13 +493,16 @@ def moving_obstacle_test(
         raise LQGObsError(
             f"{obstacle.name} is {obstacle.dim}-D but the robot's configuration is {static.dim}-D"
         )
-    pred = obstacle.predict(now, static.tables.times)
-    tables = relative_tables(
+    # The prediction on the static tables' own times: well-formed by construction, so the
+    # relative tables are built without checking it again (this runs per obstacle and cycle).
+    pred = obstacle._predict(_scalar(now, "now"), np.asarray(static.tables.times, dtype=float))
+    between = static.tables.between is not None
+    tables = _relative_tables(
         static.tables,
         pred.displacement,
         pred.covariance,
-        chord=pred.chord if static.tables.between is not None else None,
-        covariance_bound=pred.covariance_bound if static.tables.between is not None else None,
+        pred.chord if between else None,
+        pred.covariance_bound if between else None,
     )
     return LQGObstacle(
         _AugmentedRobot(static.robot),

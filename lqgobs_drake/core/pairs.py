@@ -45,7 +45,9 @@ class PrimitiveArrays:
                 self.rotation[i] = obs.rotation
             else:
                 self.radius[i] = obs.radius
-        self.rotated = self.is_box & ~np.all(self.rotation == np.eye(dim)[None], axis=(1, 2))
+        self.rotated = np.zeros(S, dtype=bool)
+        if self.is_box.any():  # (a ball's rotation is the identity)
+            self.rotated = self.is_box & ~np.all(self.rotation == np.eye(dim)[None], axis=(1, 2))
         self.all_boxes = bool(self.is_box.all())
         self.any_rotated = bool(self.rotated.any())
 

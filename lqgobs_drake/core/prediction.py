@@ -381,21 +381,35 @@ class PredictionTables:
         ``core.moving``). Equal to computing them afresh on the padded tables, from these
         tables' own rows (computed once) and the new column: the robot's part is not redone
         each cycle."""
-        rows_x, rows_c, gains = self._between_rows
+        rows_x, new_c, gains = self._padded_rows
         J, d, n = self.CF.shape
         N = J - 2
         col = np.asarray(cf_column, dtype=float)
         mid = np.concatenate([0.5 * (col[1:-1] + col[:-2]), col[-1:]])  # (N + 1, d)
         half = 0.5 * (col[1:-1] - col[:-2])  # (N, d)
-        column = np.concatenate([mid.T.reshape(-1), half.T.reshape(-1)])  # coordinate-major
         head = d * (2 * N + 1)
+        new_x = rows_x.copy()
+        new_x[: d * (N + 1), n] = mid.T.reshape(-1)  # the column, coordinate-major
+        new_x[d * (N + 1) : head, n] = half.T.reshape(-1)
+        new_gains = np.empty((gains.shape[0], gains.shape[1] + 1))
+        new_gains[:, :n] = gains[:, :n]
+        new_gains[:, n] = np.asarray(rate_column, dtype=float) * (1 + _BOUND_RTOL)
+        new_gains[:, n + 1 :] = gains[:, n:]
+        return new_x, new_c, new_gains
+
+    @functools.cached_property
+    def _padded_rows(self):
+        """What ``padded_between_rows`` shares between its calls: the rows for ``x̂`` with a
+        zero column appended (its new column is written into a copy), the rows for c (the
+        same for every appended column) and ``_between_rows``' gains."""
+        rows_x, rows_c, gains = self._between_rows
+        J, d, n = self.CF.shape
+        head = d * (2 * (J - 2) + 1)
         u_x = np.vstack([np.eye(n + 1), np.zeros((d, n + 1))])
         u_c = np.vstack([-self.between.steady_map, np.zeros((1, d)), np.eye(d)])
-        new_x = np.vstack([np.hstack([rows_x[:head], column[:, None]]), u_x])
+        new_x = np.vstack([np.hstack([rows_x[:head], np.zeros((head, 1))]), u_x])
         new_c = np.vstack([rows_c[:head], u_c])
-        extra = np.asarray(rate_column, dtype=float) * (1 + _BOUND_RTOL)
-        new_gains = np.hstack([gains[:, :n], extra[:, None], gains[:, n:]])
-        return np.ascontiguousarray(new_x), np.ascontiguousarray(new_c), new_gains
+        return np.ascontiguousarray(new_x), np.ascontiguousarray(new_c), gains
 
     def between_values(self, x_hat: np.ndarray, targets: np.ndarray):
         """The chords of the mean path for ``x_hat`` (n,) and ``targets`` (k, d): ``(mid
