@@ -622,12 +622,15 @@ class MovingWorldObstacle:
         inside = np.zeros(targets.shape[0], dtype=bool)
         if self.static is not None:
             inside = self.static.contains(x_hat, targets)
-        x_ext = extend_estimate(x_hat)
+        if not self.moving:
+            return inside
+        # Checked once for every moving obstacle's test (they share the robot and dimension).
+        x_ext, targets = self.moving[0]._check_inputs(extend_estimate(x_hat), targets)
         for obs in self.moving:
             free = np.flatnonzero(~inside)
             if free.size == 0:
                 break
-            inside[free[obs.contains(x_ext, targets[free])]] = True
+            inside[free[obs._contains(x_ext, targets[free])]] = True
         return inside
 
     def furthest_free(self, x_hat, targets) -> int:

@@ -521,6 +521,8 @@ class LQGObstacle:
         num = len(self.obstacles)
         if not self.culling:
             return np.arange(num), [np.ones((num, k), dtype=bool) for _ in reaches]
+        if num == 1:  # one primitive (a moving obstacle's test): the same gaps, fewer steps
+            return self._near_one(lo, hi, reaches)
         small = num <= _SMALL_WORLD
         if small:
             cand = np.arange(num)
@@ -541,6 +543,17 @@ class LQGObstacle:
             keep = near[0].any(axis=1)
             return cand[keep], [mask[keep] for mask in near]
         return cand, near
+
+    def _near_one(self, lo: np.ndarray, hi: np.ndarray, reaches: tuple[float, ...]):
+        """``_near_targets`` of a world of one primitive."""
+        gap = np.maximum(self._bounds_lo[0][:, None] - hi, lo - self._bounds_hi[0][:, None])
+        np.maximum(gap, 0.0, out=gap)
+        gap *= gap
+        dist = np.sqrt(gap.sum(axis=0))  # (k,)
+        near = [(dist <= reach)[None, :] for reach in reaches]
+        if not near[0].any():
+            return np.zeros(0, dtype=np.intp), [mask[:0] for mask in near]
+        return np.zeros(1, dtype=np.intp), near
 
     def _inside(self, means_cm: np.ndarray, times: np.ndarray, exact=None) -> np.ndarray:
         """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``;
@@ -840,8 +853,12 @@ class LQGObstacle:
         if ps.size == 0:
             return inside, maybe
         prim = cand[ps]
-        d_e = self._arrays.euclidean_cm(prim, points[:, :, pk])  # (P, pairs)
-        rho_n = rho[:, pk]
+        if ps.size == k and cand.size == 1:  # one primitive near every target: pk = 0 … k − 1
+            d_e = self._arrays.euclidean_cm(prim, points)  # (P, k)
+            rho_n = rho
+        else:
+            d_e = self._arrays.euclidean_cm(prim, points[:, :, pk])  # (P, pairs)
+            rho_n = rho[:, pk]
         if self.p >= 1.0:
             jj, pn = np.nonzero(d_e <= rho_n)
             maybe[jj, pk[pn]] = True

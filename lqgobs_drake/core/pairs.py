@@ -49,6 +49,7 @@ class PrimitiveArrays:
         if self.is_box.any():  # (a ball's rotation is the identity)
             self.rotated = self.is_box & ~np.all(self.rotation == np.eye(dim)[None], axis=(1, 2))
         self.all_boxes = bool(self.is_box.all())
+        self.all_balls = not self.is_box.any()
         self.any_rotated = bool(self.rotated.any())
 
     def local_cm(self, prim: np.ndarray, coords: np.ndarray) -> np.ndarray:
@@ -71,6 +72,8 @@ class PrimitiveArrays:
         shape = (self.dim,) + (1,) * (coords.ndim - 2) + (prim.size,)
         if self.all_boxes:
             return _box_euclidean(local, self.half[prim].T.reshape(shape))
+        if self.all_balls:
+            return _ball_euclidean(local, self.radius[prim])
         box = self.is_box[prim]
         out = np.empty(local.shape[1:])
         if box.any():
@@ -119,6 +122,19 @@ def _box_euclidean(local: np.ndarray, half: np.ndarray) -> np.ndarray:
     for a in range(1, excess.shape[0]):
         acc = acc + excess[a]
     return np.sqrt(acc)
+
+
+def _ball_euclidean(local: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Distances (..., n) from coordinates ``local`` (d, ..., n) relative to the balls'
+    centres to the balls of ``radius`` (n,) (0 inside), in place in ``local`` and with the
+    same operations, in the same order, as the mixed case: ``max(√(Σ_a x_a²) − r, 0)``."""
+    local *= local
+    acc = local[0]
+    for a in range(1, local.shape[0]):
+        acc += local[a]
+    np.sqrt(acc, out=acc)
+    acc -= radius
+    return np.maximum(acc, 0.0, out=acc)
 
 
 def rotation_groups(keys: Sequence) -> tuple[np.ndarray, list[int]]:
