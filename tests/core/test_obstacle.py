@@ -269,6 +269,27 @@ def test_culling_never_changes_membership(robots, shared_tables, dim, count, bou
     assert 0 < answers.sum() < answers.size  # both outcomes represented
 
 
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_culling_a_world_of_one_primitive_never_changes_membership(
+    robots, shared_tables, dim, bound, rng
+):
+    # A world of one primitive (every moving obstacle's test) culls by its own short path:
+    # the same answers as no culling, with the primitive near some targets and far from others.
+    answers = []
+    for _ in range(12):
+        (obs,) = _random_world(rng, dim, 1, 4.0)
+        kwargs = {"p": 0.05, "bound": bound, "tables": shared_tables[dim]}
+        culled = LQGObstacle(robots[dim], [obs], **kwargs)
+        reference = LQGObstacle(robots[dim], [obs], culling=False, **kwargs)
+        x_hat, targets = _random_queries(rng, dim, 60)
+        inside = culled.contains(x_hat, targets)
+        np.testing.assert_array_equal(inside, reference.contains(x_hat, targets))
+        answers.append(inside)
+    answers = np.concatenate(answers)
+    assert 0 < answers.sum() < answers.size  # both outcomes represented
+
+
 @pytest.mark.parametrize("p", [0.01, 0.2, 1.0])
 @pytest.mark.parametrize("dim", [2, 3])
 def test_ellipsoid_union_equals_loop_over_single_primitives(robots, shared_tables, dim, p, rng):

@@ -68,6 +68,33 @@ def test_all_boxes_take_the_box_formula_alone(rng):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
+def test_all_balls_take_the_ball_formula_alone_bit_for_bit(dim, rng):
+    """A world of balls only (a moving obstacle's test) gives, through its in-place shortcut,
+    exactly the mixed world's numbers (the same operations in the same order) and leaves the
+    coordinates it was given untouched."""
+    make = Disc if dim == 2 else Sphere
+    balls = [make(rng.uniform(-3, 3, dim), rng.uniform(0.1, 1.0)) for _ in range(6)]
+    only, mixed = (
+        PrimitiveArrays(balls, dim),
+        PrimitiveArrays([*balls, Box(np.zeros(dim), np.ones(dim))], dim),
+    )
+    assert only.all_balls and not mixed.all_balls and not only.rotated.any()
+    for shape in ((dim, 300), (dim, 9, 300)):
+        prim = rng.integers(0, len(balls), shape[-1])
+        near = only.centers[prim].T.reshape((dim,) + (1,) * (len(shape) - 2) + (shape[-1],))
+        coords = near + rng.uniform(-1.5, 1.5, shape)  # about each pair's own ball
+        before = coords.copy()
+        got = only.euclidean_cm(prim, coords)
+        np.testing.assert_array_equal(got, mixed.euclidean_cm(prim, coords))
+        np.testing.assert_array_equal(coords, before)
+        assert (got == 0).any() and (got > 0).any()
+    want = np.array(
+        [balls[i].euclidean_distance_cm(coords[:, 0, [j]])[0] for j, i in enumerate(prim)]
+    )
+    np.testing.assert_allclose(got[0], want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
 def test_exact_box_distance_with_a_half_size_per_point(dim, rng):
     """Boxes of one rotation share their face solvers: one call with a half size per point
     gives each box's own ``mahalanobis_distance_local`` (the same arithmetic: bit for bit)."""
