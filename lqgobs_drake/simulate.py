@@ -526,18 +526,7 @@ def infeasible_cycles(status: np.ndarray) -> int:
 
 def path_arc_length(path, q) -> float:
     """Arc length (m) along ``path`` (a ``GuidingPath``) of its point nearest ``q`` (d,)."""
-    pts = path.points
-    q = np.asarray(q, dtype=float)
-    if pts.shape[0] == 1:
-        return 0.0
-    a, b = pts[:-1], pts[1:]
-    seg = b - a
-    length2 = np.einsum("ij,ij->i", seg, seg)
-    u = np.clip(np.einsum("ij,ij->i", q - a, seg) / np.where(length2 > 0, length2, 1.0), 0, 1)
-    dist = np.linalg.norm(a + u[:, None] * seg - q, axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(np.sqrt(length2))])
-    i = int(np.argmin(dist))
-    return float(cum[i] + u[i] * np.sqrt(length2[i]))
+    return path.nearest_arc_length(q)
 
 
 class StallDetector:

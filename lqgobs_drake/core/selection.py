@@ -51,6 +51,7 @@ class GuidingPath:
             raise LQGObsError(f"candidate spacing must be > 0, got {spacing!r}")
         self.points = pts
         self.spacing = spacing
+        self._projection = None  # nearest_arc_length's segment arrays, on first use
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(seg)])
         self.length = float(cum[-1])
@@ -79,6 +80,26 @@ class GuidingPath:
     def goal(self) -> np.ndarray:
         """The path's last point (d,)."""
         return self.points[-1]
+
+    def nearest_arc_length(self, q) -> float:
+        """Arc length (m) along the path of its point nearest ``q`` (d,) (0 for a path of one
+        point). The segments' arrays are computed once, on first use: a run's stall detector
+        asks at every integrator step."""
+        q = np.asarray(q, dtype=float)
+        if self.points.shape[0] == 1:
+            return 0.0
+        if self._projection is None:
+            a = self.points[:-1]
+            seg = self.points[1:] - a
+            length2 = np.einsum("ij,ij->i", seg, seg)
+            root = np.sqrt(length2)
+            cum = np.concatenate([[0.0], np.cumsum(root)])
+            self._projection = (a, seg, np.where(length2 > 0, length2, 1.0), root, cum)
+        a, seg, denom, root, cum = self._projection
+        u = np.clip(np.einsum("ij,ij->i", q - a, seg) / denom, 0, 1)
+        dist = np.linalg.norm(a + u[:, None] * seg - q, axis=1)
+        i = int(np.argmin(dist))
+        return float(cum[i] + u[i] * root[i])
 
 
 def _tangents(pts, seg, idx) -> np.ndarray:
