@@ -278,6 +278,8 @@ class MovingObstacle:
 
     def shape_at(self, t: float) -> Ball | Box:
         """The primitive at its (mean) pose at absolute time ``t`` s."""
+        if self.predicted is not None and t == self.epoch:
+            return self.shape  # a broadcast's pose is known at its epoch only: its own
         center = self.position([t])[0]
         if isinstance(self.shape, Box):
             return Box(center, self.shape.size, rotation=self.shape.rotation)

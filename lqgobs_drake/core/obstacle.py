@@ -220,7 +220,7 @@ class LQGObstacle:
                 )
             tube = self.tables.between_metric  # grid entries, then one per step
             self._tube_metric = tube
-            self._tube_cond = float(np.max(tube.sqrt_w_max / tube.sqrt_w_min))
+            self._tube_cond = tube.max_condition
             J = self.tables.num_times
             # The first pass's balls: one per step (metric J + j), then the ∞ entry (J − 1).
             self._first_midx = np.concatenate([J + np.arange(J - 2), [J - 1]])
@@ -231,9 +231,9 @@ class LQGObstacle:
             self._first_cond = s_max / s_min
             self._first_r_lo = self.radius / s_min
             self._first_c_hi = self.radius / s_max
-            sigma_max = 1.0 / float(np.min(tube.sqrt_w_min))
+            sigma_max = tube.sigma_max
         else:
-            sigma_max = 1.0 / float(np.min(self._sqrt_w_min))
+            sigma_max = metric.sigma_max
         radius = max(self.radius, self.halfspace_radius)
         self.reach = radius * sigma_max * (1 + _REACH_RTOL) + _REACH_ATOL
         self._halfspace_reach = max(

@@ -35,7 +35,8 @@ class PrimitiveArrays:
         self.centers = np.zeros((S, dim))
         self.half = np.zeros((S, dim))
         self.radius = np.zeros(S)
-        self.rotation = np.tile(np.eye(dim), (S, 1, 1))
+        self.rotation = np.zeros((S, dim, dim))
+        self.rotation[:, np.arange(dim), np.arange(dim)] = 1.0  # identity until a box says
         self.is_box = np.zeros(S, dtype=bool)
         for i, obs in enumerate(primitives):
             self.centers[i] = obs.center

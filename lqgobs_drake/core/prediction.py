@@ -168,6 +168,17 @@ class ConfigurationMetric:
     sqrt_w_min: np.ndarray
     sqrt_w_max: np.ndarray
 
+    @functools.cached_property
+    def max_condition(self) -> float:
+        """``max_j √λ_max / √λ_min``: the largest ratio of the bracket (kept with the metric,
+        which relative tables of the same covariances share)."""
+        return float(np.max(self.sqrt_w_max / self.sqrt_w_min))
+
+    @functools.cached_property
+    def sigma_max(self) -> float:
+        """``max_j σ_max(Σ_q(t_j)) = 1 / min_j √λ_min(W(t_j))`` (m), with the bracket's numbers."""
+        return 1.0 / float(np.min(self.sqrt_w_min))
+
 
 @dataclass(frozen=True)
 class BetweenSamples:
