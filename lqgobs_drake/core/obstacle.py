@@ -853,7 +853,8 @@ class LQGObstacle:
         if ps.size == 0:
             return inside, maybe
         prim = cand[ps]
-        if ps.size == k and cand.size == 1:  # one primitive near every target: pk = 0 … k − 1
+        full = ps.size == k and cand.size == 1  # one primitive near every target: pk = 0 … k − 1
+        if full:
             d_e = self._arrays.euclidean_cm(prim, points)  # (P, k)
             rho_n = rho
         else:
@@ -867,12 +868,17 @@ class LQGObstacle:
         # With r_eff = r_p + ρ √λ_max (D(centre) ≥ r_eff certifies the ball):
         c_hi = self._first_c_hi  # d_E < r_p / √λ_max ⇒ D(centre) < r_p (inside)
         din = d_e < c_hi + rho_n  # d_E < r_eff / √λ_max ⇒ D < r_eff (flagged)
-        jj, pn = np.nonzero(din)
-        maybe[jj, pk[pn]] = True
-        inside[pk[(d_e < c_hi).any(axis=0)]] = True
         # d_E ≥ r_eff / √λ_min ⇒ D ≥ r_eff (certified); in between: undecided.
         und = (d_e < self._first_cond * rho_n + self._first_r_lo) & ~din
-        jj, pn = np.nonzero(und & ~maybe[:, pk] & ~inside[pk][None, :])
+        if full:  # the same steps without the gathers: maybe is din, und excludes it
+            np.copyto(maybe, din)
+            inside[(d_e < c_hi).any(axis=0)] = True
+            jj, pn = np.nonzero(und & ~inside[None, :])
+        else:
+            jj, pn = np.nonzero(din)
+            maybe[jj, pk[pn]] = True
+            inside[pk[(d_e < c_hi).any(axis=0)]] = True
+            jj, pn = np.nonzero(und & ~maybe[:, pk] & ~inside[pk][None, :])
         if jj.size == 0:
             return inside, maybe
         kk = pk[pn]
