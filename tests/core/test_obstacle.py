@@ -249,6 +249,19 @@ def _random_queries(rng, dim, count):
 WORLD_SPAN = {(2, 50): 15.0, (2, 500): 50.0, (3, 50): 10.0, (3, 500): 25.0}
 
 
+def _culled_answers(robot, world, kwargs, queries) -> np.ndarray:
+    """Membership of every query ``(x_hat, targets)`` with culling, asserted identical (not
+    close: a culled primitive provably cannot change the answer) to the answers without it."""
+    culled = LQGObstacle(robot, world, **kwargs)
+    reference = LQGObstacle(robot, world, culling=False, **kwargs)
+    answers = []
+    for x_hat, targets in queries:
+        inside = culled.contains(x_hat, targets)
+        np.testing.assert_array_equal(inside, reference.contains(x_hat, targets))
+        answers.append(inside)
+    return np.concatenate(answers)
+
+
 @pytest.mark.parametrize("p", [0.01, 0.2, 1.0])
 @pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
 @pytest.mark.parametrize("count", [50, 500])
@@ -256,16 +269,8 @@ WORLD_SPAN = {(2, 50): 15.0, (2, 500): 50.0, (3, 50): 10.0, (3, 500): 25.0}
 def test_culling_never_changes_membership(robots, shared_tables, dim, count, bound, p, rng):
     world = _random_world(rng, dim, count, WORLD_SPAN[dim, count])
     kwargs = {"p": p, "bound": bound, "tables": shared_tables[dim]}
-    culled = LQGObstacle(robots[dim], world, **kwargs)
-    reference = LQGObstacle(robots[dim], world, culling=False, **kwargs)
-    answers = []
-    for _ in range(2):
-        x_hat, targets = _random_queries(rng, dim, 150)
-        inside = culled.contains(x_hat, targets)
-        # Identical, not close: a culled primitive provably cannot change the answer.
-        np.testing.assert_array_equal(inside, reference.contains(x_hat, targets))
-        answers.append(inside)
-    answers = np.concatenate(answers)
+    queries = [_random_queries(rng, dim, 150) for _ in range(2)]
+    answers = _culled_answers(robots[dim], world, kwargs, queries)
     assert 0 < answers.sum() < answers.size  # both outcomes represented
 
 
@@ -276,17 +281,16 @@ def test_culling_a_world_of_one_primitive_never_changes_membership(
 ):
     # A world of one primitive (every moving obstacle's test) culls by its own short path:
     # the same answers as no culling, with the primitive near some targets and far from others.
-    answers = []
-    for _ in range(12):
-        (obs,) = _random_world(rng, dim, 1, 4.0)
-        kwargs = {"p": 0.05, "bound": bound, "tables": shared_tables[dim]}
-        culled = LQGObstacle(robots[dim], [obs], **kwargs)
-        reference = LQGObstacle(robots[dim], [obs], culling=False, **kwargs)
-        x_hat, targets = _random_queries(rng, dim, 60)
-        inside = culled.contains(x_hat, targets)
-        np.testing.assert_array_equal(inside, reference.contains(x_hat, targets))
-        answers.append(inside)
-    answers = np.concatenate(answers)
+    kwargs = {"p": 0.05, "bound": bound, "tables": shared_tables[dim]}
+    answers = np.concatenate(
+        [
+            _culled_answers(
+                robots[dim], _random_world(rng, dim, 1, 4.0), kwargs,
+                [_random_queries(rng, dim, 60)],
+            )
+            for _ in range(12)
+        ]
+    )  # fmt: skip
     assert 0 < answers.sum() < answers.size  # both outcomes represented
 
 
