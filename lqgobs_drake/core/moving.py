@@ -50,7 +50,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..errors import LQGObsError
-from .geometry import Ball, Box, Disc, Sphere, ball_distance_cm
+from .geometry import Ball, Box, Disc, Sphere, ball_distance_cm, balls_mahalanobis
 from .obstacle import BOUNDS, LQGObstacle, validate_probability
 from .prediction import BetweenSamples, PredictionTables
 
@@ -666,13 +666,7 @@ class MovingWorldObstacle:
         the same Euclidean distances and risk terms, elementwise. A ball beyond the half-space
         reach of every mean, which ``risk_bounds`` leaves out as 0.0, has ``D ≥ 40`` here too,
         whose terms are 0.0 as well."""
-        balls = [
-            i
-            for i, obs in enumerate(self.moving)
-            if obs.bound != "exact"
-            and len(obs.obstacles) == 1
-            and isinstance(obs.obstacles[0], Ball)
-        ]
+        balls = self._single_balls()
         out: list = [None] * len(self.moving)
         if len(balls) > 1:
             tests = [self.moving[i] for i in balls]
@@ -694,9 +688,46 @@ class MovingWorldObstacle:
             for part, obs in zip(out, self.moving, strict=True)
         ]
 
+    def _single_balls(self) -> list[int]:
+        """The moving obstacles whose tests hold one ball under the ellipsoid or half-space
+        bound (peers, tracked discs): their risks and risk bounds are computed in one pass."""
+        return [
+            i
+            for i, obs in enumerate(self.moving)
+            if obs.bound != "exact"
+            and len(obs.obstacles) == 1
+            and isinstance(obs.obstacles[0], Ball)
+        ]
+
     def _moving_risks(self, x_hat, targets) -> list[np.ndarray]:
+        """Every moving obstacle's ``LQGObstacle.risk`` for ``[x̂, 1]``, in order. The single
+        balls among them get their exact distances in one batch (``geometry.balls_mahalanobis``,
+        each ball converging on its own: the same numbers to the bit), and a ball that
+        ``risk`` leaves out (beyond the half-space reach of every mean) is 0.0 as there."""
         x_ext = extend_estimate(x_hat)
-        return [obs.risk(x_ext, targets) for obs in self.moving]
+        balls = self._single_balls()
+        out: list = [None] * len(self.moving)
+        if len(balls) > 1:
+            tests = [self.moving[i] for i in balls]
+            x_ext, targets = tests[0]._check_inputs(x_ext, targets)
+            means = [obs.tables.means(x_ext, targets) for obs in tests]  # (J, k, d) each
+            y = np.stack(
+                [
+                    np.einsum("jba,jkb->jka", obs._metric_eig[1], m - obs.obstacles[0].center)
+                    for obs, m in zip(tests, means, strict=True)
+                ]
+            )
+            w = np.stack([obs._metric_eig[0] for obs in tests])
+            radii = np.array([obs.obstacles[0].radius for obs in tests])
+            dist = balls_mahalanobis(y, w, radii)
+            for b, (i, obs) in enumerate(zip(balls, tests, strict=True)):
+                culled = obs._risk_primitives(means[b]).size == 0
+                zeros = np.zeros(means[b].shape[:2])
+                out[i] = zeros if culled else obs.risk_of_distances(dist[b][None])
+        return [
+            part if part is not None else obs.risk(x_ext, targets)
+            for part, obs in zip(out, self.moving, strict=True)
+        ]
 
     def _combined(self, static, moving) -> np.ndarray:
         """The shared group's largest risk plus each separate group's, capped at 1, from the

@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from lqgobs_drake import Box, Disc, LQGObsError, Sphere
+from lqgobs_drake.core.geometry import balls_mahalanobis
 
 
 def _random_metric(rng, d, anisotropy=5.0):
@@ -52,6 +53,38 @@ def test_mahalanobis_distance_against_dense_surface_sampling(make, rng):
     gap = sampled[out] - exact[out]
     assert gap.min() > -1e-9
     assert gap.max() < (0.02 if d == 2 else 0.06)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_balls_in_a_batch_have_their_own_distances_bit_for_bit(dim, rng):
+    """``balls_mahalanobis`` of several balls, each under its own time-varying metric, equals
+    each ball's ``mahalanobis_distance`` exactly: a ball stops iterating when its own elements
+    have converged, whatever the others do (here an anisotropic metric that needs many Newton
+    steps beside isotropic ones that need one)."""
+    make = Disc if dim == 2 else Sphere
+    J, k = 12, 25
+    balls, eigs, means = [], [], []
+    for b in range(5):
+        W = np.stack([_random_metric(rng, dim, 1.0 if b % 2 else 40.0) for _ in range(J)])
+        w, U = np.linalg.eigh(W)
+        ball = make(rng.normal(size=dim), rng.uniform(0.2, 1.0))
+        m = ball.center + rng.normal(size=(J, k, dim)) * 1.5
+        m[0, 0] = ball.center  # a mean at the centre (inside)
+        balls.append(ball)
+        eigs.append((w, U))
+        means.append(m)
+    y = np.stack(
+        [
+            np.einsum("jba,jkb->jka", U, m - ball.center)
+            for ball, (_, U), m in zip(balls, eigs, means, strict=True)
+        ]
+    )
+    batch = balls_mahalanobis(
+        y, np.stack([w for w, _ in eigs]), np.array([b.radius for b in balls])
+    )
+    for b, (ball, eig, m) in enumerate(zip(balls, eigs, means, strict=True)):
+        np.testing.assert_array_equal(batch[b], ball.mahalanobis_distance(m, eig))
+    assert np.all(batch[:, 0, 0] == 0) and (batch > 0).mean() > 0.5
 
 
 @pytest.mark.parametrize("make", PRIMITIVES, ids=["disc", "sphere", "box2d", "box3d"])

@@ -189,10 +189,11 @@ def test_moving_world_risk_bounds_bracket_the_risk(bound, rng):
 
 
 @pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
-def test_moving_world_risk_bounds_of_many_balls_are_each_balls_own(bound, rng):
-    """The moving balls' bounds, computed in one pass over all of them, are every ball's own
-    ``LQGObstacle.risk_bounds`` bit for bit: near and far (beyond the half-space reach, left
-    out there as 0.0) peer-like discs, a known walker, and a moving box (its own path)."""
+def test_moving_world_risks_and_bounds_of_many_balls_are_each_balls_own(bound, rng):
+    """The moving balls' bounds and exact risks, each computed in one pass over all of them,
+    are every ball's own ``LQGObstacle.risk_bounds`` and ``risk`` bit for bit: near and far
+    (beyond the half-space reach, left out there as 0.0) peer-like discs, a known walker, and
+    a moving box (its own path)."""
     from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction, moving_world
 
     static = LQGObstacle(ROBOT, [WALL], p=0.01, bound=bound)
@@ -238,6 +239,18 @@ def test_moving_world_risk_bounds_of_many_balls_are_each_balls_own(bound, rng):
         far = world.moving[-1]  # the disc at (60, -60): left out by its own bounds
         assert not np.any(batched[-1][1]) and far.risk_bounds(x_ext, targets)[1].max() == 0.0
         assert any(np.any(lo > 0) for lo, _ in batched)  # some are near enough to count
+        own_risk, asked = LQGObstacle.risk, []
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(
+                LQGObstacle,
+                "risk",
+                lambda o, *a, asked=asked, own=own_risk: asked.append(o) or own(o, *a),
+            )
+            risks = world._moving_risks(x_hat, targets)
+        assert asked == [world.moving[1]]  # again only the box computes its own
+        for risk, obs in zip(risks, world.moving, strict=True):
+            np.testing.assert_array_equal(risk, obs.risk(x_ext, targets))
+        assert not np.any(risks[-1]) and any(np.any(r > 0) for r in risks[2:-1])
 
 
 def test_moving_world_least_risk_is_the_exhaustive_one(rng):
