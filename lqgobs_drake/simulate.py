@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common import RandomGenerator
-from pydrake.geometry import Meshcat
+from pydrake.geometry import Meshcat, SceneGraph
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, EventStatus
 
@@ -176,6 +176,7 @@ def _simulate(
         )
         setup.visualizer.PublishRecording()
         write_text_atomically(record, meshcat.StaticHtml())
+    simulator.clear_monitor()  # (see release_caches)
     return result
 
 
@@ -264,20 +265,34 @@ def _result(scenario, seed, diagram, context, setup, reached_at, stall, stop_at_
 
 def release_caches(diagram) -> int:
     """Call ``release_caches()`` on every system of ``diagram`` (sub-diagrams included) that
-    has one; returns how many. pydrake 1.51 does not free a diagram that holds Python
-    ``LeafSystem``s (their declared callbacks are bound methods captured by C++, a cycle
-    Python's collector cannot see: drake issues 22515 and 23930), so a process that simulates
-    many runs keeps every diagram it built. ``run_scenario`` calls this when a run ends, so
-    what each run keeps is its systems, not their caches (for the quadrotor about 0.2 GB a
-    run: an LQG-Obstacle per linearisation cell)."""
+    has one, and remove every geometry from its ``SceneGraph``s' models; returns how many
+    systems released caches. pydrake 1.51 does not free a diagram that holds Python
+    ``LeafSystem``s (the callbacks they declare are captured by C++, a cycle Python's collector
+    cannot see: drake issues 22515 and 23930), so a process that simulates many runs keeps
+    every diagram it built. ``run_scenario`` calls this when a run ends (and clears its
+    simulator's monitor, a Python closure held by C++ that would keep the simulator, its
+    context and logs alive too), so what each run keeps is its systems, not their caches (for
+    the quadrotor about 0.2 GB a run: an LQG-Obstacle per linearisation cell) nor its
+    geometry (a world of 1,000 proximity obstacles: about 0.12 GB a run, Drake's collision
+    filter growing with the square of their number). The diagram cannot be simulated again."""
     count = 0
     for system in diagram.GetSystems():
         if isinstance(system, Diagram):
             count += release_caches(system)
+        elif isinstance(system, SceneGraph):
+            _remove_geometry(system)
         elif callable(getattr(system, "release_caches", None)):
             system.release_caches()
             count += 1
     return count
+
+
+def _remove_geometry(scene_graph: SceneGraph) -> None:
+    """Remove every geometry of ``scene_graph``'s model (each through its own source)."""
+    inspector = scene_graph.model_inspector()
+    sources = {inspector.GetName(s): s for s in inspector.GetAllSourceIds()}
+    for gid in inspector.GetAllGeometryIds():
+        scene_graph.RemoveGeometry(sources[inspector.GetOwningSourceName(gid)], gid)
 
 
 def input_limit_summary(diagram, context, prefix: str = "") -> dict:
@@ -362,6 +377,7 @@ def _run_team(
         draw_team_run(meshcat, result, team, animation=team.visualizer.get_mutable_recording())
         team.visualizer.PublishRecording()
         write_text_atomically(record, meshcat.StaticHtml())
+    simulator.clear_monitor()  # (see release_caches)
     release_caches(diagram)
     return result
 

@@ -1,0 +1,66 @@
+"""What a finished run leaves behind in its process.
+
+pydrake 1.51 never frees a diagram that holds Python systems, so ``run_scenario`` releases
+what it can when a run ends (``simulate.release_caches``): the systems' caches, the
+simulator's monitor and the SceneGraph's geometry, whose collision filter grows with the
+square of the number of proximity obstacles. These tests measure the process's resident
+memory (Linux ``/proc``) around runs in a world of 1,000 proximity obstacles, where an
+unreleased diagram keeps about 0.12 GB.
+"""
+
+from __future__ import annotations
+
+import gc
+from pathlib import Path
+
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from lqgobs_drake import load_scenario
+from lqgobs_drake.diagram import build_diagram
+from lqgobs_drake.simulate import release_caches, run_scenario
+
+STATUS = Path("/proc/self/status")
+pytestmark = pytest.mark.skipif(not STATUS.exists(), reason="resident memory read from /proc")
+
+
+def _rss_mb() -> float:
+    gc.collect()
+    for line in STATUS.read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise AssertionError("no VmRSS in /proc/self/status")
+
+
+def test_release_empties_the_scene_graph_and_the_caches():
+    scenario = load_scenario("disc")
+    diagram, setup = build_diagram(scenario, warm=False)
+    inspector = setup.scene_graph.model_inspector()
+    assert inspector.num_geometries() == 2  # the disc and the robot
+    assert release_caches(diagram) == 1  # the selector holds the only caches
+    assert inspector.num_geometries() == 0
+
+
+def test_runs_in_one_process_do_not_keep_their_worlds():
+    # forest-1k registers its 1,000 primitives with proximity roles. With run_scenario's
+    # release, three more runs keep < 25 MB in all (measured: about 2 MB a run). The control:
+    # building and simulating its diagram without the release keeps > 40 MB a run (measured:
+    # 60-120 MB, less when the allocator reuses what the released runs freed), so the
+    # measurement can tell the two apart. Tolerances: a run's own allocations (logs, arrays)
+    # come and go, and the allocator keeps some of them.
+    scenario = load_scenario("forest-1k").with_overrides(duration=0.2)
+    robot = scenario.robot_model()
+    run_scenario(scenario, seed=0, robot=robot)  # imports, caches and the robot's first cells
+    before = _rss_mb()
+    for seed in range(1, 4):
+        run_scenario(scenario, seed=seed, robot=robot)
+    kept = _rss_mb() - before
+    assert kept < 25.0, f"three released runs kept {kept:.0f} MB"
+    before = _rss_mb()
+    for _ in range(2):
+        diagram, _setup = build_diagram(scenario, robot=robot, warm=False)
+        simulator = Simulator(diagram)
+        simulator.AdvanceTo(0.05)
+        del diagram, _setup, simulator
+    unreleased = (_rss_mb() - before) / 2
+    assert unreleased > 40.0, f"an unreleased diagram kept only {unreleased:.0f} MB"
