@@ -114,9 +114,10 @@ def _check_row(seed: int, row) -> dict:
 #: most ``workers × TASKS_PER_WORKER`` tasks, then starts a fresh pool for the next ones.
 #: pydrake 1.51 never frees a diagram that holds Python systems, so a long-lived worker grows
 #: with every run it simulates (``simulate.release_caches`` keeps that to the systems
-#: themselves, about 5 MB a quadrotor run); fresh processes every 8 tasks per worker (a
-#: sweep's task is a chunk of at most 16 seeds) bound the growth at about 128 runs' worth, for a
-#: process start-up (about 2 s) and the wait for a generation's last task. Not the executor's
+#: themselves, without their caches or geometry: about 2-5 MB a run, whatever the world); fresh
+#: processes every 8 tasks per worker (a sweep's task is a chunk of at most 16 seeds) bound the
+#: growth at about 128 runs' worth, for a process start-up (about 2 s) and the wait for a
+#: generation's last task. Not the executor's
 #: ``max_tasks_per_child``: on Python 3.11 to 3.14 a pool that retires a worker with tasks
 #: still queued may never start its replacement and hangs (CPython bug gh-115634).
 TASKS_PER_WORKER = 8
