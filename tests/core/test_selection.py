@@ -188,6 +188,14 @@ def test_moving_world_risk_bounds_bracket_the_risk(bound, rng):
         assert (upper > lower).any() and (risk > 0.01).any()
 
 
+def _asking(method: str, call, *args):
+    """``call(*args)``'s result and the ``LQGObstacle``s that ran their own ``method`` in it."""
+    own, asked = getattr(LQGObstacle, method), []
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(LQGObstacle, method, lambda o, *a: asked.append(o) or own(o, *a))
+        return call(*args), asked
+
+
 @pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
 def test_moving_world_risks_and_bounds_of_many_balls_are_each_balls_own(bound, rng):
     """The moving balls' bounds and exact risks, each computed in one pass over all of them,
@@ -221,15 +229,7 @@ def test_moving_world_risks_and_bounds_of_many_balls_are_each_balls_own(bound, r
         x_hat = np.concatenate([rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.3, 0.3, 2)])
         targets = rng.uniform([-3, -2], [3, 0.4], (30, 2))
         x_ext = np.append(x_hat, 1.0)
-        own = LQGObstacle.risk_bounds
-        asked = []
-        with pytest.MonkeyPatch.context() as patch:
-            patch.setattr(
-                LQGObstacle,
-                "risk_bounds",
-                lambda o, *a, asked=asked, own=own: asked.append(o) or own(o, *a),
-            )
-            batched = world._moving_risk_bounds(x_ext, targets)
+        batched, asked = _asking("risk_bounds", world._moving_risk_bounds, x_ext, targets)
         assert asked == [world.moving[1]]  # only the box asks for its own: the balls are batched
         assert len(batched) == len(world.moving) == 7
         for (lower, upper), obs in zip(batched, world.moving, strict=True):
@@ -239,14 +239,7 @@ def test_moving_world_risks_and_bounds_of_many_balls_are_each_balls_own(bound, r
         far = world.moving[-1]  # the disc at (60, -60): left out by its own bounds
         assert not np.any(batched[-1][1]) and far.risk_bounds(x_ext, targets)[1].max() == 0.0
         assert any(np.any(lo > 0) for lo, _ in batched)  # some are near enough to count
-        own_risk, asked = LQGObstacle.risk, []
-        with pytest.MonkeyPatch.context() as patch:
-            patch.setattr(
-                LQGObstacle,
-                "risk",
-                lambda o, *a, asked=asked, own=own_risk: asked.append(o) or own(o, *a),
-            )
-            risks = world._moving_risks(x_hat, targets)
+        risks, asked = _asking("risk", world._moving_risks, x_hat, targets)
         assert asked == [world.moving[1]]  # again only the box computes its own
         for risk, obs in zip(risks, world.moving, strict=True):
             np.testing.assert_array_equal(risk, obs.risk(x_ext, targets))
