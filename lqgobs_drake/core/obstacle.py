@@ -153,6 +153,16 @@ def chi2_sf(dof: int, x: np.ndarray) -> np.ndarray:
     return chdtrc(dof, x)
 
 
+def _box_gaps(plo, phi, lo, hi, *, axis: int) -> np.ndarray:
+    """Euclidean distances in m between boxes ``[plo, phi]`` and ``[lo, hi]`` (broadcast, the
+    coordinates along ``axis``; 0 where they overlap): the culling's gap, one formula for one
+    primitive or a block of them."""
+    gap = np.maximum(plo - hi, lo - phi)
+    np.maximum(gap, 0.0, out=gap)
+    gap *= gap
+    return np.sqrt(gap.sum(axis=axis))
+
+
 class LQGObstacle:
     """The LQG-Obstacle of a robot among convex primitives, for probability bound ``p``.
 
@@ -533,10 +543,7 @@ class LQGObstacle:
             idx = cand[s : s + _GAP_BLOCK]
             plo = self._bounds_lo[idx][:, :, None]
             phi = self._bounds_hi[idx][:, :, None]
-            gap = np.maximum(plo - hi[None], lo[None] - phi)  # (S_b, d, k)
-            np.maximum(gap, 0.0, out=gap)
-            gap *= gap
-            dist = np.sqrt(gap.sum(axis=1))
+            dist = _box_gaps(plo, phi, lo[None], hi[None], axis=1)  # (S_b, k)
             for mask, reach in zip(near, reaches, strict=True):
                 mask[s : s + _GAP_BLOCK] = dist <= reach
         if small:
@@ -546,10 +553,7 @@ class LQGObstacle:
 
     def _near_one(self, lo: np.ndarray, hi: np.ndarray, reaches: tuple[float, ...]):
         """``_near_targets`` of a world of one primitive."""
-        gap = np.maximum(self._bounds_lo[0][:, None] - hi, lo - self._bounds_hi[0][:, None])
-        np.maximum(gap, 0.0, out=gap)
-        gap *= gap
-        dist = np.sqrt(gap.sum(axis=0))  # (k,)
+        dist = _box_gaps(self._bounds_lo[0][:, None], self._bounds_hi[0][:, None], lo, hi, axis=0)
         near = [(dist <= reach)[None, :] for reach in reaches]
         if not near[0].any():
             return np.zeros(0, dtype=np.intp), [mask[:0] for mask in near]
