@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import load_scenario
-from lqgobs_drake.analysis.sweep import sweep
+from lqgobs_drake.analysis.sweep import read_sweep_csv, strip_timing, sweep
 from lqgobs_drake.diagram import build_diagram
-from lqgobs_drake.errors import ScenarioError
+from lqgobs_drake.errors import LQGObsError, ScenarioError
 from lqgobs_drake.scenario import _with_robots
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.team import TEAM_LATERAL, build_team_diagram, pair_share, robot_distances
@@ -109,6 +109,34 @@ def test_team_sweep_rows_one_per_robot(tmp_path):
     header = (tmp_path / "t.csv").read_text().splitlines()[1].split(",")
     assert header[:3] == ["scenario", "seed", "robot"]
     assert "min_robot_distance_m" in header
+
+
+def test_team_sweep_resumes_a_seed_cut_between_its_robots_rows(tmp_path):
+    """A kill between a run's robot rows leaves a seed half written: the resumed sweep reruns
+    that seed, keeps the whole seeds as written (timings included) and ends with the
+    uninterrupted CSV, every (seed, robot) once."""
+    scenario = _pair().with_overrides(duration=1.0)
+    whole = tmp_path / "whole.csv"
+    rows = sweep(scenario, seeds=3, progress=False, out=whole)
+    lines = whole.read_text().splitlines(keepends=True)  # signature, header, 6 rows in order
+    cut = tmp_path / "cut.csv"
+    # seed 2 whole, then seed 0's first robot only, then a line cut off mid-cell
+    cut.write_text("".join(lines[:2] + lines[6:8] + lines[2:3]) + lines[3][:25])
+    again = sweep(scenario, seeds=3, progress=False, out=cut, resume=True)
+    assert strip_timing(again) == strip_timing(rows)
+    assert again[4:] == read_sweep_csv(whole)[4:]  # seed 2 not rerun: its timings as written
+    assert strip_timing(read_sweep_csv(cut)) == strip_timing(read_sweep_csv(whole))
+    assert cut.read_text().splitlines()[:2] == whole.read_text().splitlines()[:2]
+
+
+def test_team_sweep_resume_refuses_a_robot_row_twice(tmp_path):
+    scenario = _pair().with_overrides(duration=1.0)
+    out = tmp_path / "twice.csv"
+    sweep(scenario, seeds=1, progress=False, out=out)
+    lines = out.read_text().splitlines(keepends=True)
+    out.write_text("".join(lines + lines[2:3]))
+    with pytest.raises(LQGObsError, match=r"seed 0 has a robot's row twice"):
+        sweep(scenario, seeds=1, progress=False, out=out, resume=True)
 
 
 def test_one_robot_rows_have_no_robot_column():

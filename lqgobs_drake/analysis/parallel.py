@@ -463,8 +463,21 @@ def read_completed(path: str | os.PathLike, signature: dict | None) -> dict[int,
     """The rows already in a ``RowWriter`` CSV, by seed (cells parsed by ``parse_cell``).
 
     A missing file gives ``{}``; a truncated last line is dropped. ``signature`` must equal the
-    one the file was written with (None: none), else ``LQGObsError``.
+    one the file was written with (None: none), else ``LQGObsError``. A seed on two lines must
+    have the same row on both (``read_completed_groups`` keeps several rows per seed).
     """
+    out: dict[int, dict] = {}
+    for seed, rows in read_completed_groups(path, signature).items():
+        if any(row != rows[0] for row in rows[1:]):
+            raise LQGObsError(f"{os.fspath(path)}: seed {seed} appears twice with different rows")
+        out[seed] = rows[0]
+    return out
+
+
+def read_completed_groups(path: str | os.PathLike, signature: dict | None) -> dict[int, list[dict]]:
+    """Every row of a ``RowWriter`` CSV, grouped by seed in file order (a run of several robots
+    has one row per robot). Missing file, cut-off last line and signature: as
+    ``read_completed``."""
     wanted = _canonical(signature)
     if not os.path.exists(path):
         return {}
@@ -476,16 +489,21 @@ def read_completed(path: str | os.PathLike, signature: dict | None) -> dict[int,
     _check_signature(path, found, wanted)
     if "seed" not in header:
         raise LQGObsError(f"{os.fspath(path)} has no 'seed' column: {header}")
-    out: dict[int, dict] = {}
+    out: dict[int, list[dict]] = {}
     for cells in body:
         row = {k: parse_cell(v) for k, v in zip(header, cells, strict=True)}
         seed = row["seed"]
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise LQGObsError(f"{os.fspath(path)}: bad seed cell {cells[header.index('seed')]!r}")
-        if seed in out and out[seed] != row:
-            raise LQGObsError(f"{os.fspath(path)}: seed {seed} appears twice with different rows")
-        out[seed] = row
+        out.setdefault(seed, []).append(row)
     return out
+
+
+def csv_header(path: str | os.PathLike) -> list[str] | None:
+    """The column header of a ``RowWriter`` CSV (None for a missing or empty file)."""
+    if not os.path.exists(path):
+        return None
+    return _scan(path)[1]
 
 
 class RowWriter:

@@ -33,11 +33,13 @@ from .parallel import (
     SIGNATURE_PREFIX,
     RowWriter,
     check_seeds,
+    csv_header,
     format_cell,
     make_signature,
     map_seeds,
     parse_cell,
     read_completed,
+    read_completed_groups,
     start_method,
     stop_if_orphaned,
 )
@@ -243,7 +245,8 @@ def sweep(
     all cores; "dask": an embedded LocalCluster or the cluster at ``scheduler``). ``out``: a CSV
     written row by row as runs finish (signed by ``sweep_signature``), then rewritten in seed
     order with every row it holds. ``resume``: keep the rows already in ``out`` (its signature
-    must match) and run only the missing seeds. ``run_kwargs`` go to
+    must match) and run only the missing seeds (a run of several robots is kept only with every
+    robot's row, ``_resumed_rows``). ``run_kwargs`` go to
     ``simulate.run_scenario`` (plain data: they are sent to the workers).
     """
     from tqdm import tqdm
@@ -253,12 +256,10 @@ def sweep(
         raise LQGObsError(f"sweep needs a Scenario, got {type(scenario).__name__}")
     if resume and out is None:
         raise LQGObsError("resume needs an output CSV (out=) to resume from")
-    if resume and len(scenario.robots) > 1:
-        raise LQGObsError("resume is not supported for a scenario of several robots yet")
     scenario = scenario.with_overrides(noise_scale=noise_scale)
     task = SweepTask(scenario, run_kwargs)
     signature = sweep_signature(scenario, run_kwargs) if out is not None else None
-    done = read_completed(out, signature) if resume else {}
+    done = _resumed_rows(scenario, out, signature) if resume else {}
     todo = [s for s in seed_list if s not in done]
     if engine == "process":
         preload_workers()
@@ -302,12 +303,46 @@ def sweep(
         bar.close()
         for w in writer:
             w.close()
-    every = {**{s: [row] for s, row in done.items()}, **fresh}
+    every = {**done, **fresh}
     if out is not None:
         ordered = [row for s in sorted(every) for row in every[s]]
         header = SIGNATURE_PREFIX + json.dumps(signature, sort_keys=True, separators=(",", ":"))
         write_text_atomically(out, header + "\n" + sweep_csv(ordered))
     return [row for s in seed_list for row in every[s]]
+
+
+def _resumed_rows(scenario: Scenario, out, signature: dict) -> dict[int, list[dict]]:
+    """The finished runs of a sweep's CSV ``out``, by seed: their rows (one per robot).
+
+    A run of several robots writes its rows one line at a time, so a kill can leave a seed with
+    only some of its robots: such a seed counts as not run, and the file is rewritten without
+    it (atomically, keeping its columns) before the sweep appends to it again.
+    """
+    if len(scenario.robots) == 1:
+        return {seed: [row] for seed, row in read_completed(out, signature).items()}
+    names = sorted(entry.name for entry in scenario.robots)
+    groups = read_completed_groups(out, signature)
+    for seed, rows in groups.items():
+        found = sorted(str(row.get("robot")) for row in rows)
+        if len(rows) > len(names) or len(set(found)) != len(found):
+            raise LQGObsError(f"{os.fspath(out)}: seed {seed} has a robot's row twice: {found}")
+        if not set(found) <= set(names):
+            raise LQGObsError(
+                f"{os.fspath(out)}: seed {seed} has rows of robots {found}, this scenario's "
+                f"robots are {names}"
+            )
+    done = {seed: rows for seed, rows in groups.items() if len(rows) == len(names)}
+    if len(done) < len(groups):
+        header = SIGNATURE_PREFIX + json.dumps(signature, sort_keys=True, separators=(",", ":"))
+        columns = csv_header(out)
+        kept = [row for seed in sorted(done) for row in done[seed]]
+        body = io.StringIO()
+        writer = csv.DictWriter(body, fieldnames=columns, lineterminator="\n")
+        writer.writeheader()
+        for row in kept:
+            writer.writerow({k: format_cell(row.get(k)) for k in columns})
+        write_text_atomically(out, header + "\n" + body.getvalue())
+    return done
 
 
 def _columns(rows: Sequence[dict]) -> list[str]:
