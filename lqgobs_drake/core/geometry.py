@@ -372,7 +372,10 @@ def box_distance_local(q: np.ndarray, half: np.ndarray, solvers, time_index: np.
         prod = maps[time_index[start : start + _FACE_BLOCK]] @ err[..., None]  # (n, F, 2d, 1)
         y = prod[..., :d, 0]
         y += qc
-        feasible = np.all(np.abs(y) <= h * (1 + 1e-12) + slack, axis=-1)  # (n, F)
+        ok = np.abs(y) <= h * (1 + 1e-12) + slack  # (n, F, d)
+        feasible = ok[..., 0]  # (n, F): every coordinate on the face
+        for a in range(1, d):
+            feasible &= ok[..., a]
         val = np.einsum("nfa,nfa->nf", err, prod[..., d:, 0])
         val[~feasible] = np.inf
         out[start : start + _FACE_BLOCK] = np.sqrt(np.maximum(val.min(axis=1), 0.0))

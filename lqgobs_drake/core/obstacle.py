@@ -725,9 +725,14 @@ class LQGObstacle:
         bound, since that point is in the box)."""
         q = self._arrays.local_cm(prim, coords).T
         h = self._arrays.half[prim]
-        excess = np.maximum(np.abs(q) - h, 0.0)
-        lower = np.max(excess / np.sqrt(sigma_diag), axis=-1)
-        err = q - np.clip(q, -h, h)
+        excess = np.abs(q)
+        excess -= h
+        np.maximum(excess, 0.0, out=excess)
+        ratio = excess / np.sqrt(sigma_diag)
+        lower = ratio[:, 0]
+        for a in range(1, ratio.shape[1]):  # the largest, coordinate by coordinate
+            lower = np.maximum(lower, ratio[:, a])
+        err = np.copysign(excess, q)  # q − clip(q, −h, h), to the bit
         upper = np.sqrt(np.einsum("na,nab,nb->n", err, W_box, err))
         return q, h, lower, upper
 
@@ -829,7 +834,7 @@ class LQGObstacle:
             width /= parts
             step = np.repeat(step, parts)
             owner = np.repeat(owner, parts)
-            u0 = np.repeat(u0, parts) + np.tile(np.arange(parts) * width, u0.size)
+            u0 = (u0[:, None] + np.arange(parts) * width).reshape(-1)  # each piece's start
             centre = points[:, step, owner] + (2.0 * u0 + width - 1.0) * half[:, step, owner]
             radius = 0.5 * width * length[step, owner] + err[step, owner]
             certain, maybe = self._flags(centre, J + step, radius, owner, near)

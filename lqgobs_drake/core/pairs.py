@@ -119,10 +119,10 @@ def _box_euclidean(local: np.ndarray, half: np.ndarray) -> np.ndarray:
     excess -= half
     np.maximum(excess, 0.0, out=excess)
     excess *= excess
-    acc = excess[0]
+    acc = excess[0]  # a view: summed in place, in the same order
     for a in range(1, excess.shape[0]):
-        acc = acc + excess[a]
-    return np.sqrt(acc)
+        acc += excess[a]
+    return np.sqrt(acc, out=acc)
 
 
 def _ball_euclidean(local: np.ndarray, radius: np.ndarray) -> np.ndarray:
