@@ -107,6 +107,12 @@ _REACH_RTOL = 1e-9
 _REACH_ATOL = 1e-9
 
 
+def _flatnonzero(a: np.ndarray) -> np.ndarray:
+    """``np.flatnonzero`` for an array, without its wrapper's overhead (it runs many times
+    per control cycle)."""
+    return a.ravel().nonzero()[0]
+
+
 def validate_probability(p) -> float:
     """Return ``p`` as a float in (0, 1], else raise ``LQGObsError`` naming it."""
     try:
@@ -484,7 +490,7 @@ class LQGObstacle:
                 found = self._furthest_free_between(x_hat, targets[start:stop])
                 found = start + found if found >= 0 else -1
             else:
-                free = np.flatnonzero(~self._contains(x_hat, targets[start:stop]))
+                free = _flatnonzero(~self._contains(x_hat, targets[start:stop]))
                 found = int(start + free[-1]) if free.size else -1
             if found >= 0:
                 self._end_was_free = found == k - 1
@@ -505,11 +511,11 @@ class LQGObstacle:
         is often inside between the samples).
         """
         grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times, exact=False)
-        order = np.flatnonzero(~grid_inside)[::-1]
+        order = _flatnonzero(~grid_inside)[::-1]
         pos, group = 0, 4
         while pos < order.size:
             idx = order[pos : pos + group]
-            free = np.flatnonzero(~self._contains(x_hat, part[idx]))
+            free = _flatnonzero(~self._contains(x_hat, part[idx]))
             if free.size:
                 return int(idx[free[0]])  # idx descends: the first free one is the last
             pos += group
@@ -604,7 +610,7 @@ class LQGObstacle:
         ell_in = np.zeros((J, k), dtype=bool)
         undecided = []  # (primitive, target indices (m,), undecided pairs (J, m))
         for s, i in enumerate(cand):
-            idx = np.flatnonzero(near[s] & ~inside)
+            idx = _flatnonzero(near[s] & ~inside)
             if idx.size == 0:
                 continue
             d_e = self.obstacles[i].euclidean_distance_cm(subset(idx))  # (J, m)
@@ -616,7 +622,7 @@ class LQGObstacle:
                 # One box's or disc's cheap lower bound above p alone: inside.
                 # At each target's time nearest it (the likeliest to decide it).
                 near_box = np.where(d_e < r_hs_hi, d_e, np.inf)
-                pos = np.flatnonzero(np.isfinite(near_box).any(axis=0))
+                pos = _flatnonzero(np.isfinite(near_box).any(axis=0))
                 if pos.size:
                     jj = np.argmin(near_box[:, pos], axis=0)
                     hit = exact_bound.surely_above(
@@ -629,7 +635,7 @@ class LQGObstacle:
                 undecided.append((i, idx, und))
         # Pass 2: exact distances for the undecided pairs not yet decided by another primitive.
         for i, idx, und in undecided:
-            jj, pos = np.nonzero(und & ~ell_in[:, idx] & ~inside[idx][None, :])
+            jj, pos = (und & ~ell_in[:, idx] & ~inside[idx][None, :]).nonzero()
             if jj.size == 0:
                 continue
             kk = idx[pos]
@@ -637,13 +643,13 @@ class LQGObstacle:
             ell_in[jj[closer], kk[closer]] = True
         # Half-space test, only where the ellipsoid test says inside and no single primitive
         # already decided: the risk Σ_i Φ(−D_i), summed in primitive order.
-        jj, kk = np.nonzero(ell_in & ~inside[None, :])
+        jj, kk = (ell_in & ~inside[None, :]).nonzero()
         if jj.size == 0:
             return inside
         risk = np.zeros(jj.size)
         parts = []  # the terms, for the exact bound
         for s, i in enumerate(cand):
-            sel = np.flatnonzero(near_any[s][kk])
+            sel = _flatnonzero(near_any[s][kk])
             if sel.size == 0:
                 continue
             js, ks = jj[sel], kk[sel]
@@ -666,7 +672,7 @@ class LQGObstacle:
         inside = np.zeros(k, dtype=bool)
         cand, (near,) = near
         for s, i in enumerate(cand):
-            idx = np.flatnonzero(near[s] & ~inside)
+            idx = _flatnonzero(near[s] & ~inside)
             if idx.size:
                 d_e = self.obstacles[i].euclidean_distance_cm(means_cm[:, :, idx])
                 inside[idx[(d_e <= 0.0).any(axis=0)]] = True
@@ -684,7 +690,7 @@ class LQGObstacle:
         k = means_cm.shape[2]
         inside = np.zeros(k, dtype=bool)
         cand, (near,) = near
-        ps, pk = np.nonzero(near)  # the pairs, primitive-major
+        ps, pk = near.nonzero()  # the pairs, primitive-major
         if ps.size == 0:
             return inside
         prim = cand[ps]
@@ -694,7 +700,7 @@ class LQGObstacle:
         d_e = self._arrays.euclidean_cm(prim, means_cm[:, :, pk])  # (J, pairs)
         din = d_e < r_hi
         inside[pk[din.any(axis=0)]] = True
-        jj, pn = np.nonzero((d_e < r_lo) & ~din & ~inside[pk][None, :])
+        jj, pn = ((d_e < r_lo) & ~din & ~inside[pk][None, :]).nonzero()
         if jj.size:
             kk = pk[pn]
             inside[kk[self._pair_closer_than(prim[pn], means_cm, jj, kk, times, r)]] = True
@@ -709,7 +715,7 @@ class LQGObstacle:
             yield self._group_rep[int(groups[0])], True, np.arange(prim.size)
             return
         for group in np.unique(groups):
-            pos = np.flatnonzero(groups == group)
+            pos = _flatnonzero(groups == group)
             if group >= 0:
                 yield self._group_rep[int(group)], True, pos
                 continue
@@ -752,7 +758,7 @@ class LQGObstacle:
                 prim[pos], means_cm[:, jj[pos], kk[pos]], sigma_diag[t], W_box[t]
             )
             res = upper < r
-            todo = np.flatnonzero(~res & (lower < r))
+            todo = _flatnonzero(~res & (lower < r))
             if todo.size:
                 res[todo] = box_distance_local(q[todo], h[todo], solvers, t[todo]) < r
             out[pos] = res
@@ -814,13 +820,13 @@ class LQGObstacle:
             )
             inside = np.zeros(k, dtype=bool)
             inside[owner[certain]] = True
-            step, owner = np.divmod(np.flatnonzero(maybe & ~certain), k)
+            step, owner = np.divmod(_flatnonzero(maybe & ~certain), k)
         else:
             near = self._near_targets(lo, hi, (self.reach,))
             inside, maybe = self._first_pass(points, rho, near)
             if not maybe.any():
                 return inside
-            step, owner = np.nonzero(maybe & ~inside[None, :])
+            step, owner = (maybe & ~inside[None, :]).nonzero()
         point = step == N  # the ∞ entry has ρ = 0: never pending, and not split if it were
         inside[owner[point]] = True
         step, owner = step[~point], owner[~point]
@@ -858,7 +864,7 @@ class LQGObstacle:
         inside = np.zeros(k, dtype=bool)
         maybe = np.zeros((P, k), dtype=bool)
         cand, (near,) = near
-        ps, pk = np.nonzero(near)  # the pairs, primitive-major
+        ps, pk = near.nonzero()  # the pairs, primitive-major
         if ps.size == 0:
             return inside, maybe
         prim = cand[ps]
@@ -870,7 +876,7 @@ class LQGObstacle:
             d_e = self._arrays.euclidean_cm(prim, points[:, :, pk])  # (P, pairs)
             rho_n = rho[:, pk]
         if self.p >= 1.0:
-            jj, pn = np.nonzero(d_e <= rho_n)
+            jj, pn = (d_e <= rho_n).nonzero()
             maybe[jj, pk[pn]] = True
             inside[pk[(d_e <= 0.0).any(axis=0)]] = True
             return inside, maybe
@@ -882,12 +888,12 @@ class LQGObstacle:
         if full:  # the same steps without the gathers: maybe is din, und excludes it
             np.copyto(maybe, din)
             inside[(d_e < c_hi).any(axis=0)] = True
-            jj, pn = np.nonzero(und & ~inside[None, :])
+            jj, pn = (und & ~inside[None, :]).nonzero()
         else:
-            jj, pn = np.nonzero(din)
+            jj, pn = din.nonzero()
             maybe[jj, pk[pn]] = True
             inside[pk[(d_e < c_hi).any(axis=0)]] = True
-            jj, pn = np.nonzero(und & ~maybe[:, pk] & ~inside[pk][None, :])
+            jj, pn = (und & ~maybe[:, pk] & ~inside[pk][None, :]).nonzero()
         if jj.size == 0:
             return inside, maybe
         kk = pk[pn]
@@ -917,7 +923,7 @@ class LQGObstacle:
         if self.bound in _SUMMED and self.p < 1.0:
             return self._flags_halfspace(pts, midx, rho, owner, near, certain, maybe)
         cand, (near,) = near
-        ps, pq = np.nonzero(near[:, owner])  # the (primitive, ball) pairs, primitive-major
+        ps, pq = near[:, owner].nonzero()  # the (primitive, ball) pairs, primitive-major
         if ps.size == 0:
             return certain, maybe
         prim = cand[ps]
@@ -937,7 +943,7 @@ class LQGObstacle:
         certain[hit] = True
         done = np.zeros(near.shape[1], dtype=bool)
         done[owner[hit]] = True
-        und = np.flatnonzero((d_e < rq / s_min[pq]) & ~din)  # neither bound decides
+        und = _flatnonzero((d_e < rq / s_min[pq]) & ~din)  # neither bound decides
         und = und[~maybe[pq[und]] & ~done[owner[pq[und]]]]
         if und.size == 0:
             return certain, maybe
@@ -968,7 +974,7 @@ class LQGObstacle:
         ell_m = np.zeros(Q, dtype=bool)
         undecided = []
         for s, i in enumerate(cand):
-            sel = np.flatnonzero(near[s][owner] & ~done[owner] & ~maybe)
+            sel = _flatnonzero(near[s][owner] & ~done[owner] & ~maybe)
             if sel.size == 0:
                 continue
             d_e = self.obstacles[i].euclidean_distance_cm(pts[:, sel])
@@ -994,14 +1000,14 @@ class LQGObstacle:
             ell_c[sel[upper < r]] = True
         # The risk sums Σ_i Φ(−max(0, D_i − ρ √λ_max)) (maybe) and Σ_i Φ(−D_i) (certain), only
         # where the ellipsoid test flags the ball and no single primitive decided it.
-        todo = np.flatnonzero(ell_m & ~maybe & ~done[owner])
+        todo = _flatnonzero(ell_m & ~maybe & ~done[owner])
         if todo.size == 0:
             return certain, maybe
         risk_m = np.zeros(todo.size)
         risk_c = np.zeros(todo.size)
         shrink = rho[todo] * s_max[todo]
         for s, i in enumerate(cand):
-            sub = np.flatnonzero(near_any[s][owner[todo]])
+            sub = _flatnonzero(near_any[s][owner[todo]])
             if sub.size == 0:
                 continue
             q = todo[sub]
@@ -1039,7 +1045,7 @@ class LQGObstacle:
             sigma_diag, W_box, solvers = self._tube_box_for(i)
             q, h, lo, up = self._box_bracket(prim[pos], coords[:, pos], sigma_diag[m], W_box[m])
             thr = threshold[pos]
-            todo = np.flatnonzero((lo < thr) & (up >= thr))
+            todo = _flatnonzero((lo < thr) & (up >= thr))
             if todo.size:
                 lo[todo] = up[todo] = box_distance_local(q[todo], h[todo], solvers, m[todo])
             lower[pos], upper[pos] = lo, up
@@ -1096,7 +1102,7 @@ class LQGObstacle:
         if len(self.obstacles) > _SMALL_WORLD:
             return self.broadphase.query(lo, hi, reach)
         gap = box_distance(self._bounds_lo, self._bounds_hi, lo, hi)
-        return np.flatnonzero(gap <= reach)
+        return _flatnonzero(gap <= reach)
 
     def risk_of_distances(self, dist: np.ndarray) -> np.ndarray:
         """``risk`` (...) from distances (S, ...) to primitives: ``"ellipsoid"``, else the
