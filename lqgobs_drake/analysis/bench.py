@@ -13,7 +13,9 @@ Those cycles are replayed in the same process through:
   (``baseline.BruteForceObstacle``) on ``baseline_cycles`` evenly spread cycles, over the same
   offered candidates: every candidate tested (``baseline_ms_median``), and stopped at the
   first free one from the end (``baseline_early_exit_ms_median``). Building the brute force's
-  scene is not timed.
+  scene is not timed. It gets a pass after each of the selector's, and each of its cycles is
+  timed as the median of its passes too, so that a stretch of load on this shared machine
+  weighs on both sides alike.
 
 The speedup is the ratio of the medians on the common cycles. A scenario without obstacles
 has nothing to compare: the brute force's cost is then only its fixed overhead, and the
@@ -77,12 +79,14 @@ def record_cycles(scenario: Scenario, *, seed: int = 0) -> list[tuple]:
     return recorders[0].calls
 
 
-def _time_selector(policy, calls, repeats: int):
+def _time_selector(policy, calls, repeats: int, after_pass=None):
     """Per-cycle selector times (ms), choices and cache misses over ``repeats`` passes of
     ``calls`` in their order (each pass replays the run's sequence, so the search-order hints
     a cycle inherits are the run's). A cycle's time is the median of its passes, except where
     the first pass built a loop cell (a cache miss): that cycle's time is its first pass's,
-    since later passes find the cell built."""
+    since later passes find the cell built. ``after_pass()``, if given, runs after each pass
+    (the baseline's pass, so that both are timed in the same stretches of the machine's
+    load)."""
     robot = policy.robot
     misses = getattr(getattr(robot, "cells", None), "misses", None)
     times = np.empty((len(calls), max(1, int(repeats))))
@@ -96,40 +100,63 @@ def _time_selector(policy, calls, repeats: int):
             if rep == 0:
                 picks.append(sel.index)
                 missed.append(misses is not None and robot.cells.misses > before)
+        if after_pass is not None:
+            after_pass()
     missed = np.array(missed, dtype=bool)
     per_cycle = np.where(missed, times[:, 0], np.median(times, axis=1))
     return per_cycle, np.array(picks), missed
 
 
-def _time_baseline(policy, calls, subset):
-    """Brute-force times and choices on ``subset``, and the choices of the vectorised test on
-    the same tabulated grid (``between_samples=False``: the brute force tests the grid only)."""
-    robot = policy.robot
-    brute: dict = {}
-    base_ms, early_ms, chosen, grid_chosen = [], [], [], []
-    for k in subset:
-        x_hat, _, world, _ = calls[k]
-        cell = robot.cell_at(x_hat)
-        if cell.key not in brute:
-            grid = LQGObstacle(
-                cell, world.primitives, p=policy.p, bound=policy.bound, tables=cell.tables,
-                between_samples=False,
-            )  # fmt: skip
-            brute[cell.key] = (BruteForceObstacle(grid), grid)
-        bf, grid = brute[cell.key]
-        x_lin = robot.linear_coordinates(x_hat)
-        offered = policy.offered(robot.configuration(x_hat))
-        cands = policy.path.candidates[offered]
-        start = time.perf_counter()
-        j = bf.furthest_free(x_lin, cands)
-        base_ms.append((time.perf_counter() - start) * 1e3)
-        start = time.perf_counter()
-        bf.furthest_free(x_lin, cands, early_exit=True)
-        early_ms.append((time.perf_counter() - start) * 1e3)
-        chosen.append(int(offered[j]) if j >= 0 else -1)
-        g = grid.furthest_free(x_lin, cands)
-        grid_chosen.append(int(offered[g]) if g >= 0 else -1)
-    return np.array(base_ms), np.array(early_ms), np.array(chosen), np.array(grid_chosen)
+class _Baseline:
+    """The brute force on the cycles ``subset`` of ``calls``: ``timed_pass()`` times every
+    cycle once, full and with early exit (``times()``: per-cycle medians (ms) over the
+    passes); ``choices()`` gives its picks and those of the vectorised test on the same
+    tabulated grid (``between_samples=False``: the brute force tests the grid only).
+    Building the brute force's scene is not timed."""
+
+    def __init__(self, policy, calls, subset):
+        self.policy = policy
+        robot = policy.robot
+        brute: dict = {}
+        self.cycles = []
+        for k in subset:
+            x_hat, _, world, _ = calls[k]
+            cell = robot.cell_at(x_hat)
+            if cell.key not in brute:
+                grid = LQGObstacle(
+                    cell, world.primitives, p=policy.p, bound=policy.bound, tables=cell.tables,
+                    between_samples=False,
+                )  # fmt: skip
+                brute[cell.key] = (BruteForceObstacle(grid), grid)
+            offered = policy.offered(robot.configuration(x_hat))
+            cands = policy.path.candidates[offered]
+            self.cycles.append((*brute[cell.key], robot.linear_coordinates(x_hat), offered, cands))
+        self.full: list[list[float]] = []
+        self.early: list[list[float]] = []
+
+    def timed_pass(self) -> None:
+        full, early = [], []
+        for bf, _, x_lin, _, cands in self.cycles:
+            start = time.perf_counter()
+            bf.furthest_free(x_lin, cands)
+            full.append((time.perf_counter() - start) * 1e3)
+            start = time.perf_counter()
+            bf.furthest_free(x_lin, cands, early_exit=True)
+            early.append((time.perf_counter() - start) * 1e3)
+        self.full.append(full)
+        self.early.append(early)
+
+    def times(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.median(self.full, axis=0), np.median(self.early, axis=0)
+
+    def choices(self) -> tuple[np.ndarray, np.ndarray]:
+        chosen, grid_chosen = [], []
+        for bf, grid, x_lin, offered, cands in self.cycles:
+            j = bf.furthest_free(x_lin, cands)
+            chosen.append(int(offered[j]) if j >= 0 else -1)
+            g = grid.furthest_free(x_lin, cands)
+            grid_chosen.append(int(offered[g]) if g >= 0 else -1)
+        return np.array(chosen), np.array(grid_chosen)
 
 
 #: The bounds compared by ``compare_bounds``: the half-space test and its exact tightening.
@@ -213,9 +240,13 @@ def benchmark(
     robot.warm_along(path.points)
     policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound)
     policy.warm(calls[0][2])
-    per_cycle, picks, missed = _time_selector(policy, calls, repeats)
     subset = np.unique(np.linspace(0, len(calls) - 1, min(baseline_cycles, len(calls))).astype(int))
-    base_ms, early_ms, chosen, grid_chosen = _time_baseline(policy, calls, subset)
+    baseline = _Baseline(policy, calls, subset)
+    per_cycle, picks, missed = _time_selector(
+        policy, calls, repeats, after_pass=baseline.timed_pass
+    )
+    base_ms, early_ms = baseline.times()
+    chosen, grid_chosen = baseline.choices()
     sel_subset = float(np.median(per_cycle[subset]))
     has_obstacles = len(scenario.obstacles) > 0
     start = time.perf_counter()
