@@ -302,15 +302,17 @@ class Box:
         """Per-face matrices for ``mahalanobis_distance``, for metrics (J, d, d) in the world.
 
         Returns ``(signs, fixed, slack, maps)`` over the F = 3^d faces of the box (facets,
-        edges, vertices, and last the interior): ``signs`` (F, d), ±1 for a coordinate held at
-        ±half, 0 for a free one; ``fixed`` (F, d), 1.0 where a coordinate is held; ``slack``
-        (F, d), ∞ where it is held (a held coordinate is on the face by construction, whatever
-        the rounding of ``q − e``), else 0; and ``maps`` (J, F, 2d, d), time-major, that take a
-        point's error from face f, ``e = fixed_f q − signs_f h``, to the face's minimiser and
-        its value: the first d rows give ``y − q`` (the free coordinates' correction from the
-        Schur gain, the held ones moved onto the face), the last d the Schur complement S with
-        ``eᵀ S e`` the face's squared distance. The interior has y = q and value 0, so it is
-        feasible exactly for the points inside.
+        edges, vertices, and last the interior), coordinate-major (the faces last, so that
+        ``box_distance_local`` works on long rows): ``signs`` (d, F), ±1 for a coordinate held
+        at ±half, 0 for a free one; ``fixed`` (d, F), 1.0 where a coordinate is held; ``slack``
+        (d, F), ∞ where it is held (a held coordinate is on the face by construction, whatever
+        the rounding of ``q − e``), else 0; and ``maps`` (2d, d, J, F) that take a point's
+        error from face f at time j, ``e = fixed_f q − signs_f h``, to the face's minimiser
+        and its value: ``maps[i, a, j, f]`` is row i, column a of that face's map, whose
+        first d rows give ``y − q`` (the free coordinates' correction from the Schur gain, the
+        held ones moved onto the face) and last d the Schur complement S with ``eᵀ S e`` the
+        face's squared distance. The interior has y = q and value 0, so it is feasible
+        exactly for the points inside.
         """
         W = np.einsum("ab,jbc,cd->jad", self.rotation.T, metric, self.rotation)
         J, d = W.shape[0], W.shape[1]
@@ -329,7 +331,8 @@ class Box:
                 Wbb = Wbb - np.swapaxes(Wfb, 1, 2) @ gain
             maps[:, f, held, held] = -1.0  # y_B = q_B − e_B = ±half
             maps[:, f, d + held[:, None], held[None, :]] = Wbb
-        return signs, fixed, np.where(fixed > 0, np.inf, 0.0), maps
+        slack = np.where(fixed > 0, np.inf, 0.0)
+        return signs.T.copy(), fixed.T.copy(), slack.T.copy(), maps.transpose(2, 3, 0, 1).copy()
 
     def mahalanobis_distance_local(self, q: np.ndarray, solvers, time_index: np.ndarray):
         """Exact distance (N,) for box-frame points ``q`` (N, d) at times ``time_index`` (N,)
@@ -346,7 +349,7 @@ class Box:
         return self.mahalanobis_distance_local(q, solvers, tidx).reshape(J, k)
 
 
-#: Points per block of ``box_distance_local`` (its arrays are (block, 3^d, 2d)).
+#: Points per block of ``box_distance_local`` (its arrays are (2d, d, block, 3^d)).
 _FACE_BLOCK = 2048
 
 
@@ -356,27 +359,39 @@ def box_distance_local(q: np.ndarray, half: np.ndarray, solvers, time_index: np.
     ``time_index`` (N,) of ``solvers`` (``Box.face_solvers``: every box of one rotation shares
     them, whatever its centre and size).
 
-    Every face at once, with one matrix product per block of points: the minimiser on a
-    face holds its constrained coordinates and solves for the free ones; a face counts only
-    where its free coordinates lie on it (within 1e-12 of the half sizes), and the distance is
-    the least value over those faces (0 inside: the interior face).
+    Every face at once, per block of points: the minimiser on a face holds its constrained
+    coordinates and solves for the free ones; a face counts only where its free coordinates
+    lie on it (within 1e-12 of the half sizes), and the distance is the least value over
+    those faces (0 inside: the interior face). The arrays are coordinate-major, (d, n, F):
+    every elementwise step runs over the n · F (point, face) pairs at once rather than over
+    rows of d.
     """
     signs, fixed, slack, maps = solvers
     half = np.asarray(half, dtype=float)
     d = q.shape[1]
     out = np.empty(q.shape[0])
+    fixed, signs, slack = fixed[:, None, :], signs[:, None, :], slack[:, None, :]  # (d, 1, F)
     for start in range(0, q.shape[0], _FACE_BLOCK):
-        qc = q[start : start + _FACE_BLOCK, None, :]  # (n, 1, d)
-        h = half if half.ndim == 1 else half[start : start + _FACE_BLOCK, None, :]
-        err = qc * fixed - signs * h  # (n, F, d)
-        prod = maps[time_index[start : start + _FACE_BLOCK]] @ err[..., None]  # (n, F, 2d, 1)
-        y = prod[..., :d, 0]
-        y += qc
-        ok = np.abs(y) <= h * (1 + 1e-12) + slack  # (n, F, d)
-        feasible = ok[..., 0]  # (n, F): every coordinate on the face
+        qc = q[start : start + _FACE_BLOCK].T[:, :, None]  # (d, n, 1)
+        h = (
+            half[:, None, None]
+            if half.ndim == 1
+            else half[start : start + _FACE_BLOCK].T[:, :, None]
+        )
+        err = qc * fixed - signs * h  # (d, n, F)
+        g = maps[:, :, time_index[start : start + _FACE_BLOCK]]  # (2d, d, n, F)
+        prod = g[:, 0] * err[0]  # (2d, n, F): the map applied to the error
         for a in range(1, d):
-            feasible &= ok[..., a]
-        val = np.einsum("nfa,nfa->nf", err, prod[..., d:, 0])
+            prod += g[:, a] * err[a]
+        y = prod[:d]
+        y += qc
+        ok = np.abs(y) <= h * (1 + 1e-12) + slack  # (d, n, F)
+        feasible = ok[0]  # (n, F): every coordinate on the face
+        for a in range(1, d):
+            feasible &= ok[a]
+        val = err[0] * prod[d]
+        for a in range(1, d):
+            val += err[a] * prod[d + a]
         val[~feasible] = np.inf
         out[start : start + _FACE_BLOCK] = np.sqrt(np.maximum(val.min(axis=1), 0.0))
     return out
