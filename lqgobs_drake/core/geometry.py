@@ -380,18 +380,12 @@ def box_distance_local(q: np.ndarray, half: np.ndarray, solvers, time_index: np.
         )
         err = qc * fixed - signs * h  # (d, n, F)
         g = maps[:, :, time_index[start : start + _FACE_BLOCK]]  # (2d, d, n, F)
-        prod = g[:, 0] * err[0]  # (2d, n, F): the map applied to the error
-        for a in range(1, d):
-            prod += g[:, a] * err[a]
+        prod = np.einsum("iant,ant->int", g, err)  # (2d, n, F): the map applied to the error
         y = prod[:d]
         y += qc
         ok = np.abs(y) <= h * (1 + 1e-12) + slack  # (d, n, F)
-        feasible = ok[0]  # (n, F): every coordinate on the face
-        for a in range(1, d):
-            feasible &= ok[a]
-        val = err[0] * prod[d]
-        for a in range(1, d):
-            val += err[a] * prod[d + a]
+        feasible = ok.all(axis=0)  # (n, F): every coordinate on the face
+        val = np.einsum("ant,ant->nt", err, prod[d:])
         val[~feasible] = np.inf
         out[start : start + _FACE_BLOCK] = np.sqrt(np.maximum(val.min(axis=1), 0.0))
     return out
