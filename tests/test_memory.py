@@ -10,26 +10,19 @@ unreleased diagram keeps about 0.12 GB.
 
 from __future__ import annotations
 
-import gc
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-from pydrake.systems.analysis import Simulator
 
 from lqgobs_drake import load_scenario
 from lqgobs_drake.diagram import build_diagram
-from lqgobs_drake.simulate import release_caches, run_scenario
+from lqgobs_drake.simulate import release_caches
 
 STATUS = Path("/proc/self/status")
 pytestmark = pytest.mark.skipif(not STATUS.exists(), reason="resident memory read from /proc")
-
-
-def _rss_mb() -> float:
-    gc.collect()
-    for line in STATUS.read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    raise AssertionError("no VmRSS in /proc/self/status")
 
 
 def test_release_empties_the_scene_graph_and_the_caches():
@@ -41,26 +34,55 @@ def test_release_empties_the_scene_graph_and_the_caches():
     assert inspector.num_geometries() == 0
 
 
+#: The measurement of ``test_runs_in_one_process_do_not_keep_their_worlds``, run in a fresh
+#: interpreter: in a test worker that ran other tests first, the allocator hands the control's
+#: diagrams memory those tests freed, and its resident size need not grow (seen under
+#: ``pytest -n 2``: 0.5 MB a diagram).
+_MEASURE = """
+import gc, json
+from pathlib import Path
+from pydrake.systems.analysis import Simulator
+from lqgobs_drake import load_scenario
+from lqgobs_drake.diagram import build_diagram
+from lqgobs_drake.simulate import run_scenario
+
+def rss_mb():
+    gc.collect()
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise SystemExit("no VmRSS in /proc/self/status")
+
+scenario = load_scenario("forest-1k").with_overrides(duration=0.2)
+robot = scenario.robot_model()
+run_scenario(scenario, seed=0, robot=robot)  # imports, caches and the robot's first cells
+before = rss_mb()
+for seed in range(1, 4):
+    run_scenario(scenario, seed=seed, robot=robot)
+kept = rss_mb() - before
+before = rss_mb()
+for _ in range(2):
+    diagram, _setup = build_diagram(scenario, robot=robot, warm=False)
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.05)
+    del diagram, _setup, simulator
+print(json.dumps({"kept": kept, "unreleased": (rss_mb() - before) / 2}))
+"""
+
+
 def test_runs_in_one_process_do_not_keep_their_worlds():
     # forest-1k registers its 1,000 primitives with proximity roles. With run_scenario's
     # release, three more runs keep < 25 MB in all (measured: about 2 MB a run). The control:
     # building and simulating its diagram without the release keeps > 40 MB a run (measured:
     # 60-120 MB, less when the allocator reuses what the released runs freed), so the
     # measurement can tell the two apart. Tolerances: a run's own allocations (logs, arrays)
-    # come and go, and the allocator keeps some of them.
-    scenario = load_scenario("forest-1k").with_overrides(duration=0.2)
-    robot = scenario.robot_model()
-    run_scenario(scenario, seed=0, robot=robot)  # imports, caches and the robot's first cells
-    before = _rss_mb()
-    for seed in range(1, 4):
-        run_scenario(scenario, seed=seed, robot=robot)
-    kept = _rss_mb() - before
+    # come and go, and the allocator keeps some of them. Both are measured in one fresh
+    # process (``_MEASURE``), whatever this worker ran before.
+    done = subprocess.run(
+        [sys.executable, "-c", _MEASURE], capture_output=True, text=True, timeout=600, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    measured = json.loads(done.stdout.strip().splitlines()[-1])
+    kept, unreleased = measured["kept"], measured["unreleased"]
     assert kept < 25.0, f"three released runs kept {kept:.0f} MB"
-    before = _rss_mb()
-    for _ in range(2):
-        diagram, _setup = build_diagram(scenario, robot=robot, warm=False)
-        simulator = Simulator(diagram)
-        simulator.AdvanceTo(0.05)
-        del diagram, _setup, simulator
-    unreleased = (_rss_mb() - before) / 2
     assert unreleased > 40.0, f"an unreleased diagram kept only {unreleased:.0f} MB"
