@@ -110,12 +110,11 @@ def _time_selector(policy, calls, repeats: int, after_pass=None):
 class _Baseline:
     """The brute force on the cycles ``subset`` of ``calls``: ``timed_pass()`` times every
     cycle once, full and with early exit (``times()``: per-cycle medians (ms) over the
-    passes); ``choices()`` gives its picks and those of the vectorised test on the same
-    tabulated grid (``between_samples=False``: the brute force tests the grid only).
-    Building the brute force's scene is not timed."""
+    passes); ``choices()`` gives its picks (from its first pass) and those of the vectorised
+    test on the same tabulated grid (``between_samples=False``: the brute force tests the grid
+    only). Building the brute force's scene is not timed."""
 
     def __init__(self, policy, calls, subset):
-        self.policy = policy
         robot = policy.robot
         brute: dict = {}
         self.cycles = []
@@ -133,26 +132,28 @@ class _Baseline:
             self.cycles.append((*brute[cell.key], robot.linear_coordinates(x_hat), offered, cands))
         self.full: list[list[float]] = []
         self.early: list[list[float]] = []
+        self.picks: list[int] = []  # the full search's answers, from the first pass
 
     def timed_pass(self) -> None:
-        full, early = [], []
+        full, early, picks = [], [], []
         for bf, _, x_lin, _, cands in self.cycles:
             start = time.perf_counter()
-            bf.furthest_free(x_lin, cands)
+            picks.append(bf.furthest_free(x_lin, cands))
             full.append((time.perf_counter() - start) * 1e3)
             start = time.perf_counter()
             bf.furthest_free(x_lin, cands, early_exit=True)
             early.append((time.perf_counter() - start) * 1e3)
         self.full.append(full)
         self.early.append(early)
+        if not self.picks:
+            self.picks = picks
 
     def times(self) -> tuple[np.ndarray, np.ndarray]:
         return np.median(self.full, axis=0), np.median(self.early, axis=0)
 
     def choices(self) -> tuple[np.ndarray, np.ndarray]:
         chosen, grid_chosen = [], []
-        for bf, grid, x_lin, offered, cands in self.cycles:
-            j = bf.furthest_free(x_lin, cands)
+        for (_, grid, x_lin, offered, cands), j in zip(self.cycles, self.picks, strict=True):
             chosen.append(int(offered[j]) if j >= 0 else -1)
             g = grid.furthest_free(x_lin, cands)
             grid_chosen.append(int(offered[g]) if g >= 0 else -1)

@@ -305,9 +305,7 @@ def sweep(
             w.close()
     every = {**done, **fresh}
     if out is not None:
-        ordered = [row for s in sorted(every) for row in every[s]]
-        header = SIGNATURE_PREFIX + json.dumps(signature, sort_keys=True, separators=(",", ":"))
-        write_text_atomically(out, header + "\n" + sweep_csv(ordered))
+        _write_signed(out, signature, [row for s in sorted(every) for row in every[s]])
     return [row for s in seed_list for row in every[s]]
 
 
@@ -333,16 +331,16 @@ def _resumed_rows(scenario: Scenario, out, signature: dict) -> dict[int, list[di
             )
     done = {seed: rows for seed, rows in groups.items() if len(rows) == len(names)}
     if len(done) < len(groups):
-        header = SIGNATURE_PREFIX + json.dumps(signature, sort_keys=True, separators=(",", ":"))
-        columns = csv_header(out)
         kept = [row for seed in sorted(done) for row in done[seed]]
-        body = io.StringIO()
-        writer = csv.DictWriter(body, fieldnames=columns, lineterminator="\n")
-        writer.writeheader()
-        for row in kept:
-            writer.writerow({k: format_cell(row.get(k)) for k in columns})
-        write_text_atomically(out, header + "\n" + body.getvalue())
+        _write_signed(out, signature, kept, columns=csv_header(out))
     return done
+
+
+def _write_signed(out, signature: dict, rows: Sequence[dict], columns=None) -> None:
+    """Write ``rows`` to the sweep CSV ``out`` atomically, under its signature line
+    (``columns``: the header to keep, default ``sweep_csv``'s)."""
+    header = SIGNATURE_PREFIX + json.dumps(signature, sort_keys=True, separators=(",", ":"))
+    write_text_atomically(out, header + "\n" + sweep_csv(rows, columns=columns))
 
 
 def _columns(rows: Sequence[dict]) -> list[str]:
@@ -353,15 +351,16 @@ def _columns(rows: Sequence[dict]) -> list[str]:
     return head + sorted(present - set(head))
 
 
-def sweep_csv(rows: Sequence[dict]) -> str:
-    """The rows as CSV text: a header of the summary's fields, one line per run.
+def sweep_csv(rows: Sequence[dict], *, columns: Sequence[str] | None = None) -> str:
+    """The rows as CSV text: a header of the summary's fields (or ``columns``), one line per
+    run.
 
     None (a goal never reached) is an empty cell, booleans are ``true``/``false``, floats by
     ``repr`` (``parallel.format_cell``).
     """
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    cols = _columns(rows)
+    cols = _columns(rows) if columns is None else list(columns)
     writer.writerow(cols)
     for row in rows:
         writer.writerow([format_cell(row.get(c)) for c in cols])

@@ -47,15 +47,19 @@ def primitive_bounds(primitives: Sequence[Ball | Box], dim: int | None = None):
     return centers - half, centers + half
 
 
-def box_distance(lo: np.ndarray, hi: np.ndarray, query_lo: np.ndarray, query_hi: np.ndarray):
-    """Euclidean distance (...,) in m between boxes ``[lo, hi]`` (..., d) and the query (d,).
+def box_distance(
+    lo: np.ndarray, hi: np.ndarray, query_lo: np.ndarray, query_hi: np.ndarray, *, axis: int = -1
+):
+    """Euclidean distance in m between boxes ``[lo, hi]`` and ``[query_lo, query_hi]``
+    (broadcast, the coordinates along ``axis``: by default boxes (..., d) against a query
+    (d,), giving (...,)).
 
     0 where they overlap. Boxes with ``lo = +inf`` (padding) are at distance +inf.
     """
     gap = np.maximum(lo - query_hi, query_lo - hi)
     np.maximum(gap, 0.0, out=gap)
     gap *= gap
-    return np.sqrt(gap.sum(axis=-1))
+    return np.sqrt(gap.sum(axis=axis))
 
 
 class BroadPhase:

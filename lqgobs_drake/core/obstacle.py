@@ -159,16 +159,6 @@ def chi2_sf(dof: int, x: np.ndarray) -> np.ndarray:
     return chdtrc(dof, x)
 
 
-def _box_gaps(plo, phi, lo, hi, *, axis: int) -> np.ndarray:
-    """Euclidean distances in m between boxes ``[plo, phi]`` and ``[lo, hi]`` (broadcast, the
-    coordinates along ``axis``; 0 where they overlap): the culling's gap, one formula for one
-    primitive or a block of them."""
-    gap = np.maximum(plo - hi, lo - phi)
-    np.maximum(gap, 0.0, out=gap)
-    gap *= gap
-    return np.sqrt(gap.sum(axis=axis))
-
-
 class LQGObstacle:
     """The LQG-Obstacle of a robot among convex primitives, for probability bound ``p``.
 
@@ -549,7 +539,7 @@ class LQGObstacle:
             idx = cand[s : s + _GAP_BLOCK]
             plo = self._bounds_lo[idx][:, :, None]
             phi = self._bounds_hi[idx][:, :, None]
-            dist = _box_gaps(plo, phi, lo[None], hi[None], axis=1)  # (S_b, k)
+            dist = box_distance(plo, phi, lo[None], hi[None], axis=1)  # (S_b, k)
             for mask, reach in zip(near, reaches, strict=True):
                 mask[s : s + _GAP_BLOCK] = dist <= reach
         if small:
@@ -559,7 +549,8 @@ class LQGObstacle:
 
     def _near_one(self, lo: np.ndarray, hi: np.ndarray, reaches: tuple[float, ...]):
         """``_near_targets`` of a world of one primitive."""
-        dist = _box_gaps(self._bounds_lo[0][:, None], self._bounds_hi[0][:, None], lo, hi, axis=0)
+        plo, phi = self._bounds_lo[0][:, None], self._bounds_hi[0][:, None]
+        dist = box_distance(plo, phi, lo, hi, axis=0)  # (k,)
         near = [(dist <= reach)[None, :] for reach in reaches]
         if not near[0].any():
             return np.zeros(0, dtype=np.intp), [mask[:0] for mask in near]
