@@ -52,6 +52,7 @@ than ``P · 4e-350``) is far below the sum's own round-off.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Sequence
 
@@ -157,6 +158,23 @@ def chi2_sf(dof: int, x: np.ndarray) -> np.ndarray:
         # (the minimum keeps x = ∞ from making ∞ · 0)
         return erfc(np.sqrt(half)) + np.sqrt(np.minimum(x, 1e300) * (2.0 / np.pi)) * np.exp(-half)
     return chdtrc(dof, x)
+
+
+@dataclasses.dataclass(frozen=True)
+class _BetweenPass:
+    """What the between-samples first pass leaves for the refinement (k targets, N steps):
+    ``inside`` (k,) bool; the flagged balls' ``step`` and ``owner`` (target) (m,) int; the
+    chord midpoints ``points`` (d, N+1, k) and half-chords ``half`` (d, N, k) m, the chords'
+    ``length`` and errors ``err`` (N, k) m; ``near`` from ``_near_targets``."""
+
+    inside: np.ndarray
+    step: np.ndarray
+    owner: np.ndarray
+    points: np.ndarray
+    half: np.ndarray
+    length: np.ndarray
+    err: np.ndarray
+    near: tuple
 
 
 class LQGObstacle:
@@ -493,21 +511,24 @@ class LQGObstacle:
     def _furthest_free_between(self, x_hat, part: np.ndarray) -> int:
         """The last index of ``part`` (m, d) free under the between-samples test, or −1.
 
-        A target inside on the tabulated grid is inside the between-samples obstacle too (it
-        contains the grid's), so the cheap grid test screens ``part`` first and only the
-        targets it leaves free are tried with the full test, from the last one backwards in
-        groups of 4, 16, 64, …: the answer is the full test's, found with fewer full tests
-        (a full test costs nearly as much for 4 targets as for 1, and the last grid-free target
-        is often inside between the samples).
+        The first pass (``_between_first``) runs on all of ``part`` at once: it decides most
+        targets inside, and leaves the rest with their flagged balls. Only those are refined,
+        from the last one backwards in groups of 4, 16, 64, …: the answer is the full test's,
+        with the costly refinement spent on few targets (the last candidates, near the end of
+        the free stretch, are the ones that usually decide).
         """
-        grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times, exact=False)
-        order = _flatnonzero(~grid_inside)[::-1]
+        if not self.obstacles:
+            return part.shape[0] - 1
+        first = self._between_first(x_hat, part)
+        inside = first.inside.copy()
+        order = _flatnonzero(~inside)[::-1]
         pos, group = 0, 4
         while pos < order.size:
             idx = order[pos : pos + group]
-            free = _flatnonzero(~self._contains(x_hat, part[idx]))
-            if free.size:
-                return int(idx[free[0]])  # idx descends: the first free one is the last
+            self._between_refine(first, inside, idx)
+            free = idx[~inside[idx]]
+            if free.size:  # idx descends: the first free one is the last
+                return int(free[0])
             pos += group
             group *= 4
         return -1
@@ -556,9 +577,8 @@ class LQGObstacle:
             return np.zeros(0, dtype=np.intp), [mask[:0] for mask in near]
         return np.zeros(1, dtype=np.intp), near
 
-    def _inside(self, means_cm: np.ndarray, times: np.ndarray, exact=None) -> np.ndarray:
-        """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``;
-        ``exact=False`` gives the half-space answer for ``bound="exact"``."""
+    def _inside(self, means_cm: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``."""
         k = means_cm.shape[2]
         if k == 0 or not self.obstacles:
             return np.zeros(k, dtype=bool)
@@ -572,9 +592,7 @@ class LQGObstacle:
         # The risk sum needs the primitives within the half-space reach, the ellipsoid test
         # only those within self.reach.
         near = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
-        return self._inside_halfspace(
-            means_cm, times, near, self.bound == "exact" and exact is not False
-        )
+        return self._inside_halfspace(means_cm, times, near, self.bound == "exact")
 
     def _inside_halfspace(self, means_cm: np.ndarray, times: np.ndarray, near, exact: bool):
         """The half-space bound (``exact``: the exact one) on the grid, for means (d, J, k) at
@@ -781,13 +799,21 @@ class LQGObstacle:
     # -- between the tabulated times ------------------------------------------------------
     def _inside_between(self, x_hat, targets) -> np.ndarray:
         """Membership (k,) over the continuous mean path on [0, T] and the ∞ entry."""
+        if targets.shape[0] == 0 or not self.obstacles:
+            return np.zeros(targets.shape[0], dtype=bool)
+        first = self._between_first(x_hat, targets)
+        return self._between_refine(first, first.inside.copy())
+
+    def _between_first(self, x_hat, targets) -> _BetweenPass:
+        """The first pass of the between-samples test for ``targets`` (k, d), k ≥ 1: each step
+        as one ball about its chord's midpoint, and the ∞ entry as a point.
+
+        Returns the targets it found inside and the (step, target) balls it left flagged,
+        which ``_between_refine`` splits; a target neither inside nor with a flagged ball is
+        free."""
         k = targets.shape[0]
-        if k == 0 or not self.obstacles:
-            return np.zeros(k, dtype=bool)
         tables = self.tables
-        J = tables.num_times
-        N = J - 2
-        # First pass: each step as one ball about its chord's midpoint, then the ∞ entry.
+        N = tables.num_times - 2
         points, half, err = tables.between_values(x_hat, targets)  # (d, N+1, k), (d, N, k)
         rho = np.empty((N + 1, k))
         np.sqrt(np.einsum("djk,djk->jk", half, half), out=rho[:N])
@@ -815,12 +841,24 @@ class LQGObstacle:
         else:
             near = self._near_targets(lo, hi, (self.reach,))
             inside, maybe = self._first_pass(points, rho, near)
-            if not maybe.any():
-                return inside
             step, owner = (maybe & ~inside[None, :]).nonzero()
         point = step == N  # the ∞ entry has ρ = 0: never pending, and not split if it were
         inside[owner[point]] = True
-        step, owner = step[~point], owner[~point]
+        keep = ~point & ~inside[owner]
+        return _BetweenPass(inside, step[keep], owner[keep], points, half, length, err, near)
+
+    def _between_refine(self, first: _BetweenPass, inside: np.ndarray, targets=None):
+        """Split the balls that ``first`` left flagged (``BETWEEN_REFINEMENT``) and mark
+        ``inside`` (k,) bool, in place, for the targets whose finest pieces stay flagged; only
+        the targets ``targets`` (indices; all when None). Returns ``inside``."""
+        step, owner = first.step, first.owner
+        if targets is not None:
+            mine = np.zeros(inside.size, dtype=bool)
+            mine[targets] = True
+            sel = mine[owner]
+            step, owner = step[sel], owner[sel]
+        points, half, length, err = first.points, first.half, first.length, first.err
+        J = self.tables.num_times
         u0 = np.zeros(step.size)
         width = 1.0
         for parts in BETWEEN_REFINEMENT:
@@ -834,7 +872,7 @@ class LQGObstacle:
             u0 = (u0[:, None] + np.arange(parts) * width).reshape(-1)  # each piece's start
             centre = points[:, step, owner] + (2.0 * u0 + width - 1.0) * half[:, step, owner]
             radius = 0.5 * width * length[step, owner] + err[step, owner]
-            certain, maybe = self._flags(centre, J + step, radius, owner, near)
+            certain, maybe = self._flags(centre, J + step, radius, owner, first.near)
             inside[owner[certain]] = True
             flagged = maybe & ~certain
             step, owner, u0 = step[flagged], owner[flagged], u0[flagged]

@@ -344,10 +344,10 @@ def test_quadrotor_with_tables_equals_a_fresh_obstacle(quad_cell, rng):
     assert 0 < inside.sum() < inside.size
 
 
-def test_furthest_free_screens_with_the_grid_and_keeps_the_full_answer():
-    # furthest_free tries only the targets the grid test leaves free with the full test
-    # (the between-samples obstacle contains the grid's): the same index as the last target
-    # that `contains` calls free, on random worlds, bounds and p (300 cases, exact).
+def test_furthest_free_refines_from_the_end_and_keeps_the_full_answer():
+    # furthest_free runs the first pass on every target and refines only the last undecided
+    # ones, in growing groups: the same index as the last target that `contains` calls free,
+    # on random worlds, bounds and p (300 cases, exact).
     rng = np.random.default_rng(11)
     robot = PlanarRobot(radius=0.1)
     for trial in range(300):
