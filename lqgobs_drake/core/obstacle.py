@@ -99,6 +99,10 @@ BETWEEN_REFINEMENT = (4, 4)
 #: Targets per pass of the between-samples test (its memory is ≈ (d + 2 + r) N · 8 bytes per
 #: target, r ≤ 2n the rate rows of ``BetweenSamples``).
 _BETWEEN_CHUNK = 1024
+#: The most (ball, primitive) pairs that ``furthest_free`` brackets in one first pass over a
+#: chunk of targets; beyond it the grid test screens the chunk first (measured crossover: the
+#: quadrotor's chunks stay below about 12,000 pairs, the planar field-10k's start at 150,000).
+_FIRST_PASS_BUDGET = 30_000
 #: Primitives per block when testing the targets' boxes against the primitives' boxes.
 _GAP_BLOCK = 256
 #: Up to this many primitives, every one is tested against the targets' boxes directly.
@@ -515,11 +519,15 @@ class LQGObstacle:
         targets inside, and leaves the rest with their flagged balls. Only those are refined,
         from the last one backwards in groups of 4, 16, 64, …: the answer is the full test's,
         with the costly refinement spent on few targets (the last candidates, near the end of
-        the free stretch, are the ones that usually decide).
+        the free stretch, are the ones that usually decide). Where the first pass would bracket
+        more than ``_FIRST_PASS_BUDGET`` (ball, primitive) pairs (many primitives near long
+        chords), the grid screens first (``_furthest_free_screened``).
         """
         if not self.obstacles:
             return part.shape[0] - 1
-        first = self._between_first(x_hat, part)
+        first = self._between_first(x_hat, part, budget=_FIRST_PASS_BUDGET)
+        if first is None:
+            return self._furthest_free_screened(x_hat, part)
         inside = first.inside.copy()
         order = _flatnonzero(~inside)[::-1]
         pos, group = 0, 4
@@ -529,6 +537,24 @@ class LQGObstacle:
             free = idx[~inside[idx]]
             if free.size:  # idx descends: the first free one is the last
                 return int(free[0])
+            pos += group
+            group *= 4
+        return -1
+
+    def _furthest_free_screened(self, x_hat, part: np.ndarray) -> int:
+        """``_furthest_free_between`` by the grid screen: a target inside on the tabulated grid
+        is inside the between-samples obstacle too (it contains the grid's), so the grid test
+        (whose means bound fewer primitives than the chords' balls) runs on ``part`` first, and
+        only the targets it leaves free get the full test, from the last one backwards in
+        groups of 4, 16, 64, …"""
+        grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times)
+        order = _flatnonzero(~grid_inside)[::-1]
+        pos, group = 0, 4
+        while pos < order.size:
+            idx = order[pos : pos + group]
+            free = _flatnonzero(~self._contains(x_hat, part[idx]))
+            if free.size:
+                return int(idx[free[0]])  # idx descends: the first free one is the last
             pos += group
             group *= 4
         return -1
@@ -804,13 +830,14 @@ class LQGObstacle:
         first = self._between_first(x_hat, targets)
         return self._between_refine(first, first.inside.copy())
 
-    def _between_first(self, x_hat, targets) -> _BetweenPass:
+    def _between_first(self, x_hat, targets, *, budget: int | None = None):
         """The first pass of the between-samples test for ``targets`` (k, d), k ≥ 1: each step
         as one ball about its chord's midpoint, and the ∞ entry as a point.
 
-        Returns the targets it found inside and the (step, target) balls it left flagged,
-        which ``_between_refine`` splits; a target neither inside nor with a flagged ball is
-        free."""
+        Returns a ``_BetweenPass``: the targets it found inside and the (step, target) balls
+        it left flagged, which ``_between_refine`` splits; a target neither inside nor with a
+        flagged ball is free. None, before any bracketing, when the (ball, primitive) pairs
+        to bracket would be more than ``budget``."""
         k = targets.shape[0]
         tables = self.tables
         N = tables.num_times - 2
@@ -825,8 +852,14 @@ class LQGObstacle:
         grow = rho.max(axis=0) * (1.0 + self._tube_cond)
         lo = points.min(axis=1) - grow
         hi = points.max(axis=1) + grow
-        if self.bound in _SUMMED and self.p < 1.0:
+        summed = self.bound in _SUMMED and self.p < 1.0
+        if summed:
             near = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
+        else:
+            near = self._near_targets(lo, hi, (self.reach,))
+        if budget is not None and np.count_nonzero(near[1][0]) * (N + 1) > budget:
+            return None
+        if summed:
             owner = np.tile(np.arange(k), N + 1)
             certain, maybe = self._flags(
                 points.reshape(self.dim, -1),
@@ -839,7 +872,6 @@ class LQGObstacle:
             inside[owner[certain]] = True
             step, owner = np.divmod(_flatnonzero(maybe & ~certain), k)
         else:
-            near = self._near_targets(lo, hi, (self.reach,))
             inside, maybe = self._first_pass(points, rho, near)
             step, owner = (maybe & ~inside[None, :]).nonzero()
         point = step == N  # the ∞ entry has ρ = 0: never pending, and not split if it were

@@ -10,6 +10,7 @@ import pytest
 from scipy.linalg import expm
 
 from lqgobs_drake import Box, Disc, LQGObsError, LQGObstacle
+from lqgobs_drake.core import obstacle as obstacle_module
 from lqgobs_drake.core.geometry import Sphere
 from lqgobs_drake.core.prediction import discrete_step
 from lqgobs_drake.robots.planar import PlanarRobot
@@ -344,10 +345,14 @@ def test_quadrotor_with_tables_equals_a_fresh_obstacle(quad_cell, rng):
     assert 0 < inside.sum() < inside.size
 
 
-def test_furthest_free_refines_from_the_end_and_keeps_the_full_answer():
+@pytest.mark.parametrize("budget", [None, 0])
+def test_furthest_free_refines_from_the_end_and_keeps_the_full_answer(budget, monkeypatch):
     # furthest_free runs the first pass on every target and refines only the last undecided
-    # ones, in growing groups: the same index as the last target that `contains` calls free,
-    # on random worlds, bounds and p (300 cases, exact).
+    # ones, in growing groups (or, over its pair budget, screens with the grid test first and
+    # tests groups in full; budget 0 forces that path): the same index as the last target
+    # that `contains` calls free, on random worlds, bounds and p (300 cases each, exact).
+    if budget is not None:
+        monkeypatch.setattr(obstacle_module, "_FIRST_PASS_BUDGET", budget)
     rng = np.random.default_rng(11)
     robot = PlanarRobot(radius=0.1)
     for trial in range(300):
