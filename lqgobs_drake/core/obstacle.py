@@ -546,8 +546,10 @@ class LQGObstacle:
         is inside the between-samples obstacle too (it contains the grid's), so the grid test
         (whose means bound fewer primitives than the chords' balls) runs on ``part`` first, and
         only the targets it leaves free get the full test, from the last one backwards in
-        groups of 4, 16, 64, …"""
-        grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times)
+        groups of 4, 16, 64, … (under ``bound="exact"`` the grid's half-space answer screens:
+        the between-samples test certifies with the half-space bound, whose grid obstacle
+        contains the exact one's, so it screens out more and never a target that is free)."""
+        grid_inside = self._inside(self.tables.means_cm(x_hat, part), self._all_times, exact=False)
         order = _flatnonzero(~grid_inside)[::-1]
         pos, group = 0, 4
         while pos < order.size:
@@ -603,8 +605,9 @@ class LQGObstacle:
             return np.zeros(0, dtype=np.intp), [mask[:0] for mask in near]
         return np.zeros(1, dtype=np.intp), near
 
-    def _inside(self, means_cm: np.ndarray, times: np.ndarray) -> np.ndarray:
-        """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``."""
+    def _inside(self, means_cm: np.ndarray, times: np.ndarray, exact=None) -> np.ndarray:
+        """Membership (k,) for coordinate-major means (d, J, k) at table indices ``times``;
+        ``exact=False`` gives the half-space answer for ``bound="exact"``."""
         k = means_cm.shape[2]
         if k == 0 or not self.obstacles:
             return np.zeros(k, dtype=bool)
@@ -618,7 +621,9 @@ class LQGObstacle:
         # The risk sum needs the primitives within the half-space reach, the ellipsoid test
         # only those within self.reach.
         near = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
-        return self._inside_halfspace(means_cm, times, near, self.bound == "exact")
+        return self._inside_halfspace(
+            means_cm, times, near, self.bound == "exact" and exact is not False
+        )
 
     def _inside_halfspace(self, means_cm: np.ndarray, times: np.ndarray, near, exact: bool):
         """The half-space bound (``exact``: the exact one) on the grid, for means (d, J, k) at

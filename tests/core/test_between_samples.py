@@ -350,7 +350,8 @@ def test_furthest_free_refines_from_the_end_and_keeps_the_full_answer(budget, mo
     # furthest_free runs the first pass on every target and refines only the last undecided
     # ones, in growing groups (or, over its pair budget, screens with the grid test first and
     # tests groups in full; budget 0 forces that path): the same index as the last target
-    # that `contains` calls free, on random worlds, bounds and p (300 cases each, exact).
+    # that `contains` calls free, on random worlds, the three bounds and p (300 cases each,
+    # exact equality).
     if budget is not None:
         monkeypatch.setattr(obstacle_module, "_FIRST_PASS_BUDGET", budget)
     rng = np.random.default_rng(11)
@@ -358,7 +359,8 @@ def test_furthest_free_refines_from_the_end_and_keeps_the_full_answer(budget, mo
     for trial in range(300):
         discs = [Disc(rng.uniform(-3, 8, 2), rng.uniform(0.2, 0.8)) for _ in range(3)]
         boxes = [Box(rng.uniform(-3, 8, 2), rng.uniform(0.2, 2, 2), yaw=rng.uniform(0, 3))]
-        p, bound = (0.01, 0.2, 1.0)[trial % 3], ("ellipsoid", "halfspace")[trial % 2]
+        p = (0.01, 0.2, 1.0)[trial % 3]
+        bound = ("ellipsoid", "halfspace", "exact")[(trial // 3) % 3]
         obstacle = LQGObstacle(robot, discs + boxes, p=p, bound=bound)
         x_hat = np.r_[rng.uniform(-1, 1, 2), rng.uniform(-3, 3, 2)]
         steps = np.linspace(0.0, 1.0, int(rng.integers(5, 60)))[:, None]
