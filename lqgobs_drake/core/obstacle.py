@@ -858,10 +858,8 @@ class LQGObstacle:
         lo = points.min(axis=1) - grow
         hi = points.max(axis=1) + grow
         summed = self.bound in _SUMMED and self.p < 1.0
-        if summed:
-            near = self._near_targets(lo, hi, (self._halfspace_reach, self.reach))
-        else:
-            near = self._near_targets(lo, hi, (self.reach,))
+        reaches = (self._halfspace_reach, self.reach) if summed else (self.reach,)
+        near = self._near_targets(lo, hi, reaches)  # the first mask: the largest reach
         if budget is not None and np.count_nonzero(near[1][0]) * (N + 1) > budget:
             return None
         if summed:
