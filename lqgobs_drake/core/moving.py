@@ -50,19 +50,20 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..errors import LQGObsError
-from .geometry import Ball, Box, Disc, Sphere, ball_distance_cm, balls_mahalanobis
+from .geometry import Ball, Box, Disc, Sphere
 from .obstacle import BOUNDS, LQGObstacle, validate_probability
 from .prediction import BetweenSamples, PredictionTables
 
 __all__ = [
     "DEFAULT_UNCERTAIN_SHARE",
     "Broadcast",
+    "budget_members",
+    "MovingBalls",
     "MovingObstacle",
-    "MovingWorldObstacle",
     "ObstaclePrediction",
     "extend_estimate",
     "moving_obstacle_test",
-    "moving_world",
+    "peer_balls",
     "peer_obstacle",
     "relative_tables",
     "risk_split",
@@ -518,6 +519,21 @@ def moving_obstacle_test(
 
 
 # -- the risk split --------------------------------------------------------------------------
+def budget_members(moving) -> tuple[int, list[float]]:
+    """``(known, weights)`` of a world's ``moving`` obstacles (``MovingObstacle`` s and
+    ``MovingBalls``, each ball of which is an uncertain obstacle): how many are known, and
+    the ``budget_weight`` of each uncertain one, in order (``risk_split``'s counts)."""
+    known, weights = 0, []
+    for m in moving:
+        if isinstance(m, MovingBalls):
+            weights.extend(float(w) for w in m.budget_weights)
+        elif m.uncertain:
+            weights.append(m.budget_weight)
+        else:
+            known += 1
+    return known, weights
+
+
 def risk_split(
     p: float,
     *,
@@ -558,237 +574,6 @@ def risk_split(
     return p_shared, p_known, [slot * w for w in weights]
 
 
-class MovingWorldObstacle:
-    """The LQG-Obstacle of a world of static and moving obstacles (module doc).
-
-    ``static``: the static obstacle (its p is the shared group's), or None; ``moving``:
-    relative-tables obstacles (``moving_obstacle_test``), ``shared[i]`` True when obstacle i
-    is a known one that shares the robot's ellipsoid with the static group (then its p must be
-    the group's). The constructor checks ``p_shared + Σ_separate p_i ≤ p``. ``contains`` and
-    ``risk`` take the robot's estimate ``x_hat`` (n,) and append the 1 themselves; ``robot``:
-    the robot's model (default the static obstacle's).
-    """
-
-    def __init__(
-        self,
-        static: LQGObstacle | None,
-        moving: Sequence[LQGObstacle] = (),
-        *,
-        p: float,
-        shared: Sequence[bool] | None = None,
-        robot=None,
-    ):
-        self.p = validate_probability(p)
-        #: The robot's own model (n states), for the selection's fallbacks (default: the
-        #: static obstacle's).
-        self.robot = robot if robot is not None else getattr(static, "robot", None)
-        self.static = static
-        self.moving = list(moving)
-        self.shared = [False] * len(self.moving) if shared is None else [bool(s) for s in shared]
-        if len(self.shared) != len(self.moving):
-            raise LQGObsError("shared must have one flag per moving obstacle")
-        if static is None and not self.moving:
-            raise LQGObsError("a world needs a static obstacle or a moving one")
-        first = static if static is not None else self.moving[0]
-        self.bound, self.dim = first.bound, first.dim
-        self.num_states = first.robot.closed_loop.model.num_states - (static is None)
-        for i, obs in enumerate(self.moving):
-            if obs.bound != self.bound or obs.dim != self.dim:
-                raise LQGObsError(f"moving obstacle {i} has another bound or dimension")
-            if obs.tables.CF.shape[-1] != self.num_states + 1:
-                raise LQGObsError(f"moving obstacle {i} is not on relative tables of this robot")
-        self._check_budget()
-
-    def _check_budget(self) -> None:
-        shared = [o.p for o, s in zip(self.moving, self.shared, strict=True) if s]
-        if self.static is not None:
-            shared.append(self.static.p)
-        if shared and max(shared) != min(shared):
-            raise LQGObsError(f"the shared group's obstacles have different p: {shared}")
-        if self.bound == "halfspace" and any(self.shared):
-            raise LQGObsError("with bound='halfspace' every moving obstacle is its own group")
-        total = (shared[0] if shared else 0.0) + sum(
-            o.p for o, s in zip(self.moving, self.shared, strict=True) if not s
-        )
-        if total > self.p * (1 + _BUDGET_RTOL):
-            raise LQGObsError(f"the obstacles' probabilities add to {total}, above p = {self.p}")
-
-    def contains(self, x_hat, targets) -> np.ndarray:
-        """Which ``targets`` (k, d) are inside for the robot's estimate ``x_hat`` (n,): (k,)
-        bool, the union of the static and moving obstacles (each tested where still free)."""
-        x_hat = np.asarray(x_hat, dtype=float)
-        targets = np.asarray(targets, dtype=float)
-        targets = targets[None] if targets.ndim == 1 else targets
-        if x_hat.shape != (self.num_states,):
-            raise LQGObsError(f"x_hat must have shape ({self.num_states},), got {x_hat.shape}")
-        inside = np.zeros(targets.shape[0], dtype=bool)
-        if self.static is not None:
-            inside = self.static.contains(x_hat, targets)
-        if not self.moving:
-            return inside
-        # Checked once for every moving obstacle's test (they share the robot and dimension).
-        x_ext, targets = self.moving[0]._check_inputs(extend_estimate(x_hat), targets)
-        for obs in self.moving:
-            free = np.flatnonzero(~inside)
-            if free.size == 0:
-                break
-            inside[free[obs._contains(x_ext, targets[free])]] = True
-        return inside
-
-    def furthest_free(self, x_hat, targets) -> int:
-        """Index of the last free target of ``targets`` (k, d), or −1."""
-        free = np.flatnonzero(~self.contains(x_hat, targets))
-        return int(free[-1]) if free.size else -1
-
-    def risk(self, x_hat, targets) -> np.ndarray:
-        """Per-time bounds (J, k) on the probability of a collision with any obstacle (the
-        tabulated times, for diagnostics): the shared group's ellipsoid risk (the largest of
-        its obstacles', ``1 − χ²_d(min D²)``) plus every separate group's, capped at 1."""
-        x_hat = np.asarray(x_hat, dtype=float)
-        static = None if self.static is None else self.static.risk(x_hat, targets)
-        return self._combined(static, self._moving_risks(x_hat, targets))
-
-    def risk_bounds(self, x_hat, targets) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bounds (J, k) on ``risk``: every obstacle's from its Euclidean
-        bracket (``LQGObstacle.risk_bounds``; a moving one on its relative tables), combined
-        as ``risk`` combines them (which only grows with each part)."""
-        x_hat = np.asarray(x_hat, dtype=float)
-        parts = self._moving_risk_bounds(extend_estimate(x_hat), targets)
-        static = (None, None) if self.static is None else self.static.risk_bounds(x_hat, targets)
-        lower = self._combined(static[0], [lo for lo, _ in parts])
-        upper = self._combined(static[1], [up for _, up in parts])
-        return lower, upper
-
-    def _moving_risk_bounds(self, x_ext, targets) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Every moving obstacle's ``LQGObstacle.risk_bounds`` for ``[x̂, 1]`` (n + 1,), in
-        order. The single balls among them (peers, tracked discs) under the ellipsoid or
-        half-space bound get theirs in one pass over all of them, the same numbers to the bit:
-        the same Euclidean distances and risk terms, elementwise. A ball beyond the half-space
-        reach of every mean, which ``risk_bounds`` leaves out as 0.0, has ``D ≥ 40`` here too,
-        whose terms are 0.0 as well."""
-        balls = self._single_balls()
-        out: list = [None] * len(self.moving)
-        if len(balls) > 1:
-            tests = [self.moving[i] for i in balls]
-            x_ext, targets = tests[0]._check_inputs(x_ext, targets)
-            # (d, B, J, k): every ball's relative means, coordinate-major.
-            coords = np.stack([obs.tables.means_cm(x_ext, targets) for obs in tests], axis=1)
-            centers = np.stack([obs.obstacles[0].center for obs in tests], axis=1)  # (d, B)
-            radii = np.array([obs.obstacles[0].radius for obs in tests])
-            d_e = ball_distance_cm(coords, centers[:, :, None, None], radii[:, None, None])
-            s_max = np.stack([obs.tables.metric.sqrt_w_max for obs in tests])[:, :, None]
-            s_min = np.stack([obs.tables.metric.sqrt_w_min for obs in tests])[:, :, None]
-            # One primitive per obstacle: its risk of distances, elementwise over (B, J, k).
-            lower = tests[0].risk_of_distances((d_e * s_max)[None])
-            upper = tests[0].risk_of_distances((d_e * s_min)[None])
-            for b, i in enumerate(balls):
-                out[i] = (lower[b], upper[b])
-        return [
-            part if part is not None else obs.risk_bounds(x_ext, targets)
-            for part, obs in zip(out, self.moving, strict=True)
-        ]
-
-    def _single_balls(self) -> list[int]:
-        """The moving obstacles whose tests hold one ball under the ellipsoid or half-space
-        bound (peers, tracked discs): their risks and risk bounds are computed in one pass."""
-        return [
-            i
-            for i, obs in enumerate(self.moving)
-            if obs.bound != "exact"
-            and len(obs.obstacles) == 1
-            and isinstance(obs.obstacles[0], Ball)
-        ]
-
-    def _moving_risks(self, x_hat, targets) -> list[np.ndarray]:
-        """Every moving obstacle's ``LQGObstacle.risk`` for ``[x̂, 1]``, in order. The single
-        balls among them get their exact distances in one batch (``geometry.balls_mahalanobis``,
-        each ball converging on its own: the same numbers to the bit), and a ball that
-        ``risk`` leaves out (beyond the half-space reach of every mean) is 0.0 as there."""
-        x_ext = extend_estimate(x_hat)
-        balls = self._single_balls()
-        out: list = [None] * len(self.moving)
-        if len(balls) > 1:
-            tests = [self.moving[i] for i in balls]
-            x_ext, targets = tests[0]._check_inputs(x_ext, targets)
-            means = [obs.tables.means(x_ext, targets) for obs in tests]  # (J, k, d) each
-            y = np.stack(
-                [
-                    np.einsum("jba,jkb->jka", obs._metric_eig[1], m - obs.obstacles[0].center)
-                    for obs, m in zip(tests, means, strict=True)
-                ]
-            )
-            w = np.stack([obs._metric_eig[0] for obs in tests])
-            radii = np.array([obs.obstacles[0].radius for obs in tests])
-            dist = balls_mahalanobis(y, w, radii)
-            for b, (i, obs) in enumerate(zip(balls, tests, strict=True)):
-                culled = obs._risk_primitives(means[b]).size == 0
-                zeros = np.zeros(means[b].shape[:2])
-                out[i] = zeros if culled else obs.risk_of_distances(dist[b][None])
-        return [
-            part if part is not None else obs.risk(x_ext, targets)
-            for part, obs in zip(out, self.moving, strict=True)
-        ]
-
-    def _combined(self, static, moving) -> np.ndarray:
-        """The shared group's largest risk plus each separate group's, capped at 1, from the
-        static obstacle's (J, k) (None: none) and the moving obstacles' risks."""
-        shared, separate = [], []
-        if static is not None:
-            (shared if self.bound == "ellipsoid" else separate).append(static)
-        for part, s in zip(moving, self.shared, strict=True):
-            (shared if s else separate).append(part)
-        out = np.max(shared, axis=0) if shared else 0.0
-        for part in separate:
-            out = out + part
-        return np.minimum(out, 1.0)
-
-
-def moving_world(
-    static: LQGObstacle,
-    moving: Sequence[MovingObstacle],
-    *,
-    now: float,
-    p: float | None = None,
-    uncertain_share: float = DEFAULT_UNCERTAIN_SHARE,
-) -> MovingWorldObstacle:
-    """The ``MovingWorldObstacle`` at ``now`` s of ``static`` (its robot, tables, bound and
-    options; it may have no primitives) and ``moving``, with the risk split ``risk_split`` of
-    ``p`` (default ``static.p``). The static obstacle is rebuilt at the shared group's p when
-    that differs from its own (keep one per value to avoid it)."""
-    p = static.p if p is None else validate_probability(p)
-    moving = list(moving)
-    known = [m for m in moving if not m.uncertain]
-    uncertain = [m for m in moving if m.uncertain]
-    has_static = bool(static.obstacles)
-    p_static, p_known, p_unc = risk_split(
-        p,
-        bound=static.bound,
-        has_static=has_static,
-        known=len(known),
-        uncertain_weights=[m.budget_weight for m in uncertain],
-        uncertain_share=uncertain_share,
-    )
-    base = static
-    if has_static and p_static != static.p:
-        base = LQGObstacle(
-            static.robot,
-            static.workspace_obstacles,
-            p=p_static,
-            bound=static.bound,
-            tables=static.tables,
-            culling=static.culling,
-            between_samples=static.between_samples,
-        )
-    tests = [
-        moving_obstacle_test(static, m, now=now, p=q)
-        for m, q in zip(known + uncertain, p_known + p_unc, strict=True)
-    ]
-    shared = [static.bound == "ellipsoid"] * len(known) + [False] * len(uncertain)
-    return MovingWorldObstacle(
-        base if has_static else None, tests, p=p, shared=shared, robot=static.robot
-    )
-
-
 # -- several robots --------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class Broadcast:
@@ -821,29 +606,131 @@ def peer_obstacle(
     by a's radius, is the pair's collision set. Between samples: b's chord error
     (``BetweenSamples.chord_error``) and ``Σ̄_j`` of b's tables. ``responsibility`` (the
     obstacle's ``budget_weight``) is the share of the pairwise budget robot a takes: with the
-    default ½ each of the two robots tests the pair at half of it (docs/method.md).
+    default ½ each of the two robots tests the pair at half of it (docs/method.md). The
+    member of the one-peer ``peer_balls``.
     """
     tables = broadcast.tables
     n, d = tables.CF.shape[2], tables.CF.shape[1]
     x_hat = _array(broadcast.x_hat, "broadcast x_hat", (n,))
     target = _array(broadcast.target, "broadcast target", (d,))
-    means = tables.means(x_hat, target[None])[:, 0]  # (J, d)
-    b = tables.between
-    N = tables.num_times - 2
-    chord = np.zeros(N) if b is None else b.chord_error(x_hat, target[None])[:, 0]
-    cov_bar = np.zeros((N, d, d)) if b is None else b.Sigma_bar
-    pred = ObstaclePrediction(
-        times=np.array(tables.times, dtype=float),
-        displacement=means - means[0],
-        covariance=np.array(tables.Sigma_q, dtype=float),
-        chord=chord,
-        covariance_bound=np.array(cov_bar, dtype=float),
+    balls = peer_balls(
+        tables,
+        x_hat[None],
+        target[None],
+        [broadcast.radius],
+        time=broadcast.time,
+        responsibilities=[responsibility],
+        names=[name],
     )
-    radius = _scalar(broadcast.radius, "broadcast radius", minimum=0.0)
-    return MovingObstacle(
-        _ball(means[0], max(radius, 1e-12)),
-        predicted=pred,
-        epoch=_scalar(broadcast.time, "broadcast time"),
-        budget_weight=responsibility,
-        name=name,
+    return balls.members()[0]
+
+
+@dataclass(frozen=True, eq=False)
+class MovingBalls:
+    """B uncertain balls predicted together at ``epoch`` s on the table ``times`` (J,) s of
+    one prediction (several peer robots of one model, ``peer_balls``): what ``MovingObstacle``
+    s with ``predicted`` motions hold, as arrays, so that a robot tests them all in one pass
+    (``core.ball_group``).
+
+    ``path`` (B, J, d) m: each ball's mean centre at the times (its centre now is
+    ``path[:, 0]``); ``radii`` (B,) m; ``covariance`` (J, d, d) m² of every centre (the same
+    for all: one model's Σ_q); ``chord`` (B, N) m, each centre's distance from its chords,
+    and ``covariance_bound`` (N, d, d) m² between the times; ``budget_weights`` (B,) in
+    (0, 1] (``MovingObstacle.budget_weight``) and ``names``. ``members()``: the equivalent
+    ``MovingObstacle`` s.
+    """
+
+    times: np.ndarray
+    path: np.ndarray
+    radii: np.ndarray
+    covariance: np.ndarray
+    chord: np.ndarray
+    covariance_bound: np.ndarray
+    budget_weights: np.ndarray
+    names: tuple
+    epoch: float = 0.0
+
+    #: Every ball's position is random (a broadcast's covariance).
+    uncertain = True
+
+    def __len__(self) -> int:
+        return self.path.shape[0]
+
+    @property
+    def dim(self) -> int:
+        """d, the dimension of the space."""
+        return self.path.shape[2]
+
+    def members(self) -> tuple[MovingObstacle, ...]:
+        """One ``MovingObstacle`` per ball, in order: a ``Disc``/``Sphere`` of its radius at
+        its centre now, its ``predicted`` motion and weight."""
+        out = []
+        for b in range(len(self)):
+            pred = ObstaclePrediction(
+                times=self.times.copy(),
+                displacement=self.path[b] - self.path[b, 0],
+                covariance=self.covariance.copy(),
+                chord=self.chord[b].copy(),
+                covariance_bound=self.covariance_bound.copy(),
+            )
+            out.append(
+                MovingObstacle(
+                    _ball(self.path[b, 0].copy(), float(self.radii[b])),
+                    predicted=pred,
+                    epoch=self.epoch,
+                    budget_weight=float(self.budget_weights[b]),
+                    name=self.names[b],
+                )
+            )
+        return tuple(out)
+
+
+def peer_balls(
+    tables: PredictionTables,
+    x_hats,
+    targets,
+    radii,
+    *,
+    time: float = 0.0,
+    responsibilities=None,
+    names=None,
+) -> MovingBalls:
+    """B robots of one model (its prediction ``tables``), from their broadcasts at ``time``
+    s, as ``MovingBalls``: estimates ``x_hats`` (B, n), chosen ``targets`` (B, d) m and
+    ``radii`` (B,) m; ``responsibilities`` (B,) the share of each pairwise budget the
+    receiving robot takes (default ``RECIPROCAL_RESPONSIBILITY``). Each ball is the
+    ``peer_obstacle`` of its broadcast: centres ``μ_b(t_j) = CF_j x̂_b + CG_j c_b``, covariance
+    the tables' ``Σ_q``, chords from ``BetweenSamples.paired_chord_errors``."""
+    J, d, n = tables.CF.shape
+    x_hats = np.asarray(x_hats, dtype=float)
+    B = x_hats.shape[0] if x_hats.ndim == 2 else 0
+    x_hats = _array(x_hats, "broadcast x_hat", (B, n))
+    targets = _array(targets, "broadcast target", (B, d))
+    radii = _array(radii, "broadcast radius", (B,))
+    if np.any(radii < 0):
+        raise LQGObsError(f"broadcast radius must be >= 0, got {radii.tolist()}")
+    if responsibilities is None:
+        responsibilities = [RECIPROCAL_RESPONSIBILITY] * B
+    weights = _array(responsibilities, "responsibilities", (B,))
+    if np.any(~((weights > 0) & (weights <= 1))):
+        raise LQGObsError(f"responsibilities must be in (0, 1], got {weights.tolist()}")
+    names = tuple(f"peer robot {b}" for b in range(B)) if names is None else tuple(names)
+    if len(names) != B:
+        raise LQGObsError(f"names must have {B} entries, got {len(names)}")
+    path = (tables.CF.reshape(J * d, n) @ x_hats.T).reshape(J, d, B)
+    path += (tables.CG.reshape(J * d, d) @ targets.T).reshape(J, d, B)
+    b = tables.between
+    N = J - 2
+    chord = np.zeros((B, N)) if b is None else b.paired_chord_errors(x_hats, targets).T
+    cov_bar = np.zeros((N, d, d)) if b is None else np.array(b.Sigma_bar, dtype=float)
+    return MovingBalls(
+        times=np.array(tables.times, dtype=float),
+        path=np.ascontiguousarray(path.transpose(2, 0, 1)),
+        radii=np.maximum(radii, 1e-12),
+        covariance=np.array(tables.Sigma_q, dtype=float),
+        chord=np.ascontiguousarray(chord),
+        covariance_bound=cov_bar,
+        budget_weights=weights,
+        names=names,
+        epoch=_scalar(time, "broadcast time"),
     )

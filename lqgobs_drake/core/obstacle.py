@@ -843,10 +843,16 @@ class LQGObstacle:
         it left flagged, which ``_between_refine`` splits; a target neither inside nor with a
         flagged ball is free. None, before any bracketing, when the (ball, primitive) pairs
         to bracket would be more than ``budget``."""
-        k = targets.shape[0]
-        tables = self.tables
-        N = tables.num_times - 2
-        points, half, err = tables.between_values(x_hat, targets)  # (d, N+1, k), (d, N, k)
+        points, half, err = self.tables.between_values(x_hat, targets)  # (d, N+1, k), (d, N, k)
+        return self._between_first_values(points, half, err, budget=budget)
+
+    def _between_first_values(self, points, half, err, *, budget: int | None = None):
+        """``_between_first`` from the chords of the mean paths: midpoints with the ∞ mean
+        ``points`` (d, N + 1, k), half-vectors ``half`` (d, N, k) and error bounds ``err``
+        (N, k) in m (``PredictionTables.between_values``, or the relative configurations of
+        several moving balls at once, ``core.ball_group``)."""
+        k = points.shape[2]
+        N = self.tables.num_times - 2
         rho = np.empty((N + 1, k))
         np.sqrt(np.einsum("djk,djk->jk", half, half), out=rho[:N])
         length = 2.0 * rho[:N]  # the chords' lengths

@@ -32,7 +32,8 @@ from .control_obstacle import (
     validate_input_limit,
 )
 from .lateral import LateralOptions, step_aside
-from .moving import moving_world, risk_split
+from .moving import budget_members, risk_split
+from .moving_world import moving_world
 from .obstacle import LQGObstacle
 from .prediction import PredictionTables
 from .selection import GuidingPath, Selection, select_target
@@ -191,12 +192,12 @@ class SelectionPolicy:
         (``core.moving.risk_split``; all of p without moving obstacles)."""
         if not world.moving:
             return self.p
-        uncertain = [m.budget_weight for m in world.moving if m.uncertain]
+        known, uncertain = budget_members(world.moving)
         p_static, _, _ = risk_split(
             self.p,
             bound=self.bound,
             has_static=bool(world.primitives),
-            known=len(world.moving) - len(uncertain),
+            known=known,
             uncertain_weights=uncertain,
         )
         return p_static or self.p

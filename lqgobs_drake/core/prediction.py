@@ -228,6 +228,17 @@ class BetweenSamples:
         err = self.chord_scale * np.sqrt(np.einsum("jak,jak->jk", acc, acc))
         return err + self.rate_term(x_hat, targets)
 
+    def paired_chord_errors(self, x_hats: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """``e_j`` (N, B) in m of B loops at once, loop b at estimate ``x_hats[b]`` (B, n)
+        under target ``targets[b]`` (B, d) (``chord_error`` of each pair)."""
+        N, d, n = self.accel_x.shape
+        acc = (self.accel_c.reshape(N * d, d) @ targets.T).reshape(N, d, -1)
+        acc += (self.accel_x.reshape(N * d, n) @ x_hats.T).reshape(N, d, -1)
+        err = self.chord_scale * np.sqrt(np.einsum("jak,jak->jk", acc, acc))
+        delta = np.abs(x_hats.T - self.steady_map @ targets.T)  # (n, B)
+        norm_c = np.sqrt(np.einsum("ka,ka->k", targets, targets))
+        return err + self.rate_gain @ delta + self.rate_offset[:, None] * norm_c
+
 
 @dataclass(frozen=True)
 class PredictionTables:

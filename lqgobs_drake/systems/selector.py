@@ -14,9 +14,10 @@ the prediction behind the held target assumed it held, so the guarantee is kept.
 
 Several robots (``team``; docs/method.md §9, the reciprocal setting of the LQR-Obstacles
 papers). A selector given ``peers`` has an input ``"peers"``: each other robot's estimate and
-held target, concatenated. At each cycle it makes robot b's ``core.moving.Broadcast`` (the
-estimate, the target, b's prediction tables at its estimate from b's model, b's radius, the
-cycle's time) and adds ``peer_obstacle(broadcast)`` to the world's moving obstacles: b as an
+held target, concatenated. At each cycle it reads every other robot b's broadcast (its
+estimate, its target, b's prediction tables at its estimate from b's model, b's radius, the
+cycle's time) and adds the peers, as ``core.moving.MovingBalls`` (``peer_balls``: the
+robots of one model and cell in one batch), to the world's moving obstacles: b as an
 uncertain moving obstacle under its chosen target, with covariance Σ_a + Σ_b, at the share
 of the pairwise budget its ``Peer.responsibility`` gives (the two shares of a pair add up to
 at most 1; ``team.pair_share``). Who yields: the selectors' updates are staggered
@@ -43,7 +44,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from ..core.moving import RECIPROCAL_RESPONSIBILITY, Broadcast, peer_obstacle
+from ..core.moving import RECIPROCAL_RESPONSIBILITY, peer_balls
 from ..core.selection import Selection
 from .tracker import track_obstacles
 
@@ -89,17 +90,30 @@ class Peer:
 
 
 def peer_obstacles(peers, values, now: float) -> tuple:
-    """The ``core.moving.peer_obstacle`` of each of ``peers`` (``Peer``) from the
-    ``"peers"`` input ``values`` (Σ (n_b + d_b),: each estimate then target) at ``now`` s."""
-    out, k = [], 0
+    """The other robots of a team as ``core.moving.MovingBalls`` (one per prediction tables:
+    the peers of one robot model and loop cell together; each ball is the
+    ``core.moving.peer_obstacle`` of its broadcast) from the ``"peers"`` input ``values``
+    (Σ (n_b + d_b),: each estimate then target) at ``now`` s."""
+    batches: dict = {}
+    k = 0
     for peer in peers:
         n, d = peer.model.num_states, peer.model.dim
         x_hat, target = values[k : k + n], values[k + n : k + n + d]
         k += n + d
         tables = peer.model.cell_at(x_hat).tables
-        broadcast = Broadcast(x_hat, target, tables, peer.model.radius, time=now)
+        batches.setdefault(id(tables), (tables, []))[1].append((peer, x_hat, target))
+    out = []
+    for tables, members in batches.values():
         out.append(
-            peer_obstacle(broadcast, responsibility=peer.responsibility, name=f"robot {peer.name}")
+            peer_balls(
+                tables,
+                np.array([x for _, x, _ in members]),
+                np.array([c for _, _, c in members]),
+                [peer.model.radius for peer, _, _ in members],
+                time=now,
+                responsibilities=[peer.responsibility for peer, _, _ in members],
+                names=[f"robot {peer.name}" for peer, _, _ in members],
+            )
         )
     return tuple(out)
 
@@ -118,7 +132,8 @@ class LQGObstacleSelector(LeafSystem):
     optional, ``"covariance"`` (n²) and ``"degraded"`` (1): while degraded the policy is given
     the estimate's covariance. Output ports (discrete state): ``"target"`` (d, m), ``"status"``
     (``STATUS_FIELDS``: blocked flag, candidate index, the cycle's wall-clock compute time in
-    ms, running counts of cycles, blocked cycles and overruns) and, when
+    ms (reading the world, the peers and tracks included), running counts of cycles, blocked
+    cycles and overruns) and, when
     ``linearization_size`` > 0, ``"linearization"``: the key of the loop cell the cycle used
     (the estimator's next update applies it). ``peers`` (``Peer``): the other robots of a
     team, read from the input ``"peers"`` (module doc); ``tracks``
@@ -214,10 +229,10 @@ class LQGObstacleSelector(LeafSystem):
         x_hat = self.x_hat_input.Eval(context)
         last = context.get_discrete_state(self._target_index).get_value()
         status = context.get_discrete_state(self._status_index).get_value()
-        world = self._world(context)
         covariance = self._covariance(context)
         injected = int(status[3]) in self.injected_overruns
         start = time.perf_counter()
+        world = self._world(context)
         selection = self.policy(x_hat, last, world, covariance)
         if injected:
             while time.perf_counter() - start < self.overrun_delay_s:

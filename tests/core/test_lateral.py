@@ -17,7 +17,8 @@ from lqgobs_drake.core.lateral import (
     right_normals,
     thin,
 )
-from lqgobs_drake.core.moving import Broadcast, moving_world, peer_obstacle
+from lqgobs_drake.core.moving import Broadcast, peer_obstacle
+from lqgobs_drake.core.moving_world import moving_world
 from lqgobs_drake.core.policy import SelectionPolicy, World
 from lqgobs_drake.core.selection import GuidingPath
 from lqgobs_drake.errors import LQGObsError

@@ -16,14 +16,14 @@ from lqgobs_drake.core.geometry import Sphere
 from lqgobs_drake.core.moving import (
     Broadcast,
     MovingObstacle,
-    MovingWorldObstacle,
     extend_estimate,
     moving_obstacle_test,
-    moving_world,
+    peer_balls,
     peer_obstacle,
     relative_tables,
     risk_split,
 )
+from lqgobs_drake.core.moving_world import MovingWorldObstacle, moving_world
 from lqgobs_drake.core.prediction import discrete_step
 from lqgobs_drake.core.tracking import ConstantVelocityFilter, cv_transition
 from lqgobs_drake.robots.point3d import Point3DRobot
@@ -469,10 +469,15 @@ def _head_on(planar, tables):
 
 def _choose(planar, tables, x_own, partner: Broadcast, free, inside, bound):
     """A robot's boundary target against its partner's broadcast (a world of the peer alone:
-    the pair is tested at half of p, the reciprocal split)."""
+    the pair is tested at half of p, the reciprocal split), tested as a team's selector tests
+    its peers (``peer_balls``, one ``BallGroup``)."""
     base = LQGObstacle(planar, [], p=P, bound=bound, tables=tables)
-    world = moving_world(base, [peer_obstacle(partner)], now=partner.time)
-    assert world.moving[0].p == pytest.approx(P / 2)
+    batch = peer_balls(
+        partner.tables, partner.x_hat[None], partner.target[None], [partner.radius],
+        time=partner.time,
+    )  # fmt: skip
+    world = moving_world(base, [batch], now=partner.time)
+    assert not world.moving and world.groups[0].p == pytest.approx(P / 2)
     return _bisect(world, x_own, free, inside, inside_may_be_free=True)
 
 

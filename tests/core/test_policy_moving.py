@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from lqgobs_drake.core.geometry import Box, Disc
-from lqgobs_drake.core.moving import MovingObstacle, moving_world
+from lqgobs_drake.core.moving import MovingObstacle
+from lqgobs_drake.core.moving_world import moving_world
 from lqgobs_drake.core.policy import SelectionPolicy, World
 from lqgobs_drake.core.selection import GuidingPath
 from lqgobs_drake.robots.planar import PlanarRobot

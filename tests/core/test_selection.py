@@ -158,7 +158,8 @@ def test_moving_world_risk_bounds_bracket_the_risk(bound, rng):
     """``MovingWorld.risk_bounds`` (every obstacle's Euclidean bracket, the moving ones on
     their relative tables) holds the world's ``risk`` between them at every time and target,
     with known and uncertain (peer-like) moving discs."""
-    from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction, moving_world
+    from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction
+    from lqgobs_drake.core.moving_world import moving_world
 
     static = LQGObstacle(ROBOT, [WALL], p=0.01, bound=bound)
     times = static.tables.times
@@ -202,7 +203,8 @@ def test_moving_world_risks_and_bounds_of_many_balls_are_each_balls_own(bound, r
     are every ball's own ``LQGObstacle.risk_bounds`` and ``risk`` bit for bit: near and far
     (beyond the half-space reach, left out there as 0.0) peer-like discs, a known walker, and
     a moving box (its own path)."""
-    from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction, moving_world
+    from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction
+    from lqgobs_drake.core.moving_world import moving_world
 
     static = LQGObstacle(ROBOT, [WALL], p=0.01, bound=bound)
     times = static.tables.times
@@ -239,7 +241,7 @@ def test_moving_world_risks_and_bounds_of_many_balls_are_each_balls_own(bound, r
         far = world.moving[-1]  # the disc at (60, -60): left out by its own bounds
         assert not np.any(batched[-1][1]) and far.risk_bounds(x_ext, targets)[1].max() == 0.0
         assert any(np.any(lo > 0) for lo, _ in batched)  # some are near enough to count
-        risks, asked = _asking("risk", world._moving_risks, x_hat, targets)
+        risks, asked = _asking("risk", world._moving_risks, x_ext, targets)
         assert asked == [world.moving[1]]  # again only the box computes its own
         for risk, obs in zip(risks, world.moving, strict=True):
             np.testing.assert_array_equal(risk, obs.risk(x_ext, targets))
@@ -251,7 +253,8 @@ def test_moving_world_least_risk_is_the_exhaustive_one(rng):
     ``MovingWorld.risk_bounds``: its choice is the exhaustive ``risk``'s least maximum over
     t_j, j >= 1 (to 1e-12 relative: the same distances, computed target by target), its
     value there is exact, and everywhere else a lower bound at least that least."""
-    from lqgobs_drake.core.moving import MovingObstacle, moving_world
+    from lqgobs_drake.core.moving import MovingObstacle
+    from lqgobs_drake.core.moving_world import moving_world
 
     static = LQGObstacle(ROBOT, [WALL], p=0.01)
     checked = 0

@@ -1,0 +1,198 @@
+"""Several uncertain moving balls tested in one pass (docs/method.md §9, "Many peers").
+
+A robot of a team tests each of the other robots as an uncertain moving ball
+(``core.moving.peer_balls``): the relative configuration ``z_b(t) = q(t) − (o_b(t) − o_b(now))``
+against a ball at ``o_b(now)``, on relative tables (``core.moving.relative_tables``). When the
+balls share the relative covariance ``Σ_q + Σ_b`` (robots of one model), the probability ``p``
+and the radius, their tests differ only in where the ball's centre moves, so they are one test
+of one ball at the origin applied to the B·k pairs (ball b, target c) with the coordinates
+
+    z_b(t) − o_b(now) = μ(t, c) − μ_b(t),    μ_b(t) the ball's predicted centre,
+
+which is ``LQGObstacle``'s own test, unchanged: the chords of ``μ(·, c) − μ_b`` are the
+differences of the chords, their error bound the robot's plus the ball's
+(``ObstaclePrediction.chord``), and the metrics are those of the shared covariance.
+``BallGroup`` builds those coordinates for all pairs at once from the robot's own chords
+(computed once for the k targets), leaves out the balls whose whole relative motion is beyond
+the test's reach of every target (the culling the test would do pair by pair), and runs the
+first pass and refinement of the between-samples test (or the grid test) once over the rest.
+Its answers are the per-ball tests' (``moving_obstacle_test``) up to the round-off of computing
+the same differences in another order.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+from .broadphase import box_distance
+from .geometry import ball_distance_cm, balls_mahalanobis
+from .moving import MovingBalls, _AugmentedRobot, _ball, _relative_tables
+from .obstacle import LQGObstacle
+from .prediction import _BOUND_RTOL
+
+__all__ = ["BallGroup", "ball_group_test"]
+
+#: How many reference tests (one per covariance, p, radius) a static obstacle keeps.
+_GROUP_MEMO_SIZE = 16
+
+
+def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: float,
+                    radius: float) -> LQGObstacle:  # fmt: skip
+    """The ``LQGObstacle`` of one ball of ``radius`` m at the origin on the relative tables
+    of ``static``'s robot for a centre of covariance ``covariance`` (J, d, d) m² (and
+    ``covariance_bound`` (N, d, d) between the times) that does not move: the test every ball
+    of a ``BallGroup`` shares. Memoised on ``static`` (the static obstacle a policy keeps per
+    loop cell), by the covariances, p and radius: a team's covariances do not change from
+    cycle to cycle."""
+    key = (covariance.tobytes(), covariance_bound.tobytes(), float(p), float(radius))
+    memo = vars(static).setdefault("_ball_group_tests", OrderedDict())
+    found = memo.get(key)
+    if found is not None:
+        memo.move_to_end(key)
+        return found
+    tables = static.tables
+    J, d = tables.CF.shape[:2]
+    between = tables.between is not None
+    rel = _relative_tables(
+        tables,
+        np.zeros((J, d)),
+        covariance,
+        np.zeros(J - 2) if between else None,
+        covariance_bound if between else None,
+    )
+    built = LQGObstacle(
+        _AugmentedRobot(static.robot),
+        [_ball(np.zeros(d), radius)],
+        p=p,
+        bound=static.bound,
+        tables=rel,
+        culling=static.culling,
+        between_samples=static.between_samples,
+    )
+    memo[key] = built
+    while len(memo) > _GROUP_MEMO_SIZE:
+        memo.popitem(last=False)
+    return built
+
+
+class BallGroup:
+    """The balls ``index`` of ``balls`` (``core.moving.MovingBalls``, predicted on the table
+    times of ``static``'s robot at the cycle's time), all of one radius, tested at probability
+    ``p`` each (module doc). ``static``: the robot's static ``LQGObstacle`` (its robot, tables,
+    bound and options; it may have no primitives).
+
+    ``contains(x_ext, targets)``: whether each target (k, d) is inside the LQG-Obstacle of some
+    ball, for the extended estimate ``[x̂, 1]`` (n + 1,); ``risk`` and ``risk_bounds``: each
+    ball's (B, J, k), as ``LQGObstacle.risk`` and ``risk_bounds`` of its own test give them.
+    """
+
+    def __init__(self, static: LQGObstacle, balls: MovingBalls, index, *, p: float):
+        index = np.asarray(index, dtype=np.intp)
+        radii = balls.radii[index]
+        if index.size == 0 or np.any(radii != radii[0]):
+            raise ValueError("a BallGroup needs one ball or more, all of one radius")
+        self.p = float(p)
+        self.size = int(index.size)
+        self.test = ball_group_test(
+            static, balls.covariance, balls.covariance_bound, p=self.p, radius=float(radii[0])
+        )
+        path = balls.path[index]  # (B, J, d): each centre at the table times
+        self._path_cm = np.ascontiguousarray(path.transpose(2, 1, 0))  # (d, J, B)
+        if self.test.between_samples:
+            mid = np.concatenate([0.5 * (path[:, 1:-1] + path[:, :-2]), path[:, -1:]], axis=1)
+            self._mid_cm = np.ascontiguousarray(mid.transpose(2, 1, 0))  # (d, N + 1, B)
+            half = 0.5 * (path[:, 1:-1] - path[:, :-2])
+            self._half_cm = np.ascontiguousarray(half.transpose(2, 1, 0))  # (d, N, B)
+            self._chord = np.ascontiguousarray(balls.chord[index].T * (1 + _BOUND_RTOL))
+            # (B,): the largest half length plus error of each ball's chords.
+            length = np.sqrt(np.einsum("djb,djb->jb", self._half_cm, self._half_cm))
+            self._rho_max = (length + self._chord).max(axis=0)
+
+    # -- membership -----------------------------------------------------------------------
+    def contains(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """(k,) bool: inside the LQG-Obstacle of some ball of the group (checked inputs)."""
+        k = targets.shape[0]
+        inside = np.zeros(k, dtype=bool)
+        if k == 0:
+            return inside
+        if self.test.between_samples:
+            return self._contains_between(x_ext, targets, inside)
+        means = self.test.tables.means_cm(x_ext, targets)  # (d, J, k)
+        bb, kk = self._near_pairs(means, self._path_cm, 0.0, 0.0)
+        if bb.size:
+            rel = means[:, :, kk] - self._path_cm[:, :, bb]  # (d, J, pairs)
+            inside[kk[self.test._inside(rel, self.test._all_times)]] = True
+        return inside
+
+    def _contains_between(self, x_ext, targets, inside) -> np.ndarray:
+        mid, half, err = self.test.tables.between_values(x_ext, targets)
+        # Bounds on every pair's ρ (its chords' half lengths plus their errors): the robot's
+        # largest for the target plus the ball's largest.
+        rho_a = np.sqrt(np.einsum("djk,djk->jk", half, half)) + err  # (N, k)
+        grow = 1.0 + self.test._tube_cond
+        bb, kk = self._near_pairs(mid, self._mid_cm, rho_a.max(axis=0) * grow,
+                                  self._rho_max * grow)  # fmt: skip
+        if bb.size == 0:
+            return inside
+        points = mid[:, :, kk] - self._mid_cm[:, :, bb]  # (d, N + 1, pairs)
+        rel_half = half[:, :, kk] - self._half_cm[:, :, bb]
+        rel_err = err[:, kk] + self._chord[:, bb]
+        first = self.test._between_first_values(points, rel_half, rel_err)
+        found = self.test._between_refine(first, first.inside.copy())
+        inside[kk[found]] = True
+        return inside
+
+    def _near_pairs(self, points_cm, centres_cm, grow_k, grow_b):
+        """The pairs ``(ball (m,), target (m,))`` whose relative points can come within the
+        test's reach of its ball: the robot's points for target k are the columns k of
+        ``points_cm`` (d, P, k) m, ball b's centre at the same instants those of
+        ``centres_cm`` (d, P, B), and ``grow_k`` (k,) + ``grow_b`` (B,) m bounds the growth
+        of the pair's box (module doc). A superset of the pairs the test's own culling keeps
+        (``LQGObstacle._near_targets``), so leaving the others out changes no answer."""
+        test = self.test
+        k, B = points_cm.shape[2], centres_cm.shape[2]
+        if not test.culling:
+            return np.repeat(np.arange(B), k), np.tile(np.arange(k), B)
+        grow = np.add.outer(grow_b, grow_k) if np.ndim(grow_k) else grow_k + grow_b
+        rel_lo = points_cm.min(axis=1)[:, None, :] - centres_cm.max(axis=1)[:, :, None] - grow
+        rel_hi = points_cm.max(axis=1)[:, None, :] - centres_cm.min(axis=1)[:, :, None] + grow
+        summed = test.bound in ("halfspace", "exact") and test.p < 1.0
+        reach = test._halfspace_reach if summed else test.reach
+        lo, hi = test._bounds_lo[0][:, None, None], test._bounds_hi[0][:, None, None]
+        gap = box_distance(lo, hi, rel_lo, rel_hi, axis=0)  # (B, k)
+        return np.nonzero(gap <= reach)
+
+    # -- risk -----------------------------------------------------------------------------
+    def _relative_means_cm(self, x_ext, targets) -> np.ndarray:
+        """(d, B, J, k): every ball's relative means, with its centre at the origin."""
+        means = self.test.tables.means_cm(x_ext, targets)  # (d, J, k)
+        return means[:, None] - self._path_cm.transpose(0, 2, 1)[:, :, :, None]
+
+    def risk_bounds(self, x_ext, targets) -> tuple[np.ndarray, np.ndarray]:
+        """Each ball's ``LQGObstacle.risk_bounds`` (B, J, k), lower and upper."""
+        test = self.test
+        coords = self._relative_means_cm(x_ext, targets)
+        d_e = ball_distance_cm(coords, np.zeros(coords.shape[0]), test.obstacles[0].radius)
+        metric = test.tables.metric
+        lower = test.risk_of_distances((d_e * metric.sqrt_w_max[:, None])[None])
+        upper = test.risk_of_distances((d_e * metric.sqrt_w_min[:, None])[None])
+        return lower, upper
+
+    def risk(self, x_ext, targets) -> np.ndarray:
+        """Each ball's ``LQGObstacle.risk`` (B, J, k): exact distances in one batch, 0.0 for a
+        ball beyond the half-space reach of every mean (as there)."""
+        test = self.test
+        coords = self._relative_means_cm(x_ext, targets)  # (d, B, J, k)
+        d, B, J, k = coords.shape
+        w, U = test._metric_eig
+        y = np.einsum("jea,zjke->zjka", U, np.moveaxis(coords, 0, -1))
+        radius = test.obstacles[0].radius
+        dist = balls_mahalanobis(y, np.broadcast_to(w, (B,) + w.shape), np.full(B, radius))
+        out = test.risk_of_distances(dist[None])
+        flat = coords.reshape(d, B, -1)
+        plo, phi = test._bounds_lo[0][:, None], test._bounds_hi[0][:, None]
+        gap = box_distance(plo, phi, flat.min(axis=2), flat.max(axis=2), axis=0)
+        out[gap > test._halfspace_reach] = 0.0
+        return out

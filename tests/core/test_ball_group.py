@@ -1,0 +1,180 @@
+"""Many peers in one pass (``core.ball_group``): the stacked test of the balls of a
+``MovingBalls`` against each ball's own test on relative tables (``moving_obstacle_test``,
+the independent oracle), and the batch's construction against one broadcast at a time."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lqgobs_drake import Disc, LQGObsError, LQGObstacle, PlanarRobot
+from lqgobs_drake.core.ball_group import BallGroup
+from lqgobs_drake.core.moving import Broadcast, MovingBalls, peer_balls, peer_obstacle
+from lqgobs_drake.core.moving_world import MovingWorldObstacle, moving_world
+from lqgobs_drake.robots.point3d import Point3DRobot
+
+P = 0.02
+ROBOT = PlanarRobot(radius=0.2)
+TABLES = ROBOT.cell_at(np.zeros(4)).tables
+
+
+def _random_batch(rng, count, *, radii=None, weights=None, tables=TABLES, dim=2, around=None):
+    """``count`` peers scattered round the origin (or 1-4 m from ``around`` (d,), so that
+    none covers the robot there already), each heading for its own target."""
+    x_hats = np.zeros((count, 2 * dim))
+    x_hats[:, :dim] = rng.uniform(-3, 3, (count, dim))
+    if around is not None:
+        away = rng.normal(size=(count, dim))
+        away *= rng.uniform(1.0, 4.0, (count, 1)) / np.linalg.norm(away, axis=1, keepdims=True)
+        x_hats[:, :dim] = around + away
+    x_hats[:, dim:] = rng.normal(0, 0.5, (count, dim))
+    targets = x_hats[:, :dim] + rng.uniform(-3, 3, (count, dim))
+    radii = np.full(count, 0.2) if radii is None else radii
+    weights = rng.choice([0.25, 0.75], count) if weights is None else weights
+    return peer_balls(tables, x_hats, targets, radii, time=0.0, responsibilities=weights)
+
+
+def _own_estimate(rng, dim=2):
+    x = np.zeros(2 * dim)
+    x[:dim] = rng.uniform(-1, 1, dim)
+    x[dim:] = rng.normal(0, 0.5, dim)
+    return x
+
+
+CASES = [
+    # (bound, between samples, culling, static primitives, mixed radii)
+    ("ellipsoid", True, True, False, False),
+    ("ellipsoid", True, True, True, True),
+    ("halfspace", True, True, False, True),
+    ("halfspace", True, True, True, False),
+    ("ellipsoid", False, True, True, False),
+    ("halfspace", False, True, False, True),
+    ("ellipsoid", True, False, False, False),
+    ("halfspace", False, False, True, False),
+]
+
+
+@pytest.mark.parametrize(("bound", "between", "culling", "walls", "mixed"), CASES)
+def test_the_groups_answer_as_every_balls_own_test(rng, bound, between, culling, walls, mixed):
+    """On random worlds of 1-9 peers (near and far, some inside, some not), the world with
+    ``BallGroup`` s and the world of the same balls one by one give the same membership and
+    furthest free target, exactly, and the same risks and risk bounds to 1e-9 relative (the
+    same differences, computed in another order: round-off of 1e-16 grows at most by the
+    χ² tail's slope). A pair culled wrongly, a wrong chord error or a wrong ball fails it."""
+    inside_total = free_total = 0
+    for _ in range(12):
+        prims = [Disc(rng.uniform(-3, 3, 2), 0.3)] if walls else []
+        static = LQGObstacle(
+            ROBOT, prims, p=P, bound=bound, tables=TABLES, between_samples=between,
+            culling=culling,
+        )  # fmt: skip
+        count = int(rng.integers(1, 10))
+        radii = rng.choice([0.15, 0.25], count) if mixed else None
+        x_hat = _own_estimate(rng)
+        batch = _random_batch(rng, count, radii=radii, around=x_hat[:2])
+        # Chord bounds well above a robot's own (a ball that swerves between samples), so
+        # that a group that dropped or misplaced them would answer otherwise.
+        chord = batch.chord + rng.uniform(0.0, 0.25, batch.chord.shape)
+        batch = dataclasses.replace(batch, chord=chord)
+        grouped = moving_world(static, [batch], now=0.0)
+        single = moving_world(static, list(batch.members()), now=0.0)
+        assert not grouped.moving and sum(g.size for g in grouped.groups) == count
+        assert len(single.moving) == count and not single.groups
+        targets = x_hat[:2] + rng.uniform(-5, 5, (150, 2))
+        got, want = grouped.contains(x_hat, targets), single.contains(x_hat, targets)
+        np.testing.assert_array_equal(got, want)
+        inside_total += int(want.sum())
+        free_total += int((~want).sum())
+        assert grouped.furthest_free(x_hat, targets) == single.furthest_free(x_hat, targets)
+        few = targets[:25]
+        np.testing.assert_allclose(
+            grouped.risk(x_hat, few), single.risk(x_hat, few), rtol=1e-9, atol=1e-15
+        )
+        for got_b, want_b in zip(
+            grouped.risk_bounds(x_hat, few), single.risk_bounds(x_hat, few), strict=True
+        ):
+            np.testing.assert_allclose(got_b, want_b, rtol=1e-9, atol=1e-15)
+    # Both answers occur often: the comparison is not of empty worlds.
+    assert inside_total > 150 and free_total > 150
+
+
+def test_groups_split_by_p_and_radius_and_keep_the_budget(rng):
+    """One group per (p, radius), in the order of the balls; the world's budget counts every
+    ball at its group's p, and a group that would overspend is refused."""
+    static = LQGObstacle(ROBOT, [Disc([5.0, 5.0], 0.3)], p=P, tables=TABLES)
+    batch = _random_batch(
+        rng, 5, radii=np.array([0.2, 0.3, 0.2, 0.2, 0.3]), weights=np.array([1, 1, 1, 0.5, 1])
+    )
+    world = moving_world(static, [batch], now=0.0)
+    # Static and separate groups: the five balls share half of p, each its slot times weight.
+    slot = 0.5 * P / 5
+    keys = [(g.p, float(g.test.obstacles[0].radius), g.size) for g in world.groups]
+    assert keys == [
+        pytest.approx((slot, 0.4, 2)),
+        pytest.approx((slot, 0.5, 2)),
+        pytest.approx((0.5 * slot, 0.4, 1)),
+    ]
+    spent = world.static.p + sum(g.p * g.size for g in world.groups)
+    assert spent == pytest.approx(P - 0.5 * slot)
+    greedy = BallGroup(static, batch, [0, 2], p=0.75 * P)
+    with pytest.raises(LQGObsError, match="add to"):
+        MovingWorldObstacle(world.static, p=P, groups=[greedy])
+    with pytest.raises(ValueError, match="one radius"):
+        BallGroup(static, batch, [0, 1], p=slot)
+
+
+def test_a_batch_that_cannot_be_grouped_is_tested_ball_by_ball(rng):
+    """Under the exact bound, or predicted at another time than the cycle's, the balls go
+    through ``moving_obstacle_test`` one by one: the same answers as the members for the
+    exact bound, and the members' own error for a stale broadcast."""
+    static = LQGObstacle(ROBOT, [], p=P, bound="exact", tables=TABLES)
+    batch = _random_batch(rng, 3)
+    world = moving_world(static, [batch], now=0.0)
+    assert not world.groups and len(world.moving) == 3
+    x_hat = _own_estimate(rng)
+    targets = rng.uniform(-4, 4, (60, 2))
+    want = moving_world(static, list(batch.members()), now=0.0).contains(x_hat, targets)
+    np.testing.assert_array_equal(world.contains(x_hat, targets), want)
+    ellipsoid = LQGObstacle(ROBOT, [], p=P, tables=TABLES)
+    with pytest.raises(LQGObsError, match="broadcast prediction made at 0.0 s"):
+        moving_world(ellipsoid, [batch], now=0.5)
+
+
+def test_peer_balls_are_the_broadcasts_one_by_one(rng):
+    """A batch of B broadcasts holds what ``peer_obstacle`` of each gives (its centre, path,
+    covariance and chord bound), and the paired chord errors are ``chord_error`` of each
+    estimate and target; for planar and 3-D robots."""
+    for robot in (ROBOT, Point3DRobot(radius=0.25)):
+        dim = robot.num_configurations
+        tables = robot.cell_at(np.zeros(robot.num_states)).tables
+        batch = _random_batch(rng, 4, tables=tables, dim=dim, radii=np.full(4, robot.radius))
+        x_hats = np.stack([m.shape.center for m in batch.members()])  # centres now
+        np.testing.assert_allclose(x_hats, batch.path[:, 0], rtol=0, atol=0)
+        for member in batch.members():
+            x_hat = rng.normal(0, 1, robot.num_states)
+            target = rng.uniform(-2, 2, dim)
+            one = peer_obstacle(Broadcast(x_hat, target, tables, robot.radius, time=2.0))
+            both = peer_balls(tables, x_hat[None], target[None], [robot.radius], time=2.0)
+            means = tables.means(x_hat, target[None])[:, 0]
+            pred = one.predicted
+            np.testing.assert_allclose(one.shape.center, means[0], atol=1e-12)
+            np.testing.assert_allclose(pred.displacement, means - means[0], atol=1e-12)
+            np.testing.assert_allclose(both.path[0], means, atol=1e-12)
+            np.testing.assert_array_equal(pred.covariance, tables.Sigma_q)
+            chord = tables.between.chord_error(x_hat, target[None])[:, 0]
+            np.testing.assert_allclose(pred.chord, chord, rtol=1e-12, atol=1e-15)
+            assert one.epoch == 2.0 and one.uncertain and member.budget_weight in (0.25, 0.75)
+
+
+def test_peer_balls_name_the_bad_field():
+    x = np.zeros((2, 4))
+    c = np.zeros((2, 2))
+    with pytest.raises(LQGObsError, match=r"broadcast target must have shape \(2, 2\)"):
+        peer_balls(TABLES, x, np.zeros((2, 3)), [0.2, 0.2])
+    with pytest.raises(LQGObsError, match="broadcast radius must be >= 0"):
+        peer_balls(TABLES, x, c, [0.2, -0.1])
+    with pytest.raises(LQGObsError, match="responsibilities must be in"):
+        peer_balls(TABLES, x, c, [0.2, 0.2], responsibilities=[0.5, 0.0])
+    with pytest.raises(LQGObsError, match="broadcast x_hat must be finite"):
+        peer_balls(TABLES, np.full((2, 4), np.nan), c, [0.2, 0.2])
+    assert isinstance(peer_balls(TABLES, x, c, [0.2, 0.2]), MovingBalls)
