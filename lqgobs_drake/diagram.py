@@ -56,8 +56,8 @@ from .scene import (
     register_obstacles,
     register_robot,
 )
-from .systems.controller import LQGController
 from .systems.ground_truth import ClearanceMonitor, RobotPose
+from .systems.linear import linear_controller
 from .systems.mpc_controller import MpcControllerSystem
 from .systems.noise import NOISE_SAMPLE_PERIOD
 from .systems.obstacle_poses import ObstaclePoseSource
@@ -523,7 +523,8 @@ def _add_lqg(
     )  # fmt: skip
     L, E, x_bar, u_bar = model.controller_gains()
     controller = builder.AddNamedSystem(
-        f"{prefix}controller", LQGController(L, E, x_bar=x_bar, u_bar=u_bar)
+        f"{prefix}controller",
+        linear_controller(L, E, x_bar=x_bar, u_bar=u_bar),
     )
     estimator = systems.estimator
     connect = _connector(builder)

@@ -124,17 +124,19 @@ class MovingWorldObstacle:
         return inside
 
     def furthest_free(self, x_hat, targets, *, chunk: int = 24) -> int:
-        """Index of the last free target of ``targets`` (k, d), or −1: the targets are tested
-        in chunks from the end, ``chunk`` then doubling, so the search stops at the first chunk
-        that holds a free one (the order of the search, not its answer)."""
+        """Index of the last free target of ``targets`` (k, d), or −1: the last ``chunk``
+        targets are tested first (where the free stretch usually ends), and only when none
+        of them is free all the others at once (the order of the search, not its answer: a
+        blocked stretch tends to be long, and one call costs less than several)."""
         x_hat, x_ext, targets = self._inputs(x_hat, targets)
-        stop, size = targets.shape[0], max(1, int(chunk))
-        while stop > 0:
-            start = max(0, stop - size)
+        stop = targets.shape[0]
+        for start in (max(0, stop - max(1, int(chunk))), 0):
+            if start >= stop:
+                break
             free = np.flatnonzero(~self._contains(x_hat, x_ext, targets[start:stop]))
             if free.size:
                 return int(start + free[-1])
-            stop, size = start, 2 * size
+            stop = start
         return -1
 
     def risk(self, x_hat, targets) -> np.ndarray:

@@ -22,6 +22,7 @@ from ..core.prediction import PredictionTables, prediction_tables
 from ..errors import LQGObsError, ModelError, ScenarioError
 from ..systems.estimators import SteadyStateKalmanFilterSystem, sampled_innovation_covariance
 from ..systems.faults import add_sensor_faults
+from ..systems.linear import linear_filter, linear_plant, linear_sensor
 from ..systems.noise import NOISE_SAMPLE_PERIOD, add_noise, noise_scaling
 from .base import MODEL_NOISE_FLOOR, LoopCell, RobotSpec, RobotSystems
 
@@ -306,11 +307,16 @@ class DoubleIntegratorRobot:
         noise_sample_period: float = NOISE_SAMPLE_PERIOD,
     ) -> RobotSystems:
         """Add ``plant``, ``motion_noise``, ``measurement_noise`` (with their ``_scaling``),
-        ``sensors``, optional ``sensor_faults`` and ``estimator``, named with ``prefix``."""
+        ``sensors``, optional ``sensor_faults`` and ``estimator``, named with ``prefix``.
+
+        The plant and sensors are Drake's C++ linear systems (``systems.linear``); so is the
+        filter, unless ``faults`` has sensor faults: then it is the gated
+        ``SteadyStateKalmanFilterSystem``, which rejects a faulty measurement (a reading the
+        simulated Gaussian noise never gives, so the two filters agree on every other run)."""
         h = noise_sample_period
         scale2 = float(simulated_noise_scale) ** 2
         plant = builder.AddNamedSystem(
-            f"{prefix}plant", DoubleIntegratorPlant(dim=self.dim, initial_state=initial_state)
+            f"{prefix}plant", linear_plant(self.A, self.B, initial_state)
         )
         motion = add_noise(
             builder,
@@ -324,11 +330,10 @@ class DoubleIntegratorRobot:
             noise_scaling(self.nominal_measurement_noise * scale2, h),
             h,
         )
-        sensor = builder.AddNamedSystem(f"{prefix}sensors", PositionSensor(self.H))
+        sensor = builder.AddNamedSystem(f"{prefix}sensors", linear_sensor(self.H))
         loop = self.closed_loop
-        estimator = builder.AddNamedSystem(
-            f"{prefix}estimator",
-            SteadyStateKalmanFilterSystem(
+        if faults is not None and faults.sensor_faults:
+            filter_ = SteadyStateKalmanFilterSystem(
                 self.A,
                 self.B,
                 self.H,
@@ -338,8 +343,10 @@ class DoubleIntegratorRobot:
                     self.H, loop.P, loop.model.measurement_noise, h
                 ),
                 sample_period=h,
-            ),
-        )
+            )
+        else:
+            filter_ = linear_filter(self.A, self.B, self.H, loop.K, initial_state)
+        estimator = builder.AddNamedSystem(f"{prefix}estimator", filter_)
         builder.Connect(motion.GetOutputPort("y0"), plant.GetInputPort("motion_noise"))
         builder.Connect(measurement.GetOutputPort("y0"), sensor.GetInputPort("measurement_noise"))
         builder.Connect(plant.GetOutputPort("state"), sensor.GetInputPort("state"))
