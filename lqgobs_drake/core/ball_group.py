@@ -77,6 +77,29 @@ def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: flo
     return built
 
 
+def _batch_arrays(balls: MovingBalls):
+    """The centres' paths, chords and chord bounds of every ball of ``balls``, coordinate-
+    major: ``(path (d, J, B), midpoints with the ∞ entry (d, N + 1, B), half-chords (d, N,
+    B), chord errors (N, B), max ρ (B,))``, computed once per batch (its groups share them)."""
+    found = vars(balls).get("_group_arrays")
+    if found is not None:
+        return found
+    path = balls.path  # (B, J, d)
+    mid = np.concatenate([0.5 * (path[:, 1:-1] + path[:, :-2]), path[:, -1:]], axis=1)
+    half_cm = np.ascontiguousarray((0.5 * (path[:, 1:-1] - path[:, :-2])).transpose(2, 1, 0))
+    chord = np.ascontiguousarray(balls.chord.T * (1 + _BOUND_RTOL))
+    length = np.sqrt(np.einsum("djb,djb->jb", half_cm, half_cm))
+    found = (
+        np.ascontiguousarray(path.transpose(2, 1, 0)),
+        np.ascontiguousarray(mid.transpose(2, 1, 0)),
+        half_cm,
+        chord,
+        (length + chord).max(axis=0),
+    )
+    vars(balls)["_group_arrays"] = found
+    return found
+
+
 class BallGroup:
     """The balls ``index`` of ``balls`` (``core.moving.MovingBalls``, predicted on the table
     times of ``static``'s robot at the cycle's time), all of one radius, tested at probability
@@ -98,17 +121,13 @@ class BallGroup:
         self.test = ball_group_test(
             static, balls.covariance, balls.covariance_bound, p=self.p, radius=float(radii[0])
         )
-        path = balls.path[index]  # (B, J, d): each centre at the table times
-        self._path_cm = np.ascontiguousarray(path.transpose(2, 1, 0))  # (d, J, B)
+        path_cm, mid_cm, half_cm, chord, rho_max = _batch_arrays(balls)
+        self._path_cm = path_cm[:, :, index]  # (d, J, B): each centre at the table times
         if self.test.between_samples:
-            mid = np.concatenate([0.5 * (path[:, 1:-1] + path[:, :-2]), path[:, -1:]], axis=1)
-            self._mid_cm = np.ascontiguousarray(mid.transpose(2, 1, 0))  # (d, N + 1, B)
-            half = 0.5 * (path[:, 1:-1] - path[:, :-2])
-            self._half_cm = np.ascontiguousarray(half.transpose(2, 1, 0))  # (d, N, B)
-            self._chord = np.ascontiguousarray(balls.chord[index].T * (1 + _BOUND_RTOL))
-            # (B,): the largest half length plus error of each ball's chords.
-            length = np.sqrt(np.einsum("djb,djb->jb", self._half_cm, self._half_cm))
-            self._rho_max = (length + self._chord).max(axis=0)
+            self._mid_cm = mid_cm[:, :, index]  # (d, N + 1, B): the chords' midpoints, ∞
+            self._half_cm = half_cm[:, :, index]  # (d, N, B)
+            self._chord = chord[:, index]  # (N, B), with the bounds' round-off margin
+            self._rho_max = rho_max[index]  # (B,): the largest half length plus error
 
     # -- membership -----------------------------------------------------------------------
     def contains(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:

@@ -937,10 +937,20 @@ class LQGObstacle:
         ps, pk = near.nonzero()  # the pairs, primitive-major
         if ps.size == 0:
             return inside, maybe
+        far = None
+        if cand.size == 1 and k > ps.size >= k // 2:
+            # One primitive near most targets (a moving ball's test): the distances to all of
+            # them cost less than gathering the near ones; the others are put beyond every
+            # threshold below, so they are neither flagged nor inside, as when left out.
+            far = np.ones(k, dtype=bool)
+            far[pk] = False
+            ps, pk = np.zeros(k, dtype=np.intp), np.arange(k)
         prim = cand[ps]
         full = ps.size == k and cand.size == 1  # one primitive near every target: pk = 0 … k − 1
         if full:
             d_e = self._arrays.euclidean_cm(prim, points)  # (P, k)
+            if far is not None:
+                d_e[:, far] = np.inf
             rho_n = rho
         else:
             d_e = self._arrays.euclidean_cm(prim, points[:, :, pk])  # (P, pairs)
