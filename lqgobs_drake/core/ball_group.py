@@ -139,7 +139,7 @@ class BallGroup:
         if self.test.between_samples:
             return self._contains_between(x_ext, targets, inside)
         means = self.test.tables.means_cm(x_ext, targets)  # (d, J, k)
-        bb, kk = self._near_pairs(means, self._path_cm, 0.0, 0.0)
+        bb, kk, _ = self._near_pairs(means, self._path_cm, 0.0, 0.0)
         if bb.size:
             rel = means[:, :, kk] - self._path_cm[:, :, bb]  # (d, J, pairs)
             inside[kk[self.test._inside(rel, self.test._all_times)]] = True
@@ -151,29 +151,43 @@ class BallGroup:
         # largest for the target plus the ball's largest.
         rho_a = np.sqrt(np.einsum("djk,djk->jk", half, half)) + err  # (N, k)
         grow = 1.0 + self.test._tube_cond
-        bb, kk = self._near_pairs(mid, self._mid_cm, rho_a.max(axis=0) * grow,
-                                  self._rho_max * grow)  # fmt: skip
+        bb, kk, gap = self._near_pairs(mid, self._mid_cm, rho_a.max(axis=0) * grow,
+                                       self._rho_max * grow)  # fmt: skip
         if bb.size == 0:
             return inside
+        # The nearest ball first, on all its pairs; the others only on the targets it left
+        # free (a crowded cycle's nearest peer covers most targets): the order of the work.
+        nearest = bb == int(np.argmin(gap.min(axis=1)))
+        for stage in (nearest, ~nearest):
+            pairs = np.flatnonzero(stage & ~inside[kk])
+            if pairs.size:
+                self._test_pairs(mid, half, err, bb[pairs], kk[pairs], inside)
+        return inside
+
+    def _test_pairs(self, mid, half, err, bb, kk, inside) -> None:
+        """The between-samples test of the pairs ``(bb, kk)`` (m,), from the robot's chords
+        ``mid``, ``half``, ``err`` (``between_values``); marks ``inside`` (k,) in place. A
+        target found inside by the first pass of one pair is not refined for its others."""
         points = mid[:, :, kk] - self._mid_cm[:, :, bb]  # (d, N + 1, pairs)
         rel_half = half[:, :, kk] - self._half_cm[:, :, bb]
         rel_err = err[:, kk] + self._chord[:, bb]
         first = self.test._between_first_values(points, rel_half, rel_err)
-        found = self.test._between_refine(first, first.inside.copy())
+        inside[kk[first.inside]] = True
+        found = self.test._between_refine(first, inside[kk])
         inside[kk[found]] = True
-        return inside
 
     def _near_pairs(self, points_cm, centres_cm, grow_k, grow_b):
         """The pairs ``(ball (m,), target (m,))`` whose relative points can come within the
         test's reach of its ball: the robot's points for target k are the columns k of
         ``points_cm`` (d, P, k) m, ball b's centre at the same instants those of
         ``centres_cm`` (d, P, B), and ``grow_k`` (k,) + ``grow_b`` (B,) m bounds the growth
-        of the pair's box (module doc). A superset of the pairs the test's own culling keeps
-        (``LQGObstacle._near_targets``), so leaving the others out changes no answer."""
+        of the pair's box (module doc), and the gaps (B, k) m of every pair's box. A superset of
+        the pairs the test's own culling keeps (``LQGObstacle._near_targets``), so leaving the
+        others out changes no answer."""
         test = self.test
         k, B = points_cm.shape[2], centres_cm.shape[2]
         if not test.culling:
-            return np.repeat(np.arange(B), k), np.tile(np.arange(k), B)
+            return np.repeat(np.arange(B), k), np.tile(np.arange(k), B), np.zeros((B, k))
         grow = np.add.outer(grow_b, grow_k) if np.ndim(grow_k) else grow_k + grow_b
         rel_lo = points_cm.min(axis=1)[:, None, :] - centres_cm.max(axis=1)[:, :, None] - grow
         rel_hi = points_cm.max(axis=1)[:, None, :] - centres_cm.min(axis=1)[:, :, None] + grow
@@ -181,7 +195,7 @@ class BallGroup:
         reach = test._halfspace_reach if summed else test.reach
         lo, hi = test._bounds_lo[0][:, None, None], test._bounds_hi[0][:, None, None]
         gap = box_distance(lo, hi, rel_lo, rel_hi, axis=0)  # (B, k)
-        return np.nonzero(gap <= reach)
+        return (*np.nonzero(gap <= reach), gap)
 
     # -- risk -----------------------------------------------------------------------------
     def _relative_means_cm(self, x_ext, targets) -> np.ndarray:
