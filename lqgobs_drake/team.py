@@ -11,8 +11,9 @@ is measured from their logged true positions (``robot_distances``).
 Robot–robot avoidance (the reciprocal setting of the LQR-Obstacles papers): the selector of
 robot a has an input ``"peers"`` fed by a ``Multiplexer`` named ``a/peers`` with every other
 robot's estimate ``x_hat`` and held ``target``; the selector treats each as an uncertain moving
-obstacle (``systems.selector.peer_obstacles``, ``core.moving.peer_obstacle``) at half the
-pairwise budget. The selectors are staggered: robot k of N updates at ``k · period / N`` after
+obstacle (``systems.selector.peer_obstacles``: the peers of one model as one
+``core.moving.peer_balls`` batch, tested in one pass by ``core.ball_group``) at its share of
+the pairwise budget (``pair_share``). The selectors are staggered: robot k of N updates at ``k · period / N`` after
 each period's start, so each chooses on the freshest choices of the others, the condition under
 which the even split keeps the pairwise guarantee (docs/method.md §9); the robot that chooses
 first in a conflict goes on and the later one holds back.

@@ -24,12 +24,13 @@ its own chord), timed waypoints (piecewise linear: a kink of velocity jump ``Δv
 ``[a, b]`` deviates ``|Δv| (s − a)(b − s)/(b − a) ≤ |Δv| Δ/4`` from the chord, and the
 deviations of several kinks add), a tracked constant-velocity estimate with covariance
 (``Σ_o`` convex in time: ``Σ̄_o,j`` from the two ends), or another robot's broadcast prediction
-(``peer_obstacle``: its own tables' mean, ``Σ_q`` and between-sample bounds). Beyond the
+(``peer_obstacle``: its own tables' mean, ``Σ_q`` and between-sample bounds; the robots of
+one model together, ``peer_balls``, tested in one pass by ``core.ball_group``). Beyond the
 horizon (the tables' ``t = ∞`` entry) an obstacle whose motion does not end (a non-zero
 velocity, a track) is held where the horizon leaves it; the guarantee for such an obstacle
 covers the horizon ``[0, T]``, which recedes as the robot re-selects every cycle.
 
-The risk split of a world (``risk_split``, ``MovingWorldObstacle``): every event "collision
+The risk split of a world (``risk_split``, ``core.moving_world``): every event "collision
 with obstacle i at t" is bounded through one Gaussian variable. With ``bound="ellipsoid"`` the
 static primitives and the *known* moving ones (``Σ_o = 0``) are all tested against the same
 robot ellipsoid ``{q : (q − μ)ᵀ Σ_q⁻¹ (q − μ) ≤ r_p²}`` (moved by ``−r(t)``, which moves the
