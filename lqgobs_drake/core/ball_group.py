@@ -12,12 +12,13 @@ of one ball at the origin applied to the B·k pairs (ball b, target c) with the 
 which is ``LQGObstacle``'s own test, unchanged: the chords of ``μ(·, c) − μ_b`` are the
 differences of the chords, their error bound the robot's plus the ball's
 (``ObstaclePrediction.chord``), and the metrics are those of the shared covariance.
-``BallGroup`` builds those coordinates for all pairs at once from the robot's own chords
-(computed once for the k targets), leaves out the balls whose whole relative motion is beyond
-the test's reach of every target (the culling the test would do pair by pair), and runs the
-first pass and refinement of the between-samples test (or the grid test) once over the rest.
-Its answers are the per-ball tests' (``moving_obstacle_test``) up to the round-off of computing
-the same differences in another order.
+``BallGroup`` builds those coordinates from the robot's own chords (computed once for the k
+targets), leaves out the pairs whose relative points lie beyond the test's reach (in a box
+that holds the one the test's own culling draws), and runs the first pass and refinement of
+the between-samples test (or the grid test) on the rest: the nearest ball's pairs first, then
+the others' on the targets still free. Its answers are the per-ball tests'
+(``moving_obstacle_test``) up to the round-off of computing the same differences in another
+order.
 """
 
 from __future__ import annotations
