@@ -196,3 +196,48 @@ def test_swaps_have_no_collision_of_any_kind(name, seeds):
     assert all(r["reached_goal"] for r in rows)
     assert not any(r["collided"] for r in rows)
     assert all(r["robot_robot_collisions"] == 0 for r in rows)
+
+
+def test_team_statistics_count_runs_not_robots():
+    """A team's rows (one per robot) are merged per seed before the statistics: a run
+    collided when any robot did or two robots touched, reached its goal when every robot
+    did (then at the last robot's time); the bound is over runs (0 of 2 → 1 − 0.05^(1/2)),
+    and a world without obstacles has no clearance distribution (strict JSON: None)."""
+    from lqgobs_drake.analysis.statistics import upper_bound
+    from lqgobs_drake.analysis.sweep import format_statistics, sweep_statistics
+
+    def row(seed, robot, **kw):
+        base = {
+            "seed": seed, "robot": robot, "collided": False, "reached_goal": True,
+            "time_to_goal_s": 3.0, "min_clearance_m": float("inf"), "blocked_cycles": 1,
+            "selector_ms_p95": 2.0, "robot_robot_collisions": 0, "min_robot_distance_m": 0.5,
+            "overrun_cycles": 0,
+        }  # fmt: skip
+        return {**base, **kw}
+
+    rows = [
+        row(0, "a"), row(0, "b", time_to_goal_s=7.5, blocked_cycles=4),
+        row(1, "a", reached_goal=False, time_to_goal_s=None, min_robot_distance_m=0.2),
+        row(1, "b", overrun_cycles=3),
+        row(2, "a", robot_robot_collisions=1, min_robot_distance_m=-0.01),
+        row(2, "b", robot_robot_collisions=1, min_robot_distance_m=-0.01),
+    ]  # fmt: skip
+    stats = sweep_statistics(rows)
+    assert (stats["runs"], stats["robot_runs"]) == (3, 6)
+    assert stats["collisions"] == 1 and stats["collision_seeds"] == [2]
+    assert stats["collision_rate_upper95"] == pytest.approx(upper_bound(1, 3))
+    assert stats["goal_rate"] == pytest.approx(2 / 3)
+    # The runs that reached: seed 0 at its last robot's 7.5 s, seed 2 at 3.0 s.
+    assert stats["time_to_goal_s"] == pytest.approx(5.25)
+    assert stats["blocked_cycles"] == {"total": 9, "mean": 3.0, "max": 5}
+    assert stats["faults"]["overrun_cycles"] == 3
+    assert stats["min_clearance_m"]["min"] is None
+    assert stats["min_robot_distance_m"]["min"] == -0.01
+    assert stats["min_robot_distance_m"]["max"] == 0.5
+    text = format_statistics(stats)
+    assert "3 runs: 1 collided" in text and "min clearance: none" in text
+    assert "6 robot runs" in text
+    # One robot alone: no merge, every row a run.
+    single = [{k: v for k, v in row(seed, "").items() if k != "robot"} for seed in (0, 1)]
+    alone = sweep_statistics(single)
+    assert alone["runs"] == 2 and "robot_runs" not in alone

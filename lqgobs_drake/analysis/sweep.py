@@ -403,11 +403,85 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     it (``simulate.infeasible_cycles``: not a fault). Fault counts (columns ending ``_samples``,
     ``_cycles`` or ``_frames``, other than the above) are totalled under ``faults``.
     The runs are taken as independent Bernoulli trials of the scenario (one seed each).
+
+    A team's rows (one per robot, with a ``robot`` column) are first merged into one run per
+    seed (``team_runs``): its robots are not independent trials of anything, so a run
+    collided when any robot did (with an obstacle or another robot) and reached its goal when
+    every robot did; ``robot_runs`` counts the rows and ``min_robot_distance_m`` gives the
+    distribution of each run's closest robots. A clearance that is +∞ (a world without
+    obstacles) is left out of the clearance distribution (all None when every one is).
     """
     if not rows:
         raise LQGObsError("no sweep rows: run at least one seed")
+    team = any(r.get("robot") not in (None, "") for r in rows)
+    robot_runs = len(rows)
+    if team:
+        rows = team_runs(rows)
+    stats = _run_statistics(rows, confidence)
+    if team:
+        stats["robot_runs"] = robot_runs
+        stats["min_robot_distance_m"] = _distribution(
+            [float(r["min_robot_distance_m"]) for r in rows]
+        )
+    return stats
+
+
+def team_runs(rows: Sequence[dict]) -> list[dict]:
+    """One row per seed from a team's rows (one per robot): ``collided`` when a robot
+    collided or ``robot_robot_collisions`` > 0; ``reached_goal`` when every robot reached its
+    goal, then ``time_to_goal_s`` the last robot's; ``min_clearance_m`` and
+    ``min_robot_distance_m`` the least; ``blocked_cycles`` and the fault counts summed;
+    ``selector_ms_p95`` the largest. In the order of the seeds' first rows."""
+    by_seed: dict = {}
+    for r in rows:
+        by_seed.setdefault(int(r["seed"]), []).append(r)
+    out = []
+    for seed, group in by_seed.items():
+        reached = all(bool(r["reached_goal"]) for r in group)
+        times = [r.get("time_to_goal_s") for r in group]
+        p95 = [float(r["selector_ms_p95"]) for r in group if r.get("selector_ms_p95") is not None]
+        run = {
+            "seed": seed,
+            "collided": any(bool(r["collided"]) for r in group)
+            or any(int(r.get("robot_robot_collisions") or 0) > 0 for r in group),
+            "reached_goal": reached,
+            "time_to_goal_s": max(float(t) for t in times)
+            if reached and None not in times
+            else None,
+            "min_clearance_m": min(float(r["min_clearance_m"]) for r in group),
+            "min_robot_distance_m": min(float(r["min_robot_distance_m"]) for r in group),
+            "blocked_cycles": sum(int(r["blocked_cycles"]) for r in group),
+            "selector_ms_p95": max(p95) if p95 else None,
+        }
+        for c in set().union(*(r.keys() for r in group)):
+            if (
+                c not in run
+                and c not in SUMMARY_COLUMNS
+                and c.endswith(("_samples", "_cycles", "_frames"))
+            ):
+                run[c] = sum(int(r.get(c) or 0) for r in group)
+        out.append(run)
+    return out
+
+
+def _distribution(values) -> dict:
+    """``min``, ``p5``, ``median``, ``p95``, ``max`` of the finite ``values`` (None each when
+    there are none: a clearance of +∞ is a world without obstacles)."""
+    v = np.array([x for x in values if np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return dict.fromkeys(("min", "p5", "median", "p95", "max"))
+    return {
+        "min": float(v.min()),
+        "p5": float(np.percentile(v, 5)),
+        "median": float(np.median(v)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(v.max()),
+    }
+
+
+def _run_statistics(rows: Sequence[dict], confidence: float) -> dict:
+    """``sweep_statistics`` of rows that are each one run."""
     n = len(rows)
-    clear = np.array([float(r["min_clearance_m"]) for r in rows])
     blocked = np.array([int(r["blocked_cycles"]) for r in rows])
     reached = [r for r in rows if r["reached_goal"]]
     times = [float(r["time_to_goal_s"]) for r in reached if r.get("time_to_goal_s") is not None]
@@ -430,13 +504,7 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
             "max": int(blocked.max()),
         },
         "runs_with_blocked_cycles": int(np.count_nonzero(blocked)),
-        "min_clearance_m": {
-            "min": float(clear.min()),
-            "p5": float(np.percentile(clear, 5)),
-            "median": float(np.median(clear)),
-            "p95": float(np.percentile(clear, 95)),
-            "max": float(clear.max()),
-        },
+        "min_clearance_m": _distribution(float(r["min_clearance_m"]) for r in rows),
         "selector_ms_p95_max": max(p95) if p95 else None,
     }
     columns = set().union(*(r.keys() for r in rows))
@@ -460,6 +528,16 @@ def _percent(fraction: float, rounding=round) -> str:
     return f"{tenths / 10:.1f}".removesuffix(".0")
 
 
+def _format_distribution(label: str, c: dict) -> str:
+    """``label (m) min …, p5 …, median …, max …``, or ``label: none`` (no finite value)."""
+    if c["min"] is None:
+        return f"{label}: none (no obstacle)"
+    return (
+        f"{label} (m) min {c['min']:.3f}, p5 {c['p5']:.3f}, median {c['median']:.3f}, "
+        f"max {c['max']:.3f}"
+    )
+
+
 def format_statistics(stats: dict) -> str:
     """A one-paragraph human summary of ``sweep_statistics`` (printed by ``lqgobs sweep``);
     ``wall_time_s``, ``workers`` and ``engine``, when the caller added them, end it."""
@@ -477,9 +555,13 @@ def format_statistics(stats: dict) -> str:
         text += f" (95 % interval {_percent(lo, math.floor)}-{_percent(hi, math.ceil)} %)"
     text += (
         f"; blocked cycles {b['total']} in total "
-        f"({stats['runs_with_blocked_cycles']} runs, max {b['max']}); min clearance (m) "
-        f"min {c['min']:.3f}, p5 {c['p5']:.3f}, median {c['median']:.3f}, max {c['max']:.3f}"
+        f"({stats['runs_with_blocked_cycles']} runs, max {b['max']}); "
+        + _format_distribution("min clearance", c)
     )
+    if "min_robot_distance_m" in stats:
+        text += f"; {stats['robot_runs']} robot runs, " + _format_distribution(
+            "closest robots", stats["min_robot_distance_m"]
+        )
     faults = {k: v for k, v in stats.get("faults", {}).items() if v}
     if faults:
         text += "; faults " + ", ".join(f"{k} {v}" for k, v in faults.items())
