@@ -13,10 +13,10 @@ robot a has an input ``"peers"`` fed by a ``Multiplexer`` named ``a/peers`` with
 robot's estimate ``x_hat`` and held ``target``; the selector treats each as an uncertain moving
 obstacle (``systems.selector.peer_obstacles``: the peers of one model as one
 ``core.moving.peer_balls`` batch, tested in one pass by ``core.ball_group``) at its share of
-the pairwise budget (``pair_share``). The selectors are staggered: robot k of N updates at ``k · period / N`` after
-each period's start, so each chooses on the freshest choices of the others, the condition under
-which the even split keeps the pairwise guarantee (docs/method.md §9); the robot that chooses
-first in a conflict goes on and the later one holds back.
+the pairwise budget (``pair_share``). The selectors are staggered: robot k of N updates at
+``k · period / N`` after each period's start, so each chooses on the freshest choices of the
+others, the condition under which the split keeps the pairwise guarantee (docs/method.md §9);
+the robot that chooses first in a conflict goes on and the later one holds back.
 
 Crossing paths: a robot whose path ahead is covered by a peer's certified motion is also
 offered candidates beside its path, to the right of its travel (``core.lateral``,
