@@ -23,6 +23,7 @@ from .moving import (
     DEFAULT_UNCERTAIN_SHARE,
     MovingBalls,
     MovingObstacle,
+    budget_members,
     extend_estimate,
     moving_obstacle_test,
     risk_split,
@@ -282,13 +283,14 @@ def moving_world(
     known = [m for m in singles if not m.uncertain]
     uncertain = [m for m in singles if m.uncertain]
     has_static = bool(static.obstacles)
-    weights = [m.budget_weight for m in uncertain]
+    # The singles' uncertain weights in order, then every batch's balls': as the tests below.
+    num_known, weights = budget_members([*singles, *batches])
     p_static, p_known, p_unc = risk_split(
         p,
         bound=static.bound,
         has_static=has_static,
-        known=len(known),
-        uncertain_weights=weights + [float(w) for b in batches for w in b.budget_weights],
+        known=num_known,
+        uncertain_weights=weights,
         uncertain_share=uncertain_share,
     )
     base = static

@@ -141,29 +141,34 @@ def test_a_batch_that_cannot_be_grouped_is_tested_ball_by_ball(rng):
 
 
 def test_peer_balls_are_the_broadcasts_one_by_one(rng):
-    """A batch of B broadcasts holds what ``peer_obstacle`` of each gives (its centre, path,
-    covariance and chord bound), and the paired chord errors are ``chord_error`` of each
-    estimate and target; for planar and 3-D robots."""
+    """A batch of B broadcasts holds, ball by ball, what ``peer_obstacle`` of each broadcast
+    gives: its centre, path (the tables' means), covariance, chord bound (``chord_error`` of
+    its own estimate and target), time and weight; for planar and 3-D robots."""
     for robot in (ROBOT, Point3DRobot(radius=0.25)):
         dim = robot.num_configurations
         tables = robot.cell_at(np.zeros(robot.num_states)).tables
-        batch = _random_batch(rng, 4, tables=tables, dim=dim, radii=np.full(4, robot.radius))
-        x_hats = np.stack([m.shape.center for m in batch.members()])  # centres now
-        np.testing.assert_allclose(x_hats, batch.path[:, 0], rtol=0, atol=0)
-        for member in batch.members():
-            x_hat = rng.normal(0, 1, robot.num_states)
-            target = rng.uniform(-2, 2, dim)
-            one = peer_obstacle(Broadcast(x_hat, target, tables, robot.radius, time=2.0))
-            both = peer_balls(tables, x_hat[None], target[None], [robot.radius], time=2.0)
-            means = tables.means(x_hat, target[None])[:, 0]
-            pred = one.predicted
-            np.testing.assert_allclose(one.shape.center, means[0], atol=1e-12)
-            np.testing.assert_allclose(pred.displacement, means - means[0], atol=1e-12)
-            np.testing.assert_allclose(both.path[0], means, atol=1e-12)
-            np.testing.assert_array_equal(pred.covariance, tables.Sigma_q)
-            chord = tables.between.chord_error(x_hat, target[None])[:, 0]
-            np.testing.assert_allclose(pred.chord, chord, rtol=1e-12, atol=1e-15)
-            assert one.epoch == 2.0 and one.uncertain and member.budget_weight in (0.25, 0.75)
+        x_hats = rng.normal(0, 1, (4, robot.num_states))
+        targets = rng.uniform(-2, 2, (4, dim))
+        weights = np.array([0.25, 0.75, 0.5, 1.0])
+        batch = peer_balls(
+            tables, x_hats, targets, np.full(4, robot.radius), time=2.0, responsibilities=weights
+        )
+        for b, member in enumerate(batch.members()):
+            one = peer_obstacle(
+                Broadcast(x_hats[b], targets[b], tables, robot.radius, time=2.0),
+                responsibility=weights[b],
+            )
+            means = tables.means(x_hats[b], targets[b][None])[:, 0]
+            np.testing.assert_allclose(batch.path[b], means, atol=1e-12)
+            np.testing.assert_array_equal(member.shape.center, batch.path[b, 0])
+            chord = tables.between.chord_error(x_hats[b], targets[b][None])[:, 0]
+            for got in (member, one):
+                pred = got.predicted
+                np.testing.assert_allclose(got.shape.center, means[0], atol=1e-12)
+                np.testing.assert_allclose(pred.displacement, means - means[0], atol=1e-12)
+                np.testing.assert_array_equal(pred.covariance, tables.Sigma_q)
+                np.testing.assert_allclose(pred.chord, chord, rtol=1e-12, atol=1e-15)
+                assert got.epoch == 2.0 and got.uncertain and got.budget_weight == weights[b]
 
 
 def test_peer_balls_name_the_bad_field():
