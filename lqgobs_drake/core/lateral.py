@@ -18,12 +18,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LQGObsError
+from .selection import Selection, blocked_selection, stop_point
 
 #: Lateral offsets tried by default, in robot radii to the right of the path.
 DEFAULT_WIDTHS_IN_RADII = (2.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 #: At most this many stations (path candidates) carry lateral candidates each cycle; more are
 #: thinned evenly (the furthest always kept), which bounds the cycle's cost.
 MAX_STATIONS = 24
+#: ``select_or_step_aside`` tests this many of the last offered path candidates first.
+PATH_HEAD = 24
 
 
 @dataclass(frozen=True)
@@ -135,9 +138,19 @@ def step_aside(obstacle, unhindered, x_lin, path, offered, path_index, here_inde
     ``(target (d,), station index, width m)`` of the last free lateral candidate, if its
     station is at least ``min_gain`` further along than the reference; else None.
     """
+    ref = path_index if path_index >= 0 else here_index
+    offer = lateral_offer(unhindered, x_lin, path, offered, ref, options, radius=radius)
+    if offer is None:
+        return None
+    return lateral_pick(offer, obstacle.furthest_free(x_lin, offer[0]), path, ref, options)
+
+
+def lateral_offer(unhindered, x_lin, path, offered, ref, options, *, radius: float):
+    """The lateral candidates ``(targets (m, d), station (m,), width (m,))`` that
+    ``step_aside`` tries for the reference path candidate ``ref`` (an index of ``path``), or
+    None when it tries none (nothing to gain, or no hindrance by a moving obstacle)."""
     arc = path.arc_length
     gain = options.resolved_gain(path.spacing)
-    ref = path_index if path_index >= 0 else here_index
     if arc[offered[-1]] < arc[ref] + gain:
         return None  # no offered candidate lies far enough beyond: nothing to gain
     free = unhindered.furthest_free(x_lin, path.candidates[offered])
@@ -150,12 +163,63 @@ def step_aside(obstacle, unhindered, x_lin, path, offered, path_index, here_inde
     stations = thin(stations, options.max_stations)
     if stations.size == 0:
         return None
-    targets, station, width = lateral_candidates(
-        path, stations, options.resolved_widths(radius), options.side
-    )
-    if targets.shape[0] == 0:
-        return None
-    k = obstacle.furthest_free(x_lin, targets)
-    if k < 0 or arc[station[k]] < arc[ref] + gain:
+    offer = lateral_candidates(path, stations, options.resolved_widths(radius), options.side)
+    return offer if offer[0].shape[0] else None
+
+
+def lateral_pick(offer, k: int, path, ref: int, options):
+    """``step_aside``'s answer from ``lateral_offer``'s ``offer`` and the index ``k`` of its
+    last free target (−1: none): that target, its station and width, if the station lies at
+    least ``min_gain`` beyond the reference ``ref``; else None."""
+    targets, station, width = offer
+    arc = path.arc_length
+    if k < 0 or arc[station[k]] < arc[ref] + options.resolved_gain(path.spacing):
         return None
     return targets[k].copy(), int(station[k]), float(width[k])
+
+
+def select_or_step_aside(obstacle, unhindered, x_lin, path, offered, here_index, last_target,
+                         options, *, radius: float) -> Selection:  # fmt: skip
+    """``selection.select_target`` on the offered path candidates, then ``step_aside``: the
+    same choice, with fewer membership tests in a crowded cycle. ``path``: the
+    ``GuidingPath``; ``offered``, ``here_index`` (path indices) and the rest as for
+    ``step_aside``; ``last_target`` (d,) the held target. The returned ``Selection``'s
+    ``index`` is a path index (−1: none), its ``key`` the default.
+
+    The last ``PATH_HEAD`` offered candidates are tested first, where the free stretch
+    usually ends. When none of them is free, the others are tested in one call together
+    with the held target, the stop point and the lateral candidates the cycle would offer if
+    it were blocked (a crowded cycle usually is): what ``select_target`` and ``step_aside``
+    would have asked in up to four calls. If an earlier path candidate turns out free, the
+    speculative part is dropped and ``step_aside`` runs as usual. A blocked cycle that steps
+    aside skips the least-risk fallback it would have discarded.
+    """
+    cands = path.candidates[offered]
+    head = max(0, cands.shape[0] - PATH_HEAD)
+    index = obstacle.furthest_free(x_lin, cands[head:])
+    index = head + index if index >= 0 else -1
+    if index < 0:
+        last = np.asarray(last_target, dtype=float)
+        here = stop_point(obstacle, x_lin)
+        offer = lateral_offer(unhindered, x_lin, path, offered, here_index, options, radius=radius)
+        extra = [last[None], here[None]] + ([] if offer is None else [offer[0]])
+        inside = obstacle.contains(x_lin, np.vstack([cands[:head], *extra]))
+        free = np.flatnonzero(~inside[:head])
+        if free.size:
+            index = int(free[-1])
+        else:
+            if offer is not None:
+                lateral = np.flatnonzero(~inside[head + 2 :])
+                k = int(lateral[-1]) if lateral.size else -1
+                aside = lateral_pick(offer, k, path, here_index, options)
+                if aside is not None:
+                    return Selection(aside[0], aside[1], False, "", lateral=aside[2])
+            return blocked_selection(obstacle, x_lin, cands, last, here, inside[head : head + 2])
+    path_index = int(offered[index])
+    aside = step_aside(
+        obstacle, unhindered, x_lin, path, offered, path_index, here_index, options,
+        radius=radius,
+    )  # fmt: skip
+    if aside is None:
+        return Selection(cands[index].copy(), path_index, False)
+    return Selection(aside[0], aside[1], False, "", lateral=aside[2])

@@ -31,7 +31,7 @@ from .control_obstacle import (
     input_tables,
     validate_input_limit,
 )
-from .lateral import LateralOptions, step_aside
+from .lateral import LateralOptions, select_or_step_aside
 from .moving import budget_members, risk_split
 from .moving_world import moving_world
 from .obstacle import LQGObstacle
@@ -311,17 +311,13 @@ class SelectionPolicy:
         x_lin = self.robot.linear_coordinates(x_hat)
         position = self.robot.configuration(x_hat)
         idx = self.offered(position)
-        sel = select_target(obstacle, self.path.candidates[idx], x_lin, last_target)
-        index = int(idx[sel.index]) if sel.index >= 0 else -1
-        sel = dataclasses.replace(sel, index=index, key=cell.key)
         if self.lateral is None or not world.moving:
-            return sel
+            sel = select_target(obstacle, self.path.candidates[idx], x_lin, last_target)
+            index = int(idx[sel.index]) if sel.index >= 0 else -1
+            return dataclasses.replace(sel, index=index, key=cell.key)
         here = int(idx[np.argmin(np.linalg.norm(self.path.candidates[idx] - position, axis=1))])
-        aside = step_aside(
-            obstacle, static, x_lin, self.path, idx, index, here, self.lateral,
+        sel = select_or_step_aside(
+            obstacle, static, x_lin, self.path, idx, here, last_target, self.lateral,
             radius=self.robot.radius,
         )  # fmt: skip
-        if aside is None:
-            return sel
-        target, station, width = aside
-        return Selection(target, station, False, "", key=cell.key, lateral=width)
+        return dataclasses.replace(sel, key=cell.key)

@@ -166,8 +166,22 @@ def select_target(obstacle, path, x_hat, last_target) -> Selection:
     if index >= 0:
         return Selection(candidates[index].copy(), index, False)
     last = np.asarray(last_target, dtype=float)
-    here = obstacle.robot.closed_loop.model.C @ np.asarray(x_hat, dtype=float)
+    here = stop_point(obstacle, x_hat)
     inside = obstacle.contains(x_hat, np.vstack([last, here]))
+    return blocked_selection(obstacle, x_hat, candidates, last, here, inside)
+
+
+def stop_point(obstacle, x_hat) -> np.ndarray:
+    """The target (d,) that stops the robot where it estimates it is: ``C x̂`` of
+    ``obstacle``'s robot for the estimate ``x_hat`` (n,) in its coordinates."""
+    return obstacle.robot.closed_loop.model.C @ np.asarray(x_hat, dtype=float)
+
+
+def blocked_selection(obstacle, x_hat, candidates, last, here, inside) -> Selection:
+    """``select_target``'s fallbacks for a blocked cycle (every path candidate (k, d)
+    inside): the held target ``last`` (d,), else the stop point ``here`` (d,)
+    (``stop_point``), whichever ``inside`` (2,) bool (their membership, in that order) says
+    is free, else the least-risk choice."""
     if not inside[0]:
         return Selection(last.copy(), -1, True, "last_target")
     if not inside[1]:

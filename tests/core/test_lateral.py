@@ -15,12 +15,15 @@ from lqgobs_drake.core.lateral import (
     LateralOptions,
     lateral_candidates,
     right_normals,
+    select_or_step_aside,
+    step_aside,
     thin,
 )
-from lqgobs_drake.core.moving import Broadcast, peer_obstacle
+from lqgobs_drake.core.moving import Broadcast, peer_balls, peer_obstacle
 from lqgobs_drake.core.moving_world import moving_world
+from lqgobs_drake.core.obstacle import LQGObstacle
 from lqgobs_drake.core.policy import SelectionPolicy, World
-from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.core.selection import GuidingPath, select_target
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.robots.planar import PlanarRobot
 
@@ -130,3 +133,69 @@ def test_lateral_options_are_validated(kwargs):
 def test_policy_refuses_other_lateral_values():
     with pytest.raises(LQGObsError, match="LateralOptions"):
         SelectionPolicy(ROBOT, PATH, p=0.01, bound="ellipsoid", lateral=0.5)
+
+
+def _two_steps(obstacle, static, x, path, offered, here, held, options, radius):
+    """The cycle as ``select_target`` then ``step_aside`` give it (the oracle):
+    ``(target, index, blocked, fallback, lateral)``."""
+    sel = select_target(obstacle, path.candidates[offered], x, held)
+    index = int(offered[sel.index]) if sel.index >= 0 else -1
+    aside = step_aside(obstacle, static, x, path, offered, index, here, options, radius=radius)
+    if aside is None:
+        return sel.target, index, sel.blocked, sel.fallback, 0.0
+    return aside[0], aside[1], False, "", aside[2]
+
+
+@pytest.mark.parametrize("offered_count", [12, 80])
+def test_one_batched_test_chooses_as_the_two_steps(rng, offered_count):
+    """``select_or_step_aside`` against ``select_target`` then ``step_aside`` on 150 random
+    crowded cycles (4-12 peers round a robot on its path, a random held target): the same
+    target, index, blocked flag, fallback and lateral offset, bit for bit. ``offered_count``
+    path candidates are offered (fewer than the first chunk, or more: the other path
+    candidates are then tested with the held target, the stop point and the lateral ones).
+    Every kind of outcome occurs: a path candidate, a lateral one, and each fallback."""
+    tables = ROBOT.cell_at(np.zeros(4)).tables
+    static = LQGObstacle(ROBOT, [], p=0.01, bound="ellipsoid", tables=tables)
+    kinds = set()
+    for _ in range(150):
+        # A third of the cycles offer no lateral candidate (a gain no step can make).
+        options = LateralOptions(min_gain=100.0 if rng.random() < 1 / 3 else None)
+        count = int(rng.integers(4, 13))
+        x = np.array([rng.uniform(0.5, 2.0), rng.normal(0, 0.1), *rng.normal(0, 0.3, 2)])
+        peers = np.zeros((count, 4))
+        peers[:, :2] = x[:2] + rng.uniform(-2.5, 2.5, (count, 2))
+        peers[:, 2:] = rng.normal(0, 0.5, (count, 2))
+        aims = peers[:, :2] + rng.uniform(-2, 2, (count, 2))
+        first = int(np.searchsorted(PATH.arc_length, x[0] - 0.3))
+        offered = np.arange(first, min(first + offered_count, PATH.candidates.shape[0]))
+        scene = int(rng.integers(0, 3))
+        if scene == 1:  # four peers at rest on the path by a robot beside it, at rest: a
+            # blocked path with the stop point often free
+            x[1:] = [2.5, 0.0, 0.0]
+            peers[:4] = 0.0
+            peers[:4, 0] = x[0] + np.array([-0.3, 0.2, 0.7, 1.2])
+        elif scene == 2:  # four at rest on the far end of the offered stretch: when more
+            # than the first chunk is offered, a free candidate before a blocked end
+            peers[:4] = 0.0
+            peers[:4, :2] = PATH.candidates[
+                offered[[-28, -20, -12, -4]] if offered.size > 28 else offered[-4:]
+            ]
+        if scene:
+            aims[:4] = peers[:4, :2]
+        balls = peer_balls(
+            tables, peers, aims, np.full(count, 0.2), time=0.0,
+            responsibilities=rng.choice([0.25, 0.75], count),
+        )  # fmt: skip
+        world = moving_world(static, [balls], now=0.0, p=0.01)
+        here = int(offered[np.argmin(np.linalg.norm(PATH.candidates[offered] - x[:2], axis=1))])
+        # The held target: near the robot (often free), on a peer (inside) or anywhere.
+        held = [x[:2] + rng.normal(0, 0.05, 2), peers[0, :2], x[:2] + rng.uniform(-1, 1, 2)]
+        held = held[int(rng.integers(0, 3))]
+        want = _two_steps(world, static, x, PATH, offered, here, held, options, ROBOT.radius)
+        got = select_or_step_aside(
+            world, static, x, PATH, offered, here, held, options, radius=ROBOT.radius
+        )
+        assert np.array_equal(got.target, want[0])
+        assert (got.index, got.blocked, got.fallback, got.lateral) == want[1:]
+        kinds.add("lateral" if want[4] else (want[3] or "path"))
+    assert kinds == {"path", "lateral", "last_target", "stop", "least_risk"}, kinds
