@@ -30,13 +30,17 @@ import numpy as np
 from .broadphase import box_distance
 from .geometry import ball_distance_cm, balls_mahalanobis
 from .moving import MovingBalls, _AugmentedRobot, _ball, _relative_tables
-from .obstacle import LQGObstacle
+from .obstacle import _SUMMED, LQGObstacle
+from .pair_blocks import block_layout, blocked_chords, blocked_first_pass, kept_blocks
 from .prediction import _BOUND_RTOL
 
 __all__ = ["BallGroup", "ball_group_test"]
 
 #: How many reference tests (one per covariance, p, radius) a static obstacle keeps.
 _GROUP_MEMO_SIZE = 16
+#: From this many pairs on, a stage's first pass runs in blocks of time steps
+#: (``core.pair_blocks``): below it, the blocks' bookkeeping costs more than it saves.
+_BLOCKED_PAIRS = 48
 
 
 def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: float,
@@ -129,6 +133,15 @@ class BallGroup:
             self._half_cm = half_cm[:, :, index]  # (d, N, B)
             self._chord = chord[:, index]  # (N, B), with the bounds' round-off margin
             self._rho_max = rho_max[index]  # (B,): the largest half length plus error
+            test = self.test
+            self._blocked = not (test.bound in _SUMMED and test.p < 1.0) and test.p < 1.0
+            if self._blocked:  # the balls' chords per block
+                self._layout = block_layout(test)
+                rho = np.sqrt(np.einsum("djb,djb->jb", self._half_cm, self._half_cm))
+                rho += self._chord
+                self._ball_blocks = blocked_chords(
+                    self._layout, self._mid_cm, self._half_cm, self._chord, rho
+                )
 
     # -- membership -----------------------------------------------------------------------
     def contains(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -159,11 +172,28 @@ class BallGroup:
         # The nearest ball first, on all its pairs; the others only on the targets it left
         # free (a crowded cycle's nearest peer covers most targets): the order of the work.
         nearest = bb == int(np.argmin(gap.min(axis=1)))
+        robot = None  # the robot's chords per block, once a stage runs in blocks
         for stage in (nearest, ~nearest):
             pairs = np.flatnonzero(stage & ~inside[kk])
-            if pairs.size:
+            if pairs.size >= _BLOCKED_PAIRS and self._blocked:
+                if robot is None:
+                    robot = blocked_chords(self._layout, mid, half, err, rho_a)
+                self._test_blocks(robot, bb[pairs], kk[pairs], inside)
+            elif pairs.size:
                 self._test_pairs(mid, half, err, bb[pairs], kk[pairs], inside)
         return inside
+
+    def _test_blocks(self, robot, bb, kk, inside) -> None:
+        """``_test_pairs`` with its first pass in blocks of time steps (``core.pair_blocks``):
+        ``robot`` holds the robot's ``blocked_chords``."""
+        test = self.test
+        pair, block = kept_blocks(self._layout, robot, self._ball_blocks, bb, kk,
+                                  test._arrays.radius[0])  # fmt: skip
+        first = blocked_first_pass(test, self._layout, robot, self._ball_blocks, bb, kk, pair,
+                                   block)  # fmt: skip
+        inside[kk[first.inside]] = True
+        found = test._between_refine(first, inside[kk])
+        inside[kk[found]] = True
 
     def _test_pairs(self, mid, half, err, bb, kk, inside) -> None:
         """The between-samples test of the pairs ``(bb, kk)`` (m,), from the robot's chords

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import Disc, LQGObsError, LQGObstacle, PlanarRobot
+from lqgobs_drake.core import ball_group
 from lqgobs_drake.core.ball_group import BallGroup
 from lqgobs_drake.core.moving import Broadcast, MovingBalls, peer_balls, peer_obstacle
 from lqgobs_drake.core.moving_world import MovingWorldObstacle, moving_world
@@ -41,10 +42,19 @@ def _own_estimate(rng, dim=2):
     return x
 
 
+#: A robot whose noise differs between the axes: its metrics are not isotropic, so the
+#: Euclidean bracket leaves steps undecided (exact distances in the first pass).
+SKEWED = PlanarRobot(
+    radius=0.2,
+    motion_noise=np.diag([0.002, 0.03, 0.002, 0.03]),
+    measurement_noise=np.diag([0.002, 0.05]),
+)
+
 CASES = [
     # (bound, between samples, culling, static primitives, mixed radii)
     ("ellipsoid", True, True, False, False),
     ("ellipsoid", True, True, True, True),
+    ("ellipsoid-skewed", True, True, False, True),
     ("halfspace", True, True, False, True),
     ("halfspace", True, True, True, False),
     ("ellipsoid", False, True, True, False),
@@ -54,24 +64,34 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("blocks", ["blocks", "whole"])
 @pytest.mark.parametrize(("bound", "between", "culling", "walls", "mixed"), CASES)
-def test_the_groups_answer_as_every_balls_own_test(rng, bound, between, culling, walls, mixed):
+def test_the_groups_answer_as_every_balls_own_test(
+    rng, monkeypatch, bound, between, culling, walls, mixed, blocks
+):
     """On random worlds of 1-9 peers (near and far, some inside, some not), the world with
     ``BallGroup`` s and the world of the same balls one by one give the same membership and
     furthest free target, exactly, and the same risks and risk bounds to 1e-9 relative (the
     same differences, computed in another order: round-off of 1e-16 grows at most by the
-    χ² tail's slope). A pair culled wrongly, a wrong chord error or a wrong ball fails it."""
+    χ² tail's slope). A pair culled wrongly, a wrong chord error or a wrong ball fails it.
+    ``blocks``: every stage's first pass in blocks of time steps (``core.pair_blocks``), or
+    none: both must answer as the oracle (the block culling, a block's steps or constants
+    taken wrongly, a flagged step lost on the way to the refinement fail it)."""
+    monkeypatch.setattr(ball_group, "_BLOCKED_PAIRS", 1 if blocks == "blocks" else 10**9)
+    robot = SKEWED if bound.endswith("-skewed") else ROBOT
+    bound = bound.removesuffix("-skewed")
+    tables = robot.cell_at(np.zeros(4)).tables
     inside_total = free_total = 0
     for _ in range(12):
         prims = [Disc(rng.uniform(-3, 3, 2), 0.3)] if walls else []
         static = LQGObstacle(
-            ROBOT, prims, p=P, bound=bound, tables=TABLES, between_samples=between,
+            robot, prims, p=P, bound=bound, tables=tables, between_samples=between,
             culling=culling,
         )  # fmt: skip
         count = int(rng.integers(1, 10))
         radii = rng.choice([0.15, 0.25], count) if mixed else None
         x_hat = _own_estimate(rng)
-        batch = _random_batch(rng, count, radii=radii, around=x_hat[:2])
+        batch = _random_batch(rng, count, radii=radii, around=x_hat[:2], tables=tables)
         # Chord bounds well above a robot's own (a ball that swerves between samples), so
         # that a group that dropped or misplaced them would answer otherwise.
         chord = batch.chord + rng.uniform(0.0, 0.25, batch.chord.shape)
