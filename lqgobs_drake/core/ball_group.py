@@ -135,13 +135,7 @@ class BallGroup:
             self._rho_max = rho_max[index]  # (B,): the largest half length plus error
             test = self.test
             self._blocked = not (test.bound in _SUMMED and test.p < 1.0) and test.p < 1.0
-            if self._blocked:  # the balls' chords per block
-                self._layout = block_layout(test)
-                rho = np.sqrt(np.einsum("djb,djb->jb", self._half_cm, self._half_cm))
-                rho += self._chord
-                self._ball_blocks = blocked_chords(
-                    self._layout, self._mid_cm, self._half_cm, self._chord, rho
-                )
+            self._ball_blocks = None  # the balls' chords per block, on first use
 
     # -- membership -----------------------------------------------------------------------
     def contains(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -177,20 +171,29 @@ class BallGroup:
             pairs = np.flatnonzero(stage & ~inside[kk])
             if pairs.size >= _BLOCKED_PAIRS and self._blocked:
                 if robot is None:
-                    robot = blocked_chords(self._layout, mid, half, err, rho_a)
+                    robot = blocked_chords(self._blocks()[0], mid, half, err, rho_a)
                 self._test_blocks(robot, bb[pairs], kk[pairs], inside)
             elif pairs.size:
                 self._test_pairs(mid, half, err, bb[pairs], kk[pairs], inside)
         return inside
 
+    def _blocks(self):
+        """The test's ``BlockLayout`` and the balls' ``BlockedChords`` (on first use)."""
+        layout = block_layout(self.test)
+        if self._ball_blocks is None:
+            rho = np.sqrt(np.einsum("djb,djb->jb", self._half_cm, self._half_cm)) + self._chord
+            self._ball_blocks = blocked_chords(
+                layout, self._mid_cm, self._half_cm, self._chord, rho
+            )
+        return layout, self._ball_blocks
+
     def _test_blocks(self, robot, bb, kk, inside) -> None:
         """``_test_pairs`` with its first pass in blocks of time steps (``core.pair_blocks``):
         ``robot`` holds the robot's ``blocked_chords``."""
         test = self.test
-        pair, block = kept_blocks(self._layout, robot, self._ball_blocks, bb, kk,
-                                  test._arrays.radius[0])  # fmt: skip
-        first = blocked_first_pass(test, self._layout, robot, self._ball_blocks, bb, kk, pair,
-                                   block)  # fmt: skip
+        layout, balls = self._blocks()
+        pair, block = kept_blocks(layout, robot, balls, bb, kk, test._arrays.radius[0])
+        first = blocked_first_pass(test, layout, robot, balls, bb, kk, pair, block)
         inside[kk[first.inside]] = True
         found = test._between_refine(first, inside[kk])
         inside[kk[found]] = True

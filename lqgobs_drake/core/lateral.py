@@ -186,20 +186,25 @@ def select_or_step_aside(obstacle, unhindered, x_lin, path, offered, here_index,
     ``step_aside``; ``last_target`` (d,) the held target. The returned ``Selection``'s
     ``index`` is a path index (−1: none), its ``key`` the default.
 
-    The last ``PATH_HEAD`` offered candidates are tested first, where the free stretch
-    usually ends. When none of them is free, the others are tested in one call together
-    with the held target, the stop point and the lateral candidates the cycle would offer if
-    it were blocked (a crowded cycle usually is): what ``select_target`` and ``step_aside``
-    would have asked in up to four calls. If an earlier path candidate turns out free, the
-    speculative part is dropped and ``step_aside`` runs as usual. A blocked cycle that steps
-    aside skips the least-risk fallback it would have discarded.
+    A robot that holds one of the offered path candidates tests the last ``PATH_HEAD`` of
+    them first, where the free stretch usually ends. When none of those is free, or when it
+    holds anything else (a blocked cycle's fallback, a lateral candidate: it is likely still
+    hindered), the other path candidates are tested in one call together with the held
+    target, the stop point and the lateral candidates the cycle would offer if it were
+    blocked: what ``select_target`` and ``step_aside`` would have asked in up to four calls.
+    If a path candidate turns out free, the speculative part is dropped and ``step_aside``
+    runs as usual. A blocked cycle that steps aside skips the least-risk fallback it would
+    have discarded. The order of the calls never changes the choice.
     """
     cands = path.candidates[offered]
-    head = max(0, cands.shape[0] - PATH_HEAD)
-    index = obstacle.furthest_free(x_lin, cands[head:])
-    index = head + index if index >= 0 else -1
+    last = np.asarray(last_target, dtype=float)
+    head = cands.shape[0]
+    index = -1
+    if np.any(np.all(cands == last, axis=1)):
+        head = max(0, head - PATH_HEAD)
+        index = obstacle.furthest_free(x_lin, cands[head:])
+        index = head + index if index >= 0 else -1
     if index < 0:
-        last = np.asarray(last_target, dtype=float)
         here = stop_point(obstacle, x_lin)
         offer = lateral_offer(unhindered, x_lin, path, offered, here_index, options, radius=radius)
         extra = [last[None], here[None]] + ([] if offer is None else [offer[0]])

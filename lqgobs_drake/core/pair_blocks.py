@@ -124,20 +124,26 @@ def blocked_chords(layout: BlockLayout, mid, half, err, rho) -> BlockedChords:
     ``half`` (d, N, c), errors ``err`` (N, c) and radii ``rho`` (N, c) (half length plus
     error), in m."""
     d, P, c = mid.shape
-    steps = layout.steps
-    padded = np.concatenate([mid, np.full((d, 1, c), np.nan)], axis=1)
-    blocked_mid = np.ascontiguousarray(padded[:, steps].transpose(3, 1, 0, 2))  # (c, nb, d, L)
-    padded = np.concatenate([half, np.zeros((d, 2, c))], axis=1)
-    blocked_half = np.ascontiguousarray(padded[:, steps].transpose(3, 1, 0, 2))
-    padded = np.concatenate([err, np.zeros((2, c))], axis=0)
-    blocked_err = np.ascontiguousarray(padded[steps].transpose(2, 0, 1))  # (c, nb, L)
+    N = P - 1
+    nb, L = layout.steps.shape
+    full = N // L  # the blocks of L chords
+    blocked_mid = np.full((c, nb, d, L), np.nan)
+    blocked_half = np.zeros((c, nb, d, L))
+    blocked_err = np.zeros((c, nb, L))
+    for out, values in ((blocked_mid, mid[:, :N]), (blocked_half, half)):
+        out[:, :full] = values[:, : full * L].reshape(d, full, L, c).transpose(3, 1, 0, 2)
+        out[:, full : nb - 1, :, : N - full * L] = values[:, full * L :, None].transpose(3, 2, 0, 1)
+    blocked_err[:, :full] = err[: full * L].reshape(full, L, c).transpose(2, 0, 1)
+    blocked_err[:, full : nb - 1, : N - full * L] = err[full * L :, None].transpose(2, 1, 0)
+    blocked_mid[:, -1, :, 0] = mid[:, N].T  # the ∞ entry
+    rho = np.concatenate([rho, np.zeros((1, c))])[None]
     return BlockedChords(
         blocked_mid,
         blocked_half,
         blocked_err,
         _per_block(np.min, mid).transpose(2, 1, 0),  # (c, nb, d)
         _per_block(np.max, mid).transpose(2, 1, 0),
-        _per_block(np.max, np.concatenate([rho, np.zeros((1, c))])[None])[0].T,
+        _per_block(np.max, rho)[0].T,  # (c, nb)
     )
 
 
