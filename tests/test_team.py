@@ -180,17 +180,17 @@ def test_head_on_pair_on_one_line_passes():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "seeds"), [("swap-4", 20), ("swap-8", 6), ("quad-swap", 20)])
-def test_swaps_have_no_collision_of_any_kind(name, seeds):
+@pytest.mark.parametrize("name", ["swap-4", "swap-8", "quad-swap"])
+def test_swaps_have_no_collision_of_any_kind(name):
     """Seeded runs through the robots' meeting at the centre (the window, for the two
     quadrotors), at the scenario's full duration (30 s): every robot reaches its goal, with no
     collision of any kind (robot–obstacle or robot–robot). The robots step aside to their right
     (docs/method.md §9, "Stepping aside"); the quadrotor that yields steps aside before the wall.
     The default stall cut-off (3 s) is on: a robot that holds its goal as target counts as
     arriving while its stationary spread (planar: σ ≈ 0.26 m a coordinate) keeps it just outside
-    the 0.2 m tolerance, so only robots that truly stop short end a run early. 20 seeds of the
-    four-robot swaps; 6 of swap-8, whose seed costs about 15 s of one core (20 seeds, every
-    robot at its goal, are in the README, measured with the same settings)."""
+    the 0.2 m tolerance, so only robots that truly stop short end a run early. 20 seeds of
+    each (a seed of swap-8 costs 6-12 s of one core)."""
+    seeds = 20
     rows = sweep(load_scenario(name), seeds=seeds, progress=False, engine="process", workers=2)
     assert len(rows) == seeds * len(load_scenario(name).robots)
     assert all(r["reached_goal"] for r in rows)

@@ -186,36 +186,35 @@ def select_or_step_aside(obstacle, unhindered, x_lin, path, offered, here_index,
     ``step_aside``; ``last_target`` (d,) the held target. The returned ``Selection``'s
     ``index`` is a path index (−1: none), its ``key`` the default.
 
-    A robot that holds one of the offered path candidates tests the last ``PATH_HEAD`` of
-    them first, where the free stretch usually ends. When none of those is free, or when it
-    holds anything else (a blocked cycle's fallback, a lateral candidate: it is likely still
-    hindered), the other path candidates are tested in one call together with the held
-    target, the stop point and the lateral candidates the cycle would offer if it were
-    blocked: what ``select_target`` and ``step_aside`` would have asked in up to four calls.
-    If a path candidate turns out free, the speculative part is dropped and ``step_aside``
-    runs as usual. A blocked cycle that steps aside skips the least-risk fallback it would
-    have discarded. The order of the calls never changes the choice.
+    The last ``PATH_HEAD`` path candidates are tested first, where the free stretch usually
+    ends. When none of them is free, one call tests the other path candidates, the held
+    target, the stop point and the last ``PATH_HEAD`` lateral candidates a blocked cycle
+    would offer; a second one tests the other lateral candidates if the cycle is blocked and
+    none of those is free. ``select_target`` and ``step_aside`` would have asked two calls
+    more. If a path candidate turns out free, the speculative part (a few targets) is dropped
+    and ``step_aside`` runs as usual. A blocked cycle that steps aside skips the least-risk
+    fallback it would have discarded. The order of the calls never changes the choice.
     """
     cands = path.candidates[offered]
-    last = np.asarray(last_target, dtype=float)
-    head = cands.shape[0]
-    index = -1
-    if np.any(np.all(cands == last, axis=1)):
-        head = max(0, head - PATH_HEAD)
-        index = obstacle.furthest_free(x_lin, cands[head:])
-        index = head + index if index >= 0 else -1
+    head = max(0, cands.shape[0] - PATH_HEAD)
+    index = obstacle.furthest_free(x_lin, cands[head:])
+    index = head + index if index >= 0 else -1
     if index < 0:
+        last = np.asarray(last_target, dtype=float)
         here = stop_point(obstacle, x_lin)
         offer = lateral_offer(unhindered, x_lin, path, offered, here_index, options, radius=radius)
-        extra = [last[None], here[None]] + ([] if offer is None else [offer[0]])
-        inside = obstacle.contains(x_lin, np.vstack([cands[:head], *extra]))
+        lateral = np.empty((0, cands.shape[1])) if offer is None else offer[0]
+        tail = max(0, lateral.shape[0] - PATH_HEAD)
+        inside = obstacle.contains(x_lin, np.vstack([cands[:head], last, here, lateral[tail:]]))
         free = np.flatnonzero(~inside[:head])
         if free.size:
             index = int(free[-1])
         else:
+            free = tail + np.flatnonzero(~inside[head + 2 :])
+            if free.size == 0 and tail > 0:
+                free = np.flatnonzero(~obstacle.contains(x_lin, lateral[:tail]))
             if offer is not None:
-                lateral = np.flatnonzero(~inside[head + 2 :])
-                k = int(lateral[-1]) if lateral.size else -1
+                k = int(free[-1]) if free.size else -1
                 aside = lateral_pick(offer, k, path, here_index, options)
                 if aside is not None:
                     return Selection(aside[0], aside[1], False, "", lateral=aside[2])

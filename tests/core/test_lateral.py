@@ -147,13 +147,13 @@ def _two_steps(obstacle, static, x, path, offered, here, held, options, radius):
 
 
 @pytest.mark.parametrize("offered_count", [12, 80])
-def test_one_batched_test_chooses_as_the_two_steps(rng, offered_count):
+def test_the_batched_cycle_chooses_as_the_two_steps(rng, offered_count):
     """``select_or_step_aside`` against ``select_target`` then ``step_aside`` on 150 random
-    crowded cycles (4-12 peers round a robot on its path, a random held target): the same
-    target, index, blocked flag, fallback and lateral offset, bit for bit. ``offered_count``
-    path candidates are offered (fewer than the first chunk, or more: the other path
-    candidates are then tested with the held target, the stop point and the lateral ones).
-    Every kind of outcome occurs: a path candidate, a lateral one, and each fallback."""
+    crowded cycles (4-12 peers round a robot on or beside its path, a random held target):
+    the same target, index, blocked flag, fallback and lateral offset, bit for bit.
+    ``offered_count`` path candidates are offered (fewer than the first chunk, or more, with
+    peers at rest on its far end: a free candidate before a blocked end). Every kind of
+    outcome occurs: a path candidate, a lateral one, and each fallback."""
     tables = ROBOT.cell_at(np.zeros(4)).tables
     static = LQGObstacle(ROBOT, [], p=0.01, bound="ellipsoid", tables=tables)
     kinds = set()
