@@ -16,9 +16,10 @@ differences of the chords, their error bound the robot's plus the ball's
 targets), leaves out the pairs whose relative points lie beyond the test's reach (in a box
 that holds the one the test's own culling draws), and runs the first pass and refinement of
 the between-samples test (or the grid test) on the rest: the nearest ball's pairs first, then
-the others' on the targets still free. Its answers are the per-ball tests'
-(``moving_obstacle_test``) up to the round-off of computing the same differences in another
-order.
+the others' on the targets still free; a stage of many pairs runs its first pass in blocks of
+time steps (``core.pair_blocks``), leaving out the blocks no step of which can matter. Its
+answers are the per-ball tests' (``moving_obstacle_test``) up to the round-off of computing the
+same differences in another order.
 """
 
 from __future__ import annotations
@@ -133,8 +134,10 @@ class BallGroup:
             self._half_cm = half_cm[:, :, index]  # (d, N, B)
             self._chord = chord[:, index]  # (N, B), with the bounds' round-off margin
             self._rho_max = rho_max[index]  # (B,): the largest half length plus error
+            # The first pass in blocks of steps: for the ellipsoid bound below p = 1 (the
+            # half-space sums are the test's own), and only where the test culls at all.
             test = self.test
-            self._blocked = not (test.bound in _SUMMED and test.p < 1.0) and test.p < 1.0
+            self._blocked = test.bound not in _SUMMED and test.p < 1.0 and bool(test.culling)
             self._ball_blocks = None  # the balls' chords per block, on first use
 
     # -- membership -----------------------------------------------------------------------
