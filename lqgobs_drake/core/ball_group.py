@@ -86,7 +86,8 @@ def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: flo
 def _batch_arrays(balls: MovingBalls):
     """The centres' paths, chords and chord bounds of every ball of ``balls``, coordinate-
     major: ``(path (d, J, B), midpoints with the ∞ entry (d, N + 1, B), half-chords (d, N,
-    B), chord errors (N, B), max ρ (B,))``, computed once per batch (its groups share them)."""
+    B), chord errors (N, B), ρ (N, B): half length plus error)``, computed once per batch
+    (its groups share them)."""
     found = vars(balls).get("_group_arrays")
     if found is not None:
         return found
@@ -100,7 +101,7 @@ def _batch_arrays(balls: MovingBalls):
         np.ascontiguousarray(mid.transpose(2, 1, 0)),
         half_cm,
         chord,
-        (length + chord).max(axis=0),
+        length + chord,
     )
     vars(balls)["_group_arrays"] = found
     return found
@@ -127,13 +128,14 @@ class BallGroup:
         self.test = ball_group_test(
             static, balls.covariance, balls.covariance_bound, p=self.p, radius=float(radii[0])
         )
-        path_cm, mid_cm, half_cm, chord, rho_max = _batch_arrays(balls)
+        path_cm, mid_cm, half_cm, chord, rho = _batch_arrays(balls)
         self._path_cm = path_cm[:, :, index]  # (d, J, B): each centre at the table times
         if self.test.between_samples:
             self._mid_cm = mid_cm[:, :, index]  # (d, N + 1, B): the chords' midpoints, ∞
             self._half_cm = half_cm[:, :, index]  # (d, N, B)
             self._chord = chord[:, index]  # (N, B), with the bounds' round-off margin
-            self._rho_max = rho_max[index]  # (B,): the largest half length plus error
+            self._rho = rho[:, index]  # (N, B): each chord's half length plus error
+            self._rho_max = self._rho.max(axis=0)  # (B,): the largest
             # The first pass in blocks of steps: for the ellipsoid bound below p = 1 (the
             # half-space sums are the test's own), and only where the test culls at all.
             test = self.test
@@ -184,9 +186,8 @@ class BallGroup:
         """The test's ``BlockLayout`` and the balls' ``BlockedChords`` (on first use)."""
         layout = block_layout(self.test)
         if self._ball_blocks is None:
-            rho = np.sqrt(np.einsum("djb,djb->jb", self._half_cm, self._half_cm)) + self._chord
             self._ball_blocks = blocked_chords(
-                layout, self._mid_cm, self._half_cm, self._chord, rho
+                layout, self._mid_cm, self._half_cm, self._chord, self._rho
             )
         return layout, self._ball_blocks
 

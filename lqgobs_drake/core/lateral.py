@@ -121,7 +121,7 @@ def lateral_candidates(path, stations, widths, side: int = 1):
 
 
 def step_aside(obstacle, unhindered, x_lin, path, offered, path_index, here_index, options, *,
-               radius: float):  # fmt: skip
+               radius: float, reach: UnhinderedReach | None = None):  # fmt: skip
     """The lateral choice of one cycle, or None (module doc).
 
     ``obstacle``: the cycle's whole LQG-Obstacle (static, moving, peers, control); its
@@ -136,27 +136,47 @@ def step_aside(obstacle, unhindered, x_lin, path, offered, path_index, here_inde
     much beyond the path's choice), at stations strictly beyond the reference (the path's
     choice, else the robot's projection) and not beyond that unhindered choice. Returns
     ``(target (d,), station index, width m)`` of the last free lateral candidate, if its
-    station is at least ``min_gain`` further along than the reference; else None.
+    station is at least ``min_gain`` further along than the reference; else None. ``reach``:
+    the cycle's ``UnhinderedReach`` of ``unhindered`` (None: a new one).
     """
     ref = path_index if path_index >= 0 else here_index
-    offer = lateral_offer(unhindered, x_lin, path, offered, ref, options, radius=radius)
+    if reach is None:
+        reach = UnhinderedReach(unhindered, x_lin, path, offered)
+    offer = lateral_offer(reach, path, offered, ref, options, radius=radius)
     if offer is None:
         return None
     return lateral_pick(offer, obstacle.furthest_free(x_lin, offer[0]), path, ref, options)
 
 
-def lateral_offer(unhindered, x_lin, path, offered, ref, options, *, radius: float):
+class UnhinderedReach:
+    """The furthest offered path candidate free of the obstacle without the moving ones
+    (``unhindered.furthest_free`` of the offered candidates, as a path index; −1: none),
+    computed on the first call and kept: a cycle may ask for it at two references."""
+
+    def __init__(self, unhindered, x_lin, path, offered):
+        self._args = (unhindered, x_lin, path, offered)
+        self._value: int | None = None
+
+    def __call__(self) -> int:
+        if self._value is None:
+            unhindered, x_lin, path, offered = self._args
+            free = unhindered.furthest_free(x_lin, path.candidates[offered])
+            self._value = int(offered[free]) if free >= 0 else -1
+        return self._value
+
+
+def lateral_offer(reach: UnhinderedReach, path, offered, ref, options, *, radius: float):
     """The lateral candidates ``(targets (m, d), station (m,), width (m,))`` that
     ``step_aside`` tries for the reference path candidate ``ref`` (an index of ``path``), or
-    None when it tries none (nothing to gain, or no hindrance by a moving obstacle)."""
+    None when it tries none (nothing to gain, or no hindrance by a moving obstacle);
+    ``reach`` is asked only when there is something to gain."""
     arc = path.arc_length
     gain = options.resolved_gain(path.spacing)
     if arc[offered[-1]] < arc[ref] + gain:
         return None  # no offered candidate lies far enough beyond: nothing to gain
-    free = unhindered.furthest_free(x_lin, path.candidates[offered])
-    if free < 0:
+    reach = reach()
+    if reach < 0:
         return None
-    reach = int(offered[free])
     if arc[reach] < arc[ref] + gain:
         return None  # not hindered by a moving obstacle
     stations = offered[(arc[offered] > arc[ref]) & (arc[offered] <= arc[reach])]
@@ -192,17 +212,19 @@ def select_or_step_aside(obstacle, unhindered, x_lin, path, offered, here_index,
     would offer; a second one tests the other lateral candidates if the cycle is blocked and
     none of those is free. ``select_target`` and ``step_aside`` would have asked two calls
     more. If a path candidate turns out free, the speculative part (a few targets) is dropped
-    and ``step_aside`` runs as usual. A blocked cycle that steps aside skips the least-risk
+    and ``step_aside`` runs as usual, reusing the reach free of the moving obstacles
+    (``UnhinderedReach``) found for it. A blocked cycle that steps aside skips the least-risk
     fallback it would have discarded. The order of the calls never changes the choice.
     """
     cands = path.candidates[offered]
     head = max(0, cands.shape[0] - PATH_HEAD)
     index = obstacle.furthest_free(x_lin, cands[head:])
     index = head + index if index >= 0 else -1
+    reach = UnhinderedReach(unhindered, x_lin, path, offered)
     if index < 0:
         last = np.asarray(last_target, dtype=float)
         here = stop_point(obstacle, x_lin)
-        offer = lateral_offer(unhindered, x_lin, path, offered, here_index, options, radius=radius)
+        offer = lateral_offer(reach, path, offered, here_index, options, radius=radius)
         lateral = np.empty((0, cands.shape[1])) if offer is None else offer[0]
         tail = max(0, lateral.shape[0] - PATH_HEAD)
         inside = obstacle.contains(x_lin, np.vstack([cands[:head], last, here, lateral[tail:]]))
@@ -222,7 +244,7 @@ def select_or_step_aside(obstacle, unhindered, x_lin, path, offered, here_index,
     path_index = int(offered[index])
     aside = step_aside(
         obstacle, unhindered, x_lin, path, offered, path_index, here_index, options,
-        radius=radius,
+        radius=radius, reach=reach,
     )  # fmt: skip
     if aside is None:
         return Selection(cands[index].copy(), path_index, False)
