@@ -16,10 +16,10 @@ differences of the chords, their error bound the robot's plus the ball's
 targets), leaves out the pairs whose relative points lie beyond the test's reach (in a box
 that holds the one the test's own culling draws), and runs the first pass and refinement of
 the between-samples test (or the grid test) on the rest: the nearest ball's pairs first, then
-the others' on the targets still free; a stage of many pairs runs its first pass in blocks of
-time steps (``core.pair_blocks``), leaving out the blocks no step of which can matter. Its
-answers are the per-ball tests' (``moving_obstacle_test``) up to the round-off of computing the
-same differences in another order.
+the others' on the targets still free. Under the ellipsoid bound below p = 1 the first pass of
+all the pairs is one compiled loop (``core.pair_kernel``), the nearest pairs first, a target
+left alone once it is inside. Its answers are the per-ball tests' (``moving_obstacle_test``)
+up to the round-off of computing the same differences in another order.
 """
 
 from __future__ import annotations
@@ -31,17 +31,17 @@ import numpy as np
 from .broadphase import box_distance
 from .geometry import ball_distance_cm, balls_mahalanobis
 from .moving import MovingBalls, _AugmentedRobot, _ball, _relative_tables
-from .obstacle import _SUMMED, LQGObstacle
-from .pair_blocks import block_layout, blocked_chords, blocked_first_pass, kept_blocks
+from .obstacle import _SUMMED, LQGObstacle, _BetweenPass
+from .pair_kernel import first_pass_pairs, pair_steps
 from .prediction import _BOUND_RTOL
 
 __all__ = ["BallGroup", "ball_group_test"]
 
 #: How many reference tests (one per covariance, p, radius) a static obstacle keeps.
 _GROUP_MEMO_SIZE = 16
-#: From this many pairs on, a stage's first pass runs in blocks of time steps
-#: (``core.pair_blocks``): below it, the blocks' bookkeeping costs more than it saves.
-_BLOCKED_PAIRS = 48
+#: Whether the ellipsoid bound's first pass runs compiled (``core.pair_kernel``); the numpy
+#: pass, in stages, answers the same (the tests compare both with each ball's own test).
+_COMPILED = True
 
 
 def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: float,
@@ -136,11 +136,9 @@ class BallGroup:
             self._chord = chord[:, index]  # (N, B), with the bounds' round-off margin
             self._rho = rho[:, index]  # (N, B): each chord's half length plus error
             self._rho_max = self._rho.max(axis=0)  # (B,): the largest
-            # The first pass in blocks of steps: for the ellipsoid bound below p = 1 (the
-            # half-space sums are the test's own), and only where the test culls at all.
-            test = self.test
-            self._blocked = test.bound not in _SUMMED and test.p < 1.0 and bool(test.culling)
-            self._ball_blocks = None  # the balls' chords per block, on first use
+            # The compiled first pass: for the ellipsoid bound below p = 1 (the half-space
+            # sums are the test's own).
+            self._kernel = self.test.bound not in _SUMMED and self.test.p < 1.0
 
     # -- membership -----------------------------------------------------------------------
     def contains(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -168,39 +166,70 @@ class BallGroup:
                                        self._rho_max * grow)  # fmt: skip
         if bb.size == 0:
             return inside
+        if self._kernel and _COMPILED:
+            order = np.argsort(gap[bb, kk], kind="stable")  # each target's nearest ball first
+            self._test_compiled((mid, half, err), bb[order], kk[order], inside)
+            return inside
         # The nearest ball first, on all its pairs; the others only on the targets it left
         # free (a crowded cycle's nearest peer covers most targets): the order of the work.
         nearest = bb == int(np.argmin(gap.min(axis=1)))
-        robot = None  # the robot's chords per block, once a stage runs in blocks
         for stage in (nearest, ~nearest):
             pairs = np.flatnonzero(stage & ~inside[kk])
-            if pairs.size >= _BLOCKED_PAIRS and self._blocked:
-                if robot is None:
-                    robot = blocked_chords(self._blocks()[0], mid, half, err, rho_a)
-                self._test_blocks(robot, bb[pairs], kk[pairs], inside)
-            elif pairs.size:
+            if pairs.size:
                 self._test_pairs(mid, half, err, bb[pairs], kk[pairs], inside)
         return inside
 
-    def _blocks(self):
-        """The test's ``BlockLayout`` and the balls' ``BlockedChords`` (on first use)."""
-        layout = block_layout(self.test)
-        if self._ball_blocks is None:
-            self._ball_blocks = blocked_chords(
-                layout, self._mid_cm, self._half_cm, self._chord, self._rho
-            )
-        return layout, self._ball_blocks
-
-    def _test_blocks(self, robot, bb, kk, inside) -> None:
-        """``_test_pairs`` with its first pass in blocks of time steps (``core.pair_blocks``):
-        ``robot`` holds the robot's ``blocked_chords``."""
+    def _test_compiled(self, robot, bb, kk, inside) -> None:
+        """The between-samples test of the pairs ``(bb, kk)`` (m,) with the compiled first
+        pass (``core.pair_kernel``), from the robot's chords ``robot`` = (mid, half, err)
+        (``between_values``); marks ``inside`` (k,) in place. Undecided steps get the exact
+        distance and flagged ones the refinement, as in ``LQGObstacle``'s first pass."""
         test = self.test
-        layout, balls = self._blocks()
-        pair, block = kept_blocks(layout, robot, balls, bb, kk, test._arrays.radius[0])
-        first = blocked_first_pass(test, layout, robot, balls, bb, kk, pair, block)
-        inside[kk[first.inside]] = True
-        found = test._between_refine(first, inside[kk])
-        inside[kk[found]] = True
+        robot = tuple(np.ascontiguousarray(a) for a in robot)
+        ball = (self._mid_cm, self._half_cm, self._chord)
+        steps = (test._first_c_hi, test._first_cond, test._first_r_lo)
+        radius = test._arrays.radius[0]
+        flagged, undecided = first_pass_pairs(robot, ball, bb, kk, steps, radius, inside)
+        undecided = undecided[:, ~inside[kk[undecided[0]]]]
+        if undecided.shape[1]:
+            points, _, length, err = pair_steps(robot, ball, bb, kk, undecided)
+            step = undecided[1]
+            thr = test.radius + (length + err) * test._first_s_max[step, 0]
+            lower, upper = test._pair_tube_bounds(
+                np.zeros(step.size, dtype=np.intp), points, test._first_midx[step], thr
+            )
+            inside[kk[undecided[0, upper < test.radius]]] = True
+            flagged = np.concatenate([flagged, undecided[:, lower < thr]], axis=1)
+        flagged = flagged[:, ~inside[kk[flagged[0]]]]
+        N = test.tables.num_times - 2
+        at_infinity = flagged[1] == N  # ρ = 0 there: a flagged ∞ entry is inside
+        inside[kk[flagged[0, at_infinity]]] = True
+        flagged = flagged[:, ~inside[kk[flagged[0]]]]
+        if flagged.shape[1]:
+            self._refine_steps(robot, ball, bb, kk, flagged, inside)
+
+    def _refine_steps(self, robot, ball, bb, kk, flagged, inside) -> None:
+        """``LQGObstacle._between_refine`` of the flagged steps ``flagged`` = (pair, step)
+        (2, n) of the pairs ``(bb, kk)``, each pair a column of its own; marks ``inside``."""
+        N = self.test.tables.num_times - 2
+        pairs, owner = np.unique(flagged[0], return_inverse=True)
+        step = flagged[1]
+        points, half, length, err = pair_steps(robot, ball, bb, kk, flagged)
+        d, u = points.shape[0], pairs.size
+        full_points = np.empty((d, N + 1, u))
+        full_half = np.empty((d, N, u))
+        full_length = np.empty((N, u))
+        full_err = np.empty((N, u))
+        full_points[:, step, owner] = points
+        full_half[:, step, owner] = half
+        full_length[step, owner] = 2.0 * length  # the chords' lengths
+        full_err[step, owner] = err
+        near = (np.zeros(1, dtype=np.intp), [np.ones((1, u), dtype=bool)])
+        first = _BetweenPass(
+            inside[kk[pairs]], step, owner, full_points, full_half, full_length, full_err, near
+        )
+        found = self.test._between_refine(first, first.inside.copy())
+        inside[kk[pairs[found]]] = True
 
     def _test_pairs(self, mid, half, err, bb, kk, inside) -> None:
         """The between-samples test of the pairs ``(bb, kk)`` (m,), from the robot's chords

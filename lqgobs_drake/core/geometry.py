@@ -10,7 +10,8 @@ Distances: for means ``μ`` (..., d) and a metric ``W = Σ⁻¹`` the Mahalanobi
 ``D(μ) = min_{o ∈ O} ((μ − o)ᵀ W (μ − o))^½`` is computed exactly:
 
 * ball: the nearest point solves the secular equation of the point–ellipsoid problem
-  (Newton on ``1/|z(λ)|``, which converges monotonically, to 1e-12 relative);
+  (Newton on ``1/|z(λ)|``, which converges monotonically, to 1e-12 relative; compiled, in
+  ``core.ball_distance``);
 * box: in the box frame the problem is a box-constrained quadratic program; its minimiser lies
   in the relative interior of one face (vertex, edge, facet or the interior), and on each face the
   constrained minimiser is a linear solve, so the minimum over the 3^d faces whose minimiser is
@@ -28,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LQGObsError
+from .ball_distance import balls_mahalanobis
 
 
 def _vector(value, name: str, dim: int | None = None) -> np.ndarray:
@@ -115,40 +117,6 @@ class Ball:
         w, U = metric_eig
         y = np.einsum("jba,jkb->jka", U, means - self.center)  # eigen-coordinates of μ − o
         return balls_mahalanobis(y[None], w[None], np.array([self.radius]))[0]
-
-
-def balls_mahalanobis(y: np.ndarray, w: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Exact Mahalanobis distances (B, J, k) of B balls at once (``Ball.mahalanobis_distance``
-    for one): ``y`` (B, J, k, d), the means' eigen-coordinates relative to each ball's centre
-    under its metric, ``w`` (B, J, d) the metric's eigenvalues, ``radius`` (B,) m.
-
-    Newton on ψ(λ) = 1/|z(λ)| − 1/ρ with z_j = w_j y_j/(w_j + λ): ψ is increasing and nearly
-    linear, so Newton from λ = 0 converges monotonically (and exactly in one step when all w_j
-    are equal). Each ball iterates until all of its own elements have converged, so a ball's
-    distances are bit for bit the same alone or in a batch."""
-    w = w[:, :, None, :]
-    outside = np.sum(y * y, axis=-1) > (radius**2)[:, None, None]
-    lam = np.zeros(y.shape[:-1])
-    active = np.arange(y.shape[0])
-    for _ in range(60):
-        ya, wa, la = y[active], w[active], lam[active]
-        ratio = wa / (wa + la[..., None])
-        z2 = np.sum((ratio * ya) ** 2, axis=-1)
-        dz2 = -2.0 * np.sum(ratio**2 * ya**2 / (wa + la[..., None]), axis=-1)
-        norm_z = np.sqrt(np.maximum(z2, 1e-300))
-        psi = 1.0 / norm_z - 1.0 / radius[active][:, None, None]
-        with np.errstate(invalid="ignore"):  # 0/0 only for a mean at the centre: inside
-            dpsi = -0.5 * dz2 / (norm_z**3)
-        step = np.where(outside[active], -psi / np.maximum(dpsi, 1e-300), 0.0)
-        la = np.maximum(la + step, 0.0)
-        lam[active] = la
-        done = np.all((np.abs(step) <= 1e-13 * (1.0 + la)).reshape(active.size, -1), axis=1)
-        active = active[~done]
-        if active.size == 0:
-            break
-    ratio = lam[..., None] / (w + lam[..., None])
-    dist2 = np.sum(w * (ratio * y) ** 2, axis=-1)
-    return np.where(outside, np.sqrt(dist2), 0.0)
 
 
 def ball_distance_cm(coords: np.ndarray, center, radius) -> np.ndarray:

@@ -64,20 +64,20 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("blocks", ["blocks", "whole"])
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 @pytest.mark.parametrize(("bound", "between", "culling", "walls", "mixed"), CASES)
 def test_the_groups_answer_as_every_balls_own_test(
-    rng, monkeypatch, bound, between, culling, walls, mixed, blocks
+    rng, monkeypatch, bound, between, culling, walls, mixed, compiled
 ):
     """On random worlds of 1-9 peers (near and far, some inside, some not), the world with
     ``BallGroup`` s and the world of the same balls one by one give the same membership and
     furthest free target, exactly, and the same risks and risk bounds to 1e-9 relative (the
     same differences, computed in another order: round-off of 1e-16 grows at most by the
     χ² tail's slope). A pair culled wrongly, a wrong chord error or a wrong ball fails it.
-    ``blocks``: every stage's first pass in blocks of time steps (``core.pair_blocks``), or
-    none: both must answer as the oracle (the block culling, a block's steps or constants
-    taken wrongly, a flagged step lost on the way to the refinement fail it)."""
-    monkeypatch.setattr(ball_group, "_BLOCKED_PAIRS", 1 if blocks == "blocks" else 10**9)
+    ``compiled``: the ellipsoid bound's first pass compiled (``core.pair_kernel``) or in
+    numpy: both must answer as the oracle (a step's threshold taken wrongly, a pair skipped,
+    a flagged or undecided step lost on the way to the refinement fail it)."""
+    monkeypatch.setattr(ball_group, "_COMPILED", compiled)
     robot = SKEWED if bound.endswith("-skewed") else ROBOT
     bound = bound.removesuffix("-skewed")
     tables = robot.cell_at(np.zeros(4)).tables

@@ -1,7 +1,9 @@
-"""Exact Mahalanobis distances against a dense sampling of each primitive's surface."""
+"""Exact Mahalanobis distances against a dense sampling of each primitive's surface, and the
+balls' compiled Newton against scipy's root of the secular equation."""
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 from lqgobs_drake import Box, Disc, LQGObsError, Sphere
@@ -85,6 +87,48 @@ def test_balls_in_a_batch_have_their_own_distances_bit_for_bit(dim, rng):
     for b, (ball, eig, m) in enumerate(zip(balls, eigs, means, strict=True)):
         np.testing.assert_array_equal(batch[b], ball.mahalanobis_distance(m, eig))
     assert np.all(batch[:, 0, 0] == 0) and (batch > 0).mean() > 0.5
+
+
+def _secular_distance(y, w, radius):
+    """The oracle: the distance from ``y`` (d,) (eigen-coordinates) to the ball of ``radius``
+    at the origin under ``diag(w)``, from scipy's bracketing root of the secular equation
+    ``|x(λ)| = ρ``, ``x_a = w_a y_a / (w_a + λ)`` (0 inside)."""
+    if np.linalg.norm(y) <= radius:
+        return 0.0
+
+    def excess(lam):
+        return np.linalg.norm(w * y / (w + lam)) - radius
+
+    hi = 1.0
+    while excess(hi) > 0:
+        hi *= 2.0
+    lam = brentq(excess, 0.0, hi, xtol=1e-15, rtol=1e-15, maxiter=500)
+    return float(np.sqrt(np.sum(w * (lam * y / (w + lam)) ** 2)))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_balls_mahalanobis_against_the_secular_equation(dim, rng):
+    """The compiled Newton (``core.ball_distance``) against scipy's root of the secular
+    equation, over 600 points of balls under metrics of condition 1-10⁴: to 1e-10 relative
+    (both converge to round-off; 1e-10 leaves room for the slope of the distance in λ at
+    the worst conditioning). Inside points give 0 exactly."""
+    y = rng.normal(0, 0.7, (3, 20, 10, dim))
+    w = 10.0 ** rng.uniform(0, 4, (3, 20, dim))
+    w[0] = w[0, :, :1]  # an isotropic metric: one Newton step
+    radius = rng.uniform(0.2, 1.0, 3)
+    got = balls_mahalanobis(y, w, radius)
+    for b, j, c in np.ndindex(*got.shape):
+        want = _secular_distance(y[b, j, c], w[b, j], radius[b])
+        if want == 0.0:
+            assert got[b, j, c] == 0.0
+        else:
+            assert got[b, j, c] == pytest.approx(want, rel=1e-10)
+    assert 0.1 < (got == 0).mean() < 0.9
+
+
+def test_balls_mahalanobis_names_bad_shapes():
+    with pytest.raises(ValueError, match="do not agree"):
+        balls_mahalanobis(np.zeros((2, 3, 4, 2)), np.ones((2, 3, 3)), np.ones(2))
 
 
 @pytest.mark.parametrize("make", PRIMITIVES, ids=["disc", "sphere", "box2d", "box3d"])

@@ -1,0 +1,115 @@
+"""The first pass of a ball group's between-samples test, compiled (docs/method.md §9,
+"Many peers").
+
+A ``core.ball_group.BallGroup`` tests (ball, target) pairs: the relative chords
+``μ(·, c) − μ_b`` at the P = N + 1 steps of the between-samples test (N chords and the ∞
+entry) against one ball of radius r at the origin, under the ellipsoid bound below p = 1. Per
+step, with the chord's relative midpoint ``m``, half-vector ``h`` and error ``e`` (the robot's
+plus the ball's), ``ρ = |h| + e`` and ``d_E = max(|m| − r, 0)``, the first pass of
+``LQGObstacle`` decides:
+
+* ``d_E < c_hi``: the pair's target is inside;
+* else ``d_E < c_hi + ρ``: the step is flagged, for the refinement;
+* else ``d_E < cond ρ + r_lo``: the Euclidean bracket leaves it undecided (an exact distance
+  decides it);
+* else it is certified free.
+
+In a crowd most of the work is there, on many pairs of which most steps are far apart, and in
+numpy it is a few dozen array operations per stage of pairs. ``first_pass_pairs`` runs it as
+one loop over the pairs (in the order given, a target's pairs skipped once it is inside) and
+their steps, with the same operations element by element (the same differences, sums in the
+same order, the same comparisons), so its flags are the numpy pass's. It returns the flagged
+and undecided steps; ``pair_steps`` gives their chords back, computed as numpy computes them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["first_pass_pairs", "pair_steps"]
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, r_lo, radius,
+                inside):  # fmt: skip
+    d, P = r_mid.shape[0], r_mid.shape[1]
+    N = P - 1
+    m = bb.size
+    flagged = np.empty((2, m * P), dtype=np.intp)
+    undecided = np.empty((2, m * P), dtype=np.intp)
+    nf = 0
+    nu = 0
+    for i in range(m):
+        k = kk[i]
+        if inside[k]:
+            continue
+        b = bb[i]
+        for s in range(P):
+            acc = 0.0
+            for a in range(d):
+                x = r_mid[a, s, k] - b_mid[a, s, b]
+                acc += x * x
+            d_e = math.sqrt(acc) - radius
+            if d_e < 0.0:
+                d_e = 0.0
+            if d_e < c_hi[s]:
+                inside[k] = True
+                break
+            rho = 0.0
+            if s < N:
+                acc = 0.0
+                for a in range(d):
+                    x = r_half[a, s, k] - b_half[a, s, b]
+                    acc += x * x
+                rho = math.sqrt(acc) + (r_err[s, k] + b_err[s, b])
+            if d_e < c_hi[s] + rho:
+                flagged[0, nf] = i
+                flagged[1, nf] = s
+                nf += 1
+            elif d_e < cond[s] * rho + r_lo[s]:
+                undecided[0, nu] = i
+                undecided[1, nu] = s
+                nu += 1
+    return flagged[:, :nf], undecided[:, :nu]
+
+
+def first_pass_pairs(robot, ball, bb, kk, steps, radius: float, inside):
+    """The first pass of the pairs ``(bb, kk)`` (m,) (ball, target), in that order.
+
+    ``robot`` and ``ball``: the chords ``(mid (d, N + 1, ·), half (d, N, ·), err (N, ·))`` in m
+    of the robot per target and of the balls (midpoints with the ∞ entry last; the errors
+    include their round-off margins); ``steps``: the test's per-step thresholds
+    ``(c_hi, cond, r_lo)`` (N + 1,) (``LQGObstacle._first_c_hi`` and its kin); ``radius``
+    (m) the test's ball. Marks ``inside`` (k,) bool in place and returns the flagged and the
+    undecided steps as ``(pair, step)`` (2, ·) int each, in order, leaving out those of a
+    pair met after its target was found inside (the others of such a target stay).
+    """
+    c_hi, cond, r_lo = (np.ascontiguousarray(np.reshape(a, -1), dtype=float) for a in steps)
+    return _first_pass(
+        *robot, *ball, np.asarray(bb, dtype=np.intp), np.asarray(kk, dtype=np.intp),
+        c_hi, cond, r_lo, float(radius), inside,
+    )  # fmt: skip
+
+
+def pair_steps(robot, ball, bb, kk, which):
+    """The relative chords of the steps ``which`` = (pair, step) (2, n) of the pairs
+    ``(bb, kk)``: midpoints ``(d, n)``, half-vectors ``(d, n)`` (0 at the ∞ entry), lengths
+    ``|h|`` and errors ``(n,)`` (0 at the ∞ entry), with the operations of
+    ``first_pass_pairs`` (and of ``LQGObstacle``'s first pass): ``ρ = length + error``."""
+    pair, step = which
+    k, b = kk[pair], bb[pair]
+    (r_mid, r_half, r_err), (b_mid, b_half, b_err) = robot, ball
+    N = r_half.shape[1]
+    points = r_mid[:, step, k] - b_mid[:, step, b]
+    chord = step < N
+    s, kc, bc = step[chord], k[chord], b[chord]
+    half = np.zeros_like(points)
+    half[:, chord] = r_half[:, s, kc] - b_half[:, s, bc]
+    length = np.zeros(step.size)
+    length[chord] = np.sqrt(np.einsum("dn,dn->n", half[:, chord], half[:, chord]))
+    err = np.zeros(step.size)
+    err[chord] = r_err[s, kc] + b_err[s, bc]
+    return points, half, length, err
