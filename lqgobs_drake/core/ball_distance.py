@@ -28,55 +28,46 @@ _MAX_ITERATIONS = 60
 
 
 @numba.njit(cache=True, nogil=True)
-def _sum(values):
-    """Σ values, added in order."""
-    acc = values[0]
-    for i in range(1, values.size):
-        acc += values[i]
-    return acc
-
-
-@numba.njit(cache=True, nogil=True)
-def _newton_step(y, w, la, inv_r, terms):
-    """One Newton step on ψ at ``la`` for the point ``y`` (d,) under eigenvalues ``w`` (d,)."""
-    d = y.size
-    for a in range(d):
-        t = w[a] / (w[a] + la) * y[a]
-        terms[a] = t * t
-    z2 = _sum(terms)
-    for a in range(d):
-        ratio = w[a] / (w[a] + la)
-        terms[a] = ratio * ratio * (y[a] * y[a]) / (w[a] + la)
-    dz2 = -2.0 * _sum(terms)
-    norm_z = math.sqrt(max(z2, 1e-300))
-    psi = 1.0 / norm_z - inv_r
-    dpsi = -0.5 * dz2 / (norm_z * norm_z * norm_z)
-    return -psi / max(dpsi, 1e-300)
-
-
-@numba.njit(cache=True, nogil=True)
 def _balls_mahalanobis(y, w, radius, out):
+    # Inline loops (a helper per point costs several times the arithmetic); the sums over the
+    # d axes run in order from the first term, as numpy's over a short axis.
     B, J, k, d = y.shape
     lam = np.zeros((J, k))
     outside = np.zeros((J, k), dtype=np.bool_)
-    terms = np.empty(d)
     for b in range(B):
         r2 = radius[b] * radius[b]
         inv_r = 1.0 / radius[b]
         for j in range(J):
             for c in range(k):
-                for a in range(d):
-                    terms[a] = y[b, j, c, a] * y[b, j, c, a]
-                outside[j, c] = _sum(terms) > r2
+                acc = y[b, j, c, 0] * y[b, j, c, 0]
+                for a in range(1, d):
+                    acc += y[b, j, c, a] * y[b, j, c, a]
+                outside[j, c] = acc > r2
                 lam[j, c] = 0.0
         for _ in range(_MAX_ITERATIONS):
             done = True
             for j in range(J):
                 for c in range(k):
                     if not outside[j, c]:
-                        continue
+                        continue  # inside: λ stays 0 (its Newton step would be 0)
                     la = lam[j, c]
-                    step = _newton_step(y[b, j, c], w[b, j], la, inv_r, terms)
+                    z2 = 0.0
+                    dz = 0.0
+                    for a in range(d):
+                        den = w[b, j, a] + la
+                        ratio = w[b, j, a] / den
+                        t = ratio * y[b, j, c, a]
+                        term = ratio * ratio * (y[b, j, c, a] * y[b, j, c, a]) / den
+                        if a == 0:
+                            z2 = t * t
+                            dz = term
+                        else:
+                            z2 += t * t
+                            dz += term
+                    norm_z = math.sqrt(max(z2, 1e-300))
+                    psi = 1.0 / norm_z - inv_r
+                    dpsi = -0.5 * (-2.0 * dz) / (norm_z * norm_z * norm_z)
+                    step = -psi / max(dpsi, 1e-300)
                     la = max(la + step, 0.0)
                     lam[j, c] = la
                     if not abs(step) <= 1e-13 * (1.0 + la):
@@ -89,10 +80,14 @@ def _balls_mahalanobis(y, w, radius, out):
                     out[b, j, c] = 0.0
                     continue
                 la = lam[j, c]
+                acc = 0.0
                 for a in range(d):
                     t = la / (w[b, j, a] + la) * y[b, j, c, a]
-                    terms[a] = w[b, j, a] * (t * t)
-                out[b, j, c] = math.sqrt(_sum(terms))
+                    if a == 0:
+                        acc = w[b, j, a] * (t * t)
+                    else:
+                        acc += w[b, j, a] * (t * t)
+                out[b, j, c] = math.sqrt(acc)
 
 
 def balls_mahalanobis(y: np.ndarray, w: np.ndarray, radius: np.ndarray) -> np.ndarray:

@@ -32,7 +32,7 @@ from .broadphase import box_distance
 from .geometry import ball_distance_cm, balls_mahalanobis
 from .moving import MovingBalls, _AugmentedRobot, _ball, _relative_tables
 from .obstacle import _SUMMED, LQGObstacle, _BetweenPass
-from .pair_kernel import first_pass_pairs, pair_steps
+from .pair_kernel import near_first_pass, pair_steps
 from .prediction import _BOUND_RTOL
 
 __all__ = ["BallGroup", "ball_group_test"]
@@ -107,6 +107,16 @@ def _batch_arrays(balls: MovingBalls):
     return found
 
 
+def _eigen_coordinates(U, coords) -> np.ndarray:
+    """``y[b, j, c, a] = Σ_e U[j, e, a] coords[e, b, j, c]`` (B, J, k, d): points ``coords``
+    (d, B, J, k) in the eigenbases ``U`` (J, d, d) of the metrics, as ``np.einsum`` computes
+    it (the products summed over ``e`` in order) at a few times its speed for a few targets."""
+    y = coords[0][..., None] * U[None, :, None, 0, :]
+    for e in range(1, coords.shape[0]):
+        y += coords[e][..., None] * U[None, :, None, e, :]
+    return y
+
+
 class BallGroup:
     """The balls ``index`` of ``balls`` (``core.moving.MovingBalls``, predicted on the table
     times of ``static``'s robot at the cycle's time), all of one radius, tested at probability
@@ -139,6 +149,12 @@ class BallGroup:
             # The compiled first pass: for the ellipsoid bound below p = 1 (the half-space
             # sums are the test's own).
             self._kernel = self.test.bound not in _SUMMED and self.test.p < 1.0
+            grow = 1.0 + self.test._tube_cond
+            self._boxes = (  # the midpoints' boxes (d, B) and largest ρ (B,), for culling
+                np.ascontiguousarray(self._mid_cm.min(axis=1)),
+                np.ascontiguousarray(self._mid_cm.max(axis=1)),
+                self._rho_max * grow,
+            )
 
     # -- membership -----------------------------------------------------------------------
     def contains(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -158,6 +174,9 @@ class BallGroup:
 
     def _contains_between(self, x_ext, targets, inside) -> np.ndarray:
         mid, half, err = self.test.tables.between_values(x_ext, targets)
+        if self._kernel and _COMPILED:
+            self._test_compiled((mid, half, err), inside)
+            return inside
         # Bounds on every pair's ρ (its chords' half lengths plus their errors): the robot's
         # largest for the target plus the ball's largest.
         rho_a = np.sqrt(np.einsum("djk,djk->jk", half, half)) + err  # (N, k)
@@ -165,10 +184,6 @@ class BallGroup:
         bb, kk, gap = self._near_pairs(mid, self._mid_cm, rho_a.max(axis=0) * grow,
                                        self._rho_max * grow)  # fmt: skip
         if bb.size == 0:
-            return inside
-        if self._kernel and _COMPILED:
-            order = np.argsort(gap[bb, kk], kind="stable")  # each target's nearest ball first
-            self._test_compiled((mid, half, err), bb[order], kk[order], inside)
             return inside
         # The nearest ball first, on all its pairs; the others only on the targets it left
         # free (a crowded cycle's nearest peer covers most targets): the order of the work.
@@ -179,17 +194,22 @@ class BallGroup:
                 self._test_pairs(mid, half, err, bb[pairs], kk[pairs], inside)
         return inside
 
-    def _test_compiled(self, robot, bb, kk, inside) -> None:
-        """The between-samples test of the pairs ``(bb, kk)`` (m,) with the compiled first
-        pass (``core.pair_kernel``), from the robot's chords ``robot`` = (mid, half, err)
-        (``between_values``); marks ``inside`` (k,) in place. Undecided steps get the exact
-        distance and flagged ones the refinement, as in ``LQGObstacle``'s first pass."""
+    def _test_compiled(self, robot, inside) -> None:
+        """The between-samples test of every pair (ball, target) within reach with the
+        compiled first pass (``core.pair_kernel.near_first_pass``), from the robot's chords
+        ``robot`` = (mid, half, err) (``between_values``); marks ``inside`` (k,) in place.
+        Undecided steps get the exact distance and flagged ones the refinement, as in
+        ``LQGObstacle``'s first pass."""
         test = self.test
         robot = tuple(np.ascontiguousarray(a) for a in robot)
         ball = (self._mid_cm, self._half_cm, self._chord)
         steps = (test._first_c_hi, test._first_cond, test._first_r_lo)
         radius = test._arrays.radius[0]
-        flagged, undecided = first_pass_pairs(robot, ball, bb, kk, steps, radius, inside)
+        reach = (1.0 + test._tube_cond, test._bounds_lo[0], test._bounds_hi[0], test.reach,
+                 test.culling)  # fmt: skip
+        bb, kk, flagged, undecided = near_first_pass(
+            robot, ball, self._boxes, reach, steps, radius, inside
+        )
         undecided = undecided[:, ~inside[kk[undecided[0]]]]
         if undecided.shape[1]:
             points, _, length, err = pair_steps(robot, ball, bb, kk, undecided)
@@ -286,13 +306,19 @@ class BallGroup:
         test = self.test
         coords = self._relative_means_cm(x_ext, targets)  # (d, B, J, k)
         d, B, J, k = coords.shape
-        w, U = test._metric_eig
-        y = np.einsum("jea,zjke->zjka", U, np.moveaxis(coords, 0, -1))
-        radius = test.obstacles[0].radius
-        dist = balls_mahalanobis(y, np.broadcast_to(w, (B,) + w.shape), np.full(B, radius))
-        out = test.risk_of_distances(dist[None])
         flat = coords.reshape(d, B, -1)
         plo, phi = test._bounds_lo[0][:, None], test._bounds_hi[0][:, None]
         gap = box_distance(plo, phi, flat.min(axis=2), flat.max(axis=2), axis=0)
-        out[gap > test._halfspace_reach] = 0.0
+        near = np.flatnonzero(gap <= test._halfspace_reach)  # the others' risk is 0.0
+        out = np.zeros((B, J, k))
+        if near.size == 0:
+            return out
+        w, U = test._metric_eig
+        y = _eigen_coordinates(U, coords[:, near])
+        radius = test.obstacles[0].radius
+        # (a ball's distances are the same alone or in a batch: leaving out the far ones
+        # changes no bit of the others')
+        dist = balls_mahalanobis(y, np.broadcast_to(w, (near.size,) + w.shape),
+                                 np.full(near.size, radius))  # fmt: skip
+        out[near] = test.risk_of_distances(dist[None])
         return out

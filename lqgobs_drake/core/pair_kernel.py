@@ -20,6 +20,11 @@ one loop over the pairs (in the order given, a target's pairs skipped once it is
 their steps, with the same operations element by element (the same differences, sums in the
 same order, the same comparisons), so its flags are the numpy pass's. It returns the flagged
 and undecided steps; ``pair_steps`` gives their chords back, computed as numpy computes them.
+
+``near_first_pass`` first leaves out the pairs that cannot come within the test's reach, as
+``BallGroup`` does in numpy: the box of the target's midpoints minus the box of the ball's,
+grown by their largest radii ``ρ`` (times ``1 + cond``), against the test ball's box; the pairs
+kept are ordered by that gap (each target's nearest ball first), then tested as above.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["first_pass_pairs", "pair_steps"]
+__all__ = ["first_pass_pairs", "near_first_pass", "pair_steps"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -74,6 +79,80 @@ def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, 
                 undecided[1, nu] = s
                 nu += 1
     return flagged[:, :nf], undecided[:, :nu]
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_pairs(r_mid, r_half, r_err, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull):
+    d, P, k = r_mid.shape
+    N = P - 1
+    B = b_lo.shape[1]
+    # Each target's box of midpoints (the ∞ entry included) and largest ρ, times ``grow``.
+    r_lo = r_mid[:, 0, :].copy()
+    r_hi = r_lo.copy()
+    for a in range(d):
+        for s in range(1, P):
+            for c in range(k):
+                v = r_mid[a, s, c]
+                r_lo[a, c] = min(r_lo[a, c], v)
+                r_hi[a, c] = max(r_hi[a, c], v)
+    k_grow = np.empty(k)
+    for c in range(k):
+        best = -np.inf
+        for s in range(N):
+            acc = 0.0
+            for a in range(d):
+                acc += r_half[a, s, c] * r_half[a, s, c]
+            best = max(best, math.sqrt(acc) + r_err[s, c])
+        k_grow[c] = best * grow
+    bb = np.empty(B * k, dtype=np.intp)
+    kk = np.empty(B * k, dtype=np.intp)
+    gaps = np.empty(B * k)
+    m = 0
+    for b in range(B):
+        for c in range(k):
+            g = b_grow[b] + k_grow[c]
+            acc = 0.0
+            for a in range(d):
+                rel_lo = r_lo[a, c] - b_hi[a, b] - g
+                rel_hi = r_hi[a, c] - b_lo[a, b] + g
+                x = max(max(lo[a] - rel_hi, rel_lo - hi[a]), 0.0)
+                acc += x * x
+            gap = math.sqrt(acc)
+            if cull and not gap <= reach:
+                continue
+            bb[m] = b
+            kk[m] = c
+            gaps[m] = gap if cull else 0.0
+            m += 1
+    order = np.argsort(gaps[:m], kind="mergesort")
+    return bb[:m][order], kk[:m][order]
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, b_lo, b_hi, b_grow, grow,
+                     lo, hi, reach, cull, c_hi, cond, r_lo, radius, inside):  # fmt: skip
+    bb, kk = _near_pairs(r_mid, r_half, r_err, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull)
+    flagged, undecided = _first_pass(
+        r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, r_lo, radius, inside
+    )
+    return bb, kk, flagged, undecided
+
+
+def near_first_pass(robot, ball, ball_boxes, reach, steps, radius: float, inside):
+    """The pairs (ball, target) within the test's reach and their first pass (module doc):
+    ``(bb, kk)`` (m,) the pairs kept, nearest first, and the flagged and undecided steps as
+    ``first_pass_pairs`` gives them. ``robot``, ``ball``, ``steps``, ``radius`` and
+    ``inside`` as there; ``ball_boxes``: the balls' boxes of midpoints ``(lo, hi)`` (d, B) m
+    and largest ``ρ`` (B,) m; ``reach``: ``(grow, lo, hi, reach, cull)``, the factor
+    ``1 + cond`` on the radii, the test ball's box (d,) m and reach (m), and whether to cull
+    at all (``LQGObstacle.culling``: all pairs are kept when not)."""
+    c_hi, cond, r_lo = (np.ascontiguousarray(np.reshape(a, -1), dtype=float) for a in steps)
+    grow, lo, hi, distance, cull = reach
+    return _near_first_pass(
+        *robot, *ball, *ball_boxes, float(grow), np.ascontiguousarray(lo, dtype=float),
+        np.ascontiguousarray(hi, dtype=float), float(distance), bool(cull), c_hi, cond, r_lo,
+        float(radius), inside,
+    )  # fmt: skip
 
 
 def first_pass_pairs(robot, ball, bb, kk, steps, radius: float, inside):

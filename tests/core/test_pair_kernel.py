@@ -71,9 +71,10 @@ def test_the_kernel_flags_as_the_numpy_first_pass(rng, robot, horizon):
     finds inside are those with a step whose ``d_E < c_hi``; its flagged steps of the other
     pairs are the numpy pass's flags, its undecided steps those the numpy pass sent to the
     exact distance; and after the exact distances and the refinement
-    (``BallGroup._test_compiled``) every pair's answer is the numpy test's
+    (``BallGroup._test_compiled``) every target's answer is the numpy test's
     (``BallGroup._test_pairs``). Flagged, undecided (skewed noise) and ∞-entry steps occur,
-    and so do both answers. ``horizon`` 1.5 s: 45 chords instead of 128."""
+    and so do both answers. ``horizon`` 1.5 s: 45 chords instead of 128. (The last check runs
+    every ball against every target: ``near_first_pass`` culls the pairs out of reach.)"""
     totals = dict(inside=0, free=0, flagged=0, undecided=0)
     for _ in range(30):
         group = _group(rng, ROBOTS[robot], int(rng.integers(1, 8)), horizon)
@@ -109,11 +110,13 @@ def test_the_kernel_flags_as_the_numpy_first_pass(rng, robot, horizon):
         pts, hv, length, e = pair_steps(robot_chords, ball, bb, kk, flagged)
         np.testing.assert_array_equal(pts, points[:, flagged[1], flagged[0]])
         np.testing.assert_array_equal(length + e, rho[flagged[1], flagged[0]])
-        # The whole test, both ways.
+        # The whole test of every (ball, target) pair, both ways: with the culling and the
+        # compiled pass, and in numpy on all pairs.
         got = np.zeros(100, dtype=bool)
-        group._test_compiled(robot_chords, bb, kk, got)
+        group._test_compiled(robot_chords, got)
         want = np.zeros(100, dtype=bool)
-        group._test_pairs(mid, half, err, bb, kk, want)
+        all_b, all_k = np.divmod(np.arange(group.size * 100), 100)
+        group._test_pairs(mid, half, err, all_b, all_k, want)
         np.testing.assert_array_equal(got, want)
         totals["inside"] += int(want.sum())
         totals["free"] += int((~want).sum())
@@ -134,11 +137,11 @@ def test_the_infinity_entry_decides_alone(rng):
     mid[:, :N, 0] = 25.0 + mid[:, :N, 0]
     mid[:, N, 0] = group._mid_cm[:, N, 1]
     got = np.zeros(1, dtype=bool)
-    group._test_compiled(robot_chords, np.array([1]), np.array([0]), got)
+    group._test_compiled(robot_chords, got)
     assert got.tolist() == [True]
     mid[:, N, 0] += 25.0  # and free once the ∞ entry is away too
     got[:] = False
-    group._test_compiled(robot_chords, np.array([1]), np.array([0]), got)
+    group._test_compiled(robot_chords, got)
     assert got.tolist() == [False]
 
 
