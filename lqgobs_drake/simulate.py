@@ -11,6 +11,7 @@ from pydrake.geometry import Meshcat, SceneGraph
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, EventStatus
 
+from .allocator import keep_freed_memory
 from .core.selection import nearby_primitives
 from .diagram import build_diagram
 from .errors import LQGObsError
@@ -117,7 +118,11 @@ def run_scenario(
     which saves the time, and the memory of the logs, of a long ``duration`` spent parked;
     without it the run goes on and only the first stall is reported. The summary's ``stalled``,
     ``stall_time_s``, ``stall_position`` and ``stall_reason`` (``stall_reason``) describe it.
+
+    The run first sets the C allocator to keep freed memory (``allocator.keep_freed_memory``:
+    the selector's cycles then reuse it instead of taking new pages from the kernel).
     """
+    keep_freed_memory()
     duration = scenario.duration if duration is None else float(duration)
     if len(scenario.robots) > 1:
         return _run_team(

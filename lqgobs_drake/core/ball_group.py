@@ -141,19 +141,19 @@ class BallGroup:
         path_cm, mid_cm, half_cm, chord, rho = _batch_arrays(balls)
         self._path_cm = path_cm[:, :, index]  # (d, J, B): each centre at the table times
         if self.test.between_samples:
-            self._mid_cm = mid_cm[:, :, index]  # (d, N + 1, B): the chords' midpoints, ∞
-            self._half_cm = half_cm[:, :, index]  # (d, N, B)
-            self._chord = chord[:, index]  # (N, B), with the bounds' round-off margin
+            # (contiguous: the compiled pass's layout)
+            self._mid_cm = np.ascontiguousarray(mid_cm[:, :, index])  # (d, N + 1, B): ∞ last
+            self._half_cm = np.ascontiguousarray(half_cm[:, :, index])  # (d, N, B)
+            self._chord = np.ascontiguousarray(chord[:, index])  # (N, B), with a round-off margin
             self._rho = rho[:, index]  # (N, B): each chord's half length plus error
             self._rho_max = self._rho.max(axis=0)  # (B,): the largest
             # The compiled first pass: for the ellipsoid bound below p = 1 (the half-space
             # sums are the test's own).
             self._kernel = self.test.bound not in _SUMMED and self.test.p < 1.0
-            grow = 1.0 + self.test._tube_cond
             self._boxes = (  # the midpoints' boxes (d, B) and largest ρ (B,), for culling
                 np.ascontiguousarray(self._mid_cm.min(axis=1)),
                 np.ascontiguousarray(self._mid_cm.max(axis=1)),
-                self._rho_max * grow,
+                self._rho_max,
             )
 
     # -- membership -----------------------------------------------------------------------

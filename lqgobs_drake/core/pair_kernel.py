@@ -37,26 +37,70 @@ import numpy as np
 __all__ = ["first_pass_pairs", "near_first_pass", "pair_steps"]
 
 
+#: Relative margin by which a step's quick rejection keeps more than it must (its bound
+#: rounds otherwise than the step's own distance and radius).
+_MARGIN = 1e-9
+
+
+@numba.njit(cache=True, nogil=True)
+def _append(store, count, i, s):
+    """``store`` (2, capacity) with (i, s) at column ``count``, doubled when full."""
+    if count == store.shape[1]:
+        grown = np.empty((2, 2 * store.shape[1]), dtype=np.intp)
+        grown[:, :count] = store
+        store = grown
+    store[0, count] = i
+    store[1, count] = s
+    return store
+
+
+@numba.njit(cache=True, nogil=True)
+def _largest_rho(half, err):
+    """Each column's largest ``ρ = |h| + e`` (n,) over the chords of ``half`` (d, N, n) and
+    ``err`` (N, n), with the pass's operations."""
+    d, N, n = half.shape
+    out = np.full(n, -np.inf)
+    for s in range(N):
+        for c in range(n):
+            acc = 0.0
+            for a in range(d):
+                acc += half[a, s, c] * half[a, s, c]
+            out[c] = max(out[c], math.sqrt(acc) + err[s, c])
+    return out
+
+
 @numba.njit(cache=True, nogil=True)
 def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, r_lo, radius,
-                inside):  # fmt: skip
+                inside, r_rho, b_rho):  # fmt: skip
     d, P = r_mid.shape[0], r_mid.shape[1]
     N = P - 1
     m = bb.size
-    flagged = np.empty((2, m * P), dtype=np.intp)
-    undecided = np.empty((2, m * P), dtype=np.intp)
+    flagged = np.empty((2, max(16, 2 * m)), dtype=np.intp)
+    undecided = np.empty((2, 16), dtype=np.intp)
     nf = 0
     nu = 0
+    # A step can matter only if d_E < max(c_hi + ρ, cond ρ + r_lo): with every step's largest
+    # cond (≥ 1) and c_hi, r_lo, and the pair's largest ρ (the robot's plus the ball's, by
+    # the triangle inequality), a step whose squared distance exceeds the bound's is free.
+    slope = 1.0
+    const = 0.0
+    for s in range(P):
+        slope = max(slope, cond[s])
+        const = max(const, c_hi[s], r_lo[s])
     for i in range(m):
         k = kk[i]
         if inside[k]:
             continue
         b = bb[i]
+        reach = (slope * (r_rho[k] + b_rho[b]) + const) * (1.0 + _MARGIN) + _MARGIN + radius
+        far = reach * reach * (1.0 + _MARGIN)
         for s in range(P):
             acc = 0.0
             for a in range(d):
                 x = r_mid[a, s, k] - b_mid[a, s, b]
                 acc += x * x
+            if acc > far:
+                continue
             d_e = math.sqrt(acc) - radius
             if d_e < 0.0:
                 d_e = 0.0
@@ -71,22 +115,19 @@ def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, 
                     acc += x * x
                 rho = math.sqrt(acc) + (r_err[s, k] + b_err[s, b])
             if d_e < c_hi[s] + rho:
-                flagged[0, nf] = i
-                flagged[1, nf] = s
+                flagged = _append(flagged, nf, i, s)
                 nf += 1
             elif d_e < cond[s] * rho + r_lo[s]:
-                undecided[0, nu] = i
-                undecided[1, nu] = s
+                undecided = _append(undecided, nu, i, s)
                 nu += 1
     return flagged[:, :nf], undecided[:, :nu]
 
 
 @numba.njit(cache=True, nogil=True)
-def _near_pairs(r_mid, r_half, r_err, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull):
+def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull):
     d, P, k = r_mid.shape
-    N = P - 1
     B = b_lo.shape[1]
-    # Each target's box of midpoints (the ∞ entry included) and largest ρ, times ``grow``.
+    # Each target's box of midpoints (the ∞ entry included).
     r_lo = r_mid[:, 0, :].copy()
     r_hi = r_lo.copy()
     for a in range(d):
@@ -95,22 +136,13 @@ def _near_pairs(r_mid, r_half, r_err, b_lo, b_hi, b_grow, grow, lo, hi, reach, c
                 v = r_mid[a, s, c]
                 r_lo[a, c] = min(r_lo[a, c], v)
                 r_hi[a, c] = max(r_hi[a, c], v)
-    k_grow = np.empty(k)
-    for c in range(k):
-        best = -np.inf
-        for s in range(N):
-            acc = 0.0
-            for a in range(d):
-                acc += r_half[a, s, c] * r_half[a, s, c]
-            best = max(best, math.sqrt(acc) + r_err[s, c])
-        k_grow[c] = best * grow
     bb = np.empty(B * k, dtype=np.intp)
     kk = np.empty(B * k, dtype=np.intp)
     gaps = np.empty(B * k)
     m = 0
     for b in range(B):
         for c in range(k):
-            g = b_grow[b] + k_grow[c]
+            g = b_grow[b] + r_rho[c] * grow
             acc = 0.0
             for a in range(d):
                 rel_lo = r_lo[a, c] - b_hi[a, b] - g
@@ -129,12 +161,14 @@ def _near_pairs(r_mid, r_half, r_err, b_lo, b_hi, b_grow, grow, lo, hi, reach, c
 
 
 @numba.njit(cache=True, nogil=True)
-def _near_first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, b_lo, b_hi, b_grow, grow,
+def _near_first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, b_lo, b_hi, b_rho, grow,
                      lo, hi, reach, cull, c_hi, cond, r_lo, radius, inside):  # fmt: skip
-    bb, kk = _near_pairs(r_mid, r_half, r_err, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull)
+    r_rho = _largest_rho(r_half, r_err)
+    bb, kk = _near_pairs(r_mid, r_rho, b_lo, b_hi, b_rho * grow, grow, lo, hi, reach, cull)
     flagged, undecided = _first_pass(
-        r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, r_lo, radius, inside
-    )
+        r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, r_lo, radius, inside,
+        r_rho, b_rho,
+    )  # fmt: skip
     return bb, kk, flagged, undecided
 
 
@@ -169,7 +203,8 @@ def first_pass_pairs(robot, ball, bb, kk, steps, radius: float, inside):
     c_hi, cond, r_lo = (np.ascontiguousarray(np.reshape(a, -1), dtype=float) for a in steps)
     return _first_pass(
         *robot, *ball, np.asarray(bb, dtype=np.intp), np.asarray(kk, dtype=np.intp),
-        c_hi, cond, r_lo, float(radius), inside,
+        c_hi, cond, r_lo, float(radius), inside, _largest_rho(*robot[1:]),
+        _largest_rho(*ball[1:]),
     )  # fmt: skip
 
 
