@@ -3,10 +3,10 @@
 A selector's cycle allocates and frees many temporary arrays of 10 kB to 1 MB. With glibc's
 default settings, ``free`` hands the top of the heap back to the kernel once more than the
 trim threshold lies unused there, and arrays above the (dynamic) mmap threshold get pages of
-their own; the next cycle then takes new pages, each zeroed by the kernel on first touch.
-Inside a simulation, where Drake's own allocations sit between the cycles', that happens at
-almost every cycle: measured on 16 planar robots, the selector's median cycle took 1.7x as
-long as the same cycles replayed after the run (3.6 ms against 2.1 ms).
+their own; a later cycle then takes new pages, each zeroed by the kernel on first touch. In a
+process's first simulation of a crowd, that happens at most cycles: measured on 1 s of 16
+planar robots, 207,000 page faults and a median selector cycle of 3.5 ms with the defaults,
+24,000 page faults and 2.2 ms with this module's settings.
 
 ``keep_freed_memory`` sets glibc's ``M_TRIM_THRESHOLD`` (512 MiB), ``M_TOP_PAD`` (64 MiB)
 and ``M_MMAP_THRESHOLD`` (32 MiB, its largest value), so that freed memory stays in the
