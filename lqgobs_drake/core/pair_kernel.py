@@ -57,15 +57,20 @@ def _append(store, count, i, s):
 @numba.njit(cache=True, nogil=True)
 def _largest_rho(half, err):
     """Each column's largest ``ρ = |h| + e`` (n,) over the chords of ``half`` (d, N, n) and
-    ``err`` (N, n), with the pass's operations."""
+    ``err`` (N, n), with the pass's operations (loops over the columns innermost, which the
+    compiler vectorises)."""
     d, N, n = half.shape
+    squares = np.empty(n)
     out = np.full(n, -np.inf)
     for s in range(N):
         for c in range(n):
-            acc = 0.0
-            for a in range(d):
-                acc += half[a, s, c] * half[a, s, c]
-            out[c] = max(out[c], math.sqrt(acc) + err[s, c])
+            squares[c] = half[0, s, c] * half[0, s, c]
+        for a in range(1, d):
+            for c in range(n):
+                squares[c] += half[a, s, c] * half[a, s, c]
+        for c in range(n):
+            v = math.sqrt(squares[c]) + err[s, c]
+            out[c] = v if v > out[c] else out[c]
     return out
 
 
@@ -134,8 +139,8 @@ def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull):
         for s in range(1, P):
             for c in range(k):
                 v = r_mid[a, s, c]
-                r_lo[a, c] = min(r_lo[a, c], v)
-                r_hi[a, c] = max(r_hi[a, c], v)
+                r_lo[a, c] = v if v < r_lo[a, c] else r_lo[a, c]
+                r_hi[a, c] = v if v > r_hi[a, c] else r_hi[a, c]
     bb = np.empty(B * k, dtype=np.intp)
     kk = np.empty(B * k, dtype=np.intp)
     gaps = np.empty(B * k)
