@@ -29,11 +29,12 @@ from collections import OrderedDict
 import numpy as np
 
 from .broadphase import box_distance
-from .geometry import ball_distance_cm, balls_mahalanobis
+from .geometry import balls_mahalanobis
 from .moving import MovingBalls, _AugmentedRobot, _ball, _relative_tables
 from .obstacle import _SUMMED, LQGObstacle, _BetweenPass
 from .pair_kernel import near_first_pass, pair_steps
 from .prediction import _BOUND_RTOL
+from .risk_kernel import scaled_distances
 
 __all__ = ["BallGroup", "ball_group_test"]
 
@@ -290,15 +291,18 @@ class BallGroup:
         means = self.test.tables.means_cm(x_ext, targets)  # (d, J, k)
         return means[:, None] - self._path_cm.transpose(0, 2, 1)[:, :, :, None]
 
-    def risk_bounds(self, x_ext, targets) -> tuple[np.ndarray, np.ndarray]:
-        """Each ball's ``LQGObstacle.risk_bounds`` (B, J, k), lower and upper."""
+    def risk_bounds(self, x_ext, targets, *, upper: bool = True):
+        """Each ball's ``LQGObstacle.risk_bounds`` (B, J, k), lower and upper (None when not
+        ``upper``): the scaled distances compiled (``core.risk_kernel``), their risks
+        numpy's."""
         test = self.test
-        coords = self._relative_means_cm(x_ext, targets)
-        d_e = ball_distance_cm(coords, np.zeros(coords.shape[0]), test.obstacles[0].radius)
         metric = test.tables.metric
-        lower = test.risk_of_distances((d_e * metric.sqrt_w_max[:, None])[None])
-        upper = test.risk_of_distances((d_e * metric.sqrt_w_min[:, None])[None])
-        return lower, upper
+        below, above = scaled_distances(
+            test.tables.means_cm(x_ext, targets), self._path_cm, test.obstacles[0].radius,
+            metric.sqrt_w_max, metric.sqrt_w_min,
+        )  # fmt: skip
+        lower = test.risk_of_distances(below[None])
+        return lower, (test.risk_of_distances(above[None]) if upper else None)
 
     def risk(self, x_ext, targets) -> np.ndarray:
         """Each ball's ``LQGObstacle.risk`` (B, J, k): exact distances in one batch, 0.0 for a

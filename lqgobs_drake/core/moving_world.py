@@ -149,15 +149,20 @@ class MovingWorldObstacle:
         groups = [g.risk(x_ext, targets) for g in self.groups]
         return self._combined(static, self._moving_risks(x_ext, targets), groups)
 
-    def risk_bounds(self, x_hat, targets) -> tuple[np.ndarray, np.ndarray]:
+    def risk_bounds(self, x_hat, targets, *, upper: bool = True):
         """Lower and upper bounds (J, k) on ``risk``: every obstacle's from its Euclidean
         bracket (``LQGObstacle.risk_bounds``; a moving one on its relative tables), combined
-        as ``risk`` combines them (which only grows with each part)."""
+        as ``risk`` combines them (which only grows with each part). ``upper=False``: the
+        lower bound alone (the upper is None)."""
         x_hat, x_ext, targets = self._inputs(x_hat, targets)
         parts = self._moving_risk_bounds(x_ext, targets)
-        groups = [g.risk_bounds(x_ext, targets) for g in self.groups]
-        static = (None, None) if self.static is None else self.static.risk_bounds(x_hat, targets)
+        groups = [g.risk_bounds(x_ext, targets, upper=upper) for g in self.groups]
+        static = (None, None)
+        if self.static is not None:
+            static = self.static.risk_bounds(x_hat, targets, upper=upper)
         lower = self._combined(static[0], [lo for lo, _ in parts], [lo for lo, _ in groups])
+        if not upper:
+            return lower, None
         upper = self._combined(static[1], [up for _, up in parts], [up for _, up in groups])
         return lower, upper
 

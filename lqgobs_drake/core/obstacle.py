@@ -1146,27 +1146,28 @@ class LQGObstacle:
 
         return self._per_rotation("tube", i, build)
 
-    def risk_bounds(self, x_hat, targets) -> tuple[np.ndarray, np.ndarray]:
+    def risk_bounds(self, x_hat, targets, *, upper: bool = True):
         """Lower and upper bounds (J, k) on ``risk``, from the Euclidean bracket
         ``d_E √λ_min(W) ≤ D ≤ d_E √λ_max(W)`` alone (no exact distance): cheap, to rank many
         targets by risk (``selection.fallback_risk``). A primitive farther than the half-space
         reach from every mean has ``D ≥ 40`` (``HALFSPACE_CULL_DISTANCE``), whose risk is 0.0
         in double precision under either bound, so it is left out. ``bound="exact"``: the
-        trivial bounds 0 and 1."""
+        trivial bounds 0 and 1. ``upper=False``: the lower bound alone (the upper is None)."""
         means = self.means(x_hat, targets)  # (J, k, d)
         J, k = means.shape[:2]
         zeros = np.zeros((J, k))
         if self.bound == "exact":
-            return zeros, np.ones((J, k))
+            return zeros, (np.ones((J, k)) if upper else None)
         idx = self._risk_primitives(means)
         if idx.size == 0:
-            return zeros, zeros.copy()
+            return zeros, (zeros.copy() if upper else None)
         coords = np.moveaxis(means, -1, 0)  # (d, J, k)
         d_e = np.array([self.obstacles[i].euclidean_distance_cm(coords) for i in idx])
         metric = self.tables.metric
         lower = self.risk_of_distances(d_e * metric.sqrt_w_max[None, :, None])
-        upper = self.risk_of_distances(d_e * metric.sqrt_w_min[None, :, None])
-        return lower, upper
+        if not upper:
+            return lower, None
+        return lower, self.risk_of_distances(d_e * metric.sqrt_w_min[None, :, None])
 
     def _risk_primitives(self, means: np.ndarray) -> np.ndarray:
         """The primitives (ascending) within the half-space reach of the box around ``means``

@@ -254,14 +254,16 @@ def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
 
 def _least_risk_search(obstacle, x_hat, targets) -> np.ndarray:
     """``fallback_risk`` for an obstacle with ``risk_bounds`` and ``risk`` (a world of moving
-    obstacles): branch and bound on the maximum over the times j ≥ 1 of the bounds, with the
-    exact ``risk`` computed target by target in order of the lower bounds, until none left
-    can beat the least found: exact (``risk`` of that target) for the targets that can have
-    the least, a lower bound above it for the others."""
-    lower, upper = obstacle.risk_bounds(x_hat, targets)
+    obstacles): branch and bound on the maximum over the times j ≥ 1 of the lower bounds,
+    with the exact ``risk`` computed target by target in order of them, until none left can
+    beat the least found: exact (``risk`` of that target) for the targets that can have the
+    least, a lower bound above it for the others. (An upper bound would only stop the search
+    sooner, never change its answer: the target whose upper bound is the least is reached
+    before the search could stop, and its exact risk is below that bound.)"""
+    lower, _ = obstacle.risk_bounds(x_hat, targets, upper=False)
     late = slice(1, None) if lower.shape[0] > 1 else slice(None)
     out = lower[late].max(axis=0)
-    best = upper[late].max(axis=0).min()
+    best = np.inf
     for c in np.argsort(out, kind="stable"):
         if out[c] > best:
             break

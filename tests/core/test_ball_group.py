@@ -114,6 +114,9 @@ def test_the_groups_answer_as_every_balls_own_test(
             grouped.risk_bounds(x_hat, few), single.risk_bounds(x_hat, few), strict=True
         ):
             np.testing.assert_allclose(got_b, want_b, rtol=1e-9, atol=1e-15)
+        lower_only = grouped.risk_bounds(x_hat, few, upper=False)
+        assert lower_only[1] is None
+        np.testing.assert_array_equal(lower_only[0], grouped.risk_bounds(x_hat, few)[0])
     # Both answers occur often: the comparison is not of empty worlds.
     assert inside_total > 150 and free_total > 150
 
@@ -203,3 +206,28 @@ def test_peer_balls_name_the_bad_field():
     with pytest.raises(LQGObsError, match="broadcast x_hat must be finite"):
         peer_balls(TABLES, np.full((2, 4), np.nan), c, [0.2, 0.2])
     assert isinstance(peer_balls(TABLES, x, c, [0.2, 0.2]), MovingBalls)
+
+
+def test_a_crowds_least_risk_is_the_exhaustive_one(rng):
+    """The least-risk fallback against peers in ``BallGroup`` s (branch and bound on the
+    lower bounds alone): its choice has the exhaustive least of ``risk``'s maximum over
+    t_j, j ≥ 1, exactly (the same exact risks, target by target), over 10 crowds of 4-9
+    peers round the robot and 40 options each, most of them inside."""
+    from lqgobs_drake.core.selection import fallback_risk
+
+    static = LQGObstacle(ROBOT, [], p=P, tables=TABLES)
+    skipped = 0
+    for _ in range(10):
+        x_hat = _own_estimate(rng)
+        batch = _random_batch(rng, int(rng.integers(4, 10)), around=x_hat[:2])
+        world = moving_world(static, [batch], now=0.0)
+        assert world.groups
+        options = x_hat[:2] + rng.uniform(-2, 2, (40, 2))
+        late = np.array([world.risk(x_hat, options[[c]])[1:, 0].max() for c in range(40)])
+        fast = fallback_risk(world, x_hat, options)
+        best = int(np.argmin(fast))
+        assert late[best] == late.min() and fast[best] == late[best]
+        # (a lower bound may exceed the exact risk by round-off: 1e-12 relative)
+        assert np.all(fast <= late * (1 + 1e-12)) and np.all(fast[fast != late] > late.min())
+        skipped += int(np.count_nonzero(fast != late))
+    assert skipped > 0  # the search left some options at their lower bound
