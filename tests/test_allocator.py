@@ -1,7 +1,7 @@
-"""``allocator.keep_freed_memory``: with it, the arrays a simulation's selectors free are
-reused from the heap instead of taken anew from the kernel. Counted in page faults
-(``getrusage``'s minor faults: each new page is zeroed on its first touch), not timed, in
-fresh interpreters (the setting holds for a whole process)."""
+"""``allocator.keep_freed_memory``: with it, arrays freed and allocated again reuse the heap's
+pages instead of taking new ones from the kernel. Counted in page faults (``getrusage``'s
+minor faults: each new page is zeroed on its first touch), not timed, in fresh interpreters
+(the setting holds for a whole process)."""
 
 import json
 import platform
@@ -15,36 +15,43 @@ pytestmark = pytest.mark.skipif(
     reason="the setting applies to glibc's allocator only",
 )
 
+#: A selector cycle's pattern, reduced: a few arrays of 1 MiB allocated, touched and freed,
+#: over and over. With glibc's defaults the first 1 MiB array is mapped on its own and, once
+#: freed, sets the dynamic thresholds (mmap 1 MiB, trim 2 MiB): later arrays come from the
+#: heap's top, and freeing three of them leaves 3 MiB there, which is handed back to the
+#: kernel, so the next round faults all its pages in again.
 _MEASURE = """
 import json, resource, sys
-import lqgobs_drake.simulate as simulate
+import numpy as np
 from lqgobs_drake.allocator import keep_freed_memory
-from lqgobs_drake.team import circle_team
-if sys.argv[1] == "default":
-    simulate.keep_freed_memory = lambda: None  # the run leaves glibc's defaults
-scenario = circle_team(16).with_overrides(duration=0.3)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-simulate.run_scenario(scenario, seed=0, stall_seconds=None)
-faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
-print(json.dumps({"faults": faults, "took": keep_freed_memory()}))
+took = keep_freed_memory() if sys.argv[1] == "keep" else None
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+a = np.ones(2**17)
+del a
+before = faults()
+for _ in range(50):
+    arrays = [np.ones(2**17) for _ in range(3)]
+    del arrays
+print(json.dumps({"took": took, "faults": faults() - before}))
 """
 
 
 def _faults(mode: str) -> dict:
     done = subprocess.run(
-        [sys.executable, "-c", _MEASURE, mode], capture_output=True, text=True, timeout=300,
+        [sys.executable, "-c", _MEASURE, mode], capture_output=True, text=True, timeout=120,
         check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.slow
-def test_a_crowded_run_reuses_its_freed_pages():
-    # 0.3 s of 16 robots on a circle (crowded, blocked cycles: the selector's largest
-    # temporaries). Measured: ~93,000 page faults with glibc's defaults, ~23,000 with the
-    # setting (the diagram's own memory and the first cycles' arrays). The bound between them
-    # (2x) leaves room for another machine's allocator version and for noise in the counts.
+def test_freed_arrays_reuse_their_pages():
+    # 50 rounds of 3 MiB (768 pages). Measured: 24,210 faults with the defaults (most rounds
+    # fault their pages in afresh), 512 with the setting (the first round's). The bounds: at
+    # least a third of the rounds' pages with the defaults, at most two rounds' with the
+    # setting.
     default, kept = _faults("default"), _faults("keep")
     assert kept["took"] is True
-    assert default["faults"] > 2 * kept["faults"], (default, kept)
+    assert default["faults"] > 50 * 768 / 3, default
+    assert kept["faults"] < 2 * 768, kept
