@@ -129,16 +129,30 @@ class BallGroup:
     ball's (B, J, k), as ``LQGObstacle.risk`` and ``risk_bounds`` of its own test give them.
     """
 
-    def __init__(self, static: LQGObstacle, balls: MovingBalls, index, *, p: float):
-        index = np.asarray(index, dtype=np.intp)
+    def __init__(self, static: LQGObstacle, balls: MovingBalls, index, *, p):
+        index = np.asarray(index, dtype=np.intp).reshape(-1)
         radii = balls.radii[index]
         if index.size == 0 or np.any(radii != radii[0]):
             raise ValueError("a BallGroup needs one ball or more, all of one radius")
-        self.p = float(p)
+        probs = np.broadcast_to(np.asarray(p, dtype=float), index.shape)
+        values = list(dict.fromkeys(probs.tolist()))  # the slots, in order of first use
+        slot = np.array([values.index(q) for q in probs.tolist()], dtype=np.intp)
+        order = np.argsort(slot, kind="stable")  # the balls slot by slot
+        index, slot = index[order], slot[order]
+        #: Each ball's probability (B,) and, per slot, its test (one ball at the origin).
+        self.p = probs[order].copy()
         self.size = int(index.size)
-        self.test = ball_group_test(
-            static, balls.covariance, balls.covariance_bound, p=self.p, radius=float(radii[0])
-        )
+        self._slot = slot
+        self._slot_starts = np.searchsorted(slot, np.arange(len(values) + 1))
+        self.tests = [
+            ball_group_test(
+                static, balls.covariance, balls.covariance_bound, p=q, radius=float(radii[0])
+            )
+            for q in values
+        ]
+        self.test = self.tests[0]  # what the slots share: tables, metric, ball, culling
+        self._static, self._balls, self._index = static, balls, index
+        self._parts = None  # one group per slot, for the numpy tests (on first use)
         path_cm, mid_cm, half_cm, chord, rho = _batch_arrays(balls)
         self._path_cm = path_cm[:, :, index]  # (d, J, B): each centre at the table times
         if self.test.between_samples:
@@ -150,12 +164,35 @@ class BallGroup:
             self._rho_max = self._rho.max(axis=0)  # (B,): the largest
             # The compiled first pass: for the ellipsoid bound below p = 1 (the half-space
             # sums are the test's own).
-            self._kernel = self.test.bound not in _SUMMED and self.test.p < 1.0
+            self._kernel = all(t.bound not in _SUMMED and t.p < 1.0 for t in self.tests)
             self._boxes = (  # the midpoints' boxes (d, B) and largest ρ (B,), for culling
                 np.ascontiguousarray(self._mid_cm.min(axis=1)),
                 np.ascontiguousarray(self._mid_cm.max(axis=1)),
                 self._rho_max,
             )
+            # The slots' thresholds (S, N + 1) and reaches (S,).
+            self._slot_steps = (
+                np.stack([t._first_c_hi.reshape(-1) for t in self.tests]),
+                self.test._first_cond.reshape(-1),
+                np.stack([t._first_r_lo.reshape(-1) for t in self.tests]),
+            )
+            self._slot_reach = np.array([t.reach for t in self.tests])
+            self._slot_radius = np.array([t.radius for t in self.tests])
+
+    @property
+    def budget(self) -> float:
+        """The probabilities of the group's balls, added (each ball a separate group)."""
+        return float(self.p.sum())
+
+    def _slot_groups(self) -> list[BallGroup]:
+        """One ``BallGroup`` per slot (its balls, at its p), for the tests in numpy."""
+        if self._parts is None:
+            starts = self._slot_starts
+            self._parts = [
+                BallGroup(self._static, self._balls, self._index[a:b], p=t.p)
+                for t, a, b in zip(self.tests, starts[:-1], starts[1:], strict=True)
+            ]
+        return self._parts
 
     # -- membership -----------------------------------------------------------------------
     def contains(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -163,6 +200,14 @@ class BallGroup:
         k = targets.shape[0]
         inside = np.zeros(k, dtype=bool)
         if k == 0:
+            return inside
+        compiled = self.test.between_samples and self._kernel and _COMPILED
+        if len(self.tests) > 1 and not compiled:  # slot by slot, each where still free
+            for part in self._slot_groups():
+                free = np.flatnonzero(~inside)
+                if free.size == 0:
+                    break
+                inside[free[part.contains(x_ext, targets[free])]] = True
             return inside
         if self.test.between_samples:
             return self._contains_between(x_ext, targets, inside)
@@ -200,39 +245,43 @@ class BallGroup:
         compiled first pass (``core.pair_kernel.near_first_pass``), from the robot's chords
         ``robot`` = (mid, half, err) (``between_values``); marks ``inside`` (k,) in place.
         Undecided steps get the exact distance and flagged ones the refinement, as in
-        ``LQGObstacle``'s first pass."""
+        ``LQGObstacle``'s first pass; each ball at its slot's thresholds."""
         test = self.test
         robot = tuple(np.ascontiguousarray(a) for a in robot)
         ball = (self._mid_cm, self._half_cm, self._chord)
-        steps = (test._first_c_hi, test._first_cond, test._first_r_lo)
         radius = test._arrays.radius[0]
-        reach = (1.0 + test._tube_cond, test._bounds_lo[0], test._bounds_hi[0], test.reach,
-                 test.culling)  # fmt: skip
+        reach = (1.0 + test._tube_cond, test._bounds_lo[0], test._bounds_hi[0],
+                 self._slot_reach, test.culling)  # fmt: skip
         bb, kk, flagged, undecided = near_first_pass(
-            robot, ball, self._boxes, reach, steps, radius, inside
+            robot, ball, self._boxes, reach, self._slot_steps, radius, inside, self._slot
         )
         undecided = undecided[:, ~inside[kk[undecided[0]]]]
         if undecided.shape[1]:
             points, _, length, err = pair_steps(robot, ball, bb, kk, undecided)
             step = undecided[1]
-            thr = test.radius + (length + err) * test._first_s_max[step, 0]
+            r_p = self._slot_radius[self._slot[bb[undecided[0]]]]  # each pair's r_p
+            thr = r_p + (length + err) * test._first_s_max[step, 0]
+            # (a ball's exact distance does not depend on p: the first slot's test gives it)
             lower, upper = test._pair_tube_bounds(
                 np.zeros(step.size, dtype=np.intp), points, test._first_midx[step], thr
             )
-            inside[kk[undecided[0, upper < test.radius]]] = True
+            inside[kk[undecided[0, upper < r_p]]] = True
             flagged = np.concatenate([flagged, undecided[:, lower < thr]], axis=1)
         flagged = flagged[:, ~inside[kk[flagged[0]]]]
         N = test.tables.num_times - 2
         at_infinity = flagged[1] == N  # ρ = 0 there: a flagged ∞ entry is inside
         inside[kk[flagged[0, at_infinity]]] = True
         flagged = flagged[:, ~inside[kk[flagged[0]]]]
-        if flagged.shape[1]:
-            self._refine_steps(robot, ball, bb, kk, flagged, inside)
+        slots = self._slot[bb[flagged[0]]]
+        for t, own in enumerate(self.tests):
+            mine = flagged[:, slots == t]
+            if mine.shape[1]:
+                self._refine_steps(own, robot, ball, bb, kk, mine, inside)
 
-    def _refine_steps(self, robot, ball, bb, kk, flagged, inside) -> None:
-        """``LQGObstacle._between_refine`` of the flagged steps ``flagged`` = (pair, step)
-        (2, n) of the pairs ``(bb, kk)``, each pair a column of its own; marks ``inside``."""
-        N = self.test.tables.num_times - 2
+    def _refine_steps(self, test, robot, ball, bb, kk, flagged, inside) -> None:
+        """``test._between_refine`` of the flagged steps ``flagged`` = (pair, step) (2, n) of
+        the pairs ``(bb, kk)``, each pair a column of its own; marks ``inside``."""
+        N = test.tables.num_times - 2
         pairs, owner = np.unique(flagged[0], return_inverse=True)
         step = flagged[1]
         points, half, length, err = pair_steps(robot, ball, bb, kk, flagged)
@@ -249,7 +298,7 @@ class BallGroup:
         first = _BetweenPass(
             inside[kk[pairs]], step, owner, full_points, full_half, full_length, full_err, near
         )
-        found = self.test._between_refine(first, first.inside.copy())
+        found = test._between_refine(first, first.inside.copy())
         inside[kk[pairs[found]]] = True
 
     def _test_pairs(self, mid, half, err, bb, kk, inside) -> None:
@@ -291,38 +340,44 @@ class BallGroup:
         means = self.test.tables.means_cm(x_ext, targets)  # (d, J, k)
         return means[:, None] - self._path_cm.transpose(0, 2, 1)[:, :, :, None]
 
+    def _by_slot(self, values) -> list[np.ndarray]:
+        """``values`` (B, ...) cut into the slots' balls (B_t, ...), in slot order."""
+        starts = self._slot_starts
+        return [values[a:b] for a, b in zip(starts[:-1], starts[1:], strict=True)]
+
     def risk_bounds(self, x_ext, targets, *, upper: bool = True):
-        """Each ball's ``LQGObstacle.risk_bounds`` (B, J, k), lower and upper (None when not
-        ``upper``): the scaled distances compiled (``core.risk_kernel``), their risks
-        numpy's."""
+        """Each ball's ``LQGObstacle.risk_bounds`` (B_t, J, k) per slot, lower and upper
+        (None when not ``upper``): the scaled distances compiled (``core.risk_kernel``), their
+        risks numpy's (neither depends on p)."""
         test = self.test
         metric = test.tables.metric
         below, above = scaled_distances(
             test.tables.means_cm(x_ext, targets), self._path_cm, test.obstacles[0].radius,
             metric.sqrt_w_max, metric.sqrt_w_min,
         )  # fmt: skip
-        lower = test.risk_of_distances(below[None])
-        return lower, (test.risk_of_distances(above[None]) if upper else None)
+        lower = self._by_slot(test.risk_of_distances(below[None]))
+        return lower, (self._by_slot(test.risk_of_distances(above[None])) if upper else None)
 
-    def risk(self, x_ext, targets) -> np.ndarray:
-        """Each ball's ``LQGObstacle.risk`` (B, J, k): exact distances in one batch, 0.0 for a
-        ball beyond the half-space reach of every mean (as there)."""
+    def risk(self, x_ext, targets) -> list[np.ndarray]:
+        """Each ball's ``LQGObstacle.risk`` (B_t, J, k) per slot: exact distances in one
+        batch, 0.0 for a ball beyond the half-space reach (its slot's) of every mean (as
+        there)."""
         test = self.test
         coords = self._relative_means_cm(x_ext, targets)  # (d, B, J, k)
         d, B, J, k = coords.shape
         flat = coords.reshape(d, B, -1)
         plo, phi = test._bounds_lo[0][:, None], test._bounds_hi[0][:, None]
         gap = box_distance(plo, phi, flat.min(axis=2), flat.max(axis=2), axis=0)
-        near = np.flatnonzero(gap <= test._halfspace_reach)  # the others' risk is 0.0
+        reach = np.array([t._halfspace_reach for t in self.tests])[self._slot]
+        near = np.flatnonzero(gap <= reach)  # the others' risk is 0.0
         out = np.zeros((B, J, k))
-        if near.size == 0:
-            return out
-        w, U = test._metric_eig
-        y = _eigen_coordinates(U, coords[:, near])
-        radius = test.obstacles[0].radius
-        # (a ball's distances are the same alone or in a batch: leaving out the far ones
-        # changes no bit of the others')
-        dist = balls_mahalanobis(y, np.broadcast_to(w, (near.size,) + w.shape),
-                                 np.full(near.size, radius))  # fmt: skip
-        out[near] = test.risk_of_distances(dist[None])
-        return out
+        if near.size:
+            w, U = test._metric_eig
+            y = _eigen_coordinates(U, coords[:, near])
+            radius = test.obstacles[0].radius
+            # (a ball's distances are the same alone or in a batch: leaving out the far ones
+            # changes no bit of the others')
+            dist = balls_mahalanobis(y, np.broadcast_to(w, (near.size,) + w.shape),
+                                     np.full(near.size, radius))  # fmt: skip
+            out[near] = test.risk_of_distances(dist[None])
+        return self._by_slot(out)

@@ -91,7 +91,7 @@ class MovingWorldObstacle:
         total = (shared[0] if shared else 0.0) + sum(
             o.p for o, s in zip(self.moving, self.shared, strict=True) if not s
         )
-        total += sum(g.p * g.size for g in self.groups)
+        total += sum(g.budget for g in self.groups)
         if total > self.p * (1 + _BUDGET_RTOL):
             raise LQGObsError(f"the obstacles' probabilities add to {total}, above p = {self.p}")
 
@@ -237,7 +237,7 @@ class MovingWorldObstacle:
     def _combined(self, static, moving, groups=()) -> np.ndarray:
         """The shared group's largest risk plus each separate group's, capped at 1, from the
         static obstacle's (J, k) (None: none), the moving obstacles' risks (J, k) each and the
-        ball groups' (B, J, k) each (every ball a separate group)."""
+        ball groups', each a list of its slots' (B_t, J, k) (every ball a separate group)."""
         shared, separate = [], []
         if static is not None:
             (shared if self.bound == "ellipsoid" else separate).append(static)
@@ -246,8 +246,9 @@ class MovingWorldObstacle:
         out = np.max(shared, axis=0) if shared else 0.0
         for part in separate:
             out = out + part
-        for part in groups:
-            out = out + part.sum(axis=0)
+        for slots in groups:
+            for part in slots:
+                out = out + part.sum(axis=0)
         return np.minimum(out, 1.0)
 
 
@@ -322,13 +323,15 @@ def moving_world(
 
 def _ball_groups(static: LQGObstacle, batches: Sequence[MovingBalls], slots) -> list[BallGroup]:
     """The ``BallGroup`` s of ``batches``, whose balls take the probabilities ``slots`` in
-    order: in each batch, one group per (p, radius)."""
+    order: in each batch, one group per radius (its balls at their own p)."""
     groups, pos = [], 0
     for batch in batches:
-        members: dict = {}  # (p, radius) → its balls, in the order of the balls
+        members: dict = {}  # radius → its balls and their p, in the order of the balls
         mine = slots[pos : pos + len(batch)]
         for b, (q, r) in enumerate(zip(mine, batch.radii.tolist(), strict=True)):
-            members.setdefault((float(q), r), []).append(b)
+            balls, probs = members.setdefault(r, ([], []))
+            balls.append(b)
+            probs.append(float(q))
         pos += len(batch)
-        groups += [BallGroup(static, batch, idx, p=q) for (q, _), idx in members.items()]
+        groups += [BallGroup(static, batch, idx, p=probs) for idx, probs in members.values()]
     return groups

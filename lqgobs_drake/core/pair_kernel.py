@@ -76,7 +76,7 @@ def _largest_rho(half, err):
 
 @numba.njit(cache=True, nogil=True)
 def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, r_lo, radius,
-                inside, r_rho, b_rho):  # fmt: skip
+                inside, r_rho, b_rho, slot):  # fmt: skip
     d, P = r_mid.shape[0], r_mid.shape[1]
     N = P - 1
     m = bb.size
@@ -88,16 +88,20 @@ def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, 
     # cond (≥ 1) and c_hi, r_lo, and the pair's largest ρ (the robot's plus the ball's, by
     # the triangle inequality), a step whose squared distance exceeds the bound's is free.
     slope = 1.0
-    const = 0.0
     for s in range(P):
         slope = max(slope, cond[s])
-        const = max(const, c_hi[s], r_lo[s])
+    S = c_hi.shape[0]
+    const = np.zeros(S)
+    for t in range(S):
+        for s in range(P):
+            const[t] = max(const[t], c_hi[t, s], r_lo[t, s])
     for i in range(m):
         k = kk[i]
         if inside[k]:
             continue
         b = bb[i]
-        reach = (slope * (r_rho[k] + b_rho[b]) + const) * (1.0 + _MARGIN) + _MARGIN + radius
+        t = slot[b]
+        reach = (slope * (r_rho[k] + b_rho[b]) + const[t]) * (1.0 + _MARGIN) + _MARGIN + radius
         far = reach * reach * (1.0 + _MARGIN)
         for s in range(P):
             acc = 0.0
@@ -109,7 +113,7 @@ def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, 
             d_e = math.sqrt(acc) - radius
             if d_e < 0.0:
                 d_e = 0.0
-            if d_e < c_hi[s]:
+            if d_e < c_hi[t, s]:
                 inside[k] = True
                 break
             rho = 0.0
@@ -119,17 +123,17 @@ def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, 
                     x = r_half[a, s, k] - b_half[a, s, b]
                     acc += x * x
                 rho = math.sqrt(acc) + (r_err[s, k] + b_err[s, b])
-            if d_e < c_hi[s] + rho:
+            if d_e < c_hi[t, s] + rho:
                 flagged = _append(flagged, nf, i, s)
                 nf += 1
-            elif d_e < cond[s] * rho + r_lo[s]:
+            elif d_e < cond[s] * rho + r_lo[t, s]:
                 undecided = _append(undecided, nu, i, s)
                 nu += 1
     return flagged[:, :nf], undecided[:, :nu]
 
 
 @numba.njit(cache=True, nogil=True)
-def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull):
+def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull, slot):
     d, P, k = r_mid.shape
     B = b_lo.shape[1]
     # Each target's box of midpoints (the ∞ entry included).
@@ -155,7 +159,7 @@ def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull):
                 x = max(max(lo[a] - rel_hi, rel_lo - hi[a]), 0.0)
                 acc += x * x
             gap = math.sqrt(acc)
-            if cull and not gap <= reach:
+            if cull and not gap <= reach[slot[b]]:
                 continue
             bb[m] = b
             kk[m] = c
@@ -167,49 +171,68 @@ def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull):
 
 @numba.njit(cache=True, nogil=True)
 def _near_first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, b_lo, b_hi, b_rho, grow,
-                     lo, hi, reach, cull, c_hi, cond, r_lo, radius, inside):  # fmt: skip
+                     lo, hi, reach, cull, c_hi, cond, r_lo, radius, inside, slot):  # fmt: skip
     r_rho = _largest_rho(r_half, r_err)
-    bb, kk = _near_pairs(r_mid, r_rho, b_lo, b_hi, b_rho * grow, grow, lo, hi, reach, cull)
+    bb, kk = _near_pairs(r_mid, r_rho, b_lo, b_hi, b_rho * grow, grow, lo, hi, reach, cull, slot)
     flagged, undecided = _first_pass(
         r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, r_lo, radius, inside,
-        r_rho, b_rho,
+        r_rho, b_rho, slot,
     )  # fmt: skip
     return bb, kk, flagged, undecided
 
 
-def near_first_pass(robot, ball, ball_boxes, reach, steps, radius: float, inside):
+def _slot_steps(steps):
+    """``(c_hi (S, P), cond (P,), r_lo (S, P))`` from per-slot (or one test's) thresholds."""
+    c_hi, cond, r_lo = steps
+    P = np.size(cond)
+    return (
+        np.ascontiguousarray(np.reshape(c_hi, (-1, P)), dtype=float),
+        np.ascontiguousarray(np.reshape(cond, -1), dtype=float),
+        np.ascontiguousarray(np.reshape(r_lo, (-1, P)), dtype=float),
+    )
+
+
+def near_first_pass(robot, ball, ball_boxes, reach, steps, radius: float, inside, slot=None):
     """The pairs (ball, target) within the test's reach and their first pass (module doc):
     ``(bb, kk)`` (m,) the pairs kept, nearest first, and the flagged and undecided steps as
-    ``first_pass_pairs`` gives them. ``robot``, ``ball``, ``steps``, ``radius`` and
-    ``inside`` as there; ``ball_boxes``: the balls' boxes of midpoints ``(lo, hi)`` (d, B) m
+    ``first_pass_pairs`` gives them. ``robot``, ``ball``, ``steps``, ``radius``, ``inside``
+    and ``slot`` as there; ``ball_boxes``: the balls' boxes of midpoints ``(lo, hi)`` (d, B) m
     and largest ``ρ`` (B,) m; ``reach``: ``(grow, lo, hi, reach, cull)``, the factor
-    ``1 + cond`` on the radii, the test ball's box (d,) m and reach (m), and whether to cull
-    at all (``LQGObstacle.culling``: all pairs are kept when not)."""
-    c_hi, cond, r_lo = (np.ascontiguousarray(np.reshape(a, -1), dtype=float) for a in steps)
+    ``1 + cond`` on the radii, the test ball's box (d,) m, the reach (m) of each slot's test
+    (S,) (or one), and whether to cull at all (``LQGObstacle.culling``: all pairs are kept
+    when not)."""
+    c_hi, cond, r_lo = _slot_steps(steps)
     grow, lo, hi, distance, cull = reach
+    B = ball[0].shape[2]
+    slot = np.zeros(B, dtype=np.intp) if slot is None else np.asarray(slot, dtype=np.intp)
     return _near_first_pass(
         *robot, *ball, *ball_boxes, float(grow), np.ascontiguousarray(lo, dtype=float),
-        np.ascontiguousarray(hi, dtype=float), float(distance), bool(cull), c_hi, cond, r_lo,
-        float(radius), inside,
+        np.ascontiguousarray(hi, dtype=float),
+        np.ascontiguousarray(np.reshape(distance, -1), dtype=float), bool(cull), c_hi, cond,
+        r_lo, float(radius), inside, slot,
     )  # fmt: skip
 
 
-def first_pass_pairs(robot, ball, bb, kk, steps, radius: float, inside):
+def first_pass_pairs(robot, ball, bb, kk, steps, radius: float, inside, slot=None):
     """The first pass of the pairs ``(bb, kk)`` (m,) (ball, target), in that order.
 
     ``robot`` and ``ball``: the chords ``(mid (d, N + 1, ·), half (d, N, ·), err (N, ·))`` in m
     of the robot per target and of the balls (midpoints with the ∞ entry last; the errors
-    include their round-off margins); ``steps``: the test's per-step thresholds
-    ``(c_hi, cond, r_lo)`` (N + 1,) (``LQGObstacle._first_c_hi`` and its kin); ``radius``
-    (m) the test's ball. Marks ``inside`` (k,) bool in place and returns the flagged and the
-    undecided steps as ``(pair, step)`` (2, ·) int each, in order, leaving out those of a
-    pair met after its target was found inside (the others of such a target stay).
+    include their round-off margins); ``steps``: the per-step thresholds ``(c_hi, cond,
+    r_lo)`` (``LQGObstacle._first_c_hi`` and its kin): ``cond`` (N + 1,) is shared, ``c_hi``
+    and ``r_lo`` are (S, N + 1) for S tests of the same ball and covariance at different p
+    (or (N + 1,) for one), ball b's test being ``slot[b]`` (default 0); ``radius`` (m) the
+    ball's. Marks ``inside`` (k,) bool in place and returns the flagged and the undecided
+    steps as ``(pair, step)`` (2, ·) int each, in order, leaving out those of a pair met after
+    its target was found inside (the others of such a target stay).
     """
-    c_hi, cond, r_lo = (np.ascontiguousarray(np.reshape(a, -1), dtype=float) for a in steps)
+    c_hi, cond, r_lo = _slot_steps(steps)
+    B = ball[0].shape[2]
+    slot = np.zeros(B, dtype=np.intp) if slot is None else np.asarray(slot, dtype=np.intp)
     return _first_pass(
         *robot, *ball, np.asarray(bb, dtype=np.intp), np.asarray(kk, dtype=np.intp),
         c_hi, cond, r_lo, float(radius), inside, _largest_rho(*robot[1:]),
-        _largest_rho(*ball[1:]),
+        _largest_rho(*ball[1:]), slot,
     )  # fmt: skip
 
 

@@ -121,9 +121,10 @@ def test_the_groups_answer_as_every_balls_own_test(
     assert inside_total > 150 and free_total > 150
 
 
-def test_groups_split_by_p_and_radius_and_keep_the_budget(rng):
-    """One group per (p, radius), in the order of the balls; the world's budget counts every
-    ball at its group's p, and a group that would overspend is refused."""
+def test_groups_split_by_radius_and_keep_the_budget(rng):
+    """One group per radius, in the order of the balls, each ball at its own p (its slot);
+    the world's budget counts every ball at its p, and a group that would overspend is
+    refused."""
     static = LQGObstacle(ROBOT, [Disc([5.0, 5.0], 0.3)], p=P, tables=TABLES)
     batch = _random_batch(
         rng, 5, radii=np.array([0.2, 0.3, 0.2, 0.2, 0.3]), weights=np.array([1, 1, 1, 0.5, 1])
@@ -131,13 +132,12 @@ def test_groups_split_by_p_and_radius_and_keep_the_budget(rng):
     world = moving_world(static, [batch], now=0.0)
     # Static and separate groups: the five balls share half of p, each its slot times weight.
     slot = 0.5 * P / 5
-    keys = [(g.p, float(g.test.obstacles[0].radius), g.size) for g in world.groups]
-    assert keys == [
-        pytest.approx((slot, 0.4, 2)),
-        pytest.approx((slot, 0.5, 2)),
-        pytest.approx((0.5 * slot, 0.4, 1)),
-    ]
-    spent = world.static.p + sum(g.p * g.size for g in world.groups)
+    keys = [(float(g.test.obstacles[0].radius), g.size, len(g.tests)) for g in world.groups]
+    assert keys == [pytest.approx((0.4, 3, 2)), pytest.approx((0.5, 2, 1))]
+    np.testing.assert_allclose(world.groups[0].p, [slot, slot, 0.5 * slot])  # slot by slot
+    np.testing.assert_allclose(world.groups[1].p, [slot, slot])
+    assert [t.p for t in world.groups[0].tests] == pytest.approx([slot, 0.5 * slot])
+    spent = world.static.p + sum(g.budget for g in world.groups)
     assert spent == pytest.approx(P - 0.5 * slot)
     greedy = BallGroup(static, batch, [0, 2], p=0.75 * P)
     with pytest.raises(LQGObsError, match="add to"):
