@@ -3,23 +3,27 @@
 A robot of a team tests each of the other robots as an uncertain moving ball
 (``core.moving.peer_balls``): the relative configuration ``z_b(t) = q(t) − (o_b(t) − o_b(now))``
 against a ball at ``o_b(now)``, on relative tables (``core.moving.relative_tables``). When the
-balls share the relative covariance ``Σ_q + Σ_b`` (robots of one model), the probability ``p``
-and the radius, their tests differ only in where the ball's centre moves, so they are one test
+balls share the relative covariance ``Σ_q + Σ_b`` (robots of one model) and the radius, their
+tests differ only in where the ball's centre moves and in their probability: they are one test
 of one ball at the origin applied to the B·k pairs (ball b, target c) with the coordinates
 
     z_b(t) − o_b(now) = μ(t, c) − μ_b(t),    μ_b(t) the ball's predicted centre,
 
 which is ``LQGObstacle``'s own test, unchanged: the chords of ``μ(·, c) − μ_b`` are the
 differences of the chords, their error bound the robot's plus the ball's
-(``ObstaclePrediction.chord``), and the metrics are those of the shared covariance.
+(``ObstaclePrediction.chord``), and the metrics are those of the shared covariance. The balls
+of one probability form a *slot*, with its own reference test (its Mahalanobis radius, so its
+thresholds and reach); in a team there are two, the 3/4 and 1/4 shares of the pairs' budgets.
 ``BallGroup`` builds those coordinates from the robot's own chords (computed once for the k
 targets), leaves out the pairs whose relative points lie beyond the test's reach (in a box
 that holds the one the test's own culling draws), and runs the first pass and refinement of
-the between-samples test (or the grid test) on the rest: the nearest ball's pairs first, then
-the others' on the targets still free. Under the ellipsoid bound below p = 1 the first pass of
-all the pairs is one compiled loop (``core.pair_kernel``), the nearest pairs first, a target
-left alone once it is inside. Its answers are the per-ball tests' (``moving_obstacle_test``)
-up to the round-off of computing the same differences in another order.
+the between-samples test (or the grid test) on the rest. Under the ellipsoid bound below
+p = 1 the culling and the first pass of all the pairs, every slot at its own thresholds, are
+one compiled loop (``core.pair_kernel``), each target's nearest ball first, a target left
+alone once it is inside; otherwise numpy tests the slots one after the other, the nearest
+ball's pairs first, then the others' on the targets still free. Its answers are the per-ball
+tests' (``moving_obstacle_test``) up to the round-off of computing the same differences in
+another order; risks and risk bounds come per slot, each ball's.
 """
 
 from __future__ import annotations
@@ -120,13 +124,16 @@ def _eigen_coordinates(U, coords) -> np.ndarray:
 
 class BallGroup:
     """The balls ``index`` of ``balls`` (``core.moving.MovingBalls``, predicted on the table
-    times of ``static``'s robot at the cycle's time), all of one radius, tested at probability
-    ``p`` each (module doc). ``static``: the robot's static ``LQGObstacle`` (its robot, tables,
-    bound and options; it may have no primitives).
+    times of ``static``'s robot at the cycle's time), all of one radius, each tested at its
+    probability ``p`` (one for all, or one per ball; module doc). The balls are kept slot by
+    slot (``p`` (B,) in that order), each slot with its test in ``tests``. ``static``: the
+    robot's static ``LQGObstacle`` (its robot, tables, bound and options; it may have no
+    primitives).
 
     ``contains(x_ext, targets)``: whether each target (k, d) is inside the LQG-Obstacle of some
     ball, for the extended estimate ``[x̂, 1]`` (n + 1,); ``risk`` and ``risk_bounds``: each
-    ball's (B, J, k), as ``LQGObstacle.risk`` and ``risk_bounds`` of its own test give them.
+    ball's, as ``LQGObstacle.risk`` and ``risk_bounds`` of its own test give them, in a list of
+    one (B_t, J, k) array per slot.
     """
 
     def __init__(self, static: LQGObstacle, balls: MovingBalls, index, *, p):

@@ -14,6 +14,9 @@ plus the ball's), ``ρ = |h| + e`` and ``d_E = max(|m| − r, 0)``, the first pa
   decides it);
 * else it is certified free.
 
+The thresholds ``c_hi`` and ``r_lo`` (and the reach) depend on the test's probability; a group
+whose balls have several (its slots) gives them per slot, ball b at slot ``slot[b]``.
+
 In a crowd most of the work is there, on many pairs of which most steps are far apart, and in
 numpy it is a few dozen array operations per stage of pairs. ``first_pass_pairs`` runs it as
 one loop over the pairs (in the order given, a target's pairs skipped once it is inside) and
@@ -24,7 +27,10 @@ and undecided steps; ``pair_steps`` gives their chords back, computed as numpy c
 ``near_first_pass`` first leaves out the pairs that cannot come within the test's reach, as
 ``BallGroup`` does in numpy: the box of the target's midpoints minus the box of the ball's,
 grown by their largest radii ``ρ`` (times ``1 + cond``), against the test ball's box; the pairs
-kept are ordered by that gap (each target's nearest ball first), then tested as above.
+kept are ordered by that gap (each target's nearest ball first), then tested as above. A step
+whose squared distance exceeds a bound from the largest step constants and the pair's
+largest ``ρ`` (the robot's plus the ball's: the triangle inequality; with a relative margin of
+1e-9 for round-off) cannot matter, and is passed over without its square roots.
 """
 
 from __future__ import annotations
