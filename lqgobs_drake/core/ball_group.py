@@ -91,8 +91,8 @@ def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: flo
 def _batch_arrays(balls: MovingBalls):
     """The centres' paths, chords and chord bounds of every ball of ``balls``, coordinate-
     major: ``(path (d, J, B), midpoints with the ∞ entry (d, N + 1, B), half-chords (d, N,
-    B), chord errors (N, B), ρ (N, B): half length plus error)``, computed once per batch
-    (its groups share them)."""
+    B), chord errors (N, B), largest ρ (B,): half length plus error)``, computed once per
+    batch (its groups share them)."""
     found = vars(balls).get("_group_arrays")
     if found is not None:
         return found
@@ -106,7 +106,7 @@ def _batch_arrays(balls: MovingBalls):
         np.ascontiguousarray(mid.transpose(2, 1, 0)),
         half_cm,
         chord,
-        length + chord,
+        (length + chord).max(axis=0),
     )
     vars(balls)["_group_arrays"] = found
     return found
@@ -160,15 +160,16 @@ class BallGroup:
         self.test = self.tests[0]  # what the slots share: tables, metric, ball, culling
         self._static, self._balls, self._index = static, balls, index
         self._parts = None  # one group per slot, for the numpy tests (on first use)
-        path_cm, mid_cm, half_cm, chord, rho = _batch_arrays(balls)
+        path_cm, mid_cm, half_cm, chord, rho_max = _batch_arrays(balls)
         self._path_cm = path_cm[:, :, index]  # (d, J, B): each centre at the table times
+        # Each ball's half-space reach (its slot's), beyond which its risk is 0.0.
+        self._halfspace_reach = np.array([t._halfspace_reach for t in self.tests])[slot]
         if self.test.between_samples:
             # (contiguous: the compiled pass's layout)
             self._mid_cm = np.ascontiguousarray(mid_cm[:, :, index])  # (d, N + 1, B): ∞ last
             self._half_cm = np.ascontiguousarray(half_cm[:, :, index])  # (d, N, B)
             self._chord = np.ascontiguousarray(chord[:, index])  # (N, B), with a round-off margin
-            self._rho = rho[:, index]  # (N, B): each chord's half length plus error
-            self._rho_max = self._rho.max(axis=0)  # (B,): the largest
+            self._rho_max = rho_max[index]  # (B,): the largest half length plus error
             # The compiled first pass: for the ellipsoid bound below p = 1 (the half-space
             # sums are the test's own).
             self._kernel = all(t.bound not in _SUMMED and t.p < 1.0 for t in self.tests)
@@ -375,8 +376,7 @@ class BallGroup:
         flat = coords.reshape(d, B, -1)
         plo, phi = test._bounds_lo[0][:, None], test._bounds_hi[0][:, None]
         gap = box_distance(plo, phi, flat.min(axis=2), flat.max(axis=2), axis=0)
-        reach = np.array([t._halfspace_reach for t in self.tests])[self._slot]
-        near = np.flatnonzero(gap <= reach)  # the others' risk is 0.0
+        near = np.flatnonzero(gap <= self._halfspace_reach)  # the others' risk is 0.0
         out = np.zeros((B, J, k))
         if near.size:
             w, U = test._metric_eig
