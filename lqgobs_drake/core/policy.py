@@ -25,17 +25,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LQGObsError
-from .control_obstacle import (
-    CombinedObstacle,
-    ControlObstacle,
-    input_tables,
-    validate_input_limit,
-)
+from .control_obstacle import validate_input_limit
 from .lateral import LateralOptions, select_or_step_aside
+from .limits import DEFAULT_LIMIT_SHARE, Limits
 from .moving import budget_members, risk_split
 from .moving_world import moving_world
 from .obstacle import LQGObstacle
 from .prediction import PredictionTables
+from .region import (
+    DEFAULT_REFINE,
+    LimitedObstacle,
+    RegionObstacle,
+    region_obstacle,
+    region_rows,
+    scaled_flow_bounds,
+    split_risk,
+    symmetric_input_limits,
+)
 from .selection import GuidingPath, Selection, select_target
 
 #: How many (cell, world) LQG-Obstacles a policy memoises: above the ≈ 220 cells the quadrotor
@@ -82,7 +88,8 @@ class PolicyMemo:
         self.obstacles: OrderedDict = OrderedDict()
         self.worlds: OrderedDict = OrderedDict()  # world key → an LQGObstacle of it
         self.rows: dict = {}
-        self.controls: dict = {}  # cell key → the cell's ControlObstacle
+        self.controls: dict = {}  # cell key → the cell's RegionObstacle
+        self.flows: dict = {}  # the flow's bytes → its FlowBounds for the region's rows
         self._owner: tuple | None = None
         self._keep: tuple = ()  # the owner's objects, so that their ids stay theirs
 
@@ -99,6 +106,23 @@ class PolicyMemo:
                 "with the same p, bound, between_samples and input limit "
                 f"(bound to {self._owner[2]}, asked for {settings})"
             )
+
+
+def resolve_limits(robot, limits, input_limit) -> Limits | None:
+    """The policy's ``Limits`` from its ``limits`` and ``input_limit`` keywords (at most one),
+    None when neither is given or the limits bound nothing."""
+    if limits is not None and input_limit is not None:
+        raise LQGObsError("give limits or input_limit, not both")
+    if input_limit is not None:
+        m = np.asarray(robot.controller_gains()[3], dtype=float).size
+        limits = symmetric_input_limits(
+            validate_input_limit(input_limit, m), m, DEFAULT_LIMIT_SHARE
+        )
+    if limits is None:
+        return None
+    if not isinstance(limits, Limits):
+        raise LQGObsError(f"limits must be a Limits or None, got {limits!r}")
+    return limits if limits.active else None
 
 
 def initial_covariance_rows(tables: PredictionTables, C: np.ndarray) -> np.ndarray:
@@ -135,10 +159,14 @@ class SelectionPolicy:
     LQG-Obstacles and covariance rows is keyed by (cell, world version) and changes no answer;
     ``memo`` (a ``PolicyMemo``; default a new one) may be shared with other policies of the
     same robot model, settings and world, which ``memo_scope`` (the scenario, say) names.
-    ``input_limit`` (a number or one per input, in the input's units; None: no limit): the
-    targets whose predicted input leaves it with probability above ``p`` at some instant (the
-    control obstacle, ``core.control_obstacle``; docs/method.md §9) are excluded together with
-    the LQG-Obstacle. Each keeps its own p: the two claims are separate.
+    ``limits`` (a ``core.limits.Limits``; None: none): the targets whose predicted input or
+    state leaves the limits with probability above ``share · p`` at some instant (the region
+    obstacle, ``core.region``; docs/method.md, "Limits and the trusted region") are excluded
+    together with the LQG-Obstacle, which then keeps ``(1 − share) p`` (``split_risk``): by
+    Boole's inequality P(collision or some limit violated, at an instant) ≤ p. The blocked
+    cycles' fallbacks obey the limits too (``selection.blocked_selection``). ``input_limit``
+    (a number or one per input, in the input's units) is the symmetric input-only
+    ``Limits(−u_max, u_max)`` at the default share; give one of the two.
     """
 
     def __init__(
@@ -150,6 +178,7 @@ class SelectionPolicy:
         bound: str,
         lookahead=None,
         between_samples: bool = True,
+        limits: Limits | None = None,
         input_limit=None,
         lateral: LateralOptions | None = None,
         memo: PolicyMemo | None = None,
@@ -167,15 +196,15 @@ class SelectionPolicy:
         if look is not None and not float(look) > 0:
             raise LQGObsError(f"lookahead must be > 0 m, got {look!r}")
         self.lookahead = None if look is None else float(look)
-        self.input_limit = None
-        if input_limit is not None:
-            m = np.asarray(robot.controller_gains()[3], dtype=float).size
-            self.input_limit = validate_input_limit(input_limit, m)
+        self.limits = resolve_limits(robot, limits, input_limit)
+        self.collision_p = self.p
+        if self.limits is not None:
+            self.collision_p, self.region_p = split_risk(self.p, self.limits.share)
         if memo is None:
             memo = PolicyMemo()
         elif not isinstance(memo, PolicyMemo):
             raise LQGObsError(f"memo must be a PolicyMemo or None, got {memo!r}")
-        limit = None if self.input_limit is None else tuple(np.ravel(self.input_limit).tolist())
+        limit = None if self.limits is None else self.limits.key()
         memo.claim(robot, memo_scope, (self.p, self.bound, self.between_samples, limit))
         self.memo = memo
 
@@ -191,16 +220,16 @@ class SelectionPolicy:
         """The part of ``p`` the primitives of ``world`` keep beside its ``moving`` obstacles
         (``core.moving.risk_split``; all of p without moving obstacles)."""
         if not world.moving:
-            return self.p
+            return self.collision_p
         known, uncertain = budget_members(world.moving)
         p_static, _, _ = risk_split(
-            self.p,
+            self.collision_p,
             bound=self.bound,
             has_static=bool(world.primitives),
             known=known,
             uncertain_weights=uncertain,
         )
-        return p_static or self.p
+        return p_static or self.collision_p
 
     def obstacle(self, cell, world: World) -> LQGObstacle:
         """The LQG-Obstacle of ``world``'s primitives for the loop ``cell`` (memoised), at
@@ -245,7 +274,10 @@ class SelectionPolicy:
         ``robot.warm_along``), so that cycles along the path find them; returns how many."""
         keys = self.robot.cached_keys()
         for key in keys:
-            self.obstacle(self.robot.cell(key), world).prepare()
+            cell = self.robot.cell(key)
+            self.obstacle(cell, world).prepare()
+            if self.limits is not None:
+                self.region_obstacle(cell)
         return len(keys)
 
     def degraded_obstacle(self, cell, world: World, covariance) -> LQGObstacle:
@@ -257,25 +289,36 @@ class SelectionPolicy:
         tables = tables_with_initial_covariance(cell.tables, rows, cell.closed_loop.P, covariance)
         return self._for_world(world, cell, tables, self.static_p(world))
 
-    def control_obstacle(self, cell, covariance=None) -> ControlObstacle:
-        """The control obstacle of the loop ``cell`` (memoised per cell; for an estimate of
-        error covariance ``covariance`` (n, n), built anew)."""
+    def region_obstacle(self, cell, covariance=None) -> RegionObstacle:
+        """The region obstacle of the loop ``cell`` at ``share · p`` (memoised per cell; for
+        an estimate of error covariance ``covariance`` (n, n), built anew from the cell's).
+        Cells of one flow share its between-samples bounds (``PolicyMemo.flows``)."""
         found = self.memo.controls.get(cell.key)
         if found is None:
-            u_bar = self.robot.controller_gains()[3]
-            tables = input_tables(
-                cell.closed_loop, cell.tables, u_bar=u_bar, between_samples=self.between_samples
-            )
-            found = ControlObstacle(
-                tables, self.input_limit, self.p, test="sum", between_samples=self.between_samples
-            )
+            _, _, x_bar, u_bar = self.robot.controller_gains()
+            loop = cell.closed_loop
+            rows = region_rows(loop, self.limits, x_bar, u_bar)
+            bounds = None
+            if self.between_samples:
+                parts = (loop.A_aug, loop.B_aug, loop.M_aug, rows.rows, rows.scale)
+                fkey = tuple(np.asarray(a, dtype=float).tobytes() for a in parts)
+                fkey += (cell.tables.time_step,)
+                bounds = self.memo.flows.get(fkey)
+                if bounds is None:
+                    bounds = scaled_flow_bounds(loop, rows, cell.tables.time_step, DEFAULT_REFINE)
+                    self.memo.flows[fkey] = bounds
+            found = region_obstacle(
+                loop, cell.tables, self.limits, self.region_p, x_bar=x_bar, u_bar=u_bar,
+                between_samples=self.between_samples, bounds=bounds,
+            )  # fmt: skip
             self.memo.controls[cell.key] = found
         if covariance is None:
             return found
         tables = found.tables.with_initial_covariance(cell.closed_loop.P, covariance)
-        return ControlObstacle(
-            tables, self.input_limit, self.p, test="sum", between_samples=self.between_samples
-        )
+        return RegionObstacle(
+            tables, found.lower, found.upper, found.p,
+            between_samples=self.between_samples, names=found.names,
+        )  # fmt: skip
 
     def offered(self, position) -> np.ndarray:
         """Indices (ascending) of the path candidates offered at ``position`` (d,)."""
@@ -303,11 +346,11 @@ class SelectionPolicy:
             static = self.degraded_obstacle(cell, world, covariance)
         obstacle = static
         if world.moving:
-            obstacle = moving_world(static, world.moving, now=world.time, p=self.p)
-        if self.input_limit is not None:
-            control = self.control_obstacle(cell, covariance)
-            obstacle = CombinedObstacle(obstacle, control)
-            static = CombinedObstacle(static, control)
+            obstacle = moving_world(static, world.moving, now=world.time, p=self.collision_p)
+        if self.limits is not None:
+            region = self.region_obstacle(cell, covariance)
+            obstacle = LimitedObstacle(obstacle, region)
+            static = LimitedObstacle(static, region)
         x_lin = self.robot.linear_coordinates(x_hat)
         position = self.robot.configuration(x_hat)
         idx = self.offered(position)

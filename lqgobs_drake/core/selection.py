@@ -153,7 +153,14 @@ def select_target(obstacle, path, x_hat, last_target) -> Selection:
        (``fallback_risk``) among the held target, the stop point and at most
        ``FALLBACK_CANDIDATES`` path candidates, near the stop point and spread along the path
        (``fallback_options``), so that a noisy robot pressed against a wall aims away from
-       it; ties go to the first in that order.
+       it; ties go to the first in that order. With limits (an obstacle with a ``region``,
+       ``core.region.LimitedObstacle``) the braking targets ahead along the robot's velocity
+       are weighed too (``braking_options``) and the choice is lexicographic
+       (``limited_least_risk``): the least collision risk among the options within the
+       limits' share, else the least risk of violating the limits.
+
+    With limits, 1 and 2 hold only targets outside the region obstacle too (their membership
+    is the union's).
 
     All three count as blocked (``status.blocked_cycles``). Degenerate scenarios end here: a
     guiding path through a wall, or a corridor narrower than the robot, leaves candidates
@@ -187,8 +194,42 @@ def blocked_selection(obstacle, x_hat, candidates, last, here, inside) -> Select
     if not inside[1]:
         return Selection(here, -1, True, "stop")
     options = fallback_options(candidates, last, here)
-    best = int(np.argmin(fallback_risk(obstacle, x_hat, options)))
+    region = getattr(obstacle, "region", None)
+    if region is None:
+        best = int(np.argmin(fallback_risk(obstacle, x_hat, options)))
+        return Selection(options[best].copy(), -1, True, "least_risk")
+    options = np.vstack([options, braking_options(obstacle, x_hat, here)])
+    best = limited_least_risk(obstacle, x_hat, options)
     return Selection(options[best].copy(), -1, True, "least_risk")
+
+
+#: Times (s) over which the braking fallbacks bring the robot to rest at a constant
+#: deceleration: the target ``here + v τ / 2`` for each τ (``braking_options``).
+BRAKING_TIMES = (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+def braking_options(obstacle, x_hat, here, times=BRAKING_TIMES) -> np.ndarray:
+    """Targets (len(times), d) ahead of the stop point ``here`` (d,) along the robot's
+    configuration velocity ``v = C A x̂`` (the loop model's, linear coordinates ``x_hat``
+    (n,)): ``here + v τ / 2``, where a constant deceleration ``|v| / τ`` comes to rest. A fast
+    robot that cannot stop at ``here`` within its limits may stop at one of them."""
+    model = obstacle.robot.closed_loop.model
+    v = np.asarray(model.C, dtype=float) @ (np.asarray(model.A, dtype=float) @ x_hat)
+    return here[None, :] + 0.5 * np.asarray(times, dtype=float)[:, None] * v[None, :]
+
+
+def limited_least_risk(obstacle, x_hat, options) -> int:
+    """Index of the least-risk option (k, d) for an obstacle with limits (``obstacle.region``
+    and ``obstacle.collision``, ``core.region.LimitedObstacle``), lexicographically: among the
+    options whose region risk is within the region's share ``region.p``, the least collision
+    risk (``fallback_risk``); if none is, the least region risk after t = 0 (the state rows'
+    t = 0 term is the same for every target). Ties go to the first."""
+    region = obstacle.region
+    within = np.flatnonzero(region.max_risk(x_hat, options) <= region.p)
+    if within.size:
+        risk = fallback_risk(obstacle.collision, x_hat, options[within])
+        return int(within[int(np.argmin(risk))])
+    return int(np.argmin(region.max_risk(x_hat, options, skip_start=True)))
 
 
 def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:

@@ -1,5 +1,6 @@
-"""Input limits through ``SelectionPolicy`` (docs/method.md §9): the control obstacle is
-excluded together with the LQG-Obstacle, and the chosen target's commanded input stays
+"""Input limits through ``SelectionPolicy`` (docs/method.md, "Limits and the trusted
+region"): the region obstacle (at the limits' share of p) is excluded together with the
+LQG-Obstacle, and the chosen target's commanded input stays
 within the limit where it is deterministic (t = 0) and, in probability, at every instant."""
 
 from __future__ import annotations
@@ -28,11 +29,12 @@ def test_a_limit_shortens_the_choice_and_keeps_the_input_within_it():
     L, E, _, u_bar = ROBOT.controller_gains()
     u0 = u_bar - L @ AT_REST + E @ near.target
     assert np.abs(u0).max() < 1.0
-    # Every instant: the control obstacle's own bound of P(|u_i| > u_max) at the chosen
-    # target is at most p, and the next candidate along the path is over it.
+    # Every instant: the region obstacle's own bound of P(|u_i| > u_max) at the chosen
+    # target is at most its share of p, and the next candidate along the path is over it.
     cell = ROBOT.cell_at(AT_REST)
-    control = limited.control_obstacle(cell)
-    assert control.max_risk(AT_REST, near.target[None])[0] <= 0.01
+    control = limited.region_obstacle(cell)
+    assert control.p == pytest.approx(limited.limits.share * 0.01)
+    assert control.max_risk(AT_REST, near.target[None])[0] <= control.p
     beyond = PATH.candidates[near.index + 1]
     assert control.contains(AT_REST, beyond[None])[0]
 

@@ -1,0 +1,623 @@
+"""The prediction-region obstacle (docs/method.md, "Limits and the trusted region"): which
+targets make the robot leave its input bounds or its trusted state region with probability
+above p at some instant of the prediction.
+
+Rows of the augmented state ``y = (x, x̂)`` (linear coordinates, ``core.prediction``):
+
+* input rows ``[0, −L]`` with feedforward ``E`` and offset ``ū``: the commanded input
+  ``u(t) = ū − L x̂(t) + E c``;
+* state rows ``[S, 0]`` with offset ``S x̄`` and no feedforward: ``S x(t)`` of the true state
+  in the model's own coordinates (``x = x_lin + x̄``).
+
+Each row ``r`` is Gaussian along the predicted closed loop, ``r(t) ~ N(RF(t) x̂ + RG(t) c +
+r0, σ_r(t)²)``, with ``RF = C F [I; I]`` and ``RG = C G + E_r``: the tables are those of the
+configuration, for other rows, on sub-steps of ``h = Δ / refine`` from the same one-step
+transition. Each row has a lower and an upper bound (``±inf``: that side is not tested).
+
+Membership (the Boole sum). At an instant the event "some bound is violated" is the union of
+the one-sided events ``r > upper`` and ``r < lower``, each the tail of a one-dimensional
+Gaussian; its probability is at most the sum of the tails. A target is inside the region
+obstacle iff at some covered instant that sum exceeds p. Outside it, at every covered instant
+the input is within its bounds and the state within its region with probability ≥ 1 − p.
+
+Between tabulated times. On sub-step k the mean of each row stays within ``w_r e_k`` of the
+chord between its end points (``prediction.BetweenSamples`` for the rows scaled by ``1/w_r``,
+so that one Euclidean chord bound serves rows of different units), and ``σ_r(t)² ≤ v_{k,r}``
+(``variance_envelope``). A chord takes its extremes at its end points, so on the whole
+sub-step the mean of row r lies in ``[min(ends) − w_r e_k, max(ends) + w_r e_k]``: testing the
+upper side with the top of that interval and the lower side with its bottom, with ``σ_r² =
+v_{k,r}``, bounds every instant of ``[0, T]``. The ∞ entry is tested as a point.
+
+Speed. Per cycle x̂ is fixed, so the x̂ part of every mean is computed once. The tails are
+screened with two thresholds on the standardised margins ``z``: some ``z < Φ⁻¹(1 − p)`` puts
+a target inside at once (one tail alone exceeds p); every ``z ≥ Φ⁻¹(1 − p / s)`` (s the
+number of finite sides) leaves that instant outside (each tail ≤ p / s). Only the entries
+left undecided get their tails computed. The decisions are those of the full sum.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.math import RealContinuousLyapunovEquation, RealDiscreteLyapunovEquation
+from scipy.special import ndtr, ndtri
+
+from ..errors import LQGObsError, ModelError
+from .limits import Limits
+from .linear import ClosedLoop
+from .obstacle import validate_probability
+from .prediction import FlowBounds, PredictionTables, discrete_step, flow_bounds
+from .prediction import between_samples as between_samples_of
+
+__all__ = [
+    "DEFAULT_REFINE",
+    "BETWEEN_SUBSTEPS_FINE",
+    "LimitedObstacle",
+    "RegionObstacle",
+    "RegionRows",
+    "RowTables",
+    "affine_rows",
+    "fine_states",
+    "region_rows",
+    "row_tables",
+    "region_obstacle",
+    "same_step",
+    "scaled_flow_bounds",
+    "split_risk",
+    "symmetric_input_limits",
+    "variance_envelope",
+]
+
+#: Relative tolerance under which the flow's one-step matrices equal the tables' (no jump).
+SAME_STEP_RTOL = 1e-10
+#: Sub-steps of the flow per configuration step on which the rows are tabulated and bounded.
+DEFAULT_REFINE = 8
+#: Sub-sub-steps of each of those over which the covariance envelope is built.
+BETWEEN_SUBSTEPS_FINE = 2
+#: Standard deviations below this (row units) count as this in the tail probabilities.
+SD_FLOOR = 1e-150
+#: Targets tested per chunk when searching from the end for the furthest free one.
+CHUNK = 8
+
+
+def affine_rows(F_rows, G_rows, x_hat, targets) -> np.ndarray:
+    """``F_rows[j] x̂ + G_rows[j] c`` (J, k, r) for F_rows (J, r, n), G_rows (J, r, d)."""
+    J, r, d = G_rows.shape
+    out = (G_rows.reshape(J * r, d) @ targets.T).reshape(J, r, -1).transpose(0, 2, 1)
+    return out + (F_rows @ x_hat)[:, None, :]
+
+
+def same_step(a, b) -> bool:
+    """Whether two steps (F, G, ·) have the same F and G (to ``SAME_STEP_RTOL`` of their
+    largest entries): the frame's update J changes both where it acts."""
+    return all(
+        np.max(np.abs(x - y)) <= SAME_STEP_RTOL * max(1.0, float(np.max(np.abs(x))))
+        for x, y in zip(a[:2], b[:2], strict=True)
+    )
+
+
+def fine_states(step, flow_h, Y0, num_steps: int, refine: int):
+    """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
+    2n, 2n) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] ŷ(0) + Gam[k] c``, and its
+    covariance ``Ys`` (K + 1, 2n, 2n). Within a step the flow's sub-step ``flow_h``; at each
+    step's end the tables' exact ``step`` (with the frame's update) from the step's start."""
+    F, G, Q = step
+    F_h, G_h, Q_h = flow_h
+    n2, d = G.shape
+    K = num_steps * refine
+    Phi, Gam, Ys = np.empty((K + 1, n2, n2)), np.empty((K + 1, n2, d)), np.empty((K + 1, n2, n2))
+    P0, g0, Y = np.eye(n2), np.zeros((n2, d)), np.array(Y0, dtype=float)
+    for j in range(num_steps):
+        Pk, gk, Yk = P0, g0, Y
+        for s in range(refine):
+            Phi[j * refine + s], Gam[j * refine + s], Ys[j * refine + s] = Pk, gk, Yk
+            Pk, gk, Yk = F_h @ Pk, F_h @ gk + G_h, F_h @ Yk @ F_h.T + Q_h
+        P0, g0, Y = F @ P0, F @ g0 + G, F @ Y @ F.T + Q
+    Phi[K], Gam[K], Ys[K] = P0, g0, Y
+    return Phi, Gam, Ys
+
+
+def variance_envelope(flow, C_rows, Ys, h: float) -> np.ndarray:
+    """Per-row bounds ``diag(v)`` (K, r, r) with ``v_i ≥ σ_i(s_k + τ)²`` for every ``τ ∈ [0,
+    h]`` (row units²), from the covariance ``Ys`` (K, 2n, 2n) of y at ``s_k``.
+
+    ``σ_i² = ‖c_i e^{Ãτ} Z‖² + q_i(τ)`` with ``Z Zᵀ = Y_k`` and ``q(τ) = C Q(τ) Cᵀ`` ``⪯
+    q(h)``; ``‖c_i e^{Ãτ} Z‖ ≤ ‖c_i Z‖ + Σ_{l≥1} ‖c_i Ã^l Z‖ h^l / l!``, the series cut where
+    ``x = ‖Ã‖ h / (l + 1) ≤ ½`` and its tail bounded by ``‖Z‖ ‖U_L‖ x / (1 − x)`` (``U_l =
+    C (Ã h)^l / l!``). Only the diagonal is used (the rows are tested one by one); it is far
+    tighter than a Loewner envelope through ``‖Y_k‖`` when the rows see fast states."""
+    A, _, M = flow
+    arg = float(np.linalg.norm(A, 2)) * h
+    last = max(10, int(np.ceil(2.0 * arg)) + 2)
+    terms, term = [], np.array(C_rows, dtype=float)
+    for k in range(1, last + 1):
+        term = term @ (A * h) / k
+        terms.append(term)
+    x = arg / (last + 1)
+    tail_rows = float(np.linalg.norm(term, 2)) * x / (1.0 - x)
+    lam, vec = np.linalg.eigh(0.5 * (Ys + np.swapaxes(Ys, 1, 2)))
+    Z = vec * np.sqrt(np.maximum(lam, 0.0))[:, None, :]  # (K, 2n, 2n), Z Zᵀ = Y
+    norm_Z = np.sqrt(np.maximum(lam[:, -1], 0.0))
+    root = np.linalg.norm(C_rows @ Z, axis=2)  # (K, r)
+    for U in terms:
+        root += np.linalg.norm(U @ Z, axis=2)
+    root += (tail_rows * norm_Z)[:, None]
+    _, _, Q_h = discrete_step(*flow, h)
+    q = np.einsum("ia,ab,ib->i", C_rows, Q_h, C_rows)
+    var = (root**2 + q[None]) * (1 + 1e-9)
+    return var[:, :, None] * np.eye(C_rows.shape[0])[None]
+
+
+# -- the rows ------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class RegionRows:
+    """Bounded rows of the augmented state y = (x, x̂) (module doc), r of them.
+
+    ``rows`` (r, 2n); ``feedforward`` (r, d): the target's direct part (E for an input row, 0
+    for a state row); ``offset`` (r,): the row's value at the linearisation (ū, or S x̄);
+    ``lower``, ``upper`` (r,): its bounds (row units; ±inf: no bound on that side);
+    ``names`` (r,); ``scale`` (r,) > 0: the row's unit for the chord bound (its half-width,
+    or the distance from the offset to its one finite bound).
+    """
+
+    rows: np.ndarray
+    feedforward: np.ndarray
+    offset: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    names: tuple
+    scale: np.ndarray
+
+    @property
+    def size(self) -> int:
+        """r, the number of rows."""
+        return self.rows.shape[0]
+
+
+def symmetric_input_limits(u_max, num_inputs: int, share: float) -> Limits:
+    """``Limits`` of ``|u_i| ≤ u_max_i`` on the total input, no state rows, at ``share``."""
+    arr = np.array(u_max, dtype=float)
+    arr = np.full(num_inputs, float(arr)) if arr.ndim == 0 else arr
+    return Limits(input_lower=-arr, input_upper=arr, share=share)
+
+
+def region_rows(loop: ClosedLoop, limits: Limits, x_bar, u_bar) -> RegionRows:
+    """The rows of ``limits`` for the loop (its ``L``, ``E``) about ``(x̄, ū)`` (n,), (m,),
+    the rows with no finite bound dropped. Raises ``ModelError`` naming the bound when the
+    steady state itself is not strictly inside it (no target could then be certified)."""
+    if not isinstance(limits, Limits):
+        raise LQGObsError(f"limits must be a Limits, got {limits!r}")
+    L = np.asarray(loop.L, dtype=float)
+    E = np.asarray(loop.E, dtype=float)
+    m, n = L.shape
+    d = E.shape[1]
+    x_bar = np.zeros(n) if x_bar is None else np.asarray(x_bar, dtype=float).reshape(-1)
+    u_bar = np.zeros(m) if u_bar is None else np.asarray(u_bar, dtype=float).reshape(-1)
+    if limits.num_inputs != m:
+        raise ModelError(f"limits have {limits.num_inputs} input bounds, the robot {m} inputs")
+    S = limits.state_rows
+    if limits.num_state_rows and S.shape[1] != n:
+        raise ModelError(f"limits' state_rows have {S.shape[1]} columns, the state has {n}")
+    rows = [np.hstack([np.zeros((m, n)), -L])]
+    feed, offset = [E], [u_bar]
+    lower, upper = [limits.input_lower], [limits.input_upper]
+    names = list(limits.input_names)
+    if limits.num_state_rows:
+        rows.append(np.hstack([S, np.zeros_like(S)]))
+        feed.append(np.zeros((S.shape[0], d)))
+        offset.append(S @ x_bar)
+        lower.append(limits.state_lower)
+        upper.append(limits.state_upper)
+        names += list(limits.state_names)
+    rows, feed = np.vstack(rows), np.vstack(feed)
+    offset, lower, upper = np.concatenate(offset), np.concatenate(lower), np.concatenate(upper)
+    for i in range(rows.shape[0]):
+        if not lower[i] < offset[i] < upper[i]:
+            raise ModelError(
+                f"limit {names[i]} [{lower[i]:g}, {upper[i]:g}] does not strictly contain the "
+                f"steady state's value {offset[i]:g}: the robot cannot hold any steady state "
+                "within it"
+            )
+    keep = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
+    lo, hi, off = lower[keep], upper[keep], offset[keep]
+    both = np.isfinite(lo) & np.isfinite(hi)
+    scale = np.where(both, 0.5 * (hi - lo), np.minimum(hi - off, off - lo))
+    return RegionRows(
+        rows=rows[keep],
+        feedforward=feed[keep],
+        offset=off,
+        lower=lo,
+        upper=hi,
+        names=tuple(names[i] for i in keep),
+        scale=scale,
+    )
+
+
+# -- the tables ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RowTables:
+    """The rows' prediction on a grid ``refine`` times finer than the configuration tables'
+    (module doc), K = N · refine sub-steps of ``h = Δ / refine`` s.
+
+    ``tables``: ``PredictionTables`` on the fine times ``s_k = k h`` (k = 0 … K) and ∞ for the
+    rows scaled by ``1 / scale``: its ``CF`` (K + 2, r, n) is RF, ``CG`` + ``feedforward`` is
+    RG, ``Sigma_q`` (K + 2, r, r) the rows' covariance (row units², not scaled); ``between``
+    bounds the flow on each sub-step (its chord terms in scaled units, its ``Sigma_bar`` and
+    ``initial_rows`` in row units). ``feedforward`` (r, d); ``offset`` (r,); ``scale`` (r,);
+    ``refine``; ``num_times`` J the configuration tables'; ``last_rows`` (r, n): ``(C Φ(T))[:,
+    :n]``, how an initial estimation error reaches the rows at T.
+    """
+
+    tables: PredictionTables
+    feedforward: np.ndarray
+    offset: np.ndarray
+    refine: int
+    num_times: int
+    last_rows: np.ndarray
+    scale: np.ndarray
+
+    @property
+    def times(self) -> np.ndarray:
+        """Fine times (K + 2,) in s, the last one ∞."""
+        return self.tables.times
+
+    @property
+    def num_rows(self) -> int:
+        """r, the number of rows."""
+        return self.tables.CF.shape[1]
+
+    @property
+    def UF(self) -> np.ndarray:
+        """(K + 2, r, n): the rows' mean gain on the estimate x̂ (linear coordinates)."""
+        return self.tables.CF
+
+    @functools.cached_property
+    def UG(self) -> np.ndarray:
+        """(K + 2, r, d): the rows' mean gain on the target c (feedforward included)."""
+        return self.tables.CG + self.feedforward[None]
+
+    @property
+    def Sigma_u(self) -> np.ndarray:
+        """(K + 2, r, r): the rows' covariance at the fine times (row units²)."""
+        return self.tables.Sigma_q
+
+    def means(self, x_hat: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Row means (K + 2, k, r) at the fine times for x̂ (n,) and targets (k, d)."""
+        return affine_rows(self.UF, self.UG, x_hat, targets) + self.offset
+
+    def coarse(self, values: np.ndarray) -> np.ndarray:
+        """Per fine time values (K + 2, ...) → (J, ...): the largest over the sub-steps of
+        each configuration step ``[t_j, t_{j+1})``, then t = T and ∞."""
+        r, K = self.refine, self.times.shape[0] - 2
+        steps = values[:K].reshape(K // r, r, *values.shape[1:]).max(axis=1)
+        return np.concatenate([steps, values[K:]])
+
+    def with_initial_covariance(self, P_nominal, P) -> RowTables:
+        """These tables for the initial estimation-error covariance ``P`` (n, n) instead of
+        ``P_nominal`` (a degraded estimate): the covariance and its envelope updated as the
+        configuration's (``PredictionTables.with_initial_covariance_change``)."""
+        dP = np.asarray(P, dtype=float) - np.asarray(P_nominal, dtype=float)
+        rows = self.tables.between.initial_rows  # (K, r, n); the K-th from the last grid row
+        sigma = self.Sigma_u.copy()
+        sigma[:-2] += np.einsum("jan,nm,jbm->jab", rows, dP, rows)
+        last = self.last_rows
+        sigma[-2] += last @ dP @ last.T
+        sigma = 0.5 * (sigma + np.swapaxes(sigma, 1, 2))
+        return dataclasses.replace(
+            self, tables=self.tables.with_initial_covariance_change(sigma, dP)
+        )
+
+
+def row_tables(
+    loop: ClosedLoop,
+    tables: PredictionTables,
+    rows: RegionRows,
+    *,
+    refine: int = DEFAULT_REFINE,
+    between_samples: bool = True,
+    bounds: FlowBounds | None = None,
+) -> RowTables:
+    """``RowTables`` of ``rows`` for the loop whose configuration ``tables`` are given.
+
+    ``loop``: its ``P`` (the estimate's error covariance at t = 0: P⁺ for the quadrotor) and
+    ``(A_aug, B_aug, M_aug)``, the flow between two tabulated times. ``tables.step`` is the
+    exact one-step transition (with the frame's update for the quadrotor); the row tables use
+    the same step and horizon, each step cut in ``refine`` sub-steps of the flow. ``bounds``:
+    ``prediction.flow_bounds(flow, rows.rows / rows.scale[:, None], time_step=Δ / refine,
+    substeps=BETWEEN_SUBSTEPS_FINE)`` computed beforehand (cells that share one flow share
+    it); None computes it here.
+    """
+    refine = int(refine)
+    if refine < 1:
+        raise ModelError(f"refine must be a whole number >= 1, got {refine!r}")
+    C = rows.rows
+    Cs = C / rows.scale[:, None]
+    r, n2 = C.shape
+    n = n2 // 2
+    flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
+    dt = tables.time_step
+    h = dt / refine
+    F, G, Q = tables.step
+    if same_step(discrete_step(*flow, dt), tables.step):
+        Y_inf = RealContinuousLyapunovEquation(flow[0].T, flow[2])
+    else:  # a frame's update between the steps
+        Y_inf = RealDiscreteLyapunovEquation(F.T, Q)
+    Y0 = np.zeros((n2, n2))
+    Y0[:n, :n] = loop.P
+    N = tables.num_times - 2
+    Phi, Gam, Ys = fine_states(tables.step, discrete_step(*flow, h), Y0, N, refine)
+    steady = np.linalg.solve(np.eye(n2) - F, G)
+    stack = np.vstack([np.eye(n), np.eye(n)])
+    K = N * refine
+    times = np.append(np.arange(K + 1) * h, np.inf)
+    RF = np.concatenate([C @ Phi @ stack, np.zeros((1, r, n))])
+    CG = np.concatenate([C @ Gam, (C @ steady)[None]])
+    sigma = C @ np.concatenate([Ys, Y_inf[None]]) @ C.T
+    sigma = 0.5 * (sigma + np.swapaxes(sigma, 1, 2))
+    between = None
+    if between_samples:
+        if bounds is None:
+            bounds = scaled_flow_bounds(loop, rows, dt, refine)
+        between = between_samples_of(
+            flow, Cs, Phi[:K], Gam[:K], Ys[:K], steady,
+            time_step=h, substeps=bounds.substeps, bounds=bounds,
+        )  # fmt: skip
+        between = dataclasses.replace(
+            between,
+            Sigma_bar=variance_envelope(flow, C, Ys[:K], h),
+            grid_covariance=sigma,
+            initial_rows=between.initial_rows * rows.scale[None, :, None],
+            initial_drift=between.initial_drift * float(np.max(rows.scale)),
+        )
+    rtab = PredictionTables(
+        times=times, CF=RF, CG=CG, Sigma_q=sigma, time_step=h, horizon=K * h,
+        step=discrete_step(*flow, h), between=between,
+    )  # fmt: skip
+    return RowTables(
+        rtab, rows.feedforward, rows.offset, refine, tables.num_times,
+        (C @ Phi[K])[:, :n], rows.scale,
+    )  # fmt: skip
+
+
+def scaled_flow_bounds(loop: ClosedLoop, rows: RegionRows, time_step: float, refine: int):
+    """``FlowBounds`` of the loop's flow for ``rows`` scaled by ``1 / scale``, on sub-steps of
+    ``time_step / refine`` s (what ``row_tables`` takes as ``bounds``)."""
+    flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
+    Cs = rows.rows / rows.scale[:, None]
+    return flow_bounds(flow, Cs, time_step=time_step / int(refine), substeps=BETWEEN_SUBSTEPS_FINE)
+
+
+# -- the obstacle --------------------------------------------------------------------------
+class RegionObstacle:
+    """The targets that make some row of ``tables`` (``RowTables``) leave ``[lower, upper]``
+    (r,) with probability above ``p`` at some instant (module doc), by the Boole sum.
+
+    ``p`` in (0, 1): the region's share of the selector's bound (``split_risk``).
+    ``between_samples``: cover every instant of [0, T] (module doc); False: the grid only.
+    ``names`` (r,): the bounds' names. ``contains(x_hat, targets)``: x_hat (n,) in the tables'
+    linear coordinates, targets (k, d) → (k,) bool, as ``LQGObstacle.contains``.
+    """
+
+    def __init__(self, tables: RowTables, lower, upper, p: float, *, between_samples=True,
+                 names=()):  # fmt: skip
+        if not isinstance(tables, RowTables):
+            raise LQGObsError(f"tables must be RowTables (see row_tables), got {tables!r}")
+        self.tables = tables
+        r = tables.num_rows
+        self.lower = np.asarray(lower, dtype=float).reshape(r)
+        self.upper = np.asarray(upper, dtype=float).reshape(r)
+        self.names = tuple(names) or tuple(f"row[{i}]" for i in range(r))
+        self.p = validate_probability(p)
+        if self.p >= 1.0:
+            raise LQGObsError(f"the region's p must be below 1, got {p!r}")
+        self.between_samples = bool(between_samples) and tables.tables.between is not None
+        sides = int(np.isfinite(self.lower).sum() + np.isfinite(self.upper).sum())
+        self.z_out = float(ndtri(1.0 - self.p))  # one tail alone above p: inside
+        self.z_in = float(ndtri(1.0 - self.p / max(sides, 1)))  # every tail ≤ p / sides
+        sd = np.sqrt(np.maximum(np.einsum("jii->ji", tables.Sigma_u), 0.0))
+        parts = [sd]
+        if self.between_samples:
+            parts.append(np.sqrt(np.einsum("jii->ji", tables.tables.between.Sigma_bar)))
+        self.inv_sd = 1.0 / np.maximum(np.concatenate(parts), SD_FLOOR)  # (T, r)
+        self.num_fine = tables.UF.shape[0]  # K + 2
+        self._cycle: tuple = (None, None)
+
+    # -- per cycle ----------------------------------------------------------------------------
+    def _base(self, x_hat: np.ndarray):
+        """The x̂ parts (kept for the cycle's estimate): the means' (K + 2, r) and the chord
+        accelerations' (K, r, 1), scaled."""
+        key = x_hat.tobytes()
+        if self._cycle[0] == key:
+            return self._cycle[1]
+        t = self.tables
+        base = t.UF @ x_hat + t.offset
+        acc = None
+        if self.between_samples:
+            acc = (t.tables.between.accel_x @ x_hat)[:, :, None]
+        self._cycle = (key, (base, acc))
+        return base, acc
+
+    def _check(self, x_hat, targets):
+        n, d = self.tables.UF.shape[2], self.tables.UG.shape[2]
+        x_hat = np.asarray(x_hat, dtype=float)
+        if x_hat.shape != (n,):
+            raise LQGObsError(f"x_hat must have shape ({n},), got {x_hat.shape}")
+        targets = np.asarray(targets, dtype=float)
+        if targets.ndim == 1 and targets.shape == (d,):
+            targets = targets[None]
+        if targets.ndim != 2 or targets.shape[1] != d:
+            raise LQGObsError(f"targets must have shape (k, {d}), got {targets.shape}")
+        return x_hat, targets
+
+    def margins(self, x_hat, targets, *, fine: int | None = None):
+        """Standardised margins ``z`` to the upper and lower bounds, each (T, k, r): the fine
+        times (the first ``fine`` + 1 of them when given; the grid only), then, with
+        ``between_samples`` and ``fine`` None, the sub-steps (module doc)."""
+        t = self.tables
+        base, acc0 = self._base(x_hat)
+        stop = self.num_fine if fine is None else min(int(fine) + 1, self.num_fine)
+        UG = t.UG[:stop]
+        J, r, d = UG.shape
+        mean = (UG.reshape(J * r, d) @ targets.T).reshape(J, r, -1).transpose(0, 2, 1)
+        mean += base[:stop, None, :]
+        inv = self.inv_sd
+        if fine is not None or not self.between_samples:
+            return (self.upper - mean) * inv[:stop, None], (mean - self.lower) * inv[:stop, None]
+        b = t.tables.between
+        K = stop - 2
+        acc = (b.accel_c.reshape(K * r, d) @ targets.T).reshape(K, r, -1) + acc0
+        err = b.chord_scale * np.sqrt(np.einsum("jak,jak->jk", acc, acc))
+        err += b.rate_term(x_hat, targets)
+        err = err[:, :, None] * t.scale  # (K, k, r), row units
+        top = np.maximum(mean[:K], mean[1 : K + 1]) + err
+        bot = np.minimum(mean[:K], mean[1 : K + 1]) - err
+        z_hi = np.concatenate([self.upper - mean, self.upper - top]) * inv[:, None]
+        z_lo = np.concatenate([mean - self.lower, bot - self.lower]) * inv[:, None]
+        return z_hi, z_lo
+
+    def _decide(self, z_hi, z_lo) -> np.ndarray:
+        """(k,) bool: some instant's Boole sum of tails above p (screened, module doc)."""
+        zmin = np.minimum(z_hi.min(axis=-1), z_lo.min(axis=-1))  # (T, k)
+        inside = np.any(zmin < self.z_out, axis=0)
+        open_t, open_k = np.nonzero((zmin < self.z_in) & ~inside[None])
+        if open_t.size:
+            tails = ndtr(-z_hi[open_t, open_k]).sum(-1) + ndtr(-z_lo[open_t, open_k]).sum(-1)
+            inside[open_k[tails > self.p]] = True
+        return inside
+
+    # -- membership -----------------------------------------------------------------------
+    def contains(self, x_hat, targets) -> np.ndarray:
+        """Which of ``targets`` (k, d) are in the region obstacle of ``x_hat`` (n,): (k,)."""
+        x_hat, targets = self._check(x_hat, targets)
+        if targets.shape[0] == 0:
+            return np.zeros(0, dtype=bool)
+        return self._decide(*self.margins(x_hat, targets))
+
+    def screen(self, x_hat, targets) -> np.ndarray:
+        """(k,) bool: targets already inside by the grid of the first configuration step (a
+        necessary test: a target it flags is inside; one it leaves may be too)."""
+        x_hat, targets = self._check(x_hat, targets)
+        z_hi, z_lo = self.margins(x_hat, targets, fine=self.tables.refine)
+        return np.any(np.minimum(z_hi.min(axis=-1), z_lo.min(axis=-1)) < self.z_out, axis=0)
+
+    def furthest_free(self, x_hat, targets) -> int:
+        """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: tested
+        from the end in chunks, after the screen."""
+        x_hat, targets = self._check(x_hat, targets)
+        idx = np.flatnonzero(~self.screen(x_hat, targets))
+        hi, size = idx.size, CHUNK
+        while hi > 0:
+            chunk = idx[max(0, hi - size) : hi]
+            free = chunk[~self.contains(x_hat, targets[chunk])]
+            if free.size:
+                return int(free[-1])
+            hi, size = hi - chunk.size, 2 * size
+        return -1
+
+    def fine_risk(self, x_hat, targets) -> np.ndarray:
+        """(K + 2, k): per fine time the Boole sum of the tails (capped at 1), for j < K the
+        larger of the time's and its sub-step's (with ``between_samples``)."""
+        x_hat, targets = self._check(x_hat, targets)
+        z_hi, z_lo = self.margins(x_hat, targets)
+        tails = np.minimum(ndtr(-z_hi).sum(-1) + ndtr(-z_lo).sum(-1), 1.0)
+        grid = tails[: self.num_fine]
+        if self.between_samples:
+            K = self.num_fine - 2
+            grid[:K] = np.maximum(grid[:K], tails[self.num_fine :])
+        return grid
+
+    def risk(self, x_hat, targets) -> np.ndarray:
+        """Per-time bounds (J, k) of P(some bound violated) at the configuration tables' J
+        times: the largest ``fine_risk`` over each step, then t = T and ∞."""
+        return self.tables.coarse(self.fine_risk(x_hat, targets))
+
+    def max_risk(self, x_hat, targets, *, skip_start: bool = False) -> np.ndarray:
+        """``risk`` maximised over time: (k,). ``skip_start``: without the first sub-step (t
+        = 0 and its chord), where the state rows do not depend on the target."""
+        fine = self.fine_risk(x_hat, targets)
+        return (fine[1:] if skip_start else fine).max(axis=0)
+
+
+class LimitedObstacle:
+    """The union of a collision obstacle (``collision``: an ``LQGObstacle`` or a moving world)
+    and a ``RegionObstacle`` (``region``) of the same loop: a drop-in ``obstacle`` for
+    ``selection.select_target`` whose fallbacks then obey the region too.
+
+    Each keeps its own guarantee: outside the union, at every covered instant P(collision) ≤
+    ``collision.p`` and P(some limit violated) ≤ ``region.p``; by Boole P(either) ≤ their sum
+    (``split_risk`` chooses the two for a joint bound p). The collision claim is the
+    LQG-Obstacle's for the unsaturated linear loop.
+    """
+
+    def __init__(self, collision, region: RegionObstacle):
+        self.collision = collision
+        self.region = region
+        self.robot = collision.robot
+        self.p = collision.p
+
+    def contains(self, x_hat, targets) -> np.ndarray:
+        """(k,) bool: inside either obstacle (``x_hat`` (n,), ``targets`` (k, d)); the region
+        is tested only on the targets the collision test leaves free."""
+        targets = np.asarray(targets, dtype=float)
+        inside = np.array(self.collision.contains(x_hat, targets), dtype=bool)
+        rest = np.flatnonzero(~inside)
+        if rest.size:
+            inside[rest] = self.region.contains(x_hat, targets[rest])
+        return inside
+
+    def furthest_free(self, x_hat, targets) -> int:
+        """Index of the last target (k, d) outside both, or −1. The region's screen first
+        (cheap), then the collision search on what it leaves, then the region's full test from
+        that index back in growing chunks, the collision test only on the chunk's targets
+        the region leaves free: the same answer as testing every target."""
+        targets = np.asarray(targets, dtype=float)
+        idx = np.flatnonzero(~self.region.screen(x_hat, targets))
+        if idx.size == 0:
+            return -1
+        found = self.collision.furthest_free(x_hat, targets[idx])
+        if found < 0:
+            return -1
+        hi, size = found + 1, CHUNK
+        while hi > 0:
+            chunk = idx[max(0, hi - size) : hi]
+            free = chunk[~self.region.contains(x_hat, targets[chunk])]
+            if free.size:
+                if hi == found + 1 and free[-1] == idx[found]:
+                    return int(free[-1])
+                k = self.collision.furthest_free(x_hat, targets[free])
+                if k >= 0:
+                    return int(free[k])
+            hi, size = hi - chunk.size, 2 * size
+        return -1
+
+    def risk(self, x_hat, targets) -> np.ndarray:
+        """Per-time bound (J, k) of P(collision or some limit violated): the sum of the two
+        obstacles' ``risk`` (same tabulated times), capped at 1."""
+        total = self.collision.risk(x_hat, targets) + self.region.risk(x_hat, targets)
+        return np.minimum(total, 1.0)
+
+
+def split_risk(p: float, share: float) -> tuple[float, float]:
+    """``(p_collision, p_region) = ((1 − s) p, s p)`` for ``share`` s in (0, 1): with the
+    LQG-Obstacle at p_collision and the region obstacle at p_region, Boole's inequality bounds
+    P(collision or some limit violated, at an instant) by p."""
+    p = validate_probability(p)
+    s = float(share)
+    if not 0.0 < s < 1.0:
+        raise LQGObsError(f"share must be in (0, 1), got {share!r}")
+    return (1.0 - s) * p, s * p
+
+
+def region_obstacle(loop, tables, limits: Limits, p_region: float, *, x_bar=None, u_bar=None,
+                    refine: int = DEFAULT_REFINE, between_samples: bool = True,
+                    bounds: FlowBounds | None = None) -> RegionObstacle:  # fmt: skip
+    """The ``RegionObstacle`` of ``limits`` for the loop with configuration ``tables`` about
+    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine`` and ``bounds``)."""
+    rows = region_rows(loop, limits, x_bar, u_bar)
+    rt = row_tables(loop, tables, rows, refine=refine, between_samples=between_samples,
+                    bounds=bounds)  # fmt: skip
+    return RegionObstacle(rt, rows.lower, rows.upper, p_region,
+                          between_samples=between_samples, names=rows.names)  # fmt: skip
