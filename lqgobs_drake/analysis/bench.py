@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from ..core.broadphase import BroadPhase, primitive_bounds
+from ..core.limits import Limits
 from ..core.obstacle import LQGObstacle
 from ..core.policy import SelectionPolicy, World
 from ..core.selection import GuidingPath
@@ -67,11 +68,15 @@ def machine_description() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def record_cycles(scenario: Scenario, *, seed: int = 0) -> list[tuple]:
-    """The selector's inputs at every cycle of one seeded run (stopped 1 s after the goal)."""
+def record_cycles(scenario: Scenario, *, seed: int = 0, limits=None) -> list[tuple]:
+    """The selector's inputs at every cycle of one seeded run (stopped 1 s after the goal).
+    ``limits`` (a ``core.limits.Limits``): the run's selector certifies them (its policy is
+    rebuilt with them; the plant is left as the scenario builds it)."""
     recorders = []
 
     def wrap(policy):
+        if limits is not None:
+            policy = with_limits(policy, limits)
         recorders.append(PolicyRecorder(policy))
         return recorders[-1]
 
@@ -158,6 +163,99 @@ class _Baseline:
             g = grid.furthest_free(x_lin, cands)
             grid_chosen.append(int(offered[g]) if g >= 0 else -1)
         return np.array(chosen), np.array(grid_chosen)
+
+
+def with_limits(policy: SelectionPolicy, limits) -> SelectionPolicy:
+    """A new policy of ``policy``'s robot, path and settings that certifies ``limits``
+    (a ``Limits``, or None for none)."""
+    return SelectionPolicy(
+        policy.robot, policy.path, p=policy.p, bound=policy.bound, lookahead=policy.lookahead,
+        between_samples=policy.between_samples, limits=limits, lateral=policy.lateral,
+    )  # fmt: skip
+
+
+def bench_limits(robot) -> Limits | None:
+    """The limits ``compare_limits`` certifies for ``robot``: its own (``robot.limits``) when
+    it declares them, else the defaults of docs/method.md ("Limits and the trusted region"):
+    |a_i| ≤ 3 m/s² and |v_i| ≤ 2 m/s per axis for a point robot; for the quadrotor body-rate
+    commands within ±4 rad/s, the rotor force command within [0, 2 m g], the tilt octagon
+    within 0.5 rad, body rates within ±4 rad/s and the rotor force within [0, 2 m g]."""
+    own = getattr(robot, "limits", None)
+    if own is not None:
+        return own
+    _, _, x_bar, u_bar = robot.controller_gains()
+    n, m = x_bar.size, u_bar.size
+    if m == 4 and n == 13:  # the quadrotor: x = (p, v, r, w, φ), u = (w*, φ*)
+        weight = float(u_bar[3])
+        S = np.zeros((8, n))
+        S[0, 6] = S[1, 7] = 1.0
+        S[2, 6] = S[2, 7] = S[3, 6] = 1.0 / np.sqrt(2.0)
+        S[3, 7] = -1.0 / np.sqrt(2.0)
+        S[4:7, 9:12] = np.eye(3)
+        S[7, 12] = 1.0
+        return Limits(
+            input_lower=[-4.0, -4.0, -4.0, 0.0], input_upper=[4.0, 4.0, 4.0, 2 * weight],
+            state_rows=S, state_lower=[-0.5] * 4 + [-4.0] * 3 + [0.0],
+            state_upper=[0.5] * 4 + [4.0] * 3 + [2 * weight],
+        )  # fmt: skip
+    d = n // 2
+    S = np.hstack([np.zeros((d, d)), np.eye(d)])
+    return Limits(
+        input_lower=[-3.0] * m, input_upper=[3.0] * m, state_rows=S,
+        state_lower=[-2.0] * d, state_upper=[2.0] * d,
+    )  # fmt: skip
+
+
+def compare_limits(scenario: Scenario, *, seed: int = 0, cycles: int = 300, repeats: int = 3,
+                   limits=None) -> dict:  # fmt: skip
+    """Selector cycle times (ms) with the limits certified and without, on the same cycles of
+    one seeded run whose selector certifies them (``record_cycles(limits=)``), in this
+    process: for each a fresh robot model and policy, warmed along the guiding path (the
+    region obstacles' part of the warm-up timed: ``warm_limits_s``), one untimed pass, then
+    ``repeats`` passes in which the two alternate cycle by cycle. ``limits``: default
+    ``bench_limits``. Returns ``off_ms_median``, ``off_ms_p95``, ``on_ms_median``,
+    ``on_ms_p95``, ``ratio_median``, ``ratio_p95`` (on over off), ``same_choice``,
+    ``blocked_on`` (fraction of cycles blocked with the limits), ``cells``, ``warm_limits_s``."""
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    probe = scenario.robot_model()
+    limits = bench_limits(probe) if limits is None else limits
+    calls = record_cycles(scenario, seed=seed, limits=limits)[: int(cycles)]
+    policies, warm = {}, {}
+    for name, lim in (("off", None), ("on", limits)):
+        robot = scenario.robot_model()
+        robot.warm_along(path.points)
+        policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound, limits=lim)
+        start = time.perf_counter()
+        policy.warm(calls[0][2])
+        warm[name] = time.perf_counter() - start
+        for x_hat, last, world, cov in calls:  # untimed pass
+            policy(x_hat, last, world, cov)
+        policies[name] = policy
+    names = ("off", "on")
+    times = {k: np.empty((len(calls), int(repeats))) for k in names}
+    picks = {k: np.empty(len(calls), dtype=int) for k in names}
+    blocked = np.zeros(len(calls), dtype=bool)
+    for rep in range(int(repeats)):
+        for c, (x_hat, last, world, cov) in enumerate(calls):
+            for k in names if (rep + c) % 2 == 0 else names[::-1]:
+                start = time.perf_counter()
+                sel = policies[k](x_hat, last, world, cov)
+                times[k][c, rep] = (time.perf_counter() - start) * 1e3
+                picks[k][c] = sel.index
+                if k == "on":
+                    blocked[c] = sel.blocked
+    out = {"scenario": scenario.name, "cycles": len(calls), "repeats": int(repeats)}
+    per = {k: np.median(t, axis=1) for k, t in times.items()}
+    for k in names:
+        out[f"{k}_ms_median"] = float(np.median(per[k]))
+        out[f"{k}_ms_p95"] = float(np.percentile(per[k], 95))
+    out["ratio_median"] = out["on_ms_median"] / out["off_ms_median"]
+    out["ratio_p95"] = out["on_ms_p95"] / out["off_ms_p95"]
+    out["same_choice"] = float(np.mean(picks["on"] == picks["off"]))
+    out["blocked_on"] = float(np.mean(blocked))
+    out["cells"] = len(policies["on"].robot.cached_keys())
+    out["warm_limits_s"] = max(0.0, warm["on"] - warm["off"])
+    return out
 
 
 #: The bounds compared by ``compare_bounds``: the half-space test and its exact tightening.

@@ -81,6 +81,8 @@ BETWEEN_SUBSTEPS_FINE = 2
 SD_FLOOR = 1e-150
 #: Targets tested per chunk when searching from the end for the furthest free one.
 CHUNK = 8
+#: Sub-steps per block of the block screen (``RegionBlocks``).
+BLOCK = 16
 
 
 def affine_rows(F_rows, G_rows, x_hat, targets) -> np.ndarray:
@@ -391,6 +393,78 @@ def scaled_flow_bounds(loop: ClosedLoop, rows: RegionRows, time_step: float, ref
 
 
 # -- the obstacle --------------------------------------------------------------------------
+class RegionBlocks:
+    """Bounds of the rows' means over blocks of ``size`` sub-steps, for the block screen.
+
+    With ``δ = x̂ − M c`` (``M`` the steady estimate at c, ``between.steady_map``), the mean
+    at fine time k is ``r0 + R∞ c + RF(k) δ + ε(k) c`` where ``R∞`` is the ∞ entry's gain and
+    ``ε(k) = RF(k) M + RG(k) − R∞`` vanishes in exact arithmetic (a loop started at its
+    steady state stays there). Over the grid times of block b, ``RF(k) = mid_b + Δ(k)`` with
+    ``|Δ(k)| ≤ spread_b`` entrywise, so every mean there and its chord error lie within
+    ``r0 + R∞ c + mid_b δ ± (spread_b |δ| + eps_b |c| + w (gain_b |δ| + cgain_b |c|))``,
+    ``gain_b``, ``cgain_b`` bounding the chord error ``e_k`` of every sub-step in it (the
+    ``BetweenSamples`` terms split on ``δ`` and c). ``sd_max`` (nb, r): the largest standard
+    deviation of the block (grid and sub-step envelope). A block whose interval clears both
+    bounds by ``Φ⁻¹(1 − p / sides)`` of that deviation is outside at all its instants.
+    """
+
+    def __init__(self, tables: RowTables, size: int):
+        b = tables.tables.between
+        K = tables.UF.shape[0] - 2
+        self.size = int(size)
+        nb = -(-K // self.size)
+        M = b.steady_map
+        RF, RG = tables.UF[: K + 1], tables.UG[: K + 1]
+        self.R_inf = tables.UG[K + 1]
+        eps = np.abs(RF @ M + RG - self.R_inf)
+        eta = np.abs(b.accel_x @ M + b.accel_c)  # (K, r, d), 0 in exact arithmetic
+        g = b.chord_scale * np.linalg.norm(b.accel_x, axis=1) + b.rate_gain  # (K, n)
+        h = b.chord_scale * np.linalg.norm(eta, axis=1) + b.rate_offset[:, None]  # (K, d)
+        sd_g = np.sqrt(np.maximum(np.einsum("jii->ji", tables.Sigma_u[: K + 1]), 0.0))
+        sd_s = np.sqrt(np.einsum("jii->ji", b.Sigma_bar))
+        r, n = RF.shape[1:]
+        d = RG.shape[2]
+        self.mid, self.spread = np.empty((nb, r, n)), np.empty((nb, r, n))
+        self.eps, self.sd_max = np.empty((nb, r, d)), np.empty((nb, r))
+        self.gain, self.cgain = np.empty((nb, n)), np.empty((nb, d))
+        for i in range(nb):
+            grid = slice(i * self.size, min((i + 1) * self.size, K) + 1)
+            sub = slice(i * self.size, min((i + 1) * self.size, K))
+            hi, lo = RF[grid].max(axis=0), RF[grid].min(axis=0)
+            self.mid[i], self.spread[i] = 0.5 * (hi + lo), 0.5 * (hi - lo) * (1 + 1e-12)
+            self.eps[i] = eps[grid].max(axis=0)
+            self.gain[i], self.cgain[i] = g[sub].max(axis=0), h[sub].max(axis=0)
+            self.sd_max[i] = np.maximum(sd_g[grid].max(axis=0), sd_s[sub].max(axis=0))
+        self.steady_map = M
+        self.offset = tables.offset
+        self.scale = tables.scale
+        self.mid_flat = self.mid.reshape(nb * r, n)
+        self.spread_flat = np.concatenate([self.spread, self.eps], axis=2).reshape(nb * r, n + d)
+        self.gain_flat = np.concatenate([self.gain, self.cgain], axis=1)  # (nb, n + d)
+        # Per block, the gains its exact test gathers (grid times, then sub-steps).
+        grid = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size + 1), K)
+        sub = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size), K - 1)
+        self.grid, self.sub = grid, sub
+        self.UG = tables.UG[grid]  # (nb, B + 1, r, d)
+        self.accel_c = b.accel_c[sub]  # (nb, B, r, d)
+        self.rate_gain = b.rate_gain[sub]  # (nb, B, n)
+        self.rate_offset = b.rate_offset[sub]  # (nb, B)
+
+    def bounds(self, x_hat, targets):
+        """Upper and lower bounds (nb, k, r) of the rows' means and chord errors over each
+        block, and the ∞ entry's mean (k, r), for x̂ (n,) and targets (k, d)."""
+        nb, r, n = self.mid.shape
+        k = targets.shape[0]
+        delta = x_hat[:, None] - self.steady_map @ targets.T  # (n, k)
+        both = np.vstack([np.abs(delta), np.abs(targets).T])  # (n + d, k)
+        centre = targets @ self.R_inf.T + self.offset  # (k, r)
+        mid = (self.mid_flat @ delta).reshape(nb, r, k)
+        half = (self.spread_flat @ both).reshape(nb, r, k)
+        half += (self.gain_flat @ both)[:, None, :] * self.scale[None, :, None]
+        mid += centre.T[None]
+        return np.swapaxes(mid + half, 1, 2), np.swapaxes(mid - half, 1, 2), centre
+
+
 class RegionObstacle:
     """The targets that make some row of ``tables`` (``RowTables``) leave ``[lower, upper]``
     (r,) with probability above ``p`` at some instant (module doc), by the Boole sum.
@@ -423,7 +497,9 @@ class RegionObstacle:
             parts.append(np.sqrt(np.einsum("jii->ji", tables.tables.between.Sigma_bar)))
         self.inv_sd = 1.0 / np.maximum(np.concatenate(parts), SD_FLOOR)  # (T, r)
         self.num_fine = tables.UF.shape[0]  # K + 2
+        self.blocks = RegionBlocks(tables, BLOCK) if self.between_samples else None
         self._cycle: tuple = (None, None)
+        self._block_cycle: tuple = (None, None)
 
     # -- per cycle ----------------------------------------------------------------------------
     def _base(self, x_hat: np.ndarray):
@@ -494,14 +570,90 @@ class RegionObstacle:
         x_hat, targets = self._check(x_hat, targets)
         if targets.shape[0] == 0:
             return np.zeros(0, dtype=bool)
-        return self._decide(*self.margins(x_hat, targets))
+        if self.blocks is None:
+            return self._decide(*self.margins(x_hat, targets))
+        return self._block_contains(x_hat, targets)
+
+    def _block_contains(self, x_hat, targets) -> np.ndarray:
+        """``contains`` by the block screen (``RegionBlocks``): the ∞ entry exactly, each
+        block certified free at once or tested exactly on its own times (the earliest open
+        block of every target first, then the rest of the targets still free)."""
+        bl = self.blocks
+        inside = self.screen(x_hat, targets)
+        if inside.all():
+            return inside
+        upper, lower, inf_mean = bl.bounds(x_hat, targets)
+        need = self.z_in * bl.sd_max[:, None, :]
+        free = np.all((self.upper - upper >= need) & (lower - self.lower >= need), axis=-1)
+        z_inf = self.inv_sd[self.num_fine - 1]
+        inside |= self._decide(
+            ((self.upper - inf_mean) * z_inf)[None], ((inf_mean - self.lower) * z_inf)[None]
+        )
+        open_b, open_k = np.nonzero(~free & ~inside[None])  # block-major: earliest first
+        if open_b.size == 0:
+            return inside
+        order = np.argsort(open_k, kind="stable")  # target-major, blocks in time order
+        open_b, open_k = open_b[order], open_k[order]
+        starts = np.flatnonzero(np.r_[True, open_k[1:] != open_k[:-1]])
+        rank = np.arange(open_k.size) - np.repeat(starts, np.diff(np.r_[starts, open_k.size]))
+        # The earliest open block of every target first (a target inside is mostly caught
+        # there), then every other open block of the targets still free, in one pass.
+        for sel in (np.flatnonzero(rank == 0), np.flatnonzero(rank > 0)):
+            sel = sel[~inside[open_k[sel]]]
+            if sel.size:
+                hit = self._exact_pairs(x_hat, targets, open_b[sel], open_k[sel])
+                inside[open_k[sel][hit]] = True
+        return inside
+
+    def _exact_pairs(self, x_hat, targets, blocks, which) -> np.ndarray:
+        """(P,) bool: whether target ``which[q]`` is inside on the times of block
+        ``blocks[q]`` (its grid times and sub-steps, exactly as ``margins``)."""
+        t, bl = self.tables, self.blocks
+        base, acc0 = self._block_base(x_hat)
+        c = targets[which]  # (P, d)
+        cb = c[:, None, None, :]
+        mean = base[0][blocks] + np.sum(bl.UG[blocks] * cb, axis=-1)  # (P, B + 1, r)
+        acc = acc0[blocks] + np.sum(bl.accel_c[blocks] * cb, axis=-1)  # (P, B, r)
+        err = t.tables.between.chord_scale * np.sqrt(np.einsum("pjr,pjr->pj", acc, acc))
+        delta = np.abs(x_hat[None, :] - c @ bl.steady_map.T)  # (P, n)
+        err += np.einsum("pjn,pn->pj", bl.rate_gain[blocks], delta)
+        err += bl.rate_offset[blocks] * np.sqrt(np.einsum("pd,pd->p", c, c))[:, None]
+        err = err[:, :, None] * t.scale
+        top = np.maximum(mean[:, :-1], mean[:, 1:]) + err
+        bot = np.minimum(mean[:, :-1], mean[:, 1:]) - err
+        hi = np.concatenate([mean, top], axis=1)
+        lo = np.concatenate([mean, bot], axis=1)
+        inv = base[1][blocks]  # (P, 2B + 1, r)
+        z_hi = (self.upper - hi) * inv
+        z_lo = (lo - self.lower) * inv
+        return self._decide(np.swapaxes(z_hi, 0, 1), np.swapaxes(z_lo, 0, 1))
+
+    def _block_base(self, x_hat):
+        """Per block (the cycle's estimate): the x̂ part of the means (nb, B + 1, r) and the
+        inverse deviations (nb, 2B + 1, r), and the chord accelerations' (nb, B, r)."""
+        key = x_hat.tobytes()
+        if self._block_cycle[0] == key:
+            return self._block_cycle[1]
+        base, acc = self._base(x_hat)
+        bl = self.blocks
+        inv = np.concatenate([self.inv_sd[bl.grid], self.inv_sd[self.num_fine + bl.sub]], axis=1)
+        out = ((base[bl.grid], inv), acc[bl.sub, :, 0])
+        self._block_cycle = (key, out)
+        return out
 
     def screen(self, x_hat, targets) -> np.ndarray:
-        """(k,) bool: targets already inside by the grid of the first configuration step (a
-        necessary test: a target it flags is inside; one it leaves may be too)."""
+        """(k,) bool: targets already inside by the Boole sum at the configuration tables'
+        times alone (a necessary test: a target it flags is inside; one it leaves may be)."""
         x_hat, targets = self._check(x_hat, targets)
-        z_hi, z_lo = self.margins(x_hat, targets, fine=self.tables.refine)
-        return np.any(np.minimum(z_hi.min(axis=-1), z_lo.min(axis=-1)) < self.z_out, axis=0)
+        t = self.tables
+        base, _ = self._base(x_hat)
+        step = t.refine
+        UG = t.UG[::step]
+        J, r, d = UG.shape
+        mean = (UG.reshape(J * r, d) @ targets.T).reshape(J, r, -1).transpose(0, 2, 1)
+        mean += base[::step, None, :]
+        inv = self.inv_sd[: self.num_fine : step, None]
+        return self._decide((self.upper - mean) * inv, (mean - self.lower) * inv)
 
     def furthest_free(self, x_hat, targets) -> int:
         """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: tested
