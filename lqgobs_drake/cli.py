@@ -732,7 +732,7 @@ def _add_compare_parser(sub) -> None:
     """The ``compare`` subcommand's parser."""
     from .peers.factory import DEFAULT_HORIZON, INPUT_LIMITS, METHODS
 
-    limits = ", ".join(f"{k} {'none' if v is None else f'{v:g}'}" for k, v in INPUT_LIMITS.items())
+    limits = ", ".join(f"{k} {'none' if v is None else v}" for k, v in INPUT_LIMITS.items())
     cmp = sub.add_parser(
         "compare",
         help="LQG-Obstacles beside its MPC peers (cc-mpc, mpc) on the same seeds",

@@ -7,10 +7,20 @@ prefixed by ``prefix``, empty for a one-robot scenario): the robot model's own s
 ``sensors``, optional ``sensor_faults``, ``estimator``; see ``robots``), then ``selector``
 (``systems.selector``: reads the estimate and the SceneGraph's query port), ``controller``
 (``systems.controller``), ``robot_pose`` and ``clearance`` (``systems.ground_truth``), and the
-loggers ``state_log``, ``x_hat_log``, ``target_log``, ``status_log``, ``clearance_log``.
+loggers ``state_log``, ``x_hat_log``, ``target_log``, ``status_log``, ``clearance_log`` and
+``u_command_log`` (the commanded input, before saturation, at the state's instants).
 Shared: ``scene_graph`` (the obstacles and every robot's sphere) and, in a moving world,
 ``moving_obstacle_poses`` (every moving obstacle's frame along its true motion). Exported
-outputs (prefixed likewise): ``state``, ``x_hat``, ``target``, ``status``, ``clearance``.
+outputs (prefixed likewise): ``state``, ``x_hat``, ``target``, ``status``, ``clearance``,
+``u_command``.
+
+Limits (docs/method.md, "Limits and the trusted region"): the robot model's ``limits``
+(``robots.RobotModel.limits``) go to the selection policy (``SelectionPolicy(limits=)``), and,
+when they bound some input, an ``input_saturation`` (``systems.saturation``: Drake's
+``Saturation`` at their per-component lower and upper bounds) sits between the controller and
+the plant, whose applied input the estimator reads too, and an ``input_limit_monitor``
+counts the control cycles whose commanded input is beyond them (exported ``input_limit``).
+The MPC peers get the same input bounds (``peers.factory.mpc_settings``).
 
 Tracked obstacles (a ``tracked:`` block; docs/method.md §9): per robot and tracked obstacle
 ``obstacles[i]``, an ``ObstacleTracker`` ``tracker_obstacle_<i>`` (``systems.tracker``: the
@@ -66,7 +76,7 @@ from .systems.selector import LQGObstacleSelector
 from .systems.tracker import Track, add_obstacle_tracker
 
 #: Names of the exported outputs (each prefixed by the robot's prefix).
-EXPORTED_OUTPUTS = ("state", "x_hat", "target", "status", "clearance")
+EXPORTED_OUTPUTS = ("state", "x_hat", "target", "status", "clearance", "u_command")
 #: Most obstacles given Drake proximity roles. Drake's collision filter keeps a record per pair
 #: of geometries, so registering n proximity geometries costs time and memory ~ n² (measured:
 #: 2,000 boxes 2.4 s, 4,000 boxes 15 s); a larger world is registered for illustration only
@@ -297,7 +307,7 @@ def add_robot_loop(
     )
     policy = SelectionPolicy(
         model, path, p=scenario.p, bound=scenario.bound, lookahead=lookahead,
-        memo=memo, memo_scope=scenario, **_input_limit(scenario),
+        memo=memo, memo_scope=scenario, limits=model.limits,
     )  # fmt: skip
     reader = ObstacleReader(
         obstacle_ids, scenario.dim, motions=scene.motions, hidden=[g for g, _ in scene.tracked]
@@ -311,8 +321,9 @@ def add_robot_loop(
     settings = None
     if method in MPC_METHODS:
         settings = mpc_settings(
-            method, robot_type=model.type_name, p=scenario.p, period=period, options=mpc
-        )
+            method, robot_type=model.type_name, p=scenario.p, period=period, options=mpc,
+            limits=model.limits, u_bar=model.controller_gains()[3],
+        )  # fmt: skip
         slot = _add_mpc(
             builder, scene_graph, model, path, reader, settings, x0, prefix, warm, tracks
         )
@@ -339,10 +350,10 @@ def add_robot_loop(
             connect(tracks_port, selector, "tracks")
     plant, estimator = systems.plant, systems.estimator
     connect(systems.measurement, estimator, "z")
-    monitor = None
-    if scenario.input_limit is not None:
+    command_port, monitor = u_port, None
+    if _bounds_inputs(model.limits):
         u_port, monitor = _add_input_limit(
-            builder, u_port, scenario.input_limit, model.num_inputs, prefix, period
+            builder, u_port, model.limits, prefix, period, offset + 0.5 * period
         )
     connect(u_port, estimator, "u")
     connect(u_port, plant, "u")
@@ -359,6 +370,7 @@ def add_robot_loop(
         "x_hat": estimator.GetOutputPort("x_hat"),
         "target": target_port,
         "clearance": clearance.GetOutputPort("clearance"),
+        "u_command": command_port,
     }
     if status_port is not None:
         outputs["status"] = status_port
@@ -377,21 +389,26 @@ def add_robot_loop(
     )  # fmt: skip
 
 
-def _input_limit(scenario: Scenario) -> dict:
-    """``SelectionPolicy``'s ``input_limit`` keyword, when the robot has one."""
-    limit = scenario.input_limit
-    return {} if limit is None else {"input_limit": limit}
+def _bounds_inputs(limits) -> bool:
+    """Whether ``limits`` (a ``core.limits.Limits`` or None) bound some input component."""
+    if limits is None:
+        return False
+    return bool(np.any(np.isfinite(limits.input_lower)) or np.any(np.isfinite(limits.input_upper)))
 
 
-def _add_input_limit(builder, u_port, u_max, size: int, prefix: str, period: float):
-    """``input_saturation`` (``systems.saturation``) after the commanded ``u_port`` and an
-    ``input_limit_monitor`` of the commanded input, sampled once per control cycle; returns
-    the applied input's port and the monitor."""
+def _add_input_limit(builder, u_port, limits, prefix: str, period: float, offset: float):
+    """``input_saturation`` (``systems.saturation``) at the input bounds of ``limits`` after
+    the commanded ``u_port`` and an ``input_limit_monitor`` of the commanded input, sampled
+    once per control cycle at ``offset`` + k ``period`` s (mid-cycle); returns the applied
+    input's port and the monitor."""
+    lo, hi = limits.input_lower, limits.input_upper
+    size = limits.num_inputs
     saturation = add_input_saturation(
-        builder, u_max=u_max, size=size, name=f"{prefix}input_saturation"
+        builder, size=size, lower=lo, upper=hi, name=f"{prefix}input_saturation"
     )
     monitor = builder.AddNamedSystem(
-        f"{prefix}input_limit_monitor", InputLimitMonitor(u_max, size=size, period=period)
+        f"{prefix}input_limit_monitor",
+        InputLimitMonitor(size=size, period=period, lower=lo, upper=hi, offset=offset),
     )
     builder.Connect(u_port, saturation.GetInputPort("u"))
     builder.Connect(u_port, monitor.GetInputPort("u"))

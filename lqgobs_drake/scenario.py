@@ -15,8 +15,10 @@ A moving world (docs/method.md, "Moving obstacles and several robots"): an ``obs
 with ``velocity`` or ``waypoints`` (and optionally ``tracked``) is a ``MovingObstacleSpec`` in
 ``Scenario.moving``, not in ``Scenario.obstacles`` (which stays the static world); a
 ``robots:`` list gives several robots (``Scenario.robots``, ``RobotEntry``; a single-robot
-file is a one-element list named ``"robot"``), each with an optional ``input_limit``.
-``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared world.
+file is a one-element list named ``"robot"``), each with optional ``limits`` (read by the
+robot type: ``robots.RobotModel.limits``, on by default; a start velocity beyond them is
+refused). ``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared
+world.
 """
 
 from __future__ import annotations
@@ -68,7 +70,7 @@ CENTER_TOLERANCE = 1e-9
 _TOP_KEYS = {
     "name": "a short name",
     "description": "one line",
-    "robot": "mapping: type (" + "|".join(ROBOTS) + "), radius (m), input_limit, type options",
+    "robot": "mapping: type (" + "|".join(ROBOTS) + "), radius (m), limits, type options",
     "robots": "list of {name, type, radius, start, path or goal, ...}: several robots",
     "start": "start position",
     "start_velocity": "start velocity (planar robot; default at rest)",
@@ -191,9 +193,8 @@ class RobotEntry:
     the guiding ``path`` (w, d) m, its last point the goal; ``start_velocity`` (d,) m/s; the
     ``planning`` request of a ``goal:`` robot and its ``planned`` path (None for a given path,
     and for a goal robot of a multi-robot world without static obstacles, whose path is the
-    straight line start → goal); ``input_limit``: the largest ∞-norm of the input in the
-    robot's own units (m/s² for planar and point3d; rad/s and N for the quadrotor's
-    (ω*, φ*)), None for no limit.
+    straight line start → goal). The robot's limits are among ``spec.options``
+    (``limits``), read by its type (``robots.RobotModel.limits``).
     """
 
     name: str
@@ -203,7 +204,6 @@ class RobotEntry:
     start_velocity: np.ndarray | None = None
     planning: PlanningRequest | None = None
     planned: PlannedPath | None = field(default=None, repr=False)
-    input_limit: float | None = None
 
     @property
     def goal(self) -> np.ndarray:
@@ -265,7 +265,6 @@ class Scenario:
                 start_velocity=self.start_velocity,
                 planning=self.planning,
                 planned=self.planned,
-                input_limit=None if first is None else first.input_limit,
             )
             object.__setattr__(self, "robots", (entry,))
             return
@@ -286,14 +285,9 @@ class Scenario:
         """The robots' names, in file order."""
         return tuple(r.name for r in self.robots)
 
-    @property
-    def input_limit(self) -> float | None:
-        """The (first) robot's input limit (``RobotEntry.input_limit``), or None."""
-        return self.robots[0].input_limit
-
     def robot_scenario(self, name: str) -> Scenario:
-        """The single-robot view of robot ``name``: its spec, start, path, start velocity,
-        planning and input limit, with this scenario's static and moving obstacles and run
+        """The single-robot view of robot ``name``: its spec (limits included), start, path,
+        start velocity and planning, with this scenario's static and moving obstacles and run
         settings (p, bound, noise scale, duration, ...). The other robots are not in it."""
         for entry in self.robots:
             if entry.name == name:
@@ -790,9 +784,10 @@ def _check_top_level(data, source: str) -> None:
             raise ScenarioError(f"{source}: field '{req}' is missing ({_TOP_KEYS[req]})")
 
 
-def _robot_spec(robot, rkey: str, source: str, dim: int | None) -> tuple[RobotSpec, float | None]:
-    """``(spec, input_limit)`` of a robot mapping named ``rkey`` (type, radius, input_limit
-    and the type's options); ``dim``: the dimension the robot must have (None: any)."""
+def _robot_spec(robot, rkey: str, source: str, dim: int | None) -> RobotSpec:
+    """The ``RobotSpec`` of a robot mapping named ``rkey`` (type, radius and the type's
+    options, ``limits`` among them); ``dim``: the dimension the robot must have (None: any).
+    An ``input_limit`` is refused: input bounds are the type's ``limits``."""
     robot_type = robot.get("type")
     if not isinstance(robot_type, str) or robot_type not in ROBOTS:
         raise ScenarioError(
@@ -806,11 +801,19 @@ def _robot_spec(robot, rkey: str, source: str, dim: int | None) -> tuple[RobotSp
     radius = _number(
         robot.get("radius", 0.0), f"{rkey}.radius", source, minimum=0.0, maximum=MAX_LENGTH
     )
-    limit = robot.get("input_limit")
-    if limit is not None:
-        limit = _number(limit, f"{rkey}.input_limit", source, minimum=0.0, strict=True)
-    options = {k: v for k, v in robot.items() if k not in ("type", "radius", "input_limit")}
-    return RobotSpec(robot_type, radius, options), limit
+    if "input_limit" in robot:
+        example = (
+            "{thrust: [0, 9.8], body_rate: 4.0}"
+            if robot_type == "quadrotor"
+            else "{acceleration: 3.0}"
+        )
+        raise ScenarioError(
+            f"{source}: field '{rkey}.input_limit' is not supported: give the input bounds as "
+            f"'{rkey}.limits', such as limits: {example} (on by default; README, "
+            '"Scenario files")'
+        )
+    options = {k: v for k, v in robot.items() if k not in ("type", "radius")}
+    return RobotSpec(robot_type, radius, options)
 
 
 def _robot_model(spec: RobotSpec, rkey: str, source: str):
@@ -824,19 +827,21 @@ def _robot_model(spec: RobotSpec, rkey: str, source: str):
         raise ScenarioError(f"{source}: field '{rkey}" + text[len(prefix) :]) from exc
 
 
-def _check_input_limit(limit: float | None, model, rkey: str, source: str) -> None:
-    """Refuse an input limit (∞-norm, the input's units) at or below the ∞-norm of the
-    robot's steady input ū (the quadrotor's hover input (0, 0, 0, m g), rad/s and N)."""
-    if limit is None:
+def _check_start_within_limits(model, entry: RobotEntry, key, source: str) -> None:
+    """Refuse a start state (the robot at ``start``, moving at ``start_velocity``) outside
+    the robot's state limits (a start speed above its speed limit): the selector's region
+    would be violated from the first instant."""
+    limits = model.limits
+    if limits is None or not limits.num_state_rows:
         return
-    u_bar = np.asarray(model.controller_gains()[3], dtype=float)
-    hover = float(np.max(np.abs(u_bar))) if u_bar.size else 0.0
-    if hover > 0 and limit <= hover:
+    x0 = model.initial_state(entry.start, entry.start_velocity)
+    try:
+        limits.check_inside(x=x0)
+    except LQGObsError as exc:
         raise ScenarioError(
-            f"{source}: field '{rkey}.input_limit' {limit:g} is too small to hover: the "
-            f"{model.type_name}'s hover input is {_fmt(u_bar)} (∞-norm {hover:.4g} in the "
-            f"input's units); give more than {hover:.4g}"
-        )
+            f"{source}: field '{key('start_velocity')}' {_fmt(entry.start_velocity)} starts "
+            f"the robot beyond its limits ({exc}); start slower or change its 'limits'"
+        ) from exc
 
 
 def _guiding_path(fields, key, source: str, dim: int, start: np.ndarray):
@@ -869,7 +874,7 @@ def _robot_entry(
 ) -> RobotEntry:
     """One robot: ``robot`` its mapping (named ``rkey``), ``fields`` the mapping of its start,
     path or goal, planning and start velocity (named ``key(field)``)."""
-    spec, limit = _robot_spec(robot, rkey, source, dim)
+    spec = _robot_spec(robot, rkey, source, dim)
     dim = ROBOTS[spec.type].dim
     if "start" not in fields:
         raise ScenarioError(f"{source}: field '{key('start')}' is missing ({_TOP_KEYS['start']})")
@@ -880,14 +885,16 @@ def _robot_entry(
     except LQGObsError as exc:
         what = key("goal") if request is not None else key("path")
         raise ScenarioError(f"{source}: field '{what}': {exc}") from exc
-    # The robot type validates its own options (noise matrices, ...) before any work.
-    _check_input_limit(limit, _robot_model(spec, rkey, source), rkey, source)
+    # The robot type validates its own options (noise matrices, limits, ...) before any work.
+    model = _robot_model(spec, rkey, source)
     start_velocity = (
         _point(fields["start_velocity"], key("start_velocity"), source, dim)
         if "start_velocity" in fields
         else np.zeros(dim)
     )
-    return RobotEntry(name, spec, start, path, start_velocity, request, input_limit=limit)
+    entry = RobotEntry(name, spec, start, path, start_velocity, request)
+    _check_start_within_limits(model, entry, key, source)
+    return entry
 
 
 def _single_robot(data, source: str, spacing: float) -> RobotEntry:
@@ -1035,8 +1042,11 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     ``Scenario.planning_warnings``. Paths are planned among the static obstacles only.
 
     A moving world: a moving obstacle that overlaps a robot's start at t = 0, two robots whose
-    starts (or goals) are in contact (distance ≤ the sum of their radii), and an input limit
-    at or below the robot's hover input are refused.
+    starts (or goals) are in contact (distance ≤ the sum of their radii) are refused.
+
+    Limits: a robot's ``limits`` are validated by its type (each bad value is one error naming
+    the field); a start velocity beyond them (above the speed limit) and ``input_limit``
+    (replaced by ``limits``) are refused.
     """
     _check_top_level(data, source)
     spacing = _number(

@@ -243,7 +243,7 @@ def _result(scenario, seed, diagram, context, setup, reached_at, stall, stop_at_
     summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
     summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
     summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
-    summary.update(input_limit_summary(diagram, context, setup.prefix))
+    summary.update(limits_summary(diagram, context, setup, states))
     if stall.stalled_at is not None and stop_at_goal:
         # The run ended at the stall: the world the selector saw then.
         query = selector.GetInputPort("geometry_query")
@@ -302,13 +302,32 @@ def _remove_geometry(scene_graph: SceneGraph) -> None:
 
 def input_limit_summary(diagram, context, prefix: str = "") -> dict:
     """``max_input`` and ``input_over_limit_fraction`` of the commanded input, per control
-    cycle (``systems.saturation.InputLimitMonitor``), for a robot with an input limit; {}
-    without one."""
+    cycle (``systems.saturation.InputLimitMonitor``; and ``input_over_limit_cycles``), for a
+    robot whose limits bound its input; {} without."""
     name = f"{prefix}input_limit_monitor"
     if not diagram.HasSubsystemNamed(name):
         return {}
     monitor = diagram.GetSubsystemByName(name)
     return monitor.metrics(monitor.GetMyContextFromRoot(context))
+
+
+def limits_summary(diagram, context, setup, states) -> dict:
+    """What a robot did against its limits (README, "Run summary"): ``limits`` (whether they
+    are on), the input monitor's ``max_input``, ``input_over_limit_cycles`` and
+    ``input_over_limit_fraction`` (``input_limit_summary``: commanded inputs beyond the
+    bounds, per control cycle, before saturation; only when some input is bounded), and the
+    robot's own ``limit_report`` of its logged true ``states`` (N, n) and commanded inputs
+    (largest accelerations and speed; the quadrotor's body rates, thrust and tilt)."""
+    robot = setup.robot
+    out = {"limits": getattr(robot, "limits", None) is not None}
+    out.update(input_limit_summary(diagram, context, setup.prefix))
+    report = getattr(robot, "limit_report", None)
+    name = f"{setup.prefix}u_command_log"
+    if callable(report) and diagram.HasSubsystemNamed(name):
+        _, commanded = _log(diagram, context, name)
+        count = min(len(states), len(commanded))
+        out.update(report(states[:count], commanded[:count]))
+    return out
 
 
 def _cycle_status(diagram, context, prefix: str) -> np.ndarray:
@@ -463,7 +482,7 @@ class _Watch:
         )
         selector = setup.subsystem(diagram, "selector")
         summary.update(fault_counts(diagram, context, status, selector.period, prefix=prefix))
-        summary.update(input_limit_summary(diagram, context, prefix))
+        summary.update(limits_summary(diagram, context, setup, states))
         summary.update(self.stall.summary(setup, times, x_hat, setup.world))
         summary["robot"] = setup.scenario.robot_names[0]
         return RunResult(
@@ -475,7 +494,8 @@ class _Watch:
 #: Per-robot fields of a team summary's ``robots`` entries (beside ``name``).
 ROBOT_FIELDS = (
     "reached_goal", "collided", "min_clearance_m", "time_to_goal_s", "blocked_cycles",
-    "stalled", "max_input", "input_over_limit_fraction",
+    "stalled", "max_input", "input_over_limit_fraction", "input_over_limit_cycles",
+    "max_speed_mps",
 )  # fmt: skip
 
 

@@ -43,7 +43,7 @@ MOVING = {
     ],
 }
 
-#: Two planar robots, one with a path and an input limit, one with a goal.
+#: Two planar robots, one with a path (default limits), one with a goal and its own limits.
 TWO = {
     "name": "two",
     "robots": [
@@ -54,7 +54,7 @@ TWO = {
             "radius": 0.2,
             "start": [6, 6],
             "goal": [0, 0],
-            "input_limit": 2.0,
+            "limits": {"acceleration": 2.0},
         },
     ],
     "obstacles": [],
@@ -126,17 +126,21 @@ def test_tracked_options_and_a_consistent_centre():
 
 
 def test_a_single_robot_file_is_a_one_element_robots():
-    s = scenario_from_dict(_with(MOVING, "robot", "input_limit", 3.0), "m.yaml")
+    limits = {"acceleration": 1.5}
+    s = scenario_from_dict(_with(MOVING, "robot", "limits", limits), "m.yaml")
     (entry,) = s.robots
     assert isinstance(entry, RobotEntry) and entry.name == SINGLE_ROBOT_NAME == "robot"
-    assert s.robot_names == ("robot",) and entry.spec is s.robot and entry.spec.options == {}
-    assert entry.start is s.start and entry.path is s.path and entry.input_limit == 3.0
-    assert s.input_limit == 3.0 and entry.planning is None
-    # overriding the top-level fields keeps the entry in step (and its limit)
+    assert s.robot_names == ("robot",) and entry.spec is s.robot
+    assert entry.spec.options == {"limits": limits}
+    assert entry.start is s.start and entry.path is s.path and entry.planning is None
+    np.testing.assert_array_equal(s.robot_model().limits.input_upper, [1.5, 1.5])
+    # overriding the top-level fields keeps the entry in step (and its limits)
     moved = s.with_overrides(start=np.array([0.5, 0.0]))
     np.testing.assert_array_equal(moved.robots[0].start, [0.5, 0.0])
-    assert moved.input_limit == 3.0
-    assert scenario_from_dict(MOVING, "m.yaml").input_limit is None
+    np.testing.assert_array_equal(moved.robot_model().limits.input_upper, [1.5, 1.5])
+    np.testing.assert_array_equal(
+        scenario_from_dict(MOVING, "m.yaml").robot_model().limits.input_upper, [3.0, 3.0]
+    )
 
 
 def test_builtin_single_robot_scenarios_are_unchanged():
@@ -151,7 +155,7 @@ def test_builtin_single_robot_scenarios_are_unchanged():
     np.testing.assert_array_equal(window.start, [9.2, 2.5, 1.5])
     assert (window.p, window.candidate_spacing) == (0.03, 0.2)
     for s in (corridor, window, load_scenario("disc")):
-        assert s.robot_names == ("robot",) and s.input_limit is None and s.moving == ()
+        assert s.robot_names == ("robot",) and s.robot.options == {} and s.moving == ()
         assert s.robots[0].spec is s.robot and s.robots[0].path is s.path
 
 
@@ -159,16 +163,15 @@ def test_several_robots():
     s = scenario_from_dict(TWO, "two.yaml")
     a, b = s.robots
     assert s.robot_names == ("a", "b") and s.dim == 2
-    assert (a.spec.type, a.spec.radius, a.input_limit, a.planning) == ("planar", 0.2, None, None)
+    assert (a.spec.type, a.spec.radius, a.spec.options, a.planning) == ("planar", 0.2, {}, None)
     np.testing.assert_array_equal(a.path, [[0, 0], [6, 6]])
     # a goal robot without static obstacles: the straight line, not planned
-    assert b.input_limit == 2.0 and b.planned is None and b.spec.options == {}
+    assert b.planned is None and b.spec.options == {"limits": {"acceleration": 2.0}}
     np.testing.assert_array_equal(b.planning.goal, [0, 0])
     np.testing.assert_array_equal(b.path, [[6, 6], [0, 0]])
     np.testing.assert_array_equal(b.start_velocity, [0, 0])
     # the top-level fields are the first robot's (documented)
     assert s.robot is a.spec and s.start is a.start and s.path is a.path
-    assert s.input_limit is None
 
 
 def test_robot_scenario_is_one_robots_view_of_the_shared_world():
@@ -176,7 +179,8 @@ def test_robot_scenario_is_one_robots_view_of_the_shared_world():
     data["obstacles"].append({"type": "disc", "center": [0, 4], "radius": 0.2, "velocity": [1, 0]})
     s = scenario_from_dict(data, "two.yaml")
     b = s.robot_scenario("b")
-    assert b.robot_names == ("b",) and b.robot is s.robots[1].spec and b.input_limit == 2.0
+    assert b.robot_names == ("b",) and b.robot is s.robots[1].spec
+    np.testing.assert_array_equal(b.robot_model().limits.input_upper, [2.0, 2.0])
     np.testing.assert_array_equal(b.start, [6, 6])
     np.testing.assert_array_equal(b.goal, [0, 0])
     # with a static obstacle the goal robot's path is planned, as in the single-robot form
@@ -185,7 +189,7 @@ def test_robot_scenario_is_one_robots_view_of_the_shared_world():
     assert b.obstacles == s.obstacles and b.moving == s.moving and len(b.moving) == 1
     assert (b.p, b.duration, b.noise_scale, b.bound) == (0.05, 12.0, 1.0, "ellipsoid")
     a = s.robot_scenario("a")
-    assert a.planned is None and a.input_limit is None
+    assert a.planned is None and a.robot.options == {}
     np.testing.assert_array_equal(a.path, [[0, 0], [6, 6]])
     with pytest.raises(ScenarioError, match=r"^two.yaml: no robot named 'c'"):
         s.robot_scenario("c")
@@ -206,14 +210,15 @@ def test_mixed_three_d_robots_share_one_space():
         "name": "mixed",
         "robots": [
             {"name": "q", "type": "quadrotor", "radius": 0.3, "start": [1, 1, 1],
-             "path": [[1, 1, 1], [4, 1, 1]], "input_limit": 10.0},
+             "path": [[1, 1, 1], [4, 1, 1]], "limits": {"body_rate": 3.0}},
             {"name": "p-3", "type": "point3d", "radius": 0.2, "start": [4, 3, 1],
              "path": [[4, 3, 1], [1, 3, 1]], "motion_noise": np.eye(6).tolist()},
         ],
         "obstacles": [{"type": "sphere", "center": [2.5, 2, 1], "radius": 0.3}],
     }  # fmt: skip
     s = scenario_from_dict(data, "mixed.yaml")
-    assert s.dim == 3 and s.robot_names == ("q", "p-3") and s.input_limit == 10.0
+    assert s.dim == 3 and s.robot_names == ("q", "p-3")
+    assert s.robot_scenario("q").robot_model().limits.input_upper[0] == 3.0
     assert set(s.robots[1].spec.options) == {"motion_noise"}
 
 
@@ -275,16 +280,20 @@ HOVER = QuadrotorParams().m * QuadrotorParams().g  # N: the quadrotor's hover th
             _with(MOVING, "obstacles", 2, "center", [5.0, 1.0]),
             r"field 'obstacles\[2\].center' \[5.0, 1.0\] is not the waypoints' position",
         ),
-        # input limits
-        (_with(TWO, "robots", 1, "input_limit", 0), r"field 'robots\[1\].input_limit' must be >"),
-        (_with(TWO, "robots", 1, "input_limit", -2.0), r"'robots\[1\].input_limit' must be > 0"),
-        (_with(MOVING, "robot", "input_limit", float("inf")), r"'robot.input_limit' must be fin"),
+        # limits (the full table is in tests/test_scenario_limits.py)
         (
-            _with(QUAD, "robot", "input_limit", 4.0),
-            r"field 'robot.input_limit' 4 is too small to hover: the quadrotor's hover input "
-            r"is \[0, 0, 0, 4.9\]",
+            _with(TWO, "robots", 1, "limits", "acceleration", 0),
+            r"field 'robots\[1\].limits.acceleration' must be > 0",
         ),
-        (_with(QUAD, "robot", "input_limit", HOVER), r"'robot.input_limit' 4.9 is too small"),
+        (
+            _with(TWO, "robots", 1, "input_limit", 2.0),
+            r"field 'robots\[1\].input_limit' is not supported: give the input bounds as "
+            r"'robots\[1\].limits'",
+        ),
+        (
+            _with(QUAD, "robot", "limits", {"thrust": [0, HOVER]}),
+            r"field 'robot.limits.thrust' \[0, 4.9\] N cannot hover",
+        ),
         # unknown keys
         (
             _with(TWO, "robots", 1, _entry(speed=1.0)),
@@ -365,11 +374,12 @@ def test_static_obstacles_are_named_by_their_index_in_the_file():
         scenario_from_dict(data, "m.yaml")
 
 
-def test_a_quadrotor_limit_above_hover_is_accepted():
-    s = scenario_from_dict(_with(QUAD, "robot", "input_limit", 1.01 * HOVER), "q.yaml")
-    assert s.input_limit == pytest.approx(1.01 * HOVER, rel=1e-15)
-    assert s.robot.options == {}  # not a type option: the model is built as today
-    s.robot_model()
+def test_a_quadrotor_thrust_limit_just_above_hover_is_accepted():
+    data = _with(QUAD, "robot", "limits", {"thrust": [0.0, 1.01 * HOVER]})
+    s = scenario_from_dict(data, "q.yaml")
+    limits = s.robot_model().limits
+    assert limits.input_upper[3] == pytest.approx(1.01 * HOVER, rel=1e-15)
+    assert limits.input_lower[3] == 0.0
 
 
 # -- the built-in moving worlds ----------------------------------------------------------------

@@ -6,7 +6,8 @@ chooses of a peer (horizon, solver, reference speed, constraint radius); ``mpc_s
 in the rest from the scenario and the robot, so that the peers are given what the
 LQG-Obstacles method is given (``docs/method.md``, "The peers"): the same guiding path, the
 same LQR weights Q, R (the robot model's), the same p (δ = p), the same control period, and the
-input limits of ``INPUT_LIMITS``.
+robot's input bounds (``robots.RobotModel.limits``; ``mpc_input_limit`` maps them onto the
+peer's box on ``u − ū``).
 """
 
 from __future__ import annotations
@@ -14,19 +15,51 @@ from __future__ import annotations
 from dataclasses import dataclass
 from types import MappingProxyType
 
+import numpy as np
+
 from ..errors import LQGObsError
+from ..robots import ROBOTS
 from .mpc import SOLVER_NAMES, MpcSettings
 
 #: The control methods of ``diagram.build_diagram(method=...)``.
 METHODS = ("lqg-obstacles", "cc-mpc", "mpc")
 #: The methods that are MPC peers (``peers.mpc``).
 MPC_METHODS = ("cc-mpc", "mpc")
-#: The peers' input limit ‖u − ū‖_∞ per robot type, in the robot's input units (m/s² for the
-#: planar and point3d double integrators). 3 m/s² is above the LQG law's largest input in the
-#: built-in planar scenarios (1.9 m/s² on disc, seed 0), so the limit rarely binds where the
-#: LQG-Obstacles method (which has none) would not need it. The quadrotor's input mixes body
-#: rates (rad/s) and thrust (N), which one ∞-norm bound cannot weigh: None (unlimited).
-INPUT_LIMITS = MappingProxyType({"planar": 3.0, "point3d": 3.0, "quadrotor": None})
+
+
+def mpc_input_limit(limits, u_bar) -> float | tuple | None:
+    """The MPC peer's box ``|u_i − ū_i| ≤ b_i`` (``MpcSettings.input_limit``) within the input
+    bounds ``lower ≤ u ≤ upper`` of ``limits`` (a ``core.limits.Limits`` or None) around the
+    steady input ``u_bar`` (m,): ``b_i = min(upper_i − ū_i, ū_i − lower_i)``, the largest box
+    centred on ū inside them (exact for bounds symmetric about ū, such as the double
+    integrator's ±a and the quadrotor's [0, 2 m g] about m g). One number when every b_i is the
+    same, a tuple otherwise; an unbounded component gets ``b_i = 1e9`` (no bound in effect);
+    None when no component is bounded (or no limits)."""
+    if limits is None:
+        return None
+    u_bar = np.asarray(u_bar, dtype=float).reshape(limits.num_inputs)
+    box = np.minimum(limits.input_upper - u_bar, u_bar - limits.input_lower)
+    if not np.any(np.isfinite(box)):
+        return None
+    box = np.where(np.isfinite(box), box, UNBOUNDED_INPUT)
+    if np.all(box == box[0]):
+        return float(box[0])
+    return tuple(float(b) for b in box)
+
+
+#: The box half-width the MPC peer gets on an input component its robot does not bound.
+UNBOUNDED_INPUT = 1e9
+
+
+def _default_input_limit(robot_type: str):
+    """The peer's box for the default limits of ``robot_type`` (``robots.ROBOTS``)."""
+    return mpc_input_limit(*ROBOTS[robot_type].default_limits())
+
+
+#: The peers' box on ``u − ū`` per robot type for its default limits (m/s² for the planar
+#: and point3d double integrators; rad/s for the quadrotor's three body rates, then N for its
+#: rotor force). A diagram gives the peer its robot's own limits instead.
+INPUT_LIMITS = MappingProxyType({name: _default_input_limit(name) for name in ROBOTS})
 #: Default MPC horizon, steps (25 steps of 1/30 s: 0.83 s ahead).
 DEFAULT_HORIZON = 25
 
@@ -66,18 +99,32 @@ class MpcOptions:
 
 
 def mpc_settings(
-    method: str, *, robot_type: str, p: float, period: float, options: MpcOptions | None = None
+    method: str,
+    *,
+    robot_type: str,
+    p: float,
+    period: float,
+    options: MpcOptions | None = None,
+    limits="default",
+    u_bar=None,
 ) -> MpcSettings:
     """The ``MpcSettings`` of peer ``method`` (``MPC_METHODS``) for a robot of type
     ``robot_type`` at collision probability ``p`` (δ = p) and control period ``period`` (s,
-    the MPC's step dt); ``options`` default to ``MpcOptions()``."""
+    the MPC's step dt); ``options`` default to ``MpcOptions()``. ``limits``: the robot's
+    (``robots.RobotModel.limits``, None when off) with its steady input ``u_bar`` (m,),
+    mapped by ``mpc_input_limit``; ``"default"``: the type's default limits
+    (``INPUT_LIMITS``)."""
     if check_method(method) not in MPC_METHODS:
         raise LQGObsError(f"{method!r} is not an MPC peer (one of {', '.join(MPC_METHODS)})")
     opts = MpcOptions() if options is None else options
     return MpcSettings(
         horizon=opts.horizon,
         dt=period,
-        input_limit=INPUT_LIMITS.get(robot_type),
+        input_limit=(
+            INPUT_LIMITS.get(robot_type)
+            if isinstance(limits, str) and limits == "default"
+            else mpc_input_limit(limits, u_bar)
+        ),
         chance=method == "cc-mpc",
         p=p,
         solver=opts.solver,
@@ -94,5 +141,6 @@ __all__ = [
     "SOLVER_NAMES",
     "MpcOptions",
     "check_method",
+    "mpc_input_limit",
     "mpc_settings",
 ]

@@ -36,7 +36,8 @@ with ``C x^r = y`` exactly (for the planar robot: position ``y`` and velocity ``
 the velocity part every reference point would be a standstill and the terminal cost S would
 ask the plan to stop at the horizon's end, so that the robot would crawl behind its reference.
 
-**Constraints.** ``|u_lin,i| ≤ input_limit`` (box). For each obstacle grown by the robot's radius
+**Constraints.** ``|u_lin,i| ≤ input_limit_i`` (box; one number for every component or one
+per component). For each obstacle grown by the robot's radius
 and each step ``k = 1 … H`` whose linearisation point ``q_k`` (the previous plan's position at
 ``k + 1``, the last repeated; on the first cycle the reference ``r_k``) lies within
 ``obstacle_radius`` of it: a ball of centre ``o`` and radius ``r_o`` gives
@@ -116,8 +117,9 @@ def solver_available(name: str) -> bool:
 class MpcSettings:
     """Settings of an MPC peer (see the module doc).
 
-    ``horizon`` H (steps, ≥ 1), ``dt`` (s, > 0), ``input_limit`` (∞-norm bound on ``u − ū``, robot
-    units (m/s² for the planar robot); None: unlimited), ``chance`` (True: cc-mpc, False: mpc),
+    ``horizon`` H (steps, ≥ 1), ``dt`` (s, > 0), ``input_limit`` (bound on each
+    ``|u_i − ū_i|``, robot units (m/s² for the planar robot): a number, or a tuple of one per
+    input; None: unlimited), ``chance`` (True: cc-mpc, False: mpc),
     ``p`` (the per-obstacle, per-step collision probability δ of cc-mpc, in (0, 1]), ``solver``
     (``"osqp"`` or ``"clarabel"``, must be available), ``v_ref`` (m/s, > 0: speed of the
     reference along the path), ``obstacle_radius`` (m, ≥ 0: an obstacle is constrained at the
@@ -126,7 +128,7 @@ class MpcSettings:
 
     horizon: int = 25
     dt: float = 1.0 / 30.0
-    input_limit: float | None = None
+    input_limit: float | tuple | None = None
     chance: bool = True
     p: float = 0.01
     solver: str = "osqp"
@@ -143,7 +145,10 @@ class MpcSettings:
         object.__setattr__(
             self, "obstacle_radius", _number(self.obstacle_radius, "obstacle_radius", 0.0, False)
         )
-        if self.input_limit is not None:
+        if isinstance(self.input_limit, (list, tuple, np.ndarray)):
+            limits = tuple(_number(v, "input_limit", 0.0, True) for v in self.input_limit)
+            object.__setattr__(self, "input_limit", limits)
+        elif self.input_limit is not None:
             object.__setattr__(
                 self, "input_limit", _number(self.input_limit, "input_limit", 0.0, True)
             )
@@ -544,10 +549,10 @@ class ModelPredictiveController:
         (d, n), scaled into the input limit."""
         u = -self._L @ x_lin + self._E @ (C @ x_lin)
         limit = self.settings.input_limit
-        peak = float(np.max(np.abs(u))) if u.size else 0.0
-        if limit is not None and peak > limit:
-            u = u * (limit / peak)
-        return u
+        if limit is None or not u.size:
+            return u
+        ratio = float(np.max(np.abs(u) / np.broadcast_to(np.asarray(limit, float), u.shape)))
+        return u / ratio if ratio > 1.0 else u
 
     def _solve(self, prog: MathematicalProgram):
         """Drake's result of ``prog`` with the settings' solver; an OSQP solve that stops at
@@ -592,7 +597,7 @@ class ModelPredictiveController:
         beq[:n] = model.Ad @ x0
         prog.AddLinearEqualityConstraint(model.dynamics, beq, z)
         if s.input_limit is not None:
-            bound = np.full(H * m, s.input_limit)
+            bound = np.tile(np.broadcast_to(np.asarray(s.input_limit, float), m), H)
             prog.AddBoundingBoxConstraint(-bound, bound, U)
         if len(constraints):
             c, lb = len(constraints), constraints.bounds

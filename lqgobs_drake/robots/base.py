@@ -12,7 +12,14 @@ benchmarks) talks to it through ``RobotModel``:
   "robot" an ``LQGObstacle`` is built for), and the coordinates the tables use
   (``linear_coordinates``);
 * its sensor groups (rows of the measurement) for fault injection;
-* how to read its configuration from its state (``configuration``).
+* how to read its configuration from its state (``configuration``);
+* its physical ``limits`` (``core.limits.Limits``: input bounds, at which the plant saturates,
+  and the trusted state region the selector certifies; docs/method.md, "Limits and the
+  trusted region"), on by default, or None when a scenario turns them off.
+
+A scenario's ``limits:`` mapping on a robot is read by the type's ``from_spec``, with the
+helpers ``limit_values``, ``limits_requested`` and ``limit_share`` of this module (every error
+names the file and the field).
 
 See ``docs/method.md`` ("Design of the package").
 """
@@ -24,8 +31,10 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..core.limits import DEFAULT_LIMIT_SHARE, Limits
 from ..core.linear import ClosedLoop
 from ..core.prediction import PredictionTables
+from ..errors import ScenarioError
 
 #: Noise is scaled by ``noise_scale`` in standard deviation; a zero scale is floored at this
 #: value in every robot's *model* only, so that its Kalman filter stays well posed (the
@@ -93,6 +102,12 @@ class RobotModel(Protocol):
     (length of the cell key the estimator needs from the selector; 0 for a single linear
     model), ``frame_period`` (s: the estimator's update period, or None for a continuous
     filter), ``noise_scale``, ``controller_offsets`` (x̄ (n,), ū (m,)) and ``L``, ``E``.
+
+    ``limits``: the robot's physical limits, a ``core.limits.Limits`` (input bounds on the
+    total input u (m,), in the input's units, at which the plant saturates; bounds on rows of
+    the true state x (n,) in the model's own coordinates; the share of p they get), or None
+    when they are turned off (then nothing is certified beyond the collision bound). Every
+    model has its defaults, documented with its constants.
     """
 
     type_name: str
@@ -107,6 +122,7 @@ class RobotModel(Protocol):
     linearization_size: int
     frame_period: float | None
     noise_scale: float
+    limits: Limits | None
 
     def initial_state(self, start, start_velocity) -> np.ndarray:
         """The state (n,) at rest (or moving at ``start_velocity`` (d,)) at ``start`` (d,)."""
@@ -145,3 +161,97 @@ class RobotModel(Protocol):
         faults=None,
     ) -> RobotSystems:
         """Add plant, noise sources, sensors, optional fault injector and estimator."""
+
+    def limit_report(self, states, commanded) -> dict:
+        """What the robot did against its limits, from true states (N, n) and commanded
+        inputs (N, m) logged at the same instants: JSON-ready numbers (finite or None)."""
+
+
+#: What a scenario's ``limits:`` may be besides a mapping: off (YAML ``off``/``false`` or the
+#: string ``"off"``) or on with the defaults (``on``/``true``).
+LIMITS_OFF = (False, "off")
+LIMITS_ON = (True, "on")
+
+
+def limits_requested(raw, key: str, source: str, allowed) -> dict | None:
+    """A scenario's ``limits`` field ``raw`` (named ``key``) as a mapping of overrides
+    ({} for the defaults), or None when it turns the limits off; refuses keys not in
+    ``allowed`` and anything else than a mapping, on or off."""
+    if raw is True or (isinstance(raw, str) and raw in LIMITS_ON):
+        return {}
+    if raw is False or (isinstance(raw, str) and raw in LIMITS_OFF):
+        return None
+    if not isinstance(raw, dict):
+        raise ScenarioError(
+            f"{source}: field '{key}' must be a mapping of {sorted(allowed)}, or off, got {raw!r}"
+        )
+    unknown = set(raw) - set(allowed)
+    if unknown:
+        raise ScenarioError(
+            f"{source}: field '{key}' has unknown keys {sorted(map(str, unknown))} "
+            f"(known: {sorted(allowed)})"
+        )
+    return dict(raw)
+
+
+def limit_values(value, size: int, key: str, source: str, *, upper: float | None = None):
+    """A limit of a scenario file, ``value`` (named ``key``): None (no bound: returns None),
+    a number or ``size`` numbers, each finite and > 0 (and ≤ ``upper`` if given); returns an
+    array (size,)."""
+    if value is None:
+        return None
+    items = value if isinstance(value, (list, tuple)) else [value] * size
+    if len(items) != size:
+        raise ScenarioError(
+            f"{source}: field '{key}' must be a number or {size} numbers, got {value!r}"
+        )
+    out = np.empty(size)
+    for i, item in enumerate(items):
+        out[i] = limit_number(item, key, source, upper=upper)
+    return out
+
+
+def limit_number(value, key: str, source: str, *, upper: float | None = None, lower=0.0):
+    """``value`` (field ``key``) as a finite float > ``lower`` (≥ 0 when ``lower`` is None,
+    for a thrust floor) and ≤ ``upper``; else ``ScenarioError`` naming the field."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ScenarioError(f"{source}: field '{key}' must be a number, got {value!r}")
+    val = float(value)
+    if not np.isfinite(val):
+        raise ScenarioError(
+            f"{source}: field '{key}' must be finite (null for no bound), got {value!r}"
+        )
+    if lower is None:
+        if val < 0:
+            raise ScenarioError(f"{source}: field '{key}' must be >= 0, got {value!r}")
+    elif val <= lower:
+        raise ScenarioError(f"{source}: field '{key}' must be > {lower:g}, got {value!r}")
+    if upper is not None and val > upper:
+        raise ScenarioError(f"{source}: field '{key}' must be <= {upper:.4g}, got {value!r}")
+    return val
+
+
+def limit_share(raw: dict, key: str, source: str) -> float:
+    """The ``share`` of p a scenario's limits get (field ``key``), in (0, 1); default
+    ``core.limits.DEFAULT_LIMIT_SHARE``."""
+    if raw.get("share") is None:
+        return DEFAULT_LIMIT_SHARE
+    share = limit_number(raw["share"], key, source)
+    if share >= 1.0:
+        raise ScenarioError(f"{source}: field '{key}' must be < 1, got {raw['share']!r}")
+    return share
+
+
+def applied_input(limits: Limits | None, commanded) -> np.ndarray:
+    """The input (..., m) that reaches the plant for ``commanded`` (..., m): clipped to the
+    input bounds of ``limits`` (unchanged when None), as the plant's saturation does."""
+    u = np.asarray(commanded, dtype=float)
+    if limits is None:
+        return u
+    return np.clip(u, limits.input_lower, limits.input_upper)
+
+
+def finite_or_none(value) -> float | None:
+    """``value`` as a float, or None if it is not finite (for strict JSON)."""
+    val = float(value)
+    return val if np.isfinite(val) else None

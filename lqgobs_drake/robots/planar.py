@@ -6,6 +6,14 @@ spectral density ``M = 0.01 I`` and measurement noise ``N = 0.01 I``. The linear
 Drake's linearisation of the plant (``DoubleIntegratorPlant_``, a ``TemplateSystem``); the
 closed loop is continuous (LQR and steady-state Kalman filter, ``docs/method.md``).
 ``DoubleIntegratorRobot`` is written for any d; ``point3d`` is the same robot in 3-D.
+
+Limits (``limits``, on by default; docs/method.md, "Limits and the trusted region"): each
+acceleration component within ±``ACCELERATION_LIMIT`` (3.0 m/s², the input bounds at which the
+plant saturates) and each velocity component within ±``SPEED_LIMIT`` (2.0 m/s, state rows on
+v, certified by the selector), with ``core.limits.DEFAULT_LIMIT_SHARE`` of p. A scenario
+overrides them with ``limits: {acceleration: A, speed: V, share: S}`` (A and V a number or
+one per axis, > 0; ``speed: null`` or ``acceleration: null``: no such bound) or turns them off
+with ``limits: off``.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from pydrake.systems.framework import BasicVector, BasicVector_, LeafSystem, Lea
 from pydrake.systems.primitives import Linearize
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from ..core.limits import Limits
 from ..core.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
 from ..core.prediction import PredictionTables, prediction_tables
 from ..errors import LQGObsError, ModelError, ScenarioError
@@ -24,7 +33,17 @@ from ..systems.estimators import SteadyStateKalmanFilterSystem, sampled_innovati
 from ..systems.faults import add_sensor_faults
 from ..systems.linear import linear_filter, linear_plant, linear_sensor
 from ..systems.noise import NOISE_SAMPLE_PERIOD, add_noise, noise_scaling
-from .base import MODEL_NOISE_FLOOR, LoopCell, RobotSpec, RobotSystems
+from .base import (
+    MODEL_NOISE_FLOOR,
+    LoopCell,
+    RobotSpec,
+    RobotSystems,
+    applied_input,
+    finite_or_none,
+    limit_share,
+    limit_values,
+    limits_requested,
+)
 
 #: Least eigenvalue (m²·s) of the measurement-noise density in the *model*: a singular one
 #: (a perfect sensor) is raised to it, so that the Kalman filter stays well posed and its
@@ -34,6 +53,44 @@ MEASUREMENT_NOISE_FLOOR = 1e-6
 #: Per-sample outlier offset (m) of a position reading, far beyond the held measurement noise
 #: (1.4 m per 5 ms sample at the paper's noise).
 POSITION_OUTLIER = (50.0, -40.0, 30.0)
+#: m/s², default bound on each acceleration component: a wheeled or small aerial robot's
+#: traction and thrust margin (about 0.3 g), which the plant's actuators saturate at.
+ACCELERATION_LIMIT = 3.0
+#: m/s, default bound on each velocity component: an indoor robot's safe speed among people.
+SPEED_LIMIT = 2.0
+#: The keys of a double integrator's ``limits:`` mapping.
+LIMIT_KEYS = ("acceleration", "speed", "share")
+_AXES = "xyz"
+
+
+def double_integrator_limits(
+    dim: int, acceleration=ACCELERATION_LIMIT, speed=SPEED_LIMIT, share=None
+) -> Limits:
+    """The ``Limits`` of the d-D double integrator (x = (p, v), u = a): ``|a_i| ≤
+    acceleration_i`` (m/s², a number or (d,); None: no bound) on the input and ``|v_i| ≤
+    speed_i`` (m/s; None: no bound) on the state rows ``[0 I]``; ``share`` of p (None: the
+    default)."""
+    a = np.broadcast_to(np.inf if acceleration is None else np.asarray(acceleration, float), dim)
+    v = np.broadcast_to(np.inf if speed is None else np.asarray(speed, float), dim)
+    extra = {} if share is None else {"share": share}
+    return Limits(
+        input_lower=-a,
+        input_upper=a.copy(),
+        state_rows=np.hstack([np.zeros((dim, dim)), np.eye(dim)]),
+        state_lower=-v,
+        state_upper=v.copy(),
+        input_names=tuple(f"acceleration_{_AXES[i]}" for i in range(dim)),
+        state_names=tuple(f"velocity_{_AXES[i]}" for i in range(dim)),
+        **extra,
+    )
+
+
+def _speeds(states, dim: int) -> tuple[float | None, float | None]:
+    """(largest speed |v|, largest |v_i|) in m/s of states (N, 2d); None without any."""
+    v = np.asarray(states, dtype=float)[:, dim : 2 * dim]
+    if v.size == 0:
+        return None, None
+    return finite_or_none(np.linalg.norm(v, axis=1).max()), finite_or_none(np.abs(v).max())
 
 
 def validate_noise_scale(value) -> float:
@@ -130,7 +187,8 @@ class DoubleIntegratorRobot:
     symmetric positive semidefinite spectral densities (default 0.01 I each); a singular
     measurement noise is raised to ``MEASUREMENT_NOISE_FLOOR`` in the model (the filter needs
     it definite) and simulated as given. ``noise_scale`` multiplies the noise standard
-    deviations (covariances by its square).
+    deviations (covariances by its square). ``limits``: a ``core.limits.Limits`` of d inputs
+    and 2d-column state rows, None (off) or ``"default"`` (``double_integrator_limits``).
     """
 
     type_name = "double-integrator"
@@ -149,6 +207,7 @@ class DoubleIntegratorRobot:
         motion_noise=None,
         measurement_noise=None,
         noise_scale: float = 1.0,
+        limits: Limits | None | str = "default",
     ):
         d = self.dim
         try:
@@ -182,9 +241,30 @@ class DoubleIntegratorRobot:
         self.num_configurations = d
         self.sensor_groups = {"position": np.arange(d)}
         self.default_outliers = {"position": POSITION_OUTLIER[:d]}
+        self.limits = self._checked_limits(limits)
+
+    def _checked_limits(self, limits) -> Limits | None:
+        """``limits`` resolved (``"default"``: ``double_integrator_limits``), its sizes checked
+        against the robot's, and the steady state (at rest, u = 0) inside it."""
+        if isinstance(limits, str) and limits == "default":
+            limits = double_integrator_limits(self.dim)
+        if limits is None:
+            return None
+        if not isinstance(limits, Limits):
+            raise ModelError(f"limits must be a Limits, None or 'default', got {limits!r}")
+        rows = limits.state_rows
+        if limits.num_inputs != self.num_inputs or (
+            limits.num_state_rows and rows.shape[1] != self.num_states
+        ):
+            raise ModelError(
+                f"{self.type_name}: limits must bound {self.num_inputs} inputs and rows of "
+                f"{self.num_states} states, got {limits.num_inputs} and {rows.shape}"
+            )
+        limits.check_inside(np.zeros(self.num_inputs), np.zeros(self.num_states), where="rest")
+        return limits
 
     # -- scenario configuration ------------------------------------------------------------
-    OPTION_KEYS = ("motion_noise", "measurement_noise")
+    OPTION_KEYS = ("motion_noise", "measurement_noise", "limits")
 
     @classmethod
     def from_spec(cls, spec: RobotSpec, *, noise_scale: float, source: str):
@@ -193,7 +273,9 @@ class DoubleIntegratorRobot:
         if unknown:
             raise ScenarioError(f"{source}: field 'robot' has unknown keys {sorted(unknown)}")
         noise = {}
-        for key in cls.OPTION_KEYS:
+        if "limits" in spec.options:
+            noise["limits"] = cls.limits_from_spec(spec.options["limits"], "robot.limits", source)
+        for key in ("motion_noise", "measurement_noise"):
             if key in spec.options:
                 try:
                     noise[key] = check_psd(spec.options[key], f"{source}: field 'robot.{key}'")
@@ -205,6 +287,44 @@ class DoubleIntegratorRobot:
             if isinstance(exc, ScenarioError):
                 raise
             raise ScenarioError(f"{source}: field 'robot': {exc}") from exc
+
+    @classmethod
+    def default_limits(cls) -> tuple[Limits, np.ndarray]:
+        """``(limits, ū)``: the type's default ``Limits`` and its steady input (d,) (zero)."""
+        return double_integrator_limits(cls.dim), np.zeros(cls.dim)
+
+    @classmethod
+    def limits_from_spec(cls, raw, key: str, source: str) -> Limits | None:
+        """The ``Limits`` of a scenario's ``limits`` field ``raw`` (named ``key``; see the
+        module doc), or None for ``off``."""
+        given = limits_requested(raw, key, source, LIMIT_KEYS)
+        if given is None:
+            return None
+        d = cls.dim
+        values = {}
+        for name, default in (("acceleration", ACCELERATION_LIMIT), ("speed", SPEED_LIMIT)):
+            values[name] = (
+                limit_values(given[name], d, f"{key}.{name}", source)
+                if name in given
+                else np.full(d, default)
+            )
+        share = limit_share(given, f"{key}.share", source)
+        return double_integrator_limits(d, values["acceleration"], values["speed"], share)
+
+    def limit_report(self, states, commanded) -> dict:
+        """``max_acceleration`` (largest commanded |a_i|, m/s², before saturation),
+        ``max_applied_acceleration`` (after it), ``max_speed_mps`` (largest |v|) and
+        ``max_axis_speed_mps`` (largest |v_i|) over states (N, 2d) and commanded inputs
+        (N, d) logged at the same instants."""
+        u = np.asarray(commanded, dtype=float)
+        applied = applied_input(self.limits, u)
+        speed, axis = _speeds(states, self.dim)
+        return {
+            "max_acceleration": finite_or_none(np.abs(u).max()) if u.size else None,
+            "max_applied_acceleration": (finite_or_none(np.abs(applied).max()) if u.size else None),
+            "max_speed_mps": speed,
+            "max_axis_speed_mps": axis,
+        }
 
     # -- the linear Gaussian loop ----------------------------------------------------------
     @property

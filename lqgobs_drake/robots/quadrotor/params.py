@@ -16,6 +16,23 @@ Noise conventions (read before using the covariances):
   continuous-time spectral density is ``N_d / sample_rate``.
 * ``scale`` arguments multiply every standard deviation, i.e. covariances by ``scale**2``
   (the paper §V: 0, 1, 2, 5 x the realistic noise).
+
+Limits (``QuadrotorRobot.limits``, on by default; docs/method.md, "Limits and the trusted
+region"), on u = (w*, phi*) and on the true state x = (p, v, r, w, phi):
+
+* ``THRUST_TO_WEIGHT`` (2): the rotors' largest combined force is f_max = 2 m g (9.8 N for
+  0.5 kg), a research quadrotor's usual thrust-to-weight ratio; rotors only push, so the
+  commanded force phi* lies in [0, f_max] (the plant saturates it there), and so does the
+  rotor force phi (a state row).
+* ``BODY_RATE_LIMIT`` (4 rad/s, about 230 deg/s, per axis): on the commanded body rates w*
+  (saturated) and on the body rates w (state rows). Autopilots of this class limit the rate
+  set-points of their attitude loops to about 200-220 deg/s; beyond that the hover
+  linearisation of the attitude kinematics is poor within one control period.
+* ``TILT_LIMIT`` (0.5 rad, 29 deg): the trusted region of the hover linearisation, as the
+  regular octagon |r_x|, |r_y|, |r_x + r_y| / sqrt(2), |r_x - r_y| / sqrt(2) <= 0.5 on the
+  rotation vector. The true tilt arccos(R_zz) is at most |(r_x, r_y)| for any yaw (the yaw
+  only shrinks it), so the octagon bounds it by 0.5 / cos(pi/8) = 0.541 rad (31 deg), reached
+  at its vertices with no yaw; its inscribed disc is the tilt 0.5 rad at no yaw.
 """
 
 from __future__ import annotations
@@ -38,6 +55,11 @@ MEAS_ACCEL = slice(3, 6)  # accelerometer a, m/s^2 (body frame)
 MEAS_MAG = slice(6, 9)  # magnetometer d, unit vector (body frame), unitless
 MEAS_GYRO = slice(9, 12)  # rate gyro w, rad/s (body frame)
 MEAS_ALT = slice(12, 13)  # altimeter p_z, m
+
+# Default limits (module doc).
+THRUST_TO_WEIGHT = 2.0  # f_max / (m g)
+BODY_RATE_LIMIT = 4.0  # rad/s, per axis, commanded and true body rates
+TILT_LIMIT = 0.5  # rad, half-width of the tilt octagon on (r_x, r_y)
 
 
 def _unit(v) -> tuple[float, float, float]:
