@@ -33,7 +33,7 @@ from scipy.stats import chi2
 
 from .core.obstacle import LQGObstacle
 from .core.selection import GuidingPath
-from .planning import PlannedPath, _segment_clearance
+from .planning import PlannedPath, segment_clearance
 from .scenario import PLANNING_SLACK, Scenario, clearance_of, planning_margin
 
 #: m, how far along the path ahead of a resting robot candidates are offered by the stop test:
@@ -223,7 +223,7 @@ def _segments(scenario: Scenario, needed: float, start_clearance: float) -> tupl
         return tuple(
             SegmentReport(s, pts[s], pts[s + 1], np.inf, pts[s].copy(), -1, True) for s in range(n)
         )
-    _, pairs = _segment_clearance(obstacles, pts, scenario.robot_radius)
+    _, pairs = segment_clearance(obstacles, pts, scenario.robot_radius)
     k = len(obstacles)
     out = []
     for s in range(n):

@@ -51,8 +51,16 @@ from .errors import ScenarioError
 #: m, extra growth of the IRIS obstacles beyond radius + margin, so that solver tolerances
 #: (~1e-6 m) never let the verified clearance fall below the margin.
 _PAD = 1e-4
-#: Bisection steps between 0 and the largest candidate margin when that one fails.
-_BISECT_STEPS = 6
+#: At most this many bisection steps on the margin when the requested one fails; they stop
+#: once the bracket is narrower than ``_MARGIN_TOL`` (m).
+_BISECT_STEPS = 12
+_MARGIN_TOL = 1e-3
+#: m, slack on a path's verified clearance against the margin it was planned with.
+_VERIFY_TOL = 1e-6
+#: Directions tried for a take-off or landing segment (besides the clearance's gradient), and
+#: the longest such segment, in units of the clearance it has to gain.
+_TAKE_OFF_DIRECTIONS = {2: 72, 3: 240}
+_TAKE_OFF_REACH = 8.0
 #: Near-collinear polyline points closer than this (m) to the chord of their neighbours go.
 _COLLINEAR_TOL = 1e-6
 #: The shortest-path search over the IRIS regions keeps the regions whose seed lies on a route
@@ -70,13 +78,18 @@ _GOLDEN_ITERS = 48
 class PlannedPath:
     """A guiding path planned by ``plan_guiding_path``.
 
-    ``points`` (w, d): polyline from the start to the goal (both exact), in m. ``margin`` (m):
-    clearance kept beyond the robot radius (the largest that worked if less than
-    ``requested_margin``); ``full_margin``: ``margin >= requested_margin``. ``clearance`` (m):
-    the least exact clearance of the polyline from the obstacles grown by the radius.
-    ``tight_point`` (d,) and ``tight_obstacle`` (index into the obstacles): where the path is
-    tightest and which obstacle makes it so (``None`` with the full margin; the obstacle is
-    ``None`` too when a given domain's wall at the start or goal is what limits the margin).
+    ``points`` (w, d): polyline from the start to the goal (both exact), in m. Its first
+    ``take_off`` segments (0 or 1) leave the start and its last ``landing`` segments (0 or 1)
+    reach the goal when the start's or goal's own clearance is below the margin: along such a
+    segment no obstacle comes closer than it is at the start (goal) or than the margin, so the
+    clearance ramps from the point's own, ``start_clearance`` / ``goal_clearance`` (m), up to
+    the margin. ``margin`` (m): clearance kept beyond the robot radius by the segments between
+    (the corridor; the largest found if less than ``requested_margin``); ``full_margin``:
+    ``margin >= requested_margin``. ``clearance`` (m): the least exact clearance of the
+    corridor from the obstacles grown by the radius (at least ``margin``).
+    ``tight_point`` (d,) and ``tight_obstacle`` (index into the obstacles): where the corridor
+    is tightest and which obstacle makes it so (``None`` with the full margin; the obstacle is
+    ``None`` too when a given domain's wall is what limits the margin).
     ``regions``: the number of convex free regions used.
     """
 
@@ -88,6 +101,10 @@ class PlannedPath:
     tight_point: np.ndarray | None
     tight_obstacle: int | None
     regions: int
+    take_off: int = 0
+    landing: int = 0
+    start_clearance: float = np.inf
+    goal_clearance: float = np.inf
 
     def to_dict(self) -> dict:
         """JSON-ready summary: lists, floats, bools, ints and ``None`` (also for the infinite
@@ -97,13 +114,21 @@ class PlannedPath:
             "margin": float(self.margin),
             "requested_margin": float(self.requested_margin),
             "full_margin": bool(self.full_margin),
-            "clearance": float(self.clearance) if np.isfinite(self.clearance) else None,
+            "clearance": _finite_or_none(self.clearance),
             "tight_point": (
                 None if self.tight_point is None else np.asarray(self.tight_point).tolist()
             ),
             "tight_obstacle": None if self.tight_obstacle is None else int(self.tight_obstacle),
             "regions": int(self.regions),
+            "take_off": int(self.take_off),
+            "landing": int(self.landing),
+            "start_clearance": _finite_or_none(self.start_clearance),
+            "goal_clearance": _finite_or_none(self.goal_clearance),
         }
+
+
+def _finite_or_none(value: float):
+    return float(value) if np.isfinite(value) else None
 
 
 def steady_state_margin(sigma_inf, p: float) -> float:
@@ -194,7 +219,7 @@ def _point_clearance(obstacles, point: np.ndarray, radius: float) -> tuple[float
     return dists[i], i
 
 
-def _segment_clearance(obstacles, points: np.ndarray, radius: float):
+def segment_clearance(obstacles, points: np.ndarray, radius: float):
     """Least exact clearance of the polyline ``points`` (w, d) from the obstacles grown by
     ``radius``: ``(clearance, pairs)`` with ``pairs`` a list of (value, point, index), one per
     segment and obstacle. The signed distance of a convex set is convex, so along a segment it
@@ -318,9 +343,12 @@ def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
     return _Grid(lo, step, shape, exact - radius, sharp - radius)
 
 
-def _grid_connected(field, threshold, ends, full: bool) -> bool:
-    """Whether the two end cells connect through cells with ``field >= threshold``."""
+def _grid_connected(field, threshold, ends, full: bool, zone=None) -> bool:
+    """Whether the two end cells connect through cells with ``field >= threshold`` (or in
+    the boolean mask ``zone``)."""
     mask = field >= threshold
+    if zone is not None:
+        mask |= zone
     for e in ends:
         mask[e] = True
     structure = ndimage.generate_binary_structure(field.ndim, field.ndim if full else 1)
@@ -328,10 +356,13 @@ def _grid_connected(field, threshold, ends, full: bool) -> bool:
     return labels[ends[0]] == labels[ends[1]]
 
 
-def _grid_path(grid: _Grid, threshold: float, ends) -> np.ndarray | None:
+def _grid_path(grid: _Grid, threshold: float, ends, zone=None) -> np.ndarray | None:
     """Cell centres (n, d) of a breadth-first path (face neighbours) from ``ends[0]`` to
-    ``ends[1]`` through cells with sharp clearance > ``threshold``; ``None`` if there is none."""
+    ``ends[1]`` through cells with sharp clearance > ``threshold`` (or in the boolean mask
+    ``zone``); ``None`` if there is none."""
     mask = grid.sharp > threshold
+    if zone is not None:
+        mask |= zone
     for e in ends:
         mask[e] = True
     free = np.flatnonzero(mask.reshape(-1))
@@ -359,17 +390,18 @@ def _grid_path(grid: _Grid, threshold: float, ends) -> np.ndarray | None:
     return grid.center(free[np.array(chain[::-1])])
 
 
-def _grid_bottleneck(field, ends, hi: float, tol: float, full: bool = False) -> float:
+def _grid_bottleneck(field, ends, hi: float, tol: float, full: bool = False, zone=None) -> float:
     """Largest threshold t <= ``hi`` (to ``tol``) at which the end cells still connect through
-    cells with ``field >= t`` (face neighbours, or all with ``full``); -inf if never."""
+    cells with ``field >= t`` or in ``zone`` (face neighbours, or all with ``full``); -inf if
+    never."""
     lo = float(np.min(field))
-    if not _grid_connected(field, lo, ends, full):
+    if not _grid_connected(field, lo, ends, full, zone):
         return -np.inf
-    if _grid_connected(field, hi, ends, full):
+    if _grid_connected(field, hi, ends, full, zone):
         return hi
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
-        if _grid_connected(field, mid, ends, full):
+        if _grid_connected(field, mid, ends, full, zone):
             lo = mid
         else:
             hi = mid
@@ -666,6 +698,176 @@ def _bounds(obstacles, start, goal):
     return lo, hi
 
 
+def _exact_field(obstacles, d: int):
+    """A function: points (n, d) → least exact signed distance (n,) to the ``obstacles``."""
+    balls = [o for o in obstacles if isinstance(o, Ball)]
+    boxes = [o for o in obstacles if not isinstance(o, Ball)]
+    bc = np.array([o.center for o in balls]).reshape(-1, d)
+    br = np.array([o.radius for o in balls])
+    xc = np.array([o.center for o in boxes]).reshape(-1, d)
+    xh = np.array([o.half_size for o in boxes]).reshape(-1, d)
+    xr = np.array([o.rotation for o in boxes]).reshape(-1, d, d)
+
+    def field(points: np.ndarray) -> np.ndarray:
+        out = np.full(len(points), np.inf)
+        if len(balls):
+            dist = np.linalg.norm(points[:, None] - bc, axis=-1) - br
+            out = np.minimum(out, dist.min(axis=1))
+        if len(boxes):
+            ex = np.abs(np.einsum("nbd,bde->nbe", points[:, None] - xc, xr)) - xh
+            outside = np.sqrt(np.sum(np.maximum(ex, 0.0) ** 2, axis=-1))
+            inside = np.all(ex <= 0, axis=-1)
+            out = np.minimum(out, np.where(inside, ex.max(axis=-1), outside).min(axis=1))
+        return out
+
+    return field
+
+
+def _directions(d: int, n: int) -> np.ndarray:
+    """``n`` unit vectors (n, d) spread evenly over the circle (d = 2) or the sphere (a
+    Fibonacci lattice, d = 3)."""
+    if d == 2:
+        angle = 2.0 * np.pi * np.arange(n) / n
+        return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (1.0 + np.sqrt(5.0)) * k
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+
+
+def _ramps_up(ctx, point: np.ndarray, far: np.ndarray, target: float) -> bool:
+    """Whether along the segment ``point`` → ``far`` no obstacle (and no wall of a given
+    domain) comes closer, beyond the radius, than the smaller of its clearance at ``point``
+    and ``target`` (m): the clearance ramps from ``point``'s own up to ``target``. Exact: a
+    convex set's distance is convex along a line (``segment_clearance``)."""
+    obstacles, radius = ctx["obstacles"], ctx["radius"]
+    if obstacles:
+        _, pairs = segment_clearance(obstacles, np.array([point, far]), radius)
+        for value, _, i in pairs:
+            own = float(obstacles[i].signed_distance(point)) - radius
+            if value < min(own, target) - 1e-9:
+                return False
+    if ctx["user_domain"]:  # each wall's distance is linear along the segment
+        lo, hi = ctx["lo"], ctx["hi"]
+        for a, b in ((point - lo, far - lo), (hi - point, hi - far)):
+            if np.any(b - radius < np.minimum(a - radius, target) - 1e-9):
+                return False
+    return True
+
+
+def _take_off(ctx, point: np.ndarray, target: float) -> np.ndarray | None:
+    """The far end (d,) of the shortest straight segment found from ``point`` to a point of
+    sharp clearance ``target`` (m beyond the radius; walls of a given domain included) along
+    which the clearance ramps up (``_ramps_up``): rays along the clearance's gradient and
+    ``_TAKE_OFF_DIRECTIONS`` even directions, sampled every 1/8 of the clearance to gain, up
+    to ``_TAKE_OFF_REACH`` times it. ``point`` itself when it is that clear already; ``None``
+    when no ray gets there."""
+    clear = ctx["clear"]
+    own = float(clear(point[None])[0])
+    if own >= target:
+        return point
+    d = point.size
+    exact, eps = ctx["exact"], 1e-6
+    grad = np.array(
+        [
+            float(exact((point + eps * e)[None])[0] - exact((point - eps * e)[None])[0])
+            for e in np.eye(d)
+        ]
+    )
+    dirs = _directions(d, _TAKE_OFF_DIRECTIONS[d])
+    if np.linalg.norm(grad) > 0:
+        dirs = np.vstack([grad / np.linalg.norm(grad), dirs])
+    rise = target - own
+    steps = rise / 8.0 * np.arange(1, int(8 * _TAKE_OFF_REACH) + 1)
+    pts = point + dirs[:, None, :] * steps[None, :, None]  # (D, K, d)
+    ok = (clear(pts.reshape(-1, d)) >= target).reshape(len(dirs), len(steps))
+    reach = np.where(ok.any(axis=1), ok.argmax(axis=1), len(steps))
+    for j in np.argsort(reach, kind="stable")[:24]:
+        if reach[j] == len(steps):
+            break
+        far = pts[j, reach[j]]
+        if _ramps_up(ctx, point, far, target):
+            return far
+    return None
+
+
+def _plan_at(ctx, m: float, random_fallback: bool):
+    """Plan at margin ``m``: ``(points, n_regions, take_off, landing)`` with the take-off and
+    landing segments (0 or 1 each) that lift the start and goal to clearance ``m`` first, or
+    a ``_Failure``."""
+    start, goal, grid = ctx["start"], ctx["goal"], ctx["grid"]
+    target = m + 2.0 * ctx["pad"]
+    lifted = []
+    for point in (start, goal):
+        far = _take_off(ctx, point, target)
+        if far is None:
+            return _Failure(point)
+        lifted.append(far)
+    s1, g1 = lifted
+    sub = dict(ctx, start=s1, goal=g1, ends=(grid.cell_of(s1), grid.cell_of(g1)))
+    res = _attempt(sub, m, random_fallback)
+    if isinstance(res, _Failure):
+        return res
+    corridor, n_regions = res
+    up, down = int(s1 is not start), int(g1 is not goal)
+    points = np.vstack([[start]] * up + [corridor] + [[goal]] * down)
+    return points, n_regions, up, down
+
+
+def _corridor(points: np.ndarray, up: int, down: int) -> np.ndarray:
+    """The polyline ``points`` without its take-off and landing segments."""
+    return points[up : len(points) - down]
+
+
+def _search(ctx, margin: float, first: float):
+    """The path that keeps the largest margin found, at most ``margin`` (m): the first
+    attempt at ``first``, then a bisection on the margin, each attempt's own verified corridor
+    clearance counting (a path planned at m but a hair below it keeps what it keeps). Returns
+    ``(kept, points, n_regions, take_off, landing, failures)``, ``points`` ``None`` if no
+    attempt succeeded."""
+    obstacles, radius = ctx["obstacles"], ctx["radius"]
+    failures = []
+    best = [0.0, None, 0, 0, 0]
+
+    def run(m: float, random_fallback: bool = False) -> float | None:
+        res = _plan_at(ctx, m, random_fallback)
+        if isinstance(res, _Failure):
+            failures.append((m, res.where))
+            return None
+        points, n_regions, up, down = res
+        corridor = _corridor(points, up, down)
+        c = segment_clearance(obstacles, corridor, radius)[0] if obstacles else np.inf
+        kept = m if c >= m - _VERIFY_TOL else min(margin, c)
+        if kept < m:
+            failures.append((m, None))
+        if kept >= 0.0 and (best[1] is None or kept > best[0]):
+            best[:] = [kept, points, n_regions, up, down]
+        return kept
+
+    with _quiet_drake():
+        kept = run(first) if first >= 0.0 else None
+        if kept is None or kept < first:
+            lo_m, hi_m = max(kept or 0.0, 0.0), max(first, 0.0)
+            cells = min(first, ctx["widest"] - 2 * ctx["pad"])  # a margin the cells carry
+            if lo_m < cells < first and (k := run(cells)) is not None:
+                lo_m = max(lo_m, k)
+                if k < cells:
+                    hi_m = cells
+            for _ in range(_BISECT_STEPS):
+                if hi_m - lo_m <= _MARGIN_TOL:
+                    break
+                mid = 0.5 * (lo_m + hi_m)
+                k = run(mid)
+                if k is not None:
+                    lo_m = max(lo_m, k)
+                if k is None or k < mid:
+                    hi_m = mid
+            if best[1] is None:
+                run(0.0, random_fallback=True)
+    return (*best, failures)
+
+
 def plan_guiding_path(
     obstacles,
     start,
@@ -703,35 +905,11 @@ def plan_guiding_path(
     if int(max_regions) < 2:
         raise ScenarioError(f"max_regions must be at least 2, got {max_regions!r}")
 
-    user_domain = domain is not None
-    if user_domain:
-        lo, hi = (_point(v, f"domain[{k}]", d) for k, v in enumerate(domain))
-        if np.any(lo >= hi):
-            raise ScenarioError(f"domain must have lo < hi, got {_fmt(lo)} and {_fmt(hi)}")
-    else:
-        lo, hi = _bounds(obstacles, start, goal)
-        pad = radius + margin + 1.0
-        lo, hi = lo - pad, hi + pad
-
-    end_clear = []
-    for label, point in (("start", start), ("goal", goal)):
-        c, i = _point_clearance(obstacles, point, radius)
-        if c <= 0.0:
-            raise ScenarioError(
-                f"{label} {_fmt(point)} is inside obstacles[{i}] for a robot of radius "
-                f"{radius:g} m (clearance {c:.3g} m)"
-            )
-        if user_domain:
-            w = float(_domain_distance((lo, hi), point)) - radius
-            if w <= 0.0:
-                raise ScenarioError(
-                    f"{label} {_fmt(point)} is outside the domain for a robot of radius "
-                    f"{radius:g} m"
-                )
-            if w < c:
-                c, i = w, None
-        end_clear.append((c, i, point))
-
+    lo, hi, user_domain = _workspace(domain, obstacles, start, goal, radius + margin + 1.0)
+    end_clear = [
+        _end_clearance(obstacles, label, point, radius, (lo, hi) if user_domain else None)
+        for label, point in (("start", start), ("goal", goal))
+    ]
     no_path = ScenarioError(
         f"no collision-free guiding path from {_fmt(start)} to {_fmt(goal)} for a robot of "
         f"radius {radius:g} m"
@@ -744,80 +922,121 @@ def plan_guiding_path(
     if not _grid_connected(grid.exact, -grid.half_diagonal, ends, full=True):
         raise no_path
 
-    c_end, i_end, p_end = min(end_clear, key=lambda e: e[0])
-    pad = min(_PAD, 0.25 * c_end)  # a start or goal closer than 0.4 mm still gets a pad
-    end_cap = c_end - 2 * pad
-    widest = _grid_bottleneck(grid.sharp, ends, margin + 1.0, tol=1e-3)
+    pad = min(_PAD, 0.25 * min(c for c, _, _ in end_clear))  # a close start still gets one
+    # The take-off and landing segments may pass cells below the margin near the ends: the
+    # grid's bounds leave those cells out of the question.
+    reach = [_TAKE_OFF_REACH * max(0.0, margin + 2 * pad - c) for c, _, _ in end_clear]
+    zone = _end_zones(
+        grid, [(e[2], r + grid.half_diagonal) for e, r in zip(end_clear, reach, strict=True)]
+    )
+    widest = _grid_bottleneck(grid.sharp, ends, margin + 1.0, tol=1e-3, zone=zone)
+    sharp = _sharp_field(obstacles, d)
+
+    def clear(points):  # sharp clearance (n,) beyond the radius, a given domain's walls too
+        out = sharp(points) - radius
+        return np.minimum(out, _domain_distance((lo, hi), points) - radius) if user_domain else out
+
     ctx = dict(
         obstacles=obstacles, start=start, goal=goal, radius=radius, lo=lo, hi=hi,
         user_domain=user_domain, grid=grid, ends=ends, seed=int(seed), widest=widest,
-        sharp=_sharp_field(obstacles, d), pad=pad,
+        sharp=sharp, clear=clear, exact=_exact_field(obstacles, d), pad=pad,
         max_regions=int(max_regions),
     )  # fmt: skip
-    first = min(margin, end_cap)
+    first = margin
     if widest < first + 2 * pad:  # the cell centres do not carry the margin: bound it
-        # a path with clearance m visits (8/26-neighbour) cells whose centres have exact
+        # a corridor with clearance m visits (8/26-neighbour) cells whose centres have exact
         # clearance >= m - half diagonal: no more than that bottleneck + half diagonal works
         delta = grid.half_diagonal
-        exact = _grid_bottleneck(grid.exact, ends, first - delta, tol=1e-3, full=True)
+        exact = _grid_bottleneck(grid.exact, ends, first - delta, tol=1e-3, full=True, zone=zone)
         first = min(first, exact + delta + 1e-3)
-
-    failures = []
-
-    def run(m: float, random_fallback: bool = False):
-        res = _attempt(ctx, m, random_fallback)
-        if isinstance(res, _Failure):
-            failures.append((m, res.where))
-            return None
-        return res
-
-    with _quiet_drake():
-        found = run(first) if first >= 0.0 else None
-        m_ok = first
-        if found is None:
-            lo_m, hi_m = 0.0, max(first, 0.0)
-            cells = min(first, widest - 2 * pad)  # a margin the cell centres carry
-            if 0.0 <= cells < first and (found := run(cells)) is not None:
-                m_ok = lo_m = cells
-            for _ in range(_BISECT_STEPS if hi_m > 0.0 else 0):
-                mid = 0.5 * (lo_m + hi_m)
-                res = run(mid)
-                if res is not None:
-                    found, m_ok, lo_m = res, mid, mid
-                else:
-                    hi_m = mid
-            if found is None:
-                found, m_ok = run(0.0, random_fallback=True), 0.0
-        if found is None:
-            raise no_path
-    points, n_regions = found
-    clearance, pairs = _segment_clearance(obstacles, points, radius)
-    if clearance < m_ok - 1e-6:  # the regions leaked: never hand out such a path
+    kept, points, n_regions, up, down, failures = _search(ctx, margin, first)
+    if points is None:
         raise no_path
-    full = m_ok >= margin
+    return _result(ctx, margin, kept, points, n_regions, (up, down), failures, end_clear, zone)
+
+
+def _workspace(domain, obstacles, start, goal, pad: float):
+    """``(lo, hi, user_domain)``: the given ``domain`` box checked, or the bounding box of
+    the obstacles, start and goal padded by ``pad`` (m)."""
+    d = start.size
+    if domain is not None:
+        lo, hi = (_point(v, f"domain[{k}]", d) for k, v in enumerate(domain))
+        if np.any(lo >= hi):
+            raise ScenarioError(f"domain must have lo < hi, got {_fmt(lo)} and {_fmt(hi)}")
+        return lo, hi, True
+    lo, hi = _bounds(obstacles, start, goal)
+    return lo - pad, hi + pad, False
+
+
+def _end_clearance(obstacles, label: str, point, radius: float, domain) -> tuple:
+    """``(clearance, obstacle, point)`` of the start or goal (``label``): the obstacle index,
+    or ``None`` when a given ``domain``'s wall is nearer; raises when it is not free."""
+    c, i = _point_clearance(obstacles, point, radius)
+    if c <= 0.0:
+        raise ScenarioError(
+            f"{label} {_fmt(point)} is inside obstacles[{i}] for a robot of radius "
+            f"{radius:g} m (clearance {c:.3g} m)"
+        )
+    if domain is not None:
+        w = float(_domain_distance(domain, point)) - radius
+        if w <= 0.0:
+            raise ScenarioError(
+                f"{label} {_fmt(point)} is outside the domain for a robot of radius {radius:g} m"
+            )
+        if w < c:
+            c, i = w, None
+    return c, i, point
+
+
+def _end_zones(grid: _Grid, balls) -> np.ndarray:
+    """Boolean mask (grid shape) of the cells whose centres lie within one of the ``balls``,
+    ``(centre (d,), radius m)`` pairs."""
+    zone = np.zeros(grid.shape, dtype=bool)
+    flat = np.arange(zone.size)
+    centers = grid.center(flat)
+    for c, r in balls:
+        zone.reshape(-1)[np.linalg.norm(centers - c, axis=-1) <= r] = True
+    return zone
+
+
+def _result(ctx, margin, kept, points, n_regions, ramps, failures, end_clear, zone):
+    """The ``PlannedPath`` of the search's best path, with its tight place when reduced."""
+    obstacles, radius, grid, ends = ctx["obstacles"], ctx["radius"], ctx["grid"], ctx["ends"]
+    up, down = ramps
+    corridor = _corridor(points, up, down)
+    if obstacles:
+        clearance, pairs = segment_clearance(obstacles, corridor, radius)
+    else:
+        clearance, pairs = np.inf, []
+    full = kept >= margin
     tight_point = tight_obstacle = None
-    if not full and m_ok == end_cap:  # the start's or goal's own clearance
-        tight_point, tight_obstacle = p_end.copy(), i_end
-    elif not full:
-        # The path touches its margin at several corners; report the one at the bottleneck:
-        # where a seed for the least failed margin could not be lifted into free space, or
-        # else the least-clearance cell of the widest grid path.
-        above = [(m, w) for m, w in failures if w is not None and m > m_ok]
-        if above:
-            where = min(above, key=lambda f: f[0])[1]
-        else:
-            cells = _grid_path(grid, widest - 1e-9, ends)
-            where = cells[int(np.argmin([grid.sharp[grid.cell_of(q)] for q in cells]))]
+    if not full and pairs:
+        # The corridor touches its margin at several corners; report the one at the
+        # bottleneck: where a seed for the least failed margin could not be lifted into free
+        # space, or else the least-clearance cell of the widest grid path.
+        above = [(m, w) for m, w in failures if w is not None and m > kept]
+        where = min(above, key=lambda f: f[0])[1] if above else None
+        cells = None if where is not None else _grid_path(grid, ctx["widest"] - 1e-9, ends, zone)
+        if cells is not None:
+            outside = [q for q in cells if not zone[grid.cell_of(q)]] or list(cells)
+            where = outside[int(np.argmin([grid.sharp[grid.cell_of(q)] for q in outside]))]
         near = [p for p in pairs if p[0] <= clearance + 1e-3]
-        best = min(near, key=lambda p: float(np.linalg.norm(p[1] - where)))
+        if where is None:
+            best = min(near, key=lambda p: p[0])
+        else:
+            best = min(near, key=lambda p: float(np.linalg.norm(p[1] - where)))
         tight_point, tight_obstacle = np.array(best[1]), int(best[2])
     return PlannedPath(
         points=points,
-        margin=float(m_ok),
+        margin=float(min(kept, margin)),
         requested_margin=margin,
         full_margin=bool(full),
         clearance=float(clearance),
         tight_point=tight_point,
         tight_obstacle=tight_obstacle,
         regions=int(n_regions),
+        take_off=int(up),
+        landing=int(down),
+        start_clearance=float(end_clear[0][0]),
+        goal_clearance=float(end_clear[1][0]),
     )
