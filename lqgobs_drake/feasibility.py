@@ -4,17 +4,29 @@
 
 * per path segment, its configuration-space clearance (exact: the primitives' signed
   distances minus the robot's radius, least along the segment) beside the margin the robot
-  needs, its steady-state 1 − p radius ``m_ss`` (``scenario.planning_margin``: a robot at
-  rest closer than that to an obstacle is above p). A segment is flagged when it comes closer
-  anywhere but at the start itself (where the robot already is; the start's clearance is
-  reported on its own). Planned paths keep ``PLANNING_SLACK · m_ss``, which is shown too;
+  needs there: the extent of its steady-state 1 − p ellipsoid (``r_p √(nᵀ Σ_q(∞) n)``, with
+  ``n`` the unit direction from the nearest obstacle's closest point to the segment's tightest
+  point, the normal across the segment) — a robot at rest closer than that to an obstacle is
+  above p (docs/method.md §5). With isotropic noise that is the radius ``m_ss`` (the ellipsoid's
+  largest, ``scenario.planning_margin``). A segment is flagged when it comes closer, except
+  for the first (take-off) and last (landing) segments as long as, for every obstacle, their
+  least clearance is the start's (goal's) own: the robot leaves (reaches) its point without
+  coming closer to anything than it already is there (the start's and goal's clearances are
+  reported on their own lines). Planned paths keep ``PLANNING_SLACK · m_ss`` along their
+  corridor, which is shown too;
 * the start's and goal's clearance, and the planned path when the scenario plans one;
 * the first place where the robot will stop, found with the selector's own test
   (``core.obstacle.LQGObstacle``, van den Berg et al., ICRA 2012, §IV; docs/method.md §4–5):
   the robot is put at rest at the path's candidates in turn, with its estimate equal to its
   state, and it stops at the first one where every candidate from there to ``lookahead`` m
   further along the path is inside the LQG-Obstacle. The primitive blamed is the one that puts
-  most of those candidates inside, ties broken by the least Mahalanobis distance.
+  most of those candidates inside, ties broken by the least Mahalanobis distance. A place
+  within the scenario's ``goal_tolerance`` of the goal is not a stop: the robot has arrived.
+
+Every robot of a ``robots:`` file is checked (``FeasibilityReport.robots``: one report each,
+their warnings prefixed by the robot's name), and so are the robots' starts and goals against
+each other: two starts, or two goals, closer than the sum of the robots' radii and needed
+margins are a warning.
 
 Problems found are ``warnings`` (one line each); ``exit_code`` is 0 without, 1 with them.
 Moving obstacles (known or tracked, docs/method.md §9) are not checked: the clearances and the
@@ -26,6 +38,7 @@ raised as ``ScenarioError`` while loading, before a report exists.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +48,9 @@ from .core.obstacle import LQGObstacle
 from .core.selection import GuidingPath
 from .planning import PlannedPath, segment_clearance
 from .scenario import PLANNING_SLACK, Scenario, clearance_of, planning_margin
+
+#: m, step of the central difference that gives an obstacle's outward direction at a point.
+_NORMAL_STEP = 1e-6
 
 #: m, how far along the path ahead of a resting robot candidates are offered by the stop test:
 #: a robot that crawls forward stops where even the next half metre of its path is refused.
@@ -56,9 +72,12 @@ def _num(value: float):
 class SegmentReport:
     """Segment ``index`` of the path, from ``start`` (d,) to ``end`` (d,) m. ``clearance``
     (m): least exact clearance along it beyond the robot's radius, reached at ``point`` (d,)
-    next to ``obstacle`` (index into the scenario's obstacles; −1 without obstacles).
-    ``ok``: ``clearance`` is at least the needed margin, or segment 0 is tightest at the
-    start itself."""
+    next to ``obstacle`` (index into the scenario's obstacles; −1 without obstacles), where
+    the robot needs ``needed`` (m, its steady-state ellipsoid's extent towards that obstacle;
+    for a segment flagged, the obstacle with the largest shortfall). ``ok``: no obstacle comes
+    closer than the robot needs, or closer than it is at the start (``role`` ``"take-off"``,
+    segment 0) or at the goal (``"landing"``, the last segment); ``role`` is ``""`` for a
+    segment that keeps the needed margin from everything."""
 
     index: int
     start: np.ndarray
@@ -67,17 +86,21 @@ class SegmentReport:
     point: np.ndarray
     obstacle: int
     ok: bool
+    needed: float = 0.0
+    role: str = ""
 
     def to_dict(self) -> dict:
-        """JSON-ready (lists, floats, ``None`` for an infinite clearance)."""
+        """JSON-ready (lists, floats, ``None`` for an infinite clearance or no obstacle)."""
         return {
             "index": self.index,
             "start": self.start.tolist(),
             "end": self.end.tolist(),
             "clearance_m": _num(self.clearance),
+            "needed_m": float(self.needed),
             "point": self.point.tolist(),
-            "obstacle": self.obstacle,
+            "obstacle": None if self.obstacle < 0 else self.obstacle,
             "ok": self.ok,
+            "role": self.role,
         }
 
 
@@ -119,8 +142,10 @@ class FeasibilityReport:
     times it, what a planned path keeps);
     ``start_clearance``/``goal_clearance`` with their nearest obstacles (−1: none);
     ``segments``; ``stop`` (None: the robot is never blocked at rest on the path);
-    ``planned`` (None for a given path); ``warnings``, one line each; ``unchecked``: one line
-    per moving obstacle, which the check leaves out."""
+    ``planned`` (None for a given path); ``warnings``, one line each (every robot's and the
+    robots' against each other); ``unchecked``: one line per moving obstacle, which the check
+    leaves out. ``robot``: the robot's name; ``robots``: in a file of several robots, one
+    report per robot (the fields above are the first robot's), empty for one robot."""
 
     scenario: str
     source: str
@@ -141,6 +166,8 @@ class FeasibilityReport:
     lookahead: float
     warnings: tuple
     unchecked: tuple = ()
+    robot: str = ""
+    robots: tuple = ()
 
     @property
     def feasible(self) -> bool:
@@ -165,9 +192,9 @@ class FeasibilityReport:
             "planning_margin_m": self.planning_margin,
             "slack": self.slack,
             "start_clearance_m": _num(self.start_clearance),
-            "start_obstacle": self.start_obstacle,
+            "start_obstacle": None if self.start_obstacle < 0 else self.start_obstacle,
             "goal_clearance_m": _num(self.goal_clearance),
-            "goal_obstacle": self.goal_obstacle,
+            "goal_obstacle": None if self.goal_obstacle < 0 else self.goal_obstacle,
             "segments": [s.to_dict() for s in self.segments],
             "stop": None if self.stop is None else self.stop.to_dict(),
             "planned": None if self.planned is None else self.planned.to_dict(),
@@ -175,61 +202,130 @@ class FeasibilityReport:
             "feasible": self.feasible,
             "warnings": list(self.warnings),
             "unchecked": list(self.unchecked),
+            "robot": self.robot,
+            "robots": [r.to_dict() for r in self.robots],
         }
 
     def lines(self) -> list[str]:
         """The report as text lines (what ``lqgobs check`` prints on stdout)."""
-
-        def m(v):
-            return "inf" if not np.isfinite(v) else f"{v:.3f}"
-
         out = [
             f"{self.scenario} ({self.source}): p={self.p:g}, noise x{self.noise_scale:g}, "
-            f"bound {self.bound}, robot radius {self.radius:g} m",
-            f"margin needed {self.needed_margin:.3f} m (steady-state 1 - p radius); a planned "
-            f"path keeps {self.slack:g} x that = {self.planning_margin:.3f} m",
-            f"start clearance {m(self.start_clearance)} m (obstacles[{self.start_obstacle}]), "
-            f"goal clearance {m(self.goal_clearance)} m (obstacles[{self.goal_obstacle}])",
+            f"bound {self.bound}" + ("" if self.robots else f", robot radius {self.radius:g} m")
         ]
-        if self.planned is not None:
-            pl = self.planned
-            out.append(
-                f"planned path: {len(pl.points)} points, margin {pl.margin:.3f} m "
-                f"({'full' if pl.full_margin else 'reduced'}), clearance {m(pl.clearance)} m, "
-                f"{pl.regions} regions"
-            )
-        out.append("segment  from -> to  clearance (m)  needed (m)  nearest")
-        for s in self.segments:
-            out.append(
-                f"  {s.index:3d}  {_fmt(s.start)} -> {_fmt(s.end)}  {m(s.clearance)}  "
-                f"{self.needed_margin:.3f}  obstacles[{s.obstacle}]"
-                + ("" if s.ok else "  TOO CLOSE")
-            )
-        if self.stop is None:
-            out.append(f"stop test: never blocked at rest on the path ({self.lookahead:g} m ahead)")
+        for r in self.robots or (self,):
+            if self.robots:
+                out.append(f"robot {r.robot}: radius {r.radius:g} m")
+            out.extend(r.robot_lines())
         out.extend(f"not checked: {u}" for u in self.unchecked)
         out.extend(f"warning: {w}" for w in self.warnings)
         out.append("feasible" if self.feasible else f"{len(self.warnings)} warning(s)")
         return out
 
+    def robot_lines(self) -> list[str]:
+        """This robot's part of ``lines``: margins, its start's and goal's clearances, the
+        planned path, the segments and the stop test."""
 
-def _segments(scenario: Scenario, needed: float, start_clearance: float) -> tuple:
+        def m(v):
+            return "inf" if not np.isfinite(v) else f"{v:.3f}"
+
+        def end(label, c, i):
+            if i < 0:
+                return f"{label} clearance n/a (no obstacles)"
+            return f"{label} clearance {m(c)} m (obstacles[{i}])"
+
+        out = [
+            f"margin needed {self.needed_margin:.3f} m (steady-state 1 - p radius; across a "
+            f"segment the ellipsoid's extent there); a planned path keeps {self.slack:g} x "
+            f"that = {self.planning_margin:.3f} m",
+            end("start", self.start_clearance, self.start_obstacle),
+            end("goal", self.goal_clearance, self.goal_obstacle),
+        ]
+        if self.planned is not None:
+            pl = self.planned
+            ramps = [w for w, k in (("take-off", pl.take_off), ("landing", pl.landing)) if k]
+            out.append(
+                f"planned path: {len(pl.points)} points, margin {pl.margin:.3f} m "
+                f"({'full' if pl.full_margin else 'reduced'}), corridor clearance "
+                f"{m(pl.clearance)} m"
+                + (f" (beside its {' and '.join(ramps)} segments)" if ramps else "")
+                + f", {pl.regions} regions"
+            )
+        out.append("segment  from -> to  clearance (m)  needed (m)  nearest")
+        for s in self.segments:
+            nearest = "-" if s.obstacle < 0 else f"obstacles[{s.obstacle}]"
+            note = "  TOO CLOSE" if not s.ok else (f"  ({s.role})" if s.role else "")
+            out.append(
+                f"  {s.index:3d}  {_fmt(s.start)} -> {_fmt(s.end)}  {m(s.clearance)}  "
+                f"{s.needed:.3f}  {nearest}{note}"
+            )
+        if self.stop is None:
+            out.append(f"stop test: never blocked at rest on the path ({self.lookahead:g} m ahead)")
+        return out
+
+
+def _outward(obs, point: np.ndarray) -> np.ndarray | None:
+    """Unit gradient (d,) of ``obs``'s signed distance at ``point`` (central differences):
+    the direction from its closest point to ``point``; ``None`` where it vanishes."""
+    steps = np.eye(point.size) * _NORMAL_STEP
+    grad = np.array(
+        [float(obs.signed_distance(point + e) - obs.signed_distance(point - e)) for e in steps]
+    )
+    norm = float(np.linalg.norm(grad))
+    return grad / norm if norm > 0 else None
+
+
+def _extent(sigma: np.ndarray, r_p: float, obs, point: np.ndarray) -> float:
+    """Extent (m) of the steady-state 1 − p ellipsoid ``r_p``, ``sigma`` (d, d) m² towards
+    ``obs`` from ``point``: ``r_p √(nᵀ Σ n)`` along its outward direction ``n`` there (the
+    largest radius where there is none)."""
+    n = _outward(obs, point)
+    if n is None:
+        return r_p * float(np.sqrt(max(np.linalg.eigvalsh(sigma)[-1], 0.0)))
+    return r_p * float(np.sqrt(max(n @ sigma @ n, 0.0)))
+
+
+def _segments(scenario: Scenario, sigma: np.ndarray, r_p: float) -> tuple:
+    """The ``SegmentReport`` of every segment of the scenario's path (module doc)."""
     pts = np.asarray(scenario.path, dtype=float)
     if len(pts) < 2:
         return ()
-    obstacles = list(scenario.obstacles)
+    obstacles, radius = list(scenario.obstacles), scenario.robot_radius
     n = len(pts) - 1
     if not obstacles:
         return tuple(
             SegmentReport(s, pts[s], pts[s + 1], np.inf, pts[s].copy(), -1, True) for s in range(n)
         )
-    _, pairs = segment_clearance(obstacles, pts, scenario.robot_radius)
+    _, pairs = segment_clearance(obstacles, pts, radius)
+    own = [
+        [float(o.signed_distance(pts[0])) - radius for o in obstacles],
+        [float(o.signed_distance(pts[-1])) - radius for o in obstacles],
+    ]
     k = len(obstacles)
     out = []
     for s in range(n):
-        value, point, index = min(pairs[s * k : (s + 1) * k], key=lambda e: e[0])
-        ok = value >= needed - CLEARANCE_TOL or (s == 0 and value >= start_clearance - 1e-9)
-        out.append(SegmentReport(s, pts[s], pts[s + 1], value, np.array(point), int(index), ok))
+        rows = pairs[s * k : (s + 1) * k]
+        short, roles = [], set()
+        for value, point, i in rows:
+            need = _extent(sigma, r_p, obstacles[i], np.asarray(point))
+            if value >= need - CLEARANCE_TOL:
+                continue
+            if s == 0 and value >= own[0][i] - 1e-9:
+                roles.add("take-off")
+            elif s == n - 1 and value >= own[1][i] - 1e-9:
+                roles.add("landing")
+            else:
+                short.append((value - need, value, point, i, need))
+        if short:
+            _, value, point, index, need = min(short, key=lambda e: e[0])
+        else:
+            value, point, index = min(rows, key=lambda e: e[0])
+            need = _extent(sigma, r_p, obstacles[index], np.asarray(point))
+        role = "take-off" if "take-off" in roles else ("landing" if roles else "")
+        out.append(
+            SegmentReport(
+                s, pts[s], pts[s + 1], value, np.array(point), int(index), not short, need, role
+            )
+        )
     return tuple(out)
 
 
@@ -260,7 +356,10 @@ def _stop_place(scenario: Scenario, lookahead: float) -> StopPlace | None:
     obstacles = list(scenario.obstacles)
     memo: dict = {}
     zero = np.zeros(scenario.dim)
+    goal = np.asarray(scenario.path[-1], dtype=float)
     for i, (point, s) in enumerate(zip(cands, arc, strict=True)):
+        if float(np.linalg.norm(point - goal)) <= scenario.goal_tolerance:
+            continue  # a robot resting here has arrived
         x = model.initial_state(point, zero)
         cell = model.cell_at(x)
         obstacle = memo.get(cell.key)
@@ -305,14 +404,57 @@ def unchecked_moving(scenario: Scenario) -> tuple:
 
 def check_scenario(scenario: Scenario, *, lookahead: float = STOP_LOOKAHEAD) -> FeasibilityReport:
     """Check ``scenario`` (at its own p and noise scale; use ``with_overrides`` to change
-    them) without simulating it; see the module doc. ``lookahead`` (m) for the stop test."""
+    them) without simulating it, every robot of it; see the module doc. ``lookahead`` (m)
+    for the stop test."""
+    if len(scenario.robots) == 1:
+        return _check_robot(scenario, float(lookahead), scenario.robots[0].name, "")
+    reports = [
+        _check_robot(scenario.robot_scenario(e.name), float(lookahead), e.name, f"robot {e.name}: ")
+        for e in scenario.robots
+    ]
+    warnings = [w for r in reports for w in r.warnings]
+    warnings.extend(_pair_warnings(scenario, [r.needed_margin for r in reports]))
+    return dataclasses.replace(
+        reports[0],
+        warnings=tuple(warnings),
+        unchecked=unchecked_moving(scenario),
+        robots=tuple(reports),
+    )
+
+
+def _pair_warnings(scenario: Scenario, needed) -> list[str]:
+    """One line per two robots whose starts, or goals, are closer than the sum of their
+    radii and needed margins ``needed`` (m, one per robot)."""
+    robots, out = scenario.robots, []
+    for a in range(len(robots)):
+        for b in range(a + 1, len(robots)):
+            ra, rb = robots[a], robots[b]
+            need = ra.spec.radius + rb.spec.radius + needed[a] + needed[b]
+            for label, pa, pb in (("starts", ra.start, rb.start), ("goals", ra.goal, rb.goal)):
+                gap = float(np.linalg.norm(np.asarray(pa) - np.asarray(pb)))
+                if gap < need:
+                    out.append(
+                        f"{scenario.source}: robots {ra.name} and {rb.name}: their {label} "
+                        f"{_fmt(pa)} and {_fmt(pb)} are {gap:.3f} m apart, closer than their "
+                        f"radii and needed margins ({need:.3f} m)"
+                    )
+    return out
+
+
+def _check_robot(scenario: Scenario, lookahead: float, name: str, prefix: str):
+    """The ``FeasibilityReport`` of single-robot ``scenario`` (robot ``name``), its warnings
+    prefixed by ``prefix``."""
     needed, planned_margin = planning_margin(scenario)
+    model = scenario.robot_model()
+    x0 = model.initial_state(scenario.start, np.zeros(scenario.dim))
+    sigma = np.asarray(model.cell_at(x0).tables.Sigma_q[-1], dtype=float)
+    r_p = 0.0 if scenario.p >= 1.0 else float(np.sqrt(chi2.ppf(1.0 - scenario.p, scenario.dim)))
     radius = scenario.robot_radius
     start_c, start_i = clearance_of(scenario.start, scenario.obstacles, radius)
-    goal_c, goal_i = clearance_of(scenario.goal, scenario.obstacles, radius)
-    segments = _segments(scenario, needed, start_c)
-    stop = _stop_place(scenario, float(lookahead))
-    warnings = list(scenario.planning_warnings())
+    goal_c, goal_i = clearance_of(scenario.path[-1], scenario.obstacles, radius)
+    segments = _segments(scenario, 0.5 * (sigma + sigma.T), r_p)
+    stop = _stop_place(scenario, lookahead)
+    warnings = [prefix + w for w in scenario.planning_warnings()]
     src = scenario.source
     for s in segments:
         if not s.ok:
@@ -322,16 +464,16 @@ def check_scenario(scenario: Scenario, *, lookahead: float = STOP_LOOKAHEAD) -> 
                 else f"runs into (clearance {s.clearance:.3f} m)"
             )
             warnings.append(
-                f"{src}: path segment {s.index} ({_fmt(s.start)} -> {_fmt(s.end)}) {what} "
-                f"obstacles[{s.obstacle}] at {_fmt(s.point)}, below the {needed:.3f} m the "
-                "robot needs (its steady-state 1 - p radius)"
+                f"{prefix}{src}: path segment {s.index} ({_fmt(s.start)} -> {_fmt(s.end)}) "
+                f"{what} obstacles[{s.obstacle}] at {_fmt(s.point)}, below the {s.needed:.3f} m "
+                "the robot needs there (its steady-state 1 - p ellipsoid's extent)"
             )
     if stop is not None:
         blame = "no obstacle" if stop.obstacle < 0 else f"obstacles[{stop.obstacle}]"
         warnings.append(
-            f"{src}: the robot will stop at {_fmt(stop.point)} ({stop.arc_length:.2f} m along "
-            f"the path, segment {stop.segment}): every target within {lookahead:g} m ahead is "
-            f"inside the LQG-Obstacle, blocked by {blame} (Mahalanobis distance "
+            f"{prefix}{src}: the robot will stop at {_fmt(stop.point)} ({stop.arc_length:.2f} m "
+            f"along the path, segment {stop.segment}): every target within {lookahead:g} m "
+            f"ahead is inside the LQG-Obstacle, blocked by {blame} (Mahalanobis distance "
             f"{stop.mahalanobis:.2f} < {stop.r_p:.2f})"
         )
     return FeasibilityReport(
@@ -351,7 +493,8 @@ def check_scenario(scenario: Scenario, *, lookahead: float = STOP_LOOKAHEAD) -> 
         segments=segments,
         stop=stop,
         planned=scenario.planned,
-        lookahead=float(lookahead),
+        lookahead=lookahead,
         warnings=tuple(warnings),
         unchecked=unchecked_moving(scenario),
+        robot=name,
     )
