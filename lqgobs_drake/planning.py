@@ -60,7 +60,7 @@ _VERIFY_TOL = 1e-6
 #: Directions tried for a take-off or landing segment (besides the clearance's gradient), and
 #: the longest such segment, in units of the clearance it has to gain.
 _TAKE_OFF_DIRECTIONS = {2: 72, 3: 240}
-_TAKE_OFF_REACH = 8.0
+_TAKE_OFF_REACH = 4.0
 #: Near-collinear polyline points closer than this (m) to the chord of their neighbours go.
 _COLLINEAR_TOL = 1e-6
 #: The shortest-path search over the IRIS regions keeps the regions whose seed lies on a route
@@ -805,7 +805,9 @@ def _plan_at(ctx, m: float, random_fallback: bool):
             return _Failure(point)
         lifted.append(far)
     s1, g1 = lifted
-    sub = dict(ctx, start=s1, goal=g1, ends=(grid.cell_of(s1), grid.cell_of(g1)))
+    ends = (grid.cell_of(s1), grid.cell_of(g1))
+    widest = _grid_bottleneck(grid.sharp, ends, m + 1.0, tol=1e-3)  # between the lifted ends
+    sub = dict(ctx, start=s1, goal=g1, ends=ends, widest=widest)
     res = _attempt(sub, m, random_fallback)
     if isinstance(res, _Failure):
         return res

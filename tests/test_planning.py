@@ -201,3 +201,120 @@ def test_lift_finds_the_centre_of_a_window():
     spacing = 0.25 * step / 4 ** (_LIFT_ROUNDS - 1)
     assert np.all(np.abs(lifted - centre) <= spacing + 1e-12)
     assert clearance(lifted)[0] >= clearance(np.array([0.2, -0.1]))[0]
+
+
+# -- the start's and goal's own clearance never caps the corridor's margin ------------------
+def floor_window_world():
+    """A 6 m x 5 m x 3 m room (boxes 0-5: floor, ceiling, walls) split at x = 3 by a wall
+    with one 1.1 m square window centred at (y, z) = (1.0, 1.2), 0.45 m from the side wall
+    (boxes 6-9): a robot of radius 0.3 keeps at most 0.55 - 0.3 = 0.25 m in the window."""
+    return [
+        Box([3.0, 2.5, -0.1], [6.4, 5.4, 0.2]),
+        Box([3.0, 2.5, 3.1], [6.4, 5.4, 0.2]),
+        Box([3.0, -0.1, 1.5], [6.4, 0.2, 3.0]),
+        Box([3.0, 5.1, 1.5], [6.4, 0.2, 3.0]),
+        Box([-0.1, 2.5, 1.5], [0.2, 5.0, 3.0]),
+        Box([6.1, 2.5, 1.5], [0.2, 5.0, 3.0]),
+        Box([3.0, 0.225, 1.5], [0.1, 0.45, 3.0]),
+        Box([3.0, 3.275, 1.5], [0.1, 3.45, 3.0]),
+        Box([3.0, 1.0, 0.325], [0.1, 1.1, 0.65]),
+        Box([3.0, 1.0, 2.375], [0.1, 1.1, 1.25]),
+    ]
+
+
+def _check_ramp(obstacles, points, end, radius, target):
+    """Along the segment points[0] -> points[1] no obstacle comes closer (oracle: 1 mm samples
+    of each primitive's own signed distance) than the smaller of its clearance at ``end`` and
+    ``target``; 1e-9 m: round-off."""
+    a, b = points
+    ts = np.linspace(0.0, 1.0, max(2, int(np.linalg.norm(b - a) / 1e-3)))
+    for obs in obstacles:
+        own = float(obs.signed_distance(end)) - radius
+        along = np.array([float(obs.signed_distance(a + t * (b - a))) for t in ts]) - radius
+        assert along.min() >= min(own, target) - 1e-9
+
+
+def test_robot_on_the_floor_keeps_the_window_margin():
+    # The start stands on the floor: 0.4 - 0.3 = 0.1 m clearance, below the 0.2 m asked for.
+    # The window leaves 0.25 m, so the corridor keeps all 0.2 m; only the take-off segment
+    # starts at the floor's 0.1 m and ramps up.
+    obstacles = floor_window_world()
+    start, goal = np.array([1.0, 1.0, 0.4]), np.array([5.0, 1.0, 1.2])
+    path = plan_guiding_path(obstacles, start, goal, radius=0.3, margin=0.2)
+    assert path.full_margin and path.margin == 0.2 and path.tight_point is None
+    assert path.take_off == 1 and path.landing == 0
+    assert path.start_clearance == pytest.approx(0.1, abs=1e-12)  # 0.4 - 0.3 above the floor
+    corridor = path.points[1:]
+    # the corridor's clearance from Drake's distances (1 cm samples: within 5 mm of the true
+    # minimum, distances being 1-Lipschitz) equals the one reported, and keeps the margin
+    drake = drake_clearance(obstacles, corridor) - 0.3
+    assert drake >= 0.2 - TOL
+    assert path.clearance == pytest.approx(drake, abs=5e-3) and path.clearance <= drake + TOL
+    # the take-off segment never comes closer to anything than the start already is
+    _check_ramp(obstacles, path.points[:2], start, 0.3, 0.2)
+    # it crosses the window wall inside the window
+    crossing = [
+        a + (b - a) * (3.0 - a[0]) / (b[0] - a[0])
+        for a, b in zip(path.points[:-1], path.points[1:], strict=True)
+        if a[0] < 3.0 <= b[0]
+    ]
+    assert len(crossing) == 1
+    assert np.all(np.abs(crossing[0][1:] - [1.0, 1.2]) <= 0.55 - 0.3 - 0.2 + 1e-6)
+
+
+def test_largest_margin_is_the_window_not_the_floor():
+    # Asked for 0.4 m, more than the window's 0.25 m: the largest margin found is the
+    # window's (to the bisection's 1 mm and the 0.2 mm pad), not the start's 0.1 m.
+    obstacles = floor_window_world()
+    start, goal = np.array([1.0, 1.0, 0.4]), np.array([5.0, 1.0, 1.2])
+    path = plan_guiding_path(obstacles, start, goal, radius=0.3, margin=0.4)
+    assert not path.full_margin
+    assert 0.25 - 2e-3 <= path.margin <= 0.25 and path.clearance >= path.margin - TOL
+    assert path.tight_obstacle in (6, 7, 8, 9)  # the window's frame, not the floor
+    assert abs(path.tight_point[0] - 3.0) <= 0.05 + 0.25 + 0.4
+    assert drake_clearance(obstacles, path.points[path.take_off :]) - 0.3 >= path.margin - TOL
+
+
+def test_a_path_a_hair_below_its_margin_is_kept_not_refused(monkeypatch):
+    # Every attempt at margin m returns a path through the gap that falls 0.4 mm short of m
+    # (as regions leaking by a solver's tolerance would): it crosses at y0 = 0.4 - m + 0.4 mm,
+    # 0.5 - y0 - 0.1 = m - 0.4 mm from the upper jamb. The planner keeps the best such path
+    # with the margin it verifiably keeps instead of refusing a reachable goal.
+    import lqgobs_drake.planning as planning
+
+    obstacles = gap_wall()
+    start, goal = np.array([-3.0, -1.0]), np.array([3.0, 1.0])
+    calls = []
+
+    def leaky(ctx, m, random_fallback):
+        calls.append(m)
+        y0 = 0.4 - m + 4e-4
+        return np.array([ctx["start"], [-0.5, y0], [0.5, y0], ctx["goal"]]), 3
+
+    monkeypatch.setattr(planning, "_attempt", leaky)
+    path = plan_guiding_path(obstacles, start, goal, radius=0.1, margin=0.3)
+    assert calls[0] == 0.3 and len(calls) <= 3  # the bracket [0.2996, 0.3] is below 1 mm
+    assert path.clearance == pytest.approx(0.3 - 4e-4, abs=1e-9)  # the crossing's oracle
+    assert path.margin == path.clearance and not path.full_margin
+    assert path.tight_obstacle == 1 and abs(path.tight_point[0]) <= 0.2 + 1e-6
+    assert drake_clearance(obstacles, path.points) - 0.1 >= path.margin - TOL
+
+
+def test_canyon_start_and_goal_on_the_floor_keep_the_margin():
+    # A dog-leg canyon 2.5 m wide (boxes 1-4) over a floor (box 0); start and goal stand on
+    # the floor (0.53 - 0.3 = 0.23 m clearance). A path through the canyon keeps 0.95 m
+    # from its walls, so the 0.34 m asked for is kept by the corridor.
+    obstacles = [
+        Box([5.0, 1.5, -0.1], [11.0, 6.0, 0.2]),
+        Box([3.0, -1.75, 1.5], [6.0, 1.0, 3.0]),
+        Box([2.0, 1.75, 1.5], [4.0, 1.0, 3.0]),
+        Box([7.0, 4.75, 1.5], [6.0, 1.0, 3.0]),
+        Box([8.0, 1.25, 1.5], [4.0, 1.0, 3.0]),
+    ]
+    start, goal = np.array([0.5, 0.0, 0.53]), np.array([9.5, 3.0, 0.53])
+    path = plan_guiding_path(obstacles, start, goal, radius=0.3, margin=0.34)
+    assert path.full_margin and path.take_off == 1 and path.landing == 1
+    corridor = path.points[1:-1]
+    assert drake_clearance(obstacles, corridor) - 0.3 >= 0.34 - TOL
+    _check_ramp(obstacles, path.points[:2], start, 0.3, 0.34)
+    _check_ramp(obstacles, path.points[-2:], goal, 0.3, 0.34)
