@@ -226,7 +226,7 @@ class FeasibilityReport:
         planned path, the segments and the stop test."""
 
         def m(v):
-            return "inf" if not np.isfinite(v) else f"{v:.3f}"
+            return "n/a" if not np.isfinite(v) else f"{v:.3f}"
 
         def end(label, c, i):
             if i < 0:
@@ -292,8 +292,10 @@ def _segments(scenario: Scenario, sigma: np.ndarray, r_p: float) -> tuple:
     obstacles, radius = list(scenario.obstacles), scenario.robot_radius
     n = len(pts) - 1
     if not obstacles:
+        largest = r_p * float(np.sqrt(max(np.linalg.eigvalsh(sigma)[-1], 0.0)))
         return tuple(
-            SegmentReport(s, pts[s], pts[s + 1], np.inf, pts[s].copy(), -1, True) for s in range(n)
+            SegmentReport(s, pts[s], pts[s + 1], np.inf, pts[s].copy(), -1, True, largest)
+            for s in range(n)
         )
     _, pairs = segment_clearance(obstacles, pts, radius)
     own = [

@@ -537,3 +537,23 @@ def test_bench_team_writes_its_figures(tmp_path, capsys, monkeypatch):
     bad = tmp_path / "missing" / "team.json"
     assert main(["bench", "--team", "--json", str(bad)]) == 2
     assert "--json" in capsys.readouterr().err and not bad.parent.exists()
+
+
+def test_check_without_obstacles_prints_na_and_writes_null(tmp_path, capsys):
+    import yaml
+
+    data = {
+        "name": "open",
+        "robot": {"type": "planar", "radius": 0.2},
+        "start": [0.0, 0.0],
+        "path": [[0.0, 0.0], [3.0, 0.0]],
+        "obstacles": [],
+    }
+    path, out = tmp_path / "open.yaml", tmp_path / "report.json"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["check", str(path), "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "start clearance n/a" in text and "goal clearance n/a" in text and "inf" not in text
+    report = json.loads(out.read_text())
+    assert report["start_obstacle"] is None and report["start_clearance_m"] is None
+    assert report["goal_obstacle"] is None and report["segments"][0]["obstacle"] is None

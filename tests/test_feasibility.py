@@ -192,3 +192,128 @@ def test_planned_builtins_reach_the_goal(name):
         f"min clearance min {min(s['min_clearance_m'] for s in runs):.3f} m; blocked cycles "
         f"{[s['blocked_cycles'] for s in runs]}"
     )
+
+
+# -- margins across the segment, take-off and landing, several robots ------------------------
+def _doorways(gap: float, x_noise: float = 1.0, **changes):
+    """Planar robot (radius 0.2) from [-6, 0] to [6, 0] straight through two doorways of width
+    ``gap`` centred on y = 0 in walls at x = -2 and x = 2 (obstacles 0-3); ``x_noise`` scales
+    the variances of the motion and measurement noise along x (the paper's 0.01 along y)."""
+    half = 0.5 * gap
+    walls = []
+    for x in (-2.0, 2.0):
+        walls += [
+            {"type": "box", "center": [x, -0.5 * (5.0 + half)], "size": [0.2, 5.0 - half]},
+            {"type": "box", "center": [x, 0.5 * (5.0 + half)], "size": [0.2, 5.0 - half]},
+        ]
+    data = {
+        "name": "doorways",
+        "robot": {
+            "type": "planar",
+            "radius": 0.2,
+            "motion_noise": np.diag([0.01 * x_noise, 0.01, 0.01 * x_noise, 0.01]).tolist(),
+            "measurement_noise": np.diag([0.01 * x_noise, 0.01]).tolist(),
+        },
+        "start": [-6.0, 0.0],
+        "path": [[-6.0, 0.0], [6.0, 0.0]],
+        "obstacles": walls,
+    }
+    data.update(changes)
+    return data
+
+
+def test_anisotropic_noise_needs_the_extent_across_the_doorways():
+    # Noise 4x the variance along x: the steady-state ellipse's largest radius is 2x the one
+    # across (y). The doorways leave 1.2 - 0.2 = 1.0 m across, more than the y extent.
+    scenario = scenario_from_dict(_doorways(2.4, x_noise=4.0), "doorways.yaml")
+    model = scenario.robot_model()
+    sigma = model.cell_at(model.initial_state(scenario.start, np.zeros(2))).tables.Sigma_q[-1]
+    r_p = np.sqrt(-2.0 * np.log(0.01))  # chi2 quantile for d = 2 in closed form
+    across, largest = r_p * np.sqrt(sigma[1, 1]), r_p * np.sqrt(np.linalg.eigvalsh(sigma)[-1])
+    assert largest == pytest.approx(2.0 * across, rel=1e-3)  # noise 4x the variance along x
+    assert across < 1.0 < largest
+    report = check_scenario(scenario)
+    assert report.feasible and report.exit_code == 0
+    (seg,) = report.segments
+    assert seg.clearance == pytest.approx(1.0, abs=1e-9) and seg.ok and seg.role == ""
+    assert seg.needed == pytest.approx(across, rel=1e-6)  # central differences: exact on a face
+    assert report.needed_margin == pytest.approx(largest, rel=1e-12)
+    # 1.8 m doorways leave 0.9 - 0.2 = 0.7 m across, below the y extent: flagged with it
+    narrow = check_scenario(scenario_from_dict(_doorways(1.8, x_noise=4.0), "narrow.yaml"))
+    assert not narrow.segments[0].ok
+    assert narrow.segments[0].needed == pytest.approx(across, rel=1e-6)
+
+
+def test_take_off_from_the_floor_is_not_the_bottleneck(tmp_path, capsys):
+    import yaml
+
+    # The quadrotor on the floor of the window world (tests/test_planning.py): the plan keeps
+    # the full margin through the window, the check calls neither end a bottleneck.
+    from test_planning import floor_window_world
+
+    boxes = floor_window_world()
+    data = {
+        "name": "floor-window",
+        "robot": {"type": "quadrotor", "radius": 0.3},
+        "start": [1.0, 1.0, 0.4],
+        "goal": [5.0, 1.0, 1.2],
+        "obstacles": [
+            {"type": "box", "center": b.center.tolist(), "size": b.size.tolist()} for b in boxes
+        ],
+    }
+    scenario = scenario_from_dict(data, "fw.yaml")
+    plan = scenario.planned
+    assert plan.full_margin and plan.take_off == 1 and plan.tight_point is None
+    assert drake_clearance(scenario, plan.points[1:]) >= plan.margin - TOL
+    report = check_scenario(scenario)
+    assert report.feasible, report.warnings
+    assert report.segments[0].ok
+    path = tmp_path / "fw.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["check", str(path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "start clearance 0.100 m (obstacles[0])" in out
+    assert any(line.startswith("goal clearance ") for line in out)
+    assert not any("tight" in line for line in out)
+
+
+def test_every_robot_is_checked_and_their_starts_against_each_other():
+    data = {
+        "name": "two",
+        "robots": [
+            {"name": "a", "type": "planar", "radius": 0.2, "start": [-6.0, 0.0],
+             "path": [[-6.0, 0.0], [6.0, 0.0]]},
+            {"name": "b", "type": "planar", "radius": 0.2, "start": [-6.0, 0.9],
+             "path": [[-6.0, 0.9], [6.0, 4.0]]},
+        ],
+        "obstacles": _doorways(2.4)["obstacles"],
+    }  # fmt: skip
+    report = check_scenario(scenario_from_dict(data, "two.yaml"))
+    assert [r.robot for r in report.robots] == ["a", "b"]
+    a, b = report.robots
+    assert a.feasible and not b.feasible and report.exit_code == 1
+    # b's path runs into the wall at x = -2 (its y there is 0.9 + 4/12 * 3.1 > 1.2)
+    assert any(s.clearance < 0 for s in b.segments)
+    assert any(w.startswith("robot b: ") and "runs into" in w for w in report.warnings)
+    # the starts 0.9 m apart: less than 2 x 0.2 m radii + 2 x 0.803 m margins
+    need = 0.4 + 2 * a.needed_margin
+    (pair,) = [w for w in report.warnings if "starts" in w]
+    assert "robots a and b" in pair and f"({need:.3f} m)" in pair
+    assert report.to_dict()["robots"][1]["robot"] == "b"
+
+
+def test_a_stop_within_the_goal_tolerance_is_arrival():
+    # The goal 0.25 m beyond a wall face: a robot resting there is blocked (the margin is
+    # 0.8 m), but it stops within the 0.5 m tolerance of its goal: it has arrived.
+    data = {
+        "name": "goal-wall",
+        "robot": {"type": "planar", "radius": 0.2},
+        "start": [0.0, 0.0],
+        "path": [[0.0, 0.0], [4.0, 0.0]],
+        "obstacles": [{"type": "box", "center": [4.55, 0.0], "size": [0.2, 4.0]}],
+    }
+    blocked = check_scenario(scenario_from_dict({**data, "goal_tolerance": 0.05}, "g.yaml"))
+    assert blocked.stop is not None and np.linalg.norm(blocked.stop.point - [4, 0]) > 0.05
+    far = float(np.linalg.norm(blocked.stop.point - [4.0, 0.0]))
+    arrived = check_scenario(scenario_from_dict({**data, "goal_tolerance": far + 0.01}, "g.yaml"))
+    assert arrived.stop is None or np.linalg.norm(arrived.stop.point - [4, 0]) > far + 0.01
