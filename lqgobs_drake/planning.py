@@ -18,10 +18,16 @@ from every obstacle, with ``margin`` typically ``steady_state_margin(Σ(∞), p)
    until they do or ``max_regions`` is reached.
 4. ``GcsTrajectoryOptimization`` (order 1, path-length cost) finds the shortest path through the
    intersecting regions; its control points, near-collinear ones dropped, are the polyline.
-5. The polyline's exact clearance is checked against the primitives themselves (signed distance
+5. A start or goal closer to an obstacle than the margin first leaves it (take-off; landing
+   at the goal) along a straight segment on which no obstacle comes closer than it is at the
+   point itself, until the clearance reaches the margin; the corridor between is planned from
+   there with the full margin, so the ends' own clearance never caps it.
+6. Each path's exact clearance is checked against the primitives themselves (signed distance
    minimised along each segment; it is convex along a line). If the requested margin cannot be
-   kept (the start's or goal's own clearance, or the grid's bound, says so at once), the margin
-   is bisected down and the largest one that works is returned.
+   kept (the grid's bound says so at once), the margin is bisected down to 1 mm, each attempt
+   counting for the clearance its own corridor verifiably keeps, and the best path found is
+   returned: a path that falls a hair short of the margin it was planned with keeps what it
+   keeps, and a reachable goal is never refused.
 """
 
 from __future__ import annotations

@@ -318,3 +318,28 @@ def test_canyon_start_and_goal_on_the_floor_keep_the_margin():
     assert drake_clearance(obstacles, corridor) - 0.3 >= 0.34 - TOL
     _check_ramp(obstacles, path.points[:2], start, 0.3, 0.34)
     _check_ramp(obstacles, path.points[-2:], goal, 0.3, 0.34)
+
+
+def test_offset_doorways_at_the_papers_noise_are_never_refused():
+    # Two 2.4 m doorways offset in y (walls at x = -2 and 2, obstacles 4-7) in a closed
+    # 16 m x 10 m room (0-3); a robot of radius 0.2 keeps at most 1.2 - 0.2 = 1.0 m, a hair
+    # below the 1.0037 m (1.25 x the paper's steady-state radius) asked for.
+    def wall(x, yc):
+        lo, hi = yc - 1.2 + 5.0, 5.0 - yc - 1.2
+        return [Box([x, -5.0 + lo / 2], [0.2, lo]), Box([x, 5.0 - hi / 2], [0.2, hi])]
+
+    obstacles = [
+        Box([0.0, -5.1], [16.4, 0.2]),
+        Box([0.0, 5.1], [16.4, 0.2]),
+        Box([-8.1, 0.0], [0.2, 10.4]),
+        Box([8.1, 0.0], [0.2, 10.4]),
+        *wall(-2.0, -2.0),
+        *wall(2.0, 2.0),
+    ]
+    start, goal = np.array([-6.0, -3.0]), np.array([6.0, 3.0])
+    for seed in (0, 1):
+        path = plan_guiding_path(obstacles, start, goal, radius=0.2, margin=1.0037, seed=seed)
+        # 2 mm: the bisection's 1 mm plus the 0.2 mm pad, with room for the grid's bound
+        assert not path.full_margin and 1.0 - 2e-3 <= path.margin <= 1.0
+        assert path.tight_obstacle in (4, 5, 6, 7)
+        assert drake_clearance(obstacles, path.points) - 0.2 >= path.margin - TOL
