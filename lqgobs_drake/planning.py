@@ -902,16 +902,7 @@ def plan_guiding_path(
     d = start.size
     goal = _point(goal, "goal", d)
     obstacles = _check_obstacles(obstacles, d)
-    try:
-        radius, margin = float(radius), float(margin)
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"radius and margin must be numbers: {radius!r}, {margin!r}") from exc
-    if not (np.isfinite(radius) and radius >= 0):
-        raise ScenarioError(f"radius must be a number >= 0, got {radius!r}")
-    if not (np.isfinite(margin) and margin >= 0):
-        raise ScenarioError(f"margin must be a number >= 0, got {margin!r}")
-    if int(max_regions) < 2:
-        raise ScenarioError(f"max_regions must be at least 2, got {max_regions!r}")
+    radius, margin = _check_sizes(radius, margin, max_regions)
 
     lo, hi, user_domain = _workspace(domain, obstacles, start, goal, radius + margin + 1.0)
     end_clear = [
@@ -961,6 +952,21 @@ def plan_guiding_path(
     if points is None:
         raise no_path
     return _result(ctx, margin, kept, points, n_regions, (up, down), failures, end_clear, zone)
+
+
+def _check_sizes(radius, margin, max_regions) -> tuple[float, float]:
+    """``(radius, margin)`` as floats, both finite and >= 0; ``max_regions`` at least 2."""
+    try:
+        radius, margin = float(radius), float(margin)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"radius and margin must be numbers: {radius!r}, {margin!r}") from exc
+    if not (np.isfinite(radius) and radius >= 0):
+        raise ScenarioError(f"radius must be a number >= 0, got {radius!r}")
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ScenarioError(f"margin must be a number >= 0, got {margin!r}")
+    if int(max_regions) < 2:
+        raise ScenarioError(f"max_regions must be at least 2, got {max_regions!r}")
+    return radius, margin
 
 
 def _workspace(domain, obstacles, start, goal, pad: float):
