@@ -245,9 +245,15 @@ class FeasibilityReport:
             ramps = [w for w, k in (("take-off", pl.take_off), ("landing", pl.landing)) if k]
             out.append(
                 f"planned path: {len(pl.points)} points, margin {pl.margin:.3f} m "
-                f"({'full' if pl.full_margin else 'reduced'}), corridor clearance "
+                f"({'full' if pl.full_margin else 'reduced'}"
+                + ("; across each face the noise ellipse's extent" if pl.shaped else "")
+                + "), corridor clearance "
                 f"{m(pl.clearance)} m"
-                + (f" (beside its {' and '.join(ramps)} segments)" if ramps else "")
+                + (
+                    f" (beside its {' and '.join(ramps)} segment{'s' * (len(ramps) > 1)})"
+                    if ramps
+                    else ""
+                )
                 + f", {pl.regions} regions"
             )
         out.append("segment  from -> to  clearance (m)  needed (m)  nearest")

@@ -33,6 +33,7 @@ from every obstacle, with ``margin`` typically ``steady_state_margin(Σ(∞), p)
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -96,7 +97,10 @@ class PlannedPath:
     ``tight_point`` (d,) and ``tight_obstacle`` (index into the obstacles): where the corridor
     is tightest and which obstacle makes it so (``None`` with the full margin; the obstacle is
     ``None`` too when a given domain's wall is what limits the margin).
-    ``regions``: the number of convex free regions used.
+    ``regions``: the number of convex free regions used. ``shaped``: the margin is kept
+    only across each box face by the extent of the noise ellipse whose largest radius it is
+    (``plan_guiding_path``'s ``margin_shape``); ``margin`` and the tight place are in those
+    units, ``clearance`` stays the plain distance.
     """
 
     points: np.ndarray
@@ -111,6 +115,7 @@ class PlannedPath:
     landing: int = 0
     start_clearance: float = np.inf
     goal_clearance: float = np.inf
+    shaped: bool = False
 
     def to_dict(self) -> dict:
         """JSON-ready summary: lists, floats, bools, ints and ``None`` (also for the infinite
@@ -130,6 +135,7 @@ class PlannedPath:
             "landing": int(self.landing),
             "start_clearance": _finite_or_none(self.start_clearance),
             "goal_clearance": _finite_or_none(self.goal_clearance),
+            "shaped": bool(self.shaped),
         }
 
 
@@ -305,7 +311,9 @@ class _Grid:
         return self.lo + (idx + 0.5) * self.step
 
 
-def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
+def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int, weights=None) -> _Grid:
+    """The grid; with ``weights`` (``_axis_weights``) its sharp clearance of a box is in
+    margin units (``_margin_field``)."""
     d = lo.size
     extent = hi - lo
     cell = (np.prod(extent) / max_cells) ** (1.0 / d)
@@ -319,7 +327,7 @@ def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
     exact = np.full(shape, np.inf)
     sharp = np.full(shape, np.inf)
     full_pts = None
-    for obs in obstacles:
+    for i, obs in enumerate(obstacles):
         if isinstance(obs, Ball):
             sq = sum(along(k, (axes[k] - obs.center[k]) ** 2) for k in range(d))
             dist = np.sqrt(sq) - obs.radius
@@ -338,7 +346,12 @@ def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
             ex = np.abs(obs.to_box_frame(full_pts)) - obs.half_size
             top = np.max(ex, axis=-1)
             out = np.sqrt(np.sum(np.maximum(ex, 0.0) ** 2, axis=-1))
+            ex = [ex[..., k] for k in range(d)]
         np.minimum(exact, np.where(top > 0, out, top), out=exact)
+        if weights is not None:  # max_k (ex_k - radius) / w_k, stored beyond the radius
+            w = weights[i]
+            top = functools.reduce(np.maximum, [(e - radius) / w[k] for k, e in enumerate(ex)])
+            top = top + radius
         np.minimum(sharp, top, out=sharp)
     if user_domain:
         wall = np.full(shape, np.inf)
@@ -417,19 +430,96 @@ def _grid_bottleneck(field, ends, hi: float, tol: float, full: bool = False, zon
 # --- one planning attempt at a fixed margin -----------------------------------------------
 
 
-def _convex_sets(obstacles, grow: float):
-    """Drake convex sets of the obstacles grown by ``grow`` (sharp-cornered boxes)."""
+def _convex_sets(obstacles, grow: float, m: float = 0.0, weights=None):
+    """Drake convex sets of the obstacles grown by ``grow`` (sharp-cornered boxes), and by
+    ``m`` more (m), times each box axis's weight with ``weights`` (``_axis_weights``)."""
     sets = []
-    for obs in obstacles:
+    for i, obs in enumerate(obstacles):
+        extra = m if weights is None or weights[i] is None else m * weights[i]
         if isinstance(obs, Box):
             # |Rᵀ(x − c)| <= h + g, the same set as HPolyhedron(VPolytope(corners)), exactly.
-            R, h = obs.rotation, obs.half_size + grow
+            R, h = obs.rotation, obs.half_size + grow + extra
             A = np.vstack([R.T, -R.T])
             b = np.concatenate([h + R.T @ obs.center, h - R.T @ obs.center])
             sets.append(HPolyhedron(A, b))
         else:
-            sets.append(Hyperellipsoid.MakeHypersphere(obs.radius + grow, obs.center))
+            sets.append(Hyperellipsoid.MakeHypersphere(obs.radius + grow + m, obs.center))
     return sets
+
+
+def _axis_weights(obstacles, shape) -> list | None:
+    """Per obstacle, the margin's fraction (d,) along each box axis, ``√(rₖᵀ S rₖ / λ_max)``
+    for the (d, d) ``shape`` S (the extent of its ellipse across the face of normal rₖ); 1 for
+    a ball (its largest, in every direction); ``None`` without a shape."""
+    if shape is None:
+        return None
+    top = float(np.linalg.eigvalsh(shape)[-1])
+    out = []
+    for obs in obstacles:
+        if isinstance(obs, Box):
+            R = obs.rotation
+            w = np.sqrt(np.clip(np.diag(R.T @ shape @ R) / top, 0.0, 1.0))
+            out.append(np.maximum(w, 1e-6))
+        else:
+            out.append(None)
+    return out
+
+
+def _margin_field(obstacles, d: int, weights):
+    """A function ``(points (n, d), off)`` → least sharp clearance (n,) beyond ``off`` (m) in
+    margin units: a ball's distance, a box's ``max_k (|lₖ| − hₖ − off) / wₖ`` (``weights``),
+    so that the points of value ≥ m lie outside every obstacle grown as ``_convex_sets``."""
+    balls = [o for o in obstacles if isinstance(o, Ball)]
+    boxes = [(o, weights[i]) for i, o in enumerate(obstacles) if not isinstance(o, Ball)]
+    bc = np.array([o.center for o in balls]).reshape(-1, d)
+    br = np.array([o.radius for o in balls])
+    xc = np.array([o.center for o, _ in boxes]).reshape(-1, d)
+    xh = np.array([o.half_size for o, _ in boxes]).reshape(-1, d)
+    xr = np.array([o.rotation for o, _ in boxes]).reshape(-1, d, d)
+    xw = np.array([w for _, w in boxes]).reshape(-1, d)
+
+    def field(points: np.ndarray, off: float) -> np.ndarray:
+        out = np.full(len(points), np.inf)
+        if len(balls):
+            dist = np.linalg.norm(points[:, None] - bc, axis=-1) - br - off
+            out = np.minimum(out, dist.min(axis=1))
+        if len(boxes):
+            local = np.abs(np.einsum("nbd,bde->nbe", points[:, None] - xc, xr))
+            out = np.minimum(out, ((local - xh - off) / xw).max(axis=-1).min(axis=1))
+        return out
+
+    return field
+
+
+def shaped_segment_clearance(obstacles, weights, points: np.ndarray, off: float):
+    """Per segment of the polyline ``points`` (w, d) and obstacle, the least of that
+    obstacle's ``_margin_field`` (beyond ``off`` m) along the segment: ``(least, pairs)``, as
+    ``segment_clearance``. Each obstacle's field is convex along a line (a max of convex
+    functions), minimised by golden-section search to 0.618^48 of the segment."""
+    a, b = points[:-1], points[1:]
+    ab = b - a
+    d = points.shape[1]
+    fields = [_margin_field([o], d, [w]) for o, w in zip(obstacles, weights, strict=True)]
+    ratio = (np.sqrt(5.0) - 1.0) / 2.0
+    pairs, least = [], np.inf
+    for s in range(len(a)):
+        for i, f in enumerate(fields):
+
+            def at(t, s=s, f=f):
+                return float(f((a[s] + t * ab[s])[None], off)[0])
+
+            lo_t, hi_t = 0.0, 1.0
+            for _ in range(_GOLDEN_ITERS):
+                m1, m2 = hi_t - ratio * (hi_t - lo_t), lo_t + ratio * (hi_t - lo_t)
+                if at(m1) <= at(m2):
+                    hi_t = m2
+                else:
+                    lo_t = m1
+            t = min((0.0, 0.5 * (lo_t + hi_t), 1.0), key=at)
+            value = at(t)
+            pairs.append((value, a[s] + t * ab[s], i))
+            least = min(least, value)
+    return least, pairs
 
 
 def _covered(regions_ab, points: np.ndarray) -> np.ndarray:
@@ -552,11 +642,17 @@ def _attempt(ctx, m: float, random_fallback: bool):
         if np.any(lo >= hi):
             return _Failure(None)
     domain = HPolyhedron.MakeBox(lo, hi)
-    sets = _convex_sets(obstacles, grow)
+    weights = ctx["weights"]
+    sets = _convex_sets(obstacles, grow) if weights is None else None
+    if weights is not None:  # boxes grown by radius + pad, and m along each axis's weight
+        sets = _convex_sets(obstacles, radius + pad, m, weights)
 
     sharp = ctx["sharp"]
 
     def clearance_at(points):  # sharp clearance (n,) beyond radius + m + pad, domain included
+        if weights is not None:
+            inner = ctx["shaped"](points, radius + pad) - m
+            return np.minimum(inner, _domain_distance((lo, hi), points))
         return np.minimum(sharp(points) - grow, _domain_distance((lo, hi), points))
 
     def free(points):
@@ -747,11 +843,18 @@ def _ramps_up(ctx, point: np.ndarray, far: np.ndarray, target: float) -> bool:
     domain) comes closer, beyond the radius, than the smaller of its clearance at ``point``
     and ``target`` (m): the clearance ramps from ``point``'s own up to ``target``. Exact: a
     convex set's distance is convex along a line (``segment_clearance``)."""
-    obstacles, radius = ctx["obstacles"], ctx["radius"]
-    if obstacles:
+    obstacles, radius, weights = ctx["obstacles"], ctx["radius"], ctx["weights"]
+    if obstacles and weights is None:
         _, pairs = segment_clearance(obstacles, np.array([point, far]), radius)
         for value, _, i in pairs:
             own = float(obstacles[i].signed_distance(point)) - radius
+            if value < min(own, target) - 1e-9:
+                return False
+    elif obstacles:  # in margin units
+        _, pairs = shaped_segment_clearance(obstacles, weights, np.array([point, far]), radius)
+        d = point.size
+        for value, _, i in pairs:
+            own = float(_margin_field([obstacles[i]], d, [weights[i]])(point[None], radius)[0])
             if value < min(own, target) - 1e-9:
                 return False
     if ctx["user_domain"]:  # each wall's distance is linear along the segment
@@ -828,13 +931,23 @@ def _corridor(points: np.ndarray, up: int, down: int) -> np.ndarray:
     return points[up : len(points) - down]
 
 
+def _kept(ctx, corridor: np.ndarray) -> float:
+    """The margin (m) the polyline ``corridor`` keeps: its least exact clearance, or with a
+    margin shape its least ``_margin_field``; inf without obstacles."""
+    obstacles, radius, weights = ctx["obstacles"], ctx["radius"], ctx["weights"]
+    if not obstacles:
+        return np.inf
+    if weights is None:
+        return segment_clearance(obstacles, corridor, radius)[0]
+    return shaped_segment_clearance(obstacles, weights, corridor, radius)[0]
+
+
 def _search(ctx, margin: float, first: float):
     """The path that keeps the largest margin found, at most ``margin`` (m): the first
     attempt at ``first``, then a bisection on the margin, each attempt's own verified corridor
     clearance counting (a path planned at m but a hair below it keeps what it keeps). Returns
     ``(kept, points, n_regions, take_off, landing, failures)``, ``points`` ``None`` if no
     attempt succeeded."""
-    obstacles, radius = ctx["obstacles"], ctx["radius"]
     failures = []
     best = [0.0, None, 0, 0, 0]
 
@@ -844,8 +957,7 @@ def _search(ctx, margin: float, first: float):
             failures.append((m, res.where))
             return None
         points, n_regions, up, down = res
-        corridor = _corridor(points, up, down)
-        c = segment_clearance(obstacles, corridor, radius)[0] if obstacles else np.inf
+        c = _kept(ctx, _corridor(points, up, down))
         kept = m if c >= m - _VERIFY_TOL else min(margin, c)
         if kept < m:
             failures.append((m, None))
@@ -886,6 +998,7 @@ def plan_guiding_path(
     domain: tuple[np.ndarray, np.ndarray] | None = None,
     seed: int = 0,
     max_regions: int = 64,
+    margin_shape=None,
 ) -> PlannedPath:
     """Plan a polyline from ``start`` (d,) to ``goal`` (d,) (m; d = 2 or 3) that keeps
     ``radius + margin`` (m) from every obstacle in ``obstacles`` (``Disc``/``Sphere``/``Box``).
@@ -897,13 +1010,32 @@ def plan_guiding_path(
     margin that works is returned with ``full_margin`` False (see ``PlannedPath``). Raises
     ``ScenarioError`` if the start or goal is inside an obstacle or no collision-free path
     exists even at margin 0.
+
+    ``margin_shape`` (d, d), positive semidefinite and not isotropic (e.g. the steady-state
+    position covariance Σ_q(∞), m²): when no path keeps ``margin`` in every direction, the
+    path is planned again keeping only the extent of the ellipse of that shape whose largest
+    radius is ``margin`` across each box face (``margin · √(nᵀ S n / λ_max(S))`` for the face
+    normal n; the full ``margin`` from a ball), and that plan is returned if it keeps more of
+    it (``PlannedPath.shaped``; its ``margin`` is then that ellipse's largest radius).
     """
     start = _point(start, "start")
     d = start.size
     goal = _point(goal, "goal", d)
     obstacles = _check_obstacles(obstacles, d)
     radius, margin = _check_sizes(radius, margin, max_regions)
+    shape = _check_shape(margin_shape, d)
+    args = (obstacles, start, goal, radius, margin, domain, int(seed), int(max_regions))
+    plan = _plan(*args, None)
+    if plan.full_margin or shape is None:
+        return plan
+    shaped = _plan(*args, _axis_weights(obstacles, shape))
+    return shaped if shaped.margin > plan.margin else plan
 
+
+def _plan(obstacles, start, goal, radius, margin, domain, seed, max_regions, weights):
+    """``plan_guiding_path`` with checked arguments; ``weights``: ``_axis_weights`` or
+    ``None`` (the margin in every direction)."""
+    d = start.size
     lo, hi, user_domain = _workspace(domain, obstacles, start, goal, radius + margin + 1.0)
     end_clear = [
         _end_clearance(obstacles, label, point, radius, (lo, hi) if user_domain else None)
@@ -914,7 +1046,7 @@ def plan_guiding_path(
         f"radius {radius:g} m"
     )
     max_cells = 40_000 if d == 2 else 150_000
-    grid = _make_grid(obstacles, lo, hi, radius, user_domain, max_cells)
+    grid = _make_grid(obstacles, lo, hi, radius, user_domain, max_cells, weights)
     ends = (grid.cell_of(start), grid.cell_of(goal))
     # Proof: a path with clearance >= 0 visits (8/26-neighbour) cells whose centres have exact
     # clearance >= -half diagonal; none connecting the end cells means there is no path.
@@ -929,20 +1061,24 @@ def plan_guiding_path(
         grid, [(e[2], r + grid.half_diagonal) for e, r in zip(end_clear, reach, strict=True)]
     )
     widest = _grid_bottleneck(grid.sharp, ends, margin + 1.0, tol=1e-3, zone=zone)
-    sharp = _sharp_field(obstacles, d)
+    sharp, shaped = _sharp_field(obstacles, d), None
+    if weights is not None:
+        shaped = _margin_field(obstacles, d, weights)
 
     def clear(points):  # sharp clearance (n,) beyond the radius, a given domain's walls too
-        out = sharp(points) - radius
+        out = sharp(points) - radius if shaped is None else shaped(points, radius)
         return np.minimum(out, _domain_distance((lo, hi), points) - radius) if user_domain else out
 
     ctx = dict(
         obstacles=obstacles, start=start, goal=goal, radius=radius, lo=lo, hi=hi,
         user_domain=user_domain, grid=grid, ends=ends, seed=int(seed), widest=widest,
         sharp=sharp, clear=clear, exact=_exact_field(obstacles, d), pad=pad,
-        max_regions=int(max_regions),
+        max_regions=int(max_regions), weights=weights, shaped=shaped,
     )  # fmt: skip
     first = margin
-    if widest < first + 2 * pad:  # the cell centres do not carry the margin: bound it
+    if (
+        widest < first + 2 * pad and weights is None
+    ):  # the cell centres do not carry the margin: bound it
         # a corridor with clearance m visits (8/26-neighbour) cells whose centres have exact
         # clearance >= m - half diagonal: no more than that bottleneck + half diagonal works
         delta = grid.half_diagonal
@@ -952,6 +1088,21 @@ def plan_guiding_path(
     if points is None:
         raise no_path
     return _result(ctx, margin, kept, points, n_regions, (up, down), failures, end_clear, zone)
+
+
+def _check_shape(shape, d: int) -> np.ndarray | None:
+    """``margin_shape`` as a symmetric (d, d) array with a positive largest eigenvalue, or
+    ``None``; isotropic shapes are ``None`` too (the plain margin)."""
+    if shape is None:
+        return None
+    S = np.asarray(shape, dtype=float)
+    if S.shape != (d, d) or not np.all(np.isfinite(S)):
+        raise ScenarioError(f"margin_shape must be a finite ({d}, {d}) matrix, got {S.shape}")
+    S = 0.5 * (S + S.T)
+    eig = np.linalg.eigvalsh(S)
+    if eig[-1] <= 0 or eig[0] < -1e-12 * eig[-1]:
+        raise ScenarioError(f"margin_shape must be positive semidefinite, eigenvalues {eig}")
+    return None if eig[0] >= eig[-1] * (1.0 - 1e-6) else S
 
 
 def _check_sizes(radius, margin, max_regions) -> tuple[float, float]:
@@ -1022,6 +1173,10 @@ def _result(ctx, margin, kept, points, n_regions, ramps, failures, end_clear, zo
         clearance, pairs = segment_clearance(obstacles, corridor, radius)
     else:
         clearance, pairs = np.inf, []
+    if obstacles and ctx["weights"] is not None:  # the tight place in margin units
+        kept_c, pairs = shaped_segment_clearance(obstacles, ctx["weights"], corridor, radius)
+    else:
+        kept_c = clearance
     full = kept >= margin
     tight_point = tight_obstacle = None
     if not full and pairs:
@@ -1034,7 +1189,7 @@ def _result(ctx, margin, kept, points, n_regions, ramps, failures, end_clear, zo
         if cells is not None:
             outside = [q for q in cells if not zone[grid.cell_of(q)]] or list(cells)
             where = outside[int(np.argmin([grid.sharp[grid.cell_of(q)] for q in outside]))]
-        near = [p for p in pairs if p[0] <= clearance + 1e-3]
+        near = [p for p in pairs if p[0] <= kept_c + 1e-3]
         if where is None:
             best = min(near, key=lambda p: p[0])
         else:
@@ -1053,4 +1208,5 @@ def _result(ctx, margin, kept, points, n_regions, ramps, failures, end_clear, zo
         landing=int(down),
         start_clearance=float(end_clear[0][0]),
         goal_clearance=float(end_clear[1][0]),
+        shaped=ctx["weights"] is not None,
     )

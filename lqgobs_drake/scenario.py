@@ -465,6 +465,10 @@ def _with_planned_path(scenario: Scenario, *, key: str = "goal") -> Scenario:
     req, source = scenario.planning, scenario.source
     explicit = req.margin is not None
     margin = req.margin if explicit else planning_margin(scenario)[1]
+    # the default margin is the steady-state ellipse's: kept across each face by its extent
+    model = scenario.robot_model()
+    x0 = model.initial_state(scenario.start, np.zeros(scenario.dim))
+    shape = None if explicit else model.cell_at(x0).tables.Sigma_q[-1]
     try:
         plan = plan_guiding_path(
             scenario.obstacles,
@@ -473,6 +477,7 @@ def _with_planned_path(scenario: Scenario, *, key: str = "goal") -> Scenario:
             radius=scenario.robot_radius,
             margin=margin,
             seed=req.seed,
+            margin_shape=shape,
         )
     except ScenarioError as exc:
         raise ScenarioError(

@@ -317,3 +317,36 @@ def test_a_stop_within_the_goal_tolerance_is_arrival():
     far = float(np.linalg.norm(blocked.stop.point - [4.0, 0.0]))
     arrived = check_scenario(scenario_from_dict({**data, "goal_tolerance": far + 0.01}, "g.yaml"))
     assert arrived.stop is None or np.linalg.norm(arrived.stop.point - [4, 0]) > far + 0.01
+
+
+def test_anisotropic_noise_plans_through_the_doorways_with_the_extent_across():
+    # The doorways of the anisotropic test above, 2.6 m wide, in a closed room: no path keeps
+    # the ellipse's largest radius (2x 1.25 x 0.80 m = 2.0 m) in every direction, but across
+    # the doorways (y) the ellipse reaches only half of it, and 1.3 - 0.2 = 1.1 m is left.
+    room = [
+        {"type": "box", "center": [0.0, -5.1], "size": [16.4, 0.2]},
+        {"type": "box", "center": [0.0, 5.1], "size": [16.4, 0.2]},
+        {"type": "box", "center": [-8.1, 0.0], "size": [0.2, 10.4]},
+        {"type": "box", "center": [8.1, 0.0], "size": [0.2, 10.4]},
+    ]
+    data = _doorways(2.6, x_noise=4.0)
+    data = {**data, "goal": [6.0, 0.0], "obstacles": data["obstacles"] + room}
+    data.pop("path")
+    scenario = scenario_from_dict(data, "doorways.yaml")
+    plan = scenario.planned
+    assert plan.shaped and plan.full_margin and not scenario.planning_warnings()
+    # it goes through both doorways: crossing x = -2 and x = 2 with |y| < 1.3 - 0.2
+    for x in (-2.0, 2.0):
+        ys = [
+            a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0])
+            for a, b in zip(plan.points[:-1], plan.points[1:], strict=True)
+            if (a[0] - x) * (b[0] - x) <= 0 and a[0] != b[0]
+        ]
+        assert len(ys) == 1 and abs(ys[0]) < 1.1
+    # across the doorways it keeps the ellipse's extent there (Drake's distances, 1 cm)
+    model = scenario.robot_model()
+    sigma = model.cell_at(model.initial_state(scenario.start, np.zeros(2))).tables.Sigma_q[-1]
+    across = plan.requested_margin * np.sqrt(sigma[1, 1] / np.linalg.eigvalsh(sigma)[-1])
+    assert drake_clearance(scenario, plan.points) >= across - TOL
+    report = check_scenario(scenario)
+    assert report.feasible, report.warnings

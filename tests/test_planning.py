@@ -343,3 +343,31 @@ def test_offset_doorways_at_the_papers_noise_are_never_refused():
         assert not path.full_margin and 1.0 - 2e-3 <= path.margin <= 1.0
         assert path.tight_obstacle in (4, 5, 6, 7)
         assert drake_clearance(obstacles, path.points) - 0.2 >= path.margin - TOL
+
+
+def test_margin_shape_keeps_the_ellipse_extent_across_each_face():
+    # The 1 m gap of gap_wall leaves 0.4 m across (y) for a robot of radius 0.1: no path keeps
+    # 0.6 m in every direction, but an ellipse 4x longer along x than across keeps only
+    # 0.6 / 4 = 0.15 m across the gap's faces.
+    obstacles = gap_wall()
+    domain = (np.array([-4.0, -5.5]), np.array([4.0, 5.5]))
+    start, goal = np.array([-3.0, -1.0]), np.array([3.0, 1.0])
+    shape = np.diag([1.0, 1.0 / 16.0])
+    kwargs = dict(radius=0.1, margin=0.6, domain=domain)
+    plain = plan_guiding_path(obstacles, start, goal, **kwargs)
+    same = plan_guiding_path(obstacles, start, goal, margin_shape=np.eye(2) * 3.0, **kwargs)
+    np.testing.assert_array_equal(plain.points, same.points)  # isotropic: the plain margin
+    path = plan_guiding_path(obstacles, start, goal, margin_shape=shape, **kwargs)
+    assert not plain.full_margin and path.full_margin and path.shaped and not plain.shaped
+    # oracle: 1 mm samples; each box's face along its axis k needs 0.6 sqrt(r_k^T S r_k), the
+    # disc the full 0.6 m (plus the 0.1 m radius); 1e-6 m: round-off
+    for a, b in zip(path.points[:-1], path.points[1:], strict=True):
+        for t in np.linspace(0.0, 1.0, int(np.linalg.norm(b - a) / 1e-3) + 2):
+            q = a + t * (b - a)
+            for obs in obstacles:
+                if isinstance(obs, Disc):
+                    assert np.linalg.norm(q - obs.center) - obs.radius - 0.1 >= 0.6 - 1e-6
+                    continue
+                w = np.sqrt(np.diag(obs.rotation.T @ shape @ obs.rotation))
+                excess = np.abs(obs.rotation.T @ (q - obs.center)) - obs.half_size - 0.1
+                assert np.max(excess / (0.6 * w)) >= 1.0 - 1e-6
