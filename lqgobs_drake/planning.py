@@ -630,24 +630,59 @@ def _lift(clearance_at, point: np.ndarray, step: np.ndarray) -> np.ndarray:
     return best
 
 
+class _RegionSet:
+    """The IRIS regions of one attempt: each seeded at a point of free space among the grown
+    obstacles ``sets`` inside the box ``domain``, with their seeds, their overlaps (``edges``)
+    and which of them contain the ``start`` and the ``goal``."""
+
+    def __init__(self, sets, domain, start, goal):
+        self.sets, self.domain, self.start, self.goal = sets, domain, start, goal
+        self.options = IrisOptions()
+        self.options.iteration_limit = 4
+        self.options.relative_termination_threshold = 0.02
+        self.options.require_sample_point_is_contained = True
+        self.regions, self.ab, self.seeds, self.edges = [], [], [], []
+        self.at_start, self.at_goal = [], []
+
+    def __len__(self) -> int:
+        return len(self.regions)
+
+    def add(self, seed) -> bool:
+        """Grow a region from ``seed`` (d,); False when IRIS fails there."""
+        try:
+            region = Iris(self.sets, seed, self.domain, self.options)
+        except RuntimeError:
+            return False
+        n = len(self.regions)
+        self.edges.extend((i, n) for i in range(n) if self.regions[i].IntersectsWith(region))
+        self.regions.append(region)
+        A, b = region.A(), region.b()
+        self.ab.append((A, b))
+        self.seeds.append(np.asarray(seed, dtype=float))
+        for point, found in ((self.start, self.at_start), (self.goal, self.at_goal)):
+            if np.all(A @ point <= b + 1e-9):
+                found.append(n)
+        return True
+
+    def connected(self) -> bool:
+        """Whether a chain of overlapping regions joins the start's and the goal's."""
+        return _components_connected(len(self), self.edges, self.at_start, self.at_goal)
+
+
 def _attempt(ctx, m: float, random_fallback: bool):
     """Plan at margin ``m``: ``(points, n_regions)``, or a ``_Failure``."""
     obstacles, start, goal, radius = ctx["obstacles"], ctx["start"], ctx["goal"], ctx["radius"]
-    pad = ctx["pad"]
+    pad, weights, sharp = ctx["pad"], ctx["weights"], ctx["sharp"]
     grow = radius + m + pad
-    d = start.size
     lo, hi = ctx["lo"], ctx["hi"]
     if ctx["user_domain"]:
         lo, hi = lo + grow, hi - grow
         if np.any(lo >= hi):
             return _Failure(None)
-    domain = HPolyhedron.MakeBox(lo, hi)
-    weights = ctx["weights"]
-    sets = _convex_sets(obstacles, grow) if weights is None else None
-    if weights is not None:  # boxes grown by radius + pad, and m along each axis's weight
+    if weights is None:
+        sets = _convex_sets(obstacles, grow)
+    else:  # boxes grown by radius + pad, and m along each axis's weight
         sets = _convex_sets(obstacles, radius + pad, m, weights)
-
-    sharp = ctx["sharp"]
 
     def clearance_at(points):  # sharp clearance (n,) beyond radius + m + pad, domain included
         if weights is not None:
@@ -655,79 +690,64 @@ def _attempt(ctx, m: float, random_fallback: bool):
             return np.minimum(inner, _domain_distance((lo, hi), points))
         return np.minimum(sharp(points) - grow, _domain_distance((lo, hi), points))
 
-    def free(points):
-        return clearance_at(points) > 1e-9
-
-    options = IrisOptions()
-    options.iteration_limit = 4
-    options.relative_termination_threshold = 0.02
-    options.require_sample_point_is_contained = True
-
-    regions, ab, seeds = [], [], []
-    edges = []
-    at_start, at_goal = [], []  # the regions that contain the start, the goal
-
-    def add_region(seed) -> bool:
-        try:
-            region = Iris(sets, seed, domain, options)
-        except RuntimeError:
-            return False
-        n = len(regions)
-        edges.extend((i, n) for i in range(n) if regions[i].IntersectsWith(region))
-        regions.append(region)
-        A, b = region.A(), region.b()
-        ab.append((A, b))
-        seeds.append(np.asarray(seed, dtype=float))
-        for point, found in ((start, at_start), (goal, at_goal)):
-            if np.all(A @ point <= b + 1e-9):
-                found.append(n)
-        return True
-
-    def ends_connected() -> bool:
-        return _components_connected(len(regions), edges, at_start, at_goal)
-
-    if not (add_region(start) and add_region(goal)):
+    rs = _RegionSet(sets, HPolyhedron.MakeBox(lo, hi), start, goal)
+    if not (rs.add(start) and rs.add(goal)):
         return _Failure(None)
-    # Seeds along the shortest grid path through cells free at the margin; above the widest
-    # grid path's clearance, along that path with its points lifted to a local maximum of the
-    # clearance (the centre of a window the cells straddle).
-    slack = ctx["widest"] - m - pad
-    threshold = m + pad if slack > 0 else ctx["widest"] - 1e-9
-    path = _grid_path(ctx["grid"], threshold, ctx["ends"]) if np.isfinite(threshold) else None
-    if path is None and not random_fallback:
-        return _Failure(None)
-    if path is not None:
-        k = 0
-        while not ends_connected() and len(regions) < ctx["max_regions"]:
-            uncovered = np.flatnonzero(~_covered(ab, path[k:]))
-            if uncovered.size == 0:
-                break
-            k += int(uncovered[0])
-            seed = path[k]
-            k += 1
-            if not free(seed[None])[0]:
-                if k == 1 or k == len(path):  # the start's or goal's cell: seeded already
-                    continue
-                seed = _lift(clearance_at, seed, ctx["grid"].step)
-                if not free(seed[None])[0]:
-                    if not random_fallback:
-                        return _Failure(seed)
-                    continue
-                if _covered(ab, seed[None])[0]:
-                    continue
-            add_region(seed)
+    failure = _seed_along_grid(ctx, rs, m, clearance_at, random_fallback)
+    if failure is not None:
+        return failure
     rng = np.random.default_rng(ctx["seed"])
     tries = 0
-    while not ends_connected():
-        if len(regions) >= ctx["max_regions"] or tries > 50 * ctx["max_regions"]:
+    while not rs.connected():
+        if len(rs) >= ctx["max_regions"] or tries > 50 * ctx["max_regions"]:
             return _Failure(None)
         tries += 1
-        samples = rng.uniform(lo, hi, size=(256, d))
-        samples = samples[free(samples) & ~_covered(ab, samples)]
+        samples = rng.uniform(lo, hi, size=(256, start.size))
+        samples = samples[(clearance_at(samples) > 1e-9) & ~_covered(rs.ab, samples)]
         if samples.size:
-            add_region(samples[0])
+            rs.add(samples[0])
+    keep = _near_shortest(np.array(rs.seeds), rs.edges, start, goal, rs.at_start, rs.at_goal)
+    points = _shortest_path(rs.regions, rs.edges, keep, start, goal)
+    return _Failure(None) if points is None else (points, len(rs))
 
-    keep = _near_shortest(np.array(seeds), edges, start, goal, at_start, at_goal)
+
+def _seed_along_grid(ctx, rs: _RegionSet, m: float, clearance_at, random_fallback: bool):
+    """Seed regions of ``rs`` along the shortest grid path through cells free at the margin
+    ``m``; above the widest grid path's clearance, along that path with its points lifted to
+    a local maximum of ``clearance_at`` (the centre of a window the cells straddle). Returns a
+    ``_Failure`` (without ``random_fallback``) or ``None`` to go on."""
+    slack = ctx["widest"] - m - ctx["pad"]
+    threshold = m + ctx["pad"] if slack > 0 else ctx["widest"] - 1e-9
+    path = _grid_path(ctx["grid"], threshold, ctx["ends"]) if np.isfinite(threshold) else None
+    if path is None:
+        return None if random_fallback else _Failure(None)
+    k = 0
+    while not rs.connected() and len(rs) < ctx["max_regions"]:
+        uncovered = np.flatnonzero(~_covered(rs.ab, path[k:]))
+        if uncovered.size == 0:
+            break
+        k += int(uncovered[0])
+        seed = path[k]
+        k += 1
+        if not clearance_at(seed[None])[0] > 1e-9:
+            if k == 1 or k == len(path):  # the start's or goal's cell: seeded already
+                continue
+            seed = _lift(clearance_at, seed, ctx["grid"].step)
+            if not clearance_at(seed[None])[0] > 1e-9:
+                if not random_fallback:
+                    return _Failure(seed)
+                continue
+            if _covered(rs.ab, seed[None])[0]:
+                continue
+        rs.add(seed)
+    return None
+
+
+def _shortest_path(regions, edges, keep: list, start, goal) -> np.ndarray | None:
+    """The shortest polyline (w, d) from ``start`` to ``goal`` through the IRIS ``regions``
+    of ``keep`` (indices) and their overlaps ``edges`` (GCS, order 1, path-length cost), near
+    collinear points dropped; ``None`` when GCS fails."""
+    d = start.size
     index = {r: k for k, r in enumerate(keep)}
     kept = [(index[i], index[j]) for i, j in edges if i in index and j in index]
     gcs = GcsTrajectoryOptimization(d)
@@ -742,13 +762,13 @@ def _attempt(ctx, m: float, random_fallback: bool):
     opts.max_rounded_paths = 5
     traj, result = gcs.SolvePath(src, dst, opts)
     if not result.is_success():
-        return _Failure(None)
+        return None
     pts = [start]
     for i in range(traj.get_number_of_segments()):
         cp = np.asarray(traj.segment(i).control_points()).T
         pts.extend(cp)
     pts.append(goal)
-    return _simplify(np.array(pts), start, goal), len(regions)
+    return _simplify(np.array(pts), start, goal)
 
 
 def _simplify(points: np.ndarray, start, goal) -> np.ndarray:
