@@ -6,14 +6,15 @@
   distances minus the robot's radius, least along the segment) beside the margin the robot
   needs there: the extent of its steady-state 1 − p ellipsoid (``r_p √(nᵀ Σ_q(∞) n)``, with
   ``n`` the unit direction from the nearest obstacle's closest point to the segment's tightest
-  point, the normal across the segment) — a robot at rest closer than that to an obstacle is
-  above p (docs/method.md §5). With isotropic noise that is the radius ``m_ss`` (the ellipsoid's
-  largest, ``scenario.planning_margin``). A segment is flagged when it comes closer, except
-  for the first (take-off) and last (landing) segments as long as, for every obstacle, their
-  least clearance is the start's (goal's) own: the robot leaves (reaches) its point without
-  coming closer to anything than it already is there (the start's and goal's clearances are
-  reported on their own lines). Planned paths keep ``PLANNING_SLACK · m_ss`` along their
-  corridor, which is shown too;
+  point, the normal across the segment). With that clearance a robot at rest there has its
+  1 − p ellipsoid on its side of the obstacle's supporting plane, so the ellipsoid bound
+  keeps it below p (van den Berg et al., ICRA 2012); with isotropic noise it is the radius
+  ``m_ss`` (the ellipsoid's largest, ``scenario.planning_margin``). A segment is flagged
+  when it comes closer, except for the first (take-off) and last (landing) segments as long
+  as, for every obstacle, their least clearance is the start's (goal's) own: the robot leaves
+  (reaches) its point without coming closer to anything than it already is there (the
+  start's and goal's clearances are reported on their own lines). Planned paths keep
+  ``PLANNING_SLACK · m_ss`` along their corridor, which is shown too;
 * the start's and goal's clearance, and the planned path when the scenario plans one;
 * the first place where the robot will stop, found with the selector's own test
   (``core.obstacle.LQGObstacle``, van den Berg et al., ICRA 2012, §IV; docs/method.md §4–5):
