@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
+from .core.geometry import Box
 from .core.obstacle import LQGObstacle
 from .core.selection import GuidingPath
 from .planning import PlannedPath, segment_clearance
@@ -291,6 +292,24 @@ def _extent(sigma: np.ndarray, r_p: float, obs, point: np.ndarray) -> float:
     return r_p * float(np.sqrt(max(n @ sigma @ n, 0.0)))
 
 
+def _keeps_off(obs, point: np.ndarray, value: float, sigma, r_p: float, radius: float):
+    """``(ok, need)``: whether a robot resting at ``point`` (d,), ``value`` m clear of ``obs``
+    beyond its ``radius``, has its 1 − p ellipsoid on its side of a plane that supports the
+    obstacle: the plane across the outward direction (clearance ≥ ``need``, the ellipsoid's
+    extent along it, ``_extent``), or for a box one of its faces' planes (the excess beyond a
+    face at least the extent along its normal)."""
+    need = _extent(sigma, r_p, obs, point)
+    if value >= need - CLEARANCE_TOL:
+        return True, need
+    if isinstance(obs, Box):
+        R = obs.rotation
+        excess = np.abs(R.T @ (point - obs.center)) - obs.half_size - radius
+        reach = r_p * np.sqrt(np.maximum(np.diag(R.T @ sigma @ R), 0.0))
+        if np.any(excess >= reach - CLEARANCE_TOL):
+            return True, need
+    return False, need
+
+
 def _segments(scenario: Scenario, sigma: np.ndarray, r_p: float) -> tuple:
     """The ``SegmentReport`` of every segment of the scenario's path (module doc)."""
     pts = np.asarray(scenario.path, dtype=float)
@@ -311,16 +330,23 @@ def _segments(scenario: Scenario, sigma: np.ndarray, r_p: float) -> tuple:
     ]
     k = len(obstacles)
     out = []
+
+    def clear_of(i, q):  # obstacle i keeps the robot's ellipsoid off at q (d,)
+        c = float(obstacles[i].signed_distance(q)) - radius
+        return _keeps_off(obstacles[i], q, c, sigma, r_p, radius)[0]
+
     for s in range(n):
         rows = pairs[s * k : (s + 1) * k]
         short, roles = [], set()
         for value, point, i in rows:
-            need = _extent(sigma, r_p, obstacles[i], np.asarray(point))
-            if value >= need - CLEARANCE_TOL:
+            ok, need = _keeps_off(obstacles[i], np.asarray(point), value, sigma, r_p, radius)
+            if ok:
                 continue
-            if s == 0 and value >= own[0][i] - 1e-9:
+            # a take-off (landing) segment: nothing comes closer than at the start (goal),
+            # and at its other end the robot keeps what it needs (unless that is the goal)
+            if s == 0 and value >= own[0][i] - 1e-9 and (n == 1 or clear_of(i, pts[1])):
                 roles.add("take-off")
-            elif s == n - 1 and value >= own[1][i] - 1e-9:
+            elif s == n - 1 and value >= own[1][i] - 1e-9 and clear_of(i, pts[-2]):
                 roles.add("landing")
             else:
                 short.append((value - need, value, point, i, need))

@@ -350,3 +350,26 @@ def test_anisotropic_noise_plans_through_the_doorways_with_the_extent_across():
     assert drake_clearance(scenario, plan.points) >= across - TOL
     report = check_scenario(scenario)
     assert report.feasible, report.warnings
+
+
+def test_take_off_must_move_away_not_hug_the_wall():
+    # A planar robot (radius 0.2) starts 0.3 m beyond the wall's face y = -0.5 (obstacles[0]),
+    # below the 0.80 m it needs. Leaving straight away from the wall is a take-off; running
+    # along the wall at 0.3 m is too close all the way to the segment's far end.
+    base = {
+        "name": "wall",
+        "robot": {"type": "planar", "radius": 0.2},
+        "start": [0.0, 0.0],
+        "obstacles": [{"type": "box", "center": [2.5, -1.0], "size": [9.0, 1.0]}],
+    }
+    away = check_scenario(
+        scenario_from_dict({**base, "path": [[0, 0], [0, 1.5], [5, 1.5]]}, "away.yaml")
+    )
+    seg = away.segments[0]
+    assert seg.ok and seg.role == "take-off" and seg.clearance == pytest.approx(0.3, abs=1e-9)
+    assert not any("path segment" in w for w in away.warnings)
+    hug = check_scenario(scenario_from_dict({**base, "path": [[0, 0], [5, 0], [5, 2]]}, "h.yaml"))
+    seg = hug.segments[0]
+    assert not seg.ok and seg.role == "" and seg.obstacle == 0
+    assert seg.needed == pytest.approx(hug.needed_margin, rel=1e-6)  # isotropic noise
+    assert any("path segment 0" in w for w in hug.warnings)
