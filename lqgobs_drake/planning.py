@@ -18,15 +18,22 @@ from every obstacle, with ``margin`` typically ``steady_state_margin(Σ(∞), p)
    until they do or ``max_regions`` is reached.
 4. ``GcsTrajectoryOptimization`` (order 1, path-length cost) finds the shortest path through the
    intersecting regions; its control points, near-collinear ones dropped, are the polyline.
-5. The polyline's exact clearance is checked against the primitives themselves (signed distance
+5. A start or goal closer to an obstacle than the margin first leaves it (take-off; landing
+   at the goal) along a straight segment on which no obstacle comes closer than it is at the
+   point itself, until the clearance reaches the margin; the corridor between is planned from
+   there with the full margin, so the ends' own clearance never caps it.
+6. Each path's exact clearance is checked against the primitives themselves (signed distance
    minimised along each segment; it is convex along a line). If the requested margin cannot be
-   kept (the start's or goal's own clearance, or the grid's bound, says so at once), the margin
-   is bisected down and the largest one that works is returned.
+   kept (the grid's bound says so at once), the margin is bisected down to 1 mm, each attempt
+   counting for the clearance its own corridor verifiably keeps, and the best path found is
+   returned: a path that falls a hair short of the margin it was planned with keeps what it
+   keeps, and a reachable goal is never refused.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -51,8 +58,16 @@ from .errors import ScenarioError
 #: m, extra growth of the IRIS obstacles beyond radius + margin, so that solver tolerances
 #: (~1e-6 m) never let the verified clearance fall below the margin.
 _PAD = 1e-4
-#: Bisection steps between 0 and the largest candidate margin when that one fails.
-_BISECT_STEPS = 6
+#: At most this many bisection steps on the margin when the requested one fails; they stop
+#: once the bracket is narrower than ``_MARGIN_TOL`` (m).
+_BISECT_STEPS = 12
+_MARGIN_TOL = 1e-3
+#: m, slack on a path's verified clearance against the margin it was planned with.
+_VERIFY_TOL = 1e-6
+#: Directions tried for a take-off or landing segment (besides the clearance's gradient), and
+#: the longest such segment, in units of the clearance it has to gain.
+_TAKE_OFF_DIRECTIONS = {2: 72, 3: 240}
+_TAKE_OFF_REACH = 4.0
 #: Near-collinear polyline points closer than this (m) to the chord of their neighbours go.
 _COLLINEAR_TOL = 1e-6
 #: The shortest-path search over the IRIS regions keeps the regions whose seed lies on a route
@@ -70,14 +85,22 @@ _GOLDEN_ITERS = 48
 class PlannedPath:
     """A guiding path planned by ``plan_guiding_path``.
 
-    ``points`` (w, d): polyline from the start to the goal (both exact), in m. ``margin`` (m):
-    clearance kept beyond the robot radius (the largest that worked if less than
-    ``requested_margin``); ``full_margin``: ``margin >= requested_margin``. ``clearance`` (m):
-    the least exact clearance of the polyline from the obstacles grown by the radius.
-    ``tight_point`` (d,) and ``tight_obstacle`` (index into the obstacles): where the path is
-    tightest and which obstacle makes it so (``None`` with the full margin; the obstacle is
-    ``None`` too when a given domain's wall at the start or goal is what limits the margin).
-    ``regions``: the number of convex free regions used.
+    ``points`` (w, d): polyline from the start to the goal (both exact), in m. Its first
+    ``take_off`` segments (0 or 1) leave the start and its last ``landing`` segments (0 or 1)
+    reach the goal when the start's or goal's own clearance is below the margin: along such a
+    segment no obstacle comes closer than it is at the start (goal) or than the margin, so the
+    clearance ramps from the point's own, ``start_clearance`` / ``goal_clearance`` (m), up to
+    the margin. ``margin`` (m): clearance kept beyond the robot radius by the segments between
+    (the corridor; the largest found if less than ``requested_margin``); ``full_margin``:
+    ``margin >= requested_margin``. ``clearance`` (m): the least exact clearance of the
+    corridor from the obstacles grown by the radius (at least ``margin``).
+    ``tight_point`` (d,) and ``tight_obstacle`` (index into the obstacles): where the corridor
+    is tightest and which obstacle makes it so (``None`` with the full margin; the obstacle is
+    ``None`` too when a given domain's wall is what limits the margin).
+    ``regions``: the number of convex free regions used. ``shaped``: the margin is kept
+    only across each box face by the extent of the noise ellipse whose largest radius it is
+    (``plan_guiding_path``'s ``margin_shape``); ``margin`` and the tight place are in those
+    units, ``clearance`` stays the plain distance.
     """
 
     points: np.ndarray
@@ -88,6 +111,11 @@ class PlannedPath:
     tight_point: np.ndarray | None
     tight_obstacle: int | None
     regions: int
+    take_off: int = 0
+    landing: int = 0
+    start_clearance: float = np.inf
+    goal_clearance: float = np.inf
+    shaped: bool = False
 
     def to_dict(self) -> dict:
         """JSON-ready summary: lists, floats, bools, ints and ``None`` (also for the infinite
@@ -97,13 +125,22 @@ class PlannedPath:
             "margin": float(self.margin),
             "requested_margin": float(self.requested_margin),
             "full_margin": bool(self.full_margin),
-            "clearance": float(self.clearance) if np.isfinite(self.clearance) else None,
+            "clearance": _finite_or_none(self.clearance),
             "tight_point": (
                 None if self.tight_point is None else np.asarray(self.tight_point).tolist()
             ),
             "tight_obstacle": None if self.tight_obstacle is None else int(self.tight_obstacle),
             "regions": int(self.regions),
+            "take_off": int(self.take_off),
+            "landing": int(self.landing),
+            "start_clearance": _finite_or_none(self.start_clearance),
+            "goal_clearance": _finite_or_none(self.goal_clearance),
+            "shaped": bool(self.shaped),
         }
+
+
+def _finite_or_none(value: float):
+    return float(value) if np.isfinite(value) else None
 
 
 def steady_state_margin(sigma_inf, p: float) -> float:
@@ -194,7 +231,7 @@ def _point_clearance(obstacles, point: np.ndarray, radius: float) -> tuple[float
     return dists[i], i
 
 
-def _segment_clearance(obstacles, points: np.ndarray, radius: float):
+def segment_clearance(obstacles, points: np.ndarray, radius: float):
     """Least exact clearance of the polyline ``points`` (w, d) from the obstacles grown by
     ``radius``: ``(clearance, pairs)`` with ``pairs`` a list of (value, point, index), one per
     segment and obstacle. The signed distance of a convex set is convex, so along a segment it
@@ -274,7 +311,9 @@ class _Grid:
         return self.lo + (idx + 0.5) * self.step
 
 
-def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
+def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int, weights=None) -> _Grid:
+    """The grid; with ``weights`` (``_axis_weights``) its sharp clearance of a box is in
+    margin units (``_margin_field``)."""
     d = lo.size
     extent = hi - lo
     cell = (np.prod(extent) / max_cells) ** (1.0 / d)
@@ -288,7 +327,7 @@ def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
     exact = np.full(shape, np.inf)
     sharp = np.full(shape, np.inf)
     full_pts = None
-    for obs in obstacles:
+    for i, obs in enumerate(obstacles):
         if isinstance(obs, Ball):
             sq = sum(along(k, (axes[k] - obs.center[k]) ** 2) for k in range(d))
             dist = np.sqrt(sq) - obs.radius
@@ -307,7 +346,12 @@ def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
             ex = np.abs(obs.to_box_frame(full_pts)) - obs.half_size
             top = np.max(ex, axis=-1)
             out = np.sqrt(np.sum(np.maximum(ex, 0.0) ** 2, axis=-1))
+            ex = [ex[..., k] for k in range(d)]
         np.minimum(exact, np.where(top > 0, out, top), out=exact)
+        if weights is not None:  # max_k (ex_k - radius) / w_k, stored beyond the radius
+            w = weights[i]
+            top = functools.reduce(np.maximum, [(e - radius) / w[k] for k, e in enumerate(ex)])
+            top = top + radius
         np.minimum(sharp, top, out=sharp)
     if user_domain:
         wall = np.full(shape, np.inf)
@@ -318,9 +362,12 @@ def _make_grid(obstacles, lo, hi, radius, user_domain, max_cells: int) -> _Grid:
     return _Grid(lo, step, shape, exact - radius, sharp - radius)
 
 
-def _grid_connected(field, threshold, ends, full: bool) -> bool:
-    """Whether the two end cells connect through cells with ``field >= threshold``."""
+def _grid_connected(field, threshold, ends, full: bool, zone=None) -> bool:
+    """Whether the two end cells connect through cells with ``field >= threshold`` (or in
+    the boolean mask ``zone``)."""
     mask = field >= threshold
+    if zone is not None:
+        mask |= zone
     for e in ends:
         mask[e] = True
     structure = ndimage.generate_binary_structure(field.ndim, field.ndim if full else 1)
@@ -328,10 +375,13 @@ def _grid_connected(field, threshold, ends, full: bool) -> bool:
     return labels[ends[0]] == labels[ends[1]]
 
 
-def _grid_path(grid: _Grid, threshold: float, ends) -> np.ndarray | None:
+def _grid_path(grid: _Grid, threshold: float, ends, zone=None) -> np.ndarray | None:
     """Cell centres (n, d) of a breadth-first path (face neighbours) from ``ends[0]`` to
-    ``ends[1]`` through cells with sharp clearance > ``threshold``; ``None`` if there is none."""
+    ``ends[1]`` through cells with sharp clearance > ``threshold`` (or in the boolean mask
+    ``zone``); ``None`` if there is none."""
     mask = grid.sharp > threshold
+    if zone is not None:
+        mask |= zone
     for e in ends:
         mask[e] = True
     free = np.flatnonzero(mask.reshape(-1))
@@ -359,17 +409,18 @@ def _grid_path(grid: _Grid, threshold: float, ends) -> np.ndarray | None:
     return grid.center(free[np.array(chain[::-1])])
 
 
-def _grid_bottleneck(field, ends, hi: float, tol: float, full: bool = False) -> float:
+def _grid_bottleneck(field, ends, hi: float, tol: float, full: bool = False, zone=None) -> float:
     """Largest threshold t <= ``hi`` (to ``tol``) at which the end cells still connect through
-    cells with ``field >= t`` (face neighbours, or all with ``full``); -inf if never."""
+    cells with ``field >= t`` or in ``zone`` (face neighbours, or all with ``full``); -inf if
+    never."""
     lo = float(np.min(field))
-    if not _grid_connected(field, lo, ends, full):
+    if not _grid_connected(field, lo, ends, full, zone):
         return -np.inf
-    if _grid_connected(field, hi, ends, full):
+    if _grid_connected(field, hi, ends, full, zone):
         return hi
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
-        if _grid_connected(field, mid, ends, full):
+        if _grid_connected(field, mid, ends, full, zone):
             lo = mid
         else:
             hi = mid
@@ -379,19 +430,96 @@ def _grid_bottleneck(field, ends, hi: float, tol: float, full: bool = False) -> 
 # --- one planning attempt at a fixed margin -----------------------------------------------
 
 
-def _convex_sets(obstacles, grow: float):
-    """Drake convex sets of the obstacles grown by ``grow`` (sharp-cornered boxes)."""
+def _convex_sets(obstacles, grow: float, m: float = 0.0, weights=None):
+    """Drake convex sets of the obstacles grown by ``grow`` (sharp-cornered boxes), and by
+    ``m`` more (m), times each box axis's weight with ``weights`` (``_axis_weights``)."""
     sets = []
-    for obs in obstacles:
+    for i, obs in enumerate(obstacles):
+        extra = m if weights is None or weights[i] is None else m * weights[i]
         if isinstance(obs, Box):
             # |Rᵀ(x − c)| <= h + g, the same set as HPolyhedron(VPolytope(corners)), exactly.
-            R, h = obs.rotation, obs.half_size + grow
+            R, h = obs.rotation, obs.half_size + grow + extra
             A = np.vstack([R.T, -R.T])
             b = np.concatenate([h + R.T @ obs.center, h - R.T @ obs.center])
             sets.append(HPolyhedron(A, b))
         else:
-            sets.append(Hyperellipsoid.MakeHypersphere(obs.radius + grow, obs.center))
+            sets.append(Hyperellipsoid.MakeHypersphere(obs.radius + grow + m, obs.center))
     return sets
+
+
+def _axis_weights(obstacles, shape) -> list | None:
+    """Per obstacle, the margin's fraction (d,) along each box axis, ``√(rₖᵀ S rₖ / λ_max)``
+    for the (d, d) ``shape`` S (the extent of its ellipse across the face of normal rₖ); 1 for
+    a ball (its largest, in every direction); ``None`` without a shape."""
+    if shape is None:
+        return None
+    top = float(np.linalg.eigvalsh(shape)[-1])
+    out = []
+    for obs in obstacles:
+        if isinstance(obs, Box):
+            R = obs.rotation
+            w = np.sqrt(np.clip(np.diag(R.T @ shape @ R) / top, 0.0, 1.0))
+            out.append(np.maximum(w, 1e-6))
+        else:
+            out.append(None)
+    return out
+
+
+def _margin_field(obstacles, d: int, weights):
+    """A function ``(points (n, d), off)`` → least sharp clearance (n,) beyond ``off`` (m) in
+    margin units: a ball's distance, a box's ``max_k (|lₖ| − hₖ − off) / wₖ`` (``weights``),
+    so that the points of value ≥ m lie outside every obstacle grown as ``_convex_sets``."""
+    balls = [o for o in obstacles if isinstance(o, Ball)]
+    boxes = [(o, weights[i]) for i, o in enumerate(obstacles) if not isinstance(o, Ball)]
+    bc = np.array([o.center for o in balls]).reshape(-1, d)
+    br = np.array([o.radius for o in balls])
+    xc = np.array([o.center for o, _ in boxes]).reshape(-1, d)
+    xh = np.array([o.half_size for o, _ in boxes]).reshape(-1, d)
+    xr = np.array([o.rotation for o, _ in boxes]).reshape(-1, d, d)
+    xw = np.array([w for _, w in boxes]).reshape(-1, d)
+
+    def field(points: np.ndarray, off: float) -> np.ndarray:
+        out = np.full(len(points), np.inf)
+        if len(balls):
+            dist = np.linalg.norm(points[:, None] - bc, axis=-1) - br - off
+            out = np.minimum(out, dist.min(axis=1))
+        if len(boxes):
+            local = np.abs(np.einsum("nbd,bde->nbe", points[:, None] - xc, xr))
+            out = np.minimum(out, ((local - xh - off) / xw).max(axis=-1).min(axis=1))
+        return out
+
+    return field
+
+
+def shaped_segment_clearance(obstacles, weights, points: np.ndarray, off: float):
+    """Per segment of the polyline ``points`` (w, d) and obstacle, the least of that
+    obstacle's ``_margin_field`` (beyond ``off`` m) along the segment: ``(least, pairs)``, as
+    ``segment_clearance``. Each obstacle's field is convex along a line (a max of convex
+    functions), minimised by golden-section search to 0.618^48 of the segment."""
+    a, b = points[:-1], points[1:]
+    ab = b - a
+    d = points.shape[1]
+    fields = [_margin_field([o], d, [w]) for o, w in zip(obstacles, weights, strict=True)]
+    ratio = (np.sqrt(5.0) - 1.0) / 2.0
+    pairs, least = [], np.inf
+    for s in range(len(a)):
+        for i, f in enumerate(fields):
+
+            def at(t, s=s, f=f):
+                return float(f((a[s] + t * ab[s])[None], off)[0])
+
+            lo_t, hi_t = 0.0, 1.0
+            for _ in range(_GOLDEN_ITERS):
+                m1, m2 = hi_t - ratio * (hi_t - lo_t), lo_t + ratio * (hi_t - lo_t)
+                if at(m1) <= at(m2):
+                    hi_t = m2
+                else:
+                    lo_t = m1
+            t = min((0.0, 0.5 * (lo_t + hi_t), 1.0), key=at)
+            value = at(t)
+            pairs.append((value, a[s] + t * ab[s], i))
+            least = min(least, value)
+    return least, pairs
 
 
 def _covered(regions_ab, points: np.ndarray) -> np.ndarray:
@@ -502,98 +630,124 @@ def _lift(clearance_at, point: np.ndarray, step: np.ndarray) -> np.ndarray:
     return best
 
 
+class _RegionSet:
+    """The IRIS regions of one attempt: each seeded at a point of free space among the grown
+    obstacles ``sets`` inside the box ``domain``, with their seeds, their overlaps (``edges``)
+    and which of them contain the ``start`` and the ``goal``."""
+
+    def __init__(self, sets, domain, start, goal):
+        self.sets, self.domain, self.start, self.goal = sets, domain, start, goal
+        self.options = IrisOptions()
+        self.options.iteration_limit = 4
+        self.options.relative_termination_threshold = 0.02
+        self.options.require_sample_point_is_contained = True
+        self.regions, self.ab, self.seeds, self.edges = [], [], [], []
+        self.at_start, self.at_goal = [], []
+
+    def __len__(self) -> int:
+        return len(self.regions)
+
+    def add(self, seed) -> bool:
+        """Grow a region from ``seed`` (d,); False when IRIS fails there."""
+        try:
+            region = Iris(self.sets, seed, self.domain, self.options)
+        except RuntimeError:
+            return False
+        n = len(self.regions)
+        self.edges.extend((i, n) for i in range(n) if self.regions[i].IntersectsWith(region))
+        self.regions.append(region)
+        A, b = region.A(), region.b()
+        self.ab.append((A, b))
+        self.seeds.append(np.asarray(seed, dtype=float))
+        for point, found in ((self.start, self.at_start), (self.goal, self.at_goal)):
+            if np.all(A @ point <= b + 1e-9):
+                found.append(n)
+        return True
+
+    def connected(self) -> bool:
+        """Whether a chain of overlapping regions joins the start's and the goal's."""
+        return _components_connected(len(self), self.edges, self.at_start, self.at_goal)
+
+
 def _attempt(ctx, m: float, random_fallback: bool):
     """Plan at margin ``m``: ``(points, n_regions)``, or a ``_Failure``."""
     obstacles, start, goal, radius = ctx["obstacles"], ctx["start"], ctx["goal"], ctx["radius"]
-    pad = ctx["pad"]
+    pad, weights, sharp = ctx["pad"], ctx["weights"], ctx["sharp"]
     grow = radius + m + pad
-    d = start.size
     lo, hi = ctx["lo"], ctx["hi"]
     if ctx["user_domain"]:
         lo, hi = lo + grow, hi - grow
         if np.any(lo >= hi):
             return _Failure(None)
-    domain = HPolyhedron.MakeBox(lo, hi)
-    sets = _convex_sets(obstacles, grow)
-
-    sharp = ctx["sharp"]
+    if weights is None:
+        sets = _convex_sets(obstacles, grow)
+    else:  # boxes grown by radius + pad, and m along each axis's weight
+        sets = _convex_sets(obstacles, radius + pad, m, weights)
 
     def clearance_at(points):  # sharp clearance (n,) beyond radius + m + pad, domain included
+        if weights is not None:
+            inner = ctx["shaped"](points, radius + pad) - m
+            return np.minimum(inner, _domain_distance((lo, hi), points))
         return np.minimum(sharp(points) - grow, _domain_distance((lo, hi), points))
 
-    def free(points):
-        return clearance_at(points) > 1e-9
-
-    options = IrisOptions()
-    options.iteration_limit = 4
-    options.relative_termination_threshold = 0.02
-    options.require_sample_point_is_contained = True
-
-    regions, ab, seeds = [], [], []
-    edges = []
-    at_start, at_goal = [], []  # the regions that contain the start, the goal
-
-    def add_region(seed) -> bool:
-        try:
-            region = Iris(sets, seed, domain, options)
-        except RuntimeError:
-            return False
-        n = len(regions)
-        edges.extend((i, n) for i in range(n) if regions[i].IntersectsWith(region))
-        regions.append(region)
-        A, b = region.A(), region.b()
-        ab.append((A, b))
-        seeds.append(np.asarray(seed, dtype=float))
-        for point, found in ((start, at_start), (goal, at_goal)):
-            if np.all(A @ point <= b + 1e-9):
-                found.append(n)
-        return True
-
-    def ends_connected() -> bool:
-        return _components_connected(len(regions), edges, at_start, at_goal)
-
-    if not (add_region(start) and add_region(goal)):
+    rs = _RegionSet(sets, HPolyhedron.MakeBox(lo, hi), start, goal)
+    if not (rs.add(start) and rs.add(goal)):
         return _Failure(None)
-    # Seeds along the shortest grid path through cells free at the margin; above the widest
-    # grid path's clearance, along that path with its points lifted to a local maximum of the
-    # clearance (the centre of a window the cells straddle).
-    slack = ctx["widest"] - m - pad
-    threshold = m + pad if slack > 0 else ctx["widest"] - 1e-9
-    path = _grid_path(ctx["grid"], threshold, ctx["ends"]) if np.isfinite(threshold) else None
-    if path is None and not random_fallback:
-        return _Failure(None)
-    if path is not None:
-        k = 0
-        while not ends_connected() and len(regions) < ctx["max_regions"]:
-            uncovered = np.flatnonzero(~_covered(ab, path[k:]))
-            if uncovered.size == 0:
-                break
-            k += int(uncovered[0])
-            seed = path[k]
-            k += 1
-            if not free(seed[None])[0]:
-                if k == 1 or k == len(path):  # the start's or goal's cell: seeded already
-                    continue
-                seed = _lift(clearance_at, seed, ctx["grid"].step)
-                if not free(seed[None])[0]:
-                    if not random_fallback:
-                        return _Failure(seed)
-                    continue
-                if _covered(ab, seed[None])[0]:
-                    continue
-            add_region(seed)
+    failure = _seed_along_grid(ctx, rs, m, clearance_at, random_fallback)
+    if failure is not None:
+        return failure
     rng = np.random.default_rng(ctx["seed"])
     tries = 0
-    while not ends_connected():
-        if len(regions) >= ctx["max_regions"] or tries > 50 * ctx["max_regions"]:
+    while not rs.connected():
+        if len(rs) >= ctx["max_regions"] or tries > 50 * ctx["max_regions"]:
             return _Failure(None)
         tries += 1
-        samples = rng.uniform(lo, hi, size=(256, d))
-        samples = samples[free(samples) & ~_covered(ab, samples)]
+        samples = rng.uniform(lo, hi, size=(256, start.size))
+        samples = samples[(clearance_at(samples) > 1e-9) & ~_covered(rs.ab, samples)]
         if samples.size:
-            add_region(samples[0])
+            rs.add(samples[0])
+    keep = _near_shortest(np.array(rs.seeds), rs.edges, start, goal, rs.at_start, rs.at_goal)
+    points = _shortest_path(rs.regions, rs.edges, keep, start, goal)
+    return _Failure(None) if points is None else (points, len(rs))
 
-    keep = _near_shortest(np.array(seeds), edges, start, goal, at_start, at_goal)
+
+def _seed_along_grid(ctx, rs: _RegionSet, m: float, clearance_at, random_fallback: bool):
+    """Seed regions of ``rs`` along the shortest grid path through cells free at the margin
+    ``m``; above the widest grid path's clearance, along that path with its points lifted to
+    a local maximum of ``clearance_at`` (the centre of a window the cells straddle). Returns a
+    ``_Failure`` (without ``random_fallback``) or ``None`` to go on."""
+    slack = ctx["widest"] - m - ctx["pad"]
+    threshold = m + ctx["pad"] if slack > 0 else ctx["widest"] - 1e-9
+    path = _grid_path(ctx["grid"], threshold, ctx["ends"]) if np.isfinite(threshold) else None
+    if path is None:
+        return None if random_fallback else _Failure(None)
+    k = 0
+    while not rs.connected() and len(rs) < ctx["max_regions"]:
+        uncovered = np.flatnonzero(~_covered(rs.ab, path[k:]))
+        if uncovered.size == 0:
+            break
+        k += int(uncovered[0])
+        seed = path[k]
+        k += 1
+        if not clearance_at(seed[None])[0] > 1e-9:
+            if k == 1 or k == len(path):  # the start's or goal's cell: seeded already
+                continue
+            seed = _lift(clearance_at, seed, ctx["grid"].step)
+            if not clearance_at(seed[None])[0] > 1e-9:
+                if not random_fallback:
+                    return _Failure(seed)
+                continue
+            if _covered(rs.ab, seed[None])[0]:
+                continue
+        rs.add(seed)
+    return None
+
+
+def _shortest_path(regions, edges, keep: list, start, goal) -> np.ndarray | None:
+    """The shortest polyline (w, d) from ``start`` to ``goal`` through the IRIS ``regions``
+    of ``keep`` (indices) and their overlaps ``edges`` (GCS, order 1, path-length cost), near
+    collinear points dropped; ``None`` when GCS fails."""
+    d = start.size
     index = {r: k for k, r in enumerate(keep)}
     kept = [(index[i], index[j]) for i, j in edges if i in index and j in index]
     gcs = GcsTrajectoryOptimization(d)
@@ -608,13 +762,13 @@ def _attempt(ctx, m: float, random_fallback: bool):
     opts.max_rounded_paths = 5
     traj, result = gcs.SolvePath(src, dst, opts)
     if not result.is_success():
-        return _Failure(None)
+        return None
     pts = [start]
     for i in range(traj.get_number_of_segments()):
         cp = np.asarray(traj.segment(i).control_points()).T
         pts.extend(cp)
     pts.append(goal)
-    return _simplify(np.array(pts), start, goal), len(regions)
+    return _simplify(np.array(pts), start, goal)
 
 
 def _simplify(points: np.ndarray, start, goal) -> np.ndarray:
@@ -666,6 +820,194 @@ def _bounds(obstacles, start, goal):
     return lo, hi
 
 
+def _exact_field(obstacles, d: int):
+    """A function: points (n, d) → least exact signed distance (n,) to the ``obstacles``."""
+    balls = [o for o in obstacles if isinstance(o, Ball)]
+    boxes = [o for o in obstacles if not isinstance(o, Ball)]
+    bc = np.array([o.center for o in balls]).reshape(-1, d)
+    br = np.array([o.radius for o in balls])
+    xc = np.array([o.center for o in boxes]).reshape(-1, d)
+    xh = np.array([o.half_size for o in boxes]).reshape(-1, d)
+    xr = np.array([o.rotation for o in boxes]).reshape(-1, d, d)
+
+    def field(points: np.ndarray) -> np.ndarray:
+        out = np.full(len(points), np.inf)
+        if len(balls):
+            dist = np.linalg.norm(points[:, None] - bc, axis=-1) - br
+            out = np.minimum(out, dist.min(axis=1))
+        if len(boxes):
+            ex = np.abs(np.einsum("nbd,bde->nbe", points[:, None] - xc, xr)) - xh
+            outside = np.sqrt(np.sum(np.maximum(ex, 0.0) ** 2, axis=-1))
+            inside = np.all(ex <= 0, axis=-1)
+            out = np.minimum(out, np.where(inside, ex.max(axis=-1), outside).min(axis=1))
+        return out
+
+    return field
+
+
+def _directions(d: int, n: int) -> np.ndarray:
+    """``n`` unit vectors (n, d) spread evenly over the circle (d = 2) or the sphere (a
+    Fibonacci lattice, d = 3)."""
+    if d == 2:
+        angle = 2.0 * np.pi * np.arange(n) / n
+        return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (1.0 + np.sqrt(5.0)) * k
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+
+
+def _ramps_up(ctx, point: np.ndarray, far: np.ndarray, target: float) -> bool:
+    """Whether along the segment ``point`` → ``far`` no obstacle (and no wall of a given
+    domain) comes closer, beyond the radius, than the smaller of its clearance at ``point``
+    and ``target`` (m): the clearance ramps from ``point``'s own up to ``target``. Exact: a
+    convex set's distance is convex along a line (``segment_clearance``)."""
+    obstacles, radius, weights = ctx["obstacles"], ctx["radius"], ctx["weights"]
+    if obstacles and weights is None:
+        _, pairs = segment_clearance(obstacles, np.array([point, far]), radius)
+        for value, _, i in pairs:
+            own = float(obstacles[i].signed_distance(point)) - radius
+            if value < min(own, target) - 1e-9:
+                return False
+    elif obstacles:  # in margin units
+        _, pairs = shaped_segment_clearance(obstacles, weights, np.array([point, far]), radius)
+        d = point.size
+        for value, _, i in pairs:
+            own = float(_margin_field([obstacles[i]], d, [weights[i]])(point[None], radius)[0])
+            if value < min(own, target) - 1e-9:
+                return False
+    if ctx["user_domain"]:  # each wall's distance is linear along the segment
+        lo, hi = ctx["lo"], ctx["hi"]
+        for a, b in ((point - lo, far - lo), (hi - point, hi - far)):
+            if np.any(b - radius < np.minimum(a - radius, target) - 1e-9):
+                return False
+    return True
+
+
+def _take_off(ctx, point: np.ndarray, target: float) -> np.ndarray | None:
+    """The far end (d,) of the shortest straight segment found from ``point`` to a point of
+    sharp clearance ``target`` (m beyond the radius; walls of a given domain included) along
+    which the clearance ramps up (``_ramps_up``): rays along the clearance's gradient and
+    ``_TAKE_OFF_DIRECTIONS`` even directions, sampled every 1/8 of the clearance to gain, up
+    to ``_TAKE_OFF_REACH`` times it. ``point`` itself when it is that clear already; ``None``
+    when no ray gets there."""
+    clear = ctx["clear"]
+    own = float(clear(point[None])[0])
+    if own >= target:
+        return point
+    d = point.size
+    exact, eps = ctx["exact"], 1e-6
+    grad = np.array(
+        [
+            float(exact((point + eps * e)[None])[0] - exact((point - eps * e)[None])[0])
+            for e in np.eye(d)
+        ]
+    )
+    dirs = _directions(d, _TAKE_OFF_DIRECTIONS[d])
+    if np.linalg.norm(grad) > 0:
+        dirs = np.vstack([grad / np.linalg.norm(grad), dirs])
+    rise = target - own
+    steps = rise / 8.0 * np.arange(1, int(8 * _TAKE_OFF_REACH) + 1)
+    pts = point + dirs[:, None, :] * steps[None, :, None]  # (D, K, d)
+    ok = (clear(pts.reshape(-1, d)) >= target).reshape(len(dirs), len(steps))
+    reach = np.where(ok.any(axis=1), ok.argmax(axis=1), len(steps))
+    for j in np.argsort(reach, kind="stable")[:24]:
+        if reach[j] == len(steps):
+            break
+        far = pts[j, reach[j]]
+        if _ramps_up(ctx, point, far, target):
+            return far
+    return None
+
+
+def _plan_at(ctx, m: float, random_fallback: bool):
+    """Plan at margin ``m``: ``(points, n_regions, take_off, landing)`` with the take-off and
+    landing segments (0 or 1 each) that lift the start and goal to clearance ``m`` first, or
+    a ``_Failure``."""
+    start, goal, grid = ctx["start"], ctx["goal"], ctx["grid"]
+    target = m + 2.0 * ctx["pad"]
+    lifted = []
+    for point in (start, goal):
+        far = _take_off(ctx, point, target)
+        if far is None:
+            return _Failure(point)
+        lifted.append(far)
+    s1, g1 = lifted
+    ends = (grid.cell_of(s1), grid.cell_of(g1))
+    widest = _grid_bottleneck(grid.sharp, ends, m + 1.0, tol=1e-3)  # between the lifted ends
+    sub = dict(ctx, start=s1, goal=g1, ends=ends, widest=widest)
+    res = _attempt(sub, m, random_fallback)
+    if isinstance(res, _Failure):
+        return res
+    corridor, n_regions = res
+    up, down = int(s1 is not start), int(g1 is not goal)
+    points = np.vstack([[start]] * up + [corridor] + [[goal]] * down)
+    return points, n_regions, up, down
+
+
+def _corridor(points: np.ndarray, up: int, down: int) -> np.ndarray:
+    """The polyline ``points`` without its take-off and landing segments."""
+    return points[up : len(points) - down]
+
+
+def _kept(ctx, corridor: np.ndarray) -> float:
+    """The margin (m) the polyline ``corridor`` keeps: its least exact clearance, or with a
+    margin shape its least ``_margin_field``; inf without obstacles."""
+    obstacles, radius, weights = ctx["obstacles"], ctx["radius"], ctx["weights"]
+    if not obstacles:
+        return np.inf
+    if weights is None:
+        return segment_clearance(obstacles, corridor, radius)[0]
+    return shaped_segment_clearance(obstacles, weights, corridor, radius)[0]
+
+
+def _search(ctx, margin: float, first: float):
+    """The path that keeps the largest margin found, at most ``margin`` (m): the first
+    attempt at ``first``, then a bisection on the margin, each attempt's own verified corridor
+    clearance counting (a path planned at m but a hair below it keeps what it keeps). Returns
+    ``(kept, points, n_regions, take_off, landing, failures)``, ``points`` ``None`` if no
+    attempt succeeded."""
+    failures = []
+    best = [0.0, None, 0, 0, 0]
+
+    def run(m: float, random_fallback: bool = False) -> float | None:
+        res = _plan_at(ctx, m, random_fallback)
+        if isinstance(res, _Failure):
+            failures.append((m, res.where))
+            return None
+        points, n_regions, up, down = res
+        c = _kept(ctx, _corridor(points, up, down))
+        kept = m if c >= m - _VERIFY_TOL else min(margin, c)
+        if kept < m:
+            failures.append((m, None))
+        if kept >= 0.0 and (best[1] is None or kept > best[0]):
+            best[:] = [kept, points, n_regions, up, down]
+        return kept
+
+    with _quiet_drake():
+        kept = run(first) if first >= 0.0 else None
+        if kept is None or kept < first:
+            lo_m, hi_m = max(kept or 0.0, 0.0), max(first, 0.0)
+            cells = min(first, ctx["widest"] - 2 * ctx["pad"])  # a margin the cells carry
+            if lo_m < cells < first and (k := run(cells)) is not None:
+                lo_m = max(lo_m, k)
+                if k < cells:
+                    hi_m = cells
+            for _ in range(_BISECT_STEPS):
+                if hi_m - lo_m <= _MARGIN_TOL:
+                    break
+                mid = 0.5 * (lo_m + hi_m)
+                k = run(mid)
+                if k is not None:
+                    lo_m = max(lo_m, k)
+                if k is None or k < mid:
+                    hi_m = mid
+            if best[1] is None:
+                run(0.0, random_fallback=True)
+    return (*best, failures)
+
+
 def plan_guiding_path(
     obstacles,
     start,
@@ -676,6 +1018,7 @@ def plan_guiding_path(
     domain: tuple[np.ndarray, np.ndarray] | None = None,
     seed: int = 0,
     max_regions: int = 64,
+    margin_shape=None,
 ) -> PlannedPath:
     """Plan a polyline from ``start`` (d,) to ``goal`` (d,) (m; d = 2 or 3) that keeps
     ``radius + margin`` (m) from every obstacle in ``obstacles`` (``Disc``/``Sphere``/``Box``).
@@ -687,11 +1030,103 @@ def plan_guiding_path(
     margin that works is returned with ``full_margin`` False (see ``PlannedPath``). Raises
     ``ScenarioError`` if the start or goal is inside an obstacle or no collision-free path
     exists even at margin 0.
+
+    ``margin_shape`` (d, d), positive semidefinite and not isotropic (e.g. the steady-state
+    position covariance Σ_q(∞), m²): when no path keeps ``margin`` in every direction, the
+    path is planned again keeping only the extent of the ellipse of that shape whose largest
+    radius is ``margin`` across each box face (``margin · √(nᵀ S n / λ_max(S))`` for the face
+    normal n; the full ``margin`` from a ball), and that plan is returned if it keeps more of
+    it (``PlannedPath.shaped``; its ``margin`` is then that ellipse's largest radius).
     """
     start = _point(start, "start")
     d = start.size
     goal = _point(goal, "goal", d)
     obstacles = _check_obstacles(obstacles, d)
+    radius, margin = _check_sizes(radius, margin, max_regions)
+    shape = _check_shape(margin_shape, d)
+    args = (obstacles, start, goal, radius, margin, domain, int(seed), int(max_regions))
+    plan = _plan(*args, None)
+    if plan.full_margin or shape is None:
+        return plan
+    shaped = _plan(*args, _axis_weights(obstacles, shape))
+    return shaped if shaped.margin > plan.margin else plan
+
+
+def _plan(obstacles, start, goal, radius, margin, domain, seed, max_regions, weights):
+    """``plan_guiding_path`` with checked arguments; ``weights``: ``_axis_weights`` or
+    ``None`` (the margin in every direction)."""
+    d = start.size
+    lo, hi, user_domain = _workspace(domain, obstacles, start, goal, radius + margin + 1.0)
+    end_clear = [
+        _end_clearance(obstacles, label, point, radius, (lo, hi) if user_domain else None)
+        for label, point in (("start", start), ("goal", goal))
+    ]
+    no_path = ScenarioError(
+        f"no collision-free guiding path from {_fmt(start)} to {_fmt(goal)} for a robot of "
+        f"radius {radius:g} m"
+    )
+    max_cells = 40_000 if d == 2 else 150_000
+    grid = _make_grid(obstacles, lo, hi, radius, user_domain, max_cells, weights)
+    ends = (grid.cell_of(start), grid.cell_of(goal))
+    # Proof: a path with clearance >= 0 visits (8/26-neighbour) cells whose centres have exact
+    # clearance >= -half diagonal; none connecting the end cells means there is no path.
+    if not _grid_connected(grid.exact, -grid.half_diagonal, ends, full=True):
+        raise no_path
+
+    pad = min(_PAD, 0.25 * min(c for c, _, _ in end_clear))  # a close start still gets one
+    # The take-off and landing segments may pass cells below the margin near the ends: the
+    # grid's bounds leave those cells out of the question.
+    reach = [_TAKE_OFF_REACH * max(0.0, margin + 2 * pad - c) for c, _, _ in end_clear]
+    zone = _end_zones(
+        grid, [(e[2], r + grid.half_diagonal) for e, r in zip(end_clear, reach, strict=True)]
+    )
+    widest = _grid_bottleneck(grid.sharp, ends, margin + 1.0, tol=1e-3, zone=zone)
+    sharp, shaped = _sharp_field(obstacles, d), None
+    if weights is not None:
+        shaped = _margin_field(obstacles, d, weights)
+
+    def clear(points):  # sharp clearance (n,) beyond the radius, a given domain's walls too
+        out = sharp(points) - radius if shaped is None else shaped(points, radius)
+        return np.minimum(out, _domain_distance((lo, hi), points) - radius) if user_domain else out
+
+    ctx = dict(
+        obstacles=obstacles, start=start, goal=goal, radius=radius, lo=lo, hi=hi,
+        user_domain=user_domain, grid=grid, ends=ends, seed=int(seed), widest=widest,
+        sharp=sharp, clear=clear, exact=_exact_field(obstacles, d), pad=pad,
+        max_regions=int(max_regions), weights=weights, shaped=shaped,
+    )  # fmt: skip
+    first = margin
+    if (
+        widest < first + 2 * pad and weights is None
+    ):  # the cell centres do not carry the margin: bound it
+        # a corridor with clearance m visits (8/26-neighbour) cells whose centres have exact
+        # clearance >= m - half diagonal: no more than that bottleneck + half diagonal works
+        delta = grid.half_diagonal
+        exact = _grid_bottleneck(grid.exact, ends, first - delta, tol=1e-3, full=True, zone=zone)
+        first = min(first, exact + delta + 1e-3)
+    kept, points, n_regions, up, down, failures = _search(ctx, margin, first)
+    if points is None:
+        raise no_path
+    return _result(ctx, margin, kept, points, n_regions, (up, down), failures, end_clear, zone)
+
+
+def _check_shape(shape, d: int) -> np.ndarray | None:
+    """``margin_shape`` as a symmetric (d, d) array with a positive largest eigenvalue, or
+    ``None``; isotropic shapes are ``None`` too (the plain margin)."""
+    if shape is None:
+        return None
+    S = np.asarray(shape, dtype=float)
+    if S.shape != (d, d) or not np.all(np.isfinite(S)):
+        raise ScenarioError(f"margin_shape must be a finite ({d}, {d}) matrix, got {S.shape}")
+    S = 0.5 * (S + S.T)
+    eig = np.linalg.eigvalsh(S)
+    if eig[-1] <= 0 or eig[0] < -1e-12 * eig[-1]:
+        raise ScenarioError(f"margin_shape must be positive semidefinite, eigenvalues {eig}")
+    return None if eig[0] >= eig[-1] * (1.0 - 1e-6) else S
+
+
+def _check_sizes(radius, margin, max_regions) -> tuple[float, float]:
+    """``(radius, margin)`` as floats, both finite and >= 0; ``max_regions`` at least 2."""
     try:
         radius, margin = float(radius), float(margin)
     except (TypeError, ValueError) as exc:
@@ -702,122 +1137,96 @@ def plan_guiding_path(
         raise ScenarioError(f"margin must be a number >= 0, got {margin!r}")
     if int(max_regions) < 2:
         raise ScenarioError(f"max_regions must be at least 2, got {max_regions!r}")
+    return radius, margin
 
-    user_domain = domain is not None
-    if user_domain:
+
+def _workspace(domain, obstacles, start, goal, pad: float):
+    """``(lo, hi, user_domain)``: the given ``domain`` box checked, or the bounding box of
+    the obstacles, start and goal padded by ``pad`` (m)."""
+    d = start.size
+    if domain is not None:
         lo, hi = (_point(v, f"domain[{k}]", d) for k, v in enumerate(domain))
         if np.any(lo >= hi):
             raise ScenarioError(f"domain must have lo < hi, got {_fmt(lo)} and {_fmt(hi)}")
-    else:
-        lo, hi = _bounds(obstacles, start, goal)
-        pad = radius + margin + 1.0
-        lo, hi = lo - pad, hi + pad
+        return lo, hi, True
+    lo, hi = _bounds(obstacles, start, goal)
+    return lo - pad, hi + pad, False
 
-    end_clear = []
-    for label, point in (("start", start), ("goal", goal)):
-        c, i = _point_clearance(obstacles, point, radius)
-        if c <= 0.0:
+
+def _end_clearance(obstacles, label: str, point, radius: float, domain) -> tuple:
+    """``(clearance, obstacle, point)`` of the start or goal (``label``): the obstacle index,
+    or ``None`` when a given ``domain``'s wall is nearer; raises when it is not free."""
+    c, i = _point_clearance(obstacles, point, radius)
+    if c <= 0.0:
+        raise ScenarioError(
+            f"{label} {_fmt(point)} is inside obstacles[{i}] for a robot of radius "
+            f"{radius:g} m (clearance {c:.3g} m)"
+        )
+    if domain is not None:
+        w = float(_domain_distance(domain, point)) - radius
+        if w <= 0.0:
             raise ScenarioError(
-                f"{label} {_fmt(point)} is inside obstacles[{i}] for a robot of radius "
-                f"{radius:g} m (clearance {c:.3g} m)"
+                f"{label} {_fmt(point)} is outside the domain for a robot of radius {radius:g} m"
             )
-        if user_domain:
-            w = float(_domain_distance((lo, hi), point)) - radius
-            if w <= 0.0:
-                raise ScenarioError(
-                    f"{label} {_fmt(point)} is outside the domain for a robot of radius "
-                    f"{radius:g} m"
-                )
-            if w < c:
-                c, i = w, None
-        end_clear.append((c, i, point))
+        if w < c:
+            c, i = w, None
+    return c, i, point
 
-    no_path = ScenarioError(
-        f"no collision-free guiding path from {_fmt(start)} to {_fmt(goal)} for a robot of "
-        f"radius {radius:g} m"
-    )
-    max_cells = 40_000 if d == 2 else 150_000
-    grid = _make_grid(obstacles, lo, hi, radius, user_domain, max_cells)
-    ends = (grid.cell_of(start), grid.cell_of(goal))
-    # Proof: a path with clearance >= 0 visits (8/26-neighbour) cells whose centres have exact
-    # clearance >= -half diagonal; none connecting the end cells means there is no path.
-    if not _grid_connected(grid.exact, -grid.half_diagonal, ends, full=True):
-        raise no_path
 
-    c_end, i_end, p_end = min(end_clear, key=lambda e: e[0])
-    pad = min(_PAD, 0.25 * c_end)  # a start or goal closer than 0.4 mm still gets a pad
-    end_cap = c_end - 2 * pad
-    widest = _grid_bottleneck(grid.sharp, ends, margin + 1.0, tol=1e-3)
-    ctx = dict(
-        obstacles=obstacles, start=start, goal=goal, radius=radius, lo=lo, hi=hi,
-        user_domain=user_domain, grid=grid, ends=ends, seed=int(seed), widest=widest,
-        sharp=_sharp_field(obstacles, d), pad=pad,
-        max_regions=int(max_regions),
-    )  # fmt: skip
-    first = min(margin, end_cap)
-    if widest < first + 2 * pad:  # the cell centres do not carry the margin: bound it
-        # a path with clearance m visits (8/26-neighbour) cells whose centres have exact
-        # clearance >= m - half diagonal: no more than that bottleneck + half diagonal works
-        delta = grid.half_diagonal
-        exact = _grid_bottleneck(grid.exact, ends, first - delta, tol=1e-3, full=True)
-        first = min(first, exact + delta + 1e-3)
+def _end_zones(grid: _Grid, balls) -> np.ndarray:
+    """Boolean mask (grid shape) of the cells whose centres lie within one of the ``balls``,
+    ``(centre (d,), radius m)`` pairs."""
+    zone = np.zeros(grid.shape, dtype=bool)
+    flat = np.arange(zone.size)
+    centers = grid.center(flat)
+    for c, r in balls:
+        zone.reshape(-1)[np.linalg.norm(centers - c, axis=-1) <= r] = True
+    return zone
 
-    failures = []
 
-    def run(m: float, random_fallback: bool = False):
-        res = _attempt(ctx, m, random_fallback)
-        if isinstance(res, _Failure):
-            failures.append((m, res.where))
-            return None
-        return res
-
-    with _quiet_drake():
-        found = run(first) if first >= 0.0 else None
-        m_ok = first
-        if found is None:
-            lo_m, hi_m = 0.0, max(first, 0.0)
-            cells = min(first, widest - 2 * pad)  # a margin the cell centres carry
-            if 0.0 <= cells < first and (found := run(cells)) is not None:
-                m_ok = lo_m = cells
-            for _ in range(_BISECT_STEPS if hi_m > 0.0 else 0):
-                mid = 0.5 * (lo_m + hi_m)
-                res = run(mid)
-                if res is not None:
-                    found, m_ok, lo_m = res, mid, mid
-                else:
-                    hi_m = mid
-            if found is None:
-                found, m_ok = run(0.0, random_fallback=True), 0.0
-        if found is None:
-            raise no_path
-    points, n_regions = found
-    clearance, pairs = _segment_clearance(obstacles, points, radius)
-    if clearance < m_ok - 1e-6:  # the regions leaked: never hand out such a path
-        raise no_path
-    full = m_ok >= margin
+def _result(ctx, margin, kept, points, n_regions, ramps, failures, end_clear, zone):
+    """The ``PlannedPath`` of the search's best path, with its tight place when reduced."""
+    obstacles, radius, grid, ends = ctx["obstacles"], ctx["radius"], ctx["grid"], ctx["ends"]
+    up, down = ramps
+    corridor = _corridor(points, up, down)
+    if obstacles:
+        clearance, pairs = segment_clearance(obstacles, corridor, radius)
+    else:
+        clearance, pairs = np.inf, []
+    if obstacles and ctx["weights"] is not None:  # the tight place in margin units
+        kept_c, pairs = shaped_segment_clearance(obstacles, ctx["weights"], corridor, radius)
+    else:
+        kept_c = clearance
+    full = kept >= margin
     tight_point = tight_obstacle = None
-    if not full and m_ok == end_cap:  # the start's or goal's own clearance
-        tight_point, tight_obstacle = p_end.copy(), i_end
-    elif not full:
-        # The path touches its margin at several corners; report the one at the bottleneck:
-        # where a seed for the least failed margin could not be lifted into free space, or
-        # else the least-clearance cell of the widest grid path.
-        above = [(m, w) for m, w in failures if w is not None and m > m_ok]
-        if above:
-            where = min(above, key=lambda f: f[0])[1]
+    if not full and pairs:
+        # The corridor touches its margin at several corners; report the one at the
+        # bottleneck: where a seed for the least failed margin could not be lifted into free
+        # space, or else the least-clearance cell of the widest grid path.
+        above = [(m, w) for m, w in failures if w is not None and m > kept]
+        where = min(above, key=lambda f: f[0])[1] if above else None
+        cells = None if where is not None else _grid_path(grid, ctx["widest"] - 1e-9, ends, zone)
+        if cells is not None:
+            outside = [q for q in cells if not zone[grid.cell_of(q)]] or list(cells)
+            where = outside[int(np.argmin([grid.sharp[grid.cell_of(q)] for q in outside]))]
+        near = [p for p in pairs if p[0] <= kept_c + 1e-3]
+        if where is None:
+            best = min(near, key=lambda p: p[0])
         else:
-            cells = _grid_path(grid, widest - 1e-9, ends)
-            where = cells[int(np.argmin([grid.sharp[grid.cell_of(q)] for q in cells]))]
-        near = [p for p in pairs if p[0] <= clearance + 1e-3]
-        best = min(near, key=lambda p: float(np.linalg.norm(p[1] - where)))
+            best = min(near, key=lambda p: float(np.linalg.norm(p[1] - where)))
         tight_point, tight_obstacle = np.array(best[1]), int(best[2])
     return PlannedPath(
         points=points,
-        margin=float(m_ok),
+        margin=float(min(kept, margin)),
         requested_margin=margin,
         full_margin=bool(full),
         clearance=float(clearance),
         tight_point=tight_point,
         tight_obstacle=tight_obstacle,
         regions=int(n_regions),
+        take_off=int(up),
+        landing=int(down),
+        start_clearance=float(end_clear[0][0]),
+        goal_clearance=float(end_clear[1][0]),
+        shaped=ctx["weights"] is not None,
     )

@@ -192,3 +192,184 @@ def test_planned_builtins_reach_the_goal(name):
         f"min clearance min {min(s['min_clearance_m'] for s in runs):.3f} m; blocked cycles "
         f"{[s['blocked_cycles'] for s in runs]}"
     )
+
+
+# -- margins across the segment, take-off and landing, several robots ------------------------
+def _doorways(gap: float, x_noise: float = 1.0, **changes):
+    """Planar robot (radius 0.2) from [-6, 0] to [6, 0] straight through two doorways of width
+    ``gap`` centred on y = 0 in walls at x = -2 and x = 2 (obstacles 0-3); ``x_noise`` scales
+    the variances of the motion and measurement noise along x (the paper's 0.01 along y)."""
+    half = 0.5 * gap
+    walls = []
+    for x in (-2.0, 2.0):
+        walls += [
+            {"type": "box", "center": [x, -0.5 * (5.0 + half)], "size": [0.2, 5.0 - half]},
+            {"type": "box", "center": [x, 0.5 * (5.0 + half)], "size": [0.2, 5.0 - half]},
+        ]
+    data = {
+        "name": "doorways",
+        "robot": {
+            "type": "planar",
+            "radius": 0.2,
+            "motion_noise": np.diag([0.01 * x_noise, 0.01, 0.01 * x_noise, 0.01]).tolist(),
+            "measurement_noise": np.diag([0.01 * x_noise, 0.01]).tolist(),
+        },
+        "start": [-6.0, 0.0],
+        "path": [[-6.0, 0.0], [6.0, 0.0]],
+        "obstacles": walls,
+    }
+    data.update(changes)
+    return data
+
+
+def test_anisotropic_noise_needs_the_extent_across_the_doorways():
+    # Noise 4x the variance along x: the steady-state ellipse's largest radius is 2x the one
+    # across (y). The doorways leave 1.2 - 0.2 = 1.0 m across, more than the y extent.
+    scenario = scenario_from_dict(_doorways(2.4, x_noise=4.0), "doorways.yaml")
+    model = scenario.robot_model()
+    sigma = model.cell_at(model.initial_state(scenario.start, np.zeros(2))).tables.Sigma_q[-1]
+    r_p = np.sqrt(-2.0 * np.log(0.01))  # chi2 quantile for d = 2 in closed form
+    across, largest = r_p * np.sqrt(sigma[1, 1]), r_p * np.sqrt(np.linalg.eigvalsh(sigma)[-1])
+    assert largest == pytest.approx(2.0 * across, rel=1e-3)  # noise 4x the variance along x
+    assert across < 1.0 < largest
+    report = check_scenario(scenario)
+    assert report.feasible and report.exit_code == 0
+    (seg,) = report.segments
+    assert seg.clearance == pytest.approx(1.0, abs=1e-9) and seg.ok and seg.role == ""
+    assert seg.needed == pytest.approx(across, rel=1e-6)  # central differences: exact on a face
+    assert report.needed_margin == pytest.approx(largest, rel=1e-12)
+    # 1.8 m doorways leave 0.9 - 0.2 = 0.7 m across, below the y extent: flagged with it
+    narrow = check_scenario(scenario_from_dict(_doorways(1.8, x_noise=4.0), "narrow.yaml"))
+    assert not narrow.segments[0].ok
+    assert narrow.segments[0].needed == pytest.approx(across, rel=1e-6)
+
+
+def test_take_off_from_the_floor_is_not_the_bottleneck(tmp_path, capsys):
+    import yaml
+
+    # The quadrotor on the floor of the window world (tests/test_planning.py): the plan keeps
+    # the full margin through the window, the check calls neither end a bottleneck.
+    from test_planning import floor_window_world
+
+    boxes = floor_window_world()
+    data = {
+        "name": "floor-window",
+        "robot": {"type": "quadrotor", "radius": 0.3},
+        "start": [1.0, 1.0, 0.4],
+        "goal": [5.0, 1.0, 1.2],
+        "obstacles": [
+            {"type": "box", "center": b.center.tolist(), "size": b.size.tolist()} for b in boxes
+        ],
+    }
+    scenario = scenario_from_dict(data, "fw.yaml")
+    plan = scenario.planned
+    assert plan.full_margin and plan.take_off == 1 and plan.tight_point is None
+    assert drake_clearance(scenario, plan.points[1:]) >= plan.margin - TOL
+    report = check_scenario(scenario)
+    assert report.feasible, report.warnings
+    assert report.segments[0].ok
+    path = tmp_path / "fw.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["check", str(path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "start clearance 0.100 m (obstacles[0])" in out
+    assert any(line.startswith("goal clearance ") for line in out)
+    assert not any("tight" in line for line in out)
+
+
+def test_every_robot_is_checked_and_their_starts_against_each_other():
+    data = {
+        "name": "two",
+        "robots": [
+            {"name": "a", "type": "planar", "radius": 0.2, "start": [-6.0, 0.0],
+             "path": [[-6.0, 0.0], [6.0, 0.0]]},
+            {"name": "b", "type": "planar", "radius": 0.2, "start": [-6.0, 0.9],
+             "path": [[-6.0, 0.9], [6.0, 4.0]]},
+        ],
+        "obstacles": _doorways(2.4)["obstacles"],
+    }  # fmt: skip
+    report = check_scenario(scenario_from_dict(data, "two.yaml"))
+    assert [r.robot for r in report.robots] == ["a", "b"]
+    a, b = report.robots
+    assert a.feasible and not b.feasible and report.exit_code == 1
+    # b's path runs into the wall at x = -2 (its y there is 0.9 + 4/12 * 3.1 > 1.2)
+    assert any(s.clearance < 0 for s in b.segments)
+    assert any(w.startswith("robot b: ") and "runs into" in w for w in report.warnings)
+    # the starts 0.9 m apart: less than 2 x 0.2 m radii + 2 x 0.803 m margins
+    need = 0.4 + 2 * a.needed_margin
+    (pair,) = [w for w in report.warnings if "starts" in w]
+    assert "robots a and b" in pair and f"({need:.3f} m)" in pair
+    assert report.to_dict()["robots"][1]["robot"] == "b"
+
+
+def test_a_stop_within_the_goal_tolerance_is_arrival():
+    # The goal 0.25 m beyond a wall face: a robot resting there is blocked (the margin is
+    # 0.8 m), but it stops within the 0.5 m tolerance of its goal: it has arrived.
+    data = {
+        "name": "goal-wall",
+        "robot": {"type": "planar", "radius": 0.2},
+        "start": [0.0, 0.0],
+        "path": [[0.0, 0.0], [4.0, 0.0]],
+        "obstacles": [{"type": "box", "center": [4.55, 0.0], "size": [0.2, 4.0]}],
+    }
+    blocked = check_scenario(scenario_from_dict({**data, "goal_tolerance": 0.05}, "g.yaml"))
+    assert blocked.stop is not None and np.linalg.norm(blocked.stop.point - [4, 0]) > 0.05
+    far = float(np.linalg.norm(blocked.stop.point - [4.0, 0.0]))
+    arrived = check_scenario(scenario_from_dict({**data, "goal_tolerance": far + 0.01}, "g.yaml"))
+    assert arrived.stop is None or np.linalg.norm(arrived.stop.point - [4, 0]) > far + 0.01
+
+
+def test_anisotropic_noise_plans_through_the_doorways_with_the_extent_across():
+    # The doorways of the anisotropic test above, 2.6 m wide, in a closed room: no path keeps
+    # the ellipse's largest radius (2x 1.25 x 0.80 m = 2.0 m) in every direction, but across
+    # the doorways (y) the ellipse reaches only half of it, and 1.3 - 0.2 = 1.1 m is left.
+    room = [
+        {"type": "box", "center": [0.0, -5.1], "size": [16.4, 0.2]},
+        {"type": "box", "center": [0.0, 5.1], "size": [16.4, 0.2]},
+        {"type": "box", "center": [-8.1, 0.0], "size": [0.2, 10.4]},
+        {"type": "box", "center": [8.1, 0.0], "size": [0.2, 10.4]},
+    ]
+    data = _doorways(2.6, x_noise=4.0)
+    data = {**data, "goal": [6.0, 0.0], "obstacles": data["obstacles"] + room}
+    data.pop("path")
+    scenario = scenario_from_dict(data, "doorways.yaml")
+    plan = scenario.planned
+    assert plan.shaped and plan.full_margin and not scenario.planning_warnings()
+    # it goes through both doorways: crossing x = -2 and x = 2 with |y| < 1.3 - 0.2
+    for x in (-2.0, 2.0):
+        ys = [
+            a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0])
+            for a, b in zip(plan.points[:-1], plan.points[1:], strict=True)
+            if (a[0] - x) * (b[0] - x) <= 0 and a[0] != b[0]
+        ]
+        assert len(ys) == 1 and abs(ys[0]) < 1.1
+    # across the doorways it keeps the ellipse's extent there (Drake's distances, 1 cm)
+    model = scenario.robot_model()
+    sigma = model.cell_at(model.initial_state(scenario.start, np.zeros(2))).tables.Sigma_q[-1]
+    across = plan.requested_margin * np.sqrt(sigma[1, 1] / np.linalg.eigvalsh(sigma)[-1])
+    assert drake_clearance(scenario, plan.points) >= across - TOL
+    report = check_scenario(scenario)
+    assert report.feasible, report.warnings
+
+
+def test_take_off_must_move_away_not_hug_the_wall():
+    # A planar robot (radius 0.2) starts 0.3 m beyond the wall's face y = -0.5 (obstacles[0]),
+    # below the 0.80 m it needs. Leaving straight away from the wall is a take-off; running
+    # along the wall at 0.3 m is too close all the way to the segment's far end.
+    base = {
+        "name": "wall",
+        "robot": {"type": "planar", "radius": 0.2},
+        "start": [0.0, 0.0],
+        "obstacles": [{"type": "box", "center": [2.5, -1.0], "size": [9.0, 1.0]}],
+    }
+    away = check_scenario(
+        scenario_from_dict({**base, "path": [[0, 0], [0, 1.5], [5, 1.5]]}, "away.yaml")
+    )
+    seg = away.segments[0]
+    assert seg.ok and seg.role == "take-off" and seg.clearance == pytest.approx(0.3, abs=1e-9)
+    assert not any("path segment" in w for w in away.warnings)
+    hug = check_scenario(scenario_from_dict({**base, "path": [[0, 0], [5, 0], [5, 2]]}, "h.yaml"))
+    seg = hug.segments[0]
+    assert not seg.ok and seg.role == "" and seg.obstacle == 0
+    assert seg.needed == pytest.approx(hug.needed_margin, rel=1e-6)  # isotropic noise
+    assert any("path segment 0" in w for w in hug.warnings)
