@@ -6,13 +6,19 @@ protocol; ``systems`` wraps the core in Drake ``LeafSystem`` s; ``diagram`` wire
 diagram; ``simulate`` runs it. The method and the design: ``docs/method.md``.
 """
 
+from .controller import LQGObstacleController, add_lqg_obstacle_controller
 from .core.geometry import Box, Disc, Sphere
+from .core.limits import Limits
 from .core.linear import ClosedLoop, LinearGaussianModel, closed_loop
 from .core.obstacle import LQGObstacle
+from .core.policy import SelectionPolicy, World
 from .core.prediction import PredictionTables, prediction_tables
 from .errors import LQGObsError, ModelError, NumericalError, ScenarioError
 from .robots import PlanarRobot, Point3DRobot, QuadrotorRobot
 from .scenario import Scenario, builtin_scenarios, load_scenario
+from .scene import ObstacleReader
+from .selector_robot import LinearizedRobot, SelectorRobot
+from .systems.selector import LQGObstacleSelector
 
 __all__ = [
     "Box",
@@ -20,16 +26,25 @@ __all__ = [
     "Disc",
     "LQGObsError",
     "LQGObstacle",
+    "LQGObstacleController",
+    "LQGObstacleSelector",
+    "Limits",
     "LinearGaussianModel",
+    "LinearizedRobot",
     "ModelError",
     "NumericalError",
+    "ObstacleReader",
     "PlanarRobot",
     "Point3DRobot",
     "QuadrotorRobot",
     "PredictionTables",
     "Scenario",
+    "SelectionPolicy",
+    "SelectorRobot",
     "ScenarioError",
     "Sphere",
+    "World",
+    "add_lqg_obstacle_controller",
     "builtin_scenarios",
     "closed_loop",
     "load_scenario",
