@@ -62,8 +62,11 @@ class SpherePose(LeafSystem):
         self.frame_id = frame_id
         self.DeclareVectorInputPort("state", 12)
         self.DeclareAbstractOutputPort(
-            "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc, {self.all_input_ports_ticket()}
-        )  # fmt: skip
+            "geometry_pose",
+            lambda: AbstractValue.Make(FramePoseVector()),
+            self._calc,
+            {self.all_input_ports_ticket()},
+        )
 
     def _calc(self, context, output):
         x = self.get_input_port().Eval(context)
