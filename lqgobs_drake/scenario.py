@@ -3,8 +3,10 @@
 The format is documented in the README ("Scenario files"). Built-in scenarios live beside this
 module in ``scenarios/NAME.yaml``; ``load_scenario`` takes a built-in name or a path. Every
 error names the file and the field. The robot is a ``robots.RobotSpec`` whose type is a name
-in ``robots.ROBOTS``; its own options are validated by that type. The obstacles are put in a
-Drake ``SceneGraph`` by ``scene.register_obstacles`` and read back from there by the selector.
+in ``robots.ROBOTS``, in the caller's ``robots.RobotRegistry`` (``load_scenario(..., robots=)``)
+or an importable factory ``"module:attribute"``; its own options are validated by that type.
+The obstacles are put in a Drake ``SceneGraph`` by ``scene.register_obstacles`` and read
+back from there by the selector.
 
 A scenario gives either its guiding ``path`` or only its ``goal``; then the path is planned at
 load time by ``planning.plan_guiding_path`` (IRIS + GCS) among the obstacles, keeping
@@ -38,7 +40,8 @@ from .core.selection import GuidingPath
 from .core.tracking import ConstantVelocityFilter
 from .errors import LQGObsError, ScenarioError
 from .planning import PlannedPath, plan_guiding_path, steady_state_margin
-from .robots import ROBOTS, RobotSpec
+from .robots import ROBOTS, RobotRegistry, RobotSpec
+from .robots import robot_type as type_of
 
 #: Largest accepted magnitude (m) of a coordinate, size or radius in a scenario file.
 MAX_LENGTH = 1e6
@@ -213,7 +216,7 @@ class RobotEntry:
     @property
     def dim(self) -> int:
         """Configuration dimension d (2 or 3)."""
-        return ROBOTS[self.spec.type].dim
+        return type_of(self.spec).dim
 
 
 @dataclass(frozen=True)
@@ -315,11 +318,11 @@ class Scenario:
     @property
     def dim(self) -> int:
         """Configuration dimension d of the robot (2 or 3)."""
-        return ROBOTS[self.robot.type].dim
+        return type_of(self.robot).dim
 
     def robot_model(self):
         """A new model of this scenario's robot, designed for its ``noise_scale``."""
-        return ROBOTS[self.robot.type].from_spec(
+        return type_of(self.robot).from_spec(
             self.robot, noise_scale=self.noise_scale, source=self.source
         )
 
@@ -790,19 +793,14 @@ def _check_top_level(data, source: str) -> None:
             raise ScenarioError(f"{source}: field '{req}' is missing ({_TOP_KEYS[req]})")
 
 
-def _robot_spec(robot, rkey: str, source: str, dim: int | None) -> tuple[RobotSpec, float | None]:
+def _robot_spec(
+    robot, rkey: str, source: str, dim: int | None, registry: RobotRegistry | None = None
+) -> tuple[RobotSpec, float | None]:
     """``(spec, input_limit)`` of a robot mapping named ``rkey`` (type, radius, input_limit
-    and the type's options); ``dim``: the dimension the robot must have (None: any)."""
-    robot_type = robot.get("type")
-    if not isinstance(robot_type, str) or robot_type not in ROBOTS:
-        raise ScenarioError(
-            f"{source}: field '{rkey}.type' must be one of {tuple(ROBOTS)}, got {robot_type!r}"
-        )
-    if dim is not None and ROBOTS[robot_type].dim != dim:
-        raise ScenarioError(
-            f"{source}: field '{rkey}.type' {robot_type!r} is {ROBOTS[robot_type].dim}-D but "
-            f"robots[0] is {dim}-D: all robots move in one space"
-        )
+    and the type's options); ``dim``: the dimension the robot must have (None: any);
+    ``registry``: the robot types (None: the built-ins and import strings)."""
+    name = robot.get("type")
+    kind = (registry or RobotRegistry()).resolve(name, source=source, key=f"{rkey}.type")
     radius = _number(
         robot.get("radius", 0.0), f"{rkey}.radius", source, minimum=0.0, maximum=MAX_LENGTH
     )
@@ -810,13 +808,21 @@ def _robot_spec(robot, rkey: str, source: str, dim: int | None) -> tuple[RobotSp
     if limit is not None:
         limit = _number(limit, f"{rkey}.input_limit", source, minimum=0.0, strict=True)
     options = {k: v for k, v in robot.items() if k not in ("type", "radius", "input_limit")}
-    return RobotSpec(robot_type, radius, options), limit
+    spec = RobotSpec(name, radius, options, factory=None if name in ROBOTS else kind)
+    if getattr(kind, "dim", None) is None:
+        _robot_model(spec, rkey, source)  # a factory function: its model gives the dimension
+    if dim is not None and kind.dim != dim:
+        raise ScenarioError(
+            f"{source}: field '{rkey}.type' {name!r} is {kind.dim}-D but "
+            f"robots[0] is {dim}-D: all robots move in one space"
+        )
+    return spec, limit
 
 
 def _robot_model(spec: RobotSpec, rkey: str, source: str):
     """The type's own validation of ``spec`` (its errors name the field ``rkey``)."""
     try:
-        return ROBOTS[spec.type].from_spec(spec, noise_scale=1.0, source=source)
+        return type_of(spec).from_spec(spec, noise_scale=1.0, source=source)
     except ScenarioError as exc:
         text, prefix = str(exc), f"{source}: field 'robot"
         if rkey == "robot" or not text.startswith(prefix):
@@ -865,12 +871,21 @@ def _guiding_path(fields, key, source: str, dim: int, start: np.ndarray):
 
 
 def _robot_entry(
-    name: str, robot, fields, rkey: str, key, source: str, *, spacing: float, dim=None
+    name: str,
+    robot,
+    fields,
+    rkey: str,
+    key,
+    source: str,
+    *,
+    spacing: float,
+    dim=None,
+    registry: RobotRegistry | None = None,
 ) -> RobotEntry:
     """One robot: ``robot`` its mapping (named ``rkey``), ``fields`` the mapping of its start,
     path or goal, planning and start velocity (named ``key(field)``)."""
-    spec, limit = _robot_spec(robot, rkey, source, dim)
-    dim = ROBOTS[spec.type].dim
+    spec, limit = _robot_spec(robot, rkey, source, dim, registry)
+    dim = type_of(spec).dim
     if "start" not in fields:
         raise ScenarioError(f"{source}: field '{key('start')}' is missing ({_TOP_KEYS['start']})")
     start = _point(fields["start"], key("start"), source, dim)
@@ -890,7 +905,7 @@ def _robot_entry(
     return RobotEntry(name, spec, start, path, start_velocity, request, input_limit=limit)
 
 
-def _single_robot(data, source: str, spacing: float) -> RobotEntry:
+def _single_robot(data, source: str, spacing: float, registry=None) -> RobotEntry:
     """The robot of a ``robot:`` file, its fields at the top level."""
     robot = data["robot"]
     if not isinstance(robot, dict):
@@ -899,14 +914,15 @@ def _single_robot(data, source: str, spacing: float) -> RobotEntry:
             f"got {robot!r}"
         )
     return _robot_entry(
-        SINGLE_ROBOT_NAME, robot, data, "robot", lambda k: k, source, spacing=spacing
-    )
+        SINGLE_ROBOT_NAME, robot, data, "robot", lambda k: k, source, spacing=spacing,
+        registry=registry,
+    )  # fmt: skip
 
 
-def _robots(data, source: str, spacing: float) -> tuple[RobotEntry, ...]:
+def _robots(data, source: str, spacing: float, registry=None) -> tuple[RobotEntry, ...]:
     """Every robot of the file: the single one of ``robot:``, or each of ``robots:``."""
     if "robots" not in data:
-        return (_single_robot(data, source, spacing),)
+        return (_single_robot(data, source, spacing, registry),)
     raw = data["robots"]
     if not isinstance(raw, list) or not raw:
         raise ScenarioError(f"{source}: field 'robots' must be a non-empty list of robots")
@@ -920,7 +936,10 @@ def _robots(data, source: str, spacing: float) -> tuple[RobotEntry, ...]:
             )
         name = _robot_name(item, rkey, source, [e.name for e in entries])
         robot_type = item.get("type")
-        model = ROBOTS.get(robot_type) if isinstance(robot_type, str) else None
+        try:
+            model = (registry or RobotRegistry()).resolve(robot_type, source=source)
+        except ScenarioError:
+            model = None  # refused below, naming the field
         options = getattr(model, "OPTION_KEYS", ())
         unknown = set(item) - set(_ENTRY_KEYS) - set(options)
         if unknown:
@@ -936,6 +955,7 @@ def _robots(data, source: str, spacing: float) -> tuple[RobotEntry, ...]:
                 source,
                 spacing=spacing,
                 dim=entries[0].dim if entries else None,
+                registry=registry,
             )
         )
     return tuple(entries)
@@ -1019,7 +1039,9 @@ def _settings(data, source: str) -> dict:
     }
 
 
-def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
+def scenario_from_dict(
+    data, source: str = "<memory>", *, robots: RobotRegistry | None = None
+) -> Scenario:
     """Validate a scenario mapping (as read from YAML); errors name the field and ``source``.
 
     Degenerate geometry: a ``start`` or goal (the path's last point) at which the
@@ -1042,7 +1064,8 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     spacing = _number(
         data.get("candidate_spacing", 0.05), "candidate_spacing", source, minimum=0.0, strict=True
     )
-    robots = _robots(data, source, spacing)
+    registry = robots
+    robots = _robots(data, source, spacing, registry)
     if not isinstance(data["obstacles"], list):
         raise ScenarioError(f"{source}: field 'obstacles' must be a list")
     parsed = [_obstacle(o, i, source, robots[0].dim) for i, o in enumerate(data["obstacles"])]
@@ -1068,8 +1091,10 @@ def scenario_from_dict(data, source: str = "<memory>") -> Scenario:
     return scenario
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a built-in scenario by name, or a scenario YAML file by path."""
+def load_scenario(name_or_path: str | Path, *, robots: RobotRegistry | None = None) -> Scenario:
+    """Load a built-in scenario by name, or a scenario YAML file by path; ``robots``: the
+    robot types its ``type`` fields may name beyond the built-ins (``robots.RobotRegistry``;
+    an import string ``"module:attribute"`` needs none)."""
     text = str(name_or_path)
     path = Path(text)
     if path.suffix in (".yaml", ".yml") or path.exists():
@@ -1098,4 +1123,4 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = yaml.load(raw, Loader=_YAML_LOADER)
     except yaml.YAMLError as exc:
         raise ScenarioError(f"{source}: not valid YAML ({str(exc).splitlines()[0]})") from exc
-    return scenario_from_dict(data, source)
+    return scenario_from_dict(data, source, robots=robots)

@@ -37,11 +37,13 @@ MODEL_NOISE_FLOOR = 1e-6
 @dataclass(frozen=True)
 class RobotSpec:
     """A robot as a scenario file describes it: ``type`` (a registry name), ``radius`` (m)
-    and the type's own ``options`` (validated by the type's ``from_spec``)."""
+    and the type's own ``options`` (validated by the type's ``from_spec``); ``factory``: the
+    robot type ``type`` resolved to (``robots.RobotRegistry``; None: a built-in)."""
 
     type: str
     radius: float = 0.0
     options: dict = field(default_factory=dict, compare=False)
+    factory: Any = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
