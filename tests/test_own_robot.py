@@ -1,0 +1,334 @@
+"""A robot the package did not write: ``add_lqg_obstacle_controller`` and scenario robot types.
+
+Oracles: closed-form dynamics of a URDF base (masses on prismatic joints), central finite
+differences of Drake's ``QuadrotorPlant`` derivatives, SciPy's Riccati solvers, and seeded
+flights of the examples (goal reached, no collision on the logged trajectory).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+from pydrake.examples import QuadrotorPlant
+from pydrake.geometry import SceneGraph
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder
+
+import lqgobs_drake
+from lqgobs_drake import (
+    Disc,
+    Limits,
+    LinearizedRobot,
+    LQGObsError,
+    PlanarRobot,
+    ScenarioError,
+    SelectorRobot,
+    add_lqg_obstacle_controller,
+    load_scenario,
+)
+from lqgobs_drake.robots import RobotRegistry
+from lqgobs_drake.scenario import scenario_from_dict
+from lqgobs_drake.scene import register_obstacles
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _example(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+BASE = _example("multibody_base")
+QUAD = _example("drake_quadrotor")
+
+
+def _base_builder(obstacles=None):
+    builder = DiagramBuilder()
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    obstacles = [Disc((2.0, 0.0), 0.3)] if obstacles is None else obstacles
+    ids = register_obstacles(scene_graph, list(obstacles), 2)
+    plant = builder.AddNamedSystem("base", MultibodyPlant(time_step=0.0))
+    Parser(plant).AddModelsFromString(BASE.BASE_URDF, "urdf")
+    plant.Finalize()
+    return builder, scene_graph, ids, plant
+
+
+def _base_kwargs(scene_graph, ids, plant, **changes):
+    kwargs = dict(
+        scene_graph=scene_graph,
+        obstacle_ids=ids,
+        path=[[0.0, 0.0], [4.0, 0.0]],
+        operating_point=(np.zeros(4), np.zeros(2)),
+        configuration=np.eye(2, 4),
+        radius=0.1,
+        actuation=plant.get_actuation_input_port(),
+        measurement=plant.get_state_output_port(),
+        motion_noise_density=0.01 * np.eye(2),
+        measurement_noise=0.01 * np.eye(4),
+    )
+    kwargs.update(changes)
+    return kwargs
+
+
+def test_the_multibody_base_is_linearised_as_its_closed_form():
+    builder, scene_graph, ids, plant = _base_builder()
+    lqg = add_lqg_obstacle_controller(builder, plant, **_base_kwargs(scene_graph, ids, plant))
+    lin = lqg.linearization
+    # Joint x carries both bodies (0.4 + 0.6 kg), joint y the base (0.6 kg): ẍ = f_x / 1.0,
+    # ÿ = f_y / 0.6. Drake's rigid-body algebra is exact to round-off (1e-12).
+    A = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 4))]])
+    B = np.vstack([np.zeros((2, 2)), np.diag([1 / 1.0, 1 / 0.6])])
+    np.testing.assert_allclose(lin.A, A, atol=1e-12)
+    np.testing.assert_allclose(lin.B, B, atol=1e-12)
+    np.testing.assert_allclose(lin.H, np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(lin.V, B, atol=1e-12)  # the noise enters with the forces
+    # Gains against SciPy's Riccati solvers on the closed form (relative 1e-8: both solvers).
+    loop = lqg.closed_loop
+    C = np.eye(2, 4)
+    S = scipy.linalg.solve_continuous_are(A, B, C.T @ C, np.eye(2))
+    np.testing.assert_allclose(loop.L, B.T @ S, rtol=1e-8, atol=1e-10)
+    P = scipy.linalg.solve_continuous_are(
+        A.T, np.eye(4), B @ (0.01 * np.eye(2)) @ B.T, 0.01 * np.eye(4)
+    )
+    np.testing.assert_allclose(loop.K, P / 0.01, rtol=1e-6, atol=1e-8)  # K = P Hᵀ N⁻¹
+    assert isinstance(lqg.robot, SelectorRobot)
+
+
+def test_the_quadrotor_linearisation_matches_finite_differences():
+    plant = QuadrotorPlant()
+    hover = plant.m() * plant.g() / 4
+    x_bar, u_bar = np.zeros(12), np.full(4, hover)
+    from lqgobs_drake.controller import linearize_plant
+
+    lin = linearize_plant(
+        plant, x_bar=x_bar, u_bar=u_bar, actuation=plant.get_input_port(0),
+        measurement=plant.get_output_port(0), motion_noise=plant.get_input_port(0),
+    )  # fmt: skip
+    context = plant.CreateDefaultContext()
+
+    def f(x, u):
+        context.SetContinuousState(x)
+        plant.get_input_port(0).FixValue(context, u)
+        return plant.EvalTimeDerivatives(context).CopyToVector()
+
+    # Central differences with h = 1e-5: truncation ~ h² |f'''| and round-off ~ 1e-16 / h,
+    # both below 1e-7 for these smooth trigonometric dynamics.
+    h = 1e-5
+    A = np.column_stack([(f(x_bar + h * e, u_bar) - f(x_bar - h * e, u_bar)) / (2 * h)
+                         for e in np.eye(12)])  # fmt: skip
+    B = np.column_stack([(f(x_bar, u_bar + h * e) - f(x_bar, u_bar - h * e)) / (2 * h)
+                         for e in np.eye(4)])  # fmt: skip
+    np.testing.assert_allclose(lin.A, A, atol=1e-7)
+    np.testing.assert_allclose(lin.B, B, atol=1e-7)
+    np.testing.assert_allclose(f(x_bar, u_bar), 0.0, atol=1e-12)  # hover is an equilibrium
+
+
+def _actuation(lqg, builder_diagram, x_hat, target):
+    """The controller's law evaluated at ``x_hat`` and ``target`` (its own subsystem)."""
+    law = lqg.controller
+    ctx = law.CreateDefaultContext()
+    law.GetInputPort("x_hat").FixValue(ctx, x_hat)
+    law.GetInputPort("target").FixValue(ctx, target)
+    return law.GetOutputPort("u").Eval(ctx)
+
+
+def test_an_operating_point_away_from_the_origin_gives_the_same_law():
+    """The base's linear model is the same everywhere (A P = 0): linearising at (1, 2) must
+    give the law and the tables' configuration of linearising at the origin."""
+    laws, configs = [], []
+    x_hat, target = np.array([0.5, -0.3, 0.2, 0.1]), np.array([3.0, 1.0])
+    for x_bar in (np.zeros(4), np.array([1.0, 2.0, 0.0, 0.0])):
+        builder, scene_graph, ids, plant = _base_builder()
+        kwargs = _base_kwargs(scene_graph, ids, plant, operating_point=(x_bar, np.zeros(2)))
+        lqg = add_lqg_obstacle_controller(builder, plant, **kwargs)
+        laws.append(_actuation(lqg, None, x_hat, target))
+        tables = lqg.robot.loop_cell.tables
+        x_lin = lqg.robot.linear_coordinates(x_hat)
+        configs.append(tables.means(x_lin, target[None, :])[:, 0, :])  # (J, d)
+    np.testing.assert_allclose(laws[0], laws[1], atol=1e-12)
+    np.testing.assert_allclose(configs[0], configs[1], atol=1e-12)
+    np.testing.assert_allclose(configs[0][0], x_hat[:2], atol=1e-12)  # μ(0) = C x̂
+
+
+def test_the_filter_rests_at_the_operating_point():
+    """x̂̇ = 0 at x̂ = x̄, z = z̄, u = ū (the affine filter's offset), here for the quadrotor."""
+    builder = DiagramBuilder()
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    plant = builder.AddNamedSystem("quadrotor", QuadrotorPlant())
+    hover = plant.m() * plant.g() / 4
+    x_bar = np.r_[1.0, 2.0, 1.5, np.zeros(9)]
+    lqg = add_lqg_obstacle_controller(
+        builder, plant, scene_graph=scene_graph, obstacle_ids=[], path=[[1.0, 2.0, 1.5]],
+        operating_point=(x_bar, np.full(4, hover)), configuration=np.eye(3, 12), radius=0.3,
+        motion_noise_density=1e-3 * np.eye(4), measurement_noise=1e-4 * np.eye(12),
+        state_cost=QUAD.STATE_COST, initial_estimate=x_bar,
+    )  # fmt: skip
+    est = lqg.estimator
+    ctx = est.CreateDefaultContext()
+    est.GetInputPort("z").FixValue(ctx, x_bar)
+    est.GetInputPort("u").FixValue(ctx, np.full(4, hover))
+    np.testing.assert_allclose(est.EvalTimeDerivatives(ctx).CopyToVector(), 0.0, atol=1e-12)
+    # and the law at rest at a target there is the hover input
+    u = _actuation(lqg, None, x_bar, x_bar[:3])
+    np.testing.assert_allclose(u, hover, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"operating_point": (np.array([0, 0, 1.0, 0]), np.zeros(2))}, "operating_point"),
+        ({"operating_point": lambda x: x}, "operating_point"),
+        ({"measurement_noise": np.eye(2)}, "measurement_noise"),
+        ({"motion_noise_density": np.eye(3)}, "motion_noise_density"),
+        ({"configuration": np.eye(2, 3)}, "configuration"),
+        ({"actuation": "no_such_port"}, "actuation"),
+        ({"radius": -1.0}, "radius must"),
+        ({"limits": Limits(np.zeros(3), np.ones(3))}, "limits"),
+        ({"limits": Limits(np.ones(2), np.full(2, 2.0))}, "limits"),
+        ({"p": 2.0}, "p must"),
+        ({"bound": "nope"}, "bound must"),
+        ({"path": [[0.0, 0.0, 0.0]]}, "path"),
+        ({"period": 0.0}, "period must"),
+        ({"initial_estimate": np.zeros(3)}, "initial_estimate"),
+    ],
+)
+def test_errors_name_the_argument(change, field):
+    builder, scene_graph, ids, plant = _base_builder()
+    with pytest.raises(LQGObsError, match=field):
+        add_lqg_obstacle_controller(
+            builder, plant, **_base_kwargs(scene_graph, ids, plant, **change)
+        )
+
+
+def test_a_plant_outside_the_builder_is_refused():
+    builder, scene_graph, ids, _ = _base_builder()
+    other = MultibodyPlant(time_step=0.0)
+    Parser(other).AddModelsFromString(BASE.BASE_URDF, "urdf")
+    other.Finalize()
+    with pytest.raises(LQGObsError, match="plant"):
+        add_lqg_obstacle_controller(builder, other, **_base_kwargs(scene_graph, ids, other))
+
+
+def test_the_public_names_and_the_port_block():
+    for name in ("LQGObstacleSelector", "SelectionPolicy", "World", "ObstacleReader",
+                 "add_lqg_obstacle_controller", "LQGObstacleController", "Limits"):  # fmt: skip
+        assert name in lqgobs_drake.__all__ and hasattr(lqgobs_drake, name), name
+    doc = add_lqg_obstacle_controller.__doc__
+    assert ".. pydrake_system::" in doc
+    for port in ("measurement", "geometry_query", "actuation", "target", "status"):
+        assert f"- {port}" in doc, port
+    assert isinstance(PlanarRobot(), SelectorRobot)
+    assert LinearizedRobot.__init__.__kwdefaults__ == {"lookahead": None}
+
+
+def _scenario_data(robot_type):
+    return {
+        "name": "mine",
+        "robot": {"type": robot_type, "radius": 0.2},
+        "start": [0.0, 0.0],
+        "path": [[0.0, 0.0], [3.0, 0.0]],
+        "obstacles": [{"type": "disc", "center": [1.5, 2.0], "radius": 0.5}],
+    }
+
+
+def _make_planar(spec, *, noise_scale, source):
+    return PlanarRobot(radius=spec.radius, noise_scale=noise_scale)
+
+
+def test_a_registered_robot_type_is_the_callers_own():
+    registry = RobotRegistry()
+    registry.register_robot("lab-base", _make_planar)
+    scenario = scenario_from_dict(_scenario_data("lab-base"), robots=registry)
+    model = scenario.robot_model()
+    assert isinstance(model, PlanarRobot) and model.radius == 0.2 and scenario.dim == 2
+    # another registry (and the default one) does not know it: no state shared between them
+    with pytest.raises(ScenarioError, match=r"field 'robot.type' must be one of"):
+        scenario_from_dict(_scenario_data("lab-base"))
+    with pytest.raises(ScenarioError, match=r"field 'robot.type'"):
+        scenario_from_dict(_scenario_data("lab-base"), robots=RobotRegistry())
+    with pytest.raises(LQGObsError, match="built-in"):
+        registry.register_robot("planar", _make_planar)
+
+
+@pytest.fixture
+def factory_module(tmp_path, monkeypatch):
+    (tmp_path / "my_lab_robots.py").write_text(
+        textwrap.dedent(
+            """
+            from lqgobs_drake import PlanarRobot
+
+            def make(spec, *, noise_scale, source):
+                return PlanarRobot(radius=spec.radius, noise_scale=noise_scale)
+
+            def broken(spec, *, noise_scale, source):
+                raise RuntimeError("the lab's calibration file is missing")
+
+            def not_a_robot(spec, *, noise_scale, source):
+                return 42
+            """
+        )
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield tmp_path
+    sys.modules.pop("my_lab_robots", None)
+
+
+def test_an_import_string_names_a_factory(factory_module):
+    scenario = scenario_from_dict(_scenario_data("my_lab_robots:make"))
+    assert isinstance(scenario.robot_model(), PlanarRobot) and scenario.dim == 2
+
+
+@pytest.mark.parametrize(
+    "robot_type, message",
+    [
+        ("my_lab_robots:missing", "cannot import the robot factory"),
+        ("no_such_package.robots:make", "cannot import the robot factory"),
+        ("my_lab_robots:broken", "calibration file is missing"),
+        ("my_lab_robots:not_a_robot", "not a robot model"),
+        ("nonsense", "must be one of"),
+    ],
+)
+def test_a_bad_factory_is_one_line_naming_the_field(factory_module, robot_type, message):
+    with pytest.raises(ScenarioError, match="field 'robot.type'") as info:
+        scenario_from_dict(_scenario_data(robot_type))
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_the_cli_refuses_a_failing_factory_with_exit_code_2(factory_module, capsys):
+    import yaml
+
+    from lqgobs_drake.cli import main
+
+    path = factory_module / "mine.yaml"
+    path.write_text(yaml.safe_dump(_scenario_data("my_lab_robots:broken")))
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "field 'robot.type'" in err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["s-maze", "3-window", "forest"])
+def test_drakes_quadrotor_flies_the_builtin_worlds(name):
+    """Two seeds per world (the 20-seed figures are in the README): every flight at the goal
+    without collision (the logged sphere, every 10 ms, never touches an obstacle)."""
+    scenario = load_scenario(name)
+    for seed in (0, 1):
+        result = QUAD.fly(scenario, seed)
+        assert result["reached_goal"] and not result["collided"], result
+
+
+@pytest.mark.slow
+def test_the_multibody_base_drives_the_l_corridor():
+    scenario = load_scenario("l-corridor")
+    for seed in (0, 1):
+        result = BASE.drive(scenario, seed)
+        assert result["reached_goal"] and not result["collided"], result
