@@ -102,6 +102,12 @@ def test_python_examples_run():
         exec(compile(block, "README.md", "exec"), namespace)  # noqa: S102
         namespaces.append(namespace)
     assert namespaces[0]["inside"].tolist() == [True, False]
+    # "Your own robot": Drake's quadrotor has left the start for the guiding path's first
+    # corner (the take-off runs at most 1 m ahead) and the selector ran every 1/30 s.
+    (own,) = [ns for ns in namespaces if "add_lqg_obstacle_controller" in ns]
+    start, corner = own["scenario"].start, own["scenario"].path[1]
+    assert np.linalg.norm(own["position"] - corner) < np.linalg.norm(start - corner) - 0.5
+    assert own["status"][3] >= 59 and own["status"][0] == 0.0  # cycles, not blocked
 
 
 def test_readme_lists_the_builtin_scenarios():
