@@ -6,6 +6,7 @@ directory; any cell that raises fails the test.
 """
 
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -28,6 +29,7 @@ EXPECTED = (
     "moving_world.ipynb",
     "planar_robot.ipynb",
     "quadrotor_s_maze.ipynb",
+    "your_own_robot.ipynb",
     "your_own_world.ipynb",
 )
 CELL_TIMEOUT_S = 120
@@ -180,6 +182,17 @@ def test_your_own_world(run_notebook, tmp_path):
     assert "collided         False" in text
     _check_recording(tmp_path / "my-room.html", tmp_path / "my-room.yaml")
     assert _images(nb) >= 1
+
+
+def test_your_own_robot(run_notebook):
+    nb = run_notebook("your_own_robot.ipynb")
+    text = _text_outputs(nb)
+    assert "quick mode: True" in text
+    # The URDF base's input matrix: 1 / (0.4 + 0.6) kg on x, 1 / 0.6 kg on y.
+    assert "1.666667" in text
+    clearances = [float(v) for v in re.findall(r"least clearance (-?[0-9.]+) m", text)]
+    assert len(clearances) == 2 and min(clearances) > 0.0, text  # no collision in either run
+    assert _images(nb) >= 2
 
 
 def test_evidence(run_notebook, tmp_path):
