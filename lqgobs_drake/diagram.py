@@ -274,7 +274,9 @@ def add_robot_loop(
     caller); ``offset`` (s): the phase of the selector's periodic update; ``lookahead`` (m):
     the selection policy's, instead of the robot's (``team``); ``memo``: ``build_diagram``'s."""
     model = scenario.robot_model() if robot is None else robot
-    if model.type_name != scenario.robot_type or model.dim != scenario.dim:
+    # A robot given must be the scenario's type (the scenario's own model is, by construction,
+    # also when its type is a user's factory whose model names itself otherwise).
+    if robot is not None and (model.type_name != scenario.robot_type or model.dim != scenario.dim):
         raise ScenarioError(
             f"{scenario.source}: the robot model given is {model.type_name!r}, the scenario's "
             f"robot is {scenario.robot_type!r}"

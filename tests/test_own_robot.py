@@ -315,6 +315,27 @@ def test_the_cli_refuses_a_failing_factory_with_exit_code_2(factory_module, caps
     assert len(err.splitlines()) == 1 and "field 'robot.type'" in err
 
 
+def test_the_cli_runs_a_scenario_of_an_imported_robot_type(factory_module, capsys):
+    """``lqgobs run`` of a file whose robot is ``my_lab_robots:make`` (a planar robot of the
+    user's module): the run's summary is the built-in planar robot's for the same seed."""
+    import json
+
+    import yaml
+
+    from lqgobs_drake.cli import main
+
+    summaries = []
+    for robot_type in ("my_lab_robots:make", "planar"):
+        path = factory_module / f"{robot_type.replace(':', '_')}.yaml"
+        path.write_text(yaml.safe_dump(_scenario_data(robot_type)))
+        out = factory_module / f"{path.stem}.json"
+        code = main(["run", str(path), "--duration", "1.0", "--seed", "3", "--summary", str(out)])
+        assert code == 0, capsys.readouterr().err
+        summaries.append(json.loads(out.read_text()))
+    for key in ("min_clearance_m", "collided", "blocked_cycles"):
+        assert summaries[0][key] == summaries[1][key], key  # same robot, same seed: same run
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["s-maze", "3-window", "forest"])
 def test_drakes_quadrotor_flies_the_builtin_worlds(name):
