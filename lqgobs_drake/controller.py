@@ -14,6 +14,12 @@ P (n, d) directions with A P = 0 and C P = I: moving the robot along them change
 its linear dynamics, as for a translation of a mobile base or a quadrotor), so that the
 targets, the guiding path and the obstacles are all in the world's absolute coordinates.
 An operating point whose configuration is 0 needs no P.
+
+Relinearised (``operating_point`` a callback ``key -> (x̄, ū)``, ``cell_key(x̂) -> key``): the
+plant is linearised per cell on first use (``selector_robot.RelinearizedRobot``); the
+selector's ``"linearization"`` output carries the key of the cell it chose with, and the
+filter and law (``systems.cell_lqg``) apply that cell's model and gains, as the package's
+quadrotor does (docs/method.md §5).
 """
 
 from __future__ import annotations
@@ -41,11 +47,17 @@ from .core.selection import GuidingPath
 from .errors import LQGObsError, ModelError
 from .robots.base import LoopCell
 from .scene import ObstacleReader
-from .selector_robot import LinearizedRobot
+from .selector_robot import LinearizedRobot, RelinearizedRobot
+from .systems.cell_lqg import CellKalmanFilter, CellLQGLaw
 from .systems.linear import linear_controller
 from .systems.selector import LQGObstacleSelector
 
-__all__ = ["LQGObstacleController", "LinearizedPlant", "add_lqg_obstacle_controller"]
+__all__ = [
+    "CellModel",
+    "LQGObstacleController",
+    "LinearizedPlant",
+    "add_lqg_obstacle_controller",
+]
 
 #: Largest ‖f(x̄, ū)‖∞ (state units per s) accepted at an operating point: an equilibrium.
 EQUILIBRIUM_TOLERANCE = 1e-6
@@ -322,35 +334,40 @@ def _check_limits(limits, lin: LinearizedPlant):
     return limits
 
 
-def _inner_diagram(lin, loop, robot, policy, reader, *, x_hat0, limits, period, name):
+def _inner_diagram(model, robot, policy, reader, *, x_hat0, limits, period, name):
     """The controller's ``Diagram`` (ports: ``LQGObstacleController``) and its parts."""
     builder = DiagramBuilder()
-    estimator = builder.AddNamedSystem("estimator", affine_filter(lin, loop.K, x_hat0))
-    L, E, x_offset, u_bar = robot.controller_gains()
-    law = builder.AddNamedSystem("controller", linear_controller(L, E, x_bar=x_offset, u_bar=u_bar))
+    relinearized = isinstance(robot, RelinearizedRobot)
+    key = robot.cell_key(x_hat0) if relinearized else ()
+    n, m = model.lin.B.shape
+    d, k = robot.dim, model.lin.H.shape[0]
+    if relinearized:
+        estimator = CellKalmanFilter(robot, x_hat0, key_size=len(key), sizes=(n, m, k))
+        law = CellLQGLaw(robot, key_size=len(key), sizes=(n, m, d))
+    else:
+        estimator = affine_filter(model.lin, model.cell.closed_loop.K, x_hat0)
+        L, E, x_offset, u_bar = robot.controller_gains()
+        law = linear_controller(L, E, x_bar=x_offset, u_bar=u_bar)
+    estimator = builder.AddNamedSystem("estimator", estimator)
+    law = builder.AddNamedSystem("controller", law)
     selector = builder.AddNamedSystem(
         "selector",
         LQGObstacleSelector(
-            policy,
-            reader,
-            num_states=robot.num_states,
-            initial_target=robot.configuration(x_hat0),
-            period=period,
+            policy, reader, num_states=n, initial_target=robot.configuration(x_hat0),
+            initial_key=key, period=period,
         ),
-    )
+    )  # fmt: skip
+    if relinearized:
+        for system in (estimator, law):
+            builder.Connect(
+                selector.GetOutputPort("linearization"), system.GetInputPort("linearization")
+            )
     builder.ExportInput(estimator.GetInputPort("z"), "measurement")
     builder.ExportInput(selector.GetInputPort("geometry_query"), "geometry_query")
     builder.Connect(estimator.GetOutputPort("x_hat"), selector.GetInputPort("x_hat"))
     builder.Connect(estimator.GetOutputPort("x_hat"), law.GetInputPort("x_hat"))
     builder.Connect(selector.GetOutputPort("target"), law.GetInputPort("target"))
-    actuation = law.GetOutputPort("u")
-    saturation = None
-    if limits is not None and np.any(np.isfinite(np.r_[limits.input_lower, limits.input_upper])):
-        saturation = builder.AddNamedSystem(
-            "saturation", Saturation(limits.input_lower, limits.input_upper)
-        )
-        builder.Connect(actuation, saturation.get_input_port(0))
-        actuation = saturation.get_output_port(0)
+    actuation, saturation = _saturated(builder, law.GetOutputPort("u"), limits)
     builder.Connect(actuation, estimator.GetInputPort("u"))
     builder.ExportOutput(actuation, "actuation")
     builder.ExportOutput(selector.GetOutputPort("target"), "target")
@@ -361,6 +378,18 @@ def _inner_diagram(lin, loop, robot, policy, reader, *, x_hat0, limits, period, 
     return diagram, estimator, law, saturation, selector
 
 
+def _saturated(builder, actuation, limits):
+    """``(port, saturation)``: the actuation through a ``Saturation`` at the limits' input
+    bounds (when one is finite), else as it is and None."""
+    if limits is None or not np.any(np.isfinite(np.r_[limits.input_lower, limits.input_upper])):
+        return actuation, None
+    saturation = builder.AddNamedSystem(
+        "saturation", Saturation(limits.input_lower, limits.input_upper)
+    )
+    builder.Connect(actuation, saturation.get_input_port(0))
+    return saturation.get_output_port(0), saturation
+
+
 def add_lqg_obstacle_controller(
     builder: DiagramBuilder,
     plant,
@@ -368,7 +397,7 @@ def add_lqg_obstacle_controller(
     scene_graph,
     obstacle_ids,
     path,
-    operating_point: tuple,
+    operating_point,
     configuration,
     radius: float,
     motion_noise_density,
@@ -393,6 +422,7 @@ def add_lqg_obstacle_controller(
     horizon: float | None = None,
     prefix: str = "",
     connect: bool = True,
+    cell_key=None,
 ) -> LQGObstacleController:
     """Add an LQG-Obstacle controller for the user's ``plant`` to ``builder``.
 
@@ -412,7 +442,11 @@ def add_lqg_obstacle_controller(
     input (``actuation``: the port or its name; None: its only vector input) and a measurement
     output (``measurement``: likewise), of AutoDiff-convertible scalar type (Drake's C++
     systems, ``MultibodyPlant``, a ``TemplateSystem``). ``operating_point`` ``(x̄ (n,),
-    ū (m,))``: an equilibrium to linearise about (``FirstOrderTaylorApproximation``).
+    ū (m,))``: an equilibrium to linearise about (``FirstOrderTaylorApproximation``); or a
+    callback ``key -> (x̄, ū)`` with ``cell_key``, a function of the estimate (n,) returning
+    its cell's key (a tuple of numbers): the plant is then relinearised per cell, each cell's
+    loop built on first use, and the filter and law follow the cell the selector used
+    (``systems.cell_lqg``; ``initial_estimate`` is then required).
     ``configuration``: the map from the state to the configuration in the world (m), a matrix
     C (d, n) or a function of a state (n,) (d = 2 or 3); ``radius`` (m): the sphere or disc
     that bounds the robot. ``motion_noise``: where the motion noise enters, an input port of
@@ -439,32 +473,49 @@ def add_lqg_obstacle_controller(
         builder, plant, actuation=actuation, measurement=measurement,
         actuation_sink=actuation_sink, measurement_source=measurement_source,
     )  # fmt: skip
-    x_bar, u_bar = _operating_point(operating_point)
-    lin = linearize_plant(
-        plant, x_bar=x_bar, u_bar=u_bar, actuation=u_port, measurement=y_port,
-        motion_noise=u_port if motion_noise is None else _noise_port(plant, motion_noise),
-    )  # fmt: skip
-    limits = _check_limits(limits, lin)
-    robot, policy = _selector_robot(
-        lin, configuration, radius=radius, path=path, candidate_spacing=candidate_spacing,
-        design=dict(M=motion_noise_density, N=measurement_noise, Q=Q, R=R,
-                    state_cost=state_cost, name=plant.get_name() or "plant"),
-        tables=dict(time_step=time_step, horizon=horizon), lookahead=lookahead,
-        policy=dict(p=p, bound=bound, input_limit=input_limit, limits=limits),
-    )  # fmt: skip
+    noise = u_port if motion_noise is None else _noise_port(plant, motion_noise)
+
+    def linearized(key=None):
+        x_bar, u_bar = _operating_point(operating_point if key is None else operating_point(key))
+        return linearize_plant(
+            plant, x_bar=x_bar, u_bar=u_bar, actuation=u_port, measurement=y_port,
+            motion_noise=noise,
+        )  # fmt: skip
+
+    kind = _check_relinearization(operating_point, cell_key, input_limit)
+    design = dict(M=motion_noise_density, N=measurement_noise, Q=Q, R=R, state_cost=state_cost,
+                  name=plant.get_name() or "plant")  # fmt: skip
+    maker = CellMaker(configuration, radius, design, dict(time_step=time_step, horizon=horizon))
+    if kind == "single":
+        model = maker(linearized())
+        robot = LinearizedRobot(
+            model.cell, x_offset=model.x_offset, u_bar=model.u_bar,
+            configuration_map=maker.configuration_map(model), lookahead=lookahead,
+        )  # fmt: skip
+    else:
+        x_start = _vector(initial_estimate, plant.num_continuous_states(), "initial_estimate")
+        robot = RelinearizedRobot(
+            lambda key: maker(linearized(key), key=key), cell_key,
+            configuration_map=configuration, radius=maker.radius,
+            dim=None, num_states=x_start.size, lookahead=lookahead,
+        )  # fmt: skip
+        model = robot.model(robot.cell_key(x_start))
+    limits = _check_limits(limits, model.lin)
+    policy = _policy(robot, path, candidate_spacing, lookahead,
+                     dict(p=p, bound=bound, input_limit=input_limit, limits=limits))  # fmt: skip
     reader = ObstacleReader(obstacle_ids, robot.dim)
     world = reader.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
-    policy.obstacle(robot.loop_cell, world).prepare()  # validates p, bound and the geometry
-    x_hat0 = lin.x_bar if initial_estimate is None else initial_estimate
+    policy.obstacle(model.cell, world).prepare()  # validates p, bound and the geometry
+    x_hat0 = model.lin.x_bar if initial_estimate is None else initial_estimate
     x_hat0 = _vector(x_hat0, robot.num_states, "initial_estimate")
     period = float(period)
     if not (np.isfinite(period) and period > 0):
         raise LQGObsError(f"period must be > 0 s, got {period!r}")
     diagram, estimator, law, saturation, selector = _inner_diagram(
-        lin, robot.loop_cell.closed_loop, robot, policy, reader, x_hat0=x_hat0, limits=limits,
-        period=period, name=f"{prefix}lqg_obstacle_controller",
+        model, robot, policy, reader, x_hat0=x_hat0, limits=limits, period=period,
+        name=f"{prefix}lqg_obstacle_controller",
     )  # fmt: skip
     diagram = builder.AddNamedSystem(diagram.get_name(), diagram)
     if connect:
@@ -472,18 +523,35 @@ def add_lqg_obstacle_controller(
         builder.Connect(source, diagram.GetInputPort("measurement"))
         builder.Connect(scene_graph.get_query_output_port(), diagram.GetInputPort("geometry_query"))
     return LQGObstacleController(
-        diagram, estimator, law, saturation, selector, robot, policy, lin,
-        robot.loop_cell.closed_loop, diagram.GetInputPort("measurement"),
+        diagram, estimator, law, saturation, selector, robot, policy, model.lin,
+        model.cell.closed_loop, diagram.GetInputPort("measurement"),
         diagram.GetInputPort("geometry_query"), diagram.GetOutputPort("actuation"),
         diagram.GetOutputPort("target"), diagram.GetOutputPort("status"),
         diagram.GetOutputPort("x_hat"),
     )  # fmt: skip
 
 
-def _operating_point(operating_point):
-    if callable(operating_point) or not isinstance(operating_point, (tuple, list)):
+def _check_relinearization(operating_point, cell_key, input_limit) -> str:
+    """``"single"`` (a pair (x̄, ū)) or ``"cells"`` (a callback and ``cell_key``)."""
+    if not callable(operating_point):
+        if cell_key is not None:
+            raise LQGObsError("cell_key is only for an operating_point callback (key -> (x̄, ū))")
+        return "single"
+    if not callable(cell_key):
         raise LQGObsError(
-            f"operating_point must be a pair (x̄, ū) of arrays, got {operating_point!r}"
+            "cell_key must be a function of the estimate (n,) returning its cell's key (a tuple "
+            f"of numbers) when operating_point is a callback, got {cell_key!r}"
+        )
+    if input_limit is not None:
+        raise LQGObsError("input_limit is not supported with a relinearised operating_point")
+    return "cells"
+
+
+def _operating_point(operating_point):
+    if not isinstance(operating_point, (tuple, list)):
+        raise LQGObsError(
+            f"operating_point must be a pair (x̄, ū) of arrays or a callback key -> (x̄, ū), "
+            f"got {operating_point!r}"
         )
     if len(operating_point) != 2:
         raise LQGObsError(f"operating_point must be a pair (x̄, ū), got {len(operating_point)}")
@@ -496,28 +564,54 @@ def _noise_port(plant, motion_noise):
     return motion_noise
 
 
-def _selector_robot(lin, configuration, *, radius, path, candidate_spacing, design, tables,
-                    lookahead, policy):  # fmt: skip
-    """The ``LinearizedRobot`` and its ``SelectionPolicy`` along ``path``."""
-    try:
-        radius = float(radius)
-    except (TypeError, ValueError) as exc:
-        raise LQGObsError(f"radius must be a number (m), got {radius!r}") from exc
-    if not (np.isfinite(radius) and radius >= 0):
-        raise LQGObsError(f"radius must be finite and >= 0 m, got {radius!r}")
-    C, c_bar = configuration_terms(configuration, lin.x_bar)
-    shift = np.zeros(lin.x_bar.size)
-    if np.any(c_bar != 0):
-        shift = translation_directions(lin.A, C) @ c_bar
-    loop = design_loop(lin, C, **design)
-    cell = LoopCell((), loop, prediction_tables(loop, **tables), radius, C.shape[0])
-    robot = LinearizedRobot(
-        cell, x_offset=lin.x_bar - shift, u_bar=lin.u_bar,
-        configuration_map=configuration if callable(configuration) else C, lookahead=lookahead,
-    )  # fmt: skip
+@dataclass(frozen=True)
+class CellModel:
+    """One linearisation's loop: the ``cell`` (``LoopCell``), the ``lin`` (``LinearizedPlant``)
+    it was designed for, ``x_offset`` (n,) (x̄ − P c̄, module doc) and ``u_bar`` (m,)."""
+
+    cell: LoopCell
+    lin: LinearizedPlant
+    x_offset: np.ndarray
+    u_bar: np.ndarray
+
+
+class CellMaker:
+    """Builds the ``CellModel`` of a ``LinearizedPlant``: the configuration map's Jacobian,
+    the shift along the translation directions, the LQG design (``design_loop`` keywords
+    ``design``) and the prediction tables (``prediction_tables`` keywords ``tables``)."""
+
+    def __init__(self, configuration, radius, design: dict, tables: dict):
+        try:
+            radius = float(radius)
+        except (TypeError, ValueError) as exc:
+            raise LQGObsError(f"radius must be a number (m), got {radius!r}") from exc
+        if not (np.isfinite(radius) and radius >= 0):
+            raise LQGObsError(f"radius must be finite and >= 0 m, got {radius!r}")
+        self.configuration, self.radius = configuration, radius
+        self.design, self.tables = design, tables
+
+    def configuration_map(self, model: CellModel):
+        """The function given, else the matrix C."""
+        if callable(self.configuration):
+            return self.configuration
+        return model.cell.closed_loop.model.C
+
+    def __call__(self, lin: LinearizedPlant, *, key=()) -> CellModel:
+        C, c_bar = configuration_terms(self.configuration, lin.x_bar)
+        shift = np.zeros(lin.x_bar.size)
+        if np.any(c_bar != 0):
+            shift = translation_directions(lin.A, C) @ c_bar
+        loop = design_loop(lin, C, **self.design)
+        tables = prediction_tables(loop, **self.tables)
+        cell = LoopCell(tuple(key), loop, tables, self.radius, C.shape[0])
+        return CellModel(cell, lin, lin.x_bar - shift, lin.u_bar)
+
+
+def _policy(robot, path, candidate_spacing, lookahead, options) -> SelectionPolicy:
+    """The ``SelectionPolicy`` of ``robot`` along ``path`` (``options``: p, bound, ...)."""
     guiding = GuidingPath(path, candidate_spacing)
     if guiding.points.shape[1] != robot.dim:
         raise LQGObsError(
             f"path: points are {guiding.points.shape[1]}-D, the configuration {robot.dim}-D"
         )
-    return robot, SelectionPolicy(robot, guiding, **policy, lookahead=lookahead)
+    return SelectionPolicy(robot, guiding, **options, lookahead=lookahead)

@@ -22,7 +22,7 @@ import numpy as np
 
 from .robots.base import LoopCell
 
-__all__ = ["LinearizedRobot", "SelectorRobot"]
+__all__ = ["LinearizedRobot", "RelinearizedRobot", "SelectorRobot", "as_key"]
 
 
 @runtime_checkable
@@ -115,3 +115,76 @@ class LinearizedRobot:
         """``(L, E, x_offset, ū)`` of the law ``u = ū − L (x̂ − x_offset) + E c``."""
         loop = self.loop_cell.closed_loop
         return loop.L, loop.E, self.x_offset, self.u_bar
+
+
+def as_key(key) -> tuple:
+    """A cell key as the selector's ``"linearization"`` output carries it: floats."""
+    return tuple(float(v) for v in np.asarray(key, dtype=float).reshape(-1))
+
+
+class RelinearizedRobot:
+    """A ``SelectorRobot`` whose loop is relinearised per cell: ``cell_key(x_hat)`` names the
+    cell of an estimate (a tuple of numbers) and ``make_cell(key)`` builds its ``CellModel``
+    (an object with ``cell``, a ``LoopCell``, and ``x_offset`` (n,), ``u_bar`` (m,): as for
+    ``LinearizedRobot``), once per key. ``configuration_map``, ``lookahead``: as for
+    ``LinearizedRobot``; ``radius`` (m), ``dim`` d (None: the first cell's), ``num_states`` n.
+    """
+
+    def __init__(self, make_cell, cell_key, *, configuration_map, radius, dim, num_states,
+                 lookahead=None):  # fmt: skip
+        self.make_cell = make_cell
+        self.key_of = cell_key
+        self.configuration_map = configuration_map
+        self.radius = float(radius)
+        self.dim = None if dim is None else int(dim)
+        self.num_states = int(num_states)
+        self.lookahead = None if lookahead is None else float(lookahead)
+        self._cells: dict = {}
+
+    def cell_key(self, x_hat) -> tuple:
+        """The key of the cell of estimate ``x_hat`` (n,)."""
+        return as_key(self.key_of(np.asarray(x_hat, dtype=float)))
+
+    def model(self, key):
+        """The ``CellModel`` of ``key`` (built on first use)."""
+        key = as_key(key)
+        found = self._cells.get(key)
+        if found is None:
+            found = self._cells[key] = self.make_cell(key)
+            if self.dim is None:
+                self.dim = int(found.cell.num_configurations)
+        return found
+
+    def cell(self, key) -> LoopCell:
+        """The loop cell of ``key``."""
+        return self.model(key).cell
+
+    def cell_at(self, x_hat) -> LoopCell:
+        """The loop cell of the estimate's key."""
+        return self.cell(self.cell_key(x_hat))
+
+    def cached_keys(self) -> list:
+        """Keys of the cells built so far."""
+        return list(self._cells)
+
+    def warm_along(self, points) -> int:
+        """Nothing is built ahead (the keys are of states, not of path points); returns 0."""
+        return 0
+
+    def linear_coordinates(self, x_hat) -> np.ndarray:
+        """``x̂ − x_offset`` of the estimate's own cell (n,)."""
+        x_hat = np.asarray(x_hat, dtype=float)
+        return x_hat - self.model(self.cell_key(x_hat)).x_offset
+
+    configuration = LinearizedRobot.configuration
+
+    def controller_gains(self):
+        """``(L, E, x_offset, ū)`` of the first cell built (each cell has its own law:
+        ``gains_of``)."""
+        return self.gains_of(next(iter(self._cells)))
+
+    def gains_of(self, key):
+        """``(L, E, x_offset, ū)`` of the cell ``key``."""
+        model = self.model(key)
+        loop = model.cell.closed_loop
+        return loop.L, loop.E, model.x_offset, model.u_bar

@@ -20,6 +20,7 @@ from pydrake.geometry import SceneGraph
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
 import lqgobs_drake
 from lqgobs_drake import (
@@ -353,3 +354,116 @@ def test_the_multibody_base_drives_the_l_corridor():
     for seed in (0, 1):
         result = BASE.drive(scenario, seed)
         assert result["reached_goal"] and not result["collided"], result
+
+
+ARM_URDF = """<?xml version="1.0"?>
+<robot name="arm">
+  <link name="world"/>
+  <link name="upper"><inertial><origin xyz="1 0 0"/><mass value="1.0"/>
+    <inertia ixx="1e-3" iyy="1e-3" izz="1e-3" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="fore"><inertial><origin xyz="0.8 0 0"/><mass value="0.5"/>
+    <inertia ixx="1e-3" iyy="1e-3" izz="1e-3" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="shoulder" type="revolute"><parent link="world"/><child link="upper"/>
+    <axis xyz="0 0 1"/><limit lower="-10" upper="10" effort="100" velocity="100"/></joint>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="fore"/>
+    <origin xyz="1 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-10" upper="10" effort="100" velocity="100"/></joint>
+  <transmission type="SimpleTransmission" name="t1"><actuator name="m1"/>
+    <joint name="shoulder"/><mechanicalReduction>1</mechanicalReduction></transmission>
+  <transmission type="SimpleTransmission" name="t2"><actuator name="m2"/>
+    <joint name="elbow"/><mechanicalReduction>1</mechanicalReduction></transmission>
+</robot>
+"""
+#: Link lengths (m) and the point masses at their ends (kg) of ``ARM_URDF``; izz (kg m²).
+L1, L2, M1, M2, IZZ = 1.0, 0.8, 1.0, 0.5, 1e-3
+#: The relinearisation grid of the arm's joint angles (rad).
+ARM_CELL = 0.25
+
+
+def hand(x):
+    """The arm's hand position (2,) m of a state (q1, q2, v1, v2): the configuration."""
+    q1, q2 = x[0], x[1]
+    return np.array(
+        [L1 * np.cos(q1) + L2 * np.cos(q1 + q2), L1 * np.sin(q1) + L2 * np.sin(q1 + q2)]
+    )
+
+
+def _arm(obstacles, path, q0, seed_noise=True):
+    """A horizontal two-link arm (gravity along its joint axes does no work: it rests at
+    every angle with zero torque), relinearised on a grid of its joint angles."""
+    builder = DiagramBuilder()
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    ids = register_obstacles(scene_graph, obstacles, 2)
+    plant = builder.AddNamedSystem("arm", MultibodyPlant(time_step=0.0))
+    Parser(plant).AddModelsFromString(ARM_URDF, "urdf")
+    plant.Finalize()
+    torques = BASE.add_noisy(builder, "torque", 2, 0.01 * np.eye(2), None)
+    builder.Connect(torques.get_output_port(), plant.get_actuation_input_port())
+    sensed = BASE.add_noisy(builder, "encoders", 4, 1e-4 * np.eye(4), plant.get_state_output_port())
+    x0 = np.r_[q0, 0.0, 0.0]
+    lqg = add_lqg_obstacle_controller(
+        builder, plant, scene_graph=scene_graph, obstacle_ids=ids, path=path,
+        operating_point=lambda key: (np.r_[key, 0.0, 0.0], np.zeros(2)),
+        cell_key=lambda x: tuple(np.round(x[:2] / ARM_CELL) * ARM_CELL),
+        configuration=hand, radius=0.1, actuation=plant.get_actuation_input_port(),
+        measurement=plant.get_state_output_port(), motion_noise_density=0.01 * np.eye(2),
+        measurement_noise=1e-4 * np.eye(4), actuation_sink=torques.get_input_port(0),
+        measurement_source=sensed.get_output_port(), initial_estimate=x0, p=0.01,
+        candidate_spacing=0.05, lookahead=0.5, Q=4 * np.eye(2), R=0.1 * np.eye(2),
+    )  # fmt: skip
+    logger = LogVectorOutput(plant.get_state_output_port(), builder, publish_period=0.01)
+    return builder.Build(), plant, lqg, logger, x0
+
+
+def test_each_cell_of_a_relinearised_arm_is_its_closed_form():
+    q0 = np.array([-0.5, 1.5])
+    _, _, lqg, _, x0 = _arm([Disc((1.3, 1.0), 0.2)], [hand(np.r_[q0, 0, 0]), [0.2, 1.3]], q0)
+    robot = lqg.robot
+    for key in ((-0.5, 1.5), (0.25, 2.0)):
+        model = robot.model(key)
+        q1, q2 = key
+        c2 = np.cos(q2)
+        # Point masses at the link ends plus each link's izz about its own axis.
+        M = np.array(
+            [[M1 * L1**2 + M2 * (L1**2 + L2**2 + 2 * L1 * L2 * c2) + 2 * IZZ,
+              M2 * (L2**2 + L1 * L2 * c2) + IZZ],
+             [M2 * (L2**2 + L1 * L2 * c2) + IZZ, M2 * L2**2 + IZZ]]
+        )  # fmt: skip
+        np.testing.assert_allclose(model.lin.B[2:], np.linalg.inv(M), rtol=1e-10)
+        np.testing.assert_allclose(model.lin.A[:2, 2:], np.eye(2), atol=1e-12)
+        np.testing.assert_allclose(model.lin.A[2:], 0.0, atol=1e-12)  # at rest, no torque
+        J = np.array(
+            [[-L1 * np.sin(q1) - L2 * np.sin(q1 + q2), -L2 * np.sin(q1 + q2)],
+             [L1 * np.cos(q1) + L2 * np.cos(q1 + q2), L2 * np.cos(q1 + q2)]]
+        )  # fmt: skip
+        # The hand's Jacobian by central differences (step 1e-6: error ~1e-12 · |f'''|).
+        np.testing.assert_allclose(model.cell.closed_loop.model.C[:, :2], J, atol=1e-8)
+        # The tables' configuration is the hand's (to first order about the cell's angles).
+        x = np.r_[np.array(key) + 0.01, 0.0, 0.0]
+        x_lin = robot.linear_coordinates(x) if robot.cell_key(x) == key else None
+        if x_lin is not None:
+            mu0 = model.cell.tables.means(x_lin, hand(x)[None, :])[0, 0]
+            np.testing.assert_allclose(mu0, hand(x), atol=2 * (L1 + L2) * 0.01**2)
+    assert robot.cell_key(x0) == (-0.5, 1.5)
+
+
+def test_a_relinearised_arm_reaches_around_an_obstacle():
+    """The hand (a 0.1 m sphere) from (1.31, 0.19) to (0.2, 1.3) m past a pillar; the
+    filter and law switch with the selector's cell (several are used)."""
+    from pydrake.common import RandomGenerator
+    from pydrake.systems.analysis import Simulator
+
+    q0 = np.array([-0.5, 1.5])
+    start, goal = hand(np.r_[q0, 0, 0]), np.array([0.2, 1.3])
+    pillar = Disc((0.95, 0.95), 0.15)
+    diagram, plant, lqg, logger, x0 = _arm([pillar], [start, [0.55, 0.45], goal], q0)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(1))
+    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), x0)
+    simulator.AdvanceTo(8.0)
+    states = logger.FindLog(context).data().T
+    hands = np.array([hand(x) for x in states])
+    assert np.linalg.norm(hands[-1] - goal) < 0.1
+    assert np.min(pillar.signed_distance(hands)) > 0.1  # the hand's sphere never touches it
+    assert len(lqg.robot.cached_keys()) >= 3
