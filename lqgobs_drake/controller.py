@@ -19,7 +19,7 @@ Relinearised (``operating_point`` a callback ``key -> (x̄, ū)``, ``cell_key(x�
 plant is linearised per cell on first use (``selector_robot.RelinearizedRobot``); the
 selector's ``"linearization"`` output carries the key of the cell it chose with, and the
 filter and law (``systems.cell_lqg``) apply that cell's model and gains, as the package's
-quadrotor does (docs/method.md §5).
+quadrotor does (docs/method.md §6 (b)).
 """
 
 from __future__ import annotations
