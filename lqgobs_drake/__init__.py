@@ -3,7 +3,8 @@
 The numerical core (``core``: closed loop, prediction tables, geometry, membership, selection)
 is plain vectorised numpy plus Drake's solvers; ``robots`` holds the robot models behind one
 protocol; ``systems`` wraps the core in Drake ``LeafSystem`` s; ``diagram`` wires a scenario's
-diagram; ``simulate`` runs it. The method and the design: ``docs/method.md``.
+diagram; ``simulate`` runs it; ``controller.add_lqg_obstacle_controller`` puts the method on a
+Drake plant of the user's own. The method and the design: ``docs/method.md``.
 """
 
 from .controller import LQGObstacleController, add_lqg_obstacle_controller

@@ -206,17 +206,18 @@ def linearize_plant(plant, *, x_bar, u_bar, actuation, measurement, motion_noise
     return LinearizedPlant(A, B, V, H, z_bar, x_bar, u_bar)
 
 
-def configuration_terms(configuration, x_bar, dim_hint=None):
+def configuration_terms(configuration, x_bar):
     """``(C (d, n), c̄ (d,))``: the configuration map's Jacobian and value at ``x_bar``; a
-    function is differentiated by central differences (step 1e-6 × max(1, |x̄|))."""
+    function is differentiated by central differences (step 1e-6 × max(1, |x̄_i|))."""
     if callable(configuration):
-        c_bar = _vector(configuration(x_bar), np.size(configuration(x_bar)), "configuration")
+        value = np.asarray(configuration(x_bar), dtype=float).reshape(-1)
+        c_bar = _vector(value, value.size, "configuration")
         C = np.empty((c_bar.size, x_bar.size))
         for i in range(x_bar.size):
-            h = 1e-6 * max(1.0, abs(x_bar[i]))
             e = np.zeros(x_bar.size)
-            e[i] = h
-            C[:, i] = (np.asarray(configuration(x_bar + e)) - configuration(x_bar - e)) / (2 * h)
+            e[i] = 1e-6 * max(1.0, abs(x_bar[i]))
+            diff = np.asarray(configuration(x_bar + e), float) - configuration(x_bar - e)
+            C[:, i] = diff / (2 * e[i])
     else:
         C = as_matrix(configuration, "configuration C")
         if C.shape[1] != x_bar.size:
@@ -486,20 +487,10 @@ def add_lqg_obstacle_controller(
     design = dict(M=motion_noise_density, N=measurement_noise, Q=Q, R=R, state_cost=state_cost,
                   name=plant.get_name() or "plant")  # fmt: skip
     maker = CellMaker(configuration, radius, design, dict(time_step=time_step, horizon=horizon))
-    if kind == "single":
-        model = maker(linearized())
-        robot = LinearizedRobot(
-            model.cell, x_offset=model.x_offset, u_bar=model.u_bar,
-            configuration_map=maker.configuration_map(model), lookahead=lookahead,
-        )  # fmt: skip
-    else:
-        x_start = _vector(initial_estimate, plant.num_continuous_states(), "initial_estimate")
-        robot = RelinearizedRobot(
-            lambda key: maker(linearized(key), key=key), cell_key,
-            configuration_map=configuration, radius=maker.radius,
-            dim=None, num_states=x_start.size, lookahead=lookahead,
-        )  # fmt: skip
-        model = robot.model(robot.cell_key(x_start))
+    robot, model = _robot_and_first_cell(
+        kind, maker, linearized, cell_key, initial_estimate, lookahead=lookahead,
+        num_states=plant.num_continuous_states(),
+    )  # fmt: skip
     limits = _check_limits(limits, model.lin)
     policy = _policy(robot, path, candidate_spacing, lookahead,
                      dict(p=p, bound=bound, input_limit=input_limit, limits=limits))  # fmt: skip
@@ -529,6 +520,26 @@ def add_lqg_obstacle_controller(
         diagram.GetOutputPort("target"), diagram.GetOutputPort("status"),
         diagram.GetOutputPort("x_hat"),
     )  # fmt: skip
+
+
+def _robot_and_first_cell(kind, maker, linearized, cell_key, initial_estimate, *, lookahead,
+                          num_states):  # fmt: skip
+    """The ``LinearizedRobot`` (``kind`` ``"single"``) or ``RelinearizedRobot`` and the
+    ``CellModel`` it starts in; ``linearized(key=None)`` is the plant's ``LinearizedPlant``."""
+    if kind == "single":
+        model = maker(linearized())
+        robot = LinearizedRobot(
+            model.cell, x_offset=model.x_offset, u_bar=model.u_bar,
+            configuration_map=maker.configuration_map(model), lookahead=lookahead,
+        )  # fmt: skip
+        return robot, model
+    x_start = _vector(initial_estimate, num_states, "initial_estimate")
+    robot = RelinearizedRobot(
+        lambda key: maker(linearized(key), key=key), cell_key,
+        configuration_map=maker.configuration, radius=maker.radius, dim=None,
+        num_states=num_states, lookahead=lookahead,
+    )  # fmt: skip
+    return robot, robot.model(robot.cell_key(x_start))
 
 
 def _check_relinearization(operating_point, cell_key, input_limit) -> str:

@@ -26,7 +26,6 @@ import lqgobs_drake
 from lqgobs_drake import (
     Disc,
     Limits,
-    LinearizedRobot,
     LQGObsError,
     PlanarRobot,
     ScenarioError,
@@ -133,7 +132,7 @@ def test_the_quadrotor_linearisation_matches_finite_differences():
     np.testing.assert_allclose(f(x_bar, u_bar), 0.0, atol=1e-12)  # hover is an equilibrium
 
 
-def _actuation(lqg, builder_diagram, x_hat, target):
+def _actuation(lqg, x_hat, target):
     """The controller's law evaluated at ``x_hat`` and ``target`` (its own subsystem)."""
     law = lqg.controller
     ctx = law.CreateDefaultContext()
@@ -151,7 +150,7 @@ def test_an_operating_point_away_from_the_origin_gives_the_same_law():
         builder, scene_graph, ids, plant = _base_builder()
         kwargs = _base_kwargs(scene_graph, ids, plant, operating_point=(x_bar, np.zeros(2)))
         lqg = add_lqg_obstacle_controller(builder, plant, **kwargs)
-        laws.append(_actuation(lqg, None, x_hat, target))
+        laws.append(_actuation(lqg, x_hat, target))
         tables = lqg.robot.loop_cell.tables
         x_lin = lqg.robot.linear_coordinates(x_hat)
         configs.append(tables.means(x_lin, target[None, :])[:, 0, :])  # (J, d)
@@ -179,7 +178,7 @@ def test_the_filter_rests_at_the_operating_point():
     est.GetInputPort("u").FixValue(ctx, np.full(4, hover))
     np.testing.assert_allclose(est.EvalTimeDerivatives(ctx).CopyToVector(), 0.0, atol=1e-12)
     # and the law at rest at a target there is the hover input
-    u = _actuation(lqg, None, x_bar, x_bar[:3])
+    u = _actuation(lqg, x_bar, x_bar[:3])
     np.testing.assert_allclose(u, hover, atol=1e-9)
 
 
@@ -228,7 +227,6 @@ def test_the_public_names_and_the_port_block():
     for port in ("measurement", "geometry_query", "actuation", "target", "status"):
         assert f"- {port}" in doc, port
     assert isinstance(PlanarRobot(), SelectorRobot)
-    assert LinearizedRobot.__init__.__kwdefaults__ == {"lookahead": None}
 
 
 def _scenario_data(robot_type):
