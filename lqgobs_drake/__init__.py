@@ -15,7 +15,7 @@ from .core.obstacle import LQGObstacle
 from .core.policy import SelectionPolicy, World
 from .core.prediction import PredictionTables, prediction_tables
 from .errors import LQGObsError, ModelError, NumericalError, ScenarioError
-from .robots import PlanarRobot, Point3DRobot, QuadrotorRobot
+from .robots import PlanarRobot, Point3DRobot, QuadrotorRobot, RobotRegistry
 from .scenario import Scenario, builtin_scenarios, load_scenario
 from .scene import ObstacleReader
 from .selector_robot import LinearizedRobot, SelectorRobot
@@ -38,6 +38,7 @@ __all__ = [
     "PlanarRobot",
     "Point3DRobot",
     "QuadrotorRobot",
+    "RobotRegistry",
     "PredictionTables",
     "Scenario",
     "SelectionPolicy",

@@ -220,7 +220,8 @@ def test_a_plant_outside_the_builder_is_refused():
 
 def test_the_public_names_and_the_port_block():
     for name in ("LQGObstacleSelector", "SelectionPolicy", "World", "ObstacleReader",
-                 "add_lqg_obstacle_controller", "LQGObstacleController", "Limits"):  # fmt: skip
+                 "add_lqg_obstacle_controller", "LQGObstacleController", "Limits",
+                 "RobotRegistry", "SelectorRobot"):  # fmt: skip
         assert name in lqgobs_drake.__all__ and hasattr(lqgobs_drake, name), name
     doc = add_lqg_obstacle_controller.__doc__
     assert ".. pydrake_system::" in doc
