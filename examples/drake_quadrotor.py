@@ -25,6 +25,7 @@ from pydrake.geometry import (
     GeometryFrame,
     GeometryInstance,
     MakePhongIllustrationProperties,
+    ProximityProperties,
     SceneGraph,
 )
 from pydrake.geometry import Sphere as DrakeSphere
@@ -76,16 +77,19 @@ class SpherePose(LeafSystem):
 
 
 def add_robot_sphere(builder, scene_graph, plant, radius: float):
-    """A sphere of ``radius`` (m) on a frame that follows the plant's state."""
+    """A sphere of ``radius`` (m) on a frame that follows the plant's state, with proximity
+    and illustration roles; returns its geometry id."""
     source = scene_graph.RegisterSource("quadrotor_sphere")
     frame = scene_graph.RegisterFrame(source, GeometryFrame("quadrotor"))
     gid = scene_graph.RegisterGeometry(
         source, frame, GeometryInstance(RigidTransform(), DrakeSphere(radius), "quadrotor")
     )
     scene_graph.AssignRole(source, gid, MakePhongIllustrationProperties([0.2, 0.4, 0.9, 1]))
+    scene_graph.AssignRole(source, gid, ProximityProperties())
     pose = builder.AddNamedSystem("quadrotor_pose", SpherePose(frame))
     builder.Connect(plant.get_output_port(0), pose.get_input_port())
     builder.Connect(pose.get_output_port(), scene_graph.get_source_pose_port(source))
+    return gid
 
 
 def add_noisy(builder, name: str, size: int, density, signal_port):

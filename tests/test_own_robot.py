@@ -132,6 +132,28 @@ def test_the_quadrotor_linearisation_matches_finite_differences():
     np.testing.assert_allclose(f(x_bar, u_bar), 0.0, atol=1e-12)  # hover is an equilibrium
 
 
+def test_the_quadrotors_own_sphere_is_where_the_scene_graph_measures_it():
+    """The example's sphere (posed from the plant's state) against the primitives: Drake's
+    signed distance to the nearest obstacle is the primitives' minus the radius (1e-6 m:
+    both exact for a sphere against boxes)."""
+    scenario = load_scenario("s-maze")
+    diagram, plant, _, _, x0 = QUAD.build(scenario)
+    context = diagram.CreateDefaultContext()
+    x = x0.copy()
+    x[:6] = [4.0, 2.2, 1.3, 0.2, -0.1, 0.5]
+    plant.GetMyMutableContextFromRoot(context).SetContinuousState(x)
+    scene_graph = diagram.GetSubsystemByName("scene_graph")
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+    robot = [g for g in inspector.GetAllGeometryIds() if inspector.GetName(g) == "quadrotor"]
+    phi = min(
+        pair.distance
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance=10.0)
+        if robot[0] in (pair.id_A, pair.id_B)
+    )
+    assert abs(phi - QUAD.clearance(scenario, x[None, :3])) < 1e-6
+
+
 def _actuation(lqg, x_hat, target):
     """The controller's law evaluated at ``x_hat`` and ``target`` (its own subsystem)."""
     law = lqg.controller
