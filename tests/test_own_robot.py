@@ -488,3 +488,46 @@ def test_a_relinearised_arm_reaches_around_an_obstacle():
     assert np.linalg.norm(hands[-1] - goal) < 0.1
     assert np.min(pillar.signed_distance(hands)) > 0.1  # the hand's sphere never touches it
     assert len(lqg.robot.cached_keys()) >= 3
+
+
+def test_a_diagram_of_a_python_plant_is_designed_as_the_builtin_planar_robot():
+    """A ``Diagram`` (the package's templated double integrator and a ``MatrixGain`` that
+    measures its position), its motion noise on its own input port: the gains are those of
+    ``PlanarRobot`` with the same densities and weights (1e-9: the same solvers on the
+    same matrices, reached by another path)."""
+    from pydrake.systems.primitives import MatrixGain
+
+    from lqgobs_drake.robots.planar import DoubleIntegratorPlant
+
+    inner = DiagramBuilder()
+    point = inner.AddNamedSystem("point", DoubleIntegratorPlant(dim=2))
+    sensor = inner.AddNamedSystem("sensor", MatrixGain(np.eye(2, 4)))
+    inner.Connect(point.GetOutputPort("state"), sensor.get_input_port())
+    inner.ExportInput(point.GetInputPort("u"), "u")
+    inner.ExportInput(point.GetInputPort("motion_noise"), "w")
+    inner.ExportOutput(sensor.get_output_port(), "z")
+    inner.ExportOutput(point.GetOutputPort("state"), "state")
+    system = inner.Build()
+    builder = DiagramBuilder()
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    ids = register_obstacles(scene_graph, [Disc((2.0, 0.3), 0.5)], 2)
+    plant = builder.AddNamedSystem("my_point", system)
+    lqg = add_lqg_obstacle_controller(
+        builder, plant, scene_graph=scene_graph, obstacle_ids=ids, path=[[0, 0], [4, 0]],
+        operating_point=(np.zeros(4), np.zeros(2)), configuration=np.eye(2, 4), radius=0.0,
+        actuation="u", measurement="z", motion_noise="w",
+        motion_noise_density=0.01 * np.eye(4), measurement_noise=0.01 * np.eye(2),
+    )  # fmt: skip
+    ours, theirs = lqg.closed_loop, PlanarRobot().closed_loop
+    for name in ("L", "E", "K", "P", "S"):
+        np.testing.assert_allclose(getattr(ours, name), getattr(theirs, name), atol=1e-9)
+    np.testing.assert_allclose(lqg.linearization.V, np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(lqg.linearization.H, np.eye(2, 4), atol=1e-12)
+    # and the two LQG-Obstacles agree on targets inside and outside
+    from lqgobs_drake import LQGObstacle
+
+    targets = np.array([[2.0, 0.3], [-3.0, 0.0], [1.4, 0.0]])
+    x_hat = np.array([0.0, 0.0, 1.0, 0.0])
+    mine = LQGObstacle(lqg.robot.loop_cell, [Disc((2.0, 0.3), 0.5)], p=0.01)
+    builtin = LQGObstacle(PlanarRobot(), [Disc((2.0, 0.3), 0.5)], p=0.01)
+    assert mine.contains(x_hat, targets).tolist() == builtin.contains(x_hat, targets).tolist()
