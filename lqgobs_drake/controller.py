@@ -47,7 +47,7 @@ from .core.selection import GuidingPath
 from .errors import LQGObsError, ModelError
 from .robots.base import LoopCell
 from .scene import ObstacleReader
-from .selector_robot import LinearizedRobot, RelinearizedRobot
+from .selector_robot import LinearizedRobot, RelinearizedRobot, SelectorRobot
 from .systems.cell_lqg import CellKalmanFilter, CellLQGLaw
 from .systems.linear import linear_controller
 from .systems.selector import LQGObstacleSelector
@@ -83,8 +83,10 @@ class LQGObstacleController:
     """What ``add_lqg_obstacle_controller`` added: the ``diagram`` (one subsystem of the
     user's builder) and in it the ``estimator``, ``controller`` (the LQG law),
     ``saturation`` (None without input bounds) and ``selector``; the ``robot``
-    (``selector_robot.LinearizedRobot``), ``policy`` (``core.policy.SelectionPolicy``),
-    ``linearization`` (``LinearizedPlant``) and ``closed_loop`` (``core.linear.ClosedLoop``).
+    (``selector_robot.LinearizedRobot``, or ``RelinearizedRobot`` for a relinearised plant),
+    ``policy`` (``core.policy.SelectionPolicy``), ``linearization`` (``LinearizedPlant``) and
+    ``closed_loop`` (``core.linear.ClosedLoop``) of the operating point (of the start's cell
+    when relinearised).
 
     Ports of ``diagram``: ``measurement`` (input, k), ``geometry_query`` (input, the
     SceneGraph's query object), ``actuation`` (output, m: the input to apply), ``target``
@@ -97,7 +99,7 @@ class LQGObstacleController:
     controller: object
     saturation: object
     selector: LQGObstacleSelector
-    robot: LinearizedRobot
+    robot: SelectorRobot
     policy: SelectionPolicy
     linearization: LinearizedPlant
     closed_loop: ClosedLoop
@@ -132,6 +134,9 @@ def _port_of(plant, port, kind: str, name: str):
                 f"(it has {[p.get_name() for p in vector]})"
             )
         return found[0]
+    wanted = InputPort if kind == "input" else OutputPort
+    if not isinstance(port, wanted):
+        raise LQGObsError(f"{name} must be an {kind} port of the plant or its name, got {port!r}")
     if not any(p is port or (p.get_index() == port.get_index() and _same(p, port)) for p in ports):
         raise LQGObsError(f"{name}: port {port.get_name()!r} is not a port of the plant")
     return port
@@ -397,7 +402,8 @@ def add_lqg_obstacle_controller(
     *,
     scene_graph,
     obstacle_ids,
-    path,
+    path=None,
+    goal=None,
     operating_point,
     configuration,
     radius: float,
@@ -458,7 +464,8 @@ def add_lqg_obstacle_controller(
 
     ``scene_graph``, ``obstacle_ids``: the SceneGraph and the obstacles' proximity geometry
     (``scene.register_obstacles``); ``path`` (w, d): the guiding path, its last point the goal,
-    sampled every ``candidate_spacing`` m; ``p``, ``bound``: the LQG-Obstacle's
+    sampled every ``candidate_spacing`` m (or ``goal`` (d,): the straight line from the
+    initial estimate's configuration); ``p``, ``bound``: the LQG-Obstacle's
     (docs/method.md §4); ``lookahead`` (m): only candidates this close are offered;
     ``input_limit``: the control obstacle's (``core.policy.SelectionPolicy``); ``limits``
     (``core.limits.Limits``): the actuation is saturated at its input bounds and the policy
@@ -492,6 +499,9 @@ def add_lqg_obstacle_controller(
         num_states=plant.num_continuous_states(),
     )  # fmt: skip
     limits = _check_limits(limits, model.lin)
+    x_hat0 = model.lin.x_bar if initial_estimate is None else initial_estimate
+    x_hat0 = _vector(x_hat0, robot.num_states, "initial_estimate")
+    path = _guiding_points(path, goal, robot.configuration(x_hat0))
     policy = _policy(robot, path, candidate_spacing, lookahead,
                      dict(p=p, bound=bound, input_limit=input_limit, limits=limits))  # fmt: skip
     reader = ObstacleReader(obstacle_ids, robot.dim)
@@ -499,8 +509,6 @@ def add_lqg_obstacle_controller(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
     policy.obstacle(model.cell, world).prepare()  # validates p, bound and the geometry
-    x_hat0 = model.lin.x_bar if initial_estimate is None else initial_estimate
-    x_hat0 = _vector(x_hat0, robot.num_states, "initial_estimate")
     period = float(period)
     if not (np.isfinite(period) and period > 0):
         raise LQGObsError(f"period must be > 0 s, got {period!r}")
@@ -616,6 +624,21 @@ class CellMaker:
         tables = prediction_tables(loop, **self.tables)
         cell = LoopCell(tuple(key), loop, tables, self.radius, C.shape[0])
         return CellModel(cell, lin, lin.x_bar - shift, lin.u_bar)
+
+
+def _guiding_points(path, goal, start) -> np.ndarray:
+    """The guiding path's points: ``path``, or the line ``start`` → ``goal``."""
+    if (path is None) == (goal is None):
+        raise LQGObsError("give the guiding path (path=) or its goal (goal=), exactly one")
+    if path is not None:
+        return path
+    try:
+        goal = np.asarray(goal, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise LQGObsError(f"goal must be a point, got {goal!r}") from exc
+    if goal.shape != start.shape:
+        raise LQGObsError(f"goal must have {start.size} coordinates, got {goal.size}")
+    return np.array([start, goal])
 
 
 def _policy(robot, path, candidate_spacing, lookahead, options) -> SelectionPolicy:

@@ -132,6 +132,14 @@ def test_the_quadrotor_linearisation_matches_finite_differences():
     np.testing.assert_allclose(f(x_bar, u_bar), 0.0, atol=1e-12)  # hover is an equilibrium
 
 
+def test_a_goal_is_the_straight_path_from_the_start():
+    builder, scene_graph, ids, plant = _base_builder()
+    x0 = np.array([0.5, -0.2, 0.0, 0.0])
+    kwargs = _base_kwargs(scene_graph, ids, plant, path=None, goal=[4.0, 1.0])
+    lqg = add_lqg_obstacle_controller(builder, plant, initial_estimate=x0, **kwargs)
+    np.testing.assert_array_equal(lqg.policy.path.points, [[0.5, -0.2], [4.0, 1.0]])
+
+
 def test_the_quadrotors_own_sphere_is_where_the_scene_graph_measures_it():
     """The example's sphere (posed from the plant's state) against the primitives: Drake's
     signed distance to the nearest obstacle is the primitives' minus the radius (1e-6 m:
@@ -213,6 +221,13 @@ def test_the_filter_rests_at_the_operating_point():
         ({"motion_noise_density": np.eye(3)}, "motion_noise_density"),
         ({"configuration": np.eye(2, 3)}, "configuration"),
         ({"actuation": "no_such_port"}, "actuation"),
+        ({"actuation": 3}, "actuation must be an input port"),
+        ({"goal": [1.0, 0.0]}, "exactly one"),
+        ({"path": None}, "exactly one"),
+        ({"path": None, "goal": [1.0, 0.0, 0.0]}, "goal must have 2"),
+        ({"measurement": "actuation"}, "measurement: the plant has no vector output"),
+        ({"cell_key": lambda x: (0.0,)}, "cell_key"),
+        ({"operating_point": lambda key: (np.zeros(4), np.zeros(2))}, "cell_key"),
         ({"radius": -1.0}, "radius must"),
         ({"limits": Limits(np.zeros(3), np.ones(3))}, "limits"),
         ({"limits": Limits(np.ones(2), np.full(2, 2.0))}, "limits"),
