@@ -3,16 +3,23 @@
 The numerical core (``core``: closed loop, prediction tables, geometry, membership, selection)
 is plain vectorised numpy plus Drake's solvers; ``robots`` holds the robot models behind one
 protocol; ``systems`` wraps the core in Drake ``LeafSystem`` s; ``diagram`` wires a scenario's
-diagram; ``simulate`` runs it. The method and the design: ``docs/method.md``.
+diagram; ``simulate`` runs it; ``controller.add_lqg_obstacle_controller`` puts the method on a
+Drake plant of the user's own. The method and the design: ``docs/method.md``.
 """
 
+from .controller import LQGObstacleController, add_lqg_obstacle_controller
 from .core.geometry import Box, Disc, Sphere
+from .core.limits import Limits
 from .core.linear import ClosedLoop, LinearGaussianModel, closed_loop
 from .core.obstacle import LQGObstacle
+from .core.policy import SelectionPolicy, World
 from .core.prediction import PredictionTables, prediction_tables
 from .errors import LQGObsError, ModelError, NumericalError, ScenarioError
-from .robots import PlanarRobot, Point3DRobot, QuadrotorRobot
+from .robots import PlanarRobot, Point3DRobot, QuadrotorRobot, RobotRegistry
 from .scenario import Scenario, builtin_scenarios, load_scenario
+from .scene import ObstacleReader
+from .selector_robot import LinearizedRobot, SelectorRobot
+from .systems.selector import LQGObstacleSelector
 
 __all__ = [
     "Box",
@@ -20,16 +27,26 @@ __all__ = [
     "Disc",
     "LQGObsError",
     "LQGObstacle",
+    "LQGObstacleController",
+    "LQGObstacleSelector",
+    "Limits",
     "LinearGaussianModel",
+    "LinearizedRobot",
     "ModelError",
     "NumericalError",
+    "ObstacleReader",
     "PlanarRobot",
     "Point3DRobot",
     "QuadrotorRobot",
+    "RobotRegistry",
     "PredictionTables",
     "Scenario",
+    "SelectionPolicy",
+    "SelectorRobot",
     "ScenarioError",
     "Sphere",
+    "World",
+    "add_lqg_obstacle_controller",
     "builtin_scenarios",
     "closed_loop",
     "load_scenario",
