@@ -183,10 +183,8 @@ class SelectionPolicy:
         lateral: LateralOptions | None = None,
         memo: PolicyMemo | None = None,
         memo_scope=None,
-        limits=None,
     ):
         self.robot = robot
-        self.limits = limits
         if lateral is not None and not isinstance(lateral, LateralOptions):
             raise LQGObsError(f"lateral must be a LateralOptions or None, got {lateral!r}")
         self.lateral = lateral
