@@ -6,12 +6,15 @@ share them on purpose (``core.policy.PolicyMemo``)."""
 from __future__ import annotations
 
 import gc
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import lqgobs_drake
 from lqgobs_drake import LQGObsError, load_scenario
 from lqgobs_drake.analysis.sweep import TIMING_COLUMNS
+from lqgobs_drake.core import ball_distance, jit, pair_kernel, risk_kernel
 from lqgobs_drake.core.policy import PolicyMemo, SelectionPolicy
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.peers.mpc import ModelPredictiveController
@@ -80,3 +83,81 @@ def test_a_shared_memo_gives_the_same_runs_and_builds_no_obstacle_twice():
         run_scenario(scenario, seed=0, robot=scenario.robot_model(), memo=memo)
     with pytest.raises(LQGObsError, match="PolicyMemo"):
         run_scenario(scenario.with_overrides(p=0.01), seed=0, robot=robot, memo=memo)
+
+
+# -- The compiled kernels' cache lives outside the installed package (core.jit) ----------------
+def _files_under(folder):
+    return {p for p in folder.rglob("*") if p.is_file()}
+
+
+def test_cache_root_follows_the_documented_variables(tmp_path):
+    assert jit.cache_root({jit.CACHE_ENV: str(tmp_path)}) == tmp_path
+    assert jit.cache_root({jit.CACHE_ENV: ""}) is None  # the cache turned off
+    xdg = jit.cache_root({"XDG_CACHE_HOME": str(tmp_path)})
+    assert xdg == tmp_path / "lqgobs_drake" / "numba"
+    home = jit.cache_root({})
+    assert home == Path.home() / ".cache" / "lqgobs_drake" / "numba"
+    folder = jit.cache_folder(tmp_path)
+    assert folder.parent == tmp_path and folder.name.startswith(f"{lqgobs_drake.__version__}-")
+
+
+def test_the_package_kernels_cache_outside_the_package():
+    """Every kernel the package decorates has this package's locator, whose folder is not
+    under the package (the default root, or ``LQGOBS_DRAKE_CACHE_DIR`` from the test run)."""
+    package = jit.package_dir()
+    kernels = [
+        pair_kernel._first_pass, pair_kernel._near_pairs, pair_kernel._near_first_pass,
+        ball_distance._balls_mahalanobis, risk_kernel._scaled_distances,
+    ]  # fmt: skip
+    for kernel in kernels:
+        locator = kernel._cache._impl.locator
+        assert isinstance(locator, jit.PackageCacheLocator), kernel
+        path = Path(locator.get_cache_path()).resolve()
+        assert package not in path.parents and path != package, path
+
+
+def test_a_kernel_call_writes_its_cache_to_the_given_folder_only(tmp_path):
+    """A kernel compiled with a temporary cache root writes its index (.nbi) and data (.nbc)
+    there, and nothing under the package; a second dispatcher of the same function loads it
+    (a cache hit, no compilation) and gives the same numbers."""
+    package = jit.package_dir()
+    before = _files_under(package)
+    kernel = jit.jit(risk_kernel._scaled_distances.py_func, cache_dir=tmp_path)
+    rng = np.random.default_rng(0)
+    means, path = rng.normal(size=(2, 3, 4)), rng.normal(size=(2, 3, 5))
+    s_max, s_min = rng.uniform(1, 2, 3), rng.uniform(0, 1, 3)
+    out = np.empty((5, 3, 4)), np.empty((5, 3, 4))
+    kernel(means, path, 0.1, s_max, s_min, *out)
+    written = _files_under(tmp_path)
+    assert {p.suffix for p in written} == {".nbi", ".nbc"}
+    assert all(jit.cache_folder(tmp_path) in p.parents for p in written)
+    assert _files_under(package) == before
+    # The oracle: the kernel's formula in numpy (the clamped distance times each scale).
+    d_e = np.maximum(np.linalg.norm(means[:, :, :, None] - path[:, :, None, :], axis=0) - 0.1, 0)
+    np.testing.assert_allclose(out[0], np.moveaxis(d_e * s_max[:, None, None], 2, 0), rtol=1e-12)
+    again = jit.jit(risk_kernel._scaled_distances.py_func, cache_dir=tmp_path)
+    second = np.empty((5, 3, 4)), np.empty((5, 3, 4))
+    again(means, path, 0.1, s_max, s_min, *second)
+    assert sum(again.stats.cache_hits.values()) == 1
+    np.testing.assert_array_equal(second[1], out[1])
+
+
+def _outside_the_package(x):
+    return x + 1.0
+
+
+def test_without_a_cache_folder_a_kernel_is_uncached_and_works(tmp_path, monkeypatch):
+    """An empty ``LQGOBS_DRAKE_CACHE_DIR`` (no cache) or a root that cannot be created (under
+    a regular file) leaves a kernel uncached and working; a function outside the package gets
+    no cache from this package's locator."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv(jit.CACHE_ENV, "")
+    kernels = [
+        jit.jit(risk_kernel._scaled_distances.py_func),
+        jit.jit(risk_kernel._scaled_distances.py_func, cache_dir=blocker / "cache"),
+    ]
+    outside = jit.jit(_outside_the_package, cache_dir=tmp_path / "other")
+    assert all(type(k._cache).__name__ == "NullCache" for k in [*kernels, outside])
+    assert outside(1.0) == 2.0
+    assert not (tmp_path / "other").exists()

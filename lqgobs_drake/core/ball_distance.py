@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from .jit import jit
 
 __all__ = ["balls_mahalanobis"]
 
@@ -27,7 +28,7 @@ __all__ = ["balls_mahalanobis"]
 _MAX_ITERATIONS = 60
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _balls_mahalanobis(y, w, radius, out):
     # Inline loops (a helper per point costs several times the arithmetic); the sums over the
     # d axes run in order from the first term, as numpy's over a short axis.

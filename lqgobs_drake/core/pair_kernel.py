@@ -37,8 +37,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from .jit import jit
 
 __all__ = ["first_pass_pairs", "near_first_pass", "pair_steps"]
 
@@ -48,7 +49,7 @@ __all__ = ["first_pass_pairs", "near_first_pass", "pair_steps"]
 _MARGIN = 1e-9
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _append(store, count, i, s):
     """``store`` (2, capacity) with (i, s) at column ``count``, doubled when full."""
     if count == store.shape[1]:
@@ -60,7 +61,7 @@ def _append(store, count, i, s):
     return store
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _largest_rho(half, err):
     """Each column's largest ``ρ = |h| + e`` (n,) over the chords of ``half`` (d, N, n) and
     ``err`` (N, n), with the pass's operations (loops over the columns innermost, which the
@@ -80,7 +81,7 @@ def _largest_rho(half, err):
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, r_lo, radius,
                 inside, r_rho, b_rho, slot):  # fmt: skip
     d, P = r_mid.shape[0], r_mid.shape[1]
@@ -138,7 +139,7 @@ def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, 
     return flagged[:, :nf], undecided[:, :nu]
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull, slot):
     d, P, k = r_mid.shape
     B = b_lo.shape[1]
@@ -175,7 +176,7 @@ def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull, slo
     return bb[:m][order], kk[:m][order]
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _near_first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, b_lo, b_hi, b_rho, grow,
                      lo, hi, reach, cull, c_hi, cond, r_lo, radius, inside, slot):  # fmt: skip
     r_rho = _largest_rho(r_half, r_err)

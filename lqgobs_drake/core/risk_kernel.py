@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from .jit import jit
 
 __all__ = ["scaled_distances"]
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _scaled_distances(means, path, radius, s_max, s_min, lower, upper):
     d, J, k = means.shape
     B = path.shape[2]
