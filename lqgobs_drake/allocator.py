@@ -12,8 +12,9 @@ planar robots, 207,000 page faults and a median selector cycle of 3.5 ms with th
 and ``M_MMAP_THRESHOLD`` (32 MiB, its largest value), so that freed memory stays in the
 heap for the next cycle. It affects the whole process, only how soon freed memory goes back
 to the kernel (the resident size of a long process can stay at its peak), and does nothing
-elsewhere than on glibc. ``simulate.run_scenario`` calls it; a diagram simulated by hand can
-call it first.
+elsewhere than on glibc. It is opt-in: ``simulate.run_scenario(..., keep_freed_memory=True)``
+calls it (the ``lqgobs run`` command does), and so can a program that simulates a diagram by
+hand; a library call leaves the process's allocator as it is.
 """
 
 from __future__ import annotations

@@ -185,7 +185,9 @@ def cmd_run(args) -> int:
     for warning in check_scenario(scenario).warnings:
         print(f"lqgobs: warning: {warning}", file=sys.stderr)
     with _progress(scenario.duration, f"run {scenario.name}") as bar:
-        result = run_scenario(scenario, seed=args.seed, record=record, progress=bar)
+        result = run_scenario(
+            scenario, seed=args.seed, record=record, progress=bar, keep_freed_memory=True
+        )
     s = result.summary
     if "robots" in s:
         print(team_line(s))

@@ -11,7 +11,7 @@ from pydrake.geometry import Meshcat, SceneGraph
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, EventStatus
 
-from .allocator import keep_freed_memory
+from . import allocator
 from .core.selection import nearby_primitives
 from .diagram import build_diagram
 from .errors import LQGObsError
@@ -92,6 +92,7 @@ def run_scenario(
     method: str = "lqg-obstacles",
     mpc=None,
     memo=None,
+    keep_freed_memory: bool = False,
 ) -> RunResult:
     """Simulate ``scenario`` with noise seeded by ``seed``; optionally record to HTML.
 
@@ -119,10 +120,14 @@ def run_scenario(
     without it the run goes on and only the first stall is reported. The summary's ``stalled``,
     ``stall_time_s``, ``stall_position`` and ``stall_reason`` (``stall_reason``) describe it.
 
-    The run first sets the C allocator to keep freed memory (``allocator.keep_freed_memory``:
-    the selector's cycles then reuse it instead of taking new pages from the kernel).
+    ``keep_freed_memory``: first set the C allocator to keep freed memory
+    (``allocator.keep_freed_memory``: the selector's cycles then reuse it instead of taking
+    new pages from the kernel). Off by default: the setting holds for the whole process and
+    for every later allocation in it, a choice for the application (``lqgobs`` makes it),
+    not for a library call.
     """
-    keep_freed_memory()
+    if keep_freed_memory:
+        allocator.keep_freed_memory()
     duration = scenario.duration if duration is None else float(duration)
     if len(scenario.robots) > 1:
         return _run_team(

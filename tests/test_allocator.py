@@ -1,7 +1,8 @@
 """``allocator.keep_freed_memory``: with it, arrays freed and allocated again reuse the heap's
 pages instead of taking new ones from the kernel. Counted in page faults (``getrusage``'s
 minor faults: each new page is zeroed on its first touch), not timed, in fresh interpreters
-(the setting holds for a whole process)."""
+(the setting holds for a whole process). It is opt-in: ``run_scenario`` leaves the process's
+allocator alone unless asked, the ``lqgobs run`` command asks."""
 
 import json
 import platform
@@ -10,7 +11,11 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.skipif(
+from lqgobs_drake import allocator, load_scenario
+from lqgobs_drake.cli import main
+from lqgobs_drake.simulate import run_scenario
+
+glibc_only = pytest.mark.skipif(
     platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
     reason="the setting applies to glibc's allocator only",
 )
@@ -46,6 +51,7 @@ def _faults(mode: str) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+@glibc_only
 def test_freed_arrays_reuse_their_pages():
     # 50 rounds of 3 MiB (768 pages). Measured: 24,210 faults with the defaults (most rounds
     # fault their pages in afresh), 512 with the setting (the first round's). The bounds: at
@@ -55,3 +61,15 @@ def test_freed_arrays_reuse_their_pages():
     assert kept["took"] is True
     assert default["faults"] > 50 * 768 / 3, default
     assert kept["faults"] < 2 * 768, kept
+
+
+def test_run_scenario_sets_the_allocator_only_when_asked(monkeypatch):
+    calls = []
+    monkeypatch.setattr(allocator, "keep_freed_memory", lambda: calls.append(1) or True)
+    scenario = load_scenario("disc").with_overrides(duration=0.1)
+    run_scenario(scenario, seed=0)
+    assert calls == []
+    run_scenario(scenario, seed=0, keep_freed_memory=True)
+    assert calls == [1]
+    assert main(["run", "disc", "--duration", "0.1"]) == 0
+    assert calls == [1, 1]
