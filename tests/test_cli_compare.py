@@ -134,3 +134,20 @@ def test_bench_writes_each_methods_cycle_times(tmp_path, capsys):
     )
     assert main(["compare", "disc", "--bench", "--out", str(tmp_path / "x.csv"),
                  "--json", str(tmp_path / "x.json")]) == 2  # fmt: skip
+
+
+@pytest.mark.parametrize("argv", [["--seeds", "2"], ["--bench"]])
+def test_a_team_scenario_is_refused_before_any_run(argv, tmp_path, capsys, monkeypatch):
+    """compare runs one robot (its MPC peers and shared selector memo are one robot's): a team
+    scenario gets one line naming its robots, and no run starts."""
+    import lqgobs_drake.simulate as simulate
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("a run started")
+
+    monkeypatch.setattr(simulate, "run_scenario", no_run)
+    code = main(["compare", "swap-4", *argv, "--json", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "compare runs one robot, this scenario has 4 (" in err[0], err[0]
+    assert list(tmp_path.iterdir()) == []

@@ -51,6 +51,21 @@ COMPARE_TIMING_KEYS = ("cycle_ms_median", "cycle_ms_p95", "wall_s_per_run_median
 ROW_TIMING_COLUMNS = TIMING_COLUMNS + ("wall_s", "cycle_ms")
 
 
+def check_one_robot(scenario: Scenario) -> Scenario:
+    """Refuse, before any run, a scenario of several robots: the MPC peers control one robot
+    (``peers.factory``), and the comparison's runs share one robot's selector memo."""
+    if not isinstance(scenario, Scenario):
+        raise LQGObsError(f"compare needs a Scenario, got {type(scenario).__name__}")
+    if len(scenario.robots) > 1:
+        names = ", ".join(scenario.robot_names)
+        raise LQGObsError(
+            f"{scenario.source}: compare runs one robot, this scenario has "
+            f"{len(scenario.robots)} ({names}); the MPC peers and the runs' shared selector "
+            "memo are for one robot (use `lqgobs sweep` for a team)"
+        )
+    return scenario
+
+
 def check_methods(methods: Iterable[str]) -> tuple[str, ...]:
     """The methods as a tuple: each one of ``METHODS``, at least one, none repeated."""
     out = tuple(methods)
@@ -145,10 +160,9 @@ def compare_rows(
     signature, ``checkpoint.compare_signature``, must match)."""
     from tqdm import tqdm
 
+    check_one_robot(scenario)
     seed_list = check_seeds(seeds)
     methods = check_methods(methods)
-    if not isinstance(scenario, Scenario):
-        raise LQGObsError(f"compare needs a Scenario, got {type(scenario).__name__}")
     if mpc is not None and not isinstance(mpc, MpcOptions):
         raise LQGObsError(f"mpc must be MpcOptions, got {type(mpc).__name__}")
     if resume and rows_file is None:
@@ -257,6 +271,7 @@ def compare(
     dict), engine, wall_time_s, methods: {method: statistics}, rows}``; every value but
     ``rows`` is strict-JSON ready (``rows`` hold per-cycle lists: see ``rows_for_csv``).
     """
+    check_one_robot(scenario)
     seed_list = check_seeds(seeds)
     methods = check_methods(methods)
     start = time.perf_counter()
@@ -333,6 +348,8 @@ def benchmark_methods(
     "machine"}``; times in ms, wall time in s. ``duration`` overrides the scenarios' (s); the
     run stops one second after the goal."""
     methods = check_methods(methods)
+    for scenario in scenarios:
+        check_one_robot(scenario)
     out: dict = {}
     for scenario in scenarios:
         task = CompareChunks(scenario, methods, [[seed]], mpc=mpc, run_kwargs={})
