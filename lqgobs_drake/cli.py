@@ -31,8 +31,9 @@ SCENARIO_MAX_BYTES = 10_000_000
 OUTPUT_NOTE = (
     "output files: every output path is checked before any work starts; its directory must "
     "already exist (missing directories are not created), and files are written atomically "
-    "(nothing half-written is left behind). JSON output is strict: inf and nan are written "
-    "as null."
+    "(nothing half-written is left behind). An output path that is a symbolic link or a "
+    "special file (a FIFO, a device) is refused, not replaced by a regular file. JSON output "
+    "is strict: inf and nan are written as null."
 )
 
 
@@ -80,22 +81,29 @@ def _check_seed(seed: int, flag: str = "--seed", *, count: int = 1, runs: str = 
     return seed
 
 
+def shown(value: float) -> str:
+    """A number for a message: short (``%g``) when that is exact, else every digit (``repr``),
+    so that a value just outside a range never reads as one inside it."""
+    short = f"{value:g}"
+    return short if not math.isfinite(value) or float(short) == value else repr(float(value))
+
+
 def _check_probability(p: float | None, flag: str = "--p") -> float | None:
     if p is not None and not (math.isfinite(p) and 0.0 < p <= 1.0):
-        raise LQGObsError(f"{flag} must be in (0, 1], got {p:g}")
+        raise LQGObsError(f"{flag} must be in (0, 1], got {shown(p)}")
     return p
 
 
 def _check_noise_scale(scale: float | None, flag: str = "--noise-scale") -> float | None:
     if scale is not None and not (math.isfinite(scale) and 0.0 <= scale <= NOISE_SCALE_MAX):
-        raise LQGObsError(f"{flag} must be in [0, {NOISE_SCALE_MAX:g}], got {scale:g}")
+        raise LQGObsError(f"{flag} must be in [0, {NOISE_SCALE_MAX:g}], got {shown(scale)}")
     return scale
 
 
 def _check_duration(duration: float | None, flag: str = "--duration") -> float | None:
     if duration is not None and not (math.isfinite(duration) and 0.0 < duration <= DURATION_MAX):
         raise LQGObsError(
-            f"{flag} must be in (0, {DURATION_MAX:g}] simulated seconds, got {duration:g}"
+            f"{flag} must be in (0, {DURATION_MAX:g}] simulated seconds, got {shown(duration)}"
         )
     return duration
 
@@ -572,6 +580,22 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def _check_sweep_out(out: Path, *, resume: bool, force: bool) -> None:
+    """Refuse to overwrite an existing sweep CSV unless ``--force`` (``--resume`` continues
+    it), and a provenance file (``analysis.sweep.meta_path``) that is a link or special."""
+    from .analysis.sweep import meta_path
+    from .files import refuse_special_file
+
+    if resume and force:
+        raise LQGObsError("--resume keeps the rows of --out and --force overwrites them: give one")
+    refuse_special_file(meta_path(out), "--out's provenance file")
+    if out.exists() and not (resume or force):
+        raise LQGObsError(
+            f"--out {str(out)!r} exists: give --resume to continue that sweep or --force to "
+            "overwrite it"
+        )
+
+
 def cmd_sweep(args) -> int:
     import os
     import time
@@ -596,6 +620,7 @@ def cmd_sweep(args) -> int:
         raise LQGObsError("--scheduler must be an address like tcp://host:8786, got ''")
     out = _check_out(args.out, ".csv", "--out")
     json_path = _check_out(args.json, ".json", "--json")
+    _check_sweep_out(out, resume=args.resume, force=args.force)
     scenario = _load(args.scenario).with_overrides(
         p=args.p, noise_scale=args.noise_scale, bound=args.bound, duration=args.duration
     )
@@ -1159,7 +1184,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume",
         action="store_true",
         help="keep the rows already in --out (from a stopped sweep of the same scenario and "
-        "settings) and run only the missing seeds",
+        "settings, as its FILE.meta.json records) and run only the missing seeds",
+    )
+    swp.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite an existing --out (without it, or --resume, an existing file is refused)",
     )
     swp.add_argument(
         "--json",
@@ -1171,8 +1201,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         required=True,
         metavar="FILE.csv",
-        help="output CSV file (its directory must exist); rows are written as runs finish, "
-        "then the file is rewritten in seed order",
+        help="output CSV file (its directory must exist; not a symbolic link or a FIFO): a "
+        "plain CSV, a header and one line per run, written as runs finish, then rewritten in "
+        "seed order; the scenario and settings that made it go to FILE.meta.json beside it "
+        "(strict JSON). An existing file is refused without --resume or --force",
     )
     swp.add_argument(
         "--no-progress", dest="progress", action="store_false", help="hide the progress bar"

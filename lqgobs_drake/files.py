@@ -3,9 +3,11 @@ recording, summary, CSV or figure is ever left behind."""
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -14,17 +16,52 @@ import numpy as np
 from .errors import LQGObsError
 
 
+def refuse_special_file(path: str | os.PathLike, flag: str | None = None) -> None:
+    """Refuse an output ``path`` that is a symbolic link or an existing file other than a
+    regular one (a FIFO, a device, a socket): writing through a temporary file and a rename
+    would silently put a regular file in its place. ``flag``: the option that named it, for
+    the message. Raises ``LQGObsError``."""
+    text = os.fspath(path)
+    named = f"{flag} {text!r}" if flag else repr(text)
+    try:
+        mode = os.lstat(text).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return  # nothing there yet (its folder is checked by the caller)
+    except OSError as exc:
+        raise LQGObsError(f"{named}: cannot inspect it ({exc.strerror})") from exc
+    if stat.S_ISLNK(mode):
+        raise LQGObsError(
+            f"{named} is a symbolic link: give the path of a regular file (it would be "
+            "replaced by one, not written through)"
+        )
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "not a regular file"
+        raise LQGObsError(f"{named} is {kind}: outputs are written to regular files only")
+
+
 def write_bytes_atomically(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder, then
-    ``os.replace`` it, so that a reader never sees a half-written file. Returns the path."""
+    ``os.replace`` it, so that a reader never sees a half-written file. Returns the path.
+
+    A ``path`` that is a symbolic link or a special file is refused (``refuse_special_file``).
+    An ``OSError`` while writing (a full disk: ``ENOSPC``) is raised again with ``path`` as
+    its file name, so that the message names the file."""
     path = Path(path)
+    refuse_special_file(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
         os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if exc.filename is not None:
+            raise
+        raise OSError(exc.errno, exc.strerror or str(exc), os.fspath(path)) from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -69,10 +106,11 @@ def write_json_atomically(path: str | os.PathLike, obj) -> Path:
 def check_output_path(path: str | os.PathLike, *, suffix: str, flag: str) -> Path:
     """Check, before any work, that the output file ``path`` (given with ``flag``) can be written.
 
-    It must end in ``suffix`` (case-insensitive), must not be a directory, and its parent
-    directory must exist (it is not created), be a directory, and be writable: checked with
-    ``os.access`` and by creating and deleting a temporary file there (which also catches
-    file systems such as ``/proc``). Raises ``LQGObsError`` naming ``flag`` and ``path``.
+    It must end in ``suffix`` (case-insensitive), must not be a directory, a symbolic link or
+    a special file such as a FIFO (``refuse_special_file``), and its parent directory must
+    exist (it is not created), be a directory, and be writable: checked with ``os.access``
+    and by creating and deleting a temporary file there (which also catches file systems
+    such as ``/proc``). Raises ``LQGObsError`` naming ``flag`` and ``path``.
     """
     text = os.fspath(path)
     out = Path(text)
@@ -80,6 +118,7 @@ def check_output_path(path: str | os.PathLike, *, suffix: str, flag: str) -> Pat
         raise LQGObsError(f"{flag} must name a {suffix} file, got {text!r}")
     if out.is_dir():
         raise LQGObsError(f"{flag} {text!r} is a directory, not a {suffix} file")
+    refuse_special_file(out, flag)
     _check_writable_dir(out.parent, flag, text)
     return out
 
@@ -124,6 +163,12 @@ def _check_writable_dir(folder: Path, flag: str, text: str) -> None:
         os.unlink(probe)
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
+        if exc.errno in (errno.ENOENT, errno.ENOTDIR):
+            # It exists, yet no file can be made in it: a virtual file system (/proc, /sys).
+            raise LQGObsError(
+                f"{flag} {text!r}: {shown!r} is not a regular directory: no file can be "
+                "created in it"
+            ) from exc
         raise LQGObsError(
             f"{flag} {text!r}: directory {shown!r} is not writable ({reason})"
         ) from exc

@@ -10,12 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lqgobs_drake import LQGObsError
 from lqgobs_drake.cli import SEED_MAX, build_parser, main
 from lqgobs_drake.files import (
     check_output_dir,
     check_output_path,
     to_strict_json,
     write_json_atomically,
+    write_text_atomically,
 )
 
 SUMMARY_FIELDS = {
@@ -279,8 +281,14 @@ def test_help_documents_the_bounds(capsys):
 @pytest.mark.parametrize(
     "argv, pattern",
     [
-        (["run", "disc", "--summary", "/proc/s.json"], r"--summary '/proc/s.json'.*not writable"),
-        (["run", "disc", "--record", "/proc/r.html"], r"--record '/proc/r.html'.*not writable"),
+        (
+            ["run", "disc", "--summary", "/proc/s.json"],
+            r"--summary '/proc/s.json'.*not a regular directory",
+        ),
+        (
+            ["run", "disc", "--record", "/proc/r.html"],
+            r"--record '/proc/r.html'.*not a regular directory",
+        ),
         (
             ["run", "disc", "--summary", "some_file.txt/s.json"],
             r"--summary 'some_file.txt/s.json': 'some_file.txt' is not a directory",
@@ -295,13 +303,22 @@ def test_help_documents_the_bounds(capsys):
             ["run", "disc", "--summary", "nodir/s.json"],
             r"--summary 'nodir/s.json': directory 'nodir' does not exist",
         ),
-        (["plot-obstacle", "disc", "--out", "/proc/o.png"], r"--out '/proc/o.png'.*not writable"),
+        (
+            ["plot-obstacle", "disc", "--out", "/proc/o.png"],
+            r"--out '/proc/o.png'.*not a regular directory",
+        ),
         (["plot-obstacle", "disc", "--out", "o.svg"], r"--out must name a .png file"),
         (["bench", "disc", "--json", "nodir/b.json"], r"--json 'nodir/b.json': directory"),
-        (["bench", "disc", "--json", "/proc/b.json"], r"--json '/proc/b.json'.*not writable"),
+        (
+            ["bench", "disc", "--json", "/proc/b.json"],
+            r"--json '/proc/b.json'.*not a regular directory",
+        ),
         (["sweep", "disc", "--seeds", "1", "--out", "/proc/x.csv"], r"--out '/proc/x.csv'"),
         (["sweep", "disc", "--seeds", "1", "--out", "adir.json"], r"--out must name a .csv"),
-        (["experiment", "timing", "--out", "/proc/res"], r"--out '/proc/res'.*not writable"),
+        (
+            ["experiment", "timing", "--out", "/proc/res"],
+            r"--out '/proc/res'.*not a regular directory",
+        ),
         (["experiment", "traces", "--out", "some_file.txt"], r"exists and is not a directory"),
         (["experiment", "traces", "--out", "no/res"], r"directory 'no' does not exist"),
     ],
@@ -537,3 +554,111 @@ def test_bench_team_writes_its_figures(tmp_path, capsys, monkeypatch):
     bad = tmp_path / "missing" / "team.json"
     assert main(["bench", "--team", "--json", str(bad)]) == 2
     assert "--json" in capsys.readouterr().err and not bad.parent.exists()
+
+
+# -- messages that show the value given, and outputs that must not be replaced -----------------
+@pytest.mark.parametrize(
+    ("argv", "pattern"),
+    [
+        (["run", "disc", "--p", "1.0000001"], r"--p must be in \(0, 1\], got 1\.0000001$"),
+        (["run", "disc", "--p", "0"], r"--p must be in \(0, 1\], got 0$"),
+        (["run", "disc", "--noise-scale", "100.00000001"], r"got 100\.00000001$"),
+        (["run", "disc", "--duration", "3600.0000001"], r"got 3600\.0000001$"),
+    ],
+)
+def test_a_value_just_outside_its_range_is_shown_with_its_digits(argv, pattern, capsys, tmp_path):
+    _refused(argv, capsys, tmp_path, pattern)
+
+
+def test_run_usage_lists_every_bound(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--help"])
+    usage = capsys.readouterr().out.split("\n\n")[0]
+    assert "{ellipsoid,halfspace,exact}" in " ".join(usage.split())
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    line = next(t for t in readme.splitlines() if t.startswith("`lqgobs run SCENARIO"))
+    assert "--bound ellipsoid|halfspace|exact" in line
+
+
+@pytest.mark.parametrize("kind", ["symlink", "fifo"])
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["run", "disc", "--summary"], "--summary"),
+        (["sweep", "disc", "--seeds", "1", "--out"], "--out"),
+        (["run", "disc", "--record"], "--record"),
+    ],
+)
+def test_an_output_that_is_a_link_or_a_fifo_is_refused(argv, flag, kind, capsys, tmp_path):
+    import os
+
+    suffix = {"--summary": ".json", "--out": ".csv", "--record": ".html"}[flag]
+    path = tmp_path / f"out{suffix}"
+    if kind == "symlink":
+        (tmp_path / "target").write_text("kept")
+        path.symlink_to(tmp_path / "target")
+        expected = "is a symbolic link"
+    else:
+        os.mkfifo(path)
+        expected = "is a FIFO"
+    _refused([*argv, str(path)], capsys, tmp_path, rf"{flag} '{re.escape(str(path))}' {expected}")
+    assert path.is_symlink() if kind == "symlink" else not path.is_file()
+    with pytest.raises(LQGObsError, match=expected):
+        write_text_atomically(path, "x")  # the writer refuses it too
+
+
+class _FullDisk:
+    """A file whose every write fails as on a full disk (ENOSPC)."""
+
+    def __init__(self, handle):
+        self.handle = handle
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.handle.close()
+
+    def write(self, data):
+        import errno
+
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_full_disk_names_the_file(tmp_path, monkeypatch, capsys):
+    """ENOSPC simulated in the atomic writer's write: the error and the CLI's one line name
+    the output file, and neither it nor its temporary file is left behind."""
+    import errno
+    import os
+
+    real = os.fdopen
+    target = tmp_path / "s.json"
+
+    def full_disk():
+        monkeypatch.setattr(os, "fdopen", lambda fd, mode: _FullDisk(real(fd, mode)))
+
+    full_disk()
+    with pytest.raises(OSError) as caught:
+        write_json_atomically(target, {"a": 1})
+    monkeypatch.undo()
+    assert caught.value.errno == errno.ENOSPC and caught.value.filename == str(target)
+    assert list(tmp_path.iterdir()) == []
+
+    def write_summary(args):
+        full_disk()
+        write_json_atomically(target, {})
+        return 0
+
+    monkeypatch.setattr("lqgobs_drake.cli.cmd_scenarios", write_summary)
+    code = main(["scenarios"])
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert code == 2 and err == f"lqgobs: error: No space left on device: {target}\n", err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_directory_of_an_output_that_takes_no_files_is_named(capsys, tmp_path):
+    line = _refused(["run", "disc", "--record", "/proc/x.html"], capsys, tmp_path, "/proc")
+    assert "'/proc' is not a regular directory" in line and "No such file" not in line
+    line = _refused(["run", "disc", "--record", "/nonexist/x.html"], capsys, tmp_path, "/nonex")
+    assert "directory '/nonexist' does not exist" in line

@@ -3,12 +3,13 @@
 ``sweep`` runs ``simulate.run_scenario`` once per seed (in this process, in a pool of local
 processes or on a Dask cluster, through ``parallel.map_seeds``) and returns one row per run
 (the run summary's fields as columns), in seed order. Given ``out`` it writes each row to a CSV
-as it finishes (``parallel.RowWriter``, signed by the scenario and the run settings) and, at
-the end, rewrites the file in seed order; ``resume=True`` skips the seeds a killed sweep already
-wrote. Rows do not depend on the engine or the number of workers, except the wall-clock
-columns ``TIMING_COLUMNS``. ``sweep_statistics`` condenses the rows, with exact binomial
-(Clopper–Pearson) bounds on the collision and goal rates, and ``benchmark_sweep`` times the
-engines. ``lqgobs sweep SCENARIO --seeds N --out FILE.csv`` wraps them.
+as it finishes (``parallel.RowWriter``: a plain CSV, its provenance, the scenario and the run
+settings, in the sidecar ``meta_path(out)``) and, at the end, rewrites the file in seed order;
+``resume=True`` skips the seeds a killed sweep already wrote. Rows do not depend on the engine
+or the number of workers, except the wall-clock columns ``TIMING_COLUMNS``.
+``sweep_statistics`` condenses the rows, with exact binomial (Clopper–Pearson) bounds on the
+collision and goal rates, and ``benchmark_sweep`` times the engines. ``lqgobs sweep SCENARIO
+--seeds N --out FILE.csv`` wraps them.
 """
 
 from __future__ import annotations
@@ -22,12 +23,13 @@ import multiprocessing
 import os
 import time
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 
 import numpy as np
 
 from ..core.policy import PolicyMemo
 from ..errors import LQGObsError
-from ..files import write_text_atomically
+from ..files import refuse_special_file, to_strict_json, write_text_atomically
 from ..scenario import Scenario
 from .parallel import (
     SIGNATURE_PREFIX,
@@ -38,7 +40,6 @@ from .parallel import (
     make_signature,
     map_seeds,
     parse_cell,
-    read_completed,
     read_completed_groups,
     start_method,
     stop_if_orphaned,
@@ -70,6 +71,9 @@ SUMMARY_COLUMNS = (
 #: the selector's timings and the count of cycles whose computation overran the period (the
 #: simulated loop does not wait for it, ``systems.selector``). Every other column is exact.
 TIMING_COLUMNS = ("selector_ms_median", "selector_ms_p95", "overrun_cycles")
+
+#: The ``format`` of a sweep's provenance file (``meta_path``).
+META_FORMAT = "lqgobs-sweep-meta/1"
 
 #: Confidence of the intervals in ``sweep_statistics``.
 CONFIDENCE = 0.95
@@ -244,10 +248,13 @@ def sweep(
     ``parallel.map_seeds`` ("serial", "process": a local pool of ``workers`` processes, default
     all cores; "dask": an embedded LocalCluster or the cluster at ``scheduler``). ``out``: a CSV
     written row by row as runs finish (signed by ``sweep_signature``), then rewritten in seed
-    order with every row it holds. ``resume``: keep the rows already in ``out`` (its signature
-    must match) and run only the missing seeds (a run of several robots is kept only with every
-    robot's row, ``_resumed_rows``). ``run_kwargs`` go to
-    ``simulate.run_scenario`` (plain data: they are sent to the workers).
+    order with every row it holds. The CSV is plain (a header and one line per row); its
+    provenance, the signature, is in the sidecar ``meta_path(out)`` (strict JSON). ``resume``:
+    keep the rows already in ``out`` (its signature must match) and run only the missing seeds
+    (a run of several robots is kept only with every robot's row, ``_resumed_rows``); without
+    it an existing ``out`` is overwritten (``lqgobs sweep`` refuses that unless ``--force``).
+    An ``out`` or sidecar that is a symbolic link or a special file is refused.
+    ``run_kwargs`` go to ``simulate.run_scenario`` (plain data: they are sent to the workers).
     """
     from tqdm import tqdm
 
@@ -256,6 +263,9 @@ def sweep(
         raise LQGObsError(f"sweep needs a Scenario, got {type(scenario).__name__}")
     if resume and out is None:
         raise LQGObsError("resume needs an output CSV (out=) to resume from")
+    if out is not None:
+        refuse_special_file(out)
+        refuse_special_file(meta_path(out))
     scenario = scenario.with_overrides(noise_scale=noise_scale)
     task = SweepTask(scenario, run_kwargs)
     signature = sweep_signature(scenario, run_kwargs) if out is not None else None
@@ -280,7 +290,8 @@ def sweep(
             if not writer:
                 # Continuing a file: its header decides the column order.
                 columns = None if resume and os.path.exists(out) else _columns([row])
-                writer.append(RowWriter(out, columns=columns, signature=signature, append=resume))
+                write_meta(out, signature)
+                writer.append(RowWriter(out, columns=columns, append=resume))
             writer[0].write(row)
         if len(fresh[int(row["seed"])]) == 1:
             bar.update(1)
@@ -305,8 +316,66 @@ def sweep(
             w.close()
     every = {**done, **fresh}
     if out is not None:
-        _write_signed(out, signature, [row for s in sorted(every) for row in every[s]])
+        _write_with_meta(out, signature, [row for s in sorted(every) for row in every[s]])
     return [row for s in seed_list for row in every[s]]
+
+
+def meta_path(out: str | os.PathLike) -> Path:
+    """The provenance file of the sweep CSV ``out``: ``runs.csv`` → ``runs.meta.json``."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}.meta.json")
+
+
+def write_meta(out: str | os.PathLike, signature: dict) -> Path:
+    """Write the provenance of the sweep CSV ``out`` (``meta_path``): strict JSON
+    ``{"format": META_FORMAT, "csv": its file name, "signature": sweep_signature}``."""
+    meta = {"format": META_FORMAT, "csv": Path(out).name, "signature": signature}
+    return write_text_atomically(meta_path(out), to_strict_json(meta))
+
+
+def read_meta_signature(out: str | os.PathLike) -> dict | None:
+    """The signature in the provenance file of the sweep CSV ``out`` (None: no such file)."""
+    meta = meta_path(out)
+    if not meta.exists():
+        return None
+    try:
+        data = json.loads(meta.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise LQGObsError(f"{os.fspath(meta)}: not a sweep's provenance file ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != META_FORMAT:
+        raise LQGObsError(f"{os.fspath(meta)}: not a sweep's provenance file ({META_FORMAT})")
+    return data.get("signature")
+
+
+def _resumed_groups(out, signature: dict) -> dict[int, list[dict]]:
+    """The rows of the sweep CSV ``out`` by seed, after checking its provenance against
+    ``signature``. A CSV signed on its first line (``# lqgobs-sweep``, read for old files) is
+    rewritten plain, with its provenance file."""
+    if not os.path.exists(out):
+        return {}
+    found = read_meta_signature(out)
+    if found is not None:
+        if found != signature:
+            raise LQGObsError(
+                f"{os.fspath(out)} belongs to another scenario/settings: its signature "
+                f"({meta_path(out).name}) is {json.dumps(found, sort_keys=True)}, this sweep's "
+                f"is {json.dumps(signature, sort_keys=True)}; choose another --out file or "
+                "delete it"
+            )
+        return read_completed_groups(out, None)
+    with open(out, encoding="utf-8", errors="replace") as handle:
+        signed = handle.readline().startswith(SIGNATURE_PREFIX)
+    if not signed:
+        if csv_header(out) is None:
+            return {}  # empty: nothing to keep
+        raise LQGObsError(
+            f"{os.fspath(out)} has no provenance file {meta_path(out).name!r}: nothing tells "
+            "which scenario and settings wrote it; choose another --out file or delete it"
+        )
+    groups = read_completed_groups(out, signature)
+    rows = [row for seed in sorted(groups) for row in groups[seed]]
+    _write_with_meta(out, signature, rows, columns=csv_header(out))
+    return groups
 
 
 def _resumed_rows(scenario: Scenario, out, signature: dict) -> dict[int, list[dict]]:
@@ -316,10 +385,15 @@ def _resumed_rows(scenario: Scenario, out, signature: dict) -> dict[int, list[di
     only some of its robots: such a seed counts as not run, and the file is rewritten without
     it (atomically, keeping its columns) before the sweep appends to it again.
     """
+    groups = _resumed_groups(out, signature)
     if len(scenario.robots) == 1:
-        return {seed: [row] for seed, row in read_completed(out, signature).items()}
+        for seed, rows in groups.items():
+            if any(row != rows[0] for row in rows[1:]):
+                raise LQGObsError(
+                    f"{os.fspath(out)}: seed {seed} appears twice with different rows"
+                )
+        return {seed: rows[:1] for seed, rows in groups.items()}
     names = sorted(entry.name for entry in scenario.robots)
-    groups = read_completed_groups(out, signature)
     for seed, rows in groups.items():
         found = sorted(str(row.get("robot")) for row in rows)
         if len(rows) > len(names) or len(set(found)) != len(found):
@@ -332,15 +406,15 @@ def _resumed_rows(scenario: Scenario, out, signature: dict) -> dict[int, list[di
     done = {seed: rows for seed, rows in groups.items() if len(rows) == len(names)}
     if len(done) < len(groups):
         kept = [row for seed in sorted(done) for row in done[seed]]
-        _write_signed(out, signature, kept, columns=csv_header(out))
+        _write_with_meta(out, signature, kept, columns=csv_header(out))
     return done
 
 
-def _write_signed(out, signature: dict, rows: Sequence[dict], columns=None) -> None:
-    """Write ``rows`` to the sweep CSV ``out`` atomically, under its signature line
-    (``columns``: the header to keep, default ``sweep_csv``'s)."""
-    header = SIGNATURE_PREFIX + json.dumps(signature, sort_keys=True, separators=(",", ":"))
-    write_text_atomically(out, header + "\n" + sweep_csv(rows, columns=columns))
+def _write_with_meta(out, signature: dict, rows: Sequence[dict], columns=None) -> None:
+    """Write ``rows`` to the sweep CSV ``out`` atomically, a plain CSV, and its provenance
+    file (``write_meta``; ``columns``: the header to keep, default ``sweep_csv``'s)."""
+    write_meta(out, signature)
+    write_text_atomically(out, sweep_csv(rows, columns=columns))
 
 
 def _columns(rows: Sequence[dict]) -> list[str]:
@@ -376,7 +450,8 @@ def write_sweep_csv(rows: Sequence[dict], path: str | os.PathLike) -> None:
 
 def read_sweep_csv(path: str | os.PathLike) -> list[dict]:
     """Read a sweep CSV back into rows (cells by ``parallel.parse_cell``: numbers, ``true``/
-    ``false``, "" → None); a first ``# lqgobs-sweep`` signature line is skipped."""
+    ``false``, "" → None); a first ``# lqgobs-sweep`` signature line (of an old file) is
+    skipped."""
     with open(path, newline="", encoding="utf-8") as handle:
         text = handle.read()
     if text.startswith(SIGNATURE_PREFIX):

@@ -22,10 +22,13 @@ from lqgobs_drake.analysis.sweep import (
     SweepTask,
     benchmark_sweep,
     chunk_seeds,
+    meta_path,
+    read_meta_signature,
     read_sweep_csv,
     strip_timing,
     sweep,
     sweep_signature,
+    write_meta,
 )
 from lqgobs_drake.cli import main
 
@@ -46,10 +49,9 @@ def serial(short_disc, tmp_path_factory):
     return rows, out
 
 
-def _body(path) -> tuple[str, list[dict]]:
-    """(signature line, rows without the timing columns) of a sweep CSV."""
-    first = open(path, encoding="utf-8").readline()
-    return first, strip_timing(read_sweep_csv(path))
+def _body(path) -> tuple[dict, list[dict]]:
+    """(signature in the provenance file, rows without the timing columns) of a sweep CSV."""
+    return read_meta_signature(path), strip_timing(read_sweep_csv(path))
 
 
 def test_serial_rows_are_the_seeds_in_order(serial):
@@ -75,7 +77,7 @@ def test_resume_after_a_kill_gives_the_uninterrupted_csv(serial, tmp_path):
     proc = subprocess.Popen(argv, start_new_session=True, stdout=subprocess.DEVNULL)
     try:
         for _ in range(1200):  # up to 120 s on a loaded machine; normally ~3 s
-            if out.exists() and len(out.read_text().splitlines()) >= 4:  # signature, header, 2
+            if out.exists() and len(out.read_text().splitlines()) >= 3:  # header, 2 rows
                 break
             if proc.poll() is not None:
                 break
@@ -85,7 +87,8 @@ def test_resume_after_a_kill_gives_the_uninterrupted_csv(serial, tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, mid-run
         proc.wait()
     signature = sweep_signature(load_scenario("disc").with_overrides(duration=DURATION))
-    done = read_completed(out, signature)
+    assert read_meta_signature(out) == signature  # written before the first row
+    done = read_completed(out, None)
     assert 2 <= len(done) and set(done) <= set(SEEDS)
     code = main(
         ["sweep", "disc", "--seeds", "6", "--duration", str(DURATION), "--resume"]
@@ -104,7 +107,8 @@ def test_resume_after_a_kill_gives_the_uninterrupted_csv(serial, tmp_path):
 def test_resume_drops_a_cut_off_line_and_reruns_only_missing_seeds(short_disc, serial, tmp_path):
     out = tmp_path / "partial.csv"
     rows = serial[0]
-    with RowWriter(out, columns=list(rows[0]), signature=sweep_signature(short_disc)) as w:
+    write_meta(out, sweep_signature(short_disc))
+    with RowWriter(out, columns=list(rows[0])) as w:
         for row in (rows[4], rows[1]):
             w.write(row)
     with open(out, "a", encoding="utf-8") as handle:
@@ -202,6 +206,7 @@ def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
 def test_resume_on_another_scenarios_csv_is_refused(serial, tmp_path, capsys):
     out = tmp_path / "other.csv"
     out.write_bytes(serial[1].read_bytes())  # a disc sweep of 2 s
+    meta_path(out).write_bytes(meta_path(serial[1]).read_bytes())
     before = out.read_bytes()
     argv = ["sweep", "l-corridor", "--seeds", "6", "--resume", "--out", str(out)]
     assert main(argv) == 2
@@ -213,3 +218,49 @@ def test_resume_on_another_scenarios_csv_is_refused(serial, tmp_path, capsys):
     assert out.read_bytes() == before
     with pytest.raises(LQGObsError, match="resume needs an output CSV"):
         sweep(load_scenario("disc"), seeds=2, resume=True, progress=False)
+
+
+def test_the_csv_is_plain_and_its_provenance_is_a_strict_json_sidecar(serial):
+    """pandas and csv.DictReader read the CSV as written: the first line is the header."""
+    import csv
+
+    rows, out = serial
+    with open(out, newline="", encoding="utf-8") as handle:
+        read = list(csv.DictReader(handle))
+    assert [int(r["seed"]) for r in read] == SEEDS and read[0]["scenario"] == "disc"
+    assert not out.read_text().startswith("#")
+    meta = json.loads(meta_path(out).read_text(), parse_constant=lambda c: pytest.fail(c))
+    assert meta_path(out).name == "serial.meta.json"
+    assert meta["csv"] == "serial.csv"
+    assert meta["signature"] == sweep_signature(load_scenario("disc").with_overrides(duration=2))
+
+
+def test_an_existing_csv_is_kept_without_resume_or_force(serial, tmp_path, capsys):
+    out = tmp_path / "kept.csv"
+    out.write_text("precious\n")
+    argv = ["sweep", "disc", "--seeds", "1", "--duration", "0.5", "--no-progress"]
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "exists: give --resume to continue that sweep or --force to overwrite it" in err
+    assert err.count("\n") == 1 and out.read_text() == "precious\n"
+    assert main([*argv, "--out", str(out), "--resume", "--force"]) == 2
+    assert "give one" in capsys.readouterr().err
+    assert main([*argv, "--out", str(out), "--force", "--engine", "serial"]) == 0
+    assert [r["seed"] for r in read_sweep_csv(out)] == [0]
+
+
+def test_an_old_signed_csv_resumes_and_is_rewritten_plain(short_disc, serial, tmp_path):
+    """A CSV signed on its first line (``# lqgobs-sweep {...}``) resumes under that signature;
+    the file is then plain, with its sidecar. A plain CSV with no sidecar cannot be resumed."""
+    out = tmp_path / "old.csv"
+    signature = sweep_signature(short_disc)
+    with RowWriter(out, columns=list(serial[0][0]), signature=signature) as w:
+        w.write(serial[0][2])
+    assert out.read_text().startswith("# lqgobs-sweep ")
+    again = sweep(short_disc, seeds=SEEDS, progress=False, engine="serial", out=out, resume=True)
+    assert again[2] == serial[0][2]  # kept as written, timings included
+    assert _body(out) == _body(serial[1])
+    assert not out.read_text().startswith("#")
+    meta_path(out).unlink()
+    with pytest.raises(LQGObsError, match="has no provenance file 'old.meta.json'"):
+        sweep(short_disc, seeds=SEEDS, progress=False, out=out, resume=True)
