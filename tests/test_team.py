@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import load_scenario
-from lqgobs_drake.analysis.sweep import read_sweep_csv, strip_timing, sweep
+from lqgobs_drake.analysis.sweep import meta_path, read_sweep_csv, strip_timing, sweep
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.errors import LQGObsError, ScenarioError
 from lqgobs_drake.scenario import _with_robots
@@ -106,7 +106,7 @@ def test_team_sweep_rows_one_per_robot(tmp_path):
         _pair().with_overrides(duration=2.0), seeds=2, progress=False, out=tmp_path / "t.csv"
     )
     assert [(r["seed"], r["robot"]) for r in rows] == [(0, "a"), (0, "c"), (1, "a"), (1, "c")]
-    header = (tmp_path / "t.csv").read_text().splitlines()[1].split(",")
+    header = (tmp_path / "t.csv").read_text().splitlines()[0].split(",")
     assert header[:3] == ["scenario", "seed", "robot"]
     assert "min_robot_distance_m" in header
 
@@ -118,15 +118,16 @@ def test_team_sweep_resumes_a_seed_cut_between_its_robots_rows(tmp_path):
     scenario = _pair().with_overrides(duration=1.0)
     whole = tmp_path / "whole.csv"
     rows = sweep(scenario, seeds=3, progress=False, out=whole)
-    lines = whole.read_text().splitlines(keepends=True)  # signature, header, 6 rows in order
+    lines = whole.read_text().splitlines(keepends=True)  # header, 6 rows in order
     cut = tmp_path / "cut.csv"
     # seed 2 whole, then seed 0's first robot only, then a line cut off mid-cell
-    cut.write_text("".join(lines[:2] + lines[6:8] + lines[2:3]) + lines[3][:25])
+    cut.write_text("".join(lines[:1] + lines[5:7] + lines[1:2]) + lines[2][:25])
+    meta_path(cut).write_text(meta_path(whole).read_text())  # its provenance
     again = sweep(scenario, seeds=3, progress=False, out=cut, resume=True)
     assert strip_timing(again) == strip_timing(rows)
     assert again[4:] == read_sweep_csv(whole)[4:]  # seed 2 not rerun: its timings as written
     assert strip_timing(read_sweep_csv(cut)) == strip_timing(read_sweep_csv(whole))
-    assert cut.read_text().splitlines()[:2] == whole.read_text().splitlines()[:2]
+    assert cut.read_text().splitlines()[0] == whole.read_text().splitlines()[0]  # the header
 
 
 def test_team_sweep_resume_refuses_a_robot_row_twice(tmp_path):
@@ -134,7 +135,7 @@ def test_team_sweep_resume_refuses_a_robot_row_twice(tmp_path):
     out = tmp_path / "twice.csv"
     sweep(scenario, seeds=1, progress=False, out=out)
     lines = out.read_text().splitlines(keepends=True)
-    out.write_text("".join(lines + lines[2:3]))
+    out.write_text("".join(lines + lines[1:2]))
     with pytest.raises(LQGObsError, match=r"seed 0 has a robot's row twice"):
         sweep(scenario, seeds=1, progress=False, out=out, resume=True)
 
