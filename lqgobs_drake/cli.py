@@ -108,6 +108,20 @@ def _check_duration(duration: float | None, flag: str = "--duration") -> float |
     return duration
 
 
+#: Seconds without progress after which the run reports a stall (``run_scenario``'s
+#: ``stall_seconds``); ``--stop-on-stall`` must be at least this.
+STALL_SECONDS = 3.0
+
+
+def _check_stop_on_stall(seconds: float | None, flag: str = "--stop-on-stall") -> float | None:
+    if seconds is not None and not (math.isfinite(seconds) and seconds >= STALL_SECONDS):
+        raise LQGObsError(
+            f"{flag} must be >= {STALL_SECONDS:g} s (a stall is seen after {STALL_SECONDS:g} s "
+            f"without progress), got {shown(seconds)}"
+        )
+    return seconds
+
+
 def _check_limits(limits, flag: str) -> tuple[float, float] | None:
     if limits is None:
         return None
@@ -183,6 +197,7 @@ def cmd_run(args) -> int:
     _check_probability(args.p)
     _check_noise_scale(args.noise_scale)
     _check_duration(args.duration)
+    stop_on_stall = _check_stop_on_stall(args.stop_on_stall)
     record = _check_out(args.record, ".html", "--record")
     summary_path = _check_out(args.summary, ".json", "--summary")
     scenario = _load(args.scenario).with_overrides(
@@ -194,8 +209,9 @@ def cmd_run(args) -> int:
         print(f"lqgobs: warning: {warning}", file=sys.stderr)
     with _progress(scenario.duration, f"run {scenario.name}") as bar:
         result = run_scenario(
-            scenario, seed=args.seed, record=record, progress=bar, keep_freed_memory=True
-        )
+            scenario, seed=args.seed, record=record, progress=bar, keep_freed_memory=True,
+            stop_on_stall=stop_on_stall,
+        )  # fmt: skip
     s = result.summary
     if "robots" in s:
         print(team_line(s))
@@ -226,8 +242,25 @@ def team_line(s: dict) -> str:
         f"{'COLLIDED' if s['collided'] else 'no collision'}, "
         f"{s['robot_robot_collisions']} robot-robot collisions, min robot distance "
         f"{distance:.3f} m; selector {_ms(s['selector_ms_median'])} median, "
-        f"{_ms(s['selector_ms_p95'])} p95"
+        f"{_ms(s['selector_ms_p95'])} p95" + _team_notes(s)
     )
+
+
+def _team_notes(s: dict) -> str:
+    """The team line's notes: each robot's stall (``_run_notes``) and the overruns, in all and
+    per robot."""
+    notes = ""
+    for r in s["robots"]:
+        if r.get("stalled"):
+            notes += f"; {r['name']}" + _stall_note(r)
+    overruns = s.get("overrun_cycles") or 0
+    if overruns:
+        per = ", ".join(f"{r['name']} {r['overrun_cycles']}" for r in s["robots"])
+        notes += (
+            f"; WARNING: {overruns} overrun cycle{'s' if overruns != 1 else ''} (computation "
+            f"longer than the control period: {per})"
+        )
+    return notes
 
 
 def _run_line(scenario, s: dict) -> str:
@@ -250,12 +283,23 @@ def _run_line(scenario, s: dict) -> str:
     )
 
 
+def _stall_note(s: dict) -> str:
+    """A summary's stall (``s``: a run's or a team robot's): where and when it was first
+    seen, for how long the robot made no progress in all, and why."""
+    where = ", ".join(f"{v:.2f}" for v in s["stall_position"])
+    count = s.get("stall_count") or 1
+    stalls = f"{count} stall{'s' if count != 1 else ''}"
+    return (
+        f" STALLED at [{where}] after {s['stall_time_s']:.1f} s ({stalls}, "
+        f"{s.get('stalled_s') or 0.0:.1f} s without progress in all): {s['stall_reason']}"
+    )
+
+
 def _run_notes(s: dict) -> str:
-    """The one-line summary's notes: a stall (where, when, why) and overruns."""
+    """The one-line summary's notes: a stall (where, when, why, how long) and overruns."""
     notes = ""
     if s.get("stalled"):
-        where = ", ".join(f"{v:.2f}" for v in s["stall_position"])
-        notes += f"; STALLED at [{where}] after {s['stall_time_s']:.1f} s: {s['stall_reason']}"
+        notes += ";" + _stall_note(s)
     overruns = s.get("overrun_cycles") or 0
     if overruns:
         notes += (
@@ -883,7 +927,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=OUTPUT_NOTE,
         description="Simulate a scenario and print a one-line summary. p, bound, noise scale and "
         "duration default to the scenario file's values. The run stops 1 s after the robot "
-        "first reaches the goal. The recording shows the obstacles, the guiding path, the "
+        f"first reaches the goal. A robot that makes no progress along its path for "
+        f"{STALL_SECONDS:g} s is reported STALLED (when and where first, why, how long in all) "
+        "and the run goes on (it may wait and reach the goal); --stop-on-stall ends it. "
+        "The recording shows the obstacles, the guiding path, the "
         "flown trajectory, the current target and the predicted 1 - p ellipsoids (toggle "
         "drawing/predicted in Meshcat's controls).",
     )
@@ -921,16 +968,26 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"simulated seconds, in (0, {DURATION_MAX:g}]",
     )
     run.add_argument(
+        "--stop-on-stall",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="end the run once it has made no progress along its path for SECONDS "
+        f"(>= {STALL_SECONDS:g}; default: never, a stall is only reported)",
+    )
+    run.add_argument(
         "--record",
         default=None,
         metavar="FILE.html",
-        help="write a self-contained Meshcat HTML (its directory must exist)",
+        help="write a self-contained Meshcat HTML (its directory must exist; not a symbolic "
+        "link or a FIFO)",
     )
     run.add_argument(
         "--summary",
         default=None,
         metavar="FILE.json",
-        help="write the run summary as strict JSON (its directory must exist)",
+        help="write the run summary as strict JSON (its directory must exist; not a symbolic "
+        "link or a FIFO)",
     )
     run.set_defaults(func=cmd_run)
 

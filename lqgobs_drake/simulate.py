@@ -12,6 +12,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, EventStatus
 
 from . import allocator
+from .core.moving import MovingBalls, extend_estimate
+from .core.moving_world import moving_world
 from .core.selection import nearby_primitives
 from .diagram import build_diagram
 from .errors import LQGObsError
@@ -89,6 +91,7 @@ def run_scenario(
     robot=None,
     wrap_policy=None,
     stall_seconds: float | None = 3.0,
+    stop_on_stall: float | None = None,
     method: str = "lqg-obstacles",
     mpc=None,
     memo=None,
@@ -115,10 +118,13 @@ def run_scenario(
     ``stall_seconds``: a run *stalls* when, before reaching the goal, its progress along the
     guiding path (the arc length of the path point nearest the robot, or of the free candidate
     it chose) has not grown by more than ``STALL_PROGRESS_TOLERANCE`` for this long (None: never).
-    With ``stop_at_goal`` (the run ends once its outcome is known) a stalled run ends there,
-    which saves the time, and the memory of the logs, of a long ``duration`` spent parked;
-    without it the run goes on and only the first stall is reported. The summary's ``stalled``,
-    ``stall_time_s``, ``stall_position`` and ``stall_reason`` (``stall_reason``) describe it.
+    A stall is reported, not a reason to end the run: the robot may wait and go on (a moving
+    obstacle or a peer passes). The summary's ``stalled``, ``stall_time_s`` (when the first
+    stall was seen), ``stall_position``, ``stall_reason`` (``stall_reason``, for the world the
+    selector saw then), ``stall_count`` and ``stalled_s`` (the time without progress, over
+    every stall, from its last progress to the next or to the end) describe it.
+    ``stop_on_stall`` (s, at least ``stall_seconds``; None: never): end the run once it has
+    made no progress for this long.
 
     ``keep_freed_memory``: first set the C allocator to keep freed memory
     (``allocator.keep_freed_memory``: the selector's cycles then reuse it instead of taking
@@ -126,6 +132,7 @@ def run_scenario(
     for every later allocation in it, a choice for the application (``lqgobs`` makes it),
     not for a library call.
     """
+    check_stall_options(stall_seconds, stop_on_stall)
     if keep_freed_memory:
         allocator.keep_freed_memory()
     duration = scenario.duration if duration is None else float(duration)
@@ -133,7 +140,8 @@ def run_scenario(
         return _run_team(
             scenario, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
             simulated_noise_scale=simulated_noise_scale, progress=progress, robot=robot,
-            stall_seconds=stall_seconds, record=record, meshcat=meshcat, unsupported={
+            stall_seconds=stall_seconds, stop_on_stall=stop_on_stall, record=record,
+            meshcat=meshcat, unsupported={
                 "faults": faults, "wrap_policy": wrap_policy, "mpc": mpc,
                 "method": None if method == "lqg-obstacles" else method, "memo": memo,
             },
@@ -156,25 +164,26 @@ def run_scenario(
     try:
         return _simulate(
             scenario, diagram, setup, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
-            stall_seconds=stall_seconds, progress=progress, record=record, meshcat=meshcat,
-            prediction_period=prediction_period,
+            stall=(stall_seconds, stop_on_stall), progress=progress, record=record,
+            meshcat=meshcat, prediction_period=prediction_period,
         )  # fmt: skip
     finally:
         release_caches(diagram)
 
 
 def _simulate(
-    scenario, diagram, setup, *, seed, duration, stop_at_goal, stall_seconds, progress,
+    scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, progress,
     record, meshcat, prediction_period,
 ) -> RunResult:  # fmt: skip
     """Simulate one robot's built ``diagram`` (``build_diagram``'s ``setup``) for
-    ``run_scenario``, which releases its caches afterwards; the options are its own."""
-    simulator, reached_at, stall = _advance(
+    ``run_scenario``, which releases its caches afterwards; the options are its own
+    (``stall``: ``(stall_seconds, stop_on_stall)``)."""
+    simulator, reached_at, detector = _advance(
         scenario, diagram, setup, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
-        stall_seconds=stall_seconds, progress=progress, recording=record is not None,
+        stall=stall, progress=progress, recording=record is not None,
     )  # fmt: skip
     context = simulator.get_mutable_context()
-    result = _result(scenario, seed, diagram, context, setup, reached_at, stall, stop_at_goal)
+    result = _result(scenario, seed, diagram, context, setup, reached_at, detector)
     if record is not None:
         setup.visualizer.StopRecording()
         draw_run(
@@ -190,13 +199,13 @@ def _simulate(
     return result
 
 
-def _advance(
-    scenario, diagram, setup, *, seed, duration, stop_at_goal, stall_seconds, progress, recording
-):
+def _advance(scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, progress, recording):
     """Seed and run the simulator of ``diagram`` to ``duration`` (s), ended early one second
-    after the goal or at a stall (``stop_at_goal``); returns ``(simulator, reached_at,
-    stall)``: the ``Simulator`` (which owns the root context), ``[t]`` of the first arrival
-    (``[None]`` if none) and the ``StallDetector``."""
+    after the goal (``stop_at_goal``) or after ``stop_on_stall`` s without progress (``stall``:
+    ``(stall_seconds, stop_on_stall)``); returns ``(simulator, reached_at, detector)``: the
+    ``Simulator`` (which owns the root context), ``[t]`` of the first arrival (``[None]`` if
+    none) and the ``StallDetector``, its stalls ended at the run's last time."""
+    stall_seconds, stop_on_stall = stall
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     diagram.SetRandomContext(context, RandomGenerator(int(seed)))
@@ -205,8 +214,8 @@ def _advance(
     configuration = setup.robot.configuration
     goal = scenario.goal
     reached_at = [None]
-    stall = StallDetector(setup.path, stall_seconds)
-    status_port = diagram.GetOutputPort(setup.prefix + "status") if stall.enabled else None
+    detector = StallDetector(setup.path, stall_seconds)
+    status_port = diagram.GetOutputPort(setup.prefix + "status") if detector.enabled else None
 
     def monitor(root_context):
         x = plant_context.get_continuous_state_vector().CopyToVector()
@@ -216,11 +225,14 @@ def _advance(
         q = configuration(x)
         if reached_at[0] is None and np.linalg.norm(q - goal) <= scenario.goal_tolerance:
             reached_at[0] = t
+            detector.finish(t)
         if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
             return EventStatus.ReachedTermination(diagram, "goal reached")
-        if reached_at[0] is None and stall.enabled and stall.stalled_at is None:
+        if reached_at[0] is None and detector.enabled:
             status = status_port.Eval(root_context)
-            if stall.update(t, q, int(status[1]) if status[0] == 0 else -1) and stop_at_goal:
+            if detector.update(t, q, int(status[1]) if status[0] == 0 else -1):
+                detector.explain(explain_stall(diagram, root_context, setup, detector))
+            if stop_on_stall is not None and detector.idle_s(t) > stop_on_stall:
                 return EventStatus.ReachedTermination(diagram, "stalled")
         return EventStatus.Succeeded()
 
@@ -229,10 +241,45 @@ def _advance(
         setup.visualizer.StartRecording(set_transforms_while_recording=False)
     simulator.Initialize()
     simulator.AdvanceTo(duration)
-    return simulator, reached_at, stall
+    detector.finish(context.get_time())
+    return simulator, reached_at, detector
 
 
-def _result(scenario, seed, diagram, context, setup, reached_at, stall, stop_at_goal):
+def explain_stall(diagram, root_context, setup, detector) -> str:
+    """Why the robot of ``setup`` is stalled at ``root_context``'s time: ``stall_reason`` (or
+    ``peer_stall_reason`` for an MPC peer) for its estimate and the world its control cycle
+    sees then (moving obstacles, tracked obstacles and peers included)."""
+    x_hat = diagram.GetOutputPort(setup.prefix + "x_hat").Eval(root_context)
+    cycle = setup.subsystem(diagram, setup.cycle_system)
+    cycle_context = cycle.GetMyContextFromRoot(root_context)
+    if callable(getattr(cycle, "world", None)):
+        world = cycle.world(cycle_context)
+    else:
+        query = cycle.GetInputPort("geometry_query").Eval(cycle_context)
+        world = cycle.reader.read(query, root_context.get_time())
+    if setup.mpc_settings is not None:
+        return peer_stall_reason(setup, x_hat, world)
+    return stall_reason(setup, x_hat, world, detector.progress)
+
+
+def check_stall_options(stall_seconds, stop_on_stall) -> None:
+    """Refuse a ``stop_on_stall`` (s) that is not a finite number of seconds, is shorter than
+    ``stall_seconds`` or comes without it (``run_scenario``)."""
+    if stop_on_stall is None:
+        return
+    value = float(stop_on_stall)
+    if not (np.isfinite(value) and value > 0):
+        raise LQGObsError(f"stop_on_stall must be > 0 s or None, got {stop_on_stall!r}")
+    if stall_seconds is None:
+        raise LQGObsError("stop_on_stall needs the stall detector: stall_seconds is None")
+    if value < float(stall_seconds):
+        raise LQGObsError(
+            f"stop_on_stall ({stop_on_stall!r} s) must be at least stall_seconds "
+            f"({stall_seconds!r} s): a run stops on a stall it has seen"
+        )
+
+
+def _result(scenario, seed, diagram, context, setup, reached_at, stall):
     """The ``RunResult`` of a finished simulation: its logs, the cycle status and the summary
     (``summarise``, the method's and faults' counts, the input limit's and the stall's)."""
     configuration = setup.robot.configuration
@@ -249,13 +296,7 @@ def _result(scenario, seed, diagram, context, setup, reached_at, stall, stop_at_
     summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
     summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
     summary.update(input_limit_summary(diagram, context, setup.prefix))
-    if stall.stalled_at is not None and stop_at_goal:
-        # The run ended at the stall: the world the selector saw then.
-        query = selector.GetInputPort("geometry_query")
-        world = selector.reader.read(query.Eval(selector.GetMyContextFromRoot(context)))
-    else:
-        world = setup.world  # a static world's (a moving one's is only approximated)
-    summary.update(stall.summary(setup, times, x_hat, world))
+    summary.update(stall.summary())
     result = RunResult(
         scenario,
         int(seed),
@@ -329,13 +370,13 @@ def _cycle_status(diagram, context, prefix: str) -> np.ndarray:
 
 def _run_team(
     scenario, *, seed, duration, stop_at_goal, simulated_noise_scale, progress, robot,
-    stall_seconds, record, meshcat, unsupported,
+    stall_seconds, stop_on_stall, record, meshcat, unsupported,
 ) -> RunResult:  # fmt: skip
     """``run_scenario`` for several robots (``team``): every robot's loop in one diagram; the
-    run ends (with ``stop_at_goal``) one second after every robot has reached its goal, or
-    after ``stall_seconds`` in which no robot short of its goal moved along its path (a
-    standstill of the team: a robot that waits for another is not stalled while that one
-    moves). Each robot's summary still reports its own first stall (``StallDetector``).
+    run ends (with ``stop_at_goal``) one second after every robot has reached its goal, and,
+    given ``stop_on_stall``, after that many seconds in which no robot short of its goal moved
+    along its path (a standstill of the team: a robot that waits for another is not stalled
+    while that one moves). Each robot's summary reports its own stalls (``StallDetector``).
     ``record``: as for one robot; every robot's guiding path, flown trajectory and target are
     drawn under ``/drawing/<name>`` (``draw_team_run``). Returns the team's result
     (``RunResult.members``, ``team_summary``)."""
@@ -354,7 +395,7 @@ def _run_team(
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     diagram.SetRandomContext(context, RandomGenerator(int(seed)))
-    watches = [_Watch(diagram, context, m, stall_seconds) for m in team.members]
+    watches = [_Watch(diagram, m, stall_seconds) for m in team.members]
     done_at = [None]
 
     def monitor(root_context):
@@ -362,8 +403,8 @@ def _run_team(
         if progress is not None and t - progress.n >= 0.1:
             progress.update(t - progress.n)
         for w in watches:
-            w.update(root_context, t)
-        if done_at[0] is None and _team_done(watches, t, stall_seconds):
+            w.update(diagram, root_context, t)
+        if done_at[0] is None and _team_done(watches, t, stop_on_stall):
             done_at[0] = t
         if stop_at_goal and done_at[0] is not None and t >= done_at[0] + 1.0:
             return EventStatus.ReachedTermination(diagram, "every robot done")
@@ -374,6 +415,8 @@ def _run_team(
         team.visualizer.StartRecording(set_transforms_while_recording=False)
     simulator.Initialize()
     simulator.AdvanceTo(duration)
+    for w in watches:
+        w.stall.finish(context.get_time())
     members = tuple(w.result(diagram, context, seed) for w in watches)
     summary = team_summary(scenario, seed, members)
     first = members[0]
@@ -403,16 +446,16 @@ def draw_team_run(meshcat, result, team, *, animation=None) -> None:
         )  # fmt: skip
 
 
-def _team_done(watches, t: float, stall_seconds) -> bool:
+def _team_done(watches, t: float, stop_on_stall) -> bool:
     """Whether a team run's outcome is known at ``t``: every robot at its goal, or none of
-    those short of it moved along its path for ``stall_seconds`` (None: never) since the last
-    robot's movement or arrival."""
+    those short of it moved along its path for ``stop_on_stall`` s (None: never) since the
+    last robot's movement or arrival."""
     if all(w.reached_at is not None for w in watches):
         return True
-    if stall_seconds is None:
+    if stop_on_stall is None:
         return False
     last = max(w.last_progress for w in watches)
-    return t - last > float(stall_seconds)
+    return t - last > float(stop_on_stall)
 
 
 class _Watch:
@@ -420,28 +463,29 @@ class _Watch:
     than ``STALL_PROGRESS_TOLERANCE`` of arc length, either way: a robot that backs off for
     another is active) and its stall detector, updated by the monitor."""
 
-    def __init__(self, diagram, context, setup, stall_seconds):
+    def __init__(self, diagram, setup, stall_seconds):
         self.setup = setup
-        plant = setup.subsystem(diagram, "plant")
-        self.plant_context = plant.GetMyContextFromRoot(context)
+        self.plant = setup.subsystem(diagram, "plant")
         self.stall = StallDetector(setup.path, stall_seconds)
         self.status_port = diagram.GetOutputPort(setup.prefix + "status")
         self.reached_at = None
         self.moved_from = None  # arc length (m) at the last movement along the path
         self.last_progress = 0.0
 
-    def update(self, root_context, t) -> None:
-        """Update at time ``t`` (s)."""
+    def update(self, diagram, root_context, t) -> None:
+        """Update at time ``t`` (s) of ``root_context`` (of ``diagram``)."""
         scenario = self.setup.scenario
         if self.reached_at is not None:
             return
-        x = self.plant_context.get_continuous_state_vector().CopyToVector()
+        plant_context = self.plant.GetMyContextFromRoot(root_context)
+        x = plant_context.get_continuous_state_vector().CopyToVector()
         q = self.setup.robot.configuration(x)
         if np.linalg.norm(q - scenario.goal) <= scenario.goal_tolerance:
             self.reached_at = self.last_progress = t
+            self.stall.finish(t)
             return
         if not self.stall.enabled:
-            return  # movement only matters to the stall cut-off
+            return  # movement only matters to the stall detector
         arc = path_arc_length(self.setup.path, q)
         status = self.status_port.Eval(root_context)
         index = int(status[1]) if status[0] == 0 else -1
@@ -451,8 +495,8 @@ class _Watch:
         moved = self.moved_from is None or abs(arc - self.moved_from) > STALL_PROGRESS_TOLERANCE
         if holding_goal or moved:
             self.moved_from, self.last_progress = arc, t
-        if self.stall.stalled_at is None:
-            self.stall.update(t, q, index)
+        if self.stall.update(t, q, index):
+            self.stall.explain(explain_stall(diagram, root_context, self.setup, self.stall))
 
     def result(self, diagram, context, seed) -> RunResult:
         """This robot's ``RunResult`` with its one-robot summary."""
@@ -469,7 +513,7 @@ class _Watch:
         selector = setup.subsystem(diagram, "selector")
         summary.update(fault_counts(diagram, context, status, selector.period, prefix=prefix))
         summary.update(input_limit_summary(diagram, context, prefix))
-        summary.update(self.stall.summary(setup, times, x_hat, setup.world))
+        summary.update(self.stall.summary())
         summary["robot"] = setup.scenario.robot_names[0]
         return RunResult(
             setup.scenario, int(seed), times, states, x_hat, clearance[:, 0], cycle_times,
@@ -480,7 +524,8 @@ class _Watch:
 #: Per-robot fields of a team summary's ``robots`` entries (beside ``name``).
 ROBOT_FIELDS = (
     "reached_goal", "collided", "min_clearance_m", "time_to_goal_s", "blocked_cycles",
-    "stalled", "max_input", "input_over_limit_fraction",
+    "overrun_cycles", "stalled", "stall_time_s", "stall_position", "stall_reason",
+    "stalled_s", "stall_count", "max_input", "input_over_limit_fraction",
 )  # fmt: skip
 
 
@@ -488,7 +533,9 @@ def team_summary(scenario, seed, members) -> dict:
     """The summary of a team run from its ``members`` (one ``RunResult`` each): the one-robot
     fields over the team (``reached_goal``: every robot; ``collided``: any collision, with an
     obstacle or between robots; ``min_clearance_m``: to the obstacles; ``time_to_goal_s``: the
-    last robot's; counts summed; cycle times over every robot's cycles), and
+    last robot's; counts summed, ``overrun_cycles`` too: the cycles of every robot whose
+    computation took longer than its control period; cycle times over every robot's cycles),
+    and
     ``robot_robot_collisions`` (pairs of robots whose spheres overlapped at some logged
     instant), ``min_robot_distance_m`` (the least surface distance between two robots,
     ``team.robot_distances``, from the logged true positions at the common integrator steps)
@@ -517,6 +564,7 @@ def team_summary(scenario, seed, members) -> dict:
         "simulated_s": max(m.summary["simulated_s"] for m in members),
         "cycles": sum(m.summary["cycles"] for m in members),
         "blocked_cycles": sum(m.summary["blocked_cycles"] for m in members),
+        "overrun_cycles": sum(m.summary.get("overrun_cycles", 0) for m in members),
         "selector_ms_median": float(np.median(ms)) if ms.size else None,
         "selector_ms_p95": float(np.percentile(ms, 95)) if ms.size else None,
         "robot_robot_collisions": int(np.sum(upper < 0.0)),
@@ -559,10 +607,13 @@ class StallDetector:
     """Watches one run's progress along its guiding path (see ``run_scenario``).
 
     ``update(t, q, index)`` with the time (s), the robot's configuration (d,) and the free
-    candidate the selector holds (−1: none) returns True once the run has stalled: no growth
-    of more than ``STALL_PROGRESS_TOLERANCE`` m in either progress measure for ``seconds``.
-    A robot that holds the goal itself as its target is arriving, not stalled: its noise may
-    keep it outside the goal tolerance for a while, but nothing blocks it.
+    candidate the selector holds (−1: none) returns True when a stall begins: no growth of more
+    than ``STALL_PROGRESS_TOLERANCE`` m in either progress measure for ``seconds``. A robot
+    that holds the goal itself as its target is arriving, not stalled: its noise may keep it
+    outside the goal tolerance for a while, but nothing blocks it. A stall lasts until the
+    next progress (or ``finish``); ``stalls`` holds each as ``[start, end]`` (s; ``start`` the
+    last progress before it, ``end`` None while it lasts). The first stall's time, position,
+    progress (m of arc length) and reason (``explain``) are kept for the summary.
     """
 
     def __init__(self, path, seconds: float | None):
@@ -575,60 +626,90 @@ class StallDetector:
         self.stalled_at: float | None = None
         self.position = None
         self.progress = 0.0
+        self.reason: str | None = None
+        self.stalls: list[list] = []
 
     @property
     def enabled(self) -> bool:
         return self.seconds is not None
 
-    def update(self, t: float, q, index: int) -> bool:
-        if self.stalled_at is not None:
-            return True
+    @property
+    def stalled_now(self) -> bool:
+        """Whether a stall lasts at the last update."""
+        return bool(self.stalls) and self.stalls[-1][1] is None
+
+    def idle_s(self, t: float) -> float:
+        """Seconds since the last progress, at ``t`` (s)."""
+        return float(t) - self.last_progress
+
+    def _progressed(self, q, index: int) -> bool:
         if index == self.path.candidates.shape[0] - 1:
-            self.last_progress = t
-            return False
+            return True
         arcs = (
             path_arc_length(self.path, q),
             float(self.path.arc_length[index]) if index >= 0 else -np.inf,
         )
+        grew = False
         for k, arc in enumerate(arcs):
             if arc > self.best[k] + STALL_PROGRESS_TOLERANCE or (
                 self.best[k] == -np.inf and arc > -np.inf
             ):
                 self.best[k] = arc
-                self.last_progress = t
-        if t - self.last_progress > self.seconds:
+                grew = True
+        return grew
+
+    def update(self, t: float, q, index: int) -> bool:
+        if self._progressed(q, index):
+            self.finish(t)
+            self.last_progress = float(t)
+            return False
+        if self.stalled_now or t - self.last_progress <= self.seconds:
+            return False
+        self.stalls.append([self.last_progress, None])
+        if self.stalled_at is None:
             self.stalled_at = float(t)
             self.position = np.array(q, dtype=float)
             self.progress = max(self.best)
-            return True
-        return False
+        return True
 
-    def summary(self, setup, times, x_hat, world) -> dict:
-        """``stalled``, ``stall_time_s``, ``stall_position`` (d list) and ``stall_reason``."""
+    def explain(self, reason: str) -> None:
+        """Keep ``reason`` for the first stall (later ones keep the first's)."""
+        if self.reason is None:
+            self.reason = str(reason)
+
+    def finish(self, t: float) -> None:
+        """End a stall that lasts, at ``t`` (s): progress, the goal or the run's end."""
+        if self.stalled_now:
+            self.stalls[-1][1] = float(t)
+
+    def summary(self) -> dict:
+        """``stalled``, ``stall_time_s``, ``stall_position`` (d list), ``stall_reason`` (the
+        first stall's), ``stall_count`` and ``stalled_s`` (every stall's length, summed)."""
         if self.stalled_at is None:
             return {
                 "stalled": False, "stall_time_s": None, "stall_position": None,
-                "stall_reason": None,
+                "stall_reason": None, "stall_count": 0, "stalled_s": 0.0,
             }  # fmt: skip
-        k = min(int(np.searchsorted(times, self.stalled_at)), len(times) - 1)
+        end = max(self.stalled_at, self.stalls[-1][1] or self.stalled_at)
         return {
             "stalled": True,
             "stall_time_s": self.stalled_at,
             "stall_position": [float(v) for v in self.position],
-            "stall_reason": (
-                stall_reason(setup, x_hat[k], world, self.progress)
-                if setup.mpc_settings is None
-                else peer_stall_reason(setup, x_hat[k], world)
-            ),
+            "stall_reason": self.reason,
+            "stall_count": len(self.stalls),
+            "stalled_s": float(sum((b if b is not None else end) - a for a, b in self.stalls)),
         }
 
 
 def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOKAHEAD) -> str:
-    """Why the targets ahead were refused: the primitive with the largest risk (the least
-    Mahalanobis distance, over the tabulated times) for the path candidates with arc length in
+    """Why the targets ahead were refused: what covers the path candidates with arc length in
     ``(progress, progress + ahead]`` m, under the estimate ``x_hat`` (n,) and ``world``
-    (``core.policy.World``) with the setup's policy (docs/method.md §4-§5)."""
-    path, robot = setup.path, setup.robot
+    (``core.policy.World``: its primitives, ``obstacles[i]``; its moving obstacles, tracked
+    obstacles and peers, by their names, ``robot NAME`` for a peer) with the setup's policy and
+    its split of p (docs/method.md §4-§5, §9), and the input limit's control obstacle. Names
+    the one that covers every target, else how many each covers, else the one that comes
+    closest (the least Mahalanobis distance of a primitive, the largest risk of a moving one)."""
+    path, robot, policy = setup.path, setup.robot, setup.policy
     ahead_idx = np.flatnonzero(
         (path.arc_length > progress + 1e-9) & (path.arc_length <= progress + ahead)
     )
@@ -636,27 +717,85 @@ def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOK
         ahead_idx = np.array([path.candidates.shape[0] - 1])
     targets = path.candidates[ahead_idx]
     cell = robot.cell_at(x_hat)
-    obstacle = setup.policy.obstacle(cell, world)
     x_lin = robot.linear_coordinates(x_hat)
-    near = nearby_primitives(obstacle, x_lin, targets) if obstacle.obstacles else []
-    if len(near) == 0:
-        return f"no obstacle comes near the {targets.shape[0]} targets ahead within {ahead:g} m"
-    inside = obstacle.contains(x_lin, targets)
-    sub = obstacle.with_obstacles([obstacle.workspace_obstacles[i] for i in near])
-    dist = sub.mahalanobis_distances(sub.means(x_lin, targets))  # (S, J, k)
-    # Per primitive and target: does it alone put the target inside (the ellipsoid test)?
-    alone = dist.min(axis=1) < obstacle.radius  # (S, k)
-    s = int(np.argmin(dist.reshape(dist.shape[0], -1).min(axis=1)))
-    name = f"obstacles[{int(near[s])}]"
-    within = f"every target ahead within {ahead:g} m"
-    if inside.all() and alone[s].all():
-        return f"the LQG-Obstacle of {name} covers {within}"
-    if inside.all():
-        return f"the LQG-Obstacle covers {within}; {name} comes closest"
-    return (
-        f"{int(inside.sum())} of {inside.size} targets ahead within {ahead:g} m are inside; "
-        f"{name} comes closest"
+    static = policy.obstacle(cell, world)
+    # (name, targets it alone puts inside (k,), closeness: lower is closer), by kind.
+    names = static_names(setup.scenario, len(world.primitives))
+    parts = _static_blockers(static, x_lin, targets, names) + _moving_blockers(
+        static, world, x_lin, targets, policy.p
     )
+    if policy.input_limit is not None:
+        inside = policy.control_obstacle(cell).contains(x_lin, targets)
+        parts.append(("the input limit", inside, np.inf))
+    k = targets.shape[0]
+    within = f"every target ahead within {ahead:g} m"
+    if not parts:
+        return f"no obstacle comes near the {k} targets ahead within {ahead:g} m"
+    inside = np.any([covered for _, covered, _ in parts], axis=0)
+    if static.obstacles:
+        inside |= static.contains(x_lin, targets)
+    best = max(parts, key=lambda part: int(part[1].sum()))
+    if inside.all() and best[1].all():
+        if best[0] == "the input limit":
+            return f"the input limit rules out {within}"
+        return f"the LQG-Obstacle of {best[0]} covers {within}"
+    counts = sorted(
+        ((int(c.sum()), name) for name, c, _ in parts if c.any()), key=lambda item: -item[0]
+    )
+    if counts:
+        detail = ", ".join(f"{name} covers {n}" for n, name in counts)
+    else:
+        detail = f"{min(parts, key=lambda part: part[2])[0]} comes closest"
+    if inside.all():
+        return f"the LQG-Obstacle covers {within}; {detail}"
+    return f"{int(inside.sum())} of {k} targets ahead within {ahead:g} m are inside; {detail}"
+
+
+def static_names(scenario, count: int) -> list[str]:
+    """The names of a world's ``count`` static primitives: ``obstacles[i]``, ``i`` the entry
+    of the scenario file (its moving obstacles, named so too, skipped); the primitive's own
+    index when the world holds other primitives than the file's static ones."""
+    moving = {int(m.index) for m in getattr(scenario, "moving", ())}
+    files = [i for i in range(count + len(moving)) if i not in moving]
+    if len(getattr(scenario, "obstacles", ())) != count:
+        files = list(range(count))
+    return [f"obstacles[{i}]" for i in files[:count]]
+
+
+def _static_blockers(static, x_lin, targets, names) -> list:
+    """``stall_reason``'s parts for the primitives of ``static`` near ``targets``: per
+    primitive, ``(names[i], the targets it alone puts inside, its least Mahalanobis distance
+    less the obstacle's radius)``, nearest first."""
+    near = nearby_primitives(static, x_lin, targets) if static.obstacles else []
+    if len(near) == 0:
+        return []
+    sub = static.with_obstacles([static.workspace_obstacles[i] for i in near])
+    dist = sub.mahalanobis_distances(sub.means(x_lin, targets))  # (S, J, k)
+    alone = dist.min(axis=1) < static.radius  # (S, k): the ellipsoid test, per primitive
+    closest = dist.reshape(dist.shape[0], -1).min(axis=1) - static.radius
+    order = np.argsort(closest, kind="stable")
+    return [(names[int(near[s])], alone[s], float(closest[s])) for s in order]
+
+
+def _moving_blockers(static, world, x_lin, targets, p: float) -> list:
+    """``stall_reason``'s parts for the moving obstacles of ``world`` (a ``MovingBalls``
+    batch, the peers, ball by ball): ``(name, the targets its test at its share of p puts
+    inside, 1 − its largest risk)`` (``core.moving_world.moving_world``, as the policy splits
+    p)."""
+    if not world.moving:
+        return []
+    singles = []
+    for m in world.moving:
+        singles.extend(m.members() if isinstance(m, MovingBalls) else [m])
+    combined = moving_world(static, singles, now=world.time, p=p)
+    # moving_world orders its tests the known obstacles first, then the uncertain ones.
+    ordered = [m for m in singles if not m.uncertain] + [m for m in singles if m.uncertain]
+    x_ext = extend_estimate(x_lin)
+    parts = []
+    for m, test in zip(ordered, combined.moving, strict=True):
+        risk = float(np.max(test.risk(x_ext, targets)))
+        parts.append((m.name, test.contains(x_ext, targets), 1.0 - risk))
+    return parts
 
 
 def peer_stall_reason(setup, x_hat, world) -> str:

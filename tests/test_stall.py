@@ -1,5 +1,7 @@
 """No silent parking: a run that stops progressing along its guiding path before the goal is
-reported as stalled, with where and why, and ends early (``simulate.run_scenario``)."""
+reported as stalled, with when, where, why and for how long in all; the run goes on (the
+robot may wait and reach its goal), and ends at a stall only with ``stop_on_stall``
+(``simulate.run_scenario``)."""
 
 from __future__ import annotations
 
@@ -66,7 +68,7 @@ def test_detector_counts_progress_beyond_the_tolerance_only():
 
 
 def test_path_through_a_wall_stalls_and_says_which_obstacle():
-    result = run_scenario(scenario([FAR, WALL]), seed=1)
+    result = run_scenario(scenario([FAR, WALL]), seed=1, stop_on_stall=3.0)
     s = result.summary
     assert s["stalled"] and not s["reached_goal"] and not s["collided"]
     # It parks in front of the wall (face at x = 1.9 m) and the run ends at the stall.
@@ -80,6 +82,52 @@ def test_path_through_a_wall_stalls_and_says_which_obstacle():
         "the LQG-Obstacle of obstacles[1] covers every target ahead within 2 m"
     )
     assert np.isfinite(s["stall_time_s"])
+    # One stall, from the last progress (3 s before it was seen) to the end.
+    assert s["stall_count"] == 1
+    assert s["stalled_s"] == pytest.approx(s["simulated_s"] - s["stall_time_s"] + 3.0, abs=0.05)
+
+
+def test_by_default_a_stall_is_reported_and_the_run_goes_on():
+    """The same wall without ``stop_on_stall``: the run lasts its whole duration, and the stall
+    lasts from its last progress to the end (one stall: the wall never opens)."""
+    s = run_scenario(scenario([FAR, WALL], duration=9.0), seed=1).summary
+    assert s["stalled"] and not s["reached_goal"]
+    assert s["simulated_s"] == pytest.approx(9.0)
+    assert s["stall_count"] == 1
+    # The stall was seen 3 s (stall_seconds) after its last progress, so it began then.
+    assert s["stalled_s"] == pytest.approx(9.0 - s["stall_time_s"] + 3.0, abs=0.05)
+    assert s["stall_reason"].startswith("the LQG-Obstacle of obstacles[1] covers")
+
+
+def test_stop_on_stall_is_checked():
+    with pytest.raises(LQGObsError, match=r"stop_on_stall \(1.0 s\) must be at least"):
+        run_scenario(scenario([FAR]), stop_on_stall=1.0)
+    with pytest.raises(LQGObsError, match="stop_on_stall must be > 0 s"):
+        run_scenario(scenario([FAR]), stop_on_stall=float("nan"))
+    with pytest.raises(LQGObsError, match="stall_seconds is None"):
+        run_scenario(scenario([FAR]), stall_seconds=None, stop_on_stall=5.0)
+
+
+def test_detector_counts_every_stall_and_its_length():
+    """By hand: progress at 0 s, none until 5 s (a stall seen at 3.01 s, from 0 s), progress at
+    5 s (it ends: 5 s long), none again until the run ends at 9.5 s (seen at 8.1 s, from 5 s:
+    4.5 s long). In all 2 stalls and 9.5 s; the first's time and position are kept."""
+    path = GuidingPath([[0.0, 0.0], [4.0, 0.0]], 0.1)
+    det = StallDetector(path, 3.0)
+    assert not det.update(0.0, [0.0, 0.0], -1)
+    assert det.update(3.01, [0.0, 0.0], -1)
+    det.explain("first")
+    assert not det.update(4.0, [0.0, 0.0], -1)  # the same stall goes on
+    assert not det.update(5.0, [1.0, 0.0], -1)  # progress: it ends
+    assert not det.stalled_now
+    assert det.update(8.1, [1.0, 0.0], -1)
+    det.explain("second")
+    det.finish(9.5)
+    s = det.summary()
+    assert det.stalls == [[0.0, 5.0], [5.0, 9.5]]
+    assert s["stall_count"] == 2 and s["stalled_s"] == pytest.approx(9.5, abs=1e-12)
+    assert s["stall_time_s"] == 3.01 and s["stall_position"] == [0.0, 0.0]
+    assert s["stall_reason"] == "first"
 
 
 def test_free_run_does_not_stall_and_the_stall_can_be_disabled():

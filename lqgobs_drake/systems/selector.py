@@ -211,6 +211,11 @@ class LQGObstacleSelector(LeafSystem):
             return self.covariance_input.Eval(context).reshape(n, n)
         return None
 
+    def world(self, context):
+        """The world (``core.policy.World``) this selector sees in its ``context``: what a
+        cycle at that instant is given (for diagnostics: ``simulate.stall_reason``)."""
+        return self._world(context)
+
     def _world(self, context):
         """The world of this cycle: the SceneGraph's obstacles, the tracked obstacles and,
         for a team, the peers."""
