@@ -142,3 +142,55 @@ def test_without_stop_at_goal_a_stall_is_reported_and_the_run_goes_on():
     s = run_scenario(scenario([WALL], duration=8.0), seed=1, stop_at_goal=False).summary
     assert s["stalled"] and s["stall_time_s"] < 8.0 and s["simulated_s"] == pytest.approx(8.0)
     assert s["stall_reason"].startswith("the LQG-Obstacle of obstacles[0] covers")
+
+
+#: A disc on the path (obstacles[1], after a static far one) until t = 9 s, gone north by
+#: 10 s (timed waypoints).
+MOVER = {
+    "type": "disc", "center": [2.0, 0.0], "radius": 0.3,
+    "waypoints": [[0.0, 2.0, 0.0], [9.0, 2.0, 0.0], [10.0, 2.0, 3.0]],
+}  # fmt: skip
+
+
+def test_a_robot_that_waits_for_a_moving_obstacle_reaches_its_goal_and_the_reason_names_it():
+    """The robot parks before the disc (a stall, seen 3 s after its last progress), waits, and
+    reaches the goal once the disc has gone; the reason names the moving obstacle by its file
+    entry (no static obstacle comes near the targets ahead: the far disc is 3 m off)."""
+    s = run_scenario(scenario([FAR, MOVER], duration=16.0), seed=1).summary
+    assert s["reached_goal"] and not s["collided"] and s["stalled"]
+    assert s["stall_time_s"] < 9.0 < s["time_to_goal_s"]
+    assert s["stall_reason"] == (
+        "the LQG-Obstacle of obstacles[1] covers every target ahead within 2 m"
+    )
+    # The stall lasts from the last progress (3 s before it was seen) until the robot moves
+    # on (the disc's timed motion is known: targets it will have left are free before 9 s),
+    # which is after it was seen and before the goal.
+    assert s["stall_count"] == 1
+    start = s["stall_time_s"] - 3.0
+    assert s["stall_time_s"] < start + s["stalled_s"] < s["time_to_goal_s"]
+
+
+def test_the_reason_names_a_peer_that_blocks_the_path():
+    """Robot c parked 1.2 m ahead on robot a's path: a's reason names ``robot c``, in the world
+    a's selector sees at that instant (its peers' broadcasts)."""
+    from lqgobs_drake.simulate import explain_stall
+    from lqgobs_drake.team import build_team_diagram
+
+    robots = [
+        {"name": "a", "start": [0.0, 0.0], "path": [[0.0, 0.0], [6.0, 0.0]]},
+        {"name": "c", "start": [1.2, 0.0], "path": [[1.2, 0.0], [1.2, 4.0]]},
+    ]
+    team_scenario = scenario_from_dict(
+        {
+            "name": "blocked",
+            "robots": [{**r, "type": "planar", "radius": 0.2} for r in robots],
+            "obstacles": [FAR],
+            "duration": 5.0,
+        },
+        "blocked.yaml",
+    )
+    diagram, team = build_team_diagram(team_scenario)
+    context = diagram.CreateDefaultContext()
+    a = team.member("a")
+    reason = explain_stall(diagram, context, a, StallDetector(a.path, 3.0))
+    assert reason == "the LQG-Obstacle of robot c covers every target ahead within 2 m"
