@@ -665,6 +665,9 @@ def cmd_sweep(args) -> int:
     out = _check_out(args.out, ".csv", "--out")
     json_path = _check_out(args.json, ".json", "--json")
     _check_sweep_out(out, resume=args.resume, force=args.force)
+    stop_on_stall = _check_stop_on_stall(args.stop_on_stall)
+    # Only when given: the default runs keep the signature of sweeps made without the flag.
+    run_kwargs = {} if stop_on_stall is None else {"stop_on_stall": stop_on_stall}
     scenario = _load(args.scenario).with_overrides(
         p=args.p, noise_scale=args.noise_scale, bound=args.bound, duration=args.duration
     )
@@ -680,6 +683,7 @@ def cmd_sweep(args) -> int:
         scheduler=args.scheduler,
         out=out,
         resume=args.resume,
+        **run_kwargs,
     )
     stats = sweep_statistics(rows)
     stats.update(
@@ -1216,6 +1220,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help=f"simulated seconds per run in (0, {DURATION_MAX:g}] (default: file's)",
+    )
+    swp.add_argument(
+        "--stop-on-stall",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="end a run once it has made no progress along its path for SECONDS "
+        f"(>= {STALL_SECONDS:g}; default: never, a stall is only reported in its row)",
     )
     swp.add_argument(
         "--engine",

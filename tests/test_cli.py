@@ -662,3 +662,71 @@ def test_the_directory_of_an_output_that_takes_no_files_is_named(capsys, tmp_pat
     assert "'/proc' is not a regular directory" in line and "No such file" not in line
     line = _refused(["run", "disc", "--record", "/nonexist/x.html"], capsys, tmp_path, "/nonex")
     assert "directory '/nonexist' does not exist" in line
+
+
+class _SlowClock:
+    """A clock for the selector's module that advances 50 ms at each reading: every cycle
+    then takes 50 ms, longer than the 33.3 ms period (an overrun), whatever the machine."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self):
+        self.now += 0.05
+        return self.now
+
+    def sleep(self, seconds):
+        self.now += seconds
+
+
+def test_a_team_run_reports_its_overruns_overall_and_per_robot(monkeypatch, capsys, tmp_path):
+    import lqgobs_drake.systems.selector as selector_module
+
+    monkeypatch.setattr(selector_module, "time", _SlowClock())
+    summary_path = tmp_path / "team.json"
+    code = main(["run", "swap-4", "--duration", "0.5", "--summary", str(summary_path)])
+    monkeypatch.undo()
+    out = capsys.readouterr().out
+    assert code == 0
+    s = json.loads(summary_path.read_text())
+    robots = s["robots"]
+    # Every cycle overran (50 ms > 33.3 ms): each robot's count is its cycles; the team's the sum.
+    cycles = s["cycles"]
+    assert [r["overrun_cycles"] for r in robots] == [cycles // 4] * 4 and cycles > 0
+    assert s["overrun_cycles"] == cycles
+    per = ", ".join(f"{r['name']} {r['overrun_cycles']}" for r in robots)
+    assert (
+        f"WARNING: {cycles} overrun cycles (computation longer than the control period: {per})"
+        in out
+    )
+
+
+def test_stop_on_stall_ends_a_stalled_run_and_is_checked(tmp_path, capsys):
+    """A path through a wall: the run ends at the stall with --stop-on-stall (the summary's
+    simulated time is the stall's), and goes on to its duration without it."""
+    wall = tmp_path / "wall.yaml"
+    wall.write_text(
+        "name: wall\nrobot: {type: planar, radius: 0.1}\nstart: [0.0, 0.0]\n"
+        "path: [[0.0, 0.0], [4.0, 0.0]]\n"
+        "obstacles:\n  - {type: box, center: [2.0, 0.0], size: [0.2, 4.0]}\nduration: 8.0\n"
+    )
+    summary = tmp_path / "s.json"
+    argv = ["run", str(wall), "--seed", "1", "--summary", str(summary)]
+    assert main([*argv, "--stop-on-stall", "3"]) == 0
+    s = json.loads(summary.read_text())
+    assert s["stalled"] and s["simulated_s"] == pytest.approx(s["stall_time_s"], abs=0.05)
+    line = capsys.readouterr().out.splitlines()[0]
+    assert f"STALLED at [{s['stall_position'][0]:.2f}, " in line
+    assert (
+        "(1 stall, " in line
+        and "s without progress in all): the LQG-Obstacle of obstacles[0]" in line
+    )
+    assert main(argv) == 0
+    assert json.loads(summary.read_text())["simulated_s"] == pytest.approx(8.0)
+    capsys.readouterr()
+    _refused(
+        ["run", "disc", "--stop-on-stall", "2.5"],
+        capsys,
+        tmp_path,
+        r"--stop-on-stall must be >= 3 s.*got 2\.5$",
+    )

@@ -214,7 +214,9 @@ def test_peer_parked_at_a_wall_stalls_with_a_reason():
     # Noise-free (the maximum-likelihood execution): with noise the peers' hard constraints
     # turn infeasible near the wall and the brake fallback lets the noise push them on.
     for method, parked in (("mpc", 1.657), ("cc-mpc", 1.105)):
-        s = run_scenario(wall, seed=0, method=method, simulated_noise_scale=0.0).summary
+        s = run_scenario(
+            wall, seed=0, method=method, simulated_noise_scale=0.0, stop_on_stall=3.0
+        ).summary
         assert s["stalled"] and not s["collided"] and not s["reached_goal"], method
         assert s["stall_reason"].startswith(f"{method}: no progress")
         assert "obstacles[0]" in s["stall_reason"]
@@ -223,7 +225,9 @@ def test_peer_parked_at_a_wall_stalls_with_a_reason():
         # so the plan keeps room to move), cc-mpc further back by its tightening (measured,
         # seed 0).
         assert s["stall_position"][0] == pytest.approx(parked, abs=0.01), method
-        assert s["simulated_s"] < 8.0 and s["infeasible_cycles"] == 0  # ended at the stall
+        # Ended at the stall (stop_on_stall = stall_seconds): the run stops when it is seen.
+        assert s["simulated_s"] == pytest.approx(s["stall_time_s"], abs=0.05)
+        assert s["simulated_s"] < 8.0 and s["infeasible_cycles"] == 0
 
 
 def test_benchmark_times_every_method_in_one_process(disc):
