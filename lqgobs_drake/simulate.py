@@ -794,8 +794,18 @@ def _moving_blockers(static, world, x_lin, targets, p: float) -> list:
     parts = []
     for m, test in zip(ordered, combined.moving, strict=True):
         risk = float(np.max(test.risk(x_ext, targets)))
-        parts.append((m.name, test.contains(x_ext, targets), 1.0 - risk))
+        parts.append((moving_name(m.name), test.contains(x_ext, targets), 1.0 - risk))
     return parts
+
+
+def moving_name(name: str) -> str:
+    """How ``stall_reason`` names a moving obstacle: its own name (``obstacles[i]`` for a
+    scenario's known motion, ``robot NAME`` for a peer), a tracked one's track
+    (``track_obstacle_<i>``, ``diagram``) as ``obstacles[i] (tracked)``."""
+    prefix = "track_obstacle_"
+    if name.startswith(prefix) and name[len(prefix) :].isdigit():
+        return f"obstacles[{name[len(prefix) :]}] (tracked)"
+    return name
 
 
 def peer_stall_reason(setup, x_hat, world) -> str:
