@@ -59,9 +59,7 @@ def write_bytes_atomically(path: str | os.PathLike, data: bytes) -> Path:
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        if exc.filename is not None:
-            raise
-        raise OSError(exc.errno, exc.strerror or str(exc), os.fspath(path)) from exc
+        raise naming_file(exc, path) from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -172,6 +170,16 @@ def _check_writable_dir(folder: Path, flag: str, text: str) -> None:
         raise LQGObsError(
             f"{flag} {text!r}: directory {shown!r} is not writable ({reason})"
         ) from exc
+
+
+def naming_file(exc: OSError, path: str | os.PathLike) -> OSError:
+    """``exc`` with ``path`` as its file name when it has none (a write to an open file, a
+    full disk: ``ENOSPC``), so that its message names the file; ``exc`` itself otherwise."""
+    if exc.filename is not None:
+        return exc
+    named = OSError(exc.errno, exc.strerror or str(exc), os.fspath(path))
+    named.__cause__ = exc
+    return named
 
 
 def write_text_atomically(path: str | os.PathLike, text: str) -> Path:

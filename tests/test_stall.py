@@ -14,6 +14,7 @@ from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.simulate import (
     STALL_PROGRESS_TOLERANCE,
     StallDetector,
+    moving_name,
     path_arc_length,
     run_scenario,
 )
@@ -194,3 +195,6 @@ def test_the_reason_names_a_peer_that_blocks_the_path():
     a = team.member("a")
     reason = explain_stall(diagram, context, a, StallDetector(a.path, 3.0))
     assert reason == "the LQG-Obstacle of robot c covers every target ahead within 2 m"
+    # A tracked obstacle's track is named by its file entry (diagram: track_obstacle_<i>).
+    assert moving_name("track_obstacle_8") == "obstacles[8] (tracked)"
+    assert moving_name("robot c") == "robot c"

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..errors import LQGObsError
+from ..files import naming_file
 from ..peers.factory import MpcOptions
 from ..scenario import Scenario
 from .parallel import format_cell, make_signature, parse_cell
@@ -124,9 +125,14 @@ class RowsFile:
             self._line({"format": ROWS_FORMAT, "signature": signature})
 
     def _line(self, obj: dict) -> None:
-        self._file.write((json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n").encode())
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        try:
+            self._file.write(
+                (json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n").encode()
+            )
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as exc:  # a full disk: name the file
+            raise naming_file(exc, self.path) from exc
 
     def write(self, rows: Sequence[dict]) -> None:
         """Append one chunk of rows."""

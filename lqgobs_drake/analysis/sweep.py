@@ -29,7 +29,7 @@ import numpy as np
 
 from ..core.policy import PolicyMemo
 from ..errors import LQGObsError
-from ..files import refuse_special_file, to_strict_json, write_text_atomically
+from ..files import naming_file, refuse_special_file, to_strict_json, write_text_atomically
 from ..scenario import Scenario
 from .parallel import (
     SIGNATURE_PREFIX,
@@ -292,7 +292,10 @@ def sweep(
                 columns = None if resume and os.path.exists(out) else _columns([row])
                 write_meta(out, signature)
                 writer.append(RowWriter(out, columns=columns, append=resume))
-            writer[0].write(row)
+            try:
+                writer[0].write(row)
+            except OSError as exc:  # a full disk: name the file
+                raise naming_file(exc, out) from exc
         if len(fresh[int(row["seed"])]) == 1:
             bar.update(1)
         collisions = sum(any(r["collided"] for r in rs) for rs in fresh.values())

@@ -264,3 +264,17 @@ def test_an_old_signed_csv_resumes_and_is_rewritten_plain(short_disc, serial, tm
     meta_path(out).unlink()
     with pytest.raises(LQGObsError, match="has no provenance file 'old.meta.json'"):
         sweep(short_disc, seeds=SEEDS, progress=False, out=out, resume=True)
+
+
+def test_a_full_disk_names_the_sweep_csv(short_disc, tmp_path, monkeypatch):
+    """ENOSPC in the row-by-row writer (simulated): the error names the CSV."""
+    import errno
+
+    def full(self, row):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(RowWriter, "write", full)
+    out = tmp_path / "full.csv"
+    with pytest.raises(OSError, match="No space left on device") as caught:
+        sweep(short_disc.with_overrides(duration=0.2), seeds=1, progress=False, out=out)
+    assert caught.value.filename == str(out)
