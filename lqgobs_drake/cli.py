@@ -31,8 +31,9 @@ SCENARIO_MAX_BYTES = 10_000_000
 OUTPUT_NOTE = (
     "output files: every output path is checked before any work starts; its directory must "
     "already exist (missing directories are not created), and files are written atomically "
-    "(nothing half-written is left behind). JSON output is strict: inf and nan are written "
-    "as null."
+    "(nothing half-written is left behind). An output path that is a symbolic link or a "
+    "special file (a FIFO, a device) is refused, not replaced by a regular file. JSON output "
+    "is strict: inf and nan are written as null."
 )
 
 
@@ -80,24 +81,45 @@ def _check_seed(seed: int, flag: str = "--seed", *, count: int = 1, runs: str = 
     return seed
 
 
+def shown(value: float) -> str:
+    """A number for a message: short (``%g``) when that is exact, else every digit (``repr``),
+    so that a value just outside a range never reads as one inside it."""
+    short = f"{value:g}"
+    return short if not math.isfinite(value) or float(short) == value else repr(float(value))
+
+
 def _check_probability(p: float | None, flag: str = "--p") -> float | None:
     if p is not None and not (math.isfinite(p) and 0.0 < p <= 1.0):
-        raise LQGObsError(f"{flag} must be in (0, 1], got {p:g}")
+        raise LQGObsError(f"{flag} must be in (0, 1], got {shown(p)}")
     return p
 
 
 def _check_noise_scale(scale: float | None, flag: str = "--noise-scale") -> float | None:
     if scale is not None and not (math.isfinite(scale) and 0.0 <= scale <= NOISE_SCALE_MAX):
-        raise LQGObsError(f"{flag} must be in [0, {NOISE_SCALE_MAX:g}], got {scale:g}")
+        raise LQGObsError(f"{flag} must be in [0, {NOISE_SCALE_MAX:g}], got {shown(scale)}")
     return scale
 
 
 def _check_duration(duration: float | None, flag: str = "--duration") -> float | None:
     if duration is not None and not (math.isfinite(duration) and 0.0 < duration <= DURATION_MAX):
         raise LQGObsError(
-            f"{flag} must be in (0, {DURATION_MAX:g}] simulated seconds, got {duration:g}"
+            f"{flag} must be in (0, {DURATION_MAX:g}] simulated seconds, got {shown(duration)}"
         )
     return duration
+
+
+#: Seconds without progress after which the run reports a stall (``run_scenario``'s
+#: ``stall_seconds``); ``--stop-on-stall`` must be at least this.
+STALL_SECONDS = 3.0
+
+
+def _check_stop_on_stall(seconds: float | None, flag: str = "--stop-on-stall") -> float | None:
+    if seconds is not None and not (math.isfinite(seconds) and seconds >= STALL_SECONDS):
+        raise LQGObsError(
+            f"{flag} must be >= {STALL_SECONDS:g} s (a stall is seen after {STALL_SECONDS:g} s "
+            f"without progress), got {shown(seconds)}"
+        )
+    return seconds
 
 
 def _check_limits(limits, flag: str) -> tuple[float, float] | None:
@@ -175,6 +197,7 @@ def cmd_run(args) -> int:
     _check_probability(args.p)
     _check_noise_scale(args.noise_scale)
     _check_duration(args.duration)
+    stop_on_stall = _check_stop_on_stall(args.stop_on_stall)
     record = _check_out(args.record, ".html", "--record")
     summary_path = _check_out(args.summary, ".json", "--summary")
     scenario = _load(args.scenario).with_overrides(
@@ -185,7 +208,10 @@ def cmd_run(args) -> int:
     for warning in check_scenario(scenario).warnings:
         print(f"lqgobs: warning: {warning}", file=sys.stderr)
     with _progress(scenario.duration, f"run {scenario.name}") as bar:
-        result = run_scenario(scenario, seed=args.seed, record=record, progress=bar)
+        result = run_scenario(
+            scenario, seed=args.seed, record=record, progress=bar, keep_freed_memory=True,
+            stop_on_stall=stop_on_stall,
+        )  # fmt: skip
     s = result.summary
     if "robots" in s:
         print(team_line(s))
@@ -216,8 +242,25 @@ def team_line(s: dict) -> str:
         f"{'COLLIDED' if s['collided'] else 'no collision'}, "
         f"{s['robot_robot_collisions']} robot-robot collisions, min robot distance "
         f"{distance:.3f} m; selector {_ms(s['selector_ms_median'])} median, "
-        f"{_ms(s['selector_ms_p95'])} p95"
+        f"{_ms(s['selector_ms_p95'])} p95" + _team_notes(s)
     )
+
+
+def _team_notes(s: dict) -> str:
+    """The team line's notes: each robot's stall (``_run_notes``) and the overruns, in all and
+    per robot."""
+    notes = ""
+    for r in s["robots"]:
+        if r.get("stalled"):
+            notes += f"; {r['name']}" + _stall_note(r)
+    overruns = s.get("overrun_cycles") or 0
+    if overruns:
+        per = ", ".join(f"{r['name']} {r['overrun_cycles']}" for r in s["robots"])
+        notes += (
+            f"; WARNING: {overruns} overrun cycle{'s' if overruns != 1 else ''} (computation "
+            f"longer than the control period: {per})"
+        )
+    return notes
 
 
 def _run_line(scenario, s: dict) -> str:
@@ -240,12 +283,23 @@ def _run_line(scenario, s: dict) -> str:
     )
 
 
+def _stall_note(s: dict) -> str:
+    """A summary's stall (``s``: a run's or a team robot's): where and when it was first
+    seen, for how long the robot made no progress in all, and why."""
+    where = ", ".join(f"{v:.2f}" for v in s["stall_position"])
+    count = s.get("stall_count") or 1
+    stalls = f"{count} stall{'s' if count != 1 else ''}"
+    return (
+        f" STALLED at [{where}] after {s['stall_time_s']:.1f} s ({stalls}, "
+        f"{s.get('stalled_s') or 0.0:.1f} s without progress in all): {s['stall_reason']}"
+    )
+
+
 def _run_notes(s: dict) -> str:
-    """The one-line summary's notes: a stall (where, when, why) and overruns."""
+    """The one-line summary's notes: a stall (where, when, why, how long) and overruns."""
     notes = ""
     if s.get("stalled"):
-        where = ", ".join(f"{v:.2f}" for v in s["stall_position"])
-        notes += f"; STALLED at [{where}] after {s['stall_time_s']:.1f} s: {s['stall_reason']}"
+        notes += ";" + _stall_note(s)
     overruns = s.get("overrun_cycles") or 0
     if overruns:
         notes += (
@@ -570,6 +624,22 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def _check_sweep_out(out: Path, *, resume: bool, force: bool) -> None:
+    """Refuse to overwrite an existing sweep CSV unless ``--force`` (``--resume`` continues
+    it), and a provenance file (``analysis.sweep.meta_path``) that is a link or special."""
+    from .analysis.sweep import meta_path
+    from .files import refuse_special_file
+
+    if resume and force:
+        raise LQGObsError("--resume keeps the rows of --out and --force overwrites them: give one")
+    refuse_special_file(meta_path(out), "--out's provenance file")
+    if out.exists() and not (resume or force):
+        raise LQGObsError(
+            f"--out {str(out)!r} exists: give --resume to continue that sweep or --force to "
+            "overwrite it"
+        )
+
+
 def cmd_sweep(args) -> int:
     import os
     import time
@@ -594,6 +664,10 @@ def cmd_sweep(args) -> int:
         raise LQGObsError("--scheduler must be an address like tcp://host:8786, got ''")
     out = _check_out(args.out, ".csv", "--out")
     json_path = _check_out(args.json, ".json", "--json")
+    _check_sweep_out(out, resume=args.resume, force=args.force)
+    stop_on_stall = _check_stop_on_stall(args.stop_on_stall)
+    # Only when given: the default runs keep the signature of sweeps made without the flag.
+    run_kwargs = {} if stop_on_stall is None else {"stop_on_stall": stop_on_stall}
     scenario = _load(args.scenario).with_overrides(
         p=args.p, noise_scale=args.noise_scale, bound=args.bound, duration=args.duration
     )
@@ -609,6 +683,7 @@ def cmd_sweep(args) -> int:
         scheduler=args.scheduler,
         out=out,
         resume=args.resume,
+        **run_kwargs,
     )
     stats = sweep_statistics(rows)
     stats.update(
@@ -856,7 +931,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=OUTPUT_NOTE,
         description="Simulate a scenario and print a one-line summary. p, bound, noise scale and "
         "duration default to the scenario file's values. The run stops 1 s after the robot "
-        "first reaches the goal. The recording shows the obstacles, the guiding path, the "
+        f"first reaches the goal. A robot that makes no progress along its path for "
+        f"{STALL_SECONDS:g} s is reported STALLED (when and where first, why, how long in all) "
+        "and the run goes on (it may wait and reach the goal); --stop-on-stall ends it. "
+        "The recording shows the obstacles, the guiding path, the "
         "flown trajectory, the current target and the predicted 1 - p ellipsoids (toggle "
         "drawing/predicted in Meshcat's controls).",
     )
@@ -894,16 +972,26 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"simulated seconds, in (0, {DURATION_MAX:g}]",
     )
     run.add_argument(
+        "--stop-on-stall",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="end the run once it has made no progress along its path for SECONDS "
+        f"(>= {STALL_SECONDS:g}; default: never, a stall is only reported)",
+    )
+    run.add_argument(
         "--record",
         default=None,
         metavar="FILE.html",
-        help="write a self-contained Meshcat HTML (its directory must exist)",
+        help="write a self-contained Meshcat HTML (its directory must exist; not a symbolic "
+        "link or a FIFO)",
     )
     run.add_argument(
         "--summary",
         default=None,
         metavar="FILE.json",
-        help="write the run summary as strict JSON (its directory must exist)",
+        help="write the run summary as strict JSON (its directory must exist; not a symbolic "
+        "link or a FIFO)",
     )
     run.set_defaults(func=cmd_run)
 
@@ -1134,6 +1222,14 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"simulated seconds per run in (0, {DURATION_MAX:g}] (default: file's)",
     )
     swp.add_argument(
+        "--stop-on-stall",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="end a run once it has made no progress along its path for SECONDS "
+        f"(>= {STALL_SECONDS:g}; default: never, a stall is only reported in its row)",
+    )
+    swp.add_argument(
         "--engine",
         choices=("process", "dask", "serial"),
         default="process",
@@ -1157,7 +1253,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume",
         action="store_true",
         help="keep the rows already in --out (from a stopped sweep of the same scenario and "
-        "settings) and run only the missing seeds",
+        "settings, as its FILE.meta.json records) and run only the missing seeds",
+    )
+    swp.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite an existing --out (without it, or --resume, an existing file is refused)",
     )
     swp.add_argument(
         "--json",
@@ -1169,8 +1270,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         required=True,
         metavar="FILE.csv",
-        help="output CSV file (its directory must exist); rows are written as runs finish, "
-        "then the file is rewritten in seed order",
+        help="output CSV file (its directory must exist; not a symbolic link or a FIFO): a "
+        "plain CSV, a header and one line per run, written as runs finish, then rewritten in "
+        "seed order; the scenario and settings that made it go to FILE.meta.json beside it "
+        "(strict JSON). An existing file is refused without --resume or --force",
     )
     swp.add_argument(
         "--no-progress", dest="progress", action="store_false", help="hide the progress bar"
