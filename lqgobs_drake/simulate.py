@@ -721,6 +721,14 @@ class StallDetector:
         }
 
 
+def _binding_limit(region, x_lin, targets) -> str:
+    """``"the limit on NAME"``: the bound of ``region`` (``core.region.RegionObstacle``) with
+    the least standardised margin over ``targets`` (k, d) and the tabulated times."""
+    z_hi, z_lo = region.margins(x_lin, targets)
+    least = np.minimum(z_hi.min(axis=(0, 1)), z_lo.min(axis=(0, 1)))  # (r,)
+    return f"the limit on {region.names[int(np.argmin(least))]}"
+
+
 def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOKAHEAD) -> str:
     """Why the targets ahead were refused: what covers the path candidates with arc length in
     ``(progress, progress + ahead]`` m, under the estimate ``x_hat`` (n,) and ``world``
@@ -744,9 +752,10 @@ def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOK
     parts = _static_blockers(static, x_lin, targets, names) + _moving_blockers(
         static, world, x_lin, targets, policy.p
     )
-    if policy.input_limit is not None:
-        inside = policy.control_obstacle(cell).contains(x_lin, targets)
-        parts.append(("the input limit", inside, np.inf))
+    if policy.limits is not None:
+        region = policy.region_obstacle(cell)
+        inside = region.contains(x_lin, targets)
+        parts.append((_binding_limit(region, x_lin, targets), inside, np.inf))
     k = targets.shape[0]
     within = f"every target ahead within {ahead:g} m"
     if not parts:
@@ -756,8 +765,8 @@ def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOK
         inside |= static.contains(x_lin, targets)
     best = max(parts, key=lambda part: int(part[1].sum()))
     if inside.all() and best[1].all():
-        if best[0] == "the input limit":
-            return f"the input limit rules out {within}"
+        if best[0].startswith("the limit on "):
+            return f"{best[0]} rules out {within}"
         return f"the LQG-Obstacle of {best[0]} covers {within}"
     counts = sorted(
         ((int(c.sum()), name) for name, c, _ in parts if c.any()), key=lambda item: -item[0]
