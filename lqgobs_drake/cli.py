@@ -441,6 +441,8 @@ EXPERIMENTS = {
     "window-altitude": "Fig. 8a: 3-Window, x, y, z over time",
     "timing": "Table I: time per control cycle beside the paper's",
     "method-traces": "LQG-Obstacles, cc-mpc and mpc on one seed of one scenario, side by side",
+    "nonlinear-risk": "the per-instant collision probability of the nonlinear quadrotor, started "
+    "in flight, targets on the obstacle's boundary",
 }
 #: What each experiment needs of its scenario (checked before it runs).
 EXPERIMENT_NEEDS = {
@@ -452,6 +454,7 @@ EXPERIMENT_NEEDS = {
     "east to west (default 3-window)",
     "timing": "any scenario (default: l-corridor, s-maze and 3-window)",
     "method-traces": "a scenario with one robot (default l-corridor)",
+    "nonlinear-risk": "no scenario (its start cases build their own lab)",
 }
 DEFAULT_SCENARIOS = {
     "collision-probability": "disc",
@@ -518,6 +521,13 @@ def cmd_experiment(args) -> int:
         _check_seed(args.seed, count=NOISY_RUNS, runs=f"the experiment's {NOISY_RUNS} noisy runs")
     if args.trials is not None and args.trials < 1:
         raise LQGObsError(f"--trials must be >= 1, got {args.trials}")
+    if args.workers < 1:
+        raise LQGObsError(f"--workers must be >= 1, got {args.workers}")
+    if args.name == "nonlinear-risk" and args.scenario is not None:
+        raise LQGObsError(
+            f"experiment nonlinear-risk does not apply to {args.scenario}: it needs "
+            + EXPERIMENT_NEEDS["nonlinear-risk"]
+        )
     out = check_output_dir(args.out, flag="--out")
     progress = args.progress
     text = None
@@ -551,6 +561,13 @@ def cmd_experiment(args) -> int:
         from .experiments.window_altitude import window_altitude_experiment
 
         paths = window_altitude_experiment(out, seed=args.seed, progress=progress, **scen)
+    elif args.name == "nonlinear-risk":
+        from .experiments.nonlinear_risk import DEFAULT_TRIALS, nonlinear_risk_experiment
+
+        paths = nonlinear_risk_experiment(
+            out, trials=args.trials or DEFAULT_TRIALS, seed=args.seed, workers=args.workers,
+            bound=args.bound, progress=progress,
+        )  # fmt: skip
     elif args.name == "method-traces":
         from .experiments.method_traces import method_traces_experiment
 
@@ -1081,13 +1098,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--trials",
         type=int,
         default=None,
-        help="collision-probability: number of trials (default 100000)",
+        help="collision-probability: number of trials (default 100000); nonlinear-risk: "
+        "trials in all (default 2000)",
+    )
+    exp.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="nonlinear-risk: worker processes (default 1)",
     )
     exp.add_argument(
         "--bound",
         choices=BOUND_CHOICES,
         default="ellipsoid",
-        help="collision-probability: the chance bound (default ellipsoid)",
+        help="collision-probability, nonlinear-risk: the chance bound (default ellipsoid)",
     )
     exp.add_argument(
         "--scenario",
