@@ -294,9 +294,10 @@ def limit_violations(limits, states: np.ndarray, inputs: np.ndarray) -> np.ndarr
     return out
 
 
-class _Trials:
-    """One diagram of a case, reused for many trials (a new diagram per trial would cost its
-    build and, in pydrake, memory that is never freed)."""
+class TrialRunner:
+    """One diagram of case ``spec["cases"][case]`` (``run_task``'s ``spec``), reused for many
+    trials (a new diagram per trial would cost its build and, in pydrake, memory that is never
+    freed)."""
 
     def __init__(self, spec: dict, case: int):
         from pydrake.systems.analysis import Simulator
@@ -320,8 +321,7 @@ class _Trials:
         self.plant = setup.subsystem(self.diagram, "plant")
         self.estimator = setup.subsystem(self.diagram, "estimator")
         self.logs = {
-            n: self.diagram.GetSubsystemByName(f"{n}_log")
-            for n in ("state", "x_hat", "clearance")
+            n: self.diagram.GetSubsystemByName(f"{n}_log") for n in ("state", "x_hat", "clearance")
         }
         self.limits = getattr(self.robot, "limits", None)
         self.grid = np.arange(0.0, self.duration + 0.5 * GRID_STEP, GRID_STEP)
@@ -335,8 +335,10 @@ class _Trials:
             u = np.clip(u, self.limits.input_lower, self.limits.input_upper)
         return u
 
-    def run(self, seed: int, rng: np.random.Generator) -> dict:
-        """One trial: the noise seeded by ``seed``, x(0) ~ N(x̂(0), P) drawn from ``rng``."""
+    def simulate(self, seed: int, rng: np.random.Generator):
+        """One trial, its noise seeded by ``seed`` and x(0) ~ N(x̂(0), P) drawn from ``rng``:
+        the logs at every integrator step, ``(times (N,) s, clearance (N,) m, states (N, 13),
+        x_hat (N, 13))``."""
         from pydrake.common import RandomGenerator
 
         ctx = self.context
@@ -350,10 +352,17 @@ class _Trials:
             logger.FindMutableLog(ctx).Clear()
         self.simulator.Initialize()
         self.simulator.AdvanceTo(self.duration)
-        times = self.logs["clearance"].FindLog(ctx).sample_times()
-        clearance = self.logs["clearance"].FindLog(ctx).data()[0]
-        states = self.logs["state"].FindLog(ctx).data().T
-        x_hat = self.logs["x_hat"].FindLog(ctx).data().T
+        log = {n: logger.FindLog(ctx) for n, logger in self.logs.items()}
+        return (
+            log["clearance"].sample_times(),
+            log["clearance"].data()[0],
+            log["state"].data().T,
+            log["x_hat"].data().T,
+        )
+
+    def run(self, seed: int, rng: np.random.Generator) -> dict:
+        """One trial (``simulate``) reduced to its counts on the grid and its extremes."""
+        times, clearance, states, x_hat = self.simulate(seed, rng)
         L, E, x_bar, u_bar = self.gains
         commanded = u_bar[None, :] - (x_hat - x_bar[None, :]) @ L.T + (E @ self.target)[None, :]
         applied = self.applied(commanded)
@@ -384,7 +393,7 @@ def run_task(spec: dict, task: int) -> dict:
     trials' counts on the grid (lists) and per-trial extremes. Top level, for ``map_seeds``."""
     start = time.perf_counter()
     case, first, size = spec["tasks"][task]
-    trials = _Trials(spec, case)
+    trials = TrialRunner(spec, case)
     built = time.perf_counter() - start
     seeds = np.random.SeedSequence([spec["seed"], case]).generate_state(first + size)[first:]
     J = trials.grid.size
@@ -407,12 +416,24 @@ def run_task(spec: dict, task: int) -> dict:
 
 
 # -- the experiment ---------------------------------------------------------------------------
-def _tasks(counts, chunk: int) -> list:
-    return [
-        (case, first, min(chunk, n - first))
+def trial_spec(settings, counts, *, seed: int, duration: float, chunk: int = DEFAULT_CHUNK):
+    """The plain-data description of the trials (``run_task``'s ``spec``): ``counts[i]``
+    trials of ``settings[i]`` (``CaseSetting``), ``duration`` s each, in tasks of at most
+    ``chunk`` trials; ``seed`` seeds every trial."""
+    tasks = [
+        (case, first, min(int(chunk), n - first))
         for case, n in enumerate(counts)
-        for first in range(0, n, chunk)
+        for first in range(0, n, int(chunk))
     ]
+    return {
+        "seed": int(seed),
+        "duration": float(duration),
+        "cases": [
+            {"scenario": s.scenario, "x_hat0": s.x_hat0.tolist(), "target": s.target.tolist()}
+            for s in settings
+        ],
+        "tasks": tasks,
+    }
 
 
 def _summary(name, hits, either, rows, grid, p, limits: bool) -> dict:
@@ -470,15 +491,7 @@ def run_nonlinear_risk(
         raise LQGObsError(f"duration must be > 0 s, got {duration!r}")
     settings = [prepare_case(c, p=p, bound=bound, duration=duration) for c in chosen]
     counts = [trials // len(chosen) + (i < trials % len(chosen)) for i in range(len(chosen))]
-    spec = {
-        "seed": int(seed),
-        "duration": float(duration),
-        "cases": [
-            {"scenario": s.scenario, "x_hat0": s.x_hat0.tolist(), "target": s.target.tolist()}
-            for s in settings
-        ],
-    }
-    spec["tasks"] = _tasks(counts, int(chunk))
+    spec = trial_spec(settings, counts, seed=seed, duration=duration, chunk=chunk)
     from tqdm.auto import tqdm
 
     bar = tqdm(total=trials, desc=NAME, unit="run", disable=not progress, leave=False)

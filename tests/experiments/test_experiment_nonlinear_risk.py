@@ -1,0 +1,131 @@
+"""The nonlinear-quadrotor risk experiment: its boundary search, its ground truth and, at a
+reduced trial count, its statistics against the per-instant bound p."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lqgobs_drake.cli import main
+from lqgobs_drake.core.policy import World
+from lqgobs_drake.errors import LQGObsError
+from lqgobs_drake.experiments import nonlinear_risk as nr
+from lqgobs_drake.robots.quadrotor import rotation_matrix
+from lqgobs_drake.scenario import clearance_of, scenario_from_dict
+
+
+def _strict_loads(text: str):
+    def refuse(token):
+        raise AssertionError(f"non-standard JSON token {token}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_boundary_on_ray_bisects_a_known_boundary():
+    # Oracle: the set {x > 1.2345} along a ray from x = 0 to x = 3 has its boundary at 1.2345.
+    def contains(targets):
+        return targets[:, 0] > 1.2345
+
+    point, dist = nr.boundary_on_ray(contains, [0.0, 0.5, 1.0], [3.0, 0.5, 1.0], tol=1e-6)
+    assert not contains(point[None, :])[0]  # returned on the free side
+    assert point[0] == pytest.approx(1.2345, abs=1e-6) and dist == pytest.approx(point[0])
+    np.testing.assert_array_equal(point[1:], [0.5, 1.0])
+    with pytest.raises(LQGObsError, match="free end"):
+        nr.boundary_on_ray(contains, [2.0, 0, 0], [3.0, 0, 0])
+    with pytest.raises(LQGObsError, match="never enters"):
+        nr.boundary_on_ray(contains, [0.0, 0, 0], [1.0, 0, 0])
+
+
+def test_tilt_angles_match_the_rotation_matrix():
+    rng = np.random.default_rng(3)
+    states = np.zeros((50, 13))
+    states[:, 6:9] = rng.normal(scale=0.6, size=(50, 3))
+    states[0, 6:9] = [1e-9, 0.0, 0.0]  # the small-angle branch
+    expected = np.arccos(np.clip(rotation_matrix(states[:, 6:9])[:, 2, 2], -1, 1))
+    np.testing.assert_allclose(nr.tilt_angles(states), expected, atol=1e-9)
+
+
+def test_boundary_targets_are_on_the_selector_obstacle_boundary():
+    for case in nr.CASES:
+        s = nr.prepare_case(case, p=0.01, bound="ellipsoid", duration=nr.DEFAULT_DURATION)
+        scenario = scenario_from_dict(s.scenario)
+        robot = scenario.robot_model()
+        policy = nr.selector_policy(robot, scenario)
+        contains = nr.obstacle_contains(policy, s.x_hat0, World(tuple(scenario.obstacles)))
+        ray = np.subtract(case.inside_end, case.free_end)
+        ray /= np.linalg.norm(ray)
+        # Free at the target, inside 2 bisection tolerances further along the ray.
+        assert not contains(s.target[None, :])[0], case.name
+        assert contains((s.target + 2 * nr.BOUNDARY_TOLERANCE * ray)[None, :])[0], case.name
+        assert 0 < s.max_risk <= 0.01 * (1 + 1e-9), case.name
+
+
+@pytest.mark.slow
+def test_ground_truth_clearance_is_the_exact_box_distance():
+    # Oracle: the scenario's exact signed distance to its boxes at the logged true positions.
+    s = nr.prepare_case(nr.CASES[1], p=0.01, bound="ellipsoid", duration=1.0)
+    spec = nr.trial_spec([s], [1], seed=0, duration=1.0)
+    runner = nr.TrialRunner(spec, 0)
+    times, clearance, states, _ = runner.simulate(5, np.random.default_rng(5))
+    scenario = scenario_from_dict(s.scenario)
+    exact = [clearance_of(x[:3], scenario.obstacles, scenario.robot_radius)[0] for x in states]
+    np.testing.assert_allclose(clearance, exact, atol=1e-9)  # round-off of Drake's distance
+    assert times[-1] == pytest.approx(1.0) and np.all(np.diff(times) >= 0)
+    assert np.max(np.diff(times)) <= 0.005 + 1e-9  # a step at least per noise sample
+
+
+@pytest.mark.slow
+def test_per_instant_rate_at_the_boundary_respects_p(tmp_path):
+    # The halfspace bound at p = 0.2 puts the target where the linear model's per-instant
+    # collision probability peaks just below p (the bound's own risk there: 0.18), so a few
+    # dozen trials see collisions (the ground truth detects them) and estimate the nonlinear
+    # loop's rate; the peak comes at 1.6-1.8 s, inside the 2.2 s simulated. The claims tested:
+    # the 95% Clopper-Pearson interval's lower end is at most p (the rate is not significantly
+    # above p), and some trial collides (the experiment is not blind to collisions).
+    p = 0.2
+    js, png = nr.nonlinear_risk_experiment(
+        tmp_path, trials=40, p=p, bound="halfspace", cases=("wall-2",), chunk=20,
+        duration=2.2, progress=False,
+    )  # fmt: skip
+    data = _strict_loads(js.read_text())
+    case = data["cases"][0]
+    peak = case["max_instant"]
+    assert peak["trials"] == 40 and case["name"] == "wall-2"
+    assert peak["interval"][0] <= p, peak
+    assert peak["successes"] >= 1, peak
+    assert 1.0 < case["max_instant_time_s"] < 2.2
+    assert 0.1 < case["bound_max_risk"] <= p
+    # Structure: pooled = the one case; the cumulative rate is at least the per-instant one.
+    assert data["pooled"]["max_instant"] == peak
+    assert case["cumulative"]["rate"] >= peak["rate"]
+    assert case["min_clearance_m"] < 0
+    for key in ("min_commanded_force_n", "min_applied_force_n", "max_tilt_deg"):
+        assert np.isfinite(case[key])
+    assert data["seconds_per_trial"] > 0 and png.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_cli_writes_strict_json_and_png(tmp_path, capsys):
+    # Two cases of 3 trials each, far too few for statistics: the fields and their arithmetic.
+    out = tmp_path / "out"
+    assert main(["experiment", "nonlinear-risk", "--trials", "6", "--out", str(out),
+                 "--no-progress"]) == 0  # fmt: skip
+    data = _strict_loads((out / "nonlinear-risk.json").read_text())
+    assert data["trials"] == 6 and data["p"] == 0.01 and data["bound"] == "ellipsoid"
+    assert [c["name"] for c in data["cases"]] == list(nr.CASE_NAMES)
+    assert sum(c["trials"] for c in data["cases"]) == 6
+    pooled = data["pooled"]
+    assert pooled["min_clearance_m"] == min(c["min_clearance_m"] for c in data["cases"])
+    assert pooled["max_tilt_deg"] == max(c["max_tilt_deg"] for c in data["cases"])
+    assert (out / "nonlinear-risk.png").stat().st_size > 10_000
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_cli_refuses_bad_options_before_work(tmp_path, capsys):
+    assert main(["experiment", "nonlinear-risk", "--scenario", "disc", "--out",
+                 str(tmp_path)]) == 2  # fmt: skip
+    assert "does not apply" in capsys.readouterr().err
+    assert main(["experiment", "nonlinear-risk", "--workers", "0", "--out", str(tmp_path)]) == 2
+    assert "--workers" in capsys.readouterr().err
+    with pytest.raises(LQGObsError, match="cases"):
+        nr.run_nonlinear_risk(trials=2, cases=("no-such-case",))
