@@ -311,7 +311,11 @@ class TrialRunner:
         self.target = np.asarray(data["target"], dtype=float)
         self.duration = float(spec["duration"])
         self.diagram, setup = build_diagram(
-            self.scenario, robot=self.robot, fixed_target=self.target, log_period=0.0, warm=False
+            self.scenario,
+            robot=self.robot,
+            fixed_target=self.target,
+            log_period=float(spec.get("log_period", 0.0)),
+            warm=False,
         )
         cell = self.robot.cell_at(self.x_hat0)
         self.p_factor = _psd_factor(cell.closed_loop.P)
@@ -391,7 +395,7 @@ class TrialRunner:
 def run_task(spec: dict, task: int) -> dict:
     """Task ``task`` of ``spec`` (``spec["tasks"][task]`` = (case, first trial, trials)): its
     trials' counts on the grid (lists) and per-trial extremes. Top level, for ``map_seeds``."""
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     case, first, size = spec["tasks"][task]
     trials = TrialRunner(spec, case)
     built = time.perf_counter() - start
@@ -412,14 +416,24 @@ def run_task(spec: dict, task: int) -> dict:
         "rows": rows,
         "build_seconds": built,
         "seconds": time.perf_counter() - start,
+        "cpu_seconds": time.process_time() - cpu,
     }
 
 
 # -- the experiment ---------------------------------------------------------------------------
-def trial_spec(settings, counts, *, seed: int, duration: float, chunk: int = DEFAULT_CHUNK):
+def trial_spec(
+    settings,
+    counts,
+    *,
+    seed: int,
+    duration: float,
+    chunk: int = DEFAULT_CHUNK,
+    log_period: float = 0.0,
+):
     """The plain-data description of the trials (``run_task``'s ``spec``): ``counts[i]``
     trials of ``settings[i]`` (``CaseSetting``), ``duration`` s each, in tasks of at most
-    ``chunk`` trials; ``seed`` seeds every trial."""
+    ``chunk`` trials; ``seed`` seeds every trial; ``log_period`` (s) of the state, estimate
+    and clearance logs (0: every integrator step, the ground truth)."""
     tasks = [
         (case, first, min(int(chunk), n - first))
         for case, n in enumerate(counts)
@@ -428,6 +442,7 @@ def trial_spec(settings, counts, *, seed: int, duration: float, chunk: int = DEF
     return {
         "seed": int(seed),
         "duration": float(duration),
+        "log_period": float(log_period),
         "cases": [
             {"scenario": s.scenario, "x_hat0": s.x_hat0.tolist(), "target": s.target.tolist()}
             for s in settings
@@ -472,10 +487,12 @@ def run_nonlinear_risk(
     duration: float = DEFAULT_DURATION,
     cases=CASE_NAMES,
     chunk: int = DEFAULT_CHUNK,
+    log_period: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Run the experiment (module doc): ``trials`` in all, shared equally by ``cases`` (names
-    of ``CASES``), ``duration`` s each, on ``workers`` processes (1: in this process). Returns
+    of ``CASES``), ``duration`` s each, on ``workers`` processes (1: in this process), logged
+    every ``log_period`` s (0: at every integrator step, the ground truth). Returns
     the result dict: settings, per-case and pooled statistics (``_summary``), cost per trial,
     and the series (per-instant fractions on the grid) under ``"series"``."""
     from ..analysis.parallel import map_seeds
@@ -491,7 +508,11 @@ def run_nonlinear_risk(
         raise LQGObsError(f"duration must be > 0 s, got {duration!r}")
     settings = [prepare_case(c, p=p, bound=bound, duration=duration) for c in chosen]
     counts = [trials // len(chosen) + (i < trials % len(chosen)) for i in range(len(chosen))]
-    spec = trial_spec(settings, counts, seed=seed, duration=duration, chunk=chunk)
+    if not (np.isfinite(log_period) and 0.0 <= log_period <= GRID_STEP):
+        raise LQGObsError(f"log_period must be in [0, {GRID_STEP:g}] s, got {log_period!r}")
+    spec = trial_spec(
+        settings, counts, seed=seed, duration=duration, chunk=chunk, log_period=log_period
+    )
     from tqdm.auto import tqdm
 
     bar = tqdm(total=trials, desc=NAME, unit="run", disable=not progress, leave=False)
@@ -542,6 +563,7 @@ def _result(settings, parts, spec, p, bound, sim_seconds, wall, workers) -> dict
         "seed": spec["seed"],
         "duration_s": spec["duration"],
         "grid_step_s": GRID_STEP,
+        "log_period_s": spec["log_period"],
         "confidence": CONFIDENCE,
         "limits_certified": limits,
         "pooled": pooled,
@@ -549,6 +571,7 @@ def _result(settings, parts, spec, p, bound, sim_seconds, wall, workers) -> dict
         "workers": int(workers),
         "simulation_seconds": sim_seconds,
         "seconds_per_trial": float(sum(part["seconds"] for part in parts) / n),
+        "cpu_seconds_per_trial": float(sum(part["cpu_seconds"] for part in parts) / n),
         "build_seconds_per_task": float(np.mean([part["build_seconds"] for part in parts])),
         "integrator_steps_per_trial": float(np.mean(steps)),
         "seconds": time.perf_counter() - wall,
