@@ -523,11 +523,10 @@ def cmd_experiment(args) -> int:
         raise LQGObsError(f"--trials must be >= 1, got {args.trials}")
     if args.workers < 1:
         raise LQGObsError(f"--workers must be >= 1, got {args.workers}")
-    if args.name == "nonlinear-risk" and args.scenario is not None:
-        raise LQGObsError(
-            f"experiment nonlinear-risk does not apply to {args.scenario}: it needs "
-            + EXPERIMENT_NEEDS["nonlinear-risk"]
-        )
+    if args.name == "nonlinear-risk":
+        from .experiments.nonlinear_risk import check_options
+
+        check_options(scenario=args.scenario, trials=args.trials)
     out = check_output_dir(args.out, flag="--out")
     progress = args.progress
     text = None

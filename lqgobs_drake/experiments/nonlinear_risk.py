@@ -233,8 +233,9 @@ def boundary_on_ray(
 class CaseSetting:
     """A case made ready to run: its ``scenario`` (dict), estimate ``x_hat0`` (13,), boundary
     ``target`` (3,) m and its distance along the ray (m), the bound ``max_risk`` the
-    selector's LQG-Obstacle gives the target at its worst instant, and whether the robot's
-    ``limits`` were certified."""
+    selector's LQG-Obstacle gives the target at its worst tabulated instant (below ``p`` when
+    the instants between them decide the boundary), and whether the robot's ``limits`` were
+    certified."""
 
     case: StartCase
     scenario: dict
@@ -477,6 +478,21 @@ def _summary(name, hits, either, rows, grid, p, limits: bool) -> dict:
     return out
 
 
+def check_options(*, scenario=None, trials=None, cases=CASE_NAMES) -> None:
+    """Refuse, before any work, a ``scenario`` (the start cases build their own) and fewer
+    ``trials`` than ``cases`` (names of ``CASES``), naming the flag."""
+    if scenario is not None:
+        raise LQGObsError(
+            f"experiment {NAME} does not apply to {scenario}: its start cases build their own "
+            "lab (give no --scenario)"
+        )
+    unknown = sorted(set(cases) - set(CASE_NAMES))
+    if unknown or not cases:
+        raise LQGObsError(f"cases must be among {list(CASE_NAMES)}, got {list(cases)!r}")
+    if trials is not None and trials < len(cases):
+        raise LQGObsError(f"--trials must be >= {len(cases)} (one per case), got {trials}")
+
+
 def run_nonlinear_risk(
     *,
     trials: int = DEFAULT_TRIALS,
@@ -498,12 +514,8 @@ def run_nonlinear_risk(
     from ..analysis.parallel import map_seeds
 
     wall = time.perf_counter()
+    check_options(trials=trials, cases=cases)
     chosen = [c for c in CASES if c.name in cases]
-    unknown = sorted(set(cases) - set(CASE_NAMES))
-    if unknown or not chosen:
-        raise LQGObsError(f"cases must be among {list(CASE_NAMES)}, got {list(cases)!r}")
-    if trials < len(chosen):
-        raise LQGObsError(f"--trials must be >= {len(chosen)} (one per case), got {trials}")
     if not (np.isfinite(duration) and duration > 0):
         raise LQGObsError(f"duration must be > 0 s, got {duration!r}")
     settings = [prepare_case(c, p=p, bound=bound, duration=duration) for c in chosen]
@@ -581,27 +593,27 @@ def _result(settings, parts, spec, p, bound, sim_seconds, wall, workers) -> dict
 
 def plot_nonlinear_risk(result: dict, path) -> Path:
     """Write the PNG: per case and pooled, the fraction of trials in collision at each instant
-    (log axis, a zero drawn at half a trial), and p."""
+    (log axis; a zero is drawn at half a trial of the pooled count), and p."""
     series = result["series"]
     t = np.asarray(series["times"])
-    fig = new_figure(figsize=(7.2, 4.4), layout="constrained")
+    fig = new_figure(figsize=(7.2, 4.6), layout="constrained")
     ax = fig.add_subplot()
-    floor = 0.5 / max(c["trials"] for c in result["cases"])
+    floor = 0.5 / result["trials"]
     for i, case in enumerate(result["cases"]):
         ax.semilogy(
             t, np.maximum(series[case["name"]], floor), color=f"C{i}", lw=1.2, label=case["name"]
         )
     ax.semilogy(t, np.maximum(series["all"], floor), color="k", lw=1.8, label="all (pooled)")
     ax.axhline(result["p"], color="C3", lw=1.2, ls="--", label=f"p = {result['p']:g}")
-    ax.set_ylim(floor * 0.8, 1.0)
+    ax.set_ylim(min(floor, 0.1 * result["p"]) * 0.8, 1.0)
     ax.set_xlim(t[0], t[-1])
     ax.set_xlabel("time (s)")
     ax.set_ylabel("fraction of trials in collision")
     pooled = result["pooled"]["max_instant"]
     ax.set_title(
-        f"Nonlinear quadrotor, targets on the p = {result['p']:g} boundary ({result['bound']}),"
-        f" {result['trials']:,} trials: max per instant {pooled['rate']:.2g}"
-        f" (95% CP ≤ {pooled['interval'][1]:.2g})",
+        f"Nonlinear quadrotor, targets on the p = {result['p']:g} boundary ({result['bound']}), "
+        f"{result['trials']:,} trials\nlargest fraction at one instant {pooled['rate']:.2g} "
+        f"(95% Clopper-Pearson interval {pooled['interval'][0]:.2g}-{pooled['interval'][1]:.2g})",
         fontsize=9,
     )
     ax.grid(True, which="both", alpha=0.25)

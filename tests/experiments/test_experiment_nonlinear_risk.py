@@ -122,10 +122,15 @@ def test_cli_writes_strict_json_and_png(tmp_path, capsys):
 
 
 def test_cli_refuses_bad_options_before_work(tmp_path, capsys):
-    assert main(["experiment", "nonlinear-risk", "--scenario", "disc", "--out",
-                 str(tmp_path)]) == 2  # fmt: skip
-    assert "does not apply" in capsys.readouterr().err
-    assert main(["experiment", "nonlinear-risk", "--workers", "0", "--out", str(tmp_path)]) == 2
-    assert "--workers" in capsys.readouterr().err
+    out = str(tmp_path / "res")
+    for flags, pattern in (
+        (["--scenario", "disc"], "does not apply to disc"),
+        (["--workers", "0"], "--workers must be >= 1"),
+        (["--trials", "5"], "--trials must be >= 6"),
+    ):
+        assert main(["experiment", "nonlinear-risk", *flags, "--out", out]) == 2
+        err = capsys.readouterr().err
+        assert pattern in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "res").exists()
     with pytest.raises(LQGObsError, match="cases"):
         nr.run_nonlinear_risk(trials=2, cases=("no-such-case",))
