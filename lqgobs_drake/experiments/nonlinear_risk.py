@@ -55,6 +55,10 @@ DEFAULT_DURATION = 3.0
 #: s, the grid of instants at which the per-instant fractions are counted: the motion
 #: noise's hold, so that no stretch of constant noise is skipped.
 GRID_STEP = NOISE_SAMPLE_PERIOD
+#: s, the step of the fixed-step third-order Runge-Kutta integrator of the trials: the motion
+#: noise's hold, so that every step sees one noise sample (0 in a spec: Drake's default
+#: error-controlled integrator).
+FIXED_STEP = NOISE_SAMPLE_PERIOD
 #: Trials per task of the parallel map (one diagram built per task).
 DEFAULT_CHUNK = 25
 #: m, bisection tolerance of the boundary target along a case's ray.
@@ -322,6 +326,12 @@ class TrialRunner:
         self.p_factor = _psd_factor(cell.closed_loop.P)
         self.gains = self.robot.controller_gains()
         self.simulator = Simulator(self.diagram)
+        step = float(spec.get("fixed_step", 0.0))
+        if step > 0:
+            from pydrake.systems.analysis import ResetIntegratorFromFlags
+
+            ResetIntegratorFromFlags(self.simulator, "runge_kutta3", step)
+            self.simulator.get_mutable_integrator().set_fixed_step_mode(True)
         self.context = self.simulator.get_mutable_context()
         self.plant = setup.subsystem(self.diagram, "plant")
         self.estimator = setup.subsystem(self.diagram, "estimator")
@@ -430,11 +440,13 @@ def trial_spec(
     duration: float,
     chunk: int = DEFAULT_CHUNK,
     log_period: float = 0.0,
+    fixed_step: float = FIXED_STEP,
 ):
     """The plain-data description of the trials (``run_task``'s ``spec``): ``counts[i]``
     trials of ``settings[i]`` (``CaseSetting``), ``duration`` s each, in tasks of at most
     ``chunk`` trials; ``seed`` seeds every trial; ``log_period`` (s) of the state, estimate
-    and clearance logs (0: every integrator step, the ground truth)."""
+    and clearance logs (0: every integrator step, the ground truth); ``fixed_step`` (s) of
+    the integrator (0: Drake's default error-controlled one)."""
     tasks = [
         (case, first, min(int(chunk), n - first))
         for case, n in enumerate(counts)
@@ -444,6 +456,7 @@ def trial_spec(
         "seed": int(seed),
         "duration": float(duration),
         "log_period": float(log_period),
+        "fixed_step": float(fixed_step),
         "cases": [
             {"scenario": s.scenario, "x_hat0": s.x_hat0.tolist(), "target": s.target.tolist()}
             for s in settings
@@ -504,11 +517,13 @@ def run_nonlinear_risk(
     cases=CASE_NAMES,
     chunk: int = DEFAULT_CHUNK,
     log_period: float = 0.0,
+    fixed_step: float = FIXED_STEP,
     progress: bool = True,
 ) -> dict:
     """Run the experiment (module doc): ``trials`` in all, shared equally by ``cases`` (names
     of ``CASES``), ``duration`` s each, on ``workers`` processes (1: in this process), logged
-    every ``log_period`` s (0: at every integrator step, the ground truth). Returns
+    every ``log_period`` s (0: at every integrator step, the ground truth), integrated with a
+    fixed step of ``fixed_step`` s (0: Drake's default error-controlled integrator). Returns
     the result dict: settings, per-case and pooled statistics (``_summary``), cost per trial,
     and the series (per-instant fractions on the grid) under ``"series"``."""
     from ..analysis.parallel import map_seeds
@@ -522,9 +537,12 @@ def run_nonlinear_risk(
     counts = [trials // len(chosen) + (i < trials % len(chosen)) for i in range(len(chosen))]
     if not (np.isfinite(log_period) and 0.0 <= log_period <= GRID_STEP):
         raise LQGObsError(f"log_period must be in [0, {GRID_STEP:g}] s, got {log_period!r}")
+    if not (np.isfinite(fixed_step) and 0.0 <= fixed_step <= GRID_STEP):
+        raise LQGObsError(f"fixed_step must be in [0, {GRID_STEP:g}] s, got {fixed_step!r}")
     spec = trial_spec(
-        settings, counts, seed=seed, duration=duration, chunk=chunk, log_period=log_period
-    )
+        settings, counts, seed=seed, duration=duration, chunk=chunk, log_period=log_period,
+        fixed_step=fixed_step,
+    )  # fmt: skip
     from tqdm.auto import tqdm
 
     bar = tqdm(total=trials, desc=NAME, unit="run", disable=not progress, leave=False)
@@ -576,6 +594,7 @@ def _result(settings, parts, spec, p, bound, sim_seconds, wall, workers) -> dict
         "duration_s": spec["duration"],
         "grid_step_s": GRID_STEP,
         "log_period_s": spec["log_period"],
+        "fixed_step_s": spec["fixed_step"],
         "confidence": CONFIDENCE,
         "limits_certified": limits,
         "pooled": pooled,

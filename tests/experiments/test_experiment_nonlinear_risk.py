@@ -64,7 +64,7 @@ def test_boundary_targets_are_on_the_selector_obstacle_boundary():
 def test_ground_truth_clearance_is_the_exact_box_distance():
     # Oracle: the scenario's exact signed distance to its boxes at the logged true positions.
     s = nr.prepare_case(nr.CASES[1], p=0.01, bound="ellipsoid", duration=1.0)
-    spec = nr.trial_spec([s], [1], seed=0, duration=1.0)
+    spec = nr.trial_spec([s], [1], seed=0, duration=1.0, fixed_step=0.0)
     runner = nr.TrialRunner(spec, 0)
     times, clearance, states, _ = runner.simulate(5, np.random.default_rng(5))
     scenario = scenario_from_dict(s.scenario)
@@ -72,6 +72,22 @@ def test_ground_truth_clearance_is_the_exact_box_distance():
     np.testing.assert_allclose(clearance, exact, atol=1e-9)  # round-off of Drake's distance
     assert times[-1] == pytest.approx(1.0) and np.all(np.diff(times) >= 0)
     assert np.max(np.diff(times)) <= 0.005 + 1e-9  # a step at least per noise sample
+
+
+def test_fixed_step_integrator_matches_the_error_controlled_one():
+    # Oracle: Drake's default error-controlled integrator. The trials' fixed 5 ms RK3 steps
+    # must give each trial's closest approach and largest tilt to 1e-4 m and 1e-4 rad (the
+    # error-controlled integrator's own accuracy is ~1e-4 relative), on the most dynamic case.
+    s = nr.prepare_case(nr.CASES[5], p=0.01, bound="ellipsoid", duration=1.5)
+    rows = {}
+    for step in (0.0, nr.FIXED_STEP):
+        runner = nr.TrialRunner(nr.trial_spec([s], [1], seed=0, duration=1.5, fixed_step=step), 0)
+        rows[step] = [runner.run(k, np.random.default_rng(k)) for k in range(2)]
+    for exact, fixed in zip(rows[0.0], rows[nr.FIXED_STEP], strict=True):
+        assert fixed["min_clearance"] == pytest.approx(exact["min_clearance"], abs=1e-4)
+        assert fixed["max_tilt"] == pytest.approx(exact["max_tilt"], abs=1e-4)
+        assert fixed["min_rotor_force"] == pytest.approx(exact["min_rotor_force"], abs=1e-3)
+        assert fixed["steps"] < exact["steps"]
 
 
 @pytest.mark.slow
