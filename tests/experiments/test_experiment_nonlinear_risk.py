@@ -45,6 +45,20 @@ def test_tilt_angles_match_the_rotation_matrix():
     np.testing.assert_allclose(nr.tilt_angles(states), expected, atol=1e-9)
 
 
+def test_limit_violations_flag_each_bound():
+    from lqgobs_drake.core.limits import Limits
+
+    rows = np.zeros((1, 13))
+    rows[0, 6] = 1.0  # the rotation vector's x component, bounded to ±0.5 rad
+    limits = Limits([-np.inf] * 3 + [0.0], [np.inf] * 3 + [8.0], rows, [-0.5], [0.5])
+    states = np.zeros((4, 13))
+    inputs = np.tile([0.0, 0.0, 0.0, 4.9], (4, 1))
+    states[1, 6] = 0.6  # tilted past its bound
+    inputs[2, 3] = -0.1  # negative thrust
+    inputs[3, 3] = 8.5  # beyond the largest force
+    assert nr.limit_violations(limits, states, inputs).tolist() == [False, True, True, True]
+
+
 def test_boundary_targets_are_on_the_selector_obstacle_boundary():
     for case in nr.CASES:
         s = nr.prepare_case(case, p=0.01, bound="ellipsoid", duration=nr.DEFAULT_DURATION)
