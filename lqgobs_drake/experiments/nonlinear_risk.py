@@ -19,7 +19,9 @@ runs many seeded trials from ``x(0) ~ N(x̂(0), P)``, the loop held in the start
 prediction assumes.
 
 Ground truth: Drake's signed distance (``systems.ground_truth.ClearanceMonitor``) logged at
-every integrator step. A trial is *in collision at t* when that clearance, linearly
+every integrator step (third-order Runge-Kutta with fixed steps of the noise's 5 ms hold, and
+shorter ones up to the camera frames; ``fixed_step=0`` uses Drake's error-controlled default
+instead, which takes more and shorter steps). A trial is *in collision at t* when that clearance, linearly
 interpolated between the steps, is negative at t, on a grid of ``GRID_STEP``; it has *ever*
 collided when any logged clearance is negative. Reported per case and pooled: the largest
 over t of the fraction of trials in collision at t (a mixture of cases keeps the per-instant
