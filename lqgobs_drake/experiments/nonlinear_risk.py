@@ -21,14 +21,14 @@ prediction assumes.
 Ground truth: Drake's signed distance (``systems.ground_truth.ClearanceMonitor``) logged at
 every integrator step (third-order Runge-Kutta with fixed steps of the noise's 5 ms hold, and
 shorter ones up to the camera frames; ``fixed_step=0`` uses Drake's error-controlled default
-instead, which takes more and shorter steps). A trial is *in collision at t* when that clearance, linearly
-interpolated between the steps, is negative at t, on a grid of ``GRID_STEP``; it has *ever*
-collided when any logged clearance is negative. Reported per case and pooled: the largest
-over t of the fraction of trials in collision at t (a mixture of cases keeps the per-instant
-bound too), with its Clopper-Pearson interval, the cumulative fraction, the least commanded
-and applied rotor force and the largest tilt. With the robot's limits declared, the same
-counts of "in collision or outside the limits" are reported as well (the limits' share of p
-joins the LQG-Obstacle's by Boole's inequality).
+instead, which takes more and shorter steps). A trial is *in collision at t* when that
+clearance, linearly interpolated between the steps, is negative at t, on a grid of
+``GRID_STEP``; it has *ever* collided when any logged clearance is negative. Reported per case
+and pooled: the largest over t of the fraction of trials in collision at t (a mixture of cases
+keeps the per-instant bound too), with its Clopper-Pearson interval, the cumulative fraction,
+the least commanded and applied rotor force and the largest tilt. With the robot's limits
+declared, the same counts of "in collision or outside the limits" are reported as well (the
+limits' share of p joins the LQG-Obstacle's by Boole's inequality).
 """
 
 from __future__ import annotations
@@ -468,14 +468,15 @@ def trial_spec(
 
 
 def _summary(name, hits, either, rows, grid, p, limits: bool) -> dict:
-    """The statistics of one case (or of all pooled)."""
+    """The statistics of one case (or of all pooled); ``max_instant_time_s`` is None when no
+    trial collides."""
     n = len(rows)
     j = int(np.argmax(hits))
     out = {
         "name": name,
         "trials": n,
         "max_instant": rate_summary(int(hits[j]), n, CONFIDENCE),
-        "max_instant_time_s": float(grid[j]),
+        "max_instant_time_s": float(grid[j]) if hits[j] > 0 else None,
         "cumulative": rate_summary(sum(r["ever"] for r in rows), n, CONFIDENCE),
         "min_clearance_m": min(r["min_clearance"] for r in rows),
         "min_commanded_force_n": min(r["min_commanded_force"] for r in rows),
