@@ -1,0 +1,114 @@
+"""A diagram that plays the robot on LCM: the scenario's plant and noisy sensors.
+
+``build_lcm_hardware`` adds the robot model's own plant, motion and measurement noise and
+sensors (``robots.RobotModel.add_systems``, without its estimator), applies the input of the
+newest command message and publishes the measurement every ``measurement_period`` s (README
+"On hardware: LCM"). Its noise is seeded like any diagram's (``SetRandomContext``).
+
+``add_robot_part`` is the split of a robot model's systems at the measurement that this
+diagram and the served controller (``hardware.serve``) share: ``"hardware"`` keeps everything
+but the estimator, ``"controller"`` only the estimator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.systems.primitives import LogVectorOutput
+
+from ..errors import LQGObsError
+from ..systems.noise import NOISE_SAMPLE_PERIOD
+from .messages import SIGNAL_TYPE, LcmChannels, SignalDecoder, SignalEncoder, coordinate_names
+
+#: The parts ``add_robot_part`` can keep.
+PARTS = ("hardware", "controller")
+
+
+def add_robot_part(builder: DiagramBuilder, model, part: str, *, initial_state, noise_scale):
+    """Add ``model``'s systems (``RobotModel.add_systems``) to ``builder`` and remove those
+    that are not ``part``'s: ``"hardware"`` loses the ``estimator``, ``"controller"`` keeps
+    only it. Returns the ``robots.RobotSystems`` (the removed ones set to None)."""
+    if part not in PARTS:
+        raise LQGObsError(f"part must be one of {PARTS}, got {part!r}")
+    before = {s.get_name() for s in builder.GetSystems()}
+    systems = model.add_systems(
+        builder, prefix="", initial_state=initial_state, simulated_noise_scale=noise_scale
+    )
+    keep = systems.estimator.get_name()
+    added = [s for s in builder.GetSystems() if s.get_name() not in before]
+    for system in added:
+        if (system.get_name() == keep) != (part == "controller"):
+            builder.RemoveSystem(system)
+    if part == "controller":
+        systems.plant = systems.sensors = systems.measurement = None
+    else:
+        systems.estimator = None
+    return systems
+
+
+@dataclass
+class LcmHardwareHandles:
+    """What ``build_lcm_hardware`` made: the robot ``model``, its ``initial_state`` (n,),
+    the ``channels``, the ``measurement_period`` (s) and the name of the state logger
+    (``"state_log"``, the true state every ``log_period`` s)."""
+
+    model: object
+    initial_state: np.ndarray
+    channels: LcmChannels
+    measurement_period: float
+    state_log: str = "state_log"
+
+
+def build_lcm_hardware(
+    scenario,
+    *,
+    lcm,
+    channels: LcmChannels | None = None,
+    measurement_period: float = NOISE_SAMPLE_PERIOD,
+    noise_scale: float | None = None,
+    log_period: float = 0.01,
+):
+    """The robot of ``scenario`` (a ``Scenario``) on the ``lcm`` (a ``DrakeLcm``): returns
+    ``(diagram, LcmHardwareHandles)``.
+
+    Subsystems: ``lcm`` (``LcmInterfaceSystem``), ``command_subscriber`` and
+    ``command_decoder`` (the newest command's u, ū before the first), the robot's ``plant``,
+    noise and ``sensors``, ``measurement_encoder`` and ``measurement_publisher`` (every
+    ``measurement_period`` s, from t = 0; timestamp: the simulated time in µs), and the state
+    logger. ``noise_scale``: the simulated noise's (default the scenario's). Exported output
+    ``"state"`` (n)."""
+    channels = LcmChannels() if channels is None else channels
+    period = float(measurement_period)
+    if not (np.isfinite(period) and period > 0):
+        raise LQGObsError(f"measurement_period must be > 0 s, got {measurement_period!r}")
+    scale = scenario.noise_scale if noise_scale is None else float(noise_scale)
+    model = scenario.robot_model()
+    x0 = model.initial_state(scenario.start, scenario.start_velocity)
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+    systems = add_robot_part(builder, model, "hardware", initial_state=x0, noise_scale=scale)
+    subscriber = builder.AddNamedSystem(
+        "command_subscriber", LcmSubscriberSystem.Make(channels.command, SIGNAL_TYPE, lcm)
+    )
+    u_bar = model.controller_gains()[3]
+    decoder = builder.AddNamedSystem("command_decoder", SignalDecoder(model.num_inputs, u_bar))
+    builder.Connect(subscriber.get_output_port(0), decoder.GetInputPort("message"))
+    builder.Connect(decoder.GetOutputPort("value"), systems.plant.GetInputPort("u"))
+    encoder = builder.AddNamedSystem(
+        "measurement_encoder", SignalEncoder(coordinate_names("z", model.num_measurements))
+    )
+    publisher = builder.AddNamedSystem(
+        "measurement_publisher",
+        LcmPublisherSystem.Make(channels.measurement, SIGNAL_TYPE, lcm, publish_period=period),
+    )
+    builder.Connect(systems.measurement, encoder.GetInputPort("value"))
+    builder.Connect(encoder.GetOutputPort("message"), publisher.get_input_port(0))
+    state = systems.plant.GetOutputPort("state")
+    LogVectorOutput(state, builder, publish_period=log_period).set_name("state_log")
+    builder.ExportOutput(state, "state")
+    diagram = builder.Build()
+    diagram.set_name(f"lqgobs_hardware_{scenario.name}")
+    return diagram, LcmHardwareHandles(model, x0, channels, period)

@@ -1,0 +1,481 @@
+"""The LQG-Obstacle controller of a scenario served over LCM, with a measurement watchdog.
+
+``build_lcm_controller`` builds the controller's half of the loop (docs/method.md §1 and §5):
+the robot model's estimator (``hardware.plant.add_robot_part``), the selector
+(``systems.selector``) over the scenario's obstacles in the controller's own SceneGraph
+(``scene.register_obstacles``, ``scene.ObstacleReader``) and the LQG law
+(``systems.linear.linear_controller``), fed by the measurement channel and publishing the
+command and status channels (README "On hardware: LCM").
+
+Watchdog. ``MeasurementWatchdog`` samples the newest measurement message every command
+period. When none has arrived for more than ``timeout`` s (counted from t = 0 before the
+first), it *trips*: the law's target becomes the configuration of the estimate at the
+instant of the trip (held, not following the estimate), and the estimator is fed its own
+predicted measurement H x̂, so that it dead-reckons with the commanded input instead of
+being pulled back to the stale reading. The LQR law then brakes the robot to rest at the
+place where the measurements stopped; a zero input deviation (u = ū) would leave a double
+integrator coasting at its speed. A fresh measurement releases it.
+
+``run_served`` runs the controller alone in real time (the ``lqgobs serve`` command);
+``run_in_process`` steps it alternately with a second diagram (the hardware) on one LCM.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import SceneGraph
+from pydrake.lcm import DrakeLcm
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+
+from ..core.policy import SelectionPolicy
+from ..core.selection import GuidingPath
+from ..errors import LQGObsError, ScenarioError
+from ..scene import ObstacleReader, register_obstacles
+from ..systems.linear import linear_controller
+from ..systems.noise import NOISE_SAMPLE_PERIOD
+from ..systems.saturation import add_input_saturation
+from ..systems.selector import STATUS_FIELDS, LQGObstacleSelector
+from .messages import (
+    SIGNAL_TYPE,
+    LcmChannels,
+    SignalEncoder,
+    coordinate_names,
+    make_signal,
+    signal_values,
+    to_microseconds,
+)
+from .plant import add_robot_part
+from .timing import LoopTiming
+
+#: Default watchdog timeout (s): the measurement period is 5 ms, so 40 periods missed.
+DEFAULT_WATCHDOG = 0.2
+#: Default period (s) of the status channel.
+STATUS_PERIOD = 0.1
+#: ``val`` entries of the watchdog part of the status, before the stop target (d entries).
+WATCHDOG_FIELDS = ("watchdog_tripped", "measurement_age_s", "watchdog_trips")
+#: ``val`` entries of the timing part of the status (README "On hardware: LCM").
+TIMING_FIELDS = (
+    "measurements_received",
+    "commands_published",
+    "latency_median_ms",
+    "latency_p99_ms",
+    "deadline_misses",
+)
+
+
+def status_fields(dim: int) -> tuple[str, ...]:
+    """The ``coord`` of the status message of a ``dim``-D robot, in ``val`` order."""
+    stop = tuple(f"stop_target_{i}" for i in range(dim))
+    return tuple(STATUS_FIELDS) + WATCHDOG_FIELDS + stop + TIMING_FIELDS
+
+
+class MeasurementWatchdog(LeafSystem):
+    """Decodes the measurement messages and stops the robot when they cease (module doc).
+
+    Input ``"message"`` (``lcmt_drake_signal``, k values), ``"x_hat"`` (n), ``"target"``
+    (d, the selector's). Outputs ``"z"`` (k: the newest measurement, or the prediction
+    ``H x̂`` while tripped), ``"stamp"`` (1: the newest measurement's timestamp in µs, −1
+    before the first), ``"target"`` (d: the selector's, or the stop target while tripped),
+    ``"watchdog"`` (``WATCHDOG_FIELDS`` then the stop target (d)). Sampled every ``period``
+    s; ``timeout`` (s); ``H`` (k, n) and ``configuration`` (x̂ ↦ c) from the robot model;
+    ``z0`` (k) the measurement before the first one."""
+
+    def __init__(self, *, H, configuration, z0, timeout: float, period: float):
+        super().__init__()
+        self.H = np.asarray(H, dtype=float)
+        k, n = self.H.shape
+        self.configuration = configuration
+        self.timeout = float(timeout)
+        d = np.asarray(configuration(np.zeros(n))).size
+        self.sizes = (k, n, d)
+        # state: z (k), stamp, last arrival time, tripped, trips, stop target (d)
+        initial = np.concatenate([np.asarray(z0, float), [-1.0, 0.0, 0.0, 0.0], np.zeros(d)])
+        self._state = self.DeclareDiscreteState(initial)
+        self.DeclareAbstractInputPort("message", AbstractValue.Make(SIGNAL_TYPE()))
+        self.DeclareVectorInputPort("x_hat", n)
+        self.DeclareVectorInputPort("target", d)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        state = {self.discrete_state_ticket(self._state)}
+        self.DeclareVectorOutputPort("z", k, self._calc_z, prerequisites_of_calc=state)
+        self.DeclareVectorOutputPort(
+            "stamp", 1, lambda c, o: o.SetAtIndex(0, self._x(c)[k]), prerequisites_of_calc=state
+        )
+        target_in = self.input_port_ticket(self.GetInputPort("target").get_index())
+        self.DeclareVectorOutputPort(
+            "target", d, self._calc_target, prerequisites_of_calc=state | {target_in}
+        )
+        self.DeclareVectorOutputPort(
+            "watchdog", len(WATCHDOG_FIELDS) + d, self._calc_watchdog, prerequisites_of_calc=state
+        )
+
+    def _x(self, context) -> np.ndarray:
+        return context.get_discrete_state(self._state).get_value()
+
+    def _update(self, context, discrete_state):
+        k, _, _ = self.sizes
+        x = self._x(context).copy()
+        t = context.get_time()
+        msg = self.GetInputPort("message").Eval(context)
+        z = signal_values(msg, k)
+        if z is not None and msg.timestamp != x[k]:
+            x[:k], x[k], x[k + 1] = z, msg.timestamp, t
+            x[k + 2] = 0.0
+        elif t - x[k + 1] > self.timeout:
+            x_hat = self.GetInputPort("x_hat").Eval(context)
+            if x[k + 2] == 0.0:
+                x[k + 2], x[k + 3] = 1.0, x[k + 3] + 1.0
+                x[k + 4 :] = self.configuration(x_hat)
+            x[:k] = self.H @ x_hat
+        discrete_state.get_mutable_vector(self._state).SetFromVector(x)
+
+    def _calc_z(self, context, output):
+        output.SetFromVector(self._x(context)[: self.sizes[0]])
+
+    def _calc_target(self, context, output):
+        k = self.sizes[0]
+        x = self._x(context)
+        output.SetFromVector(x[k + 4 :] if x[k + 2] else self.GetInputPort("target").Eval(context))
+
+    def _calc_watchdog(self, context, output):
+        k = self.sizes[0]
+        x = self._x(context)
+        age = context.get_time() - x[k + 1]
+        output.SetFromVector(np.concatenate([[x[k + 2], age, x[k + 3]], x[k + 4 :]]))
+
+
+class LoopTimer(LeafSystem):
+    """Tells ``timing`` (``hardware.timing.LoopTiming``) of each command as it goes out:
+    a periodic publish event every ``period`` s (the command publisher's) reading the input
+    ``"stamp"`` (1, µs), and the abstract output ``"status"`` (the status message: the
+    selector's ``"selector_status"`` input, the ``"watchdog"`` input and ``timing``'s
+    figures, ``coord`` = ``fields``)."""
+
+    def __init__(self, timing: LoopTiming, *, period: float, fields, watchdog_size: int):
+        super().__init__()
+        self.timing = timing
+        self.fields = list(fields)
+        self.DeclareVectorInputPort("stamp", 1)
+        self.DeclareVectorInputPort("selector_status", len(STATUS_FIELDS))
+        self.DeclareVectorInputPort("watchdog", watchdog_size)
+        self.DeclarePeriodicPublishEvent(period, 0.0, self._on_command)
+        self.DeclareAbstractOutputPort(
+            "status", lambda: AbstractValue.Make(SIGNAL_TYPE()), self._calc_status
+        )
+
+    def _on_command(self, context):
+        stamp = int(round(float(self.GetInputPort("stamp").Eval(context)[0])))
+        self.timing.on_command(stamp, context.get_time())
+
+    def _calc_status(self, context, output):
+        summary = self.timing.summary()
+        median, p99 = self.timing.latency_ms()
+        misses = summary["deadline_misses"]
+        values = np.concatenate([
+            self.GetInputPort("selector_status").Eval(context),
+            self.GetInputPort("watchdog").Eval(context),
+            [summary["measurements_received"], summary["commands_published"], median, p99,
+             -1.0 if misses is None else misses],
+        ])  # fmt: skip
+        output.set_value(make_signal(values, self.fields, to_microseconds(context.get_time())))
+
+
+@dataclass
+class LcmControllerHandles:
+    """What ``build_lcm_controller`` made: ``scenario``, robot ``model``, ``policy``, the
+    ``lcm`` and its ``channels``, the ``timing`` (``LoopTiming``), the ``watchdog`` timeout
+    (s), ``command_period`` (s), ``realtime_rate`` and the status ``fields``."""
+
+    scenario: object
+    model: object
+    policy: SelectionPolicy
+    lcm: DrakeLcm
+    channels: LcmChannels
+    timing: LoopTiming
+    watchdog: float
+    command_period: float
+    realtime_rate: float
+    fields: tuple
+
+
+def open_lcm(lcm_url: str) -> DrakeLcm:
+    """A ``DrakeLcm`` on ``lcm_url`` (e.g. ``memq://``, ``udpm://239.255.76.67:7667?ttl=0``);
+    ``LQGObsError`` naming ``--lcm-url`` when LCM refuses it."""
+    if not isinstance(lcm_url, str) or "://" not in lcm_url:
+        raise LQGObsError(f"--lcm-url must be an LCM URL such as memq://, got {lcm_url!r}")
+    try:
+        return DrakeLcm(lcm_url)
+    except RuntimeError as exc:
+        raise LQGObsError(f"--lcm-url {lcm_url!r}: LCM refused it ({exc})") from exc
+
+
+def _positive(value, name: str) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError) as exc:
+        raise LQGObsError(f"{name} must be a number > 0 s, got {value!r}") from exc
+    if not (math.isfinite(value) and value > 0):
+        raise LQGObsError(f"{name} must be a finite number > 0 s, got {value!r}")
+    return value
+
+
+def _check_scenario(scenario):
+    if len(scenario.robot_names) > 1:
+        raise ScenarioError(f"{scenario.source}: serve runs one robot, the scenario has several")
+    if scenario.moving:
+        raise ScenarioError(f"{scenario.source}: serve supports static obstacles only")
+    model = scenario.robot_model()
+    if model.linearization_size or getattr(model, "frame_period", None) is not None:
+        raise ScenarioError(
+            f"{scenario.source}: serve supports robots of one linear model with a continuous "
+            f"filter (planar, point3d), not {model.type_name!r}"
+        )
+    return model
+
+
+def build_lcm_controller(
+    scenario,
+    *,
+    lcm_url: str | None = None,
+    lcm: DrakeLcm | None = None,
+    channels: LcmChannels | None = None,
+    watchdog: float = DEFAULT_WATCHDOG,
+    command_period: float = NOISE_SAMPLE_PERIOD,
+    status_period: float = STATUS_PERIOD,
+    realtime_rate: float = 1.0,
+    deadline: float | None = None,
+):
+    """The controller of ``scenario`` (a ``Scenario``) on LCM: ``(diagram,
+    LcmControllerHandles)``. Give ``lcm_url`` or an open ``lcm`` (a ``DrakeLcm``; share one
+    between diagrams for ``memq://``). ``watchdog`` (s): the timeout (module doc);
+    ``command_period`` (s): of the command publisher and the watchdog; ``status_period``
+    (s); ``realtime_rate``: the rate the simulator will run at (the deadline schedule,
+    ``hardware.timing``); ``deadline`` (s, default one command period).
+
+    Subsystems: ``lcm``, ``measurement_subscriber``, ``measurement_watchdog``,
+    ``scene_graph``, ``estimator``, ``selector``, ``controller`` (the LQG law), optional
+    ``input_saturation``, ``command_encoder``, ``command_publisher``, ``loop_timer``,
+    ``status_publisher``."""
+    if (lcm is None) == (lcm_url is None):
+        raise LQGObsError("give exactly one of lcm_url and lcm")
+    lcm = open_lcm(lcm_url) if lcm is None else lcm
+    channels = LcmChannels() if channels is None else channels
+    model = _check_scenario(scenario)
+    period = _positive(command_period, "command_period")
+    timing = LoopTiming(
+        deadline=period if deadline is None else _positive(deadline, "deadline"),
+        realtime_rate=realtime_rate,
+    )
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+    x0 = model.initial_state(scenario.start, scenario.start_velocity)
+    policy, selector = _add_selector(builder, scenario, model, x0)
+    watchdog_system, u = _add_loop(
+        builder, model, selector, x0, timeout=_positive(watchdog, "--watchdog"), period=period,
+        input_limit=scenario.input_limit,
+    )  # fmt: skip
+    subscriber = builder.AddNamedSystem(
+        "measurement_subscriber",
+        LcmSubscriberSystem.Make(channels.measurement, SIGNAL_TYPE, lcm),
+    )
+    builder.Connect(subscriber.get_output_port(0), watchdog_system.GetInputPort("message"))
+    fields = status_fields(model.dim)
+    _add_publishers(builder, model, u, lcm, channels, timing, fields, period,
+                    _positive(status_period, "status_period"))  # fmt: skip
+    lcm.Subscribe(channels.measurement, _arrival_handler(timing))
+    diagram = builder.Build()
+    diagram.set_name(f"lqgobs_served_{scenario.name}")
+    handles = LcmControllerHandles(
+        scenario, model, policy, lcm, channels, timing, float(watchdog), period,
+        float(realtime_rate), fields,
+    )  # fmt: skip
+    return diagram, handles
+
+
+def _arrival_handler(timing: LoopTiming):
+    def handler(data: bytes) -> None:
+        try:
+            timing.on_measurement(SIGNAL_TYPE.decode(data).timestamp)
+        except Exception:  # noqa: BLE001 - an LCM handler must not raise; a bad message is ignored
+            return
+
+    return handler
+
+
+def _add_selector(builder, scenario, model, x0):
+    """``scene_graph`` with the obstacles and the ``selector``; returns (policy, selector)."""
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    ids = register_obstacles(scene_graph, scenario.obstacles, scenario.dim)
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    model.warm_along(path.points)
+    limit = {} if scenario.input_limit is None else {"input_limit": scenario.input_limit}
+    policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound, **limit)
+    reader = ObstacleReader(ids, scenario.dim)
+    world = reader.read(
+        scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
+    )
+    policy.obstacle(model.cell_at(x0), world)
+    policy.warm(world)
+    selector = builder.AddNamedSystem(
+        "selector",
+        LQGObstacleSelector(
+            policy, reader, num_states=model.num_states, initial_target=scenario.start,
+            initial_key=model.cell_key(x0), period=scenario_period(model),
+        ),
+    )  # fmt: skip
+    builder.Connect(scene_graph.get_query_output_port(), selector.GetInputPort("geometry_query"))
+    return policy, selector
+
+
+def scenario_period(model) -> float:
+    """The selector's period (s): the robot model's, else 1/30 s."""
+    return float(getattr(model, "selector_period", None) or 1.0 / 30.0)
+
+
+def _add_loop(builder, model, selector, x0, *, timeout, period, input_limit):
+    """The estimator, the watchdog, the LQG law and (``input_limit``) its saturation, wired;
+    returns the watchdog and the port of the input to command."""
+    systems = add_robot_part(builder, model, "controller", initial_state=x0, noise_scale=0.0)
+    estimator = systems.estimator
+    cell = model.cell_at(x0)
+    H = cell.closed_loop.model.H
+    watchdog = builder.AddNamedSystem(
+        "measurement_watchdog",
+        MeasurementWatchdog(
+            H=H, configuration=model.configuration, z0=H @ model.linear_coordinates(x0),
+            timeout=timeout, period=period,
+        ),
+    )  # fmt: skip
+    L, E, x_bar, u_bar = model.controller_gains()
+    law = builder.AddNamedSystem("controller", linear_controller(L, E, x_bar=x_bar, u_bar=u_bar))
+    x_hat = estimator.GetOutputPort("x_hat")
+    builder.Connect(watchdog.GetOutputPort("z"), estimator.GetInputPort("z"))
+    builder.Connect(x_hat, selector.GetInputPort("x_hat"))
+    builder.Connect(x_hat, watchdog.GetInputPort("x_hat"))
+    builder.Connect(x_hat, law.GetInputPort("x_hat"))
+    builder.Connect(selector.GetOutputPort("target"), watchdog.GetInputPort("target"))
+    builder.Connect(watchdog.GetOutputPort("target"), law.GetInputPort("target"))
+    u = law.GetOutputPort("u")
+    if input_limit is not None:
+        saturation = add_input_saturation(builder, u_max=input_limit, size=model.num_inputs)
+        builder.Connect(u, saturation.GetInputPort("u"))
+        u = saturation.GetOutputPort("u")
+    builder.Connect(u, estimator.GetInputPort("u"))
+    builder.ExportOutput(u, "u")
+    builder.ExportOutput(x_hat, "x_hat")
+    return watchdog, u
+
+
+def _add_publishers(builder, model, u, lcm, channels, timing, fields, period, status_period):
+    """``command_encoder``/``command_publisher`` (every ``period`` s), ``loop_timer`` and
+    ``status_publisher`` (every ``status_period`` s)."""
+    watchdog = builder.GetSubsystemByName("measurement_watchdog")
+    encoder = builder.AddNamedSystem(
+        "command_encoder", SignalEncoder(coordinate_names("u", model.num_inputs), stamped=True)
+    )
+    command = builder.AddNamedSystem(
+        "command_publisher",
+        LcmPublisherSystem.Make(channels.command, SIGNAL_TYPE, lcm, publish_period=period),
+    )
+    timer = builder.AddNamedSystem(
+        "loop_timer",
+        LoopTimer(timing, period=period, fields=fields,
+                  watchdog_size=watchdog.GetOutputPort("watchdog").size()),
+    )  # fmt: skip
+    status = builder.AddNamedSystem(
+        "status_publisher",
+        LcmPublisherSystem.Make(channels.status, SIGNAL_TYPE, lcm, publish_period=status_period),
+    )
+    builder.Connect(u, encoder.GetInputPort("value"))
+    builder.Connect(watchdog.GetOutputPort("stamp"), encoder.GetInputPort("stamp"))
+    builder.Connect(watchdog.GetOutputPort("stamp"), timer.GetInputPort("stamp"))
+    builder.Connect(watchdog.GetOutputPort("watchdog"), timer.GetInputPort("watchdog"))
+    builder.Connect(
+        builder.GetSubsystemByName("selector").GetOutputPort("status"),
+        timer.GetInputPort("selector_status"),
+    )
+    builder.Connect(encoder.GetOutputPort("message"), command.get_input_port(0))
+    builder.Connect(timer.GetOutputPort("status"), status.get_input_port(0))
+
+
+def served_summary(diagram, context, handles: LcmControllerHandles, *, wall_s: float) -> dict:
+    """The run's summary (strict-JSON-ready): the timing figures, the watchdog's state and
+    the selector's counts at the end of ``context``, and ``wall_s`` (s) of wall clock."""
+    watchdog = diagram.GetSubsystemByName("measurement_watchdog")
+    w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(context))
+    selector = diagram.GetSubsystemByName("selector")
+    s = selector.GetOutputPort("status").Eval(selector.GetMyContextFromRoot(context))
+    sim_s = context.get_time()
+    return {
+        "scenario": handles.scenario.name,
+        "channels": dataclasses.asdict(handles.channels),
+        "simulated_s": sim_s,
+        "wall_s": wall_s,
+        "achieved_realtime_rate": sim_s / wall_s if wall_s > 0 else None,
+        **handles.timing.summary(),
+        "watchdog_timeout_s": handles.watchdog,
+        "watchdog_tripped": bool(w[0]),
+        "watchdog_trips": int(w[2]),
+        "measurement_age_s": float(w[1]),
+        "selector_cycles": int(s[STATUS_FIELDS.index("cycles")]),
+        "selector_blocked_cycles": int(s[STATUS_FIELDS.index("blocked_cycles")]),
+        "selector_overrun_cycles": int(s[STATUS_FIELDS.index("overrun_cycles")]),
+    }
+
+
+def strict_json(summary: dict) -> str:
+    """``summary`` as strict JSON (non-finite numbers become null)."""
+
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        return v
+
+    return json.dumps(clean(summary), allow_nan=False, indent=2, sort_keys=True)
+
+
+def run_served(diagram, handles: LcmControllerHandles, *, duration: float) -> dict:
+    """Run the controller alone for ``duration`` s at ``handles.realtime_rate``; returns
+    ``served_summary``."""
+    import time
+
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(handles.realtime_rate)
+    start = time.perf_counter()
+    simulator.Initialize()
+    simulator.AdvanceTo(_positive(duration, "--duration"))
+    wall = time.perf_counter() - start
+    return served_summary(diagram, simulator.get_context(), handles, wall_s=wall)
+
+
+def run_in_process(controller, hardware, *, duration: float, step: float = NOISE_SAMPLE_PERIOD,
+                   seed: int = 0, hook=None):  # fmt: skip
+    """Step the ``(diagram, handles)`` of the controller and of the hardware alternately by
+    ``step`` s up to ``duration`` s on their shared LCM (the hardware first, so each
+    controller step sees the measurements up to its end). The hardware's noise is seeded
+    with ``seed``. ``hook(t)``, if given, runs after each pair of steps. Returns the two
+    simulators."""
+    (c_diagram, _), (h_diagram, _) = controller, hardware
+    from pydrake.common import RandomGenerator
+
+    h_sim, c_sim = Simulator(h_diagram), Simulator(c_diagram)
+    h_diagram.SetRandomContext(h_sim.get_mutable_context(), RandomGenerator(int(seed)))
+    h_sim.Initialize()
+    c_sim.Initialize()
+    steps = int(math.ceil(_positive(duration, "duration") / _positive(step, "step") - 1e-9))
+    for i in range(1, steps + 1):
+        t = min(i * step, duration)
+        h_sim.AdvanceTo(t)
+        c_sim.AdvanceTo(t)
+        if hook is not None:
+            hook(t)
+    return c_sim, h_sim
