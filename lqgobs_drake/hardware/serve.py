@@ -12,7 +12,8 @@ period. When none has arrived for more than ``timeout`` s (counted from t = 0 be
 first), it *trips*: the law's target becomes the configuration of the estimate at the
 instant of the trip (held, not following the estimate), and the estimator is fed its own
 predicted measurement H x̂, so that it dead-reckons with the commanded input instead of
-being pulled back to the stale reading. The LQR law then brakes the robot to rest at the
+being pulled back to the stale reading (it does so already once a measurement is
+``MEASUREMENT_HOLD_PERIODS`` command periods old, before the trip). The LQR law then brakes the robot to rest at the
 place where the measurements stopped; a zero input deviation (u = ū) would leave a double
 integrator coasting at its speed. A fresh measurement releases it.
 
@@ -57,6 +58,8 @@ from .timing import LoopTiming
 
 #: Default watchdog timeout (s): the measurement period is 5 ms, so 40 periods missed.
 DEFAULT_WATCHDOG = 0.2
+#: Command periods a measurement is held for the estimator before it dead-reckons.
+MEASUREMENT_HOLD_PERIODS = 4
 #: Default period (s) of the status channel.
 STATUS_PERIOD = 0.1
 #: ``val`` entries of the watchdog part of the status, before the stop target (d entries).
@@ -85,15 +88,18 @@ class MeasurementWatchdog(LeafSystem):
     ``H x̂`` while tripped), ``"stamp"`` (1: the newest measurement's timestamp in µs, −1
     before the first), ``"target"`` (d: the selector's, or the stop target while tripped),
     ``"watchdog"`` (``WATCHDOG_FIELDS`` then the stop target (d)). Sampled every ``period``
-    s; ``timeout`` (s); ``H`` (k, n) and ``configuration`` (x̂ ↦ c) from the robot model;
-    ``z0`` (k) the measurement before the first one."""
+    s; ``timeout`` (s); ``hold`` (s): how long a measurement is held for the estimator, after
+    which it gets the prediction ``H x̂`` (dead reckoning; already before the trip); ``H``
+    (k, n) and ``configuration`` (x̂ ↦ c) from the robot model; ``z0`` (k) the measurement
+    before the first one."""
 
-    def __init__(self, *, H, configuration, z0, timeout: float, period: float):
+    def __init__(self, *, H, configuration, z0, timeout: float, period: float, hold: float):
         super().__init__()
         self.H = np.asarray(H, dtype=float)
         k, n = self.H.shape
         self.configuration = configuration
         self.timeout = float(timeout)
+        self.hold = min(float(hold), self.timeout)
         d = np.asarray(configuration(np.zeros(n))).size
         self.sizes = (k, n, d)
         # state: z (k), stamp, last arrival time, tripped, trips, stop target (d)
@@ -128,9 +134,9 @@ class MeasurementWatchdog(LeafSystem):
         if z is not None and msg.timestamp != x[k]:
             x[:k], x[k], x[k + 1] = z, msg.timestamp, t
             x[k + 2] = 0.0
-        elif t - x[k + 1] > self.timeout:
+        elif t - x[k + 1] > self.hold:
             x_hat = self.GetInputPort("x_hat").Eval(context)
-            if x[k + 2] == 0.0:
+            if t - x[k + 1] > self.timeout and x[k + 2] == 0.0:
                 x[k + 2], x[k + 3] = 1.0, x[k + 3] + 1.0
                 x[k + 4 :] = self.configuration(x_hat)
             x[:k] = self.H @ x_hat
@@ -350,7 +356,7 @@ def _add_loop(builder, model, selector, x0, *, timeout, period, input_limit):
         "measurement_watchdog",
         MeasurementWatchdog(
             H=H, configuration=model.configuration, z0=H @ model.linear_coordinates(x0),
-            timeout=timeout, period=period,
+            timeout=timeout, period=period, hold=MEASUREMENT_HOLD_PERIODS * period,
         ),
     )  # fmt: skip
     L, E, x_bar, u_bar = model.controller_gains()

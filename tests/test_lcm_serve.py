@@ -1,0 +1,196 @@
+"""The controller served over LCM against a diagram playing the robot, on one memq:// LCM."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.lcm import DrakeLcm
+from scipy.linalg import expm
+
+from lqgobs_drake.cli import main
+from lqgobs_drake.errors import LQGObsError
+from lqgobs_drake.hardware import (
+    SIGNAL_TYPE,
+    LcmChannels,
+    LoopTiming,
+    build_lcm_controller,
+    build_lcm_hardware,
+    run_in_process,
+    status_fields,
+    strict_json,
+)
+from lqgobs_drake.scenario import load_scenario
+
+
+def box_clearance(points, center, size, radius):
+    """Signed distance (m) of discs of ``radius`` at ``points`` (w, 2) to an axis-aligned
+    box: the closed form max(|p − c| − h, 0) outside, max(|p − c| − h) inside."""
+    q = np.abs(points - center) - np.asarray(size) / 2
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    inside = np.minimum(q.max(axis=1), 0.0)
+    return outside + inside - radius
+
+
+def min_clearance(scenario, positions) -> float:
+    for obs in scenario.obstacles:  # every l-corridor wall is axis-aligned
+        assert np.allclose(obs.rotation, np.eye(2))
+    return min(
+        box_clearance(positions, o.center, o.size, scenario.robot_radius).min()
+        for o in scenario.obstacles
+    )
+
+
+class StatusRecorder:
+    """Every status message on ``channel``, decoded: (timestamp s, {coord: value})."""
+
+    def __init__(self, lcm, channel):
+        self.messages = []
+        lcm.Subscribe(channel, self._handle)
+
+    def _handle(self, data):
+        msg = SIGNAL_TYPE.decode(data)
+        self.messages.append((msg.timestamp * 1e-6, dict(zip(msg.coord, msg.val, strict=True))))
+
+
+def state_log(hardware, simulator):
+    diagram, handles = hardware
+    log = diagram.GetSubsystemByName(handles.state_log).FindLog(simulator.get_context())
+    return log.sample_times(), log.data()
+
+
+def test_served_controller_reaches_the_goal_over_memq():
+    scenario = load_scenario("l-corridor")
+    lcm = DrakeLcm("memq://")
+    controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0)
+    hardware = build_lcm_hardware(scenario, lcm=lcm)
+    status = StatusRecorder(lcm, controller[1].channels.status)
+    c_sim, h_sim = run_in_process(controller, hardware, duration=9.0, seed=3)
+    t, x = state_log(hardware, h_sim)
+    distance = np.linalg.norm(x[:2].T - scenario.goal, axis=1)
+    # The package's own simulation of this scenario reaches the goal in about 8.2 s.
+    assert distance.min() < scenario.goal_tolerance
+    assert min_clearance(scenario, x[:2].T) > 0.0
+    timing = controller[1].timing.summary()
+    # One measurement every 5 ms from t = 0 to 9 s; each answered by a command.
+    assert timing["measurements_received"] == 1801
+    assert timing["latency_samples"] + timing["measurements_skipped"] >= 1790
+    _, last = status.messages[-1]
+    assert list(last) == list(status_fields(2))
+    assert last["watchdog_tripped"] == 0.0
+    assert last["latency_median_ms"] == pytest.approx(
+        np.median(controller[1].timing.latencies[: int(last["measurements_received"])]) * 1e3,
+        rel=0.2,
+    )
+    json.loads(strict_json(timing))
+
+
+def test_watchdog_stops_the_robot_when_measurements_stop():
+    """Measurements relayed until t_cut, then cut: the watchdog trips one timeout later and
+    the robot, braked to the estimate at the trip, comes to rest there; without the
+    watchdog (a timeout longer than the run) it does not."""
+    scenario = load_scenario("l-corridor")
+    t_cut, timeout, end = 2.0, 0.2, 4.0
+    finals = {}
+    for name, limit in (("watchdog", timeout), ("none", 100.0)):
+        lcm = DrakeLcm("memq://")
+        raw = LcmChannels(measurement="RAW_MEASUREMENT")
+        controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0, watchdog=limit)
+        hardware = build_lcm_hardware(scenario, lcm=lcm, channels=raw, noise_scale=0.0)
+        clock = {"t": 0.0}
+        measurement = controller[1].channels.measurement
+
+        def relay(data, lcm=lcm, clock=clock, measurement=measurement):
+            if clock["t"] < t_cut:
+                lcm.Publish(measurement, data)
+
+        lcm.Subscribe(raw.measurement, relay)
+        status = StatusRecorder(lcm, controller[1].channels.status)
+        _, h_sim = run_in_process(
+            controller, hardware, duration=end, hook=lambda t, clock=clock: clock.update(t=t)
+        )
+        t, x = state_log(hardware, h_sim)
+        finals[name] = (t, x, status.messages)
+    t, x, messages = finals["watchdog"]
+    tripped = [(ts, m) for ts, m in messages if m["watchdog_tripped"] == 1.0]
+    assert all(m["watchdog_tripped"] == 0.0 for ts, m in messages if 0.3 < ts < t_cut + timeout)
+    t_trip, first = tripped[0]
+    # Tripped at the first status after the timeout (status every 0.1 s, sampled every 5 ms).
+    assert t_cut + timeout <= t_trip <= t_cut + timeout + 0.1 + 0.01
+    assert all(m["watchdog_tripped"] == 1.0 for ts, m in messages if ts >= t_trip)
+    stop = np.array([first["stop_target_0"], first["stop_target_1"]])
+    # Noise-free robot: the estimate is the true position up to the filter's transient and one
+    # period's travel; the trip happened within (timeout, timeout + 5 ms] after the cut.
+    i_trip = np.searchsorted(t, t_cut + timeout)
+    assert np.linalg.norm(stop - x[:2, i_trip]) < 0.05
+    speed_at_cut = np.linalg.norm(x[2:, np.searchsorted(t, t_cut)])
+    assert speed_at_cut > 0.5
+    # Oracle: with exact dead reckoning the loop after the trip is the LQG law's closed loop
+    # ẋ = (A − B L) x + B E c_stop from the true state at the trip, in closed form (expm).
+    # Tolerance 0.05 m and m/s: the trip instant is known to one 5 ms period and the command
+    # reaches the plant one period late; at ~2 m/s each is about 1 cm.
+    model = controller[1].model
+    loop = model.cell_at(x[:, 0]).closed_loop
+    L, E, _, _ = model.controller_gains()
+    A, B = loop.model.A, loop.model.B
+    t_trip_exact = t_cut + timeout + 0.005
+    j = np.searchsorted(t, t_trip_exact)
+    Acl = A - B @ L
+    x_eq = -np.linalg.solve(Acl, B @ E @ stop)
+    predicted = expm(Acl * (t[-1] - t[j])) @ (x[:, j] - x_eq) + x_eq
+    assert np.allclose(x_eq[:2], stop, atol=1e-9)  # the law holds the robot at the stop target
+    assert np.max(np.abs(x[:, -1] - predicted)) < 0.05
+    assert np.linalg.norm(x[2:, -1]) < 0.5 * speed_at_cut
+    assert min_clearance(scenario, x[:2].T) > 0.0
+    _, x_none, _ = finals["none"]
+    assert np.linalg.norm(x_none[:2, -1] - stop) > 0.5 or np.linalg.norm(x_none[2:, -1]) > 0.5
+
+
+def test_loop_timing_against_a_scripted_clock():
+    now = {"t": 0.0}
+    timing = LoopTiming(deadline=0.005, realtime_rate=1.0, clock=lambda: now["t"])
+    # Measurements at wall 0, 10, 20 ms; commands 3, 14, 21 ms later, the second one late.
+    latencies = [0.003, 0.004, 0.001]
+    for i, lat in enumerate(latencies):
+        now["t"] = 0.01 * i
+        timing.on_measurement(1000 * i)
+        now["t"] += lat
+        timing.on_command(1000 * i, sim_time=0.01 * i)
+    now["t"] = 0.05  # scheduled at 0.003 + 0.03: 17 ms late, a miss
+    timing.on_command(2000, sim_time=0.03)
+    s = timing.summary()
+    assert s["latency_samples"] == 3
+    assert s["latency_median_ms"] == pytest.approx(3.0)
+    assert s["latency_p99_ms"] == pytest.approx(np.quantile([3.0, 4.0, 1.0], 0.99))
+    assert s["deadline_misses"] == 1
+    assert s["worst_lateness_ms"] == pytest.approx(17.0)
+    with pytest.raises(LQGObsError, match="deadline"):
+        LoopTiming(deadline=0.0, realtime_rate=1.0)
+
+
+def test_cli_serve_without_a_robot_trips_the_watchdog(tmp_path):
+    out = tmp_path / "serve.json"
+    code = main(
+        ["serve", "l-corridor", "--lcm-url", "memq://", "--duration", "0.4", "--watchdog",
+         "0.1", "--status-json", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    summary = json.loads(out.read_text())
+    assert summary["measurements_received"] == 0
+    assert summary["watchdog_tripped"] is True and summary["watchdog_trips"] == 1
+    assert summary["commands_published"] == 81  # every 5 ms from t = 0 to 0.4 s
+    assert summary["latency_median_ms"] is None
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--lcm-url", "bogus"], "--lcm-url"),
+        (["--lcm-url", "memq://", "--watchdog", "0"], "--watchdog"),
+        (["--lcm-url", "memq://", "--duration", "-1"], "--duration"),
+    ],
+)
+def test_cli_serve_rejects_bad_flags(flags, message, capsys):
+    assert main(["serve", "l-corridor", *flags]) == 2
+    assert message in capsys.readouterr().err
