@@ -13,9 +13,10 @@ first), it *trips*: the law's target becomes the configuration of the estimate a
 instant of the trip (held, not following the estimate), and the estimator is fed its own
 predicted measurement H x̂, so that it dead-reckons with the commanded input instead of
 being pulled back to the stale reading (it does so already once a measurement is
-``MEASUREMENT_HOLD_PERIODS`` command periods old, before the trip). The LQR law then brakes the robot to rest at the
-place where the measurements stopped; a zero input deviation (u = ū) would leave a double
-integrator coasting at its speed. A fresh measurement releases it.
+``MEASUREMENT_HOLD_PERIODS`` command periods old, before the trip). The LQR law then brakes
+the robot to rest at the place where the measurements stopped; a zero input deviation
+(u = ū) would leave a double integrator coasting at its speed. A fresh measurement
+releases it.
 
 ``run_served`` runs the controller alone in real time (the ``lqgobs serve`` command);
 ``run_in_process`` steps it alternately with a second diagram (the hardware) on one LCM.
