@@ -465,16 +465,18 @@ def run_served(diagram, handles: LcmControllerHandles, *, duration: float) -> di
 
 
 def run_in_process(controller, hardware, *, duration: float, step: float = NOISE_SAMPLE_PERIOD,
-                   seed: int = 0, hook=None):  # fmt: skip
+                   seed: int = 0, hook=None, realtime_rate: float = 0.0):  # fmt: skip
     """Step the ``(diagram, handles)`` of the controller and of the hardware alternately by
     ``step`` s up to ``duration`` s on their shared LCM (the hardware first, so each
     controller step sees the measurements up to its end). The hardware's noise is seeded
-    with ``seed``. ``hook(t)``, if given, runs after each pair of steps. Returns the two
-    simulators."""
+    with ``seed``. ``hook(t)``, if given, runs after each pair of steps. ``realtime_rate``:
+    the controller's simulator's target rate (0: as fast as possible; the hardware follows it
+    step by step). Returns the two simulators."""
     (c_diagram, _), (h_diagram, _) = controller, hardware
     from pydrake.common import RandomGenerator
 
     h_sim, c_sim = Simulator(h_diagram), Simulator(c_diagram)
+    c_sim.set_target_realtime_rate(float(realtime_rate))
     h_diagram.SetRandomContext(h_sim.get_mutable_context(), RandomGenerator(int(seed)))
     h_sim.Initialize()
     c_sim.Initialize()
