@@ -194,3 +194,29 @@ def test_cli_serve_without_a_robot_trips_the_watchdog(tmp_path):
 def test_cli_serve_rejects_bad_flags(flags, message, capsys):
     assert main(["serve", "l-corridor", *flags]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_moving_obstacle_is_posed_from_the_obstacles_channel():
+    """The selector's world has the walker where the last obstacles message put it (its
+    scenario position before any message)."""
+    from pydrake.systems.analysis import Simulator
+
+    from lqgobs_drake.hardware.messages import make_signal
+
+    scenario = load_scenario("crossing")
+    lcm = DrakeLcm("memq://")
+    diagram, handles = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    selector = diagram.GetSubsystemByName("selector")
+    scene_graph = diagram.GetSubsystemByName("scene_graph")
+
+    def walker():
+        ctx = scene_graph.GetMyContextFromRoot(simulator.get_context())
+        return selector.reader.read(scene_graph.get_query_output_port().Eval(ctx)).primitives[-1]
+
+    assert np.array_equal(walker().center, scenario.moving[0].position(0.0))
+    lcm.Publish(handles.channels.obstacles, make_signal([4.0, 0.5], ["x0", "y0"], 1).encode())
+    simulator.AdvanceTo(0.02)
+    assert np.array_equal(walker().center, [4.0, 0.5])
+    assert walker().radius == pytest.approx(0.25)

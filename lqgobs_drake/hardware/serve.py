@@ -31,8 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import SceneGraph
+from pydrake.geometry import FramePoseVector, SceneGraph
 from pydrake.lcm import DrakeLcm
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
@@ -40,7 +41,7 @@ from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubsc
 from ..core.policy import SelectionPolicy
 from ..core.selection import GuidingPath
 from ..errors import LQGObsError, ScenarioError
-from ..scene import ObstacleReader, register_obstacles
+from ..scene import ObstacleReader, register_moving_obstacles, register_obstacles
 from ..systems.linear import linear_controller
 from ..systems.noise import NOISE_SAMPLE_PERIOD
 from ..systems.saturation import add_input_saturation
@@ -158,6 +159,31 @@ class MeasurementWatchdog(LeafSystem):
         output.SetFromVector(np.concatenate([[x[k + 2], age, x[k + 3]], x[k + 4 :]]))
 
 
+class ObstaclePoseDecoder(LeafSystem):
+    """Abstract input ``"message"`` (``lcmt_drake_signal``: the moving obstacles' positions,
+    ``dim`` entries each, m, in the scenario's order) → abstract output ``"geometry_pose"``
+    (``FramePoseVector`` of ``frame_ids``), at ``initial`` (each (dim,)) until a message of
+    the right size arrives."""
+
+    def __init__(self, frame_ids, initial, dim: int):
+        super().__init__()
+        self.frame_ids = list(frame_ids)
+        self.dim = int(dim)
+        self.initial = np.asarray(initial, dtype=float).reshape(len(self.frame_ids), self.dim)
+        self.DeclareAbstractInputPort("message", AbstractValue.Make(SIGNAL_TYPE()))
+        self.DeclareAbstractOutputPort(
+            "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc
+        )
+
+    def _calc(self, context, output):
+        size = self.initial.size
+        values = signal_values(self.GetInputPort("message").Eval(context), size)
+        positions = self.initial if values is None else values.reshape(self.initial.shape)
+        poses = output.get_mutable_value()
+        for frame, p in zip(self.frame_ids, positions, strict=True):
+            poses.set_value(frame, RigidTransform(np.append(p, 0.0) if p.size == 2 else p))
+
+
 class LoopTimer(LeafSystem):
     """Tells ``timing`` (``hardware.timing.LoopTiming``) of each command as it goes out:
     a periodic publish event every ``period`` s (the command publisher's) reading the input
@@ -236,8 +262,8 @@ def _positive(value, name: str) -> float:
 def _check_scenario(scenario):
     if len(scenario.robot_names) > 1:
         raise ScenarioError(f"{scenario.source}: serve runs one robot, the scenario has several")
-    if scenario.moving:
-        raise ScenarioError(f"{scenario.source}: serve supports static obstacles only")
+    if any(not m.known for m in scenario.moving):
+        raise ScenarioError(f"{scenario.source}: serve does not support tracked obstacles")
     model = scenario.robot_model()
     if model.linearization_size or getattr(model, "frame_period", None) is not None:
         raise ScenarioError(
@@ -283,7 +309,7 @@ def build_lcm_controller(
     builder = DiagramBuilder()
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
     x0 = model.initial_state(scenario.start, scenario.start_velocity)
-    policy, selector = _add_selector(builder, scenario, model, x0)
+    policy, selector = _add_selector(builder, scenario, model, x0, lcm, channels)
     watchdog_system, u = _add_loop(
         builder, model, selector, x0, timeout=_positive(watchdog, "--watchdog"), period=period,
         input_limit=scenario.input_limit,
@@ -316,16 +342,19 @@ def _arrival_handler(timing: LoopTiming):
     return handler
 
 
-def _add_selector(builder, scenario, model, x0):
-    """``scene_graph`` with the obstacles and the ``selector``; returns (policy, selector)."""
+def _add_selector(builder, scenario, model, x0, lcm, channels):
+    """``scene_graph`` with the obstacles (the moving ones posed from the obstacles channel)
+    and the ``selector``; returns (policy, selector)."""
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     ids = register_obstacles(scene_graph, scenario.obstacles, scenario.dim)
+    static = ObstacleReader(list(ids), scenario.dim)  # the moving ones are posed in a diagram
+    ids += _add_moving(builder, scene_graph, scenario, lcm, channels)
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
     model.warm_along(path.points)
     limit = {} if scenario.input_limit is None else {"input_limit": scenario.input_limit}
     policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound, **limit)
     reader = ObstacleReader(ids, scenario.dim)
-    world = reader.read(
+    world = static.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
     policy.obstacle(model.cell_at(x0), world)
@@ -339,6 +368,28 @@ def _add_selector(builder, scenario, model, x0):
     )  # fmt: skip
     builder.Connect(scene_graph.get_query_output_port(), selector.GetInputPort("geometry_query"))
     return policy, selector
+
+
+def _add_moving(builder, scene_graph, scenario, lcm, channels) -> list:
+    """The moving obstacles on frames posed by ``obstacle_pose_decoder`` from the
+    ``obstacle_subscriber``; returns their geometry ids (none without moving obstacles)."""
+    if not scenario.moving:
+        return []
+    source, frames, ids = register_moving_obstacles(
+        scene_graph, [m.shape for m in scenario.moving], scenario.dim
+    )
+    subscriber = builder.AddNamedSystem(
+        "obstacle_subscriber", LcmSubscriberSystem.Make(channels.obstacles, SIGNAL_TYPE, lcm)
+    )
+    decoder = builder.AddNamedSystem(
+        "obstacle_pose_decoder",
+        ObstaclePoseDecoder(frames, [m.position(0.0) for m in scenario.moving], scenario.dim),
+    )
+    builder.Connect(subscriber.get_output_port(0), decoder.GetInputPort("message"))
+    builder.Connect(
+        decoder.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(source)
+    )
+    return list(ids)
 
 
 def scenario_period(model) -> float:
