@@ -67,7 +67,7 @@ def build_lcm_hardware(
     *,
     lcm,
     channels: LcmChannels | None = None,
-    measurement_period: float = NOISE_SAMPLE_PERIOD,
+    measurement_period: float | None = None,
     noise_scale: float | None = None,
     log_period: float = 0.01,
 ):
@@ -77,15 +77,18 @@ def build_lcm_hardware(
     Subsystems: ``lcm`` (``LcmInterfaceSystem``), ``command_subscriber`` and
     ``command_decoder`` (the newest command's u, ū before the first), the robot's ``plant``,
     noise and ``sensors``, ``measurement_encoder`` and ``measurement_publisher`` (every
-    ``measurement_period`` s, from t = 0; timestamp: the simulated time in µs), and the state
-    logger. ``noise_scale``: the simulated noise's (default the scenario's). Exported output
-    ``"state"`` (n)."""
+    ``measurement_period`` s from t = 0, default the estimator's frame or the noise's 5 ms;
+    timestamp: the simulated time in µs), and the state logger. ``noise_scale``: the
+    simulated noise's (default the scenario's). Exported output ``"state"`` (n)."""
     channels = LcmChannels() if channels is None else channels
-    period = float(measurement_period)
+    model = scenario.robot_model()
+    period = measurement_period
+    if period is None:
+        period = model.frame_period or NOISE_SAMPLE_PERIOD
+    period = float(period)
     if not (np.isfinite(period) and period > 0):
         raise LQGObsError(f"measurement_period must be > 0 s, got {measurement_period!r}")
     scale = scenario.noise_scale if noise_scale is None else float(noise_scale)
-    model = scenario.robot_model()
     x0 = model.initial_state(scenario.start, scenario.start_velocity)
     builder = DiagramBuilder()
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))

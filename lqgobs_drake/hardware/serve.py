@@ -86,33 +86,42 @@ class MeasurementWatchdog(LeafSystem):
     """Decodes the measurement messages and stops the robot when they cease (module doc).
 
     Input ``"message"`` (``lcmt_drake_signal``, k values), ``"x_hat"`` (n), ``"target"``
-    (d, the selector's). Outputs ``"z"`` (k: the newest measurement, or the prediction
-    ``H x̂`` while tripped), ``"stamp"`` (1: the newest measurement's timestamp in µs, −1
-    before the first), ``"target"`` (d: the selector's, or the stop target while tripped),
-    ``"watchdog"`` (``WATCHDOG_FIELDS`` then the stop target (d)). Sampled every ``period``
-    s; ``timeout`` (s); ``hold`` (s): how long a measurement is held for the estimator, after
-    which it gets the prediction ``H x̂`` (dead reckoning; already before the trip); ``H``
-    (k, n) and ``configuration`` (x̂ ↦ c) from the robot model; ``z0`` (k) the measurement
-    before the first one."""
+    (d, the selector's). Outputs ``"z"`` (k: the newest measurement; with ``predict`` H
+    (k, n), the prediction ``H x̂`` once it is stale), ``"available"`` (``groups`` flags: 1
+    while the measurement is fresh, for an estimator that predicts through missing readings),
+    ``"stamp"`` (1: the newest measurement's timestamp in µs, −1 before the first),
+    ``"target"`` (d: the selector's, or the stop target while tripped), ``"watchdog"``
+    (``WATCHDOG_FIELDS`` then the stop target (d)). Sampled every ``period`` s. A
+    measurement is stale ``hold`` s after its arrival; the watchdog trips ``timeout`` s after
+    it (before the first measurement: after t = 0). ``configuration`` (x̂ ↦ c (dim,)) from the
+    robot model; ``z0`` (k) the measurement held before the first one."""
 
-    def __init__(self, *, H, configuration, z0, timeout: float, period: float, hold: float):
+    def __init__(self, *, z0, configuration, dim: int, num_states: int, timeout: float,
+                 period: float, hold: float, predict=None, groups: int = 0):  # fmt: skip
         super().__init__()
-        self.H = np.asarray(H, dtype=float)
-        k, n = self.H.shape
+        z0 = np.asarray(z0, dtype=float).reshape(-1)
+        k, n, d = z0.size, int(num_states), int(dim)
+        self.predict = None if predict is None else np.asarray(predict, dtype=float)
         self.configuration = configuration
         self.timeout = float(timeout)
         self.hold = min(float(hold), self.timeout)
-        d = np.asarray(configuration(np.zeros(n))).size
         self.sizes = (k, n, d)
-        # state: z (k), stamp, last arrival time, tripped, trips, stop target (d)
-        initial = np.concatenate([np.asarray(z0, float), [-1.0, 0.0, 0.0, 0.0], np.zeros(d)])
+        # state: z (k), stamp, last arrival time, tripped, trips, stale, stop target (d)
+        initial = np.concatenate([z0, [-1.0, 0.0, 0.0, 0.0, 1.0], np.zeros(d)])
         self._state = self.DeclareDiscreteState(initial)
         self.DeclareAbstractInputPort("message", AbstractValue.Make(SIGNAL_TYPE()))
         self.DeclareVectorInputPort("x_hat", n)
         self.DeclareVectorInputPort("target", d)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         state = {self.discrete_state_ticket(self._state)}
-        self.DeclareVectorOutputPort("z", k, self._calc_z, prerequisites_of_calc=state)
+        self.DeclareVectorOutputPort(
+            "z", k, lambda c, o: o.SetFromVector(self._x(c)[:k]), prerequisites_of_calc=state
+        )
+        self.DeclareVectorOutputPort(
+            "available", int(groups),
+            lambda c, o: o.SetFromVector(np.full(int(groups), 1.0 - self._x(c)[k + 4])),
+            prerequisites_of_calc=state,
+        )  # fmt: skip
         self.DeclareVectorOutputPort(
             "stamp", 1, lambda c, o: o.SetAtIndex(0, self._x(c)[k]), prerequisites_of_calc=state
         )
@@ -128,35 +137,34 @@ class MeasurementWatchdog(LeafSystem):
         return context.get_discrete_state(self._state).get_value()
 
     def _update(self, context, discrete_state):
-        k, _, _ = self.sizes
+        k = self.sizes[0]
         x = self._x(context).copy()
         t = context.get_time()
         msg = self.GetInputPort("message").Eval(context)
         z = signal_values(msg, k)
         if z is not None and msg.timestamp != x[k]:
             x[:k], x[k], x[k + 1] = z, msg.timestamp, t
-            x[k + 2] = 0.0
+            x[k + 2] = x[k + 4] = 0.0
         elif t - x[k + 1] > self.hold:
             x_hat = self.GetInputPort("x_hat").Eval(context)
+            x[k + 4] = 1.0
             if t - x[k + 1] > self.timeout and x[k + 2] == 0.0:
                 x[k + 2], x[k + 3] = 1.0, x[k + 3] + 1.0
-                x[k + 4 :] = self.configuration(x_hat)
-            x[:k] = self.H @ x_hat
+                x[k + 5 :] = self.configuration(x_hat)
+            if self.predict is not None:
+                x[:k] = self.predict @ x_hat
         discrete_state.get_mutable_vector(self._state).SetFromVector(x)
-
-    def _calc_z(self, context, output):
-        output.SetFromVector(self._x(context)[: self.sizes[0]])
 
     def _calc_target(self, context, output):
         k = self.sizes[0]
         x = self._x(context)
-        output.SetFromVector(x[k + 4 :] if x[k + 2] else self.GetInputPort("target").Eval(context))
+        output.SetFromVector(x[k + 5 :] if x[k + 2] else self.GetInputPort("target").Eval(context))
 
     def _calc_watchdog(self, context, output):
         k = self.sizes[0]
         x = self._x(context)
         age = context.get_time() - x[k + 1]
-        output.SetFromVector(np.concatenate([[x[k + 2], age, x[k + 3]], x[k + 4 :]]))
+        output.SetFromVector(np.concatenate([[x[k + 2], age, x[k + 3]], x[k + 5 :]]))
 
 
 class ObstaclePoseDecoder(LeafSystem):
@@ -259,18 +267,34 @@ def _positive(value, name: str) -> float:
     return value
 
 
+def _watchdog(model, estimator, x0, *, timeout, period) -> MeasurementWatchdog:
+    """The watchdog for ``model``'s ``estimator``: one that predicts through missing readings
+    (an ``"available"`` input: a frame-based filter) is told when the measurement is stale,
+    which a frame later than the hold; a continuous filter of one linear model (linear
+    coordinates = the state) is fed the prediction ``H x̂``."""
+    hold = MEASUREMENT_HOLD_PERIODS * period
+    common = dict(configuration=model.configuration, dim=model.dim,
+                  num_states=model.num_states, timeout=timeout, period=period)  # fmt: skip
+    if estimator.HasInputPort("available"):
+        groups = estimator.GetInputPort("available").size()
+        return MeasurementWatchdog(
+            z0=model.measurement(x0), hold=hold + model.frame_period, groups=groups, **common
+        )
+    if model.linearization_size or not np.allclose(model.linear_coordinates(x0), x0):
+        raise ScenarioError(
+            f"serve: the estimator of robot type {model.type_name!r} can neither skip a "
+            "missing measurement nor be fed a linear prediction of one"
+        )
+    H = model.cell_at(x0).closed_loop.model.H
+    return MeasurementWatchdog(z0=H @ x0, hold=hold, predict=H, **common)
+
+
 def _check_scenario(scenario):
     if len(scenario.robot_names) > 1:
         raise ScenarioError(f"{scenario.source}: serve runs one robot, the scenario has several")
     if any(not m.known for m in scenario.moving):
         raise ScenarioError(f"{scenario.source}: serve does not support tracked obstacles")
-    model = scenario.robot_model()
-    if model.linearization_size or getattr(model, "frame_period", None) is not None:
-        raise ScenarioError(
-            f"{scenario.source}: serve supports robots of one linear model with a continuous "
-            f"filter (planar, point3d), not {model.type_name!r}"
-        )
-    return model
+    return scenario.robot_model()
 
 
 def build_lcm_controller(
@@ -359,11 +383,15 @@ def _add_selector(builder, scenario, model, x0, lcm, channels):
     )
     policy.obstacle(model.cell_at(x0), world)
     policy.warm(world)
+    # A robot that relinearises holds the path's second point (its take-off point) until the
+    # first free candidate, as in ``lqgobs run``; others hold the start.
+    points = scenario.path
+    initial = points[1] if model.linearization_size and len(points) > 1 else scenario.start
     selector = builder.AddNamedSystem(
         "selector",
         LQGObstacleSelector(
-            policy, reader, num_states=model.num_states, initial_target=scenario.start,
-            initial_key=model.cell_key(x0), period=scenario_period(model),
+            policy, reader, num_states=model.num_states, initial_target=initial,
+            initial_key=model.cell_key(x0), period=selector_period(model),
         ),
     )  # fmt: skip
     builder.Connect(scene_graph.get_query_output_port(), selector.GetInputPort("geometry_query"))
@@ -392,9 +420,9 @@ def _add_moving(builder, scene_graph, scenario, lcm, channels) -> list:
     return list(ids)
 
 
-def scenario_period(model) -> float:
-    """The selector's period (s): the robot model's, else 1/30 s."""
-    return float(getattr(model, "selector_period", None) or 1.0 / 30.0)
+def selector_period(model) -> float:
+    """The selector's period (s): the estimator's frame, else 1/30 s (as ``lqgobs run``)."""
+    return float(model.frame_period or 1.0 / 30.0)
 
 
 def _add_loop(builder, model, selector, x0, *, timeout, period, input_limit):
@@ -402,15 +430,18 @@ def _add_loop(builder, model, selector, x0, *, timeout, period, input_limit):
     returns the watchdog and the port of the input to command."""
     systems = add_robot_part(builder, model, "controller", initial_state=x0, noise_scale=0.0)
     estimator = systems.estimator
-    cell = model.cell_at(x0)
-    H = cell.closed_loop.model.H
     watchdog = builder.AddNamedSystem(
-        "measurement_watchdog",
-        MeasurementWatchdog(
-            H=H, configuration=model.configuration, z0=H @ model.linear_coordinates(x0),
-            timeout=timeout, period=period, hold=MEASUREMENT_HOLD_PERIODS * period,
-        ),
-    )  # fmt: skip
+        "measurement_watchdog", _watchdog(model, estimator, x0, timeout=timeout, period=period)
+    )
+    if estimator.HasInputPort("available"):
+        builder.Connect(watchdog.GetOutputPort("available"), estimator.GetInputPort("available"))
+    if model.linearization_size:
+        builder.Connect(
+            selector.GetOutputPort("linearization"), estimator.GetInputPort("linearization")
+        )
+    for name in ("covariance", "degraded"):
+        if estimator.HasOutputPort(name) and selector.HasInputPort(name):
+            builder.Connect(estimator.GetOutputPort(name), selector.GetInputPort(name))
     L, E, x_bar, u_bar = model.controller_gains()
     law = builder.AddNamedSystem("controller", linear_controller(L, E, x_bar=x_bar, u_bar=u_bar))
     x_hat = estimator.GetOutputPort("x_hat")
