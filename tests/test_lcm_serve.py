@@ -220,3 +220,27 @@ def test_moving_obstacle_is_posed_from_the_obstacles_channel():
     simulator.AdvanceTo(0.02)
     assert np.array_equal(walker().center, [4.0, 0.5])
     assert walker().radius == pytest.approx(0.25)
+
+
+@pytest.mark.slow
+def test_served_quadrotor_flies_3_window_over_memq():
+    """The relinearised quadrotor (frame-based filter) through the three windows to the goal."""
+    scenario = load_scenario("3-window")
+    lcm = DrakeLcm("memq://")
+    controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0)
+    hardware = build_lcm_hardware(scenario, lcm=lcm)
+    assert hardware[1].measurement_period == pytest.approx(1.0 / 30.0)
+    c_sim, h_sim = run_in_process(controller, hardware, duration=11.0, seed=1)
+    t, x = state_log(hardware, h_sim)
+    positions = x[:3].T
+    assert np.linalg.norm(positions - scenario.goal, axis=1).min() < scenario.goal_tolerance
+    for obs in scenario.obstacles:
+        assert np.allclose(obs.rotation, np.eye(3))
+    clearance = min(
+        box_clearance(positions, o.center, o.size, scenario.robot_radius).min()
+        for o in scenario.obstacles
+    )
+    assert clearance > 0.0
+    watchdog = controller[0].GetSubsystemByName("measurement_watchdog")
+    w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(c_sim.get_context()))
+    assert w[2] == 0.0  # never tripped: a frame every 1/30 s
