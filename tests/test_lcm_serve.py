@@ -198,7 +198,7 @@ def test_cli_serve_rejects_bad_flags(flags, message, capsys):
 
 def test_moving_obstacle_is_posed_from_the_obstacles_channel():
     """The selector's world has the walker where the last obstacles message put it (its
-    scenario position before any message)."""
+    scenario position before any message), predicted at its known velocity from now."""
     from pydrake.systems.analysis import Simulator
 
     from lqgobs_drake.hardware.messages import make_signal
@@ -211,15 +211,23 @@ def test_moving_obstacle_is_posed_from_the_obstacles_channel():
     selector = diagram.GetSubsystemByName("selector")
     scene_graph = diagram.GetSubsystemByName("scene_graph")
 
-    def walker():
+    def world():
         ctx = scene_graph.GetMyContextFromRoot(simulator.get_context())
-        return selector.reader.read(scene_graph.get_query_output_port().Eval(ctx)).primitives[-1]
+        query = scene_graph.get_query_output_port().Eval(ctx)
+        return selector.reader.read(query, simulator.get_context().get_time())
 
-    assert np.array_equal(walker().center, scenario.moving[0].position(0.0))
+    first = world()
+    assert len(first.primitives) == len(scenario.obstacles)
+    (walker,) = first.moving
+    assert np.array_equal(walker.shape.center, scenario.moving[0].position(0.0))
     lcm.Publish(handles.channels.obstacles, make_signal([4.0, 0.5], ["x0", "y0"], 1).encode())
     simulator.AdvanceTo(0.02)
-    assert np.array_equal(walker().center, [4.0, 0.5])
-    assert walker().radius == pytest.approx(0.25)
+    (walker,) = world().moving
+    assert np.array_equal(walker.shape.center, [4.0, 0.5])
+    assert walker.shape.radius == pytest.approx(0.25)
+    assert np.array_equal(walker.velocity, [0.0, 1.4]) and walker.epoch == pytest.approx(0.02)
+    # Predicted from the pose at the message: 1.4 m/s north for 0.5 s.
+    assert np.allclose(walker.position(0.52), [4.0, 1.2])
 
 
 @pytest.mark.slow
@@ -244,3 +252,22 @@ def test_served_quadrotor_flies_3_window_over_memq():
     watchdog = controller[0].GetSubsystemByName("measurement_watchdog")
     w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(c_sim.get_context()))
     assert w[2] == 0.0  # never tripped: a frame every 1/30 s
+
+
+@pytest.mark.slow
+def test_served_controller_passes_the_walker_posed_over_lcm():
+    """crossing: the robot side publishes the walker's true position, the controller predicts
+    it at its known velocity from each pose; the robot reaches the goal clear of the walls
+    and of the walker (its true disc along its true motion)."""
+    scenario = load_scenario("crossing")
+    lcm = DrakeLcm("memq://")
+    controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0)
+    hardware = build_lcm_hardware(scenario, lcm=lcm)
+    _, h_sim = run_in_process(controller, hardware, duration=10.0, seed=0)
+    t, x = state_log(hardware, h_sim)
+    positions = x[:2].T
+    assert np.linalg.norm(positions - scenario.goal, axis=1).min() < scenario.goal_tolerance
+    assert min_clearance(scenario, positions) > 0.0
+    walker = scenario.moving[0]
+    gap = np.linalg.norm(positions - walker.position(t), axis=1)
+    assert (gap - walker.shape.radius - scenario.robot_radius).min() > 0.0

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import LogVectorOutput
 
@@ -49,6 +49,39 @@ def add_robot_part(builder: DiagramBuilder, model, part: str, *, initial_state, 
     return systems
 
 
+class ObstaclePositions(LeafSystem):
+    """Output ``"positions"`` (Σ d): the true positions (m) of the scenario's moving obstacles
+    ``specs`` (``scenario.MovingObstacleSpec``) at the context's time, concatenated."""
+
+    def __init__(self, specs, dim: int):
+        super().__init__()
+        self.specs = list(specs)
+        self.DeclareVectorOutputPort(
+            "positions", len(self.specs) * int(dim), self._calc,
+            prerequisites_of_calc={self.time_ticket()},
+        )  # fmt: skip
+
+    def _calc(self, context, output):
+        t = context.get_time()
+        output.SetFromVector(np.concatenate([spec.position(t) for spec in self.specs]))
+
+
+def _add_obstacle_publisher(builder, scenario, lcm, channel: str, period: float) -> None:
+    """``obstacle_positions``, ``obstacle_encoder`` and ``obstacle_publisher`` (every
+    ``period`` s): the moving obstacles' true positions on ``channel``."""
+    positions = builder.AddNamedSystem(
+        "obstacle_positions", ObstaclePositions(scenario.moving, scenario.dim)
+    )
+    size = positions.GetOutputPort("positions").size()
+    encoder = builder.AddNamedSystem("obstacle_encoder", SignalEncoder(coordinate_names("p", size)))
+    publisher = builder.AddNamedSystem(
+        "obstacle_publisher",
+        LcmPublisherSystem.Make(channel, SIGNAL_TYPE, lcm, publish_period=period),
+    )
+    builder.Connect(positions.GetOutputPort("positions"), encoder.GetInputPort("value"))
+    builder.Connect(encoder.GetOutputPort("message"), publisher.get_input_port(0))
+
+
 @dataclass
 class LcmHardwareHandles:
     """What ``build_lcm_hardware`` made: the robot ``model``, its ``initial_state`` (n,),
@@ -78,7 +111,9 @@ def build_lcm_hardware(
     ``command_decoder`` (the newest command's u, ū before the first), the robot's ``plant``,
     noise and ``sensors``, ``measurement_encoder`` and ``measurement_publisher`` (every
     ``measurement_period`` s from t = 0, default the estimator's frame or the noise's 5 ms;
-    timestamp: the simulated time in µs), and the state logger. ``noise_scale``: the
+    timestamp: the simulated time in µs), with moving obstacles ``obstacle_positions``,
+    ``obstacle_encoder`` and ``obstacle_publisher`` (their true positions, as often), and the
+    state logger. ``noise_scale``: the
     simulated noise's (default the scenario's). Exported output ``"state"`` (n)."""
     channels = LcmChannels() if channels is None else channels
     model = scenario.robot_model()
@@ -109,6 +144,8 @@ def build_lcm_hardware(
     )
     builder.Connect(systems.measurement, encoder.GetInputPort("value"))
     builder.Connect(encoder.GetOutputPort("message"), publisher.get_input_port(0))
+    if scenario.moving:
+        _add_obstacle_publisher(builder, scenario, lcm, channels.obstacles, period)
     state = systems.plant.GetOutputPort("state")
     LogVectorOutput(state, builder, publish_period=log_period).set_name("state_log")
     builder.ExportOutput(state, "state")

@@ -38,7 +38,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 
-from ..core.policy import SelectionPolicy
+from ..core.moving import MovingObstacle
+from ..core.policy import SelectionPolicy, World
 from ..core.selection import GuidingPath
 from ..errors import LQGObsError, ScenarioError
 from ..scene import ObstacleReader, register_moving_obstacles, register_obstacles
@@ -190,6 +191,35 @@ class ObstaclePoseDecoder(LeafSystem):
         poses = output.get_mutable_value()
         for frame, p in zip(self.frame_ids, positions, strict=True):
             poses.set_value(frame, RigidTransform(np.append(p, 0.0) if p.size == 2 else p))
+
+
+class PosedObstacleReader:
+    """The served selector's view of the obstacles: every primitive from the SceneGraph at its
+    present pose (``scene.ObstacleReader``), and each moving one that the scenario gives a
+    constant velocity (``velocities``: geometry id → (d,) m/s) predicted from that pose at
+    that velocity from the cycle's time (a ``core.moving.MovingObstacle`` whose epoch is
+    now, docs/method.md §9). The poses come from the obstacles channel, the velocities from
+    the scenario. Same ``read(query, time)`` as ``ObstacleReader``."""
+
+    def __init__(self, geometry_ids, dim: int, velocities: dict):
+        self.inner = ObstacleReader(geometry_ids, dim)
+        self.geometry_ids = list(geometry_ids)
+        self.velocities = {g: np.asarray(v, dtype=float) for g, v in velocities.items()}
+
+    def read(self, query, time: float = 0.0) -> World:
+        """The world at ``time`` (s) as ``query`` sees it."""
+        world = self.inner.read(query, time)
+        if not self.velocities:
+            return world
+        primitives, moving = [], []
+        for gid, primitive in zip(self.geometry_ids, world.primitives, strict=True):
+            if gid in self.velocities:
+                moving.append(
+                    MovingObstacle(primitive, velocity=self.velocities[gid], epoch=float(time))
+                )
+            else:
+                primitives.append(primitive)
+        return World(tuple(primitives), world.version, tuple(moving), float(time))
 
 
 class LoopTimer(LeafSystem):
@@ -372,12 +402,18 @@ def _add_selector(builder, scenario, model, x0, lcm, channels):
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     ids = register_obstacles(scene_graph, scenario.obstacles, scenario.dim)
     static = ObstacleReader(list(ids), scenario.dim)  # the moving ones are posed in a diagram
-    ids += _add_moving(builder, scene_graph, scenario, lcm, channels)
+    moving_ids = _add_moving(builder, scene_graph, scenario, lcm, channels)
+    velocities = {
+        gid: m.velocity
+        for gid, m in zip(moving_ids, scenario.moving, strict=True)
+        if m.velocity is not None
+    }
+    ids += moving_ids
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
     model.warm_along(path.points)
     limit = {} if scenario.input_limit is None else {"input_limit": scenario.input_limit}
     policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound, **limit)
-    reader = ObstacleReader(ids, scenario.dim)
+    reader = PosedObstacleReader(ids, scenario.dim, velocities)
     world = static.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
     )
