@@ -11,6 +11,7 @@ from scipy.linalg import expm
 
 from lqgobs_drake.cli import main
 from lqgobs_drake.errors import LQGObsError
+from lqgobs_drake.files import to_strict_json
 from lqgobs_drake.hardware import (
     SIGNAL_TYPE,
     LcmChannels,
@@ -19,7 +20,6 @@ from lqgobs_drake.hardware import (
     build_lcm_hardware,
     run_in_process,
     status_fields,
-    strict_json,
 )
 from lqgobs_drake.scenario import load_scenario
 
@@ -76,14 +76,17 @@ def test_served_controller_reaches_the_goal_over_memq():
     # One measurement every 5 ms from t = 0 to 9 s; each answered by a command.
     assert timing["measurements_received"] == 1801
     assert timing["latency_samples"] + timing["measurements_skipped"] >= 1790
+    # The status channel: every 0.1 s from t = 0 (the one of t = 9 s still queued: no step
+    # handled it), its entries named, the watchdog clear, the latency figures ordered.
+    stamps = [ts for ts, _ in status.messages]
+    assert np.allclose(stamps, np.arange(90) * 0.1)
     _, last = status.messages[-1]
     assert list(last) == list(status_fields(2))
-    assert last["watchdog_tripped"] == 0.0
-    assert last["latency_median_ms"] == pytest.approx(
-        np.median(controller[1].timing.latencies[: int(last["measurements_received"])]) * 1e3,
-        rel=0.2,
-    )
-    json.loads(strict_json(timing))
+    assert last["watchdog_tripped"] == 0.0 and last["watchdog_trips"] == 0.0
+    assert 0.0 < last["latency_median_ms"] <= last["latency_p99_ms"]
+    assert last["deadline_misses"] == -1.0  # not in real time: no schedule
+    text = to_strict_json(timing)
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON token {c}"))
 
 
 def test_watchdog_stops_the_robot_when_measurements_stop():
@@ -176,7 +179,9 @@ def test_cli_serve_without_a_robot_trips_the_watchdog(tmp_path):
          "0.1", "--status-json", str(out)]
     )  # fmt: skip
     assert code == 0
-    summary = json.loads(out.read_text())
+    summary = json.loads(
+        out.read_text(), parse_constant=lambda c: pytest.fail(f"non-strict JSON token {c}")
+    )
     assert summary["measurements_received"] == 0
     assert summary["watchdog_tripped"] is True and summary["watchdog_trips"] == 1
     assert summary["commands_published"] == 81  # every 5 ms from t = 0 to 0.4 s

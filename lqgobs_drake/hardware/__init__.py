@@ -14,8 +14,8 @@ from .serve import (
     build_lcm_controller,
     run_in_process,
     run_served,
+    served_summary,
     status_fields,
-    strict_json,
 )
 from .timing import LoopTiming
 
@@ -31,5 +31,5 @@ __all__ = [
     "run_in_process",
     "run_served",
     "status_fields",
-    "strict_json",
+    "served_summary",
 ]

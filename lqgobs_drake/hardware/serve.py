@@ -25,11 +25,12 @@ releases it.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common import RandomGenerator
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import FramePoseVector, SceneGraph
 from pydrake.lcm import DrakeLcm
@@ -531,8 +532,9 @@ def _add_publishers(builder, model, u, lcm, channels, timing, fields, period, st
 
 
 def served_summary(diagram, context, handles: LcmControllerHandles, *, wall_s: float) -> dict:
-    """The run's summary (strict-JSON-ready): the timing figures, the watchdog's state and
-    the selector's counts at the end of ``context``, and ``wall_s`` (s) of wall clock."""
+    """The run's summary (for ``files.to_strict_json``: NaN becomes null): the timing
+    figures, the watchdog's state and the selector's counts at the end of ``context``, and
+    ``wall_s`` (s) of wall clock."""
     watchdog = diagram.GetSubsystemByName("measurement_watchdog")
     w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(context))
     selector = diagram.GetSubsystemByName("selector")
@@ -555,24 +557,9 @@ def served_summary(diagram, context, handles: LcmControllerHandles, *, wall_s: f
     }
 
 
-def strict_json(summary: dict) -> str:
-    """``summary`` as strict JSON (non-finite numbers become null)."""
-
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        return v
-
-    return json.dumps(clean(summary), allow_nan=False, indent=2, sort_keys=True)
-
-
 def run_served(diagram, handles: LcmControllerHandles, *, duration: float) -> dict:
     """Run the controller alone for ``duration`` s at ``handles.realtime_rate``; returns
     ``served_summary``."""
-    import time
-
     simulator = Simulator(diagram)
     simulator.set_target_realtime_rate(handles.realtime_rate)
     start = time.perf_counter()
@@ -591,8 +578,6 @@ def run_in_process(controller, hardware, *, duration: float, step: float = NOISE
     the controller's simulator's target rate (0: as fast as possible; the hardware follows it
     step by step). Returns the two simulators."""
     (c_diagram, _), (h_diagram, _) = controller, hardware
-    from pydrake.common import RandomGenerator
-
     h_sim, c_sim = Simulator(h_diagram), Simulator(c_diagram)
     c_sim.set_target_realtime_rate(float(realtime_rate))
     h_diagram.SetRandomContext(h_sim.get_mutable_context(), RandomGenerator(int(seed)))
