@@ -7,7 +7,7 @@ controller alone in real time (``lqgobs serve``).
 """
 
 from .messages import SIGNAL_TYPE, LcmChannels
-from .plant import LcmHardwareHandles, build_lcm_hardware
+from .plant import LcmHardwareHandles, build_lcm_hardware, run_hardware
 from .serve import (
     DEFAULT_WATCHDOG,
     LcmControllerHandles,
@@ -28,6 +28,7 @@ __all__ = [
     "LoopTiming",
     "build_lcm_controller",
     "build_lcm_hardware",
+    "run_hardware",
     "run_in_process",
     "run_served",
     "status_fields",

@@ -152,3 +152,21 @@ def build_lcm_hardware(
     diagram = builder.Build()
     diagram.set_name(f"lqgobs_hardware_{scenario.name}")
     return diagram, LcmHardwareHandles(model, x0, channels, period)
+
+
+def run_hardware(scenario, *, lcm_url: str, duration: float, seed: int = 0,
+                 realtime_rate: float = 1.0) -> dict:  # fmt: skip
+    """Play the robot of ``scenario`` on ``lcm_url`` for ``duration`` s at ``realtime_rate``
+    with its noise seeded by ``seed`` (for a controller served in another process); returns
+    ``{"times": (w,), "states": (n, w)}``, the true state every 0.01 s."""
+    from pydrake.common import RandomGenerator
+    from pydrake.lcm import DrakeLcm
+    from pydrake.systems.analysis import Simulator
+
+    diagram, handles = build_lcm_hardware(scenario, lcm=DrakeLcm(lcm_url))
+    simulator = Simulator(diagram)
+    diagram.SetRandomContext(simulator.get_mutable_context(), RandomGenerator(int(seed)))
+    simulator.set_target_realtime_rate(float(realtime_rate))
+    simulator.AdvanceTo(float(duration))
+    log = diagram.GetSubsystemByName(handles.state_log).FindLog(simulator.get_context())
+    return {"times": log.sample_times().copy(), "states": log.data().copy()}
