@@ -38,6 +38,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.systems.primitives import ZeroOrderHold
 
 from ..core.moving import MovingObstacle
 from ..core.policy import SelectionPolicy, World
@@ -88,9 +89,10 @@ class MeasurementWatchdog(LeafSystem):
     """Decodes the measurement messages and stops the robot when they cease (module doc).
 
     Input ``"message"`` (``lcmt_drake_signal``, k values), ``"x_hat"`` (n), ``"target"``
-    (d, the selector's). Outputs ``"z"`` (k: the newest measurement; with ``predict`` H
-    (k, n), the prediction ``H x̂`` once it is stale), ``"available"`` (``groups`` flags: 1
-    while the measurement is fresh, for an estimator that predicts through missing readings),
+    (d, the selector's). Outputs ``"z"`` (k: the newest measurement, straight from the input
+    while fresh; with ``predict`` H (k, n), the prediction ``H x̂`` once it is stale),
+    ``"available"`` (``groups`` flags: 1 while the measurement is fresh, for an estimator
+    that predicts through missing readings),
     ``"stamp"`` (1: the newest measurement's timestamp in µs, −1 before the first),
     ``"target"`` (d: the selector's, or the stop target while tripped), ``"watchdog"``
     (``WATCHDOG_FIELDS`` then the stop target (d)). Sampled every ``period`` s. A
@@ -109,15 +111,16 @@ class MeasurementWatchdog(LeafSystem):
         self.hold = min(float(hold), self.timeout)
         self.sizes = (k, n, d)
         # state: z (k), stamp, last arrival time, tripped, trips, stale, stop target (d)
-        initial = np.concatenate([z0, [-1.0, 0.0, 0.0, 0.0, 1.0], np.zeros(d)])
+        initial = np.concatenate([z0, [-1.0, 0.0, 0.0, 0.0, 0.0], np.zeros(d)])
         self._state = self.DeclareDiscreteState(initial)
         self.DeclareAbstractInputPort("message", AbstractValue.Make(SIGNAL_TYPE()))
         self.DeclareVectorInputPort("x_hat", n)
         self.DeclareVectorInputPort("target", d)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         state = {self.discrete_state_ticket(self._state)}
+        fresh = state | {self.input_port_ticket(self.GetInputPort("message").get_index())}
         self.DeclareVectorOutputPort(
-            "z", k, lambda c, o: o.SetFromVector(self._x(c)[:k]), prerequisites_of_calc=state
+            "z", k, lambda c, o: o.SetFromVector(self._fresh(c)[0]), prerequisites_of_calc=fresh
         )
         self.DeclareVectorOutputPort(
             "available", int(groups),
@@ -125,7 +128,7 @@ class MeasurementWatchdog(LeafSystem):
             prerequisites_of_calc=state,
         )  # fmt: skip
         self.DeclareVectorOutputPort(
-            "stamp", 1, lambda c, o: o.SetAtIndex(0, self._x(c)[k]), prerequisites_of_calc=state
+            "stamp", 1, lambda c, o: o.SetAtIndex(0, self._fresh(c)[1]), prerequisites_of_calc=fresh
         )
         target_in = self.input_port_ticket(self.GetInputPort("target").get_index())
         self.DeclareVectorOutputPort(
@@ -137,6 +140,18 @@ class MeasurementWatchdog(LeafSystem):
 
     def _x(self, context) -> np.ndarray:
         return context.get_discrete_state(self._state).get_value()
+
+    def _fresh(self, context):
+        """``(z, stamp)``: the newest message's as soon as it is in the input (not only at the
+        next sample), unless the measurement is stale (then the held or predicted one)."""
+        k = self.sizes[0]
+        x = self._x(context)
+        if not x[k + 4]:
+            msg = self.GetInputPort("message").Eval(context)
+            z = signal_values(msg, k)
+            if z is not None:
+                return z, float(msg.timestamp)
+        return x[:k], x[k]
 
     def _update(self, context, discrete_state):
         k = self.sizes[0]
@@ -349,7 +364,8 @@ def build_lcm_controller(
 
     Subsystems: ``lcm``, ``measurement_subscriber``, ``measurement_watchdog``,
     ``scene_graph``, ``estimator``, ``selector``, ``controller`` (the LQG law), optional
-    ``input_saturation``, ``command_encoder``, ``command_publisher``, ``loop_timer``,
+    ``input_saturation``, ``applied_input`` (the command held over its period, the
+    estimator's input), ``command_encoder``, ``command_publisher``, ``loop_timer``,
     ``status_publisher``."""
     if (lcm is None) == (lcm_url is None):
         raise LQGObsError("give exactly one of lcm_url and lcm")
@@ -493,7 +509,11 @@ def _add_loop(builder, model, selector, x0, *, timeout, period, input_limit):
         saturation = add_input_saturation(builder, u_max=input_limit, size=model.num_inputs)
         builder.Connect(u, saturation.GetInputPort("u"))
         u = saturation.GetOutputPort("u")
-    builder.Connect(u, estimator.GetInputPort("u"))
+    # The robot applies each command from its instant until the next: the estimator
+    # integrates the same held input (the command published at t is the law's value at t).
+    applied = builder.AddNamedSystem("applied_input", ZeroOrderHold(period, model.num_inputs))
+    builder.Connect(u, applied.get_input_port())
+    builder.Connect(applied.get_output_port(), estimator.GetInputPort("u"))
     builder.ExportOutput(u, "u")
     builder.ExportOutput(x_hat, "x_hat")
     return watchdog, u
