@@ -257,6 +257,48 @@ def test_served_quadrotor_flies_3_window_over_memq():
     watchdog = controller[0].GetSubsystemByName("measurement_watchdog")
     w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(c_sim.get_context()))
     assert w[2] == 0.0  # never tripped: a frame every 1/30 s
+    # Every frame reached the filter in time: none dropped, and none gated out (the gate's
+    # false-alarm rate is 1e-9 per group and frame: a rejection would be a frame-old reading).
+    estimator = controller[0].GetSubsystemByName("estimator")
+    e_ctx = estimator.GetMyContextFromRoot(c_sim.get_context())
+    assert estimator.GetOutputPort("dropped_frames").Eval(e_ctx)[0] == 0.0
+    assert estimator.GetOutputPort("rejected_measurements").Eval(e_ctx)[0] == 0.0
+
+
+@pytest.mark.slow
+def test_watchdog_holds_the_quadrotor_where_its_measurements_stopped():
+    """3-window, noise-free robot, frames cut at 2 s: the watchdog trips 0.2 s later, the
+    frame filter predicts through the missing frames, and the quadrotor settles at the stop
+    target (the estimate's position at the trip)."""
+    scenario = load_scenario("3-window")
+    t_cut = 2.0
+    lcm = DrakeLcm("memq://")
+    raw = LcmChannels(measurement="RAW_MEASUREMENT")
+    controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0)
+    hardware = build_lcm_hardware(scenario, lcm=lcm, channels=raw, noise_scale=0.0)
+    clock = {"t": 0.0}
+    measurement = controller[1].channels.measurement
+
+    def relay(data):
+        if clock["t"] < t_cut:
+            lcm.Publish(measurement, data)
+
+    lcm.Subscribe(raw.measurement, relay)
+    c_sim, h_sim = run_in_process(
+        controller, hardware, duration=5.0, hook=lambda t: clock.update(t=t)
+    )
+    t, x = state_log(hardware, h_sim)
+    watchdog = controller[0].GetSubsystemByName("measurement_watchdog")
+    w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(c_sim.get_context()))
+    assert w[0] == 1.0 and w[2] == 1.0
+    stop = w[3:6]
+    speed_at_cut = np.linalg.norm(x[3:6, np.searchsorted(t, t_cut)])
+    assert speed_at_cut > 1.0
+    # Tolerance 0.15 m, 0.15 m/s: without measurements the filter integrates the held
+    # commands of a noise-free robot, so only the command timing (one 5 ms period) separates
+    # prediction and truth, over 2.8 s of an attitude loop that integrates it.
+    assert np.linalg.norm(x[:3, -1] - stop) < 0.15
+    assert np.linalg.norm(x[3:6, -1]) < 0.15
 
 
 @pytest.mark.slow
