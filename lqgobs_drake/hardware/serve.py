@@ -383,7 +383,7 @@ def build_lcm_controller(
     policy, selector = _add_selector(builder, scenario, model, x0, lcm, channels)
     watchdog_system, u = _add_loop(
         builder, model, selector, x0, timeout=_positive(watchdog, "--watchdog"), period=period,
-        input_limit=scenario.input_limit,
+        limits=model.limits,
     )  # fmt: skip
     subscriber = builder.AddNamedSystem(
         "measurement_subscriber",
@@ -428,8 +428,7 @@ def _add_selector(builder, scenario, model, x0, lcm, channels):
     ids += moving_ids
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
     model.warm_along(path.points)
-    limit = {} if scenario.input_limit is None else {"input_limit": scenario.input_limit}
-    policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound, **limit)
+    policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound, limits=model.limits)
     reader = PosedObstacleReader(ids, scenario.dim, velocities)
     world = static.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
@@ -478,8 +477,9 @@ def selector_period(model) -> float:
     return float(model.frame_period or 1.0 / 30.0)
 
 
-def _add_loop(builder, model, selector, x0, *, timeout, period, input_limit):
-    """The estimator, the watchdog, the LQG law and (``input_limit``) its saturation, wired;
+def _add_loop(builder, model, selector, x0, *, timeout, period, limits):
+    """The estimator, the watchdog, the LQG law and (``limits``, a ``core.limits.Limits`` or
+    None) its saturation at the input bounds, wired;
     returns the watchdog and the port of the input to command."""
     systems = add_robot_part(builder, model, "controller", initial_state=x0, noise_scale=0.0)
     estimator = systems.estimator
@@ -505,8 +505,10 @@ def _add_loop(builder, model, selector, x0, *, timeout, period, input_limit):
     builder.Connect(selector.GetOutputPort("target"), watchdog.GetInputPort("target"))
     builder.Connect(watchdog.GetOutputPort("target"), law.GetInputPort("target"))
     u = law.GetOutputPort("u")
-    if input_limit is not None:
-        saturation = add_input_saturation(builder, u_max=input_limit, size=model.num_inputs)
+    if limits is not None:
+        saturation = add_input_saturation(
+            builder, size=model.num_inputs, lower=limits.input_lower, upper=limits.input_upper
+        )
         builder.Connect(u, saturation.GetInputPort("u"))
         u = saturation.GetOutputPort("u")
     # The robot applies each command from its instant until the next: the estimator
