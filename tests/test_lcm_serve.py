@@ -66,20 +66,21 @@ def test_served_controller_reaches_the_goal_over_memq():
     controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0)
     hardware = build_lcm_hardware(scenario, lcm=lcm)
     status = StatusRecorder(lcm, controller[1].channels.status)
-    c_sim, h_sim = run_in_process(controller, hardware, duration=9.0, seed=3)
+    c_sim, h_sim = run_in_process(controller, hardware, duration=15.0, seed=3)
     t, x = state_log(hardware, h_sim)
     distance = np.linalg.norm(x[:2].T - scenario.goal, axis=1)
-    # The package's own simulation of this scenario reaches the goal in about 8.2 s.
+    # The package's own simulation of this scenario (within the robot's speed and acceleration
+    # limits) reaches the goal in about 13.3 s.
     assert distance.min() < scenario.goal_tolerance
     assert min_clearance(scenario, x[:2].T) > 0.0
     timing = controller[1].timing.summary()
-    # One measurement every 5 ms from t = 0 to 9 s; each answered by a command.
-    assert timing["measurements_received"] == 1801
-    assert timing["latency_samples"] + timing["measurements_skipped"] >= 1790
-    # The status channel: every 0.1 s from t = 0 (the one of t = 9 s still queued: no step
+    # One measurement every 5 ms from t = 0 to 15 s; each answered by a command.
+    assert timing["measurements_received"] == 3001
+    assert timing["latency_samples"] + timing["measurements_skipped"] >= 2990
+    # The status channel: every 0.1 s from t = 0 (the one of t = 15 s still queued: no step
     # handled it), its entries named, the watchdog clear, the latency figures ordered.
     stamps = [ts for ts, _ in status.messages]
-    assert np.allclose(stamps, np.arange(90) * 0.1)
+    assert np.allclose(stamps, np.arange(150) * 0.1)
     _, last = status.messages[-1]
     assert list(last) == list(status_fields(2))
     assert last["watchdog_tripped"] == 0.0 and last["watchdog_trips"] == 0.0
