@@ -6,6 +6,12 @@ cylinders, so that 3-D queries at z = 0 give the planar distances); ``ObstacleRe
 them back as ``core.geometry`` primitives from a ``QueryObject`` (anchored geometry once,
 geometry on moving frames at every read), which is how the selector sees the world each cycle;
 ``drake_shape_and_pose`` is the one conversion from a primitive to a Drake shape and pose.
+
+Drake checks the name of every geometry given a role against all the geometry of its frame,
+and every anchored geometry hangs from the world frame, so giving roles to n anchored
+geometries one by one costs ~ n². A world of more than ``ROLE_LIMIT`` primitives is therefore
+registered without per-geometry roles (the selector reads shapes and poses, which need none)
+and drawn as one merged mesh (``merged_obstacle_mesh``), which keeps registration linear in n.
 """
 
 from __future__ import annotations
@@ -13,12 +19,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common import MemoryFile
 from pydrake.geometry import Box as DrakeBox
 from pydrake.geometry import (
     Cylinder,
     GeometryFrame,
     GeometryInstance,
+    InMemoryMesh,
     MakePhongIllustrationProperties,
+    Mesh,
     ProximityProperties,
     SceneGraph,
 )
@@ -35,6 +44,12 @@ OBSTACLE_COLOR = (0.55, 0.55, 0.6, 1.0)
 ROBOT_COLOR = (0.15, 0.35, 0.85, 1.0)
 #: Name of the SceneGraph source that owns the scenario's obstacles.
 OBSTACLE_SOURCE = "obstacles"
+#: Most static obstacles registered each with its own roles (see the module doc); a larger
+#: world's primitives get none and are drawn as one mesh named ``MERGED_MESH_NAME``.
+ROLE_LIMIT = 2000
+MERGED_MESH_NAME = "merged_obstacles"
+#: Sides of the prism that draws a disc in the merged mesh.
+MESH_DISC_SIDES = 8
 
 
 def drake_shape_and_pose(obs: Ball | Box, dim: int):
@@ -86,20 +101,121 @@ def primitive_from_shape(shape, X: RigidTransform, dim: int, name: str = "geomet
 
 def register_obstacles(scene_graph: SceneGraph, obstacles, dim: int, *, proximity=True) -> list:
     """Register ``obstacles`` (primitives) as anchored geometry of the source
-    ``OBSTACLE_SOURCE`` with illustration and (``proximity``) proximity roles; returns their
-    geometry ids."""
+    ``OBSTACLE_SOURCE``; returns their geometry ids, in order. Up to ``ROLE_LIMIT`` of them,
+    each gets the illustration role and (``proximity``) the proximity role; a larger world's
+    primitives get no role and one extra geometry, ``MERGED_MESH_NAME``, draws them all
+    (``proximity`` must then be False: Drake's collision filter is ~ n² too)."""
+    obstacles = list(obstacles)
     source = scene_graph.RegisterSource(OBSTACLE_SOURCE)
+    roles = len(obstacles) <= ROLE_LIMIT
+    if proximity and not roles:
+        raise LQGObsError(
+            f"proximity=True for {len(obstacles)} obstacles: at most ROLE_LIMIT = {ROLE_LIMIT} "
+            "get Drake proximity roles"
+        )
     ids = []
     for i, obs in enumerate(obstacles):
         shape, pose = drake_shape_and_pose(obs, dim)
         gid = scene_graph.RegisterAnchoredGeometry(
             source, GeometryInstance(pose, shape, f"obstacle_{i}")
         )
-        if proximity:
-            scene_graph.AssignRole(source, gid, ProximityProperties())
-        scene_graph.AssignRole(source, gid, MakePhongIllustrationProperties(OBSTACLE_COLOR))
+        if roles:
+            if proximity:
+                scene_graph.AssignRole(source, gid, ProximityProperties())
+            scene_graph.AssignRole(source, gid, MakePhongIllustrationProperties(OBSTACLE_COLOR))
         ids.append(gid)
+    if not roles:
+        mesh = GeometryInstance(
+            RigidTransform(), merged_obstacle_mesh(obstacles, dim), MERGED_MESH_NAME
+        )
+        mesh.set_illustration_properties(MakePhongIllustrationProperties(OBSTACLE_COLOR))
+        scene_graph.RegisterAnchoredGeometry(source, mesh)
     return ids
+
+
+def _unit_prism(sides: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (2·sides, 3) and triangles (4·sides − 4, 3) of a prism over the unit
+    ``sides``-gon, z in [−1/2, 1/2], faces wound outward."""
+    a = np.linspace(0.0, 2.0 * np.pi, sides, endpoint=False)
+    ring = np.column_stack([np.cos(a), np.sin(a)])
+    verts = np.vstack([np.column_stack([ring, np.full(sides, -0.5)]),
+                       np.column_stack([ring, np.full(sides, 0.5)])])  # fmt: skip
+    k = np.arange(sides)
+    nxt = (k + 1) % sides
+    sides_tri = np.vstack([np.column_stack([k, nxt, nxt + sides]),
+                           np.column_stack([k, nxt + sides, k + sides])])  # fmt: skip
+    fan = np.arange(1, sides - 1)
+    top = np.column_stack([np.full(sides - 2, sides), fan + sides, fan + 1 + sides])
+    bottom = np.column_stack([np.zeros(sides - 2, int), fan + 1, fan])
+    return verts, np.vstack([sides_tri, top, bottom])
+
+
+def _unit_cube() -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (8, 3) in [−1/2, 1/2]³ and its 12 outward-wound triangles."""
+    verts, tris = _unit_prism(4)
+    rot = RotationMatrix.MakeZRotation(np.pi / 4).matrix()
+    return verts @ rot.T * np.array([np.sqrt(0.5), np.sqrt(0.5), 1.0]), tris
+
+
+def _unit_sphere() -> tuple[np.ndarray, np.ndarray]:
+    """An icosahedron on the unit sphere: vertices (12, 3), 20 outward-wound triangles."""
+    g = (1.0 + np.sqrt(5.0)) / 2.0
+    v = np.array([[-1, g, 0], [1, g, 0], [-1, -g, 0], [1, -g, 0], [0, -1, g], [0, 1, g],
+                  [0, -1, -g], [0, 1, -g], [g, 0, -1], [g, 0, 1], [-g, 0, -1], [-g, 0, 1]],
+                 dtype=float)  # fmt: skip
+    t = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
+                  [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
+                  [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+                  [8, 6, 7], [9, 8, 1]])  # fmt: skip
+    return v / np.linalg.norm(v[0]), t
+
+
+def _placements(obstacles, dim: int) -> dict[str, np.ndarray]:
+    """Per kind of unit solid (``"box"``, ``"disc"``, ``"sphere"``) the affine maps (N, 3, 4)
+    that place it on each primitive where ``drake_shape_and_pose`` puts the Drake shape: the
+    rotation times the size in the first three columns, the centre in the last."""
+    maps: dict[str, list] = {"box": [], "disc": [], "sphere": []}
+    for obs in obstacles:
+        A = np.zeros((3, 4))
+        if isinstance(obs, Box) and dim == 2:
+            kind = "box"
+            A[:2, :2] = obs.rotation * obs.size
+            A[2, 2] = PLANAR_EXTRUSION
+        elif isinstance(obs, Box):
+            kind, A[:, :3] = "box", obs.rotation * obs.size
+        elif dim == 2:
+            kind, A[:, :3] = "disc", np.diag([obs.radius, obs.radius, PLANAR_EXTRUSION])
+        else:
+            kind, A[:, :3] = "sphere", obs.radius * np.eye(3)
+        A[:dim, 3] = obs.center
+        maps[kind].append(A)
+    return {kind: np.array(m) for kind, m in maps.items() if m}
+
+
+def merged_obstacle_mesh(obstacles, dim: int) -> Mesh:
+    """One in-memory OBJ mesh (world coordinates, m) drawing every primitive of ``obstacles``
+    where ``drake_shape_and_pose`` places it: boxes as boxes, discs as ``MESH_DISC_SIDES``-sided
+    prisms of the slab's height, spheres as icosahedra. Linear in the number of primitives."""
+    units = {"box": _unit_cube(), "disc": _unit_prism(MESH_DISC_SIDES), "sphere": _unit_sphere()}
+    verts, tris, start = [], [], 0
+    for kind, A in _placements(obstacles, dim).items():
+        unit_v, unit_t = units[kind]
+        placed = np.einsum("nij,vj->nvi", A[:, :, :3], unit_v) + A[:, None, :, 3]
+        verts.append(placed.reshape(-1, 3))
+        offsets = start + len(unit_v) * np.arange(len(A))
+        tris.append((unit_t[None] + offsets[:, None, None]).reshape(-1, 3))
+        start += placed.shape[0] * placed.shape[1]
+    if not verts:
+        raise LQGObsError("merged_obstacle_mesh needs at least one obstacle")
+    text = _obj_text(np.vstack(verts), np.vstack(tris))
+    return Mesh(InMemoryMesh(mesh_file=MemoryFile(text, ".obj", MERGED_MESH_NAME)), 1.0)
+
+
+def _obj_text(verts: np.ndarray, tris: np.ndarray) -> str:
+    """OBJ text of vertices (V, 3) in m (mm resolution) and 0-based triangles (T, 3)."""
+    v = ("v %.3f %.3f %.3f\n" * len(verts)) % tuple(verts.ravel().tolist())
+    f = ("f %d %d %d\n" * len(tris)) % tuple((tris + 1).ravel().tolist())
+    return v + f
 
 
 def register_moving_obstacles(
