@@ -15,9 +15,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lqgobs_drake import load_scenario
+from lqgobs_drake.analysis.bench import brute_force_cycles, reachable_primitives
+from lqgobs_drake.core.geometry import Box
+from lqgobs_drake.core.policy import SelectionPolicy, World
+from lqgobs_drake.core.selection import GuidingPath
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import release_caches
 
@@ -86,3 +91,40 @@ def test_runs_in_one_process_do_not_keep_their_worlds():
     kept, unreleased = measured["kept"], measured["unreleased"]
     assert kept < 25.0, f"three released runs kept {kept:.0f} MB"
     assert unreleased > 40.0, f"an unreleased diagram kept only {unreleased:.0f} MB"
+
+
+def _far_boxes(rng, count):
+    """``count`` randomly rotated 0.3 m boxes 40-80 m from the L-corridor."""
+    angle = rng.uniform(0.0, 2.0 * np.pi, count)
+    dist = rng.uniform(40.0, 80.0, count)
+    centers = np.column_stack([np.cos(angle), np.sin(angle)]) * dist[:, None] + [4.0, 4.0]
+    yaws = rng.uniform(-3.0, 3.0, count)
+    return [Box(c, [0.3, 0.2], yaw=y) for c, y in zip(centers, yaws, strict=True)]
+
+
+def test_the_brute_force_holds_only_the_primitives_its_ellipsoids_reach(rng):
+    # Drake's collision filter keeps a record per pair of a SceneGraph's geometries, so the
+    # brute force of bench must not hold the far boxes: its scenes hold at most the corridor's
+    # six walls and one ellipsoid per tabulated time. Oracle for its answers: the vectorised
+    # grid test over the whole world, which must choose the same candidate on every cycle.
+    base = load_scenario("l-corridor")
+    scenario = base.with_overrides(obstacles=tuple(base.obstacles) + tuple(_far_boxes(rng, 500)))
+    robot = scenario.robot_model()
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    robot.warm_along(path.points)
+    policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound)
+    world = World(tuple(scenario.obstacles))
+    calls = []
+    for q in ([0.0, 0.0], [4.0, 0.3], [7.5, 1.0], [8.2, 5.0]):
+        x_hat = robot.initial_state(np.array(q), np.zeros(2))
+        calls.append((x_hat, np.array(q), world, None))
+    cycles = brute_force_cycles(policy, calls)
+    assert len(cycles) == len(calls)
+    for brute, grid, x_lin, _, cands in cycles:
+        held = brute.scene_graph.model_inspector().num_geometries()
+        assert held <= len(base.obstacles) + grid.tables.num_times
+        assert len(grid.obstacles) == len(scenario.obstacles)
+        assert brute.furthest_free(x_lin, cands) == grid.furthest_free(x_lin, cands)
+    near = reachable_primitives(cycles[0][1], cycles[0][2], cycles[0][4])
+    assert 0 < near.size <= len(base.obstacles)
+    assert near.max() < len(base.obstacles)  # the walls come first; no far box is reachable

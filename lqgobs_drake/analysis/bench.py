@@ -37,7 +37,7 @@ from ..core.policy import SelectionPolicy, World
 from ..core.selection import GuidingPath
 from ..scenario import Scenario, load_scenario
 from ..simulate import run_scenario
-from .baseline import BruteForceObstacle
+from .baseline import MIN_SEMI_AXIS, BruteForceObstacle
 
 
 class PolicyRecorder:
@@ -107,6 +107,57 @@ def _time_selector(policy, calls, repeats: int, after_pass=None):
     return per_cycle, np.array(picks), missed
 
 
+def reachable_primitives(obstacle: LQGObstacle, x_lin, targets) -> np.ndarray:
+    """Indices (ascending) of ``obstacle``'s grown primitives that a 1 − p ellipsoid of the
+    brute force (``baseline.BruteForceObstacle``) can touch for some target of ``targets``
+    (k, d) from ``x_lin``: those whose bounding box comes within the largest semi-axis over
+    the tabulated times of the box around that target's means. The others cannot change the
+    brute force's answer."""
+    means = obstacle.means(x_lin, targets)  # (J, k, d)
+    w_max = max(float(np.linalg.eigvalsh(S)[-1]) for S in obstacle.tables.Sigma_q)
+    reach = max(obstacle.radius * np.sqrt(max(w_max, 0.0)), MIN_SEMI_AXIS) * (1 + 1e-9) + 1e-9
+    found = [np.zeros(0, dtype=np.intp)]
+    if len(obstacle.obstacles):
+        index = obstacle.broadphase
+        found += [index.query(m.min(axis=0), m.max(axis=0), reach) for m in means.swapaxes(0, 1)]
+    return np.unique(np.concatenate(found))
+
+
+def brute_force_cycles(policy, calls) -> list[tuple]:
+    """Per cycle of ``calls`` (the recorded inputs), ``(brute, grid, x_lin, offered,
+    candidates)``: the candidates the policy offers, the vectorised test on the tabulated grid
+    (``between_samples=False``) over the cycle's world, and the brute force over that world's
+    primitives its ellipsoids can reach on the cycles of its linearisation cell
+    (``reachable_primitives``). One brute force per cell: Drake's collision filter keeps a
+    record per pair of its geometries, so it holds only the reachable primitives."""
+    robot = policy.robot
+    grids: dict = {}
+    near: dict = {}
+    rows = []
+    for x_hat, _, world, _ in calls:
+        cell = robot.cell_at(x_hat)
+        if cell.key not in grids:
+            grids[cell.key] = LQGObstacle(
+                cell, world.primitives, p=policy.p, bound=policy.bound, tables=cell.tables,
+                between_samples=False,
+            )  # fmt: skip
+            near[cell.key] = []
+        offered = policy.offered(robot.configuration(x_hat))
+        cands = policy.path.candidates[offered]
+        x_lin = robot.linear_coordinates(x_hat)
+        near[cell.key].append(reachable_primitives(grids[cell.key], x_lin, cands))
+        rows.append((cell.key, x_lin, offered, cands))
+    brute = {}
+    for key, grid in grids.items():
+        keep = np.unique(np.concatenate(near[key])).tolist()
+        culled = LQGObstacle(
+            grid.robot, [grid.workspace_obstacles[i] for i in keep], p=grid.p, bound=grid.bound,
+            tables=grid.tables, between_samples=False,
+        )  # fmt: skip
+        brute[key] = BruteForceObstacle(culled)
+    return [(brute[key], grids[key], x_lin, off, c) for key, x_lin, off, c in rows]
+
+
 class _Baseline:
     """The brute force on the cycles ``subset`` of ``calls``: ``timed_pass()`` times every
     cycle once, full and with early exit (``times()``: per-cycle medians (ms) over the
@@ -115,21 +166,7 @@ class _Baseline:
     only). Building the brute force's scene is not timed."""
 
     def __init__(self, policy, calls, subset):
-        robot = policy.robot
-        brute: dict = {}
-        self.cycles = []
-        for k in subset:
-            x_hat, _, world, _ = calls[k]
-            cell = robot.cell_at(x_hat)
-            if cell.key not in brute:
-                grid = LQGObstacle(
-                    cell, world.primitives, p=policy.p, bound=policy.bound, tables=cell.tables,
-                    between_samples=False,
-                )  # fmt: skip
-                brute[cell.key] = (BruteForceObstacle(grid), grid)
-            offered = policy.offered(robot.configuration(x_hat))
-            cands = policy.path.candidates[offered]
-            self.cycles.append((*brute[cell.key], robot.linear_coordinates(x_hat), offered, cands))
+        self.cycles = brute_force_cycles(policy, [calls[k] for k in subset])
         self.full: list[list[float]] = []
         self.early: list[list[float]] = []
         self.picks: list[int] = []  # the full search's answers, from the first pass
