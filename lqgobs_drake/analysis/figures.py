@@ -1,0 +1,178 @@
+"""The figures the README and the docs quote, rendered from the result files that hold them.
+
+A quoted figure sits in a Markdown file between two markers,
+``<!-- figure:NAME -->`` and ``<!-- /figure -->`` (on one line, inside a table cell, or
+around whole lines), and its text is ``FIGURES[NAME]`` applied to the JSON file
+``docs/results/<FIGURES[NAME].source>``. ``update_text`` rewrites every marked figure from
+its JSON, ``stale_figures`` lists those whose text differs: ``docs/make_figures.py`` runs the
+first, a test the second, so a result file and the prose that quotes it cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import LQGObsError
+
+#: A marked figure: group 1 its name, group 2 its text.
+MARKER = re.compile(r"<!-- figure:([a-z0-9-]+) -->(.*?)<!-- /figure -->", re.DOTALL)
+#: The Markdown files that quote figures, relative to the repository's root.
+QUOTING_FILES = ("README.md", "docs/method.md")
+RESULTS_DIR = "docs/results"
+
+
+@dataclass(frozen=True)
+class Figure:
+    """``render(data) -> str``: the quoted text from the parsed JSON ``source`` (a file name
+    in ``docs/results``)."""
+
+    source: str
+    render: Callable[[dict], str]
+
+
+def _ms(value) -> str:
+    """A time in ms as the CLI prints it (2 decimals, or n/a)."""
+    return "n/a" if value is None else f"{value:.2f} ms"
+
+
+def render_run(s: dict) -> str:
+    """A fenced block: the ``lqgobs run`` command of the run summary ``s`` (its scenario and
+    seed) and the line it prints (``render_run_line``)."""
+    command = f"$ lqgobs run {s['scenario']} --seed {s['seed']} --summary s.json --record r.html"
+    return f"\n```text\n{command}\n{render_run_line(s)}\n```\n"
+
+
+def render_run_line(s: dict) -> str:
+    """The one-line summary ``lqgobs run`` prints for a one-robot run summary ``s``."""
+    if s["reached_goal"]:
+        goal = f"reached the goal in {s['time_to_goal_s']:.2f} s"
+    else:
+        goal = f"did not reach the goal ({s['final_distance_to_goal_m']:.2f} m short)"
+    c = s["min_clearance_m"]
+    clearance = f"{c:.3f} m" if c is not None and math.isfinite(c) else "n/a"
+    return (
+        f"{s['scenario']} (seed {s['seed']}, p={s['p']:g}, noise x{s['noise_scale']:g}): {goal}; "
+        f"{'COLLIDED' if s['collided'] else 'no collision'}, min clearance {clearance}; "
+        f"{s['cycles']} cycles, {s['blocked_cycles']} blocked; "
+        f"selector {_ms(s['selector_ms_median'])} median, {_ms(s['selector_ms_p95'])} p95"
+    )
+
+
+def _sci(value: float) -> str:
+    """Two significant digits in e-notation: 0.00064 → ``6.4e-4``."""
+    mantissa, exponent = f"{value:.1e}".split("e")
+    return f"{mantissa}e{int(exponent)}"
+
+
+def render_collision_probability(d: dict) -> str:
+    """The ellipsoid bound's figures of the collision-probability experiment (paper Fig. 6)."""
+    return (
+        f"{d['trials']:,} exact trials in {d['seconds']:.1f} s. Ellipsoid bound: "
+        f"max per-instant {_sci(d['max_instant_probability'])} "
+        f"({d['ratio_below_p']:.0f}× below p; exact Gaussian "
+        f"{_sci(d['analytic_max_instant_probability'])}, {d['analytic_ratio_below_p']:.0f}×), "
+        f"cumulative {_sci(d['cumulative_probability'])} at {d['duration_s']:g} s"
+    )
+
+
+def _ms3(value: float) -> str:
+    """A time in ms: 2 decimals below 10 ms, 1 below 100 ms, none above."""
+    digits = 2 if value < 10 else 1 if value < 100 else 0
+    return f"{value:.{digits}f} ms"
+
+
+def render_timing_table(d: dict) -> str:
+    """The Markdown table of the timing experiment (paper Table I) beside the paper's."""
+    lines = [
+        "| scenario | selector median | selector p95 | brute force median | speedup "
+        "| paper (3.2 GHz i7) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in d["rows"].items():
+        x = r["speedup"]
+        speedup = "n/a" if x is None else f"{x:.0f}×" if x >= 100 else f"{x:.1f}×"
+        paper = "" if r.get("paper_ms") is None else f"{r['paper_ms']:g} ms"
+        lines.append(
+            f"| {name} | {_ms3(r['selector_ms_median'])} | {_ms3(r['selector_ms_p95'])} "
+            f"| {_ms3(r['baseline_ms_median'])} | {speedup} | {paper} |"
+        )
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def render_timing_medians(d: dict) -> str:
+    """The selector's medians and the largest p95 of the timing experiment, one line."""
+    rows = list(d["rows"].values())
+    medians = ", ".join(f"{r['selector_ms_median']:.2g}" for r in rows)
+    p95 = max(r["selector_ms_p95"] for r in rows)
+    return f"medians {medians} ms, p95 ≤ {p95:.2g} ms"
+
+
+def render_traces_clearance(d: dict) -> str:
+    """The noise-free minimum clearances of the traces experiment (paper Fig. 5), by p."""
+    rows = [t for t in d["traces"] if t["panel"] == "maximum_likelihood"]
+    values = ", ".join(f"{t['min_clearance_m']:.2f}" for t in rows)
+    ps = [t["p"] for t in rows]
+    return f"{values} m for p = {ps[0]:g} … {ps[-1]:g}"
+
+
+#: Every figure a Markdown file may mark, by name.
+FIGURES: dict[str, Figure] = {
+    "run-l-corridor": Figure("run-l-corridor-seed3.json", render_run),
+    "collision-probability": Figure("collision-probability.json", render_collision_probability),
+    "timing-table": Figure("timing.json", render_timing_table),
+    "timing-medians": Figure("timing.json", render_timing_medians),
+    "traces-clearance": Figure("traces.json", render_traces_clearance),
+}
+
+
+def render(name: str, root: Path | str) -> str:
+    """The text of figure ``name`` from its JSON under ``root``/``RESULTS_DIR``."""
+    figure = FIGURES.get(name)
+    if figure is None:
+        raise LQGObsError(f"unknown figure {name!r}; known: {', '.join(sorted(FIGURES))}")
+    path = Path(root) / RESULTS_DIR / figure.source
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise LQGObsError(f"figure {name!r}: cannot read {path}: {exc}") from exc
+    return figure.render(data)
+
+
+def marked_figures(text: str) -> list[tuple[str, str]]:
+    """``(name, text)`` of every marked figure of a Markdown ``text``, in order."""
+    return [(m.group(1), m.group(2)) for m in MARKER.finditer(text)]
+
+
+def update_text(text: str, root: Path | str) -> str:
+    """``text`` with every marked figure rewritten from its JSON under ``root``."""
+    return MARKER.sub(
+        lambda m: f"<!-- figure:{m.group(1)} -->{render(m.group(1), root)}<!-- /figure -->", text
+    )
+
+
+def stale_figures(text: str, root: Path | str) -> list[tuple[str, str, str]]:
+    """``(name, quoted, from_json)`` of each marked figure whose text differs from its JSON."""
+    out = []
+    for name, quoted in marked_figures(text):
+        fresh = render(name, root)
+        if quoted != fresh:
+            out.append((name, quoted, fresh))
+    return out
+
+
+def update_files(root: Path | str, files=QUOTING_FILES) -> list[str]:
+    """Rewrite the marked figures of ``files`` (relative to ``root``); returns those changed."""
+    changed = []
+    for rel in files:
+        path = Path(root) / rel
+        text = path.read_text()
+        new = update_text(text, root)
+        if new != text:
+            path.write_text(new)
+            changed.append(rel)
+    return changed

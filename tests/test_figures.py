@@ -1,0 +1,87 @@
+"""The figures quoted by the README and the docs agree with the result files that hold them
+(``analysis.figures``), and the mechanism notices a figure that does not."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lqgobs_drake.analysis.figures import (
+    FIGURES,
+    QUOTING_FILES,
+    marked_figures,
+    render,
+    stale_figures,
+    update_text,
+)
+from lqgobs_drake.errors import LQGObsError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("rel", QUOTING_FILES)
+def test_every_quoted_figure_agrees_with_its_json(rel):
+    text = (ROOT / rel).read_text()
+    stale = stale_figures(text, ROOT)
+    assert not stale, "run `python docs/make_figures.py`: " + "; ".join(
+        f"{name}: {quoted!r} vs {fresh!r}" for name, quoted, fresh in stale
+    )
+
+
+def test_every_figure_is_quoted_somewhere():
+    quoted = {name for rel in QUOTING_FILES for name, _ in marked_figures((ROOT / rel).read_text())}
+    assert quoted == set(FIGURES)
+
+
+def _copy_results(tmp_path, name):
+    source = FIGURES[name].source
+    (tmp_path / "docs" / "results").mkdir(parents=True)
+    data = json.loads((ROOT / "docs" / "results" / source).read_text())
+    return tmp_path / "docs" / "results" / source, data
+
+
+def test_a_changed_json_makes_its_quoted_figure_stale(tmp_path):
+    # The run summary of the README with one more cycle: the figure no longer agrees, and
+    # rewriting it from the JSON quotes the new count.
+    path, data = _copy_results(tmp_path, "run-l-corridor")
+    path.write_text(json.dumps(data))
+    text = f"before <!-- figure:run-l-corridor -->{render('run-l-corridor', tmp_path)}"
+    text += "<!-- /figure --> after"
+    assert stale_figures(text, tmp_path) == []
+    data["cycles"] += 1
+    path.write_text(json.dumps(data))
+    (stale,) = stale_figures(text, tmp_path)
+    assert stale[0] == "run-l-corridor"
+    fresh = update_text(text, tmp_path)
+    assert f"{data['cycles']} cycles" in fresh
+    assert fresh.startswith("before ") and fresh.endswith(" after")
+    assert stale_figures(fresh, tmp_path) == []
+
+
+def test_the_collision_probability_figure_reads_its_numbers(tmp_path):
+    path, data = _copy_results(tmp_path, "collision-probability")
+    data.update(
+        max_instant_probability=0.00078, ratio_below_p=12.82, cumulative_probability=0.0033,
+        analytic_max_instant_probability=0.000702, analytic_ratio_below_p=14.24,
+        duration_s=10.0, trials=100000, seconds=3.8,
+    )  # fmt: skip
+    path.write_text(json.dumps(data))
+    assert render("collision-probability", tmp_path) == (
+        "100,000 exact trials in 3.8 s. Ellipsoid bound: max per-instant 7.8e-4 (13× below p; "
+        "exact Gaussian 7.0e-4, 14×), cumulative 3.3e-3 at 10 s"
+    )
+
+
+def test_an_unknown_figure_is_refused(tmp_path):
+    with pytest.raises(LQGObsError, match="unknown figure 'nope'"):
+        update_text("<!-- figure:nope -->1<!-- /figure -->", tmp_path)
+
+
+def test_the_script_checks_the_repository():
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "docs" / "make_figures.py"), "--check"],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
