@@ -4,7 +4,10 @@
 recording) everything a recording shows besides Drake's own geometry:
 
 * ``/drawing/guiding_path``: the guiding path (red polyline);
-* ``/drawing/trajectory``: the flown trajectory (blue polyline);
+* ``/drawing/trajectory``: the flown trajectory (blue polyline). In a recording it grows with
+  time instead: ``/drawing/trail/seg_NNNN`` are its pieces of ``TRAIL_STEP`` seconds, each
+  shown from the instant its end was flown (so the trail never runs ahead of the robot), and
+  the whole line is hidden;
 * ``/drawing/target``: the current target (orange sphere), moved every control cycle in the
   animation;
 * ``/drawing/predicted/t_SS_SSs``: for one control cycle about every ``prediction_period``
@@ -49,6 +52,8 @@ MIN_SEMI_AXIS = 1e-3
 PREDICTED_PATH = "/drawing/predicted"
 #: Default time (s) between the ellipsoids drawn along one prediction.
 PREDICTION_STEP = 0.5
+#: Duration (s) of flight in one piece of a recording's growing trail.
+TRAIL_STEP = 0.2
 
 
 # -- what the selector predicted ---------------------------------------------------------------
@@ -274,6 +279,8 @@ def draw_run(
     meshcat.SetLine(
         f"{root}/trajectory", _lift(result.positions[::2]), line_width=2.0, rgba=TRAJECTORY_RGBA
     )
+    if animation is not None:
+        draw_trail(meshcat, animation, result, root=root)
     cycle_times, targets = chosen_targets(result)
     target_radius = max(0.04, 0.6 * float(setup.robot.radius))
     meshcat.SetObject(f"{root}/target", Sphere(target_radius), TARGET_RGBA)
@@ -298,6 +305,39 @@ def draw_run(
             see_through(meshcat, result, setup)
         set_camera_view(meshcat, setup)
     return drawn
+
+
+def trail_pieces(times, positions, step: float = TRAIL_STEP) -> list[tuple[float, np.ndarray]]:
+    """The flown trajectory cut into pieces of ``step`` seconds: ``(end time (s), points (m,
+    d))`` each, consecutive pieces sharing their end point. ``times`` (N,) s ascending,
+    ``positions`` (N, d) m."""
+    times = np.asarray(times, dtype=float)
+    positions = np.asarray(positions, dtype=float)
+    if times.size < 2:
+        return []
+    edges = np.arange(times[0], times[-1], float(step))[1:]
+    cuts = np.unique(np.r_[0, np.searchsorted(times, edges), times.size - 1])
+    return [
+        (float(times[b]), positions[a : b + 1]) for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+    ]
+
+
+def draw_trail(meshcat: Meshcat, animation: MeshcatAnimation, result, *, root="/drawing"):
+    """The recording's growing trail (module doc): hide ``{root}/trajectory`` and draw
+    ``trail_pieces`` of the run under ``{root}/trail``, each animated visible from the frame
+    at which its last point was flown. Returns the number of pieces."""
+    animation.SetProperty(0, f"{root}/trajectory", "visible", False)
+    meshcat.Delete(f"{root}/trail")
+    start = animation.start_time()
+    pieces = trail_pieces(result.times, result.positions)
+    for k, (end, points) in enumerate(pieces):
+        path = f"{root}/trail/seg_{k:04d}"
+        meshcat.SetLine(path, _lift(points), line_width=2.0, rgba=TRAJECTORY_RGBA)
+        frame = animation.frame(max(end, start))
+        if frame > 0:
+            animation.SetProperty(0, path, "visible", False)
+        animation.SetProperty(frame, path, "visible", True)
+    return len(pieces)
 
 
 def _animate_visibility(animation: MeshcatAnimation, paths, drawn) -> None:

@@ -137,7 +137,9 @@ def plot_obstacle(
     # A plain Figure on the Agg canvas: no pyplot, so a notebook's backend is left alone.
     # The axes keep equal scales: the figure's height follows the view's aspect ratio.
     aspect = (extent[3] - extent[2]) / (extent[1] - extent[0])
-    fig = Figure(figsize=(6.4, float(np.clip(5.4 * aspect + 1.0, 3.0, 9.0))), dpi=dpi)
+    fig = Figure(
+        figsize=(6.4, float(np.clip(5.4 * aspect + 1.3, 3.0, 9.3))), dpi=dpi, layout="constrained"
+    )
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     from matplotlib import colormaps
@@ -172,8 +174,12 @@ def plot_obstacle(
     ax.set_xlabel("target x (m)")
     ax.set_ylabel("target y (m)")
     ax.set_title(f"LQG-Obstacles of x = ({scenario.start.tolist()}, {v.tolist()}), {bound} bound")
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
+    # Below the axes, so that it covers none of the drawn sets (the constrained layout makes
+    # room for it inside the figure).
+    ax.legend(
+        loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=min(len(order), 3), fontsize=8,
+        frameon=False,
+    )  # fmt: skip
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi)
     write_bytes_atomically(out, buffer.getvalue())

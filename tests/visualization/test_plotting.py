@@ -88,3 +88,19 @@ def test_bad_limits_are_refused(tmp_path, xlim):
     with pytest.raises(LQGObsError, match="finite with min < max"):
         plot_obstacle(load_scenario("disc"), [0.05], tmp_path / "d.png", resolution=11, xlim=xlim)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_legend_covers_nothing_drawn(tmp_path):
+    # The legend lies outside the axes (its box and theirs do not overlap) and inside the
+    # figure, so it hides no part of any obstacle, whatever the view.
+    scenario = load_scenario("disc")
+    fig = plot_obstacle(scenario, [0.01, 0.05, 1.0], tmp_path / "d.png", resolution=31)
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    legend = ax.get_legend().get_window_extent(renderer)
+    axes = ax.get_window_extent(renderer)
+    figure = fig.bbox
+    assert not legend.overlaps(axes), (legend, axes)
+    assert legend.x0 >= figure.x0 and legend.x1 <= figure.x1
+    assert legend.y0 >= figure.y0 and legend.y1 <= figure.y1
+    assert len(ax.get_legend().get_texts()) == 3

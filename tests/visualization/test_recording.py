@@ -18,6 +18,7 @@ from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.visualization.meshcat import (
     PREDICTED_PATH,
+    TRAIL_STEP,
     animation_seconds,
     camera_pose,
     chosen_targets,
@@ -28,6 +29,7 @@ from lqgobs_drake.visualization.meshcat import (
     recording_commands,
     screenshot_budget_ms,
     screenshot_command,
+    trail_pieces,
 )
 from lqgobs_drake.visualization.screenshot import take_screenshot
 
@@ -199,6 +201,57 @@ def test_draw_run_paths(recorded):
     assert not meshcat.HasPath(f"{PREDICTED_PATH}/t_01_00s")
     draw_run(meshcat, result, setup, prediction_period=None)
     assert not meshcat.HasPath(PREDICTED_PATH)
+
+
+def test_trail_pieces_cut_the_trajectory_in_steps(rng):
+    # Oracle: the pieces, joined at their shared end points, are the samples themselves;
+    # each spans at most one step of samples beyond TRAIL_STEP (the cut falls on a sample).
+    times = np.cumsum(rng.uniform(0.001, 0.05, 400))
+    positions = rng.normal(size=(400, 2))
+    pieces = trail_pieces(times, positions)
+    joined = np.vstack([pieces[0][1]] + [pts[1:] for _, pts in pieces[1:]])
+    np.testing.assert_array_equal(joined, positions)
+    ends = np.array([end for end, _ in pieces])
+    assert np.all(np.diff(ends) > 0) and ends[-1] == times[-1]
+    starts = np.r_[times[0], ends[:-1]]
+    assert np.all(ends - starts <= TRAIL_STEP + 0.05 + 1e-12)
+    assert len(pieces) >= int((times[-1] - times[0]) / TRAIL_STEP)
+
+
+def _visibility(commands) -> dict:
+    """Meshcat path → its animated ``visible`` key frames ``[(frame, value)]``."""
+    (animate,) = [c for c in commands if c["type"] == "set_animation"][-1:]
+    out = {}
+    for anim in animate["animations"]:
+        for track in anim["clip"]["tracks"]:
+            if track["name"] == ".visible":
+                out[anim["path"]] = [(k["time"], k["value"]) for k in track["keys"]]
+    return out
+
+
+def test_the_recorded_trail_grows_with_time(recorded):
+    # Each trail piece is the logged positions up to its end instant (float32: 2e-6 m) and is
+    # shown from the frame of that instant on (frames of 1/30 s from the first log time), so
+    # the trail never runs ahead of the robot and nothing flown a piece ago is missing. The
+    # pieces chain in time and cover the run; the whole line stays hidden.
+    result, _, out = recorded
+    commands = recording_commands(out.read_text())
+    objects = {c["path"]: c["object"] for c in commands if c["type"] == "set_object"}
+    shown = _visibility(commands)
+    assert shown["/drawing/trajectory"] == [(0, False)]
+    paths = sorted(p for p in objects if p.startswith("/drawing/trail/"))
+    expected = trail_pieces(result.times, result.positions)
+    assert len(paths) == len(expected) > 20
+    start = float(result.times[0])
+    for path, (end, points) in zip(paths, expected, strict=True):
+        drawn = objects[path]["geometries"][0]["data"]["attributes"]["position"]["array"]
+        np.testing.assert_allclose(drawn.reshape(-1, 3)[:, :2], points, atol=2e-6)
+        last = np.flatnonzero(result.times <= end)[-1]
+        assert np.all(result.positions[last] == points[-1])
+        frame = int(np.floor((end - start) * 30.0 + 1e-9))
+        assert shown[path][-1] == (frame, True), (path, shown[path], frame)
+        assert frame == 0 or shown[path][0] == (0, False)
+    assert expected[-1][0] == result.times[-1]
 
 
 def _screenshot(html, png, *, animation_s, budget_ms=None):
