@@ -38,6 +38,7 @@ import numpy as np
 from pydrake.geometry import Ellipsoid, Meshcat, MeshcatAnimation, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
+from ..scene import PLANAR_EXTRUSION
 from .floorplan import primitive_bounds
 
 PATH_RGBA = Rgba(0.85, 0.1, 0.1, 1.0)
@@ -47,6 +48,8 @@ PREDICTED_MEAN_RGBA = Rgba(0.0, 0.45, 0.15, 1.0)
 PREDICTED_ELLIPSOID_RGBA = Rgba(0.1, 0.75, 0.3, 0.12)
 #: Thickness (m) of the flat ellipsoid that draws a planar robot's 2-D ellipse.
 PLANAR_ELLIPSE_THICKNESS = 0.01
+#: Height (m) of the top of a planar scene's obstacle slabs.
+PLANAR_SLAB_TOP = PLANAR_EXTRUSION / 2.0
 #: Smallest semi-axis (m) drawn: Drake's Ellipsoid needs positive axes (noise-free runs).
 MIN_SEMI_AXIS = 1e-3
 PREDICTED_PATH = "/drawing/predicted"
@@ -225,21 +228,33 @@ def see_through(
     return hidden
 
 
+#: Meshcat's vertical field of view (degrees), the window aspect (width / height) the
+#: default view of a planar scene fits, and the margin around the scene (a fraction).
+CAMERA_FOV_DEG = 75.0
+CAMERA_ASPECT = 4.0 / 3.0
+CAMERA_MARGIN = 0.08
+
+
 def camera_pose(setup) -> tuple[np.ndarray, np.ndarray]:
     """Default camera position and view target (3,) m in Drake's world frame.
 
-    A planar scene (z = 0) is seen straight down from above its centre, north up the image:
-    from a height of 0.85 × its larger side, which Meshcat's 75° vertical field of view fits in
-    an 800 × 600 window with a margin. The camera sits 1e-4 × that side south of the centre so
-    that "up" is defined (Drake's ``SetCameraPose`` turns the camera's up towards +z, which is
-    the view direction itself when looking exactly down). A 3-D scene is seen from the south,
+    A planar scene (z = 0) is seen straight down from above the centre of its bounds
+    (``scene_bounds``), north up the image, from the lowest height at which Meshcat's
+    ``CAMERA_FOV_DEG`` vertical field of view holds its bounds' width and depth in a
+    ``CAMERA_ASPECT`` window with ``CAMERA_MARGIN`` to spare on each side (above the tops of
+    the obstacles' slabs). The camera sits 1e-4 × that height south of the centre so that
+    "up" is defined (Drake's ``SetCameraPose`` turns the camera's up towards +z, which is the
+    view direction itself when looking exactly down). A 3-D scene is seen from the south,
     above, looking down at 59° to the horizontal.
     """
     lo, hi = scene_bounds(setup)
     center = 0.5 * (lo + hi)
     if np.asarray(setup.path.points).shape[1] == 2:
-        side = float(max(np.max(hi[:2] - lo[:2]), 1.0))
-        return center + np.array([0.0, -1e-4 * side, 0.85 * side]), center
+        width, depth = np.maximum(hi[:2] - lo[:2], 0.5) * (1.0 + 2.0 * CAMERA_MARGIN)
+        half_fov = np.tan(np.radians(CAMERA_FOV_DEG) / 2.0)
+        height = max(depth / (2 * half_fov), width / (2 * half_fov * CAMERA_ASPECT))
+        height = float(height) + PLANAR_SLAB_TOP
+        return center + np.array([0.0, -1e-4 * height, height]), center
     span = float(max(np.max(hi - lo), 1.0))
     return center + np.array([0.0, -0.45 * span, 0.75 * span]), center
 

@@ -322,6 +322,11 @@ def test_screenshot_shows_the_scene(recorded, tmp_path):
     rows = [np.argwhere(_robot_core(img))[:, 0] for img in (early, late)]
     assert rows[0].size >= 5 and rows[1].size >= 5, rows
     assert rows[1].mean() < rows[0].mean() - 200, (rows[0].mean(), rows[1].mean())
+    # The trail grows with the animation: early on it ends at the robot (none of it ahead,
+    # up the north leg, beyond the robot's own size), at the end it reaches the far north.
+    blue = [np.nonzero(_classes(img)["trajectory_blue"].any(axis=1))[0] for img in (early, late)]
+    assert blue[0].min() > rows[0].min() - 15, (blue[0].min(), rows[0].min())
+    assert blue[1].min() < blue[0].min() - 200, (blue[0].min(), blue[1].min())
 
 
 def test_short_planar_recording_shows_the_guiding_path_from_above(tmp_path):
@@ -440,3 +445,41 @@ def test_team_recording_shows_every_robot_and_its_path(tmp_path):
         np.testing.assert_allclose(flown, member.positions[::2], atol=1e-6)
     assert "/drawing/guiding_path" not in objects  # no single-robot drawing
     assert animation_seconds(commands) == pytest.approx(result.times[-1], abs=1 / 30 + 1e-9)
+
+
+def _project(camera, target, points, aspect):
+    """Pinhole projection (Meshcat's perspective camera, CAMERA_FOV_DEG vertical) of world
+    points (N, 3) for a camera at ``camera`` looking at ``target``, image up towards +y (a
+    camera looking down with north up): normalised image coordinates, ±1 at the frame's
+    edges."""
+    from lqgobs_drake.visualization.meshcat import CAMERA_FOV_DEG
+
+    forward = (target - camera) / np.linalg.norm(target - camera)
+    right = np.cross(forward, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = np.asarray(points, dtype=float) - camera
+    depth = rel @ forward
+    t = np.tan(np.radians(CAMERA_FOV_DEG) / 2)
+    return np.column_stack([(rel @ right) / (depth * t * aspect), (rel @ up) / (depth * t)])
+
+
+@pytest.mark.parametrize("name", ["l-corridor", "disc", "field-10k"])
+def test_the_planar_camera_frames_the_scene_tightly_and_centred(name):
+    # Oracle: a pinhole projection of the scene's bounds (obstacle tops at z = 0.25 m, the
+    # floor at 0). Every corner is in the 4:3 frame; the scene spans at least 80 % of it along
+    # one axis (the margin is 8 % a side); its centre is the frame's centre (to 1 %).
+    from lqgobs_drake.visualization.meshcat import CAMERA_ASPECT, scene_bounds
+
+    _, setup = build_diagram(load_scenario(name), warm=False)
+    camera, target = camera_pose(setup)
+    lo, hi = scene_bounds(setup)
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (0.0, 0.25)]
+    )
+    uv = _project(camera, target, corners, CAMERA_ASPECT)
+    assert np.all(np.abs(uv) <= 1.0), uv
+    extent = uv.max(axis=0) - uv.min(axis=0)
+    assert extent.max() >= 2 * 0.8, extent
+    centre = 0.5 * (uv.max(axis=0) + uv.min(axis=0))
+    assert np.all(np.abs(centre) < 0.01), centre
