@@ -128,3 +128,13 @@ def test_the_merged_mesh_is_drawn_under_its_name(rng):
     inspector = sg.model_inspector()
     names = [inspector.GetName(g) for g in inspector.GetAllGeometryIds(Role.kIllustration)]
     assert names == [MERGED_MESH_NAME]
+
+
+def test_the_registration_benchmark_registers_each_world():
+    from lqgobs_drake.analysis.bench import benchmark_registration
+
+    rows = benchmark_registration((10, ROLE_LIMIT + 1))
+    assert [r["primitives"] for r in rows] == [10, ROLE_LIMIT + 1]
+    # the small world: its discs; the large one: its discs and the merged mesh
+    assert [r["geometries"] for r in rows] == [10, ROLE_LIMIT + 2]
+    assert all(r["cpu_s"] >= 0 and r["wall_s"] > 0 for r in rows)

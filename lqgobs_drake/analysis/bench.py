@@ -471,3 +471,31 @@ def swap_wall_time(name: str = "swap-8", *, seconds: float = 10.0, seed: int = 0
         stop_at_goal=False, stall_seconds=None,
     )  # fmt: skip
     return time.perf_counter() - start
+
+
+# -- registering a large world --------------------------------------------------------------
+def benchmark_registration(counts=(12500, 25000, 50000, 100000), *, seed: int = 0) -> list[dict]:
+    """Time ``scene.register_obstacles`` (illustration only, as a world beyond
+    ``scene.ROLE_LIMIT`` is registered) of ``counts`` random discs (radius 0.1 m, uniform in a
+    600 m square) in a fresh ``SceneGraph`` each: rows ``{primitives, geometries, wall_s,
+    cpu_s, cpu_us_per_primitive}`` (the process's CPU time, less sensitive to a loaded
+    machine than the wall clock)."""
+    from pydrake.geometry import SceneGraph
+
+    from ..core.geometry import Disc
+    from ..scene import register_obstacles
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for count in counts:
+        discs = [Disc(c, 0.1) for c in rng.uniform(-300.0, 300.0, size=(int(count), 2))]
+        scene_graph = SceneGraph()
+        wall, cpu = time.perf_counter(), time.process_time()
+        register_obstacles(scene_graph, discs, 2, proximity=False)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        rows.append({
+            "primitives": int(count),
+            "geometries": int(scene_graph.model_inspector().num_geometries()),
+            "wall_s": wall, "cpu_s": cpu, "cpu_us_per_primitive": 1e6 * cpu / max(count, 1),
+        })  # fmt: skip
+    return rows
