@@ -50,6 +50,9 @@ PREDICTED_ELLIPSOID_RGBA = Rgba(0.1, 0.75, 0.3, 0.12)
 PLANAR_ELLIPSE_THICKNESS = 0.01
 #: Height (m) of the top of a planar scene's obstacle slabs.
 PLANAR_SLAB_TOP = PLANAR_EXTRUSION / 2.0
+#: Height (m) above the floor at which a planar scene's drawings lie: Meshcat's grid lines
+#: at z = 0 would otherwise hide, depending on the camera, a path that runs along one.
+PLANAR_DRAWING_HEIGHT = 0.01
 #: Smallest semi-axis (m) drawn: Drake's Ellipsoid needs positive axes (noise-free runs).
 MIN_SEMI_AXIS = 1e-3
 PREDICTED_PATH = "/drawing/predicted"
@@ -151,10 +154,10 @@ def ellipsoid_frame(covariance, radius: float) -> tuple[RotationMatrix, np.ndarr
 
 
 def _lift(points) -> np.ndarray:
-    """Points (N, 2 or 3) as a (3, N) array, planar points at z = 0."""
+    """Points (N, 2 or 3) as a (3, N) array, planar points at z = ``PLANAR_DRAWING_HEIGHT``."""
     pts = np.atleast_2d(np.asarray(points, dtype=float))
     if pts.shape[1] == 2:
-        pts = np.hstack([pts, np.zeros((pts.shape[0], 1))])
+        pts = np.hstack([pts, np.full((pts.shape[0], 1), PLANAR_DRAWING_HEIGHT)])
     return pts.T
 
 

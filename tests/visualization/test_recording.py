@@ -17,6 +17,7 @@ from lqgobs_drake.core.selection import select_target
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.visualization.meshcat import (
+    PLANAR_DRAWING_HEIGHT,
     PREDICTED_PATH,
     TRAIL_STEP,
     animation_seconds,
@@ -70,6 +71,8 @@ def test_recording_is_self_contained_html(recorded):
     line = objects["/drawing/guiding_path"]
     vertices = line["geometries"][0]["data"]["attributes"]["position"]["array"].reshape(-1, 3)
     np.testing.assert_allclose(vertices[:, :2], scenario.path, atol=1e-6)  # float32: 1e-6 m
+    # above the floor's grid lines (z = 0), which would hide parts of it (x = 8 is one)
+    np.testing.assert_allclose(vertices[:, 2], PLANAR_DRAWING_HEIGHT, atol=1e-6)
     assert line["materials"][0]["color"] == (216 << 16) | (25 << 8) | 25  # (0.85, 0.1, 0.1)
     # The animation lasts the run (the last logged instant, to a frame of 1/30 s).
     assert animation_seconds(commands) == pytest.approx(result.times[-1], abs=1 / 30 + 1e-9)
