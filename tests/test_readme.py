@@ -53,7 +53,11 @@ def _strict_loads(text: str):
 def test_setup_command_runs_a_scenario_and_writes_its_recording(tmp_path, capsys):
     from lqgobs_drake import load_scenario
     from lqgobs_drake.cli import main
-    from lqgobs_drake.visualization.meshcat import animation_seconds, recording_commands
+    from lqgobs_drake.visualization.meshcat import (
+        PLANAR_DRAWING_HEIGHT,
+        animation_seconds,
+        recording_commands,
+    )
 
     duration = 1.5  # short, and before the goal: the run lasts exactly this long
     argv, options = _setup_run_argv(tmp_path, duration)
@@ -84,7 +88,7 @@ def test_setup_command_runs_a_scenario_and_writes_its_recording(tmp_path, capsys
         assert f"/drawing/{path}" in objects, path
     vertices = objects["/drawing/guiding_path"]["geometries"][0]["data"]["attributes"]
     drawn = vertices["position"]["array"].reshape(-1, 3)
-    lifted = np.hstack([scenario.path, np.zeros((len(scenario.path), 1))])
+    lifted = np.hstack([scenario.path, np.full((len(scenario.path), 1), PLANAR_DRAWING_HEIGHT)])
     np.testing.assert_allclose(drawn, lifted, atol=1e-6)  # float32 vertices: 1e-6 m
     trajectory = objects["/drawing/trajectory"]["geometries"][0]["data"]["attributes"]
     flown = trajectory["position"]["array"].reshape(-1, 3)
