@@ -80,6 +80,11 @@ def render_collision_probability(d: dict) -> str:
     )
 
 
+def render_collision_ratio(d: dict) -> str:
+    """How many times below p the ellipsoid bound's largest per-instant probability lies."""
+    return f"{d['ratio_below_p']:.0f}×"
+
+
 def _ms3(value: float) -> str:
     """A time in ms: 2 decimals below 10 ms, 1 below 100 ms, none above."""
     digits = 2 if value < 10 else 1 if value < 100 else 0
@@ -124,6 +129,7 @@ def render_traces_clearance(d: dict) -> str:
 FIGURES: dict[str, Figure] = {
     "run-l-corridor": Figure("run-l-corridor-seed3.json", render_run),
     "collision-probability": Figure("collision-probability.json", render_collision_probability),
+    "collision-ratio": Figure("collision-probability.json", render_collision_ratio),
     "timing-table": Figure("timing.json", render_timing_table),
     "timing-medians": Figure("timing.json", render_timing_medians),
     "traces-clearance": Figure("traces.json", render_traces_clearance),
