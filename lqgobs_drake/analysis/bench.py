@@ -38,7 +38,7 @@ from ..core.policy import SelectionPolicy, World
 from ..core.selection import GuidingPath
 from ..scenario import Scenario, load_scenario
 from ..simulate import run_scenario
-from .baseline import BruteForceObstacle
+from .baseline import MIN_SEMI_AXIS, BruteForceObstacle
 
 
 class PolicyRecorder:
@@ -112,6 +112,57 @@ def _time_selector(policy, calls, repeats: int, after_pass=None):
     return per_cycle, np.array(picks), missed
 
 
+def reachable_primitives(obstacle: LQGObstacle, x_lin, targets) -> np.ndarray:
+    """Indices (ascending) of ``obstacle``'s grown primitives that a 1 − p ellipsoid of the
+    brute force (``baseline.BruteForceObstacle``) can touch for some target of ``targets``
+    (k, d) from ``x_lin``: those whose bounding box comes within the largest semi-axis over
+    the tabulated times of the box around that target's means. The others cannot change the
+    brute force's answer."""
+    means = obstacle.means(x_lin, targets)  # (J, k, d)
+    w_max = max(float(np.linalg.eigvalsh(S)[-1]) for S in obstacle.tables.Sigma_q)
+    reach = max(obstacle.radius * np.sqrt(max(w_max, 0.0)), MIN_SEMI_AXIS) * (1 + 1e-9) + 1e-9
+    found = [np.zeros(0, dtype=np.intp)]
+    if len(obstacle.obstacles):
+        index = obstacle.broadphase
+        found += [index.query(m.min(axis=0), m.max(axis=0), reach) for m in means.swapaxes(0, 1)]
+    return np.unique(np.concatenate(found))
+
+
+def brute_force_cycles(policy, calls) -> list[tuple]:
+    """Per cycle of ``calls`` (the recorded inputs), ``(brute, grid, x_lin, offered,
+    candidates)``: the candidates the policy offers, the vectorised test on the tabulated grid
+    (``between_samples=False``) over the cycle's world, and the brute force over that world's
+    primitives its ellipsoids can reach on the cycles of its linearisation cell
+    (``reachable_primitives``). One brute force per cell: Drake's collision filter keeps a
+    record per pair of its geometries, so it holds only the reachable primitives."""
+    robot = policy.robot
+    grids: dict = {}
+    near: dict = {}
+    rows = []
+    for x_hat, _, world, _ in calls:
+        cell = robot.cell_at(x_hat)
+        if cell.key not in grids:
+            grids[cell.key] = LQGObstacle(
+                cell, world.primitives, p=policy.p, bound=policy.bound, tables=cell.tables,
+                between_samples=False,
+            )  # fmt: skip
+            near[cell.key] = []
+        offered = policy.offered(robot.configuration(x_hat))
+        cands = policy.path.candidates[offered]
+        x_lin = robot.linear_coordinates(x_hat)
+        near[cell.key].append(reachable_primitives(grids[cell.key], x_lin, cands))
+        rows.append((cell.key, x_lin, offered, cands))
+    brute = {}
+    for key, grid in grids.items():
+        keep = np.unique(np.concatenate(near[key])).tolist()
+        culled = LQGObstacle(
+            grid.robot, [grid.workspace_obstacles[i] for i in keep], p=grid.p, bound=grid.bound,
+            tables=grid.tables, between_samples=False,
+        )  # fmt: skip
+        brute[key] = BruteForceObstacle(culled)
+    return [(brute[key], grids[key], x_lin, off, c) for key, x_lin, off, c in rows]
+
+
 class _Baseline:
     """The brute force on the cycles ``subset`` of ``calls``: ``timed_pass()`` times every
     cycle once, full and with early exit (``times()``: per-cycle medians (ms) over the
@@ -120,21 +171,7 @@ class _Baseline:
     only). Building the brute force's scene is not timed."""
 
     def __init__(self, policy, calls, subset):
-        robot = policy.robot
-        brute: dict = {}
-        self.cycles = []
-        for k in subset:
-            x_hat, _, world, _ = calls[k]
-            cell = robot.cell_at(x_hat)
-            if cell.key not in brute:
-                grid = LQGObstacle(
-                    cell, world.primitives, p=policy.p, bound=policy.bound, tables=cell.tables,
-                    between_samples=False,
-                )  # fmt: skip
-                brute[cell.key] = (BruteForceObstacle(grid), grid)
-            offered = policy.offered(robot.configuration(x_hat))
-            cands = policy.path.candidates[offered]
-            self.cycles.append((*brute[cell.key], robot.linear_coordinates(x_hat), offered, cands))
+        self.cycles = brute_force_cycles(policy, [calls[k] for k in subset])
         self.full: list[list[float]] = []
         self.early: list[list[float]] = []
         self.picks: list[int] = []  # the full search's answers, from the first pass
@@ -532,3 +569,31 @@ def swap_wall_time(name: str = "swap-8", *, seconds: float = 10.0, seed: int = 0
         stop_at_goal=False, stall_seconds=None,
     )  # fmt: skip
     return time.perf_counter() - start
+
+
+# -- registering a large world --------------------------------------------------------------
+def benchmark_registration(counts=(12500, 25000, 50000, 100000), *, seed: int = 0) -> list[dict]:
+    """Time ``scene.register_obstacles`` (illustration only, as a world beyond
+    ``scene.ROLE_LIMIT`` is registered) of ``counts`` random discs (radius 0.1 m, uniform in a
+    600 m square) in a fresh ``SceneGraph`` each: rows ``{primitives, geometries, wall_s,
+    cpu_s, cpu_us_per_primitive}`` (the process's CPU time, less sensitive to a loaded
+    machine than the wall clock)."""
+    from pydrake.geometry import SceneGraph
+
+    from ..core.geometry import Disc
+    from ..scene import register_obstacles
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for count in counts:
+        discs = [Disc(c, 0.1) for c in rng.uniform(-300.0, 300.0, size=(int(count), 2))]
+        scene_graph = SceneGraph()
+        wall, cpu = time.perf_counter(), time.process_time()
+        register_obstacles(scene_graph, discs, 2, proximity=False)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        rows.append({
+            "primitives": int(count),
+            "geometries": int(scene_graph.model_inspector().num_geometries()),
+            "wall_s": wall, "cpu_s": cpu, "cpu_us_per_primitive": 1e6 * cpu / max(count, 1),
+        })  # fmt: skip
+    return rows

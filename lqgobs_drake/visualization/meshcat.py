@@ -4,7 +4,10 @@
 recording) everything a recording shows besides Drake's own geometry:
 
 * ``/drawing/guiding_path``: the guiding path (red polyline);
-* ``/drawing/trajectory``: the flown trajectory (blue polyline);
+* ``/drawing/trajectory``: the flown trajectory (blue polyline). In a recording it grows with
+  time instead: ``/drawing/trail/seg_NNNN`` are its pieces of ``TRAIL_STEP`` seconds, each
+  shown from the instant its end was flown (so the trail never runs ahead of the robot), and
+  the whole line is hidden;
 * ``/drawing/target``: the current target (orange sphere), moved every control cycle in the
   animation;
 * ``/drawing/predicted/t_SS_SSs``: for one control cycle about every ``prediction_period``
@@ -35,6 +38,7 @@ import numpy as np
 from pydrake.geometry import Ellipsoid, Meshcat, MeshcatAnimation, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
+from ..scene import PLANAR_EXTRUSION
 from .floorplan import primitive_bounds
 
 PATH_RGBA = Rgba(0.85, 0.1, 0.1, 1.0)
@@ -44,11 +48,18 @@ PREDICTED_MEAN_RGBA = Rgba(0.0, 0.45, 0.15, 1.0)
 PREDICTED_ELLIPSOID_RGBA = Rgba(0.1, 0.75, 0.3, 0.12)
 #: Thickness (m) of the flat ellipsoid that draws a planar robot's 2-D ellipse.
 PLANAR_ELLIPSE_THICKNESS = 0.01
+#: Height (m) of the top of a planar scene's obstacle slabs.
+PLANAR_SLAB_TOP = PLANAR_EXTRUSION / 2.0
+#: Height (m) above the floor at which a planar scene's drawings lie: Meshcat's grid lines
+#: at z = 0 would otherwise hide, depending on the camera, a path that runs along one.
+PLANAR_DRAWING_HEIGHT = 0.01
 #: Smallest semi-axis (m) drawn: Drake's Ellipsoid needs positive axes (noise-free runs).
 MIN_SEMI_AXIS = 1e-3
 PREDICTED_PATH = "/drawing/predicted"
 #: Default time (s) between the ellipsoids drawn along one prediction.
 PREDICTION_STEP = 0.5
+#: Duration (s) of flight in one piece of a recording's growing trail.
+TRAIL_STEP = 0.2
 
 
 # -- what the selector predicted ---------------------------------------------------------------
@@ -143,10 +154,10 @@ def ellipsoid_frame(covariance, radius: float) -> tuple[RotationMatrix, np.ndarr
 
 
 def _lift(points) -> np.ndarray:
-    """Points (N, 2 or 3) as a (3, N) array, planar points at z = 0."""
+    """Points (N, 2 or 3) as a (3, N) array, planar points at z = ``PLANAR_DRAWING_HEIGHT``."""
     pts = np.atleast_2d(np.asarray(points, dtype=float))
     if pts.shape[1] == 2:
-        pts = np.hstack([pts, np.zeros((pts.shape[0], 1))])
+        pts = np.hstack([pts, np.full((pts.shape[0], 1), PLANAR_DRAWING_HEIGHT)])
     return pts.T
 
 
@@ -220,21 +231,33 @@ def see_through(
     return hidden
 
 
+#: Meshcat's vertical field of view (degrees), the window aspect (width / height) the
+#: default view of a planar scene fits, and the margin around the scene (a fraction).
+CAMERA_FOV_DEG = 75.0
+CAMERA_ASPECT = 4.0 / 3.0
+CAMERA_MARGIN = 0.08
+
+
 def camera_pose(setup) -> tuple[np.ndarray, np.ndarray]:
     """Default camera position and view target (3,) m in Drake's world frame.
 
-    A planar scene (z = 0) is seen straight down from above its centre, north up the image:
-    from a height of 0.85 × its larger side, which Meshcat's 75° vertical field of view fits in
-    an 800 × 600 window with a margin. The camera sits 1e-4 × that side south of the centre so
-    that "up" is defined (Drake's ``SetCameraPose`` turns the camera's up towards +z, which is
-    the view direction itself when looking exactly down). A 3-D scene is seen from the south,
+    A planar scene (z = 0) is seen straight down from above the centre of its bounds
+    (``scene_bounds``), north up the image, from the lowest height at which Meshcat's
+    ``CAMERA_FOV_DEG`` vertical field of view holds its bounds' width and depth in a
+    ``CAMERA_ASPECT`` window with ``CAMERA_MARGIN`` to spare on each side (above the tops of
+    the obstacles' slabs). The camera sits 1e-4 × that height south of the centre so that
+    "up" is defined (Drake's ``SetCameraPose`` turns the camera's up towards +z, which is the
+    view direction itself when looking exactly down). A 3-D scene is seen from the south,
     above, looking down at 59° to the horizontal.
     """
     lo, hi = scene_bounds(setup)
     center = 0.5 * (lo + hi)
     if np.asarray(setup.path.points).shape[1] == 2:
-        side = float(max(np.max(hi[:2] - lo[:2]), 1.0))
-        return center + np.array([0.0, -1e-4 * side, 0.85 * side]), center
+        width, depth = np.maximum(hi[:2] - lo[:2], 0.5) * (1.0 + 2.0 * CAMERA_MARGIN)
+        half_fov = np.tan(np.radians(CAMERA_FOV_DEG) / 2.0)
+        height = max(depth / (2 * half_fov), width / (2 * half_fov * CAMERA_ASPECT))
+        height = float(height) + PLANAR_SLAB_TOP
+        return center + np.array([0.0, -1e-4 * height, height]), center
     span = float(max(np.max(hi - lo), 1.0))
     return center + np.array([0.0, -0.45 * span, 0.75 * span]), center
 
@@ -274,6 +297,8 @@ def draw_run(
     meshcat.SetLine(
         f"{root}/trajectory", _lift(result.positions[::2]), line_width=2.0, rgba=TRAJECTORY_RGBA
     )
+    if animation is not None:
+        draw_trail(meshcat, animation, result, root=root)
     cycle_times, targets = chosen_targets(result)
     target_radius = max(0.04, 0.6 * float(setup.robot.radius))
     meshcat.SetObject(f"{root}/target", Sphere(target_radius), TARGET_RGBA)
@@ -298,6 +323,39 @@ def draw_run(
             see_through(meshcat, result, setup)
         set_camera_view(meshcat, setup)
     return drawn
+
+
+def trail_pieces(times, positions, step: float = TRAIL_STEP) -> list[tuple[float, np.ndarray]]:
+    """The flown trajectory cut into pieces of ``step`` seconds: ``(end time (s), points (m,
+    d))`` each, consecutive pieces sharing their end point. ``times`` (N,) s ascending,
+    ``positions`` (N, d) m."""
+    times = np.asarray(times, dtype=float)
+    positions = np.asarray(positions, dtype=float)
+    if times.size < 2:
+        return []
+    edges = np.arange(times[0], times[-1], float(step))[1:]
+    cuts = np.unique(np.r_[0, np.searchsorted(times, edges), times.size - 1])
+    return [
+        (float(times[b]), positions[a : b + 1]) for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+    ]
+
+
+def draw_trail(meshcat: Meshcat, animation: MeshcatAnimation, result, *, root="/drawing"):
+    """The recording's growing trail (module doc): hide ``{root}/trajectory`` and draw
+    ``trail_pieces`` of the run under ``{root}/trail``, each animated visible from the frame
+    at which its last point was flown. Returns the number of pieces."""
+    animation.SetProperty(0, f"{root}/trajectory", "visible", False)
+    meshcat.Delete(f"{root}/trail")
+    start = animation.start_time()
+    pieces = trail_pieces(result.times, result.positions)
+    for k, (end, points) in enumerate(pieces):
+        path = f"{root}/trail/seg_{k:04d}"
+        meshcat.SetLine(path, _lift(points), line_width=2.0, rgba=TRAJECTORY_RGBA)
+        frame = animation.frame(max(end, start))
+        if frame > 0:
+            animation.SetProperty(0, path, "visible", False)
+        animation.SetProperty(frame, path, "visible", True)
+    return len(pieces)
 
 
 def _animate_visibility(animation: MeshcatAnimation, paths, drawn) -> None:

@@ -17,7 +17,9 @@ from lqgobs_drake.core.selection import select_target
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.visualization.meshcat import (
+    PLANAR_DRAWING_HEIGHT,
     PREDICTED_PATH,
+    TRAIL_STEP,
     animation_seconds,
     camera_pose,
     chosen_targets,
@@ -28,6 +30,7 @@ from lqgobs_drake.visualization.meshcat import (
     recording_commands,
     screenshot_budget_ms,
     screenshot_command,
+    trail_pieces,
 )
 from lqgobs_drake.visualization.screenshot import take_screenshot
 
@@ -68,6 +71,8 @@ def test_recording_is_self_contained_html(recorded):
     line = objects["/drawing/guiding_path"]
     vertices = line["geometries"][0]["data"]["attributes"]["position"]["array"].reshape(-1, 3)
     np.testing.assert_allclose(vertices[:, :2], scenario.path, atol=1e-6)  # float32: 1e-6 m
+    # above the floor's grid lines (z = 0), which would hide parts of it (x = 8 is one)
+    np.testing.assert_allclose(vertices[:, 2], PLANAR_DRAWING_HEIGHT, atol=1e-6)
     assert line["materials"][0]["color"] == (216 << 16) | (25 << 8) | 25  # (0.85, 0.1, 0.1)
     # The animation lasts the run (the last logged instant, to a frame of 1/30 s).
     assert animation_seconds(commands) == pytest.approx(result.times[-1], abs=1 / 30 + 1e-9)
@@ -201,6 +206,57 @@ def test_draw_run_paths(recorded):
     assert not meshcat.HasPath(PREDICTED_PATH)
 
 
+def test_trail_pieces_cut_the_trajectory_in_steps(rng):
+    # Oracle: the pieces, joined at their shared end points, are the samples themselves;
+    # each spans at most one step of samples beyond TRAIL_STEP (the cut falls on a sample).
+    times = np.cumsum(rng.uniform(0.001, 0.05, 400))
+    positions = rng.normal(size=(400, 2))
+    pieces = trail_pieces(times, positions)
+    joined = np.vstack([pieces[0][1]] + [pts[1:] for _, pts in pieces[1:]])
+    np.testing.assert_array_equal(joined, positions)
+    ends = np.array([end for end, _ in pieces])
+    assert np.all(np.diff(ends) > 0) and ends[-1] == times[-1]
+    starts = np.r_[times[0], ends[:-1]]
+    assert np.all(ends - starts <= TRAIL_STEP + 0.05 + 1e-12)
+    assert len(pieces) >= int((times[-1] - times[0]) / TRAIL_STEP)
+
+
+def _visibility(commands) -> dict:
+    """Meshcat path → its animated ``visible`` key frames ``[(frame, value)]``."""
+    (animate,) = [c for c in commands if c["type"] == "set_animation"][-1:]
+    out = {}
+    for anim in animate["animations"]:
+        for track in anim["clip"]["tracks"]:
+            if track["name"] == ".visible":
+                out[anim["path"]] = [(k["time"], k["value"]) for k in track["keys"]]
+    return out
+
+
+def test_the_recorded_trail_grows_with_time(recorded):
+    # Each trail piece is the logged positions up to its end instant (float32: 2e-6 m) and is
+    # shown from the frame of that instant on (frames of 1/30 s from the first log time), so
+    # the trail never runs ahead of the robot and nothing flown a piece ago is missing. The
+    # pieces chain in time and cover the run; the whole line stays hidden.
+    result, _, out = recorded
+    commands = recording_commands(out.read_text())
+    objects = {c["path"]: c["object"] for c in commands if c["type"] == "set_object"}
+    shown = _visibility(commands)
+    assert shown["/drawing/trajectory"] == [(0, False)]
+    paths = sorted(p for p in objects if p.startswith("/drawing/trail/"))
+    expected = trail_pieces(result.times, result.positions)
+    assert len(paths) == len(expected) > 20
+    start = float(result.times[0])
+    for path, (end, points) in zip(paths, expected, strict=True):
+        drawn = objects[path]["geometries"][0]["data"]["attributes"]["position"]["array"]
+        np.testing.assert_allclose(drawn.reshape(-1, 3)[:, :2], points, atol=2e-6)
+        last = np.flatnonzero(result.times <= end)[-1]
+        assert np.all(result.positions[last] == points[-1])
+        frame = int(np.floor((end - start) * 30.0 + 1e-9))
+        assert shown[path][-1] == (frame, True), (path, shown[path], frame)
+        assert frame == 0 or shown[path][0] == (0, False)
+    assert expected[-1][0] == result.times[-1]
+
+
 def _screenshot(html, png, *, animation_s, budget_ms=None):
     """Render ``html`` to ``png`` with ``take_screenshot`` and return its pixels (H, W, 3) as
     ints."""
@@ -269,6 +325,11 @@ def test_screenshot_shows_the_scene(recorded, tmp_path):
     rows = [np.argwhere(_robot_core(img))[:, 0] for img in (early, late)]
     assert rows[0].size >= 5 and rows[1].size >= 5, rows
     assert rows[1].mean() < rows[0].mean() - 200, (rows[0].mean(), rows[1].mean())
+    # The trail grows with the animation: early on it ends at the robot (none of it ahead,
+    # up the north leg, beyond the robot's own size), at the end it reaches the far north.
+    blue = [np.nonzero(_classes(img)["trajectory_blue"].any(axis=1))[0] for img in (early, late)]
+    assert blue[0].min() > rows[0].min() - 15, (blue[0].min(), rows[0].min())
+    assert blue[1].min() < blue[0].min() - 200, (blue[0].min(), blue[1].min())
 
 
 def test_short_planar_recording_shows_the_guiding_path_from_above(tmp_path):
@@ -387,3 +448,41 @@ def test_team_recording_shows_every_robot_and_its_path(tmp_path):
         np.testing.assert_allclose(flown, member.positions[::2], atol=1e-6)
     assert "/drawing/guiding_path" not in objects  # no single-robot drawing
     assert animation_seconds(commands) == pytest.approx(result.times[-1], abs=1 / 30 + 1e-9)
+
+
+def _project(camera, target, points, aspect):
+    """Pinhole projection (Meshcat's perspective camera, CAMERA_FOV_DEG vertical) of world
+    points (N, 3) for a camera at ``camera`` looking at ``target``, image up towards +y (a
+    camera looking down with north up): normalised image coordinates, ±1 at the frame's
+    edges."""
+    from lqgobs_drake.visualization.meshcat import CAMERA_FOV_DEG
+
+    forward = (target - camera) / np.linalg.norm(target - camera)
+    right = np.cross(forward, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = np.asarray(points, dtype=float) - camera
+    depth = rel @ forward
+    t = np.tan(np.radians(CAMERA_FOV_DEG) / 2)
+    return np.column_stack([(rel @ right) / (depth * t * aspect), (rel @ up) / (depth * t)])
+
+
+@pytest.mark.parametrize("name", ["l-corridor", "disc", "field-10k"])
+def test_the_planar_camera_frames_the_scene_tightly_and_centred(name):
+    # Oracle: a pinhole projection of the scene's bounds (obstacle tops at z = 0.25 m, the
+    # floor at 0). Every corner is in the 4:3 frame; the scene spans at least 80 % of it along
+    # one axis (the margin is 8 % a side); its centre is the frame's centre (to 1 %).
+    from lqgobs_drake.visualization.meshcat import CAMERA_ASPECT, scene_bounds
+
+    _, setup = build_diagram(load_scenario(name), warm=False)
+    camera, target = camera_pose(setup)
+    lo, hi = scene_bounds(setup)
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (0.0, 0.25)]
+    )
+    uv = _project(camera, target, corners, CAMERA_ASPECT)
+    assert np.all(np.abs(uv) <= 1.0), uv
+    extent = uv.max(axis=0) - uv.min(axis=0)
+    assert extent.max() >= 2 * 0.8, extent
+    centre = 0.5 * (uv.max(axis=0) + uv.min(axis=0))
+    assert np.all(np.abs(centre) < 0.01), centre
