@@ -51,6 +51,7 @@ from .linear import ClosedLoop
 from .obstacle import validate_probability
 from .prediction import FlowBounds, PredictionTables, discrete_step, flow_bounds
 from .prediction import between_samples as between_samples_of
+from .region_kernel import region_contains, tail_table
 
 __all__ = [
     "DEFAULT_REFINE",
@@ -445,10 +446,10 @@ class RegionBlocks:
         grid = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size + 1), K)
         sub = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size), K - 1)
         self.grid, self.sub = grid, sub
-        self.UG = tables.UG[grid]  # (nb, B + 1, r, d)
-        self.accel_c = b.accel_c[sub]  # (nb, B, r, d)
-        self.rate_gain = b.rate_gain[sub]  # (nb, B, n)
-        self.rate_offset = b.rate_offset[sub]  # (nb, B)
+        self.UG = np.ascontiguousarray(tables.UG[grid])  # (nb, B + 1, r, d)
+        self.accel_c = np.ascontiguousarray(b.accel_c[sub])  # (nb, B, r, d)
+        self.rate_gain = np.ascontiguousarray(b.rate_gain[sub])  # (nb, B, n)
+        self.rate_offset = np.ascontiguousarray(b.rate_offset[sub])  # (nb, B)
 
     def bounds(self, x_hat, targets):
         """Upper and lower bounds (nb, k, r) of the rows' means and chord errors over each
@@ -498,6 +499,32 @@ class RegionObstacle:
         self.inv_sd = 1.0 / np.maximum(np.concatenate(parts), SD_FLOOR)  # (T, r)
         self.num_fine = tables.UF.shape[0]  # K + 2
         self.blocks = RegionBlocks(tables, BLOCK) if self.between_samples else None
+        self.kernel_bounds = (self.upper, self.lower, self.z_out, self.z_in, self.p, tail_table())
+        if self.blocks is not None:
+            bl = self.blocks
+            self.block_inv = np.ascontiguousarray(
+                np.concatenate([self.inv_sd[bl.grid], self.inv_sd[self.num_fine + bl.sub]], axis=1)
+            )
+            self.kernel_blocks = (
+                bl.mid, np.ascontiguousarray(bl.spread_flat.reshape(bl.mid.shape[0], -1,
+                                                                    bl.gain_flat.shape[1])),
+                bl.gain_flat, bl.sd_max, np.ascontiguousarray(bl.R_inf), bl.offset, bl.scale,
+                np.ascontiguousarray(bl.steady_map),
+                np.ascontiguousarray(self.inv_sd[self.num_fine - 1]),
+            )  # fmt: skip
+        J, r, d = tables.UG[: self.num_fine - 1 : tables.refine].shape
+        self.coarse_gain = np.ascontiguousarray(
+            tables.UG[: self.num_fine - 1 : tables.refine]
+        ).reshape(J * r, d)
+        self.coarse_inv = np.ascontiguousarray(self.inv_sd[: self.num_fine - 1 : tables.refine])
+        # A few configuration times, denser early where the loop moves fastest (the quick
+        # screen of ``furthest_free``).
+        quick = np.unique(np.r_[np.arange(5), np.round(np.geomspace(6, J - 1, 10))].astype(int))
+        self.quick = quick[quick < J]
+        self.quick_gain = np.ascontiguousarray(
+            self.coarse_gain.reshape(J, r, d)[self.quick]
+        ).reshape(-1, d)
+        self.quick_inv = self.coarse_inv[self.quick][:, None, :]
         self._cycle: tuple = (None, None)
         self._block_cycle: tuple = (None, None)
 
@@ -513,8 +540,9 @@ class RegionObstacle:
         acc = None
         if self.between_samples:
             acc = (t.tables.between.accel_x @ x_hat)[:, :, None]
-        self._cycle = (key, (base, acc))
-        return base, acc
+        coarse = np.ascontiguousarray(base[: self.num_fine - 1 : t.refine])
+        self._cycle = (key, (base, acc, coarse))
+        return base, acc, coarse
 
     def _check(self, x_hat, targets):
         n, d = self.tables.UF.shape[2], self.tables.UG.shape[2]
@@ -533,7 +561,7 @@ class RegionObstacle:
         times (the first ``fine`` + 1 of them when given; the grid only), then, with
         ``between_samples`` and ``fine`` None, the sub-steps (module doc)."""
         t = self.tables
-        base, acc0 = self._base(x_hat)
+        base, acc0, _ = self._base(x_hat)
         stop = self.num_fine if fine is None else min(int(fine) + 1, self.num_fine)
         UG = t.UG[:stop]
         J, r, d = UG.shape
@@ -565,101 +593,83 @@ class RegionObstacle:
         return inside
 
     # -- membership -----------------------------------------------------------------------
-    def contains(self, x_hat, targets) -> np.ndarray:
-        """Which of ``targets`` (k, d) are in the region obstacle of ``x_hat`` (n,): (k,)."""
+    def contains(self, x_hat, targets, *, screened: bool = False) -> np.ndarray:
+        """Which of ``targets`` (k, d) are in the region obstacle of ``x_hat`` (n,): (k,).
+        ``screened``: the targets have passed ``screen`` already (it is not repeated)."""
         x_hat, targets = self._check(x_hat, targets)
         if targets.shape[0] == 0:
             return np.zeros(0, dtype=bool)
         if self.blocks is None:
             return self._decide(*self.margins(x_hat, targets))
-        return self._block_contains(x_hat, targets)
+        return self._block_contains(x_hat, targets, screened)
 
-    def _block_contains(self, x_hat, targets) -> np.ndarray:
-        """``contains`` by the block screen (``RegionBlocks``): the ∞ entry exactly, each
-        block certified free at once or tested exactly on its own times (the earliest open
-        block of every target first, then the rest of the targets still free)."""
-        bl = self.blocks
-        inside = self.screen(x_hat, targets)
-        if inside.all():
-            return inside
-        upper, lower, inf_mean = bl.bounds(x_hat, targets)
-        need = self.z_in * bl.sd_max[:, None, :]
-        free = np.all((self.upper - upper >= need) & (lower - self.lower >= need), axis=-1)
-        z_inf = self.inv_sd[self.num_fine - 1]
-        inside |= self._decide(
-            ((self.upper - inf_mean) * z_inf)[None], ((inf_mean - self.lower) * z_inf)[None]
-        )
-        open_b, open_k = np.nonzero(~free & ~inside[None])  # block-major: earliest first
-        if open_b.size == 0:
-            return inside
-        order = np.argsort(open_k, kind="stable")  # target-major, blocks in time order
-        open_b, open_k = open_b[order], open_k[order]
-        starts = np.flatnonzero(np.r_[True, open_k[1:] != open_k[:-1]])
-        rank = np.arange(open_k.size) - np.repeat(starts, np.diff(np.r_[starts, open_k.size]))
-        # The earliest open block of every target first (a target inside is mostly caught
-        # there), then every other open block of the targets still free, in one pass.
-        for sel in (np.flatnonzero(rank == 0), np.flatnonzero(rank > 0)):
-            sel = sel[~inside[open_k[sel]]]
-            if sel.size:
-                hit = self._exact_pairs(x_hat, targets, open_b[sel], open_k[sel])
-                inside[open_k[sel][hit]] = True
-        return inside
+    def _block_contains(self, x_hat, targets, screened: bool) -> np.ndarray:
+        """``contains`` by the compiled block test (``region_kernel``): per target the ∞
+        entry, then the blocks in time order, each certified free by its interval or tested
+        exactly on its own times, until an instant is inside. ``screened`` does not change
+        the answer (the compiled test needs no screen)."""
+        del screened
+        return region_contains(self.kernel_blocks, self._exact_data(x_hat), self.kernel_bounds,
+                               x_hat, targets)  # fmt: skip
 
-    def _exact_pairs(self, x_hat, targets, blocks, which) -> np.ndarray:
-        """(P,) bool: whether target ``which[q]`` is inside on the times of block
-        ``blocks[q]`` (its grid times and sub-steps, exactly as ``margins``)."""
-        t, bl = self.tables, self.blocks
-        base, acc0 = self._block_base(x_hat)
-        c = targets[which]  # (P, d)
-        cb = c[:, None, None, :]
-        mean = base[0][blocks] + np.sum(bl.UG[blocks] * cb, axis=-1)  # (P, B + 1, r)
-        acc = acc0[blocks] + np.sum(bl.accel_c[blocks] * cb, axis=-1)  # (P, B, r)
-        err = t.tables.between.chord_scale * np.sqrt(np.einsum("pjr,pjr->pj", acc, acc))
-        delta = np.abs(x_hat[None, :] - c @ bl.steady_map.T)  # (P, n)
-        err += np.einsum("pjn,pn->pj", bl.rate_gain[blocks], delta)
-        err += bl.rate_offset[blocks] * np.sqrt(np.einsum("pd,pd->p", c, c))[:, None]
-        err = err[:, :, None] * t.scale
-        top = np.maximum(mean[:, :-1], mean[:, 1:]) + err
-        bot = np.minimum(mean[:, :-1], mean[:, 1:]) - err
-        hi = np.concatenate([mean, top], axis=1)
-        lo = np.concatenate([mean, bot], axis=1)
-        inv = base[1][blocks]  # (P, 2B + 1, r)
-        z_hi = (self.upper - hi) * inv
-        z_lo = (lo - self.lower) * inv
-        return self._decide(np.swapaxes(z_hi, 0, 1), np.swapaxes(z_lo, 0, 1))
-
-    def _block_base(self, x_hat):
-        """Per block (the cycle's estimate): the x̂ part of the means (nb, B + 1, r) and the
-        inverse deviations (nb, 2B + 1, r), and the chord accelerations' (nb, B, r)."""
+    def _exact_data(self, x_hat) -> tuple:
+        """The compiled test's exact data for the estimate x̂ (kept for the cycle): the x̂
+        parts of the blocks' means (nb, B + 1, r) and chord accelerations (nb, B, r)."""
         key = x_hat.tobytes()
         if self._block_cycle[0] == key:
             return self._block_cycle[1]
-        base, acc = self._base(x_hat)
+        base, acc, _ = self._base(x_hat)
         bl = self.blocks
-        inv = np.concatenate([self.inv_sd[bl.grid], self.inv_sd[self.num_fine + bl.sub]], axis=1)
-        out = ((base[bl.grid], inv), acc[bl.sub, :, 0])
+        out = (
+            np.ascontiguousarray(base[bl.grid]), bl.UG, np.ascontiguousarray(acc[bl.sub, :, 0]),
+            bl.accel_c, bl.rate_gain, bl.rate_offset, self.block_inv,
+            float(self.tables.tables.between.chord_scale),
+        )  # fmt: skip
         self._block_cycle = (key, out)
         return out
 
     def screen(self, x_hat, targets) -> np.ndarray:
         """(k,) bool: targets already inside by the Boole sum at the configuration tables'
-        times alone (a necessary test: a target it flags is inside; one it leaves may be)."""
+        finite times alone (a necessary test: a target it flags is inside; one it leaves may
+        be too)."""
         x_hat, targets = self._check(x_hat, targets)
-        t = self.tables
-        base, _ = self._base(x_hat)
-        step = t.refine
-        UG = t.UG[::step]
-        J, r, d = UG.shape
-        mean = (UG.reshape(J * r, d) @ targets.T).reshape(J, r, -1).transpose(0, 2, 1)
-        mean += base[::step, None, :]
-        inv = self.inv_sd[: self.num_fine : step, None]
-        return self._decide((self.upper - mean) * inv, (mean - self.lower) * inv)
+        z_hi, z_lo = self.coarse_margins(x_hat, targets)
+        return self._decide(z_hi, z_lo)
+
+    def quick_screen(self, x_hat, targets) -> np.ndarray:
+        """(k,) bool: ``screen`` at a few of its times only (``quick``; also necessary)."""
+        x_hat, targets = self._check(x_hat, targets)
+        base = self._base(x_hat)[2][self.quick]
+        r = self.tables.num_rows
+        mean = (self.quick_gain @ targets.T).reshape(self.quick.size, r, -1).transpose(0, 2, 1)
+        mean += base[:, None, :]
+        return self._decide((self.upper - mean) * self.quick_inv,
+                            (mean - self.lower) * self.quick_inv)  # fmt: skip
+
+    def coarse_margins(self, x_hat, targets):
+        """Standardised margins (J − 1, k, r) to the upper and lower bounds at the
+        configuration tables' finite times (``x_hat``, ``targets`` checked)."""
+        base = self._base(x_hat)[2]
+        r = self.tables.num_rows
+        J = base.shape[0]
+        mean = (self.coarse_gain @ targets.T).reshape(J, r, -1).transpose(0, 2, 1)
+        mean += base[:, None, :]
+        inv = self.coarse_inv[:, None, :]
+        return (self.upper - mean) * inv, (mean - self.lower) * inv
+
+    def coarse_risk(self, x_hat, targets) -> np.ndarray:
+        """(J − 1, k): the Boole sum of the tails at the configuration tables' finite times
+        (capped at 1): a lower bound of ``risk`` there, for ranking targets that are all
+        inside."""
+        x_hat, targets = self._check(x_hat, targets)
+        z_hi, z_lo = self.coarse_margins(x_hat, targets)
+        return np.minimum(ndtr(-z_hi).sum(-1) + ndtr(-z_lo).sum(-1), 1.0)
 
     def furthest_free(self, x_hat, targets) -> int:
         """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: tested
         from the end in chunks, after the screen."""
         x_hat, targets = self._check(x_hat, targets)
-        idx = np.flatnonzero(~self.screen(x_hat, targets))
+        idx = np.flatnonzero(~self.quick_screen(x_hat, targets))
         hi, size = idx.size, CHUNK
         while hi > 0:
             chunk = idx[max(0, hi - size) : hi]
@@ -721,29 +731,14 @@ class LimitedObstacle:
         return inside
 
     def furthest_free(self, x_hat, targets) -> int:
-        """Index of the last target (k, d) outside both, or −1. The region's screen first
-        (cheap), then the collision search on what it leaves, then the region's full test from
-        that index back in growing chunks, the collision test only on the chunk's targets
-        the region leaves free: the same answer as testing every target."""
+        """Index of the last target (k, d) outside both, or −1: the region's test on every
+        target (compiled, cheap), then the collision search on those it leaves free."""
         targets = np.asarray(targets, dtype=float)
-        idx = np.flatnonzero(~self.region.screen(x_hat, targets))
+        idx = np.flatnonzero(~self.region.contains(x_hat, targets))
         if idx.size == 0:
             return -1
         found = self.collision.furthest_free(x_hat, targets[idx])
-        if found < 0:
-            return -1
-        hi, size = found + 1, CHUNK
-        while hi > 0:
-            chunk = idx[max(0, hi - size) : hi]
-            free = chunk[~self.region.contains(x_hat, targets[chunk])]
-            if free.size:
-                if hi == found + 1 and free[-1] == idx[found]:
-                    return int(free[-1])
-                k = self.collision.furthest_free(x_hat, targets[free])
-                if k >= 0:
-                    return int(free[k])
-            hi, size = hi - chunk.size, 2 * size
-        return -1
+        return int(idx[found]) if found >= 0 else -1
 
     def risk(self, x_hat, targets) -> np.ndarray:
         """Per-time bound (J, k) of P(collision or some limit violated): the sum of the two

@@ -222,14 +222,17 @@ def limited_least_risk(obstacle, x_hat, options) -> int:
     """Index of the least-risk option (k, d) for an obstacle with limits (``obstacle.region``
     and ``obstacle.collision``, ``core.region.LimitedObstacle``), lexicographically: among the
     options whose region risk is within the region's share ``region.p``, the least collision
-    risk (``fallback_risk``); if none is, the least region risk after t = 0 (the state rows'
-    t = 0 term is the same for every target). Ties go to the first."""
+    risk (``fallback_risk``); if none is, the least region risk at the configuration times
+    after t = 0 (``coarse_risk``; the state rows' t = 0 term is the same for every target).
+    Ties go to the first. An option is within the share iff it is outside the region obstacle
+    (whose test is that risk against ``region.p``)."""
     region = obstacle.region
-    within = np.flatnonzero(region.max_risk(x_hat, options) <= region.p)
+    within = np.flatnonzero(~region.contains(x_hat, options))
     if within.size:
         risk = fallback_risk(obstacle.collision, x_hat, options[within])
         return int(within[int(np.argmin(risk))])
-    return int(np.argmin(region.max_risk(x_hat, options, skip_start=True)))
+    risk = region.coarse_risk(x_hat, options)
+    return int(np.argmin(risk[1:].max(axis=0) if risk.shape[0] > 1 else risk[0]))
 
 
 def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:

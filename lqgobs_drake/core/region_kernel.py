@@ -1,0 +1,176 @@
+"""The region obstacle's membership test compiled (``core.region``; docs/method.md, "Limits
+and the trusted region").
+
+One loop per target over the blocks of sub-steps in time order: the block's certified
+interval of every row's mean (``region.RegionBlocks``) clears both bounds by ``z_in`` of the
+block's largest deviation, or the block is tested exactly (its grid times and sub-steps, the
+chord error of each sub-step as ``prediction.BetweenSamples`` gives it), and the target's
+loop stops at the first instant whose Boole sum of tails exceeds p. The tails are
+``½ erfc(z / √2)``; entries below ``z_out`` are inside without them, instants whose every
+margin is above ``z_in`` outside without them, and the others outside without them when a
+table's upper bound of their sum (the tail at z rounded down to a grid) is within p.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["region_contains", "tail_table"]
+
+_SQRT_HALF = 1.0 / math.sqrt(2.0)
+
+
+#: Steps per unit of z of the tail table (``tail_table``).
+TABLE_STEPS = 64
+#: The table's last z; beyond it each tail is bounded by the last entry.
+TABLE_END = 12.0
+
+
+def tail_table() -> np.ndarray:
+    """``Φ(−i / TABLE_STEPS)`` for i = 0 … TABLE_END · TABLE_STEPS: since the tail decreases,
+    the entry at ``floor(z · TABLE_STEPS)`` bounds ``Φ(−z)`` above for every z ≥ 0."""
+    from scipy.special import ndtr
+
+    return ndtr(-np.arange(int(TABLE_END * TABLE_STEPS) + 1) / TABLE_STEPS)
+
+
+@numba.njit(cache=True, nogil=True)
+def _table_tail(z, table):
+    """An upper bound of Φ(−z) for z ≥ 0 from ``table`` (``tail_table``)."""
+    i = int(math.floor(z * TABLE_STEPS))
+    if i >= table.shape[0]:
+        return table[table.shape[0] - 1]
+    return table[max(i, 0)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _point_inside(zh, zl, z_out, z_in, p, table):
+    """Whether one instant's margins (r,) to the upper and lower bounds put it inside: the
+    table's upper bound of the sum first, the exact tails only where it exceeds p."""
+    r = zh.shape[0]
+    zmin = math.inf
+    for i in range(r):
+        zmin = min(zmin, zh[i], zl[i])
+    if zmin < z_out:
+        return True
+    if zmin >= z_in:
+        return False
+    total = 0.0
+    for i in range(r):
+        total += _table_tail(zh[i], table) + _table_tail(zl[i], table)
+    if total <= p:
+        return False
+    total = 0.0
+    for i in range(r):
+        total += 0.5 * math.erfc(zh[i] * _SQRT_HALF) + 0.5 * math.erfc(zl[i] * _SQRT_HALF)
+    return total > p
+
+
+@numba.njit(cache=True, nogil=True)
+def _contains(blocks, exact, bounds, x_hat, targets, inside):
+    mid, spread, gain, sd_max, R_inf, offset, scale, M, inv_inf = blocks
+    base_g, UG, acc0, accel_c, rate_gain, rate_offset, inv, chord_scale = exact
+    upper, lower, z_out, z_in, p, table = bounds
+    nb, r, n = mid.shape
+    d = targets.shape[1]
+    B = acc0.shape[1]
+    delta = np.empty(n)
+    both = np.empty(n + d)
+    centre = np.empty(r)
+    zh = np.empty(r)
+    zl = np.empty(r)
+    mean = np.empty((B + 1, r))
+    for k in range(targets.shape[0]):
+        cnorm = 0.0
+        for a in range(d):
+            cnorm += targets[k, a] * targets[k, a]
+            both[n + a] = abs(targets[k, a])
+        cnorm = math.sqrt(cnorm)
+        for m in range(n):
+            acc = x_hat[m]
+            for a in range(d):
+                acc -= M[m, a] * targets[k, a]
+            delta[m] = acc
+            both[m] = abs(acc)
+        for i in range(r):
+            acc = offset[i]
+            for a in range(d):
+                acc += R_inf[i, a] * targets[k, a]
+            centre[i] = acc
+            zh[i] = (upper[i] - acc) * inv_inf[i]
+            zl[i] = (acc - lower[i]) * inv_inf[i]
+        if _point_inside(zh, zl, z_out, z_in, p, table):
+            inside[k] = True
+            continue
+        hit = False
+        for b in range(nb):
+            chord = 0.0
+            for m in range(n + d):
+                chord += gain[b, m] * both[m]
+            free = True
+            for i in range(r):
+                centre_b = centre[i]
+                half = chord * scale[i]
+                for m in range(n):
+                    centre_b += mid[b, i, m] * delta[m]
+                for m in range(n + d):
+                    half += spread[b, i, m] * both[m]
+                need = z_in * sd_max[b, i]
+                if upper[i] - (centre_b + half) < need or (centre_b - half) - lower[i] < need:
+                    free = False
+                    break
+            if free:
+                continue
+            for j in range(B + 1):
+                for i in range(r):
+                    acc = base_g[b, j, i]
+                    for a in range(d):
+                        acc += UG[b, j, i, a] * targets[k, a]
+                    mean[j, i] = acc
+                    zh[i] = (upper[i] - acc) * inv[b, j, i]
+                    zl[i] = (acc - lower[i]) * inv[b, j, i]
+                if _point_inside(zh, zl, z_out, z_in, p, table):
+                    hit = True
+                    break
+            if hit:
+                break
+            for j in range(B):
+                sq = 0.0
+                for i in range(r):
+                    acc = acc0[b, j, i]
+                    for a in range(d):
+                        acc += accel_c[b, j, i, a] * targets[k, a]
+                    sq += acc * acc
+                err = chord_scale * math.sqrt(sq) + rate_offset[b, j] * cnorm
+                for m in range(n):
+                    err += rate_gain[b, j, m] * both[m]
+                for i in range(r):
+                    e = err * scale[i]
+                    hi = max(mean[j, i], mean[j + 1, i]) + e
+                    lo = min(mean[j, i], mean[j + 1, i]) - e
+                    zh[i] = (upper[i] - hi) * inv[b, B + 1 + j, i]
+                    zl[i] = (lo - lower[i]) * inv[b, B + 1 + j, i]
+                if _point_inside(zh, zl, z_out, z_in, p, table):
+                    hit = True
+                    break
+            if hit:
+                break
+        inside[k] = hit
+
+
+def region_contains(blocks: tuple, exact: tuple, bounds: tuple, x_hat, targets) -> np.ndarray:
+    """(k,) bool: which ``targets`` (k, d) are inside, for the block data ``blocks`` (``mid``
+    (nb, r, n), ``spread`` (nb, r, n + d), ``gain`` (nb, n + d), ``sd_max`` (nb, r), ``R_inf``
+    (r, d), ``offset`` (r,), ``scale`` (r,), ``M`` (n, d), the ∞ entry's inverse deviations
+    (r,)), the exact data ``exact`` (the x̂ part of the means (nb, B + 1, r), their target
+    gains (nb, B + 1, r, d), the x̂ part of the chord accelerations (nb, B, r), their target
+    gains (nb, B, r, d), the rate gains (nb, B, n) and offsets (nb, B), the inverse deviations
+    (nb, 2B + 1, r), the chord scale) and ``bounds`` (``upper``, ``lower`` (r,), ``z_out``,
+    ``z_in``, p, ``tail_table()``), at the estimate ``x_hat`` (n,)."""
+    targets = np.ascontiguousarray(targets, dtype=float)
+    inside = np.zeros(targets.shape[0], dtype=np.bool_)
+    _contains(blocks, exact, bounds, np.ascontiguousarray(x_hat, dtype=float), targets, inside)
+    return inside
