@@ -1,0 +1,146 @@
+"""Selection with limits (core.selection, core.policy; docs/method.md, "Limits and the trusted
+region"): blocked cycles' fallbacks obey the region, the least-risk rule is lexicographic,
+braking targets let a fast robot slow down within its limits, and the policy's memo knows
+the limits.
+
+Oracles: the t = 0 input of the chosen target in closed form (``u = −L x̂ + E c``, the
+estimate known at t = 0), the region's own membership test (checked against scipy's tails
+in test_region.py), and stand-in obstacles with known risks for the rule itself.
+"""
+
+import numpy as np
+import pytest
+
+from lqgobs_drake import Box, PlanarRobot
+from lqgobs_drake.core.limits import Limits
+from lqgobs_drake.core.policy import PolicyMemo, SelectionPolicy, World
+from lqgobs_drake.core.selection import GuidingPath, braking_options, limited_least_risk
+from lqgobs_drake.errors import LQGObsError
+
+ROBOT = PlanarRobot(radius=0.1)
+S_VEL = np.hstack([np.zeros((2, 2)), np.eye(2)])
+ACCEL = Limits(input_lower=[-2.0, -2.0], input_upper=[2.0, 2.0])
+FULL = Limits(
+    input_lower=[-3.0, -3.0], input_upper=[3.0, 3.0], state_rows=S_VEL,
+    state_lower=[-2.0, -2.0], state_upper=[2.0, 2.0],
+)  # fmt: skip
+
+
+def _u0(target, x_hat):
+    L, E, _, u_bar = ROBOT.controller_gains()
+    return u_bar - L @ x_hat + E @ target
+
+
+def test_fast_robot_toward_a_wall_brakes_within_its_limits():
+    # 1.8 m/s east, a wall 1.5 m ahead, the path north: every path candidate is blocked (the
+    # robot cannot turn in time). Stopping where it is needs a(0) = −√2 · 1.8 = −2.55 m/s²,
+    # beyond the 2 m/s² limit: the unlimited selector sends it there; with the limit the
+    # fallback is a braking target ahead, short of the wall, within the limit at t = 0.
+    wall = Box([1.6, 0.0], [0.2, 4.0])
+    north = GuidingPath([[0.0, 0.0], [0.0, 4.0]], 0.1)
+    x = np.array([0.0, 0.0, 1.8, 0.0])
+    limited = SelectionPolicy(ROBOT, north, p=0.01, bound="ellipsoid", limits=ACCEL)
+    free = SelectionPolicy(ROBOT, north, p=0.01, bound="ellipsoid")
+    sel = limited(x, np.zeros(2), World((wall,)))
+    raw = free(x, np.zeros(2), World((wall,)))
+    assert raw.blocked and np.abs(_u0(raw.target, x)).max() > 2.0
+    assert sel.blocked and sel.fallback == "least_risk"
+    assert np.abs(_u0(sel.target, x)).max() <= 2.0
+    assert 0.3 < sel.target[0] < 1.5 - 0.1 and sel.target[1] == pytest.approx(0.0)
+    region = limited.region_obstacle(ROBOT.cell_at(x))
+    assert not region.contains(x, sel.target[None])[0]
+
+
+def test_blocked_robot_is_not_sent_far():
+    # 1.5 m/s east, a wall 0.7 m ahead, the goal 12 m behind. Without limits the goal itself
+    # is free (the LQR pulls hard enough to avoid the wall: a(0) = −14 m/s²), so the robot
+    # would sprint; with the limits every far target is out and the robot brakes near here.
+    wall = Box([0.8, 0.0], [0.2, 4.0])
+    back = GuidingPath([[0.0, 0.0], [-12.0, 0.0]], 0.1)
+    x = np.array([0.0, 0.0, 1.5, 0.0])
+    raw = SelectionPolicy(ROBOT, back, p=0.01, bound="ellipsoid")(x, x[:2], World((wall,)))
+    assert not raw.blocked and raw.target[0] == pytest.approx(-12.0)
+    limited = SelectionPolicy(ROBOT, back, p=0.01, bound="ellipsoid", limits=FULL)
+    sel = limited(x, x[:2], World((wall,)))
+    assert abs(sel.target[0]) < 1.5  # within a braking distance, not 12 m away
+    region = limited.region_obstacle(ROBOT.cell_at(x))
+    assert not region.contains(x, sel.target[None])[0]
+    assert np.abs(_u0(sel.target, x)).max() <= 3.0
+
+
+def test_braking_options_lie_along_the_velocity():
+    policy = SelectionPolicy(ROBOT, GuidingPath([[0.0, 0.0], [1.0, 0.0]]), p=0.01,
+                             bound="ellipsoid", limits=FULL)  # fmt: skip
+    obstacle = policy.obstacle(ROBOT.loop_cell, World(()))
+    x = np.array([1.0, 2.0, 0.6, -0.8])
+    opts = braking_options(obstacle, x, x[:2], times=(0.5, 2.0))
+    np.testing.assert_allclose(opts, [[1.15, 1.8], [1.6, 1.2]], atol=1e-12)  # here + v τ/2
+
+
+class _Stand:
+    """A stand-in obstacle: ``risk`` (J, k) from a table of risks by target (the target's
+    first coordinate is its number)."""
+
+    def __init__(self, risks, p):
+        self.risks = np.asarray(risks, dtype=float)
+        self.p = p
+
+    def risk(self, x_hat, targets):
+        return np.tile(self.risks[np.asarray(targets)[:, 0].astype(int)], (3, 1))
+
+
+class _StandRegion(_Stand):
+    def contains(self, x_hat, targets):
+        return self.risk(x_hat, targets)[0] > self.p
+
+    def coarse_risk(self, x_hat, targets):
+        return self.risk(x_hat, targets)
+
+
+class _Limited:
+    def __init__(self, collision, region):
+        self.collision, self.region = collision, region
+
+
+def test_least_risk_is_lexicographic():
+    opts = np.c_[np.arange(4.0), np.zeros(4)]
+    # Options 1 and 3 are within the region's share: the least collision risk of those (3),
+    # though option 0 has the least collision risk of all.
+    pick = limited_least_risk(
+        _Limited(_Stand([0.01, 0.5, 0.2, 0.3], 0.01), _StandRegion([0.5, 0.001, 0.2, 0.0], 0.01)),
+        None, opts,
+    )  # fmt: skip
+    assert pick == 3
+    # None within: the least region risk (2), whatever the collision risks.
+    pick = limited_least_risk(
+        _Limited(_Stand([0.0, 0.1, 0.9, 0.2], 0.01), _StandRegion([0.5, 0.3, 0.02, 0.4], 0.01)),
+        None, opts,
+    )  # fmt: skip
+    assert pick == 2
+
+
+def test_policy_splits_p_and_keys_its_memo_by_the_limits():
+    path = GuidingPath([[0.0, 0.0], [4.0, 0.0]], 0.1)
+    policy = SelectionPolicy(ROBOT, path, p=0.01, bound="ellipsoid", limits=FULL)
+    assert policy.collision_p == pytest.approx(0.009) and policy.region_p == pytest.approx(0.001)
+    assert policy.obstacle(ROBOT.loop_cell, World(())).p == pytest.approx(0.009)
+    memo = PolicyMemo()
+    SelectionPolicy(ROBOT, path, p=0.01, bound="ellipsoid", limits=FULL, memo=memo)
+    SelectionPolicy(ROBOT, path, p=0.01, bound="ellipsoid", limits=FULL, memo=memo)  # same
+    with pytest.raises(LQGObsError, match="PolicyMemo"):
+        SelectionPolicy(ROBOT, path, p=0.01, bound="ellipsoid", limits=ACCEL, memo=memo)
+    with pytest.raises(LQGObsError, match="PolicyMemo"):
+        SelectionPolicy(ROBOT, path, p=0.01, bound="ellipsoid", memo=memo)
+    with pytest.raises(LQGObsError, match="not both"):
+        SelectionPolicy(ROBOT, path, p=0.01, bound="ellipsoid", limits=FULL, input_limit=1.0)
+
+
+def test_a_degraded_estimate_gets_its_own_region():
+    path = GuidingPath([[0.0, 0.0], [4.0, 0.0]], 0.1)
+    policy = SelectionPolicy(ROBOT, path, p=0.01, bound="ellipsoid", limits=FULL)
+    x = np.array([0.0, 0.0, 1.0, 0.0])
+    cell = ROBOT.loop_cell
+    normal = policy(x, x[:2], World(()))
+    degraded = policy(x, x[:2], World(()), covariance=2.0 * cell.closed_loop.P)
+    assert 0 <= degraded.index < normal.index  # a less certain robot aims shorter
+    assert policy.region_obstacle(cell) is policy.region_obstacle(cell)  # memoised
