@@ -36,6 +36,7 @@ from .region import (
     DEFAULT_REFINE,
     LimitedObstacle,
     RegionObstacle,
+    flow_steps,
     region_obstacle,
     region_rows,
     scaled_flow_bounds,
@@ -89,7 +90,8 @@ class PolicyMemo:
         self.worlds: OrderedDict = OrderedDict()  # world key → an LQGObstacle of it
         self.rows: dict = {}
         self.controls: dict = {}  # cell key → the cell's RegionObstacle
-        self.flows: dict = {}  # the flow's bytes → its FlowBounds for the region's rows
+        self.regions: dict = {}  # a loop's matrices (bytes) → its RegionObstacle
+        self.flows: dict = {}  # a flow and rows (bytes) → (FlowBounds, its steps)
         self._owner: tuple | None = None
         self._keep: tuple = ()  # the owner's objects, so that their ids stay theirs
 
@@ -292,25 +294,10 @@ class SelectionPolicy:
     def region_obstacle(self, cell, covariance=None) -> RegionObstacle:
         """The region obstacle of the loop ``cell`` at ``share · p`` (memoised per cell; for
         an estimate of error covariance ``covariance`` (n, n), built anew from the cell's).
-        Cells of one flow share its between-samples bounds (``PolicyMemo.flows``)."""
+        Cells of one loop share it (``PolicyMemo.regions``)."""
         found = self.memo.controls.get(cell.key)
         if found is None:
-            _, _, x_bar, u_bar = self.robot.controller_gains()
-            loop = cell.closed_loop
-            rows = region_rows(loop, self.limits, x_bar, u_bar)
-            bounds = None
-            if self.between_samples:
-                parts = (loop.A_aug, loop.B_aug, loop.M_aug, rows.rows, rows.scale)
-                fkey = tuple(np.asarray(a, dtype=float).tobytes() for a in parts)
-                fkey += (cell.tables.time_step,)
-                bounds = self.memo.flows.get(fkey)
-                if bounds is None:
-                    bounds = scaled_flow_bounds(loop, rows, cell.tables.time_step, DEFAULT_REFINE)
-                    self.memo.flows[fkey] = bounds
-            found = region_obstacle(
-                loop, cell.tables, self.limits, self.region_p, x_bar=x_bar, u_bar=u_bar,
-                between_samples=self.between_samples, bounds=bounds,
-            )  # fmt: skip
+            found = self._build_region(cell)
             self.memo.controls[cell.key] = found
         if covariance is None:
             return found
@@ -319,6 +306,37 @@ class SelectionPolicy:
             tables, found.lower, found.upper, found.p,
             between_samples=self.between_samples, names=found.names,
         )  # fmt: skip
+
+    def _build_region(self, cell) -> RegionObstacle:
+        """The region obstacle of ``cell``, or the one already built for a cell of the same
+        loop (its flow, one-step transition, initial covariance and grid equal to the bit:
+        the quadrotor's hover cells share them), whose tables would be the same."""
+        _, _, x_bar, u_bar = self.robot.controller_gains()
+        loop, tables = cell.closed_loop, cell.tables
+        parts = (loop.A_aug, loop.B_aug, loop.M_aug, loop.P, loop.L, loop.E, *tables.step)
+        key = tuple(np.asarray(a, dtype=float).tobytes() for a in parts)
+        key += (tables.time_step, tables.num_times)
+        found = self.memo.regions.get(key)
+        if found is not None:
+            return found
+        # What depends on the flow alone is shared by the cells of one flow.
+        rows = region_rows(loop, self.limits, x_bar, u_bar)
+        parts = (loop.A_aug, loop.B_aug, loop.M_aug, rows.rows, rows.scale)
+        fkey = tuple(np.asarray(a, dtype=float).tobytes() for a in parts) + (tables.time_step,)
+        shared = self.memo.flows.get(fkey)
+        if shared is None:
+            flow = (loop.A_aug, loop.B_aug, loop.M_aug)
+            shared = (
+                scaled_flow_bounds(loop, rows, tables.time_step, DEFAULT_REFINE),
+                flow_steps(flow, tables.time_step, DEFAULT_REFINE),
+            )
+            self.memo.flows[fkey] = shared
+        found = region_obstacle(
+            loop, tables, self.limits, self.region_p, x_bar=x_bar, u_bar=u_bar,
+            between_samples=self.between_samples, bounds=shared[0], steps=shared[1],
+        )  # fmt: skip
+        self.memo.regions[key] = found
+        return found
 
     def offered(self, position) -> np.ndarray:
         """Indices (ascending) of the path candidates offered at ``position`` (d,)."""

@@ -49,8 +49,13 @@ from ..errors import LQGObsError, ModelError
 from .limits import Limits
 from .linear import ClosedLoop
 from .obstacle import validate_probability
-from .prediction import FlowBounds, PredictionTables, discrete_step, flow_bounds
-from .prediction import between_samples as between_samples_of
+from .prediction import (
+    BetweenSamples,
+    FlowBounds,
+    PredictionTables,
+    discrete_step,
+    flow_bounds,
+)
 from .region_kernel import region_contains, tail_table
 
 __all__ = [
@@ -62,6 +67,8 @@ __all__ = [
     "RowTables",
     "affine_rows",
     "fine_states",
+    "flow_steps",
+    "region_between",
     "region_rows",
     "row_tables",
     "region_obstacle",
@@ -72,6 +79,8 @@ __all__ = [
     "variance_envelope",
 ]
 
+#: Relative margin on the rate terms, as the configuration's between-samples bounds take.
+BOUND_RTOL = 1e-9
 #: Relative tolerance under which the flow's one-step matrices equal the tables' (no jump).
 SAME_STEP_RTOL = 1e-10
 #: Sub-steps of the flow per configuration step on which the rows are tabulated and bounded.
@@ -106,32 +115,53 @@ def fine_states(step, flow_h, Y0, num_steps: int, refine: int):
     """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
     2n, 2n) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] ŷ(0) + Gam[k] c``, and its
     covariance ``Ys`` (K + 1, 2n, 2n). Within a step the flow's sub-step ``flow_h``; at each
-    step's end the tables' exact ``step`` (with the frame's update) from the step's start."""
+    step's end the tables' exact ``step`` (with the frame's update) from the step's start:
+    ``s_{j r + s}`` is s sub-steps of the flow from the step's start ``t_j``, so with
+    ``F_h^s``, ``g_s = Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ`` every
+    sub-instant follows from the N step starts by one batched product."""
     F, G, Q = step
     F_h, G_h, Q_h = flow_h
     n2, d = G.shape
     K = num_steps * refine
-    Phi, Gam, Ys = np.empty((K + 1, n2, n2)), np.empty((K + 1, n2, d)), np.empty((K + 1, n2, n2))
-    P0, g0, Y = np.eye(n2), np.zeros((n2, d)), np.array(Y0, dtype=float)
+    # The steps' starts: F^j, Γ_j, Y_j (N + 1 of them).
+    P0 = np.empty((num_steps + 1, n2, n2))
+    g0 = np.empty((num_steps + 1, n2, d))
+    Y = np.empty((num_steps + 1, n2, n2))
+    P0[0], g0[0], Y[0] = np.eye(n2), np.zeros((n2, d)), np.asarray(Y0, dtype=float)
     for j in range(num_steps):
-        Pk, gk, Yk = P0, g0, Y
-        for s in range(refine):
-            Phi[j * refine + s], Gam[j * refine + s], Ys[j * refine + s] = Pk, gk, Yk
-            Pk, gk, Yk = F_h @ Pk, F_h @ gk + G_h, F_h @ Yk @ F_h.T + Q_h
-        P0, g0, Y = F @ P0, F @ g0 + G, F @ Y @ F.T + Q
-    Phi[K], Gam[K], Ys[K] = P0, g0, Y
+        P0[j + 1], g0[j + 1] = F @ P0[j], F @ g0[j] + G
+        Y[j + 1] = F @ Y[j] @ F.T + Q
+    # Within a step: F_h^s, g_s, Q_s for s = 0 … refine − 1.
+    Fs = np.empty((refine, n2, n2))
+    gs = np.empty((refine, n2, d))
+    Qs = np.empty((refine, n2, n2))
+    Fs[0], gs[0], Qs[0] = np.eye(n2), np.zeros((n2, d)), np.zeros((n2, n2))
+    for i in range(1, refine):
+        Fs[i], gs[i] = F_h @ Fs[i - 1], F_h @ gs[i - 1] + G_h
+        Qs[i] = F_h @ Qs[i - 1] @ F_h.T + Q_h
+    Phi = np.empty((K + 1, n2, n2))
+    Gam = np.empty((K + 1, n2, d))
+    Ys = np.empty((K + 1, n2, n2))
+    Phi[:K] = (Fs[None] @ P0[:num_steps, None]).reshape(K, n2, n2)
+    Gam[:K] = (Fs[None] @ g0[:num_steps, None] + gs[None]).reshape(K, n2, d)
+    Ys[:K] = (Fs[None] @ Y[:num_steps, None] @ np.swapaxes(Fs, 1, 2)[None] + Qs[None]).reshape(
+        K, n2, n2
+    )
+    Phi[K], Gam[K], Ys[K] = P0[num_steps], g0[num_steps], Y[num_steps]
     return Phi, Gam, Ys
 
 
-def variance_envelope(flow, C_rows, Ys, h: float) -> np.ndarray:
+def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None) -> np.ndarray:
     """Per-row bounds ``diag(v)`` (K, r, r) with ``v_i ≥ σ_i(s_k + τ)²`` for every ``τ ∈ [0,
     h]`` (row units²), from the covariance ``Ys`` (K, 2n, 2n) of y at ``s_k``.
 
     ``σ_i² = ‖c_i e^{Ãτ} Z‖² + q_i(τ)`` with ``Z Zᵀ = Y_k`` and ``q(τ) = C Q(τ) Cᵀ`` ``⪯
     q(h)``; ``‖c_i e^{Ãτ} Z‖ ≤ ‖c_i Z‖ + Σ_{l≥1} ‖c_i Ã^l Z‖ h^l / l!``, the series cut where
     ``x = ‖Ã‖ h / (l + 1) ≤ ½`` and its tail bounded by ``‖Z‖ ‖U_L‖ x / (1 − x)`` (``U_l =
-    C (Ã h)^l / l!``). Only the diagonal is used (the rows are tested one by one); it is far
-    tighter than a Loewner envelope through ``‖Y_k‖`` when the rows see fast states."""
+    C (Ã h)^l / l!``). ``‖u Z‖ = (u Y_k uᵀ)^½`` needs no factor of Y_k, and ``‖Z‖ ≤ (tr
+    Y_k)^½``. ``Q_h``: the flow's noise over h (computed when None). Only the diagonal is
+    used (the rows are tested one by one); it is far tighter than a Loewner envelope through
+    ``‖Y_k‖`` when the rows see fast states."""
     A, _, M = flow
     arg = float(np.linalg.norm(A, 2)) * h
     last = max(10, int(np.ceil(2.0 * arg)) + 2)
@@ -141,14 +171,18 @@ def variance_envelope(flow, C_rows, Ys, h: float) -> np.ndarray:
         terms.append(term)
     x = arg / (last + 1)
     tail_rows = float(np.linalg.norm(term, 2)) * x / (1.0 - x)
-    lam, vec = np.linalg.eigh(0.5 * (Ys + np.swapaxes(Ys, 1, 2)))
-    Z = vec * np.sqrt(np.maximum(lam, 0.0))[:, None, :]  # (K, 2n, 2n), Z Zᵀ = Y
-    norm_Z = np.sqrt(np.maximum(lam[:, -1], 0.0))
-    root = np.linalg.norm(C_rows @ Z, axis=2)  # (K, r)
+    Ys = 0.5 * (Ys + np.swapaxes(Ys, 1, 2))
+
+    def row_norms(U):  # (K, r): ‖u_i Z‖ = (u_i Y_k u_iᵀ)^½
+        return np.sqrt(np.maximum(np.einsum("kia,ia->ki", U @ Ys, U), 0.0))
+
+    root = row_norms(np.asarray(C_rows, dtype=float))
     for U in terms:
-        root += np.linalg.norm(U @ Z, axis=2)
+        root += row_norms(U)
+    norm_Z = np.sqrt(np.maximum(np.einsum("kaa->k", Ys), 0.0))
     root += (tail_rows * norm_Z)[:, None]
-    _, _, Q_h = discrete_step(*flow, h)
+    if Q_h is None:
+        Q_h = discrete_step(*flow, h)[2]
     q = np.einsum("ia,ab,ib->i", C_rows, Q_h, C_rows)
     var = (root**2 + q[None]) * (1 + 1e-9)
     return var[:, :, None] * np.eye(C_rows.shape[0])[None]
@@ -322,6 +356,7 @@ def row_tables(
     refine: int = DEFAULT_REFINE,
     between_samples: bool = True,
     bounds: FlowBounds | None = None,
+    steps: tuple | None = None,
 ) -> RowTables:
     """``RowTables`` of ``rows`` for the loop whose configuration ``tables`` are given.
 
@@ -331,7 +366,8 @@ def row_tables(
     the same step and horizon, each step cut in ``refine`` sub-steps of the flow. ``bounds``:
     ``prediction.flow_bounds(flow, rows.rows / rows.scale[:, None], time_step=Δ / refine,
     substeps=BETWEEN_SUBSTEPS_FINE)`` computed beforehand (cells that share one flow share
-    it); None computes it here.
+    it); None computes it here. ``steps``: ``(discrete_step(*flow, Δ), discrete_step(*flow,
+    Δ / refine))`` computed beforehand, likewise.
     """
     refine = int(refine)
     if refine < 1:
@@ -344,14 +380,15 @@ def row_tables(
     dt = tables.time_step
     h = dt / refine
     F, G, Q = tables.step
-    if same_step(discrete_step(*flow, dt), tables.step):
+    step_dt, step_h = flow_steps(flow, dt, refine) if steps is None else steps
+    if same_step(step_dt, tables.step):
         Y_inf = RealContinuousLyapunovEquation(flow[0].T, flow[2])
     else:  # a frame's update between the steps
         Y_inf = RealDiscreteLyapunovEquation(F.T, Q)
     Y0 = np.zeros((n2, n2))
     Y0[:n, :n] = loop.P
     N = tables.num_times - 2
-    Phi, Gam, Ys = fine_states(tables.step, discrete_step(*flow, h), Y0, N, refine)
+    Phi, Gam, Ys = fine_states(tables.step, step_h, Y0, N, refine)
     steady = np.linalg.solve(np.eye(n2) - F, G)
     stack = np.vstack([np.eye(n), np.eye(n)])
     K = N * refine
@@ -364,25 +401,60 @@ def row_tables(
     if between_samples:
         if bounds is None:
             bounds = scaled_flow_bounds(loop, rows, dt, refine)
-        between = between_samples_of(
-            flow, Cs, Phi[:K], Gam[:K], Ys[:K], steady,
-            time_step=h, substeps=bounds.substeps, bounds=bounds,
-        )  # fmt: skip
+        between = region_between(bounds, Cs, Phi[:K], Gam[:K], steady, h)
         between = dataclasses.replace(
             between,
-            Sigma_bar=variance_envelope(flow, C, Ys[:K], h),
+            Sigma_bar=variance_envelope(flow, C, Ys[:K], h, Q_h=step_h[2]),
             grid_covariance=sigma,
             initial_rows=between.initial_rows * rows.scale[None, :, None],
             initial_drift=between.initial_drift * float(np.max(rows.scale)),
         )
     rtab = PredictionTables(
         times=times, CF=RF, CG=CG, Sigma_q=sigma, time_step=h, horizon=K * h,
-        step=discrete_step(*flow, h), between=between,
+        step=step_h, between=between,
     )  # fmt: skip
     return RowTables(
         rtab, rows.feedforward, rows.offset, refine, tables.num_times,
         (C @ Phi[K])[:, :n], rows.scale,
     )  # fmt: skip
+
+
+def flow_steps(flow, time_step: float, refine: int) -> tuple:
+    """``(discrete_step(*flow, Δ), discrete_step(*flow, Δ / refine))`` for ``row_tables``."""
+    return discrete_step(*flow, time_step), discrete_step(*flow, time_step / int(refine))
+
+
+def region_between(bounds: FlowBounds, C_aug, powers, Gamma, steady, time_step: float):
+    """``prediction.between_samples``'s chord terms for the rows ``C_aug`` (r, 2n): the
+    accelerations, the rate terms, the initial rows and their drift (through the Frobenius
+    norm, which bounds the spectral one), without its Loewner covariance envelope (the
+    region uses ``variance_envelope`` instead; ``Sigma_bar`` is left empty here)."""
+    A_f, B_f, _ = bounds.generator
+    n2 = A_f.shape[0]
+    n = n2 // 2
+    stack = np.vstack([np.eye(n), np.eye(n)])
+    V = A_f @ (powers @ stack)  # (N, 2n, n): ẏ(t_j) = V x̂ + W c
+    W = A_f @ Gamma + B_f
+    CA = C_aug @ A_f
+    weights = bounds.weights
+    steady_map = steady[:n]
+    eps = stack @ steady_map - steady
+    rate_gain = np.einsum("i,jim->jm", weights, np.abs(V))
+    residual = A_f @ powers @ eps + (A_f @ steady + B_f)  # (N, 2n, d)
+    rate_offset = np.sqrt(np.einsum("jim,jim->ji", residual, residual)) @ weights
+    Psi = powers[:, :, :n]
+    return BetweenSamples(
+        accel_x=CA @ V,
+        accel_c=CA @ W,
+        steady_map=steady_map,
+        rate_gain=rate_gain * (1 + BOUND_RTOL),
+        rate_offset=rate_offset * (1 + BOUND_RTOL),
+        chord_scale=time_step**2 / 8.0,
+        Sigma_bar=np.empty(0),
+        initial_rows=C_aug @ Psi,
+        initial_drift=bounds.kappa_step * np.sqrt(np.einsum("jab,jab->j", Psi, Psi)),
+        grid_covariance=np.empty(0),
+    )
 
 
 def scaled_flow_bounds(loop: ClosedLoop, rows: RegionRows, time_step: float, refine: int):
@@ -760,11 +832,11 @@ def split_risk(p: float, share: float) -> tuple[float, float]:
 
 def region_obstacle(loop, tables, limits: Limits, p_region: float, *, x_bar=None, u_bar=None,
                     refine: int = DEFAULT_REFINE, between_samples: bool = True,
-                    bounds: FlowBounds | None = None) -> RegionObstacle:  # fmt: skip
+                    bounds: FlowBounds | None = None, steps=None) -> RegionObstacle:  # fmt: skip
     """The ``RegionObstacle`` of ``limits`` for the loop with configuration ``tables`` about
-    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine`` and ``bounds``)."""
+    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine``, ``bounds`` and ``steps``)."""
     rows = region_rows(loop, limits, x_bar, u_bar)
     rt = row_tables(loop, tables, rows, refine=refine, between_samples=between_samples,
-                    bounds=bounds)  # fmt: skip
+                    bounds=bounds, steps=steps)  # fmt: skip
     return RegionObstacle(rt, rows.lower, rows.upper, p_region,
                           between_samples=between_samples, names=rows.names)  # fmt: skip
