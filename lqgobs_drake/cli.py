@@ -351,6 +351,8 @@ def cmd_bench(args) -> int:
         raise LQGObsError(f"--sweep-seeds must be >= 0, got {args.sweep_seeds}")
     if args.bound_repeats < 0:
         raise LQGObsError(f"--bound-repeats must be >= 0, got {args.bound_repeats}")
+    if getattr(args, "limit_repeats", 0) < 0:
+        raise LQGObsError(f"--limit-repeats must be >= 0, got {args.limit_repeats}")
     if args.baseline_cycles < 1:
         raise LQGObsError(f"--baseline-cycles must be >= 1, got {args.baseline_cycles}")
     json_path = _check_out(args.json, ".json", "--json")
@@ -374,6 +376,7 @@ def cmd_bench(args) -> int:
             scenario,
             seed=args.seed,
             bound_repeats=args.bound_repeats,
+            limit_repeats=getattr(args, "limit_repeats", 0),
             baseline_cycles=args.baseline_cycles,
         )
         r = results[name]
@@ -408,6 +411,15 @@ def cmd_bench(args) -> int:
                 f"{lw['selector_ms_median_near']:.3f} ms ({lw['ratio_median']:.2f}x), p95 "
                 f"{lw['selector_ms_p95_full']:.3f} vs {lw['selector_ms_p95_near']:.3f} ms; "
                 f"same choices in {100 * lw['agreement']:.0f} % of cycles"
+            )
+        if "limits" in r:
+            c = r["limits"]
+            print(
+                f"{'':12s} limits on vs off: median {c['on_ms_median']:.3f} vs "
+                f"{c['off_ms_median']:.3f} ms ({c['ratio_median']:.2f}x), p95 "
+                f"{c['on_ms_p95']:.3f} vs {c['off_ms_p95']:.3f} ms ({c['ratio_p95']:.2f}x); "
+                f"{100 * c['blocked_on']:.0f} % blocked with limits; region warm-up "
+                f"{c['warm_limits_s']:.2f} s for {c['cells']} cells"
             )
         for key, label in (("bounds", "between samples"), ("bounds_grid", "grid only")):
             if key in r:
@@ -1036,6 +1048,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="passes of the same-process exact vs halfspace comparison, with and without the "
         "between-samples test (0: skip it; default 3)",
+    )
+    bench.add_argument(
+        "--limit-repeats",
+        type=int,
+        default=3,
+        metavar="N",
+        help="passes of the same-process comparison with the robot's limits certified and "
+        "without (0: skip it; default 3)",
     )
     bench.add_argument(
         "--json",

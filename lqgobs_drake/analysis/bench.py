@@ -317,6 +317,7 @@ def benchmark(
     baseline_cycles: int = 60,
     simulate_seconds: float = 30.0,
     bound_repeats: int = 0,
+    limit_repeats: int = 0,
 ) -> dict:
     """Selector vs brute force on the cycles of one seeded run of ``scenario`` (see the
     module doc). Returns a JSON-ready dict: ``selector_ms_median``, ``selector_ms_p95``,
@@ -329,7 +330,9 @@ def benchmark(
     ``cache_misses``, ``miss_ms_median``, ``selector_ms_p95_hits``, ``candidates``,
     ``time_steps``, ``primitives``, ``simulate_30s_wall_s``, ``real_time_factor``, ``machine``;
     with ``bound_repeats`` > 0 also ``bounds`` and ``bounds_grid``: ``compare_bounds`` on the
-    same cycles with and without the between-samples test.
+    same cycles with and without the between-samples test; with ``limit_repeats`` > 0 also
+    ``limits``: ``compare_limits`` (the selector with the robot's limits and without, on the
+    cycles of a run that certifies them).
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
@@ -359,6 +362,8 @@ def benchmark(
             extra[key] = compare_bounds(
                 scenario, calls, repeats=bound_repeats, between_samples=between
             )
+    if limit_repeats > 0:
+        extra["limits"] = compare_limits(scenario, seed=seed, cycles=cycles, repeats=limit_repeats)
     return extra | {
         "scenario": scenario.name,
         "robot": scenario.robot_type,

@@ -5,7 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from lqgobs_drake.analysis.bench import benchmark, benchmark_large_world, near_path_obstacles
+from lqgobs_drake.analysis.bench import (
+    bench_limits,
+    benchmark,
+    benchmark_large_world,
+    compare_limits,
+    near_path_obstacles,
+)
 from lqgobs_drake.core.geometry import Box
 from lqgobs_drake.scenario import load_scenario
 
@@ -99,3 +105,16 @@ def test_cycle_times_are_pass_medians_except_a_cache_miss(monkeypatch):
     np.testing.assert_allclose(per_cycle, [5.0, 2.0, 4.0], rtol=1e-12)
     assert picks.tolist() == [10, 11, 12]
     assert missed.tolist() == [True, False, False]
+
+
+def test_limits_comparison_reports_both_sides():
+    scenario = load_scenario("disc")
+    limits = bench_limits(scenario.robot_model())
+    assert limits.num_inputs == 2 and limits.num_state_rows == 2
+    report = compare_limits(scenario, cycles=30, repeats=1)
+    assert report["cycles"] == 30 and report["cells"] == 1
+    for side in ("on", "off"):
+        assert report[f"{side}_ms_p95"] >= report[f"{side}_ms_median"] > 0
+    assert report["ratio_median"] == report["on_ms_median"] / report["off_ms_median"]
+    assert 0.0 <= report["same_choice"] <= 1.0 and 0.0 <= report["blocked_on"] <= 1.0
+    assert report["warm_limits_s"] >= 0.0
