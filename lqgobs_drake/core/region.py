@@ -739,9 +739,12 @@ class RegionObstacle:
 
     def furthest_free(self, x_hat, targets) -> int:
         """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: tested
-        from the end in chunks, after the screen."""
+        from the end in chunks that double (after the quick screen without the compiled
+        test)."""
         x_hat, targets = self._check(x_hat, targets)
-        idx = np.flatnonzero(~self.quick_screen(x_hat, targets))
+        idx = np.arange(targets.shape[0])
+        if self.blocks is None:
+            idx = np.flatnonzero(~self.quick_screen(x_hat, targets))
         hi, size = idx.size, CHUNK
         while hi > 0:
             chunk = idx[max(0, hi - size) : hi]
@@ -803,10 +806,21 @@ class LimitedObstacle:
         return inside
 
     def furthest_free(self, x_hat, targets) -> int:
-        """Index of the last target (k, d) outside both, or −1: the region's test on every
-        target (compiled, cheap), then the collision search on those it leaves free."""
+        """Index of the last target (k, d) outside both, or −1. The region's furthest free
+        target first (from the end), then the collision search up to it; if the region leaves
+        that answer free, it is the answer (every later target is inside one of the two).
+        Else the region's test on every earlier target, and the collision search again on
+        those it leaves free."""
         targets = np.asarray(targets, dtype=float)
-        idx = np.flatnonzero(~self.region.contains(x_hat, targets))
+        last = self.region.furthest_free(x_hat, targets)
+        if last < 0:
+            return -1
+        found = self.collision.furthest_free(x_hat, targets[: last + 1])
+        if found < 0 or found == last:
+            return found
+        if not self.region.contains(x_hat, targets[found : found + 1])[0]:
+            return found
+        idx = np.flatnonzero(~self.region.contains(x_hat, targets[:found]))
         if idx.size == 0:
             return -1
         found = self.collision.furthest_free(x_hat, targets[idx])
