@@ -59,6 +59,7 @@ from .linear import ClosedLoop
 from .obstacle import validate_probability
 from .prediction import FlowBounds, PredictionTables, discrete_step, flow_bounds
 from .prediction import between_samples as between_samples_of
+from .region import affine_rows, fine_states, same_step, variance_envelope
 
 __all__ = [
     "TESTS",
@@ -72,8 +73,6 @@ __all__ = [
 ]
 
 TESTS = ("halfspace", "sum")
-#: Relative tolerance under which the flow's one-step matrices equal the tables' (no jump).
-_SAME_STEP_RTOL = 1e-10
 #: Sub-steps of the flow per configuration step on which the input is tabulated and bounded.
 DEFAULT_REFINE = 8
 #: Sub-sub-steps of each of those over which the covariance envelope Σ̄ is built.
@@ -137,7 +136,7 @@ class InputTables:
 
     def means(self, x_hat: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Input means (K + 2, k, m) at the fine times for x̂ (n,) and targets (k, d)."""
-        return _affine(self.UF, self.UG, x_hat, targets) + self.offset
+        return affine_rows(self.UF, self.UG, x_hat, targets) + self.offset
 
     def coarse(self, values: np.ndarray) -> np.ndarray:
         """Per fine time values (K + 2, ...) → (J, ...): the largest over the sub-steps of
@@ -162,81 +161,12 @@ class InputTables:
         )
 
 
-def _affine(F_rows, G_rows, x_hat, targets) -> np.ndarray:
-    """``F_rows[j] x̂ + G_rows[j] c`` (J, k, m) for F_rows (J, m, n), G_rows (J, m, d)."""
-    J, m, d = G_rows.shape
-    out = (G_rows.reshape(J * m, d) @ targets.T).reshape(J, m, -1).transpose(0, 2, 1)
-    return out + (F_rows @ x_hat)[:, None, :]
-
-
 def _chord_error(b, x_hat, targets) -> np.ndarray:
     """``BetweenSamples.chord_error`` (N, k) for rows of any number m (there m = d is
     assumed): ``h²/8 ‖accel_x[j] x̂ + accel_c[j] c‖ + rate_term``, in the rows' units."""
-    acc = _affine(b.accel_x, b.accel_c, x_hat, targets)
+    acc = affine_rows(b.accel_x, b.accel_c, x_hat, targets)
     err = b.chord_scale * np.sqrt(np.sum(acc * acc, axis=-1))
     return err + b.rate_term(x_hat, targets)
-
-
-def _same_step(a, b) -> bool:
-    """Whether two steps (F, G, ·) have the same F and G (to ``_SAME_STEP_RTOL`` of their
-    largest entries): the frame's update J changes both where it acts."""
-    return all(
-        np.max(np.abs(x - y)) <= _SAME_STEP_RTOL * max(1.0, float(np.max(np.abs(x))))
-        for x, y in zip(a[:2], b[:2], strict=True)
-    )
-
-
-def _fine_states(step, flow_h, Y0, num_steps: int, refine: int):
-    """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
-    2n, 2n) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] ŷ(0) + Gam[k] c``, and its
-    covariance ``Ys`` (K + 1, 2n, 2n). Within a step the flow's sub-step ``flow_h``; at each
-    step's end the tables' exact ``step`` (with the frame's update) from the step's start."""
-    F, G, Q = step
-    F_h, G_h, Q_h = flow_h
-    n2, d = G.shape
-    K = num_steps * refine
-    Phi, Gam, Ys = np.empty((K + 1, n2, n2)), np.empty((K + 1, n2, d)), np.empty((K + 1, n2, n2))
-    P0, g0, Y = np.eye(n2), np.zeros((n2, d)), np.array(Y0, dtype=float)
-    for j in range(num_steps):
-        Pk, gk, Yk = P0, g0, Y
-        for s in range(refine):
-            Phi[j * refine + s], Gam[j * refine + s], Ys[j * refine + s] = Pk, gk, Yk
-            Pk, gk, Yk = F_h @ Pk, F_h @ gk + G_h, F_h @ Yk @ F_h.T + Q_h
-        P0, g0, Y = F @ P0, F @ g0 + G, F @ Y @ F.T + Q
-    Phi[K], Gam[K], Ys[K] = P0, g0, Y
-    return Phi, Gam, Ys
-
-
-def _variance_envelope(flow, C_u, Ys, h: float) -> np.ndarray:
-    """Per-component bounds ``diag(v)`` (K, m, m) with ``v_i ≥ σ_i(s_k + τ)²`` for every
-    ``τ ∈ [0, h]`` (input units²), from the covariance ``Ys`` (K, 2n, 2n) at ``s_k``.
-
-    ``σ_i² = ‖r_i e^{Ãτ} Z‖² + q_i(τ)`` with ``Z Zᵀ = Y_k`` and ``q(τ) = C_u Q(τ) C_uᵀ`` ``⪯
-    q(h)``; ``‖r_i e^{Ãτ} Z‖ ≤ ‖r_i Z‖ + Σ_{l≥1} ‖r_i Ã^l Z‖ h^l / l!``, the series cut where
-    ``x = ‖Ã‖ h / (l + 1) ≤ ½`` and its tail bounded by ``‖Z‖ ‖U_L‖ x / (1 − x)`` (``U_l =
-    C_u (Ã h)^l / l!``). Only the diagonal is used (``ControlObstacle`` tests components);
-    it is far tighter than a Loewner envelope through ``‖Y_k‖`` when the input rows see fast
-    states (the quadrotor's gains on its attitude and force)."""
-    A, _, M = flow
-    arg = float(np.linalg.norm(A, 2)) * h
-    last = max(10, int(np.ceil(2.0 * arg)) + 2)
-    terms, term = [], np.array(C_u, dtype=float)
-    for k in range(1, last + 1):
-        term = term @ (A * h) / k
-        terms.append(term)
-    x = arg / (last + 1)
-    tail_rows = float(np.linalg.norm(term, 2)) * x / (1.0 - x)
-    lam, vec = np.linalg.eigh(0.5 * (Ys + np.swapaxes(Ys, 1, 2)))
-    Z = vec * np.sqrt(np.maximum(lam, 0.0))[:, None, :]  # (K, 2n, 2n), Z Zᵀ = Y
-    norm_Z = np.sqrt(np.maximum(lam[:, -1], 0.0))
-    root = np.linalg.norm(C_u @ Z, axis=2)  # (K, m)
-    for U in terms:
-        root += np.linalg.norm(U @ Z, axis=2)
-    root += (tail_rows * norm_Z)[:, None]
-    _, _, Q_h = discrete_step(*flow, h)
-    q = np.einsum("ia,ab,ib->i", C_u, Q_h, C_u)
-    var = (root**2 + q[None]) * (1 + 1e-9)
-    return var[:, :, None] * np.eye(C_u.shape[0])[None]
 
 
 def input_tables(
@@ -275,14 +205,14 @@ def input_tables(
     dt = tables.time_step
     h = dt / refine
     F, G, Q = tables.step
-    if _same_step(discrete_step(*flow, dt), tables.step):
+    if same_step(discrete_step(*flow, dt), tables.step):
         Y_inf = RealContinuousLyapunovEquation(flow[0].T, flow[2])
     else:  # a frame's update between the steps
         Y_inf = RealDiscreteLyapunovEquation(F.T, Q)
     Y0 = np.zeros((n2, n2))
     Y0[:n, :n] = loop.P
     N = tables.num_times - 2
-    Phi, Gam, Ys = _fine_states(tables.step, discrete_step(*flow, h), Y0, N, refine)
+    Phi, Gam, Ys = fine_states(tables.step, discrete_step(*flow, h), Y0, N, refine)
     steady = np.linalg.solve(np.eye(n2) - F, G)
     stack = np.vstack([np.eye(n), np.eye(n)])
     K = N * refine
@@ -309,7 +239,7 @@ def input_tables(
         )
         between = dataclasses.replace(
             between,
-            Sigma_bar=_variance_envelope(flow, C_u, Ys[:K], h),
+            Sigma_bar=variance_envelope(flow, C_u, Ys[:K], h),
             grid_covariance=sigma,
         )
     utab = PredictionTables(

@@ -519,6 +519,9 @@ class RegionBlocks:
         sub = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size), K - 1)
         self.grid, self.sub = grid, sub
         self.UG = np.ascontiguousarray(tables.UG[grid])  # (nb, B + 1, r, d)
+        # The x̂ gains in the same layout, flat for one product per cycle.
+        self.UF_flat = np.ascontiguousarray(tables.UF[grid]).reshape(-1, n)
+        self.accel_x_flat = np.ascontiguousarray(b.accel_x[sub]).reshape(-1, n)
         self.accel_c = np.ascontiguousarray(b.accel_c[sub])  # (nb, B, r, d)
         self.rate_gain = np.ascontiguousarray(b.rate_gain[sub])  # (nb, B, n)
         self.rate_offset = np.ascontiguousarray(b.rate_offset[sub])  # (nb, B)
@@ -690,11 +693,12 @@ class RegionObstacle:
         key = x_hat.tobytes()
         if self._block_cycle[0] == key:
             return self._block_cycle[1]
-        base, acc, _ = self._base(x_hat)
         bl = self.blocks
+        nb, r = bl.sd_max.shape
+        base = (bl.UF_flat @ x_hat).reshape(nb, bl.size + 1, r) + self.tables.offset
+        acc = (bl.accel_x_flat @ x_hat).reshape(nb, bl.size, r)
         out = (
-            np.ascontiguousarray(base[bl.grid]), bl.UG, np.ascontiguousarray(acc[bl.sub, :, 0]),
-            bl.accel_c, bl.rate_gain, bl.rate_offset, self.block_inv,
+            base, bl.UG, acc, bl.accel_c, bl.rate_gain, bl.rate_offset, self.block_inv,
             float(self.tables.tables.between.chord_scale),
         )  # fmt: skip
         self._block_cycle = (key, out)
