@@ -575,6 +575,7 @@ class RegionObstacle:
         self.num_fine = tables.UF.shape[0]  # K + 2
         self.blocks = RegionBlocks(tables, BLOCK) if self.between_samples else None
         self.kernel_bounds = (self.upper, self.lower, self.z_out, self.z_in, self.p, tail_table())
+        self.kernel_exact = None
         if self.blocks is not None:
             bl = self.blocks
             self.block_inv = np.ascontiguousarray(
@@ -586,6 +587,14 @@ class RegionObstacle:
                 bl.gain_flat, bl.sd_max, np.ascontiguousarray(bl.R_inf), bl.offset, bl.scale,
                 np.ascontiguousarray(bl.steady_map),
                 np.ascontiguousarray(self.inv_sd[self.num_fine - 1]),
+            )  # fmt: skip
+            nb, r = bl.sd_max.shape
+            n = bl.mid.shape[2]
+            self.kernel_exact = (
+                bl.UF_flat.reshape(nb, bl.size + 1, r, n), bl.UG,
+                bl.accel_x_flat.reshape(nb, bl.size, r, n), bl.accel_c, bl.rate_gain,
+                bl.rate_offset, self.block_inv, float(tables.tables.between.chord_scale),
+                np.ascontiguousarray(tables.offset, dtype=float),
             )  # fmt: skip
         J, r, d = tables.UG[: self.num_fine - 1 : tables.refine].shape
         self.coarse_gain = np.ascontiguousarray(
@@ -601,7 +610,6 @@ class RegionObstacle:
         ).reshape(-1, d)
         self.quick_inv = self.coarse_inv[self.quick][:, None, :]
         self._cycle: tuple = (None, None)
-        self._block_cycle: tuple = (None, None)
 
     # -- per cycle ----------------------------------------------------------------------------
     def _base(self, x_hat: np.ndarray):
@@ -688,21 +696,10 @@ class RegionObstacle:
                                x_hat, targets)  # fmt: skip
 
     def _exact_data(self, x_hat) -> tuple:
-        """The compiled test's exact data for the estimate x̂ (kept for the cycle): the x̂
-        parts of the blocks' means (nb, B + 1, r) and chord accelerations (nb, B, r)."""
-        key = x_hat.tobytes()
-        if self._block_cycle[0] == key:
-            return self._block_cycle[1]
-        bl = self.blocks
-        nb, r = bl.sd_max.shape
-        base = (bl.UF_flat @ x_hat).reshape(nb, bl.size + 1, r) + self.tables.offset
-        acc = (bl.accel_x_flat @ x_hat).reshape(nb, bl.size, r)
-        out = (
-            base, bl.UG, acc, bl.accel_c, bl.rate_gain, bl.rate_offset, self.block_inv,
-            float(self.tables.tables.between.chord_scale),
-        )  # fmt: skip
-        self._block_cycle = (key, out)
-        return out
+        """The compiled test's exact data: the blocks' gains (their x̂ parts are computed in
+        the test, for the blocks it opens)."""
+        del x_hat
+        return self.kernel_exact
 
     def screen(self, x_hat, targets) -> np.ndarray:
         """(k,) bool: targets already inside by the Boole sum at the configuration tables'

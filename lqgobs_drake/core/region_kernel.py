@@ -72,17 +72,21 @@ def _point_inside(zh, zl, z_out, z_in, p, table):
 @numba.njit(cache=True, nogil=True)
 def _contains(blocks, exact, bounds, x_hat, targets, inside):
     mid, spread, gain, sd_max, R_inf, offset, scale, M, inv_inf = blocks
-    base_g, UG, acc0, accel_c, rate_gain, rate_offset, inv, chord_scale = exact
+    UF, UG, accel_x, accel_c, rate_gain, rate_offset, inv, chord_scale, offset_g = exact
     upper, lower, z_out, z_in, p, table = bounds
     nb, r, n = mid.shape
     d = targets.shape[1]
-    B = acc0.shape[1]
+    B = accel_x.shape[1]
     delta = np.empty(n)
     both = np.empty(n + d)
     centre = np.empty(r)
     zh = np.empty(r)
     zl = np.empty(r)
     mean = np.empty((B + 1, r))
+    # The x̂ parts of an open block's means and chord accelerations, on its first opening.
+    base_g = np.empty((nb, B + 1, r))
+    acc0 = np.empty((nb, B, r))
+    ready = np.zeros(nb, dtype=np.bool_)
     for k in range(targets.shape[0]):
         cnorm = 0.0
         for a in range(d):
@@ -124,6 +128,20 @@ def _contains(blocks, exact, bounds, x_hat, targets, inside):
                     break
             if free:
                 continue
+            if not ready[b]:
+                for j in range(B + 1):
+                    for i in range(r):
+                        acc = offset_g[i]
+                        for m in range(n):
+                            acc += UF[b, j, i, m] * x_hat[m]
+                        base_g[b, j, i] = acc
+                for j in range(B):
+                    for i in range(r):
+                        acc = 0.0
+                        for m in range(n):
+                            acc += accel_x[b, j, i, m] * x_hat[m]
+                        acc0[b, j, i] = acc
+                ready[b] = True
             for j in range(B + 1):
                 for i in range(r):
                     acc = base_g[b, j, i]
@@ -165,11 +183,12 @@ def region_contains(blocks: tuple, exact: tuple, bounds: tuple, x_hat, targets) 
     """(k,) bool: which ``targets`` (k, d) are inside, for the block data ``blocks`` (``mid``
     (nb, r, n), ``spread`` (nb, r, n + d), ``gain`` (nb, n + d), ``sd_max`` (nb, r), ``R_inf``
     (r, d), ``offset`` (r,), ``scale`` (r,), ``M`` (n, d), the ∞ entry's inverse deviations
-    (r,)), the exact data ``exact`` (the x̂ part of the means (nb, B + 1, r), their target
-    gains (nb, B + 1, r, d), the x̂ part of the chord accelerations (nb, B, r), their target
-    gains (nb, B, r, d), the rate gains (nb, B, n) and offsets (nb, B), the inverse deviations
-    (nb, 2B + 1, r), the chord scale) and ``bounds`` (``upper``, ``lower`` (r,), ``z_out``,
-    ``z_in``, p, ``tail_table()``), at the estimate ``x_hat`` (n,)."""
+    (r,)), the exact data ``exact`` (the means' gains on x̂ (nb, B + 1, r, n) and on the target
+    (nb, B + 1, r, d), the chord accelerations' gains on x̂ (nb, B, r, n) and on the target
+    (nb, B, r, d), the rate gains (nb, B, n) and offsets (nb, B), the inverse deviations
+    (nb, 2B + 1, r), the chord scale, the rows' offset (r,)) and ``bounds`` (``upper``,
+    ``lower`` (r,), ``z_out``, ``z_in``, p, ``tail_table()``), at the estimate ``x_hat``
+    (n,)."""
     targets = np.ascontiguousarray(targets, dtype=float)
     inside = np.zeros(targets.shape[0], dtype=np.bool_)
     _contains(blocks, exact, bounds, np.ascontiguousarray(x_hat, dtype=float), targets, inside)
