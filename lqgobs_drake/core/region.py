@@ -49,8 +49,14 @@ from ..errors import LQGObsError, ModelError
 from .limits import Limits
 from .linear import ClosedLoop
 from .obstacle import validate_probability
-from .prediction import FlowBounds, PredictionTables, discrete_step, flow_bounds
-from .prediction import between_samples as between_samples_of
+from .prediction import (
+    BetweenSamples,
+    FlowBounds,
+    PredictionTables,
+    discrete_step,
+    flow_bounds,
+)
+from .region_kernel import region_contains, tail_table
 
 __all__ = [
     "DEFAULT_REFINE",
@@ -61,6 +67,8 @@ __all__ = [
     "RowTables",
     "affine_rows",
     "fine_states",
+    "flow_steps",
+    "region_between",
     "region_rows",
     "row_tables",
     "region_obstacle",
@@ -71,6 +79,8 @@ __all__ = [
     "variance_envelope",
 ]
 
+#: Relative margin on the rate terms, as the configuration's between-samples bounds take.
+BOUND_RTOL = 1e-9
 #: Relative tolerance under which the flow's one-step matrices equal the tables' (no jump).
 SAME_STEP_RTOL = 1e-10
 #: Sub-steps of the flow per configuration step on which the rows are tabulated and bounded.
@@ -105,32 +115,53 @@ def fine_states(step, flow_h, Y0, num_steps: int, refine: int):
     """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
     2n, 2n) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] ŷ(0) + Gam[k] c``, and its
     covariance ``Ys`` (K + 1, 2n, 2n). Within a step the flow's sub-step ``flow_h``; at each
-    step's end the tables' exact ``step`` (with the frame's update) from the step's start."""
+    step's end the tables' exact ``step`` (with the frame's update) from the step's start:
+    ``s_{j r + s}`` is s sub-steps of the flow from the step's start ``t_j``, so with
+    ``F_h^s``, ``g_s = Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ`` every
+    sub-instant follows from the N step starts by one batched product."""
     F, G, Q = step
     F_h, G_h, Q_h = flow_h
     n2, d = G.shape
     K = num_steps * refine
-    Phi, Gam, Ys = np.empty((K + 1, n2, n2)), np.empty((K + 1, n2, d)), np.empty((K + 1, n2, n2))
-    P0, g0, Y = np.eye(n2), np.zeros((n2, d)), np.array(Y0, dtype=float)
+    # The steps' starts: F^j, Γ_j, Y_j (N + 1 of them).
+    P0 = np.empty((num_steps + 1, n2, n2))
+    g0 = np.empty((num_steps + 1, n2, d))
+    Y = np.empty((num_steps + 1, n2, n2))
+    P0[0], g0[0], Y[0] = np.eye(n2), np.zeros((n2, d)), np.asarray(Y0, dtype=float)
     for j in range(num_steps):
-        Pk, gk, Yk = P0, g0, Y
-        for s in range(refine):
-            Phi[j * refine + s], Gam[j * refine + s], Ys[j * refine + s] = Pk, gk, Yk
-            Pk, gk, Yk = F_h @ Pk, F_h @ gk + G_h, F_h @ Yk @ F_h.T + Q_h
-        P0, g0, Y = F @ P0, F @ g0 + G, F @ Y @ F.T + Q
-    Phi[K], Gam[K], Ys[K] = P0, g0, Y
+        P0[j + 1], g0[j + 1] = F @ P0[j], F @ g0[j] + G
+        Y[j + 1] = F @ Y[j] @ F.T + Q
+    # Within a step: F_h^s, g_s, Q_s for s = 0 … refine − 1.
+    Fs = np.empty((refine, n2, n2))
+    gs = np.empty((refine, n2, d))
+    Qs = np.empty((refine, n2, n2))
+    Fs[0], gs[0], Qs[0] = np.eye(n2), np.zeros((n2, d)), np.zeros((n2, n2))
+    for i in range(1, refine):
+        Fs[i], gs[i] = F_h @ Fs[i - 1], F_h @ gs[i - 1] + G_h
+        Qs[i] = F_h @ Qs[i - 1] @ F_h.T + Q_h
+    Phi = np.empty((K + 1, n2, n2))
+    Gam = np.empty((K + 1, n2, d))
+    Ys = np.empty((K + 1, n2, n2))
+    Phi[:K] = (Fs[None] @ P0[:num_steps, None]).reshape(K, n2, n2)
+    Gam[:K] = (Fs[None] @ g0[:num_steps, None] + gs[None]).reshape(K, n2, d)
+    Ys[:K] = (Fs[None] @ Y[:num_steps, None] @ np.swapaxes(Fs, 1, 2)[None] + Qs[None]).reshape(
+        K, n2, n2
+    )
+    Phi[K], Gam[K], Ys[K] = P0[num_steps], g0[num_steps], Y[num_steps]
     return Phi, Gam, Ys
 
 
-def variance_envelope(flow, C_rows, Ys, h: float) -> np.ndarray:
+def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None) -> np.ndarray:
     """Per-row bounds ``diag(v)`` (K, r, r) with ``v_i ≥ σ_i(s_k + τ)²`` for every ``τ ∈ [0,
     h]`` (row units²), from the covariance ``Ys`` (K, 2n, 2n) of y at ``s_k``.
 
     ``σ_i² = ‖c_i e^{Ãτ} Z‖² + q_i(τ)`` with ``Z Zᵀ = Y_k`` and ``q(τ) = C Q(τ) Cᵀ`` ``⪯
     q(h)``; ``‖c_i e^{Ãτ} Z‖ ≤ ‖c_i Z‖ + Σ_{l≥1} ‖c_i Ã^l Z‖ h^l / l!``, the series cut where
     ``x = ‖Ã‖ h / (l + 1) ≤ ½`` and its tail bounded by ``‖Z‖ ‖U_L‖ x / (1 − x)`` (``U_l =
-    C (Ã h)^l / l!``). Only the diagonal is used (the rows are tested one by one); it is far
-    tighter than a Loewner envelope through ``‖Y_k‖`` when the rows see fast states."""
+    C (Ã h)^l / l!``). ``‖u Z‖ = (u Y_k uᵀ)^½`` needs no factor of Y_k, and ``‖Z‖ ≤ (tr
+    Y_k)^½``. ``Q_h``: the flow's noise over h (computed when None). Only the diagonal is
+    used (the rows are tested one by one); it is far tighter than a Loewner envelope through
+    ``‖Y_k‖`` when the rows see fast states."""
     A, _, M = flow
     arg = float(np.linalg.norm(A, 2)) * h
     last = max(10, int(np.ceil(2.0 * arg)) + 2)
@@ -140,14 +171,18 @@ def variance_envelope(flow, C_rows, Ys, h: float) -> np.ndarray:
         terms.append(term)
     x = arg / (last + 1)
     tail_rows = float(np.linalg.norm(term, 2)) * x / (1.0 - x)
-    lam, vec = np.linalg.eigh(0.5 * (Ys + np.swapaxes(Ys, 1, 2)))
-    Z = vec * np.sqrt(np.maximum(lam, 0.0))[:, None, :]  # (K, 2n, 2n), Z Zᵀ = Y
-    norm_Z = np.sqrt(np.maximum(lam[:, -1], 0.0))
-    root = np.linalg.norm(C_rows @ Z, axis=2)  # (K, r)
+    Ys = 0.5 * (Ys + np.swapaxes(Ys, 1, 2))
+
+    def row_norms(U):  # (K, r): ‖u_i Z‖ = (u_i Y_k u_iᵀ)^½
+        return np.sqrt(np.maximum(np.einsum("kia,ia->ki", U @ Ys, U), 0.0))
+
+    root = row_norms(np.asarray(C_rows, dtype=float))
     for U in terms:
-        root += np.linalg.norm(U @ Z, axis=2)
+        root += row_norms(U)
+    norm_Z = np.sqrt(np.maximum(np.einsum("kaa->k", Ys), 0.0))
     root += (tail_rows * norm_Z)[:, None]
-    _, _, Q_h = discrete_step(*flow, h)
+    if Q_h is None:
+        Q_h = discrete_step(*flow, h)[2]
     q = np.einsum("ia,ab,ib->i", C_rows, Q_h, C_rows)
     var = (root**2 + q[None]) * (1 + 1e-9)
     return var[:, :, None] * np.eye(C_rows.shape[0])[None]
@@ -321,6 +356,7 @@ def row_tables(
     refine: int = DEFAULT_REFINE,
     between_samples: bool = True,
     bounds: FlowBounds | None = None,
+    steps: tuple | None = None,
 ) -> RowTables:
     """``RowTables`` of ``rows`` for the loop whose configuration ``tables`` are given.
 
@@ -330,7 +366,8 @@ def row_tables(
     the same step and horizon, each step cut in ``refine`` sub-steps of the flow. ``bounds``:
     ``prediction.flow_bounds(flow, rows.rows / rows.scale[:, None], time_step=Δ / refine,
     substeps=BETWEEN_SUBSTEPS_FINE)`` computed beforehand (cells that share one flow share
-    it); None computes it here.
+    it); None computes it here. ``steps``: ``(discrete_step(*flow, Δ), discrete_step(*flow,
+    Δ / refine))`` computed beforehand, likewise.
     """
     refine = int(refine)
     if refine < 1:
@@ -343,14 +380,15 @@ def row_tables(
     dt = tables.time_step
     h = dt / refine
     F, G, Q = tables.step
-    if same_step(discrete_step(*flow, dt), tables.step):
+    step_dt, step_h = flow_steps(flow, dt, refine) if steps is None else steps
+    if same_step(step_dt, tables.step):
         Y_inf = RealContinuousLyapunovEquation(flow[0].T, flow[2])
     else:  # a frame's update between the steps
         Y_inf = RealDiscreteLyapunovEquation(F.T, Q)
     Y0 = np.zeros((n2, n2))
     Y0[:n, :n] = loop.P
     N = tables.num_times - 2
-    Phi, Gam, Ys = fine_states(tables.step, discrete_step(*flow, h), Y0, N, refine)
+    Phi, Gam, Ys = fine_states(tables.step, step_h, Y0, N, refine)
     steady = np.linalg.solve(np.eye(n2) - F, G)
     stack = np.vstack([np.eye(n), np.eye(n)])
     K = N * refine
@@ -363,25 +401,60 @@ def row_tables(
     if between_samples:
         if bounds is None:
             bounds = scaled_flow_bounds(loop, rows, dt, refine)
-        between = between_samples_of(
-            flow, Cs, Phi[:K], Gam[:K], Ys[:K], steady,
-            time_step=h, substeps=bounds.substeps, bounds=bounds,
-        )  # fmt: skip
+        between = region_between(bounds, Cs, Phi[:K], Gam[:K], steady, h)
         between = dataclasses.replace(
             between,
-            Sigma_bar=variance_envelope(flow, C, Ys[:K], h),
+            Sigma_bar=variance_envelope(flow, C, Ys[:K], h, Q_h=step_h[2]),
             grid_covariance=sigma,
             initial_rows=between.initial_rows * rows.scale[None, :, None],
             initial_drift=between.initial_drift * float(np.max(rows.scale)),
         )
     rtab = PredictionTables(
         times=times, CF=RF, CG=CG, Sigma_q=sigma, time_step=h, horizon=K * h,
-        step=discrete_step(*flow, h), between=between,
+        step=step_h, between=between,
     )  # fmt: skip
     return RowTables(
         rtab, rows.feedforward, rows.offset, refine, tables.num_times,
         (C @ Phi[K])[:, :n], rows.scale,
     )  # fmt: skip
+
+
+def flow_steps(flow, time_step: float, refine: int) -> tuple:
+    """``(discrete_step(*flow, Δ), discrete_step(*flow, Δ / refine))`` for ``row_tables``."""
+    return discrete_step(*flow, time_step), discrete_step(*flow, time_step / int(refine))
+
+
+def region_between(bounds: FlowBounds, C_aug, powers, Gamma, steady, time_step: float):
+    """``prediction.between_samples``'s chord terms for the rows ``C_aug`` (r, 2n): the
+    accelerations, the rate terms, the initial rows and their drift (through the Frobenius
+    norm, which bounds the spectral one), without its Loewner covariance envelope (the
+    region uses ``variance_envelope`` instead; ``Sigma_bar`` is left empty here)."""
+    A_f, B_f, _ = bounds.generator
+    n2 = A_f.shape[0]
+    n = n2 // 2
+    stack = np.vstack([np.eye(n), np.eye(n)])
+    V = A_f @ (powers @ stack)  # (N, 2n, n): ẏ(t_j) = V x̂ + W c
+    W = A_f @ Gamma + B_f
+    CA = C_aug @ A_f
+    weights = bounds.weights
+    steady_map = steady[:n]
+    eps = stack @ steady_map - steady
+    rate_gain = np.einsum("i,jim->jm", weights, np.abs(V))
+    residual = A_f @ powers @ eps + (A_f @ steady + B_f)  # (N, 2n, d)
+    rate_offset = np.sqrt(np.einsum("jim,jim->ji", residual, residual)) @ weights
+    Psi = powers[:, :, :n]
+    return BetweenSamples(
+        accel_x=CA @ V,
+        accel_c=CA @ W,
+        steady_map=steady_map,
+        rate_gain=rate_gain * (1 + BOUND_RTOL),
+        rate_offset=rate_offset * (1 + BOUND_RTOL),
+        chord_scale=time_step**2 / 8.0,
+        Sigma_bar=np.empty(0),
+        initial_rows=C_aug @ Psi,
+        initial_drift=bounds.kappa_step * np.sqrt(np.einsum("jab,jab->j", Psi, Psi)),
+        grid_covariance=np.empty(0),
+    )
 
 
 def scaled_flow_bounds(loop: ClosedLoop, rows: RegionRows, time_step: float, refine: int):
@@ -445,10 +518,13 @@ class RegionBlocks:
         grid = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size + 1), K)
         sub = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size), K - 1)
         self.grid, self.sub = grid, sub
-        self.UG = tables.UG[grid]  # (nb, B + 1, r, d)
-        self.accel_c = b.accel_c[sub]  # (nb, B, r, d)
-        self.rate_gain = b.rate_gain[sub]  # (nb, B, n)
-        self.rate_offset = b.rate_offset[sub]  # (nb, B)
+        self.UG = np.ascontiguousarray(tables.UG[grid])  # (nb, B + 1, r, d)
+        # The x̂ gains in the same layout, flat for one product per cycle.
+        self.UF_flat = np.ascontiguousarray(tables.UF[grid]).reshape(-1, n)
+        self.accel_x_flat = np.ascontiguousarray(b.accel_x[sub]).reshape(-1, n)
+        self.accel_c = np.ascontiguousarray(b.accel_c[sub])  # (nb, B, r, d)
+        self.rate_gain = np.ascontiguousarray(b.rate_gain[sub])  # (nb, B, n)
+        self.rate_offset = np.ascontiguousarray(b.rate_offset[sub])  # (nb, B)
 
     def bounds(self, x_hat, targets):
         """Upper and lower bounds (nb, k, r) of the rows' means and chord errors over each
@@ -498,8 +574,42 @@ class RegionObstacle:
         self.inv_sd = 1.0 / np.maximum(np.concatenate(parts), SD_FLOOR)  # (T, r)
         self.num_fine = tables.UF.shape[0]  # K + 2
         self.blocks = RegionBlocks(tables, BLOCK) if self.between_samples else None
+        self.kernel_bounds = (self.upper, self.lower, self.z_out, self.z_in, self.p, tail_table())
+        self.kernel_exact = None
+        if self.blocks is not None:
+            bl = self.blocks
+            self.block_inv = np.ascontiguousarray(
+                np.concatenate([self.inv_sd[bl.grid], self.inv_sd[self.num_fine + bl.sub]], axis=1)
+            )
+            self.kernel_blocks = (
+                bl.mid, np.ascontiguousarray(bl.spread_flat.reshape(bl.mid.shape[0], -1,
+                                                                    bl.gain_flat.shape[1])),
+                bl.gain_flat, bl.sd_max, np.ascontiguousarray(bl.R_inf), bl.offset, bl.scale,
+                np.ascontiguousarray(bl.steady_map),
+                np.ascontiguousarray(self.inv_sd[self.num_fine - 1]),
+            )  # fmt: skip
+            nb, r = bl.sd_max.shape
+            n = bl.mid.shape[2]
+            self.kernel_exact = (
+                bl.UF_flat.reshape(nb, bl.size + 1, r, n), bl.UG,
+                bl.accel_x_flat.reshape(nb, bl.size, r, n), bl.accel_c, bl.rate_gain,
+                bl.rate_offset, self.block_inv, float(tables.tables.between.chord_scale),
+                np.ascontiguousarray(tables.offset, dtype=float),
+            )  # fmt: skip
+        J, r, d = tables.UG[: self.num_fine - 1 : tables.refine].shape
+        self.coarse_gain = np.ascontiguousarray(
+            tables.UG[: self.num_fine - 1 : tables.refine]
+        ).reshape(J * r, d)
+        self.coarse_inv = np.ascontiguousarray(self.inv_sd[: self.num_fine - 1 : tables.refine])
+        # A few configuration times, denser early where the loop moves fastest (the quick
+        # screen of ``furthest_free``).
+        quick = np.unique(np.r_[np.arange(5), np.round(np.geomspace(6, J - 1, 10))].astype(int))
+        self.quick = quick[quick < J]
+        self.quick_gain = np.ascontiguousarray(
+            self.coarse_gain.reshape(J, r, d)[self.quick]
+        ).reshape(-1, d)
+        self.quick_inv = self.coarse_inv[self.quick][:, None, :]
         self._cycle: tuple = (None, None)
-        self._block_cycle: tuple = (None, None)
 
     # -- per cycle ----------------------------------------------------------------------------
     def _base(self, x_hat: np.ndarray):
@@ -513,8 +623,9 @@ class RegionObstacle:
         acc = None
         if self.between_samples:
             acc = (t.tables.between.accel_x @ x_hat)[:, :, None]
-        self._cycle = (key, (base, acc))
-        return base, acc
+        coarse = np.ascontiguousarray(base[: self.num_fine - 1 : t.refine])
+        self._cycle = (key, (base, acc, coarse))
+        return base, acc, coarse
 
     def _check(self, x_hat, targets):
         n, d = self.tables.UF.shape[2], self.tables.UG.shape[2]
@@ -533,7 +644,7 @@ class RegionObstacle:
         times (the first ``fine`` + 1 of them when given; the grid only), then, with
         ``between_samples`` and ``fine`` None, the sub-steps (module doc)."""
         t = self.tables
-        base, acc0 = self._base(x_hat)
+        base, acc0, _ = self._base(x_hat)
         stop = self.num_fine if fine is None else min(int(fine) + 1, self.num_fine)
         UG = t.UG[:stop]
         J, r, d = UG.shape
@@ -565,101 +676,76 @@ class RegionObstacle:
         return inside
 
     # -- membership -----------------------------------------------------------------------
-    def contains(self, x_hat, targets) -> np.ndarray:
-        """Which of ``targets`` (k, d) are in the region obstacle of ``x_hat`` (n,): (k,)."""
+    def contains(self, x_hat, targets, *, screened: bool = False) -> np.ndarray:
+        """Which of ``targets`` (k, d) are in the region obstacle of ``x_hat`` (n,): (k,).
+        ``screened``: the targets have passed ``screen`` already (it is not repeated)."""
         x_hat, targets = self._check(x_hat, targets)
         if targets.shape[0] == 0:
             return np.zeros(0, dtype=bool)
         if self.blocks is None:
             return self._decide(*self.margins(x_hat, targets))
-        return self._block_contains(x_hat, targets)
+        return self._block_contains(x_hat, targets, screened)
 
-    def _block_contains(self, x_hat, targets) -> np.ndarray:
-        """``contains`` by the block screen (``RegionBlocks``): the ∞ entry exactly, each
-        block certified free at once or tested exactly on its own times (the earliest open
-        block of every target first, then the rest of the targets still free)."""
-        bl = self.blocks
-        inside = self.screen(x_hat, targets)
-        if inside.all():
-            return inside
-        upper, lower, inf_mean = bl.bounds(x_hat, targets)
-        need = self.z_in * bl.sd_max[:, None, :]
-        free = np.all((self.upper - upper >= need) & (lower - self.lower >= need), axis=-1)
-        z_inf = self.inv_sd[self.num_fine - 1]
-        inside |= self._decide(
-            ((self.upper - inf_mean) * z_inf)[None], ((inf_mean - self.lower) * z_inf)[None]
-        )
-        open_b, open_k = np.nonzero(~free & ~inside[None])  # block-major: earliest first
-        if open_b.size == 0:
-            return inside
-        order = np.argsort(open_k, kind="stable")  # target-major, blocks in time order
-        open_b, open_k = open_b[order], open_k[order]
-        starts = np.flatnonzero(np.r_[True, open_k[1:] != open_k[:-1]])
-        rank = np.arange(open_k.size) - np.repeat(starts, np.diff(np.r_[starts, open_k.size]))
-        # The earliest open block of every target first (a target inside is mostly caught
-        # there), then every other open block of the targets still free, in one pass.
-        for sel in (np.flatnonzero(rank == 0), np.flatnonzero(rank > 0)):
-            sel = sel[~inside[open_k[sel]]]
-            if sel.size:
-                hit = self._exact_pairs(x_hat, targets, open_b[sel], open_k[sel])
-                inside[open_k[sel][hit]] = True
-        return inside
+    def _block_contains(self, x_hat, targets, screened: bool) -> np.ndarray:
+        """``contains`` by the compiled block test (``region_kernel``): per target the ∞
+        entry, then the blocks in time order, each certified free by its interval or tested
+        exactly on its own times, until an instant is inside. ``screened`` does not change
+        the answer (the compiled test needs no screen)."""
+        del screened
+        return region_contains(self.kernel_blocks, self._exact_data(x_hat), self.kernel_bounds,
+                               x_hat, targets)  # fmt: skip
 
-    def _exact_pairs(self, x_hat, targets, blocks, which) -> np.ndarray:
-        """(P,) bool: whether target ``which[q]`` is inside on the times of block
-        ``blocks[q]`` (its grid times and sub-steps, exactly as ``margins``)."""
-        t, bl = self.tables, self.blocks
-        base, acc0 = self._block_base(x_hat)
-        c = targets[which]  # (P, d)
-        cb = c[:, None, None, :]
-        mean = base[0][blocks] + np.sum(bl.UG[blocks] * cb, axis=-1)  # (P, B + 1, r)
-        acc = acc0[blocks] + np.sum(bl.accel_c[blocks] * cb, axis=-1)  # (P, B, r)
-        err = t.tables.between.chord_scale * np.sqrt(np.einsum("pjr,pjr->pj", acc, acc))
-        delta = np.abs(x_hat[None, :] - c @ bl.steady_map.T)  # (P, n)
-        err += np.einsum("pjn,pn->pj", bl.rate_gain[blocks], delta)
-        err += bl.rate_offset[blocks] * np.sqrt(np.einsum("pd,pd->p", c, c))[:, None]
-        err = err[:, :, None] * t.scale
-        top = np.maximum(mean[:, :-1], mean[:, 1:]) + err
-        bot = np.minimum(mean[:, :-1], mean[:, 1:]) - err
-        hi = np.concatenate([mean, top], axis=1)
-        lo = np.concatenate([mean, bot], axis=1)
-        inv = base[1][blocks]  # (P, 2B + 1, r)
-        z_hi = (self.upper - hi) * inv
-        z_lo = (lo - self.lower) * inv
-        return self._decide(np.swapaxes(z_hi, 0, 1), np.swapaxes(z_lo, 0, 1))
-
-    def _block_base(self, x_hat):
-        """Per block (the cycle's estimate): the x̂ part of the means (nb, B + 1, r) and the
-        inverse deviations (nb, 2B + 1, r), and the chord accelerations' (nb, B, r)."""
-        key = x_hat.tobytes()
-        if self._block_cycle[0] == key:
-            return self._block_cycle[1]
-        base, acc = self._base(x_hat)
-        bl = self.blocks
-        inv = np.concatenate([self.inv_sd[bl.grid], self.inv_sd[self.num_fine + bl.sub]], axis=1)
-        out = ((base[bl.grid], inv), acc[bl.sub, :, 0])
-        self._block_cycle = (key, out)
-        return out
+    def _exact_data(self, x_hat) -> tuple:
+        """The compiled test's exact data: the blocks' gains (their x̂ parts are computed in
+        the test, for the blocks it opens)."""
+        del x_hat
+        return self.kernel_exact
 
     def screen(self, x_hat, targets) -> np.ndarray:
         """(k,) bool: targets already inside by the Boole sum at the configuration tables'
-        times alone (a necessary test: a target it flags is inside; one it leaves may be)."""
+        finite times alone (a necessary test: a target it flags is inside; one it leaves may
+        be too)."""
         x_hat, targets = self._check(x_hat, targets)
-        t = self.tables
-        base, _ = self._base(x_hat)
-        step = t.refine
-        UG = t.UG[::step]
-        J, r, d = UG.shape
-        mean = (UG.reshape(J * r, d) @ targets.T).reshape(J, r, -1).transpose(0, 2, 1)
-        mean += base[::step, None, :]
-        inv = self.inv_sd[: self.num_fine : step, None]
-        return self._decide((self.upper - mean) * inv, (mean - self.lower) * inv)
+        z_hi, z_lo = self.coarse_margins(x_hat, targets)
+        return self._decide(z_hi, z_lo)
+
+    def quick_screen(self, x_hat, targets) -> np.ndarray:
+        """(k,) bool: ``screen`` at a few of its times only (``quick``; also necessary)."""
+        x_hat, targets = self._check(x_hat, targets)
+        base = self._base(x_hat)[2][self.quick]
+        r = self.tables.num_rows
+        mean = (self.quick_gain @ targets.T).reshape(self.quick.size, r, -1).transpose(0, 2, 1)
+        mean += base[:, None, :]
+        return self._decide((self.upper - mean) * self.quick_inv,
+                            (mean - self.lower) * self.quick_inv)  # fmt: skip
+
+    def coarse_margins(self, x_hat, targets):
+        """Standardised margins (J − 1, k, r) to the upper and lower bounds at the
+        configuration tables' finite times (``x_hat``, ``targets`` checked)."""
+        base = self._base(x_hat)[2]
+        r = self.tables.num_rows
+        J = base.shape[0]
+        mean = (self.coarse_gain @ targets.T).reshape(J, r, -1).transpose(0, 2, 1)
+        mean += base[:, None, :]
+        inv = self.coarse_inv[:, None, :]
+        return (self.upper - mean) * inv, (mean - self.lower) * inv
+
+    def coarse_risk(self, x_hat, targets) -> np.ndarray:
+        """(J − 1, k): the Boole sum of the tails at the configuration tables' finite times
+        (capped at 1): a lower bound of ``risk`` there, for ranking targets that are all
+        inside."""
+        x_hat, targets = self._check(x_hat, targets)
+        z_hi, z_lo = self.coarse_margins(x_hat, targets)
+        return np.minimum(ndtr(-z_hi).sum(-1) + ndtr(-z_lo).sum(-1), 1.0)
 
     def furthest_free(self, x_hat, targets) -> int:
         """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: tested
-        from the end in chunks, after the screen."""
+        from the end in chunks that double (after the quick screen without the compiled
+        test)."""
         x_hat, targets = self._check(x_hat, targets)
-        idx = np.flatnonzero(~self.screen(x_hat, targets))
+        idx = np.arange(targets.shape[0])
+        if self.blocks is None:
+            idx = np.flatnonzero(~self.quick_screen(x_hat, targets))
         hi, size = idx.size, CHUNK
         while hi > 0:
             chunk = idx[max(0, hi - size) : hi]
@@ -721,29 +807,25 @@ class LimitedObstacle:
         return inside
 
     def furthest_free(self, x_hat, targets) -> int:
-        """Index of the last target (k, d) outside both, or −1. The region's screen first
-        (cheap), then the collision search on what it leaves, then the region's full test from
-        that index back in growing chunks, the collision test only on the chunk's targets
-        the region leaves free: the same answer as testing every target."""
+        """Index of the last target (k, d) outside both, or −1. The region's furthest free
+        target first (from the end), then the collision search up to it; if the region leaves
+        that answer free, it is the answer (every later target is inside one of the two).
+        Else the region's test on every earlier target, and the collision search again on
+        those it leaves free."""
         targets = np.asarray(targets, dtype=float)
-        idx = np.flatnonzero(~self.region.screen(x_hat, targets))
+        last = self.region.furthest_free(x_hat, targets)
+        if last < 0:
+            return -1
+        found = self.collision.furthest_free(x_hat, targets[: last + 1])
+        if found < 0 or found == last:
+            return found
+        if not self.region.contains(x_hat, targets[found : found + 1])[0]:
+            return found
+        idx = np.flatnonzero(~self.region.contains(x_hat, targets[:found]))
         if idx.size == 0:
             return -1
         found = self.collision.furthest_free(x_hat, targets[idx])
-        if found < 0:
-            return -1
-        hi, size = found + 1, CHUNK
-        while hi > 0:
-            chunk = idx[max(0, hi - size) : hi]
-            free = chunk[~self.region.contains(x_hat, targets[chunk])]
-            if free.size:
-                if hi == found + 1 and free[-1] == idx[found]:
-                    return int(free[-1])
-                k = self.collision.furthest_free(x_hat, targets[free])
-                if k >= 0:
-                    return int(free[k])
-            hi, size = hi - chunk.size, 2 * size
-        return -1
+        return int(idx[found]) if found >= 0 else -1
 
     def risk(self, x_hat, targets) -> np.ndarray:
         """Per-time bound (J, k) of P(collision or some limit violated): the sum of the two
@@ -765,11 +847,11 @@ def split_risk(p: float, share: float) -> tuple[float, float]:
 
 def region_obstacle(loop, tables, limits: Limits, p_region: float, *, x_bar=None, u_bar=None,
                     refine: int = DEFAULT_REFINE, between_samples: bool = True,
-                    bounds: FlowBounds | None = None) -> RegionObstacle:  # fmt: skip
+                    bounds: FlowBounds | None = None, steps=None) -> RegionObstacle:  # fmt: skip
     """The ``RegionObstacle`` of ``limits`` for the loop with configuration ``tables`` about
-    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine`` and ``bounds``)."""
+    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine``, ``bounds`` and ``steps``)."""
     rows = region_rows(loop, limits, x_bar, u_bar)
     rt = row_tables(loop, tables, rows, refine=refine, between_samples=between_samples,
-                    bounds=bounds)  # fmt: skip
+                    bounds=bounds, steps=steps)  # fmt: skip
     return RegionObstacle(rt, rows.lower, rows.upper, p_region,
                           between_samples=between_samples, names=rows.names)  # fmt: skip
