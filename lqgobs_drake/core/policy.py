@@ -355,8 +355,11 @@ class SelectionPolicy:
         other.lateral = lateral
         return other
 
-    def __call__(self, x_hat, last_target, world: World, covariance=None) -> Selection:
-        """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,)."""
+    def obstacles_at(self, x_hat, world: World, covariance=None):
+        """What a cycle at estimate ``x_hat`` (n,) tests: ``(cell, obstacle, static)``, the
+        loop cell, the union of everything certified (the LQG-Obstacle of the world's
+        primitives and moving obstacles at ``collision_p``, and the region of the limits at
+        their share) and the same without the moving obstacles."""
         cell = self.robot.cell_at(x_hat)
         if covariance is None:
             static = self.obstacle(cell, world)
@@ -369,6 +372,19 @@ class SelectionPolicy:
             region = self.region_obstacle(cell, covariance)
             obstacle = LimitedObstacle(obstacle, region)
             static = LimitedObstacle(static, region)
+        return cell, obstacle, static
+
+    def contains(self, x_hat, targets, world: World, covariance=None) -> np.ndarray:
+        """(k,) bool: which of ``targets`` (k, d) a cycle at estimate ``x_hat`` (n,) in
+        ``world`` would refuse (``obstacles_at``)."""
+        _, obstacle, _ = self.obstacles_at(x_hat, world, covariance)
+        x_lin = self.robot.linear_coordinates(x_hat)
+        targets = np.asarray(targets, dtype=float).reshape(-1, np.size(self.path.goal))
+        return obstacle.contains(x_lin, targets)
+
+    def __call__(self, x_hat, last_target, world: World, covariance=None) -> Selection:
+        """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,)."""
+        cell, obstacle, static = self.obstacles_at(x_hat, world, covariance)
         x_lin = self.robot.linear_coordinates(x_hat)
         position = self.robot.configuration(x_hat)
         idx = self.offered(position)

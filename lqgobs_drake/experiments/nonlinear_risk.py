@@ -41,7 +41,6 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.statistics import rate_summary
-from ..core.control_obstacle import CombinedObstacle
 from ..core.policy import SelectionPolicy, World
 from ..core.selection import GuidingPath
 from ..errors import LQGObsError
@@ -174,37 +173,19 @@ def case_state(case: StartCase, robot) -> np.ndarray:
 
 # -- the selector's obstacle and the boundary target ------------------------------------------
 def selector_policy(robot, scenario: Scenario) -> SelectionPolicy:
-    """The selection policy the scenario's selector would use, given the robot's ``limits``
-    (``core.limits.Limits``) when it declares them and the policy takes them."""
-    kwargs = {"p": scenario.p, "bound": scenario.bound}
-    if scenario.input_limit is not None:
-        kwargs["input_limit"] = scenario.input_limit
+    """The selection policy the scenario's selector uses: its p and bound, and the robot's
+    ``limits`` (``core.limits.Limits``; None: none)."""
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
-    limits = getattr(robot, "limits", None)
-    if limits is not None:
-        try:
-            return SelectionPolicy(robot, path, limits=limits, **kwargs)
-        except TypeError:  # a policy that does not certify limits yet
-            pass
-    return SelectionPolicy(robot, path, **kwargs)
+    return SelectionPolicy(
+        robot, path, p=scenario.p, bound=scenario.bound, limits=getattr(robot, "limits", None)
+    )
 
 
 def obstacle_contains(policy: SelectionPolicy, x_hat, world: World):
     """``contains(targets (k, d)) -> (k,) bool`` of the selector's obstacle at the estimate
-    ``x_hat`` (n,) in ``world``: the policy's own ``contains(x_hat, targets, world)`` when it
-    has one (it then covers every region it certifies), else the union the policy's
-    ``__call__`` tests (the LQG-Obstacle of the cell, with the control obstacle of an input
-    limit)."""
-    own = getattr(policy, "contains", None)
-    if callable(own):
-        return lambda targets: np.asarray(own(x_hat, targets, world), dtype=bool)
-    robot = policy.robot
-    cell = robot.cell_at(x_hat)
-    obstacle = policy.obstacle(cell, world)
-    if policy.input_limit is not None:
-        obstacle = CombinedObstacle(obstacle, policy.control_obstacle(cell))
-    x_lin = robot.linear_coordinates(x_hat)
-    return lambda targets: np.asarray(obstacle.contains(x_lin, targets), dtype=bool)
+    ``x_hat`` (n,) in ``world``: the policy's own ``SelectionPolicy.contains``, the union of
+    everything it certifies (the LQG-Obstacle and the region of the robot's limits)."""
+    return lambda targets: np.asarray(policy.contains(x_hat, targets, world), dtype=bool)
 
 
 def boundary_on_ray(
@@ -267,7 +248,7 @@ def prepare_case(case: StartCase, *, p: float, bound: str, duration: float) -> C
         raise LQGObsError(f"case {case.name}: {exc}") from exc
     cell = robot.cell_at(x_hat0)
     risk = policy.obstacle(cell, world).risk(robot.linear_coordinates(x_hat0), target[None, :])
-    limits = getattr(robot, "limits", None) is not None and hasattr(policy, "limits")
+    limits = policy.limits is not None
     return CaseSetting(case, data, x_hat0, target, dist, float(np.max(risk)), limits)
 
 
@@ -346,8 +327,6 @@ class TrialRunner:
     def applied(self, commanded: np.ndarray) -> np.ndarray:
         """The input (N, m) that reaches the plant for the commanded (N, m)."""
         u = commanded
-        if self.scenario.input_limit is not None:
-            u = np.clip(u, -self.scenario.input_limit, self.scenario.input_limit)
         if self.limits is not None:
             u = np.clip(u, self.limits.input_lower, self.limits.input_upper)
         return u
