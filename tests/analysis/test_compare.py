@@ -45,7 +45,9 @@ def test_peer_settings_come_from_the_scenario(disc):
     )  # fmt: skip
     assert s.quantile == pytest.approx(norm.isf(0.01), rel=1e-12)  # Φ⁻¹(0.99) = 2.3263
     plain = mpc_settings("mpc", robot_type="quadrotor", p=0.05, period=0.1)
-    assert (plain.chance, plain.quantile, plain.input_limit, plain.dt) == (False, 0.0, None, 0.1)
+    assert (plain.chance, plain.quantile, plain.dt) == (False, 0.0, 0.1)
+    # the quadrotor's default limits about hover: body rates ±4 rad/s, force ±m g
+    assert plain.input_limit == pytest.approx((4.0, 4.0, 4.0, 4.9), abs=1e-12)
     with pytest.raises(LQGObsError, match="not an MPC peer"):
         mpc_settings("lqg-obstacles", robot_type="planar", p=0.01, period=1 / 30)
     with pytest.raises(LQGObsError, match="horizon must be an integer >= 1, got 0"):
@@ -105,7 +107,8 @@ def test_quadrotor_peer_feeds_the_estimators_linearisation():
     # The selector's job for the relinearised estimator: the key of the cell the cycle used.
     assert _wires(diagram)[("estimator", "linearization")] == ("controller", "linearization")
     settings = setup.mpc_settings
-    assert settings.input_limit is None and settings.dt == pytest.approx(1 / 30)
+    assert settings.input_limit == pytest.approx((4.0, 4.0, 4.0, 4.9), abs=1e-12)
+    assert settings.dt == pytest.approx(1 / 30)
     ctrl = diagram.GetSubsystemByName("controller")
     np.testing.assert_allclose(ctrl.controller.u_bar, setup.robot.controller_gains()[3])
 
