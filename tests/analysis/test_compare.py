@@ -75,12 +75,14 @@ def test_cc_mpc_diagram_replaces_selector_and_law_only(disc):
     assert setup.mpc_settings.p == disc.p and setup.mpc_settings.horizon == 10
     assert ctrl.controller.robot is setup.robot  # the same model: the same Q, R, path
     np.testing.assert_array_equal(ctrl.controller.path_points, setup.path.points)
-    # Wiring, by name: estimate in, query in, input out to the plant and the estimator.
+    # Wiring, by name: estimate in, query in, input out to the plant and the estimator
+    # through the robot's input saturation (its limits, as for LQG-Obstacles).
     wires = _wires(diagram)
     assert wires[("controller", "x_hat")] == ("estimator", "x_hat")
     assert wires[("controller", "geometry_query")] == ("scene_graph", "query")
-    assert wires[("plant", "u")] == ("controller", "u")
-    assert wires[("estimator", "u")] == ("controller", "u")
+    assert wires[("input_saturation", "u")] == ("controller", "u")
+    assert wires[("plant", "u")] == ("input_saturation", "u")
+    assert wires[("estimator", "u")] == ("input_saturation", "u")
     sizes = {"state": 4, "x_hat": 4, "target": 2, "status": len(MPC_STATUS_FIELDS), "clearance": 1}
     for port, size in sizes.items():
         assert diagram.GetOutputPort(port).size() == size
