@@ -1,4 +1,4 @@
-"""Rewrite the figures that README.md and docs/method.md quote from docs/results/*.json.
+"""Rewrite the figures that README.md and the pages of docs/ quote from docs/results/*.json.
 
 Usage: ``python docs/make_figures.py`` (rewrite) or ``python docs/make_figures.py --check``
 (exit 1 and list each figure whose text differs from its JSON). The figures are marked

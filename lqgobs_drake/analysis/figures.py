@@ -21,8 +21,20 @@ from ..errors import LQGObsError
 
 #: A marked figure: group 1 its name, group 2 its text.
 MARKER = re.compile(r"<!-- figure:([a-z0-9-]+) -->(.*?)<!-- /figure -->", re.DOTALL)
-#: The Markdown files that quote figures, relative to the repository's root.
-QUOTING_FILES = ("README.md", "docs/method.md")
+#: The Markdown files that may quote figures, relative to the repository's root: the README and
+#: every page of ``docs/`` (a test checks that no other page of ``docs/`` exists).
+QUOTING_FILES = (
+    "README.md",
+    "CHANGELOG.md",
+    "docs/benchmarks.md",
+    "docs/cli.md",
+    "docs/design.md",
+    "docs/hardware.md",
+    "docs/method.md",
+    "docs/results.md",
+    "docs/scenario-format.md",
+    "docs/tutorial.md",
+)
 RESULTS_DIR = "docs/results"
 
 
