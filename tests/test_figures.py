@@ -85,3 +85,33 @@ def test_the_script_checks_the_repository():
         capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_a_comparison_table_reads_each_method(tmp_path):
+    path, data = _copy_results(tmp_path, "compare-disc")
+    method = data["methods"]["lqg-obstacles"]
+    method.update(
+        collisions=2, collision_rate_upper95=0.03112, goal_rate=0.94,
+        goal_rate_interval95=[0.8975, 0.9686], time_to_goal_median_s=7.1575,
+        min_clearance_p5_m=0.24815, cycle_ms_median=0.4355, cycle_ms_p95=1.7023,
+        infeasible_cycles=0, blocked_cycles=1187,
+    )  # fmt: skip
+    path.write_text(json.dumps(data))
+    row = "| lqg-obstacles | 2 (0.0311) | 94.0 % (89.8–96.9 %) | 7.16 s | 0.248 m "
+    row += "| 0.44 / 1.70 ms | 0 (1,187 blocked) |"
+    assert row in render("compare-disc", tmp_path).splitlines()
+
+
+def test_a_sweep_table_reads_every_file_of_its_folder(tmp_path):
+    folder = tmp_path / "docs" / "results" / "sweeps"
+    folder.mkdir(parents=True)
+    for source in sorted((ROOT / "docs" / "results" / "sweeps").glob("*.json")):
+        (folder / source.name).write_text(source.read_text())
+    text = f"<!-- figure:sweeps-100 -->{render('sweeps-100', tmp_path)}<!-- /figure -->"
+    rows = [line for line in text.splitlines() if line.startswith("| ")][1:]  # past the header
+    assert [r.split(" | ")[0] for r in rows] == [f"| {p.stem}" for p in sorted(folder.glob("*"))]
+    data = json.loads((folder / "disc.json").read_text())
+    data["collisions"], data["collision_seeds"] = 1, [17]
+    (folder / "disc.json").write_text(json.dumps(data))
+    (stale,) = stale_figures(text, tmp_path)
+    assert stale[0] == "sweeps-100" and "1 (" in stale[2] and "seed 17" in stale[2]

@@ -41,7 +41,8 @@ RESULTS_DIR = "docs/results"
 @dataclass(frozen=True)
 class Figure:
     """``render(data) -> str``: the quoted text from the parsed JSON ``source`` (a file name
-    in ``docs/results``)."""
+    in ``docs/results``, or a folder there, ending in ``/``: then ``data`` maps each of its
+    JSON files' stems to its parsed content)."""
 
     source: str
     render: Callable[[dict], str]
@@ -137,6 +138,80 @@ def render_traces_clearance(d: dict) -> str:
     return f"{values} m for p = {ps[0]:g} … {ps[-1]:g}"
 
 
+def _percent(x: float) -> str:
+    """A rate in per cent as the tables quote it: ``100`` exactly, else one decimal."""
+    return "100" if x >= 0.9995 else f"{100 * x:.1f}"
+
+
+def _rate_with_interval(rate: float, interval) -> str:
+    """``94.0 % (89.7–96.9 %)``: a rate and its 95 % interval."""
+    return f"{_percent(rate)} % ({_percent(interval[0])}–{_percent(interval[1])} %)"
+
+
+def _seconds(value) -> str:
+    """A time in s: 2 decimals below 10 s, 1 above; n/a for none."""
+    return "n/a" if value is None else f"{value:.{2 if value < 10 else 1}f} s"
+
+
+def _metres(value) -> str:
+    """A distance in m with 3 decimals; n/a for none."""
+    return "n/a" if value is None else f"{value:.3f} m"
+
+
+def render_compare_table(d: dict) -> str:
+    """The Markdown table of one ``lqgobs compare`` result (``d["methods"]``: the statistics
+    of each method over the same seeds)."""
+    lines = [
+        "| method | collisions (95 % upper bound) | goal reached (95 % interval) "
+        "| median time to goal | min clearance p5 | cycle median / p95 | infeasible cycles |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, m in d["methods"].items():
+        infeasible = f"{m['infeasible_cycles']:,}"
+        if name == "lqg-obstacles":
+            infeasible += f" ({m['blocked_cycles']:,} blocked)"
+        lines.append(
+            f"| {name} | {m['collisions']} ({m['collision_rate_upper95']:.4f}) "
+            f"| {_rate_with_interval(m['goal_rate'], m['goal_rate_interval95'])} "
+            f"| {_seconds(m['time_to_goal_median_s'])} | {_metres(m['min_clearance_p5_m'])} "
+            f"| {m['cycle_ms_median']:.2f} / {m['cycle_ms_p95']:.2f} ms | {infeasible} |"
+        )
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def _sweep_row(name: str, s: dict) -> str:
+    """One row of the sweep table from the statistics ``s`` of ``lqgobs sweep --json``."""
+    seeds = s.get("collision_seeds") or []
+    collisions = f"{s['collisions']} ({s['collision_rate_upper95']:.4f})"
+    if seeds:
+        collisions += (", seed " if len(seeds) == 1 else ", seeds ") + ", ".join(map(str, seeds))
+    goal = _rate_with_interval(s["goal_rate"], s["goal_rate_interval95"])
+    goal += f", median {_seconds(s['time_to_goal_s'])}"
+    b = s["blocked_cycles"]
+    blocked = f"{b['total']:,} in {s['runs_with_blocked_cycles']:,} runs, max {b['max']}"
+    c = s["min_clearance_m"]
+    if c["min"] is None:
+        clearance = "no obstacles"
+    else:
+        clearance = f"{c['min']:.3f} / {c['p5']:.3f} / {c['median']:.3f}"
+    r = s.get("min_robot_distance_m")
+    if r is not None:
+        clearance += f"; closest robots {r['min']:.3f} / {r['p5']:.3f} / {r['median']:.3f}"
+    wall = f"{s['wall_time_s']:,.0f} s, {s['workers']} worker{'s' if s['workers'] > 1 else ''}"
+    return f"| {name} | {s['runs']:,} | {collisions} | {goal} | {blocked} | {clearance} | {wall} |"
+
+
+def render_sweep_table(d: dict) -> str:
+    """The Markdown table of the sweeps in one folder (``d``: each scenario's statistics)."""
+    lines = [
+        "| scenario | runs | collisions (95 % upper bound) | goal reached (95 % interval) "
+        "| blocked cycles | min clearance min / p5 / median (m) | wall time |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    lines += [_sweep_row(name, d[name]) for name in sorted(d)]
+    return "\n" + "\n".join(lines) + "\n"
+
+
 #: Every figure a Markdown file may mark, by name.
 FIGURES: dict[str, Figure] = {
     "run-l-corridor": Figure("run-l-corridor-seed3.json", render_run),
@@ -145,6 +220,23 @@ FIGURES: dict[str, Figure] = {
     "timing-table": Figure("timing.json", render_timing_table),
     "timing-medians": Figure("timing.json", render_timing_medians),
     "traces-clearance": Figure("traces.json", render_traces_clearance),
+    "sweeps-1000": Figure("sweeps-1000/", render_sweep_table),
+    "sweeps-100": Figure("sweeps/", render_sweep_table),
+    **{
+        f"compare-{name}": Figure(f"compare-{name}.json", render_compare_table)
+        for name in (
+            "3-window",
+            "crossing",
+            "crossing-tracked",
+            "disc",
+            "field-10k",
+            "forest",
+            "forest-1k",
+            "l-corridor",
+            "s-maze",
+            "slalom",
+        )  # fmt: skip
+    },
 }
 
 
@@ -155,7 +247,10 @@ def render(name: str, root: Path | str) -> str:
         raise LQGObsError(f"unknown figure {name!r}; known: {', '.join(sorted(FIGURES))}")
     path = Path(root) / RESULTS_DIR / figure.source
     try:
-        data = json.loads(path.read_text())
+        if figure.source.endswith("/"):  # a folder: each JSON's data by its file's stem
+            data = {f.stem: json.loads(f.read_text()) for f in sorted(path.glob("*.json"))}
+        else:
+            data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise LQGObsError(f"figure {name!r}: cannot read {path}: {exc}") from exc
     return figure.render(data)
