@@ -228,7 +228,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_serve(args) -> int:
-    """Serve the scenario's controller on LCM in real time (README "On hardware: LCM")."""
+    """Serve the scenario's controller on LCM in real time (docs/hardware.md)."""
     from .files import write_json_atomically
     from .hardware import build_lcm_controller, run_served
 
@@ -1005,7 +1005,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "scenario",
         help="built-in scenario name (see `lqgobs scenarios`) or the path of a scenario YAML "
-        "file (README: Scenario files)",
+        "file (docs/scenario-format.md)",
     )
     run.add_argument(
         "--seed", type=int, default=0, metavar="N", help=f"noise seed, {SEED_HELP} (default 0)"
@@ -1373,8 +1373,8 @@ def _add_serve_parser(sub) -> None:
         help="run a scenario's controller on LCM channels in real time",
         epilog=OUTPUT_NOTE,
         description="Run the scenario's LQG-Obstacle controller (estimator, selector, LQG law) "
-        "in real time against LCM: measurements in, commands and status out (README: On "
-        "hardware: LCM). With no measurement for --watchdog seconds it commands the robot to "
+        "in real time against LCM: measurements in, commands and status out "
+        "(docs/hardware.md). With no measurement for --watchdog seconds it commands the robot to "
         "stop at its estimate.",
     )
     serve.add_argument("scenario", help="built-in scenario name or a scenario YAML file")

@@ -1,6 +1,6 @@
 """Scenarios: obstacles, guiding path, start and run settings, loaded from YAML files.
 
-The format is documented in the README ("Scenario files"). Built-in scenarios live beside this
+The format is documented in docs/scenario-format.md. Built-in scenarios live beside this
 module in ``scenarios/NAME.yaml``; ``load_scenario`` takes a built-in name or a path. Every
 error names the file and the field. The robot is a ``robots.RobotSpec`` whose type is a name
 in ``robots.ROBOTS``, in the caller's ``robots.RobotRegistry`` (``load_scenario(..., robots=)``)
@@ -810,8 +810,8 @@ def _robot_spec(
         )
         raise ScenarioError(
             f"{source}: field '{rkey}.input_limit' is not supported: give the input bounds as "
-            f"'{rkey}.limits', such as limits: {example} (on by default; README, "
-            '"Scenario files")'
+            f"'{rkey}.limits', such as limits: {example} (on by default; "
+            "docs/scenario-format.md)"
         )
     options = {k: v for k, v in robot.items() if k not in ("type", "radius")}
     spec = RobotSpec(name, radius, options, factory=None if name in ROBOTS else kind)

@@ -358,7 +358,7 @@ def input_limit_summary(diagram, context, prefix: str = "") -> dict:
 
 
 def limits_summary(diagram, context, setup, states) -> dict:
-    """What a robot did against its limits (README, "Run summary"): ``limits`` (whether they
+    """What a robot did against its limits (docs/cli.md, "lqgobs run"): ``limits`` (whether they
     are on), the input monitor's ``max_input``, ``input_over_limit_cycles`` and
     ``input_over_limit_fraction`` (``input_limit_summary``: commanded inputs beyond the
     bounds, per control cycle, before saturation; only when some input is bounded), and the
@@ -862,7 +862,7 @@ def _time_mean(times: np.ndarray, values: np.ndarray) -> float:
 
 
 def summarise(scenario, seed, times, positions, clearance, status, reached_at) -> dict:
-    """The run summary of ``lqgobs run --summary`` (see the README for the fields);
+    """The run summary of ``lqgobs run --summary`` (docs/cli.md lists the fields);
     ``positions`` (N, d) the robot's configurations at ``times`` (N,). ``selector_ms_median``
     and ``selector_ms_p95`` are the control cycle's times (ms): the selector's, or an MPC
     peer's whole cycle (``docs/method.md`` §10)."""

@@ -595,8 +595,8 @@ def test_run_usage_lists_every_bound(capsys):
         build_parser().parse_args(["run", "--help"])
     usage = capsys.readouterr().out.split("\n\n")[0]
     assert "{ellipsoid,halfspace,exact}" in " ".join(usage.split())
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    line = next(t for t in readme.splitlines() if t.startswith("`lqgobs run SCENARIO"))
+    cli_page = (Path(__file__).parents[1] / "docs" / "cli.md").read_text()
+    line = next(t for t in cli_page.splitlines() if t.startswith("`lqgobs run SCENARIO"))
     assert "--bound ellipsoid|halfspace|exact" in line
 
 

@@ -1,4 +1,4 @@
-"""The LQG-Obstacle controller on hardware over LCM (README "On hardware: LCM").
+"""The LQG-Obstacle controller on hardware over LCM (docs/hardware.md).
 
 ``build_lcm_controller`` (``hardware.serve``): the controller's diagram on LCM channels;
 ``build_lcm_hardware`` (``hardware.plant``): a diagram that plays the robot on the same

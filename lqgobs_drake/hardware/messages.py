@@ -2,7 +2,7 @@
 
 Every channel carries Drake's generic vector message ``drake.lcmt_drake_signal`` (fields
 ``dim``, ``val[dim]``, ``coord[dim]``, ``timestamp``): ``val`` holds the numbers, ``coord``
-names each of them, ``timestamp`` is an integer in microseconds (README "On hardware: LCM").
+names each of them, ``timestamp`` is an integer in microseconds (docs/hardware.md).
 
 ``SignalEncoder`` turns a vector input into a message (its ``coord`` fixed, its timestamp the
 sender's simulated time, or a stamp given on a second input); ``signal_values`` reads a

@@ -2,8 +2,8 @@
 
 ``build_lcm_hardware`` adds the robot model's own plant, motion and measurement noise and
 sensors (``robots.RobotModel.add_systems``, without its estimator), applies the input of the
-newest command message and publishes the measurement every ``measurement_period`` s (README
-"On hardware: LCM"). Its noise is seeded like any diagram's (``SetRandomContext``).
+newest command message and publishes the measurement every ``measurement_period`` s
+(docs/hardware.md). Its noise is seeded like any diagram's (``SetRandomContext``).
 
 ``add_robot_part`` is the split of a robot model's systems at the measurement that this
 diagram and the served controller (``hardware.serve``) share: ``"hardware"`` keeps everything

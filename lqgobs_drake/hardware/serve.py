@@ -5,7 +5,7 @@ the robot model's estimator (``hardware.plant.add_robot_part``), the selector
 (``systems.selector``) over the scenario's obstacles in the controller's own SceneGraph
 (``scene.register_obstacles``, ``scene.ObstacleReader``) and the LQG law
 (``systems.linear.linear_controller``), fed by the measurement channel and publishing the
-command and status channels (README "On hardware: LCM").
+command and status channels (docs/hardware.md).
 
 Watchdog. ``MeasurementWatchdog`` samples the newest measurement message every command
 period. When none has arrived for more than ``timeout`` s (counted from t = 0 before the
@@ -69,7 +69,7 @@ MEASUREMENT_HOLD_PERIODS = 4
 STATUS_PERIOD = 0.1
 #: ``val`` entries of the watchdog part of the status, before the stop target (d entries).
 WATCHDOG_FIELDS = ("watchdog_tripped", "measurement_age_s", "watchdog_trips")
-#: ``val`` entries of the timing part of the status (README "On hardware: LCM").
+#: ``val`` entries of the timing part of the status (docs/hardware.md).
 TIMING_FIELDS = (
     "measurements_received",
     "commands_published",
