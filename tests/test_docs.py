@@ -103,3 +103,22 @@ def test_the_api_reference_builds(tmp_path):
         assert name in top, name
     obstacle = (tmp_path / "lqgobs_drake/core/obstacle.html").read_text()
     assert "contains" in obstacle
+
+
+def test_the_cli_page_names_every_subcommand_and_flag():
+    import argparse
+
+    from lqgobs_drake.cli import build_parser
+
+    page = (ROOT / "docs" / "cli.md").read_text()
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    missing = []
+    for name, command in sub.choices.items():
+        if f"## lqgobs {name}" not in page:
+            missing.append(name)
+        for action in command._actions:
+            for flag in action.option_strings:
+                if flag not in ("-h", "--help") and f"`{flag}" not in page:
+                    missing.append(f"{name} {flag}")
+    assert not missing, missing
