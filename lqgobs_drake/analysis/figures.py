@@ -138,6 +138,83 @@ def render_traces_clearance(d: dict) -> str:
     return f"{values} m for p = {ps[0]:g} … {ps[-1]:g}"
 
 
+def render_window_altitude(d: dict) -> str:
+    """The quadrotor through three windows (paper Fig. 1, 8a): its time to the goal and how
+    far from each window's centre it passed."""
+    offsets = [f"{c['offset_m']:.2f}" for c in d["crossings"]]
+    within = ", ".join(offsets[:-1]) + " and " + offsets[-1] if len(offsets) > 1 else offsets[0]
+    return (
+        f"reaches the goal in {d['summary']['time_to_goal_s']:.1f} s, passing the windows' "
+        f"centres within {within} m"
+    )
+
+
+def render_noise_sweep(d: dict) -> str:
+    """The S-maze at several noise levels (paper Fig. 7, 8b): which levels reach the goal,
+    the slowest noisy arrival, and the closest approaches of the maximum-likelihood traces."""
+    runs = d["runs"]
+    reached = [r["level"] for r in runs if r["reached_goal"] and not r["collided"]]
+    top = max(reached)
+    noisy = [r for r in runs if r["kind"] == "noisy" and r["level"] == top]
+    ml = [r for r in runs if r["kind"] == "maximum_likelihood" and r["level"] <= top]
+    approaches = ", ".join(f"{r['closest_approach_m']:.2f}" for r in ml)
+    text = f"0–{top:g}× reach the goal without collision"
+    if noisy:
+        n = noisy[0]
+        text += (
+            f" (the noisy {top:g}× run waits, blocked in {n['blocked_cycles']} cycles, and "
+            f"arrives at {n['time_to_goal_s']:.1f} s)"
+        )
+    return text + f"; the maximum-likelihood traces' closest approaches: {approaches} m"
+
+
+def _speedup(x) -> str:
+    """A speedup as the tables quote it: n/a, one decimal below 100×, none above."""
+    return "n/a" if x is None else f"{x:.0f}×" if x >= 100 else f"{x:.1f}×"
+
+
+def render_bench_table(d: dict) -> str:
+    """The Markdown table of ``lqgobs bench --json`` for several scenarios (``d``: each
+    scenario's figures): the selector against the brute force, and the planning time."""
+    lines = [
+        "| scenario | robot | selector median | selector p95 | brute force median | speedup "
+        "| path planned in |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in d.items():
+        plan = r.get("planning")
+        planned = "" if plan is None else f"{plan['planning_s_median']:.2f} s"
+        lines.append(
+            f"| {name} | {r['robot']} | {_ms3(r['selector_ms_median'])} "
+            f"| {_ms3(r['selector_ms_p95'])} | {_ms3(r['baseline_ms_median'])} "
+            f"| {_speedup(r['speedup'])} | {planned} |"
+        )
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def render_methods_bench_table(d: dict) -> str:
+    """The Markdown table of ``lqgobs compare --bench --json``: each method's control-cycle
+    median and p95 per scenario, and the simulated time of each run."""
+    methods = ("lqg-obstacles", "cc-mpc", "mpc")
+    lines = [
+        "| scenario | "
+        + " | ".join(f"{m} median / p95" for m in methods)
+        + " | simulated s (lqg / peers) |",
+        "|---|---|---|---|---|",
+    ]
+    for name, r in d["scenarios"].items():
+        cells = [
+            f"{r[m]['cycle_ms_median']:.2f} / {r[m]['cycle_ms_p95']:.2f} ms" if m in r else "n/a"
+            for m in methods
+        ]
+        peers = r.get("cc-mpc", r.get("mpc"))
+        sim = f"{r['lqg-obstacles']['simulated_s']:.1f} / " + (
+            "n/a" if peers is None else f"{peers['simulated_s']:.1f}"
+        )
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {sim} |")
+    return "\n" + "\n".join(lines) + "\n"
+
+
 def _percent(x: float) -> str:
     """A rate in per cent as the tables quote it: ``100`` exactly, else one decimal."""
     return "100" if x >= 0.9995 else f"{100 * x:.1f}"
@@ -220,6 +297,10 @@ FIGURES: dict[str, Figure] = {
     "timing-table": Figure("timing.json", render_timing_table),
     "timing-medians": Figure("timing.json", render_timing_medians),
     "traces-clearance": Figure("traces.json", render_traces_clearance),
+    "bench-own-worlds": Figure("bench-own-worlds.json", render_bench_table),
+    "bench-methods": Figure("bench-methods.json", render_methods_bench_table),
+    "window-altitude": Figure("window-altitude.json", render_window_altitude),
+    "noise-sweep": Figure("noise-sweep.json", render_noise_sweep),
     "sweeps-1000": Figure("sweeps-1000/", render_sweep_table),
     "sweeps-100": Figure("sweeps/", render_sweep_table),
     **{
