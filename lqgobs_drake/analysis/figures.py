@@ -215,6 +215,49 @@ def render_methods_bench_table(d: dict) -> str:
     return "\n" + "\n".join(lines) + "\n"
 
 
+def render_team_table(d: dict) -> str:
+    """The Markdown table of ``lqgobs bench --team --json``: the selector's cycle per robot
+    for each team size, and the wall time of 10 simulated seconds of swap-8."""
+    rows = d["selector"]
+    head = " | ".join(f"{r['robots']} robots" for r in rows)
+    medians = " | ".join(f"{r['median_ms']:.2f} ms" for r in rows)
+    p95s = " | ".join(f"{r['p95_ms']:.2f} ms" for r in rows)
+    lines = [
+        f"| | {head} | `swap-8`, 10 s |",
+        "|---" * (len(rows) + 2) + "|",
+        f"| median | {medians} | {d['swap_8_10s_wall_s']:.1f} s |",
+        f"| p95 | {p95s} | |",
+    ]
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def render_method_traces(d: dict) -> str:
+    """One seed of each method (``lqgobs experiment method-traces``): the peers' least
+    clearance and time to the goal beside the LQG-Obstacles robot's."""
+    ours, peer = d["methods"]["lqg-obstacles"], d["methods"]["cc-mpc"]
+    return (
+        f"{peer['min_clearance_m']:.2f} m against {ours['min_clearance_m']:.2f} m of clearance, "
+        f"{peer['time_to_goal_s']:.1f} s against {ours['time_to_goal_s']:.1f} s to the goal"
+    )
+
+
+def render_sweep_throughput(d: dict) -> str:
+    """The sweep throughput of ``lqgobs bench --sweep-seeds N`` (the first scenario of
+    ``d``): the wall time on 1 and 2 workers of each engine, and whether the rows agreed."""
+    s = next(iter(d.values()))["sweep_throughput"]
+    by = {(r["engine"], r["workers"]): r for r in s["results"]}
+    parts = []
+    for engine, label in (("process", "with the process pool"), ("dask", "on embedded Dask")):
+        if (engine, 1) in by and (engine, 2) in by:
+            one, two = by[(engine, 1)], by[(engine, 2)]
+            parts.append(
+                f"{one['wall_s']:.1f} s on one worker and {two['wall_s']:.1f} s on two "
+                f"({two['speedup']:.2f}×) {label}"
+            )
+    same = "the same rows" if s["rows_identical"] else "different rows"
+    return f"{s['runs']} seeds of {s['scenario']} take " + ", ".join(parts) + f"; {same}"
+
+
 def _percent(x: float) -> str:
     """A rate in per cent as the tables quote it: ``100`` exactly, else one decimal."""
     return "100" if x >= 0.9995 else f"{100 * x:.1f}"
@@ -299,6 +342,9 @@ FIGURES: dict[str, Figure] = {
     "traces-clearance": Figure("traces.json", render_traces_clearance),
     "bench-own-worlds": Figure("bench-own-worlds.json", render_bench_table),
     "bench-methods": Figure("bench-methods.json", render_methods_bench_table),
+    "bench-team": Figure("bench-team.json", render_team_table),
+    "method-traces": Figure("method-traces.json", render_method_traces),
+    "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
     "window-altitude": Figure("window-altitude.json", render_window_altitude),
     "noise-sweep": Figure("noise-sweep.json", render_noise_sweep),
     "sweeps-1000": Figure("sweeps-1000/", render_sweep_table),
