@@ -115,3 +115,37 @@ def test_a_sweep_table_reads_every_file_of_its_folder(tmp_path):
     (folder / "disc.json").write_text(json.dumps(data))
     (stale,) = stale_figures(text, tmp_path)
     assert stale[0] == "sweeps-100" and "1 (" in stale[2] and "seed 17" in stale[2]
+
+
+def test_the_experiment_sentences_read_their_numbers():
+    # Hand-made results with known answers (the renderers' arithmetic is only formatting).
+    from lqgobs_drake.analysis.figures import (
+        render_method_traces,
+        render_noise_sweep,
+        render_window_altitude,
+    )
+
+    crossings = [{"offset_m": x} for x in (0.26, 0.1, 0.14)]
+    windows = {"summary": {"time_to_goal_s": 4.83}, "crossings": crossings}
+    assert render_window_altitude(windows) == (
+        "reaches the goal in 4.8 s, passing the windows' centres within 0.26, 0.10 and 0.14 m"
+    )
+    run = {"reached_goal": True, "collided": False, "blocked_cycles": 0, "time_to_goal_s": 2.5}
+    runs = [
+        {**run, "level": 0.0, "kind": "maximum_likelihood", "closest_approach_m": 0.17},
+        {**run, "level": 2.0, "kind": "maximum_likelihood", "closest_approach_m": 0.26},
+        {**run, "level": 2.0, "kind": "noisy", "closest_approach_m": 0.3, "blocked_cycles": 7,
+         "time_to_goal_s": 9.04},
+        {**run, "level": 10.0, "kind": "noisy", "reached_goal": False, "closest_approach_m": 0.3},
+    ]  # fmt: skip
+    assert render_noise_sweep({"runs": runs}) == (
+        "0–2× reach the goal without collision (the noisy 2× run waits, blocked in 7 cycles, "
+        "and arrives at 9.0 s); the maximum-likelihood traces' closest approaches: 0.17, 0.26 m"
+    )
+    methods = {
+        "lqg-obstacles": {"min_clearance_m": 0.2051, "time_to_goal_s": 8.18},
+        "cc-mpc": {"min_clearance_m": 0.4605, "time_to_goal_s": 17.475},
+    }
+    assert render_method_traces({"methods": methods}) == (
+        "0.46 m against 0.21 m of clearance, 17.5 s against 8.2 s to the goal"
+    )
