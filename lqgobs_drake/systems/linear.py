@@ -5,7 +5,7 @@ Each factory returns a small ``Diagram`` (a ``Multiplexer`` of its named inputs 
 of the Python system it stands for,
 so the robot's loop is wired the same way either way. Evaluated in C++, they cost no Python
 call at an integrator step, which is most of a team's simulation time otherwise
-(docs/method.md §8, "Simulation cost").
+(docs/design.md, "Simulation cost").
 
 * ``linear_plant``: ``ẋ = A x + B u + w`` (inputs ``"u"``, ``"motion_noise"``; output
   ``"state"``), the double integrator of ``robots.planar`` with its motion noise.
