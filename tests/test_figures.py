@@ -85,3 +85,67 @@ def test_the_script_checks_the_repository():
         capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_a_comparison_table_reads_each_method(tmp_path):
+    path, data = _copy_results(tmp_path, "compare-disc")
+    method = data["methods"]["lqg-obstacles"]
+    method.update(
+        collisions=2, collision_rate_upper95=0.03112, goal_rate=0.94,
+        goal_rate_interval95=[0.8975, 0.9686], time_to_goal_median_s=7.1575,
+        min_clearance_p5_m=0.24815, cycle_ms_median=0.4355, cycle_ms_p95=1.7023,
+        infeasible_cycles=0, blocked_cycles=1187,
+    )  # fmt: skip
+    path.write_text(json.dumps(data))
+    row = "| lqg-obstacles | 2 (0.0311) | 94.0 % (89.8–96.9 %) | 7.16 s | 0.248 m "
+    row += "| 0.44 / 1.70 ms | 0 (1,187 blocked) |"
+    assert row in render("compare-disc", tmp_path).splitlines()
+
+
+def test_a_sweep_table_reads_every_file_of_its_folder(tmp_path):
+    folder = tmp_path / "docs" / "results" / "sweeps"
+    folder.mkdir(parents=True)
+    for source in sorted((ROOT / "docs" / "results" / "sweeps").glob("*.json")):
+        (folder / source.name).write_text(source.read_text())
+    text = f"<!-- figure:sweeps-100 -->{render('sweeps-100', tmp_path)}<!-- /figure -->"
+    rows = [line for line in text.splitlines() if line.startswith("| ")][1:]  # past the header
+    assert [r.split(" | ")[0] for r in rows] == [f"| {p.stem}" for p in sorted(folder.glob("*"))]
+    data = json.loads((folder / "disc.json").read_text())
+    data["collisions"], data["collision_seeds"] = 1, [17]
+    (folder / "disc.json").write_text(json.dumps(data))
+    (stale,) = stale_figures(text, tmp_path)
+    assert stale[0] == "sweeps-100" and "1 (" in stale[2] and "seed 17" in stale[2]
+
+
+def test_the_experiment_sentences_read_their_numbers():
+    # Hand-made results with known answers (the renderers' arithmetic is only formatting).
+    from lqgobs_drake.analysis.figures import (
+        render_method_traces,
+        render_noise_sweep,
+        render_window_altitude,
+    )
+
+    crossings = [{"offset_m": x} for x in (0.26, 0.1, 0.14)]
+    windows = {"summary": {"time_to_goal_s": 4.83}, "crossings": crossings}
+    assert render_window_altitude(windows) == (
+        "reaches the goal in 4.8 s, passing the windows' centres within 0.26, 0.10 and 0.14 m"
+    )
+    run = {"reached_goal": True, "collided": False, "blocked_cycles": 0, "time_to_goal_s": 2.5}
+    runs = [
+        {**run, "level": 0.0, "kind": "maximum_likelihood", "closest_approach_m": 0.17},
+        {**run, "level": 2.0, "kind": "maximum_likelihood", "closest_approach_m": 0.26},
+        {**run, "level": 2.0, "kind": "noisy", "closest_approach_m": 0.3, "blocked_cycles": 7,
+         "time_to_goal_s": 9.04},
+        {**run, "level": 10.0, "kind": "noisy", "reached_goal": False, "closest_approach_m": 0.3},
+    ]  # fmt: skip
+    assert render_noise_sweep({"runs": runs}) == (
+        "0–2× reach the goal without collision (the noisy 2× run waits, blocked in 7 cycles, "
+        "and arrives at 9.0 s); the maximum-likelihood traces' closest approaches: 0.17, 0.26 m"
+    )
+    methods = {
+        "lqg-obstacles": {"min_clearance_m": 0.2051, "time_to_goal_s": 8.18},
+        "cc-mpc": {"min_clearance_m": 0.4605, "time_to_goal_s": 17.475},
+    }
+    assert render_method_traces({"methods": methods}) == (
+        "0.46 m against 0.21 m of clearance, 17.5 s against 8.2 s to the goal"
+    )

@@ -21,15 +21,28 @@ from ..errors import LQGObsError
 
 #: A marked figure: group 1 its name, group 2 its text.
 MARKER = re.compile(r"<!-- figure:([a-z0-9-]+) -->(.*?)<!-- /figure -->", re.DOTALL)
-#: The Markdown files that quote figures, relative to the repository's root.
-QUOTING_FILES = ("README.md", "docs/method.md")
+#: The Markdown files that may quote figures, relative to the repository's root: the README and
+#: every page of ``docs/`` (a test checks that no other page of ``docs/`` exists).
+QUOTING_FILES = (
+    "README.md",
+    "CHANGELOG.md",
+    "docs/benchmarks.md",
+    "docs/cli.md",
+    "docs/design.md",
+    "docs/hardware.md",
+    "docs/method.md",
+    "docs/results.md",
+    "docs/scenario-format.md",
+    "docs/tutorial.md",
+)
 RESULTS_DIR = "docs/results"
 
 
 @dataclass(frozen=True)
 class Figure:
     """``render(data) -> str``: the quoted text from the parsed JSON ``source`` (a file name
-    in ``docs/results``)."""
+    in ``docs/results``, or a folder there, ending in ``/``: then ``data`` maps each of its
+    JSON files' stems to its parsed content)."""
 
     source: str
     render: Callable[[dict], str]
@@ -125,6 +138,200 @@ def render_traces_clearance(d: dict) -> str:
     return f"{values} m for p = {ps[0]:g} … {ps[-1]:g}"
 
 
+def render_window_altitude(d: dict) -> str:
+    """The quadrotor through three windows (paper Fig. 1, 8a): its time to the goal and how
+    far from each window's centre it passed."""
+    offsets = [f"{c['offset_m']:.2f}" for c in d["crossings"]]
+    within = ", ".join(offsets[:-1]) + " and " + offsets[-1] if len(offsets) > 1 else offsets[0]
+    return (
+        f"reaches the goal in {d['summary']['time_to_goal_s']:.1f} s, passing the windows' "
+        f"centres within {within} m"
+    )
+
+
+def render_noise_sweep(d: dict) -> str:
+    """The S-maze at several noise levels (paper Fig. 7, 8b): which levels reach the goal,
+    the slowest noisy arrival, and the closest approaches of the maximum-likelihood traces."""
+    runs = d["runs"]
+    reached = [r["level"] for r in runs if r["reached_goal"] and not r["collided"]]
+    top = max(reached)
+    noisy = [r for r in runs if r["kind"] == "noisy" and r["level"] == top]
+    ml = [r for r in runs if r["kind"] == "maximum_likelihood" and r["level"] <= top]
+    approaches = ", ".join(f"{r['closest_approach_m']:.2f}" for r in ml)
+    text = f"0–{top:g}× reach the goal without collision"
+    if noisy:
+        n = noisy[0]
+        text += (
+            f" (the noisy {top:g}× run waits, blocked in {n['blocked_cycles']} cycles, and "
+            f"arrives at {n['time_to_goal_s']:.1f} s)"
+        )
+    return text + f"; the maximum-likelihood traces' closest approaches: {approaches} m"
+
+
+def _speedup(x) -> str:
+    """A speedup as the tables quote it: n/a, one decimal below 100×, none above."""
+    return "n/a" if x is None else f"{x:.0f}×" if x >= 100 else f"{x:.1f}×"
+
+
+def render_bench_table(d: dict) -> str:
+    """The Markdown table of ``lqgobs bench --json`` for several scenarios (``d``: each
+    scenario's figures): the selector against the brute force, and the planning time."""
+    lines = [
+        "| scenario | robot | selector median | selector p95 | brute force median | speedup "
+        "| path planned in |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in d.items():
+        plan = r.get("planning")
+        planned = "" if plan is None else f"{plan['planning_s_median']:.2f} s"
+        lines.append(
+            f"| {name} | {r['robot']} | {_ms3(r['selector_ms_median'])} "
+            f"| {_ms3(r['selector_ms_p95'])} | {_ms3(r['baseline_ms_median'])} "
+            f"| {_speedup(r['speedup'])} | {planned} |"
+        )
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def render_methods_bench_table(d: dict) -> str:
+    """The Markdown table of ``lqgobs compare --bench --json``: each method's control-cycle
+    median and p95 per scenario, and the simulated time of each run."""
+    methods = ("lqg-obstacles", "cc-mpc", "mpc")
+    lines = [
+        "| scenario | "
+        + " | ".join(f"{m} median / p95" for m in methods)
+        + " | simulated s (lqg / peers) |",
+        "|---|---|---|---|---|",
+    ]
+    for name, r in d["scenarios"].items():
+        cells = [
+            f"{r[m]['cycle_ms_median']:.2f} / {r[m]['cycle_ms_p95']:.2f} ms" if m in r else "n/a"
+            for m in methods
+        ]
+        peers = r.get("cc-mpc", r.get("mpc"))
+        sim = f"{r['lqg-obstacles']['simulated_s']:.1f} / " + (
+            "n/a" if peers is None else f"{peers['simulated_s']:.1f}"
+        )
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {sim} |")
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def render_team_table(d: dict) -> str:
+    """The Markdown table of ``lqgobs bench --team --json``: the selector's cycle per robot
+    for each team size, and the wall time of 10 simulated seconds of swap-8."""
+    rows = d["selector"]
+    head = " | ".join(f"{r['robots']} robots" for r in rows)
+    medians = " | ".join(f"{r['median_ms']:.2f} ms" for r in rows)
+    p95s = " | ".join(f"{r['p95_ms']:.2f} ms" for r in rows)
+    lines = [
+        f"| | {head} | `swap-8`, 10 s |",
+        "|---" * (len(rows) + 2) + "|",
+        f"| median | {medians} | {d['swap_8_10s_wall_s']:.1f} s |",
+        f"| p95 | {p95s} | |",
+    ]
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def render_method_traces(d: dict) -> str:
+    """One seed of each method (``lqgobs experiment method-traces``): the peers' least
+    clearance and time to the goal beside the LQG-Obstacles robot's."""
+    ours, peer = d["methods"]["lqg-obstacles"], d["methods"]["cc-mpc"]
+    return (
+        f"{peer['min_clearance_m']:.2f} m against {ours['min_clearance_m']:.2f} m of clearance, "
+        f"{peer['time_to_goal_s']:.1f} s against {ours['time_to_goal_s']:.1f} s to the goal"
+    )
+
+
+def render_sweep_throughput(d: dict) -> str:
+    """The sweep throughput of ``lqgobs bench --sweep-seeds N`` (the first scenario of
+    ``d``): the wall time on 1 and 2 workers of each engine, and whether the rows agreed."""
+    s = next(iter(d.values()))["sweep_throughput"]
+    by = {(r["engine"], r["workers"]): r for r in s["results"]}
+    parts = []
+    for engine, label in (("process", "with the process pool"), ("dask", "on embedded Dask")):
+        if (engine, 1) in by and (engine, 2) in by:
+            one, two = by[(engine, 1)], by[(engine, 2)]
+            parts.append(
+                f"{one['wall_s']:.1f} s on one worker and {two['wall_s']:.1f} s on two "
+                f"({two['speedup']:.2f}×) {label}"
+            )
+    same = "the same rows" if s["rows_identical"] else "different rows"
+    return f"{s['runs']} seeds of {s['scenario']} take " + ", ".join(parts) + f"; {same}"
+
+
+def _percent(x: float) -> str:
+    """A rate in per cent as the tables quote it: ``100`` exactly, else one decimal."""
+    return "100" if x >= 0.9995 else f"{100 * x:.1f}"
+
+
+def _rate_with_interval(rate: float, interval) -> str:
+    """``94.0 % (89.7–96.9 %)``: a rate and its 95 % interval."""
+    return f"{_percent(rate)} % ({_percent(interval[0])}–{_percent(interval[1])} %)"
+
+
+def _seconds(value) -> str:
+    """A time in s: 2 decimals below 10 s, 1 above; n/a for none."""
+    return "n/a" if value is None else f"{value:.{2 if value < 10 else 1}f} s"
+
+
+def _metres(value) -> str:
+    """A distance in m with 3 decimals; n/a for none."""
+    return "n/a" if value is None else f"{value:.3f} m"
+
+
+def render_compare_table(d: dict) -> str:
+    """The Markdown table of one ``lqgobs compare`` result (``d["methods"]``: the statistics
+    of each method over the same seeds)."""
+    lines = [
+        "| method | collisions (95 % upper bound) | goal reached (95 % interval) "
+        "| median time to goal | min clearance p5 | cycle median / p95 | infeasible cycles |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, m in d["methods"].items():
+        infeasible = f"{m['infeasible_cycles']:,}"
+        if name == "lqg-obstacles":
+            infeasible += f" ({m['blocked_cycles']:,} blocked)"
+        lines.append(
+            f"| {name} | {m['collisions']} ({m['collision_rate_upper95']:.4f}) "
+            f"| {_rate_with_interval(m['goal_rate'], m['goal_rate_interval95'])} "
+            f"| {_seconds(m['time_to_goal_median_s'])} | {_metres(m['min_clearance_p5_m'])} "
+            f"| {m['cycle_ms_median']:.2f} / {m['cycle_ms_p95']:.2f} ms | {infeasible} |"
+        )
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def _sweep_row(name: str, s: dict) -> str:
+    """One row of the sweep table from the statistics ``s`` of ``lqgobs sweep --json``."""
+    seeds = s.get("collision_seeds") or []
+    collisions = f"{s['collisions']} ({s['collision_rate_upper95']:.4f})"
+    if seeds:
+        collisions += (", seed " if len(seeds) == 1 else ", seeds ") + ", ".join(map(str, seeds))
+    goal = _rate_with_interval(s["goal_rate"], s["goal_rate_interval95"])
+    goal += f", median {_seconds(s['time_to_goal_s'])}"
+    b = s["blocked_cycles"]
+    blocked = f"{b['total']:,} in {s['runs_with_blocked_cycles']:,} runs, max {b['max']}"
+    c = s["min_clearance_m"]
+    if c["min"] is None:
+        clearance = "no obstacles"
+    else:
+        clearance = f"{c['min']:.3f} / {c['p5']:.3f} / {c['median']:.3f}"
+    r = s.get("min_robot_distance_m")
+    if r is not None:
+        clearance += f"; closest robots {r['min']:.3f} / {r['p5']:.3f} / {r['median']:.3f}"
+    wall = f"{s['wall_time_s']:,.0f} s, {s['workers']} worker{'s' if s['workers'] > 1 else ''}"
+    return f"| {name} | {s['runs']:,} | {collisions} | {goal} | {blocked} | {clearance} | {wall} |"
+
+
+def render_sweep_table(d: dict) -> str:
+    """The Markdown table of the sweeps in one folder (``d``: each scenario's statistics)."""
+    lines = [
+        "| scenario | runs | collisions (95 % upper bound) | goal reached (95 % interval) "
+        "| blocked cycles | min clearance min / p5 / median (m) | wall time |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    lines += [_sweep_row(name, d[name]) for name in sorted(d)]
+    return "\n" + "\n".join(lines) + "\n"
+
+
 #: Every figure a Markdown file may mark, by name.
 FIGURES: dict[str, Figure] = {
     "run-l-corridor": Figure("run-l-corridor-seed3.json", render_run),
@@ -133,6 +340,30 @@ FIGURES: dict[str, Figure] = {
     "timing-table": Figure("timing.json", render_timing_table),
     "timing-medians": Figure("timing.json", render_timing_medians),
     "traces-clearance": Figure("traces.json", render_traces_clearance),
+    "bench-own-worlds": Figure("bench-own-worlds.json", render_bench_table),
+    "bench-methods": Figure("bench-methods.json", render_methods_bench_table),
+    "bench-team": Figure("bench-team.json", render_team_table),
+    "method-traces": Figure("method-traces.json", render_method_traces),
+    "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
+    "window-altitude": Figure("window-altitude.json", render_window_altitude),
+    "noise-sweep": Figure("noise-sweep.json", render_noise_sweep),
+    "sweeps-1000": Figure("sweeps-1000/", render_sweep_table),
+    "sweeps-100": Figure("sweeps/", render_sweep_table),
+    **{
+        f"compare-{name}": Figure(f"compare-{name}.json", render_compare_table)
+        for name in (
+            "3-window",
+            "crossing",
+            "crossing-tracked",
+            "disc",
+            "field-10k",
+            "forest",
+            "forest-1k",
+            "l-corridor",
+            "s-maze",
+            "slalom",
+        )  # fmt: skip
+    },
 }
 
 
@@ -143,7 +374,10 @@ def render(name: str, root: Path | str) -> str:
         raise LQGObsError(f"unknown figure {name!r}; known: {', '.join(sorted(FIGURES))}")
     path = Path(root) / RESULTS_DIR / figure.source
     try:
-        data = json.loads(path.read_text())
+        if figure.source.endswith("/"):  # a folder: each JSON's data by its file's stem
+            data = {f.stem: json.loads(f.read_text()) for f in sorted(path.glob("*.json"))}
+        else:
+            data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise LQGObsError(f"figure {name!r}: cannot read {path}: {exc}") from exc
     return figure.render(data)
