@@ -51,6 +51,11 @@ from .selection import GuidingPath, Selection, select_target
 #: and broad phase (``LQGObstacle.with_tables``), and the boxes' matrices are kept per
 #: rotation, so an entry costs little beyond its cell's own tables.
 MEMO_SIZE = 2048
+#: How many region obstacles (limits) a policy memoises, least recently used first out, and
+#: how many of the built cells ``SelectionPolicy.warm`` builds them for: a quadrotor cell's
+#: region holds its fine input and state tables (several MB), so the ≈ 220 cells of a path
+#: are not all kept; the others are built when a cycle first needs them.
+REGION_MEMO_SIZE = 32
 #: How many worlds (version, size) a policy keeps the grown primitives of.
 WORLD_MEMO_SIZE = 4
 
@@ -89,8 +94,8 @@ class PolicyMemo:
         self.obstacles: OrderedDict = OrderedDict()
         self.worlds: OrderedDict = OrderedDict()  # world key → an LQGObstacle of it
         self.rows: dict = {}
-        self.controls: dict = {}  # cell key → the cell's RegionObstacle
-        self.regions: dict = {}  # a loop's matrices (bytes) → its RegionObstacle
+        self.controls: OrderedDict = OrderedDict()  # cell key → the cell's RegionObstacle
+        self.regions: OrderedDict = OrderedDict()  # a loop's matrices (bytes) → its region
         self.flows: dict = {}  # a flow and rows (bytes) → (FlowBounds, its steps)
         self._owner: tuple | None = None
         self._keep: tuple = ()  # the owner's objects, so that their ids stay theirs
@@ -275,10 +280,10 @@ class SelectionPolicy:
         """Build the LQG-Obstacles of ``world`` for every loop cell the robot has built (after
         ``robot.warm_along``), so that cycles along the path find them; returns how many."""
         keys = self.robot.cached_keys()
-        for key in keys:
+        for i, key in enumerate(keys):
             cell = self.robot.cell(key)
             self.obstacle(cell, world).prepare()
-            if self.limits is not None:
+            if self.limits is not None and i < REGION_MEMO_SIZE:
                 self.region_obstacle(cell)
         return len(keys)
 
@@ -295,10 +300,15 @@ class SelectionPolicy:
         """The region obstacle of the loop ``cell`` at ``share · p`` (memoised per cell; for
         an estimate of error covariance ``covariance`` (n, n), built anew from the cell's).
         Cells of one loop share it (``PolicyMemo.regions``)."""
-        found = self.memo.controls.get(cell.key)
+        memo = self.memo.controls
+        found = memo.get(cell.key)
         if found is None:
             found = self._build_region(cell)
-            self.memo.controls[cell.key] = found
+            memo[cell.key] = found
+            while len(memo) > REGION_MEMO_SIZE:
+                memo.popitem(last=False)
+        else:
+            memo.move_to_end(cell.key)
         if covariance is None:
             return found
         tables = found.tables.with_initial_covariance(cell.closed_loop.P, covariance)
@@ -318,6 +328,7 @@ class SelectionPolicy:
         key += (tables.time_step, tables.num_times)
         found = self.memo.regions.get(key)
         if found is not None:
+            self.memo.regions.move_to_end(key)
             return found
         # What depends on the flow alone is shared by the cells of one flow.
         rows = region_rows(loop, self.limits, x_bar, u_bar)
@@ -336,6 +347,8 @@ class SelectionPolicy:
             between_samples=self.between_samples, bounds=shared[0], steps=shared[1],
         )  # fmt: skip
         self.memo.regions[key] = found
+        while len(self.memo.regions) > REGION_MEMO_SIZE:
+            self.memo.regions.popitem(last=False)
         return found
 
     def offered(self, position) -> np.ndarray:
