@@ -15,7 +15,7 @@ benchmarks) talks to it through ``RobotModel``:
 * how to read its configuration from its state (``configuration``);
 * its physical ``limits`` (``core.limits.Limits``: input bounds, at which the plant saturates,
   and the trusted state region the selector certifies; docs/method.md, "Limits and the
-  trusted region"), on by default, or None when a scenario turns them off.
+  trusted region"), or None (the default: off until a scenario asks for them).
 
 A scenario's ``limits:`` mapping on a robot is read by the type's ``from_spec``, with the
 helpers ``limit_values``, ``limits_requested`` and ``limit_share`` of this module (every error
