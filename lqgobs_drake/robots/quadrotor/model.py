@@ -234,7 +234,7 @@ class QuadrotorRobot:
                 f"{source}: field 'robot' has unknown keys {sorted(unknown)} for the "
                 "quadrotor (its noise is set by its constants)"
             )
-        limits = "default"
+        limits = None
         if "limits" in spec.options:
             limits = cls.limits_from_spec(spec.options["limits"], "robot.limits", source)
         try:
