@@ -421,6 +421,7 @@ def add_lqg_obstacle_controller(
     p: float = 0.01,
     bound: str = "ellipsoid",
     limits: Limits | None = None,
+    certify_limits: bool = False,
     input_limit=None,
     lookahead: float | None = None,
     candidate_spacing: float = 0.05,
@@ -468,8 +469,12 @@ def add_lqg_obstacle_controller(
     initial estimate's configuration); ``p``, ``bound``: the LQG-Obstacle's
     (docs/method.md §4); ``lookahead`` (m): only candidates this close are offered;
     ``input_limit``: the control obstacle's (``core.policy.SelectionPolicy``); ``limits``
-    (``core.limits.Limits``): the actuation is saturated at its input bounds and the policy
-    is given them. ``period`` (s): the selector's; ``time_step``, ``horizon`` (s): the tables'.
+    (``core.limits.Limits``): the actuation is saturated at its input bounds; with
+    ``certify_limits`` the policy certifies them too (their region, docs/method.md, "Limits and
+    the trusted region"). Certification is off by default here: a plant whose predicted input
+    at rest already spends the region's share of p (Drake's quadrotor with the example's
+    noise) is otherwise blocked at its start. ``period`` (s): the selector's; ``time_step``,
+    ``horizon`` (s): the tables'.
 
     With ``connect`` the controller's ``actuation`` drives ``actuation_sink`` (default the
     plant's actuation input), ``measurement_source`` (default the plant's measurement output)
@@ -503,7 +508,8 @@ def add_lqg_obstacle_controller(
     x_hat0 = _vector(x_hat0, robot.num_states, "initial_estimate")
     path = _guiding_points(path, goal, robot.configuration(x_hat0))
     policy = _policy(robot, path, candidate_spacing, lookahead,
-                     dict(p=p, bound=bound, input_limit=input_limit, limits=limits))  # fmt: skip
+                     dict(p=p, bound=bound, input_limit=input_limit,
+                          limits=limits if certify_limits else None))  # fmt: skip
     reader = ObstacleReader(obstacle_ids, robot.dim)
     world = reader.read(
         scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())

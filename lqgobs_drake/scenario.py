@@ -839,8 +839,11 @@ def _robot_model(spec: RobotSpec, rkey: str, source: str):
 def _check_start_within_limits(model, entry: RobotEntry, key, source: str) -> None:
     """Refuse a start state (the robot at ``start``, moving at ``start_velocity``) outside
     the robot's state limits (a start speed above its speed limit): the selector's region
-    would be violated from the first instant."""
+    would be violated from the first instant. A robot whose limits are off is held to its
+    type's default (physical) limits here all the same."""
     limits = model.limits
+    if limits is None and hasattr(type(model), "default_limits"):
+        limits = type(model).default_limits()[0]
     if limits is None or not limits.num_state_rows:
         return
     x0 = model.initial_state(entry.start, entry.start_velocity)

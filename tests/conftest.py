@@ -25,3 +25,18 @@ def rng():
 @pytest.fixture(scope="session")
 def planar_robot():
     return PlanarRobot()
+
+
+def with_default_limits(name: str):
+    """The built-in scenario ``name`` with its (first) robot's default limits turned on
+    (``limits: on``): limits are off unless a scenario asks for them."""
+    import dataclasses
+
+    from lqgobs_drake import load_scenario
+    from lqgobs_drake.robots.base import RobotSpec
+    from lqgobs_drake.scenario import _with_robots
+
+    base = load_scenario(name)
+    entry = base.robots[0]
+    spec = RobotSpec(entry.spec.type, entry.spec.radius, {**entry.spec.options, "limits": "on"})
+    return _with_robots(base, (dataclasses.replace(entry, spec=spec), *base.robots[1:]))

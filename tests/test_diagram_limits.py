@@ -4,6 +4,7 @@ figures agree with a recomputation from the logs."""
 
 import numpy as np
 import pytest
+from conftest import with_default_limits
 from pydrake.common import RandomGenerator
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
@@ -67,7 +68,7 @@ def test_saturation_clips_asymmetric_bounds_and_the_monitor_counts_cycles():
 
 
 def test_quadrotor_plant_and_estimator_get_the_saturated_input():
-    diagram, setup = build_diagram(load_scenario("3-window"), warm=False)
+    diagram, setup = build_diagram(with_default_limits("3-window"), warm=False)
     wires = _wires(diagram)
     for dst in (("plant", "u"), ("estimator", "u")):
         assert wires[dst] == ("input_saturation", "u")
@@ -101,8 +102,8 @@ def test_limits_off_leave_the_plant_unsaturated():
     assert setup.robot.limits is None and setup.policy.limits is None
 
 
-def _simulate(scenario, seconds: float, seed: int = 0):
-    diagram, setup = build_diagram(scenario)
+def _simulate(scenario, seconds: float, seed: int = 0, **options):
+    diagram, setup = build_diagram(scenario, **options)
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
     diagram.SetRandomContext(ctx, RandomGenerator(seed))
@@ -129,8 +130,8 @@ def _mid_cycle_rows(times, period: float, end: float) -> np.ndarray:
 
 def test_planar_monitor_and_summary_match_the_logs():
     # l-corridor's first seconds command beyond 3 m/s² (the first target is far ahead)
-    scenario = load_scenario("l-corridor")
-    diagram, setup, ctx, logs = _simulate(scenario, 3.0)
+    scenario = with_default_limits("l-corridor")
+    diagram, setup, ctx, logs = _simulate(scenario, 3.0, fixed_target=scenario.goal)
     times, u = logs["u_command_log"]
     st_times, states = logs["state_log"]
     np.testing.assert_array_equal(times, st_times)  # logged at the same instants
@@ -138,7 +139,7 @@ def test_planar_monitor_and_summary_match_the_logs():
     rows = _mid_cycle_rows(times, 1 / 30, 3.0)
     over = np.any(np.abs(u[rows]) > 3.0, axis=1)
     assert summary["limits"] is True
-    assert over.sum() > 0  # the test sees saturated cycles
+    assert over.sum() > 0  # the test sees saturated cycles (a far target, held fixed)
     assert summary["input_over_limit_cycles"] == int(over.sum())
     assert summary["input_over_limit_fraction"] == pytest.approx(over.mean(), abs=1e-15)
     assert summary["max_input"] == pytest.approx(np.abs(u[rows]).max(), abs=1e-12)
@@ -151,7 +152,7 @@ def test_planar_monitor_and_summary_match_the_logs():
 
 @pytest.mark.slow
 def test_quadrotor_summary_matches_the_logs():
-    scenario = load_scenario("s-maze")
+    scenario = with_default_limits("s-maze")
     diagram, setup, ctx, logs = _simulate(scenario, 2.0)
     _, u = logs["u_command_log"]
     _, states = logs["state_log"]

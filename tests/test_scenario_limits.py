@@ -46,7 +46,7 @@ def _planar(extra="", velocity=""):
 # -- defaults, one place per robot ------------------------------------------------------------
 def test_double_integrator_defaults():
     for cls, d in ((PlanarRobot, 2), (Point3DRobot, 3)):
-        lim = cls().limits
+        lim = cls(limits="default").limits
         np.testing.assert_array_equal(lim.input_lower, -3.0 * np.ones(d))
         np.testing.assert_array_equal(lim.input_upper, 3.0 * np.ones(d))
         # state rows pick the velocity of x = (p, v)
@@ -57,7 +57,7 @@ def test_double_integrator_defaults():
 
 
 def test_quadrotor_defaults():
-    lim = QuadrotorRobot().limits
+    lim = QuadrotorRobot(limits="default").limits
     f_max = 2 * HOVER
     np.testing.assert_array_equal(lim.input_lower, [-4, -4, -4, 0])
     np.testing.assert_allclose(lim.input_upper, [4, 4, 4, f_max], rtol=0, atol=1e-15)
@@ -117,7 +117,7 @@ def test_quadrotor_overrides(tmp_path):
 def test_team_entry_overrides(tmp_path):
     s = _model(TEAM.format(extra=", limits: {acceleration: 1.0}"), tmp_path)
     a, b = (s.robot_scenario(n).robot_model().limits for n in ("a", "b"))
-    np.testing.assert_array_equal(a.input_upper, [3.0, 3.0])
+    assert a is None  # limits are off unless asked for
     np.testing.assert_array_equal(b.input_upper, [1.0, 1.0])
 
 
@@ -169,11 +169,14 @@ def test_bad_limits_are_one_line_exit_2(text, pattern, tmp_path, capsys):
 
 
 def test_a_start_within_the_limits_is_accepted(tmp_path):
-    # 1.9 m/s per axis is inside the 2 m/s bound; without a speed bound any start is accepted
+    # 1.9 m/s per axis is inside the 2 m/s bound; a speed bound given as null bounds nothing;
+    # with the limits off the start is still held to the type's default (physical) limits
     _model(_planar(velocity="start_velocity: [1.9, -1.9]\n"), tmp_path)
     text = _planar(", limits: {speed: null}", velocity="start_velocity: [100000.0, 0]\n")
     _model(text, tmp_path)
-    _model(_planar(", limits: off", velocity="start_velocity: [100000.0, 0]\n"), tmp_path)
+    _model(_planar(", limits: off", velocity="start_velocity: [1.9, 0]\n"), tmp_path)
+    with pytest.raises(Exception, match="start_velocity"):
+        _model(_planar(", limits: off", velocity="start_velocity: [100000.0, 0]\n"), tmp_path)
 
 
 # -- the tilt octagon bounds the true tilt ----------------------------------------------------
