@@ -18,8 +18,8 @@ with ``velocity`` or ``waypoints`` (and optionally ``tracked``) is a ``MovingObs
 ``Scenario.moving``, not in ``Scenario.obstacles`` (which stays the static world); a
 ``robots:`` list gives several robots (``Scenario.robots``, ``RobotEntry``; a single-robot
 file is a one-element list named ``"robot"``), each with optional ``limits`` (read by the
-robot type: ``robots.RobotModel.limits``, off unless asked for (``limits: on``); a start velocity beyond them is
-refused). ``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared
+robot type: ``robots.RobotModel.limits``, off unless asked for, ``limits: on``; a start
+velocity beyond them, or beyond the type's defaults when they are off, is refused). ``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared
 world.
 """
 
@@ -810,7 +810,7 @@ def _robot_spec(
         )
         raise ScenarioError(
             f"{source}: field '{rkey}.input_limit' is not supported: give the input bounds as "
-            f"'{rkey}.limits', such as limits: {example} (``limits: on`` gives the type's defaults; "
+            f"'{rkey}.limits', such as limits: {example} ('limits: on' gives the defaults; "
             "docs/scenario-format.md)"
         )
     options = {k: v for k, v in robot.items() if k not in ("type", "radius")}

@@ -13,7 +13,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from lqgobs_drake.diagram import build_diagram
-from lqgobs_drake.scenario import load_scenario, scenario_from_dict
+from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.simulate import limits_summary
 from lqgobs_drake.systems.saturation import (
     InputLimitMonitor,

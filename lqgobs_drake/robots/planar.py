@@ -7,7 +7,8 @@ Drake's linearisation of the plant (``DoubleIntegratorPlant_``, a ``TemplateSyst
 closed loop is continuous (LQR and steady-state Kalman filter, ``docs/method.md``).
 ``DoubleIntegratorRobot`` is written for any d; ``point3d`` is the same robot in 3-D.
 
-Limits (``limits``, off unless asked for (``limits: on``); docs/method.md, "Limits and the trusted region"): each
+Limits (``limits``, off unless asked for, ``limits: on``; docs/method.md, "Limits and the
+trusted region"): each
 acceleration component within ±``ACCELERATION_LIMIT`` (3.0 m/s², the input bounds at which the
 plant saturates) and each velocity component within ±``SPEED_LIMIT`` (2.0 m/s, state rows on
 v, certified by the selector), with ``core.limits.DEFAULT_LIMIT_SHARE`` of p. A scenario

@@ -7,7 +7,8 @@ discrete steady-state filter at the camera's frame rate (``systems.estimators``)
 ``u = ū − L x_lin(x̂) + E c`` is the same in every cell. Constants in ``params``;
 ``docs/method.md`` ("The quadrotor") explains the model.
 
-Limits (``limits``, off unless asked for (``limits: on``), their values and reasons in ``params``): the commanded
+Limits (``limits``, off unless asked for, ``limits: on``; their values and reasons in
+``params``): the commanded
 body rates within ±``BODY_RATE_LIMIT`` and the commanded rotor force in [0, f_max], f_max =
 ``THRUST_TO_WEIGHT`` m g (the plant saturates there), and the trusted region as state rows:
 the tilt octagon on the rotation vector within ±``TILT_LIMIT``, the body rates and the rotor
