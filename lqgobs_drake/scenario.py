@@ -19,7 +19,8 @@ with ``velocity`` or ``waypoints`` (and optionally ``tracked``) is a ``MovingObs
 ``robots:`` list gives several robots (``Scenario.robots``, ``RobotEntry``; a single-robot
 file is a one-element list named ``"robot"``), each with optional ``limits`` (read by the
 robot type: ``robots.RobotModel.limits``, off unless asked for, ``limits: on``; a start
-velocity beyond them, or beyond the type's defaults when they are off, is refused). ``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared
+velocity beyond them, or beyond the type's defaults when they are off, is refused).
+``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared
 world.
 """
 
