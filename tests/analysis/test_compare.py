@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from conftest import with_default_limits
 from scipy.stats import norm
 
-from lqgobs_drake import load_scenario
 from lqgobs_drake.analysis.compare import (
     COMPARE_KEYS,
     benchmark_methods,
@@ -29,7 +29,7 @@ SEEDS, DURATION = 2, 2.5
 
 @pytest.fixture(scope="module")
 def disc():
-    return load_scenario("disc")
+    return with_default_limits("disc")  # the peers and the selector on the same limited robot
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +104,7 @@ def _wires(diagram) -> dict:
 
 
 def test_quadrotor_peer_feeds_the_estimators_linearisation():
-    diagram, setup = build_diagram(load_scenario("s-maze"), method="mpc", warm=False)
+    diagram, setup = build_diagram(with_default_limits("s-maze"), method="mpc", warm=False)
     assert "selector" not in {s.get_name() for s in diagram.GetSystems()}
     # The selector's job for the relinearised estimator: the key of the cell the cycle used.
     assert _wires(diagram)[("estimator", "linearization")] == ("controller", "linearization")
