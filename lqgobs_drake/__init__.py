@@ -8,12 +8,12 @@ Drake plant of the user's own. The method and the design: ``docs/method.md``.
 """
 
 from .controller import LQGObstacleController, add_lqg_obstacle_controller
-from .core.geometry import Box, Disc, Sphere
-from .core.limits import Limits
-from .core.linear import ClosedLoop, LinearGaussianModel, closed_loop
-from .core.obstacle import LQGObstacle
-from .core.policy import SelectionPolicy, World
-from .core.prediction import PredictionTables, prediction_tables
+from .core.geometry.shapes import Box, Disc, Sphere
+from .core.model.limits import Limits
+from .core.model.linear import ClosedLoop, LinearGaussianModel, closed_loop
+from .core.model.prediction import PredictionTables, prediction_tables
+from .core.obstacle.obstacle import LQGObstacle
+from .core.selection.policy import SelectionPolicy, World
 from .errors import LQGObsError, ModelError, NumericalError, ScenarioError
 from .robots import PlanarRobot, Point3DRobot, QuadrotorRobot, RobotRegistry
 from .scenario import Scenario, builtin_scenarios, load_scenario

@@ -577,7 +577,7 @@ def _check_applies(name: str, scenario, *, bound: str = "ellipsoid") -> None:
     if name == "method-traces" and len(scenario.robots) > 1:
         raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a team")
     if name == "collision-probability":
-        from .core.geometry import Disc
+        from .core.geometry.shapes import Disc
 
         kinds = [type(o).__name__.lower() for o in scenario.obstacles]
         if len(kinds) != 1 or not isinstance(scenario.obstacles[0], Disc):

@@ -39,11 +39,11 @@ from pydrake.systems.primitives import (
 )
 from scipy.linalg import null_space
 
-from .core.limits import Limits
-from .core.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
-from .core.policy import SelectionPolicy
-from .core.prediction import DEFAULT_TIME_STEP, prediction_tables
-from .core.selection import GuidingPath
+from .core.model.limits import Limits
+from .core.model.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
+from .core.model.prediction import DEFAULT_TIME_STEP, prediction_tables
+from .core.selection.policy import SelectionPolicy
+from .core.selection.selection import GuidingPath
 from .errors import LQGObsError, ModelError
 from .robots.base import LoopCell
 from .scene import ObstacleReader

@@ -51,9 +51,9 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Multiplexer
 
-from .core.obstacle import LQGObstacle
-from .core.policy import PolicyMemo, SelectionPolicy, World
-from .core.selection import GuidingPath
+from .core.obstacle.obstacle import LQGObstacle
+from .core.selection.policy import PolicyMemo, SelectionPolicy, World
+from .core.selection.selection import GuidingPath
 from .errors import ScenarioError
 from .peers.factory import MPC_METHODS, MpcOptions, check_method, mpc_settings
 from .peers.mpc import ModelPredictiveController, MpcSettings

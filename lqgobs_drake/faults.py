@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core.selection import Selection
+from .core.selection.selection import Selection
 from .errors import LQGObsError
 from .systems.selector import STATUS_FIELDS
 

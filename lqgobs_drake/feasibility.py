@@ -45,9 +45,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from .core.geometry import Box
-from .core.obstacle import LQGObstacle
-from .core.selection import GuidingPath
+from .core.geometry.shapes import Box
+from .core.obstacle.obstacle import LQGObstacle
+from .core.selection.selection import GuidingPath
 from .planning import PlannedPath, segment_clearance
 from .scenario import PLANNING_SLACK, Scenario, clearance_of, planning_margin
 

@@ -52,7 +52,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order
 from scipy.stats import chi2
 
-from .core.geometry import Ball, Box
+from .core.geometry.shapes import Ball, Box
 from .errors import ScenarioError
 
 #: m, extra growth of the IRIS obstacles beyond radius + margin, so that solver tolerances

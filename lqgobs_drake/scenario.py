@@ -36,11 +36,11 @@ import numpy as np
 import yaml
 from pydrake.math import RollPitchYaw, RotationMatrix
 
-from .core.geometry import Ball, Box, Disc, Sphere
-from .core.moving import MovingObstacle
-from .core.obstacle import BOUNDS, validate_probability
-from .core.selection import GuidingPath
-from .core.tracking import ConstantVelocityFilter
+from .core.geometry.shapes import Ball, Box, Disc, Sphere
+from .core.moving.moving import MovingObstacle
+from .core.moving.tracking import ConstantVelocityFilter
+from .core.obstacle.obstacle import BOUNDS, validate_probability
+from .core.selection.selection import GuidingPath
 from .errors import LQGObsError, ScenarioError
 from .planning import PlannedPath, plan_guiding_path, steady_state_margin
 from .robots import ROBOTS, RobotRegistry, RobotSpec

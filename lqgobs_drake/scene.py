@@ -34,8 +34,8 @@ from pydrake.geometry import (
 from pydrake.geometry import Sphere as DrakeSphere
 from pydrake.math import RigidTransform, RotationMatrix
 
-from .core.geometry import Ball, Box, Disc, Sphere
-from .core.policy import World
+from .core.geometry.shapes import Ball, Box, Disc, Sphere
+from .core.selection.policy import World
 from .errors import LQGObsError
 
 #: Height (m) of the slab by which a planar scenario's 2-D obstacles are extruded in Drake.

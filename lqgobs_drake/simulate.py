@@ -12,9 +12,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, EventStatus
 
 from . import allocator
-from .core.moving import MovingBalls, extend_estimate
-from .core.moving_world import moving_world
-from .core.selection import nearby_primitives
+from .core.moving.moving import MovingBalls, extend_estimate
+from .core.moving.moving_world import moving_world
+from .core.selection.selection import nearby_primitives
 from .diagram import build_diagram
 from .errors import LQGObsError
 from .faults import fault_counts

@@ -34,7 +34,7 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer
 
-from .core.lateral import LateralOptions
+from .core.selection.lateral import LateralOptions
 from .diagram import (
     DiagramSetup,
     Scene,

@@ -61,7 +61,7 @@ def test_without_the_prediction_the_robot_runs_into_the_walker(crossing, monkeyp
     same seeds keep clear of it (3 seeds; measured: blind clearance -0.10 to -0.28 m in 6 of 6
     seeds, predicted +0.27 to +0.70 m)."""
     import lqgobs_drake.diagram as diagram_module
-    from lqgobs_drake.core.moving import MovingObstacle
+    from lqgobs_drake.core.moving.moving import MovingObstacle
 
     short = crossing.with_overrides(duration=4.0)
     seen = [run_scenario(short, seed=s).summary for s in range(3)]

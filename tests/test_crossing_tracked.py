@@ -14,7 +14,7 @@ from scipy.stats import chi2
 
 from lqgobs_drake import load_scenario
 from lqgobs_drake.analysis.sweep import strip_timing, sweep
-from lqgobs_drake.core.tracking import cv_transition
+from lqgobs_drake.core.moving.tracking import cv_transition
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.systems.tracker import track_size

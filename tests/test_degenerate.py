@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import Disc, LQGObstacle, PlanarRobot, ScenarioError, load_scenario
-from lqgobs_drake.core.selection import GuidingPath, Selection, select_target
+from lqgobs_drake.core.selection.selection import GuidingPath, Selection, select_target
 from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.simulate import run_scenario
 

@@ -8,7 +8,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.primitives import Linearize
 
 from lqgobs_drake import load_scenario
-from lqgobs_drake.core.policy import PolicyMemo
+from lqgobs_drake.core.selection.policy import PolicyMemo
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.robots.planar import DoubleIntegratorPlant, DoubleIntegratorPlant_
 from lqgobs_drake.scene import obstacles_from_scene_graph

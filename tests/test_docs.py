@@ -93,7 +93,7 @@ def test_the_api_reference_builds(tmp_path):
     for page in (
         "lqgobs_drake.html",
         "lqgobs_drake/controller.html",
-        "lqgobs_drake/core/obstacle.html",
+        "lqgobs_drake/core/obstacle/obstacle.html",
         "lqgobs_drake/scenario.html",
         "lqgobs_drake/analysis/figures.html",
     ):
@@ -101,7 +101,7 @@ def test_the_api_reference_builds(tmp_path):
     top = (tmp_path / "lqgobs_drake.html").read_text()
     for name in ("LQGObstacle", "PlanarRobot", "load_scenario", "add_lqg_obstacle_controller"):
         assert name in top, name
-    obstacle = (tmp_path / "lqgobs_drake/core/obstacle.html").read_text()
+    obstacle = (tmp_path / "lqgobs_drake/core/obstacle/obstacle.html").read_text()
     assert "contains" in obstacle
 
 

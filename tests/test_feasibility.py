@@ -11,8 +11,8 @@ from pydrake.geometry import SceneGraph
 
 from lqgobs_drake import load_scenario
 from lqgobs_drake.cli import main
-from lqgobs_drake.core.obstacle import LQGObstacle
-from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.core.obstacle.obstacle import LQGObstacle
+from lqgobs_drake.core.selection.selection import GuidingPath
 from lqgobs_drake.feasibility import STOP_LOOKAHEAD, check_scenario
 from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.scene import register_obstacles
@@ -177,7 +177,7 @@ def test_bad_input_is_one_line_exit_2_nothing_written(changes, message, tmp_path
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["slalom", "forest"])
 def test_planned_builtins_reach_the_goal(name):
-    from lqgobs_drake.core.policy import PolicyMemo
+    from lqgobs_drake.core.selection.policy import PolicyMemo
     from lqgobs_drake.simulate import run_scenario
 
     scenario = load_scenario(name)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pydrake.geometry import Role, SceneGraph
 
-from lqgobs_drake.core.geometry import Box, Disc, Sphere
+from lqgobs_drake.core.geometry.shapes import Box, Disc, Sphere
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.scene import (
     MERGED_MESH_NAME,

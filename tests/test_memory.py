@@ -20,9 +20,9 @@ import pytest
 
 from lqgobs_drake import load_scenario
 from lqgobs_drake.analysis.bench import brute_force_cycles, reachable_primitives
-from lqgobs_drake.core.geometry import Box
-from lqgobs_drake.core.policy import SelectionPolicy, World
-from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.core.geometry.shapes import Box
+from lqgobs_drake.core.selection.policy import SelectionPolicy, World
+from lqgobs_drake.core.selection.selection import GuidingPath
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import release_caches
 

@@ -15,7 +15,7 @@ from pydrake.geometry import (
 from pydrake.geometry import Sphere as DrakeSphere
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from lqgobs_drake.core.geometry import Box, Disc, Sphere
+from lqgobs_drake.core.geometry.shapes import Box, Disc, Sphere
 from lqgobs_drake.errors import ScenarioError
 from lqgobs_drake.planning import PlannedPath, plan_guiding_path, steady_state_margin
 

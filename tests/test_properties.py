@@ -18,7 +18,7 @@ from lqgobs_drake import (
     ScenarioError,
     Sphere,
 )
-from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.core.selection.selection import GuidingPath
 from lqgobs_drake.scenario import scenario_from_dict
 
 SETTINGS = settings(

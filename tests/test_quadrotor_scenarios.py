@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lqgobs_drake.core.policy import PolicyMemo
+from lqgobs_drake.core.selection.policy import PolicyMemo
 from lqgobs_drake.scenario import load_scenario
 from lqgobs_drake.simulate import run_scenario
 

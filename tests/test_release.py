@@ -14,8 +14,8 @@ import pytest
 import lqgobs_drake
 from lqgobs_drake import LQGObsError, load_scenario
 from lqgobs_drake.analysis.sweep import TIMING_COLUMNS
-from lqgobs_drake.core import ball_distance, jit, pair_kernel, risk_kernel
-from lqgobs_drake.core.policy import PolicyMemo, SelectionPolicy
+from lqgobs_drake.core.kernels import ball_distance, jit, pair_kernel, risk_kernel
+from lqgobs_drake.core.selection.policy import PolicyMemo, SelectionPolicy
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.peers.mpc import ModelPredictiveController
 from lqgobs_drake.simulate import release_caches, run_scenario

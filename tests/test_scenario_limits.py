@@ -10,7 +10,7 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
 
 from lqgobs_drake.cli import main
-from lqgobs_drake.core.limits import DEFAULT_LIMIT_SHARE
+from lqgobs_drake.core.model.limits import DEFAULT_LIMIT_SHARE
 from lqgobs_drake.peers.factory import INPUT_LIMITS, mpc_input_limit, mpc_settings
 from lqgobs_drake.robots import PlanarRobot, Point3DRobot, QuadrotorRobot
 from lqgobs_drake.robots.quadrotor.model import TILT_OCTAGON, quadrotor_limits, true_tilt

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import ScenarioError, load_scenario
-from lqgobs_drake.core.geometry import Box, Disc
-from lqgobs_drake.core.moving import MovingObstacle
+from lqgobs_drake.core.geometry.shapes import Box, Disc
+from lqgobs_drake.core.moving.moving import MovingObstacle
 from lqgobs_drake.robots.quadrotor import QuadrotorParams
 from lqgobs_drake.scenario import (
     DEFAULT_ACCELERATION_NOISE,

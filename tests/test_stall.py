@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.core.selection.selection import GuidingPath
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.simulate import (

@@ -25,7 +25,7 @@ from pydrake.geometry import (
 )
 from pydrake.math import RigidTransform, RotationMatrix
 
-from ..core.obstacle import LQGObstacle
+from ..core.obstacle.obstacle import LQGObstacle
 from ..errors import LQGObsError
 from ..scene import drake_shape_and_pose
 

@@ -31,11 +31,11 @@ import time
 
 import numpy as np
 
-from ..core.broadphase import BroadPhase, primitive_bounds
-from ..core.limits import Limits
-from ..core.obstacle import LQGObstacle
-from ..core.policy import SelectionPolicy, World
-from ..core.selection import GuidingPath
+from ..core.geometry.broadphase import BroadPhase, primitive_bounds
+from ..core.model.limits import Limits
+from ..core.obstacle.obstacle import LQGObstacle
+from ..core.selection.policy import SelectionPolicy, World
+from ..core.selection.selection import GuidingPath
 from ..scenario import Scenario, load_scenario
 from ..simulate import run_scenario
 from .baseline import MIN_SEMI_AXIS, BruteForceObstacle
@@ -585,7 +585,7 @@ def benchmark_registration(counts=(12500, 25000, 50000, 100000), *, seed: int = 
     machine than the wall clock)."""
     from pydrake.geometry import SceneGraph
 
-    from ..core.geometry import Disc
+    from ..core.geometry.shapes import Disc
     from ..scene import register_obstacles
 
     rng = np.random.default_rng(seed)

@@ -18,7 +18,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from ..core.policy import PolicyMemo
+from ..core.selection.policy import PolicyMemo
 from ..errors import LQGObsError
 from ..peers.factory import METHODS, MPC_METHODS, MpcOptions, check_method
 from ..scenario import Scenario

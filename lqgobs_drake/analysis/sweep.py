@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.policy import PolicyMemo
+from ..core.selection.policy import PolicyMemo
 from ..errors import LQGObsError
 from ..files import naming_file, refuse_special_file, to_strict_json, write_text_atomically
 from ..scenario import Scenario

@@ -35,10 +35,10 @@ from scipy.special import ndtr, ndtri
 from scipy.stats import binom
 from tqdm.auto import tqdm
 
-from ..core.exact import primitive_probability
-from ..core.geometry import Disc
-from ..core.obstacle import LQGObstacle, validate_probability
-from ..core.prediction import DEFAULT_TIME_STEP, discrete_step
+from ..core.geometry.exact import primitive_probability
+from ..core.geometry.shapes import Disc
+from ..core.model.prediction import DEFAULT_TIME_STEP, discrete_step
+from ..core.obstacle.obstacle import LQGObstacle, validate_probability
 from ..errors import ScenarioError
 from ..robots import PlanarRobot
 from ..scenario import Scenario, load_scenario

@@ -109,7 +109,7 @@ def run_noise_sweep(
 
 def plot_noise_sweep(result: dict, path) -> Path:
     """x-y projections of the runs over the maze's walls, one colour per noise level."""
-    from ..core.geometry import Box
+    from ..core.geometry.shapes import Box
 
     scenario = load_scenario(result["scenario"])
     fig = new_figure(figsize=(10, 5.2))

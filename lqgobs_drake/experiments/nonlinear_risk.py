@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.statistics import rate_summary
-from ..core.policy import SelectionPolicy, World
-from ..core.selection import GuidingPath
+from ..core.selection.policy import SelectionPolicy, World
+from ..core.selection.selection import GuidingPath
 from ..errors import LQGObsError
 from ..scenario import Scenario, scenario_from_dict
 from ..systems.noise import NOISE_SAMPLE_PERIOD

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..core.geometry import Ball, Box
-from ..core.obstacle import ellipsoid_radius, halfspace_radius
+from ..core.geometry.shapes import Ball, Box
+from ..core.obstacle.obstacle import ellipsoid_radius, halfspace_radius
 from ..scenario import Scenario, load_scenario
 from .common import new_figure, save_figure_atomically, write_json_atomically
 

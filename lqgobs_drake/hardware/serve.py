@@ -40,9 +40,9 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import ZeroOrderHold
 
-from ..core.moving import MovingObstacle
-from ..core.policy import SelectionPolicy, World
-from ..core.selection import GuidingPath
+from ..core.moving.moving import MovingObstacle
+from ..core.selection.policy import SelectionPolicy, World
+from ..core.selection.selection import GuidingPath
 from ..errors import LQGObsError, ScenarioError
 from ..scene import ObstacleReader, register_moving_obstacles, register_obstacles
 from ..systems.linear import linear_controller

@@ -82,10 +82,10 @@ from pydrake.solvers import (
 from scipy import sparse
 from scipy.stats import norm
 
-from ..core.broadphase import primitive_bounds
-from ..core.geometry import Ball, Box
-from ..core.prediction import discrete_step
-from ..core.selection import GuidingPath
+from ..core.geometry.broadphase import primitive_bounds
+from ..core.geometry.shapes import Ball, Box
+from ..core.model.prediction import discrete_step
+from ..core.selection.selection import GuidingPath
 from ..errors import LQGObsError
 
 #: Solver names ``MpcSettings.solver`` accepts.

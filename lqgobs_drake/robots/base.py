@@ -31,9 +31,9 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..core.limits import DEFAULT_LIMIT_SHARE, Limits
-from ..core.linear import ClosedLoop
-from ..core.prediction import PredictionTables
+from ..core.model.limits import DEFAULT_LIMIT_SHARE, Limits
+from ..core.model.linear import ClosedLoop
+from ..core.model.prediction import PredictionTables
 from ..errors import ScenarioError
 
 #: Noise is scaled by ``noise_scale`` in standard deviation; a zero scale is floored at this

@@ -26,9 +26,9 @@ from pydrake.systems.framework import BasicVector, BasicVector_, LeafSystem, Lea
 from pydrake.systems.primitives import Linearize
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from ..core.limits import Limits
-from ..core.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
-from ..core.prediction import PredictionTables, prediction_tables
+from ..core.model.limits import Limits
+from ..core.model.linear import ClosedLoop, LinearGaussianModel, as_matrix, check_psd, closed_loop
+from ..core.model.prediction import PredictionTables, prediction_tables
 from ..errors import LQGObsError, ModelError, ScenarioError
 from ..systems.estimators import SteadyStateKalmanFilterSystem, sampled_innovation_covariance
 from ..systems.faults import add_sensor_faults

@@ -8,8 +8,8 @@ from pydrake.geometry import FramePoseVector, QueryObject
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from ..core.broadphase import BroadPhase
-from ..core.pairs import PrimitiveArrays
+from ..core.geometry.broadphase import BroadPhase
+from ..core.geometry.pairs import PrimitiveArrays
 
 
 class RobotPose(LeafSystem):

@@ -26,7 +26,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from ..core.policy import World
+from ..core.selection.policy import World
 from ..errors import LQGObsError
 from ..peers.mpc import MpcPlan
 from .selector import STATUS_FIELDS

@@ -44,8 +44,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from ..core.moving import RECIPROCAL_RESPONSIBILITY, peer_balls
-from ..core.selection import Selection
+from ..core.moving.moving import RECIPROCAL_RESPONSIBILITY, peer_balls
+from ..core.selection.selection import Selection
 from .tracker import track_obstacles
 
 #: Layout of the selector's ``"status"`` output and discrete state.

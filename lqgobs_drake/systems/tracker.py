@@ -25,9 +25,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
-from ..core.geometry import Ball, Box
-from ..core.moving import MovingObstacle
-from ..core.tracking import ConstantVelocityFilter
+from ..core.geometry.shapes import Ball, Box
+from ..core.moving.moving import MovingObstacle
+from ..core.moving.tracking import ConstantVelocityFilter
 from ..errors import LQGObsError
 from .noise import add_noise
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.geometry import Ball
+from ..core.geometry.shapes import Ball
 
 
 def primitive_bounds(obs) -> tuple[np.ndarray, np.ndarray]:

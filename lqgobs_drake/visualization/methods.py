@@ -11,7 +11,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from ..core.geometry import Ball, Box
+from ..core.geometry.shapes import Ball, Box
 from ..errors import LQGObsError
 from ..scenario import Scenario
 

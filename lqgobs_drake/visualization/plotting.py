@@ -11,8 +11,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from ..core.geometry import Ball, Box
-from ..core.obstacle import LQGObstacle, validate_probability
+from ..core.geometry.shapes import Ball, Box
+from ..core.obstacle.obstacle import LQGObstacle, validate_probability
 from ..errors import LQGObsError
 from ..files import write_bytes_atomically
 from ..scenario import Scenario

@@ -12,7 +12,7 @@ from lqgobs_drake.analysis.bench import (
     compare_limits,
     near_path_obstacles,
 )
-from lqgobs_drake.core.geometry import Box
+from lqgobs_drake.core.geometry.shapes import Box
 from lqgobs_drake.scenario import load_scenario
 
 KEYS = {

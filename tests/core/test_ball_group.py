@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import Disc, LQGObsError, LQGObstacle, PlanarRobot
-from lqgobs_drake.core import ball_group
-from lqgobs_drake.core.ball_group import BallGroup
-from lqgobs_drake.core.moving import Broadcast, MovingBalls, peer_balls, peer_obstacle
-from lqgobs_drake.core.moving_world import MovingWorldObstacle, moving_world
+from lqgobs_drake.core.moving import ball_group
+from lqgobs_drake.core.moving.ball_group import BallGroup
+from lqgobs_drake.core.moving.moving import Broadcast, MovingBalls, peer_balls, peer_obstacle
+from lqgobs_drake.core.moving.moving_world import MovingWorldObstacle, moving_world
 from lqgobs_drake.robots.point3d import Point3DRobot
 
 P = 0.02
@@ -213,7 +213,7 @@ def test_a_crowds_least_risk_is_the_exhaustive_one(rng):
     lower bounds alone): its choice has the exhaustive least of ``risk``'s maximum over
     t_j, j ≥ 1, exactly (the same exact risks, target by target), over 10 crowds of 4-9
     peers round the robot and 40 options each, most of them inside."""
-    from lqgobs_drake.core.selection import fallback_risk
+    from lqgobs_drake.core.selection.selection import fallback_risk
 
     static = LQGObstacle(ROBOT, [], p=P, tables=TABLES)
     skipped = 0

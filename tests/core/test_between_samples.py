@@ -10,9 +10,9 @@ import pytest
 from scipy.linalg import expm
 
 from lqgobs_drake import Box, Disc, LQGObsError, LQGObstacle
-from lqgobs_drake.core import obstacle as obstacle_module
-from lqgobs_drake.core.geometry import Sphere
-from lqgobs_drake.core.prediction import discrete_step
+from lqgobs_drake.core.geometry.shapes import Sphere
+from lqgobs_drake.core.model.prediction import discrete_step
+from lqgobs_drake.core.obstacle import obstacle as obstacle_module
 from lqgobs_drake.robots.planar import PlanarRobot
 from lqgobs_drake.robots.quadrotor.model import QuadrotorRobot
 from lqgobs_drake.scenario import load_scenario
@@ -288,7 +288,10 @@ def test_cost_in_conservativeness_is_small(name, rng):
 def test_degraded_covariance_keeps_the_bound(planar, rng):
     import dataclasses
 
-    from lqgobs_drake.core.policy import initial_covariance_rows, tables_with_initial_covariance
+    from lqgobs_drake.core.selection.policy import (
+        initial_covariance_rows,
+        tables_with_initial_covariance,
+    )
 
     loop = planar.closed_loop
     tables = LQGObstacle(planar, []).tables
@@ -376,8 +379,8 @@ def test_quadrotor_cells_share_flow_bounds_with_the_same_numbers():
     arithmetic, only done once), and bounds for another step length are refused."""
     import dataclasses
 
-    from lqgobs_drake.core.prediction import flow_bounds
-    from lqgobs_drake.core.sampled_data import sampled_data_tables
+    from lqgobs_drake.core.model.prediction import flow_bounds
+    from lqgobs_drake.core.model.sampled_data import sampled_data_tables
     from lqgobs_drake.errors import ModelError
     from lqgobs_drake.robots.quadrotor.cache import C_POSITION
     from lqgobs_drake.robots.quadrotor.linearization import (

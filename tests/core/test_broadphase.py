@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lqgobs_drake.core.broadphase import BroadPhase, box_distance, primitive_bounds
-from lqgobs_drake.core.geometry import Box, Disc, Sphere
+from lqgobs_drake.core.geometry.broadphase import BroadPhase, box_distance, primitive_bounds
+from lqgobs_drake.core.geometry.shapes import Box, Disc, Sphere
 from lqgobs_drake.errors import LQGObsError
 
 

@@ -14,14 +14,14 @@ from scipy.integrate import solve_ivp
 from scipy.stats import norm
 
 from lqgobs_drake import Disc, LQGObstacle
-from lqgobs_drake.core.control_obstacle import (
+from lqgobs_drake.core.model.prediction import discrete_step
+from lqgobs_drake.core.obstacle.control_obstacle import (
     CombinedObstacle,
     ControlObstacle,
     input_rows,
     input_tables,
     split_risk,
 )
-from lqgobs_drake.core.prediction import discrete_step
 from lqgobs_drake.errors import LQGObsError, ModelError
 from lqgobs_drake.robots.quadrotor.model import QuadrotorRobot
 

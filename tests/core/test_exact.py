@@ -17,8 +17,8 @@ from scipy import integrate
 from scipy.special import ndtr
 from scipy.stats import ncx2
 
-from lqgobs_drake.core import exact
-from lqgobs_drake.core.geometry import Box, Disc, Sphere, rotation_from_yaw
+from lqgobs_drake.core.geometry import exact
+from lqgobs_drake.core.geometry.shapes import Box, Disc, Sphere, rotation_from_yaw
 
 MC_SAMPLES = 10**6
 TIGHT_2D = lambda p: np.maximum(1e-4 * p, 1e-7)  # noqa: E731

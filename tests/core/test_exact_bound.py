@@ -16,9 +16,9 @@ import pytest
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from lqgobs_drake.analysis.bench import compare_bounds, record_cycles
-from lqgobs_drake.core import exact
-from lqgobs_drake.core.geometry import Box, Disc, Sphere, rotation_from_yaw
-from lqgobs_drake.core.obstacle import LQGObstacle
+from lqgobs_drake.core.geometry import exact
+from lqgobs_drake.core.geometry.shapes import Box, Disc, Sphere, rotation_from_yaw
+from lqgobs_drake.core.obstacle.obstacle import LQGObstacle
 from lqgobs_drake.experiments.collision_probability import run_collision_probability
 from lqgobs_drake.robots import PlanarRobot, Point3DRobot
 from lqgobs_drake.scenario import load_scenario
@@ -191,7 +191,7 @@ def test_bivariate_normal_cdf_against_scipy():
     from scipy.special import ndtr
     from scipy.stats import multivariate_normal
 
-    from lqgobs_drake.core.exact_bound import bivariate_normal_cdf
+    from lqgobs_drake.core.obstacle.exact_bound import bivariate_normal_cdf
 
     rng = np.random.default_rng(2)
     h, k = rng.normal(scale=2.0, size=(2, 200))
@@ -215,7 +215,7 @@ def test_box_cheap_bounds_bracket_monte_carlo(dim):
     is within 10 % of the probability (what lets it decide)."""
     from scipy.special import ndtr
 
-    from lqgobs_drake.core.exact_bound import box_lower_probability, box_upper_probability
+    from lqgobs_drake.core.obstacle.exact_bound import box_lower_probability, box_upper_probability
 
     rng = np.random.default_rng(7 + dim)
     rot = rotation_from_yaw(0.4) if dim == 2 else _rot3(0.3, -0.5, 0.8)
@@ -252,7 +252,7 @@ def test_two_d_box_bounds_are_its_exact_probability():
     ``core.exact``'s polygon integral, for rotated boxes and correlated covariances."""
     from scipy.stats import multivariate_normal
 
-    from lqgobs_drake.core.exact_bound import (
+    from lqgobs_drake.core.obstacle.exact_bound import (
         RECTANGLE_ATOL,
         box_lower_probability,
         box_upper_probability,
@@ -282,8 +282,8 @@ def test_surely_above_only_where_the_box_holds_more_than_p(dim):
     """``surely_above`` (the exact bound's one-box shortcut) says True only where the box's
     probability exceeds p (10⁶ seeded samples, 4 SE below), and it does decide means inside
     or just outside the box (so the shortcut is used)."""
-    from lqgobs_drake.core.exact_bound import surely_above
-    from lqgobs_drake.core.prediction import COVARIANCE_FLOOR
+    from lqgobs_drake.core.model.prediction import COVARIANCE_FLOOR
+    from lqgobs_drake.core.obstacle.exact_bound import surely_above
 
     rng = np.random.default_rng(21 + dim)
     rot = rotation_from_yaw(-0.7) if dim == 2 else _rot3(-0.2, 0.6, 1.1)
@@ -312,7 +312,7 @@ def test_disc_polygon_bounds_bracket_the_certified_probability():
     ``core.exact``'s certified value (within ``max(1e-4 P, 1e-7)``, so that much slack), for
     correlated covariances and means inside, near and far; and the bracket is narrow (≤ 5 %
     of P where P > 1e-4; measured 3.3 %), which lets the bound skip the certified integral."""
-    from lqgobs_drake.core.exact_bound import disc_bounds
+    from lqgobs_drake.core.obstacle.exact_bound import disc_bounds
 
     rng = np.random.default_rng(9)
     disc = Disc([0.5, -0.3], 0.7)

@@ -7,7 +7,7 @@ from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 from lqgobs_drake import Box, Disc, LQGObsError, Sphere
-from lqgobs_drake.core.geometry import balls_mahalanobis
+from lqgobs_drake.core.geometry.shapes import balls_mahalanobis
 
 
 def _random_metric(rng, d, anisotropy=5.0):

@@ -8,8 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lqgobs_drake.core.geometry import Box
-from lqgobs_drake.core.lateral import (
+from lqgobs_drake.core.geometry.shapes import Box
+from lqgobs_drake.core.moving.moving import Broadcast, peer_balls, peer_obstacle
+from lqgobs_drake.core.moving.moving_world import moving_world
+from lqgobs_drake.core.obstacle.obstacle import LQGObstacle
+from lqgobs_drake.core.selection.lateral import (
     DEFAULT_WIDTHS_IN_RADII,
     MAX_STATIONS,
     LateralOptions,
@@ -19,11 +22,8 @@ from lqgobs_drake.core.lateral import (
     step_aside,
     thin,
 )
-from lqgobs_drake.core.moving import Broadcast, peer_balls, peer_obstacle
-from lqgobs_drake.core.moving_world import moving_world
-from lqgobs_drake.core.obstacle import LQGObstacle
-from lqgobs_drake.core.policy import SelectionPolicy, World
-from lqgobs_drake.core.selection import GuidingPath, select_target
+from lqgobs_drake.core.selection.policy import SelectionPolicy, World
+from lqgobs_drake.core.selection.selection import GuidingPath, select_target
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.robots.planar import PlanarRobot
 

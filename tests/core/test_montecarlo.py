@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import Disc, LQGObstacle, PlanarRobot
-from lqgobs_drake.core.prediction import discrete_step
+from lqgobs_drake.core.model.prediction import discrete_step
 
 DISC = Disc((2.0, 0.3), 0.5)
 X0 = np.array([0.0, 0.0, 1.0, 0.0])

@@ -12,8 +12,9 @@ import pytest
 from scipy.linalg import expm
 
 from lqgobs_drake import Box, Disc, LQGObsError, LQGObstacle, PlanarRobot
-from lqgobs_drake.core.geometry import Sphere
-from lqgobs_drake.core.moving import (
+from lqgobs_drake.core.geometry.shapes import Sphere
+from lqgobs_drake.core.model.prediction import discrete_step
+from lqgobs_drake.core.moving.moving import (
     Broadcast,
     MovingObstacle,
     extend_estimate,
@@ -23,9 +24,8 @@ from lqgobs_drake.core.moving import (
     relative_tables,
     risk_split,
 )
-from lqgobs_drake.core.moving_world import MovingWorldObstacle, moving_world
-from lqgobs_drake.core.prediction import discrete_step
-from lqgobs_drake.core.tracking import ConstantVelocityFilter, cv_transition
+from lqgobs_drake.core.moving.moving_world import MovingWorldObstacle, moving_world
+from lqgobs_drake.core.moving.tracking import ConstantVelocityFilter, cv_transition
 from lqgobs_drake.robots.point3d import Point3DRobot
 
 #: Fine sub-steps per table step (Δ = 1/30 s: 0.98 ms).

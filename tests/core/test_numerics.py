@@ -11,7 +11,7 @@ from lqgobs_drake import (
     closed_loop,
     prediction_tables,
 )
-from lqgobs_drake.core.numerics import (
+from lqgobs_drake.core.model.numerics import (
     check_closed_loop,
     check_lyapunov,
     check_riccati,

@@ -10,9 +10,13 @@ from scipy.spatial.transform import Rotation
 from scipy.special import ndtr
 
 from lqgobs_drake import Box, Disc, LQGObsError, LQGObstacle
-from lqgobs_drake.core.geometry import Sphere
-from lqgobs_drake.core.linear import LinearGaussianModel, closed_loop
-from lqgobs_drake.core.obstacle import CONTAINS_CHUNK, COVARIANCE_FLOOR, HALFSPACE_CULL_DISTANCE
+from lqgobs_drake.core.geometry.shapes import Sphere
+from lqgobs_drake.core.model.linear import LinearGaussianModel, closed_loop
+from lqgobs_drake.core.obstacle.obstacle import (
+    CONTAINS_CHUNK,
+    COVARIANCE_FLOOR,
+    HALFSPACE_CULL_DISTANCE,
+)
 
 try:
     from lqgobs_drake.robots import PlanarRobot
@@ -444,7 +448,7 @@ def test_with_obstacles_equals_a_fresh_obstacle(robot, rng):
 def test_metric_lives_on_the_tables(robot):
     import dataclasses
 
-    from lqgobs_drake.core import obstacle as obstacle_module
+    from lqgobs_drake.core.obstacle import obstacle as obstacle_module
 
     assert not hasattr(obstacle_module, "_METRIC_CACHE")
     a = LQGObstacle(robot, OBSTACLES, p=0.01)
@@ -556,7 +560,7 @@ def test_halfspace_mean_inside_is_inside_for_large_p(p):
     """For p ≥ ½ the half-space term of a mean inside a primitive is 1, not Φ(0) = ½: a
     target that puts the robot's mean inside an obstacle for good is in the LQG-Obstacle for
     every p < 1 (a robot at rest aims at the disc's centre)."""
-    from lqgobs_drake.core.geometry import Disc
+    from lqgobs_drake.core.geometry.shapes import Disc
     from lqgobs_drake.robots.planar import PlanarRobot
 
     robot = PlanarRobot(radius=0.1)
@@ -574,7 +578,7 @@ def test_chi2_survival_matches_scipy(dof):
     closed forms' round-off is a few 1e-15), and exactly 0 at x = ∞."""
     from scipy.stats import chi2
 
-    from lqgobs_drake.core.obstacle import chi2_sf
+    from lqgobs_drake.core.obstacle.obstacle import chi2_sf
 
     x = np.concatenate([[0.0], np.geomspace(1e-8, 1400.0, 400)])
     np.testing.assert_allclose(chi2_sf(dof, x), chi2.sf(x, dof), rtol=1e-13, atol=0)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import LQGObstacle, PlanarRobot
-from lqgobs_drake.core.ball_group import BallGroup
-from lqgobs_drake.core.moving import peer_balls
-from lqgobs_drake.core.pair_kernel import first_pass_pairs, pair_steps
-from lqgobs_drake.core.prediction import prediction_tables
+from lqgobs_drake.core.kernels.pair_kernel import first_pass_pairs, pair_steps
+from lqgobs_drake.core.model.prediction import prediction_tables
+from lqgobs_drake.core.moving.ball_group import BallGroup
+from lqgobs_drake.core.moving.moving import peer_balls
 
 P = 0.02
 #: Noise that differs between the axes (metrics not isotropic: the Euclidean bracket leaves

@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lqgobs_drake.core.geometry import Box, Disc, Sphere, box_distance_local, rotation_from_yaw
-from lqgobs_drake.core.pairs import PrimitiveArrays, rotation_groups
+from lqgobs_drake.core.geometry.pairs import PrimitiveArrays, rotation_groups
+from lqgobs_drake.core.geometry.shapes import (
+    Box,
+    Disc,
+    Sphere,
+    box_distance_local,
+    rotation_from_yaw,
+)
 
 
 def _world(rng, dim, count=12):

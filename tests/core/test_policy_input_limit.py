@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lqgobs_drake.core.policy import SelectionPolicy, World
-from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.core.selection.policy import SelectionPolicy, World
+from lqgobs_drake.core.selection.selection import GuidingPath
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.robots.planar import PlanarRobot
 

@@ -8,11 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lqgobs_drake.core.geometry import Box, Disc
-from lqgobs_drake.core.moving import MovingObstacle
-from lqgobs_drake.core.moving_world import moving_world
-from lqgobs_drake.core.policy import SelectionPolicy, World
-from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.core.geometry.shapes import Box, Disc
+from lqgobs_drake.core.moving.moving import MovingObstacle
+from lqgobs_drake.core.moving.moving_world import moving_world
+from lqgobs_drake.core.selection.policy import SelectionPolicy, World
+from lqgobs_drake.core.selection.selection import GuidingPath
 from lqgobs_drake.robots.planar import PlanarRobot
 
 ROBOT = PlanarRobot(radius=0.2)

@@ -6,7 +6,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from lqgobs_drake import PlanarRobot, prediction_tables
-from lqgobs_drake.core.prediction import discrete_step, slowest_visible_rate
+from lqgobs_drake.core.model.prediction import discrete_step, slowest_visible_rate
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def test_means_layouts_agree(tables, rng):
 
 
 def test_drift_bound_is_certified_and_tight():
-    from lqgobs_drake.core.prediction import drift_bound
+    from lqgobs_drake.core.model.prediction import drift_bound
 
     loop = PlanarRobot().closed_loop
     A, C = loop.A_aug, loop.C_aug

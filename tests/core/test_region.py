@@ -11,9 +11,14 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from lqgobs_drake.core.limits import Limits
-from lqgobs_drake.core.prediction import discrete_step
-from lqgobs_drake.core.region import RegionObstacle, region_obstacle, region_rows, split_risk
+from lqgobs_drake.core.model.limits import Limits
+from lqgobs_drake.core.model.prediction import discrete_step
+from lqgobs_drake.core.obstacle.region import (
+    RegionObstacle,
+    region_obstacle,
+    region_rows,
+    split_risk,
+)
 from lqgobs_drake.errors import LQGObsError, ModelError
 
 # Planar: |a_i| within asymmetric bounds, the velocity within ±2 m/s per axis.

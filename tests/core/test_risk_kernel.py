@@ -4,8 +4,8 @@ numpy's own arithmetic (``geometry.ball_distance_cm`` on the relative means), to
 import numpy as np
 import pytest
 
-from lqgobs_drake.core.geometry import ball_distance_cm
-from lqgobs_drake.core.risk_kernel import scaled_distances
+from lqgobs_drake.core.geometry.shapes import ball_distance_cm
+from lqgobs_drake.core.kernels.risk_kernel import scaled_distances
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lqgobs_drake.core.geometry import Box, Disc
-from lqgobs_drake.core.obstacle import LQGObstacle
-from lqgobs_drake.core.selection import (
+from lqgobs_drake.core.geometry.shapes import Box, Disc
+from lqgobs_drake.core.obstacle.obstacle import LQGObstacle
+from lqgobs_drake.core.selection.selection import (
     FALLBACK_CANDIDATES,
     GuidingPath,
     fallback_options,
@@ -158,8 +158,8 @@ def test_moving_world_risk_bounds_bracket_the_risk(bound, rng):
     """``MovingWorld.risk_bounds`` (every obstacle's Euclidean bracket, the moving ones on
     their relative tables) holds the world's ``risk`` between them at every time and target,
     with known and uncertain (peer-like) moving discs."""
-    from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction
-    from lqgobs_drake.core.moving_world import moving_world
+    from lqgobs_drake.core.moving.moving import MovingObstacle, ObstaclePrediction
+    from lqgobs_drake.core.moving.moving_world import moving_world
 
     static = LQGObstacle(ROBOT, [WALL], p=0.01, bound=bound)
     times = static.tables.times
@@ -203,8 +203,8 @@ def test_moving_world_risks_and_bounds_of_many_balls_are_each_balls_own(bound, r
     are every ball's own ``LQGObstacle.risk_bounds`` and ``risk`` bit for bit: near and far
     (beyond the half-space reach, left out there as 0.0) peer-like discs, a known walker, and
     a moving box (its own path)."""
-    from lqgobs_drake.core.moving import MovingObstacle, ObstaclePrediction
-    from lqgobs_drake.core.moving_world import moving_world
+    from lqgobs_drake.core.moving.moving import MovingObstacle, ObstaclePrediction
+    from lqgobs_drake.core.moving.moving_world import moving_world
 
     static = LQGObstacle(ROBOT, [WALL], p=0.01, bound=bound)
     times = static.tables.times
@@ -253,8 +253,8 @@ def test_moving_world_least_risk_is_the_exhaustive_one(rng):
     ``MovingWorld.risk_bounds``: its choice is the exhaustive ``risk``'s least maximum over
     t_j, j >= 1 (to 1e-12 relative: the same distances, computed target by target), its
     value there is exact, and everywhere else a lower bound at least that least."""
-    from lqgobs_drake.core.moving import MovingObstacle
-    from lqgobs_drake.core.moving_world import moving_world
+    from lqgobs_drake.core.moving.moving import MovingObstacle
+    from lqgobs_drake.core.moving.moving_world import moving_world
 
     static = LQGObstacle(ROBOT, [WALL], p=0.01)
     checked = 0

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import Box, PlanarRobot
-from lqgobs_drake.core.limits import Limits
-from lqgobs_drake.core.policy import PolicyMemo, SelectionPolicy, World
-from lqgobs_drake.core.selection import GuidingPath, braking_options, limited_least_risk
+from lqgobs_drake.core.model.limits import Limits
+from lqgobs_drake.core.selection.policy import PolicyMemo, SelectionPolicy, World
+from lqgobs_drake.core.selection.selection import GuidingPath, braking_options, limited_least_risk
 from lqgobs_drake.errors import LQGObsError
 
 ROBOT = PlanarRobot(radius=0.1)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import Disc, LQGObsError
-from lqgobs_drake.core.tracking import ConstantVelocityFilter, cv_transition, steady_state
+from lqgobs_drake.core.moving.tracking import ConstantVelocityFilter, cv_transition, steady_state
 
 PERIOD, Q_DENSITY, SIGMA = 0.1, 0.5, 0.1
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from lqgobs_drake.cli import main
-from lqgobs_drake.core.policy import World
+from lqgobs_drake.core.selection.policy import World
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.experiments import nonlinear_risk as nr
 from lqgobs_drake.robots.quadrotor import rotation_matrix
@@ -46,7 +46,7 @@ def test_tilt_angles_match_the_rotation_matrix():
 
 
 def test_limit_violations_flag_each_bound():
-    from lqgobs_drake.core.limits import Limits
+    from lqgobs_drake.core.model.limits import Limits
 
     rows = np.zeros((1, 13))
     rows[0, 6] = 1.0  # the rotation vector's x component, bounded to ±0.5 rad

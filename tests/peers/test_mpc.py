@@ -12,8 +12,8 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 import lqgobs_drake.peers.mpc as mpc_module
 from lqgobs_drake import PlanarRobot
-from lqgobs_drake.core.geometry import Box, Disc
-from lqgobs_drake.core.policy import World
+from lqgobs_drake.core.geometry.shapes import Box, Disc
+from lqgobs_drake.core.selection.policy import World
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.peers import (
     ModelPredictiveController,

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter
 
-from lqgobs_drake.core.geometry import Box, Sphere
-from lqgobs_drake.core.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
-from lqgobs_drake.core.obstacle import LQGObstacle
+from lqgobs_drake.core.geometry.shapes import Box, Sphere
+from lqgobs_drake.core.model.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
+from lqgobs_drake.core.obstacle.obstacle import LQGObstacle
 from lqgobs_drake.errors import ModelError
 from lqgobs_drake.robots.quadrotor import QuadrotorParams, hover_state
 from lqgobs_drake.robots.quadrotor.cache import LinearizationCache

@@ -6,8 +6,8 @@ import pytest
 import yaml
 
 from lqgobs_drake import load_scenario
-from lqgobs_drake.core.geometry import Sphere
-from lqgobs_drake.core.obstacle import LQGObstacle
+from lqgobs_drake.core.geometry.shapes import Sphere
+from lqgobs_drake.core.obstacle.obstacle import LQGObstacle
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.robots import ROBOTS, Point3DRobot, RobotModel, RobotSpec
 from lqgobs_drake.robots.planar import linearized_double_integrator

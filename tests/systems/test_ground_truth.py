@@ -9,8 +9,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 
 from lqgobs_drake import load_scenario
-from lqgobs_drake.core.geometry import Box, Disc, Sphere
-from lqgobs_drake.core.pairs import PrimitiveArrays
+from lqgobs_drake.core.geometry.pairs import PrimitiveArrays
+from lqgobs_drake.core.geometry.shapes import Box, Disc, Sphere
 from lqgobs_drake.diagram import PROXIMITY_LIMIT, build_diagram
 from lqgobs_drake.scenario import scenario_from_dict
 from lqgobs_drake.scene import register_obstacles

@@ -8,9 +8,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from lqgobs_drake.core.geometry import Box, Disc
-from lqgobs_drake.core.policy import SelectionPolicy
-from lqgobs_drake.core.selection import GuidingPath
+from lqgobs_drake.core.geometry.shapes import Box, Disc
+from lqgobs_drake.core.selection.policy import SelectionPolicy
+from lqgobs_drake.core.selection.selection import GuidingPath
 from lqgobs_drake.robots import PlanarRobot
 from lqgobs_drake.scene import ObstacleReader, register_moving_obstacles, register_obstacles
 from lqgobs_drake.systems.ground_truth import ClearanceMonitor

@@ -10,8 +10,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from scipy.stats import chi2
 
-from lqgobs_drake.core.geometry import Disc
-from lqgobs_drake.core.tracking import ConstantVelocityFilter
+from lqgobs_drake.core.geometry.shapes import Disc
+from lqgobs_drake.core.moving.tracking import ConstantVelocityFilter
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.scene import register_moving_obstacles
 from lqgobs_drake.systems.obstacle_poses import ObstaclePoseSource, constant_velocity

@@ -5,7 +5,7 @@ import pytest
 from matplotlib.image import imread
 from scipy.ndimage import distance_transform_edt
 
-from lqgobs_drake.core.geometry import Ball
+from lqgobs_drake.core.geometry.shapes import Ball
 from lqgobs_drake.errors import LQGObsError
 from lqgobs_drake.scenario import load_scenario
 from lqgobs_drake.visualization.plotting import fit_view, obstacle_masks, plot_obstacle

@@ -13,7 +13,7 @@ from pydrake.geometry import Meshcat
 from scipy.integrate import solve_ivp
 
 from lqgobs_drake import load_scenario
-from lqgobs_drake.core.selection import select_target
+from lqgobs_drake.core.selection.selection import select_target
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.visualization.meshcat import (

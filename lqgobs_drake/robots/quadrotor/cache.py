@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...core.linear import ClosedLoop, LinearGaussianModel
-from ...core.prediction import PredictionTables, discrete_step, flow_bounds
-from ...core.sampled_data import (
+from ...core.model.linear import ClosedLoop, LinearGaussianModel
+from ...core.model.prediction import PredictionTables, discrete_step, flow_bounds
+from ...core.model.sampled_data import (
     between_frames_generator,
     between_frames_step,
     sampled_data_tables,

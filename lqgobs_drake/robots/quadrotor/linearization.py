@@ -39,8 +39,8 @@ from pydrake.math import DiscreteAlgebraicRiccatiEquation
 from pydrake.systems.controllers import LinearQuadraticRegulator
 from pydrake.systems.primitives import Linearize
 
-from ...core.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
-from ...core.prediction import discrete_step
+from ...core.model.linear import pbh_uncontrollable_modes, pbh_unobservable_modes
+from ...core.model.prediction import discrete_step
 from ...errors import ModelError, NumericalError
 from .params import MEASUREMENT_SIZE, MOTION_NOISE_SIZE, QuadrotorParams
 from .plant import STATE_PHI, STATE_SIZE, QuadrotorPlant, hover_state

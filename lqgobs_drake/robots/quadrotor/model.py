@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...core.limits import Limits
+from ...core.model.limits import Limits
 from ...errors import LQGObsError, ModelError, ScenarioError
 from ...systems.estimators import SteadyStateDiscreteKalmanFilter
 from ...systems.faults import add_sensor_faults

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import LQGObsError
-from .ball_distance import balls_mahalanobis
+from ...errors import LQGObsError
+from ..kernels.ball_distance import balls_mahalanobis
 
 
 def _vector(value, name: str, dim: int | None = None) -> np.ndarray:

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .geometry import Ball, Box
+from .shapes import Ball, Box
 
 __all__ = ["PrimitiveArrays", "rotation_groups"]
 

@@ -45,18 +45,18 @@ import numpy as np
 from pydrake.math import RealContinuousLyapunovEquation, RealDiscreteLyapunovEquation
 from scipy.special import ndtr, ndtri
 
-from ..errors import LQGObsError, ModelError
-from .limits import Limits
-from .linear import ClosedLoop
-from .obstacle import validate_probability
-from .prediction import (
+from ...errors import LQGObsError, ModelError
+from ..kernels.region_kernel import region_contains, tail_table
+from ..model.limits import Limits
+from ..model.linear import ClosedLoop
+from ..model.prediction import (
     BetweenSamples,
     FlowBounds,
     PredictionTables,
     discrete_step,
     flow_bounds,
 )
-from .region_kernel import region_contains, tail_table
+from .obstacle import validate_probability
 
 __all__ = [
     "DEFAULT_REFINE",

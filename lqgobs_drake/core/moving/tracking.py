@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.math import DiscreteAlgebraicRiccatiEquation
 
-from ..errors import LQGObsError
-from .geometry import Ball, Box
+from ...errors import LQGObsError
+from ..geometry.shapes import Ball, Box
 from .moving import MovingObstacle
 
 __all__ = ["ConstantVelocityFilter", "cv_transition", "steady_state"]

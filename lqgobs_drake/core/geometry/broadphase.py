@@ -20,8 +20,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import LQGObsError
-from .geometry import Ball, Box
+from ...errors import LQGObsError
+from .shapes import Ball, Box
 
 
 def primitive_bounds(primitives: Sequence[Ball | Box], dim: int | None = None):

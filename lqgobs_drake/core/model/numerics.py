@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ..errors import NumericalError
+from ...errors import NumericalError
 
 #: Largest accepted relative residual of a Riccati or Lyapunov solution.
 RESIDUAL_TOL = 1e-8

@@ -54,11 +54,11 @@ import numpy as np
 from pydrake.math import RealContinuousLyapunovEquation, RealDiscreteLyapunovEquation
 from scipy.special import ndtr, ndtri
 
-from ..errors import LQGObsError, ModelError
-from .linear import ClosedLoop
+from ...errors import LQGObsError, ModelError
+from ..model.linear import ClosedLoop
+from ..model.prediction import FlowBounds, PredictionTables, discrete_step, flow_bounds
+from ..model.prediction import between_samples as between_samples_of
 from .obstacle import validate_probability
-from .prediction import FlowBounds, PredictionTables, discrete_step, flow_bounds
-from .prediction import between_samples as between_samples_of
 from .region import affine_rows, fine_states, same_step, variance_envelope
 
 __all__ = [

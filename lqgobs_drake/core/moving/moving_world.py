@@ -15,9 +15,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import LQGObsError
+from ...errors import LQGObsError
+from ..geometry.shapes import Ball, ball_distance_cm, balls_mahalanobis
+from ..obstacle.obstacle import LQGObstacle, validate_probability
 from .ball_group import BallGroup
-from .geometry import Ball, ball_distance_cm, balls_mahalanobis
 from .moving import (
     _BUDGET_RTOL,
     DEFAULT_UNCERTAIN_SHARE,
@@ -28,7 +29,6 @@ from .moving import (
     moving_obstacle_test,
     risk_split,
 )
-from .obstacle import LQGObstacle, validate_probability
 
 __all__ = ["MovingWorldObstacle", "moving_world"]
 

@@ -32,13 +32,13 @@ from collections import OrderedDict
 
 import numpy as np
 
-from .broadphase import box_distance
-from .geometry import balls_mahalanobis
+from ..geometry.broadphase import box_distance
+from ..geometry.shapes import balls_mahalanobis
+from ..kernels.pair_kernel import near_first_pass, pair_steps
+from ..kernels.risk_kernel import scaled_distances
+from ..model.prediction import _BOUND_RTOL
+from ..obstacle.obstacle import _SUMMED, LQGObstacle, _BetweenPass
 from .moving import MovingBalls, _AugmentedRobot, _ball, _relative_tables
-from .obstacle import _SUMMED, LQGObstacle, _BetweenPass
-from .pair_kernel import near_first_pass, pair_steps
-from .prediction import _BOUND_RTOL
-from .risk_kernel import scaled_distances
 
 __all__ = ["BallGroup", "ball_group_test"]
 

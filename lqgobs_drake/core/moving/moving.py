@@ -50,10 +50,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..errors import LQGObsError
-from .geometry import Ball, Box, Disc, Sphere
-from .obstacle import BOUNDS, LQGObstacle, validate_probability
-from .prediction import BetweenSamples, PredictionTables
+from ...errors import LQGObsError
+from ..geometry.shapes import Ball, Box, Disc, Sphere
+from ..model.prediction import BetweenSamples, PredictionTables
+from ..obstacle.obstacle import BOUNDS, LQGObstacle, validate_probability
 
 __all__ = [
     "DEFAULT_UNCERTAIN_SHARE",

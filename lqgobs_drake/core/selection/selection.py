@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import LQGObsError
-from .obstacle import HALFSPACE_CULL_DISTANCE
+from ...errors import LQGObsError
+from ..obstacle.obstacle import HALFSPACE_CULL_DISTANCE
 
 #: Most candidate targets a guiding path may have (length / spacing).
 MAX_CANDIDATES = 100_000

@@ -67,8 +67,8 @@ import itertools
 import numpy as np
 from scipy.special import erfcx, log_ndtr, logsumexp, ndtr, owens_t
 
-from ..errors import LQGObsError
-from .geometry import Ball, Box, Disc, Sphere
+from ...errors import LQGObsError
+from .shapes import Ball, Box, Disc, Sphere
 
 #: Target certified gap ``upper − lower ≤ max(RTOL · upper, ATOL)`` of the envelope bounds.
 RTOL = 5e-5

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import LQGObsError
+from ...errors import LQGObsError
 
 __all__ = ["DEFAULT_LIMIT_SHARE", "Limits"]
 

@@ -60,12 +60,12 @@ import numpy as np
 from scipy.special import chdtrc, erfc, ndtr, ndtri
 from scipy.stats import chi2
 
-from ..errors import LQGObsError
+from ...errors import LQGObsError
+from ..geometry.broadphase import BroadPhase, box_distance, primitive_bounds
+from ..geometry.pairs import PrimitiveArrays, rotation_groups
+from ..geometry.shapes import Ball, Box, box_distance_local
+from ..model.prediction import COVARIANCE_FLOOR, PredictionTables, prediction_tables
 from . import exact_bound
-from .broadphase import BroadPhase, box_distance, primitive_bounds
-from .geometry import Ball, Box, box_distance_local
-from .pairs import PrimitiveArrays, rotation_groups
-from .prediction import COVARIANCE_FLOOR, PredictionTables, prediction_tables
 
 __all__ = [
     "BETWEEN_REFINEMENT",

@@ -40,7 +40,7 @@ import numpy as np
 from pydrake.math import RealContinuousLyapunovEquation
 from scipy.linalg import expm
 
-from ..errors import ModelError
+from ...errors import ModelError
 from .linear import ClosedLoop
 
 #: Default time step of the tables (s): the camera's frame period in the paper.

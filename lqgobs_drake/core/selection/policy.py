@@ -24,15 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import LQGObsError
-from .control_obstacle import validate_input_limit
-from .lateral import LateralOptions, select_or_step_aside
-from .limits import DEFAULT_LIMIT_SHARE, Limits
-from .moving import budget_members, risk_split
-from .moving_world import moving_world
-from .obstacle import LQGObstacle
-from .prediction import PredictionTables
-from .region import (
+from ...errors import LQGObsError
+from ..model.limits import DEFAULT_LIMIT_SHARE, Limits
+from ..model.prediction import PredictionTables
+from ..moving.moving import budget_members, risk_split
+from ..moving.moving_world import moving_world
+from ..obstacle.control_obstacle import validate_input_limit
+from ..obstacle.obstacle import LQGObstacle
+from ..obstacle.region import (
     DEFAULT_REFINE,
     LimitedObstacle,
     RegionObstacle,
@@ -43,6 +42,7 @@ from .region import (
     split_risk,
     symmetric_input_limits,
 )
+from .lateral import LateralOptions, select_or_step_aside
 from .selection import GuidingPath, Selection, select_target
 
 #: How many (cell, world) LQG-Obstacles a policy memoises: above the ≈ 220 cells the quadrotor

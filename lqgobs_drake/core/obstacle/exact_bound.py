@@ -26,9 +26,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr, owens_t
 
-from .exact import polygon_probability, primitive_probability
-from .geometry import Ball, Box
-from .prediction import COVARIANCE_FLOOR
+from ..geometry.exact import polygon_probability, primitive_probability
+from ..geometry.shapes import Ball, Box
+from ..model.prediction import COVARIANCE_FLOOR
 
 __all__ = [
     "TERM_FLOOR",

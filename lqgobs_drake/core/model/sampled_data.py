@@ -37,7 +37,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RealDiscreteLyapunovEquation
 
-from ..errors import ModelError
+from ...errors import ModelError
 from .prediction import PredictionTables, discrete_step, tables_from_step
 
 #: The horizon spans this many time constants of the mean's slowest visible mode ...

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import LQGObsError
+from ...errors import LQGObsError
 from .selection import Selection, blocked_selection, stop_point
 
 #: Lateral offsets tried by default, in robot radii to the right of the path.

@@ -44,7 +44,7 @@ CACHE_ENV = "LQGOBS_DRAKE_CACHE_DIR"
 
 def package_dir() -> Path:
     """The folder of the installed ``lqgobs_drake`` package (resolved)."""
-    return Path(__file__).resolve().parent.parent
+    return Path(__file__).resolve().parents[2]
 
 
 def cache_root(environ=None) -> Path | None:

@@ -14,7 +14,7 @@ from pydrake.math import ContinuousAlgebraicRiccatiEquation
 from pydrake.systems.controllers import LinearQuadraticRegulator
 from pydrake.systems.estimators import SteadyStateKalmanFilter
 
-from ..errors import ModelError, NumericalError
+from ...errors import ModelError, NumericalError
 
 
 def as_matrix(value, name: str, shape: tuple[int, int] | None = None) -> np.ndarray:
