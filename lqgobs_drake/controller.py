@@ -4,8 +4,8 @@ The user's plant (a ``LeafSystem`` templated for AutoDiff, a ``Diagram``, a
 ``MultibodyPlant``, Drake's ``QuadrotorPlant``) stays in the user's diagram. This module
 linearises it about an operating point (x̄, ū) with Drake's ``FirstOrderTaylorApproximation``
 (A, B from the actuation input, H from the measurement output), designs the LQR gains and the
-steady-state Kalman filter (``core.linear``, docs/method.md §1), tabulates the prediction
-(``core.prediction``, §2), and adds one ``Diagram`` with the filter, the LQG law, an optional
+steady-state Kalman filter (``core.model.linear``, docs/method.md §1), tabulates the prediction
+(``core.model.prediction``, §2), and adds one ``Diagram`` with the filter, the LQG law, an optional
 input saturation and the LQG-Obstacle selector (``systems.selector``), connected to the plant.
 
 Coordinates. The linear model is of the deviation δx = x − x̄. Its tables predict the
@@ -84,9 +84,9 @@ class LQGObstacleController:
     user's builder) and in it the ``estimator``, ``controller`` (the LQG law),
     ``saturation`` (None without input bounds) and ``selector``; the ``robot``
     (``selector_robot.LinearizedRobot``, or ``RelinearizedRobot`` for a relinearised plant),
-    ``policy`` (``core.policy.SelectionPolicy``), ``linearization`` (``LinearizedPlant``) and
-    ``closed_loop`` (``core.linear.ClosedLoop``) of the operating point (of the start's cell
-    when relinearised).
+    ``policy`` (``core.selection.policy.SelectionPolicy``), ``linearization`` (``LinearizedPlant``)
+    and ``closed_loop`` (``core.model.linear.ClosedLoop``) of the operating point (of the start's
+    cell when relinearised).
 
     Ports of ``diagram``: ``measurement`` (input, k), ``geometry_query`` (input, the
     SceneGraph's query object), ``actuation`` (output, m: the input to apply), ``target``
@@ -301,7 +301,7 @@ def affine_filter(lin: LinearizedPlant, K, x_hat0, *, name: str = "estimator"):
 
 
 def design_loop(lin: LinearizedPlant, C, *, M, N, Q, R, state_cost, name: str) -> ClosedLoop:
-    """The LQG closed loop (``core.linear.closed_loop``) of the linearised plant with motion
+    """The LQG closed loop (``core.model.linear.closed_loop``) of the linearised plant with motion
     noise density ``M`` (r, r) through V, measurement noise density ``N`` (k, k), weights
     ``Q`` (d, d, default I), ``R`` (m, m, default I) and ``state_cost`` (n, n or None)."""
     d, m, k = C.shape[0], lin.B.shape[1], lin.H.shape[0]
@@ -331,7 +331,7 @@ def _check_limits(limits, lin: LinearizedPlant):
     if limits is None:
         return None
     if not isinstance(limits, Limits):
-        raise LQGObsError(f"limits must be a core.limits.Limits or None, got {limits!r}")
+        raise LQGObsError(f"limits must be a core.model.limits.Limits or None, got {limits!r}")
     if limits.num_inputs != lin.u_bar.size:
         raise LQGObsError(
             f"limits: {limits.num_inputs} input bounds for a plant of {lin.u_bar.size} inputs"
@@ -468,8 +468,8 @@ def add_lqg_obstacle_controller(
     sampled every ``candidate_spacing`` m (or ``goal`` (d,): the straight line from the
     initial estimate's configuration); ``p``, ``bound``: the LQG-Obstacle's
     (docs/method.md §4); ``lookahead`` (m): only candidates this close are offered;
-    ``input_limit``: the control obstacle's (``core.policy.SelectionPolicy``); ``limits``
-    (``core.limits.Limits``): the actuation is saturated at its input bounds; with
+    ``input_limit``: the control obstacle's (``core.selection.policy.SelectionPolicy``); ``limits``
+    (``core.model.limits.Limits``): the actuation is saturated at its input bounds; with
     ``certify_limits`` the policy certifies them too (their region, docs/method.md, "Limits and
     the trusted region"). Certification is off by default here: a plant whose predicted input
     at rest already spends the region's share of p (Drake's quadrotor with the example's

@@ -89,8 +89,8 @@ class DiagramSetup:
     """What ``build_diagram`` made besides the diagram.
 
     ``robot``: the robot model (``robots.RobotModel``); ``policy``: the selector's
-    ``core.policy.SelectionPolicy``; ``path``: the guiding path; ``world``: the obstacles as
-    the selector sees them at t = 0; ``scene_graph``, ``obstacle_ids`` (geometry ids, in the
+    ``core.selection.policy.SelectionPolicy``; ``path``: the guiding path; ``world``: the obstacles
+    as the selector sees them at t = 0; ``scene_graph``, ``obstacle_ids`` (geometry ids, in the
     scenario's order), ``robot_geometry``; ``initial_state`` (n,); ``prefix``; ``visualizer``
     (a ``MeshcatVisualizer`` or None); ``method`` (``peers.factory.METHODS``);
     ``cycle_system``: the name (without prefix) of the periodic system whose ``"status"`` is
@@ -183,8 +183,8 @@ def build_diagram(
     doc); ``mpc``: the peers' ``peers.factory.MpcOptions`` (horizon, solver, reference speed;
     the MPC's rate is ``selector_period``, 30 Hz by default). ``wrap_policy``, ``fixed_target``,
     ``discard_late`` and injected overruns concern the selector and are refused with a peer.
-    ``memo``: the selection policy's ``core.policy.PolicyMemo``, to share between the runs of
-    one scenario with one ``robot`` (a sweep does), so that a run finds the LQG-Obstacles the
+    ``memo``: the selection policy's ``core.selection.policy.PolicyMemo``, to share between the runs
+    of one scenario with one ``robot`` (a sweep does), so that a run finds the LQG-Obstacles the
     earlier ones built (default: a new one).
     """
     names = scenario.robot_names
@@ -216,7 +216,7 @@ def build_diagram(
 class Scene:
     """The shared part of a diagram: ``scene_graph``, the obstacles' geometry ``obstacle_ids``
     (static in the scenario's order, then the moving ones), ``motions`` (geometry id → the
-    ``core.moving.MovingObstacle`` the selectors predict, for the known motions),
+    ``core.moving.moving.MovingObstacle`` the selectors predict, for the known motions),
     ``proximity`` (whether the static obstacles have Drake proximity roles,
     ``PROXIMITY_LIMIT``) and ``tracked``: ``(geometry id, scenario.MovingObstacleSpec)`` of
     each obstacle the robots track (each robot's loop adds its own trackers)."""
@@ -392,7 +392,7 @@ def add_robot_loop(
 
 
 def _bounds_inputs(limits) -> bool:
-    """Whether ``limits`` (a ``core.limits.Limits`` or None) bound some input component."""
+    """Whether ``limits`` (a ``core.model.limits.Limits`` or None) bound some input component."""
     if limits is None:
         return False
     return bool(np.any(np.isfinite(limits.input_lower)) or np.any(np.isfinite(limits.input_upper)))

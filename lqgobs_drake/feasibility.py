@@ -17,8 +17,8 @@
   ``PLANNING_SLACK · m_ss`` along their corridor, which is shown too;
 * the start's and goal's clearance, and the planned path when the scenario plans one;
 * the first place where the robot will stop, found with the selector's own test
-  (``core.obstacle.LQGObstacle``, van den Berg et al., ICRA 2012, §IV; docs/method.md §4–5):
-  the robot is put at rest at the path's candidates in turn, with its estimate equal to its
+  (``core.obstacle.obstacle.LQGObstacle``, van den Berg et al., ICRA 2012, §IV; docs/method.md
+  §4–5): the robot is put at rest at the path's candidates in turn, with its estimate equal to its
   state, and it stops at the first one where every candidate from there to ``lookahead`` m
   further along the path is inside the LQG-Obstacle. The primitive blamed is the one that puts
   most of those candidates inside, ties broken by the least Mahalanobis distance. A place

@@ -64,7 +64,7 @@ ROBOT_NAME_PATTERN = re.compile(r"[A-Za-z0-9_-]+")
 #: Hz, default rate of a tracked obstacle's position measurements.
 DEFAULT_TRACKING_RATE = 10.0
 #: m²/s³, default density q of the white acceleration of a tracked obstacle's
-#: constant-velocity model (``core.tracking``): the position's std from it alone grows as
+#: constant-velocity model (``core.moving.tracking``): the position's std from it alone grows as
 #: ``sqrt(q t³ / 3)``, 0.13 m after 1 s; a walker's velocity changes more slowly than that.
 DEFAULT_ACCELERATION_NOISE = 0.05
 #: m: a waypoint obstacle's ``center``, when given, must be its waypoints' position at t = 0
@@ -112,7 +112,7 @@ _TRACKED_KEYS = ("position_std", "velocity_std", "rate", "acceleration_noise")
 class TrackedOptions:
     """How the robot observes a moving obstacle (``tracked:``): position measurements of
     std ``position_std`` σ (m, per axis) at ``rate`` Hz, filtered by a constant-velocity
-    Kalman filter (``core.tracking.ConstantVelocityFilter``) whose white acceleration has
+    Kalman filter (``core.moving.tracking.ConstantVelocityFilter``) whose white acceleration has
     density ``acceleration_noise`` q (m²/s³); its first belief is one measurement, with
     velocity 0 of std ``velocity_std`` σ_v (m/s, per axis)."""
 
@@ -144,7 +144,7 @@ class MovingObstacleSpec:
     ``shape``: the primitive (``Disc``, ``Sphere`` or ``Box``) at its pose at t = 0 s. Its
     true motion is exactly one of ``velocity`` (d,) m/s, constant, or ``waypoints`` (w, 1 + d):
     rows (time s, position m), times strictly increasing from ≥ 0, linear between, held before
-    the first and after the last (``core.moving.MovingObstacle``); a box translates only.
+    the first and after the last (``core.moving.moving.MovingObstacle``); a box translates only.
     ``tracked``: None when the robot knows the motion, else how the robot observes the
     obstacle (``TrackedOptions``).
     """
@@ -171,7 +171,7 @@ class MovingObstacleSpec:
         return self.tracked is None
 
     def to_moving_obstacle(self) -> MovingObstacle:
-        """The true motion as a known ``core.moving.MovingObstacle`` (epoch 0 s). A tracked
+        """The true motion as a known ``core.moving.moving.MovingObstacle`` (epoch 0 s). A tracked
         obstacle moves so too; the robot's belief of it is ``tracked.first_belief`` updated by
         its measurements (``ConstantVelocityFilter.as_obstacle``)."""
         return MovingObstacle(

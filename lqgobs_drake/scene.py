@@ -3,7 +3,7 @@
 The ``SceneGraph`` is the one home of the obstacles. ``register_obstacles`` puts a
 scenario's primitives in it (planar ones extruded into slabs about z = 0, discs as
 cylinders, so that 3-D queries at z = 0 give the planar distances); ``ObstacleReader`` reads
-them back as ``core.geometry`` primitives from a ``QueryObject`` (anchored geometry once,
+them back as ``core.geometry.shapes`` primitives from a ``QueryObject`` (anchored geometry once,
 geometry on moving frames at every read), which is how the selector sees the world each cycle;
 ``drake_shape_and_pose`` is the one conversion from a primitive to a Drake shape and pose.
 
@@ -289,7 +289,7 @@ class ObstacleReader:
 
     ``geometry_ids``: the obstacles' proximity geometry (anchored or on moving frames; robots
     excluded). Anchored ones are converted once; moving ones are re-posed at every ``read``
-    (``QueryObject.GetPoseInWorld``). ``read`` returns a ``core.policy.World`` whose
+    (``QueryObject.GetPoseInWorld``). ``read`` returns a ``core.selection.policy.World`` whose
     ``version`` changes exactly when a pose does. The memo of the anchored primitives is a
     pure function of the geometry, so repeated reads give the same answer. ``motions``:
     geometry id → its known motion (the world's ``moving``); ``hidden``: geometry the reader
@@ -300,7 +300,7 @@ class ObstacleReader:
     def __init__(self, geometry_ids, dim: int, *, motions=None, hidden=()):
         self.geometry_ids = list(geometry_ids)
         self.dim = int(dim)
-        #: geometry id → its predicted motion (``core.moving.MovingObstacle``, at t = 0).
+        #: geometry id → its predicted motion (``core.moving.moving.MovingObstacle``, at t = 0).
         self.motions = dict(motions or {})
         #: geometry ids left out of every read.
         self.hidden = frozenset(hidden)

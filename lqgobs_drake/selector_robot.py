@@ -1,8 +1,8 @@
 """What the LQG-Obstacle selector needs of a robot, and that robot for one linearisation.
 
 The selector (``systems.selector.LQGObstacleSelector``) calls its policy
-(``core.policy.SelectionPolicy``), and the policy asks the robot for a handful of things only:
-the loop cell at an estimate (closed loop and prediction tables, docs/method.md §1–§2), the
+(``core.selection.policy.SelectionPolicy``), and the policy asks the robot for a handful of things
+only: the loop cell at an estimate (closed loop and prediction tables, docs/method.md §1–§2), the
 coordinates in which the tables are linear, the configuration of an estimate, the look-ahead
 and radius, and the law's gains. ``SelectorRobot`` is that protocol; the package's own robot
 models (``robots.RobotModel``) satisfy it and also know how to build their plant, which a

@@ -112,8 +112,8 @@ def run_scenario(
     (``"lqg-obstacles"``, ``"cc-mpc"``, ``"mpc"``) and ``mpc`` (``peers.factory.MpcOptions``):
     the controller in the diagram's one controller slot (``diagram.build_diagram``); the
     summary is the same for every method (``summarise``), with ``method`` and
-    ``infeasible_cycles``. ``memo``: the selector's ``core.policy.PolicyMemo``, shared between
-    runs of this scenario with one ``robot`` (``diagram.build_diagram``; one robot only).
+    ``infeasible_cycles``. ``memo``: the selector's ``core.selection.policy.PolicyMemo``, shared
+    between runs of this scenario with one ``robot`` (``diagram.build_diagram``; one robot only).
 
     ``stall_seconds``: a run *stalls* when, before reaching the goal, its progress along the
     guiding path (the arc length of the path point nearest the robot, or of the free candidate
@@ -722,8 +722,8 @@ class StallDetector:
 
 
 def _binding_limit(region, x_lin, targets) -> str:
-    """``"the limit on NAME"``: the bound of ``region`` (``core.region.RegionObstacle``) with
-    the least standardised margin over ``targets`` (k, d) and the tabulated times."""
+    """``"the limit on NAME"``: the bound of ``region`` (``core.obstacle.region.RegionObstacle``)
+    with the least standardised margin over ``targets`` (k, d) and the tabulated times."""
     z_hi, z_lo = region.margins(x_lin, targets)
     least = np.minimum(z_hi.min(axis=(0, 1)), z_lo.min(axis=(0, 1)))  # (r,)
     return f"the limit on {region.names[int(np.argmin(least))]}"
@@ -732,9 +732,9 @@ def _binding_limit(region, x_lin, targets) -> str:
 def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOKAHEAD) -> str:
     """Why the targets ahead were refused: what covers the path candidates with arc length in
     ``(progress, progress + ahead]`` m, under the estimate ``x_hat`` (n,) and ``world``
-    (``core.policy.World``: its primitives, ``obstacles[i]``; its moving obstacles, tracked
-    obstacles and peers, by their names, ``robot NAME`` for a peer) with the setup's policy and
-    its split of p (docs/method.md §4-§5, §9), and the input limit's control obstacle. Names
+    (``core.selection.policy.World``: its primitives, ``obstacles[i]``; its moving obstacles,
+    tracked obstacles and peers, by their names, ``robot NAME`` for a peer) with the setup's policy
+    and its split of p (docs/method.md §4-§5, §9), and the input limit's control obstacle. Names
     the one that covers every target, else how many each covers, else the one that comes
     closest (the least Mahalanobis distance of a primitive, the largest risk of a moving one)."""
     path, robot, policy = setup.path, setup.robot, setup.policy

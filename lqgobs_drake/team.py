@@ -12,14 +12,14 @@ Robot–robot avoidance (the reciprocal setting of the LQR-Obstacles papers): th
 robot a has an input ``"peers"`` fed by a ``Multiplexer`` named ``a/peers`` with every other
 robot's estimate ``x_hat`` and held ``target``; the selector treats each as an uncertain moving
 obstacle (``systems.selector.peer_obstacles``: the peers of one model as one
-``core.moving.peer_balls`` batch, tested in one pass by ``core.ball_group``) at its share of
-the pairwise budget (``pair_share``). The selectors are staggered: robot k of N updates at
+``core.moving.moving.peer_balls`` batch, tested in one pass by ``core.moving.ball_group``) at its
+share of the pairwise budget (``pair_share``). The selectors are staggered: robot k of N updates at
 ``k · period / N`` after each period's start, so each chooses on the freshest choices of the
 others, the condition under which the split keeps the pairwise guarantee (docs/method.md §9);
 the robot that chooses first in a conflict goes on and the later one holds back.
 
 Crossing paths: a robot whose path ahead is covered by a peer's certified motion is also
-offered candidates beside its path, to the right of its travel (``core.lateral``,
+offered candidates beside its path, to the right of its travel (``core.selection.lateral``,
 ``TEAM_LATERAL``; docs/method.md §9, "Stepping aside"), tested by the same LQG-Obstacle as its
 path candidates: robots meeting head-on both step to their right and pass, several meeting at
 one point turn the same way round it, and each returns to its path once the path ahead is free.
@@ -133,8 +133,8 @@ def build_team_diagram(
     """The closed-loop diagram of a scenario of several robots (module doc); returns
     ``(diagram, setup)``. The options are ``diagram.build_diagram``'s, for every robot;
     ``robot``: a prebuilt model of the first robot's spec (``team_models``); ``lateral``:
-    every robot's lateral candidates (``core.lateral.LateralOptions``; None: path candidates
-    only). The selectors run ``member.policy.with_lateral(lateral)``."""
+    every robot's lateral candidates (``core.selection.lateral.LateralOptions``; None: path
+    candidates only). The selectors run ``member.policy.with_lateral(lateral)``."""
     names = scenario.robot_names
     if len(names) < 2:
         raise ScenarioError(f"{scenario.source}: a team needs two robots or more, got {names}")

@@ -97,7 +97,7 @@ def _mesh_arrays(mesh):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_the_merged_mesh_lies_on_the_primitives(rng, dim):
-    # Oracle: each primitive's own signed distance (core.geometry) at the mesh's vertices,
+    # Oracle: each primitive's own signed distance (core.geometry.shapes) at the mesh's vertices,
     # which lie on its boundary: boxes' corners and discs' prism corners exactly, the
     # icosahedron's vertices on the sphere. Tolerance 1e-3 m: the OBJ text keeps mm. Planar
     # primitives are slabs of PLANAR_EXTRUSION about z = 0: |z| is 0.25 at every vertex.

@@ -1,7 +1,7 @@
 """A process that simulates many runs (a sweep worker, a notebook) does not keep each run's
 caches: pydrake 1.51 never frees a diagram holding Python systems, so ``run_scenario`` empties
 the memoised LQG-Obstacles of every run it ends (``simulate.release_caches``), unless the runs
-share them on purpose (``core.policy.PolicyMemo``)."""
+share them on purpose (``core.selection.policy.PolicyMemo``)."""
 
 from __future__ import annotations
 
@@ -85,7 +85,7 @@ def test_a_shared_memo_gives_the_same_runs_and_builds_no_obstacle_twice():
         run_scenario(scenario.with_overrides(p=0.01), seed=0, robot=robot, memo=memo)
 
 
-# -- The compiled kernels' cache lives outside the installed package (core.jit) ----------------
+# -- The compiled kernels' cache lives outside the installed package (core.kernels.jit) --------
 def _files_under(folder):
     return {p for p in folder.rglob("*") if p.is_file()}
 

@@ -70,7 +70,7 @@ def machine_description() -> str:
 
 def record_cycles(scenario: Scenario, *, seed: int = 0, limits=None) -> list[tuple]:
     """The selector's inputs at every cycle of one seeded run (stopped 1 s after the goal).
-    ``limits`` (a ``core.limits.Limits``): the run's selector certifies them (its policy is
+    ``limits`` (a ``core.model.limits.Limits``): the run's selector certifies them (its policy is
     rebuilt with them; the plant is left as the scenario builds it)."""
     recorders = []
 
@@ -307,7 +307,7 @@ def compare_bounds(
     guiding path, then one untimed pass (it builds a relinearising robot's cells), then
     ``repeats`` passes in which the two bounds alternate cycle by cycle (so load drifts hit
     both alike); a cycle's time is the median of its passes. ``between_samples=False`` tests
-    the tabulated grid only, where the exact bound decides each time (``core.obstacle``).
+    the tabulated grid only, where the exact bound decides each time (``core.obstacle.obstacle``).
     Returns ``{bound}_ms_median``, ``{bound}_ms_p95``, ``ratio_median`` and ``ratio_p95``
     (exact over half-space), ``ratio_cycle_median`` (median of the per-cycle ratios) and
     ``same_choice`` (fraction of cycles choosing the same candidate)."""

@@ -83,8 +83,8 @@ class CompareChunks:
     (``chunks``: a list of seed lists), one row per (seed, method): the run summary
     (``simulate.summarise``, with ``method``), ``wall_s`` (s) and ``cycle_ms`` (the per-cycle
     times, ms, a list). Picklable as plain data; one robot model (and its caches) serves every
-    seed and method of the chunk in a worker, and one selector memo (``core.policy.PolicyMemo``)
-    every LQG-Obstacles run of the chunk."""
+    seed and method of the chunk in a worker, and one selector memo
+    (``core.selection.policy.PolicyMemo``) every LQG-Obstacles run of the chunk."""
 
     def __init__(
         self,

@@ -117,8 +117,8 @@ class SweepTask:
 
     Picklable as plain data (the Scenario and the run options; no Drake object), so a worker
     process builds its own diagram. The task holds one robot model (``Scenario.robot_model``)
-    and, for one robot, one selector memo (``core.policy.PolicyMemo``: the LQG-Obstacles of
-    the robot's loop cells), and shares them, with their caches (gains, prediction tables,
+    and, for one robot, one selector memo (``core.selection.policy.PolicyMemo``: the LQG-Obstacles
+    of the robot's loop cells), and shares them, with their caches (gains, prediction tables,
     LQG-Obstacles), between the seeds it runs: shared ones give the same rows as fresh ones. A
     pickled task carries neither; the sweep sends seeds to workers in chunks (``SweepChunks``),
     so each unpickled task keeps them across the seeds of its chunk.

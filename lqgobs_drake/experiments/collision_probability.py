@@ -216,7 +216,7 @@ def disc_probability(means, covs, center, radius: float, *, nodes: int | None = 
 def bound_risk(setting: DiscSetting, means, covs) -> np.ndarray:
     """The bound's own per-instant risk (J,) along the predicted means: ``1 − χ²₂(D²)`` for
     the ellipsoid bound, ``Φ(−D)`` for the half-space bound, with D the Mahalanobis
-    distance to the disc, and ``min(Φ(−D), P̂)`` for the exact bound (``core.exact``'s upper
+    distance to the disc, and ``min(Φ(−D), P̂)`` for the exact bound (``core.geometry.exact``'s upper
     bound of the disc's probability). Its maximum is p for a target on the boundary."""
     metric = np.linalg.inv(covs)
     w, U = np.linalg.eigh(0.5 * (metric + np.swapaxes(metric, 1, 2)))

@@ -174,7 +174,7 @@ def case_state(case: StartCase, robot) -> np.ndarray:
 # -- the selector's obstacle and the boundary target ------------------------------------------
 def selector_policy(robot, scenario: Scenario) -> SelectionPolicy:
     """The selection policy the scenario's selector uses: its p and bound, and the robot's
-    ``limits`` (``core.limits.Limits``; None: none)."""
+    ``limits`` (``core.model.limits.Limits``; None: none)."""
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
     return SelectionPolicy(
         robot, path, p=scenario.p, bound=scenario.bound, limits=getattr(robot, "limits", None)
@@ -272,7 +272,7 @@ def tilt_angles(states: np.ndarray) -> np.ndarray:
 
 def limit_violations(limits, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     """Per logged step (N,), whether the true state (N, n) or the applied input (N, m) is
-    outside ``limits`` (``core.limits.Limits``)."""
+    outside ``limits`` (``core.model.limits.Limits``)."""
     out = np.any(inputs < limits.input_lower, axis=1) | np.any(inputs > limits.input_upper, axis=1)
     if limits.num_state_rows:
         values = states @ limits.state_rows.T

@@ -213,7 +213,7 @@ class PosedObstacleReader:
     """The served selector's view of the obstacles: every primitive from the SceneGraph at its
     present pose (``scene.ObstacleReader``), and each moving one that the scenario gives a
     constant velocity (``velocities``: geometry id → (d,) m/s) predicted from that pose at
-    that velocity from the cycle's time (a ``core.moving.MovingObstacle`` whose epoch is
+    that velocity from the cycle's time (a ``core.moving.moving.MovingObstacle`` whose epoch is
     now, docs/method.md §9). The poses come from the obstacles channel, the velocities from
     the scenario. Same ``read(query, time)`` as ``ObstacleReader``."""
 
@@ -478,7 +478,7 @@ def selector_period(model) -> float:
 
 
 def _add_loop(builder, model, selector, x0, *, timeout, period, limits):
-    """The estimator, the watchdog, the LQG law and (``limits``, a ``core.limits.Limits`` or
+    """The estimator, the watchdog, the LQG law and (``limits``, a ``core.model.limits.Limits`` or
     None) its saturation at the input bounds, wired;
     returns the watchdog and the port of the input to command."""
     systems = add_robot_part(builder, model, "controller", initial_state=x0, noise_scale=0.0)

@@ -29,7 +29,7 @@ MPC_METHODS = ("cc-mpc", "mpc")
 
 def mpc_input_limit(limits, u_bar) -> float | tuple | None:
     """The MPC peer's box ``|u_i − ū_i| ≤ b_i`` (``MpcSettings.input_limit``) within the input
-    bounds ``lower ≤ u ≤ upper`` of ``limits`` (a ``core.limits.Limits`` or None) around the
+    bounds ``lower ≤ u ≤ upper`` of ``limits`` (a ``core.model.limits.Limits`` or None) around the
     steady input ``u_bar`` (m,): ``b_i = min(upper_i − ū_i, ū_i − lower_i)``, the largest box
     centred on ū inside them (exact for bounds symmetric about ū, such as the double
     integrator's ±a and the quadrotor's [0, 2 m g] about m g). One number when every b_i is the

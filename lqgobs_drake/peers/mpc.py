@@ -11,7 +11,7 @@ Two peers share this code (``MpcSettings.chance``):
 
 **Model.** The robot's linear model at the estimate (``cell_at(x̂).closed_loop.model``) in its
 linear coordinates ``x = linear_coordinates(x̂)`` and ``u_lin = u − ū``, discretised exactly
-with a zero-order hold over ``dt`` (``core.prediction.discrete_step``):
+with a zero-order hold over ``dt`` (``core.model.prediction.discrete_step``):
 ``x_{k+1} = A_d x_k + B_d u_k + w_k``, ``w_k ~ N(0, Q_d)`` (Van Loan, from the model's motion
 noise density). For the planar robot that is the double integrator itself; for the quadrotor the
 hover linearisation in ``x_lin = (p, v, r, w, φ − m g)``.
@@ -392,7 +392,7 @@ class ModelPredictiveController:
     (a ``GuidingPath`` or its points (w, d)); see the module doc.
 
     ``controller(x_hat, world, previous=None) -> MpcStep``: one cycle at the estimate
-    ``x_hat`` (n,) among the ``world``'s primitives (``core.policy.World``, workspace, not
+    ``x_hat`` (n,) among the ``world``'s primitives (``core.selection.policy.World``, workspace, not
     grown); ``previous``: the last cycle's ``MpcPlan`` (None on the first cycle).
     """
 

@@ -13,7 +13,7 @@ benchmarks) talks to it through ``RobotModel``:
   (``linear_coordinates``);
 * its sensor groups (rows of the measurement) for fault injection;
 * how to read its configuration from its state (``configuration``);
-* its physical ``limits`` (``core.limits.Limits``: input bounds, at which the plant saturates,
+* its physical ``limits`` (``core.model.limits.Limits``: input bounds, at which the plant saturates,
   and the trusted state region the selector certifies; docs/method.md, "Limits and the
   trusted region"), or None (the default: off until a scenario asks for them).
 
@@ -63,7 +63,7 @@ class LoopCell:
     gains and augmented matrices; ``tables``: prediction tables of the loop as it really runs
     (continuous or sampled-data); ``radius`` (m) and ``num_configurations`` d. Attributes
     ``closed_loop``, ``radius`` and ``num_configurations`` make it a valid ``robot`` argument
-    of ``core.obstacle.LQGObstacle``.
+    of ``core.obstacle.obstacle.LQGObstacle``.
     """
 
     key: tuple
@@ -105,7 +105,7 @@ class RobotModel(Protocol):
     model), ``frame_period`` (s: the estimator's update period, or None for a continuous
     filter), ``noise_scale``, ``controller_offsets`` (x̄ (n,), ū (m,)) and ``L``, ``E``.
 
-    ``limits``: the robot's physical limits, a ``core.limits.Limits`` (input bounds on the
+    ``limits``: the robot's physical limits, a ``core.model.limits.Limits`` (input bounds on the
     total input u (m,), in the input's units, at which the plant saturates; bounds on rows of
     the true state x (n,) in the model's own coordinates; the share of p they get), or None
     when they are turned off (then nothing is certified beyond the collision bound). Every
@@ -235,7 +235,7 @@ def limit_number(value, key: str, source: str, *, upper: float | None = None, lo
 
 def limit_share(raw: dict, key: str, source: str) -> float:
     """The ``share`` of p a scenario's limits get (field ``key``), in (0, 1); default
-    ``core.limits.DEFAULT_LIMIT_SHARE``."""
+    ``core.model.limits.DEFAULT_LIMIT_SHARE``."""
     if raw.get("share") is None:
         return DEFAULT_LIMIT_SHARE
     share = limit_number(raw["share"], key, source)

@@ -11,7 +11,7 @@ Limits (``limits``, off unless asked for, ``limits: on``; docs/method.md, "Limit
 trusted region"): each
 acceleration component within ±``ACCELERATION_LIMIT`` (3.0 m/s², the input bounds at which the
 plant saturates) and each velocity component within ±``SPEED_LIMIT`` (2.0 m/s, state rows on
-v, certified by the selector), with ``core.limits.DEFAULT_LIMIT_SHARE`` of p. A scenario
+v, certified by the selector), with ``core.model.limits.DEFAULT_LIMIT_SHARE`` of p. A scenario
 overrides them with ``limits: {acceleration: A, speed: V, share: S}`` (A and V a number or
 one per axis, > 0; ``speed: null`` or ``acceleration: null``: no such bound) or turns them off
 with ``limits: off``.
@@ -188,7 +188,7 @@ class DoubleIntegratorRobot:
     symmetric positive semidefinite spectral densities (default 0.01 I each); a singular
     measurement noise is raised to ``MEASUREMENT_NOISE_FLOOR`` in the model (the filter needs
     it definite) and simulated as given. ``noise_scale`` multiplies the noise standard
-    deviations (covariances by its square). ``limits``: a ``core.limits.Limits`` of d inputs
+    deviations (covariances by its square). ``limits``: a ``core.model.limits.Limits`` of d inputs
     and 2d-column state rows, None (off) or ``"default"`` (``double_integrator_limits``).
     """
 
@@ -366,7 +366,7 @@ class DoubleIntegratorRobot:
 
     @cached_property
     def tables(self) -> PredictionTables:
-        """Prediction tables of the continuous closed loop (``core.prediction``)."""
+        """Prediction tables of the continuous closed loop (``core.model.prediction``)."""
         return prediction_tables(self.closed_loop)
 
     @cached_property

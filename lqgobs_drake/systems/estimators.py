@@ -12,7 +12,7 @@ Timing of the discrete filter at each frame t_k (period Δ), as the simulator or
 the estimator's unrestricted update x̂⁺ = x̂⁻ + K (z − h(x̂⁻)) runs first, with the cell the
 selector chose at t_{k−1}; the selector's discrete update then reads x̂⁺; between frames x̂
 follows the model's own prediction with the applied input. The sampled-data prediction tables
-(``core.sampled_data``) describe exactly this filter.
+(``core.model.sampled_data``) describe exactly this filter.
 
 Faults. The measurement falls into sensor groups. At each frame a group is *missing* (its
 ``"available"`` flag is 0: a dropped frame delivers no reading) or *rejected* (a non-finite

@@ -44,9 +44,9 @@ class ClearanceMonitor(LeafSystem):
     growing threshold), minus the robot's ``radius`` (m): for a ball robot and a convex
     obstacle that is exactly the signed distance between the two. A world too large for
     proximity roles (``primitives`` given: see ``diagram.PROXIMITY_LIMIT``) uses the exact
-    signed distances of its primitives instead: the candidates of a ``core.broadphase`` query,
-    all at once (``core.pairs.PrimitiveArrays.signed_distances``), queried again out to the
-    nearest one found when that lies beyond the threshold (a primitive whose bounding box is
+    signed distances of its primitives instead: the candidates of a ``core.geometry.broadphase``
+    query, all at once (``core.geometry.pairs.PrimitiveArrays.signed_distances``), queried again out
+    to the nearest one found when that lies beyond the threshold (a primitive whose bounding box is
     farther than the threshold may still be nearer than every candidate); the two agree to
     round-off where both apply (tested).
     """

@@ -3,7 +3,7 @@
 ``add_input_saturation`` clips each component of the total input that reaches the plant to
 ``[lower_i, upper_i]`` (Drake's ``Saturation``; asymmetric bounds, such as a rotor force in
 [0, f_max], and ±inf for a side without a bound), as the robot's actuators do: the input
-bounds of its ``core.limits.Limits``. The estimator must be fed the *applied* (saturated)
+bounds of its ``core.model.limits.Limits``. The estimator must be fed the *applied* (saturated)
 input, the plant's. ``InputLimitMonitor`` reads the *commanded* input (before saturation)
 once per control cycle and keeps the number of cycles at which some component was beyond its
 bounds and the largest ``|u|∞``; ``input_limit_metrics`` computes the same from a log. The

@@ -2,7 +2,8 @@
 
 Every ``period`` s from t = 0 the selector reads the estimate and the world (the obstacles,
 from the SceneGraph's query port, so that geometry that moves needs no other change), calls
-its policy (``core.policy.SelectionPolicy``) and holds the chosen target in discrete state.
+its policy (``core.selection.policy.SelectionPolicy``) and holds the chosen target in discrete
+state.
 
 Overruns. A cycle whose computation took longer than ``period`` of wall-clock time is an
 overrun and is counted (``status`` field ``overrun_cycles``). The simulated clock does not
@@ -16,7 +17,7 @@ Several robots (``team``; docs/method.md §9, the reciprocal setting of the LQR-
 papers). A selector given ``peers`` has an input ``"peers"``: each other robot's estimate and
 held target, concatenated. At each cycle it reads every other robot b's broadcast (its
 estimate, its target, b's prediction tables at its estimate from b's model, b's radius, the
-cycle's time) and adds the peers, as ``core.moving.MovingBalls`` (``peer_balls``: the
+cycle's time) and adds the peers, as ``core.moving.moving.MovingBalls`` (``peer_balls``: the
 robots of one model and cell in one batch), to the world's moving obstacles: b as an
 uncertain moving obstacle under its chosen target, with covariance Σ_a + Σ_b, at the share
 of the pairwise budget its ``Peer.responsibility`` gives (the two shares of a pair add up to
@@ -77,7 +78,7 @@ class Peer:
     """Another robot as a selector sees it: its ``name``, robot ``model``
     (``robots.RobotModel``: its prediction tables at an estimate, its radius) and the
     ``responsibility`` this robot takes for the pair (its share of the pairwise budget,
-    ``core.moving.peer_obstacle``; the pair's two shares add up to at most 1)."""
+    ``core.moving.moving.peer_obstacle``; the pair's two shares add up to at most 1)."""
 
     name: str
     model: object
@@ -90,9 +91,9 @@ class Peer:
 
 
 def peer_obstacles(peers, values, now: float) -> tuple:
-    """The other robots of a team as ``core.moving.MovingBalls`` (one per prediction tables:
+    """The other robots of a team as ``core.moving.moving.MovingBalls`` (one per prediction tables:
     the peers of one robot model and loop cell together; each ball is the
-    ``core.moving.peer_obstacle`` of its broadcast) from the ``"peers"`` input ``values``
+    ``core.moving.moving.peer_obstacle`` of its broadcast) from the ``"peers"`` input ``values``
     (Σ (n_b + d_b),: each estimate then target) at ``now`` s."""
     batches: dict = {}
     k = 0
@@ -126,7 +127,7 @@ def held_selection(last_target) -> Selection:
 class LQGObstacleSelector(LeafSystem):
     """Picks a target outside the LQG-Obstacle every ``period`` s and holds it.
 
-    ``policy(x_hat, last_target, world, covariance) -> Selection`` (``core.policy``);
+    ``policy(x_hat, last_target, world, covariance) -> Selection`` (``core.selection.policy``);
     ``reader``: a ``scene.ObstacleReader`` turning the query object into the world.
     Input ports ``"x_hat"`` (n), ``"geometry_query"`` (the SceneGraph's query object) and,
     optional, ``"covariance"`` (n²) and ``"degraded"`` (1): while degraded the policy is given
@@ -212,7 +213,7 @@ class LQGObstacleSelector(LeafSystem):
         return None
 
     def world(self, context):
-        """The world (``core.policy.World``) this selector sees in its ``context``: what a
+        """The world (``core.selection.policy.World``) this selector sees in its ``context``: what a
         cycle at that instant is given (for diagnostics: ``simulate.stall_reason``)."""
         return self._world(context)
 

@@ -1,6 +1,6 @@
 """A robot's track of a moving obstacle: noisy position measurements through the SceneGraph and
-a constant-velocity Kalman filter (``core.tracking.ConstantVelocityFilter``; docs/method.md §9,
-"Tracking an obstacle").
+a constant-velocity Kalman filter (``core.moving.tracking.ConstantVelocityFilter``; docs/method.md
+§9, "Tracking an obstacle").
 
 ``ObstacleTracker`` reads the obstacle's true position from the SceneGraph's query port every
 ``period`` s, adds ``sigma`` times the sample on its ``noise`` input (a seeded N(0, I)

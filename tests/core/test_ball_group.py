@@ -1,4 +1,4 @@
-"""Many peers in one pass (``core.ball_group``): the stacked test of the balls of a
+"""Many peers in one pass (``core.moving.ball_group``): the stacked test of the balls of a
 ``MovingBalls`` against each ball's own test on relative tables (``moving_obstacle_test``,
 the independent oracle), and the batch's construction against one broadcast at a time."""
 
@@ -74,7 +74,7 @@ def test_the_groups_answer_as_every_balls_own_test(
     furthest free target, exactly, and the same risks and risk bounds to 1e-9 relative (the
     same differences, computed in another order: round-off of 1e-16 grows at most by the
     χ² tail's slope). A pair culled wrongly, a wrong chord error or a wrong ball fails it.
-    ``compiled``: the ellipsoid bound's first pass compiled (``core.pair_kernel``) or in
+    ``compiled``: the ellipsoid bound's first pass compiled (``core.kernels.pair_kernel``) or in
     numpy: both must answer as the oracle (a step's threshold taken wrongly, a pair skipped,
     a flagged or undecided step lost on the way to the refinement fail it)."""
     monkeypatch.setattr(ball_group, "_COMPILED", compiled)

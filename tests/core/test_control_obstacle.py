@@ -1,5 +1,5 @@
-"""The control obstacle (core.control_obstacle): input tables against independent oracles, the
-half-space test against brute-force Gaussian tails, and Monte Carlo of the exact linear loop.
+"""The control obstacle (core.obstacle.control_obstacle): input tables against independent oracles,
+the half-space test against brute-force Gaussian tails, and Monte Carlo of the exact linear loop.
 
 Oracles: the t = 0 closed form; direct ODE integration (``solve_ivp``) of the augmented mean
 and covariance, with the quadrotor's frame update applied as a jump built from the cell's own

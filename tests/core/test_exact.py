@@ -1,4 +1,4 @@
-"""The rigorous upper bounds of P(q ∈ O) in ``core.exact``.
+"""The rigorous upper bounds of P(q ∈ O) in ``core.geometry.exact``.
 
 Tolerances: Monte Carlo checks use 10⁶ seeded samples and allow 4 standard errors either side
 (a false failure about once in 16,000 runs) plus the method's stated tightness above. The 2-D

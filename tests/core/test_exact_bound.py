@@ -1,4 +1,4 @@
-"""``bound="exact"`` of the LQG-Obstacle (``core.exact_bound``).
+"""``bound="exact"`` of the LQG-Obstacle (``core.obstacle.exact_bound``).
 
 Tolerances. Set inclusions (exact ⊆ halfspace ⊆ ellipsoid) are exact: the exact terms are
 ``min(Φ(−D_i), P̂_i)`` of the very half-space terms, summed in the same order, so no slack.
@@ -249,7 +249,7 @@ def test_box_cheap_bounds_bracket_monte_carlo(dim):
 def test_two_d_box_bounds_are_its_exact_probability():
     """A 2-D box's cheap bounds are its exact probability (to ``RECTANGLE_ATOL``): against
     scipy's bivariate normal CDF at the four corners (an independent algorithm) and against
-    ``core.exact``'s polygon integral, for rotated boxes and correlated covariances."""
+    ``core.geometry.exact``'s polygon integral, for rotated boxes and correlated covariances."""
     from scipy.stats import multivariate_normal
 
     from lqgobs_drake.core.obstacle.exact_bound import (
@@ -309,8 +309,8 @@ def test_surely_above_only_where_the_box_holds_more_than_p(dim):
 
 def test_disc_polygon_bounds_bracket_the_certified_probability():
     """A disc's inscribed and circumscribed 48-gons bracket its probability: against
-    ``core.exact``'s certified value (within ``max(1e-4 P, 1e-7)``, so that much slack), for
-    correlated covariances and means inside, near and far; and the bracket is narrow (≤ 5 %
+    ``core.geometry.exact``'s certified value (within ``max(1e-4 P, 1e-7)``, so that much slack),
+    for correlated covariances and means inside, near and far; and the bracket is narrow (≤ 5 %
     of P where P > 1e-4; measured 3.3 %), which lets the bound skip the certified integral."""
     from lqgobs_drake.core.obstacle.exact_bound import disc_bounds
 

@@ -108,7 +108,7 @@ def _secular_distance(y, w, radius):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_balls_mahalanobis_against_the_secular_equation(dim, rng):
-    """The compiled Newton (``core.ball_distance``) against scipy's root of the secular
+    """The compiled Newton (``core.kernels.ball_distance``) against scipy's root of the secular
     equation, over 600 points of balls under metrics of condition 1-10⁴: to 1e-10 relative
     (both converge to round-off; 1e-10 leaves room for the slope of the distance in λ at
     the worst conditioning). Inside points give 0 exactly."""

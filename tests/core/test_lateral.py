@@ -1,5 +1,5 @@
-"""Lateral candidates (``core.lateral``; docs/method.md §9, "Stepping aside"): a robot whose
-path ahead is covered by a peer steps to the agreed side, outside the LQG-Obstacle, and with
+"""Lateral candidates (``core.selection.lateral``; docs/method.md §9, "Stepping aside"): a robot
+whose path ahead is covered by a peer steps to the agreed side, outside the LQG-Obstacle, and with
 nothing moving (or nothing in the way) a policy with lateral candidates chooses exactly what
 one without them chooses."""
 

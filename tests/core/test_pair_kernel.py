@@ -1,5 +1,5 @@
-"""The compiled first pass of a ball group (``core.pair_kernel``) against the numpy first pass
-of the between-samples test (``LQGObstacle._between_first_values``, the oracle) on the same
+"""The compiled first pass of a ball group (``core.kernels.pair_kernel``) against the numpy first
+pass of the between-samples test (``LQGObstacle._between_first_values``, the oracle) on the same
 relative chords: the same flagged and undecided steps, and the same answers once the exact
 distances and the refinement have run."""
 

@@ -1,5 +1,5 @@
-"""Many primitives at once (``core.pairs``) against each primitive's own methods, and the exact
-box distance with one half size per point against one box at a time."""
+"""Many primitives at once (``core.geometry.pairs``) against each primitive's own methods, and the
+exact box distance with one half size per point against one box at a time."""
 
 import numpy as np
 import pytest

@@ -1,5 +1,5 @@
-"""The compiled scaled distances of a ball group's risk bounds (``core.risk_kernel``) against
-numpy's own arithmetic (``geometry.ball_distance_cm`` on the relative means), to the bit."""
+"""The compiled scaled distances of a ball group's risk bounds (``core.kernels.risk_kernel``)
+against numpy's own arithmetic (``geometry.ball_distance_cm`` on the relative means), to the bit."""
 
 import numpy as np
 import pytest

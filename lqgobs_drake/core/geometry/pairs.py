@@ -1,9 +1,9 @@
 """Many primitives at once: balls and boxes as arrays, for distances of (primitive, point) pairs.
 
-The membership test of ``core.obstacle`` (the LQG-Obstacle of van den Berg et al., ICRA 2012,
-Eq. 25) brackets the Mahalanobis distance of each (primitive, predicted mean) pair by Euclidean
-distances. Looping over the primitives costs a dozen small numpy operations per primitive, which
-for the few primitives near a robot is most of a control cycle. ``PrimitiveArrays`` holds the
+The membership test of ``core.obstacle.obstacle`` (the LQG-Obstacle of van den Berg et al., ICRA
+2012, Eq. 25) brackets the Mahalanobis distance of each (primitive, predicted mean) pair by
+Euclidean distances. Looping over the primitives costs a dozen small numpy operations per primitive,
+which for the few primitives near a robot is most of a control cycle. ``PrimitiveArrays`` holds the
 primitives' centres, half sizes, radii and rotations as arrays, so that the Euclidean distances
 of every pair, whatever primitive each belongs to, take one pass; ``rotation_groups`` names the
 boxes that share a rotation, whose exact-distance matrices (``Box.face_solvers``) are the same.

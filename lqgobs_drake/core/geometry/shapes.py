@@ -11,7 +11,7 @@ Distances: for means ``μ`` (..., d) and a metric ``W = Σ⁻¹`` the Mahalanobi
 
 * ball: the nearest point solves the secular equation of the point–ellipsoid problem
   (Newton on ``1/|z(λ)|``, which converges monotonically, to 1e-12 relative; compiled, in
-  ``core.ball_distance``);
+  ``core.kernels.ball_distance``);
 * box: in the box frame the problem is a box-constrained quadratic program; its minimiser lies
   in the relative interior of one face (vertex, edge, facet or the interior), and on each face the
   constrained minimiser is a linear solve, so the minimum over the 3^d faces whose minimiser is

@@ -1,7 +1,7 @@
 """The first pass of a ball group's between-samples test, compiled (docs/method.md §9,
 "Many peers").
 
-A ``core.ball_group.BallGroup`` tests (ball, target) pairs: the relative chords
+A ``core.moving.ball_group.BallGroup`` tests (ball, target) pairs: the relative chords
 ``μ(·, c) − μ_b`` at the P = N + 1 steps of the between-samples test (N chords and the ∞
 entry) against one ball of radius r at the origin, under the ellipsoid bound below p = 1. Per
 step, with the chord's relative midpoint ``m``, half-vector ``h`` and error ``e`` (the robot's

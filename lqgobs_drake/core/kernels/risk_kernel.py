@@ -1,7 +1,7 @@
 """A ball group's risk bounds, their distances compiled (docs/method.md §9, "Many peers").
 
 The least-risk fallback of a blocked cycle ranks its targets by the risk bounds of every ball
-of a group (``core.ball_group.BallGroup.risk_bounds``): the Euclidean distance ``d_E`` from
+of a group (``core.moving.ball_group.BallGroup.risk_bounds``): the Euclidean distance ``d_E`` from
 each relative mean ``μ(t_j, c) − o_b(t_j)`` to the ball, scaled by ``√λ_max`` and ``√λ_min``
 of the metric at t_j, bounds the Mahalanobis distance below and above. In numpy that is
 a dozen passes over (ball, time, target) arrays; ``scaled_distances`` computes both scaled

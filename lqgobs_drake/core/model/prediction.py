@@ -400,7 +400,7 @@ class PredictionTables:
         """``_between_rows`` of these tables with one more state component appended: its CF
         column ``cf_column`` (J, d), a zero ``accel_x`` column, its ``rate_gain`` column
         ``rate_column`` (N,) and a zero row of ``steady_map`` (the relative tables of
-        ``core.moving``). Equal to computing them afresh on the padded tables, from these
+        ``core.moving.moving``). Equal to computing them afresh on the padded tables, from these
         tables' own rows (computed once) and the new column: the robot's part is not redone
         each cycle."""
         rows_x, new_c, gains = self._padded_rows

@@ -1,11 +1,12 @@
 """Several uncertain moving balls tested in one pass (docs/method.md §9, "Many peers").
 
 A robot of a team tests each of the other robots as an uncertain moving ball
-(``core.moving.peer_balls``): the relative configuration ``z_b(t) = q(t) − (o_b(t) − o_b(now))``
-against a ball at ``o_b(now)``, on relative tables (``core.moving.relative_tables``). When the
-balls share the relative covariance ``Σ_q + Σ_b`` (robots of one model) and the radius, their
-tests differ only in where the ball's centre moves and in their probability: they are one test
-of one ball at the origin applied to the B·k pairs (ball b, target c) with the coordinates
+(``core.moving.moving.peer_balls``): the relative configuration
+``z_b(t) = q(t) − (o_b(t) − o_b(now))`` against a ball at ``o_b(now)``, on relative tables
+(``core.moving.moving.relative_tables``). When the balls share the relative covariance
+``Σ_q + Σ_b`` (robots of one model) and the radius, their tests differ only in where the ball's
+centre moves and in their probability: they are one test of one ball at the origin applied to
+the B·k pairs (ball b, target c) with the coordinates
 
     z_b(t) − o_b(now) = μ(t, c) − μ_b(t),    μ_b(t) the ball's predicted centre,
 
@@ -19,7 +20,7 @@ targets), leaves out the pairs whose relative points lie beyond the test's reach
 that holds the one the test's own culling draws), and runs the first pass and refinement of
 the between-samples test (or the grid test) on the rest. Under the ellipsoid bound below
 p = 1 the culling and the first pass of all the pairs, every slot at its own thresholds, are
-one compiled loop (``core.pair_kernel``), each target's nearest ball first, a target left
+one compiled loop (``core.kernels.pair_kernel``), each target's nearest ball first, a target left
 alone once it is inside; otherwise numpy tests the slots one after the other, the nearest
 ball's pairs first, then the others' on the targets still free. Its answers are the per-ball
 tests' (``moving_obstacle_test``) up to the round-off of computing the same differences in
@@ -44,7 +45,7 @@ __all__ = ["BallGroup", "ball_group_test"]
 
 #: How many reference tests (one per covariance, p, radius) a static obstacle keeps.
 _GROUP_MEMO_SIZE = 16
-#: Whether the ellipsoid bound's first pass runs compiled (``core.pair_kernel``); the numpy
+#: Whether the ellipsoid bound's first pass runs compiled (``core.kernels.pair_kernel``); the numpy
 #: pass, in stages, answers the same (the tests compare both with each ball's own test).
 _COMPILED = True
 
@@ -123,7 +124,7 @@ def _eigen_coordinates(U, coords) -> np.ndarray:
 
 
 class BallGroup:
-    """The balls ``index`` of ``balls`` (``core.moving.MovingBalls``, predicted on the table
+    """The balls ``index`` of ``balls`` (``core.moving.moving.MovingBalls``, predicted on the table
     times of ``static``'s robot at the cycle's time), all of one radius, each tested at its
     probability ``p`` (one for all, or one per ball; module doc). The balls are kept slot by
     slot (``p`` (B,) in that order), each slot with its test in ``tests``. ``static``: the
@@ -250,7 +251,7 @@ class BallGroup:
 
     def _test_compiled(self, robot, inside) -> None:
         """The between-samples test of every pair (ball, target) within reach with the
-        compiled first pass (``core.pair_kernel.near_first_pass``), from the robot's chords
+        compiled first pass (``core.kernels.pair_kernel.near_first_pass``), from the robot's chords
         ``robot`` = (mid, half, err) (``between_values``); marks ``inside`` (k,) in place.
         Undecided steps get the exact distance and flagged ones the refinement, as in
         ``LQGObstacle``'s first pass; each ball at its slot's thresholds."""
@@ -355,8 +356,8 @@ class BallGroup:
 
     def risk_bounds(self, x_ext, targets, *, upper: bool = True):
         """Each ball's ``LQGObstacle.risk_bounds`` (B_t, J, k) per slot, lower and upper
-        (None when not ``upper``): the scaled distances compiled (``core.risk_kernel``), their
-        risks numpy's (neither depends on p)."""
+        (None when not ``upper``): the scaled distances compiled
+        (``core.kernels.risk_kernel``), their risks numpy's (neither depends on p)."""
         test = self.test
         metric = test.tables.metric
         below, above = scaled_distances(

@@ -25,12 +25,12 @@ its own chord), timed waypoints (piecewise linear: a kink of velocity jump ``Δv
 deviations of several kinks add), a tracked constant-velocity estimate with covariance
 (``Σ_o`` convex in time: ``Σ̄_o,j`` from the two ends), or another robot's broadcast prediction
 (``peer_obstacle``: its own tables' mean, ``Σ_q`` and between-sample bounds; the robots of
-one model together, ``peer_balls``, tested in one pass by ``core.ball_group``). Beyond the
+one model together, ``peer_balls``, tested in one pass by ``core.moving.ball_group``). Beyond the
 horizon (the tables' ``t = ∞`` entry) an obstacle whose motion does not end (a non-zero
 velocity, a track) is held where the horizon leaves it; the guarantee for such an obstacle
 covers the horizon ``[0, T]``, which recedes as the robot re-selects every cycle.
 
-The risk split of a world (``risk_split``, ``core.moving_world``): every event "collision
+The risk split of a world (``risk_split``, ``core.moving.moving_world``): every event "collision
 with obstacle i at t" is bounded through one Gaussian variable. With ``bound="ellipsoid"`` the
 static primitives and the *known* moving ones (``Σ_o = 0``) are all tested against the same
 robot ellipsoid ``{q : (q − μ)ᵀ Σ_q⁻¹ (q − μ) ≤ r_p²}`` (moved by ``−r(t)``, which moves the
@@ -631,7 +631,7 @@ class MovingBalls:
     """B uncertain balls predicted together at ``epoch`` s on the table ``times`` (J,) s of
     one prediction (several peer robots of one model, ``peer_balls``): what ``MovingObstacle``
     s with ``predicted`` motions hold, as arrays, so that a robot tests them all in one pass
-    (``core.ball_group``).
+    (``core.moving.ball_group``).
 
     ``path`` (B, J, d) m: each ball's mean centre at the times (its centre now is
     ``path[:, 0]``); ``radii`` (B,) m; ``covariance`` (J, d, d) m² of every centre (the same

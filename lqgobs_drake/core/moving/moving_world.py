@@ -1,12 +1,13 @@
 """The LQG-Obstacle of a world of static and moving obstacles at one instant (docs/method.md
-§9; the risk split and relative tables of ``core.moving``).
+§9; the risk split and relative tables of ``core.moving.moving``).
 
 ``moving_world(static, moving, now=)`` splits the probability between the static obstacle and
-the moving ones (``core.moving.risk_split``), gives every moving obstacle its test on relative
-tables (``core.moving.moving_obstacle_test``) and the balls of a ``core.moving.MovingBalls``
-(the peers of a team) their test in groups (``core.ball_group.BallGroup``), and returns the
-``MovingWorldObstacle``: their union, with ``contains``, ``furthest_free``, ``risk`` and
-``risk_bounds`` as ``core.obstacle.LQGObstacle`` has them, for the robot's own estimate.
+the moving ones (``core.moving.moving.risk_split``), gives every moving obstacle its test on
+relative tables (``core.moving.moving.moving_obstacle_test``) and the balls of a
+``core.moving.moving.MovingBalls`` (the peers of a team) their test in groups
+(``core.moving.ball_group.BallGroup``), and returns the ``MovingWorldObstacle``: their union, with
+``contains``, ``furthest_free``, ``risk`` and ``risk_bounds`` as
+``core.obstacle.obstacle.LQGObstacle`` has them, for the robot's own estimate.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ origin, ``(0, 0, 0, m g)`` for the hovering quadrotor). ``x̂(t)`` is part of th
     u(t) ~ N(UF(t) x̂ + UG(t) c + u0, Σ_u(t)),   UF = C_u F [I; I],   UG = C_u G + E,
     Σ_u(t) = C_u Y(t) C_uᵀ,
 
-tabulated exactly like the configuration (``core.prediction``), at the same times and from the
+tabulated exactly like the configuration (``core.model.prediction``), at the same times and from the
 same one-step transition. The limit ``input_limit: u_max`` applies to the **total** input that
 reaches the plant (the one ``systems.saturation`` clips), component by component: ``|u_i| ≤
 u_max_i`` (u_max a number, or one per input component, in the input's units).

@@ -5,7 +5,7 @@ At a tabulated time t and target c, each primitive's term is ``min(Φ(−D_i), U
 with ``Φ(−D_i)`` the half-space bound (van den Berg et al., ICRA 2012, the separating
 hyperplane at the Mahalanobis-nearest point), ``U_i`` (boxes only) the probability of the two
 facet half-spaces that face the mean most (``box_upper_probability``, a bivariate normal
-value) and ``P̂_i ≥ P(q ∈ O_i)`` the rigorous upper bound of ``core.exact`` for ``q ~ N(μ(t,
+value) and ``P̂_i ≥ P(q ∈ O_i)`` the rigorous upper bound of ``core.geometry.exact`` for ``q ~ N(μ(t,
 c), Σ_q(t))``; the terms are summed over the primitives (Boole), and c is inside when the sum
 exceeds p at some time where the ellipsoid test also says inside. Every term is at most the
 half-space one, so the exact set is contained in the half-space set, itself in the ellipsoid
@@ -65,9 +65,9 @@ def exact_terms(primitive, tables, means: np.ndarray, t: np.ndarray, halfspace: 
     """Terms ``min(Φ(−D), P̂)`` (N,) (``P̂`` alone where the mean is inside) of one
     primitive for ``means`` (N, d) m at table indices ``t`` (N,), given their terms so far
     ``halfspace`` (N,) (an upper bound of the probability, ``tightened_terms``, used as
-    ``core.exact``'s cap); terms below ``TERM_FLOOR`` are kept. A 2-D box or disc keeps its
+    ``core.geometry.exact``'s cap); terms below ``TERM_FLOOR`` are kept. A 2-D box or disc keeps its
     ``tightened_terms`` value: a box's is exact, a disc's within its polygons' gap (0.2 % of
-    its radius), and ``core.exact``'s certified envelope costs ~10 ms where it would be
+    its radius), and ``core.geometry.exact``'s certified envelope costs ~10 ms where it would be
     run."""
     out = np.array(halfspace, dtype=float)
     if primitive.dim == 2 and (isinstance(primitive, Box) or _is_disc(primitive)):
@@ -238,8 +238,8 @@ def disc_bounds(disc: Ball, means: np.ndarray, sigma: np.ndarray, *, lower: bool
     sigma)``, means (N, 2) m and covariances (N, 2, 2) m²: the probabilities of the regular
     ``DISC_POLYGON_SIDES``-gons inscribed in the disc and circumscribed about it (one facing
     the mean with a vertex, the other with an edge), each exact up to rounding by Owen's T
-    after whitening (``core.exact.polygon_probability``), with ``RECTANGLE_ATOL`` of margin.
-    ``lower=False`` skips the inscribed polygon (the lower bound is then 0)."""
+    after whitening (``core.geometry.exact.polygon_probability``), with ``RECTANGLE_ATOL`` of
+    margin. ``lower=False`` skips the inscribed polygon (the lower bound is then 0)."""
     K = DISC_POLYGON_SIDES
     v = means - disc.center
     toward = np.arctan2(v[:, 1], v[:, 0])[:, None]  # (N, 1)

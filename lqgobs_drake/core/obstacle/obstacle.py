@@ -14,8 +14,8 @@ in the obstacle ``O = ∪ O_i``:
   inside only where the ellipsoid test also says inside, so ``"halfspace" ⊆ "ellipsoid"``
   always, and both sets certify ``P(collision at t) ≤ p`` at every tabulated t outside them;
 * ``bound="exact"``: each half-space term is replaced by ``min(Φ(−D_i), P̂_i)``, with ``P̂_i``
-  the rigorous upper bound of the Gaussian probability ``P(q ∈ O_i)`` of ``core.exact``,
-  computed only where the half-space sum exceeds p (``core.exact_bound``); so
+  the rigorous upper bound of the Gaussian probability ``P(q ∈ O_i)`` of ``core.geometry.exact``,
+  computed only where the half-space sum exceeds p (``core.obstacle.exact_bound``); so
   ``"exact" ⊆ "halfspace"`` on the tabulated grid. Between the tabulated times the
   certification exists only for the Mahalanobis-distance form (below), so with
   ``between_samples=True`` the exact bound certifies the continuous path with the half-space
@@ -850,7 +850,7 @@ class LQGObstacle:
         """``_between_first`` from the chords of the mean paths: midpoints with the ∞ mean
         ``points`` (d, N + 1, k), half-vectors ``half`` (d, N, k) and error bounds ``err``
         (N, k) in m (``PredictionTables.between_values``, or the relative configurations of
-        several moving balls at once, ``core.ball_group``)."""
+        several moving balls at once, ``core.moving.ball_group``)."""
         k = points.shape[2]
         N = self.tables.num_times - 2
         rho = np.empty((N + 1, k))

@@ -11,7 +11,7 @@ them. What the quantisation costs is measured in ``tests/robots/test_quadrotor_m
 A cell's ``closed_loop`` is a ``ClosedLoop`` whose ``K`` is the *discrete filter-form* gain and
 ``P`` the posterior covariance P⁺; its ``A_aug``/``B_aug``/``M_aug`` are the between-frame flow,
 without the frame's update, so do not feed it to ``prediction.prediction_tables``: the cell's
-own ``tables`` (``core.sampled_data``) are the right ones. The cache knows nothing of the
+own ``tables`` (``core.model.sampled_data``) are the right ones. The cache knows nothing of the
 obstacles: the selector's policy builds the LQG-Obstacle of each cell for the world it sees.
 """
 

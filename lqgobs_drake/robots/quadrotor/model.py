@@ -165,7 +165,7 @@ class QuadrotorRobot:
     """The quadrotor of ``params`` with ``radius`` (m), designed for ``noise_scale``.
 
     Owns its ``LinearizationCache`` (``cells``): diagrams built from the same robot share the
-    cells (a cell takes ~4 ms to build, a hit ~10 µs). ``limits``: a ``core.limits.Limits``
+    cells (a cell takes ~4 ms to build, a hit ~10 µs). ``limits``: a ``core.model.limits.Limits``
     (4 inputs, rows of 13 states), None (off) or ``"default"`` (``quadrotor_limits``).
     """
 
