@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from lqgobs_drake import Disc, LQGObsError, LQGObstacle, PlanarRobot
-from lqgobs_drake.core.moving import ball_group
 from lqgobs_drake.core.moving.ball_group import BallGroup
 from lqgobs_drake.core.moving.moving import Broadcast, MovingBalls, peer_balls, peer_obstacle
 from lqgobs_drake.core.moving.moving_world import MovingWorldObstacle, moving_world
@@ -67,7 +66,7 @@ CASES = [
 @pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 @pytest.mark.parametrize(("bound", "between", "culling", "walls", "mixed"), CASES)
 def test_the_groups_answer_as_every_balls_own_test(
-    rng, monkeypatch, bound, between, culling, walls, mixed, compiled
+    rng, bound, between, culling, walls, mixed, compiled
 ):
     """On random worlds of 1-9 peers (near and far, some inside, some not), the world with
     ``BallGroup`` s and the world of the same balls one by one give the same membership and
@@ -77,7 +76,6 @@ def test_the_groups_answer_as_every_balls_own_test(
     ``compiled``: the ellipsoid bound's first pass compiled (``core.kernels.pair_kernel``) or in
     numpy: both must answer as the oracle (a step's threshold taken wrongly, a pair skipped,
     a flagged or undecided step lost on the way to the refinement fail it)."""
-    monkeypatch.setattr(ball_group, "_COMPILED", compiled)
     robot = SKEWED if bound.endswith("-skewed") else ROBOT
     bound = bound.removesuffix("-skewed")
     tables = robot.cell_at(np.zeros(4)).tables
@@ -96,7 +94,7 @@ def test_the_groups_answer_as_every_balls_own_test(
         # that a group that dropped or misplaced them would answer otherwise.
         chord = batch.chord + rng.uniform(0.0, 0.25, batch.chord.shape)
         batch = dataclasses.replace(batch, chord=chord)
-        grouped = moving_world(static, [batch], now=0.0)
+        grouped = moving_world(static, [batch], now=0.0, compiled=compiled)
         single = moving_world(static, list(batch.members()), now=0.0)
         assert not grouped.moving and sum(g.size for g in grouped.groups) == count
         assert len(single.moving) == count and not single.groups

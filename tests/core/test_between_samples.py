@@ -12,7 +12,6 @@ from scipy.linalg import expm
 from lqgobs_drake import Box, Disc, LQGObsError, LQGObstacle
 from lqgobs_drake.core.geometry.shapes import Sphere
 from lqgobs_drake.core.model.prediction import discrete_step
-from lqgobs_drake.core.obstacle import obstacle as obstacle_module
 from lqgobs_drake.robots.planar import PlanarRobot
 from lqgobs_drake.robots.quadrotor.model import QuadrotorRobot
 from lqgobs_drake.scenario import load_scenario
@@ -349,14 +348,12 @@ def test_quadrotor_with_tables_equals_a_fresh_obstacle(quad_cell, rng):
 
 
 @pytest.mark.parametrize("budget", [None, 0])
-def test_furthest_free_refines_from_the_end_and_keeps_the_full_answer(budget, monkeypatch):
+def test_furthest_free_refines_from_the_end_and_keeps_the_full_answer(budget):
     # furthest_free runs the first pass on every target and refines only the last undecided
     # ones, in growing groups (or, over its pair budget, screens with the grid test first and
     # tests groups in full; budget 0 forces that path): the same index as the last target
     # that `contains` calls free, on random worlds, the three bounds and p (300 cases each,
     # exact equality).
-    if budget is not None:
-        monkeypatch.setattr(obstacle_module, "_FIRST_PASS_BUDGET", budget)
     rng = np.random.default_rng(11)
     robot = PlanarRobot(radius=0.1)
     for trial in range(300):
@@ -365,6 +362,8 @@ def test_furthest_free_refines_from_the_end_and_keeps_the_full_answer(budget, mo
         p = (0.01, 0.2, 1.0)[trial % 3]
         bound = ("ellipsoid", "halfspace", "exact")[(trial // 3) % 3]
         obstacle = LQGObstacle(robot, discs + boxes, p=p, bound=bound)
+        if budget is not None:
+            obstacle.first_pass_budget = budget
         x_hat = np.r_[rng.uniform(-1, 1, 2), rng.uniform(-3, 3, 2)]
         steps = np.linspace(0.0, 1.0, int(rng.integers(5, 60)))[:, None]
         targets = steps * rng.uniform(2, 10, 2)[None, :]

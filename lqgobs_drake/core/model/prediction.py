@@ -55,7 +55,7 @@ COVARIANCE_FLOOR = 1e-12
 #: Sub-steps per table step over which the covariance envelope Σ̄_j is built.
 BETWEEN_SUBSTEPS = 8
 #: Relative margin on the certified bounds, for round-off in their evaluation.
-_BOUND_RTOL = 1e-9
+BOUND_RTOL = 1e-9
 #: Most covariances whose metrics ``PredictionTables.share_metrics`` keeps per tables.
 METRIC_MEMO_SIZE = 32
 #: A flow with ‖Ã‖ Δ beyond this would overflow the series bounds.
@@ -108,7 +108,7 @@ def drift_bound(C, A, h: float) -> float:
     """
     terms, tail = _series(C, A, h)
     total = sum(float(np.linalg.norm(t, 2)) for t in terms[1:]) + tail
-    return total * (1 + _BOUND_RTOL)
+    return total * (1 + BOUND_RTOL)
 
 
 def chord_weights(C, A, dt: float) -> np.ndarray:
@@ -128,7 +128,7 @@ def chord_weights(C, A, dt: float) -> np.ndarray:
         k = m + 1
         u = k ** (-1.0 / (k - 1))
         weights += u * (1.0 - 1.0 / k) / k * np.linalg.norm(terms[m], axis=0)
-    return dt * (weights + tail) * (1 + _BOUND_RTOL)
+    return dt * (weights + tail) * (1 + BOUND_RTOL)
 
 
 def slowest_visible_rate(loop: ClosedLoop, *, rtol: float = 1e-6) -> float:
@@ -336,7 +336,7 @@ class PredictionTables:
             np.where(drift > 0, (1 + 1 / np.maximum(alpha, 1e-300)) * drift**2, 0.0)[:, None, None]
             * np.eye(d)
         )
-        sigma_bar = b.Sigma_bar + extra * (1 + _BOUND_RTOL)
+        sigma_bar = b.Sigma_bar + extra * (1 + BOUND_RTOL)
         between = dataclasses.replace(b, Sigma_bar=sigma_bar, grid_covariance=Sigma_q)
         return dataclasses.replace(self, Sigma_q=Sigma_q, between=between)
 
@@ -368,7 +368,7 @@ class PredictionTables:
                 b.chord_scale * np.linalg.norm(acc_c, axis=1) + b.rate_offset[:, None],
             ]
         )
-        return rows[0], rows[1], np.ascontiguousarray(gains * (1 + _BOUND_RTOL))
+        return rows[0], rows[1], np.ascontiguousarray(gains * (1 + BOUND_RTOL))
 
     @functools.cached_property
     def _metric_memo(self) -> OrderedDict:
@@ -415,7 +415,7 @@ class PredictionTables:
         new_x[d * (N + 1) : head, n] = half.T.reshape(-1)
         new_gains = np.empty((gains.shape[0], gains.shape[1] + 1))
         new_gains[:, :n] = gains[:, :n]
-        new_gains[:, n] = np.asarray(rate_column, dtype=float) * (1 + _BOUND_RTOL)
+        new_gains[:, n] = np.asarray(rate_column, dtype=float) * (1 + BOUND_RTOL)
         new_gains[:, n + 1 :] = gains[:, n:]
         return new_x, new_c, new_gains
 
@@ -543,6 +543,36 @@ def flow_bounds(generator, C_aug, *, time_step: float, substeps: int = BETWEEN_S
     )
 
 
+def _covariance_envelope(bounds: FlowBounds, C_aug, Y, substeps: int) -> np.ndarray:
+    """``Σ̄_j = β B_ref`` (N, d, d) m² (``between_samples``' doc): the envelope ``B_m`` of each
+    sub-step of each step from ``Y`` (N, 2n, 2n), ``B_ref`` the middle sub-step's (floored) and
+    ``β`` (with its round-off margin) the largest ``λ_max(B_ref⁻¹ B_m)``."""
+    d = C_aug.shape[0]
+    F_h, Q_h, kappa_h, q_h = bounds.F_h, bounds.Q_h, bounds.kappa_h, bounds.q_h
+    eye = np.eye(d)
+    Ym = np.array(Y, dtype=float)
+    envelope = []
+    for _ in range(substeps):
+        S = C_aug @ Ym @ C_aug.T
+        S = 0.5 * (S + np.swapaxes(S, 1, 2))
+        lam_S = np.linalg.eigvalsh(S)
+        c = kappa_h**2 * np.sqrt(np.einsum("jab,jab->j", Ym, Ym))  # ‖Y‖_F ≥ ‖Y‖
+        # (1 + α) S + (1 + 1/α) c I with α = √(c / λ_min(S)): (1 + α) S + (c + √(c λ_min)) I.
+        lam_min = np.maximum(lam_S[:, 0], COVARIANCE_FLOOR)
+        alpha = np.sqrt(c / lam_min)
+        envelope.append(
+            (1 + alpha)[:, None, None] * S + (c + np.sqrt(c * lam_min) + q_h)[:, None, None] * eye
+        )
+        Ym = F_h @ Ym @ F_h.T + Q_h
+    ref = envelope[substeps // 2] + COVARIANCE_FLOOR * eye
+    chol = np.linalg.cholesky(ref)
+    beta = np.ones(ref.shape[0])
+    for Bm in envelope:
+        X = np.linalg.solve(chol, np.swapaxes(np.linalg.solve(chol, Bm), 1, 2))
+        beta = np.maximum(beta, np.linalg.eigvalsh(0.5 * (X + np.swapaxes(X, 1, 2)))[:, -1])
+    return (beta * (1 + BOUND_RTOL))[:, None, None] * ref
+
+
 def between_samples(
     generator,
     C_aug,
@@ -596,35 +626,13 @@ def between_samples(
     rate_gain = np.einsum("i,jim->jm", weights, np.abs(V))
     residual = A_f @ powers @ eps + (A_f @ steady + B_f)  # (N, 2n, d)
     rate_offset = np.sqrt(np.einsum("jim,jim->ji", residual, residual)) @ weights
-    F_h, Q_h, kappa_h, q_h = bounds.F_h, bounds.Q_h, bounds.kappa_h, bounds.q_h
-    eye = np.eye(d)
-    Ym = np.array(Y, dtype=float)
-    envelope = []
-    for _ in range(substeps):
-        S = C_aug @ Ym @ C_aug.T
-        S = 0.5 * (S + np.swapaxes(S, 1, 2))
-        lam_S = np.linalg.eigvalsh(S)
-        c = kappa_h**2 * np.sqrt(np.einsum("jab,jab->j", Ym, Ym))  # ‖Y‖_F ≥ ‖Y‖
-        # (1 + α) S + (1 + 1/α) c I with α = √(c / λ_min(S)): (1 + α) S + (c + √(c λ_min)) I.
-        lam_min = np.maximum(lam_S[:, 0], COVARIANCE_FLOOR)
-        alpha = np.sqrt(c / lam_min)
-        envelope.append(
-            (1 + alpha)[:, None, None] * S + (c + np.sqrt(c * lam_min) + q_h)[:, None, None] * eye
-        )
-        Ym = F_h @ Ym @ F_h.T + Q_h
-    ref = envelope[substeps // 2] + COVARIANCE_FLOOR * eye
-    chol = np.linalg.cholesky(ref)
-    beta = np.ones(ref.shape[0])
-    for Bm in envelope:
-        X = np.linalg.solve(chol, np.swapaxes(np.linalg.solve(chol, Bm), 1, 2))
-        beta = np.maximum(beta, np.linalg.eigvalsh(0.5 * (X + np.swapaxes(X, 1, 2)))[:, -1])
-    sigma_bar = (beta * (1 + _BOUND_RTOL))[:, None, None] * ref
+    sigma_bar = _covariance_envelope(bounds, C_aug, Y, substeps)
     return BetweenSamples(
         accel_x=CA @ V,
         accel_c=CA @ W,
         steady_map=steady_map,
-        rate_gain=rate_gain * (1 + _BOUND_RTOL),
-        rate_offset=rate_offset * (1 + _BOUND_RTOL),
+        rate_gain=rate_gain * (1 + BOUND_RTOL),
+        rate_offset=rate_offset * (1 + BOUND_RTOL),
         chord_scale=time_step**2 / 8.0,
         Sigma_bar=0.5 * (sigma_bar + np.swapaxes(sigma_bar, 1, 2)),
         initial_rows=C_aug @ Psi,

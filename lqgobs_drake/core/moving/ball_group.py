@@ -37,17 +37,16 @@ from ..geometry.broadphase import box_distance
 from ..geometry.shapes import balls_mahalanobis
 from ..kernels.pair_kernel import near_first_pass, pair_steps
 from ..kernels.risk_kernel import scaled_distances
-from ..model.prediction import _BOUND_RTOL
-from ..obstacle.obstacle import _SUMMED, LQGObstacle, _BetweenPass
-from .moving import MovingBalls, _AugmentedRobot, _ball, _relative_tables
+from ..model.prediction import BOUND_RTOL
+from ..obstacle.between import BetweenPass
+from ..obstacle.obstacle import LQGObstacle
+from ..obstacle.terms import SUMMED_BOUNDS
+from .moving import AugmentedRobot, MovingBalls, ball_primitive, checked_relative_tables
 
 __all__ = ["BallGroup", "ball_group_test"]
 
 #: How many reference tests (one per covariance, p, radius) a static obstacle keeps.
 _GROUP_MEMO_SIZE = 16
-#: Whether the ellipsoid bound's first pass runs compiled (``core.kernels.pair_kernel``); the numpy
-#: pass, in stages, answers the same (the tests compare both with each ball's own test).
-_COMPILED = True
 
 
 def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: float,
@@ -67,7 +66,7 @@ def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: flo
     tables = static.tables
     J, d = tables.CF.shape[:2]
     between = tables.between is not None
-    rel = _relative_tables(
+    rel = checked_relative_tables(
         tables,
         np.zeros((J, d)),
         covariance,
@@ -75,8 +74,8 @@ def ball_group_test(static: LQGObstacle, covariance, covariance_bound, *, p: flo
         covariance_bound if between else None,
     )
     built = LQGObstacle(
-        _AugmentedRobot(static.robot),
-        [_ball(np.zeros(d), radius)],
+        AugmentedRobot(static.robot),
+        [ball_primitive(np.zeros(d), radius)],
         p=p,
         bound=static.bound,
         tables=rel,
@@ -100,7 +99,7 @@ def _batch_arrays(balls: MovingBalls):
     path = balls.path  # (B, J, d)
     mid = np.concatenate([0.5 * (path[:, 1:-1] + path[:, :-2]), path[:, -1:]], axis=1)
     half_cm = np.ascontiguousarray((0.5 * (path[:, 1:-1] - path[:, :-2])).transpose(2, 1, 0))
-    chord = np.ascontiguousarray(balls.chord.T * (1 + _BOUND_RTOL))
+    chord = np.ascontiguousarray(balls.chord.T * (1 + BOUND_RTOL))
     length = np.sqrt(np.einsum("djb,djb->jb", half_cm, half_cm))
     found = (
         np.ascontiguousarray(path.transpose(2, 1, 0)),
@@ -129,7 +128,8 @@ class BallGroup:
     probability ``p`` (one for all, or one per ball; module doc). The balls are kept slot by
     slot (``p`` (B,) in that order), each slot with its test in ``tests``. ``static``: the
     robot's static ``LQGObstacle`` (its robot, tables, bound and options; it may have no
-    primitives).
+    primitives). ``compiled``: the ellipsoid bound's first pass compiled (the default) or in
+    numpy (the same answers).
 
     ``contains(x_ext, targets)``: whether each target (k, d) is inside the LQG-Obstacle of some
     ball, for the extended estimate ``[x̂, 1]`` (n + 1,); ``risk`` and ``risk_bounds``: each
@@ -137,7 +137,7 @@ class BallGroup:
     one (B_t, J, k) array per slot.
     """
 
-    def __init__(self, static: LQGObstacle, balls: MovingBalls, index, *, p):
+    def __init__(self, static: LQGObstacle, balls: MovingBalls, index, *, p, compiled=True):
         index = np.asarray(index, dtype=np.intp).reshape(-1)
         radii = balls.radii[index]
         if index.size == 0 or np.any(radii != radii[0]):
@@ -150,6 +150,9 @@ class BallGroup:
         #: Each ball's probability (B,) and, per slot, its test (one ball at the origin).
         self.p = probs[order].copy()
         self.size = int(index.size)
+        #: Whether the ellipsoid bound's first pass runs compiled (``core.kernels.pair_kernel``);
+        #: the numpy pass, in stages, answers the same.
+        self.compiled = bool(compiled)
         self._slot = slot
         self._slot_starts = np.searchsorted(slot, np.arange(len(values) + 1))
         self.tests = [
@@ -159,12 +162,14 @@ class BallGroup:
             for q in values
         ]
         self.test = self.tests[0]  # what the slots share: tables, metric, ball, culling
+        #: The first slot's test's internal interface (``ObstacleInternals``).
+        self._shared = self.test.internals()
         self._static, self._balls, self._index = static, balls, index
         self._parts = None  # one group per slot, for the numpy tests (on first use)
         path_cm, mid_cm, half_cm, chord, rho_max = _batch_arrays(balls)
         self._path_cm = path_cm[:, :, index]  # (d, J, B): each centre at the table times
         # Each ball's half-space reach (its slot's), beyond which its risk is 0.0.
-        self._halfspace_reach = np.array([t._halfspace_reach for t in self.tests])[slot]
+        self._halfspace_reach = np.array([t.internals().halfspace_reach for t in self.tests])[slot]
         if self.test.between_samples:
             # (contiguous: the compiled pass's layout)
             self._mid_cm = np.ascontiguousarray(mid_cm[:, :, index])  # (d, N + 1, B): ∞ last
@@ -173,7 +178,7 @@ class BallGroup:
             self._rho_max = rho_max[index]  # (B,): the largest half length plus error
             # The compiled first pass: for the ellipsoid bound below p = 1 (the half-space
             # sums are the test's own).
-            self._kernel = all(t.bound not in _SUMMED and t.p < 1.0 for t in self.tests)
+            self._kernel = all(t.bound not in SUMMED_BOUNDS and t.p < 1.0 for t in self.tests)
             self._boxes = (  # the midpoints' boxes (d, B) and largest ρ (B,), for culling
                 np.ascontiguousarray(self._mid_cm.min(axis=1)),
                 np.ascontiguousarray(self._mid_cm.max(axis=1)),
@@ -181,9 +186,9 @@ class BallGroup:
             )
             # The slots' thresholds (S, N + 1) and reaches (S,).
             self._slot_steps = (
-                np.stack([t._first_c_hi.reshape(-1) for t in self.tests]),
-                self.test._first_cond.reshape(-1),
-                np.stack([t._first_r_lo.reshape(-1) for t in self.tests]),
+                np.stack([t.internals().first_c_hi.reshape(-1) for t in self.tests]),
+                self._shared.first_cond.reshape(-1),
+                np.stack([t.internals().first_r_lo.reshape(-1) for t in self.tests]),
             )
             self._slot_reach = np.array([t.reach for t in self.tests])
             self._slot_radius = np.array([t.radius for t in self.tests])
@@ -198,7 +203,9 @@ class BallGroup:
         if self._parts is None:
             starts = self._slot_starts
             self._parts = [
-                BallGroup(self._static, self._balls, self._index[a:b], p=t.p)
+                BallGroup(
+                    self._static, self._balls, self._index[a:b], p=t.p, compiled=self.compiled
+                )
                 for t, a, b in zip(self.tests, starts[:-1], starts[1:], strict=True)
             ]
         return self._parts
@@ -210,7 +217,7 @@ class BallGroup:
         inside = np.zeros(k, dtype=bool)
         if k == 0:
             return inside
-        compiled = self.test.between_samples and self._kernel and _COMPILED
+        compiled = self.test.between_samples and self._kernel and self.compiled
         if len(self.tests) > 1 and not compiled:  # slot by slot, each where still free
             for part in self._slot_groups():
                 free = np.flatnonzero(~inside)
@@ -224,18 +231,18 @@ class BallGroup:
         bb, kk, _ = self._near_pairs(means, self._path_cm, 0.0, 0.0)
         if bb.size:
             rel = means[:, :, kk] - self._path_cm[:, :, bb]  # (d, J, pairs)
-            inside[kk[self.test._inside(rel, self.test._all_times)]] = True
+            inside[kk[self._shared.inside(rel, self._shared.all_times)]] = True
         return inside
 
     def _contains_between(self, x_ext, targets, inside) -> np.ndarray:
         mid, half, err = self.test.tables.between_values(x_ext, targets)
-        if self._kernel and _COMPILED:
+        if self._kernel and self.compiled:
             self._test_compiled((mid, half, err), inside)
             return inside
         # Bounds on every pair's ρ (its chords' half lengths plus their errors): the robot's
         # largest for the target plus the ball's largest.
         rho_a = np.sqrt(np.einsum("djk,djk->jk", half, half)) + err  # (N, k)
-        grow = 1.0 + self.test._tube_cond
+        grow = 1.0 + self._shared.tube_cond
         bb, kk, gap = self._near_pairs(mid, self._mid_cm, rho_a.max(axis=0) * grow,
                                        self._rho_max * grow)  # fmt: skip
         if bb.size == 0:
@@ -255,11 +262,11 @@ class BallGroup:
         ``robot`` = (mid, half, err) (``between_values``); marks ``inside`` (k,) in place.
         Undecided steps get the exact distance and flagged ones the refinement, as in
         ``LQGObstacle``'s first pass; each ball at its slot's thresholds."""
-        test = self.test
+        test, shared = self.test, self._shared
         robot = tuple(np.ascontiguousarray(a) for a in robot)
         ball = (self._mid_cm, self._half_cm, self._chord)
-        radius = test._arrays.radius[0]
-        reach = (1.0 + test._tube_cond, test._bounds_lo[0], test._bounds_hi[0],
+        radius = shared.primitive_radius[0]
+        reach = (1.0 + shared.tube_cond, shared.bounds_lo[0], shared.bounds_hi[0],
                  self._slot_reach, test.culling)  # fmt: skip
         bb, kk, flagged, undecided = near_first_pass(
             robot, ball, self._boxes, reach, self._slot_steps, radius, inside, self._slot
@@ -269,10 +276,10 @@ class BallGroup:
             points, _, length, err = pair_steps(robot, ball, bb, kk, undecided)
             step = undecided[1]
             r_p = self._slot_radius[self._slot[bb[undecided[0]]]]  # each pair's r_p
-            thr = r_p + (length + err) * test._first_s_max[step, 0]
+            thr = r_p + (length + err) * shared.first_s_max[step, 0]
             # (a ball's exact distance does not depend on p: the first slot's test gives it)
-            lower, upper = test._pair_tube_bounds(
-                np.zeros(step.size, dtype=np.intp), points, test._first_midx[step], thr
+            lower, upper = shared.pair_tube_bounds(
+                np.zeros(step.size, dtype=np.intp), points, shared.first_midx[step], thr
             )
             inside[kk[undecided[0, upper < r_p]]] = True
             flagged = np.concatenate([flagged, undecided[:, lower < thr]], axis=1)
@@ -288,8 +295,9 @@ class BallGroup:
                 self._refine_steps(own, robot, ball, bb, kk, mine, inside)
 
     def _refine_steps(self, test, robot, ball, bb, kk, flagged, inside) -> None:
-        """``test._between_refine`` of the flagged steps ``flagged`` = (pair, step) (2, n) of
-        the pairs ``(bb, kk)``, each pair a column of its own; marks ``inside``."""
+        """The refinement (``ObstacleInternals.between_refine``) by ``test`` of the flagged
+        steps ``flagged`` = (pair, step) (2, n) of the pairs ``(bb, kk)``, each pair a column of
+        its own; marks ``inside``."""
         N = test.tables.num_times - 2
         pairs, owner = np.unique(flagged[0], return_inverse=True)
         step = flagged[1]
@@ -304,10 +312,10 @@ class BallGroup:
         full_length[step, owner] = 2.0 * length  # the chords' lengths
         full_err[step, owner] = err
         near = (np.zeros(1, dtype=np.intp), [np.ones((1, u), dtype=bool)])
-        first = _BetweenPass(
+        first = BetweenPass(
             inside[kk[pairs]], step, owner, full_points, full_half, full_length, full_err, near
         )
-        found = test._between_refine(first, first.inside.copy())
+        found = test.internals().between_refine(first, first.inside.copy())
         inside[kk[pairs[found]]] = True
 
     def _test_pairs(self, mid, half, err, bb, kk, inside) -> None:
@@ -317,9 +325,9 @@ class BallGroup:
         points = mid[:, :, kk] - self._mid_cm[:, :, bb]  # (d, N + 1, pairs)
         rel_half = half[:, :, kk] - self._half_cm[:, :, bb]
         rel_err = err[:, kk] + self._chord[:, bb]
-        first = self.test._between_first_values(points, rel_half, rel_err)
+        first = self._shared.between_first_values(points, rel_half, rel_err)
         inside[kk[first.inside]] = True
-        found = self.test._between_refine(first, inside[kk])
+        found = self._shared.between_refine(first, inside[kk])
         inside[kk[found]] = True
 
     def _near_pairs(self, points_cm, centres_cm, grow_k, grow_b):
@@ -338,8 +346,8 @@ class BallGroup:
         rel_lo = points_cm.min(axis=1)[:, None, :] - centres_cm.max(axis=1)[:, :, None] - grow
         rel_hi = points_cm.max(axis=1)[:, None, :] - centres_cm.min(axis=1)[:, :, None] + grow
         summed = test.bound in ("halfspace", "exact") and test.p < 1.0
-        reach = test._halfspace_reach if summed else test.reach
-        lo, hi = test._bounds_lo[0][:, None, None], test._bounds_hi[0][:, None, None]
+        reach = self._shared.halfspace_reach if summed else test.reach
+        lo, hi = self._shared.bounds_lo[0][:, None, None], self._shared.bounds_hi[0][:, None, None]
         gap = box_distance(lo, hi, rel_lo, rel_hi, axis=0)  # (B, k)
         return (*np.nonzero(gap <= reach), gap)
 
@@ -375,12 +383,12 @@ class BallGroup:
         coords = self._relative_means_cm(x_ext, targets)  # (d, B, J, k)
         d, B, J, k = coords.shape
         flat = coords.reshape(d, B, -1)
-        plo, phi = test._bounds_lo[0][:, None], test._bounds_hi[0][:, None]
+        plo, phi = self._shared.bounds_lo[0][:, None], self._shared.bounds_hi[0][:, None]
         gap = box_distance(plo, phi, flat.min(axis=2), flat.max(axis=2), axis=0)
         near = np.flatnonzero(gap <= self._halfspace_reach)  # the others' risk is 0.0
         out = np.zeros((B, J, k))
         if near.size:
-            w, U = test._metric_eig
+            w, U = self._shared.metric_eig
             y = _eigen_coordinates(U, coords[:, near])
             radius = test.obstacles[0].radius
             # (a ball's distances are the same alone or in a batch: leaving out the far ones

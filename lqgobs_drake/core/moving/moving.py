@@ -78,7 +78,7 @@ RECIPROCAL_RESPONSIBILITY = 0.5
 #: Relative margin on the obstacles' bounds for round-off in their evaluation.
 _BOUND_RTOL = 1e-9
 #: Relative slack of the budget check (round-off of the split's arithmetic).
-_BUDGET_RTOL = 1e-12
+BUDGET_RTOL = 1e-12
 
 
 # -- validation --------------------------------------------------------------------------------
@@ -433,10 +433,10 @@ def relative_tables(
         cov_bar = _array(covariance_bound, "covariance_bound", (N, d, d))
         if np.any(chord < 0):
             raise LQGObsError("chord must be >= 0")
-    return _relative_tables(tables, disp, cov, chord, cov_bar)
+    return checked_relative_tables(tables, disp, cov, chord, cov_bar)
 
 
-def _relative_tables(tables, disp, cov, chord, cov_bar) -> PredictionTables:
+def checked_relative_tables(tables, disp, cov, chord, cov_bar) -> PredictionTables:
     """``relative_tables`` for checked arrays (``chord``, ``cov_bar`` None without
     between-sample bounds)."""
     d = tables.CF.shape[1]
@@ -474,7 +474,7 @@ def _relative_tables(tables, disp, cov, chord, cov_bar) -> PredictionTables:
     return out
 
 
-class _AugmentedRobot:
+class AugmentedRobot:
     """The robot as a relative-tables ``LQGObstacle`` sees it: the same radius and
     configuration dimension, an estimate of n + 1 components ``[x̂, 1]``."""
 
@@ -501,7 +501,7 @@ def moving_obstacle_test(
     # relative tables are built without checking it again (this runs per obstacle and cycle).
     pred = obstacle._predict(_scalar(now, "now"), np.asarray(static.tables.times, dtype=float))
     between = static.tables.between is not None
-    tables = _relative_tables(
+    tables = checked_relative_tables(
         static.tables,
         pred.displacement,
         pred.covariance,
@@ -509,7 +509,7 @@ def moving_obstacle_test(
         pred.covariance_bound if between else None,
     )
     return LQGObstacle(
-        _AugmentedRobot(static.robot),
+        AugmentedRobot(static.robot),
         [obstacle.shape_at(now)],
         p=p,
         bound=static.bound,
@@ -589,7 +589,8 @@ class Broadcast:
     time: float = 0.0
 
 
-def _ball(center: np.ndarray, radius: float) -> Ball:
+def ball_primitive(center: np.ndarray, radius: float) -> Ball:
+    """A ``Disc`` (d = 2) or ``Sphere`` (d = 3) of ``radius`` m about ``center`` (d,) m."""
     return Disc(center, radius) if center.size == 2 else Sphere(center, radius)
 
 
@@ -676,7 +677,7 @@ class MovingBalls:
             )
             out.append(
                 MovingObstacle(
-                    _ball(self.path[b, 0].copy(), float(self.radii[b])),
+                    ball_primitive(self.path[b, 0].copy(), float(self.radii[b])),
                     predicted=pred,
                     epoch=self.epoch,
                     budget_weight=float(self.budget_weights[b]),

@@ -21,7 +21,7 @@ from ..geometry.shapes import Ball, ball_distance_cm, balls_mahalanobis
 from ..obstacle.obstacle import LQGObstacle, validate_probability
 from .ball_group import BallGroup
 from .moving import (
-    _BUDGET_RTOL,
+    BUDGET_RTOL,
     DEFAULT_UNCERTAIN_SHARE,
     MovingBalls,
     MovingObstacle,
@@ -93,7 +93,7 @@ class MovingWorldObstacle:
             o.p for o, s in zip(self.moving, self.shared, strict=True) if not s
         )
         total += sum(g.budget for g in self.groups)
-        if total > self.p * (1 + _BUDGET_RTOL):
+        if total > self.p * (1 + BUDGET_RTOL):
             raise LQGObsError(f"the obstacles' probabilities add to {total}, above p = {self.p}")
 
     def _inputs(self, x_hat, targets):
@@ -105,7 +105,7 @@ class MovingWorldObstacle:
             raise LQGObsError(f"x_hat must have shape ({self.num_states},), got {x_hat.shape}")
         if self._checker is None:
             return x_hat, None, targets
-        x_ext, targets = self._checker._check_inputs(extend_estimate(x_hat), targets)
+        x_ext, targets = self._checker.internals().check_inputs(extend_estimate(x_hat), targets)
         return x_hat, x_ext, targets
 
     def contains(self, x_hat, targets) -> np.ndarray:
@@ -117,7 +117,8 @@ class MovingWorldObstacle:
         inside = np.zeros(targets.shape[0], dtype=bool)
         if self.static is not None:
             inside = self.static.contains(x_hat, targets)
-        tests = [obs._contains for obs in self.moving] + [g.contains for g in self.groups]
+        tests = [obs.internals().contains_checked for obs in self.moving]
+        tests += [g.contains for g in self.groups]
         for test in tests:
             free = np.flatnonzero(~inside)
             if free.size == 0:
@@ -219,15 +220,17 @@ class MovingWorldObstacle:
             means = [obs.tables.means(x_ext, targets) for obs in tests]  # (J, k, d) each
             y = np.stack(
                 [
-                    np.einsum("jba,jkb->jka", obs._metric_eig[1], m - obs.obstacles[0].center)
+                    np.einsum(
+                        "jba,jkb->jka", obs.internals().metric_eig[1], m - obs.obstacles[0].center
+                    )
                     for obs, m in zip(tests, means, strict=True)
                 ]
             )
-            w = np.stack([obs._metric_eig[0] for obs in tests])
+            w = np.stack([obs.internals().metric_eig[0] for obs in tests])
             radii = np.array([obs.obstacles[0].radius for obs in tests])
             dist = balls_mahalanobis(y, w, radii)
             for b, (i, obs) in enumerate(zip(balls, tests, strict=True)):
-                culled = obs._risk_primitives(means[b]).size == 0
+                culled = obs.internals().risk_primitives(means[b]).size == 0
                 zeros = np.zeros(means[b].shape[:2])
                 out[i] = zeros if culled else obs.risk_of_distances(dist[b][None])
         return [
@@ -272,12 +275,14 @@ def moving_world(
     now: float,
     p: float | None = None,
     uncertain_share: float = DEFAULT_UNCERTAIN_SHARE,
+    compiled: bool = True,
 ) -> MovingWorldObstacle:
     """The ``MovingWorldObstacle`` at ``now`` s of ``static`` (its robot, tables, bound and
     options; it may have no primitives) and ``moving`` (``MovingObstacle`` s and
     ``MovingBalls``, each ball of which counts as an uncertain obstacle), with the risk split
     ``risk_split`` of ``p`` (default ``static.p``). The static obstacle is rebuilt at the
-    shared group's p when that differs from its own (keep one per value to avoid it)."""
+    shared group's p when that differs from its own (keep one per value to avoid it).
+    ``compiled``: the ball groups' first pass compiled (``BallGroup``; the same answers)."""
     p = static.p if p is None else validate_probability(p)
     singles, batches = [], []
     for m in moving:
@@ -316,13 +321,15 @@ def moving_world(
         for m, q in zip(known + uncertain, p_known + p_unc[: len(uncertain)], strict=True)
     ]
     shared = [static.bound == "ellipsoid"] * len(known) + [False] * len(uncertain)
-    groups = _ball_groups(static, batches, p_unc[len(uncertain) :])
+    groups = _ball_groups(static, batches, p_unc[len(uncertain) :], compiled)
     return MovingWorldObstacle(
         base if has_static else None, tests, p=p, shared=shared, robot=static.robot, groups=groups
     )
 
 
-def _ball_groups(static: LQGObstacle, batches: Sequence[MovingBalls], slots) -> list[BallGroup]:
+def _ball_groups(
+    static: LQGObstacle, batches: Sequence[MovingBalls], slots, compiled: bool = True
+) -> list[BallGroup]:
     """The ``BallGroup`` s of ``batches``, whose balls take the probabilities ``slots`` in
     order: in each batch, one group per radius (its balls at their own p)."""
     groups, pos = [], 0
@@ -334,5 +341,8 @@ def _ball_groups(static: LQGObstacle, batches: Sequence[MovingBalls], slots) -> 
             balls.append(b)
             probs.append(float(q))
         pos += len(batch)
-        groups += [BallGroup(static, batch, idx, p=probs) for idx, probs in members.values()]
+        groups += [
+            BallGroup(static, batch, idx, p=probs, compiled=compiled)
+            for idx, probs in members.values()
+        ]
     return groups
