@@ -25,11 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...errors import LQGObsError
+from ..model.input_limit import validate_input_limit
 from ..model.limits import DEFAULT_LIMIT_SHARE, Limits
 from ..model.prediction import PredictionTables
 from ..moving.moving import budget_members, risk_split
 from ..moving.moving_world import moving_world
-from ..obstacle.control_obstacle import validate_input_limit
 from ..obstacle.obstacle import LQGObstacle
 from ..obstacle.region import (
     DEFAULT_REFINE,
