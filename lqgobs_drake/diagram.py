@@ -130,7 +130,10 @@ def _simulated_scale(scenario: Scenario, value) -> float:
     return scale
 
 
-def _selector_period(robot, value) -> float:
+def selector_period_of(robot, value) -> float:
+    """The selector's period (s) for ``robot`` from the scenario's ``value`` (None: the
+    estimator's frame period, or 1/30 s for a continuous estimator); a whole number of frames,
+    else ``ScenarioError`` naming the period."""
     frame = robot.frame_period
     period = (frame or 1.0 / 30.0) if value is None else float(value)
     if not (np.isfinite(period) and period > 0):
@@ -282,7 +285,9 @@ def add_robot_loop(
     (``Scenario.robot_scenario``); the options are ``build_diagram``'s. ``peers``: the other
     robots' ``systems.selector.Peer`` (the selector gets a ``"peers"`` input, wired by the
     caller); ``offset`` (s): the phase of the selector's periodic update; ``lookahead`` (m):
-    the selection policy's, instead of the robot's (``team``); ``memo``: ``build_diagram``'s."""
+    the selection policy's, instead of the robot's (``team``); ``memo``: ``build_diagram``'s.
+
+    Its length is its keywords and their description: the steps are the helpers it calls."""
     model = scenario.robot_model() if robot is None else robot
     # A robot given must be the scenario's type (the scenario's own model is, by construction,
     # also when its type is a user's factory whose model names itself otherwise).
@@ -292,7 +297,7 @@ def add_robot_loop(
             f"robot is {scenario.robot_type!r}"
         )
     sim_scale = _simulated_scale(scenario, simulated_noise_scale)
-    period = _selector_period(model, selector_period)
+    period = selector_period_of(model, selector_period)
     scene_graph, obstacle_ids = scene.scene_graph, scene.obstacle_ids
     geometry = register_robot(scene_graph, f"{prefix}robot", scenario.robot_radius)
     x0 = model.initial_state(scenario.start, scenario.start_velocity)
@@ -329,14 +334,7 @@ def add_robot_loop(
         slot = _add_mpc(
             builder, scene_graph, model, path, reader, settings, x0, prefix, warm, tracks
         )
-        connect(systems.estimator.GetOutputPort("x_hat"), slot, "x_hat")
-        if tracks_port is not None:
-            connect(tracks_port, slot, "tracks")
-        if model.linearization_size:
-            connect(slot.GetOutputPort("linearization"), systems.estimator, "linearization")
-        u_port, target_port, status_port = (
-            slot.GetOutputPort(n) for n in ("u", "target", "status")
-        )
+        u_port, target_port, status_port = _wire_mpc(connect, slot, systems, model, tracks_port)
     else:
         if warm:
             policy.obstacle(model.cell_at(x0), world)
@@ -350,6 +348,25 @@ def add_robot_loop(
         selector = builder.GetSubsystemByName(f"{prefix}selector")
         if tracks_port is not None and selector.HasInputPort("tracks"):
             connect(tracks_port, selector, "tracks")
+    _wire_plant(
+        builder, connect, systems, model, (u_port, target_port, status_port), scene=scene,
+        geometry=geometry, world=world, prefix=prefix, period=period, offset=offset,
+        log_period=log_period,
+    )  # fmt: skip
+    _log_tracks(builder, scene, tracks, prefix)
+    return DiagramSetup(
+        scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
+        None, method, "controller" if settings is not None else "selector", settings,
+    )  # fmt: skip
+
+
+def _wire_plant(builder, connect, systems, model, ports, *, scene: Scene, geometry, world,
+                prefix: str, period: float, offset: float, log_period: float) -> None:  # fmt: skip
+    """Close the robot's loop around its selector or controller, whose ``ports`` are
+    ``(u, target, status)``: the measurement to the estimator, the command (saturated and
+    monitored at the model's input limits, if any) to the estimator and the plant, the ground
+    truth's clearance, and the loggers of the loop's outputs."""
+    u_port, target_port, status_port = ports
     plant, estimator = systems.plant, systems.estimator
     connect(systems.measurement, estimator, "z")
     command_port, monitor = u_port, None
@@ -360,7 +377,7 @@ def add_robot_loop(
     connect(u_port, estimator, "u")
     connect(u_port, plant, "u")
     clearance = _add_ground_truth(
-        builder, scene_graph, geometry, obstacle_ids, model, prefix,
+        builder, scene.scene_graph, geometry, scene.obstacle_ids, model, prefix,
         primitives=None if scene.proximity else world.primitives,
     )  # fmt: skip
     connect(
@@ -379,16 +396,27 @@ def add_robot_loop(
     if monitor is not None:
         outputs["input_limit"] = monitor.GetOutputPort("input_limit")
     _add_loggers(builder, outputs, prefix, log_period, period)
+
+
+def _wire_mpc(connect, slot, systems, model, tracks_port):
+    """Connect an MPC peer's ``slot`` to the robot's estimator (and the trackers' ``tracks``
+    port, if any); returns its ``(u, target, status)`` output ports."""
+    connect(systems.estimator.GetOutputPort("x_hat"), slot, "x_hat")
+    if tracks_port is not None:
+        connect(tracks_port, slot, "tracks")
+    if model.linearization_size:
+        connect(slot.GetOutputPort("linearization"), systems.estimator, "linearization")
+    return tuple(slot.GetOutputPort(n) for n in ("u", "target", "status"))
+
+
+def _log_tracks(builder, scene: Scene, tracks, prefix: str) -> None:
+    """Log and export each tracker's ``track`` output (``PREFIXNAME_log``, ``PREFIXTRACK``)."""
     for (_, spec), track in zip(scene.tracked, tracks, strict=True):
         name = _tracker_name(spec)
         port = builder.GetSubsystemByName(f"{prefix}{name}").GetOutputPort("track")
         logger = LogVectorOutput(port, builder, publish_period=spec.tracked.period)
         logger.set_name(f"{prefix}{name}_log")
         builder.ExportOutput(port, f"{prefix}{track.name}")
-    return DiagramSetup(
-        scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
-        None, method, "controller" if settings is not None else "selector", settings,
-    )  # fmt: skip
 
 
 def _bounds_inputs(limits) -> bool:

@@ -295,7 +295,7 @@ class Scenario:
         settings (p, bound, noise scale, duration, ...). The other robots are not in it."""
         for entry in self.robots:
             if entry.name == name:
-                return _with_robots(self, (entry,))
+                return with_robots(self, (entry,))
         raise ScenarioError(
             f"{self.source}: no robot named {name!r} (robots: {list(self.robot_names)})"
         )
@@ -418,7 +418,7 @@ def _robot_key(scenario: Scenario, i: int, key: str) -> str:
     return key if len(scenario.robots) == 1 else f"robots[{i}].{key}"
 
 
-def _with_robots(scenario: Scenario, robots) -> Scenario:
+def with_robots(scenario: Scenario, robots) -> Scenario:
     """``scenario`` with ``robots`` (``RobotEntry``), its top-level fields the first one's."""
     first = robots[0]
     return dataclasses.replace(
@@ -449,7 +449,7 @@ def _planned_robots(scenario: Scenario, *, replan: bool = False) -> Scenario:
             scenario.robot_scenario(entry.name), key=_robot_key(scenario, i, "goal")
         )
         robots[i] = dataclasses.replace(entry, path=view.path, planned=view.planned)
-    return _with_robots(scenario, robots)
+    return with_robots(scenario, robots)
 
 
 def _replanned(scenario: Scenario) -> Scenario:
@@ -1090,7 +1090,7 @@ def scenario_from_dict(
     moving = tuple(o for o in parsed if isinstance(o, MovingObstacleSpec))
     settings = _settings(data, source)
     _check_world(robots, static, moving, source)
-    scenario = _with_robots(
+    scenario = with_robots(
         Scenario(
             robot=robots[0].spec,
             start=robots[0].start,

@@ -38,13 +38,13 @@ from .core.selection.lateral import LateralOptions
 from .diagram import (
     DiagramSetup,
     Scene,
-    _selector_period,
     add_robot_loop,
     add_scene,
     add_visualizer,
+    selector_period_of,
 )
 from .errors import ScenarioError
-from .scenario import Scenario, _with_robots
+from .scenario import Scenario, with_robots
 from .systems.noise import NOISE_SAMPLE_PERIOD
 from .systems.selector import Peer
 
@@ -145,7 +145,7 @@ def build_team_diagram(
     scene = add_scene(builder, scenario)
     members = []
     for k, (view, model) in enumerate(zip(views, own, strict=True)):
-        period = _selector_period(model, selector_period)
+        period = selector_period_of(model, selector_period)
         peers = [
             Peer(n, m, pair_share(k, j, yield_share))
             for j, (n, m) in enumerate(zip(names, own, strict=True))
@@ -235,4 +235,4 @@ def circle_team(
             name=f"r{k}", spec=first.spec, start=start, path=path, start_velocity=np.zeros(2)
         )
         robots.append(entry)
-    return _with_robots(template, robots)
+    return with_robots(template, robots)

@@ -34,9 +34,9 @@ def with_default_limits(name: str):
 
     from lqgobs_drake import load_scenario
     from lqgobs_drake.robots.base import RobotSpec
-    from lqgobs_drake.scenario import _with_robots
+    from lqgobs_drake.scenario import with_robots
 
     base = load_scenario(name)
     entry = base.robots[0]
     spec = RobotSpec(entry.spec.type, entry.spec.radius, {**entry.spec.options, "limits": "on"})
-    return _with_robots(base, (dataclasses.replace(entry, spec=spec), *base.robots[1:]))
+    return with_robots(base, (dataclasses.replace(entry, spec=spec), *base.robots[1:]))

@@ -14,7 +14,7 @@ from lqgobs_drake.analysis.sweep import meta_path, read_sweep_csv, strip_timing,
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.errors import LQGObsError, ScenarioError
 from lqgobs_drake.robots import RobotSpec
-from lqgobs_drake.scenario import _with_robots
+from lqgobs_drake.scenario import with_robots
 from lqgobs_drake.simulate import run_scenario
 from lqgobs_drake.team import TEAM_LATERAL, build_team_diagram, pair_share, robot_distances
 
@@ -28,7 +28,7 @@ def _pair(offset: float = 0.0):
     right = np.array([1.0, -1.0]) / np.sqrt(2.0)  # a's right, heading (1, 1)
     a = dataclasses.replace(a, path=np.array([a.start, mid + offset * right, b.start]))
     b = dataclasses.replace(b, path=np.array([b.start, mid - offset * right, a.start]))
-    return _with_robots(base, (a, b))
+    return with_robots(base, (a, b))
 
 
 def test_two_robot_diagram_is_prefixed_fed_and_staggered():
@@ -150,7 +150,7 @@ def _disc_limited(acceleration: float):
     """The disc scenario (6 s) with its robot's acceleration bound set to ``acceleration``."""
     base = load_scenario("disc").with_overrides(duration=6.0)
     spec = RobotSpec(base.robot.type, base.robot.radius, {"limits": {"acceleration": acceleration}})
-    return _with_robots(base, (dataclasses.replace(base.robots[0], spec=spec),))
+    return with_robots(base, (dataclasses.replace(base.robots[0], spec=spec),))
 
 
 def test_input_limited_run_saturates_and_reports_the_limit():

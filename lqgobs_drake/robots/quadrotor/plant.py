@@ -135,7 +135,8 @@ def _cross(a, b):
     )
 
 
-def _dot(a, b):
+def row_dot(a, b):
+    """``Σ_i a[..., i] b[..., i]``: the dot product along the last axis (floats or AutoDiff)."""
     return (np.asarray(a) * np.asarray(b)).sum(axis=-1)
 
 
@@ -156,7 +157,7 @@ def hat(r) -> np.ndarray:
 def rotation_matrix(r) -> np.ndarray:
     """Rotation ``exp([r])`` (..., 3, 3) of rotation vectors r (..., 3) (rad), by Rodrigues."""
     r = np.asarray(r)
-    theta2 = _dot(r, r)
+    theta2 = row_dot(r, r)
     K = hat(r)
     a = _sinc(theta2)[..., None, None]
     b = _cosc(theta2)[..., None, None]
@@ -166,7 +167,7 @@ def rotation_matrix(r) -> np.ndarray:
 def rotate(r, v, transpose: bool = False) -> np.ndarray:
     """``exp([r]) v`` (or ``exp([r])^T v`` if ``transpose``) for r, v (..., 3), no matrix built."""
     r = np.asarray(r)
-    theta2 = _dot(r, r)
+    theta2 = row_dot(r, r)
     a = _sinc(theta2)[..., None]
     b = _cosc(theta2)[..., None]
     rxv = _cross(r, v)
@@ -179,7 +180,7 @@ def rotation_vector_rate(r, w) -> np.ndarray:
     (docs/method.md §6)."""
     r = np.asarray(r)
     w = np.asarray(w)
-    c = _kinematic_coefficient(_dot(r, r))[..., None]
+    c = _kinematic_coefficient(row_dot(r, r))[..., None]
     rxw = _cross(r, w)
     return w + 0.5 * rxw + c * _cross(r, rxw)
 
@@ -189,7 +190,7 @@ def rotation_vector_rate(r, w) -> np.ndarray:
 # for one state, which is what the Drake systems and the simulator evaluate.
 
 
-def _rodrigues_scalar(t2, kinematic: bool = False):
+def rodrigues_scalar(t2, kinematic: bool = False):
     """(sin th/th, (1 - cos th)/th^2[, kinematic coefficient]) for th^2 = t2, a scalar."""
     if _value_of(t2) < _SMALL_THETA2:
         out = (_horner(_SINC, t2), _horner(_COSC, t2))
@@ -211,25 +212,29 @@ def _cross3(a, b):
     )
 
 
-def _rotate3(r, v, a, b, sign):
+def rotate3(r, v, a, b, sign):
+    """``v + sign a (r × v) + b r × (r × v)`` for 3-vectors as lists: Rodrigues' rotation of
+    ``v`` by the rotation vector ``r`` with the coefficients ``a``, ``b`` of
+    ``rodrigues_scalar`` (``sign`` −1: the inverse rotation)."""
     rxv = _cross3(r, v)
     rrxv = _cross3(r, rxv)
     return [v[i] + sign * a * rxv[i] + b * rrxv[i] for i in range(3)]
 
 
-def _as_scalars(a):
-    # Python floats for float arrays (tolist), the elements themselves for object arrays.
+def as_scalars(a):
+    """The elements of ``a`` as a list: Python floats for a float array, the elements
+    themselves (AutoDiff or symbolic scalars) for an object array."""
     a = np.asarray(a)
     return a.tolist() if a.dtype != object else list(a)
 
 
 def _dynamics_single(x, u, n, P):
-    x = _as_scalars(x)
-    u = _as_scalars(u)
-    n = [0.0] * MOTION_NOISE_SIZE if n is None else _as_scalars(n)
+    x = as_scalars(x)
+    u = as_scalars(u)
+    n = [0.0] * MOTION_NOISE_SIZE if n is None else as_scalars(n)
     v, r, w, phi = x[3:6], x[6:9], x[9:12], x[12]
     t2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
-    a, b, c = _rodrigues_scalar(t2, kinematic=True)
+    a, b, c = rodrigues_scalar(t2, kinematic=True)
     # R e3 = e3 + a r x e3 + b r x (r x e3), with r x e3 = (r_y, -r_x, 0).
     thrust = (
         a * r[1] + b * r[0] * r[2],

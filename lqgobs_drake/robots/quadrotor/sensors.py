@@ -32,11 +32,11 @@ from .plant import (
     STATE_SIZE,
     STATE_V,
     STATE_W,
-    _as_scalars,
-    _dot,
-    _rodrigues_scalar,
-    _rotate3,
+    as_scalars,
+    rodrigues_scalar,
     rotate,
+    rotate3,
+    row_dot,
 )
 
 _E3 = np.array([0.0, 0.0, 1.0])
@@ -44,21 +44,21 @@ _E3 = np.array([0.0, 0.0, 1.0])
 
 def _measurement_single(x, n, P):
     """The same as the array path, on Python scalars (float or AutoDiffXd), ~10x faster."""
-    x = _as_scalars(x)
+    x = as_scalars(x)
     p, v, r, w, phi = x[0:3], x[3:6], x[6:9], x[9:12], x[12]
     rel = [p[i] - P.p_bar[i] for i in range(3)]
     floats = all(isinstance(e, float) for e in rel)
     sqrt, asin = (math.sqrt, math.asin) if floats else (np.sqrt, np.arcsin)
     dist = sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2])
     t2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
-    a, b = _rodrigues_scalar(t2)
-    drag = _rotate3(r, [P.k_v * vi for vi in v], a, b, -1.0)
+    a, b = rodrigues_scalar(t2)
+    drag = rotate3(r, [P.k_v * vi for vi in v], a, b, -1.0)
     accel = [-drag[0] / P.m, -drag[1] / P.m, (phi - drag[2]) / P.m]
-    mag = _rotate3(r, list(P.k_d), a, b, -1.0)
+    mag = rotate3(r, list(P.k_d), a, b, -1.0)
     z = [rel[0] / rel[2], rel[1] / rel[2], asin(P.rho_b / dist)]
     z = z + accel + mag + w + [p[2]]
     if n is not None:
-        z = [zi + ni for zi, ni in zip(z, _as_scalars(n), strict=True)]
+        z = [zi + ni for zi, ni in zip(z, as_scalars(n), strict=True)]
     return np.array(z)
 
 
@@ -80,7 +80,7 @@ def quadrotor_measurement(x, n=None, params: QuadrotorParams | None = None) -> n
     rel = p - P.camera_position
     image = rel[..., 0:2] / rel[..., 2:3]
     # np.asarray: on 0-d object arrays numpy ufuncs return bare scalars.
-    radius = np.asarray(np.arcsin(P.rho_b / np.sqrt(np.asarray(_dot(rel, rel)))))[..., None]
+    radius = np.asarray(np.arcsin(P.rho_b / np.sqrt(np.asarray(row_dot(rel, rel)))))[..., None]
     accel = (phi * _E3 - rotate(r, P.k_v * v, transpose=True)) / P.m
     mag = rotate(r, np.broadcast_to(P.field_direction, r.shape), transpose=True)
     z = np.concatenate([image, radius, accel, mag, w, p[..., 2:3]], axis=-1)
