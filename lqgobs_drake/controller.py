@@ -481,6 +481,8 @@ def add_lqg_obstacle_controller(
     feeds ``measurement``, and the SceneGraph's query output feeds ``geometry_query``; put
     noise, sensors or a fault between them through these two. The diagram is named
     ``prefix + "lqg_obstacle_controller"``. Errors (``LQGObsError``) name the argument.
+
+    Its length is its keywords and their description: the steps are the helpers it calls.
     """
     u_port, y_port, sink, source = _pick_ports(
         builder, plant, actuation=actuation, measurement=measurement,

@@ -131,6 +131,8 @@ def run_scenario(
     new pages from the kernel). Off by default: the setting holds for the whole process and
     for every later allocation in it, a choice for the application (``lqgobs`` makes it),
     not for a library call.
+
+    Its length is its keywords and their description: the steps are the helpers it calls.
     """
     check_stall_options(stall_seconds, stop_on_stall)
     if keep_freed_memory:

@@ -255,6 +255,8 @@ def sweep(
     it an existing ``out`` is overwritten (``lqgobs sweep`` refuses that unless ``--force``).
     An ``out`` or sidecar that is a symbolic link or a special file is refused.
     ``run_kwargs`` go to ``simulate.run_scenario`` (plain data: they are sent to the workers).
+
+    Its length is its keywords and their description: the steps are the helpers it calls.
     """
     from tqdm import tqdm
 

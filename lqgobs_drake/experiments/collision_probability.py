@@ -605,6 +605,72 @@ def _std_and_se(values: np.ndarray) -> tuple[float, float]:
     )
 
 
+def _probability_rows(exact, pos, center, radii, steps, exact_trials: int, time_step: float):
+    """``compare_with_drake``'s rows of the per-instant and cumulative probabilities of each
+    disc of ``radii`` (m) about ``center``, at the table steps ``steps``: the exact sampler's
+    counts ``exact`` against the Drake runs' positions ``pos`` (runs, J, d)."""
+    d2 = np.sum((pos - center) ** 2, axis=-1)  # (runs, J)
+    runs = pos.shape[0]
+    rows = []
+    for r_i, rad in enumerate(radii):
+        hit = d2 < rad**2
+        ever = np.logical_or.accumulate(hit, axis=1)
+        for j in steps:
+            for name, k_exact, k_drake in (
+                ("instant_probability", exact.inside[r_i, j], int(hit[:, j].sum())),
+                ("cumulative_probability", exact.ever[r_i, j], int(ever[:, j].sum())),
+            ):
+                z, se = _proportion_z(int(k_drake), runs, int(k_exact), exact_trials)
+                rows.append(
+                    {
+                        "statistic": name,
+                        "radius_m": float(rad),
+                        "time_s": j * time_step,
+                        "exact": k_exact / exact_trials,
+                        "drake": k_drake / runs,
+                        "stderr": se,
+                        "z": z,
+                    }
+                )
+    return rows
+
+
+def _distance_rows(disc, exact, pos, steps, time_step: float):
+    """``compare_with_drake``'s rows of the mean and standard deviation of the signed distance
+    to ``disc`` at the table steps ``steps``: the exact sampler's snapshots against the Drake
+    runs' positions ``pos`` (runs, J, d)."""
+    rows = []
+    for j in steps:
+        sd_exact = disc.signed_distance(exact.snapshots[j])
+        sd_drake = disc.signed_distance(pos[:, j])
+        se_mean = np.sqrt(sd_exact.var() / sd_exact.size + sd_drake.var() / sd_drake.size)
+        rows.append(
+            {
+                "statistic": "signed_distance_mean",
+                "radius_m": float(disc.radius),
+                "time_s": j * time_step,
+                "exact": float(sd_exact.mean()),
+                "drake": float(sd_drake.mean()),
+                "stderr": float(se_mean),
+                "z": float((sd_drake.mean() - sd_exact.mean()) / se_mean),
+            }
+        )
+        (s_e, se_e), (s_d, se_d) = _std_and_se(sd_exact), _std_and_se(sd_drake)
+        se_std = float(np.hypot(se_e, se_d))
+        rows.append(
+            {
+                "statistic": "signed_distance_std",
+                "radius_m": float(disc.radius),
+                "time_s": j * time_step,
+                "exact": s_e,
+                "drake": s_d,
+                "stderr": se_std,
+                "z": (s_d - s_e) / se_std,
+            }
+        )
+    return rows
+
+
 def compare_with_drake(
     *,
     runs: int = 1000,
@@ -670,56 +736,8 @@ def compare_with_drake(
         setting, runs=runs, duration=duration, time_step=time_step, seed=seed, progress=progress
     )
     drake_seconds = time.perf_counter() - start
-    d2 = np.sum((pos - center) ** 2, axis=-1)  # (runs, J)
-    rows = []
-    for r_i, rad in enumerate(radii):
-        hit = d2 < rad**2
-        ever = np.logical_or.accumulate(hit, axis=1)
-        for j in steps:
-            for name, k_exact, k_drake in (
-                ("instant_probability", exact.inside[r_i, j], int(hit[:, j].sum())),
-                ("cumulative_probability", exact.ever[r_i, j], int(ever[:, j].sum())),
-            ):
-                z, se = _proportion_z(int(k_drake), runs, int(k_exact), exact_trials)
-                rows.append(
-                    {
-                        "statistic": name,
-                        "radius_m": float(rad),
-                        "time_s": j * time_step,
-                        "exact": k_exact / exact_trials,
-                        "drake": k_drake / runs,
-                        "stderr": se,
-                        "z": z,
-                    }
-                )
-    for j in steps:
-        sd_exact = setting.disc.signed_distance(exact.snapshots[j])
-        sd_drake = setting.disc.signed_distance(pos[:, j])
-        se_mean = np.sqrt(sd_exact.var() / sd_exact.size + sd_drake.var() / sd_drake.size)
-        rows.append(
-            {
-                "statistic": "signed_distance_mean",
-                "radius_m": float(radius),
-                "time_s": j * time_step,
-                "exact": float(sd_exact.mean()),
-                "drake": float(sd_drake.mean()),
-                "stderr": float(se_mean),
-                "z": float((sd_drake.mean() - sd_exact.mean()) / se_mean),
-            }
-        )
-        (s_e, se_e), (s_d, se_d) = _std_and_se(sd_exact), _std_and_se(sd_drake)
-        se_std = float(np.hypot(se_e, se_d))
-        rows.append(
-            {
-                "statistic": "signed_distance_std",
-                "radius_m": float(radius),
-                "time_s": j * time_step,
-                "exact": s_e,
-                "drake": s_d,
-                "stderr": se_std,
-                "z": (s_d - s_e) / se_std,
-            }
-        )
+    rows = _probability_rows(exact, pos, center, radii, steps, exact_trials, time_step)
+    rows += _distance_rows(setting.disc, exact, pos, steps, time_step)
     max_abs_z = max(abs(r["z"]) for r in rows)
     return {
         "p": setting.obstacle.p,
