@@ -95,3 +95,36 @@ def test_the_project_cites_the_paper_and_its_own_docs_only():
         if pattern.search(line)
     ]
     assert not found, found
+
+
+def test_no_private_name_is_imported_across_modules():
+    # A name with a leading underscore is its module's own; another module that needs it
+    # gets a public name (or a documented interface object) instead.
+    import ast
+
+    found = []
+    for path in sorted((ROOT / "lqgobs_drake").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                found += [
+                    f"{path.relative_to(ROOT)}: {node.module}.{a.name}"
+                    for a in node.names
+                    if a.name.startswith("_") and not a.name.startswith("__")
+                ]
+    assert not found, found
+
+
+def test_the_core_is_laid_out_by_concern():
+    # The core's modules live in its subpackages (model, geometry, obstacle, moving,
+    # selection, kernels); the compiled kernels, and only they, import numba.
+    core = ROOT / "lqgobs_drake" / "core"
+    assert [p.name for p in core.glob("*.py")] == ["__init__.py"]
+    subpackages = {p.parent.name for p in core.glob("*/__init__.py")}
+    assert subpackages == {"model", "geometry", "obstacle", "moving", "selection", "kernels"}
+    package = ROOT / "lqgobs_drake"
+    numba_users = set()
+    for path in package.rglob("*.py"):
+        text = path.read_text()
+        if "import numba" in text or "from numba" in text:
+            numba_users.add(path.relative_to(package).as_posix())
+    assert numba_users and all(u.startswith("core/kernels/") for u in numba_users), numba_users
