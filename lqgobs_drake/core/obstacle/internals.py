@@ -66,5 +66,8 @@ class ObstacleInternals:
     )
 
     def __init__(self, **fields):
+        unknown = set(fields) - set(self.__slots__)
+        if unknown:
+            raise TypeError(f"ObstacleInternals has no fields {sorted(unknown)}")
         for name in self.__slots__:
             setattr(self, name, fields.get(name))
