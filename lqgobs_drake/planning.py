@@ -185,16 +185,11 @@ def _fmt(point) -> str:
 # --- exact clearances from the primitives --------------------------------------------------
 
 
-def _sharp_distance(obs, points: np.ndarray) -> np.ndarray:
-    """Signed distance (...,) whose g-superlevel set is outside ``obs.grown(g)`` (sharp boxes)."""
-    if isinstance(obs, Box):
-        return np.max(np.abs(obs.to_box_frame(points)) - obs.half_size, axis=-1)
-    return obs.signed_distance(points)
-
-
-def _sharp_field(obstacles, d: int):
-    """A function: points (n, d) → least sharp distance (n,) to the ``obstacles`` (vectorised
-    over the obstacles, for the many single-point calls of ``_lift``)."""
+def _distance_field(obstacles, d: int, *, exact: bool):
+    """A function: points (n, d) → least signed distance (n,) to the ``obstacles``, vectorised
+    over them (for the many single-point calls of ``_lift``). ``exact``: the exact signed
+    distance; else the sharp one of a box, the largest of its per-axis distances, whose
+    g-superlevel set is outside ``box.grown(g)`` with sharp corners."""
     balls = [o for o in obstacles if isinstance(o, Ball)]
     boxes = [o for o in obstacles if not isinstance(o, Ball)]
     bc = np.array([o.center for o in balls]).reshape(-1, d)
@@ -209,8 +204,13 @@ def _sharp_field(obstacles, d: int):
             dist = np.linalg.norm(points[:, None] - bc, axis=-1) - br
             out = np.minimum(out, dist.min(axis=1))
         if len(boxes):
-            local = np.einsum("nbd,bde->nbe", points[:, None] - xc, xr)
-            out = np.minimum(out, (np.abs(local) - xh).max(axis=-1).min(axis=1))
+            ex = np.abs(np.einsum("nbd,bde->nbe", points[:, None] - xc, xr)) - xh
+            if exact:
+                outside = np.sqrt(np.sum(np.maximum(ex, 0.0) ** 2, axis=-1))
+                box = np.where(np.all(ex <= 0, axis=-1), ex.max(axis=-1), outside)
+            else:
+                box = ex.max(axis=-1)
+            out = np.minimum(out, box.min(axis=1))
         return out
 
     return field
@@ -222,8 +222,11 @@ def _domain_distance(domain, points: np.ndarray) -> np.ndarray:
     return np.min(np.minimum(points - lo, hi - points), axis=-1)
 
 
-def _point_clearance(obstacles, point: np.ndarray, radius: float) -> tuple[float, int]:
-    """Exact clearance (m) of a robot of ``radius`` at ``point`` and the nearest obstacle."""
+def clearance_of(point: np.ndarray, obstacles, radius: float) -> tuple[float, int]:
+    """Exact clearance (m) of a robot of ``radius`` (m) at ``point`` (d,) from the workspace
+    ``obstacles`` (not grown), and the index of the nearest one; ``(inf, -1)`` without
+    obstacles."""
+    point = np.asarray(point, dtype=float)
     dists = [float(o.signed_distance(point)) - radius for o in obstacles]
     if not dists:
         return np.inf, -1
@@ -820,31 +823,6 @@ def _bounds(obstacles, start, goal):
     return lo, hi
 
 
-def _exact_field(obstacles, d: int):
-    """A function: points (n, d) → least exact signed distance (n,) to the ``obstacles``."""
-    balls = [o for o in obstacles if isinstance(o, Ball)]
-    boxes = [o for o in obstacles if not isinstance(o, Ball)]
-    bc = np.array([o.center for o in balls]).reshape(-1, d)
-    br = np.array([o.radius for o in balls])
-    xc = np.array([o.center for o in boxes]).reshape(-1, d)
-    xh = np.array([o.half_size for o in boxes]).reshape(-1, d)
-    xr = np.array([o.rotation for o in boxes]).reshape(-1, d, d)
-
-    def field(points: np.ndarray) -> np.ndarray:
-        out = np.full(len(points), np.inf)
-        if len(balls):
-            dist = np.linalg.norm(points[:, None] - bc, axis=-1) - br
-            out = np.minimum(out, dist.min(axis=1))
-        if len(boxes):
-            ex = np.abs(np.einsum("nbd,bde->nbe", points[:, None] - xc, xr)) - xh
-            outside = np.sqrt(np.sum(np.maximum(ex, 0.0) ** 2, axis=-1))
-            inside = np.all(ex <= 0, axis=-1)
-            out = np.minimum(out, np.where(inside, ex.max(axis=-1), outside).min(axis=1))
-        return out
-
-    return field
-
-
 def _directions(d: int, n: int) -> np.ndarray:
     """``n`` unit vectors (n, d) spread evenly over the circle (d = 2) or the sphere (a
     Fibonacci lattice, d = 3)."""
@@ -1081,7 +1059,7 @@ def _plan(obstacles, start, goal, radius, margin, domain, seed, max_regions, wei
         grid, [(e[2], r + grid.half_diagonal) for e, r in zip(end_clear, reach, strict=True)]
     )
     widest = _grid_bottleneck(grid.sharp, ends, margin + 1.0, tol=1e-3, zone=zone)
-    sharp, shaped = _sharp_field(obstacles, d), None
+    sharp, shaped = _distance_field(obstacles, d, exact=False), None
     if weights is not None:
         shaped = _margin_field(obstacles, d, weights)
 
@@ -1092,7 +1070,7 @@ def _plan(obstacles, start, goal, radius, margin, domain, seed, max_regions, wei
     ctx = dict(
         obstacles=obstacles, start=start, goal=goal, radius=radius, lo=lo, hi=hi,
         user_domain=user_domain, grid=grid, ends=ends, seed=int(seed), widest=widest,
-        sharp=sharp, clear=clear, exact=_exact_field(obstacles, d), pad=pad,
+        sharp=sharp, clear=clear, exact=_distance_field(obstacles, d, exact=True), pad=pad,
         max_regions=int(max_regions), weights=weights, shaped=shaped,
     )  # fmt: skip
     first = margin
@@ -1156,7 +1134,7 @@ def _workspace(domain, obstacles, start, goal, pad: float):
 def _end_clearance(obstacles, label: str, point, radius: float, domain) -> tuple:
     """``(clearance, obstacle, point)`` of the start or goal (``label``): the obstacle index,
     or ``None`` when a given ``domain``'s wall is nearer; raises when it is not free."""
-    c, i = _point_clearance(obstacles, point, radius)
+    c, i = clearance_of(point, obstacles, radius)
     if c <= 0.0:
         raise ScenarioError(
             f"{label} {_fmt(point)} is inside obstacles[{i}] for a robot of radius "

@@ -42,7 +42,7 @@ from .core.obstacle import BOUNDS, validate_probability
 from .core.selection import GuidingPath
 from .core.tracking import ConstantVelocityFilter
 from .errors import LQGObsError, ScenarioError
-from .planning import PlannedPath, plan_guiding_path, steady_state_margin
+from .planning import PlannedPath, clearance_of, plan_guiding_path, steady_state_margin
 from .robots import ROBOTS, RobotRegistry, RobotSpec
 from .robots import robot_type as type_of
 
@@ -736,17 +736,6 @@ def _tracked(raw, key: str, source: str) -> TrackedOptions:
             minimum=0.0,
         ),
     )
-
-
-def clearance_of(point: np.ndarray, obstacles, radius: float) -> tuple[float, int]:
-    """Exact clearance (m) of a robot of ``radius`` at ``point`` (d,) from workspace
-    ``obstacles``, and the index of the nearest one; ``(inf, -1)`` without obstacles."""
-    best, index = np.inf, -1
-    for i, obs in enumerate(obstacles):
-        dist = float(obs.signed_distance(np.asarray(point, dtype=float))) - radius
-        if dist < best:
-            best, index = dist, i
-    return best, index
 
 
 def _check_free(
