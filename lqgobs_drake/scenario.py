@@ -27,6 +27,8 @@ world.
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 import re
 from dataclasses import dataclass, field
 from importlib import resources
@@ -46,6 +48,14 @@ from .planning import PlannedPath, clearance_of, plan_guiding_path, steady_state
 from .robots import ROBOTS, RobotRegistry, RobotSpec
 from .robots import robot_type as type_of
 
+#: Largest ``noise_scale`` (and ``lqgobs --noise-scale``): far beyond the paper's 10 x; at
+#: 1e5 Drake's Lyapunov solver fails on the scaled covariances.
+NOISE_SCALE_MAX = 100.0
+#: Longest ``duration`` (and ``lqgobs --duration``), simulated seconds: one hour.
+DURATION_MAX = 3600.0
+#: Largest scenario file read (bytes); scenario files are a few hundred bytes, the benchmark
+#: worlds of 10,000 obstacles under a megabyte.
+SCENARIO_MAX_BYTES = 10_000_000
 #: Largest accepted magnitude (m) of a coordinate, size or radius in a scenario file.
 MAX_LENGTH = 1e6
 #: A start or goal with clearance (m) at or below this is "touching" an obstacle: refused.
@@ -339,13 +349,9 @@ class Scenario:
                 f"{self.source}: {_names(per_robot)} of a multi-robot scenario cannot be "
                 "overridden; override them on robot_scenario(name)"
             )
-        if "p" in changes:
-            changes["p"] = validate_probability(_number(changes["p"], "p", self.source))
-        for key in ("noise_scale", "duration"):
+        for key in RUN_SETTINGS:
             if key in changes:
-                changes[key] = _number(
-                    changes[key], key, self.source, minimum=0.0, strict=(key == "duration")
-                )
+                changes[key] = check_setting(key, changes[key], f"{self.source}: field '{key}'")
         if "bound" in changes and changes["bound"] not in BOUNDS:
             raise ScenarioError(
                 f"{self.source}: field 'bound' must be one of {BOUNDS}, got {changes['bound']!r}"
@@ -544,6 +550,31 @@ def single_robot_builtins() -> list[str]:
     return [n for n in builtin_scenarios() if len(load_scenario(n).robots) == 1]
 
 
+def _read_scenario_file(path: Path, text: str) -> str:
+    """The text of the scenario file ``path`` (given as ``text``): a regular file of at most
+    ``SCENARIO_MAX_BYTES`` bytes of UTF-8 text, else a ``ScenarioError`` saying which."""
+    if path.is_dir():
+        raise ScenarioError(f"scenario {text!r} is a directory, not a scenario file")
+    if not path.exists():
+        raise ScenarioError(f"scenario file {text!r} does not exist")
+    if not path.is_file():
+        raise ScenarioError(f"scenario {text!r} is not a regular file")
+    size = path.stat().st_size
+    if size > SCENARIO_MAX_BYTES:
+        raise ScenarioError(
+            f"scenario file {text!r} is {size:,} bytes, more than {SCENARIO_MAX_BYTES:,}: "
+            "not a scenario file"
+        )
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"scenario file {text!r} is not UTF-8 text (byte 0x{data[exc.start]:02x} at "
+            f"offset {exc.start}); save it as UTF-8"
+        ) from exc
+
+
 #: PyYAML's libyaml parser where it is built in (about 4x faster on the 600 kB benchmark
 #: worlds), else the pure-Python one; both are safe loaders.
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -558,12 +589,12 @@ def _number(
     strict: bool = False,
     maximum: float | None = None,
 ) -> float:
-    if isinstance(value, bool):
+    if not is_number(value):
         raise ScenarioError(f"{source}: field '{key}' must be a number, got {value!r}")
     try:
         val = float(value)
-    except (TypeError, ValueError, OverflowError) as exc:
-        raise ScenarioError(f"{source}: field '{key}' must be a number, got {value!r}") from exc
+    except OverflowError as exc:  # an integer too large for a float
+        raise ScenarioError(f"{source}: field '{key}' must be finite, got {value!r}") from exc
     if not np.isfinite(val):
         raise ScenarioError(f"{source}: field '{key}' must be finite, got {value!r}")
     if maximum is not None and abs(val) > maximum:
@@ -1016,30 +1047,70 @@ def _check_world(robots, static, moving, source: str) -> None:
 
 def _settings(data, source: str) -> dict:
     """The run settings shared by every robot: p, bound, noise scale, duration, ..."""
-    p_value = _number(data.get("p", 0.01), "p", source)
-    try:
-        p = validate_probability(p_value)
-    except LQGObsError as exc:
-        raise ScenarioError(f"{source}: field 'p': {exc}") from exc
     bound = data.get("bound", "ellipsoid")
     if bound not in BOUNDS:
         raise ScenarioError(f"{source}: field 'bound' must be one of {BOUNDS}, got {bound!r}")
     name = data["name"]
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{source}: field 'name' must be a non-empty string")
+    settings = {
+        key: check_setting(key, data.get(key, default), f"{source}: field '{key}'")
+        for key, default in RUN_SETTINGS.items()
+    }
     return {
         "name": name,
         "description": str(data.get("description", "")),
-        "p": p,
         "bound": bound,
-        "noise_scale": _number(data.get("noise_scale", 1.0), "noise_scale", source, minimum=0.0),
-        "duration": _number(
-            data.get("duration", 20.0), "duration", source, minimum=0.0, strict=True
-        ),
+        **settings,
         "goal_tolerance": _number(
             data.get("goal_tolerance", 0.15), "goal_tolerance", source, minimum=0.0, strict=True
         ),
     }
+
+
+#: The run settings ``check_setting`` checks, with their defaults.
+RUN_SETTINGS = {"p": 0.01, "noise_scale": 1.0, "duration": 20.0}
+
+
+def shown(value) -> str:
+    """A number for a message: short (``%g``) when that is exact, else every digit (``repr``),
+    so that a value just outside a range never reads as one inside it."""
+    if not is_number(value):
+        return repr(value)
+    short = f"{value:g}"
+    return short if not math.isfinite(value) or float(short) == value else repr(float(value))
+
+
+def is_number(value) -> bool:
+    """Whether ``value`` is a real number (an int or float, numpy's too), not a bool or a
+    string that reads as one: a scenario file's numbers are YAML numbers."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def check_setting(key: str, value, where: str) -> float:
+    """A run setting of ``RUN_SETTINGS`` as a float: ``p`` in (0, 1] (the rule of
+    ``core.obstacle.validate_probability``), ``noise_scale`` in [0, ``NOISE_SCALE_MAX``],
+    ``duration`` in (0, ``DURATION_MAX``] simulated seconds. ``where`` names the value in the
+    ``ScenarioError`` (a file's field, or the command line's flag)."""
+    if not is_number(value):
+        raise ScenarioError(f"{where} must be a number, got {value!r}")
+    val = float(value)
+    if key == "p":
+        try:
+            return validate_probability(val)
+        except LQGObsError:
+            raise ScenarioError(f"{where} must be in (0, 1], got {shown(value)}") from None
+    if key == "noise_scale":
+        if not (math.isfinite(val) and 0.0 <= val <= NOISE_SCALE_MAX):
+            raise ScenarioError(f"{where} must be in [0, {NOISE_SCALE_MAX:g}], got {shown(value)}")
+        return val
+    if key == "duration":
+        if not (math.isfinite(val) and 0.0 < val <= DURATION_MAX):
+            raise ScenarioError(
+                f"{where} must be in (0, {DURATION_MAX:g}] simulated seconds, got {shown(value)}"
+            )
+        return val
+    raise ScenarioError(f"{where}: not a run setting ({', '.join(RUN_SETTINGS)})")
 
 
 def scenario_from_dict(
@@ -1103,18 +1174,8 @@ def load_scenario(name_or_path: str | Path, *, robots: RobotRegistry | None = No
     an import string ``"module:attribute"`` needs none)."""
     text = str(name_or_path)
     path = Path(text)
-    if path.suffix in (".yaml", ".yml") or path.exists():
-        if path.is_dir():
-            raise ScenarioError(f"scenario {text!r} is a directory, not a scenario file")
-        if not path.is_file():
-            raise ScenarioError(f"scenario file {text!r} does not exist")
-        source = str(path)
-        try:
-            raw = path.read_text(encoding="utf-8")
-        except UnicodeDecodeError as exc:
-            raise ScenarioError(
-                f"{source}: not UTF-8 text (byte {exc.start}); save the file as UTF-8"
-            ) from exc
+    if path.suffix.lower() in (".yaml", ".yml") or path.exists():
+        source, raw = str(path), _read_scenario_file(path, text)
     else:
         folder = resources.files("lqgobs_drake") / "scenarios"
         entry = folder / f"{text}.yaml"

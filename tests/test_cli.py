@@ -669,7 +669,7 @@ def test_a_full_disk_names_the_file(tmp_path, monkeypatch, capsys):
         write_json_atomically(target, {})
         return 0
 
-    monkeypatch.setattr("lqgobs_drake.cli.cmd_scenarios", write_summary)
+    monkeypatch.setattr("lqgobs_drake.cli.scenarios.cmd_scenarios", write_summary)
     code = main(["scenarios"])
     monkeypatch.undo()
     err = capsys.readouterr().err

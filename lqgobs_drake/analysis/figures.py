@@ -48,9 +48,9 @@ class Figure:
     render: Callable[[dict], str]
 
 
-def _ms(value) -> str:
-    """A time in ms as the CLI prints it (2 decimals, or n/a)."""
-    return "n/a" if value is None else f"{value:.2f} ms"
+def format_ms(value) -> str:
+    """A time in ms as the CLI prints it (2 decimals), or n/a (None, inf or nan)."""
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.2f} ms"
 
 
 def render_run(s: dict) -> str:
@@ -61,18 +61,45 @@ def render_run(s: dict) -> str:
 
 
 def render_run_line(s: dict) -> str:
-    """The one-line summary ``lqgobs run`` prints for a one-robot run summary ``s``."""
+    """The one-line summary ``lqgobs run`` prints for a one-robot run summary ``s``, with its
+    notes: a stall (``render_stall_note``) and the overrun cycles (``render_overruns``)."""
     if s["reached_goal"]:
         goal = f"reached the goal in {s['time_to_goal_s']:.2f} s"
     else:
         goal = f"did not reach the goal ({s['final_distance_to_goal_m']:.2f} m short)"
     c = s["min_clearance_m"]
     clearance = f"{c:.3f} m" if c is not None and math.isfinite(c) else "n/a"
+    notes = (";" + render_stall_note(s) if s.get("stalled") else "") + render_overruns(
+        s.get("overrun_cycles") or 0
+    )
     return (
         f"{s['scenario']} (seed {s['seed']}, p={s['p']:g}, noise x{s['noise_scale']:g}): {goal}; "
         f"{'COLLIDED' if s['collided'] else 'no collision'}, min clearance {clearance}; "
         f"{s['cycles']} cycles, {s['blocked_cycles']} blocked; "
-        f"selector {_ms(s['selector_ms_median'])} median, {_ms(s['selector_ms_p95'])} p95"
+        f"selector {format_ms(s['selector_ms_median'])} median, "
+        f"{format_ms(s['selector_ms_p95'])} p95" + notes
+    )
+
+
+def render_stall_note(s: dict) -> str:
+    """A summary's stall (``s``: a run's or a team robot's): where and when it was first
+    seen, for how long the robot made no progress in all, and why."""
+    where = ", ".join(f"{v:.2f}" for v in s["stall_position"])
+    count = s.get("stall_count") or 1
+    stalls = f"{count} stall{'s' if count != 1 else ''}"
+    return (
+        f" STALLED at [{where}] after {s['stall_time_s']:.1f} s ({stalls}, "
+        f"{s.get('stalled_s') or 0.0:.1f} s without progress in all): {s['stall_reason']}"
+    )
+
+
+def render_overruns(count: int, per: str = "") -> str:
+    """A summary line's note of ``count`` overrun cycles (none: ""), ``per`` robot if given."""
+    if not count:
+        return ""
+    return (
+        f"; WARNING: {count} overrun cycle{'s' if count != 1 else ''} (computation longer "
+        f"than the control period{': ' + per if per else ''})"
     )
 
 
