@@ -8,10 +8,17 @@ or an importable factory ``"module:attribute"``; its own options are validated b
 The obstacles are put in a Drake ``SceneGraph`` by ``scene.register_obstacles`` and read
 back from there by the selector.
 
-A scenario gives either its guiding ``path`` or only its ``goal``; then the path is planned at
-load time by ``planning.plan_guiding_path`` (IRIS + GCS) among the obstacles, keeping
-``PLANNING_SLACK`` times the robot's steady-state 1 − p radius (``planning_margin``) beyond
-its radius, and the ``PlannedPath`` is kept on the scenario (``Scenario.planned``).
+A scenario gives either its guiding ``path`` or only its ``goal``; then the path is planned by
+``planning.plan_guiding_path`` (IRIS + GCS) among the obstacles, keeping ``PLANNING_SLACK``
+times the robot's steady-state 1 − p radius (``planning_margin``) beyond its radius, on first
+use: loading a file does not plan, ``Scenario.plan()`` or the first reading of ``path``,
+``planned`` or ``robots`` does, once, and the ``PlannedPath`` is kept on the scenario
+(``Scenario.planned``).
+
+Every numeric field is a YAML number: a string that reads as one (``p: "0.01"``) is refused,
+naming the field, as are the run settings outside their ranges (``check_setting``: p in
+(0, 1], ``noise_scale`` in [0, ``NOISE_SCALE_MAX``], ``duration`` in (0, ``DURATION_MAX``]),
+the same rules the command line applies to its flags.
 
 A moving world (docs/method.md, "Moving obstacles and several robots"): an ``obstacles`` entry
 with ``velocity`` or ``waypoints`` (and optionally ``tracked``) is a ``MovingObstacleSpec`` in
@@ -241,6 +248,10 @@ class Scenario:
     from them, so ``dataclasses.replace`` and ``with_overrides`` of them keep it in step). In a
     multi-robot scenario those fields are the *first* robot's, for code that reads one robot;
     a per-robot view of any robot is ``robot_scenario(name)``.
+
+    ``path``, ``planned`` and ``robots`` are planned on read: a ``goal:`` robot's path is the
+    line start → goal until ``plan()`` (called by the first reading of any of the three)
+    plans it, once; ``goal``, ``robot_names`` and ``planning_pending`` do not plan.
     """
 
     name: str
@@ -267,37 +278,56 @@ class Scenario:
     robots: tuple[RobotEntry, ...] = ()
 
     def __post_init__(self):
+        raw = self.__dict__  # the fields as given: reading them through the class plans
         object.__setattr__(self, "moving", tuple(self.moving))
-        robots = tuple(self.robots)
+        robots = tuple(raw["robots"])
         if len(robots) <= 1:
             first = robots[0] if robots else None
             entry = RobotEntry(
                 name=SINGLE_ROBOT_NAME if first is None else first.name,
                 spec=self.robot,
                 start=self.start,
-                path=self.path,
+                path=raw["path"],
                 start_velocity=self.start_velocity,
                 planning=self.planning,
-                planned=self.planned,
+                planned=raw["planned"],
             )
             object.__setattr__(self, "robots", (entry,))
             return
         first = robots[0]
         mirrored = ("robot", "start", "path", "start_velocity", "planning", "planned")
         own = ("spec", "start", "path", "start_velocity", "planning", "planned")
-        if any(
-            getattr(self, a) is not getattr(first, b) for a, b in zip(mirrored, own, strict=True)
-        ):
+        if any(raw[a] is not getattr(first, b) for a, b in zip(mirrored, own, strict=True)):
             raise ScenarioError(
                 f"{self.source}: a multi-robot scenario's fields {list(mirrored)} are its first "
                 "robot's; change a robot through 'robots'"
             )
         object.__setattr__(self, "robots", robots)
 
+    def plan(self) -> Scenario:
+        """Plan the guiding path of every ``goal:`` robot not planned yet
+        (``planning.plan_guiding_path``, IRIS + GCS, among the static obstacles) and keep it on
+        this scenario; returns ``self``. Loading a file does not plan: reading ``path``,
+        ``planned`` or ``robots`` plans first, once. An unreachable goal, or an explicit
+        ``planning.margin`` that no path keeps, is a ``ScenarioError`` naming the field."""
+        state = self.__dict__
+        if not state.get(_PLANNED_KEY):
+            robots = _plan_robots(self)
+            state.update(robots=robots, path=robots[0].path, planned=robots[0].planned)
+            state[_PLANNED_KEY] = True
+        return self
+
+    @property
+    def planning_pending(self) -> bool:
+        """Whether a ``goal:`` robot's path is still to be planned (``plan``)."""
+        return not self.__dict__.get(_PLANNED_KEY) and any(
+            _needs_plan(self, e) for e in self.__dict__["robots"]
+        )
+
     @property
     def robot_names(self) -> tuple[str, ...]:
         """The robots' names, in file order."""
-        return tuple(r.name for r in self.robots)
+        return tuple(r.name for r in self.__dict__["robots"])
 
     def robot_scenario(self, name: str) -> Scenario:
         """The single-robot view of robot ``name``: its spec (limits included), start, path,
@@ -333,8 +363,8 @@ class Scenario:
 
     @property
     def goal(self) -> np.ndarray:
-        """The guiding path's last point (d,)."""
-        return self.path[-1]
+        """The guiding path's last point (d,) (a ``goal:`` robot's goal, planned or not)."""
+        return self.__dict__["path"][-1]
 
     def with_overrides(self, **changes) -> Scenario:
         """A copy with some run settings replaced (None values are ignored), revalidated."""
@@ -344,7 +374,7 @@ class Scenario:
         if unknown:
             raise ScenarioError(f"a Scenario has no field(s) {_names(unknown)}")
         per_robot = set(changes) & {"robot", "start", "start_velocity", "path", "robots"}
-        if len(self.robots) > 1 and per_robot:
+        if len(self.robot_names) > 1 and per_robot:
             raise ScenarioError(
                 f"{self.source}: {_names(per_robot)} of a multi-robot scenario cannot be "
                 "overridden; override them on robot_scenario(name)"
@@ -356,10 +386,10 @@ class Scenario:
             raise ScenarioError(
                 f"{self.source}: field 'bound' must be one of {BOUNDS}, got {changes['bound']!r}"
             )
-        new = dataclasses.replace(self, **changes)
+        new = _replace(self, **changes)
         replan = any(k in changes and changes[k] != getattr(self, k) for k in ("p", "noise_scale"))
         if replan:
-            new = _replanned(new)  # a default margin follows p and the noise scale
+            new = _unplanned(new)  # a default margin follows p and the noise scale
         return new
 
     def planning_warnings(self) -> list[str]:
@@ -382,6 +412,27 @@ class Scenario:
                 f"exists, {plan.margin:.3g} m, tight{where} by {what}"
             )
         return lines
+
+
+class _PlannedOnRead:
+    """A ``Scenario`` field that planning a ``goal:`` robot fills in: reading it plans first
+    (``Scenario.plan``); the value given to the constructor is kept as it is."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        return obj.plan().__dict__[self.name]
+
+    def __set__(self, obj, value):
+        obj.__dict__[self.name] = value
+
+
+Scenario.path = _PlannedOnRead("path")
+Scenario.planned = _PlannedOnRead("planned")
+Scenario.robots = _PlannedOnRead("robots")
 
 
 @dataclass(frozen=True)
@@ -421,7 +472,7 @@ def _file_index(static_index: int, moving) -> int:
 
 def _robot_key(scenario: Scenario, i: int, key: str) -> str:
     """The file's name of robot i's field ``key``: ``key`` itself for a single robot."""
-    return key if len(scenario.robots) == 1 else f"robots[{i}].{key}"
+    return key if len(scenario.robot_names) == 1 else f"robots[{i}].{key}"
 
 
 def _with_robots(scenario: Scenario, robots) -> Scenario:
@@ -439,33 +490,53 @@ def _with_robots(scenario: Scenario, robots) -> Scenario:
     )
 
 
-def _planned_robots(scenario: Scenario, *, replan: bool = False) -> Scenario:
-    """``scenario`` with every ``goal:`` robot's guiding path planned (``_with_planned_path``
-    on its single-robot view). A single robot is always planned; in a multi-robot world
-    without static obstacles a goal robot keeps the straight line start → goal. ``replan``:
-    only the robots already planned with the default margin (it follows p and the noise)."""
-    robots = list(scenario.robots)
+#: The key in a ``Scenario``'s ``__dict__`` that marks its goal robots planned.
+_PLANNED_KEY = "_goal_paths_planned"
+
+
+def _replace(scenario: Scenario, **changes) -> Scenario:
+    """``dataclasses.replace`` of the fields as they are, without planning first."""
+    raw = scenario.__dict__
+    kwargs = {f.name: raw[f.name] for f in dataclasses.fields(Scenario) if f.init}
+    return Scenario(**{**kwargs, **changes})
+
+
+def _needs_plan(scenario: Scenario, entry: RobotEntry) -> bool:
+    """Whether robot ``entry`` of ``scenario`` has a goal whose path is still to be planned
+    (in a multi-robot world without static obstacles it keeps the line start → goal)."""
+    if entry.planning is None or entry.planned is not None:
+        return False
+    return len(scenario.__dict__["robots"]) == 1 or bool(scenario.obstacles)
+
+
+def _plan_robots(scenario: Scenario) -> tuple[RobotEntry, ...]:
+    """Every robot of ``scenario``, each ``goal:`` robot not planned yet planned
+    (``_planned_path`` on its single-robot view)."""
+    robots = list(scenario.__dict__["robots"])
     for i, entry in enumerate(robots):
-        req = entry.planning
-        if req is None or (replan and (entry.planned is None or req.margin is not None)):
+        if not _needs_plan(scenario, entry):
             continue
-        if len(robots) > 1 and not scenario.obstacles:
-            continue
-        view = _with_planned_path(
-            scenario.robot_scenario(entry.name), key=_robot_key(scenario, i, "goal")
-        )
-        robots[i] = dataclasses.replace(entry, path=view.path, planned=view.planned)
+        view = _with_robots(scenario, (entry,))
+        path, plan = _planned_path(view, key=_robot_key(scenario, i, "goal"))
+        robots[i] = dataclasses.replace(entry, path=path, planned=plan)
+    return tuple(robots)
+
+
+def _unplanned(scenario: Scenario) -> Scenario:
+    """``scenario`` with the paths planned at the default margin (it follows p and the noise
+    scale) to be planned again: back to the line start → goal, planned on use."""
+    robots = [
+        dataclasses.replace(e, path=np.array([e.start, e.planning.goal]), planned=None)
+        if e.planning is not None and e.planning.margin is None and e.planned is not None
+        else e
+        for e in scenario.__dict__["robots"]
+    ]
     return _with_robots(scenario, robots)
 
 
-def _replanned(scenario: Scenario) -> Scenario:
-    """``scenario`` with the paths planned at the default margin planned again."""
-    return _planned_robots(scenario, replan=True)
-
-
-def _with_planned_path(scenario: Scenario, *, key: str = "goal") -> Scenario:
-    """Single-robot ``scenario`` with its guiding path planned as its ``planning`` request
-    says; errors name the field ``key``."""
+def _planned_path(scenario: Scenario, *, key: str = "goal") -> tuple[np.ndarray, PlannedPath]:
+    """``(path (w, d) m, PlannedPath)``: the guiding path of single-robot ``scenario``
+    planned as its ``planning`` request says; errors name the field ``key``."""
     req, source = scenario.planning, scenario.source
     explicit = req.margin is not None
     margin = req.margin if explicit else planning_margin(scenario)[1]
@@ -502,7 +573,7 @@ def _with_planned_path(scenario: Scenario, *, key: str = "goal") -> Scenario:
         GuidingPath(plan.points, scenario.candidate_spacing)
     except LQGObsError as exc:
         raise ScenarioError(f"{source}: field '{key}': the planned path: {exc}") from exc
-    return dataclasses.replace(scenario, path=np.asarray(plan.points, dtype=float), planned=plan)
+    return np.asarray(plan.points, dtype=float), plan
 
 
 def _planning_request(
@@ -547,7 +618,7 @@ def builtin_scenarios() -> dict[str, str]:
 def single_robot_builtins() -> list[str]:
     """Names of the built-in scenarios of one robot (the diagram of several robots is not
     built yet: ``diagram.build_diagram`` refuses those)."""
-    return [n for n in builtin_scenarios() if len(load_scenario(n).robots) == 1]
+    return [n for n in builtin_scenarios() if len(load_scenario(n).robot_names) == 1]
 
 
 def _read_scenario_file(path: Path, text: str) -> str:
@@ -575,9 +646,19 @@ def _read_scenario_file(path: Path, text: str) -> str:
         ) from exc
 
 
-#: PyYAML's libyaml parser where it is built in (about 4x faster on the 600 kB benchmark
-#: worlds), else the pure-Python one; both are safe loaders.
-_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+class _YamlLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
+    """PyYAML's safe loader (its libyaml parser where it is built in, about 4x faster on the
+    600 kB benchmark worlds) that also reads the YAML 1.2 numbers with an exponent and no
+    dot or no exponent sign (``1e5``, ``1.5e-3``) as numbers, not strings; a quoted number
+    stays a string (and is refused where a number is due)."""
+
+
+_YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+_YAML_LOADER = _YamlLoader
 
 
 def _number(
@@ -1125,9 +1206,9 @@ def scenario_from_dict(
     accepted: the selector never chooses a target past the obstruction, so the robot stops
     short of it without collision and the run reports ``reached_goal: false``.
 
-    A ``goal`` instead of ``path`` plans the path here (``Scenario.planned``): an unreachable
-    goal, or an explicit ``planning.margin`` that no path keeps, is a ``ScenarioError``; a
-    default margin that no path keeps gives the largest that exists and
+    A ``goal`` instead of ``path`` is planned on use (``Scenario.plan``), not here: then an
+    unreachable goal, or an explicit ``planning.margin`` that no path keeps, is a
+    ``ScenarioError``; a default margin that no path keeps gives the largest that exists and
     ``Scenario.planning_warnings``. Paths are planned among the static obstacles only.
 
     A moving world: a moving obstacle that overlaps a robot's start at t = 0, two robots whose
@@ -1163,8 +1244,6 @@ def scenario_from_dict(
         ),
         robots,
     )
-    if any(r.planning is not None for r in robots):
-        scenario = _planned_robots(scenario)
     return scenario
 
 

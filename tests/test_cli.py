@@ -264,7 +264,7 @@ def test_scenario_file_settings_beyond_the_bounds_name_the_field(tmp_path, capsy
     for field, value in (("noise_scale", "1e5"), ("duration", "1e7")):
         bad = tmp_path / f"{field}.yaml"
         bad.write_text(EMPTY_SCENARIO.replace("duration: 1.0", f"{field}: {value}"))
-        line = _refused(["run", str(bad)], capsys, tmp_path, f"field '{field}' must be <=")
+        line = _refused(["run", str(bad)], capsys, tmp_path, f"field '{field}' must be in")
         assert str(bad) in line
 
 

@@ -160,7 +160,7 @@ def cmd_bench(args) -> int:
     _check_flags(args)
     json_path = check_out(args.json, ".json", "--json")
     # Validate every scenario (built-in name or file) before spending time on any.
-    scenarios = [load_scenario(name) for name in args.scenarios]
+    scenarios = [load_scenario(name).plan() for name in args.scenarios]
     results = {}
     bar = tqdm(total=len(scenarios), desc="bench", unit="scenario", leave=False, disable=None)
     for scenario in scenarios:

@@ -15,6 +15,7 @@ def cmd_check(args) -> int:
     check_noise_scale(args.noise_scale)
     json_path = check_out(args.json, ".json", "--json")
     scenario = load_scenario(args.scenario).with_overrides(p=args.p, noise_scale=args.noise_scale)
+    scenario.plan()  # an unreachable goal is bad input (exit 2), not a warning
     report = check_scenario(scenario)
     for line in report.lines():  # the warnings are its "warning: ..." lines
         print(line)

@@ -70,7 +70,7 @@ def cmd_compare(args) -> int:
     if args.resume and rows_path is None:
         raise LQGObsError("--resume needs --rows FILE.jsonl to resume from")
     scenarios = [
-        load_scenario(name).with_overrides(duration=args.duration) for name in args.scenarios
+        load_scenario(name).with_overrides(duration=args.duration).plan() for name in args.scenarios
     ]
     if args.bench:
         from ..analysis.compare import benchmark_methods, format_benchmark

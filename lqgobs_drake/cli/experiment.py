@@ -113,7 +113,7 @@ def cmd_experiment(args) -> int:
     if args.name in DEFAULT_SCENARIOS or args.scenario is not None:
         # A wrong file, or a scenario the experiment does not apply to, is refused before any
         # work.
-        scenario = load_scenario(args.scenario or DEFAULT_SCENARIOS[args.name])
+        scenario = load_scenario(args.scenario or DEFAULT_SCENARIOS[args.name]).plan()
         if args.name in DEFAULT_SCENARIOS:
             _check_applies(args.name, scenario, bound=args.bound)
     if args.name == "collision-probability":

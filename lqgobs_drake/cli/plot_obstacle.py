@@ -31,7 +31,7 @@ def cmd_plot_obstacle(args) -> int:
     xlim = _check_limits(args.xlim, "--xlim")
     ylim = _check_limits(args.ylim, "--ylim")
     out = check_out(args.out, ".png", "--out")
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario).plan()
     if scenario.robot_type != "planar":
         raise LQGObsError(f"plot-obstacle draws planar scenarios; {scenario.name!r} is not planar")
     with tqdm(total=len(args.p), desc="plot-obstacle", unit="p", leave=False, disable=None) as bar:

@@ -32,8 +32,12 @@ def cmd_run(args) -> int:
     stop_on_stall = check_stop_on_stall(args.stop_on_stall)
     record = check_out(args.record, ".html", "--record")
     summary_path = check_out(args.summary, ".json", "--summary")
-    scenario = load_scenario(args.scenario).with_overrides(
-        p=args.p, noise_scale=args.noise_scale, duration=args.duration, bound=args.bound
+    scenario = (
+        load_scenario(args.scenario)
+        .with_overrides(
+            p=args.p, noise_scale=args.noise_scale, duration=args.duration, bound=args.bound
+        )
+        .plan()
     )
     from ..feasibility import check_scenario
 

@@ -12,7 +12,7 @@ def cmd_serve(args) -> int:
 
     check_duration(args.duration)
     status_path = check_out(args.status_json, ".json", "--status-json")
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario).plan()
     diagram, handles = build_lcm_controller(
         scenario, lcm_url=args.lcm_url, watchdog=args.watchdog, realtime_rate=1.0
     )

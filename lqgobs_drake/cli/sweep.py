@@ -64,8 +64,12 @@ def cmd_sweep(args) -> int:
     stop_on_stall = check_stop_on_stall(args.stop_on_stall)
     # Only when given: the default runs keep the signature of sweeps made without the flag.
     run_kwargs = {} if stop_on_stall is None else {"stop_on_stall": stop_on_stall}
-    scenario = load_scenario(args.scenario).with_overrides(
-        p=args.p, noise_scale=args.noise_scale, bound=args.bound, duration=args.duration
+    scenario = (
+        load_scenario(args.scenario)
+        .with_overrides(
+            p=args.p, noise_scale=args.noise_scale, bound=args.bound, duration=args.duration
+        )
+        .plan()
     )
     workers = 1 if args.engine == "serial" else (args.workers or os.cpu_count() or 1)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
