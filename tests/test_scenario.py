@@ -78,7 +78,7 @@ def _bad(**changes):
             "does not fit a 2-D robot",
         ),
         (_bad(bound="tight"), "field 'bound'"),
-        (_bad(duration=-1), "field 'duration' must be > 0"),
+        (_bad(duration=-1), r"field 'duration' must be in \(0, 3600\] simulated seconds, got -1"),
         (_bad(noise_scale="lots"), "field 'noise_scale' must be a number"),
     ],
 )
@@ -208,7 +208,7 @@ def test_default_margin_no_path_keeps_is_a_warning():
 )
 def test_bad_goal_scenarios_name_field_and_file(data, message):
     with pytest.raises(ScenarioError, match=message) as info:
-        scenario_from_dict(data, "room.yaml")
+        scenario_from_dict(data, "room.yaml").plan()  # planning's errors come on use
     assert str(info.value).startswith("room.yaml: ") and "\n" not in str(info.value)
 
 

@@ -213,6 +213,19 @@ def limit_values(value, size: int, key: str, source: str, *, upper: float | None
     return out
 
 
+def check_numbers(value, key: str, source: str):
+    """``value`` (field ``key``), a number or nested lists of numbers (a noise matrix of a
+    scenario file); a string that reads as a number, or a bool, is a ``ScenarioError``
+    naming the field. Returns ``value``."""
+    items = value if isinstance(value, (list, tuple)) else [value]
+    for item in items:
+        if isinstance(item, (list, tuple)):
+            check_numbers(item, key, source)
+        elif isinstance(item, bool) or not isinstance(item, (int, float, np.floating, np.integer)):
+            raise ScenarioError(f"{source}: field '{key}' must hold numbers, got {item!r}")
+    return value
+
+
 def limit_number(value, key: str, source: str, *, upper: float | None = None, lower=0.0):
     """``value`` (field ``key``) as a finite float > ``lower`` (≥ 0 when ``lower`` is None,
     for a thrust floor) and ≤ ``upper``; else ``ScenarioError`` naming the field."""

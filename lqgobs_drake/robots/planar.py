@@ -40,6 +40,7 @@ from .base import (
     RobotSpec,
     RobotSystems,
     applied_input,
+    check_numbers,
     finite_or_none,
     limit_share,
     limit_values,
@@ -279,7 +280,8 @@ class DoubleIntegratorRobot:
         for key in ("motion_noise", "measurement_noise"):
             if key in spec.options:
                 try:
-                    noise[key] = check_psd(spec.options[key], f"{source}: field 'robot.{key}'")
+                    value = check_numbers(spec.options[key], f"robot.{key}", source)
+                    noise[key] = check_psd(value, f"{source}: field 'robot.{key}'")
                 except LQGObsError as exc:
                     raise ScenarioError(str(exc)) from exc
         try:
