@@ -317,6 +317,11 @@ class Scenario:
             state[_PLANNED_KEY] = True
         return self
 
+    def __getstate__(self) -> dict:
+        """The state a copy or a pickle takes (a worker process's scenario): planned first,
+        so that the path is planned once, here, not in every copy."""
+        return dict(self.plan().__dict__)
+
     @property
     def planning_pending(self) -> bool:
         """Whether a ``goal:`` robot's path is still to be planned (``plan``)."""
@@ -367,7 +372,10 @@ class Scenario:
         return self.__dict__["path"][-1]
 
     def with_overrides(self, **changes) -> Scenario:
-        """A copy with some run settings replaced (None values are ignored), revalidated."""
+        """A copy with some run settings replaced (None values are ignored), revalidated. A
+        path not planned yet stays so, unless the change is to the world (obstacles, start,
+        robot, ...): then it is planned first, in this scenario's world, and kept; a change of
+        p or the noise scale leaves the default-margin paths to plan again on use."""
         changes = {k: v for k, v in changes.items() if v is not None}
         settable = {f.name for f in dataclasses.fields(self)}
         unknown = set(changes) - settable
@@ -386,6 +394,8 @@ class Scenario:
             raise ScenarioError(
                 f"{self.source}: field 'bound' must be one of {BOUNDS}, got {changes['bound']!r}"
             )
+        if set(changes) - _PLAN_FREE_FIELDS:
+            self.plan()  # a change of the world keeps the path planned in this one
         new = _replace(self, **changes)
         replan = any(k in changes and changes[k] != getattr(self, k) for k in ("p", "noise_scale"))
         if replan:
@@ -490,6 +500,11 @@ def _with_robots(scenario: Scenario, robots) -> Scenario:
     )
 
 
+#: The fields whose change leaves a planned path as it is, or (p, noise scale) to be planned
+#: again on use: ``with_overrides`` of others plans first, in the world before the change.
+_PLAN_FREE_FIELDS = frozenset(
+    ("p", "noise_scale", "duration", "bound", "goal_tolerance", "name", "description", "source")
+)
 #: The key in a ``Scenario``'s ``__dict__`` that marks its goal robots planned.
 _PLANNED_KEY = "_goal_paths_planned"
 

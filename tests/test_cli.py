@@ -268,6 +268,14 @@ def test_scenario_file_settings_beyond_the_bounds_name_the_field(tmp_path, capsy
         assert str(bad) in line
 
 
+def test_the_cli_page_states_the_ranges_the_scenario_layer_applies():
+    from lqgobs_drake.scenario import DURATION_MAX, NOISE_SCALE_MAX
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text()
+    assert f"`--noise-scale` in [0, {NOISE_SCALE_MAX:g}]" in page
+    assert f"`--duration` in (0, {DURATION_MAX:g}]" in page
+
+
 def test_help_documents_the_bounds(capsys):
     assert main(["run", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())

@@ -2,6 +2,7 @@
 line, and guiding paths planned on use, not on load."""
 
 import copy
+import pickle
 import re
 import textwrap
 
@@ -262,3 +263,24 @@ def test_an_unreachable_goal_loads_and_is_refused_on_use_and_by_lqgobs_check(tmp
     path.write_text(yaml.safe_dump(data))
     assert main(["check", str(path)]) == 2
     assert "field 'goal' [3, 0] is unreachable" in capsys.readouterr().err
+
+
+def test_a_copy_for_a_worker_and_a_change_of_the_world_plan_in_this_world(monkeypatch):
+    calls = []
+    real = scenario_module.plan_guiding_path
+
+    def counted(obstacles, *args, **kwargs):
+        calls.append(len(obstacles))
+        return real(obstacles, *args, **kwargs)
+
+    monkeypatch.setattr(scenario_module, "plan_guiding_path", counted)
+    s = scenario_from_dict(copy.deepcopy(GOAL), "goal.yaml")
+    copied = pickle.loads(pickle.dumps(s))  # a worker's copy: planned once, before pickling
+    assert calls == [1] and not copied.planning_pending
+    np.testing.assert_array_equal(copied.path, s.path)
+    assert calls == [1]  # neither the copy nor the original plans again
+    # a new world keeps the path planned among the original obstacle (one box, not none)
+    fresh = scenario_from_dict(copy.deepcopy(GOAL), "goal.yaml")
+    empty = fresh.with_overrides(obstacles=())
+    assert calls == [1, 1] and not empty.planning_pending and empty.obstacles == ()
+    assert len(empty.path) > 2  # the detour round the box, not the line start -> goal

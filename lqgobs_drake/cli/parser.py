@@ -7,8 +7,16 @@ import sys
 
 from ..errors import LQGObsError
 from ..scenario import DURATION_MAX, NOISE_SCALE_MAX
-from . import bench, check, compare, experiment, plot_obstacle, run, scenarios, serve, sweep
+from .bench import add_parser as add_bench
+from .check import add_parser as add_check
 from .common import OUTPUT_NOTE, Parser
+from .compare import add_parser as add_compare
+from .experiment import add_parser as add_experiment
+from .plot_obstacle import add_parser as add_plot_obstacle
+from .run import add_parser as add_run
+from .scenarios import add_parser as add_scenarios
+from .serve import add_parser as add_serve
+from .sweep import add_parser as add_sweep
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,8 +36,18 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    for module in (run, check, plot_obstacle, bench, experiment, sweep, compare, scenarios, serve):
-        module.add_parser(sub)
+    for add in (
+        add_run,
+        add_check,
+        add_plot_obstacle,
+        add_bench,
+        add_experiment,
+        add_sweep,
+        add_compare,
+        add_scenarios,
+        add_serve,
+    ):
+        add(sub)  # each subcommand's module adds its own parser
     return parser
 
 
