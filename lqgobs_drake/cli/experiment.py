@@ -91,6 +91,7 @@ def _check_applies(name: str, scenario, *, bound: str = "ellipsoid") -> None:
 
 
 def cmd_experiment(args) -> int:
+    """``lqgobs experiment NAME``: run one of the paper's experiments into --out."""
     from ..files import check_output_dir
 
     check_seed(args.seed)

@@ -24,6 +24,7 @@ def _check_limits(limits, flag: str) -> tuple[float, float] | None:
 
 
 def cmd_plot_obstacle(args) -> int:
+    """``lqgobs plot-obstacle``: the start state's LQG-Obstacles for each --p, as a PNG."""
     from ..visualization.plotting import plot_obstacle
 
     for p in args.p:

@@ -23,6 +23,8 @@ from .common import (
 
 
 def cmd_run(args) -> int:
+    """``lqgobs run``: simulate the scenario and print its one-line summary (team or one
+    robot); write --summary and --record if given."""
     from ..simulate import run_scenario
 
     check_seed(args.seed)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 def cmd_scenarios(args) -> int:
+    """``lqgobs scenarios``: each built-in scenario's name and description."""
     from ..scenario import builtin_scenarios
 
     scenarios = builtin_scenarios()

@@ -37,6 +37,7 @@ def _check_sweep_out(out: Path, *, resume: bool, force: bool) -> None:
 
 
 def cmd_sweep(args) -> int:
+    """``lqgobs sweep``: one run per seed, the CSV of their rows and their statistics."""
     import os
     import time
 
