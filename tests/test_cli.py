@@ -264,8 +264,16 @@ def test_scenario_file_settings_beyond_the_bounds_name_the_field(tmp_path, capsy
     for field, value in (("noise_scale", "1e5"), ("duration", "1e7")):
         bad = tmp_path / f"{field}.yaml"
         bad.write_text(EMPTY_SCENARIO.replace("duration: 1.0", f"{field}: {value}"))
-        line = _refused(["run", str(bad)], capsys, tmp_path, f"field '{field}' must be <=")
+        line = _refused(["run", str(bad)], capsys, tmp_path, f"field '{field}' must be in")
         assert str(bad) in line
+
+
+def test_the_cli_page_states_the_ranges_the_scenario_layer_applies():
+    from lqgobs_drake.scenario import DURATION_MAX, NOISE_SCALE_MAX
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text()
+    assert f"`--noise-scale` in [0, {NOISE_SCALE_MAX:g}]" in page
+    assert f"`--duration` in (0, {DURATION_MAX:g}]" in page
 
 
 def test_help_documents_the_bounds(capsys):
@@ -669,7 +677,7 @@ def test_a_full_disk_names_the_file(tmp_path, monkeypatch, capsys):
         write_json_atomically(target, {})
         return 0
 
-    monkeypatch.setattr("lqgobs_drake.cli.cmd_scenarios", write_summary)
+    monkeypatch.setattr("lqgobs_drake.cli.scenarios.cmd_scenarios", write_summary)
     code = main(["scenarios"])
     monkeypatch.undo()
     err = capsys.readouterr().err
