@@ -54,6 +54,7 @@ from .prediction import (
     FlowBounds,
     PredictionTables,
     discrete_step,
+    drift_bound,
     flow_bounds,
 )
 from .region_kernel import region_contains, tail_table
@@ -285,7 +286,11 @@ class RowTables:
     bounds the flow on each sub-step (its chord terms in scaled units, its ``Sigma_bar`` and
     ``initial_rows`` in row units). ``feedforward`` (r, d); ``offset`` (r,); ``scale`` (r,);
     ``refine``; ``num_times`` J the configuration tables'; ``last_rows`` (r, n): ``(C Φ(T))[:,
-    :n]``, how an initial estimation error reaches the rows at T.
+    :n]``, how an initial estimation error reaches the rows at T. ``initial_spread`` (K, 2n,
+    n): ``Φ(s_k)[:, :n]``, how it reaches the augmented state at each sub-instant, and
+    ``row_drift`` (r,): per row ``κ_i ≥ max_{τ ≤ h} ‖c_i (e^{Ãτ} − I)‖`` (row units), for a
+    degraded estimate's envelope (``with_initial_covariance``); None without
+    ``between_samples``.
     """
 
     tables: PredictionTables
@@ -295,6 +300,8 @@ class RowTables:
     num_times: int
     last_rows: np.ndarray
     scale: np.ndarray
+    initial_spread: np.ndarray | None = None
+    row_drift: np.ndarray | None = None
 
     @property
     def times(self) -> np.ndarray:
@@ -334,17 +341,40 @@ class RowTables:
 
     def with_initial_covariance(self, P_nominal, P) -> RowTables:
         """These tables for the initial estimation-error covariance ``P`` (n, n) instead of
-        ``P_nominal`` (a degraded estimate): the covariance and its envelope updated as the
-        configuration's (``PredictionTables.with_initial_covariance_change``)."""
+        ``P_nominal`` (a degraded estimate): the rows' covariance at the fine times gains
+        ``r_k dP r_kᵀ`` (``dP = P − P_nominal``), and the sub-step envelope of row i gains
+        ``(a_ki + e_ki)²`` with ``a_ki = ‖r_ki dP₊^½‖`` and ``e_ki = w_i ε_k ‖dP₊‖^½``, a bound
+        of ``‖(r_i(t) − r_ki) dP₊^½‖`` on the sub-step (``ε_k`` the scaled rows' drift of
+        ``between.initial_drift``, ``w_i`` the row's scale): row by row, so that a row of
+        small units (a tilt) is not charged the drift of a row of large ones (a force)."""
         dP = np.asarray(P, dtype=float) - np.asarray(P_nominal, dtype=float)
-        rows = self.tables.between.initial_rows  # (K, r, n); the K-th from the last grid row
+        dP = 0.5 * (dP + dP.T)
+        between = self.tables.between
         sigma = self.Sigma_u.copy()
-        sigma[:-2] += np.einsum("jan,nm,jbm->jab", rows, dP, rows)
         last = self.last_rows
         sigma[-2] += last @ dP @ last.T
+        if between is None:
+            return dataclasses.replace(self, tables=dataclasses.replace(self.tables, Sigma_q=sigma))
+        rows = between.initial_rows  # (K, r, n), row units; the K-th from the last grid row
+        sigma[:-2] += np.einsum("jan,nm,jbm->jab", rows, dP, rows)
         sigma = 0.5 * (sigma + np.swapaxes(sigma, 1, 2))
+        lam, vec = np.linalg.eigh(dP)
+        lam = np.maximum(lam, 0.0)
+        root = vec * np.sqrt(lam)  # dP₊ = root rootᵀ
+        spread = rows @ root  # (K, r, n)
+        a = np.sqrt(np.einsum("jam,jam->ja", spread, spread))
+        if self.initial_spread is not None and self.row_drift is not None:
+            reach = self.initial_spread @ root  # (K, 2n, n): ‖·‖_F ≥ ‖Φ(s_k)[:, :n] dP₊^½‖
+            e = self.row_drift[None, :] * np.sqrt(np.einsum("jab,jab->j", reach, reach))[:, None]
+        else:
+            drift = between.initial_drift / float(np.max(self.scale))  # (K,): scaled rows
+            e = drift[:, None] * self.scale[None, :] * np.sqrt(float(lam.max()))
+        extra = (a + e) ** 2 * (1 + BOUND_RTOL)
+        r = self.num_rows
+        sigma_bar = between.Sigma_bar + extra[:, :, None] * np.eye(r)[None]
+        between = dataclasses.replace(between, Sigma_bar=sigma_bar, grid_covariance=sigma)
         return dataclasses.replace(
-            self, tables=self.tables.with_initial_covariance_change(sigma, dP)
+            self, tables=dataclasses.replace(self.tables, Sigma_q=sigma, between=between)
         )
 
 
@@ -413,9 +443,13 @@ def row_tables(
         times=times, CF=RF, CG=CG, Sigma_q=sigma, time_step=h, horizon=K * h,
         step=step_h, between=between,
     )  # fmt: skip
+    spread = drift = None
+    if between_samples:
+        spread = np.ascontiguousarray(Phi[:K, :, :n])
+        drift = np.array([drift_bound(C[i : i + 1], flow[0], h) for i in range(r)])
     return RowTables(
         rtab, rows.feedforward, rows.offset, refine, tables.num_times,
-        (C @ Phi[K])[:, :n], rows.scale,
+        (C @ Phi[K])[:, :n], rows.scale, spread, drift,
     )  # fmt: skip
 
 

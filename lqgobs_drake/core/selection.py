@@ -219,20 +219,29 @@ def braking_options(obstacle, x_hat, here, times=BRAKING_TIMES) -> np.ndarray:
 
 
 def limited_least_risk(obstacle, x_hat, options) -> int:
-    """Index of the least-risk option (k, d) for an obstacle with limits (``obstacle.region``
-    and ``obstacle.collision``, ``core.region.LimitedObstacle``), lexicographically: among the
-    options whose region risk is within the region's share ``region.p``, the least collision
-    risk (``fallback_risk``); if none is, the least region risk at the configuration times
-    after t = 0 (``coarse_risk``; the state rows' t = 0 term is the same for every target).
-    Ties go to the first. An option is within the share iff it is outside the region obstacle
-    (whose test is that risk against ``region.p``)."""
+    """Index of the option (k, d) a blocked cycle takes for an obstacle with limits
+    (``obstacle.region`` and ``obstacle.collision``, ``core.region.LimitedObstacle``).
+
+    1. An option outside both obstacles (a braking target ahead: ``braking_options``) is
+       certified: the one of least collision risk (``fallback_risk``) among them.
+    2. Else the option of least ``K + R``: its collision risk ``K`` (``fallback_risk``) plus
+       its region risk ``R``, the Boole sum of the limits' tails maximised over the
+       configuration times after t = 0 (``coarse_risk``; the t = 0 term is the same for every
+       target). ``K + R`` bounds the probability of a collision or a limit violated at one
+       instant (Boole), the event the selector's guarantee is about, so a fast robot that
+       cannot brake within its limits still brakes when going on is riskier: its input then
+       saturates, which the bound counts, rather than its collision risk being ignored.
+
+    Ties go to the first (docs/method.md, "Limits and the trusted region")."""
     region = obstacle.region
-    within = np.flatnonzero(~region.contains(x_hat, options))
-    if within.size:
-        risk = fallback_risk(obstacle.collision, x_hat, options[within])
-        return int(within[int(np.argmin(risk))])
-    risk = region.coarse_risk(x_hat, options)
-    return int(np.argmin(risk[1:].max(axis=0) if risk.shape[0] > 1 else risk[0]))
+    free = np.flatnonzero(~obstacle.contains(x_hat, options))
+    if free.size:
+        risk = fallback_risk(obstacle.collision, x_hat, options[free])
+        return int(free[int(np.argmin(risk))])
+    coarse = region.coarse_risk(x_hat, options)
+    limit_risk = coarse[1:].max(axis=0) if coarse.shape[0] > 1 else coarse[0]
+    total = fallback_risk(obstacle.collision, x_hat, options, offset=limit_risk)
+    return int(np.argmin(total))
 
 
 def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
@@ -251,10 +260,12 @@ def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -
     return np.vstack([last, here, candidates])
 
 
-def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
+def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
     """Risk (k,) of targets (k, d) inside the LQG-Obstacle: ``obstacle.risk`` maximised over
     the tabulated times ``t_j``, j ≥ 1 (docs/method.md §4, §5), exact for the targets that can
     have the least of it; for the others a lower bound that already exceeds that least.
+    ``offset`` (k,): a per-target amount added to each risk before the least is sought (the
+    limits' risk of ``limited_least_risk``); None: 0.
 
     The t = 0 entry is left out: ``μ(0, c) = C x̂`` and ``Σ_q(0)`` do not depend on the target,
     so it adds the same value to every target and, once the robot's present ellipsoid touches
@@ -266,14 +277,15 @@ def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
     """
     targets = np.asarray(targets, dtype=float)
     k = targets.shape[0]
+    offset = np.zeros(k) if offset is None else np.asarray(offset, dtype=float).reshape(k)
     if not hasattr(obstacle, "broadphase") or not hasattr(obstacle, "obstacles"):
         if hasattr(obstacle, "risk_bounds"):  # a world of moving obstacles
-            return _least_risk_search(obstacle, x_hat, targets)
+            return _least_risk_search(obstacle, x_hat, targets, offset)
         risk = np.asarray(obstacle.risk(x_hat, targets), dtype=float)  # a stand-in
-        return risk[1:].max(axis=0) if risk.shape[0] > 1 else risk.max(axis=0)
+        return (risk[1:].max(axis=0) if risk.shape[0] > 1 else risk.max(axis=0)) + offset
     idx = nearby_primitives(obstacle, x_hat, targets)
     if idx.size == 0:
-        return np.zeros(k)
+        return offset.copy()
     means = obstacle.means(x_hat, targets)  # (J, k, d)
     late = slice(1, None) if means.shape[0] > 1 else slice(None)
     metric = obstacle.tables.metric
@@ -283,35 +295,37 @@ def fallback_risk(obstacle, x_hat, targets) -> np.ndarray:
     d_e = np.maximum(d_e, 0.0)
     lo = obstacle.risk_of_distances(d_e * metric.sqrt_w_max[late][None, :, None])  # (J', k)
     hi = obstacle.risk_of_distances(d_e * metric.sqrt_w_min[late][None, :, None])
-    out = lo.max(axis=0)
-    best = hi.max(axis=0).min()  # the least maximum is at most this
+    out = lo.max(axis=0) + offset
+    best = (hi.max(axis=0) + offset).min()  # the least maximum is at most this
     # Branch and bound, in order of the lower bounds: stop once none can beat the best.
     for c in np.argsort(out, kind="stable"):
         if out[c] > best:
             break
         # (S, J, 1) exact distances to the nearby primitives, at the metric's times.
         exact = obstacle.mahalanobis_distances(means[:, [c]], idx)
-        out[c] = obstacle.risk_of_distances(exact[:, late])[:, 0].max()
+        out[c] = obstacle.risk_of_distances(exact[:, late])[:, 0].max() + offset[c]
         best = min(best, out[c])
     return out
 
 
-def _least_risk_search(obstacle, x_hat, targets) -> np.ndarray:
+def _least_risk_search(obstacle, x_hat, targets, offset) -> np.ndarray:
     """``fallback_risk`` for an obstacle with ``risk_bounds`` and ``risk`` (a world of moving
     obstacles): branch and bound on the maximum over the times j ≥ 1 of the lower bounds,
     with the exact ``risk`` computed target by target in order of them, until none left can
     beat the least found: exact (``risk`` of that target) for the targets that can have the
     least, a lower bound above it for the others. (An upper bound would only stop the search
     sooner, never change its answer: the target whose upper bound is the least is reached
-    before the search could stop, and its exact risk is below that bound.)"""
+    before the search could stop, and its exact risk is below that bound.) ``offset`` (k,)
+    is added to every target's risk, bounds and exact alike."""
     lower, _ = obstacle.risk_bounds(x_hat, targets, upper=False)
     late = slice(1, None) if lower.shape[0] > 1 else slice(None)
-    out = lower[late].max(axis=0)
+    out = lower[late].max(axis=0) + offset
     best = np.inf
     for c in np.argsort(out, kind="stable"):
         if out[c] > best:
             break
-        out[c] = np.asarray(obstacle.risk(x_hat, targets[[c]]), dtype=float)[late, 0].max()
+        risk = np.asarray(obstacle.risk(x_hat, targets[[c]]), dtype=float)[late, 0].max()
+        out[c] = risk + offset[c]
         best = min(best, out[c])
     return out
 

@@ -273,9 +273,9 @@ class DoubleIntegratorRobot:
         unknown = set(spec.options) - set(cls.OPTION_KEYS)
         if unknown:
             raise ScenarioError(f"{source}: field 'robot' has unknown keys {sorted(unknown)}")
-        noise = {}
-        if "limits" in spec.options:
-            noise["limits"] = cls.limits_from_spec(spec.options["limits"], "robot.limits", source)
+        noise = {
+            "limits": cls.limits_from_spec(spec.options.get("limits", "on"), "robot.limits", source)
+        }
         for key in ("motion_noise", "measurement_noise"):
             if key in spec.options:
                 try:

@@ -63,8 +63,12 @@ def test_blocked_robot_is_not_sent_far():
     limited = SelectionPolicy(ROBOT, back, p=0.01, bound="ellipsoid", limits=FULL)
     sel = limited(x, x[:2], World((wall,)))
     assert abs(sel.target[0]) < 1.5  # within a braking distance, not 12 m away
+    # Nothing near is certified (the wall is too close to stop short of it for sure): the
+    # fallback minimises collision + limit risk, which a target a hair over the limits' share
+    # does here (limit risk 1.6e-3 against 1e-3; the best within the share has 5 % more
+    # collision risk). Its input at t = 0 is within the bound.
     region = limited.region_obstacle(ROBOT.cell_at(x))
-    assert not region.contains(x, sel.target[None])[0]
+    assert region.coarse_risk(x, sel.target[None])[1:].max() < 0.01
     assert np.abs(_u0(sel.target, x)).max() <= 3.0
 
 
@@ -79,7 +83,7 @@ def test_braking_options_lie_along_the_velocity():
 
 class _Stand:
     """A stand-in obstacle: ``risk`` (J, k) from a table of risks by target (the target's
-    first coordinate is its number)."""
+    first coordinate is its number); inside iff that risk exceeds ``p``."""
 
     def __init__(self, risks, p):
         self.risks = np.asarray(risks, dtype=float)
@@ -88,11 +92,11 @@ class _Stand:
     def risk(self, x_hat, targets):
         return np.tile(self.risks[np.asarray(targets)[:, 0].astype(int)], (3, 1))
 
-
-class _StandRegion(_Stand):
     def contains(self, x_hat, targets):
         return self.risk(x_hat, targets)[0] > self.p
 
+
+class _StandRegion(_Stand):
     def coarse_risk(self, x_hat, targets):
         return self.risk(x_hat, targets)
 
@@ -101,22 +105,31 @@ class _Limited:
     def __init__(self, collision, region):
         self.collision, self.region = collision, region
 
+    def contains(self, x_hat, targets):
+        return self.collision.contains(x_hat, targets) | self.region.contains(x_hat, targets)
 
-def test_least_risk_is_lexicographic():
-    opts = np.c_[np.arange(4.0), np.zeros(4)]
-    # Options 1 and 3 are within the region's share: the least collision risk of those (3),
-    # though option 0 has the least collision risk of all.
-    pick = limited_least_risk(
-        _Limited(_Stand([0.01, 0.5, 0.2, 0.3], 0.01), _StandRegion([0.5, 0.001, 0.2, 0.0], 0.01)),
-        None, opts,
-    )  # fmt: skip
-    assert pick == 3
-    # None within: the least region risk (2), whatever the collision risks.
-    pick = limited_least_risk(
-        _Limited(_Stand([0.0, 0.1, 0.9, 0.2], 0.01), _StandRegion([0.5, 0.3, 0.02, 0.4], 0.01)),
-        None, opts,
-    )  # fmt: skip
-    assert pick == 2
+
+def _pick(collision_risks, region_risks):
+    opts = np.c_[np.arange(len(collision_risks), dtype=float), np.zeros(len(collision_risks))]
+    both = _Limited(_Stand(collision_risks, 0.01), _StandRegion(region_risks, 0.01))
+    return limited_least_risk(both, None, opts)
+
+
+def test_least_risk_takes_a_certified_option_first():
+    # Options 1 and 3 are outside both obstacles: the least collision risk of those (3),
+    # though option 0 has the least collision risk of all (its region risk is 0.5).
+    assert _pick([0.001, 0.009, 0.2, 0.005], [0.5, 0.001, 0.0, 0.0]) == 3
+
+
+def test_least_risk_without_a_certified_option_minimises_the_boole_sum():
+    # None is outside both. Collision + limit risks: 0.5, 0.4, 0.92, 0.6. The option of least
+    # limit risk (2) would fly on into what blocks the robot (collision risk 0.9); the sum,
+    # which bounds P(collision or a limit violated), takes option 1.
+    assert _pick([0.0, 0.1, 0.9, 0.2], [0.5, 0.3, 0.02, 0.4]) == 1
+    # All within the limits' share, none clear of collision: the least collision risk (2).
+    assert _pick([0.5, 0.3, 0.02, 0.4], [0.001, 0.0, 0.005, 0.0]) == 2
+    # Ties go to the first.
+    assert _pick([0.1, 0.2, 0.1], [0.1, 0.0, 0.1]) == 0
 
 
 def test_policy_splits_p_and_keys_its_memo_by_the_limits():

@@ -235,9 +235,7 @@ class QuadrotorRobot:
                 f"{source}: field 'robot' has unknown keys {sorted(unknown)} for the "
                 "quadrotor (its noise is set by its constants)"
             )
-        limits = None
-        if "limits" in spec.options:
-            limits = cls.limits_from_spec(spec.options["limits"], "robot.limits", source)
+        limits = cls.limits_from_spec(spec.options.get("limits", "on"), "robot.limits", source)
         try:
             return cls(radius=spec.radius, noise_scale=noise_scale, limits=limits)
         except LQGObsError as exc:
