@@ -28,8 +28,9 @@ def planar_robot():
 
 
 def with_default_limits(name: str):
-    """The built-in scenario ``name`` with its (first) robot's default limits turned on
-    (``limits: on``): limits are off unless a scenario asks for them."""
+    """The built-in scenario ``name`` with its (first) robot's limits set to the defaults
+    (``limits: on``, also what a file that says nothing gets): the tests that certify the
+    limits say so explicitly."""
     import dataclasses
 
     from lqgobs_drake import load_scenario
