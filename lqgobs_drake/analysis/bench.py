@@ -25,6 +25,7 @@ measured too.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 import time
@@ -251,47 +252,61 @@ def compare_limits(scenario: Scenario, *, seed: int = 0, cycles: int = 300, repe
     region obstacles' part of the warm-up timed: ``warm_limits_s``), one untimed pass, then
     ``repeats`` passes in which the two alternate cycle by cycle. ``limits``: default
     ``bench_limits``. Returns ``off_ms_median``, ``off_ms_p95``, ``on_ms_median``,
-    ``on_ms_p95``, ``ratio_median``, ``ratio_p95`` (on over off), ``same_choice``,
-    ``blocked_on`` (fraction of cycles blocked with the limits), ``cells``, ``warm_limits_s``."""
+    ``on_ms_p95``, ``ratio_median``, ``ratio_p95`` (on over off; wall-clock), the same on the
+    selector thread's CPU time (``off_cpu_ms_median``, ``off_cpu_ms_p95``,
+    ``on_cpu_ms_median``, ``on_cpu_ms_p95``, ``ratio_cpu_median``, ``ratio_cpu_p95``: what
+    the cycle computes, without the time the thread waits for a core on a shared machine),
+    ``same_choice`` (fraction of cycles where on and off pick the same candidate),
+    ``on_choices_digest`` (a hash of the picks with the limits, for comparing two versions of
+    the selector), ``blocked_on`` (fraction of cycles blocked with the limits), ``cells``,
+    ``warm_limits_s`` and ``warm_limits_cpu_s``."""
     path = GuidingPath(scenario.path, scenario.candidate_spacing)
     probe = scenario.robot_model()
     limits = bench_limits(probe) if limits is None else limits
     calls = record_cycles(scenario, seed=seed, limits=limits)[: int(cycles)]
-    policies, warm = {}, {}
+    policies, warm, warm_cpu = {}, {}, {}
     for name, lim in (("off", None), ("on", limits)):
         robot = scenario.robot_model()
         robot.warm_along(path.points)
         policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound, limits=lim)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         policy.warm(calls[0][2])
         warm[name] = time.perf_counter() - start
+        warm_cpu[name] = time.thread_time() - start_cpu
         for x_hat, last, world, cov in calls:  # untimed pass
             policy(x_hat, last, world, cov)
         policies[name] = policy
     names = ("off", "on")
-    times = {k: np.empty((len(calls), int(repeats))) for k in names}
+    shape = (len(calls), int(repeats))
+    times = {k: np.empty(shape) for k in names}
+    cpu = {k: np.empty(shape) for k in names}
     picks = {k: np.empty(len(calls), dtype=int) for k in names}
     blocked = np.zeros(len(calls), dtype=bool)
     for rep in range(int(repeats)):
         for c, (x_hat, last, world, cov) in enumerate(calls):
             for k in names if (rep + c) % 2 == 0 else names[::-1]:
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.thread_time()
                 sel = policies[k](x_hat, last, world, cov)
                 times[k][c, rep] = (time.perf_counter() - start) * 1e3
+                cpu[k][c, rep] = (time.thread_time() - start_cpu) * 1e3
                 picks[k][c] = sel.index
                 if k == "on":
                     blocked[c] = sel.blocked
     out = {"scenario": scenario.name, "cycles": len(calls), "repeats": int(repeats)}
-    per = {k: np.median(t, axis=1) for k, t in times.items()}
-    for k in names:
-        out[f"{k}_ms_median"] = float(np.median(per[k]))
-        out[f"{k}_ms_p95"] = float(np.percentile(per[k], 95))
-    out["ratio_median"] = out["on_ms_median"] / out["off_ms_median"]
-    out["ratio_p95"] = out["on_ms_p95"] / out["off_ms_p95"]
+    for tag, table in (("", times), ("cpu_", cpu)):
+        per = {k: np.median(t, axis=1) for k, t in table.items()}
+        for k in names:
+            out[f"{k}_{tag}ms_median"] = float(np.median(per[k]))
+            out[f"{k}_{tag}ms_p95"] = float(np.percentile(per[k], 95))
+        for stat in ("median", "p95"):
+            out[f"ratio_{tag}{stat}"] = out[f"on_{tag}ms_{stat}"] / out[f"off_{tag}ms_{stat}"]
     out["same_choice"] = float(np.mean(picks["on"] == picks["off"]))
+    digest = hashlib.sha256(np.asarray(picks["on"], dtype=np.int64).tobytes()).hexdigest()
+    out["on_choices_digest"] = digest[:16]
     out["blocked_on"] = float(np.mean(blocked))
     out["cells"] = len(policies["on"].robot.cached_keys())
     out["warm_limits_s"] = max(0.0, warm["on"] - warm["off"])
+    out["warm_limits_cpu_s"] = max(0.0, warm_cpu["on"] - warm_cpu["off"])
     return out
 
 

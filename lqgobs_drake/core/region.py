@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,6 +94,10 @@ SD_FLOOR = 1e-150
 CHUNK = 8
 #: Sub-steps per block of the block screen (``RegionBlocks``).
 BLOCK = 16
+#: Relative allowance for rounding in the compiled block screen's regrouped sums (the x̂ and
+#: target parts of the block centres summed apart): far above the sums' rounding error, far
+#: below any margin that matters.
+ROUND_SLACK = 1e-12
 
 
 def affine_rows(F_rows, G_rows, x_hat, targets) -> np.ndarray:
@@ -581,15 +586,19 @@ class RegionObstacle:
             self.block_inv = np.ascontiguousarray(
                 np.concatenate([self.inv_sd[bl.grid], self.inv_sd[self.num_fine + bl.sub]], axis=1)
             )
+            nb, r = bl.sd_max.shape
+            n = bl.mid.shape[2]
+            # The block centres' target part ``(mid_b M) c`` (the x̂ part is the cycle's); the
+            # target's spread widened by a rounding allowance for the regrouped sums.
+            mid_steady = bl.mid @ bl.steady_map  # (nb, r, d)
+            spread = bl.spread_flat.reshape(nb, r, -1).copy()
+            spread[:, :, n:] += ROUND_SLACK * (np.abs(mid_steady) + np.abs(bl.R_inf)[None])
             self.kernel_blocks = (
-                bl.mid, np.ascontiguousarray(bl.spread_flat.reshape(bl.mid.shape[0], -1,
-                                                                    bl.gain_flat.shape[1])),
-                bl.gain_flat, bl.sd_max, np.ascontiguousarray(bl.R_inf), bl.offset, bl.scale,
+                np.ascontiguousarray(mid_steady), np.ascontiguousarray(spread), bl.gain_flat,
+                bl.sd_max, np.ascontiguousarray(bl.R_inf), bl.offset, bl.scale,
                 np.ascontiguousarray(bl.steady_map),
                 np.ascontiguousarray(self.inv_sd[self.num_fine - 1]),
             )  # fmt: skip
-            nb, r = bl.sd_max.shape
-            n = bl.mid.shape[2]
             self.kernel_exact = (
                 bl.UF_flat.reshape(nb, bl.size + 1, r, n), bl.UG,
                 bl.accel_x_flat.reshape(nb, bl.size, r, n), bl.accel_c, bl.rate_gain,
@@ -610,6 +619,7 @@ class RegionObstacle:
         ).reshape(-1, d)
         self.quick_inv = self.coarse_inv[self.quick][:, None, :]
         self._cycle: tuple = (None, None)
+        self._kernel_cycle: tuple | None = None
 
     # -- per cycle ----------------------------------------------------------------------------
     def _base(self, x_hat: np.ndarray):
@@ -693,13 +703,36 @@ class RegionObstacle:
         the answer (the compiled test needs no screen)."""
         del screened
         return region_contains(self.kernel_blocks, self._exact_data(x_hat), self.kernel_bounds,
-                               x_hat, targets)  # fmt: skip
+                               self.cycle_data(x_hat), x_hat, targets)  # fmt: skip
 
     def _exact_data(self, x_hat) -> tuple:
         """The compiled test's exact data: the blocks' gains (their x̂ parts are computed in
         the test, for the blocks it opens)."""
         del x_hat
         return self.kernel_exact
+
+    def cycle_data(self, x_hat) -> tuple:
+        """What the compiled test shares between the calls of one estimate ``x_hat`` (n,) on
+        one thread: the x̂ part of the block centres ``mid_b x̂`` (nb, r) with its rounding
+        allowance (nb, r), and the x̂ parts of the blocks' means (nb, B + 1, r) and chord
+        accelerations (nb, B, r), filled by the test on a block's first opening (``ready``
+        (nb,) bool)."""
+        key = (x_hat.tobytes(), threading.get_ident())
+        found = self._kernel_cycle
+        if found is not None and found[0] == key:
+            return found[1]
+        bl = self.blocks
+        nb, r, n = bl.mid.shape
+        x_hat = np.ascontiguousarray(x_hat, dtype=float)
+        centre = bl.mid @ x_hat
+        slack = ROUND_SLACK * (np.abs(bl.mid) @ np.abs(x_hat) + np.abs(bl.offset)[None])
+        data = (
+            np.ascontiguousarray(centre), np.ascontiguousarray(slack),
+            np.empty((nb, bl.size + 1, r)), np.empty((nb, bl.size, r)),
+            np.zeros(nb, dtype=np.bool_),
+        )  # fmt: skip
+        self._kernel_cycle = (key, data)
+        return data
 
     def screen(self, x_hat, targets) -> np.ndarray:
         """(k,) bool: targets already inside by the Boole sum at the configuration tables'

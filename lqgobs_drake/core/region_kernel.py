@@ -70,23 +70,19 @@ def _point_inside(zh, zl, z_out, z_in, p, table):
 
 
 @numba.njit(cache=True, nogil=True)
-def _contains(blocks, exact, bounds, x_hat, targets, inside):
-    mid, spread, gain, sd_max, R_inf, offset, scale, M, inv_inf = blocks
+def _contains(blocks, exact, bounds, cycle, x_hat, targets, inside):
+    mid_steady, spread, gain, sd_max, R_inf, offset, scale, M, inv_inf = blocks
     UF, UG, accel_x, accel_c, rate_gain, rate_offset, inv, chord_scale, offset_g = exact
     upper, lower, z_out, z_in, p, table = bounds
-    nb, r, n = mid.shape
-    d = targets.shape[1]
+    mid_x, slack, base_g, acc0, ready = cycle
+    nb, r, d = mid_steady.shape
+    n = x_hat.shape[0]
     B = accel_x.shape[1]
-    delta = np.empty(n)
     both = np.empty(n + d)
     centre = np.empty(r)
     zh = np.empty(r)
     zl = np.empty(r)
     mean = np.empty((B + 1, r))
-    # The x̂ parts of an open block's means and chord accelerations, on its first opening.
-    base_g = np.empty((nb, B + 1, r))
-    acc0 = np.empty((nb, B, r))
-    ready = np.zeros(nb, dtype=np.bool_)
     for k in range(targets.shape[0]):
         cnorm = 0.0
         for a in range(d):
@@ -97,7 +93,6 @@ def _contains(blocks, exact, bounds, x_hat, targets, inside):
             acc = x_hat[m]
             for a in range(d):
                 acc -= M[m, a] * targets[k, a]
-            delta[m] = acc
             both[m] = abs(acc)
         for i in range(r):
             acc = offset[i]
@@ -116,10 +111,11 @@ def _contains(blocks, exact, bounds, x_hat, targets, inside):
                 chord += gain[b, m] * both[m]
             free = True
             for i in range(r):
-                centre_b = centre[i]
-                half = chord * scale[i]
-                for m in range(n):
-                    centre_b += mid[b, i, m] * delta[m]
+                # The centre r0 + R∞ c + mid_b (x̂ − M c), its x̂ part from the cycle's data.
+                centre_b = centre[i] + mid_x[b, i]
+                half = chord * scale[i] + slack[b, i]
+                for a in range(d):
+                    centre_b -= mid_steady[b, i, a] * targets[k, a]
                 for m in range(n + d):
                     half += spread[b, i, m] * both[m]
                 need = z_in * sd_max[b, i]
@@ -179,17 +175,22 @@ def _contains(blocks, exact, bounds, x_hat, targets, inside):
         inside[k] = hit
 
 
-def region_contains(blocks: tuple, exact: tuple, bounds: tuple, x_hat, targets) -> np.ndarray:
-    """(k,) bool: which ``targets`` (k, d) are inside, for the block data ``blocks`` (``mid``
-    (nb, r, n), ``spread`` (nb, r, n + d), ``gain`` (nb, n + d), ``sd_max`` (nb, r), ``R_inf``
-    (r, d), ``offset`` (r,), ``scale`` (r,), ``M`` (n, d), the ∞ entry's inverse deviations
-    (r,)), the exact data ``exact`` (the means' gains on x̂ (nb, B + 1, r, n) and on the target
-    (nb, B + 1, r, d), the chord accelerations' gains on x̂ (nb, B, r, n) and on the target
-    (nb, B, r, d), the rate gains (nb, B, n) and offsets (nb, B), the inverse deviations
-    (nb, 2B + 1, r), the chord scale, the rows' offset (r,)) and ``bounds`` (``upper``,
-    ``lower`` (r,), ``z_out``, ``z_in``, p, ``tail_table()``), at the estimate ``x_hat``
-    (n,)."""
+def region_contains(blocks: tuple, exact: tuple, bounds: tuple, cycle: tuple, x_hat,
+                    targets) -> np.ndarray:  # fmt: skip
+    """(k,) bool: which ``targets`` (k, d) are inside, for the block data ``blocks`` (the
+    block centres' gain on the target ``mid_b M`` (nb, r, d), ``spread`` (nb, r, n + d),
+    ``gain`` (nb, n + d), ``sd_max`` (nb, r), ``R_inf`` (r, d), ``offset`` (r,), ``scale``
+    (r,), ``M`` (n, d), the ∞ entry's inverse deviations (r,)), the exact data ``exact`` (the
+    means' gains on x̂ (nb, B + 1, r, n) and on the target (nb, B + 1, r, d), the chord
+    accelerations' gains on x̂ (nb, B, r, n) and on the target (nb, B, r, d), the rate gains
+    (nb, B, n) and offsets (nb, B), the inverse deviations (nb, 2B + 1, r), the chord scale,
+    the rows' offset (r,)), ``bounds`` (``upper``, ``lower`` (r,), ``z_out``, ``z_in``, p,
+    ``tail_table()``) and the estimate's ``cycle`` data (``region.RegionObstacle.cycle_data``:
+    the centres' x̂ part (nb, r), its rounding allowance (nb, r), and the x̂ parts of the
+    blocks' means (nb, B + 1, r) and chord accelerations (nb, B, r), filled here on a block's
+    first opening as its ``ready`` (nb,) flag says), at the estimate ``x_hat`` (n,)."""
     targets = np.ascontiguousarray(targets, dtype=float)
     inside = np.zeros(targets.shape[0], dtype=np.bool_)
-    _contains(blocks, exact, bounds, np.ascontiguousarray(x_hat, dtype=float), targets, inside)
+    x_hat = np.ascontiguousarray(x_hat, dtype=float)
+    _contains(blocks, exact, bounds, cycle, x_hat, targets, inside)
     return inside
