@@ -448,6 +448,8 @@ def cmd_bench(args) -> int:
     json_path = _check_out(args.json, ".json", "--json")
     # Validate every scenario (built-in name or file) before spending time on any.
     scenarios = [_load(name) for name in args.scenarios]
+    if getattr(args, "limits_only", False):
+        return _bench_limits_only(args, scenarios, json_path)
     from .analysis.bench import (
         benchmark,
         benchmark_large_world,
@@ -532,6 +534,30 @@ def cmd_bench(args) -> int:
     print(f"machine: {machine_description()}")
     if json_path is not None:
         write_json_atomically(json_path, results)
+        print(f"figures written to {json_path}")
+    return 0
+
+
+def _bench_limits_only(args, scenarios, json_path) -> int:
+    """``lqgobs bench --limits-only``: the limits table (``analysis.bench.limits_table``)."""
+    from .analysis.bench import limits_table
+    from .files import write_json_atomically
+
+    repeats = args.limit_repeats if args.limit_repeats > 0 else 3
+    table = limits_table(scenarios, seed=args.seed, repeats=repeats)
+    for row in table["rows"]:
+        print(
+            f"{row['scenario']:16s} limits off {row['off_ms_median']:.3f} / "
+            f"{row['off_ms_p95']:.3f} ms, on {row['on_ms_median']:.3f} / {row['on_ms_p95']:.3f} "
+            f"ms (median / p95; {row['ratio_median']:.2f}x); CPU on {row['on_cpu_ms_median']:.3f}"
+            f" / {row['on_cpu_ms_p95']:.3f} ms ({row['ratio_cpu_median']:.2f}x); region warm-up "
+            f"{row['warm_limits_s']:.2f} s"
+        )
+    for name, why in table["not_measured"].items():
+        print(f"{name:16s} not measured: {why}")
+    print(f"machine: {table['machine']}")
+    if json_path is not None:
+        write_json_atomically(json_path, table)
         print(f"figures written to {json_path}")
     return 0
 
@@ -1196,6 +1222,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="passes of the same-process comparison with the robot's limits certified and "
         "without (0: skip it; default 3)",
+    )
+    bench.add_argument(
+        "--limits-only",
+        action="store_true",
+        help="only the comparison with the robot's limits certified and without, per scenario "
+        "of one robot (--limit-repeats passes, default 3), as one table (docs/benchmarks.md)",
     )
     bench.add_argument(
         "--json",

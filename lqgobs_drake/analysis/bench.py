@@ -310,6 +310,36 @@ def compare_limits(scenario: Scenario, *, seed: int = 0, cycles: int = 300, repe
     return out
 
 
+#: The columns of the limits table (``limits_table``), from ``compare_limits``.
+LIMITS_COLUMNS = (
+    "off_ms_median", "off_ms_p95", "on_ms_median", "on_ms_p95", "ratio_median", "ratio_p95",
+    "off_cpu_ms_median", "off_cpu_ms_p95", "on_cpu_ms_median", "on_cpu_ms_p95",
+    "ratio_cpu_median", "ratio_cpu_p95", "warm_limits_s", "warm_limits_cpu_s", "cells",
+    "cycles", "same_choice", "blocked_on", "on_choices_digest",
+)  # fmt: skip
+
+
+def limits_table(scenarios, *, seed: int = 0, cycles: int = 300, repeats: int = 3) -> dict:
+    """``compare_limits`` of each of ``scenarios`` (``Scenario``s) as one JSON-ready table:
+    ``rows`` (one per scenario of one robot, the ``LIMITS_COLUMNS`` and its ``scenario``),
+    ``not_measured`` (scenario name → why: ``compare_limits`` replays the cycles of one
+    robot's selector, so a team is left out), ``seed``, ``cycles``, ``repeats``, ``machine``.
+    """
+    rows, skipped = [], {}
+    for scenario in scenarios:
+        if len(scenario.robots) > 1:
+            skipped[scenario.name] = (
+                "several robots: the recorded run replays one robot's selector only"
+            )
+            continue
+        found = compare_limits(scenario, seed=seed, cycles=cycles, repeats=repeats)
+        rows.append({"scenario": scenario.name} | {k: found[k] for k in LIMITS_COLUMNS})
+    return {
+        "seed": int(seed), "cycles": int(cycles), "repeats": int(repeats),
+        "machine": machine_description(), "rows": rows, "not_measured": skipped,
+    }  # fmt: skip
+
+
 #: The bounds compared by ``compare_bounds``: the half-space test and its exact tightening.
 COMPARED_BOUNDS = ("halfspace", "exact")
 
