@@ -57,7 +57,7 @@ from .prediction import (
     discrete_step,
     flow_bounds,
 )
-from .region_kernel import region_contains, tail_table
+from .region_kernel import region_contains, region_furthest_free, tail_table
 
 __all__ = [
     "DEFAULT_REFINE",
@@ -772,13 +772,17 @@ class RegionObstacle:
         return np.minimum(ndtr(-z_hi).sum(-1) + ndtr(-z_lo).sum(-1), 1.0)
 
     def furthest_free(self, x_hat, targets) -> int:
-        """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: tested
-        from the end in chunks that double (after the quick screen without the compiled
-        test)."""
+        """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: the
+        compiled test one target at a time from the end, stopping at the first outside
+        (without it: the quick screen, then chunks from the end that double)."""
         x_hat, targets = self._check(x_hat, targets)
-        idx = np.arange(targets.shape[0])
-        if self.blocks is None:
-            idx = np.flatnonzero(~self.quick_screen(x_hat, targets))
+        if self.blocks is not None:
+            if targets.shape[0] == 0:
+                return -1
+            return region_furthest_free(self.kernel_blocks, self._exact_data(x_hat),
+                                        self.kernel_bounds, self.cycle_data(x_hat), x_hat,
+                                        targets)  # fmt: skip
+        idx = np.flatnonzero(~self.quick_screen(x_hat, targets))
         hi, size = idx.size, CHUNK
         while hi > 0:
             chunk = idx[max(0, hi - size) : hi]

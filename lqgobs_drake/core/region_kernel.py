@@ -18,7 +18,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["region_contains", "tail_table"]
+__all__ = ["region_contains", "region_furthest_free", "tail_table"]
 
 _SQRT_HALF = 1.0 / math.sqrt(2.0)
 
@@ -70,109 +70,156 @@ def _point_inside(zh, zl, z_out, z_in, p, table):
 
 
 @numba.njit(cache=True, nogil=True)
-def _contains(blocks, exact, bounds, cycle, x_hat, targets, inside):
-    mid_steady, spread, gain, sd_max, R_inf, offset, scale, M, inv_inf = blocks
-    UF, UG, accel_x, accel_c, rate_gain, rate_offset, inv, chord_scale, offset_g = exact
-    upper, lower, z_out, z_in, p, table = bounds
-    mid_x, slack, base_g, acc0, ready = cycle
-    nb, r, d = mid_steady.shape
-    n = x_hat.shape[0]
-    B = accel_x.shape[1]
-    both = np.empty(n + d)
-    centre = np.empty(r)
-    zh = np.empty(r)
-    zl = np.empty(r)
-    mean = np.empty((B + 1, r))
-    for k in range(targets.shape[0]):
-        cnorm = 0.0
+def _scratch(r, n, d, B):
+    """Work arrays of ``_inside``: |δ| and |c| (n + d), the centres, the margins (r each), the
+    open block's means (B + 1, r)."""
+    return np.empty(n + d), np.empty(r), np.empty(r), np.empty(r), np.empty((B + 1, r))
+
+
+@numba.njit(cache=True, nogil=True)
+def _block_free(blocks, bounds, cycle, targets, k, b, both, centre):
+    """Whether block b's certified interval of every row's mean clears both bounds by
+    ``z_in`` of the block's largest deviation for target k (``centre``: its ∞ part)."""
+    mid_steady, spread, gain, sd_max, _, _, scale, _, _ = blocks
+    upper, lower, _, z_in, _, _ = bounds
+    mid_x, slack = cycle[0], cycle[1]
+    r, d = mid_steady.shape[1:]
+    chord = 0.0
+    for m in range(both.shape[0]):
+        chord += gain[b, m] * both[m]
+    for i in range(r):
+        # The centre r0 + R∞ c + mid_b (x̂ − M c), its x̂ part from the cycle's data.
+        centre_b = centre[i] + mid_x[b, i]
+        half = chord * scale[i] + slack[b, i]
         for a in range(d):
-            cnorm += targets[k, a] * targets[k, a]
-            both[n + a] = abs(targets[k, a])
-        cnorm = math.sqrt(cnorm)
-        for m in range(n):
-            acc = x_hat[m]
-            for a in range(d):
-                acc -= M[m, a] * targets[k, a]
-            both[m] = abs(acc)
+            centre_b -= mid_steady[b, i, a] * targets[k, a]
+        for m in range(both.shape[0]):
+            half += spread[b, i, m] * both[m]
+        need = z_in * sd_max[b, i]
+        if upper[i] - (centre_b + half) < need or (centre_b - half) - lower[i] < need:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _open_block(exact, cycle, x_hat, b):
+    """The x̂ parts of block b's means and chord accelerations, into the cycle's data."""
+    UF, accel_x, offset_g = exact[0], exact[2], exact[8]
+    base_g, acc0, ready = cycle[2], cycle[3], cycle[4]
+    B, r, n = accel_x.shape[1:]
+    for j in range(B + 1):
         for i in range(r):
-            acc = offset[i]
+            acc = offset_g[i]
+            for m in range(n):
+                acc += UF[b, j, i, m] * x_hat[m]
+            base_g[b, j, i] = acc
+    for j in range(B):
+        for i in range(r):
+            acc = 0.0
+            for m in range(n):
+                acc += accel_x[b, j, i, m] * x_hat[m]
+            acc0[b, j, i] = acc
+    ready[b] = True
+
+
+@numba.njit(cache=True, nogil=True)
+def _block_inside(exact, bounds, cycle, targets, k, b, both, cnorm, work):
+    """Whether some instant of block b (its grid times, then its sub-steps' chord bounds)
+    puts target k inside (the block opened: ``_open_block``)."""
+    _, UG, _, accel_c, rate_gain, rate_offset, inv, chord_scale, _ = exact
+    upper, lower, z_out, z_in, p, table = bounds
+    base_g, acc0 = cycle[2], cycle[3]
+    zh, zl, mean, scale = work
+    B, r, d = accel_c.shape[1:]
+    n = rate_gain.shape[2]
+    for j in range(B + 1):
+        for i in range(r):
+            acc = base_g[b, j, i]
             for a in range(d):
-                acc += R_inf[i, a] * targets[k, a]
-            centre[i] = acc
-            zh[i] = (upper[i] - acc) * inv_inf[i]
-            zl[i] = (acc - lower[i]) * inv_inf[i]
+                acc += UG[b, j, i, a] * targets[k, a]
+            mean[j, i] = acc
+            zh[i] = (upper[i] - acc) * inv[b, j, i]
+            zl[i] = (acc - lower[i]) * inv[b, j, i]
         if _point_inside(zh, zl, z_out, z_in, p, table):
-            inside[k] = True
+            return True
+    for j in range(B):
+        sq = 0.0
+        for i in range(r):
+            acc = acc0[b, j, i]
+            for a in range(d):
+                acc += accel_c[b, j, i, a] * targets[k, a]
+            sq += acc * acc
+        err = chord_scale * math.sqrt(sq) + rate_offset[b, j] * cnorm
+        for m in range(n):
+            err += rate_gain[b, j, m] * both[m]
+        for i in range(r):
+            e = err * scale[i]
+            hi = max(mean[j, i], mean[j + 1, i]) + e
+            lo = min(mean[j, i], mean[j + 1, i]) - e
+            zh[i] = (upper[i] - hi) * inv[b, B + 1 + j, i]
+            zl[i] = (lo - lower[i]) * inv[b, B + 1 + j, i]
+        if _point_inside(zh, zl, z_out, z_in, p, table):
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def _inside(blocks, exact, bounds, cycle, x_hat, targets, k, work):
+    """Whether target k of ``targets`` is inside (``region_contains``' data; ``work`` from
+    ``_scratch``): the ∞ entry, then the blocks in time order, each certified free by its
+    interval or tested exactly, until an instant is inside."""
+    R_inf, offset, scale, M, inv_inf = blocks[4], blocks[5], blocks[6], blocks[7], blocks[8]
+    upper, lower, z_out, z_in, p, table = bounds
+    both, centre, zh, zl, mean = work
+    nb, r, d = blocks[0].shape
+    n = x_hat.shape[0]
+    cnorm = 0.0
+    for a in range(d):
+        cnorm += targets[k, a] * targets[k, a]
+        both[n + a] = abs(targets[k, a])
+    cnorm = math.sqrt(cnorm)
+    for m in range(n):
+        acc = x_hat[m]
+        for a in range(d):
+            acc -= M[m, a] * targets[k, a]
+        both[m] = abs(acc)
+    for i in range(r):
+        acc = offset[i]
+        for a in range(d):
+            acc += R_inf[i, a] * targets[k, a]
+        centre[i] = acc
+        zh[i] = (upper[i] - acc) * inv_inf[i]
+        zl[i] = (acc - lower[i]) * inv_inf[i]
+    if _point_inside(zh, zl, z_out, z_in, p, table):
+        return True
+    ready = cycle[4]
+    for b in range(nb):
+        if _block_free(blocks, bounds, cycle, targets, k, b, both, centre):
             continue
-        hit = False
-        for b in range(nb):
-            chord = 0.0
-            for m in range(n + d):
-                chord += gain[b, m] * both[m]
-            free = True
-            for i in range(r):
-                # The centre r0 + R∞ c + mid_b (x̂ − M c), its x̂ part from the cycle's data.
-                centre_b = centre[i] + mid_x[b, i]
-                half = chord * scale[i] + slack[b, i]
-                for a in range(d):
-                    centre_b -= mid_steady[b, i, a] * targets[k, a]
-                for m in range(n + d):
-                    half += spread[b, i, m] * both[m]
-                need = z_in * sd_max[b, i]
-                if upper[i] - (centre_b + half) < need or (centre_b - half) - lower[i] < need:
-                    free = False
-                    break
-            if free:
-                continue
-            if not ready[b]:
-                for j in range(B + 1):
-                    for i in range(r):
-                        acc = offset_g[i]
-                        for m in range(n):
-                            acc += UF[b, j, i, m] * x_hat[m]
-                        base_g[b, j, i] = acc
-                for j in range(B):
-                    for i in range(r):
-                        acc = 0.0
-                        for m in range(n):
-                            acc += accel_x[b, j, i, m] * x_hat[m]
-                        acc0[b, j, i] = acc
-                ready[b] = True
-            for j in range(B + 1):
-                for i in range(r):
-                    acc = base_g[b, j, i]
-                    for a in range(d):
-                        acc += UG[b, j, i, a] * targets[k, a]
-                    mean[j, i] = acc
-                    zh[i] = (upper[i] - acc) * inv[b, j, i]
-                    zl[i] = (acc - lower[i]) * inv[b, j, i]
-                if _point_inside(zh, zl, z_out, z_in, p, table):
-                    hit = True
-                    break
-            if hit:
-                break
-            for j in range(B):
-                sq = 0.0
-                for i in range(r):
-                    acc = acc0[b, j, i]
-                    for a in range(d):
-                        acc += accel_c[b, j, i, a] * targets[k, a]
-                    sq += acc * acc
-                err = chord_scale * math.sqrt(sq) + rate_offset[b, j] * cnorm
-                for m in range(n):
-                    err += rate_gain[b, j, m] * both[m]
-                for i in range(r):
-                    e = err * scale[i]
-                    hi = max(mean[j, i], mean[j + 1, i]) + e
-                    lo = min(mean[j, i], mean[j + 1, i]) - e
-                    zh[i] = (upper[i] - hi) * inv[b, B + 1 + j, i]
-                    zl[i] = (lo - lower[i]) * inv[b, B + 1 + j, i]
-                if _point_inside(zh, zl, z_out, z_in, p, table):
-                    hit = True
-                    break
-            if hit:
-                break
-        inside[k] = hit
+        if not ready[b]:
+            _open_block(exact, cycle, x_hat, b)
+        if _block_inside(exact, bounds, cycle, targets, k, b, both, cnorm,
+                         (zh, zl, mean, scale)):  # fmt: skip
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def _contains(blocks, exact, bounds, cycle, x_hat, targets, inside):
+    r, d = blocks[0].shape[1:]
+    work = _scratch(r, x_hat.shape[0], d, exact[2].shape[1])
+    for k in range(targets.shape[0]):
+        inside[k] = _inside(blocks, exact, bounds, cycle, x_hat, targets, k, work)
+
+
+@numba.njit(cache=True, nogil=True)
+def _furthest_free(blocks, exact, bounds, cycle, x_hat, targets):
+    r, d = blocks[0].shape[1:]
+    work = _scratch(r, x_hat.shape[0], d, exact[2].shape[1])
+    for k in range(targets.shape[0] - 1, -1, -1):
+        if not _inside(blocks, exact, bounds, cycle, x_hat, targets, k, work):
+            return k
+    return -1
 
 
 def region_contains(blocks: tuple, exact: tuple, bounds: tuple, cycle: tuple, x_hat,
@@ -194,3 +241,12 @@ def region_contains(blocks: tuple, exact: tuple, bounds: tuple, cycle: tuple, x_
     x_hat = np.ascontiguousarray(x_hat, dtype=float)
     _contains(blocks, exact, bounds, cycle, x_hat, targets, inside)
     return inside
+
+
+def region_furthest_free(blocks: tuple, exact: tuple, bounds: tuple, cycle: tuple, x_hat,
+                         targets) -> int:  # fmt: skip
+    """Index of the last of ``targets`` (k, d) outside, or −1: ``region_contains``' test on
+    one target at a time from the end, stopping at the first outside."""
+    targets = np.ascontiguousarray(targets, dtype=float)
+    x_hat = np.ascontiguousarray(x_hat, dtype=float)
+    return int(_furthest_free(blocks, exact, bounds, cycle, x_hat, targets))
