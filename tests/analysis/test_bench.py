@@ -6,10 +6,12 @@ from __future__ import annotations
 import numpy as np
 
 from lqgobs_drake.analysis.bench import (
+    LIMITS_COLUMNS,
     bench_limits,
     benchmark,
     benchmark_large_world,
     compare_limits,
+    limits_table,
     near_path_obstacles,
 )
 from lqgobs_drake.core.geometry import Box
@@ -117,4 +119,21 @@ def test_limits_comparison_reports_both_sides():
         assert report[f"{side}_ms_p95"] >= report[f"{side}_ms_median"] > 0
     assert report["ratio_median"] == report["on_ms_median"] / report["off_ms_median"]
     assert 0.0 <= report["same_choice"] <= 1.0 and 0.0 <= report["blocked_on"] <= 1.0
-    assert report["warm_limits_s"] >= 0.0
+    assert report["warm_limits_s"] >= 0.0 and report["warm_limits_cpu_s"] >= 0.0
+    for side in ("on", "off"):
+        assert report[f"{side}_cpu_ms_p95"] >= report[f"{side}_cpu_ms_median"] > 0
+    assert report["ratio_cpu_median"] == report["on_cpu_ms_median"] / report["off_cpu_ms_median"]
+    assert len(report["on_choices_digest"]) == 16
+
+
+def test_limits_table_rows_and_teams_left_out():
+    """One row per scenario of one robot with every column, a team named with the reason it
+    is left out; the same run decides alike (same digest) when measured twice."""
+    disc = load_scenario("disc")
+    table = limits_table([disc, load_scenario("swap-4")], cycles=20, repeats=1)
+    assert [row["scenario"] for row in table["rows"]] == ["disc"]
+    assert set(LIMITS_COLUMNS) <= set(table["rows"][0])
+    assert list(table["not_measured"]) == ["swap-4"]
+    assert table["cycles"] == 20 and table["repeats"] == 1
+    again = compare_limits(disc, cycles=20, repeats=1)
+    assert again["on_choices_digest"] == table["rows"][0]["on_choices_digest"]
