@@ -161,6 +161,8 @@ def cmd_bench(args) -> int:
     json_path = check_out(args.json, ".json", "--json")
     # Validate every scenario (built-in name or file) before spending time on any.
     scenarios = [load_scenario(name).plan() for name in args.scenarios]
+    if getattr(args, "limits_only", False):
+        return cmd_bench_limits(args, scenarios, json_path)
     results = {}
     bar = tqdm(total=len(scenarios), desc="bench", unit="scenario", leave=False, disable=None)
     for scenario in scenarios:
@@ -176,6 +178,27 @@ def cmd_bench(args) -> int:
     bar.close()
     print(f"machine: {machine_description()}")
     write_json(json_path, results, "figures")
+    return 0
+
+
+def cmd_bench_limits(args, scenarios, json_path) -> int:
+    """``lqgobs bench --limits-only``: the limits table (``analysis.bench.limits_table``)."""
+    from ..analysis.bench import limits_table
+
+    repeats = args.limit_repeats if args.limit_repeats > 0 else 3
+    table = limits_table(scenarios, seed=args.seed, repeats=repeats)
+    for row in table["rows"]:
+        print(
+            f"{row['scenario']:16s} limits off {row['off_ms_median']:.3f} / "
+            f"{row['off_ms_p95']:.3f} ms, on {row['on_ms_median']:.3f} / {row['on_ms_p95']:.3f} "
+            f"ms (median / p95; {row['ratio_median']:.2f}x); CPU on {row['on_cpu_ms_median']:.3f}"
+            f" / {row['on_cpu_ms_p95']:.3f} ms ({row['ratio_cpu_median']:.2f}x); region warm-up "
+            f"{row['warm_limits_s']:.2f} s"
+        )
+    for name, why in table["not_measured"].items():
+        print(f"{name:16s} not measured: {why}")
+    print(f"machine: {table['machine']}")
+    write_json(json_path, table, "figures")
     return 0
 
 
@@ -239,6 +262,12 @@ def add_parser(sub) -> None:
         metavar="N",
         help="passes of the same-process comparison with the robot's limits certified and "
         "without (0: skip it; default 3)",
+    )
+    bench.add_argument(
+        "--limits-only",
+        action="store_true",
+        help="only the comparison with the robot's limits certified and without, per scenario "
+        "of one robot (--limit-repeats passes, default 3), as one table (docs/benchmarks.md)",
     )
     bench.add_argument(
         "--json",

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,7 +47,7 @@ from pydrake.math import RealContinuousLyapunovEquation, RealDiscreteLyapunovEqu
 from scipy.special import ndtr, ndtri
 
 from ...errors import LQGObsError, ModelError
-from ..kernels.region_kernel import region_contains, tail_table
+from ..kernels.region_kernel import region_contains, region_furthest_free, tail_table
 from ..model.limits import Limits
 from ..model.linear import ClosedLoop
 from ..model.prediction import (
@@ -94,6 +95,10 @@ SD_FLOOR = 1e-150
 CHUNK = 8
 #: Sub-steps per block of the block screen (``RegionBlocks``).
 BLOCK = 16
+#: Relative allowance for rounding in the compiled block screen's regrouped sums (the x̂ and
+#: target parts of the block centres summed apart): far above the sums' rounding error, far
+#: below any margin that matters.
+ROUND_SLACK = 1e-12
 
 
 def affine_rows(F_rows, G_rows, x_hat, targets) -> np.ndarray:
@@ -615,15 +620,19 @@ class RegionObstacle:
             self.block_inv = np.ascontiguousarray(
                 np.concatenate([self.inv_sd[bl.grid], self.inv_sd[self.num_fine + bl.sub]], axis=1)
             )
+            nb, r = bl.sd_max.shape
+            n = bl.mid.shape[2]
+            # The block centres' target part ``(mid_b M) c`` (the x̂ part is the cycle's); the
+            # target's spread widened by a rounding allowance for the regrouped sums.
+            mid_steady = bl.mid @ bl.steady_map  # (nb, r, d)
+            spread = bl.spread_flat.reshape(nb, r, -1).copy()
+            spread[:, :, n:] += ROUND_SLACK * (np.abs(mid_steady) + np.abs(bl.R_inf)[None])
             self.kernel_blocks = (
-                bl.mid, np.ascontiguousarray(bl.spread_flat.reshape(bl.mid.shape[0], -1,
-                                                                    bl.gain_flat.shape[1])),
-                bl.gain_flat, bl.sd_max, np.ascontiguousarray(bl.R_inf), bl.offset, bl.scale,
+                np.ascontiguousarray(mid_steady), np.ascontiguousarray(spread), bl.gain_flat,
+                bl.sd_max, np.ascontiguousarray(bl.R_inf), bl.offset, bl.scale,
                 np.ascontiguousarray(bl.steady_map),
                 np.ascontiguousarray(self.inv_sd[self.num_fine - 1]),
             )  # fmt: skip
-            nb, r = bl.sd_max.shape
-            n = bl.mid.shape[2]
             self.kernel_exact = (
                 bl.UF_flat.reshape(nb, bl.size + 1, r, n), bl.UG,
                 bl.accel_x_flat.reshape(nb, bl.size, r, n), bl.accel_c, bl.rate_gain,
@@ -644,6 +653,7 @@ class RegionObstacle:
         ).reshape(-1, d)
         self.quick_inv = self.coarse_inv[self.quick][:, None, :]
         self._cycle: tuple = (None, None)
+        self._kernel_cycle: tuple | None = None
 
     # -- per cycle ----------------------------------------------------------------------------
     def _base(self, x_hat: np.ndarray):
@@ -727,13 +737,36 @@ class RegionObstacle:
         the answer (the compiled test needs no screen)."""
         del screened
         return region_contains(self.kernel_blocks, self._exact_data(x_hat), self.kernel_bounds,
-                               x_hat, targets)  # fmt: skip
+                               self.cycle_data(x_hat), x_hat, targets)  # fmt: skip
 
     def _exact_data(self, x_hat) -> tuple:
         """The compiled test's exact data: the blocks' gains (their x̂ parts are computed in
         the test, for the blocks it opens)."""
         del x_hat
         return self.kernel_exact
+
+    def cycle_data(self, x_hat) -> tuple:
+        """What the compiled test shares between the calls of one estimate ``x_hat`` (n,) on
+        one thread: the x̂ part of the block centres ``mid_b x̂`` (nb, r) with its rounding
+        allowance (nb, r), and the x̂ parts of the blocks' means (nb, B + 1, r) and chord
+        accelerations (nb, B, r), filled by the test on a block's first opening (``ready``
+        (nb,) bool)."""
+        key = (x_hat.tobytes(), threading.get_ident())
+        found = self._kernel_cycle
+        if found is not None and found[0] == key:
+            return found[1]
+        bl = self.blocks
+        nb, r, n = bl.mid.shape
+        x_hat = np.ascontiguousarray(x_hat, dtype=float)
+        centre = bl.mid @ x_hat
+        slack = ROUND_SLACK * (np.abs(bl.mid) @ np.abs(x_hat) + np.abs(bl.offset)[None])
+        data = (
+            np.ascontiguousarray(centre), np.ascontiguousarray(slack),
+            np.empty((nb, bl.size + 1, r)), np.empty((nb, bl.size, r)),
+            np.zeros(nb, dtype=np.bool_),
+        )  # fmt: skip
+        self._kernel_cycle = (key, data)
+        return data
 
     def screen(self, x_hat, targets) -> np.ndarray:
         """(k,) bool: targets already inside by the Boole sum at the configuration tables'
@@ -773,13 +806,17 @@ class RegionObstacle:
         return np.minimum(ndtr(-z_hi).sum(-1) + ndtr(-z_lo).sum(-1), 1.0)
 
     def furthest_free(self, x_hat, targets) -> int:
-        """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: tested
-        from the end in chunks that double (after the quick screen without the compiled
-        test)."""
+        """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: the
+        compiled test one target at a time from the end, stopping at the first outside
+        (without it: the quick screen, then chunks from the end that double)."""
         x_hat, targets = self._check(x_hat, targets)
-        idx = np.arange(targets.shape[0])
-        if self.blocks is None:
-            idx = np.flatnonzero(~self.quick_screen(x_hat, targets))
+        if self.blocks is not None:
+            if targets.shape[0] == 0:
+                return -1
+            return region_furthest_free(self.kernel_blocks, self._exact_data(x_hat),
+                                        self.kernel_bounds, self.cycle_data(x_hat), x_hat,
+                                        targets)  # fmt: skip
+        idx = np.flatnonzero(~self.quick_screen(x_hat, targets))
         hi, size = idx.size, CHUNK
         while hi > 0:
             chunk = idx[max(0, hi - size) : hi]
