@@ -63,6 +63,7 @@ __all__ = [
     "MovingObstacle",
     "ObstaclePrediction",
     "extend_estimate",
+    "moving_obstacle_prediction",
     "moving_obstacle_test",
     "peer_balls",
     "peer_obstacle",
@@ -488,18 +489,34 @@ class AugmentedRobot:
         )
 
 
-def moving_obstacle_test(
-    static: LQGObstacle, obstacle: MovingObstacle, *, now: float, p: float
-) -> LQGObstacle:
-    """The LQG-Obstacle (for ``[x̂, 1]``) of one moving obstacle at ``now`` s, with the robot,
-    tables, bound and options of ``static`` and probability ``p``."""
+def moving_obstacle_prediction(
+    static: LQGObstacle, obstacle: MovingObstacle, *, now: float
+) -> ObstaclePrediction:
+    """``obstacle``'s ``ObstaclePrediction`` at ``now`` s on the table times of ``static``
+    (what ``moving_obstacle_test`` builds its relative tables from)."""
     if obstacle.dim != static.dim:
         raise LQGObsError(
             f"{obstacle.name} is {obstacle.dim}-D but the robot's configuration is {static.dim}-D"
         )
     # The prediction on the static tables' own times: well-formed by construction, so the
     # relative tables are built without checking it again (this runs per obstacle and cycle).
-    pred = obstacle._predict(_scalar(now, "now"), np.asarray(static.tables.times, dtype=float))
+    return obstacle._predict(_scalar(now, "now"), np.asarray(static.tables.times, dtype=float))
+
+
+def moving_obstacle_test(
+    static: LQGObstacle,
+    obstacle: MovingObstacle,
+    *,
+    now: float,
+    p: float,
+    prediction: ObstaclePrediction | None = None,
+) -> LQGObstacle:
+    """The LQG-Obstacle (for ``[x̂, 1]``) of one moving obstacle at ``now`` s, with the robot,
+    tables, bound and options of ``static`` and probability ``p``. ``prediction``: the
+    obstacle's ``moving_obstacle_prediction`` at ``now``, when already made."""
+    pred = prediction
+    if pred is None:
+        pred = moving_obstacle_prediction(static, obstacle, now=now)
     between = static.tables.between is not None
     tables = checked_relative_tables(
         static.tables,

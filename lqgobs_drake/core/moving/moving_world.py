@@ -27,9 +27,9 @@ from .moving import (
     MovingObstacle,
     budget_members,
     extend_estimate,
-    moving_obstacle_test,
     risk_split,
 )
+from .reach import PendingTests
 
 __all__ = ["MovingWorldObstacle", "moving_world"]
 
@@ -38,12 +38,16 @@ class MovingWorldObstacle:
     """The LQG-Obstacle of a world of static and moving obstacles (module doc).
 
     ``static``: the static obstacle (its p is the shared group's), or None; ``moving``:
-    relative-tables obstacles (``moving_obstacle_test``), ``shared[i]`` True when obstacle i
-    is a known one that shares the robot's ellipsoid with the static group (then its p must be
-    the group's); ``groups``: ``BallGroup`` s, each ball its own separate group at the group's
-    p. The constructor checks ``p_shared + Σ_separate p_i ≤ p``. ``contains`` and ``risk``
-    take the robot's estimate ``x_hat`` (n,) and append the 1 themselves; ``robot``: the
-    robot's model (default the static obstacle's).
+    relative-tables obstacles (``moving_obstacle_test``) and ``pending`` (a
+    ``core.moving.reach.PendingTests``: moving obstacles whose tests are built on first use
+    and culled by reach in ``contains`` and ``furthest_free``, with the same answers), after
+    them in order; ``shared[i]`` True when obstacle i (of both, in that order) is a known one
+    that shares the robot's ellipsoid with the static group (then its p must be the group's);
+    ``groups``: ``BallGroup`` s, each ball its own separate group at the group's p. The
+    constructor checks ``p_shared + Σ_separate p_i ≤ p``. ``contains`` and ``risk`` take the
+    robot's estimate ``x_hat`` (n,) and append the 1 themselves; ``robot``: the robot's model
+    (default the static obstacle's). ``moving``: every relative-tables test, in order (the
+    pending ones built).
     """
 
     def __init__(
@@ -55,23 +59,36 @@ class MovingWorldObstacle:
         shared: Sequence[bool] | None = None,
         robot=None,
         groups: Sequence[BallGroup] = (),
+        pending: PendingTests | None = None,
     ):
         self.p = validate_probability(p)
         #: The robot's own model (n states), for the selection's fallbacks (default: the
         #: static obstacle's).
         self.robot = robot if robot is not None else getattr(static, "robot", None)
         self.static = static
-        self.moving = list(moving)
+        self._built = list(moving)
+        self._pending = pending if pending is not None and len(pending) else None
+        self._probs = [o.p for o in self._built]
+        if self._pending is not None:
+            self._probs += self._pending.probs
         self.groups = list(groups)
-        self.shared = [False] * len(self.moving) if shared is None else [bool(s) for s in shared]
-        if len(self.shared) != len(self.moving):
+        count = len(self._probs)
+        self.shared = [False] * count if shared is None else [bool(s) for s in shared]
+        if len(self.shared) != count:
             raise LQGObsError("shared must have one flag per moving obstacle")
-        tests = self.moving + [g.test for g in self.groups]
-        if static is None and not tests:
+        tests = self._built + [g.test for g in self.groups]
+        if static is None and not tests and self._pending is None:
             raise LQGObsError("a world needs a static obstacle or a moving one")
-        first = static if static is not None else tests[0]
+        if static is not None:
+            first = static
+            self.num_states = static.robot.closed_loop.model.num_states
+        elif tests:
+            first = tests[0]
+            self.num_states = first.robot.closed_loop.model.num_states - 1
+        else:
+            first = self._pending.static
+            self.num_states = first.robot.closed_loop.model.num_states
         self.bound, self.dim = first.bound, first.dim
-        self.num_states = first.robot.closed_loop.model.num_states - (static is None)
         for i, obs in enumerate(tests):
             if obs.bound != self.bound or obs.dim != self.dim:
                 raise LQGObsError(f"moving obstacle {i} has another bound or dimension")
@@ -79,10 +96,19 @@ class MovingWorldObstacle:
                 raise LQGObsError(f"moving obstacle {i} is not on relative tables of this robot")
         #: A test on relative tables, which checks the extended estimate and targets.
         self._checker = tests[0] if tests else None
+        if self._pending is not None and self._pending.static.bound != self.bound:
+            raise LQGObsError("the pending moving obstacles have another bound")
         self._check_budget()
 
+    @property
+    def moving(self) -> list[LQGObstacle]:
+        """Every moving obstacle's relative-tables test, in order (the pending ones built)."""
+        if self._pending is None:
+            return self._built
+        return self._built + self._pending.all_tests()
+
     def _check_budget(self) -> None:
-        shared = [o.p for o, s in zip(self.moving, self.shared, strict=True) if s]
+        shared = [q for q, s in zip(self._probs, self.shared, strict=True) if s]
         if self.static is not None:
             shared.append(self.static.p)
         if shared and max(shared) != min(shared):
@@ -90,7 +116,7 @@ class MovingWorldObstacle:
         if self.bound == "halfspace" and any(self.shared):
             raise LQGObsError("with bound='halfspace' every moving obstacle is its own group")
         total = (shared[0] if shared else 0.0) + sum(
-            o.p for o, s in zip(self.moving, self.shared, strict=True) if not s
+            q for q, s in zip(self._probs, self.shared, strict=True) if not s
         )
         total += sum(g.budget for g in self.groups)
         if total > self.p * (1 + BUDGET_RTOL):
@@ -103,9 +129,15 @@ class MovingWorldObstacle:
         targets = targets[None] if targets.ndim == 1 else targets
         if x_hat.shape != (self.num_states,):
             raise LQGObsError(f"x_hat must have shape ({self.num_states},), got {x_hat.shape}")
-        if self._checker is None:
+        if self._checker is not None:
+            check = self._checker.internals().check_inputs
+            x_ext, targets = check(extend_estimate(x_hat), targets)
+        elif self._pending is not None:
+            # The same checks as a relative test's, on x̂ (finite iff [x̂, 1] is).
+            x_hat, targets = self._pending.static.internals().check_inputs(x_hat, targets)
+            x_ext = extend_estimate(x_hat)
+        else:
             return x_hat, None, targets
-        x_ext, targets = self._checker.internals().check_inputs(extend_estimate(x_hat), targets)
         return x_hat, x_ext, targets
 
     def contains(self, x_hat, targets) -> np.ndarray:
@@ -117,7 +149,10 @@ class MovingWorldObstacle:
         inside = np.zeros(targets.shape[0], dtype=bool)
         if self.static is not None:
             inside = self.static.contains(x_hat, targets)
-        tests = [obs.internals().contains_checked for obs in self.moving]
+        tests = [obs.internals().contains_checked for obs in self._built]
+        if self._pending is not None:
+            # Culled by reach (core.moving.reach): the others would leave every target free.
+            tests += [self._pending_contains(i) for i in self._pending.near(x_ext, targets)]
         tests += [g.contains for g in self.groups]
         for test in tests:
             free = np.flatnonzero(~inside)
@@ -125,6 +160,15 @@ class MovingWorldObstacle:
                 break
             inside[free[test(x_ext, targets[free])]] = True
         return inside
+
+    def _pending_contains(self, i: int):
+        """The membership test of pending obstacle ``i``, its test built on the first call."""
+        pending = self._pending
+
+        def contains(x_ext, targets):
+            return pending.test(i).internals().contains_checked(x_ext, targets)
+
+        return contains
 
     def furthest_free(self, x_hat, targets, *, chunk: int = 24) -> int:
         """Index of the last free target of ``targets`` (k, d), or −1: the last ``chunk``
@@ -175,10 +219,11 @@ class MovingWorldObstacle:
         to the bit: the same Euclidean distances and risk terms, elementwise. A ball beyond the
         half-space reach of every mean, which ``risk_bounds`` leaves out as 0.0, has ``D ≥ 40``
         here too, whose terms are 0.0 as well."""
-        balls = self._single_balls()
-        out: list = [None] * len(self.moving)
+        moving = self.moving
+        balls = self._single_balls(moving)
+        out: list = [None] * len(moving)
         if len(balls) > 1:
-            tests = [self.moving[i] for i in balls]
+            tests = [moving[i] for i in balls]
             # (d, B, J, k): every ball's relative means, coordinate-major.
             coords = np.stack([obs.tables.means_cm(x_ext, targets) for obs in tests], axis=1)
             centers = np.stack([obs.obstacles[0].center for obs in tests], axis=1)  # (d, B)
@@ -193,16 +238,17 @@ class MovingWorldObstacle:
                 out[i] = (lower[b], upper[b])
         return [
             part if part is not None else obs.risk_bounds(x_ext, targets)
-            for part, obs in zip(out, self.moving, strict=True)
+            for part, obs in zip(out, moving, strict=True)
         ]
 
-    def _single_balls(self) -> list[int]:
+    @staticmethod
+    def _single_balls(moving) -> list[int]:
         """The moving obstacles whose tests hold one ball under the ellipsoid or half-space
-        bound (tracked discs, peers given one by one): their risks and risk bounds are computed
-        in one pass."""
+        bound (tracked discs, peers given one by one), of the tests ``moving``: their risks and
+        risk bounds are computed in one pass."""
         return [
             i
-            for i, obs in enumerate(self.moving)
+            for i, obs in enumerate(moving)
             if obs.bound != "exact"
             and len(obs.obstacles) == 1
             and isinstance(obs.obstacles[0], Ball)
@@ -213,10 +259,11 @@ class MovingWorldObstacle:
         balls among them get their exact distances in one batch (``geometry.balls_mahalanobis``,
         each ball converging on its own: the same numbers to the bit), and a ball that
         ``risk`` leaves out (beyond the half-space reach of every mean) is 0.0 as there."""
-        balls = self._single_balls()
-        out: list = [None] * len(self.moving)
+        moving = self.moving
+        balls = self._single_balls(moving)
+        out: list = [None] * len(moving)
         if len(balls) > 1:
-            tests = [self.moving[i] for i in balls]
+            tests = [moving[i] for i in balls]
             means = [obs.tables.means(x_ext, targets) for obs in tests]  # (J, k, d) each
             y = np.stack(
                 [
@@ -235,7 +282,7 @@ class MovingWorldObstacle:
                 out[i] = zeros if culled else obs.risk_of_distances(dist[b][None])
         return [
             part if part is not None else obs.risk(x_ext, targets)
-            for part, obs in zip(out, self.moving, strict=True)
+            for part, obs in zip(out, moving, strict=True)
         ]
 
     def _combined(self, static, moving, groups=()) -> np.ndarray:
@@ -316,14 +363,16 @@ def moving_world(
             culling=static.culling,
             between_samples=static.between_samples,
         )
-    tests = [
-        moving_obstacle_test(static, m, now=now, p=q)
-        for m, q in zip(known + uncertain, p_known + p_unc[: len(uncertain)], strict=True)
-    ]
+    pending = PendingTests(static, known + uncertain, p_known + p_unc[: len(uncertain)], now=now)
     shared = [static.bound == "ellipsoid"] * len(known) + [False] * len(uncertain)
     groups = _ball_groups(static, batches, p_unc[len(uncertain) :], compiled)
     return MovingWorldObstacle(
-        base if has_static else None, tests, p=p, shared=shared, robot=static.robot, groups=groups
+        base if has_static else None,
+        p=p,
+        shared=shared,
+        robot=static.robot,
+        groups=groups,
+        pending=pending,
     )
 
 
