@@ -92,12 +92,11 @@ def _world(planar, rng, bound):
     x_ext = extend_estimate(x_hat)
     for i, sign in GRAZING:
         gap, bnd = world._pending.gaps(x_ext, cands)
-        # Put the swept box to the right of the robot's means box, at gap = bound + sign·GRAZE.
-        means = static.tables.means_cm(x_hat, cands)
-        lo, hi = means.min(axis=(1, 2)), means.max(axis=(1, 2))
+        # Put the primitive to the right of its relative means' box, at gap = bound ± GRAZE.
         pend = world._pending
-        dy = 0.5 * (lo[1] + hi[1]) - 0.5 * (pend.swept_lo[i, 1] + pend.swept_hi[i, 1])
-        dx = hi[0] + bnd[i] + sign * GRAZE - pend.swept_lo[i, 0]
+        lo, hi = pend.relative_boxes(x_ext, cands)
+        dy = 0.5 * (lo[i, 1] + hi[i, 1]) - 0.5 * (pend.prim_lo[i, 1] + pend.prim_hi[i, 1])
+        dx = hi[i, 0] + bnd[i] + sign * GRAZE - pend.prim_lo[i, 0]
         moving[i] = _grazing(moving[i], np.array([dx, dy]))
         world = moving_world(static, moving, now=NOW, p=P)
     return static, moving, x_hat, cands
@@ -109,7 +108,7 @@ def _unculled(planar, static, moving):
 
 
 @pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", range(6))
 def test_culling_by_reach_gives_the_unculled_answers(planar, bound, seed):
     rng = np.random.default_rng(seed)
     static, moving, x_hat, cands = _world(planar, rng, bound)

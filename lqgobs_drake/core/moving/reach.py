@@ -40,7 +40,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..geometry.broadphase import box_distance, primitive_bounds
+from ...errors import LQGObsError
+from ..geometry.broadphase import box_distance
+from ..geometry.shapes import Box
 from ..obstacle.obstacle import LQGObstacle, ellipsoid_radius, halfspace_radius
 from ..obstacle.terms import HALFSPACE_CULL_DISTANCE, REACH_ATOL, REACH_RTOL, SUMMED_BOUNDS
 from .moving import MovingObstacle, moving_obstacle_prediction, moving_obstacle_test
@@ -69,10 +71,15 @@ class PendingTests:
         self.static = static
         self.obstacles = list(obstacles)
         self.probs = [float(q) for q in probs]
-        self.now = now
-        self._preds = [moving_obstacle_prediction(static, m, now=now) for m in self.obstacles]
+        self.now = float(now)
+        for m in self.obstacles:
+            if m.dim != static.dim:
+                raise LQGObsError(
+                    f"{m.name} is {m.dim}-D but the robot's configuration is {static.dim}-D"
+                )
         self._tests: list = [None] * len(self.obstacles)
-        self._set_reaches()
+        if self.obstacles:
+            self._set_reaches()
 
     def __len__(self) -> int:
         return len(self.obstacles)
@@ -82,11 +89,7 @@ class PendingTests:
         found = self._tests[i]
         if found is None:
             found = moving_obstacle_test(
-                self.static,
-                self.obstacles[i],
-                now=self.now,
-                p=self.probs[i],
-                prediction=self._preds[i],
+                self.static, self.obstacles[i], now=self.now, p=self.probs[i]
             )
             self._tests[i] = found
         return found
@@ -95,44 +98,100 @@ class PendingTests:
         """Every obstacle's test, in order."""
         return [self.test(i) for i in range(len(self))]
 
+    def _motion(self, m: MovingObstacle, times: np.ndarray, held: np.ndarray):
+        """``(displacement (J, d) m, chord bound m, Λ m²)`` of obstacle ``m`` on the tables'
+        ``times`` (``held``: the ∞ entry at the last finite time): its displacement at each
+        (as ``MovingObstacle.prediction``, up to round-off), a bound on its distance from its
+        chords on every step, and one on the largest eigenvalue of its position covariance at
+        every time and on every step (module doc)."""
+        now = self.now
+        if m.predicted is not None:
+            pred = moving_obstacle_prediction(self.static, m, now=now)
+            cov = np.concatenate([pred.covariance, pred.covariance_bound])
+            lam = float(np.max(np.trace(cov, axis1=1, axis2=2), initial=0.0))
+            return pred.displacement, float(np.max(pred.chord, initial=0.0)), lam
+        step = float(np.max(np.diff(held), initial=0.0))
+        if m.waypoints is not None:
+            wp = m.waypoints
+            disp = m.position(now + held) - m.position([now])
+            if np.isinf(times[-1]):
+                disp[-1] = wp[-1, 1:] - m.position([now])[0]  # held after the last
+            seg = np.diff(wp[:, 1:], axis=0) / np.diff(wp[:, 0])[:, None]
+            zero = np.zeros((1, m.dim))
+            jumps = np.linalg.norm(np.diff(np.vstack([zero, seg, zero]), axis=0), axis=1)
+            return disp, 0.25 * step * float(jumps.sum()), 0.0
+        disp = held[:, None] * m.velocity[None, :]
+        if m.covariance is None:
+            return disp, 0.0, 0.0
+        if now < m.epoch:
+            raise LQGObsError(f"{m.name}: now = {now} s is before the track's epoch")
+        # Σ_o(s) = [I sI] P [I sI]ᵀ + q s³/3 I ⪯ (λ (1 + s²) + q s³/3) I, increasing in s; a
+        # step's bound Σ_o(a) + (Σ_o(b) − Σ_o(a))₊ adds at most λ (2Δ + 2 s Δ) + q s² Δ.
+        lam = float(np.linalg.eigvalsh(m.covariance)[-1])
+        q = m.acceleration_noise
+        s = now - m.epoch + float(held[-1])
+        top = lam * (1 + s * s) + q * s**3 / 3
+        top += lam * (2 * step + 2 * s * step) + q * s * s * step
+        return disp, 0.0, top
+
     def _set_reaches(self) -> None:
-        """Per obstacle: the swept box ``(lo, hi)`` (M, d), the reach bound (M,) and the grow
-        bound's obstacle part (M,) and condition bound (M,) (module doc)."""
+        """Per obstacle: the grown primitive's box ``(lo, hi)`` (M, d) at now, the
+        displacements (M, J, d), the reach bound (M,), the grow bound's obstacle part (M,)
+        and the condition bound (M,) (module doc)."""
         static = self.static
-        M, d = len(self.obstacles), static.dim
         between = static.between_samples
         metric = static.tables.between_metric if between else static.tables.metric
         lam_max = 1.0 / metric.sqrt_w_min**2  # (E,): λ_max(Σ_q + floor I) per entry
         w_max = metric.sqrt_w_max**2  # 1 / λ_min(Σ_q + floor I)
-        summed = static.bound in SUMMED_BOUNDS
-        self.swept_lo = np.empty((M, d))
-        self.swept_hi = np.empty((M, d))
-        self.reach = np.empty(M)
-        self.grow = np.zeros(M)
-        self.cond = np.ones(M)
-        prims = [m.shape_at(self.now).grown(static.robot.radius) for m in self.obstacles]
-        lo, hi = primitive_bounds(prims, d)
-        radii: dict = {}
-        for i, pred in enumerate(self._preds):
-            disp = pred.displacement
-            self.swept_lo[i] = lo[i] + disp.min(axis=0)
-            self.swept_hi[i] = hi[i] + disp.max(axis=0)
-            trace = np.trace(pred.covariance, axis1=1, axis2=2)
-            if between:
-                trace = np.concatenate([trace, np.trace(pred.covariance_bound, axis1=1, axis2=2)])
-                steps = np.linalg.norm(np.diff(disp[:-1], axis=0), axis=1) / 2
-                self.grow[i] = float(np.max(steps + pred.chord, initial=0.0))
-                cond = np.sqrt(np.max((lam_max + trace) * w_max))
-                self.cond[i] = max(cond, metric.max_condition)
-            sigma = np.sqrt(np.max(lam_max + trace))
-            q = self.probs[i]
-            r = radii.get(q)
-            if r is None:
-                r = max(ellipsoid_radius(q, d), halfspace_radius(q))
-                if summed and q < 1.0:
-                    r = max(r, HALFSPACE_CULL_DISTANCE)
-                radii[q] = r
-            self.reach[i] = r * sigma * (1 + REACH_RTOL) + REACH_ATOL
+        times = np.asarray(static.tables.times, dtype=float)
+        finite = times[np.isfinite(times)]
+        held = np.where(np.isfinite(times), times, finite[-1])
+        self.prim_lo, self.prim_hi = self._primitive_boxes(static.robot.radius)
+        motions = [self._motion(m, times, held) for m in self.obstacles]
+        self.disp = np.stack([mo[0] for mo in motions])  # (M, J, d)
+        chord = np.array([mo[1] for mo in motions])
+        cov = np.array([mo[2] for mo in motions]) * (1 + CULL_RTOL)  # (M,)
+        nfin = finite.size
+        steps = np.linalg.norm(np.diff(self.disp[:, :nfin], axis=1), axis=2) / 2  # (M, N)
+        self.grow = np.zeros(len(self))
+        self.cond = np.ones(len(self))
+        if between:
+            self.grow = (np.max(steps, axis=1, initial=0.0) + chord) * (1 + CULL_RTOL)
+            cond = np.sqrt(np.max((lam_max[None, :] + cov[:, None]) * w_max[None, :], axis=1))
+            self.cond = np.maximum(cond, metric.max_condition)
+        sigma = np.sqrt(np.max(lam_max) + cov)
+        radii: dict = {}  # per probability: the quantiles cost more than the rest
+        for q in self.probs:
+            if q not in radii:
+                radii[q] = self._radius(q)
+        radius = np.array([radii[q] for q in self.probs])
+        self.reach = radius * sigma * (1 + REACH_RTOL) + REACH_ATOL
+
+    def _primitive_boxes(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bounding boxes ``(lo, hi)`` (M, d) m of the primitives at their (mean) poses now,
+        grown by the robot's ``radius`` m (``primitive_bounds`` of the grown ``shape_at``,
+        up to round-off)."""
+        M, d = len(self), self.static.dim
+        centers, half = np.empty((M, d)), np.empty((M, d))
+        for i, m in enumerate(self.obstacles):
+            shape = m.shape
+            if m.predicted is not None:
+                centers[i] = shape.center
+            else:
+                centers[i] = m.position([self.now])[0]
+            if isinstance(shape, Box):
+                half[i] = np.abs(shape.rotation) @ (shape.half_size + radius)
+            else:
+                half[i] = shape.radius + radius
+        return centers - half, centers + half
+
+    def _radius(self, q: float) -> float:
+        """The radius (dimensionless) of the reach of a test at probability ``q`` (module
+        doc)."""
+        r = max(ellipsoid_radius(q, self.static.dim), halfspace_radius(q))
+        if self.static.bound in SUMMED_BOUNDS and q < 1.0:
+            r = max(r, HALFSPACE_CULL_DISTANCE)
+        return r
 
     def near(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Indices (ascending) of the obstacles whose tests may matter for ``targets`` (k, d)
@@ -145,18 +204,24 @@ class PendingTests:
         gap, bound = self.gaps(x_ext, targets)
         return np.flatnonzero(gap <= bound)
 
+    def relative_boxes(self, x_ext: np.ndarray, targets: np.ndarray):
+        """``(lo, hi)`` (M, d) m: per obstacle, the box of the relative means ``μ(t_j, c) −
+        r(t_j)`` over the tabulated times and ``targets`` (k, d), from ``x_ext`` (n + 1,)."""
+        means = self.static.tables.means_cm(x_ext[:-1], targets)  # (d, J, k)
+        m_lo, m_hi = means.min(axis=2).T, means.max(axis=2).T  # (J, d)
+        return np.min(m_lo[None] - self.disp, axis=1), np.max(m_hi[None] - self.disp, axis=1)
+
     def gaps(self, x_ext: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(gap, bound)`` (M,) m: each swept box's distance from the box of the robot's
-        means for ``targets`` (k, d) and ``x_ext`` (n + 1,), and the distance beyond which the
-        obstacle is culled (module doc)."""
+        """``(gap, bound)`` (M,) m: each primitive's distance from the box of the relative
+        means ``μ(t_j, c) − r(t_j)`` for ``targets`` (k, d) and ``x_ext`` (n + 1,), and the
+        distance beyond which the obstacle is culled (module doc)."""
         tables = self.static.tables
         x_hat = x_ext[:-1]
-        means = tables.means_cm(x_hat, targets)  # (d, J, k)
-        lo, hi = means.min(axis=(1, 2)), means.max(axis=(1, 2))
+        lo, hi = self.relative_boxes(x_ext, targets)
         rho = 0.0
         if self.static.between_samples:
             _, half, err = tables.between_values(x_hat, targets)
             rho = float(np.max(np.sqrt(np.einsum("djk,djk->jk", half, half)) + err))
-        gap = box_distance(self.swept_lo, self.swept_hi, lo, hi)  # (M,)
-        grow = (rho + self.grow) * (1.0 + self.cond) * np.sqrt(lo.size)
+        gap = box_distance(self.prim_lo, self.prim_hi, lo, hi)  # (M,)
+        grow = (rho + self.grow) * (1.0 + self.cond) * np.sqrt(self.static.dim)
         return gap, (self.reach + grow) * (1 + CULL_RTOL) + CULL_RTOL
