@@ -1,0 +1,43 @@
+"""The built-in ``plaza`` scenario: a planar robot across an open plaza among 20 pedestrians
+(10 of them tracked) and benches, whose far pedestrians are culled by reach (docs/method.md
+§9, "Culling by reach").
+
+Oracle: the robot's distance to every pedestrian from the logged positions and the
+pedestrian's analytic true motion (centre + velocity t), minus both radii.
+"""
+
+import numpy as np
+import pytest
+
+from lqgobs_drake import load_scenario
+from lqgobs_drake.simulate import run_scenario
+
+
+@pytest.fixture(scope="module")
+def plaza():
+    return load_scenario("plaza")
+
+
+def test_plaza_is_a_crowd_of_twenty_with_ten_tracked(plaza):
+    assert len(plaza.moving) == 20
+    assert sum(not spec.known for spec in plaza.moving) == 10
+    assert len(plaza.obstacles) == 6  # the benches
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_plaza_runs_without_collision(plaza, seed):
+    """6 s: both crossing pedestrians reach the robot's line (t = 2 s and 5 s). The robot
+    keeps clear of every pedestrian's true disc, and the known crosser comes within 1.5 m of
+    it (it is in the way: a run that never met it would not test the avoidance)."""
+    result = run_scenario(plaza.with_overrides(duration=6.0), seed=seed)
+    assert not result.summary["collided"]
+    times = np.asarray(result.times)
+    positions = np.asarray(result.positions)[:, :2]
+    gaps = []
+    for spec in plaza.moving:
+        centres = spec.shape.center[None, :] + times[:, None] * spec.velocity[None, :]
+        dist = np.linalg.norm(positions - centres, axis=1)
+        gaps.append(dist.min() - spec.shape.radius - plaza.robot_radius)
+    assert min(gaps) > 0.0
+    assert gaps[0] < 1.5
