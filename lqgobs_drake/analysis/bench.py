@@ -25,6 +25,7 @@ measured too.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import time
@@ -505,6 +506,102 @@ def benchmark_large_world(
         }
     )
     return out
+
+
+#: How many pedestrians the crowd comparison's small world keeps: the nearest to the robot.
+CROWD_KEEP = 2
+
+
+def nearest_moving(scenario: Scenario, calls, keep: int) -> list[str]:
+    """The names of the ``keep`` moving obstacles of ``scenario`` whose true motion comes
+    nearest to the robot over the recorded ``calls`` (the distance of the obstacle's reference
+    point at each cycle's time to the robot's estimated configuration then)."""
+    robot = scenario.robot_model()
+    where = np.array([robot.configuration(x) for x, _, _, _ in calls])  # (C, d)
+    times = np.array([world.time for _, _, world, _ in calls])
+    closest = [
+        float(np.min(np.linalg.norm(spec.position(times) - where, axis=1)))
+        for spec in scenario.moving
+    ]
+    order = np.argsort(closest, kind="stable")[: int(keep)]
+    return [scenario.moving[i].name for i in sorted(order)]
+
+
+def _world_names(spec) -> tuple[str, str]:
+    """The names a scenario's moving obstacle ``spec`` has in a selector's world: its entry's
+    (known) or its track's (``diagram``'s ``track_obstacle_<i>``)."""
+    return spec.name, f"track_obstacle_{spec.index}"
+
+
+def compare_crowd(
+    scenario: Scenario | str = "plaza",
+    *,
+    keep: int = CROWD_KEEP,
+    seed: int = 0,
+    cycles: int = 300,
+    repeats: int = 3,
+) -> dict:
+    """Selector cycle times (ms) in a crowded world against the same world with only its
+    ``keep`` nearest moving obstacles (``nearest_moving``), on the same cycles of one seeded
+    run of the crowded world, in this process: for each world a fresh robot model and
+    policy, warmed along the guiding path, one untimed pass, then ``repeats`` passes in which
+    the two alternate cycle by cycle (each cycle's time the median of its passes). The far
+    moving obstacles are culled by reach (docs/method.md §9), so the crowd should cost little
+    more. Returns ``crowd_ms_median``, ``crowd_ms_p95``, ``near_ms_median``, ``near_ms_p95``,
+    ``ratio_median``, ``ratio_p95`` (crowd over near), ``same_choice`` (fraction of cycles
+    choosing the same candidate), ``moving``, ``kept`` (names), ``cycles`` and ``machine``."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    calls = record_cycles(scenario, seed=seed)[: int(cycles)]
+    kept = nearest_moving(scenario, calls, keep)
+    names = {n for spec in scenario.moving if spec.name in kept for n in _world_names(spec)}
+    replays = {
+        "crowd": calls,
+        "near": [
+            (x, last, dataclasses.replace(w, moving=_kept(w.moving, names)), cov)
+            for x, last, w, cov in calls
+        ],
+    }
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    policies = {}
+    for name, replay in replays.items():
+        robot = scenario.robot_model()
+        robot.warm_along(path.points)
+        policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound)
+        policy.warm(replay[0][2])
+        for x_hat, last, world, cov in replay:  # untimed pass
+            policy(x_hat, last, world, cov)
+        policies[name] = policy
+    names = tuple(replays)
+    times = {k: np.empty((len(calls), max(1, int(repeats)))) for k in names}
+    picks = {k: np.empty(len(calls), dtype=int) for k in names}
+    for rep in range(times["crowd"].shape[1]):
+        for c in range(len(calls)):
+            for k in names if (rep + c) % 2 == 0 else names[::-1]:
+                x_hat, last, world, cov = replays[k][c]
+                start = time.perf_counter()
+                sel = policies[k](x_hat, last, world, cov)
+                times[k][c, rep] = (time.perf_counter() - start) * 1e3
+                picks[k][c] = sel.index
+    out: dict = {"scenario": scenario.name, "seed": int(seed), "cycles": len(calls)}
+    out["repeats"] = times["crowd"].shape[1]
+    per = {k: np.median(t, axis=1) for k, t in times.items()}
+    for k in names:
+        out[f"{k}_ms_median"] = float(np.median(per[k]))
+        out[f"{k}_ms_p95"] = float(np.percentile(per[k], 95))
+    out["ratio_median"] = out["crowd_ms_median"] / out["near_ms_median"]
+    out["ratio_p95"] = out["crowd_ms_p95"] / out["near_ms_p95"]
+    out["same_choice"] = float(np.mean(picks["crowd"] == picks["near"]))
+    out["moving"] = len(scenario.moving)
+    out["tracked"] = sum(not spec.known for spec in scenario.moving)
+    out["kept"] = kept
+    out["machine"] = machine_description()
+    return out
+
+
+def _kept(moving, names) -> tuple:
+    """The obstacles of ``moving`` whose ``name`` is one of ``names``."""
+    return tuple(m for m in moving if getattr(m, "name", None) in names)
 
 
 def benchmark_planning(scenario: Scenario | str, *, repeats: int = 3) -> dict | None:
