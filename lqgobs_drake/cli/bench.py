@@ -76,7 +76,13 @@ def _check_flags(args) -> None:
 def _bench_scenario(scenario, args) -> dict:
     """The figures of one scenario (``analysis.bench``): the selector against the brute force,
     the planning time of a planned path, and a large world against its near part."""
-    from ..analysis.bench import benchmark, benchmark_large_world, benchmark_planning
+    from ..analysis.bench import (
+        CROWD_KEEP,
+        benchmark,
+        benchmark_large_world,
+        benchmark_planning,
+        compare_crowd,
+    )
 
     r = benchmark(
         scenario,
@@ -90,6 +96,8 @@ def _bench_scenario(scenario, args) -> dict:
         r["planning"] = planning
     if len(scenario.obstacles) > LARGE_WORLD:
         r["large_world"] = benchmark_large_world(scenario, seed=args.seed)
+    if len(scenario.moving) > 2 * CROWD_KEEP:
+        r["crowd"] = compare_crowd(scenario, seed=args.seed)
     if not scenario.obstacles:
         # Without obstacles the selector has nothing to test and the brute force's time is
         # its fixed cost (collision checker set-up and queries): no speedup to report.
@@ -125,6 +133,14 @@ def _print_figures(name: str, r: dict, obstacles: bool) -> None:
             f"{lw['selector_ms_median_near']:.3f} ms ({lw['ratio_median']:.2f}x), p95 "
             f"{lw['selector_ms_p95_full']:.3f} vs {lw['selector_ms_p95_near']:.3f} ms; "
             f"same choices in {100 * lw['agreement']:.0f} % of cycles"
+        )
+    if "crowd" in r:
+        c = r["crowd"]
+        print(
+            f"{'':12s} {c['moving']} moving obstacles vs the {len(c['kept'])} nearest: selector "
+            f"median {c['crowd_ms_median']:.3f} vs {c['near_ms_median']:.3f} ms "
+            f"({c['ratio_median']:.2f}x), p95 {c['crowd_ms_p95']:.3f} vs "
+            f"{c['near_ms_p95']:.3f} ms ({c['ratio_p95']:.2f}x)"
         )
     if "limits" in r:
         c = r["limits"]

@@ -91,9 +91,9 @@ def _world(planar, rng, bound):
     world = moving_world(static, moving, now=NOW, p=P)
     x_ext = extend_estimate(x_hat)
     for i, sign in GRAZING:
-        gap, bnd = world._pending.gaps(x_ext, cands)
+        gap, bnd = world.pending.gaps(x_ext, cands)
         # Put the primitive to the right of its relative means' box, at gap = bound ± GRAZE.
-        pend = world._pending
+        pend = world.pending
         lo, hi = pend.relative_boxes(x_ext, cands)
         dy = 0.5 * (lo[i, 1] + hi[i, 1]) - 0.5 * (pend.prim_lo[i, 1] + pend.prim_hi[i, 1])
         dx = hi[i, 0] + bnd[i] + sign * GRAZE - pend.prim_lo[i, 0]
@@ -115,8 +115,8 @@ def test_culling_by_reach_gives_the_unculled_answers(planar, bound, seed):
     culled = moving_world(static, moving, now=NOW, p=P)
     reference = _unculled(planar, static, moving)
     x_ext = extend_estimate(x_hat)
-    near = culled._pending.near(x_ext, cands)
-    gap, bnd = culled._pending.gaps(x_ext, cands)
+    near = culled.pending.near(x_ext, cands)
+    gap, bnd = culled.pending.gaps(x_ext, cands)
     # The grazing ones sit where they were put, just inside or just outside.
     idx = [i for i, _ in GRAZING]
     sides = np.array([sign for _, sign in GRAZING])
@@ -125,7 +125,7 @@ def test_culling_by_reach_gives_the_unculled_answers(planar, bound, seed):
     assert 0 < near.size < len(moving)  # the worlds exercise both sides
     # Every culled obstacle's own test, unculled, leaves every target free.
     for i in sorted(set(range(len(moving))) - set(near.tolist())):
-        test = reference._pending.test(i)
+        test = reference.pending.test(i)
         assert not test.contains(x_ext, cands).any()
     # The same answers as the unculled world.
     np.testing.assert_array_equal(culled.contains(x_hat, cands), reference.contains(x_hat, cands))

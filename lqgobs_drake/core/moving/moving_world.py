@@ -101,6 +101,12 @@ class MovingWorldObstacle:
         self._check_budget()
 
     @property
+    def pending(self) -> PendingTests | None:
+        """The moving obstacles whose tests are built on first use and culled by reach
+        (``core.moving.reach.PendingTests``), or None."""
+        return self._pending
+
+    @property
     def moving(self) -> list[LQGObstacle]:
         """Every moving obstacle's relative-tables test, in order (the pending ones built)."""
         if self._pending is None:

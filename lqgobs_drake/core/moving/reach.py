@@ -15,23 +15,28 @@ with ``r = max(r_p, Φ⁻¹(1 − p_i))`` (at least ``HALFSPACE_CULL_DISTANCE`` 
 bound) and ``σ_i`` the largest standard deviation of ``Σ_q + Σ_o,i`` over the grid and the
 steps. ``PendingTests.near`` keeps obstacle i unless every one of these is bounded away:
 
-* the relative points lie in ``B ⊖ D_i``, B the box of the robot's means ``μ(t_j, c)`` over
-  all tabulated times and the call's targets and ``D_i`` the box of the obstacle's
-  displacements ``r_i(t_j)`` (midpoints lie between two means); the distance from
-  ``B ⊖ D_i`` to P_i's box is that from B to the swept box ``P_i ⊕ D_i``, the primitive's
-  box moved along its predicted motion over ``[now, now + T]`` (and held at ∞);
+* the relative points of every target lie in the box ``Z_i`` of ``μ(t_j, c) − r_i(t_j)``
+  over the tabulated times j (the ∞ entry held where the motion ends or the horizon leaves
+  it) and the call's targets c, since a midpoint lies between two means; ``r_i(t_j)`` is the
+  obstacle's predicted displacement (a known velocity's or a track's mean ``v t``, a waypoint
+  path's, or a broadcast's);
 * ``h_j = h_rob,j − Δr_j / 2`` and ``e_j = e_rob,j + ε_j`` (the obstacle's chord bound in
-  the extra column), so ``ρ_j ≤ max ρ_rob + max_j(|Δr_j| / 2 + ε_j)``;
-* ``λ_max(Σ_q + Σ_o) ≤ λ_max(Σ_q) + tr Σ_o`` and ``λ_min(Σ_q + Σ_o) ≥ λ_min(Σ_q)`` entry by
-  entry (Σ_o ⪰ 0), which bound σ_i and κ_i from the robot's own metric (a known obstacle,
-  Σ_o = 0, has the robot's σ and κ exactly);
+  the extra column), so ``ρ_j ≤ max ρ_rob + max_j(|Δr_j| / 2 + ε_j)``, with ``ε_j ≤ Δ/4 Σ_k
+  |Δv_k|`` for a waypoint path (its kinks' velocity jumps; 0 for a constant velocity);
+* ``λ_max(Σ_q + Σ_o) ≤ λ_max(Σ_q) + λ_o`` and ``λ_min(Σ_q + Σ_o) ≥ λ_min(Σ_q)`` entry by
+  entry (Σ_o ⪰ 0), with ``λ_o`` a bound on Σ_o's largest eigenvalue at every time and on
+  every step: 0 for a known obstacle (which then has the robot's σ and κ exactly); for a
+  track of covariance P and acceleration noise q, ``Σ_o(s) = [I sI] P [I sI]ᵀ + q s³/3 I ⪯
+  (λ_max(P)(1 + s²) + q s³/3) I``, increasing in s, and a step's bound ``Σ_o(a) + (Σ_o(b) −
+  Σ_o(a))₊`` adds at most ``λ_max(P)(2Δ + 2sΔ) + q s²Δ``; for a broadcast, the trace;
 * growing a box by g per coordinate lowers its Euclidean distance to another by at most
   ``g √d``.
 
-So an obstacle whose swept box is farther than ``R_i + √d g_i`` (with a relative margin
-``CULL_RTOL`` for round-off) from B is one its own test would cull for every target: leaving
-it out changes no answer of ``contains`` or ``furthest_free``. Its share of p is kept (the
-risk split does not depend on which obstacles are culled), so the others' tests are the same.
+So an obstacle whose primitive's box is farther than ``R_i + √d g_i`` (with a relative margin
+``CULL_RTOL`` for round-off) from ``Z_i`` is one its own test would cull for every target:
+leaving it out changes no answer of ``contains`` or ``furthest_free``. Its share of p is kept
+(the risk split does not depend on which obstacles are culled), so the others' tests are the
+same. The risks (``MovingWorldObstacle.risk``, ``risk_bounds``) build and sum every test.
 """
 
 from __future__ import annotations
