@@ -41,3 +41,20 @@ def with_default_limits(name: str):
     entry = base.robots[0]
     spec = RobotSpec(entry.spec.type, entry.spec.radius, {**entry.spec.options, "limits": "on"})
     return with_robots(base, (dataclasses.replace(entry, spec=spec), *base.robots[1:]))
+
+
+def with_limits_off(scenario):
+    """``scenario`` (a ``Scenario``) with every robot's limits off (``limits: off``): the
+    paper's unconstrained model."""
+    import dataclasses
+
+    from lqgobs_drake.robots.base import RobotSpec
+    from lqgobs_drake.scenario import with_robots
+
+    robots = tuple(
+        dataclasses.replace(
+            e, spec=RobotSpec(e.spec.type, e.spec.radius, {**e.spec.options, "limits": "off"})
+        )
+        for e in scenario.robots
+    )
+    return with_robots(scenario, robots)
