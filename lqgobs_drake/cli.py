@@ -667,7 +667,7 @@ def cmd_experiment(args) -> int:
 
         paths = nonlinear_risk_experiment(
             out, trials=args.trials or DEFAULT_TRIALS, seed=args.seed, workers=args.workers,
-            bound=args.bound, progress=progress,
+            bound=args.bound, limits=args.limits == "on", progress=progress,
         )  # fmt: skip
     elif args.name == "method-traces":
         from .experiments.method_traces import method_traces_experiment
@@ -1256,6 +1256,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=BOUND_CHOICES,
         default="ellipsoid",
         help="collision-probability, nonlinear-risk: the chance bound (default ellipsoid)",
+    )
+    exp.add_argument(
+        "--limits",
+        choices=("on", "off"),
+        default="on",
+        help="nonlinear-risk: the quadrotor's default limits, certified by the selector and "
+        "saturating the plant's input (default on)",
     )
     exp.add_argument(
         "--scenario",

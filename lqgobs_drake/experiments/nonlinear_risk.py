@@ -8,11 +8,17 @@ well the claim carries over, where the linearisation is worst: starts in flight 
 towards a wall or an opening, tilted, and "blocked mid-flight" (pitched and accelerating
 towards a wall that has just closed).
 
+The robot's default limits (``robots.quadrotor.model.quadrotor_limits``: rotor force, body
+rates, the tilt octagon; docs/method.md, "Limits and the trusted region") are on unless asked
+off (``limits=False``): the selector then excludes the region obstacle's targets too, its
+LQG-Obstacle keeping ``(1 − share) p``, and the plant's input is saturated at the bounds.
+
 For each start case (``CASES``) the estimate ``x̂(0)`` is the case's state and the target
-``c`` is chosen once, on the boundary of the selector's obstacle at ``x̂(0)`` (the LQG-Obstacle
-at ``p``, with the control obstacle of an input limit and the robot's limits region when the
-robot declares them): by bisection along the case's ray from a free to an inside target,
-with the obstacle's own ``contains``, and taken on the free side. The full Drake diagram
+``c`` is chosen once, on the boundary of the selector's obstacle at ``x̂(0)`` (the LQG-Obstacle,
+with the region obstacle of the robot's limits when they are on): the furthest target along
+the case's ray that the obstacle's own ``contains`` leaves free, bisected against the next
+inside one and taken on the free side (the selector's choice among targets on that line).
+Which of the two obstacles decides it is recorded. The full Drake diagram
 (``diagram.build_diagram(..., fixed_target=c)``: plant, motion and measurement noise,
 sensors, discrete Kalman filter, LQG law, input saturation when the scenario has one) then
 runs many seeded trials from ``x(0) ~ N(x̂(0), P)``, the loop held in the start's cell as the
@@ -26,9 +32,10 @@ clearance, linearly interpolated between the steps, is negative at t, on a grid 
 ``GRID_STEP``; it has *ever* collided when any logged clearance is negative. Reported per case
 and pooled: the largest over t of the fraction of trials in collision at t (a mixture of cases
 keeps the per-instant bound too), with its Clopper-Pearson interval, the cumulative fraction,
-the least commanded and applied rotor force and the largest tilt. With the robot's limits
-declared, the same counts of "in collision or outside the limits" are reported as well (the
-limits' share of p joins the LQG-Obstacle's by Boole's inequality).
+the least commanded and applied rotor force and the largest tilt (the true one, and the
+largest of the tilt octagon's rows that the limits bound). With the limits on, the same
+counts of "in collision or outside the limits" (true state or applied input) are reported as
+well, to be held to p: the limits' share of p joins the LQG-Obstacle's by Boole's inequality.
 """
 
 from __future__ import annotations
@@ -42,8 +49,10 @@ import numpy as np
 
 from ..analysis.statistics import rate_summary
 from ..core.policy import SelectionPolicy, World
+from ..core.region import split_risk
 from ..core.selection import GuidingPath
 from ..errors import LQGObsError
+from ..robots.quadrotor.model import TILT_OCTAGON
 from ..scenario import Scenario, scenario_from_dict
 from ..systems.noise import NOISE_SAMPLE_PERIOD
 from .common import new_figure, save_figure_atomically, write_json_atomically
@@ -65,7 +74,7 @@ DEFAULT_CHUNK = 25
 #: m, bisection tolerance of the boundary target along a case's ray.
 BOUNDARY_TOLERANCE = 1e-3
 #: Points of the scan along a ray that brackets the boundary.
-SCAN_POINTS = 33
+SCAN_POINTS = 65
 #: Confidence of the Clopper-Pearson intervals.
 CONFIDENCE = 0.95
 #: The camera lab of the built-in quadrotor scenarios (3-window.yaml; docs/method.md §6):
@@ -95,7 +104,9 @@ class StartCase:
     has the ``window``; the estimate's ``position`` (3,) m, ``velocity`` (3,) m/s,
     ``rotation`` vector (3,) rad, ``body_rate`` (3,) rad/s and rotor force as a multiple of
     the hover force (``force_factor``); the ray ``free_end`` → ``inside_end`` (3,) m along
-    which the boundary target is sought."""
+    which the boundary target is sought, and ``limited_ray`` (a pair of them; None: the same
+    ray) the one sought with the robot's limits on, where the region obstacle leaves the
+    first ray no free target."""
 
     name: str
     description: str
@@ -107,13 +118,23 @@ class StartCase:
     rotation: tuple = (0.0, 0.0, 0.0)
     body_rate: tuple = (0.0, 0.0, 0.0)
     force_factor: float = 1.0
+    limited_ray: tuple | None = None
+
+    def ray(self, limits: bool) -> tuple:
+        """The ray ``(free_end, inside_end)`` searched with the robot's limits on
+        (``limited_ray`` when the case has one) or off."""
+        if limits and self.limited_ray is not None:
+            return self.limited_ray
+        return self.free_end, self.inside_end
 
 
 _PITCH = np.deg2rad(25.0)
 _ROLL = np.deg2rad(20.0)
 #: The start cases: flying west (−x) at the cross wall of x = 5 m (its grown face at
 #: x = 5.35 m), the target sought along x from behind the robot to the wall's grown face, or,
-#: for the window, sideways beyond it (from the window's axis to past its edge).
+#: for the window, sideways beyond it (from the window's axis to past its edge): 1.5 m beyond
+#: the wall with the limits off, 1 m with them on (a target further ahead of the robot at
+#: 3 m/s asks for more tilt than the limits' region allows at every point of that line).
 CASES = (
     StartCase(
         "wall-0", "at rest 1.65 m before a wall", False,
@@ -130,6 +151,7 @@ CASES = (
     StartCase(
         "window-3", "3 m/s at a 1.2 m window, the target beyond it off to the side", True,
         (8.0, 2.5, 1.5), (-3.0, 0.0, 0.0), (3.5, 2.5, 1.5), (3.5, 4.3, 1.5),
+        limited_ray=((4.0, 2.5, 1.5), (4.0, 4.3, 1.5)),
     ),
     StartCase(
         "tilted-2", "2 m/s towards a wall, rolled 20° and rolling at 1 rad/s", False,
@@ -145,16 +167,19 @@ CASES = (
 CASE_NAMES = tuple(c.name for c in CASES)
 
 
-def case_scenario(case: StartCase, *, p: float, bound: str, duration: float) -> dict:
+def case_scenario(
+    case: StartCase, *, p: float, bound: str, duration: float, limits: bool = True
+) -> dict:
     """The scenario (a plain dict, ``scenario.scenario_from_dict``'s input) of ``case``: the
-    lab with its cross wall, the start and its velocity, a guiding path along the ray."""
+    lab with its cross wall, the start and its velocity, a guiding path along the ray, the
+    robot's default ``limits`` on (``limits: on``) or off."""
     return {
         "name": f"{NAME}-{case.name}",
         "description": case.description,
-        "robot": {"type": "quadrotor", "radius": ROBOT_RADIUS},
+        "robot": {"type": "quadrotor", "radius": ROBOT_RADIUS, "limits": "on" if limits else "off"},
         "start": list(case.position),
         "start_velocity": list(case.velocity),
-        "path": [list(case.position), list(case.inside_end)],
+        "path": [list(case.position), list(case.ray(limits)[1])],
         "obstacles": [dict(o) for o in LAB + (WINDOW if case.window else WALL)],
         "p": float(p),
         "bound": bound,
@@ -191,22 +216,26 @@ def obstacle_contains(policy: SelectionPolicy, x_hat, world: World):
 def boundary_on_ray(
     contains, free_end, inside_end, *, points: int = SCAN_POINTS, tol: float = BOUNDARY_TOLERANCE
 ) -> tuple[np.ndarray, float]:
-    """The first point (d,) from ``free_end`` towards ``inside_end`` (each (d,), m) that
-    ``contains`` (targets (k, d) → (k,) bool) puts inside, bisected to ``tol`` m and
-    returned on the free side, with its distance (m) from ``free_end``.
+    """The furthest point (d,) from ``free_end`` towards ``inside_end`` (each (d,), m) that
+    ``contains`` (targets (k, d) → (k,) bool) leaves free before it puts the next inside (the
+    selector's choice among targets along the ray), bisected to ``tol`` m between the last
+    free and the next inside point of a scan of ``points``, and returned on the free side,
+    with its distance (m) from ``free_end``. The free points need not start at ``free_end``
+    (the limits' region excludes targets far behind a fast robot).
 
-    Raises ``LQGObsError`` when ``free_end`` is inside or the whole ray is free."""
+    Raises ``LQGObsError`` when no scanned point is free or none after a free one is inside."""
     a, b = np.asarray(free_end, dtype=float), np.asarray(inside_end, dtype=float)
     length = float(np.linalg.norm(b - a))
     s = np.linspace(0.0, length, int(points))
     direction = (b - a) / length
-    inside = contains(a[None, :] + s[:, None] * direction[None, :])
-    if inside[0]:
-        raise LQGObsError(f"the ray's free end {a.tolist()} is inside the obstacle")
-    if not inside.any():
+    inside = np.asarray(contains(a[None, :] + s[:, None] * direction[None, :]), dtype=bool)
+    if inside.all():
+        raise LQGObsError(f"the ray {a.tolist()} -> {b.tolist()} has no free point")
+    free = np.flatnonzero(~inside[:-1] & inside[1:])
+    if free.size == 0:
         raise LQGObsError(f"the ray {a.tolist()} -> {b.tolist()} never enters the obstacle")
-    k = int(np.argmax(inside))
-    lo, hi = float(s[k - 1]), float(s[k])
+    k = int(free[-1])
+    lo, hi = float(s[k]), float(s[k + 1])
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
         if contains((a + mid * direction)[None, :])[0]:
@@ -219,37 +248,60 @@ def boundary_on_ray(
 @dataclass(frozen=True)
 class CaseSetting:
     """A case made ready to run: its ``scenario`` (dict), estimate ``x_hat0`` (13,), boundary
-    ``target`` (3,) m and its distance along the ray (m), the bound ``max_risk`` the
-    selector's LQG-Obstacle gives the target at its worst tabulated instant (below ``p`` when
-    the instants between them decide the boundary), and whether the robot's ``limits`` were
-    certified."""
+    ``target`` (3,) m, the ``ray`` searched and the target's distance along it (m), the bound
+    ``max_risk`` the selector's LQG-Obstacle gives the target at its worst tabulated instant
+    (below ``p`` when the instants between them decide the boundary), whether the robot's
+    ``limits`` were certified, the region obstacle's bound ``region_risk`` on P(some limit
+    violated) at the target's worst instant (None without limits) and which obstacle puts the
+    point just past the target inside (``boundary_of``: "collision", "region" or both,
+    joined by "+")."""
 
     case: StartCase
     scenario: dict
     x_hat0: np.ndarray
     target: np.ndarray
+    ray: tuple
     ray_distance: float
     max_risk: float
     limits: bool
+    region_risk: float | None = None
+    boundary_of: str = "collision"
 
 
-def prepare_case(case: StartCase, *, p: float, bound: str, duration: float) -> CaseSetting:
-    """Find ``case``'s boundary target (module doc) for ``p`` and ``bound``."""
-    data = case_scenario(case, p=p, bound=bound, duration=duration)
+def prepare_case(
+    case: StartCase, *, p: float, bound: str, duration: float, limits: bool = True
+) -> CaseSetting:
+    """Find ``case``'s boundary target (module doc) for ``p`` and ``bound``, the robot's
+    default limits on or off (``limits``)."""
+    data = case_scenario(case, p=p, bound=bound, duration=duration, limits=limits)
     scenario = scenario_from_dict(data, source=f"<{NAME} {case.name}>")
     robot = scenario.robot_model()
     x_hat0 = case_state(case, robot)
     policy = selector_policy(robot, scenario)
     world = World(tuple(scenario.obstacles))
     contains = obstacle_contains(policy, x_hat0, world)
+    ray = case.ray(limits)
     try:
-        target, dist = boundary_on_ray(contains, case.free_end, case.inside_end)
+        target, dist = boundary_on_ray(contains, *ray)
     except LQGObsError as exc:
         raise LQGObsError(f"case {case.name}: {exc}") from exc
     cell = robot.cell_at(x_hat0)
-    risk = policy.obstacle(cell, world).risk(robot.linear_coordinates(x_hat0), target[None, :])
-    limits = policy.limits is not None
-    return CaseSetting(case, data, x_hat0, target, dist, float(np.max(risk)), limits)
+    x_lin = robot.linear_coordinates(x_hat0)
+    collision = policy.obstacle(cell, world)
+    risk = collision.risk(x_lin, target[None, :])
+    direction = np.subtract(ray[1], ray[0]) / np.linalg.norm(np.subtract(ray[1], ray[0]))
+    past = (target + 2.0 * BOUNDARY_TOLERANCE * direction)[None, :]
+    deciding = ["collision"] if collision.contains(x_lin, past)[0] else []
+    region_risk = None
+    if policy.limits is not None:
+        region = policy.region_obstacle(cell)
+        region_risk = float(region.max_risk(x_lin, target[None, :])[0])
+        if region.contains(x_lin, past)[0]:
+            deciding.append("region")
+    return CaseSetting(
+        case, data, x_hat0, target, tuple(tuple(map(float, e)) for e in ray), dist,
+        float(np.max(risk)), policy.limits is not None, region_risk, "+".join(deciding),
+    )  # fmt: skip
 
 
 # -- the trials (in worker processes: plain data in and out) ----------------------------------
@@ -365,16 +417,22 @@ class TrialRunner:
         hit = np.interp(self.grid, times, clearance) < 0.0
         either = hit.copy()
         ever_either = bool(np.any(clearance < 0.0))
+        outside = saturated = False
         if self.limits is not None:
             bad = limit_violations(self.limits, states, applied)
             on_grid = np.interp(self.grid, times, bad.astype(float)) > 0.0
             either |= on_grid
             ever_either |= bool(bad.any())
+            outside = bool(bad.any())
+            saturated = bool(np.any(applied != commanded))
         return {
             "hit": hit,
             "either": either,
             "ever": bool(np.any(clearance < 0.0)),
             "ever_either": ever_either,
+            "ever_outside": outside,
+            "ever_saturated": saturated,
+            "max_tilt_rows": float(np.max(np.abs(states[:, 6:8] @ TILT_OCTAGON.T))),
             "min_clearance": float(np.min(clearance)),
             "min_commanded_force": float(np.min(commanded[:, 3])),
             "min_applied_force": float(np.min(applied[:, 3])),
@@ -462,6 +520,10 @@ def _summary(name, hits, either, rows, grid, p, limits: bool) -> dict:
         "min_applied_force_n": min(r["min_applied_force"] for r in rows),
         "min_rotor_force_n": min(r["min_rotor_force"] for r in rows),
         "max_tilt_deg": float(np.rad2deg(max(r["max_tilt"] for r in rows))),
+        "max_tilt_rad": max(r["max_tilt"] for r in rows),
+        "max_tilt_rows_rad": max(r["max_tilt_rows"] for r in rows),
+        "trials_commanded_force_below_0": sum(r["min_commanded_force"] < 0.0 for r in rows),
+        "trials_applied_force_below_0": sum(r["min_applied_force"] < 0.0 for r in rows),
     }
     out["max_instant_below_p"] = bool(out["max_instant"]["upper_bound"] <= p)
     if limits:
@@ -470,6 +532,8 @@ def _summary(name, hits, either, rows, grid, p, limits: bool) -> dict:
         out["cumulative_with_limits"] = rate_summary(
             sum(r["ever_either"] for r in rows), n, CONFIDENCE
         )
+        out["trials_outside_limits"] = sum(r["ever_outside"] for r in rows)
+        out["trials_saturated"] = sum(r["ever_saturated"] for r in rows)
     return out
 
 
@@ -500,14 +564,17 @@ def run_nonlinear_risk(
     chunk: int = DEFAULT_CHUNK,
     log_period: float = 0.0,
     fixed_step: float = FIXED_STEP,
+    limits: bool = True,
     progress: bool = True,
 ) -> dict:
     """Run the experiment (module doc): ``trials`` in all, shared equally by ``cases`` (names
-    of ``CASES``), ``duration`` s each, on ``workers`` processes (1: in this process), logged
-    every ``log_period`` s (0: at every integrator step, the ground truth), integrated with a
-    fixed step of ``fixed_step`` s (0: Drake's default error-controlled integrator). Returns
-    the result dict: settings, per-case and pooled statistics (``_summary``), cost per trial,
-    and the series (per-instant fractions on the grid) under ``"series"``."""
+    of ``CASES``), the robot's default ``limits`` on (certified by the selector's region
+    obstacle, the plant's input saturated) or off, ``duration`` s each, on ``workers``
+    processes (1: in this process), logged every ``log_period`` s (0: at every integrator
+    step, the ground truth), integrated with a fixed step of ``fixed_step`` s (0: Drake's
+    default error-controlled integrator). Returns the result dict: settings, per-case and
+    pooled statistics (``_summary``), cost per trial, and the series (per-instant fractions on
+    the grid, also of "in collision or outside the limits") under ``"series"``."""
     from ..analysis.parallel import map_seeds
 
     wall = time.perf_counter()
@@ -515,7 +582,7 @@ def run_nonlinear_risk(
     chosen = [c for c in CASES if c.name in cases]
     if not (np.isfinite(duration) and duration > 0):
         raise LQGObsError(f"duration must be > 0 s, got {duration!r}")
-    settings = [prepare_case(c, p=p, bound=bound, duration=duration) for c in chosen]
+    settings = [prepare_case(c, p=p, bound=bound, duration=duration, limits=limits) for c in chosen]
     counts = [trials // len(chosen) + (i < trials % len(chosen)) for i in range(len(chosen))]
     if not (np.isfinite(log_period) and 0.0 <= log_period <= GRID_STEP):
         raise LQGObsError(f"log_period must be in [0, {GRID_STEP:g}] s, got {log_period!r}")
@@ -544,7 +611,7 @@ def run_nonlinear_risk(
 def _result(settings, parts, spec, p, bound, sim_seconds, wall, workers) -> dict:
     grid = np.arange(0.0, spec["duration"] + 0.5 * GRID_STEP, GRID_STEP)
     limits = any(s.limits for s in settings)
-    per_case, series = [], {"times": grid}
+    per_case, series = [], {"times": grid, "with_limits": {}}
     all_hits, all_either, all_rows = np.zeros(grid.size), np.zeros(grid.size), []
     for i, s in enumerate(settings):
         mine = [part for part in parts if part["case"] == i]
@@ -557,14 +624,18 @@ def _result(settings, parts, spec, p, bound, sim_seconds, wall, workers) -> dict
             description=s.case.description,
             x_hat0=s.x_hat0.tolist(),
             target=s.target.tolist(),
-            ray=[list(s.case.free_end), list(s.case.inside_end)],
+            ray=[list(e) for e in s.ray],
             ray_distance_m=s.ray_distance,
             bound_max_risk=s.max_risk,
+            region_max_risk=s.region_risk,
+            boundary_of=s.boundary_of,
         )
         per_case.append(summary)
         series[s.case.name] = hits / len(rows)
+        series["with_limits"][s.case.name] = either / len(rows)
     pooled = _summary("all", all_hits, all_either, all_rows, grid, p, limits)
     series["all"] = all_hits / len(all_rows)
+    series["with_limits"]["all"] = all_either / len(all_rows)
     n = len(all_rows)
     steps = [r["steps"] for r in all_rows]
     return {
@@ -578,7 +649,9 @@ def _result(settings, parts, spec, p, bound, sim_seconds, wall, workers) -> dict
         "log_period_s": spec["log_period"],
         "fixed_step_s": spec["fixed_step"],
         "confidence": CONFIDENCE,
+        "limits": "on" if limits else "off",
         "limits_certified": limits,
+        **_limit_values(settings[0].scenario, p),
         "pooled": pooled,
         "cases": per_case,
         "workers": int(workers),
@@ -589,6 +662,29 @@ def _result(settings, parts, spec, p, bound, sim_seconds, wall, workers) -> dict
         "integrator_steps_per_trial": float(np.mean(steps)),
         "seconds": time.perf_counter() - wall,
         "series": series,
+    }
+
+
+def _limit_values(scenario: dict, p: float) -> dict:
+    """The robot's limits the trials ran with (``scenario``'s robot): the rotor force's range
+    (N), the tilt octagon's half-width (rad), the share of ``p``, and the LQG-Obstacle's and
+    the region's parts of p; empty without limits."""
+    robot = scenario_from_dict(scenario, source=f"<{NAME}>").robot_model()
+    lim = getattr(robot, "limits", None)
+    if lim is None:
+        return {}
+    collision_p, region_p = split_risk(p, lim.share)
+    names = list(lim.state_names)
+    return {
+        "limit_values": {
+            "thrust_n": [float(lim.input_lower[3]), float(lim.input_upper[3])],
+            "body_rate_rad_s": float(lim.input_upper[0]),
+            "tilt_rad": float(lim.state_upper[names.index("tilt_x")]),
+            "share": float(lim.share),
+            "hover_force_n": float(robot.params.hover_force()),
+        },
+        "collision_p": float(collision_p),
+        "region_p": float(region_p),
     }
 
 
@@ -605,6 +701,9 @@ def plot_nonlinear_risk(result: dict, path) -> Path:
             t, np.maximum(series[case["name"]], floor), color=f"C{i}", lw=1.2, label=case["name"]
         )
     ax.semilogy(t, np.maximum(series["all"], floor), color="k", lw=1.8, label="all (pooled)")
+    if result.get("limits") == "on":
+        either = np.maximum(series["with_limits"]["all"], floor)
+        ax.semilogy(t, either, color="k", lw=1.2, ls=":", label="all: collision or off limits")
     ax.axhline(result["p"], color="C3", lw=1.2, ls="--", label=f"p = {result['p']:g}")
     ax.set_ylim(min(floor, 0.1 * result["p"]) * 0.8, 1.0)
     ax.set_xlim(t[0], t[-1])
@@ -612,8 +711,9 @@ def plot_nonlinear_risk(result: dict, path) -> Path:
     ax.set_ylabel("fraction of trials in collision")
     pooled = result["pooled"]["max_instant"]
     ax.set_title(
-        f"Nonlinear quadrotor, targets on the p = {result['p']:g} boundary ({result['bound']}), "
-        f"{result['trials']:,} trials\nlargest fraction at one instant {pooled['rate']:.2g} "
+        f"Nonlinear quadrotor, targets on the p = {result['p']:g} boundary ({result['bound']}, "
+        f"limits {result.get('limits', 'off')}), {result['trials']:,} trials\n"
+        f"largest fraction at one instant {pooled['rate']:.2g} "
         f"(95% Clopper-Pearson interval {pooled['interval'][0]:.2g}-{pooled['interval'][1]:.2g})",
         fontsize=9,
     )
