@@ -149,3 +149,28 @@ def test_the_experiment_sentences_read_their_numbers():
     assert render_method_traces({"methods": methods}) == (
         "0.46 m against 0.21 m of clearance, 17.5 s against 8.2 s to the goal"
     )
+
+
+def test_the_nonlinear_risk_sentence_reads_its_counts():
+    # Hand-made counts: 3 of 2,000 at the worst instant, 5 of 2,000 with the limits; the
+    # intervals quoted are those of the file (the renderer only formats them).
+    from lqgobs_drake.analysis.figures import render_nonlinear_risk
+
+    def rate(k, lo, hi):
+        return {"successes": k, "trials": 2000, "interval": [lo, hi]}
+
+    pooled = {
+        "max_instant": rate(3, 0.000309, 0.004376),
+        "max_instant_with_limits": rate(5, 0.000812, 0.005829),
+        "min_commanded_force_n": 2.94,
+        "max_tilt_deg": 30.6,
+    }
+    data = {"trials": 2000, "p": 0.01, "bound": "ellipsoid", "limits": "on", "pooled": pooled}
+    assert render_nonlinear_risk(data) == (
+        "2,000 trials, p = 0.01, ellipsoid bound, limits on: in collision at the worst instant "
+        "3/2,000 (95 % Clopper-Pearson 0.00031–0.0044), in collision or outside the limits "
+        "5/2,000 (95 % Clopper-Pearson 0.00081–0.0058); least commanded rotor force 2.9 N, "
+        "largest tilt 31°"
+    )
+    del pooled["max_instant_with_limits"]
+    assert "outside the limits" not in render_nonlinear_risk({**data, "limits": "off"})

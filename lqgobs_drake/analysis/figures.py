@@ -258,6 +258,34 @@ def render_sweep_throughput(d: dict) -> str:
     return f"{s['runs']} seeds of {s['scenario']} take " + ", ".join(parts) + f"; {same}"
 
 
+def _count_with_interval(rate: dict) -> str:
+    """``3/2,000 (95 % Clopper-Pearson 0.00031–0.0044)``: a ``rate_summary``'s count and its
+    interval."""
+    lo, hi = rate["interval"]
+    return f"{rate['successes']:,}/{rate['trials']:,} (95 % Clopper-Pearson {lo:.2g}–{hi:.2g})"
+
+
+def render_nonlinear_risk(d: dict) -> str:
+    """The per-instant guarantee on the nonlinear quadrotor (docs/method.md §6, "Limits and
+    the trusted region"): the pooled largest fraction of trials in collision at one instant,
+    and in collision or outside the limits, with their intervals against p; the least
+    commanded rotor force and the largest tilt."""
+    pooled = d["pooled"]
+    text = (
+        f"{d['trials']:,} trials, p = {d['p']:g}, {d['bound']} bound, limits {d['limits']}: in "
+        f"collision at the worst instant {_count_with_interval(pooled['max_instant'])}"
+    )
+    if "max_instant_with_limits" in pooled:
+        text += (
+            ", in collision or outside the limits "
+            f"{_count_with_interval(pooled['max_instant_with_limits'])}"
+        )
+    return text + (
+        f"; least commanded rotor force {pooled['min_commanded_force_n']:.1f} N, largest tilt "
+        f"{pooled['max_tilt_deg']:.0f}°"
+    )
+
+
 def _percent(x: float) -> str:
     """A rate in per cent as the tables quote it: ``100`` exactly, else one decimal."""
     return "100" if x >= 0.9995 else f"{100 * x:.1f}"
@@ -347,6 +375,7 @@ FIGURES: dict[str, Figure] = {
     "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
     "window-altitude": Figure("window-altitude.json", render_window_altitude),
     "noise-sweep": Figure("noise-sweep.json", render_noise_sweep),
+    "nonlinear-risk": Figure("nonlinear-risk.json", render_nonlinear_risk),
     "sweeps-1000": Figure("sweeps-1000/", render_sweep_table),
     "sweeps-100": Figure("sweeps/", render_sweep_table),
     **{

@@ -30,10 +30,23 @@ def test_boundary_on_ray_bisects_a_known_boundary():
     assert not contains(point[None, :])[0]  # returned on the free side
     assert point[0] == pytest.approx(1.2345, abs=1e-6) and dist == pytest.approx(point[0])
     np.testing.assert_array_equal(point[1:], [0.5, 1.0])
-    with pytest.raises(LQGObsError, match="free end"):
+    with pytest.raises(LQGObsError, match="no free point"):
         nr.boundary_on_ray(contains, [2.0, 0, 0], [3.0, 0, 0])
     with pytest.raises(LQGObsError, match="never enters"):
         nr.boundary_on_ray(contains, [0.0, 0, 0], [1.0, 0, 0])
+
+
+def test_boundary_on_ray_takes_the_furthest_free_target():
+    # Oracle: inside for x < 0.4 (a region obstacle's far targets) and for x > 2.1; free in
+    # between and on a second free stretch (1.0, 1.5) cut by an inside gap, the selector's
+    # choice along the ray is the last free point, 2.1.
+    def contains(targets):
+        x = targets[:, 0]
+        return (x < 0.4) | ((x > 1.0) & (x < 1.5)) | (x > 2.1)
+
+    point, dist = nr.boundary_on_ray(contains, [0.0, 0.0, 0.0], [3.0, 0.0, 0.0], tol=1e-6)
+    assert point[0] == pytest.approx(2.1, abs=1e-6) and dist == pytest.approx(point[0])
+    assert not contains(point[None, :])[0]
 
 
 def test_tilt_angles_match_the_rotation_matrix():
@@ -59,19 +72,30 @@ def test_limit_violations_flag_each_bound():
     assert nr.limit_violations(limits, states, inputs).tolist() == [False, True, True, True]
 
 
-def test_boundary_targets_are_on_the_selector_obstacle_boundary():
+@pytest.mark.parametrize("limits", [True, False])
+def test_boundary_targets_are_on_the_selector_obstacle_boundary(limits):
+    p = 0.01
     for case in nr.CASES:
-        s = nr.prepare_case(case, p=0.01, bound="ellipsoid", duration=nr.DEFAULT_DURATION)
+        s = nr.prepare_case(
+            case, p=p, bound="ellipsoid", duration=nr.DEFAULT_DURATION, limits=limits
+        )
         scenario = scenario_from_dict(s.scenario)
         robot = scenario.robot_model()
+        assert (robot.limits is not None) == limits == s.limits, case.name
         policy = nr.selector_policy(robot, scenario)
         contains = nr.obstacle_contains(policy, s.x_hat0, World(tuple(scenario.obstacles)))
-        ray = np.subtract(case.inside_end, case.free_end)
+        ray = np.subtract(s.ray[1], s.ray[0])
         ray /= np.linalg.norm(ray)
         # Free at the target, inside 2 bisection tolerances further along the ray.
         assert not contains(s.target[None, :])[0], case.name
         assert contains((s.target + 2 * nr.BOUNDARY_TOLERANCE * ray)[None, :])[0], case.name
-        assert 0 < s.max_risk <= 0.01 * (1 + 1e-9), case.name
+        # The LQG-Obstacle keeps (1 - share) p with the limits on, all of p without.
+        assert 0 < s.max_risk <= policy.collision_p * (1 + 1e-9), case.name
+        if limits:
+            assert s.region_risk <= policy.region_p * (1 + 1e-9), case.name
+            assert s.boundary_of in ("collision", "region", "collision+region"), case.name
+        else:
+            assert s.region_risk is None and s.boundary_of == "collision", case.name
 
 
 @pytest.mark.slow
@@ -132,6 +156,85 @@ def test_per_instant_rate_at_the_boundary_respects_p(tmp_path):
     for key in ("min_commanded_force_n", "min_applied_force_n", "max_tilt_deg"):
         assert np.isfinite(case[key])
     assert data["seconds_per_trial"] > 0 and png.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_limits_on_keep_the_per_instant_rates_and_the_rotor_force(tmp_path):
+    # 60 trials, 10 per start, with the robot's limits on (the default): the selector's target
+    # on the boundary of the LQG-Obstacle at (1 - share) p and the region obstacle at share p,
+    # the plant saturated. Claims: the pooled largest per-instant fraction in collision, and in
+    # collision or outside the limits, are not significantly above p (the 95 % Clopper-Pearson
+    # lower ends <= p: 3 or more of 60 at one instant would put it above 0.01); no trial
+    # commands a negative rotor force (the region bounds that by share p = 0.001 per instant,
+    # and the least commanded force of the limits-off runs is 2.9 N), so none is saturated there
+    # and the true rotor force stays >= 0 too.
+    p = 0.01
+    result = nr.run_nonlinear_risk(trials=60, p=p, chunk=10, progress=False)
+    assert result["limits"] == "on" and result["limits_certified"]
+    assert result["collision_p"] == pytest.approx(0.9 * p) and result["region_p"] == pytest.approx(
+        0.1 * p
+    )
+    pooled = result["pooled"]
+    assert pooled["trials"] == 60 and [c["trials"] for c in result["cases"]] == [10] * 6
+    assert pooled["max_instant"]["interval"][0] <= p, pooled["max_instant"]
+    assert pooled["max_instant_with_limits"]["interval"][0] <= p, pooled
+    assert pooled["max_instant_with_limits"]["successes"] >= pooled["max_instant"]["successes"]
+    assert pooled["trials_commanded_force_below_0"] == 0
+    assert pooled["min_commanded_force_n"] >= 0.0 and pooled["min_rotor_force_n"] >= 0.0
+    assert pooled["min_applied_force_n"] == pytest.approx(pooled["min_commanded_force_n"])
+    thrust = result["limit_values"]["thrust_n"]
+    assert thrust == pytest.approx([0.0, 2 * result["limit_values"]["hover_force_n"]])
+    for case in result["cases"]:
+        assert case["boundary_of"] in ("collision", "region", "collision+region"), case
+        assert case["region_max_risk"] <= result["region_p"] * (1 + 1e-9), case
+    series = result["series"]["with_limits"]["all"]
+    assert np.all(series >= result["series"]["all"])  # the union counts every collision
+
+
+def _clopper_pearson_oracle(k: int, n: int, confidence: float):
+    """scipy's exact binomial test interval, and the one-sided upper bound solved from the
+    binomial distribution function: independent of ``analysis.statistics``."""
+    from scipy.optimize import brentq
+    from scipy.stats import binom, binomtest
+
+    ci = binomtest(k, n).proportion_ci(confidence, method="exact")
+    upper = 1.0 if k == n else brentq(lambda q: binom.cdf(k, n, q) - (1 - confidence), 0, 1)
+    return (ci.low, ci.high), upper
+
+
+def test_published_results_recompute_from_their_counts():
+    # docs/results/nonlinear-risk.json: every rate's interval and one-sided bound recomputed
+    # from its counts (to 1e-9, the root finder's and the beta quantile's round-off), the
+    # cases' trials adding up, and the pooled counts bounded by the cases' (the largest pooled
+    # count at one instant is at most the sum of the cases' largest; the cumulative is exact).
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "docs" / "results" / "nonlinear-risk.json"
+    data = _strict_loads(path.read_text())
+    assert data["limits"] == "on" and data["trials"] >= 2000
+    keys = [k for k in data["pooled"] if isinstance(data["pooled"][k], dict) and "successes"
+            in data["pooled"][k]]  # fmt: skip
+    assert {"max_instant", "cumulative", "max_instant_with_limits"} <= set(keys)
+    for summary in [data["pooled"], *data["cases"]]:
+        for key in keys:
+            rate = summary[key]
+            (lo, hi), upper = _clopper_pearson_oracle(
+                rate["successes"], rate["trials"], data["confidence"]
+            )
+            assert rate["trials"] == summary["trials"]
+            assert rate["rate"] == pytest.approx(rate["successes"] / rate["trials"], abs=1e-15)
+            np.testing.assert_allclose(rate["interval"], [lo, hi], atol=1e-9, err_msg=key)
+            assert rate["upper_bound"] == pytest.approx(upper, abs=1e-9), key
+        assert summary["cumulative"]["successes"] >= summary["max_instant"]["successes"]
+    cases = data["cases"]
+    assert sum(c["trials"] for c in cases) == data["trials"] == data["pooled"]["trials"]
+    for key in keys:
+        pooled = data["pooled"][key]["successes"]
+        total = sum(c[key]["successes"] for c in cases)
+        assert pooled == total if key.startswith("cumulative") else pooled <= total, key
+    pooled = data["pooled"]
+    assert pooled["min_commanded_force_n"] == min(c["min_commanded_force_n"] for c in cases)
+    assert pooled["max_tilt_rad"] == max(c["max_tilt_rad"] for c in cases)
 
 
 @pytest.mark.slow
