@@ -488,6 +488,7 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     every robot did; ``robot_runs`` counts the rows and ``min_robot_distance_m`` gives the
     distribution of each run's closest robots. A clearance that is +∞ (a world without
     obstacles) is left out of the clearance distribution (all None when every one is).
+    ``limit_extremes`` (one robot's rows that report them): ``limit_extremes(rows)``.
     """
     if not rows:
         raise LQGObsError("no sweep rows: run at least one seed")
@@ -501,7 +502,35 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
         stats["min_robot_distance_m"] = _distribution(
             [float(r["min_robot_distance_m"]) for r in rows]
         )
+    else:
+        extremes = limit_extremes(rows)
+        if extremes:
+            stats["limit_extremes"] = extremes
     return stats
+
+
+#: The rows' input and state extremes that ``limit_extremes`` condenses, each with how: the
+#: least or the largest over the runs.
+LIMIT_EXTREMES = (
+    ("min_commanded_thrust", min),
+    ("min_applied_thrust", min),
+    ("min_rotor_force", min),
+    ("max_commanded_thrust", max),
+    ("max_tilt_rad", max),
+    ("max_body_rate", max),
+)
+
+
+def limit_extremes(rows: Sequence[dict]) -> dict:
+    """The least or largest over ``rows`` (one run each) of every ``LIMIT_EXTREMES`` column
+    the rows report (a robot with limits: forces in N, tilt in rad, body rates in rad/s);
+    empty when none does."""
+    out = {}
+    for key, pick in LIMIT_EXTREMES:
+        values = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
+        if values:
+            out[key] = pick(values)
+    return out
 
 
 def team_runs(rows: Sequence[dict]) -> list[dict]:
