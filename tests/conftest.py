@@ -40,3 +40,14 @@ def with_default_limits(name: str):
     entry = base.robots[0]
     spec = RobotSpec(entry.spec.type, entry.spec.radius, {**entry.spec.options, "limits": "on"})
     return _with_robots(base, (dataclasses.replace(entry, spec=spec), *base.robots[1:]))
+
+
+def wires(diagram) -> dict:
+    """A built diagram's connections by name: (destination system, input port) → (source
+    system, output port)."""
+    return {
+        (dst.get_name(), dst.get_input_port(i).get_name()): (
+            src.get_name(), src.get_output_port(o).get_name()
+        )
+        for (dst, i), (src, o) in diagram.connection_map().items()
+    }  # fmt: skip

@@ -4,7 +4,7 @@ figures agree with a recomputation from the logs."""
 
 import numpy as np
 import pytest
-from conftest import with_default_limits
+from conftest import wires, with_default_limits
 from pydrake.common import RandomGenerator
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
@@ -20,16 +20,6 @@ from lqgobs_drake.systems.saturation import (
     add_input_saturation,
     input_limit_metrics,
 )
-
-
-def _wires(diagram) -> dict:
-    """(destination, input port) → (source, output port), by name."""
-    return {
-        (dst.get_name(), dst.get_input_port(i).get_name()): (
-            src.get_name(), src.get_output_port(o).get_name()
-        )
-        for (dst, i), (src, o) in diagram.connection_map().items()
-    }  # fmt: skip
 
 
 def test_saturation_clips_asymmetric_bounds_and_the_monitor_counts_cycles():
@@ -69,11 +59,11 @@ def test_saturation_clips_asymmetric_bounds_and_the_monitor_counts_cycles():
 
 def test_quadrotor_plant_and_estimator_get_the_saturated_input():
     diagram, setup = build_diagram(with_default_limits("3-window"), warm=False)
-    wires = _wires(diagram)
+    wired = wires(diagram)
     for dst in (("plant", "u"), ("estimator", "u")):
-        assert wires[dst] == ("input_saturation", "u")
-    assert wires[("input_saturation", "u")] == ("controller", "u")
-    assert wires[("input_limit_monitor", "u")] == ("controller", "u")
+        assert wired[dst] == ("input_saturation", "u")
+    assert wired[("input_saturation", "u")] == ("controller", "u")
+    assert wired[("input_limit_monitor", "u")] == ("controller", "u")
     assert setup.policy.limits is setup.robot.limits is not None
     sat = diagram.GetSubsystemByName("input_saturation")
     ctx = sat.CreateDefaultContext()
@@ -98,7 +88,7 @@ def test_limits_off_leave_the_plant_unsaturated():
     diagram, setup = build_diagram(scenario_from_dict(data), warm=False)
     names = {s.get_name() for s in diagram.GetSystems()}
     assert "input_saturation" not in names and "input_limit_monitor" not in names
-    assert _wires(diagram)[("plant", "u")] == ("controller", "u")
+    assert wires(diagram)[("plant", "u")] == ("controller", "u")
     assert setup.robot.limits is None and setup.policy.limits is None
 
 

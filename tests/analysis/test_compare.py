@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import with_default_limits
+from conftest import wires, with_default_limits
 from scipy.stats import norm
 
 from lqgobs_drake.analysis.compare import (
@@ -77,12 +77,12 @@ def test_cc_mpc_diagram_replaces_selector_and_law_only(disc):
     np.testing.assert_array_equal(ctrl.controller.path_points, setup.path.points)
     # Wiring, by name: estimate in, query in, input out to the plant and the estimator
     # through the robot's input saturation (its limits, as for LQG-Obstacles).
-    wires = _wires(diagram)
-    assert wires[("controller", "x_hat")] == ("estimator", "x_hat")
-    assert wires[("controller", "geometry_query")] == ("scene_graph", "query")
-    assert wires[("input_saturation", "u")] == ("controller", "u")
-    assert wires[("plant", "u")] == ("input_saturation", "u")
-    assert wires[("estimator", "u")] == ("input_saturation", "u")
+    wired = wires(diagram)
+    assert wired[("controller", "x_hat")] == ("estimator", "x_hat")
+    assert wired[("controller", "geometry_query")] == ("scene_graph", "query")
+    assert wired[("input_saturation", "u")] == ("controller", "u")
+    assert wired[("plant", "u")] == ("input_saturation", "u")
+    assert wired[("estimator", "u")] == ("input_saturation", "u")
     sizes = {"state": 4, "x_hat": 4, "target": 2, "status": len(MPC_STATUS_FIELDS), "clearance": 1}
     for port, size in sizes.items():
         assert diagram.GetOutputPort(port).size() == size
@@ -93,21 +93,11 @@ def test_cc_mpc_diagram_replaces_selector_and_law_only(disc):
         build_diagram(disc, method="rrt")
 
 
-def _wires(diagram) -> dict:
-    """(destination, input port) → (source, output port), by name."""
-    return {
-        (dst.get_name(), dst.get_input_port(i).get_name()): (
-            src.get_name(), src.get_output_port(o).get_name()
-        )
-        for (dst, i), (src, o) in diagram.connection_map().items()
-    }  # fmt: skip
-
-
 def test_quadrotor_peer_feeds_the_estimators_linearisation():
     diagram, setup = build_diagram(with_default_limits("s-maze"), method="mpc", warm=False)
     assert "selector" not in {s.get_name() for s in diagram.GetSystems()}
     # The selector's job for the relinearised estimator: the key of the cell the cycle used.
-    assert _wires(diagram)[("estimator", "linearization")] == ("controller", "linearization")
+    assert wires(diagram)[("estimator", "linearization")] == ("controller", "linearization")
     settings = setup.mpc_settings
     assert settings.input_limit == pytest.approx((4.0, 4.0, 4.0, 4.9), abs=1e-12)
     assert settings.dt == pytest.approx(1 / 30)
