@@ -1,13 +1,10 @@
-"""``allocator.keep_freed_memory``: with it, arrays freed and allocated again reuse the heap's
-pages instead of taking new ones from the kernel. Counted in page faults (``getrusage``'s
-minor faults: each new page is zeroed on its first touch), not timed, in fresh interpreters
-(the setting holds for a whole process). It is opt-in: ``run_scenario`` leaves the process's
-allocator alone unless asked, the ``lqgobs run`` command asks."""
+"""``allocator.keep_freed_memory``: it sets glibc's trim, top-pad and mmap thresholds (and
+nothing elsewhere), so that arrays freed and allocated again reuse the heap's pages. The page
+faults saved are measured by ``analysis.memory.allocator_page_faults``, not here: they depend
+on the C library and the kernel. It is opt-in: ``run_scenario`` leaves the process's allocator
+alone unless asked, the ``lqgobs run`` command asks."""
 
-import json
 import platform
-import subprocess
-import sys
 
 import pytest
 
@@ -20,47 +17,49 @@ glibc_only = pytest.mark.skipif(
     reason="the setting applies to glibc's allocator only",
 )
 
-#: A selector cycle's pattern, reduced: a few arrays of 1 MiB allocated, touched and freed,
-#: over and over. With glibc's defaults the first 1 MiB array is mapped on its own and, once
-#: freed, sets the dynamic thresholds (mmap 1 MiB, trim 2 MiB): later arrays come from the
-#: heap's top, and freeing three of them leaves 3 MiB there, which is handed back to the
-#: kernel, so the next round faults all its pages in again.
-_MEASURE = """
-import json, resource, sys
-import numpy as np
-from lqgobs_drake.allocator import keep_freed_memory
-took = keep_freed_memory() if sys.argv[1] == "keep" else None
-def faults():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-a = np.ones(2**17)
-del a
-before = faults()
-for _ in range(50):
-    arrays = [np.ones(2**17) for _ in range(3)]
-    del arrays
-print(json.dumps({"took": took, "faults": faults() - before}))
-"""
+
+class FakeMallopt:
+    """Stands in for libc's ``mallopt`` function: records each ``(param, value)`` call and
+    answers ``result`` (glibc's 1 for success, 0 for a refused setting)."""
+
+    def __init__(self, result=1):
+        self.calls = []
+        self.result = result
+
+    def __call__(self, param, value):
+        self.calls.append((param, value))
+        return self.result
 
 
-def _faults(mode: str) -> dict:
-    done = subprocess.run(
-        [sys.executable, "-c", _MEASURE, mode], capture_output=True, text=True, timeout=120,
-        check=False,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr[-2000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+class FakeLibc:
+    """Stands in for ``ctypes.CDLL("libc")``."""
+
+    def __init__(self, result=1):
+        self.mallopt = FakeMallopt(result)
+        self.calls = self.mallopt.calls
 
 
 @glibc_only
-def test_freed_arrays_reuse_their_pages():
-    # 50 rounds of 3 MiB (768 pages). Measured: 24,210 faults with the defaults (most rounds
-    # fault their pages in afresh), 512 with the setting (the first round's). The bounds: at
-    # least a third of the rounds' pages with the defaults, at most two rounds' with the
-    # setting.
-    default, kept = _faults("default"), _faults("keep")
-    assert kept["took"] is True
-    assert default["faults"] > 50 * 768 / 3, default
-    assert kept["faults"] < 2 * 768, kept
+def test_keep_freed_memory_sets_the_three_thresholds(monkeypatch):
+    # glibc's malloc.h: M_TRIM_THRESHOLD = -1, M_TOP_PAD = -2, M_MMAP_THRESHOLD = -3. The page
+    # faults this saves depend on the machine: a benchmark, analysis.memory.allocator_page_faults.
+    libc = FakeLibc()
+    monkeypatch.setattr(allocator.ctypes, "CDLL", lambda name: libc)
+    assert allocator.keep_freed_memory() is True
+    assert libc.calls == [(-1, 512 * 2**20), (-2, 64 * 2**20), (-3, 32 * 2**20)]
+    refused = FakeLibc(result=0)
+    monkeypatch.setattr(allocator.ctypes, "CDLL", lambda name: refused)
+    assert allocator.keep_freed_memory() is False
+
+
+def test_keep_freed_memory_does_nothing_off_glibc(monkeypatch):
+    libc = FakeLibc()
+    monkeypatch.setattr(allocator.ctypes, "CDLL", lambda name: libc)
+    monkeypatch.setattr(allocator.platform, "libc_ver", lambda: ("musl", "1.2"))
+    assert allocator.keep_freed_memory() is False
+    monkeypatch.setattr(allocator.platform, "system", lambda: "Darwin")
+    assert allocator.keep_freed_memory() is False
+    assert libc.calls == []
 
 
 def test_run_scenario_sets_the_allocator_only_when_asked(monkeypatch):

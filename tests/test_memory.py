@@ -3,31 +3,21 @@
 pydrake 1.51 never frees a diagram that holds Python systems, so ``run_scenario`` releases
 what it can when a run ends (``simulate.release_caches``): the systems' caches, the
 simulator's monitor and the SceneGraph's geometry, whose collision filter grows with the
-square of the number of proximity obstacles. These tests measure the process's resident
-memory (Linux ``/proc``) around runs in a world of 1,000 proximity obstacles, where an
-unreleased diagram keeps about 0.12 GB.
+square of the number of proximity obstacles. These tests check what is released; the resident
+memory that saves depends on the machine and is a benchmark (``analysis.memory``).
 """
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
-import pytest
 
-from lqgobs_drake import load_scenario
+from lqgobs_drake import load_scenario, simulate
 from lqgobs_drake.analysis.bench import brute_force_cycles, reachable_primitives
 from lqgobs_drake.core.geometry import Box
 from lqgobs_drake.core.policy import SelectionPolicy, World
 from lqgobs_drake.core.selection import GuidingPath
 from lqgobs_drake.diagram import build_diagram
 from lqgobs_drake.simulate import release_caches
-
-STATUS = Path("/proc/self/status")
-pytestmark = pytest.mark.skipif(not STATUS.exists(), reason="resident memory read from /proc")
 
 
 def test_release_empties_the_scene_graph_and_the_caches():
@@ -39,58 +29,35 @@ def test_release_empties_the_scene_graph_and_the_caches():
     assert inspector.num_geometries() == 0
 
 
-#: The measurement of ``test_runs_in_one_process_do_not_keep_their_worlds``, run in a fresh
-#: interpreter: in a test worker that ran other tests first, the allocator hands the control's
-#: diagrams memory those tests freed, and its resident size need not grow (seen under
-#: ``pytest -n 2``: 0.5 MB a diagram).
-_MEASURE = """
-import gc, json
-from pathlib import Path
-from pydrake.systems.analysis import Simulator
-from lqgobs_drake import load_scenario
-from lqgobs_drake.diagram import build_diagram
-from lqgobs_drake.simulate import run_scenario
+def test_a_run_releases_the_diagram_it_built(monkeypatch):
+    """``run_scenario`` ends by releasing its diagram: the SceneGraph holds no geometry and
+    the selector no memoised LQG-Obstacle, though pydrake keeps the diagram itself alive. (The
+    resident memory this saves is a measurement: ``analysis.memory.released_run_memory``.)"""
+    built, held = [], []
 
-def rss_mb():
-    gc.collect()
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    raise SystemExit("no VmRSS in /proc/self/status")
+    def build_and_keep(*args, **kwargs):
+        built.append(build_diagram(*args, **kwargs))
+        return built[-1]
 
-scenario = load_scenario("forest-1k").with_overrides(duration=0.2)
-robot = scenario.robot_model()
-run_scenario(scenario, seed=0, robot=robot)  # imports, caches and the robot's first cells
-before = rss_mb()
-for seed in range(1, 4):
-    run_scenario(scenario, seed=seed, robot=robot)
-kept = rss_mb() - before
-before = rss_mb()
-for _ in range(2):
-    diagram, _setup = build_diagram(scenario, robot=robot, warm=False)
-    simulator = Simulator(diagram)
-    simulator.AdvanceTo(0.05)
-    del diagram, _setup, simulator
-print(json.dumps({"kept": kept, "unreleased": (rss_mb() - before) / 2}))
-"""
+    def count_then_release(diagram):  # also called on the plant's sub-diagram
+        if diagram.HasSubsystemNamed("selector"):
+            held.append(len(diagram.GetSubsystemByName("selector").policy.memo.obstacles))
+        return release_caches(diagram)
 
-
-def test_runs_in_one_process_do_not_keep_their_worlds():
-    # forest-1k registers its 1,000 primitives with proximity roles. With run_scenario's
-    # release, three more runs keep < 25 MB in all (measured: about 2 MB a run). The control:
-    # building and simulating its diagram without the release keeps > 40 MB a run (measured:
-    # 60-120 MB, less when the allocator reuses what the released runs freed), so the
-    # measurement can tell the two apart. Tolerances: a run's own allocations (logs, arrays)
-    # come and go, and the allocator keeps some of them. Both are measured in one fresh
-    # process (``_MEASURE``), whatever this worker ran before.
-    done = subprocess.run(
-        [sys.executable, "-c", _MEASURE], capture_output=True, text=True, timeout=600, check=False
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    measured = json.loads(done.stdout.strip().splitlines()[-1])
-    kept, unreleased = measured["kept"], measured["unreleased"]
-    assert kept < 25.0, f"three released runs kept {kept:.0f} MB"
-    assert unreleased > 40.0, f"an unreleased diagram kept only {unreleased:.0f} MB"
+    monkeypatch.setattr(simulate, "build_diagram", build_and_keep)
+    monkeypatch.setattr(simulate, "release_caches", count_then_release)
+    scenario = load_scenario("l-corridor").with_overrides(duration=0.3)
+    result = simulate.run_scenario(scenario, seed=1)
+    assert result.summary["cycles"] > 0
+    ((diagram, setup),) = built
+    assert held[0] > 0  # the run did memoise LQG-Obstacles, and the release emptied them:
+    assert setup.scene_graph.model_inspector().num_geometries() == 0
+    policy = diagram.GetSubsystemByName("selector").policy
+    assert len(policy.memo.obstacles) == 0 and len(policy.memo.worlds) == 0
+    # The control: a diagram built the same way and not run holds the corridor's walls and
+    # the robot.
+    _, fresh = build_diagram(scenario, warm=False)
+    assert fresh.scene_graph.model_inspector().num_geometries() == len(scenario.obstacles) + 1
 
 
 def _far_boxes(rng, count):
