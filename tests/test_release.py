@@ -1,57 +1,73 @@
 """A process that simulates many runs (a sweep worker, a notebook) does not keep each run's
-caches: pydrake 1.51 never frees a diagram holding Python systems, so ``run_scenario`` empties
-the memoised LQG-Obstacles of every run it ends (``simulate.release_caches``), unless the runs
-share them on purpose (``core.policy.PolicyMemo``)."""
+caches: pydrake 1.51 may keep a diagram holding Python systems alive, so ``run_scenario``
+empties the memoised LQG-Obstacles of every run it ends (``simulate.release_caches``), unless
+the runs share them on purpose (``core.policy.PolicyMemo``). The tests hold whether or not
+pydrake frees the diagram."""
 
 from __future__ import annotations
 
 import gc
+import weakref
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import lqgobs_drake
-from lqgobs_drake import LQGObsError, load_scenario
+from lqgobs_drake import LQGObsError, load_scenario, simulate
 from lqgobs_drake.analysis.sweep import TIMING_COLUMNS
 from lqgobs_drake.core import ball_distance, jit, pair_kernel, risk_kernel
-from lqgobs_drake.core.policy import PolicyMemo, SelectionPolicy
+from lqgobs_drake.core.policy import PolicyMemo
 from lqgobs_drake.diagram import build_diagram
-from lqgobs_drake.peers.mpc import ModelPredictiveController
 from lqgobs_drake.simulate import release_caches, run_scenario
 
 
-def _alive(kind):
-    gc.collect()
-    return [o for o in gc.get_objects() if isinstance(o, kind)]
+class ReleaseWatch:
+    """Wraps ``simulate.release_caches`` (monkeypatched) to note, for each top-level diagram a
+    run releases, a weak reference to its selector's policy (or MPC peer's controller) and how
+    many entries that system's memo held just before the release. Weak references, so that
+    the watch keeps nothing alive itself."""
+
+    def __init__(self, monkeypatch):
+        self.seen: list[tuple[weakref.ref, int]] = []
+        monkeypatch.setattr(simulate, "release_caches", self)
+
+    def __call__(self, diagram):
+        if diagram.HasSubsystemNamed("selector"):
+            policy = diagram.GetSubsystemByName("selector").policy
+            self.seen.append((weakref.ref(policy), len(policy.memo.obstacles)))
+        elif diagram.HasSubsystemNamed("controller"):
+            peer = diagram.GetSubsystemByName("controller").controller
+            self.seen.append((weakref.ref(peer), len(peer._models)))
+        return release_caches(diagram)
 
 
-def test_the_cause_python_systems_outlive_their_diagram():
-    """The leak this guards against, so that the test below is not vacuous: a built diagram
-    whose selector holds a policy stays alive after every reference to it is dropped."""
-    before = len(_alive(SelectionPolicy))
-    build_diagram(load_scenario("disc"))
-    assert len(_alive(SelectionPolicy)) == before + 1
-
-
-def test_runs_leave_no_memoised_obstacles_behind():
-    scenario = load_scenario("3-window").with_overrides(duration=0.5)
+def test_runs_leave_no_memoised_obstacles_behind(monkeypatch):
+    """Each run memoises LQG-Obstacles (the quadrotor one per loop cell, the planar robot its
+    one); when it ends, its policy is either freed or, where pydrake keeps the diagram alive,
+    holds none of them. The release is the same code for every robot, so the cheap planar
+    robot shows it."""
+    watch = ReleaseWatch(monkeypatch)
+    scenario = load_scenario("l-corridor").with_overrides(duration=0.5)
     robot = scenario.robot_model()
-    earlier = {id(p) for p in _alive(SelectionPolicy)}
     for seed in range(2):
         run_scenario(scenario, seed=seed, robot=robot)
-    policies = [p for p in _alive(SelectionPolicy) if id(p) not in earlier]
-    assert len(policies) == 2  # both runs' policies are still alive (the pydrake leak) ...
-    # ... but empty: the quadrotor's per-cell LQG-Obstacles (~0.2 GB a run) are gone.
-    assert all(len(p.memo.obstacles) == 0 and len(p.memo.worlds) == 0 for p in policies)
+    assert len(watch.seen) == 2
+    assert all(held > 0 for _, held in watch.seen)
+    gc.collect()
+    for ref, _ in watch.seen:
+        policy = ref()
+        assert policy is None or (len(policy.memo.obstacles) == 0 and len(policy.memo.worlds) == 0)
 
 
-def test_release_caches_reaches_the_mpc_peer_and_answers_are_unchanged():
+def test_release_caches_reaches_the_mpc_peer_and_answers_are_unchanged(monkeypatch):
+    watch = ReleaseWatch(monkeypatch)
     scenario = load_scenario("disc").with_overrides(duration=1.0)
-    earlier = {id(c) for c in _alive(ModelPredictiveController)}
     first = run_scenario(scenario, seed=5, method="cc-mpc")
-    controllers = [c for c in _alive(ModelPredictiveController) if id(c) not in earlier]
-    assert len(controllers) == 1 and len(controllers[0]._models) == 0
+    ((ref, held),) = watch.seen
+    assert held > 0  # the run memoised QP models, and the release emptied them:
+    gc.collect()
+    assert ref() is None or len(ref()._models) == 0
     # A second run of the same seed after the release is bit-identical.
     again = run_scenario(scenario, seed=5, method="cc-mpc")
     np.testing.assert_array_equal(first.states, again.states)
