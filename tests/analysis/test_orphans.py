@@ -55,22 +55,34 @@ def _pool_workers(root: int) -> set[int]:
     return {g for c in children.get(root, []) for g in children.get(c, [])}
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads the process table from /proc")
 def test_workers_of_a_killed_sweep_stop_at_their_next_seed(tmp_path):
-    """Start a 2-worker process sweep of many short runs in a child process, kill it hard
+    """Start a 2-worker process sweep of many short seeds in a child process, kill it hard
     (SIGKILL: no clean-up runs), and check that its pool workers (the forkserver's children)
-    are gone within the time of a few runs (a run of the 1 s disc takes well under 5 s)."""
+    are gone within the time of a few seeds. The sweep's chunks (``sweep.SweepChunks``) run a
+    toy task, a 0.2 s sleep a seed, in place of a simulation: the check before each seed is
+    the chunk's, whatever the task, and a pool of toy tasks keeps Drake out of the pool."""
     script = tmp_path / "sweep.py"
     script.write_text(
         textwrap.dedent(
             """
-            from lqgobs_drake import load_scenario
-            from lqgobs_drake.analysis.sweep import sweep
+            import os
+            import time
+
+            from lqgobs_drake.analysis.parallel import map_seeds
+            from lqgobs_drake.analysis.sweep import SweepChunks, chunk_seeds
+
+
+            class Sleepy:
+                def rows(self, seed):
+                    time.sleep(0.2)
+                    return [{"seed": seed}]
+
 
             if __name__ == "__main__":
-                sweep(load_scenario("disc").with_overrides(duration=1.0), seeds=400,
-                      engine="process", workers=2, progress=False)
+                chunks = chunk_seeds(list(range(4000)), workers=2)
+                task = SweepChunks(Sleepy(), chunks, parent=os.getpid())
+                map_seeds(task, len(chunks), engine="process", workers=2)
             """
         )
     )
@@ -93,3 +105,26 @@ def test_workers_of_a_killed_sweep_stop_at_their_next_seed(tmp_path):
     for p in left:  # do not leave them behind if the check failed
         os.kill(p, signal.SIGKILL)
     assert not left, f"workers {left} outlived their sweep"
+
+
+@pytest.mark.parametrize(("engine", "watched"), [("process", True), ("dask", False)])
+def test_a_sweep_gives_its_local_pool_the_pid_to_watch(monkeypatch, engine, watched):
+    """``sweep`` hands its chunks this process's pid for a local pool (the check above) and
+    none for Dask, whose workers may run on other machines. ``map_seeds`` is replaced by a
+    serial loop that records the task: no pool is started."""
+    from lqgobs_drake import load_scenario
+    from lqgobs_drake.analysis import sweep as sweep_module
+
+    seen = []
+
+    def serial_map(task, seeds, **kwargs):
+        seen.append(task)
+        return [kwargs["on_row"](task(s)) for s in seeds]
+
+    monkeypatch.setattr(sweep_module, "map_seeds", serial_map)
+    rows = sweep_module.sweep(
+        load_scenario("disc").with_overrides(duration=0.2), seeds=2, engine=engine,
+        workers=2, progress=False,
+    )  # fmt: skip
+    assert [r["seed"] for r in rows] == [0, 1]
+    assert [t.parent for t in seen] == [os.getpid() if watched else None]
