@@ -129,9 +129,10 @@ def _expected_position_nees(scenario, count: int) -> np.ndarray:
 
 @pytest.mark.slow
 def test_seeded_runs_reach_the_goal_without_collision(scenario):
-    """Six seeds (ten are in the README, measured with the same settings)."""
-    rows = sweep(scenario, seeds=6, engine="process", workers=2, progress=False)
-    assert len(rows) == 6
+    """Three seeds, serially (the suite's worker is one core); the rates over 1,000 seeds are
+    checked from the recorded sweep (tests/test_sweep_results.py)."""
+    rows = sweep(scenario, seeds=3, engine="serial", progress=False)
+    assert len(rows) == 3
     assert not any(r["collided"] for r in rows)
     assert all(r["reached_goal"] for r in rows)
     assert min(r["min_clearance_m"] for r in rows) > 0
