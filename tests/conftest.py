@@ -10,11 +10,35 @@ run side by side). A value set by the caller is kept.
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# The embedded Dask cluster's worker processes fork from the same preloaded forkserver as the
+# process pool (``preloaded_forkserver``) instead of each starting a fresh interpreter that
+# imports the package: the tests are of the engines' bookkeeping, not of Dask's start method.
+os.environ.setdefault("DASK_DISTRIBUTED__WORKER__MULTIPROCESSING_METHOD", "forkserver")
 
 import numpy as np  # noqa: E402
 import pytest
 
 from lqgobs_drake import PlanarRobot
+
+
+@pytest.fixture(scope="session", autouse=True)
+def preloaded_forkserver():
+    """Let the forkserver of this process import the package once, before any test starts a
+    process pool: each pool worker is then forked with it loaded instead of importing it
+    itself (``analysis.parallel`` module docstring). Modules that fail to import are skipped
+    by the forkserver."""
+    import multiprocessing
+
+    from lqgobs_drake.analysis.parallel import start_method
+
+    if start_method() == "forkserver":
+        multiprocessing.set_forkserver_preload(
+            [
+                "lqgobs_drake.simulate",
+                "lqgobs_drake.analysis.sweep",
+                "lqgobs_drake.analysis.compare",
+            ]
+        )
 
 
 @pytest.fixture
