@@ -119,3 +119,13 @@ def test_the_sentences_about_the_collisions_read_their_counts():
         d = _read("sweeps-1000", name)
         assert d["collisions"] == 0 and d["goal_rate"] == 0.999
         assert d["robot_runs"] == 1000 * len(load_scenario(name).robots)
+
+
+@pytest.mark.parametrize(("folder", "name"), FILES)
+def test_no_fault_was_injected_and_the_gate_raised_no_false_alarm(folder, name):
+    """The sweeps run without injected faults, so every measurement the χ² gate rejected
+    would be a false alarm, and every dropped camera frame a bug: there are none."""
+    faults = _read(folder, name)["faults"]
+    assert faults["injected_fault_samples"] == 0
+    assert faults["rejected_samples"] == 0
+    assert faults.get("dropped_frames", 0) == 0

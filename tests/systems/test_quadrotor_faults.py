@@ -45,6 +45,18 @@ def three_window():
     return load_scenario("3-window")
 
 
+@pytest.fixture(scope="module")
+def s_maze_robot(s_maze):
+    """One robot model for the module's s-maze runs: its linearisation cells are built once
+    and are the same for every run (a sweep shares a model among its runs the same way)."""
+    return s_maze.robot_model()
+
+
+@pytest.fixture(scope="module")
+def three_window_robot(three_window):
+    return three_window.robot_model()
+
+
 def _position_error(result):
     return np.linalg.norm(result.x_hat[:, :3] - result.states[:, :3], axis=1)
 
@@ -63,9 +75,9 @@ def _check_error_bounded(result, stop, *, during=0.15, after=0.1):
     assert err[late].max() < after, err[late].max()
 
 
-def _estimator_ports(scenario, plan, until):
+def _estimator_ports(scenario, plan, until, robot=None):
     """Simulate ``scenario`` with ``plan`` to ``until`` s; the estimator's fault outputs."""
-    diagram, _ = build_diagram(scenario, faults=plan)
+    diagram, _ = build_diagram(scenario, faults=plan, robot=robot)
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
     diagram.SetRandomContext(ctx, RandomGenerator(SEED))
@@ -157,11 +169,11 @@ def test_a_missing_or_zero_frame_is_a_prediction_not_a_zero_measurement(availabl
     assert np.all(np.diag(P)[:3] > 4 * np.diag(nominal)[:3])
 
 
-def test_dropped_frames_burst_is_counted_and_safe(s_maze):
+def test_dropped_frames_burst_is_counted_and_safe(s_maze, s_maze_robot):
     # 0.5 s without any frame (t = 1.01–1.51 s, in the S-corridor): 15 prediction-only frames.
     start, stop = 1.01, 1.51
     plan = FaultPlan(sensor_faults=(SensorFault("drop", start, stop),))
-    result = run_scenario(s_maze, seed=SEED, faults=plan)
+    result = run_scenario(s_maze, seed=SEED, faults=plan, robot=s_maze_robot)
     s = result.summary
     n = _frames(start, stop)
     assert n == 15
@@ -172,11 +184,11 @@ def test_dropped_frames_burst_is_counted_and_safe(s_maze):
     assert s["reached_goal"], s
 
 
-def test_camera_only_drop_keeps_the_imu_updates(three_window):
+def test_camera_only_drop_keeps_the_imu_updates(three_window, three_window_robot):
     # 1 s of missing camera frames while the IMU, magnetometer and altimeter still update.
     start, stop = 2.01, 3.01
     plan = FaultPlan(sensor_faults=(SensorFault("drop", start, stop, sensor="camera"),))
-    result = run_scenario(three_window, seed=SEED, faults=plan)
+    result = run_scenario(three_window, seed=SEED, faults=plan, robot=three_window_robot)
     s = result.summary
     assert s["dropped_frames"] == s["injected_fault_samples"] == _frames(start, stop) == 30
     assert s["rejected_samples"] == 0
@@ -185,10 +197,10 @@ def test_camera_only_drop_keeps_the_imu_updates(three_window):
     assert s["reached_goal"], s
 
 
-def test_nan_camera_is_rejected_per_group_and_the_filter_recovers(s_maze):
+def test_nan_camera_is_rejected_per_group_and_the_filter_recovers(s_maze, s_maze_robot):
     start, stop = 1.01, 1.51
     plan = FaultPlan(sensor_faults=(SensorFault("nan", start, stop, sensor="camera"),))
-    result = run_scenario(s_maze, seed=SEED, faults=plan)
+    result = run_scenario(s_maze, seed=SEED, faults=plan, robot=s_maze_robot)
     s = result.summary
     n = _frames(start, stop)
     assert s["rejected_samples"] == s["injected_fault_samples"] == n
@@ -198,16 +210,16 @@ def test_nan_camera_is_rejected_per_group_and_the_filter_recovers(s_maze):
     assert s["reached_goal"], s
     # Only the camera group was rejected, and 2 s after the fault the filter is nominal
     # again (P⁺ within 1 % of the cell's steady state: measured 1.3 s in this flight).
-    ports = _estimator_ports(s_maze, plan, stop + 2.0)
+    ports = _estimator_ports(s_maze, plan, stop + 2.0, s_maze_robot)
     np.testing.assert_array_equal(ports["rejected_by_group"], [n, 0, 0, 0, 0])
     assert ports["degraded"][0] == 0.0
 
 
-def test_outliers_are_rejected_by_the_gate(three_window):
+def test_outliers_are_rejected_by_the_gate(three_window, three_window_robot):
     # 1 s of camera readings ~100 σ off (the default offset): every one fails the χ² gate.
     start, stop = 2.01, 3.01
     plan = FaultPlan(sensor_faults=(SensorFault("outlier", start, stop, sensor="camera"),))
-    result = run_scenario(three_window, seed=SEED, faults=plan)
+    result = run_scenario(three_window, seed=SEED, faults=plan, robot=three_window_robot)
     s = result.summary
     assert s["rejected_samples"] == s["injected_fault_samples"] == _frames(start, stop)
     assert s["dropped_frames"] == 0
@@ -216,12 +228,12 @@ def test_outliers_are_rejected_by_the_gate(three_window):
     assert s["reached_goal"], s
 
 
-def test_long_outage_blocks_the_selector_and_stays_safe(s_maze):
+def test_long_outage_blocks_the_selector_and_stays_safe(s_maze, s_maze_robot):
     # 2 s without frames: the selector certifies targets for the growing covariance, so the
     # path ahead is blocked for a while (the robot holds), and nothing collides.
     start, stop = 1.01, 3.01
     plan = FaultPlan(sensor_faults=(SensorFault("drop", start, stop),))
-    result = run_scenario(s_maze, seed=SEED, faults=plan)
+    result = run_scenario(s_maze, seed=SEED, faults=plan, robot=s_maze_robot)
     s = result.summary
     assert s["dropped_frames"] == s["injected_fault_samples"] == _frames(start, stop) == 60
     assert s["blocked_cycles"] > 0
@@ -229,11 +241,11 @@ def test_long_outage_blocks_the_selector_and_stays_safe(s_maze):
     _check_error_bounded(result, stop, during=0.6)
 
 
-def test_selector_overruns_are_counted_held_and_safe(s_maze):
+def test_selector_overruns_are_counted_held_and_safe(s_maze, s_maze_robot):
     # Cycles 30–59 (t = 1.0–2.0 s, the corridor) take 40 ms > 33.3 ms: results discarded.
     cycles = tuple(range(30, 60))
     plan = FaultPlan(overrun_cycles=cycles, overrun_delay_s=0.04)
-    result = run_scenario(s_maze, seed=SEED, faults=plan)
+    result = run_scenario(s_maze, seed=SEED, faults=plan, robot=s_maze_robot)
     s = result.summary
     assert s["overrun_cycles"] >= len(cycles)  # the injected (and any real one, on a busy CI)
     assert np.all(result.status[30:60, 2] > 1e3 * FRAME)
@@ -245,8 +257,9 @@ def test_selector_overruns_are_counted_held_and_safe(s_maze):
 
 @pytest.mark.parametrize("name", ["s-maze", "3-window"])
 def test_reduced_sweep_is_safe_and_fault_free(name):
-    # The issue's 100-seed sweep, reduced: no collision, the goal, no false alarm of the gate.
-    rows = sweep(load_scenario(name), seeds=3, progress=False)
+    # Two seeds: no collision, the goal, no false alarm of the gate. The 1,000-seed sweeps
+    # (tests/test_sweep_results.py) give the rates.
+    rows = sweep(load_scenario(name), seeds=2, progress=False)
     stats = sweep_statistics(rows)
     assert stats["collisions"] == 0 and stats["goal_rate"] == 1.0, stats
     assert stats["min_clearance_m"]["min"] > 0.0
