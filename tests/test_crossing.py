@@ -78,12 +78,12 @@ def test_without_the_prediction_the_robot_runs_into_the_walker(crossing, monkeyp
     assert all(r["collided"] for r in unseen)
 
 
-@pytest.mark.slow
-def test_twenty_seeds_reach_the_goal_without_collision(crossing):
-    # Seeds 0-19 (of 1,000 seeds, 4 brief touches and 3 stalls, none among these; README).
-    # Serial: a worker of the suite is one core, and two more processes would crowd it.
-    rows = sweep(crossing, seeds=20, progress=False, engine="serial")
-    assert len(rows) == 20
+def test_five_seeds_reach_the_goal_without_collision(crossing):
+    # Seeds 0-4 (of 1,000 seeds, 4 brief touches and 3 stalls, none among these: the recorded
+    # sweep, checked by tests/test_sweep_results.py). Serial: a worker of the suite is one
+    # core, and two more processes would crowd it.
+    rows = sweep(crossing, seeds=5, progress=False, engine="serial")
+    assert len(rows) == 5
     assert not any(r["collided"] for r in rows)
     assert all(r["reached_goal"] for r in rows)
     assert min(r["min_clearance_m"] for r in rows) > 0

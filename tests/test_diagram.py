@@ -164,12 +164,12 @@ def test_noise_free_run_is_deterministic_and_reaches_goal(corridor):
     assert r1.summary["reached_goal"] and not r1.summary["collided"]
 
 
-@pytest.mark.slow
-def test_l_corridor_reaches_goal_without_collision_for_20_seeds(corridor):
-    # One robot model and selector memo for the twenty runs, as a sweep shares them.
+def test_l_corridor_reaches_goal_without_collision_for_5_seeds(corridor):
+    # One robot model and selector memo for the runs, as a sweep shares them. Five seeds; the
+    # rates over 1,000 seeds come from the recorded sweep (tests/test_sweep_results.py).
     robot, memo = corridor.robot_model(), PolicyMemo()
     results = [
-        run_scenario(corridor, seed=seed, robot=robot, memo=memo).summary for seed in range(20)
+        run_scenario(corridor, seed=seed, robot=robot, memo=memo).summary for seed in range(5)
     ]
     failures = [
         (s["seed"], s["reached_goal"], s["min_clearance_m"])

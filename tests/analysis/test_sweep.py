@@ -13,15 +13,21 @@ from lqgobs_drake.analysis.sweep import (
     write_sweep_csv,
 )
 
+#: Seeds of the reduced corridor sweep: enough rows for the statistics and the CSV to have
+#: something to add up; the rates come from the recorded 1,000-seed sweep
+#: (tests/test_sweep_results.py).
+CORRIDOR_SEEDS = 4
+
 
 @pytest.fixture(scope="module")
 def corridor_rows():
-    return sweep(load_scenario("l-corridor"), seeds=10, progress=False)
+    return sweep(load_scenario("l-corridor"), seeds=CORRIDOR_SEEDS, progress=False)
 
 
 def test_reduced_corridor_sweep_is_safe(corridor_rows):
     stats = sweep_statistics(corridor_rows)
-    assert stats["runs"] == 10 and [r["seed"] for r in corridor_rows] == list(range(10))
+    assert stats["runs"] == CORRIDOR_SEEDS
+    assert [r["seed"] for r in corridor_rows] == list(range(CORRIDOR_SEEDS))
     assert stats["collisions"] == 0 and stats["collision_seeds"] == []
     assert stats["goal_rate"] == 1.0
     c = stats["min_clearance_m"]
@@ -50,7 +56,7 @@ def test_csv_round_trip(tmp_path, corridor_rows):
     header = out.read_text().splitlines()[0].split(",")
     assert header[: len(SUMMARY_COLUMNS)] == list(SUMMARY_COLUMNS)
     back = read_sweep_csv(out)
-    assert len(back) == 10
+    assert len(back) == CORRIDOR_SEEDS
     for row, orig in zip(back, corridor_rows, strict=True):
         assert row["seed"] == orig["seed"] and row["collided"] is orig["collided"]
         assert row["min_clearance_m"] == orig["min_clearance_m"]  # repr round-trips exactly
