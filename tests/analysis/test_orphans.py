@@ -70,7 +70,7 @@ def test_workers_of_a_killed_sweep_stop_at_their_next_seed(tmp_path):
             import time
 
             from lqgobs_drake.analysis.parallel import map_seeds
-            from lqgobs_drake.analysis.sweep import SweepChunks, chunk_seeds
+            from lqgobs_drake.analysis.sweep import SweepChunks, chunk_seeds, preload_workers
 
 
             class Sleepy:
@@ -80,6 +80,7 @@ def test_workers_of_a_killed_sweep_stop_at_their_next_seed(tmp_path):
 
 
             if __name__ == "__main__":
+                preload_workers()  # the workers fork with the package loaded
                 chunks = chunk_seeds(list(range(4000)), workers=2)
                 task = SweepChunks(Sleepy(), chunks, parent=os.getpid())
                 map_seeds(task, len(chunks), engine="process", workers=2)

@@ -8,8 +8,6 @@ are looser (measured: sphere ≤ 1.5 % relative, box ≤ 1 %); those tolerances 
 ones, rounded up. "Never below" checks allow 1e-12 for the reference's own rounding.
 """
 
-import time
-
 import numpy as np
 import pytest
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -183,42 +181,3 @@ def test_primitive_dispatch(rng):
     )
     sph = Sphere([0, 0, 0], 0.5)
     assert exact.primitive_probability(sph, np.array([[5.0, 0, 0]]), 0.01 * np.eye(3))[0] < 1e-30
-
-
-def _timed(fn, repeat=1):
-    start = time.perf_counter()
-    for _ in range(repeat):
-        fn()
-    return (time.perf_counter() - start) / repeat
-
-
-def test_speed_report(rng, capsys):
-    """Per-mean cost (µs) against one exact Mahalanobis distance (the halfspace test's work)."""
-    report = []
-    cases = [
-        ("disc", Disc([0.0, 0.0], 1.0), 2, 200),
-        ("box2", Box([0.0, 0.0], [2.0, 1.0], yaw=0.4), 2, 1000),
-        ("sphere", Sphere([0.0, 0.0, 0.0], 1.0), 3, 2),
-        ("box3", Box([0, 0, 0], [2.0, 1.2, 0.8], rotation=_rot3(0.4, -0.3, 0.8)), 3, 10),
-    ]
-    for name, obs, d, n in cases:
-        sigma = SIGMA_2D if d == 2 else SIGMA_3D
-        means = obs.center + rng.normal(size=(n, d)) * 0.3 + np.eye(d)[0] * 1.1
-        per = np.broadcast_to(sigma, (n, d, d)).copy()
-        t_shared = _timed(lambda o=obs, m=means, s=sigma: exact.primitive_probability(o, m, s)) / n
-        t_per = _timed(lambda o=obs, m=means, s=per: exact.primitive_probability(o, m, s)) / n
-        W = np.linalg.inv(per)
-        if isinstance(obs, Box):
-            t_ref = _timed(lambda o=obs, m=means, W=W: o.mahalanobis_distance(m[:, None], W), 3) / n
-        else:
-            w, U = np.linalg.eigh(W)
-            t_ref = _timed(
-                lambda o=obs, m=means, e=(w, U): o.mahalanobis_distance(m[:, None], e), 3
-            )
-            t_ref /= n
-        report.append(
-            f"{name}: shared Σ {t_shared * 1e6:.0f} µs, per-mean Σ {t_per * 1e6:.0f} µs, "
-            f"Mahalanobis {t_ref * 1e6:.1f} µs, ratio {t_per / t_ref:.0f}"
-        )
-    with capsys.disabled():
-        print("\n" + "\n".join(report))
