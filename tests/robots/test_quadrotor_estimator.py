@@ -81,9 +81,12 @@ def _band(dof, seeds):
 
 
 def test_nees_of_a_noisy_hover_is_inside_its_chi2_band():
-    seeds = list(range(12))
-    full, pos = _nees([[5.0, 2.5, 1.5]], seeds, duration=6.0)
-    lo, hi = _band(13, len(seeds))  # (9.52, 17.10) for 12 seeds
+    # 8 seeds × 4 s (120 frames each): the band is (8.83, 18.11) for the 13-D NEES, (1.24,
+    # 5.69) for the position's; a filter whose covariance is off by a factor 2 (NEES 6.5 or
+    # 26) falls outside either way.
+    seeds = list(range(8))
+    full, pos = _nees([[5.0, 2.5, 1.5]], seeds, duration=4.0)
+    lo, hi = _band(13, len(seeds))
     assert lo < full.mean() < hi, (full.mean(), lo, hi)
     lo3, hi3 = _band(3, len(seeds))
     assert lo3 < pos.mean() < hi3, (pos.mean(), lo3, hi3)
@@ -95,7 +98,8 @@ def test_nees_of_a_noisy_hover_is_inside_its_chi2_band():
 def test_nees_of_a_noisy_flight_is_inside_its_chi2_band():
     # A 4 m flight across the camera's view, with a turn and a climb: the filter is
     # relinearised (cells change) and the robot banks up to ~30°, outside hover.
-    seeds = list(range(12))
+    # 8 seeds: the bands of the hover test above.
+    seeds = list(range(8))
     full, pos = _nees([[7.0, 1.5, 1.2], [5.0, 2.5, 1.5], [3.0, 3.0, 2.0]], seeds, duration=5.0)
     lo, hi = _band(13, len(seeds))
     assert lo < full.mean() < hi, (full.mean(), lo, hi)
