@@ -14,7 +14,9 @@ from lqgobs_drake.core.policy import PolicyMemo
 from lqgobs_drake.scenario import load_scenario
 from lqgobs_drake.simulate import run_scenario
 
-SEEDS = range(10)
+#: Seeds of the behaviour checks; the rates over 1,000 seeds come from the recorded sweeps
+#: (tests/test_sweep_results.py).
+SEEDS = range(3)
 
 
 def _runs(scenario, seeds, **kwargs):
@@ -39,11 +41,11 @@ def _check_reached_without_collision(name):
         assert s["blocked_cycles"] <= 5
 
 
-def test_s_maze_realistic_noise_ten_seeds_reach_the_goal_without_collision():
+def test_s_maze_realistic_noise_three_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("s-maze")
 
 
-def test_3_window_realistic_noise_ten_seeds_reach_the_goal_without_collision():
+def test_3_window_realistic_noise_three_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("3-window")
 
 
@@ -53,7 +55,7 @@ def test_s_maze_noise_experiment():
     noisy runs (2 seeds each) reach the goal without collision; at 10 x no target in the
     corridor is safe enough: the robot hovers in the entrance room without collision. (The
     maximum-likelihood traces' growing distance from the walls is the noise-sweep experiment's
-    test; 1 x is the ten-seed test below.)"""
+    test; 1 x is the three-seed test above.)"""
     base = load_scenario("s-maze")
     for scale in (2.0, 5.0):
         # The robot may wait longer than the stall time at high noise: no cut-off, and 90 s
