@@ -181,17 +181,12 @@ def test_planned_builtins_reach_the_goal(name):
     from lqgobs_drake.simulate import run_scenario
 
     scenario = load_scenario(name)
-    # One robot model and selector memo for the ten runs, as a sweep shares them.
+    # One robot model and selector memo for the runs, as a sweep shares them. Three seeds; the
+    # rates over 1,000 seeds come from the recorded sweeps (tests/test_sweep_results.py).
     robot, memo = scenario.robot_model(), PolicyMemo()
-    runs = [run_scenario(scenario, seed=seed, robot=robot, memo=memo).summary for seed in range(10)]
+    runs = [run_scenario(scenario, seed=seed, robot=robot, memo=memo).summary for seed in range(3)]
     for s in runs:
         assert s["reached_goal"] and not s["collided"], (name, s["seed"])
-    times = [s["time_to_goal_s"] for s in runs]
-    print(
-        f"{name}: 10/10 reached, 0 collisions; time to goal median {np.median(times):.2f} s; "
-        f"min clearance min {min(s['min_clearance_m'] for s in runs):.3f} m; blocked cycles "
-        f"{[s['blocked_cycles'] for s in runs]}"
-    )
 
 
 # -- margins across the segment, take-off and landing, several robots ------------------------
