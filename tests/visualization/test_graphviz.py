@@ -62,7 +62,8 @@ def test_committed_svg_came_from_committed_dot(scenario):
     svg = html.unescape((DIAGRAMS / f"{scenario}.svg").read_text())
     assert f"<!-- source-sha256: {source_digest(dot_text)} -->" in svg
     assert svg.rstrip().endswith("</svg>")
-    diagram, _ = build_diagram(load_scenario(scenario))
+    # The wiring only: the diagram's systems do not depend on warming its caches.
+    diagram, _ = build_diagram(load_scenario(scenario), warm=False)
     subsystems = {s.get_name() for s in diagram.GetSystems()}
     assert subsystems <= _names(dot_text)
     for name in subsystems | {f"lqgobs_{scenario}"}:
