@@ -202,9 +202,10 @@ def test_swaps_have_no_collision_of_any_kind(name):
     The default stall cut-off (3 s) is on: a robot that holds its goal as target counts as
     arriving while its stationary spread (planar: σ ≈ 0.26 m a coordinate) keeps it just outside
     the 0.2 m tolerance, so only robots that truly stop short end a run early. Two seeds of
-    each, serially (the suite's worker is one core): the rates over 1,000 seeds are checked
-    from the recorded sweeps (tests/test_sweep_results.py)."""
-    seeds = 2
+    swap-4 and quad-swap, one of swap-8 (eight robots: the costliest run), serially (the
+    suite's worker is one core): the rates over 1,000 seeds are checked from the recorded
+    sweeps (tests/test_sweep_results.py)."""
+    seeds = 1 if name == "swap-8" else 2
     rows = sweep(load_scenario(name), seeds=seeds, progress=False, engine="serial")
     assert len(rows) == seeds * len(load_scenario(name).robots)
     assert all(r["reached_goal"] for r in rows)
