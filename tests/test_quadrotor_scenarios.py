@@ -15,7 +15,9 @@ from lqgobs_drake.core.selection.policy import PolicyMemo
 from lqgobs_drake.scenario import load_scenario
 from lqgobs_drake.simulate import run_scenario
 
-SEEDS = range(10)
+#: Seeds of the behaviour checks; the rates over 1,000 seeds come from the recorded sweeps
+#: (tests/test_sweep_results.py).
+SEEDS = range(3)
 
 
 def _runs(scenario, seeds, **kwargs):
@@ -40,11 +42,11 @@ def _check_reached_without_collision(name):
         assert s["blocked_cycles"] <= 5
 
 
-def test_s_maze_realistic_noise_ten_seeds_reach_the_goal_without_collision():
+def test_s_maze_realistic_noise_three_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("s-maze")
 
 
-def test_3_window_realistic_noise_ten_seeds_reach_the_goal_without_collision():
+def test_3_window_realistic_noise_three_seeds_reach_the_goal_without_collision():
     _check_reached_without_collision("3-window")
 
 
@@ -57,7 +59,7 @@ def test_s_maze_noise_experiment():
     (seed 0); with its limits the trusted region (tilt, body rates, thrust at their share of p,
     against a motion noise 5 times as large) leaves it much slower: no collision is asserted,
     not the goal within 90 s (seed 1). (The maximum-likelihood traces' growing distance from
-    the walls is the noise-sweep experiment's test; 1 x is the ten-seed test below.)"""
+    the walls is the noise-sweep experiment's test; 1 x is the three-seed test above.)"""
     base = load_scenario("s-maze")
     # The robot may wait longer than the stall time at high noise: no cut-off, and 90 s
     # to get there (at 5 x, seed 0 took 20 s with two BLAS threads, 49 s with one).
