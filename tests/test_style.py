@@ -128,3 +128,14 @@ def test_the_core_is_laid_out_by_concern():
         if "import numba" in text or "from numba" in text:
             numba_users.add(path.relative_to(package).as_posix())
     assert numba_users and all(u.startswith("core/kernels/") for u in numba_users), numba_users
+
+
+def test_every_kernel_is_compiled_through_the_package_jit():
+    # numba's own cache (``njit(cache=True)``) writes machine code beside the module, inside
+    # the installed package; ``core.kernels.jit.jit`` caches in the per-user folder instead.
+    kernels = ROOT / "lqgobs_drake" / "core" / "kernels"
+    for path in kernels.glob("*.py"):
+        if path.name == "jit.py":
+            continue
+        text = path.read_text()
+        assert "njit" not in text and "numba.jit" not in text, path.name

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from .jit import jit
 
 __all__ = ["region_contains", "region_furthest_free", "tail_table"]
 
@@ -37,7 +38,7 @@ def tail_table() -> np.ndarray:
     return ndtr(-np.arange(int(TABLE_END * TABLE_STEPS) + 1) / TABLE_STEPS)
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _table_tail(z, table):
     """An upper bound of Φ(−z) for z ≥ 0 from ``table`` (``tail_table``)."""
     i = int(math.floor(z * TABLE_STEPS))
@@ -46,7 +47,7 @@ def _table_tail(z, table):
     return table[max(i, 0)]
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _point_inside(zh, zl, z_out, z_in, p, table):
     """Whether one instant's margins (r,) to the upper and lower bounds put it inside: the
     table's upper bound of the sum first, the exact tails only where it exceeds p."""
@@ -69,14 +70,14 @@ def _point_inside(zh, zl, z_out, z_in, p, table):
     return total > p
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _scratch(r, n, d, B):
     """Work arrays of ``_inside``: |δ| and |c| (n + d), the centres, the margins (r each), the
     open block's means (B + 1, r)."""
     return np.empty(n + d), np.empty(r), np.empty(r), np.empty(r), np.empty((B + 1, r))
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _block_free(blocks, bounds, cycle, targets, k, b, both, centre):
     """Whether block b's certified interval of every row's mean clears both bounds by
     ``z_in`` of the block's largest deviation for target k (``centre``: its ∞ part)."""
@@ -101,7 +102,7 @@ def _block_free(blocks, bounds, cycle, targets, k, b, both, centre):
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _open_block(exact, cycle, x_hat, b):
     """The x̂ parts of block b's means and chord accelerations, into the cycle's data."""
     UF, accel_x, offset_g = exact[0], exact[2], exact[8]
@@ -122,7 +123,7 @@ def _open_block(exact, cycle, x_hat, b):
     ready[b] = True
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _block_inside(exact, bounds, cycle, targets, k, b, both, cnorm, work):
     """Whether some instant of block b (its grid times, then its sub-steps' chord bounds)
     puts target k inside (the block opened: ``_open_block``)."""
@@ -163,7 +164,7 @@ def _block_inside(exact, bounds, cycle, targets, k, b, both, cnorm, work):
     return False
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _inside(blocks, exact, bounds, cycle, x_hat, targets, k, work):
     """Whether target k of ``targets`` is inside (``region_contains``' data; ``work`` from
     ``_scratch``): the ∞ entry, then the blocks in time order, each certified free by its
@@ -204,7 +205,7 @@ def _inside(blocks, exact, bounds, cycle, x_hat, targets, k, work):
     return False
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _contains(blocks, exact, bounds, cycle, x_hat, targets, inside):
     r, d = blocks[0].shape[1:]
     work = _scratch(r, x_hat.shape[0], d, exact[2].shape[1])
@@ -212,7 +213,7 @@ def _contains(blocks, exact, bounds, cycle, x_hat, targets, inside):
         inside[k] = _inside(blocks, exact, bounds, cycle, x_hat, targets, k, work)
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _furthest_free(blocks, exact, bounds, cycle, x_hat, targets):
     r, d = blocks[0].shape[1:]
     work = _scratch(r, x_hat.shape[0], d, exact[2].shape[1])
