@@ -130,6 +130,10 @@ def test_least_risk_without_a_certified_option_minimises_the_boole_sum():
     assert _pick([0.5, 0.3, 0.02, 0.4], [0.001, 0.0, 0.005, 0.0]) == 2
     # Ties go to the first.
     assert _pick([0.1, 0.2, 0.1], [0.1, 0.0, 0.1]) == 0
+    # Every sum is 1 or more (the bound says nothing): collision risk alone ranks them, ties
+    # to the first (the held target), whatever the limit risks.
+    assert _pick([1.0, 1.0, 1.0], [0.9, 0.2, 0.0]) == 0
+    assert _pick([1.0, 0.97, 1.0], [0.9, 0.2, 0.0]) == 1
 
 
 def test_policy_splits_p_and_keys_its_memo_by_the_limits():

@@ -231,6 +231,8 @@ def limited_least_risk(obstacle, x_hat, options) -> int:
        instant (Boole), the event the selector's guarantee is about, so a fast robot that
        cannot brake within its limits still brakes when going on is riskier: its input then
        saturates, which the bound counts, rather than its collision risk being ignored.
+    3. When even the least ``K + R`` is 1 or more (the bound says nothing, as at a very large
+       noise), the least collision risk alone, as without limits.
 
     Ties go to the first (docs/method.md, "Limits and the trusted region")."""
     region = obstacle.region
@@ -241,7 +243,12 @@ def limited_least_risk(obstacle, x_hat, options) -> int:
     coarse = region.coarse_risk(x_hat, options)
     limit_risk = coarse[1:].max(axis=0) if coarse.shape[0] > 1 else coarse[0]
     total = fallback_risk(obstacle.collision, x_hat, options, offset=limit_risk)
-    return int(np.argmin(total))
+    best = int(np.argmin(total))
+    if total[best] < 1.0:
+        return best
+    # Every option's bound is 1 or more: it says nothing. Rank by collision risk alone, as
+    # without limits (ties to the first: the held target).
+    return int(np.argmin(fallback_risk(obstacle.collision, x_hat, options)))
 
 
 def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
