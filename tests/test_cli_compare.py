@@ -98,6 +98,11 @@ def test_compare_writes_strict_json_and_csv(tmp_path, capsys):
         assert stats["collision_rate_upper95"] == pytest.approx(0.95, abs=1e-12)  # 0 of 1
         assert stats["goal_rate"] == 0.0 and stats["time_to_goal_median_s"] is None
         assert math.isfinite(stats["min_clearance_p5_m"]) and stats["cycle_ms_median"] > 0
+    # the per-run rows stay in the JSON (without the per-cycle lists), as do the paired tests
+    assert [(r["seed"], r["method"]) for r in result["rows"]] == [(3, m) for m in METHODS]
+    assert all("cycle_ms" not in r and r["cycles"] == 45 for r in result["rows"])
+    assert set(result["paired"]) == {f"lqg-obstacles vs {m}" for m in METHODS[1:]}
+    assert "McNemar exact p" in text and "rounded" not in text
     with open(rows) as handle:
         table = list(csv.DictReader(handle))
     assert [(r["seed"], r["method"]) for r in table] == [("3", m) for m in METHODS]

@@ -12,6 +12,7 @@ wraps both. The peers and what they are given: ``docs/method.md``, "The peers".
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from collections.abc import Iterable, Sequence
@@ -25,6 +26,7 @@ from ..scenario import Scenario
 from .bench import machine_description
 from .checkpoint import RowsFile, compare_signature, read_rows
 from .parallel import check_seeds, map_seeds, stop_if_orphaned
+from .statistics import bootstrap_interval, mcnemar_exact, outward, paired_bootstrap
 from .sweep import (
     TIMING_COLUMNS,
     chunk_seeds,
@@ -212,14 +214,31 @@ def compare_rows(
     return [row for s in seed_list for row in every[s]]
 
 
+#: Seed of the bootstraps of ``method_statistics`` and ``paired_statistics`` (reproducible).
+BOOTSTRAP_SEED = 0
+
+
+def motion_seconds(row: dict) -> float:
+    """The seconds a run's robot was on its way: to the goal when it reached it, else the
+    whole simulated run (s)."""
+    t = row.get("time_to_goal_s")
+    return float(row["simulated_s"]) if t is None else float(t)
+
+
 def method_statistics(rows: Sequence[dict]) -> dict:
     """One method's rows condensed: ``COMPARE_KEYS`` (collision count and its exact one-sided
     95 % upper bound, goal rate, median time to goal over the runs that reached it (s, None if
     none), 5th percentile of the runs' minimum clearances (m), median and 95th percentile of
     the cycle times pooled over every cycle of every run (ms), infeasible cycles in total), and
     ``collision_rate_interval95``, ``goal_rate_interval95``, ``blocked_cycles`` (total),
-    ``stalled_runs``, ``wall_s_per_run_median`` (s)."""
+    ``stalled_runs``, ``wall_s_per_run_median`` (s); ``collisions_per_run`` and
+    ``collisions_per_minute`` (per minute of motion, ``motion_seconds``), ``motion_minutes``;
+    ``time_to_goal_median_interval95`` (s) and ``min_clearance_p5_interval95`` (m): seeded
+    percentile-bootstrap intervals (``statistics.bootstrap_interval``; None without values)."""
     stats = sweep_statistics(rows)
+    times = [float(r["time_to_goal_s"]) for r in rows if r.get("time_to_goal_s") is not None]
+    clear = [float(r["min_clearance_m"]) for r in rows if math.isfinite(r["min_clearance_m"])]
+    minutes = sum(motion_seconds(r) for r in rows) / 60.0
     cycles = np.concatenate([np.asarray(r["cycle_ms"], dtype=float) for r in rows])
     return {
         "runs": stats["runs"],
@@ -236,7 +255,44 @@ def method_statistics(rows: Sequence[dict]) -> dict:
         "blocked_cycles": stats["blocked_cycles"]["total"],
         "stalled_runs": int(sum(bool(r.get("stalled")) for r in rows)),
         "wall_s_per_run_median": float(np.median([float(r["wall_s"]) for r in rows])),
+        "collisions_per_run": stats["collisions"] / stats["runs"],
+        "motion_minutes": minutes,
+        "collisions_per_minute": stats["collisions"] / minutes if minutes > 0 else None,
+        "time_to_goal_median_interval95": bootstrap_interval(times, 0.5, seed=BOOTSTRAP_SEED)[
+            "interval"
+        ],
+        "min_clearance_p5_interval95": bootstrap_interval(clear, 0.05, seed=BOOTSTRAP_SEED)[
+            "interval"
+        ],
     }
+
+
+def paired_statistics(rows: Sequence[dict], first: str, second: str) -> dict:
+    """Method ``first`` against ``second`` on the seeds both ran: ``collisions``, the exact
+    McNemar test on the runs' collided flags (``statistics.mcnemar_exact``, ``first_only``:
+    seeds where only ``first`` collided), and ``time_to_goal_s``, the paired bootstrap of
+    ``first``'s time to goal minus ``second``'s on the seeds where both reached the goal
+    (``statistics.paired_bootstrap``, s; negative: ``first`` is faster)."""
+    by = {m: {int(r["seed"]): r for r in rows if r["method"] == m} for m in (first, second)}
+    seeds = sorted(set(by[first]) & set(by[second]))
+    if not seeds:
+        raise LQGObsError(f"no seed has runs of both {first!r} and {second!r}")
+    a = [by[first][s] for s in seeds]
+    b = [by[second][s] for s in seeds]
+    collided = mcnemar_exact([bool(r["collided"]) for r in a], [bool(r["collided"]) for r in b])
+    both = [(x, y) for x, y in zip(a, b, strict=True) if x["reached_goal"] and y["reached_goal"]]
+    times = paired_bootstrap(
+        [float(x["time_to_goal_s"]) for x, _ in both],
+        [float(y["time_to_goal_s"]) for _, y in both],
+        seed=BOOTSTRAP_SEED,
+    )
+    return {"first": first, "second": second, "collisions": collided, "time_to_goal_s": times}
+
+
+def compare_pairs(rows: Sequence[dict], methods: Sequence[str]) -> dict:
+    """``{"<first> vs <second>": paired_statistics}`` of the first method against each other
+    one (none with one method)."""
+    return {f"{methods[0]} vs {m}": paired_statistics(rows, methods[0], m) for m in methods[1:]}
 
 
 def compare_statistics(rows: Sequence[dict], methods: Sequence[str]) -> dict:
@@ -268,8 +324,9 @@ def compare(
     and ``resume`` as there).
 
     Returns ``{scenario, seeds (list), p, noise_scale, duration_s, mpc (the options as a
-    dict), engine, wall_time_s, methods: {method: statistics}, rows}``; every value but
-    ``rows`` is strict-JSON ready (``rows`` hold per-cycle lists: see ``rows_for_csv``).
+    dict), engine, wall_time_s, methods: {method: statistics}, paired: compare_pairs, rows}``;
+    every value but ``rows`` is strict-JSON ready (``rows`` hold per-cycle lists and an
+    infinite clearance in an empty world: ``rows_for_json``).
     """
     check_one_robot(scenario)
     seed_list = check_seeds(seeds)
@@ -290,6 +347,7 @@ def compare(
         "engine": engine,
         "wall_time_s": time.perf_counter() - start,
         "methods": compare_statistics(rows, methods),
+        "paired": compare_pairs(rows, methods),
         "rows": rows,
     }
 
@@ -297,6 +355,17 @@ def compare(
 def rows_for_csv(rows: Iterable[dict]) -> list[dict]:
     """The rows without their per-cycle time lists (one CSV cell each otherwise)."""
     return [{k: v for k, v in r.items() if k != "cycle_ms"} for r in rows]
+
+
+def rows_for_json(rows: Iterable[dict]) -> list[dict]:
+    """The rows without their per-cycle time lists, a non-finite number as None (strict
+    JSON): the per-run rows a comparison's JSON keeps, so that its statistics can be
+    recomputed from it."""
+
+    def finite(v):
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    return [{k: finite(v) for k, v in r.items()} for r in rows_for_csv(rows)]
 
 
 def strip_compare_timing(result: dict) -> dict:
@@ -328,6 +397,47 @@ def format_comparison(methods: dict) -> str:
             f"{100 * s['goal_rate']:5.0f}% {_cell(s['time_to_goal_median_s'], '8.2f')} "
             f"{s['min_clearance_p5_m']:10.3f} {_cell(s['cycle_ms_median'], '9.3f')} "
             f"{_cell(s['cycle_ms_p95'], '7.3f')} {s['infeasible_cycles']:7d}"
+        )
+    return "\n".join(lines)
+
+
+def _shown(interval, digits: int) -> str:
+    """An interval rounded outwards (``statistics.outward``) as ``[lo, hi]``, n/a if None."""
+    shown = outward(interval, digits)
+    return "n/a" if shown is None else f"[{shown[0]:.{digits}f}, {shown[1]:.{digits}f}]"
+
+
+def format_intervals(methods: dict) -> str:
+    """Each method's rates and 95 % intervals (``compare``'s ``"methods"``), every interval
+    rounded outwards: collision rate (exact), collisions per run and per minute of motion,
+    median time to goal and 5th-percentile clearance (bootstrap)."""
+    lines = [
+        f"{'method':14s} {'coll. rate 95%':>16s} {'per run':>8s} {'per min':>8s} "
+        f"{'t_goal median 95% s':>20s} {'clear p5 95% m':>18s}"
+    ]
+    for m, s in methods.items():
+        lines.append(
+            f"{m:14s} {_shown(s['collision_rate_interval95'], 4):>16s} "
+            f"{s['collisions_per_run']:8.4f} {_cell(s['collisions_per_minute'], '8.4f')} "
+            f"{_shown(s['time_to_goal_median_interval95'], 2):>20s} "
+            f"{_shown(s['min_clearance_p5_interval95'], 3):>18s}"
+        )
+    return "\n".join(lines)
+
+
+def format_pairs(paired: dict) -> str:
+    """The paired tests (``compare``'s ``"paired"``), one line per pair: the discordant
+    collision counts and McNemar's exact p, the median paired time difference and its
+    bootstrap interval (rounded outwards)."""
+    lines = []
+    for name, pair in paired.items():
+        c, t = pair["collisions"], pair["time_to_goal_s"]
+        diff = _cell(t["median_difference"], "+.2f")
+        lines.append(
+            f"{name}: collided only {pair['first']} {c['first_only']}, only {pair['second']} "
+            f"{c['second_only']} of {c['pairs']} seeds, McNemar exact p = {c['p_value']:.3g}; "
+            f"time to goal difference {diff} s {_shown(t['interval'], 2)} over {t['pairs']} "
+            "seeds both reached"
         )
     return "\n".join(lines)
 

@@ -79,7 +79,14 @@ def cmd_compare(args) -> int:
         print(format_benchmark(bench))
         write_json(json_path, bench, "cycle times")
         return 0
-    from ..analysis.compare import compare, format_comparison, rows_for_csv
+    from ..analysis.compare import (
+        compare,
+        format_comparison,
+        format_intervals,
+        format_pairs,
+        rows_for_csv,
+        rows_for_json,
+    )
 
     workers = 1 if args.engine == "serial" else (args.workers or os.cpu_count() or 1)
     result = compare(
@@ -94,7 +101,7 @@ def cmd_compare(args) -> int:
         resume=args.resume,
     )
     rows = result.pop("rows")
-    result.update(first_seed=args.first_seed, workers=workers)
+    result.update(first_seed=args.first_seed, workers=workers, rows=rows_for_json(rows))
     write_json_atomically(json_path, result)
     if out is not None:
         write_sweep_csv(rows_for_csv(rows), out)
@@ -104,6 +111,9 @@ def cmd_compare(args) -> int:
         f"{args.first_seed + args.seeds - 1}, {result['wall_time_s']:.1f} s wall):"
     )
     print(format_comparison(result["methods"]))
+    print(format_intervals(result["methods"]))
+    if result["paired"]:
+        print(format_pairs(result["paired"]))
     also = f", rows to {out}" if out is not None else ""
     print(f"statistics written to {json_path}{also}")
     return 0

@@ -161,6 +161,11 @@ def test_short_comparison_has_every_key_and_sane_values(short):
     # The peers move along the path at 1 m/s; the start velocity is 1 m/s along x.
     table = format_comparison(result["methods"])
     assert len(table.splitlines()) == 1 + len(METHODS) and "cc-mpc" in table
+    # LQG-Obstacles against each peer, on the two seeds: no collision, no discordant seed
+    assert list(result["paired"]) == ["lqg-obstacles vs cc-mpc", "lqg-obstacles vs mpc"]
+    for pair in result["paired"].values():
+        assert pair["collisions"]["pairs"] == SEEDS and pair["collisions"]["p_value"] == 1.0
+        assert pair["time_to_goal_s"]["pairs"] == 0  # no run reaches the goal in 2.5 s
 
 
 def test_seeded_comparison_is_reproducible(short):
@@ -244,3 +249,42 @@ def test_benchmark_times_every_method_in_one_process(disc):
             r["cycles"] == 30 and 0 < r["cycle_ms_median"] <= r["cycle_ms_p95"] <= r["cycle_ms_max"]
         )
         assert r["simulated_s"] == pytest.approx(1.0) and r["wall_s"] > 0
+
+
+def _row(seed, method, *, collided=False, t_goal=None, simulated=20.0, clearance=0.5):
+    return {
+        "seed": seed, "method": method, "collided": collided, "reached_goal": t_goal is not None,
+        "time_to_goal_s": t_goal, "simulated_s": simulated, "min_clearance_m": clearance,
+        "blocked_cycles": 0, "infeasible_cycles": 0, "cycles": 3, "stalled": False,
+        "selector_ms_p95": 1.0, "wall_s": 1.0, "cycle_ms": [1.0, 2.0, 3.0],
+    }  # fmt: skip
+
+
+def test_paired_statistics_and_rates_from_constructed_rows():
+    """Synthetic rows with known answers: 6 seeds, "a" collides on seeds 0-4, "b" on seed 0
+    only (4 discordant seeds, all "a": McNemar exact p = 2 · 2⁻⁴ = 1/8); "a" reaches the goal
+    2 s after "b" on seeds 4, 5 (the only seeds where both reach it)."""
+    from scipy.stats import binomtest
+
+    from lqgobs_drake.analysis.compare import compare_pairs, method_statistics, rows_for_json
+
+    rows = []
+    for s in range(6):
+        rows.append(_row(s, "a", collided=s < 5, t_goal=12.0 + s if s >= 4 else None))
+        rows.append(_row(s, "b", collided=s == 0, t_goal=10.0 + s if s >= 3 else None))
+    pair = compare_pairs(rows, ["a", "b"])["a vs b"]
+    c = pair["collisions"]
+    assert (c["both"], c["first_only"], c["second_only"], c["neither"]) == (1, 4, 0, 1)
+    assert c["p_value"] == pytest.approx(binomtest(4, 4, 0.5).pvalue, rel=1e-12)
+    assert c["p_value"] == pytest.approx(1 / 8, rel=1e-12)
+    t = pair["time_to_goal_s"]
+    assert t["pairs"] == 2 and t["median_difference"] == pytest.approx(2.0)
+    assert t["interval"] == pytest.approx([2.0, 2.0])  # every difference is 2 s
+    a = method_statistics([r for r in rows if r["method"] == "a"])
+    # motion: 4 runs of 20 s without the goal, then 16 s and 17 s to it: 113 s
+    assert a["motion_minutes"] == pytest.approx(113 / 60)
+    assert a["collisions_per_run"] == pytest.approx(5 / 6)
+    assert a["collisions_per_minute"] == pytest.approx(5 / (113 / 60))
+    assert a["time_to_goal_median_interval95"] == pytest.approx([16.0, 17.0])  # n = 2: its ends
+    json_rows = rows_for_json([{**rows[0], "min_clearance_m": math.inf}])
+    assert json_rows[0]["min_clearance_m"] is None and "cycle_ms" not in json_rows[0]
