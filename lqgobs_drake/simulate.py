@@ -295,7 +295,11 @@ def _result(scenario, seed, diagram, context, setup, reached_at, stall):
     status = _cycle_status(diagram, context, setup.prefix)
     positions = configuration(states)
     summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
-    summary.update(method=setup.method, infeasible_cycles=infeasible_cycles(status))
+    summary.update(
+        method=setup.method,
+        infeasible_cycles=infeasible_cycles(status),
+        softened_cycles=mpc_count(status, "softened_cycles"),
+    )
     summary.update(fault_counts(diagram, context, status, selector.period, prefix=setup.prefix))
     summary.update(limits_summary(diagram, context, setup, states))
     summary.update(stall.summary())
@@ -615,9 +619,16 @@ def infeasible_cycles(status: np.ndarray) -> int:
     """Cycles whose QP failed and fell back to the brake (``systems.mpc_controller``), from
     the per-cycle ``status`` (K, fields); 0 for the selector, which solves no QP (its own
     fallback, when no candidate is free, is counted in ``blocked_cycles``)."""
+    return mpc_count(status, "infeasible_cycles")
+
+
+def mpc_count(status: np.ndarray, field: str) -> int:
+    """The final value of the MPC peer's running count ``field`` (``MPC_STATUS_FIELDS``:
+    ``"infeasible_cycles"``, ``"softened_cycles"``) in the per-cycle ``status`` (K, fields);
+    0 for the selector's status."""
     if status.size == 0 or status.shape[1] < len(MPC_STATUS_FIELDS):
         return 0
-    return int(status[-1, MPC_STATUS_FIELDS.index("infeasible_cycles")])
+    return int(status[-1, MPC_STATUS_FIELDS.index(field)])
 
 
 def path_arc_length(path, q) -> float:

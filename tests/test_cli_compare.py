@@ -43,6 +43,13 @@ def _no_constant(name):
         (["--seeds", "2", "--resume"], r"--resume needs --rows FILE.jsonl"),
         (["--seeds", "2", "--rows", "rows.json"], "--rows must name a .jsonl file"),
         (["--bench", "--rows", "rows.jsonl"], "--out and --rows write the comparison's rows"),
+        (["--seeds", "2", "--input-limit", "0"], r"--input-limit must be a number > 0.*'0'"),
+        (["--seeds", "2", "--input-limit", "1,x"], r"--input-limit must be.*'1,x'"),
+        (["--seeds", "2", "--input-limit", "1,2,3"], r"--input-limit has 3 values, disc's"),
+        (["--seeds", "2", "--slack-weight", "-1"], r"--slack-weight must be a finite.*'-1'"),
+        (["--seeds", "2", "--slack-weight", "inf"], r"--slack-weight must be.*or hard"),
+        (["--seeds", "2", "--stop-decel", "0"], r"--stop-decel must be a finite.*or none"),
+        (["--seeds", "2", "--obstacle-radius", "-1"], r"--obstacle-radius must be .*-1.0"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_nothing_written(argv, message, tmp_path, capsys):
@@ -83,6 +90,7 @@ def test_compare_writes_strict_json_and_csv(tmp_path, capsys):
     out, rows = tmp_path / "c.json", tmp_path / "c.csv"
     argv = ["compare", "disc", "--seeds", "1", "--first-seed", "3", "--duration", "1.5",
             "--engine", "serial", "--horizon", "15", "--v-ref", "1.5", "--json", str(out),
+            "--input-limit", "2.5", "--slack-weight", "500", "--stop-decel", "0.8",
             "--out", str(rows), "--no-progress"]  # fmt: skip
     assert main(argv) == 0
     text = capsys.readouterr().out
@@ -91,6 +99,8 @@ def test_compare_writes_strict_json_and_csv(tmp_path, capsys):
     assert result["seeds"] == [3] and result["first_seed"] == 3 and result["workers"] == 1
     assert result["mpc"]["horizon"] == 15 and result["duration_s"] == 1.5
     assert result["mpc"]["v_ref"] == 1.5
+    assert (result["mpc"]["input_limit"], result["mpc"]["slack_weight"]) == (2.5, 500.0)
+    assert result["mpc"]["stop_deceleration"] == 0.8
     for m in METHODS:
         stats = result["methods"][m]
         assert set(COMPARE_KEYS) <= set(stats)

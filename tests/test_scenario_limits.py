@@ -11,7 +11,13 @@ from pydrake.math import RotationMatrix
 
 from lqgobs_drake.cli import main
 from lqgobs_drake.core.model.limits import DEFAULT_LIMIT_SHARE
-from lqgobs_drake.peers.factory import INPUT_LIMITS, mpc_input_limit, mpc_settings
+from lqgobs_drake.errors import LQGObsError
+from lqgobs_drake.peers.factory import (
+    MpcOptions,
+    default_input_limit,
+    mpc_input_limit,
+    mpc_settings,
+)
 from lqgobs_drake.robots import PlanarRobot, Point3DRobot, QuadrotorRobot
 from lqgobs_drake.robots.quadrotor.model import TILT_OCTAGON, quadrotor_limits, true_tilt
 from lqgobs_drake.robots.quadrotor.params import QuadrotorParams
@@ -225,9 +231,9 @@ def test_tilt_octagon_bounds_the_true_tilt():
 
 # -- the MPC peers' box on u − ū ---------------------------------------------------------------
 def test_mpc_box_comes_from_the_limits():
-    assert INPUT_LIMITS["planar"] == 3.0 and INPUT_LIMITS["point3d"] == 3.0
+    assert default_input_limit("planar") == 3.0 and default_input_limit("point3d") == 3.0
     # body rates ±4 about 0 and the force [0, 2 m g] about m g: ±m g
-    assert INPUT_LIMITS["quadrotor"] == pytest.approx((4.0, 4.0, 4.0, HOVER), abs=1e-12)
+    assert default_input_limit("quadrotor") == pytest.approx((4.0, 4.0, 4.0, HOVER), abs=1e-12)
     quad = QuadrotorRobot()
     asym = quadrotor_limits(thrust=(1.0, 2 * HOVER))
     # the largest box about ū inside [1, 9.8]: min(9.8 − 4.9, 4.9 − 1) = 3.9
@@ -239,3 +245,12 @@ def test_mpc_box_comes_from_the_limits():
     lim = PlanarRobot.limits_from_spec({"acceleration": [1.0, 2.0]}, "robot.limits", "x.yaml")
     s = mpc_settings("mpc", robot_type="planar", p=0.01, period=0.1, limits=lim, u_bar=[0, 0])
     assert s.input_limit == (1.0, 2.0)
+    # the user's box replaces the robot's (and its type's defaults); the robot's is the default
+    mine = MpcOptions(input_limit=0.5)
+    s = mpc_settings("mpc", robot_type="planar", p=0.01, period=0.1, limits=lim, u_bar=[0, 0],
+                     options=mine)  # fmt: skip
+    assert s.input_limit == 0.5
+    s = mpc_settings("mpc", robot_type="planar", p=0.01, period=0.1, options=mine)
+    assert s.input_limit == 0.5
+    with pytest.raises(LQGObsError, match="robot type must be one of"):
+        default_input_limit("tank")

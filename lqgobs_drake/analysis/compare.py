@@ -46,6 +46,7 @@ COMPARE_KEYS = (
     "cycle_ms_median",
     "cycle_ms_p95",
     "infeasible_cycles",
+    "softened_cycles",
 )
 #: Keys of a method's entry that measure wall-clock time (they differ between two runs).
 COMPARE_TIMING_KEYS = ("cycle_ms_median", "cycle_ms_p95", "wall_s_per_run_median")
@@ -229,7 +230,8 @@ def method_statistics(rows: Sequence[dict]) -> dict:
     """One method's rows condensed: ``COMPARE_KEYS`` (collision count and its exact one-sided
     95 % upper bound, goal rate, median time to goal over the runs that reached it (s, None if
     none), 5th percentile of the runs' minimum clearances (m), median and 95th percentile of
-    the cycle times pooled over every cycle of every run (ms), infeasible cycles in total), and
+    the cycle times pooled over every cycle of every run (ms), infeasible cycles and cycles
+    whose soft constraints gave way, in total), and
     ``collision_rate_interval95``, ``goal_rate_interval95``, ``blocked_cycles`` (total),
     ``stalled_runs``, ``wall_s_per_run_median`` (s); ``collisions_per_run`` and
     ``collisions_per_minute`` (per minute of motion, ``motion_seconds``), ``motion_minutes``;
@@ -250,6 +252,7 @@ def method_statistics(rows: Sequence[dict]) -> dict:
         "cycle_ms_median": float(np.median(cycles)) if cycles.size else None,
         "cycle_ms_p95": float(np.percentile(cycles, 95)) if cycles.size else None,
         "infeasible_cycles": int(sum(int(r["infeasible_cycles"]) for r in rows)),
+        "softened_cycles": int(sum(int(r.get("softened_cycles") or 0) for r in rows)),
         "collision_rate_interval95": stats["collision_rate_interval95"],
         "goal_rate_interval95": stats["goal_rate_interval95"],
         "blocked_cycles": stats["blocked_cycles"]["total"],
@@ -388,7 +391,8 @@ def format_comparison(methods: dict) -> str:
     """The comparison as a text table, one line per method (``compare``'s ``"methods"``)."""
     head = (
         f"{'method':14s} {'runs':>5s} {'coll.':>5s} {'upper95':>8s} {'goal':>6s} "
-        f"{'t_goal s':>8s} {'clear p5 m':>10s} {'cycle ms':>9s} {'p95 ms':>7s} {'infeas.':>7s}"
+        f"{'t_goal s':>8s} {'clear p5 m':>10s} {'cycle ms':>9s} {'p95 ms':>7s} {'infeas.':>7s} "
+        f"{'soft.':>6s}"
     )
     lines = [head]
     for m, s in methods.items():
@@ -396,7 +400,8 @@ def format_comparison(methods: dict) -> str:
             f"{m:14s} {s['runs']:5d} {s['collisions']:5d} {s['collision_rate_upper95']:8.4f} "
             f"{100 * s['goal_rate']:5.0f}% {_cell(s['time_to_goal_median_s'], '8.2f')} "
             f"{s['min_clearance_p5_m']:10.3f} {_cell(s['cycle_ms_median'], '9.3f')} "
-            f"{_cell(s['cycle_ms_p95'], '7.3f')} {s['infeasible_cycles']:7d}"
+            f"{_cell(s['cycle_ms_p95'], '7.3f')} {s['infeasible_cycles']:7d} "
+            f"{s['softened_cycles']:6d}"
         )
     return "\n".join(lines)
 

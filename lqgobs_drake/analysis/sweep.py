@@ -592,7 +592,7 @@ def _run_statistics(rows: Sequence[dict], confidence: float) -> dict:
         stats["infeasible_cycles"] = int(sum(int(r.get("infeasible_cycles") or 0) for r in rows))
     fault_cols = sorted(
         c
-        for c in columns - {"infeasible_cycles"}
+        for c in columns - {"infeasible_cycles", "softened_cycles"}  # the MPC's, not faults
         if c not in SUMMARY_COLUMNS and c.endswith(("_samples", "_cycles", "_frames"))
     )
     if fault_cols:

@@ -22,8 +22,42 @@ def _method_list(text: str) -> tuple[str, ...]:
     return names
 
 
+def _positive_or_none(text: str, flag: str, unit: str, off: str) -> float | None:
+    """A flag's value: a finite number > 0, or ``off`` for None."""
+    if text.strip().lower() == off:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise LQGObsError(f"{flag} must be a finite number > 0 ({unit}) or {off}, got {text!r}")
+    return value
+
+
+def _input_limit(text: str | None) -> float | tuple | None:
+    """``--input-limit``: None (the robot's own limits), one number > 0 or a comma list."""
+    if text is None:
+        return None
+    parts = [t.strip() for t in text.split(",")]
+    values = []
+    for part in parts:
+        try:
+            value = float(part)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and value > 0):
+            raise LQGObsError(
+                f"--input-limit must be a number > 0 or a comma list of one per input "
+                f"(robot units), got {text!r}"
+            )
+        values.append(value)
+    return values[0] if len(values) == 1 else tuple(values)
+
+
 def _compare_options(args):
-    """The MPC options of ``lqgobs compare`` (``--horizon``, ``--solver``, ``--v-ref``),
+    """The MPC options of ``lqgobs compare`` (``--horizon``, ``--solver``, ``--v-ref``,
+    ``--input-limit``, ``--slack-weight``, ``--stop-decel``, ``--obstacle-radius``),
     checked."""
     from ..peers.factory import MpcOptions
     from ..peers.mpc import SOLVER_NAMES, solver_available
@@ -36,7 +70,32 @@ def _compare_options(args):
         raise LQGObsError(f"--solver {args.solver} is not available in this Drake build")
     if not (math.isfinite(args.v_ref) and args.v_ref > 0):
         raise LQGObsError(f"--v-ref must be a finite speed > 0 (m/s), got {args.v_ref}")
-    return MpcOptions(horizon=args.horizon, solver=args.solver, v_ref=args.v_ref)
+    if not (math.isfinite(args.obstacle_radius) and args.obstacle_radius >= 0):
+        raise LQGObsError(
+            f"--obstacle-radius must be a finite distance >= 0 (m), got {args.obstacle_radius}"
+        )
+    return MpcOptions(
+        horizon=args.horizon,
+        solver=args.solver,
+        v_ref=args.v_ref,
+        obstacle_radius=args.obstacle_radius,
+        input_limit=_input_limit(args.input_limit),
+        slack_weight=_positive_or_none(args.slack_weight, "--slack-weight", "per m", "hard"),
+        stop_deceleration=_positive_or_none(args.stop_decel, "--stop-decel", "m/s²", "none"),
+    )
+
+
+def _check_input_limit(options, scenarios) -> None:
+    """Refuse an ``--input-limit`` list whose length is not the scenarios' robot inputs."""
+    limit = options.input_limit
+    if not isinstance(limit, tuple):
+        return
+    for s in scenarios:
+        m = s.robot_model().num_inputs
+        if len(limit) != m:
+            raise LQGObsError(
+                f"--input-limit has {len(limit)} values, {s.name}'s robot has {m} inputs"
+            )
 
 
 def cmd_compare(args) -> int:
@@ -72,6 +131,7 @@ def cmd_compare(args) -> int:
     scenarios = [
         load_scenario(name).with_overrides(duration=args.duration).plan() for name in args.scenarios
     ]
+    _check_input_limit(options, scenarios)
     if args.bench:
         from ..analysis.compare import benchmark_methods, format_benchmark
 
@@ -121,9 +181,13 @@ def cmd_compare(args) -> int:
 
 def add_parser(sub) -> None:
     """The ``compare`` subcommand's parser."""
-    from ..peers.factory import DEFAULT_HORIZON, INPUT_LIMITS, METHODS
+    from ..peers.factory import (
+        DEFAULT_HORIZON,
+        DEFAULT_SLACK_WEIGHT,
+        DEFAULT_STOP_DECELERATION,
+        METHODS,
+    )
 
-    limits = ", ".join(f"{k} {'none' if v is None else v}" for k, v in INPUT_LIMITS.items())
     cmp = sub.add_parser(
         "compare",
         help="LQG-Obstacles beside its MPC peers (cc-mpc, mpc) on the same seeds",
@@ -133,9 +197,12 @@ def add_parser(sub) -> None:
         "bound, goal rate, median time to goal, 5th percentile of the minimum clearance, the "
         "control cycle's median and p95 time (the MPC's build-and-solve time in place of the "
         "selector's) and the infeasible cycles (the MPC's QP failed and it braked). The peers "
-        "track a reference moving along the guiding path at --v-ref (default 1 m/s) with the "
-        "LQR's weights Q, R, risk δ = p (cc-mpc), at "
-        f"the control rate (30 Hz), with input limits |u - ū|∞ <= ({limits}). --bench instead "
+        "track a reference moving along the guiding path at --v-ref (default 1 m/s), braking "
+        "to a stop at the goal, with the LQR's weights Q, R, risk δ = p (cc-mpc), at the "
+        "control rate (30 Hz), within the robot's own input limits (or --input-limit), with "
+        "soft obstacle constraints (--slack-weight; the softened cycles are counted) and the "
+        "moving obstacles predicted along their motion (tracked ones with the track's "
+        "covariance). --bench instead "
         "times the methods' control cycles on one seeded run (seed --first-seed) of each "
         "scenario, in this one process.",
         epilog=OUTPUT_NOTE,
@@ -173,6 +240,26 @@ def add_parser(sub) -> None:
     cmp.add_argument(
         "--v-ref", type=float, default=1.0, metavar="M_PER_S",
         help="speed of the MPC peers' reference along the guiding path, m/s > 0 (default 1)",
+    )  # fmt: skip
+    cmp.add_argument(
+        "--input-limit", default=None, metavar="B[,B...]",
+        help="the peers' box |u_i - ū_i| <= B_i, one number or one per input, robot units "
+        "(default: the robot's own input limits; none when its limits are off)",
+    )  # fmt: skip
+    cmp.add_argument(
+        "--slack-weight", default=f"{DEFAULT_SLACK_WEIGHT:g}", metavar="RHO",
+        help="weight per m of a soft obstacle constraint's slack σ (cost ρ(σ + σ²)), > 0, or "
+        f"'hard' for hard constraints (default {DEFAULT_SLACK_WEIGHT:g})",
+    )  # fmt: skip
+    cmp.add_argument(
+        "--stop-decel", default=f"{DEFAULT_STOP_DECELERATION:g}", metavar="M_PER_S2",
+        help="deceleration of the peers' reference as it stops at the goal, m/s² > 0, or "
+        f"'none' to stop it at once (default {DEFAULT_STOP_DECELERATION:g})",
+    )  # fmt: skip
+    cmp.add_argument(
+        "--obstacle-radius", type=float, default=1.5, metavar="M",
+        help="the peers constrain an obstacle at the steps this close to it, m >= 0 "
+        "(default 1.5)",
     )  # fmt: skip
     cmp.add_argument(
         "--solver", default="osqp", metavar="NAME",

@@ -36,6 +36,15 @@ with ``C x^r = y`` exactly (for the planar robot: position ``y`` and velocity ``
 the velocity part every reference point would be a standstill and the terminal cost S would
 ask the plan to stop at the horizon's end, so that the robot would crawl behind its reference.
 
+**Stopping at the goal** (``stop_deceleration`` a, optional): the reference's speed is
+``min(v_ref, √(2 a (length − s)))``, a braking profile that reaches 0 at the path's end
+(``reference_arcs``); its acceleration r̈_k enters the reference through ``(X_a, U_a)``, the
+same relation one derivative up (``A X_a + B U_a = X_v``, ``C X_a = 0``; for the planar robot
+the input r̈ itself), so that the plan is asked to brake rather than penalised for it; and the
+reference keeps its own clock: ``s_0`` is the previous cycle's ``s_1``, but no more than
+``REFERENCE_LEAD`` ahead of the path point nearest the robot (anchored at the robot, a braking
+reference would move on with an overshooting robot, or hold one that stops short).
+
 **Constraints.** ``|u_lin,i| ≤ input_limit_i`` (box; one number for every component or one
 per component). For each obstacle grown by the robot's radius
 and each step ``k = 1 … H`` whose linearisation point ``q_k`` (the previous plan's position at
@@ -44,11 +53,18 @@ and each step ``k = 1 … H`` whose linearisation point ``q_k`` (the previous pl
 ``n_kᵀ (p_k − o) − r_o ≥ τ_k`` with ``n_k = (q_k − o)/|q_k − o|``; a box gives
 ``n_kᵀ (p_k − b_k) ≥ τ_k`` with ``b_k`` its point nearest ``q_k`` and ``n_k`` the outward normal
 there. Each half-space contains no point of its (convex) obstacle, wherever ``q_k`` is.
-``τ_k = Φ⁻¹(1 − p) √(n_kᵀ Σ_k n_k)`` for cc-mpc (the quantile floored at 0, so the mean always
-stays outside, as the LQG-Obstacle at p = 1 does), 0 for mpc. ``Σ_k = C X_k Cᵀ`` is the predicted
-position covariance in open loop: ``X_0 = P`` (the robot's steady-state estimation error
-covariance, the quadrotor's posterior ``P⁺``), ``X_{k+1} = A_d X_k A_dᵀ + Q_d``, which ignores the
-future measurements and is conservative.
+Moving obstacles (known motions and tracks, ``core.moving.MovingObstacle``) are predicted along
+their motion: at step k the obstacle is where it will be at ``now + k dt`` (a track's mean), and
+a track's predicted position covariance ``Σ_o,k`` is added to the robot's in the tightening.
+``τ_k = Φ⁻¹(1 − p) √(n_kᵀ (Σ_k + Σ_o,k) n_k)`` for cc-mpc (the quantile floored at 0, so the
+mean always stays outside, as the LQG-Obstacle at p = 1 does), 0 for mpc. ``Σ_k = C X_k Cᵀ`` is
+the predicted position covariance in open loop: ``X_0 = P`` (the robot's steady-state estimation
+error covariance, the quadrotor's posterior ``P⁺``), ``X_{k+1} = A_d X_k A_dᵀ + Q_d``, which
+ignores the future measurements and is conservative. With a ``slack_weight`` ρ the half-spaces
+are soft: ``n_kᵀ p_k + σ ≥ b``, ``σ ≥ 0``, at the cost ``ρ (σ + σ²)``, an exact penalty (a
+feasible hard problem keeps σ = 0 once ρ exceeds its multipliers), so that the QP stays feasible
+where the hard one is not; a cycle whose slack exceeds ``ACTIVE_TOLERANCE`` is reported
+``softened``.
 
 **Solve.** One convex QP in ``z = (u_0 … u_{H−1}, x_1 … x_H)`` with the dynamics as sparse
 equality constraints (multiple shooting: the obstacle rows then touch one state each, which
@@ -98,6 +114,9 @@ OSQP_MAX_ITER = 4000
 ACTIVE_TOLERANCE = 1e-5
 #: How many per-cell condensed models a controller memoises.
 MODEL_MEMO_SIZE = 64
+#: How far (m) a reference on its own clock (``MpcSettings.stop_deceleration``) may run ahead
+#: of the path point nearest the robot.
+REFERENCE_LEAD = 0.25
 #: How far behind the previous cycle's arc length (m) the nearest path point is searched.
 PATH_SEARCH_BACK = 0.5
 
@@ -123,7 +142,11 @@ class MpcSettings:
     ``p`` (the per-obstacle, per-step collision probability δ of cc-mpc, in (0, 1]), ``solver``
     (``"osqp"`` or ``"clarabel"``, must be available), ``v_ref`` (m/s, > 0: speed of the
     reference along the path), ``obstacle_radius`` (m, ≥ 0: an obstacle is constrained at the
-    steps whose linearisation point is this close to it).
+    steps whose linearisation point is this close to it), ``slack_weight`` ρ (per m, > 0:
+    the obstacle half-spaces are soft, each with a slack σ ≥ 0 costing ρ (σ + σ²); None:
+    hard), ``stop_deceleration`` a (m/s², > 0: the reference slows to a stop at the path's
+    end, its speed ``min(v_ref, √(2 a (length − s)))``; None: it runs at ``v_ref`` up to
+    the end and stops there at once).
     """
 
     horizon: int = 25
@@ -134,6 +157,8 @@ class MpcSettings:
     solver: str = "osqp"
     v_ref: float = 1.0
     obstacle_radius: float = 1.5
+    slack_weight: float | None = None
+    stop_deceleration: float | None = None
 
     def __post_init__(self):
         h = self.horizon
@@ -152,6 +177,9 @@ class MpcSettings:
             object.__setattr__(
                 self, "input_limit", _number(self.input_limit, "input_limit", 0.0, True)
             )
+        for name in ("slack_weight", "stop_deceleration"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _number(getattr(self, name), name, 0.0, True))
         if not isinstance(self.chance, (bool, np.bool_)):
             raise LQGObsError(f"MPC chance must be True or False, got {self.chance!r}")
         p = _number(self.p, "p", 0.0, True)
@@ -241,7 +269,11 @@ class MpcStep:
     the brake input held, when infeasible), m; ``active_constraints``: obstacle half-spaces at
     their bound (slack ≤ ``ACTIVE_TOLERANCE``); ``constraints``: the ``HalfSpaces``;
     ``reference`` (H+1, d): the path points tracked, m; ``inputs`` (H, m): the planned inputs;
-    ``arc_length``: s_0, m.
+    ``arc_length``: s_0, m; ``build_ms``: of ``solve_ms``, the time to build the program (the
+    model, reference, half-spaces and ``MathematicalProgram``), ms, and ``qp_ms`` the
+    solver's; ``max_slack``: the largest slack of a soft half-space (m, 0 when hard);
+    ``softened``: a slack exceeds ``ACTIVE_TOLERANCE`` (the hard problem would have had to
+    give way).
     """
 
     u: np.ndarray
@@ -254,6 +286,10 @@ class MpcStep:
     reference: np.ndarray
     inputs: np.ndarray
     arc_length: float
+    build_ms: float = 0.0
+    qp_ms: float = 0.0
+    max_slack: float = 0.0
+    softened: bool = False
 
     @property
     def plan(self) -> MpcPlan:
@@ -271,7 +307,8 @@ class QpModel:
     N = H(m + n): the cost is ``½ (z − z^r)ᵀ hessian (z − z^r)`` in
     ``z = (u_0 … u_{H−1}, x_1 … x_H)``; ``dynamics`` (Hn, N), sparse:
     ``dynamics z = (A_d x_0, 0, …, 0)``; ``Sigma`` (H+1, d, d): the open-loop position
-    covariance.
+    covariance; ``Xa`` (n, d), ``Ua`` (m, d): the part proportional to the reference's
+    acceleration (module doc, "Stopping at the goal").
     """
 
     Ad: np.ndarray
@@ -285,6 +322,8 @@ class QpModel:
     hessian: np.ndarray
     dynamics: sparse.csc_matrix
     Sigma: np.ndarray
+    Xa: np.ndarray | None = None
+    Ua: np.ndarray | None = None
 
 
 def steady_state_maps(model) -> tuple[np.ndarray, np.ndarray]:
@@ -341,6 +380,7 @@ def qp_model(closed_loop, horizon: int, dt: float) -> QpModel:
     dynamics.eliminate_zeros()
     Xc, Uc = steady_state_maps(model)
     Xv, Uv = velocity_maps(model, Xc)
+    Xa, Ua = velocity_maps(model, Xv)  # the same relation one derivative up: ÿ's part
     X = np.asarray(closed_loop.P, dtype=float)
     Sigma = [C @ X @ C.T]
     for _ in range(H):
@@ -349,7 +389,7 @@ def qp_model(closed_loop, horizon: int, dt: float) -> QpModel:
     Sigma = np.stack(Sigma)
     return QpModel(
         Ad, Bd, Qd, C, Xc, Uc, Xv, Uv, hessian, dynamics,
-        0.5 * (Sigma + np.swapaxes(Sigma, 1, 2)),
+        0.5 * (Sigma + np.swapaxes(Sigma, 1, 2)), Xa, Ua,
     )  # fmt: skip
 
 
@@ -410,6 +450,12 @@ class ModelPredictiveController:
             )
         if not np.all(np.isfinite(pts)):
             raise LQGObsError("MPC guiding path points must be finite")
+        limit = self.settings.input_limit
+        if isinstance(limit, tuple) and len(limit) != robot.num_inputs:
+            raise LQGObsError(
+                f"MPC input_limit has {len(limit)} components, the robot has "
+                f"{robot.num_inputs} inputs: {limit!r}"
+            )
         self.path_points = pts
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         self._cum = np.concatenate([[0.0], np.cumsum(seg)])
@@ -495,17 +541,48 @@ class ModelPredictiveController:
             s0 = self.nearest_arc_length(
                 position, previous.arc_length - PATH_SEARCH_BACK, previous.arc_length + ahead
             )
-        ks = np.arange(s.horizon + 1)
-        return self.point_at(s0 + ks * s.v_ref * s.dt), s0
+            if s.stop_deceleration is not None:  # the reference keeps its own clock
+                clock = float(self.reference_arcs(previous.arc_length)[1])
+                s0 = min(clock, s0 + REFERENCE_LEAD)
+        return self.point_at(self.reference_arcs(s0)[:-1]), s0
+
+    def reference_arcs(self, s0: float, extra: int = 0) -> np.ndarray:
+        """Arc lengths ``s_0 … s_{H+1}`` (H+2,), m, of the reference from ``s0``: steps of
+        ``v_ref dt`` up to the path's end, or, with a ``stop_deceleration`` a, steps
+        ``s_{k+1} = min(length, s_k + dt min(v_ref, √(2 a (length − s_k))))``, a speed that
+        falls to 0 at the end (a braking profile of deceleration a); ``extra`` more points."""
+        s = self.settings
+        count = s.horizon + 2 + int(extra)
+        if s.stop_deceleration is None:
+            return np.minimum(s0 + np.arange(count) * s.v_ref * s.dt, max(self.path_length, s0))
+        arcs = np.empty(count)
+        arcs[0] = s0
+        for k in range(1, count):
+            left = max(self.path_length - arcs[k - 1], 0.0)
+            speed = min(s.v_ref, math.sqrt(2.0 * s.stop_deceleration * left))
+            arcs[k] = min(arcs[k - 1] + s.dt * speed, max(self.path_length, arcs[k - 1]))
+        return arcs
+
+    def reference_motion(self, s0: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(ṙ_k, r̈_k)`` (H+1, d) each: the reference's velocity (``reference_velocity``,
+        m/s) and, with a ``stop_deceleration``, its acceleration ``(ṙ_{k+1} − ṙ_k)/dt``
+        (m/s², nonzero where it turns or brakes; zeros without one, whose stop would ask for
+        a jump), so that a braking reference asks for the braking input rather than
+        penalising it."""
+        s = self.settings
+        arcs = self.reference_arcs(s0, extra=1)
+        pts = self.point_at(arcs)
+        vel = (pts[1:] - pts[:-1]) / s.dt
+        if s.stop_deceleration is None:  # a reference that stops at once: no feedforward
+            return vel[:-1], np.zeros_like(vel[:-1])
+        return vel[:-1], (vel[1:] - vel[:-1]) / s.dt
 
     def reference_velocity(self, s0: float) -> np.ndarray:
         """``ṙ_k`` (H+1, d), m/s: the velocity of the reference that starts at arc length
-        ``s0`` (m), ``(r(s_k + v_ref dt) − r(s_k))/dt`` at its points ``s_k = s0 + k v_ref dt``
-        (module doc; 0 past the path's end)."""
-        s = self.settings
-        arc = s0 + np.arange(s.horizon + 2) * s.v_ref * s.dt
-        pts = self.point_at(arc)
-        return (pts[1:] - pts[:-1]) / s.dt
+        ``s0`` (m), ``(r(s_{k+1}) − r(s_k))/dt`` at its points (``reference_arcs``; module doc;
+        0 past the path's end)."""
+        pts = self.point_at(self.reference_arcs(s0))
+        return (pts[1:] - pts[:-1]) / self.settings.dt
 
     # -- the cycle -----------------------------------------------------------------------
     def _grown(self, primitives) -> tuple[list, np.ndarray, np.ndarray]:
@@ -519,30 +596,62 @@ class ModelPredictiveController:
             self._bounds = (primitives, grown, lo, hi)
         return self._bounds[1:]
 
-    def half_spaces(self, model: QpModel, world, linearization) -> HalfSpaces:
+    def half_spaces(
+        self, model: QpModel, world, linearization, moving=(), now: float = 0.0
+    ) -> HalfSpaces:
         """The obstacle half-spaces at steps 1 … H for the linearisation points (H+1, d).
         Only primitives whose bounding box comes within ``obstacle_radius`` of the points'
-        bounding box are examined (a broad phase: no other can be that close to a point)."""
+        bounding box are examined (a broad phase: no other can be that close to a point).
+
+        ``moving``: obstacles (``core.moving.MovingObstacle``) predicted along their motion
+        from ``now`` (s): at step k each is where its motion puts it at ``now + k dt``
+        (``MovingObstacle.prediction``; its mean, for a track), and cc-mpc adds its predicted
+        position covariance Σ_o,k to the robot's, ``τ_k = Φ⁻¹(1 − p) √(nᵀ (Σ_k + Σ_o,k) n)``.
+        Their indices in ``HalfSpaces.obstacles`` follow the world's primitives."""
         s = self.settings
         d = linearization.shape[1]
         grown, lo, hi = self._grown(world.primitives)
         points = linearization[1:]
         gap = np.maximum(np.maximum(lo - points.max(axis=0), points.min(axis=0) - hi), 0.0)
         near = np.flatnonzero(np.einsum("pd,pd->p", gap, gap) <= s.obstacle_radius**2)
-        parts = []
-        for i in near:
-            steps = np.flatnonzero(grown[i].signed_distance(points) <= s.obstacle_radius)
-            if steps.size:
-                steps += 1
-                normals, bounds = tangent_half_spaces(grown[i], linearization[steps])
-                parts.append((steps, np.full(steps.size, i), normals, bounds))
+        zero = np.zeros((points.shape[0], d))
+        parts = [self._obstacle_rows(grown[i], i, points, zero, None) for i in near]
+        if moving:
+            times = np.arange(1, points.shape[0] + 1) * s.dt
+            for j, obstacle in enumerate(moving):
+                shift, cov = obstacle.prediction(now, times)
+                prim = obstacle.shape_at(now)
+                prim = prim.grown(self.robot.radius) if self.robot.radius > 0 else prim
+                parts.append(self._obstacle_rows(prim, len(grown) + j, points, shift, cov))
+        parts = [part for part in parts if part is not None]
         if not parts:
             empty = np.zeros(0)
             return HalfSpaces(empty.astype(int), empty.astype(int), np.zeros((0, d)), empty, empty)
-        steps, obstacles, normals, bounds = (np.concatenate(v) for v in zip(*parts, strict=True))
-        spread = np.einsum("kd,kde,ke->k", normals, model.Sigma[steps], normals)
+        steps, obstacles, normals, bounds, extra = (
+            np.concatenate(v) for v in zip(*parts, strict=True)
+        )
+        spread = np.einsum("kd,kde,ke->k", normals, model.Sigma[steps], normals) + extra
         tau = s.quantile * np.sqrt(np.maximum(spread, 0.0))
         return HalfSpaces(steps, obstacles, normals, bounds + tau, tau)
+
+    def _obstacle_rows(self, prim, index: int, points, shift, cov):
+        """``(steps, obstacles, normals, bounds, nᵀ Σ_o n)`` of one grown primitive ``prim``
+        displaced by ``shift`` (H, d) at steps 1 … H (position covariance ``cov`` (H, d, d) or
+        None), for the steps whose point (``points`` (H, d)) is within ``obstacle_radius``;
+        None when there is none. A translated primitive's half-space is the unmoved one's at
+        the point ``q − shift``, its offset moved by ``nᵀ shift``."""
+        local = points - shift
+        steps = np.flatnonzero(prim.signed_distance(local) <= self.settings.obstacle_radius)
+        if not steps.size:
+            return None
+        normals, bounds = tangent_half_spaces(prim, local[steps])
+        bounds = bounds + np.einsum("kd,kd->k", normals, shift[steps])
+        extra = (
+            np.zeros(steps.size)
+            if cov is None
+            else np.einsum("kd,kde,ke->k", normals, cov[steps], normals)
+        )
+        return steps + 1, np.full(steps.size, index), normals, bounds, extra
 
     def brake_input(self, x_lin, C) -> np.ndarray:
         """The fallback ``u_lin = −L x + E C x`` (m,) for ``x_lin`` (n,) and the model's ``C``
@@ -569,8 +678,11 @@ class ModelPredictiveController:
             result = self._fallback.Solve(prog, None, None)
         return result
 
-    def __call__(self, x_hat, world, previous: MpcPlan | None = None) -> MpcStep:
-        """One MPC cycle (see the class doc)."""
+    def __call__(
+        self, x_hat, world, previous: MpcPlan | None = None, *, moving=(), now: float = 0.0
+    ) -> MpcStep:
+        """One MPC cycle (see the class doc); ``moving`` obstacles are predicted from ``now``
+        s (``half_spaces``)."""
         start = time.perf_counter()
         s = self.settings
         H = s.horizon
@@ -583,11 +695,11 @@ class ModelPredictiveController:
             lin = np.vstack([previous.predicted[1:], previous.predicted[-1:]])
         else:
             lin = ref
-        constraints = self.half_spaces(model, world, lin)
+        constraints = self.half_spaces(model, world, lin, moving, now)
         n = x0.size
-        vel = self.reference_velocity(s0)
-        u_ref = ref[:-1] @ model.Uc.T + vel[:-1] @ model.Uv.T
-        x_ref = ref[1:] @ model.Xc.T + vel[1:] @ model.Xv.T
+        vel, acc = self.reference_motion(s0)
+        u_ref = ref[:-1] @ model.Uc.T + vel[:-1] @ model.Uv.T + acc[:-1] @ model.Ua.T
+        x_ref = ref[1:] @ model.Xc.T + vel[1:] @ model.Xv.T + acc[1:] @ model.Xa.T
         z_ref = np.concatenate([u_ref.ravel(), x_ref.ravel()])
         prog = MathematicalProgram()
         z = prog.NewContinuousVariables(H * (m + n), "z")
@@ -599,17 +711,14 @@ class ModelPredictiveController:
         if s.input_limit is not None:
             bound = np.tile(np.broadcast_to(np.asarray(s.input_limit, float), m), H)
             prog.AddBoundingBoxConstraint(-bound, bound, U)
-        if len(constraints):
-            c, lb = len(constraints), constraints.bounds
-            coeff = constraints.normals @ model.C  # (c, n) on x_step
-            cols = H * m + (constraints.steps[:, None] - 1) * n + np.arange(n)
-            rows = sparse.csc_matrix(
-                (coeff.ravel(), (np.repeat(np.arange(c), n), cols.ravel())), shape=(c, z.size)
-            )
-            rows.eliminate_zeros()
-            prog.AddLinearConstraint(rows, lb, np.full(c, np.inf), z)
+        slack = self._add_half_spaces(prog, z, model, constraints)
+        built = time.perf_counter()
         result = self._solve(prog)
+        solved = time.perf_counter()
         feasible = bool(result.is_success())
+        max_slack = 0.0
+        if feasible and slack is not None:
+            max_slack = max(float(np.max(result.GetSolution(slack))), 0.0)
         if feasible:
             inputs = np.asarray(result.GetSolution(U), dtype=float).reshape(H, m)
         else:
@@ -633,4 +742,34 @@ class ModelPredictiveController:
             reference=ref,
             inputs=inputs,
             arc_length=s0,
+            build_ms=(built - start) * 1e3,
+            qp_ms=(solved - built) * 1e3,
+            max_slack=max_slack,
+            softened=max_slack > ACTIVE_TOLERANCE,
         )
+
+    def _add_half_spaces(self, prog, z, model: QpModel, constraints: HalfSpaces):
+        """Add the half-spaces on the states in ``z`` to ``prog``: hard, or (``slack_weight``
+        ρ) soft, ``nᵀ p_k + σ ≥ b`` with ``σ ≥ 0`` at the cost ``ρ (σ + σ²)`` (exact: with ρ
+        above the hard problem's multipliers a feasible hard problem keeps σ = 0). Returns
+        the slack variables (None when hard or without half-spaces)."""
+        if not len(constraints):
+            return None
+        H, n, m = self.settings.horizon, model.Ad.shape[0], model.Bd.shape[1]
+        c, lb = len(constraints), constraints.bounds
+        coeff = constraints.normals @ model.C  # (c, n) on x_step
+        cols = H * m + (constraints.steps[:, None] - 1) * n + np.arange(n)
+        rows = sparse.csc_matrix(
+            (coeff.ravel(), (np.repeat(np.arange(c), n), cols.ravel())), shape=(c, z.size)
+        )
+        rows.eliminate_zeros()
+        rho = self.settings.slack_weight
+        if rho is None:
+            prog.AddLinearConstraint(rows, lb, np.full(c, np.inf), z)
+            return None
+        slack = prog.NewContinuousVariables(c, "slack")
+        prog.AddBoundingBoxConstraint(0.0, np.inf, slack)
+        prog.AddQuadraticCost(2.0 * rho * np.eye(c), np.full(c, rho), slack, is_convex=True)
+        both = sparse.hstack([rows, sparse.identity(c, format="csc")]).tocsc()
+        prog.AddLinearConstraint(both, lb, np.full(c, np.inf), np.concatenate([z, slack]))
+        return slack

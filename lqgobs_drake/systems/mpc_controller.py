@@ -14,34 +14,55 @@ last guiding-path candidate not beyond the end of the plan's reference (``"targe
 reference at step H), −1 without candidates. For a relinearised robot (the quadrotor) it also
 outputs the key of the loop cell each cycle used (``"linearization"``), as the selector does.
 
-Tracked obstacles: given ``tracks`` (``systems.tracker.Track``), it has the selector's
-``"tracks"`` input and sees each tracked obstacle at its track's mean predicted to the cycle's
-time (``systems.tracker.track_obstacles``), as it sees a known moving obstacle where it is now.
+Moving obstacles: the controller predicts each along its motion over the horizon
+(``peers.mpc.ModelPredictiveController.half_spaces``), a known one along its known motion and
+a tracked one (given ``tracks``, ``systems.tracker.Track``: the selector's ``"tracks"`` input,
+``systems.tracker.track_obstacles``) along its track's mean with the track's predicted
+covariance.
+
+A cycle's ``compute_ms`` is its whole wall-clock time, from reading the world to the input, as
+the selector's; ``build_ms`` and ``qp_ms`` split the controller's part into building the
+program and solving it.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from ..core.selection.policy import World
 from ..errors import LQGObsError
 from ..peers.mpc import MpcPlan
 from .selector import STATUS_FIELDS
 from .tracker import track_obstacles
 
 #: Layout of the ``"status"`` output and discrete state: the selector's (``STATUS_FIELDS``;
-#: ``compute_ms`` is the MPC cycle's wall-clock time) and the last cycle's feasible flag and
-#: the running count of infeasible cycles (equal to ``blocked_cycles``).
-MPC_STATUS_FIELDS = STATUS_FIELDS + ("feasible", "infeasible_cycles")
+#: ``compute_ms`` is the MPC cycle's wall-clock time, world read included), the last cycle's
+#: feasible flag, the running count of infeasible cycles (equal to ``blocked_cycles``), the
+#: last cycle's program-building and solving times (ms) and the running count of cycles whose
+#: soft constraints gave way (``peers.mpc.MpcStep.softened``).
+MPC_STATUS_FIELDS = STATUS_FIELDS + (
+    "feasible",
+    "infeasible_cycles",
+    "build_ms",
+    "qp_ms",
+    "softened_cycles",
+)
 
 
-def mpc_status_record(feasible: bool, index: int, ms: float, period: float, previous) -> list:
+def mpc_status_record(
+    feasible: bool, index: int, ms: float, period: float, previous, step=None
+) -> list:
     """The next ``"status"`` (``MPC_STATUS_FIELDS``) after a cycle (``feasible`` flag,
-    candidate ``index``, wall-clock ``ms``; ``period`` s) given the ``previous`` status."""
+    candidate ``index``, wall-clock ``ms``; ``period`` s) given the ``previous`` status;
+    ``step`` (the cycle's ``peers.mpc.MpcStep``) gives the build and solve times and the
+    softened flag (0 without it)."""
     blocked = float(not feasible)
+    build, qp, soft = (0.0, 0.0, 0.0) if step is None else (
+        step.build_ms, step.qp_ms, float(step.softened))  # fmt: skip
     return [
         blocked,
         float(index),
@@ -51,6 +72,9 @@ def mpc_status_record(feasible: bool, index: int, ms: float, period: float, prev
         previous[5] + float(ms > 1e3 * period),
         float(feasible),
         previous[7] + blocked,
+        build,
+        qp,
+        previous[10] + soft,
     ]
 
 
@@ -145,25 +169,22 @@ class MpcControllerSystem(LeafSystem):
         return MpcPlan(memory[1:].reshape(self._plan_shape).copy(), float(memory[0]))
 
     def _update(self, context, discrete_state):
+        start = time.perf_counter()
         x_hat = self.x_hat_input.Eval(context)
         now = context.get_time()
         world = self.reader.read(self.query_input.Eval(context), now)
         moving = tuple(world.moving)
         if self.tracks_input is not None:
             moving += track_obstacles(self.tracks, self.tracks_input.Eval(context), now)
-        if moving:  # the peers see a moving obstacle where it is (its mean) now
-            shapes = tuple(m.shape_at(now) for m in moving)
-            world = World(world.primitives + shapes, hash((world.version, now)))
         status = context.get_discrete_state(self._status_index).get_value()
-        step = self.controller(x_hat, world, self._previous(context))
-        settings = self.controller.settings
-        end = min(step.arc_length + settings.horizon * settings.v_ref * settings.dt,
-                  self.controller.path_length)  # fmt: skip
+        step = self.controller(x_hat, world, self._previous(context), moving=moving, now=now)
+        ms = (time.perf_counter() - start) * 1e3
+        end = self.controller.reference_arcs(step.arc_length)[-2]  # the reference at step H
         index = self.candidate_index(end)
         discrete_state.get_mutable_vector(self._u_index).SetFromVector(step.u_plant)
         discrete_state.get_mutable_vector(self._target_index).SetFromVector(step.reference[-1])
         discrete_state.get_mutable_vector(self._status_index).SetFromVector(
-            mpc_status_record(step.feasible, index, step.solve_ms, self.period, status)
+            mpc_status_record(step.feasible, index, ms, self.period, status, step)
         )
         if self._key_index is not None:
             key = self.controller.robot.cell_key(x_hat)

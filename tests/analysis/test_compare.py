@@ -223,17 +223,17 @@ def test_peer_parked_at_a_wall_stalls_with_a_reason():
     )
     # Noise-free (the maximum-likelihood execution): with noise the peers' hard constraints
     # turn infeasible near the wall and the brake fallback lets the noise push them on.
-    for method, parked in (("mpc", 1.657), ("cc-mpc", 1.105)):
+    for method, parked in (("mpc", 1.644), ("cc-mpc", 1.092)):
         s = run_scenario(
             wall, seed=0, method=method, simulated_noise_scale=0.0, stop_on_stall=3.0
         ).summary
         assert s["stalled"] and not s["collided"] and not s["reached_goal"], method
         assert s["stall_reason"].startswith(f"{method}: no progress")
         assert "obstacles[0]" in s["stall_reason"]
-        # Parked before the wall's face (x = 1.9 m, 1.8 m for the robot's centre): mpc 14 cm
-        # short of it (its terminal cost asks for the reference's 1 m/s at the horizon's end,
-        # so the plan keeps room to move), cc-mpc further back by its tightening (measured,
-        # seed 0).
+        # Parked before the wall's face (x = 1.9 m, 1.8 m for the robot's centre): mpc 16 cm
+        # short of it (its reference runs up to 0.25 m ahead of it, so the plan keeps
+        # room to move), cc-mpc further back by its tightening (measured, seed 0; the soft
+        # constraints park it where the hard ones do, to 1e-7 m).
         assert s["stall_position"][0] == pytest.approx(parked, abs=0.01), method
         # Ended at the stall (stop_on_stall = stall_seconds): the run stops when it is seen.
         assert s["simulated_s"] == pytest.approx(s["stall_time_s"], abs=0.05)
@@ -288,3 +288,26 @@ def test_paired_statistics_and_rates_from_constructed_rows():
     assert a["time_to_goal_median_interval95"] == pytest.approx([16.0, 17.0])  # n = 2: its ends
     json_rows = rows_for_json([{**rows[0], "min_clearance_m": math.inf}])
     assert json_rows[0]["min_clearance_m"] is None and "cycle_ms" not in json_rows[0]
+
+
+def test_a_peer_stops_at_the_goal_without_overshoot(disc):
+    """The disc scenario run 9 s past its start by the mpc peer, noise-free (the overshoot of a
+    noisy run is the noise's): braking its reference at 1 m/s² (the default) the robot comes
+    to rest at the goal, no further than 1 cm past it along the last path segment; a
+    reference that stops at once at the goal (``stop_deceleration=None``) leaves the robot
+    to brake on its own, past the goal by more than 5 cm."""
+    scenario = disc.with_overrides(duration=9.0)
+    goal, path = np.asarray(scenario.goal), np.asarray(scenario.path)
+    along = (path[-1] - path[-2]) / np.linalg.norm(path[-1] - path[-2])
+    past = {}
+    for decel in (1.0, None):
+        run = run_scenario(
+            scenario, seed=0, method="mpc", mpc=MpcOptions(stop_deceleration=decel),
+            stop_at_goal=False, simulated_noise_scale=0.0,
+        )  # fmt: skip
+        past[decel] = float(np.max((run.positions - goal) @ along))
+        if decel is not None:
+            assert run.summary["reached_goal"]
+            assert np.linalg.norm(run.positions[-1] - goal) < 0.01  # at rest at the goal
+            assert np.linalg.norm(run.states[-1, 2:]) < 0.01
+    assert past[1.0] < 0.01 and past[None] > 0.05, past

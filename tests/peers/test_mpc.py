@@ -406,3 +406,93 @@ def test_broad_phase_keeps_every_half_space_of_the_full_scan(robot, rng):
     # The same tuple again reuses the grown primitives; a new world is grown anew.
     assert ctrl._grown(world.primitives)[0] is ctrl._grown(world.primitives)[0]
     assert ctrl._grown(world.primitives[:10])[0] is not ctrl._grown(world.primitives)[0]
+
+
+# -- soft constraints, the stopping reference, predicted obstacles -----------------------------
+def test_soft_constraints_keep_the_qp_feasible_where_the_hard_one_is_not(robot):
+    """The constructed infeasible case (2 m/s towards a grown disc 0.25 m ahead, 1 m/s²):
+    hard, the QP fails and the cycle brakes; soft (ρ = 1e4 per m), it is solved, reports
+    the slack it needed and brakes within the limit. Where the hard QP is feasible (the
+    first-cycle case), the soft one returns the same plan with no slack (the exact penalty:
+    ρ exceeds the multipliers)."""
+    start, disc = np.array([0.0, 0.0, 2.0, 0.0]), World((Disc([0.45, 0.0], 0.1),))
+    hard = MpcSettings(horizon=H, dt=DT, input_limit=1.0, chance=False)
+    soft = MpcSettings(horizon=H, dt=DT, input_limit=1.0, chance=False, slack_weight=1e4)
+    assert not ModelPredictiveController(robot, PATH, hard)(start, disc).feasible
+    step = ModelPredictiveController(robot, PATH, soft)(start, disc)
+    assert step.feasible and step.softened
+    # From 2 m/s at −1 m/s² the robot needs 2 m to stop: the disc's near side (0.25 m) is
+    # passed through, so the slack is at least the overrun of the first constrained steps.
+    assert step.max_slack > 0.1
+    np.testing.assert_allclose(step.u, [-1.0, 0.0], atol=QP_TOL)  # full braking
+    assert np.all(np.abs(step.inputs) <= 1.0 + QP_TOL)
+    base = dict(horizon=H, dt=DT, input_limit=3.0, chance=True, p=0.01)
+    hard_ok = ModelPredictiveController(robot, PATH, MpcSettings(**base))(X0, World((DISC,)))
+    soft_ok = ModelPredictiveController(robot, PATH, MpcSettings(slack_weight=1e4, **base))(
+        X0, World((DISC,))
+    )
+    assert hard_ok.feasible and soft_ok.feasible and not soft_ok.softened
+    assert soft_ok.max_slack < ACTIVE
+    np.testing.assert_allclose(soft_ok.inputs, hard_ok.inputs, atol=1e-3)
+
+
+ACTIVE = mpc_module.ACTIVE_TOLERANCE
+
+
+def test_stopping_reference_brakes_at_the_given_deceleration(robot):
+    """The reference's arc lengths with a stop deceleration a: v_ref until the braking
+    distance v_ref²/(2a) before the end, then falling speeds; it reaches the end and stays."""
+    settings = MpcSettings(horizon=60, dt=0.05, v_ref=1.0, stop_deceleration=2.0)
+    ctrl = ModelPredictiveController(robot, np.array([[0.0, 0.0], [1.0, 0.0]]), settings)
+    arcs = ctrl.reference_arcs(0.0)
+    speed = np.diff(arcs) / 0.05
+    # Each step's speed is min(v_ref, √(2 a (1 − s_k))) at its start, cut to land on the end.
+    left = np.maximum(1.0 - arcs[:-1], 0.0)
+    expected = np.minimum(np.minimum(1.0, np.sqrt(4.0 * left)), left / 0.05)
+    np.testing.assert_allclose(speed, expected, atol=1e-12)
+    assert speed[0] == pytest.approx(1.0) and arcs[-1] == 1.0 and np.all(np.diff(arcs) >= 0)
+    assert np.all(arcs <= 1.0)  # never past the end
+    # the first steps run at 1 m/s until 0.75 m (braking distance 1/(2·2) = 0.25 m)
+    np.testing.assert_allclose(speed[arcs[:-1] <= 0.75 - 1e-9], 1.0, rtol=1e-12)
+    vel = ctrl.reference_velocity(0.0)
+    assert vel[-1, 0] == 0.0 and vel[0, 0] == pytest.approx(1.0)
+
+
+def test_predicted_obstacle_constraint_offset_closed_form(robot):
+    """A tracked disc moving at v with a covariance: at step k cc-mpc's half-space is tangent
+    to the grown disc at its predicted centre c + v t_k (t_k = k dt) and tightened by
+    Φ⁻¹(1 − p) √(nᵀ (Σ_k + Σ_o(t_k)) n) with Σ_o(s) = P_pp + s (P_pv + P_vp) + s² P_vv +
+    q s³/3 I (the constant-velocity model's position covariance)."""
+    from lqgobs_drake.core.moving.moving import MovingObstacle
+
+    v = np.array([-0.5, 0.2])
+    P = np.diag([0.01, 0.02, 0.03, 0.04])
+    P[0, 2] = P[2, 0] = 0.005
+    q = 0.1
+    obstacle = MovingObstacle(Disc([1.0, 0.8], 0.2), velocity=v, covariance=P,
+                              acceleration_noise=q)  # fmt: skip
+    settings = MpcSettings(horizon=H, dt=DT, input_limit=3.0, chance=True, p=0.01)
+    ctrl = ModelPredictiveController(robot, PATH, settings)
+    model = ctrl.model_at(X0)
+    lin = np.stack([np.linspace(0.0, 0.8, H + 1), np.zeros(H + 1)], axis=1)
+    now = 0.0
+    cons = ctrl.half_spaces(model, World(()), lin, moving=(obstacle,), now=now)
+    assert len(cons) > 0 and np.all(cons.obstacles == 0)
+    Sigma = position_covariances()
+    for k, n, b, tau in zip(cons.steps, cons.normals, cons.bounds, cons.tightening, strict=True):
+        t = k * DT
+        centre = np.array([1.0, 0.8]) + v * t
+        diff = lin[k] - centre
+        expected_n = diff / np.linalg.norm(diff)
+        cov = P[:2, :2] + t * (P[:2, 2:] + P[2:, :2]) + t**2 * P[2:, 2:] + q * t**3 / 3 * np.eye(2)
+        expected_tau = Z99 * math.sqrt(expected_n @ (Sigma[k] + cov) @ expected_n)
+        np.testing.assert_allclose(n, expected_n, atol=1e-12)
+        assert tau == pytest.approx(expected_tau, rel=1e-9)
+        assert b == pytest.approx(expected_n @ centre + 0.3 + expected_tau, rel=1e-9)
+    # a known (untracked) motion moves the plane the same way, untightened by the obstacle
+    known = MovingObstacle(Disc([1.0, 0.8], 0.2), velocity=v)
+    plain = ctrl.half_spaces(model, World(()), lin, moving=(known,), now=now)
+    np.testing.assert_array_equal(plain.steps, cons.steps)
+    robot_only = Z99 * np.sqrt(np.einsum("kd,kde,ke->k", plain.normals, Sigma[plain.steps],
+                                         plain.normals))  # fmt: skip
+    np.testing.assert_allclose(plain.tightening, robot_only, rtol=1e-9)
