@@ -407,7 +407,8 @@ def test_bench_without_obstacles_has_nothing_to_compare(tmp_path, capsys, monkey
 
     def fake_benchmark(source, *, seed=0, **_):  # the figures of a scenario without obstacles
         assert seed == 0
-        row = {"selector_ms_median": 0.01, "selector_ms_p95": 0.02, "baseline_ms_median": 11.4}
+        row = {"selector_ms_median": 0.01, "selector_ms_p95": 0.02, "baseline_ms_median": 11.4,
+               "baseline_early_exit_ms_median": 11.0}  # fmt: skip
         return {**row, "speedup": 1142.0, "scenario": "empty", "machine": "test"}
 
     # The benchmark itself is another module's (and slow): the command's reporting is tested.
@@ -428,7 +429,8 @@ def test_bench_sweep_throughput_is_reported(tmp_path, capsys, monkeypatch):
     import lqgobs_drake.analysis.sweep as sweep
 
     def fake_benchmark(source, *, seed=0, **_):
-        return {"selector_ms_median": 0.01, "selector_ms_p95": 0.02, "baseline_ms_median": 11.4}
+        return {"selector_ms_median": 0.01, "selector_ms_p95": 0.02, "baseline_ms_median": 11.4,
+                "baseline_early_exit_ms_median": 11.0}  # fmt: skip
 
     calls = []
 

@@ -132,19 +132,22 @@ def _ms3(value: float) -> str:
 
 
 def render_timing_table(d: dict) -> str:
-    """The Markdown table of the timing experiment (paper Table I) beside the paper's."""
+    """The Markdown table of the timing experiment (paper Table I) beside the paper's: the
+    speedup against the brute force that stops at the first free candidate from the end (the
+    paper's procedure at its fastest), and beside it the one against testing every
+    candidate."""
     lines = [
         "| scenario | selector median | selector p95 | brute force median | speedup "
-        "| paper (3.2 GHz i7) |",
-        "|---|---|---|---|---|---|",
+        "| every candidate: median, speedup | paper (3.2 GHz i7) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, r in d["rows"].items():
-        x = r["speedup"]
-        speedup = "n/a" if x is None else f"{x:.0f}×" if x >= 100 else f"{x:.1f}×"
         paper = "" if r.get("paper_ms") is None else f"{r['paper_ms']:g} ms"
         lines.append(
             f"| {name} | {_ms3(r['selector_ms_median'])} | {_ms3(r['selector_ms_p95'])} "
-            f"| {_ms3(r['baseline_ms_median'])} | {speedup} | {paper} |"
+            f"| {_ms3(r['baseline_early_exit_ms_median'])} "
+            f"| {_speedup(r['speedup_early_exit'])} "
+            f"| {_ms3(r['baseline_ms_median'])}, {_speedup(r['speedup'])} | {paper} |"
         )
     return "\n" + "\n".join(lines) + "\n"
 
@@ -202,19 +205,21 @@ def _speedup(x) -> str:
 
 def render_bench_table(d: dict) -> str:
     """The Markdown table of ``lqgobs bench --json`` for several scenarios (``d``: each
-    scenario's figures): the selector against the brute force, and the planning time."""
+    scenario's figures): the selector against the early-exit brute force, beside it the one
+    that tests every candidate, and the planning time."""
     lines = [
         "| scenario | robot | selector median | selector p95 | brute force median | speedup "
-        "| path planned in |",
-        "|---|---|---|---|---|---|---|",
+        "| every candidate: median, speedup | path planned in |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, r in d.items():
         plan = r.get("planning")
         planned = "" if plan is None else f"{plan['planning_s_median']:.2f} s"
         lines.append(
             f"| {name} | {r['robot']} | {_ms3(r['selector_ms_median'])} "
-            f"| {_ms3(r['selector_ms_p95'])} | {_ms3(r['baseline_ms_median'])} "
-            f"| {_speedup(r['speedup'])} | {planned} |"
+            f"| {_ms3(r['selector_ms_p95'])} | {_ms3(r['baseline_early_exit_ms_median'])} "
+            f"| {_speedup(r.get('speedup_early_exit'))} "
+            f"| {_ms3(r['baseline_ms_median'])}, {_speedup(r['speedup'])} | {planned} |"
         )
     return "\n" + "\n".join(lines) + "\n"
 

@@ -105,11 +105,15 @@ def _print_figures(name: str, r: dict, obstacles: bool) -> None:
     if not obstacles:
         comparison = "no obstacles: nothing to compare"
     else:
-        comparison = f"speedup {r['speedup']:.0f}x"
+        comparison = (
+            f"speedup {r['speedup_early_exit']:.1f}x (every candidate: "
+            f"{r['baseline_ms_median']:.1f} ms, {r['speedup']:.0f}x)"
+        )
     print(
         f"{name:12s} selector {r['selector_ms_median']:.3f} ms median, "
-        f"{r['selector_ms_p95']:.3f} ms p95 | brute force {r['baseline_ms_median']:.1f} ms "
-        f"median | {comparison}" + (f" | paper {PAPER_MS[name]} ms" if name in PAPER_MS else "")
+        f"{r['selector_ms_p95']:.3f} ms p95 | brute force {r['baseline_early_exit_ms_median']:.1f}"
+        f" ms median (early exit) | {comparison}"
+        + (f" | paper {PAPER_MS[name]} ms" if name in PAPER_MS else "")
     )
     if "planning" in r:
         pl = r["planning"]
@@ -186,8 +190,10 @@ def add_parser(sub) -> None:
         help="time the selector against the brute-force procedure",
         description="Replay the control cycles of a seeded run through the vectorised selector "
         "and, on a subset of the same states, through the paper's brute-force procedure on "
-        "Drake's collision checker; print medians, p95 and the speedup (a scenario without "
-        "obstacles has nothing to compare: its speedup is null).",
+        "Drake's collision checker; print medians, p95 and the speedup against the brute force "
+        "that stops at the first free candidate from the end, with the one that tests every "
+        "candidate beside it (a scenario without obstacles has nothing to compare: its "
+        "speedups are null).",
         epilog=OUTPUT_NOTE,
     )
     bench.add_argument(

@@ -3,7 +3,10 @@
 The paper measured 9.8 ms (planar L-Corridor), 21.4 ms (quadrotor S-Maze) and 24.8 ms
 (quadrotor 3-Window) on a 3.2 GHz Core i7; the camera's 33.3 ms frame period is the hard
 limit. Here each scenario's cycles are those of a seeded run, replayed through the selector
-(``bench``), with the brute-force baseline on a subset of the same states.
+(``bench``), with the brute-force baseline on a subset of the same states. The headline
+speedup is against the brute force that stops at the first free candidate from the end (the
+paper's procedure at its fastest); the one against testing every candidate is shown beside it,
+named so.
 """
 
 from __future__ import annotations
@@ -55,15 +58,28 @@ def run_timing(
     }
 
 
+def _times(x) -> str:
+    return "     n/a" if x is None else f"{x:7.1f}x"
+
+
 def format_table(result: dict) -> str:
-    """The table as text: ours (median, p95), the brute force, the paper's figure."""
-    lines = [f"{'scenario':12s} {'median':>9s} {'p95':>9s} {'brute':>10s} {'paper':>8s}", "-" * 52]
+    """The table as text: ours (median, p95), the early-exit brute force and the speedup
+    against it, then the every-candidate brute force and its speedup, the paper's figure."""
+    lines = [
+        f"{'scenario':12s} {'median':>9s} {'p95':>9s} {'brute':>10s} {'speedup':>8s} "
+        f"{'every candidate':>20s} {'paper':>8s}",
+        "-" * 82,
+    ]
     for name, r in result["rows"].items():
         lines.append(
             f"{name:12s} {r['selector_ms_median']:7.2f}ms {r['selector_ms_p95']:7.2f}ms "
-            f"{r['baseline_ms_median']:8.1f}ms "
+            f"{r['baseline_early_exit_ms_median']:8.1f}ms {_times(r['speedup_early_exit'])} "
+            f"{r['baseline_ms_median']:9.1f}ms {_times(r['speedup'])} "
             + (f"{r['paper_ms']:6.1f}ms" if r["paper_ms"] is not None else "     -")
         )
+    lines.append(
+        "brute: stops at the first free candidate from the end; every candidate: tests all"
+    )
     lines.append(f"here: {result['machine']}; paper: {result['paper_machine']}")
     return "\n".join(lines)
 
@@ -75,12 +91,13 @@ def plot_timing(result: dict, path) -> None:
     fig = new_figure(figsize=(6.4, 3.8))
     ax = fig.subplots()
     for offset, key, label in (
-        (-0.27, "selector_ms_median", "this library (median)"),
-        (0.0, "baseline_ms_median", "brute force, Drake (median)"),
-        (0.27, "paper_ms", "paper (3.2 GHz i7)"),
+        (-0.3, "selector_ms_median", "this library (median)"),
+        (-0.1, "baseline_early_exit_ms_median", "brute force, Drake, early exit (median)"),
+        (0.1, "baseline_ms_median", "brute force, every candidate (median)"),
+        (0.3, "paper_ms", "paper (3.2 GHz i7)"),
     ):
         values = [result["rows"][n].get(key) or 0.0 for n in names]
-        ax.bar(x + offset, values, width=0.26, label=label)
+        ax.bar(x + offset, values, width=0.19, label=label)
     ax.axhline(CAMERA_PERIOD_MS, color="k", ls="--", lw=1, label="camera period 33.3 ms")
     ax.set_yscale("log")
     ax.set_xticks(x, names)
