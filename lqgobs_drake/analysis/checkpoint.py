@@ -32,7 +32,7 @@ __all__ = ["ROWS_FORMAT", "RowsFile", "compare_signature", "read_rows"]
 #: The ``format`` of a rows file's first line.
 ROWS_FORMAT = "lqgobs-compare-rows/1"
 #: Row entries kept as they are (lists of finite floats), not as CSV cells.
-_RAW = ("cycle_ms",)
+_RAW = ("cycle_ms", "build_ms", "qp_ms")
 
 
 def compare_signature(

@@ -23,6 +23,7 @@ from ..core.selection.policy import PolicyMemo
 from ..errors import LQGObsError
 from ..peers.factory import METHODS, MPC_METHODS, MpcOptions, check_method
 from ..scenario import Scenario
+from ..systems.mpc_controller import MPC_STATUS_FIELDS
 from .bench import machine_description
 from .checkpoint import RowsFile, compare_signature, read_rows
 from .parallel import check_seeds, map_seeds, stop_if_orphaned
@@ -49,9 +50,20 @@ COMPARE_KEYS = (
     "softened_cycles",
 )
 #: Keys of a method's entry that measure wall-clock time (they differ between two runs).
-COMPARE_TIMING_KEYS = ("cycle_ms_median", "cycle_ms_p95", "wall_s_per_run_median")
+COMPARE_TIMING_KEYS = (
+    "cycle_ms_median",
+    "cycle_ms_p95",
+    "wall_s_per_run_median",
+    "build_ms_median",
+    "build_ms_p95",
+    "qp_ms_median",
+    "qp_ms_p95",
+)
+#: An MPC peer's row columns splitting its cycle times: building the program, solving it (ms
+#: per cycle, lists; ``systems.mpc_controller.MPC_STATUS_FIELDS``).
+MPC_PART_COLUMNS = ("build_ms", "qp_ms")
 #: Row columns that measure wall-clock time: the sweep's, the run's wall time, the cycle times.
-ROW_TIMING_COLUMNS = TIMING_COLUMNS + ("wall_s", "cycle_ms")
+ROW_TIMING_COLUMNS = TIMING_COLUMNS + ("wall_s", "cycle_ms") + MPC_PART_COLUMNS
 
 
 def check_one_robot(scenario: Scenario) -> Scenario:
@@ -125,6 +137,12 @@ class CompareChunks:
         row = normalised_row(result.summary)
         row["wall_s"] = time.perf_counter() - start
         row["cycle_ms"] = [float(v) for v in result.cycle_ms]
+        if method in MPC_METHODS:
+            for key in MPC_PART_COLUMNS:
+                column = (
+                    result.status[:, MPC_STATUS_FIELDS.index(key)] if result.status.size else ()
+                )
+                row[key] = [float(v) for v in column]
         return row
 
     def __call__(self, index: int) -> dict:
@@ -236,13 +254,18 @@ def method_statistics(rows: Sequence[dict]) -> dict:
     ``stalled_runs``, ``wall_s_per_run_median`` (s); ``collisions_per_run`` and
     ``collisions_per_minute`` (per minute of motion, ``motion_seconds``), ``motion_minutes``;
     ``time_to_goal_median_interval95`` (s) and ``min_clearance_p5_interval95`` (m): seeded
-    percentile-bootstrap intervals (``statistics.bootstrap_interval``; None without values)."""
+    percentile-bootstrap intervals (``statistics.bootstrap_interval``; None without values);
+    for an MPC peer, ``build_ms_median``, ``build_ms_p95``, ``qp_ms_median``, ``qp_ms_p95``:
+    its cycles' program-building and solving times pooled over every cycle (ms)."""
     stats = sweep_statistics(rows)
     times = [float(r["time_to_goal_s"]) for r in rows if r.get("time_to_goal_s") is not None]
     clear = [float(r["min_clearance_m"]) for r in rows if math.isfinite(r["min_clearance_m"])]
     minutes = sum(motion_seconds(r) for r in rows) / 60.0
     cycles = np.concatenate([np.asarray(r["cycle_ms"], dtype=float) for r in rows])
-    return {
+    parts = {}
+    if all(key in r for r in rows for key in MPC_PART_COLUMNS):
+        parts = _part_times({k: [v for r in rows for v in r[k]] for k in MPC_PART_COLUMNS})
+    return parts | {
         "runs": stats["runs"],
         "collisions": stats["collisions"],
         "collision_rate_upper95": stats["collision_rate_upper95"],
@@ -357,7 +380,8 @@ def compare(
 
 def rows_for_csv(rows: Iterable[dict]) -> list[dict]:
     """The rows without their per-cycle time lists (one CSV cell each otherwise)."""
-    return [{k: v for k, v in r.items() if k != "cycle_ms"} for r in rows]
+    lists = ("cycle_ms",) + MPC_PART_COLUMNS
+    return [{k: v for k, v in r.items() if k not in lists} for r in rows]
 
 
 def rows_for_json(rows: Iterable[dict]) -> list[dict]:
@@ -477,6 +501,7 @@ def benchmark_methods(
             per[m] = {
                 "cycle_ms_median": float(np.median(ms)) if ms.size else None,
                 "cycle_ms_p95": float(np.percentile(ms, 95)) if ms.size else None,
+                **_part_times(row),
                 "cycle_ms_max": float(ms.max()) if ms.size else None,
                 "cycles": int(ms.size),
                 "infeasible_cycles": int(row["infeasible_cycles"]),
@@ -486,6 +511,18 @@ def benchmark_methods(
             }
         out[scenario.name] = per
     return {"scenarios": out, "machine": machine_description()}
+
+
+def _part_times(row: dict) -> dict:
+    """An MPC row's ``build_ms_median``, ``build_ms_p95``, ``qp_ms_median``, ``qp_ms_p95``
+    (ms over its cycles); nothing for the selector's."""
+    out = {}
+    for key in MPC_PART_COLUMNS:
+        if key in row:
+            ms = np.asarray(row[key], dtype=float)
+            out[f"{key}_median"] = float(np.median(ms)) if ms.size else None
+            out[f"{key}_p95"] = float(np.percentile(ms, 95)) if ms.size else None
+    return out
 
 
 def format_benchmark(bench: dict) -> str:
@@ -499,5 +536,12 @@ def format_benchmark(bench: dict) -> str:
                 f"{r['infeasible_cycles']} infeasible; {r['simulated_s']:.1f} s simulated in "
                 f"{r['wall_s']:.2f} s wall"
             )
+            if "build_ms_median" in r:
+                lines.append(
+                    f"{'':27s} of which building the program {_cell(r['build_ms_median'], '.3f')}"
+                    f" ms median, {_cell(r['build_ms_p95'], '.3f')} ms p95; solving "
+                    f"{_cell(r['qp_ms_median'], '.3f')} ms median, "
+                    f"{_cell(r['qp_ms_p95'], '.3f')} ms p95"
+                )
     lines.append(f"machine: {bench['machine']}")
     return "\n".join(lines)

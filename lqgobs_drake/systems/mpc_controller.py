@@ -169,8 +169,8 @@ class MpcControllerSystem(LeafSystem):
         return MpcPlan(memory[1:].reshape(self._plan_shape).copy(), float(memory[0]))
 
     def _update(self, context, discrete_state):
-        start = time.perf_counter()
         x_hat = self.x_hat_input.Eval(context)
+        start = time.perf_counter()  # from here, as the selector's cycle: world read included
         now = context.get_time()
         world = self.reader.read(self.query_input.Eval(context), now)
         moving = tuple(world.moving)

@@ -13,6 +13,7 @@ from lqgobs_drake.analysis.compare import (
     COMPARE_KEYS,
     benchmark_methods,
     compare,
+    format_benchmark,
     format_comparison,
     strip_compare_timing,
 )
@@ -153,6 +154,8 @@ def test_short_comparison_has_every_key_and_sane_values(short):
         assert 0.3 < stats["min_clearance_p5_m"] < 1.2
         assert 0 < stats["cycle_ms_median"] <= stats["cycle_ms_p95"] < 1e3
         assert stats["infeasible_cycles"] == 0
+        peer = method != "lqg-obstacles"
+        assert ("qp_ms_p95" in stats) == peer and ("build_ms_median" in stats) == peer
     for r in rows:
         # A cycle every 1/30 s at t = 0 … 74/30 s (the one at 2.5 s would come after the end).
         assert r["cycles"] == len(r["cycle_ms"]) == 75
@@ -249,6 +252,20 @@ def test_benchmark_times_every_method_in_one_process(disc):
             r["cycles"] == 30 and 0 < r["cycle_ms_median"] <= r["cycle_ms_p95"] <= r["cycle_ms_max"]
         )
         assert r["simulated_s"] == pytest.approx(1.0) and r["wall_s"] > 0
+    # The MPC's cycle splits into building the program and solving it, both within the cycle
+    # time, which also holds the world read (as the selector's does).
+    mpc = per["mpc"]
+    assert 0 < mpc["build_ms_median"] <= mpc["build_ms_p95"]
+    assert 0 < mpc["qp_ms_median"] <= mpc["qp_ms_p95"]
+    assert "build_ms_median" not in per["lqg-obstacles"]
+    text = format_benchmark(bench)
+    assert "building the program" in text and text.count("building the program") == 1
+    from lqgobs_drake.analysis.compare import CompareChunks
+
+    row = CompareChunks(disc.with_overrides(duration=0.5), ["mpc"], [[0]]).run(0, "mpc")
+    parts = np.asarray(row["build_ms"]) + np.asarray(row["qp_ms"])
+    assert len(parts) == len(row["cycle_ms"]) == 15
+    assert np.all(parts <= np.asarray(row["cycle_ms"]))  # each cycle: its parts within it
 
 
 def _row(seed, method, *, collided=False, t_goal=None, simulated=20.0, clearance=0.5):
