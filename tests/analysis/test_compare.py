@@ -13,6 +13,7 @@ from lqgobs_drake.analysis.compare import (
     COMPARE_KEYS,
     benchmark_methods,
     compare,
+    format_benchmark,
     format_comparison,
     strip_compare_timing,
 )
@@ -143,6 +144,8 @@ def test_short_comparison_has_every_key_and_sane_values(short):
         assert 0.3 < stats["min_clearance_p5_m"] < 1.2
         assert 0 < stats["cycle_ms_median"] <= stats["cycle_ms_p95"] < 1e3
         assert stats["infeasible_cycles"] == 0
+        peer = method != "lqg-obstacles"
+        assert ("qp_ms_p95" in stats) == peer and ("build_ms_median" in stats) == peer
     for r in rows:
         # A cycle every 1/30 s at t = 0 … 74/30 s (the one at 2.5 s would come after the end).
         assert r["cycles"] == len(r["cycle_ms"]) == 75
@@ -151,6 +154,11 @@ def test_short_comparison_has_every_key_and_sane_values(short):
     # The peers move along the path at 1 m/s; the start velocity is 1 m/s along x.
     table = format_comparison(result["methods"])
     assert len(table.splitlines()) == 1 + len(METHODS) and "cc-mpc" in table
+    # LQG-Obstacles against each peer, on the two seeds: no collision, no discordant seed
+    assert list(result["paired"]) == ["lqg-obstacles vs cc-mpc", "lqg-obstacles vs mpc"]
+    for pair in result["paired"].values():
+        assert pair["collisions"]["pairs"] == SEEDS and pair["collisions"]["p_value"] == 1.0
+        assert pair["time_to_goal_s"]["pairs"] == 0  # no run reaches the goal in 2.5 s
 
 
 def test_seeded_comparison_is_reproducible(short):
@@ -208,17 +216,17 @@ def test_peer_parked_at_a_wall_stalls_with_a_reason():
     )
     # Noise-free (the maximum-likelihood execution): with noise the peers' hard constraints
     # turn infeasible near the wall and the brake fallback lets the noise push them on.
-    for method, parked in (("mpc", 1.657), ("cc-mpc", 1.105)):
+    for method, parked in (("mpc", 1.644), ("cc-mpc", 1.092)):
         s = run_scenario(
             wall, seed=0, method=method, simulated_noise_scale=0.0, stop_on_stall=3.0
         ).summary
         assert s["stalled"] and not s["collided"] and not s["reached_goal"], method
         assert s["stall_reason"].startswith(f"{method}: no progress")
         assert "obstacles[0]" in s["stall_reason"]
-        # Parked before the wall's face (x = 1.9 m, 1.8 m for the robot's centre): mpc 14 cm
-        # short of it (its terminal cost asks for the reference's 1 m/s at the horizon's end,
-        # so the plan keeps room to move), cc-mpc further back by its tightening (measured,
-        # seed 0).
+        # Parked before the wall's face (x = 1.9 m, 1.8 m for the robot's centre): mpc 16 cm
+        # short of it (its reference runs up to 0.25 m ahead of it, so the plan keeps
+        # room to move), cc-mpc further back by its tightening (measured, seed 0; the soft
+        # constraints park it where the hard ones do, to 1e-7 m).
         assert s["stall_position"][0] == pytest.approx(parked, abs=0.01), method
         # Ended at the stall (stop_on_stall = stall_seconds): the run stops when it is seen.
         assert s["simulated_s"] == pytest.approx(s["stall_time_s"], abs=0.05)
@@ -234,3 +242,79 @@ def test_benchmark_times_every_method_in_one_process(disc):
             r["cycles"] == 30 and 0 < r["cycle_ms_median"] <= r["cycle_ms_p95"] <= r["cycle_ms_max"]
         )
         assert r["simulated_s"] == pytest.approx(1.0) and r["wall_s"] > 0
+    # The MPC's cycle splits into building the program and solving it, both within the cycle
+    # time, which also holds the world read (as the selector's does).
+    mpc = per["mpc"]
+    assert 0 < mpc["build_ms_median"] <= mpc["build_ms_p95"]
+    assert 0 < mpc["qp_ms_median"] <= mpc["qp_ms_p95"]
+    assert "build_ms_median" not in per["lqg-obstacles"]
+    text = format_benchmark(bench)
+    assert "building the program" in text and text.count("building the program") == 1
+    from lqgobs_drake.analysis.compare import CompareChunks
+
+    row = CompareChunks(disc.with_overrides(duration=0.5), ["mpc"], [[0]]).run(0, "mpc")
+    parts = np.asarray(row["build_ms"]) + np.asarray(row["qp_ms"])
+    assert len(parts) == len(row["cycle_ms"]) == 15
+    assert np.all(parts <= np.asarray(row["cycle_ms"]))  # each cycle: its parts within it
+
+
+def _row(seed, method, *, collided=False, t_goal=None, simulated=20.0, clearance=0.5):
+    return {
+        "seed": seed, "method": method, "collided": collided, "reached_goal": t_goal is not None,
+        "time_to_goal_s": t_goal, "simulated_s": simulated, "min_clearance_m": clearance,
+        "blocked_cycles": 0, "infeasible_cycles": 0, "cycles": 3, "stalled": False,
+        "selector_ms_p95": 1.0, "wall_s": 1.0, "cycle_ms": [1.0, 2.0, 3.0],
+    }  # fmt: skip
+
+
+def test_paired_statistics_and_rates_from_constructed_rows():
+    """Synthetic rows with known answers: 6 seeds, "a" collides on seeds 0-4, "b" on seed 0
+    only (4 discordant seeds, all "a": McNemar exact p = 2 · 2⁻⁴ = 1/8); "a" reaches the goal
+    2 s after "b" on seeds 4, 5 (the only seeds where both reach it)."""
+    from scipy.stats import binomtest
+
+    from lqgobs_drake.analysis.compare import compare_pairs, method_statistics, rows_for_json
+
+    rows = []
+    for s in range(6):
+        rows.append(_row(s, "a", collided=s < 5, t_goal=12.0 + s if s >= 4 else None))
+        rows.append(_row(s, "b", collided=s == 0, t_goal=10.0 + s if s >= 3 else None))
+    pair = compare_pairs(rows, ["a", "b"])["a vs b"]
+    c = pair["collisions"]
+    assert (c["both"], c["first_only"], c["second_only"], c["neither"]) == (1, 4, 0, 1)
+    assert c["p_value"] == pytest.approx(binomtest(4, 4, 0.5).pvalue, rel=1e-12)
+    assert c["p_value"] == pytest.approx(1 / 8, rel=1e-12)
+    t = pair["time_to_goal_s"]
+    assert t["pairs"] == 2 and t["median_difference"] == pytest.approx(2.0)
+    assert t["interval"] == pytest.approx([2.0, 2.0])  # every difference is 2 s
+    a = method_statistics([r for r in rows if r["method"] == "a"])
+    # motion: 4 runs of 20 s without the goal, then 16 s and 17 s to it: 113 s
+    assert a["motion_minutes"] == pytest.approx(113 / 60)
+    assert a["collisions_per_run"] == pytest.approx(5 / 6)
+    assert a["collisions_per_minute"] == pytest.approx(5 / (113 / 60))
+    assert a["time_to_goal_median_interval95"] == pytest.approx([16.0, 17.0])  # n = 2: its ends
+    json_rows = rows_for_json([{**rows[0], "min_clearance_m": math.inf}])
+    assert json_rows[0]["min_clearance_m"] is None and "cycle_ms" not in json_rows[0]
+
+
+def test_a_peer_stops_at_the_goal_without_overshoot(disc):
+    """The disc scenario run 9 s past its start by the mpc peer, noise-free (the overshoot of a
+    noisy run is the noise's): braking its reference at 1 m/s² (the default) the robot comes
+    to rest at the goal, no further than 1 cm past it along the last path segment; a
+    reference that stops at once at the goal (``stop_deceleration=None``) leaves the robot
+    to brake on its own, past the goal by more than 5 cm."""
+    scenario = disc.with_overrides(duration=9.0)
+    goal, path = np.asarray(scenario.goal), np.asarray(scenario.path)
+    along = (path[-1] - path[-2]) / np.linalg.norm(path[-1] - path[-2])
+    past = {}
+    for decel in (1.0, None):
+        run = run_scenario(
+            scenario, seed=0, method="mpc", mpc=MpcOptions(stop_deceleration=decel),
+            stop_at_goal=False, simulated_noise_scale=0.0,
+        )  # fmt: skip
+        past[decel] = float(np.max((run.positions - goal) @ along))
+        if decel is not None:
+            assert run.summary["reached_goal"]
+            assert np.linalg.norm(run.positions[-1] - goal) < 0.01  # at rest at the goal
+            assert np.linalg.norm(run.states[-1, 2:]) < 0.01
+    assert past[1.0] < 0.01 and past[None] > 0.05, past
