@@ -25,7 +25,7 @@ with ``velocity`` or ``waypoints`` (and optionally ``tracked``) is a ``MovingObs
 ``Scenario.moving``, not in ``Scenario.obstacles`` (which stays the static world); a
 ``robots:`` list gives several robots (``Scenario.robots``, ``RobotEntry``; a single-robot
 file is a one-element list named ``"robot"``), each with optional ``limits`` (read by the
-robot type: ``robots.RobotModel.limits``, the defaults unless given or ``limits: off``; a start
+robot type: ``robots.RobotModel.limits``, off unless asked for, ``limits: on``; a start
 velocity beyond them, or beyond the type's defaults when they are off, is refused).
 ``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared
 world.
@@ -1190,7 +1190,12 @@ def check_setting(key: str, value, where: str) -> float:
     ``ScenarioError`` (a file's field, or the command line's flag)."""
     if not is_number(value):
         raise ScenarioError(f"{where} must be a number, got {value!r}")
-    val = float(value)
+    try:
+        val = float(value)
+    except OverflowError as exc:  # an integer too large for a float
+        raise ScenarioError(
+            f"{where} must be finite, got an integer of {len(str(value))} digits"
+        ) from exc
     if key == "p":
         try:
             return validate_probability(val)

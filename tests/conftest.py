@@ -52,9 +52,8 @@ def planar_robot():
 
 
 def with_default_limits(name: str):
-    """The built-in scenario ``name`` with its (first) robot's limits set to the defaults
-    (``limits: on``, also what a file that says nothing gets): the tests that certify the
-    limits say so explicitly."""
+    """The built-in scenario ``name`` with its (first) robot's default limits turned on
+    (``limits: on``): limits are off unless a scenario asks for them."""
     import dataclasses
 
     from lqgobs_drake import load_scenario
@@ -65,23 +64,6 @@ def with_default_limits(name: str):
     entry = base.robots[0]
     spec = RobotSpec(entry.spec.type, entry.spec.radius, {**entry.spec.options, "limits": "on"})
     return with_robots(base, (dataclasses.replace(entry, spec=spec), *base.robots[1:]))
-
-
-def with_limits_off(scenario):
-    """``scenario`` (a ``Scenario``) with every robot's limits off (``limits: off``): the
-    paper's unconstrained model."""
-    import dataclasses
-
-    from lqgobs_drake.robots.base import RobotSpec
-    from lqgobs_drake.scenario import with_robots
-
-    robots = tuple(
-        dataclasses.replace(
-            e, spec=RobotSpec(e.spec.type, e.spec.radius, {**e.spec.options, "limits": "off"})
-        )
-        for e in scenario.robots
-    )
-    return with_robots(scenario, robots)
 
 
 def wires(diagram) -> dict:

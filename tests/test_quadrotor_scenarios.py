@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import with_limits_off
 
 from lqgobs_drake.core.selection.policy import PolicyMemo
 from lqgobs_drake.scenario import load_scenario
@@ -53,29 +52,20 @@ def test_3_window_realistic_noise_three_seeds_reach_the_goal_without_collision()
 @pytest.mark.slow
 def test_s_maze_noise_experiment():
     """Paper Fig. 7/8b at high noise: designed for and run at 2 and 5 x the realistic noise,
-    noisy runs reach the goal without collision; at 10 x (the paper's model, no limits) no
-    target in the corridor is safe enough: the robot hovers in the entrance room without
-    collision. At 2 x with the robot's limits (the default; 2 seeds). At 5 x the paper's model, without limits, reaches the goal
-    (seed 0); with its limits the trusted region (tilt, body rates, thrust at their share of p,
-    against a motion noise 5 times as large) leaves it much slower: no collision is asserted,
-    not the goal within 90 s (seed 1). (The maximum-likelihood traces' growing distance from
-    the walls is the noise-sweep experiment's test; 1 x is the three-seed test above.)"""
+    noisy runs (2 seeds each) reach the goal without collision; at 10 x no target in the
+    corridor is safe enough: the robot hovers in the entrance room without collision. (The
+    maximum-likelihood traces' growing distance from the walls is the noise-sweep experiment's
+    test; 1 x is the three-seed test above.)"""
     base = load_scenario("s-maze")
-    # The robot may wait longer than the stall time at high noise: no cut-off, and 90 s
-    # to get there (at 5 x, seed 0 took 20 s with two BLAS threads, 49 s with one).
-    doubled = base.with_overrides(noise_scale=2.0, duration=90.0)
-    for seed, s in enumerate(_runs(doubled, range(2), stall_seconds=None)):
-        assert s["reached_goal"] and not s["collided"], (2.0, seed)
-    five = base.with_overrides(noise_scale=5.0, duration=90.0)
-    (s,) = _runs(with_limits_off(five), [0], stall_seconds=None)
-    assert s["reached_goal"] and not s["collided"], s
-    (s,) = _runs(five, [1], stall_seconds=None)
-    assert not s["collided"] and s["min_clearance_m"] > 0.0, s
+    for scale in (2.0, 5.0):
+        # The robot may wait longer than the stall time at high noise: no cut-off, and 90 s
+        # to get there (at 5 x, seed 0 took 20 s with two BLAS threads, 49 s with one).
+        scenario = base.with_overrides(noise_scale=scale, duration=90.0)
+        for seed, s in enumerate(_runs(scenario, range(2), stall_seconds=None)):
+            assert s["reached_goal"] and not s["collided"], (scale, seed)
     # 12 s: at 1 x the robot is through the corridor's first bend by then (x < 6 m).
-    # The paper's model (no limits): with the robot's limits, the plant's saturation at 10 x
-    # the noise leaves the linear prediction behind (docs/results.md).
-    r = run_scenario(with_limits_off(base.with_overrides(noise_scale=10.0, duration=12.0)),
-                     seed=0, stall_seconds=None)  # fmt: skip
+    r = run_scenario(base.with_overrides(noise_scale=10.0, duration=12.0), seed=0,
+                     stall_seconds=None)  # fmt: skip
     s = r.summary
     assert not s["collided"] and s["min_clearance_m"] > 0.0, s
     assert not s["reached_goal"] and s["simulated_s"] == pytest.approx(12.0)

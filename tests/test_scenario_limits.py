@@ -80,9 +80,6 @@ def test_quadrotor_defaults():
 
 
 def test_limits_can_be_turned_off_and_given_in_code():
-    # On by default in code as in files.
-    np.testing.assert_array_equal(PlanarRobot().limits.input_upper, [3.0, 3.0])
-    assert QuadrotorRobot().limits.num_state_rows == 8
     assert PlanarRobot(limits=None).limits is None
     assert QuadrotorRobot(limits=None).limits is None
     mine = quadrotor_limits(body_rate=2.0, tilt=None)
@@ -126,7 +123,7 @@ def test_quadrotor_overrides(tmp_path):
 def test_team_entry_overrides(tmp_path):
     s = _model(TEAM.format(extra=", limits: {acceleration: 1.0}"), tmp_path)
     a, b = (s.robot_scenario(n).robot_model().limits for n in ("a", "b"))
-    np.testing.assert_array_equal(a.input_upper, [3.0, 3.0])  # the defaults unless given
+    assert a is None  # limits are off unless asked for
     np.testing.assert_array_equal(b.input_upper, [1.0, 1.0])
 
 

@@ -9,7 +9,7 @@
 # The window (centre (5, 2.5, 1.5) m) leaves 0.3 m of margin around the 0.3 m robot sphere.
 name: closing-window
 description: "Quadrotor at 3 m/s towards a window that a shutter closes in front of it, then reopens"
-robot: {type: quadrotor, radius: 0.3}
+robot: {type: quadrotor, radius: 0.3, limits: on}   # the stress case is for the limits
 start: [9.2, 2.5, 1.5]
 start_velocity: [-3.0, 0.0, 0.0]
 path:
