@@ -235,6 +235,13 @@ def add_parser(sub) -> None:
         "speedups are null).",
         epilog=OUTPUT_NOTE,
     )
+    _add_run_arguments(bench)
+    _add_comparison_arguments(bench)
+    bench.set_defaults(func=cmd_bench)
+
+
+def _add_run_arguments(bench) -> None:
+    """The benchmark's scenarios, seed and timed-selector flags."""
     bench.add_argument(
         "scenarios",
         nargs="*",
@@ -269,6 +276,10 @@ def add_parser(sub) -> None:
         help="replayed cycles (evenly spread) that also go through the brute force, whose "
         "medians give the speedup (default 60; >= 1)",
     )
+
+
+def _add_comparison_arguments(bench) -> None:
+    """The benchmark's same-process comparisons, sweep timing and output flags."""
     bench.add_argument(
         "--bound-repeats",
         type=int,
@@ -305,4 +316,3 @@ def add_parser(sub) -> None:
         help="also time a sweep of N seeds of each scenario with 1 and 2 workers, on the process "
         "pool and (when installed) on an embedded Dask cluster, in this one run (default 0: no)",
     )
-    bench.set_defaults(func=cmd_bench)

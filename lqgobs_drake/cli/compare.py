@@ -181,13 +181,6 @@ def cmd_compare(args) -> int:
 
 def add_parser(sub) -> None:
     """The ``compare`` subcommand's parser."""
-    from ..peers.factory import (
-        DEFAULT_HORIZON,
-        DEFAULT_SLACK_WEIGHT,
-        DEFAULT_STOP_DECELERATION,
-        METHODS,
-    )
-
     cmp = sub.add_parser(
         "compare",
         help="LQG-Obstacles beside its MPC peers (cc-mpc, mpc) on the same seeds",
@@ -207,6 +200,16 @@ def add_parser(sub) -> None:
         "scenario, in this one process.",
         epilog=OUTPUT_NOTE,
     )
+    _add_run_arguments(cmp)
+    _add_peer_arguments(cmp)
+    _add_output_options(cmp)
+    cmp.set_defaults(func=cmd_compare)
+
+
+def _add_run_arguments(cmp) -> None:
+    """The comparison's scenarios, seeds, methods and engine flags."""
+    from ..peers.factory import METHODS
+
     cmp.add_argument(
         "scenarios", nargs="+", metavar="SCENARIO",
         help="built-in scenario name or a .yaml (several only with --bench)",
@@ -233,6 +236,12 @@ def add_parser(sub) -> None:
         metavar="N",
         help="worker processes (default: all cores)",
     )
+
+
+def _add_peer_arguments(cmp) -> None:
+    """The MPC peers' flags (horizon, reference, limits, constraints, solver)."""
+    from ..peers.factory import DEFAULT_HORIZON, DEFAULT_SLACK_WEIGHT, DEFAULT_STOP_DECELERATION
+
     cmp.add_argument(
         "--horizon", type=int, default=DEFAULT_HORIZON, metavar="H",
         help=f"MPC horizon in control steps, >= 1 (default {DEFAULT_HORIZON})",
@@ -265,8 +274,6 @@ def add_parser(sub) -> None:
         "--solver", default="osqp", metavar="NAME",
         help="MPC QP solver: osqp (default) or clarabel (must be in this Drake build)",
     )  # fmt: skip
-    _add_output_options(cmp)
-    cmp.set_defaults(func=cmd_compare)
 
 
 def _add_output_options(cmp) -> None:
