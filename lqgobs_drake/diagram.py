@@ -285,17 +285,8 @@ def add_robot_loop(
     (``Scenario.robot_scenario``); the options are ``build_diagram``'s. ``peers``: the other
     robots' ``systems.selector.Peer`` (the selector gets a ``"peers"`` input, wired by the
     caller); ``offset`` (s): the phase of the selector's periodic update; ``lookahead`` (m):
-    the selection policy's, instead of the robot's (``team``); ``memo``: ``build_diagram``'s.
-
-    Its length is its keywords and their description: the steps are the helpers it calls."""
-    model = scenario.robot_model() if robot is None else robot
-    # A robot given must be the scenario's type (the scenario's own model is, by construction,
-    # also when its type is a user's factory whose model names itself otherwise).
-    if robot is not None and (model.type_name != scenario.robot_type or model.dim != scenario.dim):
-        raise ScenarioError(
-            f"{scenario.source}: the robot model given is {model.type_name!r}, the scenario's "
-            f"robot is {scenario.robot_type!r}"
-        )
+    the selection policy's, instead of the robot's (``team``); ``memo``: ``build_diagram``'s."""
+    model = _robot_of(scenario, robot)
     sim_scale = _simulated_scale(scenario, simulated_noise_scale)
     period = selector_period_of(model, selector_period)
     scene_graph, obstacle_ids = scene.scene_graph, scene.obstacle_ids
@@ -316,40 +307,25 @@ def add_robot_loop(
         model, path, p=scenario.p, bound=scenario.bound, lookahead=lookahead,
         memo=memo, memo_scope=scenario, limits=model.limits,
     )  # fmt: skip
-    reader = ObstacleReader(
-        obstacle_ids, scenario.dim, motions=scene.motions, hidden=[g for g, _ in scene.tracked]
-    )
-    world = reader.read(
-        scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
-    )
+    reader, world = _read_world(scene, scenario)
     tracks, tracks_port = _add_trackers(builder, scene, prefix)
     world = _with_first_beliefs(world, scene.tracked)
     connect = _connector(builder)
     settings = None
     if method in MPC_METHODS:
-        settings = mpc_settings(
-            method, robot_type=model.type_name, p=scenario.p, period=period, options=mpc,
-            limits=model.limits, u_bar=model.controller_gains()[3],
+        settings, ports = _add_mpc_slot(
+            builder, scene, model, path, reader, x0, systems, (tracks, tracks_port),
+            method=method, p=scenario.p, period=period, mpc=mpc, prefix=prefix, warm=warm,
         )  # fmt: skip
-        slot = _add_mpc(
-            builder, scene_graph, model, path, reader, settings, x0, prefix, warm, tracks
-        )
-        u_port, target_port, status_port = _wire_mpc(connect, slot, systems, model, tracks_port)
     else:
-        if warm:
-            policy.obstacle(model.cell_at(x0), world)
-            policy.warm(world)
-        u_port, target_port, status_port = _add_lqg(
-            builder, scene_graph, model, policy, reader, scenario, x0, systems,
-            prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
-            discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
-            tracks=tracks,
+        ports = _add_lqg_slot(
+            builder, scene, model, policy, reader, scenario, x0, systems, world,
+            (tracks, tracks_port), prefix=prefix, period=period, warm=warm, faults=faults,
+            wrap_policy=wrap_policy, discard_late=discard_late, fixed_target=fixed_target,
+            peers=peers, offset=offset,
         )  # fmt: skip
-        selector = builder.GetSubsystemByName(f"{prefix}selector")
-        if tracks_port is not None and selector.HasInputPort("tracks"):
-            connect(tracks_port, selector, "tracks")
     _wire_plant(
-        builder, connect, systems, model, (u_port, target_port, status_port), scene=scene,
+        builder, connect, systems, model, ports, scene=scene,
         geometry=geometry, world=world, prefix=prefix, period=period, offset=offset,
         log_period=log_period,
     )  # fmt: skip
@@ -358,6 +334,74 @@ def add_robot_loop(
         scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
         None, method, "controller" if settings is not None else "selector", settings,
     )  # fmt: skip
+
+
+def _robot_of(scenario: Scenario, robot: RobotModel | None) -> RobotModel:
+    """The robot model of ``add_robot_loop``: ``robot``, or the scenario's own when None;
+    raises ``ScenarioError`` if ``robot`` is not the scenario's type and dimension."""
+    model = scenario.robot_model() if robot is None else robot
+    # A robot given must be the scenario's type (the scenario's own model is, by construction,
+    # also when its type is a user's factory whose model names itself otherwise).
+    if robot is not None and (model.type_name != scenario.robot_type or model.dim != scenario.dim):
+        raise ScenarioError(
+            f"{scenario.source}: the robot model given is {model.type_name!r}, the scenario's "
+            f"robot is {scenario.robot_type!r}"
+        )
+    return model
+
+
+def _read_world(scene: Scene, scenario: Scenario) -> tuple[ObstacleReader, World]:
+    """The ``ObstacleReader`` of ``scene``'s obstacles (its tracked ones hidden) and the world
+    it reads from the scene graph's default context (t = 0)."""
+    scene_graph = scene.scene_graph
+    reader = ObstacleReader(
+        scene.obstacle_ids, scenario.dim, motions=scene.motions,
+        hidden=[g for g, _ in scene.tracked],
+    )  # fmt: skip
+    world = reader.read(
+        scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
+    )
+    return reader, world
+
+
+def _add_mpc_slot(builder, scene: Scene, model, path, reader, x0, systems, trackers, *,
+                  method: str, p: float, period: float, mpc, prefix: str, warm: bool):  # fmt: skip
+    """The controller slot of an MPC peer ``method`` (``_add_mpc``), wired to the estimator and
+    to ``trackers`` = ``(tracks, tracks_port)`` of ``_add_trackers``; returns its
+    ``MpcSettings`` and its ports ``(u, target, status)``."""
+    tracks, tracks_port = trackers
+    settings = mpc_settings(
+        method, robot_type=model.type_name, p=p, period=period, options=mpc,
+        limits=model.limits, u_bar=model.controller_gains()[3],
+    )  # fmt: skip
+    slot = _add_mpc(
+        builder, scene.scene_graph, model, path, reader, settings, x0, prefix, warm, tracks
+    )
+    return settings, _wire_mpc(_connector(builder), slot, systems, model, tracks_port)
+
+
+def _add_lqg_slot(
+    builder, scene: Scene, model, policy, reader, scenario, x0, systems, world, trackers, *,
+    prefix, period, warm, faults, wrap_policy, discard_late, fixed_target, peers, offset,
+):  # fmt: skip
+    """The controller slot of LQG-Obstacles: the selector and the LQG law (``_add_lqg``), the
+    ``policy`` first warmed on ``world`` if ``warm``, the selector's ``"tracks"`` input wired to
+    ``trackers`` = ``(tracks, tracks_port)`` of ``_add_trackers``; returns the ports
+    ``(u, target, status)``."""
+    tracks, tracks_port = trackers
+    if warm:
+        policy.obstacle(model.cell_at(x0), world)
+        policy.warm(world)
+    ports = _add_lqg(
+        builder, scene.scene_graph, model, policy, reader, scenario, x0, systems,
+        prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
+        discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
+        tracks=tracks,
+    )  # fmt: skip
+    selector = builder.GetSubsystemByName(f"{prefix}selector")
+    if tracks_port is not None and selector.HasInputPort("tracks"):
+        _connector(builder)(tracks_port, selector, "tracks")
+    return ports
 
 
 def _wire_plant(builder, connect, systems, model, ports, *, scene: Scene, geometry, world,
