@@ -100,6 +100,42 @@ def obstacle_masks(
     return xs, ys, masks
 
 
+def _view_extent(scenario: Scenario, xlim, ylim) -> tuple[float, float, float, float]:
+    """The view ``(xmin, xmax, ymin, ymax)`` (m) of ``plot_obstacle``: ``xlim`` and ``ylim``,
+    either one left None from ``fit_view``; raises ``LQGObsError`` unless finite with
+    min < max."""
+    fitted = fit_view(scenario)
+    extent = (
+        *(xlim if xlim is not None else fitted[:2]),
+        *(ylim if ylim is not None else fitted[2:]),
+    )
+    extent = tuple(float(v) for v in extent)
+    if not all(np.isfinite(extent)) or extent[0] >= extent[1] or extent[2] >= extent[3]:
+        raise LQGObsError(f"the view must be finite with min < max, got {extent}")
+    return extent
+
+
+def _draw_obstacles_and_start(ax, scenario: Scenario) -> None:
+    """Draw on ``ax`` the scenario's obstacles grown by the robot's radius (dashed outlines),
+    the start position and, if nonzero, the start velocity as an arrow (m, m/s per m)."""
+    for obs in scenario.obstacles:
+        grown = obs.grown(scenario.robot_radius)
+        if isinstance(grown, Ball):
+            ax.add_patch(Circle(grown.center, grown.radius, fill=False, ls="--", color="k"))
+        elif isinstance(grown, Box):
+            corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * grown.half_size
+            ax.add_patch(Polygon(grown.center + corners @ grown.rotation.T, fill=False, ls="--"))
+    ax.plot(*scenario.start, "ko")
+    v = scenario.start_velocity
+    if np.linalg.norm(v) > 0:
+        ax.annotate(
+            "",
+            xy=scenario.start + v,
+            xytext=scenario.start,
+            arrowprops={"arrowstyle": "->", "color": "k"},
+        )
+
+
 def plot_obstacle(
     scenario: Scenario,
     probabilities: Sequence[float],
@@ -118,14 +154,7 @@ def plot_obstacle(
     the drawn ``Figure`` (its PNG is written at ``dpi``, the figure's own, so that
     ``fig.axes[0].transData`` maps data coordinates to the PNG's pixels, origin bottom left).
     """
-    fitted = fit_view(scenario)
-    extent = (
-        *(xlim if xlim is not None else fitted[:2]),
-        *(ylim if ylim is not None else fitted[2:]),
-    )
-    extent = tuple(float(v) for v in extent)
-    if not all(np.isfinite(extent)) or extent[0] >= extent[1] or extent[2] >= extent[3]:
-        raise LQGObsError(f"the view must be finite with min < max, got {extent}")
+    extent = _view_extent(scenario, xlim, ylim)
     xs, ys, masks = obstacle_masks(
         scenario,
         probabilities,
@@ -152,22 +181,8 @@ def plot_obstacle(
         ax.plot(
             [], [], color=color, lw=8, label=f"p = {p:g}" + (" (LQR-Obstacle)" if p == 1 else "")
         )
-    for obs in scenario.obstacles:
-        grown = obs.grown(scenario.robot_radius)
-        if isinstance(grown, Ball):
-            ax.add_patch(Circle(grown.center, grown.radius, fill=False, ls="--", color="k"))
-        elif isinstance(grown, Box):
-            corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * grown.half_size
-            ax.add_patch(Polygon(grown.center + corners @ grown.rotation.T, fill=False, ls="--"))
-    ax.plot(*scenario.start, "ko")
+    _draw_obstacles_and_start(ax, scenario)
     v = scenario.start_velocity
-    if np.linalg.norm(v) > 0:
-        ax.annotate(
-            "",
-            xy=scenario.start + v,
-            xytext=scenario.start,
-            arrowprops={"arrowstyle": "->", "color": "k"},
-        )
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
     ax.set_aspect("equal")
