@@ -397,6 +397,19 @@ def run_collision_probability(
     )
     analytic = disc_probability(means, covs, setting.disc.center, setting.disc.radius)
     risk = bound_risk(setting, means, covs)
+    return _experiment_result(
+        setting, sample, analytic, risk, bound=bound, trials=trials, seed=seed,
+        num_steps=num_steps, time_step=time_step, wall=wall,
+    )  # fmt: skip
+
+
+def _experiment_result(
+    setting, sample, analytic, risk, *, bound, trials, seed, num_steps, time_step, wall
+) -> dict:
+    """The result dict of ``run_collision_probability`` (its docstring) from the exact
+    ``sample`` of ``trials`` over ``num_steps`` steps of ``time_step`` (s), the ``analytic``
+    per-instant probability and the bound's ``risk`` along the mean (arrays (J,)); ``wall``:
+    the experiment's start on ``time.perf_counter`` (s)."""
     instant = sample.inside[0] / trials
     cumulative = sample.ever[0] / trials
     j_max = int(np.argmax(instant))
@@ -671,6 +684,20 @@ def _distance_rows(disc, exact, pos, steps, time_step: float):
     return rows
 
 
+def _check_steps(check_times, analytic, duration: float, num_steps: int, time_step: float):
+    """The sorted distinct step indices (at most ``num_steps``) nearest the ``check_times``
+    (s) of ``compare_with_drake``; None: a third, two thirds and all of ``duration`` (s), and
+    the time of the maximum of ``analytic`` (J,)."""
+    if check_times is None:
+        check_times = [
+            duration / 3,
+            2 * duration / 3,
+            duration,
+            float(np.argmax(analytic)) * time_step,
+        ]
+    return sorted({min(num_steps, int(round(t / time_step))) for t in check_times})
+
+
 def compare_with_drake(
     *,
     runs: int = 1000,
@@ -707,14 +734,7 @@ def compare_with_drake(
     )
     center, radius = setting.disc.center, setting.disc.radius
     analytic = disc_probability(means, covs, center, radius)
-    if check_times is None:
-        check_times = [
-            duration / 3,
-            2 * duration / 3,
-            duration,
-            float(np.argmax(analytic)) * time_step,
-        ]
-    steps = sorted({min(num_steps, int(round(t / time_step))) for t in check_times})
+    steps = _check_steps(check_times, analytic, duration, num_steps, time_step)
     radii = [radius] + [
         radius_for_peak_probability(means, covs, center, q) for q in peak_probabilities
     ]
