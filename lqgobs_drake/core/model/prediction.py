@@ -609,13 +609,26 @@ def between_samples(
             f"flow bounds for steps of {bounds.time_step} s / {bounds.substeps}, "
             f"tables of {time_step} s / {substeps}"
         )
-    A_f, B_f, _ = bounds.generator
-    d, n2 = C_aug.shape
-    n = n2 // 2
-    stack = np.vstack([np.eye(n), np.eye(n)])
-    Phi = powers @ stack
+    n = C_aug.shape[1] // 2
     Psi = powers[:, :, :n]
-    V = A_f @ Phi  # (N, 2n, n): ẏ(t_j) = V x̂ + W c
+    sigma_bar = _covariance_envelope(bounds, C_aug, Y, substeps)
+    return dataclasses.replace(
+        chord_terms(bounds, C_aug, powers, Gamma, steady, time_step=time_step),
+        Sigma_bar=0.5 * (sigma_bar + np.swapaxes(sigma_bar, 1, 2)),
+        initial_drift=bounds.kappa_step * np.linalg.norm(Psi, ord=2, axis=(1, 2)),
+    )
+
+
+def chord_terms(bounds: FlowBounds, C_aug, powers, Gamma, steady, *, time_step: float):
+    """The chord terms of ``between_samples`` for the rows ``C_aug`` (r, 2n) of the flow of
+    ``bounds`` (its generator and weights): the accelerations, the rate terms and the initial
+    rows, as a ``BetweenSamples`` whose covariance envelope, grid covariance and initial
+    drift are left empty (``between_samples`` adds its Loewner envelope; the region obstacle
+    its row-by-row one). ``powers``, ``Gamma``, ``steady`` and ``time_step`` as there."""
+    A_f, B_f, _ = bounds.generator
+    n = C_aug.shape[1] // 2
+    stack = np.vstack([np.eye(n), np.eye(n)])
+    V = A_f @ (powers @ stack)  # (N, 2n, n): ẏ(t_j) = V x̂ + W c
     W = A_f @ Gamma + B_f
     CA = C_aug @ A_f
     weights = bounds.weights
@@ -626,7 +639,6 @@ def between_samples(
     rate_gain = np.einsum("i,jim->jm", weights, np.abs(V))
     residual = A_f @ powers @ eps + (A_f @ steady + B_f)  # (N, 2n, d)
     rate_offset = np.sqrt(np.einsum("jim,jim->ji", residual, residual)) @ weights
-    sigma_bar = _covariance_envelope(bounds, C_aug, Y, substeps)
     return BetweenSamples(
         accel_x=CA @ V,
         accel_c=CA @ W,
@@ -634,9 +646,9 @@ def between_samples(
         rate_gain=rate_gain * (1 + BOUND_RTOL),
         rate_offset=rate_offset * (1 + BOUND_RTOL),
         chord_scale=time_step**2 / 8.0,
-        Sigma_bar=0.5 * (sigma_bar + np.swapaxes(sigma_bar, 1, 2)),
-        initial_rows=C_aug @ Psi,
-        initial_drift=bounds.kappa_step * np.linalg.norm(Psi, ord=2, axis=(1, 2)),
+        Sigma_bar=np.empty(0),
+        initial_rows=C_aug @ powers[:, :, :n],
+        initial_drift=np.empty(0),
         grid_covariance=np.empty(0),
     )
 

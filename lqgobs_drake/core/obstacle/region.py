@@ -51,9 +51,9 @@ from ..kernels.region_kernel import region_contains, region_furthest_free, tail_
 from ..model.limits import Limits
 from ..model.linear import ClosedLoop
 from ..model.prediction import (
-    BetweenSamples,
     FlowBounds,
     PredictionTables,
+    chord_terms,
     discrete_step,
     drift_bound,
     flow_bounds,
@@ -70,7 +70,6 @@ __all__ = [
     "affine_rows",
     "fine_states",
     "flow_steps",
-    "region_between",
     "region_rows",
     "row_tables",
     "region_obstacle",
@@ -348,10 +347,10 @@ class RowTables:
         """These tables for the initial estimation-error covariance ``P`` (n, n) instead of
         ``P_nominal`` (a degraded estimate): the rows' covariance at the fine times gains
         ``r_k dP r_kᵀ`` (``dP = P − P_nominal``), and the sub-step envelope of row i gains
-        ``(a_ki + e_ki)²`` with ``a_ki = ‖r_ki dP₊^½‖`` and ``e_ki = w_i ε_k ‖dP₊‖^½``, a bound
-        of ``‖(r_i(t) − r_ki) dP₊^½‖`` on the sub-step (``ε_k`` the scaled rows' drift of
-        ``between.initial_drift``, ``w_i`` the row's scale): row by row, so that a row of
-        small units (a tilt) is not charged the drift of a row of large ones (a force)."""
+        ``(a_ki + e_ki)²`` with ``a_ki = ‖r_ki dP₊^½‖`` and ``e_ki = κ_i ‖Φ(s_k)[:, :n]
+        dP₊^½‖_F`` (``row_drift``, ``initial_spread``), a bound of ``‖(r_i(t) − r_ki) dP₊^½‖``
+        on the sub-step: row by row, so that a row of small units (a tilt) is not charged the
+        drift of a row of large ones (a force)."""
         dP = np.asarray(P, dtype=float) - np.asarray(P_nominal, dtype=float)
         dP = 0.5 * (dP + dP.T)
         between = self.tables.between
@@ -368,12 +367,8 @@ class RowTables:
         root = vec * np.sqrt(lam)  # dP₊ = root rootᵀ
         spread = rows @ root  # (K, r, n)
         a = np.sqrt(np.einsum("jam,jam->ja", spread, spread))
-        if self.initial_spread is not None and self.row_drift is not None:
-            reach = self.initial_spread @ root  # (K, 2n, n): ‖·‖_F ≥ ‖Φ(s_k)[:, :n] dP₊^½‖
-            e = self.row_drift[None, :] * np.sqrt(np.einsum("jab,jab->j", reach, reach))[:, None]
-        else:
-            drift = between.initial_drift / float(np.max(self.scale))  # (K,): scaled rows
-            e = drift[:, None] * self.scale[None, :] * np.sqrt(float(lam.max()))
+        reach = self.initial_spread @ root  # (K, 2n, n): ‖·‖_F ≥ ‖Φ(s_k)[:, :n] dP₊^½‖
+        e = self.row_drift[None, :] * np.sqrt(np.einsum("jab,jab->j", reach, reach))[:, None]
         extra = (a + e) ** 2 * (1 + BOUND_RTOL)
         r = self.num_rows
         sigma_bar = between.Sigma_bar + extra[:, :, None] * np.eye(r)[None]
@@ -436,13 +431,12 @@ def row_tables(
     if between_samples:
         if bounds is None:
             bounds = scaled_flow_bounds(loop, rows, dt, refine)
-        between = region_between(bounds, Cs, Phi[:K], Gam[:K], steady, h)
+        between = chord_terms(bounds, Cs, Phi[:K], Gam[:K], steady, time_step=h)
         between = dataclasses.replace(
             between,
             Sigma_bar=variance_envelope(flow, C, Ys[:K], h, Q_h=step_h[2]),
             grid_covariance=sigma,
             initial_rows=between.initial_rows * rows.scale[None, :, None],
-            initial_drift=between.initial_drift * float(np.max(rows.scale)),
         )
     rtab = PredictionTables(
         times=times, CF=RF, CG=CG, Sigma_q=sigma, time_step=h, horizon=K * h,
@@ -461,39 +455,6 @@ def row_tables(
 def flow_steps(flow, time_step: float, refine: int) -> tuple:
     """``(discrete_step(*flow, Δ), discrete_step(*flow, Δ / refine))`` for ``row_tables``."""
     return discrete_step(*flow, time_step), discrete_step(*flow, time_step / int(refine))
-
-
-def region_between(bounds: FlowBounds, C_aug, powers, Gamma, steady, time_step: float):
-    """``prediction.between_samples``'s chord terms for the rows ``C_aug`` (r, 2n): the
-    accelerations, the rate terms, the initial rows and their drift (through the Frobenius
-    norm, which bounds the spectral one), without its Loewner covariance envelope (the
-    region uses ``variance_envelope`` instead; ``Sigma_bar`` is left empty here)."""
-    A_f, B_f, _ = bounds.generator
-    n2 = A_f.shape[0]
-    n = n2 // 2
-    stack = np.vstack([np.eye(n), np.eye(n)])
-    V = A_f @ (powers @ stack)  # (N, 2n, n): ẏ(t_j) = V x̂ + W c
-    W = A_f @ Gamma + B_f
-    CA = C_aug @ A_f
-    weights = bounds.weights
-    steady_map = steady[:n]
-    eps = stack @ steady_map - steady
-    rate_gain = np.einsum("i,jim->jm", weights, np.abs(V))
-    residual = A_f @ powers @ eps + (A_f @ steady + B_f)  # (N, 2n, d)
-    rate_offset = np.sqrt(np.einsum("jim,jim->ji", residual, residual)) @ weights
-    Psi = powers[:, :, :n]
-    return BetweenSamples(
-        accel_x=CA @ V,
-        accel_c=CA @ W,
-        steady_map=steady_map,
-        rate_gain=rate_gain * (1 + BOUND_RTOL),
-        rate_offset=rate_offset * (1 + BOUND_RTOL),
-        chord_scale=time_step**2 / 8.0,
-        Sigma_bar=np.empty(0),
-        initial_rows=C_aug @ Psi,
-        initial_drift=bounds.kappa_step * np.sqrt(np.einsum("jab,jab->j", Psi, Psi)),
-        grid_covariance=np.empty(0),
-    )
 
 
 def scaled_flow_bounds(loop: ClosedLoop, rows: RegionRows, time_step: float, refine: int):
