@@ -43,9 +43,11 @@ def test_run_writes_summary_and_recording(tmp_path, capsys):
     data = json.loads(summary.read_text())
     assert SUMMARY_FIELDS <= set(data)
     assert data["scenario"] == "l-corridor" and data["seed"] == 3
-    assert data["reached_goal"] and not data["collided"] and data["blocked_cycles"] == 0
+    assert data["reached_goal"] and not data["collided"] and data["limits"] is True
     out = capsys.readouterr().out
     assert "reached the goal" in out and "no collision" in out
+    # the line and the file agree on the counts
+    assert f"{data['cycles']} cycles, {data['blocked_cycles']} blocked" in out
     html = record.read_text()
     assert html.startswith("<!DOCTYPE html>") or "<html" in html[:500]
     assert "<script src=" not in html  # self-contained

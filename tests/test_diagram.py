@@ -135,8 +135,11 @@ def test_selector_picks_furthest_free_candidate(built):
     state = selector.EvalUniquePeriodicDiscreteUpdate(ctx)
     target = state.get_vector(0).CopyToVector()
     status = state.get_vector(1).CopyToVector()
-    inside = setup.obstacle.contains(x_hat, setup.path.candidates)
+    # the selector refuses a candidate inside the LQG-Obstacle or its limits' region
+    inside = setup.policy.contains(x_hat, setup.path.candidates, setup.world)
     expected = np.flatnonzero(~inside)[-1]
+    collision_only = np.flatnonzero(~setup.obstacle.contains(x_hat, setup.path.candidates))[-1]
+    assert expected <= collision_only
     assert status[1] == expected and status[0] == 0 and status[3] == 1
     np.testing.assert_allclose(target, setup.path.candidates[expected])
     assert 0 < expected < setup.path.candidates.shape[0] - 1  # not the goal, round the corner

@@ -79,6 +79,14 @@ def test_quadrotor_defaults():
     assert lim.num_state_rows == 8 and lim.input_names[3] == "thrust*"
 
 
+def test_limits_are_on_by_default():
+    """Every robot model has its type's limits unless told otherwise, in code and in a file."""
+    for robot in (PlanarRobot(), Point3DRobot(), QuadrotorRobot()):
+        expected = type(robot)(limits="default").limits
+        np.testing.assert_array_equal(robot.limits.input_upper, expected.input_upper)
+        np.testing.assert_array_equal(robot.limits.state_upper, expected.state_upper)
+
+
 def test_limits_can_be_turned_off_and_given_in_code():
     assert PlanarRobot(limits=None).limits is None
     assert QuadrotorRobot(limits=None).limits is None
@@ -123,8 +131,11 @@ def test_quadrotor_overrides(tmp_path):
 def test_team_entry_overrides(tmp_path):
     s = _model(TEAM.format(extra=", limits: {acceleration: 1.0}"), tmp_path)
     a, b = (s.robot_scenario(n).robot_model().limits for n in ("a", "b"))
-    assert a is None  # limits are off unless asked for
+    # an entry without ``limits`` has the type's defaults; the other overrides one field
+    np.testing.assert_array_equal(a.input_upper, [3.0, 3.0])
+    np.testing.assert_array_equal(a.state_upper, [2.0, 2.0])
     np.testing.assert_array_equal(b.input_upper, [1.0, 1.0])
+    np.testing.assert_array_equal(b.state_upper, [2.0, 2.0])
 
 
 # -- one line naming the file and the field, exit code 2 -------------------------------------

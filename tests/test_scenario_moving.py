@@ -138,7 +138,9 @@ def test_a_single_robot_file_is_a_one_element_robots():
     moved = s.with_overrides(start=np.array([0.5, 0.0]))
     np.testing.assert_array_equal(moved.robots[0].start, [0.5, 0.0])
     np.testing.assert_array_equal(moved.robot_model().limits.input_upper, [1.5, 1.5])
-    assert scenario_from_dict(MOVING, "m.yaml").robot_model().limits is None  # off by default
+    # without the field, the type's defaults (on by default)
+    default = scenario_from_dict(MOVING, "m.yaml").robot_model().limits
+    np.testing.assert_array_equal(default.input_upper, [3.0, 3.0])
 
 
 def test_builtin_single_robot_scenarios_are_unchanged():

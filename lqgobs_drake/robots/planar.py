@@ -7,8 +7,7 @@ Drake's linearisation of the plant (``DoubleIntegratorPlant_``, a ``TemplateSyst
 closed loop is continuous (LQR and steady-state Kalman filter, ``docs/method.md``).
 ``DoubleIntegratorRobot`` is written for any d; ``point3d`` is the same robot in 3-D.
 
-Limits (``limits``, off unless asked for, ``limits: on``; docs/method.md, "Limits and the
-trusted region"): each
+Limits (``limits``, on by default; docs/method.md, "Limits and the trusted region"): each
 acceleration component within ±``ACCELERATION_LIMIT`` (3.0 m/s², the input bounds at which the
 plant saturates) and each velocity component within ±``SPEED_LIMIT`` (2.0 m/s, state rows on
 v, certified by the selector), with ``core.model.limits.DEFAULT_LIMIT_SHARE`` of p. A scenario
@@ -190,8 +189,8 @@ class DoubleIntegratorRobot:
     measurement noise is raised to ``MEASUREMENT_NOISE_FLOOR`` in the model (the filter needs
     it definite) and simulated as given. ``noise_scale`` multiplies the noise standard
     deviations (covariances by its square). ``limits``: a ``core.model.limits.Limits`` of d
-    inputs and 2d-column state rows, None (off, the default) or
-    ``"default"`` (``double_integrator_limits``).
+    inputs and 2d-column state rows, None (off: the unconstrained linear model) or
+    ``"default"`` (``double_integrator_limits``, the default).
     """
 
     type_name = "double-integrator"
@@ -210,7 +209,7 @@ class DoubleIntegratorRobot:
         motion_noise=None,
         measurement_noise=None,
         noise_scale: float = 1.0,
-        limits: Limits | None | str = None,
+        limits: Limits | None | str = "default",
     ):
         d = self.dim
         try:
@@ -276,9 +275,7 @@ class DoubleIntegratorRobot:
         if unknown:
             raise ScenarioError(f"{source}: field 'robot' has unknown keys {sorted(unknown)}")
         noise = {
-            "limits": cls.limits_from_spec(
-                spec.options.get("limits", "off"), "robot.limits", source
-            )
+            "limits": cls.limits_from_spec(spec.options.get("limits", "on"), "robot.limits", source)
         }
         for key in ("motion_noise", "measurement_noise"):
             if key in spec.options:

@@ -1,5 +1,5 @@
 # crossing.yaml (the L-corridor, a walker, a 0.25 m disc, crossing the east leg through two
-# doorways from south to north at 1.4 m/s, inside the corridor from t = 0.4 s to 2.5 s), except
+# doorways from south to north at 1.4 m/s, inside the corridor from t = 1.9 s to 4.0 s), except
 # that the robot does not know the walker's motion: it tracks it (docs/method.md §9). The robot
 # measures the walker's position at 10 Hz with 0.05 m of noise per axis (a person tracker on a
 # lidar), and filters the measurements with a constant-velocity Kalman filter whose first belief
@@ -24,7 +24,7 @@ obstacles:
   - {type: box, center: [9.35, 3.8], size: [0.3, 10.4]}     # east wall
   - {type: box, center: [8.0, 9.15], size: [3.0, 0.3]}      # north end
   - type: disc                                                # the walker
-    center: [4.0, -2.0]
+    center: [4.0, -4.1]
     radius: 0.25
     velocity: [0.0, 1.4]                                       # its true motion
     tracked: {position_std: 0.05, velocity_std: 1.0, rate: 10, acceleration_noise: 0.01}

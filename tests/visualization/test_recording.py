@@ -85,7 +85,9 @@ def test_chosen_targets_are_the_selectors_choices(recorded):
     x_hats = estimate_at(result, times)
     last = result.targets[0]
     for k in range(times.size):
-        sel = select_target(setup.obstacle, setup.path, x_hats[k], last)
+        # the union the selector tests: the LQG-Obstacle and its limits' region
+        _, obstacle, _ = setup.policy.obstacles_at(x_hats[k], setup.world)
+        sel = select_target(obstacle, setup.path, x_hats[k], last)
         np.testing.assert_allclose(sel.target, targets[k], atol=1e-12)
         assert bool(sel.blocked) == bool(result.status[k, 0])
         last = sel.target

@@ -7,8 +7,7 @@ discrete steady-state filter at the camera's frame rate (``systems.estimators``)
 ``u = ū − L x_lin(x̂) + E c`` is the same in every cell. Constants in ``params``;
 ``docs/method.md`` ("The quadrotor") explains the model.
 
-Limits (``limits``, off unless asked for, ``limits: on``; their values and reasons in
-``params``): the commanded
+Limits (``limits``, on by default; their values and reasons in ``params``): the commanded
 body rates within ±``BODY_RATE_LIMIT`` and the commanded rotor force in [0, f_max], f_max =
 ``THRUST_TO_WEIGHT`` m g (the plant saturates there), and the trusted region as state rows:
 the tilt octagon on the rotation vector within ±``TILT_LIMIT``, the body rates and the rotor
@@ -165,9 +164,9 @@ class QuadrotorRobot:
     """The quadrotor of ``params`` with ``radius`` (m), designed for ``noise_scale``.
 
     Owns its ``LinearizationCache`` (``cells``): diagrams built from the same robot share the
-    cells (a cell takes ~4 ms to build, a hit ~10 µs). ``limits``: a
-    ``core.model.limits.Limits`` (4 inputs, rows of 13 states), None (off, the default) or
-    ``"default"`` (``quadrotor_limits``).
+    cells (a cell is built once, then looked up). ``limits``: a
+    ``core.model.limits.Limits`` (4 inputs, rows of 13 states), None (off: the hover-linear
+    model unconstrained) or ``"default"`` (``quadrotor_limits``, the default).
     """
 
     type_name = "quadrotor"
@@ -188,7 +187,7 @@ class QuadrotorRobot:
         noise_scale: float = 1.0,
         params: QuadrotorParams | None = None,
         cells: LinearizationCache | None = None,
-        limits: Limits | None | str = None,
+        limits: Limits | None | str = "default",
     ):
         self.radius = float(radius)
         if not (np.isfinite(self.radius) and self.radius >= 0):
@@ -236,7 +235,7 @@ class QuadrotorRobot:
                 f"{source}: field 'robot' has unknown keys {sorted(unknown)} for the "
                 "quadrotor (its noise is set by its constants)"
             )
-        limits = cls.limits_from_spec(spec.options.get("limits", "off"), "robot.limits", source)
+        limits = cls.limits_from_spec(spec.options.get("limits", "on"), "robot.limits", source)
         try:
             return cls(radius=spec.radius, noise_scale=noise_scale, limits=limits)
         except LQGObsError as exc:
