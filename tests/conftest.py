@@ -51,9 +51,10 @@ def planar_robot():
     return PlanarRobot()
 
 
-def with_default_limits(name: str):
-    """The built-in scenario ``name`` with its (first) robot's default limits turned on
-    (``limits: on``): limits are off unless a scenario asks for them."""
+def with_limits(name: str, limits="on"):
+    """The built-in scenario ``name`` with its (first) robot's ``limits`` field set to
+    ``limits`` (``"on"``: the type's defaults, as when the field is left out; ``"off"``: the
+    unconstrained linear model; or a mapping of overrides)."""
     import dataclasses
 
     from lqgobs_drake import load_scenario
@@ -62,8 +63,14 @@ def with_default_limits(name: str):
 
     base = load_scenario(name)
     entry = base.robots[0]
-    spec = RobotSpec(entry.spec.type, entry.spec.radius, {**entry.spec.options, "limits": "on"})
+    spec = RobotSpec(entry.spec.type, entry.spec.radius, {**entry.spec.options, "limits": limits})
     return with_robots(base, (dataclasses.replace(entry, spec=spec), *base.robots[1:]))
+
+
+def with_default_limits(name: str):
+    """The built-in scenario ``name`` with its (first) robot's default limits on, whatever
+    its file says (``with_limits(name, "on")``)."""
+    return with_limits(name, "on")
 
 
 def wires(diagram) -> dict:

@@ -54,17 +54,30 @@ def test_clearance_from_the_walker_against_its_true_path(crossing):
     assert to_walker.min() > 0 and result.summary["collided"] is False
 
 
+def _walker_gap(result, crossing) -> float:
+    """The least distance (m) between the robot's logged disc and the walker's true disc."""
+    (walker,) = crossing.moving
+    times = np.asarray(result.times)
+    centres = walker.shape.center[None, :] + times[:, None] * walker.velocity[None, :]
+    positions = np.asarray(result.positions)[:, :2]
+    gap = np.linalg.norm(positions - centres, axis=1) - walker.shape.radius
+    return float(gap.min() - crossing.robot_radius)
+
+
 def test_without_the_prediction_the_robot_runs_into_the_walker(crossing, monkeypatch):
     """The prediction is what keeps the robot clear: a selector that takes the walker for a
     disc at rest where it starts (the same diagram, the motion handed to the reader replaced by
-    a zero velocity) crosses x = 4 m as the walker does and collides; with the prediction the
-    same seeds keep clear of it (3 seeds; measured: blind clearance -0.10 to -0.28 m in 6 of 6
-    seeds, predicted +0.27 to +0.70 m)."""
+    a zero velocity) crosses x = 4 m as the walker does. Paired over seeds 0-3: with the
+    prediction no run collides; blind, the robot comes nearer the walker in every seed and
+    runs into it in most (measured: walker gap -0.31, +0.03, -0.06, -0.17 m blind against
+    +0.33, +0.60, +0.83, +0.08 m predicted). Whether a blind run touches depends on where the
+    noise has put it as the walker passes, hence "most", not "all"."""
     import lqgobs_drake.diagram as diagram_module
     from lqgobs_drake.core.moving.moving import MovingObstacle
 
     short = crossing.with_overrides(duration=4.0)
-    seen = [run_scenario(short, seed=s).summary for s in range(3)]
+    seeds = range(4)
+    seen = [run_scenario(short, seed=s) for s in seeds]
     build = diagram_module._add_moving_obstacles
 
     def blind(builder, scene_graph, scenario):
@@ -73,9 +86,11 @@ def test_without_the_prediction_the_robot_runs_into_the_walker(crossing, monkeyp
         return ids, still
 
     monkeypatch.setattr(diagram_module, "_add_moving_obstacles", blind)
-    unseen = [run_scenario(short, seed=s).summary for s in range(3)]
-    assert all(not r["collided"] and r["min_clearance_m"] > 0 for r in seen)
-    assert all(r["collided"] for r in unseen)
+    unseen = [run_scenario(short, seed=s) for s in seeds]
+    assert all(not r.summary["collided"] and r.summary["min_clearance_m"] > 0 for r in seen)
+    for a, b in zip(seen, unseen, strict=True):
+        assert _walker_gap(b, crossing) < _walker_gap(a, crossing)
+    assert sum(r.summary["collided"] for r in unseen) >= 2
 
 
 def test_five_seeds_reach_the_goal_without_collision(crossing):

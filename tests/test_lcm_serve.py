@@ -267,11 +267,22 @@ def test_served_quadrotor_flies_3_window_over_memq():
 
 
 @pytest.mark.slow
-def test_watchdog_holds_the_quadrotor_where_its_measurements_stopped():
+@pytest.mark.parametrize("limits", ["off", "on"])
+def test_watchdog_holds_the_quadrotor_where_its_measurements_stopped(limits):
     """3-window, noise-free robot, frames cut at 2 s: the watchdog trips 0.2 s later, the
-    frame filter predicts through the missing frames, and the quadrotor settles at the stop
-    target (the estimate's position at the trip)."""
-    scenario = load_scenario("3-window")
+    frame filter predicts through the missing frames, and the quadrotor brakes to the stop
+    target (the estimate's position at the trip).
+
+    Without measurements the filter integrates the held commands, which reach the robot one
+    5 ms step late (the hardware reads the command published at the end of its step). With the
+    limits off that lag leaves the estimate within 0.15 m and 0.15 m/s of the truth after
+    2.8 s. With them on, the braking commands sit on the body-rate bounds, so the lag biases
+    the attitude by about 0.01 rad, which no measurement corrects: the truth then drifts at
+    some tenths of a m/s (docs/hardware.md, "Watchdog"). What holds in both: the estimate comes
+    to rest at the stop target, and the robot has braked from above 1 m/s."""
+    from conftest import with_limits
+
+    scenario = with_limits("3-window", limits)
     t_cut = 2.0
     lcm = DrakeLcm("memq://")
     raw = LcmChannels(measurement="RAW_MEASUREMENT")
@@ -289,17 +300,24 @@ def test_watchdog_holds_the_quadrotor_where_its_measurements_stopped():
         controller, hardware, duration=5.0, hook=lambda t: clock.update(t=t)
     )
     t, x = state_log(hardware, h_sim)
+    c_ctx = c_sim.get_context()
     watchdog = controller[0].GetSubsystemByName("measurement_watchdog")
-    w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(c_sim.get_context()))
+    w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(c_ctx))
     assert w[0] == 1.0 and w[2] == 1.0
     stop = w[3:6]
     speed_at_cut = np.linalg.norm(x[3:6, np.searchsorted(t, t_cut)])
     assert speed_at_cut > 1.0
-    # Tolerance 0.15 m, 0.15 m/s: without measurements the filter integrates the held
-    # commands of a noise-free robot, so only the command timing (one 5 ms period) separates
-    # prediction and truth, over 2.8 s of an attitude loop that integrates it.
-    assert np.linalg.norm(x[:3, -1] - stop) < 0.15
-    assert np.linalg.norm(x[3:6, -1]) < 0.15
+    estimator = controller[0].GetSubsystemByName("estimator")
+    x_hat = estimator.GetOutputPort("x_hat").Eval(estimator.GetMyContextFromRoot(c_ctx))
+    # The loop settles on its own estimate: 2.8 s after the trip, within 0.05 m of the stop
+    # target, and 0.1 m/s (the attitude loop still rings after braking from above 1 m/s:
+    # 0.05-0.07 m/s seen at 5 s).
+    assert np.linalg.norm(x_hat[:3] - stop) < 0.05 and np.linalg.norm(x_hat[3:6]) < 0.1
+    if limits == "off":
+        assert np.linalg.norm(x[:3, -1] - stop) < 0.15
+        assert np.linalg.norm(x[3:6, -1]) < 0.15
+    else:
+        assert np.linalg.norm(x[3:6, -1]) < 0.5 * speed_at_cut
 
 
 @pytest.mark.slow

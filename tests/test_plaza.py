@@ -28,8 +28,9 @@ def test_plaza_is_a_crowd_of_twenty_with_ten_tracked(plaza):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_plaza_runs_without_collision(plaza, seed):
     """6 s: both crossing pedestrians reach the robot's line (t = 2 s and 5 s). The robot
-    keeps clear of every pedestrian's true disc, and the known crosser comes within 1.5 m of
-    it (it is in the way: a run that never met it would not test the avoidance)."""
+    keeps clear of every pedestrian's true disc, and the known crosser comes within 2 m of it:
+    it is in the way (the robot, within its speed limit, waits for it at 1.6 m in seeds 1-2);
+    a run that never met it would not test the avoidance."""
     result = run_scenario(plaza.with_overrides(duration=6.0), seed=seed)
     assert not result.summary["collided"]
     times = np.asarray(result.times)
@@ -40,7 +41,7 @@ def test_plaza_runs_without_collision(plaza, seed):
         dist = np.linalg.norm(positions - centres, axis=1)
         gaps.append(dist.min() - spec.shape.radius - plaza.robot_radius)
     assert min(gaps) > 0.0
-    assert gaps[0] < 1.5
+    assert gaps[0] < 2.0
 
 
 def test_plaza_cycles_give_the_unculled_answers(plaza):
