@@ -52,9 +52,9 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Multiplexer
 
 from .core.obstacle.obstacle import LQGObstacle
-from .core.selection.policy import PolicyMemo, SelectionPolicy, World
+from .core.selection.policy import PolicyMemo, SelectionPolicy, World, rest_limits_problem
 from .core.selection.selection import GuidingPath
-from .errors import ScenarioError
+from .errors import LimitsUnmetError, ScenarioError
 from .peers.factory import MPC_METHODS, MpcOptions, check_method, mpc_settings
 from .peers.mpc import ModelPredictiveController, MpcSettings
 from .robots.base import RobotModel
@@ -128,6 +128,20 @@ def _simulated_scale(scenario: Scenario, value) -> float:
     if not (np.isfinite(scale) and scale >= 0):
         raise ScenarioError(f"simulated_noise_scale must be finite and >= 0, got {value!r}")
     return scale
+
+
+def check_rest_within_limits(policy: SelectionPolicy, model, scenario: Scenario) -> None:
+    """Refuse a robot that cannot even rest within its limits: ``LimitsUnmetError`` (a
+    ``ScenarioError``) naming the scenario, when at rest at its start the robot's own noise
+    leaves its limits with a probability above the share of p they are given
+    (``core.selection.policy.rest_limits_problem``). Every target would then be inside the
+    region obstacle at every cycle, and the fallbacks alone would drive the robot."""
+    problem = rest_limits_problem(policy, model.initial_state(scenario.start))
+    if problem is not None:
+        raise LimitsUnmetError(
+            f"{scenario.name}: at noise_scale {scenario.noise_scale:g} {problem}; lower "
+            "noise_scale, widen the robot's limits or turn them off (limits: off)"
+        )
 
 
 def selector_period_of(robot, value) -> float:
@@ -307,6 +321,8 @@ def add_robot_loop(
         model, path, p=scenario.p, bound=scenario.bound, lookahead=lookahead,
         memo=memo, memo_scope=scenario, limits=model.limits,
     )  # fmt: skip
+    if policy.limits is not None:
+        check_rest_within_limits(policy, model, scenario)
     reader, world = _read_world(scene, scenario)
     tracks, tracks_port = _add_trackers(builder, scene, prefix)
     world = _with_first_beliefs(world, scene.tracked)

@@ -47,6 +47,7 @@ from scipy.stats import chi2
 
 from .core.geometry.shapes import Box
 from .core.obstacle.obstacle import LQGObstacle
+from .core.selection.policy import SelectionPolicy, rest_limits_problem
 from .core.selection.selection import GuidingPath
 from .planning import PlannedPath, segment_clearance
 from .scenario import PLANNING_SLACK, Scenario, clearance_of, planning_margin
@@ -476,6 +477,16 @@ def _pair_warnings(scenario: Scenario, needed) -> list[str]:
     return out
 
 
+def _rest_problem(scenario: Scenario, model, x0) -> str | None:
+    """``core.selection.policy.rest_limits_problem`` of the scenario's robot ``model`` at
+    rest at ``x0`` (None without limits)."""
+    if getattr(model, "limits", None) is None:
+        return None
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    policy = SelectionPolicy(model, path, p=scenario.p, bound=scenario.bound, limits=model.limits)
+    return rest_limits_problem(policy, x0)
+
+
 def _check_robot(scenario: Scenario, lookahead: float, name: str, prefix: str):
     """The ``FeasibilityReport`` of single-robot ``scenario`` (robot ``name``), its warnings
     prefixed by ``prefix``."""
@@ -503,6 +514,11 @@ def _check_robot(scenario: Scenario, lookahead: float, name: str, prefix: str):
                 f"{what} obstacles[{s.obstacle}] at {_fmt(s.point)}, below the {s.needed:.3f} m "
                 "the robot needs there (its steady-state 1 - p ellipsoid's extent)"
             )
+    problem = _rest_problem(scenario, model, x0)
+    if problem is not None:
+        warnings.append(
+            f"{prefix}{src}: at noise_scale {scenario.noise_scale:g} {problem}: a run is refused"
+        )
     if stop is not None:
         blame = "no obstacle" if stop.obstacle < 0 else f"obstacles[{stop.obstacle}]"
         warnings.append(

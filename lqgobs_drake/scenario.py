@@ -25,7 +25,8 @@ with ``velocity`` or ``waypoints`` (and optionally ``tracked``) is a ``MovingObs
 ``Scenario.moving``, not in ``Scenario.obstacles`` (which stays the static world); a
 ``robots:`` list gives several robots (``Scenario.robots``, ``RobotEntry``; a single-robot
 file is a one-element list named ``"robot"``), each with optional ``limits`` (read by the
-robot type: ``robots.RobotModel.limits``, off unless asked for, ``limits: on``; a start
+robot type: ``robots.RobotModel.limits``, the type's defaults unless given, ``limits: off``
+for none; a start
 velocity beyond them, or beyond the type's defaults when they are off, is refused).
 ``Scenario.robot_scenario(name)`` is one robot's single-robot view of the shared
 world.

@@ -131,16 +131,24 @@ def test_the_experiment_sentences_read_their_numbers():
         "reaches the goal in 4.8 s, passing the windows' centres within 0.26, 0.10 and 0.14 m"
     )
     run = {"reached_goal": True, "collided": False, "blocked_cycles": 0, "time_to_goal_s": 2.5}
+    short = {**run, "reached_goal": False, "time_to_goal_s": None}
     runs = [
         {**run, "level": 0.0, "kind": "maximum_likelihood", "closest_approach_m": 0.17},
         {**run, "level": 2.0, "kind": "maximum_likelihood", "closest_approach_m": 0.26},
         {**run, "level": 2.0, "kind": "noisy", "closest_approach_m": 0.3, "blocked_cycles": 7,
          "time_to_goal_s": 9.04},
-        {**run, "level": 10.0, "kind": "noisy", "reached_goal": False, "closest_approach_m": 0.3},
+        {**short, "level": 5.0, "kind": "maximum_likelihood", "closest_approach_m": 0.6,
+         "final_distance_to_goal_m": 2.92},
+        {**short, "level": 5.0, "kind": "noisy", "closest_approach_m": 0.2,
+         "final_distance_to_goal_m": 3.12},
+        {**short, "level": 10.0, "kind": "noisy", "collided": None, "reached_goal": None,
+         "closest_approach_m": None, "refused": "cannot rest within its limits"},
     ]  # fmt: skip
     assert render_noise_sweep({"runs": runs}) == (
         "0–2× reach the goal without collision (the noisy 2× run waits, blocked in 7 cycles, "
-        "and arrives at 9.0 s); the maximum-likelihood traces' closest approaches: 0.17, 0.26 m"
+        "and arrives at 9.0 s); 5× stops short, 2.9–3.1 m from the goal; 10× is refused (the "
+        "robot cannot rest within its limits); the maximum-likelihood traces' closest "
+        "approaches: 0.17, 0.26, 0.60 m"
     )
     methods = {
         "lqg-obstacles": {"min_clearance_m": 0.2051, "time_to_goal_s": 8.18},

@@ -51,21 +51,32 @@ def test_3_window_realistic_noise_three_seeds_reach_the_goal_without_collision()
 
 @pytest.mark.slow
 def test_s_maze_noise_experiment():
-    """Paper Fig. 7/8b at high noise: designed for and run at 2 and 5 x the realistic noise,
-    noisy runs (2 seeds each) reach the goal without collision; at 10 x no target in the
-    corridor is safe enough: the robot hovers in the entrance room without collision. (The
-    maximum-likelihood traces' growing distance from the walls is the noise-sweep experiment's
-    test; 1 x is the three-seed test above.)"""
+    """Paper Fig. 7/8b at high noise, the quadrotor's limits on (its default): designed for
+    and run at 2 × the realistic noise, noisy runs (2 seeds) reach the goal without collision.
+    At 5 × the maximum-likelihood run stops short without collision, its stall reason naming
+    a limit: targets far enough to move it on would command body rates past their bounds
+    too often. At 10 × the robot cannot even rest within its limits and the run is refused
+    before it starts; with the limits off it hovers in the entrance room without collision
+    (the paper's 10 ×). (The maximum-likelihood traces' growing distance from the walls is
+    the noise-sweep experiment's test; 1 × is the three-seed test above.)"""
+    from conftest import with_limits
+
+    from lqgobs_drake.errors import LimitsUnmetError
+
     base = load_scenario("s-maze")
-    for scale in (2.0, 5.0):
-        # The robot may wait longer than the stall time at high noise: no cut-off, and 90 s
-        # to get there (at 5 x, seed 0 took 20 s with two BLAS threads, 49 s with one).
-        scenario = base.with_overrides(noise_scale=scale, duration=90.0)
-        for seed, s in enumerate(_runs(scenario, range(2), stall_seconds=None)):
-            assert s["reached_goal"] and not s["collided"], (scale, seed)
+    scenario = base.with_overrides(noise_scale=2.0, duration=30.0)
+    for seed, s in enumerate(_runs(scenario, range(2), stall_seconds=None)):
+        assert s["reached_goal"] and not s["collided"], (2.0, seed)
+    r = run_scenario(base.with_overrides(noise_scale=5.0, duration=12.0), seed=0,
+                     simulated_noise_scale=0.0, stall_seconds=None)  # fmt: skip
+    s = r.summary
+    assert not s["collided"] and not s["reached_goal"] and s["final_distance_to_goal_m"] > 1.0
+    assert s["stalled"] and "the limit on" in s["stall_reason"], s["stall_reason"]
+    with pytest.raises(LimitsUnmetError, match="noise_scale 10 .*cannot rest within its limits"):
+        run_scenario(base.with_overrides(noise_scale=10.0, duration=1.0), seed=0)
     # 12 s: at 1 x the robot is through the corridor's first bend by then (x < 6 m).
-    r = run_scenario(base.with_overrides(noise_scale=10.0, duration=12.0), seed=0,
-                     stall_seconds=None)  # fmt: skip
+    off = with_limits("s-maze", "off").with_overrides(noise_scale=10.0, duration=12.0)
+    r = run_scenario(off, seed=0, stall_seconds=None)
     s = r.summary
     assert not s["collided"] and s["min_clearance_m"] > 0.0, s
     assert not s["reached_goal"] and s["simulated_s"] == pytest.approx(12.0)

@@ -181,20 +181,36 @@ def render_window_altitude(d: dict) -> str:
 
 def render_noise_sweep(d: dict) -> str:
     """The S-maze at several noise levels (paper Fig. 7, 8b): which levels reach the goal,
-    the slowest noisy arrival, and the closest approaches of the maximum-likelihood traces."""
+    the slowest noisy arrival, what the levels above do (stop short, or are refused because
+    the robot cannot rest within its limits), and the closest approaches of the
+    maximum-likelihood traces that ran."""
     runs = d["runs"]
-    reached = [r["level"] for r in runs if r["reached_goal"] and not r["collided"]]
-    top = max(reached)
-    noisy = [r for r in runs if r["kind"] == "noisy" and r["level"] == top]
-    ml = [r for r in runs if r["kind"] == "maximum_likelihood" and r["level"] <= top]
-    approaches = ", ".join(f"{r['closest_approach_m']:.2f}" for r in ml)
+    levels = sorted({r["level"] for r in runs})
+
+    def at(level):
+        return [r for r in runs if r["level"] == level]
+
+    through = [v for v in levels if all(r["reached_goal"] and not r["collided"] for r in at(v))]
+    top = max(through)
     text = f"0–{top:g}× reach the goal without collision"
-    if noisy:
+    noisy = [r for r in at(top) if r["kind"] == "noisy"]
+    if noisy and noisy[0]["blocked_cycles"]:
         n = noisy[0]
         text += (
             f" (the noisy {top:g}× run waits, blocked in {n['blocked_cycles']} cycles, and "
             f"arrives at {n['time_to_goal_s']:.1f} s)"
         )
+    for v in (v for v in levels if v > top):
+        rs = at(v)
+        if any(r.get("refused") for r in rs):
+            text += f"; {v:g}× is refused (the robot cannot rest within its limits)"
+            continue
+        gone = [r["final_distance_to_goal_m"] for r in rs if r.get("final_distance_to_goal_m")]
+        where = f", {min(gone):.1f}–{max(gone):.1f} m from the goal" if gone else ""
+        crash = any(r["collided"] for r in rs)
+        text += f"; {v:g}× stops short{where}" + (", with a collision" if crash else "")
+    ml = [r for r in runs if r["kind"] == "maximum_likelihood" and not r.get("refused")]
+    approaches = ", ".join(f"{r['closest_approach_m']:.2f}" for r in ml)
     return text + f"; the maximum-likelihood traces' closest approaches: {approaches} m"
 
 

@@ -5,6 +5,12 @@ noise. Two runs per level: the maximum-likelihood execution (simulated without n
 paper's figure) and one noisy run (simulated with the k × noise, seeded). The paper: more noise
 gives wider, safer turns (here: mean clearance grows with k); beyond 5 × the robot fails to
 reach the goal and hovers near the entrance, which must mean stopping short, not crashing.
+
+With the quadrotor's limits on (its default), the commanded body rates of a loop designed for
+5 × the noise spend the limits' share of p on any target far enough to move the robot on, so
+it stops short of the goal, without collision; at 10 × its noise at rest alone leaves the
+tilt bounds too often, and the level is refused (``errors.LimitsUnmetError``): its row says so
+(``refused``) and has no trace.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..errors import LimitsUnmetError
 from ..scenario import load_scenario
 from ..simulate import run_scenario
 from .common import new_figure, save_figure_atomically, write_json_atomically
@@ -86,18 +93,26 @@ def run_noise_sweep(
                     bar.update(1)
                     continue  # noise-free: the noisy run is the maximum-likelihood one
                 sim_scale = 0.0 if kind == "maximum_likelihood" else None
+                row = {"level": float(level), "kind": kind, "seed": int(seed)}
                 # The figure shows whether the robot gets through in the scenario's time at
                 # each noise level: a robot that waits longer than the stall time is not cut
                 # short.
-                result = run_scenario(
-                    design,
-                    seed=seed,
-                    duration=duration,
-                    simulated_noise_scale=sim_scale,
-                    stall_seconds=None,
-                    robot=robot,
-                )
-                row = {"level": float(level), "kind": kind, "seed": int(seed)}
+                try:
+                    result = run_scenario(
+                        design,
+                        seed=seed,
+                        duration=duration,
+                        simulated_noise_scale=sim_scale,
+                        stall_seconds=None,
+                        robot=robot,
+                    )
+                except LimitsUnmetError as err:
+                    row.update({f: None for f in FIELDS}, refused=str(err))
+                    row.update(path_mean_clearance_m=None, closest_approach_m=None)
+                    runs.append(row)
+                    bar.update(1)
+                    continue
+                row["refused"] = None
                 row.update({f: result.summary[f] for f in FIELDS})
                 row["path_mean_clearance_m"] = path_mean_clearance(result)
                 row["closest_approach_m"] = closest_approach(result)
@@ -126,7 +141,16 @@ def plot_noise_sweep(result: dict, path) -> Path:
         colors = {
             lvl: c for lvl, c in zip(result["levels"], ("k", "b", "g", "orange", "m"), strict=False)
         }
+        refused = sorted({r["level"] for r in result["runs"] if r.get("refused")})
+        if refused:
+            ax.text(
+                0.02, 0.98, "refused (cannot rest within its limits): "
+                + ", ".join(f"{v:g}x" for v in refused),
+                transform=ax.transAxes, fontsize=7, va="top",
+            )  # fmt: skip
         for run in result["runs"]:
+            if run.get("refused"):
+                continue
             if run["kind"] != kind and not (kind == "noisy" and run["level"] == 0):
                 continue
             pos = np.asarray(run["positions"])

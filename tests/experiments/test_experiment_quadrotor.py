@@ -38,9 +38,14 @@ def test_noise_sweep_keeps_further_from_walls_as_noise_grows(tmp_path):
     )
     runs = _strict_loads(json_path.read_text())["runs"]
     assert [r["level"] for r in runs] == [0.0, 1.0, 2.0, 5.0]
-    assert all(r["reached_goal"] and not r["collided"] for r in runs)
+    assert all(r["reached_goal"] and not r["collided"] for r in runs[:3])
+    # With the limits on, a loop designed for 5× the noise stops short of the goal: any
+    # target far enough to move it on would command body rates past their bounds too often
+    # (its stall reason names the limit). It does not collide.
+    assert not runs[3]["reached_goal"] and not runs[3]["collided"]
+    assert runs[3]["final_distance_to_goal_m"] > 1.0
     # Fig. 8b: planning for more noise cuts the corners less: the closest approach to the
-    # walls on the way strictly grows with the noise level (0.17, 0.19, 0.24, 0.61 m here).
+    # walls on the way strictly grows with the noise level (0.19, 0.20, 0.25, 0.63 m here).
     closest = [r["closest_approach_m"] for r in runs]
     assert np.all(np.diff(closest) > 0.005), closest
     assert runs[-1]["path_mean_clearance_m"] > runs[0]["path_mean_clearance_m"] + 0.05

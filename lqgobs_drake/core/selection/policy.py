@@ -23,6 +23,7 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import ndtr
 
 from ...errors import LQGObsError
 from ..model.input_limit import validate_input_limit
@@ -351,6 +352,24 @@ class SelectionPolicy:
             self.memo.regions.popitem(last=False)
         return found
 
+    def rest_risk(self, x_rest) -> tuple[float, str]:
+        """``(risk, name)`` for a robot settled at rest at the configuration of ``x_rest``
+        (n): the region obstacle's stationary (t = ∞) Boole bound on P(some limit violated)
+        with its target where it rests, capped at 1, and the name of the bound whose tails
+        are largest. Above ``region_p`` no target can be certified: the robot's own noise at
+        rest already spends the limits' share of p (docs/method.md, "Limits and the trusted
+        region"). Needs ``limits``."""
+        if self.limits is None:
+            raise LQGObsError("rest_risk needs a policy with limits")
+        x_rest = np.asarray(x_rest, dtype=float)
+        region = self.region_obstacle(self.robot.cell_at(x_rest))
+        x_lin = self.robot.linear_coordinates(x_rest)
+        rest = np.asarray(self.robot.configuration(x_rest), dtype=float)[None]
+        z_hi, z_lo = region.margins(x_lin, rest)
+        last = region.num_fine - 1  # the t = ∞ entry
+        tails = ndtr(-z_hi[last, 0]) + ndtr(-z_lo[last, 0])
+        return float(min(tails.sum(), 1.0)), region.names[int(np.argmax(tails))]
+
     def offered(self, position) -> np.ndarray:
         """Indices (ascending) of the path candidates offered at ``position`` (d,)."""
         cands = self.path.candidates
@@ -411,3 +430,18 @@ class SelectionPolicy:
             radius=self.robot.radius,
         )  # fmt: skip
         return dataclasses.replace(sel, key=cell.key)
+
+
+def rest_limits_problem(policy: SelectionPolicy, x_rest) -> str | None:
+    """None when ``policy``'s robot can rest at the configuration of ``x_rest`` (n) within
+    its limits (``SelectionPolicy.rest_risk`` at most the limits' share of p, or no limits);
+    else a sentence saying which bound it leaves and how often."""
+    if policy.limits is None:
+        return None
+    risk, name = policy.rest_risk(x_rest)
+    if risk <= policy.region_p:
+        return None
+    return (
+        f"the robot cannot rest within its limits: at rest it leaves them (worst: {name}) "
+        f"with probability {risk:.3g} per instant, above their share of p ({policy.region_p:.3g})"
+    )

@@ -17,7 +17,7 @@ Noise conventions (read before using the covariances):
 * ``scale`` arguments multiply every standard deviation, i.e. covariances by ``scale**2``
   (the paper §V: 0, 1, 2, 5 x the realistic noise).
 
-Limits (``QuadrotorRobot.limits``, off unless asked for, ``limits: on``; docs/method.md,
+Limits (``QuadrotorRobot.limits``, on by default, ``limits: off`` for none; docs/method.md,
 "Limits and the trusted region"), on u = (w*, phi*) and on the true state x = (p, v, r, w, phi):
 
 * ``THRUST_TO_WEIGHT`` (2): the rotors' largest combined force is f_max = 2 m g (9.8 N for
