@@ -67,8 +67,9 @@ def test_s_maze_noise_experiment():
     scenario = base.with_overrides(noise_scale=2.0, duration=30.0)
     for seed, s in enumerate(_runs(scenario, range(2), stall_seconds=None)):
         assert s["reached_goal"] and not s["collided"], (2.0, seed)
+    # The default stall detection on (it reports, it does not end the run): 6.7 s seen.
     r = run_scenario(base.with_overrides(noise_scale=5.0, duration=12.0), seed=0,
-                     simulated_noise_scale=0.0, stall_seconds=None)  # fmt: skip
+                     simulated_noise_scale=0.0)  # fmt: skip
     s = r.summary
     assert not s["collided"] and not s["reached_goal"] and s["final_distance_to_goal_m"] > 1.0
     assert s["stalled"] and "the limit on" in s["stall_reason"], s["stall_reason"]

@@ -491,6 +491,8 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     distribution of each run's closest robots. A clearance that is +∞ (a world without
     obstacles) is left out of the clearance distribution (all None when every one is).
     ``limit_extremes`` (one robot's rows that report them): ``limit_extremes(rows)``.
+    ``limits`` (rows that report it): ``"on"`` when every run's robot had limits, ``"off"``
+    when none had, ``"mixed"`` otherwise.
     """
     if not rows:
         raise LQGObsError("no sweep rows: run at least one seed")
@@ -499,6 +501,9 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     if team:
         rows = team_runs(rows)
     stats = _run_statistics(rows, confidence)
+    flags = {_flag(r["limits"]) for r in rows if r.get("limits") not in (None, "")}
+    if flags:
+        stats["limits"] = flags.pop() if len(flags) == 1 else "mixed"
     if team:
         stats["robot_runs"] = robot_runs
         stats["min_robot_distance_m"] = _distribution(
@@ -511,6 +516,12 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     return stats
 
 
+def _flag(value) -> str:
+    """A row's ``limits`` (a bool, or the CSV's ``true``/``false``) as ``"on"`` or ``"off"``."""
+    on = value is True or (isinstance(value, str) and value.lower() == "true")
+    return "on" if on else "off"
+
+
 #: The rows' input and state extremes that ``limit_extremes`` condenses, each with how: the
 #: least or the largest over the runs.
 LIMIT_EXTREMES = (
@@ -520,12 +531,15 @@ LIMIT_EXTREMES = (
     ("max_commanded_thrust", max),
     ("max_tilt_rad", max),
     ("max_body_rate", max),
+    ("max_applied_acceleration", max),
+    ("max_speed_mps", max),
 )
 
 
 def limit_extremes(rows: Sequence[dict]) -> dict:
     """The least or largest over ``rows`` (one run each) of every ``LIMIT_EXTREMES`` column
-    the rows report (a robot with limits: forces in N, tilt in rad, body rates in rad/s);
+    the rows report (forces in N, tilt in rad, body rates in rad/s, accelerations in m/s²,
+    speeds in m/s);
     empty when none does."""
     out = {}
     for key, pick in LIMIT_EXTREMES:

@@ -103,6 +103,19 @@ def test_statistics_on_known_rows():
     assert "None" not in sweep_csv(rows) and ",," in sweep_csv(rows)
 
 
+def test_statistics_say_whether_the_runs_had_limits():
+    base = {"collided": False, "reached_goal": True, "time_to_goal_s": 1.0,
+            "min_clearance_m": 0.5, "blocked_cycles": 0, "selector_ms_p95": 1.0}  # fmt: skip
+    on = [{**base, "seed": i, "limits": v, "max_speed_mps": 1.0 + i} for i, v in
+          enumerate([True, "true", "True"])]  # fmt: skip
+    stats = sweep_statistics(on)
+    assert stats["limits"] == "on" and stats["limit_extremes"]["max_speed_mps"] == 3.0
+    assert sweep_statistics([{**base, "seed": 0, "limits": "false"}])["limits"] == "off"
+    mixed = [{**base, "seed": 0, "limits": True}, {**base, "seed": 1, "limits": False}]
+    assert sweep_statistics(mixed)["limits"] == "mixed"
+    assert "limits" not in sweep_statistics([{**base, "seed": 0}])
+
+
 @pytest.mark.parametrize("seeds", [0, -3, [], [1, -1], [1.5], "3", True])
 def test_bad_seeds(seeds):
     with pytest.raises(LQGObsError, match="seed"):
