@@ -215,34 +215,13 @@ def with_limits(policy: SelectionPolicy, limits) -> SelectionPolicy:
 
 def bench_limits(robot) -> Limits | None:
     """The limits ``compare_limits`` certifies for ``robot``: its own (``robot.limits``) when
-    it declares them, else the defaults of docs/method.md ("Limits and the trusted region"):
-    |a_i| ≤ 3 m/s² and |v_i| ≤ 2 m/s per axis for a point robot; for the quadrotor body-rate
-    commands within ±4 rad/s, the rotor force command within [0, 2 m g], the tilt octagon
-    within 0.5 rad, body rates within ±4 rad/s and the rotor force within [0, 2 m g]."""
+    it has them, else its type's defaults (``default_limits()``, docs/method.md, "Limits and
+    the trusted region"); None for a robot that has neither."""
     own = getattr(robot, "limits", None)
     if own is not None:
         return own
-    _, _, x_bar, u_bar = robot.controller_gains()
-    n, m = x_bar.size, u_bar.size
-    if m == 4 and n == 13:  # the quadrotor: x = (p, v, r, w, φ), u = (w*, φ*)
-        weight = float(u_bar[3])
-        S = np.zeros((8, n))
-        S[0, 6] = S[1, 7] = 1.0
-        S[2, 6] = S[2, 7] = S[3, 6] = 1.0 / np.sqrt(2.0)
-        S[3, 7] = -1.0 / np.sqrt(2.0)
-        S[4:7, 9:12] = np.eye(3)
-        S[7, 12] = 1.0
-        return Limits(
-            input_lower=[-4.0, -4.0, -4.0, 0.0], input_upper=[4.0, 4.0, 4.0, 2 * weight],
-            state_rows=S, state_lower=[-0.5] * 4 + [-4.0] * 3 + [0.0],
-            state_upper=[0.5] * 4 + [4.0] * 3 + [2 * weight],
-        )  # fmt: skip
-    d = n // 2
-    S = np.hstack([np.zeros((d, d)), np.eye(d)])
-    return Limits(
-        input_lower=[-3.0] * m, input_upper=[3.0] * m, state_rows=S,
-        state_lower=[-2.0] * d, state_upper=[2.0] * d,
-    )  # fmt: skip
+    defaults = getattr(robot, "default_limits", None)
+    return None if defaults is None else defaults()[0]
 
 
 def compare_limits(scenario: Scenario, *, seed: int = 0, cycles: int = 300, repeats: int = 3,

@@ -109,6 +109,18 @@ def test_cycle_times_are_pass_medians_except_a_cache_miss(monkeypatch):
     assert missed.tolist() == [True, False, False]
 
 
+def test_bench_limits_are_the_robots_own_else_its_types_defaults():
+    from lqgobs_drake.robots import PlanarRobot, QuadrotorRobot
+
+    mine = PlanarRobot(limits="default").limits
+    assert bench_limits(PlanarRobot(limits=mine)) is mine
+    for cls in (PlanarRobot, QuadrotorRobot):
+        got, expected = bench_limits(cls(limits=None)), cls(limits="default").limits
+        np.testing.assert_array_equal(got.input_upper, expected.input_upper)
+        np.testing.assert_array_equal(got.state_rows, expected.state_rows)
+        np.testing.assert_array_equal(got.state_upper, expected.state_upper)
+
+
 def test_limits_comparison_reports_both_sides():
     scenario = load_scenario("disc")
     limits = bench_limits(scenario.robot_model())
