@@ -22,7 +22,7 @@ from scipy.stats import binom
 from lqgobs_drake import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-FOLDERS = {"sweeps-1000": 1000, "sweeps": 100}
+FOLDERS = {"sweeps-1000": 1000, "sweeps": 100, "sweeps-limits": 100}
 FILES = sorted(
     (folder, path.stem)
     for folder in FOLDERS
@@ -63,6 +63,23 @@ def test_every_folder_holds_the_sweeps_the_docs_show():
     names = {folder: {n for f, n in FILES if f == folder} for folder in FOLDERS}
     assert names["sweeps"] == {"3-window", "disc", "l-corridor", "s-maze"}
     assert len(names["sweeps-1000"]) == 13 and names["sweeps"] <= names["sweeps-1000"]
+    assert names["sweeps-limits"] == names["sweeps"]
+
+
+def test_the_limits_sweeps_ran_with_the_limits_and_kept_them():
+    """The sweeps-limits files come from runs whose robots all had their default limits; the
+    quadrotor's rotor-force command never went below 0 and its true tilt stayed within
+    0.5 rad (its region's bound, certified per instant with 0.1 of p: a rare excursion would
+    be allowed, none happened); the planar robots' applied acceleration stayed within
+    3 m/s² (the plant saturates there)."""
+    for name in ("3-window", "disc", "l-corridor", "s-maze"):
+        d = _read("sweeps-limits", name)
+        assert d["limits"] == "on", name
+        ext = d["limit_extremes"]
+        if "max_tilt_rad" in ext:
+            assert ext["min_commanded_thrust"] >= 0.0 and ext["max_tilt_rad"] <= 0.5, name
+        else:
+            assert ext["max_applied_acceleration"] <= 3.0 + 1e-12, name
 
 
 @pytest.mark.parametrize(("folder", "name"), FILES)
