@@ -63,16 +63,23 @@ from .obstacle import validate_probability
 __all__ = [
     "DEFAULT_REFINE",
     "BETWEEN_SUBSTEPS_FINE",
+    "FlowParts",
     "LimitedObstacle",
     "RegionObstacle",
     "RegionRows",
+    "RowMeans",
     "RowTables",
     "affine_rows",
+    "envelope_series",
     "fine_states",
+    "flow_parts",
     "flow_steps",
+    "mean_steady",
     "region_rows",
+    "row_means",
     "row_tables",
     "region_obstacle",
+    "same_mean_step",
     "same_step",
     "scaled_flow_bounds",
     "split_risk",
@@ -116,26 +123,27 @@ def same_step(a, b) -> bool:
     )
 
 
-def fine_states(step, flow_h, Y0, num_steps: int, refine: int):
+def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None):
     """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
-    2n, 2n) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] ŷ(0) + Gam[k] c``, and its
-    covariance ``Ys`` (K + 1, 2n, 2n). Within a step the flow's sub-step ``flow_h``; at each
-    step's end the tables' exact ``step`` (with the frame's update) from the step's start:
-    ``s_{j r + s}`` is s sub-steps of the flow from the step's start ``t_j``, so with
-    ``F_h^s``, ``g_s = Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ`` every
-    sub-instant follows from the N step starts by one batched product."""
+    2n, b) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] z + Gam[k] c`` for ``ŷ(0) = basis
+    z`` (``basis`` (2n, b); None: the identity, b = 2n), and its covariance ``Ys`` (K + 1, 2n,
+    2n) from ``Y0`` (None: not computed, ``Ys`` None). Within a step the flow's sub-step
+    ``flow_h``; at each step's end the tables' exact ``step`` (with the frame's update) from the
+    step's start: ``s_{j r + s}`` is s sub-steps of the flow from the step's start ``t_j``, so
+    with ``F_h^s``, ``g_s = Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ`` every
+    sub-instant follows from the N step starts by one product per sub-step s."""
     F, G, Q = step
     F_h, G_h, Q_h = flow_h
     n2, d = G.shape
+    X = np.eye(n2) if basis is None else np.asarray(basis, dtype=float)
+    b = X.shape[1]
     K = num_steps * refine
-    # The steps' starts: F^j, Γ_j, Y_j (N + 1 of them).
-    P0 = np.empty((num_steps + 1, n2, n2))
+    # The steps' starts: F^j X, Γ_j, Y_j (N + 1 of them).
+    P0 = np.empty((num_steps + 1, n2, b))
     g0 = np.empty((num_steps + 1, n2, d))
-    Y = np.empty((num_steps + 1, n2, n2))
-    P0[0], g0[0], Y[0] = np.eye(n2), np.zeros((n2, d)), np.asarray(Y0, dtype=float)
+    P0[0], g0[0] = X, np.zeros((n2, d))
     for j in range(num_steps):
         P0[j + 1], g0[j + 1] = F @ P0[j], F @ g0[j] + G
-        Y[j + 1] = F @ Y[j] @ F.T + Q
     # Within a step: F_h^s, g_s, Q_s for s = 0 … refine − 1.
     Fs = np.empty((refine, n2, n2))
     gs = np.empty((refine, n2, d))
@@ -144,19 +152,51 @@ def fine_states(step, flow_h, Y0, num_steps: int, refine: int):
     for i in range(1, refine):
         Fs[i], gs[i] = F_h @ Fs[i - 1], F_h @ gs[i - 1] + G_h
         Qs[i] = F_h @ Qs[i - 1] @ F_h.T + Q_h
-    Phi = np.empty((K + 1, n2, n2))
+    Phi = np.empty((K + 1, n2, b))
     Gam = np.empty((K + 1, n2, d))
+    by_sub = (num_steps, refine)  # the first K entries as (step, sub-step)
+    Phi_v, Gam_v = Phi[:K].reshape(*by_sub, n2, b), Gam[:K].reshape(*by_sub, n2, d)
+    for i in range(refine):  # one batched product per sub-step over the step starts
+        Phi_v[:, i] = Fs[i] @ P0[:num_steps]
+        Gam_v[:, i] = Fs[i] @ g0[:num_steps] + gs[i]
+    Phi[K], Gam[K] = P0[num_steps], g0[num_steps]
+    if Y0 is None:
+        return Phi, Gam, None
+    Y = np.empty((num_steps + 1, n2, n2))
+    Y[0] = np.asarray(Y0, dtype=float)
+    for j in range(num_steps):
+        Y[j + 1] = F @ Y[j] @ F.T + Q
     Ys = np.empty((K + 1, n2, n2))
-    Phi[:K] = (Fs[None] @ P0[:num_steps, None]).reshape(K, n2, n2)
-    Gam[:K] = (Fs[None] @ g0[:num_steps, None] + gs[None]).reshape(K, n2, d)
-    Ys[:K] = (Fs[None] @ Y[:num_steps, None] @ np.swapaxes(Fs, 1, 2)[None] + Qs[None]).reshape(
-        K, n2, n2
-    )
-    Phi[K], Gam[K], Ys[K] = P0[num_steps], g0[num_steps], Y[num_steps]
+    Ys_v = Ys[:K].reshape(*by_sub, n2, n2)
+    for i in range(refine):
+        Ys_v[:, i] = Fs[i] @ Y[:num_steps] @ Fs[i].T + Qs[i]
+    Ys[K] = Y[num_steps]
     return Phi, Gam, Ys
 
 
-def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None) -> np.ndarray:
+def envelope_series(flow, C_rows, h: float, Q_h=None) -> tuple:
+    """What ``variance_envelope`` needs of the flow ``(Ã, B̃, M̃)`` and rows ``C_rows`` (r, 2n)
+    alone: ``(U, tail, q)``, ``U`` ((L + 1) r, 2n) the series terms ``U_l = C (Ã h)^l / l!``,
+    l = 0 … L, stacked, ``tail`` the bound of the series' rest per unit ``‖Z‖``, ``q`` (r,) the
+    diagonal of ``C Q_h Cᵀ`` (row units²; ``Q_h`` the flow's noise over h, computed when None).
+    """
+    A = np.asarray(flow[0], dtype=float)
+    C_rows = np.asarray(C_rows, dtype=float)
+    arg = float(np.linalg.norm(A, 2)) * h
+    last = max(10, int(np.ceil(2.0 * arg)) + 2)
+    terms, term = [C_rows], C_rows
+    for k in range(1, last + 1):
+        term = term @ (A * h) / k
+        terms.append(term)
+    x = arg / (last + 1)
+    tail_rows = float(np.linalg.norm(term, 2)) * x / (1.0 - x)
+    if Q_h is None:
+        Q_h = discrete_step(*flow, h)[2]
+    q = np.einsum("ia,ab,ib->i", C_rows, Q_h, C_rows)
+    return np.concatenate(terms), tail_rows, q
+
+
+def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None, *, series=None) -> np.ndarray:
     """Per-row bounds ``diag(v)`` (K, r, r) with ``v_i ≥ σ_i(s_k + τ)²`` for every ``τ ∈ [0,
     h]`` (row units²), from the covariance ``Ys`` (K, 2n, 2n) of y at ``s_k``.
 
@@ -164,33 +204,20 @@ def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None) -> np.ndarray:
     q(h)``; ``‖c_i e^{Ãτ} Z‖ ≤ ‖c_i Z‖ + Σ_{l≥1} ‖c_i Ã^l Z‖ h^l / l!``, the series cut where
     ``x = ‖Ã‖ h / (l + 1) ≤ ½`` and its tail bounded by ``‖Z‖ ‖U_L‖ x / (1 − x)`` (``U_l =
     C (Ã h)^l / l!``). ``‖u Z‖ = (u Y_k uᵀ)^½`` needs no factor of Y_k, and ``‖Z‖ ≤ (tr
-    Y_k)^½``. ``Q_h``: the flow's noise over h (computed when None). Only the diagonal is
-    used (the rows are tested one by one); it is far tighter than a Loewner envelope through
-    ``‖Y_k‖`` when the rows see fast states."""
-    A, _, M = flow
-    arg = float(np.linalg.norm(A, 2)) * h
-    last = max(10, int(np.ceil(2.0 * arg)) + 2)
-    terms, term = [], np.array(C_rows, dtype=float)
-    for k in range(1, last + 1):
-        term = term @ (A * h) / k
-        terms.append(term)
-    x = arg / (last + 1)
-    tail_rows = float(np.linalg.norm(term, 2)) * x / (1.0 - x)
-    Ys = 0.5 * (Ys + np.swapaxes(Ys, 1, 2))
-
-    def row_norms(U):  # (K, r): ‖u_i Z‖ = (u_i Y_k u_iᵀ)^½
-        return np.sqrt(np.maximum(np.einsum("kia,ia->ki", U @ Ys, U), 0.0))
-
-    root = row_norms(np.asarray(C_rows, dtype=float))
-    for U in terms:
-        root += row_norms(U)
+    Y_k)^½``. ``Q_h``: the flow's noise over h (computed when None). ``series``:
+    ``envelope_series(flow, C_rows, h, Q_h)`` computed beforehand (the same numbers; cells of
+    one flow share it). Only the diagonal is used (the rows are tested one by one); it is far
+    tighter than a Loewner envelope through ``‖Y_k‖`` when the rows see fast states."""
+    U, tail_rows, q = envelope_series(flow, C_rows, h, Q_h) if series is None else series
+    r = np.shape(C_rows)[0]
+    K = Ys.shape[0]
+    # ‖u Z‖² = u Y_k uᵀ for every term's every row at once: (K, (L + 1) r).
+    quad = np.einsum("kia,ia->ki", U @ Ys, U)
+    root = np.sqrt(np.maximum(quad, 0.0)).reshape(K, -1, r).sum(axis=1)
     norm_Z = np.sqrt(np.maximum(np.einsum("kaa->k", Ys), 0.0))
     root += (tail_rows * norm_Z)[:, None]
-    if Q_h is None:
-        Q_h = discrete_step(*flow, h)[2]
-    q = np.einsum("ia,ab,ib->i", C_rows, Q_h, C_rows)
     var = (root**2 + q[None]) * (1 + 1e-9)
-    return var[:, :, None] * np.eye(C_rows.shape[0])[None]
+    return var[:, :, None] * np.eye(r)[None]
 
 
 # -- the rows ------------------------------------------------------------------------------
@@ -378,6 +405,132 @@ class RowTables:
         )
 
 
+@dataclass(frozen=True, eq=False)
+class RowMeans:
+    """The rows' mean tables on the fine grid (``RowTables``' doc): ``RF`` (K + 2, r, n),
+    ``CG`` (K + 2, r, d) (without the feedforward), ``steady`` (2n, d): ``ŷ_∞ = steady c``, and
+    ``between``: the chord terms (``prediction.chord_terms``) of the rows scaled by ``1 /
+    scale``, None without ``between_samples``; its initial rows are not the cell's (each cell
+    sets its own, ``row_tables``)."""
+
+    RF: np.ndarray
+    CG: np.ndarray
+    steady: np.ndarray
+    between: object = None
+
+
+@dataclass(frozen=True, eq=False)
+class FlowParts:
+    """What ``row_tables`` needs of a flow ``(Ã, B̃, M̃)``, its rows and its grid alone, so that
+    the cells of one flow share it: ``flow``; ``C`` (r, 2n) and ``scale`` (r,) the rows';
+    ``time_step`` Δ (s), ``refine``, ``num_times`` J the configuration tables'; ``steps``
+    (``flow_steps``); ``bounds`` (``scaled_flow_bounds``), ``row_drift`` (r,) (each row's
+    ``drift_bound`` over h = Δ / refine) and ``series`` (``envelope_series``), all None without
+    ``between_samples``; ``means``: the rows' means predicted with the flow's own step over Δ
+    (``RowMeans``), which are every cell's whose step acts on the mean as it does
+    (``same_mean_step``)."""
+
+    flow: tuple
+    C: np.ndarray
+    scale: np.ndarray
+    time_step: float
+    refine: int
+    num_times: int
+    steps: tuple
+    means: RowMeans
+    bounds: FlowBounds | None = None
+    row_drift: np.ndarray | None = None
+    series: tuple | None = None
+
+    def matches(self, flow, rows: RegionRows, time_step: float, refine: int, num_times: int):
+        """Whether these parts are those of ``flow``, ``rows`` (their matrices equal to the
+        bit) and the grid ``(time_step, refine, num_times)``."""
+        same = (float(time_step), int(refine), int(num_times)) == (
+            self.time_step, self.refine, self.num_times,
+        )  # fmt: skip
+        pairs = [*zip(self.flow, flow, strict=True), (self.C, rows.rows), (self.scale, rows.scale)]
+        return same and all(np.array_equal(a, b) for a, b in pairs)
+
+
+def mean_steady(step) -> np.ndarray:
+    """``steady`` (2n, d): the fixed point ``ŷ_∞ = steady c`` of the step ``(F, G, ·)`` on the
+    mean's subspace ``x = x̂`` (the estimate's rows: ``s = (I − F₂ [I; I])⁻¹ G₂`` and ``steady
+    = [s; s]``), which the step keeps (the estimation error's mean stays 0). Raises
+    ``ModelError`` when the step does not keep that subspace (to ``SAME_STEP_RTOL``)."""
+    F, G = (np.asarray(a, dtype=float) for a in step[:2])
+    n = F.shape[0] // 2
+    FS = F[:, :n] + F[:, n:]  # F [I; I]
+    scale = max(1.0, float(np.max(np.abs(F))), float(np.max(np.abs(G))))
+    gap = max(float(np.max(np.abs(FS[:n] - FS[n:]))), float(np.max(np.abs(G[:n] - G[n:]))))
+    if gap > SAME_STEP_RTOL * scale:
+        raise ModelError(
+            f"the loop's step moves the estimation error's mean off 0 (gap {gap:.3g}): its "
+            "rows' steady state is not on x = x̂"
+        )
+    s = np.linalg.solve(np.eye(n) - FS[n:], G[n:])
+    return np.vstack([s, s])
+
+
+def same_mean_step(a, b) -> bool:
+    """Whether two steps (F, G, ·) act alike on the mean's subspace x = x̂: ``F [I; I]`` and
+    ``G`` equal to ``SAME_STEP_RTOL`` of their largest entries (a frame's update acts on x −
+    x̂ alone, so it changes neither)."""
+    n = a[0].shape[0] // 2
+    stack = np.vstack([np.eye(n), np.eye(n)])
+    return same_step((a[0] @ stack, a[1]), (b[0] @ stack, b[1]))
+
+
+def row_means(step, step_h, rows: RegionRows, num_steps: int, refine: int, bounds=None):
+    """``RowMeans`` of ``rows`` predicted with ``step`` (its F, G) over Δ and the flow's
+    ``step_h`` over h = Δ / refine, on N = ``num_steps`` steps; ``bounds`` (the flow's
+    ``scaled_flow_bounds``): its chord terms, None: none."""
+    C = rows.rows
+    r, n2 = C.shape
+    n = n2 // 2
+    stack = np.vstack([np.eye(n), np.eye(n)])
+    Phi, Gam, _ = fine_states(step, step_h, None, num_steps, refine)
+    steady = mean_steady(step)
+    K = num_steps * refine
+    RF = np.concatenate([C @ Phi @ stack, np.zeros((1, r, n))])
+    CG = np.concatenate([C @ Gam, (C @ steady)[None]])
+    between = None
+    if bounds is not None:
+        Cs = C / rows.scale[:, None]
+        between = chord_terms(bounds, Cs, Phi[:K], Gam[:K], steady, time_step=bounds.time_step)
+    return RowMeans(RF=RF, CG=CG, steady=steady, between=between)
+
+
+def flow_parts(
+    loop: ClosedLoop,
+    rows: RegionRows,
+    time_step: float,
+    num_times: int,
+    *,
+    refine: int = DEFAULT_REFINE,
+    between_samples: bool = True,
+) -> FlowParts:
+    """``FlowParts`` of the loop's flow (``A_aug``, ``B_aug``, ``M_aug``) for ``rows`` on
+    configuration tables of ``num_times`` J times ``time_step`` Δ s apart, cut in ``refine``."""
+    refine = int(refine)
+    if refine < 1:
+        raise ModelError(f"refine must be a whole number >= 1, got {refine!r}")
+    flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
+    C = rows.rows
+    h = time_step / refine
+    steps = flow_steps(flow, time_step, refine)
+    bounds = drift = series = None
+    if between_samples:
+        bounds = scaled_flow_bounds(loop, rows, time_step, refine)
+        drift = np.array([drift_bound(C[i : i + 1], flow[0], h) for i in range(C.shape[0])])
+        series = envelope_series(flow, C, h, Q_h=steps[1][2])
+    means = row_means(steps[0], steps[1], rows, int(num_times) - 2, refine, bounds)
+    return FlowParts(
+        flow=flow, C=C, scale=rows.scale, time_step=float(time_step), refine=refine,
+        num_times=int(num_times), steps=steps, means=means, bounds=bounds, row_drift=drift,
+        series=series,
+    )  # fmt: skip
+
+
 def row_tables(
     loop: ClosedLoop,
     tables: PredictionTables,
@@ -385,32 +538,37 @@ def row_tables(
     *,
     refine: int = DEFAULT_REFINE,
     between_samples: bool = True,
-    bounds: FlowBounds | None = None,
-    steps: tuple | None = None,
+    parts: FlowParts | None = None,
 ) -> RowTables:
     """``RowTables`` of ``rows`` for the loop whose configuration ``tables`` are given.
 
     ``loop``: its ``P`` (the estimate's error covariance at t = 0: P⁺ for the quadrotor) and
     ``(A_aug, B_aug, M_aug)``, the flow between two tabulated times. ``tables.step`` is the
     exact one-step transition (with the frame's update for the quadrotor); the row tables use
-    the same step and horizon, each step cut in ``refine`` sub-steps of the flow. ``bounds``:
-    ``prediction.flow_bounds(flow, rows.rows / rows.scale[:, None], time_step=Δ / refine,
-    substeps=BETWEEN_SUBSTEPS_FINE)`` computed beforehand (cells that share one flow share
-    it); None computes it here. ``steps``: ``(discrete_step(*flow, Δ), discrete_step(*flow,
-    Δ / refine))`` computed beforehand, likewise.
+    the same step and horizon, each step cut in ``refine`` sub-steps of the flow.
+
+    The means stay on the subspace x = x̂ (the estimation error's mean is 0), on which a
+    frame's update acts as the identity: when the tables' step acts there as the flow's own
+    step does (``same_mean_step``), the mean tables are the flow's (``FlowParts.means``),
+    else they are predicted with the tables' step. The covariances are the cell's. ``parts``:
+    ``flow_parts(loop, rows, Δ, J, refine=, between_samples=)`` computed beforehand (cells
+    that share one flow share it; the same numbers); None computes it here.
     """
     refine = int(refine)
-    if refine < 1:
-        raise ModelError(f"refine must be a whole number >= 1, got {refine!r}")
+    if parts is None:
+        parts = flow_parts(loop, rows, tables.time_step, tables.num_times, refine=refine,
+                           between_samples=between_samples)  # fmt: skip
+    flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
+    if not parts.matches(flow, rows, tables.time_step, refine, tables.num_times):
+        raise ModelError("parts are another flow's, rows' or grid's (see flow_parts)")
+    if between_samples and parts.bounds is None:
+        raise ModelError("parts were computed without between_samples")
     C = rows.rows
-    Cs = C / rows.scale[:, None]
     r, n2 = C.shape
     n = n2 // 2
-    flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
-    dt = tables.time_step
-    h = dt / refine
+    h = tables.time_step / refine
     F, G, Q = tables.step
-    step_dt, step_h = flow_steps(flow, dt, refine) if steps is None else steps
+    step_dt, step_h = parts.steps
     if same_step(step_dt, tables.step):
         Y_inf = RealContinuousLyapunovEquation(flow[0].T, flow[2])
     else:  # a frame's update between the steps
@@ -418,37 +576,32 @@ def row_tables(
     Y0 = np.zeros((n2, n2))
     Y0[:n, :n] = loop.P
     N = tables.num_times - 2
-    Phi, Gam, Ys = fine_states(tables.step, step_h, Y0, N, refine)
-    steady = np.linalg.solve(np.eye(n2) - F, G)
-    stack = np.vstack([np.eye(n), np.eye(n)])
     K = N * refine
+    first = np.vstack([np.eye(n), np.zeros((n, n))])  # how x(0) − x̂(0) enters
+    Phi_x, _, Ys = fine_states(tables.step, step_h, Y0, N, refine, basis=first)
+    means = parts.means
+    if not same_mean_step(step_dt, tables.step):
+        means = row_means(tables.step, step_h, rows, N, refine, parts.bounds)
     times = np.append(np.arange(K + 1) * h, np.inf)
-    RF = np.concatenate([C @ Phi @ stack, np.zeros((1, r, n))])
-    CG = np.concatenate([C @ Gam, (C @ steady)[None]])
     sigma = C @ np.concatenate([Ys, Y_inf[None]]) @ C.T
     sigma = 0.5 * (sigma + np.swapaxes(sigma, 1, 2))
-    between = None
+    between = spread = None
     if between_samples:
-        if bounds is None:
-            bounds = scaled_flow_bounds(loop, rows, dt, refine)
-        between = chord_terms(bounds, Cs, Phi[:K], Gam[:K], steady, time_step=h)
+        Cs = C / rows.scale[:, None]
         between = dataclasses.replace(
-            between,
-            Sigma_bar=variance_envelope(flow, C, Ys[:K], h, Q_h=step_h[2]),
+            means.between,
+            Sigma_bar=variance_envelope(flow, C, Ys[:K], h, series=parts.series),
             grid_covariance=sigma,
-            initial_rows=between.initial_rows * rows.scale[None, :, None],
+            initial_rows=(Cs @ Phi_x[:K]) * rows.scale[None, :, None],
         )
+        spread = np.ascontiguousarray(Phi_x[:K])
     rtab = PredictionTables(
-        times=times, CF=RF, CG=CG, Sigma_q=sigma, time_step=h, horizon=K * h,
+        times=times, CF=means.RF, CG=means.CG, Sigma_q=sigma, time_step=h, horizon=K * h,
         step=step_h, between=between,
     )  # fmt: skip
-    spread = drift = None
-    if between_samples:
-        spread = np.ascontiguousarray(Phi[:K, :, :n])
-        drift = np.array([drift_bound(C[i : i + 1], flow[0], h) for i in range(r)])
     return RowTables(
-        rtab, rows.feedforward, rows.offset, refine, tables.num_times,
-        (C @ Phi[K])[:, :n], rows.scale, spread, drift,
+        rtab, rows.feedforward, rows.offset, refine, tables.num_times, C @ Phi_x[K],
+        rows.scale, spread, parts.row_drift if between_samples else None,
     )  # fmt: skip
 
 
@@ -459,7 +612,7 @@ def flow_steps(flow, time_step: float, refine: int) -> tuple:
 
 def scaled_flow_bounds(loop: ClosedLoop, rows: RegionRows, time_step: float, refine: int):
     """``FlowBounds`` of the loop's flow for ``rows`` scaled by ``1 / scale``, on sub-steps of
-    ``time_step / refine`` s (what ``row_tables`` takes as ``bounds``)."""
+    ``time_step / refine`` s (what ``row_means`` takes as ``bounds``)."""
     flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
     Cs = rows.rows / rows.scale[:, None]
     return flow_bounds(flow, Cs, time_step=time_step / int(refine), substeps=BETWEEN_SUBSTEPS_FINE)
@@ -879,11 +1032,11 @@ def split_risk(p: float, share: float) -> tuple[float, float]:
 
 def region_obstacle(loop, tables, limits: Limits, p_region: float, *, x_bar=None, u_bar=None,
                     refine: int = DEFAULT_REFINE, between_samples: bool = True,
-                    bounds: FlowBounds | None = None, steps=None) -> RegionObstacle:  # fmt: skip
+                    parts: FlowParts | None = None) -> RegionObstacle:  # fmt: skip
     """The ``RegionObstacle`` of ``limits`` for the loop with configuration ``tables`` about
-    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine``, ``bounds`` and ``steps``)."""
+    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine`` and ``parts``)."""
     rows = region_rows(loop, limits, x_bar, u_bar)
     rt = row_tables(loop, tables, rows, refine=refine, between_samples=between_samples,
-                    bounds=bounds, steps=steps)  # fmt: skip
+                    parts=parts)  # fmt: skip
     return RegionObstacle(rt, rows.lower, rows.upper, p_region,
                           between_samples=between_samples, names=rows.names)  # fmt: skip

@@ -35,10 +35,9 @@ from ..obstacle.region import (
     DEFAULT_REFINE,
     LimitedObstacle,
     RegionObstacle,
-    flow_steps,
+    flow_parts,
     region_obstacle,
     region_rows,
-    scaled_flow_bounds,
     split_risk,
     symmetric_input_limits,
 )
@@ -58,6 +57,10 @@ MEMO_SIZE = 2048
 REGION_MEMO_SIZE = 32
 #: How many worlds (version, size) a policy keeps the grown primitives of.
 WORLD_MEMO_SIZE = 4
+#: How many flows a policy keeps the region's shared parts of (``region.FlowParts``: the
+#: flow's bounds and steps, the rows' drift and series terms, the mean tables; a few MB each):
+#: the cells of a relinearised robot share one flow.
+FLOW_MEMO_SIZE = 4
 
 
 @dataclass(frozen=True)
@@ -81,7 +84,8 @@ class PolicyMemo:
     """What a ``SelectionPolicy`` memoises, as an object several policies can share: the
     LQG-Obstacles per (cell, world version, size, p) (``obstacles``), one per world with its
     grown primitives and broad phase (``worlds``), the cells' covariance rows (``rows``) and
-    control obstacles (``controls``).
+    control obstacles (``controls``), the region obstacles per loop (``regions``) and what the
+    regions of one flow share (``flows``: ``region.FlowParts``).
 
     Every entry is a function of its key, of the robot model's cell and of the policy's
     settings, so policies of one robot model, one scenario (one world) and the same settings
@@ -96,7 +100,7 @@ class PolicyMemo:
         self.rows: dict = {}
         self.controls: OrderedDict = OrderedDict()  # cell key → the cell's RegionObstacle
         self.regions: OrderedDict = OrderedDict()  # a loop's matrices (bytes) → its region
-        self.flows: dict = {}  # a flow and rows (bytes) → (FlowBounds, its steps)
+        self.flows: OrderedDict = OrderedDict()  # a flow, rows and grid → its FlowParts
         self._owner: tuple | None = None
         self._keep: tuple = ()  # the owner's objects, so that their ids stay theirs
 
@@ -330,21 +334,26 @@ class SelectionPolicy:
         if found is not None:
             self.memo.regions.move_to_end(key)
             return found
-        # What depends on the flow alone is shared by the cells of one flow.
+        # What depends on the flow alone (with the means, unless the cell's step acts on
+        # them otherwise: ``region.row_tables``) is shared by the cells of one flow.
         rows = region_rows(loop, self.limits, x_bar, u_bar)
         parts = (loop.A_aug, loop.B_aug, loop.M_aug, rows.rows, rows.scale)
-        fkey = tuple(np.asarray(a, dtype=float).tobytes() for a in parts) + (tables.time_step,)
-        shared = self.memo.flows.get(fkey)
+        fkey = tuple(np.asarray(a, dtype=float).tobytes() for a in parts)
+        fkey += (tables.time_step, tables.num_times, self.between_samples)
+        flows = self.memo.flows
+        shared = flows.get(fkey)
         if shared is None:
-            flow = (loop.A_aug, loop.B_aug, loop.M_aug)
-            shared = (
-                scaled_flow_bounds(loop, rows, tables.time_step, DEFAULT_REFINE),
-                flow_steps(flow, tables.time_step, DEFAULT_REFINE),
-            )
-            self.memo.flows[fkey] = shared
+            shared = flows[fkey] = flow_parts(
+                loop, rows, tables.time_step, tables.num_times, refine=DEFAULT_REFINE,
+                between_samples=self.between_samples,
+            )  # fmt: skip
+            while len(flows) > FLOW_MEMO_SIZE:
+                flows.popitem(last=False)
+        else:
+            flows.move_to_end(fkey)
         found = region_obstacle(
             loop, tables, self.limits, self.region_p, x_bar=x_bar, u_bar=u_bar,
-            between_samples=self.between_samples, bounds=shared[0], steps=shared[1],
+            between_samples=self.between_samples, parts=shared,
         )  # fmt: skip
         self.memo.regions[key] = found
         while len(self.memo.regions) > REGION_MEMO_SIZE:
