@@ -63,6 +63,7 @@ from .obstacle import validate_probability
 __all__ = [
     "DEFAULT_REFINE",
     "BETWEEN_SUBSTEPS_FINE",
+    "CovarianceMaps",
     "FlowParts",
     "LimitedObstacle",
     "RegionObstacle",
@@ -70,6 +71,8 @@ __all__ = [
     "RowMeans",
     "RowTables",
     "affine_rows",
+    "covariance_maps",
+    "envelope_from_forms",
     "envelope_series",
     "fine_states",
     "flow_parts",
@@ -83,6 +86,8 @@ __all__ = [
     "same_step",
     "scaled_flow_bounds",
     "split_risk",
+    "step_covariances",
+    "sub_steps",
     "symmetric_input_limits",
     "variance_envelope",
 ]
@@ -101,6 +106,10 @@ SD_FLOOR = 1e-150
 CHUNK = 8
 #: Sub-steps per block of the block screen (``RegionBlocks``).
 BLOCK = 16
+#: Multiply-adds of one product in ``CovarianceMaps.apply`` at most (its columns are cut in
+#: blocks this small): a product this small runs on the calling thread, so the per-cell work
+#: does not wait for other threads on a loaded machine.
+SMALL_PRODUCT = 2**18
 #: Relative allowance for rounding in the compiled block screen's regrouped sums (the x̂ and
 #: target parts of the block centres summed apart): far above the sums' rounding error, far
 #: below any margin that matters.
@@ -123,6 +132,109 @@ def same_step(a, b) -> bool:
     )
 
 
+def sub_steps(flow_h, refine: int) -> tuple:
+    """``(F_h^s, g_s, Q_s)`` for s = 0 … refine − 1, shapes (refine, 2n, 2n), (refine, 2n, d),
+    (refine, 2n, 2n): s sub-steps of the flow's ``flow_h = (F_h, G_h, Q_h)``, with ``g_s =
+    Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ``."""
+    F_h, G_h, Q_h = flow_h
+    n2, d = G_h.shape
+    Fs = np.empty((refine, n2, n2))
+    gs = np.empty((refine, n2, d))
+    Qs = np.empty((refine, n2, n2))
+    Fs[0], gs[0], Qs[0] = np.eye(n2), np.zeros((n2, d)), np.zeros((n2, n2))
+    for i in range(1, refine):
+        Fs[i], gs[i] = F_h @ Fs[i - 1], F_h @ gs[i - 1] + G_h
+        Qs[i] = F_h @ Qs[i - 1] @ F_h.T + Q_h
+    return Fs, gs, Qs
+
+
+def step_covariances(step, Y0, num_steps: int) -> np.ndarray:
+    """``Y_j`` (N + 1, 2n, 2n): the covariance of y at the steps' starts ``t_j`` under the
+    tables' ``step = (F, G, Q)``, ``Y_{j+1} = F Y_j Fᵀ + Q`` from ``Y0``."""
+    F, _, Q = step
+    Y = np.empty((num_steps + 1, *F.shape))
+    Y[0] = np.asarray(Y0, dtype=float)
+    for j in range(num_steps):
+        Y[j + 1] = F @ Y[j] @ F.T + Q
+    return Y
+
+
+@dataclass(frozen=True, eq=False)
+class CovarianceMaps:
+    """Linear maps from the covariance ``Y_j`` of y at a step's start to what the region needs
+    of the covariance ``Y_{j,s} = F_h^s Y_j F_h^sᵀ + Q_s`` at its sub-instants s < refine,
+    without forming ``Y_{j,s}``: on the upper triangle of ``Y_j`` (``upper``, P = n₂(n₂ + 1)/2
+    entries) the ``weights`` and ``offset`` (refine, M) (the ``Q_s`` part) give per sub-step
+    the M values ``(C Y Cᵀ)_{ab}`` (a ≤ b, the rows' covariance, ``pairs``), then, with
+    ``num_terms`` T > 0, ``u_i Y u_iᵀ`` for the rows u_i of the series terms
+    (``envelope_series``' U) and ``tr Y``. ``weights`` (B, P, w): the (P, refine · M) map cut
+    in B blocks of w columns (zero-padded; ``SMALL_PRODUCT``). Functions of the flow's
+    sub-step and the rows alone."""
+
+    upper: tuple
+    pairs: tuple
+    weights: np.ndarray
+    offset: np.ndarray
+    num_terms: int
+
+    def apply(self, Y: np.ndarray) -> tuple:
+        """For the step starts' covariances ``Y`` (N, 2n, 2n): the rows' covariance (K, r, r)
+        (K = N · refine sub-instants, row units²), and with terms the quadratic forms (K, T) and
+        the traces (K,), else None and None."""
+        N = Y.shape[0]
+        refine, M = self.offset.shape
+        packed = np.ascontiguousarray(Y[:, self.upper[0], self.upper[1]])  # (N, P)
+        vals = np.matmul(packed, self.weights)  # (B, N, w): one small product per block
+        vals = vals.transpose(1, 0, 2).reshape(N, -1)[:, : refine * M].reshape(N, refine, M)
+        vals = (vals + self.offset[None]).reshape(N * refine, M)
+        a, b = self.pairs
+        r = int(a.max()) + 1
+        sigma = np.empty((N * refine, r, r))
+        sigma[:, a, b] = vals[:, : a.size]
+        sigma[:, b, a] = vals[:, : a.size]
+        if not self.num_terms:
+            return sigma, None, None
+        quad = vals[:, a.size : a.size + self.num_terms]
+        return sigma, quad, vals[:, -1]
+
+
+def covariance_maps(flow_h, refine: int, C_rows, terms=None, *, num_steps: int = 1):
+    """``CovarianceMaps`` of the rows ``C_rows`` (r, 2n) and the series rows ``terms`` (T, 2n)
+    (None: the rows' covariance alone) over ``refine`` sub-steps of the flow's ``flow_h``, for
+    ``num_steps`` N step starts at a time (it sets the blocks' width)."""
+    Fs, _, Qs = sub_steps(flow_h, int(refine))
+    C = np.asarray(C_rows, dtype=float)
+    r, n2 = C.shape
+    a, b = np.triu_indices(r)
+    iu, ju = np.triu_indices(n2)
+    CF = C @ Fs  # (refine, r, 2n)
+    # Per sub-step, the quadratic forms' matrices W with value Σ_pq W_pq Y_pq, M of them.
+    parts = [CF[:, a, :, None] * CF[:, b, None, :]]  # (refine, r(r+1)/2, 2n, 2n)
+    offs = [(C @ Qs @ C.T)[:, a, b]]
+    if terms is not None:
+        U = np.asarray(terms, dtype=float)
+        UF = U @ Fs  # (refine, T, 2n)
+        parts.append(UF[:, :, :, None] * UF[:, :, None, :])
+        parts.append((np.swapaxes(Fs, 1, 2) @ Fs)[:, None])  # tr(F Y Fᵀ) = Σ (FᵀF)_pq Y_pq
+        offs.append(np.einsum("ip,spq,iq->si", U, Qs, U))
+        offs.append(np.einsum("spp->s", Qs)[:, None])
+    W = np.concatenate(parts, axis=1)
+    # A symmetric Y from its upper triangle: W_pq + W_qp off the diagonal, W_pp on it.
+    packed = (W + np.swapaxes(W, 2, 3))[:, :, iu, ju]
+    packed[:, :, iu == ju] *= 0.5
+    cols = packed.shape[0] * packed.shape[1]
+    flat = packed.transpose(2, 0, 1).reshape(iu.size, cols)
+    width = max(1, SMALL_PRODUCT // (max(1, int(num_steps)) * iu.size))
+    blocks = -(-cols // width)
+    padded = np.zeros((iu.size, blocks * width))
+    padded[:, :cols] = flat
+    weights = np.ascontiguousarray(padded.reshape(iu.size, blocks, width).transpose(1, 0, 2))
+    return CovarianceMaps(
+        upper=(iu, ju), pairs=(a, b), weights=weights, offset=np.concatenate(offs, axis=1),
+        num_terms=0 if terms is None else int(np.shape(terms)[0]),
+    )  # fmt: skip
+
+
 def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None):
     """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
     2n, b) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] z + Gam[k] c`` for ``ŷ(0) = basis
@@ -132,8 +244,7 @@ def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None):
     step's start: ``s_{j r + s}`` is s sub-steps of the flow from the step's start ``t_j``, so
     with ``F_h^s``, ``g_s = Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ`` every
     sub-instant follows from the N step starts by one product per sub-step s."""
-    F, G, Q = step
-    F_h, G_h, Q_h = flow_h
+    F, G, _ = step
     n2, d = G.shape
     X = np.eye(n2) if basis is None else np.asarray(basis, dtype=float)
     b = X.shape[1]
@@ -144,14 +255,7 @@ def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None):
     P0[0], g0[0] = X, np.zeros((n2, d))
     for j in range(num_steps):
         P0[j + 1], g0[j + 1] = F @ P0[j], F @ g0[j] + G
-    # Within a step: F_h^s, g_s, Q_s for s = 0 … refine − 1.
-    Fs = np.empty((refine, n2, n2))
-    gs = np.empty((refine, n2, d))
-    Qs = np.empty((refine, n2, n2))
-    Fs[0], gs[0], Qs[0] = np.eye(n2), np.zeros((n2, d)), np.zeros((n2, n2))
-    for i in range(1, refine):
-        Fs[i], gs[i] = F_h @ Fs[i - 1], F_h @ gs[i - 1] + G_h
-        Qs[i] = F_h @ Qs[i - 1] @ F_h.T + Q_h
+    Fs, gs, Qs = sub_steps(flow_h, refine)
     Phi = np.empty((K + 1, n2, b))
     Gam = np.empty((K + 1, n2, d))
     by_sub = (num_steps, refine)  # the first K entries as (step, sub-step)
@@ -162,10 +266,7 @@ def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None):
     Phi[K], Gam[K] = P0[num_steps], g0[num_steps]
     if Y0 is None:
         return Phi, Gam, None
-    Y = np.empty((num_steps + 1, n2, n2))
-    Y[0] = np.asarray(Y0, dtype=float)
-    for j in range(num_steps):
-        Y[j + 1] = F @ Y[j] @ F.T + Q
+    Y = step_covariances(step, Y0, num_steps)
     Ys = np.empty((K + 1, n2, n2))
     Ys_v = Ys[:K].reshape(*by_sub, n2, n2)
     for i in range(refine):
@@ -209,12 +310,19 @@ def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None, *, series=None) -> n
     one flow share it). Only the diagonal is used (the rows are tested one by one); it is far
     tighter than a Loewner envelope through ``‖Y_k‖`` when the rows see fast states."""
     U, tail_rows, q = envelope_series(flow, C_rows, h, Q_h) if series is None else series
-    r = np.shape(C_rows)[0]
-    K = Ys.shape[0]
     # ‖u Z‖² = u Y_k uᵀ for every term's every row at once: (K, (L + 1) r).
     quad = np.einsum("kia,ia->ki", U @ Ys, U)
+    return envelope_from_forms(quad, np.einsum("kaa->k", Ys), tail_rows, q)
+
+
+def envelope_from_forms(quad, trace, tail_rows: float, q) -> np.ndarray:
+    """``variance_envelope`` from the quadratic forms ``quad`` (K, (L + 1) r) of its series
+    rows (``envelope_series``' U, in order) with the covariances, their traces (K,), the
+    series' tail factor and ``q`` (r,): diag(v) (K, r, r), row units²."""
+    r = q.shape[0]
+    K = quad.shape[0]
     root = np.sqrt(np.maximum(quad, 0.0)).reshape(K, -1, r).sum(axis=1)
-    norm_Z = np.sqrt(np.maximum(np.einsum("kaa->k", Ys), 0.0))
+    norm_Z = np.sqrt(np.maximum(trace, 0.0))
     root += (tail_rows * norm_Z)[:, None]
     var = (root**2 + q[None]) * (1 + 1e-9)
     return var[:, :, None] * np.eye(r)[None]
@@ -428,7 +536,8 @@ class FlowParts:
     ``drift_bound`` over h = Δ / refine) and ``series`` (``envelope_series``), all None without
     ``between_samples``; ``means``: the rows' means predicted with the flow's own step over Δ
     (``RowMeans``), which are every cell's whose step acts on the mean as it does
-    (``same_mean_step``)."""
+    (``same_mean_step``); ``covariance``: the sub-steps' ``CovarianceMaps`` of the rows (and
+    of the series terms with ``between_samples``)."""
 
     flow: tuple
     C: np.ndarray
@@ -438,6 +547,7 @@ class FlowParts:
     num_times: int
     steps: tuple
     means: RowMeans
+    covariance: CovarianceMaps
     bounds: FlowBounds | None = None
     row_drift: np.ndarray | None = None
     series: tuple | None = None
@@ -524,10 +634,12 @@ def flow_parts(
         drift = np.array([drift_bound(C[i : i + 1], flow[0], h) for i in range(C.shape[0])])
         series = envelope_series(flow, C, h, Q_h=steps[1][2])
     means = row_means(steps[0], steps[1], rows, int(num_times) - 2, refine, bounds)
+    covariance = covariance_maps(steps[1], refine, C, None if series is None else series[0],
+                                 num_steps=int(num_times) - 2)  # fmt: skip
     return FlowParts(
         flow=flow, C=C, scale=rows.scale, time_step=float(time_step), refine=refine,
-        num_times=int(num_times), steps=steps, means=means, bounds=bounds, row_drift=drift,
-        series=series,
+        num_times=int(num_times), steps=steps, means=means, covariance=covariance,
+        bounds=bounds, row_drift=drift, series=series,
     )  # fmt: skip
 
 
@@ -578,19 +690,22 @@ def row_tables(
     N = tables.num_times - 2
     K = N * refine
     first = np.vstack([np.eye(n), np.zeros((n, n))])  # how x(0) − x̂(0) enters
-    Phi_x, _, Ys = fine_states(tables.step, step_h, Y0, N, refine, basis=first)
+    Phi_x, _, _ = fine_states(tables.step, step_h, None, N, refine, basis=first)
     means = parts.means
     if not same_mean_step(step_dt, tables.step):
         means = row_means(tables.step, step_h, rows, N, refine, parts.bounds)
     times = np.append(np.arange(K + 1) * h, np.inf)
-    sigma = C @ np.concatenate([Ys, Y_inf[None]]) @ C.T
+    # The covariances at the sub-instants through the flow's maps, from the steps' starts.
+    Y = step_covariances(tables.step, Y0, N)
+    sub, quad, trace = parts.covariance.apply(Y[:N])
+    sigma = np.concatenate([sub, C @ np.stack([Y[N], Y_inf]) @ C.T])
     sigma = 0.5 * (sigma + np.swapaxes(sigma, 1, 2))
     between = spread = None
     if between_samples:
         Cs = C / rows.scale[:, None]
         between = dataclasses.replace(
             means.between,
-            Sigma_bar=variance_envelope(flow, C, Ys[:K], h, series=parts.series),
+            Sigma_bar=envelope_from_forms(quad, trace, *parts.series[1:]),
             grid_covariance=sigma,
             initial_rows=(Cs @ Phi_x[:K]) * rows.scale[None, :, None],
         )
