@@ -71,6 +71,7 @@ __all__ = [
     "RowMeans",
     "RowTables",
     "affine_rows",
+    "block_means",
     "covariance_maps",
     "envelope_from_forms",
     "envelope_series",
@@ -429,7 +430,8 @@ class RowTables:
     n): ``Φ(s_k)[:, :n]``, how it reaches the augmented state at each sub-instant, and
     ``row_drift`` (r,): per row ``κ_i ≥ max_{τ ≤ h} ‖c_i (e^{Ãτ} − I)‖`` (row units), for a
     degraded estimate's envelope (``with_initial_covariance``); None without
-    ``between_samples``.
+    ``between_samples``. ``mean_tables``: the ``RowMeans`` these tables' means are (None: unknown);
+    the region's block bounds of the cells sharing them share theirs.
     """
 
     tables: PredictionTables
@@ -441,6 +443,7 @@ class RowTables:
     scale: np.ndarray
     initial_spread: np.ndarray | None = None
     row_drift: np.ndarray | None = None
+    mean_tables: RowMeans | None = None
 
     @property
     def times(self) -> np.ndarray:
@@ -519,12 +522,16 @@ class RowMeans:
     ``CG`` (K + 2, r, d) (without the feedforward), ``steady`` (2n, d): ``ŷ_∞ = steady c``, and
     ``between``: the chord terms (``prediction.chord_terms``) of the rows scaled by ``1 /
     scale``, None without ``between_samples``; its initial rows are not the cell's (each cell
-    sets its own, ``row_tables``)."""
+    sets its own, ``row_tables``). ``blocks``: what ``RegionBlocks`` derives from these means
+    alone (``block_means``), per block size and feedforward, kept for the cells sharing them."""
 
     RF: np.ndarray
     CG: np.ndarray
     steady: np.ndarray
     between: object = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "blocks", {})
 
 
 @dataclass(frozen=True, eq=False)
@@ -716,7 +723,7 @@ def row_tables(
     )  # fmt: skip
     return RowTables(
         rtab, rows.feedforward, rows.offset, refine, tables.num_times, C @ Phi_x[K],
-        rows.scale, spread, parts.row_drift if between_samples else None,
+        rows.scale, spread, parts.row_drift if between_samples else None, means,
     )  # fmt: skip
 
 
@@ -734,6 +741,51 @@ def scaled_flow_bounds(loop: ClosedLoop, rows: RegionRows, time_step: float, ref
 
 
 # -- the obstacle --------------------------------------------------------------------------
+def block_means(tables: RowTables, size: int) -> dict:
+    """What ``RegionBlocks`` holds of the means of ``tables`` alone (its doc), by attribute
+    name: ``R_inf``, ``mid``, ``spread``, ``eps``, ``gain``, ``cgain``, ``steady_map``, the flat
+    layouts and the exact test's gathered gains, for blocks of ``size`` sub-steps."""
+    b = tables.tables.between
+    K = tables.UF.shape[0] - 2
+    nb = -(-K // size)
+    M = b.steady_map
+    RF, RG = tables.UF[: K + 1], tables.UG[: K + 1]
+    R_inf = tables.UG[K + 1]
+    eps = np.abs(RF @ M + RG - R_inf)
+    eta = np.abs(b.accel_x @ M + b.accel_c)  # (K, r, d), 0 in exact arithmetic
+    g = b.chord_scale * np.linalg.norm(b.accel_x, axis=1) + b.rate_gain  # (K, n)
+    h = b.chord_scale * np.linalg.norm(eta, axis=1) + b.rate_offset[:, None]  # (K, d)
+    r, n = RF.shape[1:]
+    d = RG.shape[2]
+    mid, spread = np.empty((nb, r, n)), np.empty((nb, r, n))
+    eps_b = np.empty((nb, r, d))
+    gain, cgain = np.empty((nb, n)), np.empty((nb, d))
+    for i in range(nb):
+        grid = slice(i * size, min((i + 1) * size, K) + 1)
+        sub = slice(i * size, min((i + 1) * size, K))
+        hi, lo = RF[grid].max(axis=0), RF[grid].min(axis=0)
+        mid[i], spread[i] = 0.5 * (hi + lo), 0.5 * (hi - lo) * (1 + 1e-12)
+        eps_b[i] = eps[grid].max(axis=0)
+        gain[i], cgain[i] = g[sub].max(axis=0), h[sub].max(axis=0)
+    # Per block, the gains its exact test gathers (grid times, then sub-steps).
+    grid = np.minimum(np.arange(nb)[:, None] * size + np.arange(size + 1), K)
+    sub = np.minimum(np.arange(nb)[:, None] * size + np.arange(size), K - 1)
+    return {
+        "R_inf": R_inf, "mid": mid, "spread": spread, "eps": eps_b, "gain": gain,
+        "cgain": cgain, "steady_map": M, "mid_flat": mid.reshape(nb * r, n),
+        "spread_flat": np.concatenate([spread, eps_b], axis=2).reshape(nb * r, n + d),
+        "gain_flat": np.concatenate([gain, cgain], axis=1),  # (nb, n + d)
+        "grid": grid, "sub": sub,
+        "UG": np.ascontiguousarray(tables.UG[grid]),  # (nb, B + 1, r, d)
+        # The x̂ gains in the same layout, flat for one product per cycle.
+        "UF_flat": np.ascontiguousarray(tables.UF[grid]).reshape(-1, n),
+        "accel_x_flat": np.ascontiguousarray(b.accel_x[sub]).reshape(-1, n),
+        "accel_c": np.ascontiguousarray(b.accel_c[sub]),  # (nb, B, r, d)
+        "rate_gain": np.ascontiguousarray(b.rate_gain[sub]),  # (nb, B, n)
+        "rate_offset": np.ascontiguousarray(b.rate_offset[sub]),  # (nb, B)
+    }  # fmt: skip
+
+
 class RegionBlocks:
     """Bounds of the rows' means over blocks of ``size`` sub-steps, for the block screen.
 
@@ -753,46 +805,25 @@ class RegionBlocks:
         b = tables.tables.between
         K = tables.UF.shape[0] - 2
         self.size = int(size)
-        nb = -(-K // self.size)
-        M = b.steady_map
-        RF, RG = tables.UF[: K + 1], tables.UG[: K + 1]
-        self.R_inf = tables.UG[K + 1]
-        eps = np.abs(RF @ M + RG - self.R_inf)
-        eta = np.abs(b.accel_x @ M + b.accel_c)  # (K, r, d), 0 in exact arithmetic
-        g = b.chord_scale * np.linalg.norm(b.accel_x, axis=1) + b.rate_gain  # (K, n)
-        h = b.chord_scale * np.linalg.norm(eta, axis=1) + b.rate_offset[:, None]  # (K, d)
+        means = tables.mean_tables
+        if means is None:
+            shared = block_means(tables, self.size)
+        else:  # the cells of one mean share it (per block size and feedforward)
+            key = (self.size, tables.feedforward.tobytes())
+            shared = means.blocks.get(key)
+            if shared is None:
+                shared = means.blocks[key] = block_means(tables, self.size)
+        vars(self).update(shared)
         sd_g = np.sqrt(np.maximum(np.einsum("jii->ji", tables.Sigma_u[: K + 1]), 0.0))
         sd_s = np.sqrt(np.einsum("jii->ji", b.Sigma_bar))
-        r, n = RF.shape[1:]
-        d = RG.shape[2]
-        self.mid, self.spread = np.empty((nb, r, n)), np.empty((nb, r, n))
-        self.eps, self.sd_max = np.empty((nb, r, d)), np.empty((nb, r))
-        self.gain, self.cgain = np.empty((nb, n)), np.empty((nb, d))
-        for i in range(nb):
-            grid = slice(i * self.size, min((i + 1) * self.size, K) + 1)
-            sub = slice(i * self.size, min((i + 1) * self.size, K))
-            hi, lo = RF[grid].max(axis=0), RF[grid].min(axis=0)
-            self.mid[i], self.spread[i] = 0.5 * (hi + lo), 0.5 * (hi - lo) * (1 + 1e-12)
-            self.eps[i] = eps[grid].max(axis=0)
-            self.gain[i], self.cgain[i] = g[sub].max(axis=0), h[sub].max(axis=0)
-            self.sd_max[i] = np.maximum(sd_g[grid].max(axis=0), sd_s[sub].max(axis=0))
-        self.steady_map = M
+        starts = np.arange(0, K, self.size)
+        # Per block the largest deviation over its grid times (its end included) and sub-steps.
+        grid_max = np.maximum.reduceat(sd_g[:K], starts, axis=0)
+        ends = np.minimum(starts + self.size, K)
+        grid_max = np.maximum(grid_max, sd_g[ends])
+        self.sd_max = np.maximum(grid_max, np.maximum.reduceat(sd_s, starts, axis=0))
         self.offset = tables.offset
         self.scale = tables.scale
-        self.mid_flat = self.mid.reshape(nb * r, n)
-        self.spread_flat = np.concatenate([self.spread, self.eps], axis=2).reshape(nb * r, n + d)
-        self.gain_flat = np.concatenate([self.gain, self.cgain], axis=1)  # (nb, n + d)
-        # Per block, the gains its exact test gathers (grid times, then sub-steps).
-        grid = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size + 1), K)
-        sub = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size), K - 1)
-        self.grid, self.sub = grid, sub
-        self.UG = np.ascontiguousarray(tables.UG[grid])  # (nb, B + 1, r, d)
-        # The x̂ gains in the same layout, flat for one product per cycle.
-        self.UF_flat = np.ascontiguousarray(tables.UF[grid]).reshape(-1, n)
-        self.accel_x_flat = np.ascontiguousarray(b.accel_x[sub]).reshape(-1, n)
-        self.accel_c = np.ascontiguousarray(b.accel_c[sub])  # (nb, B, r, d)
-        self.rate_gain = np.ascontiguousarray(b.rate_gain[sub])  # (nb, B, n)
-        self.rate_offset = np.ascontiguousarray(b.rate_offset[sub])  # (nb, B)
 
     def bounds(self, x_hat, targets):
         """Upper and lower bounds (nb, k, r) of the rows' means and chord errors over each
