@@ -92,9 +92,12 @@ def test_a_region_built_with_shared_parts_is_the_one_built_from_scratch(quad):
     assert fresh.tables.UF is not parts.means.RF
     assert_same(shared.tables, fresh.tables, "tables")
     assert_same(shared, fresh)
-    # And they are the second cell's, not the first's: its covariances differ.
+    # And they are the second cell's, not the first's: its covariances differ; the blocks'
+    # mean bounds are the first's, their deviations its own.
     other = policy.region_obstacle(first)
     assert not np.array_equal(other.tables.Sigma_u, shared.tables.Sigma_u)
+    assert shared.blocks.mid is other.blocks.mid
+    assert not np.array_equal(shared.blocks.sd_max, other.blocks.sd_max)
 
 
 def test_the_flows_means_are_each_cells_own_to_round_off(quad):
