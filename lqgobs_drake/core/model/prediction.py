@@ -98,7 +98,15 @@ def _series(C, A, h):
         term = term @ (A * h) / k
         terms.append(term)
     x = arg / (last + 1)
-    return terms, float(np.linalg.norm(term, 2)) * x / (1.0 - x)
+    return terms, _spectral_norm(term) * x / (1.0 - x)
+
+
+def _spectral_norm(M) -> float:
+    """``‖M‖₂`` of a matrix (d, k): for a single row or column its Euclidean norm (the same
+    number, without a singular value decomposition)."""
+    if min(M.shape) == 1:
+        return float(np.sqrt(np.sum(M * M)))
+    return float(np.linalg.norm(M, 2))
 
 
 def drift_bound(C, A, h: float) -> float:
@@ -107,7 +115,7 @@ def drift_bound(C, A, h: float) -> float:
     ``C (e^{Aτ} − I) = Σ_{k≥1} C A^k τ^k / k!``, bounded term by term at τ = h.
     """
     terms, tail = _series(C, A, h)
-    total = sum(float(np.linalg.norm(t, 2)) for t in terms[1:]) + tail
+    total = sum(_spectral_norm(t) for t in terms[1:]) + tail
     return total * (1 + BOUND_RTOL)
 
 
