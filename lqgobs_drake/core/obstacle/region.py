@@ -33,6 +33,14 @@ screened with two thresholds on the standardised margins ``z``: some ``z < Φ⁻
 a target inside at once (one tail alone exceeds p); every ``z ≥ Φ⁻¹(1 − p / s)`` (s the
 number of finite sides) leaves that instant outside (each tail ≤ p / s). Only the entries
 left undecided get their tails computed. The decisions are those of the full sum.
+
+Shared parts. The cells of one flow (the quadrotor's, relinearised per position: each cell
+has its own filter gain, covariance and frame update) share what depends on the flow, the
+rows and the grid alone (``FlowParts``): the flow's steps and bounds, the envelope's series
+and the maps from a step's covariance to its sub-instants' (``CovarianceMaps``), and the
+means. The estimation error's mean is 0, so the means stay on x = x̂, where a frame's update
+acts as the identity: they are predicted with the flow's own step, once, whenever a cell's
+step acts there as the flow's does (``same_mean_step``). A cell computes its covariances.
 """
 
 from __future__ import annotations

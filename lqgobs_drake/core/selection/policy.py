@@ -324,7 +324,9 @@ class SelectionPolicy:
     def _build_region(self, cell) -> RegionObstacle:
         """The region obstacle of ``cell``, or the one already built for a cell of the same
         loop (its flow, one-step transition, initial covariance and grid equal to the bit:
-        the quadrotor's hover cells share them), whose tables would be the same."""
+        the quadrotor's hover cells share them), whose tables would be the same. Cells of one
+        flow, rows and grid share its ``region.FlowParts`` (``PolicyMemo.flows``), so that a new
+        cell computes little beyond its covariances."""
         _, _, x_bar, u_bar = self.robot.controller_gains()
         loop, tables = cell.closed_loop, cell.tables
         parts = (loop.A_aug, loop.B_aug, loop.M_aug, loop.P, loop.L, loop.E, *tables.step)
