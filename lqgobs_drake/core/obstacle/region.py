@@ -244,11 +244,12 @@ def covariance_maps(flow_h, refine: int, C_rows, terms=None, *, num_steps: int =
     )  # fmt: skip
 
 
-def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None):
+def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None, gain=True):
     """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
     2n, b) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] z + Gam[k] c`` for ``ŷ(0) = basis
     z`` (``basis`` (2n, b); None: the identity, b = 2n), and its covariance ``Ys`` (K + 1, 2n,
-    2n) from ``Y0`` (None: not computed, ``Ys`` None). Within a step the flow's sub-step
+    2n) from ``Y0`` (None: not computed, ``Ys`` None); ``gain`` False: ``Gam`` not computed
+    (None). Within a step the flow's sub-step
     ``flow_h``; at each step's end the tables' exact ``step`` (with the frame's update) from the
     step's start: ``s_{j r + s}`` is s sub-steps of the flow from the step's start ``t_j``, so
     with ``F_h^s``, ``g_s = Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ`` every
@@ -260,19 +261,27 @@ def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None):
     K = num_steps * refine
     # The steps' starts: F^j X, Γ_j, Y_j (N + 1 of them).
     P0 = np.empty((num_steps + 1, n2, b))
-    g0 = np.empty((num_steps + 1, n2, d))
-    P0[0], g0[0] = X, np.zeros((n2, d))
+    P0[0] = X
     for j in range(num_steps):
-        P0[j + 1], g0[j + 1] = F @ P0[j], F @ g0[j] + G
+        P0[j + 1] = F @ P0[j]
     Fs, gs, Qs = sub_steps(flow_h, refine)
-    Phi = np.empty((K + 1, n2, b))
-    Gam = np.empty((K + 1, n2, d))
     by_sub = (num_steps, refine)  # the first K entries as (step, sub-step)
-    Phi_v, Gam_v = Phi[:K].reshape(*by_sub, n2, b), Gam[:K].reshape(*by_sub, n2, d)
+    Phi = np.empty((K + 1, n2, b))
+    Phi_v = Phi[:K].reshape(*by_sub, n2, b)
     for i in range(refine):  # one batched product per sub-step over the step starts
         Phi_v[:, i] = Fs[i] @ P0[:num_steps]
-        Gam_v[:, i] = Fs[i] @ g0[:num_steps] + gs[i]
-    Phi[K], Gam[K] = P0[num_steps], g0[num_steps]
+    Phi[K] = P0[num_steps]
+    Gam = None
+    if gain:
+        g0 = np.empty((num_steps + 1, n2, d))
+        g0[0] = np.zeros((n2, d))
+        for j in range(num_steps):
+            g0[j + 1] = F @ g0[j] + G
+        Gam = np.empty((K + 1, n2, d))
+        Gam_v = Gam[:K].reshape(*by_sub, n2, d)
+        for i in range(refine):
+            Gam_v[:, i] = Fs[i] @ g0[:num_steps] + gs[i]
+        Gam[K] = g0[num_steps]
     if Y0 is None:
         return Phi, Gam, None
     Y = step_covariances(step, Y0, num_steps)
@@ -705,7 +714,7 @@ def row_tables(
     N = tables.num_times - 2
     K = N * refine
     first = np.vstack([np.eye(n), np.zeros((n, n))])  # how x(0) − x̂(0) enters
-    Phi_x, _, _ = fine_states(tables.step, step_h, None, N, refine, basis=first)
+    Phi_x, _, _ = fine_states(tables.step, step_h, None, N, refine, basis=first, gain=False)
     means = parts.means
     if not same_mean_step(step_dt, tables.step):
         means = row_means(tables.step, step_h, rows, N, refine, parts.bounds)
