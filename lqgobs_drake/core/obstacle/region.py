@@ -33,6 +33,14 @@ screened with two thresholds on the standardised margins ``z``: some ``z < Φ⁻
 a target inside at once (one tail alone exceeds p); every ``z ≥ Φ⁻¹(1 − p / s)`` (s the
 number of finite sides) leaves that instant outside (each tail ≤ p / s). Only the entries
 left undecided get their tails computed. The decisions are those of the full sum.
+
+Shared parts. The cells of one flow (the quadrotor's, relinearised per position: each cell
+has its own filter gain, covariance and frame update) share what depends on the flow, the
+rows and the grid alone (``FlowParts``): the flow's steps and bounds, the envelope's series
+and the maps from a step's covariance to its sub-instants' (``CovarianceMaps``), and the
+means. The estimation error's mean is 0, so the means stay on x = x̂, where a frame's update
+acts as the identity: they are predicted with the flow's own step, once, whenever a cell's
+step acts there as the flow's does (``same_mean_step``). A cell computes its covariances.
 """
 
 from __future__ import annotations
@@ -63,19 +71,32 @@ from .obstacle import validate_probability
 __all__ = [
     "DEFAULT_REFINE",
     "BETWEEN_SUBSTEPS_FINE",
+    "CovarianceMaps",
+    "FlowParts",
     "LimitedObstacle",
     "RegionObstacle",
     "RegionRows",
+    "RowMeans",
     "RowTables",
     "affine_rows",
+    "block_means",
+    "covariance_maps",
+    "envelope_from_forms",
+    "envelope_series",
     "fine_states",
+    "flow_parts",
     "flow_steps",
+    "mean_steady",
     "region_rows",
+    "row_means",
     "row_tables",
     "region_obstacle",
+    "same_mean_step",
     "same_step",
     "scaled_flow_bounds",
     "split_risk",
+    "step_covariances",
+    "sub_steps",
     "symmetric_input_limits",
     "variance_envelope",
 ]
@@ -94,6 +115,10 @@ SD_FLOOR = 1e-150
 CHUNK = 8
 #: Sub-steps per block of the block screen (``RegionBlocks``).
 BLOCK = 16
+#: Multiply-adds of one product in ``CovarianceMaps.apply`` at most (its columns are cut in
+#: blocks this small): a product this small runs on the calling thread, so the per-cell work
+#: does not wait for other threads on a loaded machine.
+SMALL_PRODUCT = 2**18
 #: Relative allowance for rounding in the compiled block screen's regrouped sums (the x̂ and
 #: target parts of the block centres summed apart): far above the sums' rounding error, far
 #: below any margin that matters.
@@ -116,27 +141,12 @@ def same_step(a, b) -> bool:
     )
 
 
-def fine_states(step, flow_h, Y0, num_steps: int, refine: int):
-    """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
-    2n, 2n) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] ŷ(0) + Gam[k] c``, and its
-    covariance ``Ys`` (K + 1, 2n, 2n). Within a step the flow's sub-step ``flow_h``; at each
-    step's end the tables' exact ``step`` (with the frame's update) from the step's start:
-    ``s_{j r + s}`` is s sub-steps of the flow from the step's start ``t_j``, so with
-    ``F_h^s``, ``g_s = Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ`` every
-    sub-instant follows from the N step starts by one batched product."""
-    F, G, Q = step
+def sub_steps(flow_h, refine: int) -> tuple:
+    """``(F_h^s, g_s, Q_s)`` for s = 0 … refine − 1, shapes (refine, 2n, 2n), (refine, 2n, d),
+    (refine, 2n, 2n): s sub-steps of the flow's ``flow_h = (F_h, G_h, Q_h)``, with ``g_s =
+    Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ``."""
     F_h, G_h, Q_h = flow_h
-    n2, d = G.shape
-    K = num_steps * refine
-    # The steps' starts: F^j, Γ_j, Y_j (N + 1 of them).
-    P0 = np.empty((num_steps + 1, n2, n2))
-    g0 = np.empty((num_steps + 1, n2, d))
-    Y = np.empty((num_steps + 1, n2, n2))
-    P0[0], g0[0], Y[0] = np.eye(n2), np.zeros((n2, d)), np.asarray(Y0, dtype=float)
-    for j in range(num_steps):
-        P0[j + 1], g0[j + 1] = F @ P0[j], F @ g0[j] + G
-        Y[j + 1] = F @ Y[j] @ F.T + Q
-    # Within a step: F_h^s, g_s, Q_s for s = 0 … refine − 1.
+    n2, d = G_h.shape
     Fs = np.empty((refine, n2, n2))
     gs = np.empty((refine, n2, d))
     Qs = np.empty((refine, n2, n2))
@@ -144,19 +154,168 @@ def fine_states(step, flow_h, Y0, num_steps: int, refine: int):
     for i in range(1, refine):
         Fs[i], gs[i] = F_h @ Fs[i - 1], F_h @ gs[i - 1] + G_h
         Qs[i] = F_h @ Qs[i - 1] @ F_h.T + Q_h
-    Phi = np.empty((K + 1, n2, n2))
-    Gam = np.empty((K + 1, n2, d))
+    return Fs, gs, Qs
+
+
+def step_covariances(step, Y0, num_steps: int) -> np.ndarray:
+    """``Y_j`` (N + 1, 2n, 2n): the covariance of y at the steps' starts ``t_j`` under the
+    tables' ``step = (F, G, Q)``, ``Y_{j+1} = F Y_j Fᵀ + Q`` from ``Y0``."""
+    F, _, Q = step
+    Y = np.empty((num_steps + 1, *F.shape))
+    Y[0] = np.asarray(Y0, dtype=float)
+    for j in range(num_steps):
+        Y[j + 1] = F @ Y[j] @ F.T + Q
+    return Y
+
+
+@dataclass(frozen=True, eq=False)
+class CovarianceMaps:
+    """Linear maps from the covariance ``Y_j`` of y at a step's start to what the region needs
+    of the covariance ``Y_{j,s} = F_h^s Y_j F_h^sᵀ + Q_s`` at its sub-instants s < refine,
+    without forming ``Y_{j,s}``: on the upper triangle of ``Y_j`` (``upper``, P = n₂(n₂ + 1)/2
+    entries) the ``weights`` and ``offset`` (refine, M) (the ``Q_s`` part) give per sub-step
+    the M values ``(C Y Cᵀ)_{ab}`` (a ≤ b, the rows' covariance, ``pairs``), then, with
+    ``num_terms`` T > 0, ``u_i Y u_iᵀ`` for the rows u_i of the series terms
+    (``envelope_series``' U) and ``tr Y``. ``weights`` (B, P, w): the (P, refine · M) map cut
+    in B blocks of w columns (zero-padded; ``SMALL_PRODUCT``). Functions of the flow's
+    sub-step and the rows alone."""
+
+    upper: tuple
+    pairs: tuple
+    weights: np.ndarray
+    offset: np.ndarray
+    num_terms: int
+
+    def apply(self, Y: np.ndarray) -> tuple:
+        """For the step starts' covariances ``Y`` (N, 2n, 2n): the rows' covariance (K, r, r)
+        (K = N · refine sub-instants, row units²), and with terms the quadratic forms (K, T) and
+        the traces (K,), else None and None."""
+        N = Y.shape[0]
+        refine, M = self.offset.shape
+        packed = np.ascontiguousarray(Y[:, self.upper[0], self.upper[1]])  # (N, P)
+        vals = np.matmul(packed, self.weights)  # (B, N, w): one small product per block
+        vals = vals.transpose(1, 0, 2).reshape(N, -1)[:, : refine * M].reshape(N, refine, M)
+        vals = (vals + self.offset[None]).reshape(N * refine, M)
+        a, b = self.pairs
+        r = int(a.max()) + 1
+        sigma = np.empty((N * refine, r, r))
+        sigma[:, a, b] = vals[:, : a.size]
+        sigma[:, b, a] = vals[:, : a.size]
+        if not self.num_terms:
+            return sigma, None, None
+        quad = vals[:, a.size : a.size + self.num_terms]
+        return sigma, quad, vals[:, -1]
+
+
+def covariance_maps(flow_h, refine: int, C_rows, terms=None, *, num_steps: int = 1):
+    """``CovarianceMaps`` of the rows ``C_rows`` (r, 2n) and the series rows ``terms`` (T, 2n)
+    (None: the rows' covariance alone) over ``refine`` sub-steps of the flow's ``flow_h``, for
+    ``num_steps`` N step starts at a time (it sets the blocks' width)."""
+    Fs, _, Qs = sub_steps(flow_h, int(refine))
+    C = np.asarray(C_rows, dtype=float)
+    r, n2 = C.shape
+    a, b = np.triu_indices(r)
+    iu, ju = np.triu_indices(n2)
+    CF = C @ Fs  # (refine, r, 2n)
+    # Per sub-step, the quadratic forms' matrices W with value Σ_pq W_pq Y_pq, M of them.
+    parts = [CF[:, a, :, None] * CF[:, b, None, :]]  # (refine, r(r+1)/2, 2n, 2n)
+    offs = [(C @ Qs @ C.T)[:, a, b]]
+    if terms is not None:
+        U = np.asarray(terms, dtype=float)
+        UF = U @ Fs  # (refine, T, 2n)
+        parts.append(UF[:, :, :, None] * UF[:, :, None, :])
+        parts.append((np.swapaxes(Fs, 1, 2) @ Fs)[:, None])  # tr(F Y Fᵀ) = Σ (FᵀF)_pq Y_pq
+        offs.append(np.einsum("ip,spq,iq->si", U, Qs, U))
+        offs.append(np.einsum("spp->s", Qs)[:, None])
+    W = np.concatenate(parts, axis=1)
+    # A symmetric Y from its upper triangle: W_pq + W_qp off the diagonal, W_pp on it.
+    packed = (W + np.swapaxes(W, 2, 3))[:, :, iu, ju]
+    packed[:, :, iu == ju] *= 0.5
+    cols = packed.shape[0] * packed.shape[1]
+    flat = packed.transpose(2, 0, 1).reshape(iu.size, cols)
+    width = max(1, SMALL_PRODUCT // (max(1, int(num_steps)) * iu.size))
+    blocks = -(-cols // width)
+    padded = np.zeros((iu.size, blocks * width))
+    padded[:, :cols] = flat
+    weights = np.ascontiguousarray(padded.reshape(iu.size, blocks, width).transpose(1, 0, 2))
+    return CovarianceMaps(
+        upper=(iu, ju), pairs=(a, b), weights=weights, offset=np.concatenate(offs, axis=1),
+        num_terms=0 if terms is None else int(np.shape(terms)[0]),
+    )  # fmt: skip
+
+
+def fine_states(step, flow_h, Y0, num_steps: int, refine: int, *, basis=None, gain=True):
+    """The augmented state at every sub-instant ``s_k``, k = 0 … N · refine: ``Phi`` (K + 1,
+    2n, b) and ``Gam`` (K + 1, 2n, d) with ``ŷ(s_k) = Phi[k] z + Gam[k] c`` for ``ŷ(0) = basis
+    z`` (``basis`` (2n, b); None: the identity, b = 2n), and its covariance ``Ys`` (K + 1, 2n,
+    2n) from ``Y0`` (None: not computed, ``Ys`` None); ``gain`` False: ``Gam`` not computed
+    (None). Within a step the flow's sub-step
+    ``flow_h``; at each step's end the tables' exact ``step`` (with the frame's update) from the
+    step's start: ``s_{j r + s}`` is s sub-steps of the flow from the step's start ``t_j``, so
+    with ``F_h^s``, ``g_s = Σ_{i<s} F_h^i G_h`` and ``Q_s = Σ_{i<s} F_h^i Q_h F_h^iᵀ`` every
+    sub-instant follows from the N step starts by one product per sub-step s."""
+    F, G, _ = step
+    n2, d = G.shape
+    X = np.eye(n2) if basis is None else np.asarray(basis, dtype=float)
+    b = X.shape[1]
+    K = num_steps * refine
+    # The steps' starts: F^j X, Γ_j, Y_j (N + 1 of them).
+    P0 = np.empty((num_steps + 1, n2, b))
+    P0[0] = X
+    for j in range(num_steps):
+        P0[j + 1] = F @ P0[j]
+    Fs, gs, Qs = sub_steps(flow_h, refine)
+    by_sub = (num_steps, refine)  # the first K entries as (step, sub-step)
+    Phi = np.empty((K + 1, n2, b))
+    Phi_v = Phi[:K].reshape(*by_sub, n2, b)
+    for i in range(refine):  # one batched product per sub-step over the step starts
+        Phi_v[:, i] = Fs[i] @ P0[:num_steps]
+    Phi[K] = P0[num_steps]
+    Gam = None
+    if gain:
+        g0 = np.empty((num_steps + 1, n2, d))
+        g0[0] = np.zeros((n2, d))
+        for j in range(num_steps):
+            g0[j + 1] = F @ g0[j] + G
+        Gam = np.empty((K + 1, n2, d))
+        Gam_v = Gam[:K].reshape(*by_sub, n2, d)
+        for i in range(refine):
+            Gam_v[:, i] = Fs[i] @ g0[:num_steps] + gs[i]
+        Gam[K] = g0[num_steps]
+    if Y0 is None:
+        return Phi, Gam, None
+    Y = step_covariances(step, Y0, num_steps)
     Ys = np.empty((K + 1, n2, n2))
-    Phi[:K] = (Fs[None] @ P0[:num_steps, None]).reshape(K, n2, n2)
-    Gam[:K] = (Fs[None] @ g0[:num_steps, None] + gs[None]).reshape(K, n2, d)
-    Ys[:K] = (Fs[None] @ Y[:num_steps, None] @ np.swapaxes(Fs, 1, 2)[None] + Qs[None]).reshape(
-        K, n2, n2
-    )
-    Phi[K], Gam[K], Ys[K] = P0[num_steps], g0[num_steps], Y[num_steps]
+    Ys_v = Ys[:K].reshape(*by_sub, n2, n2)
+    for i in range(refine):
+        Ys_v[:, i] = Fs[i] @ Y[:num_steps] @ Fs[i].T + Qs[i]
+    Ys[K] = Y[num_steps]
     return Phi, Gam, Ys
 
 
-def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None) -> np.ndarray:
+def envelope_series(flow, C_rows, h: float, Q_h=None) -> tuple:
+    """What ``variance_envelope`` needs of the flow ``(Ã, B̃, M̃)`` and rows ``C_rows`` (r, 2n)
+    alone: ``(U, tail, q)``, ``U`` ((L + 1) r, 2n) the series terms ``U_l = C (Ã h)^l / l!``,
+    l = 0 … L, stacked, ``tail`` the bound of the series' rest per unit ``‖Z‖``, ``q`` (r,) the
+    diagonal of ``C Q_h Cᵀ`` (row units²; ``Q_h`` the flow's noise over h, computed when None).
+    """
+    A = np.asarray(flow[0], dtype=float)
+    C_rows = np.asarray(C_rows, dtype=float)
+    arg = float(np.linalg.norm(A, 2)) * h
+    last = max(10, int(np.ceil(2.0 * arg)) + 2)
+    terms, term = [C_rows], C_rows
+    for k in range(1, last + 1):
+        term = term @ (A * h) / k
+        terms.append(term)
+    x = arg / (last + 1)
+    tail_rows = float(np.linalg.norm(term, 2)) * x / (1.0 - x)
+    if Q_h is None:
+        Q_h = discrete_step(*flow, h)[2]
+    q = np.einsum("ia,ab,ib->i", C_rows, Q_h, C_rows)
+    return np.concatenate(terms), tail_rows, q
+
+
+def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None, *, series=None) -> np.ndarray:
     """Per-row bounds ``diag(v)`` (K, r, r) with ``v_i ≥ σ_i(s_k + τ)²`` for every ``τ ∈ [0,
     h]`` (row units²), from the covariance ``Ys`` (K, 2n, 2n) of y at ``s_k``.
 
@@ -164,33 +323,27 @@ def variance_envelope(flow, C_rows, Ys, h: float, Q_h=None) -> np.ndarray:
     q(h)``; ``‖c_i e^{Ãτ} Z‖ ≤ ‖c_i Z‖ + Σ_{l≥1} ‖c_i Ã^l Z‖ h^l / l!``, the series cut where
     ``x = ‖Ã‖ h / (l + 1) ≤ ½`` and its tail bounded by ``‖Z‖ ‖U_L‖ x / (1 − x)`` (``U_l =
     C (Ã h)^l / l!``). ``‖u Z‖ = (u Y_k uᵀ)^½`` needs no factor of Y_k, and ``‖Z‖ ≤ (tr
-    Y_k)^½``. ``Q_h``: the flow's noise over h (computed when None). Only the diagonal is
-    used (the rows are tested one by one); it is far tighter than a Loewner envelope through
-    ``‖Y_k‖`` when the rows see fast states."""
-    A, _, M = flow
-    arg = float(np.linalg.norm(A, 2)) * h
-    last = max(10, int(np.ceil(2.0 * arg)) + 2)
-    terms, term = [], np.array(C_rows, dtype=float)
-    for k in range(1, last + 1):
-        term = term @ (A * h) / k
-        terms.append(term)
-    x = arg / (last + 1)
-    tail_rows = float(np.linalg.norm(term, 2)) * x / (1.0 - x)
-    Ys = 0.5 * (Ys + np.swapaxes(Ys, 1, 2))
+    Y_k)^½``. ``Q_h``: the flow's noise over h (computed when None). ``series``:
+    ``envelope_series(flow, C_rows, h, Q_h)`` computed beforehand (the same numbers; cells of
+    one flow share it). Only the diagonal is used (the rows are tested one by one); it is far
+    tighter than a Loewner envelope through ``‖Y_k‖`` when the rows see fast states."""
+    U, tail_rows, q = envelope_series(flow, C_rows, h, Q_h) if series is None else series
+    # ‖u Z‖² = u Y_k uᵀ for every term's every row at once: (K, (L + 1) r).
+    quad = np.einsum("kia,ia->ki", U @ Ys, U)
+    return envelope_from_forms(quad, np.einsum("kaa->k", Ys), tail_rows, q)
 
-    def row_norms(U):  # (K, r): ‖u_i Z‖ = (u_i Y_k u_iᵀ)^½
-        return np.sqrt(np.maximum(np.einsum("kia,ia->ki", U @ Ys, U), 0.0))
 
-    root = row_norms(np.asarray(C_rows, dtype=float))
-    for U in terms:
-        root += row_norms(U)
-    norm_Z = np.sqrt(np.maximum(np.einsum("kaa->k", Ys), 0.0))
+def envelope_from_forms(quad, trace, tail_rows: float, q) -> np.ndarray:
+    """``variance_envelope`` from the quadratic forms ``quad`` (K, (L + 1) r) of its series
+    rows (``envelope_series``' U, in order) with the covariances, their traces (K,), the
+    series' tail factor and ``q`` (r,): diag(v) (K, r, r), row units²."""
+    r = q.shape[0]
+    K = quad.shape[0]
+    root = np.sqrt(np.maximum(quad, 0.0)).reshape(K, -1, r).sum(axis=1)
+    norm_Z = np.sqrt(np.maximum(trace, 0.0))
     root += (tail_rows * norm_Z)[:, None]
-    if Q_h is None:
-        Q_h = discrete_step(*flow, h)[2]
-    q = np.einsum("ia,ab,ib->i", C_rows, Q_h, C_rows)
     var = (root**2 + q[None]) * (1 + 1e-9)
-    return var[:, :, None] * np.eye(C_rows.shape[0])[None]
+    return var[:, :, None] * np.eye(r)[None]
 
 
 # -- the rows ------------------------------------------------------------------------------
@@ -294,7 +447,8 @@ class RowTables:
     n): ``Φ(s_k)[:, :n]``, how it reaches the augmented state at each sub-instant, and
     ``row_drift`` (r,): per row ``κ_i ≥ max_{τ ≤ h} ‖c_i (e^{Ãτ} − I)‖`` (row units), for a
     degraded estimate's envelope (``with_initial_covariance``); None without
-    ``between_samples``.
+    ``between_samples``. ``mean_tables``: the ``RowMeans`` these tables' means are (None: unknown);
+    the region's block bounds of the cells sharing them share theirs.
     """
 
     tables: PredictionTables
@@ -306,6 +460,7 @@ class RowTables:
     scale: np.ndarray
     initial_spread: np.ndarray | None = None
     row_drift: np.ndarray | None = None
+    mean_tables: RowMeans | None = None
 
     @property
     def times(self) -> np.ndarray:
@@ -378,6 +533,140 @@ class RowTables:
         )
 
 
+@dataclass(frozen=True, eq=False)
+class RowMeans:
+    """The rows' mean tables on the fine grid (``RowTables``' doc): ``RF`` (K + 2, r, n),
+    ``CG`` (K + 2, r, d) (without the feedforward), ``steady`` (2n, d): ``ŷ_∞ = steady c``, and
+    ``between``: the chord terms (``prediction.chord_terms``) of the rows scaled by ``1 /
+    scale``, None without ``between_samples``; its initial rows are not the cell's (each cell
+    sets its own, ``row_tables``). ``blocks``: what ``RegionBlocks`` derives from these means
+    alone (``block_means``), per block size and feedforward, kept for the cells sharing them."""
+
+    RF: np.ndarray
+    CG: np.ndarray
+    steady: np.ndarray
+    between: object = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "blocks", {})
+
+
+@dataclass(frozen=True, eq=False)
+class FlowParts:
+    """What ``row_tables`` needs of a flow ``(Ã, B̃, M̃)``, its rows and its grid alone, so that
+    the cells of one flow share it: ``flow``; ``C`` (r, 2n) and ``scale`` (r,) the rows';
+    ``time_step`` Δ (s), ``refine``, ``num_times`` J the configuration tables'; ``steps``
+    (``flow_steps``); ``bounds`` (``scaled_flow_bounds``), ``row_drift`` (r,) (each row's
+    ``drift_bound`` over h = Δ / refine) and ``series`` (``envelope_series``), all None without
+    ``between_samples``; ``means``: the rows' means predicted with the flow's own step over Δ
+    (``RowMeans``), which are every cell's whose step acts on the mean as it does
+    (``same_mean_step``); ``covariance``: the sub-steps' ``CovarianceMaps`` of the rows (and
+    of the series terms with ``between_samples``)."""
+
+    flow: tuple
+    C: np.ndarray
+    scale: np.ndarray
+    time_step: float
+    refine: int
+    num_times: int
+    steps: tuple
+    means: RowMeans
+    covariance: CovarianceMaps
+    bounds: FlowBounds | None = None
+    row_drift: np.ndarray | None = None
+    series: tuple | None = None
+
+    def matches(self, flow, rows: RegionRows, time_step: float, refine: int, num_times: int):
+        """Whether these parts are those of ``flow``, ``rows`` (their matrices equal to the
+        bit) and the grid ``(time_step, refine, num_times)``."""
+        same = (float(time_step), int(refine), int(num_times)) == (
+            self.time_step, self.refine, self.num_times,
+        )  # fmt: skip
+        pairs = [*zip(self.flow, flow, strict=True), (self.C, rows.rows), (self.scale, rows.scale)]
+        return same and all(np.array_equal(a, b) for a, b in pairs)
+
+
+def mean_steady(step) -> np.ndarray:
+    """``steady`` (2n, d): the fixed point ``ŷ_∞ = steady c`` of the step ``(F, G, ·)`` on the
+    mean's subspace ``x = x̂`` (the estimate's rows: ``s = (I − F₂ [I; I])⁻¹ G₂`` and ``steady
+    = [s; s]``), which the step keeps (the estimation error's mean stays 0). Raises
+    ``ModelError`` when the step does not keep that subspace (to ``SAME_STEP_RTOL``)."""
+    F, G = (np.asarray(a, dtype=float) for a in step[:2])
+    n = F.shape[0] // 2
+    FS = F[:, :n] + F[:, n:]  # F [I; I]
+    scale = max(1.0, float(np.max(np.abs(F))), float(np.max(np.abs(G))))
+    gap = max(float(np.max(np.abs(FS[:n] - FS[n:]))), float(np.max(np.abs(G[:n] - G[n:]))))
+    if gap > SAME_STEP_RTOL * scale:
+        raise ModelError(
+            f"the loop's step moves the estimation error's mean off 0 (gap {gap:.3g}): its "
+            "rows' steady state is not on x = x̂"
+        )
+    s = np.linalg.solve(np.eye(n) - FS[n:], G[n:])
+    return np.vstack([s, s])
+
+
+def same_mean_step(a, b) -> bool:
+    """Whether two steps (F, G, ·) act alike on the mean's subspace x = x̂: ``F [I; I]`` and
+    ``G`` equal to ``SAME_STEP_RTOL`` of their largest entries (a frame's update acts on x −
+    x̂ alone, so it changes neither)."""
+    n = a[0].shape[0] // 2
+    stack = np.vstack([np.eye(n), np.eye(n)])
+    return same_step((a[0] @ stack, a[1]), (b[0] @ stack, b[1]))
+
+
+def row_means(step, step_h, rows: RegionRows, num_steps: int, refine: int, bounds=None):
+    """``RowMeans`` of ``rows`` predicted with ``step`` (its F, G) over Δ and the flow's
+    ``step_h`` over h = Δ / refine, on N = ``num_steps`` steps; ``bounds`` (the flow's
+    ``scaled_flow_bounds``): its chord terms, None: none."""
+    C = rows.rows
+    r, n2 = C.shape
+    n = n2 // 2
+    stack = np.vstack([np.eye(n), np.eye(n)])
+    Phi, Gam, _ = fine_states(step, step_h, None, num_steps, refine)
+    steady = mean_steady(step)
+    K = num_steps * refine
+    RF = np.concatenate([C @ Phi @ stack, np.zeros((1, r, n))])
+    CG = np.concatenate([C @ Gam, (C @ steady)[None]])
+    between = None
+    if bounds is not None:
+        Cs = C / rows.scale[:, None]
+        between = chord_terms(bounds, Cs, Phi[:K], Gam[:K], steady, time_step=bounds.time_step)
+    return RowMeans(RF=RF, CG=CG, steady=steady, between=between)
+
+
+def flow_parts(
+    loop: ClosedLoop,
+    rows: RegionRows,
+    time_step: float,
+    num_times: int,
+    *,
+    refine: int = DEFAULT_REFINE,
+    between_samples: bool = True,
+) -> FlowParts:
+    """``FlowParts`` of the loop's flow (``A_aug``, ``B_aug``, ``M_aug``) for ``rows`` on
+    configuration tables of ``num_times`` J times ``time_step`` Δ s apart, cut in ``refine``."""
+    refine = int(refine)
+    if refine < 1:
+        raise ModelError(f"refine must be a whole number >= 1, got {refine!r}")
+    flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
+    C = rows.rows
+    h = time_step / refine
+    steps = flow_steps(flow, time_step, refine)
+    bounds = drift = series = None
+    if between_samples:
+        bounds = scaled_flow_bounds(loop, rows, time_step, refine)
+        drift = np.array([drift_bound(C[i : i + 1], flow[0], h) for i in range(C.shape[0])])
+        series = envelope_series(flow, C, h, Q_h=steps[1][2])
+    means = row_means(steps[0], steps[1], rows, int(num_times) - 2, refine, bounds)
+    covariance = covariance_maps(steps[1], refine, C, None if series is None else series[0],
+                                 num_steps=int(num_times) - 2)  # fmt: skip
+    return FlowParts(
+        flow=flow, C=C, scale=rows.scale, time_step=float(time_step), refine=refine,
+        num_times=int(num_times), steps=steps, means=means, covariance=covariance,
+        bounds=bounds, row_drift=drift, series=series,
+    )  # fmt: skip
+
+
 def row_tables(
     loop: ClosedLoop,
     tables: PredictionTables,
@@ -385,32 +674,37 @@ def row_tables(
     *,
     refine: int = DEFAULT_REFINE,
     between_samples: bool = True,
-    bounds: FlowBounds | None = None,
-    steps: tuple | None = None,
+    parts: FlowParts | None = None,
 ) -> RowTables:
     """``RowTables`` of ``rows`` for the loop whose configuration ``tables`` are given.
 
     ``loop``: its ``P`` (the estimate's error covariance at t = 0: P⁺ for the quadrotor) and
     ``(A_aug, B_aug, M_aug)``, the flow between two tabulated times. ``tables.step`` is the
     exact one-step transition (with the frame's update for the quadrotor); the row tables use
-    the same step and horizon, each step cut in ``refine`` sub-steps of the flow. ``bounds``:
-    ``prediction.flow_bounds(flow, rows.rows / rows.scale[:, None], time_step=Δ / refine,
-    substeps=BETWEEN_SUBSTEPS_FINE)`` computed beforehand (cells that share one flow share
-    it); None computes it here. ``steps``: ``(discrete_step(*flow, Δ), discrete_step(*flow,
-    Δ / refine))`` computed beforehand, likewise.
+    the same step and horizon, each step cut in ``refine`` sub-steps of the flow.
+
+    The means stay on the subspace x = x̂ (the estimation error's mean is 0), on which a
+    frame's update acts as the identity: when the tables' step acts there as the flow's own
+    step does (``same_mean_step``), the mean tables are the flow's (``FlowParts.means``),
+    else they are predicted with the tables' step. The covariances are the cell's. ``parts``:
+    ``flow_parts(loop, rows, Δ, J, refine=, between_samples=)`` computed beforehand (cells
+    that share one flow share it; the same numbers); None computes it here.
     """
     refine = int(refine)
-    if refine < 1:
-        raise ModelError(f"refine must be a whole number >= 1, got {refine!r}")
+    if parts is None:
+        parts = flow_parts(loop, rows, tables.time_step, tables.num_times, refine=refine,
+                           between_samples=between_samples)  # fmt: skip
+    flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
+    if not parts.matches(flow, rows, tables.time_step, refine, tables.num_times):
+        raise ModelError("parts are another flow's, rows' or grid's (see flow_parts)")
+    if between_samples and parts.bounds is None:
+        raise ModelError("parts were computed without between_samples")
     C = rows.rows
-    Cs = C / rows.scale[:, None]
     r, n2 = C.shape
     n = n2 // 2
-    flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
-    dt = tables.time_step
-    h = dt / refine
+    h = tables.time_step / refine
     F, G, Q = tables.step
-    step_dt, step_h = flow_steps(flow, dt, refine) if steps is None else steps
+    step_dt, step_h = parts.steps
     if same_step(step_dt, tables.step):
         Y_inf = RealContinuousLyapunovEquation(flow[0].T, flow[2])
     else:  # a frame's update between the steps
@@ -418,37 +712,35 @@ def row_tables(
     Y0 = np.zeros((n2, n2))
     Y0[:n, :n] = loop.P
     N = tables.num_times - 2
-    Phi, Gam, Ys = fine_states(tables.step, step_h, Y0, N, refine)
-    steady = np.linalg.solve(np.eye(n2) - F, G)
-    stack = np.vstack([np.eye(n), np.eye(n)])
     K = N * refine
+    first = np.vstack([np.eye(n), np.zeros((n, n))])  # how x(0) − x̂(0) enters
+    Phi_x, _, _ = fine_states(tables.step, step_h, None, N, refine, basis=first, gain=False)
+    means = parts.means
+    if not same_mean_step(step_dt, tables.step):
+        means = row_means(tables.step, step_h, rows, N, refine, parts.bounds)
     times = np.append(np.arange(K + 1) * h, np.inf)
-    RF = np.concatenate([C @ Phi @ stack, np.zeros((1, r, n))])
-    CG = np.concatenate([C @ Gam, (C @ steady)[None]])
-    sigma = C @ np.concatenate([Ys, Y_inf[None]]) @ C.T
+    # The covariances at the sub-instants through the flow's maps, from the steps' starts.
+    Y = step_covariances(tables.step, Y0, N)
+    sub, quad, trace = parts.covariance.apply(Y[:N])
+    sigma = np.concatenate([sub, C @ np.stack([Y[N], Y_inf]) @ C.T])
     sigma = 0.5 * (sigma + np.swapaxes(sigma, 1, 2))
-    between = None
+    between = spread = None
     if between_samples:
-        if bounds is None:
-            bounds = scaled_flow_bounds(loop, rows, dt, refine)
-        between = chord_terms(bounds, Cs, Phi[:K], Gam[:K], steady, time_step=h)
+        Cs = C / rows.scale[:, None]
         between = dataclasses.replace(
-            between,
-            Sigma_bar=variance_envelope(flow, C, Ys[:K], h, Q_h=step_h[2]),
+            means.between,
+            Sigma_bar=envelope_from_forms(quad, trace, *parts.series[1:]),
             grid_covariance=sigma,
-            initial_rows=between.initial_rows * rows.scale[None, :, None],
+            initial_rows=(Cs @ Phi_x[:K]) * rows.scale[None, :, None],
         )
+        spread = np.ascontiguousarray(Phi_x[:K])
     rtab = PredictionTables(
-        times=times, CF=RF, CG=CG, Sigma_q=sigma, time_step=h, horizon=K * h,
+        times=times, CF=means.RF, CG=means.CG, Sigma_q=sigma, time_step=h, horizon=K * h,
         step=step_h, between=between,
     )  # fmt: skip
-    spread = drift = None
-    if between_samples:
-        spread = np.ascontiguousarray(Phi[:K, :, :n])
-        drift = np.array([drift_bound(C[i : i + 1], flow[0], h) for i in range(r)])
     return RowTables(
-        rtab, rows.feedforward, rows.offset, refine, tables.num_times,
-        (C @ Phi[K])[:, :n], rows.scale, spread, drift,
+        rtab, rows.feedforward, rows.offset, refine, tables.num_times, C @ Phi_x[K],
+        rows.scale, spread, parts.row_drift if between_samples else None, means,
     )  # fmt: skip
 
 
@@ -459,13 +751,58 @@ def flow_steps(flow, time_step: float, refine: int) -> tuple:
 
 def scaled_flow_bounds(loop: ClosedLoop, rows: RegionRows, time_step: float, refine: int):
     """``FlowBounds`` of the loop's flow for ``rows`` scaled by ``1 / scale``, on sub-steps of
-    ``time_step / refine`` s (what ``row_tables`` takes as ``bounds``)."""
+    ``time_step / refine`` s (what ``row_means`` takes as ``bounds``)."""
     flow = tuple(np.asarray(a, dtype=float) for a in (loop.A_aug, loop.B_aug, loop.M_aug))
     Cs = rows.rows / rows.scale[:, None]
     return flow_bounds(flow, Cs, time_step=time_step / int(refine), substeps=BETWEEN_SUBSTEPS_FINE)
 
 
 # -- the obstacle --------------------------------------------------------------------------
+def block_means(tables: RowTables, size: int) -> dict:
+    """What ``RegionBlocks`` holds of the means of ``tables`` alone (its doc), by attribute
+    name: ``R_inf``, ``mid``, ``spread``, ``eps``, ``gain``, ``cgain``, ``steady_map``, the flat
+    layouts and the exact test's gathered gains, for blocks of ``size`` sub-steps."""
+    b = tables.tables.between
+    K = tables.UF.shape[0] - 2
+    nb = -(-K // size)
+    M = b.steady_map
+    RF, RG = tables.UF[: K + 1], tables.UG[: K + 1]
+    R_inf = tables.UG[K + 1]
+    eps = np.abs(RF @ M + RG - R_inf)
+    eta = np.abs(b.accel_x @ M + b.accel_c)  # (K, r, d), 0 in exact arithmetic
+    g = b.chord_scale * np.linalg.norm(b.accel_x, axis=1) + b.rate_gain  # (K, n)
+    h = b.chord_scale * np.linalg.norm(eta, axis=1) + b.rate_offset[:, None]  # (K, d)
+    r, n = RF.shape[1:]
+    d = RG.shape[2]
+    mid, spread = np.empty((nb, r, n)), np.empty((nb, r, n))
+    eps_b = np.empty((nb, r, d))
+    gain, cgain = np.empty((nb, n)), np.empty((nb, d))
+    for i in range(nb):
+        grid = slice(i * size, min((i + 1) * size, K) + 1)
+        sub = slice(i * size, min((i + 1) * size, K))
+        hi, lo = RF[grid].max(axis=0), RF[grid].min(axis=0)
+        mid[i], spread[i] = 0.5 * (hi + lo), 0.5 * (hi - lo) * (1 + 1e-12)
+        eps_b[i] = eps[grid].max(axis=0)
+        gain[i], cgain[i] = g[sub].max(axis=0), h[sub].max(axis=0)
+    # Per block, the gains its exact test gathers (grid times, then sub-steps).
+    grid = np.minimum(np.arange(nb)[:, None] * size + np.arange(size + 1), K)
+    sub = np.minimum(np.arange(nb)[:, None] * size + np.arange(size), K - 1)
+    return {
+        "R_inf": R_inf, "mid": mid, "spread": spread, "eps": eps_b, "gain": gain,
+        "cgain": cgain, "steady_map": M, "mid_flat": mid.reshape(nb * r, n),
+        "spread_flat": np.concatenate([spread, eps_b], axis=2).reshape(nb * r, n + d),
+        "gain_flat": np.concatenate([gain, cgain], axis=1),  # (nb, n + d)
+        "grid": grid, "sub": sub,
+        "UG": np.ascontiguousarray(tables.UG[grid]),  # (nb, B + 1, r, d)
+        # The x̂ gains in the same layout, flat for one product per cycle.
+        "UF_flat": np.ascontiguousarray(tables.UF[grid]).reshape(-1, n),
+        "accel_x_flat": np.ascontiguousarray(b.accel_x[sub]).reshape(-1, n),
+        "accel_c": np.ascontiguousarray(b.accel_c[sub]),  # (nb, B, r, d)
+        "rate_gain": np.ascontiguousarray(b.rate_gain[sub]),  # (nb, B, n)
+        "rate_offset": np.ascontiguousarray(b.rate_offset[sub]),  # (nb, B)
+    }  # fmt: skip
+
+
 class RegionBlocks:
     """Bounds of the rows' means over blocks of ``size`` sub-steps, for the block screen.
 
@@ -485,46 +822,25 @@ class RegionBlocks:
         b = tables.tables.between
         K = tables.UF.shape[0] - 2
         self.size = int(size)
-        nb = -(-K // self.size)
-        M = b.steady_map
-        RF, RG = tables.UF[: K + 1], tables.UG[: K + 1]
-        self.R_inf = tables.UG[K + 1]
-        eps = np.abs(RF @ M + RG - self.R_inf)
-        eta = np.abs(b.accel_x @ M + b.accel_c)  # (K, r, d), 0 in exact arithmetic
-        g = b.chord_scale * np.linalg.norm(b.accel_x, axis=1) + b.rate_gain  # (K, n)
-        h = b.chord_scale * np.linalg.norm(eta, axis=1) + b.rate_offset[:, None]  # (K, d)
+        means = tables.mean_tables
+        if means is None:
+            shared = block_means(tables, self.size)
+        else:  # the cells of one mean share it (per block size and feedforward)
+            key = (self.size, tables.feedforward.tobytes())
+            shared = means.blocks.get(key)
+            if shared is None:
+                shared = means.blocks[key] = block_means(tables, self.size)
+        vars(self).update(shared)
         sd_g = np.sqrt(np.maximum(np.einsum("jii->ji", tables.Sigma_u[: K + 1]), 0.0))
         sd_s = np.sqrt(np.einsum("jii->ji", b.Sigma_bar))
-        r, n = RF.shape[1:]
-        d = RG.shape[2]
-        self.mid, self.spread = np.empty((nb, r, n)), np.empty((nb, r, n))
-        self.eps, self.sd_max = np.empty((nb, r, d)), np.empty((nb, r))
-        self.gain, self.cgain = np.empty((nb, n)), np.empty((nb, d))
-        for i in range(nb):
-            grid = slice(i * self.size, min((i + 1) * self.size, K) + 1)
-            sub = slice(i * self.size, min((i + 1) * self.size, K))
-            hi, lo = RF[grid].max(axis=0), RF[grid].min(axis=0)
-            self.mid[i], self.spread[i] = 0.5 * (hi + lo), 0.5 * (hi - lo) * (1 + 1e-12)
-            self.eps[i] = eps[grid].max(axis=0)
-            self.gain[i], self.cgain[i] = g[sub].max(axis=0), h[sub].max(axis=0)
-            self.sd_max[i] = np.maximum(sd_g[grid].max(axis=0), sd_s[sub].max(axis=0))
-        self.steady_map = M
+        starts = np.arange(0, K, self.size)
+        # Per block the largest deviation over its grid times (its end included) and sub-steps.
+        grid_max = np.maximum.reduceat(sd_g[:K], starts, axis=0)
+        ends = np.minimum(starts + self.size, K)
+        grid_max = np.maximum(grid_max, sd_g[ends])
+        self.sd_max = np.maximum(grid_max, np.maximum.reduceat(sd_s, starts, axis=0))
         self.offset = tables.offset
         self.scale = tables.scale
-        self.mid_flat = self.mid.reshape(nb * r, n)
-        self.spread_flat = np.concatenate([self.spread, self.eps], axis=2).reshape(nb * r, n + d)
-        self.gain_flat = np.concatenate([self.gain, self.cgain], axis=1)  # (nb, n + d)
-        # Per block, the gains its exact test gathers (grid times, then sub-steps).
-        grid = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size + 1), K)
-        sub = np.minimum(np.arange(nb)[:, None] * self.size + np.arange(self.size), K - 1)
-        self.grid, self.sub = grid, sub
-        self.UG = np.ascontiguousarray(tables.UG[grid])  # (nb, B + 1, r, d)
-        # The x̂ gains in the same layout, flat for one product per cycle.
-        self.UF_flat = np.ascontiguousarray(tables.UF[grid]).reshape(-1, n)
-        self.accel_x_flat = np.ascontiguousarray(b.accel_x[sub]).reshape(-1, n)
-        self.accel_c = np.ascontiguousarray(b.accel_c[sub])  # (nb, B, r, d)
-        self.rate_gain = np.ascontiguousarray(b.rate_gain[sub])  # (nb, B, n)
-        self.rate_offset = np.ascontiguousarray(b.rate_offset[sub])  # (nb, B)
 
     def bounds(self, x_hat, targets):
         """Upper and lower bounds (nb, k, r) of the rows' means and chord errors over each
@@ -879,11 +1195,11 @@ def split_risk(p: float, share: float) -> tuple[float, float]:
 
 def region_obstacle(loop, tables, limits: Limits, p_region: float, *, x_bar=None, u_bar=None,
                     refine: int = DEFAULT_REFINE, between_samples: bool = True,
-                    bounds: FlowBounds | None = None, steps=None) -> RegionObstacle:  # fmt: skip
+                    parts: FlowParts | None = None) -> RegionObstacle:  # fmt: skip
     """The ``RegionObstacle`` of ``limits`` for the loop with configuration ``tables`` about
-    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine``, ``bounds`` and ``steps``)."""
+    ``(x̄, ū)``, at ``p_region`` (``row_tables`` for ``refine`` and ``parts``)."""
     rows = region_rows(loop, limits, x_bar, u_bar)
     rt = row_tables(loop, tables, rows, refine=refine, between_samples=between_samples,
-                    bounds=bounds, steps=steps)  # fmt: skip
+                    parts=parts)  # fmt: skip
     return RegionObstacle(rt, rows.lower, rows.upper, p_region,
                           between_samples=between_samples, names=rows.names)  # fmt: skip
