@@ -53,9 +53,10 @@ from .selection import GuidingPath, Selection, select_target
 MEMO_SIZE = 2048
 #: How many region obstacles (limits) a policy memoises, least recently used first out, and
 #: how many of the built cells ``SelectionPolicy.warm`` builds them for: a quadrotor cell's
-#: region holds its fine input and state tables (several MB), so the ≈ 220 cells of a path
-#: are not all kept; the others are built when a cycle first needs them.
-REGION_MEMO_SIZE = 32
+#: region holds its own covariance tables (a few MB beside the parts its flow shares), so
+#: the ≈ 220 cells of a path are not all kept; the others are built when a cycle first needs
+#: them.
+REGION_MEMO_SIZE = 64
 #: How many worlds (version, size) a policy keeps the grown primitives of.
 WORLD_MEMO_SIZE = 4
 #: How many flows a policy keeps the region's shared parts of (``region.FlowParts``: the
