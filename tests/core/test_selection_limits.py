@@ -14,7 +14,14 @@ import pytest
 from lqgobs_drake import Box, PlanarRobot
 from lqgobs_drake.core.model.limits import Limits
 from lqgobs_drake.core.selection.policy import PolicyMemo, SelectionPolicy, World
-from lqgobs_drake.core.selection.selection import GuidingPath, braking_options, limited_least_risk
+from lqgobs_drake.core.selection.selection import (
+    GuidingPath,
+    approach_stations,
+    approach_targets,
+    braking,
+    braking_options,
+    limited_least_risk,
+)
 from lqgobs_drake.errors import LQGObsError
 
 ROBOT = PlanarRobot(radius=0.1)
@@ -79,6 +86,27 @@ def test_braking_options_lie_along_the_velocity():
     x = np.array([1.0, 2.0, 0.6, -0.8])
     opts = braking_options(obstacle, x, x[:2], times=(0.5, 2.0))
     np.testing.assert_allclose(opts, [[1.15, 1.8], [1.6, 1.2]], atol=1e-12)  # here + v τ/2
+
+
+def test_braking_keeps_the_targets_towards_which_the_robot_slows():
+    # Oracle: a fine noise-free rollout of the planar loop (a = E c − L x, Euler steps of
+    # 1 ms over 5 s) from 1.5 m/s towards each braking target here + v τ/2: its speed along
+    # v never exceeds 1.5 m/s exactly for the kept ones. In closed form a(0) = (τ/2 − √2) v,
+    # so τ = 3 and 4 s (beyond 2√2) speed the robot up first and are dropped.
+    policy = SelectionPolicy(ROBOT, GuidingPath([[0.0, 0.0], [1.0, 0.0]]), p=0.01,
+                             bound="ellipsoid", limits=FULL)  # fmt: skip
+    obstacle = policy.obstacle(ROBOT.loop_cell, World(()))
+    x = np.array([0.0, 0.0, 1.5, 0.0])
+    options = braking_options(obstacle, x, x[:2])
+    kept = braking(obstacle, x, options)
+    np.testing.assert_allclose(kept[:, 0], 0.75 * np.array([0.25, 0.5, 1.0, 1.5, 2.0]))
+    L, E, _, _ = ROBOT.controller_gains()
+    for c in options:
+        state, fastest = x.copy(), 0.0
+        for _ in range(5_000):
+            state = state + 1e-3 * np.r_[state[2:], E @ c - L @ state]
+            fastest = max(fastest, state[2])
+        assert (fastest <= 1.5) == any(np.allclose(c, k) for k in kept)
 
 
 class _Stand:
@@ -161,3 +189,65 @@ def test_a_degraded_estimate_gets_its_own_region():
     degraded = policy(x, x[:2], World(()), covariance=2.0 * cell.closed_loop.P)
     assert 0 <= degraded.index < normal.index  # a less certain robot aims shorter
     assert policy.region_obstacle(cell) is policy.region_obstacle(cell)  # memoised
+
+
+# -- approach targets ----------------------------------------------------------------------
+ALONG_X = GuidingPath([[-3.0, 0.0], [10.0, 0.0]], 0.1)
+OFF_PATH = np.array([0.0, 5.0, 0.0, 0.0])  # at rest, 5 m beside the path
+
+
+def test_approach_targets_and_stations_in_order_of_preference():
+    here = np.array([1.0, 2.0])
+    stations = np.array([[3.0, 2.0], [1.0, 6.0]])
+    got = approach_targets(stations, here, fractions=(0.25, 0.5))
+    np.testing.assert_allclose(got, [[1.5, 2.0], [2.0, 2.0], [1.0, 3.0], [1.0, 4.0]])
+    cands = np.c_[np.arange(100.0), np.zeros(100)]
+    # From the candidate nearest here (x = 40) to the last, at most 4, the last kept.
+    idx = approach_stations(cands, np.array([40.2, 3.0]), count=4)
+    np.testing.assert_array_equal(idx, [40, 60, 79, 99])
+    np.testing.assert_array_equal(approach_stations(cands[:3], here, count=4), [1, 2])
+
+
+def test_a_robot_beside_its_path_approaches_it_within_its_limits():
+    # Oracle: the t = 0 input u = −L x̂ + E c is exact (Σ_u(0) = 0), and here u_y(0) =
+    # c_y − 5 = −5 for every path candidate, beyond the 3 m/s² bound: the region holds every
+    # candidate, though the way to each is free (no obstacle). The held target (where the
+    # robot stands) is free, and holding it is all the fallbacks without approach targets did:
+    # the robot would stay 5 m beside its path for ever.
+    policy = SelectionPolicy(ROBOT, ALONG_X, p=0.01, bound="ellipsoid", limits=FULL)
+    region = policy.region_obstacle(ROBOT.loop_cell)
+    assert all(abs(_u0(c, OFF_PATH)[1]) > 3.0 for c in ALONG_X.candidates)
+    assert region.contains(OFF_PATH, ALONG_X.candidates).all()
+    sel = policy(OFF_PATH, OFF_PATH[:2], World(()))
+    assert sel.blocked and sel.fallback == "approach" and sel.index == -1
+    assert not region.contains(OFF_PATH, sel.target[None])[0]  # certified
+    assert np.abs(_u0(sel.target, OFF_PATH)).max() <= 3.0
+    assert sel.target[1] < 5.0 - 1.0  # a step of more than 1 m towards the path
+
+
+def test_approach_brings_the_robot_back_to_its_path():
+    # Noise-free rollout of the limited loop (a = clip(−L x + E c, ±3), Euler steps of 1 ms,
+    # a new target every 1/30 s): within 6 s the robot is back on its path (within 0.3 m;
+    # the oracle is the distance to the line y = 0), and every target chosen is outside the
+    # region (the region's own test).
+    policy = SelectionPolicy(ROBOT, ALONG_X, p=0.01, bound="ellipsoid", limits=FULL)
+    region = policy.region_obstacle(ROBOT.loop_cell)
+    L, E, _, _ = ROBOT.controller_gains()
+    x, target = OFF_PATH.copy(), OFF_PATH[:2].copy()
+    for _ in range(180):
+        sel = policy(x, target, World(()))
+        target = sel.target
+        assert not region.contains(x, target[None])[0]
+        for _ in range(33):
+            a = np.clip(E @ target - L @ x, -3.0, 3.0)
+            x = x + 1e-3 * np.r_[x[2:], a]
+    assert abs(x[1]) < 0.3 and x[0] > 0.0
+
+
+def test_no_approach_without_a_way_free_of_collision():
+    # A wall between the robot and its whole path: every station's way crosses it, so the
+    # robot holds its target (the approach needs a station the collision obstacle leaves free).
+    wall = Box([3.5, 2.5], [16.0, 0.4])
+    policy = SelectionPolicy(ROBOT, ALONG_X, p=0.01, bound="ellipsoid", limits=FULL)
+    sel = policy(OFF_PATH, OFF_PATH[:2], World((wall,)))
+    assert sel.blocked and sel.fallback == "last_target"

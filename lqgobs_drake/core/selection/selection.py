@@ -124,11 +124,11 @@ def _tangents(pts, seg, idx) -> np.ndarray:
 class Selection:
     """The outcome of one selection: ``target`` (d,), the candidate ``index`` (−1 when no
     path candidate was free), ``blocked`` (no path candidate was free) and ``fallback`` (what
-    was chosen then: ``"last_target"``, ``"stop"``, ``"least_risk"``, or ``"overrun"`` for a
-    late result that was discarded); ``key``: the loop cell the selection used (``()`` for a
-    single linear model; None: keep the held one); ``lateral`` (m): 0 for a path candidate,
-    else the offset of a lateral candidate (``core.lateral``) from its station, the path
-    candidate ``index`` (docs/method.md §9, "Stepping aside")."""
+    was chosen then: ``"approach"``, ``"last_target"``, ``"stop"``, ``"least_risk"``, or
+    ``"overrun"`` for a late result that was discarded); ``key``: the loop cell the selection
+    used (``()`` for a single linear model; None: keep the held one); ``lateral`` (m): 0 for a
+    path candidate, else the offset of a lateral candidate (``core.lateral``) from its
+    station, the path candidate ``index`` (docs/method.md §9, "Stepping aside")."""
 
     target: np.ndarray
     index: int
@@ -146,6 +146,11 @@ def select_target(obstacle, path, x_hat, last_target) -> Selection:
     When every path candidate is inside (a *blocked* cycle), the robot must still do
     something safe, in this order:
 
+    0. ``"approach"``, with limits only (an obstacle with a ``region``): a target part of the
+       way from the stop point to a path candidate ahead that the collision obstacle leaves
+       free, outside both obstacles (``approach_selection``): a robot whose every candidate
+       lies beyond what its limits reach from where it is (after a detour round a peer, say)
+       goes towards them in steps it can make, instead of holding a target forever;
     1. ``"last_target"``: keep the target it holds if that is still outside the obstacle
        (the prediction behind it assumed it held forever, so holding it keeps the guarantee);
     2. ``"stop"``: else stop where it estimates it is (target ``C x̂``) if that is outside;
@@ -155,14 +160,14 @@ def select_target(obstacle, path, x_hat, last_target) -> Selection:
        (``fallback_options``), so that a noisy robot pressed against a wall aims away from
        it; ties go to the first in that order. With limits (an obstacle with a ``region``,
        ``core.region.LimitedObstacle``) the braking targets ahead along the robot's velocity
-       are weighed too (``braking_options``) and the choice is lexicographic
-       (``limited_least_risk``): the least collision risk among the options within the
-       limits' share, else the least risk of violating the limits.
+       towards which it slows are weighed too (``braking_options``, ``braking``) and the
+       choice is lexicographic (``limited_least_risk``): the least collision risk among the
+       options within the limits' share, else the least risk of violating the limits.
 
     With limits, 1 and 2 hold only targets outside the region obstacle too (their membership
     is the union's).
 
-    All three count as blocked (``status.blocked_cycles``). Degenerate scenarios end here: a
+    All of them count as blocked (``status.blocked_cycles``). Degenerate scenarios end here: a
     guiding path through a wall, or a corridor narrower than the robot, leaves candidates
     before the obstruction free, so the robot stops short of it (not blocked); a path whose
     every candidate lies beyond an obstruction blocks every cycle and the robot holds its
@@ -188,7 +193,12 @@ def blocked_selection(obstacle, x_hat, candidates, last, here, inside) -> Select
     """``select_target``'s fallbacks for a blocked cycle (every path candidate (k, d)
     inside): the held target ``last`` (d,), else the stop point ``here`` (d,)
     (``stop_point``), whichever ``inside`` (2,) bool (their membership, in that order) says
-    is free, else the least-risk choice."""
+    is free, else the least-risk choice; with limits an approach target first
+    (``approach_selection``)."""
+    if getattr(obstacle, "region", None) is not None:
+        toward = approach_selection(obstacle, x_hat, candidates, here)
+        if toward is not None:
+            return toward
     if not inside[0]:
         return Selection(last.copy(), -1, True, "last_target")
     if not inside[1]:
@@ -198,14 +208,71 @@ def blocked_selection(obstacle, x_hat, candidates, last, here, inside) -> Select
     if region is None:
         best = int(np.argmin(fallback_risk(obstacle, x_hat, options)))
         return Selection(options[best].copy(), -1, True, "least_risk")
-    options = np.vstack([options, braking_options(obstacle, x_hat, here)])
+    options = np.vstack([options, braking(obstacle, x_hat, braking_options(obstacle, x_hat, here))])
     best = limited_least_risk(obstacle, x_hat, options)
     return Selection(options[best].copy(), -1, True, "least_risk")
+
+
+#: Fractions of the way from the stop point to a path candidate at which ``approach_targets``
+#: lie, ascending (the nearest the candidate is preferred).
+APPROACH_FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875)
+
+
+def approach_stations(candidates, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
+    """Indices (ascending) of the path candidates (k, d) an approach may head for: those from
+    the one nearest the stop point ``here`` (d,) (Euclidean, ties to the earlier) to the last,
+    at most ``count`` of them, evenly spread with the last always kept."""
+    candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
+    first = int(np.argmin(np.linalg.norm(candidates - here[None, :], axis=1)))
+    ahead = np.arange(first, candidates.shape[0])
+    if ahead.size <= count:
+        return ahead
+    return np.unique(ahead[np.round(np.linspace(0, ahead.size - 1, count)).astype(int)])
+
+
+def approach_targets(stations, here, fractions=APPROACH_FRACTIONS) -> np.ndarray:
+    """Targets (s · f, d) ``here + λ (c − here)`` for each station ``c`` of ``stations``
+    (s, d), in their order, and each fraction λ of ``fractions`` (f,), ascending within a
+    station: ordered by increasing preference, so that the last free one is the choice
+    (``furthest_free``)."""
+    stations = np.asarray(stations, dtype=float)
+    lam = np.asarray(fractions, dtype=float)
+    steps = here[None, None, :] + lam[None, :, None] * (stations - here[None, :])[:, None, :]
+    return steps.reshape(-1, stations.shape[1])
+
+
+def approach_selection(obstacle, x_hat, candidates, here) -> Selection | None:
+    """A blocked cycle's approach target for an obstacle with limits (``obstacle.region`` and
+    ``obstacle.collision``, ``core.region.LimitedObstacle``), or None.
+
+    When every path candidate (k, d) is inside the union, some may be inside only because
+    the limits cannot reach them from the estimate ``x_hat`` (n,): the LQR's step towards a
+    far target asks more than the input bounds (its input at t = 0, ``−L x̂ + E c``, is
+    certain), although the way there is free of collision. The stations ahead
+    (``approach_stations``) that the collision obstacle leaves free get targets part of the
+    way there from the stop point ``here`` (d,) (``approach_targets``), and the last of them
+    outside both obstacles, by ``furthest_free`` (the furthest station, then the largest
+    step), is the choice: certified exactly as a path candidate is. None when no station is
+    free of collision or no target is outside both (docs/method.md, "Limits and the trusted
+    region")."""
+    candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
+    stations = candidates[approach_stations(candidates, here)]
+    stations = stations[~np.asarray(obstacle.collision.contains(x_hat, stations), dtype=bool)]
+    if stations.shape[0] == 0:
+        return None
+    targets = approach_targets(stations, here)
+    k = obstacle.furthest_free(x_hat, targets)
+    if k < 0:
+        return None
+    return Selection(targets[k].copy(), -1, True, "approach")
 
 
 #: Times (s) over which the braking fallbacks bring the robot to rest at a constant
 #: deceleration: the target ``here + v τ / 2`` for each τ (``braking_options``).
 BRAKING_TIMES = (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
+#: Relative allowance on the present speed in ``braking``'s test (the mean's finite
+#: differences between tabulated times, against the speed at t = 0).
+BRAKING_RTOL = 1e-6
 
 
 def braking_options(obstacle, x_hat, here, times=BRAKING_TIMES) -> np.ndarray:
@@ -216,6 +283,26 @@ def braking_options(obstacle, x_hat, here, times=BRAKING_TIMES) -> np.ndarray:
     model = obstacle.robot.closed_loop.model
     v = np.asarray(model.C, dtype=float) @ (np.asarray(model.A, dtype=float) @ x_hat)
     return here[None, :] + 0.5 * np.asarray(times, dtype=float)[:, None] * v[None, :]
+
+
+def braking(obstacle, x_hat, options) -> np.ndarray:
+    """The ``options`` (k, d) (``braking_options``) towards which the robot of ``obstacle``
+    really brakes: along its predicted mean (the tables of ``obstacle.robot``, at their finite
+    times) the speed along the present configuration velocity ``v`` never exceeds ``|v|``.
+    A target far ahead (τ long against the loop's own time constants) makes the LQR speed up
+    before it settles; taken cycle after cycle, it would carry a blocked robot on along its
+    velocity, away from its path, instead of slowing it. The stop point always brakes."""
+    model = obstacle.robot.closed_loop.model
+    v = np.asarray(model.C, dtype=float) @ (np.asarray(model.A, dtype=float) @ x_hat)
+    speed = float(np.linalg.norm(v))
+    if speed == 0.0 or options.shape[0] == 0:
+        return options
+    tables = obstacle.robot.tables
+    finite = np.flatnonzero(np.isfinite(tables.times))
+    means = tables.means_cm(x_hat, options, times=finite)  # (d, J', k)
+    step = np.diff(means, axis=1)  # (d, J' - 1, k)
+    along = np.einsum("d,djk->jk", v / speed, step) / np.diff(tables.times[finite])[:, None]
+    return options[along.max(axis=0) <= speed * (1.0 + BRAKING_RTOL)]
 
 
 def limited_least_risk(obstacle, x_hat, options) -> int:
