@@ -195,7 +195,8 @@ def blocked_selection(obstacle, x_hat, candidates, last, here, inside) -> Select
     (``stop_point``), whichever ``inside`` (2,) bool (their membership, in that order) says
     is free, else the least-risk choice; with limits an approach target first
     (``approach_selection``)."""
-    if getattr(obstacle, "region", None) is not None:
+    limited = getattr(obstacle, "region", None) is not None
+    if limited:
         toward = approach_selection(obstacle, x_hat, candidates, here)
         if toward is not None:
             return toward
@@ -204,11 +205,11 @@ def blocked_selection(obstacle, x_hat, candidates, last, here, inside) -> Select
     if not inside[1]:
         return Selection(here, -1, True, "stop")
     options = fallback_options(candidates, last, here)
-    region = getattr(obstacle, "region", None)
-    if region is None:
+    if not limited:
         best = int(np.argmin(fallback_risk(obstacle, x_hat, options)))
         return Selection(options[best].copy(), -1, True, "least_risk")
-    options = np.vstack([options, braking(obstacle, x_hat, braking_options(obstacle, x_hat, here))])
+    slowing = braking(obstacle, x_hat, braking_options(obstacle, x_hat, here))
+    options = np.vstack([options, slowing])
     best = limited_least_risk(obstacle, x_hat, options)
     return Selection(options[best].copy(), -1, True, "least_risk")
 
@@ -291,7 +292,7 @@ def braking(obstacle, x_hat, options) -> np.ndarray:
     times) the speed along the present configuration velocity ``v`` never exceeds ``|v|``.
     A target far ahead (τ long against the loop's own time constants) makes the LQR speed up
     before it settles; taken cycle after cycle, it would carry a blocked robot on along its
-    velocity, away from its path, instead of slowing it. The stop point always brakes."""
+    velocity, away from its path, instead of slowing it."""
     model = obstacle.robot.closed_loop.model
     v = np.asarray(model.C, dtype=float) @ (np.asarray(model.A, dtype=float) @ x_hat)
     speed = float(np.linalg.norm(v))
