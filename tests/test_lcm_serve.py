@@ -329,7 +329,8 @@ def test_served_controller_passes_the_walker_posed_over_lcm():
     lcm = DrakeLcm("memq://")
     controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0)
     hardware = build_lcm_hardware(scenario, lcm=lcm)
-    _, h_sim = run_in_process(controller, hardware, duration=10.0, seed=0)
+    # 16 s: within its speed limit the robot waits for the walker and arrives after 10 s.
+    _, h_sim = run_in_process(controller, hardware, duration=16.0, seed=0)
     t, x = state_log(hardware, h_sim)
     positions = x[:2].T
     assert np.linalg.norm(positions - scenario.goal, axis=1).min() < scenario.goal_tolerance

@@ -390,10 +390,10 @@ def test_builtin_crossing():
     np.testing.assert_array_equal(walker.velocity, [0.0, 1.4])
     assert s.duration == 30.0 and len(s.obstacles) == 8 and s.robot_names == ("robot",)
     # oracle: the disc (grown by its radius) is inside the corridor |y| < 1.2 m from
-    # (2 - 1.45)/1.4 = 0.39 s to (2 + 1.45)/1.4 = 2.46 s, at x = 4 m in the doorways
-    assert walker.position(0.35)[1] < -1.45 < walker.position(0.45)[1]
-    assert walker.position(2.4)[1] < 1.45 < walker.position(2.5)[1]
-    for t in np.linspace(0.0, 5.0, 51):
+    # (4.1 - 1.45)/1.4 = 1.89 s to (4.1 + 1.45)/1.4 = 3.96 s, at x = 4 m in the doorways
+    assert walker.position(1.85)[1] < -1.45 < walker.position(1.95)[1]
+    assert walker.position(3.9)[1] < 1.45 < walker.position(4.0)[1]
+    for t in np.linspace(0.0, 7.0, 71):
         dist = min(float(o.signed_distance(walker.position(t))) for o in s.obstacles)
         assert dist > walker.shape.radius, t  # it walks through the doorways, not the walls
     corridor = load_scenario("l-corridor")
