@@ -748,8 +748,9 @@ def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOK
     (``core.selection.policy.World``: its primitives, ``obstacles[i]``; its moving obstacles,
     tracked obstacles and peers, by their names, ``robot NAME`` for a peer) with the setup's policy
     and its split of p (docs/method.md §4-§5, §9), and the input limit's control obstacle. Names
-    the one that covers every target, else how many each covers, else the one that comes
-    closest (the least Mahalanobis distance of a primitive, the largest risk of a moving one)."""
+    the one that covers every target, else how many each covers (saying when the limits'
+    region is among them), else the one that comes closest (the least Mahalanobis distance of
+    a primitive, the largest risk of a moving one)."""
     path, robot, policy = setup.path, setup.robot, setup.policy
     ahead_idx = np.flatnonzero(
         (path.arc_length > progress + 1e-9) & (path.arc_length <= progress + ahead)
@@ -789,7 +790,9 @@ def stall_reason(setup, x_hat, world, progress: float, ahead: float = STALL_LOOK
     else:
         detail = f"{min(parts, key=lambda part: part[2])[0]} comes closest"
     if inside.all():
-        return f"the LQG-Obstacle covers {within}; {detail}"
+        limited = any(name.startswith("the limit on ") and c.any() for name, c, _ in parts)
+        what = "the LQG-Obstacle and the limits cover" if limited else "the LQG-Obstacle covers"
+        return f"{what} {within}; {detail}"
     return f"{int(inside.sum())} of {k} targets ahead within {ahead:g} m are inside; {detail}"
 
 

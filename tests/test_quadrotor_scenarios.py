@@ -72,7 +72,9 @@ def test_s_maze_noise_experiment():
                      simulated_noise_scale=0.0)  # fmt: skip
     s = r.summary
     assert not s["collided"] and not s["reached_goal"] and s["final_distance_to_goal_m"] > 1.0
-    assert s["stalled"] and "the limit on" in s["stall_reason"], s["stall_reason"]
+    reason = s["stall_reason"]
+    assert s["stalled"] and reason.startswith("the LQG-Obstacle and the limits cover"), reason
+    assert "the limit on body_rate" in reason, reason
     with pytest.raises(LimitsUnmetError, match="noise_scale 10 .*cannot rest within its limits"):
         run_scenario(base.with_overrides(noise_scale=10.0, duration=1.0), seed=0)
     # 12 s: at 1 x the robot is through the corridor's first bend by then (x < 6 m).
