@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from scipy.optimize import brentq
 from scipy.stats import binom
@@ -68,16 +69,19 @@ def test_every_folder_holds_the_sweeps_the_docs_show():
 
 def test_the_limits_sweeps_ran_with_the_limits_and_kept_them():
     """The sweeps-limits files come from runs whose robots all had their default limits; the
-    quadrotor's rotor-force command never went below 0 and its true tilt stayed within
-    0.5 rad (its region's bound, certified per instant with 0.1 of p: a rare excursion would
-    be allowed, none happened); the planar robots' applied acceleration stayed within
-    3 m/s² (the plant saturates there)."""
+    quadrotor's rotor-force command never went below 0 and its true tilt stayed within the
+    tilt octagon's corner, 0.5 / cos(π/8) = 0.541 rad (the octagon of half-width 0.5 rad on
+    the rotation vector, certified per instant with 0.1 of p: a rare excursion would be
+    allowed, none happened; s-maze's runs reach 0.52 rad, between the octagon's faces and
+    its corners); the planar robots' applied acceleration stayed within 3 m/s² (the plant
+    saturates there)."""
     for name in ("3-window", "disc", "l-corridor", "s-maze"):
         d = _read("sweeps-limits", name)
         assert d["limits"] == "on", name
         ext = d["limit_extremes"]
         if "max_tilt_rad" in ext:
-            assert ext["min_commanded_thrust"] >= 0.0 and ext["max_tilt_rad"] <= 0.5, name
+            corner = 0.5 / np.cos(np.pi / 8)
+            assert ext["min_commanded_thrust"] >= 0.0 and ext["max_tilt_rad"] <= corner, name
         else:
             assert ext["max_applied_acceleration"] <= 3.0 + 1e-12, name
 
