@@ -150,3 +150,22 @@ def test_no_fault_was_injected_and_the_gate_raised_no_false_alarm(folder, name):
     assert faults["injected_fault_samples"] == 0
     assert faults["rejected_samples"] == 0
     assert faults.get("dropped_frames", 0) == 0
+
+
+def test_the_closing_window_stress_sweep():
+    """The stress scenario (a shutter closes a window in front of a quadrotor at 3 m/s): 200
+    seeded runs with its limits, no collision (its exact bound recomputed from the counts),
+    every run at the goal; its rotor-force command never below 0 and its true tilt within
+    θ_max = 0.5 rad in every logged step."""
+    d = json.loads((ROOT / "docs/results/stress/closing-window.json").read_text())
+    assert (d["scenario"], d["runs"], d["first_seed"], d["limits"]) == (
+        "closing-window",
+        200,
+        0,
+        "on",
+    )
+    assert d["collisions"] == 0 and d["goal_rate"] == 1.0
+    assert d["collision_rate_upper95"] == pytest.approx(_upper(0, 200, 0.05), abs=TOL)
+    ext = d["limit_extremes"]
+    assert ext["min_commanded_thrust"] >= 0.0 and ext["min_applied_thrust"] >= 0.0
+    assert ext["max_tilt_rad"] <= 0.5
