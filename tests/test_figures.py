@@ -182,3 +182,23 @@ def test_the_nonlinear_risk_sentence_reads_its_counts():
     )
     del pooled["max_instant_with_limits"]
     assert "outside the limits" not in render_nonlinear_risk({**data, "limits": "off"})
+
+
+def test_the_limits_table_reads_its_rows():
+    from lqgobs_drake.analysis.figures import render_limits_table
+
+    row = {
+        "scenario": "disc", "off_ms_median": 0.1, "off_ms_p95": 0.9, "on_ms_median": 0.2,
+        "on_ms_p95": 1.0, "ratio_median": 2.0, "off_cpu_ms_median": 0.1,
+        "off_cpu_ms_p95": 0.9, "on_cpu_ms_median": 0.2, "on_cpu_ms_p95": 1.0,
+        "ratio_cpu_median": 2.0, "blocked_on": 0.05, "warm_limits_s": 0.01,
+        "warm_limits_cpu_s": 0.02, "cells": 1,
+    }  # fmt: skip
+    text = render_limits_table({"rows": [row], "not_measured": {"swap-4": "several robots"}})
+    lines = text.strip().splitlines()
+    assert lines[2] == (
+        "| disc | 0.10 ms | 0.90 ms | 0.20 ms | 1.00 ms | 2.00× | 0.10 / 0.90 ms "
+        "| 0.20 / 1.00 ms | 2.00× | 5 % | 0.01 / 0.02 s (1 cell) |"
+    )
+    assert lines[3].startswith("| swap-4 | not measured: several robots |")
+    assert lines[3].count("|") == lines[0].count("|")

@@ -240,6 +240,31 @@ def render_bench_table(d: dict) -> str:
     return "\n" + "\n".join(lines) + "\n"
 
 
+def render_limits_table(d: dict) -> str:
+    """The Markdown table of ``lqgobs bench --limits-only --json``: per scenario the selector
+    without and with the robot's limits on the same cycles (wall clock and CPU), the ratio of
+    the medians and the region's warm-up; teams named with the reason they are left out."""
+    lines = [
+        "| scenario | off median | off p95 | on median | on p95 | ratio (median) | CPU off "
+        "median / p95 | CPU on median / p95 | CPU ratio | blocked with limits | region "
+        "warm-up (wall / CPU) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in d["rows"]:
+        cells = "cell" if r["cells"] == 1 else "cells"
+        lines.append(
+            f"| {r['scenario']} | {r['off_ms_median']:.2f} ms | {r['off_ms_p95']:.2f} ms "
+            f"| {r['on_ms_median']:.2f} ms | {r['on_ms_p95']:.2f} ms | {r['ratio_median']:.2f}× "
+            f"| {r['off_cpu_ms_median']:.2f} / {r['off_cpu_ms_p95']:.2f} ms "
+            f"| {r['on_cpu_ms_median']:.2f} / {r['on_cpu_ms_p95']:.2f} ms "
+            f"| {r['ratio_cpu_median']:.2f}× | {100 * r['blocked_on']:.0f} % "
+            f"| {r['warm_limits_s']:.2f} / {r['warm_limits_cpu_s']:.2f} s ({r['cells']} {cells}) |"
+        )
+    for name, why in d.get("not_measured", {}).items():
+        lines.append(f"| {name} | not measured: {why} |" + " |" * 9)
+    return "\n" + "\n".join(lines) + "\n"
+
+
 def render_methods_bench_table(d: dict) -> str:
     """The Markdown table of ``lqgobs compare --bench --json``: each method's control-cycle
     median and p95 per scenario, and the simulated time of each run."""
@@ -418,6 +443,7 @@ FIGURES: dict[str, Figure] = {
     "traces-clearance": Figure("traces.json", render_traces_clearance),
     "bench-own-worlds": Figure("bench-own-worlds.json", render_bench_table),
     "bench-methods": Figure("bench-methods.json", render_methods_bench_table),
+    "bench-limits": Figure("bench-limits.json", render_limits_table),
     "bench-team": Figure("bench-team.json", render_team_table),
     "method-traces": Figure("method-traces.json", render_method_traces),
     "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
