@@ -213,7 +213,10 @@ def test_swaps_have_no_collision_of_any_kind(name):
     seed 0; all 8 with the limits off). A rule that makes an arrived robot yield is not part
     of the package: the test holds the safety claim for every robot and arrival for 7 of 8."""
     seeds = 1 if name == "swap-8" else 2
-    rows = sweep(load_scenario(name), seeds=seeds, progress=False, engine="serial")
+    scenario = load_scenario(name)
+    if name == "swap-8":  # 20 s: the seven that arrive do so by 17.2 s; the eighth never does
+        scenario = scenario.with_overrides(duration=20.0)
+    rows = sweep(scenario, seeds=seeds, progress=False, engine="serial")
     assert len(rows) == seeds * len(load_scenario(name).robots)
     if name == "swap-8":
         assert sum(r["reached_goal"] for r in rows) >= 7

@@ -181,11 +181,18 @@ def noise_sweep_experiment(
     levels=LEVELS,
     kinds=("maximum_likelihood", "noisy"),
     scenario: str = "s-maze",
+    duration: float | None = None,
 ):
-    """Write ``DIR/noise-sweep.json`` and ``DIR/noise-sweep.png``; returns both paths."""
+    """Write ``DIR/noise-sweep.json`` and ``DIR/noise-sweep.png``; returns both paths.
+    ``duration`` (s): each run's (default the scenario's)."""
     out = Path(out_dir)
     result = run_noise_sweep(
-        seed=seed, levels=levels, progress=progress, kinds=kinds, scenario=scenario
+        seed=seed,
+        levels=levels,
+        progress=progress,
+        kinds=kinds,
+        scenario=scenario,
+        duration=duration,
     )
     summary = {k: v for k, v in result.items() if k != "runs"}
     summary["runs"] = [{k: v for k, v in r.items() if k != "positions"} for r in result["runs"]]

@@ -33,8 +33,13 @@ def _lines(png, colours) -> dict:
 
 
 def test_noise_sweep_keeps_further_from_walls_as_noise_grows(tmp_path):
+    # 12 s: the levels that arrive do so within 3.1 s, and 5× has stopped short by 6.7 s.
     json_path, png_path = noise_sweep_experiment(
-        tmp_path, levels=(0.0, 1.0, 2.0, 5.0), kinds=("maximum_likelihood",), progress=False
+        tmp_path,
+        levels=(0.0, 1.0, 2.0, 5.0),
+        kinds=("maximum_likelihood",),
+        progress=False,
+        duration=12.0,
     )
     runs = _strict_loads(json_path.read_text())["runs"]
     assert [r["level"] for r in runs] == [0.0, 1.0, 2.0, 5.0]
