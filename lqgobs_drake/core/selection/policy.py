@@ -377,8 +377,8 @@ class SelectionPolicy:
         region = self.region_obstacle(self.robot.cell_at(x_rest))
         x_lin = self.robot.linear_coordinates(x_rest)
         rest = np.asarray(self.robot.configuration(x_rest), dtype=float)[None]
-        z_hi, z_lo = region.margins(x_lin, rest)
-        last = region.num_fine - 1  # the t = ∞ entry
+        last = region.num_fine - 1  # the t = ∞ entry: the fine times only, no sub-steps
+        z_hi, z_lo = region.margins(x_lin, rest, fine=last)
         tails = ndtr(-z_hi[last, 0]) + ndtr(-z_lo[last, 0])
         return float(min(tails.sum(), 1.0)), region.names[int(np.argmax(tails))]
 
