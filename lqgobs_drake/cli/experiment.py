@@ -18,6 +18,8 @@ EXPERIMENTS = {
     "method-traces": "LQG-Obstacles, cc-mpc and mpc on one seed of one scenario, side by side",
     "nonlinear-risk": "the per-instant collision probability of the nonlinear quadrotor, started "
     "in flight, targets on the obstacle's boundary",
+    "speed-safety": "collision rate against median time to the goal, each method over its own "
+    "caution or speed setting, on the same seeds",
 }
 
 
@@ -32,6 +34,7 @@ EXPERIMENT_NEEDS = {
     "timing": "any scenario (default: l-corridor, s-maze and 3-window)",
     "method-traces": "a scenario with one robot (default l-corridor)",
     "nonlinear-risk": "no scenario (its start cases build their own lab)",
+    "speed-safety": "a scenario with one robot (default l-corridor)",
 }
 
 
@@ -41,6 +44,7 @@ DEFAULT_SCENARIOS = {
     "noise-sweep": "s-maze",
     "window-altitude": "3-window",
     "method-traces": "l-corridor",
+    "speed-safety": "l-corridor",
 }
 
 
@@ -51,7 +55,7 @@ def _check_applies(name: str, scenario, *, bound: str = "ellipsoid") -> None:
         raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a quadrotor")
     if name in ("noise-sweep", "window-altitude") and scenario.robot_type != "quadrotor":
         raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a planar robot")
-    if name == "method-traces" and len(scenario.robots) > 1:
+    if name in ("method-traces", "speed-safety") and len(scenario.robots) > 1:
         raise LQGObsError(f"{where}: it needs {EXPERIMENT_NEEDS[name]}, not a team")
     if name == "collision-probability":
         from ..core.geometry.shapes import Disc
@@ -147,6 +151,14 @@ def cmd_experiment(args) -> int:
             out, trials=args.trials or DEFAULT_TRIALS, seed=args.seed, workers=args.workers,
             bound=args.bound, limits=args.limits == "on", progress=progress,
         )  # fmt: skip
+    elif args.name == "speed-safety":
+        from ..experiments.speed_safety import speed_safety_experiment
+
+        paths = speed_safety_experiment(
+            out, scenario=scenario, seeds=args.trials or 100, workers=args.workers,
+            engine="process" if args.workers > 1 else "serial", resume=args.resume,
+            progress=progress,
+        )  # fmt: skip
     elif args.name == "method-traces":
         from ..experiments.method_traces import method_traces_experiment
 
@@ -197,14 +209,20 @@ def add_parser(sub) -> None:
         type=int,
         default=None,
         help="collision-probability: number of trials (default 100000); nonlinear-risk: "
-        "trials in all (default 2000)",
+        "trials in all (default 2000); speed-safety: seeds a point (default 100)",
     )
     exp.add_argument(
         "--workers",
         type=int,
         default=1,
         metavar="N",
-        help="nonlinear-risk: worker processes (default 1)",
+        help="nonlinear-risk, speed-safety: worker processes (default 1)",
+    )
+    exp.add_argument(
+        "--resume",
+        action="store_true",
+        help="speed-safety: keep the runs already in DIR/speed-safety-SCENARIO.rows/ (of the "
+        "same settings) and run only the missing seeds",
     )
     exp.add_argument(
         "--bound",
