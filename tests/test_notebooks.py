@@ -234,7 +234,19 @@ def test_compare_methods(run_notebook, tmp_path):
     for color in ("C0", "C1", "C2"):
         assert _near(img, to_rgb(color), 0.08).sum() > 50, color
     _check_figure(tmp_path / "compare-cycle-times.png")
-    assert _images(nb) >= 2
+    # The speed-safety points: two LQG-Obstacles settings and one speed per peer, 2 seeds each.
+    curve = json.loads((tmp_path / "speed-safety.json").read_text(), parse_constant=_no_constant)
+    labels = [point["label"] for point in curve["points"]]
+    assert labels == [
+        "lqg-obstacles p=0.01 ellipsoid", "lqg-obstacles p=0.03 ellipsoid",
+        "cc-mpc v=2 H=25", "mpc v=2 H=25",
+    ]  # fmt: skip
+    for point in curve["points"]:
+        assert point["runs"] == 2 and len(point["rows"]) == 2
+        assert point["collisions"] == sum(r["collided"] for r in point["rows"])
+        assert point["label"] in text
+    _check_figure(tmp_path / "speed-safety.png")
+    assert _images(nb) >= 3
 
 
 def test_moving_world(run_notebook, tmp_path):
