@@ -552,17 +552,31 @@ def test_bench_team_writes_its_figures(tmp_path, capsys, monkeypatch):
     --json in a missing directory is refused before any work."""
     import lqgobs_drake.analysis.bench as bench
 
-    rows = [{"robots": 2, "cycles": 60, "median_ms": 2.5, "p95_ms": 4.0}]
+    def row(count, median, p95):
+        return {
+            "robots": count, "radius_m": 4.0, "cycles": 30 * count, "median_ms": median,
+            "p95_ms": p95, "blocked_fraction": 0.25, "wall_s": 3.0, "wall_per_simulated_s": 3.0,
+            "load": [1.0, 1.5],
+        }  # fmt: skip
+
+    rows = [row(2, 2.5, 4.0), row(16, 2.0, 3.0), row(64, 3.0, 6.0)]
     monkeypatch.setattr(bench, "selector_bench", lambda: rows)
     monkeypatch.setattr(bench, "swap_wall_time", lambda: 31.7)
     monkeypatch.setattr(bench, "machine_description", lambda: "test machine")
     out = tmp_path / "team.json"
     assert main(["bench", "--team", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert " 2 robots: selector 2.50 ms median, 4.00 ms p95 per robot (60 cycles)" in printed
+    assert (
+        " 2 robots: selector 2.50 ms median, 4.00 ms p95 per robot (60 cycles, 25 % blocked); "
+        "3.0 s wall per simulated s"
+    ) in printed
+    assert "per-robot median, 64 robots over 16: 1.50x" in printed
     assert "swap-8, 10 simulated s: 31.7 s wall" in printed
     report = _strict_loads(out.read_text())
-    assert report == {"selector": rows, "swap_8_10s_wall_s": 31.7, "machine": "test machine"}
+    assert report == {
+        "selector": rows, "ratio_64_16_median": 1.5, "swap_8_10s_wall_s": 31.7,
+        "machine": "test machine",
+    }  # fmt: skip
     bad = tmp_path / "missing" / "team.json"
     assert main(["bench", "--team", "--json", str(bad)]) == 2
     assert "--json" in capsys.readouterr().err and not bad.parent.exists()

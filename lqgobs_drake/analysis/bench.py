@@ -661,25 +661,57 @@ def benchmark_planning(scenario: Scenario | str, *, repeats: int = 3) -> dict | 
 
 
 # -- several robots (team) ------------------------------------------------------------------
-def selector_bench(counts=(2, 4, 8, 16), *, seconds: float = 1.0, seed: int = 0) -> list[dict]:
+#: Robots on the circle of ``selector_bench`` (``lqgobs bench --team``).
+TEAM_COUNTS = (2, 4, 8, 16, 32, 64)
+#: m of circle per robot of ``selector_bench``'s larger teams: the circle grows with the team
+#: (its radius at least 4 m), so that each robot has about as many near neighbours.
+TEAM_SPACING = 1.5
+
+
+def team_circle_radius(count: int, spacing: float = TEAM_SPACING) -> float:
+    """The radius (m) of ``selector_bench``'s circle of ``count`` robots: 4 m, or ``count ·
+    spacing / (2π)`` when larger."""
+    return max(4.0, int(count) * float(spacing) / (2.0 * np.pi))
+
+
+def selector_bench(counts=TEAM_COUNTS, *, seconds: float = 1.0, seed: int = 0) -> list[dict]:
     """The selector's cycle per robot with ``counts`` planar robots on a circle
-    (``circle_team``), from ``seconds`` of simulation each: rows ``{robots, cycles,
-    median_ms, p95_ms}`` (wall-clock, per robot per cycle)."""
+    (``circle_team`` of radius ``team_circle_radius``), each to its antipode, from
+    ``seconds`` of simulation each: rows ``{robots, radius_m, cycles, median_ms, p95_ms,
+    blocked_fraction, wall_s, wall_per_simulated_s, load}`` (the selector's wall-clock cycle
+    per robot; ``wall_s``: building and simulating the diagram; ``load``: the 1-minute load
+    average before and after, None where the platform has none)."""
     from ..simulate import run_scenario
     from ..team import circle_team
 
     rows = []
     for count in counts:
+        radius = team_circle_radius(count)
+        before = _load_average()
+        start = time.perf_counter()
         result = run_scenario(
-            circle_team(int(count)).with_overrides(duration=seconds), seed=seed,
-            stall_seconds=None,
+            circle_team(int(count), radius=radius).with_overrides(duration=seconds),
+            seed=seed, stall_seconds=None,
         )  # fmt: skip
+        wall = time.perf_counter() - start
         ms = np.concatenate([m.cycle_ms for m in result.members])
+        summary = result.summary
         rows.append({
-            "robots": int(count), "cycles": int(ms.size),
+            "robots": int(count), "radius_m": float(radius), "cycles": int(ms.size),
             "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
+            "blocked_fraction": summary["blocked_cycles"] / max(1, summary["cycles"]),
+            "wall_s": wall, "wall_per_simulated_s": wall / float(seconds),
+            "load": [before, _load_average()],
         })  # fmt: skip
     return rows
+
+
+def _load_average() -> float | None:
+    """The 1-minute load average, or None where the platform has none."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
 
 
 def swap_wall_time(name: str = "swap-8", *, seconds: float = 10.0, seed: int = 0) -> float:

@@ -290,7 +290,8 @@ def render_methods_bench_table(d: dict) -> str:
 
 def render_team_table(d: dict) -> str:
     """The Markdown table of ``lqgobs bench --team --json``: the selector's cycle per robot
-    for each team size, and the wall time of 10 simulated seconds of swap-8."""
+    for each team size, the share of blocked cycles and the wall time per simulated second
+    (where recorded), and the wall time of 10 simulated seconds of swap-8."""
     rows = d["selector"]
     head = " | ".join(f"{r['robots']} robots" for r in rows)
     medians = " | ".join(f"{r['median_ms']:.2f} ms" for r in rows)
@@ -301,6 +302,10 @@ def render_team_table(d: dict) -> str:
         f"| median | {medians} | {d['swap_8_10s_wall_s']:.1f} s |",
         f"| p95 | {p95s} | |",
     ]
+    if all("wall_per_simulated_s" in r for r in rows):
+        blocked = " | ".join(f"{100 * r['blocked_fraction']:.0f} %" for r in rows)
+        wall = " | ".join(f"{r['wall_per_simulated_s']:.1f} s" for r in rows)
+        lines += [f"| blocked cycles | {blocked} | |", f"| wall per simulated s | {wall} | |"]
     return "\n" + "\n".join(lines) + "\n"
 
 

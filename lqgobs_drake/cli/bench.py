@@ -42,20 +42,31 @@ def _dask_available() -> bool:
 
 
 def cmd_bench_team(json_path=None) -> int:
-    """``lqgobs bench --team``: the selector's cycle per robot with 2-16 planar robots on a
-    circle, and the wall time of 10 simulated seconds of swap-8 (``analysis.bench``); with
-    ``json_path`` also written there as strict JSON."""
+    """``lqgobs bench --team``: the selector's cycle per robot with 2-64 planar robots on a
+    circle, the wall time per simulated second of each, the 64-robot median over the
+    16-robot one, and the wall time of 10 simulated seconds of swap-8 (``analysis.bench``);
+    with ``json_path`` also written there as strict JSON."""
     from ..analysis.bench import machine_description, selector_bench, swap_wall_time
 
     rows = selector_bench()
     for row in rows:
         print(
             f"{row['robots']:2d} robots: selector {row['median_ms']:.2f} ms median, "
-            f"{row['p95_ms']:.2f} ms p95 per robot ({row['cycles']} cycles)"
+            f"{row['p95_ms']:.2f} ms p95 per robot ({row['cycles']} cycles, "
+            f"{100 * row.get('blocked_fraction', 0.0):.0f} % blocked); "
+            f"{row.get('wall_per_simulated_s', float('nan')):.1f} s wall per simulated s"
         )
+    by = {row["robots"]: row for row in rows}
+    ratio = None
+    if 16 in by and 64 in by:
+        ratio = by[64]["median_ms"] / by[16]["median_ms"]
+        print(f"per-robot median, 64 robots over 16: {ratio:.2f}x")
     wall = swap_wall_time()
     print(f"swap-8, 10 simulated s: {wall:.1f} s wall")
-    report = {"selector": rows, "swap_8_10s_wall_s": wall, "machine": machine_description()}
+    report = {
+        "selector": rows, "ratio_64_16_median": ratio, "swap_8_10s_wall_s": wall,
+        "machine": machine_description(),
+    }  # fmt: skip
     write_json(json_path, report, "figures")
     return 0
 
@@ -252,8 +263,8 @@ def _add_run_arguments(bench) -> None:
     bench.add_argument(
         "--team",
         action="store_true",
-        help="time the selectors of several planar robots (2, 4, 8, 16 on a circle) and 10 "
-        "simulated s of swap-8 instead",
+        help="time the selectors of several planar robots (2 to 64 on a circle, each to its "
+        "antipode) and 10 simulated s of swap-8 instead",
     )
     bench.add_argument(
         "--seed",

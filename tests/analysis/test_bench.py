@@ -4,6 +4,7 @@ large-world comparison (the far primitives change no answer)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from lqgobs_drake.analysis.bench import (
     LIMITS_COLUMNS,
@@ -149,3 +150,19 @@ def test_limits_table_rows_and_teams_left_out():
     assert table["cycles"] == 20 and table["repeats"] == 1
     again = compare_limits(disc, cycles=20, repeats=1)
     assert again["on_choices_digest"] == table["rows"][0]["on_choices_digest"]
+
+
+def test_the_team_bench_circle_keeps_its_density_and_reports_each_team():
+    from lqgobs_drake.analysis.bench import TEAM_SPACING, selector_bench, team_circle_radius
+
+    # 4 m up to the team whose circle that spacing fills, then the circumference per robot.
+    assert team_circle_radius(16) == 4.0
+    for count in (32, 64):
+        radius = team_circle_radius(count)
+        assert 2 * np.pi * radius / count == pytest.approx(TEAM_SPACING)
+    (row,) = selector_bench(counts=(3,), seconds=0.2)
+    # Three selectors at 30 Hz over 0.2 s, robot k from k/90 s: 6 cycles each, and a 7th for
+    # robot 0 if its update at 6/30 s rounds to no later than the run's end.
+    assert row["robots"] == 3 and row["radius_m"] == 4.0 and 3 * 6 <= row["cycles"] <= 3 * 6 + 1
+    assert 0 < row["median_ms"] <= row["p95_ms"] and 0.0 <= row["blocked_fraction"] <= 1.0
+    assert row["wall_per_simulated_s"] == pytest.approx(row["wall_s"] / 0.2)
