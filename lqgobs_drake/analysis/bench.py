@@ -664,8 +664,9 @@ def benchmark_planning(scenario: Scenario | str, *, repeats: int = 3) -> dict | 
 #: Robots on the circle of ``selector_bench`` (``lqgobs bench --team``).
 TEAM_COUNTS = (2, 4, 8, 16, 32, 64)
 #: m of circle per robot of ``selector_bench``'s larger teams: the circle grows with the team
-#: (its radius at least 4 m), so that each robot has about as many near neighbours.
-TEAM_SPACING = 1.5
+#: (its radius at least 4 m), so that each robot has about as many near neighbours, and two
+#: neighbours at rest keep clear of each other's LQG-Obstacle (``lqgobs check``: 2.0 m).
+TEAM_SPACING = 2.2
 
 
 def team_circle_radius(count: int, spacing: float = TEAM_SPACING) -> float:

@@ -156,8 +156,8 @@ def test_the_team_bench_circle_keeps_its_density_and_reports_each_team():
     from lqgobs_drake.analysis.bench import TEAM_SPACING, selector_bench, team_circle_radius
 
     # 4 m up to the team whose circle that spacing fills, then the circumference per robot.
-    assert team_circle_radius(16) == 4.0
-    for count in (32, 64):
+    assert team_circle_radius(8) == 4.0
+    for count in (16, 32, 64):
         radius = team_circle_radius(count)
         assert 2 * np.pi * radius / count == pytest.approx(TEAM_SPACING)
     (row,) = selector_bench(counts=(3,), seconds=0.2)
