@@ -23,7 +23,7 @@ from scipy.stats import binom
 from lqgobs_drake import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-FOLDERS = {"sweeps-1000": 1000, "sweeps": 100, "sweeps-limits": 100}
+FOLDERS = {"sweeps-1000": 1000, "sweeps": 100, "sweeps-limits": 100, "sweeps-limits-1000": 1000}
 FILES = sorted(
     (folder, path.stem)
     for folder in FOLDERS
@@ -65,18 +65,20 @@ def test_every_folder_holds_the_sweeps_the_docs_show():
     assert names["sweeps"] == {"3-window", "disc", "l-corridor", "s-maze"}
     assert len(names["sweeps-1000"]) == 13 and names["sweeps"] <= names["sweeps-1000"]
     assert names["sweeps-limits"] == names["sweeps"]
+    assert names["sweeps-limits-1000"] and names["sweeps-limits-1000"] <= names["sweeps-limits"]
 
 
 def test_the_limits_sweeps_ran_with_the_limits_and_kept_them():
-    """The sweeps-limits files come from runs whose robots all had their default limits; the
-    quadrotor's rotor-force command never went below 0 and its true tilt stayed within the
+    """The sweeps-limits files (100 and 1,000 seeds) come from runs whose robots all had their
+    default limits; the quadrotor's rotor-force command never went below 0 and its true tilt
+    stayed within the
     tilt octagon's corner, 0.5 / cos(π/8) = 0.541 rad (the octagon of half-width 0.5 rad on
     the rotation vector, certified per instant with 0.1 of p: a rare excursion would be
     allowed, none happened; s-maze's runs reach 0.52 rad, between the octagon's faces and
     its corners); the planar robots' applied acceleration stayed within 3 m/s² (the plant
     saturates there)."""
-    for name in ("3-window", "disc", "l-corridor", "s-maze"):
-        d = _read("sweeps-limits", name)
+    for folder, name in [(f, n) for f, n in FILES if f.startswith("sweeps-limits")]:
+        d = _read(folder, name)
         assert d["limits"] == "on", name
         ext = d["limit_extremes"]
         if "max_tilt_rad" in ext:
@@ -107,12 +109,15 @@ def test_the_recorded_bounds_follow_from_the_counts(folder, name):
     assert hi == pytest.approx(_upper(goals, n, 0.025), abs=TOL)
 
 
-@pytest.mark.parametrize("name", [name for folder, name in FILES if folder == "sweeps-1000"])
-def test_each_per_run_collision_rate_is_below_the_scenarios_p(name):
+@pytest.mark.parametrize(
+    ("folder", "name"), [(f, n) for f, n in FILES if f in ("sweeps-1000", "sweeps-limits-1000")]
+)
+def test_each_per_run_collision_rate_is_below_the_scenarios_p(folder, name):
     """A run has hundreds of instants, each held below p; the per-run rate's 95 % bound from
-    1,000 runs must still be below p (docs/results.md, "Statistics of safety"). 100 runs
-    cannot show it for p = 0.01: 0 of 100 bounds the rate by 0.0295 only."""
-    d = _read("sweeps-1000", name)
+    1,000 runs must still be below p (docs/results.md, "Statistics of safety"), with the
+    limits off and on. 100 runs cannot show it for p = 0.01: 0 of 100 bounds the rate by
+    0.0295 only."""
+    d = _read(folder, name)
     p = load_scenario(name).p
     assert _upper(d["collisions"], d["runs"], 0.05) < p, (name, d["collisions"], p)
 

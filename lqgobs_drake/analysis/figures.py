@@ -458,6 +458,7 @@ FIGURES: dict[str, Figure] = {
     "sweeps-1000": Figure("sweeps-1000/", render_sweep_table),
     "sweeps-100": Figure("sweeps/", render_sweep_table),
     "sweeps-limits": Figure("sweeps-limits/", render_sweep_table),
+    "sweeps-limits-1000": Figure("sweeps-limits-1000/", render_sweep_table),
     **{
         f"compare-{name}": Figure(f"compare-{name}.json", render_compare_table)
         for name in (
