@@ -35,6 +35,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer
 
 from .core.selection.lateral import LateralOptions
+from .core.selection.yielding import goal_yielding
 from .diagram import (
     DiagramSetup,
     Scene,
@@ -129,12 +130,15 @@ def build_team_diagram(
     yield_share: float = YIELD_SHARE,
     lookahead: float | None = TEAM_LOOKAHEAD,
     lateral: LateralOptions | None = TEAM_LATERAL,
+    yielding: bool = True,
 ) -> tuple[Diagram, TeamSetup]:
     """The closed-loop diagram of a scenario of several robots (module doc); returns
     ``(diagram, setup)``. The options are ``diagram.build_diagram``'s, for every robot;
     ``robot``: a prebuilt model of the first robot's spec (``team_models``); ``lateral``:
     every robot's lateral candidates (``core.selection.lateral.LateralOptions``; None: path
-    candidates only). The selectors run ``member.policy.with_lateral(lateral)``."""
+    candidates only). ``yielding``: a robot holding its goal gives way (``goal_rules``;
+    docs/method.md §9, "Giving way at the goal"; False: it holds its goal whatever comes).
+    The selectors run ``member.policy.with_lateral(lateral)`` (``.with_yielding(...)``)."""
     names = scenario.robot_names
     if len(names) < 2:
         raise ScenarioError(f"{scenario.source}: a team needs two robots or more, got {names}")
@@ -166,7 +170,9 @@ def build_team_diagram(
                 peers=peers,
                 offset=k * period / len(names),
                 lookahead=lookahead,
-                wrap_policy=_with_lateral(lateral),
+                wrap_policy=_with_team_rules(
+                    lateral, goal_rules(scenario, k, yield_share) if yielding else None
+                ),
             )  # fmt: skip
         )
     for k, member in enumerate(members):
@@ -177,27 +183,51 @@ def build_team_diagram(
     return diagram, TeamSetup(scenario, members, scene, visualizer, tuple(names))
 
 
-def _with_lateral(lateral: LateralOptions | None):
-    """The ``wrap_policy`` that gives a selector's policy the lateral candidates ``lateral``."""
+def goal_rules(scenario: Scenario, k: int, yield_share: float = YIELD_SHARE):
+    """``rules(policy) -> GoalYielding`` for robot ``k`` (file index) of ``scenario``
+    (``core.selection.yielding.goal_yielding`` on the policy's path): its ring round its goal
+    keeps clear of every other robot's goal and guiding path by the two radii plus the goal
+    tolerance."""
+    robots = scenario.robots
+    own = robots[k].spec.radius
+    others = [r for j, r in enumerate(robots) if j != k]
+    goals = np.array([r.goal for r in others], dtype=float)
+    paths = [np.asarray(r.path, dtype=float) for r in others]
+    clearances = np.array([own + r.spec.radius + scenario.goal_tolerance for r in others])
+
+    def rules(policy):
+        return goal_yielding(
+            policy.path, own, other_goals=goals, clearances=clearances, other_paths=paths,
+            yield_share=yield_share,
+        )  # fmt: skip
+
+    return rules
+
+
+def _with_team_rules(lateral: LateralOptions | None, rules):
+    """The ``wrap_policy`` that gives a selector's policy the lateral candidates ``lateral``
+    and, unless ``rules`` is None, the ``GoalYielding`` that ``rules(policy)`` makes."""
 
     def wrap(policy):
-        return policy.with_lateral(lateral)
+        policy = policy.with_lateral(lateral)
+        return policy if rules is None else policy.with_yielding(rules(policy))
 
     return wrap
 
 
 def _wire_peers(builder: DiagramBuilder, member: DiagramSetup, others) -> None:
-    """``<prefix>peers``: a ``Multiplexer`` of each other robot's ``x_hat`` and ``target``,
-    into this robot's selector ``"peers"`` input."""
+    """``<prefix>peers``: a ``Multiplexer`` of each other robot's ``x_hat``, ``target`` and
+    ``holding`` flag, into this robot's selector ``"peers"`` input."""
     sizes = []
     for other in others:
-        sizes += [other.robot.num_states, other.robot.dim]
+        sizes += [other.robot.num_states, other.robot.dim, 1]
     mux = builder.AddNamedSystem(f"{member.prefix}peers", Multiplexer(sizes))
     for j, other in enumerate(others):
         estimator = builder.GetSubsystemByName(f"{other.prefix}estimator")
         selector = builder.GetSubsystemByName(f"{other.prefix}selector")
-        builder.Connect(estimator.GetOutputPort("x_hat"), mux.GetInputPort(f"u{2 * j}"))
-        builder.Connect(selector.GetOutputPort("target"), mux.GetInputPort(f"u{2 * j + 1}"))
+        builder.Connect(estimator.GetOutputPort("x_hat"), mux.GetInputPort(f"u{3 * j}"))
+        builder.Connect(selector.GetOutputPort("target"), mux.GetInputPort(f"u{3 * j + 1}"))
+        builder.Connect(selector.GetOutputPort("holding"), mux.GetInputPort(f"u{3 * j + 2}"))
     selector = builder.GetSubsystemByName(f"{member.prefix}selector")
     builder.Connect(mux.GetOutputPort("y0"), selector.GetInputPort("peers"))
 

@@ -47,6 +47,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..core.moving.moving import RECIPROCAL_RESPONSIBILITY, peer_balls
 from ..core.selection.selection import Selection
+from ..core.selection.yielding import holds_goal, pair_share_now
 from .tracker import track_obstacles
 
 #: Layout of the selector's ``"status"`` output and discrete state.
@@ -78,7 +79,9 @@ class Peer:
     """Another robot as a selector sees it: its ``name``, robot ``model``
     (``robots.RobotModel``: its prediction tables at an estimate, its radius) and the
     ``responsibility`` this robot takes for the pair (its share of the pairwise budget,
-    ``core.moving.moving.peer_obstacle``; the pair's two shares add up to at most 1)."""
+    ``core.moving.moving.peer_obstacle``; the pair's two shares add up to at most 1) while
+    neither or both of them hold their goals (docs/method.md §9, "Giving way at the goal":
+    otherwise ``core.selection.yielding.pair_share_now`` gives the share)."""
 
     name: str
     model: object
@@ -86,37 +89,63 @@ class Peer:
 
     @property
     def size(self) -> int:
-        """Entries of this peer in the ``"peers"`` input: its estimate (n) and target (d)."""
-        return self.model.num_states + self.model.dim
+        """Entries of this peer in the ``"peers"`` input: its estimate (n), target (d) and
+        holding flag (1: 1.0 while it holds its goal, else 0.0)."""
+        return self.model.num_states + self.model.dim + 1
 
 
-def peer_obstacles(peers, values, now: float) -> tuple:
-    """The other robots of a team as ``core.moving.moving.MovingBalls`` (one per prediction tables:
-    the peers of one robot model and loop cell together; each ball is the
-    ``core.moving.moving.peer_obstacle`` of its broadcast) from the ``"peers"`` input ``values``
-    (Σ (n_b + d_b),: each estimate then target) at ``now`` s."""
-    batches: dict = {}
+def peer_broadcasts(peers, values) -> list:
+    """``(peer, x_hat (n,), target (d,), holding)`` for each of ``peers`` from the
+    ``"peers"`` input ``values`` (Σ ``Peer.size``: each estimate, target and flag in turn)."""
+    out = []
     k = 0
     for peer in peers:
         n, d = peer.model.num_states, peer.model.dim
         x_hat, target = values[k : k + n], values[k + n : k + n + d]
-        k += n + d
+        out.append((peer, x_hat, target, bool(values[k + n + d] > 0.5)))
+        k += n + d + 1
+    return out
+
+
+def peer_obstacles(peers, values, now: float, shares=None) -> tuple:
+    """The other robots of a team as ``core.moving.moving.MovingBalls`` (one per prediction
+    tables: the peers of one robot model and loop cell together; each ball is the
+    ``core.moving.moving.peer_obstacle`` of its broadcast) from the ``"peers"`` input ``values``
+    (``peer_broadcasts``) at ``now`` s. ``shares`` (one per peer): this robot's share of each
+    pair's budget (default each ``Peer.responsibility``)."""
+    if shares is None:
+        shares = [peer.responsibility for peer in peers]
+    batches: dict = {}
+    for (peer, x_hat, target, _), share in zip(peer_broadcasts(peers, values), shares, strict=True):
         tables = peer.model.cell_at(x_hat).tables
-        batches.setdefault(id(tables), (tables, []))[1].append((peer, x_hat, target))
+        batches.setdefault(id(tables), (tables, []))[1].append((peer, x_hat, target, share))
     out = []
     for tables, members in batches.values():
         out.append(
             peer_balls(
                 tables,
-                np.array([x for _, x, _ in members]),
-                np.array([c for _, _, c in members]),
-                [peer.model.radius for peer, _, _ in members],
+                np.array([m[1] for m in members]),
+                np.array([m[2] for m in members]),
+                [m[0].model.radius for m in members],
                 time=now,
-                responsibilities=[peer.responsibility for peer, _, _ in members],
-                names=[f"robot {peer.name}" for peer, _, _ in members],
+                responsibilities=[m[3] for m in members],
+                names=[f"robot {m[0].name}" for m in members],
             )
         )
     return tuple(out)
+
+
+def peer_shares(peers, values, before: bool, now: bool, rule) -> list:
+    """This robot's share of each pair's budget this cycle (``core.selection.yielding
+    .pair_share_now``) from its holding flags ``before`` (its last cycle's) and ``now`` and
+    each peer's broadcast flag; ``rule``: its ``GoalYielding`` (None: the fixed
+    ``Peer.responsibility``)."""
+    if rule is None:
+        return [peer.responsibility for peer in peers]
+    return [
+        pair_share_now(peer.responsibility, before, now, holding, rule.yield_share)
+        for peer, _, _, holding in peer_broadcasts(peers, values)
+    ]
 
 
 def held_selection(last_target) -> Selection:
@@ -193,6 +222,11 @@ class LQGObstacleSelector(LeafSystem):
         )
         self.target_output = self.DeclareStateOutputPort("target", self._target_index)
         self.status_output = self.DeclareStateOutputPort("status", self._status_index)
+        self.yielding = getattr(policy, "yielding", None) if self.peers else None
+        self._holding_index = None
+        if self.peers:
+            self._holding_index = self.DeclareDiscreteState(np.zeros(1))
+            self.DeclareStateOutputPort("holding", self._holding_index)
         self._key_index = None
         if initial_key.size:
             self._key_index = self.DeclareDiscreteState(initial_key)
@@ -217,16 +251,33 @@ class LQGObstacleSelector(LeafSystem):
         cycle at that instant is given (for diagnostics: ``simulate.stall_reason``)."""
         return self._world(context)
 
-    def _world(self, context):
+    def holding_flags(self, context) -> tuple[bool, bool]:
+        """``(before, now)``: whether the robot held its goal at its last cycle (the
+        ``"holding"`` state its peers see) and whether it holds it at a cycle in ``context``
+        (``core.selection.yielding.holds_goal`` at the estimate; False without the policy's
+        ``yielding`` rule)."""
+        if self._holding_index is None:
+            return False, False
+        before = bool(context.get_discrete_state(self._holding_index).get_value()[0] > 0.5)
+        if self.yielding is None:
+            return before, False
+        position = self.policy.robot.configuration(self.x_hat_input.Eval(context))
+        return before, holds_goal(position, before, self.yielding)
+
+    def _world(self, context, flags=None):
         """The world of this cycle: the SceneGraph's obstacles, the tracked obstacles and,
-        for a team, the peers."""
+        for a team, the peers at this cycle's shares (``peer_shares`` of the holding
+        ``flags``, default ``holding_flags``)."""
         now = context.get_time()
         world = self.reader.read(self.query_input.Eval(context), now)
         extra = ()
         if self.tracks_input is not None:
             extra += track_obstacles(self.tracks, self.tracks_input.Eval(context), now)
         if self.peers_input is not None:
-            extra += peer_obstacles(self.peers, self.peers_input.Eval(context), now)
+            values = self.peers_input.Eval(context)
+            before, holding = self.holding_flags(context) if flags is None else flags
+            shares = peer_shares(self.peers, values, before, holding, self.yielding)
+            extra += peer_obstacles(self.peers, values, now, shares)
         if not extra:
             return world
         return dataclasses.replace(world, moving=tuple(world.moving) + extra, time=now)
@@ -238,8 +289,12 @@ class LQGObstacleSelector(LeafSystem):
         covariance = self._covariance(context)
         injected = int(status[3]) in self.injected_overruns
         start = time.perf_counter()
-        world = self._world(context)
-        selection = self.policy(x_hat, last, world, covariance)
+        flags = self.holding_flags(context)
+        world = self._world(context, flags)
+        if self.yielding is None:
+            selection = self.policy(x_hat, last, world, covariance)
+        else:
+            selection = self.policy(x_hat, last, world, covariance, holding=flags[1])
         if injected:
             while time.perf_counter() - start < self.overrun_delay_s:
                 time.sleep(0.002)
@@ -247,10 +302,13 @@ class LQGObstacleSelector(LeafSystem):
         overrun = injected or elapsed_ms > 1e3 * self.period
         if injected or (overrun and self.discard_late):
             selection = held_selection(last)
+            flags = (flags[0], flags[0])  # the held target's share: the flag stays
         discrete_state.get_mutable_vector(self._target_index).SetFromVector(selection.target)
         discrete_state.get_mutable_vector(self._status_index).SetFromVector(
             status_record(selection, elapsed_ms, overrun, status)
         )
+        if self._holding_index is not None:
+            discrete_state.get_mutable_vector(self._holding_index).SetFromVector([float(flags[1])])
         if self._key_index is not None and selection.key is not None:
             discrete_state.get_mutable_vector(self._key_index).SetFromVector(
                 np.asarray(selection.key, dtype=float)

@@ -44,6 +44,7 @@ from ..obstacle.region import (
 )
 from .lateral import LateralOptions, select_or_step_aside
 from .selection import GuidingPath, Selection, select_target
+from .yielding import GoalYielding, select_at_goal
 
 #: How many (cell, world) LQG-Obstacles a policy memoises: above the ≈ 220 cells the quadrotor
 #: warms in its tube around a guiding path (docs/method.md §5), with room for a long path, so
@@ -201,6 +202,7 @@ class SelectionPolicy:
         if lateral is not None and not isinstance(lateral, LateralOptions):
             raise LQGObsError(f"lateral must be a LateralOptions or None, got {lateral!r}")
         self.lateral = lateral
+        self.yielding: GoalYielding | None = None
         self.path = path
         self.p = p
         self.bound = bound
@@ -399,6 +401,15 @@ class SelectionPolicy:
         other.lateral = lateral
         return other
 
+    def with_yielding(self, yielding: GoalYielding | None) -> SelectionPolicy:
+        """This policy with the rule ``yielding`` (``core.selection.yielding.GoalYielding``;
+        None: off) for the cycles it is told its robot holds its goal, sharing its memos."""
+        if yielding is not None and not isinstance(yielding, GoalYielding):
+            raise LQGObsError(f"yielding must be a GoalYielding or None, got {yielding!r}")
+        other = copy.copy(self)
+        other.yielding = yielding
+        return other
+
     def obstacles_at(self, x_hat, world: World, covariance=None):
         """What a cycle at estimate ``x_hat`` (n,) tests: ``(cell, obstacle, static)``, the
         loop cell, the union of everything certified (the LQG-Obstacle of the world's
@@ -426,10 +437,20 @@ class SelectionPolicy:
         targets = np.asarray(targets, dtype=float).reshape(-1, np.size(self.path.goal))
         return obstacle.contains(x_lin, targets)
 
-    def __call__(self, x_hat, last_target, world: World, covariance=None) -> Selection:
-        """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,)."""
+    def __call__(self, x_hat, last_target, world: World, covariance=None, *,
+                 holding: bool = False) -> Selection:  # fmt: skip
+        """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,).
+        ``holding``: the robot holds its goal (``core.selection.yielding.holds_goal``); with
+        a ``yielding`` rule it then keeps its goal or steps aside round it
+        (``select_at_goal``; docs/method.md §9, "Giving way at the goal") before the usual
+        selection."""
         cell, obstacle, static = self.obstacles_at(x_hat, world, covariance)
         x_lin = self.robot.linear_coordinates(x_hat)
+        if holding and self.yielding is not None:
+            last = self.path.candidates.shape[0] - 1
+            sel = select_at_goal(obstacle, x_lin, self.yielding, last)
+            if sel is not None:
+                return dataclasses.replace(sel, key=cell.key)
         position = self.robot.configuration(x_hat)
         idx = self.offered(position)
         if self.lateral is None or not world.moving:
