@@ -28,7 +28,7 @@ from .lateral import DEFAULT_WIDTHS_IN_RADII, right_normals
 from .selection import Selection
 
 #: A robot holds its goal once its estimated position is within this many robot radii of it.
-ARRIVE_RADII = 4.0
+ARRIVE_RADII = 2.0
 #: Directions of the ring round the goal, in degrees from the right of travel at the goal
 #: (counter-clockwise: +90 is the direction of travel), in order of preference at one offset.
 RING_ANGLES_DEG = (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0)
