@@ -23,6 +23,12 @@ offered candidates beside its path, to the right of its travel (``core.selection
 ``TEAM_LATERAL``; docs/method.md §9, "Stepping aside"), tested by the same LQG-Obstacle as its
 path candidates: robots meeting head-on both step to their right and pass, several meeting at
 one point turn the same way round it, and each returns to its path once the path ahead is free.
+
+Giving way at the goal (``goal_rules``, ``core.selection.yielding``; docs/method.md §9): a
+robot holding its goal broadcasts the flag (its selector's ``"holding"`` output, the third
+entry of each peer in ``"peers"``), takes the yielding share of its pairs with the robots on
+their way, and steps aside round its goal when one comes, to a target clear of the other
+robots' goals and paths; it returns when its goal is free.
 """
 
 from __future__ import annotations

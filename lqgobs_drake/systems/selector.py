@@ -26,6 +26,14 @@ at most 1; ``team.pair_share``). Who yields: the selectors' updates are staggere
 freshest targets of the others, and a robot whose path ahead is covered by a peer's certified
 motion holds back (a blocked cycle) while the one that chose first goes on.
 
+Giving way at the goal (docs/method.md §9). A selector of a team keeps a flag in discrete
+state, output ``"holding"``: whether its robot holds its goal
+(``core.selection.yielding.holds_goal``, from the policy's ``yielding`` rule; always 0
+without one), broadcast with its estimate and target. Each pair's share then follows both
+flags (``peer_shares``: the robot holding its goal yields to one on its way; a change lowers
+the robot's share at once and raises it one cycle later), and the policy is told the flag
+(``holding=``), so that a robot at its goal steps aside round it when a peer comes.
+
 Tracked obstacles (docs/method.md §9, "Tracking an obstacle"). A selector given ``tracks``
 (``systems.tracker.Track``) has an input ``"tracks"``: the ``track`` output of each of the
 robot's ``ObstacleTracker`` s, concatenated. At each cycle it predicts every track to the
@@ -166,7 +174,8 @@ class LQGObstacleSelector(LeafSystem):
     cycles and overruns) and, when
     ``linearization_size`` > 0, ``"linearization"``: the key of the loop cell the cycle used
     (the estimator's next update applies it). ``peers`` (``Peer``): the other robots of a
-    team, read from the input ``"peers"`` (module doc); ``tracks``
+    team, read from the input ``"peers"`` (module doc), with the output ``"holding"`` (1: 1.0
+    while the robot holds its goal; module doc); ``tracks``
     (``systems.tracker.Track``): the robot's tracked obstacles, read from the input
     ``"tracks"`` (Σ ``Track.size``; module doc); ``offset`` (s, in [0, period)): the phase of
     the periodic update.

@@ -44,7 +44,7 @@ from ..obstacle.region import (
 )
 from .lateral import LateralOptions, select_or_step_aside
 from .selection import GuidingPath, Selection, select_target
-from .yielding import GoalYielding, select_at_goal
+from .yielding import GoalYielding, clear_way_targets, select_at_goal
 
 #: How many (cell, world) LQG-Obstacles a policy memoises: above the ≈ 220 cells the quadrotor
 #: warms in its tube around a guiding path (docs/method.md §5), with room for a long path, so
@@ -462,7 +462,21 @@ class SelectionPolicy:
             obstacle, static, x_lin, self.path, idx, here, last_target, self.lateral,
             radius=self.robot.radius,
         )  # fmt: skip
+        if sel.blocked and sel.fallback != "approach" and self.yielding is not None:
+            sel = self._clear_way(obstacle, x_lin, position, here, sel)
         return dataclasses.replace(sel, key=cell.key)
+
+    def _clear_way(self, obstacle, x_lin, position, here: int, sel: Selection) -> Selection:
+        """A blocked cycle's choice when the robot stands in another robot's way: the first
+        free target of ``yielding.clear_way_targets`` (``fallback`` ``"clear_way"``), else
+        ``sel`` (docs/method.md §9, "Gridlock")."""
+        targets = clear_way_targets(position, self.path.tangents[here], self.yielding)
+        if targets is None or targets.shape[0] == 0:
+            return sel
+        free = np.flatnonzero(~obstacle.contains(x_lin, targets))
+        if free.size == 0:
+            return sel
+        return Selection(targets[int(free[0])].copy(), -1, True, "clear_way")
 
 
 def rest_limits_problem(policy: SelectionPolicy, x_rest) -> str | None:

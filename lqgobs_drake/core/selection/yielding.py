@@ -19,7 +19,7 @@ Three parts, each a pure function of its arguments:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +29,12 @@ from .selection import Selection
 
 #: A robot holds its goal once its estimated position is within this many robot radii of it.
 ARRIVE_RADII = 2.0
+#: A robot on its way stands in another's way within this many robot radii beyond the
+#: clearance of the other's guiding path (``clear_way_targets``).
+WAY_MARGIN_RADII = 3.0
+#: The ring of ``clear_way_targets`` has the offsets of the goal's ring up to this many robot
+#: radii: a robot steps out of the way, not far from where it stands.
+CLEAR_WAY_RADII = 6.0
 #: Directions of the ring round the goal, in degrees from the right of travel at the goal
 #: (counter-clockwise: +90 is the direction of travel), in order of preference at one offset.
 RING_ANGLES_DEG = (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0)
@@ -44,6 +50,12 @@ class GoalYielding:
     ``offsets`` (m,) m: their distances from the goal. ``arrive_radius``, ``keep_radius`` (m):
     ``holds_goal``'s. ``yield_share`` in (0, 0.5]: the share of a pair's budget a robot
     holding its goal takes against one on its way.
+
+    For ``clear_way_targets`` (a blocked robot on its way standing in another's way):
+    ``widths`` (w,) m the ring's offsets; ``other_goals`` (g, d) m, ``other_paths`` (g
+    polylines) and ``clearances`` (g,) m the other robots' goals, guiding paths and the
+    clearance kept from each; ``way_margin`` (m) added to the clearances from the paths;
+    ``radius`` (m) the robot's.
     """
 
     goal: np.ndarray
@@ -52,6 +64,12 @@ class GoalYielding:
     arrive_radius: float
     keep_radius: float
     yield_share: float
+    widths: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    other_goals: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    other_paths: tuple = ()
+    clearances: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    way_margin: float = 0.0
+    radius: float = 0.0
 
     def __post_init__(self):
         if not 0.0 < self.yield_share <= 0.5:
@@ -146,6 +164,9 @@ def goal_yielding(path, radius: float, *, other_goals=(), clearances=(), other_p
     arrive = ARRIVE_RADII * radius if arrive_radius is None else float(arrive_radius)
     goal = np.asarray(path.goal, dtype=float)
     targets, offsets = yield_targets(goal, path.tangents[-1], widths)
+    other_goals = np.asarray(other_goals, dtype=float).reshape(-1, goal.size)
+    clearances = np.asarray(clearances, dtype=float).reshape(-1)
+    other_paths = tuple(np.asarray(line, dtype=float) for line in other_paths)
     keep = clear_of_goals(targets, other_goals, clearances)
     if len(other_paths):
         keep &= off_paths(targets, other_paths, clearances)
@@ -156,6 +177,12 @@ def goal_yielding(path, radius: float, *, other_goals=(), clearances=(), other_p
         arrive_radius=arrive,
         keep_radius=float(np.max(offsets)) + arrive,
         yield_share=float(yield_share),
+        widths=np.sort(np.asarray(widths, dtype=float)),
+        other_goals=other_goals,
+        other_paths=other_paths,
+        clearances=clearances,
+        way_margin=WAY_MARGIN_RADII * radius,
+        radius=radius,
     )
 
 
@@ -205,3 +232,26 @@ def select_at_goal(obstacle, x_lin, rule: GoalYielding, goal_index: int) -> Sele
         return None
     k = int(free[0])
     return Selection(rule.targets[k].copy(), goal_index, False, "", lateral=float(rule.offsets[k]))
+
+
+def clear_way_targets(here, tangent, rule: GoalYielding):
+    """The targets a blocked robot on its way at ``here`` (d,) m, its path heading along
+    ``tangent`` (d,), is offered to step out of the other robots' way (docs/method.md §9,
+    "Gridlock"), or None when ``here`` is in nobody's way. ``here`` is in the way of robot b
+    when it lies within ``clearances[b] + way_margin`` of b's guiding path or within
+    ``clearances[b]`` of b's goal. The targets: the ring ``yield_targets(here, tangent,
+    rule.widths)`` less those in anybody's way, in the ring's order (least offset first)."""
+    if not rule.other_paths or rule.widths.size == 0:
+        return None
+    here = np.asarray(here, dtype=float).reshape(1, -1)
+    margins = rule.clearances + rule.way_margin
+    if (
+        off_paths(here, rule.other_paths, margins)[0]
+        and clear_of_goals(here, rule.other_goals, rule.clearances)[0]
+    ):
+        return None
+    widths = rule.widths[rule.widths <= CLEAR_WAY_RADII * rule.radius + 1e-12]
+    targets, _ = yield_targets(here[0], tangent, widths)
+    keep = off_paths(targets, rule.other_paths, margins)
+    keep &= clear_of_goals(targets, rule.other_goals, rule.clearances)
+    return targets[keep]
