@@ -222,18 +222,19 @@ def _with_team_rules(lateral: LateralOptions | None, rules):
 
 
 def _wire_peers(builder: DiagramBuilder, member: DiagramSetup, others) -> None:
-    """``<prefix>peers``: a ``Multiplexer`` of each other robot's ``x_hat``, ``target`` and
-    ``holding`` flag, into this robot's selector ``"peers"`` input."""
+    """``<prefix>peers``: a ``Multiplexer`` of each other robot's ``x_hat``, ``target``,
+    ``holding`` flag and ``wish``, into this robot's selector ``"peers"`` input."""
     sizes = []
     for other in others:
-        sizes += [other.robot.num_states, other.robot.dim, 1]
+        sizes += [other.robot.num_states, other.robot.dim, 1, other.robot.dim]
     mux = builder.AddNamedSystem(f"{member.prefix}peers", Multiplexer(sizes))
     for j, other in enumerate(others):
         estimator = builder.GetSubsystemByName(f"{other.prefix}estimator")
         selector = builder.GetSubsystemByName(f"{other.prefix}selector")
-        builder.Connect(estimator.GetOutputPort("x_hat"), mux.GetInputPort(f"u{3 * j}"))
-        builder.Connect(selector.GetOutputPort("target"), mux.GetInputPort(f"u{3 * j + 1}"))
-        builder.Connect(selector.GetOutputPort("holding"), mux.GetInputPort(f"u{3 * j + 2}"))
+        ports = ("target", "holding", "wish")
+        builder.Connect(estimator.GetOutputPort("x_hat"), mux.GetInputPort(f"u{4 * j}"))
+        for i, port in enumerate(ports, start=1):
+            builder.Connect(selector.GetOutputPort(port), mux.GetInputPort(f"u{4 * j + i}"))
     selector = builder.GetSubsystemByName(f"{member.prefix}selector")
     builder.Connect(mux.GetOutputPort("y0"), selector.GetInputPort("peers"))
 

@@ -41,8 +41,8 @@ def test_two_robot_diagram_is_prefixed_fed_and_staggered():
     for port in ("state", "x_hat", "target", "status", "clearance"):
         assert diagram.HasOutputPort(f"a/{port}") and diagram.HasOutputPort(f"c/{port}")
     selectors = [diagram.GetSubsystemByName(f"{r}/selector") for r in ("a", "c")]
-    # The peers input: the other robot's estimate (4), target (2) and holding flag (1).
-    assert [s.GetInputPort("peers").size() for s in selectors] == [7, 7]
+    # The peers input: the other robot's estimate (4), target (2), holding flag (1), wish (2).
+    assert [s.GetInputPort("peers").size() for s in selectors] == [9, 9]
     period = selectors[0].period
     assert [s.offset for s in selectors] == pytest.approx([0.0, period / 2])
     # The pair's two shares of the budget add up to 1; the later robot yields.

@@ -97,36 +97,42 @@ class Peer:
 
     @property
     def size(self) -> int:
-        """Entries of this peer in the ``"peers"`` input: its estimate (n), target (d) and
-        holding flag (1: 1.0 while it holds its goal, else 0.0)."""
-        return self.model.num_states + self.model.dim + 1
+        """Entries of this peer in the ``"peers"`` input: its estimate (n), target (d),
+        holding flag (1: 1.0 while it holds its goal, else 0.0) and wished target (d)."""
+        return self.model.num_states + 2 * self.model.dim + 1
 
 
 def peer_broadcasts(peers, values) -> list:
-    """``(peer, x_hat (n,), target (d,), holding)`` for each of ``peers`` from the
-    ``"peers"`` input ``values`` (Σ ``Peer.size``: each estimate, target and flag in turn)."""
+    """``(peer, x_hat (n,), target (d,), holding, wish (d,))`` for each of ``peers`` from the
+    ``"peers"`` input ``values`` (Σ ``Peer.size``: each estimate, target, flag and wished
+    target in turn)."""
     out = []
     k = 0
     for peer in peers:
         n, d = peer.model.num_states, peer.model.dim
         x_hat, target = values[k : k + n], values[k + n : k + n + d]
-        out.append((peer, x_hat, target, bool(values[k + n + d] > 0.5)))
-        k += n + d + 1
+        wish = values[k + n + d + 1 : k + n + 2 * d + 1]
+        out.append((peer, x_hat, target, bool(values[k + n + d] > 0.5), wish))
+        k += peer.size
     return out
 
 
-def peer_obstacles(peers, values, now: float, shares=None) -> tuple:
+def peer_obstacles(peers, values, now: float, shares=None, wished: bool = False) -> tuple:
     """The other robots of a team as ``core.moving.moving.MovingBalls`` (one per prediction
     tables: the peers of one robot model and loop cell together; each ball is the
     ``core.moving.moving.peer_obstacle`` of its broadcast) from the ``"peers"`` input ``values``
     (``peer_broadcasts``) at ``now`` s. ``shares`` (one per peer): this robot's share of each
-    pair's budget (default each ``Peer.responsibility``)."""
+    pair's budget (default each ``Peer.responsibility``). ``wished``: each peer heading for
+    its wished target instead of its target."""
     if shares is None:
         shares = [peer.responsibility for peer in peers]
     batches: dict = {}
-    for (peer, x_hat, target, _), share in zip(peer_broadcasts(peers, values), shares, strict=True):
+    for (peer, x_hat, target, _, wish), share in zip(
+        peer_broadcasts(peers, values), shares, strict=True
+    ):
         tables = peer.model.cell_at(x_hat).tables
-        batches.setdefault(id(tables), (tables, []))[1].append((peer, x_hat, target, share))
+        goal = wish if wished else target
+        batches.setdefault(id(tables), (tables, []))[1].append((peer, x_hat, goal, share))
     out = []
     for tables, members in batches.values():
         out.append(
@@ -152,7 +158,7 @@ def peer_shares(peers, values, before: bool, now: bool, rule) -> list:
         return [peer.responsibility for peer in peers]
     return [
         pair_share_now(peer.responsibility, before, now, holding, rule.yield_share)
-        for peer, _, _, holding in peer_broadcasts(peers, values)
+        for peer, _, _, holding, _ in peer_broadcasts(peers, values)
     ]
 
 
@@ -232,10 +238,12 @@ class LQGObstacleSelector(LeafSystem):
         self.target_output = self.DeclareStateOutputPort("target", self._target_index)
         self.status_output = self.DeclareStateOutputPort("status", self._status_index)
         self.yielding = getattr(policy, "yielding", None) if self.peers else None
-        self._holding_index = None
+        self._holding_index = self._wish_index = None
         if self.peers:
             self._holding_index = self.DeclareDiscreteState(np.zeros(1))
             self.DeclareStateOutputPort("holding", self._holding_index)
+            self._wish_index = self.DeclareDiscreteState(np.asarray(initial_target, float))
+            self.DeclareStateOutputPort("wish", self._wish_index)
         self._key_index = None
         if initial_key.size:
             self._key_index = self.DeclareDiscreteState(initial_key)
@@ -273,10 +281,11 @@ class LQGObstacleSelector(LeafSystem):
         position = self.policy.robot.configuration(self.x_hat_input.Eval(context))
         return before, holds_goal(position, before, self.yielding)
 
-    def _world(self, context, flags=None):
+    def _world(self, context, flags=None, wished: bool = False):
         """The world of this cycle: the SceneGraph's obstacles, the tracked obstacles and,
         for a team, the peers at this cycle's shares (``peer_shares`` of the holding
-        ``flags``, default ``holding_flags``)."""
+        ``flags``, default ``holding_flags``), each heading for its wished target if
+        ``wished``."""
         now = context.get_time()
         world = self.reader.read(self.query_input.Eval(context), now)
         extra = ()
@@ -286,7 +295,7 @@ class LQGObstacleSelector(LeafSystem):
             values = self.peers_input.Eval(context)
             before, holding = self.holding_flags(context) if flags is None else flags
             shares = peer_shares(self.peers, values, before, holding, self.yielding)
-            extra += peer_obstacles(self.peers, values, now, shares)
+            extra += peer_obstacles(self.peers, values, now, shares, wished=wished)
         if not extra:
             return world
         return dataclasses.replace(world, moving=tuple(world.moving) + extra, time=now)
@@ -303,7 +312,8 @@ class LQGObstacleSelector(LeafSystem):
         if self.yielding is None:
             selection = self.policy(x_hat, last, world, covariance)
         else:
-            selection = self.policy(x_hat, last, world, covariance, holding=flags[1])
+            wished = self._world(context, flags, wished=True) if flags[1] else None
+            selection = self.policy(x_hat, last, world, covariance, holding=flags[1], wished=wished)
         if injected:
             while time.perf_counter() - start < self.overrun_delay_s:
                 time.sleep(0.002)
@@ -318,6 +328,10 @@ class LQGObstacleSelector(LeafSystem):
         )
         if self._holding_index is not None:
             discrete_state.get_mutable_vector(self._holding_index).SetFromVector([float(flags[1])])
+            wish = selection.target
+            if self.yielding is not None and not (injected or (overrun and self.discard_late)):
+                wish = self.policy.wish(x_hat, selection)
+            discrete_state.get_mutable_vector(self._wish_index).SetFromVector(wish)
         if self._key_index is not None and selection.key is not None:
             discrete_state.get_mutable_vector(self._key_index).SetFromVector(
                 np.asarray(selection.key, dtype=float)

@@ -438,17 +438,19 @@ class SelectionPolicy:
         return obstacle.contains(x_lin, targets)
 
     def __call__(self, x_hat, last_target, world: World, covariance=None, *,
-                 holding: bool = False) -> Selection:  # fmt: skip
+                 holding: bool = False, wished: World | None = None) -> Selection:  # fmt: skip
         """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,).
         ``holding``: the robot holds its goal (``core.selection.yielding.holds_goal``); with
         a ``yielding`` rule it then keeps its goal or steps aside round it
         (``select_at_goal``; docs/method.md §9, "Giving way at the goal") before the usual
-        selection."""
+        selection; ``wished``: ``world`` with each peer heading for the target it wishes
+        (``wish``), which a robot holding its goal also makes way for."""
         cell, obstacle, static = self.obstacles_at(x_hat, world, covariance)
         x_lin = self.robot.linear_coordinates(x_hat)
         if holding and self.yielding is not None:
             last = self.path.candidates.shape[0] - 1
-            sel = select_at_goal(obstacle, x_lin, self.yielding, last)
+            hoped = None if wished is None else self.obstacles_at(x_hat, wished, covariance)[1]
+            sel = select_at_goal(obstacle, x_lin, self.yielding, last, hoped)
             if sel is not None:
                 return dataclasses.replace(sel, key=cell.key)
         position = self.robot.configuration(x_hat)
@@ -465,6 +467,16 @@ class SelectionPolicy:
         if sel.blocked and sel.fallback != "approach" and self.yielding is not None:
             sel = self._clear_way(obstacle, x_lin, position, here, sel)
         return dataclasses.replace(sel, key=cell.key)
+
+    def wish(self, x_hat, selection: Selection) -> np.ndarray:
+        """The target (d,) the robot at estimate ``x_hat`` (n,) wishes for after
+        ``selection``: its target, or, for a blocked cycle, the furthest path candidate
+        offered (``offered``), which peers holding their goals make way for
+        (``yielding.select_at_goal``)."""
+        if not selection.blocked:
+            return np.asarray(selection.target, dtype=float).copy()
+        idx = self.offered(self.robot.configuration(x_hat))
+        return self.path.candidates[int(idx[-1])].copy()
 
     def _clear_way(self, obstacle, x_lin, position, here: int, sel: Selection) -> Selection:
         """A blocked cycle's choice when the robot stands in another robot's way: the first

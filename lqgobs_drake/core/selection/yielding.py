@@ -217,20 +217,35 @@ def pair_share_now(base: float, own_before: bool, own_now: bool, peer: bool,
     )
 
 
-def select_at_goal(obstacle, x_lin, rule: GoalYielding, goal_index: int) -> Selection | None:
-    """The choice of a robot holding its goal (module doc), or None: the goal if ``obstacle``
-    (the cycle's whole LQG-Obstacle) leaves it free, else the first free target of
-    ``rule.targets`` (its ``Selection.lateral`` the offset from the goal); the ``index`` is
-    ``goal_index``, the goal's path index. None: neither is free."""
+def select_at_goal(obstacle, x_lin, rule: GoalYielding, goal_index: int,
+                   wished=None) -> Selection | None:  # fmt: skip
+    """The choice of a robot holding its goal (module doc), or None.
+
+    ``obstacle``: the cycle's whole LQG-Obstacle, which certifies the choice; ``wished``
+    (optional): the same with every peer heading for the target it wishes
+    (``SelectionPolicy.wish``: a blocked peer, the path candidate it waits for). The goal is
+    kept if both leave it free. Else the first target of ``rule.targets`` free of both is
+    taken; else the goal if ``obstacle`` leaves it free; else the first target free of
+    ``obstacle``; else None. The ``index`` is ``goal_index`` (the goal's path index) and a
+    ring target's ``Selection.lateral`` its offset from the goal."""
     goal = rule.goal[None, :]
-    if not obstacle.contains(x_lin, goal)[0]:
+    goal_free = not obstacle.contains(x_lin, goal)[0]
+    if goal_free and (wished is None or not wished.contains(x_lin, goal)[0]):
         return Selection(rule.goal.copy(), goal_index, False)
-    if rule.targets.shape[0] == 0:
+    if rule.targets.shape[0]:
+        free = ~obstacle.contains(x_lin, rule.targets)
+        if wished is not None and free.any():
+            both = np.flatnonzero(free & ~wished.contains(x_lin, rule.targets))
+            if both.size:
+                return _ring_choice(rule, int(both[0]), goal_index)
+    if goal_free:
+        return Selection(rule.goal.copy(), goal_index, False)
+    if rule.targets.shape[0] == 0 or not free.any():
         return None
-    free = np.flatnonzero(~obstacle.contains(x_lin, rule.targets))
-    if free.size == 0:
-        return None
-    k = int(free[0])
+    return _ring_choice(rule, int(np.flatnonzero(free)[0]), goal_index)
+
+
+def _ring_choice(rule: GoalYielding, k: int, goal_index: int) -> Selection:
     return Selection(rule.targets[k].copy(), goal_index, False, "", lateral=float(rule.offsets[k]))
 
 
