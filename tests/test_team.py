@@ -193,35 +193,33 @@ def test_head_on_pair_on_one_line_passes():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["swap-4", "swap-8", "quad-swap"])
-def test_swaps_have_no_collision_of_any_kind(name):
+@pytest.mark.parametrize(
+    ("name", "seeds"),
+    [("swap-4", 2), ("quad-swap", 2), ("swap-8", [0]), ("swap-8", [1])],
+)
+def test_swaps_have_no_collision_of_any_kind(name, seeds):
     """Seeded runs through the robots' meeting at the centre (the window, for the two
-    quadrotors), at the scenario's full duration (30 s): every robot reaches its goal, with no
-    collision of any kind (robot–obstacle or robot–robot). The robots step aside to their right
-    (docs/method.md §9, "Stepping aside"); the quadrotor that yields steps aside before the wall.
-    The default stall cut-off (3 s) is on: a robot that holds its goal as target counts as
-    arriving while its stationary spread (planar: σ ≈ 0.26 m a coordinate) keeps it just outside
-    the 0.2 m tolerance, so only robots that truly stop short end a run early. Two seeds of
-    swap-4 and quad-swap, one of swap-8 (eight robots: the costliest run), serially (the
+    quadrotors), at the scenario's full duration (30 s; the run ends 1 s after every robot
+    has arrived): every robot reaches its goal, with no collision of any kind (robot–obstacle
+    or robot–robot). The robots step aside to their right (docs/method.md §9, "Stepping
+    aside"); the quadrotor that yields steps aside before the wall. The default stall cut-off
+    (3 s) is on: a robot that holds its goal as target counts as arriving while its stationary
+    spread (planar: σ ≈ 0.26 m a coordinate) keeps it just outside the 0.2 m tolerance, so
+    only robots that truly stop short end a run early. Two seeds of swap-4 and quad-swap;
+    swap-8 (eight robots, the costliest run) seeds 0 and 1 as two cases, serially (the
     suite's worker is one core): the rates over 1,000 seeds are checked from the recorded
     sweeps (tests/test_sweep_results.py).
 
-    swap-8 with the robots' default limits (2 m/s) does not bring every robot home: robots
-    that arrive first park on the ring of goals (3.06 m apart), and a robot still outside the
-    ring needs about 1.7 m from each parked peer to pass between two, so the straight path
-    offers it no free target and no fallback gives it a way round (7 of 8 at their goals on
-    seed 0; all 8 with the limits off). A rule that makes an arrived robot yield is not part
-    of the package: the test holds the safety claim for every robot and arrival for 7 of 8."""
-    seeds = 1 if name == "swap-8" else 2
+    swap-8 with the robots' default limits (2 m/s) needs the team's rules for giving way
+    (docs/method.md §9, "Giving way at the goal", "Gridlock"): the robots that arrive first
+    hold their goals on the ring (3.06 m apart), and a robot still outside the ring needs
+    more room than two parked neighbours leave; without the rules 7 of 8 arrive on seed 0
+    and 6 of 8 on seed 1."""
     scenario = load_scenario(name)
-    if name == "swap-8":  # 20 s: the seven that arrive do so by 17.2 s; the eighth never does
-        scenario = scenario.with_overrides(duration=20.0)
     rows = sweep(scenario, seeds=seeds, progress=False, engine="serial")
-    assert len(rows) == seeds * len(load_scenario(name).robots)
-    if name == "swap-8":
-        assert sum(r["reached_goal"] for r in rows) >= 7
-    else:
-        assert all(r["reached_goal"] for r in rows)
+    count = seeds if isinstance(seeds, int) else len(seeds)
+    assert len(rows) == count * len(scenario.robots)
+    assert all(r["reached_goal"] for r in rows)
     assert not any(r["collided"] for r in rows)
     assert all(r["robot_robot_collisions"] == 0 for r in rows)
 

@@ -14,10 +14,11 @@ from lqgobs_drake.core.moving.moving import Broadcast, peer_obstacle
 from lqgobs_drake.core.moving.moving_world import moving_world
 from lqgobs_drake.core.selection.lateral import DEFAULT_WIDTHS_IN_RADII
 from lqgobs_drake.core.selection.policy import SelectionPolicy, World
-from lqgobs_drake.core.selection.selection import GuidingPath
+from lqgobs_drake.core.selection.selection import GuidingPath, Selection
 from lqgobs_drake.core.selection.yielding import (
     RING_ANGLES_DEG,
     GoalYielding,
+    clear_way_targets,
     goal_yielding,
     holds_goal,
     pair_share_now,
@@ -220,3 +221,87 @@ def test_select_at_goal_is_none_when_nothing_round_the_goal_is_free():
     _, obstacle, _ = policy.obstacles_at(X_GOAL, world)
     assert obstacle.contains(X_GOAL, rule.targets).all()
     assert select_at_goal(obstacle, X_GOAL, rule, 80) is None
+
+
+def test_a_robot_holding_its_goal_makes_way_for_a_blocked_peer_s_wish():
+    """b stands blocked 2 m north of a's goal and wishes for the point 1 m south of it (it
+    broadcasts its held target, where it is, and that wish). b's real broadcast leaves a's
+    goal free; its wish covers it. a steps to the first ring target free of both worlds (each
+    built independently by ``moving_world``), and every earlier ring target is inside one of
+    them; without the wish a keeps its goal."""
+    rule = goal_yielding(PATH, ROBOT.radius)
+    policy = SelectionPolicy(ROBOT, PATH, p=0.01, bound="ellipsoid").with_yielding(rule)
+    x_b = np.array([8.0, 2.0, 0.0, 0.0])
+    real = _coming_peer(x_b, [8.0, 2.0])
+    wish = _coming_peer(x_b, [8.0, -1.0])
+    world = World((), moving=(real,), time=0.0)
+    wished = World((), moving=(wish,), time=0.0)
+    static = policy.obstacle(ROBOT.cell_at(X_GOAL), world)
+    real_o = moving_world(static, [real], now=0.0, p=0.01)
+    wish_o = moving_world(static, [wish], now=0.0, p=0.01)
+    goal = PATH.goal[None]
+    assert not real_o.contains(X_GOAL, goal)[0] and wish_o.contains(X_GOAL, goal)[0]
+    kept = policy(X_GOAL, X_GOAL[:2], world, holding=True)
+    np.testing.assert_array_equal(kept.target, PATH.goal)
+    chosen = policy(X_GOAL, X_GOAL[:2], world, holding=True, wished=wished)
+    assert chosen.lateral > 0
+    assert not real_o.contains(X_GOAL, chosen.target[None])[0]
+    assert not wish_o.contains(X_GOAL, chosen.target[None])[0]
+    k = int(np.flatnonzero(np.all(rule.targets == chosen.target, axis=1))[0])
+    earlier = rule.targets[:k]
+    assert np.all(real_o.contains(X_GOAL, earlier) | wish_o.contains(X_GOAL, earlier))
+
+
+def test_policy_wish_is_the_target_or_the_furthest_offered_candidate_when_blocked():
+    policy = SelectionPolicy(ROBOT, PATH, p=0.01, bound="ellipsoid", lookahead=2.0)
+    x = np.array([1.0, 0.0, 0.0, 0.0])
+    free = Selection(np.array([2.5, 0.0]), 25, False)
+    np.testing.assert_array_equal(policy.wish(x, free), [2.5, 0.0])
+    blocked = Selection(np.array([1.0, 0.0]), -1, True, "stop")
+    np.testing.assert_allclose(policy.wish(x, blocked), [3.0, 0.0], atol=1e-12)
+
+
+def test_clear_way_targets_step_off_the_other_paths_and_goals():
+    """A robot standing 0.5 m north of another's path (y = 0) is in its way (clearance 0.6 m
+    plus the margin of 3 radii, 1.2 m in all): it is offered ring targets at most 6 radii
+    from where it stands, each farther than 1.2 m from that path and 0.6 m from the goal,
+    least offset first. Standing 2 m from the path and goal, it is in nobody's way (None)."""
+    rule = goal_yielding(
+        GuidingPath([[0.0, 5.0], [0.0, 9.0]], 0.1),
+        ROBOT.radius,
+        other_goals=[[-4.0, 0.0]],
+        clearances=[0.6],
+        other_paths=[np.array([[4.0, 0.0], [-4.0, 0.0]])],
+    )
+    here = np.array([0.0, 0.5])
+    targets = clear_way_targets(here, [0.0, 1.0], rule)
+    assert targets.shape[0] > 0
+    assert np.all(np.abs(targets[:, 1]) > 1.2)
+    offsets = np.linalg.norm(targets - here, axis=1)
+    assert np.all(offsets <= 6 * 0.2 + 1e-12) and np.all(np.diff(offsets) >= -1e-12)
+    np.testing.assert_allclose(targets[0], [0.0, 1.3], atol=1e-12)  # 0.8 m ahead (north)
+    assert clear_way_targets([0.0, 2.0], [0.0, 1.0], rule) is None
+    assert clear_way_targets([-3.5, 1.5], [0.0, 1.0], rule) is None
+
+
+def test_peer_broadcast_layout_and_shares():
+    """The ``"peers"`` input of one peer: estimate (4), target (2), holding flag (1), wish (2);
+    the shares follow ``pair_share_now`` of the flags."""
+    from lqgobs_drake.systems.selector import Peer, peer_broadcasts, peer_shares
+
+    peer = Peer("b", ROBOT, 0.75)
+    assert peer.size == 9
+    values = np.array([1.0, 2.0, 0.1, 0.2, 3.0, 4.0, 1.0, 5.0, 6.0])
+    ((got, x_hat, target, holding, wish),) = peer_broadcasts([peer], values)
+    assert got is peer and holding
+    np.testing.assert_array_equal(x_hat, [1.0, 2.0, 0.1, 0.2])
+    np.testing.assert_array_equal(target, [3.0, 4.0])
+    np.testing.assert_array_equal(wish, [5.0, 6.0])
+    rule = goal_yielding(PATH, ROBOT.radius)
+    assert peer_shares([peer], values, False, False, rule) == [0.75]  # b holds: 3/4 anyway
+    assert peer_shares([peer], values, True, True, rule) == [0.75]  # both hold: fixed
+    values[6] = 0.0
+    assert peer_shares([peer], values, True, True, rule) == [0.25]  # only this one holds
+    assert peer_shares([peer], values, False, True, rule) == [0.25]  # lowered at once
+    assert peer_shares([peer], values, True, False, rule) == [0.25]  # raised a cycle later
+    assert peer_shares([peer], values, True, True, None) == [0.75]  # no rule: fixed

@@ -124,10 +124,11 @@ def _tangents(pts, seg, idx) -> np.ndarray:
 class Selection:
     """The outcome of one selection: ``target`` (d,), the candidate ``index`` (−1 when no
     path candidate was free), ``blocked`` (no path candidate was free) and ``fallback`` (what
-    was chosen then: ``"approach"``, ``"last_target"``, ``"stop"``, ``"least_risk"``, or
-    ``"overrun"`` for a late result that was discarded); ``key``: the loop cell the selection
-    used (``()`` for a single linear model; None: keep the held one); ``lateral`` (m): 0 for a
-    path candidate, else the offset of a lateral candidate (``core.lateral``) from its
+    was chosen then: ``"approach"``, ``"clear_way"`` (a robot of a team stepping out of
+    another's way, ``core.selection.yielding.clear_way_targets``), ``"last_target"``,
+    ``"stop"``, ``"least_risk"``, or ``"overrun"`` for a late result that was discarded);
+    ``key``: the loop cell the selection used (``()`` for a single linear model; None: keep
+    the held one); ``lateral`` (m): 0 for a path candidate, else the offset of a lateral candidate (``core.lateral``) from its
     station, the path candidate ``index`` (docs/method.md §9, "Stepping aside")."""
 
     target: np.ndarray
