@@ -128,8 +128,9 @@ class Selection:
     another's way, ``core.selection.yielding.clear_way_targets``), ``"last_target"``,
     ``"stop"``, ``"least_risk"``, or ``"overrun"`` for a late result that was discarded);
     ``key``: the loop cell the selection used (``()`` for a single linear model; None: keep
-    the held one); ``lateral`` (m): 0 for a path candidate, else the offset of a lateral candidate (``core.lateral``) from its
-    station, the path candidate ``index`` (docs/method.md §9, "Stepping aside")."""
+    the held one); ``lateral`` (m): 0 for a path candidate, else the offset of a lateral
+    candidate (``core.lateral``) from its station, the path candidate ``index``
+    (docs/method.md §9, "Stepping aside")."""
 
     target: np.ndarray
     index: int
