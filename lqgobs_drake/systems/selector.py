@@ -32,7 +32,11 @@ state, output ``"holding"``: whether its robot holds its goal
 without one), broadcast with its estimate and target. Each pair's share then follows both
 flags (``peer_shares``: the robot holding its goal yields to one on its way; a change lowers
 the robot's share at once and raises it one cycle later), and the policy is told the flag
-(``holding=``), so that a robot at its goal steps aside round it when a peer comes.
+(``holding=``), so that a robot at its goal steps aside round it when a peer comes. Each
+selector also broadcasts the target it wishes for (output ``"wish"``: its target, or, after a
+blocked cycle, ``SelectionPolicy.wish``), and a robot holding its goal makes way for the
+peers' wishes too (``wished=``: the world with each peer heading for its wish); what it flies
+is certified against the real broadcasts.
 
 Tracked obstacles (docs/method.md §9, "Tracking an obstacle"). A selector given ``tracks``
 (``systems.tracker.Track``) has an input ``"tracks"``: the ``track`` output of each of the
@@ -180,8 +184,9 @@ class LQGObstacleSelector(LeafSystem):
     cycles and overruns) and, when
     ``linearization_size`` > 0, ``"linearization"``: the key of the loop cell the cycle used
     (the estimator's next update applies it). ``peers`` (``Peer``): the other robots of a
-    team, read from the input ``"peers"`` (module doc), with the output ``"holding"`` (1: 1.0
-    while the robot holds its goal; module doc); ``tracks``
+    team, read from the input ``"peers"`` (module doc), with the outputs ``"holding"`` (1: 1.0
+    while the robot holds its goal) and ``"wish"`` (d, m: the target it wishes for; module
+    doc); ``tracks``
     (``systems.tracker.Track``): the robot's tracked obstacles, read from the input
     ``"tracks"`` (Σ ``Track.size``; module doc); ``offset`` (s, in [0, period)): the phase of
     the periodic update.
