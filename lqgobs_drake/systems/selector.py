@@ -286,6 +286,15 @@ class LQGObstacleSelector(LeafSystem):
         position = self.policy.robot.configuration(self.x_hat_input.Eval(context))
         return before, holds_goal(position, before, self.yielding)
 
+    def _some_wish_differs(self, context) -> bool:
+        """Whether some peer wishes for another target than the one it flies (a world with
+        the wishes is then another world)."""
+        values = self.peers_input.Eval(context)
+        return any(
+            not np.array_equal(wish, target)
+            for _, _, target, _, wish in peer_broadcasts(self.peers, values)
+        )
+
     def _world(self, context, flags=None, wished: bool = False):
         """The world of this cycle: the SceneGraph's obstacles, the tracked obstacles and,
         for a team, the peers at this cycle's shares (``peer_shares`` of the holding
@@ -317,7 +326,9 @@ class LQGObstacleSelector(LeafSystem):
         if self.yielding is None:
             selection = self.policy(x_hat, last, world, covariance)
         else:
-            wished = self._world(context, flags, wished=True) if flags[1] else None
+            wished = None
+            if flags[1] and self._some_wish_differs(context):
+                wished = self._world(context, flags, wished=True)
             selection = self.policy(x_hat, last, world, covariance, holding=flags[1], wished=wished)
         if injected:
             while time.perf_counter() - start < self.overrun_delay_s:
