@@ -8,7 +8,6 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-import pytest
 
 import lqgobs_drake.simulate as simulate
 from lqgobs_drake import load_scenario
@@ -54,7 +53,6 @@ def _goal_distances(result):
     ]
 
 
-@pytest.mark.slow
 def test_without_the_rule_b_waits_behind_a_for_ever(tmp_path, monkeypatch):
     """A robot holding its goal whatever comes (``yielding=False``): a sits on its goal and
     b, which cannot pass it in the corridor, never gets within 3 m of its own goal (12 s)."""
@@ -69,7 +67,6 @@ def test_without_the_rule_b_waits_behind_a_for_ever(tmp_path, monkeypatch):
     assert result.summary["robot_robot_collisions"] == 0 and not result.summary["collided"]
 
 
-@pytest.mark.slow
 def test_a_robot_at_its_goal_steps_aside_and_returns(tmp_path):
     """With the rule (the team's default), seed 0, 16 s: a arrives first (within 0.4 m of
     its goal, ``yielding.ARRIVE_RADII`` radii, when b is still more than 4 m from its goal),
