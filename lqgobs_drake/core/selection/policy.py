@@ -44,6 +44,7 @@ from ..obstacle.region import (
 )
 from .lateral import LateralOptions, select_or_step_aside
 from .selection import GuidingPath, Selection, select_target
+from .yielding import GoalYielding, clear_way_targets, select_at_goal
 
 #: How many (cell, world) LQG-Obstacles a policy memoises: above the ≈ 220 cells the quadrotor
 #: warms in its tube around a guiding path (docs/method.md §5), with room for a long path, so
@@ -201,6 +202,7 @@ class SelectionPolicy:
         if lateral is not None and not isinstance(lateral, LateralOptions):
             raise LQGObsError(f"lateral must be a LateralOptions or None, got {lateral!r}")
         self.lateral = lateral
+        self.yielding: GoalYielding | None = None
         self.path = path
         self.p = p
         self.bound = bound
@@ -399,6 +401,15 @@ class SelectionPolicy:
         other.lateral = lateral
         return other
 
+    def with_yielding(self, yielding: GoalYielding | None) -> SelectionPolicy:
+        """This policy with the rule ``yielding`` (``core.selection.yielding.GoalYielding``;
+        None: off) for the cycles it is told its robot holds its goal, sharing its memos."""
+        if yielding is not None and not isinstance(yielding, GoalYielding):
+            raise LQGObsError(f"yielding must be a GoalYielding or None, got {yielding!r}")
+        other = copy.copy(self)
+        other.yielding = yielding
+        return other
+
     def obstacles_at(self, x_hat, world: World, covariance=None):
         """What a cycle at estimate ``x_hat`` (n,) tests: ``(cell, obstacle, static)``, the
         loop cell, the union of everything certified (the LQG-Obstacle of the world's
@@ -426,10 +437,22 @@ class SelectionPolicy:
         targets = np.asarray(targets, dtype=float).reshape(-1, np.size(self.path.goal))
         return obstacle.contains(x_lin, targets)
 
-    def __call__(self, x_hat, last_target, world: World, covariance=None) -> Selection:
-        """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,)."""
+    def __call__(self, x_hat, last_target, world: World, covariance=None, *,
+                 holding: bool = False, wished: World | None = None) -> Selection:  # fmt: skip
+        """Choose the target for estimate ``x_hat`` (n,) holding ``last_target`` (d,).
+        ``holding``: the robot holds its goal (``core.selection.yielding.holds_goal``); with
+        a ``yielding`` rule it then keeps its goal or steps aside round it
+        (``select_at_goal``; docs/method.md §9, "Giving way at the goal") before the usual
+        selection; ``wished``: ``world`` with each peer heading for the target it wishes
+        (``wish``), which a robot holding its goal also makes way for."""
         cell, obstacle, static = self.obstacles_at(x_hat, world, covariance)
         x_lin = self.robot.linear_coordinates(x_hat)
+        if holding and self.yielding is not None:
+            last = self.path.candidates.shape[0] - 1
+            hoped = None if wished is None else self.obstacles_at(x_hat, wished, covariance)[1]
+            sel = select_at_goal(obstacle, x_lin, self.yielding, last, hoped)
+            if sel is not None:
+                return dataclasses.replace(sel, key=cell.key)
         position = self.robot.configuration(x_hat)
         idx = self.offered(position)
         if self.lateral is None or not world.moving:
@@ -441,7 +464,31 @@ class SelectionPolicy:
             obstacle, static, x_lin, self.path, idx, here, last_target, self.lateral,
             radius=self.robot.radius,
         )  # fmt: skip
+        if sel.blocked and sel.fallback != "approach" and self.yielding is not None:
+            sel = self._clear_way(obstacle, x_lin, position, here, sel)
         return dataclasses.replace(sel, key=cell.key)
+
+    def wish(self, x_hat, selection: Selection) -> np.ndarray:
+        """The target (d,) the robot at estimate ``x_hat`` (n,) wishes for after
+        ``selection``: its target, or, for a blocked cycle, the furthest path candidate
+        offered (``offered``), which peers holding their goals make way for
+        (``yielding.select_at_goal``)."""
+        if not selection.blocked:
+            return np.asarray(selection.target, dtype=float).copy()
+        idx = self.offered(self.robot.configuration(x_hat))
+        return self.path.candidates[int(idx[-1])].copy()
+
+    def _clear_way(self, obstacle, x_lin, position, here: int, sel: Selection) -> Selection:
+        """A blocked cycle's choice when the robot stands in another robot's way: the first
+        free target of ``yielding.clear_way_targets`` (``fallback`` ``"clear_way"``), else
+        ``sel`` (docs/method.md §9, "Gridlock")."""
+        targets = clear_way_targets(position, self.path.tangents[here], self.yielding)
+        if targets is None or targets.shape[0] == 0:
+            return sel
+        free = np.flatnonzero(~obstacle.contains(x_lin, targets))
+        if free.size == 0:
+            return sel
+        return Selection(targets[int(free[0])].copy(), -1, True, "clear_way")
 
 
 def rest_limits_problem(policy: SelectionPolicy, x_rest) -> str | None:
