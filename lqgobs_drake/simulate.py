@@ -31,6 +31,69 @@ STALL_PROGRESS_TOLERANCE = 0.1
 #: How far ahead along the path (m of arc length) ``stall_reason`` looks for the targets the
 #: robot could not take.
 STALL_LOOKAHEAD = 2.0
+#: Seconds a robot must have stayed within ``goal_tolerance`` of its goal at the end of a run
+#: for the run to count as reaching it (``final_arrival``): a robot that touched its goal and
+#: left it, or that is at it for less than this when the run ends, has not reached it.
+#: ``stop_at_goal`` ends a run this long after the final arrival, so such a run reaches it.
+GOAL_HOLD_S = 1.0
+
+
+def final_arrival(times, distances, tolerance: float, hold: float = GOAL_HOLD_S) -> float | None:
+    """The start (s) of a robot's final stay at its goal, or None when it has not reached it.
+
+    ``times`` (N,) s, ascending; ``distances`` (N,) m from the goal at those times;
+    ``tolerance`` (m): the goal's. The final stay is the run's last stretch of samples within
+    ``tolerance``; its start is its first sample. The goal is reached when the last sample is
+    within ``tolerance`` and the final stay has lasted at least ``hold`` s by the last time
+    (a NaN distance counts as outside)."""
+    t = np.asarray(times, dtype=float)
+    inside = np.asarray(distances, dtype=float) <= float(tolerance)
+    if inside.size == 0 or not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    entered = float(t[0 if outside.size == 0 else outside[-1] + 1])
+    return entered if float(t[-1]) - entered >= float(hold) else None
+
+
+def goal_departures(distances, tolerance: float) -> int:
+    """How many times a robot left its goal: samples outside ``tolerance`` (m) right after one
+    within it, in ``distances`` (N,) m from the goal (``final_arrival``)."""
+    inside = np.asarray(distances, dtype=float) <= float(tolerance)
+    return int(np.count_nonzero(inside[:-1] & ~inside[1:]))
+
+
+class GoalWatch:
+    """Whether a robot is at its goal, updated sample by sample during a run (a simulator
+    monitor's view of ``final_arrival`` and ``goal_departures``).
+
+    ``update(t, distance)`` (s, m from the goal) returns whether the robot is within
+    ``tolerance`` (m); ``entered_at`` is the start of the current stay (None outside),
+    ``departures`` counts the times it left, and ``held(t)`` says whether the current stay
+    has lasted ``hold`` s at ``t``: a run ended then has reached the goal (``final_arrival``
+    of the same samples is ``entered_at``)."""
+
+    def __init__(self, tolerance: float, hold: float = GOAL_HOLD_S):
+        self.tolerance = float(tolerance)
+        self.hold = float(hold)
+        self.entered_at: float | None = None
+        self.departures = 0
+
+    @property
+    def at_goal(self) -> bool:
+        return self.entered_at is not None
+
+    def update(self, t: float, distance: float) -> bool:
+        if float(distance) <= self.tolerance:
+            if self.entered_at is None:
+                self.entered_at = float(t)
+            return True
+        if self.entered_at is not None:
+            self.departures += 1
+            self.entered_at = None
+        return False
+
+    def held(self, t: float) -> bool:
+        return self.entered_at is not None and float(t) - self.entered_at >= self.hold
 
 
 @dataclass
@@ -101,8 +164,12 @@ def run_scenario(
 
     ``record``: path of a self-contained Meshcat HTML file (a Meshcat is started if none is
     given). ``simulated_noise_scale`` simulates with another noise scale than the one the loop
-    is designed for (see ``build_diagram``). ``stop_at_goal`` ends the run one second after
-    the robot first comes within ``goal_tolerance`` of the goal. ``duration`` overrides the
+    is designed for (see ``build_diagram``). ``stop_at_goal`` ends the run once the robot has
+    stayed within ``goal_tolerance`` of the goal for ``GOAL_HOLD_S`` (a team: every robot at
+    once), so that it has reached it; the summary's ``reached_goal`` means at the goal at the
+    end of the run and for its last ``GOAL_HOLD_S`` (``summarise``), and a run whose
+    ``duration`` ends sooner after the robot's last arrival has not reached it. ``duration``
+    overrides the
     scenario's (s). ``progress``: an optional tqdm-like bar, advanced in simulated seconds.
     ``faults``: an optional ``faults.FaultPlan`` injected into the diagram (planar or quadrotor).
     ``prediction_period``: seconds between the predictions drawn into the recording (None:
@@ -115,14 +182,16 @@ def run_scenario(
     ``infeasible_cycles``. ``memo``: the selector's ``core.selection.policy.PolicyMemo``, shared
     between runs of this scenario with one ``robot`` (``diagram.build_diagram``; one robot only).
 
-    ``stall_seconds``: a run *stalls* when, before reaching the goal, its progress along the
+    ``stall_seconds``: a run *stalls* when, away from the goal, its progress along the
     guiding path (the arc length of the path point nearest the robot, or of the free candidate
     it chose) has not grown by more than ``STALL_PROGRESS_TOLERANCE`` for this long (None: never).
     A stall is reported, not a reason to end the run: the robot may wait and go on (a moving
-    obstacle or a peer passes). The summary's ``stalled``, ``stall_time_s`` (when the first
-    stall was seen), ``stall_position``, ``stall_reason`` (``stall_reason``, for the world the
-    selector saw then), ``stall_count`` and ``stalled_s`` (the time without progress, over
-    every stall, from its last progress to the next or to the end) describe it.
+    obstacle or a peer passes). The summary's ``stalled`` (a stall lasts at the end of the run:
+    never with ``reached_goal``), ``stall_time_s`` (when the latest stall was seen: the one that
+    lasts, or the last one overcome), ``stall_position``, ``stall_reason`` (``stall_reason``,
+    for the world the selector saw then), ``stall_count`` and ``stalled_s`` (the time without
+    progress, over every stall, from its last progress to the next, the goal or the end)
+    describe it.
     ``stop_on_stall`` (s, at least ``stall_seconds``; None: never): end the run once it has
     made no progress for this long.
 
@@ -180,12 +249,12 @@ def _simulate(
     """Simulate one robot's built ``diagram`` (``build_diagram``'s ``setup``) for
     ``run_scenario``, which releases its caches afterwards; the options are its own
     (``stall``: ``(stall_seconds, stop_on_stall)``)."""
-    simulator, reached_at, detector = _advance(
+    simulator, detector = _advance(
         scenario, diagram, setup, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
         stall=stall, progress=progress, recording=record is not None,
     )  # fmt: skip
     context = simulator.get_mutable_context()
-    result = _result(scenario, seed, diagram, context, setup, reached_at, detector)
+    result = _result(scenario, seed, diagram, context, setup, detector)
     if record is not None:
         setup.visualizer.StopRecording()
         draw_run(
@@ -202,11 +271,11 @@ def _simulate(
 
 
 def _advance(scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, progress, recording):
-    """Seed and run the simulator of ``diagram`` to ``duration`` (s), ended early one second
-    after the goal (``stop_at_goal``) or after ``stop_on_stall`` s without progress (``stall``:
-    ``(stall_seconds, stop_on_stall)``); returns ``(simulator, reached_at, detector)``: the
-    ``Simulator`` (which owns the root context), ``[t]`` of the first arrival (``[None]`` if
-    none) and the ``StallDetector``, its stalls ended at the run's last time."""
+    """Seed and run the simulator of ``diagram`` to ``duration`` (s), ended early
+    ``GOAL_HOLD_S`` after the robot's arrival at the goal if it stays there
+    (``stop_at_goal``) or after ``stop_on_stall`` s without progress (``stall``:
+    ``(stall_seconds, stop_on_stall)``); returns ``(simulator, detector)``: the ``Simulator``
+    (which owns the root context) and the ``StallDetector``, closed at the run's last time."""
     stall_seconds, stop_on_stall = stall
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -214,10 +283,13 @@ def _advance(scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, p
     plant = setup.subsystem(diagram, "plant")
     plant_context = plant.GetMyContextFromRoot(context)
     configuration = setup.robot.configuration
-    goal = scenario.goal
-    reached_at = [None]
+    goal = GoalWatch(scenario.goal_tolerance)
     detector = StallDetector(setup.path, stall_seconds)
     status_port = diagram.GetOutputPort(setup.prefix + "status") if detector.enabled else None
+
+    def candidate():
+        status = status_port.Eval(context)
+        return int(status[1]) if status[0] == 0 else -1
 
     def monitor(root_context):
         x = plant_context.get_continuous_state_vector().CopyToVector()
@@ -225,17 +297,16 @@ def _advance(scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, p
         if progress is not None and t - progress.n >= 0.1:
             progress.update(t - progress.n)
         q = configuration(x)
-        if reached_at[0] is None and np.linalg.norm(q - goal) <= scenario.goal_tolerance:
-            reached_at[0] = t
-            detector.finish(t)
-        if stop_at_goal and reached_at[0] is not None and t >= reached_at[0] + 1.0:
-            return EventStatus.ReachedTermination(diagram, "goal reached")
-        if reached_at[0] is None and detector.enabled:
-            status = status_port.Eval(root_context)
-            if detector.update(t, q, int(status[1]) if status[0] == 0 else -1):
-                detector.explain(explain_stall(diagram, root_context, setup, detector))
-            if stop_on_stall is not None and detector.idle_s(t) > stop_on_stall:
-                return EventStatus.ReachedTermination(diagram, "stalled")
+        distance = float(np.linalg.norm(q - scenario.goal))
+        at_goal, began = observe(goal, detector, t, q, distance, candidate)
+        if at_goal:
+            if stop_at_goal and goal.held(t):
+                return EventStatus.ReachedTermination(diagram, "goal reached")
+            return EventStatus.Succeeded()
+        if began:
+            detector.explain(explain_stall(diagram, root_context, setup, detector))
+        if stop_on_stall is not None and detector.idle_s(t) > stop_on_stall:
+            return EventStatus.ReachedTermination(diagram, "stalled")
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
@@ -243,8 +314,8 @@ def _advance(scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, p
         setup.visualizer.StartRecording(set_transforms_while_recording=False)
     simulator.Initialize()
     simulator.AdvanceTo(duration)
-    detector.finish(context.get_time())
-    return simulator, reached_at, detector
+    detector.close(context.get_time())
+    return simulator, detector
 
 
 def explain_stall(diagram, root_context, setup, detector) -> str:
@@ -281,7 +352,7 @@ def check_stall_options(stall_seconds, stop_on_stall) -> None:
         )
 
 
-def _result(scenario, seed, diagram, context, setup, reached_at, stall):
+def _result(scenario, seed, diagram, context, setup, stall):
     """The ``RunResult`` of a finished simulation: its logs, the cycle status and the summary
     (``summarise``, the method's and faults' counts, the input limit's and the stall's)."""
     configuration = setup.robot.configuration
@@ -294,7 +365,7 @@ def _result(scenario, seed, diagram, context, setup, reached_at, stall):
     # holds each cycle's predecessor; the final state completes the record.
     status = _cycle_status(diagram, context, setup.prefix)
     positions = configuration(states)
-    summary = summarise(scenario, seed, times, positions, clearance[:, 0], status, reached_at[0])
+    summary = summarise(scenario, seed, times, positions, clearance[:, 0], status)
     summary.update(
         method=setup.method,
         infeasible_cycles=infeasible_cycles(status),
@@ -398,10 +469,13 @@ def _run_team(
     stall_seconds, stop_on_stall, record, meshcat, unsupported,
 ) -> RunResult:  # fmt: skip
     """``run_scenario`` for several robots (``team``): every robot's loop in one diagram; the
-    run ends (with ``stop_at_goal``) one second after every robot has reached its goal, and,
-    given ``stop_on_stall``, after that many seconds in which no robot short of its goal moved
-    along its path (a standstill of the team: a robot that waits for another is not stalled
-    while that one moves). Each robot's summary reports its own stalls (``StallDetector``).
+    run ends (with ``stop_at_goal``) once every robot has been at its goal for
+    ``GOAL_HOLD_S`` at once (so each has reached it), and, given ``stop_on_stall``, after that
+    many seconds in which no robot short of its goal moved along its path (a standstill of the
+    team: a robot that waits for another is not stalled while that one moves). Every robot is
+    watched to the end: one that leaves its goal is no longer at it, and its stall detector
+    resumes. Each robot's summary reports its own goal and stalls (``summarise``,
+    ``StallDetector``).
     ``record``: as for one robot; every robot's guiding path, flown trajectory and target are
     drawn under ``/drawing/<name>`` (``draw_team_run``). Returns the team's result
     (``RunResult.members``, ``team_summary``)."""
@@ -421,7 +495,6 @@ def _run_team(
     context = simulator.get_mutable_context()
     diagram.SetRandomContext(context, RandomGenerator(int(seed)))
     watches = [_Watch(diagram, m, stall_seconds) for m in team.members]
-    done_at = [None]
 
     def monitor(root_context):
         t = root_context.get_time()
@@ -429,10 +502,9 @@ def _run_team(
             progress.update(t - progress.n)
         for w in watches:
             w.update(diagram, root_context, t)
-        if done_at[0] is None and _team_done(watches, t, stop_on_stall):
-            done_at[0] = t
-        if stop_at_goal and done_at[0] is not None and t >= done_at[0] + 1.0:
-            return EventStatus.ReachedTermination(diagram, "every robot done")
+        done = _team_done(watches, t, stop_at_goal, stop_on_stall)
+        if done is not None:
+            return EventStatus.ReachedTermination(diagram, done)
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
@@ -441,7 +513,7 @@ def _run_team(
     simulator.Initialize()
     simulator.AdvanceTo(duration)
     for w in watches:
-        w.stall.finish(context.get_time())
+        w.stall.close(context.get_time())
     members = tuple(w.result(diagram, context, seed) for w in watches)
     summary = team_summary(scenario, seed, members)
     first = members[0]
@@ -471,56 +543,65 @@ def draw_team_run(meshcat, result, team, *, animation=None) -> None:
         )  # fmt: skip
 
 
-def _team_done(watches, t: float, stop_on_stall) -> bool:
-    """Whether a team run's outcome is known at ``t``: every robot at its goal, or none of
-    those short of it moved along its path for ``stop_on_stall`` s (None: never) since the
-    last robot's movement or arrival."""
-    if all(w.reached_at is not None for w in watches):
-        return True
+def _team_done(watches, t: float, stop_at_goal: bool, stop_on_stall) -> str | None:
+    """Why a team run ends at ``t`` (s), or None: with ``stop_at_goal``, every robot at its
+    goal for ``GOAL_HOLD_S`` at once; given ``stop_on_stall`` (s; None: never), none of those
+    short of their goals moved along their paths for that long since the last robot's movement
+    or arrival."""
+    if stop_at_goal and all(w.goal.held(t) for w in watches):
+        return "every robot at its goal"
     if stop_on_stall is None:
-        return False
+        return None
     last = max(w.last_progress for w in watches)
-    return t - last > float(stop_on_stall)
+    return "the team stalled" if t - last > float(stop_on_stall) else None
 
 
 class _Watch:
-    """One robot of a team run: its goal time, when it last moved along its path (by more
-    than ``STALL_PROGRESS_TOLERANCE`` of arc length, either way: a robot that backs off for
-    another is active) and its stall detector, updated by the monitor."""
+    """One robot of a team run: whether it is at its goal (``GoalWatch``), when it last moved
+    along its path (by more than ``STALL_PROGRESS_TOLERANCE`` of arc length, either way: a
+    robot that backs off for another is active) or arrived at its goal, and its stall
+    detector, updated by the monitor."""
 
     def __init__(self, diagram, setup, stall_seconds):
         self.setup = setup
         self.plant = setup.subsystem(diagram, "plant")
+        self.goal = GoalWatch(setup.scenario.goal_tolerance)
         self.stall = StallDetector(setup.path, stall_seconds)
         self.status_port = diagram.GetOutputPort(setup.prefix + "status")
-        self.reached_at = None
         self.moved_from = None  # arc length (m) at the last movement along the path
         self.last_progress = 0.0
+        self.index = -1  # the free candidate the selector holds at the last update (−1: none)
+
+    def _candidate(self, root_context) -> int:
+        status = self.status_port.Eval(root_context)
+        self.index = int(status[1]) if status[0] == 0 else -1
+        return self.index
 
     def update(self, diagram, root_context, t) -> None:
         """Update at time ``t`` (s) of ``root_context`` (of ``diagram``)."""
         scenario = self.setup.scenario
-        if self.reached_at is not None:
-            return
         plant_context = self.plant.GetMyContextFromRoot(root_context)
         x = plant_context.get_continuous_state_vector().CopyToVector()
         q = self.setup.robot.configuration(x)
-        if np.linalg.norm(q - scenario.goal) <= scenario.goal_tolerance:
-            self.reached_at = self.last_progress = t
-            self.stall.finish(t)
+        was_at_goal = self.goal.at_goal
+        at_goal, began = observe(
+            self.goal, self.stall, t, q, float(np.linalg.norm(q - scenario.goal)),
+            lambda: self._candidate(root_context),
+        )  # fmt: skip
+        if at_goal:
+            if not was_at_goal:  # an arrival counts as movement
+                self.moved_from, self.last_progress = path_arc_length(self.setup.path, q), t
             return
         if not self.stall.enabled:
             return  # movement only matters to the stall detector
         arc = path_arc_length(self.setup.path, q)
-        status = self.status_port.Eval(root_context)
-        index = int(status[1]) if status[0] == 0 else -1
         # A robot that holds its goal as target is arriving (its stationary spread may keep it
         # just outside the goal tolerance for a while), as StallDetector counts it.
-        holding_goal = index == self.setup.path.candidates.shape[0] - 1
+        holding_goal = self.index == self.setup.path.candidates.shape[0] - 1
         moved = self.moved_from is None or abs(arc - self.moved_from) > STALL_PROGRESS_TOLERANCE
         if holding_goal or moved:
             self.moved_from, self.last_progress = arc, t
-        if self.stall.update(t, q, index):
+        if began:
             self.stall.explain(explain_stall(diagram, root_context, self.setup, self.stall))
 
     def result(self, diagram, context, seed) -> RunResult:
@@ -532,9 +613,7 @@ class _Watch:
         cycle_times, targets = _log(diagram, context, prefix + "target_log")
         status = _cycle_status(diagram, context, prefix)
         positions = setup.robot.configuration(states)
-        summary = summarise(
-            setup.scenario, seed, times, positions, clearance[:, 0], status, self.reached_at
-        )
+        summary = summarise(setup.scenario, seed, times, positions, clearance[:, 0], status)
         selector = setup.subsystem(diagram, "selector")
         summary.update(fault_counts(diagram, context, status, selector.period, prefix=prefix))
         summary.update(limits_summary(diagram, context, setup, states))
@@ -548,7 +627,8 @@ class _Watch:
 
 #: Per-robot fields of a team summary's ``robots`` entries (beside ``name``).
 ROBOT_FIELDS = (
-    "reached_goal", "collided", "min_clearance_m", "time_to_goal_s", "blocked_cycles",
+    "reached_goal", "collided", "min_clearance_m", "time_to_goal_s",
+    "final_distance_to_goal_m", "left_goal_count", "blocked_cycles",
     "overrun_cycles", "stalled", "stall_time_s", "stall_position", "stall_reason",
     "stalled_s", "stall_count", "max_input", "input_over_limit_fraction",
     "input_over_limit_cycles", "max_speed_mps",
@@ -643,10 +723,12 @@ class StallDetector:
     candidate the selector holds (−1: none) returns True when a stall begins: no growth of more
     than ``STALL_PROGRESS_TOLERANCE`` m in either progress measure for ``seconds``. A robot
     that holds the goal itself as its target is arriving, not stalled: its noise may keep it
-    outside the goal tolerance for a while, but nothing blocks it. A stall lasts until the
-    next progress (or ``finish``); ``stalls`` holds each as ``[start, end]`` (s; ``start`` the
-    last progress before it, ``end`` None while it lasts). The first stall's time, position,
-    progress (m of arc length) and reason (``explain``) are kept for the summary.
+    outside the goal tolerance for a while, but nothing blocks it; a robot at its goal
+    (``at_goal``) is not watched, and counts as progressing. A stall lasts until the next
+    progress, the goal or the run's end (``close``); ``stalls`` holds each as ``[start, end]``
+    (s; ``start`` the last progress before it, ``end`` None while it lasts). The latest
+    stall's time, position, progress (m of arc length) and reason (``explain``) are kept for
+    the summary: the one that lasts at the end of the run, or else the last one overcome.
     """
 
     def __init__(self, path, seconds: float | None):
@@ -661,6 +743,7 @@ class StallDetector:
         self.progress = 0.0
         self.reason: str | None = None
         self.stalls: list[list] = []
+        self.lasting: bool | None = None  # whether a stall lasted at the run's end (close)
 
     @property
     def enabled(self) -> bool:
@@ -699,39 +782,66 @@ class StallDetector:
         if self.stalled_now or t - self.last_progress <= self.seconds:
             return False
         self.stalls.append([self.last_progress, None])
-        if self.stalled_at is None:
-            self.stalled_at = float(t)
-            self.position = np.array(q, dtype=float)
-            self.progress = max(self.best)
+        self.stalled_at = float(t)
+        self.position = np.array(q, dtype=float)
+        self.progress = max(self.best)
+        self.reason = None
         return True
 
+    def at_goal(self, t: float) -> None:
+        """The robot is at its goal at ``t`` (s): a stall that lasts ends, and the time counts
+        as progress, to the end of the path. A robot that leaves its goal again is watched
+        from then on: pushed back, it progresses only by holding the goal as its target."""
+        self.finish(t)
+        self.last_progress = float(t)
+        self.best[0] = max(self.best[0], float(self.path.arc_length[-1]))
+
     def explain(self, reason: str) -> None:
-        """Keep ``reason`` for the first stall (later ones keep the first's)."""
-        if self.reason is None:
-            self.reason = str(reason)
+        """Keep ``reason`` for the stall that just began."""
+        self.reason = str(reason)
 
     def finish(self, t: float) -> None:
-        """End a stall that lasts, at ``t`` (s): progress, the goal or the run's end."""
+        """End a stall that lasts, at ``t`` (s): progress or the goal."""
         if self.stalled_now:
             self.stalls[-1][1] = float(t)
 
+    def close(self, t: float) -> None:
+        """The run ends at ``t`` (s): note whether a stall lasts, and end it there."""
+        self.lasting = self.stalled_now
+        self.finish(t)
+
     def summary(self) -> dict:
-        """``stalled``, ``stall_time_s``, ``stall_position`` (d list), ``stall_reason`` (the
-        first stall's), ``stall_count`` and ``stalled_s`` (every stall's length, summed)."""
-        if self.stalled_at is None:
+        """``stalled`` (a stall lasts at the end of the run: ``close``), ``stall_time_s``,
+        ``stall_position`` (d list), ``stall_reason`` (the latest stall's), ``stall_count`` and
+        ``stalled_s`` (every stall's length, summed)."""
+        if not self.stalls:
             return {
                 "stalled": False, "stall_time_s": None, "stall_position": None,
                 "stall_reason": None, "stall_count": 0, "stalled_s": 0.0,
             }  # fmt: skip
+        lasting = self.stalled_now if self.lasting is None else self.lasting
         end = max(self.stalled_at, self.stalls[-1][1] or self.stalled_at)
         return {
-            "stalled": True,
+            "stalled": bool(lasting),
             "stall_time_s": self.stalled_at,
             "stall_position": [float(v) for v in self.position],
             "stall_reason": self.reason,
             "stall_count": len(self.stalls),
             "stalled_s": float(sum((b if b is not None else end) - a for a, b in self.stalls)),
         }
+
+
+def observe(goal: GoalWatch, detector: StallDetector, t: float, q, distance: float, candidate):
+    """One monitor step of a robot at ``t`` (s), configuration ``q`` (d,), ``distance`` (m)
+    from its goal: update its ``GoalWatch`` and, away from the goal, its ``StallDetector`` with
+    ``candidate()`` (the free candidate its selector holds, −1: none; called only then).
+    Returns ``(at_goal, stall_began)``: the caller explains a stall that began."""
+    if goal.update(t, distance):
+        detector.at_goal(t)
+        return True, False
+    if not detector.enabled:
+        return False, False
+    return False, detector.update(t, q, candidate())
 
 
 def _binding_limit(region, x_lin, targets) -> str:
@@ -877,16 +987,20 @@ def _time_mean(times: np.ndarray, values: np.ndarray) -> float:
     return float(np.trapezoid(values, times) / (times[-1] - times[0]))
 
 
-def summarise(scenario, seed, times, positions, clearance, status, reached_at) -> dict:
+def summarise(scenario, seed, times, positions, clearance, status) -> dict:
     """The run summary of ``lqgobs run --summary`` (docs/cli.md lists the fields);
-    ``positions`` (N, d) the robot's configurations at ``times`` (N,). ``selector_ms_median``
-    and ``selector_ms_p95`` are the control cycle's times (ms): the selector's, or an MPC
-    peer's whole cycle (``docs/method.md`` §10)."""
+    ``positions`` (N, d) the robot's configurations at ``times`` (N,). ``reached_goal``: at
+    the goal at the end of the run, for its last ``GOAL_HOLD_S`` s (``final_arrival``), then
+    ``time_to_goal_s`` the start of that final stay (else None); ``left_goal_count``: how many
+    times the robot left its goal (``goal_departures``); ``final_distance_to_goal_m`` (m).
+    ``selector_ms_median`` and ``selector_ms_p95`` are the control cycle's times (ms): the
+    selector's, or an MPC peer's whole cycle (``docs/method.md`` §10)."""
     ms = status[:, STATUS_FIELDS.index("compute_ms")] if status.size else np.zeros(0)
     cycles = int(status[-1, 3]) if status.size else 0
     blocked = int(status[-1, 4]) if status.size else 0
     min_clear = float(np.min(clearance)) if clearance.size else float("inf")
-    final_pos = positions[-1]
+    distances = np.linalg.norm(np.asarray(positions) - scenario.goal, axis=1)
+    reached_at = final_arrival(times, distances, scenario.goal_tolerance)
     return {
         "scenario": scenario.name,
         "seed": int(seed),
@@ -899,7 +1013,8 @@ def summarise(scenario, seed, times, positions, clearance, status, reached_at) -
         "mean_clearance_m": _time_mean(times, clearance),
         "time_to_goal_s": None if reached_at is None else float(reached_at),
         "simulated_s": float(times[-1]) if times.size else 0.0,
-        "final_distance_to_goal_m": float(np.linalg.norm(final_pos - scenario.goal)),
+        "final_distance_to_goal_m": float(distances[-1]),
+        "left_goal_count": goal_departures(distances, scenario.goal_tolerance),
         "cycles": cycles,
         "blocked_cycles": blocked,
         "selector_ms_median": float(np.median(ms)) if ms.size else None,

@@ -71,7 +71,7 @@ def machine_description() -> str:
 
 
 def record_cycles(scenario: Scenario, *, seed: int = 0, limits=None) -> list[tuple]:
-    """The selector's inputs at every cycle of one seeded run (stopped 1 s after the goal).
+    """The selector's inputs at every cycle of one seeded run (stopped at the goal).
     ``limits`` (a ``core.model.limits.Limits``): the run's selector certifies them (its policy is
     rebuilt with them; the plant is left as the scenario builds it)."""
     recorders = []

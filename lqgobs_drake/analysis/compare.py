@@ -238,8 +238,8 @@ BOOTSTRAP_SEED = 0
 
 
 def motion_seconds(row: dict) -> float:
-    """The seconds a run's robot was on its way: to the goal when it reached it, else the
-    whole simulated run (s)."""
+    """The seconds a run's robot was on its way: to its final arrival at the goal when it
+    reached it (``simulate.summarise``), else the whole simulated run (s)."""
     t = row.get("time_to_goal_s")
     return float(row["simulated_s"]) if t is None else float(t)
 
@@ -251,8 +251,9 @@ def method_statistics(rows: Sequence[dict]) -> dict:
     the cycle times pooled over every cycle of every run (ms), infeasible cycles and cycles
     whose soft constraints gave way, in total), and
     ``collision_rate_interval95``, ``goal_rate_interval95``, ``blocked_cycles`` (total),
-    ``stalled_runs``, ``wall_s_per_run_median`` (s); ``collisions_per_run`` and
-    ``collisions_per_minute`` (per minute of motion, ``motion_seconds``), ``motion_minutes``;
+    ``stalled_runs`` (runs stalled at their end), ``wall_s_per_run_median`` (s);
+    ``collisions_per_run`` and ``collisions_per_minute`` (per minute of motion,
+    ``motion_seconds``), ``motion_minutes``;
     ``time_to_goal_median_interval95`` (s) and ``min_clearance_p5_interval95`` (m): seeded
     percentile-bootstrap intervals (``statistics.bootstrap_interval``; None without values);
     for an MPC peer, ``build_ms_median``, ``build_ms_p95``, ``qp_ms_median``, ``qp_ms_p95``:
@@ -485,7 +486,7 @@ def benchmark_methods(
     alike). Returns ``{"scenarios": {name: {method: {cycle_ms_median, cycle_ms_p95,
     cycle_ms_max, cycles, infeasible_cycles, wall_s, simulated_s, real_time_factor}}},
     "machine"}``; times in ms, wall time in s. ``duration`` overrides the scenarios' (s); the
-    run stops one second after the goal."""
+    run stops at the goal (``simulate.run_scenario``'s ``stop_at_goal``)."""
     methods = check_methods(methods)
     for scenario in scenarios:
         check_one_robot(scenario)

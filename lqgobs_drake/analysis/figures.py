@@ -82,8 +82,8 @@ def render_run_line(s: dict) -> str:
 
 
 def render_stall_note(s: dict) -> str:
-    """A summary's stall (``s``: a run's or a team robot's): where and when it was first
-    seen, for how long the robot made no progress in all, and why."""
+    """A summary's stall (``s``: a run's or a team robot's, stalled at its end): where and
+    when the latest stall was seen, for how long the robot made no progress in all, and why."""
     where = ", ".join(f"{v:.2f}" for v in s["stall_position"])
     count = s.get("stall_count") or 1
     stalls = f"{count} stall{'s' if count != 1 else ''}"

@@ -61,6 +61,7 @@ SUMMARY_COLUMNS = (
     "time_to_goal_s",
     "simulated_s",
     "final_distance_to_goal_m",
+    "left_goal_count",
     "cycles",
     "blocked_cycles",
     "selector_ms_median",
@@ -475,8 +476,9 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     Keys: ``runs``; ``collisions`` (count), ``collision_seeds``, ``collision_rate`` (k/n),
     ``collision_rate_upper95`` (one-sided exact Clopper–Pearson upper bound at
     ``confidence``: with 0 of n it is 1 − 0.05^(1/n) ≈ 3/n) and ``collision_rate_interval95``
-    (two-sided exact, [lo, hi]); ``goal_rate`` (fraction reached) and ``goal_rate_interval95``;
-    ``time_to_goal_s`` (median over reached runs, None if none); ``blocked_cycles``
+    (two-sided exact, [lo, hi]); ``goal_rate`` (fraction of runs that reached the goal: at it
+    at their end, ``simulate.summarise``) and ``goal_rate_interval95``; ``time_to_goal_s``
+    (median over reached runs of the final arrival, None if none); ``blocked_cycles``
     (``total``, ``mean``, ``max``) and ``runs_with_blocked_cycles``; ``min_clearance_m``: the
     distribution of each run's minimum clearance (``min``, ``p5``, ``median``, ``p95``,
     ``max``, m); ``selector_ms_p95_max``; ``infeasible_cycles`` (total), when the rows have

@@ -65,11 +65,10 @@ def cmd_run(args) -> int:
 
 
 def team_line(s: dict) -> str:
-    """The one-line summary of a run of several robots, naming each robot."""
+    """The one-line summary of a run of several robots, naming each robot: at its goal since
+    its final arrival (``simulate.summarise``), or short of it by its final distance."""
     robots = ", ".join(
-        f"{r['name']} "
-        + (f"at goal {r['time_to_goal_s']:.2f} s" if r["reached_goal"] else "short of goal")
-        + (" COLLIDED" if r["collided"] else "")
+        f"{r['name']} " + _goal_note(r) + (" COLLIDED" if r["collided"] else "")
         for r in s["robots"]
     )
     distance = s["min_robot_distance_m"]
@@ -81,6 +80,15 @@ def team_line(s: dict) -> str:
         f"{distance:.3f} m; selector {format_ms(s['selector_ms_median'])} median, "
         f"{format_ms(s['selector_ms_p95'])} p95" + _team_notes(s)
     )
+
+
+def _goal_note(r: dict) -> str:
+    """A team robot's goal in the team line: ``at goal T s`` (its final arrival), else
+    ``short of goal`` and, when the summary has it, by how much (m)."""
+    if r["reached_goal"]:
+        return f"at goal {r['time_to_goal_s']:.2f} s"
+    distance = r.get("final_distance_to_goal_m")
+    return "short of goal" + ("" if distance is None else f" ({distance:.2f} m)")
 
 
 def _team_notes(s: dict) -> str:
@@ -100,10 +108,12 @@ def add_parser(sub) -> None:
         help="simulate a scenario and summarise it",
         epilog=OUTPUT_NOTE,
         description="Simulate a scenario and print a one-line summary. p, bound, noise scale and "
-        "duration default to the scenario file's values. The run stops 1 s after the robot "
-        f"first reaches the goal. A robot that makes no progress along its path for "
-        f"{STALL_SECONDS:g} s is reported STALLED (when and where first, why, how long in all) "
-        "and the run goes on (it may wait and reach the goal); --stop-on-stall ends it. "
+        "duration default to the scenario file's values. A robot reaches its goal when it is "
+        "within the goal tolerance at the end of the run and for its last 1 s; "
+        "the run stops once it has (a team: once every robot has, at once). A robot that "
+        f"makes no progress along its path for {STALL_SECONDS:g} s is reported STALLED at the "
+        "end if it still is (its last stall: when and where, why, how long in all) and the run "
+        "goes on (it may wait and reach the goal); --stop-on-stall ends it. "
         "The recording shows the obstacles, the guiding path, the "
         "flown trajectory, the current target and the predicted 1 - p ellipsoids (toggle "
         "drawing/predicted in Meshcat's controls).",

@@ -40,13 +40,15 @@ FIELDS = (
 
 def on_the_way(result, *, leave_start_m: float = 1.0) -> np.ndarray:
     """Mask (N,) of the log samples from when the robot is ``leave_start_m`` from its start
-    until it reaches the goal (or the run ends): the take-off beside the floor and the hover
-    at the goal would otherwise dominate the clearance figures."""
+    until it first comes within the goal tolerance (or the run ends): the take-off beside the
+    floor and the hover at the goal would otherwise dominate the clearance figures."""
     t, p = result.times, result.positions
     away = np.linalg.norm(p - p[0], axis=1) >= leave_start_m
     if not away.any():
         return np.zeros(t.shape, dtype=bool)
-    t1 = result.summary["time_to_goal_s"] or t[-1]
+    scenario = result.scenario
+    at_goal = np.linalg.norm(p - scenario.goal, axis=1) <= scenario.goal_tolerance
+    t1 = t[np.argmax(at_goal)] if at_goal.any() else t[-1]
     return (t >= t[np.argmax(away)]) & (t <= t1)
 
 
