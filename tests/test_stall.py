@@ -25,6 +25,9 @@ FAR = {"type": "disc", "center": [0.0, 3.0], "radius": 0.2}
 
 
 def scenario(obstacles, duration=8.0):
+    """A straight 4 m path; the goal tolerance (0.6 m) is well beyond the planar robot's rest
+    spread at its goal (about 0.26 m a coordinate), so a robot that gets there stays there for
+    ``GOAL_HOLD_S`` and has reached it."""
     return scenario_from_dict(
         {
             "name": "stall",
@@ -33,6 +36,7 @@ def scenario(obstacles, duration=8.0):
             "path": [[0.0, 0.0], [4.0, 0.0]],
             "obstacles": obstacles,
             "duration": duration,
+            "goal_tolerance": 0.6,
         },
         "stall.yaml",
     )
@@ -112,7 +116,8 @@ def test_stop_on_stall_is_checked():
 def test_detector_counts_every_stall_and_its_length():
     """By hand: progress at 0 s, none until 5 s (a stall seen at 3.01 s, from 0 s), progress at
     5 s (it ends: 5 s long), none again until the run ends at 9.5 s (seen at 8.1 s, from 5 s:
-    4.5 s long). In all 2 stalls and 9.5 s; the first's time and position are kept."""
+    4.5 s long). In all 2 stalls and 9.5 s; the latest's time, position and reason are kept,
+    and it lasts at the end: stalled. Ended by progress before the end instead: not."""
     path = GuidingPath([[0.0, 0.0], [4.0, 0.0]], 0.1)
     det = StallDetector(path, 3.0)
     assert not det.update(0.0, [0.0, 0.0], -1)
@@ -123,12 +128,16 @@ def test_detector_counts_every_stall_and_its_length():
     assert not det.stalled_now
     assert det.update(8.1, [1.0, 0.0], -1)
     det.explain("second")
-    det.finish(9.5)
+    det.close(9.5)
     s = det.summary()
     assert det.stalls == [[0.0, 5.0], [5.0, 9.5]]
     assert s["stall_count"] == 2 and s["stalled_s"] == pytest.approx(9.5, abs=1e-12)
-    assert s["stall_time_s"] == 3.01 and s["stall_position"] == [0.0, 0.0]
-    assert s["stall_reason"] == "first"
+    assert s["stall_time_s"] == 8.1 and s["stall_position"] == [1.0, 0.0]
+    assert s["stall_reason"] == "second" and s["stalled"]
+    assert not det.update(9.6, [2.0, 0.0], -1)  # progress after the close
+    det.close(9.6)
+    s = det.summary()
+    assert not s["stalled"] and s["stall_count"] == 2 and s["stall_reason"] == "second"
 
 
 def test_free_run_does_not_stall_and_the_stall_can_be_disabled():
@@ -155,10 +164,11 @@ MOVER = {
 
 def test_a_robot_that_waits_for_a_moving_obstacle_reaches_its_goal_and_the_reason_names_it():
     """The robot parks before the disc (a stall, seen 3 s after its last progress), waits, and
-    reaches the goal once the disc has gone; the reason names the moving obstacle by its file
-    entry (no static obstacle comes near the targets ahead: the far disc is 3 m off)."""
+    reaches the goal once the disc has gone: not stalled at the end, one stall overcome; the
+    reason names the moving obstacle by its file entry (no static obstacle comes near the
+    targets ahead: the far disc is 3 m off)."""
     s = run_scenario(scenario([FAR, MOVER], duration=16.0), seed=1).summary
-    assert s["reached_goal"] and not s["collided"] and s["stalled"]
+    assert s["reached_goal"] and not s["collided"] and not s["stalled"]
     assert s["stall_time_s"] < 9.0 < s["time_to_goal_s"]
     assert s["stall_reason"] == (
         "the LQG-Obstacle of obstacles[1] covers every target ahead within 2 m"

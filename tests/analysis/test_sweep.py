@@ -12,6 +12,7 @@ from lqgobs_drake.analysis.sweep import (
     sweep_statistics,
     write_sweep_csv,
 )
+from lqgobs_drake.simulate import GOAL_HOLD_S
 
 #: Seeds of the reduced corridor sweep: enough rows for the statistics and the CSV to have
 #: something to add up; the rates come from the recorded 1,000-seed sweep
@@ -34,7 +35,12 @@ def test_reduced_corridor_sweep_is_safe(corridor_rows):
     assert 0.0 < c["min"] <= c["p5"] <= c["median"] <= c["p95"] <= c["max"] < 1.35
     assert c["min"] == min(r["min_clearance_m"] for r in corridor_rows)
     assert stats["blocked_cycles"]["total"] == sum(r["blocked_cycles"] for r in corridor_rows)
-    assert 5.0 < stats["time_to_goal_s"] < 12.0
+    # The time to goal is the final arrival: the robot's rest spread at its goal (about 0.26 m
+    # a coordinate) against the 0.2 m tolerance takes it in and out before it stays for
+    # GOAL_HOLD_S, and the run stops that long after (simulate.run_scenario).
+    assert 5.0 < stats["time_to_goal_s"] < load_scenario("l-corridor").duration - GOAL_HOLD_S
+    for r in corridor_rows:
+        assert r["simulated_s"] - r["time_to_goal_s"] == pytest.approx(GOAL_HOLD_S, abs=0.05)
 
 
 def test_reduced_disc_sweep_is_safe():
