@@ -627,7 +627,7 @@ class _Watch:
 
 #: Per-robot fields of a team summary's ``robots`` entries (beside ``name``).
 ROBOT_FIELDS = (
-    "reached_goal", "collided", "min_clearance_m", "time_to_goal_s",
+    "reached_goal", "collided", "min_clearance_m", "time_to_goal_s", "first_arrival_s",
     "final_distance_to_goal_m", "left_goal_count", "blocked_cycles",
     "overrun_cycles", "stalled", "stall_time_s", "stall_position", "stall_reason",
     "stalled_s", "stall_count", "max_input", "input_over_limit_fraction",
@@ -991,8 +991,10 @@ def summarise(scenario, seed, times, positions, clearance, status) -> dict:
     """The run summary of ``lqgobs run --summary`` (docs/cli.md lists the fields);
     ``positions`` (N, d) the robot's configurations at ``times`` (N,). ``reached_goal``: at
     the goal at the end of the run, for its last ``GOAL_HOLD_S`` s (``final_arrival``), then
-    ``time_to_goal_s`` the start of that final stay (else None); ``left_goal_count``: how many
-    times the robot left its goal (``goal_departures``); ``final_distance_to_goal_m`` (m).
+    ``time_to_goal_s`` the start of that final stay (else None); ``first_arrival_s``: when the
+    robot first came within ``goal_tolerance`` (s; None if never), ``left_goal_count``: how
+    many times it left its goal after that (``goal_departures``); ``final_distance_to_goal_m``
+    (m).
     ``selector_ms_median`` and ``selector_ms_p95`` are the control cycle's times (ms): the
     selector's, or an MPC peer's whole cycle (``docs/method.md`` §10)."""
     ms = status[:, STATUS_FIELDS.index("compute_ms")] if status.size else np.zeros(0)
@@ -1001,6 +1003,7 @@ def summarise(scenario, seed, times, positions, clearance, status) -> dict:
     min_clear = float(np.min(clearance)) if clearance.size else float("inf")
     distances = np.linalg.norm(np.asarray(positions) - scenario.goal, axis=1)
     reached_at = final_arrival(times, distances, scenario.goal_tolerance)
+    inside = np.flatnonzero(distances <= scenario.goal_tolerance)
     return {
         "scenario": scenario.name,
         "seed": int(seed),
@@ -1014,6 +1017,7 @@ def summarise(scenario, seed, times, positions, clearance, status) -> dict:
         "time_to_goal_s": None if reached_at is None else float(reached_at),
         "simulated_s": float(times[-1]) if times.size else 0.0,
         "final_distance_to_goal_m": float(distances[-1]),
+        "first_arrival_s": float(times[inside[0]]) if inside.size else None,
         "left_goal_count": goal_departures(distances, scenario.goal_tolerance),
         "cycles": cycles,
         "blocked_cycles": blocked,

@@ -129,10 +129,15 @@ def test_summary_reports_the_final_stay_and_distance():
     s = summary_of(sc, times, positions)
     assert not s["reached_goal"] and s["time_to_goal_s"] is None
     assert s["final_distance_to_goal_m"] == 3.0 and s["left_goal_count"] == 1
+    assert s["first_arrival_s"] == 3.0
     back = np.where(times >= 8.0, 4.0, away)
     s = summary_of(sc, times, np.stack([back, np.zeros_like(times)], axis=1))
     assert s["reached_goal"] and s["time_to_goal_s"] == 8.0
     assert s["final_distance_to_goal_m"] == 0.0 and s["left_goal_count"] == 1
+    assert s["first_arrival_s"] == 3.0
+    s = summary_of(sc, times, np.zeros((times.size, 2)))  # never there
+    assert s["first_arrival_s"] is None and s["left_goal_count"] == 0
+    assert s["final_distance_to_goal_m"] == 4.0 and not s["reached_goal"]
 
 
 PATH = GuidingPath([[0.0, 0.0], [4.0, 0.0]], 0.1)
@@ -225,7 +230,7 @@ def test_reached_and_stalled_exclude_each_other_on_random_runs():
 
 
 def test_team_line_and_robot_fields_give_the_final_distance():
-    assert {"final_distance_to_goal_m", "left_goal_count"} <= set(ROBOT_FIELDS)
+    assert {"final_distance_to_goal_m", "first_arrival_s", "left_goal_count"} <= set(ROBOT_FIELDS)
     robot = {
         "name": "f", "reached_goal": False, "time_to_goal_s": None, "collided": False,
         "final_distance_to_goal_m": 3.04, "stalled": False, "overrun_cycles": 0,

@@ -61,6 +61,7 @@ SUMMARY_COLUMNS = (
     "time_to_goal_s",
     "simulated_s",
     "final_distance_to_goal_m",
+    "first_arrival_s",
     "left_goal_count",
     "cycles",
     "blocked_cycles",
