@@ -502,7 +502,7 @@ def _run_team(
             progress.update(t - progress.n)
         for w in watches:
             w.update(diagram, root_context, t)
-        done = _team_done(watches, t, stop_at_goal, stop_on_stall)
+        done = team_done(watches, t, stop_at_goal, stop_on_stall)
         if done is not None:
             return EventStatus.ReachedTermination(diagram, done)
         return EventStatus.Succeeded()
@@ -543,11 +543,12 @@ def draw_team_run(meshcat, result, team, *, animation=None) -> None:
         )  # fmt: skip
 
 
-def _team_done(watches, t: float, stop_at_goal: bool, stop_on_stall) -> str | None:
+def team_done(watches, t: float, stop_at_goal: bool, stop_on_stall) -> str | None:
     """Why a team run ends at ``t`` (s), or None: with ``stop_at_goal``, every robot at its
     goal for ``GOAL_HOLD_S`` at once; given ``stop_on_stall`` (s; None: never), none of those
     short of their goals moved along their paths for that long since the last robot's movement
-    or arrival."""
+    or arrival. ``watches``: one per robot, each with its ``goal`` (a ``GoalWatch``) and
+    ``last_progress`` (s: its last movement along its path or arrival at its goal)."""
     if stop_at_goal and all(w.goal.held(t) for w in watches):
         return "every robot at its goal"
     if stop_on_stall is None:

@@ -24,6 +24,7 @@ from lqgobs_drake.simulate import (
     observe,
     run_scenario,
     summarise,
+    team_done,
 )
 
 TOL = 0.3
@@ -272,3 +273,25 @@ def test_a_run_stopped_at_the_goal_has_reached_it():
     if s["reached_goal"]:
         assert np.all(d[last] <= 0.6) and not s["stalled"]
     assert s["final_distance_to_goal_m"] == pytest.approx(d[-1], abs=1e-12)
+
+
+def test_a_team_ends_when_every_robot_has_held_its_goal_at_once():
+    """Robot a at its goal from 1 s, b from 2 s; a is pushed off at 2.5 s and is back at 3 s:
+    the team is done at 4 s (a's stay since 3 s has lasted GOAL_HOLD_S), not at 3 s (b's
+    first second; a is away). Without stop_at_goal it is never done at the goal; a standstill
+    of stop_on_stall seconds since the last movement or arrival (3 s) ends it too."""
+    from types import SimpleNamespace
+
+    a = SimpleNamespace(goal=GoalWatch(TOL), last_progress=3.0)
+    b = SimpleNamespace(goal=GoalWatch(TOL), last_progress=2.0)
+    done = {}
+    for t in np.arange(0.0, 6.01, 0.25):
+        a.goal.update(t, 0.0 if 1.0 <= t < 2.5 or t >= 3.0 else 1.0)
+        b.goal.update(t, 0.0 if t >= 2.0 else 1.0)
+        for stop in (True, False):
+            why = team_done([a, b], t, stop, None)
+            if why is not None:
+                done.setdefault(stop, (t, why))
+    assert done == {True: (3.0 + GOAL_HOLD_S, "every robot at its goal")}
+    assert team_done([a, b], 6.0, False, 3.0) is None  # 3 s since a's arrival: not beyond
+    assert team_done([a, b], 6.25, False, 3.0) == "the team stalled"
