@@ -295,3 +295,42 @@ def test_a_team_ends_when_every_robot_has_held_its_goal_at_once():
     assert done == {True: (3.0 + GOAL_HOLD_S, "every robot at its goal")}
     assert team_done([a, b], 6.0, False, 3.0) is None  # 3 s since a's arrival: not beyond
     assert team_done([a, b], 6.25, False, 3.0) == "the team stalled"
+
+
+def test_a_team_robot_that_leaves_its_goal_is_watched_to_the_end():
+    """Robot a parks on its goal (2, 0), which lies on robot b's path; as b passes, a is
+    displaced beyond its 0.5 m tolerance and comes back. a's final arrival is after its
+    first, the logged distances confirm it left and stayed for the last GOAL_HOLD_S, and the
+    run ended once both robots had been at their goals that long at once (the first sample
+    from then: integrator steps are < 0.05 s). Seed 0, one 7 s run."""
+    robots = [
+        {"name": "a", "start": [2.0, -1.5], "path": [[2.0, -1.5], [2.0, 0.0]]},
+        {"name": "b", "start": [-3.0, 0.0], "path": [[-3.0, 0.0], [6.0, 0.0]]},
+    ]
+    team = scenario_from_dict(
+        {
+            "name": "pass-by",
+            "robots": [{**r, "type": "planar", "radius": 0.4} for r in robots],
+            "obstacles": [{"type": "disc", "center": [0.0, 5.0], "radius": 0.2}],
+            "duration": 16.0,
+            "goal_tolerance": 0.5,
+        },
+        "pass-by.yaml",
+    )
+    result = run_scenario(team, seed=0)
+    s = result.summary
+    assert s["reached_goal"] and not s["collided"]
+    left = 0
+    for member, entry in zip(result.members, s["robots"], strict=True):
+        assert entry["reached_goal"] and not entry["stalled"]
+        d = np.linalg.norm(member.positions - member.scenario.goal, axis=1)
+        t = member.times
+        assert np.all(d[t >= t[-1] - GOAL_HOLD_S] <= 0.5)
+        assert entry["final_distance_to_goal_m"] == pytest.approx(d[-1], abs=1e-12)
+        away = np.any(d[(t > entry["first_arrival_s"]) & (t < entry["time_to_goal_s"])] > 0.5)
+        assert away == (entry["left_goal_count"] > 0)
+        left += entry["left_goal_count"] > 0
+    assert left >= 1  # the pass-by displaced a robot from its goal
+    last_arrival = max(entry["time_to_goal_s"] for entry in s["robots"])
+    assert GOAL_HOLD_S <= s["simulated_s"] - last_arrival < GOAL_HOLD_S + 0.05
+    assert s["simulated_s"] < 16.0
