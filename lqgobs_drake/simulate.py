@@ -169,8 +169,8 @@ def run_scenario(
     once), so that it has reached it; the summary's ``reached_goal`` means at the goal at the
     end of the run and for its last ``GOAL_HOLD_S`` (``summarise``), and a run whose
     ``duration`` ends sooner after the robot's last arrival has not reached it. ``duration``
-    overrides the
-    scenario's (s). ``progress``: an optional tqdm-like bar, advanced in simulated seconds.
+    overrides the scenario's (s). ``progress``: an optional tqdm-like bar, advanced in
+    simulated seconds.
     ``faults``: an optional ``faults.FaultPlan`` injected into the diagram (planar or quadrotor).
     ``prediction_period``: seconds between the predictions drawn into the recording (None:
     none; see ``visualization.meshcat.draw_run``). ``robot``: a prebuilt robot model of the
