@@ -243,7 +243,10 @@ def test_team_line_and_robot_fields_give_the_final_distance():
         "robots": [robot, {**robot, "name": "g", "reached_goal": True, "time_to_goal_s": 5.5}],
     }  # fmt: skip
     line = team_line(summary)
-    assert "f short of goal (3.04 m)" in line and "g at goal 5.50 s" in line
+    assert "f goal not reached (3.04 m off)" in line and "g at goal 5.50 s" in line
+    # An older summary without the final distance: the note alone.
+    del robot["final_distance_to_goal_m"]
+    assert "f goal not reached," in team_line(summary)
 
 
 def test_the_run_help_states_the_hold(capsys):

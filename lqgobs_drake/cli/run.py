@@ -66,7 +66,7 @@ def cmd_run(args) -> int:
 
 def team_line(s: dict) -> str:
     """The one-line summary of a run of several robots, naming each robot: at its goal since
-    its final arrival (``simulate.summarise``), or short of it by its final distance."""
+    its final arrival (``simulate.summarise``), or not, with its final distance from it."""
     robots = ", ".join(
         f"{r['name']} " + _goal_note(r) + (" COLLIDED" if r["collided"] else "")
         for r in s["robots"]
@@ -84,11 +84,12 @@ def team_line(s: dict) -> str:
 
 def _goal_note(r: dict) -> str:
     """A team robot's goal in the team line: ``at goal T s`` (its final arrival), else
-    ``short of goal`` and, when the summary has it, by how much (m)."""
+    ``goal not reached`` and, when the summary has it, its final distance from it (m: beyond
+    the tolerance, or within it for less than the hold)."""
     if r["reached_goal"]:
         return f"at goal {r['time_to_goal_s']:.2f} s"
     distance = r.get("final_distance_to_goal_m")
-    return "short of goal" + ("" if distance is None else f" ({distance:.2f} m)")
+    return "goal not reached" + ("" if distance is None else f" ({distance:.2f} m off)")
 
 
 def _team_notes(s: dict) -> str:
