@@ -31,50 +31,88 @@ STALL_PROGRESS_TOLERANCE = 0.1
 #: How far ahead along the path (m of arc length) ``stall_reason`` looks for the targets the
 #: robot could not take.
 STALL_LOOKAHEAD = 2.0
-#: Seconds a robot must have stayed within ``goal_tolerance`` of its goal at the end of a run
-#: for the run to count as reaching it (``final_arrival``): a robot that touched its goal and
-#: left it, or that is at it for less than this when the run ends, has not reached it.
-#: ``stop_at_goal`` ends a run this long after the final arrival, so such a run reaches it.
+#: Seconds a robot must have been at its goal at the end of a run for the run to count as
+#: reaching it (``final_arrival``): a robot that touched its goal and left it, or that is at
+#: it for less than this when the run ends, has not reached it. ``stop_at_goal`` ends a run
+#: this long after the final arrival, so such a run reaches it.
 GOAL_HOLD_S = 1.0
+#: The share of the loop's stationary configuration spread that a goal's holding radius
+#: holds (``goal_hold_radius``).
+HOLD_COVERAGE = 0.999
 
 
-def final_arrival(times, distances, tolerance: float, hold: float = GOAL_HOLD_S) -> float | None:
+def goal_hold_radius(robot, scenario) -> float:
+    """The distance (m) from its goal beyond which a robot that arrived has left it: the
+    goal's ``goal_tolerance``, or the radius that holds ``HOLD_COVERAGE`` of the robot's
+    stationary configuration spread at rest at the goal when that is larger,
+    ``√(χ²_d⁻¹(HOLD_COVERAGE) λ_max(Σ_q(∞)))`` (its loop cell there, ``Σ_q(∞)`` of its
+    prediction tables). A noisy robot parked on its goal wanders with that spread (the planar
+    robot about 0.26 m a coordinate at noise × 1, so 0.98 m), in and out of a smaller
+    tolerance: it arrives when it first comes within the tolerance and leaves only beyond
+    this radius."""
+    from scipy.stats import chi2
+
+    tolerance = float(scenario.goal_tolerance)
+    cell = robot.cell_at(robot.initial_state(scenario.goal))
+    sigma = np.asarray(cell.tables.Sigma_q[-1], dtype=float)
+    top = float(np.linalg.eigvalsh(0.5 * (sigma + sigma.T))[-1])
+    spread = float(np.sqrt(chi2.ppf(HOLD_COVERAGE, sigma.shape[0]) * max(top, 0.0)))
+    return max(tolerance, spread)
+
+
+def final_arrival(times, distances, tolerance: float, hold: float = GOAL_HOLD_S,
+                  leave: float | None = None) -> float | None:  # fmt: skip
     """The start (s) of a robot's final stay at its goal, or None when it has not reached it.
 
     ``times`` (N,) s, ascending; ``distances`` (N,) m from the goal at those times;
-    ``tolerance`` (m): the goal's. The final stay is the run's last stretch of samples within
-    ``tolerance``; its start is its first sample. The goal is reached when the last sample is
-    within ``tolerance`` and the final stay has lasted at least ``hold`` s by the last time
-    (a NaN distance counts as outside)."""
+    ``tolerance`` (m): the goal's; ``leave`` (m, at least ``tolerance``; None: the
+    tolerance): the distance beyond which the robot has left (``goal_hold_radius``). A stay
+    begins at a sample within ``tolerance`` and lasts until a sample beyond ``leave``; the
+    final stay is the one that lasts at the last sample. The goal is reached when the final
+    stay has lasted at least ``hold`` s by the last time (a NaN distance counts as beyond
+    both)."""
     t = np.asarray(times, dtype=float)
-    inside = np.asarray(distances, dtype=float) <= float(tolerance)
-    if inside.size == 0 or not inside[-1]:
+    d = np.asarray(distances, dtype=float)
+    leave = float(tolerance) if leave is None else max(float(leave), float(tolerance))
+    beyond = np.flatnonzero(~(d <= leave))
+    after = 0 if beyond.size == 0 else int(beyond[-1]) + 1
+    inside = np.flatnonzero(d[after:] <= float(tolerance))
+    if inside.size == 0:
         return None
-    outside = np.flatnonzero(~inside)
-    entered = float(t[0 if outside.size == 0 else outside[-1] + 1])
+    entered = float(t[after + int(inside[0])])
     return entered if float(t[-1]) - entered >= float(hold) else None
 
 
-def goal_departures(distances, tolerance: float) -> int:
-    """How many times a robot left its goal: samples outside ``tolerance`` (m) right after one
-    within it, in ``distances`` (N,) m from the goal (``final_arrival``)."""
-    inside = np.asarray(distances, dtype=float) <= float(tolerance)
-    return int(np.count_nonzero(inside[:-1] & ~inside[1:]))
+def goal_departures(distances, tolerance: float, leave: float | None = None) -> int:
+    """How many times a robot left its goal in ``distances`` (N,) m from it: a sample beyond
+    ``leave`` (m; None: ``tolerance``) after a stay began at one within ``tolerance``
+    (``final_arrival``)."""
+    d = np.asarray(distances, dtype=float)
+    leave = float(tolerance) if leave is None else max(float(leave), float(tolerance))
+    count, at = 0, False
+    for value in d:
+        if at and not value <= leave:
+            count, at = count + 1, False
+        elif not at and value <= float(tolerance):
+            at = True
+    return count
 
 
 class GoalWatch:
     """Whether a robot is at its goal, updated sample by sample during a run (a simulator
     monitor's view of ``final_arrival`` and ``goal_departures``).
 
-    ``update(t, distance)`` (s, m from the goal) returns whether the robot is within
-    ``tolerance`` (m); ``entered_at`` is the start of the current stay (None outside),
+    ``update(t, distance)`` (s, m from the goal) returns whether the robot is at its goal: it
+    arrives within ``tolerance`` (m) and leaves beyond ``leave`` (m; None: the tolerance;
+    ``goal_hold_radius``); ``entered_at`` is the start of the current stay (None away),
     ``departures`` counts the times it left, and ``held(t)`` says whether the current stay
     has lasted ``hold`` s at ``t``: a run ended then has reached the goal (``final_arrival``
     of the same samples is ``entered_at``)."""
 
-    def __init__(self, tolerance: float, hold: float = GOAL_HOLD_S):
+    def __init__(self, tolerance: float, hold: float = GOAL_HOLD_S, leave: float | None = None):
         self.tolerance = float(tolerance)
         self.hold = float(hold)
+        self.leave = self.tolerance if leave is None else max(float(leave), self.tolerance)
         self.entered_at: float | None = None
         self.departures = 0
 
@@ -83,14 +121,15 @@ class GoalWatch:
         return self.entered_at is not None
 
     def update(self, t: float, distance: float) -> bool:
-        if float(distance) <= self.tolerance:
-            if self.entered_at is None:
+        if self.entered_at is None:
+            if float(distance) <= self.tolerance:
                 self.entered_at = float(t)
-            return True
-        if self.entered_at is not None:
+            return self.entered_at is not None
+        if not float(distance) <= self.leave:
             self.departures += 1
             self.entered_at = None
-        return False
+            return False
+        return True
 
     def held(self, t: float) -> bool:
         return self.entered_at is not None and float(t) - self.entered_at >= self.hold
@@ -283,7 +322,7 @@ def _advance(scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, p
     plant = setup.subsystem(diagram, "plant")
     plant_context = plant.GetMyContextFromRoot(context)
     configuration = setup.robot.configuration
-    goal = GoalWatch(scenario.goal_tolerance)
+    goal = GoalWatch(scenario.goal_tolerance, leave=goal_hold_radius(setup.robot, scenario))
     detector = StallDetector(setup.path, stall_seconds)
     status_port = diagram.GetOutputPort(setup.prefix + "status") if detector.enabled else None
 
@@ -365,7 +404,10 @@ def _result(scenario, seed, diagram, context, setup, stall):
     # holds each cycle's predecessor; the final state completes the record.
     status = _cycle_status(diagram, context, setup.prefix)
     positions = configuration(states)
-    summary = summarise(scenario, seed, times, positions, clearance[:, 0], status)
+    summary = summarise(
+        scenario, seed, times, positions, clearance[:, 0], status,
+        leave=goal_hold_radius(setup.robot, scenario),
+    )  # fmt: skip
     summary.update(
         method=setup.method,
         infeasible_cycles=infeasible_cycles(status),
@@ -566,7 +608,9 @@ class _Watch:
     def __init__(self, diagram, setup, stall_seconds):
         self.setup = setup
         self.plant = setup.subsystem(diagram, "plant")
-        self.goal = GoalWatch(setup.scenario.goal_tolerance)
+        self.goal = GoalWatch(
+            setup.scenario.goal_tolerance, leave=goal_hold_radius(setup.robot, setup.scenario)
+        )
         self.stall = StallDetector(setup.path, stall_seconds)
         self.status_port = diagram.GetOutputPort(setup.prefix + "status")
         self.moved_from = None  # arc length (m) at the last movement along the path
@@ -614,7 +658,10 @@ class _Watch:
         cycle_times, targets = _log(diagram, context, prefix + "target_log")
         status = _cycle_status(diagram, context, prefix)
         positions = setup.robot.configuration(states)
-        summary = summarise(setup.scenario, seed, times, positions, clearance[:, 0], status)
+        summary = summarise(
+            setup.scenario, seed, times, positions, clearance[:, 0], status,
+            leave=self.goal.leave,
+        )  # fmt: skip
         selector = setup.subsystem(diagram, "selector")
         summary.update(fault_counts(diagram, context, status, selector.period, prefix=prefix))
         summary.update(limits_summary(diagram, context, setup, states))
@@ -988,14 +1035,16 @@ def _time_mean(times: np.ndarray, values: np.ndarray) -> float:
     return float(np.trapezoid(values, times) / (times[-1] - times[0]))
 
 
-def summarise(scenario, seed, times, positions, clearance, status) -> dict:
+def summarise(scenario, seed, times, positions, clearance, status, *, leave=None) -> dict:
     """The run summary of ``lqgobs run --summary`` (docs/cli.md lists the fields);
-    ``positions`` (N, d) the robot's configurations at ``times`` (N,). ``reached_goal``: at
-    the goal at the end of the run, for its last ``GOAL_HOLD_S`` s (``final_arrival``), then
+    ``positions`` (N, d) the robot's configurations at ``times`` (N,); ``leave`` (m; None: the
+    goal tolerance): the distance beyond which the robot has left its goal
+    (``goal_hold_radius``), reported as ``goal_hold_radius_m``. ``reached_goal``: at the goal
+    at the end of the run, for its last ``GOAL_HOLD_S`` s (``final_arrival``), then
     ``time_to_goal_s`` the start of that final stay (else None); ``first_arrival_s``: when the
     robot first came within ``goal_tolerance`` (s; None if never), ``left_goal_count``: how
-    many times it left its goal after that (``goal_departures``); ``final_distance_to_goal_m``
-    (m).
+    many times it left its goal after arriving (``goal_departures``);
+    ``final_distance_to_goal_m`` (m).
     ``selector_ms_median`` and ``selector_ms_p95`` are the control cycle's times (ms): the
     selector's, or an MPC peer's whole cycle (``docs/method.md`` §10)."""
     ms = status[:, STATUS_FIELDS.index("compute_ms")] if status.size else np.zeros(0)
@@ -1003,8 +1052,10 @@ def summarise(scenario, seed, times, positions, clearance, status) -> dict:
     blocked = int(status[-1, 4]) if status.size else 0
     min_clear = float(np.min(clearance)) if clearance.size else float("inf")
     distances = np.linalg.norm(np.asarray(positions) - scenario.goal, axis=1)
-    reached_at = final_arrival(times, distances, scenario.goal_tolerance)
-    inside = np.flatnonzero(distances <= scenario.goal_tolerance)
+    tolerance = scenario.goal_tolerance
+    leave = float(tolerance) if leave is None else max(float(leave), float(tolerance))
+    reached_at = final_arrival(times, distances, tolerance, leave=leave)
+    inside = np.flatnonzero(distances <= tolerance)
     return {
         "scenario": scenario.name,
         "seed": int(seed),
@@ -1019,7 +1070,8 @@ def summarise(scenario, seed, times, positions, clearance, status) -> dict:
         "simulated_s": float(times[-1]) if times.size else 0.0,
         "final_distance_to_goal_m": float(distances[-1]),
         "first_arrival_s": float(times[inside[0]]) if inside.size else None,
-        "left_goal_count": goal_departures(distances, scenario.goal_tolerance),
+        "left_goal_count": goal_departures(distances, tolerance, leave),
+        "goal_hold_radius_m": leave,
         "cycles": cycles,
         "blocked_cycles": blocked,
         "selector_ms_median": float(np.median(ms)) if ms.size else None,

@@ -30,23 +30,35 @@ from lqgobs_drake.simulate import (
 TOL = 0.3
 
 
-def brute_final_arrival(times, distances, tolerance, hold):
-    """The oracle: try every sample as the start of a stay that lasts to the end."""
+def brute_states(distances, tolerance, leave):
+    """The oracle's state per sample: at the goal from a sample within ``tolerance`` until
+    one beyond ``leave`` (written out sample by sample, no shared code with the package)."""
+    out, at = [], False
+    for d in distances:
+        if at:
+            at = d <= leave
+        else:
+            at = d <= tolerance
+        out.append(at)
+    return out
+
+
+def brute_final_arrival(times, distances, tolerance, hold, leave=None):
+    """The oracle: the start of the run of at-goal states that lasts to the end, if it lasted
+    ``hold``."""
+    leave = tolerance if leave is None else leave
+    states = brute_states(distances, tolerance, leave)
     n = len(times)
     for i in range(n):
-        stays = all(distances[j] <= tolerance for j in range(i, n))
-        starts = i == 0 or not distances[i - 1] <= tolerance
-        if stays and starts:
+        if all(states[i:]) and (i == 0 or not states[i - 1]):
             return times[i] if times[-1] - times[i] >= hold else None
     return None
 
 
-def brute_departures(distances, tolerance):
-    return sum(
-        1
-        for i in range(1, len(distances))
-        if distances[i - 1] <= tolerance and not distances[i] <= tolerance
-    )
+def brute_departures(distances, tolerance, leave=None):
+    leave = tolerance if leave is None else leave
+    states = brute_states(distances, tolerance, leave)
+    return sum(1 for i in range(1, len(states)) if states[i - 1] and not states[i])
 
 
 def random_run(rng, n):
@@ -56,8 +68,10 @@ def random_run(rng, n):
     return times, distances
 
 
-def test_final_arrival_and_departures_match_the_brute_force_oracle():
-    """500 seeded random sequences (1 to 60 samples, holds 0 to 2 s): the vectorised rule, the
+@pytest.mark.parametrize("leave", [None, TOL + 0.25])
+def test_final_arrival_and_departures_match_the_brute_force_oracle(leave):
+    """500 seeded random sequences (1 to 60 samples, holds 0 to 2 s), with the goal left at
+    its tolerance or only beyond a larger holding radius: the vectorised rule, the
     brute-force search and the online ``GoalWatch`` fed sample by sample agree exactly (the
     same comparisons of the same floats: no tolerance)."""
     rng = np.random.default_rng(0)
@@ -65,18 +79,57 @@ def test_final_arrival_and_departures_match_the_brute_force_oracle():
     for _ in range(500):
         times, distances = random_run(rng, int(rng.integers(1, 61)))
         hold = float(rng.choice([0.0, 0.5, GOAL_HOLD_S, 2.0]))
-        want = brute_final_arrival(times, distances, TOL, hold)
-        assert final_arrival(times, distances, TOL, hold) == want
-        assert goal_departures(distances, TOL) == brute_departures(distances, TOL)
-        watch = GoalWatch(TOL, hold)
+        want = brute_final_arrival(times, distances, TOL, hold, leave)
+        assert final_arrival(times, distances, TOL, hold, leave) == want
+        departures = brute_departures(distances, TOL, leave)
+        assert goal_departures(distances, TOL, leave) == departures
+        watch = GoalWatch(TOL, hold, leave)
         for t, d in zip(times, distances, strict=True):
             watch.update(t, d)
-        assert watch.departures == brute_departures(distances, TOL)
+        assert watch.departures == departures
         assert watch.held(times[-1]) == (want is not None)
         if want is not None:
             assert watch.entered_at == want
             reached += 1
     assert 50 < reached < 450  # both outcomes are exercised
+
+
+def test_a_robot_that_wanders_within_the_holding_radius_stays_at_its_goal():
+    """Arrive within the tolerance, then wander out to 0.5 m and back (a parked robot's
+    spread) and end 0.45 m off: with the goal left only beyond 0.6 m it has reached its goal
+    at its first arrival, without a departure; at the tolerance alone it left three times
+    and, ending outside, has not. Beyond the holding radius it has left."""
+    t = np.arange(0.0, 10.01, 0.5)
+    d = np.where(t < 2.0, 2.0, np.where(np.arange(t.size) % 3 == 0, 0.5, 0.1))
+    d[-1] = 0.45
+    assert final_arrival(t, d, TOL, leave=0.6) == 2.0 and goal_departures(d, TOL, 0.6) == 0
+    assert final_arrival(t, d, TOL) is None and goal_departures(d, TOL) == 6
+    d[10] = 0.61  # one sample beyond the holding radius at 5 s: left, back at 5.5 s
+    assert final_arrival(t, d, TOL, leave=0.6) == 5.5 and goal_departures(d, TOL, 0.6) == 1
+    # A holding radius below the tolerance is the tolerance.
+    assert final_arrival(t, d, TOL, leave=0.1) == final_arrival(t, d, TOL)
+
+
+def test_the_holding_radius_holds_a_parked_robots_spread():
+    """The planar robot parked at the disc world's goal for 20 s (the run continued after
+    arrival): the share of its logged true positions within ``goal_hold_radius`` matches
+    ``HOLD_COVERAGE`` of its stationary spread. Independent of the tables the radius is
+    computed from: the simulated noise, filter and LQR. The samples are strongly correlated
+    (about 250 a second, the loop's time constant about a second), so the tolerance is wide:
+    at least 0.98 of the time (0.999 claimed), and the radius is larger than the 0.15 m
+    tolerance; the robot never left its goal and has reached it at the end."""
+    from lqgobs_drake import load_scenario
+    from lqgobs_drake.simulate import HOLD_COVERAGE, goal_hold_radius
+
+    disc = load_scenario("disc").with_overrides(duration=30.0)
+    result = run_scenario(disc, seed=1, stop_at_goal=False, stall_seconds=None)
+    radius = goal_hold_radius(disc.robot_model(), disc)
+    assert radius > 4 * disc.goal_tolerance and HOLD_COVERAGE == 0.999
+    parked = result.times > 10.0  # the robot arrives by 6 s (seed 1)
+    distance = np.linalg.norm(result.positions[parked] - disc.goal, axis=1)
+    assert (distance <= disc.goal_tolerance).mean() < 0.5  # in and out of the tolerance
+    assert (distance <= radius).mean() >= 0.98
+    assert result.summary["reached_goal"] and result.summary["left_goal_count"] == 0
 
 
 def test_hand_worked_sequences():
@@ -267,14 +320,17 @@ def test_a_run_stopped_at_the_goal_has_reached_it():
     assert s["final_distance_to_goal_m"] <= 0.6
     # Without stop_at_goal the run lasts its duration; reached or not, the summary tells the
     # truth about the end: reached means every logged sample of the last GOAL_HOLD_S within
-    # the tolerance, and a robot at its goal is not stalled.
+    # the goal's holding radius (goal_hold_radius: its rest spread, beyond the tolerance), and a
+    # robot at its goal is not stalled.
     result = run_scenario(scenario(goal_tolerance=0.6), seed=0, stop_at_goal=False)
     s = result.summary
     assert s["simulated_s"] == pytest.approx(10.0)
     d = np.linalg.norm(result.positions - result.scenario.goal, axis=1)
     last = result.times >= result.times[-1] - GOAL_HOLD_S
+    leave = s["goal_hold_radius_m"]
+    assert leave >= 0.6
     if s["reached_goal"]:
-        assert np.all(d[last] <= 0.6) and not s["stalled"]
+        assert np.all(d[last] <= leave) and not s["stalled"]
     assert s["final_distance_to_goal_m"] == pytest.approx(d[-1], abs=1e-12)
 
 

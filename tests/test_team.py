@@ -181,15 +181,15 @@ def test_input_limited_run_stays_within_the_bound_most_cycles():
 @pytest.mark.slow
 def test_head_on_pair_on_one_line_passes():
     """Two robots head-on on one straight line (no keep-right kink): each steps to its right
-    of the other and both arrive at their goals (come within the 0.2 m tolerance:
-    ``first_arrival_s``), with no collision (2 seeds, up to 20 s each). Being at the goal at
-    the end (``reached_goal``) is not claimed: at rest a robot wanders about 0.26 m a
-    coordinate around its goal, in and out of the tolerance (``left_goal_count``)."""
+    of the other and both reach their goals (at them at the end: arrived within the 0.2 m
+    tolerance and not left beyond the holding radius since, ``simulate.goal_hold_radius``),
+    with no collision (2 seeds, up to 20 s each; the run ends once both have held their
+    goals for ``GOAL_HOLD_S``)."""
     rows = sweep(
         _pair(0.0).with_overrides(duration=20.0), seeds=2, progress=False, stall_seconds=None
     )
     assert len(rows) == 4
-    assert all(r["first_arrival_s"] is not None for r in rows)
+    assert all(r["reached_goal"] for r in rows)
     assert not any(r["collided"] for r in rows)
     assert all(r["robot_robot_collisions"] == 0 for r in rows)
 
@@ -201,8 +201,10 @@ def test_head_on_pair_on_one_line_passes():
 )
 def test_swaps_have_no_collision_of_any_kind(name, seeds):
     """Seeded runs through the robots' meeting at the centre (the window, for the two
-    quadrotors), at the scenario's full duration (30 s; the run ends 1 s after every robot
-    has arrived): every robot reaches its goal, with no collision of any kind (robot–obstacle
+    quadrotors), at the scenario's full duration (30 s; the run ends once every robot has
+    held its goal for ``GOAL_HOLD_S`` at once): every robot reaches its goal (at it at the end:
+    arrived within the tolerance, not left beyond the holding radius since,
+    ``simulate.goal_hold_radius``), with no collision of any kind (robot–obstacle
     or robot–robot). The robots step aside to their right (docs/method.md §9, "Stepping
     aside"); the quadrotor that yields steps aside before the wall. The default stall cut-off
     (3 s) is on: a robot that holds its goal as target counts as arriving while its stationary
