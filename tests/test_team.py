@@ -201,8 +201,9 @@ def test_head_on_pair_on_one_line_passes():
 )
 def test_swaps_have_no_collision_of_any_kind(name, seeds):
     """Seeded runs through the robots' meeting at the centre (the window, for the two
-    quadrotors), at the scenario's full duration (30 s; the run ends once every robot has
-    held its goal for ``GOAL_HOLD_S`` at once): every robot reaches its goal (at it at the end:
+    quadrotors), at the scenario's full duration (30 s, swap-8 40 s; the run ends once every
+    robot has held its goal for ``GOAL_HOLD_S`` at once): every robot reaches its goal (at it
+    at the end:
     arrived within the tolerance, not left beyond the holding radius since,
     ``simulate.goal_hold_radius``), with no collision of any kind (robot–obstacle
     or robot–robot). The robots step aside to their right (docs/method.md §9, "Stepping

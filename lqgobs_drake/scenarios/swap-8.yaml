@@ -3,7 +3,8 @@
 # through the centre. Goals only (`goal:`): without static obstacles each robot's guiding path
 # is the straight line from its start to its goal. No static obstacles. Robots blocked by a peer
 # step aside to the right of their travel (lateral candidates, docs/method.md section 9,
-# "Stepping aside"), and the eight turn the same way round the centre.
+# "Stepping aside"), and the eight turn the same way round the centre. 40 s: with the default
+# limits (2 m/s) a robot that must wait for the others arrives as late as 30 s.
 name: swap-8
 description: "Eight planar robots on a 4 m circle, each to the antipodal point through the centre"
 robots:
@@ -18,6 +19,6 @@ robots:
 obstacles: []
 p: 0.01
 bound: ellipsoid
-duration: 30.0
+duration: 40.0
 goal_tolerance: 0.2
 candidate_spacing: 0.1
