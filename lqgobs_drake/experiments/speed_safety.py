@@ -44,8 +44,8 @@ NAME = "speed-safety"
 #: LQG-Obstacles' settings: (factor on the scenario's p, chance bound).
 LQG_SETTINGS = ((1 / 3, "ellipsoid"), (1.0, "ellipsoid"), (3.0, "ellipsoid"),
                 (1.0, "halfspace"), (1.0, "exact"))  # fmt: skip
-#: The peers' reference speeds (m/s).
-PEER_SPEEDS = (0.5, 1.0, 1.5, 2.0)
+#: The peers' reference speeds (m/s), up to the planar and point robots' default 2 m/s limit.
+PEER_SPEEDS = (1.0, 1.5, 2.0)
 #: The peers' horizons (steps); each speed runs at each.
 PEER_HORIZONS = (DEFAULT_HORIZON,)
 #: The fields of a run kept in the experiment's JSON (enough to recompute every statistic).
