@@ -309,6 +309,11 @@ def render_team_table(d: dict) -> str:
     return "\n" + "\n".join(lines) + "\n"
 
 
+def render_team_ratio(d: dict) -> str:
+    """The per-robot median of 64 robots over that of 16 (``lqgobs bench --team --json``)."""
+    return f"{d['ratio_64_16_median']:.2f}×"
+
+
 def render_method_traces(d: dict) -> str:
     """One seed of each method (``lqgobs experiment method-traces``): the peers' least
     clearance and time to the goal beside the LQG-Obstacles robot's."""
@@ -450,6 +455,7 @@ FIGURES: dict[str, Figure] = {
     "bench-methods": Figure("bench-methods.json", render_methods_bench_table),
     "bench-limits": Figure("bench-limits.json", render_limits_table),
     "bench-team": Figure("bench-team.json", render_team_table),
+    "bench-team-ratio": Figure("bench-team.json", lambda d: f"{d['ratio_64_16_median']:.2f}×"),
     "method-traces": Figure("method-traces.json", render_method_traces),
     "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
     "window-altitude": Figure("window-altitude.json", render_window_altitude),
