@@ -455,7 +455,7 @@ FIGURES: dict[str, Figure] = {
     "bench-methods": Figure("bench-methods.json", render_methods_bench_table),
     "bench-limits": Figure("bench-limits.json", render_limits_table),
     "bench-team": Figure("bench-team.json", render_team_table),
-    "bench-team-ratio": Figure("bench-team.json", lambda d: f"{d['ratio_64_16_median']:.2f}×"),
+    "bench-team-ratio": Figure("bench-team.json", render_team_ratio),
     "method-traces": Figure("method-traces.json", render_method_traces),
     "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
     "window-altitude": Figure("window-altitude.json", render_window_altitude),
