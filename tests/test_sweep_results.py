@@ -140,6 +140,10 @@ def test_the_sentences_about_the_collisions_read_their_counts():
     # quad-swap: one collision (seed 264), at most 0.47 % at 95 %, against p = 3 %.
     assert seeds["quad-swap"] == [264] and round(100 * _upper(1, 1000, 0.05), 2) == 0.47
     assert load_scenario("quad-swap").p == 0.03
+    # With the limits, l-corridor's two collisions (seeds 743, 803), at most 0.63 % at 95 %.
+    limited = _read("sweeps-limits-1000", "l-corridor")
+    assert limited["collision_seeds"] == [743, 803]
+    assert round(100 * limited["collision_rate_upper95"], 2) == 0.63
     # The planar teams: no collision of any kind in 1,000 runs; one run each short of its goal.
     for name in ("swap-4", "swap-8"):
         d = _read("sweeps-1000", name)
