@@ -564,6 +564,7 @@ def compare_crowd(
     seed: int = 0,
     cycles: int = 300,
     repeats: int = 3,
+    limits="default",
 ) -> dict:
     """Selector cycle times (ms) in a crowded world against the same world with only its
     ``keep`` nearest moving obstacles (``nearest_moving``), on the same cycles of one seeded
@@ -571,12 +572,17 @@ def compare_crowd(
     policy, warmed along the guiding path, one untimed pass, then ``repeats`` passes in which
     the two alternate cycle by cycle (each cycle's time the median of its passes). The far
     moving obstacles are culled by reach (docs/method.md §9), so the crowd should cost little
-    more. Returns ``crowd_ms_median``, ``crowd_ms_p95``, ``near_ms_median``, ``near_ms_p95``,
+    more. ``limits``: what every selector (the recorded run's and the two timed ones)
+    certifies; ``"default"``: ``bench_limits`` of the robot (its own or its type's), None:
+    none. Returns ``crowd_ms_median``, ``crowd_ms_p95``, ``near_ms_median``, ``near_ms_p95``,
     ``ratio_median``, ``ratio_p95`` (crowd over near), ``same_choice`` (fraction of cycles
-    choosing the same candidate), ``moving``, ``kept`` (names), ``cycles`` and ``machine``."""
+    choosing the same candidate), ``moving``, ``kept`` (names), ``limits`` (``"on"`` or
+    ``"off"``), ``cycles`` and ``machine``."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
-    calls = record_cycles(scenario, seed=seed)[: int(cycles)]
+    if isinstance(limits, str) and limits == "default":
+        limits = bench_limits(scenario.robot_model())
+    calls = record_cycles(scenario, seed=seed, limits=limits)[: int(cycles)]
     kept = nearest_moving(scenario, calls, keep)
     names = {n for spec in scenario.moving if spec.name in kept for n in _world_names(spec)}
     replays = {
@@ -591,7 +597,7 @@ def compare_crowd(
     for name, replay in replays.items():
         robot = scenario.robot_model()
         robot.warm_along(path.points)
-        policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound)
+        policy = SelectionPolicy(robot, path, p=scenario.p, bound=scenario.bound, limits=limits)
         policy.warm(replay[0][2])
         for x_hat, last, world, cov in replay:  # untimed pass
             policy(x_hat, last, world, cov)
@@ -619,6 +625,7 @@ def compare_crowd(
     out["moving"] = len(scenario.moving)
     out["tracked"] = sum(not spec.known for spec in scenario.moving)
     out["kept"] = kept
+    out["limits"] = "off" if limits is None else "on"
     out["machine"] = machine_description()
     return out
 

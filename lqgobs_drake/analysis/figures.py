@@ -309,6 +309,18 @@ def render_team_table(d: dict) -> str:
     return "\n" + "\n".join(lines) + "\n"
 
 
+def render_plaza(d: dict) -> str:
+    """The crowd against its two nearest members (``analysis.bench.compare_crowd``)."""
+    return (
+        f"plaza took a median of {d['crowd_ms_median']:.1f} ms (p95 {d['crowd_ms_p95']:.1f} ms) "
+        f"and the same world holding only its two nearest pedestrians "
+        f"{d['near_ms_median']:.1f} ms (p95 {d['near_ms_p95']:.1f} ms): "
+        f"{d['ratio_median']:.2f}× at the median and {d['ratio_p95']:.2f}× at p95, the limits "
+        f"{d['limits']}; the two choose the same candidate in {100 * d['same_choice']:.0f} % of "
+        "the cycles"
+    )
+
+
 def render_team_ratio(d: dict) -> str:
     """The per-robot median of 64 robots over that of 16 (``lqgobs bench --team --json``)."""
     return f"{d['ratio_64_16_median']:.2f}×"
@@ -456,6 +468,7 @@ FIGURES: dict[str, Figure] = {
     "bench-limits": Figure("bench-limits.json", render_limits_table),
     "bench-team": Figure("bench-team.json", render_team_table),
     "bench-team-ratio": Figure("bench-team.json", render_team_ratio),
+    "bench-plaza": Figure("bench-plaza.json", render_plaza),
     "method-traces": Figure("method-traces.json", render_method_traces),
     "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
     "window-altitude": Figure("window-altitude.json", render_window_altitude),

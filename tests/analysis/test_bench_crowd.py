@@ -26,4 +26,5 @@ def test_compare_crowd_keeps_the_two_crossers_and_reports_strict_json():
         assert report[key] > 0.0
     assert report["ratio_median"] == report["crowd_ms_median"] / report["near_ms_median"]
     assert 0.0 <= report["same_choice"] <= 1.0
+    assert report["limits"] == "on"  # the planar robot's default limits, certified
     json.dumps(report, allow_nan=False)
