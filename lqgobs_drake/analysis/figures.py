@@ -321,6 +321,21 @@ def render_plaza(d: dict) -> str:
     )
 
 
+def render_names(d: dict) -> str:
+    """The scenarios of a folder of sweeps, in order, as prose (``disc and l-corridor``)."""
+    names = sorted(d)
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def render_plaza_short(d: dict) -> str:
+    """The crowd's and its nearest members' selector cycle, median and p95 (README)."""
+    return (
+        f"plaza (20 pedestrians, 10 tracked): median {d['crowd_ms_median']:.1f} ms, p95 "
+        f"{d['crowd_ms_p95']:.1f} ms; its 2 nearest pedestrians alone: "
+        f"{d['near_ms_median']:.1f} ms, {d['near_ms_p95']:.1f} ms"
+    )
+
+
 def render_team_ratio(d: dict) -> str:
     """The per-robot median of 64 robots over that of 16 (``lqgobs bench --team --json``)."""
     return f"{d['ratio_64_16_median']:.2f}×"
@@ -469,6 +484,8 @@ FIGURES: dict[str, Figure] = {
     "bench-team": Figure("bench-team.json", render_team_table),
     "bench-team-ratio": Figure("bench-team.json", render_team_ratio),
     "bench-plaza": Figure("bench-plaza.json", render_plaza),
+    "bench-plaza-short": Figure("bench-plaza.json", render_plaza_short),
+    "sweeps-limits-1000-names": Figure("sweeps-limits-1000/", render_names),
     "method-traces": Figure("method-traces.json", render_method_traces),
     "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
     "window-altitude": Figure("window-altitude.json", render_window_altitude),
