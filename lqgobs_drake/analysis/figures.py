@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import LQGObsError
+from .statistics import outward
 
 #: A marked figure: group 1 its name, group 2 its text.
 MARKER = re.compile(r"<!-- figure:([a-z0-9-]+) -->(.*?)<!-- /figure -->", re.DOTALL)
@@ -336,6 +337,61 @@ def render_plaza_short(d: dict) -> str:
     )
 
 
+def render_speed_safety_table(d: dict) -> str:
+    """The points of one scenario's speed-safety curves (``lqgobs experiment speed-safety``):
+    per setting, its collisions with their exact 95 % interval, its goal rate and its median
+    time to the goal with the bootstrap interval, intervals rounded outwards."""
+    lines = [
+        "| method | setting | runs | collisions (95 % interval) | goal reached "
+        "| median time to the goal (95 % interval) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for point in d["points"]:
+        method, setting = point["label"].split(" ", 1)
+        lo, hi = outward(point["collision_rate_interval95"], 4)
+        t = point["time_to_goal_median_s"]
+        if t is None:
+            shown = "never at the goal"
+        else:
+            t_lo, t_hi = outward(point["time_to_goal_median_interval95"] or [t, t], 2)
+            shown = f"{t:.2f} s ({t_lo:.2f}–{t_hi:.2f})"
+        lines.append(
+            f"| {method} | {setting} | {point['runs']} | {point['collisions']} "
+            f"({lo:.4f}–{hi:.4f}) | {100 * point['goal_rate']:.0f} % | {shown} |"
+        )
+    return "\n" + "\n".join(lines) + "\n"
+
+
+def render_speed_safety_summary(d: dict) -> str:
+    """What one scenario's speed-safety points show (``lqgobs experiment speed-safety``): the
+    collisions over every point, each method's goal rates and its fastest setting."""
+    points = d["points"]
+    runs = sum(p["runs"] for p in points)
+    collisions = sum(p["collisions"] for p in points)
+    if collisions == 0:
+        top = max(p["collision_rate_interval95"][1] for p in points)
+        head = (
+            f"no collision in any of the {runs:,} runs ({len(points)} settings of "
+            f"{points[0]['runs']} seeds; each 95 % interval 0–{outward([0.0, top], 3)[1]:.3f})"
+        )
+    else:
+        head = f"{collisions} collisions in {runs:,} runs of {len(points)} settings"
+    parts = [head]
+    for method in dict.fromkeys(p["setting"]["method"] for p in points):
+        mine = [p for p in points if p["setting"]["method"] == method]
+        goals = [100 * p["goal_rate"] for p in mine]
+        timed = [p for p in mine if p["time_to_goal_median_s"] is not None]
+        best = min(timed, key=lambda p: p["time_to_goal_median_s"])
+        rate = f"{min(goals):.0f} %" if min(goals) == max(goals) else (
+            f"{min(goals):.0f}–{max(goals):.0f} %"
+        )  # fmt: skip
+        parts.append(
+            f"{method} at its goal in {rate} of the runs, fastest at "
+            f"{best['label'].split(' ', 1)[1]} (median {best['time_to_goal_median_s']:.2f} s)"
+        )
+    return "; ".join(parts)
+
+
 def render_team_ratio(d: dict) -> str:
     """The per-robot median of 64 robots over that of 16 (``lqgobs bench --team --json``)."""
     return f"{d['ratio_64_16_median']:.2f}×"
@@ -486,6 +542,10 @@ FIGURES: dict[str, Figure] = {
     "bench-plaza": Figure("bench-plaza.json", render_plaza),
     "bench-plaza-short": Figure("bench-plaza.json", render_plaza_short),
     "sweeps-limits-1000-names": Figure("sweeps-limits-1000/", render_names),
+    "speed-safety-l-corridor": Figure("speed-safety-l-corridor.json", render_speed_safety_table),
+    "speed-safety-l-corridor-summary": Figure(
+        "speed-safety-l-corridor.json", render_speed_safety_summary
+    ),
     "method-traces": Figure("method-traces.json", render_method_traces),
     "sweep-throughput": Figure("bench-sweep.json", render_sweep_throughput),
     "window-altitude": Figure("window-altitude.json", render_window_altitude),

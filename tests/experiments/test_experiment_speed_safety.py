@@ -203,3 +203,32 @@ def test_the_command_line_refuses_in_one_line(argv, message, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and message in err[0], err
     assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_the_recorded_curves_recompute_from_their_rows():
+    """``docs/results/speed-safety-*.json`` (``lqgobs experiment speed-safety``): every point
+    holds its seeds' rows, and its counts, its exact Clopper-Pearson interval (scipy's beta
+    quantiles) and its median time to the goal (numpy's, over the rows that reached it)
+    follow from them; every method ran the same seeds, the robot with its limits."""
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[2] / "docs" / "results"
+    files = sorted(folder.glob("speed-safety-*.json"))
+    assert files, "no recorded speed-safety curve"
+    for path in files:
+        d = json.loads(path.read_text())
+        assert d["limits"] == "on" and len(d["points"]) == len(settings_for(
+            load_scenario(d["scenario"])
+        ))  # fmt: skip
+        for point in d["points"]:
+            rows = point["rows"]
+            assert [r["seed"] for r in rows] == d["seeds"], point["label"]
+            n, k = len(rows), sum(bool(r["collided"]) for r in rows)
+            assert (point["runs"], point["collisions"]) == (n, k)
+            lo = 0.0 if k == 0 else beta.ppf(0.025, k, n - k + 1)
+            hi = 1.0 if k == n else beta.ppf(0.975, k + 1, n - k)
+            assert point["collision_rate_interval95"] == pytest.approx([lo, hi], abs=1e-9)
+            times = [r["time_to_goal_s"] for r in rows if r["reached_goal"]]
+            assert point["goal_rate"] == pytest.approx(len(times) / n)
+            if times:
+                assert point["time_to_goal_median_s"] == pytest.approx(np.median(times))
