@@ -288,12 +288,12 @@ def _simulate(
     """Simulate one robot's built ``diagram`` (``build_diagram``'s ``setup``) for
     ``run_scenario``, which releases its caches afterwards; the options are its own
     (``stall``: ``(stall_seconds, stop_on_stall)``)."""
-    simulator, detector = _advance(
+    simulator, detector, goal = _advance(
         scenario, diagram, setup, seed=seed, duration=duration, stop_at_goal=stop_at_goal,
         stall=stall, progress=progress, recording=record is not None,
     )  # fmt: skip
     context = simulator.get_mutable_context()
-    result = _result(scenario, seed, diagram, context, setup, detector)
+    result = _result(scenario, seed, diagram, context, setup, detector, goal.leave)
     if record is not None:
         setup.visualizer.StopRecording()
         draw_run(
@@ -313,8 +313,9 @@ def _advance(scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, p
     """Seed and run the simulator of ``diagram`` to ``duration`` (s), ended early
     ``GOAL_HOLD_S`` after the robot's arrival at the goal if it stays there
     (``stop_at_goal``) or after ``stop_on_stall`` s without progress (``stall``:
-    ``(stall_seconds, stop_on_stall)``); returns ``(simulator, detector)``: the ``Simulator``
-    (which owns the root context) and the ``StallDetector``, closed at the run's last time."""
+    ``(stall_seconds, stop_on_stall)``); returns ``(simulator, detector, goal)``: the
+    ``Simulator`` (which owns the root context), the ``StallDetector``, closed at the run's
+    last time, and the robot's ``GoalWatch``."""
     stall_seconds, stop_on_stall = stall
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -354,7 +355,7 @@ def _advance(scenario, diagram, setup, *, seed, duration, stop_at_goal, stall, p
     simulator.Initialize()
     simulator.AdvanceTo(duration)
     detector.close(context.get_time())
-    return simulator, detector
+    return simulator, detector, goal
 
 
 def explain_stall(diagram, root_context, setup, detector) -> str:
@@ -391,9 +392,10 @@ def check_stall_options(stall_seconds, stop_on_stall) -> None:
         )
 
 
-def _result(scenario, seed, diagram, context, setup, stall):
+def _result(scenario, seed, diagram, context, setup, stall, leave):
     """The ``RunResult`` of a finished simulation: its logs, the cycle status and the summary
-    (``summarise``, the method's and faults' counts, the input limit's and the stall's)."""
+    (``summarise`` with the goal's holding radius ``leave`` (m), the method's and faults'
+    counts, the input limit's and the stall's)."""
     configuration = setup.robot.configuration
     times, states = _log(diagram, context, setup.prefix + "state_log")
     _, x_hat = _log(diagram, context, setup.prefix + "x_hat_log")
@@ -406,7 +408,7 @@ def _result(scenario, seed, diagram, context, setup, stall):
     positions = configuration(states)
     summary = summarise(
         scenario, seed, times, positions, clearance[:, 0], status,
-        leave=goal_hold_radius(setup.robot, scenario),
+        leave=leave,
     )  # fmt: skip
     summary.update(
         method=setup.method,

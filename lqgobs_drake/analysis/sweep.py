@@ -504,9 +504,9 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
     if team:
         rows = team_runs(rows)
     stats = _run_statistics(rows, confidence)
-    flags = {_flag(r["limits"]) for r in rows if r.get("limits") not in (None, "")}
-    if flags:
-        stats["limits"] = flags.pop() if len(flags) == 1 else "mixed"
+    flag = limits_flag(rows)
+    if flag is not None:
+        stats["limits"] = flag
     if team:
         stats["robot_runs"] = robot_runs
         stats["min_robot_distance_m"] = _distribution(
@@ -517,6 +517,16 @@ def sweep_statistics(rows: Sequence[dict], confidence: float = CONFIDENCE) -> di
         if extremes:
             stats["limit_extremes"] = extremes
     return stats
+
+
+def limits_flag(rows) -> str | None:
+    """Whether the robots of ``rows`` had their limits: ``"on"`` when every row that reports
+    ``limits`` says so, ``"off"`` when none, ``"mixed"`` otherwise; None when no row reports
+    it."""
+    flags = {_flag(r["limits"]) for r in rows if r.get("limits") not in (None, "")}
+    if not flags:
+        return None
+    return flags.pop() if len(flags) == 1 else "mixed"
 
 
 def _flag(value) -> str:

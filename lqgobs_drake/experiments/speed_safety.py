@@ -34,6 +34,7 @@ import numpy as np
 
 from ..analysis.compare import compare_rows, method_statistics
 from ..analysis.parallel import check_seeds
+from ..analysis.sweep import limits_flag as sweep_limits_flag
 from ..core.obstacle.obstacle import BOUNDS
 from ..errors import LQGObsError
 from ..peers.factory import DEFAULT_HORIZON, MPC_METHODS, MpcOptions
@@ -204,11 +205,8 @@ def speed_safety(
 
 def limits_flag(rows: Sequence[dict]) -> str:
     """``"on"`` when every run's robot had its limits, ``"off"`` when none had, else
-    ``"mixed"`` (rows without the field are not counted; ``"unknown"`` when none has it)."""
-    flags = {bool(r["limits"]) for r in rows if r.get("limits") is not None}
-    if not flags:
-        return "unknown"
-    return ("on" if flags.pop() else "off") if len(flags) == 1 else "mixed"
+    ``"mixed"`` (``analysis.sweep.limits_flag``; ``"unknown"`` when no row says)."""
+    return sweep_limits_flag(rows) or "unknown"
 
 
 #: Marker and colour of each method in the figure.

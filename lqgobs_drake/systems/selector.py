@@ -300,19 +300,28 @@ class LQGObstacleSelector(LeafSystem):
         for a team, the peers at this cycle's shares (``peer_shares`` of the holding
         ``flags``, default ``holding_flags``), each heading for its wished target if
         ``wished``."""
+        return self._with_peers(self._scene_world(context), context, flags, wished)
+
+    def _scene_world(self, context):
+        """The world of this cycle without the peers: the SceneGraph's obstacles and the
+        tracked obstacles."""
         now = context.get_time()
         world = self.reader.read(self.query_input.Eval(context), now)
-        extra = ()
-        if self.tracks_input is not None:
-            extra += track_obstacles(self.tracks, self.tracks_input.Eval(context), now)
-        if self.peers_input is not None:
-            values = self.peers_input.Eval(context)
-            before, holding = self.holding_flags(context) if flags is None else flags
-            shares = peer_shares(self.peers, values, before, holding, self.yielding)
-            extra += peer_obstacles(self.peers, values, now, shares, wished=wished)
-        if not extra:
+        if self.tracks_input is None:
             return world
-        return dataclasses.replace(world, moving=tuple(world.moving) + extra, time=now)
+        tracked = track_obstacles(self.tracks, self.tracks_input.Eval(context), now)
+        return dataclasses.replace(world, moving=tuple(world.moving) + tracked, time=now)
+
+    def _with_peers(self, world, context, flags=None, wished: bool = False):
+        """``world`` (``_scene_world``) with the peers of a team added (``_world``)."""
+        if self.peers_input is None:
+            return world
+        now = context.get_time()
+        values = self.peers_input.Eval(context)
+        before, holding = self.holding_flags(context) if flags is None else flags
+        shares = peer_shares(self.peers, values, before, holding, self.yielding)
+        peers = peer_obstacles(self.peers, values, now, shares, wished=wished)
+        return dataclasses.replace(world, moving=tuple(world.moving) + peers, time=now)
 
     def _update(self, context, discrete_state):
         x_hat = self.x_hat_input.Eval(context)
@@ -322,20 +331,22 @@ class LQGObstacleSelector(LeafSystem):
         injected = int(status[3]) in self.injected_overruns
         start = time.perf_counter()
         flags = self.holding_flags(context)
-        world = self._world(context, flags)
+        scene = self._scene_world(context)
+        world = self._with_peers(scene, context, flags)
         if self.yielding is None:
             selection = self.policy(x_hat, last, world, covariance)
         else:
             wished = None
             if flags[1] and self._some_wish_differs(context):
-                wished = self._world(context, flags, wished=True)
+                wished = self._with_peers(scene, context, flags, wished=True)
             selection = self.policy(x_hat, last, world, covariance, holding=flags[1], wished=wished)
         if injected:
             while time.perf_counter() - start < self.overrun_delay_s:
                 time.sleep(0.002)
         elapsed_ms = (time.perf_counter() - start) * 1e3
         overrun = injected or elapsed_ms > 1e3 * self.period
-        if injected or (overrun and self.discard_late):
+        discarded = injected or (overrun and self.discard_late)
+        if discarded:
             selection = held_selection(last)
             flags = (flags[0], flags[0])  # the held target's share: the flag stays
         discrete_state.get_mutable_vector(self._target_index).SetFromVector(selection.target)
@@ -345,7 +356,7 @@ class LQGObstacleSelector(LeafSystem):
         if self._holding_index is not None:
             discrete_state.get_mutable_vector(self._holding_index).SetFromVector([float(flags[1])])
             wish = selection.target
-            if self.yielding is not None and not (injected or (overrun and self.discard_late)):
+            if self.yielding is not None and not discarded:
                 wish = self.policy.wish(x_hat, selection)
             discrete_state.get_mutable_vector(self._wish_index).SetFromVector(wish)
         if self._key_index is not None and selection.key is not None:
