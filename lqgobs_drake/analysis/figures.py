@@ -382,9 +382,8 @@ def render_speed_safety_summary(d: dict) -> str:
         goals = [100 * p["goal_rate"] for p in mine]
         timed = [p for p in mine if p["time_to_goal_median_s"] is not None]
         best = min(timed, key=lambda p: p["time_to_goal_median_s"])
-        rate = f"{min(goals):.0f} %" if min(goals) == max(goals) else (
-            f"{min(goals):.0f}–{max(goals):.0f} %"
-        )  # fmt: skip
+        low, high = min(goals), max(goals)
+        rate = f"{low:.0f} %" if low == high else f"{low:.0f}–{high:.0f} %"
         parts.append(
             f"{method} at its goal in {rate} of the runs, fastest at "
             f"{best['label'].split(' ', 1)[1]} (median {best['time_to_goal_median_s']:.2f} s)"

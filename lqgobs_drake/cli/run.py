@@ -85,7 +85,7 @@ def team_line(s: dict) -> str:
 def _goal_note(r: dict) -> str:
     """A team robot's goal in the team line: ``at goal T s`` (its final arrival), else
     ``goal not reached`` and, when the summary has it, its final distance from it (m: beyond
-    the tolerance, or within it for less than the hold)."""
+    the holding radius, or at the goal for less than the hold)."""
     if r["reached_goal"]:
         return f"at goal {r['time_to_goal_s']:.2f} s"
     distance = r.get("final_distance_to_goal_m")
@@ -110,7 +110,9 @@ def add_parser(sub) -> None:
         epilog=OUTPUT_NOTE,
         description="Simulate a scenario and print a one-line summary. p, bound, noise scale and "
         "duration default to the scenario file's values. A robot reaches its goal when it is "
-        "within the goal tolerance at the end of the run and for its last 1 s; "
+        "at it at the end of the run and for its last 1 s; it arrives within the goal "
+        "tolerance and leaves only beyond the goal's holding radius (the tolerance, or its "
+        "resting spread when larger); "
         "the run stops once it has (a team: once every robot has, at once). A robot that "
         f"makes no progress along its path for {STALL_SECONDS:g} s is reported STALLED at the "
         "end if it still is (its last stall: when and where, why, how long in all) and the run "
