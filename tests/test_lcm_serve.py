@@ -266,27 +266,15 @@ def test_served_quadrotor_flies_3_window_over_memq():
     assert estimator.GetOutputPort("rejected_measurements").Eval(e_ctx)[0] == 0.0
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("limits", ["off", "on"])
-def test_watchdog_holds_the_quadrotor_where_its_measurements_stopped(limits):
-    """3-window, noise-free robot, frames cut at 2 s: the watchdog trips 0.2 s later, the
-    frame filter predicts through the missing frames, and the quadrotor brakes to the stop
-    target (the estimate's position at the trip).
-
-    Without measurements the filter integrates the held commands, which reach the robot one
-    5 ms step late (the hardware reads the command published at the end of its step). With the
-    limits off that lag leaves the estimate within 0.15 m and 0.15 m/s of the truth after
-    2.8 s. With them on, the braking commands sit on the body-rate bounds, so the lag biases
-    the attitude by about 0.01 rad, which no measurement corrects: the truth then drifts at
-    some tenths of a m/s (docs/hardware.md, "Watchdog"). What holds in both: the estimate comes
-    to rest at the stop target, and the robot has braked from above 1 m/s."""
+def _cut_frames_run(limits: str, lag: int, t_cut: float = 2.0):
+    """3-window, noise-free robot, frames cut at ``t_cut`` s, 5 s in all: the hardware's true
+    (t, x), the watchdog's output and the estimate at the end, and the true speed at the cut."""
     from conftest import with_limits
 
     scenario = with_limits("3-window", limits)
-    t_cut = 2.0
     lcm = DrakeLcm("memq://")
     raw = LcmChannels(measurement="RAW_MEASUREMENT")
-    controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0)
+    controller = build_lcm_controller(scenario, lcm=lcm, realtime_rate=0.0, command_lag=lag)
     hardware = build_lcm_hardware(scenario, lcm=lcm, channels=raw, noise_scale=0.0)
     clock = {"t": 0.0}
     measurement = controller[1].channels.measurement
@@ -303,21 +291,77 @@ def test_watchdog_holds_the_quadrotor_where_its_measurements_stopped(limits):
     c_ctx = c_sim.get_context()
     watchdog = controller[0].GetSubsystemByName("measurement_watchdog")
     w = watchdog.GetOutputPort("watchdog").Eval(watchdog.GetMyContextFromRoot(c_ctx))
-    assert w[0] == 1.0 and w[2] == 1.0
-    stop = w[3:6]
-    speed_at_cut = np.linalg.norm(x[3:6, np.searchsorted(t, t_cut)])
-    assert speed_at_cut > 1.0
     estimator = controller[0].GetSubsystemByName("estimator")
     x_hat = estimator.GetOutputPort("x_hat").Eval(estimator.GetMyContextFromRoot(c_ctx))
+    speed_at_cut = np.linalg.norm(x[3:6, np.searchsorted(t, t_cut)])
+    return x, w, x_hat, speed_at_cut
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("limits", "lag"), [("off", 1), ("on", 1), ("on", 0)])
+def test_watchdog_holds_the_quadrotor_where_its_measurements_stopped(limits, lag):
+    """3-window, noise-free robot, frames cut at 2 s: the watchdog trips 0.2 s later, the
+    frame filter predicts through the missing frames, and the quadrotor brakes to the stop
+    target (the estimate's position at the trip).
+
+    Without measurements the filter integrates the held commands, which reach the in-process
+    robot one 5 ms period late (``run_in_process``; docs/hardware.md, "Command lag"). Told
+    that lag, the estimate stays within 0.2 m and 0.15 m/s of the truth 2.8 s after the cut,
+    with the limits on or off (0.11 m and 0.12 m/s seen: the hover-linear filter's own error
+    over the outage). Not told it, with the limits on the braking commands sit on the
+    body-rate bounds, the lag biases the attitude estimate by about 0.01 rad, which no
+    measurement corrects, and the truth drifts on at more than 0.2 m/s (0.32 m/s seen).
+    What holds in every case: the estimate comes to rest at the stop target, and the robot
+    has braked from above 1 m/s."""
+    x, w, x_hat, speed_at_cut = _cut_frames_run(limits, lag)
+    assert w[0] == 1.0 and w[2] == 1.0
+    stop = w[3:6]
+    assert speed_at_cut > 1.0
     # The loop settles on its own estimate: 2.8 s after the trip, within 0.05 m of the stop
     # target, and 0.1 m/s (the attitude loop still rings after braking from above 1 m/s:
     # 0.05-0.07 m/s seen at 5 s).
     assert np.linalg.norm(x_hat[:3] - stop) < 0.05 and np.linalg.norm(x_hat[3:6]) < 0.1
-    if limits == "off":
-        assert np.linalg.norm(x[:3, -1] - stop) < 0.15
+    if lag == 1:
+        assert np.linalg.norm(x[:3, -1] - stop) < 0.2
         assert np.linalg.norm(x[3:6, -1]) < 0.15
     else:
-        assert np.linalg.norm(x[3:6, -1]) < 0.5 * speed_at_cut
+        assert 0.2 < np.linalg.norm(x[3:6, -1]) < 0.5 * speed_at_cut
+
+
+def test_applied_command_is_held_and_delayed_by_whole_periods():
+    """``AppliedCommand``: sampled every period from t = 0, held, and ``lag`` samples late;
+    ū before the robot has a command that old (a ramp input, read at mid-period)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, Integrator
+
+    from lqgobs_drake.hardware.applied import AppliedCommand
+
+    period, initial = 0.01, np.array([9.0, -1.0])
+    for lag in (0, 1, 3):
+        builder = DiagramBuilder()
+        slope = builder.AddSystem(ConstantVectorSource(np.array([1.0, 2.0])))
+        ramp = builder.AddSystem(Integrator(2))  # u(t) = (t, 2 t)
+        builder.Connect(slope.get_output_port(), ramp.get_input_port())
+        applied = builder.AddSystem(AppliedCommand(period, lag, initial))
+        builder.Connect(ramp.get_output_port(), applied.GetInputPort("u"))
+        diagram = builder.Build()
+        sim = Simulator(diagram)
+        for k in range(8):
+            sim.AdvanceTo((k + 0.5) * period)
+            ctx = applied.GetMyContextFromRoot(sim.get_context())
+            out = applied.GetOutputPort("applied").Eval(ctx)
+            sample = k - lag  # the sample taken at (k - lag) periods
+            expected = initial if sample < 0 else sample * period * np.array([1.0, 2.0])
+            np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "2"])
+def test_a_command_lag_that_is_not_whole_periods_is_refused(bad):
+    from lqgobs_drake.hardware.applied import check_lag
+
+    with pytest.raises(LQGObsError, match="--command-lag"):
+        check_lag(bad)
 
 
 @pytest.mark.slow

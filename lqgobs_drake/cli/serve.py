@@ -9,13 +9,16 @@ from .common import OUTPUT_NOTE, check_duration, check_out, write_json
 def cmd_serve(args) -> int:
     """Serve the scenario's controller on LCM in real time (docs/hardware.md)."""
     from ..hardware import build_lcm_controller, run_served
+    from ..hardware.applied import check_lag
 
     check_duration(args.duration)
+    lag = check_lag(args.command_lag)
     status_path = check_out(args.status_json, ".json", "--status-json")
     scenario = load_scenario(args.scenario).plan()
     diagram, handles = build_lcm_controller(
-        scenario, lcm_url=args.lcm_url, watchdog=args.watchdog, realtime_rate=1.0
-    )
+        scenario, lcm_url=args.lcm_url, watchdog=args.watchdog, realtime_rate=1.0,
+        command_lag=lag,
+    )  # fmt: skip
     duration = scenario.duration if args.duration is None else args.duration
     print(
         f"serving {scenario.name} on {args.lcm_url} for {duration:g} s "
@@ -61,6 +64,11 @@ def add_parser(sub) -> None:
     serve.add_argument(
         "--watchdog", type=float, default=0.2, metavar="SECONDS",
         help="stop the robot after this long without a measurement (default 0.2 s)",
+    )  # fmt: skip
+    serve.add_argument(
+        "--command-lag", type=int, default=0, metavar="PERIODS",
+        help="command periods (5 ms) between a command's publication and the robot applying "
+        "it; the estimator integrates each command that late (default 0)",
     )  # fmt: skip
     serve.add_argument(
         "--status-json", default=None, metavar="FILE.json",

@@ -38,7 +38,6 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
-from pydrake.systems.primitives import ZeroOrderHold
 
 from ..core.moving.moving import MovingObstacle
 from ..core.selection.policy import SelectionPolicy, World
@@ -49,6 +48,7 @@ from ..systems.linear import linear_controller
 from ..systems.noise import NOISE_SAMPLE_PERIOD
 from ..systems.saturation import add_input_saturation
 from ..systems.selector import STATUS_FIELDS, LQGObstacleSelector
+from .applied import AppliedCommand, check_lag
 from .messages import (
     SIGNAL_TYPE,
     LcmChannels,
@@ -354,13 +354,16 @@ def build_lcm_controller(
     status_period: float = STATUS_PERIOD,
     realtime_rate: float = 1.0,
     deadline: float | None = None,
+    command_lag: int = 0,
 ):
     """The controller of ``scenario`` (a ``Scenario``) on LCM: ``(diagram,
     LcmControllerHandles)``. Give ``lcm_url`` or an open ``lcm`` (a ``DrakeLcm``; share one
     between diagrams for ``memq://``). ``watchdog`` (s): the timeout (module doc);
     ``command_period`` (s): of the command publisher and the watchdog; ``status_period``
     (s); ``realtime_rate``: the rate the simulator will run at (the deadline schedule,
-    ``hardware.timing``); ``deadline`` (s, default one command period).
+    ``hardware.timing``); ``deadline`` (s, default one command period); ``command_lag``: how
+    many command periods after its publication the robot applies a command (a whole number
+    >= 0; the estimator integrates each command that late, ``hardware.applied``).
 
     Subsystems: ``lcm``, ``measurement_subscriber``, ``measurement_watchdog``,
     ``scene_graph``, ``estimator``, ``selector``, ``controller`` (the LQG law), optional
@@ -373,6 +376,7 @@ def build_lcm_controller(
     channels = LcmChannels() if channels is None else channels
     model = _check_scenario(scenario)
     period = _positive(command_period, "command_period")
+    lag = check_lag(command_lag)
     timing = LoopTiming(
         deadline=period if deadline is None else _positive(deadline, "deadline"),
         realtime_rate=realtime_rate,
@@ -383,7 +387,7 @@ def build_lcm_controller(
     policy, selector = _add_selector(builder, scenario, model, x0, lcm, channels)
     watchdog_system, u = _add_loop(
         builder, model, selector, x0, timeout=_positive(watchdog, "--watchdog"), period=period,
-        limits=model.limits,
+        limits=model.limits, lag=lag,
     )  # fmt: skip
     subscriber = builder.AddNamedSystem(
         "measurement_subscriber",
@@ -477,10 +481,10 @@ def selector_period(model) -> float:
     return float(model.frame_period or 1.0 / 30.0)
 
 
-def _add_loop(builder, model, selector, x0, *, timeout, period, limits):
+def _add_loop(builder, model, selector, x0, *, timeout, period, limits, lag=0):
     """The estimator, the watchdog, the LQG law and (``limits``, a ``core.model.limits.Limits`` or
-    None) its saturation at the input bounds, wired;
-    returns the watchdog and the port of the input to command."""
+    None) its saturation at the input bounds, wired, the estimator integrating each command
+    ``lag`` periods late; returns the watchdog and the port of the input to command."""
     systems = add_robot_part(builder, model, "controller", initial_state=x0, noise_scale=0.0)
     estimator = systems.estimator
     watchdog = builder.AddNamedSystem(
@@ -511,11 +515,13 @@ def _add_loop(builder, model, selector, x0, *, timeout, period, limits):
         )
         builder.Connect(u, saturation.GetInputPort("u"))
         u = saturation.GetOutputPort("u")
-    # The robot applies each command from its instant until the next: the estimator
-    # integrates the same held input (the command published at t is the law's value at t).
-    applied = builder.AddNamedSystem("applied_input", ZeroOrderHold(period, model.num_inputs))
-    builder.Connect(u, applied.get_input_port())
-    builder.Connect(applied.get_output_port(), estimator.GetInputPort("u"))
+    # The robot applies each command from when it reads it until the next: the estimator
+    # integrates the same held input, ``lag`` command periods late (hardware.applied).
+    applied = builder.AddNamedSystem(
+        "applied_input", AppliedCommand(period, lag, model.controller_gains()[3])
+    )
+    builder.Connect(u, applied.GetInputPort("u"))
+    builder.Connect(applied.GetOutputPort("applied"), estimator.GetInputPort("u"))
     builder.ExportOutput(u, "u")
     builder.ExportOutput(x_hat, "x_hat")
     return watchdog, u
