@@ -95,7 +95,9 @@ class DiagramSetup:
     (a ``MeshcatVisualizer`` or None); ``method`` (``peers.factory.METHODS``);
     ``cycle_system``: the name (without prefix) of the periodic system whose ``"status"`` is
     exported (``"selector"``, or the MPC's ``"controller"``); ``mpc_settings``: the peer's
-    ``MpcSettings`` (None for LQG-Obstacles).
+    ``MpcSettings`` (None for LQG-Obstacles); ``shared_cycle``: the name of the system that
+    runs this robot's control cycle together with other robots' (a team's ``team_selector``,
+    ``systems.team_selector``; None: the robot's own ``cycle_system``).
     """
 
     scenario: Scenario
@@ -112,6 +114,7 @@ class DiagramSetup:
     method: str = "lqg-obstacles"
     cycle_system: str = "selector"
     mpc_settings: MpcSettings | None = None
+    shared_cycle: str | None = None
 
     @property
     def obstacle(self) -> LQGObstacle:
@@ -121,6 +124,16 @@ class DiagramSetup:
     def subsystem(self, diagram: Diagram, name: str):
         """This robot's subsystem ``name`` of ``diagram`` (the prefix added)."""
         return diagram.GetSubsystemByName(self.prefix + name)
+
+    def cycle(self, diagram: Diagram):
+        """This robot's control cycle in ``diagram``: its own periodic system
+        (``cycle_system``: its selector or MPC controller), or its member of the shared one
+        (``systems.team_selector.TeamSelector.member``). Either has ``period``, ``world`` (or
+        ``reader``), ``GetMyContextFromRoot`` and the ports of a selector."""
+        if self.shared_cycle is None:
+            return self.subsystem(diagram, self.cycle_system)
+        shared = diagram.GetSubsystemByName(self.shared_cycle)
+        return shared.member(self.scenario.robot_names[0])
 
 
 def _simulated_scale(scenario: Scenario, value) -> float:
@@ -293,20 +306,33 @@ def add_robot_loop(
     offset: float = 0.0,
     lookahead: float | None = None,
     memo: PolicyMemo | None = None,
+    policy: SelectionPolicy | None = None,
+    selector=None,
 ) -> DiagramSetup:
     """Add one robot's closed loop (module doc) to ``builder``, in ``scene``; returns its
     setup (``visualizer`` None). ``scenario`` is the robot's one-robot view
     (``Scenario.robot_scenario``); the options are ``build_diagram``'s. ``peers``: the other
     robots' ``systems.selector.Peer`` (the selector gets a ``"peers"`` input, wired by the
     caller); ``offset`` (s): the phase of the selector's periodic update; ``lookahead`` (m):
-    the selection policy's, instead of the robot's (``team``); ``memo``: ``build_diagram``'s."""
+    the selection policy's, instead of the robot's (``team``); ``memo``: ``build_diagram``'s.
+    ``policy``: the robot's ``robot_policy``, made by the caller (default: made here).
+    ``selector``: the robot's member of a shared selector
+    (``systems.team_selector.TeamMember``, its query input wired by the caller), wired as the
+    robot's selector instead of adding one (``peers``, ``offset``, ``wrap_policy``,
+    ``discard_late``, ``fixed_target`` and ``faults`` then do not apply: its cycle has them)."""
     model = _robot_of(scenario, robot)
     sim_scale = _simulated_scale(scenario, simulated_noise_scale)
     period = selector_period_of(model, selector_period)
+    if selector is not None:
+        _check_shared_selector(selector, period, peers=peers, offset=offset,
+                               wrap_policy=wrap_policy, discard_late=discard_late,
+                               fixed_target=fixed_target, faults=faults, method=method)  # fmt: skip
+    if policy is None:
+        policy = robot_policy(scenario, model, lookahead=lookahead, memo=memo)
+    path = policy.path
     scene_graph, obstacle_ids = scene.scene_graph, scene.obstacle_ids
     geometry = register_robot(scene_graph, f"{prefix}robot", scenario.robot_radius)
     x0 = model.initial_state(scenario.start, scenario.start_velocity)
-    path = GuidingPath(scenario.path, scenario.candidate_spacing)
     if warm:
         model.warm_along(path.points)
     systems = model.add_systems(
@@ -317,13 +343,7 @@ def add_robot_loop(
         faults=faults,
         noise_sample_period=noise_sample_period,
     )
-    policy = SelectionPolicy(
-        model, path, p=scenario.p, bound=scenario.bound, lookahead=lookahead,
-        memo=memo, memo_scope=scenario, limits=model.limits,
-    )  # fmt: skip
-    if policy.limits is not None:
-        check_rest_within_limits(policy, model, scenario)
-    reader, world = _read_world(scene, scenario)
+    reader, world = read_world(scene, scenario)
     tracks, tracks_port = _add_trackers(builder, scene, prefix)
     world = _with_first_beliefs(world, scene.tracked)
     connect = _connector(builder)
@@ -338,7 +358,7 @@ def add_robot_loop(
             builder, scene, model, policy, reader, scenario, x0, systems, world,
             (tracks, tracks_port), prefix=prefix, period=period, warm=warm, faults=faults,
             wrap_policy=wrap_policy, discard_late=discard_late, fixed_target=fixed_target,
-            peers=peers, offset=offset,
+            peers=peers, offset=offset, selector=selector,
         )  # fmt: skip
     _wire_plant(
         builder, connect, systems, model, ports, scene=scene,
@@ -346,10 +366,63 @@ def add_robot_loop(
         log_period=log_period,
     )  # fmt: skip
     _log_tracks(builder, scene, tracks, prefix)
+    shared = None if selector is None else selector.system.get_name()
     return DiagramSetup(
         scenario, model, policy, path, world, scene_graph, obstacle_ids, geometry, x0, prefix,
-        None, method, "controller" if settings is not None else "selector", settings,
+        None, method, "controller" if settings is not None else "selector", settings, shared,
     )  # fmt: skip
+
+
+def robot_policy(
+    scenario: Scenario, model: RobotModel, *, lookahead=None, memo: PolicyMemo | None = None
+) -> SelectionPolicy:
+    """The selection policy of the robot of ``scenario`` (a one-robot view) with ``model``: its
+    guiding path, p, bound and limits; ``lookahead`` (m; None: the robot's) and ``memo`` as
+    ``add_robot_loop``'s. With limits, refused when the robot cannot rest within them
+    (``check_rest_within_limits``)."""
+    path = GuidingPath(scenario.path, scenario.candidate_spacing)
+    policy = SelectionPolicy(
+        model, path, p=scenario.p, bound=scenario.bound, lookahead=lookahead,
+        memo=memo, memo_scope=scenario, limits=model.limits,
+    )  # fmt: skip
+    if policy.limits is not None:
+        check_rest_within_limits(policy, model, scenario)
+    return policy
+
+
+def initial_target(scenario: Scenario, model: RobotModel) -> np.ndarray:
+    """The target a selector holds before its first free candidate (d,): the path's second
+    point (a take-off point) for a robot that relinearises, else the start."""
+    pts = scenario.path
+    if model.linearization_size and pts.shape[0] > 1:
+        return np.asarray(pts[1], dtype=float)
+    return np.asarray(scenario.start, dtype=float)
+
+
+def _check_shared_selector(selector, period: float, *, peers, offset, wrap_policy,
+                           discard_late, fixed_target, faults, method) -> None:  # fmt: skip
+    """Refuse ``add_robot_loop`` options that a shared ``selector`` holds itself, another
+    method, or a period other than its own."""
+    if selector.period != period:
+        raise ScenarioError(
+            f"robot {selector.name!r}: selector period {period!r} s, the shared selector's "
+            f"{selector.period!r} s"
+        )
+    if method != "lqg-obstacles":
+        raise ScenarioError(
+            f"robot {selector.name!r}: a shared selector runs lqg-obstacles, not {method!r}"
+        )
+    given = {
+        "peers": len(peers) > 0, "offset": offset != 0.0, "wrap_policy": wrap_policy is not None,
+        "discard_late": bool(discard_late), "fixed_target": fixed_target is not None,
+        "faults": faults is not None,
+    }  # fmt: skip
+    used = [name for name, value in given.items() if value]
+    if used:
+        raise ScenarioError(
+            f"robot {selector.name!r}: {', '.join(used)} concern the selector; a shared "
+            "selector's cycle holds them"
+        )
 
 
 def _robot_of(scenario: Scenario, robot: RobotModel | None) -> RobotModel:
@@ -366,7 +439,7 @@ def _robot_of(scenario: Scenario, robot: RobotModel | None) -> RobotModel:
     return model
 
 
-def _read_world(scene: Scene, scenario: Scenario) -> tuple[ObstacleReader, World]:
+def read_world(scene: Scene, scenario: Scenario) -> tuple[ObstacleReader, World]:
     """The ``ObstacleReader`` of ``scene``'s obstacles (its tracked ones hidden) and the world
     it reads from the scene graph's default context (t = 0)."""
     scene_graph = scene.scene_graph
@@ -399,22 +472,22 @@ def _add_mpc_slot(builder, scene: Scene, model, path, reader, x0, systems, track
 def _add_lqg_slot(
     builder, scene: Scene, model, policy, reader, scenario, x0, systems, world, trackers, *,
     prefix, period, warm, faults, wrap_policy, discard_late, fixed_target, peers, offset,
+    selector=None,
 ):  # fmt: skip
-    """The controller slot of LQG-Obstacles: the selector and the LQG law (``_add_lqg``), the
-    ``policy`` first warmed on ``world`` if ``warm``, the selector's ``"tracks"`` input wired to
-    ``trackers`` = ``(tracks, tracks_port)`` of ``_add_trackers``; returns the ports
-    ``(u, target, status)``."""
+    """The controller slot of LQG-Obstacles: the selector (or the shared ``selector``'s
+    member) and the LQG law (``_add_lqg``), the ``policy`` first warmed on ``world`` if
+    ``warm``, the selector's ``"tracks"`` input wired to ``trackers`` = ``(tracks,
+    tracks_port)`` of ``_add_trackers``; returns the ports ``(u, target, status)``."""
     tracks, tracks_port = trackers
     if warm:
         policy.obstacle(model.cell_at(x0), world)
         policy.warm(world)
-    ports = _add_lqg(
+    selector, ports = _add_lqg(
         builder, scene.scene_graph, model, policy, reader, scenario, x0, systems,
         prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
         discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
-        tracks=tracks,
+        tracks=tracks, selector=selector,
     )  # fmt: skip
-    selector = builder.GetSubsystemByName(f"{prefix}selector")
     if tracks_port is not None and selector.HasInputPort("tracks"):
         _connector(builder)(tracks_port, selector, "tracks")
     return ports
@@ -538,7 +611,7 @@ def _add_trackers(builder, scene: Scene, prefix: str):
     (named ``track_obstacle_<i>``) and the multiplexer's output port (None without any)."""
     if not scene.tracked:
         return (), None
-    tracks, ports = [], []
+    ports = []
     for gid, spec in scene.tracked:
         options = spec.tracked
         first = options.first_belief(spec.position(0.0))
@@ -547,18 +620,24 @@ def _add_trackers(builder, scene: Scene, prefix: str):
             name=f"{prefix}{_tracker_name(spec)}", measure_first=True,
         )  # fmt: skip
         ports.append(tracker.GetOutputPort("track"))
-        tracks.append(
-            Track(
-                f"track_obstacle_{spec.index}",
-                spec.shape,
-                q=options.acceleration_noise,
-                sigma=options.position_std,
-            )
-        )
     mux = builder.AddNamedSystem(f"{prefix}tracks", Multiplexer([p.size() for p in ports]))
     for k, port in enumerate(ports):
         builder.Connect(port, mux.GetInputPort(f"u{k}"))
-    return tuple(tracks), mux.GetOutputPort("y0")
+    return scene_tracks(scene), mux.GetOutputPort("y0")
+
+
+def scene_tracks(scene: Scene) -> tuple[Track, ...]:
+    """The ``systems.tracker.Track`` of each obstacle ``scene`` has robots track, in order
+    (named ``track_obstacle_<i>``): what a selector reads from its ``"tracks"`` input."""
+    return tuple(
+        Track(
+            f"track_obstacle_{spec.index}",
+            spec.shape,
+            q=spec.tracked.acceleration_noise,
+            sigma=spec.tracked.position_std,
+        )
+        for _, spec in scene.tracked
+    )
 
 
 def _with_first_beliefs(world: World, tracked) -> World:
@@ -618,16 +697,19 @@ def _add_mpc(builder, scene_graph, model, path, reader, settings, x0, prefix, wa
 def _add_lqg(
     builder, scene_graph, model, policy, reader, scenario, x0, systems, *, prefix, period,
     faults, wrap_policy, discard_late, fixed_target, peers=(), offset=0.0, tracks=(),
+    selector=None,
 ):  # fmt: skip
-    """The selector and the LQG law (``controller``), wired to the estimator; returns the
-    ports ``(u, target, status)`` (status None for a fixed target). The selector's
-    ``"tracks"`` input (given ``tracks``) is wired by the caller."""
-    selector = _add_selector(
-        builder, scene_graph, model, policy, reader, scenario, x0,
-        prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
-        discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
-        tracks=tracks,
-    )  # fmt: skip
+    """The selector (a shared ``selector``'s member, if given) and the LQG law
+    (``controller``), wired to the estimator; returns the selector and the ports ``(u,
+    target, status)`` (status None for a fixed target). The selector's ``"tracks"`` input
+    (given ``tracks``) is wired by the caller."""
+    if selector is None:
+        selector = _add_selector(
+            builder, scene_graph, model, policy, reader, scenario, x0,
+            prefix=prefix, period=period, faults=faults, wrap_policy=wrap_policy,
+            discard_late=discard_late, fixed_target=fixed_target, peers=peers, offset=offset,
+            tracks=tracks,
+        )  # fmt: skip
     L, E, x_bar, u_bar = model.controller_gains()
     controller = builder.AddNamedSystem(
         f"{prefix}controller",
@@ -652,7 +734,7 @@ def _add_lqg(
         key = builder.AddNamedSystem(f"{prefix}linearization", key)
         connect(key.get_output_port(), estimator, "linearization")
     status = selector.GetOutputPort("status") if selector.HasOutputPort("status") else None
-    return controller.GetOutputPort("u"), target_port, status
+    return selector, (controller.GetOutputPort("u"), target_port, status)
 
 
 def _connector(builder: DiagramBuilder):
@@ -672,10 +754,7 @@ def _add_selector(
         if target.shape != (scenario.dim,):
             raise ScenarioError(f"fixed_target must have {scenario.dim} entries")
         return builder.AddNamedSystem(name, ConstantVectorSource(target))
-    # The held target before the first free candidate: the path's second point (a take-off
-    # point) for a robot that relinearises, else the start.
-    pts = scenario.path
-    initial = pts[1] if model.linearization_size and pts.shape[0] > 1 else scenario.start
+    initial = initial_target(scenario, model)
     selector = builder.AddNamedSystem(
         name,
         LQGObstacleSelector(

@@ -363,7 +363,7 @@ def explain_stall(diagram, root_context, setup, detector) -> str:
     ``peer_stall_reason`` for an MPC peer) for its estimate and the world its control cycle
     sees then (moving obstacles, tracked obstacles and peers included)."""
     x_hat = diagram.GetOutputPort(setup.prefix + "x_hat").Eval(root_context)
-    cycle = setup.subsystem(diagram, setup.cycle_system)
+    cycle = setup.cycle(diagram)
     cycle_context = cycle.GetMyContextFromRoot(root_context)
     if callable(getattr(cycle, "world", None)):
         world = cycle.world(cycle_context)
@@ -401,7 +401,7 @@ def _result(scenario, seed, diagram, context, setup, stall, leave):
     _, x_hat = _log(diagram, context, setup.prefix + "x_hat_log")
     _, clearance = _log(diagram, context, setup.prefix + "clearance_log")
     cycle_times, targets = _log(diagram, context, setup.prefix + "target_log")
-    selector = setup.subsystem(diagram, setup.cycle_system)
+    selector = setup.cycle(diagram)
     # The status logger publishes at each cycle time just before that cycle's update, so it
     # holds each cycle's predecessor; the final state completes the record.
     status = _cycle_status(diagram, context, setup.prefix)
@@ -664,7 +664,7 @@ class _Watch:
             setup.scenario, seed, times, positions, clearance[:, 0], status,
             leave=self.goal.leave,
         )  # fmt: skip
-        selector = setup.subsystem(diagram, "selector")
+        selector = setup.cycle(diagram)
         summary.update(fault_counts(diagram, context, status, selector.period, prefix=prefix))
         summary.update(limits_summary(diagram, context, setup, states))
         summary.update(self.stall.summary())

@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Multiplexer
 
 from .core.selection.lateral import LateralOptions
 from .core.selection.yielding import goal_yielding
@@ -48,15 +47,23 @@ from .diagram import (
     add_robot_loop,
     add_scene,
     add_visualizer,
+    initial_target,
+    read_world,
+    robot_policy,
+    scene_tracks,
     selector_period_of,
 )
 from .errors import ScenarioError
 from .scenario import Scenario, with_robots
 from .systems.noise import NOISE_SAMPLE_PERIOD
-from .systems.selector import Peer
+from .systems.selector import Peer, SelectorCycle
+from .systems.team_selector import MemberSpec, TeamSelector
 
 #: Between a robot's name and its subsystems' names (``a/plant``); Drake accepts it in names.
 PREFIX_SEPARATOR = "/"
+
+#: The name of the team's one selector system (``systems.team_selector.TeamSelector``).
+TEAM_SELECTOR = "team_selector"
 
 
 #: The share of a pair's budget the robot later in the file takes (it yields); the earlier one
@@ -151,16 +158,25 @@ def build_team_diagram(
     models = team_models(scenario, robot)
     views = [scenario.robot_scenario(name) for name in names]
     own = [models[_spec_key(v.robot)] for v in views]
+    period = team_period(names, own, selector_period)
     builder = DiagramBuilder()
     scene = add_scene(builder, scenario)
+    policies = [
+        robot_policy(view, model, lookahead=lookahead)
+        for view, model in zip(views, own, strict=True)
+    ]
+    rules = [
+        _with_team_rules(lateral, goal_rules(scenario, k, yield_share) if yielding else None)
+        for k in range(len(names))
+    ]
+    specs = _member_specs(scene, scenario, views, own, policies, rules, period, yield_share)
+    selector = builder.AddNamedSystem(TEAM_SELECTOR, TeamSelector(specs, period=period))
+    builder.Connect(
+        scene.scene_graph.get_query_output_port(), selector.GetInputPort("geometry_query")
+    )
     members = []
-    for k, (view, model) in enumerate(zip(views, own, strict=True)):
-        period = selector_period_of(model, selector_period)
-        peers = [
-            Peer(n, m, pair_share(k, j, yield_share))
-            for j, (n, m) in enumerate(zip(names, own, strict=True))
-            if j != k
-        ]
+    for view, model, policy in zip(views, own, policies, strict=True):
+        name = view.robot_names[0]
         members.append(
             add_robot_loop(
                 builder,
@@ -171,22 +187,57 @@ def build_team_diagram(
                 log_period=log_period,
                 selector_period=period,
                 noise_sample_period=noise_sample_period,
-                prefix=robot_prefix(view.robot_names[0]),
+                prefix=robot_prefix(name),
                 warm=warm,
-                peers=peers,
-                offset=k * period / len(names),
                 lookahead=lookahead,
-                wrap_policy=_with_team_rules(
-                    lateral, goal_rules(scenario, k, yield_share) if yielding else None
-                ),
+                policy=policy,
+                selector=selector.member(name),
             )  # fmt: skip
         )
-    for k, member in enumerate(members):
-        _wire_peers(builder, member, [m for j, m in enumerate(members) if j != k])
     visualizer = add_visualizer(builder, scene.scene_graph, meshcat)
     diagram = builder.Build()
     diagram.set_name(f"lqgobs_{scenario.name}")
     return diagram, TeamSetup(scenario, members, scene, visualizer, tuple(names))
+
+
+def team_period(names, models, selector_period: float | None) -> float:
+    """The team's one control period (s): every robot's (``diagram.selector_period_of``);
+    ``ScenarioError`` naming the robots when they differ (the team chooses in one event a
+    period, and the pairwise argument of docs/method.md §9 needs one period)."""
+    periods = [selector_period_of(model, selector_period) for model in models]
+    if any(p != periods[0] for p in periods):
+        listed = ", ".join(f"{n} {p:.6g} s" for n, p in zip(names, periods, strict=True))
+        raise ScenarioError(f"the robots of a team need one selector period, got {listed}")
+    return periods[0]
+
+
+def _member_specs(scene, scenario, views, models, policies, rules, period, yield_share):
+    """One ``systems.team_selector.MemberSpec`` per robot, in file order: its cycle runs its
+    policy wrapped by its ``rules`` (``_with_team_rules``), with every other robot as a
+    ``Peer`` at its share (``pair_share``) and the scene's tracked obstacles."""
+    names = scenario.robot_names
+    reader, _ = read_world(scene, scenario)
+    tracks = scene_tracks(scene)
+    specs = []
+    for k, (view, model, policy) in enumerate(zip(views, models, policies, strict=True)):
+        peers = [
+            Peer(n, m, pair_share(k, j, yield_share))
+            for j, (n, m) in enumerate(zip(names, models, strict=True))
+            if j != k
+        ]
+        cycle = SelectorCycle(rules[k](policy), reader, period=period, peers=peers, tracks=tracks)
+        x0 = model.initial_state(view.start, view.start_velocity)
+        specs.append(
+            MemberSpec(
+                names[k],
+                robot_prefix(names[k]),
+                cycle,
+                model.num_states,
+                initial_target(view, model),
+                model.cell_key(x0),
+            )  # fmt: skip
+        )
+    return specs
 
 
 def goal_rules(scenario: Scenario, k: int, yield_share: float = YIELD_SHARE):
@@ -219,24 +270,6 @@ def _with_team_rules(lateral: LateralOptions | None, rules):
         return policy if rules is None else policy.with_yielding(rules(policy))
 
     return wrap
-
-
-def _wire_peers(builder: DiagramBuilder, member: DiagramSetup, others) -> None:
-    """``<prefix>peers``: a ``Multiplexer`` of each other robot's ``x_hat``, ``target``,
-    ``holding`` flag and ``wish``, into this robot's selector ``"peers"`` input."""
-    sizes = []
-    for other in others:
-        sizes += [other.robot.num_states, other.robot.dim, 1, other.robot.dim]
-    mux = builder.AddNamedSystem(f"{member.prefix}peers", Multiplexer(sizes))
-    for j, other in enumerate(others):
-        estimator = builder.GetSubsystemByName(f"{other.prefix}estimator")
-        selector = builder.GetSubsystemByName(f"{other.prefix}selector")
-        ports = ("target", "holding", "wish")
-        builder.Connect(estimator.GetOutputPort("x_hat"), mux.GetInputPort(f"u{4 * j}"))
-        for i, port in enumerate(ports, start=1):
-            builder.Connect(selector.GetOutputPort(port), mux.GetInputPort(f"u{4 * j + i}"))
-    selector = builder.GetSubsystemByName(f"{member.prefix}selector")
-    builder.Connect(mux.GetOutputPort("y0"), selector.GetInputPort("peers"))
 
 
 def robot_distances(positions, radii) -> np.ndarray:

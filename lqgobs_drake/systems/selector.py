@@ -171,6 +171,182 @@ def held_selection(last_target) -> Selection:
     return Selection(np.array(last_target, dtype=float), -1, False, "overrun", key=None)
 
 
+@dataclass(frozen=True, eq=False)
+class SelectorState:
+    """What a robot's selector holds between cycles (its discrete state): ``target`` (d, m),
+    ``status`` (``STATUS_FIELDS``), ``holding`` (whether the robot held its goal at its last
+    cycle; False outside a team), ``wish`` (d, m: the target it wishes for; None outside a
+    team) and ``key`` (the loop cell's key as floats; None for a robot without cells)."""
+
+    target: np.ndarray
+    status: np.ndarray
+    holding: bool = False
+    wish: np.ndarray | None = None
+    key: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class CycleInputs:
+    """What a robot's cycle reads at its instant: ``time`` (s), ``x_hat`` (n,), ``query``
+    (the SceneGraph's ``QueryObject``), ``covariance`` ((n, n) while the estimate is degraded,
+    else None), ``peers`` (the ``"peers"`` vector, ``peer_broadcasts``; None without peers)
+    and ``tracks`` (Σ ``Track.size``; None without tracks)."""
+
+    time: float
+    x_hat: np.ndarray
+    query: object
+    covariance: np.ndarray | None = None
+    peers: np.ndarray | None = None
+    tracks: np.ndarray | None = None
+
+
+class SelectorCycle:
+    """One robot's control cycle, free of Drake's system machinery: from what the cycle reads
+    (``CycleInputs``) and what the selector held (``SelectorState``) it builds the world,
+    calls the policy and returns the new state (``step``). ``LQGObstacleSelector`` runs one
+    for its robot; ``systems.team_selector.TeamSelector`` runs one per robot of a team.
+
+    ``policy``, ``reader``, ``period`` (s), ``discard_late``, ``injected_overruns``,
+    ``overrun_delay_s``, ``peers`` and ``tracks``: as ``LQGObstacleSelector`` 's (module doc).
+    """
+
+    def __init__(
+        self,
+        policy,
+        reader,
+        *,
+        period: float,
+        discard_late: bool = False,
+        injected_overruns=(),
+        overrun_delay_s: float = 0.05,
+        peers=(),
+        tracks=(),
+    ):
+        self.policy = policy
+        self.reader = reader
+        self.period = float(period)
+        self.discard_late = bool(discard_late)
+        self.injected_overruns = frozenset(int(c) for c in injected_overruns)
+        self.overrun_delay_s = float(overrun_delay_s)
+        self.peers = tuple(peers)
+        self.tracks = tuple(tracks)
+        self.yielding = getattr(policy, "yielding", None) if self.peers else None
+
+    @property
+    def peers_size(self) -> int:
+        """Entries of the ``"peers"`` vector (Σ ``Peer.size``; 0 without peers)."""
+        return sum(peer.size for peer in self.peers)
+
+    @property
+    def tracks_size(self) -> int:
+        """Entries of the ``"tracks"`` vector (Σ ``Track.size``; 0 without tracks)."""
+        return sum(track.size for track in self.tracks)
+
+    def release_caches(self) -> None:
+        """Forget the policy's memoised LQG-Obstacles (``SelectionPolicy.clear_memos``; a
+        wrapped policy without memos is left alone). Answers are unchanged: they are rebuilt
+        on demand."""
+        clear = getattr(self.policy, "clear_memos", None)
+        if clear is not None:
+            clear()
+
+    def holding_flags(self, inputs: CycleInputs, held: SelectorState) -> tuple[bool, bool]:
+        """``(before, now)``: whether the robot held its goal at its last cycle
+        (``held.holding``, the flag its peers see) and whether it holds it at this cycle
+        (``core.selection.yielding.holds_goal`` at the estimate; False without peers or
+        without the policy's ``yielding`` rule)."""
+        if not self.peers:
+            return False, False
+        before = bool(held.holding)
+        if self.yielding is None:
+            return before, False
+        position = self.policy.robot.configuration(inputs.x_hat)
+        return before, holds_goal(position, before, self.yielding)
+
+    def scene_world(self, inputs: CycleInputs):
+        """The world of this cycle without the peers: the SceneGraph's obstacles and the
+        tracked obstacles, predicted to the cycle's time."""
+        now = inputs.time
+        world = self.reader.read(inputs.query, now)
+        if not self.tracks:
+            return world
+        tracked = track_obstacles(self.tracks, inputs.tracks, now)
+        return dataclasses.replace(world, moving=tuple(world.moving) + tracked, time=now)
+
+    def with_peers(self, world, inputs: CycleInputs, flags, wished: bool = False):
+        """``world`` (``scene_world``) with the peers of a team added at this cycle's shares
+        (``peer_shares`` of the holding ``flags``), each heading for its wished target if
+        ``wished``."""
+        if not self.peers:
+            return world
+        now = inputs.time
+        before, holding = flags
+        shares = peer_shares(self.peers, inputs.peers, before, holding, self.yielding)
+        peers = peer_obstacles(self.peers, inputs.peers, now, shares, wished=wished)
+        return dataclasses.replace(world, moving=tuple(world.moving) + peers, time=now)
+
+    def world(self, inputs: CycleInputs, held: SelectorState):
+        """The world (``core.selection.policy.World``) a cycle on ``inputs`` is given: the
+        scene, the tracked obstacles and the peers."""
+        flags = self.holding_flags(inputs, held)
+        return self.with_peers(self.scene_world(inputs), inputs, flags)
+
+    def _some_wish_differs(self, inputs: CycleInputs) -> bool:
+        """Whether some peer wishes for another target than the one it flies (a world with
+        the wishes is then another world)."""
+        return any(
+            not np.array_equal(wish, target)
+            for _, _, target, _, wish in peer_broadcasts(self.peers, inputs.peers)
+        )
+
+    def _select(self, inputs: CycleInputs, held: SelectorState, flags) -> Selection:
+        """The policy's selection on this cycle's world (and, for a robot holding its goal
+        while some peer wishes otherwise, the world of the peers' wishes)."""
+        scene = self.scene_world(inputs)
+        world = self.with_peers(scene, inputs, flags)
+        x_hat, last, covariance = inputs.x_hat, held.target, inputs.covariance
+        if self.yielding is None:
+            return self.policy(x_hat, last, world, covariance)
+        wished = None
+        if flags[1] and self._some_wish_differs(inputs):
+            wished = self.with_peers(scene, inputs, flags, wished=True)
+        return self.policy(x_hat, last, world, covariance, holding=flags[1], wished=wished)
+
+    def step(self, inputs: CycleInputs, held: SelectorState) -> SelectorState:
+        """One cycle: the state the selector holds after it (module doc: overruns, peers,
+        tracks). Its ``status`` counts this cycle, its compute time the wall-clock time of
+        reading the world and the policy's call."""
+        status = held.status
+        injected = int(status[3]) in self.injected_overruns
+        start = time.perf_counter()
+        flags = self.holding_flags(inputs, held)
+        selection = self._select(inputs, held, flags)
+        if injected:
+            while time.perf_counter() - start < self.overrun_delay_s:
+                time.sleep(0.002)
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        overrun = injected or elapsed_ms > 1e3 * self.period
+        discarded = injected or (overrun and self.discard_late)
+        if discarded:
+            selection = held_selection(held.target)
+            flags = (flags[0], flags[0])  # the held target's share: the flag stays
+        wish = None
+        if self.peers:
+            wish = selection.target
+            if self.yielding is not None and not discarded:
+                wish = self.policy.wish(inputs.x_hat, selection)
+        key = held.key
+        if key is not None and selection.key is not None:
+            key = np.asarray(selection.key, dtype=float)
+        return SelectorState(
+            target=np.asarray(selection.target, dtype=float),
+            status=np.asarray(status_record(selection, elapsed_ms, overrun, status), float),
+            holding=bool(flags[1]),
+            wish=None if wish is None else np.asarray(wish, dtype=float),
+            key=key,
+        )
+
+
 class LQGObstacleSelector(LeafSystem):
     """Picks a target outside the LQG-Obstacle every ``period`` s and holds it.
 
@@ -189,7 +365,7 @@ class LQGObstacleSelector(LeafSystem):
     doc); ``tracks``
     (``systems.tracker.Track``): the robot's tracked obstacles, read from the input
     ``"tracks"`` (Σ ``Track.size``; module doc); ``offset`` (s, in [0, period)): the phase of
-    the periodic update.
+    the periodic update. Each cycle is one ``SelectorCycle.step``.
     """
 
     def __init__(
@@ -209,14 +385,11 @@ class LQGObstacleSelector(LeafSystem):
         offset: float = 0.0,
     ):
         super().__init__()
-        self.policy = policy
-        self.reader = reader
-        self.period = float(period)
-        self.discard_late = bool(discard_late)
-        self.injected_overruns = frozenset(int(c) for c in injected_overruns)
-        self.overrun_delay_s = float(overrun_delay_s)
-        self.peers = tuple(peers)
-        self.tracks = tuple(tracks)
+        self.cycle = SelectorCycle(
+            policy, reader, period=period, discard_late=discard_late,
+            injected_overruns=injected_overruns, overrun_delay_s=overrun_delay_s,
+            peers=peers, tracks=tracks,
+        )  # fmt: skip
         self.offset = float(offset)
         if not 0.0 <= self.offset < self.period:
             raise ValueError(f"offset must be in [0, period), got {offset!r}")
@@ -229,12 +402,10 @@ class LQGObstacleSelector(LeafSystem):
         self.degraded_input = self.DeclareVectorInputPort("degraded", 1)
         self.peers_input = None
         if self.peers:
-            size = sum(peer.size for peer in self.peers)
-            self.peers_input = self.DeclareVectorInputPort("peers", size)
+            self.peers_input = self.DeclareVectorInputPort("peers", self.cycle.peers_size)
         self.tracks_input = None
         if self.tracks:
-            size = sum(track.size for track in self.tracks)
-            self.tracks_input = self.DeclareVectorInputPort("tracks", size)
+            self.tracks_input = self.DeclareVectorInputPort("tracks", self.cycle.tracks_size)
         self._target_index = self.DeclareDiscreteState(np.asarray(initial_target, dtype=float))
         self._status_index = self.DeclareDiscreteState(np.zeros(len(STATUS_FIELDS)))
         self.DeclarePeriodicDiscreteUpdateEvent(
@@ -242,7 +413,6 @@ class LQGObstacleSelector(LeafSystem):
         )
         self.target_output = self.DeclareStateOutputPort("target", self._target_index)
         self.status_output = self.DeclareStateOutputPort("status", self._status_index)
-        self.yielding = getattr(policy, "yielding", None) if self.peers else None
         self._holding_index = self._wish_index = None
         if self.peers:
             self._holding_index = self.DeclareDiscreteState(np.zeros(1))
@@ -254,13 +424,16 @@ class LQGObstacleSelector(LeafSystem):
             self._key_index = self.DeclareDiscreteState(initial_key)
             self.DeclareStateOutputPort("linearization", self._key_index)
 
+    policy = property(lambda self: self.cycle.policy, doc="The selection policy.")
+    reader = property(lambda self: self.cycle.reader, doc="The ``scene.ObstacleReader``.")
+    period = property(lambda self: self.cycle.period, doc="The control period (s).")
+    peers = property(lambda self: self.cycle.peers, doc="The team's other robots (``Peer``).")
+    tracks = property(lambda self: self.cycle.tracks, doc="The tracked obstacles (``Track``).")
+    yielding = property(lambda self: self.cycle.yielding, doc="The policy's ``GoalYielding``.")
+
     def release_caches(self) -> None:
-        """Forget the policy's memoised LQG-Obstacles (``SelectionPolicy.clear_memos``; a
-        wrapped policy without memos is left alone). Answers are unchanged: they are rebuilt
-        on demand."""
-        clear = getattr(self.policy, "clear_memos", None)
-        if clear is not None:
-            clear()
+        """Forget the policy's memoised LQG-Obstacles (``SelectorCycle.release_caches``)."""
+        self.cycle.release_caches()
 
     def _covariance(self, context):
         if self.degraded_input.HasValue(context) and self.degraded_input.Eval(context)[0] > 0.5:
@@ -268,99 +441,75 @@ class LQGObstacleSelector(LeafSystem):
             return self.covariance_input.Eval(context).reshape(n, n)
         return None
 
+    def inputs(self, context) -> CycleInputs:
+        """What a cycle in ``context`` reads (``CycleInputs``)."""
+        return CycleInputs(
+            time=context.get_time(),
+            x_hat=self.x_hat_input.Eval(context),
+            query=self.query_input.Eval(context),
+            covariance=self._covariance(context),
+            peers=None if self.peers_input is None else self.peers_input.Eval(context),
+            tracks=None if self.tracks_input is None else self.tracks_input.Eval(context),
+        )
+
+    def held(self, context) -> SelectorState:
+        """What the selector holds in ``context`` (``SelectorState``)."""
+
+        def value(index):
+            if index is None:
+                return None
+            return context.get_discrete_state(index).get_value()
+
+        holding = value(self._holding_index)
+        return SelectorState(
+            target=value(self._target_index),
+            status=value(self._status_index),
+            holding=holding is not None and bool(holding[0] > 0.5),
+            wish=value(self._wish_index),
+            key=value(self._key_index),
+        )
+
     def world(self, context):
         """The world (``core.selection.policy.World``) this selector sees in its ``context``: what a
         cycle at that instant is given (for diagnostics: ``simulate.stall_reason``)."""
-        return self._world(context)
+        return self.cycle.world(self.inputs(context), self.held(context))
 
     def holding_flags(self, context) -> tuple[bool, bool]:
-        """``(before, now)``: whether the robot held its goal at its last cycle (the
-        ``"holding"`` state its peers see) and whether it holds it at a cycle in ``context``
-        (``core.selection.yielding.holds_goal`` at the estimate; False without the policy's
-        ``yielding`` rule)."""
-        if self._holding_index is None:
-            return False, False
-        before = bool(context.get_discrete_state(self._holding_index).get_value()[0] > 0.5)
-        if self.yielding is None:
-            return before, False
-        position = self.policy.robot.configuration(self.x_hat_input.Eval(context))
-        return before, holds_goal(position, before, self.yielding)
-
-    def _some_wish_differs(self, context) -> bool:
-        """Whether some peer wishes for another target than the one it flies (a world with
-        the wishes is then another world)."""
-        values = self.peers_input.Eval(context)
-        return any(
-            not np.array_equal(wish, target)
-            for _, _, target, _, wish in peer_broadcasts(self.peers, values)
-        )
-
-    def _world(self, context, flags=None, wished: bool = False):
-        """The world of this cycle: the SceneGraph's obstacles, the tracked obstacles and,
-        for a team, the peers at this cycle's shares (``peer_shares`` of the holding
-        ``flags``, default ``holding_flags``), each heading for its wished target if
-        ``wished``."""
-        return self._with_peers(self._scene_world(context), context, flags, wished)
-
-    def _scene_world(self, context):
-        """The world of this cycle without the peers: the SceneGraph's obstacles and the
-        tracked obstacles."""
-        now = context.get_time()
-        world = self.reader.read(self.query_input.Eval(context), now)
-        if self.tracks_input is None:
-            return world
-        tracked = track_obstacles(self.tracks, self.tracks_input.Eval(context), now)
-        return dataclasses.replace(world, moving=tuple(world.moving) + tracked, time=now)
-
-    def _with_peers(self, world, context, flags=None, wished: bool = False):
-        """``world`` (``_scene_world``) with the peers of a team added (``_world``)."""
-        if self.peers_input is None:
-            return world
-        now = context.get_time()
-        values = self.peers_input.Eval(context)
-        before, holding = self.holding_flags(context) if flags is None else flags
-        shares = peer_shares(self.peers, values, before, holding, self.yielding)
-        peers = peer_obstacles(self.peers, values, now, shares, wished=wished)
-        return dataclasses.replace(world, moving=tuple(world.moving) + peers, time=now)
+        """``(before, now)`` of a cycle in ``context`` (``SelectorCycle.holding_flags``)."""
+        return self.cycle.holding_flags(self.inputs(context), self.held(context))
 
     def _update(self, context, discrete_state):
-        x_hat = self.x_hat_input.Eval(context)
-        last = context.get_discrete_state(self._target_index).get_value()
-        status = context.get_discrete_state(self._status_index).get_value()
-        covariance = self._covariance(context)
-        injected = int(status[3]) in self.injected_overruns
-        start = time.perf_counter()
-        flags = self.holding_flags(context)
-        scene = self._scene_world(context)
-        world = self._with_peers(scene, context, flags)
-        if self.yielding is None:
-            selection = self.policy(x_hat, last, world, covariance)
-        else:
-            wished = None
-            if flags[1] and self._some_wish_differs(context):
-                wished = self._with_peers(scene, context, flags, wished=True)
-            selection = self.policy(x_hat, last, world, covariance, holding=flags[1], wished=wished)
-        if injected:
-            while time.perf_counter() - start < self.overrun_delay_s:
-                time.sleep(0.002)
-        elapsed_ms = (time.perf_counter() - start) * 1e3
-        overrun = injected or elapsed_ms > 1e3 * self.period
-        discarded = injected or (overrun and self.discard_late)
-        if discarded:
-            selection = held_selection(last)
-            flags = (flags[0], flags[0])  # the held target's share: the flag stays
-        discrete_state.get_mutable_vector(self._target_index).SetFromVector(selection.target)
-        discrete_state.get_mutable_vector(self._status_index).SetFromVector(
-            status_record(selection, elapsed_ms, overrun, status)
-        )
-        if self._holding_index is not None:
-            discrete_state.get_mutable_vector(self._holding_index).SetFromVector([float(flags[1])])
-            wish = selection.target
-            if self.yielding is not None and not discarded:
-                wish = self.policy.wish(x_hat, selection)
-            discrete_state.get_mutable_vector(self._wish_index).SetFromVector(wish)
-        if self._key_index is not None and selection.key is not None:
-            discrete_state.get_mutable_vector(self._key_index).SetFromVector(
-                np.asarray(selection.key, dtype=float)
-            )
+        state = self.cycle.step(self.inputs(context), self.held(context))
+        write_state(discrete_state, self._indices(), state)
         return EventStatus.Succeeded()
+
+    def _indices(self) -> StateIndices:
+        return StateIndices(
+            self._target_index, self._status_index, self._holding_index, self._wish_index,
+            self._key_index,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class StateIndices:
+    """Where a robot's ``SelectorState`` lives in a system's discrete state: the group index
+    of ``target``, ``status``, ``holding``, ``wish`` and ``key`` (None: not held)."""
+
+    target: int
+    status: int
+    holding: int | None = None
+    wish: int | None = None
+    key: int | None = None
+
+
+def write_state(discrete_state, indices: StateIndices, state: SelectorState) -> None:
+    """Write ``state`` into ``discrete_state`` (a Drake ``DiscreteValues``) at ``indices``; a
+    part the state does not hold (None) is left as it is."""
+    discrete_state.get_mutable_vector(indices.target).SetFromVector(state.target)
+    discrete_state.get_mutable_vector(indices.status).SetFromVector(state.status)
+    if indices.holding is not None:
+        discrete_state.get_mutable_vector(indices.holding).SetFromVector([float(state.holding)])
+    if indices.wish is not None and state.wish is not None:
+        discrete_state.get_mutable_vector(indices.wish).SetFromVector(state.wish)
+    if indices.key is not None and state.key is not None:
+        discrete_state.get_mutable_vector(indices.key).SetFromVector(state.key)
