@@ -205,16 +205,17 @@ p: 0.01
 
 def test_each_robot_of_a_team_tracks_with_its_own_tracker(tmp_path):
     """Every robot has its own sensor: a tracker per robot, with its own noise, into its own
-    selector's tracks input."""
-    from lqgobs_drake.team import build_team_diagram
+    tracks input of the team's selector."""
+    from lqgobs_drake.team import TEAM_SELECTOR, build_team_diagram
 
     path = tmp_path / "team-tracked.yaml"
     path.write_text(TEAM)
     diagram, _ = build_team_diagram(load_scenario(str(path)), warm=False)
+    selector = diagram.GetSubsystemByName(TEAM_SELECTOR)
     for robot in ("a", "b"):
-        selector = diagram.GetSubsystemByName(f"{robot}/selector")
         mux = diagram.GetSubsystemByName(f"{robot}/tracks")
-        assert _connected(diagram, selector, "tracks") == (f"{robot}/tracks", "y0")
+        assert _connected(diagram, selector, f"{robot}/tracks") == (f"{robot}/tracks", "y0")
+        assert selector.member(robot).GetInputPort("tracks").size() == 21
         assert _connected(diagram, mux, "u0") == (f"{robot}/tracker_obstacle_0", "track")
         tracker = diagram.GetSubsystemByName(f"{robot}/tracker_obstacle_0")
         noise = _connected(diagram, tracker, "noise")

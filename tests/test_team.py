@@ -1,6 +1,6 @@
-"""Several robots in one diagram (``team``): prefixed loops in one SceneGraph, selectors fed
-the others' broadcasts and staggered, the team summary, sweep rows per robot, and input limits
-in the diagram (``systems.saturation``)."""
+"""Several robots in one diagram (``team``): prefixed loops in one SceneGraph, one team
+selector choosing for every robot in one event, the team summary, sweep rows per robot, and
+input limits in the diagram (``systems.saturation``)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,14 @@ from lqgobs_drake.errors import LQGObsError, ScenarioError
 from lqgobs_drake.robots import RobotSpec
 from lqgobs_drake.scenario import with_robots
 from lqgobs_drake.simulate import run_scenario
-from lqgobs_drake.team import TEAM_LATERAL, build_team_diagram, pair_share, robot_distances
+from lqgobs_drake.team import (
+    TEAM_LATERAL,
+    TEAM_SELECTOR,
+    build_team_diagram,
+    pair_share,
+    robot_distances,
+    team_period,
+)
 
 
 def _pair(offset: float = 0.0):
@@ -31,39 +38,85 @@ def _pair(offset: float = 0.0):
     return with_robots(base, (a, b))
 
 
-def test_two_robot_diagram_is_prefixed_fed_and_staggered():
+def test_two_robot_diagram_is_prefixed_with_one_team_selector():
     diagram, setup = build_team_diagram(_pair())
     names = {s.get_name() for s in diagram.GetSystems()}
     for robot in ("a", "c"):
-        for system in ("plant", "estimator", "selector", "controller", "clearance", "peers"):
+        for system in ("plant", "estimator", "controller", "clearance"):
             assert f"{robot}/{system}" in names
-    assert "scene_graph" in names and "plant" not in names
+        assert f"{robot}/selector" not in names and f"{robot}/peers" not in names
+    assert {"scene_graph", TEAM_SELECTOR} <= names and "plant" not in names
     for port in ("state", "x_hat", "target", "status", "clearance"):
         assert diagram.HasOutputPort(f"a/{port}") and diagram.HasOutputPort(f"c/{port}")
-    selectors = [diagram.GetSubsystemByName(f"{r}/selector") for r in ("a", "c")]
-    # The peers input: the other robot's estimate (4), target (2), holding flag (1), wish (2).
-    assert [s.GetInputPort("peers").size() for s in selectors] == [9, 9]
-    period = selectors[0].period
-    assert [s.offset for s in selectors] == pytest.approx([0.0, period / 2])
+    team = diagram.GetSubsystemByName(TEAM_SELECTOR)
+    # Per robot: estimate (4), covariance (16), degraded flag (1) in; target (2), status
+    # (6), holding flag (1), wish (2) out; one query input for the team.
+    inputs = _port_sizes(team.get_input_port(i) for i in range(team.num_input_ports()))
+    outputs = _port_sizes(team.get_output_port(i) for i in range(team.num_output_ports()))
+    assert inputs.pop("geometry_query") == 0  # abstract
+    for r in ("a", "c"):
+        assert {k: v for k, v in inputs.items() if k.startswith(r)} == {
+            f"{r}/x_hat": 4,
+            f"{r}/covariance": 16,
+            f"{r}/degraded": 1,
+        }
+        assert {k: v for k, v in outputs.items() if k.startswith(r)} == {
+            f"{r}/target": 2,
+            f"{r}/status": 6,
+            f"{r}/holding": 1,
+            f"{r}/wish": 2,
+        }
+    assert len(inputs) == 6 and len(outputs) == 8
+    # Each robot's loop is wired to its member as to its own selector.
+    connections = diagram.connection_map()
+    for r in ("a", "c"):
+        controller = diagram.GetSubsystemByName(f"{r}/controller")
+        source, port = connections[(controller, controller.GetInputPort("target").get_index())]
+        assert source is team and source.get_output_port(port).get_name() == f"{r}/target"
+        source, port = connections[(team, team.GetInputPort(f"{r}/x_hat").get_index())]
+        assert source.get_name() == f"{r}/estimator"
+    # One event a period, at t = 0 + k period: every robot chooses at one instant.
+    attribute = team.GetUniquePeriodicDiscreteUpdateAttribute()  # None: several timings
+    assert (attribute.period_sec(), attribute.offset_sec()) == (team.period, 0.0)
+    members = [setup.member(r).cycle(diagram) for r in ("a", "c")]
+    assert [m.name for m in members] == ["a", "c"] and members[0].system is team
     # The pair's two shares of the budget add up to 1; the later robot yields.
-    assert selectors[0].peers[0].responsibility + selectors[1].peers[0].responsibility == 1.0
-    assert selectors[1].peers[0].responsibility == pair_share(1, 0) < 0.5
+    assert members[0].peers[0].responsibility + members[1].peers[0].responsibility == 1.0
+    assert members[1].peers[0].responsibility == pair_share(1, 0) < 0.5
     # Every robot's sphere is in the one SceneGraph; clearance is against obstacles only.
     assert [m.prefix for m in setup.members] == ["a/", "c/"]
     assert setup.members[0].scene_graph is setup.members[1].scene_graph
 
 
 def test_team_selectors_step_aside_and_can_be_told_not_to():
-    """Every selector of a team runs its robot's policy with the team's lateral candidates
+    """Every robot of a team runs its policy with the team's lateral candidates
     (docs/method.md §9, "Stepping aside"); ``lateral=None`` gives path candidates only; the
     setup keeps the robot's own policy, without them."""
     diagram, setup = build_team_diagram(_pair(), warm=False)
+    team = diagram.GetSubsystemByName(TEAM_SELECTOR)
     for name, member in zip(("a", "c"), setup.members, strict=True):
-        policy = diagram.GetSubsystemByName(f"{name}/selector").policy
+        policy = team.member(name).policy
         assert policy.lateral is TEAM_LATERAL and member.policy.lateral is None
         assert policy.path is member.policy.path
-    diagram, _ = build_team_diagram(_pair(), warm=False, lateral=None)
-    assert diagram.GetSubsystemByName("a/selector").policy.lateral is None
+    diagram, setup = build_team_diagram(_pair(), warm=False, lateral=None)
+    assert setup.member("a").cycle(diagram).policy.lateral is None
+
+
+def test_a_team_of_two_selector_periods_is_refused():
+    with pytest.raises(ScenarioError, match=r"one selector period, got a 0.0333333 s, c 0.1 s"):
+        team_period(("a", "c"), [_Framed(None), _Framed(0.1)], None)
+
+
+def _port_sizes(ports) -> dict:
+    """``{name: size}`` of ``ports`` (0 for an abstract port)."""
+    return {p.get_name(): p.size() for p in ports}
+
+
+@dataclasses.dataclass
+class _Framed:
+    """A stand-in robot model with an estimator frame of ``frame_period`` s (None: none)."""
+
+    frame_period: float | None
 
 
 def test_build_diagram_refuses_a_team_and_names_the_team_builder():

@@ -1,0 +1,119 @@
+"""The team selector (``systems.team_selector``): every robot's cycle in one event, in file
+order, robot k seeing what robots 0 … k−1 chose in that event and robots k+1 … from the
+period before (docs/method.md §9, "Split of responsibility")."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lqgobs_drake.errors import ScenarioError
+from lqgobs_drake.systems.selector import CycleInputs
+from lqgobs_drake.team import TEAM_SELECTOR, build_team_diagram, circle_team
+
+NAMES = ("r0", "r1", "r2")
+
+
+@pytest.fixture(scope="module")
+def team():
+    """Three planar robots on a 2 m circle, each to its antipode straight through the centre:
+    they cover each other's way from the first cycle. Returns the diagram, its team selector,
+    the root context at t = 0 and the team selector's context in it."""
+    diagram, _ = build_team_diagram(circle_team(3, radius=2.0, keep_right=0.0), warm=False)
+    selector = diagram.GetSubsystemByName(TEAM_SELECTOR)
+    root = diagram.CreateDefaultContext()
+    return diagram, selector, root, selector.GetMyContextFromRoot(root)
+
+
+def _recorded_event(selector, context):
+    """The team selector's update at ``context`` with each member's ``step`` recorded:
+    returns the new discrete state and, per robot in call order, (name, inputs, held)."""
+    calls = []
+    for name in NAMES:
+        cycle = selector.member(name).cycle
+        step = cycle.step
+
+        def record(inputs, held, step=step, name=name):
+            calls.append((name, inputs, held))
+            return step(inputs, held)
+
+        cycle.step = record
+    try:
+        return selector.EvalUniquePeriodicDiscreteUpdate(context), calls
+    finally:
+        for name in NAMES:
+            del selector.member(name).cycle.step  # the class's method again
+
+
+def _after(selector, root, values):
+    """A copy of ``root`` with the team selector's discrete state set to ``values``: the
+    copy and the team selector's context in it."""
+    copy = root.Clone()
+    context = selector.GetMyMutableContextFromRoot(copy)
+    context.SetDiscreteState(values)
+    return copy, context
+
+
+def _broadcast(x_hat, state) -> list:
+    """One peer's entries of a ``"peers"`` vector, by hand: estimate, target, holding flag
+    (1.0 or 0.0) and wished target."""
+    return [*x_hat, *state.target, 1.0 if state.holding else 0.0, *state.wish]
+
+
+def test_each_robot_sees_the_earlier_robots_new_choices_and_the_later_ones_old(team):
+    """Oracle: robot k's peers vector built by hand from robots 0 … k−1's states after the
+    event and robots k+1 …'s before it (estimates: the estimators' outputs at the event's
+    instant), equal to the vector its cycle was given, bit for bit; and the policy's choice on
+    the hand-built inputs (``SelectorCycle.step`` called by hand) is the target the event
+    set. The test can fail: on the previous period's choices alone (every robot choosing at
+    once) the targets of r1 and r2 differ by more than a metre."""
+    diagram, selector, root, context = team
+    new_values, calls = _recorded_event(selector, context)
+    assert [c[0] for c in calls] == list(NAMES)  # one cycle per robot, in file order
+    _, after = _after(selector, root, new_values)
+    old = {n: selector.member(n).held(context) for n in NAMES}
+    new = {n: selector.member(n).held(after) for n in NAMES}
+    x_hat = {n: diagram.GetOutputPort(f"{n}/x_hat").Eval(root) for n in NAMES}
+    assert all(not np.array_equal(old[n].target, new[n].target) for n in NAMES[:2])
+    simultaneous = {}
+    for k, (name, inputs, held) in enumerate(calls):
+        seen = [new[n] if j < k else old[n] for j, n in enumerate(NAMES)]
+        by_hand = np.array(
+            [v for j, n in enumerate(NAMES) if j != k for v in _broadcast(x_hat[n], seen[j])]
+        )
+        np.testing.assert_array_equal(inputs.peers, by_hand)
+        np.testing.assert_array_equal(held.target, old[name].target)
+        np.testing.assert_array_equal(inputs.x_hat, x_hat[name])
+        cycle = selector.member(name).cycle
+        mine = CycleInputs(0.0, x_hat[name], inputs.query, inputs.covariance, by_hand)
+        np.testing.assert_array_equal(cycle.step(mine, old[name]).target, new[name].target)
+        all_old = np.array([v for n in NAMES if n != name for v in _broadcast(x_hat[n], old[n])])
+        simultaneous[name] = cycle.step(dataclasses.replace(mine, peers=all_old), old[name]).target
+    np.testing.assert_array_equal(simultaneous["r0"], new["r0"].target)  # r0 chose first
+    for name in NAMES[1:]:
+        assert np.linalg.norm(simultaneous[name] - new[name].target) > 1.0
+
+
+def test_each_robot_keeps_its_own_status_and_counts(team):
+    """Each robot's status counts its own cycles (one per event) and times its own compute;
+    the outputs are the robot's state under its prefix."""
+    _, selector, root, context = team
+    new_values, _ = _recorded_event(selector, context)
+    _, after = _after(selector, root, new_values)
+    for name in NAMES:
+        member = selector.member(name)
+        status = member.GetOutputPort("status").Eval(after)
+        assert status[3] == 1.0  # cycles
+        assert status[2] > 0.0  # its own compute time, ms
+        np.testing.assert_array_equal(
+            member.GetOutputPort("target").Eval(after), member.held(after).target
+        )
+        assert member.GetOutputPort("target").get_name() == f"{name}/target"
+
+
+def test_member_of_an_unknown_robot_is_refused(team):
+    _, selector, _, _ = team
+    with pytest.raises(ScenarioError, match=r"no robot 'zz' in the team selector"):
+        selector.member("zz")
