@@ -1,22 +1,28 @@
 """Several robots in one Drake diagram, avoiding each other by broadcast (docs/method.md §9).
 
 ``build_team_diagram(scenario)`` returns ``(diagram, setup)`` for a scenario of several robots:
-one ``scene_graph`` with the static and moving obstacles and every robot's sphere, and per
-robot the whole loop of ``diagram.add_robot_loop`` (plant, noise, sensors, estimator, selector,
-controller, ground truth, loggers), every subsystem and exported port named with the prefix
-``"<robot name>/"`` (``a/plant``, ``a/selector``, ``a/state``; ``PREFIX_SEPARATOR``). Each
-robot's ground-truth ``clearance`` is against the obstacles only; the distance between robots
-is measured from their logged true positions (``robot_distances``).
+one ``scene_graph`` with the static and moving obstacles and every robot's sphere, one
+``team_selector`` (``TEAM_SELECTOR``, ``systems.team_selector.TeamSelector``) that chooses
+every robot's target, and per robot the rest of the loop of ``diagram.add_robot_loop``
+(plant, noise, sensors, estimator, controller, ground truth, loggers), every subsystem and
+exported port named with the prefix ``"<robot name>/"`` (``a/plant``, ``a/state``;
+``PREFIX_SEPARATOR``), the team selector's ports too (``a/x_hat``, ``a/target``). A robot's
+selector is its member of the team selector (``TeamSetup.member(name).cycle(diagram)``: its
+policy, period and world). Each robot's ground-truth ``clearance`` is against the obstacles
+only; the distance between robots is measured from their logged true positions
+(``robot_distances``).
 
-Robot–robot avoidance (the reciprocal setting of the LQR-Obstacles papers): the selector of
-robot a has an input ``"peers"`` fed by a ``Multiplexer`` named ``a/peers`` with every other
-robot's estimate ``x_hat`` and held ``target``; the selector treats each as an uncertain moving
-obstacle (``systems.selector.peer_obstacles``: the peers of one model as one
+Robot–robot avoidance (the reciprocal setting of the LQR-Obstacles papers): each robot's cycle
+is given every other robot's broadcast (estimate, held target, holding flag, wished target),
+which the team selector assembles from its inputs and state, and treats each as an uncertain
+moving obstacle (``systems.selector.peer_obstacles``: the peers of one model as one
 ``core.moving.moving.peer_balls`` batch, tested in one pass by ``core.moving.ball_group``) at its
-share of the pairwise budget (``pair_share``). The selectors are staggered: robot k of N updates at
-``k · period / N`` after each period's start, so each chooses on the freshest choices of the
-others, the condition under which the split keeps the pairwise guarantee (docs/method.md §9);
-the robot that chooses first in a conflict goes on and the later one holds back.
+share of the pairwise budget (``pair_share``). The robots choose one after the other in file
+order, all in one event each period: robot k sees the choices robots 0 … k−1 made in that
+event and those of robots k+1 … from the period before, so each chooses on the freshest
+choices of the others, the condition under which the split keeps the pairwise guarantee
+(docs/method.md §9); the robot that chooses first in a conflict goes on and the later one
+holds back. The robots of a team share one control period (``team_period``).
 
 Crossing paths: a robot whose path ahead is covered by a peer's certified motion is also
 offered candidates beside its path, to the right of its travel (``core.selection.lateral``,
@@ -25,8 +31,8 @@ path candidates: robots meeting head-on both step to their right and pass, sever
 one point turn the same way round it, and each returns to its path once the path ahead is free.
 
 Giving way at the goal (``goal_rules``, ``core.selection.yielding``; docs/method.md §9): a
-robot holding its goal broadcasts the flag (its selector's ``"holding"`` output, the third
-entry of each peer in ``"peers"``), takes the yielding share of its pairs with the robots on
+robot holding its goal broadcasts the flag (its ``"holding"`` output, the third entry of each
+peer's broadcast), takes the yielding share of its pairs with the robots on
 their way, and steps aside round its goal when one comes, to a target clear of the other
 robots' goals and paths; it returns when its goal is free.
 """

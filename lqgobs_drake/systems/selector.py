@@ -1,9 +1,12 @@
-"""The LQG-Obstacle selector as a Drake system: one for every robot.
+"""The LQG-Obstacle selector as a Drake system, and the control cycle it runs.
 
 Every ``period`` s from t = 0 the selector reads the estimate and the world (the obstacles,
 from the SceneGraph's query port, so that geometry that moves needs no other change), calls
 its policy (``core.selection.policy.SelectionPolicy``) and holds the chosen target in discrete
-state.
+state. The cycle itself is ``SelectorCycle.step``, free of Drake's system machinery: from what
+the cycle reads (``CycleInputs``) and what the selector held (``SelectorState``) to the new
+state. ``LQGObstacleSelector`` runs it for one robot; the team selector
+(``systems.team_selector``) runs it for every robot of a team, one after the other.
 
 Overruns. A cycle whose computation took longer than ``period`` of wall-clock time is an
 overrun and is counted (``status`` field ``overrun_cycles``). The simulated clock does not
@@ -14,26 +17,28 @@ the prediction behind the held target assumed it held, so the guarantee is kept.
 ``injected_overruns`` (0-based) are made to take ``overrun_delay_s`` and are always discarded.
 
 Several robots (``team``; docs/method.md §9, the reciprocal setting of the LQR-Obstacles
-papers). A selector given ``peers`` has an input ``"peers"``: each other robot's estimate and
-held target, concatenated. At each cycle it reads every other robot b's broadcast (its
-estimate, its target, b's prediction tables at its estimate from b's model, b's radius, the
-cycle's time) and adds the peers, as ``core.moving.moving.MovingBalls`` (``peer_balls``: the
-robots of one model and cell in one batch), to the world's moving obstacles: b as an
-uncertain moving obstacle under its chosen target, with covariance Σ_a + Σ_b, at the share
-of the pairwise budget its ``Peer.responsibility`` gives (the two shares of a pair add up to
-at most 1; ``team.pair_share``). Who yields: the selectors' updates are staggered
-(``offset``: robot k of N at k·period/N), so no two choose at once; each chooses on the
-freshest targets of the others, and a robot whose path ahead is covered by a peer's certified
-motion holds back (a blocked cycle) while the one that chose first goes on.
+papers). A cycle given ``peers`` reads a ``"peers"`` vector: each other robot's estimate,
+held target, holding flag and wished target, concatenated (``peer_broadcasts``). From each
+other robot b's broadcast (its estimate, its target, b's prediction tables at its estimate
+from b's model, b's radius, the cycle's time) it adds the peers, as
+``core.moving.moving.MovingBalls`` (``peer_balls``: the robots of one model and cell in one
+batch), to the world's moving obstacles: b as an uncertain moving obstacle under its chosen
+target, with covariance Σ_a + Σ_b, at the share of the pairwise budget its
+``Peer.responsibility`` gives (the two shares of a pair add up to at most 1;
+``team.pair_share``). Who yields: the robots of a team choose one after the other
+(``systems.team_selector``), so no two choose at once; each chooses on the freshest targets
+of the others, and a robot whose path ahead is covered by a peer's certified motion holds
+back (a blocked cycle) while the one that chose first goes on. A one-robot selector given
+``peers`` has an input ``"peers"`` carrying the vector.
 
-Giving way at the goal (docs/method.md §9). A selector of a team keeps a flag in discrete
-state, output ``"holding"``: whether its robot holds its goal
+Giving way at the goal (docs/method.md §9). The selector of a robot of a team keeps a flag in
+discrete state, output ``"holding"``: whether its robot holds its goal
 (``core.selection.yielding.holds_goal``, from the policy's ``yielding`` rule; always 0
 without one), broadcast with its estimate and target. Each pair's share then follows both
 flags (``peer_shares``: the robot holding its goal yields to one on its way; a change lowers
 the robot's share at once and raises it one cycle later), and the policy is told the flag
 (``holding=``), so that a robot at its goal steps aside round it when a peer comes. Each
-selector also broadcasts the target it wishes for (output ``"wish"``: its target, or, after a
+robot also broadcasts the target it wishes for (output ``"wish"``: its target, or, after a
 blocked cycle, ``SelectionPolicy.wish``), and a robot holding its goal makes way for the
 peers' wishes too (``wished=``: the world with each peer heading for its wish); what it flies
 is certified against the real broadcasts.
