@@ -78,6 +78,11 @@ def test_two_robot_diagram_is_prefixed_with_one_team_selector():
     # One event a period, at t = 0 + k period: every robot chooses at one instant.
     attribute = team.GetUniquePeriodicDiscreteUpdateAttribute()  # None: several timings
     assert (attribute.period_sec(), attribute.offset_sec()) == (team.period, 0.0)
+    # Each robot's input-limit monitor samples mid-cycle, at one instant for the team.
+    for r in ("a", "c"):
+        monitor = diagram.GetSubsystemByName(f"{r}/input_limit_monitor")
+        timing = monitor.GetUniquePeriodicDiscreteUpdateAttribute()
+        assert (timing.period_sec(), timing.offset_sec()) == (team.period, 0.5 * team.period)
     members = [setup.member(r).cycle(diagram) for r in ("a", "c")]
     assert [m.name for m in members] == ["a", "c"] and members[0].system is team
     # The pair's two shares of the budget add up to 1; the later robot yields.
