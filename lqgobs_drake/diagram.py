@@ -5,7 +5,9 @@
 prefixed by ``prefix``, empty for a one-robot scenario): the robot model's own systems
 (``plant``, ``motion_noise``, ``measurement_noise`` and their ``_scaling`` gains, ``sensor`` or
 ``sensors``, optional ``sensor_faults``, ``estimator``; see ``robots``), then ``selector``
-(``systems.selector``: reads the estimate and the SceneGraph's query port), ``controller``
+(``systems.selector``: reads the estimate and the SceneGraph's query port; for a robot of a
+team, its member of the team's one selector, ``systems.team_selector``, supplied by
+``team.build_team_diagram``), ``controller``
 (``systems.controller``), ``robot_pose`` and ``clearance`` (``systems.ground_truth``), and the
 loggers ``state_log``, ``x_hat_log``, ``target_log``, ``status_log``, ``clearance_log`` and
 ``u_command_log`` (the commanded input, before saturation, at the state's instants).
@@ -324,9 +326,10 @@ def add_robot_loop(
     sim_scale = _simulated_scale(scenario, simulated_noise_scale)
     period = selector_period_of(model, selector_period)
     if selector is not None:
-        _check_shared_selector(selector, period, peers=peers, offset=offset,
-                               wrap_policy=wrap_policy, discard_late=discard_late,
-                               fixed_target=fixed_target, faults=faults, method=method)  # fmt: skip
+        _check_shared_selector(
+            selector, period, peers=peers, offset=offset, wrap_policy=wrap_policy,
+            discard_late=discard_late, fixed_target=fixed_target, faults=faults, method=method,
+        )  # fmt: skip
     if policy is None:
         policy = robot_policy(scenario, model, lookahead=lookahead, memo=memo)
     path = policy.path
@@ -336,13 +339,9 @@ def add_robot_loop(
     if warm:
         model.warm_along(path.points)
     systems = model.add_systems(
-        builder,
-        prefix=prefix,
-        initial_state=x0,
-        simulated_noise_scale=sim_scale,
-        faults=faults,
-        noise_sample_period=noise_sample_period,
-    )
+        builder, prefix=prefix, initial_state=x0, simulated_noise_scale=sim_scale,
+        faults=faults, noise_sample_period=noise_sample_period,
+    )  # fmt: skip
     reader, world = read_world(scene, scenario)
     tracks, tracks_port = _add_trackers(builder, scene, prefix)
     world = _with_first_beliefs(world, scene.tracked)

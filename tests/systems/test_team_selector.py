@@ -117,3 +117,37 @@ def test_member_of_an_unknown_robot_is_refused(team):
     _, selector, _, _ = team
     with pytest.raises(ScenarioError, match=r"no robot 'zz' in the team selector"):
         selector.member("zz")
+
+
+def test_a_robot_loop_on_a_shared_selector_refuses_the_selectors_own_options():
+    """``add_robot_loop(selector=)`` wires the robot to its member of a team selector, whose
+    cycle already holds the policy's wrapping and the overrun options: giving them again, or a
+    period other than the member's, is refused by name."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from lqgobs_drake.diagram import add_robot_loop, add_scene
+    from lqgobs_drake.systems.team_selector import MemberSpec, TeamSelector
+
+    scenario = circle_team(2, radius=2.0)
+    builder = DiagramBuilder()
+    scene = add_scene(builder, scenario)
+    view = scenario.robot_scenario("r0")
+    model = view.robot_model()
+    diagram, _ = build_team_diagram(scenario, warm=False)
+    cycle = diagram.GetSubsystemByName(TEAM_SELECTOR).member("r0").cycle
+    spec = MemberSpec("r0", "r0/", _without_peers(cycle), model.num_states, view.start)
+    shared = builder.AddNamedSystem("shared", TeamSelector([spec], period=cycle.period))
+    member = shared.member("r0")
+    with pytest.raises(ScenarioError, match=r"robot 'r0': wrap_policy concern the selector"):
+        add_robot_loop(builder, scene, view, model, warm=False, selector=member,
+                       wrap_policy=lambda p: p)  # fmt: skip
+    with pytest.raises(ScenarioError, match=r"robot 'r0': selector period 0.1 s"):
+        add_robot_loop(builder, scene, view, model, warm=False, selector=member,
+                       selector_period=0.1)  # fmt: skip
+
+
+def _without_peers(cycle):
+    """``cycle`` (a ``SelectorCycle``) for a robot alone."""
+    from lqgobs_drake.systems.selector import SelectorCycle
+
+    return SelectorCycle(cycle.policy, cycle.reader, period=cycle.period)
