@@ -320,8 +320,9 @@ def add_robot_loop(
     ``policy``: the robot's ``robot_policy``, made by the caller (default: made here).
     ``selector``: the robot's member of a shared selector
     (``systems.team_selector.TeamMember``, its query input wired by the caller), wired as the
-    robot's selector instead of adding one (``peers``, ``offset``, ``wrap_policy``,
-    ``discard_late``, ``fixed_target`` and ``faults`` then do not apply: its cycle has them)."""
+    robot's selector instead of adding one (``peers``, ``wrap_policy``, ``discard_late``,
+    ``fixed_target`` and ``faults`` then do not apply: its cycle has them; ``offset`` is the
+    member's)."""
     model = _robot_of(scenario, robot)
     sim_scale = _simulated_scale(scenario, simulated_noise_scale)
     period = selector_period_of(model, selector_period)
@@ -330,6 +331,7 @@ def add_robot_loop(
             selector, period, peers=peers, offset=offset, wrap_policy=wrap_policy,
             discard_late=discard_late, fixed_target=fixed_target, faults=faults, method=method,
         )  # fmt: skip
+        offset = selector.offset
     if policy is None:
         policy = robot_policy(scenario, model, lookahead=lookahead, memo=memo)
     path = policy.path
@@ -412,7 +414,8 @@ def _check_shared_selector(selector, period: float, *, peers, offset, wrap_polic
             f"robot {selector.name!r}: a shared selector runs lqg-obstacles, not {method!r}"
         )
     given = {
-        "peers": len(peers) > 0, "offset": offset != 0.0, "wrap_policy": wrap_policy is not None,
+        "peers": len(peers) > 0, "offset": offset not in (0.0, selector.offset),
+        "wrap_policy": wrap_policy is not None,
         "discard_late": bool(discard_late), "fixed_target": fixed_target is not None,
         "faults": faults is not None,
     }  # fmt: skip

@@ -18,11 +18,13 @@ which the team selector assembles from its inputs and state, and treats each as 
 moving obstacle (``systems.selector.peer_obstacles``: the peers of one model as one
 ``core.moving.moving.peer_balls`` batch, tested in one pass by ``core.moving.ball_group``) at its
 share of the pairwise budget (``pair_share``). The robots choose one after the other in file
-order, all in one event each period: robot k sees the choices robots 0 … k−1 made in that
-event and those of robots k+1 … from the period before, so each chooses on the freshest
-choices of the others, the condition under which the split keeps the pairwise guarantee
-(docs/method.md §9); the robot that chooses first in a conflict goes on and the later one
-holds back. The robots of a team share one control period (``team_period``).
+order, at up to ``TEAM_SLOTS`` instants a period (``slots``; one robot an instant in a team
+that small, a run of consecutive robots an instant in a larger one): robot k sees the
+choices robots 0 … k−1 made in this period and those of robots k+1 … from the period before,
+so each chooses on the freshest choices of the others, the condition under which the split
+keeps the pairwise guarantee (docs/method.md §9); the robot that chooses first in a conflict
+goes on and the later one holds back. The robots of a team share one control period
+(``team_period``).
 
 Crossing paths: a robot whose path ahead is covered by a peer's certified motion is also
 offered candidates beside its path, to the right of its travel (``core.selection.lateral``,
@@ -63,7 +65,7 @@ from .errors import ScenarioError
 from .scenario import Scenario, with_robots
 from .systems.noise import NOISE_SAMPLE_PERIOD
 from .systems.selector import Peer, SelectorCycle
-from .systems.team_selector import MemberSpec, TeamSelector
+from .systems.team_selector import TEAM_SLOTS, MemberSpec, TeamSelector
 
 #: Between a robot's name and its subsystems' names (``a/plant``); Drake accepts it in names.
 PREFIX_SEPARATOR = "/"
@@ -150,6 +152,7 @@ def build_team_diagram(
     lookahead: float | None = TEAM_LOOKAHEAD,
     lateral: LateralOptions | None = TEAM_LATERAL,
     yielding: bool = True,
+    slots: int = TEAM_SLOTS,
 ) -> tuple[Diagram, TeamSetup]:
     """The closed-loop diagram of a scenario of several robots (module doc); returns
     ``(diagram, setup)``. The options are ``diagram.build_diagram``'s, for every robot;
@@ -157,6 +160,8 @@ def build_team_diagram(
     every robot's lateral candidates (``core.selection.lateral.LateralOptions``; None: path
     candidates only). ``yielding``: a robot holding its goal gives way (``goal_rules``;
     docs/method.md §9, "Giving way at the goal"; False: it holds its goal whatever comes).
+    ``slots``: the instants a period the robots' choices are spread over, at most
+    (``systems.team_selector.team_slots``; the integrator stops once per slot).
     The selectors run ``member.policy.with_lateral(lateral)`` (``.with_yielding(...)``)."""
     names = scenario.robot_names
     if len(names) < 2:
@@ -176,7 +181,9 @@ def build_team_diagram(
         for k in range(len(names))
     ]
     specs = _member_specs(scene, scenario, views, own, policies, rules, period, yield_share)
-    selector = builder.AddNamedSystem(TEAM_SELECTOR, TeamSelector(specs, period=period))
+    selector = builder.AddNamedSystem(
+        TEAM_SELECTOR, TeamSelector(specs, period=period, slots=slots)
+    )
     builder.Connect(
         scene.scene_graph.get_query_output_port(), selector.GetInputPort("geometry_query")
     )

@@ -75,14 +75,16 @@ def test_two_robot_diagram_is_prefixed_with_one_team_selector():
         assert source is team and source.get_output_port(port).get_name() == f"{r}/target"
         source, port = connections[(team, team.GetInputPort(f"{r}/x_hat").get_index())]
         assert source.get_name() == f"{r}/estimator"
-    # One event a period, at t = 0 + k period: every robot chooses at one instant.
-    attribute = team.GetUniquePeriodicDiscreteUpdateAttribute()  # None: several timings
-    assert (attribute.period_sec(), attribute.offset_sec()) == (team.period, 0.0)
-    # Each robot's input-limit monitor samples mid-cycle, at one instant for the team.
-    for r in ("a", "c"):
+    # Two robots, two slots: robot k chooses at k period / 2, one event each.
+    assert team.GetUniquePeriodicDiscreteUpdateAttribute() is None  # several timings
+    assert team.slot_offsets() == [0.0, 0.5 * team.period]
+    assert [team.slot_of(k) for k in range(2)] == [0, 1]
+    # Each robot's input-limit monitor samples mid-cycle, half a period after it chooses.
+    for k, r in enumerate(("a", "c")):
         monitor = diagram.GetSubsystemByName(f"{r}/input_limit_monitor")
         timing = monitor.GetUniquePeriodicDiscreteUpdateAttribute()
-        assert (timing.period_sec(), timing.offset_sec()) == (team.period, 0.5 * team.period)
+        expected = (k + 1) * 0.5 * team.period
+        assert (timing.period_sec(), timing.offset_sec()) == (team.period, expected)
     members = [setup.member(r).cycle(diagram) for r in ("a", "c")]
     assert [m.name for m in members] == ["a", "c"] and members[0].system is team
     # The pair's two shares of the budget add up to 1; the later robot yields.

@@ -1,14 +1,18 @@
-"""The selectors of a team as one Drake system: every robot chooses in one event a period.
+"""The selectors of a team as one Drake system: the robots choose in a few events a period.
 
 ``TeamSelector`` runs the control cycle of every robot of a team (``systems.selector
-.SelectorCycle``, the code a one-robot ``LQGObstacleSelector`` runs) in one periodic discrete
-update, every ``period`` s from t = 0, in the scenario file's order. Robot k's cycle is given
-the broadcasts (estimate, target, holding flag, wished target; ``systems.selector.Peer``) of
-robots 0 … k−1 as they chose them in this same event and those of robots k+1 … as they chose
-them one period before. So the robots choose one after the other, each on the freshest
+.SelectorCycle``, the code a one-robot ``LQGObstacleSelector`` runs) in periodic discrete
+updates, in the scenario file's order. The period is divided into ``slots`` instants (at most
+``TEAM_SLOTS``, never more than the robots); slot s, at ``s · period / slots`` after each
+period's start, holds a run of consecutive robots (``slot_of``), and runs their cycles one
+after the other. Robot k's cycle is given the broadcasts (estimate, target, holding flag,
+wished target; ``systems.selector.Peer``) of every other robot as it holds them at that
+moment: robots earlier in the file have chosen in this period (earlier in this slot's event,
+or in an earlier slot), later ones one period before. So each robot chooses on the freshest
 choices of the others, and the robot that chooses last in a pair tests the pair of targets
-being flown (docs/method.md §9, "Split of responsibility"), as when each robot's selector
-updated at its own phase of the period; every estimate is read at the event's instant.
+being flown (docs/method.md §9, "Split of responsibility"). With no more robots than slots
+every robot has its own instant, ``k · period / N``; a larger team keeps the number of
+instants, hence of integrator stops, at ``slots`` a period.
 
 Ports and state, per robot with its prefix (``"a/"``): inputs ``"a/x_hat"`` (n),
 ``"a/covariance"`` (n²), ``"a/degraded"`` (1) and, for a robot with tracked obstacles,
@@ -40,6 +44,18 @@ from .selector import (
     write_state,
 )
 
+#: How many instants a period the team's choices are spread over at most (``team_slots``).
+TEAM_SLOTS = 8
+
+
+def team_slots(count: int, slots: int = TEAM_SLOTS) -> int:
+    """The number of slots of a team of ``count`` robots: ``min(slots, count)``;
+    ``ScenarioError`` unless ``slots`` is a whole number >= 1."""
+    whole = isinstance(slots, (int, np.integer)) and not isinstance(slots, bool)
+    if not whole or slots < 1:
+        raise ScenarioError(f"team slots must be a whole number >= 1, got {slots!r}")
+    return min(int(slots), int(count))
+
 
 @dataclass(frozen=True, eq=False)
 class MemberSpec:
@@ -58,14 +74,15 @@ class MemberSpec:
 
 class TeamSelector(LeafSystem):
     """The selectors of a team in one system (module doc): ``members`` (``MemberSpec``, in the
-    scenario file's order), all of one control ``period`` (s); one periodic discrete update
-    at t = k ``period``."""
+    scenario file's order), all of one control ``period`` (s); ``slots`` (``team_slots``):
+    one periodic discrete update per slot, at ``slot_offsets``."""
 
-    def __init__(self, members, *, period: float):
+    def __init__(self, members, *, period: float, slots: int = TEAM_SLOTS):
         super().__init__()
         self.members = tuple(members)
         self.period = float(period)
         self._check()
+        self.slots = team_slots(len(self.members), slots)
         self._index = {m.name: k for k, m in enumerate(self.members)}
         self.query_input = self.DeclareAbstractInputPort(
             name="geometry_query", model_value=AbstractValue.Make(QueryObject())
@@ -74,9 +91,10 @@ class TeamSelector(LeafSystem):
         self._peer_members = [
             [self._index[peer.name] for peer in m.cycle.peers] for m in self.members
         ]
-        self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=self.period, offset_sec=0.0, update=self._update
-        )
+        for slot, offset in enumerate(self.slot_offsets()):
+            self.DeclarePeriodicDiscreteUpdateEvent(
+                period_sec=self.period, offset_sec=offset, update=self._slot_update(slot)
+            )
 
     def _check(self) -> None:
         """Refuse members of another period, names twice, or peers that are not members."""
@@ -181,16 +199,34 @@ class TeamSelector(LeafSystem):
             parts += [x_hats[j], state.target, [float(state.holding)], state.wish]
         return np.concatenate(parts).astype(float)
 
-    def _update(self, context, discrete_state):
-        """One event: every member's cycle in file order, each given the states its
-        predecessors chose in this event (module doc)."""
+    def slot_of(self, k: int) -> int:
+        """The slot (0 … ``slots`` − 1) of member ``k`` (file index): ``⌊k · slots / N⌋``,
+        so the slots hold runs of consecutive members, as even as N allows."""
+        return (int(k) * self.slots) // len(self.members)
+
+    def slot_offsets(self) -> list[float]:
+        """Each slot's phase in the period (s): slot s at ``s · period / slots``."""
+        return [s * self.period / self.slots for s in range(self.slots)]
+
+    def _slot_update(self, slot: int):
+        members = [k for k in range(len(self.members)) if self.slot_of(k) == slot]
+
+        def update(context, discrete_state):
+            return self._update(context, discrete_state, members)
+
+        return update
+
+    def _update(self, context, discrete_state, members):
+        """One slot's event: its ``members``' cycles in file order, each given the states its
+        predecessors chose in this event, the other members' as they hold (module doc).
+        ``discrete_state`` starts as a copy of the held state, so the others' are kept."""
         count = len(self.members)
         held = [self.held(context, j) for j in range(count)]
         x_hats = [p.x_hat.Eval(context) for p in self._ports]
         query = self.query_input.Eval(context)
-        for k, m in enumerate(self.members):
+        for k in members:
             inputs = self.inputs(context, k, held, x_hats, query)
-            held[k] = m.cycle.step(inputs, held[k])
+            held[k] = self.members[k].cycle.step(inputs, held[k])
             write_state(discrete_state, self._ports[k].indices, held[k])
         return EventStatus.Succeeded()
 
@@ -224,6 +260,11 @@ class TeamMember:
     period = property(lambda self: self.cycle.period, doc="The control period (s).")
     peers = property(lambda self: self.cycle.peers, doc="The other robots (``Peer``).")
     tracks = property(lambda self: self.cycle.tracks, doc="The tracked obstacles (``Track``).")
+
+    @property
+    def offset(self) -> float:
+        """The phase (s) in the period at which the robot chooses (its slot's)."""
+        return self.system.slot_offsets()[self.system.slot_of(self.index)]
 
     def _port_name(self, name: str) -> str:
         return name if name == "geometry_query" else f"{self.prefix}{name}"

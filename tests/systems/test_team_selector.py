@@ -1,6 +1,6 @@
-"""The team selector (``systems.team_selector``): every robot's cycle in one event, in file
-order, robot k seeing what robots 0 … k−1 chose in that event and robots k+1 … from the
-period before (docs/method.md §9, "Split of responsibility")."""
+"""The team selector (``systems.team_selector``): the robots' cycles in file order, in one
+event per slot, robot k seeing what robots 0 … k−1 chose in this period and robots k+1 …
+from the period before (docs/method.md §9, "Split of responsibility")."""
 
 from __future__ import annotations
 
@@ -19,9 +19,11 @@ NAMES = ("r0", "r1", "r2")
 @pytest.fixture(scope="module")
 def team():
     """Three planar robots on a 2 m circle, each to its antipode straight through the centre:
-    they cover each other's way from the first cycle. Returns the diagram, its team selector,
-    the root context at t = 0 and the team selector's context in it."""
-    diagram, _ = build_team_diagram(circle_team(3, radius=2.0, keep_right=0.0), warm=False)
+    they cover each other's way from the first cycle; one slot, so all three choose in one
+    event (the order within an event is what is tested). Returns the diagram, its team
+    selector, the root context at t = 0 and the team selector's context in it."""
+    scenario = circle_team(3, radius=2.0, keep_right=0.0)
+    diagram, _ = build_team_diagram(scenario, warm=False, slots=1)
     selector = diagram.GetSubsystemByName(TEAM_SELECTOR)
     root = diagram.CreateDefaultContext()
     return diagram, selector, root, selector.GetMyContextFromRoot(root)
@@ -111,6 +113,46 @@ def test_each_robot_keeps_its_own_status_and_counts(team):
             member.GetOutputPort("target").Eval(after), member.held(after).target
         )
         assert member.GetOutputPort("target").get_name() == f"{name}/target"
+
+
+def test_slots_hold_runs_of_consecutive_robots_at_even_phases():
+    """``slot_of`` = ⌊k · slots / N⌋ and ``slot_offsets`` = s · period / slots, with at most
+    as many slots as robots (closed forms)."""
+    from lqgobs_drake.systems.team_selector import team_slots
+
+    assert team_slots(32, 8) == 8 and team_slots(3, 8) == 3 and team_slots(5, 1) == 1
+    for bad in (0, 1.5, True):
+        with pytest.raises(ScenarioError, match="team slots"):
+            team_slots(4, bad)
+    diagram, _ = build_team_diagram(circle_team(10, radius=4.0), warm=False, slots=4)
+    selector = diagram.GetSubsystemByName(TEAM_SELECTOR)
+    assert [selector.slot_of(k) for k in range(10)] == [0, 0, 0, 1, 1, 2, 2, 2, 3, 3]
+    np.testing.assert_allclose(
+        selector.slot_offsets(), [s * selector.period / 4 for s in range(4)], rtol=0, atol=0
+    )
+    assert selector.member("r4").offset == selector.slot_offsets()[1]
+
+
+def test_a_slots_event_updates_its_robots_only():
+    """Three robots, three slots: a third of a period in, robots r0 and r1 have chosen once
+    (at 0 and period/3) and r2 not yet; after one period every robot has chosen once more
+    (cycle counts from the status, Simulator-driven)."""
+    from pydrake.systems.analysis import Simulator
+
+    diagram, _ = build_team_diagram(circle_team(3, radius=2.0), warm=False)
+    selector = diagram.GetSubsystemByName(TEAM_SELECTOR)
+    period = selector.period
+    sim = Simulator(diagram)
+    sim.Initialize()
+
+    def cycles():
+        ctx = selector.GetMyContextFromRoot(sim.get_context())
+        return [selector.member(n).held(ctx).status[3] for n in NAMES]
+
+    sim.AdvanceTo(0.5 * period)
+    assert cycles() == [1.0, 1.0, 0.0]
+    sim.AdvanceTo(1.5 * period)
+    assert cycles() == [2.0, 2.0, 1.0]
 
 
 def test_member_of_an_unknown_robot_is_refused(team):
