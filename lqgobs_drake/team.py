@@ -1,22 +1,30 @@
 """Several robots in one Drake diagram, avoiding each other by broadcast (docs/method.md §9).
 
 ``build_team_diagram(scenario)`` returns ``(diagram, setup)`` for a scenario of several robots:
-one ``scene_graph`` with the static and moving obstacles and every robot's sphere, and per
-robot the whole loop of ``diagram.add_robot_loop`` (plant, noise, sensors, estimator, selector,
-controller, ground truth, loggers), every subsystem and exported port named with the prefix
-``"<robot name>/"`` (``a/plant``, ``a/selector``, ``a/state``; ``PREFIX_SEPARATOR``). Each
-robot's ground-truth ``clearance`` is against the obstacles only; the distance between robots
-is measured from their logged true positions (``robot_distances``).
+one ``scene_graph`` with the static and moving obstacles and every robot's sphere, one
+``team_selector`` (``TEAM_SELECTOR``, ``systems.team_selector.TeamSelector``) that chooses
+every robot's target, and per robot the rest of the loop of ``diagram.add_robot_loop``
+(plant, noise, sensors, estimator, controller, ground truth, loggers), every subsystem and
+exported port named with the prefix ``"<robot name>/"`` (``a/plant``, ``a/state``;
+``PREFIX_SEPARATOR``), the team selector's ports too (``a/x_hat``, ``a/target``). A robot's
+selector is its member of the team selector (``TeamSetup.member(name).cycle(diagram)``: its
+policy, period and world). Each robot's ground-truth ``clearance`` is against the obstacles
+only; the distance between robots is measured from their logged true positions
+(``robot_distances``).
 
-Robot–robot avoidance (the reciprocal setting of the LQR-Obstacles papers): the selector of
-robot a has an input ``"peers"`` fed by a ``Multiplexer`` named ``a/peers`` with every other
-robot's estimate ``x_hat`` and held ``target``; the selector treats each as an uncertain moving
-obstacle (``systems.selector.peer_obstacles``: the peers of one model as one
+Robot–robot avoidance (the reciprocal setting of the LQR-Obstacles papers): each robot's cycle
+is given every other robot's broadcast (estimate, held target, holding flag, wished target),
+which the team selector assembles from its inputs and state, and treats each as an uncertain
+moving obstacle (``systems.selector.peer_obstacles``: the peers of one model as one
 ``core.moving.moving.peer_balls`` batch, tested in one pass by ``core.moving.ball_group``) at its
-share of the pairwise budget (``pair_share``). The selectors are staggered: robot k of N updates at
-``k · period / N`` after each period's start, so each chooses on the freshest choices of the
-others, the condition under which the split keeps the pairwise guarantee (docs/method.md §9);
-the robot that chooses first in a conflict goes on and the later one holds back.
+share of the pairwise budget (``pair_share``). The robots choose one after the other in file
+order, at up to ``TEAM_SLOTS`` instants a period (``slots``; one robot an instant in a team
+that small, a run of consecutive robots an instant in a larger one): robot k sees the
+choices robots 0 … k−1 made in this period and those of robots k+1 … from the period before,
+so each chooses on the freshest choices of the others, the condition under which the split
+keeps the pairwise guarantee (docs/method.md §9); the robot that chooses first in a conflict
+goes on and the later one holds back. The robots of a team share one control period
+(``team_period``).
 
 Crossing paths: a robot whose path ahead is covered by a peer's certified motion is also
 offered candidates beside its path, to the right of its travel (``core.selection.lateral``,
@@ -25,8 +33,8 @@ path candidates: robots meeting head-on both step to their right and pass, sever
 one point turn the same way round it, and each returns to its path once the path ahead is free.
 
 Giving way at the goal (``goal_rules``, ``core.selection.yielding``; docs/method.md §9): a
-robot holding its goal broadcasts the flag (its selector's ``"holding"`` output, the third
-entry of each peer in ``"peers"``), takes the yielding share of its pairs with the robots on
+robot holding its goal broadcasts the flag (its ``"holding"`` output, the third entry of each
+peer's broadcast), takes the yielding share of its pairs with the robots on
 their way, and steps aside round its goal when one comes, to a target clear of the other
 robots' goals and paths; it returns when its goal is free.
 """
@@ -38,7 +46,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Multiplexer
 
 from .core.selection.lateral import LateralOptions
 from .core.selection.yielding import goal_yielding
@@ -48,15 +55,23 @@ from .diagram import (
     add_robot_loop,
     add_scene,
     add_visualizer,
+    initial_target,
+    read_world,
+    robot_policy,
+    scene_tracks,
     selector_period_of,
 )
 from .errors import ScenarioError
 from .scenario import Scenario, with_robots
 from .systems.noise import NOISE_SAMPLE_PERIOD
-from .systems.selector import Peer
+from .systems.selector import Peer, SelectorCycle
+from .systems.team_selector import TEAM_SLOTS, MemberSpec, TeamSelector
 
 #: Between a robot's name and its subsystems' names (``a/plant``); Drake accepts it in names.
 PREFIX_SEPARATOR = "/"
+
+#: The name of the team's one selector system (``systems.team_selector.TeamSelector``).
+TEAM_SELECTOR = "team_selector"
 
 
 #: The share of a pair's budget the robot later in the file takes (it yields); the earlier one
@@ -137,6 +152,7 @@ def build_team_diagram(
     lookahead: float | None = TEAM_LOOKAHEAD,
     lateral: LateralOptions | None = TEAM_LATERAL,
     yielding: bool = True,
+    slots: int = TEAM_SLOTS,
 ) -> tuple[Diagram, TeamSetup]:
     """The closed-loop diagram of a scenario of several robots (module doc); returns
     ``(diagram, setup)``. The options are ``diagram.build_diagram``'s, for every robot;
@@ -144,6 +160,8 @@ def build_team_diagram(
     every robot's lateral candidates (``core.selection.lateral.LateralOptions``; None: path
     candidates only). ``yielding``: a robot holding its goal gives way (``goal_rules``;
     docs/method.md §9, "Giving way at the goal"; False: it holds its goal whatever comes).
+    ``slots``: the instants a period the robots' choices are spread over, at most
+    (``systems.team_selector.team_slots``; the integrator stops once per slot).
     The selectors run ``member.policy.with_lateral(lateral)`` (``.with_yielding(...)``)."""
     names = scenario.robot_names
     if len(names) < 2:
@@ -151,16 +169,27 @@ def build_team_diagram(
     models = team_models(scenario, robot)
     views = [scenario.robot_scenario(name) for name in names]
     own = [models[_spec_key(v.robot)] for v in views]
+    period = team_period(names, own, selector_period)
     builder = DiagramBuilder()
     scene = add_scene(builder, scenario)
+    policies = [
+        robot_policy(view, model, lookahead=lookahead)
+        for view, model in zip(views, own, strict=True)
+    ]
+    rules = [
+        _with_team_rules(lateral, goal_rules(scenario, k, yield_share) if yielding else None)
+        for k in range(len(names))
+    ]
+    specs = _member_specs(scene, scenario, views, own, policies, rules, period, yield_share)
+    selector = builder.AddNamedSystem(
+        TEAM_SELECTOR, TeamSelector(specs, period=period, slots=slots)
+    )
+    builder.Connect(
+        scene.scene_graph.get_query_output_port(), selector.GetInputPort("geometry_query")
+    )
     members = []
-    for k, (view, model) in enumerate(zip(views, own, strict=True)):
-        period = selector_period_of(model, selector_period)
-        peers = [
-            Peer(n, m, pair_share(k, j, yield_share))
-            for j, (n, m) in enumerate(zip(names, own, strict=True))
-            if j != k
-        ]
+    for view, model, policy in zip(views, own, policies, strict=True):
+        name = view.robot_names[0]
         members.append(
             add_robot_loop(
                 builder,
@@ -171,22 +200,57 @@ def build_team_diagram(
                 log_period=log_period,
                 selector_period=period,
                 noise_sample_period=noise_sample_period,
-                prefix=robot_prefix(view.robot_names[0]),
+                prefix=robot_prefix(name),
                 warm=warm,
-                peers=peers,
-                offset=k * period / len(names),
                 lookahead=lookahead,
-                wrap_policy=_with_team_rules(
-                    lateral, goal_rules(scenario, k, yield_share) if yielding else None
-                ),
+                policy=policy,
+                selector=selector.member(name),
             )  # fmt: skip
         )
-    for k, member in enumerate(members):
-        _wire_peers(builder, member, [m for j, m in enumerate(members) if j != k])
     visualizer = add_visualizer(builder, scene.scene_graph, meshcat)
     diagram = builder.Build()
     diagram.set_name(f"lqgobs_{scenario.name}")
     return diagram, TeamSetup(scenario, members, scene, visualizer, tuple(names))
+
+
+def team_period(names, models, selector_period: float | None) -> float:
+    """The team's one control period (s): every robot's (``diagram.selector_period_of``);
+    ``ScenarioError`` naming the robots when they differ (the team chooses in one event a
+    period, and the pairwise argument of docs/method.md §9 needs one period)."""
+    periods = [selector_period_of(model, selector_period) for model in models]
+    if any(p != periods[0] for p in periods):
+        listed = ", ".join(f"{n} {p:.6g} s" for n, p in zip(names, periods, strict=True))
+        raise ScenarioError(f"the robots of a team need one selector period, got {listed}")
+    return periods[0]
+
+
+def _member_specs(scene, scenario, views, models, policies, rules, period, yield_share):
+    """One ``systems.team_selector.MemberSpec`` per robot, in file order: its cycle runs its
+    policy wrapped by its ``rules`` (``_with_team_rules``), with every other robot as a
+    ``Peer`` at its share (``pair_share``) and the scene's tracked obstacles."""
+    names = scenario.robot_names
+    reader, _ = read_world(scene, scenario)
+    tracks = scene_tracks(scene)
+    specs = []
+    for k, (view, model, policy) in enumerate(zip(views, models, policies, strict=True)):
+        peers = [
+            Peer(n, m, pair_share(k, j, yield_share))
+            for j, (n, m) in enumerate(zip(names, models, strict=True))
+            if j != k
+        ]
+        cycle = SelectorCycle(rules[k](policy), reader, period=period, peers=peers, tracks=tracks)
+        x0 = model.initial_state(view.start, view.start_velocity)
+        specs.append(
+            MemberSpec(
+                names[k],
+                robot_prefix(names[k]),
+                cycle,
+                model.num_states,
+                initial_target(view, model),
+                model.cell_key(x0),
+            )  # fmt: skip
+        )
+    return specs
 
 
 def goal_rules(scenario: Scenario, k: int, yield_share: float = YIELD_SHARE):
@@ -219,24 +283,6 @@ def _with_team_rules(lateral: LateralOptions | None, rules):
         return policy if rules is None else policy.with_yielding(rules(policy))
 
     return wrap
-
-
-def _wire_peers(builder: DiagramBuilder, member: DiagramSetup, others) -> None:
-    """``<prefix>peers``: a ``Multiplexer`` of each other robot's ``x_hat``, ``target``,
-    ``holding`` flag and ``wish``, into this robot's selector ``"peers"`` input."""
-    sizes = []
-    for other in others:
-        sizes += [other.robot.num_states, other.robot.dim, 1, other.robot.dim]
-    mux = builder.AddNamedSystem(f"{member.prefix}peers", Multiplexer(sizes))
-    for j, other in enumerate(others):
-        estimator = builder.GetSubsystemByName(f"{other.prefix}estimator")
-        selector = builder.GetSubsystemByName(f"{other.prefix}selector")
-        ports = ("target", "holding", "wish")
-        builder.Connect(estimator.GetOutputPort("x_hat"), mux.GetInputPort(f"u{4 * j}"))
-        for i, port in enumerate(ports, start=1):
-            builder.Connect(selector.GetOutputPort(port), mux.GetInputPort(f"u{4 * j + i}"))
-    selector = builder.GetSubsystemByName(f"{member.prefix}selector")
-    builder.Connect(mux.GetOutputPort("y0"), selector.GetInputPort("peers"))
 
 
 def robot_distances(positions, radii) -> np.ndarray:
