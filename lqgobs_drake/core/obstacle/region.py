@@ -78,6 +78,7 @@ __all__ = [
     "RegionRows",
     "RowMeans",
     "RowTables",
+    "UnionSearch",
     "affine_rows",
     "block_means",
     "covariance_maps",
@@ -113,6 +114,9 @@ BETWEEN_SUBSTEPS_FINE = 2
 SD_FLOOR = 1e-150
 #: Targets tested per chunk when searching from the end for the furthest free one.
 CHUNK = 8
+#: Targets of the first full chunk of ``LimitedObstacle.search`` (after the region's furthest
+#: free target alone), doubling from there.
+UNION_CHUNK = 24
 #: Sub-steps per block of the block screen (``RegionBlocks``).
 BLOCK = 16
 #: Multiply-adds of one product in ``CovarianceMaps.apply`` at most (its columns are cut in
@@ -1127,6 +1131,24 @@ class RegionObstacle:
         return (fine[1:] if skip_start else fine).max(axis=0)
 
 
+@dataclass(frozen=True)
+class UnionSearch:
+    """What ``LimitedObstacle.search`` found for targets (k, d): ``index``, the last outside
+    both obstacles (−1: none), and per target what its search decided on the way:
+    ``region_inside`` (k,) bool, inside the region obstacle; ``collision_inside`` (k,) bool,
+    inside the collision obstacle (False: free of it, or not tested). When ``index`` is −1
+    every target is inside one of the two (``inside``)."""
+
+    index: int
+    region_inside: np.ndarray
+    collision_inside: np.ndarray
+
+    @property
+    def inside(self) -> np.ndarray:
+        """(k,) bool: the targets known inside the union."""
+        return self.region_inside | self.collision_inside
+
+
 class LimitedObstacle:
     """The union of a collision obstacle (``collision``: an ``LQGObstacle`` or a moving world)
     and a ``RegionObstacle`` (``region``) of the same loop: a drop-in ``obstacle`` for
@@ -1155,25 +1177,43 @@ class LimitedObstacle:
         return inside
 
     def furthest_free(self, x_hat, targets) -> int:
-        """Index of the last target (k, d) outside both, or −1. The region's furthest free
-        target first (from the end), then the collision search up to it; if the region leaves
-        that answer free, it is the answer (every later target is inside one of the two).
-        Else the region's test on every earlier target, and the collision search again on
-        those it leaves free."""
+        """Index of the last target (k, d) outside both, or −1 (``search``)."""
+        return self.search(x_hat, targets).index
+
+    def search(self, x_hat, targets, *, chunk: int = UNION_CHUNK) -> UnionSearch:
+        """``furthest_free`` with what the search learnt of each target (``UnionSearch``).
+
+        The region's furthest free target first (from the end: every later target is inside
+        it), then the targets from it backwards in chunks (the first its one target, then
+        ``chunk``, doubling): the region's test on the chunk and the collision search
+        (``furthest_free``) on the targets of it the region leaves free, until one of them is
+        free of collision too. The collision test, the costlier, runs only on targets outside
+        the region, which is what a cycle whose path is blocked saves: every target of it is
+        then known inside one of the two, and the ones outside the region known inside the
+        collision obstacle, which its fallbacks reuse (``selection.blocked_selection``)."""
         targets = np.asarray(targets, dtype=float)
+        targets = targets[None] if targets.ndim == 1 else targets
+        k = targets.shape[0]
+        region_in = np.zeros(k, dtype=bool)
+        collision_in = np.zeros(k, dtype=bool)
         last = self.region.furthest_free(x_hat, targets)
-        if last < 0:
-            return -1
-        found = self.collision.furthest_free(x_hat, targets[: last + 1])
-        if found < 0 or found == last:
-            return found
-        if not self.region.contains(x_hat, targets[found : found + 1])[0]:
-            return found
-        idx = np.flatnonzero(~self.region.contains(x_hat, targets[:found]))
-        if idx.size == 0:
-            return -1
-        found = self.collision.furthest_free(x_hat, targets[idx])
-        return int(idx[found]) if found >= 0 else -1
+        region_in[last + 1 :] = True
+        stop, size = last + 1, 1
+        while stop > 0:
+            start = max(0, stop - size)
+            if start == last:
+                free = np.array([last])  # outside the region: its furthest free target
+            else:
+                region_in[start:stop] = self.region.contains(x_hat, targets[start:stop])
+                free = start + np.flatnonzero(~region_in[start:stop])
+            if free.size:
+                found = self.collision.furthest_free(x_hat, targets[free])
+                collision_in[free[found + 1 :]] = True
+                if found >= 0:
+                    return UnionSearch(int(free[found]), region_in, collision_in)
+            stop = start
+            size = max(int(chunk), 1) if size < chunk else 2 * size
+        return UnionSearch(-1, region_in, collision_in)
 
     def risk(self, x_hat, targets) -> np.ndarray:
         """Per-time bound (J, k) of P(collision or some limit violated): the sum of the two

@@ -176,13 +176,18 @@ def select_target(obstacle, path, x_hat, last_target) -> Selection:
     start (fallback 1). Neither collides; both report ``reached_goal: false``.
     """
     candidates = path.candidates if isinstance(path, GuidingPath) else np.asarray(path, float)
-    index = obstacle.furthest_free(x_hat, candidates)
+    found = None
+    if hasattr(obstacle, "search"):  # with limits: what the search learnt is reused
+        found = obstacle.search(x_hat, candidates)
+        index = found.index
+    else:
+        index = obstacle.furthest_free(x_hat, candidates)
     if index >= 0:
         return Selection(candidates[index].copy(), index, False)
     last = np.asarray(last_target, dtype=float)
     here = stop_point(obstacle, x_hat)
     inside = obstacle.contains(x_hat, np.vstack([last, here]))
-    return blocked_selection(obstacle, x_hat, candidates, last, here, inside)
+    return blocked_selection(obstacle, x_hat, candidates, last, here, inside, found)
 
 
 def stop_point(obstacle, x_hat) -> np.ndarray:
@@ -191,28 +196,36 @@ def stop_point(obstacle, x_hat) -> np.ndarray:
     return obstacle.robot.closed_loop.model.C @ np.asarray(x_hat, dtype=float)
 
 
-def blocked_selection(obstacle, x_hat, candidates, last, here, inside) -> Selection:
+def blocked_selection(obstacle, x_hat, candidates, last, here, inside, found=None) -> Selection:
     """``select_target``'s fallbacks for a blocked cycle (every path candidate (k, d)
     inside): the held target ``last`` (d,), else the stop point ``here`` (d,)
     (``stop_point``), whichever ``inside`` (2,) bool (their membership, in that order) says
     is free, else the least-risk choice; with limits an approach target first
-    (``approach_selection``)."""
+    (``approach_selection``). ``found``: the blocked search of the candidates
+    (``core.obstacle.region.UnionSearch``, index −1), whose verdicts are reused rather than
+    tested again (the same answers); None: none."""
     limited = getattr(obstacle, "region", None) is not None
     if limited:
-        toward = approach_selection(obstacle, x_hat, candidates, here)
+        known = None if found is None else found.collision_inside
+        toward = approach_selection(obstacle, x_hat, candidates, here, known)
         if toward is not None:
             return toward
     if not inside[0]:
         return Selection(last.copy(), -1, True, "last_target")
     if not inside[1]:
         return Selection(here, -1, True, "stop")
-    options = fallback_options(candidates, last, here)
+    picked = fallback_indices(candidates, here)
+    options = np.vstack([last, here, np.asarray(candidates, dtype=float)[picked]])
     if not limited:
         best = int(np.argmin(fallback_risk(obstacle, x_hat, options)))
         return Selection(options[best].copy(), -1, True, "least_risk")
     slowing = braking(obstacle, x_hat, braking_options(obstacle, x_hat, here))
+    known = np.zeros(options.shape[0] + slowing.shape[0], dtype=bool)
+    known[:2] = True  # the held target and the stop point: inside (above)
+    if found is not None:
+        known[2 : options.shape[0]] = found.inside[picked]
     options = np.vstack([options, slowing])
-    best = limited_least_risk(obstacle, x_hat, options)
+    best = limited_least_risk(obstacle, x_hat, options, known)
     return Selection(options[best].copy(), -1, True, "least_risk")
 
 
@@ -244,7 +257,7 @@ def approach_targets(stations, here, fractions=APPROACH_FRACTIONS) -> np.ndarray
     return steps.reshape(-1, stations.shape[1])
 
 
-def approach_selection(obstacle, x_hat, candidates, here) -> Selection | None:
+def approach_selection(obstacle, x_hat, candidates, here, known=None) -> Selection | None:
     """A blocked cycle's approach target for an obstacle with limits (``obstacle.region`` and
     ``obstacle.collision``, ``core.region.LimitedObstacle``), or None.
 
@@ -257,10 +270,15 @@ def approach_selection(obstacle, x_hat, candidates, here) -> Selection | None:
     outside both obstacles, by ``furthest_free`` (the furthest station, then the largest
     step), is the choice: certified exactly as a path candidate is. None when no station is
     free of collision or no target is outside both (docs/method.md, "Limits and the trusted
-    region")."""
+    region"). ``known`` (k,) bool: candidates known inside the collision obstacle (not
+    tested again); None: none."""
     candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
-    stations = candidates[approach_stations(candidates, here)]
-    stations = stations[~np.asarray(obstacle.collision.contains(x_hat, stations), dtype=bool)]
+    picked = approach_stations(candidates, here)
+    if known is not None:
+        picked = picked[~np.asarray(known, dtype=bool)[picked]]
+    stations = candidates[picked]
+    if stations.shape[0]:
+        stations = stations[~np.asarray(obstacle.collision.contains(x_hat, stations), bool)]
     if stations.shape[0] == 0:
         return None
     targets = approach_targets(stations, here)
@@ -308,7 +326,7 @@ def braking(obstacle, x_hat, options) -> np.ndarray:
     return options[along.max(axis=0) <= speed * (1.0 + BRAKING_RTOL)]
 
 
-def limited_least_risk(obstacle, x_hat, options) -> int:
+def limited_least_risk(obstacle, x_hat, options, known=None) -> int:
     """Index of the option (k, d) a blocked cycle takes for an obstacle with limits
     (``obstacle.region`` and ``obstacle.collision``, ``core.region.LimitedObstacle``).
 
@@ -324,9 +342,14 @@ def limited_least_risk(obstacle, x_hat, options) -> int:
     3. When even the least ``K + R`` is 1 or more (the bound says nothing, as at a very large
        noise), the least collision risk alone, as without limits.
 
-    Ties go to the first (docs/method.md, "Limits and the trusted region")."""
+    Ties go to the first (docs/method.md, "Limits and the trusted region"). ``known`` (k,)
+    bool: options known inside the union (not tested again); None: none."""
     region = obstacle.region
-    free = np.flatnonzero(~obstacle.contains(x_hat, options))
+    inside = np.zeros(options.shape[0], dtype=bool) if known is None else known.copy()
+    test = np.flatnonzero(~inside)
+    if test.size:
+        inside[test] = obstacle.contains(x_hat, options[test])
+    free = np.flatnonzero(~inside)
     if free.size:
         risk = fallback_risk(obstacle.collision, x_hat, options[free])
         return int(free[int(np.argmin(risk))])
@@ -343,18 +366,25 @@ def limited_least_risk(obstacle, x_hat, options) -> int:
 
 def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
     """The targets (2 + m, d) the least-risk fallback weighs: the held target ``last`` (d,),
-    the stop point ``here`` (d,), then at most ``count`` of the candidates (k, d) in their
-    order along the path: all of them when k ≤ count, else the ``count // 2`` nearest to
-    ``here`` (Euclidean, ties to the earlier) and the rest spread evenly over the candidates,
-    first and last included, so that a way out farther along (or back) stays weighed."""
+    the stop point ``here`` (d,), then the candidates (k, d) of ``fallback_indices``."""
+    candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
+    return np.vstack([last, here, candidates[fallback_indices(candidates, here, count)]])
+
+
+def fallback_indices(candidates, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
+    """Indices (m,) ascending of at most ``count`` of the candidates (k, d), the ones the
+    least-risk fallback weighs (``fallback_options``): all of them when k ≤ count, else the
+    ``count // 2`` nearest to ``here`` (d,) (Euclidean, ties to the earlier) and the rest
+    spread evenly over the candidates, first and last included, so that a way out farther
+    along (or back) stays weighed."""
     candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
     k = candidates.shape[0]
-    if k > count:
-        dist = np.linalg.norm(candidates - here[None, :], axis=1)
-        nearest = np.argsort(dist, kind="stable")[: count // 2]
-        spread = np.round(np.linspace(0, k - 1, count - nearest.size)).astype(int)
-        candidates = candidates[np.union1d(nearest, spread)]
-    return np.vstack([last, here, candidates])
+    if k <= count:
+        return np.arange(k)
+    dist = np.linalg.norm(candidates - here[None, :], axis=1)
+    nearest = np.argsort(dist, kind="stable")[: count // 2]
+    spread = np.round(np.linspace(0, k - 1, count - nearest.size)).astype(int)
+    return np.union1d(nearest, spread)
 
 
 def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
