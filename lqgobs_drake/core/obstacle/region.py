@@ -1184,35 +1184,44 @@ class LimitedObstacle:
         """``furthest_free`` with what the search learnt of each target (``UnionSearch``).
 
         The region's furthest free target first (from the end: every later target is inside
-        it), then the targets from it backwards in chunks (the first its one target, then
-        ``chunk``, doubling): the region's test on the chunk and the collision search
-        (``furthest_free``) on the targets of it the region leaves free, until one of them is
-        free of collision too. The collision test, the costlier, runs only on targets outside
-        the region, which is what a cycle whose path is blocked saves: every target of it is
-        then known inside one of the two, and the ones outside the region known inside the
-        collision obstacle, which its fallbacks reuse (``selection.blocked_selection``)."""
+        it), then the collision search (``furthest_free``) on the ``chunk`` targets up to it,
+        where the free stretch usually ends; if the target it finds is outside the region
+        too, it is the answer. Else, from there backwards in chunks of ``2 chunk`` that double,
+        the region's test on the chunk and the collision search on the targets of it the
+        region leaves free, until one is free of both. Past the first chunk the costlier
+        collision test runs only on targets outside the region, which is what a cycle whose
+        path is blocked saves; every target of it is then known inside one of the two, and
+        the ones outside the region inside the collision obstacle, which its fallbacks reuse
+        (``selection.blocked_selection``)."""
         targets = np.asarray(targets, dtype=float)
         targets = targets[None] if targets.ndim == 1 else targets
         k = targets.shape[0]
+        chunk = max(int(chunk), 1)
         region_in = np.zeros(k, dtype=bool)
         collision_in = np.zeros(k, dtype=bool)
         last = self.region.furthest_free(x_hat, targets)
         region_in[last + 1 :] = True
-        stop, size = last + 1, 1
+        if last < 0:
+            return UnionSearch(-1, region_in, collision_in)
+        start = max(0, last + 1 - chunk)
+        found = self.collision.furthest_free(x_hat, targets[start : last + 1])
+        stop = start if found < 0 else start + found
+        collision_in[stop + (found >= 0) : last + 1] = True
+        if found >= 0:
+            if stop == last or not self.region.contains(x_hat, targets[stop : stop + 1])[0]:
+                return UnionSearch(stop, region_in, collision_in)
+            region_in[stop] = True
+        size = 2 * chunk
         while stop > 0:
             start = max(0, stop - size)
-            if start == last:
-                free = np.array([last])  # outside the region: its furthest free target
-            else:
-                region_in[start:stop] = self.region.contains(x_hat, targets[start:stop])
-                free = start + np.flatnonzero(~region_in[start:stop])
+            region_in[start:stop] = self.region.contains(x_hat, targets[start:stop])
+            free = start + np.flatnonzero(~region_in[start:stop])
             if free.size:
                 found = self.collision.furthest_free(x_hat, targets[free])
                 collision_in[free[found + 1 :]] = True
                 if found >= 0:
                     return UnionSearch(int(free[found]), region_in, collision_in)
-            stop = start
-            size = max(int(chunk), 1) if size < chunk else 2 * size
+            stop, size = start, 2 * size
         return UnionSearch(-1, region_in, collision_in)
 
     def risk(self, x_hat, targets) -> np.ndarray:
