@@ -128,6 +128,9 @@ class _StandRegion(_Stand):
     def coarse_risk(self, x_hat, targets):
         return self.risk(x_hat, targets)
 
+    def coarse_max_risk(self, x_hat, targets):
+        return self.coarse_risk(x_hat, targets)[1:].max(axis=0)
+
 
 class _Limited:
     def __init__(self, collision, region):

@@ -114,6 +114,9 @@ BETWEEN_SUBSTEPS_FINE = 2
 SD_FLOOR = 1e-150
 #: Targets tested per chunk when searching from the end for the furthest free one.
 CHUNK = 8
+#: Relative allowance on the upper value of a time's Boole sum in
+#: ``RegionObstacle.coarse_max_risk`` (its summed tails' round-off).
+MAX_RISK_RTOL = 1e-9
 #: Targets of the first full chunk of ``LimitedObstacle.search`` (after the region's furthest
 #: free target alone), doubling from there.
 UNION_CHUNK = 24
@@ -1085,6 +1088,29 @@ class RegionObstacle:
         x_hat, targets = self._check(x_hat, targets)
         z_hi, z_lo = self.coarse_margins(x_hat, targets)
         return np.minimum(ndtr(-z_hi).sum(-1) + ndtr(-z_lo).sum(-1), 1.0)
+
+    def coarse_max_risk(self, x_hat, targets) -> np.ndarray:
+        """(k,): ``coarse_risk`` maximised over its times after the first (all of them when
+        it has one), to the bit, with the tails summed only where the maximum can be. Per
+        time and target, with ``z`` the least margin of its rows, ``Φ(−z)`` is at most the
+        sum of the tails and ``2 r Φ(−z)`` at least it (r rows, two sides each): a time
+        whose upper value is below the largest lower value of its target cannot hold that
+        target's maximum, and is not summed."""
+        x_hat, targets = self._check(x_hat, targets)
+        z_hi, z_lo = self.coarse_margins(x_hat, targets)
+        if z_hi.shape[0] > 1:
+            z_hi, z_lo = z_hi[1:], z_lo[1:]
+        k = targets.shape[0]
+        if k == 0:
+            return np.zeros(0)
+        least = ndtr(-np.minimum(z_hi.min(axis=-1), z_lo.min(axis=-1)))  # (J', k)
+        floor = least.max(axis=0)  # the maximum is at least this
+        upper = least * (2.0 * z_hi.shape[-1]) * (1.0 + MAX_RISK_RTOL)
+        jj, kk = np.nonzero(upper >= floor[None, :])
+        tails = ndtr(-z_hi[jj, kk]).sum(-1) + ndtr(-z_lo[jj, kk]).sum(-1)
+        out = np.zeros(k)
+        np.maximum.at(out, kk, np.minimum(tails, 1.0))
+        return out
 
     def furthest_free(self, x_hat, targets) -> int:
         """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: the

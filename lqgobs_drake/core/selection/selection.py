@@ -353,8 +353,7 @@ def limited_least_risk(obstacle, x_hat, options, known=None) -> int:
     if free.size:
         risk = fallback_risk(obstacle.collision, x_hat, options[free])
         return int(free[int(np.argmin(risk))])
-    coarse = region.coarse_risk(x_hat, options)
-    limit_risk = coarse[1:].max(axis=0) if coarse.shape[0] > 1 else coarse[0]
+    limit_risk = region.coarse_max_risk(x_hat, options)
     total = fallback_risk(obstacle.collision, x_hat, options, offset=limit_risk)
     best = int(np.argmin(total))
     if total[best] < 1.0:
