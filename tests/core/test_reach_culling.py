@@ -135,3 +135,24 @@ def test_culling_by_reach_gives_the_unculled_answers(planar, bound, seed):
     b = select_target(reference, cands, x_hat, last)
     assert (a.index, a.blocked) == (b.index, b.blocked)
     np.testing.assert_array_equal(a.target, b.target)
+
+
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+@pytest.mark.parametrize("seed", range(4))
+def test_risks_culled_by_reach_are_the_unculled_ones(planar, bound, seed):
+    # The risks build only the tests of the obstacles within the half-space reach of the
+    # targets' relative means (``PendingTests.risk_near``); the others' risks are 0.0, so the
+    # world's risks and lower risk bounds are the unculled world's to the bit (tolerance 0),
+    # on all the candidates and on each alone (as the least-risk search asks).
+    rng = np.random.default_rng(100 + seed)
+    static, moving, x_hat, cands = _world(planar, rng, bound)
+    culled = moving_world(static, moving, now=NOW, p=P)
+    reference = _unculled(planar, static, moving)
+    x_ext = extend_estimate(x_hat)
+    assert culled.pending.risk_near(x_ext, cands).size < len(moving)
+    for targets in (cands, cands[[3]], cands[[-1]]):
+        np.testing.assert_array_equal(culled.risk(x_hat, targets), reference.risk(x_hat, targets))
+        lower, _ = culled.risk_bounds(x_hat, targets, upper=False)
+        want, _ = reference.risk_bounds(x_hat, targets, upper=False)
+        np.testing.assert_array_equal(lower, want)
+    assert culled.risk(x_hat, cands).max() > 0  # some risk is not 0

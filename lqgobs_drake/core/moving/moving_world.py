@@ -218,14 +218,29 @@ class MovingWorldObstacle:
         upper = self._combined(static[1], [up for _, up in parts], [up for _, up in groups])
         return lower, upper
 
+    def _risk_tests(self, x_ext, targets) -> list:
+        """Every moving obstacle's relative-tables test, in order, with None for a pending one
+        whose risks are 0.0 to the bit for ``targets`` (``PendingTests.risk_near``): its test
+        is not built."""
+        if self._pending is None:
+            return list(self._built)
+        near = np.zeros(len(self._pending), dtype=bool)
+        near[self._pending.risk_near(x_ext, targets)] = True
+        pending = [self._pending.test(i) if near[i] else None for i in range(near.size)]
+        return self._built + pending
+
+    def _zero_risk(self, targets) -> np.ndarray:
+        """(J, k) zeros: the risk of a moving obstacle culled by ``_risk_tests``."""
+        return np.zeros((self._pending.static.tables.num_times, targets.shape[0]))
+
     def _moving_risk_bounds(self, x_ext, targets) -> list[tuple[np.ndarray, np.ndarray]]:
         """Every moving obstacle's ``LQGObstacle.risk_bounds`` for ``[x̂, 1]`` (n + 1,), in
         order. The single balls among them (tracked discs, peers given one by one) under the
         ellipsoid or half-space bound get theirs in one pass over all of them, the same numbers
         to the bit: the same Euclidean distances and risk terms, elementwise. A ball beyond the
         half-space reach of every mean, which ``risk_bounds`` leaves out as 0.0, has ``D ≥ 40``
-        here too, whose terms are 0.0 as well."""
-        moving = self.moving
+        here too, whose terms are 0.0 as well; so has a test ``_risk_tests`` does not build."""
+        moving = self._risk_tests(x_ext, targets)
         balls = self._single_balls(moving)
         out: list = [None] * len(moving)
         if len(balls) > 1:
@@ -242,6 +257,9 @@ class MovingWorldObstacle:
             upper = tests[0].risk_of_distances((d_e * s_min)[None])
             for b, i in enumerate(balls):
                 out[i] = (lower[b], upper[b])
+        for i, obs in enumerate(moving):
+            if out[i] is None and obs is None:
+                out[i] = (self._zero_risk(targets), self._zero_risk(targets))
         return [
             part if part is not None else obs.risk_bounds(x_ext, targets)
             for part, obs in zip(out, moving, strict=True)
@@ -255,7 +273,8 @@ class MovingWorldObstacle:
         return [
             i
             for i, obs in enumerate(moving)
-            if obs.bound != "exact"
+            if obs is not None
+            and obs.bound != "exact"
             and len(obs.obstacles) == 1
             and isinstance(obs.obstacles[0], Ball)
         ]
@@ -264,8 +283,9 @@ class MovingWorldObstacle:
         """Every moving obstacle's ``LQGObstacle.risk`` for ``[x̂, 1]``, in order. The single
         balls among them get their exact distances in one batch (``geometry.balls_mahalanobis``,
         each ball converging on its own: the same numbers to the bit), and a ball that
-        ``risk`` leaves out (beyond the half-space reach of every mean) is 0.0 as there."""
-        moving = self.moving
+        ``risk`` leaves out (beyond the half-space reach of every mean) is 0.0 as there, and
+        so is one whose test ``_risk_tests`` does not build."""
+        moving = self._risk_tests(x_ext, targets)
         balls = self._single_balls(moving)
         out: list = [None] * len(moving)
         if len(balls) > 1:
@@ -286,6 +306,9 @@ class MovingWorldObstacle:
                 culled = obs.internals().risk_primitives(means[b]).size == 0
                 zeros = np.zeros(means[b].shape[:2])
                 out[i] = zeros if culled else obs.risk_of_distances(dist[b][None])
+        for i, obs in enumerate(moving):
+            if out[i] is None and obs is None:
+                out[i] = self._zero_risk(targets)
         return [
             part if part is not None else obs.risk(x_ext, targets)
             for part, obs in zip(out, moving, strict=True)

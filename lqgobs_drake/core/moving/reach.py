@@ -36,7 +36,12 @@ So an obstacle whose primitive's box is farther than ``R_i + √d g_i`` (with a 
 ``CULL_RTOL`` for round-off) from ``Z_i`` is one its own test would cull for every target:
 leaving it out changes no answer of ``contains`` or ``furthest_free``. Its share of p is kept
 (the risk split does not depend on which obstacles are culled), so the others' tests are the
-same. The risks (``MovingWorldObstacle.risk``, ``risk_bounds``) build and sum every test.
+same. The risks (``MovingWorldObstacle.risk``, ``risk_bounds``, which the least-risk fallback
+weighs) look at a primitive only within the half-space reach of the box of the tabulated
+means, where ``D < HALFSPACE_CULL_DISTANCE`` can hold (beyond it every term is 0.0 in double
+precision): ``PendingTests.risk_near`` keeps obstacle i unless its primitive's box is farther
+than ``max(r, HALFSPACE_CULL_DISTANCE) σ_i`` (with the same margins) from ``Z_i``, so the
+others' tests are not built and their risks are 0.0, to the bit, as their tests give.
 """
 
 from __future__ import annotations
@@ -171,6 +176,8 @@ class PendingTests:
                 radii[q] = self._radius(q)
         radius = np.array([radii[q] for q in self.probs])
         self.reach = radius * sigma * (1 + REACH_RTOL) + REACH_ATOL
+        far = np.maximum(radius, HALFSPACE_CULL_DISTANCE)
+        self.risk_reach = far * sigma * (1 + REACH_RTOL) + REACH_ATOL  # (M,) ``risk_near``
 
     def _primitive_boxes(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Bounding boxes ``(lo, hi)`` (M, d) m of the primitives at their (mean) poses now,
@@ -208,6 +215,21 @@ class PendingTests:
             return np.zeros(0, dtype=np.intp)
         gap, bound = self.gaps(x_ext, targets)
         return np.flatnonzero(gap <= bound)
+
+    def risk_near(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Indices (ascending) of the obstacles whose risk terms (``LQGObstacle.risk`` and
+        ``risk_bounds`` of their tests, for ``targets`` (k, d) from ``x_ext`` (n + 1,)) may
+        be other than 0.0: all but those whose primitive's box lies farther from the box of
+        the relative means (``relative_boxes``) than the half-space reach of their tests, a
+        bound ``max(r, HALFSPACE_CULL_DISTANCE) σ_i`` on it (module doc): their tests leave
+        every primitive out of the risks, which are then 0.0 to the bit."""
+        if not self.obstacles or not self.static.culling:
+            return np.arange(len(self))
+        if targets.shape[0] == 0:
+            return np.zeros(0, dtype=np.intp)
+        lo, hi = self.relative_boxes(x_ext, targets)
+        gap = box_distance(self.prim_lo, self.prim_hi, lo, hi)  # (M,)
+        return np.flatnonzero(gap <= self.risk_reach * (1 + CULL_RTOL) + CULL_RTOL)
 
     def relative_boxes(self, x_ext: np.ndarray, targets: np.ndarray):
         """``(lo, hi)`` (M, d) m: per obstacle, the box of the relative means ``μ(t_j, c) −
