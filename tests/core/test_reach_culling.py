@@ -15,7 +15,7 @@ import pytest
 from lqgobs_drake import Box, Disc, LQGObstacle, PlanarRobot
 from lqgobs_drake.core.moving.moving import MovingObstacle, extend_estimate
 from lqgobs_drake.core.moving.moving_world import moving_world
-from lqgobs_drake.core.selection.selection import select_target
+from lqgobs_drake.core.selection.selection import least_risk, select_target
 
 P = 0.05
 NOW = 0.4
@@ -156,3 +156,40 @@ def test_risks_culled_by_reach_are_the_unculled_ones(planar, bound, seed):
         want, _ = reference.risk_bounds(x_hat, targets, upper=False)
         np.testing.assert_array_equal(lower, want)
     assert culled.risk(x_hat, cands).max() > 0  # some risk is not 0
+
+
+@pytest.mark.parametrize("bound", ["ellipsoid", "halfspace"])
+@pytest.mark.parametrize("seed", range(4))
+def test_least_risk_without_unbuilt_tests_is_the_exact_least(planar, bound, seed):
+    # Oracle: every option's exact risk (each test built), plus a random offset, minimised
+    # (ties to the first: the first options are repeated at the end). The search that
+    # leaves unbuilt tests out as long as their bounded share cannot change the order must
+    # pick the same option, and say the same about a threshold on either side of its risk.
+    # Its intervals hold the exact risks (relative round-off allowance 1e-9).
+    rng = np.random.default_rng(200 + seed)
+    static, moving, x_hat, cands = _world(planar, rng, bound)
+    options = np.vstack([cands[::2], cands[:3]])
+    offset = rng.uniform(0.0, 0.02, options.shape[0])
+    offset[-3:] = offset[:3]
+    reference = moving_world(static, moving, now=NOW, p=P)
+    exact = np.array(
+        [reference.risk(x_hat, options[[j]])[1:, 0].max() for j in range(len(options))]
+    )
+    want = int(np.argmin(exact + offset))
+    fresh = moving_world(static, moving, now=NOW, p=P)
+    risk, slack = fresh.partial_risk(x_hat, options)
+    assert not fresh.pending.built().any()  # partial_risk builds no test
+    assert slack.max() > 0  # the unbuilt tests are bounded, not ignored
+    full = reference.risk(x_hat, options)
+    assert np.all(risk <= full * (1 + 1e-9))
+    assert np.all(full <= (risk + slack) * (1 + 1e-9))
+    least = exact[want] + offset[want]
+    for below in (None, least * 0.5, least * 2.0 + 1e-12):
+        world = moving_world(static, moving, now=NOW, p=P)
+        index, under = least_risk(world, x_hat, options, offset, below=below)
+        assert index == want
+        assert under == (below is None or least < below)
+    # Some tests built already (by a membership test): the same answer.
+    world = moving_world(static, moving, now=NOW, p=P)
+    world.contains(x_hat, cands)
+    assert least_risk(world, x_hat, options, offset)[0] == want

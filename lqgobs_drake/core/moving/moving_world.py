@@ -201,13 +201,36 @@ class MovingWorldObstacle:
         groups = [g.risk(x_ext, targets) for g in self.groups]
         return self._combined(static, self._moving_risks(x_ext, targets), groups)
 
-    def risk_bounds(self, x_hat, targets, *, upper: bool = True):
+    def partial_risk(self, x_hat, targets) -> tuple[np.ndarray, np.ndarray]:
+        """``(risk, slack)``: ``risk`` (J, k) as ``risk`` computes it with the moving
+        obstacles whose tests are not built yet left out (a lower bound of ``risk``, which
+        only grows with each part, to the bit), and ``slack`` (k,) an upper bound on what
+        they add at any time (``PendingTests.risk_slack``; a shared group's largest term is
+        at most the others' plus theirs): ``risk ≤ self.risk ≤ risk + slack``, up to the
+        round-off of the sums. No test is built."""
+        x_hat, x_ext, targets = self._inputs(x_hat, targets)
+        static = None if self.static is None else self.static.risk(x_hat, targets)
+        groups = [g.risk(x_ext, targets) for g in self.groups]
+        risk = self._combined(static, self._moving_risks(x_ext, targets, built_only=True), groups)
+        slack = np.zeros(targets.shape[0])
+        if self._pending is not None:
+            left = np.flatnonzero(~self._pending.built())
+            if left.size:
+                near = np.intersect1d(left, self._pending.risk_near(x_ext, targets))
+                slack = self._pending.risk_slack(x_ext, targets, near)
+        return risk, slack
+
+    def risk_bounds(self, x_hat, targets, *, upper: bool = True, built_only: bool = False):
         """Lower and upper bounds (J, k) on ``risk``: every obstacle's from its Euclidean
         bracket (``LQGObstacle.risk_bounds``; a moving one on its relative tables), combined
         as ``risk`` combines them (which only grows with each part). ``upper=False``: the
-        lower bound alone (the upper is None)."""
+        lower bound alone (the upper is None). ``built_only`` (with ``upper=False``): the
+        moving obstacles whose tests are not built yet left out (still a lower bound; no
+        test is built)."""
+        if built_only and upper:
+            raise LQGObsError("risk_bounds(built_only=True) gives the lower bound only")
         x_hat, x_ext, targets = self._inputs(x_hat, targets)
-        parts = self._moving_risk_bounds(x_ext, targets)
+        parts = self._moving_risk_bounds(x_ext, targets, built_only=built_only)
         groups = [g.risk_bounds(x_ext, targets, upper=upper) for g in self.groups]
         static = (None, None)
         if self.static is not None:
@@ -218,14 +241,16 @@ class MovingWorldObstacle:
         upper = self._combined(static[1], [up for _, up in parts], [up for _, up in groups])
         return lower, upper
 
-    def _risk_tests(self, x_ext, targets) -> list:
+    def _risk_tests(self, x_ext, targets, built_only: bool = False) -> list:
         """Every moving obstacle's relative-tables test, in order, with None for a pending one
         whose risks are 0.0 to the bit for ``targets`` (``PendingTests.risk_near``): its test
-        is not built."""
+        is not built. ``built_only``: None also for a pending one whose test is not built."""
         if self._pending is None:
             return list(self._built)
         near = np.zeros(len(self._pending), dtype=bool)
         near[self._pending.risk_near(x_ext, targets)] = True
+        if built_only:
+            near &= self._pending.built()
         pending = [self._pending.test(i) if near[i] else None for i in range(near.size)]
         return self._built + pending
 
@@ -233,14 +258,17 @@ class MovingWorldObstacle:
         """(J, k) zeros: the risk of a moving obstacle culled by ``_risk_tests``."""
         return np.zeros((self._pending.static.tables.num_times, targets.shape[0]))
 
-    def _moving_risk_bounds(self, x_ext, targets) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _moving_risk_bounds(
+        self, x_ext, targets, built_only: bool = False
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Every moving obstacle's ``LQGObstacle.risk_bounds`` for ``[x̂, 1]`` (n + 1,), in
         order. The single balls among them (tracked discs, peers given one by one) under the
         ellipsoid or half-space bound get theirs in one pass over all of them, the same numbers
         to the bit: the same Euclidean distances and risk terms, elementwise. A ball beyond the
         half-space reach of every mean, which ``risk_bounds`` leaves out as 0.0, has ``D ≥ 40``
-        here too, whose terms are 0.0 as well; so has a test ``_risk_tests`` does not build."""
-        moving = self._risk_tests(x_ext, targets)
+        here too, whose terms are 0.0 as well; so has a test ``_risk_tests`` does not build
+        (``built_only``: as there)."""
+        moving = self._risk_tests(x_ext, targets, built_only)
         balls = self._single_balls(moving)
         out: list = [None] * len(moving)
         if len(balls) > 1:
@@ -279,13 +307,13 @@ class MovingWorldObstacle:
             and isinstance(obs.obstacles[0], Ball)
         ]
 
-    def _moving_risks(self, x_ext, targets) -> list[np.ndarray]:
+    def _moving_risks(self, x_ext, targets, built_only: bool = False) -> list[np.ndarray]:
         """Every moving obstacle's ``LQGObstacle.risk`` for ``[x̂, 1]``, in order. The single
         balls among them get their exact distances in one batch (``geometry.balls_mahalanobis``,
         each ball converging on its own: the same numbers to the bit), and a ball that
         ``risk`` leaves out (beyond the half-space reach of every mean) is 0.0 as there, and
-        so is one whose test ``_risk_tests`` does not build."""
-        moving = self._risk_tests(x_ext, targets)
+        so is one whose test ``_risk_tests`` does not build (``built_only``: as there)."""
+        moving = self._risk_tests(x_ext, targets, built_only)
         balls = self._single_balls(moving)
         out: list = [None] * len(moving)
         if len(balls) > 1:

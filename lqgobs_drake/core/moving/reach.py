@@ -170,6 +170,7 @@ class PendingTests:
             cond = np.sqrt(np.max((lam_max[None, :] + cov[:, None]) * w_max[None, :], axis=1))
             self.cond = np.maximum(cond, metric.max_condition)
         sigma = np.sqrt(np.max(lam_max) + cov)
+        self.sigma = sigma  # (M,) m: a bound on each test's standard deviations
         radii: dict = {}  # per probability: the quantiles cost more than the rest
         for q in self.probs:
             if q not in radii:
@@ -230,6 +231,34 @@ class PendingTests:
         lo, hi = self.relative_boxes(x_ext, targets)
         gap = box_distance(self.prim_lo, self.prim_hi, lo, hi)  # (M,)
         return np.flatnonzero(gap <= self.risk_reach * (1 + CULL_RTOL) + CULL_RTOL)
+
+    def built(self) -> np.ndarray:
+        """(M,) bool: the obstacles whose tests are built (``test``)."""
+        return np.array([t is not None for t in self._tests], dtype=bool)
+
+    def risk_slack(self, x_ext: np.ndarray, targets: np.ndarray, which) -> np.ndarray:
+        """(k,): per target of ``targets`` (k, d) from ``x_ext`` (n + 1,), an upper bound on
+        the sum over the obstacles ``which`` (indices) of their risk terms at any tabulated
+        time, without their tests: a relative mean lies in its target's box of relative
+        means, so its Euclidean distance to the grown primitive is at least the gap ``g``
+        between that box and the primitive's, and ``D ≥ g / σ_i`` (σ_i bounds the test's
+        standard deviations, module doc; with the margins ``CULL_RTOL``), whose risk the
+        bound's own ``risk_of_distances`` gives. ``bound="exact"``: +inf (not bounded)."""
+        which = np.asarray(which, dtype=np.intp)
+        k = targets.shape[0]
+        if which.size == 0:
+            return np.zeros(k)
+        if self.static.bound == "exact":
+            return np.full(k, np.inf)
+        means = self.static.tables.means_cm(x_ext[:-1], targets)  # (d, J, k)
+        rel = means[None] - np.moveaxis(self.disp[which], 2, 1)[:, :, :, None]  # (W, d, J, k)
+        lo, hi = rel.min(axis=2), rel.max(axis=2)  # (W, d, k)
+        gap = np.maximum(self.prim_lo[which][:, :, None] - hi, lo - self.prim_hi[which][:, :, None])
+        gap = np.sqrt(np.sum(np.maximum(gap, 0.0) ** 2, axis=1))  # (W, k)
+        gap = np.maximum(gap * (1 - CULL_RTOL) - CULL_RTOL, 0.0)
+        dist = gap / (self.sigma[which][:, None] * (1 + CULL_RTOL))
+        terms = self.static.risk_of_distances(dist[None])  # (W, k): each its own test's
+        return terms.sum(axis=0)
 
     def relative_boxes(self, x_ext: np.ndarray, targets: np.ndarray):
         """``(lo, hi)`` (M, d) m: per obstacle, the box of the relative means ``μ(t_j, c) −

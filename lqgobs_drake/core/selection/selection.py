@@ -217,7 +217,7 @@ def blocked_selection(obstacle, x_hat, candidates, last, here, inside, found=Non
     picked = fallback_indices(candidates, here)
     options = np.vstack([last, here, np.asarray(candidates, dtype=float)[picked]])
     if not limited:
-        best = int(np.argmin(fallback_risk(obstacle, x_hat, options)))
+        best, _ = least_risk(obstacle, x_hat, options)
         return Selection(options[best].copy(), -1, True, "least_risk")
     slowing = braking(obstacle, x_hat, braking_options(obstacle, x_hat, here))
     known = np.zeros(options.shape[0] + slowing.shape[0], dtype=bool)
@@ -351,16 +351,14 @@ def limited_least_risk(obstacle, x_hat, options, known=None) -> int:
         inside[test] = obstacle.contains(x_hat, options[test])
     free = np.flatnonzero(~inside)
     if free.size:
-        risk = fallback_risk(obstacle.collision, x_hat, options[free])
-        return int(free[int(np.argmin(risk))])
+        return int(free[least_risk(obstacle.collision, x_hat, options[free])[0]])
     limit_risk = region.coarse_max_risk(x_hat, options)
-    total = fallback_risk(obstacle.collision, x_hat, options, offset=limit_risk)
-    best = int(np.argmin(total))
-    if total[best] < 1.0:
+    best, below = least_risk(obstacle.collision, x_hat, options, limit_risk, below=1.0)
+    if below:
         return best
     # Every option's bound is 1 or more: it says nothing. Rank by collision risk alone, as
     # without limits (ties to the first: the held target).
-    return int(np.argmin(fallback_risk(obstacle.collision, x_hat, options)))
+    return least_risk(obstacle.collision, x_hat, options)[0]
 
 
 def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
@@ -432,6 +430,63 @@ def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
         out[c] = obstacle.risk_of_distances(exact[:, late])[:, 0].max() + offset[c]
         best = min(best, out[c])
     return out
+
+
+#: Relative allowance on the upper end of a target's risk interval in ``least_risk`` (the
+#: round-off of the sums it bounds).
+SLACK_RTOL = 1e-9
+
+
+def least_risk(obstacle, x_hat, targets, offset=None, below=None) -> tuple[int, bool]:
+    """``(index, under)``: the target (k, d) of least ``fallback_risk`` (plus ``offset``
+    (k,); ties to the first), and whether that least is below ``below`` (None: True).
+
+    For a world of moving obstacles (``partial_risk``) the tests not built yet are not built
+    to rank the targets: a target's risk lies in ``[r, (r + s)(1 + SLACK_RTOL)]``, ``r`` its
+    risk without them and ``s`` a bound on what they add (``MovingWorldObstacle.
+    partial_risk``), exact where ``s`` is 0. Branch and bound on those intervals, from the
+    lower bounds without the unbuilt tests: the targets whose lower end lies above the least
+    upper end cannot be the least; only when several can, or when the interval of the one
+    left straddles ``below``, are their exact risks computed. The answer is that of the
+    exact risks (docs/method.md §9, "Culling by reach")."""
+    targets = np.asarray(targets, dtype=float)
+    if not hasattr(obstacle, "partial_risk"):
+        risk = fallback_risk(obstacle, x_hat, targets, offset)
+        best = int(np.argmin(risk))
+        return best, below is None or bool(risk[best] < below)
+    k = targets.shape[0]
+    offset = np.zeros(k) if offset is None else np.asarray(offset, dtype=float).reshape(k)
+    lower, _ = obstacle.risk_bounds(x_hat, targets, upper=False, built_only=True)
+    late = slice(1, None) if lower.shape[0] > 1 else slice(None)
+    lo = lower[late].max(axis=0) + offset
+    hi = np.full(k, np.inf)
+    least = np.inf
+    for c in np.argsort(lo, kind="stable"):
+        if lo[c] > least:
+            break
+        risk, slack = obstacle.partial_risk(x_hat, targets[[c]])
+        lo[c] = risk[late, 0].max() + offset[c]
+        hi[c] = lo[c] if slack[0] == 0.0 else (lo[c] + slack[0]) * (1.0 + SLACK_RTOL)
+        least = min(least, hi[c])
+    refreshed = False
+    while True:
+        able = np.flatnonzero(lo <= least)  # the targets that can hold the least
+        loose = able[hi[able] > lo[able]]
+        best = int(able[int(np.argmin(lo[able]))])
+        settled = below is None or hi[best] < below or lo[best] >= below
+        if loose.size == 0 or (able.size == 1 and settled):
+            return best, below is None or bool(lo[best] < below)
+        c = int(loose[int(np.argmin(lo[loose]))])  # the loose one of least lower end first
+        exact = np.asarray(obstacle.risk(x_hat, targets[[c]]), dtype=float)[late, 0].max()
+        lo[c] = hi[c] = exact + offset[c]
+        least = min(least, hi[c])
+        if not refreshed:
+            # That built the tests near c: the lower ends of the others rise with them.
+            refreshed = True
+            rest = loose[loose != c]
+            if rest.size:
+                lower, _ = obstacle.risk_bounds(x_hat, targets[rest], upper=False, built_only=True)
+                lo[rest] = np.maximum(lo[rest], lower[late].max(axis=0) + offset[rest])
 
 
 def _least_risk_search(obstacle, x_hat, targets, offset) -> np.ndarray:
