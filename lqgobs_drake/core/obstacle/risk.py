@@ -43,8 +43,10 @@ class RiskMixin:
     def _risk_primitives(self, means: np.ndarray) -> np.ndarray:
         """The primitives (ascending) within the half-space reach of the box around ``means``
         (J, k, d): the only ones whose risk terms are not exactly 0.0."""
-        flat = means.reshape(-1, means.shape[-1])
-        return self._within_reach(flat.min(axis=0), flat.max(axis=0), self._halfspace_reach)
+        # Reduced over the first two axes in place (a reshape of the strided means would copy
+        # them, and reduce along the short axis): the same box.
+        lo, hi = means.min(axis=(0, 1)), means.max(axis=(0, 1))
+        return self._within_reach(lo, hi, self._halfspace_reach)
 
     def risk_of_distances(self, dist: np.ndarray) -> np.ndarray:
         """``risk`` (...) from distances (S, ...) to primitives: ``"ellipsoid"``, else the

@@ -517,9 +517,9 @@ def nearby_primitives(obstacle, x_hat, targets) -> np.ndarray:
     ``targets`` (k, d) under ``x_hat`` (n,): the only ones that can put a target inside
     (docs/method.md §4, "Culling far primitives")."""
     means = obstacle.means(x_hat, targets)  # (J, k, d)
-    flat = means.reshape(-1, means.shape[-1])
+    lo, hi = means.min(axis=(0, 1)), means.max(axis=(0, 1))  # the box of every mean
     reach = obstacle.reach
     if obstacle.bound in ("halfspace", "exact"):
         radius = max(obstacle.radius, obstacle.halfspace_radius)
         reach = max(reach, reach * HALFSPACE_CULL_DISTANCE / radius) if radius > 0 else reach
-    return obstacle.broadphase.query(flat.min(axis=0), flat.max(axis=0), reach)
+    return obstacle.broadphase.query(lo, hi, reach)
