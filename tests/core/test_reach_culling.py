@@ -15,7 +15,7 @@ import pytest
 from lqgobs_drake import Box, Disc, LQGObstacle, PlanarRobot
 from lqgobs_drake.core.moving.moving import MovingObstacle, extend_estimate
 from lqgobs_drake.core.moving.moving_world import moving_world
-from lqgobs_drake.core.selection.selection import least_risk, select_target
+from lqgobs_drake.core.selection.selection import BUILD_FEW, least_risk, select_target
 
 P = 0.05
 NOW = 0.4
@@ -180,6 +180,7 @@ def test_least_risk_without_unbuilt_tests_is_the_exact_least(planar, bound, seed
     risk, slack = fresh.partial_risk(x_hat, options)
     assert not fresh.pending.built().any()  # partial_risk builds no test
     assert slack.max() > 0  # the unbuilt tests are bounded, not ignored
+    assert fresh.unbuilt_near(x_hat, options) > BUILD_FEW  # the search bounds them
     full = reference.risk(x_hat, options)
     assert np.all(risk <= full * (1 + 1e-9))
     assert np.all(full <= (risk + slack) * (1 + 1e-9))

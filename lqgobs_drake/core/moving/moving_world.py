@@ -220,6 +220,15 @@ class MovingWorldObstacle:
                 slack = self._pending.risk_slack(x_ext, targets, near)
         return risk, slack
 
+    def unbuilt_near(self, x_hat, targets) -> int:
+        """How many moving obstacles whose risks may be other than 0.0 for ``targets`` (k, d)
+        (``PendingTests.risk_near``) have no test built yet."""
+        if self._pending is None:
+            return 0
+        x_hat, x_ext, targets = self._inputs(x_hat, targets)
+        near = self._pending.risk_near(x_ext, targets)
+        return int(np.count_nonzero(~self._pending.built()[near]))
+
     def risk_bounds(self, x_hat, targets, *, upper: bool = True, built_only: bool = False):
         """Lower and upper bounds (J, k) on ``risk``: every obstacle's from its Euclidean
         bracket (``LQGObstacle.risk_bounds``; a moving one on its relative tables), combined

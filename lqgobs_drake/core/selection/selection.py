@@ -435,6 +435,9 @@ def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
 #: Relative allowance on the upper end of a target's risk interval in ``least_risk`` (the
 #: round-off of the sums it bounds).
 SLACK_RTOL = 1e-9
+#: ``least_risk`` builds the tests of a moving world when at most this many that matter are
+#: not built yet (their bounds would cost more exact evaluations than they save).
+BUILD_FEW = 2
 
 
 def least_risk(obstacle, x_hat, targets, offset=None, below=None) -> tuple[int, bool]:
@@ -444,13 +447,16 @@ def least_risk(obstacle, x_hat, targets, offset=None, below=None) -> tuple[int, 
     For a world of moving obstacles (``partial_risk``) the tests not built yet are not built
     to rank the targets: a target's risk lies in ``[r, (r + s)(1 + SLACK_RTOL)]``, ``r`` its
     risk without them and ``s`` a bound on what they add (``MovingWorldObstacle.
-    partial_risk``), exact where ``s`` is 0. Branch and bound on those intervals, from the
-    lower bounds without the unbuilt tests: the targets whose lower end lies above the least
-    upper end cannot be the least; only when several can, or when the interval of the one
-    left straddles ``below``, are their exact risks computed. The answer is that of the
-    exact risks (docs/method.md §9, "Culling by reach")."""
+    partial_risk``), exact where ``s`` is 0 (when at most ``BUILD_FEW`` tests that matter
+    are unbuilt, they are built and ``fallback_risk`` ranks). Branch and bound on those
+    intervals, from the lower bounds without the unbuilt tests: the targets whose lower end
+    lies above the least upper end cannot be the least; only when several can, or when the
+    interval of the one left straddles ``below``, are their exact risks computed. The answer
+    is that of the exact risks (docs/method.md §9, "Culling by reach")."""
     targets = np.asarray(targets, dtype=float)
-    if not hasattr(obstacle, "partial_risk"):
+    if not hasattr(obstacle, "partial_risk") or (
+        obstacle.unbuilt_near(x_hat, targets) <= BUILD_FEW
+    ):
         risk = fallback_risk(obstacle, x_hat, targets, offset)
         best = int(np.argmin(risk))
         return best, below is None or bool(risk[best] < below)
