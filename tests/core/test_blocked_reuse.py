@@ -1,6 +1,8 @@
 """A blocked cycle with limits reuses what its search of the path learnt
 (``LimitedObstacle.search``, ``selection.blocked_selection``), and the least-risk fallback
-sums the region's tails only where their maximum can be (``RegionObstacle.coarse_max_risk``).
+sums the region's tails only where their maximum can be (``RegionObstacle.coarse_max_risk``),
+and ranks by exact distances only where the Euclidean bracket leaves the least open
+(``selection.fallback_risk``).
 
 Oracles: the union's membership from the two obstacles' own ``contains`` on every target,
 the fallbacks run without the search's verdicts (every option tested again), and
@@ -12,13 +14,15 @@ index, the same chosen target to the bit, the same maximum to the bit.
 import numpy as np
 import pytest
 
-from lqgobs_drake import Box, PlanarRobot
+from lqgobs_drake import Box, LQGObstacle, PlanarRobot
 from lqgobs_drake.core.geometry.shapes import Ball
 from lqgobs_drake.core.model.limits import Limits
 from lqgobs_drake.core.selection.policy import SelectionPolicy, World
 from lqgobs_drake.core.selection.selection import (
     GuidingPath,
     blocked_selection,
+    fallback_risk,
+    nearby_primitives,
     stop_point,
 )
 
@@ -97,3 +101,46 @@ def test_coarse_max_risk_is_the_maximum_of_coarse_risk(policy):
         full = region.coarse_risk(x, targets)
         assert np.array_equal(region.coarse_max_risk(x, targets), full[1:].max(axis=0))
     assert region.coarse_max_risk(x, targets[:0]).shape == (0,)
+
+
+def _fallback_reference(obstacle, x_hat, options):
+    """``fallback_risk``'s values with every nearby (primitive, time) distance computed
+    exactly for each target (no pruning, no branch and bound)."""
+    idx = nearby_primitives(obstacle, x_hat, options)
+    means = obstacle.means(x_hat, options)
+    exact = obstacle.mahalanobis_distances(means, idx)[:, 1:]
+    return obstacle.risk_of_distances(exact).max(axis=0)
+
+
+def test_fallback_risk_prunes_to_the_same_bits():
+    # Oracle: the exact least-risk value from every nearby primitive at every time (the
+    # ellipsoid bound's risk is that of the least distance, which the pruned pairs cannot
+    # hold): the chosen option and its value agree to the bit, and every other value is a
+    # lower bound (relative 1e-12: the Euclidean bracket's round-off).
+    checked = 0
+    for world, x, held in _cases(3, 40):
+        obstacle = LQGObstacle(ROBOT, world.primitives, p=0.01, bound="ellipsoid")
+        here = x[:2]
+        options = np.vstack([held, here, PATH.candidates[::6]])
+        if not obstacle.contains(x, options).all():
+            continue
+        checked += 1
+        fast = fallback_risk(obstacle, x, options)
+        want = _fallback_reference(obstacle, x, options)
+        best = int(np.argmin(fast))
+        assert best == int(np.argmin(want))
+        assert fast[best] == want[best]
+        assert np.all(fast <= want * (1 + 1e-12))
+    assert checked >= 5
+
+
+def test_distances_at_a_subset_of_times_are_those_times_of_all():
+    rng = np.random.default_rng(4)
+    for world, x, _ in _cases(5, 10):
+        obstacle = LQGObstacle(ROBOT, world.primitives, p=0.01, bound="ellipsoid")
+        targets = x[:2] + rng.uniform(-2.0, 2.0, (3, 2))
+        means = obstacle.means(x, targets)
+        times = np.sort(rng.choice(means.shape[0], 7, replace=False))
+        full = obstacle.mahalanobis_distances(means)
+        part = obstacle.mahalanobis_distances(means[times], times=times)
+        assert np.array_equal(part, full[:, times])

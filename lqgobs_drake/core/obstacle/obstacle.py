@@ -362,17 +362,35 @@ class LQGObstacle(CullingMixin, GridMixin, BetweenSamplesMixin, RiskMixin):
         x_hat, targets = self._check_inputs(x_hat, targets)
         return self.tables.means(x_hat, targets)
 
-    def mahalanobis_distances(self, means: np.ndarray, indices=None) -> np.ndarray:
+    def mahalanobis_distances(self, means: np.ndarray, indices=None, times=None) -> np.ndarray:
         """Exact distances (P, J, k) from means (J, k, d) to each grown primitive (no culling),
-        or to the primitives ``indices`` (P,) only, in that order."""
+        or to the primitives ``indices`` (P,) only, in that order. ``times`` (T,): the
+        tabulated times (indices) of ``means`` (T, k, d), each point at its own time's
+        metric (the same distances as at those times of all of them); None: all J."""
+        if times is None:
+            out = []
+            for i in range(len(self.obstacles)) if indices is None else indices:
+                obs = self.obstacles[i]
+                if isinstance(obs, Box):
+                    solvers = self._box_solvers_for(i)
+                    out.append(obs.mahalanobis_distance(means, self.metric, solvers))
+                else:
+                    out.append(obs.mahalanobis_distance(means, self._metric_eig))
+            return np.array(out)
+        times = np.asarray(times, dtype=np.intp)
+        T, k, d = means.shape
+        tidx = np.repeat(times, k)
+        eig = (self._metric_eig[0][times], self._metric_eig[1][times])
         out = []
         for i in range(len(self.obstacles)) if indices is None else indices:
             obs = self.obstacles[i]
             if isinstance(obs, Box):
-                out.append(obs.mahalanobis_distance(means, self.metric, self._box_solvers_for(i)))
+                q = obs.to_box_frame(means).reshape(-1, d)
+                dist = obs.mahalanobis_distance_local(q, self._box_solvers_for(i), tidx)
+                out.append(dist.reshape(T, k))
             else:
-                out.append(obs.mahalanobis_distance(means, self._metric_eig))
-        return np.array(out)
+                out.append(obs.mahalanobis_distance(means, eig))
+        return np.array(out).reshape(-1, T, k)
 
     def _check_inputs(self, x_hat, targets):
         n = self.robot.closed_loop.model.num_states

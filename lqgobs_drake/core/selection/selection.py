@@ -397,7 +397,9 @@ def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
     Only the primitives within the culling reach of the targets' means can matter (beyond it
     ``D ≥ r_p`` at every time, or the half-space term is exactly 0.0). The Euclidean bracket
     ``d_E √λ_min(W) ≤ D ≤ d_E √λ_max(W)`` bounds each (time, target) risk; exact distances are
-    computed only where the bounds leave the least maximum open.
+    computed only where the bounds leave the least maximum open, and, under the ellipsoid
+    bound (whose risk is that of the least distance over the times and primitives), only for
+    the (primitive, time) pairs whose bracket can hold that least distance.
     """
     targets = np.asarray(targets, dtype=float)
     k = targets.shape[0]
@@ -421,17 +423,33 @@ def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
     hi = obstacle.risk_of_distances(d_e * metric.sqrt_w_min[late][None, :, None])
     out = lo.max(axis=0) + offset
     best = (hi.max(axis=0) + offset).min()  # the least maximum is at most this
+    times = np.arange(means.shape[0])[late]
     # Branch and bound, in order of the lower bounds: stop once none can beat the best.
     for c in np.argsort(out, kind="stable"):
         if out[c] > best:
             break
-        # (S, J, 1) exact distances to the nearby primitives, at the metric's times.
-        exact = obstacle.mahalanobis_distances(means[:, [c]], idx)
-        out[c] = obstacle.risk_of_distances(exact[:, late])[:, 0].max() + offset[c]
+        if obstacle.bound == "ellipsoid":
+            # The risk is that of the least distance over the times and primitives: only the
+            # (primitive, time) pairs whose bracket can hold it are computed exactly.
+            lo_d = d_e[:, :, c] * metric.sqrt_w_min[late][None, :]
+            hi_d = d_e[:, :, c] * metric.sqrt_w_max[late][None, :]
+            keep = lo_d <= hi_d.min() * (1.0 + PRUNE_RTOL)
+            t_keep = np.flatnonzero(keep.any(axis=0))
+            p_keep = np.flatnonzero(keep.any(axis=1))
+            exact = obstacle.mahalanobis_distances(
+                means[late][t_keep][:, [c]], idx[p_keep], times=times[t_keep]
+            )
+        else:
+            # (S, J', 1) exact distances to the nearby primitives, at the metric's times.
+            exact = obstacle.mahalanobis_distances(means[:, [c]], idx)[:, late]
+        out[c] = obstacle.risk_of_distances(exact)[:, 0].max() + offset[c]
         best = min(best, out[c])
     return out
 
 
+#: Relative allowance on the Euclidean bracket's least upper distance in ``fallback_risk``
+#: (a pair whose lower distance exceeds it cannot hold the least distance, round-off aside).
+PRUNE_RTOL = 1e-9
 #: Relative allowance on the upper end of a target's risk interval in ``least_risk`` (the
 #: round-off of the sums it bounds).
 SLACK_RTOL = 1e-9
