@@ -36,7 +36,12 @@ So an obstacle whose primitive's box is farther than ``R_i + √d g_i`` (with a 
 ``CULL_RTOL`` for round-off) from ``Z_i`` is one its own test would cull for every target:
 leaving it out changes no answer of ``contains`` or ``furthest_free``. Its share of p is kept
 (the risk split does not depend on which obstacles are culled), so the others' tests are the
-same. The risks (``MovingWorldObstacle.risk``, ``risk_bounds``) build and sum every test.
+same. The risks (``MovingWorldObstacle.risk``, ``risk_bounds``, which the least-risk fallback
+weighs) look at a primitive only within the half-space reach of the box of the tabulated
+means, where ``D < HALFSPACE_CULL_DISTANCE`` can hold (beyond it every term is 0.0 in double
+precision): ``PendingTests.risk_near`` keeps obstacle i unless its primitive's box is farther
+than ``max(r, HALFSPACE_CULL_DISTANCE) σ_i`` (with the same margins) from ``Z_i``, so the
+others' tests are not built and their risks are 0.0, to the bit, as their tests give.
 """
 
 from __future__ import annotations
@@ -165,12 +170,15 @@ class PendingTests:
             cond = np.sqrt(np.max((lam_max[None, :] + cov[:, None]) * w_max[None, :], axis=1))
             self.cond = np.maximum(cond, metric.max_condition)
         sigma = np.sqrt(np.max(lam_max) + cov)
+        self.sigma = sigma  # (M,) m: a bound on each test's standard deviations
         radii: dict = {}  # per probability: the quantiles cost more than the rest
         for q in self.probs:
             if q not in radii:
                 radii[q] = self._radius(q)
         radius = np.array([radii[q] for q in self.probs])
         self.reach = radius * sigma * (1 + REACH_RTOL) + REACH_ATOL
+        far = np.maximum(radius, HALFSPACE_CULL_DISTANCE)
+        self.risk_reach = far * sigma * (1 + REACH_RTOL) + REACH_ATOL  # (M,) ``risk_near``
 
     def _primitive_boxes(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Bounding boxes ``(lo, hi)`` (M, d) m of the primitives at their (mean) poses now,
@@ -208,6 +216,49 @@ class PendingTests:
             return np.zeros(0, dtype=np.intp)
         gap, bound = self.gaps(x_ext, targets)
         return np.flatnonzero(gap <= bound)
+
+    def risk_near(self, x_ext: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Indices (ascending) of the obstacles whose risk terms (``LQGObstacle.risk`` and
+        ``risk_bounds`` of their tests, for ``targets`` (k, d) from ``x_ext`` (n + 1,)) may
+        be other than 0.0: all but those whose primitive's box lies farther from the box of
+        the relative means (``relative_boxes``) than the half-space reach of their tests, a
+        bound ``max(r, HALFSPACE_CULL_DISTANCE) σ_i`` on it (module doc): their tests leave
+        every primitive out of the risks, which are then 0.0 to the bit."""
+        if not self.obstacles or not self.static.culling:
+            return np.arange(len(self))
+        if targets.shape[0] == 0:
+            return np.zeros(0, dtype=np.intp)
+        lo, hi = self.relative_boxes(x_ext, targets)
+        gap = box_distance(self.prim_lo, self.prim_hi, lo, hi)  # (M,)
+        return np.flatnonzero(gap <= self.risk_reach * (1 + CULL_RTOL) + CULL_RTOL)
+
+    def built(self) -> np.ndarray:
+        """(M,) bool: the obstacles whose tests are built (``test``)."""
+        return np.array([t is not None for t in self._tests], dtype=bool)
+
+    def risk_slack(self, x_ext: np.ndarray, targets: np.ndarray, which) -> np.ndarray:
+        """(k,): per target of ``targets`` (k, d) from ``x_ext`` (n + 1,), an upper bound on
+        the sum over the obstacles ``which`` (indices) of their risk terms at any tabulated
+        time, without their tests: a relative mean lies in its target's box of relative
+        means, so its Euclidean distance to the grown primitive is at least the gap ``g``
+        between that box and the primitive's, and ``D ≥ g / σ_i`` (σ_i bounds the test's
+        standard deviations, module doc; with the margins ``CULL_RTOL``), whose risk the
+        bound's own ``risk_of_distances`` gives. ``bound="exact"``: +inf (not bounded)."""
+        which = np.asarray(which, dtype=np.intp)
+        k = targets.shape[0]
+        if which.size == 0:
+            return np.zeros(k)
+        if self.static.bound == "exact":
+            return np.full(k, np.inf)
+        means = self.static.tables.means_cm(x_ext[:-1], targets)  # (d, J, k)
+        rel = means[None] - np.moveaxis(self.disp[which], 2, 1)[:, :, :, None]  # (W, d, J, k)
+        lo, hi = rel.min(axis=2), rel.max(axis=2)  # (W, d, k)
+        gap = np.maximum(self.prim_lo[which][:, :, None] - hi, lo - self.prim_hi[which][:, :, None])
+        gap = np.sqrt(np.sum(np.maximum(gap, 0.0) ** 2, axis=1))  # (W, k)
+        gap = np.maximum(gap * (1 - CULL_RTOL) - CULL_RTOL, 0.0)
+        dist = gap / (self.sigma[which][:, None] * (1 + CULL_RTOL))
+        terms = self.static.risk_of_distances(dist[None])  # (W, k): each its own test's
+        return terms.sum(axis=0)
 
     def relative_boxes(self, x_ext: np.ndarray, targets: np.ndarray):
         """``(lo, hi)`` (M, d) m: per obstacle, the box of the relative means ``μ(t_j, c) −

@@ -78,6 +78,7 @@ __all__ = [
     "RegionRows",
     "RowMeans",
     "RowTables",
+    "UnionSearch",
     "affine_rows",
     "block_means",
     "covariance_maps",
@@ -113,6 +114,12 @@ BETWEEN_SUBSTEPS_FINE = 2
 SD_FLOOR = 1e-150
 #: Targets tested per chunk when searching from the end for the furthest free one.
 CHUNK = 8
+#: Relative allowance on the upper value of a time's Boole sum in
+#: ``RegionObstacle.coarse_max_risk`` (its summed tails' round-off).
+MAX_RISK_RTOL = 1e-9
+#: Targets of the first full chunk of ``LimitedObstacle.search`` (after the region's furthest
+#: free target alone), doubling from there.
+UNION_CHUNK = 24
 #: Sub-steps per block of the block screen (``RegionBlocks``).
 BLOCK = 16
 #: Multiply-adds of one product in ``CovarianceMaps.apply`` at most (its columns are cut in
@@ -1082,6 +1089,29 @@ class RegionObstacle:
         z_hi, z_lo = self.coarse_margins(x_hat, targets)
         return np.minimum(ndtr(-z_hi).sum(-1) + ndtr(-z_lo).sum(-1), 1.0)
 
+    def coarse_max_risk(self, x_hat, targets) -> np.ndarray:
+        """(k,): ``coarse_risk`` maximised over its times after the first (all of them when
+        it has one), to the bit, with the tails summed only where the maximum can be. Per
+        time and target, with ``z`` the least margin of its rows, ``Φ(−z)`` is at most the
+        sum of the tails and ``2 r Φ(−z)`` at least it (r rows, two sides each): a time
+        whose upper value is below the largest lower value of its target cannot hold that
+        target's maximum, and is not summed."""
+        x_hat, targets = self._check(x_hat, targets)
+        z_hi, z_lo = self.coarse_margins(x_hat, targets)
+        if z_hi.shape[0] > 1:
+            z_hi, z_lo = z_hi[1:], z_lo[1:]
+        k = targets.shape[0]
+        if k == 0:
+            return np.zeros(0)
+        least = ndtr(-np.minimum(z_hi.min(axis=-1), z_lo.min(axis=-1)))  # (J', k)
+        floor = least.max(axis=0)  # the maximum is at least this
+        upper = least * (2.0 * z_hi.shape[-1]) * (1.0 + MAX_RISK_RTOL)
+        jj, kk = np.nonzero(upper >= floor[None, :])
+        tails = ndtr(-z_hi[jj, kk]).sum(-1) + ndtr(-z_lo[jj, kk]).sum(-1)
+        out = np.zeros(k)
+        np.maximum.at(out, kk, np.minimum(tails, 1.0))
+        return out
+
     def furthest_free(self, x_hat, targets) -> int:
         """Index of the last of ``targets`` (k, d) outside the region obstacle, or −1: the
         compiled test one target at a time from the end, stopping at the first outside
@@ -1127,6 +1157,24 @@ class RegionObstacle:
         return (fine[1:] if skip_start else fine).max(axis=0)
 
 
+@dataclass(frozen=True)
+class UnionSearch:
+    """What ``LimitedObstacle.search`` found for targets (k, d): ``index``, the last outside
+    both obstacles (−1: none), and per target what its search decided on the way:
+    ``region_inside`` (k,) bool, inside the region obstacle; ``collision_inside`` (k,) bool,
+    inside the collision obstacle (False: free of it, or not tested). When ``index`` is −1
+    every target is inside one of the two (``inside``)."""
+
+    index: int
+    region_inside: np.ndarray
+    collision_inside: np.ndarray
+
+    @property
+    def inside(self) -> np.ndarray:
+        """(k,) bool: the targets known inside the union."""
+        return self.region_inside | self.collision_inside
+
+
 class LimitedObstacle:
     """The union of a collision obstacle (``collision``: an ``LQGObstacle`` or a moving world)
     and a ``RegionObstacle`` (``region``) of the same loop: a drop-in ``obstacle`` for
@@ -1155,25 +1203,52 @@ class LimitedObstacle:
         return inside
 
     def furthest_free(self, x_hat, targets) -> int:
-        """Index of the last target (k, d) outside both, or −1. The region's furthest free
-        target first (from the end), then the collision search up to it; if the region leaves
-        that answer free, it is the answer (every later target is inside one of the two).
-        Else the region's test on every earlier target, and the collision search again on
-        those it leaves free."""
+        """Index of the last target (k, d) outside both, or −1 (``search``)."""
+        return self.search(x_hat, targets).index
+
+    def search(self, x_hat, targets, *, chunk: int = UNION_CHUNK) -> UnionSearch:
+        """``furthest_free`` with what the search learnt of each target (``UnionSearch``).
+
+        The region's furthest free target first (from the end: every later target is inside
+        it), then the collision search (``furthest_free``) on the ``chunk`` targets up to it,
+        where the free stretch usually ends; if the target it finds is outside the region
+        too, it is the answer. Else, from there backwards in chunks of ``2 chunk`` that double,
+        the region's test on the chunk and the collision search on the targets of it the
+        region leaves free, until one is free of both. Past the first chunk the costlier
+        collision test runs only on targets outside the region, which is what a cycle whose
+        path is blocked saves; every target of it is then known inside one of the two, and
+        the ones outside the region inside the collision obstacle, which its fallbacks reuse
+        (``selection.blocked_selection``)."""
         targets = np.asarray(targets, dtype=float)
+        targets = targets[None] if targets.ndim == 1 else targets
+        k = targets.shape[0]
+        chunk = max(int(chunk), 1)
+        region_in = np.zeros(k, dtype=bool)
+        collision_in = np.zeros(k, dtype=bool)
         last = self.region.furthest_free(x_hat, targets)
+        region_in[last + 1 :] = True
         if last < 0:
-            return -1
-        found = self.collision.furthest_free(x_hat, targets[: last + 1])
-        if found < 0 or found == last:
-            return found
-        if not self.region.contains(x_hat, targets[found : found + 1])[0]:
-            return found
-        idx = np.flatnonzero(~self.region.contains(x_hat, targets[:found]))
-        if idx.size == 0:
-            return -1
-        found = self.collision.furthest_free(x_hat, targets[idx])
-        return int(idx[found]) if found >= 0 else -1
+            return UnionSearch(-1, region_in, collision_in)
+        start = max(0, last + 1 - chunk)
+        found = self.collision.furthest_free(x_hat, targets[start : last + 1])
+        stop = start if found < 0 else start + found
+        collision_in[stop + (found >= 0) : last + 1] = True
+        if found >= 0:
+            if stop == last or not self.region.contains(x_hat, targets[stop : stop + 1])[0]:
+                return UnionSearch(stop, region_in, collision_in)
+            region_in[stop] = True
+        size = 2 * chunk
+        while stop > 0:
+            start = max(0, stop - size)
+            region_in[start:stop] = self.region.contains(x_hat, targets[start:stop])
+            free = start + np.flatnonzero(~region_in[start:stop])
+            if free.size:
+                found = self.collision.furthest_free(x_hat, targets[free])
+                collision_in[free[found + 1 :]] = True
+                if found >= 0:
+                    return UnionSearch(int(free[found]), region_in, collision_in)
+            stop, size = start, 2 * size
+        return UnionSearch(-1, region_in, collision_in)
 
     def risk(self, x_hat, targets) -> np.ndarray:
         """Per-time bound (J, k) of P(collision or some limit violated): the sum of the two

@@ -176,13 +176,18 @@ def select_target(obstacle, path, x_hat, last_target) -> Selection:
     start (fallback 1). Neither collides; both report ``reached_goal: false``.
     """
     candidates = path.candidates if isinstance(path, GuidingPath) else np.asarray(path, float)
-    index = obstacle.furthest_free(x_hat, candidates)
+    found = None
+    if hasattr(obstacle, "search"):  # with limits: what the search learnt is reused
+        found = obstacle.search(x_hat, candidates)
+        index = found.index
+    else:
+        index = obstacle.furthest_free(x_hat, candidates)
     if index >= 0:
         return Selection(candidates[index].copy(), index, False)
     last = np.asarray(last_target, dtype=float)
     here = stop_point(obstacle, x_hat)
     inside = obstacle.contains(x_hat, np.vstack([last, here]))
-    return blocked_selection(obstacle, x_hat, candidates, last, here, inside)
+    return blocked_selection(obstacle, x_hat, candidates, last, here, inside, found)
 
 
 def stop_point(obstacle, x_hat) -> np.ndarray:
@@ -191,28 +196,36 @@ def stop_point(obstacle, x_hat) -> np.ndarray:
     return obstacle.robot.closed_loop.model.C @ np.asarray(x_hat, dtype=float)
 
 
-def blocked_selection(obstacle, x_hat, candidates, last, here, inside) -> Selection:
+def blocked_selection(obstacle, x_hat, candidates, last, here, inside, found=None) -> Selection:
     """``select_target``'s fallbacks for a blocked cycle (every path candidate (k, d)
     inside): the held target ``last`` (d,), else the stop point ``here`` (d,)
     (``stop_point``), whichever ``inside`` (2,) bool (their membership, in that order) says
     is free, else the least-risk choice; with limits an approach target first
-    (``approach_selection``)."""
+    (``approach_selection``). ``found``: the blocked search of the candidates
+    (``core.obstacle.region.UnionSearch``, index −1), whose verdicts are reused rather than
+    tested again (the same answers); None: none."""
     limited = getattr(obstacle, "region", None) is not None
     if limited:
-        toward = approach_selection(obstacle, x_hat, candidates, here)
+        known = None if found is None else found.collision_inside
+        toward = approach_selection(obstacle, x_hat, candidates, here, known)
         if toward is not None:
             return toward
     if not inside[0]:
         return Selection(last.copy(), -1, True, "last_target")
     if not inside[1]:
         return Selection(here, -1, True, "stop")
-    options = fallback_options(candidates, last, here)
+    picked = fallback_indices(candidates, here)
+    options = np.vstack([last, here, np.asarray(candidates, dtype=float)[picked]])
     if not limited:
-        best = int(np.argmin(fallback_risk(obstacle, x_hat, options)))
+        best, _ = least_risk(obstacle, x_hat, options)
         return Selection(options[best].copy(), -1, True, "least_risk")
     slowing = braking(obstacle, x_hat, braking_options(obstacle, x_hat, here))
+    known = np.zeros(options.shape[0] + slowing.shape[0], dtype=bool)
+    known[:2] = True  # the held target and the stop point: inside (above)
+    if found is not None:
+        known[2 : options.shape[0]] = found.inside[picked]
     options = np.vstack([options, slowing])
-    best = limited_least_risk(obstacle, x_hat, options)
+    best = limited_least_risk(obstacle, x_hat, options, known)
     return Selection(options[best].copy(), -1, True, "least_risk")
 
 
@@ -244,7 +257,7 @@ def approach_targets(stations, here, fractions=APPROACH_FRACTIONS) -> np.ndarray
     return steps.reshape(-1, stations.shape[1])
 
 
-def approach_selection(obstacle, x_hat, candidates, here) -> Selection | None:
+def approach_selection(obstacle, x_hat, candidates, here, known=None) -> Selection | None:
     """A blocked cycle's approach target for an obstacle with limits (``obstacle.region`` and
     ``obstacle.collision``, ``core.region.LimitedObstacle``), or None.
 
@@ -257,10 +270,15 @@ def approach_selection(obstacle, x_hat, candidates, here) -> Selection | None:
     outside both obstacles, by ``furthest_free`` (the furthest station, then the largest
     step), is the choice: certified exactly as a path candidate is. None when no station is
     free of collision or no target is outside both (docs/method.md, "Limits and the trusted
-    region")."""
+    region"). ``known`` (k,) bool: candidates known inside the collision obstacle (not
+    tested again); None: none."""
     candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
-    stations = candidates[approach_stations(candidates, here)]
-    stations = stations[~np.asarray(obstacle.collision.contains(x_hat, stations), dtype=bool)]
+    picked = approach_stations(candidates, here)
+    if known is not None:
+        picked = picked[~np.asarray(known, dtype=bool)[picked]]
+    stations = candidates[picked]
+    if stations.shape[0]:
+        stations = stations[~np.asarray(obstacle.collision.contains(x_hat, stations), bool)]
     if stations.shape[0] == 0:
         return None
     targets = approach_targets(stations, here)
@@ -308,7 +326,7 @@ def braking(obstacle, x_hat, options) -> np.ndarray:
     return options[along.max(axis=0) <= speed * (1.0 + BRAKING_RTOL)]
 
 
-def limited_least_risk(obstacle, x_hat, options) -> int:
+def limited_least_risk(obstacle, x_hat, options, known=None) -> int:
     """Index of the option (k, d) a blocked cycle takes for an obstacle with limits
     (``obstacle.region`` and ``obstacle.collision``, ``core.region.LimitedObstacle``).
 
@@ -324,37 +342,46 @@ def limited_least_risk(obstacle, x_hat, options) -> int:
     3. When even the least ``K + R`` is 1 or more (the bound says nothing, as at a very large
        noise), the least collision risk alone, as without limits.
 
-    Ties go to the first (docs/method.md, "Limits and the trusted region")."""
+    Ties go to the first (docs/method.md, "Limits and the trusted region"). ``known`` (k,)
+    bool: options known inside the union (not tested again); None: none."""
     region = obstacle.region
-    free = np.flatnonzero(~obstacle.contains(x_hat, options))
+    inside = np.zeros(options.shape[0], dtype=bool) if known is None else known.copy()
+    test = np.flatnonzero(~inside)
+    if test.size:
+        inside[test] = obstacle.contains(x_hat, options[test])
+    free = np.flatnonzero(~inside)
     if free.size:
-        risk = fallback_risk(obstacle.collision, x_hat, options[free])
-        return int(free[int(np.argmin(risk))])
-    coarse = region.coarse_risk(x_hat, options)
-    limit_risk = coarse[1:].max(axis=0) if coarse.shape[0] > 1 else coarse[0]
-    total = fallback_risk(obstacle.collision, x_hat, options, offset=limit_risk)
-    best = int(np.argmin(total))
-    if total[best] < 1.0:
+        return int(free[least_risk(obstacle.collision, x_hat, options[free])[0]])
+    limit_risk = region.coarse_max_risk(x_hat, options)
+    best, below = least_risk(obstacle.collision, x_hat, options, limit_risk, below=1.0)
+    if below:
         return best
     # Every option's bound is 1 or more: it says nothing. Rank by collision risk alone, as
     # without limits (ties to the first: the held target).
-    return int(np.argmin(fallback_risk(obstacle.collision, x_hat, options)))
+    return least_risk(obstacle.collision, x_hat, options)[0]
 
 
 def fallback_options(candidates, last, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
     """The targets (2 + m, d) the least-risk fallback weighs: the held target ``last`` (d,),
-    the stop point ``here`` (d,), then at most ``count`` of the candidates (k, d) in their
-    order along the path: all of them when k ≤ count, else the ``count // 2`` nearest to
-    ``here`` (Euclidean, ties to the earlier) and the rest spread evenly over the candidates,
-    first and last included, so that a way out farther along (or back) stays weighed."""
+    the stop point ``here`` (d,), then the candidates (k, d) of ``fallback_indices``."""
+    candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
+    return np.vstack([last, here, candidates[fallback_indices(candidates, here, count)]])
+
+
+def fallback_indices(candidates, here, count: int = FALLBACK_CANDIDATES) -> np.ndarray:
+    """Indices (m,) ascending of at most ``count`` of the candidates (k, d), the ones the
+    least-risk fallback weighs (``fallback_options``): all of them when k ≤ count, else the
+    ``count // 2`` nearest to ``here`` (d,) (Euclidean, ties to the earlier) and the rest
+    spread evenly over the candidates, first and last included, so that a way out farther
+    along (or back) stays weighed."""
     candidates = np.asarray(candidates, dtype=float).reshape(-1, np.size(here))
     k = candidates.shape[0]
-    if k > count:
-        dist = np.linalg.norm(candidates - here[None, :], axis=1)
-        nearest = np.argsort(dist, kind="stable")[: count // 2]
-        spread = np.round(np.linspace(0, k - 1, count - nearest.size)).astype(int)
-        candidates = candidates[np.union1d(nearest, spread)]
-    return np.vstack([last, here, candidates])
+    if k <= count:
+        return np.arange(k)
+    dist = np.linalg.norm(candidates - here[None, :], axis=1)
+    nearest = np.argsort(dist, kind="stable")[: count // 2]
+    spread = np.round(np.linspace(0, k - 1, count - nearest.size)).astype(int)
+    return np.union1d(nearest, spread)
 
 
 def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
@@ -370,7 +397,9 @@ def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
     Only the primitives within the culling reach of the targets' means can matter (beyond it
     ``D ≥ r_p`` at every time, or the half-space term is exactly 0.0). The Euclidean bracket
     ``d_E √λ_min(W) ≤ D ≤ d_E √λ_max(W)`` bounds each (time, target) risk; exact distances are
-    computed only where the bounds leave the least maximum open.
+    computed only where the bounds leave the least maximum open, and, under the ellipsoid
+    bound (whose risk is that of the least distance over the times and primitives), only for
+    the (primitive, time) pairs whose bracket can hold that least distance.
     """
     targets = np.asarray(targets, dtype=float)
     k = targets.shape[0]
@@ -394,15 +423,94 @@ def fallback_risk(obstacle, x_hat, targets, offset=None) -> np.ndarray:
     hi = obstacle.risk_of_distances(d_e * metric.sqrt_w_min[late][None, :, None])
     out = lo.max(axis=0) + offset
     best = (hi.max(axis=0) + offset).min()  # the least maximum is at most this
+    times = np.arange(means.shape[0])[late]
     # Branch and bound, in order of the lower bounds: stop once none can beat the best.
     for c in np.argsort(out, kind="stable"):
         if out[c] > best:
             break
-        # (S, J, 1) exact distances to the nearby primitives, at the metric's times.
-        exact = obstacle.mahalanobis_distances(means[:, [c]], idx)
-        out[c] = obstacle.risk_of_distances(exact[:, late])[:, 0].max() + offset[c]
+        if obstacle.bound == "ellipsoid":
+            # The risk is that of the least distance over the times and primitives: only the
+            # (primitive, time) pairs whose bracket can hold it are computed exactly.
+            lo_d = d_e[:, :, c] * metric.sqrt_w_min[late][None, :]
+            hi_d = d_e[:, :, c] * metric.sqrt_w_max[late][None, :]
+            keep = lo_d <= hi_d.min() * (1.0 + PRUNE_RTOL)
+            t_keep = np.flatnonzero(keep.any(axis=0))
+            p_keep = np.flatnonzero(keep.any(axis=1))
+            exact = obstacle.mahalanobis_distances(
+                means[late][t_keep][:, [c]], idx[p_keep], times=times[t_keep]
+            )
+        else:
+            # (S, J', 1) exact distances to the nearby primitives, at the metric's times.
+            exact = obstacle.mahalanobis_distances(means[:, [c]], idx)[:, late]
+        out[c] = obstacle.risk_of_distances(exact)[:, 0].max() + offset[c]
         best = min(best, out[c])
     return out
+
+
+#: Relative allowance on the Euclidean bracket's least upper distance in ``fallback_risk``
+#: (a pair whose lower distance exceeds it cannot hold the least distance, round-off aside).
+PRUNE_RTOL = 1e-9
+#: Relative allowance on the upper end of a target's risk interval in ``least_risk`` (the
+#: round-off of the sums it bounds).
+SLACK_RTOL = 1e-9
+#: ``least_risk`` builds the tests of a moving world when at most this many that matter are
+#: not built yet (their bounds would cost more exact evaluations than they save).
+BUILD_FEW = 2
+
+
+def least_risk(obstacle, x_hat, targets, offset=None, below=None) -> tuple[int, bool]:
+    """``(index, under)``: the target (k, d) of least ``fallback_risk`` (plus ``offset``
+    (k,); ties to the first), and whether that least is below ``below`` (None: True).
+
+    For a world of moving obstacles (``partial_risk``) the tests not built yet are not built
+    to rank the targets: a target's risk lies in ``[r, (r + s)(1 + SLACK_RTOL)]``, ``r`` its
+    risk without them and ``s`` a bound on what they add (``MovingWorldObstacle.
+    partial_risk``), exact where ``s`` is 0 (when at most ``BUILD_FEW`` tests that matter
+    are unbuilt, they are built and ``fallback_risk`` ranks). Branch and bound on those
+    intervals, from the lower bounds without the unbuilt tests: the targets whose lower end
+    lies above the least upper end cannot be the least; only when several can, or when the
+    interval of the one left straddles ``below``, are their exact risks computed. The answer
+    is that of the exact risks (docs/method.md §9, "Culling by reach")."""
+    targets = np.asarray(targets, dtype=float)
+    if not hasattr(obstacle, "partial_risk") or (
+        obstacle.unbuilt_near(x_hat, targets) <= BUILD_FEW
+    ):
+        risk = fallback_risk(obstacle, x_hat, targets, offset)
+        best = int(np.argmin(risk))
+        return best, below is None or bool(risk[best] < below)
+    k = targets.shape[0]
+    offset = np.zeros(k) if offset is None else np.asarray(offset, dtype=float).reshape(k)
+    lower, _ = obstacle.risk_bounds(x_hat, targets, upper=False, built_only=True)
+    late = slice(1, None) if lower.shape[0] > 1 else slice(None)
+    lo = lower[late].max(axis=0) + offset
+    hi = np.full(k, np.inf)
+    least = np.inf
+    for c in np.argsort(lo, kind="stable"):
+        if lo[c] > least:
+            break
+        risk, slack = obstacle.partial_risk(x_hat, targets[[c]])
+        lo[c] = risk[late, 0].max() + offset[c]
+        hi[c] = lo[c] if slack[0] == 0.0 else (lo[c] + slack[0]) * (1.0 + SLACK_RTOL)
+        least = min(least, hi[c])
+    refreshed = False
+    while True:
+        able = np.flatnonzero(lo <= least)  # the targets that can hold the least
+        loose = able[hi[able] > lo[able]]
+        best = int(able[int(np.argmin(lo[able]))])
+        settled = below is None or hi[best] < below or lo[best] >= below
+        if loose.size == 0 or (able.size == 1 and settled):
+            return best, below is None or bool(lo[best] < below)
+        c = int(loose[int(np.argmin(lo[loose]))])  # the loose one of least lower end first
+        exact = np.asarray(obstacle.risk(x_hat, targets[[c]]), dtype=float)[late, 0].max()
+        lo[c] = hi[c] = exact + offset[c]
+        least = min(least, hi[c])
+        if not refreshed:
+            # That built the tests near c: the lower ends of the others rise with them.
+            refreshed = True
+            rest = loose[loose != c]
+            if rest.size:
+                lower, _ = obstacle.risk_bounds(x_hat, targets[rest], upper=False, built_only=True)
+                lo[rest] = np.maximum(lo[rest], lower[late].max(axis=0) + offset[rest])
 
 
 def _least_risk_search(obstacle, x_hat, targets, offset) -> np.ndarray:
@@ -433,9 +541,9 @@ def nearby_primitives(obstacle, x_hat, targets) -> np.ndarray:
     ``targets`` (k, d) under ``x_hat`` (n,): the only ones that can put a target inside
     (docs/method.md §4, "Culling far primitives")."""
     means = obstacle.means(x_hat, targets)  # (J, k, d)
-    flat = means.reshape(-1, means.shape[-1])
+    lo, hi = means.min(axis=(0, 1)), means.max(axis=(0, 1))  # the box of every mean
     reach = obstacle.reach
     if obstacle.bound in ("halfspace", "exact"):
         radius = max(obstacle.radius, obstacle.halfspace_radius)
         reach = max(reach, reach * HALFSPACE_CULL_DISTANCE / radius) if radius > 0 else reach
-    return obstacle.broadphase.query(flat.min(axis=0), flat.max(axis=0), reach)
+    return obstacle.broadphase.query(lo, hi, reach)
