@@ -58,8 +58,9 @@ from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..core.moving.moving import RECIPROCAL_RESPONSIBILITY, peer_balls
+from ..core.moving.peer_reach import broadcast_groups
 from ..core.selection.selection import Selection
-from ..core.selection.yielding import holds_goal, pair_share_now
+from ..core.selection.yielding import holds_goal, shares_for
 from .tracker import track_obstacles
 
 #: Layout of the selector's ``"status"`` output and discrete state.
@@ -109,15 +110,35 @@ class Peer:
 def peer_broadcasts(peers, values) -> list:
     """``(peer, x_hat (n,), target (d,), holding, wish (d,))`` for each of ``peers`` from the
     ``"peers"`` input ``values`` (Σ ``Peer.size``: each estimate, target, flag and wished
-    target in turn)."""
+    target in turn; read as arrays, ``core.moving.peer_reach.broadcast_groups``)."""
+    out = [None] * len(peers)
+    for group in broadcast_groups(_layouts(peers), values):
+        for j, i in enumerate(group.index.tolist()):
+            row = (group.x_hats[j], group.targets[j], bool(group.holding[j]), group.wishes[j])
+            out[i] = (peers[i], *row)
+    return out
+
+
+def _layouts(peers) -> list[tuple[int, int]]:
+    """``(n, d)`` of each of ``peers``: its estimate's and configuration's sizes."""
+    return [(peer.model.num_states, peer.model.dim) for peer in peers]
+
+
+def _peer_tables(peers, group) -> list:
+    """The prediction tables of each peer of the ``BroadcastGroup`` ``group`` at its
+    estimate: looked up once per model whose loop does not depend on the estimate
+    (``linearization_size`` 0), else per peer."""
+    fixed: dict = {}
     out = []
-    k = 0
-    for peer in peers:
-        n, d = peer.model.num_states, peer.model.dim
-        x_hat, target = values[k : k + n], values[k + n : k + n + d]
-        wish = values[k + n + d + 1 : k + n + 2 * d + 1]
-        out.append((peer, x_hat, target, bool(values[k + n + d] > 0.5), wish))
-        k += peer.size
+    for j, i in enumerate(group.index.tolist()):
+        model = peers[i].model
+        if getattr(model, "linearization_size", 1) == 0:
+            found = fixed.get(id(model))
+            if found is None:
+                found = fixed[id(model)] = model.cell_at(group.x_hats[j]).tables
+            out.append(found)
+        else:
+            out.append(model.cell_at(group.x_hats[j]).tables)
     return out
 
 
@@ -130,24 +151,25 @@ def peer_obstacles(peers, values, now: float, shares=None, wished: bool = False)
     its wished target instead of its target."""
     if shares is None:
         shares = [peer.responsibility for peer in peers]
-    batches: dict = {}
-    for (peer, x_hat, target, _, wish), share in zip(
-        peer_broadcasts(peers, values), shares, strict=True
-    ):
-        tables = peer.model.cell_at(x_hat).tables
-        goal = wish if wished else target
-        batches.setdefault(id(tables), (tables, []))[1].append((peer, x_hat, goal, share))
+    shares = np.asarray(shares, dtype=float).reshape(-1)
+    batches: dict = {}  # id(tables) → (tables, the group, its rows), by first peer
+    for group in broadcast_groups(_layouts(peers), values):
+        for j, tables in enumerate(_peer_tables(peers, group)):
+            batches.setdefault(id(tables), (tables, group, []))[2].append(j)
     out = []
-    for tables, members in batches.values():
+    for tables, group, rows in sorted(batches.values(), key=lambda b: b[1].index[b[2][0]]):
+        index = group.index[rows]
+        members = [peers[i] for i in index.tolist()]
+        goals = group.wishes if wished else group.targets
         out.append(
             peer_balls(
                 tables,
-                np.array([m[1] for m in members]),
-                np.array([m[2] for m in members]),
-                [m[0].model.radius for m in members],
+                group.x_hats[rows],
+                goals[rows],
+                [peer.model.radius for peer in members],
                 time=now,
-                responsibilities=[m[3] for m in members],
-                names=[f"robot {m[0].name}" for m in members],
+                responsibilities=shares[index],
+                names=[f"robot {peer.name}" for peer in members],
             )
         )
     return tuple(out)
@@ -158,12 +180,18 @@ def peer_shares(peers, values, before: bool, now: bool, rule) -> list:
     .pair_share_now``) from its holding flags ``before`` (its last cycle's) and ``now`` and
     each peer's broadcast flag; ``rule``: its ``GoalYielding`` (None: the fixed
     ``Peer.responsibility``)."""
+    base = [peer.responsibility for peer in peers]
     if rule is None:
-        return [peer.responsibility for peer in peers]
-    return [
-        pair_share_now(peer.responsibility, before, now, holding, rule.yield_share)
-        for peer, _, _, holding, _ in peer_broadcasts(peers, values)
-    ]
+        return base
+    base = np.array(base, dtype=float)
+    holding = np.zeros(len(peers), dtype=bool)
+    for group in broadcast_groups(_layouts(peers), values):
+        holding[group.index] = group.holding
+    shares = np.minimum(
+        shares_for(base, before, holding, rule.yield_share),
+        shares_for(base, now, holding, rule.yield_share),
+    )
+    return shares.tolist()
 
 
 def held_selection(last_target) -> Selection:

@@ -42,6 +42,7 @@ from ..obstacle.between import BetweenPass
 from ..obstacle.obstacle import LQGObstacle
 from ..obstacle.terms import SUMMED_BOUNDS
 from .moving import AugmentedRobot, MovingBalls, ball_primitive, checked_relative_tables
+from .peer_reach import near_balls
 
 __all__ = ["BallGroup", "ball_group_test"]
 
@@ -264,18 +265,26 @@ class BallGroup:
         ``LQGObstacle``'s first pass; each ball at its slot's thresholds."""
         test, shared = self.test, self._shared
         robot = tuple(np.ascontiguousarray(a) for a in robot)
-        ball = (self._mid_cm, self._half_cm, self._chord)
+        ball, boxes, slot = (self._mid_cm, self._half_cm, self._chord), self._boxes, self._slot
+        if test.culling:  # the balls out of reach of every target first (core.moving.peer_reach)
+            near = self._near_balls(robot, boxes)
+            if near.size == 0:
+                return
+            if near.size < self.size:
+                ball = tuple(np.ascontiguousarray(a[..., near]) for a in ball)
+                boxes = tuple(np.ascontiguousarray(a[..., near]) for a in boxes)
+                slot = slot[near]
         radius = shared.primitive_radius[0]
         reach = (1.0 + shared.tube_cond, shared.bounds_lo[0], shared.bounds_hi[0],
                  self._slot_reach, test.culling)  # fmt: skip
         bb, kk, flagged, undecided = near_first_pass(
-            robot, ball, self._boxes, reach, self._slot_steps, radius, inside, self._slot
+            robot, ball, boxes, reach, self._slot_steps, radius, inside, slot
         )
         undecided = undecided[:, ~inside[kk[undecided[0]]]]
         if undecided.shape[1]:
             points, _, length, err = pair_steps(robot, ball, bb, kk, undecided)
             step = undecided[1]
-            r_p = self._slot_radius[self._slot[bb[undecided[0]]]]  # each pair's r_p
+            r_p = self._slot_radius[slot[bb[undecided[0]]]]  # each pair's r_p
             thr = r_p + (length + err) * shared.first_s_max[step, 0]
             # (a ball's exact distance does not depend on p: the first slot's test gives it)
             lower, upper = shared.pair_tube_bounds(
@@ -288,11 +297,25 @@ class BallGroup:
         at_infinity = flagged[1] == N  # ρ = 0 there: a flagged ∞ entry is inside
         inside[kk[flagged[0, at_infinity]]] = True
         flagged = flagged[:, ~inside[kk[flagged[0]]]]
-        slots = self._slot[bb[flagged[0]]]
+        slots = slot[bb[flagged[0]]]
         for t, own in enumerate(self.tests):
             mine = flagged[:, slots == t]
             if mine.shape[1]:
                 self._refine_steps(own, robot, ball, bb, kk, mine, inside)
+
+    def _near_balls(self, robot, boxes) -> np.ndarray:
+        """Indices (ascending) of the balls whose pairs with some target the compiled pass may
+        keep (``core.moving.peer_reach.near_balls``), from the robot's chords ``robot`` =
+        (mid, half, err) and the balls' ``boxes`` (lo (d, B), hi (d, B), largest ρ (B,))."""
+        mid, half, err = robot
+        shared = self._shared
+        grow = 1.0 + shared.tube_cond
+        rho = float(np.max(np.sqrt(np.einsum("djk,djk->jk", half, half)) + err, initial=0.0))
+        lo_b, hi_b, rho_b = boxes
+        return near_balls(
+            mid.min(axis=(1, 2)), mid.max(axis=(1, 2)), rho * grow, lo_b, hi_b, rho_b * grow,
+            shared.bounds_lo[0], shared.bounds_hi[0], self._slot_reach[self._slot],
+        )  # fmt: skip
 
     def _refine_steps(self, test, robot, ball, bb, kk, flagged, inside) -> None:
         """The refinement (``ObstacleInternals.between_refine``) by ``test`` of the flagged
@@ -342,14 +365,28 @@ class BallGroup:
         k, B = points_cm.shape[2], centres_cm.shape[2]
         if not test.culling:
             return np.repeat(np.arange(B), k), np.tile(np.arange(k), B), np.zeros((B, k))
-        grow = np.add.outer(grow_b, grow_k) if np.ndim(grow_k) else grow_k + grow_b
-        rel_lo = points_cm.min(axis=1)[:, None, :] - centres_cm.max(axis=1)[:, :, None] - grow
-        rel_hi = points_cm.max(axis=1)[:, None, :] - centres_cm.min(axis=1)[:, :, None] + grow
         summed = test.bound in ("halfspace", "exact") and test.p < 1.0
         reach = self._shared.halfspace_reach if summed else test.reach
+        c_lo, c_hi = centres_cm.min(axis=1), centres_cm.max(axis=1)  # (d, B)
+        grow_b = np.broadcast_to(np.asarray(grow_b, dtype=float), (B,))
+        # The balls out of reach of every target first (core.moving.peer_reach): their gaps
+        # exceed the reach, so they are given +inf and form no pair.
+        near = near_balls(
+            points_cm.min(axis=(1, 2)), points_cm.max(axis=(1, 2)), np.max(grow_k, initial=0.0),
+            c_lo, c_hi, grow_b, self._shared.bounds_lo[0], self._shared.bounds_hi[0],
+            np.full(B, reach),
+        )  # fmt: skip
+        gap = np.full((B, k), np.inf)
+        if near.size == 0:
+            return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), gap
+        c_lo, c_hi, grow_b = c_lo[:, near], c_hi[:, near], grow_b[near]
+        grow = np.add.outer(grow_b, grow_k) if np.ndim(grow_k) else (grow_k + grow_b)[:, None]
+        rel_lo = points_cm.min(axis=1)[:, None, :] - c_hi[:, :, None] - grow
+        rel_hi = points_cm.max(axis=1)[:, None, :] - c_lo[:, :, None] + grow
         lo, hi = self._shared.bounds_lo[0][:, None, None], self._shared.bounds_hi[0][:, None, None]
-        gap = box_distance(lo, hi, rel_lo, rel_hi, axis=0)  # (B, k)
-        return (*np.nonzero(gap <= reach), gap)
+        gap[near] = box_distance(lo, hi, rel_lo, rel_hi, axis=0)  # (B', k)
+        bb, kk = np.nonzero(gap[near] <= reach)
+        return near[bb], kk, gap
 
     # -- risk -----------------------------------------------------------------------------
     def _relative_means_cm(self, x_ext, targets) -> np.ndarray:

@@ -206,6 +206,16 @@ def share_for(base: float, own: bool, peer: bool, yield_share: float) -> float:
     return base
 
 
+def shares_for(base, own: bool, peers, yield_share: float) -> np.ndarray:
+    """``share_for`` of B pairs at once (B,): the pairs' fixed shares ``base`` (B,), the
+    robot's own flag ``own`` and each peer's flag ``peers`` (B,) bool."""
+    base = np.asarray(base, dtype=float)
+    peers = np.asarray(peers, dtype=bool)
+    if own:
+        return np.where(peers, base, yield_share)
+    return np.where(peers, 1.0 - yield_share, base)
+
+
 def pair_share_now(base: float, own_before: bool, own_now: bool, peer: bool,
                    yield_share: float) -> float:  # fmt: skip
     """The share a robot takes this cycle (module doc): the lesser of ``share_for`` under its
