@@ -27,10 +27,17 @@ and undecided steps; ``pair_steps`` gives their chords back, computed as numpy c
 ``near_first_pass`` first leaves out the pairs that cannot come within the test's reach, as
 ``BallGroup`` does in numpy: the box of the target's midpoints minus the box of the ball's,
 grown by their largest radii ``ρ`` (times ``1 + cond``), against the test ball's box; the pairs
-kept are ordered by that gap (each target's nearest ball first), then tested as above. A step
+kept are ordered by that gap (each target's nearest ball first), then tested as above. A ball
+whose box lies beyond the reach of the box of every target's midpoints, grown by the largest
+radii, forms no pair at all (``core.moving.peer_reach``): its pairs are not looked at. A step
 whose squared distance exceeds a bound from the largest step constants and the pair's
 largest ``ρ`` (the robot's plus the ball's: the triangle inequality; with a relative margin of
-1e-9 for round-off) cannot matter, and is passed over without its square roots.
+1e-9 for round-off) cannot matter, and is passed over without its square roots. The steps go
+in blocks of ``STEP_BLOCK``: the box of the target's midpoints over a block and the box of the
+ball's over the same block are at least as far apart as any of the block's relative midpoints
+from the origin (a point of each box), so a block whose boxes are farther apart than that
+bound (with the same margin) holds only steps the pass would pass over, and is passed over
+whole. The flags, their order and the targets found inside are the step-by-step pass's.
 """
 
 from __future__ import annotations
@@ -47,6 +54,30 @@ __all__ = ["first_pass_pairs", "near_first_pass", "pair_steps"]
 #: Relative margin by which a step's quick rejection keeps more than it must (its bound
 #: rounds otherwise than the step's own distance and radius).
 _MARGIN = 1e-9
+#: Steps per block of the first pass's quick rejection (module doc).
+STEP_BLOCK = 16
+
+
+@jit
+def _block_boxes(mid, size):
+    """``(lo, hi)`` (d, nb, n): per column of ``mid`` (d, P, n), the box of its points over
+    each block of ``size`` steps (nb = ⌈P / size⌉, the last block the rest)."""
+    d, P, n = mid.shape
+    nb = (P + size - 1) // size
+    lo = np.empty((d, nb, n))
+    hi = np.empty((d, nb, n))
+    for a in range(d):
+        for q in range(nb):
+            first = q * size
+            for c in range(n):
+                lo[a, q, c] = mid[a, first, c]
+                hi[a, q, c] = mid[a, first, c]
+            for s in range(first + 1, min(P, first + size)):
+                for c in range(n):
+                    v = mid[a, s, c]
+                    lo[a, q, c] = v if v < lo[a, q, c] else lo[a, q, c]
+                    hi[a, q, c] = v if v > hi[a, q, c] else hi[a, q, c]
+    return lo, hi
 
 
 @jit
@@ -102,6 +133,10 @@ def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, 
     for t in range(S):
         for s in range(P):
             const[t] = max(const[t], c_hi[t, s], r_lo[t, s])
+    size = STEP_BLOCK
+    nb = (P + size - 1) // size
+    rb_lo, rb_hi = _block_boxes(r_mid, size)
+    bb_lo, bb_hi = _block_boxes(b_mid, size)
     for i in range(m):
         k = kk[i]
         if inside[k]:
@@ -110,32 +145,42 @@ def _first_pass(r_mid, r_half, r_err, b_mid, b_half, b_err, bb, kk, c_hi, cond, 
         t = slot[b]
         reach = (slope * (r_rho[k] + b_rho[b]) + const[t]) * (1.0 + _MARGIN) + _MARGIN + radius
         far = reach * reach * (1.0 + _MARGIN)
-        for s in range(P):
+        far_block = far * (1.0 + _MARGIN)
+        for q in range(nb):
             acc = 0.0
             for a in range(d):
-                x = r_mid[a, s, k] - b_mid[a, s, b]
+                x = max(max(rb_lo[a, q, k] - bb_hi[a, q, b], bb_lo[a, q, b] - rb_hi[a, q, k]), 0.0)
                 acc += x * x
-            if acc > far:
+            if acc > far_block:  # every step of the block is passed over (module doc)
                 continue
-            d_e = math.sqrt(acc) - radius
-            if d_e < 0.0:
-                d_e = 0.0
-            if d_e < c_hi[t, s]:
-                inside[k] = True
-                break
-            rho = 0.0
-            if s < N:
+            for s in range(q * size, min(P, q * size + size)):
                 acc = 0.0
                 for a in range(d):
-                    x = r_half[a, s, k] - b_half[a, s, b]
+                    x = r_mid[a, s, k] - b_mid[a, s, b]
                     acc += x * x
-                rho = math.sqrt(acc) + (r_err[s, k] + b_err[s, b])
-            if d_e < c_hi[t, s] + rho:
-                flagged = _append(flagged, nf, i, s)
-                nf += 1
-            elif d_e < cond[s] * rho + r_lo[t, s]:
-                undecided = _append(undecided, nu, i, s)
-                nu += 1
+                if acc > far:
+                    continue
+                d_e = math.sqrt(acc) - radius
+                if d_e < 0.0:
+                    d_e = 0.0
+                if d_e < c_hi[t, s]:
+                    inside[k] = True
+                    break
+                rho = 0.0
+                if s < N:
+                    acc = 0.0
+                    for a in range(d):
+                        x = r_half[a, s, k] - b_half[a, s, b]
+                        acc += x * x
+                    rho = math.sqrt(acc) + (r_err[s, k] + b_err[s, b])
+                if d_e < c_hi[t, s] + rho:
+                    flagged = _append(flagged, nf, i, s)
+                    nf += 1
+                elif d_e < cond[s] * rho + r_lo[t, s]:
+                    undecided = _append(undecided, nu, i, s)
+                    nu += 1
+            if inside[k]:
+                break
     return flagged[:, :nf], undecided[:, :nu]
 
 
@@ -152,11 +197,35 @@ def _near_pairs(r_mid, r_rho, b_lo, b_hi, b_grow, grow, lo, hi, reach, cull, slo
                 v = r_mid[a, s, c]
                 r_lo[a, c] = v if v < r_lo[a, c] else r_lo[a, c]
                 r_hi[a, c] = v if v > r_hi[a, c] else r_hi[a, c]
+    # The box of every target's midpoints and their largest ρ: a ball beyond the reach of
+    # that box, grown by the largest growths, is beyond it for every target
+    # (core.moving.peer_reach), and forms no pair.
+    u_lo = np.empty(d)
+    u_hi = np.empty(d)
+    for a in range(d):
+        u_lo[a] = np.inf
+        u_hi[a] = -np.inf
+        for c in range(k):
+            u_lo[a] = r_lo[a, c] if r_lo[a, c] < u_lo[a] else u_lo[a]
+            u_hi[a] = r_hi[a, c] if r_hi[a, c] > u_hi[a] else u_hi[a]
+    rho_all = 0.0
+    for c in range(k):
+        rho_all = r_rho[c] if r_rho[c] > rho_all else rho_all
     bb = np.empty(B * k, dtype=np.intp)
     kk = np.empty(B * k, dtype=np.intp)
     gaps = np.empty(B * k)
     m = 0
     for b in range(B):
+        if cull:
+            g = b_grow[b] + rho_all * grow
+            acc = 0.0
+            for a in range(d):
+                rel_lo = u_lo[a] - b_hi[a, b] - g
+                rel_hi = u_hi[a] - b_lo[a, b] + g
+                x = max(max(lo[a] - rel_hi, rel_lo - hi[a]), 0.0)
+                acc += x * x
+            if not math.sqrt(acc) <= (reach[slot[b]] + _MARGIN) * (1.0 + _MARGIN):
+                continue
         for c in range(k):
             g = b_grow[b] + r_rho[c] * grow
             acc = 0.0

@@ -266,14 +266,6 @@ class BallGroup:
         test, shared = self.test, self._shared
         robot = tuple(np.ascontiguousarray(a) for a in robot)
         ball, boxes, slot = (self._mid_cm, self._half_cm, self._chord), self._boxes, self._slot
-        if test.culling:  # the balls out of reach of every target first (core.moving.peer_reach)
-            near = self._near_balls(robot, boxes)
-            if near.size == 0:
-                return
-            if near.size < self.size:
-                ball = tuple(np.ascontiguousarray(a[..., near]) for a in ball)
-                boxes = tuple(np.ascontiguousarray(a[..., near]) for a in boxes)
-                slot = slot[near]
         radius = shared.primitive_radius[0]
         reach = (1.0 + shared.tube_cond, shared.bounds_lo[0], shared.bounds_hi[0],
                  self._slot_reach, test.culling)  # fmt: skip
@@ -302,20 +294,6 @@ class BallGroup:
             mine = flagged[:, slots == t]
             if mine.shape[1]:
                 self._refine_steps(own, robot, ball, bb, kk, mine, inside)
-
-    def _near_balls(self, robot, boxes) -> np.ndarray:
-        """Indices (ascending) of the balls whose pairs with some target the compiled pass may
-        keep (``core.moving.peer_reach.near_balls``), from the robot's chords ``robot`` =
-        (mid, half, err) and the balls' ``boxes`` (lo (d, B), hi (d, B), largest ρ (B,))."""
-        mid, half, err = robot
-        shared = self._shared
-        grow = 1.0 + shared.tube_cond
-        rho = float(np.max(np.sqrt(np.einsum("djk,djk->jk", half, half)) + err, initial=0.0))
-        lo_b, hi_b, rho_b = boxes
-        return near_balls(
-            mid.min(axis=(1, 2)), mid.max(axis=(1, 2)), rho * grow, lo_b, hi_b, rho_b * grow,
-            shared.bounds_lo[0], shared.bounds_hi[0], self._slot_reach[self._slot],
-        )  # fmt: skip
 
     def _refine_steps(self, test, robot, ball, bb, kk, flagged, inside) -> None:
         """The refinement (``ObstacleInternals.between_refine``) by ``test`` of the flagged
