@@ -16,7 +16,8 @@ differences of the chords, their error bound the robot's plus the ball's
 of one probability form a *slot*, with its own reference test (its Mahalanobis radius, so its
 thresholds and reach); in a team there are two, the 3/4 and 1/4 shares of the pairs' budgets.
 ``BallGroup`` builds those coordinates from the robot's own chords (computed once for the k
-targets), leaves out the pairs whose relative points lie beyond the test's reach (in a box
+targets), leaves out the balls beyond the test's reach for every target
+(``core.moving.peer_reach``) and then the pairs whose relative points lie beyond it (in a box
 that holds the one the test's own culling draws), and runs the first pass and refinement of
 the between-samples test (or the grid test) on the rest. Under the ellipsoid bound below
 p = 1 the culling and the first pass of all the pairs, every slot at its own thresholds, are

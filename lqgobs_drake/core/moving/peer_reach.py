@@ -25,7 +25,10 @@ box of every target's points (it holds each ``[lo_c, hi_c]``) and ``œÅ = max_c œ
 holds every ``Q_bc``, so its distance to T is at most each pair's. A ball whose ``Q_b`` lies
 farther than R_b from T (with a relative and absolute margin ``PEER_CULL_RTOL`` for the
 round-off of computing the same sums in another order) is one the group's own culling drops
-for every target: it is left out before any pair is formed. The others' pairs are formed in
+for every target: it is left out before any pair is formed. The compiled pass
+(``core.kernels.pair_kernel.near_first_pass``) draws the same box per ball with the same
+operations as its pairs' boxes; rounding is monotone, so there the bound holds for the computed
+numbers as well. The others' pairs are formed in
 the same order (ball by ball, then target by target) with the same arithmetic, so the group's
 answers are unchanged to the bit. Each ball keeps its share of p (the risk split does not look
 at where the peers are), and the risks (``BallGroup.risk``, ``risk_bounds``) see every ball.
