@@ -58,7 +58,7 @@ from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..core.moving.moving import RECIPROCAL_RESPONSIBILITY, peer_balls
-from ..core.moving.peer_reach import broadcast_groups
+from ..core.moving.peer_reach import broadcast_groups, cell_tables
 from ..core.selection.selection import Selection
 from ..core.selection.yielding import holds_goal, shares_for
 from .tracker import track_obstacles
@@ -112,33 +112,11 @@ def peer_broadcasts(peers, values) -> list:
     ``"peers"`` input ``values`` (Σ ``Peer.size``: each estimate, target, flag and wished
     target in turn; read as arrays, ``core.moving.peer_reach.broadcast_groups``)."""
     out = [None] * len(peers)
-    for group in broadcast_groups(_layouts(peers), values):
+    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
+    for group in broadcast_groups(layouts, values):
         for j, i in enumerate(group.index.tolist()):
             row = (group.x_hats[j], group.targets[j], bool(group.holding[j]), group.wishes[j])
             out[i] = (peers[i], *row)
-    return out
-
-
-def _layouts(peers) -> list[tuple[int, int]]:
-    """``(n, d)`` of each of ``peers``: its estimate's and configuration's sizes."""
-    return [(peer.model.num_states, peer.model.dim) for peer in peers]
-
-
-def _peer_tables(peers, group) -> list:
-    """The prediction tables of each peer of the ``BroadcastGroup`` ``group`` at its
-    estimate: looked up once per model whose loop does not depend on the estimate
-    (``linearization_size`` 0), else per peer."""
-    fixed: dict = {}
-    out = []
-    for j, i in enumerate(group.index.tolist()):
-        model = peers[i].model
-        if getattr(model, "linearization_size", 1) == 0:
-            found = fixed.get(id(model))
-            if found is None:
-                found = fixed[id(model)] = model.cell_at(group.x_hats[j]).tables
-            out.append(found)
-        else:
-            out.append(model.cell_at(group.x_hats[j]).tables)
     return out
 
 
@@ -153,8 +131,10 @@ def peer_obstacles(peers, values, now: float, shares=None, wished: bool = False)
         shares = [peer.responsibility for peer in peers]
     shares = np.asarray(shares, dtype=float).reshape(-1)
     batches: dict = {}  # id(tables) → (tables, the group, its rows), by first peer
-    for group in broadcast_groups(_layouts(peers), values):
-        for j, tables in enumerate(_peer_tables(peers, group)):
+    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
+    for group in broadcast_groups(layouts, values):
+        models = [peers[i].model for i in group.index.tolist()]
+        for j, tables in enumerate(cell_tables(models, group.x_hats)):
             batches.setdefault(id(tables), (tables, group, []))[2].append(j)
     out = []
     for tables, group, rows in sorted(batches.values(), key=lambda b: b[1].index[b[2][0]]):
@@ -185,7 +165,8 @@ def peer_shares(peers, values, before: bool, now: bool, rule) -> list:
         return base
     base = np.array(base, dtype=float)
     holding = np.zeros(len(peers), dtype=bool)
-    for group in broadcast_groups(_layouts(peers), values):
+    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
+    for group in broadcast_groups(layouts, values):
         holding[group.index] = group.holding
     shares = np.minimum(
         shares_for(base, before, holding, rule.yield_share),

@@ -35,7 +35,8 @@ at where the peers are), and the risks (``BallGroup.risk``, ``risk_bounds``) see
 
 ``broadcast_groups`` reads the ``"peers"`` vector of a selector (each peer's estimate, target,
 holding flag and wished target in turn) into arrays, one slicing per layout (n, d) of peers
-instead of one per peer.
+instead of one per peer; ``cell_tables`` looks the peers' loop cells up once per model where
+the model has a single linear loop.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ import numpy as np
 from ...errors import LQGObsError
 from ..geometry.broadphase import box_distance
 
-__all__ = ["PEER_CULL_RTOL", "BroadcastGroup", "broadcast_groups", "near_balls"]
+__all__ = ["PEER_CULL_RTOL", "BroadcastGroup", "broadcast_groups", "cell_tables", "near_balls"]
 
 #: Relative (and absolute, m) margin of ``near_balls`` over the group's own culling, for the
 #: round-off of its boxes and growths.
@@ -117,4 +118,21 @@ def broadcast_groups(layouts: Sequence[tuple[int, int]], values) -> list[Broadca
                 wishes=values[base + n + d + 1 + np.arange(d)],
             )
         )
+    return out
+
+
+def cell_tables(models, x_hats) -> list:
+    """The prediction tables of each robot model of ``models`` at its estimate (row of
+    ``x_hats`` (B, n)): ``cell_at`` once per model with a single linear loop
+    (``linearization_size`` 0, its cell the same at every estimate), else once per robot."""
+    fixed: dict = {}
+    out = []
+    for model, x_hat in zip(models, x_hats, strict=True):
+        if getattr(model, "linearization_size", 1) != 0:
+            out.append(model.cell_at(x_hat).tables)
+            continue
+        found = fixed.get(id(model))
+        if found is None:
+            found = fixed[id(model)] = model.cell_at(x_hat).tables
+        out.append(found)
     return out
