@@ -63,8 +63,9 @@ from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..core.moving.moving import RECIPROCAL_RESPONSIBILITY, peer_balls
+from ..core.moving.peer_reach import broadcast_groups, cell_tables
 from ..core.selection.selection import Selection
-from ..core.selection.yielding import holds_goal, pair_share_now
+from ..core.selection.yielding import holds_goal, shares_for
 from .tracker import track_obstacles
 
 #: Layout of the selector's ``"status"`` output and discrete state.
@@ -114,15 +115,13 @@ class Peer:
 def peer_broadcasts(peers, values) -> list:
     """``(peer, x_hat (n,), target (d,), holding, wish (d,))`` for each of ``peers`` from the
     ``"peers"`` input ``values`` (Σ ``Peer.size``: each estimate, target, flag and wished
-    target in turn)."""
-    out = []
-    k = 0
-    for peer in peers:
-        n, d = peer.model.num_states, peer.model.dim
-        x_hat, target = values[k : k + n], values[k + n : k + n + d]
-        wish = values[k + n + d + 1 : k + n + 2 * d + 1]
-        out.append((peer, x_hat, target, bool(values[k + n + d] > 0.5), wish))
-        k += peer.size
+    target in turn; read as arrays, ``core.moving.peer_reach.broadcast_groups``)."""
+    out = [None] * len(peers)
+    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
+    for group in broadcast_groups(layouts, values):
+        for j, i in enumerate(group.index.tolist()):
+            row = (group.x_hats[j], group.targets[j], bool(group.holding[j]), group.wishes[j])
+            out[i] = (peers[i], *row)
     return out
 
 
@@ -135,24 +134,27 @@ def peer_obstacles(peers, values, now: float, shares=None, wished: bool = False)
     its wished target instead of its target."""
     if shares is None:
         shares = [peer.responsibility for peer in peers]
-    batches: dict = {}
-    for (peer, x_hat, target, _, wish), share in zip(
-        peer_broadcasts(peers, values), shares, strict=True
-    ):
-        tables = peer.model.cell_at(x_hat).tables
-        goal = wish if wished else target
-        batches.setdefault(id(tables), (tables, []))[1].append((peer, x_hat, goal, share))
+    shares = np.asarray(shares, dtype=float).reshape(-1)
+    batches: dict = {}  # id(tables) → (tables, the group, its rows), by first peer
+    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
+    for group in broadcast_groups(layouts, values):
+        models = [peers[i].model for i in group.index.tolist()]
+        for j, tables in enumerate(cell_tables(models, group.x_hats)):
+            batches.setdefault(id(tables), (tables, group, []))[2].append(j)
     out = []
-    for tables, members in batches.values():
+    for tables, group, rows in sorted(batches.values(), key=lambda b: b[1].index[b[2][0]]):
+        index = group.index[rows]
+        members = [peers[i] for i in index.tolist()]
+        goals = group.wishes if wished else group.targets
         out.append(
             peer_balls(
                 tables,
-                np.array([m[1] for m in members]),
-                np.array([m[2] for m in members]),
-                [m[0].model.radius for m in members],
+                group.x_hats[rows],
+                goals[rows],
+                [peer.model.radius for peer in members],
                 time=now,
-                responsibilities=[m[3] for m in members],
-                names=[f"robot {m[0].name}" for m in members],
+                responsibilities=shares[index],
+                names=[f"robot {peer.name}" for peer in members],
             )
         )
     return tuple(out)
@@ -163,12 +165,19 @@ def peer_shares(peers, values, before: bool, now: bool, rule) -> list:
     .pair_share_now``) from its holding flags ``before`` (its last cycle's) and ``now`` and
     each peer's broadcast flag; ``rule``: its ``GoalYielding`` (None: the fixed
     ``Peer.responsibility``)."""
+    base = [peer.responsibility for peer in peers]
     if rule is None:
-        return [peer.responsibility for peer in peers]
-    return [
-        pair_share_now(peer.responsibility, before, now, holding, rule.yield_share)
-        for peer, _, _, holding, _ in peer_broadcasts(peers, values)
-    ]
+        return base
+    base = np.array(base, dtype=float)
+    holding = np.zeros(len(peers), dtype=bool)
+    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
+    for group in broadcast_groups(layouts, values):
+        holding[group.index] = group.holding
+    shares = np.minimum(
+        shares_for(base, before, holding, rule.yield_share),
+        shares_for(base, now, holding, rule.yield_share),
+    )
+    return shares.tolist()
 
 
 def held_selection(last_target) -> Selection:
