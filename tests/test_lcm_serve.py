@@ -308,9 +308,10 @@ def test_watchdog_holds_the_quadrotor_where_its_measurements_stopped(limits, lag
     robot one 5 ms period late (``run_in_process``; docs/hardware.md, "Command lag"). Told
     that lag, the robot comes to rest within 0.2 m of the stop target and below 0.15 m/s
     2.8 s after the cut, with the limits on or off (estimate 0.11 m from the truth and truth
-    0.11-0.12 m/s seen: the hover-linear filter's own error over the outage). Not told it, with the limits on the braking commands sit on the
-    body-rate bounds, the lag biases the attitude estimate by about 0.01 rad, which no
-    measurement corrects, and the truth drifts on at more than 0.2 m/s (0.32 m/s seen).
+    0.11-0.12 m/s seen: the hover-linear filter's own error over the outage). Not told it,
+    with the limits on the braking commands sit on the body-rate bounds, the lag biases the
+    attitude estimate by about 0.01 rad, which no measurement corrects, and the truth drifts
+    on at more than 0.2 m/s (0.32 m/s seen).
     What holds in every case: the estimate comes to rest at the stop target, and the robot
     has braked from above 1 m/s."""
     x, w, x_hat, speed_at_cut = _cut_frames_run(limits, lag)
