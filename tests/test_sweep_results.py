@@ -65,7 +65,7 @@ def test_every_folder_holds_the_sweeps_the_docs_show():
     assert names["sweeps"] == {"3-window", "disc", "l-corridor", "s-maze"}
     assert len(names["sweeps-1000"]) == 13 and names["sweeps"] <= names["sweeps-1000"]
     assert names["sweeps-limits"] == names["sweeps"]
-    assert names["sweeps-limits-1000"] and names["sweeps-limits-1000"] <= names["sweeps-limits"]
+    assert names["sweeps-limits-1000"] and names["sweeps-limits-1000"] <= names["sweeps-1000"]
 
 
 def test_the_limits_sweeps_ran_with_the_limits_and_kept_them():
@@ -144,6 +144,10 @@ def test_the_sentences_about_the_collisions_read_their_counts():
     limited = _read("sweeps-limits-1000", "l-corridor")
     assert limited["collision_seeds"] == [743, 803]
     assert round(100 * limited["collision_rate_upper95"], 2) == 0.63
+    # With the limits, crossing's three (seeds 645, 696, 743), at most 0.77 % at 95 %.
+    limited = _read("sweeps-limits-1000", "crossing")
+    assert limited["collision_seeds"] == [645, 696, 743]
+    assert round(100 * limited["collision_rate_upper95"], 2) == 0.77
     # The planar teams: no collision of any kind in 1,000 runs; one run each short of its goal.
     for name in ("swap-4", "swap-8"):
         d = _read("sweeps-1000", name)
