@@ -65,7 +65,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from ..core.moving.moving import RECIPROCAL_RESPONSIBILITY, peer_balls
 from ..core.moving.peer_reach import broadcast_groups, cell_tables
 from ..core.selection.selection import Selection
-from ..core.selection.yielding import holds_goal, shares_for
+from ..core.selection.yielding import holds_goal, pair_shares_now
 from .tracker import track_obstacles
 
 #: Layout of the selector's ``"status"`` output and discrete state.
@@ -112,13 +112,18 @@ class Peer:
         return self.model.num_states + 2 * self.model.dim + 1
 
 
+def peer_groups(peers, values) -> list:
+    """The ``"peers"`` input ``values`` of ``peers`` as arrays, one
+    ``core.moving.peer_reach.BroadcastGroup`` per robot layout (n, d)."""
+    return broadcast_groups([(peer.model.num_states, peer.model.dim) for peer in peers], values)
+
+
 def peer_broadcasts(peers, values) -> list:
     """``(peer, x_hat (n,), target (d,), holding, wish (d,))`` for each of ``peers`` from the
     ``"peers"`` input ``values`` (Σ ``Peer.size``: each estimate, target, flag and wished
     target in turn; read as arrays, ``core.moving.peer_reach.broadcast_groups``)."""
     out = [None] * len(peers)
-    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
-    for group in broadcast_groups(layouts, values):
+    for group in peer_groups(peers, values):
         for j, i in enumerate(group.index.tolist()):
             row = (group.x_hats[j], group.targets[j], bool(group.holding[j]), group.wishes[j])
             out[i] = (peers[i], *row)
@@ -136,8 +141,7 @@ def peer_obstacles(peers, values, now: float, shares=None, wished: bool = False)
         shares = [peer.responsibility for peer in peers]
     shares = np.asarray(shares, dtype=float).reshape(-1)
     batches: dict = {}  # id(tables) → (tables, the group, its rows), by first peer
-    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
-    for group in broadcast_groups(layouts, values):
+    for group in peer_groups(peers, values):
         models = [peers[i].model for i in group.index.tolist()]
         for j, tables in enumerate(cell_tables(models, group.x_hats)):
             batches.setdefault(id(tables), (tables, group, []))[2].append(j)
@@ -170,14 +174,9 @@ def peer_shares(peers, values, before: bool, now: bool, rule) -> list:
         return base
     base = np.array(base, dtype=float)
     holding = np.zeros(len(peers), dtype=bool)
-    layouts = [(peer.model.num_states, peer.model.dim) for peer in peers]
-    for group in broadcast_groups(layouts, values):
+    for group in peer_groups(peers, values):
         holding[group.index] = group.holding
-    shares = np.minimum(
-        shares_for(base, before, holding, rule.yield_share),
-        shares_for(base, now, holding, rule.yield_share),
-    )
-    return shares.tolist()
+    return pair_shares_now(base, before, now, holding, rule.yield_share).tolist()
 
 
 def held_selection(last_target) -> Selection:

@@ -227,6 +227,17 @@ def pair_share_now(base: float, own_before: bool, own_now: bool, peer: bool,
     )
 
 
+def pair_shares_now(base, own_before: bool, own_now: bool, peers,
+                    yield_share: float) -> np.ndarray:  # fmt: skip
+    """``pair_share_now`` of B pairs at once (B,): the pairs' fixed shares ``base`` (B,), the
+    robot's flags ``own_before`` and ``own_now`` and each peer's broadcast flag ``peers``
+    (B,) bool."""
+    return np.minimum(
+        shares_for(base, own_before, peers, yield_share),
+        shares_for(base, own_now, peers, yield_share),
+    )
+
+
 def select_at_goal(obstacle, x_lin, rule: GoalYielding, goal_index: int,
                    wished=None) -> Selection | None:  # fmt: skip
     """The choice of a robot holding its goal (module doc), or None.
