@@ -42,6 +42,7 @@ from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubsc
 from ..core.moving.moving import MovingObstacle
 from ..core.selection.policy import SelectionPolicy, World
 from ..core.selection.selection import GuidingPath
+from ..diagram import initial_target
 from ..errors import LQGObsError, ScenarioError
 from ..scene import ObstacleReader, register_moving_obstacles, register_obstacles
 from ..systems.linear import linear_controller
@@ -439,10 +440,8 @@ def _add_selector(builder, scenario, model, x0, lcm, channels):
     )
     policy.obstacle(model.cell_at(x0), world)
     policy.warm(world)
-    # A robot that relinearises holds the path's second point (its take-off point) until the
-    # first free candidate, as in ``lqgobs run``; others hold the start.
-    points = scenario.path
-    initial = points[1] if model.linearization_size and len(points) > 1 else scenario.start
+    # The target held until the first free candidate, as in ``lqgobs run``.
+    initial = initial_target(scenario, model)
     selector = builder.AddNamedSystem(
         "selector",
         LQGObstacleSelector(
